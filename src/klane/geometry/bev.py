@@ -1,0 +1,207 @@
+"""Point clouds -> the two K-Lane network inputs and the labelling view (pure numpy, no torch).
+
+Axis conventions (written once here, pinned by one-point tests in tests/geometry/test_bev.py):
+
+- Lidar frame: x forward, y left, z up, metres.
+- Projection image (``project``): 3 x 1152 x 1152, ``row = int(x / 0.04)``, ``col = int((y + 11.52) / 0.02)``.
+  Row 0 is nearest the car, col 0 the rightmost (y = -11.52). Channels: 0 z, 1 intensity, 2 reflectivity.
+- Pillar grid (``pillarize``): cell ``(floor(x / 0.32), floor((y + 11.52) / 0.16))``, same orientation as the
+  projection image (x_cell 0 nearest, y_cell 0 rightmost); 144 x 144 cells.
+- Labelling view (``render_bev_image``): 1152 x 576 of 4 cm pixels in *label orientation*,
+  ``row = floor((46.08 - x) / 0.04)`` (row 0 farthest), ``col = floor((11.52 - y) / 0.04)`` (col 0 leftmost).
+
+All arithmetic is done in float64 on the inputs (ASCII PCD values parse to float64, as in the published
+devkit); outputs are cast to float32 at the end.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+
+import numpy as np
+
+from klane import constants as C
+
+__all__ = ["as_columns", "project", "pillarize", "render_bev_image", "BEV_GREY", "BEV_RED", "BEV_GREEN"]
+
+# Colours of the labelling view, by intensity band (the published labelling tool's look).
+BEV_GREY = (128, 128, 128)  # intensity < 10
+BEV_RED = (255, 0, 0)  # 10 <= intensity < 30
+BEV_GREEN = (0, 255, 0)  # intensity >= 30
+
+
+def as_columns(points, fields: tuple[str, ...] = C.PCD_FIELDS) -> dict[str, np.ndarray]:
+    """Return the named 1-D float64 columns of a structured array or a dict of 1-D arrays.
+
+    Args:
+        points: structured array (``klane.io.read_pcd`` output) or mapping of field name -> (N,) array.
+        fields: the names needed.
+
+    Raises:
+        KeyError: a needed field is missing.
+        ValueError: columns are not 1-D or differ in length.
+    """
+    if isinstance(points, np.ndarray) and points.dtype.names is not None:
+        names = points.dtype.names
+        get = lambda name: points[name]  # noqa: E731
+    elif isinstance(points, Mapping):
+        names = tuple(points.keys())
+        get = lambda name: points[name]  # noqa: E731
+    else:
+        raise TypeError(
+            f"points: expected a structured array or a dict of 1-D arrays, got {type(points).__name__}"
+        )
+    missing = [f for f in fields if f not in names]
+    if missing:
+        raise KeyError(f"points: missing field(s) {missing}; found {list(names)}")
+    cols = {}
+    for f in fields:
+        col = np.asarray(get(f), dtype=np.float64)
+        if col.ndim != 1:
+            raise ValueError(f"points: field {f!r} has shape {col.shape}, expected 1-D")
+        cols[f] = col
+    lengths = {len(c) for c in cols.values()}
+    if len(lengths) > 1:
+        raise ValueError(f"points: fields have different lengths {sorted(lengths)}")
+    return cols
+
+
+def _last_occurrence(flat: np.ndarray) -> np.ndarray:
+    """Indices of the last element of each distinct value of ``flat`` (the last point in file order wins)."""
+    n = len(flat)
+    _, first_in_reversed = np.unique(flat[::-1], return_index=True)
+    return n - 1 - first_in_reversed
+
+
+def project(points) -> np.ndarray:
+    """Project a point cloud onto the network's BEV projection image.
+
+    Points with 0.02 < x < 46.08, -11.52 < y < 11.52, -2.0 < z < 1.5 (strict) are kept. When several fall in
+    one pixel the LAST in file order wins (not numpy's unspecified repeated-index assignment order).
+
+    Args:
+        points: structured array or dict with x, y, z (m), intensity, reflectivity, (N,) each.
+
+    Returns:
+        (3, 1152, 1152) float32: channel 0 z scaled from [-2.0, 1.5], 1 intensity from [0, 128],
+        2 reflectivity from [0, 32768], each clipped to [0, 1]; 0 where no point. Projection orientation.
+    """
+    cols = as_columns(points)
+    x, y, z = cols["x"], cols["y"], cols["z"]
+    z_lo, z_hi = C.PROJ_Z_RANGE
+    keep = (
+        (x > C.PROJ_X_MIN_M) & (x < C.ROI_X[1])
+        & (y > C.ROI_Y[0]) & (y < C.ROI_Y[1])
+        & (z > z_lo) & (z < z_hi)
+    )
+    idx = np.flatnonzero(keep)
+    size = C.PROJ_SIZE
+    # int() truncates toward zero; all kept values are positive so astype(int64) is the same rule.
+    # The clip only guards the last float ulp below the far/left edge, whose quotient may round up to 1152.
+    row = np.minimum((x[idx] / C.PROJ_X_STEP_M).astype(np.int64), size - 1)
+    col = np.minimum(((y[idx] - C.ROI_Y[0]) / C.PROJ_Y_STEP_M).astype(np.int64), size - 1)
+    winners = _last_occurrence(row * size + col)
+    src = idx[winners]
+    row, col = row[winners], col[winners]
+
+    image = np.zeros((3, size, size), dtype=np.float32)
+    image[0, row, col] = np.clip((z[src] - z_lo) / (z_hi - z_lo), 0.0, 1.0)
+    image[1, row, col] = np.clip(cols["intensity"][src] / C.PROJ_INTENSITY_MAX, 0.0, 1.0)
+    image[2, row, col] = np.clip(cols["reflectivity"][src] / C.PROJ_REFLECTIVITY_MAX, 0.0, 1.0)
+    return image
+
+
+def pillarize(points) -> tuple[np.ndarray, np.ndarray]:
+    """Build the recorder's pillar tensor (bev_tensor_<ts>.pickle without the leading batch dim).
+
+    Rules (klane-format.md): keep 0 <= x <= 46.08, -11.52 <= y <= 11.52, -3.5 <= z <= 0.5 (inclusive); group
+    points by the cell of their own x, y; a pillar holds its first 32 points in file order. Features per point:
+    ``x - x_cell*0.32``, ``y - (y_cell*0.16 - 11.52)`` (the point's own cell), ``z - 2.0``,
+    ``min(intensity, 128) / 128``, and x, y, z minus the mean of the pillar's (kept, at most 32) points.
+    The index row is ``(0, floor(mean_x / 0.32), floor((mean_y + 11.52) / 0.16))``; a point exactly on the far or
+    left edge gives cell index 144, kept as is (consumers clip it to 143 when scattering).
+
+    Pillar order (our convention): ascending (x_cell, y_cell) of the points' own cell. If more than 20736 cells
+    are occupied (only possible with edge cells 144) the first 20736 in that order are kept.
+
+    Returns:
+        pillars (20736, 32, 7) float32, indices (20736, 3) int32; unused rows and point slots are zeros.
+    """
+    cols = as_columns(points, ("x", "y", "z", "intensity"))
+    x, y, z, intensity = cols["x"], cols["y"], cols["z"], cols["intensity"]
+    z_lo, z_hi = C.PILLAR_Z_RANGE
+    keep = (
+        (x >= C.ROI_X[0]) & (x <= C.ROI_X[1])
+        & (y >= C.ROI_Y[0]) & (y <= C.ROI_Y[1])
+        & (z >= z_lo) & (z <= z_hi)
+    )
+    idx = np.flatnonzero(keep)
+    x, y, z, intensity = x[idx], y[idx], z[idx], intensity[idx]
+    x_cell = np.floor(x / C.PILLAR_X_STEP_M).astype(np.int64)
+    y_cell = np.floor((y - C.ROI_Y[0]) / C.PILLAR_Y_STEP_M).astype(np.int64)
+
+    # 1. Group by own cell; a stable sort keeps file order inside each cell.
+    key = x_cell * (C.PILLAR_GRID + 1) + y_cell
+    order = np.argsort(key, kind="stable")
+    key_sorted = key[order]
+    starts = np.flatnonzero(np.r_[True, key_sorted[1:] != key_sorted[:-1]]) if len(key_sorted) else np.zeros(0, int)
+    group = np.cumsum(np.r_[False, key_sorted[1:] != key_sorted[:-1]]) if len(key_sorted) else np.zeros(0, int)
+    slot = np.arange(len(order)) - starts[group] if len(order) else np.zeros(0, int)
+
+    # 2. First 32 points of each cell, at most 20736 pillars.
+    sel = (slot < C.POINTS_PER_PILLAR) & (group < C.NUM_PILLARS)
+    pts = order[sel]
+    pillar, slot = group[sel], slot[sel]
+    num_pillars = int(pillar.max()) + 1 if len(pillar) else 0
+
+    # 3. Pillar means over the kept points.
+    counts = np.bincount(pillar, minlength=num_pillars).astype(np.float64)
+    mean_x = np.bincount(pillar, weights=x[pts], minlength=num_pillars) / np.maximum(counts, 1)
+    mean_y = np.bincount(pillar, weights=y[pts], minlength=num_pillars) / np.maximum(counts, 1)
+    mean_z = np.bincount(pillar, weights=z[pts], minlength=num_pillars) / np.maximum(counts, 1)
+
+    # 4. Seven features.
+    features = np.stack(
+        [
+            x[pts] - x_cell[pts] * C.PILLAR_X_STEP_M,
+            y[pts] - (y_cell[pts] * C.PILLAR_Y_STEP_M + C.ROI_Y[0]),
+            z[pts] - C.PILLAR_Z_OFFSET,
+            np.minimum(intensity[pts], C.PILLAR_INTENSITY_MAX) / C.PILLAR_INTENSITY_MAX,
+            x[pts] - mean_x[pillar],
+            y[pts] - mean_y[pillar],
+            z[pts] - mean_z[pillar],
+        ],
+        axis=1,
+    )  # (P_kept, 7)
+    pillars = np.zeros((C.NUM_PILLARS, C.POINTS_PER_PILLAR, C.PILLAR_FEATURES), dtype=np.float32)
+    pillars[pillar, slot] = features
+    indices = np.zeros((C.NUM_PILLARS, 3), dtype=np.int32)
+    indices[:num_pillars, 1] = np.floor(mean_x / C.PILLAR_X_STEP_M)
+    indices[:num_pillars, 2] = np.floor((mean_y - C.ROI_Y[0]) / C.PILLAR_Y_STEP_M)
+    return pillars, indices
+
+
+def render_bev_image(points) -> np.ndarray:
+    """Render the labelling view: (1152, 576, 3) uint8 in label orientation, 4 cm pixels.
+
+    Points with 0 < x < 46.08 and -11.52 < y < 11.52 (the (0, 0, 0) no-return points drop out) are drawn at
+    ``row = floor((46.08 - x) / 0.04)``, ``col = floor((11.52 - y) / 0.04)``. A pixel takes the colour of its
+    brightest point (max intensity, our convention): grey below 10, red from 10 to below 30, green from 30.
+    Empty pixels are black. No z filter.
+    """
+    cols = as_columns(points, ("x", "y", "intensity"))
+    x, y, intensity = cols["x"], cols["y"], cols["intensity"]
+    keep = (x > 0.0) & (x < C.ROI_X[1]) & (y > C.ROI_Y[0]) & (y < C.ROI_Y[1])
+    x, y, intensity = x[keep], y[keep], intensity[keep]
+    rows, ncols = C.LABEL_IMAGE_ROWS, C.LABEL_IMAGE_COLS
+    row = np.clip(np.floor((C.ROI_X[1] - x) / C.LABEL_IMAGE_PIXEL_M).astype(np.int64), 0, rows - 1)
+    col = np.clip(np.floor((C.ROI_Y[1] - y) / C.LABEL_IMAGE_PIXEL_M).astype(np.int64), 0, ncols - 1)
+    best = np.full(rows * ncols, -np.inf)
+    np.maximum.at(best, row * ncols + col, intensity)
+    best = best.reshape(rows, ncols)
+    image = np.zeros((rows, ncols, 3), dtype=np.uint8)
+    occupied = np.isfinite(best)
+    image[occupied & (best < 10)] = BEV_GREY
+    image[occupied & (best >= 10) & (best < 30)] = BEV_RED
+    image[occupied & (best >= 30)] = BEV_GREEN
+    return image

@@ -1,0 +1,267 @@
+"""K-Lane label grids: geometry, existence columns, validation, polylines <-> label (pure numpy).
+
+Label orientation (klane-format.md): the grid is 144 x 144, row i at x = 0.32 * (144 - (i + 0.5)), col j at
+y = 0.16 * (72 - (j + 0.5)); row 0 is farthest ahead, col 0 leftmost. A label file is (144, 150) uint8: columns
+0..143 the grid (255 background, k in 0..5 lane line k), columns 144 + k the row-wise existence of lane k
+(k when ABSENT in the row, 255 when present).
+
+The labelling image is 1152 x 576 of 4 cm pixels in the same orientation: pixel (r, c) with
+r = floor((46.08 - x) / 0.04), c = floor((11.52 - y) / 0.04); a grid cell is 8 x 4 pixels.
+
+Rasterisation rule (K-Lane): every lane line is drawn one pixel wide on the labelling image; for each grid row and
+each line, the line's cell is the cell holding most of its pixels in that row (first on ties); rows without a
+pixel mark the line absent. Our conventions where the spec is silent: vertices map to pixels by the floor rule
+above, consecutive vertex pixels are joined by a DDA walk (n = max(|dr|, |dc|) steps, each coordinate rounded
+half up), which gives an 8-connected line with no gaps; segments are clipped to the ROI before walking; when
+two lines claim the same cell the higher lane id is kept.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+
+import numpy as np
+
+from klane import constants as C
+
+__all__ = [
+    "cell_center_xy", "xy_to_cell", "xy_to_image_pixel", "proj_to_label", "label_to_proj", "grid_of", "conf_of",
+    "existence_of", "label_from_grid", "validate_label", "polyline_pixels", "rasterize_polylines",
+    "render_label_image", "label_to_polylines",
+]
+
+_ROWS, _COLS = C.LABEL_IMAGE_ROWS, C.LABEL_IMAGE_COLS
+_PX_PER_ROW = _ROWS // C.GRID_ROWS  # 8 pixel rows per grid row
+_PX_PER_COL = _COLS // C.GRID_COLS  # 4 pixel cols per grid col
+_VALID_IDS = frozenset(range(C.NUM_LANES)) | {C.BACKGROUND}
+
+
+# ---------------------------------------------------------------- geometry
+def cell_center_xy(row, col) -> tuple:
+    """Centre (x_m, y_m) of label cell(s) (row, col); scalars or arrays, float64."""
+    row = np.asarray(row, dtype=np.float64)
+    col = np.asarray(col, dtype=np.float64)
+    x = C.CELL_X_M * (C.GRID_ROWS - (row + 0.5))
+    y = C.CELL_Y_M * (C.GRID_COLS / 2 - (col + 0.5))
+    if x.ndim == 0:
+        return float(x), float(y)
+    return x, y
+
+
+def xy_to_cell(x_m, y_m) -> tuple:
+    """Label cell (row, col) containing (x_m, y_m): ints (or int64 arrays), possibly outside 0..143."""
+    x = np.asarray(x_m, dtype=np.float64)
+    y = np.asarray(y_m, dtype=np.float64)
+    row = np.floor((C.ROI_X[1] - x) / C.CELL_X_M).astype(np.int64)
+    col = np.floor((C.ROI_Y[1] - y) / C.CELL_Y_M).astype(np.int64)
+    if row.ndim == 0:
+        return int(row), int(col)
+    return row, col
+
+
+def xy_to_image_pixel(x_m, y_m) -> tuple:
+    """Pixel (row, col) of the 1152 x 576 labelling image containing (x_m, y_m); may be outside the image."""
+    x = np.asarray(x_m, dtype=np.float64)
+    y = np.asarray(y_m, dtype=np.float64)
+    row = np.floor((C.ROI_X[1] - x) / C.LABEL_IMAGE_PIXEL_M).astype(np.int64)
+    col = np.floor((C.ROI_Y[1] - y) / C.LABEL_IMAGE_PIXEL_M).astype(np.int64)
+    if row.ndim == 0:
+        return int(row), int(col)
+    return row, col
+
+
+def proj_to_label(a: np.ndarray) -> np.ndarray:
+    """Projection orientation -> label orientation: flip the last two axes (a view)."""
+    return np.asarray(a)[..., ::-1, ::-1]
+
+
+def label_to_proj(a: np.ndarray) -> np.ndarray:
+    """Label orientation -> projection orientation: flip the last two axes (a view)."""
+    return np.asarray(a)[..., ::-1, ::-1]
+
+
+# ---------------------------------------------------------------- grids
+def _check_label_shape(label: np.ndarray) -> np.ndarray:
+    label = np.asarray(label)
+    if label.shape != (C.GRID_ROWS, C.LABEL_COLS):
+        raise ValueError(f"label has shape {label.shape}, expected ({C.GRID_ROWS}, {C.LABEL_COLS})")
+    return label
+
+
+def grid_of(label: np.ndarray) -> np.ndarray:
+    """The (144, 144) id grid of a (144, 150) label (ids 0..5, 255 background). A (144, 144) grid passes through."""
+    label = np.asarray(label)
+    if label.shape == (C.GRID_ROWS, C.GRID_COLS):
+        return label
+    return _check_label_shape(label)[:, : C.GRID_COLS]
+
+
+def conf_of(label: np.ndarray) -> np.ndarray:
+    """(144, 144) uint8: 1 where the grid is a lane (not 255), else 0."""
+    return (grid_of(label) != C.BACKGROUND).astype(np.uint8)
+
+
+def existence_of(grid: np.ndarray) -> np.ndarray:
+    """(144, 6) uint8 existence columns of a grid: k where lane k is absent in the row, 255 where present."""
+    grid = grid_of(grid)
+    present = np.stack([(grid == k).any(axis=1) for k in range(C.NUM_LANES)], axis=1)  # (144, 6)
+    ids = np.broadcast_to(np.arange(C.NUM_LANES, dtype=np.uint8), present.shape)
+    return np.where(present, np.uint8(C.BACKGROUND), ids).astype(np.uint8)
+
+
+def label_from_grid(grid: np.ndarray) -> np.ndarray:
+    """(144, 150) uint8 label from a (144, 144) id grid, existence columns derived from the grid.
+
+    Raises:
+        ValueError: wrong shape or ids outside {0..5, 255}.
+    """
+    grid = np.asarray(grid)
+    if grid.shape != (C.GRID_ROWS, C.GRID_COLS):
+        raise ValueError(f"grid has shape {grid.shape}, expected ({C.GRID_ROWS}, {C.GRID_COLS})")
+    bad = np.setdiff1d(np.unique(grid), sorted(_VALID_IDS))
+    if len(bad):
+        raise ValueError(f"grid holds ids {bad.tolist()}, expected 0..{C.NUM_LANES - 1} or {C.BACKGROUND}")
+    grid = grid.astype(np.uint8)
+    return np.concatenate([grid, existence_of(grid)], axis=1)
+
+
+def validate_label(label: np.ndarray) -> list[str]:
+    """Problems of a label array (empty list when it is a valid K-Lane label)."""
+    label = np.asarray(label)
+    if label.shape != (C.GRID_ROWS, C.LABEL_COLS):
+        return [f"shape {label.shape}, expected ({C.GRID_ROWS}, {C.LABEL_COLS})"]
+    problems = []
+    if label.dtype != np.uint8:
+        problems.append(f"dtype {label.dtype}, expected uint8")
+        if not np.issubdtype(label.dtype, np.integer):
+            return problems
+    grid = label[:, : C.GRID_COLS]
+    bad = np.setdiff1d(np.unique(grid), sorted(_VALID_IDS))
+    if len(bad):
+        problems.append(f"grid values {bad.tolist()}, expected 0..{C.NUM_LANES - 1} or {C.BACKGROUND}")
+    for k in range(C.NUM_LANES):
+        per_row = (grid == k).sum(axis=1)
+        multi = np.flatnonzero(per_row > 1)
+        if len(multi):
+            problems.append(f"lane {k} has more than one cell in row(s) {multi[:10].tolist()}")
+        expected = np.where(per_row > 0, C.BACKGROUND, k)
+        wrong = np.flatnonzero(label[:, C.GRID_COLS + k] != expected)
+        if len(wrong):
+            r = int(wrong[0])
+            problems.append(
+                f"existence column {C.GRID_COLS + k} wrong in {len(wrong)} row(s), e.g. row {r}: "
+                f"{int(label[r, C.GRID_COLS + k])}, expected {int(expected[r])}"
+            )
+    return problems
+
+
+# ---------------------------------------------------------------- polylines -> pixels
+def _clip_segment(p0: np.ndarray, p1: np.ndarray, lo: np.ndarray, hi: np.ndarray):
+    """Liang-Barsky clip of segment p0->p1 to the box [lo, hi]; None when outside."""
+    d = p1 - p0
+    t0, t1 = 0.0, 1.0
+    for axis in range(2):
+        for p, q in ((-d[axis], p0[axis] - lo[axis]), (d[axis], hi[axis] - p0[axis])):
+            if p == 0:
+                if q < 0:
+                    return None
+                continue
+            t = q / p
+            if p < 0:
+                t0 = max(t0, t)
+            else:
+                t1 = min(t1, t)
+            if t0 > t1:
+                return None
+    return p0 + t0 * d, p0 + t1 * d
+
+
+def _walk(r0: int, c0: int, r1: int, c1: int) -> np.ndarray:
+    """8-connected DDA pixels from (r0, c0) to (r1, c1) inclusive, (n, 2) int64."""
+    n = max(abs(r1 - r0), abs(c1 - c0))
+    if n == 0:
+        return np.array([[r0, c0]], dtype=np.int64)
+    t = np.arange(n + 1, dtype=np.float64) / n
+    r = np.floor(r0 + t * (r1 - r0) + 0.5).astype(np.int64)
+    c = np.floor(c0 + t * (c1 - c0) + 0.5).astype(np.int64)
+    return np.stack([r, c], axis=1)
+
+
+def polyline_pixels(xy: np.ndarray) -> np.ndarray:
+    """Distinct labelling-image pixels (n, 2) int64 (row, col) of one polyline drawn one pixel wide, ROI-clipped.
+
+    Args:
+        xy: (N, 2) vertices x, y in metres (lidar frame); N >= 1.
+    """
+    xy = np.asarray(xy, dtype=np.float64)
+    if xy.ndim != 2 or xy.shape[1] != 2:
+        raise ValueError(f"polyline has shape {xy.shape}, expected (N, 2) x, y in metres")
+    if not np.isfinite(xy).all():
+        raise ValueError("polyline holds non-finite coordinates")
+    # Clip in metres to the ROI shrunk by a hair, so every clipped point maps into the image.
+    eps = 1e-9
+    lo = np.array([C.ROI_X[0] + eps, C.ROI_Y[0] + eps])
+    hi = np.array([C.ROI_X[1] - eps, C.ROI_Y[1] - eps])
+    pieces = []
+    if len(xy) == 1:
+        if (xy[0] >= lo).all() and (xy[0] <= hi).all():
+            pieces.append(np.array(xy_to_image_pixel(xy[0, 0], xy[0, 1]))[None])
+    for p0, p1 in zip(xy[:-1], xy[1:]):
+        clipped = _clip_segment(p0, p1, lo, hi)
+        if clipped is None:
+            continue
+        a, b = clipped
+        r0, c0 = xy_to_image_pixel(a[0], a[1])
+        r1, c1 = xy_to_image_pixel(b[0], b[1])
+        pieces.append(_walk(r0, c0, r1, c1))
+    if not pieces:
+        return np.zeros((0, 2), dtype=np.int64)
+    px = np.concatenate(pieces)
+    px[:, 0] = np.clip(px[:, 0], 0, _ROWS - 1)
+    px[:, 1] = np.clip(px[:, 1], 0, _COLS - 1)
+    return np.unique(px, axis=0)
+
+
+def _check_polylines(polylines: Mapping[int, np.ndarray]) -> None:
+    for k in polylines:
+        if int(k) not in range(C.NUM_LANES):
+            raise ValueError(f"lane id {k!r}, expected 0..{C.NUM_LANES - 1}")
+
+
+def rasterize_polylines(polylines: Mapping[int, np.ndarray]) -> np.ndarray:
+    """Polylines (lane id -> (N, 2) x, y in m) -> (144, 150) uint8 K-Lane label (the module docstring's rule)."""
+    _check_polylines(polylines)
+    grid = np.full((C.GRID_ROWS, C.GRID_COLS), C.BACKGROUND, dtype=np.uint8)
+    for k in sorted(int(k) for k in polylines):
+        px = polyline_pixels(polylines[k])
+        if not len(px):
+            continue
+        counts = np.zeros((C.GRID_ROWS, C.GRID_COLS), dtype=np.int64)
+        np.add.at(counts, (px[:, 0] // _PX_PER_ROW, px[:, 1] // _PX_PER_COL), 1)
+        rows = np.flatnonzero(counts.any(axis=1))
+        grid[rows, counts[rows].argmax(axis=1)] = k  # argmax returns the first maximum: first on ties
+    return label_from_grid(grid)
+
+
+def render_label_image(polylines: Mapping[int, np.ndarray]) -> np.ndarray:
+    """bev_image_label: (1152, 576, 3) uint8, each line one 4 cm pixel wide in its lane colour, black elsewhere."""
+    _check_polylines(polylines)
+    image = np.zeros((_ROWS, _COLS, 3), dtype=np.uint8)
+    for k in sorted(int(k) for k in polylines):
+        px = polyline_pixels(polylines[k])
+        image[px[:, 0], px[:, 1]] = C.LANE_COLOURS[k]
+    return image
+
+
+def label_to_polylines(label: np.ndarray) -> dict[int, np.ndarray]:
+    """Lane id -> (N, 2) float64 cell centres (x, y in m) ordered by x ascending; lanes without a cell omitted."""
+    grid = grid_of(label)
+    out = {}
+    for k in range(C.NUM_LANES):
+        rows, cols = np.nonzero(grid == k)
+        if not len(rows):
+            continue
+        order = np.lexsort((cols, -rows))  # x ascending = row descending
+        x, y = cell_center_xy(rows[order], cols[order])
+        out[k] = np.stack([x, y], axis=1)
+    return out
