@@ -1,0 +1,67 @@
+"""The K-Lane dataset format: point clouds, pickles, text files and a dataset index (no torch).
+
+Public API (docs/interfaces.md, klane.io):
+- ``read_pcd``, ``write_pcd``, ``read_pcd_header``, ``check_pcd_quick``: PCL PCD v0.7 (ascii, binary, binary_compressed).
+- ``read_pillars``/``write_pillars``, ``read_label``/``write_label``, ``read_bev_image``/``write_bev_image``,
+  ``read_bev_image_label``/``write_bev_image_label``: the pickled arrays.
+- ``read_description``/``write_description``, ``Calibration``, ``read_calib``/``write_calib``,
+  ``TestDescription``, ``read_test_descriptions``/``write_test_descriptions``/``update_test_description``.
+- ``frame_paths``, ``FrameRecord``, ``DatasetIndex``: where a frame's files live and an index over a tree.
+"""
+
+from __future__ import annotations
+
+from klane.io.atomic import atomic_write_bytes, atomic_write_text
+from klane.io.labels_check import validate_label_array
+from klane.io.pcd import PcdHeader, check_pcd_quick, read_pcd, read_pcd_header, write_pcd
+from klane.io.pickles import (
+    load_pickle,
+    read_bev_image,
+    read_bev_image_label,
+    read_label,
+    read_pillars,
+    write_bev_image,
+    write_bev_image_label,
+    write_label,
+    write_pillars,
+)
+from klane.io.text import (
+    Calibration,
+    TestDescription,
+    read_calib,
+    read_description,
+    read_test_descriptions,
+    update_test_description,
+    write_calib,
+    write_description,
+    write_test_descriptions,
+)
+
+__all__ = [
+    "Calibration",
+    "PcdHeader",
+    "TestDescription",
+    "atomic_write_bytes",
+    "atomic_write_text",
+    "check_pcd_quick",
+    "load_pickle",
+    "read_bev_image",
+    "read_bev_image_label",
+    "read_calib",
+    "read_description",
+    "read_label",
+    "read_pcd",
+    "read_pcd_header",
+    "read_pillars",
+    "read_test_descriptions",
+    "update_test_description",
+    "validate_label_array",
+    "write_bev_image",
+    "write_bev_image_label",
+    "write_calib",
+    "write_description",
+    "write_label",
+    "write_pcd",
+    "write_pillars",
+    "write_test_descriptions",
+]

@@ -1,0 +1,211 @@
+"""K-Lane's pickled arrays: pillar tensor, label, bev_image and bev_image_label.
+
+Unpickling runs arbitrary code for arbitrary pickles, so the reader only resolves the numpy globals that
+pickled arrays need; anything else (a torch tensor, a class of some other package) is refused with a clear
+error instead of being imported. Files are written with pickle protocol 4 (any Python 3 reader with numpy).
+"""
+
+from __future__ import annotations
+
+import io
+import os
+import pickle
+from pathlib import Path
+
+import numpy as np
+
+from klane.constants import (
+    GRID_ROWS,
+    LABEL_COLS,
+    LABEL_IMAGE_COLS,
+    LABEL_IMAGE_ROWS,
+    NUM_PILLARS,
+    PILLAR_FEATURES,
+    POINTS_PER_PILLAR,
+)
+from klane.io.atomic import atomic_write_bytes
+from klane.io.labels_check import _grid_value_problems, validate_label_array
+
+PICKLE_PROTOCOL = 4
+LABEL_SHAPE = (GRID_ROWS, LABEL_COLS)
+BEV_IMAGE_SHAPE = (LABEL_IMAGE_ROWS, LABEL_IMAGE_COLS, 3)
+PILLARS_SHAPE = (NUM_PILLARS, POINTS_PER_PILLAR, PILLAR_FEATURES)
+INDICES_SHAPE = (NUM_PILLARS, 3)
+
+_ALLOWED_GLOBALS = {
+    ("numpy.core.multiarray", "_reconstruct"),
+    ("numpy._core.multiarray", "_reconstruct"),
+    ("numpy.core.multiarray", "scalar"),
+    ("numpy._core.multiarray", "scalar"),
+    ("numpy", "ndarray"),
+    ("numpy", "dtype"),
+    ("numpy.core.numeric", "_frombuffer"),
+    ("numpy._core.numeric", "_frombuffer"),
+    ("builtins", "tuple"),
+    ("builtins", "list"),
+    ("_codecs", "encode"),
+}
+
+
+class _NumpyUnpickler(pickle.Unpickler):
+    def __init__(self, file, path: Path):
+        super().__init__(file)
+        self._path = path
+
+    def find_class(self, module: str, name: str):
+        if (module, name) in _ALLOWED_GLOBALS or (module == "numpy" and name.endswith("dtype")) or (
+            module in ("numpy.dtypes",)
+        ):
+            return super().find_class(module, name)
+        raise ValueError(f"{self._path}: pickle references {module}.{name}; only numpy arrays are accepted")
+
+
+def load_pickle(path: str | os.PathLike):
+    """Unpickle a file that holds numpy arrays (and tuples/lists of them) only.
+
+    Raises:
+        ValueError: not a pickle, truncated, or it references anything but numpy arrays.
+    """
+    path = Path(path)
+    raw = path.read_bytes()
+    try:
+        return _NumpyUnpickler(io.BytesIO(raw), path).load()
+    except ValueError as exc:
+        if str(exc).startswith(str(path)):
+            raise
+        raise ValueError(f"{path}: not a valid pickle of numpy arrays ({exc})") from None
+    except (pickle.UnpicklingError, EOFError, AttributeError, ImportError, IndexError, TypeError, KeyError) as exc:
+        raise ValueError(f"{path}: not a valid pickle of numpy arrays (truncated or corrupt: {exc})") from None
+
+
+def _dump(path: str | os.PathLike, obj, overwrite: bool) -> Path:
+    return atomic_write_bytes(path, pickle.dumps(obj, protocol=PICKLE_PROTOCOL), overwrite=overwrite)
+
+
+def _require_array(obj, path: Path, what: str, shape: tuple, dtype: np.dtype | None) -> np.ndarray:
+    if not isinstance(obj, np.ndarray):
+        raise ValueError(f"{path}: {what} is a {type(obj).__name__}, expected a numpy array of shape {shape}")
+    if obj.shape != shape:
+        raise ValueError(f"{path}: {what} has shape {obj.shape}, expected {shape}")
+    if dtype is not None and obj.dtype != dtype:
+        raise ValueError(f"{path}: {what} has dtype {obj.dtype}, expected {np.dtype(dtype)}")
+    return obj
+
+
+# ----------------------------------------------------------------------------------------------- pillar tensor
+
+
+def read_pillars(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray]:
+    """Read a pillar-tensor pickle (bev_tensor_<ts>.pickle).
+
+    Returns:
+        pillars: (20736, 32, 7) float32, the seven point features of up to 32 points per pillar.
+        indices: (20736, 3) int32 rows (0, x_cell, y_cell).
+    The stored pair carries a leading batch dimension of 1, which is dropped (a file without it is accepted).
+    """
+    path = Path(path)
+    obj = load_pickle(path)
+    if not isinstance(obj, (tuple, list)) or len(obj) != 2:
+        raise ValueError(f"{path}: expected a pickled pair (pillars, indices), found {type(obj).__name__}")
+    pillars, indices = obj
+    for name, arr, shape in (("pillars", pillars, PILLARS_SHAPE), ("indices", indices, INDICES_SHAPE)):
+        if not isinstance(arr, np.ndarray):
+            raise ValueError(f"{path}: {name} is a {type(arr).__name__}, expected a numpy array")
+        if arr.shape not in (shape, (1, *shape)):
+            raise ValueError(f"{path}: {name} has shape {arr.shape}, expected {(1, *shape)}")
+    if pillars.dtype != np.float32:
+        raise ValueError(f"{path}: pillars have dtype {pillars.dtype}, expected float32")
+    if indices.dtype.kind not in "iu":
+        raise ValueError(f"{path}: indices have dtype {indices.dtype}, expected an integer type")
+    return pillars.reshape(PILLARS_SHAPE), indices.reshape(INDICES_SHAPE).astype(np.int32, copy=False)
+
+
+def write_pillars(path: str | os.PathLike, pillars: np.ndarray, indices: np.ndarray, overwrite: bool = True) -> Path:
+    """Write a pillar-tensor pickle: the pair (pillars (1, 20736, 32, 7) float32, indices (1, 20736, 3) int32)."""
+    pillars = np.asarray(pillars)
+    indices = np.asarray(indices)
+    if pillars.shape not in (PILLARS_SHAPE, (1, *PILLARS_SHAPE)):
+        raise ValueError(f"{path}: pillars have shape {pillars.shape}, expected {PILLARS_SHAPE}")
+    if indices.shape not in (INDICES_SHAPE, (1, *INDICES_SHAPE)):
+        raise ValueError(f"{path}: indices have shape {indices.shape}, expected {INDICES_SHAPE}")
+    pair = (
+        np.ascontiguousarray(pillars, dtype=np.float32).reshape(1, *PILLARS_SHAPE),
+        np.ascontiguousarray(indices, dtype=np.int32).reshape(1, *INDICES_SHAPE),
+    )
+    return _dump(path, pair, overwrite)
+
+
+# ------------------------------------------------------------------------------------------------------- label
+
+
+def read_label(path: str | os.PathLike, validate: bool = False) -> np.ndarray:
+    """Read a label pickle: (144, 150) uint8 (grid columns 0..143, existence columns 144..149).
+
+    Shape, dtype and the value set (lane ids 0..5 or 255 in the grid) are always checked; ``validate``
+    also checks the existence columns against the grid (:func:`validate_label_array`).
+
+    Raises:
+        ValueError: wrong type, shape, dtype or values, naming the file.
+    """
+    path = Path(path)
+    label = _require_array(load_pickle(path), path, "label", LABEL_SHAPE, np.dtype(np.uint8))
+    problems = validate_label_array(label) if validate else _grid_value_problems(label)
+    if problems:
+        more = f" (and {len(problems) - 1} more)" if len(problems) > 1 else ""
+        raise ValueError(f"{path}: invalid label: {problems[0]}{more}")
+    return label
+
+
+def write_label(path: str | os.PathLike, label: np.ndarray, overwrite: bool = False) -> Path:
+    """Write a label pickle; refuses to replace an existing label unless ``overwrite``.
+
+    Raises:
+        ValueError: shape/dtype wrong or the label breaks its invariants.
+        FileExistsError: the file exists and ``overwrite`` is False.
+    """
+    label = np.asarray(label)
+    if label.shape != LABEL_SHAPE:
+        raise ValueError(f"{path}: label has shape {label.shape}, expected {LABEL_SHAPE}")
+    if label.dtype != np.uint8:
+        raise ValueError(f"{path}: label has dtype {label.dtype}, expected uint8")
+    problems = validate_label_array(label)
+    if problems:
+        raise ValueError(f"{path}: refusing to write an invalid label: {problems[0]}")
+    return _dump(path, np.ascontiguousarray(label), overwrite)
+
+
+# --------------------------------------------------------------------------------------------------- bev images
+
+
+def _read_image(path: str | os.PathLike, what: str) -> np.ndarray:
+    path = Path(path)
+    return _require_array(load_pickle(path), path, what, BEV_IMAGE_SHAPE, np.dtype(np.uint8))
+
+
+def _write_image(path: str | os.PathLike, img: np.ndarray, what: str, overwrite: bool) -> Path:
+    img = np.asarray(img)
+    if img.shape != BEV_IMAGE_SHAPE:
+        raise ValueError(f"{path}: {what} has shape {img.shape}, expected {BEV_IMAGE_SHAPE}")
+    if img.dtype != np.uint8:
+        raise ValueError(f"{path}: {what} has dtype {img.dtype}, expected uint8")
+    return _dump(path, np.ascontiguousarray(img), overwrite)
+
+
+def read_bev_image(path: str | os.PathLike) -> np.ndarray:
+    """Read a bev_image pickle: (1152, 576, 3) uint8 labelling view, label orientation."""
+    return _read_image(path, "bev_image")
+
+
+def write_bev_image(path: str | os.PathLike, img: np.ndarray, overwrite: bool = True) -> Path:
+    """Write a bev_image pickle ((1152, 576, 3) uint8)."""
+    return _write_image(path, img, "bev_image", overwrite)
+
+
+def read_bev_image_label(path: str | os.PathLike) -> np.ndarray:
+    """Read a bev_image_label pickle: (1152, 576, 3) uint8 drawing of the lanes."""
+    return _read_image(path, "bev_image_label")
+
+
+def write_bev_image_label(path: str | os.PathLike, img: np.ndarray, overwrite: bool = False) -> Path:
+    """Write a bev_image_label pickle; refuses to replace an existing one unless ``overwrite``."""
+    return _write_image(path, img, "bev_image_label", overwrite)

@@ -1,0 +1,275 @@
+"""K-Lane's small text files: description.txt, calib_seq.txt and description_frames_test.txt."""
+
+from __future__ import annotations
+
+import math
+import os
+import re
+import shutil
+from collections.abc import Iterable, Mapping
+from dataclasses import astuple, dataclass
+from pathlib import Path
+
+from klane.constants import CONDITION_WORDS, OCC_CONDITIONS
+from klane.io.atomic import atomic_write_bytes, atomic_write_text
+
+TS_PATTERN = re.compile(r"^\d{15}$")
+SEQUENCE_WORDS = tuple(w for w in CONDITION_WORDS if w not in OCC_CONDITIONS)
+
+
+def _read_text(path: Path) -> str:
+    try:
+        return path.read_bytes().decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise ValueError(f"{path}: not UTF-8 text ({exc})") from None
+
+
+# ------------------------------------------------------------------------------------------ description.txt
+
+
+def parse_description(text: str, path: Path | str = "description.txt", strict: bool = True) -> list[str]:
+    words = [w.strip() for line in text.splitlines() for w in line.split(",")]
+    words = [w for w in words if w]
+    if strict:
+        unknown = [w for w in words if w not in SEQUENCE_WORDS]
+        if unknown:
+            raise ValueError(
+                f"{path}: unknown condition word(s) {', '.join(map(repr, unknown))}; expected words from "
+                f"{', '.join(SEQUENCE_WORDS)}"
+            )
+    return words
+
+
+def read_description(path: str | os.PathLike, strict: bool = True) -> list[str]:
+    """Read a sequence's description.txt (one comma-separated line, e.g. ``urban,daylight``).
+
+    Raises:
+        ValueError: (``strict``) a word outside the condition vocabulary.
+    """
+    path = Path(path)
+    return parse_description(_read_text(path), path, strict=strict)
+
+
+def write_description(path: str | os.PathLike, words: Iterable[str], overwrite: bool = False) -> Path:
+    """Write description.txt as one comma-separated line; refuses to replace one unless ``overwrite``."""
+    words = [str(w).strip() for w in words]
+    parse_description(",".join(words), path)  # validates the vocabulary
+    return atomic_write_text(path, ",".join(words) + "\n", overwrite=overwrite)
+
+
+# ------------------------------------------------------------------------------------------------ calib_seq.txt
+
+
+@dataclass(frozen=True)
+class Calibration:
+    """Camera calibration of a sequence (calib_seq.txt).
+
+    Attributes:
+        fx, fy, px, py: intrinsics in pixels.
+        roll, pitch, yaw: extrinsic rotation in degrees (R = Rz(yaw) Ry(pitch) Rx(roll)).
+        x, y, z: extrinsic translation in metres (p_cam = R p_lidar + t).
+    """
+
+    fx: float
+    fy: float
+    px: float
+    py: float
+    roll: float
+    pitch: float
+    yaw: float
+    x: float
+    y: float
+    z: float
+
+    def __post_init__(self):
+        for name, value in zip(self.__dataclass_fields__, astuple(self)):
+            if not isinstance(value, (int, float)) or not math.isfinite(value):
+                raise ValueError(f"Calibration.{name} = {value!r}; expected a finite number")
+
+    def as_list(self) -> list[float]:
+        """The ten values in file order: fx, fy, px, py, roll, pitch, yaw, x, y, z."""
+        return [float(v) for v in astuple(self)]
+
+
+def parse_calib(text: str, path: Path | str = "calib_seq.txt") -> Calibration:
+    tokens = [t.strip() for t in text.replace("\n", ",").split(",")]
+    tokens = [t for t in tokens if t]
+    if len(tokens) != 10:
+        raise ValueError(f"{path}: expected 10 calibration values (fx,fy,px,py,roll,pitch,yaw,x,y,z,), found {len(tokens)}")
+    values = []
+    for k, token in enumerate(tokens):
+        try:
+            value = float(token)
+        except ValueError:
+            raise ValueError(f"{path}: calibration value {k + 1} is {token!r}, expected a number") from None
+        if not math.isfinite(value):
+            raise ValueError(f"{path}: calibration value {k + 1} is {token!r}, expected a finite number")
+        values.append(value)
+    return Calibration(*values)
+
+
+def read_calib(path: str | os.PathLike) -> Calibration:
+    """Read calib_seq.txt: one line ``fx,fy,px,py,roll,pitch,yaw,x,y,z,`` (trailing comma).
+
+    Raises:
+        ValueError: not exactly 10 finite numbers.
+    """
+    path = Path(path)
+    return parse_calib(_read_text(path), path)
+
+
+def format_calib(calib: Calibration) -> str:
+    return "".join(f"{v!r}," for v in calib.as_list()) + "\n"
+
+
+def write_calib(path: str | os.PathLike, calib: Calibration, overwrite: bool = True, backup: bool = True) -> Path:
+    """Write calib_seq.txt (shortest round-trip decimals, trailing comma).
+
+    Args:
+        backup: when replacing a file, keep the previous one as ``calib_seq.txt.bak``.
+    """
+    path = Path(path)
+    if not isinstance(calib, Calibration):
+        calib = Calibration(*calib)
+    if not overwrite and path.exists():
+        raise FileExistsError(f"{path}: already exists; pass overwrite=True (--overwrite) to replace it")
+    if backup and path.exists():
+        shutil.copy2(path, path.with_name(path.name + ".bak"))
+    return atomic_write_text(path, format_calib(calib), overwrite=overwrite)
+
+
+# ------------------------------------------------------------------------------ description_frames_test.txt
+
+
+@dataclass(frozen=True)
+class TestDescription:
+    """One line of description_frames_test.txt: ``<ts>,<number of lanes>, cond, cond, ...``."""
+
+    __test__ = False  # not a pytest test class
+
+    ts: str
+    num_lanes: int
+    conditions: tuple[str, ...]
+
+    def __post_init__(self):
+        object.__setattr__(self, "conditions", tuple(self.conditions))
+        problem = _description_problem(self.ts, self.num_lanes, self.conditions)
+        if problem:
+            raise ValueError(problem)
+
+    @property
+    def occlusion(self) -> str:
+        return next(c for c in self.conditions if c in OCC_CONDITIONS)
+
+    def to_line(self) -> str:
+        """The file line (no newline): ts, lane count, then each condition after ', '."""
+        return f"{self.ts},{self.num_lanes}," + ",".join(f" {c}" for c in self.conditions)
+
+
+def _description_problem(ts: str, num_lanes, conditions: tuple[str, ...]) -> str | None:
+    if not isinstance(ts, str) or not TS_PATTERN.match(ts):
+        return f"time string {ts!r} is not 15 digits"
+    if not isinstance(num_lanes, int) or isinstance(num_lanes, bool) or num_lanes < 0:
+        return f"number of lanes {num_lanes!r} is not a non-negative integer"
+    unknown = [c for c in conditions if c not in CONDITION_WORDS]
+    if unknown:
+        return f"unknown condition word(s) {', '.join(map(repr, unknown))}; expected {', '.join(CONDITION_WORDS)}"
+    occ = [c for c in conditions if c in OCC_CONDITIONS]
+    if len(occ) != 1:
+        return f"expected exactly one of occ0..occ6, found {len(occ)} ({', '.join(occ) or 'none'})"
+    if len(set(conditions)) != len(conditions):
+        return f"repeated condition word in {', '.join(conditions)}"
+    return None
+
+
+def parse_test_description_line(line: str) -> TestDescription:
+    """Parse one line; ValueError says what is wrong (without the file and line, added by the caller)."""
+    parts = [p.strip() for p in line.strip().split(",")]
+    if parts and parts[-1] == "":
+        parts = parts[:-1]  # tolerate a trailing comma
+    if len(parts) < 3:
+        raise ValueError(f"expected '<ts>,<number of lanes>, cond, ...', found {line.strip()!r}")
+    ts, num, conditions = parts[0], parts[1], tuple(parts[2:])
+    try:
+        num_lanes = int(num)
+    except ValueError:
+        raise ValueError(f"number of lanes {num!r} is not an integer") from None
+    return TestDescription(ts, num_lanes, conditions)
+
+
+def parse_test_descriptions(text: str, path: Path | str) -> tuple[dict[str, TestDescription], list[str]]:
+    """All valid lines and the problems of the others (each naming the file and line)."""
+    descs: dict[str, TestDescription] = {}
+    problems: list[str] = []
+    first_line: dict[str, int] = {}
+    for line_no, line in enumerate(text.splitlines(), start=1):
+        if not line.strip():
+            continue
+        try:
+            desc = parse_test_description_line(line)
+        except ValueError as exc:
+            problems.append(f"{path}: line {line_no}: {exc}")
+            continue
+        if desc.ts in descs:
+            problems.append(f"{path}: line {line_no}: time string {desc.ts} already described on line {first_line[desc.ts]}")
+            continue
+        descs[desc.ts] = desc
+        first_line[desc.ts] = line_no
+    return descs, problems
+
+
+def read_test_descriptions(path: str | os.PathLike) -> dict[str, TestDescription]:
+    """Read description_frames_test.txt into {ts: TestDescription}, in file order.
+
+    Raises:
+        ValueError: the first bad line (unknown word, not exactly one occN, bad ts, duplicate), with its number.
+    """
+    path = Path(path)
+    descs, problems = parse_test_descriptions(_read_text(path), path)
+    if problems:
+        raise ValueError(problems[0] + (f" (and {len(problems) - 1} more bad lines)" if len(problems) > 1 else ""))
+    return descs
+
+
+def _as_descriptions(descs: Mapping[str, TestDescription] | Iterable[TestDescription]) -> list[TestDescription]:
+    items = list(descs.values()) if isinstance(descs, Mapping) else list(descs)
+    for item in items:
+        if not isinstance(item, TestDescription):
+            raise TypeError(f"expected TestDescription, got {type(item).__name__}")
+    return items
+
+
+def write_test_descriptions(
+    path: str | os.PathLike, descs: Mapping[str, TestDescription] | Iterable[TestDescription], overwrite: bool = False
+) -> Path:
+    """Write description_frames_test.txt, one line per frame in the given order."""
+    items = _as_descriptions(descs)
+    seen = set()
+    for item in items:
+        if item.ts in seen:
+            raise ValueError(f"{path}: time string {item.ts} given twice")
+        seen.add(item.ts)
+    return atomic_write_text(path, "".join(item.to_line() + "\n" for item in items), overwrite=overwrite)
+
+
+def update_test_description(path: str | os.PathLike, desc: TestDescription) -> Path:
+    """Replace the line of ``desc.ts`` (or append one), keeping every other line byte for byte."""
+    path = Path(path)
+    raw = path.read_bytes() if path.exists() else b""
+    lines = raw.splitlines(keepends=True)
+    key = desc.ts.encode("ascii")
+    new_line = desc.to_line().encode("ascii")
+    replaced = False
+    for k, line in enumerate(lines):
+        if line.split(b",", 1)[0].strip() == key:
+            ending = line[len(line.rstrip(b"\r\n")) :] or b"\n"
+            if not replaced:
+                lines[k] = new_line + ending
+                replaced = True
+            else:
+                lines[k] = b""  # a duplicate line of the same frame would contradict the new one
+    if not replaced:
+        if lines and not lines[-1].endswith((b"\n", b"\r")):
+            lines[-1] += b"\n"
+        lines.append(new_line + b"\n")
+    return atomic_write_bytes(path, b"".join(lines), overwrite=True)

@@ -1,0 +1,135 @@
+"""Pickled arrays: round trips, shape/dtype/value checks, overwrite refusal, restricted unpickling."""
+
+from __future__ import annotations
+
+import pickle
+
+import numpy as np
+import pytest
+
+from klane.io import (
+    read_bev_image,
+    read_bev_image_label,
+    read_label,
+    read_pillars,
+    validate_label_array,
+    write_bev_image,
+    write_bev_image_label,
+    write_label,
+    write_pillars,
+)
+
+
+def empty_label():
+    label = np.full((144, 150), 255, np.uint8)
+    label[:, 144:] = np.arange(6, dtype=np.uint8)
+    return label
+
+
+def valid_label():
+    label = empty_label()
+    for row in range(20, 100):
+        label[row, 60] = 2
+        label[row, 80] = 3
+    label[20:100, 146] = 255
+    label[20:100, 147] = 255
+    return label
+
+
+def test_label_round_trip_and_no_overwrite(tmp_path):
+    label = valid_label()
+    path = write_label(tmp_path / "l.pickle", label)
+    np.testing.assert_array_equal(read_label(path, validate=True), label)
+    with pytest.raises(FileExistsError, match="already exists"):
+        write_label(path, empty_label())
+    write_label(path, empty_label(), overwrite=True)
+    np.testing.assert_array_equal(read_label(path), empty_label())
+
+
+def test_validate_label_problems():
+    assert validate_label_array(valid_label()) == []
+    bad = valid_label()
+    bad[5, 5] = 9
+    assert "values [9]" in validate_label_array(bad)[0]
+    two = valid_label()
+    two[30, 10] = 2
+    assert any("lane 2 has more than one cell in row(s) [30]" in p for p in validate_label_array(two))
+    ex = valid_label()
+    ex[50, 147] = 3  # lane 3 is present in row 50, but the column says absent
+    assert any("existence column 147" in p and "row 50" in p for p in validate_label_array(ex))
+    assert "shape" in validate_label_array(np.zeros((144, 144), np.uint8))[0]
+    assert "dtype" in validate_label_array(np.zeros((144, 150), np.int64))[0]
+
+
+@pytest.mark.parametrize(
+    "obj, message",
+    [
+        (np.zeros((144, 144), np.uint8), r"shape \(144, 144\), expected \(144, 150\)"),
+        (np.zeros((144, 150), np.int64), "dtype int64, expected uint8"),
+        ([1, 2], "is a list"),
+    ],
+)
+def test_read_label_errors(tmp_path, obj, message):
+    path = tmp_path / "bad.pickle"
+    path.write_bytes(pickle.dumps(obj))
+    with pytest.raises(ValueError, match="bad.pickle: .*" + message):
+        read_label(path)
+
+
+def test_read_label_bad_values_and_truncated(tmp_path):
+    label = valid_label()
+    label[0, 0] = 77
+    path = tmp_path / "v.pickle"
+    path.write_bytes(pickle.dumps(label))
+    with pytest.raises(ValueError, match="v.pickle: invalid label: .*77"):
+        read_label(path)
+    good = pickle.dumps(valid_label())
+    path.write_bytes(good[: len(good) // 2])
+    with pytest.raises(ValueError, match="truncated or corrupt"):
+        read_label(path)
+    with pytest.raises(ValueError, match="refusing to write an invalid label"):
+        write_label(tmp_path / "w.pickle", label)
+
+
+def test_unpickler_refuses_other_classes(tmp_path):
+    import collections
+
+    path = tmp_path / "evil.pickle"
+    path.write_bytes(pickle.dumps(collections.OrderedDict(a=1)))
+    with pytest.raises(ValueError, match="references collections.OrderedDict"):
+        read_label(path)
+
+
+def test_pillars_round_trip(tmp_path, rng):
+    pillars = rng.random((20736, 32, 7), dtype=np.float32)
+    indices = rng.integers(0, 144, (20736, 3)).astype(np.int64)
+    path = write_pillars(tmp_path / "p.pickle", pillars, indices)
+    stored = pickle.loads(path.read_bytes())
+    assert isinstance(stored, tuple) and stored[0].shape == (1, 20736, 32, 7) and stored[1].shape == (1, 20736, 3)
+    got_p, got_i = read_pillars(path)
+    np.testing.assert_array_equal(got_p, pillars)
+    np.testing.assert_array_equal(got_i, indices)
+    assert got_i.dtype == np.int32
+    path.write_bytes(pickle.dumps((pillars[:100], indices)))
+    with pytest.raises(ValueError, match=r"pillars has shape \(100, 32, 7\)"):
+        read_pillars(path)
+    path.write_bytes(pickle.dumps((pillars.astype(np.float64), indices)))
+    with pytest.raises(ValueError, match="dtype float64, expected float32"):
+        read_pillars(path)
+    path.write_bytes(pickle.dumps(pillars))
+    with pytest.raises(ValueError, match="expected a pickled pair"):
+        read_pillars(path)
+
+
+def test_bev_images(tmp_path, rng):
+    img = rng.integers(0, 256, (1152, 576, 3)).astype(np.uint8)
+    np.testing.assert_array_equal(read_bev_image(write_bev_image(tmp_path / "b.pickle", img)), img)
+    path = write_bev_image_label(tmp_path / "bl.pickle", img)
+    np.testing.assert_array_equal(read_bev_image_label(path), img)
+    with pytest.raises(FileExistsError):
+        write_bev_image_label(path, img)
+    with pytest.raises(ValueError, match=r"shape \(576, 1152, 3\)"):
+        write_bev_image(tmp_path / "x.pickle", img.transpose(1, 0, 2))
+    (tmp_path / "f.pickle").write_bytes(pickle.dumps(img.astype(np.float32)))
+    with pytest.raises(ValueError, match="f.pickle: bev_image has dtype float32"):
+        read_bev_image(tmp_path / "f.pickle")
