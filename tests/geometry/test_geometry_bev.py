@@ -180,7 +180,9 @@ def test_render_bev_image_one_point_and_colours():
 
 
 def test_geometry_does_not_import_torch():
+    if "torch" in sys.modules:
+        pytest.skip("torch imported by another test in this process")
     import klane.bev  # noqa: F401
     import klane.labels  # noqa: F401
 
-    assert "torch" not in sys.modules or pytest.skip("torch imported by another test in this process")
+    assert "torch" not in sys.modules

@@ -1,0 +1,189 @@
+"""Scoring a split: per-frame F1 of every metric, then the mean per condition (benchmark.md "Aggregation").
+
+1. Every frame of the split is scored on its own (``score_frame``): conf and cls with offset (the paper's pair),
+   their strict variants and, when the prediction carries class logits, conf_by_cls and conf_cls_idx.
+2. A group's score is the MEAN of its frames' F1 (not F1 of pooled counts), in percent.
+3. Groups: all frames ("total") and each condition word of the test descriptions; "normal" = frames with none of
+   lightcurve/curve/merging, "occ4-6" pools occ4, occ5 and occ6. A group with no frame is absent.
+
+For a prediction file with ``cls_logits``, "cls" is still scored from the file's ``cls`` map; the logits give
+``cls_idx`` for conf_by_cls (cls_idx != 255) and conf_cls_idx (cls_idx where conf > 0.5), both with offset.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from klane import constants as C
+from klane.eval.metrics import decode, frame_f1, read_prediction
+
+log = logging.getLogger(__name__)
+
+__all__ = ["BASE_METRICS", "LOGIT_METRICS", "CONDITION_GROUPS", "EvalResult", "score_frame", "score_frames",
+           "evaluate", "condition_groups"]
+
+BASE_METRICS = ("conf", "cls", "conf_strict", "cls_strict")
+LOGIT_METRICS = ("conf_by_cls", "conf_cls_idx")
+# JSON order of the condition groups.
+CONDITION_GROUPS = (
+    "daylight", "night", "urban", "highway", "normal", "lightcurve", "curve", "merging",
+    *C.OCC_CONDITIONS, "occ4-6",
+)
+
+
+def condition_groups(conditions: Iterable[str]) -> list[str]:
+    """The condition groups a test frame counts in (empty for a frame without a description)."""
+    words = set(conditions)
+    if not words:
+        return []
+    groups = [g for g in CONDITION_GROUPS if g in words]
+    if not words & set(C.SHAPE_CONDITIONS):
+        groups.append("normal")
+    if words & {"occ4", "occ5", "occ6"}:
+        groups.append("occ4-6")
+    return groups
+
+
+def score_frame(label: np.ndarray, prediction: dict | None) -> dict[str, float]:
+    """Per-frame F1 of every metric (fractions in [0, 1]); ``prediction`` None scores 0 everywhere.
+
+    Args:
+        label: (144, 150) or (144, 144) uint8 label (label orientation).
+        prediction: {"conf": (144, 144) probability, "cls": (144, 144) ids[, "cls_logits": (7, 144, 144)]}.
+    """
+    if prediction is None:
+        return dict.fromkeys(BASE_METRICS, 0.0)
+    label = np.asarray(label)
+    grid = label[:, : C.GRID_COLS]
+    conf_label = (grid != C.BACKGROUND).astype(np.uint8)
+    maps = decode(prediction["conf"], prediction.get("cls_logits"))
+    cls_pred = np.asarray(prediction["cls"])
+    scores = {
+        "conf": frame_f1(conf_label, maps["conf_pred"], "conf", True),
+        "cls": frame_f1(grid, cls_pred, "cls", True),
+        "conf_strict": frame_f1(conf_label, maps["conf_pred"], "conf", False),
+        "cls_strict": frame_f1(grid, cls_pred, "cls", False),
+    }
+    if "cls_idx" in maps:
+        scores["conf_by_cls"] = frame_f1(conf_label, maps["conf_by_cls"], "conf", True)
+        scores["conf_cls_idx"] = frame_f1(grid, maps["conf_cls_idx"], "cls", True)
+    return scores
+
+
+@dataclass
+class EvalResult:
+    """Scores of a split. ``total`` and ``conditions`` are in percent; ``per_frame`` holds fractions."""
+
+    frames: int
+    total: dict[str, float]
+    conditions: dict[str, dict[str, float]]
+    per_frame: dict[str, dict[str, float]] = field(default_factory=dict)
+    frame_conditions: dict[str, tuple[str, ...]] = field(default_factory=dict)
+    missing: list[str] = field(default_factory=list)
+    fps: float | None = None
+
+    def to_json(self) -> dict:
+        """The benchmark.md / issue schema: {"frames", "total": {...}, "conditions": {name: {...}}}."""
+        out = {"frames": self.frames, "total": dict(self.total), "conditions": {k: dict(v) for k, v in
+                                                                               self.conditions.items()}}
+        if self.missing:
+            out["missing"] = list(self.missing)
+        if self.fps is not None:
+            out["fps"] = self.fps
+        return out
+
+
+def _mean_percent(values: list[float]) -> float:
+    return float(np.mean(np.asarray(values, dtype=np.float64))) * 100.0
+
+
+def _aggregate(per_frame: dict[str, dict[str, float]], frame_conditions: dict[str, tuple[str, ...]],
+               missing: list[str]) -> tuple[dict, dict]:
+    scored = [ts for ts in per_frame if ts not in set(missing)]
+    metrics = list(BASE_METRICS)
+    if scored and all(set(LOGIT_METRICS) <= per_frame[ts].keys() for ts in scored):
+        metrics += LOGIT_METRICS
+    members: dict[str, list[str]] = {g: [] for g in CONDITION_GROUPS}
+    for ts, conds in frame_conditions.items():
+        for g in condition_groups(conds):
+            members[g].append(ts)
+
+    def group(tss: list[str]) -> dict[str, float]:
+        return {m: _mean_percent([per_frame[ts].get(m, 0.0) for ts in tss]) for m in metrics}
+
+    total = group(list(per_frame)) if per_frame else dict.fromkeys(metrics, 0.0)
+    conditions = {g: group(tss) for g, tss in members.items() if tss}
+    return total, conditions
+
+
+def score_frames(items: Iterable[tuple], progress: bool = False) -> EvalResult:
+    """Score in-memory predictions.
+
+    Args:
+        items: iterable of (record, label (144, 150) uint8, prediction dict or None). ``record`` needs ``.ts`` and
+            ``.conditions`` (a klane.io.FrameRecord); None predictions score 0 and are listed as missing.
+        progress: show a tqdm bar (CLI use).
+    """
+    if progress:
+        from tqdm import tqdm
+
+        items = tqdm(items, desc="scoring", unit="frame")
+    per_frame: dict[str, dict[str, float]] = {}
+    frame_conditions: dict[str, tuple[str, ...]] = {}
+    missing: list[str] = []
+    for record, label, prediction in items:
+        ts = str(record.ts)
+        per_frame[ts] = score_frame(label, prediction)
+        frame_conditions[ts] = tuple(getattr(record, "conditions", ()) or ())
+        if prediction is None:
+            missing.append(ts)
+    total, conditions = _aggregate(per_frame, frame_conditions, missing)
+    return EvalResult(len(per_frame), total, conditions, per_frame, frame_conditions, missing)
+
+
+def _missing_message(split: str, pred_dir: Path, missing: list[str], n: int) -> str:
+    shown = ", ".join(missing[:20]) + (f", ... ({len(missing) - 20} more)" if len(missing) > 20 else "")
+    return (f"{pred_dir}: {len(missing)} of {n} {split} frames have no prediction <ts>.npz: {shown} "
+            f"(pass --allow-missing to score them 0)")
+
+
+def evaluate(index, pred_dir: str | os.PathLike, split: str = "test", allow_missing: bool = False,
+             progress: bool = False) -> EvalResult:
+    """Score ``PRED/<ts>.npz`` predictions against every labelled frame of a split.
+
+    Args:
+        index: a klane.io.DatasetIndex (``.split(name)`` -> FrameRecords with ``paths["label"]``).
+        pred_dir: folder of ``<ts>.npz`` prediction files (label orientation).
+        split: "test" (labels in test/, conditions from description_frames_test.txt) or "train".
+        allow_missing: score frames without a prediction 0 instead of failing.
+
+    Raises:
+        FileNotFoundError: pred_dir missing, or frames without a prediction (unless allow_missing).
+        ValueError: empty split, or a malformed prediction file (named).
+    """
+    from klane.io import read_label
+
+    pred_dir = Path(pred_dir)
+    if not pred_dir.is_dir():
+        raise FileNotFoundError(f"{pred_dir}: prediction folder not found")
+    records = [r for r in index.split(split) if "label" in r.paths]
+    if not records:
+        raise ValueError(f"{getattr(index, 'root', index)}: no labelled {split} frames to evaluate")
+    missing = [r.ts for r in records if not (pred_dir / f"{r.ts}.npz").is_file()]
+    if missing and not allow_missing:
+        raise FileNotFoundError(_missing_message(split, pred_dir, missing, len(records)))
+    if missing:
+        log.warning("%d of %d %s frames have no prediction; scored 0", len(missing), len(records), split)
+
+    def items():
+        for r in records:
+            path = pred_dir / f"{r.ts}.npz"
+            yield r, read_label(r.paths["label"]), (read_prediction(path) if path.is_file() else None)
+
+    return score_frames(items(), progress=progress)
