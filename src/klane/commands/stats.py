@@ -1,0 +1,42 @@
+"""`klane stats`: frames per split, sequence, condition, occlusion level and lane count, as a table and charts."""
+
+from __future__ import annotations
+
+import argparse
+
+NAME = "stats"
+HELP = "dataset statistics of a K-Lane tree (table, JSON, PNG charts)"
+DESCRIPTION = (
+    "Count the frames of a K-Lane tree (real or synthetic) per split, sequence, condition word, occlusion level "
+    "and lane count, from the folder listing and the text files only (no point cloud is read). Prints a Markdown "
+    "table (or JSON with --json); with --out also writes stats.json, stats.md and PNG charts there."
+)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("root", help="K-Lane tree")
+    parser.add_argument("--out", help="folder for stats.json, stats.md and stats_*.png (created)")
+    parser.add_argument("--json", action="store_true", help="print JSON instead of the table")
+
+
+def run(args: argparse.Namespace) -> int:
+    import json
+    from pathlib import Path
+
+    from klane.io import DatasetIndex
+    from klane.io.atomic import atomic_write_text
+    from klane.stats import dataset_stats, render_stats_table, write_stats_charts
+
+    if not Path(args.root).is_dir():
+        raise FileNotFoundError(f"{args.root}: no such folder; expected a K-Lane tree (train/, test/)")
+    stats = dataset_stats(DatasetIndex(args.root))
+    text = json.dumps(stats, indent=2)
+    table = render_stats_table(stats)
+    print(text if args.json else table, end="\n" if args.json else "")
+    if args.out:
+        out = Path(args.out)
+        atomic_write_text(out / "stats.json", text + "\n")
+        atomic_write_text(out / "stats.md", table)
+        charts = write_stats_charts(stats, out)
+        print(f"wrote stats.json, stats.md and {len(charts)} charts to {out}")
+    return 0

@@ -1,0 +1,108 @@
+"""klane.stats on an in-memory index: every count equals a direct count, charts are real PNGs."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from klane.stats import dataset_stats, render_stats_table, write_stats_charts
+
+
+@dataclass(frozen=True)
+class _Rec:  # the FrameRecord fields dataset_stats reads
+    seq: str
+    ts: str
+    split: str
+    conditions: tuple = ()
+    num_lanes: int | None = None
+    paths: dict = field(default_factory=dict)
+
+    def has(self, kind: str) -> bool:
+        return kind in self.paths
+
+
+class _Index:
+    def __init__(self, frames, descriptions):
+        self.root = "/data/fake"
+        self.frames = frames
+        self.sequences = list(descriptions)
+        self._desc = descriptions
+
+    def description(self, seq):
+        return self._desc[seq]
+
+
+def _make_index(rng: np.random.Generator, n: int = 300) -> _Index:
+    descriptions = {"seq_1": ["urban", "daylight"], "seq_2": ["highway", "night"], "seq_3": ["urban", "night"]}
+    frames = []
+    for i in range(n):
+        seq = f"seq_{rng.integers(1, 4)}"
+        split = str(rng.choice(["train", "test", "unlabelled"], p=[0.45, 0.45, 0.1]))
+        conditions, lanes = (), None
+        if split == "test":
+            shape = [w for w in ("lightcurve", "curve", "merging") if rng.random() < 0.2]
+            conditions = tuple(descriptions[seq][::-1] + shape + [f"occ{rng.integers(0, 7)}"])
+            lanes = int(rng.integers(1, 6))
+        paths = {k: f"/x/{k}" for k in ("pc", "label", "frontal_img") if rng.random() < 0.9}
+        frames.append(_Rec(seq, f"{i:015d}", split, conditions, lanes, paths))
+    return _Index(frames, descriptions)
+
+
+def test_counts_equal_a_direct_count(rng):
+    index = _make_index(rng)
+    stats = dataset_stats(index)
+    frames = index.frames
+    test = [f for f in frames if f.split == "test"]
+    assert stats["num_frames"] == len(frames)
+    for split in ("train", "test", "unlabelled"):
+        assert stats["splits"][split] == sum(f.split == split for f in frames)
+    for seq in index.sequences:
+        assert stats["sequences"][seq]["total"] == sum(f.seq == seq for f in frames)
+        assert stats["sequences"][seq]["test"] == sum(f.seq == seq and f.split == "test" for f in frames)
+    assert stats["sequence_conditions"]["night"] == sum(f.seq in ("seq_2", "seq_3") for f in frames)
+    assert stats["sequence_conditions"]["urban"] == sum(f.seq in ("seq_1", "seq_3") for f in frames)
+    for word in ("daylight", "night", "urban", "highway", "lightcurve", "curve", "merging"):
+        assert stats["conditions"][word] == sum(word in f.conditions for f in test), word
+    normal = sum(not {"lightcurve", "curve", "merging"} & set(f.conditions) for f in test)
+    assert stats["conditions"]["normal"] == normal
+    for k in range(7):
+        assert stats["occlusion"][f"occ{k}"] == sum(f"occ{k}" in f.conditions for f in test)
+    assert sum(stats["occlusion"].values()) == len(test)
+    for lanes, count in stats["lanes"].items():
+        assert count == sum(f.num_lanes == int(lanes) for f in test)
+    assert sum(stats["lanes"].values()) == len(test)
+    assert stats["files"]["pc"] == sum("pc" in f.paths for f in frames)
+    assert stats["files"]["bev_tensor"] == 0
+
+
+def test_table_lists_every_count(rng):
+    stats = dataset_stats(_make_index(rng))
+    table = render_stats_table(stats)
+    assert f"| test | {stats['splits']['test']} |" in table
+    assert f"| occ3 | {stats['occlusion']['occ3']} |" in table
+    assert "| seq_2 | highway,night |" in table
+
+
+def test_empty_index_does_not_crash(tmp_path):
+    stats = dataset_stats(_Index([], {}))
+    assert stats["num_frames"] == 0 and stats["lanes"] == {}
+    render_stats_table(stats)
+    assert len(write_stats_charts(stats, tmp_path)) == 8
+
+
+def test_charts_are_pngs(rng, tmp_path):
+    stats = dataset_stats(_make_index(rng, 60))
+    paths = write_stats_charts(stats, tmp_path / "charts")
+    names = sorted(p.name for p in paths)
+    assert names == sorted(
+        ["stats_overview.png"]
+        + [f"stats_{n}.png" for n in ("split", "time", "road", "shape", "occlusion", "lanes", "sequences")]
+    )
+    for p in paths:
+        with Image.open(p) as img:
+            assert img.format == "PNG" and img.width > 200 and img.height > 200
+    with pytest.raises(FileExistsError):
+        write_stats_charts(stats, tmp_path / "charts", overwrite=False)
