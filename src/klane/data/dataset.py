@@ -1,0 +1,138 @@
+"""torch Dataset over a K-Lane tree (klane.io.DatasetIndex) producing network inputs and labels."""
+
+from __future__ import annotations
+
+import importlib
+import logging
+import os
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+import torch
+from torch.utils.data import Dataset
+
+from klane.data.cache import InputCache
+
+log = logging.getLogger(__name__)
+
+INPUT_KINDS = ("proj", "pillars")
+
+
+def load_inputs(record, kind: str, cache: InputCache | None = None) -> dict[str, np.ndarray]:
+    """The network input of one frame.
+
+    Args:
+        record: a ``klane.io.FrameRecord``.
+        kind: "proj" -> ``{"proj": (3, 1152, 1152) float32}`` (klane.bev.project of the cloud);
+            "pillars" -> ``{"pillars": (20736, 32, 7) float32, "pillar_indices": (20736, 3) int32}`` from the
+            frame's bev_tensor pickle when present, else klane.bev.pillarize of the cloud.
+        cache: optional exact cache of preprocessed inputs.
+    """
+    if kind not in INPUT_KINDS:
+        raise ValueError(f"input kind {kind!r}; expected one of {INPUT_KINDS}")
+    if kind == "pillars" and record.has("bev_tensor"):
+        source = record.paths["bev_tensor"]
+    elif record.has("pc"):
+        source = record.paths["pc"]
+    else:
+        raise FileNotFoundError(f"frame {record.ts} ({record.seq}): no point cloud (pc/pc_<ts>.pcd) to build {kind}")
+    if cache is not None:
+        hit = cache.get(record.ts, kind, source)
+        if hit is not None:
+            return hit
+    from klane import bev, io as kio
+
+    if kind == "proj":
+        arrays = {"proj": np.asarray(bev.project(kio.read_pcd(source)), dtype=np.float32)}
+    elif source == record.paths.get("bev_tensor"):
+        pillars, indices = kio.read_pillars(source)
+        arrays = {"pillars": np.asarray(pillars, np.float32), "pillar_indices": np.asarray(indices, np.int32)}
+    else:
+        pillars, indices = bev.pillarize(kio.read_pcd(source))
+        arrays = {"pillars": np.asarray(pillars, np.float32), "pillar_indices": np.asarray(indices, np.int32)}
+    if cache is not None:
+        cache.put(record.ts, kind, source, arrays)
+    return arrays
+
+
+class LaneDataset(Dataset):
+    """Labelled frames of one split of a K-Lane tree.
+
+    Each item: the input arrays of :func:`load_inputs`, ``label`` (144, 150) uint8 and ``index`` (int).
+    """
+
+    def __init__(
+        self,
+        data_root: str | os.PathLike,
+        split: str,
+        kind: str,
+        cache_dir: str | os.PathLike | None = None,
+        max_frames: int | None = None,
+    ):
+        from klane.io import DatasetIndex
+
+        if kind not in INPUT_KINDS:
+            raise ValueError(f"input kind {kind!r}; expected one of {INPUT_KINDS}")
+        self.index = DatasetIndex(data_root)
+        self.records = [r for r in self.index.split(split) if r.has("label")]
+        if not self.records:
+            raise FileNotFoundError(f"{data_root}: no labelled frames in split {split!r}")
+        if max_frames is not None:
+            self.records = self.records[:max_frames]
+        self.kind = kind
+        self.cache = InputCache(cache_dir) if cache_dir else None
+
+    def __len__(self) -> int:
+        return len(self.records)
+
+    def __getitem__(self, i: int) -> dict[str, Any]:
+        from klane.io import read_label
+
+        record = self.records[i]
+        item = load_inputs(record, self.kind, self.cache)
+        item["label"] = np.asarray(read_label(record.paths["label"]), dtype=np.uint8)
+        item["index"] = i
+        return item
+
+
+def _import_callable(spec: str):
+    module_name, _, attr = spec.partition(":")
+    if not attr:
+        raise ValueError(f"{spec!r}: expected 'module:callable'")
+    return getattr(importlib.import_module(module_name), attr)
+
+
+def resolve_cache_dir(data_root: str, cache_dir: str) -> str | None:
+    if cache_dir.lower() == "none":
+        return None
+    if cache_dir:
+        return cache_dir
+    return str(Path(data_root) / ".klane_cache") if data_root else None
+
+
+def build_dataset(data_cfg, split: str, kind: str, max_frames: int | None = None) -> Dataset:
+    """The dataset a DataConfig describes (a K-Lane tree, or a ``module:callable`` source)."""
+    if data_cfg.source != "klane":
+        return _import_callable(data_cfg.source)(split=split, kind=kind, **data_cfg.source_args)
+    if not data_cfg.data_root:
+        raise ValueError("no data root: pass --data-root ROOT (or --set data.data_root=ROOT)")
+    root = Path(data_cfg.data_root)
+    if not root.is_dir():
+        raise FileNotFoundError(f"{root}: data root is not a folder")
+    return LaneDataset(root, split, kind, resolve_cache_dir(data_cfg.data_root, data_cfg.cache_dir), max_frames)
+
+
+def collate(items: Sequence[dict[str, Any]]) -> dict[str, torch.Tensor]:
+    """Stack items into the batch dict: ``proj`` (B, 3, 1152, 1152) or ``pillars`` (B, 20736, 32, 7) float32 and
+    ``pillar_indices`` (B, 20736, 3) int64, ``label`` (B, 144, 150) uint8, ``index`` (B,) int64."""
+    batch: dict[str, torch.Tensor] = {}
+    for key in items[0]:
+        values = [item[key] for item in items]
+        if key == "index":
+            batch[key] = torch.as_tensor(values, dtype=torch.int64)
+        elif key == "pillar_indices":
+            batch[key] = torch.from_numpy(np.stack(values)).long()
+        else:
+            batch[key] = torch.from_numpy(np.stack(values))
+    return batch

@@ -1,0 +1,298 @@
+"""The training loop: Adam + cosine annealing over all iterations, validation with the benchmark, exact resume.
+
+Run folder (written by rank 0 only):
+    config.json     the ExperimentConfig (dataclasses.asdict)
+    metrics.jsonl   one JSON line per logged step and per validation
+    last.pt         resume checkpoint, rewritten every ``train.ckpt_every`` steps and at every epoch end
+    best.pt         the checkpoint with the best validation total conf F1
+    tb/             TensorBoard scalars (optional)
+
+Exactness: the data order of epoch ``e`` is a pure function of (seed, e) (DistributedSampler.set_epoch), the
+checkpoint stores the position inside the epoch, model, optimiser (including the scheduled lr), scheduler,
+step counters and RNG states, and DataLoaders draw from private generators so they never advance the global
+RNG. A run killed at any moment and resumed from last.pt therefore ends with the same weights, bit for bit on
+CPU, as the uninterrupted run. Files are written atomically, so a half-written checkpoint never has a name.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import os
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import torch
+from torch.utils.data import BatchSampler, DataLoader, DistributedSampler
+
+from klane.config import ExperimentConfig, config_from_dict
+from klane.data import build_dataset, collate
+from klane.io.atomic import atomic_write_text
+from klane.train import distributed as kdist
+from klane.train.checkpoint import CKPT_FORMAT, load_state, rng_state, save_state, seed_everything, set_rng_state
+from klane.train.modeling import build_model, input_kind, lane_loss, model_inputs
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class TrainResult:
+    run_dir: Path
+    epochs: int
+    steps: int
+    best_f1: float | None
+    history: list[dict[str, Any]] = field(default_factory=list)
+
+
+def _loader(dataset, indices: list[int], batch_size: int, workers: int, pin: bool) -> DataLoader:
+    batches = list(BatchSampler(indices, batch_size, drop_last=False))
+    return DataLoader(
+        dataset,
+        batch_sampler=batches,
+        num_workers=workers,
+        collate_fn=collate,
+        pin_memory=pin,
+        generator=torch.Generator().manual_seed(0),  # never touch the global RNG
+    )
+
+
+class Trainer:
+    """Train one ExperimentConfig into ``run_dir``; ``resume=True`` continues from ``run_dir/last.pt``."""
+
+    def __init__(self, cfg: ExperimentConfig, run_dir: str | os.PathLike, resume: bool = False):
+        self.cfg = cfg
+        self.run_dir = Path(run_dir)
+        self.resume = resume
+        self.dist = kdist.init_distributed(cfg.train.device)
+        self.device = kdist.pick_device(cfg.train.device, self.dist)
+        self.is_main = self.dist.is_main
+        self._tb = None
+
+    # ---- set-up -------------------------------------------------------------------------------------------
+    def _prepare_run_dir(self) -> None:
+        last = self.run_dir / "last.pt"
+        if not self.resume and last.exists():
+            raise FileExistsError(f"{self.run_dir}: already holds a run (last.pt); use --resume {self.run_dir}")
+        if self.is_main:
+            self.run_dir.mkdir(parents=True, exist_ok=True)
+            if not self.resume:
+                atomic_write_text(self.run_dir / "config.json", self.cfg.to_json() + "\n")
+
+    def _setup(self) -> None:
+        t = self.cfg.train
+        if t.threads > 0:
+            torch.set_num_threads(t.threads)
+        if self.device.type == "cuda":
+            torch.backends.cudnn.benchmark = t.cudnn_benchmark
+        seed_everything(t.seed)
+        self.model = build_model(self.cfg.model).to(self.device)
+        self.kind = input_kind(self.model, self.cfg.data.input)
+        self.train_set = build_dataset(self.cfg.data, self.cfg.data.train_split, self.kind, self.cfg.data.max_train_frames)
+        self.val_set = None
+        if t.val_every > 0:
+            try:
+                self.val_set = build_dataset(
+                    self.cfg.data, self.cfg.data.val_split, self.kind, self.cfg.data.max_val_frames
+                )
+            except FileNotFoundError as exc:
+                log.warning("no validation: %s", exc)
+        self.sampler = DistributedSampler(
+            self.train_set, num_replicas=self.dist.world_size, rank=self.dist.rank, shuffle=True, seed=t.seed
+        )
+        self.steps_per_epoch = math.ceil(len(self.sampler) / t.batch_size)
+        self.total_steps = max(1, t.epochs * self.steps_per_epoch)
+        self.optimizer = torch.optim.Adam(self.model.parameters(), lr=t.lr, weight_decay=t.weight_decay)
+        self.scheduler = torch.optim.lr_scheduler.CosineAnnealingLR(
+            self.optimizer, T_max=self.total_steps, eta_min=t.min_lr
+        )
+        self.net = self.model
+        if self.dist.enabled:
+            ids = [self.device.index] if self.device.type == "cuda" else None
+            self.net = torch.nn.parallel.DistributedDataParallel(self.model, device_ids=ids)
+        self.epoch, self.epoch_step, self.step = 0, 0, 0
+        self.best_f1: float | None = None
+        self.history: list[dict[str, Any]] = []
+        if self.resume:
+            self._load_resume()
+
+    def _load_resume(self) -> None:
+        state = load_state(self.run_dir / "last.pt")
+        if state.get("world_size", 1) != self.dist.world_size:
+            raise ValueError(
+                f"{self.run_dir}/last.pt: saved with world size {state.get('world_size', 1)}, "
+                f"resumed with {self.dist.world_size}; resume with the same number of processes"
+            )
+        self.model.load_state_dict(state["model"])
+        self.optimizer.load_state_dict(state["optimizer"])
+        self.scheduler.load_state_dict(state["scheduler"])
+        self.epoch, self.epoch_step, self.step = state["epoch"], state["epoch_step"], state["step"]
+        self.best_f1 = state.get("best_f1")
+        set_rng_state(state["rng"])
+        if self.is_main:
+            self._truncate_metrics(self.step)
+        log.info("resumed %s at epoch %d, step %d", self.run_dir, self.epoch, self.step)
+
+    def _truncate_metrics(self, step: int) -> None:
+        """Drop log lines the killed run wrote after its last checkpoint (they are written again)."""
+        path = self.run_dir / "metrics.jsonl"
+        if not path.exists():
+            return
+        kept = []
+        for line in path.read_text().splitlines():
+            try:
+                if json.loads(line).get("step", 0) <= step:
+                    kept.append(line)
+            except json.JSONDecodeError:
+                continue  # a torn last line from the kill
+        atomic_write_text(path, "".join(f"{k}\n" for k in kept))
+
+    # ---- state ------------------------------------------------------------------------------------------
+    def state_dict(self) -> dict[str, Any]:
+        return {
+            "format": CKPT_FORMAT,
+            "model": self.model.state_dict(),
+            "config": self.cfg.to_dict(),
+            "epoch": self.epoch,
+            "epoch_step": self.epoch_step,
+            "step": self.step,
+            "optimizer": self.optimizer.state_dict(),
+            "scheduler": self.scheduler.state_dict(),
+            "rng": rng_state(),
+            "sampler": {"seed": self.cfg.train.seed, "epoch": self.epoch, "position": self.epoch_step},
+            "world_size": self.dist.world_size,
+            "best_f1": self.best_f1,
+        }
+
+    def _save(self, name: str) -> None:
+        if self.is_main:
+            save_state(self.run_dir / name, self.state_dict())
+
+    def _log(self, record: dict[str, Any]) -> None:
+        if not self.is_main:
+            return
+        with open(self.run_dir / "metrics.jsonl", "a", encoding="utf-8") as f:
+            f.write(json.dumps(record) + "\n")
+        if self._tb is not None:
+            for key, value in record.items():
+                if isinstance(value, (int, float)) and key not in ("step", "epoch"):
+                    self._tb.add_scalar(key, value, record.get("step", self.step))
+
+    def _open_tensorboard(self) -> None:
+        if not (self.cfg.train.tensorboard and self.is_main):
+            return
+        try:
+            from torch.utils.tensorboard import SummaryWriter
+        except ImportError:
+            log.warning("train.tensorboard is on but tensorboard is not installed (pip install klane[tensorboard])")
+            return
+        self._tb = SummaryWriter(str(self.run_dir / "tb"))
+
+    # ---- loop ---------------------------------------------------------------------------------------------
+    def _autocast(self):
+        enabled = self.cfg.train.amp and self.device.type == "cuda"
+        return torch.autocast(device_type=self.device.type, dtype=torch.bfloat16, enabled=enabled)
+
+    def _train_step(self, batch: dict[str, torch.Tensor]) -> dict[str, float]:
+        self.net.train()
+        with self._autocast():
+            out = self.net(model_inputs(batch, self.device))
+            out = {k: v.float() for k, v in out.items()}
+            loss, parts = lane_loss(out, batch["label"].to(self.device))
+        self.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        if self.cfg.train.grad_clip > 0:
+            torch.nn.utils.clip_grad_norm_(self.model.parameters(), self.cfg.train.grad_clip)
+        self.optimizer.step()
+        self.scheduler.step()
+        values = {"loss": float(loss.detach())}
+        values.update({k: float(v) for k, v in parts.items()})
+        return values
+
+    def _run_epoch(self, bar) -> None:
+        t = self.cfg.train
+        self.sampler.set_epoch(self.epoch)
+        indices = list(self.sampler)[self.epoch_step * t.batch_size :]
+        loader = _loader(self.train_set, indices, t.batch_size, self.cfg.data.workers, self.device.type == "cuda")
+        tick, window = time.perf_counter(), 0
+        for batch in loader:
+            values = self._train_step(batch)
+            self.step += 1
+            self.epoch_step += 1
+            window += 1
+            if bar is not None:
+                bar.update(1)
+                bar.set_postfix(loss=f"{values['loss']:.4f}", epoch=self.epoch + 1)
+            if self.step % max(1, t.log_every) == 0 or self.epoch_step == self.steps_per_epoch:
+                now = time.perf_counter()
+                rate = window / max(now - tick, 1e-9)
+                tick, window = now, 0
+                lr = self.optimizer.param_groups[0]["lr"]
+                log.debug("step=%d loss=%.5f lr=%.3g it/s=%.2f", self.step, values["loss"], lr, rate)
+                self._log({"step": self.step, "epoch": self.epoch, "lr": lr, "it_s": round(rate, 4), **values})
+            if t.ckpt_every > 0 and self.step % t.ckpt_every == 0 and self.epoch_step < self.steps_per_epoch:
+                self._save("last.pt")
+
+    def _validate(self) -> dict[str, Any] | None:
+        if self.val_set is None or not self.is_main:
+            return None
+        from klane.eval.run import score_dataset
+
+        result, _ = score_dataset(self.model, self.val_set, self.device, batch_size=self.cfg.eval.batch_size,
+                                  workers=self.cfg.data.workers, amp=self.cfg.train.amp)
+        from klane.eval.run import summary
+
+        return summary(result)
+
+    def fit(self) -> TrainResult:
+        self._prepare_run_dir()
+        self._setup()
+        self._open_tensorboard()
+        t = self.cfg.train
+        bar = None
+        if t.progress and self.is_main:
+            from tqdm import tqdm
+
+            bar = tqdm(total=self.total_steps, initial=self.step, unit="it", desc=self.cfg.name, dynamic_ncols=True)
+        try:
+            while self.epoch < t.epochs:
+                if self.epoch_step < self.steps_per_epoch:
+                    self._run_epoch(bar)
+                done = self.epoch + 1
+                if self.val_set is not None and (done % t.val_every == 0 or done == t.epochs):
+                    scores = self._validate()
+                    if scores is not None:
+                        self._log({"step": self.step, "epoch": self.epoch, "val": scores})
+                        self.history.append({"epoch": done, **scores})
+                        f1 = scores["conf_f1"]
+                        if self.best_f1 is None or f1 > self.best_f1:
+                            self.best_f1 = f1
+                            self.epoch, self.epoch_step = done, 0
+                            self._save("best.pt")
+                    kdist.barrier(self.dist)
+                self.epoch, self.epoch_step = done, 0
+                self._save("last.pt")
+        finally:
+            if bar is not None:
+                bar.close()
+            if self._tb is not None:
+                self._tb.close()
+        kdist.barrier(self.dist)
+        return TrainResult(self.run_dir, self.epoch, self.step, self.best_f1, self.history)
+
+
+def train(cfg: ExperimentConfig, run_dir: str | os.PathLike) -> TrainResult:
+    """Train ``cfg`` into ``run_dir`` (which must not hold a run yet)."""
+    return Trainer(cfg, run_dir).fit()
+
+
+def resume(run_dir: str | os.PathLike) -> TrainResult:
+    """Continue the run in ``run_dir`` from its last.pt, with the config the run was started with."""
+    run_dir = Path(run_dir)
+    path = run_dir / "last.pt"
+    if not path.exists():
+        raise FileNotFoundError(f"{run_dir}: no last.pt to resume from")
+    cfg = config_from_dict(load_state(path)["config"], where=str(path))
+    return Trainer(cfg, run_dir, resume=True).fit()
