@@ -42,11 +42,11 @@ def condition_groups(conditions: Iterable[str]) -> list[str]:
     words = set(conditions)
     if not words:
         return []
-    groups = [g for g in CONDITION_GROUPS if g in words]
     if not words & set(C.SHAPE_CONDITIONS):
-        groups.append("normal")
+        words.add("normal")
     if words & {"occ4", "occ5", "occ6"}:
-        groups.append("occ4-6")
+        words.add("occ4-6")
+    groups = [g for g in CONDITION_GROUPS if g in words]
     return groups
 
 

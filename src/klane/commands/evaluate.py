@@ -1,0 +1,51 @@
+"""`klane evaluate`: score PRED/<ts>.npz predictions on a K-Lane split with the benchmark's semantics."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+NAME = "evaluate"
+HELP = "score PRED/<ts>.npz predictions on a split (paper's Table 1, JSON in percent)"
+DESCRIPTION = (
+    "Score predictions (PRED/<ts>.npz: conf float32 144x144 probability, cls uint8 144x144 ids 0..5/255, optional "
+    "cls_logits float32 7x144x144; label orientation) against every labelled frame of a split. Prints the paper's "
+    "Table 1 (conf/cls F1 per condition, percent) and optionally writes the scores as JSON."
+)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--data-root", required=True, type=Path, help="K-Lane root (train/, test/, ...)")
+    parser.add_argument("--pred-dir", required=True, type=Path, help="folder of <ts>.npz predictions")
+    parser.add_argument("--split", default="test", choices=["test", "train"], help="split to score (default test)")
+    parser.add_argument("--json", type=Path, default=None, metavar="OUT", help="write the scores to this JSON file")
+    parser.add_argument("--allow-missing", action="store_true", help="score frames without a prediction as 0")
+    parser.add_argument("--digits", type=int, default=1, help="decimals in the printed table (default 1)")
+    parser.add_argument("--name", default="ours", help="row name in the printed table")
+    parser.add_argument("--progress", action="store_true", help="show a progress bar")
+
+
+def run(args: argparse.Namespace) -> int:
+    from klane.eval.evaluate import evaluate
+    from klane.eval.tables import render_table
+    from klane.io import DatasetIndex
+    from klane.io.atomic import atomic_write_text
+
+    if not Path(args.data_root).is_dir():
+        raise FileNotFoundError(f"{args.data_root}: data root not found")
+    result = evaluate(DatasetIndex(args.data_root), args.pred_dir, split=args.split,
+                      allow_missing=args.allow_missing, progress=args.progress)
+    print(f"{result.frames} {args.split} frames" + (f", {len(result.missing)} without prediction (scored 0)"
+                                                   if result.missing else ""))
+    print(render_table(result, name=args.name, digits=args.digits))
+    print()
+    print(render_table(result, name=f"{args.name} (strict)", digits=args.digits,
+                       metrics=("conf_strict", "cls_strict")))
+    if "conf_by_cls" in result.total:
+        print(f"\nconf_by_cls {result.total['conf_by_cls']:.{args.digits}f}  "
+              f"conf_cls_idx {result.total['conf_cls_idx']:.{args.digits}f}")
+    if args.json is not None:
+        atomic_write_text(args.json, json.dumps(result.to_json(), indent=2) + "\n")
+        print(f"wrote {args.json}")
+    return 0
