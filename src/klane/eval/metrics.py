@@ -27,39 +27,52 @@ from klane.io.atomic import atomic_write_bytes
 __all__ = ["frame_counts", "frame_f1", "f1_from_counts", "decode", "write_prediction", "read_prediction"]
 
 _SHAPE = (C.GRID_ROWS, C.GRID_COLS)
-_SHIFTS = [(dr, dc) for dr in (0, 1, 2) for dc in (0, 1, 2)]
+_SHIFTS = [(dr, dc) for dr in (0, 1, 2) for dc in (0, 1, 2)]  # (0, 0) first
 _VALID_IDS = np.array(list(range(C.NUM_LANES)) + [C.BACKGROUND])
 
 
+_VALID_LUT = np.zeros(256, dtype=bool)
+_VALID_LUT[_VALID_IDS] = True
+_INNER = (slice(1, C.GRID_ROWS - 1), slice(1, C.GRID_COLS - 1))
+
+
 def _as_map(a, name: str, kind: str) -> np.ndarray:
+    """Validated map: bool for conf, uint8 ids for cls."""
     a = np.asarray(a)
     if a.shape != _SHAPE:
         raise ValueError(f"{name} has shape {a.shape}, expected {_SHAPE} (label orientation)")
     if kind == "conf":
-        if a.dtype != bool and not np.isin(a, (0, 1)).all():
+        if a.dtype == bool:
+            return a
+        if not ((a == 0) | (a == 1)).all():
             raise ValueError(f"{name}: conf maps hold 0/1, found values {np.unique(a)[:8].tolist()}")
         return a.astype(bool)
-    if not np.isin(a, _VALID_IDS).all():
+    if a.dtype != np.uint8:
+        if not np.issubdtype(a.dtype, np.integer) or a.min() < 0 or a.max() > 255:
+            raise ValueError(f"{name}: cls maps hold ids 0..5 or 255, found {a.dtype} values")
+        a = a.astype(np.uint8)
+    if not _VALID_LUT[a].all():
         bad = np.setdiff1d(np.unique(a), _VALID_IDS)
         raise ValueError(f"{name}: cls maps hold ids 0..5 or 255, found {bad[:8].tolist()}")
-    return a.astype(np.uint8)
+    return a
 
 
-def _neighbourhood_any(mask: np.ndarray) -> np.ndarray:
-    """(144, 144) bool: some True in the 3 x 3 block around each cell (outside the grid counts as False)."""
-    padded = np.pad(mask, 1)
-    out = np.zeros(mask.shape, dtype=bool)
-    for dr, dc in _SHIFTS:
-        out |= padded[dr : dr + mask.shape[0], dc : dc + mask.shape[1]]
+def _inner_neighbourhood_any(mask: np.ndarray) -> np.ndarray:
+    """(142, 142) bool: some True in the 3 x 3 block around each interior cell."""
+    n, m = mask.shape[0] - 2, mask.shape[1] - 2
+    out = mask[0:n, 0:m].copy()
+    for dr, dc in _SHIFTS[1:]:
+        out |= mask[dr : dr + n, dc : dc + m]
     return out
 
 
-def _neighbourhood_match(label: np.ndarray, pred: np.ndarray) -> np.ndarray:
-    """(144, 144) bool: some prediction in the 3 x 3 block around each cell equals that cell's label."""
-    padded = np.pad(pred, 1, constant_values=C.BACKGROUND)
-    out = np.zeros(label.shape, dtype=bool)
-    for dr, dc in _SHIFTS:
-        out |= padded[dr : dr + label.shape[0], dc : dc + label.shape[1]] == label
+def _inner_neighbourhood_match(label: np.ndarray, pred: np.ndarray) -> np.ndarray:
+    """(142, 142) bool: some prediction in the 3 x 3 block around each interior cell equals the cell's label."""
+    n, m = label.shape[0] - 2, label.shape[1] - 2
+    inner = label[1:-1, 1:-1]
+    out = pred[0:n, 0:m] == inner
+    for dr, dc in _SHIFTS[1:]:
+        out |= pred[dr : dr + n, dc : dc + m] == inner
     return out
 
 
@@ -76,18 +89,22 @@ def frame_counts(label, pred, kind: str = "conf", offset: bool = True) -> tuple[
         raise ValueError(f"kind {kind!r}, expected 'conf' or 'cls'")
     lab, prd = _as_map(label, "label", kind), _as_map(pred, "pred", kind)
     if kind == "conf":
-        lane, pred_lane = lab, prd
-        hit = _neighbourhood_any(prd) if offset else prd
-        fp_cells = pred_lane & ~(_neighbourhood_any(lab) if offset else lab)
+        if offset:
+            lane, hit = lab[_INNER], _inner_neighbourhood_any(prd)
+            fp = np.count_nonzero(prd[_INNER] & ~_inner_neighbourhood_any(lab))
+        else:
+            lane, hit = lab, prd
+            fp = np.count_nonzero(prd & ~lab)
     else:
-        lane, pred_lane = lab != C.BACKGROUND, prd != C.BACKGROUND
-        hit = _neighbourhood_match(lab, prd) if offset else prd == lab
-        fp_cells = ~lane & pred_lane
-    tp_cells, fn_cells = lane & hit, lane & ~hit
-    if offset:
-        inner = (slice(1, C.GRID_ROWS - 1), slice(1, C.GRID_COLS - 1))
-        tp_cells, fp_cells, fn_cells = tp_cells[inner], fp_cells[inner], fn_cells[inner]
-    return int(tp_cells.sum()), int(fp_cells.sum()), int(fn_cells.sum())
+        if offset:
+            lab_in, prd_in = lab[_INNER], prd[_INNER]
+            lane, hit = lab_in != C.BACKGROUND, _inner_neighbourhood_match(lab, prd)
+        else:
+            lab_in, prd_in = lab, prd
+            lane, hit = lab != C.BACKGROUND, prd == lab
+        fp = np.count_nonzero(~lane & (prd_in != C.BACKGROUND))
+    tp = np.count_nonzero(lane & hit)
+    return int(tp), int(fp), int(np.count_nonzero(lane) - tp)
 
 
 def f1_from_counts(tp: int, fp: int, fn: int) -> float:
