@@ -165,3 +165,28 @@ def test_cli_evaluate(tree, tmp_path, monkeypatch, capsys):
     (pred_dir / "000001000000003.npz").unlink()
     assert main(["evaluate", "--data-root", str(tmp_path), "--pred-dir", str(pred_dir)]) == 2
     assert "000001000000003" in capsys.readouterr().err
+
+
+def test_cli_evaluate_on_a_real_layout(tmp_path, capsys):
+    """The real DatasetIndex over a tiny K-Lane tree: test labels in test/, conditions from the description file."""
+    root = tmp_path / "KLane"
+    lines = []
+    for k, (ts, conds) in enumerate(CONDS.items()):
+        paths = klane.io.frame_paths(root, "seq_1", ts, "test")
+        klane.io.write_label(paths["label"], _label(50 + k))
+        lines.append(f"{ts},2," + ",".join(f" {c}" for c in conds))
+    train_label = klane.io.frame_paths(root, "seq_1", "000002000000000", "train")["label"]
+    klane.io.write_label(train_label, _label(60))
+    (root / "description_frames_test.txt").write_text("\n".join(lines) + "\n")
+    pred_dir = tmp_path / "pred"
+    for (ts, _), shift in zip(CONDS.items(), (0, 1, 2)):
+        p = _prediction(_label(50 + list(CONDS).index(ts)), shift)
+        M.write_prediction(pred_dir / f"{ts}.npz", p["conf"], p["cls"])
+    out_json = tmp_path / "m.json"
+    assert main(["evaluate", "--data-root", str(root), "--pred-dir", str(pred_dir), "--json", str(out_json)]) == 0
+    assert "| ours | 66.7/55.6 | 50.0/50.0 | 100.0/66.7 |" in capsys.readouterr().out
+    data = json.loads(out_json.read_text())
+    assert data["frames"] == 3 and data["conditions"]["occ4-6"]["conf"] == pytest.approx(50.0)
+    # The train split holds the one train label; its prediction is missing.
+    assert main(["evaluate", "--data-root", str(root), "--pred-dir", str(pred_dir), "--split", "train"]) == 2
+    assert "000002000000000" in capsys.readouterr().err
