@@ -12,6 +12,7 @@ Public API (docs/interfaces.md, klane.io):
 from __future__ import annotations
 
 from klane.io.atomic import atomic_write_bytes, atomic_write_text
+from klane.io.index import FILE_KINDS, DatasetIndex, FrameRecord, IndexProblem, frame_paths
 from klane.io.labels_check import validate_label_array
 from klane.io.pcd import PcdHeader, check_pcd_quick, read_pcd, read_pcd_header, write_pcd
 from klane.io.pickles import (
@@ -38,6 +39,11 @@ from klane.io.text import (
 )
 
 __all__ = [
+    "FILE_KINDS",
+    "DatasetIndex",
+    "FrameRecord",
+    "IndexProblem",
+    "frame_paths",
     "Calibration",
     "PcdHeader",
     "TestDescription",
