@@ -1,0 +1,676 @@
+"""The app's JSON/binary API (``/api/...``). Frames are named by ts, sequences by name; every path comes from
+the dataset index and is checked to resolve inside the data root. Every save names the version it was based on.
+
+Endpoints (all JSON unless said):
+    GET  /api/info                                   dataset summary, model, vocabulary, colours
+    GET  /api/frames?split=&seq=&cond=&offset=&limit= one page of the (filtered) frame list
+    GET  /api/frames/{ts}                            one frame: files, conditions, calibration, versions
+    GET  /api/frames/{ts}/bev.png                    BEV labelling view (1152 x 576 PNG)
+    GET  /api/frames/{ts}/camera.jpg                 front camera image
+    GET  /api/frames/{ts}/points.bin                 float32 x, y, z, intensity per point (little endian)
+    GET  /api/frames/{ts}/label                      label (flat 144 x 150) + editable polylines + version
+    PUT  /api/frames/{ts}/label                      save polylines -> bev_tensor_label + bev_image_label
+    POST /api/label/preview                          polylines -> the 144 x 150 label (nothing written)
+    GET  /api/frames/{ts}/prediction                 conf/cls maps, lane polylines, per-frame F1
+    GET  /api/frames/{ts}/explain?row=&col=          Explain pictures (PNG, base64) for a query cell
+    GET  /api/frames/{ts}/conditions                 the test frame's description line + version
+    PUT  /api/frames/{ts}/conditions                 replace that line only
+    GET  /api/sequences/{seq}/calib                  calib_seq.txt values + version
+    PUT  /api/sequences/{seq}/calib                  save (previous file kept as calib_seq.txt.bak)
+"""
+
+from __future__ import annotations
+
+import base64
+import dataclasses
+import io as _io
+import logging
+import math
+import os
+import threading
+from collections import OrderedDict
+from pathlib import Path
+
+import numpy as np
+from fastapi import APIRouter, Query, Request
+from fastapi.responses import FileResponse, JSONResponse, Response
+from pydantic import BaseModel
+
+from klane import constants as C
+from klane.app import predict as P
+from klane.app.safety import (
+    ABSENT,
+    AppError,
+    check_inside,
+    check_version,
+    check_writable_target,
+    combined_version,
+    file_version,
+    relative_name,
+    text_version,
+)
+
+log = logging.getLogger(__name__)
+
+CALIB_FIELDS = ("fx", "fy", "px", "py", "roll", "pitch", "yaw", "x", "y", "z")
+DESCRIPTION_FILE = "description_frames_test.txt"
+SPLITS = ("train", "test", "unlabelled")
+FILTER_WORDS = C.CONDITION_WORDS + ("normal",)
+MAX_PAGE = 1000
+MAX_POINTS_PER_LANE = 4000
+
+
+class LabelBody(BaseModel):
+    lanes: dict[str, list[list[float]]]
+    base_version: str
+
+
+class PreviewBody(BaseModel):
+    lanes: dict[str, list[list[float]]]
+
+
+class CalibBody(BaseModel):
+    values: dict[str, float]
+    base_version: str
+
+
+class ConditionsBody(BaseModel):
+    num_lanes: int
+    conditions: list[str]
+    base_version: str
+
+
+class _Lru:
+    """A small thread-safe LRU cache."""
+
+    def __init__(self, size: int):
+        self.size = size
+        self._data: OrderedDict = OrderedDict()
+        self._lock = threading.Lock()
+
+    def get(self, key):
+        with self._lock:
+            if key in self._data:
+                self._data.move_to_end(key)
+                return self._data[key]
+        return None
+
+    def put(self, key, value) -> None:
+        with self._lock:
+            self._data[key] = value
+            self._data.move_to_end(key)
+            while len(self._data) > self.size:
+                self._data.popitem(last=False)
+
+    def clear(self) -> None:
+        with self._lock:
+            self._data.clear()
+
+
+class AppState:
+    """What the API works on: the data root, its index, the optional predictor, one write lock, caches."""
+
+    def __init__(self, data_root: str | os.PathLike, predictor=None):
+        import klane.io
+
+        root = Path(data_root)
+        if not root.is_dir():
+            raise FileNotFoundError(f"{root}: data root not found (expected a K-Lane tree with train/ and test/)")
+        self.root = root.absolute()
+        self.root_real = Path(os.path.realpath(root))
+        self.index = klane.io.DatasetIndex(self.root)
+        self.predictor = predictor
+        self.write_lock = threading.Lock()
+        self.bev_cache = _Lru(16)
+        self.points_cache = _Lru(3)
+        self.pred_cache = _Lru(64)
+
+    # -- lookups -------------------------------------------------------------------------------------------
+    def record(self, ts: str):
+        try:
+            return self.index.frame(ts)
+        except KeyError:
+            raise AppError(404, f"frame {ts!r} is not in the dataset index of {self.root}") from None
+
+    def sequence(self, seq: str) -> str:
+        if seq not in self.index.sequences:
+            raise AppError(404, f"sequence {seq!r} not found; the tree has {len(self.index.sequences)} sequences")
+        return seq
+
+    def frame_file(self, rec, kind: str) -> Path:
+        if not rec.has(kind):
+            raise AppError(404, f"frame {rec.ts} ({rec.seq}): no {kind} file")
+        return check_inside(self.root_real, rec.paths[kind], self.root)
+
+    def write_paths(self, rec) -> dict:
+        import klane.io
+
+        split = rec.split if rec.split in ("train", "test") else "train"
+        return klane.io.frame_paths(self.root, rec.seq, rec.ts, split)
+
+    def calib_path(self, seq: str) -> Path:
+        return self.root / "train" / seq / "calib_seq.txt"
+
+    def description_path(self) -> Path:
+        return self.root / DESCRIPTION_FILE
+
+    def rel(self, path: Path) -> str:
+        return relative_name(self.root, path)
+
+    def reindex(self) -> None:
+        """Re-list the tree after a save (a new index swapped in, so readers never see a half-built one)."""
+        import klane.io
+
+        self.index = klane.io.DatasetIndex(self.root)
+
+
+def _bad_file(exc: Exception) -> AppError:
+    return AppError(422, str(exc))
+
+
+# -- frames ----------------------------------------------------------------------------------------------------
+
+
+def _frame_words(state: AppState, rec) -> tuple[str, ...]:
+    """Condition words used for filtering: the test frame's own, else its sequence's description."""
+    if rec.conditions:
+        return tuple(rec.conditions)
+    try:
+        return tuple(state.index.description(rec.seq))
+    except (KeyError, FileNotFoundError, ValueError):
+        return ()
+
+
+def _summary(rec) -> dict:
+    return {
+        "ts": rec.ts,
+        "seq": rec.seq,
+        "split": rec.split,
+        "conditions": list(rec.conditions),
+        "num_lanes": rec.num_lanes,
+        "files": sorted(k for k in rec.paths),
+    }
+
+
+def _parse_filter(cond: str) -> list[str]:
+    words = [w.strip() for w in cond.split(",") if w.strip()]
+    for w in words:
+        if w not in FILTER_WORDS:
+            raise AppError(400, f"unknown condition word {w!r}; expected one of {', '.join(FILTER_WORDS)}")
+    return words
+
+
+def _matches(words: tuple[str, ...], wanted: list[str]) -> bool:
+    for w in wanted:
+        if w == "normal":
+            if any(s in words for s in C.SHAPE_CONDITIONS):
+                return False
+        elif w not in words:
+            return False
+    return True
+
+
+def _line_of(path: Path, ts: str) -> str | None:
+    """The raw description line of ``ts`` (without newline), or None."""
+    if not path.is_file():
+        return None
+    with open(path, encoding="utf-8", errors="replace", newline="") as f:
+        for line in f:
+            if line.split(",", 1)[0].strip() == ts:  # the same matching rule as klane.io.update_test_description
+                return line.rstrip("\r\n")
+    return None
+
+
+def _label_version(paths: dict) -> str:
+    return combined_version(file_version(paths["label"]), file_version(paths["bev_image_label"]))
+
+
+def _read_calib(state: AppState, seq: str) -> tuple[dict | None, str]:
+    import klane.io
+
+    path = check_inside(state.root_real, state.calib_path(seq), state.root)
+    version = file_version(path)
+    if version == ABSENT:
+        return None, version
+    try:
+        calib = klane.io.read_calib(path)
+    except ValueError as exc:
+        raise _bad_file(exc) from None
+    return {k: float(getattr(calib, k)) for k in CALIB_FIELDS}, version
+
+
+# -- label input -----------------------------------------------------------------------------------------------
+
+
+def _parse_lanes(lanes: dict[str, list[list[float]]]) -> dict[int, np.ndarray]:
+    """Validate drawn polylines (lane id -> [[x, y], ...] metres); empty lanes are dropped."""
+    out: dict[int, np.ndarray] = {}
+    for key, points in lanes.items():
+        try:
+            lane = int(key)
+        except ValueError:
+            raise AppError(400, f"lane id {key!r} is not an integer; expected 0..{C.NUM_LANES - 1}") from None
+        if not 0 <= lane < C.NUM_LANES or str(lane) != str(key).strip():
+            raise AppError(400, f"lane id {key!r} out of range; expected 0..{C.NUM_LANES - 1}")
+        if not points:
+            continue
+        if len(points) > MAX_POINTS_PER_LANE:
+            raise AppError(400, f"lane {lane}: {len(points)} points, at most {MAX_POINTS_PER_LANE}")
+        if any(len(p) != 2 for p in points):
+            raise AppError(400, f"lane {lane}: every point must be [x, y] in metres")
+        xy = np.asarray(points, np.float64)
+        if not np.all(np.isfinite(xy)):
+            raise AppError(400, f"lane {lane}: point coordinates must be finite numbers")
+        (x0, x1), (y0, y1) = C.ROI_X, C.ROI_Y
+        outside = (xy[:, 0] < x0) | (xy[:, 0] > x1) | (xy[:, 1] < y0) | (xy[:, 1] > y1)
+        if outside.any():
+            x, y = xy[np.argmax(outside)]
+            raise AppError(400, f"lane {lane}: point ({x:.2f}, {y:.2f}) m outside the ROI x {C.ROI_X}, y {C.ROI_Y}")
+        if len(xy) < 2:
+            raise AppError(400, f"lane {lane}: a lane needs at least 2 points, got 1")
+        out[lane] = xy
+    return out
+
+
+def _polylines_json(polylines) -> dict[str, list[list[float]]]:
+    return {
+        str(int(k)): [[round(float(x), 4), round(float(y), 4)] for x, y in np.asarray(v).reshape(-1, 2)]
+        for k, v in polylines.items()
+        if len(v)
+    }
+
+
+# -- conditions input ------------------------------------------------------------------------------------------
+
+
+def _check_conditions(words: list[str], num_lanes: int) -> tuple[str, ...]:
+    for w in words:
+        if w not in C.CONDITION_WORDS:
+            raise AppError(400, f"unknown condition word {w!r}; expected words from {', '.join(C.CONDITION_WORDS)}")
+    if len(set(words)) != len(words):
+        raise AppError(400, f"condition words repeated: {words}")
+    for group in (C.TIME_CONDITIONS, C.ROAD_CONDITIONS, ("lightcurve", "curve")):
+        both = [w for w in words if w in group]
+        if len(both) > 1:
+            raise AppError(400, f"conditions {' and '.join(both)} exclude each other; choose one")
+    occ = [w for w in words if w in C.OCC_CONDITIONS]
+    if len(occ) != 1:
+        raise AppError(400, f"exactly one of occ0..occ6 is required, got {occ or 'none'}")
+    if not 0 <= num_lanes <= 2 * C.NUM_LANES:
+        raise AppError(400, f"lane count {num_lanes} out of range; expected 0..{2 * C.NUM_LANES}")
+    return tuple(w for w in C.CONDITION_WORDS if w in words)
+
+
+def _check_calib(values: dict[str, float]) -> dict[str, float]:
+    missing = [k for k in CALIB_FIELDS if k not in values]
+    extra = [k for k in values if k not in CALIB_FIELDS]
+    if missing or extra:
+        raise AppError(400, f"calibration needs exactly {', '.join(CALIB_FIELDS)}; missing {missing}, unknown {extra}")
+    for k in CALIB_FIELDS:
+        if not math.isfinite(values[k]):
+            raise AppError(400, f"calibration {k} = {values[k]} is not a finite number")
+    for k in ("fx", "fy"):
+        if values[k] <= 0:
+            raise AppError(400, f"calibration {k} = {values[k]} must be positive (pixels)")
+    return {k: float(values[k]) for k in CALIB_FIELDS}
+
+
+# -- images ----------------------------------------------------------------------------------------------------
+
+
+def _png(rgb: np.ndarray) -> bytes:
+    from PIL import Image
+
+    buf = _io.BytesIO()
+    Image.fromarray(np.ascontiguousarray(rgb, np.uint8)).save(buf, format="PNG", compress_level=1)
+    return buf.getvalue()
+
+
+def _stat_key(path: Path) -> tuple:
+    st = os.stat(path)
+    return (str(path), st.st_size, st.st_mtime_ns)
+
+
+def _bev_png(state: AppState, rec) -> bytes:
+    import klane.io
+
+    if rec.has("bev_image"):
+        path = state.frame_file(rec, "bev_image")
+        key = _stat_key(path)
+        png = state.bev_cache.get(key)
+        if png is None:
+            try:
+                png = _png(klane.io.read_bev_image(path))
+            except ValueError as exc:
+                raise _bad_file(exc) from None
+    else:
+        path = state.frame_file(rec, "pc")
+        key = _stat_key(path)
+        png = state.bev_cache.get(key)
+        if png is None:
+            import klane.bev
+
+            try:
+                png = _png(klane.bev.render_bev_image(klane.io.read_pcd(path)))
+            except ValueError as exc:
+                raise _bad_file(exc) from None
+    state.bev_cache.put(key, png)
+    return png
+
+
+def _points(state: AppState, rec) -> np.ndarray:
+    import klane.io
+
+    path = state.frame_file(rec, "pc")
+    key = _stat_key(path)
+    arr = state.points_cache.get(key)
+    if arr is None:
+        try:
+            pts = klane.io.read_pcd(path, fields=["x", "y", "z", "intensity"])
+        except ValueError as exc:
+            raise _bad_file(exc) from None
+        cols = [np.asarray(pts[name], np.float32) for name in ("x", "y", "z", "intensity")]
+        arr = np.stack(cols, axis=1)  # (N, 4)
+        arr = arr[np.any(arr[:, :3] != 0, axis=1)]  # drop no-return points (x = y = z = 0)
+        arr = np.ascontiguousarray(arr.astype("<f4"))
+        state.points_cache.put(key, arr)
+    return arr
+
+
+def _prediction(state: AppState, rec) -> tuple[np.ndarray, np.ndarray]:
+    if state.predictor is None:
+        raise AppError(404, "no model loaded; start the app with --ckpt CKPT or --model heuristic")
+    key = (rec.ts, rec.paths.get("pc"), rec.paths.get("bev_tensor"))
+    hit = state.pred_cache.get(key)
+    if hit is None:
+        try:
+            hit = P.check_prediction(state.predictor.predict(rec), state.predictor.name)
+        except (ValueError, FileNotFoundError) as exc:
+            raise AppError(422, f"frame {rec.ts}: prediction failed: {exc}") from None
+        state.pred_cache.put(key, hit)
+    return hit
+
+
+def _frame_f1(label: np.ndarray, conf: np.ndarray, cls: np.ndarray) -> dict:
+    import klane.labels
+    import klane.metrics
+
+    pred_conf = (conf >= P.CONF_THRESHOLD).astype(np.uint8)
+    return {
+        "conf": float(klane.metrics.frame_f1(klane.labels.conf_of(label), pred_conf, "conf", True)),
+        "cls": float(klane.metrics.frame_f1(klane.labels.grid_of(label), cls, "cls", True)),
+    }
+
+
+# -- the router ------------------------------------------------------------------------------------------------
+
+
+def build_router(state: AppState) -> APIRouter:  # noqa: C901 - one closure per endpoint
+    """All ``/api`` routes bound to one :class:`AppState`."""
+    import klane.io
+    import klane.labels
+
+    r = APIRouter(prefix="/api")
+
+    @r.get("/info")
+    def info() -> dict:
+        index = state.index
+        splits = {s: 0 for s in SPLITS}
+        for rec in index.frames:
+            splits[rec.split] = splits.get(rec.split, 0) + 1
+        pred = state.predictor
+        return {
+            "root": str(state.root),
+            "frames": len(index.frames),
+            "splits": splits,
+            "sequences": list(index.sequences),
+            "model": None if pred is None else {"name": pred.name, "explain": _explain_available(state)},
+            "conditions": {
+                "time": list(C.TIME_CONDITIONS),
+                "road": list(C.ROAD_CONDITIONS),
+                "shape": list(C.SHAPE_CONDITIONS),
+                "occ": list(C.OCC_CONDITIONS),
+            },
+            "lane_colours": [list(c) for c in C.LANE_COLOURS],
+            "grid": {
+                "rows": C.GRID_ROWS, "cols": C.GRID_COLS, "label_cols": C.LABEL_COLS, "cell_x_m": C.CELL_X_M,
+                "cell_y_m": C.CELL_Y_M, "image_rows": C.LABEL_IMAGE_ROWS, "image_cols": C.LABEL_IMAGE_COLS,
+                "pixel_m": C.LABEL_IMAGE_PIXEL_M, "roi_x": list(C.ROI_X), "roi_y": list(C.ROI_Y),
+                "road_z_m": -1.5, "num_lanes": C.NUM_LANES,
+            },
+            "calib_fields": list(CALIB_FIELDS),
+        }
+
+    @r.get("/frames")
+    def frames(
+        split: str = "",
+        seq: str = "",
+        cond: str = "",
+        offset: int = Query(0, ge=0),
+        limit: int = Query(200, ge=1, le=MAX_PAGE),
+    ) -> dict:
+        if split and split not in SPLITS:
+            raise AppError(400, f"unknown split {split!r}; expected one of {', '.join(SPLITS)}")
+        if seq:
+            state.sequence(seq)
+        wanted = _parse_filter(cond)
+        recs = state.index.split(split) if split else state.index.frames
+        if seq:
+            recs = [rec for rec in recs if rec.seq == seq]
+        if wanted:
+            recs = [rec for rec in recs if _matches(_frame_words(state, rec), wanted)]
+        page = recs[offset : offset + limit]
+        return {"total": len(recs), "offset": offset, "limit": limit, "frames": [_summary(rec) for rec in page]}
+
+    @r.get("/frames/{ts}")
+    def frame(ts: str) -> dict:
+        rec = state.record(ts)
+        paths = state.write_paths(rec)
+        calib, calib_version = _read_calib(state, rec.seq)
+        out = _summary(rec)
+        out.update(
+            description=_seq_words(state, rec.seq),
+            calibration=calib,
+            versions={
+                "label": _label_version(paths),
+                "calib": calib_version,
+                "conditions": text_version(_line_of(state.description_path(), ts)),
+            },
+            label_target=state.rel(paths["label"]),
+            model=None if state.predictor is None else state.predictor.name,
+        )
+        return out
+
+    @r.get("/frames/{ts}/bev.png")
+    def bev_png(ts: str) -> Response:
+        return Response(_bev_png(state, state.record(ts)), media_type="image/png")
+
+    @r.get("/frames/{ts}/camera.jpg")
+    def camera(ts: str) -> Response:
+        path = state.frame_file(state.record(ts), "frontal_img")
+        return FileResponse(path, media_type="image/jpeg" if path.suffix.lower() in (".jpg", ".jpeg") else None)
+
+    @r.get("/frames/{ts}/points.bin")
+    def points(ts: str, max_points: int = Query(C.POINTS_PER_FRAME, ge=1, le=4 * C.POINTS_PER_FRAME)) -> Response:
+        arr = _points(state, state.record(ts))
+        if len(arr) > max_points:
+            arr = arr[np.linspace(0, len(arr) - 1, max_points).astype(np.int64)]
+        return Response(
+            arr.tobytes(),
+            media_type="application/octet-stream",
+            headers={"X-Point-Count": str(len(arr)), "X-Point-Fields": "x,y,z,intensity"},
+        )
+
+    @r.get("/frames/{ts}/label")
+    def label(ts: str) -> JSONResponse:
+        rec = state.record(ts)
+        paths = state.write_paths(rec)
+        version = _label_version(paths)
+        body = {"ts": ts, "exists": False, "version": version, "label": None, "polylines": {},
+                "path": state.rel(paths["label"])}
+        if paths["label"].exists():
+            path = check_inside(state.root_real, paths["label"], state.root)
+            try:
+                lab = klane.io.read_label(path)
+            except ValueError as exc:
+                raise _bad_file(exc) from None
+            body.update(exists=True, label=lab.reshape(-1).tolist(),
+                        polylines=_polylines_json(klane.labels.label_to_polylines(lab)))
+        return JSONResponse(body, headers={"ETag": f'"{version}"'})
+
+    @r.post("/label/preview")
+    def preview(body: PreviewBody) -> dict:
+        lab = klane.labels.rasterize_polylines(_parse_lanes(body.lanes))
+        return {"label": lab.reshape(-1).tolist(), "problems": klane.labels.validate_label(lab)}
+
+    @r.put("/frames/{ts}/label")
+    def save_label(ts: str, body: LabelBody) -> dict:
+        polylines = _parse_lanes(body.lanes)
+        lab = klane.labels.rasterize_polylines(polylines)
+        image = klane.labels.render_label_image(polylines)
+        with state.write_lock:
+            rec = state.record(ts)
+            paths = state.write_paths(rec)
+            for key in ("label", "bev_image_label"):
+                check_writable_target(state.root_real, paths[key], state.root)
+            check_version(f"label of frame {ts}", body.base_version, _label_version(paths))
+            try:
+                klane.io.write_label(paths["label"], lab, overwrite=paths["label"].exists())
+                klane.io.write_bev_image_label(
+                    paths["bev_image_label"], image, overwrite=paths["bev_image_label"].exists()
+                )
+            except FileExistsError as exc:  # another process created it between our check and the write
+                raise AppError(409, f"{exc} (nothing overwritten; reload the frame)") from None
+            version = _label_version(paths)
+            state.reindex()
+        log.info("saved label of %s: %s", ts, sorted(polylines))
+        return {"version": version, "written": [state.rel(paths["label"]), state.rel(paths["bev_image_label"])],
+                "lanes": sorted(polylines)}
+
+    @r.get("/frames/{ts}/prediction")
+    def prediction(ts: str) -> dict:
+        rec = state.record(ts)
+        conf, cls = _prediction(state, rec)
+        f1 = None
+        if rec.has("label"):
+            try:
+                f1 = _frame_f1(klane.io.read_label(state.frame_file(rec, "label")), conf, cls)
+            except ValueError as exc:
+                raise _bad_file(exc) from None
+        return {
+            "model": state.predictor.name,
+            "conf": np.clip(np.round(conf * 255), 0, 255).astype(np.uint8).reshape(-1).tolist(),
+            "cls": cls.reshape(-1).tolist(),
+            "polylines": {str(k): v for k, v in P.grid_polylines(np.where(conf >= P.CONF_THRESHOLD, cls, 255)).items()},
+            "f1": f1,
+        }
+
+    @r.get("/frames/{ts}/explain")
+    def explain(ts: str, row: int | None = Query(None, ge=0, lt=C.GRID_ROWS),
+                col: int | None = Query(None, ge=0, lt=C.GRID_COLS)) -> dict:
+        rec = state.record(ts)
+        query = None if row is None or col is None else (row, col)
+        return _explain(state, rec, query)
+
+    @r.get("/frames/{ts}/conditions")
+    def conditions(ts: str) -> JSONResponse:
+        rec = state.record(ts)
+        line = _line_of(state.description_path(), ts)
+        version = text_version(line)
+        body = {"ts": ts, "is_test": rec.split == "test", "exists": line is not None,
+                "num_lanes": rec.num_lanes, "conditions": list(rec.conditions), "version": version}
+        return JSONResponse(body, headers={"ETag": f'"{version}"'})
+
+    @r.put("/frames/{ts}/conditions")
+    def save_conditions(ts: str, body: ConditionsBody) -> dict:
+        words = _check_conditions(body.conditions, body.num_lanes)
+        with state.write_lock:
+            rec = state.record(ts)
+            if rec.split != "test":
+                raise AppError(400, f"frame {ts} is a {rec.split} frame; conditions are annotated for test frames")
+            path = check_writable_target(state.root_real, state.description_path(), state.root)
+            check_version(f"description of frame {ts}", body.base_version, text_version(_line_of(path, ts)))
+            desc = klane.io.TestDescription(ts=ts, num_lanes=int(body.num_lanes), conditions=words)
+            klane.io.update_test_description(path, desc)
+            version = text_version(_line_of(path, ts))
+            state.reindex()
+        log.info("saved conditions of %s: %s", ts, words)
+        return {"version": version, "conditions": list(words), "num_lanes": body.num_lanes,
+                "written": [state.rel(path)]}
+
+    @r.get("/sequences/{seq}/calib")
+    def calib(seq: str) -> JSONResponse:
+        state.sequence(seq)
+        values, version = _read_calib(state, seq)
+        body = {"seq": seq, "exists": values is not None, "values": values, "version": version,
+                "path": state.rel(state.calib_path(seq))}
+        return JSONResponse(body, headers={"ETag": f'"{version}"'})
+
+    @r.put("/sequences/{seq}/calib")
+    def save_calib(seq: str, body: CalibBody) -> dict:
+        values = _check_calib(body.values)
+        with state.write_lock:
+            state.sequence(seq)
+            path = check_writable_target(state.root_real, state.calib_path(seq), state.root)
+            check_version(f"calibration of {seq}", body.base_version, file_version(path))
+            klane.io.write_calib(path, klane.io.Calibration(**values), overwrite=True, backup=True)
+            version = file_version(path)
+            state.reindex()
+        log.info("saved calibration of %s", seq)
+        return {"version": version, "values": values, "written": [state.rel(path)]}
+
+    return r
+
+
+def _seq_words(state: AppState, seq: str) -> list[str]:
+    try:
+        return list(state.index.description(seq))
+    except (KeyError, FileNotFoundError, ValueError):
+        return []
+
+
+# -- explain ---------------------------------------------------------------------------------------------------
+
+
+def _explain_available(state: AppState) -> bool:
+    pred = state.predictor
+    if pred is None or getattr(pred, "model", None) is None:
+        return False
+    try:
+        import klane.explain
+    except ImportError:
+        return False
+    return hasattr(klane.explain, "explain_frame")
+
+
+def _explain(state: AppState, rec, query) -> dict:
+    if not _explain_available(state):
+        raise AppError(404, "Explain needs a network checkpoint (start the app with --ckpt CKPT)")
+    import klane.explain
+
+    pred = state.predictor
+    try:
+        figures = klane.explain.explain_frame(pred.model, state.index, rec.ts, query=query)
+    except (ValueError, FileNotFoundError) as exc:
+        raise AppError(422, f"frame {rec.ts}: explain failed: {exc}") from None
+    images = []
+    titles = {"input": "BEV input | label | prediction", "features": "block feature heatmaps",
+              "attention": "attention of the query patch, per block (head average)"}
+    for key, rgb in _figure_items(figures):
+        title = titles.get(key, key)
+        images.append({"title": title, "png": base64.b64encode(_png(rgb)).decode("ascii"),
+                       "shape": list(np.asarray(rgb).shape)})
+    return {"ts": rec.ts, "query": list(query) if query else None, "images": images}
+
+
+def _figure_items(figures) -> list[tuple[str, np.ndarray]]:
+    """Accept a mapping title -> RGB array, a list of (title, RGB) or a dataclass with such fields."""
+    if dataclasses.is_dataclass(figures):
+        figures = {f.name: getattr(figures, f.name) for f in dataclasses.fields(figures)}
+    items = figures.items() if hasattr(figures, "items") else figures
+    out = []
+    for title, rgb in items:
+        arr = np.asarray(rgb)
+        if arr.ndim == 3 and arr.shape[2] in (3, 4) and arr.dtype == np.uint8:
+            out.append((str(title), arr[..., :3]))
+    return out

@@ -1,0 +1,96 @@
+"""The FastAPI application of ``klane app``: the static page, the API router, error handling, a local guard.
+
+Writes come only from this page: a state-changing request must send JSON, and a request that names an Origin
+must come from the page's own host (so another web site open in the browser cannot post to the app).
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+from pathlib import Path
+from urllib.parse import urlsplit
+
+from fastapi import FastAPI, Request
+from fastapi.exceptions import RequestValidationError
+from fastapi.responses import FileResponse, JSONResponse
+
+from klane.app.api import AppState, build_router
+from klane.app.safety import AppError
+
+log = logging.getLogger(__name__)
+
+STATIC_DIR = Path(__file__).parent / "static"
+_MEDIA = {".html": "text/html", ".js": "text/javascript", ".css": "text/css", ".png": "image/png",
+          ".svg": "image/svg+xml", ".ico": "image/x-icon"}
+_SAFE_METHODS = {"GET", "HEAD", "OPTIONS"}
+
+
+def _static_files() -> dict[str, Path]:
+    """The served static files, by name (a fixed listing: no path from a request reaches the file system)."""
+    return {p.name: p for p in STATIC_DIR.iterdir() if p.is_file() and p.suffix in _MEDIA}
+
+
+def create_app(data_root: str | os.PathLike, predictor=None) -> FastAPI:
+    """Build the app for one K-Lane tree.
+
+    Args:
+        data_root: the tree (train/, test/, description_frames_test.txt); every file the app touches lies in it.
+        predictor: optional object with ``name`` and ``predict(record) -> {"conf", "cls"}`` (see
+            :mod:`klane.app.predict`); ``model`` on it (a torch module) enables the Explain panel.
+
+    Raises:
+        FileNotFoundError: ``data_root`` is not a folder.
+    """
+    state = AppState(data_root, predictor)
+    app = FastAPI(title="klane app", docs_url=None, redoc_url=None, openapi_url=None)
+    app.state.klane = state
+    static = _static_files()
+
+    @app.exception_handler(AppError)
+    async def _app_error(request: Request, exc: AppError) -> JSONResponse:
+        return JSONResponse({"detail": exc.message}, status_code=exc.status)
+
+    @app.exception_handler(RequestValidationError)
+    async def _invalid(request: Request, exc: RequestValidationError) -> JSONResponse:
+        parts = []
+        for err in exc.errors():
+            where = ".".join(str(x) for x in err.get("loc", ()) if x != "body")
+            parts.append(f"{where}: {err.get('msg')}" if where else str(err.get("msg")))
+        return JSONResponse({"detail": "invalid request: " + "; ".join(parts)}, status_code=422)
+
+    @app.middleware("http")
+    async def _local_guard(request: Request, call_next):
+        if request.method not in _SAFE_METHODS:
+            origin = request.headers.get("origin")
+            if origin and urlsplit(origin).netloc != request.headers.get("host", ""):
+                return JSONResponse({"detail": f"cross-origin write from {origin} refused"}, status_code=403)
+            ctype = request.headers.get("content-type", "").split(";")[0].strip()
+            if ctype != "application/json":
+                return JSONResponse({"detail": "writes must send a JSON body (Content-Type: application/json)"},
+                                    status_code=415)
+        response = await call_next(request)
+        response.headers.setdefault("Cache-Control", "no-store")
+        response.headers.setdefault("X-Content-Type-Options", "nosniff")
+        return response
+
+    @app.get("/", include_in_schema=False)
+    def index() -> FileResponse:
+        return FileResponse(STATIC_DIR / "index.html", media_type="text/html")
+
+    @app.get("/static/{name}", include_in_schema=False)
+    def static_file(name: str) -> FileResponse:
+        path = static.get(name)
+        if path is None:
+            raise AppError(404, f"no static file {name!r}")
+        return FileResponse(path, media_type=_MEDIA[path.suffix])
+
+    app.include_router(build_router(state))
+    return app
+
+
+def serve(app: FastAPI, host: str = "127.0.0.1", port: int = 8765) -> None:
+    """Run the app with uvicorn until interrupted."""
+    import uvicorn
+
+    uvicorn.run(app, host=host, port=port, log_level="warning")

@@ -1,0 +1,143 @@
+// The lane labelling editor: polylines per lane id 0..5 on the 1152 x 576 BEV labelling image (4 cm pixels).
+// Points are kept in continuous image coordinates (col c, row r; (0, 0) is the top-left corner) and sent as
+// lidar metres: x = 46.08 - 0.04 r, y = 11.52 - 0.04 c.
+"use strict";
+
+class LabelEditor {
+  constructor(canvas, preview, colours, onChange) {
+    this.canvas = canvas; this.preview = preview; this.colours = colours; this.onChange = onChange || (() => {});
+    this.image = null; this.rows = 1152; this.cols = 576; this.pixel = 0.04; this.xMax = 46.08; this.yMax = 11.52;
+    this.lanes = {}; this.lane = 2; this.undoStack = []; this.redoStack = [];
+    this.view = { s: 1, ox: 0, oy: 0 }; this.drag = null; this.fitted = false;
+    this.bindMouse();
+  }
+  configure(grid) {
+    this.rows = grid.image_rows; this.cols = grid.image_cols; this.pixel = grid.pixel_m;
+    this.xMax = grid.roi_x[1]; this.yMax = grid.roi_y[1];
+  }
+  // -- coordinates ----------------------------------------------------------------------------------------
+  toMetres([c, r]) { return [+(this.xMax - r * this.pixel).toFixed(4), +(this.yMax - c * this.pixel).toFixed(4)]; }
+  fromMetres([x, y]) { return [(this.yMax - y) / this.pixel, (this.xMax - x) / this.pixel]; }
+  toScreen([c, r]) { return [c * this.view.s + this.view.ox, r * this.view.s + this.view.oy]; }
+  toImage(sx, sy) { return [(sx - this.view.ox) / this.view.s, (sy - this.view.oy) / this.view.s]; }
+  eventPos(e) { const b = this.canvas.getBoundingClientRect(); return [e.clientX - b.left, e.clientY - b.top]; }
+  // -- state ----------------------------------------------------------------------------------------------
+  setImage(img) { this.image = img; if (!this.fitted) this.fit(); this.draw(); }
+  setLanes(polylines) {
+    this.lanes = {};
+    for (const [k, pts] of Object.entries(polylines || {})) this.lanes[k] = pts.map(p => this.fromMetres(p));
+    this.undoStack = []; this.redoStack = []; this.draw(); this.onChange();
+  }
+  lanesMetres() {
+    const out = {};
+    for (const [k, pts] of Object.entries(this.lanes)) if (pts.length) out[k] = pts.map(p => this.toMetres(p));
+    return out;
+  }
+  snapshot() { return JSON.stringify(this.lanes); }
+  push() { this.undoStack.push(this.snapshot()); this.redoStack = []; }
+  changed() { this.draw(); this.onChange(); }
+  undo() { if (!this.undoStack.length) return; this.redoStack.push(this.snapshot()); this.lanes = JSON.parse(this.undoStack.pop()); this.changed(); }
+  redo() { if (!this.redoStack.length) return; this.undoStack.push(this.snapshot()); this.lanes = JSON.parse(this.redoStack.pop()); this.changed(); }
+  selectLane(k) { this.lane = k; this.draw(); }
+  clearLane() { if (!(this.lanes[this.lane] || []).length) return; this.push(); this.lanes[this.lane] = []; this.changed(); }
+  addPoint(p) {
+    this.push();
+    (this.lanes[this.lane] = this.lanes[this.lane] || []).push(p);
+    this.changed();
+  }
+  hit(sx, sy) {  // nearest point within 7 screen px, the selected lane first
+    let best = null, bestD = 49;
+    const order = [String(this.lane), ...Object.keys(this.lanes).filter(k => k !== String(this.lane))];
+    for (const k of order) (this.lanes[k] || []).forEach((p, i) => {
+      const [x, y] = this.toScreen(p), d = (x - sx) ** 2 + (y - sy) ** 2;
+      if (d < bestD - (k === String(this.lane) ? 1e-9 : 0)) { bestD = d; best = { k, i }; }
+    });
+    return best;
+  }
+  // -- view -----------------------------------------------------------------------------------------------
+  fit() {
+    const w = this.canvas.clientWidth || this.canvas.width, h = this.canvas.clientHeight || this.canvas.height;
+    const s = Math.min(w / this.cols, h / this.rows);
+    this.view = { s, ox: (w - this.cols * s) / 2, oy: (h - this.rows * s) / 2 };
+    this.fitted = true; this.draw();
+  }
+  zoomBy(f, sx, sy) {
+    const w = this.canvas.clientWidth || this.canvas.width, h = this.canvas.clientHeight || this.canvas.height;
+    if (sx === undefined) { sx = w / 2; sy = h / 2; }
+    const [c, r] = this.toImage(sx, sy), s = Math.min(40, Math.max(0.2, this.view.s * f));
+    this.view = { s, ox: sx - c * s, oy: sy - r * s }; this.draw();
+  }
+  bindMouse() {
+    const cv = this.canvas;
+    cv.addEventListener("contextmenu", e => {
+      e.preventDefault();
+      const h = this.hit(...this.eventPos(e));
+      if (h) { this.push(); this.lanes[h.k].splice(h.i, 1); this.changed(); }
+    });
+    cv.addEventListener("mousedown", e => {
+      const [sx, sy] = this.eventPos(e);
+      if (e.button === 1 || (e.button === 0 && e.shiftKey)) { this.drag = { pan: true, last: [sx, sy] }; e.preventDefault(); return; }
+      if (e.button !== 0) return;
+      const h = this.hit(sx, sy);
+      if (h) { this.drag = { k: h.k, i: h.i, before: this.snapshot(), moved: false }; this.lane = +h.k; this.draw(); return; }
+      const [c, r] = this.toImage(sx, sy);
+      if (c < 0 || r < 0 || c > this.cols || r > this.rows) return;
+      this.addPoint([Math.min(c, this.cols - 0.01), Math.min(r, this.rows - 0.01)]);
+    });
+    window.addEventListener("mousemove", e => {
+      if (!this.drag) return;
+      const [sx, sy] = this.eventPos(e);
+      if (this.drag.pan) {
+        this.view.ox += sx - this.drag.last[0]; this.view.oy += sy - this.drag.last[1]; this.drag.last = [sx, sy]; this.draw(); return;
+      }
+      const [c, r] = this.toImage(sx, sy);
+      this.lanes[this.drag.k][this.drag.i] = [Math.min(Math.max(c, 0), this.cols - 0.01), Math.min(Math.max(r, 0), this.rows - 0.01)];
+      this.drag.moved = true; this.draw();
+    });
+    window.addEventListener("mouseup", () => {
+      const d = this.drag; this.drag = null;
+      if (d && !d.pan && d.moved) { this.undoStack.push(d.before); this.redoStack = []; this.changed(); }
+    });
+    cv.addEventListener("wheel", e => { e.preventDefault(); this.zoomBy(Math.exp(-e.deltaY * 0.0015), ...this.eventPos(e)); }, { passive: false });
+  }
+  // -- drawing --------------------------------------------------------------------------------------------
+  draw() {
+    const cv = this.canvas, w = cv.clientWidth || cv.width, h = cv.clientHeight || cv.height;
+    if (cv.width !== w || cv.height !== h) { cv.width = w; cv.height = h; }
+    const g = cv.getContext("2d"), { s, ox, oy } = this.view;
+    g.fillStyle = "#000"; g.fillRect(0, 0, w, h);
+    g.imageSmoothingEnabled = false;
+    if (this.image) g.drawImage(this.image, ox, oy, this.cols * s, this.rows * s);
+    g.strokeStyle = "#444"; g.strokeRect(ox, oy, this.cols * s, this.rows * s);
+    if (s >= 3) {  // label cells (8 x 4 pixels) when zoomed in
+      g.strokeStyle = "rgba(255,255,255,0.12)"; g.beginPath();
+      for (let c = 0; c <= this.cols; c += 4) { g.moveTo(ox + c * s, oy); g.lineTo(ox + c * s, oy + this.rows * s); }
+      for (let r = 0; r <= this.rows; r += 8) { g.moveTo(ox, oy + r * s); g.lineTo(ox + this.cols * s, oy + r * s); }
+      g.stroke();
+    }
+    for (const [k, pts] of Object.entries(this.lanes)) {
+      const col = `rgb(${this.colours[k].join(",")})`, sel = String(k) === String(this.lane);
+      g.strokeStyle = col; g.lineWidth = sel ? 2 : 1.5; g.beginPath();
+      pts.forEach((p, i) => { const [x, y] = this.toScreen(p); if (i) g.lineTo(x, y); else g.moveTo(x, y); });
+      g.stroke();
+      for (const p of pts) {
+        const [x, y] = this.toScreen(p);
+        g.beginPath(); g.arc(x, y, sel ? 4.5 : 3.5, 0, 2 * Math.PI); g.fillStyle = col; g.fill();
+        if (sel) { g.strokeStyle = "#fff"; g.lineWidth = 1; g.stroke(); }
+      }
+    }
+    g.lineWidth = 1;
+  }
+  drawPreview(flat, grid) {  // flat: 144 * 150 label values
+    const g = this.preview.getContext("2d"), W = grid.label_cols, H = grid.rows;
+    const img = g.createImageData(W, H);
+    for (let r = 0; r < H; r++) for (let c = 0; c < W; c++) {
+      const v = flat ? flat[r * W + c] : 255, o = (r * W + c) * 4;
+      let rgb = [0, 0, 0];
+      if (c < grid.cols) { if (v < 6) rgb = this.colours[v]; }
+      else rgb = v === 255 ? this.colours[c - grid.cols] : [40, 40, 40];
+      img.data[o] = rgb[0]; img.data[o + 1] = rgb[1]; img.data[o + 2] = rgb[2]; img.data[o + 3] = 255;
+    }
+    g.putImageData(img, 0, 0);
+  }
+}

@@ -1,0 +1,42 @@
+"""``klane app``: the local web app (browse, visualise, calibrate, annotate, label, explain)."""
+
+from __future__ import annotations
+
+import argparse
+
+NAME = "app"
+HELP = "start the local web app on a K-Lane tree (browse, visualise, calibrate, annotate, label lanes)"
+DESCRIPTION = (
+    "Serve the klane web app for one K-Lane tree and print its URL. Binds to 127.0.0.1 unless --host says "
+    "otherwise. Inference (--ckpt or --model heuristic) is optional."
+)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--data-root", required=True, help="the K-Lane tree (train/, test/, descriptions)")
+    model = parser.add_mutually_exclusive_group()
+    model.add_argument("--ckpt", help="a klane checkpoint for inference, F1 and the Explain panel")
+    model.add_argument("--model", choices=["heuristic"], help="use the model-free heuristic detector")
+    parser.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1: this machine only)")
+    parser.add_argument("--port", type=int, default=8765, help="port (default 8765)")
+
+
+def run(args: argparse.Namespace) -> int:
+    from klane.app import predict
+    from klane.app.server import create_app, serve
+
+    if not 0 < args.port < 65536:
+        raise ValueError(f"--port {args.port}: expected 1..65535")
+    predictor = None
+    if args.ckpt:
+        predictor = predict.checkpoint_predictor(args.ckpt)
+    elif args.model == "heuristic":
+        predictor = predict.heuristic_predictor()
+    app = create_app(args.data_root, predictor=predictor)
+    host = f"[{args.host}]" if ":" in args.host else args.host
+    n = len(app.state.klane.index.frames)
+    print(f"klane app: {n} frames from {args.data_root}; open http://{host}:{args.port}/ (Ctrl-C to stop)", flush=True)
+    if args.host not in ("127.0.0.1", "localhost", "::1"):
+        print(f"klane app: listening on {args.host}: anyone who can reach this address can edit the tree", flush=True)
+    serve(app, host=args.host, port=args.port)
+    return 0
