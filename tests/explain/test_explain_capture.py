@@ -1,0 +1,137 @@
+"""klane.explain: hooks leave outputs unchanged, attention rows sum to one, query mapping, pictures."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+
+from klane import explain  # noqa: E402
+from klane.models import build, dummy_batch  # noqa: E402
+
+TINY = dict(encoder_channels=4, hidden_dim=64, heads=2, dim_head=8, mlp_dim=32, c_out=8, head_hidden=8)
+TINY_RNF = dict(encoder_channels=4, rnf_widths=(4, 4, 8, 8, 8), head_hidden=8)
+
+
+def _tiny(name: str, **extra):
+    torch.manual_seed(0)
+    overrides = TINY_RNF if "rnf" in name else {k: v for k, v in TINY.items() if "gfc-t" in name or k not in
+                                                  ("heads", "dim_head")}  # fmt: skip
+    return build(name, **overrides, **extra).eval()
+
+
+@pytest.fixture(scope="module")
+def gfct():
+    return _tiny("pillars-gfc-t3")
+
+
+@pytest.fixture(scope="module")
+def batch(gfct):
+    return dummy_batch(gfct, seed=1)
+
+
+@pytest.mark.parametrize("name", ["pillars-gfc-t3", "pillars-gfc-m1", "pillars-rnf-s13"])
+def test_capture_leaves_outputs_unchanged(name):
+    model = _tiny(name)
+    batch = dummy_batch(model, seed=2)
+    with torch.no_grad():
+        before = model(batch)
+    exp = explain.capture(model, batch, query=(70, 70))
+    with torch.no_grad():
+        after = model(batch)
+    assert np.array_equal(exp.conf, before["conf"][0].numpy())
+    assert np.array_equal(exp.cls_logits, before["cls_logits"][0].numpy())
+    assert torch.equal(after["conf"], before["conf"]) and torch.equal(after["cls_logits"], before["cls_logits"])
+    # All hooks removed again.
+    assert not any(m._forward_hooks for m in model.modules())
+
+
+def test_gfc_features_are_what_the_network_uses(gfct, batch):
+    exp = explain.capture(gfct, batch)
+    bb = gfct.backbone
+    assert exp.block_names == ["block 1", "block 2", "block 3"]
+    assert [f.shape for f in exp.features] == [(1, 144, 144)] * 3  # N_h / p^2 = 64 / 64
+    # The last block's map, flipped back to projection orientation, through the network's own tail and head.
+    last = torch.from_numpy(exp.features[-1].copy()).flip(-2, -1)[None]
+    with torch.no_grad():
+        raw = gfct.head(bb.out_conv(last))
+        ref = gfct(batch)
+    conf = torch.sigmoid(raw["conf_logit"][0, 0].flip(-2, -1))
+    assert torch.allclose(conf, ref["conf"][0], atol=1e-6)
+
+
+def test_attention_rows_sum_to_one(gfct, batch):
+    exp = explain.capture(gfct, batch, query=(10, 100))
+    assert len(exp.attention) == 3
+    for a in exp.attention:
+        assert a.shape == (2, 324, 324)
+        assert np.allclose(a.sum(-1), 1.0, atol=1e-5)
+        assert (a >= 0).all()
+    assert len(exp.query_maps) == 3
+    for m in exp.query_maps:
+        assert m.shape == (144, 144)
+        assert np.isclose(m.sum() / 64.0, 1.0, atol=1e-5)  # each patch value spread on 8 x 8 cells
+    token = exp.query_token
+    ref = explain.attention_to_map(exp.attention[1][:, token].mean(0), 144, 8)
+    assert np.array_equal(exp.query_maps[1], ref)
+
+
+def test_mixer_and_rnf_have_no_attention():
+    exp = explain.capture(_tiny("pillars-gfc-m1"), dummy_batch(_tiny("pillars-gfc-m1")), query=(5, 5))
+    assert exp.attention == [] and exp.query_maps == []
+    model = _tiny("pillars-rnf-s13")
+    exp = explain.capture(model, dummy_batch(model))
+    assert exp.block_names == [f"stage {i}" for i in range(1, 6)]
+    assert [f.shape for f in exp.features] == [(c, 144, 144) for c in (4, 4, 8, 8, 8)]
+
+
+def test_query_token_follows_the_flip():
+    # Label cell (0, 0) is the far-left corner = the last patch of the projection-orientation token order.
+    assert explain.query_token((0, 0), 144, 8) == 323
+    assert explain.query_token((143, 143), 144, 8) == 0
+    assert explain.query_token((143, 0), 144, 8) == 17  # nearest row, leftmost = first row of patches, last col
+    with pytest.raises(ValueError, match="outside"):
+        explain.query_token((144, 0), 144, 8)
+    row = np.zeros(324)
+    row[explain.query_token((20, 30), 144, 8)] = 1.0
+    amap = explain.attention_to_map(row, 144, 8)
+    r, c = np.nonzero(amap)
+    assert (r.min(), r.max(), c.min(), c.max()) == (16, 23, 24, 31)
+
+
+def test_default_query_finds_the_occluded_lane():
+    from klane import labels
+
+    xs = np.array([0.0, 46.0])
+    polylines = {2: np.stack([xs, [1.75, 1.75]], 1), 3: np.stack([xs, [-1.75, -1.75]], 1)}
+    grid = labels.grid_of(labels.rasterize_polylines(polylines))
+    # Returns everywhere on a 0.1 m lattice, except a shadow over lane 3 beyond 20 m.
+    gx, gy = np.meshgrid(np.arange(0.05, 46.0, 0.1), np.arange(-11.45, 11.5, 0.1), indexing="ij")
+    shadow = (gx > 20.0) & (np.abs(gy + 1.75) < 1.0)
+    pts = {"x": gx[~shadow], "y": gy[~shadow]}
+    row, col = explain.default_query(grid, pts)
+    assert grid[row, col] == 3
+    assert labels.cell_center_xy(row, col)[0] > 20.0
+    # Nothing occluded: the ego lane's centre.
+    row, col = explain.default_query(grid, {"x": gx.ravel(), "y": gy.ravel()})
+    assert row == 72 and abs(labels.cell_center_xy(row, col)[1]) < 0.2
+
+
+def test_pictures_have_the_right_sizes(gfct, batch):
+    exp = explain.capture(gfct, batch, query=(40, 60))
+    bev = np.zeros((576, 288, 3), np.uint8)
+    grid = np.full((144, 144), 255, np.uint8)
+    grid[:, 60] = 2
+    inp = explain.render_input(bev, grid, explain._pred_grid(exp))
+    feats = explain.render_features(exp)
+    att = explain.render_attention(exp, bev, grid)
+    for img in (inp, feats, att):
+        assert img.dtype == np.uint8 and img.ndim == 3 and img.shape[2] == 3
+        assert img.shape[0] > 100 and img.shape[1] > 100
+    assert att.shape[1] > att.shape[0]  # three tall (2:1) panels side by side
+    lanes = explain.overlay_lanes(bev, grid)
+    assert lanes.shape == bev.shape and (lanes[:, 120:122] == (255, 255, 0)).all()
+    boxed = explain._draw_box(bev, (40, 60), 8, 144)
+    r, c = np.nonzero(boxed[..., 0])
+    assert (r.min(), r.max(), c.min(), c.max()) == (40 * 4, 48 * 4 - 1, 56 * 2, 64 * 2 - 1)
