@@ -61,10 +61,11 @@ def load_checkpoint(path_or_dict, map_location="cpu") -> tuple[nn.Module, dict]:
 
     ckpt = read_checkpoint(path_or_dict, map_location)
     model_cfg = ckpt["config"]["model"]
-    model = build(model_cfg["name"], **model_cfg.get("overrides", {}))
+    with torch.device("meta"):  # every tensor comes from the checkpoint (strict), so skip the random init
+        model = build(model_cfg["name"], **model_cfg.get("overrides", {}))
     state = ckpt["model"]
     state = {k[len("module."):] if k.startswith("module.") else k: v for k, v in state.items()}
-    model.load_state_dict(state, strict=True)
+    model.load_state_dict(state, strict=True, assign=True)
     if map_location is not None and not callable(map_location) and not isinstance(map_location, dict):
         model.to(map_location)
     return model, ckpt
