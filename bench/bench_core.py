@@ -108,8 +108,8 @@ def bench_project(rng: np.random.Generator, n: int) -> None:
 def bench_f1(rng: np.random.Generator, n: int) -> None:
     for kind in ("conf", "cls"):
         frames = random_frames(rng, n, kind)
-        fast, t_fast = timed(lambda: [metrics.frame_f1(a, b, kind) for a, b in frames], repeat=3)
-        slow, t_slow = timed(lambda: [f1_loop(a, b, kind) for a, b in frames])
+        fast, t_fast = timed(lambda fs, k: [metrics.frame_f1(a, b, k) for a, b in fs], frames, kind, repeat=3)
+        slow, t_slow = timed(lambda fs, k: [f1_loop(a, b, k) for a, b in fs], frames, kind)
         assert fast == slow, f"frame_f1 ({kind}) differs from the per-cell loop"
         print(f"frame_f1 {kind:4s} {n} frames: klane {t_fast * 1e3:8.1f} ms   loop {t_slow * 1e3:8.1f} ms   "
               f"ratio {t_slow / t_fast:6.1f}x   equal: yes")

@@ -1,5 +1,5 @@
 """Public label helpers (implemented in klane.geometry.labels): grid geometry, existence columns, validation,
 polylines <-> label with the K-Lane rasterisation rule."""
 
-from klane.geometry.labels import *  # noqa: F401,F403
+from klane.geometry.labels import *
 from klane.geometry.labels import __all__  # noqa: F401

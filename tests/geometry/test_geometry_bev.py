@@ -148,7 +148,7 @@ def test_pillarize_inclusive_roi_and_cap():
     pillars, indices = bev.pillarize(_cloud(pts))
     rows = {tuple(r) for r in indices[: 3].tolist()}
     assert rows == {(0, 0, 0), (0, 15, 72), (0, 144, 144)}
-    big = [p for p in range(3) if indices[p, 1] == 15][0]
+    big = next(p for p in range(3) if indices[p, 1] == 15)
     # First 32 in file order: intensities 0..31.
     np.testing.assert_allclose(pillars[big, :, 3], np.arange(32) / 128.0, atol=1e-7)
 
@@ -182,7 +182,7 @@ def test_render_bev_image_one_point_and_colours():
 def test_geometry_does_not_import_torch():
     if "torch" in sys.modules:
         pytest.skip("torch imported by another test in this process")
-    import klane.bev  # noqa: F401
+    import klane.bev
     import klane.labels  # noqa: F401
 
     assert "torch" not in sys.modules

@@ -123,3 +123,26 @@ def test_render_label_image_and_round_trip_to_polylines():
     assert sorted(back) == [2, 3]
     assert np.all(np.diff(back[3][:, 0]) > 0)
     assert L.grid_of(L.rasterize_polylines(back)).tolist() == L.grid_of(label).tolist()
+
+
+def test_single_vertex_and_argmax_against_a_loop(rng):
+    # One vertex: one pixel -> one cell. (46.08 - 5) / 0.32 = 128.375, (11.52 - 1) / 0.16 = 65.75.
+    g = L.grid_of(L.rasterize_polylines({1: np.array([[5.0, 1.0]])}))
+    assert np.argwhere(g == 1).tolist() == [[128, 65]]
+    # A wiggly line: the vectorised per-row argmax equals a plain loop over its pixels.
+    x = np.linspace(-2, 48, 60)
+    line = np.stack([x, 3 * np.sin(x / 4) + rng.normal(0, 0.3, len(x))], axis=1)
+    px = L.polyline_pixels(line)
+    expected = np.full((144, 144), 255, np.uint8)
+    for row in range(144):
+        counts = [0] * 144
+        for r, c in px.tolist():
+            if r // 8 == row:
+                counts[c // 4] += 1
+        if max(counts):
+            expected[row, counts.index(max(counts))] = 0
+    np.testing.assert_array_equal(L.grid_of(L.rasterize_polylines({0: line})), expected)
+    # Consecutive pixels are 8-neighbours: no gaps in the drawn line.
+    walk = L.polyline_pixels(np.array([[1.0, -10.0], [45.0, 10.0]]))
+    order = walk[np.lexsort((walk[:, 1], walk[:, 0]))]
+    assert np.abs(np.diff(order, axis=0)).max() <= 1

@@ -25,8 +25,16 @@ from klane.eval.metrics import decode, frame_f1, read_prediction
 
 log = logging.getLogger(__name__)
 
-__all__ = ["BASE_METRICS", "LOGIT_METRICS", "CONDITION_GROUPS", "EvalResult", "score_frame", "score_frames",
-           "evaluate", "condition_groups"]
+__all__ = [
+    "BASE_METRICS",
+    "CONDITION_GROUPS",
+    "LOGIT_METRICS",
+    "EvalResult",
+    "condition_groups",
+    "evaluate",
+    "score_frame",
+    "score_frames",
+]
 
 BASE_METRICS = ("conf", "cls", "conf_strict", "cls_strict")
 LOGIT_METRICS = ("conf_by_cls", "conf_cls_idx")

@@ -24,7 +24,7 @@ import numpy as np
 from klane import constants as C
 from klane.io.atomic import atomic_write_bytes
 
-__all__ = ["frame_counts", "frame_f1", "f1_from_counts", "decode", "write_prediction", "read_prediction"]
+__all__ = ["decode", "f1_from_counts", "frame_counts", "frame_f1", "read_prediction", "write_prediction"]
 
 _SHAPE = (C.GRID_ROWS, C.GRID_COLS)
 _SHIFTS = [(dr, dc) for dr in (0, 1, 2) for dc in (0, 1, 2)]  # (0, 0) first

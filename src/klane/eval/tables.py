@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-__all__ = ["TABLE_COLUMNS", "render_table", "render_csv"]
+__all__ = ["TABLE_COLUMNS", "render_csv", "render_table"]
 
 # (heading, group key: "total" or a condition group)
 TABLE_COLUMNS = (

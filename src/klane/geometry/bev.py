@@ -22,7 +22,7 @@ import numpy as np
 
 from klane import constants as C
 
-__all__ = ["as_columns", "project", "pillarize", "render_bev_image", "BEV_GREY", "BEV_RED", "BEV_GREEN"]
+__all__ = ["BEV_GREEN", "BEV_GREY", "BEV_RED", "as_columns", "pillarize", "project", "render_bev_image"]
 
 # Colours of the labelling view, by intensity band (the published labelling tool's look).
 BEV_GREY = (128, 128, 128)  # intensity < 10
@@ -43,10 +43,8 @@ def as_columns(points, fields: tuple[str, ...] = C.PCD_FIELDS) -> dict[str, np.n
     """
     if isinstance(points, np.ndarray) and points.dtype.names is not None:
         names = points.dtype.names
-        get = lambda name: points[name]  # noqa: E731
     elif isinstance(points, Mapping):
         names = tuple(points.keys())
-        get = lambda name: points[name]  # noqa: E731
     else:
         raise TypeError(
             f"points: expected a structured array or a dict of 1-D arrays, got {type(points).__name__}"
@@ -56,7 +54,7 @@ def as_columns(points, fields: tuple[str, ...] = C.PCD_FIELDS) -> dict[str, np.n
         raise KeyError(f"points: missing field(s) {missing}; found {list(names)}")
     cols = {}
     for f in fields:
-        col = np.asarray(get(f), dtype=np.float64)
+        col = np.asarray(points[f], dtype=np.float64)
         if col.ndim != 1:
             raise ValueError(f"points: field {f!r} has shape {col.shape}, expected 1-D")
         cols[f] = col

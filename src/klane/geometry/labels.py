@@ -25,9 +25,20 @@ import numpy as np
 from klane import constants as C
 
 __all__ = [
-    "cell_center_xy", "xy_to_cell", "xy_to_image_pixel", "proj_to_label", "label_to_proj", "grid_of", "conf_of",
-    "existence_of", "label_from_grid", "validate_label", "polyline_pixels", "rasterize_polylines",
-    "render_label_image", "label_to_polylines",
+    "cell_center_xy",
+    "conf_of",
+    "existence_of",
+    "grid_of",
+    "label_from_grid",
+    "label_to_polylines",
+    "label_to_proj",
+    "polyline_pixels",
+    "proj_to_label",
+    "rasterize_polylines",
+    "render_label_image",
+    "validate_label",
+    "xy_to_cell",
+    "xy_to_image_pixel",
 ]
 
 _ROWS, _COLS = C.LABEL_IMAGE_ROWS, C.LABEL_IMAGE_COLS
@@ -156,34 +167,32 @@ def validate_label(label: np.ndarray) -> list[str]:
 
 
 # ---------------------------------------------------------------- polylines -> pixels
-def _clip_segment(p0: np.ndarray, p1: np.ndarray, lo: np.ndarray, hi: np.ndarray):
-    """Liang-Barsky clip of segment p0->p1 to the box [lo, hi]; None when outside."""
+def _clip_segments(p0: np.ndarray, p1: np.ndarray, lo: np.ndarray, hi: np.ndarray):
+    """Liang-Barsky clip of segments p0 -> p1 ((S, 2) each) to the box [lo, hi]: (a, b, keep)."""
     d = p1 - p0
-    t0, t1 = 0.0, 1.0
-    for axis in range(2):
-        for p, q in ((-d[axis], p0[axis] - lo[axis]), (d[axis], hi[axis] - p0[axis])):
-            if p == 0:
-                if q < 0:
-                    return None
-                continue
-            t = q / p
-            if p < 0:
-                t0 = max(t0, t)
-            else:
-                t1 = min(t1, t)
-            if t0 > t1:
-                return None
-    return p0 + t0 * d, p0 + t1 * d
+    t0 = np.zeros(len(p0))
+    t1 = np.ones(len(p0))
+    keep = np.ones(len(p0), dtype=bool)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        for axis in range(2):
+            for p, q in ((-d[:, axis], p0[:, axis] - lo[axis]), (d[:, axis], hi[axis] - p0[:, axis])):
+                parallel = p == 0
+                keep &= ~(parallel & (q < 0))
+                t = q / p
+                t0 = np.where(~parallel & (p < 0), np.maximum(t0, t), t0)
+                t1 = np.where(~parallel & (p > 0), np.minimum(t1, t), t1)
+    keep &= t0 <= t1
+    return p0 + t0[:, None] * d, p0 + t1[:, None] * d, keep
 
 
-def _walk(r0: int, c0: int, r1: int, c1: int) -> np.ndarray:
-    """8-connected DDA pixels from (r0, c0) to (r1, c1) inclusive, (n, 2) int64."""
-    n = max(abs(r1 - r0), abs(c1 - c0))
-    if n == 0:
-        return np.array([[r0, c0]], dtype=np.int64)
-    t = np.arange(n + 1, dtype=np.float64) / n
-    r = np.floor(r0 + t * (r1 - r0) + 0.5).astype(np.int64)
-    c = np.floor(c0 + t * (c1 - c0) + 0.5).astype(np.int64)
+def _walk(r0: np.ndarray, c0: np.ndarray, r1: np.ndarray, c1: np.ndarray) -> np.ndarray:
+    """8-connected DDA pixels of every segment (r0, c0) -> (r1, c1) inclusive, concatenated: (n, 2) int64."""
+    n = np.maximum(np.abs(r1 - r0), np.abs(c1 - c0))  # (S,)
+    seg = np.repeat(np.arange(len(n)), n + 1)
+    step = np.arange(len(seg)) - np.repeat(np.cumsum(n + 1) - (n + 1), n + 1)
+    t = step / np.maximum(n[seg], 1)
+    r = np.floor(r0[seg] + t * (r1 - r0)[seg] + 0.5).astype(np.int64)
+    c = np.floor(c0[seg] + t * (c1 - c0)[seg] + 0.5).astype(np.int64)
     return np.stack([r, c], axis=1)
 
 
@@ -202,24 +211,17 @@ def polyline_pixels(xy: np.ndarray) -> np.ndarray:
     eps = 1e-9
     lo = np.array([C.ROI_X[0] + eps, C.ROI_Y[0] + eps])
     hi = np.array([C.ROI_X[1] - eps, C.ROI_Y[1] - eps])
-    pieces = []
     if len(xy) == 1:
-        if (xy[0] >= lo).all() and (xy[0] <= hi).all():
-            pieces.append(np.array(xy_to_image_pixel(xy[0, 0], xy[0, 1]))[None])
-    for p0, p1 in zip(xy[:-1], xy[1:]):
-        clipped = _clip_segment(p0, p1, lo, hi)
-        if clipped is None:
-            continue
-        a, b = clipped
-        r0, c0 = xy_to_image_pixel(a[0], a[1])
-        r1, c1 = xy_to_image_pixel(b[0], b[1])
-        pieces.append(_walk(r0, c0, r1, c1))
-    if not pieces:
+        xy = np.concatenate([xy, xy])  # a single vertex: a zero-length segment
+    a, b, keep = _clip_segments(xy[:-1], xy[1:], lo, hi)
+    if not keep.any():
         return np.zeros((0, 2), dtype=np.int64)
-    px = np.concatenate(pieces)
-    px[:, 0] = np.clip(px[:, 0], 0, _ROWS - 1)
-    px[:, 1] = np.clip(px[:, 1], 0, _COLS - 1)
-    return np.unique(px, axis=0)
+    a, b = a[keep], b[keep]
+    r0, c0 = xy_to_image_pixel(a[:, 0], a[:, 1])
+    r1, c1 = xy_to_image_pixel(b[:, 0], b[:, 1])
+    px = _walk(r0, c0, r1, c1)
+    flat = np.unique(np.clip(px[:, 0], 0, _ROWS - 1) * _COLS + np.clip(px[:, 1], 0, _COLS - 1))
+    return np.stack([flat // _COLS, flat % _COLS], axis=1)
 
 
 def _check_polylines(polylines: Mapping[int, np.ndarray]) -> None:
@@ -236,8 +238,8 @@ def rasterize_polylines(polylines: Mapping[int, np.ndarray]) -> np.ndarray:
         px = polyline_pixels(polylines[k])
         if not len(px):
             continue
-        counts = np.zeros((C.GRID_ROWS, C.GRID_COLS), dtype=np.int64)
-        np.add.at(counts, (px[:, 0] // _PX_PER_ROW, px[:, 1] // _PX_PER_COL), 1)
+        cells = (px[:, 0] // _PX_PER_ROW) * C.GRID_COLS + px[:, 1] // _PX_PER_COL
+        counts = np.bincount(cells, minlength=C.GRID_ROWS * C.GRID_COLS).reshape(C.GRID_ROWS, C.GRID_COLS)
         rows = np.flatnonzero(counts.any(axis=1))
         grid[rows, counts[rows].argmax(axis=1)] = k  # argmax returns the first maximum: first on ties
     return label_from_grid(grid)
