@@ -1,0 +1,105 @@
+"""klane check: a clean mini tree passes; each corruption is reported by sequence, ts and reason."""
+
+from __future__ import annotations
+
+import json
+import pickle
+
+import numpy as np
+import pytest
+from conftest import mini_label
+
+from klane.cli import main
+from klane.io.check import check_tree
+
+
+def test_clean_tree_passes(mini_tree, capsys):
+    for depth in ("quick", "default", "deep"):
+        report = check_tree(mini_tree, depth=depth)
+        assert report.ok, report.render()
+        assert report.frames == 6 and report.splits == {"train": 3, "test": 2, "unlabelled": 1}
+    assert main(["check", str(mini_tree), "--no-progress"]) == 0
+    out = capsys.readouterr().out
+    assert "6 frames in 2 sequences (train 3, test 2, unlabelled 1)" in out and "OK: no problems found" in out
+
+
+def _corrupt(root):
+    """Apply one corruption per frame / file; return {(seq, ts) or 'tree': expected message fragment}."""
+    # Truncated ASCII point cloud: half of its lines.
+    pc = root / "train/seq_1/pc/pc_000001000000001.pcd"
+    lines = pc.read_bytes().split(b"\n")
+    pc.write_bytes(b"\n".join(lines[: 11 + 65536]) + b"\n")
+    # Wrong label shape.
+    lab = root / "train/seq_1/bev_tensor_label/bev_tensor_label_000001100000002.pickle"
+    lab.write_bytes(pickle.dumps(np.zeros((144, 144), np.uint8)))
+    # Bad label value.
+    bad = mini_label()
+    bad[3, 4] = 77
+    (root / "train/seq_2/bev_tensor_label/bev_tensor_label_000002000000001.pickle").write_bytes(pickle.dumps(bad))
+    # Existence column inconsistent with the grid (test label).
+    ex = mini_label()
+    ex[50, 146] = 2
+    (root / "test/bev_tensor_label_000001200000003.pickle").write_bytes(pickle.dumps(ex))
+    # Bad description word, missing calibration.
+    (root / "train/seq_2/description.txt").write_text("urban,sunny\n")
+    (root / "train/seq_1/calib_seq.txt").unlink()
+    # Two occN on one description line.
+    desc = root / "description_frames_test.txt"
+    desc.write_text(desc.read_text().replace("000002100000002,4, urban, daylight, curve, occ1", "000002100000002,4, urban, occ0, occ1"))
+    # A test label without raw data (and without a description line).
+    (root / "test/bev_tensor_label_000003000000000.pickle").write_bytes(pickle.dumps(mini_label()))
+    # A badly named file, a broken camera image and a wrongly shaped pillar tensor.
+    (root / "train/seq_2/pc/pc_12345.pcd").write_text("junk")
+    (root / "train/seq_2/frontal_img/frontal_img_000002200000003.jpg").write_bytes(b"not a jpeg")
+    (root / "train/seq_2/bev_tensor/bev_tensor_000002000000001.pickle").write_bytes(
+        pickle.dumps((np.zeros((1, 10, 32, 7), np.float32), np.zeros((1, 10, 3), np.int32)))
+    )
+    return {
+        ("seq_1", "000001000000001"): "pc: train/seq_1/pc/pc_000001000000001.pcd: expected 131072 points, found 65536",
+        ("seq_1", "000001100000002"): "label: train/seq_1/bev_tensor_label/bev_tensor_label_000001100000002.pickle: label has shape (144, 144), expected (144, 150)",
+        ("seq_2", "000002000000001"): "values [77]",
+        ("seq_1", "000001200000003"): "existence column 146",
+        ("", "000003000000000"): "test label has no raw data",
+        ("seq_2", "000002200000003"): "frontal_img: ",
+        ("seq_2", "000002100000002"): "test label has no line in description_frames_test.txt",
+    }
+
+
+@pytest.mark.parametrize("depth", ["quick", "default", "deep"])
+def test_corruptions_are_reported(mini_tree, depth):
+    expected = _corrupt(mini_tree)
+    report = check_tree(mini_tree, depth=depth)
+    assert not report.ok
+    if depth == "quick":  # quick reads only the header and last line: a cut at a line boundary goes unseen
+        del expected[("seq_1", "000001000000001")]
+    for key, fragment in expected.items():
+        assert key in report.broken, f"{key} not reported: {report.render()}"
+        assert any(fragment in reason for reason in report.broken[key]), (key, report.broken[key])
+    assert any("no raw data" in r for r in report.broken[("", "000003000000000")])
+    assert any("no line in description_frames_test.txt" in r for r in report.broken[("", "000003000000000")])
+    tree = "\n".join(report.tree_problems)
+    assert "seq_1: missing train/seq_1/calib_seq.txt" in tree
+    assert "seq_2: train/seq_2/description.txt: unknown condition word(s) 'sunny'" in tree
+    assert "description_frames_test.txt: line 2: expected exactly one of occ0..occ6, found 2" in tree
+    assert "pc_12345.pcd: unexpected name" in tree
+    if depth != "quick":  # quick mode does not load the pillar tensor
+        assert any("pillars has shape (1, 10, 32, 7)" in r for r in report.broken[("seq_2", "000002000000001")])
+
+
+def test_cli_exit_status_and_json(mini_tree, tmp_path, capsys):
+    _corrupt(mini_tree)
+    out_json = tmp_path / "report.json"
+    assert main(["check", str(mini_tree), "--no-progress", "--json", str(out_json)]) == 1
+    out = capsys.readouterr().out
+    assert "Traceback" not in out
+    assert "seq_1:\n  000001000000001  pc: " in out
+    assert "(no sequence: test label without raw data):\n  000003000000000" in out
+    assert out.strip().endswith("BROKEN: see above")
+    data = json.loads(out_json.read_text())
+    assert data["ok"] is False and data["frames"] == 7
+    assert {"seq": "", "ts": "000003000000000"}.items() <= data["broken_frames"][0].items()
+
+
+def test_cli_missing_root(tmp_path, capsys):
+    assert main(["check", str(tmp_path / "nope")]) == 2
+    assert "dataset root not found" in capsys.readouterr().err
