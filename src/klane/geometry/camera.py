@@ -1,0 +1,74 @@
+"""Lidar -> front camera projection with the K-Lane calibration (klane-format.md, "Calibration").
+
+A lidar point p maps to the camera as p_c = R p + t with R = Rz(yaw) Ry(pitch) Rx(roll) (degrees) and
+t = (x, y, z) metres. The camera frame keeps the lidar's axes (x forward, y left, z up), so
+u = px - fx * y_c / x_c and v = py - fy * z_c / x_c; points with x_c <= 0 are behind the camera.
+"""
+
+from __future__ import annotations
+
+from typing import Protocol
+
+import numpy as np
+
+
+class CalibrationLike(Protocol):
+    fx: float
+    fy: float
+    px: float
+    py: float
+    roll: float
+    pitch: float
+    yaw: float
+    x: float
+    y: float
+    z: float
+
+
+def rotation_from_rpy(roll_deg: float, pitch_deg: float, yaw_deg: float) -> np.ndarray:
+    """(3, 3) float64 R = Rz(yaw) @ Ry(pitch) @ Rx(roll), angles in degrees."""
+    r, p, y = np.deg2rad([roll_deg, pitch_deg, yaw_deg])
+    rx = np.array([[1, 0, 0], [0, np.cos(r), -np.sin(r)], [0, np.sin(r), np.cos(r)]])
+    ry = np.array([[np.cos(p), 0, np.sin(p)], [0, 1, 0], [-np.sin(p), 0, np.cos(p)]])
+    rz = np.array([[np.cos(y), -np.sin(y), 0], [np.sin(y), np.cos(y), 0], [0, 0, 1]])
+    return rz @ ry @ rx
+
+
+def camera_from_lidar(calib: CalibrationLike) -> np.ndarray:
+    """(4, 4) float64 homogeneous transform taking lidar points to the camera frame."""
+    out = np.eye(4)
+    out[:3, :3] = rotation_from_rpy(calib.roll, calib.pitch, calib.yaw)
+    out[:3, 3] = (calib.x, calib.y, calib.z)
+    return out
+
+
+def project_to_image(
+    calib: CalibrationLike, xyz: np.ndarray, image_size: tuple[int, int] | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """Project lidar points to pixels.
+
+    Args:
+        calib: a klane.io.Calibration (or anything with its ten attributes).
+        xyz: (N, 3) lidar-frame points in metres.
+        image_size: optional (width, height); if given, points outside the image are also invalid.
+
+    Returns:
+        uv: (N, 2) float64 pixel coordinates (u right, v down); NaN where the point is behind the camera.
+        valid: (N,) bool, True where x_c > 0 (and inside the image when ``image_size`` is given).
+    """
+    xyz = np.asarray(xyz, dtype=np.float64)
+    if xyz.ndim != 2 or xyz.shape[1] != 3:
+        raise ValueError(f"xyz has shape {xyz.shape}, expected (N, 3)")
+    cam_from_lidar = camera_from_lidar(calib)
+    p_c = xyz @ cam_from_lidar[:3, :3].T + cam_from_lidar[:3, 3]  # (N, 3) camera frame
+    valid = p_c[:, 0] > 0
+    with np.errstate(divide="ignore", invalid="ignore"):
+        u = calib.px - calib.fx * p_c[:, 1] / p_c[:, 0]
+        v = calib.py - calib.fy * p_c[:, 2] / p_c[:, 0]
+    uv = np.stack([u, v], axis=1)  # (N, 2)
+    uv[~valid] = np.nan
+    valid &= np.isfinite(uv).all(axis=1)
+    if image_size is not None:
+        width, height = image_size
+        valid &= (uv[:, 0] >= 0) & (uv[:, 0] < width) & (uv[:, 1] >= 0) & (uv[:, 1] < height)
+    return uv, valid
