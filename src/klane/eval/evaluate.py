@@ -97,14 +97,16 @@ class EvalResult:
     fps: float | None = None
 
     def to_json(self) -> dict:
-        """The benchmark.md / issue schema: {"frames", "total": {...}, "conditions": {name: {...}}}."""
-        out = {"frames": self.frames, "total": dict(self.total), "conditions": {k: dict(v) for k, v in
-                                                                               self.conditions.items()}}
-        if self.missing:
-            out["missing"] = list(self.missing)
-        if self.fps is not None:
-            out["fps"] = self.fps
-        return out
+        """Exactly the benchmark schema: {"frames", "total": {metric: %}, "conditions": {group: {metric: %}}}.
+
+        Metrics: conf, cls, conf_strict, cls_strict, plus conf_by_cls and conf_cls_idx when the predictions carry
+        class logits. ``missing`` and ``fps`` stay attributes (not in the JSON).
+        """
+        return {
+            "frames": self.frames,
+            "total": dict(self.total),
+            "conditions": {group: dict(scores) for group, scores in self.conditions.items()},
+        }
 
 
 def _mean_percent(values: list[float]) -> float:
