@@ -20,7 +20,10 @@ class TinyNet(nn.Module):
         self.body = nn.Sequential(nn.Conv2d(3, width, 3, padding=1), nn.ReLU(), nn.Conv2d(width, 8, 1))
 
     def forward(self, batch):
-        x = self.body(batch["proj"])  # (B, 8, H, W)
+        x = batch["proj"]
+        if x.shape[-1] != 144:  # a real (B, 3, 1152, 1152) projection: pool to the grid first
+            x = torch.nn.functional.avg_pool2d(x, x.shape[-1] // 144)  # (B, 3, 144, 144)
+        x = self.body(x)  # (B, 8, 144, 144)
         return {"conf": torch.sigmoid(x[:, 0]), "cls_logits": x[:, 1:]}
 
 
@@ -58,3 +61,36 @@ class FakeLaneDataset(torch.utils.data.Dataset):
 
 def make_dataset(split: str, kind: str = "proj", **kwargs) -> FakeLaneDataset:
     return FakeLaneDataset(split, kind, seed=0 if split == "train" else 1, **kwargs)
+
+
+def make_tree(root, n_train: int = 2, n_test: int = 2, num_points: int = 3000, seed: int = 0):
+    """A tiny K-Lane tree written with klane.io: binary clouds with bright lane stripes, labels, test descriptions."""
+    from pathlib import Path
+
+    from klane import labels
+    from klane.io import TestDescription, write_label, write_pcd, write_test_descriptions
+    from klane.io.index import frame_paths
+
+    rng = np.random.default_rng(seed)
+    root = Path(root)
+    descs = []
+    for i in range(n_train + n_test):
+        split = "train" if i < n_train else "test"
+        ts = f"{1616000000000000 + i * 1000:015d}"[-15:]
+        paths = frame_paths(root, "seq_1", ts, split)
+        lanes = {2: np.array([[1.0, 1.7 + 0.1 * i], [45.0, 1.7 + 0.1 * i]]), 3: np.array([[1.0, -1.8], [45.0, -1.8]])}
+        x = rng.uniform(0.5, 46, num_points)
+        y = rng.uniform(-11, 11, num_points)
+        inten = rng.uniform(0, 8, num_points)
+        for k, (lane, line) in enumerate(lanes.items()):
+            sl = slice(k * 300, (k + 1) * 300)
+            y[sl] = line[0, 1] + rng.normal(0, 0.03, 300)
+            inten[sl] = 60.0
+        points = {"x": x.astype(np.float32), "y": y.astype(np.float32), "z": np.full(num_points, -1.5, np.float32),
+                  "intensity": inten.astype(np.float32), "reflectivity": (inten * 100).astype(np.float32)}
+        write_pcd(paths["pc"], points, data="binary")
+        write_label(paths["label"], labels.rasterize_polylines(lanes))
+        if split == "test":
+            descs.append(TestDescription(ts, 2, ("daylight", "urban", "occ0")))
+    write_test_descriptions(root / "description_frames_test.txt", descs)
+    return root

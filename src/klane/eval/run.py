@@ -267,11 +267,54 @@ def predict(model_or_predictor, index, split: str = "test", out_dir: str | os.Pa
         Path(out_dir).mkdir(parents=True, exist_ok=True)
     result, timing = run_predictor(predictor, dataset, batch_size, workers, out_dir, warmup, progress)
     fps = timing["fps"]
+    if fps is not None and math.isfinite(fps):
+        result.fps = round(fps, 3)
     data = dict(result.to_json())
-    data["fps"] = None if fps is None or not math.isfinite(fps) else round(fps, 3)
+    data["fps"] = result.fps
     data["gflops"] = None if gflops is None else round(gflops, 3)
-    try:
-        table = metrics.render_table(result, fps=fps)
-    except TypeError:
-        table = metrics.render_table(result)
+    table = metrics.render_table(result)
     return EvalReport(result, data, table, fps, gflops, timing["frames"], Path(out_dir) if out_dir else None)
+
+
+def lanes_of(prediction: dict[str, np.ndarray]) -> dict[int, np.ndarray]:
+    """Lanes of one prediction as polylines: {lane id: (N, 2) x, y in metres, ordered by x}, taken from the
+    predicted id grid where the confidence is above 0.5 (the benchmark's conf_cls_idx)."""
+    from klane import labels
+
+    grid = np.asarray(prediction["cls"], np.uint8).copy()
+    grid[np.asarray(prediction["conf"]) <= 0.5] = 255
+    return labels.label_to_polylines(labels.label_from_grid(grid))
+
+
+def infer_clouds(model, pcd_paths: list, device: str | None = None, pred_dir: str | os.PathLike | None = None,
+                 fuse: bool = True) -> dict:
+    """Predict raw point clouds. Returns {"model": name, "frames": [{"pcd", "lanes": {id: [[x, y], ...]},
+    "num_lanes", "lane_cells"}]} with x, y in metres (lidar frame, x forward, y left)."""
+    from klane import bev, metrics
+    from klane.data import collate
+    from klane.io import read_pcd
+
+    predictor = ModelPredictor(model, device=device, fuse=fuse)
+    frames = []
+    for path in pcd_paths:
+        path = Path(path)
+        if not path.is_file():
+            raise FileNotFoundError(f"{path}: no such point cloud")
+        points = read_pcd(path)
+        if predictor.input_kind == "proj":
+            item = {"proj": bev.project(points)}
+        else:
+            pillars, indices = bev.pillarize(points)
+            item = {"pillars": pillars, "pillar_indices": indices}
+        pred = predictor.predict(collate([item]))[0]
+        if pred_dir is not None:
+            metrics.write_prediction(Path(pred_dir) / f"{path.stem}.npz", pred["conf"], pred["cls"],
+                                     pred.get("cls_logits"))
+        lanes = lanes_of(pred)
+        frames.append({
+            "pcd": str(path),
+            "num_lanes": len(lanes),
+            "lane_cells": int(((pred["conf"] > 0.5)).sum()),
+            "lanes": {str(k): np.round(v, 3).tolist() for k, v in sorted(lanes.items())},
+        })
+    return {"model": getattr(model, "name", type(model).__name__), "units": "m", "frames": frames}

@@ -55,3 +55,20 @@ def lane_loss(out: dict[str, torch.Tensor], label: torch.Tensor) -> tuple[torch.
     from klane.models.losses import lane_loss as _lane_loss
 
     return _lane_loss(out, label)
+
+
+def load_model(path_or_dict, map_location: str = "cpu") -> tuple[nn.Module, dict]:
+    """(model, checkpoint) from a klane checkpoint (best.pt, last.pt, convert-official output)."""
+    from klane.train.checkpoint import load_state
+
+    ckpt = load_state(path_or_dict) if not isinstance(path_or_dict, dict) else path_or_dict
+    name = ckpt.get("config", {}).get("model", {}).get("name", "")
+    if ":" not in name:
+        from klane.models import load_checkpoint
+
+        return load_checkpoint(ckpt, map_location=map_location)
+    from klane.config import ModelConfig
+
+    model = build_model(ModelConfig(name=name, overrides=ckpt["config"]["model"].get("overrides", {})))
+    model.load_state_dict(ckpt["model"])
+    return model.to(map_location), ckpt

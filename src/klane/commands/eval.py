@@ -1,0 +1,53 @@
+"""klane eval: run a checkpoint (or the heuristic baseline) over a split, write predictions, the table and JSON."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+NAME = "eval"
+HELP = "evaluate a checkpoint on a split: prediction npz per frame, Table-1 Markdown + JSON with FPS and GFLOPs"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--ckpt", help="klane checkpoint (best.pt / last.pt / convert-official output)")
+    parser.add_argument("--model", default="ckpt", choices=["ckpt", "heuristic"],
+                        help="'heuristic' runs klane.heuristic.HeuristicDetector instead of a network")
+    parser.add_argument("--data-root", required=True, help="K-Lane tree")
+    parser.add_argument("--split", default="test", choices=["train", "test"])
+    parser.add_argument("--out", help="output folder (default: eval-<split> next to the checkpoint)")
+    parser.add_argument("--batch-size", type=int, default=1)
+    parser.add_argument("--device", default=None, help="cpu | cuda (default: cuda when available)")
+    parser.add_argument("--workers", type=int, default=0)
+    parser.add_argument("--no-fuse", action="store_true", help="evaluate the unfused model")
+    parser.add_argument("--max-frames", type=int, default=None, help="only the first N frames of the split")
+
+
+def run(args: argparse.Namespace) -> int:
+    from klane.eval.run import HeuristicPredictor, predict
+    from klane.io import DatasetIndex
+    from klane.io.atomic import atomic_write_text
+
+    if args.model == "heuristic":
+        model = HeuristicPredictor()
+        out = Path(args.out or f"eval-heuristic-{args.split}")
+    else:
+        if not args.ckpt:
+            raise ValueError("give --ckpt CKPT (or --model heuristic)")
+        from klane.train.modeling import load_model
+
+        model, _ = load_model(args.ckpt)
+        out = Path(args.out or Path(args.ckpt).parent / f"eval-{args.split}")
+    if args.batch_size < 1:
+        raise ValueError(f"--batch-size {args.batch_size}: expected >= 1")
+    report = predict(model, DatasetIndex(args.data_root), args.split, out / "predictions", batch_size=args.batch_size,
+                     device=args.device, workers=args.workers, fuse=not args.no_fuse, progress=True,
+                     max_frames=args.max_frames)
+    atomic_write_text(out / "metrics.json", json.dumps(report.metrics, indent=2) + "\n")
+    atomic_write_text(out / "table.md", report.table + "\n")
+    print(report.table)
+    fps = "n/a" if report.fps is None else f"{report.fps:.2f}"
+    gflops = "n/a" if report.gflops is None else f"{report.gflops:.1f}"
+    print(f"{report.frames} frames; FPS {fps}; GFLOPs {gflops}; wrote {out}/metrics.json, table.md, predictions/")
+    return 0

@@ -1,0 +1,33 @@
+"""klane infer: lane predictions for raw point clouds, as lanes (polylines in metres) a planner can use."""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+NAME = "infer"
+HELP = "predict lanes for raw .pcd clouds with a checkpoint: polylines in metres per lane id, as JSON"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--ckpt", required=True, help="klane checkpoint")
+    parser.add_argument("pcd", nargs="+", help="point cloud files (.pcd)")
+    parser.add_argument("--out", help="write the JSON here (default: print it)")
+    parser.add_argument("--pred-dir", help="also write one prediction npz per cloud into this folder")
+    parser.add_argument("--device", default=None, help="cpu | cuda (default: cuda when available)")
+
+
+def run(args: argparse.Namespace) -> int:
+    from klane.eval.run import infer_clouds
+    from klane.io.atomic import atomic_write_text
+    from klane.train.modeling import load_model
+
+    model, _ = load_model(args.ckpt)
+    result = infer_clouds(model, args.pcd, device=args.device, pred_dir=args.pred_dir)
+    text = json.dumps(result, indent=1)
+    if args.out:
+        atomic_write_text(args.out, text + "\n")
+        print(f"wrote {len(result['frames'])} frames to {args.out}")
+    else:
+        print(text)
+    return 0
