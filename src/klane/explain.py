@@ -170,7 +170,7 @@ def default_query(label_grid: np.ndarray, points=None, min_x_m: float = 10.0) ->
     mid = grid.shape[0] // 2
     left, right = np.nonzero(grid[mid] == 2)[0], np.nonzero(grid[mid] == 3)[0]
     if len(left) and len(right):
-        return mid, int(round((left[0] + right[0]) / 2))
+        return mid, (int(left[0]) + int(right[0])) // 2
     return mid, grid.shape[1] // 2
 
 
@@ -255,6 +255,19 @@ def render_attention(exp: Explanation, bev_rgb: np.ndarray, label_grid: np.ndarr
         panels.append(_draw_box(mixed, exp.query, exp.patch_size, exp.conf.shape[0]))
         titles.append(f"{name}: query ({exp.query[0]}, {exp.query[1]})")
     return _figure([panels], [titles])
+
+
+def write_png(path, rgb: np.ndarray, overwrite: bool = True):
+    """Write an (H, W, 3) uint8 picture as PNG atomically; returns the Path."""
+    import io
+
+    from PIL import Image
+
+    from klane.io.atomic import atomic_write_bytes
+
+    buf = io.BytesIO()
+    Image.fromarray(np.ascontiguousarray(rgb, dtype=np.uint8)).save(buf, format="PNG")
+    return atomic_write_bytes(path, buf.getvalue(), overwrite=overwrite)
 
 
 def _heat(values: np.ndarray, size: tuple[int, int] | None = None) -> np.ndarray:

@@ -38,7 +38,8 @@ def dataset_stats(index) -> dict:
     for seq in index.sequences:
         sequences[seq] = {s: 0 for s in SPLITS} | {"total": 0, "description": list(index.description(seq))}
     for rec in frames:
-        entry = sequences.setdefault(rec.seq, {s: 0 for s in SPLITS} | {"total": 0, "description": []})
+        # A test label without any raw file has no sequence: count it under "(none)".
+        entry = sequences.setdefault(rec.seq or "(none)", {s: 0 for s in SPLITS} | {"total": 0, "description": []})
         entry[rec.split] = entry.get(rec.split, 0) + 1
         entry["total"] += 1
     seq_words = Counter()

@@ -7,11 +7,11 @@ import pytest
 
 torch = pytest.importorskip("torch")
 
-from klane import explain  # noqa: E402
-from klane.models import build, dummy_batch  # noqa: E402
+from klane import explain
+from klane.models import build, dummy_batch
 
-TINY = dict(encoder_channels=4, hidden_dim=64, heads=2, dim_head=8, mlp_dim=32, c_out=8, head_hidden=8)
-TINY_RNF = dict(encoder_channels=4, rnf_widths=(4, 4, 8, 8, 8), head_hidden=8)
+TINY = {"encoder_channels": 4, "hidden_dim": 64, "heads": 2, "dim_head": 8, "mlp_dim": 32, "c_out": 8, "head_hidden": 8}
+TINY_RNF = {"encoder_channels": 4, "rnf_widths": (4, 4, 8, 8, 8), "head_hidden": 8}
 
 
 def _tiny(name: str, **extra):

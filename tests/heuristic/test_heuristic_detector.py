@@ -7,7 +7,7 @@ import sys
 
 import numpy as np
 import pytest
-from conftest import LINES_Y_M, conf_f1, paint, ring_ground
+from heuristic_clouds import LINES_Y_M, conf_f1, paint, ring_ground
 
 from klane import labels
 from klane.heuristic import Detection, HeuristicDetector, HeuristicParams
