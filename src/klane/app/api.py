@@ -387,6 +387,9 @@ def _prediction(state: AppState, rec) -> tuple[np.ndarray, np.ndarray]:
             hit = P.check_prediction(state.predictor.predict(rec), state.predictor.name)
         except (ValueError, FileNotFoundError) as exc:
             raise AppError(422, f"frame {rec.ts}: prediction failed: {exc}") from None
+        except Exception as exc:  # a model bug must not take the app down; the log has the traceback
+            log.exception("prediction of %s failed", rec.ts)
+            raise AppError(500, f"frame {rec.ts}: prediction failed: {type(exc).__name__}: {exc}") from None
         state.pred_cache.put(key, hit)
     return hit
 
