@@ -1,0 +1,34 @@
+"""klane demo: synthetic data -> train a CPU-sized LLDN-GFC -> evaluate -> pictures, in one command."""
+
+from __future__ import annotations
+
+import argparse
+
+NAME = "demo"
+HELP = "synthesise a small K-Lane-Sim set, train a CPU-sized LLDN-GFC, evaluate it and draw pictures"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--out", default="klane-demo", help="output folder (default ./klane-demo); re-runs resume")
+    parser.add_argument("--frames", type=int, default=160, help="synthetic frames (about half are test frames)")
+    parser.add_argument("--epochs", type=int, default=None, help="override the demo preset's epochs")
+    parser.add_argument("--seed", type=int, default=2021, help="seed of the synthetic data")
+    parser.add_argument("--pictures", type=int, default=3, help="test frames to draw")
+    parser.add_argument("--set", dest="overrides", nargs="+", action="extend", default=[], metavar="KEY=VALUE",
+                        help="override fields of configs/demo.py")
+
+
+def run(args: argparse.Namespace) -> int:
+    from klane.train.demo import run_demo
+
+    if args.frames < 4:
+        raise ValueError(f"--frames {args.frames}: need at least 4 (train and test frames)")
+    result = run_demo(args.out, frames=args.frames, epochs=args.epochs, seed=args.seed, pictures=args.pictures,
+                      overrides=tuple(args.overrides))
+    print(result.table)
+    total = result.metrics["total"]
+    times = ", ".join(f"{k[:-2]} {v:.0f} s" for k, v in result.timings.items())
+    print(f"test conf F1 {total['conf']:.1f}, cls F1 {total['cls']:.1f} ({times})")
+    print(f"wrote {result.out_dir}/metrics.json, table.md, demo.json and {len(result.pictures)} pictures in "
+          f"{result.out_dir}/pictures")
+    return 0

@@ -1,0 +1,185 @@
+"""`klane demo`: synthesise a small K-Lane-Sim tree, train the CPU-sized LLDN-GFC of configs/demo.py on it,
+evaluate on the synthetic test split, and draw pictures. Re-running on the same folder resumes / reuses work.
+
+Folder layout: DIR/data (the synthetic tree + .klane_cache), DIR/run (the training run), DIR/predictions,
+DIR/metrics.json (klane evaluate's schema plus fps and gflops), DIR/table.md, DIR/pictures/*.png,
+DIR/demo.json (timings of every stage and the settings used).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class DemoResult:
+    out_dir: Path
+    metrics: dict
+    table: str
+    timings: dict
+    pictures: list[Path]
+
+
+def _synthesise(data_dir: Path, frames: int, seed: int, workers: int) -> None:
+    from klane import sim
+
+    done = data_dir / "description_frames_test.txt"
+    if done.exists():
+        log.info("reusing the synthetic data in %s", data_dir)
+        return
+    sim.generate(data_dir, frames=frames, seed=seed, preset="small", workers=workers, pcd_format="binary",
+                 camera=True, overwrite=True, progress=True)
+
+
+def _warm_cache(cfg, kind: str, workers: int) -> None:
+    """Preprocess every frame once (parallel workers) so training epochs read only the exact cache."""
+    import torch
+    from torch.utils.data import DataLoader
+
+    from klane.data import build_dataset
+
+    for split in (cfg.data.train_split, cfg.data.val_split):
+        ds = build_dataset(cfg.data, split, kind)
+        loader = DataLoader(ds, batch_size=1, num_workers=workers, collate_fn=lambda items: None,
+                            generator=torch.Generator().manual_seed(0))
+        for _ in loader:
+            pass
+
+
+def _curve(run_dir: Path, path: Path) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = [json.loads(x) for x in (run_dir / "metrics.jsonl").read_text().splitlines() if x.strip()]
+    steps = [r["step"] for r in rows if "loss" in r]
+    losses = [r["loss"] for r in rows if "loss" in r]
+    vals = [(r["step"], r["val"]["conf_f1"], r["val"]["cls_f1"]) for r in rows if "val" in r]
+    fig, ax = plt.subplots(figsize=(7, 4), dpi=100)
+    ax.plot(steps, losses, color="tab:blue", label="train loss (dice + CE)")
+    ax.set_xlabel("step")
+    ax.set_ylabel("loss")
+    if vals:
+        ax2 = ax.twinx()
+        ax2.plot([v[0] for v in vals], [v[1] for v in vals], "o-", color="tab:green", label="val conf F1")
+        ax2.plot([v[0] for v in vals], [v[2] for v in vals], "s--", color="tab:orange", label="val cls F1")
+        ax2.set_ylabel("F1 (%)")
+        ax2.set_ylim(0, 100)
+        ax2.legend(loc="center right")
+    ax.legend(loc="upper right")
+    ax.set_title("klane demo: training curve")
+    fig.tight_layout()
+    import io
+
+    buffer = io.BytesIO()
+    fig.savefig(buffer, format="png")
+    plt.close(fig)
+    from klane.io.atomic import atomic_write_bytes
+
+    return atomic_write_bytes(path, buffer.getvalue())
+
+
+def _pictures(index, pred_dir: Path, out: Path, count: int) -> list[Path]:
+    from PIL import Image
+
+    from klane import bev, labels, metrics, vis
+    from klane.eval.run import lanes_of
+    from klane.io import read_label, read_pcd
+
+    written = []
+    records = [r for r in index.split("test") if r.has("label") and r.has("pc")][:count]
+    for record in records:
+        pred = metrics.read_prediction(pred_dir / f"{record.ts}.npz")
+        label = read_label(record.paths["label"])
+        base = bev.render_bev_image(read_pcd(record.paths["pc"]))  # (1152, 576, 3) label orientation
+        grid = np.asarray(pred["cls"], np.uint8).copy()
+        grid[pred["conf"] <= 0.5] = 255
+        sep = np.full((base.shape[0], 8, 3), 255, np.uint8)
+        panel = np.concatenate([base, sep, vis.overlay_grid(base, labels.grid_of(label), 0.8), sep,
+                                vis.overlay_grid(base, grid, 0.8)], axis=1)
+        written.append(vis.save_png(out / f"bev_{record.ts}.png", panel))
+        calib = index.calibration(record.seq)
+        if record.has("frontal_img") and calib is not None:
+            img = np.asarray(Image.open(record.paths["frontal_img"]).convert("RGB"))
+            gt = vis.draw_lanes_on_camera(img, calib, labels.label_to_polylines(label), style="dots")
+            pr = vis.draw_lanes_on_camera(img, calib, lanes_of(pred), style="line")
+            sep = np.full((8, img.shape[1], 3), 255, np.uint8)
+            written.append(vis.save_png(out / f"camera_{record.ts}.png", np.concatenate([gt, sep, pr], axis=0)))
+    return written
+
+
+def run_demo(out_dir: str | os.PathLike, frames: int = 160, epochs: int | None = None, seed: int = 2021,
+             pictures: int = 3, overrides: tuple[str, ...] = ()) -> DemoResult:
+    """Synthesise ``frames`` frames (about half become the test split), train, evaluate, draw.
+
+    Returns:
+        DemoResult with the benchmark JSON, the Markdown table, stage timings (s) and the picture paths.
+    """
+    from klane.config import apply_overrides, load_preset
+    from klane.eval.run import predict
+    from klane.io import DatasetIndex
+    from klane.io.atomic import atomic_write_text
+    from klane.train import resume, train
+    from klane.train.modeling import build_model, input_kind, load_model
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    data_dir, run_dir = out / "data", out / "run"
+    timings: dict[str, float] = {}
+    start = time.perf_counter()
+    cfg = load_preset("demo")
+    extra = [f"data.data_root={str(data_dir)!r}", *overrides]
+    if epochs is not None:
+        extra.append(f"train.epochs={epochs}")
+    cfg = apply_overrides(cfg, extra)
+    workers = max(1, cfg.data.workers)
+
+    t = time.perf_counter()
+    _synthesise(data_dir, frames, seed, workers=max(1, os.cpu_count() or 1))
+    timings["synthesise_s"] = time.perf_counter() - t
+
+    t = time.perf_counter()
+    kind = input_kind(build_model(cfg.model), cfg.data.input)
+    _warm_cache(cfg, kind, workers=max(1, os.cpu_count() or 1))
+    timings["preprocess_s"] = time.perf_counter() - t
+
+    t = time.perf_counter()
+    if (run_dir / "last.pt").exists():
+        state_epoch = __import__("torch").load(run_dir / "last.pt", map_location="cpu", weights_only=False)["epoch"]
+        if state_epoch < cfg.train.epochs:
+            resume(run_dir)
+    else:
+        train(cfg, run_dir)
+    timings["train_s"] = time.perf_counter() - t
+
+    t = time.perf_counter()
+    ckpt = run_dir / "best.pt" if (run_dir / "best.pt").exists() else run_dir / "last.pt"
+    model, _ = load_model(ckpt)
+    index = DatasetIndex(data_dir)
+    report = predict(model, index, "test", out / "predictions", batch_size=cfg.eval.batch_size, device="cpu",
+                     cache_dir=str(data_dir / ".klane_cache"), warmup=1, progress=True)
+    timings["evaluate_s"] = time.perf_counter() - t
+
+    t = time.perf_counter()
+    pics = _pictures(index, out / "predictions", out / "pictures", pictures)
+    pics.append(_curve(run_dir, out / "pictures" / "training_curve.png"))
+    timings["pictures_s"] = time.perf_counter() - t
+    timings["total_s"] = time.perf_counter() - start
+
+    atomic_write_text(out / "metrics.json", json.dumps(report.metrics, indent=2) + "\n")
+    atomic_write_text(out / "table.md", report.table + "\n")
+    summary = {"frames": frames, "test_frames": report.frames, "checkpoint": str(ckpt), "config": cfg.to_dict(),
+               "timings_s": {k: round(v, 2) for k, v in timings.items()},
+               "total": report.metrics["total"], "fps_cpu": report.fps, "gflops": report.gflops}
+    atomic_write_text(out / "demo.json", json.dumps(summary, indent=2) + "\n")
+    return DemoResult(out, report.metrics, report.table, timings, pics)

@@ -1,0 +1,84 @@
+"""Real pieces end to end on a tiny K-Lane tree: train a small LLDN, klane eval, klane infer, heuristic eval."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+import train_fakes
+from klane import cli, metrics
+from klane.config import apply_overrides, load_preset
+from klane.train import train
+
+HERE = Path(__file__).resolve().parent
+
+
+@pytest.fixture(autouse=True)
+def _fakes_on_path(monkeypatch):
+    monkeypatch.syspath_prepend(str(HERE))
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    root = train_fakes.make_tree(tmp_path_factory.mktemp("kl") / "tree")
+    cfg = apply_overrides(load_preset("demo"), [
+        f"data.data_root={str(root)!r}", "data.workers=0", "train.epochs=2", "train.batch_size=2", "train.val_every=1",
+        "train.progress=False", "model.overrides.hidden_dim=128", "model.overrides.mlp_dim=128",
+        "model.overrides.c_out=16", "model.overrides.head_hidden=16", "model.overrides.encoder_channels=8",
+    ])
+    run = root.parent / "run"
+    result = train(cfg, run)
+    return root, run, result
+
+
+def test_training_on_a_tree_validates_and_keeps_best(trained):
+    root, run, result = trained
+    assert (run / "best.pt").exists() and (run / "last.pt").exists()
+    assert len(result.history) == 2 and result.best_f1 == max(h["conf_f1"] for h in result.history)
+    assert (root / ".klane_cache").is_dir() and len(list((root / ".klane_cache").glob("*.pillars.v*.npz"))) == 4
+    vals = [json.loads(x) for x in (run / "metrics.jsonl").read_text().splitlines() if "val" in x]
+    assert len(vals) == 2 and 0.0 <= vals[-1]["val"]["conf_f1"] <= 100.0
+    best = torch.load(run / "best.pt", weights_only=False)
+    assert best["config"]["model"]["name"] == "pillars-gfc-t1" and best["epoch"] in (1, 2)
+
+
+def test_cli_eval_writes_predictions_table_json(trained, tmp_path, capsys):
+    root, run, _ = trained
+    out = tmp_path / "ev"
+    assert cli.main(["eval", "--ckpt", str(run / "best.pt"), "--data-root", str(root), "--out", str(out),
+                     "--device", "cpu"]) == 0
+    printed = capsys.readouterr().out
+    assert "| ours |" in printed or "ours" in printed
+    data = json.loads((out / "metrics.json").read_text())
+    assert {"frames", "total", "conditions", "fps", "gflops"} <= set(data)
+    assert data["frames"] == 2 and data["fps"] > 0 and data["gflops"] > 0
+    # The written predictions score the same through `klane evaluate`'s path.
+    from klane.io import DatasetIndex
+
+    again = metrics.evaluate(DatasetIndex(root), out / "predictions").to_json()
+    assert again["total"] == pytest.approx(data["total"])
+    assert (out / "table.md").read_text().startswith("|")
+
+
+def test_cli_infer_gives_polylines(trained, tmp_path):
+    root, run, _ = trained
+    pcds = sorted(str(p) for p in root.glob("train/seq_1/pc/*.pcd"))[:2]
+    out = tmp_path / "lanes.json"
+    assert cli.main(["infer", "--ckpt", str(run / "last.pt"), *pcds, "--out", str(out), "--device", "cpu"]) == 0
+    data = json.loads(out.read_text())
+    assert data["units"] == "m" and [f["pcd"] for f in data["frames"]] == pcds
+    for frame in data["frames"]:
+        for lane_id, pts in frame["lanes"].items():
+            pts = np.asarray(pts)
+            assert 0 <= int(lane_id) <= 5 and pts.shape[1] == 2
+            assert np.all(np.diff(pts[:, 0]) >= 0), "ordered by x"
+    assert cli.main(["infer", "--ckpt", str(run / "last.pt"), str(tmp_path / "nope.pcd")]) == 2
+
+
+def test_eval_errors(tmp_path, capsys):
+    assert cli.main(["eval", "--ckpt", str(tmp_path / "none.pt"), "--data-root", str(tmp_path)]) == 2
+    assert "none.pt" in capsys.readouterr().err
