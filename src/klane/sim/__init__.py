@@ -1,0 +1,28 @@
+"""K-Lane-Sim: a deterministic, physically grounded generator of K-Lane datasets (no torch).
+
+Public API:
+- ``generate(out_dir, frames, seed, preset="small"|"klane", workers=1, pcd_format="ascii", camera=True,
+  sensor="os2-64", overwrite=False, progress=False) -> Path``: write a complete tree (``klane synth``).
+- ``SENSORS: dict[str, SensorModel]``; ``SensorModel`` (beam elevations, columns, height, noise, drops).
+
+Per-frame API (used by tests and notebooks):
+- ``plan_dataset(frames, seed, preset) -> list[SequencePlan]`` (conditions, time strings, test frames);
+- ``build_world(world_rng(seed, seq), plan.spec) -> World`` (road, surroundings, traffic of a sequence);
+- ``simulate_frame(world, plan, frame, seed, sensor, camera=True, keep_scan=False) -> FrameResult`` with
+  ``.points`` (dict of float64/uint16 columns, beam-major organised, zeros for no return), ``.truth``
+  (``LaneTruth``: ``polylines`` {lane id: (N, 2) x, y}, ``occluded`` {id: shadowed metres}, ``radius_m``,
+  ``merging``), ``.conditions`` and ``.camera`` ((1200, 1920, 3) uint8); ``keep_scan=True`` keeps
+  ``.scan`` (hits, materials, returned mask) for physics checks;
+- ``write_frame(result, root, pcd_format, overwrite)``.
+"""
+
+from klane.sim.generate import FrameResult, generate, simulate_frame, world_rng, write_frame
+from klane.sim.presets import PRESETS, SequencePlan, plan_dataset
+from klane.sim.scene import World, build_world
+from klane.sim.sensor import SENSORS, SensorModel, get_sensor
+from klane.sim.truth import LaneTruth
+
+__all__ = [
+    "FrameResult", "LaneTruth", "PRESETS", "SENSORS", "SensorModel", "SequencePlan", "World", "build_world",
+    "generate", "get_sensor", "plan_dataset", "simulate_frame", "world_rng", "write_frame",
+]

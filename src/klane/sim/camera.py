@@ -1,0 +1,146 @@
+"""Front camera: per-pixel ray casting of the same scene at reduced resolution, shaded, upscaled, JPEG.
+
+The calibration follows klane-format.md: p_cam = R p_lidar + t, R = Rz(yaw) Ry(pitch) Rx(roll) in degrees,
+u = px - fx * y_c / x_c, v = py - fy * z_c / x_c (the camera frame keeps the lidar's axes, x forward).
+"""
+
+from __future__ import annotations
+
+import io
+
+import numpy as np
+from PIL import Image
+
+from klane.io import Calibration
+from klane.sim import materials as M
+from klane.sim import raycast as R
+from klane.sim.lidar import surface_materials
+from klane.sim.scene import FrameScene
+
+IMAGE_W, IMAGE_H = 1920, 1200
+RENDER_SCALE = 4  # ray cast one pixel in 4 x 4, then upscale
+JPEG_QUALITY = 88
+
+
+def rotation(roll_deg: float, pitch_deg: float, yaw_deg: float) -> np.ndarray:
+    """R = Rz(yaw) Ry(pitch) Rx(roll) (degrees)."""
+    r, p, y = np.deg2rad([roll_deg, pitch_deg, yaw_deg])
+    rx = np.array([[1, 0, 0], [0, np.cos(r), -np.sin(r)], [0, np.sin(r), np.cos(r)]])
+    ry = np.array([[np.cos(p), 0, np.sin(p)], [0, 1, 0], [-np.sin(p), 0, np.cos(p)]])
+    rz = np.array([[np.cos(y), -np.sin(y), 0], [np.sin(y), np.cos(y), 0], [0, 0, 1]])
+    return rz @ ry @ rx
+
+
+def draw_calibration(rng: np.random.Generator) -> Calibration:
+    """A windshield camera about 0.5 m ahead of and 0.3 m below the roof lidar, looking slightly down."""
+    f = rng.uniform(1150.0, 1300.0)
+    cam_pos = np.array([rng.uniform(0.3, 0.7), rng.uniform(-0.1, 0.1), rng.uniform(-0.35, -0.25)])
+    roll, pitch, yaw = rng.normal(0, 0.3), -rng.uniform(1.0, 3.0), rng.normal(0, 0.5)
+    rot = rotation(roll, pitch, yaw)
+    t = -rot @ cam_pos
+    return Calibration(
+        fx=round(f, 3), fy=round(f * rng.uniform(0.998, 1.002), 3), px=round(960 + rng.normal(0, 8), 3),
+        py=round(600 + rng.normal(0, 8), 3), roll=round(roll, 4), pitch=round(pitch, 4), yaw=round(yaw, 4),
+        x=round(float(t[0]), 4), y=round(float(t[1]), 4), z=round(float(t[2]), 4),
+    )
+
+
+def camera_rays(calib: Calibration, scale: int = RENDER_SCALE) -> tuple[np.ndarray, np.ndarray, tuple[int, int]]:
+    """Camera centre (3,) and unit pixel rays (H*W, 3) in the lidar frame, at 1/scale resolution."""
+    w, h = IMAGE_W // scale, IMAGE_H // scale
+    u = (np.arange(w) + 0.5) * scale
+    v = (np.arange(h) + 0.5) * scale
+    uu, vv = np.meshgrid(u, v)
+    d_cam = np.stack([np.ones_like(uu), -(uu - calib.px) / calib.fx, -(vv - calib.py) / calib.fy], axis=-1)
+    rot = rotation(calib.roll, calib.pitch, calib.yaw)
+    d = d_cam.reshape(-1, 3) @ rot  # R^T d_cam, row vectors
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    centre = -rot.T @ np.array([calib.x, calib.y, calib.z])
+    return centre, d, (h, w)
+
+
+def _hash_noise(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Deterministic pseudo-random values in [0, 1) from two integer grids (texture)."""
+    h = (a.astype(np.int64) * 73856093) ^ (b.astype(np.int64) * 19349663)
+    h = (h ^ (h >> 13)) * 1274126177
+    return ((h ^ (h >> 16)) & 0xFFFF) / 65536.0
+
+
+def render_camera(scene: FrameScene, calib: Calibration, night: bool, rng: np.random.Generator,
+                  scale: int = RENDER_SCALE) -> np.ndarray:
+    """The front image (1200, 1920, 3) uint8."""
+    centre_s, dirs_s, (h, w) = camera_rays(calib, scale)
+    level = scene.sensor_from_level.T
+    origin = level @ centre_s
+    dirs = dirs_s @ level.T
+    hits = R.cast(scene, origin, dirs, max_range_m=400.0)
+    mat, wear, yellow, zfrac = surface_materials(scene, hits, origin, dirs)
+    hit = hits.kind != R.NONE
+    colour = np.zeros((len(dirs), 3))
+    mi = np.where(hit, mat, 0)
+    colour[hit] = M.COLOUR[mi[hit]]
+    colour[hit & (mat == M.PAINT) & yellow] = M.YELLOW_PAINT
+    paint = hit & (mat == M.PAINT)
+    colour[paint] *= (0.55 + 0.45 * wear[paint])[:, None]
+    # Vehicle body colours.
+    body = hit & (hits.kind == R.BOX) & (mat == M.BODY)
+    body[body] = scene.boxes["kind"][hits.obj[body]] == 0
+    if body.any():
+        cols = np.array([v.colour for v in scene.world.vehicles])
+        colour[body] = cols[scene.boxes["vidx"][hits.obj[body]]]
+    p = origin + np.where(hit, hits.t, 0.0)[:, None] * dirs
+    # Textures: asphalt grain and patches, facade windows.
+    g = hits.kind == R.GROUND
+    if g.any():
+        n1 = _hash_noise(np.floor(hits.s[g] * 5), np.floor(hits.d[g] * 5))
+        n2 = _hash_noise(np.floor(hits.s[g] / 6), np.floor(hits.d[g] / 3) + 7)
+        colour[g] *= (0.88 + 0.2 * n1 + 0.12 * (n2 - 0.5))[:, None]
+    fac = hit & (hits.kind == R.QUAD) & (mat == M.FACADE)
+    if fac.any():
+        o = hits.obj[fac]
+        along = np.hypot(*(p[fac, :2] - scene.quads["p0"][o]).T)
+        zz = p[fac, 2] - scene.quads["z0"][o]
+        win = (np.mod(along, 2.0) > 0.4) & (np.mod(along, 2.0) < 1.6) & (np.mod(zz, 3.2) > 1.0) & (zz > 2.5)
+        tint = _hash_noise(np.floor(o / 8), np.zeros(len(o)))[:, None]
+        colour[fac] *= 0.75 + 0.5 * tint
+        colour[np.flatnonzero(fac)[win]] = (0.12, 0.14, 0.18) if not night else (0.5, 0.45, 0.3)
+    # Lighting.
+    nrm = hits.normal
+    if not night:
+        sun = np.array([-0.4, 0.3, 0.86])
+        sun /= np.linalg.norm(sun)
+        shade = 0.55 + 0.5 * np.clip(nrm @ sun, 0, 1)
+        light = shade[:, None] * np.array([1.0, 0.98, 0.95])
+    else:
+        dist = np.where(hit, hits.t, 1e3)
+        fwd = np.clip(dirs[:, 0], 0, 1)
+        beam = np.exp(-((np.arctan2(np.abs(dirs[:, 1]), np.maximum(dirs[:, 0], 1e-3)) / 0.35) ** 2))
+        beam *= np.exp(-((np.maximum(-dirs[:, 2], 0) * 0 + np.maximum(dirs[:, 2] + 0.02, 0)) / 0.05) ** 2)
+        head = 2.5 * beam * fwd / (1.0 + (dist / 12.0) ** 2)
+        lamps = 0.0
+        if scene.world.road.urban:
+            lamps = 0.08 + 0.05 * _hash_noise(np.floor(np.nan_to_num(hits.s) / 30), np.zeros(len(dirs)))
+        light = (0.03 + head + lamps)[:, None] * np.array([1.0, 0.92, 0.75])
+    img = colour * light
+    # Emissive lights: tail lights always a little, strongly at night; sky.
+    tail = hit & (mat == M.TAILLIGHT)
+    img[tail] = (0.9, 0.1, 0.08) if night else (0.65, 0.08, 0.06)
+    if not night:
+        fog = 1 - np.exp(-np.where(hit, hits.t, np.inf) / 350.0)
+        horizon = np.array([0.78, 0.8, 0.82])
+        img = img * (1 - fog[:, None]) + horizon * fog[:, None]
+        elev = np.clip(dirs[:, 2], 0, 1)[:, None]
+        sky = horizon * (1 - elev) + np.array([0.5, 0.62, 0.8]) * elev
+    else:
+        sky = np.array([0.02, 0.025, 0.04]) + 0.02 * (1 - np.clip(dirs[:, 2] * 5, 0, 1))[:, None]
+    img[~hit] = sky[~hit] if sky.ndim == 2 else sky
+    small = np.clip(img.reshape(h, w, 3) * 255.0, 0, 255).astype(np.uint8)
+    big = np.asarray(Image.fromarray(small).resize((IMAGE_W, IMAGE_H), Image.BILINEAR), dtype=np.float32)
+    big += rng.normal(0.0, 2.5 if not night else 1.5, big.shape).astype(np.float32)  # sensor noise
+    return np.clip(big, 0, 255).astype(np.uint8)
+
+
+def encode_jpeg(img: np.ndarray, quality: int = JPEG_QUALITY) -> bytes:
+    buf = io.BytesIO()
+    Image.fromarray(img).save(buf, format="JPEG", quality=quality)
+    return buf.getvalue()

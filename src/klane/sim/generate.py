@@ -1,0 +1,209 @@
+"""Write a complete K-Lane tree: plan the sequences, simulate every frame (in processes), write atomically."""
+
+from __future__ import annotations
+
+import logging
+import os
+import shutil
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from klane.sim.camera import draw_calibration, encode_jpeg, render_camera
+from klane.sim.lidar import simulate_scan
+from klane.sim.presets import SequencePlan, plan_dataset
+from klane.sim.scene import World, build_world, frame_scene
+from klane.sim.sensor import SensorModel, get_sensor
+from klane.sim.truth import LaneTruth, lane_truth
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class FrameResult:
+    """Everything simulated for one frame (in memory)."""
+
+    seq: str
+    ts: str
+    test: bool
+    points: dict[str, np.ndarray]  # x, y, z, intensity (float64, rounded as written), reflectivity (uint16)
+    truth: LaneTruth
+    conditions: tuple[str, ...]
+    camera: np.ndarray | None  # (1200, 1920, 3) uint8
+    scan: object = None
+
+
+def world_rng(seed: int, seq_index: int) -> np.random.Generator:
+    return np.random.default_rng(np.random.SeedSequence([seed, seq_index, 0, 0]))
+
+
+def frame_rng(seed: int, seq_index: int, frame: int) -> np.random.Generator:
+    return np.random.default_rng(np.random.SeedSequence([seed, seq_index, 1, frame]))
+
+
+def calib_rng(seed: int, seq_index: int) -> np.random.Generator:
+    return np.random.default_rng(np.random.SeedSequence([seed, seq_index, 0, 2]))
+
+
+def _round_points(pts: np.ndarray) -> dict[str, np.ndarray]:
+    """Round to what the ASCII file holds, so that derived files match a re-read of the .pcd exactly."""
+    out = {}
+    for name in ("x", "y", "z"):
+        out[name] = np.round(pts[name].astype(np.float64), 4).astype(np.float32).astype(np.float64)
+        out[name] = np.round(out[name], 4)
+    out["intensity"] = np.round(pts["intensity"].astype(np.float64), 1)
+    out["reflectivity"] = pts["reflectivity"].astype(np.uint16)
+    return out
+
+
+def simulate_frame(world: World, plan: SequencePlan, frame: int, seed: int, sensor: SensorModel,
+                   camera: bool = True, keep_scan: bool = False) -> FrameResult:
+    """Simulate frame ``frame`` of a sequence: the scan, the labels, conditions and (optionally) the camera."""
+    rng = frame_rng(seed, plan.spec.index, frame)
+    scene = frame_scene(world, frame, rng)
+    scan = simulate_scan(scene, sensor, rng, daylight=not plan.spec.night)
+    truth = lane_truth(scene, sensor)
+    img = None
+    if camera:
+        calib = draw_calibration(calib_rng(seed, plan.spec.index))
+        img = render_camera(scene, calib, plan.spec.night, rng)
+    return FrameResult(
+        seq=plan.name, ts=plan.ts[frame], test=plan.test[frame], points=_round_points(scan.points), truth=truth,
+        conditions=truth.conditions(plan.spec.urban, plan.spec.night), camera=img, scan=scan if keep_scan else None,
+    )
+
+
+# --- workers -----------------------------------------------------------------------------------------
+_WORLDS: dict[tuple[int, int], World] = {}
+
+
+def _world(seed: int, plan: SequencePlan) -> World:
+    key = (seed, plan.spec.index)
+    if key not in _WORLDS:
+        if len(_WORLDS) > 2:
+            _WORLDS.clear()
+        _WORLDS[key] = build_world(world_rng(seed, plan.spec.index), plan.spec)
+    return _WORLDS[key]
+
+
+@dataclass(frozen=True)
+class _Task:
+    root: str
+    plan: SequencePlan
+    frame: int
+    seed: int
+    sensor: SensorModel
+    camera: bool
+    pcd_format: str
+    overwrite: bool
+
+
+def write_frame(result: FrameResult, root: Path, pcd_format: str = "ascii", overwrite: bool = False) -> None:
+    """Write every file of a simulated frame through klane.io's writers."""
+    from klane import io as kio
+    from klane.bev import pillarize, render_bev_image
+    from klane.labels import rasterize_polylines, render_label_image
+
+    paths = kio.frame_paths(root, result.seq, result.ts, "test" if result.test else "train")
+    pts = result.points
+    n = len(pts["x"])
+    kio.write_pcd(paths["pc"], pts, data=pcd_format, overwrite=True, width=n, height=1)
+    derived = pts if pcd_format == "ascii" else {k: v.astype(np.float32) if v.dtype.kind == "f" else v
+                                                  for k, v in pts.items()}
+    pillars, indices = pillarize(derived)
+    kio.write_pillars(paths["bev_tensor"], pillars, indices, overwrite=True)
+    kio.write_bev_image(paths["bev_image"], render_bev_image(derived), overwrite=True)
+    polylines = result.truth.polylines
+    kio.write_label(paths["label"], rasterize_polylines(polylines), overwrite=overwrite)
+    kio.write_bev_image_label(paths["bev_image_label"], render_label_image(polylines), overwrite=overwrite)
+    if result.camera is not None:
+        kio.atomic_write_bytes(paths["frontal_img"], encode_jpeg(result.camera), overwrite=True)
+
+
+def _run_task(task: _Task) -> tuple[str, str, bool, int, tuple[str, ...]]:
+    world = _world(task.seed, task.plan)
+    res = simulate_frame(world, task.plan, task.frame, task.seed, task.sensor, camera=task.camera)
+    write_frame(res, Path(task.root), task.pcd_format, task.overwrite)
+    return res.seq, res.ts, res.test, len(res.truth.polylines), res.conditions
+
+
+# --- the dataset ---------------------------------------------------------------------------------------
+def _prepare_out_dir(out: Path, overwrite: bool) -> None:
+    if out.exists() and not out.is_dir():
+        raise FileExistsError(f"{out}: exists and is not a directory")
+    if out.exists() and any(out.iterdir()):
+        if not overwrite:
+            raise FileExistsError(f"{out}: directory is not empty; pass --overwrite to replace its K-Lane tree")
+        # Replace the previous tree's parts (and nothing else) so that no stale frame survives.
+        for name in ("train", "test"):
+            if (out / name).is_dir():
+                shutil.rmtree(out / name)
+        if (out / "description_frames_test.txt").exists():
+            (out / "description_frames_test.txt").unlink()
+    out.mkdir(parents=True, exist_ok=True)
+
+
+def generate(out_dir: str | os.PathLike, frames: int, seed: int, preset: str = "small", workers: int = 1,
+             pcd_format: str = "ascii", camera: bool = True, sensor: str | SensorModel = "os2-64",
+             overwrite: bool = False, progress: bool = False) -> Path:
+    """Generate a synthetic K-Lane dataset in ``out_dir`` and return its path.
+
+    Byte-identical for the same arguments whatever ``workers`` is: every frame's randomness comes from
+    ``SeedSequence([seed, sequence, 1, frame])`` and every sequence's world from ``SeedSequence([seed, sequence,
+    0, 0])``.
+
+    Raises:
+        FileExistsError: ``out_dir`` is not empty and ``overwrite`` is False.
+        ValueError: bad frame count, preset, sensor or pcd format.
+    """
+    from klane import io as kio
+
+    if pcd_format not in ("ascii", "binary", "binary_compressed"):
+        raise ValueError(f"--pcd-format {pcd_format!r}; choose from ascii, binary, binary_compressed")
+    if workers < 1:
+        raise ValueError(f"--workers {workers}: need at least 1")
+    sensor_model = get_sensor(sensor)
+    plans = plan_dataset(frames, seed, preset)
+    out = Path(out_dir)
+    _prepare_out_dir(out, overwrite)
+
+    for plan in plans:
+        seq_dir = out / "train" / plan.name
+        words = ["urban" if plan.spec.urban else "highway", "night" if plan.spec.night else "daylight"]
+        kio.write_description(seq_dir / "description.txt", words, overwrite=True)
+        kio.write_calib(seq_dir / "calib_seq.txt", draw_calibration(calib_rng(seed, plan.spec.index)),
+                        overwrite=True, backup=False)
+    (out / "test").mkdir(parents=True, exist_ok=True)
+
+    tasks = [_Task(str(out), plan, i, seed, sensor_model, camera, pcd_format, overwrite)
+             for plan in plans for i in range(plan.spec.frames)]
+    results = []
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=len(tasks), desc="klane synth", unit="frame")
+    try:
+        if workers == 1:
+            for task in tasks:
+                results.append(_run_task(task))
+                if bar:
+                    bar.update()
+        else:
+            chunk = max(1, min(8, len(tasks) // (workers * 2) or 1))
+            with ProcessPoolExecutor(max_workers=workers) as pool:
+                for res in pool.map(_run_task, tasks, chunksize=chunk):
+                    results.append(res)
+                    if bar:
+                        bar.update()
+    finally:
+        if bar:
+            bar.close()
+
+    descs = [kio.TestDescription(ts=ts, num_lanes=n, conditions=cond)
+             for _, ts, test, n, cond in results if test]
+    kio.write_test_descriptions(out / "description_frames_test.txt", descs, overwrite=True)
+    log.info("wrote %d frames (%d test) in %d sequences to %s", len(results), len(descs), len(plans), out)
+    return out

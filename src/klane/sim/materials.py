@@ -1,0 +1,53 @@
+"""Surface materials: lidar reflectance (850 nm), retro-reflective gain, drop tendency and camera colour."""
+
+from __future__ import annotations
+
+import numpy as np
+
+# Material ids.
+ASPHALT, PAINT, SIDEWALK, GRASS, CURB, GUARDRAIL, BARRIER, WALL, FACADE, POLE, TRUNK, FOLIAGE, BODY, GLASS, \
+    PLATE, SIGN, STUD, TAILLIGHT, MARKING = range(19)
+NUM_MATERIALS = 19
+
+# Lambertian reflectance at 850 nm (calibrated so that asphalt reads < 10 and paint >= 30 within 30 m; the
+# absolute values are not sourced, sim-facts.md section 2).
+RHO = np.zeros(NUM_MATERIALS)
+RHO[[ASPHALT, PAINT, SIDEWALK, GRASS, CURB, GUARDRAIL, BARRIER, WALL, FACADE, POLE, TRUNK, FOLIAGE, BODY, GLASS,
+     PLATE, SIGN, STUD, TAILLIGHT, MARKING]] = [
+    0.09, 0.55, 0.22, 0.35, 0.3, 0.45, 0.3, 0.3, 0.3, 0.35, 0.25, 0.45, 0.4, 0.05, 0.6, 0.6, 0.5, 0.4, 0.55]
+# Retro-reflective part (relative units, nearly independent of incidence).
+RETRO = np.zeros(NUM_MATERIALS)
+RETRO[PAINT] = 3.0
+RETRO[MARKING] = 2.6
+RETRO[PLATE] = 12.0
+RETRO[SIGN] = 15.0
+RETRO[STUD] = 20.0
+RETRO[TAILLIGHT] = 6.0
+RETRO[GUARDRAIL] = 0.6  # reflector buttons on the rail
+# Extra drop probability (glass is specular, foliage porous).
+DROP = np.zeros(NUM_MATERIALS)
+DROP[GLASS] = 0.55
+DROP[FOLIAGE] = 0.25
+
+# Camera colours (RGB in [0, 1]), daylight albedo.
+COLOUR = np.zeros((NUM_MATERIALS, 3))
+COLOUR[ASPHALT] = (0.27, 0.27, 0.28)
+COLOUR[PAINT] = (0.85, 0.85, 0.82)
+COLOUR[SIDEWALK] = (0.55, 0.52, 0.5)
+COLOUR[GRASS] = (0.28, 0.38, 0.2)
+COLOUR[CURB] = (0.62, 0.62, 0.6)
+COLOUR[GUARDRAIL] = (0.7, 0.72, 0.74)
+COLOUR[BARRIER] = (0.62, 0.6, 0.56)
+COLOUR[WALL] = (0.5, 0.55, 0.5)
+COLOUR[FACADE] = (0.6, 0.58, 0.55)
+COLOUR[POLE] = (0.45, 0.45, 0.47)
+COLOUR[TRUNK] = (0.3, 0.22, 0.15)
+COLOUR[FOLIAGE] = (0.2, 0.35, 0.15)
+COLOUR[BODY] = (0.5, 0.5, 0.5)
+COLOUR[GLASS] = (0.08, 0.09, 0.11)
+COLOUR[PLATE] = (0.9, 0.9, 0.9)
+COLOUR[SIGN] = (0.1, 0.35, 0.75)
+COLOUR[STUD] = (0.9, 0.85, 0.5)
+COLOUR[TAILLIGHT] = (0.7, 0.05, 0.05)
+COLOUR[MARKING] = (0.85, 0.85, 0.82)
+YELLOW_PAINT = np.array([0.85, 0.68, 0.15])

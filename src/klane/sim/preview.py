@@ -1,0 +1,37 @@
+"""A picture of one simulated frame: BEV labelling view with the label lines, and the camera image."""
+
+from __future__ import annotations
+
+import numpy as np
+from PIL import Image
+
+from klane.constants import LANE_COLOURS
+
+
+def preview_image(result, width: int = 1600) -> np.ndarray:
+    """(H, W, 3) uint8: BEV intensity view (label lines drawn beside it) on the left, camera on the right."""
+    from klane.bev import render_bev_image
+    from klane.labels import render_label_image
+
+    bev = render_bev_image(result.points)  # (1152, 576, 3)
+    # Brighten the sparse points a little so that they survive downscaling.
+    lab = render_label_image(result.truth.polylines)
+    lines = lab.any(axis=2)
+    over = bev.copy()
+    # Lane lines drawn dimly under the points (3 px wide) so the returns stay visible.
+    wide = lines | np.roll(lines, 1, axis=1) | np.roll(lines, -1, axis=1)
+    lab_w = np.maximum(np.maximum(lab, np.roll(lab, 1, axis=1)), np.roll(lab, -1, axis=1))
+    empty = ~bev.any(axis=2)
+    over[wide & empty] = (lab_w[wide & empty] * 0.45).astype(np.uint8)
+    side = np.concatenate([bev, np.full((1152, 8, 3), 255, np.uint8), over], axis=1)  # (1152, 1160, 3)
+    panels = [side]
+    if result.camera is not None:
+        cam = np.asarray(Image.fromarray(result.camera).resize((int(1920 * 1152 / 1200), 1152)))
+        panels += [np.full((1152, 8, 3), 255, np.uint8), cam]
+    img = np.concatenate(panels, axis=1)
+    h = int(img.shape[0] * width / img.shape[1])
+    return np.asarray(Image.fromarray(img).resize((width, h), Image.LANCZOS))
+
+
+def legend_colours() -> tuple:
+    return LANE_COLOURS

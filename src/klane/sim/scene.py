@@ -1,0 +1,381 @@
+"""A sequence's world (road, static objects, traffic plan) and its per-frame snapshot in the lidar frame."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from klane.sim import materials as M
+from klane.sim.road import DS_M, Road, RoadSpec, build_road
+
+FRAME_DT_S = 0.1
+
+# name: (length, width, height) ranges in metres (nuScenes means and Korean limits, sim-facts.md section 4).
+VEHICLE_TYPES = {
+    "car": ((4.3, 4.9), (1.75, 1.95), (1.4, 1.55)),
+    "suv": ((4.6, 5.0), (1.85, 2.0), (1.65, 1.85)),
+    "truck": ((6.5, 10.0), (2.3, 2.5), (2.8, 3.6)),
+    "bus": ((10.5, 12.0), (2.45, 2.5), (3.2, 3.5)),
+}
+
+
+@dataclass(frozen=True)
+class SequenceSpec:
+    """What a sequence is: its conditions, length and sensor mounting."""
+
+    index: int  # 1-based sequence number (seq_<index>)
+    urban: bool
+    night: bool
+    frames: int
+    ts_start_s: float
+
+
+@dataclass
+class Vehicle:
+    kind: str
+    lane: int
+    s0: float
+    speed: float  # along +s (negative for oncoming traffic)
+    length: float
+    width: float
+    height: float
+    d_offset: float
+    colour: np.ndarray
+    rho: float
+
+
+@dataclass
+class World:
+    """Static, sequence-level content in world coordinates."""
+
+    road: Road
+    ego_lane: int
+    ego_s0: float
+    ego_speed: float
+    sensor_height_m: float
+    pitch_deg: float
+    roll_deg: float
+    lateral_amp: float
+    lateral_period_s: float
+    lateral_phase: float
+    yaw_noise_deg: float
+    # Static primitives in world XY; z relative to the local ground.
+    quads: dict[str, np.ndarray]  # p0 (Q,2), p1 (Q,2), z0, z1, mat
+    cylinders: dict[str, np.ndarray]  # c (C,2), r, z0, z1, mat
+    signs: dict[str, np.ndarray]  # c (G,2), yaw, half (G,2), z0, z1
+    vehicles: list[Vehicle]
+    studs: np.ndarray  # (K, 2) road stud positions in (s, d)
+    spec: SequenceSpec
+    kdtree: cKDTree = field(repr=False, default=None)
+
+
+def _offset_curve(road: Road, d: np.ndarray | float, s_lo: float, s_hi: float, step: float) -> np.ndarray:
+    s = np.arange(max(s_lo, 0.0), min(s_hi, road.length_m), step)
+    d_s = np.interp(s, road.s, np.broadcast_to(np.asarray(d, dtype=np.float64), road.s.shape))
+    pos, _ = road.pose(s, d_s)
+    return pos
+
+
+def _add_wall(quads: list, road: Road, d, z0: float, z1, mat: int, s_lo=0.0, s_hi=1e9, step=2.0) -> None:
+    pts = _offset_curve(road, d, s_lo, s_hi, step)
+    if len(pts) < 2:
+        return
+    n = len(pts) - 1
+    z1 = np.broadcast_to(np.asarray(z1, dtype=np.float64), (n,))
+    quads.append((pts[:-1], pts[1:], np.full(n, z0), z1, np.full(n, mat)))
+
+
+def build_world(rng: np.random.Generator, spec: SequenceSpec) -> World:
+    """Draw the sequence's road, surroundings, traffic and ego motion."""
+    urban = spec.urban
+    ego_speed = rng.uniform(7.0, 14.0) if urban else rng.uniform(19.0, 27.0)
+    drive = ego_speed * FRAME_DT_S * max(spec.frames - 1, 0)
+    ego_s0 = 100.0
+    length = ego_s0 + drive + 300.0
+    road, ego_lane = build_road(rng, RoadSpec(urban, length, (ego_s0, ego_s0 + drive + 46.0), ego_s0))
+
+    quads: list = []
+    cyl: list = []
+    signs: list = []
+    right, left = road.edge_right, road.edge_left
+    if urban:
+        sw_r, sw_l = rng.uniform(2.0, 4.5), rng.uniform(2.0, 4.5)
+        _add_wall(quads, road, right, -0.05, 0.15, M.CURB)
+        _add_wall(quads, road, left, -0.05, 0.15, M.CURB)
+        for side, edge, sw in ((-1, right, sw_r), (1, left, sw_l)):
+            # Buildings: facades with gaps, heights 6-40 m, a setback behind the sidewalk.
+            s = 0.0
+            while s < road.length_m:
+                seg = rng.uniform(8, 40)
+                if rng.random() < 0.8:
+                    setback = rng.uniform(0.0, 4.0)
+                    _add_wall(quads, road, edge + side * (sw + setback), 0.0, rng.uniform(6, 40), M.FACADE,
+                              s, s + seg, step=2.0)
+                s += seg + rng.uniform(0, 12)
+            # Street lights and trees on the sidewalk.
+            for s_pole in np.arange(rng.uniform(0, 30), road.length_m, rng.uniform(25, 35)):
+                pos, _ = road.pose(s_pole, road.interp(np.broadcast_to(edge, road.s.shape), s_pole) + side * 0.5)
+                cyl.append((pos, 0.12, 0.0, rng.uniform(7, 9), M.POLE))
+            for s_tree in np.arange(rng.uniform(0, 15), road.length_m, rng.uniform(8, 15)):
+                if rng.random() < 0.6:
+                    d_tree = road.interp(np.broadcast_to(edge, road.s.shape), s_tree) + side * rng.uniform(0.8, 1.5)
+                    pos, _ = road.pose(s_tree, d_tree)
+                    cyl.append((pos, 0.15, 0.0, 2.5, M.TRUNK))
+                    r = rng.uniform(1.2, 2.2)
+                    cyl.append((pos, r, 2.3, 2.3 + rng.uniform(2.5, 5.0), M.FOLIAGE))
+            # Traffic signs: retro-reflective plates on poles.
+            for s_sign in np.arange(rng.uniform(10, 60), road.length_m, rng.uniform(60, 140)):
+                d_sign = road.interp(np.broadcast_to(edge, road.s.shape), s_sign) + side * 0.6
+                pos, h = road.pose(s_sign, d_sign)
+                cyl.append((pos, 0.05, 0.0, 2.2, M.POLE))
+                signs.append((pos, h, (0.04, 0.45), 2.2, 3.0))
+    else:
+        _add_wall(quads, road, right - 0.3, 0.5, 0.85, M.GUARDRAIL)
+        _add_wall(quads, road, left + 0.4, 0.0, 0.85 + rng.uniform(0.0, 0.4), M.BARRIER)
+        if rng.random() < 0.5:
+            _add_wall(quads, road, right - rng.uniform(3, 8), 0.0, rng.uniform(3, 6), M.WALL)
+        else:
+            for s_tree in np.arange(rng.uniform(0, 10), road.length_m, rng.uniform(6, 12)):
+                d_tree = road.interp(np.broadcast_to(right, road.s.shape), s_tree) - rng.uniform(3, 10)
+                pos, _ = road.pose(s_tree, d_tree)
+                r = rng.uniform(1.5, 3.0)
+                cyl.append((pos, r, 0.5, rng.uniform(4, 9), M.FOLIAGE))
+        for s_pole in np.arange(rng.uniform(0, 40), road.length_m, rng.uniform(40, 60)):
+            pos, _ = road.pose(s_pole, road.interp(np.broadcast_to(left, road.s.shape), s_pole) + 0.4)
+            cyl.append((pos, 0.15, 0.9, rng.uniform(10, 12), M.POLE))
+        for s_sign in np.arange(rng.uniform(30, 120), road.length_m, rng.uniform(150, 300)):
+            d_sign = road.interp(np.broadcast_to(right, road.s.shape), s_sign) - 1.0
+            pos, h = road.pose(s_sign, d_sign)
+            cyl.append((pos, 0.1, 0.0, 3.0, M.POLE))
+            signs.append((pos, h, (0.05, 1.2), 3.0, 4.6))
+
+    studs = np.zeros((0, 2))
+    if not urban and rng.random() < 0.6:
+        # Road studs along a few lines: retro-reflective clutter right on the lane lines.
+        k = int(rng.integers(0, len(road.lines)))
+        s_st = np.arange(rng.uniform(0, 10), road.length_m, rng.uniform(8, 20))
+        studs = np.stack([s_st, road.interp(road.lines[k].offset, s_st)], axis=-1)
+
+    q = {
+        "p0": np.concatenate([a[0] for a in quads]) if quads else np.zeros((0, 2)),
+        "p1": np.concatenate([a[1] for a in quads]) if quads else np.zeros((0, 2)),
+        "z0": np.concatenate([a[2] for a in quads]) if quads else np.zeros(0),
+        "z1": np.concatenate([a[3] for a in quads]) if quads else np.zeros(0),
+        "mat": np.concatenate([a[4] for a in quads]).astype(np.int16) if quads else np.zeros(0, np.int16),
+    }
+    c = {
+        "c": np.array([a[0] for a in cyl]).reshape(-1, 2),
+        "r": np.array([a[1] for a in cyl], dtype=np.float64),
+        "z0": np.array([a[2] for a in cyl], dtype=np.float64),
+        "z1": np.array([a[3] for a in cyl], dtype=np.float64),
+        "mat": np.array([a[4] for a in cyl], dtype=np.int16),
+    }
+    g = {
+        "c": np.array([a[0] for a in signs]).reshape(-1, 2),
+        "yaw": np.array([a[1] for a in signs], dtype=np.float64),
+        "half": np.array([a[2] for a in signs]).reshape(-1, 2),
+        "z0": np.array([a[3] for a in signs], dtype=np.float64),
+        "z1": np.array([a[4] for a in signs], dtype=np.float64),
+    }
+    vehicles = _traffic(rng, road, ego_lane, ego_s0, ego_speed, drive)
+    world = World(
+        road=road, ego_lane=ego_lane, ego_s0=ego_s0, ego_speed=ego_speed,
+        sensor_height_m=float(rng.uniform(1.5, 1.6)), pitch_deg=float(rng.normal(0, 0.3)),
+        roll_deg=float(rng.normal(0, 0.3)), lateral_amp=float(rng.uniform(0.0, 0.45)),
+        lateral_period_s=float(rng.uniform(4, 12)), lateral_phase=float(rng.uniform(0, 2 * np.pi)),
+        yaw_noise_deg=float(rng.uniform(0.0, 0.8)), quads=q, cylinders=c, signs=g, vehicles=vehicles,
+        studs=studs, spec=spec,
+    )
+    world.kdtree = cKDTree(road.xy)
+    return world
+
+
+def _traffic(rng, road: Road, ego_lane: int, ego_s0: float, ego_speed: float, drive: float) -> list[Vehicle]:
+    """Vehicles in every regular lane, moving at a lane speed, never overlapping each other or the ego."""
+    urban = road.urban
+    kinds = ["car", "suv", "truck", "bus"]
+    probs = [0.6, 0.25, 0.09, 0.06] if urban else [0.5, 0.22, 0.2, 0.08]
+    density = rng.uniform(0.4, 1.0)  # how busy this sequence is
+    out: list[Vehicle] = []
+    n_lanes = len(road.lines) - 1
+    for lane in range(n_lanes):
+        if road.lane_extra[lane]:
+            continue
+        oncoming = lane not in road.ego_lanes
+        if lane == ego_lane:
+            speed = ego_speed
+        else:
+            speed = ego_speed + rng.uniform(-4.0, 4.0)
+        if oncoming:
+            speed = -rng.uniform(7.0, 14.0)
+        # Cover the stretch from behind the ego to far ahead, over the whole sequence.
+        lo = ego_s0 - 80.0 - abs(speed) * drive / max(ego_speed, 1.0)
+        hi = ego_s0 + drive + 200.0 + abs(speed - ego_speed) * drive / max(ego_speed, 1.0)
+        s = lo + rng.uniform(0, 20)
+        while s < hi:
+            kind = str(rng.choice(kinds, p=probs))
+            (l0, l1), (w0, w1), (h0, h1) = VEHICLE_TYPES[kind]
+            length, width, height = rng.uniform(l0, l1), rng.uniform(w0, w1), rng.uniform(h0, h1)
+            centre = s + length / 2
+            keep = True
+            if lane == ego_lane and centre - length / 2 < ego_s0 + 7.0 and centre + length / 2 > ego_s0 - 9.0:
+                keep = False  # the ego itself is there
+            if keep and rng.random() < density:
+                colour = rng.choice([[0.9, 0.9, 0.9], [0.1, 0.1, 0.1], [0.5, 0.5, 0.52], [0.6, 0.1, 0.1],
+                                     [0.15, 0.2, 0.45], [0.75, 0.75, 0.78]])
+                out.append(Vehicle(kind, lane, centre, speed, length, width, height,
+                                   float(rng.normal(0, 0.2)), np.asarray(colour, dtype=np.float64),
+                                   float(rng.uniform(0.1, 0.7))))
+            gap = rng.uniform(6, 25) if urban else rng.uniform(15, 60)
+            s += length + gap
+    return out
+
+
+# --- per-frame snapshot ---------------------------------------------------------------------------
+@dataclass
+class FrameScene:
+    """The world seen from the sensor at one instant; XY in the level sensor frame (x forward, y left)."""
+
+    world: World
+    t_s: float
+    ego_s: float
+    ego_d: float
+    ego_xy: np.ndarray
+    ego_yaw: float
+    centre_xy: np.ndarray  # (S, 2) centreline in the sensor frame
+    tangent: np.ndarray  # (S, 2)
+    normal: np.ndarray  # (S, 2) left normal
+    kdtree: cKDTree
+    quads: dict[str, np.ndarray]
+    cylinders: dict[str, np.ndarray]
+    boxes: dict[str, np.ndarray]  # c, yaw, half (B,2), z0, z1, kind (0 vehicle, 1 sign), vidx
+    sensor_from_level: np.ndarray  # (3, 3) rotation: sensor pitch/roll
+    height_m: float
+
+    def to_local(self, xy_world: np.ndarray) -> np.ndarray:
+        c, s = np.cos(self.ego_yaw), np.sin(self.ego_yaw)
+        rel = np.asarray(xy_world) - self.ego_xy
+        return np.stack([rel[..., 0] * c + rel[..., 1] * s, -rel[..., 0] * s + rel[..., 1] * c], axis=-1)
+
+    def road_coords(self, xy: np.ndarray, hint: np.ndarray | None = None, return_index: bool = False):
+        """(s, d) of sensor-frame points (N, 2); ``hint`` = centreline sample indices of nearby points.
+
+        Without a hint the nearest centreline sample comes from a KD-tree; one refinement step then re-centres on
+        the sample nearest the projected s, so the local (tangent, normal) frame is accurate on tight curves.
+        """
+        if hint is None:
+            _, i = self.kdtree.query(xy)
+        else:
+            i = hint
+        road_s = self.world.road.s
+        last = len(road_s) - 1
+        for _ in range(2):
+            rel = xy - self.centre_xy[i]
+            s = road_s[i] + rel[:, 0] * self.tangent[i, 0] + rel[:, 1] * self.tangent[i, 1]
+            i = np.clip(np.rint(s / DS_M).astype(np.int64), 0, last)
+        rel = xy - self.centre_xy[i]
+        s = road_s[i] + rel[:, 0] * self.tangent[i, 0] + rel[:, 1] * self.tangent[i, 1]
+        d = rel[:, 0] * self.normal[i, 0] + rel[:, 1] * self.normal[i, 1]
+        if return_index:
+            return s, d, i
+        return s, d
+
+    def ground_z(self, s: np.ndarray, d: np.ndarray, kerb: bool = True) -> np.ndarray:
+        """Surface height (sensor frame, level) at road coordinates: crown, sidewalks."""
+        road = self.world.road
+        crown = road.interp(np.broadcast_to(road.crown_d, road.s.shape), s)
+        crown_e = road.interp(np.broadcast_to(road.crown_d, road.s.shape), self.ego_s)
+        z = -self.height_m - road.cross_slope * (np.abs(d - crown) - abs(self.ego_d - crown_e))
+        if road.urban and kerb:
+            er = road.interp(np.broadcast_to(road.edge_right, road.s.shape), s)
+            el = road.interp(np.broadcast_to(road.edge_left, road.s.shape), s)
+            kerb = (d < er) | (d > el)
+            z = np.where(kerb, z + 0.15, z)
+        return z
+
+
+def ego_pose(world: World, frame: int) -> tuple[float, float, float]:
+    """(s, d, yaw offset rad) of the ego at a frame."""
+    t = frame * FRAME_DT_S
+    s = world.ego_s0 + world.ego_speed * t
+    phase = 2 * np.pi * t / world.lateral_period_s + world.lateral_phase
+    d = float(world.road.lane_centre(world.ego_lane, s)) + world.lateral_amp * np.sin(phase)
+    d_rate = world.lateral_amp * np.cos(phase) * 2 * np.pi / world.lateral_period_s / max(world.ego_speed, 1.0)
+    yaw = np.arctan(d_rate) + np.deg2rad(world.yaw_noise_deg) * np.sin(0.7 * phase + 1.3)
+    return s, d, float(yaw)
+
+
+def frame_scene(world: World, frame: int, rng: np.random.Generator) -> FrameScene:
+    """Place everything in the sensor frame of ``frame``."""
+    road = world.road
+    t = frame * FRAME_DT_S
+    s_e, d_e, yaw_off = ego_pose(world, frame)
+    pos, heading = road.pose(s_e, d_e)
+    yaw = float(heading) + yaw_off
+    fs = FrameScene(world=world, t_s=t, ego_s=s_e, ego_d=d_e, ego_xy=np.asarray(pos), ego_yaw=yaw,
+                    centre_xy=None, tangent=None, normal=None, kdtree=None, quads={}, cylinders={}, boxes={},
+                    sensor_from_level=np.eye(3), height_m=world.sensor_height_m)
+    fs.centre_xy = fs.to_local(road.xy)
+    rel_h = np.unwrap(road.heading) - yaw
+    fs.tangent = np.stack([np.cos(rel_h), np.sin(rel_h)], axis=-1)
+    fs.normal = np.stack([-np.sin(rel_h), np.cos(rel_h)], axis=-1)
+    fs.kdtree = cKDTree(fs.centre_xy)
+
+    # Static primitives: XY to the sensor frame, z from the local ground height (at ego ~ -h).
+    q = world.quads
+    p0, p1 = fs.to_local(q["p0"]), fs.to_local(q["p1"])
+    mid = 0.5 * (p0 + p1)
+    keep = np.hypot(mid[:, 0], mid[:, 1]) < 260.0
+    p0, p1, mid = p0[keep], p1[keep], mid[keep]
+    gz = fs.ground_z(*fs.road_coords(mid), kerb=False) if len(mid) else np.zeros(0)
+    fs.quads = {"p0": p0, "p1": p1, "z0": gz + q["z0"][keep], "z1": gz + q["z1"][keep], "mat": q["mat"][keep]}
+
+    c = world.cylinders
+    cc = fs.to_local(c["c"]) if len(c["c"]) else np.zeros((0, 2))
+    cgz = fs.ground_z(*fs.road_coords(cc)) if len(cc) else np.zeros(0)
+    fs.cylinders = {"c": cc, "r": c["r"], "z0": cgz + c["z0"], "z1": cgz + c["z1"], "mat": c["mat"]}
+
+    # Boxes: vehicles at this instant, then sign plates.
+    centres, yaws, halves, z0s, z1s, kinds, vidx = [], [], [], [], [], [], []
+    for i, v in enumerate(world.vehicles):
+        s_v = v.s0 + v.speed * t
+        if abs(s_v - s_e) > 250 or s_v < 0 or s_v > road.length_m:
+            continue
+        d_v = float(road.lane_centre(v.lane, s_v)) + v.d_offset
+        p, h = road.pose(s_v, d_v)
+        centres.append(p)
+        yaws.append(float(h) + (np.pi if v.speed < 0 else 0.0))
+        halves.append((v.length / 2, v.width / 2))
+        z0s.append(0.25 if v.kind in ("car", "suv") else 0.45)  # ground clearance
+        z1s.append(v.height)
+        kinds.append(0)
+        vidx.append(i)
+    g = world.signs
+    for j in range(len(g["c"])):
+        centres.append(g["c"][j])
+        yaws.append(g["yaw"][j])
+        halves.append(g["half"][j])
+        z0s.append(g["z0"][j])
+        z1s.append(g["z1"][j])
+        kinds.append(1)
+        vidx.append(j)
+    if centres:
+        bc = fs.to_local(np.asarray(centres))
+        bgz = fs.ground_z(*fs.road_coords(bc))
+        fs.boxes = {"c": bc, "yaw": np.asarray(yaws) - yaw, "half": np.asarray(halves, dtype=np.float64),
+                    "z0": bgz + np.asarray(z0s), "z1": bgz + np.asarray(z1s), "kind": np.asarray(kinds),
+                    "vidx": np.asarray(vidx)}
+    else:
+        fs.boxes = {"c": np.zeros((0, 2)), "yaw": np.zeros(0), "half": np.zeros((0, 2)), "z0": np.zeros(0),
+                    "z1": np.zeros(0), "kind": np.zeros(0, int), "vidx": np.zeros(0, int)}
+
+    # Sensor attitude: per-sequence mounting pitch/roll plus a little suspension jitter.
+    pitch = np.deg2rad(world.pitch_deg + rng.normal(0, 0.05))
+    roll = np.deg2rad(world.roll_deg + rng.normal(0, 0.05))
+    cp, sp, cr, sr = np.cos(pitch), np.sin(pitch), np.cos(roll), np.sin(roll)
+    ry = np.array([[cp, 0, sp], [0, 1, 0], [-sp, 0, cp]])
+    rx = np.array([[1, 0, 0], [0, cr, -sr], [0, sr, cr]])
+    fs.sensor_from_level = (ry @ rx).T
+    return fs
