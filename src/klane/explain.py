@@ -143,25 +143,19 @@ def capture(model, batch: dict, query: tuple[int, int] | None = None) -> Explana
 def default_query(label_grid: np.ndarray, points=None, min_x_m: float = 10.0) -> tuple[int, int]:
     """A query cell: on an occluded lane when there is one, else the centre of the ego lane.
 
-    A labelled cell counts as occluded when no lidar return lies within 2 cells of it (points given); cells nearer
-    than ``min_x_m`` are ignored, because the lowest beam meets the road several metres ahead anyway. Among the
-    occluded cells the lane with the most of them wins and its middle cell is returned.
+    A labelled cell counts as occluded when no lidar return lies within 2 cells of it and something above the road
+    (a return more than 0.3 m over the ground band, e.g. a vehicle) lies nearer in the same direction (within
+    half a degree of azimuth): a shadow, not one of the gaps between far rings. Cells nearer than ``min_x_m`` are
+    ignored. Among the occluded cells the lane with the most of them wins and its middle cell is returned.
 
     Args:
         label_grid: (144, 144) lane ids / 255, label orientation.
-        points: the frame's cloud (anything klane.bev.as_columns takes), or None.
+        points: the frame's cloud with x, y, z (anything klane.bev.as_columns takes), or None.
         min_x_m: nearest x considered for occlusion.
     """
-    from scipy.ndimage import maximum_filter
-
-    from klane import labels
-
     grid = np.asarray(label_grid)
-    rows = np.arange(grid.shape[0])
-    far_enough = np.array([labels.cell_center_xy(int(r), 0)[0] >= min_x_m for r in rows])[:, None]
     if points is not None:
-        seen = maximum_filter(_occupancy(points), size=5, mode="constant") > 0
-        occluded = (grid != C.BACKGROUND) & ~seen & far_enough
+        occluded = occluded_cells(grid, points, min_x_m)
         if occluded.any():
             lane = int(np.bincount(grid[occluded], minlength=C.NUM_LANES).argmax())
             r, c = np.nonzero(occluded & (grid == lane))
@@ -174,12 +168,45 @@ def default_query(label_grid: np.ndarray, points=None, min_x_m: float = 10.0) ->
     return mid, grid.shape[1] // 2
 
 
-def _occupancy(points) -> np.ndarray:
-    """(144, 144) uint8: 1 on label cells holding at least one return of the ROI."""
+_OBSTACLE_Z_M = -1.2  # above the ground band (road near z = -1.5)
+_AZIMUTH_BIN_DEG = 0.25
+
+
+def occluded_cells(label_grid: np.ndarray, points, min_x_m: float = 10.0) -> np.ndarray:
+    """(144, 144) bool: labelled cells in a lidar shadow (see ``default_query``)."""
+    from scipy.ndimage import maximum_filter
+
     from klane import bev, labels
 
-    cols = bev.as_columns(points, fields=("x", "y"))
-    x, y = cols["x"], cols["y"]
+    cols = bev.as_columns(points, fields=("x", "y", "z"))
+    x, y, z = cols["x"], cols["y"], cols["z"]
+    seen = maximum_filter(_occupancy(x, y), size=5, mode="constant") > 0
+    rows, colz = np.nonzero((label_grid != C.BACKGROUND) & ~seen)
+    cx, cy = labels.cell_center_xy(rows, colz)
+    keep = cx >= min_x_m
+    rows, colz, cx, cy = rows[keep], colz[keep], cx[keep], cy[keep]
+    out = np.zeros(label_grid.shape, bool)
+    obstacle = (z > _OBSTACLE_Z_M) & (x > 0.5)
+    if not len(rows) or not obstacle.any():
+        return out
+    n_bins = int(180 / _AZIMUTH_BIN_DEG)
+    nearest = np.full(n_bins + 2, np.inf)  # padded by one bin each side
+
+    def bins(xs, ys):
+        return np.clip(((np.degrees(np.arctan2(ys, xs)) + 90.0) / _AZIMUTH_BIN_DEG).astype(int), 0, n_bins - 1) + 1
+
+    np.minimum.at(nearest, bins(x[obstacle], y[obstacle]), np.hypot(x[obstacle], y[obstacle]))
+    b = bins(cx, cy)
+    blocker = np.minimum(np.minimum(nearest[b - 1], nearest[b]), nearest[b + 1])
+    shadow = blocker < np.hypot(cx, cy) - 0.5
+    out[rows[shadow], colz[shadow]] = True
+    return out
+
+
+def _occupancy(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """(144, 144) uint8: 1 on label cells holding at least one return of the ROI."""
+    from klane import labels
+
     keep = (x > C.PROJ_X_MIN_M) & (x < C.ROI_X[1]) & (y > C.ROI_Y[0]) & (y < C.ROI_Y[1])
     r, c = labels.xy_to_cell(x[keep], y[keep])
     r, c = np.asarray(r), np.asarray(c)

@@ -101,21 +101,33 @@ def test_query_token_follows_the_flip():
 
 
 def test_default_query_finds_the_occluded_lane():
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "heuristic"))
+    from heuristic_clouds import line_polylines, paint, ring_ground
+
     from klane import labels
 
-    xs = np.array([0.0, 46.0])
-    polylines = {2: np.stack([xs, [1.75, 1.75]], 1), 3: np.stack([xs, [-1.75, -1.75]], 1)}
-    grid = labels.grid_of(labels.rasterize_polylines(polylines))
-    # Returns everywhere on a 0.1 m lattice, except a shadow over lane 3 beyond 20 m.
-    gx, gy = np.meshgrid(np.arange(0.05, 46.0, 0.1), np.arange(-11.45, 11.5, 0.1), indexing="ij")
-    shadow = (gx > 20.0) & (np.abs(gy + 1.75) < 1.0)
-    pts = {"x": gx[~shadow], "y": gy[~shadow]}
-    row, col = explain.default_query(grid, pts)
-    assert grid[row, col] == 3
-    assert labels.cell_center_xy(row, col)[0] > 20.0
-    # Nothing occluded: the ego lane's centre.
-    row, col = explain.default_query(grid, {"x": gx.ravel(), "y": gy.ravel()})
+    grid = labels.grid_of(labels.rasterize_polylines(line_polylines()))
+    cloud = paint(ring_ground(np.random.default_rng(0)))
+    # Sparse far rings alone are no occlusion: the query goes to the ego lane's centre.
+    row, col = explain.default_query(grid, {"x": cloud[:, 0], "y": cloud[:, 1], "z": cloud[:, 2]})
     assert row == 72 and abs(labels.cell_center_xy(row, col)[1]) < 0.2
+    # A car ahead-right at 15 m (points on its rear face) shadows the y = -1.75 line behind it.
+    az = np.arctan2(cloud[:, 1], cloud[:, 0])
+    car_az = (np.arctan2(-2.8, 15.0), np.arctan2(-0.8, 15.0))
+    shadow = (az > car_az[0]) & (az < car_az[1]) & (np.hypot(cloud[:, 0], cloud[:, 1]) > 15.0)
+    yy, zz = np.meshgrid(np.linspace(-2.8, -0.8, 40), np.linspace(-1.0, 0.0, 10))
+    car = np.stack([np.full(yy.size, 15.0), yy.ravel(), zz.ravel()], axis=1)
+    pts = np.concatenate([cloud[~shadow, :3], car])
+    row, col = explain.default_query(grid, {"x": pts[:, 0], "y": pts[:, 1], "z": pts[:, 2]})
+    assert grid[row, col] in (3, 4)  # the shadow wedge also reaches the y = -5.25 line far ahead
+    assert labels.cell_center_xy(row, col)[0] > 15.0
+    occluded = explain.occluded_cells(grid, {"x": pts[:, 0], "y": pts[:, 1], "z": pts[:, 2]})
+    assert 3 in grid[occluded] and set(np.unique(grid[occluded])) <= {3, 4}
+    x_occ = labels.cell_center_xy(*np.nonzero(occluded))[0]
+    assert x_occ.min() > 15.0
 
 
 def test_pictures_have_the_right_sizes(gfct, batch):
