@@ -1,0 +1,87 @@
+"""`klane app`: arguments, errors, binding to 127.0.0.1, and a real start in a subprocess."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import time
+
+import httpx
+import pytest
+
+from klane.cli import main
+from tests.app.live import free_port
+
+
+@pytest.fixture
+def served(monkeypatch):
+    calls = []
+    monkeypatch.setattr("klane.app.server.serve", lambda app, host, port: calls.append((app, host, port)))
+    return calls
+
+
+def test_default_binds_localhost_and_prints_url(tree, served, capsys):
+    assert main(["app", "--data-root", str(tree)]) == 0
+    app, host, port = served[0]
+    assert (host, port) == ("127.0.0.1", 8765)
+    assert app.state.klane.predictor is None
+    assert "http://127.0.0.1:8765/" in capsys.readouterr().out
+
+
+def test_other_host_warns(tree, served, capsys):
+    assert main(["app", "--data-root", str(tree), "--host", "0.0.0.0", "--port", "9000"]) == 0
+    assert served[0][1:] == ("0.0.0.0", 9000)
+    assert "anyone who can reach" in capsys.readouterr().out
+
+
+def test_heuristic_model(tree, served):
+    pytest.importorskip("klane.heuristic")
+    assert main(["app", "--data-root", str(tree), "--model", "heuristic"]) == 0
+    assert served[0][0].state.klane.predictor.name == "heuristic"
+
+
+@pytest.mark.parametrize(
+    "args, words",
+    [
+        (["--data-root", "/nonexistent/klane"], "/nonexistent/klane"),
+        (["--ckpt", "/nonexistent/model.pt"], "model.pt"),
+        (["--port", "70000"], "--port"),
+    ],
+)
+def test_bad_arguments(tree, served, capsys, args, words):
+    argv = ["app", "--data-root", str(tree)] + args if args[0] != "--data-root" else ["app"] + args
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("klane app:") and words in err and len(err.strip().splitlines()) == 1
+    assert served == []
+
+
+def test_ckpt_and_model_exclusive(tree, served):
+    with pytest.raises(SystemExit):
+        main(["app", "--data-root", str(tree), "--ckpt", "a.pt", "--model", "heuristic"])
+
+
+def test_real_server_in_a_subprocess(tree):
+    port = free_port()
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([os.path.abspath("src"), os.environ.get("PYTHONPATH", "")]))
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "klane", "app", "--data-root", str(tree), "--port", str(port)],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env,
+    )
+    try:
+        line = proc.stdout.readline()
+        assert f"http://127.0.0.1:{port}/" in line
+        deadline = time.monotonic() + 20
+        while True:
+            try:
+                info = httpx.get(f"http://127.0.0.1:{port}/api/info", timeout=2).json()
+                break
+            except httpx.TransportError:
+                if time.monotonic() > deadline or proc.poll() is not None:
+                    raise
+                time.sleep(0.1)
+        assert info["frames"] == 5
+    finally:
+        proc.terminate()
+        proc.wait(timeout=10)
