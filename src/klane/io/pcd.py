@@ -390,20 +390,24 @@ def _header_text(arr: np.ndarray, data: str, width: int, height: int) -> str:
 
 
 def _ascii_body(arr: np.ndarray, precision: int) -> bytes:
-    """One point a line, values separated by one space, as PCL's writeASCII prints them."""
+    """One point a line, values separated by one space, as PCL's writeASCII prints them.
+
+    One ``%`` format per line over Python floats: float32 -> Python float is exact, as C++ promotes a float
+    for ``stream << value``, and ``%.8g`` equals the stream's precision-8 output. (A fully vectorised
+    formatter was measured slower than this on a loaded 2-core machine.)
+    """
     columns, formats = [], []
     for name in arr.dtype.names:
         col = arr[name]
         float_field = col.dtype.kind == "f"
         parts = [col] if col.ndim == 1 else [col[:, k] for k in range(col.shape[1])]
         for part in parts:
-            columns.append(part.tolist())  # float32 -> the exact Python float, as C++ promotes it
+            columns.append(part.tolist())
             formats.append(f"%.{precision}g" if float_field else "%d")
     if not columns or not columns[0]:
         return b""
     line = " ".join(formats) + "\n"
-    flat = [v for row in zip(*columns) for v in row]
-    return ((line * len(columns[0])) % tuple(flat)).encode("ascii")
+    return "".join(map(line.__mod__, zip(*columns))).encode("ascii")
 
 
 def encode_pcd(

@@ -1,0 +1,109 @@
+"""Benchmark: klane.io.read_pcd / write_pcd on a 131072-point K-Lane-like ASCII frame vs naive Python.
+
+The naive reader is what a straightforward devkit does: skip the 11 header lines, then line.split() and
+float() per value. The naive writer formats one line at a time with "%.8g". Both results are checked equal.
+
+    python bench/bench_pcd.py [--repeat 3]
+"""
+
+from __future__ import annotations
+
+import argparse
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from klane.constants import POINTS_PER_FRAME
+from klane.io import read_pcd, write_pcd
+from klane.io.pcd import encode_pcd
+
+
+def klane_like_points(rng: np.random.Generator, n: int = POINTS_PER_FRAME) -> dict[str, np.ndarray]:
+    """64 beams x 2048 columns of ranges on a ground plane and walls; about 10% no-return (0, 0, 0)."""
+    az = np.tile(np.linspace(-np.pi, np.pi, 2048, endpoint=False), n // 2048)
+    el = np.repeat(np.deg2rad(np.linspace(-22.5, 22.5, 64)), 2048)[:n]
+    rng_m = np.where(el < 0, 1.8 / np.maximum(np.sin(-el), 1e-3), 30 + 20 * rng.random(n))
+    rng_m = np.minimum(rng_m, 120) + rng.normal(0, 0.02, n)
+    x, y, z = rng_m * np.cos(el) * np.cos(az), rng_m * np.cos(el) * np.sin(az), rng_m * np.sin(el)
+    miss = rng.random(n) < 0.1
+    x[miss] = y[miss] = z[miss] = 0
+    return {
+        "x": x.astype(np.float32),
+        "y": y.astype(np.float32),
+        "z": z.astype(np.float32),
+        "intensity": (rng.gamma(2.0, 8.0, n) * ~miss).astype(np.float32),
+        "reflectivity": (rng.integers(0, 3000, n) * ~miss).astype(np.uint16),
+    }
+
+
+def naive_read(path: Path) -> dict[str, list[float]]:
+    names = ("x", "y", "z", "intensity", "reflectivity")
+    out = {k: [] for k in names}
+    with open(path) as f:
+        for _ in range(11):
+            next(f)
+        for line in f:
+            values = line.split()
+            for k, v in zip(names, values):
+                out[k].append(float(v))
+    return out
+
+
+def naive_write(path: Path, points: dict[str, np.ndarray], header: str) -> None:
+    cols = [points[k].tolist() for k in ("x", "y", "z", "intensity")]
+    refl = points["reflectivity"].tolist()
+    with open(path, "w") as f:
+        f.write(header)
+        for x, y, z, i, r in zip(*cols, refl):
+            f.write("%.8g %.8g %.8g %.8g %d\n" % (x, y, z, i, r))
+
+
+def best_of(fn, repeat: int) -> float:
+    times = []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return min(times)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--repeat", type=int, default=3)
+    args = parser.parse_args()
+    points = klane_like_points(np.random.default_rng(0))
+    with tempfile.TemporaryDirectory() as tmp:
+        ours_path, naive_path = Path(tmp) / "ours.pcd", Path(tmp) / "naive.pcd"
+        t_write = best_of(lambda: write_pcd(ours_path, points), args.repeat)
+        header = encode_pcd({k: v[:0] for k, v in points.items()}).decode().replace("WIDTH 0", f"WIDTH {len(points['x'])}").replace("POINTS 0", f"POINTS {len(points['x'])}")
+        t_naive_write = best_of(lambda: naive_write(naive_path, points, header), args.repeat)
+        assert ours_path.read_bytes() == naive_path.read_bytes(), "ASCII writers differ"
+        t_read = best_of(lambda: read_pcd(ours_path), args.repeat)
+        t_naive_read = best_of(lambda: naive_read(ours_path), args.repeat)
+        ours, naive = read_pcd(ours_path), naive_read(ours_path)
+        for name in ours.dtype.names:
+            assert np.array_equal(ours[name], np.asarray(naive[name]).astype(ours[name].dtype)), name
+            assert np.array_equal(ours[name].astype(np.float64), np.asarray(naive[name])), name
+        size_mb = ours_path.stat().st_size / 1e6
+        other = {}
+        for data in ("binary", "binary_compressed"):
+            path = Path(tmp) / f"{data}.pcd"
+            tw = best_of(lambda: write_pcd(path, points, data=data), args.repeat)
+            tr = best_of(lambda: read_pcd(path), args.repeat)
+            got = read_pcd(path)
+            assert all(np.array_equal(got[k], v) for k, v in points.items()), data
+            other[data] = (tw, tr, path.stat().st_size / 1e6)
+    n = len(points["x"])
+    print(f"{n} points, {size_mb:.1f} MB ASCII, best of {args.repeat}; results identical")
+    print(f"read : klane.io.read_pcd {t_read * 1e3:7.1f} ms | naive per-line float() {t_naive_read * 1e3:7.1f} ms | "
+          f"{t_naive_read / t_read:5.1f}x faster")
+    print(f"write: klane.io.write_pcd {t_write * 1e3:6.1f} ms | naive per-line %.8g    {t_naive_write * 1e3:7.1f} ms | "
+          f"{t_naive_write / t_write:5.1f}x faster")
+    for data, (tw, tr, mb) in other.items():
+        print(f"{data:17s}: write {tw * 1e3:6.1f} ms, read {tr * 1e3:6.1f} ms, {mb:.1f} MB (exact float32 round trip)")
+
+
+if __name__ == "__main__":
+    main()
