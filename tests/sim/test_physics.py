@@ -126,3 +126,27 @@ def test_occluded_lines_lack_returns():
             if found >= 3:
                 return
     assert found > 0, "no occluded line found in the sampled frames"
+
+
+def test_camera_matches_lidar_through_calibration():
+    """Lidar paint returns projected with klane.geometry.camera land on bright paint pixels of the render."""
+    from klane.geometry.camera import project_to_image
+    from klane.sim import build_world, plan_dataset, simulate_frame, world_rng
+    from klane.sim.camera import draw_calibration
+    from klane.sim.generate import calib_rng
+
+    plan = plan_dataset(30, 5, "klane")[0]
+    world = build_world(world_rng(5, plan.spec.index), plan.spec)
+    fr = simulate_frame(world, plan, 0, 5, SENSORS["os2-64"], camera=True, keep_scan=True)
+    assert fr.camera.shape == (1200, 1920, 3)
+    calib = draw_calibration(calib_rng(5, plan.spec.index))
+    xyz = np.stack([fr.points[k] for k in "xyz"], axis=1)
+    uv, valid = project_to_image(calib, xyz, (1920, 1200))
+    gray = fr.camera.mean(axis=2)
+    med = {}
+    for mat in (M.PAINT, M.ASPHALT):
+        sel = valid & fr.scan.returned & (fr.scan.material == mat) & (fr.points["x"] < 25)
+        assert sel.sum() > 20
+        u = uv[sel].astype(int)
+        med[mat] = np.median(gray[u[:, 1], u[:, 0]])
+    assert med[M.PAINT] > med[M.ASPHALT] + 40

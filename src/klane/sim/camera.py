@@ -18,7 +18,7 @@ from klane.sim.lidar import surface_materials
 from klane.sim.scene import FrameScene
 
 IMAGE_W, IMAGE_H = 1920, 1200
-RENDER_SCALE = 4  # ray cast one pixel in 4 x 4, then upscale
+RENDER_SCALE = 3  # ray cast one pixel in 3 x 3, then upscale
 JPEG_QUALITY = 88
 
 
@@ -94,7 +94,7 @@ def render_camera(scene: FrameScene, calib: Calibration, night: bool, rng: np.ra
     if g.any():
         n1 = _hash_noise(np.floor(hits.s[g] * 5), np.floor(hits.d[g] * 5))
         n2 = _hash_noise(np.floor(hits.s[g] / 6), np.floor(hits.d[g] / 3) + 7)
-        colour[g] *= (0.88 + 0.2 * n1 + 0.12 * (n2 - 0.5))[:, None]
+        colour[g] *= (0.94 + 0.08 * n1 + 0.12 * (n2 - 0.5))[:, None]
     fac = hit & (hits.kind == R.QUAD) & (mat == M.FACADE)
     if fac.any():
         o = hits.obj[fac]

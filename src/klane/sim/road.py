@@ -205,7 +205,7 @@ def build_road(rng: np.random.Generator, spec: RoadSpec) -> tuple[Road, int]:
     p_merge = 0.35 if urban else 0.55
     side = None
     if rng.random() < p_merge:
-        side = "right" if (not urban or rng.random() < 0.6 or n_opp == 0) else "left"
+        side = "right" if (not urban or rng.random() < 0.6 or n_opp == 0 or n_ego < 2) else "left"
         begins = bool(rng.random() < 0.5)
         taper = rng.uniform(30.0, 70.0) if not urban else rng.uniform(20.0, 45.0)
         t0 = rng.uniform(spec.seen_s[0] - 0.3 * taper, max(spec.seen_s[1] - 0.7 * taper, spec.seen_s[0]))
@@ -285,7 +285,7 @@ def build_road(rng: np.random.Generator, spec: RoadSpec) -> tuple[Road, int]:
     road = Road(
         s=s, xy=xy, heading=heading, kappa=kappa, lines=lines, lane_extra=extra,
         ego_lanes=tuple(range(ego_dir)), edge_right=np.asarray(edge_right), edge_left=np.asarray(edge_left),
-        crown_d=np.asarray(crown_d), tapers=tapers, urban=urban, cross_slope=float(rng.uniform(0.01, 0.025)),
+        crown_d=np.asarray(crown_d), tapers=tapers, urban=urban, cross_slope=float(rng.uniform(0.005, 0.015)),
     )
     road.markings = _markings(rng, road, spec, ego_dir)
     return road, ego_lane

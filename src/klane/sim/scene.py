@@ -197,7 +197,7 @@ def _traffic(rng, road: Road, ego_lane: int, ego_s0: float, ego_speed: float, dr
     urban = road.urban
     kinds = ["car", "suv", "truck", "bus"]
     probs = [0.6, 0.25, 0.09, 0.06] if urban else [0.5, 0.22, 0.2, 0.08]
-    density = rng.uniform(0.4, 1.0)  # how busy this sequence is
+    density = rng.uniform(0.1, 0.6)  # how busy this sequence is
     out: list[Vehicle] = []
     n_lanes = len(road.lines) - 1
     for lane in range(n_lanes):
@@ -228,7 +228,7 @@ def _traffic(rng, road: Road, ego_lane: int, ego_s0: float, ego_speed: float, dr
                 out.append(Vehicle(kind, lane, centre, speed, length, width, height,
                                    float(rng.normal(0, 0.2)), np.asarray(colour, dtype=np.float64),
                                    float(rng.uniform(0.1, 0.7))))
-            gap = rng.uniform(6, 25) if urban else rng.uniform(15, 60)
+            gap = rng.uniform(8, 35) if urban else rng.uniform(20, 80)
             s += length + gap
     return out
 
@@ -253,6 +253,7 @@ class FrameScene:
     boxes: dict[str, np.ndarray]  # c, yaw, half (B,2), z0, z1, kind (0 vehicle, 1 sign), vidx
     sensor_from_level: np.ndarray  # (3, 3) rotation: sensor pitch/roll
     height_m: float
+    _coarse: np.ndarray | None = None
 
     def to_local(self, xy_world: np.ndarray) -> np.ndarray:
         c, s = np.cos(self.ego_yaw), np.sin(self.ego_yaw)
@@ -266,12 +267,14 @@ class FrameScene:
         the sample nearest the projected s, so the local (tangent, normal) frame is accurate on tight curves.
         """
         if hint is None:
-            _, i = self.kdtree.query(xy)
+            i = self._coarse_nearest(xy)
+            iterations = 3
         else:
             i = hint
+            iterations = 2
         road_s = self.world.road.s
         last = len(road_s) - 1
-        for _ in range(2):
+        for _ in range(iterations):
             rel = xy - self.centre_xy[i]
             s = road_s[i] + rel[:, 0] * self.tangent[i, 0] + rel[:, 1] * self.tangent[i, 1]
             i = np.clip(np.rint(s / DS_M).astype(np.int64), 0, last)
@@ -281,6 +284,21 @@ class FrameScene:
         if return_index:
             return s, d, i
         return s, d
+
+    def _coarse_nearest(self, xy: np.ndarray) -> np.ndarray:
+        """Index of the nearest centreline sample among samples 10 m apart (brute force beats a KD-tree here)."""
+        if self._coarse is None:
+            step = int(round(10.0 / DS_M))
+            cand = np.arange(0, len(self.centre_xy), step)
+            near = np.hypot(self.centre_xy[cand, 0], self.centre_xy[cand, 1]) < 400.0
+            self._coarse = cand[near] if near.any() else cand
+        c = self.centre_xy[self._coarse]  # (K, 2)
+        out = np.empty(len(xy), np.int64)
+        for a in range(0, len(xy), 16384):
+            p = xy[a:a + 16384]
+            d2 = (p[:, 0:1] - c[None, :, 0]) ** 2 + (p[:, 1:2] - c[None, :, 1]) ** 2  # (n, K)
+            out[a:a + 16384] = self._coarse[np.argmin(d2, axis=1)]
+        return out
 
     def ground_z(self, s: np.ndarray, d: np.ndarray, kerb: bool = True) -> np.ndarray:
         """Surface height (sensor frame, level) at road coordinates: crown, sidewalks."""

@@ -14,7 +14,7 @@ from klane.sim.sensor import SensorModel
 
 LIGHTCURVE_MAX_RADIUS_M = 1000.0  # a radius above this counts as straight
 CURVE_RADIUS_M = 160.0  # below: sharp "curve"; between: "lightcurve"
-OCCLUDED_STRETCH_M = 3.0  # a line is occluded when at least this much of it (in the ROI) is shadowed
+OCCLUDED_STRETCH_M = 4.0  # a line is occluded when at least this much of it (in the ROI) is shadowed
 LOOK_BEHIND_M, LOOK_AHEAD_M = 6.0, 70.0
 SAMPLE_M = 0.5
 
