@@ -169,3 +169,17 @@ def test_defaults_are_the_dataclass_defaults():
 def test_no_torch_import():
     code = "import sys, klane.heuristic, klane.commands.heuristic; assert 'torch' not in sys.modules, 'torch imported'"
     subprocess.run([sys.executable, "-c", code], check=True)
+
+
+def test_grid_search_ranks_a_working_threshold_first(road, road_label):
+    from klane.heuristic import grid_search
+
+    label = np.full((144, 150), 255, np.uint8)
+    label[:, :144] = road_label
+    results = grid_search([(road, label), (road, road_label)], {"threshold": [1000.0, 30.0], "min_length_m": [2, 50]})
+    assert len(results) == 4
+    best, f1 = results[0]
+    assert best == {"threshold": 30.0, "min_length_m": 2} and f1 > 0.85
+    assert {tuple(p.items()): s for p, s in results}[(("threshold", 1000.0), ("min_length_m", 2))] == 0.0
+    with pytest.raises(ValueError, match="sample"):
+        grid_search([], {"threshold": [30.0]})

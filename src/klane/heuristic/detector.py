@@ -201,10 +201,13 @@ class HeuristicDetector:
         Returns:
             Detection with conf/cls maps in label orientation and polylines in metres.
         """
+        xy = self.candidates(points)
+        return self.detect_clusters(self.cluster(xy), num_candidates=len(xy))
+
+    def detect_clusters(self, clusters: list[np.ndarray], num_candidates: int = 0) -> Detection:
+        """Steps 3-6 on given DBSCAN clusters (lets a parameter search reuse the clustering)."""
         from klane import labels as klabels
 
-        xy = self.candidates(points)
-        clusters = self.cluster(xy)
         ids = self.assign_ids(self.fit_lines(clusters))
         polylines = {lane: poly for lane, line in ids.items() if len(poly := _sample(line)) >= 2}
         if polylines:
@@ -213,7 +216,7 @@ class HeuristicDetector:
             grid = np.full((C.GRID_ROWS, C.GRID_COLS), C.BACKGROUND, dtype=np.uint8)
         cls = np.ascontiguousarray(grid, dtype=np.uint8)
         conf = (cls != C.BACKGROUND).astype(np.float32)
-        return Detection(conf, cls, polylines, num_candidates=len(xy), num_clusters=len(clusters))
+        return Detection(conf, cls, polylines, num_candidates=num_candidates, num_clusters=len(clusters))
 
     __call__ = detect
 

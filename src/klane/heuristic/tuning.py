@@ -16,6 +16,9 @@ from klane.heuristic.detector import HeuristicDetector
 
 log = logging.getLogger(__name__)
 
+# Parameters that change the DBSCAN clusters (everything else only filters, merges, fits and draws them).
+_CLUSTER_PARAMS = ("channel", "threshold", "z_min_m", "z_max_m", "eps_m", "min_samples", "x_scale")
+
 
 def grid_search(
     samples: Sequence[tuple[object, np.ndarray]],
@@ -48,12 +51,18 @@ def grid_search(
         from tqdm import tqdm
 
         iterator = tqdm(combos, desc="heuristic grid search", unit="combo")
+    # Steps 1-2 (threshold, z band, DBSCAN) depend on a few parameters only: cluster once per frame and setting.
+    cache: dict[tuple, list] = {}
     for values in iterator:
         params = {**(base or {}), **dict(zip(names, values))}
         detector = HeuristicDetector(**params)
+        key = tuple(getattr(detector.params, n) for n in _CLUSTER_PARAMS)
+        if key not in cache:
+            cache.clear()  # combos vary the last names fastest: keep one clustering setting in memory
+            cache[key] = [detector.cluster(detector.candidates(points)) for points, _ in samples]
         scores = []
-        for (points, _), conf_label in zip(samples, truth):
-            pred = detector.detect(points).conf > 0.5
+        for clusters, conf_label in zip(cache[key], truth):
+            pred = detector.detect_clusters(clusters).conf > 0.5
             scores.append(metrics.frame_f1(conf_label.astype(np.uint8), pred.astype(np.uint8), kind="conf"))
         results.append((params, float(np.mean(scores))))
         log.debug("grid_search %s -> %.4f", params, results[-1][1])
