@@ -77,7 +77,12 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         ours_path, naive_path = Path(tmp) / "ours.pcd", Path(tmp) / "naive.pcd"
         t_write = best_of(lambda: write_pcd(ours_path, points), args.repeat)
-        header = encode_pcd({k: v[:0] for k, v in points.items()}).decode().replace("WIDTH 0", f"WIDTH {len(points['x'])}").replace("POINTS 0", f"POINTS {len(points['x'])}")
+        header = (
+            encode_pcd({k: v[:0] for k, v in points.items()})
+            .decode()
+            .replace("WIDTH 0", f"WIDTH {len(points['x'])}")
+            .replace("POINTS 0", f"POINTS {len(points['x'])}")
+        )
         t_naive_write = best_of(lambda: naive_write(naive_path, points, header), args.repeat)
         assert ours_path.read_bytes() == naive_path.read_bytes(), "ASCII writers differ"
         t_read = best_of(lambda: read_pcd(ours_path), args.repeat)
@@ -90,17 +95,21 @@ def main() -> None:
         other = {}
         for data in ("binary", "binary_compressed"):
             path = Path(tmp) / f"{data}.pcd"
-            tw = best_of(lambda: write_pcd(path, points, data=data), args.repeat)
-            tr = best_of(lambda: read_pcd(path), args.repeat)
+            tw = best_of(lambda path=path, data=data: write_pcd(path, points, data=data), args.repeat)
+            tr = best_of(lambda path=path: read_pcd(path), args.repeat)
             got = read_pcd(path)
             assert all(np.array_equal(got[k], v) for k, v in points.items()), data
             other[data] = (tw, tr, path.stat().st_size / 1e6)
     n = len(points["x"])
     print(f"{n} points, {size_mb:.1f} MB ASCII, best of {args.repeat}; results identical")
-    print(f"read : klane.io.read_pcd {t_read * 1e3:7.1f} ms | naive per-line float() {t_naive_read * 1e3:7.1f} ms | "
-          f"{t_naive_read / t_read:5.1f}x faster")
-    print(f"write: klane.io.write_pcd {t_write * 1e3:6.1f} ms | naive per-line %.8g    {t_naive_write * 1e3:7.1f} ms | "
-          f"{t_naive_write / t_write:5.1f}x faster")
+    print(
+        f"read : klane.io.read_pcd {t_read * 1e3:7.1f} ms | naive per-line float() {t_naive_read * 1e3:7.1f} ms | "
+        f"{t_naive_read / t_read:5.1f}x faster"
+    )
+    print(
+        f"write: klane.io.write_pcd {t_write * 1e3:6.1f} ms | naive per-line %.8g    {t_naive_write * 1e3:7.1f} ms | "
+        f"{t_naive_write / t_write:5.1f}x faster"
+    )
     for data, (tw, tr, mb) in other.items():
         print(f"{data:17s}: write {tw * 1e3:6.1f} ms, read {tr * 1e3:6.1f} ms, {mb:.1f} MB (exact float32 round trip)")
 

@@ -45,7 +45,11 @@ def _corrupt(root):
     (root / "train/seq_1/calib_seq.txt").unlink()
     # Two occN on one description line.
     desc = root / "description_frames_test.txt"
-    desc.write_text(desc.read_text().replace("000002100000002,4, urban, daylight, curve, occ1", "000002100000002,4, urban, occ0, occ1"))
+    desc.write_text(
+        desc.read_text().replace(
+            "000002100000002,4, urban, daylight, curve, occ1", "000002100000002,4, urban, occ0, occ1"
+        )
+    )
     # A test label without raw data (and without a description line).
     (root / "test/bev_tensor_label_000003000000000.pickle").write_bytes(pickle.dumps(mini_label()))
     # A badly named file, a broken camera image and a wrongly shaped pillar tensor.
@@ -56,7 +60,13 @@ def _corrupt(root):
     )
     return {
         ("seq_1", "000001000000001"): "pc: train/seq_1/pc/pc_000001000000001.pcd: expected 131072 points, found 65536",
-        ("seq_1", "000001100000002"): "label: train/seq_1/bev_tensor_label/bev_tensor_label_000001100000002.pickle: label has shape (144, 144), expected (144, 150)",
+        (
+            "seq_1",
+            "000001100000002",
+        ): (
+            "label: train/seq_1/bev_tensor_label/bev_tensor_label_000001100000002.pickle: "
+            "label has shape (144, 144), expected (144, 150)"
+        ),
         ("seq_2", "000002000000001"): "values [77]",
         ("seq_1", "000001200000003"): "existence column 146",
         ("", "000003000000000"): "test label has no raw data",

@@ -47,7 +47,9 @@ def test_index_mini_tree(mini_tree):
 
 def test_index_test_label_without_raw_data_and_bad_names(mini_tree):
     ts = "000003000000000"
-    shutil.copy(mini_tree / "test/bev_tensor_label_000001200000003.pickle", mini_tree / f"test/bev_tensor_label_{ts}.pickle")
+    shutil.copy(
+        mini_tree / "test/bev_tensor_label_000001200000003.pickle", mini_tree / f"test/bev_tensor_label_{ts}.pickle"
+    )
     (mini_tree / "train/seq_1/pc/pc_123.pcd").write_text("x")
     (mini_tree / "train/seq_10").mkdir()
     index = DatasetIndex(mini_tree)
@@ -84,7 +86,10 @@ def test_index_speed_many_frames_smoke(tmp_path):
     descs = []
     for k in range(1500):
         ts = f"{k:06d}000000000"
-        for kind, sub, name in (("pc", "pc", f"pc_{ts}.pcd"), ("label", "bev_tensor_label", f"bev_tensor_label_{ts}.pickle")):
+        for kind, sub, name in (
+            ("pc", "pc", f"pc_{ts}.pcd"),
+            ("label", "bev_tensor_label", f"bev_tensor_label_{ts}.pickle"),
+        ):
             d = tmp_path / "train/seq_1" / sub
             d.mkdir(parents=True, exist_ok=True)
             (d / name).touch()

@@ -85,7 +85,7 @@ def test_test_descriptions_parse_and_write(tmp_path):
         (f"{TS3},4, urban, sunny, occ0", "line 2: unknown condition word.*'sunny'"),
         (f"{TS3},4, urban, occ0, occ1", "line 2: expected exactly one of occ0..occ6, found 2"),
         (f"{TS3},4, urban, daylight", "line 2: expected exactly one of occ0..occ6, found 0"),
-        (f"12345,4, urban, occ0", "line 2: time string '12345' is not 15 digits"),
+        ("12345,4, urban, occ0", "line 2: time string '12345' is not 15 digits"),
         (f"{TS3},four, urban, occ0", "line 2: number of lanes 'four'"),
         (f"{TS3}", "line 2: expected '<ts>,<number of lanes>"),
         (f"{TS1},4, urban, occ0", f"line 2: time string {TS1} already described on line 1"),

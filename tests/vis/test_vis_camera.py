@@ -32,7 +32,7 @@ def test_project_translation_and_rotation_order():
     np.testing.assert_allclose(uv[0], [910.0, 600.0])  # p_c = (10, 0.5, 0)
     # R = Rz(yaw) Ry(pitch) Rx(roll): roll 90 takes (0, 1, 0) to (0, 0, 1), yaw 90 keeps it there.
     # (The other order, Rx Rz, would give (-1, 0, 0).)
-    uv, valid = project_to_image(calib(roll=90.0, yaw=90.0, x=10.0), np.array([[0.0, 1.0, 0.0]]))
+    uv, _ = project_to_image(calib(roll=90.0, yaw=90.0, x=10.0), np.array([[0.0, 1.0, 0.0]]))
     np.testing.assert_allclose(uv[0], [960.0, 500.0], atol=1e-9)  # p_c = (10, 0, 1)
     # pitch 90 takes (0, 0, 10) to (10, 0, 0): the image centre.
     uv, _ = project_to_image(calib(pitch=90.0), np.array([[0.0, 0.0, 10.0]]))

@@ -1,7 +1,8 @@
 """The K-Lane dataset format: point clouds, pickles, text files and a dataset index (no torch).
 
 Public API (docs/interfaces.md, klane.io):
-- ``read_pcd``, ``write_pcd``, ``read_pcd_header``, ``check_pcd_quick``: PCL PCD v0.7 (ascii, binary, binary_compressed).
+- ``read_pcd``, ``write_pcd``, ``read_pcd_header``, ``check_pcd_quick``: PCL PCD v0.7
+  (ascii, binary, binary_compressed).
 - ``read_pillars``/``write_pillars``, ``read_label``/``write_label``, ``read_bev_image``/``write_bev_image``,
   ``read_bev_image_label``/``write_bev_image_label``: the pickled arrays.
 - ``read_description``/``write_description``, ``Calibration``, ``read_calib``/``write_calib``,
@@ -40,16 +41,16 @@ from klane.io.text import (
 
 __all__ = [
     "FILE_KINDS",
+    "Calibration",
     "DatasetIndex",
     "FrameRecord",
     "IndexProblem",
-    "frame_paths",
-    "Calibration",
     "PcdHeader",
     "TestDescription",
     "atomic_write_bytes",
     "atomic_write_text",
     "check_pcd_quick",
+    "frame_paths",
     "load_pickle",
     "read_bev_image",
     "read_bev_image_label",

@@ -84,7 +84,9 @@ class CheckReport:
             f"problems: {len(self.broken)} broken frame(s), {len(self.tree_problems)} other problem(s)",
         ]
         if any(self.missing.values()):
-            lines.append("missing (not counted as problems): " + ", ".join(f"{k} {v}" for k, v in self.missing.items() if v))
+            lines.append(
+                "missing (not counted as problems): " + ", ".join(f"{k} {v}" for k, v in self.missing.items() if v)
+            )
         if self.tree_problems:
             lines.append("")
             lines.append("tree:")

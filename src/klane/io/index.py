@@ -165,19 +165,26 @@ class DatasetIndex:
                 if entry.is_dir() and SEQ_PATTERN.match(entry.name):
                     sequences.append(entry.name)
                 elif not entry.name.startswith("."):
-                    self.problems.append(IndexProblem("", "", f"{entry.path}: unexpected entry, expected seq_<N> folders"))
+                    self.problems.append(
+                        IndexProblem("", "", f"{entry.path}: unexpected entry, expected seq_<N> folders")
+                    )
         sequences.sort(key=_seq_number)
         for seq in sequences:
-            seq_dir = train / seq
-            with os.scandir(seq_dir) as entries:
-                for entry in entries:
-                    if entry.is_dir() and entry.name in _FOLDER_KIND:
-                        kind = _FOLDER_KIND[entry.name]
-                        found = _scan_kind_folder(seq_dir / entry.name, kind, self.problems, seq)
-                        self._add_seq_files(seq, kind, found, raw, seq_of, train_labels)
-                    elif entry.name not in SEQ_FILES and not entry.name.startswith(".") and not entry.name.endswith(".bak"):
-                        self.problems.append(IndexProblem(seq, "", f"{entry.path}: unexpected entry in a sequence folder"))
+            try:
+                self._scan_sequence(train / seq, seq, raw, seq_of, train_labels)
+            except OSError as exc:  # unreadable folder: report it, index the rest
+                self.problems.append(IndexProblem(seq, "", f"{train / seq}: cannot list ({exc.strerror or exc})"))
         return sequences
+
+    def _scan_sequence(self, seq_dir: Path, seq: str, raw, seq_of, train_labels) -> None:
+        with os.scandir(seq_dir) as entries:
+            for entry in entries:
+                if entry.is_dir() and entry.name in _FOLDER_KIND:
+                    kind = _FOLDER_KIND[entry.name]
+                    found = _scan_kind_folder(seq_dir / entry.name, kind, self.problems, seq)
+                    self._add_seq_files(seq, kind, found, raw, seq_of, train_labels)
+                elif entry.name not in SEQ_FILES and not entry.name.startswith(".") and not entry.name.endswith(".bak"):
+                    self.problems.append(IndexProblem(seq, "", f"{entry.path}: unexpected entry in a sequence folder"))
 
     def _add_seq_files(self, seq, kind, found, raw, seq_of, train_labels) -> None:
         for ts, path in found.items():

@@ -24,10 +24,11 @@ def _grid_value_problems(label: np.ndarray) -> list[str]:
     bad = (grid >= NUM_LANES) & (grid != BACKGROUND)
     if bad.any():
         values = sorted({int(v) for v in np.unique(grid[bad])})
-        return [
+        message = (
             f"{int(bad.sum())} grid cell(s) hold values {values[:5]} (expected lane ids 0..{NUM_LANES - 1} or "
             f"{BACKGROUND}) at (row, col) {_where(bad)}"
-        ]
+        )
+        return [message]
     return []
 
 

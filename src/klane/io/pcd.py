@@ -144,11 +144,9 @@ def _build_header(values: dict[str, list[str]], offset: int, header_lines: int, 
     (width,), (height,) = _single(values, "WIDTH", path), _single(values, "HEIGHT", path)
     points = _single(values, "POINTS", path)[0] if "POINTS" in values else width * height
     if width < 0 or height < 0 or points != width * height:
-        raise ValueError(
-            f"{path}: malformed PCD header: POINTS {points} but WIDTH x HEIGHT = {width} x {height}"
-        )
+        raise ValueError(f"{path}: malformed PCD header: POINTS {points} but WIDTH x HEIGHT = {width} x {height}")
     try:
-        viewpoint = tuple(float(v) for v in values.get("VIEWPOINT", "0 0 0 1 0 0 0".split()))
+        viewpoint = tuple(float(v) for v in values.get("VIEWPOINT", ["0", "0", "0", "1", "0", "0", "0"]))
     except ValueError:
         viewpoint = ()
     if len(viewpoint) != 7:
@@ -157,7 +155,9 @@ def _build_header(values: dict[str, list[str]], offset: int, header_lines: int, 
     if data not in _DATA_KINDS:
         raise ValueError(f"{path}: malformed PCD header: DATA {data!r}, expected one of {', '.join(_DATA_KINDS)}")
     version = values.get("VERSION", ["0.7"])[0] if values.get("VERSION") else "0.7"
-    return PcdHeader(fields, sizes, types, counts, width, height, points, viewpoint, data, offset, version, header_lines)
+    return PcdHeader(
+        fields, sizes, types, counts, width, height, points, viewpoint, data, offset, version, header_lines
+    )
 
 
 def _single(values: dict, key: str, path: Path) -> list[int]:
@@ -263,8 +263,9 @@ def _first_bad_ascii_line(body: bytes, header: PcdHeader) -> str:
                 value = float(token) if kind == "F" else int(token)
             except ValueError:
                 return f"{where}: {token.decode(errors='replace')!r} is not a valid {kind} value for field {name!r}"
-            if kind != "F" and not _int_fits(value, kind, header.sizes[header.fields.index(name)]):
-                return f"{where}: {value} does not fit field {name!r} (TYPE {kind} SIZE {header.sizes[header.fields.index(name)]})"
+            size = header.sizes[header.fields.index(name)]
+            if kind != "F" and not _int_fits(value, kind, size):
+                return f"{where}: {value} does not fit field {name!r} (TYPE {kind} SIZE {size})"
     return "malformed ASCII data"
 
 
@@ -279,8 +280,7 @@ def _read_binary(body: memoryview, header: PcdHeader, path: Path) -> np.ndarray:
     if len(body) < need:
         found = len(body) // dtype.itemsize if dtype.itemsize else 0
         raise ValueError(
-            f"{path}: expected {header.points} points ({need} bytes of binary data), found {found} "
-            f"({len(body)} bytes)"
+            f"{path}: expected {header.points} points ({need} bytes of binary data), found {found} ({len(body)} bytes)"
         )
     return _to_native(np.frombuffer(body, dtype=dtype, count=header.points))
 

@@ -53,8 +53,10 @@ class _NumpyUnpickler(pickle.Unpickler):
         self._path = path
 
     def find_class(self, module: str, name: str):
-        if (module, name) in _ALLOWED_GLOBALS or (module == "numpy" and name.endswith("dtype")) or (
-            module in ("numpy.dtypes",)
+        if (
+            (module, name) in _ALLOWED_GLOBALS
+            or (module == "numpy" and name.endswith("dtype"))
+            or (module in ("numpy.dtypes",))
         ):
             return super().find_class(module, name)
         raise ValueError(f"{self._path}: pickle references {module}.{name}; only numpy arrays are accepted")

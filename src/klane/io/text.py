@@ -95,7 +95,9 @@ def parse_calib(text: str, path: Path | str = "calib_seq.txt") -> Calibration:
     tokens = [t.strip() for t in text.replace("\n", ",").split(",")]
     tokens = [t for t in tokens if t]
     if len(tokens) != 10:
-        raise ValueError(f"{path}: expected 10 calibration values (fx,fy,px,py,roll,pitch,yaw,x,y,z,), found {len(tokens)}")
+        raise ValueError(
+            f"{path}: expected 10 calibration values (fx,fy,px,py,roll,pitch,yaw,x,y,z,), found {len(tokens)}"
+        )
     values = []
     for k, token in enumerate(tokens):
         try:
@@ -211,7 +213,9 @@ def parse_test_descriptions(text: str, path: Path | str) -> tuple[dict[str, Test
             problems.append(f"{path}: line {line_no}: {exc}")
             continue
         if desc.ts in descs:
-            problems.append(f"{path}: line {line_no}: time string {desc.ts} already described on line {first_line[desc.ts]}")
+            problems.append(
+                f"{path}: line {line_no}: time string {desc.ts} already described on line {first_line[desc.ts]}"
+            )
             continue
         descs[desc.ts] = desc
         first_line[desc.ts] = line_no
