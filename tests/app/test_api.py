@@ -183,10 +183,14 @@ def test_save_new_label_on_unlabelled_frame(client, tree):
     res = client.put(f"/api/frames/{ts}/label", json={"lanes": lanes_json(lanes), "base_version": "absent"})
     assert res.status_code == 200, res.text
     paths = klane.io.frame_paths(tree, "seq_1", ts, "train")
-    assert res.json()["written"] == [str(paths["label"].relative_to(tree)), str(paths["bev_image_label"].relative_to(tree))]
+    assert res.json()["written"] == [
+        str(paths["label"].relative_to(tree)),
+        str(paths["bev_image_label"].relative_to(tree)),
+    ]
     np.testing.assert_array_equal(klane.io.read_label(paths["label"]), klane.labels.rasterize_polylines(lanes))
-    np.testing.assert_array_equal(klane.io.read_bev_image_label(paths["bev_image_label"]),
-                                  klane.labels.render_label_image(lanes))
+    np.testing.assert_array_equal(
+        klane.io.read_bev_image_label(paths["bev_image_label"]), klane.labels.render_label_image(lanes)
+    )
     detail = client.get(f"/api/frames/{ts}").json()
     assert detail["split"] == "train" and detail["versions"]["label"] == res.json()["version"]
     # a second save based on "absent" is now stale: the label exists
@@ -201,8 +205,9 @@ def test_save_test_label_goes_to_test_folder(client, tree):
     res = client.put(f"/api/frames/{ts}/label", json={"lanes": lanes_json(lanes), "base_version": version})
     assert res.status_code == 200, res.text
     assert res.json()["written"][0] == f"test/bev_tensor_label_{ts}.pickle"
-    np.testing.assert_array_equal(klane.io.read_label(tree / "test" / f"bev_tensor_label_{ts}.pickle"),
-                                  klane.labels.rasterize_polylines(lanes))
+    np.testing.assert_array_equal(
+        klane.io.read_label(tree / "test" / f"bev_tensor_label_{ts}.pickle"), klane.labels.rasterize_polylines(lanes)
+    )
     assert not (tree / "train" / "seq_2" / "bev_tensor_label" / f"bev_tensor_label_{ts}.pickle").exists()
 
 
@@ -245,7 +250,9 @@ def test_invalid_label_input_writes_nothing(client, tree, lanes, words):
 def test_nan_coordinates_refused(client, tree):
     before = snapshot(tree)
     body = '{"lanes": {"2": [[NaN, 1.0], [30.0, 1.0]]}, "base_version": "absent"}'
-    res = client.put(f"/api/frames/{TS['unlabelled']}/label", content=body, headers={"content-type": "application/json"})
+    res = client.put(
+        f"/api/frames/{TS['unlabelled']}/label", content=body, headers={"content-type": "application/json"}
+    )
     assert res.status_code in (400, 422) and "finite" in res.json()["detail"]
     assert snapshot(tree) == before
 
@@ -271,8 +278,9 @@ def test_calibration_get_and_save_with_backup(client, tree):
     old_text = path.read_text()
     got = client.get("/api/sequences/seq_1/calib").json()
     assert got["exists"] and got["values"] == pytest.approx(calib_values())
-    res = client.put("/api/sequences/seq_1/calib", json={"values": calib_values(yaw=1.25, z=-0.5),
-                                                        "base_version": got["version"]})
+    res = client.put(
+        "/api/sequences/seq_1/calib", json={"values": calib_values(yaw=1.25, z=-0.5), "base_version": got["version"]}
+    )
     assert res.status_code == 200, res.text
     calib = klane.io.read_calib(path)
     assert calib.yaw == pytest.approx(1.25) and calib.z == pytest.approx(-0.5) and calib.fx == pytest.approx(300)
@@ -309,8 +317,9 @@ def test_nan_calibration_refused(client, tree):
     res = client.put("/api/sequences/seq_1/calib", content=text, headers={"content-type": "application/json"})
     assert res.status_code == 400 and "pitch" in res.json()["detail"]
     # JSON.stringify(NaN) is null in a browser
-    res = client.put("/api/sequences/seq_1/calib", content=text.replace("NaN", "null"),
-                     headers={"content-type": "application/json"})
+    res = client.put(
+        "/api/sequences/seq_1/calib", content=text.replace("NaN", "null"), headers={"content-type": "application/json"}
+    )
     assert res.status_code == 422
     assert snapshot(tree) == before
     assert client.get("/api/sequences/seq_9/calib").status_code == 404
@@ -325,9 +334,10 @@ def test_conditions_update_one_line(client, tree):
     ts = TS["test_a"]
     got = client.get(f"/api/frames/{ts}/conditions").json()
     assert got["is_test"] and got["exists"] and got["conditions"] == ["daylight", "highway", "occ0"]
-    res = client.put(f"/api/frames/{ts}/conditions", json={"num_lanes": 5, "conditions": ["merging", "night", "occ3",
-                                                                                           "urban"],
-                                                           "base_version": got["version"]})
+    res = client.put(
+        f"/api/frames/{ts}/conditions",
+        json={"num_lanes": 5, "conditions": ["merging", "night", "occ3", "urban"], "base_version": got["version"]},
+    )
     assert res.status_code == 200, res.text
     after = path.read_text().splitlines()
     assert after[1:] == before[1:] and after[1] == OTHER_LINE
@@ -335,8 +345,9 @@ def test_conditions_update_one_line(client, tree):
     assert desc.num_lanes == 5 and set(desc.conditions) == {"night", "urban", "merging", "occ3"}
     detail = client.get(f"/api/frames/{ts}").json()
     assert detail["num_lanes"] == 5 and "merging" in detail["conditions"]
-    stale = client.put(f"/api/frames/{ts}/conditions", json={"num_lanes": 4, "conditions": ["occ0"],
-                                                             "base_version": got["version"]})
+    stale = client.put(
+        f"/api/frames/{ts}/conditions", json={"num_lanes": 4, "conditions": ["occ0"], "base_version": got["version"]}
+    )
     assert stale.status_code == 409
 
 
@@ -355,16 +366,20 @@ def test_conditions_update_one_line(client, tree):
 def test_invalid_conditions_write_nothing(client, tree, conditions, num_lanes, words):
     before = snapshot(tree)
     version = client.get(f"/api/frames/{TS['test_a']}/conditions").json()["version"]
-    res = client.put(f"/api/frames/{TS['test_a']}/conditions",
-                     json={"num_lanes": num_lanes, "conditions": conditions, "base_version": version})
+    res = client.put(
+        f"/api/frames/{TS['test_a']}/conditions",
+        json={"num_lanes": num_lanes, "conditions": conditions, "base_version": version},
+    )
     assert res.status_code == 400 and words in res.json()["detail"]
     assert snapshot(tree) == before
 
 
 def test_conditions_only_for_test_frames(client, tree):
     before = snapshot(tree)
-    res = client.put(f"/api/frames/{TS['train_a']}/conditions",
-                     json={"num_lanes": 4, "conditions": ["occ0"], "base_version": "absent"})
+    res = client.put(
+        f"/api/frames/{TS['train_a']}/conditions",
+        json={"num_lanes": 4, "conditions": ["occ0"], "base_version": "absent"},
+    )
     assert res.status_code == 400 and "test frames" in res.json()["detail"]
     assert snapshot(tree) == before
 
@@ -443,7 +458,7 @@ def test_concurrent_saves_exactly_one_wins(tree, kind):
         barrier = threading.Barrier(2)
         results = [None, None]
 
-        def save(i):
+        def save(i, barrier=barrier, results=results):
             barrier.wait()
             results[i] = client.put(url, json=bodies[i])
 

@@ -114,8 +114,9 @@ def test_browse_keyboard_filters_and_overlays(page):
 def test_js_projection_matches_python(page):
     camera = pytest.importorskip("klane.geometry.camera")
     xyz = np.array([[10.0, 1.75, -1.5], [25.0, -5.0, -1.5], [40.0, 3.0, 0.5], [-3.0, 0.0, -1.5]])
-    calib = klane.io.Calibration(fx=1000.0, fy=990.0, px=960.0, py=600.0, roll=1.5, pitch=-2.0, yaw=3.0,
-                                 x=0.1, y=-0.2, z=-0.3)
+    calib = klane.io.Calibration(
+        fx=1000.0, fy=990.0, px=960.0, py=600.0, roll=1.5, pitch=-2.0, yaw=3.0, x=0.1, y=-0.2, z=-0.3
+    )
     values = {k: getattr(calib, k) for k in ("fx", "fy", "px", "py", "roll", "pitch", "yaw", "x", "y", "z")}
     js = page.evaluate("([c, p]) => window.klane.projectPoints(c, p)", [values, xyz.tolist()])
     uv, valid = camera.project_to_image(calib, xyz)
@@ -201,7 +202,9 @@ def test_draw_lane_and_save(page, tree):
     lanes = page.evaluate("window.klane.editor.lanesMetres()")
     assert len(lanes["0"]) == 2
     # the preview shows both lanes
-    page.wait_for_function("() => document.getElementById('label-preview').getContext('2d').getImageData(0,0,150,144).data.some(v => v > 0 && v < 255)")
+    page.wait_for_function(
+        "() => document.getElementById('label-preview').getContext('2d').getImageData(0,0,150,144).data.some(v => v > 0 && v < 255)"
+    )
     page.click("#l-save")
     wait_status(page, "saved")
     paths = klane.io.frame_paths(tree, "seq_1", TS["unlabelled"], "train")

@@ -47,8 +47,8 @@ def test_checkpoint_prediction_and_explain(tree, predictor):
     assert len(body["conf"]) == 144 * 144 and 0 <= body["f1"]["conf"] <= 1
     # the app's prediction is the model's own output on the same input
     with torch.no_grad():
-        from klane.explain import frame_batch
         import klane.io
+        from klane.explain import frame_batch
 
         rec = klane.io.DatasetIndex(tree).frame(TS["train_a"])
         out = predictor.model(frame_batch(predictor.model, rec))

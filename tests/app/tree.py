@@ -86,10 +86,6 @@ def build_tree(root: Path, seed: int = 0) -> Path:
     lanes = {k: v for k, v in lane_polylines(0.4).items() if k != 4}
     klane.io.write_label(paths["label"], klane.labels.rasterize_polylines(lanes))
     klane.io.write_bev_image_label(paths["bev_image_label"], klane.labels.render_label_image(lanes))
-    text = (
-        f"{TS['test_a']},4, daylight, highway, occ0\n"
-        f"{OTHER_LINE}\n"
-        f"{TS['test_b']},3, night, highway, curve, occ2\n"
-    )
+    text = f"{TS['test_a']},4, daylight, highway, occ0\n{OTHER_LINE}\n{TS['test_b']},3, night, highway, curve, occ2\n"
     (root / "description_frames_test.txt").write_text(text)
     return root

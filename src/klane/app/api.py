@@ -21,23 +21,19 @@ Endpoints (all JSON unless said):
 
 from __future__ import annotations
 
-import base64
-import dataclasses
-import io as _io
 import logging
-import math
 import os
-import threading
-from collections import OrderedDict
 from pathlib import Path
 
 import numpy as np
-from fastapi import APIRouter, Query, Request
+from fastapi import APIRouter, Query
 from fastapi.responses import FileResponse, JSONResponse, Response
 from pydantic import BaseModel
 
 from klane import constants as C
+from klane.app import panel as explain_panel
 from klane.app import predict as P
+from klane.app import validate as V
 from klane.app.safety import (
     ABSENT,
     AppError,
@@ -46,18 +42,16 @@ from klane.app.safety import (
     check_writable_target,
     combined_version,
     file_version,
-    relative_name,
     text_version,
 )
+from klane.app.state import AppState
+from klane.app.validate import CALIB_FIELDS
 
 log = logging.getLogger(__name__)
 
-CALIB_FIELDS = ("fx", "fy", "px", "py", "roll", "pitch", "yaw", "x", "y", "z")
-DESCRIPTION_FILE = "description_frames_test.txt"
 SPLITS = ("train", "test", "unlabelled")
 FILTER_WORDS = C.CONDITION_WORDS + ("normal",)
 MAX_PAGE = 1000
-MAX_POINTS_PER_LANE = 4000
 
 
 class LabelBody(BaseModel):
@@ -78,90 +72,6 @@ class ConditionsBody(BaseModel):
     num_lanes: int
     conditions: list[str]
     base_version: str
-
-
-class _Lru:
-    """A small thread-safe LRU cache."""
-
-    def __init__(self, size: int):
-        self.size = size
-        self._data: OrderedDict = OrderedDict()
-        self._lock = threading.Lock()
-
-    def get(self, key):
-        with self._lock:
-            if key in self._data:
-                self._data.move_to_end(key)
-                return self._data[key]
-        return None
-
-    def put(self, key, value) -> None:
-        with self._lock:
-            self._data[key] = value
-            self._data.move_to_end(key)
-            while len(self._data) > self.size:
-                self._data.popitem(last=False)
-
-    def clear(self) -> None:
-        with self._lock:
-            self._data.clear()
-
-
-class AppState:
-    """What the API works on: the data root, its index, the optional predictor, one write lock, caches."""
-
-    def __init__(self, data_root: str | os.PathLike, predictor=None):
-        import klane.io
-
-        root = Path(data_root)
-        if not root.is_dir():
-            raise FileNotFoundError(f"{root}: data root not found (expected a K-Lane tree with train/ and test/)")
-        self.root = root.absolute()
-        self.root_real = Path(os.path.realpath(root))
-        self.index = klane.io.DatasetIndex(self.root)
-        self.predictor = predictor
-        self.write_lock = threading.Lock()
-        self.bev_cache = _Lru(16)
-        self.points_cache = _Lru(3)
-        self.pred_cache = _Lru(64)
-
-    # -- lookups -------------------------------------------------------------------------------------------
-    def record(self, ts: str):
-        try:
-            return self.index.frame(ts)
-        except KeyError:
-            raise AppError(404, f"frame {ts!r} is not in the dataset index of {self.root}") from None
-
-    def sequence(self, seq: str) -> str:
-        if seq not in self.index.sequences:
-            raise AppError(404, f"sequence {seq!r} not found; the tree has {len(self.index.sequences)} sequences")
-        return seq
-
-    def frame_file(self, rec, kind: str) -> Path:
-        if not rec.has(kind):
-            raise AppError(404, f"frame {rec.ts} ({rec.seq}): no {kind} file")
-        return check_inside(self.root_real, rec.paths[kind], self.root)
-
-    def write_paths(self, rec) -> dict:
-        import klane.io
-
-        split = rec.split if rec.split in ("train", "test") else "train"
-        return klane.io.frame_paths(self.root, rec.seq, rec.ts, split)
-
-    def calib_path(self, seq: str) -> Path:
-        return self.root / "train" / seq / "calib_seq.txt"
-
-    def description_path(self) -> Path:
-        return self.root / DESCRIPTION_FILE
-
-    def rel(self, path: Path) -> str:
-        return relative_name(self.root, path)
-
-    def reindex(self) -> None:
-        """Re-list the tree after a save (a new index swapped in, so readers never see a half-built one)."""
-        import klane.io
-
-        self.index = klane.io.DatasetIndex(self.root)
 
 
 def _bad_file(exc: Exception) -> AppError:
@@ -242,36 +152,6 @@ def _read_calib(state: AppState, seq: str) -> tuple[dict | None, str]:
 # -- label input -----------------------------------------------------------------------------------------------
 
 
-def _parse_lanes(lanes: dict[str, list[list[float]]]) -> dict[int, np.ndarray]:
-    """Validate drawn polylines (lane id -> [[x, y], ...] metres); empty lanes are dropped."""
-    out: dict[int, np.ndarray] = {}
-    for key, points in lanes.items():
-        try:
-            lane = int(key)
-        except ValueError:
-            raise AppError(400, f"lane id {key!r} is not an integer; expected 0..{C.NUM_LANES - 1}") from None
-        if not 0 <= lane < C.NUM_LANES or str(lane) != str(key).strip():
-            raise AppError(400, f"lane id {key!r} out of range; expected 0..{C.NUM_LANES - 1}")
-        if not points:
-            continue
-        if len(points) > MAX_POINTS_PER_LANE:
-            raise AppError(400, f"lane {lane}: {len(points)} points, at most {MAX_POINTS_PER_LANE}")
-        if any(len(p) != 2 for p in points):
-            raise AppError(400, f"lane {lane}: every point must be [x, y] in metres")
-        xy = np.asarray(points, np.float64)
-        if not np.all(np.isfinite(xy)):
-            raise AppError(400, f"lane {lane}: point coordinates must be finite numbers")
-        (x0, x1), (y0, y1) = C.ROI_X, C.ROI_Y
-        outside = (xy[:, 0] < x0) | (xy[:, 0] > x1) | (xy[:, 1] < y0) | (xy[:, 1] > y1)
-        if outside.any():
-            x, y = xy[np.argmax(outside)]
-            raise AppError(400, f"lane {lane}: point ({x:.2f}, {y:.2f}) m outside the ROI x {C.ROI_X}, y {C.ROI_Y}")
-        if len(xy) < 2:
-            raise AppError(400, f"lane {lane}: a lane needs at least 2 points, got 1")
-        out[lane] = xy
-    return out
-
-
 def _polylines_json(polylines) -> dict[str, list[list[float]]]:
     return {
         str(int(k)): [[round(float(x), 4), round(float(y), 4)] for x, y in np.asarray(v).reshape(-1, 2)]
@@ -280,50 +160,11 @@ def _polylines_json(polylines) -> dict[str, list[list[float]]]:
     }
 
 
-# -- conditions input ------------------------------------------------------------------------------------------
-
-
-def _check_conditions(words: list[str], num_lanes: int) -> tuple[str, ...]:
-    for w in words:
-        if w not in C.CONDITION_WORDS:
-            raise AppError(400, f"unknown condition word {w!r}; expected words from {', '.join(C.CONDITION_WORDS)}")
-    if len(set(words)) != len(words):
-        raise AppError(400, f"condition words repeated: {words}")
-    for group in (C.TIME_CONDITIONS, C.ROAD_CONDITIONS, ("lightcurve", "curve")):
-        both = [w for w in words if w in group]
-        if len(both) > 1:
-            raise AppError(400, f"conditions {' and '.join(both)} exclude each other; choose one")
-    occ = [w for w in words if w in C.OCC_CONDITIONS]
-    if len(occ) != 1:
-        raise AppError(400, f"exactly one of occ0..occ6 is required, got {occ or 'none'}")
-    if not 0 <= num_lanes <= 2 * C.NUM_LANES:
-        raise AppError(400, f"lane count {num_lanes} out of range; expected 0..{2 * C.NUM_LANES}")
-    return tuple(w for w in C.CONDITION_WORDS if w in words)
-
-
-def _check_calib(values: dict[str, float]) -> dict[str, float]:
-    missing = [k for k in CALIB_FIELDS if k not in values]
-    extra = [k for k in values if k not in CALIB_FIELDS]
-    if missing or extra:
-        raise AppError(400, f"calibration needs exactly {', '.join(CALIB_FIELDS)}; missing {missing}, unknown {extra}")
-    for k in CALIB_FIELDS:
-        if not math.isfinite(values[k]):
-            raise AppError(400, f"calibration {k} = {values[k]} is not a finite number")
-    for k in ("fx", "fy"):
-        if values[k] <= 0:
-            raise AppError(400, f"calibration {k} = {values[k]} must be positive (pixels)")
-    return {k: float(values[k]) for k in CALIB_FIELDS}
-
-
 # -- images ----------------------------------------------------------------------------------------------------
 
 
 def _png(rgb: np.ndarray) -> bytes:
-    from PIL import Image
-
-    buf = _io.BytesIO()
-    Image.fromarray(np.ascontiguousarray(rgb, np.uint8)).save(buf, format="PNG", compress_level=1)
-    return buf.getvalue()
+    return explain_panel.png_bytes(rgb)
 
 
 def _stat_key(path: Path) -> tuple:
@@ -408,7 +249,7 @@ def _frame_f1(label: np.ndarray, conf: np.ndarray, cls: np.ndarray) -> dict:
 # -- the router ------------------------------------------------------------------------------------------------
 
 
-def build_router(state: AppState) -> APIRouter:  # noqa: C901 - one closure per endpoint
+def build_router(state: AppState) -> APIRouter:
     """All ``/api`` routes bound to one :class:`AppState`."""
     import klane.io
     import klane.labels
@@ -427,7 +268,7 @@ def build_router(state: AppState) -> APIRouter:  # noqa: C901 - one closure per 
             "frames": len(index.frames),
             "splits": splits,
             "sequences": list(index.sequences),
-            "model": None if pred is None else {"name": pred.name, "explain": _explain_available(state)},
+            "model": None if pred is None else {"name": pred.name, "explain": explain_panel.explain_available(state)},
             "conditions": {
                 "time": list(C.TIME_CONDITIONS),
                 "road": list(C.ROAD_CONDITIONS),
@@ -436,10 +277,18 @@ def build_router(state: AppState) -> APIRouter:  # noqa: C901 - one closure per 
             },
             "lane_colours": [list(c) for c in C.LANE_COLOURS],
             "grid": {
-                "rows": C.GRID_ROWS, "cols": C.GRID_COLS, "label_cols": C.LABEL_COLS, "cell_x_m": C.CELL_X_M,
-                "cell_y_m": C.CELL_Y_M, "image_rows": C.LABEL_IMAGE_ROWS, "image_cols": C.LABEL_IMAGE_COLS,
-                "pixel_m": C.LABEL_IMAGE_PIXEL_M, "roi_x": list(C.ROI_X), "roi_y": list(C.ROI_Y),
-                "road_z_m": -1.5, "num_lanes": C.NUM_LANES,
+                "rows": C.GRID_ROWS,
+                "cols": C.GRID_COLS,
+                "label_cols": C.LABEL_COLS,
+                "cell_x_m": C.CELL_X_M,
+                "cell_y_m": C.CELL_Y_M,
+                "image_rows": C.LABEL_IMAGE_ROWS,
+                "image_cols": C.LABEL_IMAGE_COLS,
+                "pixel_m": C.LABEL_IMAGE_PIXEL_M,
+                "roi_x": list(C.ROI_X),
+                "roi_y": list(C.ROI_Y),
+                "road_z_m": -1.5,
+                "num_lanes": C.NUM_LANES,
             },
             "calib_fields": list(CALIB_FIELDS),
         }
@@ -509,26 +358,35 @@ def build_router(state: AppState) -> APIRouter:  # noqa: C901 - one closure per 
         rec = state.record(ts)
         paths = state.write_paths(rec)
         version = _label_version(paths)
-        body = {"ts": ts, "exists": False, "version": version, "label": None, "polylines": {},
-                "path": state.rel(paths["label"])}
+        body = {
+            "ts": ts,
+            "exists": False,
+            "version": version,
+            "label": None,
+            "polylines": {},
+            "path": state.rel(paths["label"]),
+        }
         if paths["label"].exists():
             path = check_inside(state.root_real, paths["label"], state.root)
             try:
                 lab = klane.io.read_label(path)
             except ValueError as exc:
                 raise _bad_file(exc) from None
-            body.update(exists=True, label=lab.reshape(-1).tolist(),
-                        polylines=_polylines_json(klane.labels.label_to_polylines(lab)))
+            body.update(
+                exists=True,
+                label=lab.reshape(-1).tolist(),
+                polylines=_polylines_json(klane.labels.label_to_polylines(lab)),
+            )
         return JSONResponse(body, headers={"ETag": f'"{version}"'})
 
     @r.post("/label/preview")
     def preview(body: PreviewBody) -> dict:
-        lab = klane.labels.rasterize_polylines(_parse_lanes(body.lanes))
+        lab = klane.labels.rasterize_polylines(V.parse_lanes(body.lanes))
         return {"label": lab.reshape(-1).tolist(), "problems": klane.labels.validate_label(lab)}
 
     @r.put("/frames/{ts}/label")
     def save_label(ts: str, body: LabelBody) -> dict:
-        polylines = _parse_lanes(body.lanes)
+        polylines = V.parse_lanes(body.lanes)
         lab = klane.labels.rasterize_polylines(polylines)
         image = klane.labels.render_label_image(polylines)
         with state.write_lock:
@@ -547,8 +405,11 @@ def build_router(state: AppState) -> APIRouter:  # noqa: C901 - one closure per 
             version = _label_version(paths)
             state.reindex()
         log.info("saved label of %s: %s", ts, sorted(polylines))
-        return {"version": version, "written": [state.rel(paths["label"]), state.rel(paths["bev_image_label"])],
-                "lanes": sorted(polylines)}
+        return {
+            "version": version,
+            "written": [state.rel(paths["label"]), state.rel(paths["bev_image_label"])],
+            "lanes": sorted(polylines),
+        }
 
     @r.get("/frames/{ts}/prediction")
     def prediction(ts: str) -> dict:
@@ -569,24 +430,33 @@ def build_router(state: AppState) -> APIRouter:  # noqa: C901 - one closure per 
         }
 
     @r.get("/frames/{ts}/explain")
-    def explain(ts: str, row: int | None = Query(None, ge=0, lt=C.GRID_ROWS),
-                col: int | None = Query(None, ge=0, lt=C.GRID_COLS)) -> dict:
+    def explain(
+        ts: str,
+        row: int | None = Query(None, ge=0, lt=C.GRID_ROWS),
+        col: int | None = Query(None, ge=0, lt=C.GRID_COLS),
+    ) -> dict:
         rec = state.record(ts)
         query = None if row is None or col is None else (row, col)
-        return _explain(state, rec, query)
+        return explain_panel.explain(state, rec, query)
 
     @r.get("/frames/{ts}/conditions")
     def conditions(ts: str) -> JSONResponse:
         rec = state.record(ts)
         line = _line_of(state.description_path(), ts)
         version = text_version(line)
-        body = {"ts": ts, "is_test": rec.split == "test", "exists": line is not None,
-                "num_lanes": rec.num_lanes, "conditions": list(rec.conditions), "version": version}
+        body = {
+            "ts": ts,
+            "is_test": rec.split == "test",
+            "exists": line is not None,
+            "num_lanes": rec.num_lanes,
+            "conditions": list(rec.conditions),
+            "version": version,
+        }
         return JSONResponse(body, headers={"ETag": f'"{version}"'})
 
     @r.put("/frames/{ts}/conditions")
     def save_conditions(ts: str, body: ConditionsBody) -> dict:
-        words = _check_conditions(body.conditions, body.num_lanes)
+        words = V.check_conditions(body.conditions, body.num_lanes)
         with state.write_lock:
             rec = state.record(ts)
             if rec.split != "test":
@@ -598,20 +468,29 @@ def build_router(state: AppState) -> APIRouter:  # noqa: C901 - one closure per 
             version = text_version(_line_of(path, ts))
             state.reindex()
         log.info("saved conditions of %s: %s", ts, words)
-        return {"version": version, "conditions": list(words), "num_lanes": body.num_lanes,
-                "written": [state.rel(path)]}
+        return {
+            "version": version,
+            "conditions": list(words),
+            "num_lanes": body.num_lanes,
+            "written": [state.rel(path)],
+        }
 
     @r.get("/sequences/{seq}/calib")
     def calib(seq: str) -> JSONResponse:
         state.sequence(seq)
         values, version = _read_calib(state, seq)
-        body = {"seq": seq, "exists": values is not None, "values": values, "version": version,
-                "path": state.rel(state.calib_path(seq))}
+        body = {
+            "seq": seq,
+            "exists": values is not None,
+            "values": values,
+            "version": version,
+            "path": state.rel(state.calib_path(seq)),
+        }
         return JSONResponse(body, headers={"ETag": f'"{version}"'})
 
     @r.put("/sequences/{seq}/calib")
     def save_calib(seq: str, body: CalibBody) -> dict:
-        values = _check_calib(body.values)
+        values = V.check_calib(body.values)
         with state.write_lock:
             state.sequence(seq)
             path = check_writable_target(state.root_real, state.calib_path(seq), state.root)
@@ -630,50 +509,3 @@ def _seq_words(state: AppState, seq: str) -> list[str]:
         return list(state.index.description(seq))
     except (KeyError, FileNotFoundError, ValueError):
         return []
-
-
-# -- explain ---------------------------------------------------------------------------------------------------
-
-
-def _explain_available(state: AppState) -> bool:
-    pred = state.predictor
-    if pred is None or getattr(pred, "model", None) is None:
-        return False
-    try:
-        import klane.explain
-    except ImportError:
-        return False
-    return hasattr(klane.explain, "explain_frame")
-
-
-def _explain(state: AppState, rec, query) -> dict:
-    if not _explain_available(state):
-        raise AppError(404, "Explain needs a network checkpoint (start the app with --ckpt CKPT)")
-    import klane.explain
-
-    pred = state.predictor
-    try:
-        figures = klane.explain.explain_frame(pred.model, state.index, rec.ts, query=query)
-    except (ValueError, FileNotFoundError) as exc:
-        raise AppError(422, f"frame {rec.ts}: explain failed: {exc}") from None
-    images = []
-    titles = {"input": "BEV input | label | prediction", "features": "block feature heatmaps",
-              "attention": "attention of the query patch, per block (head average)"}
-    for key, rgb in _figure_items(figures):
-        title = titles.get(key, key)
-        images.append({"title": title, "png": base64.b64encode(_png(rgb)).decode("ascii"),
-                       "shape": list(np.asarray(rgb).shape)})
-    return {"ts": rec.ts, "query": list(query) if query else None, "images": images}
-
-
-def _figure_items(figures) -> list[tuple[str, np.ndarray]]:
-    """Accept a mapping title -> RGB array, a list of (title, RGB) or a dataclass with such fields."""
-    if dataclasses.is_dataclass(figures):
-        figures = {f.name: getattr(figures, f.name) for f in dataclasses.fields(figures)}
-    items = figures.items() if hasattr(figures, "items") else figures
-    out = []
-    for title, rgb in items:
-        arr = np.asarray(rgb)
-        if arr.ndim == 3 and arr.shape[2] in (3, 4) and arr.dtype == np.uint8:
-            out.append((str(title), arr[..., :3]))
-    return out

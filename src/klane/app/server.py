@@ -21,8 +21,14 @@ from klane.app.safety import AppError
 log = logging.getLogger(__name__)
 
 STATIC_DIR = Path(__file__).parent / "static"
-_MEDIA = {".html": "text/html", ".js": "text/javascript", ".css": "text/css", ".png": "image/png",
-          ".svg": "image/svg+xml", ".ico": "image/x-icon"}
+_MEDIA = {
+    ".html": "text/html",
+    ".js": "text/javascript",
+    ".css": "text/css",
+    ".png": "image/png",
+    ".svg": "image/svg+xml",
+    ".ico": "image/x-icon",
+}
 _SAFE_METHODS = {"GET", "HEAD", "OPTIONS"}
 
 
@@ -67,8 +73,9 @@ def create_app(data_root: str | os.PathLike, predictor=None) -> FastAPI:
                 return JSONResponse({"detail": f"cross-origin write from {origin} refused"}, status_code=403)
             ctype = request.headers.get("content-type", "").split(";")[0].strip()
             if ctype != "application/json":
-                return JSONResponse({"detail": "writes must send a JSON body (Content-Type: application/json)"},
-                                    status_code=415)
+                return JSONResponse(
+                    {"detail": "writes must send a JSON body (Content-Type: application/json)"}, status_code=415
+                )
         response = await call_next(request)
         response.headers.setdefault("Cache-Control", "no-store")
         response.headers.setdefault("X-Content-Type-Options", "nosniff")

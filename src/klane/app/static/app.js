@@ -223,7 +223,7 @@ function renderView() {
   if (!S.info.model) m.textContent = "no model loaded (start with --ckpt CKPT or --model heuristic for predictions and F1)";
   else if (!S.pred) m.textContent = `model ${S.info.model.name}: running ...`;
   else if (!S.pred.f1) m.textContent = `model ${S.pred.model}: frame has no label, no F1`;
-  else m.innerHTML = `model ${S.pred.model}<br>conf F1 = <b id="f1-conf">${fmtF1(S.pred.f1.conf)}</b> &nbsp; cls F1 = <b id="f1-cls">${fmtF1(S.pred.f1.cls)}</b>`;
+  else m.innerHTML = `${S.pred.model}: conf F1 = <b id="f1-conf">${fmtF1(S.pred.f1.conf)}</b> &nbsp; cls F1 = <b id="f1-cls">${fmtF1(S.pred.f1.cls)}</b>`;
 }
 async function render3D() {
   if (!viewer.ok) { $("three-wrap").querySelector(".hint3d").textContent = "WebGL is not available in this browser"; return; }
@@ -409,7 +409,7 @@ async function main() {
   $("calib-reset").onclick = () => { S.calibEdit = Object.assign({}, S.frame.calibration || CALIB_DEFAULT); buildCalibForm(); renderAll(); };
   $("cond-save").onclick = saveCond;
   $("l-undo").onclick = () => editor.undo(); $("l-redo").onclick = () => editor.redo();
-  $("l-clear").onclick = () => editor.clearLane(); $("l-save").onclick = saveLabel;
+  $("l-clear").onclick = () => editor.clearLane(); $("l-simplify").onclick = () => editor.simplifyLane(1.0); $("l-save").onclick = saveLabel;
   $("l-zoom-in").onclick = () => editor.zoomBy(1.5); $("l-zoom-out").onclick = () => editor.zoomBy(1 / 1.5); $("l-fit").onclick = () => editor.fit();
   $("explain-bev").addEventListener("click", explainAt);
   window.addEventListener("resize", () => { if (S.view === "label") editor.fit(); renderAll(); });

@@ -40,6 +40,24 @@ class LabelEditor {
   redo() { if (!this.redoStack.length) return; this.undoStack.push(this.snapshot()); this.lanes = JSON.parse(this.redoStack.pop()); this.changed(); }
   selectLane(k) { this.lane = k; this.draw(); }
   clearLane() { if (!(this.lanes[this.lane] || []).length) return; this.push(); this.lanes[this.lane] = []; this.changed(); }
+  simplifyLane(tolerance) {  // Ramer-Douglas-Peucker in image pixels (1 px = 4 cm), undoable
+    const pts = this.lanes[this.lane] || [];
+    if (pts.length < 3) return;
+    const keep = new Array(pts.length).fill(false); keep[0] = keep[pts.length - 1] = true;
+    const stack = [[0, pts.length - 1]];
+    while (stack.length) {
+      const [a, b] = stack.pop(), [ax, ay] = pts[a], [bx, by] = pts[b], len = Math.hypot(bx - ax, by - ay) || 1e-9;
+      let worst = -1, dmax = tolerance;
+      for (let i = a + 1; i < b; i++) {
+        const d = Math.abs((bx - ax) * (ay - pts[i][1]) - (ax - pts[i][0]) * (by - ay)) / len;
+        if (d > dmax) { dmax = d; worst = i; }
+      }
+      if (worst >= 0) { keep[worst] = true; stack.push([a, worst], [worst, b]); }
+    }
+    const out = pts.filter((_, i) => keep[i]);
+    if (out.length === pts.length) return;
+    this.push(); this.lanes[this.lane] = out; this.changed();
+  }
   addPoint(p) {
     this.push();
     (this.lanes[this.lane] = this.lanes[this.lane] || []).push(p);

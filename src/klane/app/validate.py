@@ -1,0 +1,75 @@
+"""Validation of what the page sends (lanes, conditions, calibration): a 400 with a message, nothing written."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from klane import constants as C
+from klane.app.safety import AppError
+
+CALIB_FIELDS = ("fx", "fy", "px", "py", "roll", "pitch", "yaw", "x", "y", "z")
+MAX_POINTS_PER_LANE = 4000
+
+
+def parse_lanes(lanes: dict[str, list[list[float]]]) -> dict[int, np.ndarray]:
+    """Validate drawn polylines (lane id -> [[x, y], ...] metres); empty lanes are dropped."""
+    out: dict[int, np.ndarray] = {}
+    for key, points in lanes.items():
+        try:
+            lane = int(key)
+        except ValueError:
+            raise AppError(400, f"lane id {key!r} is not an integer; expected 0..{C.NUM_LANES - 1}") from None
+        if not 0 <= lane < C.NUM_LANES or str(lane) != str(key).strip():
+            raise AppError(400, f"lane id {key!r} out of range; expected 0..{C.NUM_LANES - 1}")
+        if not points:
+            continue
+        if len(points) > MAX_POINTS_PER_LANE:
+            raise AppError(400, f"lane {lane}: {len(points)} points, at most {MAX_POINTS_PER_LANE}")
+        if any(len(p) != 2 for p in points):
+            raise AppError(400, f"lane {lane}: every point must be [x, y] in metres")
+        xy = np.asarray(points, np.float64)
+        if not np.all(np.isfinite(xy)):
+            raise AppError(400, f"lane {lane}: point coordinates must be finite numbers")
+        (x0, x1), (y0, y1) = C.ROI_X, C.ROI_Y
+        outside = (xy[:, 0] < x0) | (xy[:, 0] > x1) | (xy[:, 1] < y0) | (xy[:, 1] > y1)
+        if outside.any():
+            x, y = xy[np.argmax(outside)]
+            raise AppError(400, f"lane {lane}: point ({x:.2f}, {y:.2f}) m outside the ROI x {C.ROI_X}, y {C.ROI_Y}")
+        if len(xy) < 2:
+            raise AppError(400, f"lane {lane}: a lane needs at least 2 points, got 1")
+        out[lane] = xy
+    return out
+
+
+def check_conditions(words: list[str], num_lanes: int) -> tuple[str, ...]:
+    for w in words:
+        if w not in C.CONDITION_WORDS:
+            raise AppError(400, f"unknown condition word {w!r}; expected words from {', '.join(C.CONDITION_WORDS)}")
+    if len(set(words)) != len(words):
+        raise AppError(400, f"condition words repeated: {words}")
+    for group in (C.TIME_CONDITIONS, C.ROAD_CONDITIONS, ("lightcurve", "curve")):
+        both = [w for w in words if w in group]
+        if len(both) > 1:
+            raise AppError(400, f"conditions {' and '.join(both)} exclude each other; choose one")
+    occ = [w for w in words if w in C.OCC_CONDITIONS]
+    if len(occ) != 1:
+        raise AppError(400, f"exactly one of occ0..occ6 is required, got {occ or 'none'}")
+    if not 0 <= num_lanes <= 2 * C.NUM_LANES:
+        raise AppError(400, f"lane count {num_lanes} out of range; expected 0..{2 * C.NUM_LANES}")
+    return tuple(w for w in C.CONDITION_WORDS if w in words)
+
+
+def check_calib(values: dict[str, float]) -> dict[str, float]:
+    missing = [k for k in CALIB_FIELDS if k not in values]
+    extra = [k for k in values if k not in CALIB_FIELDS]
+    if missing or extra:
+        raise AppError(400, f"calibration needs exactly {', '.join(CALIB_FIELDS)}; missing {missing}, unknown {extra}")
+    for k in CALIB_FIELDS:
+        if not math.isfinite(values[k]):
+            raise AppError(400, f"calibration {k} = {values[k]} is not a finite number")
+    for k in ("fx", "fy"):
+        if values[k] <= 0:
+            raise AppError(400, f"calibration {k} = {values[k]} must be positive (pixels)")
+    return {k: float(values[k]) for k in CALIB_FIELDS}
