@@ -218,3 +218,21 @@ def test_lzf_known_stream_and_round_trip(rng):
 def test_no_torch_import():
     code = "import sys, klane.io, klane.io.pcd; assert 'torch' not in sys.modules, 'torch imported'"
     subprocess.run([sys.executable, "-c", code], check=True)
+
+
+def test_padding_fields_and_crlf(tmp_path):
+    # PCL names padding "_"; the reader drops it. CRLF line endings are accepted.
+    header = (
+        "# .PCD v0.7\r\nVERSION 0.7\r\nFIELDS x _ reflectivity\r\nSIZE 4 1 2\r\nTYPE F U U\r\nCOUNT 1 3 1\r\n"
+        "WIDTH 2\r\nHEIGHT 1\r\nVIEWPOINT 0 0 0 1 0 0 0\r\nPOINTS 2\r\nDATA binary\r\n"
+    )
+    record = np.dtype([("x", "<f4"), ("pad", "u1", (3,)), ("reflectivity", "<u2")])
+    data = np.array([(1.5, (9, 9, 9), 7), (-2.0, (9, 9, 9), 65535)], dtype=record)
+    path = tmp_path / "p.pcd"
+    path.write_bytes(header.encode() + data.tobytes())
+    got = read_pcd(path)
+    assert got.dtype.names == ("x", "reflectivity")
+    assert got["x"].tolist() == [1.5, -2.0] and got["reflectivity"].tolist() == [7, 65535]
+    text = header.replace("DATA binary", "DATA ascii").replace("SIZE 4 1 2", "SIZE 4 1 2")
+    path.write_bytes(text.encode() + b"1.5 9 9 9 7\r\n-2 9 9 9 65535\r\n")
+    assert read_pcd(path)["reflectivity"].tolist() == [7, 65535]

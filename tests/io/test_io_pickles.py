@@ -114,7 +114,12 @@ def test_pillars_round_trip(tmp_path, rng):
     with pytest.raises(ValueError, match=r"pillars has shape \(100, 32, 7\)"):
         read_pillars(path)
     path.write_bytes(pickle.dumps((pillars.astype(np.float64), indices)))
-    with pytest.raises(ValueError, match="dtype float64, expected float32"):
+    assert read_pillars(path)[0].dtype == np.float32
+    path.write_bytes(pickle.dumps((pillars.astype(np.int16), indices)))
+    with pytest.raises(ValueError, match="dtype int16, expected float32"):
+        read_pillars(path)
+    path.write_bytes(pickle.dumps((pillars, indices.astype(np.float32))))
+    with pytest.raises(ValueError, match="indices have dtype float32, expected an integer type"):
         read_pillars(path)
     path.write_bytes(pickle.dumps(pillars))
     with pytest.raises(ValueError, match="expected a pickled pair"):

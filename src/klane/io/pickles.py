@@ -101,7 +101,8 @@ def read_pillars(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray]:
     """Read a pillar-tensor pickle (bev_tensor_<ts>.pickle).
 
     Returns:
-        pillars: (20736, 32, 7) float32, the seven point features of up to 32 points per pillar.
+        pillars: (20736, 32, 7) float32 (another float dtype in the file is converted), the seven point
+            features of up to 32 points per pillar.
         indices: (20736, 3) int32 rows (0, x_cell, y_cell).
     The stored pair carries a leading batch dimension of 1, which is dropped (a file without it is accepted).
     """
@@ -115,11 +116,15 @@ def read_pillars(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray]:
             raise ValueError(f"{path}: {name} is a {type(arr).__name__}, expected a numpy array")
         if arr.shape not in (shape, (1, *shape)):
             raise ValueError(f"{path}: {name} has shape {arr.shape}, expected {(1, *shape)}")
-    if pillars.dtype != np.float32:
+    if pillars.dtype.kind != "f":
         raise ValueError(f"{path}: pillars have dtype {pillars.dtype}, expected float32")
     if indices.dtype.kind not in "iu":
         raise ValueError(f"{path}: indices have dtype {indices.dtype}, expected an integer type")
-    return pillars.reshape(PILLARS_SHAPE), indices.reshape(INDICES_SHAPE).astype(np.int32, copy=False)
+    # Other float widths (a float64 tensor) are converted rather than refused: the values are still valid.
+    return (
+        pillars.reshape(PILLARS_SHAPE).astype(np.float32, copy=False),
+        indices.reshape(INDICES_SHAPE).astype(np.int32, copy=False),
+    )
 
 
 def write_pillars(path: str | os.PathLike, pillars: np.ndarray, indices: np.ndarray, overwrite: bool = True) -> Path:
