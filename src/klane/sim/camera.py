@@ -15,7 +15,7 @@ from klane.io import Calibration
 from klane.sim import materials as M
 from klane.sim import raycast as R
 from klane.sim.lidar import surface_materials
-from klane.sim.scene import FrameScene
+from klane.sim.scene import BOX_SIGN, FrameScene
 
 IMAGE_W, IMAGE_H = 1920, 1200
 RENDER_SCALE = 3  # ray cast one pixel in 3 x 3, then upscale
@@ -84,7 +84,7 @@ def render_camera(scene: FrameScene, calib: Calibration, night: bool, rng: np.ra
     colour[paint] *= (0.55 + 0.45 * wear[paint])[:, None]
     # Vehicle body colours.
     body = hit & (hits.kind == R.BOX) & (mat == M.BODY)
-    body[body] = scene.boxes["kind"][hits.obj[body]] == 0
+    body[body] = scene.boxes["kind"][hits.obj[body]] != BOX_SIGN
     if body.any():
         cols = np.array([v.colour for v in scene.world.vehicles])
         colour[body] = cols[scene.boxes["vidx"][hits.obj[body]]]
@@ -125,6 +125,8 @@ def render_camera(scene: FrameScene, calib: Calibration, night: bool, rng: np.ra
     # Emissive lights: tail lights always a little, strongly at night; sky.
     tail = hit & (mat == M.TAILLIGHT)
     img[tail] = (0.9, 0.1, 0.08) if night else (0.65, 0.08, 0.06)
+    if night:
+        img[hit & (mat == M.HEADLAMP)] = (1.0, 0.97, 0.85)
     if not night:
         fog = 1 - np.exp(-np.where(hit, hits.t, np.inf) / 350.0)
         horizon = np.array([0.78, 0.8, 0.82])

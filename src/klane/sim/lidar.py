@@ -9,7 +9,7 @@ import numpy as np
 from klane.sim import materials as M
 from klane.sim import raycast as R
 from klane.sim.road import DASHED, DOUBLE, DOUBLE_GAP_M, NONE, SOLID
-from klane.sim.scene import FrameScene
+from klane.sim.scene import BOX_BODY, BOX_BUS, BOX_CAB, BOX_CABIN, BOX_SIGN, FrameScene
 from klane.sim.sensor import SensorModel
 
 SIGNAL_SCALE = 20000.0  # photons * m^2 for a unit Lambertian target at normal incidence
@@ -106,19 +106,27 @@ def surface_materials(scene: FrameScene, hits: R.Hits, origin: np.ndarray, dirs:
         z0, z1 = bx["z0"][o], bx["z1"][o]
         frac = (p[:, 2] - z0) / np.maximum(z1 - z0, 1e-6)
         hl, hw = bx["half"][o, 0], bx["half"][o, 1]
+        part = bx["kind"][o]
         m = np.full(len(o), M.BODY, np.int16)
-        is_vehicle = bx["kind"][o] == 0
-        car_like = is_vehicle & ((hl < 2.6))
-        glass_band = (frac > 0.55) & (frac < 0.93) & car_like & (np.abs(lx) < hl - 0.02) & (np.abs(ly) < hw - 0.02) \
-            | ((frac > 0.55) & (frac < 0.93) & car_like & (np.abs(np.abs(lx) - hl) < 0.03))
-        m[glass_band] = M.GLASS
+        side_face = (np.abs(np.abs(lx) - hl) < 0.03) | (np.abs(np.abs(ly) - hw) < 0.03)
         ends = np.abs(np.abs(lx) - hl) < 0.03
         zrel = p[:, 2] - z0
-        plate = is_vehicle & ends & (np.abs(ly) < 0.27) & (zrel > 0.2) & (zrel < 0.38)
+        # Glazing: cabin side/front/rear faces, the upper part of truck cabs and bus sides.
+        glass = side_face & (
+            ((part == BOX_CABIN) & (frac > 0.08) & (frac < 0.88))
+            | ((part == BOX_CAB) & (frac > 0.5) & (frac < 0.9) & (lx > 0))
+            | ((part == BOX_BUS) & (frac > 0.45) & (frac < 0.85))
+        )
+        m[glass] = M.GLASS
+        plate = ends & (part != BOX_CABIN) & (part != BOX_SIGN) & (np.abs(ly) < 0.27) & (zrel > 0.18) & (zrel < 0.34)
         m[plate] = M.PLATE
-        tail = is_vehicle & ends & (lx < 0) & (np.abs(ly) > hw - 0.35) & (zrel > 0.55) & (zrel < 0.8)
+        tail = ends & (lx < 0) & ((part == BOX_BODY) | (part == BOX_BUS)) & (np.abs(ly) > hw - 0.35) \
+            & (zrel > 0.3) & (zrel < 0.5)
         m[tail] = M.TAILLIGHT
-        m[~is_vehicle] = M.SIGN
+        head = ends & (lx > 0) & (part != BOX_CABIN) & (part != BOX_SIGN) & (np.abs(ly) > hw - 0.35) \
+            & (zrel > 0.25) & (zrel < 0.45)
+        m[head] = M.HEADLAMP
+        m[part == BOX_SIGN] = M.SIGN
         mat[b] = m
         zfrac[b] = frac
     return mat, retro, yellow, zfrac

@@ -6,15 +6,15 @@ import numpy as np
 
 # Material ids.
 ASPHALT, PAINT, SIDEWALK, GRASS, CURB, GUARDRAIL, BARRIER, WALL, FACADE, POLE, TRUNK, FOLIAGE, BODY, GLASS, \
-    PLATE, SIGN, STUD, TAILLIGHT, MARKING = range(19)
-NUM_MATERIALS = 19
+    PLATE, SIGN, STUD, TAILLIGHT, MARKING, HEADLAMP = range(20)
+NUM_MATERIALS = 20
 
 # Lambertian reflectance at 850 nm (calibrated so that asphalt reads < 10 and paint >= 30 within 30 m; the
 # absolute values are not sourced, sim-facts.md section 2).
 RHO = np.zeros(NUM_MATERIALS)
 RHO[[ASPHALT, PAINT, SIDEWALK, GRASS, CURB, GUARDRAIL, BARRIER, WALL, FACADE, POLE, TRUNK, FOLIAGE, BODY, GLASS,
-     PLATE, SIGN, STUD, TAILLIGHT, MARKING]] = [
-    0.09, 0.55, 0.22, 0.35, 0.3, 0.45, 0.3, 0.3, 0.3, 0.35, 0.25, 0.45, 0.4, 0.05, 0.6, 0.6, 0.5, 0.4, 0.55]
+     PLATE, SIGN, STUD, TAILLIGHT, MARKING, HEADLAMP]] = [
+    0.09, 0.55, 0.22, 0.35, 0.3, 0.45, 0.3, 0.3, 0.3, 0.35, 0.25, 0.45, 0.4, 0.05, 0.6, 0.6, 0.5, 0.4, 0.55, 0.5]
 # Retro-reflective part (relative units, nearly independent of incidence).
 RETRO = np.zeros(NUM_MATERIALS)
 RETRO[PAINT] = 3.0
@@ -23,6 +23,7 @@ RETRO[PLATE] = 12.0
 RETRO[SIGN] = 15.0
 RETRO[STUD] = 20.0
 RETRO[TAILLIGHT] = 6.0
+RETRO[HEADLAMP] = 6.0
 RETRO[GUARDRAIL] = 0.6  # reflector buttons on the rail
 # Extra drop probability (glass is specular, foliage porous).
 DROP = np.zeros(NUM_MATERIALS)
@@ -50,4 +51,5 @@ COLOUR[SIGN] = (0.1, 0.35, 0.75)
 COLOUR[STUD] = (0.9, 0.85, 0.5)
 COLOUR[TAILLIGHT] = (0.7, 0.05, 0.05)
 COLOUR[MARKING] = (0.85, 0.85, 0.82)
+COLOUR[HEADLAMP] = (0.85, 0.85, 0.8)
 YELLOW_PAINT = np.array([0.85, 0.68, 0.15])

@@ -13,7 +13,10 @@ def preview_image(result, width: int = 1600) -> np.ndarray:
     from klane.bev import render_bev_image
     from klane.labels import render_label_image
 
+    from scipy.ndimage import maximum_filter
+
     bev = render_bev_image(result.points)  # (1152, 576, 3)
+    bev = maximum_filter(bev, size=(3, 3, 1))  # thicker points so that they survive the downscale
     # Brighten the sparse points a little so that they survive downscaling.
     lab = render_label_image(result.truth.polylines)
     lines = lab.any(axis=2)
@@ -35,3 +38,31 @@ def preview_image(result, width: int = 1600) -> np.ndarray:
 
 def legend_colours() -> tuple:
     return LANE_COLOURS
+
+
+def main(argv: list[str] | None = None) -> int:
+    """python -m klane.sim.preview OUT.png [--seed S] [--frames N] [--pick seq:frame ...]: rows of frames."""
+    import argparse
+
+    from klane.sim import SENSORS, build_world, plan_dataset, simulate_frame, world_rng
+
+    ap = argparse.ArgumentParser(description=main.__doc__)
+    ap.add_argument("out")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--frames", type=int, default=200)
+    ap.add_argument("--pick", nargs="+", default=["6:2", "8:4"], help="sequence number:frame index")
+    args = ap.parse_args(argv)
+    plans = {p.spec.index: p for p in plan_dataset(args.frames, args.seed, "klane")}
+    rows = []
+    for item in args.pick:
+        seq, frame = (int(v) for v in item.split(":"))
+        plan = plans[seq]
+        world = build_world(world_rng(args.seed, seq), plan.spec)
+        res = simulate_frame(world, plan, frame, args.seed, SENSORS["os2-64"], camera=True)
+        rows.append(preview_image(res))
+    Image.fromarray(np.concatenate(rows, axis=0)).save(args.out)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

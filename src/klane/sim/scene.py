@@ -11,6 +11,8 @@ from klane.sim import materials as M
 from klane.sim.road import DS_M, Road, RoadSpec, build_road
 
 FRAME_DT_S = 0.1
+# Box kinds of the per-frame scene.
+BOX_BODY, BOX_CABIN, BOX_CAB, BOX_BUS, BOX_SIGN = 0, 1, 2, 3, 4
 
 # name: (length, width, height) ranges in metres (nuScenes means and Korean limits, sim-facts.md section 4).
 VEHICLE_TYPES = {
@@ -355,30 +357,43 @@ def frame_scene(world: World, frame: int, rng: np.random.Generator) -> FrameScen
     cgz = fs.ground_z(*fs.road_coords(cc)) if len(cc) else np.zeros(0)
     fs.cylinders = {"c": cc, "r": c["r"], "z0": cgz + c["z0"], "z1": cgz + c["z1"], "mat": c["mat"]}
 
-    # Boxes: vehicles at this instant, then sign plates.
+    # Boxes: vehicles at this instant (body + glazed cabin, or cab + cargo box), then sign plates.
     centres, yaws, halves, z0s, z1s, kinds, vidx = [], [], [], [], [], [], []
+
+    def add(p, h, half, z0, z1, kind, i):
+        centres.append(p)
+        yaws.append(h)
+        halves.append(half)
+        z0s.append(z0)
+        z1s.append(z1)
+        kinds.append(kind)
+        vidx.append(i)
+
     for i, v in enumerate(world.vehicles):
         s_v = v.s0 + v.speed * t
         if abs(s_v - s_e) > 250 or s_v < 0 or s_v > road.length_m:
             continue
         d_v = float(road.lane_centre(v.lane, s_v)) + v.d_offset
         p, h = road.pose(s_v, d_v)
-        centres.append(p)
-        yaws.append(float(h) + (np.pi if v.speed < 0 else 0.0))
-        halves.append((v.length / 2, v.width / 2))
-        z0s.append(0.25 if v.kind in ("car", "suv") else 0.45)  # ground clearance
-        z1s.append(v.height)
-        kinds.append(0)
-        vidx.append(i)
+        h = float(h) + (np.pi if v.speed < 0 else 0.0)
+        fwd = np.array([np.cos(h), np.sin(h)])
+        hl, hw = v.length / 2, v.width / 2
+        if v.kind in ("car", "suv"):
+            clearance = 0.22
+            belt = clearance + 0.5 * (v.height - clearance)
+            add(p, h, (hl, hw), clearance, belt, BOX_BODY, i)
+            cab_hl = 0.27 * v.length if v.kind == "car" else 0.33 * v.length
+            cab_off = -0.06 * v.length if v.kind == "car" else -0.1 * v.length
+            add(p + cab_off * fwd, h, (cab_hl, hw - 0.06), belt, v.height, BOX_CABIN, i)
+        elif v.kind == "truck":
+            cab_len = 2.0
+            add(p + (hl - cab_len / 2) * fwd, h, (cab_len / 2, hw), 0.45, 0.82 * v.height, BOX_CAB, i)
+            add(p - (cab_len / 2 + 0.1) * fwd, h, (hl - cab_len / 2 - 0.1, hw), 0.45, v.height, BOX_BODY, i)
+        else:
+            add(p, h, (hl, hw), 0.35, v.height, BOX_BUS, i)
     g = world.signs
     for j in range(len(g["c"])):
-        centres.append(g["c"][j])
-        yaws.append(g["yaw"][j])
-        halves.append(g["half"][j])
-        z0s.append(g["z0"][j])
-        z1s.append(g["z1"][j])
-        kinds.append(1)
-        vidx.append(j)
+        add(g["c"][j], g["yaw"][j], g["half"][j], g["z0"][j], g["z1"][j], BOX_SIGN, j)
     if centres:
         bc = fs.to_local(np.asarray(centres))
         bgz = fs.ground_z(*fs.road_coords(bc))
