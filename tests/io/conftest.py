@@ -53,8 +53,13 @@ def mini_label(lane_col=60):
     return label
 
 
-def make_mini_tree(root: Path, rng: np.random.Generator, ascii_ts: str = "000001000000001") -> Path:
-    """Write a valid tree; the frame ``ascii_ts`` gets an ASCII point cloud, the others binary."""
+def make_mini_tree(
+    root: Path, rng: np.random.Generator, ascii_ts: str = "000001000000001", pickles: bool = True
+) -> Path:
+    """Write a valid tree; the frame ``ascii_ts`` gets an ASCII point cloud, the others binary.
+
+    ``pickles=False`` leaves out the (large) pillar tensors and BEV images, for tests of the index only.
+    """
     points = mini_points(rng)
     pillars = np.zeros((20736, 32, 7), np.float32)
     indices = np.zeros((20736, 3), np.int32)
@@ -63,9 +68,10 @@ def make_mini_tree(root: Path, rng: np.random.Generator, ascii_ts: str = "000001
     for seq, ts, split in MINI_FRAMES:
         paths = frame_paths(root, seq, ts, split)
         write_pcd(paths["pc"], points, data="ascii" if ts == ascii_ts else "binary")
-        write_pillars(paths["bev_tensor"], pillars, indices)
-        write_bev_image(paths["bev_image"], image)
-        write_bev_image_label(paths["bev_image_label"], image)
+        if pickles:
+            write_pillars(paths["bev_tensor"], pillars, indices)
+            write_bev_image(paths["bev_image"], image)
+            write_bev_image_label(paths["bev_image_label"], image)
         paths["frontal_img"].parent.mkdir(parents=True, exist_ok=True)
         Image.new("RGB", (1920, 1200)).save(paths["frontal_img"], quality=50)
         if split != "unlabelled":
@@ -82,3 +88,8 @@ def make_mini_tree(root: Path, rng: np.random.Generator, ascii_ts: str = "000001
 @pytest.fixture
 def mini_tree(tmp_path, rng) -> Path:
     return make_mini_tree(tmp_path / "KLane", rng)
+
+
+@pytest.fixture
+def mini_tree_light(tmp_path, rng) -> Path:
+    return make_mini_tree(tmp_path / "KLane", rng, ascii_ts="", pickles=False)

@@ -10,12 +10,13 @@ import pytest
 from conftest import mini_label
 
 from klane.cli import main
+from klane.io import write_pcd
 from klane.io.check import check_tree
 
 
 def test_clean_tree_passes(mini_tree, capsys):
     for depth in ("quick", "default", "deep"):
-        report = check_tree(mini_tree, depth=depth)
+        report = check_tree(mini_tree, depth=depth, progress=depth == "quick")
         assert report.ok, report.render()
         assert report.frames == 6 and report.splits == {"train": 3, "test": 2, "unlabelled": 1}
     assert main(["check", str(mini_tree), "--no-progress"]) == 0
@@ -58,7 +59,15 @@ def _corrupt(root):
     (root / "train/seq_2/bev_tensor/bev_tensor_000002000000001.pickle").write_bytes(
         pickle.dumps((np.zeros((1, 10, 32, 7), np.float32), np.zeros((1, 10, 3), np.int32)))
     )
+    # A point cloud without the reflectivity field.
+    n = 131072
+    write_pcd(
+        root / "train/seq_2/pc/pc_000002200000003.pcd",
+        {k: np.zeros(n, np.float32) for k in ("x", "y", "z", "intensity")},
+        data="binary",
+    )
     return {
+        ("seq_2", "000002200000003", "pc"): "missing field(s) reflectivity",
         ("seq_1", "000001000000001"): "pc: train/seq_1/pc/pc_000001000000001.pcd: expected 131072 points, found 65536",
         (
             "seq_1",
@@ -83,6 +92,7 @@ def test_corruptions_are_reported(mini_tree, depth):
     if depth == "quick":  # quick reads only the header and last line: a cut at a line boundary goes unseen
         del expected[("seq_1", "000001000000001")]
     for key, fragment in expected.items():
+        key = key[:2]
         assert key in report.broken, f"{key} not reported: {report.render()}"
         assert any(fragment in reason for reason in report.broken[key]), (key, report.broken[key])
     assert any("no raw data" in r for r in report.broken[("", "000003000000000")])

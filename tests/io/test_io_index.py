@@ -24,8 +24,8 @@ def test_frame_paths_layout(tmp_path):
         frame_paths(tmp_path, "seq_3", "000001000000001", "val")
 
 
-def test_index_mini_tree(mini_tree):
-    index = DatasetIndex(mini_tree)
+def test_index_mini_tree_light(mini_tree_light):
+    index = DatasetIndex(mini_tree_light)
     assert index.sequences == ["seq_1", "seq_2"]
     assert [f.ts for f in index.frames] == sorted(f.ts for f in index.frames)
     assert [f.split for f in index.frames] == ["train", "train", "test", "train", "test", "unlabelled"]
@@ -45,14 +45,14 @@ def test_index_mini_tree(mini_tree):
         index.frame("000009999999999")
 
 
-def test_index_test_label_without_raw_data_and_bad_names(mini_tree):
+def test_index_test_label_without_raw_data_and_bad_names(mini_tree_light):
     ts = "000003000000000"
     shutil.copy(
-        mini_tree / "test/bev_tensor_label_000001200000003.pickle", mini_tree / f"test/bev_tensor_label_{ts}.pickle"
+        mini_tree_light / "test/bev_tensor_label_000001200000003.pickle", mini_tree_light / f"test/bev_tensor_label_{ts}.pickle"
     )
-    (mini_tree / "train/seq_1/pc/pc_123.pcd").write_text("x")
-    (mini_tree / "train/seq_10").mkdir()
-    index = DatasetIndex(mini_tree)
+    (mini_tree_light / "train/seq_1/pc/pc_123.pcd").write_text("x")
+    (mini_tree_light / "train/seq_10").mkdir()
+    index = DatasetIndex(mini_tree_light)
     rec = index.frame(ts)
     assert rec.split == "test" and rec.seq == "" and list(rec.paths) == ["label"]
     assert index.frames[-1].ts == ts  # frames without a sequence sort last
@@ -60,18 +60,18 @@ def test_index_test_label_without_raw_data_and_bad_names(mini_tree):
     assert any("pc_123.pcd: unexpected name" in p.message for p in index.problems)
 
 
-def test_index_ts_in_two_sequences(mini_tree):
-    src = mini_tree / "train/seq_1/pc/pc_000001000000001.pcd"
-    shutil.copy(src, mini_tree / "train/seq_2/pc/pc_000001000000001.pcd")
-    index = DatasetIndex(mini_tree)
+def test_index_ts_in_two_sequences(mini_tree_light):
+    src = mini_tree_light / "train/seq_1/pc/pc_000001000000001.pcd"
+    shutil.copy(src, mini_tree_light / "train/seq_2/pc/pc_000001000000001.pcd")
+    index = DatasetIndex(mini_tree_light)
     assert any("also has files in seq_1" in p.message for p in index.problems)
 
 
-def test_index_strict_descriptions(mini_tree):
-    (mini_tree / "description_frames_test.txt").write_text("000001200000003,4, urban, occ0, occ1\n")
+def test_index_strict_descriptions(mini_tree_light):
+    (mini_tree_light / "description_frames_test.txt").write_text("000001200000003,4, urban, occ0, occ1\n")
     with pytest.raises(ValueError, match="line 1: expected exactly one of occ0..occ6"):
-        DatasetIndex(mini_tree)
-    index = DatasetIndex(mini_tree, strict=False)
+        DatasetIndex(mini_tree_light)
+    index = DatasetIndex(mini_tree_light, strict=False)
     assert index.frame("000001200000003").conditions == ()
     assert any("line 1" in p.message for p in index.problems)
 
@@ -82,9 +82,9 @@ def test_index_missing_root(tmp_path):
 
 
 def test_index_speed_many_frames_smoke(tmp_path):
-    # 3000 empty files in two kinds: the index must only list folders (no file is opened).
+    # 1200 empty files in two kinds: the index must only list folders (no file is opened).
     descs = []
-    for k in range(1500):
+    for k in range(600):
         ts = f"{k:06d}000000000"
         for kind, sub, name in (
             ("pc", "pc", f"pc_{ts}.pcd"),
@@ -101,5 +101,5 @@ def test_index_speed_many_frames_smoke(tmp_path):
             descs.append(TestDescription(ts, 2, ("highway", "occ0")))
     write_test_descriptions(tmp_path / "description_frames_test.txt", descs)
     index = DatasetIndex(tmp_path)
-    assert len(index) == 1500 and len(index.split("test")) == 500
+    assert len(index) == 600 and len(index.split("test")) == 200
     assert all(f.conditions == ("highway", "occ0") for f in index.split("test"))

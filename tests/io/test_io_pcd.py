@@ -236,3 +236,10 @@ def test_padding_fields_and_crlf(tmp_path):
     text = header.replace("DATA binary", "DATA ascii").replace("SIZE 4 1 2", "SIZE 4 1 2")
     path.write_bytes(text.encode() + b"1.5 9 9 9 7\r\n-2 9 9 9 65535\r\n")
     assert read_pcd(path)["reflectivity"].tolist() == [7, 65535]
+
+
+def test_quick_check_expected_points(tmp_path, rng):
+    path = write_pcd(tmp_path / "q.pcd", make_points(rng, 10))
+    assert check_pcd_quick(path, expected_points=10).points == 10
+    with pytest.raises(ValueError, match="q.pcd: header says 10 points, expected 131072"):
+        check_pcd_quick(path, expected_points=131072)
