@@ -57,3 +57,41 @@ def model_cost(name: str, **overrides) -> tuple[int, int]:
         model = build(name, **overrides)
     model.eval()
     return count_parameters(model), count_flops(model, dummy_batch(model, 1, "meta"))
+
+
+def _module_cost(module: nn.Module, *inputs) -> tuple[int, int]:
+    counter = FlopCounterMode(display=False)
+    with torch.no_grad(), counter:
+        module(*inputs)
+    return count_parameters(module), int(counter.get_total_flops())
+
+
+def cost_table(model_names: list[str]) -> dict[str, tuple[int, int]]:
+    """(parameters, FLOPs per frame) for many default-config networks at once: encoder and backbone + head costs
+    add up, so each of the 4 encoders and 15 backbones is built and counted once (on the meta device)."""
+    from klane.models.build import build_backbone, build_model, model_config
+    from klane.models.heads.grid_seg import GridSegHead
+
+    enc_cost: dict = {}
+    tail_cost: dict = {}
+    table = {}
+    for name in model_names:
+        cfg = model_config(name)
+        enc_name, bb_name = cfg.name.split("-", 1)
+        with torch.device("meta"):
+            if enc_name not in enc_cost:
+                encoder = build_model(cfg).encoder.eval()
+                model_like = type("M", (), {"input_kind": "proj" if enc_name != "pillars" else "pillars",
+                                            "grid_size": cfg.grid_size})
+                batch = dummy_batch(model_like, 1, "meta")
+                enc_cost[enc_name] = _module_cost(encoder, *batch.values()), encoder.out_channels
+            (enc_params, enc_flops), channels = enc_cost[enc_name]
+            if (bb_name, channels) not in tail_cost:
+                backbone = build_backbone(cfg.backbone, channels, cfg.grid_size)
+                head = GridSegHead(backbone.out_channels, cfg.head.hidden, cfg.head.num_classes)
+                tail = nn.Sequential(backbone, head).eval()
+                x = torch.empty(1, channels, cfg.grid_size, cfg.grid_size)
+                tail_cost[(bb_name, channels)] = _module_cost(tail, x)
+        tail_params, tail_flops = tail_cost[(bb_name, channels)]
+        table[cfg.name] = (enc_params + tail_params, enc_flops + tail_flops)
+    return table

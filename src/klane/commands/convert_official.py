@@ -1,0 +1,34 @@
+"""``klane convert-official``: a published K-Lane checkpoint (.pth) -> a klane checkpoint (.pt)."""
+
+from __future__ import annotations
+
+import argparse
+
+NAME = "convert-official"
+HELP = "convert a published LLDN-GFC checkpoint (Proj28-GFC-T3 layout) into a klane checkpoint"
+DESCRIPTION = (
+    "Load a checkpoint of the published K-Lane implementation (bare state dict or {'net': ...}, with or without "
+    "the 'module.' prefix), check every key and shape, and write it in klane's checkpoint format."
+)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("src", metavar="IN.pth", help="published checkpoint")
+    parser.add_argument("dst", metavar="OUT.pt", help="klane checkpoint to write")
+    parser.add_argument("--name", default="proj28-gfc-t3", help="network of the checkpoint (default proj28-gfc-t3)")
+    parser.add_argument("--overwrite", action="store_true", help="replace OUT.pt if it exists")
+
+
+def run(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from klane.compat import load_official
+    from klane.models import count_parameters, save_checkpoint
+
+    if Path(args.dst).exists() and not args.overwrite:
+        raise FileExistsError(f"{args.dst}: already exists; pass --overwrite to replace it")
+    model = load_official(args.src, args.name)
+    config = {"model": {"name": model.name, "overrides": {}}, "source": {"official": str(args.src)}}
+    save_checkpoint(args.dst, model, config, epoch=0, overwrite=args.overwrite)
+    print(f"klane convert-official: {args.src} -> {args.dst} ({model.name}, {count_parameters(model):,} parameters)")
+    return 0
