@@ -80,7 +80,7 @@ def _corrupt(root):
         ("seq_1", "000001200000003"): "existence column 146",
         ("", "000003000000000"): "test label has no raw data",
         ("seq_2", "000002200000003"): "frontal_img: ",
-        ("seq_2", "000002100000002"): "test label has no line in description_frames_test.txt",
+        ("seq_2", "000002100000002"): "its line in description_frames_test.txt is invalid",
     }
 
 

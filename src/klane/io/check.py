@@ -47,6 +47,7 @@ class CheckReport:
     broken: dict[tuple[str, str], list[str]] = field(default_factory=dict)
     tree_problems: list[str] = field(default_factory=list)
     missing: dict[str, int] = field(default_factory=dict)
+    invalid_description_ts: set[str] = field(default_factory=set, repr=False)
 
     @property
     def ok(self) -> bool:
@@ -165,7 +166,10 @@ def check_frame(frame: FrameRecord, index: DatasetIndex, report: CheckReport, de
         where = "no raw data in any train/seq_*/ folder" if not frame.seq else "no point cloud"
         report.add(frame, f"{frame.split} label has {where}")
     if frame.split == "test" and frame.ts not in index.test_descriptions:
-        report.add(frame, "test label has no line in description_frames_test.txt")
+        if frame.ts in report.invalid_description_ts:
+            report.add(frame, "its line in description_frames_test.txt is invalid (see above)")
+        else:
+            report.add(frame, "test label has no line in description_frames_test.txt")
 
 
 def _check_label(path: Path) -> None:
@@ -237,6 +241,10 @@ def _check_descriptions_file(index: DatasetIndex, report: CheckReport) -> None:
         if test_ts:
             report.add_tree(f"missing {path} ({len(test_ts)} test labels need a description line each)")
         return
+    described = set()
+    for line in path.read_bytes().decode("utf-8", errors="replace").splitlines():
+        described.add(line.split(",", 1)[0].strip())
+    report.invalid_description_ts = described - set(index.test_descriptions)
     for ts in index.test_descriptions:
         if ts not in test_ts:
             report.add_tree(f"{path}: frame {ts} is described but has no label in test/")
