@@ -232,3 +232,17 @@ def test_full_size_forward(name):
     assert out["conf"].shape == (1, 144, 144) and out["cls_logits"].shape == (1, 7, 144, 144)
     assert torch.isfinite(out["cls_logits"]).all()
     assert (fused["cls_logits"] - out["cls_logits"]).abs().max() < 1e-3
+
+
+@pytest.mark.gpu
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs CUDA")
+@pytest.mark.parametrize("name", ["proj28-gfc-t3", "pillars-gfc-m1"])
+def test_cuda_bf16_channels_last_close_to_fp32(name):
+    model = build(name, **small_overrides(name)).eval()
+    batch = dummy_batch(model, 2)
+    with torch.no_grad():
+        ref = model(batch)
+        prepared = prepare_for_inference(model.fuse(), "cuda")
+        out = prepared({k: v.cuda() for k, v in batch.items()})
+    assert out["conf"].device.type == "cuda" and out["conf"].dtype == torch.float32
+    assert (out["conf"].cpu() - ref["conf"]).abs().max() < 0.05

@@ -160,11 +160,11 @@ class _AutocastWrapper(nn.Module):
         return {k: v.float() for k, v in out.items()}
 
 
-def prepare_for_inference(model: nn.Module, device: torch.device | str = "cpu", amp: bool = True,
+def prepare_for_inference(model: nn.Module, device: torch.device | str | None = None, amp: bool = True,
                           channels_last: bool = True) -> nn.Module:
-    """Eval mode on ``device``; on CUDA also channels-last weights and bf16 autocast (``amp``). A no-op wrapper-wise
-    on CPU (returns the model itself, moved and in eval mode)."""
-    device = torch.device(device)
+    """Eval mode on ``device`` (default: CUDA when available, else CPU); on CUDA also channels-last weights and bf16
+    autocast (``amp``; outputs come back as float32). On CPU it returns the model itself, moved and in eval mode."""
+    device = torch.device(device if device is not None else ("cuda" if torch.cuda.is_available() else "cpu"))
     model = model.to(device).eval()
     if device.type != "cuda":
         return model
