@@ -19,7 +19,7 @@ def config() -> ExperimentConfig:
                 "head_hidden": 32,
             },
         ),
-        data=DataConfig(workers=1),
+        data=DataConfig(workers=1, compact_pillars=True),
         train=TrainConfig(epochs=12, batch_size=4, lr=2e-3, seed=2021, val_every=4, log_every=10, ckpt_every=50,
                           threads=2),
         eval=EvalConfig(batch_size=4),

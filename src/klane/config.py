@@ -37,6 +37,7 @@ class DataConfig:
     ``input`` is "auto" (the model's ``input_kind``), "proj" or "pillars". ``cache_dir`` holds exact preprocessed
     inputs ("" = ``<data_root>/.klane_cache``, "none" = no cache). ``source`` "klane" reads a K-Lane tree;
     ``"module:callable"`` builds a custom dataset ``callable(split, **source_args)`` (tests, plugins).
+    ``compact_pillars`` drops empty pillars before batching (same eval outputs, much faster pillar encoder).
     """
 
     data_root: str = ""
@@ -49,6 +50,7 @@ class DataConfig:
     max_val_frames: int | None = None
     source: str = "klane"
     source_args: dict = field(default_factory=dict)
+    compact_pillars: bool = False
 
 
 @dataclass(frozen=True)

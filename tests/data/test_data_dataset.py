@@ -73,3 +73,23 @@ def test_collate_and_errors(tree):
         LaneDataset(tree, "test", "voxels")
     with pytest.raises(FileNotFoundError, match="no labelled frames"):
         LaneDataset(tree, "unlabelled", "proj")
+
+
+def test_compact_pillars_give_identical_eval_outputs(tree):
+    from klane.models import build
+
+    full = LaneDataset(tree, "test", "pillars")
+    compact = LaneDataset(tree, "test", "pillars", compact_pillars=True)
+    a, b = full[0], compact[0]
+    assert len(b["pillars"]) < len(a["pillars"]) == 20736
+    assert np.array_equal(b["label"], a["label"])
+    torch.manual_seed(0)
+    model = build("pillars-gfc-t1", encoder_channels=8, hidden_dim=64, mlp_dim=64, c_out=16, head_hidden=8,
+                  heads=2, dim_head=16).eval()
+    with torch.no_grad():
+        out_full = model({k: v for k, v in collate([a, full[1]]).items() if k.startswith("pillar")})
+        batch = collate([b, compact[1]])  # different lengths: padded with empty pillars
+        assert batch["pillars"].shape[1] == max(len(b["pillars"]), len(compact[1]["pillars"]))
+        out_compact = model({k: v for k, v in batch.items() if k.startswith("pillar")})
+    for key in ("conf", "cls_logits"):
+        assert torch.allclose(out_full[key], out_compact[key], atol=1e-5), key

@@ -82,3 +82,27 @@ def test_cli_infer_gives_polylines(trained, tmp_path):
 def test_eval_errors(tmp_path, capsys):
     assert cli.main(["eval", "--ckpt", str(tmp_path / "none.pt"), "--data-root", str(tmp_path)]) == 2
     assert "none.pt" in capsys.readouterr().err
+
+
+def test_cli_eval_heuristic(trained, tmp_path):
+    root, _, _ = trained
+    out = tmp_path / "heur"
+    assert cli.main(["eval", "--model", "heuristic", "--data-root", str(root), "--out", str(out)]) == 0
+    data = json.loads((out / "metrics.json").read_text())
+    assert data["frames"] == 2 and data["gflops"] is None
+    assert len(list((out / "predictions").glob("*.npz"))) == 2
+
+
+@pytest.mark.slow
+def test_demo_reduced_end_to_end(tmp_path, capsys):
+    out = tmp_path / "demo"
+    assert cli.main(["demo", "--out", str(out), "--frames", "8", "--epochs", "1", "--pictures", "1"]) == 0
+    data = json.loads((out / "metrics.json").read_text())
+    assert {"frames", "total", "conditions", "fps", "gflops"} <= set(data) and data["frames"] >= 1
+    assert (out / "run" / "best.pt").exists() and (out / "table.md").exists()
+    pics = sorted(p.name for p in (out / "pictures").glob("*.png"))
+    assert "training_curve.png" in pics and any(p.startswith("bev_") for p in pics)
+    assert any(p.startswith("camera_") for p in pics)
+    summary = json.loads((out / "demo.json").read_text())
+    assert summary["timings_s"]["total_s"] > 0
+    assert "conf F1" in capsys.readouterr().out

@@ -69,6 +69,7 @@ class LaneDataset(Dataset):
         kind: str,
         cache_dir: str | os.PathLike | None = None,
         max_frames: int | None = None,
+        compact_pillars: bool = False,
     ):
         from klane.io import DatasetIndex
 
@@ -82,6 +83,7 @@ class LaneDataset(Dataset):
             self.records = self.records[:max_frames]
         self.kind = kind
         self.cache = InputCache(cache_dir) if cache_dir else None
+        self.compact_pillars = compact_pillars
 
     def __len__(self) -> int:
         return len(self.records)
@@ -91,9 +93,25 @@ class LaneDataset(Dataset):
 
         record = self.records[i]
         item = load_inputs(record, self.kind, self.cache)
+        if self.compact_pillars and self.kind == "pillars":
+            item = compact_pillars(item)
         item["label"] = np.asarray(read_label(record.paths["label"]), dtype=np.uint8)
         item["index"] = i
         return item
+
+
+def compact_pillars(item: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """Drop the empty (all-zero) pillars of a K-Lane pillar tensor: (P', 32, 7) and (P', 3), P' = filled pillars.
+
+    The pillar encoder masks empty pillars out of its canvas, so in eval mode the output is identical to the full
+    (20736, 32, 7) tensor's; in training only the BatchNorm batch statistics differ (fewer zero rows). About 6x
+    less encoder work on typical frames.
+    """
+    pillars, indices = item["pillars"], item["pillar_indices"]
+    keep = np.abs(pillars).reshape(len(pillars), -1).max(axis=1) > 0
+    if not keep.any():
+        keep[0] = True  # keep one (empty) pillar so shapes stay valid
+    return {**item, "pillars": np.ascontiguousarray(pillars[keep]), "pillar_indices": np.ascontiguousarray(indices[keep])}
 
 
 def _import_callable(spec: str):
@@ -120,15 +138,20 @@ def build_dataset(data_cfg, split: str, kind: str, max_frames: int | None = None
     root = Path(data_cfg.data_root)
     if not root.is_dir():
         raise FileNotFoundError(f"{root}: data root is not a folder")
-    return LaneDataset(root, split, kind, resolve_cache_dir(data_cfg.data_root, data_cfg.cache_dir), max_frames)
+    return LaneDataset(root, split, kind, resolve_cache_dir(data_cfg.data_root, data_cfg.cache_dir), max_frames,
+                       compact_pillars=data_cfg.compact_pillars)
 
 
 def collate(items: Sequence[dict[str, Any]]) -> dict[str, torch.Tensor]:
     """Stack items into the batch dict: ``proj`` (B, 3, 1152, 1152) or ``pillars`` (B, 20736, 32, 7) float32 and
-    ``pillar_indices`` (B, 20736, 3) int64, ``label`` (B, 144, 150) uint8, ``index`` (B,) int64."""
+    ``pillar_indices`` (B, 20736, 3) int64, ``label`` (B, 144, 150) uint8, ``index`` (B,) int64.
+    Compacted pillar tensors of different lengths are padded with empty pillars to the longest."""
     batch: dict[str, torch.Tensor] = {}
     for key in items[0]:
         values = [item[key] for item in items]
+        if key in ("pillars", "pillar_indices") and len({len(v) for v in values}) > 1:
+            longest = max(len(v) for v in values)
+            values = [np.concatenate([v, np.zeros((longest - len(v), *v.shape[1:]), v.dtype)]) for v in values]
         if key == "index":
             batch[key] = torch.as_tensor(values, dtype=torch.int64)
         elif key == "pillar_indices":
