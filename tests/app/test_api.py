@@ -45,6 +45,22 @@ def lanes_json(polylines) -> dict:
     return {str(k): np.asarray(v).tolist() for k, v in polylines.items()}
 
 
+def assert_index_agrees(client, root) -> None:
+    """The app's frame list after saves equals a fresh scan of the tree."""
+    fresh = [
+        {
+            "ts": r.ts,
+            "seq": r.seq,
+            "split": r.split,
+            "conditions": list(r.conditions),
+            "num_lanes": r.num_lanes,
+            "files": sorted(r.paths),
+        }
+        for r in klane.io.DatasetIndex(root).frames
+    ]
+    assert client.get("/api/frames").json()["frames"] == fresh
+
+
 # -- browsing -----------------------------------------------------------------------------------------------
 
 
@@ -193,6 +209,7 @@ def test_save_new_label_on_unlabelled_frame(client, tree):
     )
     detail = client.get(f"/api/frames/{ts}").json()
     assert detail["split"] == "train" and detail["versions"]["label"] == res.json()["version"]
+    assert_index_agrees(client, tree)
     # a second save based on "absent" is now stale: the label exists
     again = client.put(f"/api/frames/{ts}/label", json={"lanes": {}, "base_version": "absent"})
     assert again.status_code == 409 and "created" in again.json()["detail"]
@@ -205,6 +222,7 @@ def test_save_test_label_goes_to_test_folder(client, tree):
     res = client.put(f"/api/frames/{ts}/label", json={"lanes": lanes_json(lanes), "base_version": version})
     assert res.status_code == 200, res.text
     assert res.json()["written"][0] == f"test/bev_tensor_label_{ts}.pickle"
+    assert_index_agrees(client, tree)
     np.testing.assert_array_equal(
         klane.io.read_label(tree / "test" / f"bev_tensor_label_{ts}.pickle"), klane.labels.rasterize_polylines(lanes)
     )
@@ -345,6 +363,8 @@ def test_conditions_update_one_line(client, tree):
     assert desc.num_lanes == 5 and set(desc.conditions) == {"night", "urban", "merging", "occ3"}
     detail = client.get(f"/api/frames/{ts}").json()
     assert detail["num_lanes"] == 5 and "merging" in detail["conditions"]
+    assert [f["ts"] for f in client.get("/api/frames?cond=merging").json()["frames"]] == [ts]
+    assert_index_agrees(client, tree)
     stale = client.put(
         f"/api/frames/{ts}/conditions", json={"num_lanes": 4, "conditions": ["occ0"], "base_version": got["version"]}
     )
@@ -524,6 +544,7 @@ def test_no_model(client):
     assert client.get(f"/api/frames/{TS['train_a']}/explain?row=500&col=20").status_code == 422
 
 
+@pytest.mark.slow
 def test_heuristic_predictor(tree):
     pytest.importorskip("klane.heuristic")
     from klane.app.predict import heuristic_predictor

@@ -21,6 +21,7 @@ Endpoints (all JSON unless said):
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import os
 from pathlib import Path
@@ -260,12 +261,12 @@ def build_router(state: AppState) -> APIRouter:
     def info() -> dict:
         index = state.index
         splits = {s: 0 for s in SPLITS}
-        for rec in index.frames:
+        for rec in state.frames:
             splits[rec.split] = splits.get(rec.split, 0) + 1
         pred = state.predictor
         return {
             "root": str(state.root),
-            "frames": len(index.frames),
+            "frames": len(state.frames),
             "splits": splits,
             "sequences": list(index.sequences),
             "model": None if pred is None else {"name": pred.name, "explain": explain_panel.explain_available(state)},
@@ -306,7 +307,7 @@ def build_router(state: AppState) -> APIRouter:
         if seq:
             state.sequence(seq)
         wanted = _parse_filter(cond)
-        recs = state.index.split(split) if split else state.index.frames
+        recs = state.split_frames(split) if split else state.frames
         if seq:
             recs = [rec for rec in recs if rec.seq == seq]
         if wanted:
@@ -403,7 +404,13 @@ def build_router(state: AppState) -> APIRouter:
             except FileExistsError as exc:  # another process created it between our check and the write
                 raise AppError(409, f"{exc} (nothing overwritten; reload the frame)") from None
             version = _label_version(paths)
-            state.reindex()
+            present = dict(rec.paths, label=paths["label"], bev_image_label=paths["bev_image_label"])
+            split = rec.split if rec.split in ("train", "test") else "train"
+            state.replace_record(
+                dataclasses.replace(
+                    rec, split=split, paths={k: present[k] for k in klane.io.FILE_KINDS if k in present}
+                )
+            )
         log.info("saved label of %s: %s", ts, sorted(polylines))
         return {
             "version": version,
@@ -466,7 +473,7 @@ def build_router(state: AppState) -> APIRouter:
             desc = klane.io.TestDescription(ts=ts, num_lanes=int(body.num_lanes), conditions=words)
             klane.io.update_test_description(path, desc)
             version = text_version(_line_of(path, ts))
-            state.reindex()
+            state.replace_record(dataclasses.replace(rec, conditions=words, num_lanes=int(body.num_lanes)))
         log.info("saved conditions of %s: %s", ts, words)
         return {
             "version": version,
@@ -497,7 +504,6 @@ def build_router(state: AppState) -> APIRouter:
             check_version(f"calibration of {seq}", body.base_version, file_version(path))
             klane.io.write_calib(path, klane.io.Calibration(**values), overwrite=True, backup=True)
             version = file_version(path)
-            state.reindex()
         log.info("saved calibration of %s", seq)
         return {"version": version, "values": values, "written": [state.rel(path)]}
 

@@ -51,6 +51,9 @@ class AppState:
         self.root = root.absolute()
         self.root_real = Path(os.path.realpath(root))
         self.index = klane.io.DatasetIndex(self.root)
+        self.frames: list = list(self.index.frames)
+        self._by_ts: dict = {rec.ts: rec for rec in self.frames}
+        self._pos: dict[str, int] = {rec.ts: i for i, rec in enumerate(self.frames)}
         self.predictor = predictor
         self.write_lock = threading.Lock()
         self.bev_cache = Lru(16)
@@ -59,10 +62,13 @@ class AppState:
 
     # -- lookups -------------------------------------------------------------------------------------------
     def record(self, ts: str):
-        try:
-            return self.index.frame(ts)
-        except KeyError:
-            raise AppError(404, f"frame {ts!r} is not in the dataset index of {self.root}") from None
+        rec = self._by_ts.get(ts)
+        if rec is None:
+            raise AppError(404, f"frame {ts!r} is not in the dataset index of {self.root}")
+        return rec
+
+    def split_frames(self, split: str) -> list:
+        return [rec for rec in self.frames if rec.split == split]
 
     def sequence(self, seq: str) -> str:
         if seq not in self.index.sequences:
@@ -89,8 +95,11 @@ class AppState:
     def rel(self, path: Path) -> str:
         return relative_name(self.root, path)
 
-    def reindex(self) -> None:
-        """Re-list the tree after a save (a new index swapped in, so readers never see a half-built one)."""
-        import klane.io
-
-        self.index = klane.io.DatasetIndex(self.root)
+    def replace_record(self, new) -> None:
+        """Put the record of a frame that a save changed into the index (copies swapped in: readers never see a
+        half-updated list; saves hold the write lock). Re-listing 15k frames would take a second or two."""
+        frames = list(self.frames)
+        frames[self._pos[new.ts]] = new
+        by_ts = dict(self._by_ts)
+        by_ts[new.ts] = new
+        self.frames, self._by_ts = frames, by_ts
