@@ -74,7 +74,7 @@ def _state_dict_of(src, where: str) -> dict:
     if not isinstance(src, dict) or not all(isinstance(k, str) for k in src):
         raise ValueError(f"{where}: expected a state dict (or a dict with it under 'net'), got {type(src).__name__}")
     if src and all(k.startswith("module.") for k in src):
-        src = {k[len("module."):]: v for k, v in src.items()}
+        src = {k[len("module.") :]: v for k, v in src.items()}
     return src
 
 

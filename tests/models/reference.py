@@ -11,8 +11,15 @@ import torch.nn.functional as F
 
 
 def _bn(x, sd, prefix):
-    return F.batch_norm(x, sd[prefix + "running_mean"], sd[prefix + "running_var"], sd[prefix + "weight"],
-                        sd[prefix + "bias"], training=False, eps=1e-5)
+    return F.batch_norm(
+        x,
+        sd[prefix + "running_mean"],
+        sd[prefix + "running_var"],
+        sd[prefix + "weight"],
+        sd[prefix + "bias"],
+        training=False,
+        eps=1e-5,
+    )
 
 
 def _resnet_layer(x, sd, prefix, first_stride, first_dilation, dilation):
@@ -41,12 +48,12 @@ def reference_forward(sd: dict, proj: torch.Tensor, heads: int = 16, patch: int 
     x = _resnet_layer(x, sd, r + "layer3", 1, 1, 2)  # stride replaced by dilation (first block keeps dilation 1)
     x = F.conv2d(x, sd["pcencoder.resnet.out.weight"])  # (B, 64, G, G)
 
-    b, c, g, _ = x.shape
+    b, _c, g, _ = x.shape
     n = g // patch
     patches = []
     for i in range(n):  # patch rows, then patch cols: tokens row-major
         for j in range(n):
-            piece = x[:, :, i * patch:(i + 1) * patch, j * patch:(j + 1) * patch]  # (B, C, p, p)
+            piece = x[:, :, i * patch : (i + 1) * patch, j * patch : (j + 1) * patch]  # (B, C, p, p)
             patches.append(piece.permute(0, 2, 3, 1).reshape(b, -1))  # (row, col, channel) order
     t = torch.stack(patches, dim=1)  # (B, L, p*p*C)
     t = F.linear(t, sd["backbone.to_patch_embedding.1.weight"], sd["backbone.to_patch_embedding.1.bias"])
@@ -76,12 +83,18 @@ def reference_forward(sd: dict, proj: torch.Tensor, heads: int = 16, patch: int 
     for i in range(n):
         for j in range(n):
             cell = t[:, i * n + j].reshape(b, patch, patch, c8).permute(0, 3, 1, 2)  # (B, c8, p, p)
-            fmap[:, :, i * patch:(i + 1) * patch, j * patch:(j + 1) * patch] = cell
+            fmap[:, :, i * patch : (i + 1) * patch, j * patch : (j + 1) * patch] = cell
     f = F.conv2d(fmap, sd["backbone.shared_mlp.weight"], sd["backbone.shared_mlp.bias"])
-    conf = F.conv2d(F.conv2d(f, sd["heads.conf_predictor.0.weight"], sd["heads.conf_predictor.0.bias"]),
-                    sd["heads.conf_predictor.1.weight"], sd["heads.conf_predictor.1.bias"])
-    cls = F.conv2d(F.conv2d(f, sd["heads.class_predictor.0.weight"], sd["heads.class_predictor.0.bias"]),
-                   sd["heads.class_predictor.1.weight"], sd["heads.class_predictor.1.bias"])
+    conf = F.conv2d(
+        F.conv2d(f, sd["heads.conf_predictor.0.weight"], sd["heads.conf_predictor.0.bias"]),
+        sd["heads.conf_predictor.1.weight"],
+        sd["heads.conf_predictor.1.bias"],
+    )
+    cls = F.conv2d(
+        F.conv2d(f, sd["heads.class_predictor.0.weight"], sd["heads.class_predictor.0.bias"]),
+        sd["heads.class_predictor.1.weight"],
+        sd["heads.class_predictor.1.bias"],
+    )
     return {"conf": torch.sigmoid(conf[:, 0]).flip(-2, -1), "cls_logits": cls.flip(-2, -1)}
 
 
@@ -106,7 +119,9 @@ def random_official_state(keys: list[tuple[str, tuple, str]], seed: int = 0) -> 
 
 def read_key_list(path) -> list[tuple[str, tuple, str]]:
     keys = []
-    for line in open(path, encoding="utf-8"):
+    with open(path, encoding="utf-8") as f:
+        lines = f.readlines()
+    for line in lines:
         if line.startswith("#") or not line.strip():
             continue
         key, shape, dtype = line.rstrip("\n").split("\t")

@@ -49,7 +49,9 @@ def test_convert_official(tmp_path, capsys):
     assert not (tmp_path / "x.pt").exists()
 
 
-@pytest.mark.parametrize("name", ["proj28-gfc-t3", "pillars-gfc-m1", pytest.param("proj14-rnf-c8", marks=pytest.mark.slow)])
+@pytest.mark.parametrize(
+    "name", ["proj28-gfc-t3", "pillars-gfc-m1", pytest.param("proj14-rnf-c8", marks=pytest.mark.slow)]
+)
 def test_export_onnx_matches_torch(tmp_path, name):
     ort = pytest.importorskip("onnxruntime")
     torch.manual_seed(0)

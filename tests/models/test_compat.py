@@ -13,8 +13,17 @@ from klane.models import build, count_parameters
 from tests.models.reference import random_official_state, read_key_list, reference_forward
 
 KEYS = read_key_list(Path(__file__).parent / "data" / "official-proj28-gfc-t3-seg.keys.txt")
-SMALL = dict(encoder_width=8, proj_blocks=(2, 2, 2), encoder_channels=16, hidden_dim=128, depth=2, heads=4,
-             mlp_dim=64, c_out=32, grid_size=48)
+SMALL = {
+    "encoder_width": 8,
+    "proj_blocks": (2, 2, 2),
+    "encoder_channels": 16,
+    "hidden_dim": 128,
+    "depth": 2,
+    "heads": 4,
+    "mlp_dim": 64,
+    "c_out": 32,
+    "grid_size": 48,
+}
 
 
 @pytest.fixture(scope="module")
@@ -24,8 +33,9 @@ def official_sd():
 
 def test_key_list_is_the_published_layout():
     assert len(KEYS) == 223
-    params = sum(math.prod(s) for k, s, _ in KEYS if not k.startswith("conv1.") and "running" not in k
-                 and "num_batches" not in k)
+    params = sum(
+        math.prod(s) for k, s, _ in KEYS if not k.startswith("conv1.") and "running" not in k and "num_batches" not in k
+    )
     assert params == count_parameters(build("proj28-gfc-t3")) == 27_272_520
 
 
@@ -83,13 +93,17 @@ def _compare(model, sd, proj, heads):
     for key in ("conf", "cls_logits"):
         scale = ref[key].abs().max().item()
         assert torch.allclose(ours[key], ref[key], rtol=1e-4, atol=1e-5 * max(scale, 1.0)), (
-            key, (ours[key] - ref[key]).abs().max().item())
+            key,
+            (ours[key] - ref[key]).abs().max().item(),
+        )
 
 
 def test_matches_reference_forward_small():
     """Small published-layout weights (same key names, smaller shapes) through both implementations."""
-    names_shapes = [(k, tuple(v.shape), "int64" if v.dtype == torch.int64 else "float32")
-                    for k, v in to_official(build("proj28-gfc-t3", **SMALL)).items()]
+    names_shapes = [
+        (k, tuple(v.shape), "int64" if v.dtype == torch.int64 else "float32")
+        for k, v in to_official(build("proj28-gfc-t3", **SMALL)).items()
+    ]
     sd = random_official_state(names_shapes, seed=2)
     model = load_official(sd, "proj28-gfc-t3", **SMALL)
     proj = torch.rand(2, 3, 384, 384, generator=torch.Generator().manual_seed(0))

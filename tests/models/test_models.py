@@ -5,8 +5,17 @@ from __future__ import annotations
 import pytest
 import torch
 
-from klane.models import (build, count_flops, count_parameters, dummy_batch, load_checkpoint, model_config, names,
-                          prepare_for_inference, save_checkpoint)
+from klane.models import (
+    build,
+    count_flops,
+    count_parameters,
+    dummy_batch,
+    load_checkpoint,
+    model_config,
+    names,
+    prepare_for_inference,
+    save_checkpoint,
+)
 from klane.models.encoders import PillarEncoder
 from klane.models.lane_net import to_label_orientation
 from klane.models.losses import lane_loss, targets_from_label
@@ -97,7 +106,7 @@ def test_every_name_forward_grad_fuse(name):
     assert out["conf"].shape == (2, GRID, GRID) and out["cls_logits"].shape == (2, 7, GRID, GRID)
     assert torch.isfinite(out["conf"]).all() and torch.isfinite(out["cls_logits"]).all()
     assert float(out["conf"].detach().min()) >= 0 and float(out["conf"].detach().max()) <= 1
-    loss, parts = lane_loss(out, fake_label(2))
+    loss, _parts = lane_loss(out, fake_label(2))
     loss.backward()
     missing = [n for n, p in model.named_parameters() if p.requires_grad and (p.grad is None or not p.grad.any())]
     assert not missing, f"no gradient reaches {missing}"
@@ -144,9 +153,9 @@ def test_loss_targets_and_values():
     assert int(cls_t[0, 0, 0]) == 6 and int(cls_t[0, 2, 8 // 3]) == 2
     logits = torch.full((1, 7, 8, 8), -20.0)
     logits.scatter_(1, cls_t.unsqueeze(1), 20.0)
-    total, parts = lane_loss({"conf": conf_t.clone(), "cls_logits": logits}, label)
+    _, parts = lane_loss({"conf": conf_t.clone(), "cls_logits": logits}, label)
     assert float(parts["dice"]) < 1e-5 and float(parts["ce"]) < 1e-5
-    total, parts = lane_loss({"conf": 1 - conf_t, "cls_logits": -logits}, label)
+    _total, parts = lane_loss({"conf": 1 - conf_t, "cls_logits": -logits}, label)
     assert float(parts["dice"]) > 0.99 and float(parts["ce"]) > 10
     bad = label.clone()
     bad[0, 0, 0] = 9

@@ -29,8 +29,14 @@ def run(args: argparse.Namespace) -> int:
             raise ValueError(f"unknown model {name!r}; choose from {', '.join(valid)}")
     rows = []
     for name, (params, flops) in cost_table(chosen).items():
-        rows.append({"name": name, "input": "pillars" if name.startswith("pillars") else "proj",
-                     "parameters": params, "gflops": round(flops / 1e9, 2)})
+        rows.append(
+            {
+                "name": name,
+                "input": "pillars" if name.startswith("pillars") else "proj",
+                "parameters": params,
+                "gflops": round(flops / 1e9, 2),
+            }
+        )
     if args.json:
         print(json.dumps(rows, indent=2))
         return 0

@@ -12,6 +12,17 @@ from klane.models.lane_net import LaneNet
 from klane.models.stats import count_flops, count_parameters, dummy_batch
 
 __all__ = [
-    "CKPT_FORMAT", "LaneNet", "ModelConfig", "OVERRIDES", "build", "count_flops", "count_parameters", "dummy_batch",
-    "load_checkpoint", "model_config", "names", "prepare_for_inference", "save_checkpoint",
+    "CKPT_FORMAT",
+    "OVERRIDES",
+    "LaneNet",
+    "ModelConfig",
+    "build",
+    "count_flops",
+    "count_parameters",
+    "dummy_batch",
+    "load_checkpoint",
+    "model_config",
+    "names",
+    "prepare_for_inference",
+    "save_checkpoint",
 ]

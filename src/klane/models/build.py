@@ -181,11 +181,21 @@ def build_encoder(cfg: ProjectorConfig | PillarEncoderConfig, grid_size: int):
 
 def build_backbone(cfg: GFCTConfig | GFCMConfig | RNFConfig, in_channels: int, grid_size: int):
     if isinstance(cfg, GFCTConfig):
-        return GFCTransformer(in_channels, grid_size, cfg.patch_size, cfg.hidden_dim, cfg.depth, cfg.heads,
-                              cfg.dim_head, cfg.mlp_dim, cfg.c_out)
+        return GFCTransformer(
+            in_channels,
+            grid_size,
+            cfg.patch_size,
+            cfg.hidden_dim,
+            cfg.depth,
+            cfg.heads,
+            cfg.dim_head,
+            cfg.mlp_dim,
+            cfg.c_out,
+        )
     if isinstance(cfg, GFCMConfig):
-        return GFCMixer(in_channels, grid_size, cfg.patch_size, cfg.hidden_dim, cfg.depth, cfg.token_mlp_dim,
-                        cfg.mlp_dim, cfg.c_out)
+        return GFCMixer(
+            in_channels, grid_size, cfg.patch_size, cfg.hidden_dim, cfg.depth, cfg.token_mlp_dim, cfg.mlp_dim, cfg.c_out
+        )
     return RNF(in_channels, cfg.kind, cfg.blocks, cfg.widths)
 
 

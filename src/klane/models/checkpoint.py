@@ -15,8 +15,14 @@ from klane.io.atomic import atomic_write_bytes
 CKPT_FORMAT = "klane-ckpt-1"
 
 
-def save_checkpoint(path: str | os.PathLike, model: nn.Module, config: dict | None = None, epoch: int = 0,
-                    overwrite: bool = False, **extra) -> Path:
+def save_checkpoint(
+    path: str | os.PathLike,
+    model: nn.Module,
+    config: dict | None = None,
+    epoch: int = 0,
+    overwrite: bool = False,
+    **extra,
+) -> Path:
     """Write ``model``'s weights with ``config`` and ``epoch`` (plus ``extra`` entries, e.g. optimizer state).
 
     ``config["model"]`` defaults to {"name": model.name, "overrides": model.overrides}. Atomic: a crash never leaves
@@ -64,7 +70,7 @@ def load_checkpoint(path_or_dict, map_location="cpu") -> tuple[nn.Module, dict]:
     with torch.device("meta"):  # every tensor comes from the checkpoint (strict), so skip the random init
         model = build(model_cfg["name"], **model_cfg.get("overrides", {}))
     state = ckpt["model"]
-    state = {k[len("module."):] if k.startswith("module.") else k: v for k, v in state.items()}
+    state = {k.removeprefix("module."): v for k, v in state.items()}
     model.load_state_dict(state, strict=True, assign=True)
     if map_location is not None and not callable(map_location) and not isinstance(map_location, dict):
         model.to(map_location)

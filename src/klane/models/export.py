@@ -41,6 +41,14 @@ def export_onnx(model: nn.Module, path: str | os.PathLike, opset: int = 17, over
     buffer = io.BytesIO()
     with torch.no_grad(), warnings.catch_warnings():
         warnings.simplefilter("ignore", torch.jit.TracerWarning)  # shape checks are constants for a fixed grid
-        torch.onnx.export(wrapper, inputs, buffer, input_names=list(wrapper.keys), output_names=["conf", "cls_logits"],
-                          dynamic_axes=axes, opset_version=opset, dynamo=False)
+        torch.onnx.export(
+            wrapper,
+            inputs,
+            buffer,
+            input_names=list(wrapper.keys),
+            output_names=["conf", "cls_logits"],
+            dynamic_axes=axes,
+            opset_version=opset,
+            dynamo=False,
+        )
     return atomic_write_bytes(path, buffer.getvalue(), overwrite=overwrite)

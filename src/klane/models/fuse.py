@@ -15,6 +15,7 @@ model and sets eval mode.
 from __future__ import annotations
 
 import copy
+import itertools
 
 import torch
 from torch import Tensor, nn
@@ -45,7 +46,7 @@ def fold_batchnorm(model: nn.Module) -> nn.Module:
             setattr(module, bn_name, nn.Identity())
         if isinstance(module, nn.Sequential):
             children = list(module._modules.items())
-            for (_, a), (bn_key, b) in zip(children, children[1:]):
+            for (_, a), (bn_key, b) in itertools.pairwise(children):
                 if isinstance(a, (nn.Conv2d, nn.Linear)) and isinstance(b, nn.modules.batchnorm._BatchNorm):
                     _fold_pair(a, b)
                     module._modules[bn_key] = nn.Identity()
@@ -160,8 +161,9 @@ class _AutocastWrapper(nn.Module):
         return {k: v.float() for k, v in out.items()}
 
 
-def prepare_for_inference(model: nn.Module, device: torch.device | str | None = None, amp: bool = True,
-                          channels_last: bool = True) -> nn.Module:
+def prepare_for_inference(
+    model: nn.Module, device: torch.device | str | None = None, amp: bool = True, channels_last: bool = True
+) -> nn.Module:
     """Eval mode on ``device`` (default: CUDA when available, else CPU); on CUDA also channels-last weights and bf16
     autocast (``amp``; outputs come back as float32). On CPU it returns the model itself, moved and in eval mode."""
     device = torch.device(device if device is not None else ("cuda" if torch.cuda.is_available() else "cpu"))

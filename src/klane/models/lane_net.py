@@ -29,7 +29,9 @@ def check_batch(batch: dict, input_kind: str, grid_size: int) -> None:
     else:
         ps, ids = tuple(batch["pillars"].shape), tuple(batch["pillar_indices"].shape)
         if len(ps) != 4 or ps[-1] != 7 or len(ids) != 3 or ids[-1] != 3 or ids[:2] != ps[:2]:
-            raise ValueError(f"batch['pillars'] {ps} / batch['pillar_indices'] {ids}, expected (B, P, M, 7) / (B, P, 3)")
+            raise ValueError(
+                f"batch['pillars'] {ps} / batch['pillar_indices'] {ids}, expected (B, P, M, 7) / (B, P, 3)"
+            )
 
 
 def to_label_orientation(conf_logit: Tensor, cls_logits: Tensor) -> dict[str, Tensor]:

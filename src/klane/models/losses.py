@@ -18,7 +18,9 @@ def targets_from_label(label: Tensor, grid_cols: int = 144) -> tuple[Tensor, Ten
     grid = label[..., :grid_cols].long()  # (B, G, G)
     bad = (grid != BACKGROUND) & ((grid < 0) | (grid >= NUM_LANES))
     if bool(bad.any()):
-        raise ValueError(f"label holds values outside 0..{NUM_LANES - 1} and {BACKGROUND}: {grid[bad].unique().tolist()}")
+        raise ValueError(
+            f"label holds values outside 0..{NUM_LANES - 1} and {BACKGROUND}: {grid[bad].unique().tolist()}"
+        )
     background = grid == BACKGROUND
     cls_target = torch.where(background, torch.full_like(grid, NUM_CLASSES - 1), grid)
     return (~background).to(torch.float32), cls_target

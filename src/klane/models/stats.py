@@ -15,8 +15,9 @@ def count_parameters(model: nn.Module, trainable_only: bool = False) -> int:
     return sum(p.numel() for p in model.parameters() if p.requires_grad or not trainable_only)
 
 
-def dummy_batch(model: nn.Module, batch_size: int = 1, device: torch.device | str | None = None,
-                seed: int = 0) -> dict[str, torch.Tensor]:
+def dummy_batch(
+    model: nn.Module, batch_size: int = 1, device: torch.device | str | None = None, seed: int = 0
+) -> dict[str, torch.Tensor]:
     """A random input batch for ``model`` (its ``input_kind`` and ``grid_size``): a projection image in [0, 1), or
     one filled pillar per cell (all 20736 cells for the default 144 grid) with random point features."""
     if device is None:
@@ -27,8 +28,10 @@ def dummy_batch(model: nn.Module, batch_size: int = 1, device: torch.device | st
         if model.input_kind == "proj":
             return {"proj": torch.empty(batch_size, 3, 8 * g, 8 * g, device="meta")}
         p = g * g if g != 144 else NUM_PILLARS
-        return {"pillars": torch.empty(batch_size, p, POINTS_PER_PILLAR, PILLAR_FEATURES, device="meta"),
-                "pillar_indices": torch.zeros(batch_size, p, 3, dtype=torch.int32, device="meta")}
+        return {
+            "pillars": torch.empty(batch_size, p, POINTS_PER_PILLAR, PILLAR_FEATURES, device="meta"),
+            "pillar_indices": torch.zeros(batch_size, p, 3, dtype=torch.int32, device="meta"),
+        }
     if model.input_kind == "proj":
         return {"proj": torch.rand(batch_size, 3, 8 * g, 8 * g, generator=gen).to(device)}
     p = g * g
@@ -81,8 +84,9 @@ def cost_table(model_names: list[str]) -> dict[str, tuple[int, int]]:
         with torch.device("meta"):
             if enc_name not in enc_cost:
                 encoder = build_model(cfg).encoder.eval()
-                model_like = type("M", (), {"input_kind": "proj" if enc_name != "pillars" else "pillars",
-                                            "grid_size": cfg.grid_size})
+                model_like = type(
+                    "M", (), {"input_kind": "proj" if enc_name != "pillars" else "pillars", "grid_size": cfg.grid_size}
+                )
                 batch = dummy_batch(model_like, 1, "meta")
                 enc_cost[enc_name] = _module_cost(encoder, *batch.values()), encoder.out_channels
             (enc_params, enc_flops), channels = enc_cost[enc_name]

@@ -8,4 +8,4 @@
 from klane.models.backbones.gfc import GFCMixer, GFCTransformer
 from klane.models.backbones.rnf import RNF
 
-__all__ = ["GFCMixer", "GFCTransformer", "RNF"]
+__all__ = ["RNF", "GFCMixer", "GFCTransformer"]

@@ -101,7 +101,9 @@ class _GFC(nn.Module):
         if grid_size % p:
             raise ValueError(f"grid size {grid_size} is not a multiple of the patch size {p}")
         if hidden_dim % (p * p):
-            raise ValueError(f"hidden_dim {hidden_dim} is not a multiple of patch_size^2 = {p * p} (needed by the unflatten)")
+            raise ValueError(
+                f"hidden_dim {hidden_dim} is not a multiple of patch_size^2 = {p * p} (needed by the unflatten)"
+            )
         self.patch_size = p
         self.grid = grid_size // p
         self.num_tokens = self.grid * self.grid
@@ -131,8 +133,18 @@ class GFCTransformer(_GFC):
     """GFC-T: learned position embedding (1, L, N_h) after the patch linear, ``depth`` pre-norm ViT blocks, no class
     token, no final norm."""
 
-    def __init__(self, in_channels: int = 64, grid_size: int = 144, patch_size: int = 8, hidden_dim: int = 512,
-                 depth: int = 3, heads: int = 16, dim_head: int = 64, mlp_dim: int = 2048, c_out: int = 1024):
+    def __init__(
+        self,
+        in_channels: int = 64,
+        grid_size: int = 144,
+        patch_size: int = 8,
+        hidden_dim: int = 512,
+        depth: int = 3,
+        heads: int = 16,
+        dim_head: int = 64,
+        mlp_dim: int = 2048,
+        c_out: int = 1024,
+    ):
         super().__init__(in_channels, grid_size, patch_size, hidden_dim, c_out)
         self.pos_embedding = nn.Parameter(torch.empty(1, self.num_tokens, hidden_dim))
         nn.init.trunc_normal_(self.pos_embedding, std=0.02)
@@ -148,8 +160,17 @@ class GFCTransformer(_GFC):
 class GFCMixer(_GFC):
     """GFC-M: no position embedding, ``depth`` Mixer blocks, a final LayerNorm before the unflatten."""
 
-    def __init__(self, in_channels: int = 64, grid_size: int = 144, patch_size: int = 8, hidden_dim: int = 512,
-                 depth: int = 3, token_mlp_dim: int | None = None, mlp_dim: int = 2048, c_out: int = 1024):
+    def __init__(
+        self,
+        in_channels: int = 64,
+        grid_size: int = 144,
+        patch_size: int = 8,
+        hidden_dim: int = 512,
+        depth: int = 3,
+        token_mlp_dim: int | None = None,
+        mlp_dim: int = 2048,
+        c_out: int = 1024,
+    ):
         super().__init__(in_channels, grid_size, patch_size, hidden_dim, c_out)
         token_mlp_dim = token_mlp_dim or 4 * self.num_tokens
         self.blocks = nn.ModuleList(

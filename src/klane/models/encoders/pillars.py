@@ -28,7 +28,7 @@ class PillarEncoder(nn.Module):
         self.grid_size = grid_size
 
     def forward(self, pillars: Tensor, indices: Tensor) -> Tensor:
-        b, p, m, f = pillars.shape
+        b, p, m, _f = pillars.shape
         x = self.linear(pillars)  # (B, P, M, C)
         x = self.bn(x.reshape(b * p * m, -1)).reshape(b, p, m, -1)  # BN over every point slot
         x = self.relu(x).amax(dim=2)  # (B, P, C)

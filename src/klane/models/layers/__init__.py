@@ -3,4 +3,4 @@
 from klane.models.layers.cbam import CBAM
 from klane.models.layers.resnet import BasicBlock, Bottleneck, ResNetTrunk
 
-__all__ = ["BasicBlock", "Bottleneck", "CBAM", "ResNetTrunk"]
+__all__ = ["CBAM", "BasicBlock", "Bottleneck", "ResNetTrunk"]

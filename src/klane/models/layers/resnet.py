@@ -107,7 +107,9 @@ class ResNetTrunk(nn.Module):
             stride = 1
         downsample = None
         if stride != 1 or self._c != planes * cls.expansion:
-            downsample = nn.Sequential(conv1x1(self._c, planes * cls.expansion, stride), nn.BatchNorm2d(planes * cls.expansion))
+            downsample = nn.Sequential(
+                conv1x1(self._c, planes * cls.expansion, stride), nn.BatchNorm2d(planes * cls.expansion)
+            )
         layers = [cls(self._c, planes, stride, previous_dilation, downsample)]
         self._c = planes * cls.expansion
         layers += [cls(self._c, planes, 1, self._dilation) for _ in range(1, blocks)]
