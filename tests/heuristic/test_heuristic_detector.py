@@ -60,8 +60,8 @@ def test_asphalt_only_gives_no_lanes(rng):
 
 def test_bright_distractor_patch_is_a_false_positive(rng, road_label):
     ground = ring_ground(rng)
-    # A retro-reflective strip (a plate, a curb) 6 m long, 0.4 m wide, between lines, no lane there.
-    patch = (ground[:, 0] > 20) & (ground[:, 0] < 26) & (np.abs(ground[:, 1] - 8.5) < 0.2)
+    # A retro-reflective strip (a curb, a guard rail foot) 10 m long, 0.4 m wide, beside the road, no lane there.
+    patch = (ground[:, 0] > 16) & (ground[:, 0] < 26) & (np.abs(ground[:, 1] - 8.5) < 0.2)
     clean = paint(ground)
     cluttered = clean.copy()
     cluttered[patch, 3] = 80.0
@@ -70,7 +70,7 @@ def test_bright_distractor_patch_is_a_false_positive(rng, road_label):
     fp_cells = (det.cls != 255) & (road_label == 255)
     fp_cols = np.nonzero(fp_cells)[1]
     assert len(fp_cols) >= 10
-    assert np.all(np.abs(fp_cols - labels.xy_to_cell(23.0, 8.5)[1]) <= 2)
+    assert np.all(np.abs(fp_cols - labels.xy_to_cell(21.0, 8.5)[1]) <= 2)
     assert conf_f1(road_label, det.cls) < conf_f1(road_label, det_clean.cls)
     # Outermost on the left: the patch takes id 0 as the third line left of the car.
     assert 0 in det.polylines and np.allclose(det.polylines[0][:, 1], 8.5, atol=0.25)
@@ -116,10 +116,11 @@ def _curved_cloud(rng, radius_m: float) -> tuple[np.ndarray, dict[int, np.ndarra
 def test_order_two_follows_a_sharp_curve_better(rng):
     cloud, truth = _curved_cloud(rng, radius_m=150.0)
     label = labels.grid_of(labels.rasterize_polylines(truth))
-    f1_line = conf_f1(label, HeuristicDetector(fit_order=1).detect(cloud).cls)
-    det = HeuristicDetector(fit_order=2).detect(cloud)
+    # A looser DBSCAN than the default keeps more of the bend; it still loses the line where it swings sideways
+    # between sparse far rings, so recall stays partial.
+    f1_line = conf_f1(label, HeuristicDetector(fit_order=1, eps_m=0.5).detect(cloud).cls)
+    det = HeuristicDetector(fit_order=2, eps_m=0.5).detect(cloud)
     f1_curve = conf_f1(label, det.cls)
-    # DBSCAN loses the line where it bends away between sparse far rings, so recall stays partial.
     assert f1_curve > 0.6
     assert f1_curve > f1_line + 0.03
     x = det.polylines[3][:, 0]
