@@ -553,3 +553,13 @@ def test_heuristic_predictor(tree):
     body = client.get(f"/api/frames/{TS['train_a']}/prediction").json()
     assert len(body["conf"]) == len(body["cls"]) == 144 * 144
     assert 0.0 <= body["f1"]["conf"] <= 1.0
+
+
+def test_allowed_hosts(tree):
+    from klane.app.server import LOOPBACK_HOSTS, create_app
+
+    app = create_app(tree, allowed_hosts=LOOPBACK_HOSTS)
+    for base in ("http://127.0.0.1:8765", "http://localhost:8765", "http://[::1]:8765"):
+        assert fastapi_testclient.TestClient(app, base_url=base).get("/api/info").status_code == 200, base
+    res = fastapi_testclient.TestClient(app, base_url="http://evil.example:8765").get("/api/info")
+    assert res.status_code == 403 and "Host" in res.json()["detail"]

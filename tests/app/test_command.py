@@ -85,6 +85,10 @@ def test_real_server_in_a_subprocess(tree):
                     raise
                 time.sleep(0.1)
         assert info["frames"] == 5
+        # a page whose DNS name was rebound to 127.0.0.1 sends its own Host header: refused
+        evil = httpx.get(f"http://127.0.0.1:{port}/api/info", headers={"Host": f"evil.example:{port}"}, timeout=5)
+        assert evil.status_code == 403
+        assert httpx.get(f"http://localhost:{port}/api/info", timeout=5).status_code == 200
     finally:
         proc.terminate()
         proc.wait(timeout=10)

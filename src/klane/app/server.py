@@ -32,18 +32,31 @@ _MEDIA = {
 _SAFE_METHODS = {"GET", "HEAD", "OPTIONS"}
 
 
+LOOPBACK_HOSTS = ["127.0.0.1", "localhost", "::1"]
+
+
+def _host_name(host: str) -> str:
+    """The name part of a Host header ("127.0.0.1:8765" -> "127.0.0.1", "[::1]:8765" -> "::1")."""
+    if host.startswith("["):
+        return host[1:].split("]", 1)[0]
+    return host.rsplit(":", 1)[0] if host.count(":") == 1 else host
+
+
 def _static_files() -> dict[str, Path]:
     """The served static files, by name (a fixed listing: no path from a request reaches the file system)."""
     return {p.name: p for p in STATIC_DIR.iterdir() if p.is_file() and p.suffix in _MEDIA}
 
 
-def create_app(data_root: str | os.PathLike, predictor=None) -> FastAPI:
+def create_app(data_root: str | os.PathLike, predictor=None, allowed_hosts: list[str] | None = None) -> FastAPI:
     """Build the app for one K-Lane tree.
 
     Args:
         data_root: the tree (train/, test/, description_frames_test.txt); every file the app touches lies in it.
         predictor: optional object with ``name`` and ``predict(record) -> {"conf", "cls"}`` (see
             :mod:`klane.app.predict`); ``model`` on it (a torch module) enables the Explain panel.
+        allowed_hosts: host names the Host header may carry (any port); None accepts any. ``klane app`` passes the
+            loopback names when it binds to 127.0.0.1, so a web page that rebinds its DNS name to 127.0.0.1
+            cannot talk to the app.
 
     Raises:
         FileNotFoundError: ``data_root`` is not a folder.
@@ -67,6 +80,10 @@ def create_app(data_root: str | os.PathLike, predictor=None) -> FastAPI:
 
     @app.middleware("http")
     async def _local_guard(request: Request, call_next):
+        if allowed_hosts is not None and _host_name(request.headers.get("host", "")) not in allowed_hosts:
+            return JSONResponse(
+                {"detail": "unexpected Host header; open the app by the URL it printed"}, status_code=403
+            )
         if request.method not in _SAFE_METHODS:
             origin = request.headers.get("origin")
             if origin and urlsplit(origin).netloc != request.headers.get("host", ""):

@@ -32,7 +32,11 @@ def run(args: argparse.Namespace) -> int:
         predictor = predict.checkpoint_predictor(args.ckpt)
     elif args.model == "heuristic":
         predictor = predict.heuristic_predictor()
-    app = create_app(args.data_root, predictor=predictor)
+    from klane.app.server import LOOPBACK_HOSTS
+
+    # Bound to this machine only: accept only loopback Host names (no DNS-rebinding access from web pages).
+    allowed = LOOPBACK_HOSTS if args.host in LOOPBACK_HOSTS else None
+    app = create_app(args.data_root, predictor=predictor, allowed_hosts=allowed)
     host = f"[{args.host}]" if ":" in args.host else args.host
     n = len(app.state.klane.index.frames)
     print(f"klane app: {n} frames from {args.data_root}; open http://{host}:{args.port}/ (Ctrl-C to stop)", flush=True)
