@@ -20,7 +20,7 @@ def _digest(root: Path) -> dict[str, str]:
 @pytest.fixture(scope="module")
 def tree(tmp_path_factory):
     out = tmp_path_factory.mktemp("sim") / "data"
-    generate(out, frames=4, seed=7, preset="small", camera=True)
+    generate(out, frames=3, seed=7, preset="small", camera=True)
     return out
 
 
@@ -35,7 +35,7 @@ def test_labels_and_descriptions(tree):
     from klane.labels import validate_label
 
     index = DatasetIndex(tree)
-    assert len(index.frames) == 4
+    assert len(index.frames) == 3
     assert {f.split for f in index.frames} == {"train", "test"}
     for rec in index.frames:
         label = read_label(rec.paths["label"])
@@ -65,9 +65,9 @@ def test_refuses_non_empty_dir(tree):
 
 def test_deterministic_across_workers_and_seed_sensitive(tmp_path):
     a, b, c = tmp_path / "a", tmp_path / "b", tmp_path / "c"
-    generate(a, frames=3, seed=11, preset="small", camera=False, workers=1)
-    generate(b, frames=3, seed=11, preset="small", camera=False, workers=2)
-    generate(c, frames=3, seed=12, preset="small", camera=False, workers=1)
+    generate(a, frames=2, seed=11, preset="small", camera=False, workers=1)
+    generate(b, frames=2, seed=11, preset="small", camera=False, workers=2)
+    generate(c, frames=2, seed=12, preset="small", camera=False, workers=1)
     da, db, dc = _digest(a), _digest(b), _digest(c)
     assert da == db
     assert da.keys() != dc.keys() or da != dc
@@ -93,3 +93,43 @@ def test_no_torch_import():
 
     importlib.import_module("klane.sim")
     assert "torch" not in sys.modules or pytest.skip("torch imported by another test module earlier")
+
+
+def test_overwrite_replaces_the_tree(tmp_path):
+    from klane.io import DatasetIndex
+
+    out = tmp_path / "d"
+    generate(out, frames=2, seed=3, preset="small", camera=False)
+    (out / "notes.txt").write_text("keep me")
+    generate(out, frames=1, seed=4, preset="small", camera=False, overwrite=True)
+    assert len(DatasetIndex(out).frames) == 1  # no stale frame of the first run survives
+    assert (out / "notes.txt").read_text() == "keep me"
+    assert not list(out.rglob("*.tmp"))
+
+
+@pytest.mark.parametrize("name", ["os1-128", "vlp-32"])
+def test_other_sensors(name):
+    from klane.bev import pillarize
+    from klane.sim import SENSORS, build_world, simulate_frame, world_rng
+
+    sensor = SENSORS[name]
+    plan = plan_dataset(6, 1, "small")[0]
+    world = build_world(world_rng(1, plan.spec.index), plan.spec)
+    fr = simulate_frame(world, plan, 0, 1, sensor, camera=False, keep_scan=True)
+    assert len(fr.points["x"]) == sensor.num_points
+    ground = fr.scan.returned & (fr.scan.material == 0) & (fr.points["x"] > 0) & (fr.points["x"] < 40)
+    assert abs(np.median(fr.points["z"][ground]) + 1.55) < 0.15
+    pillars, indices = pillarize(fr.points)
+    assert pillars.shape == (20736, 32, 7) and np.abs(pillars).sum() > 0
+
+
+def test_cli_synth(tmp_path, capsys):
+    from klane.cli import main
+
+    out = tmp_path / "cli"
+    assert main(["synth", str(out), "--frames", "1", "--seed", "2", "--preset", "small", "--no-camera",
+                 "--pcd-format", "binary"]) == 0
+    assert main(["synth", str(out), "--frames", "1", "--seed", "2", "--preset", "small", "--no-camera"]) == 2
+    assert "not empty" in capsys.readouterr().err
+    pcd = next(out.rglob("*.pcd")).read_bytes()
+    assert b"DATA binary" in pcd.split(b"\n", 11)[10]

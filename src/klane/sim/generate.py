@@ -76,11 +76,11 @@ def simulate_frame(world: World, plan: SequencePlan, frame: int, seed: int, sens
 
 
 # --- workers -----------------------------------------------------------------------------------------
-_WORLDS: dict[tuple[int, int], World] = {}
+_WORLDS: dict[tuple[int, object], World] = {}
 
 
 def _world(seed: int, plan: SequencePlan) -> World:
-    key = (seed, plan.spec.index)
+    key = (seed, plan.spec)  # the spec (frames, conditions) shapes the world too
     if key not in _WORLDS:
         if len(_WORLDS) > 2:
             _WORLDS.clear()

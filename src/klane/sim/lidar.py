@@ -66,6 +66,10 @@ def ground_material(scene: FrameScene, s: np.ndarray, d: np.ndarray) -> tuple[np
     for mk in road.markings:
         inside = (s >= mk.s0) & (s <= mk.s1) & (d >= mk.d0) & (d <= mk.d1)
         mat[inside] = M.MARKING
+    for wp in road.wet:
+        inside = (s >= wp.s0) & (s <= wp.s1) & (d >= wp.d0) & (d <= wp.d1)
+        mat[inside & (mat == M.ASPHALT)] = M.WET_ASPHALT
+        wear[inside] *= M.WET_PAINT_FACTOR
     studs = scene.world.studs
     if len(studs):
         j = np.clip(np.searchsorted(studs[:, 0], s), 1, len(studs) - 1)
@@ -152,7 +156,7 @@ def simulate_scan(scene: FrameScene, sensor: SensorModel, rng: np.random.Generat
     if body.any():
         vidx = scene.boxes["vidx"][hits.obj[body]]
         rho[body] = np.array([v.rho for v in scene.world.vehicles])[vidx]
-    retro = M.RETRO[mi] * np.where(mat == M.PAINT, wear, 1.0)
+    retro = M.RETRO[mi] * np.where((mat == M.PAINT) | (mat == M.MARKING), wear, 1.0)
     with np.errstate(divide="ignore", invalid="ignore"):
         signal = SIGNAL_SCALE * (rho * cos_t + retro * cos_t ** PAINT_RETRO_EXP) / np.maximum(r, 0.5) ** 2
     signal *= rng.lognormal(0.0, 0.25, n)  # speckle / surface texture

@@ -6,15 +6,16 @@ import numpy as np
 
 # Material ids.
 ASPHALT, PAINT, SIDEWALK, GRASS, CURB, GUARDRAIL, BARRIER, WALL, FACADE, POLE, TRUNK, FOLIAGE, BODY, GLASS, \
-    PLATE, SIGN, STUD, TAILLIGHT, MARKING, HEADLAMP = range(20)
-NUM_MATERIALS = 20
+    PLATE, SIGN, STUD, TAILLIGHT, MARKING, HEADLAMP, WET_ASPHALT = range(21)
+NUM_MATERIALS = 21
 
 # Lambertian reflectance at 850 nm (calibrated so that asphalt reads < 10 and paint >= 30 within 30 m; the
 # absolute values are not sourced, sim-facts.md section 2).
 RHO = np.zeros(NUM_MATERIALS)
 RHO[[ASPHALT, PAINT, SIDEWALK, GRASS, CURB, GUARDRAIL, BARRIER, WALL, FACADE, POLE, TRUNK, FOLIAGE, BODY, GLASS,
-     PLATE, SIGN, STUD, TAILLIGHT, MARKING, HEADLAMP]] = [
-    0.09, 0.55, 0.22, 0.35, 0.3, 0.45, 0.3, 0.3, 0.3, 0.35, 0.25, 0.45, 0.4, 0.05, 0.6, 0.6, 0.5, 0.4, 0.55, 0.5]
+     PLATE, SIGN, STUD, TAILLIGHT, MARKING, HEADLAMP, WET_ASPHALT]] = [
+    0.09, 0.55, 0.22, 0.35, 0.3, 0.45, 0.3, 0.3, 0.3, 0.35, 0.25, 0.45, 0.4, 0.05, 0.6, 0.6, 0.5, 0.4, 0.55, 0.5,
+    0.045]
 # Retro-reflective part (relative units, nearly independent of incidence).
 RETRO = np.zeros(NUM_MATERIALS)
 RETRO[PAINT] = 3.0
@@ -29,6 +30,7 @@ RETRO[GUARDRAIL] = 0.6  # reflector buttons on the rail
 DROP = np.zeros(NUM_MATERIALS)
 DROP[GLASS] = 0.55
 DROP[FOLIAGE] = 0.25
+DROP[WET_ASPHALT] = 0.3  # partly specular
 
 # Camera colours (RGB in [0, 1]), daylight albedo.
 COLOUR = np.zeros((NUM_MATERIALS, 3))
@@ -52,4 +54,6 @@ COLOUR[STUD] = (0.9, 0.85, 0.5)
 COLOUR[TAILLIGHT] = (0.7, 0.05, 0.05)
 COLOUR[MARKING] = (0.85, 0.85, 0.82)
 COLOUR[HEADLAMP] = (0.85, 0.85, 0.8)
+COLOUR[WET_ASPHALT] = (0.17, 0.17, 0.19)
+WET_PAINT_FACTOR = 0.35  # water over the beads kills most of the retro-reflection (sim-facts.md section 2)
 YELLOW_PAINT = np.array([0.85, 0.68, 0.15])

@@ -60,6 +60,7 @@ class Road:
     crown_d: np.ndarray  # (S,) offset of the crown (highest point of the cross section)
     tapers: list[tuple[float, float]] = field(default_factory=list)  # (s0, s1) of merge/diverge tapers
     markings: list[Marking] = field(default_factory=list)
+    wet: list[Marking] = field(default_factory=list)  # wet patches (kind "wet")
     urban: bool = True
     cross_slope: float = 0.015
 
@@ -288,6 +289,12 @@ def build_road(rng: np.random.Generator, spec: RoadSpec) -> tuple[Road, int]:
         crown_d=np.asarray(crown_d), tapers=tapers, urban=urban, cross_slope=float(rng.uniform(0.005, 0.015)),
     )
     road.markings = _markings(rng, road, spec, ego_dir)
+    if rng.random() < 0.35:
+        lo, hi = spec.seen_s[0] - 10.0, spec.seen_s[1] + 60.0
+        for _ in range(int(rng.integers(1, 5))):
+            s0 = rng.uniform(lo, hi)
+            d0 = rng.uniform(float(offsets[0][0]) - 1.0, float(offsets[-1][0]))
+            road.wet.append(Marking(s0, s0 + rng.uniform(3, 25), d0, d0 + rng.uniform(1.0, 6.0), "wet"))
     return road, ego_lane
 
 
