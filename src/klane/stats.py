@@ -123,7 +123,11 @@ def write_stats_charts(stats: dict, out_dir: str | Path, overwrite: bool = True)
         "split": ("pie", "Frames by split", stats["splits"]),
         "time": ("pie", "Time of day (all frames)", {w: seq_words.get(w, 0) for w in C.TIME_CONDITIONS}),
         "road": ("pie", "Road type (all frames)", {w: seq_words.get(w, 0) for w in C.ROAD_CONDITIONS}),
-        "shape": ("pie", "Lane shape (test)", {w: cond.get(w, 0) for w in ("normal",) + C.SHAPE_CONDITIONS}),
+        "shape": (
+            "pie",
+            "Lane shape (test; a frame may have two)",
+            {w: cond.get(w, 0) for w in ("normal",) + C.SHAPE_CONDITIONS},
+        ),
         "occlusion": ("bar", "Occluded lane lines (test)", stats["occlusion"]),
         "lanes": ("bar", "Number of lanes (test)", stats["lanes"]),
         "sequences": ("stack", "Frames per sequence", stats["sequences"]),
@@ -137,7 +141,7 @@ def write_stats_charts(stats: dict, out_dir: str | Path, overwrite: bool = True)
         written.append(_save(single, out_dir / f"stats_{name}.png", overwrite, atomic_write_bytes))
         plt.close(single)
     axes.ravel()[-1].axis("off")
-    fig.suptitle(f"{stats['num_frames']} frames: {Path(stats['root']).name}")
+    fig.suptitle(f"{stats['num_frames']} frames: {stats['root']}")
     written.insert(0, _save(fig, out_dir / "stats_overview.png", overwrite, atomic_write_bytes))
     plt.close(fig)
     return written
@@ -167,7 +171,8 @@ def _draw(ax, kind: str, title: str, data: dict) -> None:
             bottom = [b + h for b, h in zip(bottom, heights)]
         ax.set_xlabel("sequence")
         ax.set_ylabel("frames")
-        ax.legend()
+        ax.tick_params(axis="x", labelsize=7 if len(seqs) > 15 else 9, rotation=90 if len(seqs) > 15 else 0)
+        ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.0, 1.0))
 
 
 def _save(fig, path: Path, overwrite: bool, write) -> Path:
