@@ -201,6 +201,13 @@ def test_draw_lane_and_save(page, tree):
     page.mouse.click(box["x"] + sx, box["y"] + sy, button="right")
     lanes = page.evaluate("window.klane.editor.lanesMetres()")
     assert len(lanes["0"]) == 2
+    # a click on a segment of the selected lane inserts a point there (then undo it)
+    sx, sy = page.evaluate("p => window.klane.editor.toScreen(p)", [110.5, 600.5])
+    page.mouse.click(box["x"] + sx, box["y"] + sy)
+    lanes = page.evaluate("window.klane.editor.lanesMetres()")
+    assert len(lanes["0"]) == 3 and lanes["0"][1][0] == pytest.approx(46.08 - 600.5 * 0.04, abs=0.1)
+    page.keyboard.press("z")
+    assert len(page.evaluate("window.klane.editor.lanesMetres()")["0"]) == 2
     # the preview shows both lanes
     page.wait_for_function(
         "() => document.getElementById('label-preview').getContext('2d').getImageData(0,0,150,144).data.some(v => v > 0 && v < 255)"

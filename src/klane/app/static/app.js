@@ -79,6 +79,7 @@ async function loadMore() {
       S.list.push(fr);
       const li = document.createElement("li");
       li.dataset.pos = start + i; li.dataset.ts = fr.ts;
+      li.title = [fr.split, fr.num_lanes !== null ? `${fr.num_lanes} lanes` : "", fr.conditions.join(", ")].filter(Boolean).join(" · ");
       li.innerHTML = `${start + i}. ${fr.seq}, ${fr.ts}<span class="sp">${fr.split === "unlabelled" ? "·" : fr.split}</span>`;
       li.onclick = () => gotoPos(start + i);
       ol.appendChild(li);

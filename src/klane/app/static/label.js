@@ -72,6 +72,17 @@ class LabelEditor {
     });
     return best;
   }
+  nearSegment(sx, sy) {  // index i of the selected lane's segment (i, i + 1) within 5 screen px, else -1
+    const pts = (this.lanes[this.lane] || []).map(p => this.toScreen(p));
+    for (let i = 0; i + 1 < pts.length; i++) {
+      const [ax, ay] = pts[i], [bx, by] = pts[i + 1], dx = bx - ax, dy = by - ay, len2 = dx * dx + dy * dy;
+      if (len2 < 1) continue;
+      const t = ((sx - ax) * dx + (sy - ay) * dy) / len2;
+      if (t <= 0.05 || t >= 0.95) continue;
+      if (Math.hypot(ax + t * dx - sx, ay + t * dy - sy) < 5) return i;
+    }
+    return -1;
+  }
   // -- view -----------------------------------------------------------------------------------------------
   fit() {
     const w = this.canvas.clientWidth || this.canvas.width, h = this.canvas.clientHeight || this.canvas.height;
@@ -100,7 +111,8 @@ class LabelEditor {
       if (h) { this.drag = { k: h.k, i: h.i, before: this.snapshot(), moved: false }; this.lane = +h.k; this.draw(); return; }
       const [c, r] = this.toImage(sx, sy);
       if (c < 0 || r < 0 || c > this.cols || r > this.rows) return;
-      this.addPoint([Math.min(c, this.cols - 0.01), Math.min(r, this.rows - 0.01)]);
+      const p = [Math.min(c, this.cols - 0.01), Math.min(r, this.rows - 0.01)], seg = this.nearSegment(sx, sy);
+      if (seg >= 0) { this.push(); this.lanes[this.lane].splice(seg + 1, 0, p); this.changed(); } else this.addPoint(p);
     });
     window.addEventListener("mousemove", e => {
       if (!this.drag) return;

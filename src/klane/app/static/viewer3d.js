@@ -60,6 +60,7 @@ const Viewer3D = (() => {
       this.canvas = canvas;
       this.gl = canvas.getContext("webgl", { antialias: false, preserveDrawingBuffer: true });
       this.count = 0; this.lanes = []; this.dirty = true; this.frames = 0;
+      this.interacting = false; this.dragPoints = 32768; this.idleTimer = null;
       this.cam = { target: [18, 0, -1.5], dist: 42, azim: Math.PI, elev: 0.55 };
       if (!this.gl) return;
       const gl = this.gl;
@@ -73,10 +74,22 @@ const Viewer3D = (() => {
     get ok() { return !!this.gl; }
     setPoints(buffer) {  // ArrayBuffer of float32 x, y, z, intensity
       if (!this.gl) return;
-      const gl = this.gl;
+      const gl = this.gl, a = new Float32Array(buffer.slice(0)), n = a.length / 4;
+      // Shuffle the points so that any prefix is a uniform subsample: while the user drags, only a prefix is drawn.
+      let seed = 12345;
+      for (let i = n - 1; i > 0; i--) {
+        seed = (seed * 1103515245 + 12345) >>> 0;
+        const j = seed % (i + 1);
+        for (let k = 0; k < 4; k++) { const t = a[4 * i + k]; a[4 * i + k] = a[4 * j + k]; a[4 * j + k] = t; }
+      }
       gl.bindBuffer(gl.ARRAY_BUFFER, this.pointBuf);
-      gl.bufferData(gl.ARRAY_BUFFER, new Float32Array(buffer), gl.STATIC_DRAW);
-      this.count = buffer.byteLength / 16; this.dirty = true;
+      gl.bufferData(gl.ARRAY_BUFFER, a, gl.STATIC_DRAW);
+      this.count = n; this.dirty = true;
+    }
+    interact() {  // a drag or wheel step: draw a subsample now, everything once the user pauses
+      this.interacting = true; this.dirty = true;
+      clearTimeout(this.idleTimer);
+      this.idleTimer = setTimeout(() => { this.interacting = false; this.dirty = true; }, 150);
     }
     setLanes(lanes) {  // [{colour: [r, g, b] 0..255, points: [[x, y, z], ...], dots: bool}]
       if (!this.gl) return;
@@ -112,7 +125,7 @@ const Viewer3D = (() => {
         gl.enableVertexAttribArray(aInt); gl.vertexAttribPointer(aInt, 1, gl.FLOAT, false, 16, 12);
         gl.uniformMatrix4fv(gl.getUniformLocation(this.pointProg, "uMvp"), false, new Float32Array(mvp));
         gl.uniform1f(gl.getUniformLocation(this.pointProg, "uSize"), 2.0);
-        gl.drawArrays(gl.POINTS, 0, this.count);
+        gl.drawArrays(gl.POINTS, 0, this.interacting ? Math.min(this.count, this.dragPoints) : this.count);
         gl.disableVertexAttribArray(aInt);
       }
       gl.useProgram(this.lineProg);
@@ -130,15 +143,15 @@ const Viewer3D = (() => {
     orbit(dx, dy) {
       this.cam.azim -= dx * 0.008;
       this.cam.elev = Math.min(1.55, Math.max(-0.2, this.cam.elev + dy * 0.008));
-      this.dirty = true;
+      this.interact();
     }
     pan(dx, dy) {
       const eye = this.eye(), f = norm(sub(this.cam.target, eye)), r = norm(cross(f, [0, 0, 1])), u = cross(r, f);
       const s = this.cam.dist * 0.0015;
       for (let i = 0; i < 3; i++) this.cam.target[i] += (-dx * r[i] + dy * u[i]) * s;
-      this.dirty = true;
+      this.interact();
     }
-    zoom(delta) { this.cam.dist = Math.min(300, Math.max(2, this.cam.dist * Math.exp(delta * 0.001))); this.dirty = true; }
+    zoom(delta) { this.cam.dist = Math.min(300, Math.max(2, this.cam.dist * Math.exp(delta * 0.001))); this.interact(); }
     bindMouse() {
       const cv = this.canvas;
       let last = null, panning = false;
