@@ -133,3 +133,19 @@ def test_cli_synth(tmp_path, capsys):
     assert "not empty" in capsys.readouterr().err
     pcd = next(out.rglob("*.pcd")).read_bytes()
     assert b"DATA binary" in pcd.split(b"\n", 11)[10]
+
+
+def test_derived_files_match_the_point_cloud(tree, tmp_path):
+    """bev_tensor and bev_image equal what klane.bev derives from the written .pcd (ascii and binary)."""
+    from klane.bev import pillarize, render_bev_image
+    from klane.io import DatasetIndex, read_bev_image, read_pcd, read_pillars
+
+    bin_tree = generate(tmp_path / "bin", frames=1, seed=7, preset="small", camera=False, pcd_format="binary")
+    for root in (tree, bin_tree):
+        rec = DatasetIndex(root).frames[0]
+        pts = read_pcd(rec.paths["pc"])
+        assert len(pts) == 131072
+        pillars, indices = read_pillars(rec.paths["bev_tensor"])
+        p, i = pillarize(pts)
+        assert np.array_equal(p.reshape(pillars.shape), pillars) and np.array_equal(i.reshape(indices.shape), indices)
+        assert np.array_equal(render_bev_image(pts), read_bev_image(rec.paths["bev_image"]))

@@ -28,7 +28,8 @@ class FrameResult:
     seq: str
     ts: str
     test: bool
-    points: dict[str, np.ndarray]  # x, y, z, intensity (float64, rounded as written), reflectivity (uint16)
+    points: dict[str, np.ndarray]  # x, y, z, intensity (float64 as an ascii reader parses them), reflectivity
+    raw: np.ndarray  # (N,) structured float32/uint16 points as written
     truth: LaneTruth
     conditions: tuple[str, ...]
     camera: np.ndarray | None  # (1200, 1920, 3) uint8
@@ -47,14 +48,37 @@ def calib_rng(seed: int, seq_index: int) -> np.random.Generator:
     return np.random.default_rng(np.random.SeedSequence([seed, seq_index, 0, 2]))
 
 
-def _round_points(pts: np.ndarray) -> dict[str, np.ndarray]:
-    """Round to what the ASCII file holds, so that derived files match a re-read of the .pcd exactly."""
+def ascii_value(v32: np.ndarray) -> np.ndarray:
+    """The float64 a reader parses from ``"%.8g" % v32`` (how klane.io and PCL print float fields), vectorised.
+
+    ``v32 * 10**k`` is exact in float64 (24-bit mantissa times 5**k with k <= 12 stays within 53 bits), rint rounds
+    half to even as printf does, and the division is correctly rounded like parsing the decimal text.
+    """
+    v = np.asarray(v32, dtype=np.float32).astype(np.float64)
+    out = np.zeros_like(v)
+    nz = v != 0
+    exp10 = np.floor(np.log10(np.abs(v[nz])))
+    digits = np.clip(7 - exp10, -20, 12)
+    scale = 10.0 ** digits
+    out[nz] = np.rint(v[nz] * scale) / scale
+    return out
+
+
+def _file_points(raw: np.ndarray, pcd_format: str) -> dict[str, np.ndarray]:
+    """The columns exactly as a reader of the written .pcd gets them (float64 for ascii, float32 for binary)."""
     out = {}
-    for name in ("x", "y", "z"):
-        out[name] = np.round(pts[name].astype(np.float64), 4).astype(np.float32).astype(np.float64)
-        out[name] = np.round(out[name], 4)
-    out["intensity"] = np.round(pts["intensity"].astype(np.float64), 1)
-    out["reflectivity"] = pts["reflectivity"].astype(np.uint16)
+    for name in ("x", "y", "z", "intensity"):
+        col = raw[name].astype(np.float32)
+        out[name] = ascii_value(col) if pcd_format == "ascii" else col
+    out["reflectivity"] = raw["reflectivity"].astype(np.uint16)
+    return out
+
+
+def _clean_raw(pts: np.ndarray) -> np.ndarray:
+    """Round to the sensor's resolution (0.1 mm, 0.1 photon) and turn -0.0 into 0.0."""
+    out = pts.copy()
+    for name, decimals in (("x", 4), ("y", 4), ("z", 4), ("intensity", 1)):
+        out[name] = np.round(pts[name].astype(np.float64), decimals) + 0.0
     return out
 
 
@@ -65,12 +89,14 @@ def simulate_frame(world: World, plan: SequencePlan, frame: int, seed: int, sens
     scene = frame_scene(world, frame, rng)
     scan = simulate_scan(scene, sensor, rng, daylight=not plan.spec.night)
     truth = lane_truth(scene, sensor)
+    raw = _clean_raw(scan.points)
     img = None
     if camera:
         calib = draw_calibration(calib_rng(seed, plan.spec.index))
         img = render_camera(scene, calib, plan.spec.night, rng)
     return FrameResult(
-        seq=plan.name, ts=plan.ts[frame], test=plan.test[frame], points=_round_points(scan.points), truth=truth,
+        seq=plan.name, ts=plan.ts[frame], test=plan.test[frame], points=_file_points(raw, "ascii"), raw=raw,
+        truth=truth,
         conditions=truth.conditions(plan.spec.urban, plan.spec.night), camera=img, scan=scan if keep_scan else None,
     )
 
@@ -100,18 +126,22 @@ class _Task:
     overwrite: bool
 
 
-def write_frame(result: FrameResult, root: Path, pcd_format: str = "ascii", overwrite: bool = False) -> None:
-    """Write every file of a simulated frame through klane.io's writers."""
+def write_frame(result: FrameResult, root: Path, pcd_format: str = "ascii", overwrite: bool = False,
+                columns: int = 2048) -> None:
+    """Write every file of a simulated frame through klane.io's writers.
+
+    The .pcd is organised like the Ouster driver's cloud: WIDTH = columns, HEIGHT = beams, beam-major.
+    """
     from klane import io as kio
     from klane.bev import pillarize, render_bev_image
     from klane.labels import rasterize_polylines, render_label_image
 
     paths = kio.frame_paths(root, result.seq, result.ts, "test" if result.test else "train")
-    pts = result.points
-    n = len(pts["x"])
-    kio.write_pcd(paths["pc"], pts, data=pcd_format, overwrite=True, width=n, height=1)
-    derived = pts if pcd_format == "ascii" else {k: v.astype(np.float32) if v.dtype.kind == "f" else v
-                                                  for k, v in pts.items()}
+    raw = result.raw
+    beams = len(raw) // columns if columns and len(raw) % columns == 0 else 1
+    kio.write_pcd(paths["pc"], raw, data=pcd_format, overwrite=True, width=len(raw) // beams, height=beams)
+    # Derived files from the values a reader of that .pcd gets, so that they match a re-derivation exactly.
+    derived = _file_points(raw, pcd_format)
     pillars, indices = pillarize(derived)
     kio.write_pillars(paths["bev_tensor"], pillars, indices, overwrite=True)
     kio.write_bev_image(paths["bev_image"], render_bev_image(derived), overwrite=True)
@@ -125,7 +155,7 @@ def write_frame(result: FrameResult, root: Path, pcd_format: str = "ascii", over
 def _run_task(task: _Task) -> tuple[str, str, bool, int, tuple[str, ...]]:
     world = _world(task.seed, task.plan)
     res = simulate_frame(world, task.plan, task.frame, task.seed, task.sensor, camera=task.camera)
-    write_frame(res, Path(task.root), task.pcd_format, task.overwrite)
+    write_frame(res, Path(task.root), task.pcd_format, task.overwrite, columns=task.sensor.columns)
     return res.seq, res.ts, res.test, len(res.truth.polylines), res.conditions
 
 
