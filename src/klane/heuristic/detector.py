@@ -140,6 +140,10 @@ class HeuristicDetector:
 
     def __init__(self, **params) -> None:
         self.params = HeuristicParams(**params)
+        # Import scikit-learn now (about a second) so that detect() times measure detection, not the import.
+        from sklearn.cluster import DBSCAN
+
+        self._dbscan = DBSCAN
 
     def __repr__(self) -> str:
         return f"HeuristicDetector({', '.join(f'{k}={v!r}' for k, v in dataclasses.asdict(self.params).items())})"
@@ -162,10 +166,8 @@ class HeuristicDetector:
         p = self.params
         if len(xy) < p.min_samples:
             return []
-        from sklearn.cluster import DBSCAN  # imported here: scikit-learn takes ~0.5 s to import
-
         scaled = xy * np.array([p.x_scale, 1.0])  # (M, 2)
-        labels = DBSCAN(eps=p.eps_m, min_samples=p.min_samples).fit_predict(scaled)
+        labels = self._dbscan(eps=p.eps_m, min_samples=p.min_samples).fit_predict(scaled)
         return [xy[labels == k] for k in range(labels.max() + 1)]
 
     def fit_lines(self, clusters: list[np.ndarray]) -> list[_Line]:
