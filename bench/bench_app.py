@@ -29,6 +29,7 @@ def build(root: Path, frames: int, per_seq: int = 1000) -> list[str]:
             (d / f"{prefix}{ts}{ext}").touch()
         if k % 7 == 0:
             (root / "test").mkdir(exist_ok=True)
+            (root / "train" / seq / "description.txt").write_text("urban,daylight\n")
             (root / "test" / f"bev_tensor_label_{ts}.pickle").touch()
             lines.append(f"{ts},4, {'night' if k % 2 else 'daylight'}, urban, occ{k % 3}")
     (root / "description_frames_test.txt").write_text("\n".join(lines) + "\n")
@@ -60,6 +61,7 @@ def main() -> int:
         t_page, page = timed(lambda: client.get("/api/frames?limit=200").json())
         t_all, full = timed(lambda: client.get(f"/api/frames?limit=1000&offset={len(names) - 1000}").json())
         t_filter, filtered = timed(lambda: client.get("/api/frames?split=test&cond=night,occ1").json())
+        t_words, by_words = timed(lambda: client.get("/api/frames?cond=urban,daylight").json())
         t_frame, _ = timed(lambda: client.get(f"/api/frames/{names[len(names) // 2]}").json())
         t_list_all, _ = timed(
             lambda: [client.get(f"/api/frames?limit=1000&offset={o}").json() for o in range(0, len(names), 1000)],
@@ -83,6 +85,7 @@ def main() -> int:
         print(f"first page (200 frames):        {t_page * 1e3:8.1f} ms")
         print(f"last page (1000 frames):        {t_all * 1e3:8.1f} ms")
         print(f"filtered page:                  {t_filter * 1e3:8.1f} ms")
+        print(f"filter all by sequence words:   {t_words * 1e3:8.1f} ms ({by_words['total']} frames)")
         print(f"one frame's detail:             {t_frame * 1e3:8.1f} ms")
         print(f"save one frame's conditions:    {t_save * 1e3:8.1f} ms (the frame's index record updated in place)")
         print(

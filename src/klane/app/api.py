@@ -82,14 +82,14 @@ def _bad_file(exc: Exception) -> AppError:
 # -- frames ----------------------------------------------------------------------------------------------------
 
 
-def _frame_words(state: AppState, rec) -> tuple[str, ...]:
-    """Condition words used for filtering: the test frame's own, else its sequence's description."""
+def _frame_words(state: AppState, rec, seen: dict[str, tuple[str, ...]]) -> tuple[str, ...]:
+    """Condition words used for filtering: the test frame's own, else its sequence's description (read once per
+    sequence and request: ``seen``)."""
     if rec.conditions:
         return tuple(rec.conditions)
-    try:
-        return tuple(state.index.description(rec.seq))
-    except (KeyError, FileNotFoundError, ValueError):
-        return ()
+    if rec.seq not in seen:
+        seen[rec.seq] = tuple(_seq_words(state, rec.seq))
+    return seen[rec.seq]
 
 
 def _summary(rec) -> dict:
@@ -311,7 +311,8 @@ def build_router(state: AppState) -> APIRouter:
         if seq:
             recs = [rec for rec in recs if rec.seq == seq]
         if wanted:
-            recs = [rec for rec in recs if _matches(_frame_words(state, rec), wanted)]
+            seen: dict[str, tuple[str, ...]] = {}
+            recs = [rec for rec in recs if _matches(_frame_words(state, rec, seen), wanted)]
         page = recs[offset : offset + limit]
         return {"total": len(recs), "offset": offset, "limit": limit, "frames": [_summary(rec) for rec in page]}
 
@@ -511,7 +512,18 @@ def build_router(state: AppState) -> APIRouter:
 
 
 def _seq_words(state: AppState, seq: str) -> list[str]:
+    """A sequence's description.txt words, cached by the file's size and mtime (filters read it per frame)."""
+    path = state.root / "train" / seq / "description.txt"
     try:
-        return list(state.index.description(seq))
-    except (KeyError, FileNotFoundError, ValueError):
+        st = os.stat(path)
+    except (FileNotFoundError, NotADirectoryError):
         return []
+    key = ("description", seq, st.st_size, st.st_mtime_ns)
+    words = state.desc_cache.get(key)
+    if words is None:
+        try:
+            words = list(state.index.description(seq))
+        except (KeyError, FileNotFoundError, ValueError):
+            words = []
+        state.desc_cache.put(key, words)
+    return list(words)

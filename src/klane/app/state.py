@@ -59,6 +59,7 @@ class AppState:
         self.bev_cache = Lru(16)
         self.points_cache = Lru(3)
         self.pred_cache = Lru(64)
+        self.desc_cache = Lru(256)
 
     # -- lookups -------------------------------------------------------------------------------------------
     def record(self, ts: str):
