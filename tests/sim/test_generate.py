@@ -65,10 +65,11 @@ def test_refuses_non_empty_dir(tree):
 
 def test_deterministic_across_workers_and_seed_sensitive(tmp_path):
     a, b, c = tmp_path / "a", tmp_path / "b", tmp_path / "c"
-    generate(a, frames=2, seed=11, preset="small", camera=False, workers=1)
-    generate(b, frames=2, seed=11, preset="small", camera=False, workers=2)
+    generate(a, frames=2, seed=11, preset="small", camera=True, workers=1)
+    generate(b, frames=2, seed=11, preset="small", camera=True, workers=2)
     generate(c, frames=2, seed=12, preset="small", camera=False, workers=1)
     da, db, dc = _digest(a), _digest(b), _digest(c)
+    assert any(k.endswith(".jpg") for k in da)
     assert da == db
     assert da.keys() != dc.keys() or da != dc
 

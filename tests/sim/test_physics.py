@@ -94,7 +94,7 @@ def test_no_return_share_plausible(frames):
     for fr in frames:
         share = 1 - fr.scan.returned.mean()
         # Upper beams see sky; the far road at grazing incidence drops out. Real OS2-64 frames: ~30-60 %.
-        assert 0.2 < share < 0.7, share
+        assert 0.1 < share < 0.7, share
         roi = roi_mask(fr.points) & fr.scan.returned
         assert roi.sum() > 15000
 

@@ -147,6 +147,12 @@ def _smooth_noise(rng: np.random.Generator, n: int, scale_samples: int, lo: floa
     return np.interp(np.arange(n) / max(scale_samples, 1), np.arange(len(knots)), knots)
 
 
+def _wear(rng: np.random.Generator, n: int) -> np.ndarray:
+    """Retro-reflectance factor of a line along s: mostly fresh, worn stretches, some lines worn out."""
+    top = 1.0 if rng.random() > 0.15 else rng.uniform(0.35, 0.6)
+    return _smooth_noise(rng, n, int(rng.integers(20, 120)), rng.uniform(0.2, 0.7) * top, top)
+
+
 def _taper_profile(n: int, s_a: float, s_b: float, taper: float, width: float, begins: bool) -> np.ndarray:
     """Width of an extra lane: 0 outside [s_a, s_b], ramps of length ``taper`` at the ends.
 
@@ -256,7 +262,7 @@ def build_road(rng: np.random.Generator, spec: RoadSpec) -> tuple[Road, int]:
         line = LaneLine(
             offset=offsets[k], kind=kind, width_m=float(rng.uniform(0.14, 0.2)),
             dash_on_m=dash_on, dash_off_m=dash_off, dash_phase_m=float(rng.uniform(0, dash_on + dash_off)),
-            yellow=yellow, wear=_smooth_noise(rng, n, int(rng.integers(20, 120)), rng.uniform(0.35, 0.8), 1.0),
+            yellow=yellow, wear=_wear(rng, n),
             labelled=labelled,
         )
         lines.append(line)
