@@ -210,6 +210,7 @@ def test_checkpoint_round_trip_and_overwrite(tmp_path):
     loaded, ckpt = load_checkpoint(path)
     assert ckpt["epoch"] == 3 and ckpt["config"]["model"]["name"] == name and ckpt["optimizer"] == {"step": 1}
     assert ckpt["config"]["train"] == {"lr": 2e-4}
+    assert all(p.requires_grad for p in loaded.parameters())  # trainable again after loading (resume)
     batch = dummy_batch(model, 1)
     with torch.no_grad():
         assert torch.equal(model(batch)["cls_logits"], loaded.eval()(batch)["cls_logits"])
@@ -255,3 +256,22 @@ def test_cuda_bf16_channels_last_close_to_fp32(name):
         out = prepared({k: v.cuda() for k, v in batch.items()})
     assert out["conf"].device.type == "cuda" and out["conf"].dtype == torch.float32
     assert (out["conf"].cpu() - ref["conf"]).abs().max() < 0.05
+
+
+@pytest.mark.parametrize("ablation", [{"patch_size": 16}, {"hidden_dim": 128}, {"hidden_dim": 512, "patch_size": 16}])
+def test_ablation_variants_run_and_fuse(ablation):
+    ov = {**small_overrides("pillars-gfc-t1"), "grid_size": 32, **ablation}
+    model = build("pillars-gfc-t1", **ov)
+    batch = dummy_batch(model, 1)
+    model(batch)
+    model.eval()
+    with torch.no_grad():
+        a, f = model(batch), model.fuse()(batch)
+    assert a["cls_logits"].shape == (1, 7, 32, 32)
+    assert model.backbone.tokens_to_map(torch.zeros(1, model.backbone.num_tokens, ov["hidden_dim"])).shape == (
+        1,
+        ov["hidden_dim"] // ov.get("patch_size", 8) ** 2,
+        32,
+        32,
+    )
+    assert (a["cls_logits"] - f["cls_logits"]).abs().max() < 1e-3

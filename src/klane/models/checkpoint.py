@@ -70,7 +70,8 @@ def load_checkpoint(path_or_dict, map_location="cpu") -> tuple[nn.Module, dict]:
     with torch.device("meta"):  # every tensor comes from the checkpoint (strict), so skip the random init
         model = build(model_cfg["name"], **model_cfg.get("overrides", {}))
     state = ckpt["model"]
-    state = {k.removeprefix("module."): v for k, v in state.items()}
+    for prefix in ("module.", "_orig_mod."):  # DistributedDataParallel, torch.compile wrappers
+        state = {k.removeprefix(prefix): v for k, v in state.items()}
     model.load_state_dict(state, strict=True, assign=True)
     if map_location is not None and not callable(map_location) and not isinstance(map_location, dict):
         model.to(map_location)
