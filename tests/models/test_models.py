@@ -258,7 +258,9 @@ def test_cuda_bf16_channels_last_close_to_fp32(name):
     assert (out["conf"].cpu() - ref["conf"]).abs().max() < 0.05
 
 
-@pytest.mark.parametrize("ablation", [{"patch_size": 16}, {"hidden_dim": 128}, {"hidden_dim": 512, "patch_size": 16}])
+@pytest.mark.parametrize(
+    "ablation", [{"patch_size": 16, "hidden_dim": 256}, {"hidden_dim": 128}, {"hidden_dim": 512, "patch_size": 16}]
+)
 def test_ablation_variants_run_and_fuse(ablation):
     ov = {**small_overrides("pillars-gfc-t1"), "grid_size": 32, **ablation}
     model = build("pillars-gfc-t1", **ov)
