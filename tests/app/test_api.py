@@ -563,3 +563,28 @@ def test_allowed_hosts(tree):
         assert fastapi_testclient.TestClient(app, base_url=base).get("/api/info").status_code == 200, base
     res = fastapi_testclient.TestClient(app, base_url="http://evil.example:8765").get("/api/info")
     assert res.status_code == 403 and "Host" in res.json()["detail"]
+
+
+def test_new_calibration_file(tree):
+    path = tree / "train" / "seq_2" / "calib_seq.txt"
+    path.unlink()
+    client = client_for(tree)
+    got = client.get("/api/sequences/seq_2/calib").json()
+    assert not got["exists"] and got["version"] == "absent" and got["values"] is None
+    assert client.get(f"/api/frames/{TS['test_a']}").json()["calibration"] is None
+    res = client.put("/api/sequences/seq_2/calib", json={"values": calib_values(), "base_version": "absent"})
+    assert res.status_code == 200
+    assert klane.io.read_calib(path) == CALIB and not path.with_name("calib_seq.txt.bak").exists()
+
+
+def test_test_label_without_raw_files(tree):
+    ts = "000003000000000"
+    label = klane.labels.rasterize_polylines(lane_polylines())
+    klane.io.write_label(tree / "test" / f"bev_tensor_label_{ts}.pickle", label)
+    client = client_for(tree)
+    detail = client.get(f"/api/frames/{ts}").json()
+    assert detail["seq"] == "" and detail["calibration"] is None and detail["files"] == ["label"]
+    assert client.get(f"/api/frames/{ts}/bev.png").status_code == 404
+    assert client.get(f"/api/frames/{ts}/points.bin").status_code == 404
+    body = client.get(f"/api/frames/{ts}/label").json()
+    np.testing.assert_array_equal(np.array(body["label"]).reshape(144, 150), label)

@@ -320,7 +320,7 @@ def build_router(state: AppState) -> APIRouter:
     def frame(ts: str) -> dict:
         rec = state.record(ts)
         paths = state.write_paths(rec)
-        calib, calib_version = _read_calib(state, rec.seq)
+        calib, calib_version = _read_calib(state, rec.seq) if rec.seq else (None, ABSENT)
         out = _summary(rec)
         out.update(
             description=_seq_words(state, rec.seq),
@@ -513,6 +513,8 @@ def build_router(state: AppState) -> APIRouter:
 
 def _seq_words(state: AppState, seq: str) -> list[str]:
     """A sequence's description.txt words, cached by the file's size and mtime (filters read it per frame)."""
+    if not seq:  # a test label without raw files has no sequence
+        return []
     path = state.root / "train" / seq / "description.txt"
     try:
         st = os.stat(path)
