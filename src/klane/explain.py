@@ -273,11 +273,12 @@ def render_attention(exp: Explanation, bev_rgb: np.ndarray, label_grid: np.ndarr
         raise ValueError("no attention to draw: the model is not a GFC-T network or no query was given")
     panels, titles = [], []
     base = overlay_lanes(bev_rgb, label_grid) if label_grid is not None else bev_rgb
+    lanes = np.kron(np.asarray(label_grid) != C.BACKGROUND, np.ones((bev_rgb.shape[0] // exp.conf.shape[0],
+                    bev_rgb.shape[1] // exp.conf.shape[1]), bool)) if label_grid is not None else None  # fmt: skip
     for name, amap in zip(exp.block_names, exp.query_maps):
         heat = _heat(amap, size=bev_rgb.shape[:2])
         mixed = (0.55 * base + 0.45 * heat).astype(np.uint8)
-        if label_grid is not None:  # keep the lane colours crisp on top
-            lanes = overlay_lanes(bev_rgb, label_grid) != bev_rgb
+        if lanes is not None:  # keep the lane colours crisp on top
             mixed[lanes] = base[lanes]
         panels.append(_draw_box(mixed, exp.query, exp.patch_size, exp.conf.shape[0]))
         titles.append(f"{name}: query ({exp.query[0]}, {exp.query[1]})")
