@@ -98,6 +98,7 @@ def surface_materials(scene: FrameScene, hits: R.Hits, origin: np.ndarray, dirs:
     mat[q] = scene.quads["mat"][hits.obj[q]]
     c = hits.kind == R.CYL
     mat[c] = scene.cylinders["mat"][hits.obj[c]]
+    mat[hits.kind == R.SPHERE] = M.FOLIAGE
     b = hits.kind == R.BOX
     if b.any():
         o = hits.obj[b]

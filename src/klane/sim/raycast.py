@@ -13,7 +13,7 @@ import numpy as np
 
 from klane.sim.scene import FrameScene
 
-NONE, GROUND, QUAD, BOX, CYL = 0, 1, 2, 3, 4
+NONE, GROUND, QUAD, BOX, CYL, SPHERE = 0, 1, 2, 3, 4, 5
 _EPS = 1e-9
 
 
@@ -214,6 +214,28 @@ def cast(scene: FrameScene, origin: np.ndarray, dirs: np.ndarray, ground: bool =
         nrm[cap] = 0.0
         nrm[cap, 2] = np.where(dirs[r[cap], 2] < 0, 1.0, -1.0)
         normal[r] = nrm
+        hs[r] = hd[r] = np.nan
+
+    # 5. Spheres (tree crowns).
+    sp = scene.spheres
+    if len(sp.get("c", ())):
+        rel = sp["c"] - oxy
+        dist = np.hypot(rel[:, 0], rel[:, 1])
+        half = np.where(dist <= sp["r"], np.pi, np.arcsin(np.clip(sp["r"] / np.maximum(dist, _EPS), 0, 1)))
+        oi, ri = index.pairs(np.arctan2(rel[:, 1], rel[:, 0]) - half, 2 * half)
+        dv = dirs[ri]
+        w = origin - np.concatenate([sp["c"][oi], sp["z"][oi, None]], axis=1)  # (P, 3)
+        bq = np.einsum("ij,ij->i", w, dv)
+        c0 = np.einsum("ij,ij->i", w, w) - sp["r"][oi] ** 2
+        disc = bq * bq - c0
+        ts = -bq - np.sqrt(np.maximum(disc, 0))
+        valid = (disc >= 0) & (ts > 0.05)
+        oi, ri, ts, w = oi[valid], ri[valid], ts[valid], w[valid]
+        win = _reduce(n, ri, ts, t_best)
+        r = ri[win]
+        t_best[r], kind[r], obj[r] = ts[win], SPHERE, oi[win]
+        nrm = w[win] + ts[win, None] * dirs[r]
+        normal[r] = nrm / (np.linalg.norm(nrm, axis=1, keepdims=True) + _EPS)
         hs[r] = hd[r] = np.nan
 
     miss = ~np.isfinite(t_best) | (t_best > max_range_m)

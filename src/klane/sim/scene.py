@@ -66,6 +66,7 @@ class World:
     # Static primitives in world XY; z relative to the local ground.
     quads: dict[str, np.ndarray]  # p0 (Q,2), p1 (Q,2), z0, z1, mat
     cylinders: dict[str, np.ndarray]  # c (C,2), r, z0, z1, mat
+    spheres: dict[str, np.ndarray]  # c (K,2), zc (centre height above ground), r: tree crowns
     signs: dict[str, np.ndarray]  # c (G,2), yaw, half (G,2), z0, z1
     vehicles: list[Vehicle]
     studs: np.ndarray  # (K, 2) road stud positions in (s, d)
@@ -100,6 +101,7 @@ def build_world(rng: np.random.Generator, spec: SequenceSpec) -> World:
 
     quads: list = []
     cyl: list = []
+    sph: list = []  # tree crowns: (xy, centre height above ground, radius)
     signs: list = []
     right, left = road.edge_right, road.edge_left
     if urban:
@@ -124,9 +126,9 @@ def build_world(rng: np.random.Generator, spec: SequenceSpec) -> World:
                 if rng.random() < 0.6:
                     d_tree = road.interp(np.broadcast_to(edge, road.s.shape), s_tree) + side * rng.uniform(0.8, 1.5)
                     pos, _ = road.pose(s_tree, d_tree)
-                    cyl.append((pos, 0.15, 0.0, 2.5, M.TRUNK))
+                    cyl.append((pos, 0.15, 0.0, 2.8, M.TRUNK))
                     r = rng.uniform(1.2, 2.2)
-                    cyl.append((pos, r, 2.3, 2.3 + rng.uniform(2.5, 5.0), M.FOLIAGE))
+                    sph.append((pos, 2.3 + 0.9 * r, r))
             # Traffic signs: retro-reflective plates on poles.
             for s_sign in np.arange(rng.uniform(10, 60), road.length_m, rng.uniform(60, 140)):
                 d_sign = road.interp(np.broadcast_to(edge, road.s.shape), s_sign) + side * 0.6
@@ -143,7 +145,8 @@ def build_world(rng: np.random.Generator, spec: SequenceSpec) -> World:
                 d_tree = road.interp(np.broadcast_to(right, road.s.shape), s_tree) - rng.uniform(3, 10)
                 pos, _ = road.pose(s_tree, d_tree)
                 r = rng.uniform(1.5, 3.0)
-                cyl.append((pos, r, 0.5, rng.uniform(4, 9), M.FOLIAGE))
+                cyl.append((pos, 0.2, 0.0, 1.5, M.TRUNK))
+                sph.append((pos, 1.0 + 0.9 * r, r))
         for s_pole in np.arange(rng.uniform(0, 40), road.length_m, rng.uniform(40, 60)):
             pos, _ = road.pose(s_pole, road.interp(np.broadcast_to(left, road.s.shape), s_pole) + 0.4)
             cyl.append((pos, 0.15, 0.9, rng.uniform(10, 12), M.POLE))
@@ -174,6 +177,11 @@ def build_world(rng: np.random.Generator, spec: SequenceSpec) -> World:
         "z1": np.array([a[3] for a in cyl], dtype=np.float64),
         "mat": np.array([a[4] for a in cyl], dtype=np.int16),
     }
+    sp = {
+        "c": np.array([a[0] for a in sph]).reshape(-1, 2),
+        "zc": np.array([a[1] for a in sph], dtype=np.float64),
+        "r": np.array([a[2] for a in sph], dtype=np.float64),
+    }
     g = {
         "c": np.array([a[0] for a in signs]).reshape(-1, 2),
         "yaw": np.array([a[1] for a in signs], dtype=np.float64),
@@ -187,7 +195,7 @@ def build_world(rng: np.random.Generator, spec: SequenceSpec) -> World:
         sensor_height_m=float(rng.uniform(1.5, 1.6)), pitch_deg=float(rng.normal(0, 0.3)),
         roll_deg=float(rng.normal(0, 0.3)), lateral_amp=float(rng.uniform(0.0, 0.45)),
         lateral_period_s=float(rng.uniform(4, 12)), lateral_phase=float(rng.uniform(0, 2 * np.pi)),
-        yaw_noise_deg=float(rng.uniform(0.0, 0.8)), quads=q, cylinders=c, signs=g, vehicles=vehicles,
+        yaw_noise_deg=float(rng.uniform(0.0, 0.8)), quads=q, cylinders=c, spheres=sp, signs=g, vehicles=vehicles,
         studs=studs, spec=spec,
     )
     world.kdtree = cKDTree(road.xy)
@@ -252,6 +260,7 @@ class FrameScene:
     kdtree: cKDTree
     quads: dict[str, np.ndarray]
     cylinders: dict[str, np.ndarray]
+    spheres: dict[str, np.ndarray]  # c (K, 2), z (K,) centre, r
     boxes: dict[str, np.ndarray]  # c, yaw, half (B,2), z0, z1, kind (0 vehicle, 1 sign), vidx
     sensor_from_level: np.ndarray  # (3, 3) rotation: sensor pitch/roll
     height_m: float
@@ -335,7 +344,7 @@ def frame_scene(world: World, frame: int, rng: np.random.Generator) -> FrameScen
     pos, heading = road.pose(s_e, d_e)
     yaw = float(heading) + yaw_off
     fs = FrameScene(world=world, t_s=t, ego_s=s_e, ego_d=d_e, ego_xy=np.asarray(pos), ego_yaw=yaw,
-                    centre_xy=None, tangent=None, normal=None, kdtree=None, quads={}, cylinders={}, boxes={},
+                    centre_xy=None, tangent=None, normal=None, kdtree=None, quads={}, cylinders={}, spheres={}, boxes={},
                     sensor_from_level=np.eye(3), height_m=world.sensor_height_m)
     fs.centre_xy = fs.to_local(road.xy)
     rel_h = np.unwrap(road.heading) - yaw
@@ -356,6 +365,11 @@ def frame_scene(world: World, frame: int, rng: np.random.Generator) -> FrameScen
     cc = fs.to_local(c["c"]) if len(c["c"]) else np.zeros((0, 2))
     cgz = fs.ground_z(*fs.road_coords(cc)) if len(cc) else np.zeros(0)
     fs.cylinders = {"c": cc, "r": c["r"], "z0": cgz + c["z0"], "z1": cgz + c["z1"], "mat": c["mat"]}
+
+    sp = world.spheres
+    sc = fs.to_local(sp["c"]) if len(sp["c"]) else np.zeros((0, 2))
+    sgz = fs.ground_z(*fs.road_coords(sc)) if len(sc) else np.zeros(0)
+    fs.spheres = {"c": sc, "z": sgz + sp["zc"], "r": sp["r"]}
 
     # Boxes: vehicles at this instant (body + glazed cabin, or cab + cargo box), then sign plates.
     centres, yaws, halves, z0s, z1s, kinds, vidx = [], [], [], [], [], [], []
