@@ -121,7 +121,7 @@ async function loadFrame(ts) {
     if (token !== S.token) return;
     Object.assign(S, { frame, label, cond, bevImg, camImg, pred: null, labelDirty: false, explainQuery: null });
     S.calibEdit = Object.assign({}, frame.calibration || CALIB_DEFAULT);
-    editor.setImage(bevImg); editor.setLanes(label.polylines); S.labelDirty = false;
+    editor.setImage(bevImg); editor.setLanes(label.polylines); markDirty(false);
     $("label-status").textContent = label.exists ? `editing ${label.path}` : `no label yet; saving writes ${label.path}`;
     renderInfo(); buildCalibForm(); buildCondForm(); renderAll();
     $("explain-images").innerHTML = "";
@@ -320,7 +320,7 @@ async function saveLabel() {
   const ts = S.frame.ts;
   try {
     const res = await send("PUT", `/api/frames/${ts}/label`, { lanes: editor.lanesMetres(), base_version: S.label.version });
-    S.labelDirty = false;
+    markDirty(false);
     const [frame, label] = await Promise.all([api(`/api/frames/${ts}`), api(`/api/frames/${ts}/label`)]);
     S.frame = frame; S.label = label; renderInfo();
     const li = $("frame-list").children[S.pos];
@@ -351,17 +351,23 @@ async function explainAt(e) {
   const col = Math.floor((e.clientX - b.left) / b.width * grid.cols), row = Math.floor((e.clientY - b.top) / b.height * grid.rows);
   S.explainQuery = [Math.min(Math.max(row, 0), grid.rows - 1), Math.min(Math.max(col, 0), grid.cols - 1)];
   renderAll();
+  await explain(`?row=${S.explainQuery[0]}&col=${S.explainQuery[1]}`);
+}
+async function explain(query) {  // query "" = the default patch (on an occluded lane if any)
   if (!S.info.model || !S.info.model.explain) { $("explain-note").textContent = "Explain needs a network checkpoint: start the app with --ckpt CKPT."; return; }
-  $("explain-note").textContent = `query cell row ${S.explainQuery[0]}, col ${S.explainQuery[1]}: computing ...`;
+  const ts = S.frame.ts, what = query ? `query cell row ${S.explainQuery[0]}, col ${S.explainQuery[1]}` : "default query";
+  $("explain-note").textContent = `${what}: computing ...`;
   try {
-    const res = await api(`/api/frames/${S.frame.ts}/explain?row=${S.explainQuery[0]}&col=${S.explainQuery[1]}`);
+    const res = await api(`/api/frames/${ts}/explain${query}`);
+    if (S.frame.ts !== ts) return;
     $("explain-images").innerHTML = res.images.map(im => `<figure><img src="data:image/png;base64,${im.png}"><figcaption>${im.title}</figcaption></figure>`).join("");
-    $("explain-note").textContent = `query cell row ${S.explainQuery[0]}, col ${S.explainQuery[1]}: ${res.images.length} pictures`;
+    $("explain-note").textContent = `${what}: ${res.images.length} pictures (click on the BEV for another query patch)`;
   } catch (err) { $("explain-note").textContent = `explain: ${err.message}`; }
 }
 
 // -- wiring -----------------------------------------------------------------------------------------------
-const editor = new LabelEditor($("label-canvas"), $("label-preview"), [], () => { S.labelDirty = true; if (S.view === "label") refreshPreview(); });
+function markDirty(dirty) { S.labelDirty = dirty; $("l-save").textContent = dirty ? "Save label *" : "Save label"; }
+const editor = new LabelEditor($("label-canvas"), $("label-preview"), [], () => { markDirty(true); if (S.view === "label") refreshPreview(); });
 const viewer = new Viewer3D.Viewer($("three"));
 
 function setView(v) {
@@ -413,6 +419,7 @@ async function main() {
   $("l-clear").onclick = () => editor.clearLane(); $("l-simplify").onclick = () => editor.simplifyLane(1.0); $("l-save").onclick = saveLabel;
   $("l-zoom-in").onclick = () => editor.zoomBy(1.5); $("l-zoom-out").onclick = () => editor.zoomBy(1 / 1.5); $("l-fit").onclick = () => editor.fit();
   $("explain-bev").addEventListener("click", explainAt);
+  $("explain-default").onclick = () => { S.explainQuery = null; renderAll(); explain(""); };
   window.addEventListener("resize", () => { if (S.view === "label") editor.fit(); renderAll(); });
   buildLaneButtons(); buildFilters(); bindKeys();
   await resetList();
