@@ -84,6 +84,7 @@ def test_eval_errors(tmp_path, capsys):
     assert "none.pt" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_cli_eval_heuristic(trained, tmp_path):
     root, _, _ = trained
     out = tmp_path / "heur"

@@ -245,11 +245,14 @@ def count_gflops(model, kind: str) -> float | None:
 
 def predict(model_or_predictor, index, split: str = "test", out_dir: str | os.PathLike | None = None,
             batch_size: int = 1, device: str | None = None, workers: int = 0, cache_dir: str | None = None,
-            warmup: int = 3, fuse: bool = True, progress: bool = False, max_frames: int | None = None) -> EvalReport:
+            warmup: int = 3, fuse: bool = True, progress: bool = False, max_frames: int | None = None,
+            compact_pillars: bool = False) -> EvalReport:
     """Run a model (or a Predictor) over ``split`` of ``index`` (a klane.io.DatasetIndex or a root path), write one
     prediction npz per frame into ``out_dir`` (if given), and score it.
 
     FPS counts only the network's forward (after ``warmup`` iterations, with CUDA synchronisation).
+    ``compact_pillars`` feeds pillar models only their non-empty pillars (identical outputs, faster; FPS is then
+    not comparable with full-tensor numbers).
     """
     from klane import metrics
 
@@ -262,7 +265,8 @@ def predict(model_or_predictor, index, split: str = "test", out_dir: str | os.Pa
     kind = predictor.input_kind if predictor.input_kind in ("proj", "pillars") else "proj"
     from klane.data import LaneDataset
 
-    dataset = LaneDataset(root, split, kind, cache_dir=cache_dir, max_frames=max_frames)
+    dataset = LaneDataset(root, split, kind, cache_dir=cache_dir, max_frames=max_frames,
+                          compact_pillars=compact_pillars)
     if out_dir is not None:
         Path(out_dir).mkdir(parents=True, exist_ok=True)
     result, timing = run_predictor(predictor, dataset, batch_size, workers, out_dir, warmup, progress)

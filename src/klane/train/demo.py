@@ -167,7 +167,8 @@ def run_demo(out_dir: str | os.PathLike, frames: int = 160, epochs: int | None =
     model, _ = load_model(ckpt)
     index = DatasetIndex(data_dir)
     report = predict(model, index, "test", out / "predictions", batch_size=cfg.eval.batch_size, device="cpu",
-                     cache_dir=str(data_dir / ".klane_cache"), warmup=1, progress=True)
+                     cache_dir=str(data_dir / ".klane_cache"), warmup=1, progress=True,
+                     compact_pillars=cfg.data.compact_pillars)
     timings["evaluate_s"] = time.perf_counter() - t
 
     t = time.perf_counter()
