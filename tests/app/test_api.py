@@ -588,3 +588,7 @@ def test_test_label_without_raw_files(tree):
     assert client.get(f"/api/frames/{ts}/points.bin").status_code == 404
     body = client.get(f"/api/frames/{ts}/label").json()
     np.testing.assert_array_equal(np.array(body["label"]).reshape(144, 150), label)
+    before = snapshot(tree)
+    res = client.put(f"/api/frames/{ts}/label", json={"lanes": body["polylines"], "base_version": body["version"]})
+    assert res.status_code == 400 and "no sequence" in res.json()["detail"]
+    assert snapshot(tree) == before

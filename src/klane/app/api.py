@@ -393,6 +393,8 @@ def build_router(state: AppState) -> APIRouter:
         image = klane.labels.render_label_image(polylines)
         with state.write_lock:
             rec = state.record(ts)
+            if not rec.seq:
+                raise AppError(400, f"frame {ts} has no sequence folder (only test/ holds it): nothing to label on")
             paths = state.write_paths(rec)
             for key in ("label", "bev_image_label"):
                 check_writable_target(state.root_real, paths[key], state.root)
