@@ -39,14 +39,18 @@ def main() -> None:
     for k in range(args.frames):
         plan = plans[k % len(plans)]
         world = build_world(world_rng(args.seed, plan.spec.index), plan.spec)
-        res, w, c = _timed(lambda: simulate_frame(world, plan, 0, args.seed, sensor, camera=False))
+        res, w, c = _timed(
+            lambda world=world, plan=plan: simulate_frame(world, plan, 0, args.seed, sensor, camera=False)
+        )
         rows["scan+labels"].append((w, c))
         scene = frame_scene(world, 0, frame_rng(args.seed, plan.spec.index, 0))
         calib = draw_calibration(calib_rng(args.seed, plan.spec.index))
-        img, w, c = _timed(lambda: render_camera(scene, calib, plan.spec.night, frame_rng(args.seed, 99, k)))
+        img, w, c = _timed(
+            lambda s=scene, cb=calib, pl=plan, k=k: render_camera(s, cb, pl.spec.night, frame_rng(args.seed, 99, k))
+        )
         rows["camera render"].append((w, c))
         res.camera = img
-        _, w, c = _timed(lambda: write_frame(res, tmp / f"t{k}", "ascii", True))
+        _, w, c = _timed(lambda res=res, k=k: write_frame(res, tmp / f"t{k}", "ascii", True))
         rows["write files"].append((w, c))
 
     n = args.frames
@@ -58,13 +62,19 @@ def main() -> None:
         w = sum(v[0] for v in vals) / n
         c = sum(v[1] for v in vals) / n
         print(f"  {name:<28s} {w:6.2f} / {c:6.2f}")
-    print(f"  {'generate, no camera':<28s} {w_nc / n:6.2f} / {c_nc / n:6.2f}   target <= ~1 s  "
-          f"(ratio to target {c_nc / n / 1.0:.2f})")
-    print(f"  {'generate, with camera':<28s} {w_c / n:6.2f} / {c_c / n:6.2f}   target a few s (<= 3 s) "
-          f"(ratio to target {c_c / n / 3.0:.2f})")
+    print(
+        f"  {'generate, no camera':<28s} {w_nc / n:6.2f} / {c_nc / n:6.2f}   target <= ~1 s  "
+        f"(ratio to target {c_nc / n / 1.0:.2f})"
+    )
+    print(
+        f"  {'generate, with camera':<28s} {w_c / n:6.2f} / {c_c / n:6.2f}   target a few s (<= 3 s) "
+        f"(ratio to target {c_c / n / 3.0:.2f})"
+    )
     sim_only = sum(v[1] for v in rows["scan+labels"]) / n
-    print(f"  simulation share of the no-camera frame: {sim_only / max(c_nc / n, 1e-9):.0%} "
-          f"(the rest is klane.io writing, mostly the ASCII pcd)")
+    print(
+        f"  simulation share of the no-camera frame: {sim_only / max(c_nc / n, 1e-9):.0%} "
+        f"(the rest is klane.io writing, mostly the ASCII pcd)"
+    )
 
 
 if __name__ == "__main__":

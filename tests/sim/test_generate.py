@@ -13,8 +13,11 @@ from klane.sim import generate, plan_dataset
 
 
 def _digest(root: Path) -> dict[str, str]:
-    return {str(p.relative_to(root)): hashlib.sha256(p.read_bytes()).hexdigest()
-            for p in sorted(root.rglob("*")) if p.is_file()}
+    return {
+        str(p.relative_to(root)): hashlib.sha256(p.read_bytes()).hexdigest()
+        for p in sorted(root.rglob("*"))
+        if p.is_file()
+    }
 
 
 @pytest.fixture(scope="module")
@@ -120,7 +123,7 @@ def test_other_sensors(name):
     assert len(fr.points["x"]) == sensor.num_points
     ground = fr.scan.returned & (fr.scan.material == 0) & (fr.points["x"] > 0) & (fr.points["x"] < 40)
     assert abs(np.median(fr.points["z"][ground]) + 1.55) < 0.15
-    pillars, indices = pillarize(fr.points)
+    pillars, _ = pillarize(fr.points)
     assert pillars.shape == (20736, 32, 7) and np.abs(pillars).sum() > 0
 
 
@@ -128,8 +131,24 @@ def test_cli_synth(tmp_path, capsys):
     from klane.cli import main
 
     out = tmp_path / "cli"
-    assert main(["synth", str(out), "--frames", "1", "--seed", "2", "--preset", "small", "--no-camera",
-                 "--pcd-format", "binary"]) == 0
+    assert (
+        main(
+            [
+                "synth",
+                str(out),
+                "--frames",
+                "1",
+                "--seed",
+                "2",
+                "--preset",
+                "small",
+                "--no-camera",
+                "--pcd-format",
+                "binary",
+            ]
+        )
+        == 0
+    )
     assert main(["synth", str(out), "--frames", "1", "--seed", "2", "--preset", "small", "--no-camera"]) == 2
     assert "not empty" in capsys.readouterr().err
     pcd = next(out.rglob("*.pcd")).read_bytes()

@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from klane.sim import SENSORS, materials as M
+from klane.sim import SENSORS
+from klane.sim import materials as M
 from tests.sim.conftest import roi_mask
 
 

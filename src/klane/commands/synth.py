@@ -15,11 +15,19 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("out_dir", help="output folder (must be empty unless --overwrite)")
     parser.add_argument("--frames", type=int, default=200, help="number of frames (default 200)")
     parser.add_argument("--seed", type=int, default=0, help="random seed (same seed, same bytes)")
-    parser.add_argument("--preset", choices=PRESETS, default="klane",
-                        help="klane: 15 sequences in K-Lane's urban/highway, day/night mix; small: short sequences")
+    parser.add_argument(
+        "--preset",
+        choices=PRESETS,
+        default="klane",
+        help="klane: 15 sequences in K-Lane's urban/highway, day/night mix; small: short sequences",
+    )
     parser.add_argument("--workers", type=int, default=1, help="worker processes (output does not depend on it)")
-    parser.add_argument("--pcd-format", choices=("ascii", "binary", "binary_compressed"), default="ascii",
-                        help="point cloud encoding (K-Lane's recorder wrote ascii)")
+    parser.add_argument(
+        "--pcd-format",
+        choices=("ascii", "binary", "binary_compressed"),
+        default="ascii",
+        help="point cloud encoding (K-Lane's recorder wrote ascii)",
+    )
     parser.add_argument("--no-camera", action="store_true", help="skip the front camera images")
     parser.add_argument("--sensor", choices=sorted(SENSORS), default="os2-64", help="lidar model")
     parser.add_argument("--overwrite", action="store_true", help="replace the K-Lane tree in a non-empty OUT_DIR")
@@ -28,8 +36,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from klane.sim import generate
 
-    out = generate(args.out_dir, frames=args.frames, seed=args.seed, preset=args.preset, workers=args.workers,
-                   pcd_format=args.pcd_format, camera=not args.no_camera, sensor=args.sensor,
-                   overwrite=args.overwrite, progress=True)
+    out = generate(
+        args.out_dir,
+        frames=args.frames,
+        seed=args.seed,
+        preset=args.preset,
+        workers=args.workers,
+        pcd_format=args.pcd_format,
+        camera=not args.no_camera,
+        sensor=args.sensor,
+        overwrite=args.overwrite,
+        progress=True,
+    )
     print(f"wrote a synthetic K-Lane tree to {out}")
     return 0

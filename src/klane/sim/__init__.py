@@ -23,6 +23,18 @@ from klane.sim.sensor import SENSORS, SensorModel, get_sensor
 from klane.sim.truth import LaneTruth
 
 __all__ = [
-    "FrameResult", "LaneTruth", "PRESETS", "SENSORS", "SensorModel", "SequencePlan", "World", "build_world",
-    "generate", "get_sensor", "plan_dataset", "simulate_frame", "world_rng", "write_frame",
+    "PRESETS",
+    "SENSORS",
+    "FrameResult",
+    "LaneTruth",
+    "SensorModel",
+    "SequencePlan",
+    "World",
+    "build_world",
+    "generate",
+    "get_sensor",
+    "plan_dataset",
+    "simulate_frame",
+    "world_rng",
+    "write_frame",
 ]

@@ -39,9 +39,16 @@ def draw_calibration(rng: np.random.Generator) -> Calibration:
     rot = rotation(roll, pitch, yaw)
     t = -rot @ cam_pos
     return Calibration(
-        fx=round(f, 3), fy=round(f * rng.uniform(0.998, 1.002), 3), px=round(960 + rng.normal(0, 8), 3),
-        py=round(600 + rng.normal(0, 8), 3), roll=round(roll, 4), pitch=round(pitch, 4), yaw=round(yaw, 4),
-        x=round(float(t[0]), 4), y=round(float(t[1]), 4), z=round(float(t[2]), 4),
+        fx=round(f, 3),
+        fy=round(f * rng.uniform(0.998, 1.002), 3),
+        px=round(960 + rng.normal(0, 8), 3),
+        py=round(600 + rng.normal(0, 8), 3),
+        roll=round(roll, 4),
+        pitch=round(pitch, 4),
+        yaw=round(yaw, 4),
+        x=round(float(t[0]), 4),
+        y=round(float(t[1]), 4),
+        z=round(float(t[2]), 4),
     )
 
 
@@ -66,15 +73,16 @@ def _hash_noise(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return ((h ^ (h >> 16)) & 0xFFFF) / 65536.0
 
 
-def render_camera(scene: FrameScene, calib: Calibration, night: bool, rng: np.random.Generator,
-                  scale: int = RENDER_SCALE) -> np.ndarray:
+def render_camera(
+    scene: FrameScene, calib: Calibration, night: bool, rng: np.random.Generator, scale: int = RENDER_SCALE
+) -> np.ndarray:
     """The front image (1200, 1920, 3) uint8."""
     centre_s, dirs_s, (h, w) = camera_rays(calib, scale)
     level = scene.sensor_from_level.T
     origin = level @ centre_s
     dirs = dirs_s @ level.T
     hits = R.cast(scene, origin, dirs, max_range_m=400.0)
-    mat, wear, yellow, zfrac = surface_materials(scene, hits, origin, dirs)
+    mat, wear, yellow, _ = surface_materials(scene, hits, origin, dirs)
     hit = hits.kind != R.NONE
     colour = np.zeros((len(dirs), 3))
     mi = np.where(hit, mat, 0)
@@ -115,7 +123,7 @@ def render_camera(scene: FrameScene, calib: Calibration, night: bool, rng: np.ra
         dist = np.where(hit, hits.t, 1e3)
         fwd = np.clip(dirs[:, 0], 0, 1)
         beam = np.exp(-((np.arctan2(np.abs(dirs[:, 1]), np.maximum(dirs[:, 0], 1e-3)) / 0.35) ** 2))
-        beam *= np.exp(-((np.maximum(-dirs[:, 2], 0) * 0 + np.maximum(dirs[:, 2] + 0.02, 0)) / 0.05) ** 2)
+        beam *= np.exp(-(((np.maximum(-dirs[:, 2], 0) * 0 + np.maximum(dirs[:, 2] + 0.02, 0)) / 0.05) ** 2))
         head = 2.5 * beam * fwd / (1.0 + (dist / 12.0) ** 2)
         lamps = 0.0
         if scene.world.road.urban:

@@ -59,7 +59,7 @@ def ascii_value(v32: np.ndarray) -> np.ndarray:
     nz = v != 0
     exp10 = np.floor(np.log10(np.abs(v[nz])))
     digits = np.clip(7 - exp10, -20, 12)
-    scale = 10.0 ** digits
+    scale = 10.0**digits
     out[nz] = np.rint(v[nz] * scale) / scale
     return out
 
@@ -82,8 +82,15 @@ def _clean_raw(pts: np.ndarray) -> np.ndarray:
     return out
 
 
-def simulate_frame(world: World, plan: SequencePlan, frame: int, seed: int, sensor: SensorModel,
-                   camera: bool = True, keep_scan: bool = False) -> FrameResult:
+def simulate_frame(
+    world: World,
+    plan: SequencePlan,
+    frame: int,
+    seed: int,
+    sensor: SensorModel,
+    camera: bool = True,
+    keep_scan: bool = False,
+) -> FrameResult:
     """Simulate frame ``frame`` of a sequence: the scan, the labels, conditions and (optionally) the camera."""
     rng = frame_rng(seed, plan.spec.index, frame)
     scene = frame_scene(world, frame, rng)
@@ -95,9 +102,15 @@ def simulate_frame(world: World, plan: SequencePlan, frame: int, seed: int, sens
         calib = draw_calibration(calib_rng(seed, plan.spec.index))
         img = render_camera(scene, calib, plan.spec.night, rng)
     return FrameResult(
-        seq=plan.name, ts=plan.ts[frame], test=plan.test[frame], points=_file_points(raw, "ascii"), raw=raw,
+        seq=plan.name,
+        ts=plan.ts[frame],
+        test=plan.test[frame],
+        points=_file_points(raw, "ascii"),
+        raw=raw,
         truth=truth,
-        conditions=truth.conditions(plan.spec.urban, plan.spec.night), camera=img, scan=scan if keep_scan else None,
+        conditions=truth.conditions(plan.spec.urban, plan.spec.night),
+        camera=img,
+        scan=scan if keep_scan else None,
     )
 
 
@@ -126,8 +139,9 @@ class _Task:
     overwrite: bool
 
 
-def write_frame(result: FrameResult, root: Path, pcd_format: str = "ascii", overwrite: bool = False,
-                columns: int = 2048) -> None:
+def write_frame(
+    result: FrameResult, root: Path, pcd_format: str = "ascii", overwrite: bool = False, columns: int = 2048
+) -> None:
     """Write every file of a simulated frame through klane.io's writers.
 
     The .pcd is organised like the Ouster driver's cloud: WIDTH = columns, HEIGHT = beams, beam-major.
@@ -175,9 +189,18 @@ def _prepare_out_dir(out: Path, overwrite: bool) -> None:
     out.mkdir(parents=True, exist_ok=True)
 
 
-def generate(out_dir: str | os.PathLike, frames: int, seed: int, preset: str = "small", workers: int = 1,
-             pcd_format: str = "ascii", camera: bool = True, sensor: str | SensorModel = "os2-64",
-             overwrite: bool = False, progress: bool = False) -> Path:
+def generate(
+    out_dir: str | os.PathLike,
+    frames: int,
+    seed: int,
+    preset: str = "small",
+    workers: int = 1,
+    pcd_format: str = "ascii",
+    camera: bool = True,
+    sensor: str | SensorModel = "os2-64",
+    overwrite: bool = False,
+    progress: bool = False,
+) -> Path:
     """Generate a synthetic K-Lane dataset in ``out_dir`` and return its path.
 
     Byte-identical for the same arguments whatever ``workers`` is: every frame's randomness comes from
@@ -203,12 +226,16 @@ def generate(out_dir: str | os.PathLike, frames: int, seed: int, preset: str = "
         seq_dir = out / "train" / plan.name
         words = ["urban" if plan.spec.urban else "highway", "night" if plan.spec.night else "daylight"]
         kio.write_description(seq_dir / "description.txt", words, overwrite=True)
-        kio.write_calib(seq_dir / "calib_seq.txt", draw_calibration(calib_rng(seed, plan.spec.index)),
-                        overwrite=True, backup=False)
+        kio.write_calib(
+            seq_dir / "calib_seq.txt", draw_calibration(calib_rng(seed, plan.spec.index)), overwrite=True, backup=False
+        )
     (out / "test").mkdir(parents=True, exist_ok=True)
 
-    tasks = [_Task(str(out), plan, i, seed, sensor_model, camera, pcd_format, overwrite)
-             for plan in plans for i in range(plan.spec.frames)]
+    tasks = [
+        _Task(str(out), plan, i, seed, sensor_model, camera, pcd_format, overwrite)
+        for plan in plans
+        for i in range(plan.spec.frames)
+    ]
     results = []
     bar = None
     if progress:
@@ -232,8 +259,7 @@ def generate(out_dir: str | os.PathLike, frames: int, seed: int, preset: str = "
         if bar:
             bar.close()
 
-    descs = [kio.TestDescription(ts=ts, num_lanes=n, conditions=cond)
-             for _, ts, test, n, cond in results if test]
+    descs = [kio.TestDescription(ts=ts, num_lanes=n, conditions=cond) for _, ts, test, n, cond in results if test]
     kio.write_test_descriptions(out / "description_frames_test.txt", descs, overwrite=True)
     log.info("wrote %d frames (%d test) in %d sequences to %s", len(results), len(descs), len(plans), out)
     return out

@@ -125,11 +125,24 @@ def surface_materials(scene: FrameScene, hits: R.Hits, origin: np.ndarray, dirs:
         m[glass] = M.GLASS
         plate = ends & (part != BOX_CABIN) & (part != BOX_SIGN) & (np.abs(ly) < 0.27) & (zrel > 0.18) & (zrel < 0.34)
         m[plate] = M.PLATE
-        tail = ends & (lx < 0) & ((part == BOX_BODY) | (part == BOX_BUS)) & (np.abs(ly) > hw - 0.35) \
-            & (zrel > 0.3) & (zrel < 0.5)
+        tail = (
+            ends
+            & (lx < 0)
+            & ((part == BOX_BODY) | (part == BOX_BUS))
+            & (np.abs(ly) > hw - 0.35)
+            & (zrel > 0.3)
+            & (zrel < 0.5)
+        )
         m[tail] = M.TAILLIGHT
-        head = ends & (lx > 0) & (part != BOX_CABIN) & (part != BOX_SIGN) & (np.abs(ly) > hw - 0.35) \
-            & (zrel > 0.25) & (zrel < 0.45)
+        head = (
+            ends
+            & (lx > 0)
+            & (part != BOX_CABIN)
+            & (part != BOX_SIGN)
+            & (np.abs(ly) > hw - 0.35)
+            & (zrel > 0.25)
+            & (zrel < 0.45)
+        )
         m[head] = M.HEADLAMP
         m[part == BOX_SIGN] = M.SIGN
         mat[b] = m
@@ -159,7 +172,7 @@ def simulate_scan(scene: FrameScene, sensor: SensorModel, rng: np.random.Generat
         rho[body] = np.array([v.rho for v in scene.world.vehicles])[vidx]
     retro = M.RETRO[mi] * np.where((mat == M.PAINT) | (mat == M.MARKING), wear, 1.0)
     with np.errstate(divide="ignore", invalid="ignore"):
-        signal = SIGNAL_SCALE * (rho * cos_t + retro * cos_t ** PAINT_RETRO_EXP) / np.maximum(r, 0.5) ** 2
+        signal = SIGNAL_SCALE * (rho * cos_t + retro * cos_t**PAINT_RETRO_EXP) / np.maximum(r, 0.5) ** 2
     signal *= rng.lognormal(0.0, 0.25, n)  # speckle / surface texture
     signal = np.where(hit, signal, 0.0)
 
@@ -179,10 +192,9 @@ def simulate_scan(scene: FrameScene, sensor: SensorModel, rng: np.random.Generat
         keep |= sun
     r_meas = np.where(keep, np.maximum(r_meas, 0.0), 0.0)
     xyz = dirs_sensor * r_meas[:, None]
-    refl = np.clip(np.round(signal * r_meas ** 2 * REFLECTIVITY_SCALE), 0, 65535)
+    refl = np.clip(np.round(signal * r_meas**2 * REFLECTIVITY_SCALE), 0, 65535)
     pts = np.zeros(n, POINT_DTYPE)
     pts["x"], pts["y"], pts["z"] = xyz[:, 0], xyz[:, 1], xyz[:, 2]
     pts["intensity"] = np.where(keep, np.round(signal, 1), 0.0)
     pts["reflectivity"] = np.where(keep, refl, 0).astype(np.uint16)
-    return Scan(points=pts, hits=hits, material=np.where(hit, mat, -1).astype(np.int16), returned=keep,
-                dirs_level=dirs)
+    return Scan(points=pts, hits=hits, material=np.where(hit, mat, -1).astype(np.int16), returned=keep, dirs_level=dirs)

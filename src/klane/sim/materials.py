@@ -5,17 +5,81 @@ from __future__ import annotations
 import numpy as np
 
 # Material ids.
-ASPHALT, PAINT, SIDEWALK, GRASS, CURB, GUARDRAIL, BARRIER, WALL, FACADE, POLE, TRUNK, FOLIAGE, BODY, GLASS, \
-    PLATE, SIGN, STUD, TAILLIGHT, MARKING, HEADLAMP, WET_ASPHALT = range(21)
+(
+    ASPHALT,
+    PAINT,
+    SIDEWALK,
+    GRASS,
+    CURB,
+    GUARDRAIL,
+    BARRIER,
+    WALL,
+    FACADE,
+    POLE,
+    TRUNK,
+    FOLIAGE,
+    BODY,
+    GLASS,
+    PLATE,
+    SIGN,
+    STUD,
+    TAILLIGHT,
+    MARKING,
+    HEADLAMP,
+    WET_ASPHALT,
+) = range(21)
 NUM_MATERIALS = 21
 
 # Lambertian reflectance at 850 nm (calibrated so that asphalt reads < 10 and paint >= 30 within 30 m; the
 # absolute values are not sourced, sim-facts.md section 2).
 RHO = np.zeros(NUM_MATERIALS)
-RHO[[ASPHALT, PAINT, SIDEWALK, GRASS, CURB, GUARDRAIL, BARRIER, WALL, FACADE, POLE, TRUNK, FOLIAGE, BODY, GLASS,
-     PLATE, SIGN, STUD, TAILLIGHT, MARKING, HEADLAMP, WET_ASPHALT]] = [
-    0.09, 0.55, 0.22, 0.35, 0.3, 0.45, 0.3, 0.3, 0.3, 0.35, 0.25, 0.45, 0.4, 0.05, 0.6, 0.6, 0.5, 0.4, 0.55, 0.5,
-    0.045]
+RHO[
+    [
+        ASPHALT,
+        PAINT,
+        SIDEWALK,
+        GRASS,
+        CURB,
+        GUARDRAIL,
+        BARRIER,
+        WALL,
+        FACADE,
+        POLE,
+        TRUNK,
+        FOLIAGE,
+        BODY,
+        GLASS,
+        PLATE,
+        SIGN,
+        STUD,
+        TAILLIGHT,
+        MARKING,
+        HEADLAMP,
+        WET_ASPHALT,
+    ]
+] = [
+    0.09,
+    0.55,
+    0.22,
+    0.35,
+    0.3,
+    0.45,
+    0.3,
+    0.3,
+    0.3,
+    0.35,
+    0.25,
+    0.45,
+    0.4,
+    0.05,
+    0.6,
+    0.6,
+    0.5,
+    0.4,
+    0.55,
+    0.5,
+    0.045,
+]
 # Retro-reflective part (relative units, nearly independent of incidence).
 RETRO = np.zeros(NUM_MATERIALS)
 RETRO[PAINT] = 3.0

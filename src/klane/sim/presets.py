@@ -13,9 +13,21 @@ from klane.sim.scene import FRAME_DT_S, SequenceSpec
 # with relative lengths as uneven as real recordings.
 KLANE_SEQUENCES: tuple[tuple[bool, bool, float], ...] = (
     # (urban, night, relative length)
-    (True, False, 1.2), (True, False, 0.9), (False, False, 1.1), (True, True, 1.0), (False, True, 0.8),
-    (True, False, 0.7), (True, True, 1.3), (False, False, 0.9), (True, False, 1.0), (False, True, 1.2),
-    (True, True, 0.8), (False, False, 1.0), (True, False, 1.1), (True, True, 0.9), (False, True, 1.0),
+    (True, False, 1.2),
+    (True, False, 0.9),
+    (False, False, 1.1),
+    (True, True, 1.0),
+    (False, True, 0.8),
+    (True, False, 0.7),
+    (True, True, 1.3),
+    (False, False, 0.9),
+    (True, False, 1.0),
+    (False, True, 1.2),
+    (True, True, 0.8),
+    (False, False, 1.0),
+    (True, False, 1.1),
+    (True, True, 0.9),
+    (False, True, 1.0),
 )
 # small: short sequences cycling through the four (urban/highway x day/night) combinations.
 SMALL_CYCLE: tuple[tuple[bool, bool], ...] = ((True, False), (False, False), (True, True), (False, True))
@@ -46,7 +58,7 @@ def _split_counts(total: int, weights: np.ndarray) -> list[int]:
 
 def _ts_string(t_s: float) -> str:
     sec = int(np.floor(t_s))
-    ns = int(round((t_s - sec) * 1e9))
+    ns = round((t_s - sec) * 1e9)
     if ns >= 1_000_000_000:
         sec, ns = sec + 1, ns - 1_000_000_000
     return f"{sec:06d}{ns:09d}"

@@ -79,8 +79,9 @@ def _reduce(n: int, rays: np.ndarray, t: np.ndarray, best: np.ndarray) -> np.nda
     return win[t[win] < best[rays[win]]]
 
 
-def cast(scene: FrameScene, origin: np.ndarray, dirs: np.ndarray, ground: bool = True,
-         max_range_m: float = 250.0) -> Hits:
+def cast(
+    scene: FrameScene, origin: np.ndarray, dirs: np.ndarray, ground: bool = True, max_range_m: float = 250.0
+) -> Hits:
     """Cast unit rays ``dirs`` (N, 3, level sensor frame) from ``origin`` (3,) into ``scene``."""
     n = len(dirs)
     origin = np.asarray(origin, dtype=np.float64)
@@ -151,8 +152,9 @@ def cast(scene: FrameScene, origin: np.ndarray, dirs: np.ndarray, ground: bool =
         oi, ri = index.pairs(lo, width)
         c, s_, cc = b["c"][oi], sy[oi], cy[oi]
         rel = oxy - c
-        o_l = np.stack([rel[:, 0] * cc + rel[:, 1] * s_, -rel[:, 0] * s_ + rel[:, 1] * cc,
-                        np.full(len(oi), origin[2])], axis=-1)
+        o_l = np.stack(
+            [rel[:, 0] * cc + rel[:, 1] * s_, -rel[:, 0] * s_ + rel[:, 1] * cc, np.full(len(oi), origin[2])], axis=-1
+        )
         dv = dirs[ri]
         d_l = np.stack([dv[:, 0] * cc + dv[:, 1] * s_, -dv[:, 0] * s_ + dv[:, 1] * cc, dv[:, 2]], axis=-1)
         lo_b = np.stack([-b["half"][oi, 0], -b["half"][oi, 1], b["z0"][oi]], axis=-1)

@@ -260,9 +260,14 @@ def build_road(rng: np.random.Generator, spec: RoadSpec) -> tuple[Road, int]:
             kind[:] = SOLID
             yellow = True
         line = LaneLine(
-            offset=offsets[k], kind=kind, width_m=float(rng.uniform(0.14, 0.2)),
-            dash_on_m=dash_on, dash_off_m=dash_off, dash_phase_m=float(rng.uniform(0, dash_on + dash_off)),
-            yellow=yellow, wear=_wear(rng, n),
+            offset=offsets[k],
+            kind=kind,
+            width_m=float(rng.uniform(0.14, 0.2)),
+            dash_on_m=dash_on,
+            dash_off_m=dash_off,
+            dash_phase_m=float(rng.uniform(0, dash_on + dash_off)),
+            yellow=yellow,
+            wear=_wear(rng, n),
             labelled=labelled,
         )
         lines.append(line)
@@ -272,7 +277,7 @@ def build_road(rng: np.random.Generator, spec: RoadSpec) -> tuple[Road, int]:
         if not is_extra:
             continue
         w = widths[lane]
-        hidden_k = lane if lane == 0 else lane  # right extra: its outer (right) line; left pocket: its right line
+        hidden_k = lane  # right extra (lane 0): its outer line; left pocket: its right line
         thin = w < 0.25
         lines[hidden_k].kind[thin] = NONE
         if lane == 0:
@@ -290,9 +295,19 @@ def build_road(rng: np.random.Generator, spec: RoadSpec) -> tuple[Road, int]:
     edge_left = offsets[-1] + (rng.uniform(0.3, 0.8) if urban or n_opp else rng.uniform(0.5, 1.0))
     crown_d = 0.5 * (offsets[0] + offsets[ego_dir]) if (not urban or n_opp == 0) else offsets[ego_dir]
     road = Road(
-        s=s, xy=xy, heading=heading, kappa=kappa, lines=lines, lane_extra=extra,
-        ego_lanes=tuple(range(ego_dir)), edge_right=np.asarray(edge_right), edge_left=np.asarray(edge_left),
-        crown_d=np.asarray(crown_d), tapers=tapers, urban=urban, cross_slope=float(rng.uniform(0.005, 0.015)),
+        s=s,
+        xy=xy,
+        heading=heading,
+        kappa=kappa,
+        lines=lines,
+        lane_extra=extra,
+        ego_lanes=tuple(range(ego_dir)),
+        edge_right=np.asarray(edge_right),
+        edge_left=np.asarray(edge_left),
+        crown_d=np.asarray(crown_d),
+        tapers=tapers,
+        urban=urban,
+        cross_slope=float(rng.uniform(0.005, 0.015)),
     )
     road.markings = _markings(rng, road, spec, ego_dir)
     if rng.random() < 0.35:

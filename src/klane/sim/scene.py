@@ -115,8 +115,17 @@ def build_world(rng: np.random.Generator, spec: SequenceSpec) -> World:
                 seg = rng.uniform(8, 40)
                 if rng.random() < 0.8:
                     setback = rng.uniform(0.0, 4.0)
-                    _add_wall(quads, road, edge + side * (sw + setback), 0.0, rng.uniform(6, 40), M.FACADE,
-                              s, s + seg, step=2.0)
+                    _add_wall(
+                        quads,
+                        road,
+                        edge + side * (sw + setback),
+                        0.0,
+                        rng.uniform(6, 40),
+                        M.FACADE,
+                        s,
+                        s + seg,
+                        step=2.0,
+                    )
                 s += seg + rng.uniform(0, 12)
             # Street lights and trees on the sidewalk.
             for s_pole in np.arange(rng.uniform(0, 30), road.length_m, rng.uniform(25, 35)):
@@ -191,12 +200,24 @@ def build_world(rng: np.random.Generator, spec: SequenceSpec) -> World:
     }
     vehicles = _traffic(rng, road, ego_lane, ego_s0, ego_speed, drive)
     world = World(
-        road=road, ego_lane=ego_lane, ego_s0=ego_s0, ego_speed=ego_speed,
-        sensor_height_m=float(rng.uniform(1.5, 1.6)), pitch_deg=float(rng.normal(0, 0.3)),
-        roll_deg=float(rng.normal(0, 0.3)), lateral_amp=float(rng.uniform(0.0, 0.45)),
-        lateral_period_s=float(rng.uniform(4, 12)), lateral_phase=float(rng.uniform(0, 2 * np.pi)),
-        yaw_noise_deg=float(rng.uniform(0.0, 0.8)), quads=q, cylinders=c, spheres=sp, signs=g, vehicles=vehicles,
-        studs=studs, spec=spec,
+        road=road,
+        ego_lane=ego_lane,
+        ego_s0=ego_s0,
+        ego_speed=ego_speed,
+        sensor_height_m=float(rng.uniform(1.5, 1.6)),
+        pitch_deg=float(rng.normal(0, 0.3)),
+        roll_deg=float(rng.normal(0, 0.3)),
+        lateral_amp=float(rng.uniform(0.0, 0.45)),
+        lateral_period_s=float(rng.uniform(4, 12)),
+        lateral_phase=float(rng.uniform(0, 2 * np.pi)),
+        yaw_noise_deg=float(rng.uniform(0.0, 0.8)),
+        quads=q,
+        cylinders=c,
+        spheres=sp,
+        signs=g,
+        vehicles=vehicles,
+        studs=studs,
+        spec=spec,
     )
     world.kdtree = cKDTree(road.xy)
     return world
@@ -233,11 +254,30 @@ def _traffic(rng, road: Road, ego_lane: int, ego_s0: float, ego_speed: float, dr
             if lane == ego_lane and centre - length / 2 < ego_s0 + 7.0 and centre + length / 2 > ego_s0 - 9.0:
                 keep = False  # the ego itself is there
             if keep and rng.random() < density:
-                colour = rng.choice([[0.9, 0.9, 0.9], [0.1, 0.1, 0.1], [0.5, 0.5, 0.52], [0.6, 0.1, 0.1],
-                                     [0.15, 0.2, 0.45], [0.75, 0.75, 0.78]])
-                out.append(Vehicle(kind, lane, centre, speed, length, width, height,
-                                   float(rng.normal(0, 0.2)), np.asarray(colour, dtype=np.float64),
-                                   float(rng.uniform(0.1, 0.7))))
+                colour = rng.choice(
+                    [
+                        [0.9, 0.9, 0.9],
+                        [0.1, 0.1, 0.1],
+                        [0.5, 0.5, 0.52],
+                        [0.6, 0.1, 0.1],
+                        [0.15, 0.2, 0.45],
+                        [0.75, 0.75, 0.78],
+                    ]
+                )
+                out.append(
+                    Vehicle(
+                        kind,
+                        lane,
+                        centre,
+                        speed,
+                        length,
+                        width,
+                        height,
+                        float(rng.normal(0, 0.2)),
+                        np.asarray(colour, dtype=np.float64),
+                        float(rng.uniform(0.1, 0.7)),
+                    )
+                )
             gap = rng.uniform(8, 35) if urban else rng.uniform(20, 80)
             s += length + gap
     return out
@@ -299,16 +339,16 @@ class FrameScene:
     def _coarse_nearest(self, xy: np.ndarray) -> np.ndarray:
         """Index of the nearest centreline sample among samples 10 m apart (brute force beats a KD-tree here)."""
         if self._coarse is None:
-            step = int(round(10.0 / DS_M))
+            step = round(10.0 / DS_M)
             cand = np.arange(0, len(self.centre_xy), step)
             near = np.hypot(self.centre_xy[cand, 0], self.centre_xy[cand, 1]) < 400.0
             self._coarse = cand[near] if near.any() else cand
         c = self.centre_xy[self._coarse]  # (K, 2)
         out = np.empty(len(xy), np.int64)
         for a in range(0, len(xy), 16384):
-            p = xy[a:a + 16384]
+            p = xy[a : a + 16384]
             d2 = (p[:, 0:1] - c[None, :, 0]) ** 2 + (p[:, 1:2] - c[None, :, 1]) ** 2  # (n, K)
-            out[a:a + 16384] = self._coarse[np.argmin(d2, axis=1)]
+            out[a : a + 16384] = self._coarse[np.argmin(d2, axis=1)]
         return out
 
     def ground_z(self, s: np.ndarray, d: np.ndarray, kerb: bool = True) -> np.ndarray:
@@ -343,9 +383,24 @@ def frame_scene(world: World, frame: int, rng: np.random.Generator) -> FrameScen
     s_e, d_e, yaw_off = ego_pose(world, frame)
     pos, heading = road.pose(s_e, d_e)
     yaw = float(heading) + yaw_off
-    fs = FrameScene(world=world, t_s=t, ego_s=s_e, ego_d=d_e, ego_xy=np.asarray(pos), ego_yaw=yaw,
-                    centre_xy=None, tangent=None, normal=None, kdtree=None, quads={}, cylinders={}, spheres={}, boxes={},
-                    sensor_from_level=np.eye(3), height_m=world.sensor_height_m)
+    fs = FrameScene(
+        world=world,
+        t_s=t,
+        ego_s=s_e,
+        ego_d=d_e,
+        ego_xy=np.asarray(pos),
+        ego_yaw=yaw,
+        centre_xy=None,
+        tangent=None,
+        normal=None,
+        kdtree=None,
+        quads={},
+        cylinders={},
+        spheres={},
+        boxes={},
+        sensor_from_level=np.eye(3),
+        height_m=world.sensor_height_m,
+    )
     fs.centre_xy = fs.to_local(road.xy)
     rel_h = np.unwrap(road.heading) - yaw
     fs.tangent = np.stack([np.cos(rel_h), np.sin(rel_h)], axis=-1)
@@ -411,12 +466,25 @@ def frame_scene(world: World, frame: int, rng: np.random.Generator) -> FrameScen
     if centres:
         bc = fs.to_local(np.asarray(centres))
         bgz = fs.ground_z(*fs.road_coords(bc))
-        fs.boxes = {"c": bc, "yaw": np.asarray(yaws) - yaw, "half": np.asarray(halves, dtype=np.float64),
-                    "z0": bgz + np.asarray(z0s), "z1": bgz + np.asarray(z1s), "kind": np.asarray(kinds),
-                    "vidx": np.asarray(vidx)}
+        fs.boxes = {
+            "c": bc,
+            "yaw": np.asarray(yaws) - yaw,
+            "half": np.asarray(halves, dtype=np.float64),
+            "z0": bgz + np.asarray(z0s),
+            "z1": bgz + np.asarray(z1s),
+            "kind": np.asarray(kinds),
+            "vidx": np.asarray(vidx),
+        }
     else:
-        fs.boxes = {"c": np.zeros((0, 2)), "yaw": np.zeros(0), "half": np.zeros((0, 2)), "z0": np.zeros(0),
-                    "z1": np.zeros(0), "kind": np.zeros(0, int), "vidx": np.zeros(0, int)}
+        fs.boxes = {
+            "c": np.zeros((0, 2)),
+            "yaw": np.zeros(0),
+            "half": np.zeros((0, 2)),
+            "z0": np.zeros(0),
+            "z1": np.zeros(0),
+            "kind": np.zeros(0, int),
+            "vidx": np.zeros(0, int),
+        }
 
     # Sensor attitude: per-sequence mounting pitch/roll plus a little suspension jitter.
     pitch = np.deg2rad(world.pitch_deg + rng.normal(0, 0.05))

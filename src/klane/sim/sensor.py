@@ -65,9 +65,40 @@ def _uniform(top_deg: float, bottom_deg: float, beams: int) -> tuple[float, ...]
 
 def _vlp32() -> tuple[float, ...]:
     # Velodyne VLP-32C: non-uniform, dense near the horizon, +15 to -25 degrees.
-    angles = [15.0, 10.333, 7.0, 4.667, 3.333, 2.333, 1.667, 1.333, 1.0, 0.667, 0.333, 0.0, -0.333, -0.667, -1.0,
-              -1.333, -1.667, -2.0, -2.333, -2.667, -3.0, -3.333, -3.667, -4.0, -4.667, -5.333, -6.148, -7.254,
-              -8.843, -11.31, -15.639, -25.0]
+    angles = [
+        15.0,
+        10.333,
+        7.0,
+        4.667,
+        3.333,
+        2.333,
+        1.667,
+        1.333,
+        1.0,
+        0.667,
+        0.333,
+        0.0,
+        -0.333,
+        -0.667,
+        -1.0,
+        -1.333,
+        -1.667,
+        -2.0,
+        -2.333,
+        -2.667,
+        -3.0,
+        -3.333,
+        -3.667,
+        -4.0,
+        -4.667,
+        -5.333,
+        -6.148,
+        -7.254,
+        -8.843,
+        -11.31,
+        -15.639,
+        -25.0,
+    ]
     return tuple(sorted(angles, reverse=True))
 
 
@@ -75,11 +106,11 @@ SENSORS: dict[str, SensorModel] = {
     # K-Lane's sensor: Ouster OS2-64, uniform beams over 22.5 degrees, 2048 x 10 Hz mode.
     "os2-64": SensorModel("os2-64", _uniform(11.25, -11.25, 64), columns=2048, max_range_m=240.0),
     # Ouster OS1-128: 45 degrees vertical, shorter range, noisier.
-    "os1-128": SensorModel("os1-128", _uniform(22.5, -22.5, 128), columns=2048, max_range_m=120.0,
-                           range_noise_m=0.03, min_range_m=0.3),
+    "os1-128": SensorModel(
+        "os1-128", _uniform(22.5, -22.5, 128), columns=2048, max_range_m=120.0, range_noise_m=0.03, min_range_m=0.3
+    ),
     # A 32-beam unit (Velodyne VLP-32C layout), 0.2 degree columns at 10 Hz.
-    "vlp-32": SensorModel("vlp-32", _vlp32(), columns=1800, max_range_m=200.0, range_noise_m=0.03,
-                          min_range_m=1.0),
+    "vlp-32": SensorModel("vlp-32", _vlp32(), columns=1800, max_range_m=200.0, range_noise_m=0.03, min_range_m=1.0),
 }
 
 

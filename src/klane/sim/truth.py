@@ -8,7 +8,7 @@ import numpy as np
 
 from klane.constants import ROI_X, ROI_Y
 from klane.sim import raycast as R
-from klane.sim.road import DS_M, NONE
+from klane.sim.road import NONE
 from klane.sim.scene import FrameScene
 from klane.sim.sensor import SensorModel
 
@@ -45,8 +45,12 @@ class LaneTruth:
 
 
 def _in_roi(xy: np.ndarray, margin: float = 0.0) -> np.ndarray:
-    return ((xy[:, 0] >= ROI_X[0] - margin) & (xy[:, 0] <= ROI_X[1] + margin)
-            & (xy[:, 1] >= ROI_Y[0] - margin) & (xy[:, 1] <= ROI_Y[1] + margin))
+    return (
+        (xy[:, 0] >= ROI_X[0] - margin)
+        & (xy[:, 0] <= ROI_X[1] + margin)
+        & (xy[:, 1] >= ROI_Y[0] - margin)
+        & (xy[:, 1] <= ROI_Y[1] + margin)
+    )
 
 
 def lane_ids(scene: FrameScene) -> dict[int, int]:
