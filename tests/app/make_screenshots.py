@@ -52,6 +52,10 @@ def _shoot(url: str, out: Path, views: list[str], first_test: bool) -> None:
         for view in views:
             page.click(f"#tabs button[data-view={view}]")
             if view == "label":
+                for lane in range(6):  # loaded labels have a point per row: simplify them for editing
+                    page.keyboard.press(str(lane))
+                    page.click("#l-simplify")
+                page.keyboard.press("2")
                 page.click("#l-zoom-in")
             if view == "explain":
                 box = page.locator("#explain-bev").bounding_box()
