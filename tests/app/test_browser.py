@@ -231,3 +231,25 @@ def test_draw_lane_and_save(page, tree):
     page.click("#l-save")
     wait_status(page, "(lanes 0)")
     assert set(np.unique(klane.labels.grid_of(klane.io.read_label(paths["label"])))) == {0, 255}
+
+
+def test_second_tab_cannot_overwrite_silently(page, tree):
+    """Two tabs on one frame: the second save is refused with a message and the first tab's label stays."""
+    other = page.context.new_page()
+    other.goto(page.url)
+    other.wait_for_selector("body[data-ready='1']", timeout=15000)
+    for pg in (page, other):
+        pg.locator("#frame-list li").nth(2).click()
+        wait_frame(pg, TS["unlabelled"])
+        pg.click("#tabs button[data-view=label]")
+    page.click("#lane-1")
+    click_image(page, [(150.5, 100.5), (150.5, 1000.5)])
+    page.click("#l-save")
+    wait_status(page, "saved")
+    other.click("#lane-4")
+    click_image(other, [(450.5, 100.5), (450.5, 1000.5)])
+    other.click("#l-save")
+    assert "created by someone else" in wait_status(other, "not saved")
+    paths = klane.io.frame_paths(tree, "seq_1", TS["unlabelled"], "train")
+    assert set(np.unique(klane.labels.grid_of(klane.io.read_label(paths["label"])))) == {1, 255}
+    other.close()
