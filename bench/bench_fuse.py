@@ -14,7 +14,7 @@ import time
 
 import torch
 
-from klane.models import build, dummy_batch
+from klane.models import build, count_flops, dummy_batch
 
 
 def _time_pair(models, batch, iters: int) -> tuple[list[float], list[dict]]:
@@ -53,6 +53,11 @@ def main() -> None:
     d_conf = (out["conf"] - ref["conf"]).abs().max().item()
     print(f"{args.name}: batch 1, {torch.get_num_threads()} threads, median of {args.iters}")
     print(f"unfused {t_unfused:.3f} s   fused {t_fused:.3f} s   speed-up {t_unfused / t_fused:.2f}x")
+    with torch.device("meta"):
+        meta = build(args.name).eval()
+    meta_batch = dummy_batch(meta, 1, "meta")
+    g_unfused, g_fused = count_flops(meta, meta_batch) / 1e9, count_flops(meta.fuse(), meta_batch) / 1e9
+    print(f"GFLOPs per frame: unfused {g_unfused:.1f}, fused {g_fused:.1f}")
     print(f"max abs difference: cls_logits {d_logits:.2e}, conf {d_conf:.2e}")
 
 

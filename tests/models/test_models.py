@@ -277,3 +277,14 @@ def test_ablation_variants_run_and_fuse(ablation):
         32,
     )
     assert (a["cls_logits"] - f["cls_logits"]).abs().max() < 1e-3
+
+
+@pytest.mark.parametrize("name", ["proj28-gfc-t3", "pillars-rnf-s8"])
+def test_fuse_keeps_the_device_and_cuts_flops(name):
+    """Fusing builds every new tensor on the model's device (meta here stands in for CUDA)."""
+    with torch.device("meta"):
+        model = build(name)
+    fused = model.eval().fuse()
+    assert {p.device.type for p in fused.parameters()} == {"meta"}
+    batch = dummy_batch(model, 1, "meta")
+    assert count_flops(fused, batch) < 0.9 * count_flops(model, batch)

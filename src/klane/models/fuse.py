@@ -27,7 +27,11 @@ from klane.models.lane_net import check_batch, to_label_orientation
 def _fold_pair(layer: nn.Module, bn: nn.Module) -> None:
     """Fold ``bn`` (eval statistics) into ``layer`` (Conv2d or Linear; output channels first) in place."""
     w = layer.weight.detach().double()
-    b = layer.bias.detach().double() if layer.bias is not None else torch.zeros(w.shape[0], dtype=torch.float64)
+    b = (
+        layer.bias.detach().double()
+        if layer.bias is not None
+        else torch.zeros(w.shape[0], dtype=torch.float64, device=w.device)
+    )
     scale = bn.weight.detach().double() / torch.sqrt(bn.running_var.double() + bn.eps)
     w = w * scale.reshape(-1, *([1] * (w.dim() - 1)))
     b = (b - bn.running_mean.double()) * scale + bn.bias.detach().double()
@@ -75,10 +79,10 @@ class FusedGFCTail(nn.Module):
         cell_w = a @ w0  # (8, c)
         cell_b = a @ gfc.out_conv.bias.detach().double() + bias  # (8,)
         pp = gfc.patch_size**2
-        self.cell = nn.Linear(gfc.hidden_dim, pp * cell_w.shape[0])
-        dtype = gfc.out_conv.weight.dtype
+        dtype, device = gfc.out_conv.weight.dtype, gfc.out_conv.weight.device
+        self.cell = nn.Linear(gfc.hidden_dim, pp * cell_w.shape[0], device=device, dtype=dtype)
         with torch.no_grad():
-            self.cell.weight.copy_(torch.kron(torch.eye(pp, dtype=torch.float64), cell_w).to(dtype))
+            self.cell.weight.copy_(torch.kron(torch.eye(pp, dtype=torch.float64, device=device), cell_w).to(dtype))
             self.cell.bias.copy_(cell_b.repeat(pp).to(dtype))
         del self.gfc.out_conv
 
@@ -95,8 +99,8 @@ class FusedConvTail(nn.Module):
         super().__init__()
         self.backbone = backbone
         a, bias = head_affine(head)
-        self.cell = nn.Conv2d(a.shape[1], a.shape[0], 1)
-        dtype = head.conf[0].weight.dtype
+        dtype, device = head.conf[0].weight.dtype, head.conf[0].weight.device
+        self.cell = nn.Conv2d(a.shape[1], a.shape[0], 1, device=device, dtype=dtype)
         with torch.no_grad():
             self.cell.weight.copy_(a.reshape(*a.shape, 1, 1).to(dtype))
             self.cell.bias.copy_(bias.to(dtype))
