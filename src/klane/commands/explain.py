@@ -45,10 +45,14 @@ def run(args: argparse.Namespace) -> int:
 
     if not Path(args.ckpt).is_file():
         raise FileNotFoundError(f"{args.ckpt}: checkpoint not found")
+    out = Path(args.out)
+    if not args.overwrite:  # refuse before the (slow) forward pass
+        for name in ("input", "features", "attention"):
+            if (path := out / f"explain_{args.frame}_{name}.png").exists():
+                raise FileExistsError(f"{path}: already exists; pass --overwrite to replace it")
     model, _ = load_checkpoint(args.ckpt)
     index = DatasetIndex(args.data_root)
     images = explain_frame(model, index, args.frame, query=args.query)
-    out = Path(args.out)
     for name, rgb in images.items():
         path = write_png(out / f"explain_{args.frame}_{name}.png", rgb, overwrite=args.overwrite)
         print(f"wrote {path} ({rgb.shape[1]} x {rgb.shape[0]})")
