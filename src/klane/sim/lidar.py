@@ -14,7 +14,7 @@ from klane.sim.sensor import SensorModel
 
 SIGNAL_SCALE = 20000.0  # photons * m^2 for a unit Lambertian target at normal incidence
 REFLECTIVITY_SCALE = 0.5  # reflectivity = signal * r^2 * scale (range-compensated, 16-bit)
-DETECT_PHOTONS = 0.15  # signal at which a return is detected with probability 1 - 1/e
+DETECT_PHOTONS = 0.03  # detection probability 1 - exp(-signal / this): ~90 % for a 10 % target at 240 m (OS2 spec)
 PAINT_RETRO_EXP = 0.2  # retro-reflection barely depends on incidence
 
 POINT_DTYPE = np.dtype([("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("intensity", "<f4"), ("reflectivity", "<u2")])
