@@ -277,7 +277,12 @@ def render_attention(exp: Explanation, bev_rgb: np.ndarray, label_grid: np.ndarr
                     bev_rgb.shape[1] // exp.conf.shape[1]), bool)) if label_grid is not None else None  # fmt: skip
     for name, amap in zip(exp.block_names, exp.query_maps):
         heat = _heat(amap, size=bev_rgb.shape[:2])
-        mixed = (0.55 * base + 0.45 * heat).astype(np.uint8)
+        # Opacity grows with the attention (sqrt: softmax maps are peaky), so unattended areas show the plain BEV.
+        span = float(amap.max() - amap.min())
+        weight = np.sqrt((amap - amap.min()) / span) if span > 0 else np.zeros_like(amap)
+        alpha = 0.15 + 0.75 * np.kron(weight, np.ones((bev_rgb.shape[0] // amap.shape[0],
+                                                       bev_rgb.shape[1] // amap.shape[1])))[..., None]  # fmt: skip
+        mixed = ((1 - alpha) * base + alpha * heat).astype(np.uint8)
         if lanes is not None:  # keep the lane colours crisp on top
             mixed[lanes] = base[lanes]
         panels.append(_draw_box(mixed, exp.query, exp.patch_size, exp.conf.shape[0]))
