@@ -29,7 +29,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="point cloud encoding (K-Lane's recorder wrote ascii)",
     )
     parser.add_argument("--no-camera", action="store_true", help="skip the front camera images")
-    parser.add_argument("--sensor", choices=sorted(SENSORS), default="os2-64", help="lidar model")
+    parser.add_argument(
+        "--sensor",
+        choices=sorted(SENSORS),
+        default="os2-64",
+        help="lidar model (K-Lane: os2-64; others write clouds of their own size, which klane check flags)",
+    )
     parser.add_argument("--overwrite", action="store_true", help="replace the K-Lane tree in a non-empty OUT_DIR")
 
 
