@@ -46,6 +46,7 @@ class Vehicle:
     d_offset: float
     colour: np.ndarray
     rho: float
+    parked_d: float | None = None  # parked at this offset from the right edge line (lane ignored)
 
 
 @dataclass
@@ -280,6 +281,39 @@ def _traffic(rng, road: Road, ego_lane: int, ego_s0: float, ego_speed: float, dr
                 )
             gap = rng.uniform(8, 35) if urban else rng.uniform(20, 80)
             s += length + gap
+    if urban and rng.random() < 0.45:
+        out.extend(_parked(rng, ego_s0, drive))
+    return out
+
+
+def _parked(rng: np.random.Generator, ego_s0: float, drive: float) -> list[Vehicle]:
+    """Cars parked half on the kerb along the right edge: they hide stretches of the right edge line."""
+    out = []
+    s = ego_s0 - 60.0 + rng.uniform(0, 10)
+    while s < ego_s0 + drive + 120.0:
+        kind = "car" if rng.random() < 0.75 else "suv"
+        (l0, l1), (w0, w1), (h0, h1) = VEHICLE_TYPES[kind]
+        length, width, height = rng.uniform(l0, l1), rng.uniform(w0, w1), rng.uniform(h0, h1)
+        if rng.random() < 0.6:
+            colour = rng.choice([[0.9, 0.9, 0.9], [0.1, 0.1, 0.1], [0.5, 0.5, 0.52], [0.15, 0.2, 0.45]])
+            # Left side at most 0.3 m inside the lane: out of the ego's path.
+            d = rng.uniform(0.0, 0.3) - width / 2
+            out.append(
+                Vehicle(
+                    kind,
+                    0,
+                    s + length / 2,
+                    0.0,
+                    length,
+                    width,
+                    height,
+                    0.0,
+                    np.asarray(colour, dtype=np.float64),
+                    float(rng.uniform(0.1, 0.7)),
+                    parked_d=d,
+                )
+            )
+        s += length + rng.uniform(0.8, 12.0)
     return out
 
 
@@ -442,7 +476,10 @@ def frame_scene(world: World, frame: int, rng: np.random.Generator) -> FrameScen
         s_v = v.s0 + v.speed * t
         if abs(s_v - s_e) > 250 or s_v < 0 or s_v > road.length_m:
             continue
-        d_v = float(road.lane_centre(v.lane, s_v)) + v.d_offset
+        if v.parked_d is not None:
+            d_v = float(road.interp(road.lines[0].offset, s_v)) + v.parked_d
+        else:
+            d_v = float(road.lane_centre(v.lane, s_v)) + v.d_offset
         p, h = road.pose(s_v, d_v)
         h = float(h) + (np.pi if v.speed < 0 else 0.0)
         fwd = np.array([np.cos(h), np.sin(h)])
