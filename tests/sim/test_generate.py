@@ -93,10 +93,10 @@ def test_plan_presets():
 
 
 def test_no_torch_import():
-    import importlib
+    import subprocess
 
-    importlib.import_module("klane.sim")
-    assert "torch" not in sys.modules or pytest.skip("torch imported by another test module earlier")
+    code = "import sys, klane.sim, klane.sim.preview, klane.commands.synth; sys.exit('torch' in sys.modules)"
+    assert subprocess.run([sys.executable, "-c", code], check=False).returncode == 0
 
 
 def test_overwrite_replaces_the_tree(tmp_path):
