@@ -106,3 +106,11 @@ def test_charts_are_pngs(rng, tmp_path):
             assert img.format == "PNG" and img.width > 200 and img.height > 200
     with pytest.raises(FileExistsError):
         write_stats_charts(stats, tmp_path / "charts", overwrite=False)
+
+
+def test_test_label_without_raw_files_counts_under_none():
+    frames = [_Rec("seq_1", "000000000000001", "train"), _Rec("", "000000000000002", "test", ("occ0",), 2)]
+    stats = dataset_stats(_Index(frames, {"seq_1": ["urban", "daylight"]}))
+    assert stats["sequences"]["(none)"]["test"] == 1 and stats["sequences"]["seq_1"]["total"] == 1
+    assert stats["splits"]["test"] == 1 and stats["occlusion"]["occ0"] == 1
+    assert "| (none) |" in render_stats_table(stats)
