@@ -341,7 +341,7 @@ def _figure(rows: list[list[np.ndarray]], titles: list[list[str]], transpose: bo
         titles = [list(t) for t in zip(*titles)]
     n_rows, n_cols = len(rows), max(len(r) for r in rows)
     h, w = rows[0][0].shape[:2]
-    panel_w = 3.0
+    panel_w = 3.0 if n_cols > 1 else 4.5  # inches; a lone panel (one-block network) gets more room
     fig, axes = plt.subplots(n_rows, n_cols, figsize=(panel_w * n_cols, panel_w * h / w * n_rows + 0.4 * n_rows),
                              squeeze=False)  # fmt: skip
     for i in range(n_rows):
