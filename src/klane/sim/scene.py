@@ -46,7 +46,7 @@ class Vehicle:
     d_offset: float
     colour: np.ndarray
     rho: float
-    parked_d: float | None = None  # parked at this offset from the right edge line (lane ignored)
+    fixed_d: tuple[int, float] | None = None  # (line index, offset): drive/park at that offset from a line
 
 
 @dataclass
@@ -283,6 +283,42 @@ def _traffic(rng, road: Road, ego_lane: int, ego_s0: float, ego_speed: float, dr
             s += length + gap
     if urban and rng.random() < 0.45:
         out.extend(_parked(rng, ego_s0, drive))
+    if not urban:
+        out.extend(_other_carriageway(rng, road, ego_s0, ego_speed, drive, kinds, probs, density))
+    return out
+
+
+def _other_carriageway(rng, road: Road, ego_s0, ego_speed, drive, kinds, probs, density) -> list[Vehicle]:
+    """Oncoming highway traffic beyond the median barrier (seen over it; its lines are not labelled)."""
+    out = []
+    left = len(road.lines) - 1
+    for k in range(int(rng.integers(2, 4))):
+        d = 2.2 + 3.6 * (k + 0.5)
+        speed = -rng.uniform(20.0, 28.0)
+        s = ego_s0 - 100.0 + rng.uniform(0, 30)
+        hi = ego_s0 + drive + 250.0 + abs(speed) * drive / max(ego_speed, 1.0)
+        while s < hi:
+            kind = str(rng.choice(kinds, p=probs))
+            (l0, l1), (w0, w1), (h0, h1) = VEHICLE_TYPES[kind]
+            length, width, height = rng.uniform(l0, l1), rng.uniform(w0, w1), rng.uniform(h0, h1)
+            if rng.random() < density:
+                colour = rng.choice([[0.9, 0.9, 0.9], [0.1, 0.1, 0.1], [0.5, 0.5, 0.52], [0.6, 0.1, 0.1]])
+                out.append(
+                    Vehicle(
+                        kind,
+                        left - 1,
+                        s + length / 2,
+                        speed,
+                        length,
+                        width,
+                        height,
+                        0.0,
+                        np.asarray(colour, dtype=np.float64),
+                        float(rng.uniform(0.1, 0.7)),
+                        fixed_d=(left, d),
+                    )
+                )
+            s += length + rng.uniform(25, 90)
     return out
 
 
@@ -310,7 +346,7 @@ def _parked(rng: np.random.Generator, ego_s0: float, drive: float) -> list[Vehic
                     0.0,
                     np.asarray(colour, dtype=np.float64),
                     float(rng.uniform(0.1, 0.7)),
-                    parked_d=d,
+                    fixed_d=(0, d),
                 )
             )
         s += length + rng.uniform(0.8, 12.0)
@@ -476,8 +512,8 @@ def frame_scene(world: World, frame: int, rng: np.random.Generator) -> FrameScen
         s_v = v.s0 + v.speed * t
         if abs(s_v - s_e) > 250 or s_v < 0 or s_v > road.length_m:
             continue
-        if v.parked_d is not None:
-            d_v = float(road.interp(road.lines[0].offset, s_v)) + v.parked_d
+        if v.fixed_d is not None:
+            d_v = float(road.interp(road.lines[v.fixed_d[0]].offset, s_v)) + v.fixed_d[1]
         else:
             d_v = float(road.lane_centre(v.lane, s_v)) + v.d_offset
         p, h = road.pose(s_v, d_v)
