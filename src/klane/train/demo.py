@@ -98,15 +98,21 @@ def _pictures(index, pred_dir: Path, out: Path, count: int) -> list[Path]:
 
     written = []
     records = [r for r in index.split("test") if r.has("label") and r.has("pc")][:count]
+    # bev_<ts>.png: the labelling view | ground truth | prediction; camera_<ts>.png: ground truth dots above,
+    # predicted lanes (polylines of the predicted id grid) below.
     for record in records:
         pred = metrics.read_prediction(pred_dir / f"{record.ts}.npz")
         label = read_label(record.paths["label"])
         base = bev.render_bev_image(read_pcd(record.paths["pc"]))  # (1152, 576, 3) label orientation
+        confident = pred["conf"] > 0.5
         grid = np.asarray(pred["cls"], np.uint8).copy()
-        grid[pred["conf"] <= 0.5] = 255
+        grid[~confident] = 255
+        predicted = vis.overlay_grid(base, grid, 0.8)
+        # Lane cells (conf > 0.5) whose class is background are drawn white: the conf map is the headline metric.
+        no_class = np.repeat(np.repeat(confident & (grid == 255), base.shape[0] // 144, 0), base.shape[1] // 144, 1)
+        predicted[no_class] = 255
         sep = np.full((base.shape[0], 8, 3), 255, np.uint8)
-        panel = np.concatenate([base, sep, vis.overlay_grid(base, labels.grid_of(label), 0.8), sep,
-                                vis.overlay_grid(base, grid, 0.8)], axis=1)
+        panel = np.concatenate([base, sep, vis.overlay_grid(base, labels.grid_of(label), 0.8), sep, predicted], axis=1)
         written.append(vis.save_png(out / f"bev_{record.ts}.png", panel))
         calib = index.calibration(record.seq)
         if record.has("frontal_img") and calib is not None:
