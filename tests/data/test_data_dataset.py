@@ -11,11 +11,11 @@ import pytest
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "train"))
-import train_fakes  # noqa: E402
+import train_fakes
 
-from klane import bev  # noqa: E402
-from klane.data import InputCache, LaneDataset, collate  # noqa: E402
-from klane.io import read_pcd  # noqa: E402
+from klane import bev
+from klane.data import InputCache, LaneDataset, collate
+from klane.io import read_pcd
 
 
 @pytest.fixture

@@ -22,7 +22,7 @@ def test_two_process_cpu_training(tmp_path):
     cmd = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2", "--master_port", "29533",
            "-m", "klane", "train", "--config", str(HERE / "tiny_preset.py"), "--out", str(run), "--no-progress",
            "--set", "train.epochs=2"]
-    proc = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=240)
+    proc = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=240, check=False)
     assert proc.returncode == 0, proc.stderr[-3000:]
     state = torch.load(run / "last.pt", weights_only=False)
     # 12 frames, 2 ranks, batch 2 per rank: 3 steps per epoch on each rank

@@ -8,8 +8,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-
 import train_fakes
+
 from klane import cli, metrics
 from klane.config import apply_overrides, load_preset
 from klane.train import train

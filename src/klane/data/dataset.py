@@ -5,8 +5,9 @@ from __future__ import annotations
 import importlib
 import logging
 import os
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any
 
 import numpy as np
 import torch
@@ -41,7 +42,8 @@ def load_inputs(record, kind: str, cache: InputCache | None = None) -> dict[str,
         hit = cache.get(record.ts, kind, source)
         if hit is not None:
             return hit
-    from klane import bev, io as kio
+    from klane import bev
+    from klane import io as kio
 
     if kind == "proj":
         arrays = {"proj": np.asarray(bev.project(kio.read_pcd(source)), dtype=np.float32)}

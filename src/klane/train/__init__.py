@@ -8,4 +8,4 @@
 
 from klane.train.trainer import Trainer, TrainResult, resume, train
 
-__all__ = ["Trainer", "TrainResult", "resume", "train"]
+__all__ = ["TrainResult", "Trainer", "resume", "train"]

@@ -29,7 +29,7 @@ def load_state(path: str | os.PathLike) -> dict[str, Any]:
         raise FileNotFoundError(f"{path}: checkpoint not found")
     try:
         state = torch.load(path, map_location="cpu", weights_only=False)
-    except Exception as exc:  # noqa: BLE001 - any unpickling failure is a bad file for the user
+    except Exception as exc:
         raise ValueError(f"{path}: not a readable torch checkpoint ({exc})") from exc
     if not isinstance(state, dict) or "model" not in state:
         raise ValueError(f"{path}: expected a klane checkpoint dict with 'model', found {type(state).__name__}")

@@ -148,7 +148,6 @@ def run_demo(out_dir: str | os.PathLike, frames: int = 160, epochs: int | None =
     if epochs is not None:
         extra.append(f"train.epochs={epochs}")
     cfg = apply_overrides(cfg, extra)
-    workers = max(1, cfg.data.workers)
 
     t = time.perf_counter()
     _synthesise(data_dir, frames, seed, workers=max(1, os.cpu_count() or 1))
