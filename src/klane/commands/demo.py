@@ -10,7 +10,7 @@ HELP = "synthesise a small K-Lane-Sim set, train a CPU-sized LLDN-GFC, evaluate 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", default="klane-demo", help="output folder (default ./klane-demo); re-runs resume")
-    parser.add_argument("--frames", type=int, default=160, help="synthetic frames (about half are test frames)")
+    parser.add_argument("--frames", type=int, default=80, help="synthetic frames (about half are test frames)")
     parser.add_argument("--epochs", type=int, default=None, help="override the demo preset's epochs")
     parser.add_argument("--seed", type=int, default=2021, help="seed of the synthetic data")
     parser.add_argument("--pictures", type=int, default=3, help="test frames to draw")

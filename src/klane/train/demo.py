@@ -124,7 +124,7 @@ def _pictures(index, pred_dir: Path, out: Path, count: int) -> list[Path]:
     return written
 
 
-def run_demo(out_dir: str | os.PathLike, frames: int = 160, epochs: int | None = None, seed: int = 2021,
+def run_demo(out_dir: str | os.PathLike, frames: int = 80, epochs: int | None = None, seed: int = 2021,
              pictures: int = 3, overrides: tuple[str, ...] = ()) -> DemoResult:
     """Synthesise ``frames`` frames (about half become the test split), train, evaluate, draw.
 
