@@ -114,7 +114,8 @@ def load_preset(name_or_path: str | Path) -> ExperimentConfig:
     """
     text = str(name_or_path)
     path = Path(text)
-    if not (text.endswith(".py") or path.exists()):
+    # A bare name is a preset even when a folder of that name sits in the working directory (e.g. ./demo/).
+    if not (text.endswith(".py") or path.is_file()):
         path = CONFIG_DIR / f"{text}.py"
         if not path.exists():
             raise FileNotFoundError(f"unknown preset {text!r}; choose from {preset_names()} or give a path to a .py file")
