@@ -52,7 +52,7 @@ def test_cli_eval_writes_predictions_table_json(trained, tmp_path, capsys):
     assert cli.main(["eval", "--ckpt", str(run / "best.pt"), "--data-root", str(root), "--out", str(out),
                      "--device", "cpu"]) == 0
     printed = capsys.readouterr().out
-    assert "| ours |" in printed or "ours" in printed
+    assert "| pillars-gfc-t1 |" in printed  # the row is named after the network
     data = json.loads((out / "metrics.json").read_text())
     assert {"frames", "total", "conditions", "fps", "gflops"} <= set(data)
     assert data["frames"] == 2 and data["fps"] > 0 and data["gflops"] > 0

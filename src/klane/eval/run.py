@@ -277,7 +277,11 @@ def predict(model_or_predictor, index, split: str = "test", out_dir: str | os.Pa
     data = dict(result.to_json())
     data["fps"] = result.fps
     data["gflops"] = None if gflops is None else round(gflops, 3)
-    table = metrics.render_table(result)
+    if isinstance(predictor, HeuristicPredictor):
+        row_name = "heuristic"
+    else:
+        row_name = getattr(getattr(predictor, "model", None), "name", None) or "ours"
+    table = metrics.render_table(result, name=row_name)
     return EvalReport(result, data, table, fps, gflops, timing["frames"], Path(out_dir) if out_dir else None)
 
 
