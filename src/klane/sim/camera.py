@@ -11,6 +11,7 @@ import io
 import numpy as np
 from PIL import Image
 
+from klane.geometry.camera import rotation_from_rpy as rotation
 from klane.io import Calibration
 from klane.sim import materials as M
 from klane.sim import raycast as R
@@ -20,15 +21,6 @@ from klane.sim.scene import BOX_SIGN, FrameScene
 IMAGE_W, IMAGE_H = 1920, 1200
 RENDER_SCALE = 3  # ray cast one pixel in 3 x 3, then upscale
 JPEG_QUALITY = 88
-
-
-def rotation(roll_deg: float, pitch_deg: float, yaw_deg: float) -> np.ndarray:
-    """R = Rz(yaw) Ry(pitch) Rx(roll) (degrees)."""
-    r, p, y = np.deg2rad([roll_deg, pitch_deg, yaw_deg])
-    rx = np.array([[1, 0, 0], [0, np.cos(r), -np.sin(r)], [0, np.sin(r), np.cos(r)]])
-    ry = np.array([[np.cos(p), 0, np.sin(p)], [0, 1, 0], [-np.sin(p), 0, np.cos(p)]])
-    rz = np.array([[np.cos(y), -np.sin(y), 0], [np.sin(y), np.cos(y), 0], [0, 0, 1]])
-    return rz @ ry @ rx
 
 
 def draw_calibration(rng: np.random.Generator) -> Calibration:
