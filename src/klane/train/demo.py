@@ -89,17 +89,57 @@ def _curve(run_dir: Path, path: Path) -> Path:
     return atomic_write_bytes(path, buffer.getvalue())
 
 
+ROAD_Z_M = -1.55  # the simulator's lidar sits ~1.55 m above the road (sim.md), so paint lies near z = -1.55
+
+
+def lane_runs(grid: np.ndarray) -> list[tuple[int, np.ndarray]]:
+    """Drawable pieces of a (144, 144) lane-id grid (0..5, 255 = none), label orientation.
+
+    Per lane id: one point per grid row (the centre of that row's cells, median column), ordered by x (forward),
+    split wherever consecutive points are not in neighbouring rows. A run of one row is a single point (draw it
+    as a dot); longer runs are polylines. Joining cells of one row, or rows far apart, draws zig-zags and chords.
+
+    Returns:
+        [(lane id, (N, 2) x, y in metres, x ascending), ...]
+    """
+    from klane import labels
+
+    grid = np.asarray(grid)
+    runs: list[tuple[int, np.ndarray]] = []
+    for lane in range(6):
+        rows, cols = np.nonzero(grid == lane)
+        if not len(rows):
+            continue
+        uniq = np.unique(rows)[::-1]  # row descending = x ascending
+        med = np.array([np.median(cols[rows == r]) for r in uniq])
+        breaks = np.nonzero(np.abs(np.diff(uniq)) > 1)[0] + 1
+        for r_run, c_run in zip(np.split(uniq, breaks), np.split(med, breaks)):
+            x, y = labels.cell_center_xy(r_run, c_run)
+            runs.append((lane, np.stack([np.atleast_1d(x), np.atleast_1d(y)], axis=1)))
+    return runs
+
+
+def draw_grid_on_camera(img: np.ndarray, calib, grid: np.ndarray, z: float = ROAD_Z_M) -> np.ndarray:
+    """The lanes of an id grid on the camera image: runs of consecutive rows as lines, single rows as dots."""
+    from klane import vis
+
+    out = img
+    for lane, xy in lane_runs(grid):
+        out = vis.draw_lanes_on_camera(out, calib, {lane: xy}, z=z, style="line" if len(xy) > 1 else "dots",
+                                       width=4 if len(xy) > 1 else 6)
+    return out
+
+
 def _pictures(index, pred_dir: Path, out: Path, count: int) -> list[Path]:
     from PIL import Image
 
     from klane import bev, labels, metrics, vis
-    from klane.eval.run import lanes_of
     from klane.io import read_label, read_pcd
 
     written = []
     records = [r for r in index.split("test") if r.has("label") and r.has("pc")][:count]
     # bev_<ts>.png: the labelling view | ground truth | prediction; camera_<ts>.png: ground truth dots above,
-    # predicted lanes (polylines of the predicted id grid) below.
+    # predicted lanes (per lane, runs of consecutive grid rows ordered by x) below, both on the road plane.
     for record in records:
         pred = metrics.read_prediction(pred_dir / f"{record.ts}.npz")
         label = read_label(record.paths["label"])
@@ -117,8 +157,8 @@ def _pictures(index, pred_dir: Path, out: Path, count: int) -> list[Path]:
         calib = index.calibration(record.seq)
         if record.has("frontal_img") and calib is not None:
             img = np.asarray(Image.open(record.paths["frontal_img"]).convert("RGB"))
-            gt = vis.draw_lanes_on_camera(img, calib, labels.label_to_polylines(label), style="dots")
-            pr = vis.draw_lanes_on_camera(img, calib, lanes_of(pred), style="line")
+            gt = vis.draw_lanes_on_camera(img, calib, labels.label_to_polylines(label), z=ROAD_Z_M, style="dots")
+            pr = draw_grid_on_camera(img, calib, grid)
             sep = np.full((8, img.shape[1], 3), 255, np.uint8)
             written.append(vis.save_png(out / f"camera_{record.ts}.png", np.concatenate([gt, sep, pr], axis=0)))
     return written
