@@ -1,17 +1,28 @@
-"""The `klane demo` network: a CPU-sized LLDN-GFC (Pillars-GFC-T1 with slim widths: 16-channel pillar encoder,
-4 x 4 patches into 128-d tokens (8 channels per cell after the unflatten, as the paper's 8 x 8 x 512), one 2-head
-transformer block, 32-channel correlator output and a 16-wide head) that trains on the synthetic K-Lane-Sim split in minutes on a 2-core machine. Empty pillars are
-dropped before batching (data.compact_pillars: same outputs, ~6x less encoder work)."""
+"""The `klane demo` network: a CPU-sized LLDN-GFC, Proj14-GFC-T1 with slim widths, that trains on the synthetic
+K-Lane-Sim split in minutes on a 2-core machine.
+
+Encoder: the point projector (3-channel 1152 x 1152 BEV image: occupancy, height, reflectivity) through a ResNet
+trunk of one basic block per stage at width 8, cut at 1/8 (144 x 144) and a 1x1 conv to 16 channels. The projected
+reflectivity separates paint from asphalt at any range, which the pillar tensor (intensity only, falling with r^2)
+does not: measured on the same 80-frame tree, the slim pillars model reached 53 conf F1 after 656 steps, this one
+67 after 500. Correlator: 4 x 4 patches into 128-d tokens (8 channels per cell after the unflatten), one 2-head
+transformer block, 32-channel output; head 16 wide. Projection inputs are computed once (klane.data's exact cache).
+
+Optimisation: Adam lr 4e-3, batch 2, cosine over all steps, gradient norm clipped at 5. Validation runs only after
+the last epoch, so best.pt is the last model (no checkpoint is picked on the test split)."""
 
 from klane.config import DataConfig, EvalConfig, ExperimentConfig, ModelConfig, TrainConfig
 
 
 def config() -> ExperimentConfig:
+    epochs = 56
     return ExperimentConfig(
         name="demo",
         model=ModelConfig(
-            name="pillars-gfc-t1",
+            name="proj14-gfc-t1",
             overrides={
+                "encoder_width": 8,
+                "proj_blocks": (1, 1, 1),
                 "encoder_channels": 16,
                 "patch_size": 4,
                 "hidden_dim": 128,
@@ -23,8 +34,7 @@ def config() -> ExperimentConfig:
             },
         ),
         data=DataConfig(workers=1, compact_pillars=True),
-        # Batch 1 and lr 1e-2: the most optimiser steps per CPU second (measured: batch 2 / lr 5e-3 plateaued).
-        train=TrainConfig(epochs=16, batch_size=1, lr=1e-2, seed=2021, val_every=4, log_every=10, ckpt_every=100,
-                          threads=2),
+        train=TrainConfig(epochs=epochs, batch_size=2, lr=4e-3, seed=2021, val_every=epochs, log_every=10,
+                          ckpt_every=200, threads=2, grad_clip=5.0),
         eval=EvalConfig(batch_size=4),
     )

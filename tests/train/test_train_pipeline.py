@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -11,7 +12,7 @@ import torch
 import train_fakes
 
 from klane import cli, metrics
-from klane.config import apply_overrides, load_preset
+from klane.config import ModelConfig, apply_overrides, load_preset
 from klane.train import train
 
 HERE = Path(__file__).resolve().parent
@@ -25,7 +26,11 @@ def _fakes_on_path(monkeypatch):
 @pytest.fixture(scope="module")
 def trained(tmp_path_factory):
     root = train_fakes.make_tree(tmp_path_factory.mktemp("kl") / "tree")
-    cfg = apply_overrides(load_preset("demo"), [
+    # The pipeline is checked on the slim pillars network (the demo preset itself uses the projector encoder).
+    base = dataclasses.replace(load_preset("demo"), model=ModelConfig(name="pillars-gfc-t1", overrides={
+        "encoder_channels": 16, "patch_size": 4, "hidden_dim": 128, "heads": 2, "dim_head": 32, "mlp_dim": 256,
+        "c_out": 32, "head_hidden": 16}))
+    cfg = apply_overrides(base, [
         f"data.data_root={str(root)!r}", "data.workers=0", "train.epochs=2", "train.batch_size=2", "train.val_every=1",
         "train.progress=False", "model.overrides.hidden_dim=128", "model.overrides.mlp_dim=128",
         "model.overrides.c_out=16", "model.overrides.head_hidden=16", "model.overrides.encoder_channels=8",
