@@ -30,8 +30,17 @@ def test_runs_are_one_point_per_row_ordered_by_x():
 def test_rows_far_apart_split_into_runs_and_singletons():
     grid = _grid([(0, 10, 20), (0, 11, 21), (0, 40, 30), (3, 70, 90)])
     runs = lane_runs(grid)
-    assert [(lane, len(xy)) for lane, xy in runs] == [(0, 1), (0, 2), (3, 1)]
+    assert sorted((lane, len(xy)) for lane, xy in runs) == [(0, 1), (0, 2), (3, 1)]
     assert lane_runs(_grid([])) == []
+
+
+def test_one_id_on_two_lines_gives_two_runs_not_chords():
+    # lane 1 predicted on two parallel lines (columns 30 and 100): medians across both would jump sideways
+    grid = _grid([(1, r, c) for r in range(50, 90) for c in (30, 100)])
+    runs = lane_runs(grid)
+    assert len(runs) == 2 and all(len(xy) == 40 for _, xy in runs)
+    for _, xy in runs:
+        assert np.ptp(xy[:, 1]) < 1e-9  # each run stays on its own line
 
 
 class _Calib:  # a level camera at the lidar origin looking forward

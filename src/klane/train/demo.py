@@ -95,27 +95,30 @@ ROAD_Z_M = -1.55  # the simulator's lidar sits ~1.55 m above the road (sim.md), 
 def lane_runs(grid: np.ndarray) -> list[tuple[int, np.ndarray]]:
     """Drawable pieces of a (144, 144) lane-id grid (0..5, 255 = none), label orientation.
 
-    Per lane id: one point per grid row (the centre of that row's cells, median column), ordered by x (forward),
-    split wherever consecutive points are not in neighbouring rows. A run of one row is a single point (draw it
-    as a dot); longer runs are polylines. Joining cells of one row, or rows far apart, draws zig-zags and chords.
+    Per lane id, each 8-connected group of its cells (one id predicted on two painted lines gives two groups)
+    becomes one point per grid row (the centre of that row's cells, median column), ordered by x (forward), split
+    wherever consecutive points are not in neighbouring rows. A run of one row is a single point (draw it as a
+    dot); longer runs are polylines. Joining the cells one by one draws zig-zags, and joining groups draws chords.
 
     Returns:
         [(lane id, (N, 2) x, y in metres, x ascending), ...]
     """
+    from scipy import ndimage
+
     from klane import labels
 
     grid = np.asarray(grid)
     runs: list[tuple[int, np.ndarray]] = []
     for lane in range(6):
-        rows, cols = np.nonzero(grid == lane)
-        if not len(rows):
-            continue
-        uniq = np.unique(rows)[::-1]  # row descending = x ascending
-        med = np.array([np.median(cols[rows == r]) for r in uniq])
-        breaks = np.nonzero(np.abs(np.diff(uniq)) > 1)[0] + 1
-        for r_run, c_run in zip(np.split(uniq, breaks), np.split(med, breaks)):
-            x, y = labels.cell_center_xy(r_run, c_run)
-            runs.append((lane, np.stack([np.atleast_1d(x), np.atleast_1d(y)], axis=1)))
+        groups, count = ndimage.label(grid == lane, structure=np.ones((3, 3), bool))
+        for g in range(1, count + 1):
+            rows, cols = np.nonzero(groups == g)
+            uniq = np.unique(rows)[::-1]  # row descending = x ascending
+            med = np.array([np.median(cols[rows == r]) for r in uniq])
+            breaks = np.nonzero(np.abs(np.diff(uniq)) > 1)[0] + 1
+            for r_run, c_run in zip(np.split(uniq, breaks), np.split(med, breaks)):
+                x, y = labels.cell_center_xy(r_run, c_run)
+                runs.append((lane, np.stack([np.atleast_1d(x), np.atleast_1d(y)], axis=1)))
     return runs
 
 
