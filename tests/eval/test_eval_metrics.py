@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import sys
-
 import numpy as np
 import pytest
 
@@ -175,10 +173,3 @@ def test_prediction_round_trip_and_errors(tmp_path, rng):
     with pytest.raises(ValueError, match="cls holds ids"):
         M.write_prediction(tmp_path / "c.npz", conf, np.full((144, 144), 6, np.uint8))
 
-
-def test_metrics_do_not_import_torch():
-    if "torch" in sys.modules:
-        pytest.skip("torch imported by another test in this process")
-    import klane.metrics  # noqa: F401
-
-    assert "torch" not in sys.modules

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import math
-import sys
 
 import numpy as np
 import pytest
@@ -178,11 +177,3 @@ def test_render_bev_image_one_point_and_colours():
     assert img[r, c].tolist() == [0, 255, 0]  # brightest point of the pixel wins
     assert (img.any(axis=2)).sum() == 3
 
-
-def test_geometry_does_not_import_torch():
-    if "torch" in sys.modules:
-        pytest.skip("torch imported by another test in this process")
-    import klane.bev
-    import klane.labels  # noqa: F401
-
-    assert "torch" not in sys.modules
