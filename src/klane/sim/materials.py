@@ -32,54 +32,32 @@ NUM_MATERIALS = 21
 
 # Lambertian reflectance at 850 nm (calibrated so that asphalt reads < 10 and paint >= 30 within 30 m; the
 # absolute values are not sourced, sim-facts.md section 2).
-RHO = np.zeros(NUM_MATERIALS)
-RHO[
-    [
-        ASPHALT,
-        PAINT,
-        SIDEWALK,
-        GRASS,
-        CURB,
-        GUARDRAIL,
-        BARRIER,
-        WALL,
-        FACADE,
-        POLE,
-        TRUNK,
-        FOLIAGE,
-        BODY,
-        GLASS,
-        PLATE,
-        SIGN,
-        STUD,
-        TAILLIGHT,
-        MARKING,
-        HEADLAMP,
-        WET_ASPHALT,
+RHO = np.array(
+    [  # indexed by material id, in the order above
+        0.09,  # ASPHALT
+        0.55,  # PAINT
+        0.22,  # SIDEWALK
+        0.35,  # GRASS
+        0.3,  # CURB
+        0.45,  # GUARDRAIL
+        0.3,  # BARRIER
+        0.3,  # WALL
+        0.3,  # FACADE
+        0.35,  # POLE
+        0.25,  # TRUNK
+        0.45,  # FOLIAGE
+        0.4,  # BODY
+        0.05,  # GLASS
+        0.6,  # PLATE
+        0.6,  # SIGN
+        0.5,  # STUD
+        0.4,  # TAILLIGHT
+        0.55,  # MARKING
+        0.5,  # HEADLAMP
+        0.045,  # WET_ASPHALT
     ]
-] = [
-    0.09,
-    0.55,
-    0.22,
-    0.35,
-    0.3,
-    0.45,
-    0.3,
-    0.3,
-    0.3,
-    0.35,
-    0.25,
-    0.45,
-    0.4,
-    0.05,
-    0.6,
-    0.6,
-    0.5,
-    0.4,
-    0.55,
-    0.5,
-    0.045,
-]
+)
+assert RHO.shape == (NUM_MATERIALS,)
 # Retro-reflective part (relative units, nearly independent of incidence).
 RETRO = np.zeros(NUM_MATERIALS)
 RETRO[PAINT] = 3.0
