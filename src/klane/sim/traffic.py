@@ -32,6 +32,12 @@ class Vehicle:
     fixed_d: tuple[int, float] | None = None  # (line index, offset): drive/park at that offset from a line
 
 
+def _vehicle_size(rng: np.random.Generator, kind: str) -> tuple[float, float, float]:
+    """Length, width, height (m) of a vehicle of ``kind``, uniform within its VEHICLE_TYPES ranges."""
+    (l0, l1), (w0, w1), (h0, h1) = VEHICLE_TYPES[kind]
+    return rng.uniform(l0, l1), rng.uniform(w0, w1), rng.uniform(h0, h1)
+
+
 def build_traffic(rng, road: Road, ego_lane: int, ego_s0: float, ego_speed: float, drive: float) -> list[Vehicle]:
     """Vehicles in every regular lane, moving at a lane speed, never overlapping each other or the ego."""
     urban = road.urban
@@ -56,8 +62,7 @@ def build_traffic(rng, road: Road, ego_lane: int, ego_s0: float, ego_speed: floa
         s = lo + rng.uniform(0, 20)
         while s < hi:
             kind = str(rng.choice(kinds, p=probs))
-            (l0, l1), (w0, w1), (h0, h1) = VEHICLE_TYPES[kind]
-            length, width, height = rng.uniform(l0, l1), rng.uniform(w0, w1), rng.uniform(h0, h1)
+            length, width, height = _vehicle_size(rng, kind)
             centre = s + length / 2
             keep = True
             if lane == ego_lane and centre - length / 2 < ego_s0 + 7.0 and centre + length / 2 > ego_s0 - 9.0:
@@ -107,8 +112,7 @@ def _other_carriageway(rng, road: Road, ego_s0, ego_speed, drive, kinds, probs, 
         hi = ego_s0 + drive + 250.0 + abs(speed) * drive / max(ego_speed, 1.0)
         while s < hi:
             kind = str(rng.choice(kinds, p=probs))
-            (l0, l1), (w0, w1), (h0, h1) = VEHICLE_TYPES[kind]
-            length, width, height = rng.uniform(l0, l1), rng.uniform(w0, w1), rng.uniform(h0, h1)
+            length, width, height = _vehicle_size(rng, kind)
             if rng.random() < density:
                 colour = rng.choice([[0.9, 0.9, 0.9], [0.1, 0.1, 0.1], [0.5, 0.5, 0.52], [0.6, 0.1, 0.1]])
                 out.append(
@@ -136,8 +140,7 @@ def _parked(rng: np.random.Generator, ego_s0: float, drive: float) -> list[Vehic
     s = ego_s0 - 60.0 + rng.uniform(0, 10)
     while s < ego_s0 + drive + 120.0:
         kind = "car" if rng.random() < 0.75 else "suv"
-        (l0, l1), (w0, w1), (h0, h1) = VEHICLE_TYPES[kind]
-        length, width, height = rng.uniform(l0, l1), rng.uniform(w0, w1), rng.uniform(h0, h1)
+        length, width, height = _vehicle_size(rng, kind)
         if rng.random() < 0.6:
             colour = rng.choice([[0.9, 0.9, 0.9], [0.1, 0.1, 0.1], [0.5, 0.5, 0.52], [0.15, 0.2, 0.45]])
             # Left side at most 0.3 m inside the lane: out of the ego's path.
