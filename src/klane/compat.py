@@ -1,6 +1,6 @@
 """Load checkpoints of the published K-Lane implementation (LLDN-GFC, Proj28-GFC-T3 with the grid-seg head).
 
-The published layout is listed key by key in shared/compat/official-proj28-gfc-t3-seg.keys.txt. ``KEY_RULES`` maps
+The published layout is listed key by key in shared/compat/official-proj28-gfc-t3-seg.keys.txt. ``KEY_NAMES`` maps
 each published name onto ours; ``conv1.*`` (an unused 144 -> 144 conv of the published model) is knowingly
 ignored. Loading is strict: every published key must map (or be ignored), every one of our keys must be filled,
 and every shape must match; the first problem is named in a ValueError.
@@ -16,38 +16,36 @@ import torch
 
 IGNORED_PREFIXES = ("conv1.",)
 
-# (published regex, our replacement), tried in order; the first match wins.
-KEY_RULES = (
-    (r"^pcencoder\.resnet\.model\.", "encoder.trunk."),
-    (r"^pcencoder\.resnet\.out\.", "encoder.out."),
-    (r"^backbone\.pos_embedding$", "backbone.pos_embedding"),
-    (r"^backbone\.to_patch_embedding\.1\.", "backbone.patch_embed."),
-    (r"^backbone\.transformer\.layers\.(\d+)\.0\.norm\.", r"backbone.blocks.\1.norm1."),
-    (r"^backbone\.transformer\.layers\.(\d+)\.0\.fn\.to_qkv\.", r"backbone.blocks.\1.attn.qkv."),
-    (r"^backbone\.transformer\.layers\.(\d+)\.0\.fn\.to_out\.0\.", r"backbone.blocks.\1.attn.proj."),
-    (r"^backbone\.transformer\.layers\.(\d+)\.1\.norm\.", r"backbone.blocks.\1.norm2."),
-    (r"^backbone\.transformer\.layers\.(\d+)\.1\.fn\.net\.0\.", r"backbone.blocks.\1.ff.fc1."),
-    (r"^backbone\.transformer\.layers\.(\d+)\.1\.fn\.net\.3\.", r"backbone.blocks.\1.ff.fc2."),
-    (r"^backbone\.shared_mlp\.", "backbone.out_conv."),
-    (r"^heads\.conf_predictor\.", "head.conf."),
-    (r"^heads\.class_predictor\.", "head.cls."),
+# (published name, our name): prefixes, or whole keys when they don't end with "."; "{i}" stands for a block
+# number. Both directions of the mapping are derived from this one table.
+KEY_NAMES = (
+    ("pcencoder.resnet.model.", "encoder.trunk."),
+    ("pcencoder.resnet.out.", "encoder.out."),
+    ("backbone.pos_embedding", "backbone.pos_embedding"),
+    ("backbone.to_patch_embedding.1.", "backbone.patch_embed."),
+    ("backbone.transformer.layers.{i}.0.norm.", "backbone.blocks.{i}.norm1."),
+    ("backbone.transformer.layers.{i}.0.fn.to_qkv.", "backbone.blocks.{i}.attn.qkv."),
+    ("backbone.transformer.layers.{i}.0.fn.to_out.0.", "backbone.blocks.{i}.attn.proj."),
+    ("backbone.transformer.layers.{i}.1.norm.", "backbone.blocks.{i}.norm2."),
+    ("backbone.transformer.layers.{i}.1.fn.net.0.", "backbone.blocks.{i}.ff.fc1."),
+    ("backbone.transformer.layers.{i}.1.fn.net.3.", "backbone.blocks.{i}.ff.fc2."),
+    ("backbone.shared_mlp.", "backbone.out_conv."),
+    ("heads.conf_predictor.", "head.conf."),
+    ("heads.class_predictor.", "head.cls."),
 )
-# Our name -> published name (the inverse rules), for ``to_official``.
-_INVERSE = (
-    (r"^encoder\.trunk\.", "pcencoder.resnet.model."),
-    (r"^encoder\.out\.", "pcencoder.resnet.out."),
-    (r"^backbone\.pos_embedding$", "backbone.pos_embedding"),
-    (r"^backbone\.patch_embed\.", "backbone.to_patch_embedding.1."),
-    (r"^backbone\.blocks\.(\d+)\.norm1\.", r"backbone.transformer.layers.\1.0.norm."),
-    (r"^backbone\.blocks\.(\d+)\.attn\.qkv\.", r"backbone.transformer.layers.\1.0.fn.to_qkv."),
-    (r"^backbone\.blocks\.(\d+)\.attn\.proj\.", r"backbone.transformer.layers.\1.0.fn.to_out.0."),
-    (r"^backbone\.blocks\.(\d+)\.norm2\.", r"backbone.transformer.layers.\1.1.norm."),
-    (r"^backbone\.blocks\.(\d+)\.ff\.fc1\.", r"backbone.transformer.layers.\1.1.fn.net.0."),
-    (r"^backbone\.blocks\.(\d+)\.ff\.fc2\.", r"backbone.transformer.layers.\1.1.fn.net.3."),
-    (r"^backbone\.out_conv\.", "backbone.shared_mlp."),
-    (r"^head\.conf\.", "heads.conf_predictor."),
-    (r"^head\.cls\.", "heads.class_predictor."),
-)
+
+
+def _rules(pairs) -> tuple[tuple[str, str], ...]:
+    """(regex, replacement) rules from (source name, target name) pairs, tried in order; the first match wins."""
+    rules = []
+    for source, target in pairs:
+        pattern = "^" + re.escape(source).replace(re.escape("{i}"), r"(\d+)") + ("" if source.endswith(".") else "$")
+        rules.append((pattern, target.replace("{i}", r"\1")))
+    return tuple(rules)
+
+
+KEY_RULES = _rules(KEY_NAMES)  # published name -> ours
+_INVERSE = _rules((ours, official) for official, ours in KEY_NAMES)  # ours -> published, for ``to_official``
 
 
 def _rename(key: str, rules) -> str | None:
