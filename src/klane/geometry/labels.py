@@ -59,26 +59,26 @@ def cell_center_xy(row, col) -> tuple:
     return x, y
 
 
-def xy_to_cell(x_m, y_m) -> tuple:
-    """Label cell (row, col) containing (x_m, y_m): ints (or int64 arrays), possibly outside 0..143."""
+def _label_oriented_index(x_m, y_m, step_x_m: float, step_y_m: float) -> tuple:
+    """(row, col) of a label-orientation raster (row 0 farthest, col 0 leftmost) with the given steps: ints for
+    scalars, int64 arrays otherwise; possibly outside the raster."""
     x = np.asarray(x_m, dtype=np.float64)
     y = np.asarray(y_m, dtype=np.float64)
-    row = np.floor((C.ROI_X[1] - x) / C.CELL_X_M).astype(np.int64)
-    col = np.floor((C.ROI_Y[1] - y) / C.CELL_Y_M).astype(np.int64)
+    row = np.floor((C.ROI_X[1] - x) / step_x_m).astype(np.int64)
+    col = np.floor((C.ROI_Y[1] - y) / step_y_m).astype(np.int64)
     if row.ndim == 0:
         return int(row), int(col)
     return row, col
+
+
+def xy_to_cell(x_m, y_m) -> tuple:
+    """Label cell (row, col) containing (x_m, y_m): ints (or int64 arrays), possibly outside 0..143."""
+    return _label_oriented_index(x_m, y_m, C.CELL_X_M, C.CELL_Y_M)
 
 
 def xy_to_image_pixel(x_m, y_m) -> tuple:
     """Pixel (row, col) of the 1152 x 576 labelling image containing (x_m, y_m); may be outside the image."""
-    x = np.asarray(x_m, dtype=np.float64)
-    y = np.asarray(y_m, dtype=np.float64)
-    row = np.floor((C.ROI_X[1] - x) / C.LABEL_IMAGE_PIXEL_M).astype(np.int64)
-    col = np.floor((C.ROI_Y[1] - y) / C.LABEL_IMAGE_PIXEL_M).astype(np.int64)
-    if row.ndim == 0:
-        return int(row), int(col)
-    return row, col
+    return _label_oriented_index(x_m, y_m, C.LABEL_IMAGE_PIXEL_M, C.LABEL_IMAGE_PIXEL_M)
 
 
 def proj_to_label(a: np.ndarray) -> np.ndarray:
