@@ -3,6 +3,7 @@ apart from what the writer left."""
 
 import json
 import os
+from pathlib import Path
 
 import pytest
 
@@ -25,7 +26,7 @@ def test_missing_file_is_named(tmp_path):
     manifest = start_manifest(tmp_path, "klane test")
     (tmp_path / "sub").mkdir()
     (tmp_path / "sub" / "b.bin").write_bytes(b"xx")
-    manifest.record("sub/b.bin")
+    manifest.record(tmp_path / "sub/b.bin")
     manifest.finish()
     (tmp_path / "sub" / "b.bin").unlink()
     (problem,) = manifest_problems(tmp_path)
@@ -49,7 +50,7 @@ def test_changed_and_foreign_files(tmp_path):
 def test_append_keeps_entries(tmp_path):
     first = start_manifest(tmp_path, "klane one")
     (tmp_path / "a").write_text("a")
-    first.record("a")
+    first.record(tmp_path / "a")
     first.finish()
     second = start_manifest(tmp_path, "klane two")
     assert not read_manifest(tmp_path).complete and "a" in second.files
@@ -82,3 +83,18 @@ def test_make_sequence_dirs(tmp_path):
     )
     with pytest.raises(ValueError, match="seq_<number>"):
         make_sequence_dirs(tmp_path, "sequence3")
+
+
+def test_relative_root_records_paths_as_the_filesystem_sees_them(tmp_path, monkeypatch):
+    # `klane synth data/sim` gives a relative root; root / name is then relative to the current folder, and the
+    # manifest must not join the root onto it a second time (data/sim/data/sim/...).
+    monkeypatch.chdir(tmp_path)
+    root = Path("data/sim")
+    manifest = start_manifest(root, "klane test")
+    (root / "train").mkdir()
+    (root / "train" / "x.txt").write_text("x")
+    manifest.record(root / "train" / "x.txt")
+    manifest.finish()
+    again = read_manifest(root)
+    assert list(again.files) == ["train/x.txt"] and again.unchanged(root / "train" / "x.txt")
+    assert manifest_problems(root) == [] and again.not_written_by_klane() == []

@@ -7,7 +7,7 @@ later ``--overwrite`` can tell the files klane wrote (listed, same size and mtim
 (hand labels saved since, files put there by someone else). The published loaders ignore the file.
 
     manifest = start_manifest(root, "klane synth 0.2.0")
-    ... write files ...; manifest.record(path) for each
+    ... write files ...; manifest.record(root / name) for each
     manifest.finish()
 """
 
@@ -49,10 +49,14 @@ class Manifest:
         return self.root / MANIFEST_NAME
 
     def record(self, *paths: str | os.PathLike) -> None:
-        """Add files this writer just wrote (absolute, or relative to ``root``); they must exist."""
+        """Add files this writer just wrote; they must exist and lie in the tree.
+
+        A path is a filesystem path as ``open`` takes it (absolute, or relative to the current folder, as
+        ``root / name`` is when ``root`` itself is relative), never relative to ``root``: with a relative root
+        the two readings differ, and joining ``root`` twice made every relative OUT fail after the work.
+        """
         for p in paths:
-            p = Path(p)
-            full = p if p.is_absolute() else self.root / p
+            full = Path(p)
             st = full.stat()
             self.files[self._rel(full)] = FileEntry(st.st_size, st.st_mtime_ns)
 
@@ -78,8 +82,8 @@ class Manifest:
         return [rel for rel in sorted(self.files) if not (self.root / rel).exists()]
 
     def unchanged(self, path: str | os.PathLike) -> bool:
-        """Whether ``path`` is a file this manifest lists, with the size and mtime it had when written."""
-        full = Path(path) if Path(path).is_absolute() else self.root / path
+        """Whether ``path`` (a filesystem path, as for :meth:`record`) is listed, with the size and mtime it had."""
+        full = Path(path)
         entry = self.files.get(self._rel(full))
         if entry is None:
             return False

@@ -1,0 +1,85 @@
+"""Every command the way the README writes it: from a fresh folder, with relative paths.
+
+A suite that only passed absolute temporary paths hid a crash in the README's first command (`klane synth
+data/sim` joined the relative root twice and failed after all the work, leaving an incomplete tree).
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from klane.cli import main
+from klane.io import manifest_problems, read_manifest
+
+
+@pytest.fixture
+def fresh(tmp_path, monkeypatch) -> Path:
+    """A new, empty current folder."""
+    folder = tmp_path / "fresh"
+    folder.mkdir()
+    monkeypatch.chdir(folder)
+    return folder
+
+
+def _complete(root: str, under: str = ".") -> None:
+    manifest = read_manifest(root)
+    assert manifest is not None and manifest.complete, root
+    assert manifest_problems(root) == [] and manifest.not_written_by_klane(under) == []
+
+
+def test_synth_check_and_overwrite_with_a_nested_relative_out(fresh):
+    assert main(["synth", "data/sim", "--frames", "2", "--preset", "small", "--no-camera"]) == 0
+    _complete("data/sim")
+    assert main(["check", "data/sim"]) == 0
+    assert main(["synth", "data/sim", "--frames", "2", "--preset", "small", "--no-camera", "--seed", "3"]) == 2
+    assert main(["synth", "data/sim", "--frames", "2", "--preset", "small", "--no-camera", "--overwrite"]) == 0
+    _complete("data/sim")
+    assert main(["check", "data/sim"]) == 0
+    assert sorted(p.name for p in (fresh / "data").iterdir()) == ["sim"]  # no staging folder left beside it
+
+
+def test_synth_into_the_current_folder(fresh):
+    assert main(["synth", ".", "--frames", "2", "--preset", "small", "--no-camera"]) == 0
+    _complete(".")
+    assert main(["check", "."]) == 0
+
+
+def test_export_and_import_bag_then_append(fresh):
+    assert main(["synth", "KLane", "--frames", "2", "--preset", "small", "--seed", "1"]) == 0
+    assert main(["export-bag", "KLane", "drive.bag"]) == 0
+    assert main(["import-bag", "drive.bag", "own", "--conditions", "urban,daylight"]) == 0
+    _complete("own")
+    assert main(["check", "own"]) == 0
+    assert main(["synth", "other", "--frames", "2", "--preset", "small", "--seed", "2", "--no-camera"]) == 0
+    assert main(["export-bag", "other", "drive2.bag", "--no-camera"]) == 0
+    assert main(["import-bag", "drive2.bag", "own", "--conditions", "highway,night", "--append", "--no-camera"]) == 0
+    _complete("own")
+    assert sorted(p.name for p in (fresh / "own" / "train").iterdir()) == ["seq_1", "seq_2"]
+    assert main(["check", "own"]) == 0
+
+
+def test_heuristic_evaluate_and_stats_with_relative_paths(fresh):
+    assert main(["synth", "KLane", "--frames", "4", "--preset", "small", "--no-camera"]) == 0
+    assert main(["heuristic", "--data-root", "KLane", "--out", "preds/heuristic"]) == 0
+    assert any(Path("preds/heuristic").glob("*.npz"))
+    assert main(["evaluate", "--data-root", "KLane", "--pred-dir", "preds/heuristic", "--json", "out/h.json"]) == 0
+    assert json.loads(Path("out/h.json").read_text())  # parses, and is not empty
+    assert main(["stats", "KLane", "--out", "stats/k"]) == 0
+    assert any(Path("stats/k").iterdir())
+
+
+@pytest.mark.slow
+def test_demo_with_a_relative_out(fresh):
+    args = ["demo", "--out", "klane-demo", "--frames", "4", "--epochs", "1", "--pictures", "1"]
+    assert main(args) == 0
+    assert (fresh / "klane-demo" / "metrics.json").is_file() and (fresh / "klane-demo" / "table.md").is_file()
+    _complete("klane-demo/data", under="train")  # the demo keeps its input cache in the tree
+    ckpt = "klane-demo/run/best.pt"
+    assert main(["eval", "--ckpt", ckpt, "--data-root", "klane-demo/data", "--out", "ev", "--device", "cpu"]) == 0
+    assert (fresh / "ev" / "metrics.json").is_file()
+    assert main(["train", "--config", "demo", "--data-root", "klane-demo/data", "--out", "runs/r", "--epochs", "1",
+                 "--no-progress", "--cache-dir", "none"]) == 0
+    assert (fresh / "runs" / "r" / "best.pt").is_file()
