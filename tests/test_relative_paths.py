@@ -80,6 +80,23 @@ def test_demo_with_a_relative_out(fresh):
     ckpt = "klane-demo/run/best.pt"
     assert main(["eval", "--ckpt", ckpt, "--data-root", "klane-demo/data", "--out", "ev", "--device", "cpu"]) == 0
     assert (fresh / "ev" / "metrics.json").is_file()
-    assert main(["train", "--config", "demo", "--data-root", "klane-demo/data", "--out", "runs/r", "--epochs", "1",
-                 "--no-progress", "--cache-dir", "none"]) == 0
+    assert (
+        main(
+            [
+                "train",
+                "--config",
+                "demo",
+                "--data-root",
+                "klane-demo/data",
+                "--out",
+                "runs/r",
+                "--epochs",
+                "1",
+                "--no-progress",
+                "--cache-dir",
+                "none",
+            ]
+        )
+        == 0
+    )
     assert (fresh / "runs" / "r" / "best.pt").is_file()
