@@ -75,6 +75,16 @@ def read_calib(state: AppState, seq: str) -> tuple[dict | None, str]:
     return {k: float(getattr(calib, k)) for k in CALIB_FIELDS}, version
 
 
+EXTRINSICS = ("roll", "pitch", "yaw", "x", "y", "z")
+
+
+def calib_is_nominal(calib: dict | None) -> bool:
+    """Whether calibration values are a placeholder, not a calibration: the camera exactly at the lidar with no
+    rotation, as ``klane import-bag`` writes without --calib (klane.bag.tree.nominal_calibration). No real
+    camera sits there, so lanes projected with it miss the picture."""
+    return calib is not None and all(calib[k] == 0.0 for k in EXTRINSICS)
+
+
 def line_of(path: Path, ts: str) -> str | None:
     """The raw description line of ``ts`` (without newline), or None."""
     if not path.is_file():

@@ -11,6 +11,7 @@ Endpoints (all JSON unless said):
     GET  /api/frames/{ts}/points.bin                 float32 x, y, z, intensity per point (little endian)
     GET  /api/frames/{ts}/label                      label (flat 144 x 150) + editable polylines + version (labels)
     PUT  /api/frames/{ts}/label                      save polylines -> bev_tensor_label + bev_image_label
+    GET  /api/frames/{ts}/start?source=             lanes to start from: previous/next labelled frame, model  (start)
     POST /api/label/preview                          polylines -> the 144 x 150 label (nothing written)
     GET  /api/models                                 the model list, the active model, its timing  (predictions)
     PUT  /api/models/active                          choose the active model {"id"} (loaded on first use)
@@ -29,12 +30,13 @@ Endpoints (all JSON unless said):
 
 from __future__ import annotations
 
-from klane.app.routers import calib, conditions, descriptions, frames, info, labels, predictions
+from klane.app.routers import calib, conditions, descriptions, frames, info, labels, predictions, start
 
 ROUTERS = [
     info.router,
     frames.router,
     labels.router,
+    start.router,
     predictions.router,
     conditions.router,
     descriptions.router,

@@ -33,6 +33,7 @@ def calib(seq: str, state: StateDep) -> JSONResponse:
         "seq": seq,
         "exists": values is not None,
         "values": values,
+        "nominal": reading.calib_is_nominal(values),
         "version": version,
         "path": state.rel(state.calib_path(seq)),
     }
@@ -51,4 +52,10 @@ def save_calib(seq: str, body: CalibBody, state: StateDep) -> dict:
         version = file_version(path)
     log.info("saved calibration of %s (backup %s)", seq, backup)
     backup = None if backup is None else state.rel(backup)
-    return {"version": version, "values": values, "written": [state.rel(path)], "backup": backup}
+    return {
+        "version": version,
+        "values": values,
+        "nominal": reading.calib_is_nominal(values),
+        "written": [state.rel(path)],
+        "backup": backup,
+    }

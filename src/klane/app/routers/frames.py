@@ -96,6 +96,7 @@ def frame(ts: str, state: StateDep) -> dict:
         description=words,
         problems=problems,
         calibration=calib,
+        calibration_nominal=reading.calib_is_nominal(calib),
         versions={"label": reading.label_version(paths), "calib": calib_version, "conditions": conditions_version},
         label_target=state.rel(paths["label"]),
         model=None if state.predictor is None else state.predictor.name,

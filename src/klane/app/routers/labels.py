@@ -15,9 +15,10 @@ from klane import constants as C
 from klane.app import reading
 from klane.app import validate as V
 from klane.app.editing import editable_polylines, merge_unchanged
-from klane.app.safety import AppError, check_inside, check_version, check_writable_target
+from klane.app.safety import AppError, check_inside, check_version, check_writable_target, file_version
 from klane.app.state import StateDep
 from klane.geometry import labels as L
+from klane.io import vertices as VX
 
 log = logging.getLogger(__name__)
 
@@ -84,11 +85,64 @@ def _editable(state, version: str, lab: np.ndarray) -> tuple[dict, list[int]]:
     return hit
 
 
+def _saved_vertices(state, rec, paths: dict, version: str, lab: np.ndarray) -> tuple[dict, list[int]] | None:
+    """The labeller's own vertices of the label (klane.io.vertices) for the lanes it holds, and which of them give
+    back exactly their cells; None when the frame has no sidecar for this version of the label."""
+    if not rec.seq:
+        return None
+    sidecar = check_inside(state.root_real, VX.vertices_path(state.root, rec.seq, rec.ts), state.root)
+    key = ("vertices", file_version(sidecar), version)
+    hit = state.edit_cache.get(key)
+    if hit is None:
+        try:
+            lanes = VX.read_vertices(sidecar, paths["label"].read_bytes())
+        except ValueError as exc:
+            log.warning("%s", exc)  # a broken sidecar only costs the labeller's vertices: the lanes are refitted
+            lanes = None
+        grid = L.grid_of(lab)
+        present = {int(k) for k in np.unique(grid) if k < C.NUM_LANES}
+        if lanes is None or set(lanes) != present:
+            hit = (None,)
+        else:
+            drawn = {k: np.asarray(v) for k, v in lanes.items()}
+            exact = [k for k in sorted(drawn) if np.array_equal(L.grid_of(L.rasterize_polylines({k: drawn[k]})) == k, grid == k)]  # fmt: skip
+            hit = (_polylines_json(drawn), exact)
+        state.edit_cache.put(key, hit)
+    return None if hit[0] is None else hit
+
+
+def frame_polylines(state, rec, version: str | None = None) -> tuple[np.ndarray, dict, list[int], str] | None:
+    """A labelled frame's label and its lanes as the editor opens them: the labeller's saved vertices when kept,
+    else polylines fitted to the cells; with the exact lanes and where the vertices came from ("saved" or
+    "fitted"). None when the frame has no label. ``version``: the label's (reading.label_version), if known."""
+    paths = state.write_paths(rec)
+    if not paths["label"].exists():
+        return None
+    version = version or reading.label_version(paths)
+    lab = _read_label(state, paths)
+    saved = _saved_vertices(state, rec, paths, version, lab)
+    if saved is not None:
+        return lab, saved[0], saved[1], "saved"
+    polylines, exact = _editable(state, version, lab)
+    return lab, polylines, exact, "fitted"
+
+
 def warm_label(state, rec) -> None:
     """Fill the editable-polyline cache of a frame the page may show next (:meth:`AppState.prefetch`)."""
-    paths = state.write_paths(rec)
-    if paths["label"].exists():
-        _editable(state, reading.label_version(paths), _read_label(state, paths))
+    frame_polylines(state, rec)
+
+
+def _write_vertices(state, rec, paths: dict, polylines: dict) -> str | None:
+    """Keep the labeller's vertices beside the label just written (klane.io.vertices); returns the sidecar's name.
+    Not fatal when it fails: the label is saved, and a sidecar that does not match the label is never used."""
+    try:
+        sidecar = check_writable_target(state.root_real, VX.vertices_path(state.root, rec.seq, rec.ts), state.root)
+        lanes = {k: np.asarray(v).tolist() for k, v in polylines.items()}
+        VX.write_vertices(sidecar, rec.ts, lanes, paths["label"].read_bytes())
+    except (AppError, OSError) as exc:
+        log.warning("frame %s: label saved, its vertices not kept: %s", rec.ts, getattr(exc, "message", exc))
+        return None
+    return state.rel(sidecar)
 
 
 @router.get("/frames/{ts}/label")
@@ -97,11 +151,11 @@ def label(ts: str, state: StateDep) -> JSONResponse:
     paths = state.write_paths(rec)
     version = reading.label_version(paths)
     body = {"ts": ts, "exists": False, "version": version, "label": None, "polylines": {}, "exact_lanes": []}
-    body["path"] = state.rel(paths["label"])
-    if paths["label"].exists():
-        lab = _read_label(state, paths)
-        polylines, exact = _editable(state, version, lab)
-        body.update(exists=True, label=lab.reshape(-1).tolist(), polylines=polylines, exact_lanes=exact)
+    body.update(path=state.rel(paths["label"]), vertices=None)
+    lanes = frame_polylines(state, rec, version)
+    if lanes is not None:
+        lab, polylines, exact, source = lanes
+        body.update(exists=True, label=lab.reshape(-1).tolist(), polylines=polylines, exact_lanes=exact, vertices=source)
     return JSONResponse(body, headers={"ETag": f'"{version}"'})
 
 
@@ -129,6 +183,7 @@ def save_label(ts: str, body: LabelBody, state: StateDep) -> dict:
             klane.io.write_bev_image_label(paths["bev_image_label"], image, overwrite=paths["bev_image_label"].exists())
         except FileExistsError as exc:  # another process created it between our check and the write
             raise AppError(409, f"{exc} (nothing overwritten; reload the frame)") from None
+        sidecar = _write_vertices(state, rec, paths, polylines)  # one more file beside the two (issue 19)
         version = reading.label_version(paths)
         present = dict(rec.paths, label=paths["label"], bev_image_label=paths["bev_image_label"])
         split = rec.split if rec.split in C.LABELLED_SPLITS else "train"
@@ -138,5 +193,6 @@ def save_label(ts: str, body: LabelBody, state: StateDep) -> dict:
     return {
         "version": version,
         "written": [state.rel(paths["label"]), state.rel(paths["bev_image_label"])],
+        "vertices": sidecar,
         "lanes": sorted(polylines),
     }

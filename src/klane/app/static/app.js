@@ -6,6 +6,7 @@ const S = {
   info: null, list: [], total: 0, pos: -1, loadingList: null, filter: { split: "", seq: "", words: new Set() },
   view: "view", frame: null, label: null, pred: null, predError: null, cond: null, calibEdit: null, bevImg: null,
   camImg: null, points: null, pointsTs: null, token: 0, explainQuery: null, desc: null, cameraPoints: 0,
+  startPending: null,
 };
 
 // -- frame list -------------------------------------------------------------------------------------------
@@ -84,7 +85,8 @@ const prev = () => gotoPos(S.pos - 1);
 // the edit goes along to frames of the same sequence.
 function unsaved(to) {
   const out = [];
-  if (S.frame && editor.isDirty()) out.push(`the label of ${S.frame.ts}`);
+  // A starting point left untouched is not lost work: the frame opens with it again.
+  if (S.frame && editor.isDirty() && editor.editedSinceStart()) out.push(`the label of ${S.frame.ts}`);
   if (condDirty()) out.push(`the conditions of ${S.frame.ts}`);
   if (calibDirty() && (!to || to.seq !== S.frame.seq)) out.push(`the calibration of ${S.frame.seq}`);
   return out;
@@ -138,9 +140,10 @@ async function loadFrame(ts, keepEdits, knownFiles) {  // knownFiles: the list's
     editor.setImage(bevImg);
     const present = Object.keys(label.polylines).map(Number);
     editor.setLanes(label.polylines, label.exists ? S.info.lane_colours.map((_, k) => k).filter(k => !present.includes(k)) : []);
-    syncLaneTools();
-    $("label-status").textContent = label.exists ? `editing ${label.path}` : `no label yet; saving writes ${label.path}`;
+    syncLaneTools(); hideConflict();
+    $("label-status").textContent = labelStatus(label);
     $("label-msg").textContent = ""; $("calib-msg").textContent = "";
+    autoStart(token);
     renderInfo(); buildCalibForm(); buildCondForm(); renderAll(); updateDirty();
     $("explain-images").innerHTML = "";
     status(`${frame.seq} ${ts} (${frame.split})`);
@@ -177,8 +180,18 @@ function renderInfo() {
     <tr><td>conditions</td><td>${f.conditions.join(", ") || "-"}</td></tr>
     <tr><td>lanes</td><td>${f.num_lanes ?? "-"}</td></tr>
     <tr><td>sequence</td><td>${f.description.join(", ") || "-"}</td></tr>
-    <tr><td>calib</td><td>${f.calibration ? "✓" : "<span class=missing>none</span>"}</td></tr>
+    <tr><td>calib</td><td>${calibCell(f)}</td></tr>
     <tr><td>files</td><td>${files}</td></tr>${problems}</table>`;
+}
+
+function calibCell(f) {
+  if (!f.calibration) return "<span class=missing>none</span>";
+  if (f.calibration_nominal) return '<span class="missing" id="calib-nominal" title="calib_seq.txt holds placeholder values (camera at the lidar, no rotation), as klane import-bag writes without --calib: lanes and points miss the camera image">nominal: not calibrated (Calibrate tab)</span>';
+  return "✓";
+}
+function labelStatus(label) {
+  if (!label.exists) return `no label yet; saving writes ${label.path}`;
+  return `editing ${label.path} (${label.vertices === "saved" ? "your saved vertices" : "vertices fitted to the cells"})`;
 }
 
 // -- rendering the views ----------------------------------------------------------------------------------
@@ -232,17 +245,23 @@ function onEditorChange(what) {
     refreshPreview();
   }
 }
-async function saveLabel() {
-  const ts = S.frame.ts;
+// opts.overwrite: over a label saved meanwhile (no lane is kept "unchanged": those cells are not what I loaded)
+async function saveLabel(opts) {
+  const ts = S.frame.ts, overwrite = !!(opts && opts.overwrite);
   try {
-    const res = await send("PUT", `/api/frames/${ts}/label`, { lanes: editor.lanesMetres(), unchanged: editor.unchangedLanes(), base_version: S.label.version });
+    const unchanged = overwrite ? [] : editor.unchangedLanes();
+    const res = await send("PUT", `/api/frames/${ts}/label`, { lanes: editor.lanesMetres(), unchanged, base_version: S.label.version });
     const [frame, label] = await Promise.all([api(`/api/frames/${ts}`), api(`/api/frames/${ts}/label`)]);
     S.frame = frame; S.label = label;
     editor.markSaved();  // the user's own points stay; they are the saved state now
+    editor.startSnap = null; startMsg(""); hideConflict();
     syncLaneTools(); renderInfo(); updateListEntry(frame); updateDirty();
     saveMsg("label-msg", `saved ${res.written.join(" and ")} (lanes ${res.lanes.join(", ") || "none"})`, "ok");
-    $("label-status").textContent = `editing ${label.path}`;
-  } catch (e) { saveMsg("label-msg", `label not saved: ${e.message}`, "error"); }
+    $("label-status").textContent = labelStatus(label);
+  } catch (e) {
+    saveMsg("label-msg", `label not saved: ${e.message}`, "error");
+    if (e.status === 409) showConflict(`${e.message}. Your lanes are still here.`);
+  }
 }
 function buildLaneButtons() {
   const span = $("lane-buttons"); span.innerHTML = "";
@@ -301,11 +320,12 @@ function buildFilters() {
   for (const s of S.info.sequences) { const o = document.createElement("option"); o.textContent = s; seqSel.appendChild(o); }
   const chips = $("f-words");
   for (const w of S.info.filter_words) {
-    const chip = document.createElement("span"); chip.className = "chip"; chip.textContent = w; chip.id = `chip-${w}`;
+    const chip = document.createElement("button"); chip.className = "chip"; chip.textContent = w; chip.id = `chip-${w}`;
+    chip.type = "button"; chip.title = `show only ${w} frames (Tab to reach, Enter or Space to toggle)`;
     chip.onclick = async () => {
       const had = S.filter.words.has(w);
       if (had) S.filter.words.delete(w); else S.filter.words.add(w);
-      if (await resetList()) chip.classList.toggle("on", !had); else if (had) S.filter.words.add(w); else S.filter.words.delete(w);
+      if (await resetList()) { chip.classList.toggle("on", !had); chip.setAttribute("aria-pressed", String(!had)); } else if (had) S.filter.words.add(w); else S.filter.words.delete(w);
     };
     chips.appendChild(chip);
   }
@@ -316,22 +336,6 @@ function buildFilters() {
   $("f-split").onchange = onSelect($("f-split"), "split");
   seqSel.onchange = onSelect(seqSel, "seq");
   $("frame-list").addEventListener("scroll", e => { const ol = e.target; if (ol.scrollTop + ol.clientHeight > ol.scrollHeight - 200) loadMore(); });
-}
-function bindKeys() {
-  document.addEventListener("keydown", e => {
-    const tag = (e.target.tagName || "").toLowerCase();
-    if (["input", "select", "textarea"].includes(tag) || e.altKey || e.metaKey) return;
-    if (S.view === "label") {
-      if (/^[0-5]$/.test(e.key)) { selectLane(+e.key); return; }
-      if (e.key === "n") { setMode("new"); return; }
-      if (e.key === "c") { setMode("continue"); return; }
-      if (e.key === "z" || e.key === "Z") { if (e.shiftKey) editor.redo(); else editor.undo(); e.preventDefault(); return; }
-      if (e.key === "y") { editor.redo(); e.preventDefault(); return; }
-    }
-    if (e.ctrlKey) return;
-    if (["ArrowRight", "ArrowDown", "j", "PageDown"].includes(e.key)) { next(); e.preventDefault(); }
-    if (["ArrowLeft", "ArrowUp", "k", "PageUp"].includes(e.key)) { prev(); e.preventDefault(); }
-  });
 }
 function bindButtons() {
   document.querySelectorAll("#tabs button").forEach(b => { b.onclick = () => setView(b.dataset.view); });
@@ -345,7 +349,7 @@ function bindButtons() {
   $("desc-reload").onclick = () => { if (!descDirty() || confirm("Discard your edits of the description file?")) loadDescriptions(); };
   $("l-new").onclick = () => setMode("new"); $("l-continue").onclick = () => setMode("continue");
   $("l-undo").onclick = () => editor.undo(); $("l-redo").onclick = () => editor.redo();
-  $("l-clear").onclick = () => editor.clearLane(); $("l-simplify").onclick = () => editor.simplifyLane(1.0); $("l-save").onclick = saveLabel;
+  $("l-clear").onclick = () => editor.clearLane(); bindStart(); $("l-simplify").onclick = () => editor.simplifyLane(1.0); $("l-save").onclick = saveLabel;
   $("l-zoom-in").onclick = () => editor.zoomBy(1.5); $("l-zoom-out").onclick = () => editor.zoomBy(1 / 1.5); $("l-fit").onclick = () => editor.fit();
   $("v-reset").onclick = () => viewer.reset();
   $("model-select").onchange = e => chooseModel(e.target.value);

@@ -31,13 +31,16 @@ function drawBev(cv, opts) {
     }
     g.globalAlpha = 1;
   }
-  if (opts.cls && S.pred) {  // predicted lanes: a dot in the cell's middle
+  if (opts.cls && S.pred) {  // predicted lanes: a dot in the cell's middle, ringed in white and black so that it
+    // shows on a label cell of its own colour (a plain dot vanished under a full-opacity label)
+    const r = Math.max(1.5, cw * 0.5);
     for (let i = 0; i < S.pred.lanes.length; i++) {
       const v = S.pred.lanes[i];
       if (v >= colours.length) continue;
       const x = (i % grid.cols + 0.5) * cw, y = (Math.floor(i / grid.cols) + 0.5) * ch;
-      g.beginPath(); g.arc(x, y, Math.max(1.5, cw * 0.55), 0, 2 * Math.PI);
-      g.fillStyle = rgb(colours[v]); g.fill(); g.strokeStyle = "#000"; g.lineWidth = 0.75; g.stroke();
+      g.beginPath(); g.arc(x, y, r + 1, 0, 2 * Math.PI); g.fillStyle = "#000"; g.fill();
+      g.beginPath(); g.arc(x, y, r, 0, 2 * Math.PI); g.fillStyle = "#fff"; g.fill();
+      g.beginPath(); g.arc(x, y, Math.max(0.8, r - 1), 0, 2 * Math.PI); g.fillStyle = rgb(colours[v]); g.fill();
     }
   }
   if (opts.conf && S.pred) {  // the confidence heatmap on top, its opacity following the probability

@@ -13,7 +13,8 @@ function drawCalibCamera() {
 }
 function buildCalibForm() {
   const form = $("calib-form"); form.innerHTML = "";
-  $("calib-seq").textContent = `${S.frame.seq}${S.frame.calibration ? "" : " (no calib_seq.txt yet)"}`;
+  const nominal = S.frame.calibration_nominal ? " (nominal placeholder values: lanes miss the picture until calibrated)" : "";
+  $("calib-seq").textContent = `${S.frame.seq}${S.frame.calibration ? nominal : " (no calib_seq.txt yet)"}`;
   for (const k of S.info.calib_fields) {
     const v = S.calibEdit[k], [span, step] = CALIB_SPAN[k], unit = S.info.calib_ranges[k].unit;
     const row = document.createElement("div"); row.className = "row";
@@ -41,7 +42,7 @@ async function saveCalib() {
   if (bad.length) { saveMsg("calib-msg", `calibration not saved: ${bad.join(", ")} must be numbers`, "error"); return; }
   try {
     const res = await send("PUT", `/api/sequences/${S.frame.seq}/calib`, { values, base_version: S.frame.versions.calib });
-    S.frame.versions.calib = res.version; S.frame.calibration = res.values; S.calibEdit = Object.assign({}, res.values);
+    S.frame.versions.calib = res.version; S.frame.calibration = res.values; S.frame.calibration_nominal = res.nominal; S.calibEdit = Object.assign({}, res.values);
     const kept = res.backup ? `; previous file kept as ${res.backup}` : "";
     saveMsg("calib-msg", `saved ${res.written.join(", ")}${kept}`, "ok");
     updateDirty(); renderInfo();

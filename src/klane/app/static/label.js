@@ -5,6 +5,14 @@
 // Modes: "continue" adds a click to the selected lane at its nearer end (or inserts it on a segment), so a lane
 // never jumps back from its far end; "new" starts the selected lane afresh with the next click, then continues.
 // "No line" lanes are kept in the editor but left out of the label.
+//
+// Only the selected lane's points are grabbed, moved or deleted: a click near another lane's point adds to the
+// selected lane (switching lanes silently made the next click extend the wrong one). Lanes are selected by the
+// lane buttons or keys 0-5.
+//
+// Starting points (start.js): a frame may open with lanes taken from a neighbouring labelled frame or from the
+// model (setStart), undoable, not saved until the labeller saves; the model's lanes are also shown as proposals
+// (dashed, hollow points) that one key accepts (acceptProposal / acceptAll).
 "use strict";
 
 class LabelEditor {
@@ -14,6 +22,7 @@ class LabelEditor {
     this.lanes = {}; this.lane = 2; this.mode = "continue"; this.noLine = new Set();
     this.undoStack = []; this.redoStack = []; this.loaded = {}; this.loadedNoLine = new Set();
     this.view = { s: 1, ox: 0, oy: 0 }; this.drag = null; this.fitted = false; this.hover = null;
+    this.proposals = {}; this.startSnap = null; this.startWhat = null;
     this.bindMouse();
   }
   configure(grid) {
@@ -33,8 +42,64 @@ class LabelEditor {
     for (const [k, pts] of Object.entries(polylines || {})) this.lanes[k] = pts.map(p => this.fromMetres(p));
     this.noLine = new Set(noLine || []); this.loaded = JSON.parse(JSON.stringify(this.lanes));
     this.loadedNoLine = new Set(this.noLine); this.undoStack = []; this.redoStack = [];
+    this.proposals = {}; this.startSnap = null; this.startWhat = null;
     this.mode = (this.lanes[this.lane] || []).length ? "continue" : "new";
     this.draw(); this.onChange(null);
+  }
+  replaceLanes(polylines, what) {  // other lanes in place of the current ones (undoable), e.g. another tab's save
+    this.push(); this.lanes = {};
+    for (const [k, pts] of Object.entries(polylines || {})) this.lanes[k] = pts.map(p => this.fromMetres(p));
+    this.noLine = new Set(); this.mode = (this.lanes[this.lane] || []).length ? "continue" : "new";
+    this.changed(what);
+  }
+  setStart(polylines, what) {  // a starting point: lanes to begin from, not saved work until the labeller saves
+    this.replaceLanes(polylines, `starting point: ${what}`);
+    this.startSnap = this.snapshot(); this.startWhat = what;
+  }
+  editedSinceStart() { return this.startSnap === null || this.snapshot() !== this.startSnap; }
+  setProposals(polylines) {  // the model's lanes, shown dashed until accepted
+    this.proposals = {};
+    for (const [k, pts] of Object.entries(polylines || {})) this.proposals[k] = pts.map(p => this.fromMetres(p));
+    this.draw();
+  }
+  acceptProposal(k) {
+    const pts = this.proposals[k];
+    if (!pts || !pts.length) return false;
+    this.push(); this.lanes[k] = pts.map(p => p.slice()); this.noLine.delete(+k);
+    this.changed(`lane ${k}: model's lane accepted (${pts.length} points)`);
+    return true;
+  }
+  acceptAll() {
+    const ks = Object.keys(this.proposals).filter(k => this.proposals[k].length);
+    if (!ks.length) return false;
+    this.push();
+    this.lanes = {}; this.noLine = new Set();
+    for (const k of ks) this.lanes[k] = this.proposals[k].map(p => p.slice());
+    this.mode = (this.lanes[this.lane] || []).length ? "continue" : "new";
+    this.changed(`model's lanes accepted: ${ks.join(", ")}`);
+    return true;
+  }
+  renumber(to) {  // the selected lane gets id `to`; a lane already there takes the selected lane's id (a swap)
+    const from = this.lane;
+    if (to === from || !(this.lanes[from] || []).length) return false;
+    this.push();
+    const a = this.lanes[from] || [], b = this.lanes[to] || [], aOff = this.noLine.has(from), bOff = this.noLine.has(to);
+    this.lanes[to] = a; this.lanes[from] = b;
+    this.noLine.delete(from); this.noLine.delete(to); if (aOff) this.noLine.add(to); if (bOff) this.noLine.add(from);
+    this.lane = to; this.mode = "continue";
+    this.changed(b.length ? `lanes ${from} and ${to} swapped` : `lane ${from} renumbered ${to}`);
+    return true;
+  }
+  shiftIds(delta) {  // every lane's id moves by delta (a model that numbered all lanes one off); refused past 0..5
+    const ks = Object.keys(this.lanes).filter(k => this.lanes[k].length).map(Number);
+    if (!ks.length || ks.some(k => k + delta < 0 || k + delta >= this.colours.length)) return false;
+    this.push();
+    const lanes = {}, noLine = new Set();
+    for (const k of ks) { lanes[k + delta] = this.lanes[k]; if (this.noLine.has(k)) noLine.add(k + delta); }
+    this.lanes = lanes; this.noLine = noLine; this.lane = Math.min(Math.max(this.lane + delta, 0), this.colours.length - 1);
+    this.mode = (this.lanes[this.lane] || []).length ? "continue" : "new";
+    this.changed(`lane ids ${delta > 0 ? "+" : ""}${delta}: lanes ${ks.map(k => k + delta).join(", ")}`);
+    return true;
   }
   markSaved() {  // what is on screen was just saved: it is the new reference for "unchanged" and "dirty"
     this.loaded = JSON.parse(JSON.stringify(Object.fromEntries(Object.entries(this.lanes).filter(([, p]) => p.length))));
@@ -66,7 +131,10 @@ class LabelEditor {
     this.push(); if (on) this.noLine.add(k); else this.noLine.delete(k);
     this.changed(`lane ${k}: ${on ? "marked 'no line'" : "'no line' unticked"}`);
   }
-  clearLane() { if (!(this.lanes[this.lane] || []).length) return; this.push(); this.lanes[this.lane] = []; this.changed(`lane ${this.lane}: cleared`); }
+  clearLane() {  // "Delete lane": its points go; the next click starts it afresh
+    if (!(this.lanes[this.lane] || []).length) return;
+    this.push(); this.lanes[this.lane] = []; this.mode = "new"; this.changed(`lane ${this.lane}: deleted`);
+  }
   simplifyLane(tolerance) {  // Ramer-Douglas-Peucker in image pixels (1 px = 4 cm), undoable
     const pts = this.lanes[this.lane] || [];
     if (pts.length < 3) return;
@@ -100,12 +168,12 @@ class LabelEditor {
     else this.lanes[k].push(p);
     this.changed(`lane ${k}: point added (${this.lanes[k].length} points)${wasNoLine ? ", 'no line' unticked" : ""}`);
   }
-  hit(sx, sy) {  // nearest point within 7 screen px, the selected lane first
+  hit(sx, sy) {  // the selected lane's nearest point within 7 screen px (other lanes' points are not grabbed)
     let best = null, bestD = 49;
-    const order = [String(this.lane), ...Object.keys(this.lanes).filter(k => k !== String(this.lane))];
-    for (const k of order) (this.lanes[k] || []).forEach((p, i) => {
+    const k = String(this.lane);
+    (this.lanes[k] || []).forEach((p, i) => {
       const [x, y] = this.toScreen(p), d = (x - sx) ** 2 + (y - sy) ** 2;
-      if (d < bestD - (k === String(this.lane) ? 1e-9 : 0)) { bestD = d; best = { k, i }; }
+      if (d < bestD) { bestD = d; best = { k, i }; }
     });
     return best;
   }
@@ -145,7 +213,7 @@ class LabelEditor {
       if (e.button === 1 || (e.button === 0 && e.shiftKey)) { this.drag = { pan: true, last: [sx, sy] }; e.preventDefault(); return; }
       if (e.button !== 0) return;
       const h = this.hit(sx, sy);
-      if (h && this.mode !== "new") { this.drag = { k: h.k, i: h.i, before: this.snapshot(), moved: false }; this.lane = +h.k; this.draw(); return; }
+      if (h && this.mode !== "new") { this.drag = { k: h.k, i: h.i, before: this.snapshot(), moved: false }; return; }
       const [c, r] = this.toImage(sx, sy);
       if (c < 0 || r < 0 || c > this.cols || r > this.rows) return;
       const p = [Math.min(c, this.cols - 0.01), Math.min(r, this.rows - 0.01)], seg = this.mode === "new" ? -1 : this.nearSegment(sx, sy);
@@ -202,8 +270,19 @@ class LabelEditor {
       }
       g.globalAlpha = 1;
     }
+    this.drawProposals(g);
     this.drawRubberBand(g);
     g.lineWidth = 1;
+  }
+  drawProposals(g) {  // the model's lanes not yet accepted: dashed, hollow points
+    for (const [k, pts] of Object.entries(this.proposals)) {
+      if (!pts.length || sameJSON(pts, this.lanes[k])) continue;
+      const col = `rgb(${this.colours[k].join(",")})`;
+      g.strokeStyle = col; g.lineWidth = 1.5; g.setLineDash([6, 5]); g.beginPath();
+      pts.forEach((p, i) => { const [x, y] = this.toScreen(p); if (i) g.lineTo(x, y); else g.moveTo(x, y); });
+      g.stroke(); g.setLineDash([]);
+      for (const p of pts) { const [x, y] = this.toScreen(p); g.beginPath(); g.arc(x, y, 3.5, 0, 2 * Math.PI); g.stroke(); }
+    }
   }
   drawRubberBand(g) {
     const pts = this.lanes[this.lane] || [];

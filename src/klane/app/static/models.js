@@ -41,6 +41,7 @@ function requestPrediction(ts, token) {
   api(`/api/frames/${ts}/prediction`).then(pred => {
     if (token !== S.token) return;
     S.pred = pred; S.info.models.timing = pred.timing; renderAll();
+    loadProposals(ts, token);  // the model's lanes as editable proposals (start.js)
   }).catch(e => { if (token === S.token) { S.predError = e.message; renderMetrics(); } });
 }
 function scoreCells(s) {

@@ -1,0 +1,82 @@
+// The keyboard: one table of shortcuts that both the key handler and the overlay ("?") read, so the overlay
+// cannot drift from what the keys do. A labeller can work a whole frame with the keys, the mouse only placing
+// points. Shortcuts keep working after a click on a checkbox, a button or a closed dropdown (focus there used to
+// swallow every key); only text fields take the keys, and a focused dropdown or slider keeps its arrow keys.
+"use strict";
+
+const TAB_ORDER = ["view", "calib", "cond", "label", "desc", "explain"];
+const digit = e => (/^Digit[0-5]$/.test(e.code) ? +e.code.slice(5) : null);
+const plain = e => !e.ctrlKey && !e.metaKey && !e.altKey;
+
+// {keys, what, view ("" = any), when(e) -> bool, run(e)}
+const SHORTCUTS = [
+  { keys: "0 … 5", what: "select lane 0-5", view: "label", when: e => plain(e) && !e.shiftKey && digit(e) !== null, run: e => selectLane(digit(e)) },
+  { keys: "Shift + 0 … 5", what: "renumber the selected lane (swaps with a lane already there)", view: "label", when: e => plain(e) && e.shiftKey && digit(e) !== null, run: e => renumberLane(digit(e)) },
+  { keys: "[ / ]", what: "every lane id one left / right", view: "label", when: e => plain(e) && (e.key === "[" || e.key === "]"), run: e => shiftLaneIds(e.key === "[" ? -1 : 1) },
+  { keys: "n / c", what: "new lane / continue mode", view: "label", when: e => plain(e) && (e.key === "n" || e.key === "c"), run: e => setMode(e.key === "n" ? "new" : "continue") },
+  { keys: "x", what: "toggle 'no line' of the selected lane", view: "label", when: e => plain(e) && e.key === "x", run: () => { editor.setNoLine(editor.lane, !editor.noLine.has(editor.lane)); syncLaneTools(); } },
+  { keys: "Delete", what: "delete the selected lane", view: "label", when: e => plain(e) && (e.key === "Delete" || e.key === "Backspace"), run: () => editor.clearLane() },
+  { keys: "a / A", what: "accept the model's lane / all its lanes", view: "label", when: e => plain(e) && (e.key === "a" || e.key === "A"), run: e => (e.key === "A" ? acceptAll() : acceptLane()) },
+  { keys: "p / P", what: "start from the previous / next labelled frame", view: "label", when: e => plain(e) && (e.key === "p" || e.key === "P"), run: e => startFrom(e.key === "p" ? "previous" : "next", S.token).then(syncLaneTools) },
+  { keys: "z / y", what: "undo / redo (Shift + z: redo)", view: "label", when: e => plain(e) && ["z", "Z", "y"].includes(e.key), run: e => (e.key === "z" ? editor.undo() : editor.redo()) },
+  { keys: "f", what: "fit the BEV to the pane", view: "label", when: e => plain(e) && e.key === "f", run: () => editor.fit() },
+  { keys: "s / Ctrl + s", what: "save (label, calibration or conditions, as the tab shows)", view: "", when: e => !e.altKey && (e.key === "s" || e.key === "S") && (plain(e) || e.ctrlKey || e.metaKey), run: () => saveShownTab() },
+  { keys: "→ ↓ j PgDn", what: "next frame", view: "", when: e => plain(e) && ["ArrowRight", "ArrowDown", "j", "PageDown"].includes(e.key), run: () => next() },
+  { keys: "← ↑ k PgUp", what: "previous frame", view: "", when: e => plain(e) && ["ArrowLeft", "ArrowUp", "k", "PageUp"].includes(e.key), run: () => prev() },
+  { keys: "Alt + 1 … 6", what: "tabs: View, Calibrate, Conditions, Label, Descriptions, Explain", view: "", when: e => e.altKey && /^Digit[1-6]$/.test(e.code), run: e => switchTab(TAB_ORDER[+e.code.slice(5) - 1]) },
+  { keys: "Tab, Enter / Space", what: "move to a control (condition chips, checkboxes, buttons) and press it", view: "", when: () => false, run: () => {} },
+  { keys: "?", what: "this list (Esc closes it)", view: "", when: e => e.key === "?", run: () => toggleKeysHelp() },
+];
+
+function switchTab(v) {
+  const tab = document.querySelector(`#tabs button[data-view=${v}]`);
+  if (tab && !tab.disabled) setView(v);
+}
+function saveShownTab() {
+  if (S.view === "label" && !$("l-save").disabled) saveLabel();
+  else if (S.view === "calib" && !$("calib-save").disabled) saveCalib();
+  else if (S.view === "cond" && !$("cond-save").disabled) saveCond();
+  else if (S.view === "desc" && !$("desc-save").disabled) saveDescriptions();
+  else status("nothing to save here");
+}
+function keysHelpHtml() {
+  const rows = SHORTCUTS.map(s => `<tr><td><kbd>${escapeHtml(s.keys)}</kbd></td><td>${escapeHtml(s.what)}${s.view ? ' <span class="note">(Label tab)</span>' : ""}</td></tr>`);
+  return `<h3>Keyboard</h3><table>${rows.join("")}</table><p class="note">Mouse, Label tab: click adds a point to the selected lane,
+    drag moves one of its points, right-click deletes one, wheel zooms, shift-drag pans.</p>`;
+}
+function toggleKeysHelp(show) {
+  const el = $("keys-help");
+  el.hidden = show === undefined ? !el.hidden : !show;
+  if (!el.hidden) el.innerHTML = keysHelpHtml();
+}
+// Where a key belongs to the control that has the focus rather than to a shortcut.
+function keyForControl(e) {
+  const t = e.target, tag = (t.tagName || "").toLowerCase();
+  if (tag === "textarea" || t.isContentEditable) return true;
+  if (tag === "input") {
+    const type = (t.type || "text").toLowerCase();
+    if (type === "range") return e.key.startsWith("Arrow") || e.key.startsWith("Page");
+    if (["checkbox", "radio", "button", "submit", "reset", "color", "file"].includes(type)) return e.key === " " || e.key === "Enter";
+    return !e.altKey;  // text, number: typing
+  }
+  if (tag === "select") return e.key.startsWith("Arrow") || e.key === " " || e.key === "Enter";
+  if (tag === "button" || tag === "summary") return e.key === " " || e.key === "Enter";
+  return false;
+}
+function bindKeys() {
+  document.addEventListener("keydown", e => {
+    if (e.key === "Escape" && !$("keys-help").hidden) { toggleKeysHelp(false); return; }
+    if (keyForControl(e)) return;
+    for (const s of SHORTCUTS) {
+      if ((s.view && s.view !== S.view) || !s.when(e)) continue;
+      e.preventDefault(); s.run(e); return;
+    }
+  });
+  // A dropdown gives the focus back once a value is chosen (its arrow keys would take the frame keys).
+  document.querySelectorAll("select").forEach(sel => sel.addEventListener("change", () => sel.blur()));
+  $("keys-help").addEventListener("click", () => toggleKeysHelp(false));
+  TAB_ORDER.forEach((v, i) => {
+    const b = document.querySelector(`#tabs button[data-view=${v}]`);
+    if (b) b.dataset.key = `Alt+${i + 1}`;
+  });
+}
