@@ -163,9 +163,10 @@ def click_image(page, points) -> None:
 
 
 def test_draw_lane_and_save(page, tree):
+    page.click("#tabs button[data-view=label]")
+    page.select_option("#l-start-from", "none")  # from scratch: no lanes of the previous labelled frame
     page.locator("#frame-list li").nth(2).click()
     wait_frame(page, TS["unlabelled"])
-    page.click("#tabs button[data-view=label]")
     page.click("#lane-0")
     click_image(page, [(100.5, 100.5), (110.5, 600.5), (120.5, 1100.5)])
     page.keyboard.press("3")
@@ -226,9 +227,10 @@ def test_second_tab_cannot_overwrite_silently(page, tree):
     other.goto(page.url)
     other.wait_for_selector("body[data-ready='1']", timeout=15000)
     for pg in (page, other):
+        pg.click("#tabs button[data-view=label]")
+        pg.select_option("#l-start-from", "none")  # from scratch
         pg.locator("#frame-list li").nth(2).click()
         wait_frame(pg, TS["unlabelled"])
-        pg.click("#tabs button[data-view=label]")
     page.click("#lane-1")
     click_image(page, [(150.5, 100.5), (150.5, 1000.5)])
     page.click("#l-save")

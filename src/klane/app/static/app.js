@@ -248,6 +248,7 @@ function onEditorChange(what) {
 // opts.overwrite: over a label saved meanwhile (no lane is kept "unchanged": those cells are not what I loaded)
 async function saveLabel(opts) {
   const ts = S.frame.ts, overwrite = !!(opts && opts.overwrite);
+  $("label-msg").textContent = "saving ..."; $("label-msg").className = "msg";
   try {
     const unchanged = overwrite ? [] : editor.unchangedLanes();
     const res = await send("PUT", `/api/frames/${ts}/label`, { lanes: editor.lanesMetres(), unchanged, base_version: S.label.version });

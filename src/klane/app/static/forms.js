@@ -11,10 +11,13 @@ const calibDirty = () => !!S.frame && !!S.calibEdit && !sameJSON(S.calibEdit, Ob
 function drawCalibCamera() {
   drawCamera($("calib-camera"), S.calibEdit, laneSets(true, true), "line", $("c-points").checked);
 }
-function buildCalibForm() {
-  const form = $("calib-form"); form.innerHTML = "";
+function calibHeading() {
   const nominal = S.frame.calibration_nominal ? " (nominal placeholder values: lanes miss the picture until calibrated)" : "";
   $("calib-seq").textContent = `${S.frame.seq}${S.frame.calibration ? nominal : " (no calib_seq.txt yet)"}`;
+}
+function buildCalibForm() {
+  const form = $("calib-form"); form.innerHTML = "";
+  calibHeading();
   for (const k of S.info.calib_fields) {
     const v = S.calibEdit[k], [span, step] = CALIB_SPAN[k], unit = S.info.calib_ranges[k].unit;
     const row = document.createElement("div"); row.className = "row";
@@ -45,7 +48,7 @@ async function saveCalib() {
     S.frame.versions.calib = res.version; S.frame.calibration = res.values; S.frame.calibration_nominal = res.nominal; S.calibEdit = Object.assign({}, res.values);
     const kept = res.backup ? `; previous file kept as ${res.backup}` : "";
     saveMsg("calib-msg", `saved ${res.written.join(", ")}${kept}`, "ok");
-    updateDirty(); renderInfo();
+    updateDirty(); renderInfo(); calibHeading();
   } catch (e) { saveMsg("calib-msg", `calibration not saved: ${e.message}`, "error"); }
 }
 

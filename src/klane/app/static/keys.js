@@ -52,6 +52,7 @@ function toggleKeysHelp(show) {
 // Where a key belongs to the control that has the focus rather than to a shortcut.
 function keyForControl(e) {
   const t = e.target, tag = (t.tagName || "").toLowerCase();
+  if ((e.ctrlKey || e.metaKey) && (e.key === "s" || e.key === "S")) return false;  // Ctrl + s saves from a text field too
   if (tag === "textarea" || t.isContentEditable) return true;
   if (tag === "input") {
     const type = (t.type || "text").toLowerCase();

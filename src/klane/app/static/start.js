@@ -97,6 +97,7 @@ async function loadTheirs() {  // the saved label in place of mine; z gives mine
   saveMsg("label-msg", `showing the label saved meanwhile (${label.exists ? Object.keys(label.polylines).length + " lanes" : "deleted"}); z: your lanes`, "ok");
 }
 async function saveMineOver() {  // my lanes over the label saved meanwhile
+  hideConflict(); $("label-msg").textContent = "saving ...";
   const ts = S.frame.ts, label = await api(`/api/frames/${ts}/label`);
   if (!S.frame || S.frame.ts !== ts) return;
   S.label = Object.assign({}, S.label, { version: label.version });

@@ -1,0 +1,200 @@
+"""Labelling a sequence (issue 19) through the API: the labeller's vertices kept beside the label where the published
+loaders never look, starting points from the neighbouring labelled frame and from the model, the nominal-calibration
+flag, and an imported tree (relative OUT) opening in the app."""
+
+from __future__ import annotations
+
+import json
+import os
+
+import numpy as np
+import pytest
+
+import klane.io
+import klane.labels
+from klane.io import vertices as VX
+from klane.io.check import check_tree
+from klane.io.pickles import read_label
+from tests.app.test_api import client_for, lanes_json
+from tests.app.tree import TS, lane_polylines
+
+FOUR_POINTS = {2: np.array([[2.5, 1.6], [15.0, 2.1], [30.0, 1.2], [44.0, 1.9]]), 3: np.array([[3.0, -1.8], [44.0, -1.7]])}
+
+
+def save(client, ts, lanes, unchanged=()):
+    version = client.get(f"/api/frames/{ts}/label").json()["version"]
+    body = {"lanes": lanes_json(lanes), "base_version": version, "unchanged": list(unchanged)}
+    res = client.put(f"/api/frames/{ts}/label", json=body)
+    assert res.status_code == 200, res.text
+    return res.json()
+
+
+# -- the published loaders' view of a tree, restated from baseline/datasets/klane.py and avelane_vis.py ----------
+# Both list train/ (every entry is a sequence), each sequence's bev_tensor_label/ (every entry is a label, its ts
+# the text after the last "_" before the first ".") and the five data folders by name, and test/ (every entry a
+# label whose ts must be found among the sequences' bev_tensor/ files: list.index raises otherwise).
+
+DATA_TYPES = ("bev_image", "bev_image_label", "bev_tensor", "frontal_img", "pc")
+
+
+def _ts(name: str) -> str:
+    return name.split(".")[0].split("_")[-1]
+
+
+def published_train_labels(root) -> dict[str, str]:
+    out = {}
+    for seq in os.listdir(root / "train"):
+        for kind in DATA_TYPES:
+            os.listdir(root / "train" / seq / kind)  # raises on a missing folder, as the loaders do
+        for name in sorted(os.listdir(root / "train" / seq / "bev_tensor_label")):
+            out[_ts(name)] = str(root / "train" / seq / "bev_tensor_label" / name)
+    return out
+
+
+def published_test_labels(root) -> dict[str, str]:
+    tensors = [_ts(n) for seq in os.listdir(root / "train") for n in os.listdir(root / "train" / seq / "bev_tensor")]
+    out = {}
+    for name in sorted(os.listdir(root / "test")):
+        tensors.index(_ts(name))  # ValueError for an entry that is no frame's label
+        out[_ts(name)] = str(root / "test" / name)
+    return out
+
+
+def test_vertices_come_back_as_drawn(tree):
+    client = client_for(tree)
+    for ts in (TS["unlabelled"], TS["test_b"]):  # a train and a test frame: both sidecars sit in the sequence
+        res = save(client, ts, FOUR_POINTS)
+        seq = "seq_1" if ts == TS["unlabelled"] else "seq_2"
+        sidecar = tree / "train" / seq / ".klane-vertices" / f"vertices_{ts}.json"
+        assert res["vertices"] == str(sidecar.relative_to(tree)) and sidecar.is_file()
+        body = client.get(f"/api/frames/{ts}/label").json()
+        assert body["vertices"] == "saved"
+        assert {k: len(v) for k, v in body["polylines"].items()} == {"2": 4, "3": 2}  # not a refitted staircase
+        np.testing.assert_allclose(body["polylines"]["2"], FOUR_POINTS[2], atol=1e-4)
+        assert set(body["exact_lanes"]) == {2, 3}
+    assert klane.io.DatasetIndex(tree).problems == []
+
+
+@pytest.fixture(scope="module")
+def synth_tree(tmp_path_factory):
+    sim = pytest.importorskip("klane.sim")
+    return sim.generate(tmp_path_factory.mktemp("synth") / "KLane", frames=4, seed=5, preset="small", camera=False)
+
+
+@pytest.mark.slow
+def test_the_published_loaders_still_load_a_tree_with_sidecars(synth_tree):
+    client = client_for(synth_tree)
+    index = klane.io.DatasetIndex(synth_tree)
+    frames = {split: next(r for r in index.frames if r.split == split) for split in ("train", "test")}
+    for rec in frames.values():
+        save(client, rec.ts, FOUR_POINTS)
+        assert VX.vertices_path(synth_tree, rec.seq, rec.ts).is_file()
+    train, test = published_train_labels(synth_tree), published_test_labels(synth_tree)
+    assert sorted(train) == sorted(r.ts for r in index.frames if r.split == "train")
+    assert sorted(test) == sorted(r.ts for r in index.frames if r.split == "test")
+    for path in [*train.values(), *test.values()]:
+        assert read_label(path).shape == (144, 150)
+    np.testing.assert_array_equal(
+        read_label(test[frames["test"].ts]), klane.labels.rasterize_polylines(FOUR_POINTS)
+    )
+    report = check_tree(synth_tree, depth="quick")
+    assert report.tree_problems == [] and report.broken == {}
+    assert klane.io.DatasetIndex(synth_tree).problems == []
+
+
+def test_a_label_changed_by_another_tool_is_refitted_not_shown_with_stale_vertices(tree):
+    client = client_for(tree)
+    ts = TS["unlabelled"]
+    save(client, ts, FOUR_POINTS)
+    other = lane_polylines(0.5)  # another tool rewrites the label
+    path = klane.io.frame_paths(tree, "seq_1", ts, "train")["label"]
+    klane.io.write_label(path, klane.labels.rasterize_polylines(other), overwrite=True)
+    body = client.get(f"/api/frames/{ts}/label").json()
+    assert body["vertices"] == "fitted" and sorted(body["polylines"]) == ["1", "2", "3", "4"]
+    sidecar = VX.vertices_path(tree, "seq_1", ts)
+    sidecar.write_text("{not json")  # a broken sidecar costs the vertices only
+    assert client.get(f"/api/frames/{ts}/label").json()["vertices"] == "fitted"
+    with pytest.raises(ValueError, match="not JSON"):
+        VX.read_vertices(sidecar, path.read_bytes())
+
+
+def test_sidecar_format_is_checked(tmp_path):
+    path = tmp_path / "v.json"
+    label = b"label bytes"
+    VX.write_vertices(path, "000001000000000", {2: [[1.0, 2.0], [3.0, 4.0]], 4: []}, label)
+    assert VX.read_vertices(path, label) == {2: [[1.0, 2.0], [3.0, 4.0]]}
+    assert VX.read_vertices(path, b"other label") is None
+    data = json.loads(path.read_text())
+    data["lanes"]["7"] = [[0.0, 0.0]]
+    path.write_text(json.dumps(data))
+    with pytest.raises(ValueError, match="lane id '7'"):
+        VX.read_vertices(path, label)
+    with pytest.raises(ValueError, match="no sequence folder"):
+        VX.vertices_path(tmp_path, "", "000001000000000")
+
+
+# -- starting points ------------------------------------------------------------------------------------------
+
+
+def test_start_from_the_neighbouring_labelled_frame(tree):
+    client = client_for(tree)
+    ts = TS["unlabelled"]  # seq_1: train_a, train_b (labelled), then this one
+    prev = client.get(f"/api/frames/{ts}/start?source=previous").json()
+    assert prev["from_ts"] == TS["train_b"] and sorted(prev["polylines"]) == ["1", "2", "3", "4"]
+    assert all(len(v) == 2 for v in prev["polylines"].values())  # straight lanes: two vertices each
+    assert client.get(f"/api/frames/{ts}/start?source=next").json()["from_ts"] is None  # the sequence's last frame
+    first = client.get(f"/api/frames/{TS['train_a']}/start?source=next").json()
+    assert first["from_ts"] == TS["train_b"]
+    assert client.get(f"/api/frames/{TS['train_a']}/start?source=previous").json()["from_ts"] is None
+    save(client, TS["train_b"], FOUR_POINTS)  # the labeller's own vertices propagate, not a refit
+    again = client.get(f"/api/frames/{ts}/start?source=previous").json()
+    np.testing.assert_allclose(again["polylines"]["2"], FOUR_POINTS[2], atol=1e-4)
+    bad = client.get(f"/api/frames/{ts}/start?source=sideways")
+    assert bad.status_code == 400 and "previous, next, model" in bad.json()["detail"]
+
+
+class FixedLanes:
+    """A fake model: the tree's four straight lanes, numbered one too high (as the heuristic numbered them)."""
+
+    name = "fixed-lanes"
+    model = None
+
+    def predict(self, record):
+        polylines = {k + 1: v for k, v in lane_polylines(0.0).items()}
+        grid = klane.labels.grid_of(klane.labels.rasterize_polylines(polylines))
+        return {"conf": (grid != 255).astype(np.float32), "cls": grid}
+
+
+def test_start_from_the_model_gives_few_point_lanes_with_ids(tree):
+    assert client_for(tree).get(f"/api/frames/{TS['unlabelled']}/start?source=model").status_code == 404
+    body = client_for(tree, FixedLanes()).get(f"/api/frames/{TS['unlabelled']}/start?source=model").json()
+    assert body["model"] == "fixed-lanes" and sorted(body["polylines"]) == ["2", "3", "4", "5"]
+    assert all(len(v) == 2 for v in body["polylines"].values())
+    y = {k: np.mean(np.array(v)[:, 1]) for k, v in body["polylines"].items()}
+    assert y["2"] == pytest.approx(5.25, abs=0.1) and y["5"] == pytest.approx(-5.25, abs=0.1)
+
+
+def test_nominal_calibration_is_flagged(tree):
+    client = client_for(tree)
+    assert client.get(f"/api/frames/{TS['train_a']}").json()["calibration_nominal"] is False
+    nominal = klane.io.Calibration(960.0, 960.0, 960.0, 600.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)  # import-bag's placeholder
+    klane.io.write_calib(tree / "train" / "seq_1" / "calib_seq.txt", nominal, backup=False, overwrite=True)
+    assert client_for(tree).get(f"/api/frames/{TS['train_a']}").json()["calibration_nominal"] is True
+
+
+@pytest.mark.slow
+def test_an_imported_tree_with_a_relative_out_opens_in_the_app(tmp_path, monkeypatch):
+    from klane.cli import main
+
+    monkeypatch.chdir(tmp_path)
+    assert main(["synth", "KLane", "--frames", "2", "--preset", "small", "--seed", "1", "--no-camera"]) == 0
+    assert main(["export-bag", "KLane", "drive.bag", "--no-camera"]) == 0
+    assert main(["import-bag", "drive.bag", "relout", "--conditions", "urban,daylight", "--no-camera"]) == 0
+    client = client_for("relout")
+    frames = client.get("/api/frames").json()["frames"]
+    assert len(frames) == 2 and all(f["split"] == "unlabelled" for f in frames)
+    detail = client.get(f"/api/frames/{frames[0]['ts']}").json()
+    assert detail["calibration_nominal"] is True and detail["description"] == ["urban", "daylight"]
+    assert client.get(f"/api/frames/{frames[0]['ts']}/bev.png").status_code == 200
+    res = save(client, frames[0]["ts"], FOUR_POINTS)
+    assert res["vertices"].startswith("train/seq_1/.klane-vertices/")
