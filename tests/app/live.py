@@ -58,3 +58,45 @@ def browser_available() -> str | None:
     except ImportError:
         return "playwright is not installed"
     return None
+
+
+@contextlib.contextmanager
+def app_process(data_root, *args: str, timeout_s: float = 120):
+    """Yield the base URL of ``klane app --data-root DATA_ROOT ARGS`` run in its own process, as a user runs it
+    (the server does not share the interpreter with the caller); stop it afterwards. The klane of this checkout
+    (its src/ first on PYTHONPATH)."""
+    import subprocess
+    import sys
+    import tempfile
+    import urllib.request
+    from pathlib import Path
+
+    port = free_port()
+    src = str(Path(__file__).resolve().parents[2] / "src")
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([src, os.environ.get("PYTHONPATH", "")]).rstrip(os.pathsep))
+    cmd = [sys.executable, "-m", "klane", "app", "--data-root", str(data_root), "--port", str(port), *args]
+    log = tempfile.TemporaryFile(mode="w+")  # a file, not a pipe: a full pipe would stall the server
+    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=log, text=True)
+    url = f"http://127.0.0.1:{port}"
+    deadline = time.monotonic() + timeout_s
+    try:
+        while True:
+            if proc.poll() is not None:
+                log.seek(0)
+                raise RuntimeError(f"klane app exited with {proc.returncode}: {log.read()[-2000:]}")
+            try:
+                with urllib.request.urlopen(url + "/api/info", timeout=2):
+                    break
+            except OSError:
+                if time.monotonic() > deadline:
+                    raise RuntimeError(f"klane app did not answer on {url} within {timeout_s:.0f} s") from None
+                time.sleep(0.1)
+        yield url
+    finally:
+        proc.terminate()
+        try:
+            proc.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+        log.close()

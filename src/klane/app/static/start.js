@@ -59,7 +59,7 @@ async function loadProposals(ts, token) {
       editor.setStart(res.polylines, `${res.model}'s lanes`);
       startMsg(`starting point: ${res.model}'s lanes, ${Object.keys(res.polylines).length} lane(s), not saved yet`, "start");
     }
-    editor.setProposals(res.polylines);
+    editor.setProposals(res.polylines); S.proposalsTs = ts;
     if (!$("label-start-msg").textContent) startMsg(`${res.model}: ${Object.keys(res.polylines).length} lane(s) proposed (a: accept lane, A: accept all)`);
   } catch (e) { if (token === S.token) startMsg(`model's lanes: ${e.message}`, "error"); }
 }

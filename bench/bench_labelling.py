@@ -1,0 +1,352 @@
+"""Labelling a K-Lane-Sim sequence three ways, by a scripted labeller in a real browser (issue 19).
+
+    python bench/bench_labelling.py --ckpt klane-demo/run/best.pt [--frames 20] [--seed 7]
+    python bench/bench_labelling.py --train-epochs 8        # trains the demo preset first (minutes on a CPU)
+    python bench/bench_labelling.py --heuristic             # pre-labels with the model-free heuristic
+
+A ``--frames``-frame sequence of K-Lane-Sim (``klane.sim.generate``, one sequence, real-size clouds, camera) has its
+labels taken away; they are the ground truth. ``klane app`` serves it in its own process, as a user runs it, and
+a scripted labeller drives the page in Debian's headless Chromium at 1600 x 1000 with the mouse and the keys only
+(it reads the page's state the way a person looks at the screen) until every frame is labelled:
+- scratch: "start from: nothing", no model;
+- propagated: "start from: previous labelled frame" (the default), no model;
+- pre-labelled: "start from: nothing", the model active: its lanes are proposals (dashed) to accept.
+
+A lane is done when its cells match the ground truth's lane within the benchmark's one-cell tolerance
+(klane.metrics.frame_f1, conf, offset=True) with F1 >= 0.95. The policy, the same for every way, goes through the
+ground-truth lanes in id order; for a lane k that is not done:
+1. renumber: a lane j on screen matches k (and not j): select j, Shift + k (swaps with a lane k on screen);
+2. accept: the model proposes a lane k that matches: select k, "a";
+3. redraw: select k, Delete (if it has points), click the ground truth's vertices (klane.app.editing.fit_lane:
+   every cell centre within 0.12 m);
+then every lane on screen that the ground truth lacks: select it, Delete. Then "s" saves. Selecting a lane that is
+already selected costs nothing. With proposals the labeller also prices "A" (accept all) followed by the same
+policy and takes the cheaper of the two, as a person glancing at the proposals would.
+
+Printed per way and per frame: actions (clicks + keys, from arriving on the frame to its save; the key that moves to
+the next frame is not counted) and seconds (wall time of the scripted labeller: page, server and model, no human
+thinking). Goals: median <= 5 actions a frame propagated; pre-labelled no worse than scratch on any frame.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path[:0] = [str(ROOT / "src"), str(ROOT)]
+
+DONE_F1 = 0.95
+WAYS = ("scratch", "propagated", "pre-labelled")
+WAIT_MS = 120_000  # generous: the machine may be loaded
+
+
+# -- ground truth and the policy (plain Python: the labeller's plan before it acts) ------------------------------
+
+
+@dataclass
+class Truth:
+    grid: np.ndarray  # (144, 144) lane ids / 255
+    vertices: dict[int, np.ndarray]  # lane id -> (N, 2) x, y metres to click
+    ids: list[int] = field(default_factory=list)
+
+
+def truth_of(label: np.ndarray) -> Truth:
+    from klane.app.editing import editable_polylines
+    from klane.geometry import labels as L
+
+    vertices, _ = editable_polylines(label)
+    return Truth(L.grid_of(label), vertices, sorted(vertices))
+
+
+def lane_f1(poly, k: int, truth: Truth) -> float:
+    from klane.geometry import labels as L
+    from klane.metrics import frame_f1
+
+    if poly is None or len(poly) < 1:
+        return 0.0
+    cells = L.grid_of(L.rasterize_polylines({k: np.asarray(poly, float)})) == k
+    return frame_f1((truth.grid == k).astype(np.uint8), cells.astype(np.uint8), "conf", True)
+
+
+def done(poly, k: int, truth: Truth) -> bool:
+    return lane_f1(poly, k, truth) >= DONE_F1
+
+
+def plan(lanes: dict[int, list], selected: int, proposals: dict[int, list], truth: Truth) -> list[tuple]:
+    """The policy's actions from a screen holding ``lanes`` (id -> metres): ("key", name) and ("click", (x, y))."""
+    lanes, out = {k: v for k, v in lanes.items() if len(v)}, []
+    sel = [selected]
+
+    def select(k: int) -> None:
+        if sel[0] != k:
+            out.append(("key", str(k)))
+            sel[0] = k
+
+    while True:
+        pending = [k for k in truth.ids if not done(lanes.get(k), k, truth)]
+        if pending:
+            k = pending[0]
+            j = next((j for j in lanes if j != k and done(lanes[j], k, truth) and not done(lanes[j], j, truth)), None)
+            if j is not None:  # renumber j -> k (a swap when k is on screen)
+                select(j)
+                out.append(("key", f"Shift+Digit{k}"))
+                lanes[k], other = lanes[j], lanes.get(k)
+                lanes.pop(j)
+                if other is not None:
+                    lanes[j] = other
+                sel[0] = k
+            elif k in proposals and done(proposals[k], k, truth):
+                select(k)
+                out.append(("key", "a"))
+                lanes[k] = proposals[k]
+            else:
+                select(k)
+                if lanes.get(k):
+                    out.append(("key", "Delete"))
+                out += [("click", tuple(v)) for v in truth.vertices[k]]
+                lanes[k] = truth.vertices[k].tolist()
+            continue
+        extra = [j for j in lanes if j not in truth.ids]
+        if not extra:
+            break
+        select(extra[0])
+        out.append(("key", "Delete"))
+        lanes.pop(extra[0])
+    return out + [("key", "s")]
+
+
+def choose(lanes, selected, proposals, truth) -> list[tuple]:
+    """The policy's plan, or "A" and the policy's plan on the accepted proposals when that is shorter."""
+    best = plan(lanes, selected, proposals, truth)
+    if proposals:
+        accepted = [("key", "A")] + plan(dict(proposals), selected, proposals, truth)
+        if len(accepted) < len(best):
+            best = accepted
+    return best
+
+
+# -- the tree ---------------------------------------------------------------------------------------------------
+
+
+def make_sequence(out: Path, frames: int, seed: int) -> tuple[Path, list[str], dict[str, np.ndarray]]:
+    """A one-sequence K-Lane-Sim tree with its labels taken away; returns (root, ts in order, ts -> label)."""
+    import klane.io
+    from klane.sim import generate, presets
+
+    presets.SMALL_SEQUENCE_FRAMES = frames  # "small" cuts sequences of 6 frames; one sequence of them all here
+    root = generate(out / "KLane", frames=frames, seed=seed, preset="small", pcd_format="binary")
+    index = klane.io.DatasetIndex(root)
+    truth = {rec.ts: klane.io.read_label(rec.paths["label"]) for rec in index.frames}
+    order = [rec.ts for rec in index.frames]
+    assert len(index.sequences) == 1, index.sequences
+    reset_labels(root)
+    return root, order, truth
+
+
+def reset_labels(root: Path) -> None:
+    """Every label, label image and kept vertices out of the tree (the simulator's and the last way's)."""
+    seq = root / "train" / "seq_1"
+    for folder in (seq / "bev_tensor_label", seq / "bev_image_label", root / "test"):
+        shutil.rmtree(folder, ignore_errors=True)
+        folder.mkdir()
+    shutil.rmtree(seq / ".klane-vertices", ignore_errors=True)
+
+
+def train_demo(out: Path, epochs: int, seed: int) -> Path:
+    """The demo's network (klane/presets/demo.py) trained for ``epochs`` on a fresh 40-frame K-Lane-Sim set."""
+    from klane.sim import generate
+
+    data = generate(out / "train-data", frames=40, seed=seed + 1000, preset="small", pcd_format="binary")
+    run = out / "run"
+    cmd = [sys.executable, "-m", "klane", "train", "--config", "demo", "--data-root", str(data), "--out", str(run),
+           "--epochs", str(epochs), "--no-progress"]  # fmt: skip
+    subprocess.run(cmd, check=True, env={**os.environ, "PYTHONPATH": str(ROOT / "src")})
+    return run / "best.pt"
+
+
+# -- the labeller in the browser --------------------------------------------------------------------------------
+
+STATE_JS = """() => { const e = window.klane.editor, m = p => p.map(q => e.toMetres(q));
+  const lanes = {}; for (const [k, p] of Object.entries(e.lanes)) if (p.length && !e.noLine.has(+k)) lanes[k] = m(p);
+  const props = {}; for (const [k, p] of Object.entries(e.proposals)) if (p.length) props[k] = m(p);
+  return {lanes, proposals: props, selected: e.lane}; }"""
+
+
+def read_state(page) -> tuple[dict, dict, int]:
+    s = page.evaluate(STATE_JS)
+    as_int = lambda d: {int(k): v for k, v in d.items()}  # noqa: E731
+    return as_int(s["lanes"]), as_int(s["proposals"]), int(s["selected"])
+
+
+def click_metres(page, xy) -> None:
+    box = page.locator("#label-canvas").bounding_box()
+    sx, sy = page.evaluate("xy => window.klane.editor.toScreen(window.klane.editor.fromMetres(xy))", list(xy))
+    page.mouse.click(box["x"] + sx, box["y"] + sy)
+
+
+def wait_ready(page, ts: str, way: str) -> None:
+    """The frame is shown and its starting point (or proposals) settled."""
+    cond = {
+        "scratch": "true",
+        "propagated": "document.getElementById('label-start-msg').textContent !== ''",
+        "pre-labelled": "S.proposalsTs === ts",
+    }[way]
+    page.wait_for_function(
+        f"ts => {{ const S = window.klane.S; return S.frame && S.frame.ts === ts && S.label && S.label.ts === ts && ({cond}); }}",
+        arg=ts,
+        timeout=WAIT_MS,
+    )
+
+
+def label_frame(page, ts: str, way: str, truth: Truth) -> dict:
+    wait_ready(page, ts, way)
+    lanes, proposals, selected = read_state(page)
+    actions = choose(lanes, selected, proposals, truth)
+    for kind, what in actions:
+        if kind == "click":
+            click_metres(page, what)
+        elif what == "s":
+            final, _, _ = read_state(page)
+            page.keyboard.press("s")
+        else:
+            page.keyboard.press(what)
+    page.wait_for_function(
+        "() => /^(saved|.* not saved)/.test(document.getElementById('label-msg').textContent)", timeout=WAIT_MS
+    )
+    msg = page.text_content("#label-msg")
+    if not msg.startswith("saved"):
+        raise RuntimeError(f"frame {ts} ({way}): {msg}")
+    unmet = [k for k in truth.ids if not done(final.get(k), k, truth)] + [j for j in final if j not in truth.ids]
+    return {
+        "actions": len(actions),
+        "clicks": sum(kind == "click" for kind, _ in actions),
+        "keys": [what for kind, what in actions if kind == "key"],
+        "unmet": unmet,
+    }
+
+
+def run_way(root: Path, order: list[str], truth: dict[str, Truth], way: str, model_args: list[str]) -> list[dict]:
+    from playwright.sync_api import sync_playwright
+
+    from tests.app.live import CHROMIUM, CHROMIUM_ARGS, app_process
+
+    reset_labels(root)
+    rows = []
+    with app_process(root, *(model_args if way == "pre-labelled" else [])) as url, sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
+        page = browser.new_page(viewport={"width": 1600, "height": 1000})
+        errors: list[str] = []
+        page.on("pageerror", lambda e: errors.append(str(e)))
+        page.goto(url)
+        page.wait_for_selector("body[data-ready='1']", timeout=WAIT_MS)
+        page.keyboard.press("Alt+Digit4")  # the Label tab (setup, not counted: once a session)
+        if way != "propagated":
+            page.select_option("#l-start-from", "none")
+        for n, ts in enumerate(order):
+            start = time.perf_counter()
+            if n:
+                page.keyboard.press("ArrowRight")
+            row = label_frame(page, ts, way, truth[ts])
+            row["seconds"] = time.perf_counter() - start
+            rows.append(row)
+            print(f"  {way:12s} frame {n:2d}: {row['actions']:2d} actions, {row['seconds']:5.1f} s", flush=True)
+        browser.close()
+        if errors:
+            raise RuntimeError(f"{way}: page errors {errors}")
+    return rows
+
+
+def saved_f1(root: Path, truth: dict[str, np.ndarray]) -> list[float]:
+    """Per frame, the saved label's conf F1 against the ground truth (one-cell tolerance, the lanes' own rule)."""
+    import klane.io
+    from klane.geometry import labels as L
+    from klane.metrics import frame_f1
+
+    index = klane.io.DatasetIndex(root)
+    out = []
+    for ts, label in truth.items():
+        saved = klane.io.read_label(index.frame(ts).paths["label"])
+        out.append(frame_f1(L.conf_of(label), L.conf_of(saved), "conf", True))
+    return out
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--frames", type=int, default=20)
+    parser.add_argument("--seed", type=int, default=7, help="seed of the labelled sequence")
+    model = parser.add_mutually_exclusive_group()
+    model.add_argument("--ckpt", help="the network that pre-labels (e.g. klane-demo/run/best.pt)")
+    model.add_argument("--heuristic", action="store_true", help="pre-label with the model-free heuristic")
+    model.add_argument("--train-epochs", type=int, help="train the demo preset this many epochs first")
+    parser.add_argument("--ways", default=",".join(WAYS), help="comma-separated subset of " + ", ".join(WAYS))
+    parser.add_argument("--json", help="also write every figure to this file")
+    args = parser.parse_args()
+    ways = [w for w in args.ways.split(",") if w]
+    if set(ways) - set(WAYS):
+        parser.error(f"--ways: expected some of {', '.join(WAYS)}")
+    if args.ckpt and not Path(args.ckpt).is_file():
+        parser.error(f"--ckpt {args.ckpt}: no such file")
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp = Path(tmp)
+        if args.heuristic:
+            model_args, model_name = ["--model", "heuristic"], "the heuristic"
+        elif args.ckpt:
+            model_args, model_name = ["--ckpt", str(Path(args.ckpt).resolve())], args.ckpt
+        else:
+            epochs = args.train_epochs or 8
+            ckpt = train_demo(tmp, epochs, args.seed)
+            model_args, model_name = ["--ckpt", str(ckpt)], f"the demo preset trained {epochs} epochs here"
+        started = time.perf_counter()
+        root, order, labels = make_sequence(tmp, args.frames, args.seed)
+        print(f"{args.frames}-frame K-Lane-Sim sequence (seed {args.seed}) made in {time.perf_counter() - started:.0f} s")
+        truth = {ts: truth_of(label) for ts, label in labels.items()}
+        results, quality = {}, {}
+        for way in ways:
+            results[way] = run_way(root, order, truth, way, model_args)
+            quality[way] = saved_f1(root, labels)
+    report(results, quality, model_name, args)
+    return 0
+
+
+def report(results: dict, quality: dict, model_name: str, args) -> None:
+    n = args.frames
+    print(f"\nlabelling a {n}-frame K-Lane-Sim sequence to its ground truth (lane done: F1 >= {DONE_F1}, one-cell")
+    print(f"tolerance); pre-labels by {model_name}; headless Chromium 1600 x 1000, `klane app` in its own process")
+    print(f"{'way':13s} {'actions/frame':>22s} {'seconds/frame':>15s} {'total actions':>14s} {'saved F1':>13s}")
+    for way, rows in results.items():
+        acts = [r["actions"] for r in rows]
+        secs = [r["seconds"] for r in rows]
+        f1 = statistics.median(quality[way])
+        span = f"{statistics.median(acts):5.1f} ({min(acts)}-{max(acts)})"
+        print(f"{way:13s} {span:>22s} {statistics.median(secs):15.1f} {sum(acts):14d} {f1:13.3f}")
+    print("\nper frame, actions (seconds):")
+    print("frame " + "".join(f"{w:>18s}" for w in results))
+    for i in range(n):
+        cells = [f"{results[w][i]['actions']:5d} ({results[w][i]['seconds']:5.1f} s)" for w in results]
+        print(f"{i:5d} " + "".join(f"{c:>18s}" for c in cells))
+    if "propagated" in results:
+        med = statistics.median(r["actions"] for r in results["propagated"])
+        print(f"\ngoal: median <= 5 actions a frame propagated: {med:.1f} -> {'met' if med <= 5 else 'NOT met'}")
+    if "pre-labelled" in results and "scratch" in results:
+        worse = [i for i in range(n) if results["pre-labelled"][i]["actions"] > results["scratch"][i]["actions"]]
+        print(f"goal: pre-labelled no worse than scratch on any frame: {'met' if not worse else f'NOT met on {worse}'}")
+    unmet = {w: sum(bool(r["unmet"]) for r in rows) for w, rows in results.items()}
+    print(f"frames saved with a lane not done (should be 0): {unmet}")
+    if args.json:
+        Path(args.json).write_text(json.dumps({"results": results, "saved_cls_f1": quality, "model": model_name}, indent=1))
+
+
+if __name__ == "__main__":
+    sys.exit(main())
