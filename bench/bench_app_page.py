@@ -1,6 +1,6 @@
 """How fast the app's page loads and switches frames, measured in headless Chromium with the Performance API.
 
-    python bench/bench_app_page.py [--frames 10] [--repeat 10]
+    python bench/bench_app_page.py [--frames 10] [--repeat 10] [--baseline ../main/src]
 
 Generates a K-Lane-Sim tree (``klane.sim.generate``, preset "small", real-size clouds and camera images), serves
 it with ``klane app`` in its own process (as a user runs it: the server shares no interpreter with the browser
@@ -12,7 +12,8 @@ driver) and measures, in the browser:
   points drawn too (``klane:camera-shown``, ``klane:points-shown``), for every frame, first visit (on the cold
   page) and revisit (on the warm page).
 Targets (issue 19): page load <= 300 ms, switch to BEV <= 100 ms, switch to camera + 3D points <= 300 ms
-(medians). Prints the figures (median and worst).
+(medians). Prints the figures (median and worst); with ``--baseline SRC`` the same rounds also run the klane of
+another checkout (its src/ folder), interleaved, and both columns print side by side.
 """
 
 from __future__ import annotations
@@ -26,14 +27,19 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path[:0] = [str(ROOT / "src"), str(ROOT)]
 
+# The camera image and the 3D points are drawn in the same task that sets S.camImg (renderAll) and S.pointsTs
+# (viewer.setPoints, drawn on the next animation frame): polling the state times both the same way in any version.
 SWITCH_JS = """async () => {
-  const K = window.klane, before = K.S.token, names = ["klane:frame-shown", "klane:camera-shown", "klane:points-shown"];
-  names.forEach(n => performance.clearMarks(n));
-  const t0 = performance.now(), seen = n => performance.getEntriesByName(n).length > 0;
+  const K = window.klane, S = K.S, before = S.token;
+  performance.clearMarks("klane:frame-shown");
+  const t0 = performance.now(), tick = () => new Promise(r => setTimeout(r, 1));
   document.dispatchEvent(new KeyboardEvent("keydown", {key: "ArrowRight", bubbles: true}));
-  while (!(names.every(seen) && K.S.token > before)) await new Promise(r => setTimeout(r, 1));
-  const at = n => performance.getEntriesByName(n)[0].startTime - t0;
-  return [at("klane:frame-shown"), Math.max(at("klane:camera-shown"), at("klane:points-shown"))];
+  while (!(performance.getEntriesByName("klane:frame-shown").length && S.token > before)) await tick();
+  const bev = performance.getEntriesByName("klane:frame-shown")[0].startTime - t0;
+  while (!(S.camImg && !S.camPending && S.points && S.pointsTs === S.frame.ts)) await tick();
+  const drawn = performance.now();
+  await new Promise(r => requestAnimationFrame(r));  // the 3D view draws its new points on this frame
+  return [bev, Math.max(drawn, performance.now()) - t0];
 }"""
 LOAD_JS = """() => performance.getEntriesByName("klane:frame-shown")[0].startTime"""
 
@@ -54,27 +60,28 @@ def _switches(page, frames: int) -> list[list[float]]:
     return out
 
 
-def measure(tree: Path, frames: int, repeat: int) -> dict[str, list[float]]:
-    """``repeat`` rounds, each on a fresh ``klane app`` process (empty caches): a cold load and its frame switches,
-    then a warm load and its switches."""
+def measure(tree: Path, frames: int, repeat: int, sources: dict[str, str | None]) -> dict[str, dict[str, list[float]]]:
+    """``repeat`` rounds, each on a fresh ``klane app`` process (empty caches) per source: a cold load and its
+    frame switches, then a warm load and its switches. ``sources``: column name -> src folder (None: this one)."""
     from playwright.sync_api import sync_playwright
 
     from tests.app.live import CHROMIUM, CHROMIUM_ARGS, app_process
 
     names = ("load_cold", "load_warm", "switch_bev_first", "switch_bev_again", "switch_all_first", "switch_all_again")
-    out: dict[str, list[float]] = {name: [] for name in names}
+    out = {col: {name: [] for name in names} for col in sources}
     with sync_playwright() as p:
         browser = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
         for _ in range(repeat):
-            with app_process(tree) as url:
-                for cold in (True, False):
-                    page, load_ms = _load(browser, url)
-                    out["load_cold" if cold else "load_warm"].append(load_ms)
-                    visit = "first" if cold else "again"
-                    for bev, everything in _switches(page, frames):
-                        out[f"switch_bev_{visit}"].append(bev)
-                        out[f"switch_all_{visit}"].append(everything)
-                    page.close()
+            for col, src in sources.items():
+                with app_process(tree, src=src) as url:
+                    for cold in (True, False):
+                        page, load_ms = _load(browser, url)
+                        out[col]["load_cold" if cold else "load_warm"].append(load_ms)
+                        visit = "first" if cold else "again"
+                        for bev, everything in _switches(page, frames):
+                            out[col][f"switch_bev_{visit}"].append(bev)
+                            out[col][f"switch_all_{visit}"].append(everything)
+                        page.close()
         browser.close()
     return out
 
@@ -86,22 +93,30 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--frames", type=int, default=10)
     parser.add_argument("--repeat", type=int, default=10, help="rounds, each on a fresh server process")
+    parser.add_argument("--baseline", help="another checkout's src/ folder, measured in the same rounds")
     args = parser.parse_args()
     from klane.sim import generate
 
+    sources = {"this": None}
+    if args.baseline:
+        sources["baseline"] = str(Path(args.baseline).resolve())
     with tempfile.TemporaryDirectory() as tmp:
         tree = generate(Path(tmp) / "KLane", frames=args.frames, seed=3, preset="small", pcd_format="binary")
-        figures = measure(tree, args.frames, max(1, args.repeat))
+        figures = measure(tree, args.frames, max(1, args.repeat), sources)
     print(f"{args.frames}-frame K-Lane-Sim tree, `klane app` in its own process, headless Chromium 1600 x 1000")
     print("switch_bev: ArrowRight -> BEV drawn; switch_all: -> camera image and 3D points drawn too")
-    for name, values in figures.items():
+    if args.baseline:
+        print(f"baseline: {args.baseline} (rounds interleaved with this checkout's)")
+    header = "".join(f"{col + ' median':>17s} {'worst':>8s}" for col in sources)
+    print(f"{'':17s}{header}   target (median)")
+    for name in figures["this"]:
         target = next(t for key, t in TARGETS.items() if name.startswith(key))
-        med = statistics.median(values)
-        verdict = "ok" if med <= target else "OVER"
-        print(
-            f"{name:17s} median {med:7.1f} ms   worst {max(values):7.1f} ms   (n={len(values)})   "
-            f"target <= {target:.0f} ms: {verdict}"
-        )
+        cells = ""
+        for col in sources:
+            values = figures[col][name]
+            cells += f"{statistics.median(values):14.1f} ms {max(values):6.0f} ms"
+        verdict = "ok" if statistics.median(figures["this"][name]) <= target else "OVER"
+        print(f"{name:17s}{cells}   <= {target:.0f} ms: {verdict} (n={len(figures['this'][name])})")
     return 0
 
 

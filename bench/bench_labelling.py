@@ -186,8 +186,8 @@ STATE_JS = """() => { const e = window.klane.editor, m = p => p.map(q => e.toMet
 
 def read_state(page) -> tuple[dict, dict, int]:
     s = page.evaluate(STATE_JS)
-    as_int = lambda d: {int(k): v for k, v in d.items()}  # noqa: E731
-    return as_int(s["lanes"]), as_int(s["proposals"]), int(s["selected"])
+    lanes = {int(k): v for k, v in s["lanes"].items()}
+    return lanes, {int(k): v for k, v in s["proposals"].items()}, int(s["selected"])
 
 
 def click_metres(page, xy) -> None:
@@ -310,7 +310,9 @@ def main() -> int:
             model_args, model_name = ["--ckpt", str(ckpt)], f"the demo preset trained {epochs} epochs here"
         started = time.perf_counter()
         root, order, labels = make_sequence(tmp, args.frames, args.seed)
-        print(f"{args.frames}-frame K-Lane-Sim sequence (seed {args.seed}) made in {time.perf_counter() - started:.0f} s")
+        print(
+            f"{args.frames}-frame K-Lane-Sim sequence (seed {args.seed}) made in {time.perf_counter() - started:.0f} s"
+        )
         truth = {ts: truth_of(label) for ts, label in labels.items()}
         results, quality = {}, {}
         for way in ways:
@@ -345,7 +347,7 @@ def report(results: dict, quality: dict, model_name: str, args) -> None:
     unmet = {w: sum(bool(r["unmet"]) for r in rows) for w, rows in results.items()}
     print(f"frames saved with a lane not done (should be 0): {unmet}")
     if args.json:
-        Path(args.json).write_text(json.dumps({"results": results, "saved_cls_f1": quality, "model": model_name}, indent=1))
+        Path(args.json).write_text(json.dumps({"results": results, "saved_f1": quality, "model": model_name}, indent=1))
 
 
 if __name__ == "__main__":

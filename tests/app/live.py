@@ -61,10 +61,10 @@ def browser_available() -> str | None:
 
 
 @contextlib.contextmanager
-def app_process(data_root, *args: str, timeout_s: float = 120):
+def app_process(data_root, *args: str, timeout_s: float = 120, src=None):
     """Yield the base URL of ``klane app --data-root DATA_ROOT ARGS`` run in its own process, as a user runs it
-    (the server does not share the interpreter with the caller); stop it afterwards. The klane of this checkout
-    (its src/ first on PYTHONPATH)."""
+    (the server does not share the interpreter with the caller); stop it afterwards. The klane of ``src`` (a
+    checkout's src/ folder; by default this checkout's) comes first on PYTHONPATH."""
     import subprocess
     import sys
     import tempfile
@@ -72,10 +72,10 @@ def app_process(data_root, *args: str, timeout_s: float = 120):
     from pathlib import Path
 
     port = free_port()
-    src = str(Path(__file__).resolve().parents[2] / "src")
+    src = str(src or Path(__file__).resolve().parents[2] / "src")
     env = dict(os.environ, PYTHONPATH=os.pathsep.join([src, os.environ.get("PYTHONPATH", "")]).rstrip(os.pathsep))
     cmd = [sys.executable, "-m", "klane", "app", "--data-root", str(data_root), "--port", str(port), *args]
-    log = tempfile.TemporaryFile(mode="w+")  # a file, not a pipe: a full pipe would stall the server
+    log = tempfile.TemporaryFile(mode="w+")  # noqa: SIM115 (closed below) a file, not a pipe: a full pipe stalls the server
     proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=log, text=True)
     url = f"http://127.0.0.1:{port}"
     deadline = time.monotonic() + timeout_s

@@ -18,7 +18,10 @@ from klane.io.pickles import read_label
 from tests.app.test_api import client_for, lanes_json
 from tests.app.tree import TS, lane_polylines
 
-FOUR_POINTS = {2: np.array([[2.5, 1.6], [15.0, 2.1], [30.0, 1.2], [44.0, 1.9]]), 3: np.array([[3.0, -1.8], [44.0, -1.7]])}
+FOUR_POINTS = {
+    2: np.array([[2.5, 1.6], [15.0, 2.1], [30.0, 1.2], [44.0, 1.9]]),
+    3: np.array([[3.0, -1.8], [44.0, -1.7]]),
+}
 
 
 def save(client, ts, lanes, unchanged=()):
@@ -94,9 +97,7 @@ def test_the_published_loaders_still_load_a_tree_with_sidecars(synth_tree):
     assert sorted(test) == sorted(r.ts for r in index.frames if r.split == "test")
     for path in [*train.values(), *test.values()]:
         assert read_label(path).shape == (144, 150)
-    np.testing.assert_array_equal(
-        read_label(test[frames["test"].ts]), klane.labels.rasterize_polylines(FOUR_POINTS)
-    )
+    np.testing.assert_array_equal(read_label(test[frames["test"].ts]), klane.labels.rasterize_polylines(FOUR_POINTS))
     report = check_tree(synth_tree, depth="quick")
     assert report.tree_problems == [] and report.broken == {}
     assert klane.io.DatasetIndex(synth_tree).problems == []

@@ -72,7 +72,7 @@ def write_vertices(path: str | os.PathLike, ts: str, lanes: dict[int, list], lab
 
 def _lanes(value, path: Path) -> dict[int, list[list[float]]]:
     if not isinstance(value, dict):
-        raise ValueError(f"{path}: 'lanes' is {type(value).__name__}, expected an object of lane id -> points")
+        raise ValueError(f"{path}: 'lanes' is {type(value).__name__}, expected an object of lane id -> points")  # noqa: TRY004 (a bad file)
     out = {}
     for key, pts in value.items():
         if not (key.isdigit() and int(key) < NUM_LANES):

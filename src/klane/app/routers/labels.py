@@ -155,7 +155,9 @@ def label(ts: str, state: StateDep) -> JSONResponse:
     lanes = frame_polylines(state, rec, version)
     if lanes is not None:
         lab, polylines, exact, source = lanes
-        body.update(exists=True, label=lab.reshape(-1).tolist(), polylines=polylines, exact_lanes=exact, vertices=source)
+        body.update(
+            exists=True, label=lab.reshape(-1).tolist(), polylines=polylines, exact_lanes=exact, vertices=source
+        )
     return JSONResponse(body, headers={"ETag": f'"{version}"'})
 
 

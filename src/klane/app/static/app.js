@@ -130,8 +130,7 @@ async function loadFrame(ts, keepEdits, knownFiles) {  // knownFiles: the list's
     if (token !== S.token) return;
     const camImg = null;
     S.camPending = !!camera;
-    // Marks for bench/bench_app_page.py: the camera image drawn, the 3D points drawn (next animation frame).
-    if (camera) camera.then(img => { if (token === S.token) { S.camImg = img; S.camPending = false; renderAll(); performance.mark("klane:camera-shown"); } });
+    if (camera) camera.then(img => { if (token === S.token) { S.camImg = img; S.camPending = false; renderAll(); } });
     const carry = old && oldCalib && old.seq === frame.seq && sameJSON(old.calibration, frame.calibration) &&
       !sameJSON(oldCalib, old.calibration || CALIB_DEFAULT);
     Object.assign(S, { frame, label, cond, bevImg, camImg, pred: null, predError: null, explainQuery: null });
@@ -160,13 +159,12 @@ async function loadFrame(ts, keepEdits, knownFiles) {  // knownFiles: the list's
 }
 async function loadPoints(ts, token) {
   if (!S.frame.files.includes("pc")) { S.points = new Float32Array(0); S.pointsTs = ts; renderPointViews(); return; }
-  if (S.pointsTs === ts) { renderPointViews(); requestAnimationFrame(() => performance.mark("klane:points-shown")); return; }
+  if (S.pointsTs === ts) { renderPointViews(); return; }
   const res = await fetch(`/api/frames/${ts}/points.bin`);
   if (!res.ok || token !== S.token) return;
   S.points = new Float32Array(await res.arrayBuffer()); S.pointsTs = ts;
   viewer.setPoints(S.points.buffer);
   renderPointViews();
-  requestAnimationFrame(() => { if (token === S.token) performance.mark("klane:points-shown"); });
 }
 function renderPointViews() {  // the views that draw lidar points, once the points arrived
   if (!S.frame) return;
