@@ -292,8 +292,7 @@ def test_9_a_frame_with_the_keyboard_but_for_the_points(browser, tree):
         pg.locator("#frame-list").focus()
         pg.keyboard.press("Alt+Digit4")
         assert pg.evaluate("window.klane.S.view") == "label"
-        for _ in range(2):
-            pg.keyboard.press("ArrowRight")
+        pg.keyboard.press("u")  # the next frame without a label
         wait_frame(pg, TS["unlabelled"])
         wait_text(pg, "#label-start-msg", "starting point")
         pg.keyboard.press("3")

@@ -23,11 +23,19 @@ const SHORTCUTS = [
   { keys: "s / Ctrl + s", what: "save (label, calibration or conditions, as the tab shows)", view: "", when: e => !e.altKey && (e.key === "s" || e.key === "S") && (plain(e) || e.ctrlKey || e.metaKey), run: () => saveShownTab() },
   { keys: "→ ↓ j PgDn", what: "next frame", view: "", when: e => plain(e) && ["ArrowRight", "ArrowDown", "j", "PageDown"].includes(e.key), run: () => next() },
   { keys: "← ↑ k PgUp", what: "previous frame", view: "", when: e => plain(e) && ["ArrowLeft", "ArrowUp", "k", "PageUp"].includes(e.key), run: () => prev() },
+  { keys: "u", what: "next frame without a label (in the list's filter)", view: "", when: e => plain(e) && e.key === "u", run: () => nextUnlabelled() },
   { keys: "Alt + 1 … 6", what: "tabs: View, Calibrate, Conditions, Label, Descriptions, Explain", view: "", when: e => e.altKey && /^Digit[1-6]$/.test(e.code), run: e => switchTab(TAB_ORDER[+e.code.slice(5) - 1]) },
   { keys: "Tab, Enter / Space", what: "move to a control (condition chips, checkboxes, buttons) and press it", view: "", when: () => false, run: () => {} },
   { keys: "?", what: "this list (Esc closes it)", view: "", when: e => e.key === "?", run: () => toggleKeysHelp() },
 ];
 
+async function nextUnlabelled() {
+  for (let i = S.pos + 1; ; i++) {
+    while (i >= S.list.length && S.list.length < S.total) await loadMore();
+    if (i >= S.list.length) { status("no frame without a label after this one (in the list's filter)"); return; }
+    if (S.list[i].split === "unlabelled") { gotoPos(i); return; }
+  }
+}
 function switchTab(v) {
   const tab = document.querySelector(`#tabs button[data-view=${v}]`);
   if (tab && !tab.disabled) setView(v);
