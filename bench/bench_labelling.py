@@ -16,12 +16,14 @@ A lane is done when its cells match the ground truth's lane within the benchmark
 (klane.metrics.frame_f1, conf, offset=True) with F1 >= 0.95. The policy, the same for every way, goes through the
 ground-truth lanes in id order; for a lane k that is not done:
 1. renumber: a lane j on screen matches k (and not j): select j, Shift + k (swaps with a lane k on screen);
-2. accept: the model proposes a lane k that matches: select k, "a";
-3. redraw: select k, Delete (if it has points), click the ground truth's vertices (klane.app.editing.fit_lane:
-   every cell centre within 0.12 m);
-then every lane on screen that the ground truth lacks: select it, Delete. Then "s" saves. Selecting a lane that is
-already selected costs nothing. With proposals the labeller also prices "A" (accept all) followed by the same
-policy and takes the cheaper of the two, as a person glancing at the proposals would.
+2. otherwise the cheapest of: (``--policy edit``, the default) mend the lane on screen, by moving it sideways one
+   to three label cells ("," / ".") or by dragging one of its ends to the ground truth's end, when that makes it
+   done; accept the model's lane k ("a", also followed by such a mend); redraw: select k, Delete (if it has
+   points), click the ground truth's vertices (klane.app.editing.fit_lane: every cell centre within 0.12 m);
+then every lane on screen that the ground truth lacks: select it, Delete. Then "s" saves. ``--policy redraw`` keeps
+only the issue's three fixes (renumber, redraw, delete; and accept). Selecting a lane that is already selected
+costs nothing; a drag counts as one action. With proposals the labeller also prices "A" (accept all) followed by
+the same policy and takes the cheaper of the two, as a person glancing at the proposals would.
 
 Printed per way and per frame: actions (clicks + keys, from arriving on the frame to its save; the key that moves to
 the next frame is not counted) and seconds (wall time of the scripted labeller: page, server and model, no human
@@ -48,6 +50,10 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path[:0] = [str(ROOT / "src"), str(ROOT)]
 
 DONE_F1 = 0.95
+POLICIES = {
+    "edit": "renumber, accept the model's, move sideways (, .) or drag an end when enough, else redraw; delete extras",
+    "redraw": "renumber, accept the model's, else redraw; delete extras",
+}
 WAYS = ("scratch", "propagated", "pre-labelled")
 WAIT_MS = 120_000  # generous: the machine may be loaded
 
@@ -84,15 +90,53 @@ def done(poly, k: int, truth: Truth) -> bool:
     return lane_f1(poly, k, truth) >= DONE_F1
 
 
-def plan(lanes: dict[int, list], selected: int, proposals: dict[int, list], truth: Truth) -> list[tuple]:
-    """The policy's actions from a screen holding ``lanes`` (id -> metres): ("key", name) and ("click", (x, y))."""
+CELL_Y_M = 0.16  # "," / "." move a lane by one label cell
+MAX_NUDGES = 3
+
+
+def fixes(poly, k: int, truth: Truth) -> list[tuple] | None:
+    """The fewest edits of the lane on screen that make it done (policy "edit"): moving it sideways by whole cells
+    ("," / "."), or dragging one of its ends to the ground truth's end; None when neither does."""
+    if poly is None or not len(poly):
+        return None
+    poly = np.asarray(poly, float)
+    for n in range(1, MAX_NUDGES + 1):
+        for key, sign in ((",", 1.0), (".", -1.0)):  # "," moves left: y grows
+            if done(poly + [0.0, sign * n * CELL_Y_M], k, truth):
+                return [("key", key)] * n
+    gt = truth.vertices[k]
+    for end, target in (
+        (int(np.argmin(poly[:, 0])), gt[np.argmin(gt[:, 0])]),
+        (int(np.argmax(poly[:, 0])), gt[np.argmax(gt[:, 0])]),
+    ):
+        if end not in (0, len(poly) - 1):
+            continue
+        moved = poly.copy()
+        moved[end] = target
+        if done(moved, k, truth):
+            return [("drag", (tuple(poly[end]), tuple(target)))]
+    return None
+
+
+def apply(poly, edits: list[tuple]) -> list:
+    poly = np.asarray(poly, float).copy()
+    for kind, what in edits:
+        if kind == "key":
+            poly[:, 1] += CELL_Y_M if what == "," else -CELL_Y_M
+        else:
+            src, dst = what
+            poly[np.argmin(np.hypot(*(poly - src).T))] = dst
+    return poly.tolist()
+
+
+def plan(lanes: dict[int, list], selected: int, proposals: dict[int, list], truth: Truth, edit: bool) -> list[tuple]:
+    """The policy's actions from a screen holding ``lanes`` (id -> metres): ("key", name), ("click", (x, y)) and
+    ("drag", (from, to)). ``edit``: also mend a lane by moving it sideways or dragging an end (else redraw it)."""
     lanes, out = {k: v for k, v in lanes.items() if len(v)}, []
     sel = [selected]
 
-    def select(k: int) -> None:
-        if sel[0] != k:
-            out.append(("key", str(k)))
-            sel[0] = k
+    def select(k: int) -> list[tuple]:
+        return [] if sel[0] == k else [("key", str(k))]
 
     while True:
         pending = [k for k in truth.ids if not done(lanes.get(k), k, truth)]
@@ -100,38 +144,40 @@ def plan(lanes: dict[int, list], selected: int, proposals: dict[int, list], trut
             k = pending[0]
             j = next((j for j in lanes if j != k and done(lanes[j], k, truth) and not done(lanes[j], j, truth)), None)
             if j is not None:  # renumber j -> k (a swap when k is on screen)
-                select(j)
-                out.append(("key", f"Shift+Digit{k}"))
-                lanes[k], other = lanes[j], lanes.get(k)
-                lanes.pop(j)
+                out += select(j) + [("key", f"Shift+Digit{k}")]
+                lanes[k], other = lanes.pop(j), lanes.get(k)
                 if other is not None:
                     lanes[j] = other
                 sel[0] = k
-            elif k in proposals and done(proposals[k], k, truth):
-                select(k)
-                out.append(("key", "a"))
-                lanes[k] = proposals[k]
-            else:
-                select(k)
-                if lanes.get(k):
-                    out.append(("key", "Delete"))
-                out += [("click", tuple(v)) for v in truth.vertices[k]]
-                lanes[k] = truth.vertices[k].tolist()
+                continue
+            options = []  # (actions, lane afterwards)
+            if edit and (mend := fixes(lanes.get(k), k, truth)) is not None:
+                options.append((select(k) + mend, apply(lanes[k], mend)))
+            if k in proposals:
+                if done(proposals[k], k, truth):
+                    options.append((select(k) + [("key", "a")], proposals[k]))
+                elif edit and (mend := fixes(proposals[k], k, truth)) is not None:
+                    options.append((select(k) + [("key", "a")] + mend, apply(proposals[k], mend)))
+            redraw = select(k) + ([("key", "Delete")] if lanes.get(k) else [])
+            options.append((redraw + [("click", tuple(v)) for v in truth.vertices[k]], truth.vertices[k].tolist()))
+            actions, lanes[k] = min(options, key=lambda o: len(o[0]))
+            out += actions
+            sel[0] = k
             continue
         extra = [j for j in lanes if j not in truth.ids]
         if not extra:
             break
-        select(extra[0])
-        out.append(("key", "Delete"))
+        out += select(extra[0]) + [("key", "Delete")]
+        sel[0] = extra[0]
         lanes.pop(extra[0])
     return out + [("key", "s")]
 
 
-def choose(lanes, selected, proposals, truth) -> list[tuple]:
+def choose(lanes, selected, proposals, truth, edit: bool) -> list[tuple]:
     """The policy's plan, or "A" and the policy's plan on the accepted proposals when that is shorter."""
-    best = plan(lanes, selected, proposals, truth)
+    best = plan(lanes, selected, proposals, truth, edit)
     if proposals:
-        accepted = [("key", "A")] + plan(dict(proposals), selected, proposals, truth)
+        accepted = [("key", "A")] + plan(dict(proposals), selected, proposals, truth, edit)
         if len(accepted) < len(best):
             best = accepted
     return best
@@ -196,6 +242,16 @@ def click_metres(page, xy) -> None:
     page.mouse.click(box["x"] + sx, box["y"] + sy)
 
 
+def drag_metres(page, src, dst) -> None:
+    box = page.locator("#label-canvas").bounding_box()
+    to_screen = "xy => window.klane.editor.toScreen(window.klane.editor.fromMetres(xy))"
+    (sx, sy), (tx, ty) = page.evaluate(to_screen, list(src)), page.evaluate(to_screen, list(dst))
+    page.mouse.move(box["x"] + sx, box["y"] + sy)
+    page.mouse.down()
+    page.mouse.move(box["x"] + tx, box["y"] + ty, steps=4)
+    page.mouse.up()
+
+
 def wait_ready(page, ts: str, way: str) -> None:
     """The frame is shown and its starting point (or proposals) settled."""
     cond = {
@@ -210,13 +266,15 @@ def wait_ready(page, ts: str, way: str) -> None:
     )
 
 
-def label_frame(page, ts: str, way: str, truth: Truth) -> dict:
+def label_frame(page, ts: str, way: str, truth: Truth, edit: bool) -> dict:
     wait_ready(page, ts, way)
     lanes, proposals, selected = read_state(page)
-    actions = choose(lanes, selected, proposals, truth)
+    actions = choose(lanes, selected, proposals, truth, edit)
     for kind, what in actions:
         if kind == "click":
             click_metres(page, what)
+        elif kind == "drag":
+            drag_metres(page, *what)
         elif what == "s":
             final, _, _ = read_state(page)
             page.keyboard.press("s")
@@ -231,13 +289,13 @@ def label_frame(page, ts: str, way: str, truth: Truth) -> dict:
     unmet = [k for k in truth.ids if not done(final.get(k), k, truth)] + [j for j in final if j not in truth.ids]
     return {
         "actions": len(actions),
-        "clicks": sum(kind == "click" for kind, _ in actions),
+        "clicks": sum(kind in ("click", "drag") for kind, _ in actions),
         "keys": [what for kind, what in actions if kind == "key"],
         "unmet": unmet,
     }
 
 
-def run_way(root: Path, order: list[str], truth: dict[str, Truth], way: str, model_args: list[str]) -> list[dict]:
+def run_way(root: Path, order, truth: dict[str, Truth], way: str, model_args: list[str], edit: bool) -> list[dict]:
     from playwright.sync_api import sync_playwright
 
     from tests.app.live import CHROMIUM, CHROMIUM_ARGS, app_process
@@ -258,7 +316,7 @@ def run_way(root: Path, order: list[str], truth: dict[str, Truth], way: str, mod
             start = time.perf_counter()
             if n:
                 page.keyboard.press("ArrowRight")
-            row = label_frame(page, ts, way, truth[ts])
+            row = label_frame(page, ts, way, truth[ts], edit)
             row["seconds"] = time.perf_counter() - start
             rows.append(row)
             print(f"  {way:12s} frame {n:2d}: {row['actions']:2d} actions, {row['seconds']:5.1f} s", flush=True)
@@ -290,6 +348,13 @@ def main() -> int:
     model.add_argument("--ckpt", help="the network that pre-labels (e.g. klane-demo/run/best.pt)")
     model.add_argument("--heuristic", action="store_true", help="pre-label with the model-free heuristic")
     model.add_argument("--train-epochs", type=int, help="train the demo preset this many epochs first")
+    parser.add_argument(
+        "--policy",
+        choices=("edit", "redraw"),
+        default="edit",
+        help="mend a lane that is off by moving it sideways or dragging an end when that is enough (edit), or "
+        "always redraw it (redraw: only the issue's redraw / renumber / delete)",
+    )
     parser.add_argument("--ways", default=",".join(WAYS), help="comma-separated subset of " + ", ".join(WAYS))
     parser.add_argument("--json", help="also write every figure to this file")
     args = parser.parse_args()
@@ -316,7 +381,7 @@ def main() -> int:
         truth = {ts: truth_of(label) for ts, label in labels.items()}
         results, quality = {}, {}
         for way in ways:
-            results[way] = run_way(root, order, truth, way, model_args)
+            results[way] = run_way(root, order, truth, way, model_args, args.policy == "edit")
             quality[way] = saved_f1(root, labels)
     report(results, quality, model_name, args)
     return 0
@@ -326,6 +391,7 @@ def report(results: dict, quality: dict, model_name: str, args) -> None:
     n = args.frames
     print(f"\nlabelling a {n}-frame K-Lane-Sim sequence to its ground truth (lane done: F1 >= {DONE_F1}, one-cell")
     print(f"tolerance); pre-labels by {model_name}; headless Chromium 1600 x 1000, `klane app` in its own process")
+    print(f"policy for a lane that is not done: {POLICIES[args.policy]}")
     print(f"{'way':13s} {'actions/frame':>22s} {'seconds/frame':>15s} {'total actions':>14s} {'saved F1':>13s}")
     for way, rows in results.items():
         acts = [r["actions"] for r in rows]

@@ -113,6 +113,11 @@ def test_model_lanes_accept_renumber_swap_and_delete(browser, tree):
         assert np.mean(np.array(now["1"])[:, 0]) == pytest.approx(y_of["5"])
         assert np.mean(np.array(now["4"])[:, 0]) == pytest.approx(y_of["2"])
         assert "sel" in pg.get_attribute("#lane-1", "class")  # the renumbered lane stays selected
+        before = lanes(pg)["2"]
+        pg.keyboard.press("2")
+        pg.keyboard.press(".")  # lane 2 one cell (4 pixels) right, then 4 cm back left
+        pg.keyboard.press("<")
+        np.testing.assert_allclose(np.array(lanes(pg)["2"]), np.array(before) + [3, 0])
         pg.keyboard.press("3")
         pg.keyboard.press("Delete")
         assert sorted(lanes(pg)) == ["1", "2", "4"]
@@ -120,6 +125,9 @@ def test_model_lanes_accept_renumber_swap_and_delete(browser, tree):
         assert "no points" in pg.text_content("#status")
         pg.keyboard.press("z")  # undo gives lane 3 back
         assert sorted(lanes(pg)) == ["1", "2", "3", "4"]
+        for _ in range(2):  # and lane 2 where it was
+            pg.keyboard.press("z")
+        np.testing.assert_allclose(np.array(lanes(pg)["2"]), np.array(before))
         # the model's lanes as the starting point of a frame without a label
         pg.select_option("#l-start-from", "model")
         pg.once("dialog", lambda d: d.accept())  # leaving the edited frame asks

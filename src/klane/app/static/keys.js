@@ -13,6 +13,7 @@ const SHORTCUTS = [
   { keys: "0 … 5", what: "select lane 0-5", view: "label", when: e => plain(e) && !e.shiftKey && digit(e) !== null, run: e => selectLane(digit(e)) },
   { keys: "Shift + 0 … 5", what: "renumber the selected lane (swaps with a lane already there)", view: "label", when: e => plain(e) && e.shiftKey && digit(e) !== null, run: e => renumberLane(digit(e)) },
   { keys: "[ / ]", what: "every lane id one left / right", view: "label", when: e => plain(e) && (e.key === "[" || e.key === "]"), run: e => shiftLaneIds(e.key === "[" ? -1 : 1) },
+  { keys: ", / .", what: "move the selected lane one label cell (16 cm) left / right; < / >: 4 cm", view: "label", when: e => plain(e) && [",", ".", "<", ">"].includes(e.key), run: e => nudgeLane(e.key) },
   { keys: "n / c", what: "new lane / continue mode", view: "label", when: e => plain(e) && (e.key === "n" || e.key === "c"), run: e => setMode(e.key === "n" ? "new" : "continue") },
   { keys: "x", what: "toggle 'no line' of the selected lane", view: "label", when: e => plain(e) && e.key === "x", run: () => { editor.setNoLine(editor.lane, !editor.noLine.has(editor.lane)); syncLaneTools(); } },
   { keys: "Delete", what: "delete the selected lane", view: "label", when: e => plain(e) && (e.key === "Delete" || e.key === "Backspace"), run: () => editor.clearLane() },
@@ -35,6 +36,10 @@ async function nextUnlabelled() {
     if (i >= S.list.length) { status("no frame without a label after this one (in the list's filter)"); return; }
     if (S.list[i].split === "unlabelled") { gotoPos(i); return; }
   }
+}
+function nudgeLane(key) {
+  const px = { ",": -4, ".": 4, "<": -1, ">": 1 }[key];  // image pixels of 4 cm
+  if (!editor.nudge(px)) status(`lane ${editor.lane} has no points to move`, "error");
 }
 function switchTab(v) {
   const tab = document.querySelector(`#tabs button[data-view=${v}]`);

@@ -90,6 +90,13 @@ class LabelEditor {
     this.changed(b.length ? `lanes ${from} and ${to} swapped` : `lane ${from} renumbered ${to}`);
     return true;
   }
+  nudge(dc) {  // the selected lane moves sideways by dc image pixels (4 cm each; a label cell is 4 pixels wide)
+    const k = this.lane, pts = this.lanes[k] || [];
+    if (!pts.length) return false;
+    this.push(); this.lanes[k] = pts.map(([c, r]) => [Math.min(Math.max(c + dc, 0), this.cols - 0.01), r]);
+    this.changed(`lane ${k}: moved ${Math.abs(dc * this.pixel * 100).toFixed(0)} cm ${dc < 0 ? "left" : "right"}`);
+    return true;
+  }
   shiftIds(delta) {  // every lane's id moves by delta (a model that numbered all lanes one off); refused past 0..5
     const ks = Object.keys(this.lanes).filter(k => this.lanes[k].length).map(Number);
     if (!ks.length || ks.some(k => k + delta < 0 || k + delta >= this.colours.length)) return false;

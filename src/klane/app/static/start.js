@@ -92,7 +92,7 @@ async function loadTheirs() {  // the saved label in place of mine; z gives mine
   S.label = label;
   editor.replaceLanes(label.polylines, `loaded the label saved meanwhile (z: back to yours)`);
   editor.loaded = JSON.parse(JSON.stringify(editor.lanes));  // the saved label is the reference now
-  editor.loadedNoLine = new Set(editor.noLine);
+  editor.loadedNoLine = new Set(editor.noLine); editor.startSnap = null; startMsg("");
   hideConflict(); syncLaneTools(); updateDirty(); renderAll();
   saveMsg("label-msg", `showing the label saved meanwhile (${label.exists ? Object.keys(label.polylines).length + " lanes" : "deleted"}); z: your lanes`, "ok");
 }
