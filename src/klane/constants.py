@@ -88,3 +88,32 @@ LANE_COLOURS = (
     (0, 0, 255),  # 4 blue
     (160, 32, 240),  # 5 purple
 )
+
+# ---- The published labelling pipeline (klane-format.md, "Labelling images ... and the labelling view").
+# The labelling tool's lane colours in OpenCV's BGR order, lanes 0..5 (annotation/src/gui_qt/mainframe.py): the
+# colours of bev_image_label. As RGB: red, orange, yellow, green, blue, pink-violet.
+TOOL_LANE_COLOURS_BGR = (
+    (36, 36, 255),
+    (0, 94, 255),
+    (54, 241, 255),
+    (22, 219, 29),
+    (255, 120, 36),
+    (255, 138, 201),
+)
+# What klane before the released form wrote into bev_image_label: RGB in the visualisation colours.
+LEGACY_LABEL_IMAGE_COLOURS_RGB = LANE_COLOURS
+# The pre-processor's ROI for the labelling images (PCL PassThrough, inclusive) and its view
+# (annotation/src/pc_pre_processor/src/pc_pre_processor.cpp).
+LABELLING_Z_RANGE = (-3.5, 0.5)
+VIEW_INTENSITY_MAX = 100.0  # intensity capped here; shown value v = floor(256 * I / 100), 255 at I = 100
+VIEW_RED_MIN = 10.0  # 10 <= I < 30: a red disc
+VIEW_GREEN_MIN = 30.0  # I >= 30: a green disc (below 10: a grey pixel)
+VIEW_RED_RADIUS = 2
+VIEW_GREEN_RADIUS = 1
+# The tool snaps a click within this many pixels of the image border onto the border's cell edge.
+BORDER_SNAP_PX = 8
+# The two forms of bev_image klane reads: the released float32 raster, and the RGB picture older klane wrote.
+BEV_IMAGE_RELEASED = "released"
+BEV_IMAGE_LEGACY_RGB = "klane-rgb"
+LABEL_IMAGE_RELEASED = "released"
+LABEL_IMAGE_LEGACY_RGB = "klane-rgb"

@@ -73,7 +73,7 @@ def build_tree(root: Path, seed: int = 0) -> Path:
         klane.io.write_pcd(paths["pc"], pts)
         if name != "train_b":  # one frame without the BEV pickle: the app renders it from the cloud
             struct = klane.io.read_pcd(paths["pc"])
-            klane.io.write_bev_image(paths["bev_image"], klane.bev.render_bev_image(struct))
+            klane.io.write_bev_image(paths["bev_image"], klane.bev.bev_image_raster(struct))
         if name in ("train_a", "test_a", "unlabelled"):
             paths["frontal_img"].parent.mkdir(parents=True, exist_ok=True)
             Image.fromarray(camera_image(n)).save(paths["frontal_img"], quality=85)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 
+import numpy as np
 import pytest
 
 import klane.io as kio
@@ -68,7 +69,8 @@ def test_derived_files_equal_a_rederivation_from_the_written_pcd(tmp_path, pcd_f
     pillars, indices = kio.read_pillars(record.paths["bev_tensor"])
     want_p, want_i = bev.pillarize(points)
     assert (pillars == want_p).all() and (indices == want_i).all()
-    assert (kio.read_bev_image(record.paths["bev_image"]) == bev.render_bev_image(points)).all()
+    image, form = kio.read_bev_image(record.paths["bev_image"])
+    assert form == "released" and np.array_equal(image, bev.bev_image_raster(points))
 
 
 def test_missing_topics_name_what_the_bag_has(tmp_path):

@@ -70,7 +70,7 @@ def make_mini_tree(
         write_pcd(paths["pc"], points, data="ascii" if ts == ascii_ts else "binary")
         if pickles:
             write_pillars(paths["bev_tensor"], pillars, indices)
-            write_bev_image(paths["bev_image"], image)
+            write_bev_image(paths["bev_image"], np.zeros((1152, 576), np.float32))
             write_bev_image_label(paths["bev_image_label"], image)
         paths["frontal_img"].parent.mkdir(parents=True, exist_ok=True)
         Image.new("RGB", (1920, 1200)).save(paths["frontal_img"], quality=50)

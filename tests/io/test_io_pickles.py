@@ -127,17 +127,31 @@ def test_pillars_round_trip(tmp_path, rng):
 
 
 def test_bev_images(tmp_path, rng):
+    raster = rng.uniform(0, 300, (1152, 576)).astype(np.float32)  # raw intensity, not capped
+    image, form = read_bev_image(write_bev_image(tmp_path / "b.pickle", raster))
+    assert form == "released" and image.dtype == np.float32
+    np.testing.assert_array_equal(image, raster)
     img = rng.integers(0, 256, (1152, 576, 3)).astype(np.uint8)
-    np.testing.assert_array_equal(read_bev_image(write_bev_image(tmp_path / "b.pickle", img)), img)
+    (tmp_path / "old.pickle").write_bytes(pickle.dumps(img))  # what klane wrote before the released form
+    image, form = read_bev_image(tmp_path / "old.pickle")
+    assert form == "klane-rgb"
+    np.testing.assert_array_equal(image, img)
     path = write_bev_image_label(tmp_path / "bl.pickle", img)
     np.testing.assert_array_equal(read_bev_image_label(path), img)
     with pytest.raises(FileExistsError):
         write_bev_image_label(path, img)
-    with pytest.raises(ValueError, match=r"shape \(576, 1152, 3\)"):
-        write_bev_image(tmp_path / "x.pickle", img.transpose(1, 0, 2))
+    with pytest.raises(ValueError, match=r"shape \(576, 1152\), expected \(1152, 576\)"):
+        write_bev_image(tmp_path / "x.pickle", raster.T)
+    with pytest.raises(ValueError, match="dtype float64, expected float32"):
+        write_bev_image(tmp_path / "x.pickle", raster.astype(np.float64))
+    with pytest.raises(ValueError, match=r"shape \(1152, 576, 3\), expected \(1152, 576\)"):
+        write_bev_image(tmp_path / "x.pickle", img)  # a writer never writes the older form
     (tmp_path / "f.pickle").write_bytes(pickle.dumps(img.astype(np.float32)))
-    with pytest.raises(ValueError, match="f.pickle: bev_image has dtype float32"):
+    with pytest.raises(ValueError, match=r"f.pickle: bev_image has shape \(1152, 576, 3\), dtype float32; expected"):
         read_bev_image(tmp_path / "f.pickle")
+    (tmp_path / "d.pickle").write_bytes(pickle.dumps(raster.astype(np.float64)))
+    with pytest.raises(ValueError, match="d.pickle: bev_image has shape .*dtype float64; expected the released"):
+        read_bev_image(tmp_path / "d.pickle")
 
 
 def test_empty_and_oversized_pickles_refused_unread(tmp_path):

@@ -158,7 +158,7 @@ def test_cli_synth(tmp_path, capsys):
 
 def test_derived_files_match_the_point_cloud(tree, tmp_path):
     """bev_tensor and bev_image equal what klane.bev derives from the written .pcd (ascii and binary)."""
-    from klane.bev import pillarize, render_bev_image
+    from klane.bev import bev_image_raster, pillarize
     from klane.io import DatasetIndex, read_bev_image, read_pcd, read_pillars
 
     bin_tree = generate(tmp_path / "bin", frames=1, seed=7, preset="small", camera=False, pcd_format="binary")
@@ -169,7 +169,8 @@ def test_derived_files_match_the_point_cloud(tree, tmp_path):
         pillars, indices = read_pillars(rec.paths["bev_tensor"])
         p, i = pillarize(pts)
         assert np.array_equal(p.reshape(pillars.shape), pillars) and np.array_equal(i.reshape(indices.shape), indices)
-        assert np.array_equal(render_bev_image(pts), read_bev_image(rec.paths["bev_image"]))
+        image, form = read_bev_image(rec.paths["bev_image"])
+        assert form == "released" and image.dtype == np.float32 and np.array_equal(bev_image_raster(pts), image)
 
 
 def test_manifest_lists_every_file_and_is_complete(tree):

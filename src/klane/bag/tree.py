@@ -94,7 +94,7 @@ class SequenceWriter:
         return ts == self._pending_ts or kio.frame_paths(self.staging, self.seq, ts, "unlabelled")["pc"].exists()
 
     def write_frame(self, ts: str, cloud: Cloud, jpeg: bytes | None) -> None:
-        """pc (ASCII by default; the cloud's organised layout), pillar tensor, labelling BEV image and camera JPEG.
+        """pc (ASCII by default; the cloud's organised layout), pillar tensor, bev_image (intensity raster) and camera JPEG.
 
         The files are computed here and written by one background thread, so that the disk's time (27 MB a
         full-size frame, every file fsynced) overlaps the next frame's formatting; at most one frame waits.
@@ -108,7 +108,7 @@ class SequenceWriter:
             pcd, read_back = encode_pcd(points, data=self.pcd_format, width=cloud.width, height=cloud.height), points
         derived = {name: read_back[name] for name in ("x", "y", "z", "intensity", "reflectivity")}
         pillars, indices = bev.pillarize(derived)
-        image = bev.render_bev_image(derived)
+        image = bev.bev_image_raster(derived)
         self._wait()
         self._pending = self._pool.submit(self._write_files, paths, pcd, pillars, indices, image, jpeg)
         self._pending_ts = ts

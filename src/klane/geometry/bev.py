@@ -7,11 +7,12 @@ Axis conventions (written once here, pinned by one-point tests in tests/geometry
   Row 0 is nearest the car, col 0 the rightmost (y = -11.52). Channels: 0 z, 1 intensity, 2 reflectivity.
 - Pillar grid (``pillarize``): cell ``(floor(x / 0.32), floor((y + 11.52) / 0.16))``, same orientation as the
   projection image (x_cell 0 nearest, y_cell 0 rightmost); 144 x 144 cells.
-- Labelling view (``render_bev_image``): 1152 x 576 of 4 cm pixels in *label orientation*,
-  ``row = floor((46.08 - x) / 0.04)`` (row 0 farthest), ``col = floor((11.52 - y) / 0.04)`` (col 0 leftmost).
+- Labelling images (``bev_image_raster``: the stored bev_image; ``render_bev_image``: the labelling tool's view):
+  1152 x 576 of 4 cm pixels in *label orientation* (row 0 farthest, col 0 leftmost), computed in float32 as the
+  published pre-processor does: ``row = 1151 - floor(x / 0.04)``, ``col = 575 - floor((y + 11.52) / 0.04)``.
 
-All arithmetic is done in float64 on the inputs (ASCII PCD values parse to float64, as in the published
-devkit); outputs are cast to float32 at the end.
+The network inputs are computed in float64 on the inputs (ASCII PCD values parse to float64, as in the published
+devkit) and cast to float32 at the end; the labelling images in float32, as the pre-processor (C++ floats) did.
 """
 
 from __future__ import annotations
@@ -22,13 +23,17 @@ import numpy as np
 
 from klane import constants as C
 from klane.errors import UnknownNameError
+from klane.geometry.raster import disc_offsets
 
-__all__ = ["BEV_GREEN", "BEV_GREY", "BEV_RED", "as_columns", "pillarize", "project", "render_bev_image"]
-
-# Colours of the labelling view, by intensity band (the published labelling tool's look).
-BEV_GREY = (128, 128, 128)  # intensity < 10
-BEV_RED = (255, 0, 0)  # 10 <= intensity < 30
-BEV_GREEN = (0, 255, 0)  # intensity >= 30
+__all__ = [
+    "as_columns",
+    "bev_image_raster",
+    "labelling_pixels",
+    "pillarize",
+    "project",
+    "render_bev_image",
+    "render_bev_view_from_raster",
+]
 
 
 def as_columns(points, fields: tuple[str, ...] = C.PCD_FIELDS) -> dict[str, np.ndarray]:
@@ -47,9 +52,7 @@ def as_columns(points, fields: tuple[str, ...] = C.PCD_FIELDS) -> dict[str, np.n
     elif isinstance(points, Mapping):
         names = tuple(points.keys())
     else:
-        raise TypeError(
-            f"points: expected a structured array or a dict of 1-D arrays, got {type(points).__name__}"
-        )
+        raise TypeError(f"points: expected a structured array or a dict of 1-D arrays, got {type(points).__name__}")
     missing = [f for f in fields if f not in names]
     if missing:
         raise UnknownNameError(f"points: missing field(s) {missing}; found {list(names)}")
@@ -88,11 +91,7 @@ def project(points) -> np.ndarray:
     cols = as_columns(points)
     x, y, z = cols["x"], cols["y"], cols["z"]
     z_lo, z_hi = C.PROJ_Z_RANGE
-    keep = (
-        (x > C.PROJ_X_MIN_M) & (x < C.ROI_X[1])
-        & (y > C.ROI_Y[0]) & (y < C.ROI_Y[1])
-        & (z > z_lo) & (z < z_hi)
-    )
+    keep = (x > C.PROJ_X_MIN_M) & (x < C.ROI_X[1]) & (y > C.ROI_Y[0]) & (y < C.ROI_Y[1]) & (z > z_lo) & (z < z_hi)
     idx = np.flatnonzero(keep)
     size = C.PROJ_SIZE
     # int() truncates toward zero; all kept values are positive so astype(int64) is the same rule.
@@ -129,11 +128,7 @@ def pillarize(points) -> tuple[np.ndarray, np.ndarray]:
     cols = as_columns(points, ("x", "y", "z", "intensity"))
     x, y, z, intensity = cols["x"], cols["y"], cols["z"], cols["intensity"]
     z_lo, z_hi = C.PILLAR_Z_RANGE
-    keep = (
-        (x >= C.ROI_X[0]) & (x <= C.ROI_X[1])
-        & (y >= C.ROI_Y[0]) & (y <= C.ROI_Y[1])
-        & (z >= z_lo) & (z <= z_hi)
-    )
+    keep = (x >= C.ROI_X[0]) & (x <= C.ROI_X[1]) & (y >= C.ROI_Y[0]) & (y <= C.ROI_Y[1]) & (z >= z_lo) & (z <= z_hi)
     idx = np.flatnonzero(keep)
     x, y, z, intensity = x[idx], y[idx], z[idx], intensity[idx]
     x_cell = np.floor(x / C.PILLAR_X_STEP_M).astype(np.int64)
@@ -180,27 +175,106 @@ def pillarize(points) -> tuple[np.ndarray, np.ndarray]:
     return pillars, indices
 
 
-def render_bev_image(points) -> np.ndarray:
-    """Render the labelling view: (1152, 576, 3) uint8 in label orientation, 4 cm pixels.
+def labelling_pixels(points) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The ROI points of the labelling images, in file order: (row, col, intensity).
 
-    Points with 0 < x < 46.08 and -11.52 < y < 11.52 (the (0, 0, 0) no-return points drop out) are drawn at
-    ``row = floor((46.08 - x) / 0.04)``, ``col = floor((11.52 - y) / 0.04)``. A pixel takes the colour of its
-    brightest point (max intensity, our convention): grey below 10, red from 10 to below 30, green from 30.
-    Empty pixels are black. No z filter.
+    The pre-processor's rules (klane-format.md, "Labelling images"): PCL PassThrough on x, y, z in turn with
+    inclusive float32 bounds 0 <= x <= 46.08, -11.52 <= y <= 11.52, -3.5 <= z <= 0.5 (NaN drops out, the (0, 0, 0)
+    no-return points pass); pixel ``x_idx = floor(x / 0.04)``, ``y_idx = floor((y + 11.52) / 0.04)`` in float32,
+    ``row = 1151 - x_idx``, ``col = 575 - y_idx``; a point whose pixel falls outside the image (x or y on the far
+    edge) is dropped.
+
+    Returns:
+        row, col (P,) int64 and intensity (P,) float32 of the kept points, in file order.
     """
-    cols = as_columns(points, ("x", "y", "intensity"))
-    x, y, intensity = cols["x"], cols["y"], cols["intensity"]
-    keep = (x > 0.0) & (x < C.ROI_X[1]) & (y > C.ROI_Y[0]) & (y < C.ROI_Y[1])
-    x, y, intensity = x[keep], y[keep], intensity[keep]
+    cols = as_columns(points, ("x", "y", "z", "intensity"))
+    f32 = np.float32
+    x, y, z = (cols[k].astype(f32) for k in ("x", "y", "z"))
+    (x_lo, x_hi), (y_lo, y_hi), (z_lo, z_hi) = (map(f32, r) for r in (C.ROI_X, C.ROI_Y, C.LABELLING_Z_RANGE))
+    keep = (x >= x_lo) & (x <= x_hi) & (y >= y_lo) & (y <= y_hi) & (z >= z_lo) & (z <= z_hi)
+    step = f32(C.LABEL_IMAGE_PIXEL_M)
+    x_idx = np.floor((x[keep] - x_lo) / step).astype(np.int64)
+    y_idx = np.floor((y[keep] - y_lo) / step).astype(np.int64)
     rows, ncols = C.LABEL_IMAGE_ROWS, C.LABEL_IMAGE_COLS
-    row = np.clip(np.floor((C.ROI_X[1] - x) / C.LABEL_IMAGE_PIXEL_M).astype(np.int64), 0, rows - 1)
-    col = np.clip(np.floor((C.ROI_Y[1] - y) / C.LABEL_IMAGE_PIXEL_M).astype(np.int64), 0, ncols - 1)
-    best = np.full(rows * ncols, -np.inf)
-    np.maximum.at(best, row * ncols + col, intensity)
-    best = best.reshape(rows, ncols)
-    image = np.zeros((rows, ncols, 3), dtype=np.uint8)
-    occupied = np.isfinite(best)
-    image[occupied & (best < 10)] = BEV_GREY
-    image[occupied & (best >= 10) & (best < 30)] = BEV_RED
-    image[occupied & (best >= 30)] = BEV_GREEN
+    row, col = rows - 1 - x_idx, ncols - 1 - y_idx
+    inside = (row >= 0) & (row < rows) & (col >= 0) & (col < ncols)
+    return row[inside], col[inside], cols["intensity"][keep][inside].astype(f32)
+
+
+def bev_image_raster(points) -> np.ndarray:
+    """The released bev_image: (1152, 576) float32, each pixel the RAW intensity of its LAST ROI point in file
+    order, 0 where none (the pre-processor's ``bev_f``; :func:`labelling_pixels` says which points and where)."""
+    row, col, intensity = labelling_pixels(points)
+    ncols = C.LABEL_IMAGE_COLS
+    winners = _last_occurrence(row * ncols + col)
+    image = np.zeros((C.LABEL_IMAGE_ROWS, ncols), dtype=np.float32)
+    image[row[winners], col[winners]] = intensity[winners]
     return image
+
+
+def _view_value(intensity: np.ndarray) -> np.ndarray:
+    """uint8 v = floor(256 * min(I, 100) / 100) in float32, 255 at I = 100 (the C++ cast overflows to 0 there)."""
+    f32 = np.float32
+    capped = np.minimum(intensity.astype(f32), f32(C.VIEW_INTENSITY_MAX))
+    v = np.floor(f32(256.0) * capped / f32(C.VIEW_INTENSITY_MAX))
+    return np.clip(np.nan_to_num(v, nan=0.0), 0, 255).astype(np.uint8)
+
+
+def _paint_discs(image: np.ndarray, row, col, value, radius: int, channel: int) -> None:
+    """Filled cv2.circle discs of ``radius`` in file order (a later disc wins a pixel): the pixel becomes black
+    but for ``channel``, which takes the disc's value."""
+    if not len(row):
+        return
+    dx, dy = disc_offsets(radius)
+    r = (row[:, None] + dy[None, :]).reshape(-1)
+    c = (col[:, None] + dx[None, :]).reshape(-1)
+    v = np.repeat(value, len(dx))
+    rows, ncols = image.shape[:2]
+    inside = (r >= 0) & (r < rows) & (c >= 0) & (c < ncols)
+    r, c, v = r[inside], c[inside], v[inside]
+    winners = _last_occurrence(r * ncols + c)
+    image[r[winners], c[winners]] = 0
+    image[r[winners], c[winners], channel] = v[winners]
+
+
+def _draw_view(row, col, intensity) -> np.ndarray:
+    """The three passes of the pre-processor's view over points (row, col, intensity) in file order, as RGB."""
+    image = np.zeros((C.LABEL_IMAGE_ROWS, C.LABEL_IMAGE_COLS, 3), dtype=np.uint8)
+    value = _view_value(intensity)
+    capped = np.minimum(intensity, np.float32(C.VIEW_INTENSITY_MAX))
+    grey = ~(capped >= C.VIEW_RED_MIN)  # as the C++ test: NaN counts as grey (shown black, v = 0)
+    red = (capped >= C.VIEW_RED_MIN) & (capped < C.VIEW_GREEN_MIN)
+    green = capped >= C.VIEW_GREEN_MIN
+    ncols = C.LABEL_IMAGE_COLS
+    g_row, g_col, g_val = row[grey], col[grey], value[grey]
+    winners = _last_occurrence(g_row * ncols + g_col)
+    image[g_row[winners], g_col[winners]] = g_val[winners, None]
+    _paint_discs(image, row[red], col[red], value[red], C.VIEW_RED_RADIUS, channel=0)
+    _paint_discs(image, row[green], col[green], value[green], C.VIEW_GREEN_RADIUS, channel=1)
+    return image
+
+
+def render_bev_image(points) -> np.ndarray:
+    """The labelling view the published tool shows: (1152, 576, 3) uint8 RGB, label orientation, 4 cm pixels.
+
+    Over the ROI points of :func:`labelling_pixels`, in file order, with ``v = floor(2.56 * min(I, 100))``
+    (255 at I = 100): intensity below 10 sets the pixel to grey (v, v, v); then 10 <= I < 30 draws a filled
+    red disc of radius 2 (13 pixels) of red value v; then I >= 30 a filled green disc of radius 1 (5 pixels) of
+    green value v. Pixel for pixel what the pre-processor's cv::circle calls draw (BGR there, RGB here). Asphalt
+    is a faint grey and paint stands out as red and green dots.
+    """
+    return _draw_view(*labelling_pixels(points))
+
+
+def render_bev_view_from_raster(raster: np.ndarray) -> np.ndarray:
+    """An approximate labelling view from a released bev_image alone (when the frame has no point cloud).
+
+    Each non-zero pixel stands for one point of its raw intensity, taken in raster order: where the cloud is
+    at hand, :func:`render_bev_image` is exact (the raster keeps only the last point of a pixel, not the order).
+    """
+    raster = np.asarray(raster, dtype=np.float32)
+    expected = (C.LABEL_IMAGE_ROWS, C.LABEL_IMAGE_COLS)
+    if raster.shape != expected:
+        raise ValueError(f"bev_image raster has shape {raster.shape}, expected {expected}")
+    row, col = np.nonzero(raster)
+    return _draw_view(row.astype(np.int64), col.astype(np.int64), raster[row, col])

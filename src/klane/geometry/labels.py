@@ -8,12 +8,15 @@ y = 0.16 * (72 - (j + 0.5)); row 0 is farthest ahead, col 0 leftmost. A label fi
 The labelling image is 1152 x 576 of 4 cm pixels in the same orientation: pixel (r, c) with
 r = floor((46.08 - x) / 0.04), c = floor((11.52 - y) / 0.04); a grid cell is 8 x 4 pixels.
 
-Rasterisation rule (K-Lane): every lane line is drawn one pixel wide on the labelling image; for each grid row and
-each line, the line's cell is the cell holding most of its pixels in that row (first on ties); rows without a
-pixel mark the line absent. Our conventions where the spec is silent: vertices map to pixels by the floor rule
-above, consecutive vertex pixels are joined by a DDA walk (n = max(|dr|, |dc|) steps, each coordinate rounded
-half up), which gives an 8-connected line with no gaps; segments are clipped to the ROI before walking; when
-two lines claim the same cell the higher lane id is kept.
+Rasterisation rule: the published labelling tool's (annotation/src/gui_qt/mainframe.py; klane-format.md, "Label").
+Each lane is drawn one pixel wide on the labelling image, consecutive vertex pixels joined by
+``cv2.line(img, later, earlier, colour, thickness=1)`` (LINE_8, Bresenham: klane.geometry.raster), lanes in id order,
+so where lines cross the later (higher) lane owns the pixel. Then per grid row and lane the lane's cell is the cell
+holding most of its pixels (first on ties), and lanes write their cells in id order 0..5 (a higher lane overwrites
+a lower one's cell). The existence columns follow the pixels: a lane is present in a row where it has a pixel,
+even when a higher lane took its cell there. Our conventions where the tool is silent: vertices in metres map to
+pixels by the floor rule above (the tool only saw pixels); a single vertex is one pixel (``cv2.line(p, p)``);
+vertices beyond 1000 km are refused (OpenCV's clipping arithmetic needs them in range).
 """
 
 from __future__ import annotations
@@ -23,21 +26,25 @@ from collections.abc import Mapping
 import numpy as np
 
 from klane import constants as C
+from klane.geometry.raster import line_pixels
 
 __all__ = [
     "cell_center_xy",
     "conf_of",
+    "count_label_image",
     "existence_of",
     "grid_of",
     "grid_runs",
     "grid_to_polylines",
     "label_from_grid",
+    "label_image_lanes",
     "label_to_polylines",
     "label_to_proj",
     "polyline_pixels",
     "proj_to_label",
     "rasterize_polylines",
     "render_label_image",
+    "snap_click",
     "validate_label",
     "xy_to_cell",
     "xy_to_image_pixel",
@@ -139,7 +146,8 @@ def label_from_grid(grid: np.ndarray) -> np.ndarray:
 
 
 def validate_label(label: np.ndarray) -> list[str]:
-    """Problems of a label array (empty list when it is a valid K-Lane label)."""
+    """Problems of a label array (empty list when it is a valid K-Lane label; the existence columns as
+    klane.io.labels_check.validate_label_array has them)."""
     label = np.asarray(label)
     if label.shape != (C.GRID_ROWS, C.LABEL_COLS):
         return [f"shape {label.shape}, expected ({C.GRID_ROWS}, {C.LABEL_COLS})"]
@@ -158,7 +166,10 @@ def validate_label(label: np.ndarray) -> list[str]:
         if len(multi):
             problems.append(f"lane {k} has more than one cell in row(s) {multi[:10].tolist()}")
         expected = np.where(per_row > 0, C.BACKGROUND, k)
-        wrong = np.flatnonzero(label[:, C.GRID_COLS + k] != expected)
+        column = label[:, C.GRID_COLS + k]
+        # The tool marks lane k present where a higher lane took its cell: either value is right there.
+        higher = ((grid > k) & (grid < C.NUM_LANES)).any(axis=1)
+        wrong = np.flatnonzero((column != expected) & ~((per_row == 0) & higher & (column == C.BACKGROUND)))
         if len(wrong):
             r = int(wrong[0])
             problems.append(
@@ -169,60 +180,39 @@ def validate_label(label: np.ndarray) -> list[str]:
 
 
 # ---------------------------------------------------------------- polylines -> pixels
-def _clip_segments(p0: np.ndarray, p1: np.ndarray, lo: np.ndarray, hi: np.ndarray):
-    """Liang-Barsky clip of segments p0 -> p1 ((S, 2) each) to the box [lo, hi]: (a, b, keep)."""
-    d = p1 - p0
-    t0 = np.zeros(len(p0))
-    t1 = np.ones(len(p0))
-    keep = np.ones(len(p0), dtype=bool)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        for axis in range(2):
-            for p, q in ((-d[:, axis], p0[:, axis] - lo[axis]), (d[:, axis], hi[axis] - p0[:, axis])):
-                parallel = p == 0
-                keep &= ~(parallel & (q < 0))
-                t = q / p
-                t0 = np.where(~parallel & (p < 0), np.maximum(t0, t), t0)
-                t1 = np.where(~parallel & (p > 0), np.minimum(t1, t), t1)
-    keep &= t0 <= t1
-    return p0 + t0[:, None] * d, p0 + t1[:, None] * d, keep
+MAX_VERTEX_M = 1.0e6  # vertices beyond this are refused (the clipping products must stay exact in int64)
 
 
-def _walk(r0: np.ndarray, c0: np.ndarray, r1: np.ndarray, c1: np.ndarray) -> np.ndarray:
-    """8-connected DDA pixels of every segment (r0, c0) -> (r1, c1) inclusive, concatenated: (n, 2) int64."""
-    n = np.maximum(np.abs(r1 - r0), np.abs(c1 - c0))  # (S,)
-    seg = np.repeat(np.arange(len(n)), n + 1)
-    step = np.arange(len(seg)) - np.repeat(np.cumsum(n + 1) - (n + 1), n + 1)
-    t = step / np.maximum(n[seg], 1)
-    r = np.floor(r0[seg] + t * (r1 - r0)[seg] + 0.5).astype(np.int64)
-    c = np.floor(c0[seg] + t * (c1 - c0)[seg] + 0.5).astype(np.int64)
-    return np.stack([r, c], axis=1)
+def _vertex_pixels(xy) -> tuple[np.ndarray, np.ndarray]:
+    """(col, row) int64 pixels of a polyline's vertices (N, 2) x, y metres; possibly outside the image."""
+    xy = np.asarray(xy, dtype=np.float64)
+    if xy.ndim != 2 or xy.shape[1] != 2 or not len(xy):
+        raise ValueError(f"polyline has shape {xy.shape}, expected (N, 2) x, y in metres with N >= 1")
+    if not np.isfinite(xy).all():
+        raise ValueError("polyline holds non-finite coordinates")
+    if np.abs(xy).max() > MAX_VERTEX_M:
+        raise ValueError(f"polyline has a vertex beyond {MAX_VERTEX_M:g} m: {np.abs(xy).max():g} m")
+    row, col = xy_to_image_pixel(xy[:, 0], xy[:, 1])
+    return np.atleast_1d(col), np.atleast_1d(row)
+
+
+def _polyline_flat_pixels(xy) -> np.ndarray:
+    """Flat pixel indices (row * 576 + col) one polyline paints, in drawing order (repeats kept)."""
+    col, row = _vertex_pixels(xy)
+    if len(col) == 1:
+        col, row = np.repeat(col, 2), np.repeat(row, 2)
+    # The tool calls cv2.line(img, new click, previous click): the later vertex is the first end.
+    _, c, r = line_pixels(col[1:], row[1:], col[:-1], row[:-1], _COLS, _ROWS)
+    return r * _COLS + c
 
 
 def polyline_pixels(xy: np.ndarray) -> np.ndarray:
-    """Distinct labelling-image pixels (n, 2) int64 (row, col) of one polyline drawn one pixel wide, ROI-clipped.
+    """Distinct labelling-image pixels (n, 2) int64 (row, col) of one polyline drawn as the tool draws it.
 
     Args:
         xy: (N, 2) vertices x, y in metres (lidar frame); N >= 1.
     """
-    xy = np.asarray(xy, dtype=np.float64)
-    if xy.ndim != 2 or xy.shape[1] != 2:
-        raise ValueError(f"polyline has shape {xy.shape}, expected (N, 2) x, y in metres")
-    if not np.isfinite(xy).all():
-        raise ValueError("polyline holds non-finite coordinates")
-    # Clip in metres to the ROI shrunk by a hair, so every clipped point maps into the image.
-    eps = 1e-9
-    lo = np.array([C.ROI_X[0] + eps, C.ROI_Y[0] + eps])
-    hi = np.array([C.ROI_X[1] - eps, C.ROI_Y[1] - eps])
-    if len(xy) == 1:
-        xy = np.concatenate([xy, xy])  # a single vertex: a zero-length segment
-    a, b, keep = _clip_segments(xy[:-1], xy[1:], lo, hi)
-    if not keep.any():
-        return np.zeros((0, 2), dtype=np.int64)
-    a, b = a[keep], b[keep]
-    r0, c0 = xy_to_image_pixel(a[:, 0], a[:, 1])
-    r1, c1 = xy_to_image_pixel(b[:, 0], b[:, 1])
-    px = _walk(r0, c0, r1, c1)
-    flat = np.unique(np.clip(px[:, 0], 0, _ROWS - 1) * _COLS + np.clip(px[:, 1], 0, _COLS - 1))
+    flat = np.unique(_polyline_flat_pixels(xy))
     return np.stack([flat // _COLS, flat % _COLS], axis=1)
 
 
@@ -232,29 +222,92 @@ def _check_polylines(polylines: Mapping[int, np.ndarray]) -> None:
             raise ValueError(f"lane id {k!r}, expected 0..{C.NUM_LANES - 1}")
 
 
-def rasterize_polylines(polylines: Mapping[int, np.ndarray]) -> np.ndarray:
-    """Polylines (lane id -> (N, 2) x, y in m) -> (144, 150) uint8 K-Lane label (the module docstring's rule)."""
+def _owned_pixels(polylines: Mapping[int, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """(flat pixel, lane id) of every painted pixel, each pixel owned by the last lane drawn over it (id order)."""
     _check_polylines(polylines)
-    grid = np.full((C.GRID_ROWS, C.GRID_COLS), C.BACKGROUND, dtype=np.uint8)
+    flats, ids = [], []
     for k in sorted(int(k) for k in polylines):
-        px = polyline_pixels(polylines[k])
-        if not len(px):
-            continue
-        cells = (px[:, 0] // _PX_PER_ROW) * C.GRID_COLS + px[:, 1] // _PX_PER_COL
-        counts = np.bincount(cells, minlength=C.GRID_ROWS * C.GRID_COLS).reshape(C.GRID_ROWS, C.GRID_COLS)
-        rows = np.flatnonzero(counts.any(axis=1))
-        grid[rows, counts[rows].argmax(axis=1)] = k  # argmax returns the first maximum: first on ties
-    return label_from_grid(grid)
+        flat = _polyline_flat_pixels(polylines[k])
+        flats.append(flat)
+        ids.append(np.full(len(flat), k, dtype=np.uint8))
+    if not flats:
+        return np.zeros(0, np.int64), np.zeros(0, np.uint8)
+    flat, lane = np.concatenate(flats), np.concatenate(ids)
+    rev_unique, first_in_reversed = np.unique(flat[::-1], return_index=True)
+    return rev_unique, lane[len(flat) - 1 - first_in_reversed]
+
+
+def _count_lanes(flat: np.ndarray, lane: np.ndarray) -> np.ndarray:
+    """The tool's counting (its "Finish" button) over painted pixels (flat index, owning lane): a (144, 150) label."""
+    cells = C.GRID_ROWS * C.GRID_COLS
+    cell = (flat // _COLS // _PX_PER_ROW) * C.GRID_COLS + (flat % _COLS) // _PX_PER_COL
+    counts = np.bincount(lane.astype(np.int64) * cells + cell, minlength=C.NUM_LANES * cells)
+    counts = counts.reshape(C.NUM_LANES, C.GRID_ROWS, C.GRID_COLS)
+    label = np.full((C.GRID_ROWS, C.LABEL_COLS), C.BACKGROUND, dtype=np.uint8)
+    for k in range(C.NUM_LANES):
+        present = counts[k].any(axis=1)
+        rows = np.flatnonzero(present)
+        label[rows, counts[k][rows].argmax(axis=1)] = k  # argmax: the first maximum; a higher k overwrites
+        label[~present, C.GRID_COLS + k] = k
+    return label
+
+
+def rasterize_polylines(polylines: Mapping[int, np.ndarray]) -> np.ndarray:
+    """Polylines (lane id -> (N, 2) x, y in m) -> (144, 150) uint8 K-Lane label (the module docstring's rule):
+    the label the tool's counting gives over :func:`render_label_image` of the same polylines."""
+    return _count_lanes(*_owned_pixels(polylines))
 
 
 def render_label_image(polylines: Mapping[int, np.ndarray]) -> np.ndarray:
-    """bev_image_label: (1152, 576, 3) uint8, each line one 4 cm pixel wide in its lane colour, black elsewhere."""
-    _check_polylines(polylines)
-    image = np.zeros((_ROWS, _COLS, 3), dtype=np.uint8)
-    for k in sorted(int(k) for k in polylines):
-        px = polyline_pixels(polylines[k])
-        image[px[:, 0], px[:, 1]] = C.LANE_COLOURS[k]
-    return image
+    """bev_image_label: (1152, 576, 3) uint8 in OpenCV's BGR order, each line one 4 cm pixel wide in the tool's
+    lane colour (klane.constants.TOOL_LANE_COLOURS_BGR), black elsewhere."""
+    flat, lane = _owned_pixels(polylines)
+    image = np.zeros((_ROWS * _COLS, 3), dtype=np.uint8)
+    image[flat] = np.asarray(C.TOOL_LANE_COLOURS_BGR, dtype=np.uint8)[lane]
+    return image.reshape(_ROWS, _COLS, 3)
+
+
+def label_image_lanes(image: np.ndarray) -> np.ndarray:
+    """(1152, 576) uint8 lane id of each pixel of a released bev_image_label (BGR tool colours), 255 elsewhere:
+    what the tool's colour test (pixel == lane k's colour) finds."""
+    image = np.asarray(image)
+    if image.shape != (_ROWS, _COLS, 3):
+        raise ValueError(f"label image has shape {image.shape}, expected {(_ROWS, _COLS, 3)}")
+    ids = np.full((_ROWS, _COLS), C.BACKGROUND, dtype=np.uint8)
+    for k, colour in enumerate(C.TOOL_LANE_COLOURS_BGR):
+        ids[np.all(image == colour, axis=2)] = k
+    return ids
+
+
+def count_label_image(image: np.ndarray) -> np.ndarray:
+    """The tool's counting over a released bev_image_label: the (144, 150) label it saves beside it."""
+    ids = label_image_lanes(image).reshape(-1)
+    flat = np.flatnonzero(ids != C.BACKGROUND)
+    return _count_lanes(flat, ids[flat])
+
+
+def snap_click(col, row) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Where the tool puts a click at integer pixel (col, row): a click within 8 pixels of the border snaps.
+
+    The tool's rules, tested in this order (get_img_point_status, set_point_in_img): top band (row < 8): row 0;
+    left band (col < 8, row < 1144): col down to its cell's left edge (col // 4 * 4); right band (col >= 568,
+    row < 1144): col up to its cell's right edge; bottom band (row >= 1144): row 1151; elsewhere unchanged. A
+    click outside the image is refused.
+
+    Returns:
+        (col, row, inside): int64 arrays (scalars broadcast to 0-d), ``inside`` False where the click is refused.
+    """
+    col = np.asarray(col, dtype=np.int64)
+    row = np.asarray(row, dtype=np.int64)
+    off, gx, gy = C.BORDER_SNAP_PX, _PX_PER_COL, _PX_PER_ROW
+    inside = (col >= 0) & (col < _COLS) & (row >= 0) & (row < _ROWS)
+    top = inside & (row < off)
+    left = inside & ~top & (col < off) & (row < _ROWS - off)
+    right = inside & ~top & (col >= _COLS - off) & (row < _ROWS - off)
+    bottom = inside & (row >= _ROWS - off)
+    new_row = np.where(top, 0, np.where(bottom, (row // gy + 1) * gy - 1, row))
+    new_col = np.where(left, col // gx * gx, np.where(right, (col // gx + 1) * gx - 1, col))
+    return new_col, new_row, inside
 
 
 def _row_centres(rows: np.ndarray, cols: np.ndarray) -> np.ndarray:

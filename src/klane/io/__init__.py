@@ -5,7 +5,9 @@ Public API (docs/interfaces.md, klane.io):
   (ascii, binary, binary_compressed); ``DEFAULT_MAX_POINTS``: the readers' size limit (``max_points=``).
 - ``read_pillars``/``write_pillars``, ``read_label``/``write_label``, ``read_bev_image``/``write_bev_image``,
   ``read_bev_image_label``/``write_bev_image_label``: the pickled arrays (restricted unpickler);
-  ``pillar_problems``: a pillar tensor's invalid values.
+  ``pillar_problems``: a pillar tensor's invalid values. ``read_bev_image`` returns a ``BevImage`` (image, form):
+  the released float32 raster or the older klane RGB picture; ``label_image_form`` / ``upgrade_label_image``:
+  a bev_image_label's palette (released BGR tool colours or older klane RGB) and its colour remap.
 - ``read_description``/``write_description``, ``Calibration``, ``read_calib``/``write_calib``,
   ``TestDescription``, ``read_test_descriptions``/``write_test_descriptions``/``update_test_description``.
 - ``frame_paths``, ``FrameRecord``, ``DatasetIndex``: where a frame's files live and an index over a tree;
@@ -30,12 +32,15 @@ from klane.io.labels_check import validate_label_array
 from klane.io.manifest import MANIFEST_NAME, Manifest, manifest_problems, read_manifest, start_manifest
 from klane.io.pcd import DEFAULT_MAX_POINTS, PcdHeader, check_pcd_quick, read_pcd, read_pcd_header, write_pcd
 from klane.io.pickles import (
+    BevImage,
+    label_image_form,
     load_pickle,
     pillar_problems,
     read_bev_image,
     read_bev_image_label,
     read_label,
     read_pillars,
+    upgrade_label_image,
     write_bev_image,
     write_bev_image_label,
     write_label,
@@ -58,6 +63,7 @@ __all__ = [
     "FILE_KINDS",
     "MANIFEST_NAME",
     "SEQ_DATA_FOLDERS",
+    "BevImage",
     "Calibration",
     "DatasetIndex",
     "FrameRecord",
@@ -69,6 +75,7 @@ __all__ = [
     "atomic_write_text",
     "check_pcd_quick",
     "frame_paths",
+    "label_image_form",
     "load_pickle",
     "make_sequence_dirs",
     "manifest_problems",
@@ -85,6 +92,7 @@ __all__ = [
     "read_test_descriptions",
     "start_manifest",
     "update_test_description",
+    "upgrade_label_image",
     "validate_label_array",
     "write_bev_image",
     "write_bev_image_label",

@@ -8,7 +8,9 @@ Three depths for the point clouds, which dominate the cost (6 MB of ASCII per fr
 - deep: parses every point cloud in full (every value, NaN and inf reported) and decodes every image.
 At every depth: the manifest of a klane writer (an unfinished writer, listed files missing), the six data
 folders of every sequence, and entries the published loaders would fail on. Where the published loaders would
-read a text file differently from klane (an older layout klane still reads), the report carries a note.
+read a text file differently from klane (an older layout klane still reads), the report carries a note, and so
+for bev_image / bev_image_label files in the forms older klane wrote (RGB pictures; not problems: ``klane
+upgrade ROOT`` rewrites them in the released form; quick mode tells the bev_image forms apart by file size only).
 Bad data never raises: each file's problem is recorded and the scan goes on. Memory stays bounded whatever a
 header claims (``max_points``; see klane.io.pcd_header).
 """
@@ -23,7 +25,9 @@ from pathlib import Path
 import numpy as np
 
 from klane.constants import (
+    BEV_IMAGE_LEGACY_RGB,
     LABEL_IMAGE_COLS,
+    LABEL_IMAGE_LEGACY_RGB,
     LABEL_IMAGE_ROWS,
     LABELLED_SPLITS,
     NUM_PILLARS,
@@ -38,7 +42,14 @@ from klane.io.index import FILE_KINDS, SEQ_DATA_FOLDERS, TEST_DESCRIPTIONS, Data
 from klane.io.labels_check import validate_label_array
 from klane.io.manifest import manifest_problems
 from klane.io.pcd import DEFAULT_MAX_POINTS, check_pcd_quick, read_pcd
-from klane.io.pickles import pillar_problems, read_bev_image, read_bev_image_label, read_label, read_pillars
+from klane.io.pickles import (
+    label_image_form,
+    pillar_problems,
+    read_bev_image,
+    read_bev_image_label,
+    read_label,
+    read_pillars,
+)
 from klane.io.sensor import KLANE_SENSOR, SensorSpec, sequence_sensors
 from klane.io.text import (
     MAX_TEST_DESCRIPTIONS_BYTES,
@@ -57,6 +68,15 @@ _MIN_PICKLE_BYTES = {
     "bev_tensor": NUM_PILLARS * POINTS_PER_PILLAR * PILLAR_FEATURES * 4,
     "bev_image": LABEL_IMAGE_ROWS * LABEL_IMAGE_COLS * 3,
     "bev_image_label": LABEL_IMAGE_ROWS * LABEL_IMAGE_COLS * 3,
+}
+# A released bev_image (float32) takes 4 bytes a pixel, the older RGB picture 3: quick mode tells them by size.
+_RELEASED_BEV_IMAGE_BYTES = LABEL_IMAGE_ROWS * LABEL_IMAGE_COLS * 4
+UPGRADE_COMMAND = "klane upgrade"
+_LEGACY_WHAT = {
+    "bev_image": "bev_image file(s) in the RGB picture form older klane wrote (the released form is the "
+    "(1152, 576) float32 intensity raster)",
+    "bev_image_label": "bev_image_label file(s) in older klane's RGB lane colours (the released form is the "
+    "labelling tool's BGR colours)",
 }
 _PICKLE_STOP = 0x2E  # every pickle ends with the STOP opcode "."
 _JPEG_END = b"\xff\xd9"  # the EOI marker: a cut JPEG lacks it
@@ -86,6 +106,7 @@ class CheckReport:
     missing: dict[str, int] = field(default_factory=dict)
     notes: list[str] = field(default_factory=list)
     invalid_description_ts: set[str] = field(default_factory=set, repr=False)
+    legacy: dict[str, list[Path]] = field(default_factory=dict, repr=False)  # kind -> files in an older form
 
     @property
     def ok(self) -> bool:
@@ -96,6 +117,9 @@ class CheckReport:
 
     def add_tree(self, reason: str) -> None:
         self.tree_problems.append(self._short(reason))
+
+    def add_legacy(self, kind: str, path: Path) -> None:
+        self.legacy.setdefault(kind, []).append(path)
 
     def add_note(self, note: str) -> None:
         self.notes.append(self._short(note))
@@ -186,6 +210,30 @@ def _check_pickle_quick(path: Path, kind: str) -> None:
         raise ValueError(f"{path}: truncated pickle: {size} bytes, a {kind} takes at least {_MIN_PICKLE_BYTES[kind]}")
 
 
+def _check_bev_image(path: Path, report: CheckReport, quick: bool) -> None:
+    if quick:
+        _check_pickle_quick(path, "bev_image")
+        legacy = path.stat().st_size < _RELEASED_BEV_IMAGE_BYTES
+    else:
+        legacy = read_bev_image(path).form == BEV_IMAGE_LEGACY_RGB
+    if legacy:
+        report.add_legacy("bev_image", path)
+
+
+def _check_label_image(path: Path, report: CheckReport, quick: bool) -> None:
+    if quick:
+        _check_pickle_quick(path, "bev_image_label")
+        return
+    form = label_image_form(read_bev_image_label(path))
+    if form is None:
+        raise ValueError(
+            f"{path}: holds colours other than black and the labelling tool's lane colours (BGR "
+            "klane.constants.TOOL_LANE_COLOURS_BGR); the tool's counting would not see those pixels"
+        )
+    if form == LABEL_IMAGE_LEGACY_RGB:
+        report.add_legacy("bev_image_label", path)
+
+
 def _check_pillars(path: Path) -> None:
     problems = pillar_problems(*read_pillars(path, strict=True))
     if problems:
@@ -234,8 +282,8 @@ def check_frame(
         "pc": lambda p: _check_pc(p, depth, max_points, sensor.points_per_frame),
         "label": _check_label,
         "bev_tensor": (lambda p: _check_pickle_quick(p, "bev_tensor")) if quick else _check_pillars,
-        "bev_image": (lambda p: _check_pickle_quick(p, "bev_image")) if quick else read_bev_image,
-        "bev_image_label": (lambda p: _check_pickle_quick(p, "bev_image_label")) if quick else read_bev_image_label,
+        "bev_image": lambda p: _check_bev_image(p, report, quick),
+        "bev_image_label": lambda p: _check_label_image(p, report, quick),
         "frontal_img": lambda p: _check_frontal(p, depth, sensor.camera_size),
     }
     for kind in FILE_KINDS:
@@ -351,7 +399,17 @@ def check_tree(
         frames = tqdm(frames, desc="checking frames", unit="frame", disable=None)
     for frame in frames:
         check_frame(frame, index, report, depth, max_points, sensors.get(frame.seq, KLANE_SENSOR))
+    _note_legacy_forms(report)
     return report
+
+
+def _note_legacy_forms(report: CheckReport) -> None:
+    """One note per kind of file in an older klane form, naming the command that rewrites them."""
+    for kind, paths in sorted(report.legacy.items()):
+        report.add_note(
+            f"{len(paths)} {_LEGACY_WHAT[kind]}, e.g. {paths[0]}: `{UPGRADE_COMMAND} {report.root}` rewrites them "
+            "in place"
+        )
 
 
 def _check_manifest(root: Path, report: CheckReport) -> None:

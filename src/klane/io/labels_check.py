@@ -32,12 +32,20 @@ def _grid_value_problems(label: np.ndarray) -> list[str]:
     return []
 
 
+def overwritten_rows(grid: np.ndarray, k: int) -> np.ndarray:
+    """(144,) bool: rows where lane k has no cell but a higher lane has one (the tool's counting lets a higher
+    lane overwrite lane k's cell and still marks lane k present there)."""
+    higher = (grid > k) & (grid < NUM_LANES)
+    return ~(grid == k).any(axis=1) & higher.any(axis=1)
+
+
 def validate_label_array(label: np.ndarray) -> list[str]:
     """The problems of a label array; an empty list when it is a valid K-Lane label.
 
     Checks: shape (144, 150) and dtype uint8; grid values are lane ids 0..5 or 255; each lane occupies at
-    most one cell per row; existence column 144 + k holds k where lane k is absent from that row and 255
-    where it is present.
+    most one cell per row; existence column 144 + k holds 255 where lane k has a cell in that row and k where
+    it is absent. A row where lane k has no cell but a higher lane has one may say either: the labelling tool
+    marks lane k present there when a higher lane took its cell (:func:`overwritten_rows`).
     """
     label = np.asarray(label)
     if label.shape != (GRID_ROWS, LABEL_COLS):
@@ -56,7 +64,8 @@ def validate_label_array(label: np.ndarray) -> list[str]:
             )
         column = label[:, GRID_COLS + k]
         expected = np.where(counts > 0, BACKGROUND, k).astype(np.uint8)
-        wrong = np.flatnonzero(column != expected)
+        may_be_overwritten = overwritten_rows(grid, k) & (column == BACKGROUND)
+        wrong = np.flatnonzero((column != expected) & ~may_be_overwritten)
         if wrong.size:
             r = int(wrong[0])
             state = "present" if counts[r] else "absent"

@@ -1,4 +1,4 @@
-"""K-Lane's pickled arrays: pillar tensor, label, bev_image and bev_image_label.
+"""K-Lane's pickled arrays: pillar tensor, label, bev_image and bev_image_label (klane-format.md).
 
 Unpickling runs arbitrary code for arbitrary pickles, so the reader only resolves the numpy globals that
 pickled arrays need; anything else (a torch tensor, a class of some other package) is refused with a clear
@@ -13,19 +13,26 @@ import io
 import os
 import pickle
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 
 from klane.atomic import atomic_write
 from klane.constants import (
+    BEV_IMAGE_LEGACY_RGB,
+    BEV_IMAGE_RELEASED,
     GRID_ROWS,
     LABEL_COLS,
     LABEL_IMAGE_COLS,
+    LABEL_IMAGE_LEGACY_RGB,
+    LABEL_IMAGE_RELEASED,
     LABEL_IMAGE_ROWS,
+    LEGACY_LABEL_IMAGE_COLOURS_RGB,
     NUM_PILLARS,
     PILLAR_FEATURES,
     PILLAR_GRID,
     POINTS_PER_PILLAR,
+    TOOL_LANE_COLOURS_BGR,
 )
 from klane.io.labels_check import _grid_value_problems, validate_label_array
 
@@ -245,6 +252,23 @@ def write_label(path: str | os.PathLike, label: np.ndarray, overwrite: bool = Fa
 # --------------------------------------------------------------------------------------------------- bev images
 
 
+BEV_RASTER_SHAPE = (LABEL_IMAGE_ROWS, LABEL_IMAGE_COLS)
+_TOOL_COLOURS = np.asarray(TOOL_LANE_COLOURS_BGR, dtype=np.uint8)
+_LEGACY_COLOURS = np.asarray(LEGACY_LABEL_IMAGE_COLOURS_RGB, dtype=np.uint8)
+
+
+class BevImage(NamedTuple):
+    """A bev_image as read: ``image`` and the ``form`` met.
+
+    ``form`` "released" (klane.constants.BEV_IMAGE_RELEASED): (1152, 576) float32 raw intensity raster, the
+    published pre-processor's ``bev_f`` and what klane writes. "klane-rgb" (BEV_IMAGE_LEGACY_RGB): the
+    (1152, 576, 3) uint8 picture klane wrote before (``klane upgrade`` rewrites it in the released form).
+    """
+
+    image: np.ndarray
+    form: str
+
+
 def _read_image(path: str | os.PathLike, what: str) -> np.ndarray:
     path = Path(path)
     return _require_array(load_pickle(path, MAX_PICKLE_BYTES["bev_image"]), path, what, BEV_IMAGE_SHAPE, np.uint8)
@@ -259,21 +283,82 @@ def _write_image(path: str | os.PathLike, img: np.ndarray, what: str, overwrite:
     return _dump(path, np.ascontiguousarray(img), overwrite)
 
 
-def read_bev_image(path: str | os.PathLike) -> np.ndarray:
-    """Read a bev_image pickle: (1152, 576, 3) uint8 labelling view, label orientation."""
-    return _read_image(path, "bev_image")
+def read_bev_image(path: str | os.PathLike) -> BevImage:
+    """Read a bev_image pickle in either form (:class:`BevImage` says which).
+
+    Raises:
+        ValueError: neither a (1152, 576) float32 raster nor a (1152, 576, 3) uint8 picture (names the file).
+    """
+    path = Path(path)
+    obj = load_pickle(path, MAX_PICKLE_BYTES["bev_image"])
+    if isinstance(obj, np.ndarray) and obj.shape == BEV_RASTER_SHAPE and obj.dtype == np.float32:
+        return BevImage(obj, BEV_IMAGE_RELEASED)
+    if isinstance(obj, np.ndarray) and obj.shape == BEV_IMAGE_SHAPE and obj.dtype == np.uint8:
+        return BevImage(obj, BEV_IMAGE_LEGACY_RGB)
+    got = f"shape {obj.shape}, dtype {obj.dtype}" if isinstance(obj, np.ndarray) else f"a {type(obj).__name__}"
+    raise ValueError(
+        f"{path}: bev_image has {got}; expected the released {BEV_RASTER_SHAPE} float32 intensity raster "
+        f"(or the older klane {BEV_IMAGE_SHAPE} uint8 picture)"
+    )
 
 
-def write_bev_image(path: str | os.PathLike, img: np.ndarray, overwrite: bool = True) -> Path:
-    """Write a bev_image pickle ((1152, 576, 3) uint8)."""
-    return _write_image(path, img, "bev_image", overwrite)
+def write_bev_image(path: str | os.PathLike, raster: np.ndarray, overwrite: bool = True) -> Path:
+    """Write a bev_image pickle in the released form: (1152, 576) float32 raw intensity
+    (klane.geometry.bev.bev_image_raster)."""
+    raster = np.asarray(raster)
+    if raster.shape != BEV_RASTER_SHAPE:
+        raise ValueError(f"{path}: bev_image has shape {raster.shape}, expected {BEV_RASTER_SHAPE} (intensity raster)")
+    if raster.dtype != np.float32:
+        raise ValueError(f"{path}: bev_image has dtype {raster.dtype}, expected float32")
+    return _dump(path, np.ascontiguousarray(raster), overwrite)
 
 
 def read_bev_image_label(path: str | os.PathLike) -> np.ndarray:
-    """Read a bev_image_label pickle: (1152, 576, 3) uint8 drawing of the lanes."""
+    """Read a bev_image_label pickle: (1152, 576, 3) uint8 drawing of the lanes (:func:`label_image_form` tells
+    the released BGR tool colours from the RGB visualisation colours older klane wrote)."""
     return _read_image(path, "bev_image_label")
 
 
 def write_bev_image_label(path: str | os.PathLike, img: np.ndarray, overwrite: bool = False) -> Path:
     """Write a bev_image_label pickle; refuses to replace an existing one unless ``overwrite``."""
     return _write_image(path, img, "bev_image_label", overwrite)
+
+
+def _colour_codes(colours: np.ndarray) -> np.ndarray:
+    return (colours[..., 0].astype(np.int64) << 16) | (colours[..., 1].astype(np.int64) << 8) | colours[..., 2]
+
+
+def label_image_form(image: np.ndarray) -> str | None:
+    """Which palette a (1152, 576, 3) uint8 bev_image_label is drawn in.
+
+    Returns:
+        "released" (klane.constants.LABEL_IMAGE_RELEASED): only black and the tool's BGR lane colours (an
+        all-black image too); "klane-rgb" (LABEL_IMAGE_LEGACY_RGB): black and the visualisation colours older
+        klane wrote in RGB; None: any other colour (neither palette).
+    """
+    codes = np.unique(_colour_codes(np.asarray(image).reshape(-1, 3)))
+    codes = codes[codes != 0]
+    if np.isin(codes, _colour_codes(_TOOL_COLOURS)).all():
+        return LABEL_IMAGE_RELEASED
+    if np.isin(codes, _colour_codes(_LEGACY_COLOURS)).all():
+        return LABEL_IMAGE_LEGACY_RGB
+    return None
+
+
+def upgrade_label_image(image: np.ndarray) -> np.ndarray:
+    """An older klane bev_image_label (RGB visualisation colours) in the released palette: every pixel of lane k's
+    old colour takes the tool's BGR colour of lane k, pixel for pixel (nothing redrawn); black stays black.
+
+    Raises:
+        ValueError: the image holds a colour of neither palette (nothing is guessed).
+    """
+    image = np.asarray(image)
+    form = label_image_form(image)
+    if form == LABEL_IMAGE_RELEASED:
+        return image.copy()
+    if form is None:
+        raise ValueError("label image holds colours of neither the labelling tool's nor older klane's lane palette")
+    out = np.zeros_like(image)
+    for old, new in zip(_LEGACY_COLOURS, _TOOL_COLOURS):
+        out[np.all(image == old, axis=2)] = new
+    return out

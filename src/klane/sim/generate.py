@@ -162,7 +162,7 @@ def write_frame(
     The .pcd is organised like the Ouster driver's cloud: WIDTH = columns, HEIGHT = beams, beam-major.
     """
     from klane import io as kio
-    from klane.geometry.bev import pillarize, render_bev_image
+    from klane.geometry.bev import bev_image_raster, pillarize
     from klane.geometry.labels import rasterize_polylines, render_label_image
 
     paths = kio.frame_paths(root, result.seq, result.ts, "test" if result.test else "train")
@@ -179,7 +179,7 @@ def write_frame(
     kio.atomic_write_bytes(paths["pc"], pcd, overwrite=True)
     pillars, indices = pillarize(derived)
     kio.write_pillars(paths["bev_tensor"], pillars, indices, overwrite=True)
-    kio.write_bev_image(paths["bev_image"], render_bev_image(derived), overwrite=True)
+    kio.write_bev_image(paths["bev_image"], bev_image_raster(derived), overwrite=True)
     polylines = result.truth.polylines
     kio.write_label(paths["label"], rasterize_polylines(polylines), overwrite=overwrite)
     kio.write_bev_image_label(paths["bev_image_label"], render_label_image(polylines), overwrite=overwrite)
