@@ -146,30 +146,47 @@ def decode_png(content: bytes) -> np.ndarray:
     return np.asarray(Image.open(io.BytesIO(content)).convert("RGB"))
 
 
-def test_bev_png_from_pickle_and_from_cloud(client, tree):
-    rec_a = klane.io.DatasetIndex(tree).frame(TS["train_a"])
+def test_bev_png_is_the_labelling_tools_view(client, tree):
+    """Default: the published tool's view drawn from the cloud; "grey": its grey levels; a frame without a cloud:
+    drawn from its released bev_image raster (approximate); an older klane RGB bev_image: shown as it is."""
+    rec = klane.io.DatasetIndex(tree).frame(TS["train_a"])
     res = client.get(f"/api/frames/{TS['train_a']}/bev.png")
     assert res.headers["content-type"] == "image/png"
-    shown = recolour_bev(klane.io.read_bev_image(rec_a.paths["bev_image"]))
-    np.testing.assert_array_equal(decode_png(res.content), shown)
-    rec_b = klane.io.DatasetIndex(tree).frame(TS["train_b"])  # no bev_image pickle: rendered from the cloud
-    img = decode_png(client.get(f"/api/frames/{TS['train_b']}/bev.png").content)
-    np.testing.assert_array_equal(img, recolour_bev(klane.bev.render_bev_image(klane.io.read_pcd(rec_b.paths["pc"]))))
-    assert img.shape == (1152, 576, 3) and img.any()
+    view = klane.bev.render_bev_image(klane.io.read_pcd(rec.paths["pc"]))
+    np.testing.assert_array_equal(decode_png(res.content), view)
+    assert (view[..., 0] > 0).any() and (view[..., 1] > 0).any()  # red and green discs: the tool's look
+    grey = decode_png(client.get(f"/api/frames/{TS['train_a']}/bev.png?style=grey").content)
+    np.testing.assert_array_equal(grey, recolour_bev(view))
+    bad = client.get(f"/api/frames/{TS['train_a']}/bev.png?style=pink")
+    assert bad.status_code == 400 and "style 'pink'; choose from tool, grey" in bad.json()["detail"]
+    raster = klane.io.read_bev_image(rec.paths["bev_image"]).image
+    rec.paths["pc"].unlink()  # no cloud: the raster is all there is
+    nocloud = client_for(tree)
+    img = decode_png(nocloud.get(f"/api/frames/{TS['train_a']}/bev.png").content)
+    np.testing.assert_array_equal(img, klane.bev.render_bev_view_from_raster(raster))
+    old = np.zeros((1152, 576, 3), np.uint8)
+    old[100:110, 200:210] = (0, 255, 0)  # an older klane picture: flat band colours
+    rec.paths["bev_image"].write_bytes(__import__("pickle").dumps(old))
+    img = decode_png(client_for(tree).get(f"/api/frames/{TS['train_a']}/bev.png").content)
+    np.testing.assert_array_equal(img, old)
 
 
-def test_bev_palette_cannot_be_mistaken_for_lanes(client, tree):
-    """The K-Lane picture paints intensity bands red and green, exactly lanes 0 and 3: the app shows grey levels."""
-    rec = klane.io.DatasetIndex(tree).frame(TS["train_a"])
-    source = klane.io.read_bev_image(rec.paths["bev_image"])
-    lane_colours = [tuple(c) for c in klane.constants.LANE_COLOURS]
-    assert {tuple(c) for c in source.reshape(-1, 3)} & set(lane_colours)  # the source picture has lane colours
-    img = decode_png(client.get(f"/api/frames/{TS['train_a']}/bev.png").content)
+def test_grey_style_cannot_be_mistaken_for_lanes(client, tree):
+    """The tool's view paints intensity red and green, the colours of lanes 0 and 3: the grey style shows grey
+    levels only, and the legend of each style names its bands."""
+    lane_colours = {tuple(c) for c in klane.constants.LANE_COLOURS}
+    img = decode_png(client.get(f"/api/frames/{TS['train_a']}/bev.png?style=grey").content)
     shown = {tuple(int(v) for v in c) for c in np.unique(img.reshape(-1, 3), axis=0)}
-    assert not shown & set(lane_colours)
-    assert all(r == g == b for r, g, b in shown)  # grey levels only
-    bands = client.get("/api/info").json()["palette"]["bev_bands"]
-    assert len(bands) == 3 and {tuple(b["colour"]) for b in bands} >= shown - {(0, 0, 0)}
+    assert not shown & lane_colours and all(r == g == b for r, g, b in shown)
+    styles = client.get("/api/info").json()["palette"]["bev_styles"]
+    assert {tuple(b["to"]) for b in styles["grey"]["bands"]} >= shown - {(0, 0, 0)}
+    tool = styles["tool"]["bands"]
+    assert [b["label"] for b in tool] == [
+        "I < 10: grey pixel (asphalt)",
+        "10 \u2264 I < 30: red disc, radius 2 px",
+        "I \u2265 30: green disc, radius 1 px (paint)",
+    ]
+    assert tool[1]["to"] == [76, 0, 0] and tool[2]["to"] == [0, 255, 0]  # v = floor(2.56 I) at I = 30 and 100
 
 
 def test_camera_image(client, tree):
@@ -464,7 +481,8 @@ def test_symlink_out_of_root_refused(tree, tmp_path):
     client = client_for(tree)
     res = client.get(f"/api/frames/{TS['train_a']}/points.bin")
     assert res.status_code == 403 and "outside the data root" in res.json()["detail"]
-    assert client.get(f"/api/frames/{TS['train_a']}/bev.png").status_code == 200  # its pickle is inside
+    bev = client.get(f"/api/frames/{TS['train_a']}/bev.png")  # the view is drawn from the cloud
+    assert bev.status_code == 403 and "outside the data root" in bev.json()["detail"]
     body = client.get("/api/sequences/seq_3/calib")
     assert body.status_code == 403
     res = client.put("/api/sequences/seq_3/calib", json={"values": calib_values(), "base_version": "absent"})

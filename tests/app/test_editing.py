@@ -7,6 +7,7 @@ import pytest
 
 import klane.constants
 import klane.io
+import klane.labels
 from klane.app.editing import editable_polylines, fit_lane, simplify
 from klane.geometry import labels as L
 from tests.app.test_api import client_for, lanes_json
@@ -84,8 +85,11 @@ def test_lanes_left_as_loaded_keep_their_cells(tree):
     image = klane.io.read_bev_image_label(rec.paths["bev_image_label"])
     old_image = L.render_label_image(curved_lanes())
     for k in (1, 3, 5):
-        colour = np.array(klane.constants.LANE_COLOURS[k])
-        np.testing.assert_array_equal(np.all(image == colour, axis=2), np.all(old_image == colour, axis=2))
+        colour = np.array(klane.constants.TOOL_LANE_COLOURS_BGR[k])
+        kept = np.all(old_image == colour, axis=2)
+        assert kept.sum() > 100  # the lane's pixels, in the tool's colour
+        np.testing.assert_array_equal(np.all(image == colour, axis=2), kept)
+    np.testing.assert_array_equal(klane.labels.count_label_image(image), klane.io.read_label(rec.paths["label"]))
 
 
 @pytest.mark.parametrize(

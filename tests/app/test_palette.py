@@ -1,4 +1,4 @@
-"""recolour_bev: the fast path (band colours only) gives what the per-pixel rule gives."""
+"""recolour_bev (the app's "grey" style): the vectorised rule gives what the rule written per pixel gives."""
 
 from __future__ import annotations
 
@@ -6,39 +6,40 @@ import numpy as np
 
 from klane.app.palette import BEV_BANDS, recolour_bev
 
+GREYS = [lo for lo, _, _ in BEV_BANDS["grey"]]
+
 
 def reference(rgb: np.ndarray) -> np.ndarray:
-    """The rule written per pixel: band colours to their grey, black stays black, any other colour its luminance."""
+    """Grey pixels to the first grey, pure red to the second, pure green to the third, black stays black, any
+    other colour its luminance."""
     out = np.zeros_like(rgb)
-    bands = {tuple(source): colour for source, colour, _ in BEV_BANDS}
     for i, j in np.ndindex(rgb.shape[:2]):
-        px = tuple(int(v) for v in rgb[i, j])
-        if px in bands:
-            out[i, j] = bands[px]
-        elif any(px):
-            out[i, j] = int(np.float32(0.299) * px[0] + np.float32(0.587) * px[1] + np.float32(0.114) * px[2] + 0.5)
+        r, g, b = (int(v) for v in rgb[i, j])
+        if r == g == b:
+            out[i, j] = GREYS[0] if r else (0, 0, 0)
+        elif r and not g and not b:
+            out[i, j] = GREYS[1]
+        elif g and not r and not b:
+            out[i, j] = GREYS[2]
+        else:
+            out[i, j] = int(np.float32(0.299) * r + np.float32(0.587) * g + np.float32(0.114) * b + 0.5)
     return out
 
 
-def picture(rng, stray: bool) -> np.ndarray:
+def picture(rng) -> np.ndarray:
+    """Tool-view pixels of every band at random values, older klane's flat band colours and a few strays."""
     rgb = np.zeros((40, 30, 3), np.uint8)
-    cells = rng.choice(40 * 30, 120, replace=False)
+    flat = rgb.reshape(-1, 3)
+    cells = rng.choice(40 * 30, 200, replace=False)
     for k, c in enumerate(cells):
-        rgb.reshape(-1, 3)[c] = BEV_BANDS[k % 3][0]
-    if stray:
-        rgb[5, 7] = (200, 10, 77)
-        rgb[9, 2] = (1, 1, 1)
+        v = int(rng.integers(1, 256))
+        flat[c] = [(v, v, v), (v, 0, 0), (0, v, 0), (128, 128, 128), (255, 0, 0), (0, 255, 0)][k % 6]
+    flat[cells[:5]] = [(200, 10, 77), (1, 1, 2), (0, 3, 9), (5, 0, 5), (255, 255, 0)]
     return rgb
 
 
-def test_band_only_picture_matches_the_rule():
-    rgb = picture(np.random.default_rng(0), stray=False)
-    np.testing.assert_array_equal(recolour_bev(rgb), reference(rgb))
+def test_grey_style_matches_the_rule_per_pixel():
+    for seed in range(3):
+        rgb = picture(np.random.default_rng(seed))
+        np.testing.assert_array_equal(recolour_bev(rgb), reference(rgb))
     assert recolour_bev(np.zeros((4, 4, 3), np.uint8)).max() == 0
-
-
-def test_a_stray_colour_takes_the_general_rule():
-    rgb = picture(np.random.default_rng(1), stray=True)
-    out = recolour_bev(rgb)
-    np.testing.assert_array_equal(out, reference(rgb))
-    assert tuple(out[5, 7]) == (reference(rgb)[5, 7, 0],) * 3 and out[5, 7, 0] > 0

@@ -112,26 +112,30 @@ def editable_polylines(label: np.ndarray) -> tuple[dict[int, np.ndarray], list[i
 def merge_unchanged(
     polylines: dict[int, np.ndarray], unchanged: list[int], old_label: np.ndarray, old_image: np.ndarray | None
 ) -> tuple[np.ndarray, np.ndarray]:
-    """The label and label image to save: drawn lanes rasterised by the K-Lane rule, ``unchanged`` lanes with their
-    cells (and image pixels) from the current files. Lanes are applied in id order, a later lane taking a shared
-    cell, as ``rasterize_polylines`` does.
+    """The label and label image to save: drawn lanes as the labelling tool draws them, ``unchanged`` lanes with
+    their pixels from the current label image, lanes applied in id order (a later lane owns a crossing pixel);
+    the label is the tool's counting over that image, so unchanged lanes keep the cells their pixels give.
+    Without a current image, unchanged lanes keep their cells from ``old_label`` and are drawn from
+    ``polylines`` (their exact pixels are unknown).
 
     Args:
         polylines: lane id -> (N, 2) x, y metres for every lane to draw (unchanged lanes' entries are ignored).
         unchanged: lane ids to keep as they are in ``old_label``.
         old_label: (144, 150) uint8, the label file the page loaded.
-        old_image: (1152, 576, 3) uint8 label image or None (then unchanged lanes are drawn from ``polylines``).
+        old_image: (1152, 576, 3) uint8 label image in the released palette (BGR tool colours), or None.
     """
-    old_grid = L.grid_of(old_label)
-    grid = np.full((C.GRID_ROWS, C.GRID_COLS), C.BACKGROUND, dtype=np.uint8)
-    drawn = {k: v for k, v in polylines.items() if k not in unchanged or old_image is None}
-    image = L.render_label_image(drawn)
+    if old_image is None:
+        old_grid = L.grid_of(old_label)
+        grid = np.full((C.GRID_ROWS, C.GRID_COLS), C.BACKGROUND, dtype=np.uint8)
+        for k in sorted(set(polylines) | set(unchanged)):
+            grid[(old_grid if k in unchanged else L.grid_of(L.rasterize_polylines({k: polylines[k]}))) == k] = k
+        return L.label_from_grid(grid), L.render_label_image(polylines)
+    drawn = L.label_image_lanes(L.render_label_image({k: v for k, v in polylines.items() if k not in unchanged}))
+    kept = L.label_image_lanes(old_image)
+    ids = np.full(drawn.shape, C.BACKGROUND, dtype=np.uint8)
     for k in sorted(set(polylines) | set(unchanged)):
-        if k in unchanged:
-            grid[old_grid == k] = k
-            if old_image is not None:
-                mask = np.all(old_image == C.LANE_COLOURS[k], axis=2)
-                image[mask] = C.LANE_COLOURS[k]
-        else:
-            grid[L.grid_of(L.rasterize_polylines({k: polylines[k]})) == k] = k
-    return L.label_from_grid(grid), image
+        ids[(kept if k in unchanged else drawn) == k] = k
+    image = np.zeros((*ids.shape, 3), dtype=np.uint8)
+    lane = ids != C.BACKGROUND
+    image[lane] = np.asarray(C.TOOL_LANE_COLOURS_BGR, dtype=np.uint8)[ids[lane]]
+    return L.count_label_image(image), image

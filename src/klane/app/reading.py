@@ -10,12 +10,12 @@ import numpy as np
 
 import klane.io
 from klane import constants as C
-from klane.app.palette import recolour_bev
+from klane.app.palette import BEV_STYLES, recolour_bev
 from klane.app.panel import png_bytes
 from klane.app.safety import ABSENT, AppError, check_inside, combined_version, file_version
 from klane.app.state import AppState
 from klane.app.validate import CALIB_FIELDS
-from klane.geometry.bev import render_bev_image
+from klane.geometry.bev import render_bev_image, render_bev_view_from_raster
 
 
 def bad_file(exc: Exception) -> AppError:
@@ -28,18 +28,32 @@ def _stat_key(path: Path) -> tuple:
     return (str(path), st.st_size, st.st_mtime_ns)
 
 
-def bev_png(state: AppState, rec) -> bytes:
-    """The frame's BEV labelling view as PNG (the app's palette): its bev_image pickle, else rendered from the cloud."""
-    kind = "bev_image" if rec.has("bev_image") else "pc"
+def bev_view(state: AppState, rec) -> np.ndarray:
+    """The frame's labelling view (RGB, the published tool's look): drawn from the cloud when the frame has one
+    (exact), else from its bev_image (a released raster: approximate, see
+    klane.geometry.bev.render_bev_view_from_raster; an older klane RGB picture: as it is)."""
+    kind = "pc" if rec.has("pc") else "bev_image"
     path = state.frame_file(rec, kind)
-    key = _stat_key(path)
+    try:
+        if kind == "pc":
+            return render_bev_image(klane.io.read_pcd(path, fields=["x", "y", "z", "intensity"]))
+        image, form = klane.io.read_bev_image(path)
+    except ValueError as exc:
+        raise bad_file(exc) from None
+    return render_bev_view_from_raster(image) if form == C.BEV_IMAGE_RELEASED else image
+
+
+def bev_png(state: AppState, rec, style: str = "tool") -> bytes:
+    """The frame's BEV as PNG in ``style`` (klane.app.palette.BEV_STYLES): the labelling tool's view or its grey
+    levels; cached by the source file's size and mtime."""
+    if style not in BEV_STYLES:
+        raise AppError(400, f"style {style!r}; choose from {', '.join(BEV_STYLES)}")
+    path = state.frame_file(rec, "pc" if rec.has("pc") else "bev_image")
+    key = (*_stat_key(path), style)
     png = state.bev_cache.get(key)
     if png is None:
-        try:
-            rgb = klane.io.read_bev_image(path) if kind == "bev_image" else render_bev_image(klane.io.read_pcd(path))
-        except ValueError as exc:
-            raise bad_file(exc) from None
-        png = png_bytes(recolour_bev(rgb))
+        rgb = bev_view(state, rec)
+        png = png_bytes(recolour_bev(rgb) if style == "grey" else rgb)
     state.bev_cache.put(key, png)
     return png
 
@@ -149,6 +163,7 @@ def grid_info() -> dict:
         "image_rows": C.LABEL_IMAGE_ROWS,
         "image_cols": C.LABEL_IMAGE_COLS,
         "pixel_m": C.LABEL_IMAGE_PIXEL_M,
+        "border_snap_px": C.BORDER_SNAP_PX,
         "roi_x": list(C.ROI_X),
         "roi_y": list(C.ROI_Y),
         "road_z_m": -1.5,

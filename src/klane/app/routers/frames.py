@@ -104,8 +104,8 @@ def frame(ts: str, state: StateDep) -> dict:
 
 
 @router.get("/{ts}/bev.png")
-def bev_png(ts: str, state: StateDep) -> Response:
-    return Response(reading.bev_png(state, state.record(ts)), media_type="image/png")
+def bev_png(ts: str, state: StateDep, style: str = "tool") -> Response:
+    return Response(reading.bev_png(state, state.record(ts), style), media_type="image/png")
 
 
 @router.get("/{ts}/camera.jpg")

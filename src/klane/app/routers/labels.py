@@ -55,7 +55,9 @@ def _label_to_save(state, paths: dict, polylines: dict, unchanged: list[int]) ->
         image_path = paths["bev_image_label"]
         old_image = None
         if image_path.exists():
-            old_image = klane.io.read_bev_image_label(check_inside(state.root_real, image_path, state.root))
+            old_image = _released_label_image(
+                klane.io.read_bev_image_label(check_inside(state.root_real, image_path, state.root)), image_path
+            )
     except FileNotFoundError:
         raise AppError(400, f"lanes {unchanged} are named unchanged but the frame has no label yet") from None
     except ValueError as exc:
@@ -64,6 +66,16 @@ def _label_to_save(state, paths: dict, polylines: dict, unchanged: list[int]) ->
     if missing:
         raise AppError(400, f"lanes {missing} are named unchanged but are not in the current label")
     return merge_unchanged(polylines, unchanged, old, old_image)
+
+
+def _released_label_image(image: np.ndarray, path) -> np.ndarray | None:
+    """The current label image in the released palette: older klane colours remapped (klane upgrade's rule); None
+    (unchanged lanes then keep their cells from the label) when it holds colours of neither palette."""
+    try:
+        return klane.io.upgrade_label_image(image)
+    except ValueError:
+        log.warning("%s: colours of neither lane palette; unchanged lanes keep their cells from the label", path)
+        return None
 
 
 def _read_label(state, paths: dict) -> np.ndarray:

@@ -288,6 +288,15 @@ async function explain(query) {  // query "" = the default patch (on an occluded
 const editor = new LabelEditor($("label-canvas"), [], onEditorChange);
 const viewer = new Viewer3D.Viewer($("three"));
 
+async function setBevStyle(style) {  // redraw the BEV of the frame on screen in the chosen style
+  try { localStorage.setItem("klane.bevStyle", style); } catch (e) { /* private mode: this page only */ }
+  $("bev-style").value = bevStyle(); buildLegends();
+  if (!S.frame || !(S.frame.files.includes("bev_image") || S.frame.files.includes("pc"))) return;
+  const ts = S.frame.ts, img = await loadImage(bevUrl(ts));
+  if (!S.frame || S.frame.ts !== ts) return;
+  S.bevImg = img; editor.setImage(img); renderAll();
+  logAction(`BEV: ${S.info.palette.bev_styles[bevStyle()].title}`);
+}
 function setView(v) {
   S.view = v; document.querySelector("main").dataset.view = v;
   document.querySelectorAll("#tabs button").forEach(b => b.classList.toggle("active", b.dataset.view === v));
@@ -349,6 +358,7 @@ function bindButtons() {
   $("l-zoom-in").onclick = () => editor.zoomBy(1.5); $("l-zoom-out").onclick = () => editor.zoomBy(1 / 1.5); $("l-fit").onclick = () => editor.fit();
   $("v-reset").onclick = () => viewer.reset();
   $("model-select").onchange = e => chooseModel(e.target.value);
+  $("bev-style").value = bevStyle(); $("bev-style").onchange = e => setBevStyle(e.target.value);
   $("score-set").onclick = scoreSet;
   $("explain-bev").addEventListener("click", explainAt);
   $("explain-default").onclick = () => { S.explainQuery = null; renderAll(); explain(""); };
@@ -368,5 +378,5 @@ async function main() {
   document.body.dataset.ready = "1";
   performance.mark("klane:ready");
 }
-Object.assign(window.klane, { S, editor, viewer, next, prev, gotoPos, loadFrame, projectPoints, setView });
+Object.assign(window.klane, { S, editor, viewer, next, prev, gotoPos, loadFrame, projectPoints, setView, setBevStyle });
 main().catch(e => status(`start-up failed: ${e.message}`, "error"));

@@ -141,8 +141,11 @@ function legendHtml(kinds) {
       '<span><span class="style-line"></span> label (BEV: cells)</span>',
       '<span><span class="style-line dashed"></span> prediction (BEV: dots)</span>']));
     if (kind === "labelline") parts.push(legendGroup("", ['<span><span class="style-line"></span> label</span>']));
-    if (kind === "bands") parts.push(legendGroup("BEV", p.bev_bands.map(b =>
-      `<span class="legend-band"><span class="sw" style="background:${rgb(b.colour)}"></span>${b.label}</span>`)));
+    if (kind === "bands") {
+      const style = p.bev_styles[bevStyle()];
+      parts.push(legendGroup(`BEV (${style.title})`, style.bands.map(b =>
+        `<span class="legend-band"><span class="sw" style="background:${gradient([b.from, b.to])}"></span>${b.label}</span>`)));
+    }
     if (kind === "heatmap") parts.push(legendGroup("confidence", [
       `<span class="ramp" style="background:${gradient([[0, 0, 0], p.heatmap])}"></span> 0 &rarr; 1`]));
     if (kind === "lidar") parts.push(legendGroup("lidar points", [

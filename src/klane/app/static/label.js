@@ -5,12 +5,17 @@
 // Modes: "continue" adds a click to the selected lane at its nearer end (or inserts it on a segment), so a lane
 // never jumps back from its far end; "new" starts the selected lane afresh with the next click, then continues.
 // "No line" lanes are kept in the editor but left out of the label.
+//
+// A click lands on its pixel's centre, after the published tool's border snap (klane.geometry.labels.snap_click):
+// within 8 pixels of the top or bottom the row goes to the border row; within 8 pixels of the left or right (not in
+// the bottom band) the column goes to its 4-pixel cell's outer edge. So lanes reach the border as the tool's do.
 "use strict";
 
 class LabelEditor {
   constructor(canvas, colours, onChange) {
     this.canvas = canvas; this.colours = colours; this.onChange = onChange || (() => {});
     this.image = null; this.rows = 1152; this.cols = 576; this.pixel = 0.04; this.xMax = 46.08; this.yMax = 11.52;
+    this.snapPx = 8; this.cellW = 4; this.cellH = 8;
     this.lanes = {}; this.lane = 2; this.mode = "continue"; this.noLine = new Set();
     this.undoStack = []; this.redoStack = []; this.loaded = {}; this.loadedNoLine = new Set();
     this.view = { s: 1, ox: 0, oy: 0 }; this.drag = null; this.fitted = false; this.hover = null;
@@ -19,6 +24,20 @@ class LabelEditor {
   configure(grid) {
     this.rows = grid.image_rows; this.cols = grid.image_cols; this.pixel = grid.pixel_m;
     this.xMax = grid.roi_x[1]; this.yMax = grid.roi_y[1];
+    this.snapPx = grid.border_snap_px; this.cellW = grid.image_cols / grid.cols; this.cellH = grid.image_rows / grid.rows;
+  }
+  snapClick(col, row) {  // integer pixel -> the pixel the tool puts the click on (null outside the image)
+    const W = this.cols, H = this.rows, off = this.snapPx, gx = this.cellW, gy = this.cellH;
+    if (col < 0 || col >= W || row < 0 || row >= H) return null;
+    if (row < off) return [col, 0];
+    if (col < off && row < H - off) return [Math.floor(col / gx) * gx, row];
+    if (col >= W - off && row < H - off) return [(Math.floor(col / gx) + 1) * gx - 1, row];
+    if (row >= H - off) return [col, (Math.floor(row / gy) + 1) * gy - 1];
+    return [col, row];
+  }
+  clickPoint(c, r) {  // continuous image position -> the stored point: the snapped pixel's centre, or null
+    const px = this.snapClick(Math.floor(c), Math.floor(r));
+    return px && [px[0] + 0.5, px[1] + 0.5];
   }
   // -- coordinates ----------------------------------------------------------------------------------------
   toMetres([c, r]) { return [+(this.xMax - r * this.pixel).toFixed(4), +(this.yMax - c * this.pixel).toFixed(4)]; }
@@ -148,7 +167,8 @@ class LabelEditor {
       if (h && this.mode !== "new") { this.drag = { k: h.k, i: h.i, before: this.snapshot(), moved: false }; this.lane = +h.k; this.draw(); return; }
       const [c, r] = this.toImage(sx, sy);
       if (c < 0 || r < 0 || c > this.cols || r > this.rows) return;
-      const p = [Math.min(c, this.cols - 0.01), Math.min(r, this.rows - 0.01)], seg = this.mode === "new" ? -1 : this.nearSegment(sx, sy);
+      const p = this.clickPoint(Math.min(c, this.cols - 0.01), Math.min(r, this.rows - 0.01));
+      const seg = this.mode === "new" ? -1 : this.nearSegment(sx, sy);
       if (seg >= 0) { this.push(); this.lanes[this.lane].splice(seg + 1, 0, p); this.changed(`lane ${this.lane}: point inserted`); }
       else this.addPoint(p);
     });
@@ -163,7 +183,7 @@ class LabelEditor {
         this.view.ox += sx - this.drag.last[0]; this.view.oy += sy - this.drag.last[1]; this.drag.last = [sx, sy]; this.draw(); return;
       }
       const [c, r] = this.toImage(sx, sy);
-      this.lanes[this.drag.k][this.drag.i] = [Math.min(Math.max(c, 0), this.cols - 0.01), Math.min(Math.max(r, 0), this.rows - 0.01)];
+      this.lanes[this.drag.k][this.drag.i] = this.clickPoint(Math.min(Math.max(c, 0), this.cols - 0.01), Math.min(Math.max(r, 0), this.rows - 0.01));
       this.drag.moved = true; this.draw();
     });
     window.addEventListener("mouseup", () => {

@@ -76,13 +76,18 @@ function rampColour(stops, t) {
 }
 
 // -- the first frame: its requests start while the page's scripts load --------------------------------------
+// How the BEV is shown: "tool" (the published labelling tool's view, the default) or "grey" (grey levels).
+function bevStyle() {
+  try { return localStorage.getItem("klane.bevStyle") === "grey" ? "grey" : "tool"; } catch (e) { return "tool"; }
+}
+function bevUrl(ts) { return `/api/frames/${ts}/bev.png?style=${bevStyle()}`; }
 function frameRequests(ts, files) {  // every request of a frame, started at once
   const req = {
     ts,
     detail: api(`/api/frames/${ts}`),
     label: api(`/api/frames/${ts}/label`),
     cond: api(`/api/frames/${ts}/conditions`),
-    bev: files.includes("bev_image") || files.includes("pc") ? loadImage(`/api/frames/${ts}/bev.png`) : Promise.resolve(null),
+    bev: files.includes("bev_image") || files.includes("pc") ? loadImage(bevUrl(ts)) : Promise.resolve(null),
     camera: files.includes("frontal_img") ? loadImage(`/api/frames/${ts}/camera.jpg`).catch(() => null) : null,
   };
   [req.detail, req.label, req.cond, req.bev].forEach(p => p.catch(() => {}));  // awaited later; errors handled there
