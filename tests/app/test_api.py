@@ -154,7 +154,8 @@ def test_bev_png_is_the_labelling_tools_view(client, tree):
     assert res.headers["content-type"] == "image/png"
     view = klane.bev.render_bev_image(klane.io.read_pcd(rec.paths["pc"]))
     np.testing.assert_array_equal(decode_png(res.content), view)
-    assert (view[..., 0] > 0).any() and (view[..., 1] > 0).any()  # red and green discs: the tool's look
+    green_disc = (view[..., 1] > 0) & (view[..., 0] == 0)
+    assert green_disc.sum() > 500 and (view[..., 0] > 0).any()  # paint as green discs, faint grey asphalt
     grey = decode_png(client.get(f"/api/frames/{TS['train_a']}/bev.png?style=grey").content)
     np.testing.assert_array_equal(grey, recolour_bev(view))
     bad = client.get(f"/api/frames/{TS['train_a']}/bev.png?style=pink")

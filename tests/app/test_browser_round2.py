@@ -167,7 +167,10 @@ def test_legend_in_every_view_and_bev_without_lane_colours(browser, tree):
         pg.click("#tabs button[data-view=view]")
         bands = pg.locator("#view-view .legend .legend-band")
         assert bands.count() == 3
-        assert "intensity" in bands.first.text_content()
+        assert "grey pixel" in bands.first.text_content()  # the default: the labelling tool's view
+        pg.select_option("#bev-style", "grey")  # the grey levels: nothing lane-coloured
+        pg.wait_for_function("() => document.querySelector('#view-view .legend').textContent.includes('grey levels')")
+        pg.wait_for_function("() => window.klane.S.bevImg && window.klane.S.bevImg.src.includes('style=grey')")
         pg.uncheck("#t-label")
         colours = pg.evaluate(
             """() => { const c = document.getElementById('bev'), d = c.getContext('2d').getImageData(0, 0, c.width,

@@ -63,7 +63,13 @@ def _pillarize_loop(cols):
         indices[p] = (0, math.floor(mx / 0.32), math.floor((my + 11.52) / 0.16))
         for s, (x, y, z, i) in enumerate(cells[key]):
             pillars[p, s] = (
-                x - key[0] * 0.32, y - (key[1] * 0.16 - 11.52), z - 2.0, min(i, 128.0) / 128.0, x - mx, y - my, z - mz
+                x - key[0] * 0.32,
+                y - (key[1] * 0.16 - 11.52),
+                z - 2.0,
+                min(i, 128.0) / 128.0,
+                x - mx,
+                y - my,
+                z - mz,
             )
     return pillars, indices
 
@@ -117,8 +123,10 @@ def test_project_matches_point_loop_with_collisions(rng):
 
 def test_project_accepts_structured_array(rng):
     cols = _random_cloud(rng, 500)
-    np.testing.assert_array_equal(bev.project(_structured(cols)), bev.project(_cloud(np.stack(
-        [_structured(cols)[f].astype(np.float64) for f in C.PCD_FIELDS], axis=1))))
+    np.testing.assert_array_equal(
+        bev.project(_structured(cols)),
+        bev.project(_cloud(np.stack([_structured(cols)[f].astype(np.float64) for f in C.PCD_FIELDS], axis=1))),
+    )
 
 
 def test_project_missing_field_is_clear():
@@ -135,9 +143,7 @@ def test_pillarize_one_point():
     assert indices.shape == (20736, 3) and indices.dtype == np.int32
     # x cell floor(1.0 / 0.32) = 3, y cell floor(11.62 / 0.16) = 72.
     assert indices[0].tolist() == [0, 3, 72]
-    np.testing.assert_allclose(
-        pillars[0, 0], [1.0 - 0.96, 0.1 - (72 * 0.16 - 11.52), -3.5, 1.0, 0, 0, 0], atol=1e-6
-    )
+    np.testing.assert_allclose(pillars[0, 0], [1.0 - 0.96, 0.1 - (72 * 0.16 - 11.52), -3.5, 1.0, 0, 0, 0], atol=1e-6)
     assert not pillars[0, 1:].any() and not pillars[1:].any() and not indices[1:].any()
 
 
@@ -145,7 +151,7 @@ def test_pillarize_inclusive_roi_and_cap():
     pts = [(46.08, 11.52, 0.5, 1, 0), (0.0, -11.52, -3.5, 1, 0), (5.0, 0.0, 0.51, 1, 0), (5.0, 0.0, -3.51, 1, 0)]
     pts += [(5.0 + 0.001 * k, 0.05, -1.0, float(k), 0) for k in range(40)]
     pillars, indices = bev.pillarize(_cloud(pts))
-    rows = {tuple(r) for r in indices[: 3].tolist()}
+    rows = {tuple(r) for r in indices[:3].tolist()}
     assert rows == {(0, 0, 0), (0, 15, 72), (0, 144, 144)}
     big = next(p for p in range(3) if indices[p, 1] == 15)
     # First 32 in file order: intensities 0..31.
@@ -164,16 +170,48 @@ def test_pillarize_matches_point_loop(rng):
     np.testing.assert_allclose(p, rp, rtol=0, atol=2e-6)
 
 
-# ------------------------------------------------------------------ labelling view
-def test_render_bev_image_one_point_and_colours():
-    pts = [(40.0, 5.0, 0.0, 5.0, 0), (30.0, -5.0, 0.0, 20.0, 0), (20.01, 0.11, 0.0, 40.0, 0), (20.02, 0.115, 0, 1, 0)]
-    img = bev.render_bev_image(_cloud(pts))
-    assert img.shape == (1152, 576, 3) and img.dtype == np.uint8
-    r, c = math.floor((46.08 - 40.0) / 0.04), math.floor((11.52 - 5.0) / 0.04)
-    assert img[r, c].tolist() == [128, 128, 128]
-    r, c = math.floor((46.08 - 30.0) / 0.04), math.floor((11.52 + 5.0) / 0.04)
-    assert img[r, c].tolist() == [255, 0, 0]
-    r, c = 651, 285  # (46.08 - 20.01) / 0.04 = 651.75, (11.52 - 0.11) / 0.04 = 285.25
-    assert img[r, c].tolist() == [0, 255, 0]  # brightest point of the pixel wins
-    assert (img.any(axis=2)).sum() == 3
+# ------------------------------------------------------------------ labelling images
+def test_labelling_images_one_point_each_pins_pixel_band_and_value():
+    """The pre-processor's pixel (row 1151 - floor(x / 0.04), col 575 - floor((y + 11.52) / 0.04)), raw intensity
+    in the raster, and the view's bands: a grey pixel, a red disc of 13 pixels, a green disc of 5."""
+    pts = [(40.0, 5.0, -1.5, 5.0, 0), (30.0, -5.0, -1.5, 20.0, 0), (20.01, 0.11, -1.5, 140.0, 0)]
+    raster = bev.bev_image_raster(_cloud(pts))
+    view = bev.render_bev_image(_cloud(pts))
+    assert raster.shape == (1152, 576) and raster.dtype == np.float32
+    assert view.shape == (1152, 576, 3) and view.dtype == np.uint8
+    (r0, c0), (r1, c1), (r2, c2) = [
+        (1151 - math.floor(x / 0.04), 575 - math.floor((y + 11.52) / 0.04)) for x, y, *_ in pts
+    ]
+    assert (r0, c0) == (151, 162) and (r2, c2) == (651, 285)
+    assert raster[r0, c0] == 5.0 and raster[r1, c1] == 20.0 and raster[r2, c2] == 140.0  # raw, not capped
+    assert np.count_nonzero(raster) == 3
+    assert view[r0, c0].tolist() == [12, 12, 12]  # floor(2.56 * 5)
+    assert view[r1, c1].tolist() == [51, 0, 0] and (view[..., 0] == 51).sum() == 13  # red disc, radius 2
+    assert view[r2, c2].tolist() == [0, 255, 0] and (view[..., 1] == 255).sum() == 5  # capped at 100: 255
+    assert view[r1 - 2, c1].tolist() == [51, 0, 0] and not view[r1 - 2, c1 - 1].any()  # a diamond, not a square
 
+
+def test_labelling_images_roi_last_point_and_edges():
+    pts = [
+        (10.0, 1.0, -1.5, 3.0, 0), (10.0, 1.0, -1.5, 7.0, 0),  # one pixel: the last point wins
+        (12.0, 1.0, -3.6, 50.0, 0), (12.0, 2.0, 0.6, 50.0, 0),  # below / above the z range: dropped
+        (13.0, 1.0, -3.5, 8.0, 0), (13.0, 2.0, 0.5, 9.0, 0),  # on the z bounds: kept (inclusive)
+        (46.08, 0.0, -1.5, 5.0, 0), (5.0, 11.52, -1.5, 5.0, 0),  # on the far / left edge: outside the image
+        (5.0, -11.52, -1.5, 6.0, 0), (0.0, 0.0, 0.0, 4.0, 0),  # right edge: column 575; a no-return point passes
+        (float("nan"), 0.0, -1.5, 5.0, 0), (-0.01, 0.0, -1.5, 5.0, 0),  # NaN and behind the car: dropped
+    ]  # fmt: skip
+    raster = bev.bev_image_raster(_cloud(pts))
+    assert raster[1151 - 250, 575 - 313] == 7.0
+    assert np.count_nonzero(raster) == 5
+    assert raster[1151 - 125, 575] == 6.0 and raster[1151, 575 - 288] == 4.0
+    assert raster[1151 - 325, 575 - 313] == 8.0 and raster[1151 - 325, 575 - 338] == 9.0
+
+
+def test_view_from_a_raster_treats_each_pixel_as_a_point():
+    pts = [(10.0, 1.0, -1.5, 3.0, 0), (20.0, 2.0, -1.5, 15.0, 0), (30.0, -2.0, -1.5, 45.0, 0)]
+    cloud = _cloud(pts)
+    np.testing.assert_array_equal(
+        bev.render_bev_view_from_raster(bev.bev_image_raster(cloud)), bev.render_bev_image(cloud)
+    )
+    with pytest.raises(ValueError, match=r"raster has shape \(576, 1152\), expected \(1152, 576\)"):
+        bev.render_bev_view_from_raster(np.zeros((576, 1152), np.float32))

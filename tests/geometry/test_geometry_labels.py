@@ -78,7 +78,9 @@ def test_straight_line_at_y0_lands_in_col_72():
 
 def test_line_just_right_of_centre_lands_in_col_72_left_in_71():
     # y = -0.01 -> pixel col floor(11.53 / 0.04) = 288 -> cell 72; y = +0.01 -> 287 -> cell 71.
-    g = L.grid_of(L.rasterize_polylines({0: np.array([[1.0, -0.01], [40.0, -0.01]]), 1: np.array([[1, 0.01], [40, 0.01]])}))
+    g = L.grid_of(
+        L.rasterize_polylines({0: np.array([[1.0, -0.01], [40.0, -0.01]]), 1: np.array([[1, 0.01], [40, 0.01]])})
+    )
     assert set(np.argwhere(g == 0)[:, 1]) == {72}
     assert set(np.argwhere(g == 1)[:, 1]) == {71}
 
@@ -146,3 +148,32 @@ def test_single_vertex_and_argmax_against_a_loop(rng):
     walk = L.polyline_pixels(np.array([[1.0, -10.0], [45.0, 10.0]]))
     order = walk[np.lexsort((walk[:, 1], walk[:, 0]))]
     assert np.abs(np.diff(order, axis=0)).max() <= 1
+
+
+def test_snap_click_is_the_tools_border_rule():
+    """mainframe.py: within 8 px of the border a click snaps to the border cell's edge (top band first, then the
+    left and right bands above the bottom band, then the bottom band); elsewhere it stays; outside it is refused."""
+    cases = {
+        (300, 0): (300, 0), (300, 7): (300, 0), (300, 8): (300, 8),  # top band: row 0
+        (3, 500): (0, 500), (6, 500): (4, 500), (8, 500): (8, 500),  # left: the cell's left edge (cells 4 wide)
+        (568, 500): (571, 500), (573, 500): (575, 500), (567, 500): (567, 500),  # right: the cell's right edge
+        (300, 1144): (300, 1151), (300, 1143): (300, 1143),  # bottom band: row 1151
+        (3, 3): (3, 0), (573, 2): (573, 0),  # top corners: only the row snaps (the top band is tested first)
+        (3, 1150): (3, 1151), (573, 1146): (573, 1151),  # bottom corners: only the row snaps
+        (6, 1143): (4, 1143),  # the left band ends just above the bottom band
+    }  # fmt: skip
+    cols, rows = np.array(list(cases)).T
+    c, r, inside = L.snap_click(cols, rows)
+    assert inside.all()
+    assert list(zip(c.tolist(), r.tolist())) == list(cases.values())
+    _, _, inside = L.snap_click([-1, 576, 10, 10], [10, 10, -1, 1152])
+    assert not inside.any()
+    c, r, inside = L.snap_click(5, 5)  # scalars
+    assert (int(c), int(r), bool(inside)) == (5, 0, True)
+
+
+def test_vertices_far_away_are_refused_and_outside_ones_clip_as_opencv():
+    with pytest.raises(ValueError, match="vertex beyond 1e\\+06 m"):
+        L.rasterize_polylines({2: np.array([[1.0, 0.0], [2e6, 0.0]])})
+    px = L.polyline_pixels(np.array([[-20.0, 30.0], [80.0, -40.0]]))  # both ends outside the image
+    assert len(px) and px.min() >= 0 and px[:, 0].max() < 1152 and px[:, 1].max() < 576

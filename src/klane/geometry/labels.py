@@ -273,10 +273,17 @@ def label_image_lanes(image: np.ndarray) -> np.ndarray:
     image = np.asarray(image)
     if image.shape != (_ROWS, _COLS, 3):
         raise ValueError(f"label image has shape {image.shape}, expected {(_ROWS, _COLS, 3)}")
+    code = _colour_code(image)  # one int a pixel: a colour test per lane is one comparison
     ids = np.full((_ROWS, _COLS), C.BACKGROUND, dtype=np.uint8)
     for k, colour in enumerate(C.TOOL_LANE_COLOURS_BGR):
-        ids[np.all(image == colour, axis=2)] = k
+        ids[code == _colour_code(np.array(colour))] = k
     return ids
+
+
+def _colour_code(image: np.ndarray) -> np.ndarray:
+    """(..., 3) uint8 colours -> (...,) int32 codes, equal exactly where the colours are equal."""
+    image = np.asarray(image).astype(np.int32, copy=False)
+    return (image[..., 0] << 16) | (image[..., 1] << 8) | image[..., 2]
 
 
 def count_label_image(image: np.ndarray) -> np.ndarray:

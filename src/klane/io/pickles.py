@@ -359,6 +359,7 @@ def upgrade_label_image(image: np.ndarray) -> np.ndarray:
     if form is None:
         raise ValueError("label image holds colours of neither the labelling tool's nor older klane's lane palette")
     out = np.zeros_like(image)
+    code = _colour_codes(image)
     for old, new in zip(_LEGACY_COLOURS, _TOOL_COLOURS):
-        out[np.all(image == old, axis=2)] = new
+        out[code == _colour_codes(old)] = new
     return out

@@ -9,7 +9,7 @@ from klane.constants import LANE_COLOURS
 
 
 def preview_image(result, width: int = 1600) -> np.ndarray:
-    """(H, W, 3) uint8: BEV intensity view (label lines drawn beside it) on the left, camera on the right."""
+    """(H, W, 3) uint8: the labelling tool's BEV view, the same with the label lines, and the camera image."""
     from scipy.ndimage import maximum_filter
 
     from klane.geometry.bev import render_bev_image
@@ -18,7 +18,7 @@ def preview_image(result, width: int = 1600) -> np.ndarray:
     bev = render_bev_image(result.points)  # (1152, 576, 3)
     bev = maximum_filter(bev, size=(3, 3, 1))  # thicker points so that they survive the downscale
     # Brighten the sparse points a little so that they survive downscaling.
-    lab = render_label_image(result.truth.polylines)
+    lab = render_label_image(result.truth.polylines)[..., ::-1]  # the tool's lane colours, BGR -> RGB
     lines = lab.any(axis=2)
     over = bev.copy()
     # Lane lines drawn dimly under the points (3 px wide) so the returns stay visible.
