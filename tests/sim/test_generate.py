@@ -195,3 +195,20 @@ def test_vlp32_tree_has_sensor_files_and_passes_check(tmp_path):
         spec = read_sensor(seq)
         assert spec.points_per_frame == SENSORS["vlp-32"].num_points and spec.camera_size is None
     assert main(["check", str(out), "--deep", "--no-progress"]) == 0
+
+
+def test_labels_are_the_tools_counting_of_their_label_images(tree):
+    """The published tool's counting over each bev_image_label gives its bev_tensor_label, and the published
+    loaders (restated) load every frame."""
+    from klane.io import DatasetIndex, label_image_form, read_bev_image_label, read_label
+    from klane.labels import count_label_image
+    from tests.io.published_loaders import load_every_frame
+
+    labelled = [r for r in DatasetIndex(tree).frames if r.has("label")]
+    assert labelled
+    for rec in labelled:
+        image = read_bev_image_label(rec.paths["bev_image_label"])
+        assert label_image_form(image) == "released" and image.any()
+        np.testing.assert_array_equal(count_label_image(image), read_label(rec.paths["label"]))
+    items = load_every_frame(tree, "train") + load_every_frame(tree, "test")
+    assert len(items) == len(labelled)
