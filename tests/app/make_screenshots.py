@@ -1,6 +1,6 @@
 """Screenshots of every view of the app for the README (docs/img/app_*.png), taken with headless Chromium.
 
-    python -m tests.app.make_screenshots [--tree DIR] [--ckpt CKPT] [--out docs/img]
+    python -m tests.app.make_screenshots [--tree DIR] [--ckpt CKPT] [--out docs/img] [--views view label ...]
 
 Without --tree a small synthetic tree is generated (klane synth); without --ckpt the View uses the heuristic
 detector and the Explain view a tiny untrained GFC-T network (the panel's layout, not a trained model's maps).
@@ -15,6 +15,8 @@ import time
 from pathlib import Path
 
 from tests.app.live import CHROMIUM, CHROMIUM_ARGS, live_server
+
+VIEWS = ("view", "calib", "cond", "label", "desc", "explain")
 
 
 def _tiny_predictor(tmp: Path):
@@ -77,6 +79,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--tree", type=Path)
     parser.add_argument("--ckpt", type=Path)
     parser.add_argument("--out", type=Path, default=Path("docs/img"))
+    parser.add_argument("--views", nargs="+", default=list(VIEWS), choices=VIEWS, help="the views to shoot")
     args = parser.parse_args(argv)
     from klane.app.models import ModelCatalog
     from klane.app.predict import checkpoint_predictor
@@ -92,11 +95,14 @@ def main(argv: list[str] | None = None) -> int:
             tree = generate(tmp / "KLane", frames=4, seed=7, preset="small", pcd_format="binary")
         catalog = ModelCatalog(heuristic=True)
         catalog.select("heuristic")
-        with live_server(create_app(tree, models=catalog)) as url:
-            _shoot(url, args.out, ["view", "calib", "cond", "label", "desc"], first_test=True)
-        explainer = checkpoint_predictor(args.ckpt) if args.ckpt else _tiny_predictor(tmp)
-        with live_server(create_app(tree, predictor=explainer)) as url:
-            _shoot(url, args.out, ["explain"], first_test=True)
+        views = [v for v in VIEWS if v in args.views and v != "explain"]
+        if views:
+            with live_server(create_app(tree, models=catalog)) as url:
+                _shoot(url, args.out, views, first_test=True)
+        if "explain" in args.views:
+            explainer = checkpoint_predictor(args.ckpt) if args.ckpt else _tiny_predictor(tmp)
+            with live_server(create_app(tree, predictor=explainer)) as url:
+                _shoot(url, args.out, ["explain"], first_test=True)
     return 0
 
 
