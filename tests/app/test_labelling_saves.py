@@ -36,6 +36,18 @@ def saved(rec_paths) -> tuple[np.ndarray, np.ndarray]:
     return kio.read_label(rec_paths["label"]), kio.read_bev_image_label(rec_paths["bev_image_label"])
 
 
+def edit_lane_1(tree, ts: str) -> tuple[np.ndarray, np.ndarray]:
+    """Reload the frame in a new app, move lane 1 and save with lanes 2, 3, 4 left as loaded: what was saved."""
+    client = client_for(tree)
+    body = client.get(f"/api/frames/{ts}/label").json()
+    lanes = dict(body["polylines"], **{"1": [[3.0, 6.0], [40.0, 6.5]]})
+    res = client.put(
+        f"/api/frames/{ts}/label", json={"lanes": lanes, "base_version": body["version"], "unchanged": [2, 3, 4]}
+    )
+    assert res.status_code == 200, res.text
+    return saved(kio.DatasetIndex(tree).frame(ts).paths)
+
+
 def test_import_bag_then_app_saves_keep_label_and_label_image_in_step(bag_tree):
     frames = kio.DatasetIndex(bag_tree).frames
     assert len(frames) == 2 and all(r.split == "unlabelled" for r in frames)
@@ -54,13 +66,7 @@ def test_import_bag_then_app_saves_keep_label_and_label_image_in_step(bag_tree):
     np.testing.assert_array_equal(label, L.rasterize_polylines(LANES))
     assert (label[:, 144 + 3] == 255).sum() > (label[:, :144] == 3).any(axis=1).sum()  # lane 4 took cells of 3
     # Edit lane 1 only; lanes 2, 3, 4 are left as loaded: their pixels stay, the label follows the image.
-    body = client.get(f"/api/frames/{ts}/label").json()
-    lanes = dict(body["polylines"], **{"1": [[3.0, 6.0], [40.0, 6.5]]})
-    res = client.put(
-        f"/api/frames/{ts}/label", json={"lanes": lanes, "base_version": body["version"], "unchanged": [2, 3, 4]}
-    )
-    assert res.status_code == 200, res.text
-    new_label, new_image = saved(paths)
+    new_label, new_image = edit_lane_1(bag_tree, ts)
     np.testing.assert_array_equal(L.count_label_image(new_image), new_label)
     for k in (2, 3, 4):
         colour = C.TOOL_LANE_COLOURS_BGR[k]
@@ -80,14 +86,7 @@ def test_a_save_over_an_older_klane_label_image_writes_the_released_colours(bag_
     for k in range(6):
         old[np.all(image == C.TOOL_LANE_COLOURS_BGR[k], axis=2)] = C.LEGACY_LABEL_IMAGE_COLOURS_RGB[k]
     paths["bev_image_label"].write_bytes(pickle.dumps(old))
-    client = client_for(bag_tree)
-    body = client.get(f"/api/frames/{ts}/label").json()
-    lanes = dict(body["polylines"], **{"1": [[3.0, 6.0], [40.0, 6.5]]})
-    res = client.put(
-        f"/api/frames/{ts}/label", json={"lanes": lanes, "base_version": body["version"], "unchanged": [2, 3, 4]}
-    )
-    assert res.status_code == 200, res.text
-    new_label, new_image = saved(paths)
+    new_label, new_image = edit_lane_1(bag_tree, ts)
     assert kio.label_image_form(new_image) == "released"
     np.testing.assert_array_equal(L.count_label_image(new_image), new_label)
     for k in (2, 3, 4):  # the older drawing's pixels, remapped

@@ -274,13 +274,15 @@ def _read_image(path: str | os.PathLike, what: str) -> np.ndarray:
     return _require_array(load_pickle(path, MAX_PICKLE_BYTES["bev_image"]), path, what, BEV_IMAGE_SHAPE, np.uint8)
 
 
-def _write_image(path: str | os.PathLike, img: np.ndarray, what: str, overwrite: bool) -> Path:
-    img = np.asarray(img)
-    if img.shape != BEV_IMAGE_SHAPE:
-        raise ValueError(f"{path}: {what} has shape {img.shape}, expected {BEV_IMAGE_SHAPE}")
-    if img.dtype != np.uint8:
-        raise ValueError(f"{path}: {what} has dtype {img.dtype}, expected uint8")
-    return _dump(path, np.ascontiguousarray(img), overwrite)
+def _write_array(
+    path: str | os.PathLike, arr: np.ndarray, what: str, shape: tuple, dtype: type, overwrite: bool
+) -> Path:
+    arr = np.asarray(arr)
+    if arr.shape != shape:
+        raise ValueError(f"{path}: {what} has shape {arr.shape}, expected {shape}")
+    if arr.dtype != dtype:
+        raise ValueError(f"{path}: {what} has dtype {arr.dtype}, expected {np.dtype(dtype)}")
+    return _dump(path, np.ascontiguousarray(arr), overwrite)
 
 
 def read_bev_image(path: str | os.PathLike) -> BevImage:
@@ -305,12 +307,7 @@ def read_bev_image(path: str | os.PathLike) -> BevImage:
 def write_bev_image(path: str | os.PathLike, raster: np.ndarray, overwrite: bool = True) -> Path:
     """Write a bev_image pickle in the released form: (1152, 576) float32 raw intensity
     (klane.geometry.bev.bev_image_raster)."""
-    raster = np.asarray(raster)
-    if raster.shape != BEV_RASTER_SHAPE:
-        raise ValueError(f"{path}: bev_image has shape {raster.shape}, expected {BEV_RASTER_SHAPE} (intensity raster)")
-    if raster.dtype != np.float32:
-        raise ValueError(f"{path}: bev_image has dtype {raster.dtype}, expected float32")
-    return _dump(path, np.ascontiguousarray(raster), overwrite)
+    return _write_array(path, raster, "bev_image", BEV_RASTER_SHAPE, np.float32, overwrite)
 
 
 def read_bev_image_label(path: str | os.PathLike) -> np.ndarray:
@@ -321,7 +318,7 @@ def read_bev_image_label(path: str | os.PathLike) -> np.ndarray:
 
 def write_bev_image_label(path: str | os.PathLike, img: np.ndarray, overwrite: bool = False) -> Path:
     """Write a bev_image_label pickle; refuses to replace an existing one unless ``overwrite``."""
-    return _write_image(path, img, "bev_image_label", overwrite)
+    return _write_array(path, img, "bev_image_label", BEV_IMAGE_SHAPE, np.uint8, overwrite)
 
 
 def _colour_codes(colours: np.ndarray) -> np.ndarray:
