@@ -2,6 +2,8 @@
 
 Ledger of changes to the pinned numbers (keep one line per change, with the reason):
 - initial: conf 74.1724..., cls 60.3233... (12 frames, seed 1234, lanes jittered by -1..1 cells, 2 % noise cells).
+- labels rasterised by the published labelling tool's rule (cv2.line LINE_8 and its counting, issue 21): other cells
+  in a few rows, so other predictions: conf 73.6039..., cls 60.1792...
 """
 
 from __future__ import annotations
@@ -63,5 +65,5 @@ def test_golden_split_score():
 
 
 # Pinned numbers (see the ledger in the module docstring).
-GOLDEN_CONF = 74.17243245709841
-GOLDEN_CLS = 60.32333813814651
+GOLDEN_CONF = 73.60399479451524
+GOLDEN_CLS = 60.179265258611416
