@@ -33,7 +33,7 @@ LAYERS = [
     ("cli", ["klane.cli", "klane.__main__"]),
 ]  # fmt: skip
 # Public names users import (style.md); inside klane every import names the implementing module instead.
-SHIMS = {"klane.bev", "klane.labels", "klane.metrics", "klane.compat", "klane.io.atomic"}
+SHIMS = {"klane.bev", "klane.labels", "klane.metrics", "klane.compat"}
 # Layers that must not import torch, and so never a torch layer, not even inside a function.
 TORCH_FREE_LAYERS = {"base", "geometry", "io", "sim", "bag", "eval", "heuristic", "vis"}
 TORCH_LAYERS = {"data", "models", "train", "engine"}
