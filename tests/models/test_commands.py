@@ -11,7 +11,7 @@ import torch
 
 from klane.cli import main
 from klane.models import build, dummy_batch, load_checkpoint, model_config, save_checkpoint
-from klane.models.stats import cost_table, model_cost
+from klane.models.cost import cost_table, model_cost
 from tests.models.reference import random_official_state, read_key_list
 from tests.models.test_models import small_overrides
 

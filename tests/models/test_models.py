@@ -16,10 +16,10 @@ from klane.models import (
     prepare_for_inference,
     save_checkpoint,
 )
+from klane.models.cost import model_cost
 from klane.models.encoders import PillarEncoder
 from klane.models.lane_net import to_label_orientation
 from klane.models.losses import lane_loss, targets_from_label
-from klane.models.stats import model_cost
 
 GRID = 16  # tiny grid (input 128 x 128) so every network runs in a fraction of a second on the CPU
 

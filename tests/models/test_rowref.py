@@ -299,7 +299,7 @@ def test_meta_build_and_cost():
     encoder + GFC-T3 map, which the grid-seg network shares up to its 1x1 conv."""
     from torch.utils.flop_counter import FlopCounterMode
 
-    from klane.models.stats import cost_table, model_cost
+    from klane.models.cost import cost_table, model_cost
 
     params, flops = model_cost(NAME)
     assert params == 58_342_040  # see test_official_rowref.test_published_parameter_count
@@ -343,7 +343,7 @@ def test_every_rowref_name_forward_grad_fuse(name):
 
 @pytest.mark.parametrize("preset", ["proj28-gfc-t3-rowref", "demo-rowref"])
 def test_presets(preset):
-    from klane.models.stats import model_cost
+    from klane.models.cost import model_cost
 
     cfg = load_preset(preset)
     params, _ = model_cost(cfg.model)

@@ -21,7 +21,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from klane.models import names
-    from klane.models.stats import cost_table
+    from klane.models.cost import cost_table
 
     valid = names()
     chosen = args.names or valid

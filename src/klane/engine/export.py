@@ -24,8 +24,8 @@ from torch import nn
 from klane.atomic import atomic_write_bytes
 from klane.errors import KlaneError
 from klane.io.prediction import CONF_THRESHOLD, class_ids, lane_cells
+from klane.models.cost import dummy_batch
 from klane.models.export import onnx_bytes, onnx_inputs, onnx_outputs
-from klane.models.stats import dummy_batch
 
 
 class OnnxMismatchError(KlaneError, ValueError):

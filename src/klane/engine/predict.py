@@ -27,7 +27,7 @@ from klane.eval.tables import render_table
 from klane.geometry.labels import grid_to_polylines
 from klane.io import DatasetIndex, FrameRecord, read_label
 from klane.io.prediction import lane_cells, lane_ids, write_prediction
-from klane.models.stats import count_flops, dummy_batch
+from klane.models.cost import count_flops, dummy_batch
 from klane.outputs import check_output_folder
 from klane.workers import run_tasks
 

@@ -9,9 +9,9 @@ encoders/, backbones/ and heads/ package docstrings.
 from klane.config.model import ModelConfig, model_config
 from klane.models.build import build, names
 from klane.models.checkpoint import CKPT_FORMAT, load_checkpoint, read_checkpoint, save_checkpoint
+from klane.models.cost import count_flops, count_parameters, dummy_batch
 from klane.models.fuse import prepare_for_inference
 from klane.models.lane_net import LaneNet
-from klane.models.stats import count_flops, count_parameters, dummy_batch
 
 __all__ = [
     "CKPT_FORMAT",

@@ -14,8 +14,8 @@ import torch
 from torch import Tensor, nn
 
 from klane.atomic import atomic_write_bytes
+from klane.models.cost import dummy_batch
 from klane.models.heads.row_ref import RowRefHead
-from klane.models.stats import dummy_batch
 
 GRID_OUTPUTS = ("conf", "cls_logits")
 ROW_OUTPUTS = (*GRID_OUTPUTS, "row_ext", "row_cls")

@@ -1,5 +1,5 @@
-"""Model size and cost: parameter count, FLOPs per frame (torch.utils.flop_counter: 2 FLOPs per multiply-add),
-and dummy inputs of the right shape."""
+"""Model cost: parameter count, FLOPs per frame (torch.utils.flop_counter: 2 FLOPs per multiply-add), and the
+dummy input batch of the right shape that both are measured on (also used to trace exports)."""
 
 from __future__ import annotations
 
