@@ -4,7 +4,7 @@ Usage:
     python bench/sim_realism.py [--frames 100] [--seed 0] [--workers 1]     # synthesise a --preset klane tree
     python bench/sim_realism.py --tree PATH [--max-frames N]                # measure an existing (even real) tree
 
-Prints the markdown table "figure | sim | real target" (klane.io.realism counts every figure the same way on
+Prints the markdown table "figure | sim | real target" (klane.measure.realism counts every figure the same way on
 sim and real trees: ground = the published "down" slice, near/away from the labelled cells, 7-30 m ahead).
 """
 
@@ -25,7 +25,7 @@ def main() -> None:
     ap.add_argument("--max-frames", type=int, default=None)
     args = ap.parse_args()
 
-    from klane.io.realism import format_table, measure_tree
+    from klane.measure.realism import format_table, measure_tree
 
     root = args.tree
     if root is None:
@@ -49,7 +49,7 @@ def _material_auc(seed: int, frames: int) -> str:
     issue's "1.000 in every band" counted, which a written tree cannot (dash gaps sit in the lane cells)."""
     import numpy as np
 
-    from klane.io.realism import BANDS_M, auc
+    from klane.measure.realism import BANDS_M, auc
     from klane.sim import SENSORS, build_world, plan_dataset, simulate_frame, world_rng
     from klane.sim import materials as M
 

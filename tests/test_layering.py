@@ -21,6 +21,7 @@ LAYERS = [
     ("io", ["klane.io"]),
     ("sim", ["klane.sim"]),
     ("bag", ["klane.bag"]),
+    ("measure", ["klane.measure"]),
     ("data", ["klane.data"]),
     ("models", ["klane.models"]),
     ("eval", ["klane.eval"]),
@@ -35,7 +36,7 @@ LAYERS = [
 # Public names users import (style.md); inside klane every import names the implementing module instead.
 SHIMS = {"klane.bev", "klane.labels", "klane.metrics", "klane.compat"}
 # Layers that must not import torch, and so never a torch layer, not even inside a function.
-TORCH_FREE_LAYERS = {"base", "geometry", "io", "sim", "bag", "eval", "heuristic", "vis"}
+TORCH_FREE_LAYERS = {"base", "geometry", "io", "sim", "bag", "measure", "eval", "heuristic", "vis"}
 TORCH_LAYERS = {"data", "models", "train", "engine"}
 # Imports the layer order alone would allow but style.md forbids.
 FORBIDDEN = [("models", "io"), ("models", "data"), ("models", "sim"), ("app", "train"), ("eval", "heuristic")]
@@ -154,7 +155,7 @@ TORCH_FREE = [
     "klane.io", "klane.io.stats", "klane.io.prediction", "klane.geometry.bev", "klane.geometry.labels",
     "klane.geometry.camera", "klane.bev", "klane.labels", "klane.metrics", "klane.eval.evaluate", "klane.eval.tables",
     "klane.vis", "klane.vis.explain", "klane.vis.stats", "klane.sim", "klane.heuristic", "klane.config",
-    "klane.presets.demo", "klane.cli",
+    "klane.presets.demo", "klane.cli", "klane.measure.realism", "klane.measure.scenes",
 ]  # fmt: skip
 
 

@@ -1,7 +1,7 @@
 """K-Lane-Sim's lidar against real K-Lane frames (issue 11's table): each figure measured from a WRITTEN tree.
 
 The tree is a 24-frame ``--preset klane --no-camera`` tree (every sequence of the preset, urban and highway,
-day and night), generated once for the module; klane.io.realism reads it back through klane.io, as it would a
+day and night), generated once for the module; klane.measure.realism reads it back through klane.io, as it would a
 real tree. Each test asserts that the figure sits in the real range of the issue.
 """
 
@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from klane.io import realism as RZ
+from klane.measure import realism as RZ
 
 pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning")
 

@@ -11,7 +11,7 @@ import pytest
 
 from klane import io as kio
 from klane.geometry.labels import rasterize_polylines
-from klane.io.scene_stats import occlusion_counts, scene_stats, vehicle_in_roi
+from klane.measure.scenes import occlusion_counts, scene_stats, vehicle_in_roi
 from klane.sim import SENSORS, build_world, generate, plan_dataset, planned_test_descriptions, simulate_frame, world_rng
 from klane.sim.traffic import Vehicle
 
