@@ -29,7 +29,7 @@ from klane.geometry.labels import grid_of, xy_to_cell
 GROUND_Z = (-2.0, -1.2)
 VISIBLE_I = 1.2
 NEAR_X = (7.0, 30.0)
-BANDS_M = ((7.0, 10.0), (10.0, 20.0), (20.0, 30.0), (30.0, 46.08))
+BANDS_M = ((7.0, 10.0), (10.0, 20.0), (20.0, 30.0), (30.0, C.ROI_X[1]))
 
 # The real column (what each test asserts): figure key -> (low, high) or a text target.
 REAL_TARGETS: dict[str, str] = {

@@ -18,7 +18,9 @@ from pathlib import Path
 
 import numpy as np
 
+from klane import constants as C
 from klane.constants import OCC_CONDITIONS
+from klane.geometry.labels import cell_center_xy, grid_of
 from klane.io.index import DatasetIndex
 from klane.io.pcd import read_pcd
 from klane.io.pickles import read_label
@@ -29,14 +31,13 @@ from klane.io.text import read_description, read_test_descriptions
 # VEHICLE_MIN_POINTS points inside a CLUSTER_CELL_M x CLUSTER_CELL_M window (a car seen end-on at 46 m still
 # gives ~40 points on an OS2-64; a pole, a sign post or a few noise points do not).
 Z_RANGE = (-1.2, 0.8)
-X_RANGE_M = (0.0, 46.08)
+X_RANGE_M = C.ROI_X
 LINE_MARGIN_M = 0.3  # keep this far inside the outermost lines (paint, kerb stones)
 CLUSTER_CELL_M = 2.0  # cells of the occupancy grid; a cluster is any 2 x 2 block of cells (4 m x 4 m)
 VEHICLE_MIN_POINTS = 30
 
-# The label grid (klane-format.md): row i at x = 0.32 * (144 - (i + 0.5)), column j at y = 0.16 * (72 - (j + 0.5)).
-_ROW_X = 0.32 * (144 - (np.arange(144) + 0.5))
-_COL_Y = 0.16 * (72 - (np.arange(144) + 0.5))
+# Centres of the label grid's rows (x) and columns (y), klane.geometry.labels' rule.
+_ROW_X, _COL_Y = cell_center_xy(np.arange(C.GRID_ROWS), np.arange(C.GRID_COLS))
 
 
 def occlusion_counts(path: str | os.PathLike) -> dict[str, int]:
@@ -46,8 +47,8 @@ def occlusion_counts(path: str | os.PathLike) -> dict[str, int]:
 
 
 def road_span(label: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Per label row (144, far to near) the lateral interval between the outermost labelled lines (NaN if < 2)."""
-    grid = np.asarray(label)[:, :144]
+    """Per label row (GRID_ROWS, far to near) the lateral interval between the outermost labelled lines (NaN if < 2)."""
+    grid = grid_of(label)
     present = grid != 255
     y = np.where(present, _COL_Y[None, :], np.nan)
     n = present.sum(axis=1)
