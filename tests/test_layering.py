@@ -14,9 +14,12 @@ import pytest
 SRC = Path(__file__).resolve().parents[1] / "src" / "klane"
 
 # Bottom to top. A module may import its own layer and the layers below it; docs/architecture.md draws this.
+# A name covers that module and everything under it, except the root package "klane", which is only itself: a new
+# top-level module or package must be placed here (as a prefix, "klane" covered every module, so no module could
+# be unplaced and a new package silently joined the bottom layer).
 LAYERS = [
-    ("base", ["klane", "klane.constants", "klane.errors", "klane.atomic", "klane.workers", "klane.config",
-              "klane.presets"]),
+    ("base", ["klane", "klane.constants", "klane.errors", "klane.atomic", "klane.workers", "klane.outputs",
+              "klane.config", "klane.presets"]),
     ("geometry", ["klane.geometry"]),
     ("io", ["klane.io"]),
     ("sim", ["klane.sim"]),
@@ -33,6 +36,7 @@ LAYERS = [
     ("commands", ["klane.commands"]),
     ("cli", ["klane.cli", "klane.__main__"]),
 ]  # fmt: skip
+ROOT = "klane"
 # Public names users import (style.md); inside klane every import names the implementing module instead.
 SHIMS = {"klane.bev", "klane.labels", "klane.metrics", "klane.compat"}
 # Layers that must not import torch, and so never a torch layer, not even inside a function.
@@ -40,33 +44,32 @@ TORCH_FREE_LAYERS = {"base", "geometry", "io", "sim", "bag", "measure", "eval", 
 TORCH_LAYERS = {"data", "models", "train", "engine"}
 # Imports the layer order alone would allow but style.md forbids.
 FORBIDDEN = [("models", "io"), ("models", "data"), ("models", "sim"), ("app", "train"), ("eval", "heuristic")]
+RANK = {layer: i for i, (layer, _) in enumerate(LAYERS)}
 
 
 def layer_of(module: str) -> str | None:
     best = None
     for layer, prefixes in LAYERS:
         for prefix in prefixes:
-            if (module == prefix or module.startswith(prefix + ".")) and (best is None or len(prefix) > best[1]):
+            covers = module == prefix or (prefix != ROOT and module.startswith(prefix + "."))
+            if covers and (best is None or len(prefix) > best[1]):
                 best = (layer, len(prefix))
     return best[0] if best else None
 
 
-RANK = {layer: i for i, (layer, _) in enumerate(LAYERS)}
-
-
-def modules() -> dict[str, Path]:
+def modules(src: Path = SRC) -> dict[str, Path]:
+    """Every module of the package at ``src`` (a folder named klane), by dotted name."""
     out = {}
-    for path in sorted(SRC.rglob("*.py")):
-        parts = list(path.relative_to(SRC.parent).with_suffix("").parts)
+    for path in sorted(src.rglob("*.py")):
+        parts = list(path.relative_to(src.parent).with_suffix("").parts)
         if parts[-1] == "__init__":
             parts = parts[:-1]
         out[".".join(parts)] = path
     return out
 
 
-def imports() -> list[tuple[str, str, bool, int]]:
-    """Every klane import as (importer, imported module, inside a function, line)."""
-    mods = modules()
+def imports(mods: dict[str, Path]) -> list[tuple[str, str, bool, int]]:
+    """Every import of ``mods`` as (importer, imported module, inside a function, line): klane's, and torch."""
     edges = []
     for name, path in mods.items():
         package = name if path.name == "__init__.py" else name.rsplit(".", 1)[0]
@@ -85,46 +88,50 @@ def imports() -> list[tuple[str, str, bool, int]]:
                     targets = subs + ([base] if len(subs) < len(child.names) else [])
                 else:
                     targets = []
-                edges.extend((name, t, in_function, child.lineno) for t in targets if t.split(".")[0] == "klane")
+                edges.extend(
+                    (name, t, in_function, child.lineno) for t in targets if t.split(".")[0] in (ROOT, "torch")
+                )
                 visit(child, inner, name, package)
 
         visit(ast.parse(path.read_text(), str(path)), False)
     return edges
 
 
-EDGES = imports()
+def unplaced(mods: dict[str, Path]) -> list[str]:
+    return [m for m in mods if m not in SHIMS and layer_of(m) is None]
 
 
-def test_every_module_has_a_layer():
-    assert [m for m in modules() if m not in SHIMS and layer_of(m) is None] == []
-
-
-def test_imports_point_downward():
+def upward_imports(edges) -> list[str]:
+    """Imports that point up a layer, are forbidden, or bring torch (or a torch layer) into a torch-free layer."""
     wrong = []
-    for src, dst, _, line in EDGES:
+    for src, dst, _, line in edges:
         if src in SHIMS or dst in SHIMS:
             continue
-        a, b = layer_of(src), layer_of(dst)
-        if RANK[b] > RANK[a] or (a, b) in FORBIDDEN or (a in TORCH_FREE_LAYERS and b in TORCH_LAYERS):
+        a = layer_of(src)
+        if dst.split(".")[0] == "torch":
+            if a in TORCH_FREE_LAYERS:
+                wrong.append(f"{src}:{line} ({a}) imports {dst}")
+            continue
+        b = layer_of(dst)
+        if b is None or RANK[b] > RANK[a] or (a, b) in FORBIDDEN or (a in TORCH_FREE_LAYERS and b in TORCH_LAYERS):
             wrong.append(f"{src}:{line} ({a}) imports {dst} ({b})")
-    assert wrong == []
+    return wrong
 
 
-def test_no_internal_import_through_a_public_shim():
-    assert [f"{src}:{line} imports {dst}" for src, dst, _, line in EDGES if dst in SHIMS and src not in SHIMS] == []
+def shim_imports(edges) -> list[str]:
+    return [f"{src}:{line} imports {dst}" for src, dst, _, line in edges if dst in SHIMS and src not in SHIMS]
 
 
-def test_no_import_circle():
+def circles(mods: dict[str, Path], edges) -> list[list[str]]:
     graph: dict[str, set[str]] = {}
-    mods = modules()
-    for src, dst, _, _ in EDGES:
+    for src, dst, _, _ in edges:
         if dst in mods and dst != src:
             graph.setdefault(src, set()).add(dst)
     # Tarjan's strongly connected components: a component of more than one module is a circle.
     index: dict[str, int] = {}
     low: dict[str, int] = {}
     stack: list[str] = []
-    circles = []
+    found = []
 
     def connect(v: str) -> None:
         index[v] = low[v] = len(index)
@@ -143,12 +150,79 @@ def test_no_import_circle():
                 if w == v:
                     break
             if len(component) > 1:
-                circles.append(sorted(component))
+                found.append(sorted(component))
 
     for v in mods:
         if v not in index:
             connect(v)
-    assert circles == []
+    return found
+
+
+MODS = modules()
+EDGES = imports(MODS)
+
+
+def test_every_module_has_a_layer():
+    assert unplaced(MODS) == []
+
+
+def test_imports_point_downward():
+    assert upward_imports(EDGES) == []
+
+
+def test_no_internal_import_through_a_public_shim():
+    assert shim_imports(EDGES) == []
+
+
+def test_no_import_circle():
+    assert circles(MODS, EDGES) == []
+
+
+PLANTED = {
+    # a new top-level package nobody placed (the old "klane" prefix put it in base)
+    "newpkg/__init__.py": "",
+    "newpkg/tool.py": "import numpy\n",
+    # io reaching up into engine, inside a function
+    "io/_planted_up.py": "def f():\n    from klane.engine import predict\n",
+    # a torch-free layer importing torch, and one importing a torch layer
+    "geometry/_planted_torch.py": "import torch.nn\n",
+    "vis/_planted_data.py": "from klane.data import collate\n",
+    # models reading io (forbidden although io is lower)
+    "models/_planted_io.py": "from klane.io import read_label\n",
+    # an internal import through a public re-export module
+    "sim/_planted_shim.py": "from klane.bev import project\n",
+    # a circle inside one layer
+    "eval/_planted_a.py": "from klane.eval import _planted_b\n",
+    "eval/_planted_b.py": "from . import _planted_a\n",
+}
+
+
+@pytest.fixture(scope="module")
+def planted_tree(tmp_path_factory) -> dict[str, Path]:
+    """A copy of klane's sources with one violation of each rule planted in it."""
+    root = tmp_path_factory.mktemp("layering") / "klane"
+    for path in SRC.rglob("*.py"):
+        target = root / path.relative_to(SRC)
+        target.parent.mkdir(parents=True, exist_ok=True)
+        target.write_bytes(path.read_bytes())
+    for rel, text in PLANTED.items():
+        (root / rel).parent.mkdir(parents=True, exist_ok=True)
+        (root / rel).write_text(text)
+    return modules(root)
+
+
+def test_planted_violations_fail(planted_tree):
+    """Each check reports exactly the violation planted in a copy of the real tree, and nothing else."""
+    edges = imports(planted_tree)
+    assert unplaced(planted_tree) == ["klane.newpkg", "klane.newpkg.tool"]
+    assert sorted(upward_imports(edges)) == [
+        "klane.geometry._planted_torch:1 (geometry) imports torch.nn",
+        "klane.io._planted_up:2 (io) imports klane.engine.predict (engine)",
+        "klane.models._planted_io:1 (models) imports klane.io (io)",
+        "klane.vis._planted_data:1 (vis) imports klane.data (data)",
+    ]
+    assert shim_imports(edges) == ["klane.sim._planted_shim:1 imports klane.bev"]
+    assert circles(planted_tree, edges) == [["klane.eval._planted_a", "klane.eval._planted_b"]]
 
 
 TORCH_FREE = [
