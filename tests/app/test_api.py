@@ -16,6 +16,9 @@ import klane.constants
 import klane.io
 import klane.labels
 from klane.app.palette import recolour_bev
+from klane.app.safety import AppError
+from klane.app.validate import check_conditions
+from klane.io.text import conditions_problem
 from tests.app.tree import CALIB, OTHER_LINE, TS, lane_polylines
 
 fastapi_testclient = pytest.importorskip("fastapi.testclient")
@@ -111,6 +114,14 @@ def test_frame_filters(client, query, expected):
     body = client.get(f"/api/frames?{query}").json()
     assert [f["ts"] for f in body["frames"]] == expected
     assert body["total"] == len(expected)
+
+
+def test_normal_filter_follows_the_benchmark_rule(tree):
+    """The "normal" filter is klane.constants.condition_groups' group: a frame without any condition word (seq_1 loses its
+    description.txt) counts in no group, so it is not "normal" (the filter once said it was)."""
+    (tree / "train" / "seq_1" / "description.txt").unlink()
+    body = client_for(tree).get("/api/frames?cond=normal").json()
+    assert [f["ts"] for f in body["frames"]] == [TS["test_a"]]
 
 
 def test_frame_paging(client):
@@ -398,6 +409,28 @@ def test_conditions_update_one_line(client, tree):
 
 
 @pytest.mark.parametrize(
+    "words, lanes, editing_problem",
+    [
+        (("daylight", "night", "occ0"), 4, "conditions daylight and night exclude each other; choose one"),
+        (("urban", "highway", "occ1"), 4, "conditions urban and highway exclude each other; choose one"),
+        (("lightcurve", "curve", "occ2"), 4, "conditions lightcurve and curve exclude each other; choose one"),
+        (("urban", "occ0"), 13, "number of lanes 13 out of range; expected 0..12"),
+    ],
+)
+def test_conditions_rule_is_klane_io_s_read_and_edit(tmp_path, words, lanes, editing_problem):
+    """One rule: a file may hold what the published tool's check boxes allowed (klane reads it), klane's editor
+    writes at most one word of each exclusive group and at most 12 lanes (the app answers with the same text)."""
+    path = tmp_path / "description_frames_test.txt"
+    path.write_text(f"{TS['test_a']}, {lanes}, {', '.join(words)}")
+    assert klane.io.read_test_descriptions(path)[TS["test_a"]].conditions == words
+    assert conditions_problem(words, lanes) is None
+    assert conditions_problem(words, lanes, editing=True) == editing_problem
+    with pytest.raises(AppError) as err:
+        check_conditions(list(words), lanes)
+    assert err.value.message == editing_problem
+
+
+@pytest.mark.parametrize(
     "conditions, num_lanes, words",
     [
         (["daylight", "foggy", "occ0"], 4, "foggy"),
@@ -406,7 +439,8 @@ def test_conditions_update_one_line(client, tree):
         (["daylight", "night", "occ0"], 4, "exclude"),
         (["lightcurve", "curve", "occ0"], 4, "exclude"),
         (["occ0", "occ0"], 4, "repeated"),
-        (["occ0"], -1, "lane count"),
+        (["occ0"], -1, "number of lanes"),
+        (["occ0"], 13, "expected 0..12"),
     ],
 )
 def test_invalid_conditions_write_nothing(client, tree, conditions, num_lanes, words):

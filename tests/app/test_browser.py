@@ -138,7 +138,9 @@ def test_annotate_conditions_and_save(page, tree):
     page.check("#cond-night")
     page.check("#cond-urban")
     page.check("#cond-curve")
-    page.check("#cond-lightcurve")  # excludes curve
+    page.check("#cond-lightcurve")  # excludes curve (the exclusive groups of /api/info)
+    assert not page.is_checked("#cond-curve")
+    assert page.get_attribute("#cond-lanes", "max") == "12"  # klane.io.text.MAX_EDITED_LANES
     page.check("#cond-occ2")
     page.fill("#cond-lanes", "3")
     page.click("#cond-save")

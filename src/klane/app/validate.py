@@ -8,6 +8,7 @@ import numpy as np
 
 from klane import constants as C
 from klane.app.safety import AppError
+from klane.io.text import conditions_problem
 
 CALIB_FIELDS = ("fx", "fy", "px", "py", "roll", "pitch", "yaw", "x", "y", "z")
 MAX_POINTS_PER_LANE = 4000
@@ -49,20 +50,10 @@ def parse_lanes(lanes: dict[str, list[list[float]]]) -> dict[int, np.ndarray]:
 
 
 def check_conditions(words: list[str], num_lanes: int) -> tuple[str, ...]:
-    for w in words:
-        if w not in C.CONDITION_WORDS:
-            raise AppError(400, f"unknown condition word {w!r}; expected words from {', '.join(C.CONDITION_WORDS)}")
-    if len(set(words)) != len(words):
-        raise AppError(400, f"condition words repeated: {words}")
-    for group in (C.TIME_CONDITIONS, C.ROAD_CONDITIONS, ("lightcurve", "curve")):
-        both = [w for w in words if w in group]
-        if len(both) > 1:
-            raise AppError(400, f"conditions {' and '.join(both)} exclude each other; choose one")
-    occ = [w for w in words if w in C.OCC_CONDITIONS]
-    if len(occ) != 1:
-        raise AppError(400, f"exactly one of occ0..occ6 is required, got {occ or 'none'}")
-    if not 0 <= num_lanes <= 2 * C.NUM_LANES:
-        raise AppError(400, f"lane count {num_lanes} out of range; expected 0..{2 * C.NUM_LANES}")
+    """The words in vocabulary order, when klane.io.text's editing rule holds (a 400 naming the problem if not)."""
+    problem = conditions_problem(words, num_lanes, editing=True)
+    if problem:
+        raise AppError(400, problem)
     return tuple(w for w in C.CONDITION_WORDS if w in words)
 
 

@@ -15,7 +15,7 @@ from dataclasses import astuple, dataclass
 from pathlib import Path
 
 from klane.atomic import atomic_write_bytes, atomic_write_text, numbered_backup
-from klane.constants import CONDITION_WORDS, OCC_CONDITIONS
+from klane.constants import CONDITION_WORDS, NUM_LANES, OCC_CONDITIONS, ROAD_CONDITIONS, TIME_CONDITIONS
 
 TS_PATTERN = re.compile(r"^\d{15}$")
 SEQUENCE_WORDS = tuple(w for w in CONDITION_WORDS if w not in OCC_CONDITIONS)
@@ -23,6 +23,10 @@ MAX_SEQUENCE_FILE_BYTES = 64 << 10  # description.txt, calib_seq.txt: one short 
 MAX_TEST_DESCRIPTIONS_BYTES = 64 << 20  # K-Lane's 7695 lines take 0.3 MB
 # Published layout of a description_frames_test.txt line: fields joined by a comma and one space.
 DESCRIPTION_SEP = ", "
+# What klane's editor (the app) writes beyond what a file may hold: at most one word of each of these groups, and
+# at most this many lanes. A reader accepts more (the published tool's check boxes allowed daylight and night).
+EXCLUSIVE_CONDITIONS = (TIME_CONDITIONS, ROAD_CONDITIONS, ("lightcurve", "curve"))
+MAX_EDITED_LANES = 2 * NUM_LANES
 
 
 def read_text_bytes(path: str | os.PathLike, max_bytes: int = MAX_SEQUENCE_FILE_BYTES) -> bytes:
@@ -187,20 +191,36 @@ class TestDescription:
         return DESCRIPTION_SEP.join((self.ts, str(self.num_lanes), *self.conditions))
 
 
-def _description_problem(ts: str, num_lanes, conditions: tuple[str, ...]) -> str | None:
-    if not isinstance(ts, str) or not TS_PATTERN.match(ts):
-        return f"time string {ts!r} is not 15 digits"
-    if not isinstance(num_lanes, int) or isinstance(num_lanes, bool) or num_lanes < 0:
-        return f"number of lanes {num_lanes!r} is not a non-negative integer"
+def conditions_problem(conditions: Iterable[str], num_lanes, editing: bool = False) -> str | None:
+    """What is wrong with a test frame's condition words and lane count, or None: the one rule, used by the reader
+    (``editing=False``: known words, none repeated, exactly one of occ0..occ6, a non-negative lane count) and by
+    the app's editor (``editing=True``: also at most one word of each EXCLUSIVE_CONDITIONS group and at most
+    MAX_EDITED_LANES lanes)."""
+    conditions = tuple(conditions)
     unknown = [c for c in conditions if c not in CONDITION_WORDS]
     if unknown:
         return f"unknown condition word(s) {', '.join(map(repr, unknown))}; expected {', '.join(CONDITION_WORDS)}"
+    if len(set(conditions)) != len(conditions):
+        return f"repeated condition word in {', '.join(conditions)}"
+    if editing:
+        for group in EXCLUSIVE_CONDITIONS:
+            both = [c for c in conditions if c in group]
+            if len(both) > 1:
+                return f"conditions {' and '.join(both)} exclude each other; choose one"
     occ = [c for c in conditions if c in OCC_CONDITIONS]
     if len(occ) != 1:
         return f"expected exactly one of occ0..occ6, found {len(occ)} ({', '.join(occ) or 'none'})"
-    if len(set(conditions)) != len(conditions):
-        return f"repeated condition word in {', '.join(conditions)}"
+    if not isinstance(num_lanes, int) or isinstance(num_lanes, bool) or num_lanes < 0:
+        return f"number of lanes {num_lanes!r} is not a non-negative integer"
+    if editing and num_lanes > MAX_EDITED_LANES:
+        return f"number of lanes {num_lanes} out of range; expected 0..{MAX_EDITED_LANES}"
     return None
+
+
+def _description_problem(ts: str, num_lanes, conditions: tuple[str, ...]) -> str | None:
+    if not isinstance(ts, str) or not TS_PATTERN.match(ts):
+        return f"time string {ts!r} is not 15 digits"
+    return conditions_problem(conditions, num_lanes)
 
 
 def parse_test_description_line(line: str) -> TestDescription:

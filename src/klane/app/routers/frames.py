@@ -38,13 +38,9 @@ def _parse_filter(cond: str) -> list[str]:
 
 
 def _matches(words: tuple[str, ...], wanted: list[str]) -> bool:
-    for w in wanted:
-        if w == "normal":
-            if any(s in words for s in C.SHAPE_CONDITIONS):
-                return False
-        elif w not in words:
-            return False
-    return True
+    """Whether a frame with ``words`` counts in every wanted group, by the benchmark's rule (a frame without words
+    is in no group, so not "normal")."""
+    return set(wanted) <= set(C.condition_groups(words))
 
 
 def filtered_frames(state: AppState, split: str = "", seq: str = "", cond: str = "") -> list:

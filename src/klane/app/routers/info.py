@@ -11,6 +11,7 @@ from klane.app.palette import palette_info
 from klane.app.reading import grid_info
 from klane.app.state import StateDep
 from klane.app.validate import CALIB_FIELDS, CALIB_RANGES
+from klane.io.text import EXCLUSIVE_CONDITIONS, MAX_EDITED_LANES
 
 router = APIRouter(prefix="/api", tags=["info"])
 
@@ -38,6 +39,8 @@ def info(state: StateDep) -> dict:
             "road": list(C.ROAD_CONDITIONS),
             "shape": list(C.SHAPE_CONDITIONS),
             "occ": list(C.OCC_CONDITIONS),
+            "exclusive": [list(group) for group in EXCLUSIVE_CONDITIONS],
+            "max_lanes": MAX_EDITED_LANES,
         },
         "filter_words": list(FILTER_WORDS),
         "lane_colours": [list(c) for c in C.LANE_COLOURS],

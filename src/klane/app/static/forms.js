@@ -62,10 +62,11 @@ function buildCondForm() {
   form.innerHTML = radios("time", c.time) + radios("road", c.road) +
     `<fieldset><legend>shape</legend>${c.shape.map(w => `<label><input type="checkbox" value="${w}" id="cond-${w}" ${cur.has(w) ? "checked" : ""}> ${w}</label>`).join("")}</fieldset>` +
     radios("occlusion", c.occ) +
-    `<fieldset><legend>lanes</legend><input type="number" id="cond-lanes" min="0" max="${2 * S.info.grid.num_lanes}" value="${S.cond.num_lanes ?? ""}"></fieldset>`;
+    `<fieldset><legend>lanes</legend><input type="number" id="cond-lanes" min="0" max="${c.max_lanes}" value="${S.cond.num_lanes ?? ""}"></fieldset>`;
   form.querySelectorAll("input").forEach(i => { i.disabled = !test; i.addEventListener("input", updateDirty); i.addEventListener("change", updateDirty); });
-  for (const [a, b] of [["lightcurve", "curve"], ["curve", "lightcurve"]]) {  // they exclude each other
-    const el = $(`cond-${a}`); if (el) el.addEventListener("change", () => { if (el.checked) $(`cond-${b}`).checked = false; });
+  for (const group of c.exclusive) for (const w of group) {  // the server's rule: one word of each group
+    const el = $(`cond-${w}`);
+    if (el && el.type === "checkbox") el.addEventListener("change", () => { if (el.checked) group.filter(o => o !== w).forEach(o => { $(`cond-${o}`).checked = false; }); });
   }
   $("cond-msg").textContent = "";
   $("cond-note").textContent = test ? (S.cond.exists ? "Saving replaces this frame's line of description_frames_test.txt only." : "This test frame has no description line yet; saving adds one.")
@@ -73,7 +74,7 @@ function buildCondForm() {
   updateDirty();
 }
 async function saveCond() {
-  const { words, lanes } = condSelection(), max = 2 * S.info.grid.num_lanes, n = Number(lanes);
+  const { words, lanes } = condSelection(), max = S.info.conditions.max_lanes, n = Number(lanes);
   if (lanes === "" || !Number.isInteger(n) || n < 0 || n > max) {
     saveMsg("cond-msg", `conditions not saved: enter the number of lanes (a whole number 0..${max})`, "error"); return;
   }
