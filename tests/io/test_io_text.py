@@ -52,6 +52,28 @@ def test_calib_round_trip_and_trailing_comma(tmp_path):
         write_calib(path, calib, overwrite=False)
 
 
+def test_one_calibration_type(tmp_path):
+    """calib_seq.txt, the projection and the app's edit check share klane.geometry.camera.Calibration: a file reads
+    into it, its dict goes back through from_values unchanged, and the edit rule's ranges apply only to edits."""
+    from klane.geometry import camera
+
+    assert Calibration is camera.Calibration
+    path = tmp_path / "calib_seq.txt"
+    path.write_text("1033.5,1032.25,960,600,-0.5,1.25,0.75,0.1,-0.02,-0.3,\n")
+    calib = read_calib(path)
+    fields = ["fx", "fy", "px", "py", "roll", "pitch", "yaw", "x", "y", "z"]
+    assert list(calib.as_dict()) == list(camera.CALIB_FIELDS) == fields
+    assert camera.Calibration.from_values(calib.as_dict()) == calib
+    path.write_text("1e300,1000,960,600,0,0,0,0,0,0,\n")  # finite, so a file may hold it; an edit may not
+    with pytest.raises(ValueError, match="calibration fx = 1e\\+300 px out of range; expected 0 .. 100000 px"):
+        camera.Calibration.from_values(read_calib(path).as_dict())
+    values = calib.as_dict()
+    del values["z"]
+    values["w"] = 0.0
+    with pytest.raises(ValueError, match="missing \\['z'\\], unknown \\['w'\\]"):
+        camera.Calibration.from_values(values)
+
+
 @pytest.mark.parametrize(
     "text, message",
     [

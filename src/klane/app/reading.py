@@ -14,7 +14,6 @@ from klane.app.palette import recolour_bev
 from klane.app.panel import png_bytes
 from klane.app.safety import ABSENT, AppError, check_inside, combined_version, file_version
 from klane.app.state import AppState
-from klane.app.validate import CALIB_FIELDS
 from klane.geometry.bev import render_bev_image
 
 
@@ -72,7 +71,7 @@ def read_calib(state: AppState, seq: str) -> tuple[dict | None, str]:
         calib = klane.io.read_calib(path)
     except ValueError as exc:
         raise bad_file(exc) from None
-    return {k: float(getattr(calib, k)) for k in CALIB_FIELDS}, version
+    return calib.as_dict(), version
 
 
 def line_of(path: Path, ts: str) -> str | None:

@@ -2,21 +2,14 @@
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
 from klane import constants as C
 from klane.app.safety import AppError
+from klane.geometry.camera import Calibration
 from klane.io.text import conditions_problem
 
-CALIB_FIELDS = ("fx", "fy", "px", "py", "roll", "pitch", "yaw", "x", "y", "z")
 MAX_POINTS_PER_LANE = 4000
-# Plausible values (a 1e300 focal length is finite but nonsense): (low, high, unit) per field.
-CALIB_RANGES = {k: (0.0, 1e5, "px") for k in ("fx", "fy")}
-CALIB_RANGES.update({k: (-1e5, 1e5, "px") for k in ("px", "py")})
-CALIB_RANGES.update({k: (-180.0, 180.0, "deg") for k in ("roll", "pitch", "yaw")})
-CALIB_RANGES.update({k: (-100.0, 100.0, "m") for k in ("x", "y", "z")})
 
 
 def parse_lanes(lanes: dict[str, list[list[float]]]) -> dict[int, np.ndarray]:
@@ -57,21 +50,12 @@ def check_conditions(words: list[str], num_lanes: int) -> tuple[str, ...]:
     return tuple(w for w in C.CONDITION_WORDS if w in words)
 
 
-def check_calib(values: dict[str, float]) -> dict[str, float]:
-    missing = [k for k in CALIB_FIELDS if k not in values]
-    extra = [k for k in values if k not in CALIB_FIELDS]
-    if missing or extra:
-        raise AppError(400, f"calibration needs exactly {', '.join(CALIB_FIELDS)}; missing {missing}, unknown {extra}")
-    for k in CALIB_FIELDS:
-        value = values[k]
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-            raise AppError(400, f"calibration {k} = {value!r} is not a finite number")
-        lo, hi, unit = CALIB_RANGES[k]
-        if k in ("fx", "fy") and value <= 0:
-            raise AppError(400, f"calibration {k} = {value} must be positive (pixels)")
-        if not lo <= value <= hi:
-            raise AppError(400, f"calibration {k} = {value} {unit} out of range; expected {lo:g} .. {hi:g} {unit}")
-    return {k: float(values[k]) for k in CALIB_FIELDS}
+def check_calib(values: dict[str, float]) -> Calibration:
+    """The edited calibration, when klane.geometry.camera.Calibration.from_values accepts it (a 400 if not)."""
+    try:
+        return Calibration.from_values(values)
+    except ValueError as exc:
+        raise AppError(400, str(exc)) from None
 
 
 def check_unchanged(lanes: list[int]) -> list[int]:

@@ -3,16 +3,30 @@
 A lidar point p maps to the camera as p_c = R p + t with R = Rz(yaw) Ry(pitch) Rx(roll) (degrees) and
 t = (x, y, z) metres. The camera frame keeps the lidar's axes (x forward, y left, z up), so
 u = px - fx * y_c / x_c and v = py - fy * z_c / x_c; points with x_c <= 0 are behind the camera.
+
+:class:`Calibration` is klane's one calibration type: calib_seq.txt reads into it (klane.io.text), the app
+checks an edit with :meth:`Calibration.from_values`, and the projection takes it.
 """
 
 from __future__ import annotations
 
-from typing import Protocol
+import math
+from collections.abc import Mapping
+from dataclasses import astuple, dataclass, fields
 
 import numpy as np
 
 
-class CalibrationLike(Protocol):
+@dataclass(frozen=True)
+class Calibration:
+    """Camera calibration of a sequence (calib_seq.txt); the fields in file order.
+
+    Attributes:
+        fx, fy, px, py: intrinsics in pixels.
+        roll, pitch, yaw: extrinsic rotation in degrees (R = Rz(yaw) Ry(pitch) Rx(roll)).
+        x, y, z: extrinsic translation in metres (p_cam = R p_lidar + t).
+    """
+
     fx: float
     fy: float
     px: float
@@ -24,6 +38,46 @@ class CalibrationLike(Protocol):
     y: float
     z: float
 
+    def __post_init__(self):
+        for name, value in zip(self.__dataclass_fields__, astuple(self)):
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+                raise ValueError(f"Calibration.{name} = {value!r}; expected a finite number")
+
+    def as_list(self) -> list[float]:
+        """The ten values in file order: fx, fy, px, py, roll, pitch, yaw, x, y, z."""
+        return [float(v) for v in astuple(self)]
+
+    def as_dict(self) -> dict[str, float]:
+        """{field: value} in file order."""
+        return dict(zip(CALIB_FIELDS, self.as_list()))
+
+    @classmethod
+    def from_values(cls, values: Mapping[str, float]) -> Calibration:
+        """A calibration an editor may write: exactly the ten fields, finite numbers, positive focal lengths and
+        each value within CALIB_RANGES (a 1e300 focal length is finite but nonsense). ValueError names the field."""
+        missing = [k for k in CALIB_FIELDS if k not in values]
+        extra = [k for k in values if k not in CALIB_FIELDS]
+        if missing or extra:
+            raise ValueError(f"calibration needs exactly {', '.join(CALIB_FIELDS)}; missing {missing}, unknown {extra}")
+        for k in CALIB_FIELDS:
+            value = values[k]
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+                raise ValueError(f"calibration {k} = {value!r} is not a finite number")
+            lo, hi, unit = CALIB_RANGES[k]
+            if k in ("fx", "fy") and value <= 0:
+                raise ValueError(f"calibration {k} = {value} must be positive (pixels)")
+            if not lo <= value <= hi:
+                raise ValueError(f"calibration {k} = {value} {unit} out of range; expected {lo:g} .. {hi:g} {unit}")
+        return cls(**{k: float(values[k]) for k in CALIB_FIELDS})
+
+
+CALIB_FIELDS = tuple(f.name for f in fields(Calibration))
+# Plausible values of an edited calibration: (low, high, unit) per field.
+CALIB_RANGES = {k: (0.0, 1e5, "px") for k in ("fx", "fy")}
+CALIB_RANGES.update({k: (-1e5, 1e5, "px") for k in ("px", "py")})
+CALIB_RANGES.update({k: (-180.0, 180.0, "deg") for k in ("roll", "pitch", "yaw")})
+CALIB_RANGES.update({k: (-100.0, 100.0, "m") for k in ("x", "y", "z")})
+
 
 def rotation_from_rpy(roll_deg: float, pitch_deg: float, yaw_deg: float) -> np.ndarray:
     """(3, 3) float64 R = Rz(yaw) @ Ry(pitch) @ Rx(roll), angles in degrees."""
@@ -34,7 +88,7 @@ def rotation_from_rpy(roll_deg: float, pitch_deg: float, yaw_deg: float) -> np.n
     return rz @ ry @ rx
 
 
-def camera_from_lidar(calib: CalibrationLike) -> np.ndarray:
+def camera_from_lidar(calib: Calibration) -> np.ndarray:
     """(4, 4) float64 homogeneous transform taking lidar points to the camera frame."""
     out = np.eye(4)
     out[:3, :3] = rotation_from_rpy(calib.roll, calib.pitch, calib.yaw)
@@ -43,12 +97,12 @@ def camera_from_lidar(calib: CalibrationLike) -> np.ndarray:
 
 
 def project_to_image(
-    calib: CalibrationLike, xyz: np.ndarray, image_size: tuple[int, int] | None = None
+    calib: Calibration, xyz: np.ndarray, image_size: tuple[int, int] | None = None
 ) -> tuple[np.ndarray, np.ndarray]:
     """Project lidar points to pixels.
 
     Args:
-        calib: a klane.io.Calibration (or anything with its ten attributes).
+        calib: the sequence's calibration.
         xyz: (N, 3) lidar-frame points in metres.
         image_size: optional (width, height); if given, points outside the image are also invalid.
 

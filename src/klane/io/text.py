@@ -11,11 +11,12 @@ import math
 import os
 import re
 from collections.abc import Iterable, Mapping
-from dataclasses import astuple, dataclass
+from dataclasses import dataclass
 from pathlib import Path
 
 from klane.atomic import atomic_write_bytes, atomic_write_text, numbered_backup
 from klane.constants import CONDITION_WORDS, NUM_LANES, OCC_CONDITIONS, ROAD_CONDITIONS, TIME_CONDITIONS
+from klane.geometry.camera import Calibration
 
 TS_PATTERN = re.compile(r"^\d{15}$")
 SEQUENCE_WORDS = tuple(w for w in CONDITION_WORDS if w not in OCC_CONDITIONS)
@@ -79,37 +80,6 @@ def write_description(path: str | os.PathLike, words: Iterable[str], overwrite: 
 
 
 # ------------------------------------------------------------------------------------------------ calib_seq.txt
-
-
-@dataclass(frozen=True)
-class Calibration:
-    """Camera calibration of a sequence (calib_seq.txt).
-
-    Attributes:
-        fx, fy, px, py: intrinsics in pixels.
-        roll, pitch, yaw: extrinsic rotation in degrees (R = Rz(yaw) Ry(pitch) Rx(roll)).
-        x, y, z: extrinsic translation in metres (p_cam = R p_lidar + t).
-    """
-
-    fx: float
-    fy: float
-    px: float
-    py: float
-    roll: float
-    pitch: float
-    yaw: float
-    x: float
-    y: float
-    z: float
-
-    def __post_init__(self):
-        for name, value in zip(self.__dataclass_fields__, astuple(self)):
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-                raise ValueError(f"Calibration.{name} = {value!r}; expected a finite number")
-
-    def as_list(self) -> list[float]:
-        """The ten values in file order: fx, fy, px, py, roll, pitch, yaw, x, y, z."""
-        return [float(v) for v in astuple(self)]
 
 
 def parse_calib(text: str, path: Path | str = "calib_seq.txt") -> Calibration:

@@ -13,7 +13,7 @@ from PIL import Image, ImageDraw
 
 from klane.atomic import atomic_write_bytes
 from klane.constants import BACKGROUND, GRID_COLS, GRID_ROWS, LANE_COLOURS, NUM_LANES
-from klane.geometry.camera import CalibrationLike, camera_from_lidar, project_to_image
+from klane.geometry.camera import Calibration, camera_from_lidar, project_to_image
 from klane.geometry.labels import grid_runs
 
 _NEAR_PLANE_M = 0.1  # segments are clipped to x_c >= this before projection
@@ -78,7 +78,7 @@ def _clip_to_front(p0: np.ndarray, p1: np.ndarray) -> tuple[np.ndarray, np.ndarr
 
 def draw_lanes_on_camera(
     img,
-    calib: CalibrationLike,
+    calib: Calibration,
     polylines: Mapping[int, np.ndarray],
     z: float = -1.5,
     style: str = "line",
@@ -88,7 +88,7 @@ def draw_lanes_on_camera(
 
     Args:
         img: (H, W, 3) uint8 array or a PIL image.
-        calib: a klane.io.Calibration.
+        calib: the sequence's calibration.
         polylines: {lane id 0..5: (N, 2) x, y in metres}.
         z: road height in the lidar frame (the devkit draws labels at -1.5 m).
         style: "line" (segments clipped at the camera's near plane) or "dots" (one dot per vertex).
@@ -122,7 +122,7 @@ def draw_lanes_on_camera(
     return np.asarray(canvas)
 
 
-def draw_grid_on_camera(img, calib: CalibrationLike, grid: np.ndarray, z: float = -1.5) -> np.ndarray:
+def draw_grid_on_camera(img, calib: Calibration, grid: np.ndarray, z: float = -1.5) -> np.ndarray:
     """The lanes of a (144, 144) id grid on the camera image (klane.geometry.labels.grid_runs): runs of consecutive
     rows as lines, single rows as dots, on the road plane ``z`` (lidar frame, metres)."""
     out = _as_rgb(img)

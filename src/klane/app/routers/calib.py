@@ -41,14 +41,14 @@ def calib(seq: str, state: StateDep) -> JSONResponse:
 
 @router.put("/{seq}/calib")
 def save_calib(seq: str, body: CalibBody, state: StateDep) -> dict:
-    values = V.check_calib(body.values)
+    calib = V.check_calib(body.values)
     with state.write_lock:
         state.sequence(seq)
         path = check_writable_target(state.root_real, state.calib_path(seq), state.root)
         check_version(f"calibration of {seq}", body.base_version, file_version(path))
         backup = numbered_backup(path)
-        klane.io.write_calib(path, klane.io.Calibration(**values), overwrite=True, backup=False)
+        klane.io.write_calib(path, calib, overwrite=True, backup=False)
         version = file_version(path)
     log.info("saved calibration of %s (backup %s)", seq, backup)
     backup = None if backup is None else state.rel(backup)
-    return {"version": version, "values": values, "written": [state.rel(path)], "backup": backup}
+    return {"version": version, "values": calib.as_dict(), "written": [state.rel(path)], "backup": backup}

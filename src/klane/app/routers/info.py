@@ -10,7 +10,7 @@ from klane.app import panel
 from klane.app.palette import palette_info
 from klane.app.reading import grid_info
 from klane.app.state import StateDep
-from klane.app.validate import CALIB_FIELDS, CALIB_RANGES
+from klane.geometry.camera import CALIB_FIELDS, CALIB_RANGES
 from klane.io.text import EXCLUSIVE_CONDITIONS, MAX_EDITED_LANES
 
 router = APIRouter(prefix="/api", tags=["info"])
