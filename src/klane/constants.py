@@ -39,6 +39,10 @@ NUM_LANES = 6
 NUM_CLASSES = 7  # 6 lane ids + background (last)
 BACKGROUND = 255
 
+# Height of the road in the lidar frame, metres: where lane lines are drawn on the camera image (the published
+# devkit's z_fix_label; K-Lane-Sim's lidar sits 1.53-1.58 m above its road, close enough for drawing).
+ROAD_Z_M = -1.5
+
 # Labelling image: 1152 rows x 576 cols of 4 cm pixels (row 0 farthest, col 0 leftmost).
 LABEL_IMAGE_ROWS = 1152
 LABEL_IMAGE_COLS = 576

@@ -94,6 +94,7 @@ def test_info_counts(client):
     assert info["sequences"] == ["seq_1", "seq_2"]
     assert info["model"] is None
     assert len(info["lane_colours"]) == 6
+    assert info["grid"]["road_z_m"] == klane.constants.ROAD_Z_M  # the page draws lanes where klane.vis does
 
 
 @pytest.mark.parametrize(

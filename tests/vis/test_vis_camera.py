@@ -87,3 +87,20 @@ def test_draw_lanes_on_camera_line_and_dots(tmp_path):
 def test_no_torch_import():
     code = "import sys, klane.vis, klane.geometry.camera; assert 'torch' not in sys.modules"
     subprocess.run([sys.executable, "-c", code], check=True)
+
+
+def test_lanes_are_drawn_at_the_one_road_height():
+    """klane.constants.ROAD_Z_M (the published devkit's z_fix_label, -1.5 m) is the road height every camera drawing
+    and the app's page (tests/app) use: a polyline drawn at the default lands where a point at that height projects."""
+    import klane.constants as C
+    from klane.vis import draw_grid_on_camera
+
+    assert C.ROAD_Z_M == -1.5
+    img = np.zeros((1200, 1920, 3), np.uint8)
+    line = {2: np.array([[10.0, 1.0], [20.0, 1.0]])}
+    drawn = draw_lanes_on_camera(img, calib(), line, style="line")
+    assert np.array_equal(drawn, draw_lanes_on_camera(img, calib(), line, z=C.ROAD_Z_M, style="line"))
+    assert not np.array_equal(drawn, draw_lanes_on_camera(img, calib(), line, z=-1.55, style="line"))
+    grid = np.full((C.GRID_ROWS, C.GRID_COLS), C.BACKGROUND, np.uint8)
+    grid[60:100, 60] = 2
+    assert np.array_equal(draw_grid_on_camera(img, calib(), grid), draw_grid_on_camera(img, calib(), grid, z=-1.5))

@@ -150,6 +150,6 @@ def grid_info() -> dict:
         "pixel_m": C.LABEL_IMAGE_PIXEL_M,
         "roi_x": list(C.ROI_X),
         "roi_y": list(C.ROI_Y),
-        "road_z_m": -1.5,
+        "road_z_m": C.ROAD_Z_M,
         "num_lanes": C.NUM_LANES,
     }

@@ -89,9 +89,6 @@ def _curve(run_dir: Path, path: Path) -> Path:
     return atomic_write_bytes(path, vis.figure_png(fig))
 
 
-ROAD_Z_M = -1.55  # the simulator's lidar sits ~1.55 m above the road (sim.md), so paint lies near z = -1.55
-
-
 def _pictures(index, pred_dir: Path, out: Path, count: int) -> list[Path]:
     written = []
     records = [r for r in index.split("test") if r.has("label") and r.has("pc")][:count]
@@ -113,8 +110,8 @@ def _pictures(index, pred_dir: Path, out: Path, count: int) -> list[Path]:
         calib = index.calibration(record.seq)
         if record.has("frontal_img") and calib is not None:
             img = np.asarray(Image.open(record.paths["frontal_img"]).convert("RGB"))
-            gt = vis.draw_lanes_on_camera(img, calib, label_to_polylines(label), z=ROAD_Z_M, style="dots")
-            pr = vis.draw_grid_on_camera(img, calib, grid, z=ROAD_Z_M)
+            gt = vis.draw_lanes_on_camera(img, calib, label_to_polylines(label), style="dots")
+            pr = vis.draw_grid_on_camera(img, calib, grid)
             sep = np.full((8, img.shape[1], 3), 255, np.uint8)
             written.append(vis.save_png(out / f"camera_{record.ts}.png", np.concatenate([gt, sep, pr], axis=0)))
     return written

@@ -12,7 +12,7 @@ import numpy as np
 from PIL import Image, ImageDraw
 
 from klane.atomic import atomic_write_bytes
-from klane.constants import BACKGROUND, GRID_COLS, GRID_ROWS, LANE_COLOURS, NUM_LANES
+from klane.constants import BACKGROUND, GRID_COLS, GRID_ROWS, LANE_COLOURS, NUM_LANES, ROAD_Z_M
 from klane.geometry.camera import Calibration, camera_from_lidar, project_to_image
 from klane.geometry.labels import grid_runs
 
@@ -80,7 +80,7 @@ def draw_lanes_on_camera(
     img,
     calib: Calibration,
     polylines: Mapping[int, np.ndarray],
-    z: float = -1.5,
+    z: float = ROAD_Z_M,
     style: str = "line",
     width: int = 4,
 ) -> np.ndarray:
@@ -90,7 +90,7 @@ def draw_lanes_on_camera(
         img: (H, W, 3) uint8 array or a PIL image.
         calib: the sequence's calibration.
         polylines: {lane id 0..5: (N, 2) x, y in metres}.
-        z: road height in the lidar frame (the devkit draws labels at -1.5 m).
+        z: road height in the lidar frame (klane.constants.ROAD_Z_M, the devkit's -1.5 m).
         style: "line" (segments clipped at the camera's near plane) or "dots" (one dot per vertex).
         width: line width / dot diameter in pixels.
 
@@ -122,7 +122,7 @@ def draw_lanes_on_camera(
     return np.asarray(canvas)
 
 
-def draw_grid_on_camera(img, calib: Calibration, grid: np.ndarray, z: float = -1.5) -> np.ndarray:
+def draw_grid_on_camera(img, calib: Calibration, grid: np.ndarray, z: float = ROAD_Z_M) -> np.ndarray:
     """The lanes of a (144, 144) id grid on the camera image (klane.geometry.labels.grid_runs): runs of consecutive
     rows as lines, single rows as dots, on the road plane ``z`` (lidar frame, metres)."""
     out = _as_rgb(img)
