@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from klane.constants import GRID_COLS, GRID_ROWS
 from klane.io import DatasetIndex
 from klane.outputs import check_output_folder
 from klane.vis import save_png
@@ -31,14 +32,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def parse_query(text: str) -> tuple[int, int]:
-    """ "ROW,COL" -> (row, col) label cell, each in 0..143."""
+    """ "ROW,COL" -> (row, col) label cell, inside the 144 x 144 grid."""
     parts = text.split(",")
     try:
         row, col = (int(p) for p in parts)
     except ValueError:
         raise argparse.ArgumentTypeError(f"--query {text!r}: expected ROW,COL (two integers)") from None
-    if not (0 <= row < 144 and 0 <= col < 144):
-        raise argparse.ArgumentTypeError(f"--query {text!r}: row and col must be in 0..143")
+    if not (0 <= row < GRID_ROWS and 0 <= col < GRID_COLS):
+        raise argparse.ArgumentTypeError(f"--query {text!r}: row in 0..{GRID_ROWS - 1} and col in 0..{GRID_COLS - 1}")
     return row, col
 
 

@@ -24,6 +24,7 @@ from torch.utils.data import DataLoader
 from klane import sim, vis
 from klane.atomic import atomic_write_bytes, atomic_write_text
 from klane.config import apply_overrides, load_preset
+from klane.constants import BACKGROUND, GRID_COLS, GRID_ROWS
 from klane.data import build_dataset
 from klane.data.batches import input_kind
 from klane.engine.predict import predict
@@ -102,7 +103,8 @@ def _pictures(index, pred_dir: Path, out: Path, count: int) -> list[Path]:
         grid = lane_ids(pred["conf"], pred["cls"])
         predicted = vis.overlay_grid(base, grid, 0.8)
         # Lane cells (conf > 0.5) whose class is background are drawn white: the conf map is the headline metric.
-        no_class = np.repeat(np.repeat(confident & (grid == 255), base.shape[0] // 144, 0), base.shape[1] // 144, 1)
+        no_class = confident & (grid == BACKGROUND)
+        no_class = np.repeat(np.repeat(no_class, base.shape[0] // GRID_ROWS, 0), base.shape[1] // GRID_COLS, 1)
         predicted[no_class] = 255
         sep = np.full((base.shape[0], 8, 3), 255, np.uint8)
         panel = np.concatenate([base, sep, vis.overlay_grid(base, grid_of(label), 0.8), sep, predicted], axis=1)

@@ -12,6 +12,7 @@ from collections.abc import Iterable, Mapping, Sequence
 
 import numpy as np
 
+from klane.constants import BACKGROUND
 from klane.heuristic.detector import HeuristicDetector
 
 log = logging.getLogger(__name__)
@@ -45,7 +46,7 @@ def grid_search(
         raise ValueError("grid_search needs at least one (points, label) sample")
     names = list(grid)
     combos = list(itertools.product(*(list(grid[n]) for n in names)))
-    truth = [(labels.grid_of(lab) if lab.shape[1] != 144 else lab) != 255 for _, lab in samples]
+    truth = [labels.grid_of(lab) != BACKGROUND for _, lab in samples]
     results = []
     iterator = combos
     if progress:
