@@ -5,6 +5,7 @@ from __future__ import annotations
 import pytest
 import torch
 
+from klane.config.model import PillarEncoderConfig
 from klane.models import (
     build,
     count_flops,
@@ -16,8 +17,8 @@ from klane.models import (
     prepare_for_inference,
     save_checkpoint,
 )
+from klane.models.build import build_encoder
 from klane.models.cost import model_cost
-from klane.models.encoders import PillarEncoder
 from klane.models.lane_net import to_label_orientation
 from klane.models.losses import lane_loss, targets_from_label
 
@@ -185,7 +186,8 @@ def test_outputs_are_flipped_to_label_orientation():
 
 
 def test_pillar_scatter_cells_clip_and_empty_rows():
-    enc = PillarEncoder(grid_size=144).eval()
+    enc, _ = build_encoder(PillarEncoderConfig(), grid_size=144)
+    enc.eval()
     pillars = torch.zeros(1, 4, 32, 7)
     pillars[0, 0, :3] = torch.rand(3, 7) + 0.1
     pillars[0, 1, :2] = torch.rand(2, 7) + 0.1
@@ -300,3 +302,22 @@ def test_fuse_keeps_the_device_and_cuts_flops(name):
     assert {p.device.type for p in fused.parameters()} == {"meta"}
     batch = dummy_batch(model, 1, "meta")
     assert count_flops(fused, batch) < 0.9 * count_flops(model, batch)
+
+
+def test_module_sizes_come_from_the_configs_only():
+    """The built modules take every size as a keyword without a default: the defaults live in klane.config.model's
+    dataclasses alone, and models.build cannot pass a size to the wrong parameter of a reordered constructor."""
+    import inspect
+
+    from klane.models.backbones.gfc import GFCMixer, GFCTransformer
+    from klane.models.backbones.rnf import RNF
+    from klane.models.encoders.pillars import PillarEncoder
+    from klane.models.encoders.projector import ProjectorEncoder
+    from klane.models.heads.grid_seg import GridSegHead
+    from klane.models.heads.row_ref import RowRefHead
+    from klane.models.layers.resnet import ResNetTrunk
+
+    for cls in (ProjectorEncoder, PillarEncoder, ResNetTrunk, GFCTransformer, GFCMixer, RNF, GridSegHead, RowRefHead):
+        params = list(inspect.signature(cls.__init__).parameters.values())[1:]
+        loose = [p.name for p in params if p.kind is not p.KEYWORD_ONLY or p.default is not p.empty]
+        assert loose == [], f"{cls.__name__}: {loose} positional or defaulted"

@@ -12,6 +12,7 @@ import torch
 from klane.compat import load_official, to_official
 from klane.config import HeadConfig, RowRefHeadConfig, apply_overrides, load_preset, model_config_from_dict
 from klane.models import build, dummy_batch, load_checkpoint, model_config, names, save_checkpoint
+from klane.models.build import build_head
 from klane.models.heads.row_ref import RowRefHead, write_rows
 from klane.models.losses import lane_loss, loss_for, row_loss, row_targets
 from klane.models.row_net import ROW_KEYS, stage_outputs, stage_to_label_orientation
@@ -176,7 +177,8 @@ def test_outputs_contract_and_label_orientation(official_sd):
 
 
 def test_map_size_is_checked():
-    head = RowRefHead(in_channels=2, rows=16, hidden=8, token_dim=16, heads=2, dim_head=8, mlp_dim=16)
+    cfg = RowRefHeadConfig(hidden=8, token_dim=16, heads=2, dim_head=8, mlp_dim=16)
+    head = build_head(cfg, in_channels=2, grid_size=16)
     with pytest.raises(ValueError, match="16 x 16"):
         head(torch.zeros(1, 2, 20, 20))
 

@@ -45,57 +45,58 @@ def names() -> list[str]:
 
 def build_encoder(cfg: ProjectorConfig | PillarEncoderConfig, grid_size: int):
     if isinstance(cfg, ProjectorConfig):
-        return ProjectorEncoder(cfg.block, cfg.layers, cfg.width, cfg.out_channels), "proj"
-    return PillarEncoder(cfg.in_features, cfg.out_channels, grid_size), "pillars"
+        encoder = ProjectorEncoder(block=cfg.block, layers=cfg.layers, width=cfg.width, out_channels=cfg.out_channels)
+        return encoder, "proj"
+    return PillarEncoder(in_features=cfg.in_features, out_channels=cfg.out_channels, grid_size=grid_size), "pillars"
 
 
 def build_backbone(cfg: GFCTConfig | GFCMConfig | RNFConfig, in_channels: int, grid_size: int) -> nn.Module:
     if isinstance(cfg, GFCTConfig):
         return GFCTransformer(
-            in_channels,
-            grid_size,
-            cfg.patch_size,
-            cfg.hidden_dim,
-            cfg.depth,
-            cfg.heads,
-            cfg.dim_head,
-            cfg.mlp_dim,
-            cfg.c_out,
-            cfg.out_conv,
+            in_channels=in_channels,
+            grid_size=grid_size,
+            patch_size=cfg.patch_size,
+            hidden_dim=cfg.hidden_dim,
+            depth=cfg.depth,
+            heads=cfg.heads,
+            dim_head=cfg.dim_head,
+            mlp_dim=cfg.mlp_dim,
+            c_out=cfg.c_out,
+            out_conv=cfg.out_conv,
         )
     if isinstance(cfg, GFCMConfig):
         return GFCMixer(
-            in_channels,
-            grid_size,
-            cfg.patch_size,
-            cfg.hidden_dim,
-            cfg.depth,
-            cfg.token_mlp_dim,
-            cfg.mlp_dim,
-            cfg.c_out,
-            cfg.out_conv,
+            in_channels=in_channels,
+            grid_size=grid_size,
+            patch_size=cfg.patch_size,
+            hidden_dim=cfg.hidden_dim,
+            depth=cfg.depth,
+            token_mlp_dim=cfg.token_mlp_dim,
+            mlp_dim=cfg.mlp_dim,
+            c_out=cfg.c_out,
+            out_conv=cfg.out_conv,
         )
-    return RNF(in_channels, cfg.kind, cfg.blocks, cfg.widths)
+    return RNF(in_channels=in_channels, kind=cfg.kind, blocks=cfg.blocks, widths=cfg.widths)
 
 
 def build_head(cfg: HeadConfig | RowRefHeadConfig, in_channels: int, grid_size: int) -> nn.Module:
     """The detection head of ``cfg`` on a backbone map of ``in_channels`` x ``grid_size`` x ``grid_size``."""
     if isinstance(cfg, RowRefHeadConfig):
         return RowRefHead(
-            in_channels,
-            grid_size,
-            cfg.hidden,
-            cfg.num_lanes,
-            cfg.threshold,
-            cfg.off_grid,
-            cfg.token_dim,
-            cfg.depth,
-            cfg.heads,
-            cfg.dim_head,
-            cfg.mlp_dim,
-            cfg.faithful,
+            in_channels=in_channels,
+            rows=grid_size,
+            hidden=cfg.hidden,
+            num_lanes=cfg.num_lanes,
+            threshold=cfg.threshold,
+            off_grid=cfg.off_grid,
+            token_dim=cfg.token_dim,
+            depth=cfg.depth,
+            heads=cfg.heads,
+            dim_head=cfg.dim_head,
+            mlp_dim=cfg.mlp_dim,
+            faithful=cfg.faithful,
         )
-    return GridSegHead(in_channels, cfg.hidden, cfg.num_classes)
+    return GridSegHead(in_channels=in_channels, hidden=cfg.hidden, num_classes=cfg.num_classes)
 
 
 def build_model(cfg: ModelConfig) -> LaneNet:
@@ -103,7 +104,7 @@ def build_model(cfg: ModelConfig) -> LaneNet:
     backbone = build_backbone(cfg.backbone, encoder.out_channels, cfg.grid_size)
     head = build_head(cfg.head, backbone.out_channels, cfg.grid_size)
     net = RowRefNet if isinstance(cfg.head, RowRefHeadConfig) else LaneNet
-    return net(encoder, backbone, head, kind, cfg.grid_size)
+    return net(encoder=encoder, backbone=backbone, head=head, input_kind=kind, grid_size=cfg.grid_size)
 
 
 def build_plugin(name: str) -> nn.Module:

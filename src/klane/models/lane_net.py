@@ -18,7 +18,7 @@ class LaneNet(nn.Module):
     """An LLDN. Attributes: ``encoder``, ``backbone``, ``head``, ``input_kind`` ("proj" | "pillars"), ``name`` and
     ``config`` (the ModelConfig ``klane.models.build`` built it from; checkpoints record it)."""
 
-    def __init__(self, encoder: nn.Module, backbone: nn.Module, head: nn.Module, input_kind: str, grid_size: int = 144):
+    def __init__(self, encoder: nn.Module, backbone: nn.Module, head: nn.Module, input_kind: str, grid_size: int):
         super().__init__()
         if input_kind not in INPUT_KEYS:
             raise ValueError(f"unknown input kind {input_kind!r}; choose from {sorted(INPUT_KEYS)}")

@@ -33,7 +33,7 @@ class Attention(nn.Module):
     """Multi-head self-attention: one bias-free linear to q, k, v (in that order), softmax(q k^T * d^-0.5) via the
     ``attend`` submodule (explain hook), output linear with bias."""
 
-    def __init__(self, dim: int, heads: int = 16, dim_head: int = 64):
+    def __init__(self, dim: int, heads: int, dim_head: int):
         super().__init__()
         inner = heads * dim_head
         self.heads, self.dim_head = heads, dim_head
@@ -104,7 +104,7 @@ class _GFC(nn.Module):
     ``out_conv=False``: then ``out_channels`` is N_h / p^2 and ``c_out`` is unused)."""
 
     def __init__(
-        self, in_channels: int, grid_size: int, patch_size: int, hidden_dim: int, c_out: int, out_conv: bool = True
+        self, *, in_channels: int, grid_size: int, patch_size: int, hidden_dim: int, c_out: int, out_conv: bool
     ):
         super().__init__()
         p = patch_size
@@ -146,18 +146,26 @@ class GFCTransformer(_GFC):
 
     def __init__(
         self,
-        in_channels: int = 64,
-        grid_size: int = 144,
-        patch_size: int = 8,
-        hidden_dim: int = 512,
-        depth: int = 3,
-        heads: int = 16,
-        dim_head: int = 64,
-        mlp_dim: int = 2048,
-        c_out: int = 1024,
-        out_conv: bool = True,
+        *,
+        in_channels: int,
+        grid_size: int,
+        patch_size: int,
+        hidden_dim: int,
+        depth: int,
+        heads: int,
+        dim_head: int,
+        mlp_dim: int,
+        c_out: int,
+        out_conv: bool,
     ):
-        super().__init__(in_channels, grid_size, patch_size, hidden_dim, c_out, out_conv)
+        super().__init__(
+            in_channels=in_channels,
+            grid_size=grid_size,
+            patch_size=patch_size,
+            hidden_dim=hidden_dim,
+            c_out=c_out,
+            out_conv=out_conv,
+        )
         self.pos_embedding = nn.Parameter(torch.empty(1, self.num_tokens, hidden_dim))
         nn.init.trunc_normal_(self.pos_embedding, std=0.02)
         self.blocks = nn.ModuleList(TransformerBlock(hidden_dim, heads, dim_head, mlp_dim) for _ in range(depth))
@@ -174,17 +182,25 @@ class GFCMixer(_GFC):
 
     def __init__(
         self,
-        in_channels: int = 64,
-        grid_size: int = 144,
-        patch_size: int = 8,
-        hidden_dim: int = 512,
-        depth: int = 3,
-        token_mlp_dim: int | None = None,
-        mlp_dim: int = 2048,
-        c_out: int = 1024,
-        out_conv: bool = True,
+        *,
+        in_channels: int,
+        grid_size: int,
+        patch_size: int,
+        hidden_dim: int,
+        depth: int,
+        token_mlp_dim: int | None,
+        mlp_dim: int,
+        c_out: int,
+        out_conv: bool,
     ):
-        super().__init__(in_channels, grid_size, patch_size, hidden_dim, c_out, out_conv)
+        super().__init__(
+            in_channels=in_channels,
+            grid_size=grid_size,
+            patch_size=patch_size,
+            hidden_dim=hidden_dim,
+            c_out=c_out,
+            out_conv=out_conv,
+        )
         token_mlp_dim = token_mlp_dim or 4 * self.num_tokens
         self.blocks = nn.ModuleList(
             MixerBlock(hidden_dim, self.num_tokens, token_mlp_dim, mlp_dim) for _ in range(depth)

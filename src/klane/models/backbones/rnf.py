@@ -62,13 +62,7 @@ class Stage(nn.Module):
 class RNF(nn.Module):
     """(B, C, H, W) -> (B, sum(widths), H, W). ``kind``: "s" strided, "d" dilated, "c" strided + CBAM."""
 
-    def __init__(
-        self,
-        in_channels: int = 64,
-        kind: str = "s",
-        blocks: tuple[int, ...] = (1, 2, 2, 2, 2),
-        widths: tuple[int, ...] = (64, 64, 128, 256, 256),
-    ):
+    def __init__(self, *, in_channels: int, kind: str, blocks: tuple[int, ...], widths: tuple[int, ...]):
         super().__init__()
         if kind not in RNF_KINDS:
             raise ValueError(f"unknown RNF kind {kind!r}; choose from {list(RNF_KINDS)}")

@@ -19,7 +19,7 @@ class PillarEncoder(nn.Module):
 
     conv_bn_pairs = (("linear", "bn"),)
 
-    def __init__(self, in_features: int = 7, out_channels: int = 64, grid_size: int = 144):
+    def __init__(self, *, in_features: int, out_channels: int, grid_size: int):
         super().__init__()
         self.linear = nn.Linear(in_features, out_channels, bias=False)
         self.bn = nn.BatchNorm1d(out_channels)

@@ -13,13 +13,13 @@ class ProjectorEncoder(nn.Module):
     Args:
         block: "basic" (Proj14/Proj28) or "bottleneck" (Proj41).
         layers: residual blocks in layer1..3: (2, 2, 2) Proj14, (3, 4, 6) Proj28 and Proj41.
-        width: channels of the stem and layer1 (64 in the paper; smaller for CPU-sized models).
+        width: channels of the stem and layer1 (the paper's in ProjectorConfig; smaller for CPU-sized models).
         out_channels: C, channels of the 1x1 output conv (no bias).
     """
 
-    def __init__(self, block: str, layers: tuple[int, int, int], width: int = 64, out_channels: int = 64):
+    def __init__(self, *, block: str, layers: tuple[int, int, int], width: int, out_channels: int):
         super().__init__()
-        self.trunk = ResNetTrunk(block, layers, width)
+        self.trunk = ResNetTrunk(block=block, layers=layers, width=width)
         self.out = nn.Conv2d(self.trunk.out_channels, out_channels, 1, bias=False)
         self.out_channels = out_channels
 

@@ -9,7 +9,7 @@ from torch import Tensor, nn
 class GridSegHead(nn.Module):
     """(B, C, H, W) -> {"conf_logit": (B, 1, H, W), "cls_logits": (B, num_classes, H, W)} raw logits."""
 
-    def __init__(self, in_channels: int = 1024, hidden: int | None = None, num_classes: int = 7):
+    def __init__(self, *, in_channels: int, hidden: int | None, num_classes: int):
         super().__init__()
         hidden = hidden or 2 * in_channels
         self.conf = nn.Sequential(nn.Conv2d(in_channels, hidden, 1), nn.Conv2d(hidden, 1, 1))

@@ -192,27 +192,28 @@ class RowRefHead(nn.Module):
     "ext1_prob" ... "cls2_prob", "cols1" (B, K, G) the stage-1 argmax column per lane and row, "exists" (B, K)
     bool (stage-1 lane existence, the lanes refined) and "refined" (B, F, G, G), the map stage 2 sees.
 
-    Args:
-        in_channels: F, channels of the backbone map; rows: G, its side; hidden: branch width (512 published);
-        num_lanes: K (6); threshold: existence threshold on the mean P(lane) (0.3); off_grid: o, the strip is
-        2o+1 columns (2); token_dim: T (1024); depth, heads, dim_head, mlp_dim: the lane Transformer (1, 16, 64,
-        2048); faithful: keep the published write-back rows (see the module docstring).
+    Args (the published values are klane.config.model.RowRefHeadConfig's defaults):
+        in_channels: F, channels of the backbone map; rows: G, its side; hidden: branch width; num_lanes: K;
+        threshold: existence threshold on the mean P(lane); off_grid: o, the strip is 2o+1 columns; token_dim: T;
+        depth, heads, dim_head, mlp_dim: the lane Transformer; faithful: keep the published write-back rows (see
+        the module docstring).
     """
 
     def __init__(
         self,
-        in_channels: int = 8,
-        rows: int = 144,
-        hidden: int = 512,
-        num_lanes: int = 6,
-        threshold: float = 0.3,
-        off_grid: int = 2,
-        token_dim: int = 1024,
-        depth: int = 1,
-        heads: int = 16,
-        dim_head: int = 64,
-        mlp_dim: int = 2048,
-        faithful: bool = True,
+        *,
+        in_channels: int,
+        rows: int,
+        hidden: int,
+        num_lanes: int,
+        threshold: float,
+        off_grid: int,
+        token_dim: int,
+        depth: int,
+        heads: int,
+        dim_head: int,
+        mlp_dim: int,
+        faithful: bool,
     ):
         super().__init__()
         self.rows, self.num_lanes, self.threshold = rows, num_lanes, threshold

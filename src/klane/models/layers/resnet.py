@@ -75,7 +75,7 @@ class ResNetTrunk(nn.Module):
     Input (B, 3, H, W); output (B, 4w * expansion, H/8, W/8).
     """
 
-    def __init__(self, block: str = "basic", layers: tuple[int, int, int] = (3, 4, 6), width: int = 64):
+    def __init__(self, *, block: str, layers: tuple[int, int, int], width: int):
         super().__init__()
         if block not in BLOCKS:
             raise ValueError(f"unknown ResNet block {block!r}; choose from {sorted(BLOCKS)}")
