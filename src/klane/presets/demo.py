@@ -26,15 +26,7 @@ def config() -> ExperimentConfig:
         ),
         data=DataConfig(workers=1, compact_pillars=True),
         train=TrainConfig(
-            epochs=epochs,
-            batch_size=2,
-            lr=4e-3,
-            seed=2021,
-            val_every=epochs,
-            log_every=10,
-            ckpt_every=200,
-            threads=2,
-            grad_clip=5.0,
+            epochs=epochs, batch_size=2, lr=4e-3, val_every=epochs, log_every=10, threads=2, grad_clip=5.0
         ),
         eval=EvalConfig(batch_size=4),
     )

@@ -1,12 +1,8 @@
-"""Table-1 row proj41-gfc-t3: the paper's defaults (Adam 2e-4, batch 4, 60 epochs, cosine over all iterations, seed 2021)."""
+"""Table-1 row proj41-gfc-t3: the paper's training (klane/presets/_paper.py)."""
 
-from klane.config import DataConfig, ExperimentConfig, ModelConfig, TrainConfig
+from klane.config import ExperimentConfig
+from klane.presets._paper import paper
 
 
 def config() -> ExperimentConfig:
-    return ExperimentConfig(
-        name="proj41-gfc-t3",
-        model=ModelConfig.named("proj41-gfc-t3"),
-        data=DataConfig(workers=4),
-        train=TrainConfig(epochs=60, batch_size=4, lr=2e-4, seed=2021, val_every=5, log_every=20, ckpt_every=500),
-    )
+    return paper("proj41-gfc-t3")
