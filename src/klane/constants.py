@@ -60,6 +60,7 @@ OCC_CONDITIONS = tuple(f"occ{i}" for i in range(7))
 CONDITION_WORDS = TIME_CONDITIONS + ROAD_CONDITIONS + SHAPE_CONDITIONS + OCC_CONDITIONS
 # Condition groups of the benchmark (benchmark.md "Aggregation"), in JSON order: the condition words, "normal" (a
 # test frame with none of the shape words) and "occ4-6" (occ4, occ5 or occ6 pooled).
+POOLED_OCCLUSIONS = ("occ4", "occ5", "occ6")
 CONDITION_GROUPS = (
     "daylight", "night", "urban", "highway", "normal", "lightcurve", "curve", "merging",
     *OCC_CONDITIONS, "occ4-6",
@@ -73,7 +74,7 @@ def condition_groups(conditions: Iterable[str]) -> list[str]:
         return []
     if not words & set(SHAPE_CONDITIONS):
         words.add("normal")
-    if words & {"occ4", "occ5", "occ6"}:
+    if words & set(POOLED_OCCLUSIONS):
         words.add("occ4-6")
     return [g for g in CONDITION_GROUPS if g in words]
 

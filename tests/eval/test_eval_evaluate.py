@@ -158,6 +158,43 @@ def test_cli_evaluate(tree, tmp_path, monkeypatch, capsys):
     assert "000001000000003" in capsys.readouterr().err
 
 
+def test_result_records_its_rule_and_reads_back(tree, tmp_path, monkeypatch):
+    """klane evaluate --json writes the scores and the rule they were scored with; EvalResult.from_json reads the file
+    back to the same result, a file without a rule (klane before it recorded one) reads with rule None, and a
+    malformed one is refused naming it."""
+    from klane.eval.evaluate import BENCHMARK_RULE, EvalResult
+    from klane.eval.metrics import F1_EPSILON, TOLERANCE_CELLS
+    from klane.io.prediction import CONF_THRESHOLD
+
+    index, pred_dir = tree
+    monkeypatch.setattr(klane.commands.evaluate, "DatasetIndex", lambda root: index)
+    out_json = tmp_path / "metrics.json"
+    assert main(["evaluate", "--data-root", str(tmp_path), "--pred-dir", str(pred_dir), "--json", str(out_json)]) == 0
+    data = json.loads(out_json.read_text())
+    rule = data["rule"]
+    assert rule == BENCHMARK_RULE
+    assert (rule["conf_threshold"], rule["tolerance_cells"], rule["f1_epsilon"]) == (0.5, 1, 1e-16)
+    assert (rule["conf_threshold"], rule["tolerance_cells"], rule["f1_epsilon"]) == (
+        CONF_THRESHOLD, TOLERANCE_CELLS, F1_EPSILON,
+    )  # fmt: skip
+    assert rule["condition_groups"]["normal"] == {"none_of": ["lightcurve", "curve", "merging"]}
+    assert rule["condition_groups"]["occ4-6"] == {"any_of": ["occ4", "occ5", "occ6"]}
+    back = EvalResult.from_json(data, str(out_json))
+    direct = M.evaluate(index, pred_dir)
+    assert (back.frames, back.total, back.conditions, back.rule) == (
+        direct.frames, direct.total, direct.conditions, direct.rule,
+    )  # fmt: skip
+    assert back.to_json() == data
+    old = {k: v for k, v in data.items() if k != "rule"} | {"fps": 12.5, "gflops": 3.0}  # a klane eval metrics.json
+    assert EvalResult.from_json(old).rule is None and EvalResult.from_json(old).fps == 12.5
+    with pytest.raises(ValueError, match="metrics.json: unknown condition group"):
+        EvalResult.from_json({**data, "conditions": {"sunny": {"conf": 1.0}}}, str(out_json))
+    with pytest.raises(ValueError, match="m.json: total must map metric names to numbers"):
+        EvalResult.from_json({**data, "total": {"conf": "high"}}, "m.json")
+    with pytest.raises(ValueError, match="expected a result with frames, total and conditions"):
+        EvalResult.from_json([1, 2])
+
+
 def test_cli_evaluate_on_a_real_layout(tmp_path, capsys):
     """The real DatasetIndex over a tiny K-Lane tree: test labels in test/, conditions from the description file."""
     root = tmp_path / "KLane"

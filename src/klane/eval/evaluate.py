@@ -13,6 +13,7 @@ strict variants conf_by_cls_strict and conf_cls_idx_strict (every cell, exact), 
 
 from __future__ import annotations
 
+import copy
 import logging
 import os
 from collections.abc import Iterable
@@ -22,14 +23,15 @@ from pathlib import Path
 import numpy as np
 
 from klane import constants as C
-from klane.eval.metrics import frame_f1
+from klane.eval.metrics import F1_EPSILON, TOLERANCE_CELLS, frame_f1
 from klane.io import read_label
-from klane.io.prediction import decode, read_prediction
+from klane.io.prediction import CONF_THRESHOLD, decode, read_prediction
 
 log = logging.getLogger(__name__)
 
 __all__ = [
     "BASE_METRICS",
+    "BENCHMARK_RULE",
     "CONDITION_GROUPS",
     "LOGIT_METRICS",
     "EvalResult",
@@ -45,6 +47,22 @@ BASE_METRICS = ("conf", "cls", "conf_strict", "cls_strict")
 LOGIT_METRICS = ("conf_by_cls", "conf_cls_idx", "conf_by_cls_strict", "conf_cls_idx_strict")
 CONDITION_GROUPS = C.CONDITION_GROUPS  # the groups' JSON order (klane.constants)
 condition_groups = C.condition_groups
+
+# The rule a result was scored with, recorded in its JSON (as nuScenes' metrics serialise their config), read from
+# the places that apply it: the decode threshold (klane.io.prediction), the tolerance and F1 (klane.eval.metrics),
+# the groups (klane.constants).
+BENCHMARK_RULE = {
+    "conf_threshold": CONF_THRESHOLD,  # a lane cell: conf > threshold, strictly
+    "tolerance_cells": TOLERANCE_CELLS,  # offset metrics; their _strict variants compare cell to cell
+    "offset_interior_only": True,  # offset metrics count rows and cols tolerance..143-tolerance only
+    "f1_epsilon": F1_EPSILON,
+    "aggregation": "mean of per-frame F1, percent",
+    "condition_groups": {
+        "order": list(CONDITION_GROUPS),
+        "normal": {"none_of": list(C.SHAPE_CONDITIONS)},
+        "occ4-6": {"any_of": list(C.POOLED_OCCLUSIONS)},
+    },
+}
 
 
 def score_frame(label: np.ndarray, prediction: dict | None) -> dict[str, float]:
@@ -77,7 +95,8 @@ def score_frame(label: np.ndarray, prediction: dict | None) -> dict[str, float]:
 
 @dataclass
 class EvalResult:
-    """Scores of a split. ``total`` and ``conditions`` are in percent; ``per_frame`` holds fractions."""
+    """Scores of a split. ``total`` and ``conditions`` are in percent; ``per_frame`` holds fractions; ``rule`` is the
+    benchmark rule they were scored with (BENCHMARK_RULE; None when read from a file that did not record it)."""
 
     frames: int
     total: dict[str, float]
@@ -86,9 +105,11 @@ class EvalResult:
     frame_conditions: dict[str, tuple[str, ...]] = field(default_factory=dict)
     missing: list[str] = field(default_factory=list)
     fps: float | None = None
+    rule: dict | None = field(default_factory=lambda: copy.deepcopy(BENCHMARK_RULE))
 
     def to_json(self) -> dict:
-        """Exactly the benchmark schema: {"frames", "total": {metric: %}, "conditions": {group: {metric: %}}}.
+        """The benchmark schema {"frames", "total": {metric: %}, "conditions": {group: {metric: %}}} and the "rule"
+        it was scored with (BENCHMARK_RULE).
 
         Metrics: conf, cls, conf_strict, cls_strict, plus conf_by_cls, conf_cls_idx, conf_by_cls_strict and
         conf_cls_idx_strict when the predictions carry class logits. ``missing`` and ``fps`` stay attributes (not in the JSON).
@@ -97,7 +118,40 @@ class EvalResult:
             "frames": self.frames,
             "total": dict(self.total),
             "conditions": {group: dict(scores) for group, scores in self.conditions.items()},
+            "rule": self.rule,
         }
+
+    @classmethod
+    def from_json(cls, data: dict, where: str = "metrics.json") -> EvalResult:
+        """A result read back from ``to_json()`` output (``klane evaluate --json``, ``klane eval``'s metrics.json,
+        whose "fps" is read too). ``rule`` is None for a file written before results recorded it; compare it with
+        BENCHMARK_RULE to know whether two results were scored alike. ValueError names ``where``."""
+        if not isinstance(data, dict) or not {"frames", "total", "conditions"} <= set(data):
+            got = sorted(data) if isinstance(data, dict) else type(data).__name__
+            raise ValueError(f"{where}: expected a result with frames, total and conditions, got {got}")
+
+        def scores(value, what: str) -> dict[str, float]:
+            ok = isinstance(value, dict) and all(
+                isinstance(v, (int, float)) and not isinstance(v, bool) for v in value.values()
+            )
+            if not ok:
+                raise ValueError(f"{where}: {what} must map metric names to numbers, got {value!r:.80}")
+            return {str(k): float(v) for k, v in value.items()}
+
+        frames, fps, rule = data["frames"], data.get("fps"), data.get("rule")
+        if not isinstance(frames, int) or isinstance(frames, bool) or frames < 0:
+            raise ValueError(f"{where}: frames = {frames!r}, expected a count")
+        if not isinstance(data["conditions"], dict):
+            raise ValueError(f"{where}: conditions must map condition groups to scores")  # noqa: TRY004 (bad file)
+        unknown = [g for g in data["conditions"] if g not in CONDITION_GROUPS]
+        if unknown:
+            raise ValueError(f"{where}: unknown condition group(s) {unknown}; expected {', '.join(CONDITION_GROUPS)}")
+        if fps is not None and (not isinstance(fps, (int, float)) or isinstance(fps, bool)):
+            raise ValueError(f"{where}: fps = {fps!r}, expected a number or null")
+        if rule is not None and not isinstance(rule, dict):
+            raise ValueError(f"{where}: rule = {rule!r:.80}, expected an object")
+        conditions = {g: scores(v, f"conditions[{g!r}]") for g, v in data["conditions"].items()}
+        return cls(frames, scores(data["total"], "total"), conditions, fps=fps, rule=rule)
 
 
 def _mean_percent(values: list[float]) -> float:

@@ -19,16 +19,21 @@ import numpy as np
 
 from klane import constants as C
 
-__all__ = ["f1_from_counts", "frame_counts", "frame_f1"]
+__all__ = ["F1_EPSILON", "TOLERANCE_CELLS", "f1_from_counts", "frame_counts", "frame_f1"]
+
+TOLERANCE_CELLS = 1  # offset metrics: a hit within this many cells (the 3 x 3 block), interior cells only
+F1_EPSILON = 1e-16  # in F1's denominator, as published: an empty frame scores 0
 
 _SHAPE = (C.GRID_ROWS, C.GRID_COLS)
-_SHIFTS = [(dr, dc) for dr in (0, 1, 2) for dc in (0, 1, 2)]  # (0, 0) first
+_SIDE = 2 * TOLERANCE_CELLS + 1
+_SHIFTS = [(dr, dc) for dr in range(_SIDE) for dc in range(_SIDE)]  # (0, 0) first
 _VALID_IDS = np.array(list(range(C.NUM_LANES)) + [C.BACKGROUND])
 
 
 _VALID_LUT = np.zeros(256, dtype=bool)
 _VALID_LUT[_VALID_IDS] = True
-_INNER = (slice(1, C.GRID_ROWS - 1), slice(1, C.GRID_COLS - 1))
+_T = TOLERANCE_CELLS
+_INNER = (slice(_T, C.GRID_ROWS - _T), slice(_T, C.GRID_COLS - _T))
 
 
 def _as_map(a, name: str, kind: str) -> np.ndarray:
@@ -54,7 +59,7 @@ def _as_map(a, name: str, kind: str) -> np.ndarray:
 
 def _inner_neighbourhood_any(mask: np.ndarray) -> np.ndarray:
     """(142, 142) bool: some True in the 3 x 3 block around each interior cell."""
-    n, m = mask.shape[0] - 2, mask.shape[1] - 2
+    n, m = mask.shape[0] - 2 * _T, mask.shape[1] - 2 * _T
     out = mask[0:n, 0:m].copy()
     for dr, dc in _SHIFTS[1:]:
         out |= mask[dr : dr + n, dc : dc + m]
@@ -63,8 +68,8 @@ def _inner_neighbourhood_any(mask: np.ndarray) -> np.ndarray:
 
 def _inner_neighbourhood_match(label: np.ndarray, pred: np.ndarray) -> np.ndarray:
     """(142, 142) bool: some prediction in the 3 x 3 block around each interior cell equals the cell's label."""
-    n, m = label.shape[0] - 2, label.shape[1] - 2
-    inner = label[1:-1, 1:-1]
+    n, m = label.shape[0] - 2 * _T, label.shape[1] - 2 * _T
+    inner = label[_INNER]
     out = pred[0:n, 0:m] == inner
     for dr, dc in _SHIFTS[1:]:
         out |= pred[dr : dr + n, dc : dc + m] == inner
@@ -104,7 +109,7 @@ def frame_counts(label, pred, kind: str = "conf", offset: bool = True) -> tuple[
 
 def f1_from_counts(tp: int, fp: int, fn: int) -> float:
     """2 TP / (2 TP + FP + FN + 1e-16), as the published evaluation computes it (0 for an empty frame)."""
-    return 2 * tp / (2 * tp + fp + fn + 1e-16)
+    return 2 * tp / (2 * tp + fp + fn + F1_EPSILON)
 
 
 def frame_f1(label, pred, kind: str = "conf", offset: bool = True) -> float:
