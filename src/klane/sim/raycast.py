@@ -98,165 +98,190 @@ def _reduce(n: int, rays: np.ndarray, t: np.ndarray, best: np.ndarray) -> np.nda
 def cast(
     scene: FrameScene, origin: np.ndarray, dirs: np.ndarray, ground: bool = True, max_range_m: float = 250.0
 ) -> Hits:
-    """Cast unit rays ``dirs`` (N, 3, level sensor frame) from ``origin`` (3,) into ``scene``."""
-    n = len(dirs)
+    """Cast unit rays ``dirs`` (N, 3, level sensor frame) from ``origin`` (3,) into ``scene``.
+
+    1. The ground surface (when ``ground``); then each kind of object in turn keeps, per ray, its nearest hit when
+       it beats the nearest so far: 2. vertical quads, 3. oriented boxes, 4. vertical cylinders, 5. spheres.
+    6. Hits beyond ``max_range_m`` become misses.
+    """
     origin = np.asarray(origin, dtype=np.float64)
-    t_best = np.full(n, np.inf)
-    kind = np.zeros(n, np.int8)
-    obj = np.full(n, -1, np.int32)
+    hits = _no_hits(len(dirs))
+    if ground:
+        _cast_ground(scene, origin, dirs, max_range_m, hits)
+    index = _AzimuthIndex(dirs)
+    for step in (_cast_quads, _cast_boxes, _cast_cylinders, _cast_spheres):
+        step(scene, origin, dirs, index, hits)
+    miss = ~np.isfinite(hits.t) | (hits.t > max_range_m)
+    hits.kind[miss] = NONE
+    hits.t[miss] = np.inf
+    return hits
+
+
+def _no_hits(n: int) -> Hits:
+    """Hits of ``n`` rays that hit nothing yet (distance inf, an upward normal)."""
     normal = np.zeros((n, 3))
     normal[:, 2] = 1.0
-    hs = np.full(n, np.nan)
-    hd = np.full(n, np.nan)
-    index = _AzimuthIndex(dirs)
-    oxy = origin[:2]
+    nan = np.full(n, np.nan)
+    return Hits(t=np.full(n, np.inf), kind=np.zeros(n, np.int8), obj=np.full(n, -1, np.int32), normal=normal,
+                s=nan, d=nan.copy())  # fmt: skip
 
-    # 1. Ground surface: plane first, then fixed-point refinement on the road's height profile.
-    if ground:
-        down = np.nonzero(dirs[:, 2] < -1e-4)[0]
-        dz = dirs[down, 2]
-        tg = (-scene.height_m - origin[2]) / dz
-        ok = tg < max_range_m * 1.2
-        down, dz, tg = down[ok], dz[ok], tg[ok]
-        hint = None
-        for _ in range(2):
-            p = origin[:2] + tg[:, None] * dirs[down, :2]
-            s, d, hint = scene.road_coords(p, hint, return_index=True)
-            tg = (scene.ground_z(s, d) + surface_undulation(scene, s, d) - origin[2]) / dz
+
+def _take(hits: Hits, rays: np.ndarray, t: np.ndarray, kind: int, obj: np.ndarray, normal: np.ndarray) -> None:
+    """Make (t, kind, obj, normal) the nearest hit of ``rays`` (an object hit: no road coordinates)."""
+    hits.t[rays], hits.kind[rays], hits.obj[rays] = t, kind, obj
+    hits.normal[rays] = normal
+    hits.s[rays] = hits.d[rays] = np.nan
+
+
+def _cast_ground(scene: FrameScene, origin: np.ndarray, dirs: np.ndarray, max_range_m: float, hits: Hits) -> None:
+    """Ground surface: plane first, then fixed-point refinement on the road's height profile."""
+    down = np.nonzero(dirs[:, 2] < -1e-4)[0]
+    dz = dirs[down, 2]
+    tg = (-scene.height_m - origin[2]) / dz
+    ok = tg < max_range_m * 1.2
+    down, dz, tg = down[ok], dz[ok], tg[ok]
+    hint = None
+    for _ in range(2):
         p = origin[:2] + tg[:, None] * dirs[down, :2]
-        s, d = scene.road_coords(p, hint)
-        good = (tg > 0) & (tg < max_range_m)
-        sel = down[good]
-        t_best[sel] = tg[good]
-        kind[sel] = GROUND
-        hs[sel], hd[sel] = s[good], d[good]
+        s, d, hint = scene.road_coords(p, hint, return_index=True)
+        tg = (scene.ground_z(s, d) + surface_undulation(scene, s, d) - origin[2]) / dz
+    p = origin[:2] + tg[:, None] * dirs[down, :2]
+    s, d = scene.road_coords(p, hint)
+    good = (tg > 0) & (tg < max_range_m)
+    sel = down[good]
+    hits.t[sel] = tg[good]
+    hits.kind[sel] = GROUND
+    hits.s[sel], hits.d[sel] = s[good], d[good]
 
-    # 2. Vertical quads (curbs, rails, barriers, walls, facades).
+
+def _cast_quads(scene: FrameScene, origin: np.ndarray, dirs: np.ndarray, index: _AzimuthIndex, hits: Hits) -> None:
+    """Vertical quads (curbs, rails, barriers, walls, facades)."""
     q = scene.quads
-    if len(q["p0"]):
-        lo, width = _interval_of_points(np.stack([q["p0"], q["p1"]], axis=1), oxy)
-        oi, ri = index.pairs(lo, width)
-        p0, e = q["p0"][oi], q["p1"][oi] - q["p0"][oi]
-        dxy = dirs[ri, :2]
-        denom = dxy[:, 0] * e[:, 1] - dxy[:, 1] * e[:, 0]
-        w = p0 - oxy
-        with np.errstate(divide="ignore", invalid="ignore"):
-            tq = (w[:, 0] * e[:, 1] - w[:, 1] * e[:, 0]) / denom
-            u = (w[:, 0] * dxy[:, 1] - w[:, 1] * dxy[:, 0]) / denom
-        z = origin[2] + tq * dirs[ri, 2]
-        valid = (np.abs(denom) > _EPS) & (tq > 0.05) & (u >= 0) & (u <= 1) & (z >= q["z0"][oi]) & (z <= q["z1"][oi])
-        oi, ri, tq, e = oi[valid], ri[valid], tq[valid], e[valid]
-        win = _reduce(n, ri, tq, t_best)
-        r = ri[win]
-        t_best[r], kind[r], obj[r] = tq[win], QUAD, oi[win]
-        nrm = np.stack([e[win, 1], -e[win, 0], np.zeros(len(win))], axis=-1)
-        nrm /= np.linalg.norm(nrm, axis=1, keepdims=True) + _EPS
-        flip = np.einsum("ij,ij->i", nrm, dirs[r]) > 0
-        nrm[flip] *= -1
-        normal[r] = nrm
-        hs[r] = hd[r] = np.nan
+    if not len(q["p0"]):
+        return
+    oxy = origin[:2]
+    lo, width = _interval_of_points(np.stack([q["p0"], q["p1"]], axis=1), oxy)
+    oi, ri = index.pairs(lo, width)
+    p0, e = q["p0"][oi], q["p1"][oi] - q["p0"][oi]
+    dxy = dirs[ri, :2]
+    denom = dxy[:, 0] * e[:, 1] - dxy[:, 1] * e[:, 0]
+    w = p0 - oxy
+    with np.errstate(divide="ignore", invalid="ignore"):
+        tq = (w[:, 0] * e[:, 1] - w[:, 1] * e[:, 0]) / denom
+        u = (w[:, 0] * dxy[:, 1] - w[:, 1] * dxy[:, 0]) / denom
+    z = origin[2] + tq * dirs[ri, 2]
+    valid = (np.abs(denom) > _EPS) & (tq > 0.05) & (u >= 0) & (u <= 1) & (z >= q["z0"][oi]) & (z <= q["z1"][oi])
+    oi, ri, tq, e = oi[valid], ri[valid], tq[valid], e[valid]
+    win = _reduce(len(dirs), ri, tq, hits.t)
+    r = ri[win]
+    nrm = np.stack([e[win, 1], -e[win, 0], np.zeros(len(win))], axis=-1)
+    nrm /= np.linalg.norm(nrm, axis=1, keepdims=True) + _EPS
+    flip = np.einsum("ij,ij->i", nrm, dirs[r]) > 0
+    nrm[flip] *= -1
+    _take(hits, r, tq[win], QUAD, oi[win], nrm)
 
-    # 3. Oriented boxes (vehicles, sign plates): slab method in each box's frame.
+
+def _cast_boxes(scene: FrameScene, origin: np.ndarray, dirs: np.ndarray, index: _AzimuthIndex, hits: Hits) -> None:
+    """Oriented boxes (vehicles, sign plates): slab method in each box's frame."""
     b = scene.boxes
-    if len(b["c"]):
-        cy, sy = np.cos(b["yaw"]), np.sin(b["yaw"])
-        corners = []
-        for sx_, sy_ in ((1, 1), (1, -1), (-1, 1), (-1, -1)):
-            lx, ly = sx_ * b["half"][:, 0], sy_ * b["half"][:, 1]
-            corners.append(np.stack([b["c"][:, 0] + lx * cy - ly * sy, b["c"][:, 1] + lx * sy + ly * cy], axis=-1))
-        lo, width = _interval_of_points(np.stack(corners, axis=1), oxy)
-        oi, ri = index.pairs(lo, width)
-        c, s_, cc = b["c"][oi], sy[oi], cy[oi]
-        rel = oxy - c
-        o_l = np.stack(
-            [rel[:, 0] * cc + rel[:, 1] * s_, -rel[:, 0] * s_ + rel[:, 1] * cc, np.full(len(oi), origin[2])], axis=-1
-        )
-        dv = dirs[ri]
-        d_l = np.stack([dv[:, 0] * cc + dv[:, 1] * s_, -dv[:, 0] * s_ + dv[:, 1] * cc, dv[:, 2]], axis=-1)
-        lo_b = np.stack([-b["half"][oi, 0], -b["half"][oi, 1], b["z0"][oi]], axis=-1)
-        hi_b = np.stack([b["half"][oi, 0], b["half"][oi, 1], b["z1"][oi]], axis=-1)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            inv = 1.0 / np.where(np.abs(d_l) < _EPS, _EPS, d_l)
-            t1, t2 = (lo_b - o_l) * inv, (hi_b - o_l) * inv
-        tmin, tmax = np.minimum(t1, t2), np.maximum(t1, t2)
-        axis = np.argmax(tmin, axis=1)
-        t_near = tmin[np.arange(len(oi)), axis]
-        t_far = tmax.min(axis=1)
-        valid = (t_near <= t_far) & (t_near > 0.05)
-        oi, ri, t_near, axis, d_l = oi[valid], ri[valid], t_near[valid], axis[valid], d_l[valid]
-        win = _reduce(n, ri, t_near, t_best)
-        r = ri[win]
-        t_best[r], kind[r], obj[r] = t_near[win], BOX, oi[win]
-        ax = axis[win]
-        sign = -np.sign(d_l[win, ax])
-        nl = np.zeros((len(win), 3))
-        nl[np.arange(len(win)), ax] = sign
-        o = oi[win]
-        normal[r] = np.stack([nl[:, 0] * cy[o] - nl[:, 1] * sy[o], nl[:, 0] * sy[o] + nl[:, 1] * cy[o], nl[:, 2]], -1)
-        hs[r] = hd[r] = np.nan
+    if not len(b["c"]):
+        return
+    oxy = origin[:2]
+    cy, sy = np.cos(b["yaw"]), np.sin(b["yaw"])
+    corners = []
+    for sx_, sy_ in ((1, 1), (1, -1), (-1, 1), (-1, -1)):
+        lx, ly = sx_ * b["half"][:, 0], sy_ * b["half"][:, 1]
+        corners.append(np.stack([b["c"][:, 0] + lx * cy - ly * sy, b["c"][:, 1] + lx * sy + ly * cy], axis=-1))
+    lo, width = _interval_of_points(np.stack(corners, axis=1), oxy)
+    oi, ri = index.pairs(lo, width)
+    c, s_, cc = b["c"][oi], sy[oi], cy[oi]
+    rel = oxy - c
+    o_l = np.stack(
+        [rel[:, 0] * cc + rel[:, 1] * s_, -rel[:, 0] * s_ + rel[:, 1] * cc, np.full(len(oi), origin[2])], axis=-1
+    )
+    dv = dirs[ri]
+    d_l = np.stack([dv[:, 0] * cc + dv[:, 1] * s_, -dv[:, 0] * s_ + dv[:, 1] * cc, dv[:, 2]], axis=-1)
+    lo_b = np.stack([-b["half"][oi, 0], -b["half"][oi, 1], b["z0"][oi]], axis=-1)
+    hi_b = np.stack([b["half"][oi, 0], b["half"][oi, 1], b["z1"][oi]], axis=-1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        inv = 1.0 / np.where(np.abs(d_l) < _EPS, _EPS, d_l)
+        t1, t2 = (lo_b - o_l) * inv, (hi_b - o_l) * inv
+    tmin, tmax = np.minimum(t1, t2), np.maximum(t1, t2)
+    axis = np.argmax(tmin, axis=1)
+    t_near = tmin[np.arange(len(oi)), axis]
+    t_far = tmax.min(axis=1)
+    valid = (t_near <= t_far) & (t_near > 0.05)
+    oi, ri, t_near, axis, d_l = oi[valid], ri[valid], t_near[valid], axis[valid], d_l[valid]
+    win = _reduce(len(dirs), ri, t_near, hits.t)
+    ax = axis[win]
+    sign = -np.sign(d_l[win, ax])
+    nl = np.zeros((len(win), 3))
+    nl[np.arange(len(win)), ax] = sign
+    o = oi[win]
+    nrm = np.stack([nl[:, 0] * cy[o] - nl[:, 1] * sy[o], nl[:, 0] * sy[o] + nl[:, 1] * cy[o], nl[:, 2]], -1)
+    _take(hits, ri[win], t_near[win], BOX, o, nrm)
 
-    # 4. Vertical cylinders (poles, trunks, crowns) with caps.
+
+def _cast_cylinders(scene: FrameScene, origin: np.ndarray, dirs: np.ndarray, index: _AzimuthIndex, hits: Hits) -> None:
+    """Vertical cylinders (poles, trunks, crowns) with caps."""
     cyl = scene.cylinders
-    if len(cyl["c"]):
-        rel = cyl["c"] - oxy
-        dist = np.hypot(rel[:, 0], rel[:, 1])
-        half = np.arcsin(np.clip(cyl["r"] / np.maximum(dist, _EPS), 0, 1))
-        half = np.where(dist <= cyl["r"], np.pi, half)
-        lo = np.arctan2(rel[:, 1], rel[:, 0]) - half
-        oi, ri = index.pairs(lo, 2 * half)
-        dv = dirs[ri]
-        w = oxy - cyl["c"][oi]
-        a = dv[:, 0] ** 2 + dv[:, 1] ** 2
-        bq = 2 * (w[:, 0] * dv[:, 0] + w[:, 1] * dv[:, 1])
-        c0 = w[:, 0] ** 2 + w[:, 1] ** 2 - cyl["r"][oi] ** 2
-        disc = bq * bq - 4 * a * c0
-        with np.errstate(invalid="ignore", divide="ignore"):
-            ts = (-bq - np.sqrt(np.maximum(disc, 0))) / (2 * np.maximum(a, _EPS))
-            zs = origin[2] + ts * dv[:, 2]
-            side_ok = (disc >= 0) & (ts > 0.05) & (zs >= cyl["z0"][oi]) & (zs <= cyl["z1"][oi])
-            zcap = np.where(dv[:, 2] < 0, cyl["z1"][oi], cyl["z0"][oi])
-            tc = (zcap - origin[2]) / np.where(np.abs(dv[:, 2]) < _EPS, _EPS, dv[:, 2])
-            pc = w + tc[:, None] * dv[:, :2]
-            cap_ok = (tc > 0.05) & (pc[:, 0] ** 2 + pc[:, 1] ** 2 <= cyl["r"][oi] ** 2)
-        tt = np.where(side_ok, ts, np.inf)
-        tt = np.where(cap_ok & (tc < tt), tc, tt)
-        is_cap = cap_ok & (tt == tc)
-        valid = np.isfinite(tt)
-        oi, ri, tt, is_cap = oi[valid], ri[valid], tt[valid], is_cap[valid]
-        win = _reduce(n, ri, tt, t_best)
-        r = ri[win]
-        t_best[r], kind[r], obj[r] = tt[win], CYL, oi[win]
-        hit = origin[:2] + tt[win, None] * dirs[r, :2] - cyl["c"][oi[win]]
-        nrm = np.concatenate([hit / (np.linalg.norm(hit, axis=1, keepdims=True) + _EPS), np.zeros((len(r), 1))], 1)
-        cap = is_cap[win]
-        nrm[cap] = 0.0
-        nrm[cap, 2] = np.where(dirs[r[cap], 2] < 0, 1.0, -1.0)
-        normal[r] = nrm
-        hs[r] = hd[r] = np.nan
+    if not len(cyl["c"]):
+        return
+    oxy = origin[:2]
+    rel = cyl["c"] - oxy
+    dist = np.hypot(rel[:, 0], rel[:, 1])
+    half = np.arcsin(np.clip(cyl["r"] / np.maximum(dist, _EPS), 0, 1))
+    half = np.where(dist <= cyl["r"], np.pi, half)
+    lo = np.arctan2(rel[:, 1], rel[:, 0]) - half
+    oi, ri = index.pairs(lo, 2 * half)
+    dv = dirs[ri]
+    w = oxy - cyl["c"][oi]
+    a = dv[:, 0] ** 2 + dv[:, 1] ** 2
+    bq = 2 * (w[:, 0] * dv[:, 0] + w[:, 1] * dv[:, 1])
+    c0 = w[:, 0] ** 2 + w[:, 1] ** 2 - cyl["r"][oi] ** 2
+    disc = bq * bq - 4 * a * c0
+    with np.errstate(invalid="ignore", divide="ignore"):
+        ts = (-bq - np.sqrt(np.maximum(disc, 0))) / (2 * np.maximum(a, _EPS))
+        zs = origin[2] + ts * dv[:, 2]
+        side_ok = (disc >= 0) & (ts > 0.05) & (zs >= cyl["z0"][oi]) & (zs <= cyl["z1"][oi])
+        zcap = np.where(dv[:, 2] < 0, cyl["z1"][oi], cyl["z0"][oi])
+        tc = (zcap - origin[2]) / np.where(np.abs(dv[:, 2]) < _EPS, _EPS, dv[:, 2])
+        pc = w + tc[:, None] * dv[:, :2]
+        cap_ok = (tc > 0.05) & (pc[:, 0] ** 2 + pc[:, 1] ** 2 <= cyl["r"][oi] ** 2)
+    tt = np.where(side_ok, ts, np.inf)
+    tt = np.where(cap_ok & (tc < tt), tc, tt)
+    is_cap = cap_ok & (tt == tc)
+    valid = np.isfinite(tt)
+    oi, ri, tt, is_cap = oi[valid], ri[valid], tt[valid], is_cap[valid]
+    win = _reduce(len(dirs), ri, tt, hits.t)
+    r = ri[win]
+    hit = origin[:2] + tt[win, None] * dirs[r, :2] - cyl["c"][oi[win]]
+    nrm = np.concatenate([hit / (np.linalg.norm(hit, axis=1, keepdims=True) + _EPS), np.zeros((len(r), 1))], 1)
+    cap = is_cap[win]
+    nrm[cap] = 0.0
+    nrm[cap, 2] = np.where(dirs[r[cap], 2] < 0, 1.0, -1.0)
+    _take(hits, r, tt[win], CYL, oi[win], nrm)
 
-    # 5. Spheres (tree crowns).
+
+def _cast_spheres(scene: FrameScene, origin: np.ndarray, dirs: np.ndarray, index: _AzimuthIndex, hits: Hits) -> None:
+    """Spheres (tree crowns)."""
     sp = scene.spheres
-    if len(sp.get("c", ())):
-        rel = sp["c"] - oxy
-        dist = np.hypot(rel[:, 0], rel[:, 1])
-        half = np.where(dist <= sp["r"], np.pi, np.arcsin(np.clip(sp["r"] / np.maximum(dist, _EPS), 0, 1)))
-        oi, ri = index.pairs(np.arctan2(rel[:, 1], rel[:, 0]) - half, 2 * half)
-        dv = dirs[ri]
-        w = origin - np.concatenate([sp["c"][oi], sp["z"][oi, None]], axis=1)  # (P, 3)
-        bq = np.einsum("ij,ij->i", w, dv)
-        c0 = np.einsum("ij,ij->i", w, w) - sp["r"][oi] ** 2
-        disc = bq * bq - c0
-        ts = -bq - np.sqrt(np.maximum(disc, 0))
-        valid = (disc >= 0) & (ts > 0.05)
-        oi, ri, ts, w = oi[valid], ri[valid], ts[valid], w[valid]
-        win = _reduce(n, ri, ts, t_best)
-        r = ri[win]
-        t_best[r], kind[r], obj[r] = ts[win], SPHERE, oi[win]
-        nrm = w[win] + ts[win, None] * dirs[r]
-        normal[r] = nrm / (np.linalg.norm(nrm, axis=1, keepdims=True) + _EPS)
-        hs[r] = hd[r] = np.nan
-
-    miss = ~np.isfinite(t_best) | (t_best > max_range_m)
-    kind[miss] = NONE
-    t_best[miss] = np.inf
-    return Hits(t=t_best, kind=kind, obj=obj, normal=normal, s=hs, d=hd)
+    if not len(sp.get("c", ())):
+        return
+    oxy = origin[:2]
+    rel = sp["c"] - oxy
+    dist = np.hypot(rel[:, 0], rel[:, 1])
+    half = np.where(dist <= sp["r"], np.pi, np.arcsin(np.clip(sp["r"] / np.maximum(dist, _EPS), 0, 1)))
+    oi, ri = index.pairs(np.arctan2(rel[:, 1], rel[:, 0]) - half, 2 * half)
+    dv = dirs[ri]
+    w = origin - np.concatenate([sp["c"][oi], sp["z"][oi, None]], axis=1)  # (P, 3)
+    bq = np.einsum("ij,ij->i", w, dv)
+    c0 = np.einsum("ij,ij->i", w, w) - sp["r"][oi] ** 2
+    disc = bq * bq - c0
+    ts = -bq - np.sqrt(np.maximum(disc, 0))
+    valid = (disc >= 0) & (ts > 0.05)
+    oi, ri, ts, w = oi[valid], ri[valid], ts[valid], w[valid]
+    win = _reduce(len(dirs), ri, ts, hits.t)
+    r = ri[win]
+    nrm = w[win] + ts[win, None] * dirs[r]
+    _take(hits, r, ts[win], SPHERE, oi[win], nrm / (np.linalg.norm(nrm, axis=1, keepdims=True) + _EPS))
