@@ -27,9 +27,9 @@ from klane.sim.generate import (
     write_frame,
 )
 from klane.sim.presets import PRESETS, SequencePlan, plan_dataset
-from klane.sim.scene import World, build_world
 from klane.sim.sensor import SENSORS, SensorModel, get_sensor
 from klane.sim.truth import LaneTruth
+from klane.sim.world import World, build_world
 
 __all__ = [
     "PRESETS",

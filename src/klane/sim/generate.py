@@ -20,9 +20,10 @@ from klane.io.sensor import SensorSpec, write_sensor
 from klane.sim.camera import IMAGE_H, IMAGE_W, draw_calibration, encode_jpeg, render_camera
 from klane.sim.lidar import simulate_scan
 from klane.sim.presets import SequencePlan, plan_dataset
-from klane.sim.scene import World, build_world, frame_scene
+from klane.sim.scene import frame_scene
 from klane.sim.sensor import SensorModel, get_sensor
 from klane.sim.truth import LaneTruth, lane_truth
+from klane.sim.world import World, build_world
 from klane.workers import run_tasks
 
 log = logging.getLogger(__name__)

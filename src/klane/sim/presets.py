@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from klane.sim.scene import FRAME_DT_S, SequenceSpec
+from klane.sim.world import FRAME_DT_S, SequenceSpec
 
 # K-Lane: 15 sequences of urban and highway driving by day and by night. Our composition (the exact
 # per-sequence mix is not published in the spec): 9 urban (5 day, 4 night) and 6 highway (3 day, 3 night),
