@@ -92,8 +92,56 @@ def _add_crown(sph: list, rng: np.random.Generator, pos: np.ndarray, zc: float, 
         sph.append((np.asarray(pos) + off[k, :2], zc + off[k, 2], float(rng.uniform(*LEAF_R_M))))
 
 
+@dataclass
+class _Primitives:
+    """Static primitives being drawn, as lists of tuples (packed into arrays by ``_pack``)."""
+
+    quads: list = field(default_factory=list)  # (p0 (n, 2), p1 (n, 2), z0 (n,), z1 (n,), mat (n,))
+    cylinders: list = field(default_factory=list)  # (xy, r, z0, z1, mat)
+    spheres: list = field(default_factory=list)  # tree crowns: (xy, centre height above ground, radius)
+    signs: list = field(default_factory=list)  # (xy, yaw, half (2,), z0, z1)
+
+
 def build_world(rng: np.random.Generator, spec: SequenceSpec) -> World:
-    """Draw the sequence's road, surroundings, traffic and ego motion."""
+    """Draw the sequence's road, surroundings, traffic and ego motion.
+
+    1. The ego's speed and the road it drives (``rng``).
+    2. Independent streams: the mounting and ego motion, the traffic and the leaf clusters do not shift each
+       other's draws (or the surroundings') when one of them changes.
+    3. The surroundings (urban: kerbs, buildings, lights, trees, signs; highway: rails, barrier, wall or trees,
+       poles, signs) and 4. road studs, from ``rng``; 5. the traffic; 6. the mounting and ego motion.
+    """
+    ego_speed, drive, ego_s0, road, ego_lane = _ego_and_road(rng, spec)
+    pose_rng, traffic_rng, leaf_rng = rng.spawn(3)
+    prims = _Primitives()
+    if spec.urban:
+        _urban_surroundings(rng, leaf_rng, road, prims)
+    else:
+        _highway_surroundings(rng, leaf_rng, road, prims)
+    studs = _road_studs(rng, road) if not spec.urban else np.zeros((0, 2))
+    q, c, sp, g = _pack(prims)
+    traffic_state, vehicles = build_traffic(traffic_rng, road, ego_lane, ego_s0, ego_speed, drive, spec.traffic)
+    world = World(
+        road=road,
+        ego_lane=ego_lane,
+        ego_s0=ego_s0,
+        ego_speed=ego_speed,
+        **_mounting_and_motion(pose_rng),
+        quads=q,
+        cylinders=c,
+        spheres=sp,
+        signs=g,
+        vehicles=vehicles,
+        traffic_state=traffic_state,
+        studs=studs,
+        spec=spec,
+    )
+    world.kdtree = cKDTree(road.xy)
+    return world
+
+
+def _ego_and_road(rng: np.random.Generator, spec: SequenceSpec) -> tuple[float, float, float, Road, int]:
+    """(ego speed m/s, distance driven m, start s m, road, ego lane): the road is long enough for the drive."""
     urban = spec.urban
     ego_speed = rng.uniform(7.0, 14.0) if urban else rng.uniform(19.0, 27.0)
     if spec.traffic == "congested":
@@ -105,89 +153,107 @@ def build_world(rng: np.random.Generator, spec: SequenceSpec) -> World:
         rng,
         RoadSpec(urban, length, (ego_s0, ego_s0 + drive + 46.0), ego_s0, wide=spec.traffic == "congested"),
     )
+    return ego_speed, drive, ego_s0, road, ego_lane
 
-    # Independent streams: the mounting and ego motion, the traffic and the leaf clusters do not shift each
-    # other's draws (or the surroundings') when one of them changes.
-    pose_rng, traffic_rng, leaf_rng = rng.spawn(3)
-    quads: list = []
-    cyl: list = []
-    sph: list = []  # tree crowns: (xy, centre height above ground, radius)
-    signs: list = []
+
+def _urban_surroundings(rng: np.random.Generator, leaf_rng: np.random.Generator, road: Road, prims: _Primitives):
+    """Kerbs, then per side (right, left) buildings, street lights, trees and signs behind a sidewalk."""
     right, left = road.edge_right, road.edge_left
-    if urban:
-        sw_r, sw_l = rng.uniform(2.0, 4.5), rng.uniform(2.0, 4.5)
-        _add_wall(quads, road, right, -0.05, 0.15, M.CURB)
-        _add_wall(quads, road, left, -0.05, 0.15, M.CURB)
-        for side, edge, sw in ((-1, right, sw_r), (1, left, sw_l)):
-            # Buildings: facades with gaps, heights 6-40 m, a setback behind the sidewalk.
-            s = 0.0
-            while s < road.length_m:
-                seg = rng.uniform(8, 40)
-                if rng.random() < 0.8:
-                    setback = rng.uniform(0.0, 4.0)
-                    front = edge + side * (sw + setback)
-                    style = rng.random()
-                    # A glass curtain wall (office towers), a glazed shop front below an opaque facade, or
-                    # an opaque facade (GLASS: the lidar model decides what glass returns, materials.py).
-                    _add_wall(
-                        quads,
-                        road,
-                        front,
-                        0.0,
-                        rng.uniform(6, 40),
-                        M.GLASS if style < GLASS_TOWER_P else M.FACADE,
-                        s,
-                        s + seg,
-                        step=2.0,
-                    )
-                    if GLASS_TOWER_P <= style < GLASS_TOWER_P + SHOP_FRONT_P:
-                        _add_wall(quads, road, front - side * 0.05, 0.3, rng.uniform(2.6, 3.4), M.GLASS, s, s + seg)
-                s += seg + rng.uniform(0, 12)
-            # Street lights and trees on the sidewalk.
-            for s_pole in np.arange(rng.uniform(0, 30), road.length_m, rng.uniform(25, 35)):
-                pos, _ = road.pose(s_pole, road.interp(np.broadcast_to(edge, road.s.shape), s_pole) + side * 0.5)
-                cyl.append((pos, 0.12, 0.0, rng.uniform(7, 9), M.POLE))
-            for s_tree in np.arange(rng.uniform(0, 15), road.length_m, rng.uniform(8, 15)):
-                if rng.random() < 0.6:
-                    d_tree = road.interp(np.broadcast_to(edge, road.s.shape), s_tree) + side * rng.uniform(0.8, 1.5)
-                    pos, _ = road.pose(s_tree, d_tree)
-                    cyl.append((pos, 0.15, 0.0, 2.8, M.TRUNK))
-                    r = rng.uniform(1.2, 2.2)
-                    _add_crown(sph, leaf_rng, pos, 2.3 + 0.9 * r, r)
-            # Traffic signs: retro-reflective plates on poles.
-            for s_sign in np.arange(rng.uniform(10, 60), road.length_m, rng.uniform(60, 140)):
-                d_sign = road.interp(np.broadcast_to(edge, road.s.shape), s_sign) + side * 0.6
-                pos, h = road.pose(s_sign, d_sign)
-                cyl.append((pos, 0.05, 0.0, 2.2, M.POLE))
-                signs.append((pos, h, (0.04, 0.45), 2.2, 3.0))
-    else:
-        _add_wall(quads, road, right - 0.3, 0.5, 0.85, M.GUARDRAIL)
-        _add_wall(quads, road, left + 0.4, 0.0, 0.85 + rng.uniform(0.0, 0.4), M.BARRIER)
-        if rng.random() < 0.5:
-            _add_wall(quads, road, right - rng.uniform(3, 8), 0.0, rng.uniform(3, 6), M.WALL)
-        else:
-            for s_tree in np.arange(rng.uniform(0, 10), road.length_m, rng.uniform(6, 12)):
-                d_tree = road.interp(np.broadcast_to(right, road.s.shape), s_tree) - rng.uniform(3, 10)
-                pos, _ = road.pose(s_tree, d_tree)
-                r = rng.uniform(1.5, 3.0)
-                cyl.append((pos, 0.2, 0.0, 1.5, M.TRUNK))
-                _add_crown(sph, leaf_rng, pos, 1.0 + 0.9 * r, r)
-        for s_pole in np.arange(rng.uniform(0, 40), road.length_m, rng.uniform(40, 60)):
-            pos, _ = road.pose(s_pole, road.interp(np.broadcast_to(left, road.s.shape), s_pole) + 0.4)
-            cyl.append((pos, 0.15, 0.9, rng.uniform(10, 12), M.POLE))
-        for s_sign in np.arange(rng.uniform(30, 120), road.length_m, rng.uniform(150, 300)):
-            d_sign = road.interp(np.broadcast_to(right, road.s.shape), s_sign) - 1.0
-            pos, h = road.pose(s_sign, d_sign)
-            cyl.append((pos, 0.1, 0.0, 3.0, M.POLE))
-            signs.append((pos, h, (0.05, 1.2), 3.0, 4.6))
+    sw_r, sw_l = rng.uniform(2.0, 4.5), rng.uniform(2.0, 4.5)
+    _add_wall(prims.quads, road, right, -0.05, 0.15, M.CURB)
+    _add_wall(prims.quads, road, left, -0.05, 0.15, M.CURB)
+    for side, edge, sw in ((-1, right, sw_r), (1, left, sw_l)):
+        _buildings(rng, road, prims, side, edge, sw)
+        _street_furniture(rng, leaf_rng, road, prims, side, edge)
 
+
+def _buildings(rng: np.random.Generator, road: Road, prims: _Primitives, side: int, edge, sw: float) -> None:
+    """Facades with gaps, heights 6-40 m, a setback behind the sidewalk."""
+    s = 0.0
+    while s < road.length_m:
+        seg = rng.uniform(8, 40)
+        if rng.random() < 0.8:
+            setback = rng.uniform(0.0, 4.0)
+            front = edge + side * (sw + setback)
+            style = rng.random()
+            # A glass curtain wall (office towers), a glazed shop front below an opaque facade, or
+            # an opaque facade (GLASS: the lidar model decides what glass returns, materials.py).
+            _add_wall(
+                prims.quads,
+                road,
+                front,
+                0.0,
+                rng.uniform(6, 40),
+                M.GLASS if style < GLASS_TOWER_P else M.FACADE,
+                s,
+                s + seg,
+                step=2.0,
+            )
+            if GLASS_TOWER_P <= style < GLASS_TOWER_P + SHOP_FRONT_P:
+                _add_wall(prims.quads, road, front - side * 0.05, 0.3, rng.uniform(2.6, 3.4), M.GLASS, s, s + seg)
+        s += seg + rng.uniform(0, 12)
+
+
+def _street_furniture(
+    rng: np.random.Generator, leaf_rng: np.random.Generator, road: Road, prims: _Primitives, side: int, edge
+) -> None:
+    """Street lights and trees on the sidewalk, and traffic signs: retro-reflective plates on poles."""
+    cyl = prims.cylinders
+    for s_pole in np.arange(rng.uniform(0, 30), road.length_m, rng.uniform(25, 35)):
+        pos, _ = road.pose(s_pole, road.interp(np.broadcast_to(edge, road.s.shape), s_pole) + side * 0.5)
+        cyl.append((pos, 0.12, 0.0, rng.uniform(7, 9), M.POLE))
+    for s_tree in np.arange(rng.uniform(0, 15), road.length_m, rng.uniform(8, 15)):
+        if rng.random() < 0.6:
+            d_tree = road.interp(np.broadcast_to(edge, road.s.shape), s_tree) + side * rng.uniform(0.8, 1.5)
+            pos, _ = road.pose(s_tree, d_tree)
+            cyl.append((pos, 0.15, 0.0, 2.8, M.TRUNK))
+            r = rng.uniform(1.2, 2.2)
+            _add_crown(prims.spheres, leaf_rng, pos, 2.3 + 0.9 * r, r)
+    for s_sign in np.arange(rng.uniform(10, 60), road.length_m, rng.uniform(60, 140)):
+        d_sign = road.interp(np.broadcast_to(edge, road.s.shape), s_sign) + side * 0.6
+        pos, h = road.pose(s_sign, d_sign)
+        cyl.append((pos, 0.05, 0.0, 2.2, M.POLE))
+        prims.signs.append((pos, h, (0.04, 0.45), 2.2, 3.0))
+
+
+def _highway_surroundings(rng: np.random.Generator, leaf_rng: np.random.Generator, road: Road, prims: _Primitives):
+    """Guardrail and median barrier, a noise wall or a tree line on the right, light poles and gantry signs."""
+    right, left = road.edge_right, road.edge_left
+    quads, cyl = prims.quads, prims.cylinders
+    _add_wall(quads, road, right - 0.3, 0.5, 0.85, M.GUARDRAIL)
+    _add_wall(quads, road, left + 0.4, 0.0, 0.85 + rng.uniform(0.0, 0.4), M.BARRIER)
+    if rng.random() < 0.5:
+        _add_wall(quads, road, right - rng.uniform(3, 8), 0.0, rng.uniform(3, 6), M.WALL)
+    else:
+        for s_tree in np.arange(rng.uniform(0, 10), road.length_m, rng.uniform(6, 12)):
+            d_tree = road.interp(np.broadcast_to(right, road.s.shape), s_tree) - rng.uniform(3, 10)
+            pos, _ = road.pose(s_tree, d_tree)
+            r = rng.uniform(1.5, 3.0)
+            cyl.append((pos, 0.2, 0.0, 1.5, M.TRUNK))
+            _add_crown(prims.spheres, leaf_rng, pos, 1.0 + 0.9 * r, r)
+    for s_pole in np.arange(rng.uniform(0, 40), road.length_m, rng.uniform(40, 60)):
+        pos, _ = road.pose(s_pole, road.interp(np.broadcast_to(left, road.s.shape), s_pole) + 0.4)
+        cyl.append((pos, 0.15, 0.9, rng.uniform(10, 12), M.POLE))
+    for s_sign in np.arange(rng.uniform(30, 120), road.length_m, rng.uniform(150, 300)):
+        d_sign = road.interp(np.broadcast_to(right, road.s.shape), s_sign) - 1.0
+        pos, h = road.pose(s_sign, d_sign)
+        cyl.append((pos, 0.1, 0.0, 3.0, M.POLE))
+        prims.signs.append((pos, h, (0.05, 1.2), 3.0, 4.6))
+
+
+def _road_studs(rng: np.random.Generator, road: Road) -> np.ndarray:
+    """(K, 2) (s, d) of road studs along one line (retro-reflective clutter right on it), on 60 % of highways."""
     studs = np.zeros((0, 2))
-    if not urban and rng.random() < 0.6:
-        # Road studs along a few lines: retro-reflective clutter right on the lane lines.
+    if rng.random() < 0.6:
         k = int(rng.integers(0, len(road.lines)))
         s_st = np.arange(rng.uniform(0, 10), road.length_m, rng.uniform(8, 20))
         studs = np.stack([s_st, road.interp(road.lines[k].offset, s_st)], axis=-1)
+    return studs
 
+
+def _pack(prims: _Primitives) -> tuple[dict, dict, dict, dict]:
+    """The primitives as World's column arrays: quads, cylinders, spheres, signs."""
+    quads, cyl, sph, signs = prims.quads, prims.cylinders, prims.spheres, prims.signs
     q = {
         "p0": np.concatenate([a[0] for a in quads]) if quads else np.zeros((0, 2)),
         "p1": np.concatenate([a[1] for a in quads]) if quads else np.zeros((0, 2)),
@@ -214,32 +280,22 @@ def build_world(rng: np.random.Generator, spec: SequenceSpec) -> World:
         "z0": np.array([a[3] for a in signs], dtype=np.float64),
         "z1": np.array([a[4] for a in signs], dtype=np.float64),
     }
-    traffic_state, vehicles = build_traffic(traffic_rng, road, ego_lane, ego_s0, ego_speed, drive, spec.traffic)
-    world = World(
-        road=road,
-        ego_lane=ego_lane,
-        ego_s0=ego_s0,
-        ego_speed=ego_speed,
+    return q, c, sp, g
+
+
+def _mounting_and_motion(pose_rng: np.random.Generator) -> dict[str, float]:
+    """World's sensor mounting and ego-motion fields, drawn in this order."""
+    return {
         # A tight mount spread keeps the first ground ring (roof-limited, see lidar.py) at 8.4-8.9 m in every
         # sequence; 0.3 deg of pitch put a tenth of the frames below 8.4 m.
-        sensor_height_m=float(pose_rng.uniform(1.53, 1.58)),
-        pitch_deg=float(pose_rng.normal(0, 0.1)),
-        roll_deg=float(pose_rng.normal(0, 0.3)),
-        lateral_amp=float(pose_rng.uniform(0.0, 0.45)),
-        lateral_period_s=float(pose_rng.uniform(4, 12)),
-        lateral_phase=float(pose_rng.uniform(0, 2 * np.pi)),
-        yaw_noise_deg=float(pose_rng.uniform(0.0, 0.8)),
-        quads=q,
-        cylinders=c,
-        spheres=sp,
-        signs=g,
-        vehicles=vehicles,
-        traffic_state=traffic_state,
-        studs=studs,
-        spec=spec,
-    )
-    world.kdtree = cKDTree(road.xy)
-    return world
+        "sensor_height_m": float(pose_rng.uniform(1.53, 1.58)),
+        "pitch_deg": float(pose_rng.normal(0, 0.1)),
+        "roll_deg": float(pose_rng.normal(0, 0.3)),
+        "lateral_amp": float(pose_rng.uniform(0.0, 0.45)),
+        "lateral_period_s": float(pose_rng.uniform(4, 12)),
+        "lateral_phase": float(pose_rng.uniform(0, 2 * np.pi)),
+        "yaw_noise_deg": float(pose_rng.uniform(0.0, 0.8)),
+    }
 
 
 def ego_pose(world: World, frame: int) -> tuple[float, float, float]:
