@@ -96,7 +96,17 @@ class FrameScene:
 
 
 def frame_scene(world: World, frame: int, rng: np.random.Generator) -> FrameScene:
-    """Place everything in the sensor frame of ``frame``."""
+    """Place everything in the sensor frame of ``frame``: 1. the ego pose and the centreline, 2. the static
+    primitives, 3. the vehicles at this instant and the sign plates as boxes, 4. the sensor attitude (``rng``)."""
+    fs = _ego_view(world, frame)
+    _place_static(fs)
+    _place_boxes(fs)
+    fs.sensor_from_level = _sensor_attitude(world, rng)
+    return fs
+
+
+def _ego_view(world: World, frame: int) -> FrameScene:
+    """The frame's scene with the ego pose and the centreline (points, tangents, normals) in the sensor frame."""
     road = world.road
     t = frame * FRAME_DT_S
     s_e, d_e, yaw_off = ego_pose(world, frame)
@@ -125,8 +135,12 @@ def frame_scene(world: World, frame: int, rng: np.random.Generator) -> FrameScen
     fs.tangent = np.stack([np.cos(rel_h), np.sin(rel_h)], axis=-1)
     fs.normal = np.stack([-np.sin(rel_h), np.cos(rel_h)], axis=-1)
     fs.kdtree = cKDTree(fs.centre_xy)
+    return fs
 
-    # Static primitives: XY to the sensor frame, z from the local ground height (at ego ~ -h).
+
+def _place_static(fs: FrameScene) -> None:
+    """Static primitives: XY to the sensor frame, z from the local ground height (at ego ~ -h)."""
+    world = fs.world
     q = world.quads
     p0, p1 = fs.to_local(q["p0"]), fs.to_local(q["p1"])
     mid = 0.5 * (p0 + p1)
@@ -145,18 +159,38 @@ def frame_scene(world: World, frame: int, rng: np.random.Generator) -> FrameScen
     sgz = fs.ground_z(*fs.road_coords(sc)) if len(sc) else np.zeros(0)
     fs.spheres = {"c": sc, "z": sgz + sp["zc"], "r": sp["r"]}
 
-    # Boxes: vehicles at this instant (body + glazed cabin, or cab + cargo box), then sign plates.
-    centres, yaws, halves, z0s, z1s, kinds, vidx = [], [], [], [], [], [], []
 
-    def add(p, h, half, z0, z1, kind, i):
-        centres.append(p)
-        yaws.append(h)
-        halves.append(half)
-        z0s.append(z0)
-        z1s.append(z1)
-        kinds.append(kind)
-        vidx.append(i)
+# One box of the frame: (centre xy (world), yaw, half extents (2,), z0, z1 above the ground, kind, vehicle or sign).
+_Box = tuple
 
+
+def _vehicle_boxes(v, i: int, p: np.ndarray, h: float) -> list[_Box]:
+    """The boxes of vehicle ``i`` at world position ``p``, heading ``h``: body + glazed cabin (car, SUV), cab +
+    cargo box (truck), one box (bus)."""
+    fwd = np.array([np.cos(h), np.sin(h)])
+    hl, hw = v.length / 2, v.width / 2
+    if v.kind in ("car", "suv"):
+        clearance = 0.22
+        belt = clearance + 0.5 * (v.height - clearance)
+        cab_hl = 0.27 * v.length if v.kind == "car" else 0.33 * v.length
+        cab_off = -0.06 * v.length if v.kind == "car" else -0.1 * v.length
+        return [
+            (p, h, (hl, hw), clearance, belt, BOX_BODY, i),
+            (p + cab_off * fwd, h, (cab_hl, hw - 0.06), belt, v.height, BOX_CABIN, i),
+        ]
+    if v.kind == "truck":
+        cab_len = 2.0
+        return [
+            (p + (hl - cab_len / 2) * fwd, h, (cab_len / 2, hw), 0.45, 0.82 * v.height, BOX_CAB, i),
+            (p - (cab_len / 2 + 0.1) * fwd, h, (hl - cab_len / 2 - 0.1, hw), 0.45, v.height, BOX_BODY, i),
+        ]
+    return [(p, h, (hl, hw), 0.35, v.height, BOX_BUS, i)]
+
+
+def _place_boxes(fs: FrameScene) -> None:
+    """Boxes: the vehicles within 250 m at this instant, then the sign plates."""
+    world, road, t, s_e = fs.world, fs.world.road, fs.t_s, fs.ego_s
+    boxes: list[_Box] = []
     for i, v in enumerate(world.vehicles):
         s_v = v.s_at(t)
         if abs(s_v - s_e) > 250 or s_v < 0 or s_v > road.length_m:
@@ -166,38 +200,11 @@ def frame_scene(world: World, frame: int, rng: np.random.Generator) -> FrameScen
         else:
             d_v = float(road.lane_centre(v.lane, s_v)) + v.d_offset
         p, h = road.pose(s_v, d_v)
-        h = float(h) + (np.pi if v.speed < 0 else 0.0)
-        fwd = np.array([np.cos(h), np.sin(h)])
-        hl, hw = v.length / 2, v.width / 2
-        if v.kind in ("car", "suv"):
-            clearance = 0.22
-            belt = clearance + 0.5 * (v.height - clearance)
-            add(p, h, (hl, hw), clearance, belt, BOX_BODY, i)
-            cab_hl = 0.27 * v.length if v.kind == "car" else 0.33 * v.length
-            cab_off = -0.06 * v.length if v.kind == "car" else -0.1 * v.length
-            add(p + cab_off * fwd, h, (cab_hl, hw - 0.06), belt, v.height, BOX_CABIN, i)
-        elif v.kind == "truck":
-            cab_len = 2.0
-            add(p + (hl - cab_len / 2) * fwd, h, (cab_len / 2, hw), 0.45, 0.82 * v.height, BOX_CAB, i)
-            add(p - (cab_len / 2 + 0.1) * fwd, h, (hl - cab_len / 2 - 0.1, hw), 0.45, v.height, BOX_BODY, i)
-        else:
-            add(p, h, (hl, hw), 0.35, v.height, BOX_BUS, i)
+        boxes += _vehicle_boxes(v, i, p, float(h) + (np.pi if v.speed < 0 else 0.0))
     g = world.signs
     for j in range(len(g["c"])):
-        add(g["c"][j], g["yaw"][j], g["half"][j], g["z0"][j], g["z1"][j], BOX_SIGN, j)
-    if centres:
-        bc = fs.to_local(np.asarray(centres))
-        bgz = fs.ground_z(*fs.road_coords(bc))
-        fs.boxes = {
-            "c": bc,
-            "yaw": np.asarray(yaws) - yaw,
-            "half": np.asarray(halves, dtype=np.float64),
-            "z0": bgz + np.asarray(z0s),
-            "z1": bgz + np.asarray(z1s),
-            "kind": np.asarray(kinds),
-            "vidx": np.asarray(vidx),
-        }
-    else:
+        boxes.append((g["c"][j], g["yaw"][j], g["half"][j], g["z0"][j], g["z1"][j], BOX_SIGN, j))
+    if not boxes:
         fs.boxes = {
             "c": np.zeros((0, 2)),
             "yaw": np.zeros(0),
@@ -207,12 +214,26 @@ def frame_scene(world: World, frame: int, rng: np.random.Generator) -> FrameScen
             "kind": np.zeros(0, int),
             "vidx": np.zeros(0, int),
         }
+        return
+    centres, yaws, halves, z0s, z1s, kinds, vidx = (list(column) for column in zip(*boxes))
+    bc = fs.to_local(np.asarray(centres))
+    bgz = fs.ground_z(*fs.road_coords(bc))
+    fs.boxes = {
+        "c": bc,
+        "yaw": np.asarray(yaws) - fs.ego_yaw,
+        "half": np.asarray(halves, dtype=np.float64),
+        "z0": bgz + np.asarray(z0s),
+        "z1": bgz + np.asarray(z1s),
+        "kind": np.asarray(kinds),
+        "vidx": np.asarray(vidx),
+    }
 
-    # Sensor attitude: per-sequence mounting pitch/roll plus a little suspension jitter.
+
+def _sensor_attitude(world: World, rng: np.random.Generator) -> np.ndarray:
+    """(3, 3) sensor_from_level: per-sequence mounting pitch/roll plus a little suspension jitter."""
     pitch = np.deg2rad(world.pitch_deg + rng.normal(0, 0.05))
     roll = np.deg2rad(world.roll_deg + rng.normal(0, 0.05))
     cp, sp, cr, sr = np.cos(pitch), np.sin(pitch), np.cos(roll), np.sin(roll)
     ry = np.array([[cp, 0, sp], [0, 1, 0], [-sp, 0, cp]])
     rx = np.array([[1, 0, 0], [0, cr, -sr], [0, sr, cr]])
-    fs.sensor_from_level = (ry @ rx).T
-    return fs
+    return (ry @ rx).T
