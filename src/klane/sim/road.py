@@ -186,6 +186,11 @@ class RoadSpec:
 def build_road(rng: np.random.Generator, spec: RoadSpec) -> tuple[Road, int]:
     """Draw a road and the ego lane index.
 
+    1. The centreline (curvature profile, start heading). 2. The lanes: count, width and dash pattern per kind of
+    road, the ego-direction lanes, an optional merge / diverge lane, the opposite lanes. 3. The lines between
+    them (offsets, paint), hiding the boundary of an extra lane where it has no width. 4. The ego lane, the
+    paved edges and the crown, the cross slope. 5. Distractor markings and wet patches.
+
     Returns:
         (road, ego_lane): ``ego_lane`` indexes ``road.lines`` (its right boundary is ``lines[ego_lane]``).
     """
@@ -195,28 +200,71 @@ def build_road(rng: np.random.Generator, spec: RoadSpec) -> tuple[Road, int]:
     s = np.arange(n) * DS_M
     urban = spec.urban
 
-    if urban and spec.wide:
-        n_ego, n_opp = int(rng.choice([3, 4])), 2
-        w_lane = rng.uniform(3.0, 3.4)
-        dash_on, dash_off = 3.0, 5.0
-    elif urban:
-        n_ego = int(rng.choice([1, 2, 2, 3, 3, 4]))
-        n_opp = int(rng.choice([0, 1, 2, 2, 3])) if n_ego < 4 else int(rng.choice([1, 2]))
-        w_lane = rng.uniform(3.0, 3.4)
-        dash_on, dash_off = 3.0, 5.0
-    elif spec.wide:
-        n_ego, n_opp = 5, 0
-        w_lane = rng.uniform(3.5, 3.65)
-        dash_on, dash_off = 8.0, 12.0
-    else:
-        n_ego = int(rng.choice([2, 3, 3, 4, 4, 5]))
-        n_opp = 0
-        w_lane = rng.uniform(3.5, 3.65)
-        dash_on, dash_off = 8.0, 12.0
+    n_ego, n_opp, w_lane, dash = _lane_layout(rng, spec)
     widths = [np.full(n, w_lane + rng.uniform(-0.05, 0.05)) for _ in range(n_ego)]
     extra = [False] * n_ego
+    side, tapers = _add_extra_lane(rng, spec, n, n_ego, n_opp, w_lane, widths, extra)
+    ego_dir = len(widths)
+    for _ in range(n_opp):
+        widths.append(np.full(n, w_lane + rng.uniform(-0.05, 0.05)))
+        extra.append(False)
 
-    # Merge / diverge lane at an outer side, with its taper inside the seen stretch.
+    offsets = _line_offsets(widths, extra, ego_dir, side, n)
+    lines = _lane_lines(rng, offsets, urban, n_opp, ego_dir, dash)
+    _hide_thin_boundaries(rng, lines, widths, extra)
+    ego_lane = _pick_ego_lane(rng, spec, extra, ego_dir)
+
+    edge_right = offsets[0] - (rng.uniform(0.3, 0.8) if urban else rng.uniform(1.0, 2.5))
+    edge_left = offsets[-1] + (rng.uniform(0.3, 0.8) if urban or n_opp else rng.uniform(0.5, 1.0))
+    crown_d = 0.5 * (offsets[0] + offsets[ego_dir]) if (not urban or n_opp == 0) else offsets[ego_dir]
+    road = Road(
+        s=s,
+        xy=xy,
+        heading=heading,
+        kappa=kappa,
+        lines=lines,
+        lane_extra=extra,
+        ego_lanes=tuple(range(ego_dir)),
+        edge_right=np.asarray(edge_right),
+        edge_left=np.asarray(edge_left),
+        crown_d=np.asarray(crown_d),
+        tapers=tapers,
+        urban=urban,
+        cross_slope=float(rng.uniform(0.005, 0.015)),
+    )
+    road.markings = _markings(rng, road, spec, ego_dir)
+    road.wet = _wet_patches(rng, spec, offsets)
+    return road, ego_lane
+
+
+def _lane_layout(rng: np.random.Generator, spec: RoadSpec) -> tuple[int, int, float, tuple[float, float]]:
+    """(ego-direction lanes, opposite lanes, lane width m, (dash on, dash off) m) of the kind of road."""
+    if spec.urban and spec.wide:
+        n_ego, n_opp = int(rng.choice([3, 4])), 2
+        return n_ego, n_opp, rng.uniform(3.0, 3.4), (3.0, 5.0)
+    if spec.urban:
+        n_ego = int(rng.choice([1, 2, 2, 3, 3, 4]))
+        n_opp = int(rng.choice([0, 1, 2, 2, 3])) if n_ego < 4 else int(rng.choice([1, 2]))
+        return n_ego, n_opp, rng.uniform(3.0, 3.4), (3.0, 5.0)
+    if spec.wide:
+        return 5, 0, rng.uniform(3.5, 3.65), (8.0, 12.0)
+    n_ego = int(rng.choice([2, 3, 3, 4, 4, 5]))
+    return n_ego, 0, rng.uniform(3.5, 3.65), (8.0, 12.0)
+
+
+def _add_extra_lane(
+    rng: np.random.Generator,
+    spec: RoadSpec,
+    n: int,
+    n_ego: int,
+    n_opp: int,
+    w_lane: float,
+    widths: list[np.ndarray],
+    extra: list[bool],
+) -> tuple[str | None, list[tuple[float, float]]]:
+    """Maybe a merge / diverge lane at an outer side, its taper inside the seen stretch: inserted into ``widths``
+    and ``extra``. Returns (its side "right" | "left" | None, the tapers (s from, s to))."""
+    urban = spec.urban
     tapers: list[tuple[float, float]] = []
     p_merge = 0.35 if urban else 0.55
     side = None
@@ -239,22 +287,30 @@ def build_road(rng: np.random.Generator, spec: RoadSpec) -> tuple[Road, int]:
         else:
             widths.append(w_ex)
             extra.append(True)
-    ego_dir = len(widths)
-    for _ in range(n_opp):
-        widths.append(np.full(n, w_lane + rng.uniform(-0.05, 0.05)))
-        extra.append(False)
+    return side, tapers
 
-    # Boundaries: right edge at a fixed offset so that the ego-direction carriageway is centred near d = 0.
+
+def _line_offsets(widths: list[np.ndarray], extra: list[bool], ego_dir: int, side: str | None, n: int) -> list:
+    """Per line (right to left) its offset profile (S,): the right edge at a fixed offset so that the
+    ego-direction carriageway is centred near d = 0; regular lanes keep their width, an extra lane on the right
+    pushes the right edge out."""
     right0 = -sum(float(w[0]) if not e else 0.0 for w, e in zip(widths[:ego_dir], extra[:ego_dir]))
     offsets = [np.full(n, right0)]
     for w in widths:
         offsets.append(offsets[-1] + w)
-    # Regular lanes keep their width; an extra lane on the right pushes the right edge out.
     if side == "right":
         shift = widths[0]
         offsets = [offsets[0] - shift] + [o - shift for o in offsets[1:]]
-    n_lines = len(offsets)
+    return offsets
 
+
+def _lane_lines(
+    rng: np.random.Generator, offsets: list, urban: bool, n_opp: int, ego_dir: int, dash: tuple[float, float]
+) -> list[LaneLine]:
+    """The lines on ``offsets``: solid edges, dashed dividers, the centre line double yellow (urban, two-way) or
+    solid yellow (highway); paint width, dash phase and wear drawn per line."""
+    n_lines, n = len(offsets), len(offsets[0])
+    dash_on, dash_off = dash
     lines: list[LaneLine] = []
     for k in range(n_lines):
         kind = np.full(n, DASHED, dtype=np.uint8)
@@ -280,8 +336,13 @@ def build_road(rng: np.random.Generator, spec: RoadSpec) -> tuple[Road, int]:
             labelled=labelled,
         )
         lines.append(line)
+    return lines
 
-    # Hide the boundary that coincides with its neighbour where an extra lane has (almost) no width.
+
+def _hide_thin_boundaries(
+    rng: np.random.Generator, lines: list[LaneLine], widths: list[np.ndarray], extra: list[bool]
+) -> None:
+    """Hide the boundary that coincides with its neighbour where an extra lane has (almost) no width."""
     for lane, is_extra in enumerate(extra):
         if not is_extra:
             continue
@@ -296,41 +357,28 @@ def build_road(rng: np.random.Generator, spec: RoadSpec) -> tuple[Road, int]:
         else:
             lines[lane].kind[~thin] = SOLID if rng.random() < 0.5 else DASHED
 
-    # Ego lane: a regular ego-direction lane, never the extra one nor the one right of a left pocket.
+
+def _pick_ego_lane(rng: np.random.Generator, spec: RoadSpec, extra: list[bool], ego_dir: int) -> int:
+    """A regular ego-direction lane, never the extra one nor the one right of a left pocket; on a wide road the
+    lane with the most lanes on its narrower side (two each side: all six lines labelled)."""
     candidates = [i for i in range(ego_dir) if not extra[i] and not (i + 1 < len(extra) and extra[i + 1])]
     if spec.wide:
-        # The lane with the most lanes on its narrower side (two each side: all six lines labelled).
         n_lanes = len(extra)
         best = max(min(i, n_lanes - 1 - i) for i in candidates)
         candidates = [i for i in candidates if min(i, n_lanes - 1 - i) == best]
-    ego_lane = int(rng.choice(candidates))
+    return int(rng.choice(candidates))
 
-    edge_right = offsets[0] - (rng.uniform(0.3, 0.8) if urban else rng.uniform(1.0, 2.5))
-    edge_left = offsets[-1] + (rng.uniform(0.3, 0.8) if urban or n_opp else rng.uniform(0.5, 1.0))
-    crown_d = 0.5 * (offsets[0] + offsets[ego_dir]) if (not urban or n_opp == 0) else offsets[ego_dir]
-    road = Road(
-        s=s,
-        xy=xy,
-        heading=heading,
-        kappa=kappa,
-        lines=lines,
-        lane_extra=extra,
-        ego_lanes=tuple(range(ego_dir)),
-        edge_right=np.asarray(edge_right),
-        edge_left=np.asarray(edge_left),
-        crown_d=np.asarray(crown_d),
-        tapers=tapers,
-        urban=urban,
-        cross_slope=float(rng.uniform(0.005, 0.015)),
-    )
-    road.markings = _markings(rng, road, spec, ego_dir)
+
+def _wet_patches(rng: np.random.Generator, spec: RoadSpec, offsets: list) -> list[Marking]:
+    """On about a third of the roads, 1-4 wet patches across the seen stretch."""
+    wet: list[Marking] = []
     if rng.random() < 0.35:
         lo, hi = spec.seen_s[0] - 10.0, spec.seen_s[1] + 60.0
         for _ in range(int(rng.integers(1, 5))):
             s0 = rng.uniform(lo, hi)
             d0 = rng.uniform(float(offsets[0][0]) - 1.0, float(offsets[-1][0]))
-            road.wet.append(Marking(s0, s0 + rng.uniform(3, 25), d0, d0 + rng.uniform(1.0, 6.0), "wet"))
-    return road, ego_lane
+            wet.append(Marking(s0, s0 + rng.uniform(3, 25), d0, d0 + rng.uniform(1.0, 6.0), "wet"))
+    return wet
 
 
 def _markings(rng: np.random.Generator, road: Road, spec: RoadSpec, ego_dir: int) -> list[Marking]:
