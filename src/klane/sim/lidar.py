@@ -281,52 +281,83 @@ def simulate_scan(
     ``ego_speed_mps`` (default: the sequence's ego speed) drives the sweep's motion skew: column c fires
     ``sensor.column_times_s()[c]`` after mid-sweep, when the sensor has moved that far along x; every point is
     written in the sensor frame of its own firing time (the 2021 Ouster driver did not de-skew).
+
+    1. Cast every ray; 2. the motion skew of ground and object hits, and the surface materials; 3. the return
+    levels (vehicle paint, grime, ground texture); 4. the physical signal and the intensity; 5. drops;
+    6. mixed pixels and range noise; 7. sun noise in daylight; 8. the points.
     """
     dirs_sensor = sensor.ray_directions()
     level_from_sensor = scene.sensor_from_level.T
     dirs = dirs_sensor @ level_from_sensor.T  # (N, 3) level frame
     origin = np.zeros(3)
     hits = R.cast(scene, origin, dirs, max_range_m=sensor.max_range_m)
-    n = len(dirs)
     hit = hits.kind != R.NONE
     roof = sensor.roof_blocked(dirs_sensor)
 
-    # Motion skew: the sensor's displacement at each ray's firing time (level frame, along the ego's x).
     speed = float(scene.world.ego_speed if ego_speed_mps is None else ego_speed_mps)
     t_fire = sensor.column_times_s()  # (N,) s from mid-sweep
-    shift = np.zeros((n, 3))
-    shift[:, 0] = speed * t_fire
-    g = hit & (hits.kind == R.GROUND)
-    # Flat ground: the same range from the shifted origin, at a world spot shifted by the same amount.
-    hits_s = hits.s.copy()
-    hits_s[g] = hits.s[g] + shift[g, 0]
-    hits_shifted = R.Hits(t=hits.t, kind=hits.kind, obj=hits.obj, normal=hits.normal, s=hits_s, d=hits.d)
+    shift, g, hits_shifted = _ground_skew(hits, hit, speed, t_fire)
     mat, wear, _, _ = surface_materials(scene, hits_shifted, origin, dirs)
-    r = np.where(hit, hits.t, 0.0)
-    obj = hit & ~g
-    if obj.any():
-        rel = shift[obj].copy()
-        boxes = obj & (hits.kind == R.BOX)
-        if boxes.any() and len(scene.world.vehicles):
-            o = hits.obj[boxes]
-            moving = scene.boxes["kind"][o] != BOX_SIGN
-            vidx = scene.boxes["vidx"][o]
-            v_speed = np.array([abs(v.speed) for v in scene.world.vehicles])[np.where(moving, vidx, 0)]
-            v_speed = np.where(moving, v_speed, 0.0)
-            yaw = scene.boxes["yaw"][o]
-            tb = t_fire[boxes]
-            sub = np.nonzero(boxes[obj])[0]
-            rel[sub, 0] -= v_speed * tb * np.cos(yaw)
-            rel[sub, 1] -= v_speed * tb * np.sin(yaw)
-        dn = np.einsum("ij,ij->i", dirs[obj], hits.normal[obj])
-        corr = -np.einsum("ij,ij->i", rel, hits.normal[obj]) / np.where(np.abs(dn) < 0.05, -0.05, dn)
-        r[obj] = np.maximum(r[obj] + np.clip(corr, -2.0, 2.0), 0.05)
+    r = _skewed_ranges(scene, hits, dirs, hit & ~g, shift, t_fire)
 
     cos_t = np.clip(np.abs(np.einsum("ij,ij->i", hits.normal, dirs)), 0.02, 1.0)
     mi = np.where(hit, mat, 0)
+    rho, level = _return_levels(scene, hits, dirs, r, hit, g, mat, mi, wear, hits_shifted.s)
+    phys, inten, gains = _signal(sensor, rng, r, hit, mat, mi, wear, cos_t, rho, level)
+    keep = _detections(sensor, rng, phys, mi, hit, roof, r)
+    r_meas = _measured_ranges(sensor, rng, r, hit & ~roof, phys)
+    if daylight:
+        r_meas, inten, keep = _sun_noise(rng, roof, r_meas, inten, keep)
+    pts = _points(dirs_sensor, np.where(keep, np.maximum(r_meas, 0.0), 0.0), inten, gains, keep)
+    return Scan(points=pts, hits=hits, material=np.where(hit, mat, -1).astype(np.int16), returned=keep, dirs_level=dirs)
+
+
+def _ground_skew(hits: R.Hits, hit: np.ndarray, speed: float, t_fire: np.ndarray):
+    """The sensor's displacement at each ray's firing time (N, 3) (level frame, along the ego's x), the ground-hit
+    mask, and the hits with ground road coordinates moved by it (flat ground: the same range from the shifted
+    origin, at a world spot shifted by the same amount)."""
+    n = len(hits.t)
+    shift = np.zeros((n, 3))
+    shift[:, 0] = speed * t_fire
+    g = hit & (hits.kind == R.GROUND)
+    hits_s = hits.s.copy()
+    hits_s[g] = hits.s[g] + shift[g, 0]
+    hits_shifted = R.Hits(t=hits.t, kind=hits.kind, obj=hits.obj, normal=hits.normal, s=hits_s, d=hits.d)
+    return shift, g, hits_shifted
+
+
+def _skewed_ranges(
+    scene: FrameScene, hits: R.Hits, dirs: np.ndarray, obj: np.ndarray, shift: np.ndarray, t_fire: np.ndarray
+) -> np.ndarray:
+    """(N,) ranges (0 for a miss) with object hits (``obj``) moved along their normal by the sensor's and, for a
+    vehicle, its own motion at the firing time."""
+    r = np.where(hits.kind != R.NONE, hits.t, 0.0)
+    if not obj.any():
+        return r
+    rel = shift[obj].copy()
+    boxes = obj & (hits.kind == R.BOX)
+    if boxes.any() and len(scene.world.vehicles):
+        o = hits.obj[boxes]
+        moving = scene.boxes["kind"][o] != BOX_SIGN
+        vidx = scene.boxes["vidx"][o]
+        v_speed = np.array([abs(v.speed) for v in scene.world.vehicles])[np.where(moving, vidx, 0)]
+        v_speed = np.where(moving, v_speed, 0.0)
+        yaw = scene.boxes["yaw"][o]
+        tb = t_fire[boxes]
+        sub = np.nonzero(boxes[obj])[0]
+        rel[sub, 0] -= v_speed * tb * np.cos(yaw)
+        rel[sub, 1] -= v_speed * tb * np.sin(yaw)
+    dn = np.einsum("ij,ij->i", dirs[obj], hits.normal[obj])
+    corr = -np.einsum("ij,ij->i", rel, hits.normal[obj]) / np.where(np.abs(dn) < 0.05, -0.05, dn)
+    r[obj] = np.maximum(r[obj] + np.clip(corr, -2.0, 2.0), 0.05)
+    return r
+
+
+def _return_levels(scene, hits, dirs, r, hit, g, mat, mi, wear, hits_s) -> tuple[np.ndarray, np.ndarray]:
+    """(rho, level) per ray: the materials' reflectance and intensity level, with each vehicle's body reflectance,
+    road grime at the base of barriers and walls, and the textured ground level."""
     rho = M.RHO[mi].copy()
     level = M.INTENSITY[mi].copy()
-    # Per-vehicle body reflectance.
     body = hit & (hits.kind == R.BOX) & (mat == M.BODY)
     if body.any():
         vidx = scene.boxes["vidx"][hits.obj[body]]
@@ -343,8 +374,13 @@ def simulate_scan(
     salt = int(scene.world.spec.index) * 7919 + 17
     if g.any():
         level[g] = ground_level(mat[g], wear[g], hits_s[g], hits.d[g], salt)
+    return rho, level
 
-    # Physical signal: detection and range noise.
+
+def _signal(sensor, rng, r, hit, mat, mi, wear, cos_t, rho, level) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(photons, intensity, beam gains) per ray: Lambertian and retro-reflective signal with surface texture
+    (``rng``), the intensity normalised for incidence and range."""
+    n = len(r)
     retro = M.RETRO[mi] * np.where((mat == M.PAINT) | (mat == M.MARKING), wear, 1.0)
     with np.errstate(divide="ignore", invalid="ignore"):
         phys = SIGNAL_SCALE * (rho * cos_t + retro * cos_t**PAINT_RETRO_EXP) / np.maximum(r, 0.5) ** 2
@@ -354,33 +390,46 @@ def simulate_scan(
     ang = np.clip((cos_t / COS_REF) ** INTENSITY_ANGLE_EXP, 0.7, 1.4)
     range_gain = (np.maximum(r, 1.0) / RANGE_GAIN_REF_M) ** RANGE_GAIN_EXP
     inten = np.where(hit, level * ang * range_gain * texture * gains, 0.0)
+    return phys, inten, gains
 
-    # Drops: a base rate, specular / porous surfaces, and low signal (dark, wet, grazing, far). The uniforms are
-    # correlated along beams and across columns, so drops come in patches, not as independent points.
+
+def _detections(sensor, rng, phys, mi, hit, roof, r) -> np.ndarray:
+    """Which rays return: a base rate, specular / porous surfaces, and low signal (dark, wet, grazing, far). The
+    uniforms are correlated along beams and across columns, so drops come in patches, not as independent points."""
+    n = len(r)
     p_keep = (1 - sensor.drop_rate) * (1 - M.DROP[mi]) * (1 - np.exp(-phys / DETECT_PHOTONS))
     if n == sensor.num_points:
         u = _correlated_uniform(rng, sensor.beams, sensor.columns)
     else:
         u = rng.random(n)
-    keep = hit & ~roof & (u < p_keep) & (r >= sensor.min_range_m)
+    return hit & ~roof & (u < p_keep) & (r >= sensor.min_range_m)
 
-    # Mixed pixels at depth edges, then range noise (grows at low signal), quantised to the millimetre.
+
+def _measured_ranges(sensor, rng, r, seen, phys) -> np.ndarray:
+    """Mixed pixels at depth edges, then range noise (grows at low signal), quantised to the millimetre."""
+    n = len(r)
     if n == sensor.num_points:
-        r = _mixed_pixels(rng, r, hit & ~roof, sensor.beams, sensor.columns)
+        r = _mixed_pixels(rng, r, seen, sensor.beams, sensor.columns)
     sigma = sensor.range_noise_m * (1.0 + 2.0 / np.sqrt(1.0 + phys))
-    r_meas = np.round((r + rng.normal(0.0, 1.0, n) * sigma) * 1000.0) / 1000.0
+    return np.round((r + rng.normal(0.0, 1.0, n) * sigma) * 1000.0) / 1000.0
 
-    # Sun noise in daylight: a few spurious low-signal returns at random ranges.
-    if daylight:
-        sun = (rng.random(n) < 4e-4) & ~roof
-        r_meas = np.where(sun, rng.uniform(2.0, 80.0, n), r_meas)
-        inten = np.where(sun, rng.uniform(0.0, 6.0, n), inten)
-        keep |= sun
-    r_meas = np.where(keep, np.maximum(r_meas, 0.0), 0.0)
+
+def _sun_noise(rng, roof, r_meas, inten, keep) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Sun noise in daylight: a few spurious low-signal returns at random ranges."""
+    n = len(r_meas)
+    sun = (rng.random(n) < 4e-4) & ~roof
+    r_meas = np.where(sun, rng.uniform(2.0, 80.0, n), r_meas)
+    inten = np.where(sun, rng.uniform(0.0, 6.0, n), inten)
+    return r_meas, inten, keep | sun
+
+
+def _points(dirs_sensor, r_meas, inten, gains, keep) -> np.ndarray:
+    """(N,) POINT_DTYPE points (zeros where nothing returned), reflectivity from the intensity before the gains."""
+    n = len(r_meas)
     xyz = dirs_sensor * r_meas[:, None]
     refl = np.clip(np.round(inten / gains * REFLECTIVITY_PER_INTENSITY), 0, 65535)
     pts = np.zeros(n, POINT_DTYPE)
     pts["x"], pts["y"], pts["z"] = xyz[:, 0], xyz[:, 1], xyz[:, 2]
     pts["intensity"] = np.where(keep, np.round(inten, 1), 0.0)
     pts["reflectivity"] = np.where(keep, refl, 0).astype(np.uint16)
-    return Scan(points=pts, hits=hits, material=np.where(hit, mat, -1).astype(np.int16), returned=keep, dirs_level=dirs)
+    return pts
