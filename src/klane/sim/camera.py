@@ -68,7 +68,12 @@ def _hash_noise(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 def render_camera(
     scene: FrameScene, calib: Calibration, night: bool, rng: np.random.Generator, scale: int = RENDER_SCALE
 ) -> np.ndarray:
-    """The front image (1200, 1920, 3) uint8."""
+    """The front image (1200, 1920, 3) uint8.
+
+    1. Cast the camera's rays; 2. surface colours (materials, worn and yellow paint, vehicle bodies) and
+    3. textures (asphalt grain and patches, facade windows); 4. sun or headlight and street lamp lighting;
+    5. emissive lights; 6. fog and sky; 7. bloom at night; 8. exposure, vignetting, resize and sensor noise.
+    """
     centre_s, dirs_s, (h, w) = camera_rays(calib, scale)
     level = scene.sensor_from_level.T
     origin = level @ centre_s
@@ -76,20 +81,35 @@ def render_camera(
     hits = R.cast(scene, origin, dirs, max_range_m=400.0)
     mat, wear, yellow, _ = surface_materials(scene, hits, origin, dirs)
     hit = hits.kind != R.NONE
-    colour = np.zeros((len(dirs), 3))
+    p = origin + np.where(hit, hits.t, 0.0)[:, None] * dirs
+    colour = _surface_colour(scene, hits, hit, mat, wear, yellow)
+    _textures(scene, hits, hit, mat, p, colour, night)
+    img = colour * _lighting(scene, hits, dirs, hit, night)
+    emit = _emissive(scene, hits, hit, mat, p, img, night)
+    img = _fog_and_sky(hits, dirs, hit, img, night).reshape(h, w, 3)
+    if night and emit.any():
+        img = _bloom(img, emit.reshape(h, w, 3))
+    return _expose(img, rng, night)
+
+
+def _surface_colour(scene: FrameScene, hits: R.Hits, hit, mat, wear, yellow) -> np.ndarray:
+    """(N, 3) base colour per ray: the material's, yellow and worn paint, each vehicle's body colour."""
+    colour = np.zeros((len(hits.t), 3))
     mi = np.where(hit, mat, 0)
     colour[hit] = M.COLOUR[mi[hit]]
     colour[hit & (mat == M.PAINT) & yellow] = M.YELLOW_PAINT
     paint = hit & (mat == M.PAINT)
     colour[paint] *= (0.55 + 0.45 * wear[paint])[:, None]
-    # Vehicle body colours.
     body = hit & (hits.kind == R.BOX) & (mat == M.BODY)
     body[body] = scene.boxes["kind"][hits.obj[body]] != BOX_SIGN
     if body.any():
         cols = np.array([v.colour for v in scene.world.vehicles])
         colour[body] = cols[scene.boxes["vidx"][hits.obj[body]]]
-    p = origin + np.where(hit, hits.t, 0.0)[:, None] * dirs
-    # Textures: asphalt grain and patches, facade windows.
+    return colour
+
+
+def _textures(scene: FrameScene, hits: R.Hits, hit, mat, p, colour: np.ndarray, night: bool) -> None:
+    """Asphalt grain and patches, facade windows (lit at night), applied to ``colour`` in place."""
     g = hits.kind == R.GROUND
     if g.any():
         sg, dg = hits.s[g], hits.d[g]
@@ -107,26 +127,30 @@ def render_camera(
         tint = _hash_noise(np.floor(o / 8), np.zeros(len(o)))[:, None]
         colour[fac] *= 0.75 + 0.5 * tint
         colour[np.flatnonzero(fac)[win]] = (0.12, 0.14, 0.18) if not night else (0.5, 0.45, 0.3)
-    # Lighting.
+
+
+def _lighting(scene: FrameScene, hits: R.Hits, dirs: np.ndarray, hit, night: bool) -> np.ndarray:
+    """(N, 3) light per ray: the sun by day; headlights (and street lamps in town) at night."""
     nrm = hits.normal
     if not night:
         sun = np.array([-0.4, 0.3, 0.86])
         sun /= np.linalg.norm(sun)
         shade = 0.55 + 0.5 * np.clip(nrm @ sun, 0, 1)
-        light = shade[:, None] * np.array([1.0, 0.98, 0.95])
-    else:
-        dist = np.where(hit, hits.t, 1e3)
-        fwd = np.clip(dirs[:, 0], 0, 1)
-        beam = np.exp(-((np.arctan2(np.abs(dirs[:, 1]), np.maximum(dirs[:, 0], 1e-3)) / 0.35) ** 2))
-        beam *= np.exp(-(((np.maximum(-dirs[:, 2], 0) * 0 + np.maximum(dirs[:, 2] + 0.02, 0)) / 0.05) ** 2))
-        head = 2.5 * beam * fwd / (1.0 + (dist / 12.0) ** 2)
-        lamps = 0.0
-        if scene.world.road.urban:
-            lamps = 0.08 + 0.05 * _hash_noise(np.floor(np.nan_to_num(hits.s) / 30), np.zeros(len(dirs)))
-        light = (0.03 + head + lamps)[:, None] * np.array([1.0, 0.92, 0.75])
-    img = colour * light
-    # Emissive lights: tail lights always a little, strongly at night (with headlights and street lamps, which
-    # saturate the sensor and bloom); sky.
+        return shade[:, None] * np.array([1.0, 0.98, 0.95])
+    dist = np.where(hit, hits.t, 1e3)
+    fwd = np.clip(dirs[:, 0], 0, 1)
+    beam = np.exp(-((np.arctan2(np.abs(dirs[:, 1]), np.maximum(dirs[:, 0], 1e-3)) / 0.35) ** 2))
+    beam *= np.exp(-(((np.maximum(-dirs[:, 2], 0) * 0 + np.maximum(dirs[:, 2] + 0.02, 0)) / 0.05) ** 2))
+    head = 2.5 * beam * fwd / (1.0 + (dist / 12.0) ** 2)
+    lamps = 0.0
+    if scene.world.road.urban:
+        lamps = 0.08 + 0.05 * _hash_noise(np.floor(np.nan_to_num(hits.s) / 30), np.zeros(len(dirs)))
+    return (0.03 + head + lamps)[:, None] * np.array([1.0, 0.92, 0.75])
+
+
+def _emissive(scene: FrameScene, hits: R.Hits, hit, mat, p, img: np.ndarray, night: bool) -> np.ndarray:
+    """Emissive lights, set in ``img`` in place: tail lights always a little, strongly at night (with headlights
+    and street lamps, which saturate the sensor and bloom). Returns their (N, 3) glare."""
     emit = np.zeros_like(img)
     tail = hit & (mat == M.TAILLIGHT)
     img[tail] = (0.9, 0.1, 0.08) if night else (0.65, 0.08, 0.06)
@@ -141,6 +165,11 @@ def render_camera(
             lamp = np.flatnonzero(pole)[top & (scene.cylinders["z1"][hits.obj[pole]] > 5.0)]
             img[lamp] = (1.0, 0.9, 0.7)
             emit[lamp] = (3.0, 2.6, 1.8)
+    return emit
+
+
+def _fog_and_sky(hits: R.Hits, dirs: np.ndarray, hit, img: np.ndarray, night: bool) -> np.ndarray:
+    """Distance fog towards the horizon by day, and the sky where nothing was hit."""
     if not night:
         fog = 1 - np.exp(-np.where(hit, hits.t, np.inf) / 350.0)
         horizon = np.array([0.78, 0.8, 0.82])
@@ -150,16 +179,22 @@ def render_camera(
     else:
         sky = np.array([0.02, 0.025, 0.04]) + 0.02 * (1 - np.clip(dirs[:, 2] * 5, 0, 1))[:, None]
     img[~hit] = sky[~hit] if sky.ndim == 2 else sky
-    img = img.reshape(h, w, 3)
-    if night and emit.any():
-        # Bloom: the lights' glare spreads over the neighbourhood and clips to white at the cores.
-        e8 = np.clip(emit.reshape(h, w, 3) * 60.0, 0, 255).astype(np.uint8)
-        glow = sum(
-            np.asarray(Image.fromarray(e8).filter(ImageFilter.GaussianBlur(r)), dtype=np.float64) * k
-            for r, k in ((2, 0.025), (8, 0.02))
-        )
-        img = img + glow + emit.reshape(h, w, 3) * 0.5
-    # Exposure jitter and lens vignetting.
+    return img
+
+
+def _bloom(img: np.ndarray, emit: np.ndarray) -> np.ndarray:
+    """The lights' glare spreads over the neighbourhood and clips to white at the cores ((h, w, 3) arrays)."""
+    e8 = np.clip(emit * 60.0, 0, 255).astype(np.uint8)
+    glow = sum(
+        np.asarray(Image.fromarray(e8).filter(ImageFilter.GaussianBlur(r)), dtype=np.float64) * k
+        for r, k in ((2, 0.025), (8, 0.02))
+    )
+    return img + glow + emit * 0.5
+
+
+def _expose(img: np.ndarray, rng: np.random.Generator, night: bool) -> np.ndarray:
+    """Exposure jitter and lens vignetting, then the (IMAGE_H, IMAGE_W, 3) uint8 image with sensor noise."""
+    h, w = img.shape[:2]
     yy, xx = np.mgrid[0:h, 0:w]
     rr2 = ((xx - w / 2) / (w / 2)) ** 2 + ((yy - h / 2) / (h / 2)) ** 2
     img = img * (rng.uniform(0.9, 1.1) * (1.0 - 0.12 * rr2))[..., None]
