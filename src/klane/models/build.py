@@ -51,32 +51,21 @@ def build_encoder(cfg: ProjectorConfig | PillarEncoderConfig, grid_size: int):
 
 
 def build_backbone(cfg: GFCTConfig | GFCMConfig | RNFConfig, in_channels: int, grid_size: int) -> nn.Module:
+    if isinstance(cfg, RNFConfig):
+        return RNF(in_channels=in_channels, kind=cfg.kind, blocks=cfg.blocks, widths=cfg.widths)
+    gfc = {
+        "in_channels": in_channels,
+        "grid_size": grid_size,
+        "patch_size": cfg.patch_size,
+        "hidden_dim": cfg.hidden_dim,
+        "depth": cfg.depth,
+        "mlp_dim": cfg.mlp_dim,
+        "c_out": cfg.c_out,
+        "out_conv": cfg.out_conv,
+    }
     if isinstance(cfg, GFCTConfig):
-        return GFCTransformer(
-            in_channels=in_channels,
-            grid_size=grid_size,
-            patch_size=cfg.patch_size,
-            hidden_dim=cfg.hidden_dim,
-            depth=cfg.depth,
-            heads=cfg.heads,
-            dim_head=cfg.dim_head,
-            mlp_dim=cfg.mlp_dim,
-            c_out=cfg.c_out,
-            out_conv=cfg.out_conv,
-        )
-    if isinstance(cfg, GFCMConfig):
-        return GFCMixer(
-            in_channels=in_channels,
-            grid_size=grid_size,
-            patch_size=cfg.patch_size,
-            hidden_dim=cfg.hidden_dim,
-            depth=cfg.depth,
-            token_mlp_dim=cfg.token_mlp_dim,
-            mlp_dim=cfg.mlp_dim,
-            c_out=cfg.c_out,
-            out_conv=cfg.out_conv,
-        )
-    return RNF(in_channels=in_channels, kind=cfg.kind, blocks=cfg.blocks, widths=cfg.widths)
+        return GFCTransformer(**gfc, heads=cfg.heads, dim_head=cfg.dim_head)
+    return GFCMixer(**gfc, token_mlp_dim=cfg.token_mlp_dim)
 
 
 def build_head(cfg: HeadConfig | RowRefHeadConfig, in_channels: int, grid_size: int) -> nn.Module:
