@@ -8,7 +8,7 @@ from torch import nn
 from torch.utils.flop_counter import FlopCounterMode
 
 from klane.config.model import model_config
-from klane.constants import NUM_PILLARS, PILLAR_FEATURES, POINTS_PER_PILLAR
+from klane.constants import GRID_ROWS, NUM_PILLARS, PILLAR_FEATURES, POINTS_PER_PILLAR
 from klane.models.build import build, build_backbone, build_head, build_model
 
 
@@ -24,12 +24,12 @@ def dummy_batch(
     one filled pillar per cell (all 20736 cells for the default 144 grid) with random point features."""
     if device is None:
         device = next(model.parameters()).device
-    g = getattr(model, "grid_size", 144)
+    g = getattr(model, "grid_size", GRID_ROWS)
     gen = torch.Generator().manual_seed(seed)
     if str(device) == "meta":
         if model.input_kind == "proj":
             return {"proj": torch.empty(batch_size, 3, 8 * g, 8 * g, device="meta")}
-        p = g * g if g != 144 else NUM_PILLARS
+        p = g * g if g != GRID_ROWS else NUM_PILLARS
         return {
             "pillars": torch.empty(batch_size, p, POINTS_PER_PILLAR, PILLAR_FEATURES, device="meta"),
             "pillar_indices": torch.zeros(batch_size, p, 3, dtype=torch.int32, device="meta"),

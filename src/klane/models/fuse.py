@@ -20,6 +20,7 @@ import itertools
 import torch
 from torch import Tensor, nn
 
+from klane.constants import GRID_ROWS
 from klane.models.backbones.gfc import _GFC, unpatchify
 from klane.models.contract import check_batch, to_label_orientation
 
@@ -154,7 +155,7 @@ class _AutocastWrapper(nn.Module):
         self.dtype = dtype
         self.channels_last = channels_last
         self.input_kind = model.input_kind
-        self.grid_size = getattr(model, "grid_size", 144)
+        self.grid_size = getattr(model, "grid_size", GRID_ROWS)
         self.name = getattr(model, "name", "custom")
 
     def forward(self, batch: dict) -> dict[str, Tensor]:
