@@ -15,7 +15,8 @@ from klane.vis import draw_lanes_on_camera, lane_colour, overlay_grid, save_png
 
 
 def calib(**kw):
-    values = dict(fx=1000.0, fy=1000.0, px=960.0, py=600.0, roll=0.0, pitch=0.0, yaw=0.0, x=0.0, y=0.0, z=0.0)
+    values = {"fx": 1000.0, "fy": 1000.0, "px": 960.0, "py": 600.0, "roll": 0.0, "pitch": 0.0, "yaw": 0.0, "x": 0.0}
+    values |= {"y": 0.0, "z": 0.0}
     values.update(kw)
     return Calibration(**values)
 
@@ -28,7 +29,7 @@ def test_project_identity_hand_computed():
 
 
 def test_project_translation_and_rotation_order():
-    uv, valid = project_to_image(calib(x=1.0, y=0.5), np.array([[9.0, 0.0, 0.0]]))
+    uv, _ = project_to_image(calib(x=1.0, y=0.5), np.array([[9.0, 0.0, 0.0]]))
     np.testing.assert_allclose(uv[0], [910.0, 600.0])  # p_c = (10, 0.5, 0)
     # R = Rz(yaw) Ry(pitch) Rx(roll): roll 90 takes (0, 1, 0) to (0, 0, 1), yaw 90 keeps it there.
     # (The other order, Rx Rz, would give (-1, 0, 0).)
