@@ -21,7 +21,7 @@ import torch
 from torch import Tensor, nn
 
 from klane.models.backbones.gfc import _GFC, unpatchify
-from klane.models.contract import check_batch, to_label_orientation
+from klane.models.contract import as_batch, to_label_orientation
 
 
 def _fold_pair(layer: nn.Module, bn: nn.Module) -> None:
@@ -122,7 +122,7 @@ class FusedLaneNet(nn.Module):
         self.name = name
 
     def forward(self, batch: dict) -> dict[str, Tensor]:
-        check_batch(batch, self.input_kind, self.grid_size)
+        batch = as_batch(batch, self.input_kind, self.grid_size, next(self.parameters(), None))
         if self.input_kind == "proj":
             features = self.encoder(batch["proj"])
         else:
@@ -158,7 +158,7 @@ class _AutocastWrapper(nn.Module):
         self.name = getattr(model, "name", "custom")
 
     def forward(self, batch: dict) -> dict[str, Tensor]:
-        if self.channels_last and "proj" in batch:
+        if self.channels_last and isinstance(batch.get("proj"), Tensor) and batch["proj"].dim() == 4:
             batch = {**batch, "proj": batch["proj"].contiguous(memory_format=torch.channels_last)}
         with torch.autocast("cuda", dtype=self.dtype):
             out = self.model(batch)

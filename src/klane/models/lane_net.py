@@ -4,13 +4,17 @@
 "pillar_indices": (B, P, 3) int} for the pillar encoder (G = grid size, 144) and returns, in train and eval alike,
 {"conf": (B, G, G) probability after sigmoid, "cls_logits": (B, 7, G, G) logits, background last}, both in LABEL
 orientation (the network works in projection orientation; outputs are flipped in both axes at the end).
+
+One frame may be given without its batch axis ({"proj": (3, 8G, 8G)}, e.g. ``klane.bev.project(points)``), and numpy
+arrays in place of tensors (moved to the network's device and float dtype); the outputs then have B = 1. Anything
+else gets a one-line error saying what the network takes.
 """
 
 from __future__ import annotations
 
 from torch import Tensor, nn
 
-from klane.models.contract import INPUT_KEYS, check_batch, to_label_orientation
+from klane.models.contract import INPUT_KEYS, as_batch, to_label_orientation
 from klane.models.fuse import fuse_model
 
 
@@ -31,8 +35,8 @@ class LaneNet(nn.Module):
         self.config = None  # set by klane.models.build
 
     def encode(self, batch: dict) -> Tensor:
-        """Encoder map (B, C, G, G) in projection orientation."""
-        check_batch(batch, self.input_kind, self.grid_size)
+        """Encoder map (B, C, G, G) in projection orientation (``batch`` as ``model(batch)`` takes it)."""
+        batch = as_batch(batch, self.input_kind, self.grid_size, next(self.parameters(), None))
         if self.input_kind == "proj":
             return self.encoder(batch["proj"])
         return self.encoder(batch["pillars"], batch["pillar_indices"])

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
+import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
@@ -20,9 +21,23 @@ from klane.constants import BACKGROUND, NUM_CLASSES, NUM_LANES
 from klane.models.heads.row_ref import RowRefHead
 
 
+def as_label_batch(label, device: torch.device | str | None = None) -> Tensor:
+    """A K-Lane label as the losses take it: a tensor (a numpy array is converted) of shape (B, G, G + 6); one
+    frame's (G, G + 6) label gets a batch axis of 1 (as a network's output does for one unbatched frame)."""
+    if isinstance(label, np.ndarray):
+        label = torch.from_numpy(np.ascontiguousarray(label))
+    if not isinstance(label, Tensor):
+        raise TypeError(f"label is a {type(label).__name__}; expected a (B, G, G + 6) or (G, G + 6) tensor or array")
+    if label.dim() == 2:
+        label = label.unsqueeze(0)
+    return label if device is None else label.to(device)
+
+
 def targets_from_label(label: Tensor, grid_cols: int = 144) -> tuple[Tensor, Tensor]:
-    """(B, G, G + 6) uint8 label (label orientation; 0..5 lane ids, 255 background) ->
-    (conf target (B, G, G) float 0/1, class target (B, G, G) int64 with background = 6)."""
+    """(B, G, G + 6) uint8 label (label orientation; 0..5 lane ids, 255 background; a numpy array or one frame's
+    (G, G + 6) label is taken too) -> (conf target (B, G, G) float 0/1, class target (B, G, G) int64 with
+    background = 6)."""
+    label = as_label_batch(label)
     if label.dim() != 3 or label.shape[-1] < grid_cols:
         raise ValueError(f"label has shape {tuple(label.shape)}, expected (B, {grid_cols}, {grid_cols + NUM_LANES})")
     grid = label[..., :grid_cols].long()  # (B, G, G)
@@ -46,13 +61,14 @@ def lane_loss(out: dict[str, Tensor], label: Tensor) -> tuple[Tensor, dict[str, 
 
     Args:
         out: model output, "conf" (B, G, G) probability and "cls_logits" (B, 7, G, G), label orientation.
-        label: (B, G, G + 6) uint8 K-Lane labels (the first G columns are the grid).
+        label: (B, G, G + 6) uint8 K-Lane labels (the first G columns are the grid); a numpy array, or one frame's
+            (G, G + 6) label for an output with B = 1, is taken too.
 
     Returns:
         (total, {"dice": dice, "ce": ce}) scalar tensors.
     """
     conf, logits = out["conf"], out["cls_logits"]
-    conf_t, cls_t = targets_from_label(label.to(conf.device), conf.shape[-1])
+    conf_t, cls_t = targets_from_label(as_label_batch(label, conf.device), conf.shape[-1])
     if conf_t.shape != conf.shape:
         raise ValueError(f"label grid {tuple(conf_t.shape)} does not match the output {tuple(conf.shape)}")
     dice = soft_dice(conf.float(), conf_t)
@@ -84,11 +100,11 @@ def row_loss(
     Args:
         out: RowRefNet output (label orientation): "row_ext_logits" (B, K, G, 2), "row_cls_logits" (B, K, G, G)
             and the same with the "stage1_" prefix.
-        label: (B, G, G + 6) uint8 K-Lane labels.
+        label: (B, G, G + 6) uint8 K-Lane labels (or as ``lane_loss`` takes them).
     """
     logits = out["row_cls_logits"]
     k, g = logits.shape[1], logits.shape[-1]
-    lane_row, empty_row, column = row_targets(label.to(logits.device), g, k)
+    lane_row, empty_row, column = row_targets(as_label_batch(label, logits.device), g, k)
     rows = lane_row.sum()
     parts = {}
     for name, prefix in (("", "stage1_"), ("2", "")):
