@@ -92,20 +92,46 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+# Third-party loggers whose INFO lines are noise to a user (matplotlib's "Using categorical units ..." per chart);
+# their warnings still show, and --verbose shows everything.
+_QUIET_LOGGERS = ("matplotlib", "PIL")
+
+
+def _configure_logging(verbose: bool) -> None:
+    logging.basicConfig(level=logging.DEBUG if verbose else logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    if not verbose:
+        for name in _QUIET_LOGGERS:
+            logging.getLogger(name).setLevel(logging.WARNING)
+
+
+def _closed_pipe() -> int:
+    """stdout's reader went away (``klane infer ... | head``): stop quietly, as Unix tools do. stdout is pointed at
+    /dev/null so that the interpreter's final flush does not raise a second BrokenPipeError."""
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        os.close(devnull)
+    except (OSError, ValueError, AttributeError):  # stdout without a file descriptor (a test's capture)
+        pass
+    return 141  # 128 + SIGPIPE, what a shell reports for a tool killed by a closed pipe
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    logging.basicConfig(
-        level=logging.DEBUG if args.verbose else logging.INFO, format="%(levelname)s %(name)s: %(message)s"
-    )
+    _configure_logging(args.verbose)
     if not getattr(args, "_run", None):
         parser.print_help()
         return 0
     try:
-        return int(args._run(args) or 0)
+        code = int(args._run(args) or 0)
+        sys.stdout.flush()  # a closed pipe shows here, inside the handler below, not at interpreter exit
+        return code
     except KeyboardInterrupt:
         print(f"klane {args.command}: interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:
+        return _closed_pipe()
     except Exception as exc:
         message = input_error_message(exc)
         if message is None or os.environ.get("KLANE_TRACEBACK"):  # a bug, or asked to debug: the traceback

@@ -76,11 +76,16 @@ def test_cli_table_json_and_charts(tree, tmp_path, capsys):
     assert main(["stats", str(root), "--json"]) == 0
     printed = json.loads(capsys.readouterr().out)
     assert printed == json.loads(json.dumps(dataset_stats(DatasetIndex(root))))
+    assert main(["stats", str(root)]) == 0
+    assert f"| test | {printed['splits']['test']} |" in capsys.readouterr().out
     out = tmp_path / "stats"
     assert main(["stats", str(root), "--out", str(out)]) == 0
-    text = capsys.readouterr().out
-    assert f"| test | {printed['splits']['test']} |" in text
+    captured = capsys.readouterr()
+    # with --out the table goes to stats.md and the terminal gets one line (no table, no matplotlib log lines)
+    assert captured.out.strip().splitlines() == [captured.out.strip()] and "wrote stats.json" in captured.out
+    assert "|" not in captured.out and "matplotlib" not in captured.err
     assert json.loads((out / "stats.json").read_text()) == printed
     assert (out / "stats.md").read_text().startswith("# Dataset statistics")
+    assert f"| test | {printed['splits']['test']} |" in (out / "stats.md").read_text()
     assert len(list(out.glob("stats_*.png"))) == 8
     assert main(["stats", str(tmp_path / "missing")]) == 2

@@ -23,11 +23,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--model", default="ckpt", choices=["ckpt", "heuristic"],
                         help="'heuristic' runs klane.heuristic.HeuristicDetector instead of a network")
     parser.add_argument("--data-root", required=True, help="K-Lane tree")
-    parser.add_argument("--split", default="test", choices=LABELLED_SPLITS)
-    parser.add_argument("--out", help="output folder (default: eval-<split> next to the checkpoint)")
-    parser.add_argument("--batch-size", type=int, default=1)
+    parser.add_argument("--split", default="test", choices=LABELLED_SPLITS, help="labelled split to score (default test)")
+    parser.add_argument("--out", help="output folder (default: eval-<split> next to the checkpoint; required with "
+                        "--model heuristic, which has no checkpoint folder)")
+    parser.add_argument("--batch-size", type=int, default=1, help="frames per forward pass (default 1, as the FPS of "
+                        "the paper is measured)")
     parser.add_argument("--device", default=None, help="cpu | cuda (default: cuda when available)")
-    parser.add_argument("--workers", type=int, default=0)
+    parser.add_argument("--workers", type=int, default=0,
+                        help="DataLoader worker processes that read and prepare frames (default 0: in this process)")
     parser.add_argument("--no-fuse", action="store_true", help="evaluate the unfused model")
     parser.add_argument("--max-frames", type=int, default=None, help="only the first N frames of the split")
     parser.add_argument("--overwrite", action="store_true",
@@ -65,8 +68,9 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError(f"--workers {args.workers}: expected >= 0")
     if args.model != "heuristic" and not args.ckpt:
         raise ValueError("give --ckpt CKPT (or --model heuristic)")
-    out = Path(args.out or (f"eval-heuristic-{args.split}" if args.model == "heuristic"
-                            else Path(args.ckpt).parent / f"eval-{args.split}"))  # fmt: skip
+    if args.model == "heuristic" and not args.out:  # no checkpoint folder to write beside: never the current folder
+        raise ValueError("--model heuristic needs --out DIR (where its predictions, table.md and metrics.json go)")
+    out = Path(args.out or Path(args.ckpt).parent / f"eval-{args.split}")
     check_output_folder(out, OUTPUTS, overwrite=args.overwrite)  # before loading and predicting
     if foreign := foreign_files(out / "predictions", ("*.npz",)):
         raise ValueError(f"{foreign[0]}: not written by klane eval; refusing to replace {out / 'predictions'}")

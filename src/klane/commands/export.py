@@ -38,6 +38,14 @@ def onnx_opsets() -> tuple[int, int]:
         return 7, 17
 
 
+def require_onnx() -> None:
+    """--onnx needs the onnx package (torch's exporter builds the graph with it): say which extra installs it."""
+    try:
+        import onnx  # noqa: F401
+    except ImportError:
+        raise ValueError("--onnx needs the onnx package, which is not installed: pip install 'klane[onnx]'") from None
+
+
 def run(args: argparse.Namespace) -> int:
     from klane.engine.export import export_onnx_checked
     from klane.models import load_checkpoint  # torch: only when the command runs
@@ -46,6 +54,8 @@ def run(args: argparse.Namespace) -> int:
     outputs = [p for p in (args.onnx, args.safetensors) if p]
     if not outputs:
         raise ValueError("give --onnx OUT.onnx and/or --safetensors OUT.safetensors")
+    if args.onnx:
+        require_onnx()  # before the opset check, which would otherwise be blamed
     low, high = onnx_opsets()
     if args.onnx and not low <= args.opset <= high:
         raise ValueError(f"--opset {args.opset}: this torch exports ONNX opsets {low}..{high} (default 17)")

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import time
 
 from klane.config import set_fields
 from klane.constants import SPLITS
@@ -41,12 +42,19 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError(f"--workers {args.workers}; expected >= 1")
     params = parse_params(args.set)
     predictor = HeuristicPredictor(**dataclasses.asdict(params))
+    start = time.perf_counter()
     run = run_split(predictor, DatasetIndex(args.data_root), args.split, args.out, score=False,
                     overwrite=args.overwrite, workers=args.workers, progress=True)  # fmt: skip
-    per_frame = run.seconds / max(1, len(run.predicted))
-    fps = 1.0 / per_frame if per_frame > 0 else float("inf")
-    print(
-        f"wrote {len(run.predicted)} predictions to {args.out} ({per_frame * 1000:.1f} ms a frame, "
-        f"{fps:.1f} FPS detection on one core); {len(run.skipped)} frames without a point cloud skipped"
-    )
+    print(timing_line(len(run.predicted), run.seconds, time.perf_counter() - start, args.workers, args.out))
+    if run.skipped:
+        print(f"{len(run.skipped)} frames without a point cloud skipped")
     return 0
+
+
+def timing_line(frames: int, detect_s: float, wall_s: float, workers: int, out: str) -> str:
+    """What a run cost: the detector alone (summed over frames, one core) and the whole run per frame (reading the
+    point cloud, detecting and writing the prediction, wall clock over ``workers`` processes)."""
+    n = max(1, frames)
+    procs = "1 process" if workers == 1 else f"{workers} processes"
+    return (f"wrote {frames} predictions to {out}: the detector took {detect_s / n * 1000:.1f} ms a frame (one core); "
+            f"with reading the cloud and writing, {wall_s / n * 1000:.0f} ms a frame ({procs}, wall clock)")

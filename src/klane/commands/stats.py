@@ -19,7 +19,8 @@ HELP = "dataset statistics of a K-Lane tree (table, JSON, PNG charts)"
 DESCRIPTION = (
     "Count the frames of a K-Lane tree (real or synthetic) per split, sequence, condition word, occlusion level "
     "and lane count, from the folder listing and the text files only (no point cloud is read). Prints a Markdown "
-    "table (or JSON with --json); with --out also writes stats.json, stats.md and PNG charts there."
+    "table (or JSON with --json); with --out it writes stats.json, stats.md and PNG charts there instead and prints "
+    "one line (JSON still with --json)."
 )
 
 
@@ -40,12 +41,17 @@ def run(args: argparse.Namespace) -> int:
     stats = dataset_stats(DatasetIndex(args.root))
     text = json.dumps(stats, indent=2)
     table = render_stats_table(stats)
-    print(text if args.json else table, end="\n" if args.json else "")
+    if args.json:
+        print(text)
+    elif not args.out:  # with --out the table is in stats.md: the terminal gets the summary line only
+        print(table, end="")
     if args.out:
         out = Path(args.out)
         atomic_write_text(out / "stats.json", text + "\n", overwrite=args.overwrite)
         atomic_write_text(out / "stats.md", table, overwrite=args.overwrite)
         charts = write_stats_charts(stats, out, overwrite=args.overwrite)
         # stdout holds only the JSON with --json (pipe it to jq); the note goes to stderr
-        print(f"wrote stats.json, stats.md and {len(charts)} charts to {out}", file=sys.stderr if args.json else None)
+        splits = ", ".join(f"{n} {split}" for split, n in stats["splits"].items())
+        print(f"{stats['num_frames']} frames ({splits}): wrote stats.json, stats.md and {len(charts)} charts to {out}",
+              file=sys.stderr if args.json else None)
     return 0

@@ -7,7 +7,7 @@ import time
 import traceback
 from pathlib import Path
 
-from klane.config import apply_overrides, load_preset
+from klane.config import apply_overrides, load_preset, preset_names
 from klane.errors import KlaneError
 
 NAME = "train"
@@ -15,7 +15,8 @@ HELP = "train a network from a preset (klane/presets/) or a .py config; --resume
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--config", help="preset name (klane/presets/<name>.py, see README) or path to a .py file")
+    parser.add_argument("--config", help="a preset (" + ", ".join(preset_names()) + "; docs/training.md) or the "
+                        "path of a .py file defining config()")
     parser.add_argument("--data-root", help="K-Lane tree to train on (overrides data.data_root)")
     parser.add_argument("--out", help="run folder (default runs/<config name>-<time>)")
     parser.add_argument("--epochs", type=int, help="override train.epochs")
@@ -26,7 +27,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="override config fields, e.g. train.lr=3e-4 model.backbone.hidden_dim=128")
     parser.add_argument("--resume", metavar="RUN_DIR", help="continue the run in RUN_DIR from its last.pt")
     parser.add_argument("--overwrite", action="store_true",
-                        help="start a new run in an --out that holds one (its checkpoints and log are replaced)")
+                        help="start a new run in an --out that holds one; the old run's last.pt, best.pt and "
+                        "metrics.jsonl are kept beside it as numbered backups (last.pt.1.bak, ...)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 

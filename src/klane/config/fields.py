@@ -2,10 +2,10 @@
 
 ``--set train.lr=3e-4 model.backbone.depth=5``, config.json, a checkpoint's config and ``build(name, backbone=...)``
 all go through ``set_fields``: each value is checked against the field's type hint (int -> float and list -> tuple
-are the only conversions), unknown keys are errors listing the valid ones, and a dataclass's own ``__post_init__``
-checks its values. A section (a nested dataclass) is updated key by key from a dict, or replaced by an instance of
-one of its types. A dataclass with a ``named(name)`` classmethod (the model config) starts over from that name's
-defaults when its ``name`` changes.
+are the only conversions; a boolean field also takes the words true/false in any letter case), unknown keys are
+errors listing the valid ones, and a dataclass's own ``__post_init__`` checks its values. A section (a nested
+dataclass) is updated key by key from a dict, or replaced by an instance of one of its types. A dataclass with a
+``named(name)`` classmethod (the model config) starts over from that name's defaults when its ``name`` changes.
 """
 
 from __future__ import annotations
@@ -18,6 +18,8 @@ from collections.abc import Iterable, Mapping
 from typing import Any
 
 from klane.errors import ConfigKeyError, ConfigTypeError, InputError
+
+_BOOL_WORDS = {"true": True, "false": False}  # a boolean field also takes these words in any letter case
 
 
 def parse_value(text: str) -> Any:
@@ -52,6 +54,8 @@ def check_type(key: str, value: Any, hint: Any) -> Any:
     elif hint is int:
         if isinstance(value, int) and not isinstance(value, bool):
             return value
+    elif hint is bool and isinstance(value, str) and value.lower() in _BOOL_WORDS:
+        return _BOOL_WORDS[value.lower()]  # --set train.tensorboard=true (a bare word, not the literal True)
     elif hint in (str, bool, dict, list) or (dataclasses.is_dataclass(hint) and isinstance(hint, type)):
         if isinstance(value, hint):
             return value
