@@ -109,9 +109,9 @@ def test_demo_reduced_end_to_end(tmp_path, capsys):
     data = json.loads((out / "metrics.json").read_text())
     assert {"frames", "total", "conditions", "fps", "gflops"} <= set(data) and data["frames"] >= 1
     assert (out / "run" / "best.pt").exists() and (out / "table.md").exists()
-    pics = sorted(p.name for p in (out / "pictures").glob("*.png"))
-    assert "training_curve.png" in pics and any(p.startswith("bev_") for p in pics)
-    assert any(p.startswith("camera_") for p in pics)
+    pics = sorted(p.name for p in (out / "pictures").iterdir())
+    assert "training_curve.png" in pics and any(p.startswith("bev_") and p.endswith(".png") for p in pics)
+    assert any(p.startswith("camera_") and p.endswith(".jpg") for p in pics)  # photographs as JPEG
     summary = json.loads((out / "demo.json").read_text())
     assert summary["timings_s"]["total_s"] > 0
     assert "conf F1" in capsys.readouterr().out

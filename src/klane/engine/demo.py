@@ -2,7 +2,8 @@
 evaluate on the synthetic test split, and draw pictures. Re-running on the same folder resumes / reuses work.
 
 Folder layout: DIR/data (the synthetic tree + .klane_cache), DIR/run (the training run), DIR/predictions,
-DIR/metrics.json (klane evaluate's schema plus fps and gflops), DIR/table.md, DIR/pictures/*.png,
+DIR/metrics.json (klane evaluate's schema plus fps and gflops), DIR/table.md, DIR/pictures/ (bev_<ts>.png,
+camera_<ts>.jpg, training_curve.png),
 DIR/demo.json (timings of every stage and the settings used).
 """
 
@@ -17,7 +18,6 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from matplotlib.figure import Figure
 from PIL import Image
 from torch.utils.data import DataLoader
 
@@ -28,12 +28,12 @@ from klane.data import build_dataset
 from klane.data.batches import input_kind
 from klane.engine.predict import predict
 from klane.geometry.bev import render_bev_image
-from klane.geometry.labels import grid_of, label_to_polylines
 from klane.io import DatasetIndex, read_label, read_pcd
-from klane.io.prediction import lane_cells, lane_ids, read_prediction
+from klane.io.prediction import read_prediction
 from klane.models import build, load_checkpoint
 from klane.models.checkpoint import read_checkpoint
 from klane.train import resume, train
+from klane.vis.panels import render_camera_pair, render_prediction_bev, training_curve
 
 log = logging.getLogger(__name__)
 
@@ -68,55 +68,28 @@ def _warm_cache(cfg, kind: str, workers: int) -> None:
 
 def _curve(run_dir: Path, path: Path) -> Path:
     rows = [json.loads(x) for x in (run_dir / "metrics.jsonl").read_text().splitlines() if x.strip()]
-    steps = [r["step"] for r in rows if "loss" in r]
-    losses = [r["loss"] for r in rows if "loss" in r]
-    vals = [(r["step"], r["val"]["conf_f1"], r["val"]["cls_f1"]) for r in rows if "val" in r]
-    fig = Figure(figsize=(7, 4), dpi=100)  # no pyplot: no global figure state, no GUI backend
-    ax = fig.subplots()
-    ax.plot(steps, losses, color="tab:blue", label="train loss (dice + CE)")
-    ax.set_xlabel("step")
-    ax.set_ylabel("loss")
-    if vals:
-        ax2 = ax.twinx()
-        ax2.plot([v[0] for v in vals], [v[1] for v in vals], "o-", color="tab:green", label="val conf F1")
-        ax2.plot([v[0] for v in vals], [v[2] for v in vals], "s--", color="tab:orange", label="val cls F1")
-        ax2.set_ylabel("F1 (%)")
-        ax2.set_ylim(0, 100)
-        ax2.legend(loc="center right")
-    ax.legend(loc="upper right")
-    ax.set_title("klane demo: training curve")
-    fig.tight_layout()
-    return atomic_write_bytes(path, vis.figure_png(fig))
+    return atomic_write_bytes(path, vis.figure_png(training_curve(rows)))
 
 
 ROAD_Z_M = -1.55  # the simulator's lidar sits ~1.55 m above the road (sim.md), so paint lies near z = -1.55
 
 
 def _pictures(index, pred_dir: Path, out: Path, count: int) -> list[Path]:
+    """bev_<ts>.png (BEV | ground truth | prediction) and camera_<ts>.jpg (ground truth above the prediction) of
+    the first ``count`` labelled test frames; the drawing is klane.vis.panels'."""
     written = []
     records = [r for r in index.split("test") if r.has("label") and r.has("pc")][:count]
-    # bev_<ts>.png: the labelling view | ground truth | prediction; camera_<ts>.png: ground truth dots above,
-    # predicted lanes (per lane, runs of consecutive grid rows ordered by x) below, both on the road plane.
     for record in records:
         pred = read_prediction(pred_dir / f"{record.ts}.npz")
         label = read_label(record.paths["label"])
         base = render_bev_image(read_pcd(record.paths["pc"]))  # (1152, 576, 3) label orientation
-        confident = lane_cells(pred["conf"])
-        grid = lane_ids(pred["conf"], pred["cls"])
-        predicted = vis.overlay_grid(base, grid, 0.8)
-        # Lane cells (conf > 0.5) whose class is background are drawn white: the conf map is the headline metric.
-        no_class = np.repeat(np.repeat(confident & (grid == 255), base.shape[0] // 144, 0), base.shape[1] // 144, 1)
-        predicted[no_class] = 255
-        sep = np.full((base.shape[0], 8, 3), 255, np.uint8)
-        panel = np.concatenate([base, sep, vis.overlay_grid(base, grid_of(label), 0.8), sep, predicted], axis=1)
-        written.append(vis.save_png(out / f"bev_{record.ts}.png", panel))
+        bev = render_prediction_bev(base, label, pred["conf"], pred["cls"])
+        written.append(vis.save_png(out / f"bev_{record.ts}.png", bev))
         calib = index.calibration(record.seq)
         if record.has("frontal_img") and calib is not None:
             img = np.asarray(Image.open(record.paths["frontal_img"]).convert("RGB"))
-            gt = vis.draw_lanes_on_camera(img, calib, label_to_polylines(label), z=ROAD_Z_M, style="dots")
-            pr = vis.draw_grid_on_camera(img, calib, grid, z=ROAD_Z_M)
-            sep = np.full((8, img.shape[1], 3), 255, np.uint8)
-            written.append(vis.save_png(out / f"camera_{record.ts}.png", np.concatenate([gt, sep, pr], axis=0)))
+            pair = render_camera_pair(img, calib, label, pred["conf"], pred["cls"], z=ROAD_Z_M)
+            written.append(vis.save_jpeg(out / f"camera_{record.ts}.jpg", pair))
     return written
 
 

@@ -1,18 +1,20 @@
 """Pictures of a captured Explanation (klane.models.explain): the BEV input with label and prediction, block
-heatmaps, the query patch's attention per block, and a RowRef network's lane-to-lane attention. RGB uint8 arrays; matplotlib (Agg, no pyplot) lays out the
-figures with titles. No torch.
+heatmaps, the query patch's attention per block, and a RowRef network's lane-to-lane attention. RGB uint8 arrays;
+matplotlib (Agg, no pyplot) lays out the figures with titles, colour bars and the lane legend. Heatmaps use
+klane.vis.panels.HEAT_CMAP, which shares no hue with the lane colours. No torch.
 """
 
 from __future__ import annotations
 
-import matplotlib
 import numpy as np
-from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.cm import ScalarMappable
+from matplotlib.colors import Normalize
 from matplotlib.figure import Figure
 
 from klane import constants as C
 from klane.geometry.bev import render_bev_image
-from klane.vis.render import overlay_grid
+from klane.vis.panels import HEAT_CMAP, lane_legend, render_panels
+from klane.vis.render import figure_rgb, overlay_grid
 
 NUM_CHANNELS_SHOWN = 4  # channels per block in the heatmap figure
 BEV_SCALE = 2  # BEV pictures at half the 1152 x 576 labelling resolution (8 cm pixels)
@@ -28,27 +30,28 @@ def bev_picture(points) -> np.ndarray:
 
 
 def render_input(bev_rgb: np.ndarray, label_grid: np.ndarray | None, pred_grid: np.ndarray) -> np.ndarray:
-    """BEV | BEV + label | BEV + prediction, side by side with titles: (H', W', 3) uint8."""
-    panels = [("BEV input", bev_rgb), ("label", overlay_grid(bev_rgb, label_grid) if label_grid is not None
-              else bev_rgb), ("prediction", overlay_grid(bev_rgb, pred_grid))]  # fmt: skip
-    return _figure([[p] for _, p in panels], [[t] for t, _ in panels], transpose=True)
+    """BEV | BEV + label | BEV + prediction, side by side with titles and the lane legend: (H', W', 3) uint8."""
+    label = overlay_grid(bev_rgb, label_grid) if label_grid is not None else bev_rgb
+    panels = [("BEV input", bev_rgb), ("label", label), ("prediction", overlay_grid(bev_rgb, pred_grid))]
+    return render_panels(panels, scale=1.0)
 
 
 def render_features(exp, channels: int = NUM_CHANNELS_SHOWN) -> np.ndarray:
-    """Heatmaps of the ``channels`` most varying channels of every block: one row per block."""
-    rows, titles = [], []
+    """Heatmaps of the ``channels`` most varying channels of every block, one row per block, each with a colour bar
+    of its activation values."""
+    cells = []
     for name, feat in zip(exp.block_names, exp.features):
         order = np.argsort(-feat.reshape(len(feat), -1).std(axis=1))[:channels]
-        rows.append([_heat(feat[c]) for c in order])
-        titles.append([f"{name} ch {c}" for c in order])
-    return _figure(rows, titles)
+        cells.append([(feat[c], f"{name} ch {c}", None) for c in order])
+    return _figure(cells, colourbar_label="activation")
 
 
 def render_attention(exp, bev_rgb: np.ndarray, label_grid: np.ndarray | None) -> np.ndarray:
-    """The query patch's head-averaged attention for every block over the BEV, labels and the query box."""
+    """The query patch's head-averaged attention for every block over the BEV, labels and the query box, with a
+    colour bar of the attention weights and the lane legend."""
     if not exp.query_maps:
         raise ValueError("no attention to draw: the model is not a GFC-T network or no query was given")
-    panels, titles = [], []
+    cells = []
     base = overlay_grid(bev_rgb, label_grid) if label_grid is not None else bev_rgb
     lanes = np.kron(np.asarray(label_grid) != C.BACKGROUND, np.ones((bev_rgb.shape[0] // exp.conf.shape[0],
                     bev_rgb.shape[1] // exp.conf.shape[1]), bool)) if label_grid is not None else None  # fmt: skip
@@ -62,9 +65,11 @@ def render_attention(exp, bev_rgb: np.ndarray, label_grid: np.ndarray | None) ->
         mixed = ((1 - alpha) * base + alpha * heat).astype(np.uint8)
         if lanes is not None:  # keep the lane colours crisp on top
             mixed[lanes] = base[lanes]
-        panels.append(_draw_box(mixed, exp.query, exp.patch_size, exp.conf.shape[0]))
-        titles.append(f"{name}: query ({exp.query[0]}, {exp.query[1]})")
-    return _figure([panels], [titles])
+        title = f"{name}: query ({exp.query[0]}, {exp.query[1]})"
+        cells.append((_draw_box(mixed, exp.query, exp.patch_size, exp.conf.shape[0]), title,
+                      Normalize(float(amap.min()), float(amap.max()))))  # fmt: skip
+    return _figure([cells], colourbar_label="attention (heads averaged)",
+                   legend=lane_legend([("query patch", (255, 255, 255))]))  # fmt: skip
 
 
 def render_lane_attention(exp) -> np.ndarray:
@@ -78,35 +83,33 @@ def render_lane_attention(exp) -> np.ndarray:
     ticks = [f"{i}" if exists[i] else f"{i}\nabsent" for i in range(k)]
     n = len(exp.lane_attention)
     fig = Figure(figsize=(3.6 * n, 3.8))
-    canvas = FigureCanvasAgg(fig)
     axes = fig.subplots(1, n, squeeze=False)[0]
     for j, (ax, attn) in enumerate(zip(axes, exp.lane_attention)):
         mean = np.asarray(attn, np.float64).mean(0)  # (K, K)
         both = exists[:, None] & exists[None, :]
         top = float(mean[both].max()) if both.any() else 1.0
-        cmap = matplotlib.colormaps["viridis"].with_extremes(bad=(0.82, 0.82, 0.82))
+        cmap = HEAT_CMAP.with_extremes(bad=(0.82, 0.82, 0.82))
         ax.imshow(np.ma.masked_array(mean, mask=~both), cmap=cmap, vmin=0.0, vmax=top, interpolation="nearest")
         for r in range(k):
             for c in range(k):
                 if exists[r] and exists[c]:
                     ax.text(c, r, f"{mean[r, c]:.2f}", ha="center", va="center", fontsize=7,
-                            color="white" if mean[r, c] < 0.6 * top else "black")  # fmt: skip
+                            color="white" if mean[r, c] < 0.45 * top else "black")  # fmt: skip
         ax.set_xticks(range(k), ticks, fontsize=7)
         ax.set_yticks(range(k), ticks, fontsize=7)
         ax.set_xlabel("attended lane", fontsize=8)
         ax.set_ylabel("attending lane", fontsize=8)
         ax.set_title(f"lane correlation block {j + 1} (heads averaged)", fontsize=8)
     fig.tight_layout()
-    canvas.draw()
-    return np.asarray(canvas.buffer_rgba())[..., :3].copy()
+    return figure_rgb(fig)
 
 
 def _heat(values: np.ndarray, size: tuple[int, int] | None = None) -> np.ndarray:
-    """Values (h, w) -> jet colours (H, W, 3) uint8, min-max normalised, nearest-upsampled to ``size``."""
+    """Values (h, w) -> HEAT_CMAP colours (H, W, 3) uint8, min-max normalised, nearest-upsampled to ``size``."""
     v = np.asarray(values, np.float64)
     span = v.max() - v.min()
     v = (v - v.min()) / span if span > 0 else np.zeros_like(v)
-    rgb = (matplotlib.colormaps["jet"](v)[..., :3] * 255).astype(np.uint8)
+    rgb = (HEAT_CMAP(v)[..., :3] * 255).astype(np.uint8)
     if size is not None:
         rgb = np.kron(rgb, np.ones((size[0] // v.shape[0], size[1] // v.shape[1], 1), np.uint8))
     return rgb
@@ -125,24 +128,35 @@ def _draw_box(img: np.ndarray, query: tuple[int, int], patch: int, grid_size: in
     return out
 
 
-def _figure(rows: list[list[np.ndarray]], titles: list[list[str]], transpose: bool = False) -> np.ndarray:
-    """Lay pictures out on a grid with titles; return the figure as (H, W, 3) uint8."""
-    if transpose:
-        rows = [list(r) for r in zip(*rows)]
-        titles = [list(t) for t in zip(*titles)]
+def _figure(rows: list[list[tuple]], colourbar_label: str, legend: list | None = None) -> np.ndarray:
+    """Lay panels out on a grid, each titled with its own colour bar; return the figure as (H, W, 3) uint8.
+
+    Each cell is (picture, title, norm): an RGB picture with the ``Normalize`` its colours were made with, or a
+    (h, w) array of values drawn with HEAT_CMAP (norm None: its own min..max)."""
     n_rows, n_cols = len(rows), max(len(r) for r in rows)
-    h, w = rows[0][0].shape[:2]
+    h, w = rows[0][0][0].shape[:2]
     panel_w = 3.0 if n_cols > 1 else 4.5  # inches; a lone panel (one-block network) gets more room
-    fig = Figure(figsize=(panel_w * n_cols, panel_w * h / w * n_rows + 0.4 * n_rows))  # no pyplot, no GUI backend
-    canvas = FigureCanvasAgg(fig)
+    ncol = min(len(legend), 4 * n_cols) if legend else 1
+    legend_in = 0.15 + 0.22 * -(-len(legend) // ncol) if legend else 0.0  # one line per ncol entries
+    fig = Figure(figsize=(panel_w * n_cols * 1.18, panel_w * h / w * n_rows + 0.4 * n_rows + legend_in))
     axes = fig.subplots(n_rows, n_cols, squeeze=False)
     for i in range(n_rows):
         for j in range(n_cols):
             ax = axes[i][j]
             ax.axis("off")
-            if j < len(rows[i]):
-                ax.imshow(rows[i][j], interpolation="nearest")
-                ax.set_title(titles[i][j], fontsize=8)
-    fig.tight_layout()
-    canvas.draw()
-    return np.asarray(canvas.buffer_rgba())[..., :3].copy()
+            if j >= len(rows[i]):
+                continue
+            picture, title, norm = rows[i][j]
+            if picture.ndim == 2:
+                image = ax.imshow(picture, cmap=HEAT_CMAP, interpolation="nearest")
+            else:
+                ax.imshow(picture, interpolation="nearest")
+                image = ScalarMappable(norm=norm, cmap=HEAT_CMAP)
+            bar = fig.colorbar(image, ax=ax, fraction=0.046, pad=0.02)
+            bar.ax.tick_params(labelsize=6)
+            bar.set_label(colourbar_label, fontsize=7)
+            ax.set_title(title, fontsize=8)
+    fig.tight_layout(rect=(0.0, legend_in / fig.get_figheight(), 1.0, 1.0))
+    if legend:
+        fig.legend(handles=legend, loc="lower center", ncol=ncol, fontsize=7, frameon=False)
+    return figure_rgb(fig)

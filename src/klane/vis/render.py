@@ -1,4 +1,4 @@
-"""Implementation of klane.vis (see the package docstring)."""
+"""Implementation of klane.vis's array renderers and image files (see the package docstring)."""
 
 from __future__ import annotations
 
@@ -153,3 +153,25 @@ def figure_png(fig, **savefig_args) -> bytes:
 def save_png(path: str | os.PathLike, rgb, overwrite: bool = True) -> Path:
     """Write ``rgb`` as a PNG file atomically."""
     return atomic_write_bytes(path, png_bytes(rgb), overwrite=overwrite)
+
+
+def jpeg_bytes(rgb, quality: int = 88) -> bytes:
+    """JPEG encoding of an (H, W, 3) uint8 array (photographs: a 1920 x 2408 camera pair is ~0.5 MB, not 3 MB)."""
+    arr = _as_rgb(rgb)
+    buf = io.BytesIO()
+    Image.fromarray(np.ascontiguousarray(arr)).save(buf, format="JPEG", quality=quality, optimize=True)
+    return buf.getvalue()
+
+
+def save_jpeg(path: str | os.PathLike, rgb, quality: int = 88, overwrite: bool = True) -> Path:
+    """Write ``rgb`` as a JPEG file atomically."""
+    return atomic_write_bytes(path, jpeg_bytes(rgb, quality), overwrite=overwrite)
+
+
+def figure_rgb(fig) -> np.ndarray:
+    """A matplotlib ``Figure`` (no pyplot) drawn with Agg: (H, W, 3) uint8."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    canvas = FigureCanvasAgg(fig)
+    canvas.draw()
+    return np.asarray(canvas.buffer_rgba())[..., :3].copy()
