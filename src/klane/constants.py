@@ -1,4 +1,4 @@
-"""Numbers and names of the K-Lane format and benchmark (../shared/spec/klane-format.md, benchmark.md), written
+"""Numbers and names of the K-Lane format and benchmark (docs/format.md, docs/benchmark.md), written
 once: geometry, file kinds and splits, condition words and the benchmark's condition groups, lane colours."""
 
 from __future__ import annotations
@@ -54,7 +54,7 @@ ROAD_CONDITIONS = ("urban", "highway")
 SHAPE_CONDITIONS = ("lightcurve", "curve", "merging")
 OCC_CONDITIONS = tuple(f"occ{i}" for i in range(7))
 CONDITION_WORDS = TIME_CONDITIONS + ROAD_CONDITIONS + SHAPE_CONDITIONS + OCC_CONDITIONS
-# Condition groups of the benchmark (benchmark.md "Aggregation"), in JSON order: the condition words, "normal" (a
+# Condition groups of the benchmark (docs/benchmark.md), in JSON order: the condition words, "normal" (a
 # test frame with none of the shape words) and "occ4-6" (occ4, occ5 or occ6 pooled).
 CONDITION_GROUPS = (
     "daylight", "night", "urban", "highway", "normal", "lightcurve", "curve", "merging",

@@ -1,4 +1,4 @@
-"""Scoring a split: per-frame F1 of every metric, then the mean per condition (benchmark.md "Aggregation").
+"""Scoring a split: per-frame F1 of every metric, then the mean per condition (docs/benchmark.md).
 
 1. Every frame of the split is scored on its own (``score_frame``): conf and cls with offset (the paper's pair),
    their strict variants and, when the prediction carries class logits, conf_by_cls and conf_cls_idx.

@@ -1,4 +1,4 @@
-"""K-Lane benchmark per-frame scores (../shared/spec/benchmark.md), vectorised. (Decoding network outputs and the
+"""K-Lane benchmark per-frame scores (docs/benchmark.md), vectorised. (Decoding network outputs and the
 prediction files are klane.io.prediction's.)
 
 All maps are 144 x 144 in label orientation. Neighbourhood of a cell = the 3 x 3 block centred on it.

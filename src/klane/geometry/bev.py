@@ -113,7 +113,7 @@ def project(points) -> np.ndarray:
 def pillarize(points) -> tuple[np.ndarray, np.ndarray]:
     """Build the recorder's pillar tensor (bev_tensor_<ts>.pickle without the leading batch dim).
 
-    Rules (klane-format.md): keep 0 <= x <= 46.08, -11.52 <= y <= 11.52, -3.5 <= z <= 0.5 (inclusive); group
+    Rules (docs/benchmark.md): keep 0 <= x <= 46.08, -11.52 <= y <= 11.52, -3.5 <= z <= 0.5 (inclusive); group
     points by the cell of their own x, y; a pillar holds its first 32 points in file order. Features per point:
     ``x - x_cell*0.32``, ``y - (y_cell*0.16 - 11.52)`` (the point's own cell), ``z - 2.0``,
     ``min(intensity, 128) / 128``, and x, y, z minus the mean of the pillar's (kept, at most 32) points.

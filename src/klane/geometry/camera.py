@@ -1,4 +1,4 @@
-"""Lidar -> front camera projection with the K-Lane calibration (klane-format.md, "Calibration").
+"""Lidar -> front camera projection with the K-Lane calibration (docs/format.md).
 
 A lidar point p maps to the camera as p_c = R p + t with R = Rz(yaw) Ry(pitch) Rx(roll) (degrees) and
 t = (x, y, z) metres. The camera frame keeps the lidar's axes (x forward, y left, z up), so

@@ -1,6 +1,6 @@
 """K-Lane label grids: geometry, existence columns, validation, polylines <-> label (pure numpy).
 
-Label orientation (klane-format.md): the grid is 144 x 144, row i at x = 0.32 * (144 - (i + 0.5)), col j at
+Label orientation (docs/conventions.md): the grid is 144 x 144, row i at x = 0.32 * (144 - (i + 0.5)), col j at
 y = 0.16 * (72 - (j + 0.5)); row 0 is farthest ahead, col 0 leftmost. A label file is (144, 150) uint8: columns
 0..143 the grid (255 background, k in 0..5 lane line k), columns 144 + k the row-wise existence of lane k
 (k when ABSENT in the row, 255 when present).

@@ -1,6 +1,6 @@
 """Where a frame's files live (``frame_paths``) and an index over a K-Lane tree (``DatasetIndex``).
 
-Layout (klane-format.md): ``train/seq_N/{pc,bev_tensor,bev_tensor_label,bev_image,bev_image_label,frontal_img}/``,
+Layout (docs/format.md): ``train/seq_N/{pc,bev_tensor,bev_tensor_label,bev_image,bev_image_label,frontal_img}/``,
 ``test/bev_tensor_label_<ts>.pickle`` and ``description_frames_test.txt``. The index only lists folders and
 parses the small text files; it never opens point clouds or pickles.
 """

@@ -1,4 +1,4 @@
-"""The invariants of a K-Lane label (klane-format.md, "Label"), checked without torch or the geometry code.
+"""The invariants of a K-Lane label (docs/format.md), checked without torch or the geometry code.
 
 ``klane.labels.validate_label`` (geometry part) may re-export :func:`validate_label_array`; io keeps its own
 copy here so that reading and checking labels never depends on the geometry package.

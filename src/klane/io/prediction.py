@@ -1,4 +1,4 @@
-"""Predictions: the decode rule of benchmark.md (written once, used everywhere) and the prediction file format.
+"""Predictions: the decode rule of the benchmark (docs/benchmark.md) (written once, used everywhere) and the prediction file format.
 
 A prediction is ``{"conf": (144, 144) float32 probability, "cls": (144, 144) uint8 lane ids 0..5 / 255[,
 "cls_logits": (7, 144, 144) float32, background last]}``, label orientation. The decode rule:
@@ -32,7 +32,7 @@ __all__ = [
     "write_prediction",
 ]
 
-CONF_THRESHOLD = 0.5  # benchmark.md: a cell is a lane cell when conf > 0.5
+CONF_THRESHOLD = 0.5  # docs/benchmark.md: a cell is a lane cell when conf > 0.5
 
 _SHAPE = (C.GRID_ROWS, C.GRID_COLS)
 _LOGITS_SHAPE = (C.NUM_CLASSES, *_SHAPE)
@@ -57,7 +57,7 @@ def lane_ids(conf, cls) -> np.ndarray:
 
 
 def decode(conf_prob, cls_logits=None) -> dict[str, np.ndarray]:
-    """Network output -> the benchmark's maps (benchmark.md), all (144, 144) uint8.
+    """Network output -> the benchmark's maps (docs/benchmark.md), all (144, 144) uint8.
 
     Args:
         conf_prob: (144, 144) lane probability (after sigmoid).

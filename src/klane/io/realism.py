@@ -1,9 +1,9 @@
-"""Lidar realism figures of a WRITTEN K-Lane tree (issue 11's table), counted the same way on sim and real data.
+"""Lidar realism figures of a WRITTEN K-Lane tree (the realism table of docs/sim.md), counted the same way on sim and real data.
 
 Everything is measured from the files a reader gets (``.pcd`` clouds and label pickles through klane.io), never
 from generator internals, so the same code runs on a real K-Lane tree. Numpy only.
 
-Counting rules (issue 11):
+Counting rules:
 - ground points: the published "down" slice, z in [-2.0, -1.2] m, with x > 0.02 m (K-Lane drops the (0, 0, 0)
   no-return points that way) inside the ROI |y| < 11.52 m; 7-30 m ahead unless a band says otherwise;
 - a point's label cell is the 144 x 144 grid cell holding it (``klane.geometry.labels.xy_to_cell``);

@@ -2,7 +2,7 @@
 
 Everything is measured from the files a reader gets (description_frames_test.txt, the .pcd clouds, the label
 grids), never from a generator's internals, so the same figures can be taken on a real K-Lane tree and on a
-K-Lane-Sim tree and set side by side (issue 11's table: real K-Lane has occ4/occ5/occ6 in 128/41/3 of about
+K-Lane-Sim tree and set side by side (docs/sim.md: real K-Lane has occ4/occ5/occ6 in 128/41/3 of about
 7.7k test frames, about 2 % with occ4 or more, and urban frames without a vehicle in the ROI are rare).
 
 - :func:`occlusion_counts` -- test frames per occlusion level, from description_frames_test.txt.
@@ -24,7 +24,7 @@ from klane.io.pcd import read_pcd
 from klane.io.pickles import read_label
 from klane.io.text import read_description, read_test_descriptions
 
-# What counts as "a vehicle in the ROI" (issue 11): non-ground points 0.35-2.35 m above a road at z ~ -1.55
+# What counts as "a vehicle in the ROI": non-ground points 0.35-2.35 m above a road at z ~ -1.55
 # (sensor frame), laterally between the outermost labelled lines, 0-46 m ahead, forming a cluster of at least
 # VEHICLE_MIN_POINTS points inside a CLUSTER_CELL_M x CLUSTER_CELL_M window (a car seen end-on at 46 m still
 # gives ~40 points on an OS2-64; a pole, a sign post or a few noise points do not).
@@ -34,7 +34,7 @@ LINE_MARGIN_M = 0.3  # keep this far inside the outermost lines (paint, kerb sto
 CLUSTER_CELL_M = 2.0  # cells of the occupancy grid; a cluster is any 2 x 2 block of cells (4 m x 4 m)
 VEHICLE_MIN_POINTS = 30
 
-# The label grid (klane-format.md): row i at x = 0.32 * (144 - (i + 0.5)), column j at y = 0.16 * (72 - (j + 0.5)).
+# The label grid (docs/format.md): row i at x = 0.32 * (144 - (i + 0.5)), column j at y = 0.16 * (72 - (j + 0.5)).
 _ROW_X = 0.32 * (144 - (np.arange(144) + 0.5))
 _COL_Y = 0.16 * (72 - (np.arange(144) + 0.5))
 

@@ -1,4 +1,4 @@
-"""Losses (models.md).
+"""Losses (docs/networks.md).
 
 - ``lane_loss``, the grid-segmentation head's: soft dice on the confidence over the whole batch plus cross-entropy
   over the 7 classes at every cell (background = class 6).

@@ -1,7 +1,7 @@
 """Load checkpoints of the published K-Lane implementation: LLDN-GFC Proj28-GFC-T3 with the grid-seg head, and the
 RowRef network (the same trunk with the row-wise lane correlation head, ``-rowref`` names; second part below).
 
-The published layouts are listed key by key in shared/compat/official-proj28-gfc-t3-seg.keys.txt and
+The published layouts are listed key by key in tests/models/data/official-proj28-gfc-t3-seg.keys.txt and
 official-proj28-gfc-t3-rowref.keys.txt. ``KEY_NAMES`` / ``ROW_KEY_NAMES`` map each published name onto ours;
 ``conv1.*`` (an unused 144 -> 144 conv of the published model) is knowingly ignored. Loading is strict: every
 published key must map (or be ignored), every one of our keys must be filled, and every shape must match; the first

@@ -1,6 +1,6 @@
 """Front camera: per-pixel ray casting of the same scene at reduced resolution, shaded, upscaled, JPEG.
 
-The calibration follows klane-format.md: p_cam = R p_lidar + t, R = Rz(yaw) Ry(pitch) Rx(roll) in degrees,
+The calibration follows docs/format.md: p_cam = R p_lidar + t, R = Rz(yaw) Ry(pitch) Rx(roll) in degrees,
 u = px - fx * y_c / x_c, v = py - fy * z_c / x_c (the camera frame keeps the lidar's axes, x forward).
 """
 

@@ -1,4 +1,4 @@
-"""Global feature correlators (models.md): patchify -> linear to N_h -> blocks -> unflatten -> 1x1 conv to C_out.
+"""Global feature correlators (docs/networks.md): patchify -> linear to N_h -> blocks -> unflatten -> 1x1 conv to C_out.
 
 Patches are p x p (8 by default); a patch is flattened in (row-in-patch, col-in-patch, channel) order and tokens
 are ordered row-major over the patch grid. The unflatten is the exact inverse with N_h / p^2 channels.

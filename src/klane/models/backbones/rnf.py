@@ -7,7 +7,7 @@ downsampling factor; a 1x1 conv where there is none) and the five are concatenat
 sum(widths) = 768 channels for the head.
 
 Depth = 3x3 conv layers of the stages: 5 stage convs + 2 per residual block. The spec's depths map to residual
-blocks per stage as RNF_BLOCKS below: 23 = (1, 2, 2, 2, 2) as written in models.md, 13 = (1, 1, 1, 1, 0);
+blocks per stage as RNF_BLOCKS below: 23 = (1, 2, 2, 2, 2) as the published architecture describes, 13 = (1, 1, 1, 1, 0);
 8 (odd, so not reachable as 5 + 2k) is taken as (1, 0, 0, 0, 0), i.e. 7 stage convs + the FPN.
 """
 

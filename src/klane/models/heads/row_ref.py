@@ -1,4 +1,4 @@
-"""Row-wise lane correlation head (models.md "Row-wise lane correlation head"; the published ``RowSharNotReducRef``).
+"""Row-wise lane correlation head (docs/networks.md; the published ``RowSharNotReducRef``).
 
 Everything here works in projection orientation on the backbone's F x G x G map (F = 8, G = 144 for the
 published network); ``RowRefNet`` (models/row_net.py) flips the outputs to label orientation.
