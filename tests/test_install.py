@@ -21,13 +21,15 @@ PROBE = """
 import json, sys
 from pathlib import Path
 sys.path.insert(0, sys.argv[1])
+import importlib.metadata
 import klane, klane.app
 from klane.config import load_preset, preset_names
 names = preset_names()
 loaded = [load_preset(name).name for name in names]
 static = sorted(p.name for p in (Path(klane.app.__file__).parent / "static").iterdir() if p.is_file())
 print(json.dumps({"file": klane.__file__, "presets": names, "loaded": loaded, "static": static,
-                  "torch": "torch" in sys.modules}))
+                  "torch": "torch" in sys.modules, "version": klane.__version__,
+                  "dist_version": importlib.metadata.version("klane")}))
 """
 
 
@@ -36,7 +38,7 @@ def test_wheel_install_finds_presets_and_static_files(tmp_path):
     source = tmp_path / "source"
     # A copy, so the build writes its build/ and egg-info folders there and not into the checkout.
     shutil.copytree(REPO / "src", source / "src", ignore=shutil.ignore_patterns("__pycache__", "*.egg-info"))
-    for name in ("pyproject.toml", "README.md"):
+    for name in ("pyproject.toml", "README.md", "LICENSE"):
         shutil.copy(REPO / name, source / name)
     target = tmp_path / "site"
     proc = subprocess.run(
@@ -55,6 +57,7 @@ def test_wheel_install_finds_presets_and_static_files(tmp_path):
     assert found["loaded"] == [load_name(n) for n in SOURCE_PRESETS]
     assert found["static"] == SOURCE_STATIC and "index.html" in found["static"]
     assert not found["torch"]
+    assert found["dist_version"] == found["version"] == "0.2.0"  # one source: klane.__version__
 
 
 def load_name(preset: str) -> str:
