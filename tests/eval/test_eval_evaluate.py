@@ -150,7 +150,7 @@ def test_cli_evaluate(tree, tmp_path, monkeypatch, capsys):
     rc = main(["evaluate", "--data-root", str(tmp_path), "--pred-dir", str(pred_dir), "--json", str(out_json)])
     assert rc == 0
     text = capsys.readouterr().out
-    assert "3 test frames" in text and "| ours | 66.7/55.6 |" in text
+    assert "3 test frames" in text and f"| {pred_dir.name} | 66.7/55.6 |" in text  # the row: the folder's name
     data = json.loads(out_json.read_text())
     assert data["frames"] == 3 and data["conditions"]["curve"]["conf"] == pytest.approx(100.0)
     (pred_dir / "000001000000003.npz").unlink()
@@ -175,7 +175,7 @@ def test_cli_evaluate_on_a_real_layout(tmp_path, capsys):
         M.write_prediction(pred_dir / f"{ts}.npz", p["conf"], p["cls"])
     out_json = tmp_path / "m.json"
     assert main(["evaluate", "--data-root", str(root), "--pred-dir", str(pred_dir), "--json", str(out_json)]) == 0
-    assert "| ours | 66.7/55.6 | 50.0/50.0 | 100.0/66.7 |" in capsys.readouterr().out
+    assert "| pred | 66.7/55.6 | 50.0/50.0 | 100.0/66.7 |" in capsys.readouterr().out  # named after --pred-dir
     data = json.loads(out_json.read_text())
     assert data["frames"] == 3 and data["conditions"]["occ4-6"]["conf"] == pytest.approx(50.0)
     # The train split holds the one train label; its prediction is missing.

@@ -115,8 +115,8 @@ def test_cli_table_and_json_show_strict_class_scores(tree, tmp_path, monkeypatch
     text = capsys.readouterr().out
     # Total, Day, Night columns of the class-derived rows: conf_by_cls/conf_cls_idx, then their strict variants.
     by_cls = 100 * (1 + 192 / (192 + 71 + 46)) / 2
-    assert f"| ours (by cls) | 100.0/{by_cls:.1f} | 100.0/100.0 | 100.0/{100 * 192 / 309:.1f} |" in text
-    assert "| ours (by cls, strict) | 75.0/60.0 | 100.0/100.0 | 50.0/20.0 |" in text
+    assert f"| {pred_dir.name} (by cls) | 100.0/{by_cls:.1f} | 100.0/100.0 | 100.0/{100 * 192 / 309:.1f} |" in text
+    assert f"| {pred_dir.name} (by cls, strict) | 75.0/60.0 | 100.0/100.0 | 50.0/20.0 |" in text
     data = json.loads(out_json.read_text())
     assert data["total"]["conf_cls_idx_strict"] == pytest.approx(60.0)
     assert data["conditions"]["night"]["conf_by_cls_strict"] == pytest.approx(50.0)
