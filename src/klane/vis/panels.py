@@ -12,6 +12,7 @@ heat colour map every heatmap uses.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import TYPE_CHECKING
 
 import numpy as np
 from matplotlib.colors import LinearSegmentedColormap
@@ -19,10 +20,12 @@ from matplotlib.figure import Figure
 from matplotlib.patches import Patch
 
 from klane.constants import BACKGROUND, LANE_COLOURS, NUM_LANES
-from klane.geometry.camera import CalibrationLike
 from klane.geometry.labels import grid_of, label_to_polylines
 from klane.io.prediction import lane_cells, lane_ids
 from klane.vis.render import draw_grid_on_camera, draw_lanes_on_camera, figure_rgb, overlay_grid
+
+if TYPE_CHECKING:
+    from klane.io import Calibration
 
 __all__ = [
     "HEAT_CMAP",
@@ -92,7 +95,7 @@ def render_prediction_bev(bev_rgb: np.ndarray, label: np.ndarray, conf: np.ndarr
     return render_panels(panels, legend_extra=[("lane cell, no class", NO_CLASS_COLOUR)])
 
 
-def render_camera_pair(img: np.ndarray, calib: CalibrationLike, label: np.ndarray, conf: np.ndarray,
+def render_camera_pair(img: np.ndarray, calib: Calibration, label: np.ndarray, conf: np.ndarray,
                        cls: np.ndarray, z: float) -> np.ndarray:  # fmt: skip
     """The front camera with the ground-truth lanes (dots at the label's cells) above the predicted lanes (per lane,
     runs of consecutive grid rows as lines), both on the road plane ``z`` (lidar frame, metres), titled, with the
