@@ -141,7 +141,7 @@ def test_the_readme_keeps_its_commands_and_names_only_real_paths():
         if doc.name in INTERNAL_DOCS:
             continue
         text = doc.read_text()
-        for stale in ("shared/compat", "shared/spec", "klane-format.md", "issue 11", "sim-facts"):
+        for stale in ("shared/", "klane-format.md", "issue 11", "sim-facts"):  # the specs beside the checkout
             assert stale not in text, f"{doc.relative_to(REPO)} names {stale!r}, which is not in the repository"
     # backticked repository paths (src/..., bench/..., tests/..., docs/...) exist
     for doc in DOCS:
