@@ -94,7 +94,7 @@ LANE_COLOURS = (
     (160, 32, 240),  # 5 purple
 )
 
-# ---- The published labelling pipeline (klane-format.md, "Labelling images ... and the labelling view").
+# ---- The published labelling pipeline (docs/labelling-files.md).
 # The labelling tool's lane colours in OpenCV's BGR order, lanes 0..5 (annotation/src/gui_qt/mainframe.py): the
 # colours of bev_image_label. As RGB: red, orange, yellow, green, blue, pink-violet.
 TOOL_LANE_COLOURS_BGR = (

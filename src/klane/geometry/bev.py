@@ -178,7 +178,7 @@ def pillarize(points) -> tuple[np.ndarray, np.ndarray]:
 def labelling_pixels(points) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The ROI points of the labelling images, in file order: (row, col, intensity).
 
-    The pre-processor's rules (klane-format.md, "Labelling images"): PCL PassThrough on x, y, z in turn with
+    The pre-processor's rules (docs/labelling-files.md): PCL PassThrough on x, y, z in turn with
     inclusive float32 bounds 0 <= x <= 46.08, -11.52 <= y <= 11.52, -3.5 <= z <= 0.5 (NaN drops out, the (0, 0, 0)
     no-return points pass); pixel ``x_idx = floor(x / 0.04)``, ``y_idx = floor((y + 11.52) / 0.04)`` in float32,
     ``row = 1151 - x_idx``, ``col = 575 - y_idx``; a point whose pixel falls outside the image (x or y on the far

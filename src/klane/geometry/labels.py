@@ -8,7 +8,7 @@ y = 0.16 * (72 - (j + 0.5)); row 0 is farthest ahead, col 0 leftmost. A label fi
 The labelling image is 1152 x 576 of 4 cm pixels in the same orientation: pixel (r, c) with
 r = floor((46.08 - x) / 0.04), c = floor((11.52 - y) / 0.04); a grid cell is 8 x 4 pixels.
 
-Rasterisation rule: the published labelling tool's (annotation/src/gui_qt/mainframe.py; klane-format.md, "Label").
+Rasterisation rule: the published labelling tool's (annotation/src/gui_qt/mainframe.py; docs/labelling-files.md).
 Each lane is drawn one pixel wide on the labelling image, consecutive vertex pixels joined by
 ``cv2.line(img, later, earlier, colour, thickness=1)`` (LINE_8, Bresenham: klane.geometry.raster), lanes in id order,
 so where lines cross the later (higher) lane owns the pixel. Then per grid row and lane the lane's cell is the cell

@@ -1,4 +1,4 @@
-"""K-Lane's pickled arrays: pillar tensor, label, bev_image and bev_image_label (klane-format.md).
+"""K-Lane's pickled arrays: pillar tensor, label, bev_image and bev_image_label (docs/format.md).
 
 Unpickling runs arbitrary code for arbitrary pickles, so the reader only resolves the numpy globals that
 pickled arrays need; anything else (a torch tensor, a class of some other package) is refused with a clear

@@ -2,7 +2,7 @@
 
 Older klane wrote bev_image as an RGB picture and bev_image_label in RGB visualisation colours; the released
 dataset (and klane now) holds the pre-processor's float32 intensity raster and the labelling tool's BGR
-drawing (klane-format.md, "Labelling images"). The upgrade touches only files in an older form:
+drawing (docs/labelling-files.md). The upgrade touches only files in an older form:
 
 - bev_image (RGB picture): recomputed from the frame's point cloud (klane.geometry.bev.bev_image_raster, as
   ``klane synth`` and ``klane import-bag`` write it). Without a point cloud it is kept as it is and reported.

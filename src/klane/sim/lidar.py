@@ -14,14 +14,14 @@ from klane.sim.scene import BOX_BODY, BOX_BUS, BOX_CAB, BOX_CABIN, BOX_SIGN, Fra
 from klane.sim.sensor import SensorModel
 
 # Physical return (photons): signal = SIGNAL_SCALE * (rho cos + retro cos^0.2) / r^2. It decides detection and
-# range noise (sim-facts.md section 2: return power falls as 1/r^2, Lambertian return ~ cos).
+# range noise (docs/sim.md: return power falls as 1/r^2, Lambertian return ~ cos).
 SIGNAL_SCALE = 20000.0  # photons * m^2 for a unit Lambertian target at normal incidence
 DETECT_PHOTONS = 0.03  # detection probability 1 - exp(-signal / this): ~90 % for a 10 % target at 240 m (OS2 spec)
 PAINT_RETRO_EXP = 0.2  # retro-reflection barely depends on incidence
 
 # Written intensity. [I] Real K-Lane intensity does not fall with range: asphalt reads about 2.5-3.9 from 7 to
-# 46 m and paint 10-30 at every range (issue 11, measured on the published screenshots), and the K-Lane
-# labelling tool colours points with FIXED bands (<10, 10-30, >=30, sim-facts.md section 0) over the whole
+# 46 m and paint 10-30 at every range (measured on the published screenshots), and the K-Lane
+# labelling tool colours points with FIXED bands (<10, 10-30, >=30, docs/sim.md) over the whole
 # 46 m, which only works on a range-normalised signal. Ouster's firmware of that era scaled the reported
 # signal with an auto-exposure / range compensation (the SDK's viewers "need auto-exposure" for old firmware,
 # OE python/src/ouster/sdk/viz/view_mode.py), so we model the written intensity as range-normalised: a
@@ -30,15 +30,15 @@ PAINT_RETRO_EXP = 0.2  # retro-reflection barely depends on incidence
 # brighter than near asphalt, as in real frames.
 INTENSITY_ANGLE_EXP = 0.05  # weak incidence dependence left after normalisation
 # [I] The normalisation slightly over-corrects range: real asphalt rises from about 2.5 (7-10 m) to 3.9
-# (30-46 m) (issue 11). A gain (r / 20 m)^0.2 reproduces that trend.
+# (30-46 m). A gain (r / 20 m)^0.2 reproduces that trend.
 RANGE_GAIN_EXP = 0.2
 RANGE_GAIN_REF_M = 20.0
 COS_REF = 0.1  # incidence cosine of the reference (the road about 15 m ahead)
-# Reflectivity (16-bit, pre-2.1 firmware, "not rigorously calibrated", sim-facts.md section 1): the same return
+# Reflectivity (16-bit, pre-2.1 firmware, "not rigorously calibrated", docs/sim.md): the same return
 # with the per-beam sensitivity divided out, so it tracks intensity (K-Lane clips it at 32768).
 REFLECTIVITY_PER_INTENSITY = 300.0
 # Road texture (world-fixed, the same in every frame of a sequence): bright specks of asphalt (stones, tar
-# seams), paint dirt and missing paint. Rates calibrated to issue 11's "away from lines 1-6 % at I >= 10" and
+# seams), paint dirt and missing paint. Rates calibrated to the realism calibration's "away from lines 1-6 % at I >= 10" and
 # "grey points on paint". ⚠UNCONFIRMED as physical rates.
 SPECK_CELL_M = 0.1
 SPECK_RATE = 0.009
@@ -365,7 +365,7 @@ def _return_levels(scene, hits, dirs, r, hit, g, mat, mi, wear, hits_s) -> tuple
         rho[body] = v_rho
         level[body] *= v_rho / 0.4
     # Road grime darkens the base of barriers and walls (the part inside K-Lane's ground slice). ⚠UNCONFIRMED,
-    # calibrated so that "away" ground points stay at 1-6 % I >= 10 as in real frames (issue 11).
+    # calibrated so that "away" ground points stay at 1-6 % I >= 10 as in real frames.
     q = hit & (hits.kind == R.QUAD)
     if q.any():
         zq = (dirs[q, 2] * r[q]) - scene.quads["z0"][hits.obj[q]]

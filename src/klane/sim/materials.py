@@ -31,7 +31,7 @@ import numpy as np
 NUM_MATERIALS = 21
 
 # Lambertian reflectance at 850 nm (calibrated so that asphalt reads < 10 and paint >= 30 within 30 m; the
-# absolute values are not sourced, sim-facts.md section 2).
+# absolute values are not sourced, docs/sim.md).
 RHO = np.array(
     [  # indexed by material id, in the order above
         0.09,  # ASPHALT
@@ -75,10 +75,10 @@ DROP[FOLIAGE] = 0.25
 DROP[WET_ASPHALT] = 0.35
 
 # Written intensity (range-normalised, see klane.sim.lidar) of each material at the reference incidence: the
-# median of its points before texture. Calibrated to real K-Lane frames (issue 11, counted on the published
+# median of its points before texture. Calibrated to real K-Lane frames (counted on the published
 # devkit's screenshots with the labelling tool's bands <10 grey, 10-30 red, >=30 green): asphalt about 3, lane
 # paint mostly 10-30 (median about 22), guard rails and barriers mostly 10-30, retro-reflectors (plates, signs,
-# studs) above 30. Absolute reflectances at 850 nm are not sourced (sim-facts.md section 2).
+# studs) above 30. Absolute reflectances at 850 nm are not sourced (docs/sim.md).
 INTENSITY = np.array(
     [  # indexed by material id
         3.0,  # ASPHALT
@@ -138,5 +138,5 @@ COLOUR[TAILLIGHT] = (0.7, 0.05, 0.05)
 COLOUR[MARKING] = (0.85, 0.85, 0.82)
 COLOUR[HEADLAMP] = (0.85, 0.85, 0.8)
 COLOUR[WET_ASPHALT] = (0.21, 0.21, 0.23)
-WET_PAINT_FACTOR = 0.35  # water over the beads kills most of the retro-reflection (sim-facts.md section 2)
+WET_PAINT_FACTOR = 0.35  # water over the beads kills most of the retro-reflection (docs/sim.md)
 YELLOW_PAINT = np.array([0.85, 0.68, 0.15])

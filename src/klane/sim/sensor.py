@@ -144,10 +144,10 @@ def _vlp32() -> tuple[float, ...]:
 SENSORS: dict[str, SensorModel] = {
     # K-Lane's sensor: Ouster OS2-64, uniform beams over 22.5 degrees, 2048 x 10 Hz mode.
     # Per-beam azimuth offsets: the OS2-128 "U" unit's pattern +2.07, +0.66, -0.71, -2.08 deg repeating over the
-    # beams [C: ouster_example tests/pcaps/OS-2-128-U1_v2.3.0_1024x10.json, sim-facts.md section 1]; [I] the
+    # beams [C: ouster_example tests/pcaps/OS-2-128-U1_v2.3.0_1024x10.json, docs/sim.md]; [I] the
     # OS2-64 shares the 4-column optics, so the same pattern. Beam gain spread 12 %: ⚠UNCONFIRMED, calibrated
     # so that rings show the banding of real BEVs.
-    # Roof: [I] real K-Lane frames show the first ground ring straight ahead at 8.4-8.9 m (issue 11, measured on
+    # Roof: [I] real K-Lane frames show the first ground ring straight ahead at 8.4-8.9 m (measured on
     # the published screenshots) with the road near z = -1.5 m; a level OS2-64 at 1.5-1.6 m puts it at 7.8 m,
     # and a higher mount or a pitch would move the road out of -1.5 m. So the lowest beams must be blocked
     # ahead: by the roof edge of the car the sensor sits on (0.17 m above it, 0.93 m behind its front edge),

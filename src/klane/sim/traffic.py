@@ -8,7 +8,7 @@ import numpy as np
 
 from klane.sim.road import Road
 
-# name: (length, width, height) ranges in metres (nuScenes means and Korean limits, sim-facts.md section 4).
+# name: (length, width, height) ranges in metres (nuScenes means and Korean limits, docs/sim.md).
 VEHICLE_TYPES = {
     "car": ((4.3, 4.9), (1.75, 1.95), (1.4, 1.55)),
     "suv": ((4.6, 5.0), (1.85, 2.0), (1.65, 1.85)),
@@ -48,7 +48,7 @@ def _vehicle_size(rng: np.random.Generator, kind: str) -> tuple[float, float, fl
     return rng.uniform(l0, l1), rng.uniform(w0, w1), rng.uniform(h0, h1)
 
 
-# Traffic (issue 11): real K-Lane urban frames nearly always show vehicles in the ROI, highway frames mostly,
+# Traffic: real K-Lane urban frames nearly always show vehicles in the ROI, highway frames mostly,
 # while only about 2 % of test frames have four or more occluded lines (occ4/5/6 = 128/41/3 of ~7.7k). So the
 # ego nearly always follows a leader (often far enough that its shadow ends beyond the ROI), other lanes carry
 # platoons (vehicles at car-following headways, platoons apart), and a few sequences are congested (queues in

@@ -41,7 +41,7 @@ const pct = v => (v === null || v === undefined) ? "-" : (100 * v).toFixed(2);
 const escapeHtml = s => String(s).replace(/[&<>"]/g, c => ({ "&": "&amp;", "<": "&lt;", ">": "&gt;", '"': "&quot;" }[c]));
 const sameJSON = (a, b) => JSON.stringify(a) === JSON.stringify(b);
 
-// -- camera projection (klane-format.md: R = Rz(yaw) Ry(pitch) Rx(roll), p_c = R p + t) ----------------------
+// -- camera projection (docs/format.md: R = Rz(yaw) Ry(pitch) Rx(roll), p_c = R p + t) ----------------------
 function rotation(calib) {
   const d = Math.PI / 180, [cr, sr] = [Math.cos(calib.roll * d), Math.sin(calib.roll * d)];
   const [cp, sp] = [Math.cos(calib.pitch * d), Math.sin(calib.pitch * d)], [cy, sy] = [Math.cos(calib.yaw * d), Math.sin(calib.yaw * d)];
