@@ -5,7 +5,10 @@ first, so a slow run never ends in a refused or failed write.
 - A file target that is a folder, or a target below a file, is refused naming it.
 - The folder that will hold the target (or its nearest existing ancestor, when klane creates the folders) must
   take a small probe write: a read-only mount, a full disk or a missing permission fail here, in one line naming
-  the folder, instead of after the work. The probe file is removed again; nothing else is created.
+  the folder, instead of after the work (a probe, not ``os.access``: root ignores permission bits, not a read-only
+  mount or an immutable folder). The probe file is removed again; nothing else is created.
+- A folder's outputs are replaced only once their successor is complete: :class:`StagedSwap` builds it aside
+  (locked, marked), swaps it in by renames, and lets the next run finish or undo what a kill left.
 
 No numpy, no torch: commands call this before importing their heavy dependencies.
 """
@@ -13,14 +16,29 @@ No numpy, no torch: commands call this before importing their heavy dependencies
 from __future__ import annotations
 
 import glob
+import json
+import logging
 import os
+import shutil
 import tempfile
 from collections.abc import Iterable
 from pathlib import Path
+from typing import Self
 
 from klane.errors import InputError
 
-__all__ = ["check_output_file", "check_output_folder", "probe_writable"]
+log = logging.getLogger(__name__)
+
+__all__ = [
+    "FolderLock",
+    "StagedSwap",
+    "check_output_file",
+    "check_output_folder",
+    "foreign_files",
+    "probe_writable",
+    "staging_beside",
+    "staging_inside",
+]
 
 PROBE_BYTES = 4096  # one page: a full tmpfs or disk refuses it
 
@@ -58,7 +76,7 @@ def probe_writable(folder: str | os.PathLike, option: str = "output", target: st
     try:
         fd, probe = tempfile.mkstemp(prefix=".klane-probe-", suffix=".tmp", dir=where)
     except OSError as exc:
-        raise InputError(f"{where}: cannot write here ({exc.strerror or exc}); {option} {target} needs a writable "
+        raise InputError(f"{where}: not writable ({exc.strerror or exc}); {option} {target} needs a writable "
                          "folder") from None  # fmt: skip
     try:
         with os.fdopen(fd, "wb") as f:
@@ -66,7 +84,7 @@ def probe_writable(folder: str | os.PathLike, option: str = "output", target: st
             f.flush()
             os.fsync(f.fileno())
     except OSError as exc:
-        raise InputError(f"{where}: cannot write here ({exc.strerror or exc}); {option} {target} needs a writable "
+        raise InputError(f"{where}: not writable ({exc.strerror or exc}); {option} {target} needs a writable "
                          "folder with free space") from None  # fmt: skip
     finally:
         try:
@@ -131,32 +149,217 @@ def foreign_files(folder: str | os.PathLike, owned: Iterable[str]) -> list[Path]
                   if p.is_symlink() or not p.is_file() or not any(p.match(pat) for pat in patterns))  # fmt: skip
 
 
-def staging_folder(final: str | os.PathLike) -> Path:
-    """A new empty hidden folder beside ``final`` to build its successor in (``replace_folder`` swaps it in)."""
-    final = Path(final)
-    final.parent.mkdir(parents=True, exist_ok=True)
-    return Path(tempfile.mkdtemp(prefix=f".{final.name}.", suffix=".new", dir=final.parent))
+# ---- staging and swapping: how every writer replaces outputs (synth, eval, export-bag, import-bag) -----------------
+
+MARK_NAME = ".klane-staging.json"  # inside a staging folder: the writer, its phase, the parts, what it created
+_BUILDING, _COMPLETE = "building", "complete"
 
 
-def replace_folder(staged: str | os.PathLike, final: str | os.PathLike, owned: Iterable[str]) -> Path:
-    """Swap the complete folder ``staged`` in as ``final``; the old ``final`` (only files matching ``owned``, as
-    ``foreign_files`` checks) is removed after the swap, so no stale file of the old run stays beside new ones.
+def staging_beside(target: str | os.PathLike, tag: str) -> Path:
+    """``.<name>.klane-<tag>-new`` beside ``target`` (same parent, so the same filesystem: a rename moves it)."""
+    absolute = Path(os.path.abspath(target))  # "." and "data/" have a name and a parent too
+    return absolute.parent / f".{absolute.name}.klane-{tag}-new"
+
+
+def staging_inside(home: str | os.PathLike, tag: str) -> Path:
+    """``<home>/.klane-<tag>-new``: for writers that add to a folder (the index and loaders skip hidden entries)."""
+    return Path(os.path.abspath(home)) / f".klane-{tag}-new"
+
+
+class FolderLock:
+    """An exclusive flock on a folder, held while a writer builds there (a second run refuses instead of joining).
 
     Raises:
-        InputError: the old ``final`` holds a file klane did not write (named; nothing is moved).
+        InputError: another process holds it (``who`` names that writer in the message).
     """
-    staged, final = Path(staged), Path(final)
-    foreign = foreign_files(final, owned)
-    if foreign:
-        raise InputError(f"{foreign[0]}: not written by klane; refusing to replace {final} (move it away first)")
-    if not final.exists():
-        os.rename(staged, final)
-        return final
-    old = Path(tempfile.mkdtemp(prefix=f".{final.name}.", suffix=".old", dir=final.parent))
-    os.rename(final, old / final.name)
-    os.rename(staged, final)
-    for p in (old / final.name).iterdir():
-        p.unlink()
-    (old / final.name).rmdir()
-    old.rmdir()
-    return final
+
+    def __init__(self, folder: str | os.PathLike, who: str = "klane"):
+        import fcntl
+
+        self.folder = Path(folder)
+        self.fd: int | None = os.open(self.folder, os.O_RDONLY)
+        try:
+            fcntl.flock(self.fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            os.close(self.fd)
+            self.fd = None
+            raise InputError(f"{self.folder}: another {who} is writing there; wait for it or stop it") from None
+
+    def close(self) -> None:
+        if self.fd is not None:
+            os.close(self.fd)
+            self.fd = None
+
+
+class StagedSwap:
+    """Build the successor of some entries (``parts``) of the folder ``home`` aside, then swap it in by renames.
+
+    1. :meth:`recover` first: what a killed run of the same writer left is finished or undone (below); a staging
+       folder that another run holds (flock) or that klane did not make is refused, naming it.
+    2. :meth:`start` creates ``staging`` (hidden, same filesystem), locks it and writes a marker: the writer, the
+       phase ("building"), the parts and the folders it had to create.
+    3. The writer builds the parts in ``staging``; an error there discards it (``with swap:``), and the created
+       folders go again when empty, so a failed run leaves ``home`` as it was.
+    4. :meth:`finish` marks the successor complete, then: the old parts move into ``<staging>-old`` (in reverse
+       order), ``begin(swap)`` runs, the new parts move in (in order; the last one is the commit point: a reader
+       never sees it beside the other parts' old versions), ``commit(swap)`` runs, and both folders are removed.
+
+    A kill while building leaves a successor marked "building": the next run removes it (and the created folders
+    when empty). A kill during the swap leaves one marked "complete": the next run completes the swap, which is
+    idempotent (a part already moved is not moved again), then removes the old parts. Nothing outside ``home``'s
+    parts, ``staging`` and the old-parts folder is ever touched.
+    """
+
+    def __init__(self, home: str | os.PathLike, staging: str | os.PathLike, writer: str, *, begin=None, commit=None):
+        self.home, self.staging, self.writer = Path(home), Path(staging), writer
+        self.old = self.staging.with_name(self.staging.name.removesuffix("-new") + "-old")
+        self.name = " ".join(writer.split()[:2])  # "klane synth 0.3.0" -> "klane synth", in messages
+        self.begin, self.commit = begin, commit
+        self.parts: tuple[str, ...] = ()
+        self.created: list[str] = []
+        self._lock: FolderLock | None = None
+        self._phase: str | None = None
+
+    # -- marker ------------------------------------------------------------------------------------------------
+    def _save_mark(self, phase: str, present: list[str] | None = None) -> None:
+        from klane.atomic import atomic_write_text
+
+        mark = {"writer": self.writer, "phase": phase, "parts": list(self.parts), "created": self.created}
+        if present is not None:
+            mark["present"] = present
+        atomic_write_text(self.staging / MARK_NAME, json.dumps(mark) + "\n", overwrite=True)
+        self._phase = phase
+
+    def _read_mark(self) -> dict | None:
+        try:
+            mark = json.loads((self.staging / MARK_NAME).read_text(encoding="utf-8"))
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError):
+            return None
+        ok = isinstance(mark, dict) and str(mark.get("writer", "")).split()[:2] == self.name.split()
+        return mark if ok and mark.get("phase") in (_BUILDING, _COMPLETE) else None
+
+    # -- the steps ---------------------------------------------------------------------------------------------
+    def recover(self) -> None:
+        """Finish or undo what a killed run of this writer left (see the class docstring); nothing when clean.
+
+        Raises:
+            InputError: the staging folder is held by a running writer, or is not one klane made (named).
+        """
+        if os.path.lexists(self.staging):
+            self._recover_staging()
+        elif os.path.lexists(self.old) and self.old.is_dir() and not self.old.is_symlink():
+            log.warning("removing %s, old outputs left by an interrupted %s", self.old, self.name)
+            shutil.rmtree(self.old)
+
+    def _recover_staging(self) -> None:
+        foreign = InputError(f"{self.staging}: in the way of {self.name} and not its build folder; remove it")
+        if self.staging.is_symlink() or not self.staging.is_dir():
+            raise foreign
+        self._lock = FolderLock(self.staging, self.name)
+        try:
+            mark = self._read_mark()
+            if mark is None and any(p.name != MARK_NAME for p in self.staging.iterdir()):
+                raise foreign
+            if mark is None:  # empty: a run killed while removing it
+                self.staging.rmdir()
+                return
+            self.parts, self.created = tuple(mark["parts"]), list(mark.get("created", []))
+            if mark["phase"] == _COMPLETE:
+                log.warning("completing the swap of %s into %s, interrupted by a kill", self.staging, self.home)
+                self._swap(list(mark.get("present", self.parts)), replace=True)
+            else:
+                log.warning("removing %s, left by an interrupted %s", self.staging, self.name)
+                self._discard()
+        finally:
+            self.release()
+
+    def start(self, parts: tuple[str, ...] | list[str]) -> Path:
+        """Create, lock and mark the staging folder (and ``home`` and the folders above it, noted to remove again
+        when a failed run leaves them empty). Returns the staging folder."""
+        self.parts = tuple(parts)
+        missing = [p for p in (self.staging.parent, *self.staging.parent.parents) if not p.exists()]
+        self.created = [str(p) for p in missing]
+        self.staging.parent.mkdir(parents=True, exist_ok=True)
+        try:
+            self.staging.mkdir()
+        except FileExistsError:
+            raise InputError(f"{self.staging}: another {self.name} is writing there; wait for it or stop it") from None
+        self._lock = FolderLock(self.staging, self.name)
+        self._save_mark(_BUILDING)
+        return self.staging
+
+    def finish(self, replace: bool = True) -> None:
+        """Swap the complete successor in (``replace=False``: refuse, naming it, a part that exists in ``home``)."""
+        present = [p for p in self.parts if os.path.lexists(self.staging / p)]
+        if not replace:
+            for part in present:
+                if os.path.lexists(self.home / part):
+                    raise FileExistsError(f"{self.home / part}: appeared while {self.name} ran; nothing was replaced")
+        self._save_mark(_COMPLETE, present)
+        self._swap(present, replace)
+        self.release()
+
+    def release(self) -> None:
+        """Let go of the lock (a staging folder left behind is the next run's to recover)."""
+        if self._lock is not None:
+            self._lock.close()
+            self._lock = None
+
+    def abort(self) -> None:
+        """After a failure: a successor still being built is removed (and the folders ``start`` created, when
+        empty), so ``home`` is as it was; one already being swapped in is left for :meth:`recover` to complete."""
+        if self._phase == _BUILDING:
+            self._discard()
+        self.release()
+
+    def __enter__(self) -> Self:
+        return self
+
+    def __exit__(self, kind, exc, tb) -> None:
+        if kind is not None:
+            self.abort()
+        self.release()
+
+    # -- internals ---------------------------------------------------------------------------------------------
+    def _swap(self, present: list[str], replace: bool) -> None:
+        for part in reversed(self.parts):  # the commit part (last) leaves first
+            here, gone = self.home / part, self.old / part
+            still_old = part not in present or os.path.lexists(self.staging / part)
+            if replace and still_old and os.path.lexists(here) and not os.path.lexists(gone):
+                gone.parent.mkdir(parents=True, exist_ok=True)
+                os.rename(here, gone)
+        if self.begin is not None:
+            self.begin(self)
+        for part in self.parts:
+            new = self.staging / part
+            if os.path.lexists(new):
+                (self.home / part).parent.mkdir(parents=True, exist_ok=True)
+                os.rename(new, self.home / part)
+        if self.commit is not None:
+            self.commit(self)
+        if os.path.lexists(self.old):
+            shutil.rmtree(self.old)
+        self._remove_staging()
+
+    def _discard(self) -> None:
+        self._remove_staging()
+        for folder in sorted(self.created, key=len, reverse=True):  # deepest first
+            try:
+                os.rmdir(folder)  # only when empty: never delete what the run did not write
+            except OSError:
+                pass
+        self._phase = None
+
+    def _remove_staging(self) -> None:
+        """Everything but the marker, then the marker, then the folder: a kill in between leaves a folder the next
+        run still recognises (marked, or empty)."""
+        for p in self.staging.iterdir():
+            if p.name == MARK_NAME:
+                continue
+            if p.is_dir() and not p.is_symlink():
+                shutil.rmtree(p)
+            else:
+                p.unlink()
+        (self.staging / MARK_NAME).unlink(missing_ok=True)
+        self.staging.rmdir()
+        self._phase = None

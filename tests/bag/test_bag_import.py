@@ -41,7 +41,7 @@ def test_drive_imports_as_a_checkable_sequence(tmp_path, fmt):
     assert (read_sensor(seq).points_per_frame, read_sensor(seq).camera_size) == (96, (64, 40))
     report = check_tree(tmp_path / "out", depth="deep")
     assert report.ok, report.render()
-    assert not (tmp_path / "out/.klane-import-seq_1").exists()
+    assert [p.name for p in (tmp_path / "out").iterdir() if p.name.startswith(".")] == []  # no staging folder left
     # the pcd holds the cloud's own point count and the header the recorder writes
     head = (seq / "pc" / f"pc_{ts_of(100 * NS)}.pcd").read_bytes().split(b"\n")[:11]
     assert head[2:10] == [

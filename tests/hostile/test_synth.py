@@ -19,6 +19,7 @@ from pathlib import Path
 import pytest
 
 from klane.cli import main
+from klane.outputs import FolderLock
 from klane.sim import generate
 
 gen = importlib.import_module("klane.sim.generate")  # the module (klane.sim.generate is also the function)
@@ -54,7 +55,7 @@ def _one_line_error(capsys, name: str) -> str:
 
 def test_kill_mid_write_keeps_the_old_tree_and_the_partial_one_is_reported(old_tree, tmp_path):
     before = _digest(old_tree)
-    staging = gen._staging_dir(old_tree)
+    staging = gen.tree_swap(old_tree).staging
     env = {**os.environ, "PYTHONPATH": SRC + os.pathsep + os.environ.get("PYTHONPATH", "")}
     cmd = [sys.executable, "-m", "klane", "synth", str(old_tree), "--overwrite", "--frames", "40"]
     proc = subprocess.Popen(
@@ -111,7 +112,7 @@ def test_overwrite_refuses_to_delete_what_klane_did_not_write(old_tree, capsys, 
     line = _one_line_error(capsys, str(victim))
     assert "not written by klane" in line
     assert _digest(old_tree) == before
-    assert not gen._staging_dir(old_tree).exists()
+    assert not gen.tree_swap(old_tree).staging.exists()
 
 
 def _make_unwritable(folder: Path) -> None:
@@ -160,12 +161,12 @@ def test_unwritable_output_fails_before_the_work(tmp_path, capsys, monkeypatch, 
 
 def test_a_second_overwrite_refuses_while_one_is_building(old_tree, capsys):
     """Two writers: the staging folder of a running --overwrite (held under flock) is not taken over."""
-    staging = gen._staging_dir(old_tree)
+    staging = gen.tree_swap(old_tree).staging
     staging.mkdir()
     kio_manifest = importlib.import_module("klane.io.manifest")
     kio_manifest.start_manifest(staging, gen.WRITER)  # what a running synth has written so far
     before, staged = _digest(old_tree), _digest(staging)
-    held = gen._lock(staging)  # as the running synth holds it
+    held = FolderLock(staging)  # as the running synth holds it
     try:
         args = ["synth", str(old_tree), "--overwrite", "--frames", "1", "--preset", "small", "--no-camera"]
         assert main(args) == 2
@@ -178,7 +179,7 @@ def test_a_second_overwrite_refuses_while_one_is_building(old_tree, capsys):
 
 def test_kill_during_the_swap_is_reported_and_the_next_overwrite_recovers(old_tree, monkeypatch):
     """A kill between moving the old tree out and the new one in: klane check says so; --overwrite recovers."""
-    staging = gen._staging_dir(old_tree)
+    staging = gen.tree_swap(old_tree).staging
     real_rename = os.rename
 
     def rename(src, dst):

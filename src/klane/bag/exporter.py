@@ -11,7 +11,6 @@ from __future__ import annotations
 import io
 import logging
 import os
-import shutil
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -22,6 +21,7 @@ from klane.bag.image import COMPRESSED, RAW
 from klane.bag.importer import CAMERA_TOPIC, LIDAR_TOPIC
 from klane.bag.writer import CLOUD, FORMATS, BagWriter, default_format
 from klane.constants import PCD_FIELDS
+from klane.outputs import StagedSwap, probe_writable, staging_beside
 
 log = logging.getLogger(__name__)
 
@@ -71,22 +71,17 @@ def export_bag(
     frames = [f for f in index.frames if f.seq == seq and f.has("pc")]
     if not frames:
         raise ValueError(f"{index.sequence_dir(seq)}: no point clouds to export")
-    if out.exists():
+    swap = StagedSwap(out.parent, staging_beside(out, "export-bag"), "klane export-bag")
+    swap.recover()  # a killed export's partial bag
+    if os.path.lexists(out):
         raise FileExistsError(f"{out}: already exists; choose a new path (a bag is never overwritten)")
     if not out.parent.is_dir():
         raise FileNotFoundError(f"{out.parent}: folder not found")
-    if not os.access(out.parent, os.W_OK | os.X_OK):
-        raise ValueError(f"{out}: cannot write in {out.parent} (permission denied)")
-    staging = out.parent / f".{out.name}.partial"
-    if staging.exists():
-        log.warning("removing %s, left by an interrupted export", staging)
-        shutil.rmtree(staging)
-    staging.mkdir()
-    try:
-        images = _write_bag(staging / out.name, fmt, frames, lidar_topic, camera_topic, image_format, progress)
-        os.rename(staging / out.name, out)
-    finally:
-        shutil.rmtree(staging, ignore_errors=True)
+    probe_writable(out.parent, "OUT", out)
+    with swap:  # an error while writing removes the partial bag
+        staged = swap.start((out.name,))
+        images = _write_bag(staged / out.name, fmt, frames, lidar_topic, camera_topic, image_format, progress)
+        swap.finish(replace=False)
     return ExportResult(out, fmt, len(frames), images)
 
 

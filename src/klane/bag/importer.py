@@ -22,7 +22,14 @@ from klane.bag.cloud import ZERO, cloud_points
 from klane.bag.image import IMAGE_TYPES, image_jpeg
 from klane.bag.pairing import ImagePairer, Paired
 from klane.bag.reader import BagSource, stamp_ns
-from klane.bag.tree import SequenceWriter, existing_time_strings, most_common, nominal_calibration, target_sequence
+from klane.bag.tree import (
+    SequenceWriter,
+    existing_time_strings,
+    most_common,
+    nominal_calibration,
+    recover_import,
+    target_sequence,
+)
 from klane.bag.writer import CLOUD
 from klane.constants import PCD_FIELDS
 from klane.io.sensor import SensorSpec
@@ -123,6 +130,7 @@ def import_bag(bag: str | os.PathLike, out: str | os.PathLike, config: ImportCon
             not fit K-Lane's time string, ... (one line naming the bag or topic); nothing is left in ``out``.
     """
     out = Path(out)
+    recover_import(out)  # what a killed import left: rerunning the same command after a kill just works
     seq, _ = target_sequence(out, config.seq, config.append)
     with BagSource(bag) as source:
         _require_topic(source, config.lidar_topic, (CLOUD,), "lidar", "--lidar-topic")

@@ -1,10 +1,11 @@
 """Where an import writes: a new sequence of a K-Lane tree, built aside and moved into place complete.
 
-The sequence is written under ``OUT/.klane-import-seq_N/train/seq_N/`` (a hidden folder the index ignores) and
-renamed to ``OUT/train/seq_N/`` after its last file, so a tree never shows half a sequence. The tree's manifest
-(klane-manifest.json) says "incomplete" from the start until then, so a killed import is visible to
-``klane check``; an import that fails with an error is rolled back: its folder is removed, the manifest restored
-and a folder it created removed again, so OUT is left as it was.
+The sequence is written under ``OUT/.klane-import-new/train/seq_N/`` (a hidden, locked folder the index ignores:
+:class:`klane.outputs.StagedSwap`) and renamed to ``OUT/train/seq_N/`` after its last file, so a tree never shows
+half a sequence; the tree's manifest (klane-manifest.json) lists it right after. Until then OUT is as it was. An
+import that fails with an error removes its folder (and OUT, when it created it); one that was killed leaves it to
+the next import into OUT, which removes it (or, killed just after the rename, lists the sequence in the manifest)
+before it starts, so rerunning the same command after a kill just works.
 """
 
 from __future__ import annotations
@@ -23,6 +24,7 @@ from klane.geometry import bev
 from klane.io.index import SEQ_PATTERN
 from klane.io.pcd import encode_ascii_pcd, encode_pcd
 from klane.io.sensor import SensorSpec, write_sensor
+from klane.outputs import StagedSwap, probe_writable, staging_inside
 
 log = logging.getLogger(__name__)
 
@@ -52,10 +54,45 @@ def target_sequence(out: Path, seq: int | None, append: bool) -> tuple[str, bool
     name = f"seq_{number}"
     if (out / "train" / name).exists():
         raise FileExistsError(f"{out / 'train' / name}: already exists; choose another --seq (never overwritten)")
-    parent = next(p for p in (out, *out.parents) if p.exists())
-    if not os.access(parent, os.W_OK | os.X_OK):
-        raise ValueError(f"{out}: cannot write under {parent} (permission denied)")
+    probe_writable(out, "OUT")
     return name, not nonempty
+
+
+def import_swap(out: Path) -> StagedSwap:
+    """How an import adds its sequence to OUT (and how the next import recovers from a killed one)."""
+    return StagedSwap(out, staging_inside(out, "import"), WRITER, commit=_list_sequence)
+
+
+def _list_sequence(swap: StagedSwap) -> None:
+    """The commit of an import: the moved-in sequence's files in the tree's manifest, marked complete."""
+    manifest = kio.read_manifest(swap.home) or kio.Manifest(root=swap.home, writer=WRITER)
+    manifest.writer = WRITER
+    (swap.home / "test").mkdir(exist_ok=True)  # a new tree's (empty) test/
+    for part in swap.parts:
+        manifest.record(*(Path(d) / n for d, _, names in os.walk(swap.home / part) for n in names))
+    manifest.finish()
+
+
+def recover_import(out: Path) -> None:
+    """Finish or remove what a killed import into ``out`` left, so that the same command can simply run again.
+
+    Also what klane before 0.3 left: a ``.klane-import-seq_N`` folder and, after a killed first import, an empty
+    test/ and an incomplete manifest listing no file (a rerun then said "pass --append", and --append "not a K-Lane
+    tree"): removed.
+    """
+    if not out.is_dir():
+        return
+    import_swap(out).recover()
+    legacy = [p for p in out.glob(".klane-import-seq_*") if p.is_dir() and not p.is_symlink()]
+    for folder in legacy:
+        log.warning("removing %s, left by an interrupted import", folder)
+        shutil.rmtree(folder)
+    manifest = kio.read_manifest(out) if legacy else None
+    first = manifest is not None and not manifest.complete and not manifest.files
+    if first and manifest.writer.startswith("klane import-bag") and {p.name for p in out.iterdir()} <= {
+        kio.MANIFEST_NAME, "test"} and not any((out / "test").iterdir()):  # fmt: skip
+        (out / kio.MANIFEST_NAME).unlink()
+        (out / "test").rmdir()
 
 
 def existing_time_strings(out: Path) -> set[str]:
@@ -70,22 +107,16 @@ class SequenceWriter:
 
     def __init__(self, out: Path, seq: str, pcd_format: str = "ascii"):
         self.out, self.seq, self.pcd_format = out, seq, pcd_format
-        self.previous = kio.read_manifest(out) if out.is_dir() else None
-        self.created = [p for p in (out, out / "test") if not p.exists()]  # folders to remove again on rollback
-        self.had_manifest = (out / kio.MANIFEST_NAME).exists()
-        self.staging = out / f".klane-import-{seq}"
+        self.swap = import_swap(out)
+        self.staging = self.swap.staging
         self.seq_dir = self.staging / "train" / seq
         self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="klane-import-writer")
         self._pending: Future | None = None
         self._pending_ts: str | None = None
 
     def begin(self, conditions: Iterable[str]) -> None:
-        """Create the folders, mark the tree incomplete and write description.txt (proves OUT is writable)."""
-        if self.staging.exists():
-            log.warning("removing %s, left by an interrupted import", self.staging)
-            shutil.rmtree(self.staging)
-        (self.out / "test").mkdir(parents=True, exist_ok=True)
-        self.manifest = kio.start_manifest(self.out, WRITER)
+        """Create the (locked) staging folder and write description.txt (proves OUT is writable)."""
+        self.swap.start((f"train/{self.seq}",))
         kio.make_sequence_dirs(self.staging, self.seq)
         kio.write_description(self.seq_dir / "description.txt", list(conditions))
 
@@ -133,27 +164,13 @@ class SequenceWriter:
         self._pool.shutdown()
         write_sensor(self.seq_dir, sensor)
         kio.write_calib(self.seq_dir / "calib_seq.txt", calib, overwrite=False, backup=False)
-        final = self.out / "train" / self.seq
-        final.parent.mkdir(exist_ok=True)
-        os.rename(self.seq_dir, final)
-        shutil.rmtree(self.staging)
-        self.manifest.record(*(Path(d) / n for d, _, names in os.walk(final) for n in names))
-        self.manifest.finish()
-        return final
+        self.swap.finish(replace=False)
+        return self.out / "train" / self.seq
 
     def rollback(self) -> None:
         """Leave OUT as it was before the import (only what this import wrote is removed)."""
         self._pool.shutdown(wait=True, cancel_futures=True)
-        shutil.rmtree(self.staging, ignore_errors=True)
-        if self.previous is not None:
-            self.previous.save()
-        elif not self.had_manifest:
-            (self.out / kio.MANIFEST_NAME).unlink(missing_ok=True)
-        for folder in reversed(self.created):
-            try:
-                folder.rmdir()  # only when empty: never delete what the import did not write
-            except OSError:
-                pass
+        self.swap.abort()
 
 
 def nominal_calibration(camera_size: tuple[int, int] | None) -> kio.Calibration:

@@ -4,15 +4,19 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
 import shutil
 from pathlib import Path
 
 from klane.atomic import atomic_write_text
 from klane.constants import LABELLED_SPLITS
 from klane.io import DatasetIndex
-from klane.outputs import check_output_folder, foreign_files, replace_folder, staging_folder
+from klane.outputs import StagedSwap, check_output_folder, foreign_files, staging_inside
 
-OUTPUTS = ("metrics.json", "table.md", "predictions")  # what klane eval writes in --out
+log = logging.getLogger(__name__)
+
+# What klane eval writes in --out, in the order they are swapped in: metrics.json last (the commit point).
+OUTPUTS = ("predictions", "table.md", "metrics.json")
 
 NAME = "eval"
 HELP = "evaluate a checkpoint on a split: prediction npz per frame, Table-1 Markdown + JSON with FPS and GFLOPs"
@@ -35,21 +39,28 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         "predictions are replaced as a whole once the new ones are complete: none stays behind)")
 
 
-def _predict_into(out: Path, predict_to):
-    """``predict_to(folder)`` into a staging folder beside ``out/predictions``, swapped in whole once complete, so
-    neither a failed run nor a shorter one leaves old and new predictions mixed (a failed first run leaves no
-    empty ``out``)."""
-    created = not out.exists()
-    staged = staging_folder(out / "predictions")
-    try:
-        report = predict_to(staged)
-        replace_folder(staged, out / "predictions", ("*.npz",))
-    finally:
-        if staged.exists():
-            shutil.rmtree(staged)
-        if created and out.is_dir() and not any(out.iterdir()):
-            out.rmdir()
-    return report
+def _results_swap(out: Path) -> StagedSwap:
+    """How eval writes --out: predictions, table and metrics built in ``OUT/.klane-eval-new`` and swapped in as one
+    (metrics.json, the commit point, leaves first and comes back last: never beside another run's predictions)."""
+    return StagedSwap(out, staging_inside(out, "eval"), "klane eval")
+
+
+def _remove_legacy_leftovers(out: Path) -> None:
+    """Earlier klane versions staged predictions in ``OUT/.predictions.<random>.new`` (old ones went to ``.old``),
+    which a kill left behind for good: remove those that hold prediction files only."""
+    for folder in [*out.glob(".predictions.*.new"), *out.glob(".predictions.*.old")]:
+        inner = folder / "predictions" if folder.suffix == ".old" else folder
+        if folder.is_symlink() or not folder.is_dir() or foreign_files(inner, ("*.npz",)):
+            continue
+        if folder.suffix == ".old" and any(p != inner for p in folder.iterdir()):
+            continue
+        log.warning("removing %s, left by an interrupted klane eval", folder)
+        shutil.rmtree(folder)
+
+
+def _refuse_foreign_predictions(out: Path) -> None:
+    if foreign := foreign_files(out / "predictions", ("*.npz",)):
+        raise ValueError(f"{foreign[0]}: not written by klane eval; refusing to replace {out / 'predictions'}")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -67,15 +78,22 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError("give --ckpt CKPT (or --model heuristic)")
     out = Path(args.out or (f"eval-heuristic-{args.split}" if args.model == "heuristic"
                             else Path(args.ckpt).parent / f"eval-{args.split}"))  # fmt: skip
-    check_output_folder(out, OUTPUTS, overwrite=args.overwrite)  # before loading and predicting
-    if foreign := foreign_files(out / "predictions", ("*.npz",)):
-        raise ValueError(f"{foreign[0]}: not written by klane eval; refusing to replace {out / 'predictions'}")
+    swap = _results_swap(out)
+    swap.recover()  # what a killed eval left: finished (it was swapping) or removed (it was predicting)
+    if out.is_dir():
+        _remove_legacy_leftovers(out)
+    check_output_folder(out, OUTPUTS[::-1], overwrite=args.overwrite)  # before loading and predicting
+    _refuse_foreign_predictions(out)
     model = HeuristicPredictor() if args.model == "heuristic" else load_checkpoint(args.ckpt)[0]
-    report = _predict_into(out, lambda pred_dir: predict(
-        model, DatasetIndex(args.data_root), args.split, pred_dir, batch_size=args.batch_size, device=args.device,
-        workers=args.workers, fuse=not args.no_fuse, progress=True, max_frames=args.max_frames))  # fmt: skip
-    atomic_write_text(out / "metrics.json", json.dumps(report.metrics, indent=2) + "\n", overwrite=args.overwrite)
-    atomic_write_text(out / "table.md", report.table + "\n", overwrite=args.overwrite)
+    with swap:  # an error before the swap removes the staging folder (and an --out it created): OUT as it was
+        staged = swap.start(OUTPUTS)
+        report = predict(model, DatasetIndex(args.data_root), args.split, staged / "predictions",
+                         batch_size=args.batch_size, device=args.device, workers=args.workers, fuse=not args.no_fuse,
+                         progress=True, max_frames=args.max_frames)  # fmt: skip
+        atomic_write_text(staged / "table.md", report.table + "\n")
+        atomic_write_text(staged / "metrics.json", json.dumps(report.metrics, indent=2) + "\n")
+        _refuse_foreign_predictions(out)  # again: the old predictions are deleted after the swap
+        swap.finish()
     print(report.table)
     fps = "n/a" if report.fps is None else f"{report.fps:.2f}"
     gflops = "n/a" if report.gflops is None else f"{report.gflops:.1f}"

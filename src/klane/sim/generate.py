@@ -2,11 +2,8 @@
 
 from __future__ import annotations
 
-import fcntl
 import logging
 import os
-import shutil
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -17,6 +14,7 @@ from klane import io as kio
 from klane.constants import POINTS_PER_FRAME
 from klane.io.pcd import ascii_value, encode_ascii_pcd, encode_pcd
 from klane.io.sensor import SensorSpec, write_sensor
+from klane.outputs import StagedSwap, probe_writable, staging_beside
 from klane.sim.camera import IMAGE_H, IMAGE_W, draw_calibration, encode_jpeg, render_camera
 from klane.sim.lidar import simulate_scan
 from klane.sim.presets import SequencePlan, plan_dataset
@@ -200,12 +198,6 @@ WRITER = f"klane synth {klane.__version__}"
 TREE_PARTS = ("train", "test", "description_frames_test.txt")
 
 
-def _staging_dir(out: Path) -> Path:
-    """Where ``--overwrite`` builds the new tree: beside OUT (same parent, so same filesystem), hidden."""
-    out = Path(os.path.abspath(out))  # "." and "data/" have a name and a parent too
-    return out.parent / f".{out.name}.klane-synth-new"
-
-
 def _foreign_files(root: Path) -> list[Path]:
     """Files of the K-Lane tree at ``root`` that klane did not write (or that changed since it did).
 
@@ -226,32 +218,40 @@ def _foreign_files(root: Path) -> list[Path]:
     return found
 
 
-def _check_writable(folder: Path) -> None:
-    """Refuse at once (not after the long work) when ``folder``, or its nearest existing ancestor, is read-only."""
-    existing = next(p for p in (folder, *folder.parents) if p.exists())
-    if not existing.is_dir():
-        raise ValueError(f"{existing}: not a folder (cannot write {folder} under it)")
-    try:  # a probe, not os.access: root ignores permission bits, not a read-only mount or an immutable folder
-        fd, probe = tempfile.mkstemp(prefix=".klane-write-probe-", dir=existing)
-        os.close(fd)
-        os.unlink(probe)
-    except OSError as exc:
-        raise ValueError(f"{existing}: not writable ({exc.strerror}); cannot write the K-Lane tree {folder}") from None
+def _mark_incomplete(swap: StagedSwap) -> None:
+    """Before the new parts move in: OUT's manifest becomes the new tree's, marked incomplete (a rename keeps size
+    and mtime, so the staging manifest's entries hold), so a kill during the swap is reported by ``klane check``."""
+    new = kio.read_manifest(swap.staging)
+    kio.Manifest(root=swap.home, writer=WRITER, started=new.started, files=dict(new.files)).save()
 
 
-def _prepare_out_dir(out: Path, overwrite: bool) -> Path:
-    """Check OUT and say where to build: OUT itself (empty or new) or a staging folder beside it (--overwrite).
+def _mark_complete(swap: StagedSwap) -> None:
+    kio.read_manifest(swap.home).finish()
+
+
+def tree_swap(out: str | os.PathLike) -> StagedSwap:
+    """How ``--overwrite`` replaces OUT's tree: built in ``.<name>.klane-synth-new`` beside OUT, swapped in whole."""
+    return StagedSwap(out, staging_beside(out, "synth"), WRITER, begin=_mark_incomplete, commit=_mark_complete)
+
+
+def _prepare_out_dir(out: Path, overwrite: bool) -> StagedSwap | None:
+    """Check OUT and say where to build: OUT itself (empty or new: None) or a staging folder beside it (--overwrite).
+
+    What an interrupted run left beside OUT is finished or removed first (:meth:`StagedSwap.recover`).
 
     Raises:
         FileExistsError: OUT is not a folder, or is not empty and ``overwrite`` is False.
-        ValueError: --overwrite would delete a file klane did not write (named), or the manifest is bad.
+        ValueError: --overwrite would delete a file klane did not write (named), or the manifest is bad; another
+            synth is building there.
         ValueError: OUT (or where it would go) is not writable.
     """
     if out.exists() and not out.is_dir():
         raise FileExistsError(f"{out}: exists and is not a directory")
+    swap = tree_swap(out)
+    swap.recover()
     if not (out.is_dir() and any(out.iterdir())):
-        _check_writable(out)
-        return out
+        probe_writable(out, "OUT")
+        return None
     if not overwrite:
         raise FileExistsError(f"{out}: directory is not empty; pass --overwrite to replace its K-Lane tree")
     foreign = _foreign_files(out)
@@ -261,43 +261,10 @@ def _prepare_out_dir(out: Path, overwrite: bool) -> Path:
             f"{foreign[0]}: not written by klane (not listed unchanged in {out / kio.MANIFEST_NAME}){more}; "
             "--overwrite never deletes such files: move them out of the tree first"
         )
-    _check_writable(out)
-    _check_writable(Path(os.path.abspath(out)).parent)
-    staging = _staging_dir(out)
-    if staging.exists():
-        # Left by an interrupted --overwrite: klane's private build folder, removed when its manifest says so
-        # (its files are listed only at the end, so a killed run's are not).
-        try:
-            left = kio.read_manifest(staging) if staging.is_dir() else None
-        except ValueError:
-            left = None
-        if left is None or not left.writer.startswith("klane synth"):
-            raise ValueError(f"{staging}: in the way of klane synth --overwrite and not its build folder; remove it")
-        _lock(staging).close()  # refuses while a running synth holds it
-        log.warning("removing %s, left by an interrupted klane synth --overwrite", staging)
-        shutil.rmtree(staging)
-    return staging
-
-
-class _Lock:
-    """An exclusive flock on a folder, held while a synth builds there (a second --overwrite refuses)."""
-
-    def __init__(self, folder: Path):
-        self.fd = os.open(folder, os.O_RDONLY)
-        try:
-            fcntl.flock(self.fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            os.close(self.fd)
-            raise ValueError(f"{folder}: another klane synth is writing there; wait for it or stop it") from None
-
-    def close(self) -> None:
-        if self.fd is not None:
-            os.close(self.fd)
-            self.fd = None
-
-
-def _lock(folder: Path) -> _Lock:
-    return _Lock(folder)
+    probe_writable(out, "OUT")
+    probe_writable(Path(os.path.abspath(out)).parent, "OUT", out)  # the new tree is built beside it
+    swap.start(TREE_PARTS)
+    return swap
 
 
 def _record_tree(manifest: kio.Manifest, root: Path) -> None:
@@ -307,41 +274,6 @@ def _record_tree(manifest: kio.Manifest, root: Path) -> None:
             manifest.record(path)
         elif path.is_dir():
             manifest.record(*(Path(d) / n for d, _, names in os.walk(path) for n in names))
-
-
-def _swap_in(staging: Path, out: Path) -> None:
-    """Replace OUT's tree parts with the complete tree in ``staging``, then delete the old parts.
-
-    The old parts (only files klane wrote: checked before the work and again here) move to a hidden folder
-    beside OUT, the new ones in, each by a rename on one filesystem. Until the new manifest is finished, OUT's
-    manifest does not match what is there: first the old one (listing files that are gone), then the new one
-    marked incomplete (a rename keeps size and mtime, so the staging manifest's entries hold). A kill at any
-    point is therefore reported by ``klane check``, and the next ``--overwrite`` finds no foreign file in its
-    way (it removes the leftover folder of old parts).
-    """
-    new = kio.read_manifest(staging)
-    absolute = Path(os.path.abspath(out))
-    old_dir = absolute.parent / f".{absolute.name}.klane-synth-old"
-    if old_dir.exists():
-        # Left by a swap that was killed: klane's files of a tree that --overwrite was asked to replace.
-        log.warning("removing %s, left by an interrupted klane synth --overwrite", old_dir)
-        shutil.rmtree(old_dir)
-    foreign = _foreign_files(out)
-    if foreign:
-        raise ValueError(f"{foreign[0]}: appeared in the tree while klane synth ran; nothing was replaced")
-    old_dir.mkdir()
-    for part in TREE_PARTS:
-        if (out / part).exists():
-            os.rename(out / part, old_dir / part)
-    final = kio.Manifest(root=out, writer=WRITER, started=new.started, files=dict(new.files))
-    final.save()  # incomplete until every part is in place
-    for part in TREE_PARTS:
-        if (staging / part).exists():
-            os.rename(staging / part, out / part)
-    final.finish()
-    (staging / kio.MANIFEST_NAME).unlink()
-    staging.rmdir()
-    shutil.rmtree(old_dir)
 
 
 def generate(
@@ -380,18 +312,17 @@ def generate(
     sensor_model = get_sensor(sensor)
     plans = plan_dataset(frames, seed, preset)
     out = Path(out_dir)
-    root = _prepare_out_dir(out, overwrite)
-    root.mkdir(parents=True, exist_ok=True)
-    lock = _lock(root) if root != out else None
-    try:
-        return _generate_into(root, out, plans, seed, sensor_model, camera, pcd_format, workers, progress)
-    finally:
-        if lock is not None:
-            lock.close()
+    swap = _prepare_out_dir(out, overwrite)
+    if swap is None:
+        out.mkdir(parents=True, exist_ok=True)
+        return _generate_into(out, out, plans, seed, sensor_model, camera, pcd_format, workers, progress)
+    with swap:  # an error while building removes the staging folder; OUT is untouched until the swap
+        return _generate_into(swap.staging, out, plans, seed, sensor_model, camera, pcd_format, workers, progress,
+                              swap)  # fmt: skip
 
 
-def _generate_into(root, out, plans, seed, sensor_model, camera, pcd_format, workers, progress) -> Path:
-    """Write the whole tree into ``root`` (OUT or its staging folder), then swap it into ``out``."""
+def _generate_into(root, out, plans, seed, sensor_model, camera, pcd_format, workers, progress, swap=None) -> Path:
+    """Write the whole tree into ``root`` (OUT or the staging folder of ``swap``), then swap it into ``out``."""
     manifest = kio.start_manifest(root, WRITER)
     spec = None
     if sensor_model.num_points != POINTS_PER_FRAME:
@@ -420,7 +351,10 @@ def _generate_into(root, out, plans, seed, sensor_model, camera, pcd_format, wor
     kio.write_test_descriptions(root / "description_frames_test.txt", descs, overwrite=True)
     _record_tree(manifest, root)
     manifest.finish()  # last: the tree at root is complete
-    if root != out:
-        _swap_in(root, out)
+    if swap is not None:
+        foreign = _foreign_files(out)  # checked before the work, and again now: the old parts are deleted
+        if foreign:
+            raise ValueError(f"{foreign[0]}: appeared in the tree while klane synth ran; nothing was replaced")
+        swap.finish()
     log.info("wrote %d frames (%d test) in %d sequences to %s", len(results), len(descs), len(plans), out)
     return out
