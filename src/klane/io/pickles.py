@@ -9,7 +9,9 @@ Files are written with pickle protocol 4 (any Python 3 reader with numpy).
 
 from __future__ import annotations
 
+import codecs
 import io
+import math
 import os
 import pickle
 from pathlib import Path
@@ -40,43 +42,159 @@ _DEFAULT_MAX_BYTES = 64 << 20
 # The pillar index rows are (0, x_cell, y_cell) with cells 0..144 (144: a point on the far or left ROI edge).
 _MAX_PILLAR_CELL = PILLAR_GRID
 
-_ALLOWED_GLOBALS = {
+# The largest legitimate K-Lane pickle is the pillar tensor, (1, 20736, 32, 7) float32: 18.6 MB. No array of any
+# kind may take more than 4x that (a float64 tensor takes 2x), and one load builds at most 4x the file's bytes plus
+# 1 MiB (arrays, and the bytes protocol 2 decodes with _codecs.encode): a few hundred bytes cannot ask for gigabytes.
+PILLAR_TENSOR_BYTES = NUM_PILLARS * POINTS_PER_PILLAR * PILLAR_FEATURES * 4
+MAX_ARRAY_BYTES = 4 * PILLAR_TENSOR_BYTES
+BUILD_FACTOR, BUILD_SLACK_BYTES = 4, 1 << 20
+MAX_SEQUENCE_ITEMS = 1 << 16  # list() / tuple() of something longer is refused (K-Lane pickles hold a pair)
+
+_ARRAY_GLOBALS = {
     ("numpy.core.multiarray", "_reconstruct"),
     ("numpy._core.multiarray", "_reconstruct"),
     ("numpy.core.multiarray", "scalar"),
     ("numpy._core.multiarray", "scalar"),
-    ("numpy", "ndarray"),
-    ("numpy", "dtype"),
     ("numpy.core.numeric", "_frombuffer"),
     ("numpy._core.numeric", "_frombuffer"),
+}
+_ALLOWED_GLOBALS = _ARRAY_GLOBALS | {
+    ("numpy", "ndarray"),
+    ("numpy", "dtype"),
     ("builtins", "tuple"),
     ("builtins", "list"),
     ("_codecs", "encode"),
 }
+_REFUSED_DTYPE_CLASSES = ("ObjectDType", "StringDType")  # arrays of Python objects: unbounded, and code paths
+
+
+class _Budget:
+    """What one load may still build, in bytes; every constructor the unpickler hands out charges it first."""
+
+    def __init__(self, path: Path, limit: int):
+        self.path, self.left = path, limit
+
+    def charge(self, nbytes: int, what: str) -> None:
+        if nbytes > MAX_ARRAY_BYTES or nbytes > self.left:
+            raise ValueError(
+                f"{self.path}: pickle builds {what} of {nbytes} bytes, more than a K-Lane pickle of "
+                f"{self.path.stat().st_size} bytes can hold (limit {min(MAX_ARRAY_BYTES, self.left)}); refused "
+                "before building it"
+            )
+        self.left -= nbytes
+
+
+def _plain_dtype(value, path: Path) -> np.dtype:
+    dtype = value if isinstance(value, np.dtype) else np.dtype(value)
+    if dtype.hasobject:
+        raise ValueError(f"{path}: pickle holds an array of Python objects (dtype {dtype}); expected numbers only")
+    return dtype
+
+
+def _shape_size(shape, path: Path) -> int:
+    dims = (shape,) if isinstance(shape, int) else tuple(shape)
+    if not all(isinstance(d, int) and not isinstance(d, bool) and d >= 0 for d in dims) or len(dims) > 32:
+        raise ValueError(f"{path}: pickle gives an array the shape {shape!r}; expected up to 32 sizes >= 0")
+    return math.prod(dims)
+
+
+class _CheckedArray(np.ndarray):
+    """What ``_reconstruct`` builds while unpickling: its state (shape, dtype, data) is checked before numpy applies
+    it; :func:`_plain` turns it back into a plain ndarray afterwards."""
+
+    _budget: _Budget | None = None
+
+    def __setstate__(self, state):
+        budget = type(self)._budget
+        if not isinstance(state, tuple) or len(state) not in (4, 5):
+            raise ValueError(f"{budget.path}: pickle gives an array a malformed state; expected a numpy array's")
+        shape, dtype = state[-4], _plain_dtype(state[-3], budget.path)
+        budget.charge(_shape_size(shape, budget.path) * dtype.itemsize, f"an array of shape {shape}")
+        super().__setstate__(state)
+
+
+def _plain(obj):
+    """The unpickled object with every checked array as a plain ndarray (tuples and lists of them kept)."""
+    if isinstance(obj, _CheckedArray):
+        return obj.view(np.ndarray)
+    if isinstance(obj, (tuple, list)):
+        return type(obj)(_plain(item) for item in obj)
+    return obj
 
 
 class _NumpyUnpickler(pickle.Unpickler):
-    def __init__(self, file, path: Path):
+    """Resolves only the numpy globals pickled arrays need, each checked before it builds anything: no object
+    dtypes, array sizes against the budget, ``_codecs.encode`` only as protocol 2 decodes bytes (latin-1)."""
+
+    def __init__(self, file, path: Path, budget: _Budget):
         super().__init__(file)
-        self._path = path
+        self._path, self._budget = path, budget
+        self._array = type("_CheckedArray", (_CheckedArray,), {"_budget": budget})
 
     def find_class(self, module: str, name: str):
         # Exact names only: protocol 4 resolves a dotted name attribute by attribute, so an allowed module
         # with a dotted name (numpy.dtypes + "__builtins__.get") would reach eval.
-        allowed = (module, name) in _ALLOWED_GLOBALS or (module == "numpy.dtypes" and name.endswith("DType"))
-        if allowed and name.isidentifier():
-            return super().find_class(module, name)
-        raise ValueError(f"{self._path}: pickle references {module}.{name}; only numpy arrays are accepted")
+        dtype_class = module == "numpy.dtypes" and name.endswith("DType") and name not in _REFUSED_DTYPE_CLASSES
+        if not ((module, name) in _ALLOWED_GLOBALS or dtype_class) or not name.isidentifier():
+            raise ValueError(f"{self._path}: pickle references {module}.{name}; only numpy arrays are accepted")
+        found = super().find_class(module, name)
+        if name == "scalar":
+            return lambda dtype, *args: found(_plain_dtype(dtype, self._path), *args)
+        checked = {
+            "_reconstruct": self._reconstruct,
+            "_frombuffer": self._frombuffer,
+            "dtype": self._dtype,
+            "encode": self._encode,
+            "list": self._sequence(list),
+            "tuple": self._sequence(tuple),
+        }
+        return checked.get(name, found) if (module, name) in _ALLOWED_GLOBALS else found
+
+    def _reconstruct(self, subtype, shape, dtype):
+        if subtype is not np.ndarray:
+            raise ValueError(f"{self._path}: pickle reconstructs a {subtype!r}; only numpy arrays are accepted")
+        dtype = _plain_dtype(dtype, self._path)
+        self._budget.charge(_shape_size(shape, self._path) * dtype.itemsize, f"an array of shape {shape}")
+        return np.ndarray.__new__(self._array, shape, dtype)
+
+    def _frombuffer(self, buf, dtype, shape, order):
+        dtype = _plain_dtype(dtype, self._path)
+        self._budget.charge(_shape_size(shape, self._path) * dtype.itemsize, f"an array of shape {shape}")
+        return np.frombuffer(buf, dtype).reshape(shape, order=order)
+
+    def _dtype(self, *args):
+        return _plain_dtype(np.dtype(*args), self._path)
+
+    def _encode(self, obj, encoding: str = "utf-8", errors: str = "strict"):
+        """Protocol 2 stores bytes as ``_codecs.encode(text, 'latin1')``; any other codec (hex doubles the size at
+        every nesting level) is refused."""
+        if not isinstance(obj, str) or codecs.lookup(encoding).name != "iso8859-1":
+            raise ValueError(f"{self._path}: pickle decodes data with {encoding!r}; expected latin1 (protocol 2)")
+        self._budget.charge(len(obj), "bytes")
+        return codecs.encode(obj, "latin1", errors)
+
+    def _sequence(self, kind):
+        def build(items=()):
+            if not isinstance(items, (list, tuple)) or len(items) > MAX_SEQUENCE_ITEMS:
+                raise ValueError(f"{self._path}: pickle builds a {kind.__name__} from a {type(items).__name__}")
+            return kind(items)
+
+        return build
 
 
 def load_pickle(path: str | os.PathLike, max_bytes: int = _DEFAULT_MAX_BYTES):
     """Unpickle a file that holds numpy arrays (and tuples/lists of them) only.
 
+    What the pickle builds is bounded before it is built: arrays of Python objects are refused, and all arrays and
+    decoded bytes together may take at most ``BUILD_FACTOR`` x the file's size (plus 1 MiB), no array more than
+    ``MAX_ARRAY_BYTES``.
+
     Args:
         max_bytes: refuse a larger file without reading it.
 
     Raises:
-        ValueError: empty, too large, not a pickle, truncated, or it references anything but numpy arrays.
+        ValueError: empty, too large, not a pickle, truncated, it references anything but numpy arrays, or it asks
+            for more memory than its size allows (always naming the file).
     """
     path = Path(path)
     size = path.stat().st_size
@@ -85,25 +203,18 @@ def load_pickle(path: str | os.PathLike, max_bytes: int = _DEFAULT_MAX_BYTES):
     if size > max_bytes:
         raise ValueError(f"{path}: {size} bytes, more than the {max_bytes} a file of this kind can plausibly hold")
     raw = path.read_bytes()
+    budget = _Budget(path, BUILD_FACTOR * len(raw) + BUILD_SLACK_BYTES)
     try:
-        return _NumpyUnpickler(io.BytesIO(raw), path).load()
+        return _plain(_NumpyUnpickler(io.BytesIO(raw), path, budget).load())
     except ValueError as exc:
         if str(exc).startswith(str(path)):
             raise
         raise ValueError(f"{path}: not a valid pickle of numpy arrays ({exc})") from None
     except (MemoryError, OverflowError):
         raise ValueError(f"{path}: not a valid pickle of numpy arrays (it asks for more memory than exists)") from None
-    except (
-        pickle.UnpicklingError,
-        EOFError,
-        AttributeError,
-        ImportError,
-        IndexError,
-        TypeError,
-        KeyError,
-        RecursionError,
-    ) as exc:
-        raise ValueError(f"{path}: not a valid pickle of numpy arrays (truncated or corrupt: {exc})") from None
+    except Exception as exc:  # noqa: BLE001 - with only numpy's constructors reachable, any failure is the file's
+        detail = f"{type(exc).__name__}: {exc}"
+        raise ValueError(f"{path}: not a valid pickle of numpy arrays (truncated or corrupt: {detail})") from None
 
 
 def _dump(path: str | os.PathLike, obj, overwrite: bool) -> Path:
