@@ -47,6 +47,14 @@ def _die_with_parent(parent_pid: int) -> None:
     threading.Thread(target=watch, name="klane-parent-watchdog", daemon=True).start()
 
 
+def usable_cores() -> int:
+    """The CPU cores this process may run on (its affinity mask where the OS has one)."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except (AttributeError, OSError):
+        return max(1, os.cpu_count() or 1)
+
+
 def run_tasks(
     fn: Callable[[T], R],
     items: Iterable[T],
@@ -61,7 +69,8 @@ def run_tasks(
     Args:
         fn: a picklable (module-level) function when ``workers > 1``.
         items: the inputs; materialised into a list (the progress bar needs the total).
-        workers: 1 runs in this process; more runs that many worker processes.
+        workers: 1 runs in this process; more runs up to that many worker processes, never more than there are
+            items or usable cores (``--workers 1000`` for 4 frames starts as many processes as help).
         progress: show a tqdm bar (CLI-driven loops only).
         desc, unit: the bar's label and unit.
         chunksize: items sent to a worker at a time (default: a few per worker, at most 8).
@@ -73,13 +82,14 @@ def run_tasks(
     if workers < 1:
         raise ValueError(f"workers {workers}: need at least 1")
     items = list(items)
+    workers = min(workers, len(items), usable_cores())
     bar = None
     if progress:
         from tqdm import tqdm
 
         bar = tqdm(total=len(items), desc=desc, unit=unit)
     try:
-        if workers == 1 or len(items) <= 1:
+        if workers <= 1:
             for item in items:
                 yield fn(item)
                 if bar is not None:

@@ -8,7 +8,6 @@ import-bag`` of the result gives the sequence back with byte-identical point clo
 
 from __future__ import annotations
 
-import io
 import logging
 import os
 from dataclasses import dataclass
@@ -17,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from klane import io as kio
-from klane.bag.image import COMPRESSED, RAW
+from klane.bag.image import COMPRESSED, RAW, open_image
 from klane.bag.importer import CAMERA_TOPIC, LIDAR_TOPIC
 from klane.bag.writer import CLOUD, FORMATS, BagWriter, default_format
 from klane.constants import PCD_FIELDS
@@ -130,11 +129,6 @@ def _image_message(bag: BagWriter, stamp: int, path: Path, image_format: str):
     data = path.read_bytes()
     if image_format == "compressed":
         return bag.compressed_image(stamp, data)
-    from PIL import Image, UnidentifiedImageError
-
-    try:
-        with Image.open(io.BytesIO(data)) as img:
-            rgb = np.asarray(img.convert("RGB"))
-    except (UnidentifiedImageError, OSError) as exc:
-        raise ValueError(f"{path}: not a readable image ({exc})") from None
+    with open_image(data, str(path)) as img:
+        rgb = np.asarray(img.convert("RGB"))
     return bag.raw_image(stamp, rgb, "rgb8")

@@ -7,7 +7,9 @@ are encoded as an RGB JPEG at quality 95, as OpenCV's imwrite in the published n
 
 from __future__ import annotations
 
+import contextlib
 import io
+from collections.abc import Iterator
 
 import numpy as np
 from PIL import Image, UnidentifiedImageError
@@ -16,6 +18,7 @@ COMPRESSED = "sensor_msgs/msg/CompressedImage"
 RAW = "sensor_msgs/msg/Image"
 IMAGE_TYPES = (COMPRESSED, RAW)
 JPEG_QUALITY = 95
+MAX_IMAGE_PIXELS = 1 << 26  # 67 Mpx (8192 x 8192); K-Lane's camera has 2.3 Mpx, an 8K UHD frame 33 Mpx
 _JPEG_MAGIC = b"\xff\xd8\xff"
 _JPEG_END = b"\xff\xd9"
 # encoding -> (channels, numpy dtype, channel order to RGB(A) or None for grey)
@@ -33,6 +36,29 @@ _RAW_ENCODINGS = {
 }
 
 
+@contextlib.contextmanager
+def open_image(data: bytes, what: str) -> Iterator[Image.Image]:
+    """The image of encoded bytes, its size checked against ``MAX_IMAGE_PIXELS`` from the header, before anything
+    is decoded (a 400 KB PNG can claim 20000 x 20000 pixels: 1.2 GB decoded).
+
+    Raises:
+        ValueError: unreadable, or more pixels than the limit (naming ``what``).
+    """
+    try:
+        with Image.open(io.BytesIO(data)) as img:
+            width, height = img.size
+            if width * height > MAX_IMAGE_PIXELS:
+                raise ValueError(
+                    f"{what}: image of {width} x {height} pixels, more than the limit of {MAX_IMAGE_PIXELS} "
+                    "(a decompression bomb, or not a camera image)"
+                )
+            yield img
+    except Image.DecompressionBombError as exc:  # Pillow's own check, at twice its limit, comes first
+        raise ValueError(f"{what}: image of more than the limit of {MAX_IMAGE_PIXELS} pixels ({exc})") from None
+    except (UnidentifiedImageError, OSError, SyntaxError) as exc:
+        raise ValueError(f"{what}: not a readable image ({exc})") from None
+
+
 def image_jpeg(msg, msgtype: str, topic: str) -> tuple[bytes, tuple[int, int]]:
     """The JPEG file bytes of a camera message and the image size.
 
@@ -44,15 +70,13 @@ def image_jpeg(msg, msgtype: str, topic: str) -> tuple[bytes, tuple[int, int]]:
     """
     if msgtype == COMPRESSED:
         data = np.asarray(msg.data, dtype=np.uint8).tobytes()
-        try:
-            with Image.open(io.BytesIO(data)) as img:
-                if data.startswith(_JPEG_MAGIC) and img.format == "JPEG" and img.mode == "RGB":
-                    if not data.rstrip(b"\x00").endswith(_JPEG_END):
-                        raise ValueError("truncated JPEG: no end-of-image marker")
-                    return data, img.size
-                return _encode(img.convert("RGB")), img.size
-        except (UnidentifiedImageError, OSError, ValueError) as exc:
-            raise ValueError(f"{topic}: CompressedImage ({msg.format!r}) is not a readable image ({exc})") from None
+        what = f"{topic}: CompressedImage ({msg.format!r})"
+        with open_image(data, what) as img:
+            if data.startswith(_JPEG_MAGIC) and img.format == "JPEG" and img.mode == "RGB":
+                if not data.rstrip(b"\x00").endswith(_JPEG_END):
+                    raise ValueError(f"{what}: not a readable image (truncated JPEG: no end-of-image marker)")
+                return data, img.size
+            return _encode(img.convert("RGB")), img.size
     rgb = raw_image_rgb(msg, topic)
     return _encode(Image.fromarray(rgb)), (rgb.shape[1], rgb.shape[0])
 
@@ -91,10 +115,7 @@ def _encode(img: Image.Image) -> bytes:
 
 def jpeg_size(data: bytes, what: str) -> tuple[int, int]:
     """(width, height) of JPEG bytes (read from the header only)."""
-    try:
-        with Image.open(io.BytesIO(data)) as img:
-            if img.format != "JPEG":
-                raise ValueError(f"{what}: image format {img.format}, expected JPEG")
-            return img.size
-    except (UnidentifiedImageError, OSError) as exc:
-        raise ValueError(f"{what}: not a readable JPEG ({exc})") from None
+    with open_image(data, what) as img:
+        if img.format != "JPEG":
+            raise ValueError(f"{what}: image format {img.format}, expected JPEG")
+        return img.size

@@ -32,6 +32,7 @@ from klane.bag.tree import (
 )
 from klane.bag.writer import CLOUD
 from klane.constants import PCD_FIELDS
+from klane.io.pcd_header import DEFAULT_MAX_POINTS
 from klane.io.sensor import SensorSpec
 from klane.io.text import Calibration, parse_description
 
@@ -42,6 +43,7 @@ CAMERA_TOPIC = "/camera/image_color/compressed"
 _LOOKBACK_NS = 2_000_000_000  # images read before --start, so the first clouds have one
 _NS = 1_000_000_000
 PCD_FORMATS = ("ascii", "binary", "binary_compressed")
+MAX_OFFSET_S = 2**32  # --start / --end: a ROS time's seconds are a uint32
 
 
 @dataclass(frozen=True)
@@ -60,6 +62,8 @@ class ImportConfig:
         fields: K-Lane field -> the cloud's field name, or "zero" (e.g. (("reflectivity", "zero"),)).
         append: add a sequence to an existing tree (never overwrites).
         pcd_format: "ascii" (the recorder's, default), "binary" or "binary_compressed" (faster, smaller).
+        max_points: a cloud with more points is refused (the import fails, naming it), as klane's readers refuse
+            such a .pcd; None: no limit.
     """
 
     conditions: tuple[str, ...]
@@ -74,6 +78,7 @@ class ImportConfig:
     fields: tuple[tuple[str, str], ...] = ()
     append: bool = False
     pcd_format: str = "ascii"
+    max_points: int | None = DEFAULT_MAX_POINTS
 
     def __post_init__(self):
         object.__setattr__(self, "conditions", tuple(self.conditions))
@@ -82,12 +87,18 @@ class ImportConfig:
             raise ValueError("--conditions: expected comma-separated words such as urban,daylight")
         if self.every < 1:
             raise ValueError(f"--every {self.every}: expected a positive integer")
-        if self.start_s is not None and self.start_s < 0:
-            raise ValueError(f"--start {self.start_s}: expected seconds >= 0 after the bag's first message")
+        for option, value in (("--start", self.start_s), ("--end", self.end_s)):
+            if value is not None and not (isinstance(value, (int, float)) and 0 <= value <= MAX_OFFSET_S):
+                raise ValueError(
+                    f"{option} {value}: expected seconds after the bag's first message, 0 to {MAX_OFFSET_S} "
+                    "(a ROS time has 32 bits of seconds)"
+                )
         if self.start_s is not None and self.end_s is not None and self.end_s <= self.start_s:
             raise ValueError(f"--end {self.end_s} is not after --start {self.start_s}")
         if not (self.time_offset == "start" or (isinstance(self.time_offset, int) and self.time_offset >= 0)):
             raise ValueError(f"--time-offset {self.time_offset!r}: expected whole seconds >= 0 or 'start'")
+        if self.max_points is not None and self.max_points < 1:
+            raise ValueError(f"--max-points {self.max_points}: expected a positive number of points")
         if self.pcd_format not in PCD_FORMATS:
             raise ValueError(f"--pcd-format {self.pcd_format!r}; choose from {', '.join(PCD_FORMATS)}")
         for name, _ in self.fields:
@@ -188,6 +199,7 @@ def _stream(source: BagSource, writer: SequenceWriter, config: ImportConfig, exi
                 if (clouds - 1) % config.every:
                     continue
                 msg = source.decode(raw, msgtype, topic, log_ns)
+                _check_size(msg, source, config, log_ns)
                 if config.camera_topic is None:
                     decided = [Paired(stamp_ns(msg), msg, None, None)]
                 else:
@@ -199,6 +211,17 @@ def _stream(source: BagSource, writer: SequenceWriter, config: ImportConfig, exi
     finally:
         bar.close()
     return state
+
+
+def _check_size(msg, source: BagSource, config: ImportConfig, log_ns: int) -> None:
+    """Refuse a cloud klane's readers would refuse (``--max-points``) before converting it."""
+    points = int(msg.width) * int(msg.height)
+    if config.max_points is not None and points > config.max_points:
+        raise ValueError(
+            f"{source.path}: {config.lidar_topic} cloud at {(log_ns - source.start_ns) / _NS:.3f} s has {points} "
+            f"points, more than --max-points {config.max_points} (klane's readers refuse such a .pcd); pass "
+            "--max-points N to import it"
+        )
 
 
 def _write(paired: Paired, writer: SequenceWriter, config: ImportConfig, existing: set, state: _Progress) -> None:

@@ -39,7 +39,12 @@ def bag_kind(path: Path) -> str:
     if path.is_dir():
         if not (path / "metadata.yaml").is_file():
             raise ValueError(f"{path}: a folder without metadata.yaml; expected {EXPECTED_BAG}")
+        odd = [p for p in sorted(path.iterdir()) if not (p.is_file() or p.is_dir())]
+        if odd:  # opening a FIFO waits forever for a writer
+            raise ValueError(f"{odd[0]}: not a regular file (a FIFO, socket or device) in the bag folder {path}")
         return "ros2"
+    if not path.is_file():  # reading the 16 bytes of the sniff from a FIFO waits forever for a writer
+        raise ValueError(f"{path}: not a regular file (a FIFO, socket or device); expected {EXPECTED_BAG}")
     with open(path, "rb") as f:
         head = f.read(16)
     suffix = next((s for magic, s in _MAGIC.items() if head.startswith(magic)), None)

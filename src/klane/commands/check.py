@@ -17,7 +17,8 @@ DESCRIPTION = (
 DEFAULT_MAX_POINTS_TEXT = "1048576"  # klane.io.pcd_header.DEFAULT_MAX_POINTS, without importing numpy for --help
 
 
-def _max_points(text: str) -> int:
+def parse_max_points(text: str) -> int:
+    """argparse type of --max-points (check, import-bag): a positive integer."""
     try:
         value = int(text)
     except ValueError:
@@ -34,7 +35,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     depth.add_argument("--deep", action="store_true", help="parse every point cloud in full")
     parser.add_argument(
         "--max-points",
-        type=_max_points,
+        type=parse_max_points,
         default=None,
         metavar="N",
         help="report a point cloud whose header claims more than N points without reading it, so memory stays "

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 
+from klane.commands.check import DEFAULT_MAX_POINTS_TEXT, parse_max_points
+
 NAME = "import-bag"
 HELP = "import a ROS1 .bag or ROS2 bag (sqlite3, mcap) as a new K-Lane sequence, ready to label in the app"
 DESCRIPTION = (
@@ -43,6 +45,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default="ascii",
         help="point cloud encoding (default ascii, as the published recorder; binary is about 2x faster)",
     )
+    parser.add_argument(
+        "--max-points",
+        type=parse_max_points,
+        default=None,
+        metavar="N",
+        help=f"refuse a cloud of more than N points, as klane's readers do (default {DEFAULT_MAX_POINTS_TEXT}); a "
+        "tree of larger clouds needs klane check --max-points N too",
+    )
     parser.add_argument("--calib", help="calib_seq.txt to copy, or its 10 values fx,fy,px,py,roll,pitch,yaw,x,y,z")
     parser.add_argument(
         "--field",
@@ -74,6 +84,7 @@ def run(args: argparse.Namespace) -> int:
         fields=tuple(_field(item) for item in args.field),
         append=args.append,
         pcd_format=args.pcd_format,
+        **({} if args.max_points is None else {"max_points": args.max_points}),
     )
     result = import_bag(args.bag, args.out, config, progress=True)
     print(f"imported {result.frames} frames into {result.seq_dir} ({result.sensor.points_per_frame} points a cloud)")

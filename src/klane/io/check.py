@@ -203,7 +203,7 @@ def _check_frontal(path: Path, depth: str, expected: tuple[int, int] | None = FR
             img_size, fmt, mode = img.size, img.format, img.mode
             if depth == "deep" and fmt == "JPEG" and img_size == expected:
                 img.load()
-    except (UnidentifiedImageError, OSError, SyntaxError) as exc:
+    except (UnidentifiedImageError, Image.DecompressionBombError, OSError, SyntaxError) as exc:
         raise ValueError(f"{path}: not a readable image ({exc})") from None
     if fmt != "JPEG":
         raise ValueError(f"{path}: image format {fmt}, expected JPEG")

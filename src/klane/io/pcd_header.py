@@ -20,6 +20,7 @@ _DATA_KINDS = ("ascii", "binary", "binary_compressed")
 _MAX_HEADER_BYTES = 1 << 16
 
 DEFAULT_MAX_POINTS = 1 << 20  # 1048576: K-Lane has 131072 (64 x 2048), a 128 x 2048 sensor 262144
+MAX_FIELD_COUNT = 1 << 16  # values of one field a point (PCL's widest descriptors have a few hundred)
 POINT_BYTES_BUDGET = 32  # point data may take max_points x 32 bytes (a K-Lane point takes 18)
 # LZF's densest instruction is a 3-byte back reference that writes 264 bytes; a literal byte costs at least one.
 LZF_MAX_RATIO = 88
@@ -141,11 +142,19 @@ def _build_header(values: dict[str, list[str]], offset: int, header_lines: int, 
     named = [f for f in fields if f != "_"]
     if len(set(named)) != len(named):
         raise ValueError(f"{path}: malformed PCD header: duplicate field names in {' '.join(fields)}")
+    reserved = [f for f in named if f.startswith("_pad")]
+    if reserved:
+        raise ValueError(
+            f"{path}: malformed PCD header: field name {reserved[0]!r} is reserved (klane names PCL's '_' padding "
+            "fields _pad0, _pad1, ...); rename the field"
+        )
     for name, typ, size, count in zip(fields, types, sizes, counts):
         if typ not in _VALID_SIZES or size not in _VALID_SIZES[typ]:
             raise ValueError(f"{path}: malformed PCD header: field {name!r} has TYPE {typ} SIZE {size}")
-        if count < 1:
-            raise ValueError(f"{path}: malformed PCD header: field {name!r} has COUNT {count}")
+        if not 1 <= count <= MAX_FIELD_COUNT:
+            raise ValueError(
+                f"{path}: malformed PCD header: field {name!r} has COUNT {count}, expected 1..{MAX_FIELD_COUNT}"
+            )
     (width,), (height,) = _single(values, "WIDTH", path), _single(values, "HEIGHT", path)
     points = _single(values, "POINTS", path)[0] if "POINTS" in values else width * height
     if width < 0 or height < 0 or points != width * height:

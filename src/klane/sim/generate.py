@@ -4,12 +4,14 @@ from __future__ import annotations
 
 import logging
 import os
+import shutil
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 import klane
+from klane import constants as C
 from klane import io as kio
 from klane.constants import POINTS_PER_FRAME
 from klane.io.pcd import ascii_value, encode_ascii_pcd, encode_pcd
@@ -267,6 +269,23 @@ def _prepare_out_dir(out: Path, overwrite: bool) -> StagedSwap | None:
     return swap
 
 
+# The files of a frame whose size does not depend on the scene: pillar tensor, BEV image, label image, label.
+_FIXED_FRAME_BYTES = C.NUM_PILLARS * (C.POINTS_PER_PILLAR * C.PILLAR_FEATURES + 3) * 4 + 2 * (
+    C.LABEL_IMAGE_ROWS * C.LABEL_IMAGE_COLS * 3) + C.GRID_ROWS * C.LABEL_COLS  # fmt: skip
+
+
+def _check_free_space(where: Path, frames: int, sensor: SensorModel, pcd_format: str) -> None:
+    """Refuse at once a tree that cannot fit: at least the fixed-size files and the uncompressed points per frame."""
+    per_frame = _FIXED_FRAME_BYTES + (0 if pcd_format == "binary_compressed" else sensor.num_points * 18)
+    folder = next(p for p in (where, *where.absolute().parents) if p.exists())
+    free = shutil.disk_usage(folder).free
+    if frames * per_frame > free:
+        raise ValueError(
+            f"{folder}: --frames {frames} needs at least {frames * per_frame / 1e9:.1f} GB ({per_frame / 1e6:.0f} MB "
+            f"a frame), only {free / 1e9:.1f} GB free there"
+        )
+
+
 def _record_tree(manifest: kio.Manifest, root: Path) -> None:
     for part in TREE_PARTS:
         path = root / part
@@ -313,6 +332,12 @@ def generate(
     plans = plan_dataset(frames, seed, preset)
     out = Path(out_dir)
     swap = _prepare_out_dir(out, overwrite)
+    try:
+        _check_free_space(swap.staging if swap else out, sum(p.spec.frames for p in plans), sensor_model, pcd_format)
+    except BaseException:
+        if swap is not None:
+            swap.abort()
+        raise
     if swap is None:
         out.mkdir(parents=True, exist_ok=True)
         return _generate_into(out, out, plans, seed, sensor_model, camera, pcd_format, workers, progress)

@@ -36,6 +36,8 @@ KLANE_SEQUENCES: tuple[tuple[bool, bool, float, str], ...] = (
 SMALL_CYCLE: tuple[tuple[bool, bool], ...] = ((True, False), (False, False), (True, True), (False, True))
 SMALL_SEQUENCE_FRAMES = 6
 PRESETS = ("klane", "small")
+MAX_FRAMES = 1_000_000  # 65x K-Lane; checked before anything is allocated (--frames 10**12 asked for 608 GiB)
+MAX_TS_SECONDS = 1_000_000  # a K-Lane time string: 6 digits of seconds, 9 of nanoseconds
 
 
 @dataclass(frozen=True)
@@ -71,6 +73,11 @@ def plan_dataset(frames: int, seed: int, preset: str = "small") -> list[Sequence
     """Sequences of a dataset of ``frames`` frames (deterministic in ``seed``)."""
     if frames < 1:
         raise ValueError(f"--frames {frames}: need at least 1 frame")
+    if frames > MAX_FRAMES:
+        raise ValueError(
+            f"--frames {frames}: more than the limit of {MAX_FRAMES} (K-Lane has 15382 frames; a K-Lane time string "
+            "holds 10^6 seconds of 10 Hz frames)"
+        )
     if preset == "klane":
         weights = np.array([w for _, _, w, _ in KLANE_SEQUENCES])
         counts = _split_counts(frames, weights)
@@ -93,6 +100,11 @@ def plan_dataset(frames: int, seed: int, preset: str = "small") -> list[Sequence
         times = t0 + FRAME_DT_S * np.arange(n) + rng.normal(0.0, 0.002, n)
         ts = tuple(_ts_string(t) for t in times)
         t0 = float(times[-1]) + 1.0
+        if t0 >= MAX_TS_SECONDS:
+            raise ValueError(
+                f"--frames {frames}: too many for --preset {preset}: its time strings would pass K-Lane's 6 digits "
+                f"of seconds after {sum(p.spec.frames for p in plans)} frames"
+            )
         # About half of every sequence goes to test, interleaved (K-Lane's split is frame-wise).
         test = np.zeros(n, bool)
         test[rng.permutation(n)[: n // 2 + (n % 2) * int(rng.integers(0, 2))]] = True
