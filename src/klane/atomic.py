@@ -8,8 +8,10 @@ from __future__ import annotations
 
 import glob
 import os
+import re
+import secrets
 import tempfile
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import BinaryIO
 
@@ -43,7 +45,10 @@ def atomic_write(path: str | os.PathLike, write: Callable[[BinaryIO], object], o
     if not overwrite and path.exists():
         raise FileExistsError(f"{path}: already exists; pass overwrite=True (--overwrite) to replace it")
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    except OSError as exc:  # a read-only or full folder: name the file, not the temp name
+        raise OSError(exc.errno, exc.strerror, str(path)) from None
     try:
         os.chmod(tmp, _FILE_MODE)
         with os.fdopen(fd, "wb") as f:
@@ -59,16 +64,93 @@ def atomic_write(path: str | os.PathLike, write: Callable[[BinaryIO], object], o
             os.unlink(tmp)
         else:
             os.replace(tmp, path)
-    except BaseException:
+    except BaseException as exc:
         if os.path.exists(tmp):
             os.unlink(tmp)
+        if isinstance(exc, OSError) and exc.errno is not None and exc.filename in (None, tmp):
+            # A full disk fails in write() or fsync(), with no file name: name the file being written.
+            raise OSError(exc.errno, exc.strerror, str(path)) from None
         raise
     return path
+
+
+TEMP_NAME = re.compile(r"^\..+\.[a-z0-9_]{8}\.tmp$")  # .<name>.<8 random characters>.tmp, as mkstemp names them
+
+
+def write_together(writes: Sequence[tuple[str | os.PathLike, Callable[[Path], object], bool]]) -> list[Path]:
+    """Write several files all or none: ``write(temp)`` makes each beside its target, then all are renamed in.
+
+    Args:
+        writes: (target, write, new) per file: ``write(path)`` writes the complete file at ``path`` (any klane
+            writer with overwrite=True); ``new`` refuses a target that appeared meanwhile (FileExistsError).
+
+    1. Every file is written to a temp name beside its target (``.<name>.<random>.tmp``); a failure here (a full
+       disk, a read-only folder) removes them all and no target changed.
+    2. Each target is then replaced in turn, its old version kept as a hard link under a temp name; a failure
+       puts back the targets already replaced (and removes new ones), so the files change together or not at all.
+
+    Returns:
+        The targets. An OSError names the target it concerns, not a temp name.
+    """
+    targets = [Path(target) for target, _, _ in writes]
+    temps: list[Path] = []
+    try:
+        for target, (_, write, _) in zip(targets, writes):
+            temp = target.with_name(f".{target.name}.{secrets.token_hex(4)}.tmp")
+            temps.append(temp)
+            try:
+                write(temp)
+            except OSError as exc:
+                if exc.errno is None:
+                    raise
+                raise OSError(exc.errno, exc.strerror, str(target)) from None
+        _rename_together(targets, temps, [new for _, _, new in writes])
+    finally:
+        for temp in temps:
+            if os.path.lexists(temp):
+                os.unlink(temp)
+    return targets
+
+
+def _rename_together(targets: list[Path], temps: list[Path], new: list[bool]) -> None:
+    done: list[tuple[Path, Path | None]] = []  # (target, its old version's link or None)
+    try:
+        for target, temp, must_be_new in zip(targets, temps, new):
+            if must_be_new:
+                try:
+                    os.link(temp, target)  # fails if another writer created it since the caller looked
+                except FileExistsError:
+                    raise FileExistsError(f"{target}: already exists (created meanwhile); nothing was written")
+                done.append((target, None))
+                continue
+            keep = target.with_name(f".{target.name}.{secrets.token_hex(4)}.tmp") if target.exists() else None
+            if keep is not None:
+                os.link(target, keep)
+            done.append((target, keep))
+            os.replace(temp, target)
+        for _, keep in done:
+            if keep is not None:
+                os.unlink(keep)
+    except BaseException:
+        for target, keep in reversed(done):
+            if keep is None:
+                target.unlink(missing_ok=True)
+            elif os.path.lexists(keep):
+                os.replace(keep, target)
+        raise
 
 
 def atomic_write_text(path: str | os.PathLike, text: str, overwrite: bool = True) -> Path:
     """Write ``text`` (UTF-8, newlines as given) to ``path`` atomically."""
     return atomic_write_bytes(path, text.encode("utf-8"), overwrite=overwrite)
+
+
+def next_backup_path(path: str | os.PathLike) -> Path:
+    """The first free ``<name>.<n>.bak`` beside ``path`` after the highest number taken (n = 1, 2, ...)."""
+    path = Path(path)
+    prefix = path.name + "."
+    taken = [p.name[len(prefix) : -len(".bak")] for p in path.parent.glob(f"{glob.escape(path.name)}.*.bak")]
+    return path.with_name(f"{path.name}.{max((int(t) for t in taken if t.isdigit()), default=0) + 1}.bak")
 
 
 def numbered_backup(path: str | os.PathLike, max_tries: int = 1000) -> Path | None:
@@ -87,9 +169,7 @@ def numbered_backup(path: str | os.PathLike, max_tries: int = 1000) -> Path | No
         data = path.read_bytes()
     except FileNotFoundError:
         return None
-    prefix = path.name + "."
-    taken = [p.name[len(prefix) : -len(".bak")] for p in path.parent.glob(f"{glob.escape(path.name)}.*.bak")]
-    first = max((int(t) for t in taken if t.isdigit()), default=0) + 1
+    first = int(next_backup_path(path).name.rsplit(".", 2)[1])
     for n in range(first, first + max_tries):
         try:
             return atomic_write_bytes(path.with_name(f"{path.name}.{n}.bak"), data, overwrite=False)

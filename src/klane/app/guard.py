@@ -5,11 +5,13 @@
 - Writes (every method but GET/HEAD/OPTIONS) must send JSON (the media type compared case-insensitively) and,
   when they name an Origin, come from the page's own host, so another web site open in the browser cannot post.
 - Bodies are capped: an announced Content-Length over the cap is answered 413 before the body is read, and a
-  chunked body is counted as it arrives. Nothing large is ever buffered, so other requests stay served.
+  chunked body is counted as it arrives. Nothing large is ever buffered, so other requests stay served. A body
+  must arrive within ``BODY_TIMEOUT_S`` (408 after it), so a stalled upload does not hold a connection.
 """
 
 from __future__ import annotations
 
+import asyncio
 import json
 import re
 from collections.abc import Iterable
@@ -17,6 +19,7 @@ from urllib.parse import urlsplit
 
 LOOPBACK_HOSTS = ("127.0.0.1", "localhost", "::1")
 MAX_BODY_BYTES = 4 * 1024 * 1024
+BODY_TIMEOUT_S = 30.0  # 4 MiB in 30 s: 140 KB/s, far below any link the app is used over
 SAFE_METHODS = frozenset({"GET", "HEAD", "OPTIONS"})
 
 # name[:port]: a DNS name or IPv4 address, or a bracketed IPv6 address; the port 1..65535 (checked below).
@@ -62,10 +65,17 @@ def _json_response(status: int, detail: str, extra: list | None = None) -> dict:
 class LocalGuard:
     """ASGI middleware: Host check, JSON-only same-origin writes, body cap, and no-store/nosniff headers."""
 
-    def __init__(self, app, allowed_hosts: Iterable[str] = LOOPBACK_HOSTS, max_body: int = MAX_BODY_BYTES):
+    def __init__(
+        self,
+        app,
+        allowed_hosts: Iterable[str] = LOOPBACK_HOSTS,
+        max_body: int = MAX_BODY_BYTES,
+        body_timeout_s: float = BODY_TIMEOUT_S,
+    ):
         self.app = app
         self.allowed = frozenset(check_host_names(allowed_hosts))
         self.max_body = max_body
+        self.body_timeout_s = body_timeout_s
 
     def _refusal(self, method: str, headers: dict[bytes, bytes]) -> tuple[int, str] | None:
         host = headers.get(b"host", b"").decode("latin-1")
@@ -93,8 +103,12 @@ class LocalGuard:
             if int(length) > self.max_body:
                 return self._too_large()
         chunks, size = [], 0
+        deadline = asyncio.get_running_loop().time() + self.body_timeout_s
         while True:
-            message = await receive()
+            try:
+                message = await asyncio.wait_for(receive(), deadline - asyncio.get_running_loop().time())
+            except TimeoutError:
+                return 408, f"request body not received within {self.body_timeout_s:g} s (nothing was written)"
             if message["type"] != "http.request":
                 break
             chunk = message.get("body", b"")

@@ -15,18 +15,19 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse, Response
 
 from klane.app import reading
-from klane.app.guard import LOOPBACK_HOSTS, MAX_BODY_BYTES, LocalGuard, check_host_names
+from klane.app.guard import BODY_TIMEOUT_S, LOOPBACK_HOSTS, MAX_BODY_BYTES, LocalGuard, check_host_names
 from klane.app.models import ModelCatalog
 from klane.app.routers import ROUTERS
 from klane.app.routers import frames as frames_route
 from klane.app.routers import info as info_route
 from klane.app.routers import labels as labels_route
 from klane.app.safety import AppError
+from klane.app.saving import disk_error, remove_stale_temps
 from klane.app.state import AppState
 
 log = logging.getLogger(__name__)
 
-__all__ = ["LOOPBACK_HOSTS", "MAX_BODY_BYTES", "create_app", "serve"]
+__all__ = ["LOOPBACK_HOSTS", "MAX_BODY_BYTES", "create_app", "serve", "server_config"]
 
 STATIC_DIR = Path(__file__).parent / "static"
 _MEDIA = {
@@ -104,6 +105,7 @@ def create_app(
     predictor=None,
     allowed_hosts: Iterable[str] = LOOPBACK_HOSTS,
     models: ModelCatalog | None = None,
+    body_timeout_s: float = BODY_TIMEOUT_S,
 ) -> FastAPI:
     """Build the app for one K-Lane tree.
 
@@ -117,6 +119,7 @@ def create_app(
             adds names.
         models: the model list the page chooses from (:class:`klane.app.models.ModelCatalog`); by default only
             ``predictor``.
+        body_timeout_s: a request body must arrive within this (408 after it).
 
     Raises:
         FileNotFoundError: ``data_root`` is not a folder.
@@ -131,6 +134,14 @@ def create_app(
     @app.exception_handler(AppError)
     async def _app_error(request: Request, exc: AppError) -> JSONResponse:
         return JSONResponse({"detail": exc.message}, status_code=exc.status)
+
+    @app.exception_handler(OSError)
+    async def _disk(request: Request, exc: OSError) -> JSONResponse:
+        error = disk_error(exc, state.root, writing=request.method not in ("GET", "HEAD"))
+        if error is None:
+            raise exc
+        log.warning("%s", error.message)
+        return JSONResponse({"detail": error.message}, status_code=error.status)
 
     @app.exception_handler(RequestValidationError)
     async def _invalid(request: Request, exc: RequestValidationError) -> JSONResponse:
@@ -151,17 +162,96 @@ def create_app(
             raise AppError(404, f"no static file {name!r}")
         return _static_response(request, item)
 
+    with state.write_lock:  # no other app's save is under way: its temp files would be a killed app's
+        remove_stale_temps(state.root)
     state.prefetch(reading.bev_png, state.frames[:1])  # the first frame the page shows: its BEV and label fit
     state.prefetch(labels_route.warm_label, state.frames[:1])
     for router in ROUTERS:
         app.include_router(router)
     app.add_middleware(_CountRequests, state=state)
-    app.add_middleware(LocalGuard, allowed_hosts=hosts)
+    app.add_middleware(LocalGuard, allowed_hosts=hosts, body_timeout_s=body_timeout_s)
     return app
+
+
+# Connection limits: a slowly sent request (header or body) or a pile of idle connections must not hold the app.
+HEADER_TIMEOUT_S = 10.0  # the request line and headers of each request must arrive within this
+KEEP_ALIVE_S = 5  # an idle keep-alive connection is closed after this
+MAX_CONNECTIONS = 64  # open connections; one beyond is closed at once (file descriptors stay bounded)
+MAX_HEAD_BYTES = 64 * 1024  # request line + headers (h11's limit)
+
+
+def _protocol(header_timeout_s: float, max_connections: int):
+    """uvicorn's h11 protocol with a deadline for each request's head and a cap on open connections (uvicorn
+    itself times out only idle keep-alive connections: a head sent a byte a second stays open forever)."""
+    import h11
+    from uvicorn.protocols.http.h11_impl import H11Protocol
+
+    class TimedH11Protocol(H11Protocol):
+        _head_timer = None
+
+        def connection_made(self, transport) -> None:
+            super().connection_made(transport)
+            if len(self.connections) > max_connections:
+                log.warning("more than %d open connections: closing a new one", max_connections)
+                transport.close()
+                return
+            self._arm()
+
+        def _arm(self) -> None:
+            self._disarm()
+            self._head_timer = self.loop.call_later(header_timeout_s, self._head_timeout)
+
+        def _disarm(self) -> None:
+            if self._head_timer is not None:
+                self._head_timer.cancel()
+                self._head_timer = None
+
+        def _head_timeout(self) -> None:
+            self._head_timer = None
+            if self.conn.their_state is h11.IDLE and not self.transport.is_closing():
+                self.transport.close()  # no complete request head in time (or idle): free the connection
+
+        def data_received(self, data: bytes) -> None:
+            super().data_received(data)
+            if self.conn.their_state is not h11.IDLE:
+                self._disarm()
+
+        def on_response_complete(self) -> None:
+            super().on_response_complete()
+            if not self.transport.is_closing():
+                self._arm()  # the next request's head has the same deadline
+
+        def connection_lost(self, exc) -> None:
+            self._disarm()
+            super().connection_lost(exc)
+
+    return TimedH11Protocol
+
+
+def server_config(
+    app: FastAPI,
+    host: str = "127.0.0.1",
+    port: int = 8765,
+    header_timeout_s: float = HEADER_TIMEOUT_S,
+    max_connections: int = MAX_CONNECTIONS,
+):
+    """The uvicorn configuration ``klane app`` serves with: the head deadline and connection cap above, idle
+    keep-alive connections closed after ``KEEP_ALIVE_S``; bodies have their own deadline (:mod:`klane.app.guard`)."""
+    import uvicorn
+
+    return uvicorn.Config(
+        app,
+        host=host,
+        port=port,
+        log_level="warning",
+        http=_protocol(header_timeout_s, max_connections),
+        timeout_keep_alive=KEEP_ALIVE_S,
+        h11_max_incomplete_event_size=MAX_HEAD_BYTES,
+    )
 
 
 def serve(app: FastAPI, host: str = "127.0.0.1", port: int = 8765) -> None:
     """Run the app with uvicorn until interrupted."""
     import uvicorn
 
-    uvicorn.run(app, host=host, port=port, log_level="warning")
+    uvicorn.Server(server_config(app, host, port)).run()

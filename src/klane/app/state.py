@@ -17,6 +17,7 @@ import klane.io
 from klane import constants as C
 from klane.app.models import ModelCatalog
 from klane.app.safety import AppError, check_inside, relative_name
+from klane.app.saving import TreeWriteLock
 
 DESCRIPTION_FILE = "description_frames_test.txt"
 PREFETCH_WAIT_S = 0.2  # the longest the prefetcher waits for the requests being served
@@ -67,7 +68,7 @@ class AppState:
         self._pos: dict[str, int] = {rec.ts: i for i, rec in enumerate(self.frames)}
         self.models = models if models is not None else ModelCatalog()
         self.score_job = None
-        self.write_lock = threading.Lock()
+        self.write_lock = TreeWriteLock(self.root)  # across threads and every klane app on this tree
         self.bev_cache = Lru(16)
         self.points_cache = Lru(3)
         self.pred_cache = Lru(64)

@@ -12,8 +12,8 @@ import klane.io
 from klane.app import reading
 from klane.app import validate as V
 from klane.app.safety import check_version, check_writable_target, file_version
+from klane.app.saving import replace_with_backup
 from klane.app.state import StateDep
-from klane.atomic import numbered_backup
 
 log = logging.getLogger(__name__)
 
@@ -46,8 +46,8 @@ def save_calib(seq: str, body: CalibBody, state: StateDep) -> dict:
         state.sequence(seq)
         path = check_writable_target(state.root_real, state.calib_path(seq), state.root)
         check_version(f"calibration of {seq}", body.base_version, file_version(path))
-        backup = numbered_backup(path)
-        klane.io.write_calib(path, klane.io.Calibration(**values), overwrite=True, backup=False)
+        calib = klane.io.Calibration(**values)
+        backup = replace_with_backup(path, lambda p: klane.io.write_calib(p, calib, overwrite=True, backup=False))
         version = file_version(path)
     log.info("saved calibration of %s (backup %s)", seq, backup)
     backup = None if backup is None else state.rel(backup)

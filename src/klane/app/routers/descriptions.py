@@ -18,8 +18,9 @@ from klane.app.safety import (
     check_writable_target,
     file_version,
 )
+from klane.app.saving import replace_with_backup
 from klane.app.state import AppState, StateDep
-from klane.atomic import atomic_write_text, numbered_backup
+from klane.atomic import atomic_write_text
 from klane.io.text import parse_test_descriptions
 
 log = logging.getLogger(__name__)
@@ -85,8 +86,7 @@ def save(body: SaveBody, state: StateDep) -> dict:
     with state.write_lock:
         path = check_writable_target(state.root_real, state.description_path(), state.root)
         check_version(state.rel(path), body.base_version, file_version(path))
-        backup = numbered_backup(path)
-        atomic_write_text(path, body.text, overwrite=True)
+        backup = replace_with_backup(path, lambda p: atomic_write_text(p, body.text, overwrite=True))
         version = file_version(path)
         changed = 0
         for rec in state.frames:

@@ -16,6 +16,7 @@ from klane.app import reading
 from klane.app import validate as V
 from klane.app.editing import editable_polylines, merge_unchanged
 from klane.app.safety import AppError, check_inside, check_version, check_writable_target
+from klane.app.saving import save_label_files
 from klane.app.state import StateDep
 from klane.geometry import labels as L
 
@@ -125,9 +126,8 @@ def save_label(ts: str, body: LabelBody, state: StateDep) -> dict:
         check_version(f"label of frame {ts}", body.base_version, reading.label_version(paths))
         lab, image = _label_to_save(state, paths, polylines, unchanged)
         try:
-            klane.io.write_label(paths["label"], lab, overwrite=paths["label"].exists())
-            klane.io.write_bev_image_label(paths["bev_image_label"], image, overwrite=paths["bev_image_label"].exists())
-        except FileExistsError as exc:  # another process created it between our check and the write
+            save_label_files(paths, lab, image)  # all or none
+        except FileExistsError as exc:  # another writer (not a klane app) created it between our check and the write
             raise AppError(409, f"{exc} (nothing overwritten; reload the frame)") from None
         version = reading.label_version(paths)
         present = dict(rec.paths, label=paths["label"], bev_image_label=paths["bev_image_label"])

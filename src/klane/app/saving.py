@@ -1,0 +1,157 @@
+"""How the app writes the tree: one write lock for every ``klane app`` on it, saves that change all their files or
+none, what a full or read-only disk answers, and the temp files a killed app left.
+
+- :class:`TreeWriteLock`: a save's version check and its writes happen under an exclusive ``flock`` on the data
+  root folder itself (and a thread lock; no lock file is created in the tree), so two app processes on one tree
+  never both accept a save on the same version: the second gets 409.
+- :func:`save_label_files`: the files of one label save (label pickle, label image), written together;
+  :func:`replace_with_backup`: a file and the numbered backup of its previous bytes, together (calibration,
+  descriptions).
+- :func:`disk_error`: a full or read-only disk as a JSON detail naming the file (507 / 403), not a bare 500.
+- :func:`remove_stale_temps`: klane's own temp files (``.<name>.<8 characters>.tmp``) beside the files the app
+  writes, left by a killed app, removed when the app starts (holding the lock, so no save of another app is under
+  way).
+"""
+
+from __future__ import annotations
+
+import errno
+import fcntl
+import logging
+import os
+import threading
+import time
+from pathlib import Path
+from typing import Self
+
+import klane.io
+from klane.app.safety import AppError, relative_name
+from klane.atomic import TEMP_NAME, atomic_write_bytes, next_backup_path, write_together
+
+log = logging.getLogger(__name__)
+
+LOCK_WAIT_S = 10.0  # the longest a save waits for another app's save on the same tree
+_FULL = {errno.ENOSPC, errno.EDQUOT, errno.EFBIG}
+_READ_ONLY = {errno.EROFS, errno.EACCES, errno.EPERM}
+# The files the app writes, by the start of their name (their temp files start with "." and one of these).
+_APP_FILES = ("bev_tensor_label_", "bev_image_label_", "calib_seq.txt", "description_frames_test.txt")
+
+
+class TreeWriteLock:
+    """Held around a save's version check and writes: a thread lock, then ``flock`` on the data root folder.
+
+    Where the folder cannot be locked (a file system without flock), the thread lock alone is used (and said once).
+    """
+
+    def __init__(self, root: Path):
+        self.root = Path(root)
+        self._thread_lock = threading.Lock()
+        self._fd: int | None = None
+        self._warned = False
+
+    def __enter__(self) -> Self:
+        self._thread_lock.acquire()
+        try:
+            self._fd = self._lock_folder()
+        except BaseException:
+            self._thread_lock.release()
+            raise
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if self._fd is not None:
+            os.close(self._fd)  # closing releases the flock
+            self._fd = None
+        self._thread_lock.release()
+
+    def _lock_folder(self) -> int | None:
+        fd = os.open(self.root, os.O_RDONLY)
+        deadline = time.monotonic() + LOCK_WAIT_S
+        while True:
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                return fd
+            except BlockingIOError:
+                if time.monotonic() > deadline:
+                    os.close(fd)
+                    raise AppError(503, "another klane app on this tree is saving; try again") from None
+                time.sleep(0.005)
+            except OSError as exc:
+                os.close(fd)
+                if not self._warned:
+                    log.warning("%s: cannot lock (%s): saves are not serialised with other klane apps", self.root, exc)
+                    self._warned = True
+                return None
+
+
+def save_label_files(paths: dict, label, image) -> list[Path]:
+    """Write the files of one label save together (all or none): the label pickle and the label image.
+
+    Args:
+        paths: the frame's paths (``klane.io.frame_paths``): "label" and "bev_image_label" are written.
+        label: (144, 150) uint8, checked by ``klane.io.write_label``.
+        image: (1152, 576, 3) uint8 label image.
+
+    Raises:
+        FileExistsError: a file the save creates appeared meanwhile (nothing written).
+        OSError: a full or read-only disk, naming the file (nothing written).
+    """
+    return write_together(
+        [
+            (paths["label"], lambda p: klane.io.write_label(p, label, overwrite=True), not paths["label"].exists()),
+            (
+                paths["bev_image_label"],
+                lambda p: klane.io.write_bev_image_label(p, image, overwrite=True),
+                not paths["bev_image_label"].exists(),
+            ),
+        ]
+    )
+
+
+def replace_with_backup(path: Path, write) -> Path | None:
+    """Replace ``path`` by ``write(temp)`` and keep its previous bytes as the next numbered backup
+    (``<name>.<n>.bak``), both or neither. Returns the backup (None when ``path`` did not exist)."""
+    writes = [(path, write, False)]
+    backup = None
+    if path.exists():
+        old = path.read_bytes()
+        backup = next_backup_path(path)
+        writes.insert(0, (backup, lambda p: atomic_write_bytes(p, old), True))
+    write_together(writes)
+    return backup
+
+
+def disk_error(exc: OSError, root: Path, writing: bool) -> AppError | None:
+    """The answer to an OSError of a full or read-only disk (None for any other: a bug, a 500)."""
+    if exc.errno not in _FULL | _READ_ONLY:
+        return None
+    name = relative_name(root, Path(exc.filename)) if exc.filename else "the data root"
+    status = 507 if exc.errno in _FULL else 403
+    hint = "; nothing was written" if writing else ""
+    return AppError(status, f"{name}: {exc.strerror or exc}{hint}")
+
+
+def remove_stale_temps(root: Path) -> list[Path]:
+    """Remove klane's temp files beside the files the app writes (root, test/, and each sequence's folder, label
+    and label-image folders); returns what was removed. Only plain files named ``.<app file>...<8>.tmp``."""
+    folders = [root, root / "test"]
+    for seq in sorted((root / "train").glob("seq_*")) if (root / "train").is_dir() else []:
+        folders += [seq, seq / "bev_tensor_label", seq / "bev_image_label"]
+    removed = []
+    for folder in folders:
+        try:
+            entries = list(os.scandir(folder))
+        except OSError:
+            continue
+        for entry in entries:
+            name = entry.name
+            ours = TEMP_NAME.match(name) and name.lstrip(".").startswith(_APP_FILES)
+            if ours and entry.is_file(follow_symlinks=False):
+                try:
+                    os.unlink(entry.path)
+                except OSError:
+                    continue
+                removed.append(Path(entry.path))
+    for path in removed:
+        log.warning("removed %s, a temp file left by an interrupted save", path)
+    return removed
