@@ -150,7 +150,7 @@ def next_backup_path(path: str | os.PathLike) -> Path:
     path = Path(path)
     prefix = path.name + "."
     taken = [p.name[len(prefix) : -len(".bak")] for p in path.parent.glob(f"{glob.escape(path.name)}.*.bak")]
-    return path.with_name(f"{path.name}.{max((int(t) for t in taken if t.isdigit()), default=0) + 1}.bak")
+    return path.with_name(f"{path.name}.{max((int(t) for t in taken if t.isascii() and t.isdigit()), default=0) + 1}.bak")
 
 
 def numbered_backup(path: str | os.PathLike, max_tries: int = 1000) -> Path | None:

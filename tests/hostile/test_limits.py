@@ -250,3 +250,41 @@ def test_workers_capped_in_synth(tmp_path, monkeypatch):
     assert main(argv) == 0
     assert all(n <= 2 for n in started)  # two frames: at most two processes
     assert len(list((tmp_path / "sim").rglob("*.pcd"))) == 2
+
+
+# ---- also: a full disk during an import names the file; description numbers are ASCII digits ------------------
+
+
+def test_a_disk_full_during_an_import_names_the_file_and_leaves_nothing(tmp_path, capsys):
+    bag = write_bag(tmp_path / "d.bag", "ros1", drive(2, n=500))
+    disk = tmp_path / "disk"
+    disk.mkdir()
+    if subprocess.run(
+        ["mount", "-t", "tmpfs", "-o", "size=4m", "tmpfs", str(disk)], capture_output=True, check=False
+    ).returncode:
+        pytest.skip("cannot mount a tmpfs here")
+    try:  # 4 MB: the probe and the small files fit, a frame's 18.8 MB pillar tensor does not
+        line = refused(capsys, ["import-bag", str(bag), str(disk / "out"), "--conditions", "urban"], disk / "out")
+        assert "No space left on device" in line and ".pickle" in line, line
+        assert list(disk.iterdir()) == []
+    finally:
+        subprocess.run(["umount", str(disk)], check=False)
+
+
+@pytest.mark.parametrize("line", ["٠٠٠٠٠٠٠٠٠٠٠٠٠٠١, 2, urban, occ0", "000000000000001, ٢, urban, occ0",
+                                  "000000000000001, 2_0, urban, occ0"])  # fmt: skip
+def test_description_numbers_are_ascii_digits(line):
+    from klane.io.text import parse_test_descriptions
+
+    descs, problems = parse_test_descriptions(line, "description_frames_test.txt")
+    assert descs == {} and len(problems) == 1 and "line 1" in problems[0]
+
+
+def test_sequence_folders_and_sensor_files_take_ascii_digits_only(tmp_path):
+    from klane.io.index import SEQ_PATTERN
+    from klane.io.sensor import read_sensor
+
+    assert SEQ_PATTERN.match("seq_12") and not SEQ_PATTERN.match("seq_١٢")
+    (tmp_path / "sensor.txt").write_text("points_per_frame: ١٣١٠٧٢\ncamera: 1920x1200\n", encoding="utf-8")
+    with pytest.raises(ValueError, match="points_per_frame"):
+        read_sensor(tmp_path)

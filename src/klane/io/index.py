@@ -40,7 +40,7 @@ _SEQ_FOLDERS = {
 }
 _FOLDER_KIND = {folder: kind for kind, (folder, _, _) in _SEQ_FOLDERS.items()}
 SEQ_DATA_FOLDERS = tuple(folder for folder, _, _ in _SEQ_FOLDERS.values())
-SEQ_PATTERN = re.compile(r"^seq_(\d+)$")
+SEQ_PATTERN = re.compile(r"^seq_([0-9]+)$")  # ASCII digits only
 SEQ_FILES = ("description.txt", "calib_seq.txt", SENSOR_FILE)
 TEST_DESCRIPTIONS = "description_frames_test.txt"
 

@@ -72,13 +72,13 @@ def parse_sensor(text: str, path: Path | str = SENSOR_FILE) -> SensorSpec:
     if missing:
         raise ValueError(f"{path}: missing {', '.join(missing)}; expected 'points_per_frame: N' and 'camera: WxH'")
     points = values["points_per_frame"]
-    if not points.isdigit() or int(points) < 1:
+    if not (points.isascii() and points.isdigit()) or int(points) < 1:
         raise ValueError(f"{path}: points_per_frame {points!r}; expected a positive integer")
     camera = values["camera"].lower()
     if camera == "none":
         return SensorSpec(int(points), None)
     w, sep, h = camera.partition("x")
-    if not (sep and w.isdigit() and h.isdigit() and int(w) >= 1 and int(h) >= 1):
+    if not (sep and camera.isascii() and w.isdigit() and h.isdigit() and int(w) >= 1 and int(h) >= 1):
         raise ValueError(f"{path}: camera {values['camera']!r}; expected WIDTHxHEIGHT in pixels (e.g. 1920x1200)")
     return SensorSpec(int(points), (int(w), int(h)))
 

@@ -17,7 +17,8 @@ from pathlib import Path
 from klane.atomic import atomic_write_bytes, atomic_write_text, numbered_backup
 from klane.constants import CONDITION_WORDS, OCC_CONDITIONS
 
-TS_PATTERN = re.compile(r"^\d{15}$")
+TS_PATTERN = re.compile(r"^[0-9]{15}$")  # ASCII digits only (\d takes any script's digits)
+LANE_COUNT = re.compile(r"^-?[0-9]+$")
 SEQUENCE_WORDS = tuple(w for w in CONDITION_WORDS if w not in OCC_CONDITIONS)
 MAX_SEQUENCE_FILE_BYTES = 64 << 10  # description.txt, calib_seq.txt: one short line
 MAX_TEST_DESCRIPTIONS_BYTES = 64 << 20  # K-Lane's 7695 lines take 0.3 MB
@@ -214,10 +215,9 @@ def parse_test_description_line(line: str) -> TestDescription:
     if len(parts) < 3:
         raise ValueError(f"expected '<ts>, <number of lanes>, cond, ...', found {line.strip()!r}")
     ts, num, conditions = parts[0], parts[1], tuple(parts[2:])
-    try:
-        num_lanes = int(num)
-    except ValueError:
-        raise ValueError(f"number of lanes {num!r} is not an integer") from None
+    if not LANE_COUNT.match(num):  # int() would also take "٣", "3_0" and " 3"
+        raise ValueError(f"number of lanes {num!r} is not an integer (ASCII digits)")
+    num_lanes = int(num)
     return TestDescription(ts, num_lanes, conditions)
 
 
