@@ -19,23 +19,9 @@ import pytest
 from tests.app import conftest as app_fixtures
 from tests.app.test_api import snapshot
 from tests.app.tree import CALIB, TS
+from tests.hostile.test_app import client_for, one_line
 
-fastapi_testclient = pytest.importorskip("fastapi.testclient")
-
-LOCAL = "http://127.0.0.1:8765"
 _tree_template, tree = app_fixtures._tree_template, app_fixtures.tree
-
-
-def client_for(root, **kwargs):
-    from klane.app.server import create_app
-
-    return fastapi_testclient.TestClient(create_app(root, **kwargs), base_url=LOCAL)
-
-
-def one_line(res) -> str:
-    detail = res.json()["detail"]
-    assert isinstance(detail, str) and "\n" not in detail and "Traceback" not in detail, detail
-    return detail
 
 
 def lanes(y: float) -> dict:

@@ -222,7 +222,9 @@ def test_synth_that_cannot_fit_on_the_disk_is_refused_before_the_work(tmp_path, 
         subprocess.run(["umount", str(small)], check=False)
 
 
-def test_workers_are_capped_at_the_work_and_the_cores(monkeypatch):
+@pytest.fixture
+def pools(monkeypatch) -> list[int]:
+    """The max_workers of every process pool run_tasks starts."""
     started = []
     real = klane.workers.ProcessPoolExecutor
 
@@ -231,24 +233,20 @@ def test_workers_are_capped_at_the_work_and_the_cores(monkeypatch):
         return real(*args, max_workers=max_workers, **kwargs)
 
     monkeypatch.setattr(klane.workers, "ProcessPoolExecutor", recording)
+    return started
+
+
+def test_workers_are_capped_at_the_work_and_the_cores(pools):
     assert list(klane.workers.run_tasks(abs, [-1, -2, -3, -4], workers=1000)) == [1, 2, 3, 4]
     expected = min(4, klane.workers.usable_cores())
-    assert started == ([] if expected == 1 else [expected])  # not 1000 processes for 4 items
+    assert pools == ([] if expected == 1 else [expected])  # not 1000 processes for 4 items
 
 
 @pytest.mark.slow
-def test_workers_capped_in_synth(tmp_path, monkeypatch):
-    started = []
-    real = klane.workers.ProcessPoolExecutor
-
-    def recording(*args, max_workers=None, **kwargs):
-        started.append(max_workers)
-        return real(*args, max_workers=max_workers, **kwargs)
-
-    monkeypatch.setattr(klane.workers, "ProcessPoolExecutor", recording)
+def test_workers_capped_in_synth(tmp_path, pools):
     argv = ["synth", str(tmp_path / "sim"), "--frames", "2", "--preset", "small", "--no-camera", "--workers", "1000"]
     assert main(argv) == 0
-    assert all(n <= 2 for n in started)  # two frames: at most two processes
+    assert all(n <= 2 for n in pools)  # two frames: at most two processes
     assert len(list((tmp_path / "sim").rglob("*.pcd"))) == 2
 
 
