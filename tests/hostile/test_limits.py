@@ -6,6 +6,7 @@ option, no traceback, nothing left behind, memory bounded where that is the poin
 
 from __future__ import annotations
 
+import contextlib
 import importlib
 import io
 import os
@@ -206,20 +207,25 @@ def test_synth_of_a_trillion_frames_is_refused_at_once(tmp_path, capsys):
     assert peak < 16 << 20 and not (tmp_path / "sim").exists()
 
 
-def test_synth_that_cannot_fit_on_the_disk_is_refused_before_the_work(tmp_path, capsys, monkeypatch):
-    small = tmp_path / "small"
-    small.mkdir()
-    if subprocess.run(
-        ["mount", "-t", "tmpfs", "-o", "size=40m", "tmpfs", str(small)], capture_output=True, check=False
-    ).returncode:
+@contextlib.contextmanager
+def small_disk(folder: Path, size: str):
+    """A tmpfs of ``size`` mounted at ``folder`` (skips where mounting is not permitted)."""
+    folder.mkdir()
+    argv = ["mount", "-t", "tmpfs", "-o", f"size={size}", "tmpfs", str(folder)]
+    if subprocess.run(argv, capture_output=True, check=False).returncode:
         pytest.skip("cannot mount a tmpfs here")
     try:
-        gen = importlib.import_module("klane.sim.generate")  # the module (klane.sim.generate is also the function)
-        monkeypatch.setattr(gen, "run_tasks", lambda *a, **k: pytest.fail("frames simulated before the space check"))
+        yield folder
+    finally:
+        subprocess.run(["umount", str(folder)], check=False)
+
+
+def test_synth_that_cannot_fit_on_the_disk_is_refused_before_the_work(tmp_path, capsys, monkeypatch):
+    gen = importlib.import_module("klane.sim.generate")  # the module (klane.sim.generate is also the function)
+    monkeypatch.setattr(gen, "run_tasks", lambda *a, **k: pytest.fail("frames simulated before the space check"))
+    with small_disk(tmp_path / "small", "40m") as small:
         refused(capsys, ["synth", str(small / "sim"), "--frames", "4", "--preset", "small"], small, "--frames 4", "GB")
         assert list(small.iterdir()) == []
-    finally:
-        subprocess.run(["umount", str(small)], check=False)
 
 
 @pytest.fixture
@@ -255,18 +261,10 @@ def test_workers_capped_in_synth(tmp_path, pools):
 
 def test_a_disk_full_during_an_import_names_the_file_and_leaves_nothing(tmp_path, capsys):
     bag = write_bag(tmp_path / "d.bag", "ros1", drive(2, n=500))
-    disk = tmp_path / "disk"
-    disk.mkdir()
-    if subprocess.run(
-        ["mount", "-t", "tmpfs", "-o", "size=4m", "tmpfs", str(disk)], capture_output=True, check=False
-    ).returncode:
-        pytest.skip("cannot mount a tmpfs here")
-    try:  # 4 MB: the probe and the small files fit, a frame's 18.8 MB pillar tensor does not
+    with small_disk(tmp_path / "disk", "4m") as disk:  # the probe and small files fit, an 18.8 MB pillar tensor not
         line = refused(capsys, ["import-bag", str(bag), str(disk / "out"), "--conditions", "urban"], disk / "out")
         assert "No space left on device" in line and ".pickle" in line, line
         assert list(disk.iterdir()) == []
-    finally:
-        subprocess.run(["umount", str(disk)], check=False)
 
 
 @pytest.mark.parametrize("line", ["٠٠٠٠٠٠٠٠٠٠٠٠٠٠١, 2, urban, occ0", "000000000000001, ٢, urban, occ0",
