@@ -108,17 +108,23 @@ def save_label_files(paths: dict, label, image) -> list[Path]:
     )
 
 
-def replace_with_backup(path: Path, write) -> Path | None:
+def replace_with_backup(path: Path, write, max_tries: int = 100) -> Path | None:
     """Replace ``path`` by ``write(temp)`` and keep its previous bytes as the next numbered backup
-    (``<name>.<n>.bak``), both or neither. Returns the backup (None when ``path`` did not exist)."""
-    writes = [(path, write, False)]
-    backup = None
-    if path.exists():
-        old = path.read_bytes()
+    (``<name>.<n>.bak``, never overwritten), both or neither. Returns the backup (None when ``path`` did not
+    exist)."""
+    if not path.exists():
+        write_together([(path, write, False)])
+        return None
+    old = path.read_bytes()
+    for _ in range(max_tries):
         backup = next_backup_path(path)
-        writes.insert(0, (backup, lambda p: atomic_write_bytes(p, old), True))
-    write_together(writes)
-    return backup
+        try:
+            write_together([(backup, lambda p: atomic_write_bytes(p, old), True), (path, write, False)])
+            return backup
+        except FileExistsError:
+            if not backup.exists():
+                raise
+    raise FileExistsError(f"{path}: no free backup number after {max_tries} tries; nothing was written")
 
 
 def disk_error(exc: OSError, root: Path, writing: bool) -> AppError | None:

@@ -177,7 +177,7 @@ def create_app(
 HEADER_TIMEOUT_S = 10.0  # the request line and headers of each request must arrive within this
 KEEP_ALIVE_S = 5  # an idle keep-alive connection is closed after this
 MAX_CONNECTIONS = 64  # open connections; one beyond is closed at once (file descriptors stay bounded)
-MAX_HEAD_BYTES = 64 * 1024  # request line + headers (h11's limit)
+MAX_HEAD_BYTES = 16 * 1024  # request line + headers (h11's limit; 431 beyond)
 
 
 def _protocol(header_timeout_s: float, max_connections: int):
