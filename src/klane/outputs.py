@@ -166,6 +166,13 @@ def staging_inside(home: str | os.PathLike, tag: str) -> Path:
     return Path(os.path.abspath(home)) / f".klane-{tag}-new"
 
 
+def _relative_names(parts) -> bool:
+    """Whether ``parts`` (from a marker) are relative paths inside their folder: no absolute path, no ".."."""
+    return isinstance(parts, list) and all(
+        isinstance(p, str) and p and not Path(p).is_absolute() and ".." not in Path(p).parts for p in parts
+    )
+
+
 class FolderLock:
     """An exclusive flock on a folder, held while a writer builds there (a second run refuses instead of joining).
 
@@ -221,12 +228,12 @@ class StagedSwap:
         self._phase: str | None = None
 
     # -- marker ------------------------------------------------------------------------------------------------
-    def _save_mark(self, phase: str, present: list[str] | None = None) -> None:
+    def _save_mark(self, phase: str, present: list[str] | None = None, replace: bool = True) -> None:
         from klane.atomic import atomic_write_text
 
         mark = {"writer": self.writer, "phase": phase, "parts": list(self.parts), "created": self.created}
         if present is not None:
-            mark["present"] = present
+            mark.update(present=present, replace=replace)
         atomic_write_text(self.staging / MARK_NAME, json.dumps(mark) + "\n", overwrite=True)
         self._phase = phase
 
@@ -263,15 +270,23 @@ class StagedSwap:
             if mark is None:  # empty: a run killed while removing it
                 self.staging.rmdir()
                 return
-            self.parts, self.created = tuple(mark["parts"]), list(mark.get("created", []))
+            parts, created, present = mark.get("parts"), mark.get("created", []), mark.get("present", [])
+            if not (_relative_names(parts) and _relative_names(present) and self._ancestors(created)):
+                raise foreign  # a marker klane did not write: never move or remove what it names
+            self.parts, self.created = tuple(parts), list(created)
             if mark["phase"] == _COMPLETE:
                 log.warning("completing the swap of %s into %s, interrupted by a kill", self.staging, self.home)
-                self._swap(list(mark.get("present", self.parts)), replace=True)
+                self._swap(present, replace=bool(mark.get("replace", True)))
             else:
                 log.warning("removing %s, left by an interrupted %s", self.staging, self.name)
                 self._discard()
         finally:
             self.release()
+
+    def _ancestors(self, folders) -> bool:
+        return isinstance(folders, list) and all(
+            isinstance(f, str) and Path(f) in self.staging.parents for f in folders
+        )
 
     def start(self, parts: tuple[str, ...] | list[str]) -> Path:
         """Create, lock and mark the staging folder (and ``home`` and the folders above it, noted to remove again
@@ -291,11 +306,10 @@ class StagedSwap:
     def finish(self, replace: bool = True) -> None:
         """Swap the complete successor in (``replace=False``: refuse, naming it, a part that exists in ``home``)."""
         present = [p for p in self.parts if os.path.lexists(self.staging / p)]
-        if not replace:
-            for part in present:
-                if os.path.lexists(self.home / part):
-                    raise FileExistsError(f"{self.home / part}: appeared while {self.name} ran; nothing was replaced")
-        self._save_mark(_COMPLETE, present)
+        appeared = [p for p in present if not replace and os.path.lexists(self.home / p)]
+        if appeared:
+            raise FileExistsError(f"{self.home / appeared[0]}: appeared while {self.name} ran; nothing was replaced")
+        self._save_mark(_COMPLETE, present, replace)
         self._swap(present, replace)
         self.release()
 
@@ -333,6 +347,8 @@ class StagedSwap:
         for part in self.parts:
             new = self.staging / part
             if os.path.lexists(new):
+                if not replace and os.path.lexists(self.home / part):  # a rename would replace it silently
+                    raise FileExistsError(f"{self.home / part}: appeared while {self.name} ran; nothing was replaced")
                 (self.home / part).parent.mkdir(parents=True, exist_ok=True)
                 os.rename(new, self.home / part)
         if self.commit is not None:

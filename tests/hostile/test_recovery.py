@@ -250,3 +250,61 @@ def test_eval_removes_the_staging_folders_older_versions_left(tree, tmp_path):
     (mine / "notes.txt").write_text("not a prediction\n")
     assert main([*argv, "--overwrite"]) == 0
     assert hidden(out) == [mine.name] and (mine / "notes.txt").read_text() == "not a prediction\n"
+
+
+# ---- the mechanism itself -------------------------------------------------------------------------------------
+
+
+def _swap(home: Path):
+    from klane.outputs import StagedSwap, staging_inside
+
+    return StagedSwap(home, staging_inside(home, "test"), "klane test 0")
+
+
+def test_a_swap_interrupted_at_any_rename_is_completed_by_the_next_run(tmp_path, monkeypatch):
+    parts = ("a", "b", "c")
+    for k in range(2 * len(parts) + 1):  # every rename of the swap (3 out, 3 in) and none
+        home = tmp_path / f"home{k}"
+        home.mkdir()
+        for p in parts:
+            (home / p).write_text("old")
+        (home / "mine.txt").write_text("mine")
+        swap = _swap(home)
+        for p in parts:
+            (swap.start(parts) if p == "a" else swap.staging).joinpath(p).write_text("new")
+        real, calls = os.rename, []
+
+        def rename(src, dst, real=real, calls=calls, k=k):
+            calls.append(src)
+            if len(calls) == k + 1:
+                raise KeyboardInterrupt  # killed before this rename
+            real(src, dst)
+
+        monkeypatch.setattr(os, "rename", rename)
+        try:
+            swap.finish()
+        except KeyboardInterrupt:
+            swap.release()
+        monkeypatch.setattr(os, "rename", real)
+        _swap(home).recover()
+        assert {p.name: p.read_text() for p in home.iterdir()} == {"a": "new", "b": "new", "c": "new",
+                                                                   "mine.txt": "mine"}, k  # fmt: skip
+
+
+def test_a_marker_naming_paths_outside_is_not_followed(tmp_path):
+    import json
+
+    home = tmp_path / "home"
+    home.mkdir()
+    victim = tmp_path / "victim.txt"
+    victim.write_text("keep me")
+    swap = _swap(home)
+    swap.start(("a",))
+    mark = swap.staging / ".klane-staging.json"
+    data = json.loads(mark.read_text())
+    data.update(phase="complete", parts=["../victim.txt"], present=[])
+    mark.write_text(json.dumps(data))
+    swap.release()
+    with pytest.raises(ValueError, match="not its build folder"):
+        _swap(home).recover()
+    assert victim.read_text() == "keep me" and swap.staging.is_dir()
