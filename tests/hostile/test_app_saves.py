@@ -91,7 +91,7 @@ def mounted_copy(src, where, free_kb: int | None = None, read_only: bool = False
         shutil.copytree(src, root)
         if free_kb is not None:
             filler = where / "filler"
-            with open(filler, "wb") as f:
+            with open(filler, "wb", buffering=0) as f:  # unbuffered: closing must not flush into the full disk
                 try:
                     while True:
                         f.write(b"\0" * 65536)

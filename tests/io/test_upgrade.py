@@ -176,6 +176,6 @@ def test_an_unwritable_tree_fails_before_any_write(legacy, capsys):
     err = capsys.readouterr().err.strip()
     assert err.startswith("klane upgrade: ") and "\n" not in err
     assert err.endswith(
-        "bev_image_label: cannot write here (Operation not permitted); ROOT KLane needs a writable folder"
+        "bev_image_label: not writable (Operation not permitted); ROOT KLane needs a writable folder"
     )
     assert digest(legacy) == before
