@@ -72,15 +72,11 @@ def attention_to_map(row: np.ndarray, grid_size: int, patch_size: int) -> np.nda
     return np.kron(patches, np.ones((patch_size, patch_size), dtype=np.float32))  # (G, G)
 
 
-def _frame_lane_attention(packed: torch.Tensor, exists: np.ndarray) -> np.ndarray:
-    """The first frame's (heads, K, K) lane attention from the head's packed attention (1, heads, N, N): the tokens
-    are the existing lanes of every frame, frame-major, so the first frame's are the first ``exists.sum()``.
-    Rows and columns of lanes that do not exist are 0 (they are no tokens)."""
-    lanes = np.flatnonzero(exists)
-    n = len(lanes)
-    out = np.zeros((packed.shape[1], len(exists), len(exists)), np.float32)
-    out[:, lanes[:, None], lanes[None, :]] = packed[0, :, :n, :n].float().cpu().numpy()
-    return out
+def _frame_lane_attention(attn: torch.Tensor, exists: np.ndarray) -> np.ndarray:
+    """The first frame's (heads, K, K) lane attention from the head's (B, heads, K, K) attention. Rows and columns
+    of lanes that do not exist are 0 (their tokens are masked out and never written back)."""
+    both = exists[:, None] & exists[None, :]  # (K, K)
+    return np.where(both, attn[0].float().cpu().numpy(), np.float32(0)).astype(np.float32)
 
 
 def capture(model, batch: dict, query: tuple[int, int] | None = None) -> Explanation:

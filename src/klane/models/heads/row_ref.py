@@ -13,9 +13,9 @@ published network); ``RowRefNet`` (models/row_net.py) flips the outputs to label
    id order (a later lane overwrites an earlier one where strips overlap).
 4. Stage 2: the same branches with their own weights on the refined map; decoding (``decode_to_label``).
 
-All of it runs batched (gathers and one scatter, no Python loop over rows or frames); for every frame it gives the
-published per-row loop's numbers: the tokens of lanes that do not exist are computed but masked out of the
-attention and never written back.
+All of it runs batched (gathers and one scatter, no Python loop over rows or frames, no data-dependent shape: no
+host sync); for every frame it gives the published per-row loop's numbers: the tokens of lanes that do not exist
+are computed but masked out of the attention and never written back.
 
 Published quirks kept (``faithful=True``, the default): the write-back reuses a stale loop variable, so the k-th
 existing lane of a frame (k = 0, 1, ...) is written back in rows 0 .. G-2-k only (row G-1 never). ``faithful=False``
@@ -127,13 +127,13 @@ def gather_strips(padded: Tensor, cols: Tensor, width: int) -> Tensor:
     return source.gather(-1, index.unsqueeze(2).expand(b, k, f, g, width))  # (B, K, F, G, S)
 
 
-def write_back(padded: Tensor, strips: Tensor, which: Tensor, cols: Tensor, writes: Tensor) -> Tensor:
+def write_back(padded: Tensor, strips: Tensor, cols: Tensor, writes: Tensor) -> Tensor:
     """``padded`` with the lanes' new strips written into their columns where ``writes``; a later lane wins.
 
     Args:
-        padded: (B, F, G, Wp) map; strips: (N, F, G, S) new values of the lanes ``which`` (N,) = b * K + i;
-            cols: (B, K, G) first padded column of each lane's strip; writes: (B, K, G) bool, whether lane i
-            writes its strip in row h (only lanes in ``which`` may).
+        padded: (B, F, G, Wp) map; strips: (B, K, F, G, S) new values of every lane; cols: (B, K, G) first padded
+            column of each lane's strip; writes: (B, K, G) bool, whether lane i writes its strip in row h (a lane
+            that does not exist writes no row).
     Returns:
         (B, F, G, Wp): each written cell takes the value of the highest lane id writing it, as the published loop
         (lanes written in id order, each overwriting the earlier ones) leaves it. One scatter per lane (K of them,
@@ -143,12 +143,11 @@ def write_back(padded: Tensor, strips: Tensor, which: Tensor, cols: Tensor, writ
     b, f, g, wp = padded.shape
     k, s = cols.shape[1], strips.shape[-1]
     strips = strips.to(padded.dtype)  # under autocast the lane Transformer's output is bf16, the map may not be
-    full = padded.new_zeros(b * k, f, g, s).index_copy(0, which, strips).reshape(b, k, f, g, s)
     out = nn.functional.pad(padded, (0, 1))  # (B, F, G, Wp + 1)
     span = torch.arange(s, device=cols.device)
     for i in range(k):  # lane order: a later lane overwrites an earlier one
         index = torch.where(writes[:, i, :, None], cols[:, i, :, None] + span, wp)  # (B, G, S); wp: the spare column
-        out.scatter_(-1, index.unsqueeze(1).expand(b, f, g, s), full[:, i])
+        out.scatter_(-1, index.unsqueeze(1).expand(b, f, g, s), strips[:, i])
     return out[..., :wp]
 
 
@@ -229,26 +228,20 @@ class RowRefHead(nn.Module):
     def refine(self, fmap: Tensor, ext_prob: Tensor, cols: Tensor) -> tuple[Tensor, Tensor]:
         """Stage-1 existence probabilities and columns -> (refined map (B, F, G, G), exists (B, K) bool).
 
-        Only the lanes that exist become tokens: the others are never written back and no existing lane attends to
-        them, so their tokens change nothing. The tokens of the whole batch are packed (frame-major, lanes in id
-        order) into one sequence in which a token attends to the tokens of its own frame: the per-frame attention
-        of the published loop, for any number of lanes, in one pass (the matmuls cost in proportion to the lanes
-        that exist)."""
+        Every lane of every frame becomes a token (one batched pass, no data-dependent shapes, so no host sync);
+        a masked attention does what the published per-frame loop over the existing lanes does: an existing lane
+        attends to the existing lanes of its own frame only, a lane that does not exist attends to itself and is
+        never written back, so its token changes nothing (the same outputs as packing the existing lanes)."""
         b, f, g, _ = fmap.shape
         k, o, s = self.num_lanes, self.off_grid, 2 * self.off_grid + 1
         exists = ext_prob[..., 0].mean(-1) > self.threshold  # (B, K)
         padded = nn.functional.pad(fmap, (o, o))  # (B, F, G, G + 2o), zeros beyond the map
         strips = gather_strips(padded, cols, s)  # (B, K, F, G, S): strip of row h starts at padded column cols
-        if exists.is_meta:  # no values (cost counting on the meta device): count every lane, the most work
-            which = torch.arange(b * k, device=exists.device)
-        else:
-            which = exists.flatten().nonzero().squeeze(1)  # (N,) b * K + i of the existing lanes
-        lane_strips = strips.flatten(0, 1).index_select(0, which).flatten(1)  # (N, F*G*S), (c, h, w) order
-        tokens = self.to_token(lane_strips) + self.lane_embeddings.index_select(0, which % k)  # (N, T)
-        frame = which // k
-        same_frame = (frame.unsqueeze(0) == frame.unsqueeze(1)).unsqueeze(0)  # (1, N, N)
-        new = self.correlator(tokens.unsqueeze(0), same_frame)[0].reshape(-1, f, g, s)  # (N, F, G, S)
-        written = write_back(padded, new, which, cols, write_rows(exists, g, self.faithful))
+        tokens = self.to_token(strips.flatten(2)) + self.lane_embeddings  # (B, K, T); (c, h, w) order per lane
+        own = torch.eye(k, dtype=torch.bool, device=exists.device)  # (K, K)
+        allowed = exists.unsqueeze(1) | own  # (B, K query, K key): existing keys of the frame, and itself
+        new = self.correlator(tokens, allowed).reshape(b, k, f, g, s)  # (B, K, F, G, S)
+        written = write_back(padded, new, cols, write_rows(exists, g, self.faithful))
         return written[..., o : o + g], exists  # (B, F, G, G)
 
     def forward(self, fmap: Tensor) -> dict[str, Tensor]:
