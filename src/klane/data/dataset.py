@@ -16,6 +16,7 @@ from torch.utils.data import Dataset
 
 from klane import constants as C
 from klane.data.cache import InputCache
+from klane.data.sparse import collate_sparse, item_entries, pack, sparse_names
 from klane.errors import InputError
 from klane.geometry.bev import pillarize, project
 from klane.io import DatasetIndex, read_label, read_pcd, read_pillars
@@ -28,7 +29,7 @@ PROJ_FIELDS = C.PCD_FIELDS  # klane.bev.project: x, y, z, intensity, reflectivit
 PILLAR_FIELDS = ("x", "y", "z", "intensity")  # klane.bev.pillarize
 
 
-def load_inputs(record, kind: str, cache: InputCache | None = None) -> dict[str, np.ndarray]:
+def load_inputs(record, kind: str, cache: InputCache | None = None, sparse: bool = False) -> dict[str, np.ndarray]:
     """The network input of one frame.
 
     Args:
@@ -37,6 +38,9 @@ def load_inputs(record, kind: str, cache: InputCache | None = None) -> dict[str,
             "pillars" -> ``{"pillars": (20736, 32, 7) float32, "pillar_indices": (20736, 3) int32}`` from the
             frame's bev_tensor pickle when present, else klane.bev.pillarize of the cloud.
         cache: optional exact cache of preprocessed inputs.
+        sparse: each array as klane.data.sparse pieces (``proj.index``, ``proj.values``, ``proj.shape``), as the
+            cache stores them: what the training loader moves (``collate`` batches them, ``model_inputs`` makes
+            them dense on the device).
     """
     if kind not in INPUT_KINDS:
         raise ValueError(f"input kind {kind!r}; expected one of {INPUT_KINDS}")
@@ -47,7 +51,7 @@ def load_inputs(record, kind: str, cache: InputCache | None = None) -> dict[str,
     else:
         raise FileNotFoundError(f"frame {record.ts} ({record.seq}): no point cloud (pc/pc_<ts>.pcd) to build {kind}")
     if cache is not None:
-        hit = cache.get(record.ts, kind, source)
+        hit = cache.get(record.ts, kind, source, sparse=sparse)
         if hit is not None:
             return hit
     # read only the fields the input needs: a cloud without one is refused by the reader, naming the file
@@ -59,15 +63,21 @@ def load_inputs(record, kind: str, cache: InputCache | None = None) -> dict[str,
     else:
         pillars, indices = pillarize(read_pcd(source, fields=PILLAR_FIELDS))
         arrays = {"pillars": np.asarray(pillars, np.float32), "pillar_indices": np.asarray(indices, np.int32)}
+    if not sparse:
+        if cache is not None:
+            cache.put(record.ts, kind, source, arrays)
+        return arrays
+    pieces = {name: pack(array) for name, array in arrays.items()}
     if cache is not None:
-        cache.put(record.ts, kind, source, arrays)
-    return arrays
+        cache.put_pieces(record.ts, kind, source, pieces)
+    return {k: v for name, parts in pieces.items() for k, v in item_entries(name, parts).items()}
 
 
 class LaneDataset(Dataset):
     """Labelled frames of one split of a K-Lane tree.
 
-    Each item: the input arrays of :func:`load_inputs`, ``label`` (144, 150) uint8 and ``index`` (int).
+    Each item: the input arrays of :func:`load_inputs` (as sparse pieces when ``sparse``, except compacted
+    pillars, which are small already), ``label`` (144, 150) uint8 and ``index`` (int).
     """
 
     def __init__(
@@ -78,6 +88,7 @@ class LaneDataset(Dataset):
         cache_dir: str | os.PathLike | None = None,
         max_frames: int | None = None,
         compact_pillars: bool = False,
+        sparse: bool = False,
     ):
         if kind not in INPUT_KINDS:
             raise ValueError(f"input kind {kind!r}; expected one of {INPUT_KINDS}")
@@ -90,13 +101,14 @@ class LaneDataset(Dataset):
         self.kind = kind
         self.cache = InputCache(cache_dir) if cache_dir else None
         self.compact_pillars = compact_pillars
+        self.sparse = sparse and not (compact_pillars and kind == "pillars")
 
     def __len__(self) -> int:
         return len(self.records)
 
     def __getitem__(self, i: int) -> dict[str, Any]:
         record = self.records[i]
-        item = load_inputs(record, self.kind, self.cache)
+        item = load_inputs(record, self.kind, self.cache, sparse=self.sparse)
         if self.compact_pillars and self.kind == "pillars":
             item = compact_pillars(item)
         item["label"] = np.asarray(read_label(record.paths["label"]), dtype=np.uint8)
@@ -164,15 +176,22 @@ def build_dataset(data_cfg, split: str, kind: str, max_frames: int | None = None
     if not root.is_dir():
         raise FileNotFoundError(f"{root}: data root is not a folder")
     return LaneDataset(root, split, kind, resolve_cache_dir(data_cfg.data_root, data_cfg.cache_dir), max_frames,
-                       compact_pillars=data_cfg.compact_pillars)
+                       compact_pillars=data_cfg.compact_pillars, sparse=data_cfg.sparse)
 
 
 def collate(items: Sequence[dict[str, Any]]) -> dict[str, torch.Tensor]:
     """Stack items into the batch dict: ``proj`` (B, 3, 1152, 1152) or ``pillars`` (B, 20736, 32, 7) float32 and
     ``pillar_indices`` (B, 20736, 3) int64, ``label`` (B, 144, 150) uint8, ``index`` (B,) int64.
-    Compacted pillar tensors of different lengths are padded with empty pillars to the longest."""
+    Compacted pillar tensors of different lengths are padded with empty pillars to the longest. Sparse inputs
+    (klane.data.sparse pieces) stay sparse: their pieces are concatenated (``collate_sparse``)."""
     batch: dict[str, torch.Tensor] = {}
+    sparse = sparse_names(items[0])
+    for name in sparse:
+        batch.update(collate_sparse(items, name))
+    pieces = {f"{name}.{p}" for name in sparse for p in ("index", "values", "shape")}
     for key in items[0]:
+        if key in pieces:
+            continue
         values = [item[key] for item in items]
         if key in ("pillars", "pillar_indices") and len({len(v) for v in values}) > 1:
             longest = max(len(v) for v in values)
