@@ -3,11 +3,11 @@
 from __future__ import annotations
 
 import argparse
-import time
+import math
 import traceback
 from pathlib import Path
 
-from klane.config import apply_overrides, load_preset
+from klane.config import TRAIN_PRECISIONS, apply_overrides, load_preset
 from klane.errors import KlaneError
 
 NAME = "train"
@@ -17,7 +17,7 @@ HELP = "train a network from a preset (klane/presets/) or a .py config; --resume
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--config", help="preset name (klane/presets/<name>.py, see README) or path to a .py file")
     parser.add_argument("--data-root", help="K-Lane tree to train on (overrides data.data_root)")
-    parser.add_argument("--out", help="run folder (default runs/<config name>-<time>)")
+    parser.add_argument("--out", help="run folder (default runs/<config name>-<time>, rank 0's time on every rank)")
     parser.add_argument("--epochs", type=int, help="override train.epochs")
     parser.add_argument("--cache-dir", metavar="DIR",
                         help="folder for the exact input cache (overrides data.cache_dir; default: a folder of the "
@@ -27,6 +27,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--resume", metavar="RUN_DIR", help="continue the run in RUN_DIR from its last.pt")
     parser.add_argument("--overwrite", action="store_true",
                         help="start a new run in an --out that holds one (its checkpoints and log are replaced)")
+    parser.add_argument("--precision", choices=TRAIN_PRECISIONS,
+                        help="override train.precision: auto (bf16 autocast on CUDA, fp32 on CPU; the default), fp32, "
+                        "bf16 or fp16 (autocast with a GradScaler, for GPUs without bf16)")
+    parser.add_argument("--dist-timeout", type=float, metavar="SECONDS",
+                        help="DDP collective timeout (overrides train.dist_timeout_s, default 1800; also with "
+                        "--resume)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
@@ -36,10 +42,12 @@ def run(args: argparse.Namespace) -> int:
     if args.resume:
         given = [o for o, v in (("--config", args.config), ("--set", args.overrides), ("--epochs", args.epochs),
                                 ("--data-root", args.data_root), ("--out", args.out), ("--cache-dir", args.cache_dir),
-                                ("--overwrite", args.overwrite)) if v not in (None, [], False)]  # fmt: skip
+                                ("--overwrite", args.overwrite), ("--precision", args.precision))
+                 if v not in (None, [], False)]  # fmt: skip
         if given:
             raise ValueError(f"--resume continues a run with its saved config; don't combine it with {given[0]}")
-        result = resume(args.resume)
+        _check_timeout(args.dist_timeout)
+        result = resume(args.resume, dist_timeout_s=args.dist_timeout)
     else:
         if not args.config:
             raise ValueError("give --config NAME_OR_PATH (a preset or a .py file), or --resume RUN_DIR")
@@ -55,12 +63,21 @@ def run(args: argparse.Namespace) -> int:
             extra.append(f"train.epochs={args.epochs}")
         if args.no_progress:
             extra.append("train.progress=False")
+        if args.precision:
+            extra.append(f"train.precision={args.precision!r}")
+        if args.dist_timeout is not None:
+            _check_timeout(args.dist_timeout)
+            extra.append(f"train.dist_timeout_s={args.dist_timeout!r}")
         cfg = apply_overrides(cfg, extra)
-        out = args.out or f"runs/{cfg.name}-{time.strftime('%Y%m%d-%H%M%S')}"
-        result = train(cfg, out, overwrite=args.overwrite)
+        result = train(cfg, args.out, overwrite=args.overwrite)  # no --out: runs/<name>-<time>, one for all ranks
     best = "n/a" if result.best_f1 is None else f"{result.best_f1:.2f}"
     print(f"trained {result.epochs} epochs ({result.steps} steps) in {result.run_dir}; best val conf F1 {best}")
     return 0
+
+
+def _check_timeout(seconds: float | None) -> None:
+    if seconds is not None and not (math.isfinite(seconds) and seconds > 0):
+        raise ValueError(f"--dist-timeout {seconds}: expected a positive number of seconds")
 
 
 def _load_config(name_or_path: str):

@@ -20,17 +20,25 @@ from klane.constants import BACKGROUND, NUM_CLASSES, NUM_LANES
 from klane.models.heads.row_ref import RowRefHead
 
 
-def targets_from_label(label: Tensor, grid_cols: int = 144) -> tuple[Tensor, Tensor]:
+def targets_from_label(label: Tensor, grid_cols: int = 144,
+                       device: torch.device | None = None) -> tuple[Tensor, Tensor]:  # fmt: skip
     """(B, G, G + 6) uint8 label (label orientation; 0..5 lane ids, 255 background) ->
-    (conf target (B, G, G) float 0/1, class target (B, G, G) int64 with background = 6)."""
+    (conf target (B, G, G) float 0/1, class target (B, G, G) int64 with background = 6), on ``device`` (default:
+    the label's).
+
+    The ids are checked where the label is on the CPU (the trainer passes the loader's host labels), before it
+    moves: no device-to-host sync in a training step. A label already on a GPU is not checked."""
     if label.dim() != 3 or label.shape[-1] < grid_cols:
         raise ValueError(f"label has shape {tuple(label.shape)}, expected (B, {grid_cols}, {grid_cols + NUM_LANES})")
-    grid = label[..., :grid_cols].long()  # (B, G, G)
-    bad = (grid != BACKGROUND) & ((grid < 0) | (grid >= NUM_LANES))
-    if bool(bad.any()):
-        raise ValueError(
-            f"label holds values outside 0..{NUM_LANES - 1} and {BACKGROUND}: {grid[bad].unique().tolist()}"
-        )
+    grid = label[..., :grid_cols]  # (B, G, G)
+    if grid.device.type == "cpu":
+        ids = grid.long()
+        bad = (ids != BACKGROUND) & ((ids < 0) | (ids >= NUM_LANES))
+        if bool(bad.any()):
+            raise ValueError(
+                f"label holds values outside 0..{NUM_LANES - 1} and {BACKGROUND}: {ids[bad].unique().tolist()}"
+            )
+    grid = grid.to(device if device is not None else grid.device, non_blocking=True).long()  # moved as given (uint8)
     background = grid == BACKGROUND
     cls_target = torch.where(background, torch.full_like(grid, NUM_CLASSES - 1), grid)
     return (~background).to(torch.float32), cls_target
@@ -52,7 +60,7 @@ def lane_loss(out: dict[str, Tensor], label: Tensor) -> tuple[Tensor, dict[str, 
         (total, {"dice": dice, "ce": ce}) scalar tensors.
     """
     conf, logits = out["conf"], out["cls_logits"]
-    conf_t, cls_t = targets_from_label(label.to(conf.device), conf.shape[-1])
+    conf_t, cls_t = targets_from_label(label, conf.shape[-1], conf.device)
     if conf_t.shape != conf.shape:
         raise ValueError(f"label grid {tuple(conf_t.shape)} does not match the output {tuple(conf.shape)}")
     dice = soft_dice(conf.float(), conf_t)
@@ -60,12 +68,13 @@ def lane_loss(out: dict[str, Tensor], label: Tensor) -> tuple[Tensor, dict[str, 
     return dice + ce, {"dice": dice.detach(), "ce": ce.detach()}
 
 
-def row_targets(label: Tensor, grid_cols: int, num_lanes: int = NUM_LANES) -> tuple[Tensor, Tensor, Tensor]:
+def row_targets(label: Tensor, grid_cols: int, num_lanes: int = NUM_LANES,
+                device: torch.device | None = None) -> tuple[Tensor, Tensor, Tensor]:  # fmt: skip
     """(B, G, G + 6) uint8 label (label orientation) -> per lane and row, as the published loss builds them:
     (lane_row (B, K, G) bool: exactly one cell of lane i in row r; empty_row (B, K, G) bool: none;
     column (B, K, G) int64: that cell's column where lane_row). Rows holding two or more cells of a lane are
     neither: the published one-hot ``ret_exist == 1`` / ``== 0`` leaves them out of both loss terms."""
-    _, cls_t = targets_from_label(label, grid_cols)  # validates the ids
+    _, cls_t = targets_from_label(label, grid_cols, device)  # validates the ids (on the host)
     lanes = torch.arange(num_lanes, device=cls_t.device).view(1, -1, 1, 1)
     onehot = cls_t.unsqueeze(1) == lanes  # (B, K, G, G); background (class 6) matches no lane
     count = onehot.sum(-1)  # (B, K, G) cells of lane i in row r
@@ -88,7 +97,7 @@ def row_loss(
     """
     logits = out["row_cls_logits"]
     k, g = logits.shape[1], logits.shape[-1]
-    lane_row, empty_row, column = row_targets(label.to(logits.device), g, k)
+    lane_row, empty_row, column = row_targets(label, g, k, logits.device)
     rows = lane_row.sum()
     parts = {}
     for name, prefix in (("", "stage1_"), ("2", "")):

@@ -1,13 +1,18 @@
-"""DistributedDataParallel set-up from the torchrun environment (gloo on CPU, nccl on CUDA)."""
+"""DistributedDataParallel set-up from the torchrun environment (gloo on CPU, nccl on CUDA), and the few
+collectives the trainer needs (mean of logged values, gathering validation scores and RNG states)."""
 
 from __future__ import annotations
 
 import logging
 import os
 from dataclasses import dataclass
+from datetime import timedelta
+from typing import Any
 
 import torch
 import torch.distributed as dist
+
+from klane.models.runtime import pick_device
 
 log = logging.getLogger(__name__)
 
@@ -17,6 +22,7 @@ class DistInfo:
     rank: int = 0
     world_size: int = 1
     local_rank: int = 0
+    owned: bool = False  # this process group was created by init_distributed (and is destroyed by shutdown)
 
     @property
     def enabled(self) -> bool:
@@ -27,21 +33,37 @@ class DistInfo:
         return self.rank == 0
 
 
-def init_distributed(device_pref: str = "auto") -> DistInfo:
-    """Join the process group when launched by torchrun (WORLD_SIZE > 1); a no-op otherwise."""
-    world = int(os.environ.get("WORLD_SIZE", "1"))
+def _env_int(name: str, default: str) -> int:
+    value = os.environ.get(name, default)
+    try:
+        return int(value)
+    except ValueError:
+        raise ValueError(f"{name}={value!r}: expected an integer (set by torchrun)") from None
+
+
+def init_distributed(device_pref: str = "auto", timeout_s: float = 1800.0) -> tuple[DistInfo, torch.device]:
+    """Join the process group when launched by torchrun (WORLD_SIZE > 1) and pick this rank's device
+    (klane.models.runtime.pick_device with LOCAL_RANK); a single process just picks its device.
+
+    ``timeout_s``: the collectives' timeout (NCCL's watchdog and gloo's), e.g. for a long first validation."""
+    world = _env_int("WORLD_SIZE", "1")
+    local_rank = _env_int("LOCAL_RANK", "0")
+    device = pick_device(device_pref, local_rank=local_rank)
     if world <= 1:
-        return DistInfo()
-    rank = int(os.environ["RANK"])
-    local_rank = int(os.environ.get("LOCAL_RANK", "0"))
+        return DistInfo(), device
+    if not timeout_s > 0:
+        raise ValueError(f"--dist-timeout {timeout_s!r}: expected a positive number of seconds")
+    rank = _env_int("RANK", "0")
+    owned = False
     if not dist.is_initialized():
-        use_cuda = torch.cuda.is_available() and device_pref != "cpu"
-        backend = "nccl" if use_cuda else "gloo"
-        if use_cuda:
-            torch.cuda.set_device(local_rank)
-        dist.init_process_group(backend=backend)
-        log.info("rank %d/%d joined the %s process group", rank, world, backend)
-    return DistInfo(rank=rank, world_size=world, local_rank=local_rank)
+        backend = "nccl" if device.type == "cuda" else "gloo"
+        if device.type == "cuda":
+            torch.cuda.set_device(device)
+        dist.init_process_group(backend=backend, timeout=timedelta(seconds=timeout_s))
+        owned = True
+        log.info("rank %d/%d joined the %s process group on %s (timeout %.0f s)", rank, world, backend, device,
+                 timeout_s)  # fmt: skip
+    return DistInfo(rank=rank, world_size=world, local_rank=local_rank, owned=owned), device
 
 
 def barrier(info: DistInfo) -> None:
@@ -50,15 +72,33 @@ def barrier(info: DistInfo) -> None:
 
 
 def shutdown(info: DistInfo) -> None:
-    if info.enabled and dist.is_initialized():
+    """Leave the process group this process created (a group the caller made is left to the caller)."""
+    if info.enabled and info.owned and dist.is_initialized():
         dist.destroy_process_group()
 
 
-def pick_device(pref: str, info: DistInfo) -> torch.device:
-    if pref == "auto":
-        pref = "cuda" if torch.cuda.is_available() else "cpu"
-    if pref == "cuda":
-        if not torch.cuda.is_available():
-            raise ValueError("train.device='cuda': this torch build has no CUDA device (use 'cpu' or 'auto')")
-        return torch.device("cuda", info.local_rank)
-    return torch.device(pref)
+def gather_objects(info: DistInfo, obj: Any) -> list[Any]:
+    """``obj`` of every rank, in rank order (just ``[obj]`` in a single process)."""
+    if not (info.enabled and dist.is_initialized()):
+        return [obj]
+    out: list[Any] = [None] * info.world_size
+    dist.all_gather_object(out, obj)
+    return out
+
+
+def broadcast_object(info: DistInfo, obj: Any) -> Any:
+    """Rank 0's ``obj`` on every rank."""
+    if not (info.enabled and dist.is_initialized()):
+        return obj
+    box = [obj]
+    dist.broadcast_object_list(box, src=0)
+    return box[0]
+
+
+def mean_over_ranks(info: DistInfo, values: torch.Tensor) -> torch.Tensor:
+    """The element-wise mean of ``values`` over the ranks (one all-reduce; ``values`` itself in one process)."""
+    if not (info.enabled and dist.is_initialized()):
+        return values
+    values = values.clone()
+    dist.all_reduce(values, op=dist.ReduceOp.SUM)
+    return values / info.world_size

@@ -1,22 +1,30 @@
 """The training loop: Adam + cosine annealing over all iterations, validation with the benchmark, exact resume.
 The loss is the network head's (``klane.models.losses.loss_for``: grid-seg or the RowRef row loss).
 
-Run folder (written by rank 0 only):
+Run folder (written by rank 0 only; default ``runs/<name>-<time>``, the same on every rank):
     config.json     the ExperimentConfig (dataclasses.asdict)
-    metrics.jsonl   one JSON line per logged step and per validation
-    last.pt         resume checkpoint, rewritten every ``train.ckpt_every`` steps and at every epoch end
+    metrics.jsonl   one JSON line per logged step (losses averaged over the steps since the last line and over the
+                    ranks) and per validation
+    last.pt         resume checkpoint, rewritten every ``train.ckpt_every`` steps and at every epoch end (in a
+                    background thread from a snapshot taken at the step, ``train.ckpt_async``)
     best.pt         the checkpoint with the best validation total conf F1
     tb/             TensorBoard scalars (optional)
 
+GPU speed (docs/gpu.md): inputs travel sparse and are made dense on the device, the DataLoader and its workers
+live for the whole run, losses are read back only every ``train.log_every`` steps, validation is sharded over the
+ranks (klane.train.validate.evaluate: the fused network in ``eval.precision``, as ``klane eval`` runs it) and every
+rank gets the same scores, so every rank agrees on best.pt.
+
 Exactness: the data order of epoch ``e`` is a pure function of (seed, e) (DistributedSampler.set_epoch), the
 checkpoint stores the position inside the epoch, model, optimiser (including the scheduled lr), scheduler,
-step counters and RNG states, and DataLoaders draw from private generators so they never advance the global
-RNG. A run killed at any moment and resumed from last.pt therefore ends with the same weights, bit for bit on
+step counters and every rank's RNG states, and DataLoaders draw from private generators so they never advance
+the global RNG. A run killed at any moment and resumed from last.pt therefore ends with the same weights, bit for bit on
 CPU, as the uninterrupted run. Files are written atomically, so a half-written checkpoint never has a name.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import logging
 import math
@@ -35,12 +43,14 @@ from klane.data import build_dataset, collate
 from klane.data.batches import input_kind, model_inputs
 from klane.errors import InputError
 from klane.models import build
-from klane.models.checkpoint import CKPT_FORMAT, read_checkpoint, write_checkpoint
+from klane.models.checkpoint import CKPT_FORMAT, read_checkpoint
 from klane.models.losses import loss_for
+from klane.models.runtime import autocast, grad_scaler, resolve_precision, set_tf32, to_channels_last
 from klane.outputs import check_output_folder, probe_writable
 from klane.train import distributed as kdist
+from klane.train.checkpointing import CheckpointWriter, remove_stale_temps, snapshot
 from klane.train.rng import rng_state, seed_everything, set_rng_state
-from klane.train.validate import headline, validate
+from klane.train.validate import evaluate, headline, inference_net, validation_loader
 
 log = logging.getLogger(__name__)
 
@@ -54,14 +64,29 @@ class TrainResult:
     history: list[dict[str, Any]] = field(default_factory=list)
 
 
-def _loader(dataset, indices: list[int], batch_size: int, workers: int, pin: bool) -> DataLoader:
-    batches = list(BatchSampler(indices, batch_size, drop_last=False))
+class EpochBatches:
+    """The batches of ``sampler``'s current epoch (``sampler.set_epoch``) from batch ``start`` on: the batch sampler
+    of the run's one DataLoader, whose workers then live for the whole run (a resumed epoch starts mid-way)."""
+
+    def __init__(self, sampler: DistributedSampler, batch_size: int):
+        self.sampler, self.batch_size, self.start = sampler, batch_size, 0
+
+    def __iter__(self):
+        indices = list(self.sampler)[self.start * self.batch_size :]
+        return iter(list(BatchSampler(indices, self.batch_size, drop_last=False)))
+
+    def __len__(self) -> int:
+        return max(0, math.ceil(len(self.sampler) / self.batch_size) - self.start)
+
+
+def _loader(dataset, batches, workers: int, pin: bool, persistent: bool) -> DataLoader:
     return DataLoader(
         dataset,
         batch_sampler=batches,
         num_workers=workers,
         collate_fn=collate,
         pin_memory=pin,
+        persistent_workers=persistent and workers > 0,
         generator=torch.Generator().manual_seed(0),  # never touch the global RNG
     )
 
@@ -88,22 +113,33 @@ def check_config(cfg: ExperimentConfig) -> None:
         value = getattr(cfg.train, key.split(".")[1])
         if not (math.isfinite(value) and value >= 0):
             raise InputError(f"{key}={value!r}: expected a finite number >= 0")
+    if not (math.isfinite(cfg.train.dist_timeout_s) and cfg.train.dist_timeout_s > 0):
+        raise InputError(f"train.dist_timeout_s={cfg.train.dist_timeout_s!r}: expected a positive number of seconds")
+
+
+def default_run_dir(cfg: ExperimentConfig, info: kdist.DistInfo) -> Path:
+    """``runs/<name>-<time>``, rank 0's time on every rank (each rank's clock would name its own folder)."""
+    return Path(kdist.broadcast_object(info, f"runs/{cfg.name}-{time.strftime('%Y%m%d-%H%M%S')}"))
 
 
 class Trainer:
-    """Train one ExperimentConfig into ``run_dir``; ``resume=True`` continues from ``run_dir/last.pt``;
-    ``overwrite=True`` starts a new run in a folder that holds one (its run files are replaced)."""
+    """Train one ExperimentConfig into ``run_dir`` (None: ``default_run_dir``); ``resume=True`` continues from
+    ``run_dir/last.pt`` (``state``: that file's contents when the caller read it already); ``overwrite=True``
+    starts a new run in a folder that holds one (its run files are kept as numbered backups)."""
 
-    def __init__(self, cfg: ExperimentConfig, run_dir: str | os.PathLike, resume: bool = False,
-                 overwrite: bool = False):  # fmt: skip
+    def __init__(self, cfg: ExperimentConfig, run_dir: str | os.PathLike | None = None, resume: bool = False,
+                 overwrite: bool = False, state: dict[str, Any] | None = None):  # fmt: skip
         check_config(cfg)
         self.cfg = cfg
-        self.run_dir = Path(run_dir)
         self.resume = resume
         self.overwrite = overwrite and not resume
-        self.dist = kdist.init_distributed(cfg.train.device)
-        self.device = kdist.pick_device(cfg.train.device, self.dist)
+        self.dist, self.device = kdist.init_distributed(cfg.train.device, cfg.train.dist_timeout_s)
+        self.run_dir = Path(run_dir) if run_dir is not None else default_run_dir(cfg, self.dist)
+        self.precision = resolve_precision(cfg.train.precision, self.device)
+        self.channels_last = cfg.train.channels_last and self.device.type == "cuda"
         self.is_main = self.dist.is_main
+        self._resume_state = state
+        self._writer = CheckpointWriter(background=cfg.train.ckpt_async)
         self._tb = None
 
     # ---- set-up -------------------------------------------------------------------------------------------
@@ -134,57 +170,74 @@ class Trainer:
         atomic_write_text(self.run_dir / "config.json", self.cfg.to_json() + "\n")
 
     def _setup(self) -> None:
-        t = self.cfg.train
+        t, d = self.cfg.train, self.cfg.data
         if t.threads > 0:
             torch.set_num_threads(t.threads)
-        if self.device.type == "cuda":
+        cuda = self.device.type == "cuda"
+        if cuda:
             torch.backends.cudnn.benchmark = t.cudnn_benchmark
+            set_tf32(t.tf32)
         seed_everything(t.seed)
         self.model = build(self.cfg.model, plugins=True).to(self.device)  # the user's own config: plugins allowed
+        if self.channels_last:
+            self.model = self.model.to(memory_format=torch.channels_last)
         self.loss = loss_for(self.model)  # the head's loss: lane_loss (grid-seg, plugins) or row_loss (RowRef)
-        self.kind = input_kind(self.model, self.cfg.data.input)
-        self.train_set = build_dataset(self.cfg.data, self.cfg.data.train_split, self.kind, self.cfg.data.max_train_frames)
-        self.val_set = None
+        self.kind = input_kind(self.model, d.input)
+        self.train_set = build_dataset(d, d.train_split, self.kind, d.max_train_frames)
+        self.val_set = self.val_loader = None
         if t.val_every > 0:
             try:
-                self.val_set = build_dataset(
-                    self.cfg.data, self.cfg.data.val_split, self.kind, self.cfg.data.max_val_frames
-                )
+                self.val_set = build_dataset(d, d.val_split, self.kind, d.max_val_frames)
             except FileNotFoundError as exc:
                 log.warning("no validation: %s", exc)
         self.sampler = DistributedSampler(
             self.train_set, num_replicas=self.dist.world_size, rank=self.dist.rank, shuffle=True, seed=t.seed
         )
+        self.batches = EpochBatches(self.sampler, t.batch_size)
+        self.loader = _loader(self.train_set, self.batches, d.workers, cuda and d.pin_memory, d.persistent_workers)
+        if self.val_set is not None:
+            self.val_loader = validation_loader(self.val_set, self.cfg.eval.batch_size, d.workers, self.dist,
+                                                pin_memory=cuda and d.pin_memory,
+                                                persistent_workers=d.persistent_workers)  # fmt: skip
         self.steps_per_epoch = math.ceil(len(self.sampler) / t.batch_size)
         self.total_steps = max(1, t.epochs * self.steps_per_epoch)
         self.optimizer = torch.optim.Adam(self.model.parameters(), lr=t.lr, weight_decay=t.weight_decay)
         self.scheduler = torch.optim.lr_scheduler.CosineAnnealingLR(
             self.optimizer, T_max=self.total_steps, eta_min=t.min_lr
         )
+        self.scaler = grad_scaler(self.device, self.precision)  # enabled for fp16 only
         self.net = self.model
         if self.dist.enabled:
-            ids = [self.device.index] if self.device.type == "cuda" else None
+            ids = [self.device.index] if cuda else None
             self.net = torch.nn.parallel.DistributedDataParallel(self.model, device_ids=ids)
         self.epoch, self.epoch_step, self.step = 0, 0, 0
         self.best_f1: float | None = None
         self.history: list[dict[str, Any]] = []
+        self._window: torch.Tensor | None = None  # summed losses since the last log line, on the device
+        self._window_steps = 0
         if self.resume:
             self._load_resume()
 
     def _load_resume(self) -> None:
-        state = read_checkpoint(self.run_dir / "last.pt")
+        path = self.run_dir / "last.pt"
+        state = self._resume_state if self._resume_state is not None else read_checkpoint(path)
+        self._resume_state = None
         if state.get("world_size", 1) != self.dist.world_size:
             raise ValueError(
-                f"{self.run_dir}/last.pt: saved with world size {state.get('world_size', 1)}, "
+                f"{path}: saved with world size {state.get('world_size', 1)}, "
                 f"resumed with {self.dist.world_size}; resume with the same number of processes"
             )
         self.model.load_state_dict(state["model"])
         self.optimizer.load_state_dict(state["optimizer"])
         self.scheduler.load_state_dict(state["scheduler"])
+        if "scaler" in state:
+            self.scaler.load_state_dict(state["scaler"])
         self.epoch, self.epoch_step, self.step = state["epoch"], state["epoch_step"], state["step"]
         self.best_f1 = state.get("best_f1")
-        set_rng_state(state["rng"])
+        ranks = state.get("rng_ranks")
+        set_rng_state(ranks[self.dist.rank] if ranks else state["rng"], self.device)  # this rank's, its GPU only
         if self.is_main:
+            remove_stale_temps(self.run_dir, RUN_FILES)
             self._truncate_metrics(self.step)
         log.info("resumed %s at epoch %d, step %d", self.run_dir, self.epoch, self.step)
 
@@ -204,7 +257,10 @@ class Trainer:
 
     # ---- state ------------------------------------------------------------------------------------------
     def state_dict(self) -> dict[str, Any]:
-        return {
+        """The resume state (live tensors: ``snapshot`` it before training goes on). Every rank calls it: the RNG
+        states of all ranks are gathered into it."""
+        rngs = kdist.gather_objects(self.dist, rng_state(self.device))
+        state = {
             "format": CKPT_FORMAT,
             "model": self.model.state_dict(),
             "config": self.cfg.to_dict(),
@@ -213,15 +269,22 @@ class Trainer:
             "step": self.step,
             "optimizer": self.optimizer.state_dict(),
             "scheduler": self.scheduler.state_dict(),
-            "rng": rng_state(),
+            "rng": rngs[0],
             "sampler": {"seed": self.cfg.train.seed, "epoch": self.epoch, "position": self.epoch_step},
             "world_size": self.dist.world_size,
             "best_f1": self.best_f1,
         }
+        if self.dist.enabled:
+            state["rng_ranks"] = rngs
+        if self.scaler.is_enabled():
+            state["scaler"] = self.scaler.state_dict()
+        return state
 
     def _save(self, name: str) -> None:
+        """Every rank calls it (the RNG states are gathered); rank 0 writes, in the background by default."""
+        state = self.state_dict()
         if self.is_main:
-            write_checkpoint(self.run_dir / name, self.state_dict(), overwrite=True)
+            self._writer.write(self.run_dir / name, snapshot(state))
 
     def _log(self, record: dict[str, Any]) -> None:
         if not self.is_main:
@@ -244,58 +307,73 @@ class Trainer:
         self._tb = SummaryWriter(str(self.run_dir / "tb"))
 
     # ---- loop ---------------------------------------------------------------------------------------------
-    def _autocast(self):
-        enabled = self.cfg.train.amp and self.device.type == "cuda"
-        return torch.autocast(device_type=self.device.type, dtype=torch.bfloat16, enabled=enabled)
-
-    def _train_step(self, batch: dict[str, torch.Tensor]) -> dict[str, float]:
+    def _train_step(self, batch: dict[str, torch.Tensor]) -> None:
+        """One optimiser step. The losses stay on the device (summed into the log window): no host sync."""
         self.net.train()
-        with self._autocast():
-            out = self.net(model_inputs(batch, self.device))
+        inputs = model_inputs(batch, self.device)
+        if self.channels_last:
+            inputs = to_channels_last(inputs)
+        with autocast(self.device, self.precision):
+            out = self.net(inputs)
             out = {k: v.float() for k, v in out.items()}
-            loss, parts = self.loss(out, batch["label"].to(self.device))
+            loss, parts = self.loss(out, batch["label"])  # the label is checked on the host, then moved
         self.optimizer.zero_grad(set_to_none=True)
-        loss.backward()
+        self.scaler.scale(loss).backward()
         if self.cfg.train.grad_clip > 0:
+            self.scaler.unscale_(self.optimizer)
             torch.nn.utils.clip_grad_norm_(self.model.parameters(), self.cfg.train.grad_clip)
-        self.optimizer.step()
+        self.scaler.step(self.optimizer)
+        self.scaler.update()
         self.scheduler.step()
-        values = {"loss": float(loss.detach())}
-        values.update({k: float(v) for k, v in parts.items()})
-        return values
+        values = torch.stack([loss.detach().float(), *(v.detach().float() for v in parts.values())])
+        self._window = values if self._window is None else self._window + values
+        self._window_names = ["loss", *parts]
+        self._window_steps += 1
+
+    def _read_losses(self) -> dict[str, float]:
+        """The mean losses of the log window, averaged over the ranks: the one read-back (host sync) per line."""
+        mean = kdist.mean_over_ranks(self.dist, self._window / self._window_steps)
+        self._window, self._window_steps = None, 0
+        return dict(zip(self._window_names, mean.tolist()))
 
     def _run_epoch(self, bar) -> None:
         t = self.cfg.train
         self.sampler.set_epoch(self.epoch)
-        indices = list(self.sampler)[self.epoch_step * t.batch_size :]
-        loader = _loader(self.train_set, indices, t.batch_size, self.cfg.data.workers, self.device.type == "cuda")
+        self.batches.start = self.epoch_step
         tick, window = time.perf_counter(), 0
-        for batch in loader:
-            values = self._train_step(batch)
+        for batch in self.loader:
+            self._train_step(batch)
             self.step += 1
             self.epoch_step += 1
             window += 1
             if bar is not None:
                 bar.update(1)
-                bar.set_postfix(loss=f"{values['loss']:.4f}", epoch=self.epoch + 1)
             if self.step % max(1, t.log_every) == 0 or self.epoch_step == self.steps_per_epoch:
+                values = self._read_losses()
                 now = time.perf_counter()
                 rate = window / max(now - tick, 1e-9)
                 tick, window = now, 0
                 lr = self.optimizer.param_groups[0]["lr"]
                 log.debug("step=%d loss=%.5f lr=%.3g it/s=%.2f", self.step, values["loss"], lr, rate)
                 self._log({"step": self.step, "epoch": self.epoch, "lr": lr, "it_s": round(rate, 4), **values})
+                if bar is not None:
+                    bar.set_postfix(loss=f"{values['loss']:.4f}", epoch=self.epoch + 1)
             if t.ckpt_every > 0 and self.step % t.ckpt_every == 0 and self.epoch_step < self.steps_per_epoch:
                 self._save("last.pt")
 
-    def _validate(self) -> dict[str, Any] | None:
-        if self.val_set is None or not self.is_main:
-            return None
-        result = validate(self.model, self.val_set, self.device, batch_size=self.cfg.eval.batch_size,
-                          workers=self.cfg.data.workers, amp=self.cfg.train.amp)
+    def _validate(self) -> dict[str, Any]:
+        """Scores of the current weights on every rank (each scores its shard; klane.train.validate.evaluate)."""
+        net = inference_net(self.model, self.device, self.cfg.eval.fuse)
+        result = evaluate(net, self.val_loader, self.device, self.cfg.eval.precision, self.dist)
         return headline(result)
 
     def fit(self) -> TrainResult:
+        try:
+            return self._fit()
+        finally:
+            kdist.shutdown(self.dist)
+
+    def _fit(self) -> TrainResult:
         self._check_run_dir()
         self._setup()
         self._prepare_run_dir()
@@ -312,19 +390,20 @@ class Trainer:
                     self._run_epoch(bar)
                 done = self.epoch + 1
                 if self.val_set is not None and (done % t.val_every == 0 or done == t.epochs):
-                    scores = self._validate()
-                    if scores is not None:
-                        self._log({"step": self.step, "epoch": self.epoch, "val": scores})
-                        self.history.append({"epoch": done, **scores})
-                        f1 = scores["conf_f1"]
-                        if self.best_f1 is None or f1 > self.best_f1:
-                            self.best_f1 = f1
-                            self.epoch, self.epoch_step = done, 0
-                            self._save("best.pt")
-                    kdist.barrier(self.dist)
+                    scores = self._validate()  # the same on every rank, so every rank agrees on best_f1
+                    self._log({"step": self.step, "epoch": self.epoch, "val": scores})
+                    self.history.append({"epoch": done, **scores})
+                    f1 = scores["conf_f1"]
+                    if self.best_f1 is None or f1 > self.best_f1:
+                        self.best_f1 = f1
+                        self.epoch, self.epoch_step = done, 0
+                        self._save("best.pt")
                 self.epoch, self.epoch_step = done, 0
                 self._save("last.pt")
+            self._writer.wait()  # a failed write fails the run
         finally:
+            self._writer.wait(raise_error=False)  # an error of training itself is not replaced by the writer's
+            self.loader = self.val_loader = None  # persistent workers end with their loaders
             if bar is not None:
                 bar.close()
             if self._tb is not None:
@@ -333,16 +412,21 @@ class Trainer:
         return TrainResult(self.run_dir, self.epoch, self.step, self.best_f1, self.history)
 
 
-def train(cfg: ExperimentConfig, run_dir: str | os.PathLike, overwrite: bool = False) -> TrainResult:
-    """Train ``cfg`` into ``run_dir`` (which must not hold a run yet, unless ``overwrite``)."""
+def train(cfg: ExperimentConfig, run_dir: str | os.PathLike | None = None, overwrite: bool = False) -> TrainResult:
+    """Train ``cfg`` into ``run_dir`` (which must not hold a run yet, unless ``overwrite``; None:
+    ``runs/<name>-<time>``, the same folder on every rank)."""
     return Trainer(cfg, run_dir, overwrite=overwrite).fit()
 
 
-def resume(run_dir: str | os.PathLike) -> TrainResult:
-    """Continue the run in ``run_dir`` from its last.pt, with the config the run was started with."""
+def resume(run_dir: str | os.PathLike, dist_timeout_s: float | None = None) -> TrainResult:
+    """Continue the run in ``run_dir`` from its last.pt, with the config the run was started with (read once);
+    ``dist_timeout_s`` replaces the saved ``train.dist_timeout_s`` (the cluster's, not the run's)."""
     run_dir = Path(run_dir)
     path = run_dir / "last.pt"
     if not path.exists():
         raise FileNotFoundError(f"{run_dir}: no last.pt to resume from")
-    cfg = config_from_dict(read_checkpoint(path)["config"], where=str(path))
-    return Trainer(cfg, run_dir, resume=True).fit()
+    state = read_checkpoint(path)
+    cfg = config_from_dict(state["config"], where=str(path))
+    if dist_timeout_s is not None:
+        cfg = dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, dist_timeout_s=float(dist_timeout_s)))
+    return Trainer(cfg, run_dir, resume=True, state=state).fit()
