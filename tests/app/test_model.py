@@ -48,7 +48,7 @@ def test_checkpoint_prediction_and_explain(tree, predictor):
     # the app's prediction is the model's own output on the same input
     with torch.no_grad():
         import klane.io
-        from klane.engine.predictor import frame_batch
+        from klane.data.batches import frame_batch
 
         rec = klane.io.DatasetIndex(tree).frame(TS["train_a"])
         out = predictor.model(frame_batch(predictor.model, rec))

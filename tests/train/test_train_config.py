@@ -47,9 +47,10 @@ def test_unknown_preset_lists_names():
 def test_overrides_parse_and_typecheck():
     cfg = apply_overrides(load_preset("proj28-gfc-t3"),
                           ["train.lr=3e-4", "train.epochs=5", "model.backbone.hidden_dim=128", "model.name=proj28-gfc-m3",
-                           "data.max_train_frames=None", "train.amp=False", "train.lr=1"])  # fmt: skip
+                           "data.max_train_frames=None", "train.tf32=False", "train.precision=fp16",
+                           "train.lr=1"])  # fmt: skip
     assert cfg.train.lr == 1.0 and isinstance(cfg.train.lr, float)
-    assert cfg.train.epochs == 5 and cfg.train.amp is False
+    assert cfg.train.epochs == 5 and cfg.train.tf32 is False and cfg.train.precision == "fp16"
     # The name picks the variant first (whatever the order of the keys), then its fields are set.
     assert cfg.model.name == "proj28-gfc-m3" and isinstance(cfg.model.backbone, GFCMConfig)
     assert cfg.model.backbone.hidden_dim == 128 and cfg.model.backbone.depth == 3
@@ -85,8 +86,12 @@ def test_override_errors():
         apply_overrides(cfg, ["trainn.lr=1e-3"])
     with pytest.raises(TypeError, match="train.epochs"):
         apply_overrides(cfg, ["train.epochs=2.5"])
-    with pytest.raises(TypeError, match="train.amp"):
-        apply_overrides(cfg, ["train.amp=1"])
+    with pytest.raises(TypeError, match="train.tf32"):
+        apply_overrides(cfg, ["train.tf32=1"])
+    with pytest.raises(ValueError, match=r"train.precision='fp8': expected one of auto, fp32, bf16, fp16"):
+        apply_overrides(cfg, ["train.precision=fp8"])
+    with pytest.raises(ValueError, match=r"eval.precision='auto': expected one of fp32, bf16, fp16"):
+        apply_overrides(cfg, ["eval.precision=auto"])
     with pytest.raises(ValueError, match="key=value"):
         apply_overrides(cfg, ["train.lr"])
     with pytest.raises(KeyError, match="section"):

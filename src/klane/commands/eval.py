@@ -8,6 +8,7 @@ import shutil
 from pathlib import Path
 
 from klane.atomic import atomic_write_text
+from klane.config import PRECISIONS
 from klane.constants import LABELLED_SPLITS
 from klane.io import DatasetIndex
 from klane.outputs import check_output_folder, foreign_files, replace_folder, staging_folder
@@ -29,6 +30,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--device", default=None, help="cpu | cuda (default: cuda when available)")
     parser.add_argument("--workers", type=int, default=0)
     parser.add_argument("--no-fuse", action="store_true", help="evaluate the unfused model")
+    parser.add_argument("--precision", default="fp32", choices=PRECISIONS,
+                        help="fp32 (default: the published evaluation's numbers) or bf16 / fp16 autocast (faster on "
+                        "GPUs; changes some decoded cells, see docs/gpu.md)")
     parser.add_argument("--max-frames", type=int, default=None, help="only the first N frames of the split")
     parser.add_argument("--overwrite", action="store_true",
                         help="replace the metrics, table and predictions of an earlier evaluation in --out (its old "
@@ -73,7 +77,8 @@ def run(args: argparse.Namespace) -> int:
     model = HeuristicPredictor() if args.model == "heuristic" else load_checkpoint(args.ckpt)[0]
     report = _predict_into(out, lambda pred_dir: predict(
         model, DatasetIndex(args.data_root), args.split, pred_dir, batch_size=args.batch_size, device=args.device,
-        workers=args.workers, fuse=not args.no_fuse, progress=True, max_frames=args.max_frames))  # fmt: skip
+        workers=args.workers, fuse=not args.no_fuse, progress=True, max_frames=args.max_frames,
+        precision=args.precision))  # fmt: skip
     atomic_write_text(out / "metrics.json", json.dumps(report.metrics, indent=2) + "\n", overwrite=args.overwrite)
     atomic_write_text(out / "table.md", report.table + "\n", overwrite=args.overwrite)
     print(report.table)

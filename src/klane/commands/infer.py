@@ -7,6 +7,7 @@ import json
 from pathlib import Path
 
 from klane.atomic import atomic_write_text
+from klane.config import PRECISIONS
 from klane.outputs import check_output_file, check_output_folder
 
 NAME = "infer"
@@ -19,6 +20,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", help="write the JSON here (default: print it)")
     parser.add_argument("--pred-dir", help="also write one prediction npz per cloud into this folder")
     parser.add_argument("--device", default=None, help="cpu | cuda (default: cuda when available)")
+    parser.add_argument("--precision", default="fp32", choices=PRECISIONS,
+                        help="fp32 (default) or bf16 / fp16 autocast (faster on GPUs; see docs/gpu.md)")
     parser.add_argument("--overwrite", action="store_true", help="replace an existing --out file and prediction files")
 
 
@@ -33,8 +36,8 @@ def run(args: argparse.Namespace) -> int:
         check_output_folder(args.pred_dir, [f"{Path(p).stem}.npz" for p in args.pcd], overwrite=args.overwrite,
                             option="--pred-dir")
     model, _ = load_checkpoint(args.ckpt)
-    result = infer_clouds(NetworkPredictor(model, device=args.device), args.pcd, pred_dir=args.pred_dir,
-                          overwrite=args.overwrite)
+    predictor = NetworkPredictor(model, device=args.device, precision=args.precision)
+    result = infer_clouds(predictor, args.pcd, pred_dir=args.pred_dir, overwrite=args.overwrite)
     text = json.dumps(result, indent=1)
     if args.out:
         atomic_write_text(args.out, text + "\n", overwrite=args.overwrite)

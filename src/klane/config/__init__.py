@@ -17,8 +17,10 @@ import importlib
 import importlib.resources
 import importlib.util
 import json
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 from klane.config.fields import from_dict, parse_value, set_fields
 from klane.config.model import (
@@ -36,7 +38,7 @@ from klane.config.model import (
     model_config_from_dict,
     network_names,
 )
-from klane.errors import ConfigTypeError
+from klane.errors import ConfigTypeError, InputError
 
 __all__ = [
     "BACKBONES",
@@ -48,10 +50,12 @@ __all__ = [
     "GFCTConfig",
     "HeadConfig",
     "ModelConfig",
+    "PRECISIONS",
     "PillarEncoderConfig",
     "ProjectorConfig",
     "RNFConfig",
     "RowRefHeadConfig",
+    "TRAIN_PRECISIONS",
     "TrainConfig",
     "apply_overrides",
     "config_from_dict",
@@ -65,6 +69,13 @@ __all__ = [
 ]
 
 PRESET_PACKAGE = "klane.presets"
+PRECISIONS = ("fp32", "bf16", "fp16")  # numeric precision of a forward (klane.models.runtime)
+TRAIN_PRECISIONS = ("auto", *PRECISIONS)  # "auto": bf16 on CUDA, fp32 elsewhere
+
+
+def _check_choice(where: str, value: str, allowed: tuple[str, ...]) -> None:
+    if value not in allowed:
+        raise InputError(f"{where}={value!r}: expected one of {', '.join(allowed)}")
 
 
 @dataclass(frozen=True)
@@ -76,6 +87,10 @@ class DataConfig:
     "klane" reads a K-Lane tree;
     ``"module:callable"`` builds a custom dataset ``callable(split, **source_args)`` (tests, plugins).
     ``compact_pillars`` drops empty pillars before batching (same eval outputs, much faster pillar encoder).
+    ``sparse``: a K-Lane tree's inputs travel from the cache to the training device as they are stored (flat indices
+    and values of the non-zeros, about 40x fewer bytes than the dense image) and are scattered into the dense input
+    on the device (identical values). ``persistent_workers`` keeps the DataLoader workers between epochs;
+    ``pin_memory`` pins batches for the host-to-device copy (CUDA only).
     """
 
     data_root: str = ""
@@ -89,11 +104,22 @@ class DataConfig:
     source: str = "klane"
     source_args: dict = field(default_factory=dict)
     compact_pillars: bool = False
+    sparse: bool = True
+    persistent_workers: bool = True
+    pin_memory: bool = True
 
 
 @dataclass(frozen=True)
 class TrainConfig:
-    """Optimisation (paper defaults: Adam 2e-4, batch 4, 60 epochs, cosine over all iterations, seed 2021)."""
+    """Optimisation (paper defaults: Adam 2e-4, batch 4, 60 epochs, cosine over all iterations, seed 2021).
+
+    ``precision``: "auto" (bf16 autocast on CUDA, fp32 elsewhere), "fp32", "bf16" or "fp16" (with a GradScaler),
+    on any device when named. ``channels_last``: channels-last weights and image inputs on CUDA. ``tf32``: TF32
+    matmuls and convolutions for the fp32 parts of training on CUDA (validation always runs ``eval.precision``
+    without TF32). ``ckpt_every``: steps between mid-epoch last.pt writes (0: epoch ends only); ``ckpt_async``:
+    write checkpoints in a background thread (a snapshot is taken at the step, the file appears atomically).
+    ``dist_timeout_s``: the process group's collective timeout (DDP).
+    """
 
     epochs: int = 60
     batch_size: int = 4
@@ -104,23 +130,48 @@ class TrainConfig:
     val_every: int = 1
     log_every: int = 20
     ckpt_every: int = 200
-    amp: bool = True
+    precision: str = "auto"
+    channels_last: bool = True
+    tf32: bool = True
     cudnn_benchmark: bool = True
     device: str = "auto"
     threads: int = 0
     tensorboard: bool = False
     grad_clip: float = 0.0
     progress: bool = True
+    ckpt_async: bool = True
+    dist_timeout_s: float = 1800.0
+
+    def __post_init__(self) -> None:
+        _check_choice("train.precision", self.precision, TRAIN_PRECISIONS)
+
+    @staticmethod
+    def upgrade_dict(data: Mapping[str, Any]) -> Mapping[str, Any]:
+        """klane <= 0.2's ``amp`` (bf16 autocast on CUDA) as ``precision``: True -> "auto", False -> "fp32"."""
+        if "amp" not in data:
+            return data
+        out = {k: v for k, v in data.items() if k != "amp"}
+        out.setdefault("precision", "auto" if data["amp"] else "fp32")
+        return out
 
 
 @dataclass(frozen=True)
 class EvalConfig:
-    """Evaluation: split, batch size, whether to fuse the model, FPS warm-up iterations."""
+    """Evaluation and validation: split, batch size, whether to fuse the model, FPS warm-up iterations, precision.
+
+    Training validation and ``klane eval`` run the same network (fused when ``fuse``) in the same ``precision``
+    ("fp32" by default: the published evaluation's numbers; "bf16" changes decoded cells, see docs/gpu.md), so
+    best.pt is picked by the number ``klane eval`` reports.
+    """
 
     split: str = "test"
     batch_size: int = 1
     fuse: bool = True
     warmup: int = 3
+    precision: str = "fp32"
+
+    def __post_init__(self) -> None:
+        _check_choice("eval.precision", self.precision, PRECISIONS)
 
 
 @dataclass(frozen=True)

@@ -11,7 +11,7 @@ import numpy as np
 from scipy.ndimage import maximum_filter
 
 from klane import constants as C
-from klane.engine.predictor import frame_batch
+from klane.data.batches import frame_batch
 from klane.geometry.bev import as_columns
 from klane.geometry.labels import cell_center_xy, grid_of, xy_to_cell
 from klane.io import read_label, read_pcd

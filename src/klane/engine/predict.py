@@ -21,6 +21,7 @@ import torch
 from torch.utils.data import DataLoader, Dataset
 from tqdm import tqdm
 
+from klane.data import collate
 from klane.engine.predictor import NetworkPredictor, Predictor
 from klane.eval.evaluate import EvalResult, score_frames
 from klane.eval.tables import render_table
@@ -62,20 +63,31 @@ class _Frames(Dataset):
         return i, self.loader(self.records[i])
 
 
+def _collate_frames(items: list[tuple[int, Any]]) -> tuple[list[int], dict]:
+    """(positions, klane.data.collate of the inputs): a network's batch, collated in the loader's workers."""
+    return [i for i, _ in items], collate([inp for _, inp in items])
+
+
 def _batched(predictor: Predictor, records, batch_size: int, workers: int, warmup: int, bar) -> Iterator:
+    network = isinstance(predictor, NetworkPredictor)
     loader = DataLoader(_Frames(records, predictor.loader), batch_size=batch_size, num_workers=workers,
-                        collate_fn=list, generator=torch.Generator().manual_seed(0))  # fmt: skip
-    for n, items in enumerate(loader):
-        inputs = [inp for _, inp in items]
+                        collate_fn=_collate_frames if network else list,
+                        pin_memory=network and predictor.device.type == "cuda",
+                        generator=torch.Generator().manual_seed(0))  # fmt: skip
+    for n, got in enumerate(loader):
+        if network:
+            positions, inputs = got
+        else:
+            positions, inputs = [i for i, _ in got], [inp for _, inp in got]
         if n == 0 and warmup and hasattr(predictor, "warm_up"):
             predictor.warm_up(inputs, warmup)
         before = predictor.forward_s
-        preds = predictor.predict_batch(inputs)
-        share = (predictor.forward_s - before) / len(items)
-        for (i, _), pred in zip(items, preds):
+        preds = predictor.predict_collated(inputs) if network else predictor.predict_batch(inputs)
+        share = (predictor.forward_s - before) / len(positions)
+        for i, pred in zip(positions, preds):
             yield records[i], pred, share
         if bar is not None:
-            bar.update(len(items))
+            bar.update(len(positions))
 
 
 def _predict_task(task: tuple[Predictor, FrameRecord, str | None, bool]) -> tuple[dict | None, float]:
@@ -184,10 +196,12 @@ def network_gflops(predictor: NetworkPredictor) -> float | None:
 def predict(model_or_predictor, index: DatasetIndex | str | os.PathLike, split: str = "test",
             out_dir: str | os.PathLike | None = None, batch_size: int = 1, device: str | None = None,
             workers: int = 0, cache_dir: str | None = None, warmup: int = 3, fuse: bool = True,
-            progress: bool = False, max_frames: int | None = None, compact_pillars: bool = False) -> EvalReport:  # fmt: skip
+            progress: bool = False, max_frames: int | None = None, compact_pillars: bool = False,
+            precision: str = "fp32") -> EvalReport:  # fmt: skip
     """Run a network (or any Predictor) over the labelled frames of ``split``, write one prediction npz per frame
     into ``out_dir`` (if given), and score them.
 
+    ``precision``: "fp32" (default: the published evaluation's numbers), "bf16" or "fp16" autocast.
     FPS counts only the prediction itself (after ``warmup`` iterations, with CUDA synchronisation).
     ``compact_pillars`` feeds pillar networks only their non-empty pillars (identical outputs, faster; FPS is then
     not comparable with full-tensor numbers).
@@ -197,8 +211,8 @@ def predict(model_or_predictor, index: DatasetIndex | str | os.PathLike, split: 
     if isinstance(model_or_predictor, Predictor):
         predictor, gflops = model_or_predictor, None
     else:
-        predictor = NetworkPredictor(model_or_predictor, device=device, fuse=fuse, cache_dir=cache_dir,
-                                     compact=compact_pillars)  # fmt: skip
+        predictor = NetworkPredictor(model_or_predictor, device=device, fuse=fuse, precision=precision,
+                                     cache_dir=cache_dir, compact=compact_pillars)  # fmt: skip
         gflops = network_gflops(predictor)
     run = run_split(predictor, index, split, out_dir, batch_size=batch_size, workers=workers, warmup=warmup,
                     max_frames=max_frames, progress=progress)  # fmt: skip

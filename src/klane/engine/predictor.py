@@ -26,13 +26,14 @@ import torch
 from torch import nn
 
 from klane.data import InputCache, collate, load_inputs
-from klane.data.batches import input_kind, model_inputs, predictions_from_outputs
+from klane.data.batches import input_kind, predictions_from_outputs
 from klane.data.dataset import compact_pillars
 from klane.heuristic import HeuristicDetector
 from klane.io import FrameRecord, read_pcd
 from klane.io.prediction import read_prediction
-from klane.models import prepare_for_inference
 from klane.models.checkpoint import load_checkpoint
+from klane.models.runtime import check_precision, pick_device
+from klane.train.validate import inference_net, run_batch
 
 
 class Predictor:
@@ -66,73 +67,78 @@ class Predictor:
 
 @dataclass(frozen=True)
 class InputLoader:
-    """The network input arrays of a frame (klane.data.load_inputs), picklable for DataLoader workers."""
+    """The network input arrays of a frame (klane.data.load_inputs), picklable for DataLoader workers; ``sparse``:
+    as the cache's sparse pieces (klane.data.sparse), made dense on the predictor's device."""
 
     kind: str
     cache_dir: str | None = None
     compact: bool = False
+    sparse: bool = False
 
     def __call__(self, record: FrameRecord) -> dict[str, np.ndarray]:
         cache = InputCache(self.cache_dir) if self.cache_dir else None
-        arrays = load_inputs(record, self.kind, cache)
-        return compact_pillars(arrays) if self.compact and self.kind == "pillars" else arrays
+        if self.compact and self.kind == "pillars":
+            return compact_pillars(load_inputs(record, self.kind, cache))
+        return load_inputs(record, self.kind, cache, sparse=self.sparse)
 
 
 class NetworkPredictor(Predictor):
-    """A network (fused when it supports ``fuse()``, bf16 autocast and channels-last on CUDA).
+    """A network (fused when it supports ``fuse()``, channels-last on CUDA) in ``precision`` ("fp32" by default: the
+    published evaluation's numbers; "bf16" / "fp16" autocast changes decoded cells, see docs/gpu.md). Batches run
+    through klane.train.validate's ``run_batch``, the forward training validation runs.
 
     ``model`` stays the unfused module (for explain and GFLOPs of what was trained); ``net`` is what runs.
     """
 
     batched = True
 
-    def __init__(self, model: nn.Module, device: str | torch.device | None = None, fuse: bool = True, amp: bool = True,
-                 cache_dir: str | None = None, compact: bool = False, name: str | None = None):  # fmt: skip
+    def __init__(self, model: nn.Module, device: str | torch.device | None = None, fuse: bool = True,
+                 precision: str = "fp32", cache_dir: str | None = None, compact: bool = False,
+                 name: str | None = None):  # fmt: skip
         super().__init__()
         self.device = pick_device(device)
+        self.precision = check_precision(precision)
         self.model = model.eval()
         self.input_kind = input_kind(model)
         self.name = name or getattr(model, "name", None) or type(model).__name__
-        net = model.fuse() if fuse and hasattr(model, "fuse") else model
-        if self.device.type == "cuda":
-            net = prepare_for_inference(net, self.device)
-        self.net = net.to(self.device).eval()
-        self.amp = amp and self.device.type == "cuda"
-        self.loader = InputLoader(self.input_kind, cache_dir, compact)
+        self.net = inference_net(model, self.device, fuse)
+        self.loader = InputLoader(self.input_kind, cache_dir, compact, sparse=True)
 
     @classmethod
-    def from_checkpoint(cls, path: str | Path, device: str | None = None, fuse: bool = True) -> NetworkPredictor:
+    def from_checkpoint(cls, path: str | Path, device: str | None = None, fuse: bool = True,
+                        precision: str = "fp32") -> NetworkPredictor:  # fmt: skip
         """A klane checkpoint as a predictor named "<network> (<file name>)"."""
         model, ckpt = load_checkpoint(path)
-        return cls(model, device=device, fuse=fuse, name=f"{ckpt['config']['model']['name']} ({Path(path).name})")
+        name = f"{ckpt['config']['model']['name']} ({Path(path).name})"
+        return cls(model, device=device, fuse=fuse, precision=precision, name=name)
 
     def has_input(self, record: FrameRecord) -> bool:
         return record.has("pc") or (self.input_kind == "pillars" and record.has("bev_tensor"))
-
-    def _forward(self, batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
-        with torch.no_grad(), torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=self.amp):
-            return self.net(model_inputs(batch, self.device))
 
     def _sync(self) -> None:
         if self.device.type == "cuda":
             torch.cuda.synchronize(self.device)
 
-    def warm_up(self, inputs: list, iterations: int) -> None:
-        """Run ``iterations`` untimed forwards (kernels compiled, caches warm) before FPS is measured."""
-        batch = collate(inputs)
+    def warm_up(self, inputs: list | dict, iterations: int) -> None:
+        """Run ``iterations`` untimed forwards (kernels compiled, caches warm) before FPS is measured; ``inputs``: a
+        list of loaded inputs or a collated batch."""
+        batch = inputs if isinstance(inputs, dict) else collate(inputs)
         for _ in range(iterations):
-            self._forward(batch)
+            run_batch(self.net, batch, self.device, self.precision)
         self._sync()
 
-    def predict_batch(self, inputs: list[dict[str, np.ndarray]]) -> list[dict[str, np.ndarray]]:
-        batch = collate(inputs)
+    def predict_collated(self, batch: dict[str, torch.Tensor]) -> list[dict[str, np.ndarray]]:
+        """Predictions of a collated batch (klane.data.collate of ``loader`` outputs); the forward is timed."""
         self._sync()
         start = time.perf_counter()
-        out = self._forward(batch)
+        out = run_batch(self.net, batch, self.device, self.precision)
         self._sync()
         self.forward_s += time.perf_counter() - start
-        self.frames += len(inputs)
+        self.frames += len(out["conf"])
         return predictions_from_outputs(out)
+
+    def predict_batch(self, inputs: list[dict[str, np.ndarray]]) -> list[dict[str, np.ndarray]]:
+        return self.predict_collated(collate(inputs))
 
 
 def _read_points(record: FrameRecord) -> np.ndarray:
@@ -186,23 +192,3 @@ class FolderPredictor(Predictor):
     def predict_batch(self, inputs: list[dict[str, np.ndarray]]) -> list[dict[str, np.ndarray]]:
         self.frames += len(inputs)
         return list(inputs)
-
-
-def pick_device(device: str | torch.device | None = None) -> torch.device:
-    """``device``, or CUDA when available else the CPU; a CUDA request on a machine without CUDA is a ValueError."""
-    if device is None:
-        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    try:
-        chosen = torch.device(device)
-    except RuntimeError as exc:
-        raise ValueError(f"--device {device!r}: {exc}") from None
-    if chosen.type == "cuda" and not torch.cuda.is_available():
-        raise ValueError(f"--device {device}: this torch build has no CUDA device (use --device cpu)")
-    return chosen
-
-
-def frame_batch(model: nn.Module, record: FrameRecord) -> dict[str, torch.Tensor]:
-    """The model's input batch (batch of one) for a frame, on the model's device (the same loading as every
-    predictor and as training)."""
-    device = next(model.parameters()).device
-    return {k: v.to(device) for k, v in collate([load_inputs(record, model.input_kind)]).items()}

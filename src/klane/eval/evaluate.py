@@ -33,6 +33,7 @@ __all__ = [
     "CONDITION_GROUPS",
     "LOGIT_METRICS",
     "EvalResult",
+    "aggregate",
     "condition_groups",
     "evaluate",
     "score_frame",
@@ -52,14 +53,15 @@ def score_frame(label: np.ndarray, prediction: dict | None) -> dict[str, float]:
 
     Args:
         label: (144, 150) or (144, 144) uint8 label (label orientation).
-        prediction: {"conf": (144, 144) probability, "cls": (144, 144) ids[, "cls_logits": (7, 144, 144)]}.
+        prediction: {"conf": (144, 144) probability, "cls": (144, 144) ids[, "cls_logits": (7, 144, 144)]
+            [, "cls_idx": the logits' class ids when decoded already (klane.data.batches): not decoded again]}.
     """
     if prediction is None:
         return dict.fromkeys(BASE_METRICS, 0.0)
     label = np.asarray(label)
     grid = label[:, : C.GRID_COLS]
     conf_label = (grid != C.BACKGROUND).astype(np.uint8)
-    maps = decode(prediction["conf"], prediction.get("cls_logits"))
+    maps = decode(prediction["conf"], prediction.get("cls_logits"), prediction.get("cls_idx"))
     cls_pred = np.asarray(prediction["cls"])
     scores = {
         "conf": frame_f1(conf_label, maps["conf_pred"], "conf", True),
@@ -144,6 +146,14 @@ def score_frames(items: Iterable[tuple], progress: bool = False) -> EvalResult:
         frame_conditions[ts] = tuple(getattr(record, "conditions", ()) or ())
         if prediction is None:
             missing.append(ts)
+    return aggregate(per_frame, frame_conditions, missing)
+
+
+def aggregate(per_frame: dict[str, dict[str, float]], frame_conditions: dict[str, tuple[str, ...]],
+              missing: list[str] | None = None) -> EvalResult:  # fmt: skip
+    """The split's result from per-frame scores (``score_frame``) in frame order: what ``score_frames`` returns
+    for the same frames (e.g. scores computed by several processes, put back in order)."""
+    missing = list(missing or [])
     total, conditions = _aggregate(per_frame, frame_conditions, missing)
     return EvalResult(len(per_frame), total, conditions, per_frame, frame_conditions, missing)
 

@@ -56,12 +56,13 @@ def lane_ids(conf, cls) -> np.ndarray:
     return np.where(lane_cells(conf), np.asarray(cls, np.uint8), np.uint8(C.BACKGROUND)).astype(np.uint8)
 
 
-def decode(conf_prob, cls_logits=None) -> dict[str, np.ndarray]:
+def decode(conf_prob, cls_logits=None, cls_idx=None) -> dict[str, np.ndarray]:
     """Network output -> the benchmark's maps (benchmark.md), all (144, 144) uint8.
 
     Args:
         conf_prob: (144, 144) lane probability (after sigmoid).
         cls_logits: optional (7, 144, 144) class scores, background last.
+        cls_idx: optional ``class_ids(cls_logits)`` when the caller decoded them already (used as given).
 
     Returns:
         {"conf_pred": conf > 0.5 as 0/1} plus, with logits, "cls_idx" (argmax, background -> 255),
@@ -75,7 +76,7 @@ def decode(conf_prob, cls_logits=None) -> dict[str, np.ndarray]:
         cls_logits = np.asarray(cls_logits)
         if cls_logits.shape != _LOGITS_SHAPE:
             raise ValueError(f"cls_logits has shape {cls_logits.shape}, expected {_LOGITS_SHAPE}")
-        idx = class_ids(cls_logits)
+        idx = class_ids(cls_logits) if cls_idx is None else np.asarray(cls_idx, np.uint8)
         out["cls_idx"] = idx
         out["conf_by_cls"] = (idx != C.BACKGROUND).astype(np.uint8)
         out["conf_cls_idx"] = lane_ids(conf_prob, idx)

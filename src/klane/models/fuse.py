@@ -8,8 +8,8 @@
    cell, c -> 8, i.e. one Linear N_h -> p*p*8 per token (block diagonal); for RNF the two head branches become
    one 1x1 conv C -> 8. Folding is computed in float64.
 
-``prepare_for_inference(model, device)`` adds bf16 autocast and channels-last on CUDA; on CPU it only moves the
-model and sets eval mode.
+``prepare_for_inference(model, device, precision)`` adds channels-last and (``precision`` "bf16" / "fp16")
+autocast on CUDA; on CPU it only moves the model and sets eval mode.
 """
 
 from __future__ import annotations
@@ -22,6 +22,7 @@ from torch import Tensor, nn
 
 from klane.models.backbones.gfc import _GFC, unpatchify
 from klane.models.contract import check_batch, to_label_orientation
+from klane.models.runtime import autocast, check_precision, to_channels_last
 
 
 def _fold_pair(layer: nn.Module, bn: nn.Module) -> None:
@@ -146,36 +147,40 @@ def fuse_model(model: nn.Module) -> FusedLaneNet:
 
 
 class _AutocastWrapper(nn.Module):
-    """Runs the wrapped model under CUDA bf16 autocast with channels-last inputs; outputs back to float32."""
+    """Runs the wrapped model under CUDA autocast of ``precision`` with channels-last inputs; float32 outputs."""
 
-    def __init__(self, model: nn.Module, dtype: torch.dtype, channels_last: bool):
+    def __init__(self, model: nn.Module, precision: str, channels_last: bool):
         super().__init__()
         self.model = model
-        self.dtype = dtype
+        self.precision = precision
         self.channels_last = channels_last
         self.input_kind = model.input_kind
         self.grid_size = getattr(model, "grid_size", 144)
         self.name = getattr(model, "name", "custom")
 
     def forward(self, batch: dict) -> dict[str, Tensor]:
-        if self.channels_last and "proj" in batch:
-            batch = {**batch, "proj": batch["proj"].contiguous(memory_format=torch.channels_last)}
-        with torch.autocast("cuda", dtype=self.dtype):
+        if self.channels_last:
+            batch = to_channels_last(batch)
+        with autocast("cuda", self.precision):
             out = self.model(batch)
         return {k: v.float() for k, v in out.items()}
 
 
-def prepare_for_inference(
-    model: nn.Module, device: torch.device | str | None = None, amp: bool = True, channels_last: bool = True
-) -> nn.Module:
-    """Eval mode on ``device`` (default: CUDA when available, else CPU); on CUDA also channels-last weights and bf16
-    autocast (``amp``; outputs come back as float32). On CPU it returns the model itself, moved and in eval mode."""
+def prepare_for_inference(model: nn.Module, device: torch.device | str | None = None, amp: bool = True,
+                          channels_last: bool = True, precision: str | None = None) -> nn.Module:  # fmt: skip
+    """Eval mode on ``device`` (default: CUDA when available, else CPU); on CUDA also channels-last weights and the
+    autocast of ``precision`` ("fp32", "bf16", "fp16"; default "bf16" when ``amp`` else "fp32"; outputs come back as
+    float32). On CPU it returns the model itself, moved and in eval mode.
+
+    klane's own predictors do not use the autocast wrapper: they run ``klane.models.runtime.forward``, which takes
+    the precision (fp32 by default, the published evaluation's numbers)."""
+    precision = check_precision(precision or ("bf16" if amp else "fp32"))
     device = torch.device(device if device is not None else ("cuda" if torch.cuda.is_available() else "cpu"))
     model = model.to(device).eval()
     if device.type != "cuda":
         return model
     if channels_last:
         model = model.to(memory_format=torch.channels_last)
-    if not amp:
+    if precision == "fp32":
         return model
-    return _AutocastWrapper(model, torch.bfloat16, channels_last)
+    return _AutocastWrapper(model, precision, channels_last)

@@ -1,37 +1,109 @@
-"""Validation during training: the (unfused) model over a dataset, scored with the benchmark, no files written."""
+"""The one road from a network to scores (torchvision's ``evaluate``, used by per-epoch validation and
+``--test-only`` alike).
+
+- ``inference_net``: what runs: the fused network (``model.fuse()``) when asked and supported, channels-last on CUDA.
+- ``run_batch`` / ``predict_batch``: the batched forward of a collated batch (sparse inputs made dense on the
+  device, klane.models.runtime.forward in the given precision) and its predictions, decoded once. Training
+  validation, ``klane eval`` / ``klane infer`` (klane.engine.NetworkPredictor) and the app all call them.
+- ``evaluate``: the benchmark scores of a loader's frames, sharded over DDP ranks (a DistributedSampler) and
+  gathered into one result that equals the single-process one exactly (the padding the sampler adds to uneven
+  splits is dropped).
+
+Training validation runs ``eval.fuse`` and ``eval.precision`` (fused, fp32 by default): the network and precision
+of ``klane eval``, so best.pt is picked by the number ``klane eval`` reports for it.
+"""
 
 from __future__ import annotations
 
+import copy
+from typing import Any
+
 import torch
-from torch.utils.data import DataLoader
+from torch import nn
+from torch.utils.data import DataLoader, DistributedSampler, SequentialSampler
 
 from klane.data import collate
 from klane.data.batches import model_inputs, predictions_from_outputs
-from klane.eval.evaluate import EvalResult, score_frames
+from klane.eval.evaluate import EvalResult, aggregate, score_frame
+from klane.models.runtime import forward, to_channels_last
+from klane.train.distributed import DistInfo, gather_objects
 
 
-def validate(model: torch.nn.Module, dataset, device: torch.device, batch_size: int = 1, workers: int = 0,
-             amp: bool = True) -> EvalResult:
-    """Benchmark scores of ``model`` on ``dataset`` (a klane.data.LaneDataset or one with ``records`` and the
-    same items). The model is put in eval mode for the pass and back in its previous mode afterwards; bf16 autocast
-    on CUDA when ``amp``."""
-    loader = DataLoader(dataset, batch_size=batch_size, shuffle=False, num_workers=workers, collate_fn=collate,
-                        generator=torch.Generator().manual_seed(0))  # fmt: skip
-    autocast = amp and device.type == "cuda"
-    was_training = model.training
-    model.eval()
-    items = []
-    try:
-        for batch in loader:
-            with torch.no_grad(), torch.autocast(device.type, dtype=torch.bfloat16, enabled=autocast):
-                out = model(model_inputs(batch, device))
-            for i, label, pred in zip(batch["index"].tolist(), batch["label"].numpy(), predictions_from_outputs(out)):
-                items.append((dataset.records[i], label, pred))
-    finally:
-        model.train(was_training)
-    return score_frames(items)
+def inference_net(model: nn.Module, device: torch.device, fuse: bool = True) -> nn.Module:
+    """The network validation and ``klane eval`` run: an inference-only fused copy of ``model`` when ``fuse`` and
+    the model has ``fuse()`` (else a copy of ``model``), on ``device`` in eval mode, channels-last weights on CUDA.
+    The fused network equals the unfused one cell for cell in fp32 (tests/models). Either way it is a copy:
+    ``model`` (a training model, say) keeps its mode, weights and memory format."""
+    net = model.fuse() if fuse and hasattr(model, "fuse") else copy.deepcopy(model)
+    net = net.to(device).eval()
+    if device.type == "cuda":
+        net = net.to(memory_format=torch.channels_last)
+    return net
+
+
+def run_batch(net: nn.Module, batch: dict[str, torch.Tensor], device: torch.device,
+              precision: str = "fp32") -> dict[str, torch.Tensor]:  # fmt: skip
+    """The batched forward: the model's part of ``batch`` on ``device`` (sparse inputs scattered there; channels-
+    last images on CUDA), ``net`` under ``precision`` without autograd; float32 outputs on ``device``."""
+    inputs = model_inputs(batch, device)
+    if device.type == "cuda":
+        inputs = to_channels_last(inputs)
+    return forward(net, inputs, precision)
+
+
+def predict_batch(net: nn.Module, batch: dict[str, torch.Tensor], device: torch.device,
+                  precision: str = "fp32") -> list[dict[str, Any]]:  # fmt: skip
+    """Predictions of a collated batch (klane.data.batches.predictions_from_outputs of ``run_batch``)."""
+    return predictions_from_outputs(run_batch(net, batch, device, precision))
+
+
+def validation_loader(dataset, batch_size: int = 1, workers: int = 0, dist: DistInfo | None = None,
+                      pin_memory: bool = False, persistent_workers: bool = False) -> DataLoader:  # fmt: skip
+    """The loader of ``evaluate``: the dataset in order, this rank's shard under DDP (DistributedSampler without
+    shuffling; its padding of uneven splits is removed by ``evaluate``)."""
+    dist = dist or DistInfo()
+    if dist.enabled:
+        sampler = DistributedSampler(dataset, num_replicas=dist.world_size, rank=dist.rank, shuffle=False)
+    else:
+        sampler = SequentialSampler(dataset)
+    return DataLoader(dataset, batch_size=batch_size, sampler=sampler, num_workers=workers, collate_fn=collate,
+                      pin_memory=pin_memory, persistent_workers=persistent_workers and workers > 0,
+                      generator=torch.Generator().manual_seed(0))  # fmt: skip
+
+
+def evaluate(net: nn.Module, loader: DataLoader, device: torch.device, precision: str = "fp32",
+             dist: DistInfo | None = None) -> EvalResult:  # fmt: skip
+    """Benchmark scores of ``net`` on the frames of ``loader`` (``validation_loader``; items carry ``index`` into
+    ``loader.dataset.records``). Each rank scores its shard; the per-frame scores of all ranks are gathered, each
+    frame once, in dataset order, so every rank returns the single-process result, exactly."""
+    records = loader.dataset.records
+    scores: dict[int, dict[str, float]] = {}
+    for batch in loader:
+        preds = predict_batch(net, batch, device, precision)
+        for i, label, pred in zip(batch["index"].tolist(), batch["label"].numpy(), preds):
+            scores[i] = score_frame(label, pred)
+    merged: dict[int, dict[str, float]] = {}
+    for part in gather_objects(dist or DistInfo(), scores):
+        for i, frame_scores in part.items():
+            merged.setdefault(i, frame_scores)  # a frame the sampler repeated to even the shards counts once
+    per_frame, conditions = {}, {}
+    for i in sorted(merged):
+        ts = str(records[i].ts)
+        per_frame[ts] = merged[i]
+        conditions[ts] = tuple(getattr(records[i], "conditions", ()) or ())
+    return aggregate(per_frame, conditions)
+
+
+def validate(model: nn.Module, dataset, device: torch.device, batch_size: int = 1, workers: int = 0,
+             precision: str = "fp32", fuse: bool = True, dist: DistInfo | None = None) -> EvalResult:  # fmt: skip
+    """Benchmark scores of ``model`` on ``dataset`` (a klane.data.LaneDataset or one with ``records`` and the same
+    items): ``evaluate`` of ``inference_net(model, device, fuse)`` (``model`` itself is left as it is)."""
+    net = inference_net(model, device, fuse)
+    loader = validation_loader(dataset, batch_size, workers, dist, pin_memory=device.type == "cuda")
+    return evaluate(net, loader, device, precision, dist)
 
 
 def headline(result: EvalResult) -> dict[str, float]:
     """Total conf and cls F1 (percent) of a result, the numbers the trainer logs and picks best.pt by."""
     return {"conf_f1": float(result.total["conf"]), "cls_f1": float(result.total["cls"])}
+
