@@ -40,7 +40,7 @@ def test_items_match_direct_preprocessing_and_cache_is_exact(tree, tmp_path, kin
     for key, value in expected.items():
         assert np.array_equal(first[key], value) and first[key].dtype == value.dtype
     assert first["label"].shape == (144, 150) and first["label"].dtype == np.uint8
-    assert len(list(cache_dir.glob(f"*.{kind}.v*.npz"))) == 1
+    assert len(list(cache_dir.glob(f"*.{kind}.v*.bin"))) == 1
     # Second read comes from the cache (the cloud is not parsed again) and is bit-identical.
     monkeypatch.setattr("klane.io.read_pcd", lambda *a, **k: (_ for _ in ()).throw(AssertionError("re-parsed")))
     again = ds[0]

@@ -380,13 +380,13 @@ def test_read_only_dataset_trains(tree, tmp_path, monkeypatch, capsys):
                    "data.workers=0"])  # fmt: skip
         assert rc == 0, capsys.readouterr().err
         assert (run / "last.pt").is_file()
-        assert list((tmp_path / "xdg" / "klane" / "inputs").rglob("*.proj.v*.npz"))  # the cache went there
+        assert list((tmp_path / "xdg" / "klane" / "inputs").rglob("*.proj.v*.bin"))  # the cache went there
         assert _snapshot(ro) == before
         custom = tmp_path / "mycache"
         assert main(["train", "--config", "demo", "--data-root", str(ro), "--out", str(tmp_path / "run2"),
                      "--epochs", "1", "--no-progress", "--cache-dir", str(custom), "--set", "data.max_train_frames=1",
                      "train.val_every=0", "data.workers=0"]) == 0  # fmt: skip
-        assert list(custom.glob("*.proj.v*.npz"))
+        assert list(custom.glob("*.proj.v*.bin"))
     finally:
         _umount(ro)
 

@@ -1,17 +1,23 @@
 """Exact on-disk cache of preprocessed network inputs, so later epochs don't re-parse ASCII clouds.
 
-One ``.npz`` per frame and input kind, named ``<ts>.<kind>.v<CACHE_VERSION>.npz``. Arrays are stored sparsely
-(flat indices of the non-zero values plus the float32 values themselves), which is exact (no float16) and small:
-a projection image has at most one value per lidar return and channel. Each entry records the size and mtime
-of the file it came from; a changed source file is recomputed. Writes are atomic, so a killed run never leaves
-a half-written entry behind.
+One file per frame and input kind, named ``<ts>.<kind>.v<CACHE_VERSION>.bin``. Arrays are stored sparsely (flat
+indices of the non-zero values plus the values themselves, klane.data.sparse's pieces), which is exact (no
+float16) and small: a projection image has at most one value per lidar return and channel. Each entry records
+the size and mtime of the file it came from; a changed source file is recomputed. Writes are atomic, so a killed
+run never leaves a half-written entry behind.
+
+Layout (version 2; version 1 was an ``.npz`` whose per-array header parsing cost more than the read itself):
+``KLCACHE2``, a little-endian uint32 header length, a UTF-8 JSON header ``{"source": stamp, "arrays": [{"name",
+"dtype", "index_dtype", "shape", "nnz"}, ...]}``, then per array its index and value bytes, each padded to 8
+bytes. An entry is read with one read() and viewed, not parsed: a loader worker reads hundreds a second.
 """
 
 from __future__ import annotations
 
-import io
+import json
 import logging
 import os
+import struct
 from pathlib import Path
 
 import numpy as np
@@ -21,25 +27,59 @@ from klane.data.sparse import item_entries, pack, unpack
 
 log = logging.getLogger(__name__)
 
-CACHE_VERSION = 1
-
-
-def _store(name: str, pieces: dict[str, np.ndarray], out: dict) -> None:
-    out[f"{name}__shape"] = pieces["shape"]
-    out[f"{name}__dtype"] = np.asarray(str(pieces["values"].dtype))
-    out[f"{name}__idx"] = pieces["index"]
-    out[f"{name}__val"] = pieces["values"]
-
-
-def _pieces(name: str, data) -> dict[str, np.ndarray]:
-    """An entry's stored pieces of array ``name`` (klane.data.sparse's index, values, shape)."""
-    values = data[f"{name}__val"].astype(np.dtype(str(data[f"{name}__dtype"])), copy=False)
-    return {"index": data[f"{name}__idx"], "values": values, "shape": data[f"{name}__shape"].astype(np.int64)}
+CACHE_VERSION = 2
+_MAGIC = b"KLCACHE2"
+_ALIGN = 8
 
 
 def _stamp(source: Path) -> str:
     st = os.stat(source)
     return f"{source.name}:{st.st_size}:{st.st_mtime_ns}"
+
+
+def _padded(n: int) -> int:
+    return -(-n // _ALIGN) * _ALIGN
+
+
+def encode(stamp: str, pieces: dict[str, dict[str, np.ndarray]]) -> bytes:
+    """The bytes of one entry: ``pieces`` {name: {"index", "values", "shape"}} made from the source ``stamp``."""
+    arrays, blobs = [], []
+    for name, parts in pieces.items():
+        index, values = np.ascontiguousarray(parts["index"]), np.ascontiguousarray(parts["values"])
+        arrays.append({"name": name, "dtype": str(values.dtype), "index_dtype": str(index.dtype),
+                       "shape": [int(s) for s in parts["shape"]], "nnz": len(index)})  # fmt: skip
+        for blob in (index.tobytes(), values.tobytes()):
+            blobs.append(blob + b"\0" * (_padded(len(blob)) - len(blob)))
+    header = json.dumps({"source": stamp, "arrays": arrays}).encode("utf-8")
+    header += b" " * (_padded(len(_MAGIC) + 4 + len(header)) - len(_MAGIC) - 4 - len(header))
+    return b"".join([_MAGIC, struct.pack("<I", len(header)), header, *blobs])
+
+
+def decode(data: bytearray | bytes) -> tuple[str, dict[str, dict[str, np.ndarray]]]:
+    """(source stamp, pieces) of an entry's bytes; the arrays are views of ``data``. ValueError when torn."""
+    if data[: len(_MAGIC)] != _MAGIC or len(data) < len(_MAGIC) + 4:
+        raise ValueError("not a klane input-cache entry (version 2)")
+    (size,) = struct.unpack_from("<I", data, len(_MAGIC))
+    offset = len(_MAGIC) + 4 + size
+    try:
+        header = json.loads(bytes(data[len(_MAGIC) + 4 : offset]))
+        pieces = {}
+        for a in header["arrays"]:
+            index_dtype, dtype, nnz = np.dtype(a["index_dtype"]), np.dtype(a["dtype"]), int(a["nnz"])
+            end = offset + nnz * index_dtype.itemsize + nnz * dtype.itemsize
+            if end > len(data):
+                raise ValueError(f"entry is {len(data)} bytes, its header says at least {end}")
+            index = np.frombuffer(data, index_dtype, nnz, offset)
+            offset += _padded(nnz * index_dtype.itemsize)
+            values = np.frombuffer(data, dtype, nnz, offset)
+            offset += _padded(nnz * dtype.itemsize)
+            shape = np.asarray(a["shape"], np.int64)
+            if nnz and not 0 <= index[0] <= index[-1] < np.prod(shape):  # ascending (np.flatnonzero's order)
+                raise ValueError(f"array {a['name']!r}: indices outside its shape {shape.tolist()}")
+            pieces[a["name"]] = {"index": index, "values": values, "shape": shape}
+        return str(header["source"]), pieces
+    except (KeyError, TypeError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise ValueError(f"bad entry header ({type(exc).__name__}: {exc})") from None
 
 
 class InputCache:
@@ -49,7 +89,7 @@ class InputCache:
         self.root = Path(root)
 
     def path(self, ts: str, kind: str) -> Path:
-        return self.root / f"{ts}.{kind}.v{CACHE_VERSION}.npz"
+        return self.root / f"{ts}.{kind}.v{CACHE_VERSION}.bin"
 
     def get(self, ts: str, kind: str, source: Path, sparse: bool = False) -> dict[str, np.ndarray] | None:
         """The cached arrays, or None when absent, unreadable or made from a different source file.
@@ -57,16 +97,21 @@ class InputCache:
         ``sparse``: the arrays as they are stored (``name.index``, ``name.values``, ``name.shape`` entries, see
         klane.data.sparse) instead of dense."""
         path = self.path(ts, kind)
-        if not path.exists():
+        try:
+            with open(path, "rb") as f:
+                data = bytearray(os.fstat(f.fileno()).st_size)  # writable: torch takes the views without a copy
+                f.readinto(data)
+        except FileNotFoundError:
+            return None
+        except OSError as exc:
+            log.warning("%s: unreadable cache entry (%s); recomputing", path, exc)
             return None
         try:
-            with np.load(path, allow_pickle=False) as data:
-                if str(data["source"]) != _stamp(source):
-                    return None
-                names = [k[: -len("__shape")] for k in data.files if k.endswith("__shape")]
-                stored = {name: _pieces(name, data) for name in names}
-        except (OSError, KeyError, ValueError) as exc:  # a corrupt entry is recomputed, never trusted
+            stamp, stored = decode(data)
+        except ValueError as exc:  # a corrupt entry is recomputed, never trusted
             log.warning("%s: unreadable cache entry (%s); recomputing", path, exc)
+            return None
+        if stamp != _stamp(source):
             return None
         if sparse:
             return {k: v for name, pieces in stored.items() for k, v in item_entries(name, pieces).items()}
@@ -78,9 +123,4 @@ class InputCache:
 
     def put_pieces(self, ts: str, kind: str, source: Path, pieces: dict[str, dict[str, np.ndarray]]) -> None:
         """Store arrays given as klane.data.sparse pieces ({name: {"index", "values", "shape"}})."""
-        out: dict[str, np.ndarray] = {"source": np.asarray(_stamp(source))}
-        for name, parts in pieces.items():
-            _store(name, parts, out)
-        buffer = io.BytesIO()
-        np.savez(buffer, **out)
-        atomic_write_bytes(self.path(ts, kind), buffer.getvalue(), overwrite=True)
+        atomic_write_bytes(self.path(ts, kind), encode(_stamp(source), pieces), overwrite=True)

@@ -9,7 +9,8 @@ An item holds a sparse array ``name`` as three entries:
     ``name.index``  (nnz,) int32 (int64 for arrays of 2**31 elements or more): flat indices of the non-zeros
     ``name.values`` (nnz,) the non-zero values, in the array's dtype
     ``name.shape``  (ndim,) int64: the array's shape
-``collate_sparse`` concatenates the pieces of a batch and adds ``name.counts`` (B,) int64, the non-zeros per frame.
+``collate_sparse`` makes one flat index over the whole batch of them (frame offsets added on the host), so the
+device needs nothing but the two tensors and the batch shape.
 """
 
 from __future__ import annotations
@@ -51,33 +52,39 @@ def sparse_names(keys) -> list[str]:
     return [k[: -len(".index")] for k in keys if k.endswith(".index")]
 
 
-def collate_sparse(items: Sequence[dict[str, Any]], name: str) -> dict[str, torch.Tensor]:
-    """The batch entries of sparse array ``name``: pieces concatenated frame after frame, ``name.counts`` (B,)."""
+def collate_sparse(items: Sequence[dict[str, Any]], name: str) -> dict[str, Any]:
+    """The batch entries of sparse array ``name``: ``name.index`` (nnz,) flat indices into the whole (B, *shape)
+    batch (int32 below 2**31 elements; the frame offsets are added here, on the host), ``name.values`` (nnz,) and
+    ``name.shape``, the batch's shape as a tuple of ints (B, *shape). Two tensors per array: a loader worker hands
+    over each tensor separately, so fewer is faster."""
     shapes = {tuple(int(s) for s in item[f"{name}.shape"]) for item in items}
     if len(shapes) != 1:
         raise ValueError(f"sparse input {name!r}: frames of different shapes {sorted(shapes)} in one batch")
-    index = [item[f"{name}.index"] for item in items]
+    shape = shapes.pop()
+    numel = int(np.prod(shape))
+    parts = [item[f"{name}.index"] for item in items]
+    index = np.empty(sum(len(p) for p in parts), np.int32 if len(items) * numel < 2**31 else np.int64)
+    start = 0
+    for b, part in enumerate(parts):
+        np.add(part, b * numel, out=index[start : start + len(part)], casting="unsafe")
+        start += len(part)
     return {
-        f"{name}.index": torch.from_numpy(np.concatenate(index)),
+        f"{name}.index": torch.from_numpy(index),
         f"{name}.values": torch.from_numpy(np.concatenate([item[f"{name}.values"] for item in items])),
-        f"{name}.counts": torch.as_tensor([len(i) for i in index], dtype=torch.int64),
-        f"{name}.shape": torch.as_tensor(shapes.pop(), dtype=torch.int64),
+        f"{name}.shape": (len(items), *shape),
     }
 
 
-def densify(batch: dict[str, torch.Tensor], name: str, device: torch.device | str) -> torch.Tensor:
-    """(B, *shape) dense tensor of sparse array ``name`` on ``device``: one zero fill and one scatter there. The
-    pieces go over as they are (non-blocking from pinned memory); nothing waits for the device."""
+def densify(batch: dict[str, Any], name: str, device: torch.device | str) -> torch.Tensor:
+    """The (B, *shape) dense tensor of sparse array ``name`` on ``device``: one zero fill and one scatter there.
+    The pieces go over as they are (non-blocking from pinned memory); nothing waits for the device."""
     device = torch.device(device)
-    counts = batch[f"{name}.counts"]
-    shape = [int(s) for s in batch[f"{name}.shape"]]  # a host tensor: no device sync
+    shape = tuple(int(s) for s in batch[f"{name}.shape"])
     values = batch[f"{name}.values"].to(device, non_blocking=True)
-    index = batch[f"{name}.index"].to(device, non_blocking=True).long()
-    frames = torch.repeat_interleave(torch.arange(len(counts), device=device), counts.to(device, non_blocking=True),
-                                     output_size=index.numel())  # fmt: skip
-    dense = torch.zeros(len(counts), int(np.prod(shape)), dtype=values.dtype, device=device)
-    dense[frames, index] = values
-    return dense.view(len(counts), *shape)
+    index = batch[f"{name}.index"].to(device, non_blocking=True)
+    dense = torch.zeros(int(np.prod(shape)), dtype=values.dtype, device=device)
+    dense[index.long()] = values
+    return dense.view(shape)
 
 
 def batch_bytes(batch: dict[str, torch.Tensor]) -> int:

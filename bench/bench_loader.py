@@ -1,0 +1,128 @@
+"""The training input pipeline: frames/s per DataLoader worker and host bytes moved per frame, the dense path
+(the cache unpacked into the (3, 1152, 1152) float32 image on the host, klane <= 0.2) beside the sparse one
+(the cache's non-zero indices and values through the loader, made dense on the device), in one run; and the
+cold path (ASCII parse + projection + cache write) with 1 and 2 workers.
+
+    python bench/bench_loader.py --data-root KLane [--split train] [--batch 4] [--epochs 10] [--workers 0 1 2]
+
+What one step consumes: one H100 takes about 240 frames/s of the proj28 networks (issue 23), so one worker
+that gives >= 400 frames/s keeps it fed. "densify" is the scatter into the dense batch on --device (the CPU here:
+on a GPU it is a few microseconds).
+"""
+
+from __future__ import annotations
+
+import argparse
+import shutil
+import tempfile
+import time
+from pathlib import Path
+
+import torch
+from torch.utils.data import DataLoader, Dataset
+
+from klane.data import LaneDataset, collate
+from klane.data.batches import model_inputs
+from klane.data.sparse import batch_bytes
+
+
+class _Repeat(Dataset):
+    """``ds`` ``times`` over (one long pass: no epoch restarts in the timing), items keep their own index."""
+
+    def __init__(self, ds, times: int):
+        self.ds, self.times = ds, times
+
+    def __len__(self) -> int:
+        return len(self.ds) * self.times
+
+    def __getitem__(self, i: int):
+        return self.ds[i % len(self.ds)]
+
+
+def _loader(ds, batch: int, workers: int) -> DataLoader:
+    return DataLoader(ds, batch_size=batch, shuffle=False, num_workers=workers, collate_fn=collate,
+                      persistent_workers=workers > 0, generator=torch.Generator().manual_seed(0))  # fmt: skip
+
+
+def _rate(ds, batch: int, workers: int, epochs: int) -> tuple[float, float]:
+    """(frames/s of ``epochs`` passes over ``ds`` in one loader pass, after a warm-up of a few batches (workers
+    started, files in the page cache); host bytes per frame of a batch)."""
+    it = iter(_loader(_Repeat(ds, epochs + 1), batch, workers))
+    warm = max(1, 2 * workers) + -(-len(ds) // batch)
+    per_frame = 0.0
+    for _ in range(warm):
+        b = next(it)
+        per_frame = batch_bytes(b) / len(b["index"])
+    frames, start = 0, time.perf_counter()
+    for b in it:
+        frames += len(b["index"])
+    return frames / (time.perf_counter() - start), per_frame
+
+
+def _densify_ms(ds, batch: int, device: str, repeats: int = 5) -> float:
+    b = collate([ds[i] for i in range(min(batch, len(ds)))])
+    model_inputs(b, device)
+    start = time.perf_counter()
+    for _ in range(repeats):
+        out = model_inputs(b, device)
+        if device.startswith("cuda"):
+            torch.cuda.synchronize()
+    del out
+    return (time.perf_counter() - start) / repeats * 1e3
+
+
+def _cold(root: str, split: str, batch: int, workers: int, frames: int | None) -> float:
+    cache = Path(tempfile.mkdtemp(prefix="klane-bench-cold-"))
+    try:
+        ds = LaneDataset(root, split, "proj", cache_dir=cache, max_frames=frames, sparse=True)
+        start = time.perf_counter()
+        n = sum(len(b["index"]) for b in _loader(ds, batch, workers))
+        return n / (time.perf_counter() - start)
+    finally:
+        shutil.rmtree(cache, ignore_errors=True)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--data-root", required=True, help="a K-Lane tree (e.g. klane synth KLane --frames 8)")
+    parser.add_argument("--split", default="train")
+    parser.add_argument("--batch", type=int, default=4)
+    parser.add_argument("--epochs", type=int, default=40, help="warm passes over the frames, timed in one loader pass")
+    parser.add_argument("--workers", type=int, nargs="+", default=[0, 1, 2])
+    parser.add_argument("--cold-workers", type=int, nargs="*", default=[1, 2])
+    parser.add_argument("--max-frames", type=int, default=None)
+    parser.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
+    parser.add_argument("--threads", type=int, default=1, help="torch threads of the main process")
+    args = parser.parse_args()
+    torch.set_num_threads(args.threads)
+
+    cache = Path(tempfile.mkdtemp(prefix="klane-bench-warm-"))
+    try:
+        dense = LaneDataset(args.data_root, args.split, "proj", cache_dir=cache, max_frames=args.max_frames)
+        sparse = LaneDataset(args.data_root, args.split, "proj", cache_dir=cache, max_frames=args.max_frames,
+                             sparse=True)  # fmt: skip
+        for i in range(len(dense)):  # fill the cache once (the cold path is timed below, on its own cache)
+            dense[i]
+        n = len(dense)
+        print(f"{n} frames of {args.data_root}/{args.split}, batch {args.batch}, warm cache, {args.epochs} passes")
+        print(f"{'workers':>8} {'dense frames/s':>15} {'sparse frames/s':>16} {'per worker (sparse)':>20}")
+        bytes_dense = bytes_sparse = 0.0
+        for w in args.workers:
+            rate_d, bytes_dense = _rate(dense, args.batch, w, args.epochs)
+            rate_s, bytes_sparse = _rate(sparse, args.batch, w, args.epochs)
+            per = f"{rate_s / w:.0f}" if w else "(main thread)"
+            print(f"{w:>8} {rate_d:>15.0f} {rate_s:>16.0f} {per:>20}")
+        print(f"host bytes per frame: dense {bytes_dense / 1e6:.2f} MB, sparse {bytes_sparse / 1e6:.3f} MB "
+              f"({bytes_dense / max(bytes_sparse, 1):.1f}x fewer)")  # fmt: skip
+        print(f"densify a batch of {args.batch} on {args.device}: {_densify_ms(sparse, args.batch, args.device):.1f} ms "
+              f"(dense path: {_densify_ms(dense, args.batch, args.device):.1f} ms to move it)")  # fmt: skip
+        for w in args.cold_workers:
+            rate = _cold(args.data_root, args.split, args.batch, w, args.max_frames)
+            print(f"cold path (ASCII parse + projection + cache write), {w} worker(s): {rate:.1f} frames/s "
+                  f"({1e3 * w / rate:.0f} ms a frame per worker)")  # fmt: skip
+    finally:
+        shutil.rmtree(cache, ignore_errors=True)
+
+
+if __name__ == "__main__":
+    main()
