@@ -47,7 +47,7 @@ def test_training_on_a_tree_validates_and_keeps_best(trained):
     assert (run / "best.pt").exists() and (run / "last.pt").exists()
     assert len(result.history) == 2 and result.best_f1 == max(h["conf_f1"] for h in result.history)
     cache = default_cache_dir(root)  # the user cache folder (tests/conftest.py points XDG_CACHE_HOME at a temp dir)
-    assert not (root / ".klane_cache").exists() and len(list(cache.glob("*.pillars.v*.npz"))) == 4
+    assert not (root / ".klane_cache").exists() and len(list(cache.glob("*.pillars.v*.bin"))) == 4
     vals = [json.loads(x) for x in (run / "metrics.jsonl").read_text().splitlines() if "val" in x]
     assert len(vals) == 2 and 0.0 <= vals[-1]["val"]["conf_f1"] <= 100.0
     best = torch.load(run / "best.pt", weights_only=True)

@@ -68,13 +68,14 @@ def tf32(enabled: bool) -> Iterator[None]:
         torch.backends.cuda.matmul.allow_tf32, torch.backends.cudnn.allow_tf32 = before
 
 
-def pick_device(device: str | torch.device | None = None, local_rank: int | None = None) -> torch.device:
+def pick_device(device: str | torch.device | None = None, local_rank: int | None = None,
+                option: str = "--device") -> torch.device:  # fmt: skip
     """The torch device of a ``--device`` / ``train.device`` value.
 
     ``None`` or "auto": CUDA when available, else the CPU. "cuda" without an index under torchrun (``local_rank``
     given): ``cuda:<local_rank>`` when that many GPUs are visible, ``cuda:0`` when the process sees a single GPU
     (SLURM and other launchers that give each task its own). A CUDA request on a machine without CUDA, or a
-    local rank beyond several visible GPUs, is a ValueError naming the option.
+    local rank beyond several visible GPUs, is a ValueError naming ``option`` ("--device", "train.device").
     """
     text = "auto" if device is None else str(device)
     if text == "auto":
@@ -82,11 +83,11 @@ def pick_device(device: str | torch.device | None = None, local_rank: int | None
     try:
         chosen = torch.device(text)
     except RuntimeError as exc:
-        raise ValueError(f"--device {device!r}: {exc}") from None
+        raise ValueError(f"{option} {device!r}: {exc}") from None
     if chosen.type != "cuda":
         return chosen
     if not torch.cuda.is_available():
-        raise ValueError(f"--device {device}: this torch build has no CUDA device (use --device cpu)")
+        raise ValueError(f"{option} {device}: this torch build has no CUDA device (use cpu)")
     if chosen.index is not None or local_rank is None:
         return chosen
     visible = torch.cuda.device_count()

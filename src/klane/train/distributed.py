@@ -48,7 +48,7 @@ def init_distributed(device_pref: str = "auto", timeout_s: float = 1800.0) -> tu
     ``timeout_s``: the collectives' timeout (NCCL's watchdog and gloo's), e.g. for a long first validation."""
     world = _env_int("WORLD_SIZE", "1")
     local_rank = _env_int("LOCAL_RANK", "0")
-    device = pick_device(device_pref, local_rank=local_rank)
+    device = pick_device(device_pref, local_rank=local_rank, option="train.device")
     if world <= 1:
         return DistInfo(), device
     if not timeout_s > 0:
