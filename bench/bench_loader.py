@@ -82,6 +82,40 @@ def _cold(root: str, split: str, batch: int, workers: int, frames: int | None) -
         shutil.rmtree(cache, ignore_errors=True)
 
 
+def measure(root: str, split: str = "train", batch: int = 4, epochs: int = 40, workers=(0, 1, 2),
+            cold_workers=(1, 2), max_frames: int | None = None, device: str = "cpu") -> dict:  # fmt: skip
+    """Print and return the figures (see the module docstring)."""
+    out: dict = {"warm": {}, "cold": {}}
+    cache = Path(tempfile.mkdtemp(prefix="klane-bench-warm-"))
+    try:
+        dense = LaneDataset(root, split, "proj", cache_dir=cache, max_frames=max_frames)
+        sparse = LaneDataset(root, split, "proj", cache_dir=cache, max_frames=max_frames, sparse=True)
+        for i in range(len(dense)):  # fill the cache once (the cold path is timed below, on its own cache)
+            dense[i]
+        print(f"{len(dense)} frames of {root}/{split}, batch {batch}, warm cache, {epochs} passes")
+        print(f"{'workers':>8} {'dense frames/s':>15} {'sparse frames/s':>16} {'per worker (sparse)':>20}")
+        bytes_dense = bytes_sparse = 0.0
+        for w in workers:
+            rate_d, bytes_dense = _rate(dense, batch, w, epochs)
+            rate_s, bytes_sparse = _rate(sparse, batch, w, epochs)
+            out["warm"][w] = {"dense": rate_d, "sparse": rate_s}
+            per = f"{rate_s / w:.0f}" if w else "(main thread)"
+            print(f"{w:>8} {rate_d:>15.0f} {rate_s:>16.0f} {per:>20}")
+        out["bytes"] = {"dense": bytes_dense, "sparse": bytes_sparse}
+        print(f"host bytes per frame: dense {bytes_dense / 1e6:.2f} MB, sparse {bytes_sparse / 1e6:.3f} MB "
+              f"({bytes_dense / max(bytes_sparse, 1):.1f}x fewer)")  # fmt: skip
+        ms_s, ms_d = _densify_ms(sparse, batch, device), _densify_ms(dense, batch, device)
+        print(f"densify a batch of {batch} on {device}: {ms_s:.1f} ms (dense path: {ms_d:.1f} ms to move it)")
+        for w in cold_workers:
+            rate = _cold(root, split, batch, w, max_frames)
+            out["cold"][w] = rate
+            print(f"cold path (ASCII parse + projection + cache write), {w} worker(s): {rate:.1f} frames/s "
+                  f"({1e3 * w / rate:.0f} ms a frame per worker)")  # fmt: skip
+    finally:
+        shutil.rmtree(cache, ignore_errors=True)
+    return out
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--data-root", required=True, help="a K-Lane tree (e.g. klane synth KLane --frames 8)")
@@ -95,33 +129,8 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=1, help="torch threads of the main process")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
-
-    cache = Path(tempfile.mkdtemp(prefix="klane-bench-warm-"))
-    try:
-        dense = LaneDataset(args.data_root, args.split, "proj", cache_dir=cache, max_frames=args.max_frames)
-        sparse = LaneDataset(args.data_root, args.split, "proj", cache_dir=cache, max_frames=args.max_frames,
-                             sparse=True)  # fmt: skip
-        for i in range(len(dense)):  # fill the cache once (the cold path is timed below, on its own cache)
-            dense[i]
-        n = len(dense)
-        print(f"{n} frames of {args.data_root}/{args.split}, batch {args.batch}, warm cache, {args.epochs} passes")
-        print(f"{'workers':>8} {'dense frames/s':>15} {'sparse frames/s':>16} {'per worker (sparse)':>20}")
-        bytes_dense = bytes_sparse = 0.0
-        for w in args.workers:
-            rate_d, bytes_dense = _rate(dense, args.batch, w, args.epochs)
-            rate_s, bytes_sparse = _rate(sparse, args.batch, w, args.epochs)
-            per = f"{rate_s / w:.0f}" if w else "(main thread)"
-            print(f"{w:>8} {rate_d:>15.0f} {rate_s:>16.0f} {per:>20}")
-        print(f"host bytes per frame: dense {bytes_dense / 1e6:.2f} MB, sparse {bytes_sparse / 1e6:.3f} MB "
-              f"({bytes_dense / max(bytes_sparse, 1):.1f}x fewer)")  # fmt: skip
-        print(f"densify a batch of {args.batch} on {args.device}: {_densify_ms(sparse, args.batch, args.device):.1f} ms "
-              f"(dense path: {_densify_ms(dense, args.batch, args.device):.1f} ms to move it)")  # fmt: skip
-        for w in args.cold_workers:
-            rate = _cold(args.data_root, args.split, args.batch, w, args.max_frames)
-            print(f"cold path (ASCII parse + projection + cache write), {w} worker(s): {rate:.1f} frames/s "
-                  f"({1e3 * w / rate:.0f} ms a frame per worker)")  # fmt: skip
-    finally:
-        shutil.rmtree(cache, ignore_errors=True)
+    measure(args.data_root, args.split, args.batch, args.epochs, args.workers, args.cold_workers, args.max_frames,
+            args.device)  # fmt: skip
 
 
 if __name__ == "__main__":

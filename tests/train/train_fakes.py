@@ -65,7 +65,10 @@ class FakeLaneDataset(torch.utils.data.Dataset):
         return {"proj": proj, "label": label, "index": i}
 
 
-def make_dataset(split: str, kind: str = "proj", **kwargs) -> FakeLaneDataset:
+def make_dataset(split: str, kind: str = "proj", val_n: int | None = None, **kwargs) -> FakeLaneDataset:
+    """The fake split; ``val_n`` frames in the test split when given (else ``n``, as in training)."""
+    if split != "train" and val_n is not None:
+        kwargs["n"] = val_n
     return FakeLaneDataset(split, kind, seed=0 if split == "train" else 1, **kwargs)
 
 

@@ -69,14 +69,15 @@ def check_onnx(data: bytes, model: nn.Module, frames: int = 2, seed: int = 0, to
     import onnxruntime as ort
 
     model = model.eval()
-    batch = dummy_batch(model, frames, device="cpu", seed=seed)
+    device = next((p.device for p in model.parameters()), torch.device("cpu"))
+    batch = dummy_batch(model, frames, device=device, seed=seed)  # on the model's device (a CUDA model too)
     names, outputs = onnx_inputs(model), onnx_outputs(model)
     options = ort.SessionOptions()
     options.log_severity_level = 3  # errors only: shape-inference notes on data-dependent sizes are not problems
     session = ort.InferenceSession(data, options, providers=["CPUExecutionProvider"])
-    got = dict(zip(outputs, session.run(list(outputs), {k: batch[k].numpy() for k in names})))
+    got = dict(zip(outputs, session.run(list(outputs), {k: batch[k].cpu().numpy() for k in names})))
     with torch.no_grad():
-        ref = {k: v.float().numpy() for k, v in model(batch).items() if k in outputs}
+        ref = {k: v.float().cpu().numpy() for k, v in model(batch).items() if k in outputs}
     keep = _decided(ref["conf"], ref["cls_logits"], tol)
     same = (lane_cells(got["conf"]) == lane_cells(ref["conf"])) & (
         class_ids(got["cls_logits"]) == class_ids(ref["cls_logits"])

@@ -233,6 +233,10 @@ class Trainer:
         if "scaler" in state:
             self.scaler.load_state_dict(state["scaler"])
         self.epoch, self.epoch_step, self.step = state["epoch"], state["epoch_step"], state["step"]
+        steps = kdist.gather_objects(self.dist, self.step)
+        if len(set(steps)) > 1:  # ranks that resumed different files would hang in their first collective
+            raise ValueError(f"{path}: the ranks read checkpoints of different steps {steps}; resume every rank "
+                             "from the same last.pt (one shared run folder)")  # fmt: skip
         self.best_f1 = state.get("best_f1")
         ranks = state.get("rng_ranks")
         set_rng_state(ranks[self.dist.rank] if ranks else state["rng"], self.device)  # this rank's, its GPU only
