@@ -100,3 +100,31 @@ def test_demo_with_a_relative_out(fresh):
         == 0
     )
     assert (fresh / "runs" / "r" / "best.pt").is_file()
+
+
+@pytest.mark.slow
+def test_train_without_out_then_eval_and_infer_in_bf16_with_relative_paths(fresh):
+    """`klane train` without --out writes runs/<name>-<time> here; eval and infer take --precision."""
+    import sys
+
+    train = Path(__file__).resolve().parent / "train"
+    sys.path.insert(0, str(train))
+    try:
+        import train_fakes
+
+        train_fakes.make_tree("kl")
+    finally:
+        sys.path.remove(str(train))
+    preset = str(train / "tiny_tree_preset.py")
+    assert main(["train", "--config", preset, "--data-root", "kl", "--cache-dir", "none", "--precision", "bf16",
+                 "--dist-timeout", "60"]) == 0  # fmt: skip
+    (run,) = Path("runs").iterdir()
+    assert run.name.startswith("tiny-tree-") and (run / "best.pt").is_file()
+    ckpt = str(Path("runs") / run.name / "best.pt")
+    assert main(["eval", "--ckpt", ckpt, "--data-root", "kl", "--out", "ev", "--precision", "bf16",
+                 "--device", "cpu"]) == 0  # fmt: skip
+    assert json.loads(Path("ev/metrics.json").read_text())["frames"] == 2
+    pcd = str(min(Path("kl").glob("train/*/pc/*.pcd")))
+    assert main(["infer", "--ckpt", ckpt, pcd, "--out", "out/lanes.json", "--precision", "bf16",
+                 "--device", "cpu"]) == 0  # fmt: skip
+    assert json.loads(Path("out/lanes.json").read_text())["frames"][0]["pcd"] == pcd

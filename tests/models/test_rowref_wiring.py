@@ -129,3 +129,22 @@ def test_bf16_autocast_forward_and_backward():
         with torch.no_grad(), torch.autocast("cpu", dtype=torch.bfloat16):
             out = module(batch)
         assert set(out["conf"].float().unique().tolist()) <= {0.0, 1.0}
+
+
+def test_the_head_forward_has_no_data_dependent_op(model):
+    """No host sync in the RowRef forward: a masked attention over every lane instead of nonzero() packing of the
+    existing ones (same numbers: tests/models/test_rowref.py), so nothing waits for the device mid-forward."""
+    from torch.overrides import TorchFunctionMode
+
+    called: list[str] = []
+
+    class Spy(TorchFunctionMode):
+        def __torch_function__(self, func, types, args=(), kwargs=None):
+            called.append(getattr(func, "__name__", str(func)))
+            return func(*args, **(kwargs or {}))
+
+    with torch.no_grad(), Spy():
+        raw = model.head(_fmap(2, seed=5))
+    assert raw["exists"].any() and not raw["exists"].all()  # absent and existing lanes in the batch
+    assert "scatter_" in called  # the spy sees the head's ops
+    assert not {"nonzero", "item", "tolist", "__bool__", "masked_select", "unique", "argwhere"} & set(called)

@@ -115,3 +115,44 @@ def test_demo_reduced_end_to_end(tmp_path, capsys):
     summary = json.loads((out / "demo.json").read_text())
     assert summary["timings_s"]["total_s"] > 0
     assert "conf F1" in capsys.readouterr().out
+
+
+@pytest.mark.slow
+def test_validation_and_klane_eval_give_the_same_f1(trained, tmp_path):
+    """best.pt is picked by the number klane eval reports: validation and klane eval run one road (the fused
+    network in fp32 through klane.train.validate.run_batch), so the F1s of the same checkpoint on the same
+    frames are equal; bf16 on both roads gives equal F1s too."""
+    from klane.data import build_dataset
+    from klane.models import load_checkpoint
+    from klane.train.validate import headline, validate
+
+    root, run, result = trained
+    best = torch.load(run / "best.pt", weights_only=True)
+    val = next(h for h in result.history if h["epoch"] == best["epoch"])
+    assert val["conf_f1"] == result.best_f1
+    out = tmp_path / "ev"
+    assert cli.main(["eval", "--ckpt", str(run / "best.pt"), "--data-root", str(root), "--out", str(out),
+                     "--device", "cpu"]) == 0  # fmt: skip
+    total = json.loads((out / "metrics.json").read_text())["total"]
+    assert (total["conf"], total["cls"]) == (val["conf_f1"], val["cls_f1"])
+    assert 0 < total["conf"] < 100
+    model, ckpt = load_checkpoint(run / "best.pt")
+    cfg = apply_overrides(load_preset("demo"), [f"data.data_root={str(root)!r}"])
+    data = build_dataset(cfg.data, "test", "pillars")
+    bf16 = headline(validate(model, data, torch.device("cpu"), batch_size=cfg.eval.batch_size, precision="bf16"))
+    out16 = tmp_path / "ev16"
+    assert cli.main(["eval", "--ckpt", str(run / "best.pt"), "--data-root", str(root), "--out", str(out16),
+                     "--device", "cpu", "--precision", "bf16"]) == 0  # fmt: skip
+    total16 = json.loads((out16 / "metrics.json").read_text())["total"]
+    assert (total16["conf"], total16["cls"]) == (bf16["conf_f1"], bf16["cls_f1"])
+
+
+def test_infer_precision_is_refused_when_unknown(trained, tmp_path, capsys):
+    root, run, _ = trained
+    pcd = str(min(root.glob("train/seq_1/pc/*.pcd")))
+    with pytest.raises(SystemExit) as exit_:
+        cli.main(["infer", "--ckpt", str(run / "last.pt"), pcd, "--precision", "fp8"])
+    assert exit_.value.code == 2 and "--precision" in capsys.readouterr().err
+    assert cli.main(["infer", "--ckpt", str(run / "last.pt"), pcd, "--precision", "bf16", "--device", "cpu",
+                     "--out", str(tmp_path / "l.json")]) == 0  # fmt: skip
+    assert json.loads((tmp_path / "l.json").read_text())["frames"][0]["pcd"] == pcd
