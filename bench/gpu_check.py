@@ -29,17 +29,17 @@ import torch
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
 
-from bench_loader import measure  # noqa: E402
+from bench_loader import measure
 
-from klane.cli import main as klane_main  # noqa: E402
-from klane.config import apply_overrides, load_preset  # noqa: E402
-from klane.engine.predictor import NetworkPredictor  # noqa: E402
-from klane.eval.evaluate import score_frames  # noqa: E402
-from klane.io import DatasetIndex, read_label  # noqa: E402
-from klane.io.prediction import lane_ids  # noqa: E402
-from klane.models import build, dummy_batch, load_checkpoint  # noqa: E402
-from klane.models.losses import loss_for  # noqa: E402
-from klane.models.runtime import (  # noqa: E402
+from klane.cli import main as klane_main
+from klane.config import apply_overrides, load_preset
+from klane.engine.predictor import NetworkPredictor
+from klane.eval.evaluate import score_frames
+from klane.io import DatasetIndex, read_label
+from klane.io.prediction import lane_ids
+from klane.models import build, dummy_batch, load_checkpoint
+from klane.models.losses import loss_for
+from klane.models.runtime import (
     autocast,
     forward,
     grad_scaler,
@@ -48,8 +48,8 @@ from klane.models.runtime import (  # noqa: E402
     set_tf32,
     to_channels_last,
 )
-from klane.train import train  # noqa: E402
-from klane.train.validate import inference_net  # noqa: E402
+from klane.train import train
+from klane.train.validate import inference_net
 
 
 def _sync(device: torch.device) -> None:

@@ -8,7 +8,7 @@ import types
 import pytest
 import torch
 
-import klane.engine.export as export
+from klane.engine import export
 from klane.models import build
 
 

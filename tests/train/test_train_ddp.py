@@ -57,7 +57,7 @@ def test_sharded_validation_equals_the_single_process_score(tmp_path, _ranks_on_
         assert rank["total"] == alone.total and rank["conditions"] == alone.conditions
         assert rank["per_frame"] == alone.per_frame and list(rank["per_frame"]) == list(alone.per_frame)
         assert rank["mean"] == [0.5, 1.0]  # mean_over_ranks of (r, 2r)
-    assert 0 < alone.total["conf"] < 100 and len(set(x["conf"] for x in alone.per_frame.values())) > 1
+    assert 0 < alone.total["conf"] < 100 and len({x["conf"] for x in alone.per_frame.values()}) > 1
 
 
 @pytest.mark.slow

@@ -15,8 +15,17 @@ import torch
 from klane import cli
 from klane.config import apply_overrides, config_from_dict, load_preset
 from klane.models.losses import targets_from_label
-from klane.models.runtime import autocast, check_precision, forward, grad_scaler, pick_device, resolve_precision
-from klane.models.runtime import set_tf32, tf32, to_channels_last
+from klane.models.runtime import (
+    autocast,
+    check_precision,
+    forward,
+    grad_scaler,
+    pick_device,
+    resolve_precision,
+    set_tf32,
+    tf32,
+    to_channels_last,
+)
 from klane.train import distributed as kdist
 from klane.train import resume, rng, train
 from klane.train.checkpointing import CheckpointWriter, remove_stale_temps, snapshot

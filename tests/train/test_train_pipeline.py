@@ -136,7 +136,7 @@ def test_validation_and_klane_eval_give_the_same_f1(trained, tmp_path):
     total = json.loads((out / "metrics.json").read_text())["total"]
     assert (total["conf"], total["cls"]) == (val["conf_f1"], val["cls_f1"])
     assert 0 < total["conf"] < 100
-    model, ckpt = load_checkpoint(run / "best.pt")
+    model, _ = load_checkpoint(run / "best.pt")
     cfg = apply_overrides(load_preset("demo"), [f"data.data_root={str(root)!r}"])
     data = build_dataset(cfg.data, "test", "pillars")
     bf16 = headline(validate(model, data, torch.device("cpu"), batch_size=cfg.eval.batch_size, precision="bf16"))

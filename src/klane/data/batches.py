@@ -17,7 +17,7 @@ _LONG_KEYS = ("pillar_indices",)  # index inputs the models take as int64
 
 
 def input_kind(model: nn.Module, requested: str = "auto") -> str:
-    """"proj" or "pillars": ``requested`` unless it is "auto", else the model's ``input_kind``."""
+    """ "proj" or "pillars": ``requested`` unless it is "auto", else the model's ``input_kind``."""
     if requested != "auto":
         return requested
     model = getattr(model, "module", model)
@@ -57,6 +57,11 @@ def predictions_from_outputs(out: dict[str, torch.Tensor]) -> list[dict[str, np.
     logits = out["cls_logits"].detach().float().cpu().numpy()  # (B, 7, 144, 144)
     ids = class_ids(logits)  # (B, 144, 144)
     return [
-        {"conf": c.astype(np.float32, copy=False), "cls": i, "cls_idx": i, "cls_logits": lg.astype(np.float32, copy=False)}
+        {
+            "conf": c.astype(np.float32, copy=False),
+            "cls": i,
+            "cls_idx": i,
+            "cls_logits": lg.astype(np.float32, copy=False),
+        }
         for c, i, lg in zip(conf, ids, logits)
     ]

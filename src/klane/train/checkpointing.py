@@ -55,7 +55,7 @@ class CheckpointWriter:
     def _run(self, path: Path, state: dict[str, Any]) -> None:
         try:
             write_checkpoint(path, state, overwrite=True)
-        except BaseException as exc:  # handed to the training thread at the next wait()
+        except BaseException as exc:  # noqa: BLE001 - handed to the training thread at the next wait()
             self._error = exc
 
     def wait(self, raise_error: bool = True) -> None:

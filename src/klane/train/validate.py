@@ -106,4 +106,3 @@ def validate(model: nn.Module, dataset, device: torch.device, batch_size: int = 
 def headline(result: EvalResult) -> dict[str, float]:
     """Total conf and cls F1 (percent) of a result, the numbers the trainer logs and picks best.pt by."""
     return {"conf_f1": float(result.total["conf"]), "cls_f1": float(result.total["cls"])}
-
