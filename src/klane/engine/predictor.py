@@ -26,14 +26,17 @@ import torch
 from torch import nn
 
 from klane.data import InputCache, collate, load_inputs
-from klane.data.batches import input_kind, predictions_from_outputs
+from klane.data.batches import frame_batch, input_kind, predictions_from_outputs
 from klane.data.dataset import compact_pillars
 from klane.heuristic import HeuristicDetector
 from klane.io import FrameRecord, read_pcd
 from klane.io.prediction import read_prediction
 from klane.models.checkpoint import load_checkpoint
-from klane.models.runtime import check_precision, pick_device
+from klane.models.runtime import check_precision, pick_device, resolve_precision
 from klane.train.validate import inference_net, run_batch
+
+__all__ = ["FolderPredictor", "HeuristicPredictor", "InputLoader", "NetworkPredictor", "Predictor", "frame_batch"]
+# frame_batch lives in klane.data.batches; the name stays importable from here for klane <= 0.2 callers.
 
 
 class Predictor:
@@ -93,10 +96,13 @@ class NetworkPredictor(Predictor):
     batched = True
 
     def __init__(self, model: nn.Module, device: str | torch.device | None = None, fuse: bool = True,
-                 precision: str = "fp32", cache_dir: str | None = None, compact: bool = False,
-                 name: str | None = None):  # fmt: skip
+                 precision: str | bool = "fp32", cache_dir: str | None = None, compact: bool = False,
+                 name: str | None = None, *, amp: bool | None = None):  # fmt: skip
         super().__init__()
         self.device = pick_device(device)
+        if amp is not None or isinstance(precision, bool):  # klane <= 0.2's amp: bf16 autocast on CUDA
+            on = amp if amp is not None else precision
+            precision = resolve_precision("auto" if on else "fp32", self.device)
         self.precision = check_precision(precision)
         self.model = model.eval()
         self.input_kind = input_kind(model)
