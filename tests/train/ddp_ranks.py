@@ -112,23 +112,13 @@ def train_two_ranks(rank: int, ports: list[int], work: str, n_val: int) -> dict:
     after = dist.is_initialized()
     first = list(losses)
     # the same run, cut by a crash in the data pipeline after 4 steps on both ranks, then resumed
-    original, calls = train_fakes.FakeLaneDataset.__getitem__, {"n": 0}
-
-    def failing(self, i):
-        if self.records[0].split == "train":
-            calls["n"] += 1
-            if calls["n"] > 9:
-                raise RuntimeError("simulated crash")
-        return original(self, i)
-
-    train_fakes.FakeLaneDataset.__getitem__ = failing
     os.environ["MASTER_PORT"] = str(ports[1])
     crashed = False
     try:
-        train(cfg, "cut")
+        with train_fakes.crash_after(9, split="train"):
+            train(cfg, "cut")
     except RuntimeError as exc:
         crashed = "simulated crash" in str(exc)
-    train_fakes.FakeLaneDataset.__getitem__ = original
     # The group is gone with the crash: rank 1 waits (on a file) until rank 0's last checkpoint write has ended,
     # as a relaunch after a crash would.
     done = Path("cut-written")

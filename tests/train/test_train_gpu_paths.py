@@ -96,20 +96,8 @@ def test_mixed_precision_training_on_the_cpu_resumes_bit_for_bit(tmp_path, preci
     assert ("scaler" in state) == (precision == "fp16")
     import train_fakes
 
-    original, calls = train_fakes.FakeLaneDataset.__getitem__, {"n": 0}
-
-    def failing(self, i):
-        calls["n"] += 1
-        if calls["n"] > 9:  # 4 batches of 2, then the 5th fails (last.pt of step 4)
-            raise RuntimeError("simulated crash")
-        return original(self, i)
-
-    train_fakes.FakeLaneDataset.__getitem__ = failing
-    try:
-        with pytest.raises(RuntimeError, match="simulated crash"):
-            train(cfg, tmp_path / "cut")
-    finally:
-        train_fakes.FakeLaneDataset.__getitem__ = original
+    with train_fakes.crash_after(9), pytest.raises(RuntimeError, match="simulated crash"):
+        train(cfg, tmp_path / "cut")  # 4 batches of 2, then the 5th fails (last.pt of step 4)
     assert torch.load(tmp_path / "cut" / "last.pt", weights_only=True)["step"] == 4
     resume(tmp_path / "cut")
     full, cut = _weights(tmp_path / "full" / "last.pt"), _weights(tmp_path / "cut" / "last.pt")

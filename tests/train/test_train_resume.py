@@ -60,21 +60,8 @@ def test_resume_from_mid_epoch_checkpoint_is_exact(tmp_path):
     # stopped there by raising from the data pipeline.
     import train_fakes
 
-    calls = {"n": 0}
-    original = train_fakes.FakeLaneDataset.__getitem__
-
-    def failing(self, i):
-        calls["n"] += 1
-        if calls["n"] > 9:  # 4 batches of 2 served, then the 5th batch fails
-            raise RuntimeError("simulated crash")
-        return original(self, i)
-
-    train_fakes.FakeLaneDataset.__getitem__ = failing
-    try:
-        with pytest.raises(RuntimeError, match="simulated crash"):
-            train(cfg, tmp_path / "cut")
-    finally:
-        train_fakes.FakeLaneDataset.__getitem__ = original
+    with train_fakes.crash_after(9), pytest.raises(RuntimeError, match="simulated crash"):
+        train(cfg, tmp_path / "cut")  # 4 batches of 2 served, then the 5th batch fails
     state = torch.load(tmp_path / "cut" / "last.pt", weights_only=True)
     assert (state["epoch"], state["epoch_step"], state["step"]) == (0, 4, 4)
     resume(tmp_path / "cut")

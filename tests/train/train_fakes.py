@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import time
 
 import numpy as np
@@ -26,6 +27,26 @@ class TinyNet(nn.Module):
             x = torch.nn.functional.avg_pool2d(x, x.shape[-1] // 144)  # (B, 3, 144, 144)
         x = self.body(x)  # (B, 8, 144, 144)
         return {"conf": torch.sigmoid(x[:, 0]), "cls_logits": x[:, 1:]}
+
+
+@contextlib.contextmanager
+def crash_after(items: int, split: str | None = None):
+    """FakeLaneDataset raises RuntimeError("simulated crash") once ``items`` items (of ``split``, or of any split)
+    were served: a run killed in its data pipeline, at a step the test knows."""
+    original, served = FakeLaneDataset.__getitem__, {"n": 0}
+
+    def failing(self, i):
+        if split is None or self.records[0].split == split:
+            served["n"] += 1
+            if served["n"] > items:
+                raise RuntimeError("simulated crash")
+        return original(self, i)
+
+    FakeLaneDataset.__getitem__ = failing
+    try:
+        yield
+    finally:
+        FakeLaneDataset.__getitem__ = original
 
 
 def make_label(i: int, grid: int = 144) -> np.ndarray:
