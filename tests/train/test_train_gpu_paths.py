@@ -262,3 +262,16 @@ def test_label_ids_are_checked_on_the_host_and_never_synced_from_a_device():
         targets_from_label(bad, 8)
     meta_conf, _ = targets_from_label(label.to("meta"), 8)  # a value read on the meta device would raise
     assert meta_conf.shape == (1, 8, 8)
+
+
+@pytest.mark.slow
+def test_persistent_workers_serve_every_epoch_the_same_batches(tmp_path):
+    """One DataLoader for the whole run, its worker kept between epochs: the weights equal those of a run that
+    loads in the main process (the batches of every epoch, and of a resumed epoch, are the same)."""
+    base = apply_overrides(load_preset(PRESET), ["train.epochs=2", "train.log_every=3"])
+    train(base, tmp_path / "main")
+    kept = apply_overrides(base, ["data.workers=1", "data.persistent_workers=True"])
+    result = train(kept, tmp_path / "worker")
+    assert result.steps == 12
+    a, b = _weights(tmp_path / "main" / "last.pt"), _weights(tmp_path / "worker" / "last.pt")
+    assert all(torch.equal(a[k], b[k]) for k in a)
