@@ -11,9 +11,10 @@ non-trivial BatchNorm statistics) and the same matmul kernels. klane's side is t
 public outputs (``head_outputs``), as ``model.head`` (unfused, what training uses) and ``model.fuse().head`` (each
 stage folded into one matmul, what klane's eval and infer run).
 
-Both costs grow with the lanes that exist in a frame (``--lanes`` makes lanes 0..L-1 exist and the others not;
-K-Lane frames have 2 to 6): only existing lanes become tokens of the lane Transformer, in the loop and in klane's
-head. Prints, per thread count (``--threads``: 1 and torch's default), the best of --iters alternating runs after
+The loop's cost grows with the lanes that exist in a frame (``--lanes`` makes lanes 0..L-1 exist and the others
+not; K-Lane frames have 2 to 6): only existing lanes become its tokens. klane's head makes a token of every lane and
+masks the absent ones out of the attention (no data-dependent shape, so no host sync mid-forward), so its cost is
+that of 6 lanes whatever exists; the floor below still counts the existing lanes' tokens only. Prints, per thread count (``--threads``: 1 and torch's default), the best of --iters alternating runs after
 a warm-up, the speed-ups, and the floor of the fused head: its two folded stage matmuls and the lane-Transformer
 matmuls it shares with the loop, with the speed-up that floor allows ("x bound"). Checks that the outputs agree:
 decoded map and lane ids cell for cell, row probabilities to float32 rounding (max |dp|).
