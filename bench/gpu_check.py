@@ -122,28 +122,32 @@ def train_steps(quick: bool, device: torch.device, batch: int, steps: int, label
           f"({rate * batch:.1f} frames/s), last loss {float(last):.3f}")  # fmt: skip
 
 
-def bf16_cells(root: Path, device: torch.device, epochs: int, workdir: Path) -> None:
-    cfg = apply_overrides(load_preset("demo"), [f"data.data_root={str(root)!r}", f"train.epochs={epochs}",
-                                                f"train.val_every={epochs}", "train.progress=False",
-                                                f"data.cache_dir={str(workdir / 'cache')!r}",
-                                                f"train.device={device.type!r}"])  # fmt: skip
-    start = time.perf_counter()
-    result = train(cfg, workdir / "run")
-    print(f"  demo network trained {result.steps} steps in {time.perf_counter() - start:.1f} s "
-          f"(validation conf F1 {result.best_f1:.2f})")  # fmt: skip
-    model, _ = load_checkpoint(workdir / "run" / "best.pt")
+def bf16_cells(root: Path, device: torch.device, epochs: int, workdir: Path, ckpt: str | None = None) -> None:
+    if ckpt is None:
+        cfg = apply_overrides(load_preset("demo"), [f"data.data_root={str(root)!r}", f"train.epochs={epochs}",
+                                                    f"train.val_every={epochs}", "train.progress=False",
+                                                    f"data.cache_dir={str(workdir / 'cache')!r}",
+                                                    f"train.device={device.type!r}"])  # fmt: skip
+        start = time.perf_counter()
+        result = train(cfg, workdir / "run")
+        print(f"  demo network trained {result.steps} steps in {time.perf_counter() - start:.1f} s "
+              f"(validation conf F1 {result.best_f1:.2f})")  # fmt: skip
+        ckpt = str(workdir / "run" / "best.pt")
+    model, _ = load_checkpoint(ckpt)
     records = [r for r in DatasetIndex(root).split("test") if r.has("label")]
     preds = {p: [NetworkPredictor(model, device=device, precision=p).predict(r) for r in records]
              for p in ("fp32", "bf16")}  # fmt: skip
-    changed = lanes = 0
+    changed = lanes = flips = 0
     for a, b in zip(preds["fp32"], preds["bf16"]):
         ia, ib = lane_ids(a["conf"], a["cls"]), lane_ids(b["conf"], b["cls"])
         changed += int((ia != ib).sum())
         lanes += int((ia != 255).sum())
+        flips += int(((a["conf"] > 0.5) != (b["conf"] > 0.5)).sum())
     f1 = {p: score_frames([(r, read_label(r.paths["label"]), x) for r, x in zip(records, v)]).total["conf"]
           for p, v in preds.items()}  # fmt: skip
-    print(f"  fp32 vs bf16 on {len(records)} test frames: {changed} decoded cells changed ({lanes} fp32 lane cells, "
-          f"{len(records) * 144 * 144} cells); conf F1 fp32 {f1['fp32']:.3f}, bf16 {f1['bf16']:.3f}")  # fmt: skip
+    print(f"  fp32 vs bf16 on {len(records)} test frames ({len(records) * 144 * 144} cells, {lanes} fp32 lane cells): "
+          f"{changed} decoded lane ids changed, {flips} conf > 0.5 decisions flipped; conf F1 fp32 {f1['fp32']:.3f}, "
+          f"bf16 {f1['bf16']:.3f}")  # fmt: skip
 
 
 def main() -> None:
@@ -152,6 +156,7 @@ def main() -> None:
     parser.add_argument("--data-root", help="a K-Lane tree (default: synthesise 8 frames)")
     parser.add_argument("--device", default=None, help="cuda | cpu (default: cuda when available)")
     parser.add_argument("--epochs", type=int, default=None, help="demo training epochs for item 4")
+    parser.add_argument("--ckpt", help="item 4 on this checkpoint (of a network for --data-root) instead of training")
     args = parser.parse_args()
     device = pick_device(args.device)
     quick = args.quick
@@ -173,7 +178,7 @@ def main() -> None:
         record = next(r for r in DatasetIndex(root).split("train") if r.has("label"))
         train_steps(quick, device, 2 if quick else 4, 3 if quick else 20, read_label(record.paths["label"]))
         print("4. fp32 vs bf16")
-        bf16_cells(root, device, args.epochs or (4 if quick else 40), work)
+        bf16_cells(root, device, args.epochs or (4 if quick else 40), work, args.ckpt)
 
 
 if __name__ == "__main__":

@@ -15,6 +15,7 @@ import torch
 from torch.utils.data import Dataset
 
 from klane import constants as C
+from klane.data.arena import BatchArena
 from klane.data.cache import InputCache
 from klane.data.sparse import collate_sparse, item_entries, pack, sparse_names
 from klane.errors import InputError
@@ -183,23 +184,35 @@ def collate(items: Sequence[dict[str, Any]]) -> dict[str, torch.Tensor]:
     """Stack items into the batch dict: ``proj`` (B, 3, 1152, 1152) or ``pillars`` (B, 20736, 32, 7) float32 and
     ``pillar_indices`` (B, 20736, 3) int64, ``label`` (B, 144, 150) uint8, ``index`` (B,) int64.
     Compacted pillar tensors of different lengths are padded with empty pillars to the longest. Sparse inputs
-    (klane.data.sparse pieces) stay sparse: their pieces are concatenated (``collate_sparse``)."""
-    batch: dict[str, torch.Tensor] = {}
+    (klane.data.sparse pieces) stay sparse: their pieces are concatenated (``collate_sparse``). Every tensor is a
+    view of one buffer (klane.data.arena: one shared-memory segment per batch through the loader's hand-off)."""
+    arena = BatchArena()
+    batch: dict[str, Any] = {}
     sparse = sparse_names(items[0])
     for name in sparse:
-        batch.update(collate_sparse(items, name))
+        batch.update(collate_sparse(items, name, arena))
     pieces = {f"{name}.{p}" for name in sparse for p in ("index", "values", "shape")}
     for key in items[0]:
         if key in pieces:
             continue
         values = [item[key] for item in items]
-        if key in ("pillars", "pillar_indices") and len({len(v) for v in values}) > 1:
-            longest = max(len(v) for v in values)
-            values = [np.concatenate([v, np.zeros((longest - len(v), *v.shape[1:]), v.dtype)]) for v in values]
         if key == "index":
-            batch[key] = torch.as_tensor(values, dtype=torch.int64)
-        elif key == "pillar_indices":
-            batch[key] = torch.from_numpy(np.stack(values)).long()
-        else:
-            batch[key] = torch.from_numpy(np.stack(values))
+            arena.add(key, np.int64, (len(values),), lambda out, v=values: out.__setitem__(slice(None), v))
+            continue
+        values = [np.asarray(v) for v in values]
+        longest = max(len(v) for v in values) if values[0].ndim else 0
+        shape = (len(values), longest, *values[0].shape[1:]) if values[0].ndim else (len(values),)
+        dtype = np.int64 if key == "pillar_indices" else values[0].dtype
+        arena.add(key, dtype, shape, lambda out, v=values: _stack(v, out))
+    batch.update(arena.build())
     return batch
+
+
+def _stack(values: list[np.ndarray], out: np.ndarray) -> None:
+    """``values`` stacked into ``out``; shorter ones (compacted pillars) padded with zeros (empty pillars)."""
+    if out.ndim > 1 and any(len(v) != out.shape[1] for v in values):
+        out[...] = 0
+        for b, v in enumerate(values):
+            out[b, : len(v)] = v
+    else:
+        np.stack(values, out=out)

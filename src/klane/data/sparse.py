@@ -21,6 +21,8 @@ from typing import Any
 import numpy as np
 import torch
 
+from klane.data.arena import BatchArena
+
 PIECES = ("index", "values", "shape")
 
 
@@ -52,27 +54,34 @@ def sparse_names(keys) -> list[str]:
     return [k[: -len(".index")] for k in keys if k.endswith(".index")]
 
 
-def collate_sparse(items: Sequence[dict[str, Any]], name: str) -> dict[str, Any]:
+def collate_sparse(items: Sequence[dict[str, Any]], name: str, arena: BatchArena | None = None) -> dict[str, Any]:
     """The batch entries of sparse array ``name``: ``name.index`` (nnz,) flat indices into the whole (B, *shape)
     batch (int32 below 2**31 elements; the frame offsets are added here, on the host), ``name.values`` (nnz,) and
-    ``name.shape``, the batch's shape as a tuple of ints (B, *shape). Two tensors per array: a loader worker hands
-    over each tensor separately, so fewer is faster."""
+    ``name.shape``, the batch's shape as a tuple of ints (B, *shape). With ``arena`` the two tensors are declared
+    in it (``collate`` builds one buffer for the whole batch) and only the shape is returned."""
     shapes = {tuple(int(s) for s in item[f"{name}.shape"]) for item in items}
     if len(shapes) != 1:
         raise ValueError(f"sparse input {name!r}: frames of different shapes {sorted(shapes)} in one batch")
     shape = shapes.pop()
     numel = int(np.prod(shape))
     parts = [item[f"{name}.index"] for item in items]
-    index = np.empty(sum(len(p) for p in parts), np.int32 if len(items) * numel < 2**31 else np.int64)
-    start = 0
-    for b, part in enumerate(parts):
-        np.add(part, b * numel, out=index[start : start + len(part)], casting="unsafe")
-        start += len(part)
-    return {
-        f"{name}.index": torch.from_numpy(index),
-        f"{name}.values": torch.from_numpy(np.concatenate([item[f"{name}.values"] for item in items])),
-        f"{name}.shape": (len(items), *shape),
-    }
+    values = [item[f"{name}.values"] for item in items]
+    total = sum(len(p) for p in parts)
+
+    def fill_index(out: np.ndarray) -> None:
+        start = 0
+        for b, part in enumerate(parts):
+            np.add(part, b * numel, out=out[start : start + len(part)], casting="unsafe")
+            start += len(part)
+
+    own = arena is None
+    arena = BatchArena() if own else arena
+    arena.add(f"{name}.index", np.int32 if len(items) * numel < 2**31 else np.int64, (total,), fill_index)
+    arena.add(f"{name}.values", values[0].dtype, (total,), lambda out: np.concatenate(values, out=out))
+    entries: dict[str, Any] = {f"{name}.shape": (len(items), *shape)}
+    if own:
+        entries.update(arena.build())
+    return entries
 
 
 def densify(batch: dict[str, Any], name: str, device: torch.device | str) -> torch.Tensor:
