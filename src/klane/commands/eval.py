@@ -9,6 +9,7 @@ import shutil
 from pathlib import Path
 
 from klane.atomic import atomic_write_text
+from klane.config import PRECISIONS
 from klane.constants import LABELLED_SPLITS
 from klane.io import DatasetIndex
 from klane.outputs import StagedSwap, check_output_folder, foreign_files, staging_inside
@@ -36,6 +37,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--workers", type=int, default=0,
                         help="DataLoader worker processes that read and prepare frames (default 0: in this process)")
     parser.add_argument("--no-fuse", action="store_true", help="evaluate the unfused model")
+    parser.add_argument("--precision", default="fp32", choices=PRECISIONS,
+                        help="fp32 (default: the published evaluation's numbers) or bf16 / fp16 autocast (faster on "
+                        "GPUs; changes some decoded cells, see docs/gpu.md)")
     parser.add_argument("--max-frames", type=int, default=None, help="only the first N frames of the split")
     parser.add_argument("--overwrite", action="store_true",
                         help="replace the metrics, table and predictions of an earlier evaluation in --out (its old "
@@ -93,7 +97,7 @@ def run(args: argparse.Namespace) -> int:
         staged = swap.start(OUTPUTS)
         report = predict(model, DatasetIndex(args.data_root), args.split, staged / "predictions",
                          batch_size=args.batch_size, device=args.device, workers=args.workers, fuse=not args.no_fuse,
-                         progress=True, max_frames=args.max_frames)  # fmt: skip
+                         progress=True, max_frames=args.max_frames, precision=args.precision)  # fmt: skip
         atomic_write_text(staged / "table.md", report.table + "\n")
         atomic_write_text(staged / "metrics.json", json.dumps(report.metrics, indent=2) + "\n")
         _refuse_foreign_predictions(out)  # again: the old predictions are deleted after the swap
