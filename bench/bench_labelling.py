@@ -266,32 +266,49 @@ def wait_ready(page, ts: str, way: str) -> None:
     )
 
 
+MAX_ROUNDS = 3  # plan, act, look again: a mend that missed by a pixel is planned again from what the screen shows
+
+
+def unmet_lanes(lanes: dict, truth: Truth) -> list[int]:
+    return [k for k in truth.ids if not done(lanes.get(k), k, truth)] + [j for j in lanes if j not in truth.ids]
+
+
 def label_frame(page, ts: str, way: str, truth: Truth, edit: bool) -> dict:
     wait_ready(page, ts, way)
-    lanes, proposals, selected = read_state(page)
-    actions = choose(lanes, selected, proposals, truth, edit)
-    for kind, what in actions:
-        if kind == "click":
-            click_metres(page, what)
-        elif kind == "drag":
-            drag_metres(page, *what)
-        elif what == "s":
-            final, _, _ = read_state(page)
-            page.keyboard.press("s")
-        else:
-            page.keyboard.press(what)
+    done_actions: list[tuple] = []
+    _, proposals, _ = read_state(page)
+    proposal_f1 = [lane_f1(proposals.get(k), k, truth) for k in truth.ids] if proposals else []
+    for _ in range(MAX_ROUNDS):
+        lanes, proposals, selected = read_state(page)
+        if done_actions and not unmet_lanes(lanes, truth):
+            break
+        actions = choose(lanes, selected, proposals, truth, edit)[:-1]  # the save comes last, once
+        for kind, what in actions:
+            if kind == "click":
+                click_metres(page, what)
+            elif kind == "drag":
+                drag_metres(page, *what)
+            else:
+                page.keyboard.press(what)
+        done_actions += actions
+        if not actions:
+            break
+    final, _, _ = read_state(page)
+    page.keyboard.press("s")
+    done_actions.append(("key", "s"))
     page.wait_for_function(
         "() => /^(saved|.* not saved)/.test(document.getElementById('label-msg').textContent)", timeout=WAIT_MS
     )
     msg = page.text_content("#label-msg")
     if not msg.startswith("saved"):
         raise RuntimeError(f"frame {ts} ({way}): {msg}")
-    unmet = [k for k in truth.ids if not done(final.get(k), k, truth)] + [j for j in final if j not in truth.ids]
     return {
-        "actions": len(actions),
-        "clicks": sum(kind in ("click", "drag") for kind, _ in actions),
-        "keys": [what for kind, what in actions if kind == "key"],
-        "unmet": unmet,
+        "actions": len(done_actions),
+        "clicks": sum(kind in ("click", "drag") for kind, _ in done_actions),
+        "keys": [what for kind, what in done_actions if kind == "key"],
+        "unmet": unmet_lanes(final, truth),
+        "accepted": sum(what in ("a", "A") for kind, what in done_actions if kind == "key"),
+        "proposal_lane_f1": proposal_f1,
     }
 
 
@@ -410,6 +427,16 @@ def report(results: dict, quality: dict, model_name: str, args) -> None:
     if "pre-labelled" in results and "scratch" in results:
         worse = [i for i in range(n) if results["pre-labelled"][i]["actions"] > results["scratch"][i]["actions"]]
         print(f"goal: pre-labelled no worse than scratch on any frame: {'met' if not worse else f'NOT met on {worse}'}")
+    if "pre-labelled" in results:
+        rows = results["pre-labelled"]
+        f1s = [f for r in rows for f in r["proposal_lane_f1"]]
+        accepted = sum(r["accepted"] for r in rows)
+        passing = sum(f >= DONE_F1 for f in f1s)
+        if f1s:
+            print(
+                f"the model's lanes: median lane F1 {statistics.median(f1s):.3f} against the ground truth, {passing} of "
+                f"{len(f1s)} lanes done as proposed; accept keys pressed: {accepted}"
+            )
     unmet = {w: sum(bool(r["unmet"]) for r in rows) for w, rows in results.items()}
     print(f"frames saved with a lane not done (should be 0): {unmet}")
     if args.json:

@@ -1,4 +1,4 @@
-"""Numbers and names of the K-Lane format and benchmark (../shared/spec/klane-format.md, benchmark.md), written
+"""Numbers and names of the K-Lane format and benchmark (docs/format.md, docs/benchmark.md), written
 once: geometry, file kinds and splits, condition words and the benchmark's condition groups, lane colours."""
 
 from __future__ import annotations
@@ -39,6 +39,10 @@ NUM_LANES = 6
 NUM_CLASSES = 7  # 6 lane ids + background (last)
 BACKGROUND = 255
 
+# Height of the road in the lidar frame, metres: where lane lines are drawn on the camera image (the published
+# devkit's z_fix_label; K-Lane-Sim's lidar sits 1.53-1.58 m above its road, close enough for drawing).
+ROAD_Z_M = -1.5
+
 # Labelling image: 1152 rows x 576 cols of 4 cm pixels (row 0 farthest, col 0 leftmost).
 LABEL_IMAGE_ROWS = 1152
 LABEL_IMAGE_COLS = 576
@@ -54,8 +58,9 @@ ROAD_CONDITIONS = ("urban", "highway")
 SHAPE_CONDITIONS = ("lightcurve", "curve", "merging")
 OCC_CONDITIONS = tuple(f"occ{i}" for i in range(7))
 CONDITION_WORDS = TIME_CONDITIONS + ROAD_CONDITIONS + SHAPE_CONDITIONS + OCC_CONDITIONS
-# Condition groups of the benchmark (benchmark.md "Aggregation"), in JSON order: the condition words, "normal" (a
+# Condition groups of the benchmark (docs/benchmark.md), in JSON order: the condition words, "normal" (a
 # test frame with none of the shape words) and "occ4-6" (occ4, occ5 or occ6 pooled).
+POOLED_OCCLUSIONS = ("occ4", "occ5", "occ6")
 CONDITION_GROUPS = (
     "daylight", "night", "urban", "highway", "normal", "lightcurve", "curve", "merging",
     *OCC_CONDITIONS, "occ4-6",
@@ -69,7 +74,7 @@ def condition_groups(conditions: Iterable[str]) -> list[str]:
         return []
     if not words & set(SHAPE_CONDITIONS):
         words.add("normal")
-    if words & {"occ4", "occ5", "occ6"}:
+    if words & set(POOLED_OCCLUSIONS):
         words.add("occ4-6")
     return [g for g in CONDITION_GROUPS if g in words]
 
@@ -88,3 +93,32 @@ LANE_COLOURS = (
     (0, 0, 255),  # 4 blue
     (160, 32, 240),  # 5 purple
 )
+
+# ---- The published labelling pipeline (docs/labelling-files.md).
+# The labelling tool's lane colours in OpenCV's BGR order, lanes 0..5 (annotation/src/gui_qt/mainframe.py): the
+# colours of bev_image_label. As RGB: red, orange, yellow, green, blue, pink-violet.
+TOOL_LANE_COLOURS_BGR = (
+    (36, 36, 255),
+    (0, 94, 255),
+    (54, 241, 255),
+    (22, 219, 29),
+    (255, 120, 36),
+    (255, 138, 201),
+)
+# What klane before the released form wrote into bev_image_label: RGB in the visualisation colours.
+LEGACY_LABEL_IMAGE_COLOURS_RGB = LANE_COLOURS
+# The pre-processor's ROI for the labelling images (PCL PassThrough, inclusive) and its view
+# (annotation/src/pc_pre_processor/src/pc_pre_processor.cpp).
+LABELLING_Z_RANGE = (-3.5, 0.5)
+VIEW_INTENSITY_MAX = 100.0  # intensity capped here; shown value v = floor(256 * I / 100), 255 at I = 100
+VIEW_RED_MIN = 10.0  # 10 <= I < 30: a red disc
+VIEW_GREEN_MIN = 30.0  # I >= 30: a green disc (below 10: a grey pixel)
+VIEW_RED_RADIUS = 2
+VIEW_GREEN_RADIUS = 1
+# The tool snaps a click within this many pixels of the image border onto the border's cell edge.
+BORDER_SNAP_PX = 8
+# The two forms of bev_image klane reads: the released float32 raster, and the RGB picture older klane wrote.
+BEV_IMAGE_RELEASED = "released"
+BEV_IMAGE_LEGACY_RGB = "klane-rgb"
+LABEL_IMAGE_RELEASED = "released"
+LABEL_IMAGE_LEGACY_RGB = "klane-rgb"

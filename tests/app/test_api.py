@@ -16,6 +16,9 @@ import klane.constants
 import klane.io
 import klane.labels
 from klane.app.palette import recolour_bev
+from klane.app.safety import AppError
+from klane.app.validate import check_conditions
+from klane.io.text import conditions_problem
 from tests.app.tree import CALIB, OTHER_LINE, TS, lane_polylines
 
 fastapi_testclient = pytest.importorskip("fastapi.testclient")
@@ -91,6 +94,7 @@ def test_info_counts(client):
     assert info["sequences"] == ["seq_1", "seq_2"]
     assert info["model"] is None
     assert len(info["lane_colours"]) == 6
+    assert info["grid"]["road_z_m"] == klane.constants.ROAD_Z_M  # the page draws lanes where klane.vis does
 
 
 @pytest.mark.parametrize(
@@ -111,6 +115,14 @@ def test_frame_filters(client, query, expected):
     body = client.get(f"/api/frames?{query}").json()
     assert [f["ts"] for f in body["frames"]] == expected
     assert body["total"] == len(expected)
+
+
+def test_normal_filter_follows_the_benchmark_rule(tree):
+    """The "normal" filter is klane.constants.condition_groups' group: a frame without any condition word (seq_1 loses its
+    description.txt) counts in no group, so it is not "normal" (the filter once said it was)."""
+    (tree / "train" / "seq_1" / "description.txt").unlink()
+    body = client_for(tree).get("/api/frames?cond=normal").json()
+    assert [f["ts"] for f in body["frames"]] == [TS["test_a"]]
 
 
 def test_frame_paging(client):
@@ -146,30 +158,48 @@ def decode_png(content: bytes) -> np.ndarray:
     return np.asarray(Image.open(io.BytesIO(content)).convert("RGB"))
 
 
-def test_bev_png_from_pickle_and_from_cloud(client, tree):
-    rec_a = klane.io.DatasetIndex(tree).frame(TS["train_a"])
+def test_bev_png_is_the_labelling_tools_view(client, tree):
+    """Default: the published tool's view drawn from the cloud; "grey": its grey levels; a frame without a cloud:
+    drawn from its released bev_image raster (approximate); an older klane RGB bev_image: shown as it is."""
+    rec = klane.io.DatasetIndex(tree).frame(TS["train_a"])
     res = client.get(f"/api/frames/{TS['train_a']}/bev.png")
     assert res.headers["content-type"] == "image/png"
-    shown = recolour_bev(klane.io.read_bev_image(rec_a.paths["bev_image"]))
-    np.testing.assert_array_equal(decode_png(res.content), shown)
-    rec_b = klane.io.DatasetIndex(tree).frame(TS["train_b"])  # no bev_image pickle: rendered from the cloud
-    img = decode_png(client.get(f"/api/frames/{TS['train_b']}/bev.png").content)
-    np.testing.assert_array_equal(img, recolour_bev(klane.bev.render_bev_image(klane.io.read_pcd(rec_b.paths["pc"]))))
-    assert img.shape == (1152, 576, 3) and img.any()
+    view = klane.bev.render_bev_image(klane.io.read_pcd(rec.paths["pc"]))
+    np.testing.assert_array_equal(decode_png(res.content), view)
+    green_disc = (view[..., 1] > 0) & (view[..., 0] == 0)
+    assert green_disc.sum() > 500 and (view[..., 0] > 0).any()  # paint as green discs, faint grey asphalt
+    grey = decode_png(client.get(f"/api/frames/{TS['train_a']}/bev.png?style=grey").content)
+    np.testing.assert_array_equal(grey, recolour_bev(view))
+    bad = client.get(f"/api/frames/{TS['train_a']}/bev.png?style=pink")
+    assert bad.status_code == 400 and "style 'pink'; choose from tool, grey" in bad.json()["detail"]
+    raster = klane.io.read_bev_image(rec.paths["bev_image"]).image
+    rec.paths["pc"].unlink()  # no cloud: the raster is all there is
+    nocloud = client_for(tree)
+    img = decode_png(nocloud.get(f"/api/frames/{TS['train_a']}/bev.png").content)
+    np.testing.assert_array_equal(img, klane.bev.render_bev_view_from_raster(raster))
+    old = np.zeros((1152, 576, 3), np.uint8)
+    old[100:110, 200:210] = (0, 255, 0)  # an older klane picture: flat band colours
+    rec.paths["bev_image"].write_bytes(__import__("pickle").dumps(old))
+    img = decode_png(client_for(tree).get(f"/api/frames/{TS['train_a']}/bev.png").content)
+    np.testing.assert_array_equal(img, old)
 
 
-def test_bev_palette_cannot_be_mistaken_for_lanes(client, tree):
-    """The K-Lane picture paints intensity bands red and green, exactly lanes 0 and 3: the app shows grey levels."""
-    rec = klane.io.DatasetIndex(tree).frame(TS["train_a"])
-    source = klane.io.read_bev_image(rec.paths["bev_image"])
-    lane_colours = [tuple(c) for c in klane.constants.LANE_COLOURS]
-    assert {tuple(c) for c in source.reshape(-1, 3)} & set(lane_colours)  # the source picture has lane colours
-    img = decode_png(client.get(f"/api/frames/{TS['train_a']}/bev.png").content)
+def test_grey_style_cannot_be_mistaken_for_lanes(client, tree):
+    """The tool's view paints intensity red and green, the colours of lanes 0 and 3: the grey style shows grey
+    levels only, and the legend of each style names its bands."""
+    lane_colours = {tuple(c) for c in klane.constants.LANE_COLOURS}
+    img = decode_png(client.get(f"/api/frames/{TS['train_a']}/bev.png?style=grey").content)
     shown = {tuple(int(v) for v in c) for c in np.unique(img.reshape(-1, 3), axis=0)}
-    assert not shown & set(lane_colours)
-    assert all(r == g == b for r, g, b in shown)  # grey levels only
-    bands = client.get("/api/info").json()["palette"]["bev_bands"]
-    assert len(bands) == 3 and {tuple(b["colour"]) for b in bands} >= shown - {(0, 0, 0)}
+    assert not shown & lane_colours and all(r == g == b for r, g, b in shown)
+    styles = client.get("/api/info").json()["palette"]["bev_styles"]
+    assert {tuple(b["to"]) for b in styles["grey"]["bands"]} >= shown - {(0, 0, 0)}
+    tool = styles["tool"]["bands"]
+    assert [b["label"] for b in tool] == [
+        "I < 10: grey pixel (asphalt)",
+        "10 \u2264 I < 30: red disc, radius 2 px",
+        "I \u2265 30: green disc, radius 1 px (paint)",
+    ]
+    assert tool[1]["to"] == [76, 0, 0] and tool[2]["to"] == [0, 255, 0]  # v = floor(2.56 I) at I = 30 and 100
 
 
 def test_camera_image(client, tree):
@@ -398,6 +428,28 @@ def test_conditions_update_one_line(client, tree):
 
 
 @pytest.mark.parametrize(
+    "words, lanes, editing_problem",
+    [
+        (("daylight", "night", "occ0"), 4, "conditions daylight and night exclude each other; choose one"),
+        (("urban", "highway", "occ1"), 4, "conditions urban and highway exclude each other; choose one"),
+        (("lightcurve", "curve", "occ2"), 4, "conditions lightcurve and curve exclude each other; choose one"),
+        (("urban", "occ0"), 13, "number of lanes 13 out of range; expected 0..12"),
+    ],
+)
+def test_conditions_rule_is_klane_io_s_read_and_edit(tmp_path, words, lanes, editing_problem):
+    """One rule: a file may hold what the published tool's check boxes allowed (klane reads it), klane's editor
+    writes at most one word of each exclusive group and at most 12 lanes (the app answers with the same text)."""
+    path = tmp_path / "description_frames_test.txt"
+    path.write_text(f"{TS['test_a']}, {lanes}, {', '.join(words)}")
+    assert klane.io.read_test_descriptions(path)[TS["test_a"]].conditions == words
+    assert conditions_problem(words, lanes) is None
+    assert conditions_problem(words, lanes, editing=True) == editing_problem
+    with pytest.raises(AppError) as err:
+        check_conditions(list(words), lanes)
+    assert err.value.message == editing_problem
+
+
+@pytest.mark.parametrize(
     "conditions, num_lanes, words",
     [
         (["daylight", "foggy", "occ0"], 4, "foggy"),
@@ -406,7 +458,8 @@ def test_conditions_update_one_line(client, tree):
         (["daylight", "night", "occ0"], 4, "exclude"),
         (["lightcurve", "curve", "occ0"], 4, "exclude"),
         (["occ0", "occ0"], 4, "repeated"),
-        (["occ0"], -1, "lane count"),
+        (["occ0"], -1, "number of lanes"),
+        (["occ0"], 13, "expected 0..12"),
     ],
 )
 def test_invalid_conditions_write_nothing(client, tree, conditions, num_lanes, words):
@@ -464,7 +517,8 @@ def test_symlink_out_of_root_refused(tree, tmp_path):
     client = client_for(tree)
     res = client.get(f"/api/frames/{TS['train_a']}/points.bin")
     assert res.status_code == 403 and "outside the data root" in res.json()["detail"]
-    assert client.get(f"/api/frames/{TS['train_a']}/bev.png").status_code == 200  # its pickle is inside
+    bev = client.get(f"/api/frames/{TS['train_a']}/bev.png")  # the view is drawn from the cloud
+    assert bev.status_code == 403 and "outside the data root" in bev.json()["detail"]
     body = client.get("/api/sequences/seq_3/calib")
     assert body.status_code == 403
     res = client.put("/api/sequences/seq_3/calib", json={"values": calib_values(), "base_version": "absent"})

@@ -5,7 +5,6 @@ flag, and an imported tree (relative OUT) opening in the app."""
 from __future__ import annotations
 
 import json
-import os
 
 import numpy as np
 import pytest
@@ -17,6 +16,7 @@ from klane.io.check import check_tree
 from klane.io.pickles import read_label
 from tests.app.test_api import client_for, lanes_json
 from tests.app.tree import TS, lane_polylines
+from tests.io import published_loaders
 
 FOUR_POINTS = {
     2: np.array([[2.5, 1.6], [15.0, 2.1], [30.0, 1.2], [44.0, 1.9]]),
@@ -30,37 +30,6 @@ def save(client, ts, lanes, unchanged=()):
     res = client.put(f"/api/frames/{ts}/label", json=body)
     assert res.status_code == 200, res.text
     return res.json()
-
-
-# -- the published loaders' view of a tree, restated from baseline/datasets/klane.py and avelane_vis.py ----------
-# Both list train/ (every entry is a sequence), each sequence's bev_tensor_label/ (every entry is a label, its ts
-# the text after the last "_" before the first ".") and the five data folders by name, and test/ (every entry a
-# label whose ts must be found among the sequences' bev_tensor/ files: list.index raises otherwise).
-
-DATA_TYPES = ("bev_image", "bev_image_label", "bev_tensor", "frontal_img", "pc")
-
-
-def _ts(name: str) -> str:
-    return name.split(".")[0].split("_")[-1]
-
-
-def published_train_labels(root) -> dict[str, str]:
-    out = {}
-    for seq in os.listdir(root / "train"):
-        for kind in DATA_TYPES:
-            os.listdir(root / "train" / seq / kind)  # raises on a missing folder, as the loaders do
-        for name in sorted(os.listdir(root / "train" / seq / "bev_tensor_label")):
-            out[_ts(name)] = str(root / "train" / seq / "bev_tensor_label" / name)
-    return out
-
-
-def published_test_labels(root) -> dict[str, str]:
-    tensors = [_ts(n) for seq in os.listdir(root / "train") for n in os.listdir(root / "train" / seq / "bev_tensor")]
-    out = {}
-    for name in sorted(os.listdir(root / "test")):
-        tensors.index(_ts(name))  # ValueError for an entry that is no frame's label
-        out[_ts(name)] = str(root / "test" / name)
-    return out
 
 
 def test_vertices_come_back_as_drawn(tree):
@@ -92,12 +61,17 @@ def test_the_published_loaders_still_load_a_tree_with_sidecars(synth_tree):
     for rec in frames.values():
         save(client, rec.ts, FOUR_POINTS)
         assert VX.vertices_path(synth_tree, rec.seq, rec.ts).is_file()
-    train, test = published_train_labels(synth_tree), published_test_labels(synth_tree)
-    assert sorted(train) == sorted(r.ts for r in index.frames if r.split == "train")
-    assert sorted(test) == sorted(r.ts for r in index.frames if r.split == "test")
-    for path in [*train.values(), *test.values()]:
-        assert read_label(path).shape == (144, 150)
-    np.testing.assert_array_equal(read_label(test[frames["test"].ts]), klane.labels.rasterize_polylines(FOUR_POINTS))
+    for split in ("train", "test"):
+        infos = published_loaders.data_infos(synth_tree, split)
+        assert sorted(str(i["bev_tensor_label"]) for i in infos) == sorted(
+            str(r.paths["label"]) for r in index.frames if r.split == split
+        )
+        items = published_loaders.load_every_frame(synth_tree, split)
+        assert len(items) == len(infos)
+    saved = next(
+        i for i in published_loaders.data_infos(synth_tree, "test") if frames["test"].ts in str(i["bev_tensor_label"])
+    )
+    np.testing.assert_array_equal(read_label(saved["bev_tensor_label"]), klane.labels.rasterize_polylines(FOUR_POINTS))
     report = check_tree(synth_tree, depth="quick")
     assert report.tree_problems == [] and report.broken == {}
     assert klane.io.DatasetIndex(synth_tree).problems == []

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 
+import numpy as np
 import pytest
 
 import klane.io as kio
@@ -41,7 +42,7 @@ def test_drive_imports_as_a_checkable_sequence(tmp_path, fmt):
     assert (read_sensor(seq).points_per_frame, read_sensor(seq).camera_size) == (96, (64, 40))
     report = check_tree(tmp_path / "out", depth="deep")
     assert report.ok, report.render()
-    assert not (tmp_path / "out/.klane-import-seq_1").exists()
+    assert [p.name for p in (tmp_path / "out").iterdir() if p.name.startswith(".")] == []  # no staging folder left
     # the pcd holds the cloud's own point count and the header the recorder writes
     head = (seq / "pc" / f"pc_{ts_of(100 * NS)}.pcd").read_bytes().split(b"\n")[:11]
     assert head[2:10] == [
@@ -68,7 +69,8 @@ def test_derived_files_equal_a_rederivation_from_the_written_pcd(tmp_path, pcd_f
     pillars, indices = kio.read_pillars(record.paths["bev_tensor"])
     want_p, want_i = bev.pillarize(points)
     assert (pillars == want_p).all() and (indices == want_i).all()
-    assert (kio.read_bev_image(record.paths["bev_image"]) == bev.render_bev_image(points)).all()
+    image, form = kio.read_bev_image(record.paths["bev_image"])
+    assert form == "released" and np.array_equal(image, bev.bev_image_raster(points))
 
 
 def test_missing_topics_name_what_the_bag_has(tmp_path):

@@ -158,7 +158,7 @@ def test_cli_synth(tmp_path, capsys):
 
 def test_derived_files_match_the_point_cloud(tree, tmp_path):
     """bev_tensor and bev_image equal what klane.bev derives from the written .pcd (ascii and binary)."""
-    from klane.bev import pillarize, render_bev_image
+    from klane.bev import bev_image_raster, pillarize
     from klane.io import DatasetIndex, read_bev_image, read_pcd, read_pillars
 
     bin_tree = generate(tmp_path / "bin", frames=1, seed=7, preset="small", camera=False, pcd_format="binary")
@@ -169,7 +169,8 @@ def test_derived_files_match_the_point_cloud(tree, tmp_path):
         pillars, indices = read_pillars(rec.paths["bev_tensor"])
         p, i = pillarize(pts)
         assert np.array_equal(p.reshape(pillars.shape), pillars) and np.array_equal(i.reshape(indices.shape), indices)
-        assert np.array_equal(render_bev_image(pts), read_bev_image(rec.paths["bev_image"]))
+        image, form = read_bev_image(rec.paths["bev_image"])
+        assert form == "released" and image.dtype == np.float32 and np.array_equal(bev_image_raster(pts), image)
 
 
 def test_manifest_lists_every_file_and_is_complete(tree):
@@ -194,3 +195,20 @@ def test_vlp32_tree_has_sensor_files_and_passes_check(tmp_path):
         spec = read_sensor(seq)
         assert spec.points_per_frame == SENSORS["vlp-32"].num_points and spec.camera_size is None
     assert main(["check", str(out), "--deep", "--no-progress"]) == 0
+
+
+def test_labels_are_the_tools_counting_of_their_label_images(tree):
+    """The published tool's counting over each bev_image_label gives its bev_tensor_label, and the published
+    loaders (restated) load every frame."""
+    from klane.io import DatasetIndex, label_image_form, read_bev_image_label, read_label
+    from klane.labels import count_label_image
+    from tests.io.published_loaders import load_every_frame
+
+    labelled = [r for r in DatasetIndex(tree).frames if r.has("label")]
+    assert labelled
+    for rec in labelled:
+        image = read_bev_image_label(rec.paths["bev_image_label"])
+        assert label_image_form(image) == "released" and image.any()
+        np.testing.assert_array_equal(count_label_image(image), read_label(rec.paths["label"]))
+    items = load_every_frame(tree, "train") + load_every_frame(tree, "test")
+    assert len(items) == len(labelled)

@@ -15,7 +15,8 @@ from klane.vis import draw_lanes_on_camera, lane_colour, overlay_grid, save_png
 
 
 def calib(**kw):
-    values = dict(fx=1000.0, fy=1000.0, px=960.0, py=600.0, roll=0.0, pitch=0.0, yaw=0.0, x=0.0, y=0.0, z=0.0)
+    values = {"fx": 1000.0, "fy": 1000.0, "px": 960.0, "py": 600.0, "roll": 0.0, "pitch": 0.0, "yaw": 0.0, "x": 0.0}
+    values |= {"y": 0.0, "z": 0.0}
     values.update(kw)
     return Calibration(**values)
 
@@ -28,7 +29,7 @@ def test_project_identity_hand_computed():
 
 
 def test_project_translation_and_rotation_order():
-    uv, valid = project_to_image(calib(x=1.0, y=0.5), np.array([[9.0, 0.0, 0.0]]))
+    uv, _ = project_to_image(calib(x=1.0, y=0.5), np.array([[9.0, 0.0, 0.0]]))
     np.testing.assert_allclose(uv[0], [910.0, 600.0])  # p_c = (10, 0.5, 0)
     # R = Rz(yaw) Ry(pitch) Rx(roll): roll 90 takes (0, 1, 0) to (0, 0, 1), yaw 90 keeps it there.
     # (The other order, Rx Rz, would give (-1, 0, 0).)
@@ -87,3 +88,20 @@ def test_draw_lanes_on_camera_line_and_dots(tmp_path):
 def test_no_torch_import():
     code = "import sys, klane.vis, klane.geometry.camera; assert 'torch' not in sys.modules"
     subprocess.run([sys.executable, "-c", code], check=True)
+
+
+def test_lanes_are_drawn_at_the_one_road_height():
+    """klane.constants.ROAD_Z_M (the published devkit's z_fix_label, -1.5 m) is the road height every camera drawing
+    and the app's page (tests/app) use: a polyline drawn at the default lands where a point at that height projects."""
+    import klane.constants as C
+    from klane.vis import draw_grid_on_camera
+
+    assert C.ROAD_Z_M == -1.5
+    img = np.zeros((1200, 1920, 3), np.uint8)
+    line = {2: np.array([[10.0, 1.0], [20.0, 1.0]])}
+    drawn = draw_lanes_on_camera(img, calib(), line, style="line")
+    assert np.array_equal(drawn, draw_lanes_on_camera(img, calib(), line, z=C.ROAD_Z_M, style="line"))
+    assert not np.array_equal(drawn, draw_lanes_on_camera(img, calib(), line, z=-1.55, style="line"))
+    grid = np.full((C.GRID_ROWS, C.GRID_COLS), C.BACKGROUND, np.uint8)
+    grid[60:100, 60] = 2
+    assert np.array_equal(draw_grid_on_camera(img, calib(), grid), draw_grid_on_camera(img, calib(), grid, z=-1.5))

@@ -2,20 +2,14 @@
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
 from klane import constants as C
 from klane.app.safety import AppError
+from klane.geometry.camera import Calibration
+from klane.io.text import conditions_problem
 
-CALIB_FIELDS = ("fx", "fy", "px", "py", "roll", "pitch", "yaw", "x", "y", "z")
 MAX_POINTS_PER_LANE = 4000
-# Plausible values (a 1e300 focal length is finite but nonsense): (low, high, unit) per field.
-CALIB_RANGES = {k: (0.0, 1e5, "px") for k in ("fx", "fy")}
-CALIB_RANGES.update({k: (-1e5, 1e5, "px") for k in ("px", "py")})
-CALIB_RANGES.update({k: (-180.0, 180.0, "deg") for k in ("roll", "pitch", "yaw")})
-CALIB_RANGES.update({k: (-100.0, 100.0, "m") for k in ("x", "y", "z")})
 
 
 def parse_lanes(lanes: dict[str, list[list[float]]]) -> dict[int, np.ndarray]:
@@ -49,38 +43,19 @@ def parse_lanes(lanes: dict[str, list[list[float]]]) -> dict[int, np.ndarray]:
 
 
 def check_conditions(words: list[str], num_lanes: int) -> tuple[str, ...]:
-    for w in words:
-        if w not in C.CONDITION_WORDS:
-            raise AppError(400, f"unknown condition word {w!r}; expected words from {', '.join(C.CONDITION_WORDS)}")
-    if len(set(words)) != len(words):
-        raise AppError(400, f"condition words repeated: {words}")
-    for group in (C.TIME_CONDITIONS, C.ROAD_CONDITIONS, ("lightcurve", "curve")):
-        both = [w for w in words if w in group]
-        if len(both) > 1:
-            raise AppError(400, f"conditions {' and '.join(both)} exclude each other; choose one")
-    occ = [w for w in words if w in C.OCC_CONDITIONS]
-    if len(occ) != 1:
-        raise AppError(400, f"exactly one of occ0..occ6 is required, got {occ or 'none'}")
-    if not 0 <= num_lanes <= 2 * C.NUM_LANES:
-        raise AppError(400, f"lane count {num_lanes} out of range; expected 0..{2 * C.NUM_LANES}")
+    """The words in vocabulary order, when klane.io.text's editing rule holds (a 400 naming the problem if not)."""
+    problem = conditions_problem(words, num_lanes, editing=True)
+    if problem:
+        raise AppError(400, problem)
     return tuple(w for w in C.CONDITION_WORDS if w in words)
 
 
-def check_calib(values: dict[str, float]) -> dict[str, float]:
-    missing = [k for k in CALIB_FIELDS if k not in values]
-    extra = [k for k in values if k not in CALIB_FIELDS]
-    if missing or extra:
-        raise AppError(400, f"calibration needs exactly {', '.join(CALIB_FIELDS)}; missing {missing}, unknown {extra}")
-    for k in CALIB_FIELDS:
-        value = values[k]
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-            raise AppError(400, f"calibration {k} = {value!r} is not a finite number")
-        lo, hi, unit = CALIB_RANGES[k]
-        if k in ("fx", "fy") and value <= 0:
-            raise AppError(400, f"calibration {k} = {value} must be positive (pixels)")
-        if not lo <= value <= hi:
-            raise AppError(400, f"calibration {k} = {value} {unit} out of range; expected {lo:g} .. {hi:g} {unit}")
-    return {k: float(values[k]) for k in CALIB_FIELDS}
+def check_calib(values: dict[str, float]) -> Calibration:
+    """The edited calibration, when klane.geometry.camera.Calibration.from_values accepts it (a 400 if not)."""
+    try:
+        return Calibration.from_values(values)
+    except ValueError as exc:
+        raise AppError(400, str(exc)) from None
 
 
 def check_unchanged(lanes: list[int]) -> list[int]:

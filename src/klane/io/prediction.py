@@ -1,4 +1,4 @@
-"""Predictions: the decode rule of benchmark.md (written once, used everywhere) and the prediction file format.
+"""Predictions: the decode rule of the benchmark (docs/benchmark.md) (written once, used everywhere) and the prediction file format.
 
 A prediction is ``{"conf": (144, 144) float32 probability, "cls": (144, 144) uint8 lane ids 0..5 / 255[,
 "cls_logits": (7, 144, 144) float32, background last]}``, label orientation. The decode rule:
@@ -32,7 +32,7 @@ __all__ = [
     "write_prediction",
 ]
 
-CONF_THRESHOLD = 0.5  # benchmark.md: a cell is a lane cell when conf > 0.5
+CONF_THRESHOLD = 0.5  # docs/benchmark.md: a cell is a lane cell when conf > 0.5
 
 _SHAPE = (C.GRID_ROWS, C.GRID_COLS)
 _LOGITS_SHAPE = (C.NUM_CLASSES, *_SHAPE)
@@ -56,12 +56,13 @@ def lane_ids(conf, cls) -> np.ndarray:
     return np.where(lane_cells(conf), np.asarray(cls, np.uint8), np.uint8(C.BACKGROUND)).astype(np.uint8)
 
 
-def decode(conf_prob, cls_logits=None) -> dict[str, np.ndarray]:
-    """Network output -> the benchmark's maps (benchmark.md), all (144, 144) uint8.
+def decode(conf_prob, cls_logits=None, cls_idx=None) -> dict[str, np.ndarray]:
+    """Network output -> the benchmark's maps (docs/benchmark.md), all (144, 144) uint8.
 
     Args:
         conf_prob: (144, 144) lane probability (after sigmoid).
         cls_logits: optional (7, 144, 144) class scores, background last.
+        cls_idx: optional ``class_ids(cls_logits)`` when the caller decoded them already (used as given).
 
     Returns:
         {"conf_pred": conf > 0.5 as 0/1} plus, with logits, "cls_idx" (argmax, background -> 255),
@@ -75,7 +76,7 @@ def decode(conf_prob, cls_logits=None) -> dict[str, np.ndarray]:
         cls_logits = np.asarray(cls_logits)
         if cls_logits.shape != _LOGITS_SHAPE:
             raise ValueError(f"cls_logits has shape {cls_logits.shape}, expected {_LOGITS_SHAPE}")
-        idx = class_ids(cls_logits)
+        idx = class_ids(cls_logits) if cls_idx is None else np.asarray(cls_idx, np.uint8)
         out["cls_idx"] = idx
         out["conf_by_cls"] = (idx != C.BACKGROUND).astype(np.uint8)
         out["conf_cls_idx"] = lane_ids(conf_prob, idx)

@@ -38,13 +38,9 @@ def _parse_filter(cond: str) -> list[str]:
 
 
 def _matches(words: tuple[str, ...], wanted: list[str]) -> bool:
-    for w in wanted:
-        if w == "normal":
-            if any(s in words for s in C.SHAPE_CONDITIONS):
-                return False
-        elif w not in words:
-            return False
-    return True
+    """Whether a frame with ``words`` counts in every wanted group, by the benchmark's rule (a frame without words
+    is in no group, so not "normal")."""
+    return set(wanted) <= set(C.condition_groups(words))
 
 
 def filtered_frames(state: AppState, split: str = "", seq: str = "", cond: str = "") -> list:
@@ -105,8 +101,8 @@ def frame(ts: str, state: StateDep) -> dict:
 
 
 @router.get("/{ts}/bev.png")
-def bev_png(ts: str, state: StateDep) -> Response:
-    return Response(reading.bev_png(state, state.record(ts)), media_type="image/png")
+def bev_png(ts: str, state: StateDep, style: str = "tool") -> Response:
+    return Response(reading.bev_png(state, state.record(ts), style), media_type="image/png")
 
 
 @router.get("/{ts}/camera.jpg")

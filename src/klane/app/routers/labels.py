@@ -16,6 +16,7 @@ from klane.app import reading
 from klane.app import validate as V
 from klane.app.editing import editable_polylines, merge_unchanged
 from klane.app.safety import AppError, check_inside, check_version, check_writable_target, file_version
+from klane.app.saving import save_label_files
 from klane.app.state import StateDep
 from klane.geometry import labels as L
 from klane.io import vertices as VX
@@ -56,7 +57,9 @@ def _label_to_save(state, paths: dict, polylines: dict, unchanged: list[int]) ->
         image_path = paths["bev_image_label"]
         old_image = None
         if image_path.exists():
-            old_image = klane.io.read_bev_image_label(check_inside(state.root_real, image_path, state.root))
+            old_image = _released_label_image(
+                klane.io.read_bev_image_label(check_inside(state.root_real, image_path, state.root)), image_path
+            )
     except FileNotFoundError:
         raise AppError(400, f"lanes {unchanged} are named unchanged but the frame has no label yet") from None
     except ValueError as exc:
@@ -65,6 +68,16 @@ def _label_to_save(state, paths: dict, polylines: dict, unchanged: list[int]) ->
     if missing:
         raise AppError(400, f"lanes {missing} are named unchanged but are not in the current label")
     return merge_unchanged(polylines, unchanged, old, old_image)
+
+
+def _released_label_image(image: np.ndarray, path) -> np.ndarray | None:
+    """The current label image in the released palette: older klane colours remapped (klane upgrade's rule); None
+    (unchanged lanes then keep their cells from the label) when it holds colours of neither palette."""
+    try:
+        return klane.io.upgrade_label_image(image)
+    except ValueError:
+        log.warning("%s: colours of neither lane palette; unchanged lanes keep their cells from the label", path)
+        return None
 
 
 def _read_label(state, paths: dict) -> np.ndarray:
@@ -132,17 +145,11 @@ def warm_label(state, rec) -> None:
     frame_polylines(state, rec)
 
 
-def _write_vertices(state, rec, paths: dict, polylines: dict) -> str | None:
-    """Keep the labeller's vertices beside the label just written (klane.io.vertices); returns the sidecar's name.
-    Not fatal when it fails: the label is saved, and a sidecar that does not match the label is never used."""
-    try:
-        sidecar = check_writable_target(state.root_real, VX.vertices_path(state.root, rec.seq, rec.ts), state.root)
-        lanes = {k: np.asarray(v).tolist() for k, v in polylines.items()}
-        VX.write_vertices(sidecar, rec.ts, lanes, paths["label"].read_bytes())
-    except (AppError, OSError) as exc:
-        log.warning("frame %s: label saved, its vertices not kept: %s", rec.ts, getattr(exc, "message", exc))
-        return None
-    return state.rel(sidecar)
+def _vertices_target(state, rec, polylines: dict) -> tuple:
+    """The labeller's vertices to keep beside the label (klane.io.vertices): (sidecar, ts, lanes) for
+    saving.save_label_files, which writes them with the label pickle and image, all or none."""
+    sidecar = check_writable_target(state.root_real, VX.vertices_path(state.root, rec.seq, rec.ts), state.root)
+    return sidecar, rec.ts, {k: np.asarray(v).tolist() for k, v in polylines.items()}
 
 
 @router.get("/frames/{ts}/label")
@@ -178,14 +185,13 @@ def save_label(ts: str, body: LabelBody, state: StateDep) -> dict:
         paths = state.write_paths(rec)
         for key in ("label", "bev_image_label"):
             check_writable_target(state.root_real, paths[key], state.root)
+        vertices = _vertices_target(state, rec, polylines)
         check_version(f"label of frame {ts}", body.base_version, reading.label_version(paths))
         lab, image = _label_to_save(state, paths, polylines, unchanged)
         try:
-            klane.io.write_label(paths["label"], lab, overwrite=paths["label"].exists())
-            klane.io.write_bev_image_label(paths["bev_image_label"], image, overwrite=paths["bev_image_label"].exists())
-        except FileExistsError as exc:  # another process created it between our check and the write
+            save_label_files(paths, lab, image, vertices)  # all or none, the labeller's vertices with them
+        except FileExistsError as exc:  # another writer (not a klane app) created it between our check and the write
             raise AppError(409, f"{exc} (nothing overwritten; reload the frame)") from None
-        sidecar = _write_vertices(state, rec, paths, polylines)  # one more file beside the two (issue 19)
         version = reading.label_version(paths)
         present = dict(rec.paths, label=paths["label"], bev_image_label=paths["bev_image_label"])
         split = rec.split if rec.split in C.LABELLED_SPLITS else "train"
@@ -195,6 +201,6 @@ def save_label(ts: str, body: LabelBody, state: StateDep) -> dict:
     return {
         "version": version,
         "written": [state.rel(paths["label"]), state.rel(paths["bev_image_label"])],
-        "vertices": sidecar,
+        "vertices": state.rel(vertices[0]),
         "lanes": sorted(polylines),
     }

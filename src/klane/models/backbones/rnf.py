@@ -7,7 +7,7 @@ downsampling factor; a 1x1 conv where there is none) and the five are concatenat
 sum(widths) = 768 channels for the head.
 
 Depth = 3x3 conv layers of the stages: 5 stage convs + 2 per residual block. The spec's depths map to residual
-blocks per stage as RNF_BLOCKS below: 23 = (1, 2, 2, 2, 2) as written in models.md, 13 = (1, 1, 1, 1, 0);
+blocks per stage as RNF_BLOCKS below: 23 = (1, 2, 2, 2, 2) as the published architecture describes, 13 = (1, 1, 1, 1, 0);
 8 (odd, so not reachable as 5 + 2k) is taken as (1, 0, 0, 0, 0), i.e. 7 stage convs + the FPN.
 """
 
@@ -62,13 +62,7 @@ class Stage(nn.Module):
 class RNF(nn.Module):
     """(B, C, H, W) -> (B, sum(widths), H, W). ``kind``: "s" strided, "d" dilated, "c" strided + CBAM."""
 
-    def __init__(
-        self,
-        in_channels: int = 64,
-        kind: str = "s",
-        blocks: tuple[int, ...] = (1, 2, 2, 2, 2),
-        widths: tuple[int, ...] = (64, 64, 128, 256, 256),
-    ):
+    def __init__(self, *, in_channels: int, kind: str, blocks: tuple[int, ...], widths: tuple[int, ...]):
         super().__init__()
         if kind not in RNF_KINDS:
             raise ValueError(f"unknown RNF kind {kind!r}; choose from {list(RNF_KINDS)}")
