@@ -17,7 +17,7 @@ from tests.app.test_browser_round2 import first_cell, goto, open_app
 from tests.app.test_labelling_api import FixedLanes
 from tests.app.tree import TS
 
-pytestmark = [pytest.mark.browser, pytest.mark.slow]
+pytestmark = pytest.mark.browser  # the ones over ~2 s on a quiet machine are marked slow as well
 
 
 def lanes(pg) -> dict[str, list]:
@@ -61,6 +61,7 @@ def record_dialogs(pg) -> list[str]:
 # -- starting points ------------------------------------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_an_unlabelled_frame_starts_from_the_previous_labelled_frame(browser, tree):
     with open_app(browser, tree) as pg:
         dialogs = record_dialogs(pg)
@@ -154,6 +155,7 @@ def test_1_a_click_near_another_lanes_point_extends_the_selected_lane(browser, t
         assert lanes(pg)["1"] == lane1 and len(lanes(pg)["2"]) == 4
 
 
+@pytest.mark.slow
 def test_2_the_history_stays_inside_the_sidebar(browser, tree):
     with open_app(browser, tree) as pg:
         for ts in [*TS.values(), *TS.values(), *TS.values()]:
@@ -186,6 +188,7 @@ def test_3_shortcuts_work_after_a_checkbox_or_a_dropdown(browser, tree):
         assert not pg.is_checked("#noline-3")
 
 
+@pytest.mark.slow
 def test_5_a_save_conflict_offers_the_other_save_or_mine_over_it(browser, tree):
     with open_app(browser, tree) as pg:
         other = pg.context.new_page()
