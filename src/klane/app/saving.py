@@ -4,7 +4,8 @@ none, what a full or read-only disk answers, and the temp files a killed app lef
 - :class:`TreeWriteLock`: a save's version check and its writes happen under an exclusive ``flock`` on the data
   root folder itself (and a thread lock; no lock file is created in the tree), so two app processes on one tree
   never both accept a save on the same version: the second gets 409.
-- :func:`save_label_files`: the files of one label save (label pickle, label image), written together;
+- :func:`save_label_files`: the files of one label save (label pickle, label image and the labeller's vertices,
+  klane.io.vertices), written together;
   :func:`replace_with_backup`: a file and the numbered backup of its previous bytes, together (calibration,
   descriptions).
 - :func:`disk_error`: a full or read-only disk as a JSON detail naming the file (507 / 403), not a bare 500.
@@ -27,6 +28,7 @@ from typing import Self
 import klane.io
 from klane.app.safety import AppError, relative_name
 from klane.atomic import TEMP_NAME, atomic_write_bytes, next_backup_path, write_together
+from klane.io import vertices as VX
 
 log = logging.getLogger(__name__)
 
@@ -34,7 +36,7 @@ LOCK_WAIT_S = 10.0  # the longest a save waits for another app's save on the sam
 _FULL = {errno.ENOSPC, errno.EDQUOT, errno.EFBIG}
 _READ_ONLY = {errno.EROFS, errno.EACCES, errno.EPERM}
 # The files the app writes, by the start of their name (their temp files start with "." and one of these).
-_APP_FILES = ("bev_tensor_label_", "bev_image_label_", "calib_seq.txt", "description_frames_test.txt")
+_APP_FILES = ("bev_tensor_label_", "bev_image_label_", "calib_seq.txt", "description_frames_test.txt", "vertices_")
 
 
 class TreeWriteLock:
@@ -84,28 +86,38 @@ class TreeWriteLock:
                 return None
 
 
-def save_label_files(paths: dict, label, image) -> list[Path]:
-    """Write the files of one label save together (all or none): the label pickle and the label image.
+def save_label_files(paths: dict, label, image, vertices: tuple[Path, str, dict] | None = None) -> list[Path]:
+    """Write the files of one label save together (all or none): the label pickle, the label image and, when
+    given, the labeller's vertices (klane.io.vertices: tied to the label pickle's bytes).
 
     Args:
         paths: the frame's paths (``klane.io.frame_paths``): "label" and "bev_image_label" are written.
         label: (144, 150) uint8, checked by ``klane.io.write_label``.
         image: (1152, 576, 3) uint8 label image.
+        vertices: (sidecar path, ts, lane id -> [[x, y], ...] metres) or None.
 
     Raises:
         FileExistsError: a file the save creates appeared meanwhile (nothing written).
         OSError: a full or read-only disk, naming the file (nothing written).
     """
-    return write_together(
-        [
-            (paths["label"], lambda p: klane.io.write_label(p, label, overwrite=True), not paths["label"].exists()),
-            (
-                paths["bev_image_label"],
-                lambda p: klane.io.write_bev_image_label(p, image, overwrite=True),
-                not paths["bev_image_label"].exists(),
-            ),
-        ]
-    )
+    label_temp: list[Path] = []  # where write_together put the label: the vertices name its bytes
+
+    def write_label(p: Path) -> None:
+        klane.io.write_label(p, label, overwrite=True)
+        label_temp.append(Path(p))
+
+    writes = [
+        (paths["label"], write_label, not paths["label"].exists()),
+        (
+            paths["bev_image_label"],
+            lambda p: klane.io.write_bev_image_label(p, image, overwrite=True),
+            not paths["bev_image_label"].exists(),
+        ),
+    ]
+    if vertices is not None:
+        path, ts, lanes = vertices
+        writes.append((path, lambda p: VX.write_vertices(p, ts, lanes, label_temp[-1].read_bytes()), False))
+    return write_together(writes)
 
 
 def replace_with_backup(path: Path, write, max_tries: int = 100) -> Path | None:
@@ -142,7 +154,7 @@ def remove_stale_temps(root: Path) -> list[Path]:
     and label-image folders); returns what was removed. Only plain files named ``.<app file>...<8>.tmp``."""
     folders = [root, root / "test"]
     for seq in sorted((root / "train").glob("seq_*")) if (root / "train").is_dir() else []:
-        folders += [seq, seq / "bev_tensor_label", seq / "bev_image_label"]
+        folders += [seq, seq / "bev_tensor_label", seq / "bev_image_label", seq / VX.FOLDER]
     removed = []
     for folder in folders:
         try:

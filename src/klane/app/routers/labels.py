@@ -15,10 +15,11 @@ from klane import constants as C
 from klane.app import reading
 from klane.app import validate as V
 from klane.app.editing import editable_polylines, merge_unchanged
-from klane.app.safety import AppError, check_inside, check_version, check_writable_target
+from klane.app.safety import AppError, check_inside, check_version, check_writable_target, file_version
 from klane.app.saving import save_label_files
 from klane.app.state import StateDep
 from klane.geometry import labels as L
+from klane.io import vertices as VX
 
 log = logging.getLogger(__name__)
 
@@ -97,11 +98,58 @@ def _editable(state, version: str, lab: np.ndarray) -> tuple[dict, list[int]]:
     return hit
 
 
+def _saved_vertices(state, rec, paths: dict, version: str, lab: np.ndarray) -> tuple[dict, list[int]] | None:
+    """The labeller's own vertices of the label (klane.io.vertices) for the lanes it holds, and which of them give
+    back exactly their cells; None when the frame has no sidecar for this version of the label."""
+    if not rec.seq:
+        return None
+    sidecar = check_inside(state.root_real, VX.vertices_path(state.root, rec.seq, rec.ts), state.root)
+    key = ("vertices", file_version(sidecar), version)
+    hit = state.edit_cache.get(key)
+    if hit is None:
+        try:
+            lanes = VX.read_vertices(sidecar, paths["label"].read_bytes())
+        except ValueError as exc:
+            log.warning("%s", exc)  # a broken sidecar only costs the labeller's vertices: the lanes are refitted
+            lanes = None
+        grid = L.grid_of(lab)
+        present = {int(k) for k in np.unique(grid) if k < C.NUM_LANES}
+        if lanes is None or set(lanes) != present:
+            hit = (None,)
+        else:
+            drawn = {k: np.asarray(v) for k, v in lanes.items()}
+            exact = [k for k in sorted(drawn) if np.array_equal(L.grid_of(L.rasterize_polylines({k: drawn[k]})) == k, grid == k)]  # fmt: skip
+            hit = (_polylines_json(drawn), exact)
+        state.edit_cache.put(key, hit)
+    return None if hit[0] is None else hit
+
+
+def frame_polylines(state, rec, version: str | None = None) -> tuple[np.ndarray, dict, list[int], str] | None:
+    """A labelled frame's label and its lanes as the editor opens them: the labeller's saved vertices when kept,
+    else polylines fitted to the cells; with the exact lanes and where the vertices came from ("saved" or
+    "fitted"). None when the frame has no label. ``version``: the label's (reading.label_version), if known."""
+    paths = state.write_paths(rec)
+    if not paths["label"].exists():
+        return None
+    version = version or reading.label_version(paths)
+    lab = _read_label(state, paths)
+    saved = _saved_vertices(state, rec, paths, version, lab)
+    if saved is not None:
+        return lab, saved[0], saved[1], "saved"
+    polylines, exact = _editable(state, version, lab)
+    return lab, polylines, exact, "fitted"
+
+
 def warm_label(state, rec) -> None:
     """Fill the editable-polyline cache of a frame the page may show next (:meth:`AppState.prefetch`)."""
-    paths = state.write_paths(rec)
-    if paths["label"].exists():
-        _editable(state, reading.label_version(paths), _read_label(state, paths))
+    frame_polylines(state, rec)
+
+
+def _vertices_target(state, rec, polylines: dict) -> tuple:
+    """The labeller's vertices to keep beside the label (klane.io.vertices): (sidecar, ts, lanes) for
+    saving.save_label_files, which writes them with the label pickle and image, all or none."""
+    sidecar = check_writable_target(state.root_real, VX.vertices_path(state.root, rec.seq, rec.ts), state.root)
+    return sidecar, rec.ts, {k: np.asarray(v).tolist() for k, v in polylines.items()}
 
 
 @router.get("/frames/{ts}/label")
@@ -110,11 +158,13 @@ def label(ts: str, state: StateDep) -> JSONResponse:
     paths = state.write_paths(rec)
     version = reading.label_version(paths)
     body = {"ts": ts, "exists": False, "version": version, "label": None, "polylines": {}, "exact_lanes": []}
-    body["path"] = state.rel(paths["label"])
-    if paths["label"].exists():
-        lab = _read_label(state, paths)
-        polylines, exact = _editable(state, version, lab)
-        body.update(exists=True, label=lab.reshape(-1).tolist(), polylines=polylines, exact_lanes=exact)
+    body.update(path=state.rel(paths["label"]), vertices=None)
+    lanes = frame_polylines(state, rec, version)
+    if lanes is not None:
+        lab, polylines, exact, source = lanes
+        body.update(
+            exists=True, label=lab.reshape(-1).tolist(), polylines=polylines, exact_lanes=exact, vertices=source
+        )
     return JSONResponse(body, headers={"ETag": f'"{version}"'})
 
 
@@ -135,10 +185,11 @@ def save_label(ts: str, body: LabelBody, state: StateDep) -> dict:
         paths = state.write_paths(rec)
         for key in ("label", "bev_image_label"):
             check_writable_target(state.root_real, paths[key], state.root)
+        vertices = _vertices_target(state, rec, polylines)
         check_version(f"label of frame {ts}", body.base_version, reading.label_version(paths))
         lab, image = _label_to_save(state, paths, polylines, unchanged)
         try:
-            save_label_files(paths, lab, image)  # all or none
+            save_label_files(paths, lab, image, vertices)  # all or none, the labeller's vertices with them
         except FileExistsError as exc:  # another writer (not a klane app) created it between our check and the write
             raise AppError(409, f"{exc} (nothing overwritten; reload the frame)") from None
         version = reading.label_version(paths)
@@ -150,5 +201,6 @@ def save_label(ts: str, body: LabelBody, state: StateDep) -> dict:
     return {
         "version": version,
         "written": [state.rel(paths["label"]), state.rel(paths["bev_image_label"])],
+        "vertices": state.rel(vertices[0]),
         "lanes": sorted(polylines),
     }
