@@ -13,6 +13,7 @@ from klane.cli import main
 from klane.io.check import check_tree
 from klane.io.sensor import read_sensor
 from tests.bag.bags import NS, drive, make_jpeg, make_points, ts_of, write_bag
+from tests.io import published_loaders
 
 CONFIG = ImportConfig(conditions=("highway", "night"))
 
@@ -43,6 +44,11 @@ def test_drive_imports_as_a_checkable_sequence(tmp_path, fmt):
     report = check_tree(tmp_path / "out", depth="deep")
     assert report.ok, report.render()
     assert [p.name for p in (tmp_path / "out").iterdir() if p.name.startswith(".")] == []  # no staging folder left
+    # the published loaders open description_frames_test.txt even for an empty test split: klane writes it (listed)
+    assert (tmp_path / "out/description_frames_test.txt").read_bytes() == b""
+    assert "description_frames_test.txt" in kio.read_manifest(tmp_path / "out").files
+    assert published_loaders.data_infos(tmp_path / "out", "test") == []
+    assert len(published_loaders.data_infos(tmp_path / "out", "train")) == 0  # nothing labelled yet
     # the pcd holds the cloud's own point count and the header the recorder writes
     head = (seq / "pc" / f"pc_{ts_of(100 * NS)}.pcd").read_bytes().split(b"\n")[:11]
     assert head[2:10] == [
@@ -190,7 +196,9 @@ def test_append_adds_a_sequence_and_never_overwrites(tmp_path):
     assert all(after[k] == v for k, v in before.items() if k != kio.MANIFEST_NAME)
     manifest = kio.read_manifest(tmp_path / "out")
     assert manifest.complete and manifest.not_written_by_klane() == []
-    assert {rel.split("/")[1] for rel in manifest.files} == {"seq_1", "seq_2"}
+    sequences = {rel.split("/")[1] for rel in manifest.files if rel.startswith("train/")}
+    assert sequences == {"seq_1", "seq_2"} and set(manifest.files) - {"description_frames_test.txt"} == {
+        rel for rel in manifest.files if rel.startswith("train/")}  # fmt: skip
     # the same bag again: every frame's time string is taken, so nothing is imported and nothing changes
     with pytest.raises(ValueError, match=r"no frame imported .*3 duplicate stamp"):
         import_bag(second, tmp_path / "out", ImportConfig(conditions=("urban",), append=True))

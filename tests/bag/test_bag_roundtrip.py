@@ -43,7 +43,8 @@ def test_round_trip_is_byte_identical(sim_tree, tmp_path, fmt):
     assert report.ok, report.render()
     manifest = kio.read_manifest(tmp_path / "back")
     assert manifest.complete and manifest.not_written_by_klane() == []
-    assert len(manifest.files) == 2 * 4 + 3  # pc, bev_tensor, bev_image, frontal_img a frame; 3 sequence files
+    # pc, bev_tensor, bev_image, frontal_img a frame; 3 sequence files; the (empty) description_frames_test.txt
+    assert len(manifest.files) == 2 * 4 + 3 + 1
 
 
 @pytest.mark.parametrize("storage", ["ros2-mcap", "ros2-sqlite3"])

@@ -52,6 +52,8 @@ def data_infos(root: Path, split: str) -> list[dict]:
                     info[t] = train / seq / t / f"{t}_{ts}{tail}" if f"{t}_{ts}{tail}" in names else None
                 infos.append(info)
         return infos
+    with open(Path(root) / "description_frames_test.txt") as f:  # the training loader opens it, test/ empty or not
+        frame_descs = {d[0]: d for d in (line.strip("\n").split(", ") for line in f)}
     stamps, seqs, descs = [], [], []
     listed: list[list[str]] = [[] for _ in DATA_TYPES]
     for seq in os.listdir(train):
@@ -66,6 +68,7 @@ def data_infos(root: Path, split: str) -> list[dict]:
         ts = _ts(name)
         seq = seqs[stamps.index(ts)]  # ValueError when the frame has no bev_tensor
         info = {"bev_tensor_label": Path(root) / "test" / name, "description": descs[int(seq.split("_")[-1]) - 1]}
+        info["frame_description"] = frame_descs.get(ts)
         for t, tail, names in zip(DATA_TYPES, TAILS, listed):
             info[t] = train / seq / t / f"{t}_{ts}{tail}" if f"{t}_{ts}{tail}" in names else None
         infos.append(info)

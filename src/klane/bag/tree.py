@@ -21,7 +21,7 @@ import klane
 from klane import io as kio
 from klane.bag.cloud import Cloud
 from klane.geometry import bev
-from klane.io.index import SEQ_PATTERN
+from klane.io.index import SEQ_PATTERN, TEST_DESCRIPTIONS
 from klane.io.pcd import encode_ascii_pcd, encode_pcd
 from klane.io.sensor import SensorSpec, write_sensor
 from klane.outputs import StagedSwap, probe_writable, staging_inside
@@ -68,6 +68,10 @@ def _list_sequence(swap: StagedSwap) -> None:
     manifest = kio.read_manifest(swap.home) or kio.Manifest(root=swap.home, writer=WRITER)
     manifest.writer = WRITER
     (swap.home / "test").mkdir(exist_ok=True)  # a new tree's (empty) test/
+    descriptions = swap.home / TEST_DESCRIPTIONS
+    if not descriptions.exists():  # the published test loader opens it even when test/ is empty
+        kio.write_test_descriptions(descriptions, [])
+        manifest.record(descriptions)
     for part in swap.parts:
         manifest.record(*(Path(d) / n for d, _, names in os.walk(swap.home / part) for n in names))
     manifest.finish()
