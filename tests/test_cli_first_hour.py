@@ -140,7 +140,9 @@ def test_help_texts():
 def test_version_is_the_release():
     import klane
 
-    assert klane.__version__ == "0.2.0"
+    newest = re.search(r"^## (\S+) ", (REPO / "CHANGELOG.md").read_text(), re.MULTILINE).group(1)
+    assert klane.__version__ == newest  # the release is the changelog's newest entry
+    assert f"this is {newest};" in (REPO / "README.md").read_text()
     proc = subprocess.run([sys.executable, "-m", "klane", "--version"], capture_output=True, text=True, check=True,
                           env={**os.environ, "PYTHONPATH": str(REPO / "src")})  # fmt: skip
     assert proc.stdout.strip() == f"klane {klane.__version__}"

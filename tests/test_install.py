@@ -11,6 +11,8 @@ from pathlib import Path
 
 import pytest
 
+import klane
+
 REPO = Path(__file__).resolve().parents[1]
 SOURCE_PRESETS = sorted(
     p.stem.replace("_", "-") for p in (REPO / "src/klane/presets").glob("*.py") if not p.name.startswith("_")
@@ -57,7 +59,7 @@ def test_wheel_install_finds_presets_and_static_files(tmp_path):
     assert found["loaded"] == [load_name(n) for n in SOURCE_PRESETS]
     assert found["static"] == SOURCE_STATIC and "index.html" in found["static"]
     assert not found["torch"]
-    assert found["dist_version"] == found["version"] == "0.2.0"  # one source: klane.__version__
+    assert found["dist_version"] == found["version"] == klane.__version__  # one source: klane.__version__
 
 
 def load_name(preset: str) -> str:
