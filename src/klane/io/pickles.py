@@ -368,16 +368,14 @@ _TOOL_COLOURS = np.asarray(TOOL_LANE_COLOURS_BGR, dtype=np.uint8)
 _LEGACY_COLOURS = np.asarray(LEGACY_LABEL_IMAGE_COLOURS_RGB, dtype=np.uint8)
 
 
-class BevImage(NamedTuple):
-    """A bev_image as read: ``image`` and the ``form`` met.
+# The functional form keeps real (not string) annotations, which the API reference resolves.
+BevImage = NamedTuple("BevImage", [("image", np.ndarray), ("form", str)])
+BevImage.__doc__ = """A bev_image as read: ``image`` and the ``form`` met.
 
-    ``form`` "released" (klane.constants.BEV_IMAGE_RELEASED): (1152, 576) float32 raw intensity raster, the
-    published pre-processor's ``bev_f`` and what klane writes. "klane-rgb" (BEV_IMAGE_LEGACY_RGB): the
-    (1152, 576, 3) uint8 picture klane wrote before (``klane upgrade`` rewrites it in the released form).
-    """
-
-    image: np.ndarray
-    form: str
+``form`` "released" (klane.constants.BEV_IMAGE_RELEASED): (1152, 576) float32 raw intensity raster, the
+published pre-processor's ``bev_f`` and what klane writes. "klane-rgb" (BEV_IMAGE_LEGACY_RGB): the
+(1152, 576, 3) uint8 picture klane wrote before (``klane upgrade`` rewrites it in the released form).
+"""
 
 
 def _read_image(path: str | os.PathLike, what: str) -> np.ndarray:
