@@ -27,16 +27,30 @@ def _stat_key(path: Path) -> tuple:
     return (str(path), st.st_size, st.st_mtime_ns)
 
 
+def cloud(state: AppState, rec) -> np.ndarray:
+    """The frame's point cloud (x, y, z, intensity as klane.io reads them), parsed once for the BEV view and the 3D
+    points (one frame switch asks for both) and cached."""
+    path = state.frame_file(rec, "pc")
+    key = _stat_key(path)
+    with state.parse_lock(key):
+        pts = state.cloud_cache.get(key)
+        if pts is None:
+            try:
+                pts = klane.io.read_pcd(path, fields=["x", "y", "z", "intensity"])
+            except ValueError as exc:
+                raise bad_file(exc) from None
+            state.cloud_cache.put(key, pts)
+    return pts
+
+
 def bev_view(state: AppState, rec) -> np.ndarray:
     """The frame's labelling view (RGB, the published tool's look): drawn from the cloud when the frame has one
     (exact), else from its bev_image (a released raster: approximate, see
     klane.geometry.bev.render_bev_view_from_raster; an older klane RGB picture: as it is)."""
-    kind = "pc" if rec.has("pc") else "bev_image"
-    path = state.frame_file(rec, kind)
+    if rec.has("pc"):
+        return render_bev_image(cloud(state, rec))
     try:
-        if kind == "pc":
-            return render_bev_image(klane.io.read_pcd(path, fields=["x", "y", "z", "intensity"]))
-        image, form = klane.io.read_bev_image(path)
+        image, form = klane.io.read_bev_image(state.frame_file(rec, "bev_image"))
     except ValueError as exc:
         raise bad_file(exc) from None
     return render_bev_view_from_raster(image) if form == C.BEV_IMAGE_RELEASED else image
@@ -59,14 +73,10 @@ def bev_png(state: AppState, rec, style: str = "tool") -> bytes:
 
 def points(state: AppState, rec) -> np.ndarray:
     """(N, 4) little-endian float32 x, y, z (metres), intensity of the frame's returns (no-return points dropped)."""
-    path = state.frame_file(rec, "pc")
-    key = _stat_key(path)
+    key = _stat_key(state.frame_file(rec, "pc"))
     arr = state.points_cache.get(key)
     if arr is None:
-        try:
-            pts = klane.io.read_pcd(path, fields=["x", "y", "z", "intensity"])
-        except ValueError as exc:
-            raise bad_file(exc) from None
+        pts = cloud(state, rec)
         cols = [np.asarray(pts[name], np.float32) for name in ("x", "y", "z", "intensity")]
         arr = np.stack(cols, axis=1)  # (N, 4)
         arr = arr[np.any(arr[:, :3] != 0, axis=1)]  # drop no-return points (x = y = z = 0)

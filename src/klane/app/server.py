@@ -7,6 +7,7 @@ import hashlib
 import json
 import logging
 import os
+import re
 from collections.abc import Iterable
 from pathlib import Path
 
@@ -60,20 +61,32 @@ def _static_response(request: Request, item: tuple[bytes, str, str]) -> Response
     return Response(data, media_type=media, headers=headers)
 
 
-UTIL_TAG = b'<script src="/static/util.js"></script>'
+_SCRIPT_TAG = re.compile(rb'<script src="/static/([\w.-]+\.js)"></script>')
+_STYLE_TAG = re.compile(rb'<link rel="stylesheet" href="/static/([\w.-]+\.css)">')
 
 
-def _page_with_boot(html: bytes, util_js: bytes, state: AppState) -> bytes:
-    """index.html with /api/info and the frame list's first page inside (a round trip less before the first frame),
-    and util.js inline: the first frame's requests start as soon as the page's head is parsed, not one more round
-    trip later (the requests of the page's other files would delay them)."""
+def inline_page(html: bytes, static: dict[str, tuple[bytes, str, str]]) -> bytes:
+    """index.html with the page's own scripts and stylesheet inside: the first frame's requests start as soon as
+    the head is parsed, and the page's files no longer queue beside them on the one server (eight script
+    requests did). A file that could end its element early (``</script``, ``</style``) stays a request."""
+
+    def inline(match: re.Match, element: bytes) -> bytes:
+        data = static.get(match.group(1).decode())
+        if data is None or b"</" + element in data[0]:
+            return match.group(0)
+        return b"<" + element + b">" + data[0] + b"</" + element + b">"
+
+    html = _SCRIPT_TAG.sub(lambda m: inline(m, b"script"), html)
+    return _STYLE_TAG.sub(lambda m: inline(m, b"style"), html)
+
+
+def _page_with_boot(page: bytes, state: AppState) -> bytes:
+    """The inlined page with /api/info and the frame list's first page inside (a round trip less before the first
+    frame)."""
     boot = {"info": info_route.info(state), "page": frames_route.frames(state, "", "", "", 0, frames_route.PAGE)}
     data = json.dumps(boot, separators=(",", ":")).replace("</", "<\\/")  # no "</script>" inside the script
     tag = f'<script id="klane-boot" type="application/json">{data}</script>'
-    html = html.replace(b"<!--klane:boot-->", tag.encode("utf-8"), 1)
-    if b"</script" not in util_js:  # always so (util.js is ours); else it stays a request
-        html = html.replace(UTIL_TAG, b"<script>" + util_js + b"</script>", 1)
-    return html
+    return page.replace(b"<!--klane:boot-->", tag.encode("utf-8"), 1)
 
 
 class _CountRequests:
@@ -130,6 +143,7 @@ def create_app(
     app = FastAPI(title="klane app", docs_url=None, redoc_url=None, openapi_url=None)
     app.state.klane = state
     static = _static_files()
+    page = inline_page(static["index.html"][0], static)  # once: the files are read at start-up
 
     @app.exception_handler(AppError)
     async def _app_error(request: Request, exc: AppError) -> JSONResponse:
@@ -149,7 +163,7 @@ def create_app(
 
     @app.get("/", include_in_schema=False)
     def index() -> Response:
-        return Response(_page_with_boot(static["index.html"][0], static["util.js"][0], state), media_type="text/html")
+        return Response(_page_with_boot(page, state), media_type="text/html")
 
     @app.get("/favicon.ico", include_in_schema=False)
     def favicon() -> Response:

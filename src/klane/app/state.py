@@ -71,6 +71,9 @@ class AppState:
         self.write_lock = TreeWriteLock(self.root)  # across threads and every klane app on this tree
         self.bev_cache = Lru(16)
         self.points_cache = Lru(3)
+        self.cloud_cache = Lru(4)  # parsed clouds, shared by the BEV view and the 3D points of a frame
+        self._parse_locks: dict = {}
+        self._parse_locks_lock = threading.Lock()
         self.pred_cache = Lru(64)
         self.desc_cache = Lru(256)
         self.edit_cache = Lru(64)
@@ -98,6 +101,14 @@ class AppState:
             if self._prefetch and not self._prefetching:
                 self._prefetching = True
                 threading.Thread(target=self._prefetcher, daemon=True, name="klane-prefetch").start()
+
+    def parse_lock(self, key) -> threading.Lock:
+        """One lock per file being parsed: the second of two requests for one cloud waits for the first's parse
+        instead of parsing it again (two parses of one ASCII cloud only queue on the GIL)."""
+        with self._parse_locks_lock:
+            if len(self._parse_locks) > 64:
+                self._parse_locks = {k: v for k, v in self._parse_locks.items() if v.locked()}
+            return self._parse_locks.setdefault(key, threading.Lock())
 
     def request_started(self) -> None:
         with self._prefetch_lock:
