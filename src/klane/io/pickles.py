@@ -369,7 +369,7 @@ _LEGACY_COLOURS = np.asarray(LEGACY_LABEL_IMAGE_COLOURS_RGB, dtype=np.uint8)
 
 
 # The functional form keeps real (not string) annotations, which the API reference resolves.
-BevImage = NamedTuple("BevImage", [("image", np.ndarray), ("form", str)])
+BevImage = NamedTuple("BevImage", [("image", np.ndarray), ("form", str)])  # noqa: UP014
 BevImage.__doc__ = """A bev_image as read: ``image`` and the ``form`` met.
 
 ``form`` "released" (klane.constants.BEV_IMAGE_RELEASED): (1152, 576) float32 raw intensity raster, the
