@@ -1,8 +1,12 @@
-"""Shared fixtures: seeded RNG, RNG state restored after every test."""
+"""Shared fixtures: seeded RNG, RNG state restored after every test, the session's K-Lane-Sim tree and the
+``snapshot`` of folders that a refused or killed command must leave as they were."""
 
 from __future__ import annotations
 
+import hashlib
 import random
+import shutil
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -34,3 +38,44 @@ def _restore_rng_state():
     yield
     random.setstate(py_state)
     np.random.set_state(np_state)
+
+
+def take_snapshot(*roots: Path, relative: bool = False) -> dict[str, str]:
+    """Every file under ``roots``: its path -> the sha256 of its bytes. Two equal snapshots: nothing was written,
+    moved or deleted there (files only: an empty folder left behind does not count). ``relative``: paths relative
+    to their root, in posix form (to compare two trees written at different places)."""
+    return {
+        (p.relative_to(root).as_posix() if relative else str(p)): hashlib.sha256(p.read_bytes()).hexdigest()
+        for root in roots
+        for p in sorted(Path(root).rglob("*"))
+        if p.is_file() and not p.is_symlink()
+    }
+
+
+@pytest.fixture(scope="session")
+def snapshot():
+    """:func:`take_snapshot`, for tests: ``before = snapshot(root)`` ... ``assert snapshot(root) == before``."""
+    return take_snapshot
+
+
+@pytest.fixture(scope="session")
+def sim_tree(tmp_path_factory) -> Path:
+    """The session's K-Lane-Sim tree (6 frames, seed 0, preset "small", binary clouds, no camera), made once.
+
+    Read it, never write into it (take :func:`sim_tree_copy` for that): at the end of the session a test fails if
+    it changed."""
+    from klane.sim import generate
+
+    root = tmp_path_factory.mktemp("sim-tree") / "KLane"
+    generate(root, frames=6, seed=0, preset="small", pcd_format="binary", camera=False)
+    before = take_snapshot(root)
+    yield root
+    assert take_snapshot(root) == before, f"a test wrote into the shared read-only tree {root}"
+
+
+@pytest.fixture
+def sim_tree_copy(sim_tree, tmp_path) -> Path:
+    """A private copy of :func:`sim_tree` that a test may change."""
+    root = tmp_path / "KLane"
+    shutil.copytree(sim_tree, root, symlinks=True)
+    return root

@@ -20,15 +20,6 @@ from klane.errors import ConfigTypeError
 REPO = Path(__file__).resolve().parents[1]
 
 
-@pytest.fixture(scope="module")
-def tree(tmp_path_factory) -> Path:
-    from klane.sim import generate
-
-    root = tmp_path_factory.mktemp("first-hour") / "KLane"
-    generate(root, frames=4, seed=0, preset="small", pcd_format="binary", camera=False)
-    return root
-
-
 @pytest.fixture
 def fresh(tmp_path, monkeypatch) -> Path:
     monkeypatch.chdir(tmp_path)
@@ -47,29 +38,29 @@ def _help(command: str) -> str:
     return re.sub(r"\s+", " ", sub.choices[command].format_help())
 
 
-def test_heuristic_reports_the_detector_and_the_whole_frame(tree, fresh, capsys):
-    assert main(["heuristic", "--data-root", str(tree), "--out", "pred"]) == 0
+def test_heuristic_reports_the_detector_and_the_whole_frame(sim_tree, fresh, capsys):
+    assert main(["heuristic", "--data-root", str(sim_tree), "--out", "pred"]) == 0
     line = capsys.readouterr().out.strip().splitlines()[-1]
     detect, whole = (float(x) for x in re.findall(r"([\d.]+) ms a frame", line))
     assert "detector took" in line and "with reading the cloud and writing" in line, line
     assert whole >= detect > 0  # the whole frame includes the detector
 
 
-def test_evaluate_names_the_row_after_the_predictions_and_explains_the_table(tree, fresh, capsys):
-    assert main(["heuristic", "--data-root", str(tree), "--out", "pred-heuristic"]) == 0
+def test_evaluate_names_the_row_after_the_predictions_and_explains_the_table(sim_tree, fresh, capsys):
+    assert main(["heuristic", "--data-root", str(sim_tree), "--out", "pred-heuristic"]) == 0
     capsys.readouterr()
-    assert main(["evaluate", "--data-root", str(tree), "--pred-dir", "pred-heuristic"]) == 0
+    assert main(["evaluate", "--data-root", str(sim_tree), "--pred-dir", "pred-heuristic"]) == 0
     out = capsys.readouterr().out
     assert "| pred-heuristic |" in out and "| pred-heuristic (strict) |" in out and "ours" not in out
     footer = out.strip().splitlines()[-1]
     assert footer.startswith("Each cell is conf F1 / cls F1") and "strict" in footer and "one cell" in footer
-    assert main(["evaluate", "--data-root", str(tree), "--pred-dir", "pred-heuristic", "--name", "heuristic"]) == 0
+    assert main(["evaluate", "--data-root", str(sim_tree), "--pred-dir", "pred-heuristic", "--name", "heuristic"]) == 0
     assert "| heuristic |" in capsys.readouterr().out
 
 
 @pytest.mark.slow  # a fresh interpreter draws 8 charts (~4 s)
-def test_stats_out_prints_one_line_and_no_matplotlib_logging(tree, fresh):
-    proc = _klane("stats", str(tree), "--out", "st", cwd=fresh)
+def test_stats_out_prints_one_line_and_no_matplotlib_logging(sim_tree, fresh):
+    proc = _klane("stats", str(sim_tree), "--out", "st", cwd=fresh)
     assert proc.returncode == 0, proc.stderr
     assert len(proc.stdout.strip().splitlines()) == 1 and "wrote stats.json" in proc.stdout, proc.stdout
     assert "matplotlib" not in proc.stderr and "INFO" not in proc.stderr, proc.stderr
@@ -77,17 +68,17 @@ def test_stats_out_prints_one_line_and_no_matplotlib_logging(tree, fresh):
 
 
 @pytest.mark.slow  # a fresh interpreter
-def test_a_closed_pipe_ends_quietly(tree, fresh):
+def test_a_closed_pipe_ends_quietly(sim_tree, fresh):
     """`klane stats ROOT | head -1`: the reader leaves before klane has written; no BrokenPipeError traceback."""
     env = {**os.environ, "PYTHONPATH": str(REPO / "src")}
-    shell = f"{sys.executable} -m klane stats {tree} | head -1"
+    shell = f"{sys.executable} -m klane stats {sim_tree} | head -1"
     proc = subprocess.run(["bash", "-o", "pipefail", "-c", shell], cwd=fresh, env=env, text=True,
                           capture_output=True, check=False)  # fmt: skip
     assert proc.stdout.startswith("# Dataset statistics")
     assert "Traceback" not in proc.stderr and "BrokenPipe" not in proc.stderr, proc.stderr
 
 
-def test_a_closed_pipe_inside_main_returns_141(tree, monkeypatch, capsys):
+def test_a_closed_pipe_inside_main_returns_141(sim_tree, monkeypatch, capsys):
     class ClosedPipe:
         def write(self, text):
             raise BrokenPipeError(32, "Broken pipe")
@@ -96,7 +87,7 @@ def test_a_closed_pipe_inside_main_returns_141(tree, monkeypatch, capsys):
             raise BrokenPipeError(32, "Broken pipe")
 
     monkeypatch.setattr(sys, "stdout", ClosedPipe())
-    assert main(["stats", str(tree)]) == 141
+    assert main(["stats", str(sim_tree)]) == 141
     assert capsys.readouterr().err == ""
 
 
@@ -109,12 +100,12 @@ def test_boolean_fields_take_true_and_false_in_any_case():
     assert set_fields(cfg, ["name=true"]).name == "true"  # a text field keeps the word
 
 
-def test_eval_heuristic_needs_out_and_writes_nothing_here(tree, fresh, capsys):
-    assert main(["eval", "--model", "heuristic", "--data-root", str(tree)]) == 2
+def test_eval_heuristic_needs_out_and_writes_nothing_here(sim_tree, fresh, capsys):
+    assert main(["eval", "--model", "heuristic", "--data-root", str(sim_tree)]) == 2
     err = capsys.readouterr().err
     assert "--out" in err and len(err.strip().splitlines()) == 1
     assert list(fresh.iterdir()) == []
-    assert main(["eval", "--model", "heuristic", "--data-root", str(tree), "--out", "ev"]) == 0
+    assert main(["eval", "--model", "heuristic", "--data-root", str(sim_tree), "--out", "ev"]) == 0
     assert (fresh / "ev" / "metrics.json").is_file()
 
 

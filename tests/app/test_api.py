@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import io
 import json
-import os
 import threading
 
 import numpy as np
@@ -35,17 +34,6 @@ def client_for(root, predictor=None):
 @pytest.fixture
 def client(tree):
     return client_for(tree)
-
-
-def snapshot(root) -> dict:
-    """Every file under root with its bytes (to assert that nothing was written)."""
-    out = {}
-    for dirpath, _, files in os.walk(root):
-        for name in files:
-            path = os.path.join(dirpath, name)
-            with open(path, "rb") as f:
-                out[os.path.relpath(path, root)] = f.read()
-    return out
 
 
 def lanes_json(polylines) -> dict:
@@ -240,7 +228,7 @@ def test_label_get(client, tree):
     assert not none["exists"] and none["version"] == "absent" and none["polylines"] == {}
 
 
-def test_label_preview_writes_nothing(client, tree):
+def test_label_preview_writes_nothing(snapshot, client, tree):
     before = snapshot(tree)
     lanes = {2: np.array([[3.0, 1.0], [40.0, 2.0]]), 5: np.array([[10.0, -8.0], [30.0, -9.0], [45.0, -9.5]])}
     body = client.post("/api/label/preview", json={"lanes": lanes_json(lanes)}).json()
@@ -285,7 +273,7 @@ def test_save_test_label_goes_to_test_folder(client, tree):
     assert not (tree / "train" / "seq_2" / "bev_tensor_label" / f"bev_tensor_label_{ts}.pickle").exists()
 
 
-def test_overwrite_label_needs_the_current_version(client, tree):
+def test_overwrite_label_needs_the_current_version(snapshot, client, tree):
     ts = TS["train_a"]
     first = client.get(f"/api/frames/{ts}/label").json()["version"]
     before = snapshot(tree)
@@ -313,7 +301,7 @@ def test_overwrite_label_needs_the_current_version(client, tree):
         ({"2": [[3.0, 1.0, 0.0], [40.0, 1.0, 0.0]]}, "[x, y]"),
     ],
 )
-def test_invalid_label_input_writes_nothing(client, tree, lanes, words):
+def test_invalid_label_input_writes_nothing(snapshot, client, tree, lanes, words):
     before = snapshot(tree)
     res = client.put(f"/api/frames/{TS['unlabelled']}/label", json={"lanes": lanes, "base_version": "absent"})
     assert res.status_code == 400 and words in res.json()["detail"]
@@ -321,7 +309,7 @@ def test_invalid_label_input_writes_nothing(client, tree, lanes, words):
     assert snapshot(tree) == before
 
 
-def test_nan_coordinates_refused(client, tree):
+def test_nan_coordinates_refused(snapshot, client, tree):
     before = snapshot(tree)
     body = '{"lanes": {"2": [[NaN, 1.0], [30.0, 1.0]]}, "base_version": "absent"}'
     res = client.put(
@@ -331,7 +319,7 @@ def test_nan_coordinates_refused(client, tree):
     assert snapshot(tree) == before
 
 
-def test_missing_base_version_refused(client, tree):
+def test_missing_base_version_refused(snapshot, client, tree):
     before = snapshot(tree)
     res = client.put(f"/api/frames/{TS['unlabelled']}/label", json={"lanes": {}})
     assert res.status_code == 422 and "base_version" in res.json()["detail"]
@@ -375,7 +363,7 @@ def test_calibration_get_and_save_with_backup(client, tree):
         (dict(calib_values(), skew=0.0), "unknown ['skew']"),
     ],
 )
-def test_invalid_calibration_writes_nothing(client, tree, values, words):
+def test_invalid_calibration_writes_nothing(snapshot, client, tree, values, words):
     before = snapshot(tree)
     version = client.get("/api/sequences/seq_1/calib").json()["version"]
     res = client.put("/api/sequences/seq_1/calib", json={"values": values, "base_version": version})
@@ -383,7 +371,7 @@ def test_invalid_calibration_writes_nothing(client, tree, values, words):
     assert snapshot(tree) == before
 
 
-def test_nan_calibration_refused(client, tree):
+def test_nan_calibration_refused(snapshot, client, tree):
     before = snapshot(tree)
     version = client.get("/api/sequences/seq_1/calib").json()["version"]
     text = json.dumps({"values": calib_values(), "base_version": version}).replace('"pitch": 2.0', '"pitch": NaN')
@@ -462,7 +450,7 @@ def test_conditions_rule_is_klane_io_s_read_and_edit(tmp_path, words, lanes, edi
         (["occ0"], 13, "expected 0..12"),
     ],
 )
-def test_invalid_conditions_write_nothing(client, tree, conditions, num_lanes, words):
+def test_invalid_conditions_write_nothing(snapshot, client, tree, conditions, num_lanes, words):
     before = snapshot(tree)
     version = client.get(f"/api/frames/{TS['test_a']}/conditions").json()["version"]
     res = client.put(
@@ -473,7 +461,7 @@ def test_invalid_conditions_write_nothing(client, tree, conditions, num_lanes, w
     assert snapshot(tree) == before
 
 
-def test_conditions_only_for_test_frames(client, tree):
+def test_conditions_only_for_test_frames(snapshot, client, tree):
     before = snapshot(tree)
     res = client.put(
         f"/api/frames/{TS['train_a']}/conditions",
@@ -525,7 +513,7 @@ def test_symlink_out_of_root_refused(tree, tmp_path):
     assert res.status_code == 403 and list(outside.glob("seq_3/*")) == []
 
 
-def test_writes_need_json_from_the_same_origin(client, tree):
+def test_writes_need_json_from_the_same_origin(snapshot, client, tree):
     before = snapshot(tree)
     version = client.get("/api/sequences/seq_1/calib").json()["version"]
     body = {"values": calib_values(yaw=3.0), "base_version": version}
@@ -657,7 +645,7 @@ def test_new_calibration_file(tree):
     assert klane.io.read_calib(path) == CALIB and not path.with_name("calib_seq.txt.1.bak").exists()
 
 
-def test_test_label_without_raw_files(tree):
+def test_test_label_without_raw_files(snapshot, tree):
     ts = "000003000000000"
     label = klane.labels.rasterize_polylines(lane_polylines())
     klane.io.write_label(tree / "test" / f"bev_tensor_label_{ts}.pickle", label)

@@ -47,34 +47,28 @@ def test_vertices_come_back_as_drawn(tree):
     assert klane.io.DatasetIndex(tree).problems == []
 
 
-@pytest.fixture(scope="module")
-def synth_tree(tmp_path_factory):
-    sim = pytest.importorskip("klane.sim")
-    return sim.generate(tmp_path_factory.mktemp("synth") / "KLane", frames=4, seed=5, preset="small", camera=False)
-
-
 @pytest.mark.slow
-def test_the_published_loaders_still_load_a_tree_with_sidecars(synth_tree):
-    client = client_for(synth_tree)
-    index = klane.io.DatasetIndex(synth_tree)
+def test_the_published_loaders_still_load_a_tree_with_sidecars(sim_tree_copy):
+    client = client_for(sim_tree_copy)
+    index = klane.io.DatasetIndex(sim_tree_copy)
     frames = {split: next(r for r in index.frames if r.split == split) for split in ("train", "test")}
     for rec in frames.values():
         save(client, rec.ts, FOUR_POINTS)
-        assert VX.vertices_path(synth_tree, rec.seq, rec.ts).is_file()
+        assert VX.vertices_path(sim_tree_copy, rec.seq, rec.ts).is_file()
     for split in ("train", "test"):
-        infos = published_loaders.data_infos(synth_tree, split)
+        infos = published_loaders.data_infos(sim_tree_copy, split)
         assert sorted(str(i["bev_tensor_label"]) for i in infos) == sorted(
             str(r.paths["label"]) for r in index.frames if r.split == split
         )
-        items = published_loaders.load_every_frame(synth_tree, split)
+        items = published_loaders.load_every_frame(sim_tree_copy, split)
         assert len(items) == len(infos)
     saved = next(
-        i for i in published_loaders.data_infos(synth_tree, "test") if frames["test"].ts in str(i["bev_tensor_label"])
+        i for i in published_loaders.data_infos(sim_tree_copy, "test") if frames["test"].ts in str(i["bev_tensor_label"])
     )
     np.testing.assert_array_equal(read_label(saved["bev_tensor_label"]), klane.labels.rasterize_polylines(FOUR_POINTS))
-    report = check_tree(synth_tree, depth="quick")
+    report = check_tree(sim_tree_copy, depth="quick")
     assert report.tree_problems == [] and report.broken == {}
-    assert klane.io.DatasetIndex(synth_tree).problems == []
+    assert klane.io.DatasetIndex(sim_tree_copy).problems == []
 
 
 def test_a_label_changed_by_another_tool_is_refitted_not_shown_with_stale_vertices(tree):

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import hashlib
 import os
 
 import numpy as np
@@ -20,16 +21,6 @@ CONFIG = ImportConfig(conditions=("highway", "night"))
 
 def frames_of(root, seq="seq_1"):
     return sorted(p.name[3:-4] for p in (root / "train" / seq / "pc").iterdir())
-
-
-def snapshot(root):
-    out = {}
-    for dirpath, _, names in os.walk(root):
-        for name in names:
-            path = os.path.join(dirpath, name)
-            with open(path, "rb") as f:
-                out[os.path.relpath(path, root)] = f.read()
-    return out
 
 
 @pytest.mark.parametrize("fmt", ["ros1", "ros2-mcap"])
@@ -169,7 +160,7 @@ def test_stamps_too_large_for_6_digits_need_a_time_offset(tmp_path):
     assert frames_of(tmp_path / "out2") == ["000010000000000", "000010100000000"]
 
 
-def test_a_non_empty_out_is_refused_before_reading_the_bag(tmp_path):
+def test_a_non_empty_out_is_refused_before_reading_the_bag(snapshot, tmp_path):
     (tmp_path / "out").mkdir()
     (tmp_path / "out/notes.txt").write_text("mine")
     (tmp_path / "garbage.bag").write_bytes(b"not a bag at all")
@@ -177,10 +168,10 @@ def test_a_non_empty_out_is_refused_before_reading_the_bag(tmp_path):
         import_bag(tmp_path / "garbage.bag", tmp_path / "out", CONFIG)
     with pytest.raises(ValueError, match="not a K-Lane tree"):
         import_bag(tmp_path / "garbage.bag", tmp_path / "out", ImportConfig(conditions=("urban",), append=True))
-    assert snapshot(tmp_path / "out") == {"notes.txt": b"mine"}
+    assert snapshot(tmp_path / "out") == {str(tmp_path / "out" / "notes.txt"): hashlib.sha256(b"mine").hexdigest()}
 
 
-def test_append_adds_a_sequence_and_never_overwrites(tmp_path):
+def test_append_adds_a_sequence_and_never_overwrites(snapshot, tmp_path):
     first = write_bag(tmp_path / "a.bag", "ros1", drive(2))
     second = write_bag(tmp_path / "b.bag", "ros1", drive(3, start_s=200))
     import_bag(first, tmp_path / "out", CONFIG)
@@ -193,7 +184,7 @@ def test_append_adds_a_sequence_and_never_overwrites(tmp_path):
     result = import_bag(second, tmp_path / "out", ImportConfig(conditions=("urban",), append=True))
     assert result.seq_dir == tmp_path / "out/train/seq_2" and result.frames == 3
     after = snapshot(tmp_path / "out")
-    assert all(after[k] == v for k, v in before.items() if k != kio.MANIFEST_NAME)
+    assert all(after[k] == v for k, v in before.items() if k != str(tmp_path / "out" / kio.MANIFEST_NAME))
     manifest = kio.read_manifest(tmp_path / "out")
     assert manifest.complete and manifest.not_written_by_klane() == []
     sequences = {rel.split("/")[1] for rel in manifest.files if rel.startswith("train/")}
@@ -205,7 +196,7 @@ def test_append_adds_a_sequence_and_never_overwrites(tmp_path):
     assert snapshot(tmp_path / "out") == after
 
 
-def test_a_failure_mid_stream_rolls_back_an_append(tmp_path):
+def test_a_failure_mid_stream_rolls_back_an_append(snapshot, tmp_path):
     import_bag(write_bag(tmp_path / "a.bag", "ros1", drive(2)), tmp_path / "out", CONFIG)
     before = snapshot(tmp_path / "out")
     events = drive(3, start_s=300)

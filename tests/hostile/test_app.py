@@ -17,7 +17,6 @@ import pytest
 import klane.io
 from tests.app import conftest as app_fixtures
 from tests.app.live import live_server
-from tests.app.test_api import snapshot
 from tests.app.tree import CALIB, TS
 
 fastapi_testclient = pytest.importorskip("fastapi.testclient")
@@ -113,7 +112,7 @@ def test_model_input_symlinked_out_of_the_root_is_not_read(tree, tmp_path):
 # -- oversized bodies ---------------------------------------------------------------------------------------------
 
 
-def test_oversized_body_gets_413_and_writes_nothing(tree):
+def test_oversized_body_gets_413_and_writes_nothing(snapshot, tree):
     from klane.app.server import MAX_BODY_BYTES
 
     client = client_for(tree)
@@ -133,7 +132,7 @@ def test_oversized_body_gets_413_and_writes_nothing(tree):
     assert snapshot(tree) == before
 
 
-def test_oversized_body_is_refused_at_once_and_others_are_served(tree):
+def test_oversized_body_is_refused_at_once_and_others_are_served(snapshot, tree):
     """A client announces 50 MB and sends it slowly: the answer (413) comes before the body, and other requests
     are answered meanwhile."""
     import httpx
@@ -167,7 +166,7 @@ def test_oversized_body_is_refused_at_once_and_others_are_served(tree):
     [["3.0", 1.0], [3.0, "1.0"], [True, 1.0], [3.0, False], [None, 1.0], [{"x": 3}, 1.0]],
     ids=["x-string", "y-string", "x-true", "y-false", "null", "object"],
 )
-def test_lane_coordinates_must_be_numbers(tree, point):
+def test_lane_coordinates_must_be_numbers(snapshot, tree, point):
     client = client_for(tree)
     before = snapshot(tree)
     lanes = {"2": [point, [40.0, 1.0]]}
@@ -194,7 +193,7 @@ def test_integer_coordinates_are_numbers(tree):
         ({"px": None}, "px"),
     ],
 )
-def test_calibration_values_must_be_plausible_numbers(tree, changes, words):
+def test_calibration_values_must_be_plausible_numbers(snapshot, tree, changes, words):
     client = client_for(tree)
     before = snapshot(tree)
     version = client.get("/api/sequences/seq_1/calib").json()["version"]
@@ -204,7 +203,7 @@ def test_calibration_values_must_be_plausible_numbers(tree, changes, words):
 
 
 @pytest.mark.parametrize("num_lanes", [True, "3", 2.5])
-def test_lane_count_must_be_an_integer(tree, num_lanes):
+def test_lane_count_must_be_an_integer(snapshot, tree, num_lanes):
     client = client_for(tree)
     before = snapshot(tree)
     version = client.get(f"/api/frames/{TS['test_a']}/conditions").json()["version"]

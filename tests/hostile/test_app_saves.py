@@ -17,7 +17,6 @@ from contextlib import contextmanager
 import pytest
 
 from tests.app import conftest as app_fixtures
-from tests.app.test_api import snapshot
 from tests.app.tree import CALIB, TS
 from tests.hostile.test_app import client_for, one_line
 
@@ -109,7 +108,7 @@ def mounted_copy(src, where, free_kb: int | None = None, read_only: bool = False
         subprocess.run(["umount", str(where)], check=False, capture_output=True)
 
 
-def test_a_label_save_on_a_full_disk_changes_nothing_and_the_next_save_works(tree, tmp_path):
+def test_a_label_save_on_a_full_disk_changes_nothing_and_the_next_save_works(snapshot, tree, tmp_path):
     with mounted_copy(tree, tmp_path / "disk", free_kb=200) as root:  # room for the label, not its 2 MB image
         client = client_for(root)
         url = f"/api/frames/{TS['train_a']}/label"
@@ -126,7 +125,7 @@ def test_a_label_save_on_a_full_disk_changes_nothing_and_the_next_save_works(tre
         assert res.status_code == 200, res.text
 
 
-def test_saves_on_a_read_only_tree_answer_a_json_detail(tree, tmp_path):
+def test_saves_on_a_read_only_tree_answer_a_json_detail(snapshot, tree, tmp_path):
     with mounted_copy(tree, tmp_path / "ro", read_only=True) as root:
         client = client_for(root)
         before = snapshot(root)
@@ -148,7 +147,7 @@ def test_saves_on_a_read_only_tree_answer_a_json_detail(tree, tmp_path):
         assert snapshot(root) == before
 
 
-def test_a_calibration_save_on_a_full_disk_leaves_no_backup_behind(tree, tmp_path):
+def test_a_calibration_save_on_a_full_disk_leaves_no_backup_behind(snapshot, tree, tmp_path):
     with mounted_copy(tree, tmp_path / "disk", free_kb=0) as root:
         client = client_for(root)
         calib = client.get("/api/sequences/seq_1/calib").json()
@@ -244,7 +243,7 @@ def test_a_slowly_sent_header_is_cut_off(tree):
 
 
 @pytest.mark.slow
-def test_a_stalled_body_gets_408_and_the_connection_is_closed(tree):
+def test_a_stalled_body_gets_408_and_the_connection_is_closed(snapshot, tree):
     from klane.app.server import create_app
 
     before = snapshot(tree)

@@ -4,7 +4,6 @@ text files get one-line errors too. klane 0.1 checkpoints (plain data plus numpy
 
 from __future__ import annotations
 
-import hashlib
 import os
 import pickle
 import random
@@ -46,10 +45,6 @@ def _evil_files(folder: Path, marker: Path) -> dict[str, Path]:
     return {"zip": zipped, "legacy": legacy}
 
 
-def _snapshot(root: Path) -> dict[str, str]:
-    return {str(p.relative_to(root)): hashlib.sha256(p.read_bytes()).hexdigest() for p in root.rglob("*") if p.is_file()}
-
-
 def _commands(ckpt: Path, work: Path) -> dict[str, list[str]]:
     pcd = work / "frame.pcd"
     run = work / "run"
@@ -58,10 +53,26 @@ def _commands(ckpt: Path, work: Path) -> dict[str, list[str]]:
     return {
         "eval": ["eval", "--ckpt", str(ckpt), "--data-root", str(work), "--out", str(work / "ev")],
         "infer": ["infer", "--ckpt", str(ckpt), str(pcd)],
-        "explain": ["explain", "--ckpt", str(ckpt), "--data-root", str(work), "--frame", "000000000000001",
-                    "--out", str(work / "ex")],
-        "export": ["export", "--ckpt", str(ckpt), "--onnx", str(work / "m.onnx"), "--safetensors",
-                   str(work / "m.safetensors")],
+        "explain": [
+            "explain",
+            "--ckpt",
+            str(ckpt),
+            "--data-root",
+            str(work),
+            "--frame",
+            "000000000000001",
+            "--out",
+            str(work / "ex"),
+        ],
+        "export": [
+            "export",
+            "--ckpt",
+            str(ckpt),
+            "--onnx",
+            str(work / "m.onnx"),
+            "--safetensors",
+            str(work / "m.safetensors"),
+        ],
         "convert-official": ["convert-official", str(ckpt), str(work / "converted.pt")],
         "train --resume": ["train", "--resume", str(run)],
         "app --ckpt": ["app", "--ckpt", str(ckpt), "--data-root", str(work)],
@@ -71,14 +82,14 @@ def _commands(ckpt: Path, work: Path) -> dict[str, list[str]]:
 @pytest.mark.parametrize("form", ["zip", "legacy"])
 @pytest.mark.parametrize("command", ["eval", "infer", "explain", "export", "convert-official", "train --resume",
                                      "app --ckpt"])  # fmt: skip
-def test_code_in_a_checkpoint_never_runs(tmp_path, capsys, form, command):
+def test_code_in_a_checkpoint_never_runs(snapshot, tmp_path, capsys, form, command):
     marker = tmp_path / "marker"
     work = tmp_path / "work"
     work.mkdir()
     (work / "frame.pcd").write_text("not read: the checkpoint is refused first\n")
     evil = _evil_files(tmp_path / "files", marker)[form]
     args = _commands(evil, work)[command]
-    before = _snapshot(tmp_path)
+    before = snapshot(tmp_path)
     assert main(args) == 2
     err = capsys.readouterr().err
     lines = err.strip().splitlines()
@@ -86,7 +97,7 @@ def test_code_in_a_checkpoint_never_runs(tmp_path, capsys, form, command):
     shown = str(work / "run" / "last.pt") if command == "train --resume" else str(evil)
     assert shown in lines[0] and "refused" in lines[0] and "Traceback" not in err
     assert not marker.exists()
-    assert _snapshot(tmp_path) == before  # nothing written, nothing changed
+    assert snapshot(tmp_path) == before  # nothing written, nothing changed
 
 
 def test_the_app_loader_refuses_it_too(tmp_path):
@@ -107,7 +118,7 @@ def good_ckpt(tmp_path_factory) -> Path:
 
 @pytest.mark.parametrize("kind", ["empty", "text", "truncated", "not a checkpoint"])
 @pytest.mark.parametrize("command", ["eval", "export", "convert-official"])
-def test_broken_files_get_one_line(tmp_path, capsys, good_ckpt, kind, command):
+def test_broken_files_get_one_line(snapshot, tmp_path, capsys, good_ckpt, kind, command):
     bad = tmp_path / "bad.pt"
     if kind == "empty":
         bad.write_bytes(b"")
@@ -120,11 +131,11 @@ def test_broken_files_get_one_line(tmp_path, capsys, good_ckpt, kind, command):
     work = tmp_path / "work"
     work.mkdir()
     args = _commands(bad, work)[command]
-    before = _snapshot(tmp_path)
+    before = snapshot(tmp_path)
     assert main(args) == 2
     err = capsys.readouterr().err
     assert len(err.strip().splitlines()) == 1 and str(bad) in err and "Traceback" not in err, err
-    assert _snapshot(tmp_path) == before
+    assert snapshot(tmp_path) == before
 
 
 def test_klane_0_1_checkpoints_still_load(tmp_path, good_ckpt):

@@ -8,7 +8,6 @@ and every file of the tree byte-identical afterwards. Peak memory is measured in
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 import pickle
@@ -210,21 +209,13 @@ EXPECTED_TREE = {
 }
 
 
-def snapshot(root: Path) -> dict[str, str]:
-    return {
-        str(p.relative_to(root)): hashlib.blake2b(p.read_bytes(), digest_size=16).hexdigest()
-        for p in sorted(root.rglob("*"))
-        if p.is_file()
-    }
-
-
 def run_check(root: Path, *args: str) -> subprocess.CompletedProcess:
     cmd = [sys.executable, "-m", "klane", "check", str(root), "--no-progress", *[a for a in args if a]]
     return subprocess.run(cmd, check=False, capture_output=True, text=True, timeout=600)
 
 
 @pytest.fixture(scope="module")
-def hostile(tmp_path_factory):
+def hostile(snapshot, tmp_path_factory):
     base = tmp_path_factory.mktemp("hostile_io")
     marker = base / "marker"
     root = base / "KLane"
@@ -238,7 +229,7 @@ def hostile(tmp_path_factory):
 
 
 @pytest.mark.parametrize("depth", DEPTHS)
-def test_check_exits_1_without_traceback_and_touches_nothing(hostile, depth):
+def test_check_exits_1_without_traceback_and_touches_nothing(snapshot, hostile, depth):
     root, marker, _, before, runs = hostile
     proc, report = runs[depth]
     assert proc.returncode == 1, proc.stdout[-2000:] + proc.stderr[-2000:]
@@ -292,7 +283,7 @@ def test_text_file_cases(hostile, depth, case):
         ("klane-manifest.json", b'{"format": "klane-manifest-1", "writer": "klane sy', "not a klane manifest"),
     ],
 )
-def test_empty_or_cut_root_files(tmp_path, name, content, fragment):
+def test_empty_or_cut_root_files(snapshot, tmp_path, name, content, fragment):
     root = tmp_path / "KLane"
     paths = frame_paths(root, "seq_1", ts_of(1), "test")
     make_sequence_dirs(root, "seq_1")

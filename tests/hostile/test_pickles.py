@@ -7,11 +7,9 @@ protocol still load.
 
 from __future__ import annotations
 
-import hashlib
 import pickle
 import struct
 import tracemalloc
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -149,38 +147,25 @@ def test_real_pickles_of_every_protocol_still_load(tmp_path, protocol):
     assert np.array_equal(got, pillars[0]) and type(got) is np.ndarray
 
 
-def _digest(root: Path) -> dict[str, str]:
-    return {str(p): hashlib.sha256(p.read_bytes()).hexdigest() for p in sorted(root.rglob("*")) if p.is_file()}
-
-
-@pytest.fixture(scope="module")
-def tree(tmp_path_factory):
-    from klane.sim import generate
-
-    root = tmp_path_factory.mktemp("pickles") / "tree"
-    generate(root, frames=4, seed=0, preset="small", pcd_format="binary", camera=False)
-    return root
-
-
 @pytest.mark.parametrize("case", ["hex bomb", "unknown codec", "flags 0x03"])
-def test_evaluate_and_check_name_the_crafted_label(tree, tmp_path, capsys, case):
+def test_evaluate_and_check_name_the_crafted_label(snapshot, sim_tree, tmp_path, capsys, case):
     import shutil
 
     data = tmp_path / "data"
-    shutil.copytree(tree, data)
+    shutil.copytree(sim_tree, data)
     label = min(data.glob("test/*.pickle"))
     label.write_bytes(CASES[case][0]())
     preds = tmp_path / "preds"
     assert main(["heuristic", "--data-root", str(data), "--out", str(preds)]) == 0
     capsys.readouterr()
-    before = _digest(data)
+    before = snapshot(data)
     assert main(["evaluate", "--data-root", str(data), "--pred-dir", str(preds)]) == 2
     err = capsys.readouterr().err
     assert "Traceback" not in err and err.count("\n") == 1 and str(label) in err, err
     assert main(["check", str(data), "--no-progress"]) == 1
     out = capsys.readouterr().out
     assert "Traceback" not in out and any(label.name in line and "pickle" in line for line in out.splitlines())
-    assert _digest(data) == before
+    assert snapshot(data) == before
 
 
 def test_the_app_answers_a_crafted_label_with_a_json_detail(tmp_path):

@@ -8,7 +8,6 @@ writes) only so that the kill lands in the middle of its work.
 
 from __future__ import annotations
 
-import hashlib
 import os
 import signal
 import subprocess
@@ -39,15 +38,6 @@ setattr(module, sys.argv[2], slowed)
 from klane.cli import main
 sys.exit(main(sys.argv[3:]))
 """
-
-
-def snapshot(*roots: Path) -> dict[str, str]:
-    return {
-        str(p): hashlib.sha256(p.read_bytes()).hexdigest()
-        for root in roots
-        for p in sorted(Path(root).rglob("*"))
-        if p.is_file()
-    }
 
 
 def hidden(folder: Path) -> list[str]:
@@ -103,7 +93,7 @@ def test_rerun_after_a_killed_first_import_just_works(bag, tmp_path, capsys):
 
 
 @pytest.mark.slow
-def test_a_killed_append_leaves_the_tree_as_it_was(bag, tmp_path, capsys):
+def test_a_killed_append_leaves_the_tree_as_it_was(snapshot, bag, tmp_path, capsys):
     out = tmp_path / "out"
     assert main(["import-bag", str(bag), str(out), "--conditions", "urban,daylight"]) == 0
     before = snapshot(out)
@@ -150,7 +140,7 @@ def test_leftovers_of_a_killed_first_import_by_an_older_klane_are_cleared(bag, t
     assert check_tree(out, depth="quick").ok and hidden(out) == []
 
 
-def test_a_staging_folder_klane_did_not_make_is_refused(bag, tmp_path, capsys):
+def test_a_staging_folder_klane_did_not_make_is_refused(snapshot, bag, tmp_path, capsys):
     out = tmp_path / "out"
     assert main(["import-bag", str(bag), str(out), "--conditions", "urban"]) == 0
     mine = out / ".klane-import-new"
@@ -176,7 +166,7 @@ def _failing_midway_bag(path: Path) -> Path:
     return write_bag(path, "ros1", events)
 
 
-def test_relative_out_import_failing_midway_leaves_out_as_it_was(bag, tmp_path, monkeypatch, capsys):
+def test_relative_out_import_failing_midway_leaves_out_as_it_was(snapshot, bag, tmp_path, monkeypatch, capsys):
     fresh = tmp_path / "fresh"
     fresh.mkdir()
     monkeypatch.chdir(fresh)
@@ -194,19 +184,10 @@ def test_relative_out_import_failing_midway_leaves_out_as_it_was(bag, tmp_path, 
 # ---- item 11: eval --overwrite after a kill ---------------------------------------------------------------------
 
 
-@pytest.fixture(scope="module")
-def tree(tmp_path_factory):
-    from klane.sim import generate
-
-    root = tmp_path_factory.mktemp("recovery") / "tree"
-    generate(root, frames=6, seed=0, preset="small", pcd_format="binary", camera=False)
-    return root
-
-
 @pytest.mark.slow
-def test_eval_overwrite_killed_mid_run_keeps_the_old_results_and_leaves_nothing(tree, tmp_path, capsys):
+def test_eval_overwrite_killed_mid_run_keeps_the_old_results_and_leaves_nothing(snapshot, sim_tree, tmp_path, capsys):
     out = tmp_path / "ev"
-    argv = ["eval", "--model", "heuristic", "--data-root", str(tree), "--out", str(out)]
+    argv = ["eval", "--model", "heuristic", "--data-root", str(sim_tree), "--out", str(out)]
     assert main(argv) == 0
     before = snapshot(out)
     kill_when([*argv, "--overwrite"], ("klane.engine.predict", "write_prediction"),
@@ -216,9 +197,9 @@ def test_eval_overwrite_killed_mid_run_keeps_the_old_results_and_leaves_nothing(
     assert sorted(p.name for p in out.iterdir()) == ["metrics.json", "predictions", "table.md"]  # no hidden leftover
 
 
-def test_eval_interrupted_mid_swap_never_shows_new_predictions_beside_old_metrics(tree, tmp_path, monkeypatch):
+def test_eval_interrupted_mid_swap_never_shows_new_predictions_beside_old_metrics(sim_tree, tmp_path, monkeypatch):
     out = tmp_path / "ev"
-    argv = ["eval", "--model", "heuristic", "--data-root", str(tree), "--out", str(out)]
+    argv = ["eval", "--model", "heuristic", "--data-root", str(sim_tree), "--out", str(out)]
     assert main(argv) == 0
     old_metrics = (out / "metrics.json").read_bytes()
     real_rename = os.rename
@@ -238,9 +219,9 @@ def test_eval_interrupted_mid_swap_never_shows_new_predictions_beside_old_metric
     assert len(list((out / "predictions").iterdir())) == 2
 
 
-def test_eval_removes_the_staging_folders_older_versions_left(tree, tmp_path):
+def test_eval_removes_the_staging_folders_older_versions_left(sim_tree, tmp_path):
     out = tmp_path / "ev"
-    argv = ["eval", "--model", "heuristic", "--data-root", str(tree), "--out", str(out)]
+    argv = ["eval", "--model", "heuristic", "--data-root", str(sim_tree), "--out", str(out)]
     assert main(argv) == 0
     left = out / ".predictions.k2j4_x9q.new"
     left.mkdir()

@@ -6,7 +6,6 @@ byte-identical and the partial one reported incomplete by ``klane check``), ever
 
 from __future__ import annotations
 
-import hashlib
 import importlib
 import os
 import shutil
@@ -27,15 +26,6 @@ gen = importlib.import_module("klane.sim.generate")  # the module (klane.sim.gen
 SRC = str(Path(gen.__file__).resolve().parents[2])
 
 
-def _digest(root: Path) -> dict[str, str]:
-    """Every file under ``root`` (the manifest included) by relative path."""
-    return {
-        str(p.relative_to(root)): hashlib.sha256(p.read_bytes()).hexdigest()
-        for p in sorted(root.rglob("*"))
-        if p.is_file()
-    }
-
-
 @pytest.fixture
 def old_tree(tmp_path):
     out = tmp_path / "data"
@@ -53,8 +43,8 @@ def _one_line_error(capsys, name: str) -> str:
     return lines[0]
 
 
-def test_kill_mid_write_keeps_the_old_tree_and_the_partial_one_is_reported(old_tree, tmp_path):
-    before = _digest(old_tree)
+def test_kill_mid_write_keeps_the_old_tree_and_the_partial_one_is_reported(snapshot, old_tree, tmp_path):
+    before = snapshot(old_tree)
     staging = gen.tree_swap(old_tree).staging
     env = {**os.environ, "PYTHONPATH": SRC + os.pathsep + os.environ.get("PYTHONPATH", "")}
     cmd = [sys.executable, "-m", "klane", "synth", str(old_tree), "--overwrite", "--frames", "40"]
@@ -77,7 +67,7 @@ def test_kill_mid_write_keeps_the_old_tree_and_the_partial_one_is_reported(old_t
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
             proc.wait()
-    assert _digest(old_tree) == before  # nothing of the old tree was touched
+    assert snapshot(old_tree) == before  # nothing of the old tree was touched
     assert main(["check", str(old_tree), "--no-progress"]) == 0
     result = subprocess.run(
         [sys.executable, "-m", "klane", "check", str(staging), "--no-progress"],
@@ -96,7 +86,7 @@ def test_kill_mid_write_keeps_the_old_tree_and_the_partial_one_is_reported(old_t
 
 
 @pytest.mark.parametrize("case", ["foreign file", "edited label", "no manifest"])
-def test_overwrite_refuses_to_delete_what_klane_did_not_write(old_tree, capsys, case):
+def test_overwrite_refuses_to_delete_what_klane_did_not_write(snapshot, old_tree, capsys, case):
     if case == "foreign file":
         victim = old_tree / "train" / "seq_1" / "hand_notes.txt"
         victim.write_text("not klane's")
@@ -106,12 +96,12 @@ def test_overwrite_refuses_to_delete_what_klane_did_not_write(old_tree, capsys, 
     else:
         (old_tree / "klane-manifest.json").unlink()  # a real K-Lane tree, or one from klane 0.1: all foreign
         victim = old_tree / "train"
-    before = _digest(old_tree)
+    before = snapshot(old_tree)
     args = ["synth", str(old_tree), "--overwrite", "--frames", "1", "--preset", "small", "--no-camera"]
     assert main(args) == 2
     line = _one_line_error(capsys, str(victim))
     assert "not written by klane" in line
-    assert _digest(old_tree) == before
+    assert snapshot(old_tree) == before
     assert not gen.tree_swap(old_tree).staging.exists()
 
 
@@ -136,13 +126,13 @@ def _restore(folder: Path) -> None:
 
 
 @pytest.mark.parametrize("case", ["new tree", "overwrite"])
-def test_unwritable_output_fails_before_the_work(tmp_path, capsys, monkeypatch, case):
+def test_unwritable_output_fails_before_the_work(snapshot, tmp_path, capsys, monkeypatch, case):
     parent = tmp_path / "ro"
     parent.mkdir()
     out = parent / "data"
     if case == "overwrite":
         generate(out, frames=1, seed=3, preset="small", camera=False)
-    before = _digest(parent)
+    before = snapshot(parent)
 
     def no_work(*args, **kwargs):
         raise AssertionError("frames simulated before the output folder was found unwritable")
@@ -156,16 +146,16 @@ def test_unwritable_output_fails_before_the_work(tmp_path, capsys, monkeypatch, 
         _restore(parent)
     line = _one_line_error(capsys, str(parent))
     assert "not writable" in line
-    assert _digest(parent) == before
+    assert snapshot(parent) == before
 
 
-def test_a_second_overwrite_refuses_while_one_is_building(old_tree, capsys):
+def test_a_second_overwrite_refuses_while_one_is_building(snapshot, old_tree, capsys):
     """Two writers: the staging folder of a running --overwrite (held under flock) is not taken over."""
     staging = gen.tree_swap(old_tree).staging
     staging.mkdir()
     kio_manifest = importlib.import_module("klane.io.manifest")
     kio_manifest.start_manifest(staging, gen.WRITER)  # what a running synth has written so far
-    before, staged = _digest(old_tree), _digest(staging)
+    before, staged = snapshot(old_tree), snapshot(staging)
     held = FolderLock(staging)  # as the running synth holds it
     try:
         args = ["synth", str(old_tree), "--overwrite", "--frames", "1", "--preset", "small", "--no-camera"]
@@ -174,7 +164,7 @@ def test_a_second_overwrite_refuses_while_one_is_building(old_tree, capsys):
         held.close()
     line = _one_line_error(capsys, str(staging))
     assert "another klane synth" in line
-    assert _digest(old_tree) == before and _digest(staging) == staged
+    assert snapshot(old_tree) == before and snapshot(staging) == staged
 
 
 def test_kill_during_the_swap_is_reported_and_the_next_overwrite_recovers(old_tree, monkeypatch):

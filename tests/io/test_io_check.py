@@ -7,11 +7,11 @@ import pickle
 
 import numpy as np
 import pytest
-from conftest import mini_label, mini_points
 
 from klane.cli import main
 from klane.io import write_pcd
 from klane.io.check import check_tree
+from tests.io.conftest import mini_label, mini_points
 
 
 def test_clean_tree_passes(mini_tree, capsys):

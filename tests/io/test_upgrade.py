@@ -8,7 +8,6 @@ tests/io/published_loaders.py) still load every frame.
 
 from __future__ import annotations
 
-import hashlib
 import pickle
 import shutil
 from pathlib import Path
@@ -57,14 +56,6 @@ def legacy(_legacy_template, tmp_path, monkeypatch) -> Path:
     return Path("KLane")
 
 
-def digest(root: Path) -> dict[str, str]:
-    return {
-        p.relative_to(root).as_posix(): hashlib.sha256(p.read_bytes()).hexdigest()
-        for p in sorted(root.rglob("*"))
-        if p.is_file()
-    }
-
-
 def test_check_notes_the_older_forms_and_names_the_command(legacy):
     report = check_tree(legacy)
     assert report.ok, report.render()
@@ -79,15 +70,15 @@ def test_check_notes_the_older_forms_and_names_the_command(legacy):
 
 
 @pytest.mark.slow  # about 5 s: six clouds recomputed, the tree checked and loaded twice
-def test_upgrade_rewrites_in_place_keeps_everything_else_and_the_drawing(legacy, capsys):
-    before = digest(legacy)
+def test_upgrade_rewrites_in_place_keeps_everything_else_and_the_drawing(snapshot, legacy, capsys):
+    before = snapshot(legacy, relative=True)
     index = kio.DatasetIndex(legacy)
     assert main(["upgrade", "KLane", "--dry-run"]) == 0
-    assert "would rewrite 12 file(s)" in capsys.readouterr().out and digest(legacy) == before
+    assert "would rewrite 12 file(s)" in capsys.readouterr().out and snapshot(legacy, relative=True) == before
     assert main(["upgrade", "KLane"]) == 0
     out = capsys.readouterr().out
     assert "KLane: rewrote 12 file(s) in the released form; 0 already released, 0 kept, 0 problem(s)" in out
-    after = digest(legacy)
+    after = snapshot(legacy, relative=True)
     rewritten = {k for k in before if k.split("/")[-2:-1] in (["bev_image"], ["bev_image_label"])}
     assert len(rewritten) == 12
     assert {k for k in before if before[k] != after.get(k)} == rewritten  # every other file byte-identical
@@ -115,7 +106,7 @@ def test_upgrade_rewrites_in_place_keeps_everything_else_and_the_drawing(legacy,
     # Again: nothing left to do, nothing written.
     assert main(["upgrade", "KLane"]) == 0
     assert "rewrote 0 file(s) in the released form; 12 already released" in capsys.readouterr().out
-    assert digest(legacy) == after
+    assert snapshot(legacy, relative=True) == after
 
 
 def test_a_klane_written_label_image_stays_listed(legacy):
@@ -163,11 +154,11 @@ def test_bad_roots_fail_in_one_line(tmp_path, monkeypatch, capsys, make, message
     assert capsys.readouterr().err.strip().splitlines() == [f"klane upgrade: {message}"]
 
 
-def test_an_unwritable_tree_fails_before_any_write(legacy, capsys):
+def test_an_unwritable_tree_fails_before_any_write(snapshot, legacy, capsys):
     from tests.hostile.test_synth import _make_unwritable, _restore
 
     folder = legacy / "train" / "seq_2" / "bev_image_label"
-    before = digest(legacy)
+    before = snapshot(legacy, relative=True)
     _make_unwritable(folder)
     try:
         assert main(["upgrade", "KLane"]) == 2
@@ -175,7 +166,5 @@ def test_an_unwritable_tree_fails_before_any_write(legacy, capsys):
         _restore(folder)
     err = capsys.readouterr().err.strip()
     assert err.startswith("klane upgrade: ") and "\n" not in err
-    assert err.endswith(
-        "bev_image_label: not writable (Operation not permitted); ROOT KLane needs a writable folder"
-    )
-    assert digest(legacy) == before
+    assert err.endswith("bev_image_label: not writable (Operation not permitted); ROOT KLane needs a writable folder")
+    assert snapshot(legacy, relative=True) == before

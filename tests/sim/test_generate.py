@@ -2,23 +2,12 @@
 
 from __future__ import annotations
 
-import hashlib
 import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
 
 from klane.sim import generate, plan_dataset
-
-
-def _digest(root: Path) -> dict[str, str]:
-    """Hashes of every file of a tree but its manifest (which records write times)."""
-    return {
-        str(p.relative_to(root)): hashlib.sha256(p.read_bytes()).hexdigest()
-        for p in sorted(root.rglob("*"))
-        if p.is_file() and p.name != "klane-manifest.json"
-    }
 
 
 @pytest.fixture(scope="module")
@@ -67,12 +56,15 @@ def test_refuses_non_empty_dir(tree):
         generate(tree, frames=1, seed=7, preset="small", camera=False)
 
 
-def test_deterministic_across_workers_and_seed_sensitive(tmp_path):
+def test_deterministic_across_workers_and_seed_sensitive(snapshot, tmp_path):
     a, b, c = tmp_path / "a", tmp_path / "b", tmp_path / "c"
     generate(a, frames=2, seed=11, preset="small", camera=True, workers=1)
     generate(b, frames=2, seed=11, preset="small", camera=True, workers=2)
     generate(c, frames=2, seed=12, preset="small", camera=False, workers=1)
-    da, db, dc = _digest(a), _digest(b), _digest(c)
+    da, db, dc = (
+        {k: v for k, v in snapshot(t, relative=True).items() if not k.endswith("klane-manifest.json")}
+        for t in (a, b, c)
+    )  # the manifest records write times
     assert any(k.endswith(".jpg") for k in da)
     assert da == db
     assert da.keys() != dc.keys() or da != dc
