@@ -6,10 +6,16 @@ from __future__ import annotations
 import hashlib
 import random
 import shutil
+import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
+
+# The suite keeps the compiled bytecode of klane and of its rewritten test modules (the gitignored __pycache__
+# folders) even where PYTHONDONTWRITEBYTECODE is set: else every run compiles klane and rewrites ~3,000 asserts
+# again (~8 s of a ~80 s suite on 2 cores).
+sys.dont_write_bytecode = False
 
 
 @pytest.fixture(autouse=True, scope="session")

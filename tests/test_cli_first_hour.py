@@ -38,6 +38,7 @@ def _help(command: str) -> str:
     return re.sub(r"\s+", " ", sub.choices[command].format_help())
 
 
+@pytest.mark.slow  # ~1.2 s
 def test_heuristic_reports_the_detector_and_the_whole_frame(sim_tree, fresh, capsys):
     assert main(["heuristic", "--data-root", str(sim_tree), "--out", "pred"]) == 0
     line = capsys.readouterr().out.strip().splitlines()[-1]
@@ -128,6 +129,7 @@ def test_help_texts():
         assert len(text.split()) > 3, (option, text)  # more than the metavar: a sentence
 
 
+@pytest.mark.slow  # ~0.7 s
 def test_version_is_the_release():
     import klane
 

@@ -211,6 +211,7 @@ def planted_tree(tmp_path_factory) -> dict[str, Path]:
     return modules(root)
 
 
+@pytest.mark.slow  # ~0.9 s
 def test_planted_violations_fail(planted_tree):
     """Each check reports exactly the violation planted in a copy of the real tree, and nothing else."""
     edges = imports(planted_tree)
@@ -233,6 +234,7 @@ TORCH_FREE = [
 ]  # fmt: skip
 
 
+@pytest.mark.slow  # ~4.8 s
 @pytest.mark.parametrize("module", TORCH_FREE)
 def test_module_does_not_import_torch(module):
     code = f"import sys, {module}; sys.exit(3 if 'torch' in sys.modules else 0)"

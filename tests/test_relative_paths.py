@@ -41,12 +41,14 @@ def test_synth_check_and_overwrite_with_a_nested_relative_out(fresh):
     assert sorted(p.name for p in (fresh / "data").iterdir()) == ["sim"]  # no staging folder left beside it
 
 
+@pytest.mark.slow  # ~0.8 s
 def test_synth_into_the_current_folder(fresh):
     assert main(["synth", ".", "--frames", "2", "--preset", "small", "--no-camera"]) == 0
     _complete(".")
     assert main(["check", "."]) == 0
 
 
+@pytest.mark.slow  # ~3.8 s
 def test_export_and_import_bag_then_append(fresh):
     assert main(["synth", "KLane", "--frames", "2", "--preset", "small", "--seed", "1"]) == 0
     assert main(["export-bag", "KLane", "drive.bag"]) == 0
@@ -61,6 +63,7 @@ def test_export_and_import_bag_then_append(fresh):
     assert main(["check", "own"]) == 0
 
 
+@pytest.mark.slow  # ~2.7 s
 def test_heuristic_evaluate_and_stats_with_relative_paths(fresh):
     assert main(["synth", "KLane", "--frames", "4", "--preset", "small", "--no-camera"]) == 0
     assert main(["heuristic", "--data-root", "KLane", "--out", "preds/heuristic"]) == 0

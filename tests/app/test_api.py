@@ -172,6 +172,7 @@ def test_bev_png_is_the_labelling_tools_view(client, tree):
     np.testing.assert_array_equal(img, old)
 
 
+@pytest.mark.slow  # ~1.1 s
 def test_grey_style_cannot_be_mistaken_for_lanes(client, tree):
     """The tool's view paints intensity red and green, the colours of lanes 0 and 3: the grey style shows grey
     levels only, and the legend of each style names its bands."""

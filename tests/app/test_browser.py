@@ -57,6 +57,7 @@ def wait_status(pg, text: str) -> str:
     return pg.text_content("#status")
 
 
+@pytest.mark.slow  # ~2.5 s
 def test_browse_keyboard_filters_and_overlays(page):
     assert page.locator("#frame-list li").count() == 5
     page.keyboard.press("ArrowRight")
@@ -98,6 +99,7 @@ def test_browse_keyboard_filters_and_overlays(page):
     page.wait_for_function("() => document.querySelectorAll('#frame-list li').length === 5")
 
 
+@pytest.mark.slow  # ~0.8 s
 def test_js_projection_matches_python(page):
     camera = pytest.importorskip("klane.geometry.camera")
     xyz = np.array([[10.0, 1.75, -1.5], [25.0, -5.0, -1.5], [40.0, 3.0, 0.5], [-3.0, 0.0, -1.5]])
@@ -111,6 +113,7 @@ def test_js_projection_matches_python(page):
     np.testing.assert_allclose(np.array([p for p in js if p is not None]), uv[valid], atol=1e-6)
 
 
+@pytest.mark.slow  # ~1.2 s
 def test_calibrate_live_and_save(page, tree):
     page.click("#tabs button[data-view=calib]")
     before = canvas_sum(page, "calib-camera")
@@ -131,6 +134,7 @@ def test_calibrate_live_and_save(page, tree):
     assert klane.io.read_calib(path) == CALIB
 
 
+@pytest.mark.slow  # ~1.7 s
 def test_annotate_conditions_and_save(page, tree):
     page.locator("#frame-list li").nth(3).click()
     wait_frame(page, TS["test_a"])
@@ -164,6 +168,7 @@ def click_image(page, points) -> None:
         page.mouse.click(box["x"] + sx, box["y"] + sy)
 
 
+@pytest.mark.slow  # ~1.9 s
 def test_draw_lane_and_save(page, tree):
     page.click("#tabs button[data-view=label]")
     page.select_option("#l-start-from", "none")  # from scratch: no lanes of the previous labelled frame
@@ -223,6 +228,7 @@ def test_draw_lane_and_save(page, tree):
     assert set(np.unique(klane.labels.grid_of(klane.io.read_label(paths["label"])))) == {0, 255}
 
 
+@pytest.mark.slow  # ~8.1 s
 def test_second_tab_cannot_overwrite_silently(page, tree):
     """Two tabs on one frame: the second save is refused with a message and the first tab's label stays."""
     other = page.context.new_page()

@@ -93,6 +93,7 @@ def test_an_unlabelled_frame_starts_from_the_previous_labelled_frame(browser, tr
         assert dialogs == []
 
 
+@pytest.mark.slow  # ~1.9 s
 def test_model_lanes_accept_renumber_swap_and_delete(browser, tree):
     with open_app(browser, tree, predictor=FixedLanes()) as pg:
         label_tab(pg, "none")
@@ -141,6 +142,7 @@ def test_model_lanes_accept_renumber_swap_and_delete(browser, tree):
 # -- the bugs ------------------------------------------------------------------------------------------
 
 
+@pytest.mark.slow  # ~1.3 s
 def test_1_a_click_near_another_lanes_point_extends_the_selected_lane(browser, tree):
     with open_app(browser, tree) as pg:
         label_tab(pg)
@@ -169,6 +171,7 @@ def test_2_the_history_stays_inside_the_sidebar(browser, tree):
         assert pg.locator("#frame-list").bounding_box()["height"] >= 80
 
 
+@pytest.mark.slow  # ~1.4 s
 def test_3_shortcuts_work_after_a_checkbox_or_a_dropdown(browser, tree):
     with open_app(browser, tree) as pg:
         pg.click("#t-label")  # a checkbox has the focus
@@ -232,6 +235,7 @@ def test_5_a_save_conflict_offers_the_other_save_or_mine_over_it(browser, tree):
         other.close()
 
 
+@pytest.mark.slow  # ~1.4 s
 def test_6_saving_does_not_move_the_bev(browser, tree):
     with open_app(browser, tree) as pg:
         label_tab(pg)
@@ -245,6 +249,7 @@ def test_6_saving_does_not_move_the_bev(browser, tree):
         assert pg.locator("#label-canvas").bounding_box() == before
 
 
+@pytest.mark.slow  # ~1.1 s
 def test_7_a_nominal_calibration_is_not_shown_as_calibrated(browser, tree):
     nominal = klane.io.Calibration(240.0, 240.0, 240.0, 150.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
     klane.io.write_calib(tree / "train" / "seq_1" / "calib_seq.txt", nominal, backup=False, overwrite=True)
@@ -261,6 +266,7 @@ def test_7_a_nominal_calibration_is_not_shown_as_calibrated(browser, tree):
         assert "nominal" not in pg.text_content("#frame-info") and "nominal" not in pg.text_content("#calib-seq")
 
 
+@pytest.mark.slow  # ~1.1 s
 def test_8_prediction_dots_show_on_label_cells_of_their_colour(browser, tree):
     with open_app(browser, tree, predictor=LabelEcho()) as pg:
         pg.wait_for_function("() => window.klane.S.pred !== null", timeout=10000)
@@ -289,6 +295,7 @@ def test_8_prediction_dots_show_on_label_cells_of_their_colour(browser, tree):
         assert first_cell(label, 1)  # the label is drawn under the dots
 
 
+@pytest.mark.slow  # ~1.6 s
 def test_9_a_frame_with_the_keyboard_but_for_the_points(browser, tree):
     with open_app(browser, tree) as pg:
         pg.keyboard.press("?")

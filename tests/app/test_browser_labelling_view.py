@@ -23,6 +23,7 @@ def canvas_rgb(pg, cid: str) -> np.ndarray:
     return np.array(data, np.uint8).reshape(h, w, 3)
 
 
+@pytest.mark.slow  # ~17.9 s
 def test_default_view_is_the_labelling_tools_pixel_for_pixel_with_its_legend(browser, tree):
     rec = klane.io.DatasetIndex(tree).frame(TS["train_a"])
     want = klane.bev.render_bev_image(klane.io.read_pcd(rec.paths["pc"]))
@@ -48,6 +49,7 @@ def test_default_view_is_the_labelling_tools_pixel_for_pixel_with_its_legend(bro
         assert pg.input_value("#bev-style") == "grey"
 
 
+@pytest.mark.slow  # ~1.4 s
 def test_clicks_snap_to_the_border_cell_edge_as_the_tools_do(browser, tree):
     rng = np.random.default_rng(0)
     cols = np.concatenate([rng.integers(-3, 580, 1500), np.arange(0, 12), np.arange(564, 576), [0, 575] * 6])

@@ -70,6 +70,7 @@ def visible(pg, selector: str) -> bool:
 # -- 1: a failed frame load shows the error in place of the panes -------------------------------------------------
 
 
+@pytest.mark.slow  # ~1.6 s
 def test_failed_load_and_empty_filter_show_no_stale_frame(browser, tree):
     (tree / "test" / f"bev_tensor_label_{TS['test_b']}.pickle").write_bytes(b"not a pickle")
     with open_app(browser, tree) as pg:
@@ -100,6 +101,7 @@ def rows_of(pg, lane: str) -> list[float]:
     return [p[1] for p in pg.evaluate("k => window.klane.editor.lanes[k]", lane)]
 
 
+@pytest.mark.slow  # ~1.1 s
 def test_continue_from_the_nearer_end_and_new_lane_mode(browser, tree):
     with open_app(browser, tree) as pg:
         pg.click("#tabs button[data-view=label]")
@@ -128,6 +130,7 @@ def test_continue_from_the_nearer_end_and_new_lane_mode(browser, tree):
 # -- 3: overlays: opacity, outline, heatmap on top -----------------------------------------------------------------
 
 
+@pytest.mark.slow  # ~1.3 s
 def test_overlay_opacity_outline_and_heatmap_on_top(browser, tree):
     with open_app(browser, tree, predictor=LabelEcho()) as pg:
         pg.wait_for_function("() => window.klane.S.pred !== null", timeout=10000)
@@ -156,6 +159,7 @@ def test_overlay_opacity_outline_and_heatmap_on_top(browser, tree):
 # -- 4: colours and legends --------------------------------------------------------------------------------------
 
 
+@pytest.mark.slow  # ~1.4 s
 def test_legend_in_every_view_and_bev_without_lane_colours(browser, tree):
     with open_app(browser, tree) as pg:
         info = pg.evaluate("window.klane.S.info")
@@ -184,6 +188,7 @@ def test_legend_in_every_view_and_bev_without_lane_colours(browser, tree):
 # -- 5: unsaved edits are not lost silently ------------------------------------------------------------------------
 
 
+@pytest.mark.slow  # ~1.7 s
 def test_unsaved_edits_prompt_before_they_are_lost(browser, tree):
     with open_app(browser, tree) as pg:
         dialogs = []
@@ -225,6 +230,7 @@ def test_unsaved_edits_prompt_before_they_are_lost(browser, tree):
 # -- 6: the 3D view fits its pane, stays above the ground, and resets -----------------------------------------------
 
 
+@pytest.mark.slow  # ~1.2 s
 def test_3d_view_fits_stays_above_ground_and_resets(browser, tree):
     with open_app(browser, tree) as pg:
         pg.wait_for_function("() => window.klane.viewer.count > 0", timeout=10000)
@@ -250,6 +256,7 @@ def test_3d_view_fits_stays_above_ground_and_resets(browser, tree):
 # -- 7: calibration units, lidar points to align against, numbered backups ------------------------------------------
 
 
+@pytest.mark.slow  # ~1.4 s
 def test_calibration_units_points_and_backups(browser, tree):
     with open_app(browser, tree) as pg:
         pg.click("#tabs button[data-view=calib]")
@@ -291,6 +298,7 @@ def contrast(pg, selector: str) -> float:
     )
 
 
+@pytest.mark.slow  # ~1.5 s
 def test_feedback_beside_the_buttons(browser, tree):
     with open_app(browser, tree) as pg:
         pg.click("#tabs button[data-view=label]")
@@ -324,6 +332,7 @@ def test_feedback_beside_the_buttons(browser, tree):
 # -- 9: Explain needs a network --------------------------------------------------------------------------------------
 
 
+@pytest.mark.slow  # ~0.8 s
 def test_explain_tab_is_disabled_without_a_network(browser, tree):
     with open_app(browser, tree, predictor=LabelEcho()) as pg:
         tab = "#tabs button[data-view=explain]"
@@ -333,6 +342,7 @@ def test_explain_tab_is_disabled_without_a_network(browser, tree):
 # -- published tools: camera and checker beside the labelling, "no line" boxes, history --------------------------
 
 
+@pytest.mark.slow  # ~1.3 s
 def test_labelling_camera_checker_and_no_line_boxes(browser, tree):
     with open_app(browser, tree) as pg:
         pg.click("#tabs button[data-view=label]")
@@ -358,6 +368,7 @@ def test_labelling_camera_checker_and_no_line_boxes(browser, tree):
 # -- published tools: precision and recall beside F1, for the frame and a filtered set ------------------------
 
 
+@pytest.mark.slow  # ~1.5 s
 def test_precision_recall_for_frame_and_filtered_set(browser, tree):
     from tests.app.test_scores_and_models import HalfShifted
 
@@ -382,6 +393,7 @@ def test_precision_recall_for_frame_and_filtered_set(browser, tree):
 # -- published tools: choose among models and see the time ------------------------------------------------------
 
 
+@pytest.mark.slow  # ~1.9 s
 def test_choose_the_model_and_see_its_speed(browser, tree):
     from klane.app.models import ModelCatalog
 
@@ -401,6 +413,7 @@ def test_choose_the_model_and_see_its_speed(browser, tree):
 # -- published tools: lidar points on the camera image -------------------------------------------------------------
 
 
+@pytest.mark.slow  # ~1.0 s
 def test_lidar_points_on_the_camera(browser, tree):
     with open_app(browser, tree) as pg:
         pg.wait_for_function("() => window.klane.S.points !== null", timeout=10000)
@@ -412,6 +425,7 @@ def test_lidar_points_on_the_camera(browser, tree):
 # -- published tools: the whole description file --------------------------------------------------------------------
 
 
+@pytest.mark.slow  # ~2.6 s
 def test_edit_the_whole_description_file(browser, tree):
     path = tree / "description_frames_test.txt"
     with open_app(browser, tree) as pg:

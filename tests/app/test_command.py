@@ -62,6 +62,7 @@ def test_ckpt_and_model_exclusive(tree, served):
         main(["app", "--data-root", str(tree), "--ckpt", "a.pt", "--model", "heuristic"])
 
 
+@pytest.mark.slow  # ~1.3 s
 def test_real_server_in_a_subprocess(tree):
     port = free_port()
     env = dict(os.environ, PYTHONPATH=os.pathsep.join([os.path.abspath("src"), os.environ.get("PYTHONPATH", "")]))

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import klane.io
-from tests.app.test_api import client_for, snapshot
+from tests.app.test_api import client_for
 from tests.app.tree import OTHER_LINE, TS
 
 
@@ -28,7 +28,7 @@ def test_read_check_and_save_the_whole_file(tree):
     assert stale.status_code == 409 and path.read_text() == new
 
 
-def test_a_bad_draft_is_refused_and_nothing_written(tree):
+def test_a_bad_draft_is_refused_and_nothing_written(snapshot, tree):
     client = client_for(tree)
     got = client.get("/api/descriptions").json()
     before = snapshot(tree)

@@ -95,8 +95,7 @@ def test_lanes_left_as_loaded_keep_their_cells(tree):
 @pytest.mark.parametrize(
     "unchanged, words", [([4], "not in the current label"), ([7], "out of range"), ([1, 1], "repeated")]
 )
-def test_bad_unchanged_lanes_are_refused(tree, unchanged, words):
-    from tests.app.test_api import snapshot
+def test_bad_unchanged_lanes_are_refused(snapshot, tree, unchanged, words):
 
     client = client_for(tree)
     ts = TS["test_b"]  # lanes 1, 2, 3

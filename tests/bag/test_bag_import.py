@@ -23,6 +23,7 @@ def frames_of(root, seq="seq_1"):
     return sorted(p.name[3:-4] for p in (root / "train" / seq / "pc").iterdir())
 
 
+@pytest.mark.slow  # ~0.8 s
 @pytest.mark.parametrize("fmt", ["ros1", "ros2-mcap"])
 def test_drive_imports_as_a_checkable_sequence(tmp_path, fmt):
     bag = write_bag(tmp_path / ("d.bag" if fmt == "ros1" else "d"), fmt, drive(4, n=96))
@@ -54,6 +55,7 @@ def test_drive_imports_as_a_checkable_sequence(tmp_path, fmt):
     ]
 
 
+@pytest.mark.slow  # ~2.6 s
 @pytest.mark.parametrize("pcd_format", ["ascii", "binary", "binary_compressed"])
 def test_derived_files_equal_a_rederivation_from_the_written_pcd(tmp_path, pcd_format):
     bag = write_bag(tmp_path / "d.bag", "ros1", drive(1, n=2000, seed=7))

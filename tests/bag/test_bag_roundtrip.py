@@ -21,6 +21,7 @@ def _files(folder):
     return sorted(os.listdir(folder))
 
 
+@pytest.mark.slow  # ~4.8 s
 @pytest.mark.parametrize("fmt", ["ros1", "ros2-sqlite3", "ros2-mcap"])
 def test_round_trip_is_byte_identical(sim_tree, tmp_path, fmt):
     bag = tmp_path / ("drive.bag" if fmt == "ros1" else "drive")
@@ -47,6 +48,7 @@ def test_round_trip_is_byte_identical(sim_tree, tmp_path, fmt):
     assert len(manifest.files) == 2 * 4 + 3 + 1
 
 
+@pytest.mark.slow  # ~1.1 s
 @pytest.mark.parametrize("storage", ["ros2-mcap", "ros2-sqlite3"])
 def test_single_ros2_storage_file_is_read(sim_tree, tmp_path, storage):
     bag = tmp_path / "drive"
@@ -65,6 +67,7 @@ def test_single_ros2_storage_file_is_read(sim_tree, tmp_path, storage):
     )
 
 
+@pytest.mark.slow  # ~3.1 s
 def test_raw_images_round_trip_to_the_same_pictures(sim_tree, tmp_path):
     export_bag(sim_tree, tmp_path / "raw.bag", image_format="raw")
     import_bag(tmp_path / "raw.bag", tmp_path / "back", ImportConfig(conditions=CONDITIONS))

@@ -132,6 +132,7 @@ def test_default_query_finds_the_occluded_lane():
     assert x_occ.min() > 15.0
 
 
+@pytest.mark.slow  # ~0.7 s
 def test_pictures_have_the_right_sizes(gfct, batch):
     exp = explain.capture(gfct, batch, query=(40, 60))
     bev = np.zeros((576, 288, 3), np.uint8)

@@ -35,6 +35,7 @@ def ckpt(tmp_path_factory):
     return save_checkpoint(tmp_path_factory.mktemp("ckpt") / "tiny.pt", model, epoch=1)
 
 
+@pytest.mark.slow  # ~1.3 s
 def test_explain_frame_pictures(tree):
     root, frames = tree
     torch.manual_seed(0)
@@ -54,6 +55,7 @@ def test_explain_frame_pictures(tree):
         explain_frame(model, DatasetIndex(root), "999999999999999")
 
 
+@pytest.mark.slow  # ~1.8 s
 def test_cli_writes_pngs(tree, ckpt, tmp_path, capsys):
     root, frames = tree
     ts = frames[0][1]

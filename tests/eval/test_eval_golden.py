@@ -47,6 +47,7 @@ def _split(seed: int = 1234, frames: int = 12):
     return items
 
 
+@pytest.mark.slow  # ~1.0 s
 def test_golden_split_score():
     items = _split()
     result = M.score_frames(items)

@@ -167,6 +167,7 @@ def test_defaults_are_the_dataclass_defaults():
     assert HeuristicDetector().params == HeuristicParams()
 
 
+@pytest.mark.slow  # ~1.2 s
 def test_no_torch_import():
     code = (
         "import sys, numpy as np, klane.heuristic, klane.commands.heuristic, klane.io.stats\n"

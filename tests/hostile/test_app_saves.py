@@ -52,6 +52,7 @@ def test_two_apps_on_one_tree_never_both_accept_a_save_on_one_version(tree):
     assert all(s == [200, 409] for s in both), both
 
 
+@pytest.mark.slow  # ~0.7 s
 def test_a_second_app_waits_for_the_lock_rather_than_skipping_it(tree):
     from klane.app.saving import TreeWriteLock
 

@@ -79,6 +79,7 @@ def _commands(ckpt: Path, work: Path) -> dict[str, list[str]]:
     }
 
 
+@pytest.mark.slow  # ~1.0 s
 @pytest.mark.parametrize("form", ["zip", "legacy"])
 @pytest.mark.parametrize("command", ["eval", "infer", "explain", "export", "convert-official", "train --resume",
                                      "app --ckpt"])  # fmt: skip
@@ -116,6 +117,7 @@ def good_ckpt(tmp_path_factory) -> Path:
     return save_checkpoint(tmp_path_factory.mktemp("ck") / "tiny.pt", build("pillars-gfc-t3", **TINY), epoch=1)
 
 
+@pytest.mark.slow  # ~1.0 s
 @pytest.mark.parametrize("kind", ["empty", "text", "truncated", "not a checkpoint"])
 @pytest.mark.parametrize("command", ["eval", "export", "convert-official"])
 def test_broken_files_get_one_line(snapshot, tmp_path, capsys, good_ckpt, kind, command):

@@ -83,6 +83,7 @@ def preds(sim_tree, tmp_path_factory):
 # ---- item 3: every output refuses an existing target unless --overwrite -----------------------------------------
 
 
+@pytest.mark.slow  # ~2.0 s
 def test_evaluate_json_refuses_an_existing_file(snapshot, sim_tree, preds, tmp_path, capsys):
     target = tmp_path / "scores.json"
     target.write_text("mine\n")
@@ -115,6 +116,7 @@ def test_stats_out_refuses_existing_files_before_printing(snapshot, sim_tree, tm
     assert snapshot(sim_tree, tmp_path) == before
 
 
+@pytest.mark.slow  # ~0.9 s
 def test_stats_json_stdout_is_only_the_json(sim_tree, tmp_path, capsys):
     assert main(["stats", str(sim_tree), "--json", "--out", str(tmp_path / "st")]) == 0
     captured = capsys.readouterr()
@@ -281,6 +283,7 @@ def test_device_cuda_without_cuda(sim_tree, tmp_path, capsys):
     assert not run.exists()
 
 
+@pytest.mark.slow  # ~1.4 s
 def test_bad_label_inside_a_dataloader_worker_names_the_file(snapshot, sim_tree, tmp_path, capsys):
     bad = tmp_path / "bad"
     shutil.copytree(sim_tree, bad, ignore=_BIG)
@@ -296,6 +299,7 @@ def test_bad_label_inside_a_dataloader_worker_names_the_file(snapshot, sim_tree,
 # ---- item 9: options and values named ---------------------------------------------------------------------------
 
 
+@pytest.mark.slow  # ~5.1 s
 def test_eval_max_frames_negative(sim_tree, tmp_path, capsys):
     _refused(capsys, ["eval", "--model", "heuristic", "--data-root", str(sim_tree), "--out", str(tmp_path / "ev"),
                       "--max-frames", "-2"], "--max-frames -2")  # fmt: skip
@@ -363,6 +367,7 @@ def test_training_cache_defaults_to_the_user_cache(sim_tree, tmp_path, monkeypat
     assert resolve_cache_dir(str(sim_tree), "none") is None
 
 
+@pytest.mark.slow  # ~1.9 s
 def test_read_only_dataset_trains(snapshot, sim_tree, tmp_path, monkeypatch, capsys):
     pytest.importorskip("torch")
     ro = tmp_path / "ro-tree"

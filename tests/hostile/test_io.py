@@ -228,6 +228,7 @@ def hostile(snapshot, tmp_path_factory):
     return root, marker, where, before, runs
 
 
+@pytest.mark.slow  # ~3.2 s
 @pytest.mark.parametrize("depth", DEPTHS)
 def test_check_exits_1_without_traceback_and_touches_nothing(snapshot, hostile, depth):
     root, marker, _, before, runs = hostile
@@ -243,6 +244,7 @@ def test_check_exits_1_without_traceback_and_touches_nothing(snapshot, hostile, 
     assert not [f for f in report["broken_frames"] if f["ts"] in (ts_of(1), ts_of(2))]
 
 
+@pytest.mark.slow  # ~3.1 s
 @pytest.mark.parametrize("depth", DEPTHS)
 @pytest.mark.parametrize("case", list(frame_cases(Path("marker"))))
 def test_each_case_one_line_naming_the_file(hostile, depth, case):
@@ -275,6 +277,7 @@ def test_text_file_cases(hostile, depth, case):
         assert f"{ts_of(3)}  its line in description_frames_test.txt is invalid" in proc.stdout
 
 
+@pytest.mark.slow  # ~2.6 s
 @pytest.mark.parametrize(
     "name, content, fragment",
     [
@@ -302,6 +305,7 @@ def test_empty_or_cut_root_files(snapshot, tmp_path, name, content, fragment):
     assert snapshot(root) == before
 
 
+@pytest.mark.slow  # ~1.4 s
 def test_bad_root_exits_2_with_one_line(tmp_path):
     afile = tmp_path / "KLane.tar"
     afile.write_bytes(b"not a folder")

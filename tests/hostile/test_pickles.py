@@ -147,6 +147,7 @@ def test_real_pickles_of_every_protocol_still_load(tmp_path, protocol):
     assert np.array_equal(got, pillars[0]) and type(got) is np.ndarray
 
 
+@pytest.mark.slow  # ~2.7 s
 @pytest.mark.parametrize("case", ["hex bomb", "unknown codec", "flags 0x03"])
 def test_evaluate_and_check_name_the_crafted_label(snapshot, sim_tree, tmp_path, capsys, case):
     import shutil
@@ -168,6 +169,7 @@ def test_evaluate_and_check_name_the_crafted_label(snapshot, sim_tree, tmp_path,
     assert snapshot(data) == before
 
 
+@pytest.mark.slow  # ~0.7 s
 def test_the_app_answers_a_crafted_label_with_a_json_detail(tmp_path):
     fastapi_testclient = pytest.importorskip("fastapi.testclient")
     from klane.app.server import create_app

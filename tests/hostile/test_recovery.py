@@ -140,6 +140,7 @@ def test_leftovers_of_a_killed_first_import_by_an_older_klane_are_cleared(bag, t
     assert check_tree(out, depth="quick").ok and hidden(out) == []
 
 
+@pytest.mark.slow  # ~0.9 s
 def test_a_staging_folder_klane_did_not_make_is_refused(snapshot, bag, tmp_path, capsys):
     out = tmp_path / "out"
     assert main(["import-bag", str(bag), str(out), "--conditions", "urban"]) == 0
@@ -166,6 +167,7 @@ def _failing_midway_bag(path: Path) -> Path:
     return write_bag(path, "ros1", events)
 
 
+@pytest.mark.slow  # ~1.1 s
 def test_relative_out_import_failing_midway_leaves_out_as_it_was(snapshot, bag, tmp_path, monkeypatch, capsys):
     fresh = tmp_path / "fresh"
     fresh.mkdir()
@@ -197,6 +199,7 @@ def test_eval_overwrite_killed_mid_run_keeps_the_old_results_and_leaves_nothing(
     assert sorted(p.name for p in out.iterdir()) == ["metrics.json", "predictions", "table.md"]  # no hidden leftover
 
 
+@pytest.mark.slow  # ~1.8 s
 def test_eval_interrupted_mid_swap_never_shows_new_predictions_beside_old_metrics(sim_tree, tmp_path, monkeypatch):
     out = tmp_path / "ev"
     argv = ["eval", "--model", "heuristic", "--data-root", str(sim_tree), "--out", str(out)]

@@ -43,6 +43,7 @@ def _one_line_error(capsys, name: str) -> str:
     return lines[0]
 
 
+@pytest.mark.slow  # ~3.1 s
 def test_kill_mid_write_keeps_the_old_tree_and_the_partial_one_is_reported(snapshot, old_tree, tmp_path):
     before = snapshot(old_tree)
     staging = gen.tree_swap(old_tree).staging
@@ -85,6 +86,7 @@ def test_kill_mid_write_keeps_the_old_tree_and_the_partial_one_is_reported(snaps
     assert (old_tree / "notes.txt").read_text() == "mine, outside the tree"
 
 
+@pytest.mark.slow  # ~2.3 s
 @pytest.mark.parametrize("case", ["foreign file", "edited label", "no manifest"])
 def test_overwrite_refuses_to_delete_what_klane_did_not_write(snapshot, old_tree, capsys, case):
     if case == "foreign file":
@@ -149,6 +151,7 @@ def test_unwritable_output_fails_before_the_work(snapshot, tmp_path, capsys, mon
     assert snapshot(parent) == before
 
 
+@pytest.mark.slow  # ~0.8 s
 def test_a_second_overwrite_refuses_while_one_is_building(snapshot, old_tree, capsys):
     """Two writers: the staging folder of a running --overwrite (held under flock) is not taken over."""
     staging = gen.tree_swap(old_tree).staging
@@ -167,6 +170,7 @@ def test_a_second_overwrite_refuses_while_one_is_building(snapshot, old_tree, ca
     assert snapshot(old_tree) == before and snapshot(staging) == staged
 
 
+@pytest.mark.slow  # ~2.2 s
 def test_kill_during_the_swap_is_reported_and_the_next_overwrite_recovers(old_tree, monkeypatch):
     """A kill between moving the old tree out and the new one in: klane check says so; --overwrite recovers."""
     staging = gen.tree_swap(old_tree).staging

@@ -14,6 +14,7 @@ from klane.io.check import check_tree
 from tests.io.conftest import mini_label, mini_points
 
 
+@pytest.mark.slow  # ~1.3 s
 def test_clean_tree_passes(mini_tree, capsys):
     for depth in ("quick", "default", "deep"):
         report = check_tree(mini_tree, depth=depth, progress=depth == "quick")
@@ -84,6 +85,7 @@ def _corrupt(root):
     }
 
 
+@pytest.mark.slow  # ~2.4 s
 @pytest.mark.parametrize("depth", ["quick", "default", "deep"])
 def test_corruptions_are_reported(mini_tree, depth):
     expected = _corrupt(mini_tree)
@@ -106,6 +108,7 @@ def test_corruptions_are_reported(mini_tree, depth):
         assert any("pillars has shape (1, 10, 32, 7)" in r for r in report.broken[("seq_2", "000002000000001")])
 
 
+@pytest.mark.slow  # ~0.9 s
 def test_cli_exit_status_and_json(mini_tree, tmp_path, capsys):
     _corrupt(mini_tree)
     out_json = tmp_path / "report.json"
@@ -125,6 +128,7 @@ def test_cli_missing_root(tmp_path, capsys):
     assert "dataset root not found" in capsys.readouterr().err
 
 
+@pytest.mark.slow  # ~3.7 s
 @pytest.mark.parametrize("depth", ["quick", "default", "deep"])
 def test_incomplete_manifest_reported_at_every_depth(mini_tree, depth):
     from klane.io import start_manifest
@@ -176,6 +180,7 @@ def test_entries_the_published_loaders_fail_on(mini_tree):
     )
 
 
+@pytest.mark.slow  # ~0.9 s
 def test_nan_points_reported_by_deep(mini_tree, rng):
     points = mini_points(rng)
     points["x"][5] = np.nan
@@ -193,6 +198,7 @@ def test_nan_points_reported_by_deep(mini_tree, rng):
     }
 
 
+@pytest.mark.slow  # ~1.0 s
 def test_bad_pillar_values_reported(mini_tree):
     pillars = np.zeros((1, 20736, 32, 7), np.float32)
     indices = np.zeros((1, 20736, 3), np.int64)
@@ -210,6 +216,7 @@ def test_bad_pillar_values_reported(mini_tree):
         )
 
 
+@pytest.mark.slow  # ~1.7 s
 @pytest.mark.parametrize("depth", ["quick", "default", "deep"])
 def test_truncated_pickles_and_jpeg_at_every_depth(mini_tree, depth):
     cut = {

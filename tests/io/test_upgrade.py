@@ -56,6 +56,7 @@ def legacy(_legacy_template, tmp_path, monkeypatch) -> Path:
     return Path("KLane")
 
 
+@pytest.mark.slow  # ~0.8 s
 def test_check_notes_the_older_forms_and_names_the_command(legacy):
     report = check_tree(legacy)
     assert report.ok, report.render()
@@ -109,6 +110,7 @@ def test_upgrade_rewrites_in_place_keeps_everything_else_and_the_drawing(snapsho
     assert snapshot(legacy, relative=True) == after
 
 
+@pytest.mark.slow  # ~1.1 s
 def test_a_klane_written_label_image_stays_listed(legacy):
     rec = kio.DatasetIndex(legacy).frames[0]
     manifest = kio.start_manifest(legacy, "klane synth test")
@@ -119,6 +121,7 @@ def test_a_klane_written_label_image_stays_listed(legacy):
     assert after.unchanged(rec.paths["bev_image_label"]) and after.unchanged(rec.paths["bev_image"])
 
 
+@pytest.mark.slow  # ~1.0 s
 def test_files_it_cannot_upgrade_are_named_and_left_alone(legacy, capsys):
     frames = kio.DatasetIndex(legacy).frames
     odd = frames[0].paths["bev_image_label"]
@@ -154,6 +157,7 @@ def test_bad_roots_fail_in_one_line(tmp_path, monkeypatch, capsys, make, message
     assert capsys.readouterr().err.strip().splitlines() == [f"klane upgrade: {message}"]
 
 
+@pytest.mark.slow  # ~1.1 s
 def test_an_unwritable_tree_fails_before_any_write(snapshot, legacy, capsys):
     from tests.hostile.test_synth import _make_unwritable, _restore
 

@@ -33,6 +33,7 @@ def test_cost_table_adds_up_like_whole_models():
         assert cost == model_cost(name)
 
 
+@pytest.mark.slow  # ~2.2 s
 def test_convert_official(tmp_path, capsys):
     sd = random_official_state(read_key_list(KEYS), seed=3)
     src, dst = tmp_path / "official.pth", tmp_path / "ours.pt"

@@ -89,6 +89,7 @@ def test_ablation_overrides_change_the_network():
     assert p16 != 27_272_520 and p128 < 27_272_520
 
 
+@pytest.mark.slow  # ~3.5 s
 @pytest.mark.parametrize("name", names())
 def test_every_name_builds_at_full_size(name):
     params, _ = model_cost(name) if name in ("proj14-rnf-s8",) else (None, None)

@@ -57,6 +57,7 @@ def test_published_parameter_count():
     assert count_parameters(model) == 58_342_040 == count_parameters(model, trainable_only=True)
 
 
+@pytest.mark.slow  # ~2.8 s
 @pytest.mark.parametrize("wrap", ["bare", "net", "module", "net+module"])
 def test_synthetic_published_checkpoint_loads_strictly_and_runs(official_sd, wrap):
     sd = {("module." + k if "module" in wrap else k): v for k, v in official_sd.items()}
@@ -95,6 +96,7 @@ def test_replayed_embeddings_are_the_published_draws():
         published_draws(model_config("pillars-gfc-t3-rowref"))
 
 
+@pytest.mark.slow  # ~1.5 s
 def test_strict_loading_errors_name_the_key(official_sd, tmp_path):
     sd = dict(official_sd)
     del sd["heads.tr_lane_correlator.0.layers.0.1.fn.net.3.bias"]
@@ -189,6 +191,7 @@ def test_whole_network_matches_the_published_forward_full_size(official_sd):
     assert torch.equal(fused["conf"], out["conf"])
 
 
+@pytest.mark.slow  # ~2.8 s
 def test_convert_official_rowref(tmp_path, capsys):
     sd = random_official_state(KEYS, seed=5)
     src, dst = tmp_path / "Proj28_GFC-T3_RowRef_82_73.pth", tmp_path / "rowref.pt"

@@ -296,6 +296,7 @@ def test_eval_is_deterministic_and_checkpoints_round_trip(official_sd, tmp_path)
     assert all(torch.equal(a[k], c[k]) for k in a)
 
 
+@pytest.mark.slow  # ~0.7 s
 def test_meta_build_and_cost():
     """klane models counts the head: its FLOPs (all six lane tokens, as ours always computes them) on top of the
     encoder + GFC-T3 map, which the grid-seg network shares up to its 1x1 conv."""
@@ -343,6 +344,7 @@ def test_every_rowref_name_forward_grad_fuse(name):
     assert torch.equal(a["conf"], fused["conf"]) and torch.equal(a["cls_logits"], fused["cls_logits"])
 
 
+@pytest.mark.slow  # ~0.8 s
 @pytest.mark.parametrize("preset", ["proj28-gfc-t3-rowref", "demo-rowref"])
 def test_presets(preset):
     from klane.models.cost import model_cost

@@ -72,6 +72,7 @@ def test_capture_lane_attention(model):
         render_lane_attention(no_lanes)
 
 
+@pytest.mark.slow  # ~2.5 s
 def test_onnx_gives_the_rowref_outputs_and_the_check_can_fail(model, tmp_path):
     ort = pytest.importorskip("onnxruntime")
     fused = model.fuse()
@@ -111,6 +112,7 @@ def test_models_table_aligns_rowref_names(capsys):
     assert len({len(line) for line in lines}) == 1  # right-aligned numbers end in one column
 
 
+@pytest.mark.slow  # ~0.9 s
 def test_bf16_autocast_forward_and_backward():
     """What klane eval and train run on CUDA (bf16 autocast), here on the CPU: the lane Transformer's bf16 output is
     written back into the map at the map's dtype."""

@@ -17,12 +17,14 @@ def tree(tmp_path_factory):
     return out
 
 
+@pytest.mark.slow  # ~3.2 s
 def test_tree_passes_klane_check(tree):
     from klane.cli import main
 
     assert main(["check", str(tree), "--no-progress"]) == 0
 
 
+@pytest.mark.slow  # a 3-frame tree with camera images (~3 s)
 def test_labels_and_descriptions(tree):
     from klane.io import DatasetIndex, read_label
     from klane.labels import validate_label
@@ -42,6 +44,7 @@ def test_labels_and_descriptions(tree):
             assert rec.num_lanes == len(ids)
 
 
+@pytest.mark.slow  # a 3-frame tree with camera images (~3 s)
 def test_camera_image(tree):
     from PIL import Image
 
@@ -51,11 +54,12 @@ def test_camera_image(tree):
     assert im.size == (1920, 1200) and im.mode == "RGB"
 
 
-def test_refuses_non_empty_dir(tree):
+def test_refuses_non_empty_dir(sim_tree):
     with pytest.raises(FileExistsError):
-        generate(tree, frames=1, seed=7, preset="small", camera=False)
+        generate(sim_tree, frames=1, seed=7, preset="small", camera=False)
 
 
+@pytest.mark.slow  # ~4.6 s
 def test_deterministic_across_workers_and_seed_sensitive(snapshot, tmp_path):
     a, b, c = tmp_path / "a", tmp_path / "b", tmp_path / "c"
     generate(a, frames=2, seed=11, preset="small", camera=True, workers=1)
@@ -92,6 +96,7 @@ def test_no_torch_import():
     assert subprocess.run([sys.executable, "-c", code], check=False).returncode == 0
 
 
+@pytest.mark.slow  # ~1.1 s
 def test_overwrite_replaces_the_tree(tmp_path):
     from klane.io import DatasetIndex
 
@@ -148,6 +153,7 @@ def test_cli_synth(tmp_path, capsys):
     assert b"DATA binary" in pcd.split(b"\n", 11)[10]
 
 
+@pytest.mark.slow  # a 3-frame tree with camera images (~3 s)
 def test_derived_files_match_the_point_cloud(tree, tmp_path):
     """bev_tensor and bev_image equal what klane.bev derives from the written .pcd (ascii and binary)."""
     from klane.bev import bev_image_raster, pillarize
@@ -165,16 +171,17 @@ def test_derived_files_match_the_point_cloud(tree, tmp_path):
         assert form == "released" and image.dtype == np.float32 and np.array_equal(bev_image_raster(pts), image)
 
 
-def test_manifest_lists_every_file_and_is_complete(tree):
+def test_manifest_lists_every_file_and_is_complete(sim_tree):
     from klane.io import read_manifest
 
-    manifest = read_manifest(tree)
+    manifest = read_manifest(sim_tree)
     assert manifest is not None and manifest.complete and manifest.writer.startswith("klane synth")
-    files = {p.relative_to(tree).as_posix() for p in tree.rglob("*") if p.is_file() and p.name != "klane-manifest.json"}
+    files = {p.relative_to(sim_tree).as_posix() for p in sim_tree.rglob("*") if p.is_file() and p.name != "klane-manifest.json"}
     assert files == set(manifest.files)
     assert manifest.not_written_by_klane() == []
 
 
+@pytest.mark.slow  # ~0.8 s
 def test_vlp32_tree_has_sensor_files_and_passes_check(tmp_path):
     from klane.cli import main
     from klane.io.sensor import read_sensor
@@ -189,18 +196,18 @@ def test_vlp32_tree_has_sensor_files_and_passes_check(tmp_path):
     assert main(["check", str(out), "--deep", "--no-progress"]) == 0
 
 
-def test_labels_are_the_tools_counting_of_their_label_images(tree):
+def test_labels_are_the_tools_counting_of_their_label_images(sim_tree):
     """The published tool's counting over each bev_image_label gives its bev_tensor_label, and the published
     loaders (restated) load every frame."""
     from klane.io import DatasetIndex, label_image_form, read_bev_image_label, read_label
     from klane.labels import count_label_image
     from tests.io.published_loaders import load_every_frame
 
-    labelled = [r for r in DatasetIndex(tree).frames if r.has("label")]
+    labelled = [r for r in DatasetIndex(sim_tree).frames if r.has("label")]
     assert labelled
     for rec in labelled:
         image = read_bev_image_label(rec.paths["bev_image_label"])
         assert label_image_form(image) == "released" and image.any()
         np.testing.assert_array_equal(count_label_image(image), read_label(rec.paths["label"]))
-    items = load_every_frame(tree, "train") + load_every_frame(tree, "test")
+    items = load_every_frame(sim_tree, "train") + load_every_frame(sim_tree, "test")
     assert len(items) == len(labelled)

@@ -3,12 +3,14 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from klane.sim import SENSORS
 from klane.sim import materials as M
 from tests.sim.conftest import roi_mask
 
 
+@pytest.mark.slow  # ~0.7 s
 def test_organised_cloud_layout(frames):
     sensor = SENSORS["os2-64"]
     for fr in frames:
@@ -158,6 +160,7 @@ def test_no_return_share_plausible(frames):
         assert roi.sum() > 15000
 
 
+@pytest.mark.slow  # ~0.8 s
 def test_occluded_lines_lack_returns():
     """Where the ray-measured occlusion says a line is shadowed, the cloud has (almost) no road return there."""
     from tests.sim.conftest import _frame
@@ -187,6 +190,7 @@ def test_occluded_lines_lack_returns():
     assert found > 0, "no occluded line found in the sampled frames"
 
 
+@pytest.mark.slow  # ~1.0 s
 def test_camera_matches_lidar_through_calibration():
     """Lidar paint returns projected with klane.geometry.camera land on bright paint pixels of the render."""
     from klane.geometry.camera import project_to_image

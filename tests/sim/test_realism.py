@@ -24,26 +24,31 @@ def figures(tmp_path_factory):
     return RZ.measure_tree(root)
 
 
+@pytest.mark.slow  # ~11.8 s
 def test_asphalt_flat_over_range_at_about_3(figures):
     med = np.asarray(figures.asphalt_median)
     assert np.all((med >= 2.0) & (med <= 4.5)), med
     assert med.max() <= 2.0 * med.min(), med
 
 
+@pytest.mark.slow  # measures a klane-preset tree
 def test_paint_mostly_10_to_30(figures):
     assert 15.0 <= figures.paint_median_10_20 <= 28.0, figures.paint_median_10_20
     assert figures.paint_share_10_30 > 0.6, figures.paint_share_10_30
 
 
+@pytest.mark.slow  # measures a klane-preset tree
 def test_bright_share_near_and_away_from_lines(figures):
     assert 0.08 <= figures.share_bright_near <= 0.30, figures.share_bright_near
     assert 0.01 <= figures.share_bright_away <= 0.06, figures.share_bright_away
 
 
+@pytest.mark.slow  # measures a klane-preset tree
 def test_minority_of_bright_line_points_above_30(figures):
     assert 0.10 <= figures.share_30_of_bright_near <= 0.40, figures.share_30_of_bright_near
 
 
+@pytest.mark.slow  # measures a klane-preset tree
 def test_paint_vs_asphalt_auc_clearly_below_1(figures):
     for name in ("auc_intensity", "auc_reflectivity"):
         vals = np.asarray(getattr(figures, name))
@@ -52,6 +57,7 @@ def test_paint_vs_asphalt_auc_clearly_below_1(figures):
         assert np.all((vals > 0.55) & (vals < 0.9)), (name, vals)
 
 
+@pytest.mark.slow  # measures a klane-preset tree
 def test_first_ground_ring_ahead_8_4_to_8_9_m_with_road_near_minus_1_5(figures):
     p10, med, p90 = figures.first_ring_m
     assert 8.4 <= med <= 8.9, figures.first_ring_m
@@ -59,6 +65,7 @@ def test_first_ground_ring_ahead_8_4_to_8_9_m_with_road_near_minus_1_5(figures):
     assert -1.65 <= figures.ground_z_median <= -1.45, figures.ground_z_median
 
 
+@pytest.mark.slow  # measures a klane-preset tree
 def test_rings_zig_zag_per_beam_azimuth_offsets(figures):
     # OS2 offsets +2.07 / +0.66 / -0.71 / -2.08 deg have a spread of about 1.5 deg; perfect arcs have 0.
     assert 1.0 <= figures.beam_phase_spread_deg <= 2.0, figures.beam_phase_spread_deg

@@ -35,11 +35,13 @@ def small_stats(small_tree):
     return scene_stats(small_tree)
 
 
+@pytest.mark.slow  # ~10.8 s
 def test_planned_descriptions_are_what_generate_writes(small_tree):
     written = kio.read_test_descriptions(small_tree / "description_frames_test.txt")
     assert list(written.values()) == planned_test_descriptions(30, 0, "klane")
 
 
+@pytest.mark.slow  # ~5.9 s
 def test_occ4_or_more_in_1_to_5_percent_of_test_frames(planned_1000):
     occ = occlusion_counts(planned_1000)
     test = sum(occ.values())
@@ -48,6 +50,7 @@ def test_occ4_or_more_in_1_to_5_percent_of_test_frames(planned_1000):
     assert 0.01 <= share <= 0.05, occ
 
 
+@pytest.mark.slow  # a 30-frame klane-preset tree or a 1000-frame plan
 def test_occ5_and_occ6_present_in_a_1000_frame_tree(planned_1000):
     occ = occlusion_counts(planned_1000)
     assert occ["occ5"] > 0 and occ["occ6"] > 0, occ
@@ -55,18 +58,21 @@ def test_occ5_and_occ6_present_in_a_1000_frame_tree(planned_1000):
     assert occ["occ0"] + occ["occ1"] + occ["occ2"] + occ["occ3"] > 0.9 * sum(occ.values())
 
 
+@pytest.mark.slow  # ~3.3 s
 def test_urban_frames_nearly_always_show_a_vehicle_in_the_roi(small_stats):
     stats = small_stats
     assert stats["urban"]["frames"] >= 15
     assert stats["urban"]["without_vehicle_share"] <= 0.1, stats["urban"]
 
 
+@pytest.mark.slow  # a 30-frame klane-preset tree or a 1000-frame plan
 def test_highway_frames_mostly_show_a_vehicle_in_the_roi(small_stats):
     stats = small_stats
     assert stats["highway"]["frames"] >= 10
     assert stats["highway"]["without_vehicle_share"] <= 0.35, stats["highway"]
 
 
+@pytest.mark.slow  # ~4.1 s
 def test_small_klane_tree_passes_deep_check(small_tree):
     from klane.cli import main
 

@@ -73,6 +73,7 @@ def test_table_lists_every_count(rng):
     assert "| seq_2 | highway,night |" in table
 
 
+@pytest.mark.slow  # ~0.9 s
 def test_empty_index_does_not_crash(tmp_path):
     stats = dataset_stats(_Index([], {}))
     assert stats["num_frames"] == 0 and stats["lanes"] == {}
@@ -80,6 +81,7 @@ def test_empty_index_does_not_crash(tmp_path):
     assert len(write_stats_charts(stats, tmp_path)) == 8
 
 
+@pytest.mark.slow  # ~1.1 s
 def test_charts_are_pngs(rng, tmp_path):
     stats = dataset_stats(_make_index(rng, 60))
     paths = write_stats_charts(stats, tmp_path / "charts")

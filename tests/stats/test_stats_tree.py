@@ -71,6 +71,7 @@ def test_counts_equal_a_direct_count(tree):
         assert stats["lanes"].get(str(n), 0) == sum(d.num_lanes == n for d in descs.values())
 
 
+@pytest.mark.slow  # ~1.0 s
 def test_cli_table_json_and_charts(tree, tmp_path, capsys):
     root, _ = tree
     assert main(["stats", str(root), "--json"]) == 0

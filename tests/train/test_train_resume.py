@@ -73,6 +73,7 @@ def test_resume_from_mid_epoch_checkpoint_is_exact(tmp_path):
     assert steps == list(range(1, 13))
 
 
+@pytest.mark.slow  # ~11.7 s
 @pytest.mark.parametrize("preset", [PRESET, ROWREF_PRESET], ids=["tinynet", "rowref"])
 def test_sigkill_mid_epoch_then_resume_is_bit_identical(tmp_path, preset):
     run = tmp_path / "killed"

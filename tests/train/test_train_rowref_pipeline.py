@@ -44,6 +44,7 @@ def trained(tmp_path_factory):
     return root, run, train(cfg, run)
 
 
+@pytest.mark.slow  # ~1.5 s
 def test_training_uses_the_row_loss_and_validates(trained):
     _, run, result = trained
     lines = [json.loads(x) for x in (run / "metrics.jsonl").read_text().splitlines()]
@@ -57,6 +58,7 @@ def test_training_uses_the_row_loss_and_validates(trained):
     assert best["config"]["model"]["head"]["faithful"] is False
 
 
+@pytest.mark.slow  # ~0.9 s
 def test_eval_writes_the_decoded_map_and_lane_ids(trained, tmp_path, capsys):
     root, run, _ = trained
     out = tmp_path / "ev"
@@ -82,6 +84,7 @@ def test_eval_writes_the_decoded_map_and_lane_ids(trained, tmp_path, capsys):
         assert np.array_equal(predictions_from_outputs(raw)[0]["cls"], pred["cls"])
 
 
+@pytest.mark.slow  # ~2.0 s
 def test_infer_gives_polylines(trained, tmp_path):
     root, run, _ = trained
     pcds = sorted(str(p) for p in root.glob("train/seq_1/pc/*.pcd"))[:2]
@@ -96,6 +99,7 @@ def test_infer_gives_polylines(trained, tmp_path):
         assert {int(k) for k in frame["lanes"]} == set(np.unique(lane_ids(pred["conf"], pred["cls"]))) - {255}
 
 
+@pytest.mark.slow  # ~0.8 s
 def test_explain_draws_the_lane_attention(trained, tmp_path):
     root, run, _ = trained
     ts = DatasetIndex(root).split("test")[0].ts
@@ -111,6 +115,7 @@ def test_explain_draws_the_lane_attention(trained, tmp_path):
     assert cli.main(args) == 2
 
 
+@pytest.mark.slow  # ~1.8 s
 def test_export_onnx_checked_and_safetensors(trained, tmp_path, capsys):
     pytest.importorskip("onnxruntime")
     _, run, _ = trained
@@ -123,6 +128,7 @@ def test_export_onnx_checked_and_safetensors(trained, tmp_path, capsys):
                                               model.state_dict().items())  # fmt: skip
 
 
+@pytest.mark.slow  # ~1.0 s
 def test_app_predicts_and_explains(trained):
     from fastapi.testclient import TestClient
 
