@@ -9,10 +9,7 @@ writes) only so that the kill lands in the middle of its work.
 from __future__ import annotations
 
 import os
-import signal
-import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
@@ -21,6 +18,7 @@ import klane
 from klane.cli import main
 from klane.io.check import check_tree
 from tests.bag.bags import NS, drive, make_jpeg, make_points, write_bag
+from tests.processes import kill_when
 
 SRC = str(Path(klane.__file__).resolve().parents[1])  # the klane under test, also in the subprocesses
 ENV = {**os.environ, "PYTHONPATH": SRC + os.pathsep + os.environ.get("PYTHONPATH", "")}
@@ -44,28 +42,9 @@ def hidden(folder: Path) -> list[str]:
     return sorted(p.name for p in folder.iterdir() if p.name.startswith("."))
 
 
-def kill_when(argv: list[str], slowed: tuple[str, str], ready, cwd: Path | None = None) -> None:
+def kill_klane_when(argv: list[str], slowed: tuple[str, str], ready, cwd: Path | None = None) -> None:
     """Start ``klane argv`` (``slowed`` = (module, function) made slow), SIGKILL it once ``ready()`` is true."""
-    proc = subprocess.Popen(
-        [sys.executable, "-c", SLOWED, *slowed, *argv],
-        env=ENV,
-        cwd=cwd,
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.DEVNULL,
-        start_new_session=True,
-    )
-    try:
-        deadline = time.monotonic() + 180
-        while not ready():
-            assert proc.poll() is None, f"klane {argv[0]} ended before it could be killed"
-            assert time.monotonic() < deadline, "nothing written in 180 s"
-            time.sleep(0.02)
-        os.killpg(proc.pid, signal.SIGKILL)
-        proc.wait(timeout=30)
-    finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait()
+    kill_when([sys.executable, "-c", SLOWED, *slowed, *argv], ready, env=ENV, cwd=cwd)
 
 
 @pytest.fixture(scope="module")
@@ -84,7 +63,7 @@ def _written(pattern_root: Path, pattern: str):
 def test_rerun_after_a_killed_first_import_just_works(bag, tmp_path, capsys):
     out = tmp_path / "out"
     argv = ["import-bag", str(bag), str(out), "--conditions", "urban,daylight"]
-    kill_when(argv, ("klane.io", "write_pillars"), _written(out, ".klane-import-new/train/seq_1/pc/*.pcd"))
+    kill_klane_when(argv, ("klane.io", "write_pillars"), _written(out, ".klane-import-new/train/seq_1/pc/*.pcd"))
     assert main(argv) == 0, capsys.readouterr().err  # the same command again: no --append, nothing removed by hand
     report = check_tree(out, depth="deep")
     assert report.ok, report.render()
@@ -98,7 +77,7 @@ def test_a_killed_append_leaves_the_tree_as_it_was(snapshot, bag, tmp_path, caps
     assert main(["import-bag", str(bag), str(out), "--conditions", "urban,daylight"]) == 0
     before = snapshot(out)
     argv = ["import-bag", str(bag), str(out), "--conditions", "highway,night", "--append", "--time-offset", "50"]
-    kill_when(argv, ("klane.io", "write_pillars"), _written(out, ".klane-import-new/train/seq_2/pc/*.pcd"))
+    kill_klane_when(argv, ("klane.io", "write_pillars"), _written(out, ".klane-import-new/train/seq_2/pc/*.pcd"))
     visible = {k: v for k, v in snapshot(out).items() if "/.klane-import-new/" not in k}
     assert visible == before  # the manifest too: the tree is untouched until the sequence moves in
     assert main(argv) == 0, capsys.readouterr().err
@@ -192,7 +171,7 @@ def test_eval_overwrite_killed_mid_run_keeps_the_old_results_and_leaves_nothing(
     argv = ["eval", "--model", "heuristic", "--data-root", str(sim_tree), "--out", str(out)]
     assert main(argv) == 0
     before = snapshot(out)
-    kill_when([*argv, "--overwrite"], ("klane.engine.predict", "write_prediction"),
+    kill_klane_when([*argv, "--overwrite"], ("klane.engine.predict", "write_prediction"),
               lambda: any(out.glob(".*/predictions/*.npz")) or any(out.glob(".predictions.*/*.npz")))  # fmt: skip
     assert {k: v for k, v in snapshot(out).items() if "/." not in k[len(str(out)) :]} == before
     assert main([*argv, "--overwrite"]) == 0

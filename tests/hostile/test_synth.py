@@ -9,10 +9,8 @@ from __future__ import annotations
 import importlib
 import os
 import shutil
-import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
@@ -20,6 +18,7 @@ import pytest
 from klane.cli import main
 from klane.outputs import FolderLock
 from klane.sim import generate
+from tests.processes import kill_when
 
 gen = importlib.import_module("klane.sim.generate")  # the module (klane.sim.generate is also the function)
 
@@ -49,25 +48,12 @@ def test_kill_mid_write_keeps_the_old_tree_and_the_partial_one_is_reported(snaps
     staging = gen.tree_swap(old_tree).staging
     env = {**os.environ, "PYTHONPATH": SRC + os.pathsep + os.environ.get("PYTHONPATH", "")}
     cmd = [sys.executable, "-m", "klane", "synth", str(old_tree), "--overwrite", "--frames", "40"]
-    proc = subprocess.Popen(
+    kill_when(
         [*cmd, "--preset", "small", "--no-camera", "--seed", "5"],
+        lambda: any(staging.glob("train/seq_*/pc/*.pcd")),
         env=env,
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.DEVNULL,
-        start_new_session=True,
+        timeout_s=120,
     )
-    try:
-        deadline = time.monotonic() + 120
-        while not list(staging.glob("train/seq_*/pc/*.pcd")):
-            assert proc.poll() is None, "synth finished before it could be killed"
-            assert time.monotonic() < deadline, "no frame written in 120 s"
-            time.sleep(0.05)
-        os.killpg(proc.pid, signal.SIGKILL)
-        proc.wait(timeout=30)
-    finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait()
     assert snapshot(old_tree) == before  # nothing of the old tree was touched
     assert main(["check", str(old_tree), "--no-progress"]) == 0
     result = subprocess.run(
