@@ -70,6 +70,14 @@ def test_page_and_static_files(client):
     boot = page.text.split('<script id="klane-boot" type="application/json">', 1)[1].split("</script>", 1)[0]
     data = json.loads(boot)
     assert data["info"] == client.get("/api/info").json() and data["page"] == client.get("/api/frames").json()
+    # util.js and the stylesheet come inside the page; the other scripts as one bundle, in the page's order
+    assert "/static/util.js" not in page.text and "/static/app.css" not in page.text
+    assert page.text.count("<script src=") == 1 and '<script src="/static/klane.bundle.js">' in page.text
+    bundle = client.get("/static/klane.bundle.js")
+    assert bundle.status_code == 200 and bundle.headers["content-type"].startswith("text/javascript")
+    names = ["draw.js", "viewer3d.js", "label.js", "forms.js", "models.js", "start.js", "keys.js", "app.js"]
+    starts = [bundle.text.index(client.get(f"/static/{name}").text) for name in names]
+    assert starts == sorted(starts)
     # static files are revalidated, not sent again
     res = client.get("/static/app.js")
     assert client.get("/static/app.js", headers={"If-None-Match": res.headers["etag"]}).status_code == 304

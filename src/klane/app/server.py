@@ -3,6 +3,8 @@
 
 from __future__ import annotations
 
+import contextlib
+import gc
 import hashlib
 import json
 import logging
@@ -11,6 +13,7 @@ import re
 from collections.abc import Iterable
 from pathlib import Path
 
+import anyio
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse, Response
@@ -47,8 +50,7 @@ def _static_files() -> dict[str, tuple[bytes, str, str]]:
     out = {}
     for p in STATIC_DIR.iterdir():
         if p.is_file() and p.suffix in _MEDIA:
-            data = p.read_bytes()
-            out[p.name] = (data, _MEDIA[p.suffix], '"' + hashlib.sha256(data).hexdigest()[:16] + '"')
+            out[p.name] = _item(p.read_bytes(), _MEDIA[p.suffix])
     return out
 
 
@@ -65,19 +67,43 @@ _SCRIPT_TAG = re.compile(rb'<script src="/static/([\w.-]+\.js)"></script>')
 _STYLE_TAG = re.compile(rb'<link rel="stylesheet" href="/static/([\w.-]+\.css)">')
 
 
-def inline_page(html: bytes, static: dict[str, tuple[bytes, str, str]]) -> bytes:
-    """index.html with the page's own scripts and stylesheet inside: the first frame's requests start as soon as
-    the head is parsed, and the page's files no longer queue beside them on the one server (eight script
-    requests did). A file that could end its element early (``</script``, ``</style``) stays a request."""
+INLINE_FILES = frozenset({"util.js", "app.css"})  # what the first frame's requests wait for
+BUNDLE_NAME = "klane.bundle.js"
 
-    def inline(match: re.Match, element: bytes) -> bytes:
-        data = static.get(match.group(1).decode())
-        if data is None or b"</" + element in data[0]:
+
+def _item(data: bytes, media: str) -> tuple[bytes, str, str]:
+    return data, media, '"' + hashlib.sha256(data).hexdigest()[:16] + '"'
+
+
+def inline_page(html: bytes, static: dict[str, tuple[bytes, str, str]]) -> tuple[bytes, tuple[bytes, str, str]]:
+    """index.html as served, and the bundle of its other scripts.
+
+    util.js (which starts the first frame's requests from the page's head) and the stylesheet come inside the page.
+    The other scripts, in their order, become one file (:data:`BUNDLE_NAME`): one request instead of eight, which
+    had queued beside the first frame's requests on the browser's six connections, and still a file, whose
+    compiled code the browser keeps between loads (it keeps none for an inline script: inlining every script made a
+    warm load about 35 ms slower). A file that could end its element early (``</script``, ``</style``) stays as
+    it was."""
+    parts: list[bytes] = []
+
+    def script(match: re.Match) -> bytes:
+        name = match.group(1).decode()
+        data = static.get(name)
+        if data is None or b"</script" in data[0]:
             return match.group(0)
-        return b"<" + element + b">" + data[0] + b"</" + element + b">"
+        if name in INLINE_FILES:
+            return b"<script>" + data[0] + b"</script>"
+        parts.append(b"// ---- " + name.encode() + b"\n" + data[0] + b"\n;\n")
+        return b'<script src="/static/' + BUNDLE_NAME.encode() + b'"></script>' if len(parts) == 1 else b""
 
-    html = _SCRIPT_TAG.sub(lambda m: inline(m, b"script"), html)
-    return _STYLE_TAG.sub(lambda m: inline(m, b"style"), html)
+    def style(match: re.Match) -> bytes:
+        data = static.get(match.group(1).decode())
+        if match.group(1).decode() not in INLINE_FILES or data is None or b"</style" in data[0]:
+            return match.group(0)
+        return b"<style>" + data[0] + b"</style>"
+
+    html = _STYLE_TAG.sub(style, _SCRIPT_TAG.sub(script, html))
+    return html, _item(b"".join(parts), "text/javascript")
 
 
 def _page_with_boot(page: bytes, state: AppState) -> bytes:
@@ -87,6 +113,17 @@ def _page_with_boot(page: bytes, state: AppState) -> bytes:
     data = json.dumps(boot, separators=(",", ":")).replace("</", "<\\/")  # no "</script>" inside the script
     tag = f'<script id="klane-boot" type="application/json">{data}</script>'
     return page.replace(b"<!--klane:boot-->", tag.encode("utf-8"), 1)
+
+
+@contextlib.asynccontextmanager
+async def _warm_start(app: FastAPI):
+    """Before the server accepts a connection: one call through the thread pool that runs the routes. Its first
+    use imports anyio's asyncio backend (40-60 ms here), which the first page's five requests otherwise all wait
+    for."""
+    await anyio.to_thread.run_sync(lambda: None)
+    gc.collect()
+    gc.freeze()  # the start-up's objects (torch, numpy, the index) leave the collector's sweeps: 40-60 ms each
+    yield
 
 
 class _CountRequests:
@@ -140,10 +177,10 @@ def create_app(
     """
     hosts = check_host_names(allowed_hosts)
     state = AppState(data_root, models if models is not None else ModelCatalog(given=predictor))
-    app = FastAPI(title="klane app", docs_url=None, redoc_url=None, openapi_url=None)
+    app = FastAPI(title="klane app", docs_url=None, redoc_url=None, openapi_url=None, lifespan=_warm_start)
     app.state.klane = state
     static = _static_files()
-    page = inline_page(static["index.html"][0], static)  # once: the files are read at start-up
+    page, static[BUNDLE_NAME] = inline_page(static["index.html"][0], static)  # once: the files are read at start-up
 
     @app.exception_handler(AppError)
     async def _app_error(request: Request, exc: AppError) -> JSONResponse:

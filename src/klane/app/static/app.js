@@ -203,7 +203,13 @@ function renderView() {
   if ($("t-3d").checked) render3D();
   renderMetrics();
 }
+let viewerDeferred = false;
 function render3D() {
+  if (!viewer.started && !viewerDeferred) {  // WebGL is set up once the first frame is on screen, not before it
+    viewerDeferred = true;
+    requestAnimationFrame(() => setTimeout(() => { if (S.view === "view" && $("t-3d").checked) render3D(); }, 0));
+    return;
+  }
   if (!viewer.ok) { $("three-wrap").querySelector(".hint3d").textContent = "WebGL is not available in this browser"; return; }
   const z = S.info.grid.road_z_m, opts = bevOptions();
   viewer.setLanes(laneSets(opts.label, opts.cls).map(l => ({ colour: l.colour, points: densify(l.points, 0.5).map(([x, y]) => [x, y, z]) })));

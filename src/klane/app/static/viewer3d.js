@@ -60,13 +60,19 @@ const Viewer3D = (() => {
 
   class Viewer {
     constructor(canvas) {
-      this.canvas = canvas;
-      this.gl = canvas.getContext("webgl", { antialias: false, preserveDrawingBuffer: true });
+      this.canvas = canvas; this.gl = null; this.failed = false;
       this.count = 0; this.lanes = []; this.dirty = true; this.frames = 0;
       this.interacting = false; this.dragPoints = 32768; this.idleTimer = null;
       this.ramp = [[0, 0.43, 0.47], [0, 0.92, 0.92], [0.92, 1, 1]];
       this.cam = Viewer.startCamera();
-      if (!this.gl) return;
+    }
+    // The WebGL context, made on first use: the page sets it up after its first frame is drawn (a context and
+    // its first composite cost ~40 ms of software rendering that the first frame would otherwise wait for).
+    ensure() {
+      if (this.gl || this.failed) return this.gl;
+      const canvas = this.canvas;
+      this.gl = canvas.getContext("webgl", { antialias: false, preserveDrawingBuffer: true });
+      if (!this.gl) { this.failed = true; return null; }
       const gl = this.gl;
       this.pointProg = compile(gl, VS_POINTS, FS_POINTS);
       this.lineProg = compile(gl, VS_LINES, FS_LINES);
@@ -75,13 +81,15 @@ const Viewer3D = (() => {
       new ResizeObserver(() => { this.dirty = true; }).observe(canvas);
       const loop = () => { if (this.dirty) this.draw(); requestAnimationFrame(loop); };
       requestAnimationFrame(loop);
+      return gl;
     }
     static startCamera() { return { target: [18, 0, -1.5], dist: 42, azim: Math.PI, elev: 0.55 }; }
-    get ok() { return !!this.gl; }
+    get ok() { return !!this.ensure(); }
+    get started() { return !!this.gl; }
     setRamp(stops) { this.ramp = stops.map(c => c.map(v => v / 255)); this.dirty = true; }
     reset() { this.cam = Viewer.startCamera(); this.dirty = true; }
     setPoints(buffer) {  // ArrayBuffer of float32 x, y, z, intensity
-      if (!this.gl) return;
+      if (!this.ensure()) return;
       const gl = this.gl, a = new Float32Array(buffer.slice(0)), n = a.length / 4;
       // Shuffle the points so that any prefix is a uniform subsample: while the user drags, only a prefix is drawn.
       let seed = 12345;
@@ -100,7 +108,7 @@ const Viewer3D = (() => {
       this.idleTimer = setTimeout(() => { this.interacting = false; this.dirty = true; }, 150);
     }
     setLanes(lanes) {  // [{colour: [r, g, b] 0..255, points: [[x, y, z], ...], dots: bool}]
-      if (!this.gl) return;
+      if (!this.ensure()) return;
       const gl = this.gl;
       for (const l of this.lanes) gl.deleteBuffer(l.buf);
       this.lanes = lanes.filter(l => l.points.length > 1).map(l => {
