@@ -446,6 +446,7 @@ def test_conditions_rule_is_klane_io_s_read_and_edit(tmp_path, words, lanes, edi
     assert err.value.message == editing_problem
 
 
+@pytest.mark.slow  # ~0.8 s
 @pytest.mark.parametrize(
     "conditions, num_lanes, words",
     [

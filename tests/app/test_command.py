@@ -35,6 +35,7 @@ def test_other_host_warns(tree, served, capsys):
     assert "anyone who can reach" in capsys.readouterr().out
 
 
+@pytest.mark.slow  # ~0.9 s
 def test_heuristic_model(tree, served):
     pytest.importorskip("klane.heuristic")
     assert main(["app", "--data-root", str(tree), "--model", "heuristic"]) == 0

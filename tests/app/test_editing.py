@@ -65,6 +65,7 @@ def save(client, ts, body, lanes, unchanged):
     )
 
 
+@pytest.mark.slow  # ~0.6 s
 def test_lanes_left_as_loaded_keep_their_cells(tree):
     """A curved label drawn by another tool: the user moves lane 2 only; lanes 1, 3 and 5 keep every cell."""
     ts = TS["train_a"]

@@ -48,6 +48,7 @@ def edit_lane_1(tree, ts: str) -> tuple[np.ndarray, np.ndarray]:
     return saved(kio.DatasetIndex(tree).frame(ts).paths)
 
 
+@pytest.mark.slow  # ~0.6 s
 def test_import_bag_then_app_saves_keep_label_and_label_image_in_step(bag_tree):
     frames = kio.DatasetIndex(bag_tree).frames
     assert len(frames) == 2 and all(r.split == "unlabelled" for r in frames)
@@ -74,6 +75,7 @@ def test_import_bag_then_app_saves_keep_label_and_label_image_in_step(bag_tree):
     assert len(load_every_frame(bag_tree, "train")) == 1
 
 
+@pytest.mark.slow  # ~0.6 s
 def test_a_save_over_an_older_klane_label_image_writes_the_released_colours(bag_tree):
     ts = kio.DatasetIndex(bag_tree).frames[0].ts
     client = client_for(bag_tree)

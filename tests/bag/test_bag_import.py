@@ -173,6 +173,7 @@ def test_a_non_empty_out_is_refused_before_reading_the_bag(snapshot, tmp_path):
     assert snapshot(tmp_path / "out") == {str(tmp_path / "out" / "notes.txt"): hashlib.sha256(b"mine").hexdigest()}
 
 
+@pytest.mark.slow  # ~0.7 s
 def test_append_adds_a_sequence_and_never_overwrites(snapshot, tmp_path):
     first = write_bag(tmp_path / "a.bag", "ros1", drive(2))
     second = write_bag(tmp_path / "b.bag", "ros1", drive(3, start_s=200))

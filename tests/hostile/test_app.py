@@ -161,6 +161,7 @@ def test_oversized_body_is_refused_at_once_and_others_are_served(snapshot, tree)
 # -- values of the wrong type or size ------------------------------------------------------------------------------
 
 
+@pytest.mark.slow  # ~0.6 s
 @pytest.mark.parametrize(
     "point",
     [["3.0", 1.0], [3.0, "1.0"], [True, 1.0], [3.0, False], [None, 1.0], [{"x": 3}, 1.0]],
@@ -182,6 +183,7 @@ def test_integer_coordinates_are_numbers(tree):
     assert res.status_code == 200
 
 
+@pytest.mark.slow  # ~0.7 s
 @pytest.mark.parametrize(
     "changes, words",
     [

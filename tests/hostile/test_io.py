@@ -338,6 +338,7 @@ def peak_mb(what: str, path: Path) -> int:
     return int(proc.stdout)
 
 
+@pytest.mark.slow  # ~0.7 s
 def test_bomb_memory_stays_bounded(hostile, tmp_path):
     root, *_ = hostile
     # The case: a 9 MB binary_compressed file claiming 20M points made `check --deep` use 872 MB.

@@ -272,6 +272,7 @@ def test_grey_camera_image_reported(mini_tree):
     assert reason == "frontal_img: train/seq_1/frontal_img/frontal_img_000001000000001.jpg: image mode L, expected RGB"
 
 
+@pytest.mark.slow  # ~0.6 s
 def test_fifo_and_folder_named_like_frame_files(mini_tree):
     import os
 

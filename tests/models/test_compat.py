@@ -39,6 +39,7 @@ def test_key_list_is_the_published_layout():
     assert params == count_parameters(build("proj28-gfc-t3")) == 27_272_520
 
 
+@pytest.mark.slow  # ~0.7 s
 @pytest.mark.parametrize("wrap", ["bare", "net", "module", "net+module"])
 def test_load_official_maps_every_key(official_sd, wrap):
     sd = {("module." + k if "module" in wrap else k): v for k, v in official_sd.items()}

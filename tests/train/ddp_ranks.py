@@ -25,6 +25,14 @@ def _entry(rank: int, world: int, fn_name: str, out: str, args: tuple) -> None:
     torch.set_num_threads(1)
     result = globals()[fn_name](rank, *args)
     Path(out, f"rank{rank}.json").write_text(json.dumps(result))
+    if _CRASHED:  # a crashed run's objects are never torn down (see train_two_ranks): end as a killed rank would
+        os._exit(0)
+
+
+# The exceptions of runs cut by a simulated crash, kept alive: freeing one tears down that run's process group,
+# whose C++ destructor can wait for a collective that the peer rank never joined (seen: a rank hung there). A
+# relaunch after a real crash runs in new processes and never frees them either.
+_CRASHED: list = []
 
 
 def run_ranks(fn_name: str, world: int, out: Path, *args) -> list:
@@ -119,12 +127,15 @@ def train_two_ranks(rank: int, ports: list[int], work: str, n_val: int) -> dict:
             train(cfg, "cut")
     except RuntimeError as exc:
         crashed = "simulated crash" in str(exc)
+        _CRASHED.append(exc)
     # The group is gone with the crash: rank 1 waits (on a file) until rank 0's last checkpoint write has ended,
     # as a relaunch after a crash would.
     done = Path("cut-written")
     if rank == 0:
         done.write_text("")
+    deadline = time.monotonic() + 120
     while not done.exists():
+        assert time.monotonic() < deadline, f"rank {rank}: rank 0 wrote no {done} in 120 s"
         time.sleep(0.05)
     os.environ["MASTER_PORT"] = str(ports[2])
     resume("cut")

@@ -7,6 +7,7 @@ import io
 from types import SimpleNamespace
 
 import numpy as np
+import pytest
 from matplotlib.figure import Figure
 from PIL import Image
 
@@ -57,6 +58,7 @@ def test_lane_legend_names_every_lane_and_the_extras():
     np.testing.assert_allclose(handles[3].get_facecolor()[:3], np.asarray(LANE_COLOURS[3]) / 255)
 
 
+@pytest.mark.slow  # ~0.7 s
 def test_prediction_bev_has_three_titled_panels_and_a_legend():
     label = _label()
     conf, cls = _prediction(label)
