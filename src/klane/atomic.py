@@ -77,6 +77,27 @@ def atomic_write(path: str | os.PathLike, write: Callable[[BinaryIO], object], o
 TEMP_NAME = re.compile(r"^\..+\.[a-z0-9_]{8}\.tmp$")  # .<name>.<8 random characters>.tmp, as mkstemp names them
 
 
+def remove_stale_temps(folder: str | os.PathLike, names: Sequence[str]) -> list[Path]:
+    """Remove the temp files that interrupted writes of this module left in ``folder`` for files whose names start
+    with one of ``names``: plain files named ``.<name>.<8 characters>.tmp`` (:data:`TEMP_NAME`), nothing else (no
+    folder, no link, no other name). Returns what was removed; a folder that cannot be read removes nothing."""
+    try:
+        entries = list(os.scandir(folder))
+    except OSError:
+        return []
+    removed = []
+    for entry in entries:
+        if not (TEMP_NAME.match(entry.name) and entry.name[1:].startswith(tuple(names))):
+            continue
+        if entry.is_file(follow_symlinks=False):
+            try:
+                os.unlink(entry.path)
+            except OSError:
+                continue
+            removed.append(Path(entry.path))
+    return removed
+
+
 def write_together(writes: Sequence[tuple[str | os.PathLike, Callable[[Path], object], bool]]) -> list[Path]:
     """Write several files all or none: ``write(temp)`` makes each beside its target, then all are renamed in.
 

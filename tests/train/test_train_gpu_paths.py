@@ -208,9 +208,9 @@ def test_background_checkpoint_writes_a_snapshot_atomically(tmp_path, monkeypatc
     writer.write(tmp_path / "best.pt", state)
     with pytest.raises(OSError, match="disk full"):
         writer.wait()  # the thread's error reaches the training thread
-    (tmp_path / ".last.pt.abc123.tmp").write_bytes(b"torn")
+    (tmp_path / ".last.pt.abc12345.tmp").write_bytes(b"torn")
     (tmp_path / ".other.txt.abc.tmp").write_bytes(b"not ours")
-    assert [p.name for p in remove_stale_temps(tmp_path, ["last.pt", "best.pt"])] == [".last.pt.abc123.tmp"]
+    assert [p.name for p in remove_stale_temps(tmp_path, ["last.pt", "best.pt"])] == [".last.pt.abc12345.tmp"]
     assert (tmp_path / ".other.txt.abc.tmp").exists()
 
 

@@ -27,7 +27,8 @@ from typing import Self
 
 import klane.io
 from klane.app.safety import AppError, relative_name
-from klane.atomic import TEMP_NAME, atomic_write_bytes, next_backup_path, write_together
+from klane.atomic import atomic_write_bytes, next_backup_path, write_together
+from klane.atomic import remove_stale_temps as atomic_remove_stale_temps
 from klane.io import vertices as VX
 
 log = logging.getLogger(__name__)
@@ -155,21 +156,7 @@ def remove_stale_temps(root: Path) -> list[Path]:
     folders = [root, root / "test"]
     for seq in sorted((root / "train").glob("seq_*")) if (root / "train").is_dir() else []:
         folders += [seq, seq / "bev_tensor_label", seq / "bev_image_label", seq / VX.FOLDER]
-    removed = []
-    for folder in folders:
-        try:
-            entries = list(os.scandir(folder))
-        except OSError:
-            continue
-        for entry in entries:
-            name = entry.name
-            ours = TEMP_NAME.match(name) and name.lstrip(".").startswith(_APP_FILES)
-            if ours and entry.is_file(follow_symlinks=False):
-                try:
-                    os.unlink(entry.path)
-                except OSError:
-                    continue
-                removed.append(Path(entry.path))
+    removed = [path for folder in folders for path in atomic_remove_stale_temps(folder, _APP_FILES)]
     for path in removed:
         log.warning("removed %s, a temp file left by an interrupted save", path)
     return removed

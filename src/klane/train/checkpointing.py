@@ -16,6 +16,7 @@ from typing import Any
 
 import torch
 
+from klane.atomic import remove_stale_temps as atomic_remove_stale_temps
 from klane.models.checkpoint import write_checkpoint
 
 log = logging.getLogger(__name__)
@@ -72,12 +73,8 @@ class CheckpointWriter:
 
 def remove_stale_temps(run_dir: str | Path, names: Iterable[str]) -> list[Path]:
     """Remove the temp files a killed run's atomic writes of ``names`` left in ``run_dir`` (``.<name>.*.tmp``,
-    klane.atomic's naming; nothing else is touched). Returns what was removed."""
-    removed = []
-    for name in names:
-        for path in Path(run_dir).glob(f".{name}.*.tmp"):
-            path.unlink(missing_ok=True)
-            removed.append(path)
+    klane.atomic.remove_stale_temps: plain files of that naming only). Returns what was removed."""
+    removed = atomic_remove_stale_temps(run_dir, list(names))
     if removed:
         log.info("removed %d temp file(s) of an interrupted write: %s", len(removed), removed[0].name)
     return removed
