@@ -119,6 +119,18 @@ def test_leftovers_of_a_killed_first_import_by_an_older_klane_are_cleared(bag, t
     assert check_tree(out, depth="quick").ok and hidden(out) == []
 
 
+def test_an_older_klanes_leftover_holding_more_than_a_sequence_is_left_alone(snapshot, bag, tmp_path, caplog):
+    out = tmp_path / "out"
+    legacy = out / ".klane-import-seq_1"
+    (legacy / "train" / "seq_1" / "pc").mkdir(parents=True)
+    (legacy / "notes.txt").write_text("mine\n")  # not what klane 0.2 staged there
+    before = snapshot(legacy)
+    with caplog.at_level("WARNING"):
+        main(["import-bag", str(bag), str(out), "--conditions", "urban"])
+    assert snapshot(legacy) == before and (legacy / "train" / "seq_1" / "pc").is_dir()
+    assert any("leaving" in r.getMessage() and str(legacy) in r.getMessage() for r in caplog.records)
+
+
 @pytest.mark.slow  # ~0.9 s
 def test_a_staging_folder_klane_did_not_make_is_refused(snapshot, bag, tmp_path, capsys):
     out = tmp_path / "out"

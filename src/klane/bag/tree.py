@@ -23,7 +23,7 @@ from klane.bag.cloud import Cloud
 from klane.geometry import bev
 from klane.io.index import SEQ_PATTERN, TEST_DESCRIPTIONS
 from klane.io.pcd import encode_ascii_pcd, encode_pcd
-from klane.io.sensor import SensorSpec, write_sensor
+from klane.io.sensor import SENSOR_FILE, SensorSpec, write_sensor
 from klane.outputs import StagedSwap, probe_writable, staging_inside
 
 log = logging.getLogger(__name__)
@@ -89,6 +89,9 @@ def recover_import(out: Path) -> None:
     import_swap(out).recover()
     legacy = [p for p in out.glob(".klane-import-seq_*") if p.is_dir() and not p.is_symlink()]
     for folder in legacy:
+        if not _holds_a_staged_sequence_only(folder):
+            log.warning("leaving %s alone: it holds more than an interrupted import's sequence", folder)
+            continue
         log.warning("removing %s, left by an interrupted import", folder)
         shutil.rmtree(folder)
     manifest = kio.read_manifest(out) if legacy else None
@@ -97,6 +100,22 @@ def recover_import(out: Path) -> None:
         kio.MANIFEST_NAME, "test"} and not any((out / "test").iterdir()):  # fmt: skip
         (out / kio.MANIFEST_NAME).unlink()
         (out / "test").rmdir()
+
+
+_STAGED_SEQUENCE_ENTRIES = frozenset({*kio.SEQ_DATA_FOLDERS, "calib_seq.txt", SENSOR_FILE})
+
+
+def _holds_a_staged_sequence_only(folder: Path) -> bool:
+    """Whether ``folder`` holds what klane 0.2's import staged there and nothing else: ``train/seq_N/`` with a
+    sequence's own folders and files, no link anywhere."""
+    if {p.name for p in folder.iterdir()} != {"train"}:
+        return False
+    for seq in (folder / "train").iterdir():
+        if seq.is_symlink() or not seq.is_dir() or not SEQ_PATTERN.fullmatch(seq.name):
+            return False
+        if any(p.name not in _STAGED_SEQUENCE_ENTRIES for p in seq.iterdir()):
+            return False
+    return not any(os.path.islink(os.path.join(d, n)) for d, dirs, files in os.walk(folder) for n in dirs + files)
 
 
 def existing_time_strings(out: Path) -> set[str]:
