@@ -114,72 +114,79 @@ def build_traffic(
         raise ValueError(f"traffic state {state!r}; choose from {', '.join(TRAFFIC_STATES)}")
     density = rng.uniform(0.2, 0.55) if state != "free" else rng.uniform(0.15, 0.4)
     out: list[Vehicle] = []
-    n_lanes = len(road.lines) - 1
-    drawn = state
-    queue = state == "congested"
-    if queue:
+    if state == "congested":
         out += _queue(rng, road, ego_lane, ego_s0, ego_speed, drive, kinds, probs)
-    for lane in range(n_lanes):
-        if road.lane_extra[lane]:
-            continue
-        oncoming = lane not in road.ego_lanes
-        if queue:
-            continue
-        if lane == ego_lane:
-            speed = ego_speed
-        else:
-            rel = 2.5 if urban else 4.0
-            speed = ego_speed + rng.uniform(-rel, rel) * (0.5 if state == "congested" else 1.0)
-        if oncoming:
-            speed = -rng.uniform(7.0, 14.0)
-        # Cover the stretch from behind the ego to far ahead, over the whole sequence.
-        lo = ego_s0 - 80.0 - abs(speed) * drive / max(ego_speed, 1.0)
-        hi = ego_s0 + drive + 200.0 + abs(speed - ego_speed) * drive / max(ego_speed, 1.0)
-        rears = _platoon_stream(rng, lo, hi, urban, state, density)
-        if lane == ego_lane:
-            # The leader: at a following headway ahead, its gap breathing slowly (never onto the ego or the
-            # vehicle ahead of it); the rest of the lane's stream starts beyond it.
-            rears = [r for r in rears if r + 14.0 < ego_s0 - 9.0]
-            s_front = ego_s0 + EGO_FRONT_M
-            if rng.random() < P_LEADER["urban" if urban else "highway"]:
-                if urban:
-                    gap = float(np.clip(ego_speed * rng.uniform(0.8, 2.8), 6.0, 32.0))
-                else:
-                    gap = float(np.clip(ego_speed * rng.uniform(0.8, 1.6), 12.0, 34.0))
-                amp = min(0.25 * gap, 4.0)
-                lead = _new_vehicle(
-                    rng,
-                    kinds,
-                    probs,
-                    lane,
-                    s_front + gap + amp,
-                    speed,
-                    s_amp=float(rng.uniform(0.3, 1.0) * amp),
-                    s_period_s=float(rng.uniform(8.0, 20.0)),
-                    s_phase=float(rng.uniform(0, 2 * np.pi)),
-                )
-                out.append(lead)
-                s_front = lead.s0 + lead.length / 2 + 2.0 * amp
-            else:
-                s_front += 45.0
-            ahead = _platoon_stream(rng, s_front, hi, urban, state, density)
-            rears += [s_front + (r - s_front) for r in ahead]
-        end = -np.inf
-        for r in rears:
-            if r < end:
-                continue
-            if lane != ego_lane and rng.random() > density:
-                continue
-            v = _new_vehicle(rng, kinds, probs, lane, max(r, end), speed)
-            if lane == ego_lane and v.s0 - v.length / 2 < ego_s0 + 7.0 and v.s0 + v.length / 2 > ego_s0 - 9.0:
-                continue  # the ego itself is there
-            out.append(v)
-            end = v.s0 + v.length / 2 + 2.0
+    else:
+        for lane in range(len(road.lines) - 1):
+            if not road.lane_extra[lane]:
+                out += _lane_stream(rng, road, lane, ego_lane, ego_s0, ego_speed, drive, state, density, kinds, probs)
     if urban and rng.random() < 0.45:
         out.extend(_parked(rng, ego_s0, drive, ego_in_right_lane=ego_lane == 0))
     if not urban:
         out.extend(_other_carriageway(rng, road, ego_s0, ego_speed, drive, kinds, probs, density))
-    return drawn, out
+    return state, out
+
+
+def _lane_stream(rng, road: Road, lane, ego_lane, ego_s0, ego_speed, drive, state, density, kinds, probs):
+    """One regular lane's vehicles over the whole sequence (free or busy traffic), never onto the ego."""
+    urban = road.urban
+    oncoming = lane not in road.ego_lanes
+    if lane == ego_lane:
+        speed = ego_speed
+    else:
+        rel = 2.5 if urban else 4.0
+        speed = ego_speed + rng.uniform(-rel, rel) * (0.5 if state == "congested" else 1.0)
+    if oncoming:
+        speed = -rng.uniform(7.0, 14.0)
+    # Cover the stretch from behind the ego to far ahead, over the whole sequence.
+    lo = ego_s0 - 80.0 - abs(speed) * drive / max(ego_speed, 1.0)
+    hi = ego_s0 + drive + 200.0 + abs(speed - ego_speed) * drive / max(ego_speed, 1.0)
+    rears = _platoon_stream(rng, lo, hi, urban, state, density)
+    out: list[Vehicle] = []
+    if lane == ego_lane:
+        # The leader: at a following headway ahead, its gap breathing slowly (never onto the ego or the
+        # vehicle ahead of it); the rest of the lane's stream starts beyond it.
+        rears = [r for r in rears if r + 14.0 < ego_s0 - 9.0]
+        lead, s_front = _leader(rng, urban, lane, ego_s0, ego_speed, speed, kinds, probs)
+        out += lead
+        ahead = _platoon_stream(rng, s_front, hi, urban, state, density)
+        rears += [s_front + (r - s_front) for r in ahead]
+    end = -np.inf
+    for r in rears:
+        if r < end:
+            continue
+        if lane != ego_lane and rng.random() > density:
+            continue
+        v = _new_vehicle(rng, kinds, probs, lane, max(r, end), speed)
+        if lane == ego_lane and v.s0 - v.length / 2 < ego_s0 + 7.0 and v.s0 + v.length / 2 > ego_s0 - 9.0:
+            continue  # the ego itself is there
+        out.append(v)
+        end = v.s0 + v.length / 2 + 2.0
+    return out
+
+
+def _leader(rng, urban, lane, ego_s0, ego_speed, speed, kinds, probs) -> tuple[list[Vehicle], float]:
+    """The ego lane's leader, if it has one (P_LEADER), and where the lane's stream ahead of the ego begins."""
+    s_front = ego_s0 + EGO_FRONT_M
+    if rng.random() >= P_LEADER["urban" if urban else "highway"]:
+        return [], s_front + 45.0
+    if urban:
+        gap = float(np.clip(ego_speed * rng.uniform(0.8, 2.8), 6.0, 32.0))
+    else:
+        gap = float(np.clip(ego_speed * rng.uniform(0.8, 1.6), 12.0, 34.0))
+    amp = min(0.25 * gap, 4.0)
+    lead = _new_vehicle(
+        rng,
+        kinds,
+        probs,
+        lane,
+        s_front + gap + amp,
+        speed,
+        s_amp=float(rng.uniform(0.3, 1.0) * amp),
+        s_period_s=float(rng.uniform(8.0, 20.0)),
+        s_phase=float(rng.uniform(0, 2 * np.pi)),
+    )
+    return [lead], lead.s0 + lead.length / 2 + 2.0 * amp
 
 
 QUEUE_START_M = (38.0, 46.0)  # the queue's end ahead of the ego's front when the sequence starts
