@@ -130,6 +130,28 @@ def _build_header(values: dict[str, list[str]], offset: int, header_lines: int, 
     for key in ("FIELDS", "SIZE", "TYPE", "WIDTH", "HEIGHT", "DATA"):
         if key not in values:
             raise ValueError(f"{path}: malformed PCD header: missing {key} line")
+    fields, sizes, types, counts = _fields(values, path)
+    (width,), (height,) = _single(values, "WIDTH", path), _single(values, "HEIGHT", path)
+    points = _single(values, "POINTS", path)[0] if "POINTS" in values else width * height
+    if width < 0 or height < 0 or points != width * height:
+        raise ValueError(f"{path}: malformed PCD header: POINTS {points} but WIDTH x HEIGHT = {width} x {height}")
+    try:
+        viewpoint = tuple(float(v) for v in values.get("VIEWPOINT", ["0", "0", "0", "1", "0", "0", "0"]))
+    except ValueError:
+        viewpoint = ()
+    if len(viewpoint) != 7:
+        raise ValueError(f"{path}: malformed PCD header: VIEWPOINT needs 7 numbers")
+    data = values["DATA"][0].lower() if values["DATA"] else ""
+    if data not in _DATA_KINDS:
+        raise ValueError(f"{path}: malformed PCD header: DATA {data!r}, expected one of {', '.join(_DATA_KINDS)}")
+    version = values.get("VERSION", ["0.7"])[0] if values.get("VERSION") else "0.7"
+    return PcdHeader(
+        fields, sizes, types, counts, width, height, points, viewpoint, data, offset, version, header_lines
+    )
+
+
+def _fields(values: dict[str, list[str]], path: Path) -> tuple[tuple, tuple, tuple, tuple]:
+    """The FIELDS, SIZE, TYPE and COUNT lines, checked against each other: (fields, sizes, types, counts)."""
     fields = tuple(values["FIELDS"])
     sizes = tuple(_ints(values, "SIZE", path))
     types = tuple(t.upper() for t in values["TYPE"])
@@ -155,23 +177,7 @@ def _build_header(values: dict[str, list[str]], offset: int, header_lines: int, 
             raise ValueError(
                 f"{path}: malformed PCD header: field {name!r} has COUNT {count}, expected 1..{MAX_FIELD_COUNT}"
             )
-    (width,), (height,) = _single(values, "WIDTH", path), _single(values, "HEIGHT", path)
-    points = _single(values, "POINTS", path)[0] if "POINTS" in values else width * height
-    if width < 0 or height < 0 or points != width * height:
-        raise ValueError(f"{path}: malformed PCD header: POINTS {points} but WIDTH x HEIGHT = {width} x {height}")
-    try:
-        viewpoint = tuple(float(v) for v in values.get("VIEWPOINT", ["0", "0", "0", "1", "0", "0", "0"]))
-    except ValueError:
-        viewpoint = ()
-    if len(viewpoint) != 7:
-        raise ValueError(f"{path}: malformed PCD header: VIEWPOINT needs 7 numbers")
-    data = values["DATA"][0].lower() if values["DATA"] else ""
-    if data not in _DATA_KINDS:
-        raise ValueError(f"{path}: malformed PCD header: DATA {data!r}, expected one of {', '.join(_DATA_KINDS)}")
-    version = values.get("VERSION", ["0.7"])[0] if values.get("VERSION") else "0.7"
-    return PcdHeader(
-        fields, sizes, types, counts, width, height, points, viewpoint, data, offset, version, header_lines
-    )
+    return fields, sizes, types, counts
 
 
 def _single(values: dict, key: str, path: Path) -> list[int]:
