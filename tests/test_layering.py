@@ -19,7 +19,7 @@ SRC = Path(__file__).resolve().parents[1] / "src" / "klane"
 # be unplaced and a new package silently joined the bottom layer).
 LAYERS = [
     ("base", ["klane", "klane.constants", "klane.errors", "klane.atomic", "klane.workers", "klane.outputs",
-              "klane.config", "klane.presets"]),
+              "klane.journal", "klane.config", "klane.presets"]),
     ("geometry", ["klane.geometry"]),
     ("io", ["klane.io"]),
     ("sim", ["klane.sim"]),

@@ -6,12 +6,14 @@ replace an existing file (labels, descriptions and checkpoints are never overwri
 
 from __future__ import annotations
 
+import contextlib
+import contextvars
 import glob
 import os
 import re
 import secrets
 import tempfile
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Collection, Iterator, Sequence
 from pathlib import Path
 from typing import BinaryIO
 
@@ -24,6 +26,20 @@ def _default_mode() -> int:
 
 
 _FILE_MODE = _default_mode()
+# The temp file a multi-file write is filling (write_together, klane.journal): atomic_write writes it in place, so
+# a writer of that temp makes no temp of its own (once named ``..<name>.<8>.tmp.<8>.tmp``, left by a kill).
+_IN_PLACE: contextvars.ContextVar[Path | None] = contextvars.ContextVar("klane_atomic_in_place", default=None)
+
+
+@contextlib.contextmanager
+def write_temp_in_place(temp: str | os.PathLike) -> Iterator[None]:
+    """Within this, :func:`atomic_write` of exactly ``temp`` writes ``temp`` itself (created exclusively, flushed
+    and fsync'd): ``temp`` is a fresh temp name that the caller renames in only once it is complete."""
+    token = _IN_PLACE.set(Path(temp))
+    try:
+        yield
+    finally:
+        _IN_PLACE.reset(token)
 
 
 def atomic_write_bytes(path: str | os.PathLike, data: bytes, overwrite: bool = True) -> Path:
@@ -42,6 +58,8 @@ def atomic_write(path: str | os.PathLike, write: Callable[[BinaryIO], object], o
         FileExistsError: ``path`` exists and ``overwrite`` is False.
     """
     path = Path(path)
+    if _IN_PLACE.get() == path:
+        return _write_in_place(path, write)
     if not overwrite and path.exists():
         raise FileExistsError(f"{path}: already exists; pass overwrite=True (--overwrite) to replace it")
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -74,20 +92,44 @@ def atomic_write(path: str | os.PathLike, write: Callable[[BinaryIO], object], o
     return path
 
 
+def _write_in_place(path: Path, write: Callable[[BinaryIO], object]) -> Path:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, _FILE_MODE)
+    try:
+        os.chmod(path, _FILE_MODE)  # as open() under the umask would, without depending on it
+        with os.fdopen(fd, "wb") as f:
+            write(f)
+            f.flush()
+            os.fsync(f.fileno())
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.unlink(path)
+        raise
+    return path
+
+
 TEMP_NAME = re.compile(r"^\..+\.[a-z0-9_]{8}\.tmp$")  # .<name>.<8 random characters>.tmp, as mkstemp names them
 
 
-def remove_stale_temps(folder: str | os.PathLike, names: Sequence[str]) -> list[Path]:
+def remove_stale_temps(
+    folder: str | os.PathLike, names: Sequence[str], spare: Collection[str | os.PathLike] = ()
+) -> list[Path]:
     """Remove the temp files that interrupted writes of this module left in ``folder`` for files whose names start
-    with one of ``names``: plain files named ``.<name>.<8 characters>.tmp`` (:data:`TEMP_NAME`), nothing else (no
-    folder, no link, no other name). Returns what was removed; a folder that cannot be read removes nothing."""
+    with one of ``names``: plain files named ``.<name>.<8 characters>.tmp`` (:data:`TEMP_NAME`), and the temp of
+    such a temp an older klane made (``..<name>.<8>.tmp.<8>.tmp``), nothing else (no folder, no link, no other
+    name, nothing in ``spare``: e.g. the files of a torn save, klane.journal). Returns what was removed; a folder
+    that cannot be read removes nothing."""
     try:
         entries = list(os.scandir(folder))
     except OSError:
         return []
+    spared = {os.path.abspath(p) for p in spare}
     removed = []
     for entry in entries:
-        if not (TEMP_NAME.match(entry.name) and entry.name[1:].startswith(tuple(names))):
+        name = entry.name[2:] if entry.name.startswith("..") else entry.name[1:]
+        if not (TEMP_NAME.match(entry.name) and name.startswith(tuple(names))):
+            continue
+        if os.path.abspath(entry.path) in spared:
             continue
         if entry.is_file(follow_symlinks=False):
             try:
@@ -98,7 +140,9 @@ def remove_stale_temps(folder: str | os.PathLike, names: Sequence[str]) -> list[
     return removed
 
 
-def write_together(writes: Sequence[tuple[str | os.PathLike, Callable[[Path], object], bool]]) -> list[Path]:
+def write_together(
+    writes: Sequence[tuple[str | os.PathLike, Callable[[Path], object], bool]], temp_prefix: str = ""
+) -> list[Path]:
     """Write several files all or none: ``write(temp)`` makes each beside its target, then all are renamed in.
 
     Args:
@@ -110,6 +154,9 @@ def write_together(writes: Sequence[tuple[str | os.PathLike, Callable[[Path], ob
     2. Each target is then replaced in turn, its old version kept as a hard link under a temp name; a failure
        puts back the targets already replaced (and removes new ones), so the files change together or not at all.
 
+    ``temp_prefix`` goes before the target's name in its temps (``.<prefix><name>.<random>.tmp``): a writer whose
+    temps another's stale-temp removal must not take (``klane upgrade``) names them apart.
+
     Returns:
         The targets. An OSError names the target it concerns, not a temp name.
     """
@@ -117,15 +164,16 @@ def write_together(writes: Sequence[tuple[str | os.PathLike, Callable[[Path], ob
     temps: list[Path] = []
     try:
         for target, (_, write, _) in zip(targets, writes):
-            temp = target.with_name(f".{target.name}.{secrets.token_hex(4)}.tmp")
+            temp = target.with_name(f".{temp_prefix}{target.name}.{secrets.token_hex(4)}.tmp")
             temps.append(temp)
             try:
-                write(temp)
+                with write_temp_in_place(temp):
+                    write(temp)
             except OSError as exc:
                 if exc.errno is None:
                     raise
                 raise OSError(exc.errno, exc.strerror, str(target)) from None
-        _rename_together(targets, temps, [new for _, _, new in writes])
+        _rename_together(targets, temps, [new for _, _, new in writes], temp_prefix)
     finally:
         for temp in temps:
             if os.path.lexists(temp):
@@ -133,7 +181,7 @@ def write_together(writes: Sequence[tuple[str | os.PathLike, Callable[[Path], ob
     return targets
 
 
-def _rename_together(targets: list[Path], temps: list[Path], new: list[bool]) -> None:
+def _rename_together(targets: list[Path], temps: list[Path], new: list[bool], temp_prefix: str = "") -> None:
     done: list[tuple[Path, Path | None]] = []  # (target, its old version's link or None)
     try:
         for target, temp, must_be_new in zip(targets, temps, new):
@@ -144,7 +192,7 @@ def _rename_together(targets: list[Path], temps: list[Path], new: list[bool]) ->
                     raise FileExistsError(f"{target}: already exists (created meanwhile); nothing was written")
                 done.append((target, None))
                 continue
-            keep = target.with_name(f".{target.name}.{secrets.token_hex(4)}.tmp") if target.exists() else None
+            keep = target.with_name(f".{temp_prefix}{target.name}.{secrets.token_hex(4)}.tmp") if target.exists() else None
             if keep is not None:
                 os.link(target, keep)
             done.append((target, keep))

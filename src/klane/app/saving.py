@@ -3,9 +3,10 @@ none, what a full or read-only disk answers, and the temp files a killed app lef
 
 - :class:`TreeWriteLock`: a save's version check and its writes happen under an exclusive ``flock`` on the data
   root folder itself (and a thread lock; no lock file is created in the tree), so two app processes on one tree
-  never both accept a save on the same version: the second gets 409.
+  never both accept a save on the same version: the second gets 409 (klane.journal.TreeLock, the lock of every
+  writer of a tree, ``klane upgrade`` too; taking it finishes a torn save first).
 - :func:`save_label_files`: the files of one label save (label pickle, label image and the labeller's vertices,
-  klane.io.vertices), written together;
+  klane.io.vertices), written together across a kill at any point (klane.journal);
   :func:`replace_with_backup`: a file and the numbered backup of its previous bytes, together (calibration,
   descriptions).
 - :func:`disk_error`: a full or read-only disk as a JSON detail naming the file (507 / 403), not a bare 500.
@@ -17,11 +18,7 @@ none, what a full or read-only disk answers, and the temp files a killed app lef
 from __future__ import annotations
 
 import errno
-import fcntl
 import logging
-import os
-import threading
-import time
 from pathlib import Path
 from typing import Self
 
@@ -30,66 +27,37 @@ from klane.app.safety import AppError, relative_name
 from klane.atomic import atomic_write_bytes, next_backup_path, write_together
 from klane.atomic import remove_stale_temps as atomic_remove_stale_temps
 from klane.io import vertices as VX
+from klane.journal import LOCK_WAIT_S, TreeBusyError, TreeLock, write_journaled
 
 log = logging.getLogger(__name__)
 
-LOCK_WAIT_S = 10.0  # the longest a save waits for another app's save on the same tree
 _FULL = {errno.ENOSPC, errno.EDQUOT, errno.EFBIG}
 _READ_ONLY = {errno.EROFS, errno.EACCES, errno.EPERM}
 # The files the app writes, by the start of their name (their temp files start with "." and one of these).
 _APP_FILES = ("bev_tensor_label_", "bev_image_label_", "calib_seq.txt", "description_frames_test.txt", "vertices_")
 
 
-class TreeWriteLock:
-    """Held around a save's version check and writes: a thread lock, then ``flock`` on the data root folder.
-
-    Where the folder cannot be locked (a file system without flock), the thread lock alone is used (and said once).
-    """
+class TreeWriteLock(TreeLock):
+    """Held around a save's version check and writes: klane.journal.TreeLock (a thread lock, then ``flock`` on the
+    data root folder, the lock ``klane upgrade`` takes too; taking it finishes a torn save first), with a wait
+    past :data:`LOCK_WAIT_S` answered 503."""
 
     def __init__(self, root: Path):
-        self.root = Path(root)
-        self._thread_lock = threading.Lock()
-        self._fd: int | None = None
-        self._warned = False
+        super().__init__(root, wait_s=LOCK_WAIT_S)
 
     def __enter__(self) -> Self:
-        self._thread_lock.acquire()
         try:
-            self._fd = self._lock_folder()
-        except BaseException:
-            self._thread_lock.release()
-            raise
-        return self
-
-    def __exit__(self, *exc) -> None:
-        if self._fd is not None:
-            os.close(self._fd)  # closing releases the flock
-            self._fd = None
-        self._thread_lock.release()
-
-    def _lock_folder(self) -> int | None:
-        fd = os.open(self.root, os.O_RDONLY)
-        deadline = time.monotonic() + LOCK_WAIT_S
-        while True:
-            try:
-                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-                return fd
-            except BlockingIOError:
-                if time.monotonic() > deadline:
-                    os.close(fd)
-                    raise AppError(503, "another klane app on this tree is saving; try again") from None
-                time.sleep(0.005)
-            except OSError as exc:
-                os.close(fd)
-                if not self._warned:
-                    log.warning("%s: cannot lock (%s): saves are not serialised with other klane apps", self.root, exc)
-                    self._warned = True
-                return None
+            return super().__enter__()
+        except TreeBusyError:
+            raise AppError(503, "another klane writer on this tree is saving; try again") from None
 
 
-def save_label_files(paths: dict, label, image, vertices: tuple[Path, str, dict] | None = None) -> list[Path]:
-    """Write the files of one label save together (all or none): the label pickle, the label image and, when
-    given, the labeller's vertices (klane.io.vertices: tied to the label pickle's bytes).
+def save_label_files(
+    paths: dict, label, image, vertices: tuple[Path, str, dict] | None = None, *, root: Path
+) -> list[Path]:
+    """Write the files of one label save together (all or none, across a kill at any point: klane.journal, the
+    journal in ``root``; call it holding the tree lock): the label pickle, the label image and, when given, the
+    labeller's vertices (klane.io.vertices: tied to the label pickle's bytes).
 
     Args:
         paths: the frame's paths (``klane.io.frame_paths``): "label" and "bev_image_label" are written.
@@ -118,7 +86,7 @@ def save_label_files(paths: dict, label, image, vertices: tuple[Path, str, dict]
     if vertices is not None:
         path, ts, lanes = vertices
         writes.append((path, lambda p: VX.write_vertices(p, ts, lanes, label_temp[-1].read_bytes()), False))
-    return write_together(writes)
+    return write_journaled(root, writes)
 
 
 def replace_with_backup(path: Path, write, max_tries: int = 100) -> Path | None:
@@ -150,13 +118,26 @@ def disk_error(exc: OSError, root: Path, writing: bool) -> AppError | None:
     return AppError(status, f"{name}: {exc.strerror or exc}{hint}")
 
 
-def remove_stale_temps(root: Path) -> list[Path]:
+def start_up(root: Path) -> list:
+    """What ``klane app`` does to the tree before it reads it, holding the tree lock (so no other writer's save is
+    under way): finish or roll back a torn save (klane.journal.recover), then remove the temp files a killed
+    save left (:func:`remove_stale_temps`), sparing those of a torn save that could not be finished. Returns the
+    klane.journal.Recovery of each torn save found."""
+    lock = TreeWriteLock(root)
+    with lock:
+        remove_stale_temps(root, [p for r in lock.recovered for p in r.spare])
+    return lock.recovered
+
+
+def remove_stale_temps(root: Path, spare=()) -> list[Path]:
     """Remove klane's temp files beside the files the app writes (root, test/, and each sequence's folder, label
-    and label-image folders); returns what was removed. Only plain files named ``.<app file>...<8>.tmp``."""
+    and label-image folders); returns what was removed. Only plain files named ``.<app file>...<8>.tmp`` (and an
+    older klane's ``..<app file>...<8>.tmp.<8>.tmp``), none in ``spare`` (the files of a torn save that could
+    not be finished: klane.journal.Recovery.spare). Call it holding the tree lock."""
     folders = [root, root / "test"]
     for seq in sorted((root / "train").glob("seq_*")) if (root / "train").is_dir() else []:
         folders += [seq, seq / "bev_tensor_label", seq / "bev_image_label", seq / VX.FOLDER]
-    removed = [path for folder in folders for path in atomic_remove_stale_temps(folder, _APP_FILES)]
+    removed = [path for folder in folders for path in atomic_remove_stale_temps(folder, _APP_FILES, spare)]
     for path in removed:
         log.warning("removed %s, a temp file left by an interrupted save", path)
     return removed

@@ -26,7 +26,7 @@ from klane.app.routers import frames as frames_route
 from klane.app.routers import info as info_route
 from klane.app.routers import labels as labels_route
 from klane.app.safety import AppError
-from klane.app.saving import disk_error, remove_stale_temps
+from klane.app.saving import disk_error, start_up
 from klane.app.state import AppState
 
 log = logging.getLogger(__name__)
@@ -176,6 +176,8 @@ def create_app(
         ValueError: a malformed name in ``allowed_hosts``.
     """
     hosts = check_host_names(allowed_hosts)
+    if os.path.isdir(data_root):
+        start_up(Path(data_root))  # a torn save finished, stale temps removed, before the tree is indexed
     state = AppState(data_root, models if models is not None else ModelCatalog(given=predictor))
     app = FastAPI(title="klane app", docs_url=None, redoc_url=None, openapi_url=None, lifespan=_warm_start)
     app.state.klane = state
@@ -213,8 +215,6 @@ def create_app(
             raise AppError(404, f"no static file {name!r}")
         return _static_response(request, item)
 
-    with state.write_lock:  # no other app's save is under way: its temp files would be a killed app's
-        remove_stale_temps(state.root)
     state.prefetch(reading.bev_png, state.frames[:1])  # the first frame the page shows: its BEV and label fit
     state.prefetch(labels_route.warm_label, state.frames[:1])
     for router in ROUTERS:

@@ -189,7 +189,7 @@ def save_label(ts: str, body: LabelBody, state: StateDep) -> dict:
         check_version(f"label of frame {ts}", body.base_version, reading.label_version(paths))
         lab, image = _label_to_save(state, paths, polylines, unchanged)
         try:
-            save_label_files(paths, lab, image, vertices)  # all or none, the labeller's vertices with them
+            save_label_files(paths, lab, image, vertices, root=state.root)  # all or none, the labeller's vertices with them
         except FileExistsError as exc:  # another writer (not a klane app) created it between our check and the write
             raise AppError(409, f"{exc} (nothing overwritten; reload the frame)") from None
         version = reading.label_version(paths)

@@ -1,0 +1,252 @@
+"""A label save killed at any point (issue 26 item 4, issue 28 item 4): after the next start of the app the
+frame's three files (label pickle, label image, vertices sidecar) are all the old ones or all the new ones, and
+no temp file of the save is left.
+
+The kills are real SIGKILLs of a forked process doing the app's save (klane.app.saving.save_label_files, under the
+tree lock, as the save route runs it). An audit hook (sys.addaudithook, installed in the child only: nothing in
+klane or in a tree can set it) counts the file system calls on the tree (open, link, rename, remove, chmod) and
+kills the process at the k-th, for every k the save makes; other tests kill it halfway through writing a file.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import sys
+from pathlib import Path
+
+import pytest
+
+import klane.io
+from klane.io import vertices as VX
+from tests.app import conftest as app_fixtures
+from tests.app.tree import SEQ, TS
+from tests.hostile.test_app import client_for
+
+_tree_template, tree = app_fixtures._tree_template, app_fixtures.tree
+FRAME = "train_a"
+FS_EVENTS = {"open", "os.rename", "os.link", "os.remove", "os.chmod", "os.mkdir"}
+
+
+def _files(root: Path, key: str = FRAME) -> list[Path]:
+    paths = klane.io.frame_paths(root, SEQ[key], TS[key], "train")
+    return [paths["label"], paths["bev_image_label"], VX.vertices_path(root, SEQ[key], TS[key])]
+
+
+def _read(paths: list[Path]) -> tuple:
+    return tuple(p.read_bytes() if p.exists() else None for p in paths)
+
+
+def _save(client, key: str, y: float) -> None:
+    url = f"/api/frames/{TS[key]}/label"
+    version = client.get(url).json()["version"]
+    res = client.put(url, json={"lanes": {"2": [[3.0, y], [40.0, y]], "3": [[3.0, y - 3.5], [40.0, y - 3.5]]},
+                                "base_version": version})  # fmt: skip
+    assert res.status_code == 200, res.text
+
+
+def _arguments(root: Path, key: str = FRAME) -> tuple:
+    """What the save route passes to save_label_files for the frame's current files (to save them again)."""
+    paths = klane.io.frame_paths(root, SEQ[key], TS[key], "train")
+    sidecar = VX.vertices_path(root, SEQ[key], TS[key])
+    import json
+
+    lanes = {int(k): v for k, v in json.loads(sidecar.read_text())["lanes"].items()}
+    return paths, klane.io.read_label(paths["label"]), klane.io.read_bev_image_label(paths["bev_image_label"]), (
+        sidecar, TS[key], lanes)  # fmt: skip
+
+
+@pytest.fixture
+def old_and_new(tree):
+    """The tree with the frame saved once (old), and the files and save arguments of a second save (new); the tree
+    is left holding the old files."""
+    client = client_for(tree)
+    _save(client, FRAME, 1.0)
+    old = _read(_files(tree))
+    _save(client, FRAME, 2.5)
+    new = _read(_files(tree))
+    args = _arguments(tree)
+    for path, data in zip(_files(tree), old):
+        path.write_bytes(data)
+    assert old != new and all(old) and all(new)
+    return tree, old, new, args
+
+
+def _leftovers(root: Path) -> list[str]:
+    """Hidden temp files and journals klane may have left anywhere in the tree."""
+    found = []
+    for dirpath, _, names in os.walk(root):
+        found += [os.path.join(dirpath, n) for n in names if n.startswith(".") and (n.endswith(".tmp") or
+                                                                                    "journal" in n)]  # fmt: skip
+    return sorted(found)
+
+
+def _killed_save(root: Path, args: tuple, at: int | None, mid_write: str | None = None) -> int | list[str]:
+    """Fork a child that runs the app's save of ``args`` under the tree lock, SIGKILLed at its ``at``-th file
+    system call on the tree (None: never), or halfway through writing the file whose name starts with
+    ``mid_write``. Returns -signal, or (when it was not killed) the calls it made ("event name")."""
+    read, write = os.pipe()
+    pid = os.fork()
+    if pid == 0:  # the child: never returns
+        os.close(read)
+        try:
+            from klane.app import saving
+
+            calls = []
+            tree = str(root)
+
+            def hook(event, hook_args):
+                if event in FS_EVENTS and hook_args and isinstance(hook_args[0], str) and hook_args[0].startswith(tree):
+                    calls.append(f"{event} {Path(hook_args[0]).name}")
+                    if len(calls) == at:
+                        os.kill(os.getpid(), signal.SIGKILL)
+
+            if mid_write is not None:
+                from klane.io import pickles
+
+                real = pickles.pickle
+
+                class HalfThenKill:
+                    HIGHEST_PROTOCOL = real.HIGHEST_PROTOCOL
+
+                    @staticmethod
+                    def dump(obj, f, protocol=None):
+                        data = real.dumps(obj, protocol=protocol)
+                        name = Path(os.readlink(f"/proc/self/fd/{f.fileno()}")).name
+                        if name.lstrip(".").startswith(mid_write):
+                            f.write(data[: len(data) // 2])
+                            f.flush()
+                            os.kill(os.getpid(), signal.SIGKILL)
+                        f.write(data)
+
+                pickles.pickle = HalfThenKill
+            paths, label, image, vertices = args
+            sys.addaudithook(hook)
+            with saving.TreeWriteLock(root):
+                saving.save_label_files(paths, label, image, vertices, root=root)
+            os.write(write, ("\n".join(calls) + "\nDONE").encode())
+        except BaseException:  # noqa: BLE001 - the child reports any failure to the parent
+            import traceback
+
+            os.write(write, traceback.format_exc().encode())
+        finally:
+            os._exit(0)
+    os.close(write)
+    _, status = os.waitpid(pid, 0)
+    with os.fdopen(read, "rb") as f:
+        out = f.read()
+    if os.WIFSIGNALED(status):
+        return -os.WTERMSIG(status)
+    assert out.endswith(b"\nDONE"), out.decode()
+    return out.decode().split("\n")[:-1]
+
+
+def _restart(root: Path) -> None:
+    from klane.app.saving import start_up
+
+    start_up(root)  # what create_app does before it reads the tree
+
+
+def _all_old_or_all_new(root: Path, old: tuple, new: tuple) -> str:
+    now = _read(_files(root))
+    if now == old:
+        return "old"
+    if now == new:
+        return "new"
+    which = ["old" if n == o else "new" if n == w else "other" for n, o, w in zip(now, old, new)]
+    return "mixed: " + ", ".join(f"{p.parent.name}/{p.name} {w}" for p, w in zip(_files(root), which))
+
+
+def test_a_kill_between_the_renames_is_finished_at_the_next_start(old_and_new):
+    """The issue's case: the label pickle renamed in, the label image and vertices not yet. The old start deleted
+    the kept old versions as stale temps, so the frame kept a new label beside an old label image."""
+    root, old, new, args = old_and_new
+    calls = _killed_save(root, args, at=None)
+    first = next(i for i, call in enumerate(calls) if call.startswith("os.rename ."))  # the label's rename
+    for path, data in zip(_files(root), old):
+        path.write_bytes(data)
+    assert _killed_save(root, args, at=first + 2) == -signal.SIGKILL  # killed at the call after it
+    now = _read(_files(root))
+    assert now[0] == new[0] and now[1] == old[1], "the kill did not land between the renames"
+    _restart(root)
+    assert _all_old_or_all_new(root, old, new) == "new"
+    assert _leftovers(root) == []
+
+
+@pytest.mark.slow  # ~40 forks
+def test_a_label_save_killed_at_every_file_system_call_is_all_old_or_all_new_after_a_restart(old_and_new):
+    root, old, new, args = old_and_new
+    calls = len(_killed_save(root, args, at=None))
+    assert _all_old_or_all_new(root, old, new) == "new" and _leftovers(root) == []
+    assert calls >= 12  # three temps written, kept versions linked, the journal, three renames, removals
+    outcomes = {}
+    for at in range(1, calls + 1):
+        for path, data in zip(_files(root), old):
+            path.write_bytes(data)
+        assert _killed_save(root, args, at=at) == -signal.SIGKILL, f"call {at} of {calls} was not reached"
+        _restart(root)
+        outcomes[at] = _all_old_or_all_new(root, old, new)
+        assert not outcomes[at].startswith("mixed"), (at, outcomes[at])
+        assert _leftovers(root) == [], (at, _leftovers(root))
+    assert set(outcomes.values()) == {"old", "new"}, outcomes  # kills before the journal undo it, after finish it
+
+
+@pytest.mark.parametrize("which", ["bev_tensor_label_", "bev_image_label_"])
+def test_a_kill_halfway_through_writing_a_file_leaves_the_old_files_and_no_temp(old_and_new, which):
+    """A kill while the label (or label image) is being written: the tree is as it was and the next start removes
+    the half-written temp (the old code wrote through a temp of the temp, ``..<name>.<8>.tmp.<8>.tmp``, that
+    nothing removed)."""
+    root, old, _, args = old_and_new
+    assert _killed_save(root, args, at=None, mid_write=which) == -signal.SIGKILL
+    assert _read(_files(root)) == old
+    assert _leftovers(root), "the kill left no temp: it did not land in the write"
+    _restart(root)
+    assert _read(_files(root)) == old
+    assert _leftovers(root) == []
+
+
+def test_an_older_klanes_temp_of_a_temp_is_removed_at_start(tree):
+    folder = tree / "train" / "seq_1" / "bev_image_label"
+    inner = folder / f"..bev_image_label_{TS[FRAME]}.pickle.0a1b2c3d.tmp.x9y8z7w6.tmp"
+    inner.write_bytes(b"half")
+    not_ours = folder / "..notes.0a1b2c3d.tmp.x9y8z7w6.tmp"
+    not_ours.write_bytes(b"mine")
+    _restart(tree)
+    assert not inner.exists() and not_ours.read_bytes() == b"mine"
+
+
+@pytest.mark.slow  # ~0.8 s
+def test_a_torn_save_is_finished_by_a_real_app_start_and_the_app_serves_the_new_label(old_and_new):
+    root, old, new, args = old_and_new
+    calls = _killed_save(root, args, at=None)
+    last = max(i for i, call in enumerate(calls) if call.startswith("os.rename ."))  # the vertices' rename
+    for path, data in zip(_files(root), old):
+        path.write_bytes(data)
+    assert _killed_save(root, args, at=last + 1) == -signal.SIGKILL  # killed just before it
+    now = _read(_files(root))
+    assert now[0] == new[0] and now[2] == old[2], "the kill did not land before the last rename"
+    client = client_for(root)  # create_app: finishes the save before it indexes the tree
+    assert _all_old_or_all_new(root, old, new) == "new"
+    body = client.get(f"/api/frames/{TS[FRAME]}/label").json()
+    assert body["vertices"] == "saved" and _leftovers(root) == []
+
+
+def test_a_journal_naming_files_outside_the_tree_is_not_followed(tree, tmp_path):
+    """A tree from someone else may ship a journal: one naming a path out of the tree moves nothing there."""
+    outside = tmp_path / "outside"
+    outside.mkdir()
+    victim = outside / "precious.txt"
+    victim.write_text("keep me")
+    (outside / ".precious.txt.0a1b2c3d.tmp").write_text("replacement")
+    journal = tree / ".klane-journal.0a1b2c3d.json"
+    import json
+
+    journal.write_text(json.dumps({"format": "klane-journal-1", "files": [
+        {"target": "../outside/precious.txt", "temp": ".precious.txt.0a1b2c3d.tmp", "size": 11,
+         "sha256": "0" * 64, "keep": None, "new": False}]}))  # fmt: skip
+    from klane.journal import recover
+
+    result = recover(tree)
+    assert victim.read_text() == "keep me" and (outside / ".precious.txt.0a1b2c3d.tmp").exists()
+    assert result[0].action == "left" and "not a path inside the tree" in result[0].reason
+    assert journal.exists()
