@@ -278,10 +278,13 @@ class Recovery:
     reason: str = ""
     spare: list[Path] = field(default_factory=list)
 
-    def describe(self) -> str:
+    @property
+    def summary(self) -> str:
         names = ", ".join(str(t) for t in self.targets) or "no files"
-        head = f"{self.journal}: a save cut short ({self.renamed} of {len(self.targets)} file(s) renamed in: {names})"
-        return f"{head}: {self.action}" + (f" ({self.reason})" if self.reason else "")
+        return f"{self.journal}: a save cut short ({self.renamed} of {len(self.targets)} file(s) renamed in: {names})"
+
+    def describe(self) -> str:
+        return f"{self.summary}: {self.action}" + (f" ({self.reason})" if self.reason else "")
 
 
 def journals(root: str | os.PathLike) -> list[Path]:

@@ -18,6 +18,7 @@ from pathlib import Path
 import pytest
 
 import klane.io
+import klane.labels
 from klane.io import vertices as VX
 from tests.app import conftest as app_fixtures
 from tests.app.tree import SEQ, TS
@@ -250,3 +251,51 @@ def test_a_journal_naming_files_outside_the_tree_is_not_followed(tree, tmp_path)
     assert victim.read_text() == "keep me" and (outside / ".precious.txt.0a1b2c3d.tmp").exists()
     assert result[0].action == "left" and "not a path inside the tree" in result[0].reason
     assert journal.exists()
+
+
+# ---- klane check: the label image against the label, and a torn save's journal ------------------------------------
+
+
+def _kill_between_renames(root: Path, old: tuple, args: tuple) -> None:
+    calls = _killed_save(root, args, at=None)
+    first = next(i for i, call in enumerate(calls) if call.startswith("os.rename ."))
+    for path, data in zip(_files(root), old):
+        path.write_bytes(data)
+    assert _killed_save(root, args, at=first + 2) == -signal.SIGKILL
+
+
+@pytest.mark.slow  # ~2 s
+def test_check_reports_a_torn_save_and_the_cells_its_label_image_disagrees_on(old_and_new, monkeypatch, capsys):
+    """Before: `klane check` said OK though the label image and the label disagreed on 190 cells."""
+    from klane.cli import main
+
+    root, old, _, args = old_and_new
+    _kill_between_renames(root, old, args)
+    monkeypatch.chdir(root.parent)
+    assert main(["check", "KLane", "--no-progress"]) == 1
+    out = capsys.readouterr().out
+    line = next(line for line in out.splitlines() if TS[FRAME] in line and "disagree" in line)
+    differ = int(line.split("bev_image_label_")[1].split(": ")[1].split(" of ")[0])
+    counted = klane.labels.count_label_image(klane.io.read_bev_image_label(_files(root)[1]))
+    assert differ == int((counted != klane.io.read_label(_files(root)[0])).sum()) > 0
+    assert "a save cut short (1 of 3 file(s) renamed in" in out and "will roll it forward" in out
+    _restart(root)
+    main(["check", "KLane", "--no-progress"])  # the app's small tree has other problems (3722-point clouds)
+    out = capsys.readouterr().out
+    assert "disagree" not in out and "cut short" not in out, out
+
+
+def test_check_names_a_label_saved_without_its_image(tree, monkeypatch, capsys):
+    from klane.cli import main
+
+    paths = klane.io.frame_paths(tree, SEQ[FRAME], TS[FRAME], "train")
+    label = klane.io.read_label(paths["label"])
+    moved = klane.labels.rasterize_polylines({1: [[3.0, 0.0], [40.0, 0.0]]})  # another label, its image kept
+    klane.io.write_label(paths["label"], moved, overwrite=True)
+    counted = klane.labels.count_label_image(klane.io.read_bev_image_label(paths["bev_image_label"]))
+    differ = int((counted != moved).sum())
+    assert differ > 0 and (counted == label).all()
+    monkeypatch.chdir(tree.parent)
+    assert main(["check", "KLane", "--no-progress"]) == 1
+    out = capsys.readouterr().out
+    assert f"{TS[FRAME]}  bev_image_label: " in out and f"{differ} of the label's 21600 cells" in out

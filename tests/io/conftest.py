@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
+from klane.constants import TOOL_LANE_COLOURS_BGR
 from klane.io import (
     Calibration,
     TestDescription,
@@ -53,6 +54,13 @@ def mini_label(lane_col=60):
     return label
 
 
+def mini_label_image(lane_col=60) -> np.ndarray:
+    """The label image :func:`mini_label` is the labelling tool's count of (klane check compares the two)."""
+    image = np.zeros((1152, 576, 3), np.uint8)
+    image[80:960, lane_col * 4] = TOOL_LANE_COLOURS_BGR[2]
+    return image
+
+
 def make_mini_tree(
     root: Path, rng: np.random.Generator, ascii_ts: str = "000001000000001", pickles: bool = True
 ) -> Path:
@@ -63,7 +71,7 @@ def make_mini_tree(
     points = mini_points(rng)
     pillars = np.zeros((20736, 32, 7), np.float32)
     indices = np.zeros((20736, 3), np.int32)
-    image = np.zeros((1152, 576, 3), np.uint8)
+    image = mini_label_image()
     descs = []
     for seq, ts, split in MINI_FRAMES:
         paths = frame_paths(root, seq, ts, split)

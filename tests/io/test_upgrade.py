@@ -19,6 +19,7 @@ import klane.io as kio
 from klane import constants as C
 from klane.cli import main
 from klane.geometry.bev import bev_image_raster
+from klane.geometry.labels import count_label_image
 from klane.io.check import check_tree
 from tests.io.conftest import make_mini_tree
 from tests.io.published_loaders import load_every_frame
@@ -43,6 +44,9 @@ def _legacy_template(tmp_path_factory) -> Path:
     for n, rec in enumerate(kio.DatasetIndex(root).frames):
         rec.paths["bev_image"].write_bytes(pickle.dumps(LEGACY_RASTER, protocol=4))
         rec.paths["bev_image_label"].write_bytes(pickle.dumps(legacy_label_image(n), protocol=4))
+        if "label" in rec.paths:  # the label the tool counted from that drawing (klane check compares the two)
+            label = count_label_image(kio.upgrade_label_image(legacy_label_image(n)))
+            kio.write_label(rec.paths["label"], label, overwrite=True)
     return root
 
 

@@ -37,6 +37,7 @@ from klane.constants import (
     POINTS_PER_PILLAR,
     SPLITS,
 )
+from klane.geometry.labels import count_label_image
 from klane.io import devkit_text
 from klane.io.index import FILE_KINDS, SEQ_DATA_FOLDERS, TEST_DESCRIPTIONS, DatasetIndex, FrameRecord
 from klane.io.labels_check import validate_label_array
@@ -49,6 +50,7 @@ from klane.io.pickles import (
     read_bev_image_label,
     read_label,
     read_pillars,
+    upgrade_label_image,
 )
 from klane.io.sensor import KLANE_SENSOR, SensorSpec, sequence_sensors
 from klane.io.text import (
@@ -58,6 +60,7 @@ from klane.io.text import (
     parse_description,
     read_text_bytes,
 )
+from klane.journal import plan as journal_plan
 
 log = logging.getLogger(__name__)
 
@@ -220,11 +223,12 @@ def _check_bev_image(path: Path, report: CheckReport, quick: bool) -> None:
         report.add_legacy("bev_image", path)
 
 
-def _check_label_image(path: Path, report: CheckReport, quick: bool) -> None:
+def _check_label_image(path: Path, report: CheckReport, quick: bool) -> np.ndarray | None:
     if quick:
         _check_pickle_quick(path, "bev_image_label")
-        return
-    form = label_image_form(read_bev_image_label(path))
+        return None
+    image = read_bev_image_label(path)
+    form = label_image_form(image)
     if form is None:
         raise ValueError(
             f"{path}: holds colours other than black and the labelling tool's lane colours (BGR "
@@ -232,6 +236,20 @@ def _check_label_image(path: Path, report: CheckReport, quick: bool) -> None:
         )
     if form == LABEL_IMAGE_LEGACY_RGB:
         report.add_legacy("bev_image_label", path)
+        return upgrade_label_image(image)
+    return image
+
+
+def _compare_label_image(label: np.ndarray, image: np.ndarray, path: Path) -> None:
+    """The label must be what the labelling tool counts from its label image (klane.geometry.labels.
+    count_label_image): a torn save, or a label or image edited alone, leaves cells that disagree."""
+    counted = count_label_image(image)
+    differ = int(np.count_nonzero(counted != label))
+    if differ:
+        raise ValueError(
+            f"{path}: {differ} of the label's {label.size} cells disagree with the label image (the labelling tool's "
+            "count of it); the label and its image were not saved together"
+        )
 
 
 def _check_pillars(path: Path) -> None:
@@ -286,6 +304,7 @@ def check_frame(
         "bev_image_label": lambda p: _check_label_image(p, report, quick),
         "frontal_img": lambda p: _check_frontal(p, depth, sensor.camera_size),
     }
+    loaded = {}  # kind -> the array its check read (label, label image), for the checks across files
     for kind in FILE_KINDS:
         path = frame.paths.get(kind)
         if path is None:
@@ -294,11 +313,16 @@ def check_frame(
             report.add(frame, f"{kind}: {path}: not a regular file")
             continue
         try:
-            checks[kind](path)
+            loaded[kind] = checks[kind](path)
         except (ValueError, OSError) as exc:
             report.add(frame, f"{kind}: {exc}")
         except Exception as exc:  # noqa: BLE001 - bad data must never stop the scan
             report.add(frame, f"{kind}: {path}: unreadable ({type(exc).__name__}: {exc})")
+    if loaded.get("label") is not None and loaded.get("bev_image_label") is not None:
+        try:
+            _compare_label_image(loaded["label"], loaded["bev_image_label"], frame.paths["bev_image_label"])
+        except ValueError as exc:
+            report.add(frame, f"bev_image_label: {exc}")
     if frame.split in LABELLED_SPLITS and not frame.has("pc"):
         where = "no raw data in any train/seq_*/ folder" if not frame.seq else "no point cloud"
         report.add(frame, f"{frame.split} label has {where}")
@@ -315,11 +339,12 @@ def check_frame(
             report.add(frame, "test label has no line in description_frames_test.txt")
 
 
-def _check_label(path: Path) -> None:
+def _check_label(path: Path) -> np.ndarray:
     label = read_label(path)
     problems = validate_label_array(label)
     if problems:
         raise ValueError(f"{path}: invalid label: " + "; ".join(problems))
+    return label
 
 
 def check_sequences(index: DatasetIndex, report: CheckReport) -> None:
@@ -389,6 +414,7 @@ def check_tree(
                 continue
         report.add_tree(problem.message)
     _check_manifest(index.root, report)
+    _check_journals(index.root, report)
     _check_descriptions_file(index, report)
     check_sequences(index, report)
     sensors = sequence_sensors(index.root, index.sequences, report.add_tree)
@@ -418,6 +444,17 @@ def _check_manifest(root: Path, report: CheckReport) -> None:
             report.add_tree(problem)
     except (ValueError, OSError) as exc:
         report.add_tree(str(exc))
+
+
+def _check_journals(root: Path, report: CheckReport) -> None:
+    """A torn save's journal left in the tree (klane.journal): check only says it, and what the next writer of
+    the tree (``klane app``, ``klane upgrade``) will do with it."""
+    for torn in journal_plan(root):
+        if torn.action == "left":
+            report.add_tree(f"{torn.describe()}; no klane writer will act on it: compare the files by hand")
+        else:
+            will = "roll it forward" if torn.action == "rolled forward" else "roll it back"
+            report.add_tree(f"{torn.summary}: the next `klane app {root}` or `{UPGRADE_COMMAND} {root}` will {will}")
 
 
 def _check_descriptions_file(index: DatasetIndex, report: CheckReport) -> None:
