@@ -10,8 +10,13 @@ drawing (docs/labelling-files.md). The upgrade touches only files in an older fo
   is redrawn, so the drawing a user made is kept pixel for pixel. A label image holding a colour of neither
   palette is left alone and reported.
 
-Each file is replaced atomically (a temp file renamed over it); every other file stays byte-identical. The
-labels themselves are never touched. klane-manifest.json records the run: marked incomplete before the first
+Each file is replaced atomically (a temp file of upgrade's own, ``.klane-upgrade.<name>.<8>.tmp``, renamed over
+it); every other file stays byte-identical. The labels themselves are never touched. Each file is read (a label
+image) and replaced holding the tree lock every writer of the tree takes (klane.journal.TreeLock, the app's
+saves too): an app save waits for the file being upgraded, and an upgrade never writes an older image over a
+label image the app just saved. An app starting meanwhile removes only its own temps. A rerun removes a killed
+upgrade's temps first. A file to rewrite that is a link, or lies outside the tree, is refused before anything is
+written. klane-manifest.json records the run: marked incomplete before the first
 write and complete after the last (a killed upgrade says so in ``klane check``; running it again finishes the
 job). A rewritten file that the manifest listed as written by klane stays listed, with its new size and time,
 and so does a recomputed bev_image; a label image klane did not write (a hand label) is not listed, so that
@@ -20,16 +25,19 @@ and so does a recomputed bev_image; a label image klane did not write (a hand la
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import klane
+from klane.atomic import remove_stale_temps, write_together
 from klane.constants import BEV_IMAGE_LEGACY_RGB, LABEL_IMAGE_LEGACY_RGB
+from klane.errors import InputError
 from klane.geometry.bev import bev_image_raster
 from klane.io.index import DatasetIndex, FrameRecord
-from klane.io.manifest import read_manifest, start_manifest
+from klane.io.manifest import MANIFEST_NAME, read_manifest, start_manifest
 from klane.io.pcd import read_pcd
 from klane.io.pickles import (
     label_image_form,
@@ -39,11 +47,13 @@ from klane.io.pickles import (
     write_bev_image,
     write_bev_image_label,
 )
+from klane.journal import LOCK_WAIT_S, TreeBusyError, TreeLock
 from klane.outputs import probe_writable
 
 log = logging.getLogger(__name__)
 
 WRITER = f"klane upgrade {klane.__version__}"
+TEMP_PREFIX = "klane-upgrade."  # upgrade's temps, .klane-upgrade.<name>.<8>.tmp: named apart from the app's
 
 
 @dataclass
@@ -130,12 +140,43 @@ def _new_content(job: _Job):
     return upgrade_label_image(read_bev_image_label(job.path))
 
 
-def upgrade_tree(root: str | os.PathLike, dry_run: bool = False) -> UpgradeReport:
+def _links_out(root: Path, jobs: list[_Job]) -> list[str]:
+    """Files the upgrade would rewrite that are links, or lie in a folder that resolves outside the tree."""
+    real_root = os.path.realpath(root)
+    found = []
+    for job in jobs:
+        real = os.path.realpath(job.path)
+        if os.path.commonpath([real_root, real]) != real_root:
+            found.append(f"{job.path} resolves to {real}, outside the tree")
+        elif os.path.islink(job.path):
+            found.append(f"{job.path} is a link (to {real})")
+    return found
+
+
+def _folders(index: DatasetIndex) -> list[Path]:
+    """The folders the upgrade writes into: each sequence's bev_image/ and bev_image_label/."""
+    return [index.sequence_dir(seq) / kind for seq in index.sequences for kind in ("bev_image", "bev_image_label")]
+
+
+def remove_leftovers(index: DatasetIndex) -> list[Path]:
+    """Remove the temp files a killed upgrade left (``.klane-upgrade.<name>.<8>.tmp``, and the manifest's
+    ``.klane-manifest.json.<8>.tmp``; plain files only); call it holding the tree lock (an upgrade's temps exist
+    only while it holds the lock)."""
+    removed = [p for folder in _folders(index) for p in remove_stale_temps(folder, [TEMP_PREFIX])]
+    removed += remove_stale_temps(index.root, [MANIFEST_NAME])  # the manifest's, when the kill hit its write
+    for path in removed:
+        log.warning("removed %s, a temp file left by an interrupted klane upgrade", path)
+    return removed
+
+
+def upgrade_tree(root: str | os.PathLike, dry_run: bool = False, lock_wait_s: float = LOCK_WAIT_S) -> UpgradeReport:
     """Rewrite the tree's older-form bev_image and bev_image_label files in place (the module docstring).
 
     Raises:
         FileNotFoundError: ``root`` is not a K-Lane tree folder.
-        ValueError: a folder to write into is not writable (before anything is written), or the manifest is bad.
+        ValueError: a file to rewrite is a link or lies outside the tree, a folder to write into is not writable
+            (both before anything is written), the manifest is bad, or another writer of the tree (``klane app``
+            saving) held the tree lock for ``lock_wait_s``.
     """
     root = Path(root)
     if not root.is_dir():
@@ -145,8 +186,20 @@ def upgrade_tree(root: str | os.PathLike, dry_run: bool = False) -> UpgradeRepor
     index = DatasetIndex(root, strict=False)
     report = UpgradeReport(root=root, dry_run=dry_run)
     jobs = _plan(index, report)
-    if dry_run or not jobs:
+    links = _links_out(root, jobs)
+    if links:
+        more = f" (and {len(links) - 1} more)" if len(links) > 1 else ""
+        raise ValueError(
+            f"{links[0]}{more}: klane upgrade rewrites files in place and writes nothing through a link; replace "
+            "the link by a copy of the file, then run it again (nothing was written)"
+        )
+    if dry_run:
         report.rewritten = [job.path for job in jobs]
+        return report
+    lock = TreeLock(root, wait_s=lock_wait_s)
+    with _holding(lock, root):  # a torn app save finished first (klane.journal); a killed upgrade's temps removed
+        remove_leftovers(index)
+    if not jobs:
         return report
     before = read_manifest(root)
     for folder in sorted({job.path.parent for job in jobs} | {root}):
@@ -155,17 +208,46 @@ def upgrade_tree(root: str | os.PathLike, dry_run: bool = False) -> UpgradeRepor
     for job in jobs:
         listed = before is not None and before.unchanged(job.path)
         try:
-            content = _new_content(job)
+            content = _new_content(job) if job.kind == "bev_image" else None  # the slow part, outside the lock
+            with _holding(lock, root):
+                if job.kind == "bev_image_label":  # read under the lock: an app save may have replaced it
+                    image = read_bev_image_label(job.path)
+                    if label_image_form(image) != LABEL_IMAGE_LEGACY_RGB:
+                        report.released += 1
+                        continue
+                    content = upgrade_label_image(image)
+                _write(job, content)
         except (ValueError, OSError) as exc:
             report.problems.append((job.path, _reason(exc, job.path)))
             continue
-        if job.kind == "bev_image":
-            write_bev_image(job.path, content, overwrite=True)
-        else:
-            write_bev_image_label(job.path, content, overwrite=True)
         report.rewritten.append(job.path)
         if job.kind == "bev_image" or listed:
             manifest.record(job.path)
         log.debug("upgraded %s", job.path)
     manifest.finish()
     return report
+
+
+@contextlib.contextmanager
+def _holding(lock: TreeLock, root: Path):
+    try:
+        lock.__enter__()
+    except TreeBusyError:
+        raise InputError(
+            f"{root}: another klane writer (klane app saving) held the tree for {lock.wait_s:.0f} s; run klane "
+            "upgrade again (a rerun finishes the job)"
+        ) from None
+    try:
+        yield
+    finally:
+        lock.__exit__(None, None, None)
+
+
+def _write(job: _Job, content) -> None:
+    """Replace the file by ``content`` through a temp of upgrade's own (``.klane-upgrade.<name>.<8>.tmp``), which
+    an app's stale-temp removal never takes."""
+    if job.kind == "bev_image":
+        write = lambda p: write_bev_image(p, content, overwrite=True)
+    else:
+        write = lambda p: write_bev_image_label(p, content, overwrite=True)
+    write_together([(job.path, write, False)], temp_prefix=TEMP_PREFIX)
