@@ -177,3 +177,70 @@ def test_an_old_form_label_image_linked_out_of_the_tree_is_refused_before_any_wr
         assert len(err.splitlines()) == 1 and "outside the tree" in err and "nothing was written" in err, err
         assert str(link.relative_to(tree.parent)) in err
     assert snapshot(tree) == before and outside.read_bytes() == kept
+
+
+@pytest.fixture
+def listed_legacy(tmp_path, monkeypatch) -> Path:
+    """The io mini tree with older-form label images, every file listed in its manifest (as klane synth leaves
+    it), in a fresh current folder: ROOT is "KLane"."""
+    from klane.io.manifest import start_manifest
+    from tests.io.conftest import make_mini_tree
+
+    root = make_mini_tree(tmp_path / "KLane", np.random.default_rng(0))
+    manifest = start_manifest(root, "klane synth 0.1")
+    for rec in klane.io.DatasetIndex(root).frames:
+        path = rec.paths["bev_image_label"]
+        path.write_bytes(pickle.dumps(to_legacy(klane.io.read_bev_image_label(path)), protocol=4))
+    manifest.record(*(p for p in root.rglob("*") if p.is_file() and p.name != "klane-manifest.json"))
+    manifest.finish()
+    monkeypatch.chdir(tmp_path)
+    return Path("KLane")
+
+
+def _kill_upgrade_at(root: Path, prefix: str | tuple[str, ...], nth: int) -> None:
+    """SIGKILL a forked ``upgrade_tree`` at its ``nth`` rename of a temp whose name starts with ``prefix``."""
+    pid = os.fork()
+    if pid == 0:
+        try:
+            from klane.io.upgrade import upgrade_tree
+
+            seen = [0]
+
+            def hook(event, args):
+                if event == "os.rename" and Path(args[0]).name.startswith(prefix):
+                    seen[0] += 1
+                    if seen[0] == nth:
+                        os.kill(os.getpid(), signal.SIGKILL)
+
+            sys.addaudithook(hook)
+            upgrade_tree(root)
+        finally:
+            os._exit(3)
+    _, status = os.waitpid(pid, 0)
+    assert os.WIFSIGNALED(status), "the upgrade ended before it could be killed"
+
+
+@pytest.mark.slow  # ~1.5 s
+@pytest.mark.parametrize("where", ["after two files", "before the manifest is marked complete"])
+def test_a_rerun_after_a_killed_upgrade_lists_every_rewritten_file_and_completes_the_manifest(listed_legacy,
+                                                                                              where, capsys):  # fmt: skip
+    """Before: the files rewritten before the kill kept their old manifest entries (so klane synth --overwrite
+    took them for files klane did not write), and a kill after the last file left the manifest incomplete for
+    good (the rerun had nothing to rewrite and returned)."""
+    from klane.cli import main
+    from klane.io.manifest import read_manifest
+
+    root = listed_legacy
+    if where == "after two files":
+        _kill_upgrade_at(root, (".klane-upgrade.", ".bev_image_label_"), 3)  # (an older klane's temps: the latter)
+    else:
+        _kill_upgrade_at(root, ".klane-manifest.json.", 2)
+    assert not read_manifest(root).complete
+    assert main(["upgrade", "KLane"]) == 0
+    capsys.readouterr()
+    manifest = read_manifest(root)
+    assert manifest.complete and not (root / ".klane-upgrade.log").exists()
+    images = [rec.paths["bev_image_label"] for rec in klane.io.DatasetIndex(root).frames]
+    assert all(klane.io.label_image_form(klane.io.read_bev_image_label(p)) == "released" for p in images)
+    assert [str(p) for p in images if not manifest.unchanged(p)] == []
+    assert main(["check", "KLane", "--no-progress"]) == 0, capsys.readouterr().out

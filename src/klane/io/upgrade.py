@@ -26,6 +26,7 @@ and so does a recomputed bev_image; a label image klane did not write (a hand la
 from __future__ import annotations
 
 import contextlib
+import json
 import logging
 import os
 from dataclasses import dataclass, field
@@ -53,6 +54,8 @@ from klane.outputs import probe_writable
 log = logging.getLogger(__name__)
 
 WRITER = f"klane upgrade {klane.__version__}"
+LOG_NAME = ".klane-upgrade.log"  # the files a run rewrote that the manifest lists, one JSON line each, until it ends
+MAX_LOG_BYTES = 64 * 1024 * 1024
 TEMP_PREFIX = "klane-upgrade."  # upgrade's temps, .klane-upgrade.<name>.<8>.tmp: named apart from the app's
 
 
@@ -199,12 +202,23 @@ def upgrade_tree(root: str | os.PathLike, dry_run: bool = False, lock_wait_s: fl
     lock = TreeLock(root, wait_s=lock_wait_s)
     with _holding(lock, root):  # a torn app save finished first (klane.journal); a killed upgrade's temps removed
         remove_leftovers(index)
-    if not jobs:
-        return report
     before = read_manifest(root)
+    resuming = before is not None and not before.complete and before.writer.startswith("klane upgrade")
+    if not jobs and not resuming:
+        return report
     for folder in sorted({job.path.parent for job in jobs} | {root}):
         probe_writable(folder, option="ROOT", target=root)
     manifest = start_manifest(root, WRITER)
+    if resuming:  # what the killed run rewrote and had not yet saved in the manifest
+        _replay_log(root, manifest)
+    with open(root / LOG_NAME, "a" if resuming else "w", encoding="utf-8") as done:
+        _run_jobs(jobs, lock, root, before, manifest, report, done)
+    manifest.finish()
+    (root / LOG_NAME).unlink(missing_ok=True)
+    return report
+
+
+def _run_jobs(jobs, lock, root, before, manifest, report, done) -> None:
     for job in jobs:
         listed = before is not None and before.unchanged(job.path)
         try:
@@ -223,9 +237,31 @@ def upgrade_tree(root: str | os.PathLike, dry_run: bool = False, lock_wait_s: fl
         report.rewritten.append(job.path)
         if job.kind == "bev_image" or listed:
             manifest.record(job.path)
+            st = job.path.stat()
+            rel = job.path.resolve().relative_to(root.resolve()).as_posix()
+            done.write(json.dumps([rel, st.st_size, st.st_mtime_ns]) + "\n")
+            done.flush()  # a kill now keeps it: the rerun lists the file (the manifest is saved only at the end)
         log.debug("upgraded %s", job.path)
-    manifest.finish()
-    return report
+
+
+def _replay_log(root: Path, manifest) -> None:
+    """List in ``manifest`` the files a killed upgrade rewrote (its log), each only if it is still as written."""
+    try:
+        with open(root / LOG_NAME, "rb") as f:
+            text = f.read(MAX_LOG_BYTES).decode("utf-8", errors="replace")
+    except OSError:
+        return
+    for line in text.splitlines():
+        try:
+            rel, size, mtime_ns = json.loads(line)
+            path = root / rel
+            if ".." in Path(rel).parts or Path(rel).is_absolute():
+                continue
+            st = path.stat()
+            if (st.st_size, st.st_mtime_ns) == (size, mtime_ns):
+                manifest.record(path)
+        except (ValueError, TypeError, OSError):
+            continue
 
 
 @contextlib.contextmanager
