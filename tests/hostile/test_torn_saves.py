@@ -299,3 +299,55 @@ def test_check_names_a_label_saved_without_its_image(tree, monkeypatch, capsys):
     assert main(["check", "KLane", "--no-progress"]) == 1
     out = capsys.readouterr().out
     assert f"{TS[FRAME]}  bev_image_label: " in out and f"{differ} of the label's 21600 cells" in out
+
+
+SAVING_LOOP = """
+import pickle, sys
+from pathlib import Path
+from klane.app import saving
+root, args_file, marker = Path(sys.argv[1]), sys.argv[2], Path(sys.argv[3])
+with open(args_file, "rb") as f:
+    both = pickle.load(f)
+marker.write_text("saving")
+n = 0
+while True:
+    paths, label, image, vertices = both[n % 2]
+    with saving.TreeWriteLock(root):
+        saving.save_label_files(paths, label, image, vertices, root=root)
+    n += 1
+"""
+
+
+@pytest.mark.slow  # ~5 s: eight processes, each killed at a random moment
+def test_a_process_saving_in_a_loop_killed_at_random_moments_leaves_all_old_or_all_new(old_and_new, tmp_path):
+    """Real kills at moments nobody chose (tests.processes.kill_when): a process saving the frame's two versions
+    in turn, SIGKILLed after a random delay; after each restart the three files are one version or the other."""
+    import pickle
+    import random
+    import time
+
+    from tests.processes import kill_when
+
+    root, old, new, args_new = old_and_new
+    args_old = _arguments(root)
+    args_file = tmp_path / "args.pickle"
+    args_file.write_bytes(pickle.dumps([args_new, args_old]))
+    rng = random.Random(0)
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join(sys.path))
+    for k in range(8):
+        marker = tmp_path / f"saving-{k}"
+        delay = rng.uniform(0.05, 0.6)
+        began: list[float] = []
+
+        def ready(marker=marker, delay=delay, began=began):
+            if not marker.exists():
+                return False
+            began.append(began[0] if began else time.monotonic())
+            return time.monotonic() - began[0] > delay
+
+        kill_when([sys.executable, "-c", SAVING_LOOP, str(root), str(args_file), str(marker)], ready, env=env,
+                  timeout_s=60)  # fmt: skip
+        _restart(root)
+        state = _all_old_or_all_new(root, old, new)
+        assert state in ("old", "new"), (k, delay, state)
+        assert _leftovers(root) == [], (k, _leftovers(root))
