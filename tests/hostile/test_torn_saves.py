@@ -285,6 +285,7 @@ def test_check_reports_a_torn_save_and_the_cells_its_label_image_disagrees_on(ol
     assert "disagree" not in out and "cut short" not in out, out
 
 
+@pytest.mark.slow  # ~1.8 s (the check reads the clouds)
 def test_check_names_a_label_saved_without_its_image(tree, monkeypatch, capsys):
     from klane.cli import main
 
