@@ -352,3 +352,57 @@ def test_a_process_saving_in_a_loop_killed_at_random_moments_leaves_all_old_or_a
         state = _all_old_or_all_new(root, old, new)
         assert state in ("old", "new"), (k, delay, state)
         assert _leftovers(root) == [], (k, _leftovers(root))
+
+
+def _kill_after_the_journal(root: Path, old: tuple, args: tuple) -> None:
+    calls = _killed_save(root, args, at=None)
+    journal = next(i for i, call in enumerate(calls) if call.startswith("os.link ..klane-journal."))
+    for path, data in zip(_files(root), old):
+        path.write_bytes(data)
+    assert _killed_save(root, args, at=journal + 3) == -signal.SIGKILL  # the journal in place, its temp removed
+    assert list(root.glob(".klane-journal.*.json")) and _read(_files(root)) == old
+
+
+def test_a_torn_save_whose_new_file_is_gone_is_rolled_back(old_and_new):
+    root, old, _, args = old_and_new
+    _kill_after_the_journal(root, old, args)
+    temp = _new_temp(root, _files(root)[1])
+    temp.unlink()
+    temp.write_bytes(b"not what the journal says")  # the new label image
+    found = _restart_report(root)
+    assert [r.action for r in found] == ["rolled back"]
+    assert _read(_files(root)) == old and _leftovers(root) == []
+
+
+def test_a_torn_save_whose_files_changed_since_is_left_with_its_kept_versions_and_reported(old_and_new, capsys):
+    """Neither finish nor roll back fits (the label was replaced by hand since): nothing is touched, the kept old
+    versions stay (the start's temp removal spares them), and klane check says so."""
+    from klane.io.check import check_tree
+
+    root, old, _, args = old_and_new
+    _kill_after_the_journal(root, old, args)
+    _new_temp(root, _files(root)[1]).unlink()  # the new label image gone: no roll forward
+    edited = root / "edited.pickle"
+    edited.write_bytes(_files(root)[0].read_bytes() + b"edited")
+    os.replace(edited, _files(root)[0])  # the label replaced since: no clean roll back either
+    kept = _leftovers(root)
+    found = _restart_report(root)
+    assert [r.action for r in found] == ["left"]
+    assert _leftovers(root) == kept  # the journal, the kept old versions and the other new files
+    problems = check_tree(root, depth="quick").tree_problems
+    assert any("a save cut short (0 of 3 file(s) renamed in" in p and "compare the files by hand" in p
+               for p in problems), problems  # fmt: skip
+
+
+def _new_temp(root: Path, target: Path) -> Path:
+    """The temp holding the new version of ``target`` that the journal of the torn save names."""
+    import json
+
+    journal = json.loads(next(root.glob(".klane-journal.*.json")).read_text())
+    return target.with_name(next(f["temp"] for f in journal["files"] if f["target"].endswith(target.name)))
+
+
+def _restart_report(root: Path) -> list:
+    from klane.app.saving import start_up
+
+    return start_up(root)
