@@ -11,8 +11,9 @@ DESCRIPTION = (
     "Validate every file of a K-Lane tree and print a summary, then every broken frame by sequence and time "
     "string with the reason. Exit status 1 if anything is broken, 0 if the tree is clean, 2 for bad arguments. By "
     "default point clouds are checked by header and line count; --quick checks only headers and sizes, --deep "
-    "parses every value. Every depth reports an unfinished klane writer (klane-manifest.json) and what the "
-    "published loaders would fail on."
+    "parses every value; the default and --deep depths also compare each label with the labelling tool's count of "
+    "its bev_image_label. Every depth reports an unfinished klane writer (klane-manifest.json), a label save cut "
+    "short by a kill (its journal), and what the published loaders would fail on."
 )
 DEFAULT_MAX_POINTS_TEXT = "1048576"  # klane.io.pcd_header.DEFAULT_MAX_POINTS, without importing numpy for --help
 

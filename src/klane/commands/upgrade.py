@@ -11,8 +11,10 @@ DESCRIPTION = (
     "(1152, 576) float32 intensity raster, recomputed from the frame's point cloud; each bev_image_label in the "
     "older RGB lane colours has its colours remapped to the labelling tool's BGR colours, pixel for pixel (nothing "
     "redrawn). Files already in the released form, labels and every other file stay byte-identical; each file is "
-    "replaced atomically and klane-manifest.json records the run. Exit status 0 when done, 1 if some file could "
-    "not be upgraded (named), 2 for bad arguments."
+    "replaced atomically, holding the tree lock klane app's saves take, and klane-manifest.json records the run. A "
+    "file to rewrite that is a link or lies outside the tree is refused before anything is written; a killed "
+    "upgrade is finished by running it again. Exit status 0 when done, 1 if some file could not be upgraded "
+    "(named), 2 for bad arguments."
 )
 
 
