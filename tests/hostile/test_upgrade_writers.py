@@ -171,6 +171,8 @@ def test_an_old_form_label_image_linked_out_of_the_tree_is_refused_before_any_wr
     link.symlink_to(outside)
     before, kept = snapshot(tree), outside.read_bytes()
     monkeypatch.chdir(tree.parent)
+    main(["check", "KLane", "--no-progress"])
+    assert f"{link.relative_to(tree)}: a link (to {outside})" in capsys.readouterr().out
     for argv in (["upgrade", "KLane", "--dry-run"], ["upgrade", "KLane"]):
         assert main(argv) == 2
         err = capsys.readouterr().err.strip()

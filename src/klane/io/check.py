@@ -430,12 +430,21 @@ def check_tree(
 
 
 def _note_legacy_forms(report: CheckReport) -> None:
-    """One note per kind of file in an older klane form, naming the command that rewrites them."""
+    """One note per kind of file in an older klane form, naming the command that rewrites them (and the links
+    among them, which it refuses to rewrite)."""
+    real_root = os.path.realpath(report.root)
     for kind, paths in sorted(report.legacy.items()):
         report.add_note(
             f"{len(paths)} {_LEGACY_WHAT[kind]}, e.g. {paths[0]}: `{UPGRADE_COMMAND} {report.root}` rewrites them "
             "in place"
         )
+        for path in paths:
+            real = os.path.realpath(path)
+            if os.path.islink(path) or os.path.commonpath([real_root, real]) != real_root:
+                report.add_note(
+                    f"{path}: a link (to {real}); `{UPGRADE_COMMAND}` writes nothing through a link and refuses "
+                    "the tree until it is replaced by a copy of the file"
+                )
 
 
 def _check_manifest(root: Path, report: CheckReport) -> None:
