@@ -304,7 +304,7 @@ def _load(root: Path, journal: Path) -> list[_Entry]:
         raise ValueError(f"larger than {MAX_JOURNAL_BYTES} bytes")
     try:
         data = json.loads(raw.decode("utf-8"))
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+    except (UnicodeDecodeError, json.JSONDecodeError, RecursionError) as exc:
         raise ValueError(f"not JSON ({exc})") from None
     if not isinstance(data, dict) or data.get("format") != FORMAT or not isinstance(data.get("files"), list):
         raise ValueError(f"not a klane journal (expected format {FORMAT!r} with a list of files)")
@@ -317,7 +317,7 @@ def _load(root: Path, journal: Path) -> list[_Entry]:
         if not isinstance(item, dict):
             raise ValueError("a file entry is not an object")  # noqa: TRY004 (a bad file)
         rel = item.get("target")
-        if not isinstance(rel, str) or not rel or "\\" in rel or "\0" in rel:
+        if not isinstance(rel, str) or not rel or "\\" in rel or any(ord(c) < 32 or ord(c) == 127 for c in rel):
             raise ValueError(f"target {rel!r} is not a relative path")
         parts = PurePosixPath(rel).parts
         if PurePosixPath(rel).is_absolute() or any(p in ("..", ".") for p in parts):

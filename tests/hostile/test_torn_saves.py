@@ -406,3 +406,18 @@ def _restart_report(root: Path) -> list:
     from klane.app.saving import start_up
 
     return start_up(root)
+
+
+@pytest.mark.parametrize("text", ["[" * 60000, '{"format": "klane-journal-1", "files": [{"target": "a\\nb"}]}', "\0"])
+def test_a_hostile_journal_is_reported_and_saves_still_work(old_and_new, text):
+    """A journal a tree ships (deep nesting, a name with a newline, bytes): not acted on, no crash, one line."""
+    from klane.io.check import check_tree
+
+    root, _, new, args = old_and_new
+    (root / ".klane-journal.0a1b2c3d.json").write_text(text)
+    found = _restart_report(root)
+    assert [r.action for r in found] == ["left"] and "not acted on" in found[0].reason
+    assert _killed_save(root, args, at=None)  # the next save goes through
+    assert _read(_files(root)) == new
+    problems = [p for p in check_tree(root, depth="quick").tree_problems if "klane-journal" in p]
+    assert len(problems) == 1 and "\n" not in problems[0], problems
