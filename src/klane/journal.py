@@ -66,7 +66,8 @@ class TreeLock:
     file system without flock), the thread lock alone is used (and said once).
 
     Raises (on enter):
-        TreeBusyError: another writer held it for ``wait_s``.
+        TreeBusyError: another writer (another thread of this process or another process) held it for
+            ``wait_s``.
     """
 
     def __init__(self, root: str | os.PathLike, wait_s: float = LOCK_WAIT_S):
@@ -78,9 +79,11 @@ class TreeLock:
         self.recovered: list[Recovery] = []  # what the last enter found and did
 
     def __enter__(self) -> Self:
-        self._thread_lock.acquire()
+        deadline = time.monotonic() + self.wait_s
+        if not self._thread_lock.acquire(timeout=self.wait_s):  # a save of this process stuck (a FIFO, a hung disk)
+            raise TreeBusyError(f"{self.root}: another save of this klane process is still writing")
         try:
-            self._fd = self._lock_folder()
+            self._fd = self._lock_folder(deadline)
             self.recovered = recover(self.root)
         except BaseException:
             self._release()
@@ -96,11 +99,10 @@ class TreeLock:
             self._fd = None
         self._thread_lock.release()
 
-    def _lock_folder(self) -> int | None:
+    def _lock_folder(self, deadline: float) -> int | None:
         import fcntl
 
         fd = os.open(self.root, os.O_RDONLY)
-        deadline = time.monotonic() + self.wait_s
         while True:
             try:
                 fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)

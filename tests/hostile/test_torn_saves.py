@@ -421,3 +421,30 @@ def test_a_hostile_journal_is_reported_and_saves_still_work(old_and_new, text):
     assert _read(_files(root)) == new
     problems = [p for p in check_tree(root, depth="quick").tree_problems if "klane-journal" in p]
     assert len(problems) == 1 and "\n" not in problems[0], problems
+
+
+def test_a_save_stuck_in_another_thread_gives_503_after_the_wait(tree, monkeypatch):
+    """The thread side of the tree lock has the same wait as the flock side: a save stuck holding it (a FIFO, a
+    hung disk) makes the next save answer 503 rather than wait forever."""
+    import threading
+
+    from klane.app import saving
+
+    monkeypatch.setattr(saving, "LOCK_WAIT_S", 0.3)
+    lock = saving.TreeWriteLock(tree)
+    lock.__enter__()  # a save of this app that never ends
+    answers = []
+    try:
+        def again():
+            try:
+                with lock:
+                    answers.append("entered")
+            except saving.AppError as exc:
+                answers.append(exc.status)
+
+        thread = threading.Thread(target=again)
+        thread.start()
+        thread.join(timeout=10)
+        assert answers == [503]
+    finally:
+        lock.__exit__(None, None, None)
