@@ -448,3 +448,30 @@ def test_a_save_stuck_in_another_thread_gives_503_after_the_wait(tree, monkeypat
         assert answers == [503]
     finally:
         lock.__exit__(None, None, None)
+
+
+@pytest.mark.slow  # ~3 s
+def test_a_first_label_save_killed_at_every_call_leaves_no_label_or_the_whole_new_one(tree):
+    """A frame's first label: the label and its image are created (never replacing a file another writer made
+    meanwhile), the vertices too; after any kill and a restart the frame has none of the three or all of them."""
+    key = "unlabelled"
+    client = client_for(tree)
+    _save(client, key, 1.5)
+    new = _read(_files(tree, key))
+    args = (klane.io.frame_paths(tree, SEQ[key], TS[key], "train"), *_arguments(tree, key)[1:])
+    for path in _files(tree, key):
+        path.unlink()
+    none = (None, None, None)
+    calls = len(_killed_save(tree, args, at=None))
+    assert _read(_files(tree, key)) == new
+    outcomes = set()
+    for at in range(1, calls + 1):
+        for path in _files(tree, key):
+            path.unlink(missing_ok=True)
+        assert _killed_save(tree, args, at=at) == -signal.SIGKILL, f"call {at} of {calls} was not reached"
+        _restart(tree)
+        now = _read(_files(tree, key))
+        assert now in (none, new), (at, [n is None for n in now])
+        assert _leftovers(tree) == [], (at, _leftovers(tree))
+        outcomes.add(now == new)
+    assert outcomes == {False, True}
