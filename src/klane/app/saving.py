@@ -10,9 +10,9 @@ none, what a full or read-only disk answers, and the temp files a killed app lef
   :func:`replace_with_backup`: a file and the numbered backup of its previous bytes, together (calibration,
   descriptions).
 - :func:`disk_error`: a full or read-only disk as a JSON detail naming the file (507 / 403), not a bare 500.
-- :func:`remove_stale_temps`: klane's own temp files (``.<name>.<8 characters>.tmp``) beside the files the app
-  writes, left by a killed app, removed when the app starts (holding the lock, so no save of another app is under
-  way).
+- :func:`start_up`: what the app does to the tree before reading it, holding the lock (so no save of another app
+  is under way): a torn save finished or rolled back (klane.journal), then :func:`remove_stale_temps`: klane's own
+  temp files (``.<name>.<8 characters>.tmp``) beside the files the app writes, left by a killed app.
 """
 
 from __future__ import annotations
