@@ -266,23 +266,35 @@ def _kill_between_renames(root: Path, old: tuple, args: tuple) -> None:
 
 @pytest.mark.slow  # ~2 s
 def test_check_reports_a_torn_save_and_the_cells_its_label_image_disagrees_on(old_and_new, monkeypatch, capsys):
-    """Before: `klane check` said OK though the label image and the label disagreed on 190 cells."""
+    """Before: `klane check` said OK though the label image and the label disagreed on 190 cells. With another
+    writer holding the tree lock, check only reports the torn save and the cells; otherwise it finishes the save
+    first, as any writer of the tree would, and says so."""
+    import fcntl
+
     from klane.cli import main
 
-    root, old, _, args = old_and_new
+    root, old, new, args = old_and_new
     _kill_between_renames(root, old, args)
     monkeypatch.chdir(root.parent)
-    assert main(["check", "KLane", "--no-progress"]) == 1
+    monkeypatch.setattr("klane.io.check.CHECK_LOCK_WAIT_S", 0.2)
+    held = os.open(root, os.O_RDONLY)  # another writer's save under way
+    fcntl.flock(held, fcntl.LOCK_EX)
+    try:
+        assert main(["check", "KLane", "--no-progress"]) == 1
+    finally:
+        os.close(held)
     out = capsys.readouterr().out
     line = next(line for line in out.splitlines() if TS[FRAME] in line and "disagree" in line)
     differ = int(line.split("bev_image_label_")[1].split(": ")[1].split(" of ")[0])
     counted = klane.labels.count_label_image(klane.io.read_bev_image_label(_files(root)[1]))
     assert differ == int((counted != klane.io.read_label(_files(root)[0])).sum()) > 0
     assert "a save cut short (1 of 3 file(s) renamed in" in out and "will roll it forward" in out
-    _restart(root)
     main(["check", "KLane", "--no-progress"])  # the app's small tree has other problems (3722-point clouds)
     out = capsys.readouterr().out
-    assert "disagree" not in out and "cut short" not in out, out
+    assert "disagree" not in out and "rolled forward by this check" in out, out
+    assert _all_old_or_all_new(root, old, new) == "new" and _leftovers(root) == []
+    main(["check", "KLane", "--no-progress"])
+    assert "cut short" not in capsys.readouterr().out
 
 
 @pytest.mark.slow  # ~1.8 s (the check reads the clouds)

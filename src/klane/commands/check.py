@@ -12,8 +12,9 @@ DESCRIPTION = (
     "string with the reason. Exit status 1 if anything is broken, 0 if the tree is clean, 2 for bad arguments. By "
     "default point clouds are checked by header and line count; --quick checks only headers and sizes, --deep "
     "parses every value; the default and --deep depths also compare each label with the labelling tool's count of "
-    "its bev_image_label. Every depth reports an unfinished klane writer (klane-manifest.json), a label save cut "
-    "short by a kill (its journal), and what the published loaders would fail on."
+    "its bev_image_label. Every depth reports an unfinished klane writer (klane-manifest.json) and what the "
+    "published loaders would fail on, and finishes a label save cut short by a kill (its journal, under the tree "
+    "lock, as klane app would; reported when it cannot)."
 )
 DEFAULT_MAX_POINTS_TEXT = "1048576"  # klane.io.pcd_header.DEFAULT_MAX_POINTS, without importing numpy for --help
 

@@ -11,7 +11,11 @@ folders of every sequence, and entries the published loaders would fail on. Wher
 read a text file differently from klane (an older layout klane still reads), the report carries a note, and so
 for bev_image / bev_image_label files in the forms older klane wrote (RGB pictures; not problems: ``klane
 upgrade ROOT`` rewrites them in the released form; quick mode tells the bev_image forms apart by file size only).
-Bad data never raises: each file's problem is recorded and the scan goes on. Memory stays bounded whatever a
+A label save cut short by a kill (its journal, klane.journal) is finished or rolled back first, holding the tree
+lock, as any writer of the tree would: the one write check makes (when the lock is held by another writer for 2 s,
+or the tree is read-only, check only reports it). At the default and deep depths each label is compared with the
+labelling tool's count of its label image. Bad data never raises: each file's problem is recorded and the scan
+goes on. Memory stays bounded whatever a
 header claims (``max_points``; see klane.io.pcd_header).
 """
 
@@ -60,6 +64,8 @@ from klane.io.text import (
     parse_description,
     read_text_bytes,
 )
+from klane.journal import TreeBusyError, TreeLock
+from klane.journal import journals as journal_files
 from klane.journal import plan as journal_plan
 
 log = logging.getLogger(__name__)
@@ -75,6 +81,7 @@ _MIN_PICKLE_BYTES = {
 # A released bev_image (float32) takes 4 bytes a pixel, the older RGB picture 3: quick mode tells them by size.
 _RELEASED_BEV_IMAGE_BYTES = LABEL_IMAGE_ROWS * LABEL_IMAGE_COLS * 4
 UPGRADE_COMMAND = "klane upgrade"
+CHECK_LOCK_WAIT_S = 2.0  # the longest check waits for another writer's save before it only reports a torn save
 _LEGACY_WHAT = {
     "bev_image": "bev_image file(s) in the RGB picture form older klane wrote (the released form is the "
     "(1152, 576) float32 intensity raster)",
@@ -403,6 +410,7 @@ def check_tree(
     if max_points is not None and (isinstance(max_points, bool) or not isinstance(max_points, int) or max_points < 1):
         raise ValueError(f"max_points={max_points!r}; expected a positive integer or None")
     index = DatasetIndex(root, strict=False)
+    finished = _finish_torn_saves(index)
     report = CheckReport(root=index.root, frames=len(index.frames), sequences=len(index.sequences))
     report.splits = {s: len(index.split(s)) for s in SPLITS}
     report.missing = {k: sum(1 for f in index.frames if f.seq and not f.has(k)) for k in ("pc", *_OPTIONAL_KINDS)}
@@ -414,7 +422,7 @@ def check_tree(
                 continue
         report.add_tree(problem.message)
     _check_manifest(index.root, report)
-    _check_journals(index.root, report)
+    _check_journals(index.root, report, finished)
     _check_descriptions_file(index, report)
     check_sequences(index, report)
     sensors = sequence_sensors(index.root, index.sequences, report.add_tree)
@@ -455,12 +463,30 @@ def _check_manifest(root: Path, report: CheckReport) -> None:
         report.add_tree(str(exc))
 
 
-def _check_journals(root: Path, report: CheckReport) -> None:
-    """A torn save's journal left in the tree (klane.journal): check only says it, and what the next writer of
-    the tree (``klane app``, ``klane upgrade``) will do with it."""
-    for torn in journal_plan(root):
+def _finish_torn_saves(index: DatasetIndex) -> list | None:
+    """A torn save's journal in the tree (klane.journal): finished or rolled back as any writer of the tree does,
+    holding the tree lock, before the files are checked (the index scanned again). Returns what was done, [] when
+    there was nothing to do, None when it could not be tried (another writer holds the lock, a read-only tree):
+    then the check only reports the journals."""
+    if not journal_files(index.root):
+        return []
+    try:
+        with TreeLock(index.root, wait_s=CHECK_LOCK_WAIT_S) as lock:
+            done = lock.recovered
+    except (TreeBusyError, OSError):
+        return None
+    if any(r.action != "left" for r in done):
+        index.reload()
+    return done
+
+
+def _check_journals(root: Path, report: CheckReport, finished: list | None) -> None:
+    """What check did with a torn save's journal, or (when it could not) what the next writer of the tree will."""
+    for torn in finished if finished is not None else journal_plan(root):
         if torn.action == "left":
             report.add_tree(f"{torn.describe()}; no klane writer will act on it: compare the files by hand")
+        elif finished is not None:
+            report.add_note(f"{torn.summary}: {torn.action} by this check, as the next klane writer would")
         else:
             will = "roll it forward" if torn.action == "rolled forward" else "roll it back"
             report.add_tree(f"{torn.summary}: the next `klane app {root}` or `{UPGRADE_COMMAND} {root}` will {will}")
