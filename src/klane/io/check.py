@@ -11,7 +11,11 @@ folders of every sequence, and entries the published loaders would fail on. Wher
 read a text file differently from klane (an older layout klane still reads), the report carries a note, and so
 for bev_image / bev_image_label files in the forms older klane wrote (RGB pictures; not problems: ``klane
 upgrade ROOT`` rewrites them in the released form; quick mode tells the bev_image forms apart by file size only).
-Bad data never raises: each file's problem is recorded and the scan goes on. Memory stays bounded whatever a
+A label save cut short by a kill (its journal, klane.journal) is finished or rolled back first, holding the tree
+lock, as any writer of the tree would: the one write check makes (when the lock is held by another writer for 2 s,
+or the tree is read-only, check only reports it). At the default and deep depths each label is compared with the
+labelling tool's count of its label image. Bad data never raises: each file's problem is recorded and the scan
+goes on. Memory stays bounded whatever a
 header claims (``max_points``; see klane.io.pcd_header).
 """
 
@@ -37,6 +41,7 @@ from klane.constants import (
     POINTS_PER_PILLAR,
     SPLITS,
 )
+from klane.geometry.labels import count_label_image
 from klane.io import devkit_text
 from klane.io.index import FILE_KINDS, SEQ_DATA_FOLDERS, TEST_DESCRIPTIONS, DatasetIndex, FrameRecord
 from klane.io.labels_check import validate_label_array
@@ -49,6 +54,7 @@ from klane.io.pickles import (
     read_bev_image_label,
     read_label,
     read_pillars,
+    upgrade_label_image,
 )
 from klane.io.sensor import KLANE_SENSOR, SensorSpec, sequence_sensors
 from klane.io.text import (
@@ -58,6 +64,9 @@ from klane.io.text import (
     parse_description,
     read_text_bytes,
 )
+from klane.journal import TreeBusyError, TreeLock
+from klane.journal import journals as journal_files
+from klane.journal import plan as journal_plan
 
 log = logging.getLogger(__name__)
 
@@ -72,6 +81,7 @@ _MIN_PICKLE_BYTES = {
 # A released bev_image (float32) takes 4 bytes a pixel, the older RGB picture 3: quick mode tells them by size.
 _RELEASED_BEV_IMAGE_BYTES = LABEL_IMAGE_ROWS * LABEL_IMAGE_COLS * 4
 UPGRADE_COMMAND = "klane upgrade"
+CHECK_LOCK_WAIT_S = 2.0  # the longest check waits for another writer's save before it only reports a torn save
 _LEGACY_WHAT = {
     "bev_image": "bev_image file(s) in the RGB picture form older klane wrote (the released form is the "
     "(1152, 576) float32 intensity raster)",
@@ -220,11 +230,12 @@ def _check_bev_image(path: Path, report: CheckReport, quick: bool) -> None:
         report.add_legacy("bev_image", path)
 
 
-def _check_label_image(path: Path, report: CheckReport, quick: bool) -> None:
+def _check_label_image(path: Path, report: CheckReport, quick: bool) -> np.ndarray | None:
     if quick:
         _check_pickle_quick(path, "bev_image_label")
-        return
-    form = label_image_form(read_bev_image_label(path))
+        return None
+    image = read_bev_image_label(path)
+    form = label_image_form(image)
     if form is None:
         raise ValueError(
             f"{path}: holds colours other than black and the labelling tool's lane colours (BGR "
@@ -232,6 +243,20 @@ def _check_label_image(path: Path, report: CheckReport, quick: bool) -> None:
         )
     if form == LABEL_IMAGE_LEGACY_RGB:
         report.add_legacy("bev_image_label", path)
+        return upgrade_label_image(image)
+    return image
+
+
+def _compare_label_image(label: np.ndarray, image: np.ndarray, path: Path) -> None:
+    """The label must be what the labelling tool counts from its label image (klane.geometry.labels.
+    count_label_image): a torn save, or a label or image edited alone, leaves cells that disagree."""
+    counted = count_label_image(image)
+    differ = int(np.count_nonzero(counted != label))
+    if differ:
+        raise ValueError(
+            f"{path}: {differ} of the label's {label.size} cells disagree with the label image (the labelling tool's "
+            "count of it); the label and its image were not saved together"
+        )
 
 
 def _check_pillars(path: Path) -> None:
@@ -286,6 +311,7 @@ def check_frame(
         "bev_image_label": lambda p: _check_label_image(p, report, quick),
         "frontal_img": lambda p: _check_frontal(p, depth, sensor.camera_size),
     }
+    loaded = {}  # kind -> the array its check read (label, label image), for the checks across files
     for kind in FILE_KINDS:
         path = frame.paths.get(kind)
         if path is None:
@@ -294,11 +320,16 @@ def check_frame(
             report.add(frame, f"{kind}: {path}: not a regular file")
             continue
         try:
-            checks[kind](path)
+            loaded[kind] = checks[kind](path)
         except (ValueError, OSError) as exc:
             report.add(frame, f"{kind}: {exc}")
         except Exception as exc:  # noqa: BLE001 - bad data must never stop the scan
             report.add(frame, f"{kind}: {path}: unreadable ({type(exc).__name__}: {exc})")
+    if loaded.get("label") is not None and loaded.get("bev_image_label") is not None:
+        try:
+            _compare_label_image(loaded["label"], loaded["bev_image_label"], frame.paths["bev_image_label"])
+        except ValueError as exc:
+            report.add(frame, f"bev_image_label: {exc}")
     if frame.split in LABELLED_SPLITS and not frame.has("pc"):
         where = "no raw data in any train/seq_*/ folder" if not frame.seq else "no point cloud"
         report.add(frame, f"{frame.split} label has {where}")
@@ -315,11 +346,12 @@ def check_frame(
             report.add(frame, "test label has no line in description_frames_test.txt")
 
 
-def _check_label(path: Path) -> None:
+def _check_label(path: Path) -> np.ndarray:
     label = read_label(path)
     problems = validate_label_array(label)
     if problems:
         raise ValueError(f"{path}: invalid label: " + "; ".join(problems))
+    return label
 
 
 def check_sequences(index: DatasetIndex, report: CheckReport) -> None:
@@ -378,6 +410,7 @@ def check_tree(
     if max_points is not None and (isinstance(max_points, bool) or not isinstance(max_points, int) or max_points < 1):
         raise ValueError(f"max_points={max_points!r}; expected a positive integer or None")
     index = DatasetIndex(root, strict=False)
+    finished = _finish_torn_saves(index)
     report = CheckReport(root=index.root, frames=len(index.frames), sequences=len(index.sequences))
     report.splits = {s: len(index.split(s)) for s in SPLITS}
     report.missing = {k: sum(1 for f in index.frames if f.seq and not f.has(k)) for k in ("pc", *_OPTIONAL_KINDS)}
@@ -389,6 +422,7 @@ def check_tree(
                 continue
         report.add_tree(problem.message)
     _check_manifest(index.root, report)
+    _check_journals(index.root, report, finished)
     _check_descriptions_file(index, report)
     check_sequences(index, report)
     sensors = sequence_sensors(index.root, index.sequences, report.add_tree)
@@ -404,12 +438,21 @@ def check_tree(
 
 
 def _note_legacy_forms(report: CheckReport) -> None:
-    """One note per kind of file in an older klane form, naming the command that rewrites them."""
+    """One note per kind of file in an older klane form, naming the command that rewrites them (and the links
+    among them, which it refuses to rewrite)."""
+    real_root = os.path.realpath(report.root)
     for kind, paths in sorted(report.legacy.items()):
         report.add_note(
             f"{len(paths)} {_LEGACY_WHAT[kind]}, e.g. {paths[0]}: `{UPGRADE_COMMAND} {report.root}` rewrites them "
             "in place"
         )
+        for path in paths:
+            real = os.path.realpath(path)
+            if os.path.islink(path) or os.path.commonpath([real_root, real]) != real_root:
+                report.add_note(
+                    f"{path}: a link (to {real}); `{UPGRADE_COMMAND}` writes nothing through a link and refuses "
+                    "the tree until it is replaced by a copy of the file"
+                )
 
 
 def _check_manifest(root: Path, report: CheckReport) -> None:
@@ -418,6 +461,35 @@ def _check_manifest(root: Path, report: CheckReport) -> None:
             report.add_tree(problem)
     except (ValueError, OSError) as exc:
         report.add_tree(str(exc))
+
+
+def _finish_torn_saves(index: DatasetIndex) -> list | None:
+    """A torn save's journal in the tree (klane.journal): finished or rolled back as any writer of the tree does,
+    holding the tree lock, before the files are checked (the index scanned again). Returns what was done, [] when
+    there was nothing to do, None when it could not be tried (another writer holds the lock, a read-only tree):
+    then the check only reports the journals."""
+    if not journal_files(index.root):
+        return []
+    try:
+        with TreeLock(index.root, wait_s=CHECK_LOCK_WAIT_S) as lock:
+            done = lock.recovered
+    except (TreeBusyError, OSError):
+        return None
+    if any(r.action != "left" for r in done):
+        index.reload()
+    return done
+
+
+def _check_journals(root: Path, report: CheckReport, finished: list | None) -> None:
+    """What check did with a torn save's journal, or (when it could not) what the next writer of the tree will."""
+    for torn in finished if finished is not None else journal_plan(root):
+        if torn.action == "left":
+            report.add_tree(f"{torn.describe()}; no klane writer will act on it: compare the files by hand")
+        elif finished is not None:
+            report.add_note(f"{torn.summary}: {torn.action} by this check, as the next klane writer would")
+        else:
+            will = "roll it forward" if torn.action == "rolled forward" else "roll it back"
+            report.add_tree(f"{torn.summary}: the next `klane app {root}` or `{UPGRADE_COMMAND} {root}` will {will}")
 
 
 def _check_descriptions_file(index: DatasetIndex, report: CheckReport) -> None:
