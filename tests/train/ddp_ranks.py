@@ -115,7 +115,7 @@ def train_two_ranks(rank: int, ports: list[int], work: str, n_val: int) -> dict:
         "train.dist_timeout_s=120.0",
     ])  # fmt: skip
     os.environ["MASTER_PORT"] = str(ports[0])
-    result = train(cfg)  # no run folder given: runs/<name>-<rank 0's time> on both ranks
+    result = train(cfg, plugins=("train_fakes",))  # no run folder given: runs/<name>-<rank 0's time> on both ranks
     time.strftime = stamp
     after = dist.is_initialized()
     first = list(losses)
@@ -124,7 +124,7 @@ def train_two_ranks(rank: int, ports: list[int], work: str, n_val: int) -> dict:
     crashed = False
     try:
         with train_fakes.crash_after(9, split="train"):
-            train(cfg, "cut")
+            train(cfg, "cut", plugins=("train_fakes",))
     except RuntimeError as exc:
         crashed = "simulated crash" in str(exc)
         _CRASHED.append(exc)
@@ -138,7 +138,7 @@ def train_two_ranks(rank: int, ports: list[int], work: str, n_val: int) -> dict:
         assert time.monotonic() < deadline, f"rank {rank}: rank 0 wrote no {done} in 120 s"
         time.sleep(0.05)
     os.environ["MASTER_PORT"] = str(ports[2])
-    resume("cut")
+    resume("cut", plugins=("train_fakes",))
     return {
         "run_dir": str(result.run_dir),
         "best_f1": result.best_f1,

@@ -91,15 +91,15 @@ def test_old_configs_with_amp_load_as_a_precision():
 def test_mixed_precision_training_on_the_cpu_resumes_bit_for_bit(tmp_path, precision):
     """bf16 / fp16 autocast forced on the CPU; fp16 runs a GradScaler whose state is in the checkpoint."""
     cfg = apply_overrides(load_preset(PRESET), [f"train.precision={precision!r}", "train.epochs=1"])
-    train(cfg, tmp_path / "full")
+    train(cfg, tmp_path / "full", plugins=("train_fakes",))
     state = torch.load(tmp_path / "full" / "last.pt", weights_only=True)
     assert ("scaler" in state) == (precision == "fp16")
     import train_fakes
 
     with train_fakes.crash_after(9), pytest.raises(RuntimeError, match="simulated crash"):
-        train(cfg, tmp_path / "cut")  # 4 batches of 2, then the 5th fails (last.pt of step 4)
+        train(cfg, tmp_path / "cut", plugins=("train_fakes",))  # 4 batches of 2, then the 5th fails (last.pt of step 4)
     assert torch.load(tmp_path / "cut" / "last.pt", weights_only=True)["step"] == 4
-    resume(tmp_path / "cut")
+    resume(tmp_path / "cut", plugins=("train_fakes",))
     full, cut = _weights(tmp_path / "full" / "last.pt"), _weights(tmp_path / "cut" / "last.pt")
     assert all(torch.equal(full[k], cut[k]) for k in full)
     assert all(torch.isfinite(v).all() for v in full.values())
@@ -176,7 +176,7 @@ def test_process_group_gets_the_timeout_and_is_destroyed_only_by_its_maker(monke
 def test_cli_dist_timeout_and_precision(tmp_path, capsys):
     run = tmp_path / "run"
     assert cli.main(["train", "--config", PRESET, "--out", str(run), "--dist-timeout", "90", "--precision", "bf16",
-                     "--epochs", "1"]) == 0  # fmt: skip
+                     "--epochs", "1", "--plugin", "train_fakes"]) == 0  # fmt: skip
     saved = json.loads((run / "config.json").read_text())["train"]
     assert saved["dist_timeout_s"] == 90.0 and saved["precision"] == "bf16"
     assert cli.main(["train", "--config", PRESET, "--out", str(tmp_path / "r2"), "--dist-timeout", "0"]) == 2
@@ -245,7 +245,7 @@ def test_losses_are_read_back_once_per_log_line(tmp_path, monkeypatch):
 
     monkeypatch.setattr(Trainer, "_train_step", step)
     cfg = apply_overrides(load_preset(PRESET), ["train.log_every=4", "train.epochs=1"])
-    train(cfg, tmp_path / "run")
+    train(cfg, tmp_path / "run", plugins=("train_fakes",))
     lines = [json.loads(x) for x in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
     assert reads == [4, 6] and [x["step"] for x in lines] == [4, 6]  # every 4 steps and at the epoch end
     assert all(x["loss"] > 0 for x in lines)
@@ -269,9 +269,9 @@ def test_persistent_workers_serve_every_epoch_the_same_batches(tmp_path):
     """One DataLoader for the whole run, its worker kept between epochs: the weights equal those of a run that
     loads in the main process (the batches of every epoch, and of a resumed epoch, are the same)."""
     base = apply_overrides(load_preset(PRESET), ["train.epochs=2", "train.log_every=3"])
-    train(base, tmp_path / "main")
+    train(base, tmp_path / "main", plugins=("train_fakes",))
     kept = apply_overrides(base, ["data.workers=1", "data.persistent_workers=True"])
-    result = train(kept, tmp_path / "worker")
+    result = train(kept, tmp_path / "worker", plugins=("train_fakes",))
     assert result.steps == 12
     a, b = _weights(tmp_path / "main" / "last.pt"), _weights(tmp_path / "worker" / "last.pt")
     assert all(torch.equal(a[k], b[k]) for k in a)

@@ -34,7 +34,7 @@ def _weights(path: Path) -> dict[str, torch.Tensor]:
 
 def test_train_lowers_loss_and_writes_run(tmp_path):
     cfg = apply_overrides(load_preset(PRESET), ["train.epochs=3"])
-    result = train(cfg, tmp_path / "run")
+    result = train(cfg, tmp_path / "run", plugins=("train_fakes",))
     assert result.steps == 3 * 6 and result.epochs == 3
     lines = [json.loads(x) for x in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
     losses = [x["loss"] for x in lines if "loss" in x]
@@ -49,22 +49,22 @@ def test_train_lowers_loss_and_writes_run(tmp_path):
     # cosine over all iterations: the lr ends at min_lr
     assert lines[-1]["lr"] == pytest.approx(0.0, abs=1e-12)
     with pytest.raises(FileExistsError, match="--resume"):
-        train(cfg, tmp_path / "run")
+        train(cfg, tmp_path / "run", plugins=("train_fakes",))
 
 
 def test_resume_from_mid_epoch_checkpoint_is_exact(tmp_path):
     """In-process: stop after a mid-epoch checkpoint (by truncating the epoch budget), resume, compare."""
     cfg = load_preset(PRESET)
-    train(cfg, tmp_path / "full")
+    train(cfg, tmp_path / "full", plugins=("train_fakes",))
     # A run whose last.pt is the mid-epoch checkpoint of step 4 (epoch 0 has 6 steps): copy it from a run
     # stopped there by raising from the data pipeline.
     import train_fakes
 
     with train_fakes.crash_after(9), pytest.raises(RuntimeError, match="simulated crash"):
-        train(cfg, tmp_path / "cut")  # 4 batches of 2 served, then the 5th batch fails
+        train(cfg, tmp_path / "cut", plugins=("train_fakes",))  # 4 batches of 2 served, then the 5th batch fails
     state = torch.load(tmp_path / "cut" / "last.pt", weights_only=True)
     assert (state["epoch"], state["epoch_step"], state["step"]) == (0, 4, 4)
-    resume(tmp_path / "cut")
+    resume(tmp_path / "cut", plugins=("train_fakes",))
     full, cut = _weights(tmp_path / "full" / "last.pt"), _weights(tmp_path / "cut" / "last.pt")
     assert full.keys() == cut.keys()
     for key in full:
@@ -89,6 +89,8 @@ def test_sigkill_mid_epoch_then_resume_is_bit_identical(tmp_path, preset):
         "--out",
         str(run),
         "--no-progress",
+        "--plugin",
+        "train_fakes",
         "--set",
         f"data.source_args={dict(args, delay=0.05)!r}",
     ]
@@ -112,9 +114,9 @@ def test_sigkill_mid_epoch_then_resume_is_bit_identical(tmp_path, preset):
             proc.wait()
     state = torch.load(run / "last.pt", weights_only=True)
     assert state["step"] < 12, "the killed run should not have finished"
-    assert cli.main(["train", "--resume", str(run)]) == 0
+    assert cli.main(["train", "--resume", str(run), "--plugin", "train_fakes"]) == 0
     cfg = apply_overrides(load_preset(preset), [f"data.source_args={dict(args, delay=0.0)!r}"])
-    train(cfg, tmp_path / "straight")
+    train(cfg, tmp_path / "straight", plugins=("train_fakes",))
     a, b = _weights(run / "last.pt"), _weights(tmp_path / "straight" / "last.pt")
     assert a.keys() == b.keys()
     for key in a:

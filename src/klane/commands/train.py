@@ -35,6 +35,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--dist-timeout", type=float, metavar="SECONDS",
                         help="DDP collective timeout (overrides train.dist_timeout_s, default 1800; also with "
                         "--resume)")
+    parser.add_argument("--plugin", dest="plugins", action="append", default=[], metavar="MODULE",
+                        help="allow the config's out-of-tree code from MODULE (a model.name or data.source "
+                        "'MODULE:callable'), imported from sys.path; a name in a config, checkpoint or run folder "
+                        "never imports anything without it (also with --resume)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
@@ -49,7 +53,7 @@ def run(args: argparse.Namespace) -> int:
         if given:
             raise ValueError(f"--resume continues a run with its saved config; don't combine it with {given[0]}")
         _check_timeout(args.dist_timeout)
-        result = resume(args.resume, dist_timeout_s=args.dist_timeout)
+        result = resume(args.resume, dist_timeout_s=args.dist_timeout, plugins=args.plugins)
     else:
         if not args.config:
             raise ValueError("give --config NAME_OR_PATH (a preset or a .py file), or --resume RUN_DIR")
@@ -71,7 +75,7 @@ def run(args: argparse.Namespace) -> int:
             _check_timeout(args.dist_timeout)
             extra.append(f"train.dist_timeout_s={args.dist_timeout!r}")
         cfg = apply_overrides(cfg, extra)
-        result = train(cfg, args.out, overwrite=args.overwrite)  # no --out: runs/<name>-<time>, one for all ranks
+        result = train(cfg, args.out, overwrite=args.overwrite, plugins=args.plugins)  # no --out: runs/<name>-<time>, one for all ranks
     best = "n/a" if result.best_f1 is None else f"{result.best_f1:.2f}"
     print(f"trained {result.epochs} epochs ({result.steps} steps) in {result.run_dir}; best val conf F1 {best}")
     return 0

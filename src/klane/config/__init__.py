@@ -17,7 +17,7 @@ import importlib
 import importlib.resources
 import importlib.util
 import json
-from collections.abc import Mapping
+from collections.abc import Collection, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -58,6 +58,7 @@ __all__ = [
     "RowRefHeadConfig",
     "TrainConfig",
     "apply_overrides",
+    "check_plugins",
     "config_from_dict",
     "load_preset",
     "model_config",
@@ -251,3 +252,28 @@ def config_from_dict(data: dict, where: str = "config") -> ExperimentConfig:
     """Rebuild an ExperimentConfig from ``to_dict()`` output (config.json, a checkpoint's ``config``; klane 0.1's
     model section ``{"name", "overrides"}`` is converted)."""
     return from_dict(ExperimentConfig, data, where)
+
+
+def plugin_allowed(name: str, plugins: Collection[str]) -> bool:
+    """Whether ``"module:callable"`` ``name`` is allowed by ``plugins`` (names given on the command line with
+    ``--plugin``: a module allows each of its callables, a ``module:callable`` that one)."""
+    return name in plugins or name.partition(":")[0] in plugins
+
+
+def check_plugins(cfg: ExperimentConfig, plugins: Collection[str], where: str = "config") -> None:
+    """Refuse a config that names out-of-tree code (``model.name`` or ``data.source`` of the form
+    ``"module:callable"``) the caller did not allow: a name read from a checkpoint, a config.json or a run folder
+    never imports a module by itself; only ``--plugin MODULE`` on the command line (``plugins``) allows it.
+
+    Raises:
+        InputError: the first such name, its key and the option that would allow it.
+    """
+    if isinstance(plugins, (str, bool)):
+        raise TypeError(f"plugins: expected a collection of module names, not {plugins!r}")
+    named = (("model.name", cfg.model.name if cfg.model.is_plugin else None),
+             ("data.source", cfg.data.source if cfg.data.source != "klane" else None))  # fmt: skip
+    for key, name in named:
+        if name is not None and not plugin_allowed(name, plugins):
+            module = name.partition(":")[0]
+            raise InputError(f"{where}: {key} {name!r} is out-of-tree code (it would import module {module!r}); "
+                             f"klane imports it only when the command line names it: --plugin {module}")

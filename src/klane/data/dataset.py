@@ -6,7 +6,7 @@ import hashlib
 import importlib
 import logging
 import os
-from collections.abc import Sequence
+from collections.abc import Collection, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -15,6 +15,7 @@ import torch
 from torch.utils.data import Dataset
 
 from klane import constants as C
+from klane.config import plugin_allowed
 from klane.data.arena import BatchArena
 from klane.data.cache import InputCache
 from klane.data.sparse import collate_sparse, item_entries, pack, sparse_names
@@ -167,9 +168,14 @@ def resolve_cache_dir(data_root: str, cache_dir: str) -> str | None:
     return str(folder)
 
 
-def build_dataset(data_cfg, split: str, kind: str, max_frames: int | None = None) -> Dataset:
-    """The dataset a DataConfig describes (a K-Lane tree, or a ``module:callable`` source)."""
+def build_dataset(data_cfg, split: str, kind: str, max_frames: int | None = None,
+                  plugins: Collection[str] = ()) -> Dataset:  # fmt: skip
+    """The dataset a DataConfig describes (a K-Lane tree, or a ``module:callable`` source whose module
+    ``plugins`` names: ``klane train --plugin``; a config's name alone never imports anything)."""
     if data_cfg.source != "klane":
+        if isinstance(plugins, (str, bool)) or not plugin_allowed(data_cfg.source, plugins):
+            raise InputError(f"data.source {data_cfg.source!r} is out-of-tree code; klane imports it only when the "
+                             f"command line names it: --plugin {data_cfg.source.partition(':')[0]}")  # fmt: skip
         return _import_callable(data_cfg.source)(split=split, kind=kind, **data_cfg.source_args)
     if not data_cfg.data_root:
         raise ValueError("no data root: pass --data-root ROOT (or --set data.data_root=ROOT)")

@@ -11,10 +11,12 @@ modules take typed ``__init__`` arguments.
 from __future__ import annotations
 
 import importlib
+from collections.abc import Collection
 from typing import Any
 
 from torch import nn
 
+from klane.config import plugin_allowed
 from klane.config.model import (
     GFCMConfig,
     GFCTConfig,
@@ -105,19 +107,23 @@ def build_plugin(name: str) -> nn.Module:
         raise InputError(f"model {name!r}: cannot import {attr!r} from {module_name!r} ({exc})") from None
 
 
-def build(config: str | ModelConfig, *, plugins: bool = False, **fields: Any) -> nn.Module:
+def build(config: str | ModelConfig, *, plugins: Collection[str] = (), **fields: Any) -> nn.Module:
     """Build a network from its name (see ``names()``) or its ModelConfig, with ``fields`` set on the config
     (typed, like ``--set model.<key>``): ``build("proj28-gfc-t3")``, ``build("pillars-gfc-m5",
     backbone={"hidden_dim": 128})``, ``build("proj28-gfc-t3-rowref", head={"faithful": False})``, ``build(cfg)``.
 
-    ``plugins`` allows ``"module:callable"`` names, which import a module: only for configs the user chose
-    (training presets), never for one read from a checkpoint.
+    ``plugins``: the modules (or ``"module:callable"`` names) the caller allows to be imported, as given with
+    ``klane train --plugin``; a ``"module:callable"`` name outside them is refused (never for a name read from a
+    checkpoint or a run folder unless the command line named it).
     """
+    if isinstance(plugins, (str, bool)):
+        raise TypeError(f"plugins: expected a collection of module names, not {plugins!r}")
     cfg = model_config(config, **fields)
     if cfg.is_plugin:
-        if not plugins:
+        if not plugin_allowed(cfg.name, plugins):
             raise InputError(f"model {cfg.name!r} is an out-of-tree network; klane builds only its own networks "
-                             f"from a checkpoint ({', '.join(network_names()[:3])}, ...)")  # fmt: skip
+                             f"({', '.join(network_names()[:3])}, ...) unless the command line names the module: "
+                             f"--plugin {cfg.name.partition(':')[0]}")  # fmt: skip
         return build_plugin(cfg.name)
     model = build_model(cfg)
     model.name = cfg.name

@@ -16,6 +16,7 @@ import json
 import os
 import pickle
 import zipfile
+from collections.abc import Collection
 from pathlib import Path
 from typing import Any
 
@@ -133,12 +134,12 @@ def read_checkpoint(path_or_dict: str | os.PathLike | dict) -> dict[str, Any]:
 
 
 def load_checkpoint(path_or_dict: str | os.PathLike | dict, map_location: str | torch.device | None = "cpu",
-                    plugins: bool = False) -> tuple[nn.Module, dict]:  # fmt: skip
+                    plugins: Collection[str] = ()) -> tuple[nn.Module, dict]:  # fmt: skip
     """(network with the checkpoint's weights, the checkpoint dict), loaded strictly.
 
     The network is built from ``config["model"]`` (this version's ModelConfig, or klane 0.1's ``{"name",
-    "overrides"}``). ``plugins`` allows ``"module:callable"`` networks, which import a module (only for a run the
-    user started, e.g. ``klane train --resume``).
+    "overrides"}``). ``plugins``: the modules a ``"module:callable"`` network may be imported from, as the command line
+    named them (``klane.models.build``); a checkpoint's name alone never imports anything.
     """
     ckpt = read_checkpoint(path_or_dict)
     where = str(path_or_dict) if isinstance(path_or_dict, (str, os.PathLike)) else "checkpoint"

@@ -30,6 +30,7 @@ import logging
 import math
 import os
 import time
+from collections.abc import Collection
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -38,7 +39,7 @@ import torch
 from torch.utils.data import BatchSampler, DataLoader, DistributedSampler
 
 from klane.atomic import atomic_write_text, numbered_backup
-from klane.config import ExperimentConfig, config_from_dict
+from klane.config import ExperimentConfig, check_plugins, config_from_dict
 from klane.data import build_dataset, collate
 from klane.data.batches import input_kind, model_inputs
 from klane.errors import InputError
@@ -128,9 +129,12 @@ class Trainer:
     starts a new run in a folder that holds one (its run files are kept as numbered backups)."""
 
     def __init__(self, cfg: ExperimentConfig, run_dir: str | os.PathLike | None = None, resume: bool = False,
-                 overwrite: bool = False, state: dict[str, Any] | None = None):  # fmt: skip
+                 overwrite: bool = False, state: dict[str, Any] | None = None,
+                 plugins: Collection[str] = ()):  # fmt: skip
         check_config(cfg)
+        check_plugins(cfg, plugins, where=f"{Path(run_dir) / 'last.pt'}" if resume else "the config")
         self.cfg = cfg
+        self.plugins = tuple(plugins)
         self.resume = resume
         self.overwrite = overwrite and not resume
         self.dist, self.device = kdist.init_distributed(cfg.train.device, cfg.train.dist_timeout_s)
@@ -178,16 +182,16 @@ class Trainer:
             torch.backends.cudnn.benchmark = t.cudnn_benchmark
             set_tf32(t.tf32)
         seed_everything(t.seed)
-        self.model = build(self.cfg.model, plugins=True).to(self.device)  # the user's own config: plugins allowed
+        self.model = build(self.cfg.model, plugins=self.plugins).to(self.device)  # --plugin MODULE only
         if self.channels_last:
             self.model = self.model.to(memory_format=torch.channels_last)
         self.loss = loss_for(self.model)  # the head's loss: lane_loss (grid-seg, plugins) or row_loss (RowRef)
         self.kind = input_kind(self.model, d.input)
-        self.train_set = build_dataset(d, d.train_split, self.kind, d.max_train_frames)
+        self.train_set = build_dataset(d, d.train_split, self.kind, d.max_train_frames, self.plugins)
         self.val_set = self.val_loader = None
         if t.val_every > 0:
             try:
-                self.val_set = build_dataset(d, d.val_split, self.kind, d.max_val_frames)
+                self.val_set = build_dataset(d, d.val_split, self.kind, d.max_val_frames, self.plugins)
             except FileNotFoundError as exc:
                 log.warning("no validation: %s", exc)
         self.sampler = DistributedSampler(
@@ -416,15 +420,20 @@ class Trainer:
         return TrainResult(self.run_dir, self.epoch, self.step, self.best_f1, self.history)
 
 
-def train(cfg: ExperimentConfig, run_dir: str | os.PathLike | None = None, overwrite: bool = False) -> TrainResult:
+def train(cfg: ExperimentConfig, run_dir: str | os.PathLike | None = None, overwrite: bool = False,
+          plugins: Collection[str] = ()) -> TrainResult:  # fmt: skip
     """Train ``cfg`` into ``run_dir`` (which must not hold a run yet, unless ``overwrite``; None:
-    ``runs/<name>-<time>``, the same folder on every rank)."""
-    return Trainer(cfg, run_dir, overwrite=overwrite).fit()
+    ``runs/<name>-<time>``, the same folder on every rank). ``plugins``: the modules a ``"module:callable"``
+    ``model.name`` or ``data.source`` may be imported from (``--plugin``); any other such name is refused."""
+    return Trainer(cfg, run_dir, overwrite=overwrite, plugins=plugins).fit()
 
 
-def resume(run_dir: str | os.PathLike, dist_timeout_s: float | None = None) -> TrainResult:
+def resume(run_dir: str | os.PathLike, dist_timeout_s: float | None = None,
+           plugins: Collection[str] = ()) -> TrainResult:  # fmt: skip
     """Continue the run in ``run_dir`` from its last.pt, with the config the run was started with (read once);
-    ``dist_timeout_s`` replaces the saved ``train.dist_timeout_s`` (the cluster's, not the run's)."""
+    ``dist_timeout_s`` replaces the saved ``train.dist_timeout_s`` (the cluster's, not the run's). A
+    ``"module:callable"`` name in the checkpoint is imported only from a module ``plugins`` names (``--plugin``):
+    a run folder from someone else never runs code by being resumed."""
     run_dir = Path(run_dir)
     path = run_dir / "last.pt"
     if not path.exists():
@@ -433,4 +442,4 @@ def resume(run_dir: str | os.PathLike, dist_timeout_s: float | None = None) -> T
     cfg = config_from_dict(state["config"], where=str(path))
     if dist_timeout_s is not None:
         cfg = dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, dist_timeout_s=float(dist_timeout_s)))
-    return Trainer(cfg, run_dir, resume=True, state=state).fit()
+    return Trainer(cfg, run_dir, resume=True, state=state, plugins=plugins).fit()
