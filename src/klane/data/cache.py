@@ -6,10 +6,17 @@ float16) and small: a projection image has at most one value per lidar return an
 the size and mtime of the file it came from; a changed source file is recomputed. Writes are atomic, so a killed
 run never leaves a half-written entry behind.
 
-Layout (version 2; version 1 was an ``.npz`` whose per-array header parsing cost more than the read itself):
-``KLCACHE2``, a little-endian uint32 header length, a UTF-8 JSON header ``{"source": stamp, "arrays": [{"name",
-"dtype", "index_dtype", "shape", "nnz"}, ...]}``, then per array its index and value bytes, each padded to 8
-bytes. An entry is read with one read() and viewed, not parsed: a loader worker reads hundreds a second.
+Layout (version 3; version 2 had no checksum, version 1 was an ``.npz`` whose per-array header parsing cost more
+than the read itself): ``KLCACHE3``, a little-endian uint32 header length, a little-endian uint32 CRC-32 of the
+whole entry but those 4 bytes, a UTF-8 JSON header ``{"source": stamp, "arrays": [{"name", "dtype",
+"index_dtype", "shape", "nnz"}, ...]}``, then per array its index and value bytes, each padded to 8 bytes. An
+entry is read with one read() and viewed, not parsed: a loader worker reads hundreds a second. An entry whose
+checksum does not match (a flipped bit anywhere: a value, an index, the header) or whose indices are not strictly
+ascending inside the array's shape is never used: it is recomputed and rewritten. Entries of other versions are
+other files (``.v2.bin``), ignored and never deleted.
+
+Several processes (hosts, array-job tasks: ``klane cache --shard I/N``) may fill one shared folder at once: each
+entry is written to a temp file and renamed into place, so a reader sees a whole entry or none.
 """
 
 from __future__ import annotations
@@ -18,6 +25,7 @@ import json
 import logging
 import os
 import struct
+import zlib
 from pathlib import Path
 
 import numpy as np
@@ -27,8 +35,9 @@ from klane.data.sparse import item_entries, pack, unpack
 
 log = logging.getLogger(__name__)
 
-CACHE_VERSION = 2
-_MAGIC = b"KLCACHE2"
+CACHE_VERSION = 3
+_MAGIC = b"KLCACHE3"
+_FIXED = len(_MAGIC) + 8  # magic, header length, CRC-32
 _ALIGN = 8
 
 
@@ -51,18 +60,29 @@ def encode(stamp: str, pieces: dict[str, dict[str, np.ndarray]]) -> bytes:
         for blob in (index.tobytes(), values.tobytes()):
             blobs.append(blob + b"\0" * (_padded(len(blob)) - len(blob)))
     header = json.dumps({"source": stamp, "arrays": arrays}).encode("utf-8")
-    header += b" " * (_padded(len(_MAGIC) + 4 + len(header)) - len(_MAGIC) - 4 - len(header))
-    return b"".join([_MAGIC, struct.pack("<I", len(header)), header, *blobs])
+    header += b" " * (_padded(_FIXED + len(header)) - _FIXED - len(header))
+    head = _MAGIC + struct.pack("<I", len(header))
+    crc = zlib.crc32(head)
+    for part in (header, *blobs):
+        crc = zlib.crc32(part, crc)
+    return b"".join([head, struct.pack("<I", crc), header, *blobs])
+
+
+def _checksum(data: bytearray | bytes) -> int:
+    view = memoryview(data)
+    return zlib.crc32(view[_FIXED:], zlib.crc32(view[: _FIXED - 4]))
 
 
 def decode(data: bytearray | bytes) -> tuple[str, dict[str, dict[str, np.ndarray]]]:
     """(source stamp, pieces) of an entry's bytes; the arrays are views of ``data``. ValueError when torn."""
-    if data[: len(_MAGIC)] != _MAGIC or len(data) < len(_MAGIC) + 4:
-        raise ValueError("not a klane input-cache entry (version 2)")
-    (size,) = struct.unpack_from("<I", data, len(_MAGIC))
-    offset = len(_MAGIC) + 4 + size
+    if data[: len(_MAGIC)] != _MAGIC or len(data) < _FIXED:
+        raise ValueError(f"not a klane input-cache entry (version {CACHE_VERSION})")
+    size, crc = struct.unpack_from("<II", data, len(_MAGIC))
+    if _checksum(data) != crc:
+        raise ValueError("checksum mismatch (a damaged entry)")
+    offset = _FIXED + size
     try:
-        header = json.loads(bytes(data[len(_MAGIC) + 4 : offset]))
+        header = json.loads(bytes(data[_FIXED:offset]))
         pieces = {}
         for a in header["arrays"]:
             index_dtype, dtype, nnz = np.dtype(a["index_dtype"]), np.dtype(a["dtype"]), int(a["nnz"])
@@ -74,8 +94,9 @@ def decode(data: bytearray | bytes) -> tuple[str, dict[str, dict[str, np.ndarray
             values = np.frombuffer(data, dtype, nnz, offset)
             offset += _padded(nnz * dtype.itemsize)
             shape = np.asarray(a["shape"], np.int64)
-            if nnz and not 0 <= index[0] <= index[-1] < np.prod(shape):  # ascending (np.flatnonzero's order)
-                raise ValueError(f"array {a['name']!r}: indices outside its shape {shape.tolist()}")
+            # strictly ascending (np.flatnonzero's order) inside the shape: no value lands elsewhere
+            if nnz and not (0 <= index[0] and index[-1] < np.prod(shape) and (nnz == 1 or (np.diff(index) > 0).all())):
+                raise ValueError(f"array {a['name']!r}: indices not ascending inside its shape {shape.tolist()}")
             pieces[a["name"]] = {"index": index, "values": values, "shape": shape}
         return str(header["source"]), pieces
     except (KeyError, TypeError, UnicodeDecodeError, json.JSONDecodeError) as exc:
