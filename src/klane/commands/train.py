@@ -25,7 +25,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         "data root under $XDG_CACHE_HOME/klane or ~/.cache/klane; 'none': no cache)")
     parser.add_argument("--set", dest="overrides", nargs="+", action="extend", default=[], metavar="KEY=VALUE",
                         help="override config fields, e.g. train.lr=3e-4 model.backbone.hidden_dim=128")
-    parser.add_argument("--resume", metavar="RUN_DIR", help="continue the run in RUN_DIR from its last.pt")
+    parser.add_argument("--resume", metavar="RUN_DIR|auto",
+                        help="continue the run in RUN_DIR from its last.pt; 'auto' (with --config and --out): "
+                        "continue the run in --out when it holds one of this experiment, else start it, so the same "
+                        "command line restarted by torchrun or requeued by SLURM continues the job "
+                        "(a folder named auto: ./auto)")
     parser.add_argument("--overwrite", action="store_true",
                         help="start a new run in an --out that holds one; the old run's last.pt, best.pt and "
                         "metrics.jsonl are kept beside it as numbered backups (last.pt.1.bak, ...)")
@@ -43,9 +47,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from klane.train import resume, train  # torch: only when the command runs
+    from klane.train import resume, train, train_or_resume  # torch: only when the command runs
 
-    if args.resume:
+    auto = args.resume == "auto"
+    if auto and not (args.config and args.out):
+        raise ValueError("--resume auto needs --config and --out: the command line that starts the run, rerun as "
+                         "it is to continue it")  # fmt: skip
+    if auto and args.overwrite:
+        raise ValueError("--resume auto continues or starts the run in --out; don't combine it with --overwrite")
+    if args.resume and not auto:
         given = [o for o, v in (("--config", args.config), ("--set", args.overrides), ("--epochs", args.epochs),
                                 ("--data-root", args.data_root), ("--out", args.out), ("--cache-dir", args.cache_dir),
                                 ("--overwrite", args.overwrite), ("--precision", args.precision))
@@ -75,7 +85,10 @@ def run(args: argparse.Namespace) -> int:
             _check_timeout(args.dist_timeout)
             extra.append(f"train.dist_timeout_s={args.dist_timeout!r}")
         cfg = apply_overrides(cfg, extra)
-        result = train(cfg, args.out, overwrite=args.overwrite, plugins=args.plugins)  # no --out: runs/<name>-<time>, one for all ranks
+        if auto:
+            result = train_or_resume(cfg, args.out, plugins=args.plugins)
+        else:
+            result = train(cfg, args.out, overwrite=args.overwrite, plugins=args.plugins)  # no --out: runs/<name>-<time>, one for all ranks
     best = "n/a" if result.best_f1 is None else f"{result.best_f1:.2f}"
     print(f"trained {result.epochs} epochs ({result.steps} steps) in {result.run_dir}; best val conf F1 {best}")
     return 0

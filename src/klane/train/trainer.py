@@ -51,6 +51,7 @@ from klane.outputs import check_output_folder, probe_writable
 from klane.train import distributed as kdist
 from klane.train.checkpointing import CheckpointWriter, remove_stale_temps, snapshot
 from klane.train.rng import rng_state, seed_everything, set_rng_state
+from klane.train.runlock import RunLock
 from klane.train.validate import evaluate, headline, inference_net, validation_loader
 
 log = logging.getLogger(__name__)
@@ -125,17 +126,22 @@ def default_run_dir(cfg: ExperimentConfig, info: kdist.DistInfo) -> Path:
 
 class Trainer:
     """Train one ExperimentConfig into ``run_dir`` (None: ``default_run_dir``); ``resume=True`` continues from
-    ``run_dir/last.pt`` (``state``: that file's contents when the caller read it already); ``overwrite=True``
-    starts a new run in a folder that holds one (its run files are kept as numbered backups)."""
+    ``run_dir/last.pt`` (``state``: that file's contents when the caller read it already); ``resume="auto"``
+    continues the run in ``run_dir`` when it holds one of the same experiment and starts it otherwise
+    (``train_or_resume``); ``overwrite=True`` starts a new run in a folder that holds one (its run files are kept
+    as numbered backups). Rank 0 holds the run-folder lock (klane.train.runlock) for the whole run."""
 
-    def __init__(self, cfg: ExperimentConfig, run_dir: str | os.PathLike | None = None, resume: bool = False,
+    def __init__(self, cfg: ExperimentConfig, run_dir: str | os.PathLike | None = None, resume: bool | str = False,
                  overwrite: bool = False, state: dict[str, Any] | None = None,
                  plugins: Collection[str] = ()):  # fmt: skip
         check_config(cfg)
-        check_plugins(cfg, plugins, where=f"{Path(run_dir) / 'last.pt'}" if resume else "the config")
+        check_plugins(cfg, plugins, where=f"{Path(run_dir) / 'last.pt'}" if resume is True else "the config")
+        if resume == "auto" and run_dir is None:
+            raise InputError("--resume auto needs --out RUN_DIR (the folder the same command finds again)")
         self.cfg = cfg
         self.plugins = tuple(plugins)
-        self.resume = resume
+        self.auto = resume == "auto"
+        self.resume = resume is True
         self.overwrite = overwrite and not resume
         self.dist, self.device = kdist.init_distributed(cfg.train.device, cfg.train.dist_timeout_s)
         self.run_dir = Path(run_dir) if run_dir is not None else default_run_dir(cfg, self.dist)
@@ -147,6 +153,48 @@ class Trainer:
         self._tb = None
 
     # ---- set-up -------------------------------------------------------------------------------------------
+    def _take_run_lock(self) -> RunLock | None:
+        """Rank 0 takes the run folder's lock; a refusal reaches every rank (one line naming the holder)."""
+        lock, refusal = None, None
+        if self.is_main and not (self.run_dir.exists() and not self.run_dir.is_dir()):  # a file: refused later
+            try:
+                lock = RunLock(self.run_dir)
+            except InputError as exc:
+                refusal = str(exc)
+            except OSError as exc:  # e.g. a read-only folder: the write probe below names it
+                log.warning("%s: no run lock (%s)", self.run_dir, exc)
+        refusal = kdist.broadcast_object(self.dist, refusal)
+        if refusal:
+            raise InputError(refusal)
+        return lock
+
+    def _choose_auto(self) -> None:
+        """``--resume auto``: continue the run in the folder when it holds a last.pt of this experiment, start it
+        when it holds none (again, when a run was killed before its first checkpoint), refuse another experiment.
+        Rank 0's view of the folder decides for every rank."""
+        path = self.run_dir / "last.pt"
+        if kdist.broadcast_object(self.dist, path.is_file()):
+            state = read_checkpoint(path)
+            saved = config_from_dict(state["config"], where=str(path))
+            _same_experiment(saved, self.cfg, path)
+            train = dataclasses.replace(saved.train, dist_timeout_s=self.cfg.train.dist_timeout_s,
+                                        progress=self.cfg.train.progress)  # fmt: skip
+            self.cfg = dataclasses.replace(saved, train=train)
+            self.resume, self._resume_state = True, state
+            restarts = {k: os.environ[k] for k in ("TORCHELASTIC_RESTART_COUNT", "SLURM_RESTART_COUNT")
+                        if os.environ.get(k, "0") != "0"}  # fmt: skip
+            log.info("--resume auto: continuing %s (%s)", self.run_dir,
+                     ", ".join(f"{k}={v}" for k, v in restarts.items()) or "restarted by hand")  # fmt: skip
+            return
+        saved_json = self.run_dir / "config.json"
+        if saved_json.is_file():
+            try:
+                saved = config_from_dict(json.loads(saved_json.read_text(encoding="utf-8")), where=str(saved_json))
+            except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+                raise InputError(f"{saved_json}: not a run's config.json ({exc})") from None
+            _same_experiment(saved, self.cfg, saved_json)
+            self.overwrite = True  # killed before its first checkpoint: start again (its log kept as a backup)
+
     def _check_run_dir(self) -> None:
         """Before any work: a new run refuses a folder holding a run unless ``overwrite``; the folder must be
         writable (a read-only or full disk fails here, not at the first checkpoint)."""
@@ -376,9 +424,15 @@ class Trainer:
         return headline(result)
 
     def fit(self) -> TrainResult:
+        lock = None
         try:
+            lock = self._take_run_lock()
+            if self.auto:
+                self._choose_auto()
             return self._fit()
         finally:
+            if lock is not None:
+                lock.release()  # after the last checkpoint write and the final barrier
             kdist.shutdown(self.dist)
 
     def _fit(self) -> TrainResult:
@@ -426,6 +480,32 @@ def train(cfg: ExperimentConfig, run_dir: str | os.PathLike | None = None, overw
     ``runs/<name>-<time>``, the same folder on every rank). ``plugins``: the modules a ``"module:callable"``
     ``model.name`` or ``data.source`` may be imported from (``--plugin``); any other such name is refused."""
     return Trainer(cfg, run_dir, overwrite=overwrite, plugins=plugins).fit()
+
+
+def train_or_resume(cfg: ExperimentConfig, run_dir: str | os.PathLike, plugins: Collection[str] = ()) -> TrainResult:
+    """``klane train --resume auto``: train ``cfg`` into ``run_dir``, or continue the run there from its last
+    complete checkpoint when it holds one of the same experiment (the configs equal apart from
+    ``train.dist_timeout_s`` and ``train.progress``); a different experiment is refused. The same command line,
+    rerun by torchrun's elastic agent after a rank died or by SLURM after a requeue, therefore continues the job."""
+    return Trainer(cfg, run_dir, resume="auto", plugins=plugins).fit()
+
+
+_MAY_DIFFER = ("train.dist_timeout_s", "train.progress")  # what a resumed run may change
+
+
+def _flat(data: Any, prefix: str = "") -> dict[str, Any]:
+    if isinstance(data, dict):
+        return {k: v for key, value in data.items() for k, v in _flat(value, f"{prefix}{key}.").items()}
+    return {prefix[:-1]: data}
+
+
+def _same_experiment(saved: ExperimentConfig, given: ExperimentConfig, where: Path) -> None:
+    """Refuse ``given`` when it is not ``saved``'s experiment, naming the first key that differs."""
+    a, b = (_flat(json.loads(json.dumps(c.to_dict()))) for c in (saved, given))
+    for key in sorted(set(a) | set(b)):
+        if key not in _MAY_DIFFER and a.get(key) != b.get(key):
+            raise InputError(f"{where}: holds another experiment ({key}={a.get(key)!r} there, {b.get(key)!r} on this "
+                             "command line); --resume auto continues only the same one: give another --out")  # fmt: skip
 
 
 def resume(run_dir: str | os.PathLike, dist_timeout_s: float | None = None,
