@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import contextlib
+import os
+import signal
 import time
 
 import numpy as np
@@ -58,6 +60,36 @@ def make_label(i: int, grid: int = 144) -> np.ndarray:
     return label
 
 
+_SERVED = {"n": 0}
+
+
+def _kill_once() -> None:
+    """``TRAIN_FAKES_KILL="RANK:N:MARKER:WHAT"``: the process of rank RANK, serving its (N+1)-th train or test item
+    while MARKER does not exist, creates MARKER and SIGKILLs itself (WHAT "rank") or the whole job (WHAT "job": its
+    launcher, every rank that served an item, then itself, as a SLURM preemption would; torchrun starts each rank
+    in a session of its own, so no process group holds them all): a rank or a job killed mid-epoch, once."""
+    spec = os.environ.get("TRAIN_FAKES_KILL")
+    if not spec:
+        return
+    rank, n, marker, what = spec.split(":")
+    me = os.environ.get("RANK", "0")
+    if _SERVED["n"] == 0:
+        with open(f"{marker}.pid{me}", "w") as f:
+            f.write(str(os.getpid()))
+    _SERVED["n"] += 1
+    if me != rank or _SERVED["n"] <= int(n) or os.path.exists(marker):
+        return
+    open(marker, "w").close()
+    if what == "job":
+        os.kill(os.getppid(), signal.SIGKILL)  # the launcher first: nothing restarts the job
+        folder, name = os.path.split(marker)
+        for entry in os.listdir(folder or "."):
+            if entry.startswith(f"{name}.pid") and entry != f"{name}.pid{me}":
+                with contextlib.suppress(OSError, ValueError), open(os.path.join(folder, entry)) as f:
+                    os.kill(int(f.read()), signal.SIGKILL)
+    os.kill(os.getpid(), signal.SIGKILL)
+
+
 class FakeLaneDataset(torch.utils.data.Dataset):
     """``n`` frames of a ``grid`` x ``grid`` label grid: 'proj' (3, 144, 144) for TinyNet at 144 (it pools real
     inputs), else the (3, 8 * grid, 8 * grid) projection a klane network of that grid size takes."""
@@ -75,6 +107,7 @@ class FakeLaneDataset(torch.utils.data.Dataset):
         return self.n
 
     def __getitem__(self, i: int):
+        _kill_once()
         if self.delay:
             time.sleep(self.delay)
         g = self.grid
