@@ -108,3 +108,23 @@ def run_tasks(
     finally:
         if bar is not None:
             bar.close()
+
+
+def parse_shard(text: str, option: str = "--shard") -> tuple[int, int]:
+    """``"I/N"`` -> (I, N): shard I (0-based, as SLURM_ARRAY_TASK_ID of ``--array=0-(N-1)``) of N.
+
+    Raises:
+        InputError: not two integers with 0 <= I < N.
+    """
+    from klane.errors import InputError
+
+    i, sep, n = str(text).partition("/")
+    if not (sep and i.isdigit() and n.isdigit() and int(i) < int(n)):
+        raise InputError(f"{option} {text}: expected I/N with 0 <= I < N (shard I of N, counted from 0)")
+    return int(i), int(n)
+
+
+def shard_items(items: list[T], shard: tuple[int, int]) -> list[T]:
+    """Shard ``(i, n)`` of ``items``: every n-th from the i-th (shards of one list never overlap; all cover it)."""
+    i, n = shard
+    return items[i::n]

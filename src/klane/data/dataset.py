@@ -31,6 +31,17 @@ PROJ_FIELDS = C.PCD_FIELDS  # klane.bev.project: x, y, z, intensity, reflectivit
 PILLAR_FIELDS = ("x", "y", "z", "intensity")  # klane.bev.pillarize
 
 
+def input_source(record, kind: str) -> Path:
+    """The file a frame's ``kind`` input is made from: its bev_tensor pickle (pillars, when present) or its cloud."""
+    if kind not in INPUT_KINDS:
+        raise ValueError(f"input kind {kind!r}; expected one of {INPUT_KINDS}")
+    if kind == "pillars" and record.has("bev_tensor"):
+        return record.paths["bev_tensor"]
+    if record.has("pc"):
+        return record.paths["pc"]
+    raise FileNotFoundError(f"frame {record.ts} ({record.seq}): no point cloud (pc/pc_<ts>.pcd) to build {kind}")
+
+
 def load_inputs(record, kind: str, cache: InputCache | None = None, sparse: bool = False) -> dict[str, np.ndarray]:
     """The network input of one frame.
 
@@ -44,14 +55,7 @@ def load_inputs(record, kind: str, cache: InputCache | None = None, sparse: bool
             cache stores them: what the training loader moves (``collate`` batches them, ``model_inputs`` makes
             them dense on the device).
     """
-    if kind not in INPUT_KINDS:
-        raise ValueError(f"input kind {kind!r}; expected one of {INPUT_KINDS}")
-    if kind == "pillars" and record.has("bev_tensor"):
-        source = record.paths["bev_tensor"]
-    elif record.has("pc"):
-        source = record.paths["pc"]
-    else:
-        raise FileNotFoundError(f"frame {record.ts} ({record.seq}): no point cloud (pc/pc_<ts>.pcd) to build {kind}")
+    source = input_source(record, kind)
     if cache is not None:
         hit = cache.get(record.ts, kind, source, sparse=sparse)
         if hit is not None:
