@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import os
 import shutil
 from pathlib import Path
 
@@ -86,6 +87,8 @@ def run(args: argparse.Namespace) -> int:
     if args.model == "heuristic" and not args.out:  # no checkpoint folder to write beside: never the current folder
         raise ValueError("--model heuristic needs --out DIR (where its predictions, table.md and metrics.json go)")
     out = Path(args.out or Path(args.ckpt).parent / f"eval-{args.split}")
+    if int(os.environ.get("WORLD_SIZE", "1")) > 1:  # under torchrun: the frames sharded over the ranks
+        return _run_sharded(args, out)
     swap = _results_swap(out)
     swap.recover()  # what a killed eval left: finished (it was swapping) or removed (it was predicting)
     if out.is_dir():
@@ -107,3 +110,111 @@ def run(args: argparse.Namespace) -> int:
     gflops = "n/a" if report.gflops is None else f"{report.gflops:.1f}"
     print(f"{report.frames} frames; FPS {fps}; GFLOPs {gflops}; wrote {out}/metrics.json, table.md, predictions/")
     return 0
+
+
+def _run_sharded(args: argparse.Namespace, out: Path) -> int:
+    """``torchrun --nproc-per-node K -m klane eval ...``: rank r predicts frames r, r+K, ... into the one staging
+    folder rank 0 made, each rank scores its own frames, and rank 0 puts the per-frame scores back in the split's
+    order (klane.eval.evaluate.aggregate), so predictions, table.md and metrics.json are a single process's (FPS:
+    the frames over the ranks' summed prediction time, one process's rate). A failure on any rank fails every rank
+    (no rank waits for a peer that gave up) and leaves --out as it was."""
+    import torch
+    import torch.distributed as dist
+
+    rank, world = int(os.environ.get("RANK", "0")), int(os.environ["WORLD_SIZE"])
+    if torch.cuda.is_available() and args.device in (None, "cuda"):
+        torch.cuda.set_device(int(os.environ.get("LOCAL_RANK", "0")))  # "cuda" is this rank's GPU
+    dist.init_process_group("gloo")  # a few small objects: gloo on CPU and GPU machines alike
+    try:
+        return _sharded(args, out, rank, world, dist)
+    finally:
+        dist.destroy_process_group()
+
+
+def _sharded(args, out: Path, rank: int, world: int, dist) -> int:
+    from klane.eval.evaluate import aggregate
+    from klane.eval.tables import render_table
+
+    def broadcast(obj):
+        box = [obj]
+        dist.broadcast_object_list(box, src=0)
+        return box[0]
+
+    def gather(obj):
+        box = [None] * world
+        dist.all_gather_object(box, obj)
+        return box
+
+    swap = _results_swap(out)
+    if rank != 0:
+        refusal, staged = broadcast(None)
+        if refusal:
+            raise ValueError(refusal)
+        local = _predict_shard(args, Path(staged), rank, world)
+        gather(local)
+        if local["error"]:
+            raise RuntimeError(local["error"])
+        return 0
+    try:
+        swap.recover()
+        if out.is_dir():
+            _remove_legacy_leftovers(out)
+        check_output_folder(out, OUTPUTS[::-1], overwrite=args.overwrite)
+        _refuse_foreign_predictions(out)
+    except (ValueError, OSError) as exc:
+        broadcast((str(exc), None))
+        raise
+    with swap:
+        staged = swap.start(OUTPUTS)
+        broadcast((None, str(staged)))
+        local = _predict_shard(args, staged, rank, world)
+        shards = gather(local)
+        for shard in shards:
+            if shard["error"]:
+                raise RuntimeError(f"klane eval rank {shards.index(shard)}: {shard['error']}")
+        order = [r.ts for r in DatasetIndex(args.data_root).split(args.split) if r.has("label")]
+        per_frame = {ts: score for s in shards for ts, score in s["per_frame"].items()}
+        conditions = {ts: c for s in shards for ts, c in s["conditions"].items()}
+        result = aggregate({ts: per_frame[ts] for ts in order if ts in per_frame},
+                                   {ts: conditions[ts] for ts in order if ts in per_frame},
+                                   [ts for ts in order if any(ts in s["missing"] for s in shards)])  # fmt: skip
+        frames, seconds = sum(s["frames"] for s in shards), sum(s["seconds"] for s in shards)
+        fps = frames / seconds if seconds > 0 else None
+        result.fps = None if fps is None else round(fps, 3)
+        data = dict(result.to_json())
+        data["fps"], data["gflops"] = result.fps, local["gflops"]
+        table = render_table(result, name=local["name"])
+        atomic_write_text(staged / "table.md", table + "\n")
+        atomic_write_text(staged / "metrics.json", json.dumps(data, indent=2) + "\n")
+        _refuse_foreign_predictions(out)
+        swap.finish()
+    print(table)
+    shown = "n/a" if fps is None else f"{fps:.2f}"
+    print(f"{frames} frames on {world} ranks; FPS {shown} a process; wrote {out}/metrics.json, table.md, predictions/")
+    return 0
+
+
+def _predict_shard(args, staged: Path, rank: int, world: int) -> dict:
+    """This rank's frames predicted into ``staged/predictions`` and scored, as plain data for the gather (an error
+    as its message: every rank reaches the gather)."""
+    from klane.engine.predict import network_gflops, run_split
+    from klane.engine.predictor import HeuristicPredictor, NetworkPredictor
+    from klane.models import load_checkpoint
+
+    try:
+        if args.model == "heuristic":
+            predictor, gflops = HeuristicPredictor(), None
+        else:
+            net = load_checkpoint(args.ckpt)[0]
+            predictor = NetworkPredictor(net, device=args.device, fuse=not args.no_fuse,
+                                                 precision=args.precision)  # fmt: skip
+            gflops = network_gflops(predictor) if rank == 0 else None
+        done = run_split(predictor, DatasetIndex(args.data_root), args.split, staged / "predictions",
+                                 batch_size=args.batch_size, workers=args.workers, warmup=3,
+                                 max_frames=args.max_frames, progress=rank == 0, shard=(rank, world))  # fmt: skip
+    except Exception as exc:  # noqa: BLE001 - reported by every rank after the gather
+        return {"error": f"{type(exc).__name__}: {exc}"}
+    result = done.result
+    return {"error": None, "per_frame": result.per_frame, "conditions": result.frame_conditions,
+            "missing": list(result.missing), "frames": len(done.predicted), "seconds": done.seconds,
+            "gflops": None if gflops is None else round(gflops, 3), "name": predictor.name}  # fmt: skip

@@ -103,7 +103,8 @@ def _predict_task(task: tuple[Predictor, FrameRecord, str | None, bool]) -> tupl
 
 def run_split(predictor: Predictor, index: DatasetIndex, split: str = "test", out_dir: str | os.PathLike | None = None,
               *, score: bool = True, overwrite: bool = True, batch_size: int = 1, workers: int = 0, warmup: int = 0,
-              max_frames: int | None = None, progress: bool = False) -> SplitRun:  # fmt: skip
+              max_frames: int | None = None, progress: bool = False,
+              shard: tuple[int, int] | None = None) -> SplitRun:  # fmt: skip
     """Predict the frames of ``split`` and optionally write ``out_dir/<ts>.npz`` and score them.
 
     Args:
@@ -118,6 +119,8 @@ def run_split(predictor: Predictor, index: DatasetIndex, split: str = "test", ou
         warmup: untimed forwards before the first batch (FPS after warm-up).
         max_frames: only the first N frames.
         progress: tqdm bar (CLI only).
+        shard: ``(i, n)``: only every n-th of those frames from the i-th (``klane eval`` under torchrun: rank i of
+            n; ``klane.eval.evaluate.aggregate`` puts the shards' per-frame scores back together).
 
     Raises:
         ValueError: no frame to predict (named split, root).
@@ -133,6 +136,8 @@ def run_split(predictor: Predictor, index: DatasetIndex, split: str = "test", ou
         raise ValueError(f"{index.root}: no {kind}{split!r} frames to predict")
     if max_frames is not None:
         frames = frames[:max_frames]
+    if shard is not None:
+        frames = frames[shard[0] :: shard[1]]
     records = [r for r in frames if predictor.has_input(r)]
     skipped = [r.ts for r in frames if not predictor.has_input(r)]
     if skipped:
