@@ -41,6 +41,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="replace the K-Lane tree in a non-empty OUT_DIR: the new tree is built beside it and swapped in when "
         "complete; refused (naming the file) if the tree holds a file klane did not write",
     )
+    parser.add_argument("--shard", metavar="I/K",
+                        help="write shard I of K (0 <= I < K, e.g. $SLURM_ARRAY_TASK_ID/K) of the same tree into a "
+                        "shared OUT: the sequences I, I+K, ..., the bytes one process writes; the last shard to end "
+                        "writes the test descriptions and the manifest. Rerun a killed shard alone")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -48,6 +52,8 @@ def run(args: argparse.Namespace) -> int:
 
     if args.seed < 0:
         raise ValueError(f"--seed {args.seed}: expected an integer >= 0")
+    if args.shard is not None:
+        return _run_shard(args)
     out = generate(
         args.out_dir,
         frames=args.frames,
@@ -61,4 +67,19 @@ def run(args: argparse.Namespace) -> int:
         progress=True,
     )
     print(f"wrote a synthetic K-Lane tree to {out}")
+    return 0
+
+
+def _run_shard(args: argparse.Namespace) -> int:
+    from klane.sim.shards import generate_shard
+    from klane.workers import parse_shard
+
+    if args.overwrite:
+        raise ValueError("--shard writes into a new or partly written OUT; don't combine it with --overwrite")
+    shard = parse_shard(args.shard)
+    finished = generate_shard(args.out_dir, frames=args.frames, seed=args.seed, shard=shard, preset=args.preset,
+                              workers=args.workers, pcd_format=args.pcd_format, camera=not args.no_camera,
+                              sensor=args.sensor, progress=True)  # fmt: skip
+    tail = "; all shards are in: the tree is finished" if finished else "; the last shard to end finishes the tree"
+    print(f"wrote shard {shard[0]}/{shard[1]} of a synthetic K-Lane tree to {args.out_dir}{tail}")
     return 0
