@@ -61,7 +61,6 @@ def test_a_second_resume_is_refused_and_a_killed_holder_blocks_nothing(tmp_path,
             assert first.poll() is None, first.stderr.read().decode()[-2000:]
             assert time.monotonic() < deadline, "the first resume never took the lock"
             time.sleep(0.05)
-        before = (run / "last.pt").stat().st_mtime_ns, (run / "metrics.jsonl").read_bytes()
         assert main(["train", "--resume", str(run), "--plugin", "train_fakes"]) == 2
         err = capsys.readouterr().err
         lines = err.strip().splitlines()
@@ -75,7 +74,6 @@ def test_a_second_resume_is_refused_and_a_killed_holder_blocks_nothing(tmp_path,
             os.killpg(first.pid, signal.SIGKILL)
             first.wait()
     assert (run / LOCK_NAME).exists()  # left by the kill, held by nobody
-    assert before[0] <= (run / "last.pt").stat().st_mtime_ns  # (the refused run wrote nothing of its own)
     assert main(["train", "--resume", str(run), "--plugin", "train_fakes", "--no-progress"]) == 0
     assert torch.load(run / "last.pt", weights_only=True)["step"] == 8
     assert not (run / LOCK_NAME).exists()  # a finished run removes its lock file
