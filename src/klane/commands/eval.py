@@ -121,9 +121,13 @@ def _run_sharded(args: argparse.Namespace, out: Path) -> int:
     import torch
     import torch.distributed as dist
 
+    from klane.models.runtime import pick_device
+
     rank, world = int(os.environ.get("RANK", "0")), int(os.environ["WORLD_SIZE"])
-    if torch.cuda.is_available() and args.device in (None, "cuda"):
-        torch.cuda.set_device(int(os.environ.get("LOCAL_RANK", "0")))  # "cuda" is this rank's GPU
+    device = pick_device(args.device, local_rank=int(os.environ.get("LOCAL_RANK", "0")))  # this rank's GPU, as train
+    if device.type == "cuda":
+        torch.cuda.set_device(device)
+    args.device = str(device)
     dist.init_process_group("gloo")  # a few small objects: gloo on CPU and GPU machines alike
     try:
         return _sharded(args, out, rank, world, dist)
