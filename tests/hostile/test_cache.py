@@ -23,13 +23,19 @@ def _offset(data: bytearray, array: np.ndarray) -> int:
     return array.ctypes.data - np.frombuffer(data, np.uint8).ctypes.data
 
 
+@pytest.fixture(scope="module")
+def tree(tmp_path_factory):
+    """A tiny tree and its items as computed without a cache."""
+    root = train_fakes.make_tree(tmp_path_factory.mktemp("cache") / "kl")
+    fresh = LaneDataset(root, "train", "proj", cache_dir=None, sparse=True)
+    return root, [fresh[i] for i in range(len(fresh))]
+
+
 @pytest.fixture
-def cached(tmp_path):
-    """A tiny tree, its proj cache filled by one pass, and (dataset, the items as computed without a cache)."""
-    tree = train_fakes.make_tree(tmp_path / "kl")
-    fresh = LaneDataset(tree, "train", "proj", cache_dir=None, sparse=True)
-    expected = [fresh[i] for i in range(len(fresh))]
-    ds = LaneDataset(tree, "train", "proj", cache_dir=tmp_path / "cache", sparse=True)
+def cached(tree, tmp_path):
+    """(dataset with its proj cache filled by one pass, the items as computed without a cache)."""
+    root, expected = tree
+    ds = LaneDataset(root, "train", "proj", cache_dir=tmp_path / "cache", sparse=True)
     for i in range(len(ds)):
         ds[i]
     return ds, expected
