@@ -83,3 +83,18 @@ def test_an_untouched_entry_is_served(cached):
     rec = ds.records[1]
     got = InputCache(ds.cache.root).get(rec.ts, "proj", rec.paths["pc"], sparse=True)
     assert got is not None and np.array_equal(got["proj.index"], expected[1]["proj.index"])
+
+
+@pytest.mark.parametrize("index", [[7, 3], [3, 3], [0, 3 * 1152 * 1152]], ids=["descending", "repeated", "past"])
+def test_a_crafted_entry_with_a_good_checksum_is_still_checked(cached, index):
+    """Indices that would put a value elsewhere (out of order, twice, past the image: into the next frame of a batch)
+    are refused even when the entry's checksum is right (written so on purpose)."""
+    from klane.data.cache import _stamp, encode
+
+    ds, expected = cached
+    rec = ds.records[0]
+    pieces = {"proj": {"index": np.asarray(index, np.int32), "values": np.ones(2, np.float32),
+                       "shape": np.asarray([3, 1152, 1152])}}  # fmt: skip
+    ds.cache.path(rec.ts, "proj").write_bytes(encode(_stamp(rec.paths["pc"]), pieces))
+    assert ds.cache.get(rec.ts, "proj", rec.paths["pc"], sparse=True) is None
+    assert np.array_equal(ds[0]["proj.values"], expected[0]["proj.values"])
