@@ -116,3 +116,11 @@ def test_sharded_eval_equals_one_process_and_a_killed_job_reruns(tmp_path):
     assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-3000:]
     _assert_same(_results(killed), one)
     assert not (killed / ".klane-eval-new").exists()
+    # a bad checkpoint: every rank stops with one line naming it (exit 2), no rank waits for another
+    bad = tmp_path / "notes.pt"
+    bad.write_text("my notes, not weights\n")
+    proc = subprocess.run(_eval_cmd(root, bad, tmp_path / "bad"), env=env, capture_output=True, text=True,
+                          timeout=240, check=False)  # fmt: skip
+    lines = [x for x in (proc.stdout + proc.stderr).splitlines() if x.startswith("klane eval: ")]
+    assert proc.returncode != 0 and len(lines) == 2 and all(str(bad) in x for x in lines), proc.stderr[-3000:]
+    assert "exitcode: 2" in proc.stderr and not (tmp_path / "bad" / "metrics.json").exists()

@@ -12,6 +12,7 @@ from pathlib import Path
 from klane.atomic import atomic_write_text
 from klane.config import PRECISIONS
 from klane.constants import LABELLED_SPLITS
+from klane.errors import InputError, KlaneError
 from klane.io import DatasetIndex
 from klane.outputs import StagedSwap, check_output_folder, foreign_files, staging_inside
 
@@ -157,7 +158,7 @@ def _sharded(args, out: Path, rank: int, world: int, dist) -> int:
         local = _predict_shard(args, Path(staged), rank, world)
         gather(local)
         if local["error"]:
-            raise RuntimeError(local["error"])
+            raise (InputError if local["input"] else RuntimeError)(local["error"])
         return 0
     try:
         swap.recover()
@@ -173,9 +174,10 @@ def _sharded(args, out: Path, rank: int, world: int, dist) -> int:
         broadcast((None, str(staged)))
         local = _predict_shard(args, staged, rank, world)
         shards = gather(local)
-        for shard in shards:
+        for r, shard in enumerate(shards):
             if shard["error"]:
-                raise RuntimeError(f"klane eval rank {shards.index(shard)}: {shard['error']}")
+                kind = InputError if shard["input"] else RuntimeError  # bad input: one line, exit 2
+                raise kind(f"klane eval rank {r}: {shard['error']}")
         order = [r.ts for r in DatasetIndex(args.data_root).split(args.split) if r.has("label")]
         per_frame = {ts: score for s in shards for ts, score in s["per_frame"].items()}
         conditions = {ts: c for s in shards for ts, c in s["conditions"].items()}
@@ -217,8 +219,9 @@ def _predict_shard(args, staged: Path, rank: int, world: int) -> dict:
                                  batch_size=args.batch_size, workers=args.workers, warmup=3,
                                  max_frames=args.max_frames, progress=rank == 0, shard=(rank, world))  # fmt: skip
     except Exception as exc:  # noqa: BLE001 - reported by every rank after the gather
-        return {"error": f"{type(exc).__name__}: {exc}"}
+        bad_input = isinstance(exc, (KlaneError, ValueError, FileNotFoundError, PermissionError))
+        return {"error": str(exc) if bad_input else f"{type(exc).__name__}: {exc}", "input": bad_input}
     result = done.result
-    return {"error": None, "per_frame": result.per_frame, "conditions": result.frame_conditions,
+    return {"error": None, "input": False, "per_frame": result.per_frame, "conditions": result.frame_conditions,
             "missing": list(result.missing), "frames": len(done.predicted), "seconds": done.seconds,
             "gflops": None if gflops is None else round(gflops, 3), "name": predictor.name}  # fmt: skip
