@@ -6,7 +6,7 @@ import hashlib
 import importlib
 import logging
 import os
-from collections.abc import Sequence
+from collections.abc import Collection, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -15,6 +15,7 @@ import torch
 from torch.utils.data import Dataset
 
 from klane import constants as C
+from klane.config import plugin_allowed
 from klane.data.arena import BatchArena
 from klane.data.cache import InputCache
 from klane.data.sparse import collate_sparse, item_entries, pack, sparse_names
@@ -30,6 +31,17 @@ PROJ_FIELDS = C.PCD_FIELDS  # klane.bev.project: x, y, z, intensity, reflectivit
 PILLAR_FIELDS = ("x", "y", "z", "intensity")  # klane.bev.pillarize
 
 
+def input_source(record, kind: str) -> Path:
+    """The file a frame's ``kind`` input is made from: its bev_tensor pickle (pillars, when present) or its cloud."""
+    if kind not in INPUT_KINDS:
+        raise ValueError(f"input kind {kind!r}; expected one of {INPUT_KINDS}")
+    if kind == "pillars" and record.has("bev_tensor"):
+        return record.paths["bev_tensor"]
+    if record.has("pc"):
+        return record.paths["pc"]
+    raise FileNotFoundError(f"frame {record.ts} ({record.seq}): no point cloud (pc/pc_<ts>.pcd) to build {kind}")
+
+
 def load_inputs(record, kind: str, cache: InputCache | None = None, sparse: bool = False) -> dict[str, np.ndarray]:
     """The network input of one frame.
 
@@ -43,14 +55,7 @@ def load_inputs(record, kind: str, cache: InputCache | None = None, sparse: bool
             cache stores them: what the training loader moves (``collate`` batches them, ``model_inputs`` makes
             them dense on the device).
     """
-    if kind not in INPUT_KINDS:
-        raise ValueError(f"input kind {kind!r}; expected one of {INPUT_KINDS}")
-    if kind == "pillars" and record.has("bev_tensor"):
-        source = record.paths["bev_tensor"]
-    elif record.has("pc"):
-        source = record.paths["pc"]
-    else:
-        raise FileNotFoundError(f"frame {record.ts} ({record.seq}): no point cloud (pc/pc_<ts>.pcd) to build {kind}")
+    source = input_source(record, kind)
     if cache is not None:
         hit = cache.get(record.ts, kind, source, sparse=sparse)
         if hit is not None:
@@ -167,9 +172,14 @@ def resolve_cache_dir(data_root: str, cache_dir: str) -> str | None:
     return str(folder)
 
 
-def build_dataset(data_cfg, split: str, kind: str, max_frames: int | None = None) -> Dataset:
-    """The dataset a DataConfig describes (a K-Lane tree, or a ``module:callable`` source)."""
+def build_dataset(data_cfg, split: str, kind: str, max_frames: int | None = None,
+                  plugins: Collection[str] = ()) -> Dataset:  # fmt: skip
+    """The dataset a DataConfig describes (a K-Lane tree, or a ``module:callable`` source whose module
+    ``plugins`` names: ``klane train --plugin``; a config's name alone never imports anything)."""
     if data_cfg.source != "klane":
+        if isinstance(plugins, (str, bool)) or not plugin_allowed(data_cfg.source, plugins):
+            raise InputError(f"data.source {data_cfg.source!r} is out-of-tree code; klane imports it only when the "
+                             f"command line names it: --plugin {data_cfg.source.partition(':')[0]}")  # fmt: skip
         return _import_callable(data_cfg.source)(split=split, kind=kind, **data_cfg.source_args)
     if not data_cfg.data_root:
         raise ValueError("no data root: pass --data-root ROOT (or --set data.data_root=ROOT)")

@@ -30,6 +30,7 @@ import logging
 import math
 import os
 import time
+from collections.abc import Collection
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -38,7 +39,7 @@ import torch
 from torch.utils.data import BatchSampler, DataLoader, DistributedSampler
 
 from klane.atomic import atomic_write_text, numbered_backup
-from klane.config import ExperimentConfig, config_from_dict
+from klane.config import ExperimentConfig, check_plugins, config_from_dict
 from klane.data import build_dataset, collate
 from klane.data.batches import input_kind, model_inputs
 from klane.errors import InputError
@@ -50,6 +51,7 @@ from klane.outputs import check_output_folder, probe_writable
 from klane.train import distributed as kdist
 from klane.train.checkpointing import CheckpointWriter, remove_stale_temps, snapshot
 from klane.train.rng import rng_state, seed_everything, set_rng_state
+from klane.train.runlock import RunLock
 from klane.train.validate import evaluate, headline, inference_net, validation_loader
 
 log = logging.getLogger(__name__)
@@ -124,14 +126,22 @@ def default_run_dir(cfg: ExperimentConfig, info: kdist.DistInfo) -> Path:
 
 class Trainer:
     """Train one ExperimentConfig into ``run_dir`` (None: ``default_run_dir``); ``resume=True`` continues from
-    ``run_dir/last.pt`` (``state``: that file's contents when the caller read it already); ``overwrite=True``
-    starts a new run in a folder that holds one (its run files are kept as numbered backups)."""
+    ``run_dir/last.pt`` (``state``: that file's contents when the caller read it already); ``resume="auto"``
+    continues the run in ``run_dir`` when it holds one of the same experiment and starts it otherwise
+    (``train_or_resume``); ``overwrite=True`` starts a new run in a folder that holds one (its run files are kept
+    as numbered backups). Rank 0 holds the run-folder lock (klane.train.runlock) for the whole run."""
 
-    def __init__(self, cfg: ExperimentConfig, run_dir: str | os.PathLike | None = None, resume: bool = False,
-                 overwrite: bool = False, state: dict[str, Any] | None = None):  # fmt: skip
+    def __init__(self, cfg: ExperimentConfig, run_dir: str | os.PathLike | None = None, resume: bool | str = False,
+                 overwrite: bool = False, state: dict[str, Any] | None = None,
+                 plugins: Collection[str] = ()):  # fmt: skip
         check_config(cfg)
+        check_plugins(cfg, plugins, where=f"{Path(run_dir) / 'last.pt'}" if resume is True else "the config")
+        if resume == "auto" and run_dir is None:
+            raise InputError("--resume auto needs --out RUN_DIR (the folder the same command finds again)")
         self.cfg = cfg
-        self.resume = resume
+        self.plugins = tuple(plugins)
+        self.auto = resume == "auto"
+        self.resume = resume is True
         self.overwrite = overwrite and not resume
         self.dist, self.device = kdist.init_distributed(cfg.train.device, cfg.train.dist_timeout_s)
         self.run_dir = Path(run_dir) if run_dir is not None else default_run_dir(cfg, self.dist)
@@ -143,6 +153,48 @@ class Trainer:
         self._tb = None
 
     # ---- set-up -------------------------------------------------------------------------------------------
+    def _take_run_lock(self) -> RunLock | None:
+        """Rank 0 takes the run folder's lock; a refusal reaches every rank (one line naming the holder)."""
+        lock, refusal = None, None
+        if self.is_main and not (self.run_dir.exists() and not self.run_dir.is_dir()):  # a file: refused later
+            try:
+                lock = RunLock(self.run_dir)
+            except InputError as exc:
+                refusal = str(exc)
+            except OSError as exc:  # e.g. a read-only folder: the write probe below names it
+                log.warning("%s: no run lock (%s)", self.run_dir, exc)
+        refusal = kdist.broadcast_object(self.dist, refusal)
+        if refusal:
+            raise InputError(refusal)
+        return lock
+
+    def _choose_auto(self) -> None:
+        """``--resume auto``: continue the run in the folder when it holds a last.pt of this experiment, start it
+        when it holds none (again, when a run was killed before its first checkpoint), refuse another experiment.
+        Rank 0's view of the folder decides for every rank."""
+        path = self.run_dir / "last.pt"
+        if kdist.broadcast_object(self.dist, path.is_file()):
+            state = read_checkpoint(path)
+            saved = config_from_dict(state["config"], where=str(path))
+            _same_experiment(saved, self.cfg, path)
+            train = dataclasses.replace(saved.train, dist_timeout_s=self.cfg.train.dist_timeout_s,
+                                        progress=self.cfg.train.progress)  # fmt: skip
+            self.cfg = dataclasses.replace(saved, train=train)
+            self.resume, self._resume_state = True, state
+            restarts = {k: os.environ[k] for k in ("TORCHELASTIC_RESTART_COUNT", "SLURM_RESTART_COUNT")
+                        if os.environ.get(k, "0") != "0"}  # fmt: skip
+            log.info("--resume auto: continuing %s (%s)", self.run_dir,
+                     ", ".join(f"{k}={v}" for k, v in restarts.items()) or "restarted by hand")  # fmt: skip
+            return
+        saved_json = self.run_dir / "config.json"
+        if saved_json.is_file():
+            try:
+                saved = config_from_dict(json.loads(saved_json.read_text(encoding="utf-8")), where=str(saved_json))
+            except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+                raise InputError(f"{saved_json}: not a run's config.json ({exc})") from None
+            _same_experiment(saved, self.cfg, saved_json)
+            self.overwrite = True  # killed before its first checkpoint: start again (its log kept as a backup)
+
     def _check_run_dir(self) -> None:
         """Before any work: a new run refuses a folder holding a run unless ``overwrite``; the folder must be
         writable (a read-only or full disk fails here, not at the first checkpoint)."""
@@ -178,16 +230,16 @@ class Trainer:
             torch.backends.cudnn.benchmark = t.cudnn_benchmark
             set_tf32(t.tf32)
         seed_everything(t.seed)
-        self.model = build(self.cfg.model, plugins=True).to(self.device)  # the user's own config: plugins allowed
+        self.model = build(self.cfg.model, plugins=self.plugins).to(self.device)  # --plugin MODULE only
         if self.channels_last:
             self.model = self.model.to(memory_format=torch.channels_last)
         self.loss = loss_for(self.model)  # the head's loss: lane_loss (grid-seg, plugins) or row_loss (RowRef)
         self.kind = input_kind(self.model, d.input)
-        self.train_set = build_dataset(d, d.train_split, self.kind, d.max_train_frames)
+        self.train_set = build_dataset(d, d.train_split, self.kind, d.max_train_frames, self.plugins)
         self.val_set = self.val_loader = None
         if t.val_every > 0:
             try:
-                self.val_set = build_dataset(d, d.val_split, self.kind, d.max_val_frames)
+                self.val_set = build_dataset(d, d.val_split, self.kind, d.max_val_frames, self.plugins)
             except FileNotFoundError as exc:
                 log.warning("no validation: %s", exc)
         self.sampler = DistributedSampler(
@@ -372,9 +424,15 @@ class Trainer:
         return headline(result)
 
     def fit(self) -> TrainResult:
+        lock = None
         try:
+            lock = self._take_run_lock()
+            if self.auto:
+                self._choose_auto()
             return self._fit()
         finally:
+            if lock is not None:
+                lock.release()  # after the last checkpoint write and the final barrier
             kdist.shutdown(self.dist)
 
     def _fit(self) -> TrainResult:
@@ -416,15 +474,46 @@ class Trainer:
         return TrainResult(self.run_dir, self.epoch, self.step, self.best_f1, self.history)
 
 
-def train(cfg: ExperimentConfig, run_dir: str | os.PathLike | None = None, overwrite: bool = False) -> TrainResult:
+def train(cfg: ExperimentConfig, run_dir: str | os.PathLike | None = None, overwrite: bool = False,
+          plugins: Collection[str] = ()) -> TrainResult:  # fmt: skip
     """Train ``cfg`` into ``run_dir`` (which must not hold a run yet, unless ``overwrite``; None:
-    ``runs/<name>-<time>``, the same folder on every rank)."""
-    return Trainer(cfg, run_dir, overwrite=overwrite).fit()
+    ``runs/<name>-<time>``, the same folder on every rank). ``plugins``: the modules a ``"module:callable"``
+    ``model.name`` or ``data.source`` may be imported from (``--plugin``); any other such name is refused."""
+    return Trainer(cfg, run_dir, overwrite=overwrite, plugins=plugins).fit()
 
 
-def resume(run_dir: str | os.PathLike, dist_timeout_s: float | None = None) -> TrainResult:
+def train_or_resume(cfg: ExperimentConfig, run_dir: str | os.PathLike, plugins: Collection[str] = ()) -> TrainResult:
+    """``klane train --resume auto``: train ``cfg`` into ``run_dir``, or continue the run there from its last
+    complete checkpoint when it holds one of the same experiment (the configs equal apart from
+    ``train.dist_timeout_s`` and ``train.progress``); a different experiment is refused. The same command line,
+    rerun by torchrun's elastic agent after a rank died or by SLURM after a requeue, therefore continues the job."""
+    return Trainer(cfg, run_dir, resume="auto", plugins=plugins).fit()
+
+
+_MAY_DIFFER = ("train.dist_timeout_s", "train.progress")  # what a resumed run may change
+
+
+def _flat(data: Any, prefix: str = "") -> dict[str, Any]:
+    if isinstance(data, dict):
+        return {k: v for key, value in data.items() for k, v in _flat(value, f"{prefix}{key}.").items()}
+    return {prefix[:-1]: data}
+
+
+def _same_experiment(saved: ExperimentConfig, given: ExperimentConfig, where: Path) -> None:
+    """Refuse ``given`` when it is not ``saved``'s experiment, naming the first key that differs."""
+    a, b = (_flat(json.loads(json.dumps(c.to_dict()))) for c in (saved, given))
+    for key in sorted(set(a) | set(b)):
+        if key not in _MAY_DIFFER and a.get(key) != b.get(key):
+            raise InputError(f"{where}: holds another experiment ({key}={a.get(key)!r} there, {b.get(key)!r} on this "
+                             "command line); --resume auto continues only the same one: give another --out")  # fmt: skip
+
+
+def resume(run_dir: str | os.PathLike, dist_timeout_s: float | None = None,
+           plugins: Collection[str] = ()) -> TrainResult:  # fmt: skip
     """Continue the run in ``run_dir`` from its last.pt, with the config the run was started with (read once);
-    ``dist_timeout_s`` replaces the saved ``train.dist_timeout_s`` (the cluster's, not the run's)."""
+    ``dist_timeout_s`` replaces the saved ``train.dist_timeout_s`` (the cluster's, not the run's). A
+    ``"module:callable"`` name in the checkpoint is imported only from a module ``plugins`` names (``--plugin``):
+    a run folder from someone else never runs code by being resumed."""
     run_dir = Path(run_dir)
     path = run_dir / "last.pt"
     if not path.exists():
@@ -433,4 +522,4 @@ def resume(run_dir: str | os.PathLike, dist_timeout_s: float | None = None) -> T
     cfg = config_from_dict(state["config"], where=str(path))
     if dist_timeout_s is not None:
         cfg = dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, dist_timeout_s=float(dist_timeout_s)))
-    return Trainer(cfg, run_dir, resume=True, state=state).fit()
+    return Trainer(cfg, run_dir, resume=True, state=state, plugins=plugins).fit()
