@@ -16,18 +16,18 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import torch
 from torch.utils.data import DataLoader, Dataset
 from tqdm import tqdm
 
 from klane.data import collate
 from klane.engine.predictor import NetworkPredictor, Predictor
+from klane.errors import InputError
 from klane.eval.evaluate import EvalResult, score_frames
 from klane.eval.tables import render_table
-from klane.geometry.labels import grid_to_polylines
 from klane.io import DatasetIndex, FrameRecord, read_label
-from klane.io.prediction import lane_cells, lane_ids, write_prediction
+from klane.io.lanes import LANES_FORMAT, LANES_FORMAT_VERSION, frame_name, lanes_to_json, prediction_runs
+from klane.io.prediction import lane_cells, write_prediction
 from klane.models.cost import count_flops, dummy_batch
 from klane.outputs import check_output_folder
 from klane.workers import run_tasks
@@ -226,29 +226,25 @@ def predict(model_or_predictor, index: DatasetIndex | str | os.PathLike, split: 
     return EvalReport(result, data, table, run.fps, gflops, len(run.predicted), Path(out_dir) if out_dir else None)
 
 
-def lanes_of(prediction: dict[str, np.ndarray]) -> dict[int, np.ndarray]:
-    """Lanes of one prediction as polylines: {lane id: (N, 2) x, y in metres, one point per grid row, ordered by
-    x}, from the decoded lane ids (class where conf > 0.5)."""
-    return grid_to_polylines(lane_ids(prediction["conf"], prediction["cls"]))
-
-
 def infer_clouds(predictor: Predictor, pcd_paths: Sequence[str | os.PathLike],
                  pred_dir: str | os.PathLike | None = None, overwrite: bool = False) -> dict:  # fmt: skip
-    """Predict raw point clouds. Returns {"model": name, "units": "m", "frames": [{"pcd", "lanes": {id: [[x, y],
-    ...]}, "num_lanes", "lane_cells"}]} with x, y in metres (lidar frame, x forward, y left)."""
-    frames = []
+    """Predict raw point clouds. Returns the polyline file form keyed by frame (docs/benchmark.md#lane-files):
+    {"format": "klane-lanes", "version": 1, "model": name, "units": "m", "frames": {"<frame>": {"pcd", "lane_cells",
+    "lanes": [{"id", "points": [[x, y], ...], "score"}]}}}: one lane per connected run of a lane id, ordered along
+    the lane (klane.io.lanes.prediction_runs), x, y in metres (lidar frame, x forward, y left). A frame is named
+    by ``klane.io.lanes.frame_name`` (pc_<ts>.pcd -> <ts>), and so is its npz in ``pred_dir``."""
+    frames = {}
     for path in map(Path, pcd_paths):
         if not path.is_file():
             raise FileNotFoundError(f"{path}: no such point cloud")
-        pred = predictor.predict(FrameRecord(seq="", ts=path.stem, split="unlabelled", paths={"pc": path}))
+        name = frame_name(path)
+        if name in frames:
+            raise InputError(f"{path}: a second cloud of frame {name} (frames are keyed by file name)")
+        pred = predictor.predict(FrameRecord(seq="", ts=name, split="unlabelled", paths={"pc": path}))
         if pred_dir is not None:
-            write_prediction(Path(pred_dir) / f"{path.stem}.npz", pred["conf"], pred["cls"], pred.get("cls_logits"),
+            write_prediction(Path(pred_dir) / f"{name}.npz", pred["conf"], pred["cls"], pred.get("cls_logits"),
                              overwrite=overwrite)
-        lanes = lanes_of(pred)
-        frames.append({
-            "pcd": str(path),
-            "num_lanes": len(lanes),
-            "lane_cells": int(lane_cells(pred["conf"]).sum()),
-            "lanes": {str(k): np.round(v, 3).tolist() for k, v in sorted(lanes.items())},
-        })  # fmt: skip
-    return {"model": predictor.name, "units": "m", "frames": frames}
+        frames[name] = {"pcd": str(path), "lane_cells": int(lane_cells(pred["conf"]).sum()),
+                             **lanes_to_json(prediction_runs(pred))}  # fmt: skip
+    return {"format": LANES_FORMAT, "version": LANES_FORMAT_VERSION, "model": predictor.name, "units": "m",
+            "frames": frames}  # fmt: skip

@@ -23,8 +23,11 @@ from pathlib import Path
 import numpy as np
 
 from klane import constants as C
+from klane.errors import InputError
+from klane.eval.lanes import LANE_RULE, aggregate_lanes, score_frame_lanes
 from klane.eval.metrics import F1_EPSILON, TOLERANCE_CELLS, frame_f1
 from klane.io import read_label
+from klane.io.lanes import label_lanes, prediction_lanes, read_lanes
 from klane.io.prediction import CONF_THRESHOLD, decode, read_prediction
 
 log = logging.getLogger(__name__)
@@ -108,6 +111,12 @@ class EvalResult:
     missing: list[str] = field(default_factory=list)
     fps: float | None = None
     rule: dict | None = field(default_factory=lambda: copy.deepcopy(BENCHMARK_RULE))
+    lanes: dict | None = None  # the lane-instance figures (klane.eval.lanes.aggregate_lanes) when scored
+
+    @property
+    def cells(self) -> bool:
+        """Whether the per-cell metrics were scored (not for polyline predictions)."""
+        return bool(self.total)
 
     def to_json(self) -> dict:
         """The benchmark schema {"frames", "total": {metric: %}, "conditions": {group: {metric: %}}} and the "rule"
@@ -115,13 +124,18 @@ class EvalResult:
 
         Metrics: conf, cls, conf_strict, cls_strict, plus conf_by_cls, conf_cls_idx, conf_by_cls_strict and
         conf_cls_idx_strict when the predictions carry class logits. ``missing`` and ``fps`` stay attributes (not in the JSON).
+        "lanes" (the lane-instance figures and their rules, docs/benchmark.md#lanes-in-metres) when they were scored;
+        for polyline predictions "total" and "conditions" are empty (no per-cell scores).
         """
-        return {
+        data = {
             "frames": self.frames,
             "total": dict(self.total),
             "conditions": {group: dict(scores) for group, scores in self.conditions.items()},
             "rule": self.rule,
         }
+        if self.lanes is not None:
+            data["lanes"] = copy.deepcopy(self.lanes)
+        return data
 
     @classmethod
     def from_json(cls, data: dict, where: str = "metrics.json") -> EvalResult:
@@ -152,8 +166,11 @@ class EvalResult:
             raise ValueError(f"{where}: fps = {fps!r}, expected a number or null")
         if rule is not None and not isinstance(rule, dict):
             raise ValueError(f"{where}: rule = {rule!r:.80}, expected an object")
+        lanes = data.get("lanes")
+        if lanes is not None and not (isinstance(lanes, dict) and isinstance(lanes.get("total"), dict)):
+            raise ValueError(f"{where}: lanes = {lanes!r:.80}, expected an object with total")
         conditions = {g: scores(v, f"conditions[{g!r}]") for g, v in data["conditions"].items()}
-        return cls(frames, scores(data["total"], "total"), conditions, fps=fps, rule=rule)
+        return cls(frames, scores(data["total"], "total"), conditions, fps=fps, rule=rule, lanes=lanes)
 
 
 def _mean_percent(values: list[float]) -> float:
@@ -179,13 +196,18 @@ def _aggregate(per_frame: dict[str, dict[str, float]], frame_conditions: dict[st
     return total, conditions
 
 
-def score_frames(items: Iterable[tuple], progress: bool = False) -> EvalResult:
+def score_frames(items: Iterable[tuple], progress: bool = False, lanes: bool = False,
+                 station_m: float = LANE_RULE["station_m"]) -> EvalResult:  # fmt: skip
     """Score in-memory predictions.
 
     Args:
         items: iterable of (record, label (144, 150) uint8, prediction dict or None). ``record`` needs ``.ts`` and
-            ``.conditions`` (a klane.io.FrameRecord); None predictions score 0 and are listed as missing.
+            ``.conditions`` (a klane.io.FrameRecord); None predictions score 0 and are listed as missing. A
+            prediction may also be a list of lanes (klane.io.lanes.Lane: polylines in metres): then only the lane
+            figures are scored (no per-cell metric), and ``lanes`` is implied.
         progress: show a tqdm bar (CLI use).
+        lanes: also score the lane-instance metrics (klane.eval.lanes) into ``result.lanes``.
+        station_m: the lane metrics' station spacing (LANE_RULE).
     """
     if progress:
         from tqdm import tqdm
@@ -193,14 +215,32 @@ def score_frames(items: Iterable[tuple], progress: bool = False) -> EvalResult:
         items = tqdm(items, desc="scoring", unit="frame")
     per_frame: dict[str, dict[str, float]] = {}
     frame_conditions: dict[str, tuple[str, ...]] = {}
+    lane_frames: dict = {}
     missing: list[str] = []
+    kinds = set()
     for record, label, prediction in items:
         ts = str(record.ts)
-        per_frame[ts] = score_frame(label, prediction)
+        polylines = isinstance(prediction, list)
+        if prediction is not None:
+            kinds.add(polylines)
+            if len(kinds) > 1:
+                raise ValueError(f"frame {ts}: grid and polyline predictions mixed in one evaluation")
+        if not polylines:
+            per_frame[ts] = score_frame(label, prediction)
         frame_conditions[ts] = tuple(getattr(record, "conditions", ()) or ())
+        if lanes or polylines:
+            pred_lanes = prediction if polylines else ([] if prediction is None else prediction_lanes(prediction))
+            lane_frames[ts] = score_frame_lanes(label_lanes(label), pred_lanes, station_m)
         if prediction is None:
             missing.append(ts)
-    return aggregate(per_frame, frame_conditions, missing)
+    if kinds == {True}:  # polylines only: no per-cell scores
+        result = EvalResult(len(frame_conditions), {}, {}, {}, frame_conditions, missing)
+    else:
+        result = aggregate(per_frame, frame_conditions, missing)
+        if not lanes:
+            return result
+    result.lanes = aggregate_lanes(lane_frames, frame_conditions, station_m)
+    return result
 
 
 def aggregate(per_frame: dict[str, dict[str, float]], frame_conditions: dict[str, tuple[str, ...]],
@@ -212,41 +252,79 @@ def aggregate(per_frame: dict[str, dict[str, float]], frame_conditions: dict[str
     return EvalResult(len(per_frame), total, conditions, per_frame, frame_conditions, missing)
 
 
-def _missing_message(split: str, pred_dir: Path, missing: list[str], n: int) -> str:
+def _missing_message(split: str, pred_dir: Path, missing: list[str], n: int, kind: str = "npz") -> str:
     shown = ", ".join(missing[:20]) + (f", ... ({len(missing) - 20} more)" if len(missing) > 20 else "")
-    return (f"{pred_dir}: {len(missing)} of {n} {split} frames have no prediction <ts>.npz: {shown} "
+    return (f"{pred_dir}: {len(missing)} of {n} {split} frames have no prediction <ts>.{kind}: {shown} "
             f"(pass --allow-missing to score them 0)")
 
 
+def _lane_source(pred: Path) -> tuple[str, object]:
+    """What a prediction path holds: ("npz", folder), ("json", folder of <ts>.json) or ("frames", {ts: lanes})."""
+    if pred.is_file():
+        lanes = read_lanes(pred)
+        if not isinstance(lanes, dict):
+            raise InputError(f'{pred}: one frame\'s lanes; a single lane file must hold {{"frames": {{"<ts>": ...}}}}')
+        return "frames", lanes
+    if not pred.is_dir():
+        raise FileNotFoundError(f"{pred}: prediction folder not found")
+    has_npz = any(pred.glob("*.npz"))
+    return ("json", pred) if not has_npz and any(pred.glob("*.json")) else ("npz", pred)
+
+
 def evaluate(index, pred_dir: str | os.PathLike, split: str = "test", allow_missing: bool = False,
-             progress: bool = False) -> EvalResult:
-    """Score ``PRED/<ts>.npz`` predictions against every labelled frame of a split.
+             progress: bool = False, lanes: bool = False, station_m: float = LANE_RULE["station_m"]) -> EvalResult:
+    """Score predictions against every labelled frame of a split.
 
     Args:
         index: a klane.io.DatasetIndex (``.split(name)`` -> FrameRecords with ``paths["label"]``).
-        pred_dir: folder of ``<ts>.npz`` prediction files (label orientation).
+        pred_dir: folder of ``<ts>.npz`` prediction files (label orientation); or polyline predictions
+            (docs/benchmark.md#lane-files): a folder of ``<ts>.json`` (and no .npz), or one JSON file keyed by
+            frame ({"frames": {"<ts>": {"lanes": [...]}}}, what ``klane infer --out`` writes). Polylines are
+            scored by the lane metrics only.
         split: "test" (labels in test/, conditions from description_frames_test.txt) or "train".
         allow_missing: score frames without a prediction 0 instead of failing.
+        lanes: also score the lane-instance metrics (``result.lanes``; always for polylines).
+        station_m: the lane metrics' station spacing in metres.
 
     Raises:
         FileNotFoundError: pred_dir missing, or frames without a prediction (unless allow_missing).
         ValueError: empty split, or a malformed prediction file (named).
     """
     pred_dir = Path(pred_dir)
-    if not pred_dir.is_dir():
-        raise FileNotFoundError(f"{pred_dir}: prediction folder not found")
+    kind, source = _lane_source(pred_dir)
     records = [r for r in index.split(split) if "label" in r.paths]
     if not records:
         raise ValueError(f"{getattr(index, 'root', index)}: no labelled {split} frames to evaluate")
-    missing = [r.ts for r in records if not (pred_dir / f"{r.ts}.npz").is_file()]
+    if kind == "frames":
+        missing = [r.ts for r in records if r.ts not in source]
+    else:
+        missing = [r.ts for r in records if not (pred_dir / f"{r.ts}.{kind}").is_file()]
     if missing and not allow_missing:
-        raise FileNotFoundError(_missing_message(split, pred_dir, missing, len(records)))
+        raise FileNotFoundError(_missing_message(split, pred_dir, missing, len(records),
+                                                 "npz" if kind == "npz" else "json"))
     if missing:
         log.warning("%d of %d %s frames have no prediction; scored 0", len(missing), len(records), split)
 
+    def prediction(r):
+        if kind == "frames":
+            return source.get(r.ts)
+        path = pred_dir / f"{r.ts}.{kind}"
+        if not path.is_file():
+            return None
+        if kind == "npz":
+            return read_prediction(path)
+        lanes = read_lanes(path)
+        if isinstance(lanes, dict):
+            raise InputError(f'{path}: several frames; a <ts>.json holds one frame, {{"lanes": [...]}}')
+        return lanes
+
     def items():
         for r in records:
-            path = pred_dir / f"{r.ts}.npz"
-            yield r, read_label(r.paths["label"]), (read_prediction(path) if path.is_file() else None)
+            pred = prediction(r)
+            if kind != "npz" and pred is None:
+                pred = []  # a polyline frame without lanes file: no lane found
+            yield r, read_label(r.paths["label"]), pred
 
-    return score_frames(items(), progress=progress)
+    result = score_frames(items(), progress=progress, lanes=lanes or kind != "npz", station_m=station_m)
+    result.missing = missing
+    return result

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-__all__ = ["TABLE_COLUMNS", "render_csv", "render_table"]
+__all__ = ["LANE_TABLE_ROWS", "TABLE_COLUMNS", "render_csv", "render_lanes_table", "render_table"]
 
 # (heading, group key: "total" or a condition group)
 TABLE_COLUMNS = (
@@ -74,3 +74,28 @@ def render_csv(result, name: str = "ours", digits: int = 2) -> str:
         for group, scores in groups:
             lines.append(",".join([model, group, *(f"{scores[m]:.{digits}f}" for m in metrics)]))
     return "\n".join(lines) + "\n"
+
+
+# The lane section's rows: (heading, key of a group's lane figures, unit)
+LANE_TABLE_ROWS = (
+    ("lane F1", "f1", "%"), ("precision", "precision", "%"), ("recall", "recall", "%"),
+    ("lateral near", "lateral_near_m", "m"), ("lateral far", "lateral_far_m", "m"),
+    ("lane-id accuracy", "id_accuracy", "%"), ("Chamfer AP", "chamfer_ap", "%"), ("sweep AP", "ap", "%"),
+)
+
+
+def render_lanes_table(lanes: dict, name: str = "ours", digits: int = 1) -> str:
+    """Markdown table of a result's "lanes" section (klane.eval.lanes.aggregate_lanes): one row per figure, Table 1's
+    columns; "-" where a column has no frames or the figure is undefined (no matched pair, no scores)."""
+    header = [name, *[h for h, _ in TABLE_COLUMNS]]
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    for heading, key, unit in LANE_TABLE_ROWS:
+        cells = []
+        for _, group in TABLE_COLUMNS:
+            scores = lanes["total"] if group == "total" else lanes["conditions"].get(group)
+            value = None if not scores else scores.get(key)
+            cells.append("-" if value is None else f"{value:.{digits + (1 if unit == 'm' else 0)}f}")
+        if key == "ap" and all(c == "-" for c in cells):
+            continue
+        lines.append("| " + " | ".join([f"{heading} ({unit})", *cells]) + " |")
+    return "\n".join(lines)

@@ -34,6 +34,7 @@ __all__ = [
     "count_label_image",
     "existence_of",
     "grid_of",
+    "grid_run_cells",
     "grid_runs",
     "grid_to_polylines",
     "label_from_grid",
@@ -346,27 +347,35 @@ def label_to_polylines(label: np.ndarray) -> dict[int, np.ndarray]:
     return grid_to_polylines(grid_of(label))
 
 
+def grid_run_cells(grid: np.ndarray) -> list[tuple[int, np.ndarray, np.ndarray]]:
+    """The cells of each connected run of a (144, 144) id grid: per lane id, each 8-connected group of its cells,
+    split wherever the group skips a grid row. Returns [(lane id, rows, cols), ...] (int64 arrays), lanes in id
+    order, groups in scipy.ndimage.label order, pieces from near to far."""
+    from scipy import ndimage  # heavy (about 0.3 s); only drawing and lane instances need it
+
+    grid = grid_of(grid)
+    runs: list[tuple[int, np.ndarray, np.ndarray]] = []
+    for lane in range(C.NUM_LANES):
+        groups, count = ndimage.label(grid == lane, structure=np.ones((3, 3), bool))
+        for g in range(1, count + 1):
+            rows, cols = np.nonzero(groups == g)
+            row_of_point = np.unique(rows)[::-1]  # near (high row) to far
+            breaks = np.flatnonzero(np.abs(np.diff(row_of_point)) > 1) + 1
+            for piece in np.split(row_of_point, breaks):
+                keep = np.isin(rows, piece)
+                runs.append((lane, rows[keep].astype(np.int64), cols[keep].astype(np.int64)))
+    return runs
+
+
 def grid_runs(grid: np.ndarray) -> list[tuple[int, np.ndarray]]:
     """Drawable pieces of a (144, 144) id grid (0..5, 255 = none), e.g. a predicted one.
 
     Per lane id, each 8-connected group of its cells (one id predicted on two painted lines gives two groups) becomes
     one point per grid row (as ``grid_to_polylines``), split wherever consecutive points are not in neighbouring
-    rows. A run of one row is a single point (draw it as a dot); longer runs are polylines. Joining the cells one by
-    one draws zig-zags, and joining groups draws chords.
+    rows (``grid_run_cells``). A run of one row is a single point (draw it as a dot); longer runs are polylines.
+    Joining the cells one by one draws zig-zags, and joining groups draws chords.
 
     Returns:
         [(lane id, (N, 2) x, y in metres, x ascending), ...]
     """
-    from scipy import ndimage  # heavy (about 0.3 s); only drawing needs it
-
-    grid = grid_of(grid)
-    runs: list[tuple[int, np.ndarray]] = []
-    for lane in range(C.NUM_LANES):
-        groups, count = ndimage.label(grid == lane, structure=np.ones((3, 3), bool))
-        for g in range(1, count + 1):
-            rows, cols = np.nonzero(groups == g)
-            xy = _row_centres(rows, cols)
-            row_of_point = np.unique(rows)[::-1]
-            breaks = np.flatnonzero(np.abs(np.diff(row_of_point)) > 1) + 1
-            runs += [(lane, piece) for piece in np.split(xy, breaks)]
-    return runs
+    return [(lane, _row_centres(rows, cols)) for lane, rows, cols in grid_run_cells(grid)]

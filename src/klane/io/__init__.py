@@ -14,6 +14,10 @@ Public API (docs/interfaces.md, klane.io):
   ``make_sequence_dirs``: a sequence folder with all six data folders.
 - ``start_manifest``, ``read_manifest``, ``manifest_problems``: klane-manifest.json, what a writer wrote and
   whether it finished.
+- ``write_prediction``, ``read_prediction``, ``check_prediction``, ``decode``, ``lane_cells``, ``lane_ids``,
+  ``class_ids``, ``CONF_THRESHOLD``: prediction files and the decode rule (klane.io.prediction).
+- ``Lane``, ``read_lanes``, ``write_lanes``, ``label_lanes``, ``prediction_lanes``, ``prediction_runs``: lanes as
+  polylines in metres and the polyline file form (klane.io.lanes, docs/benchmark.md#lane-files).
 """
 
 from __future__ import annotations
@@ -29,6 +33,7 @@ from klane.io.index import (
     make_sequence_dirs,
 )
 from klane.io.labels_check import validate_label_array
+from klane.io.lanes import Lane, label_lanes, prediction_lanes, prediction_runs, read_lanes, write_lanes
 from klane.io.manifest import MANIFEST_NAME, Manifest, manifest_problems, read_manifest, start_manifest
 from klane.io.pcd import DEFAULT_MAX_POINTS, PcdHeader, check_pcd_quick, read_pcd, read_pcd_header, write_pcd
 from klane.io.pickles import (
@@ -46,6 +51,16 @@ from klane.io.pickles import (
     write_label,
     write_pillars,
 )
+from klane.io.prediction import (
+    CONF_THRESHOLD,
+    check_prediction,
+    class_ids,
+    decode,
+    lane_cells,
+    lane_ids,
+    read_prediction,
+    write_prediction,
+)
 from klane.io.text import (
     Calibration,
     TestDescription,
@@ -59,6 +74,7 @@ from klane.io.text import (
 )
 
 __all__ = [
+    "CONF_THRESHOLD",
     "DEFAULT_MAX_POINTS",
     "FILE_KINDS",
     "MANIFEST_NAME",
@@ -68,27 +84,38 @@ __all__ = [
     "DatasetIndex",
     "FrameRecord",
     "IndexProblem",
+    "Lane",
     "Manifest",
     "PcdHeader",
     "TestDescription",
     "atomic_write_bytes",
     "atomic_write_text",
     "check_pcd_quick",
+    "check_prediction",
+    "class_ids",
+    "decode",
     "frame_paths",
     "label_image_form",
+    "label_lanes",
+    "lane_cells",
+    "lane_ids",
     "load_pickle",
     "make_sequence_dirs",
     "manifest_problems",
     "pillar_problems",
+    "prediction_lanes",
+    "prediction_runs",
     "read_bev_image",
     "read_bev_image_label",
     "read_calib",
     "read_description",
     "read_label",
+    "read_lanes",
     "read_manifest",
     "read_pcd",
     "read_pcd_header",
     "read_pillars",
+    "read_prediction",
     "read_test_descriptions",
     "start_manifest",
     "update_test_description",
@@ -99,7 +126,9 @@ __all__ = [
     "write_calib",
     "write_description",
     "write_label",
+    "write_lanes",
     "write_pcd",
     "write_pillars",
+    "write_prediction",
     "write_test_descriptions",
 ]

@@ -1,0 +1,369 @@
+"""Lane-instance metrics in metres (docs/benchmark.md#lanes-in-metres): lanes matched one to one, beside the
+per-cell F1 (which they never change). Three named, versioned rules, recorded in a result's JSON:
+
+- ``LANE_RULE`` (OpenLane-style, 2D, K-Lane's range; OpenLane's eval_3D_lane.py settles the details): each lane is
+  resampled at stations x = 0, 1, ..., 46 m (``station_m``) by linear interpolation in x; a station is visible for
+  a lane inside the x extent of its points with the interpolated y inside the ROI (points outside the ROI are
+  dropped first; a lane with fewer than 2 points or 2 visible stations is dropped). Per (truth, prediction) pair and
+  station: both visible -> |dy|, one visible -> 1.5 m (the match distance: never a match), neither -> 0. The pair's
+  cost is the sum over stations; matches are the min-cost one-to-one assignment (scipy's linear_sum_assignment)
+  whose cost is below 1.5 m x the number of stations. A matched truth lane is found (recall) when at least 75 % of
+  its visible stations lie within 1.5 m; a matched prediction is right (precision) when 75 % of its own do. Counts
+  are pooled over the frames of a group; F1 = 2 P R / (P + R). Lateral error: per matched pair, the mean |dy| over
+  the stations both see, near (x < 20 m) and far (x >= 20 m); the group's error is the mean over pairs. Lane-id
+  accuracy: matched pairs with the same lane id.
+- ``SWEEP_RULE``: where every prediction has a score, the same matching with only the predictions scoring at least
+  t, for t = 0, 0.05, ..., 0.95: the PR curve; AP = the area under its precision envelope (all-point, as VOC);
+  the best F1 and its threshold.
+- ``CHAMFER_RULE`` (the online HD-map benchmarks'): each lane resampled at 100 points evenly along its length;
+  Chamfer distance = (mean nearest distance truth -> prediction + prediction -> truth) / 2 (direction-free);
+  predictions by score, highest first, each a true positive when its nearest truth lane (least Chamfer distance)
+  is within the threshold and not taken yet; AP (all-point) at 0.5, 1.0 and 1.5 m and their mean.
+
+No torch; eval never runs a network.
+"""
+
+from __future__ import annotations
+
+import copy
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.optimize import linear_sum_assignment
+
+from klane import constants as C
+
+__all__ = [
+    "CHAMFER_RULE",
+    "LANE_METRICS",
+    "LANE_RULE",
+    "LANE_RULES",
+    "SWEEP_RULE",
+    "FrameLanes",
+    "aggregate_lanes",
+    "average_precision",
+    "chamfer_distance",
+    "lane_rules",
+    "match_lanes",
+    "resample_lane",
+    "score_frame_lanes",
+]
+
+LANE_RULE = {
+    "name": "openlane-2d",
+    "version": 1,
+    "station_m": 1.0,  # stations x = 0, station_m, 2 station_m, ... < 46.08 m
+    "x_range_m": list(C.ROI_X),
+    "y_range_m": list(C.ROI_Y),
+    "match_m": 1.5,  # a station matches within this lateral distance
+    "min_match_ratio": 0.75,  # of the lane's visible stations
+    "unseen_station_cost_m": 1.5,  # a station only one of the two lanes sees (= match_m, as OpenLane)
+    "pair_max_cost": "match_m x stations",  # an assigned pair costing this or more is no match (OpenLane)
+    "assignment": "min-cost one-to-one, scipy.optimize.linear_sum_assignment on the summed station distances",
+    "near_m": [0.0, 20.0],
+    "far_m": [20.0, C.ROI_X[1]],
+    "aggregation": "counts pooled over the frames of a group; lateral errors: mean over matched pairs",
+}
+SWEEP_RULE = {
+    "name": "score-sweep",
+    "version": 1,
+    "thresholds": [round(0.05 * i, 2) for i in range(20)],  # keep predictions with score >= t
+    "matching": "openlane-2d",
+    "ap": "area under the precision envelope of the (recall, precision) points, all-point (VOC)",
+}
+CHAMFER_RULE = {
+    "name": "chamfer-ap",
+    "version": 1,
+    "thresholds_m": [0.5, 1.0, 1.5],
+    "samples": 100,  # points per lane, evenly along its length
+    "distance": "(mean nearest truth->prediction + mean nearest prediction->truth) / 2",
+    "assignment": "by score (highest first), each to its nearest truth lane if within threshold and not taken",
+    "ap": "all-point (VOC), pooled over the frames of a group",
+}
+LANE_RULES = {"openlane_2d": LANE_RULE, "score_sweep": SWEEP_RULE, "chamfer_ap": CHAMFER_RULE}
+# What aggregate_lanes reports for a group (percent, except the errors in metres).
+LANE_METRICS = ("f1", "precision", "recall", "lateral_near_m", "lateral_far_m", "id_accuracy", "chamfer_ap")
+
+
+def lane_rules(station_m: float = LANE_RULE["station_m"]) -> dict:
+    """The three rules as a result records them (``station_m`` as configured)."""
+    rules = copy.deepcopy(LANE_RULES)
+    rules["openlane_2d"]["station_m"] = float(station_m)
+    return rules
+
+
+def _stations(station_m: float) -> np.ndarray:
+    if not station_m > 0:
+        raise ValueError(f"station spacing {station_m!r} m, expected a positive number")
+    return np.arange(C.ROI_X[0], C.ROI_X[1], float(station_m))
+
+
+def resample_lane(points, stations: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+    """A lane's y at each station and which stations it sees (``LANE_RULE``), or None when the lane is dropped
+    (fewer than 2 points inside the ROI, or fewer than 2 visible stations)."""
+    xy = np.asarray(points, dtype=np.float64).reshape(-1, 2)
+    inside = ((xy[:, 0] >= C.ROI_X[0]) & (xy[:, 0] <= C.ROI_X[1])
+              & (xy[:, 1] >= C.ROI_Y[0]) & (xy[:, 1] <= C.ROI_Y[1]))  # fmt: skip
+    xy = xy[inside]
+    if len(xy) < 2:
+        return None
+    xs, inverse = np.unique(xy[:, 0], return_inverse=True)  # sorted in x; points at one x: their mean y
+    ys = np.bincount(inverse, weights=xy[:, 1]) / np.bincount(inverse)
+    y = np.interp(stations, xs, ys)
+    seen = (stations >= xs[0]) & (stations <= xs[-1]) & (y >= C.ROI_Y[0]) & (y <= C.ROI_Y[1])
+    if np.count_nonzero(seen) < 2:
+        return None
+    return y, seen
+
+
+@dataclass
+class _Sampled:
+    ids: np.ndarray  # (n,) lane ids
+    y: np.ndarray  # (n, S)
+    seen: np.ndarray  # (n, S) bool
+    scores: np.ndarray  # (n,), NaN where a lane has no score
+
+
+def _sample(lanes: Sequence, stations: np.ndarray) -> _Sampled:
+    ids, ys, seens, scores = [], [], [], []
+    for lane in lanes:
+        r = resample_lane(lane.points, stations)
+        if r is None:
+            continue
+        ids.append(int(lane.id))
+        ys.append(r[0])
+        seens.append(r[1])
+        scores.append(lane.score)
+    n, s = len(ids), len(stations)
+    return _Sampled(np.asarray(ids, np.int64), np.asarray(ys).reshape(n, s), np.asarray(seens, bool).reshape(n, s),
+                    np.asarray([np.nan if v is None else v for v in scores], np.float64))
+
+
+@dataclass
+class _Pairs:
+    cost: np.ndarray  # (g, p) summed station distances
+    hits: np.ndarray  # (g, p) stations both see within match_m
+    near: np.ndarray  # (g, p) summed |dy| over both-seen near stations
+    near_n: np.ndarray
+    far: np.ndarray
+    far_n: np.ndarray
+
+
+def _pairs(gt: _Sampled, pred: _Sampled, stations: np.ndarray, rule: dict) -> _Pairs:
+    match_m = rule["match_m"]
+    dy = np.abs(gt.y[:, None, :] - pred.y[None, :, :])  # (g, p, S)
+    both = gt.seen[:, None, :] & pred.seen[None, :, :]
+    one = gt.seen[:, None, :] ^ pred.seen[None, :, :]
+    dist = np.where(both, dy, 0.0) + np.where(one, rule["unseen_station_cost_m"], 0.0)
+    near_station = stations < rule["near_m"][1]
+    both_near, both_far = both & near_station, both & ~near_station
+    return _Pairs(dist.sum(-1), np.count_nonzero(both & (dy < match_m), axis=-1),
+                  np.where(both_near, dy, 0.0).sum(-1), both_near.sum(-1),
+                  np.where(both_far, dy, 0.0).sum(-1), both_far.sum(-1))  # fmt: skip
+
+
+def _match(pairs: _Pairs, gt: _Sampled, pred: _Sampled, keep: np.ndarray, n_stations: int, rule: dict) -> dict:
+    """Counts of one frame for the predictions ``keep`` (indices into pred)."""
+    out = {"gt": len(gt.ids), "pred": len(keep), "found": 0, "right": 0, "matched": 0, "same_id": 0,
+           "near_sum": 0.0, "near_pairs": 0, "far_sum": 0.0, "far_pairs": 0}  # fmt: skip
+    if not len(gt.ids) or not len(keep):
+        return out
+    cost = pairs.cost[:, keep]
+    rows, cols = linear_sum_assignment(cost)
+    gt_seen, pred_seen = gt.seen.sum(-1), pred.seen.sum(-1)
+    for g, c in zip(rows, cols, strict=True):
+        p = keep[c]
+        if not cost[g, c] < rule["match_m"] * n_stations:
+            continue
+        out["matched"] += 1
+        hits = pairs.hits[g, p]
+        out["found"] += int(hits >= rule["min_match_ratio"] * gt_seen[g])
+        out["right"] += int(hits >= rule["min_match_ratio"] * pred_seen[p])
+        out["same_id"] += int(gt.ids[g] == pred.ids[p])
+        if pairs.near_n[g, p]:
+            out["near_sum"] += pairs.near[g, p] / pairs.near_n[g, p]
+            out["near_pairs"] += 1
+        if pairs.far_n[g, p]:
+            out["far_sum"] += pairs.far[g, p] / pairs.far_n[g, p]
+            out["far_pairs"] += 1
+    return out
+
+
+def match_lanes(gt_lanes: Sequence, pred_lanes: Sequence, station_m: float = LANE_RULE["station_m"]) -> dict:
+    """One frame by ``LANE_RULE``: counts {"gt", "pred", "found", "right", "matched", "same_id", "near_sum",
+    "near_pairs", "far_sum", "far_pairs"} (lanes left after the drop rule; sums of per-pair mean errors in m)."""
+    stations = _stations(station_m)
+    gt, pred = _sample(gt_lanes, stations), _sample(pred_lanes, stations)
+    return _match(_pairs(gt, pred, stations, LANE_RULE), gt, pred, np.arange(len(pred.ids)), len(stations),
+                  LANE_RULE)  # fmt: skip
+
+
+# ---------------------------------------------------------------- Chamfer
+def _along(points, samples: int) -> np.ndarray:
+    """``samples`` points evenly along a polyline's length (a single point repeated)."""
+    xy = np.asarray(points, dtype=np.float64).reshape(-1, 2)
+    seg = np.hypot(*np.diff(xy, axis=0).T) if len(xy) > 1 else np.zeros(0)
+    s = np.concatenate([[0.0], np.cumsum(seg)])
+    if s[-1] == 0:
+        return np.repeat(xy[:1], samples, axis=0)
+    at = np.linspace(0.0, s[-1], samples)
+    return np.stack([np.interp(at, s, xy[:, 0]), np.interp(at, s, xy[:, 1])], axis=1)
+
+
+def chamfer_distance(a, b, samples: int = CHAMFER_RULE["samples"]) -> float:
+    """Chamfer distance of two polylines (``CHAMFER_RULE``), metres."""
+    pa, pb = _along(a, samples), _along(b, samples)
+    d = np.hypot(pa[:, None, 0] - pb[None, :, 0], pa[:, None, 1] - pb[None, :, 1])
+    return float((d.min(1).mean() + d.min(0).mean()) / 2)
+
+
+def _chamfer_matrix(gt_lanes: Sequence, pred_lanes: Sequence, samples: int) -> np.ndarray:
+    g = np.stack([_along(lane.points, samples) for lane in gt_lanes]) if gt_lanes else np.zeros((0, samples, 2))
+    p = np.stack([_along(lane.points, samples) for lane in pred_lanes]) if pred_lanes else np.zeros((0, samples, 2))
+    d = np.hypot(p[:, None, :, None, 0] - g[None, :, None, :, 0], p[:, None, :, None, 1] - g[None, :, None, :, 1])
+    return (d.min(3).mean(2) + d.min(2).mean(2)) / 2  # (pred, gt)
+
+
+def _chamfer_tp(cd: np.ndarray, scores: np.ndarray, thresholds: Sequence[float]) -> np.ndarray:
+    """(thresholds, pred) bool: true positives of one frame, predictions in score order (highest first)."""
+    order = np.argsort(-scores, kind="stable")
+    tp = np.zeros((len(thresholds), len(scores)), bool)
+    if not cd.shape[1]:
+        return tp
+    nearest, best = cd.argmin(1), cd.min(1)
+    for t, thr in enumerate(thresholds):
+        taken = np.zeros(cd.shape[1], bool)
+        for i in order:
+            if best[i] <= thr and not taken[nearest[i]]:
+                taken[nearest[i]] = True
+                tp[t, i] = True
+    return tp
+
+
+def average_precision(recall: np.ndarray, precision: np.ndarray) -> float:
+    """All-point AP (VOC): the area under the precision envelope of (recall, precision) points in any order."""
+    order = np.argsort(recall, kind="stable")
+    r = np.concatenate([[0.0], np.asarray(recall, np.float64)[order], [1.0]])
+    p = np.concatenate([[0.0], np.asarray(precision, np.float64)[order], [0.0]])
+    p = np.maximum.accumulate(p[::-1])[::-1]  # envelope: the best precision at this recall or beyond
+    return float(np.sum((r[1:] - r[:-1]) * p[1:]))
+
+
+# ---------------------------------------------------------------- frames and groups
+@dataclass
+class FrameLanes:
+    """One frame's lane figures: ``counts`` (LANE_RULE, all predictions), ``sweep`` ((thresholds, 3) found, right,
+    predictions kept; None without scores), Chamfer ``scores`` (n_pred,) and ``tp`` ((thresholds, n_pred)) with
+    ``gt`` truth lanes."""
+
+    counts: dict
+    sweep: np.ndarray | None
+    scores: np.ndarray
+    tp: np.ndarray
+    gt: int
+
+
+def score_frame_lanes(gt_lanes: Sequence, pred_lanes: Sequence,
+                      station_m: float = LANE_RULE["station_m"]) -> FrameLanes:  # fmt: skip
+    """All three rules on one frame (``gt_lanes`` / ``pred_lanes``: objects with ``id``, ``points``, ``score``)."""
+    stations = _stations(station_m)
+    gt, pred = _sample(gt_lanes, stations), _sample(pred_lanes, stations)
+    pairs = _pairs(gt, pred, stations, LANE_RULE)
+    n = len(stations)
+    counts = _match(pairs, gt, pred, np.arange(len(pred.ids)), n, LANE_RULE)
+    sweep = None
+    if all(lane.score is not None for lane in pred_lanes):  # every prediction scored (none: an empty frame)
+        rows = []
+        for t in SWEEP_RULE["thresholds"]:
+            c = _match(pairs, gt, pred, np.flatnonzero(pred.scores >= t), n, LANE_RULE)
+            rows.append((c["found"], c["right"], c["pred"]))
+        sweep = np.asarray(rows, np.int64)
+    cham_scores = np.asarray([1.0 if lane.score is None else lane.score for lane in pred_lanes], np.float64)
+    cd = _chamfer_matrix(gt_lanes, pred_lanes, CHAMFER_RULE["samples"])
+    tp = _chamfer_tp(cd, cham_scores, CHAMFER_RULE["thresholds_m"])
+    return FrameLanes(counts, sweep, cham_scores, tp, len(gt_lanes))
+
+
+def _ratio(a: float, b: float) -> float:
+    return a / b if b else 0.0
+
+
+def _chamfer_ap(frames: Sequence[FrameLanes]) -> list[float]:
+    gts = sum(f.gt for f in frames)
+    scores = np.concatenate([f.scores for f in frames]) if frames else np.zeros(0)
+    out = []
+    for t in range(len(CHAMFER_RULE["thresholds_m"])):
+        tp = np.concatenate([f.tp[t] for f in frames]) if frames else np.zeros(0, bool)
+        order = np.argsort(-scores, kind="stable")
+        ctp = np.cumsum(tp[order])
+        cfp = np.cumsum(~tp[order])
+        if not gts or not len(tp):
+            out.append(0.0)
+            continue
+        out.append(average_precision(ctp / gts, ctp / np.maximum(ctp + cfp, 1)))
+    return out
+
+
+def _sweep(frames: Sequence[FrameLanes]) -> dict | None:
+    if not frames or any(f.sweep is None for f in frames):
+        return None
+    total = np.sum([f.sweep for f in frames], axis=0)
+    gts = sum(f.counts["gt"] for f in frames)
+    recall = total[:, 0] / gts if gts else np.zeros(len(total))
+    precision = np.where(total[:, 2] > 0, total[:, 1] / np.maximum(total[:, 2], 1), 0.0)
+    f1 = np.where(precision + recall > 0, 2 * precision * recall / np.maximum(precision + recall, 1e-12), 0.0)
+    best = int(np.argmax(f1))
+    return {
+        "thresholds": list(SWEEP_RULE["thresholds"]),
+        "precision": [round(100 * v, 3) for v in precision],
+        "recall": [round(100 * v, 3) for v in recall],
+        "f1": [round(100 * v, 3) for v in f1],
+        "ap": round(100 * average_precision(recall, precision), 3),
+        "best_f1": round(100 * float(f1[best]), 3),
+        "best_threshold": SWEEP_RULE["thresholds"][best],
+    }
+
+
+def _group(frames: Sequence[FrameLanes]) -> dict:
+    s = {k: sum(f.counts[k] for f in frames) for k in ("gt", "pred", "found", "right", "matched", "same_id",
+                                                       "near_sum", "near_pairs", "far_sum", "far_pairs")}
+    recall, precision = _ratio(s["found"], s["gt"]), _ratio(s["right"], s["pred"])
+    f1 = _ratio(2 * precision * recall, precision + recall)
+    ap = _chamfer_ap(frames)
+    out = {
+        "f1": 100 * f1, "precision": 100 * precision, "recall": 100 * recall,
+        "lateral_near_m": _ratio(s["near_sum"], s["near_pairs"]) if s["near_pairs"] else None,
+        "lateral_far_m": _ratio(s["far_sum"], s["far_pairs"]) if s["far_pairs"] else None,
+        "id_accuracy": 100 * _ratio(s["same_id"], s["matched"]) if s["matched"] else None,
+        "chamfer_ap": 100 * float(np.mean(ap)),
+        **{f"chamfer_ap_{t}m": 100 * v for t, v in zip(CHAMFER_RULE["thresholds_m"], ap, strict=True)},
+        "gt_lanes": s["gt"], "pred_lanes": s["pred"], "matched": s["matched"],
+    }  # fmt: skip
+    sweep = _sweep(frames)
+    if sweep is not None:
+        out["ap"], out["best_f1"], out["best_threshold"] = sweep["ap"], sweep["best_f1"], sweep["best_threshold"]
+    return {k: (round(v, 4) if isinstance(v, float) else v) for k, v in out.items()}
+
+
+def aggregate_lanes(per_frame: dict[str, FrameLanes], frame_conditions: dict[str, tuple[str, ...]],
+                    station_m: float = LANE_RULE["station_m"]) -> dict:  # fmt: skip
+    """The "lanes" section of a result: {"rules", "frames", "total", "conditions": {group: ...}, "sweep"}; figures
+    in percent (lateral errors in metres; None where no pair / no match defines them)."""
+    members: dict[str, list[FrameLanes]] = {}
+    for ts, conds in frame_conditions.items():
+        if ts in per_frame:
+            for g in C.condition_groups(conds):
+                members.setdefault(g, []).append(per_frame[ts])
+    frames = list(per_frame.values())
+    out = {
+        "rules": lane_rules(station_m),
+        "frames": len(frames),
+        "total": _group(frames),
+        "conditions": {g: _group(members[g]) for g in C.CONDITION_GROUPS if g in members},
+    }
+    sweep = _sweep(frames)
+    if sweep is not None:
+        out["sweep"] = sweep
+    return out
+
