@@ -5,9 +5,10 @@ per-cell F1 (which they never change). Three named, versioned rules, recorded in
   resampled at stations x = 0, 1, ..., 46 m (``station_m``) by linear interpolation in x; a station is visible for
   a lane inside the x extent of its points with the interpolated y inside the ROI (points outside the ROI are
   dropped first; a lane with fewer than 2 points or 2 visible stations is dropped). Per (truth, prediction) pair and
-  station: both visible -> |dy|, one visible -> 1.5 m (the match distance: never a match), neither -> 0. The pair's
-  cost is the sum over stations; matches are the min-cost one-to-one assignment (scipy's linear_sum_assignment)
-  whose cost is below 1.5 m x the number of stations. A matched truth lane is found (recall) when at least 75 % of
+  station: both visible -> |dy| capped at 1.5 m, one visible -> 1.5 m (the match distance: never a match), neither
+  -> 0. The pair's cost is the sum over stations; the min-cost one-to-one assignment (scipy's linear_sum_assignment)
+  pairs the lanes, and an assigned pair is matched when at least one station both see lies within 1.5 m. A matched
+  truth lane is found (recall) when at least 75 % of
   its visible stations lie within 1.5 m; a matched prediction is right (precision) when 75 % of its own do. Counts
   are pooled over the frames of a group; F1 = 2 P R / (P + R). Lateral error: per matched pair, the mean |dy| over
   the stations both see, near (x < 20 m) and far (x >= 20 m); the group's error is the mean over pairs. Lane-id
@@ -59,7 +60,8 @@ LANE_RULE = {
     "match_m": 1.5,  # a station matches within this lateral distance
     "min_match_ratio": 0.75,  # of the lane's visible stations
     "unseen_station_cost_m": 1.5,  # a station only one of the two lanes sees (= match_m, as OpenLane)
-    "pair_max_cost": "match_m x stations",  # an assigned pair costing this or more is no match (OpenLane)
+    "station_cost_cap_m": 1.5,  # a seen station's cost is min(|dy|, this): a far lane cannot break a right pair
+    "matched_pair": "assigned, with at least one station both lanes see within match_m",
     "assignment": "min-cost one-to-one, scipy.optimize.linear_sum_assignment on the summed station distances",
     "near_m": [0.0, 20.0],
     "far_m": [20.0, C.ROI_X[1]],
@@ -155,7 +157,9 @@ def _pairs(gt: _Sampled, pred: _Sampled, stations: np.ndarray, rule: dict) -> _P
     dy = np.abs(gt.y[:, None, :] - pred.y[None, :, :])  # (g, p, S)
     both = gt.seen[:, None, :] & pred.seen[None, :, :]
     one = gt.seen[:, None, :] ^ pred.seen[None, :, :]
-    dist = np.where(both, dy, 0.0) + np.where(one, rule["unseen_station_cost_m"], 0.0)
+    # a station farther than match_m costs match_m, as one only one lane sees (klane's cap; OpenLane sums |dy|)
+    seen_cost = np.minimum(dy, rule["station_cost_cap_m"])
+    dist = np.where(both, seen_cost, 0.0) + np.where(one, rule["unseen_station_cost_m"], 0.0)
     near_station = stations < rule["near_m"][1]
     both_near, both_far = both & near_station, both & ~near_station
     return _Pairs(dist.sum(-1), np.count_nonzero(both & (dy < match_m), axis=-1),
@@ -163,7 +167,7 @@ def _pairs(gt: _Sampled, pred: _Sampled, stations: np.ndarray, rule: dict) -> _P
                   np.where(both_far, dy, 0.0).sum(-1), both_far.sum(-1))  # fmt: skip
 
 
-def _match(pairs: _Pairs, gt: _Sampled, pred: _Sampled, keep: np.ndarray, n_stations: int, rule: dict) -> dict:
+def _match(pairs: _Pairs, gt: _Sampled, pred: _Sampled, keep: np.ndarray, rule: dict) -> dict:
     """Counts of one frame for the predictions ``keep`` (indices into pred)."""
     out = {"gt": len(gt.ids), "pred": len(keep), "found": 0, "right": 0, "matched": 0, "same_id": 0,
            "near_sum": 0.0, "near_pairs": 0, "far_sum": 0.0, "far_pairs": 0}  # fmt: skip
@@ -174,10 +178,10 @@ def _match(pairs: _Pairs, gt: _Sampled, pred: _Sampled, keep: np.ndarray, n_stat
     gt_seen, pred_seen = gt.seen.sum(-1), pred.seen.sum(-1)
     for g, c in zip(rows, cols, strict=True):
         p = keep[c]
-        if not cost[g, c] < rule["match_m"] * n_stations:
+        hits = pairs.hits[g, p]
+        if not hits:  # no station in common within match_m: an assignment, not a match
             continue
         out["matched"] += 1
-        hits = pairs.hits[g, p]
         out["found"] += int(hits >= rule["min_match_ratio"] * gt_seen[g])
         out["right"] += int(hits >= rule["min_match_ratio"] * pred_seen[p])
         out["same_id"] += int(gt.ids[g] == pred.ids[p])
@@ -195,8 +199,7 @@ def match_lanes(gt_lanes: Sequence, pred_lanes: Sequence, station_m: float = LAN
     "near_pairs", "far_sum", "far_pairs"} (lanes left after the drop rule; sums of per-pair mean errors in m)."""
     stations = _stations(station_m)
     gt, pred = _sample(gt_lanes, stations), _sample(pred_lanes, stations)
-    return _match(_pairs(gt, pred, stations, LANE_RULE), gt, pred, np.arange(len(pred.ids)), len(stations),
-                  LANE_RULE)  # fmt: skip
+    return _match(_pairs(gt, pred, stations, LANE_RULE), gt, pred, np.arange(len(pred.ids)), LANE_RULE)
 
 
 # ---------------------------------------------------------------- Chamfer
@@ -270,13 +273,12 @@ def score_frame_lanes(gt_lanes: Sequence, pred_lanes: Sequence,
     stations = _stations(station_m)
     gt, pred = _sample(gt_lanes, stations), _sample(pred_lanes, stations)
     pairs = _pairs(gt, pred, stations, LANE_RULE)
-    n = len(stations)
-    counts = _match(pairs, gt, pred, np.arange(len(pred.ids)), n, LANE_RULE)
+    counts = _match(pairs, gt, pred, np.arange(len(pred.ids)), LANE_RULE)
     sweep = None
     if all(lane.score is not None for lane in pred_lanes):  # every prediction scored (none: an empty frame)
         rows = []
         for t in SWEEP_RULE["thresholds"]:
-            c = _match(pairs, gt, pred, np.flatnonzero(pred.scores >= t), n, LANE_RULE)
+            c = _match(pairs, gt, pred, np.flatnonzero(pred.scores >= t), LANE_RULE)
             rows.append((c["found"], c["right"], c["pred"]))
         sweep = np.asarray(rows, np.int64)
     cham_scores = np.asarray([1.0 if lane.score is None else lane.score for lane in pred_lanes], np.float64)
