@@ -31,7 +31,6 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.optimize import linear_sum_assignment
 
 from klane import constants as C
 
@@ -173,6 +172,8 @@ def _match(pairs: _Pairs, gt: _Sampled, pred: _Sampled, keep: np.ndarray, rule: 
            "near_sum": 0.0, "near_pairs": 0, "far_sum": 0.0, "far_pairs": 0}  # fmt: skip
     if not len(gt.ids) or not len(keep):
         return out
+    from scipy.optimize import linear_sum_assignment  # heavy import (~0.5 s); only scoring lanes needs it
+
     cost = pairs.cost[:, keep]
     rows, cols = linear_sum_assignment(cost)
     gt_seen, pred_seen = gt.seen.sum(-1), pred.seen.sum(-1)
