@@ -130,4 +130,5 @@ def test_train_without_out_then_eval_and_infer_in_bf16_with_relative_paths(fresh
     pcd = str(min(Path("kl").glob("train/*/pc/*.pcd")))
     assert main(["infer", "--ckpt", ckpt, pcd, "--out", "out/lanes.json", "--precision", "bf16",
                  "--device", "cpu"]) == 0  # fmt: skip
-    assert json.loads(Path("out/lanes.json").read_text())["frames"][0]["pcd"] == pcd
+    frames = json.loads(Path("out/lanes.json").read_text())["frames"]
+    assert frames[Path(pcd).stem.removeprefix("pc_")]["pcd"] == pcd

@@ -78,12 +78,13 @@ def test_cli_infer_gives_polylines(trained, tmp_path):
     out = tmp_path / "lanes.json"
     assert cli.main(["infer", "--ckpt", str(run / "last.pt"), *pcds, "--out", str(out), "--device", "cpu"]) == 0
     data = json.loads(out.read_text())
-    assert data["units"] == "m" and [f["pcd"] for f in data["frames"]] == pcds
-    for frame in data["frames"]:
-        for lane_id, pts in frame["lanes"].items():
-            pts = np.asarray(pts)
-            assert 0 <= int(lane_id) <= 5 and pts.shape[1] == 2
-            assert np.all(np.diff(pts[:, 0]) >= 0), "ordered by x"
+    assert data["units"] == "m" and [f["pcd"] for f in data["frames"].values()] == pcds
+    assert list(data["frames"]) == [Path(p).stem.removeprefix("pc_") for p in pcds]  # keyed by frame
+    for frame in data["frames"].values():
+        for lane in frame["lanes"]:
+            pts = np.asarray(lane["points"])
+            assert 0 <= lane["id"] <= 5 and pts.shape[1] == 2 and 0.5 < lane["score"] <= 1
+            assert np.all(np.diff(pts[:, 0]) > 0), "ordered along the lane"
     assert cli.main(["infer", "--ckpt", str(run / "last.pt"), str(tmp_path / "nope.pcd")]) == 2
 
 
@@ -155,4 +156,4 @@ def test_infer_precision_is_refused_when_unknown(trained, tmp_path, capsys):
     assert exit_.value.code == 2 and "--precision" in capsys.readouterr().err
     assert cli.main(["infer", "--ckpt", str(run / "last.pt"), pcd, "--precision", "bf16", "--device", "cpu",
                      "--out", str(tmp_path / "l.json")]) == 0  # fmt: skip
-    assert json.loads((tmp_path / "l.json").read_text())["frames"][0]["pcd"] == pcd
+    assert next(iter(json.loads((tmp_path / "l.json").read_text())["frames"].values()))["pcd"] == pcd
