@@ -42,7 +42,7 @@ def test_heuristic_lanes_are_runs_along_the_lane_keyed_by_frame(tree):
     assert lanes, "the painted clouds have lanes"
     for lane in lanes:
         pts = np.asarray(lane["points"])
-        assert 0 <= lane["id"] <= 5 and 0.5 < lane["score"] <= 1 and np.all(np.diff(pts[:, 0]) > 0)
+        assert 0 <= lane["id"] <= 5 and 0.5 <= lane["score"] <= 1 and np.all(np.diff(pts[:, 0]) > 0)
         assert np.all(np.abs(np.diff(pts[:, 1])) < 1.0), "no zig-zag between lines: neighbouring rows only"
 
 

@@ -83,7 +83,7 @@ def test_cli_infer_gives_polylines(trained, tmp_path):
     for frame in data["frames"].values():
         for lane in frame["lanes"]:
             pts = np.asarray(lane["points"])
-            assert 0 <= lane["id"] <= 5 and pts.shape[1] == 2 and 0.5 < lane["score"] <= 1
+            assert 0 <= lane["id"] <= 5 and pts.shape[1] == 2 and 0.5 <= lane["score"] <= 1  # conf > 0.5, rounded
             assert np.all(np.diff(pts[:, 0]) > 0), "ordered along the lane"
     assert cli.main(["infer", "--ckpt", str(run / "last.pt"), str(tmp_path / "nope.pcd")]) == 2
 

@@ -222,11 +222,22 @@ def chamfer_distance(a, b, samples: int = CHAMFER_RULE["samples"]) -> float:
     return float((d.min(1).mean() + d.min(0).mean()) / 2)
 
 
-def _chamfer_matrix(gt_lanes: Sequence, pred_lanes: Sequence, samples: int) -> np.ndarray:
-    g = np.stack([_along(lane.points, samples) for lane in gt_lanes]) if gt_lanes else np.zeros((0, samples, 2))
-    p = np.stack([_along(lane.points, samples) for lane in pred_lanes]) if pred_lanes else np.zeros((0, samples, 2))
-    d = np.hypot(p[:, None, :, None, 0] - g[None, :, None, :, 0], p[:, None, :, None, 1] - g[None, :, None, :, 1])
-    return (d.min(3).mean(2) + d.min(2).mean(2)) / 2  # (pred, gt)
+def _chamfer_matrix(gt_lanes: Sequence, pred_lanes: Sequence, samples: int, beyond: float) -> np.ndarray:
+    """(pred, gt) Chamfer distances; inf for a pair whose bounding boxes lie more than ``beyond`` apart (every point
+    pair is farther, so is their Chamfer distance: such a pair is no true positive at any threshold up to it)."""
+    g = [_along(lane.points, samples) for lane in gt_lanes]
+    p = [_along(lane.points, samples) for lane in pred_lanes]
+    out = np.full((len(p), len(g)), np.inf)
+    if not g or not p:
+        return out
+    g_lo, g_hi = np.array([a.min(0) for a in g]), np.array([a.max(0) for a in g])
+    for i, a in enumerate(p):
+        gap = np.maximum(0.0, np.maximum(g_lo - a.max(0), a.min(0) - g_hi))  # (gt, 2) per-axis box gaps
+        for j in np.flatnonzero(np.hypot(gap[:, 0], gap[:, 1]) <= beyond):
+            b = g[j]
+            d2 = (a[:, None, 0] - b[None, :, 0]) ** 2 + (a[:, None, 1] - b[None, :, 1]) ** 2
+            out[i, j] = (np.sqrt(d2.min(1)).mean() + np.sqrt(d2.min(0)).mean()) / 2
+    return out
 
 
 def _chamfer_tp(cd: np.ndarray, scores: np.ndarray, thresholds: Sequence[float]) -> np.ndarray:
@@ -235,7 +246,7 @@ def _chamfer_tp(cd: np.ndarray, scores: np.ndarray, thresholds: Sequence[float])
     tp = np.zeros((len(thresholds), len(scores)), bool)
     if not cd.shape[1]:
         return tp
-    nearest, best = cd.argmin(1), cd.min(1)
+    nearest, best = cd.argmin(1), cd.min(1)  # an all-inf row: best inf, never a true positive
     for t, thr in enumerate(thresholds):
         taken = np.zeros(cd.shape[1], bool)
         for i in order:
@@ -277,13 +288,17 @@ def score_frame_lanes(gt_lanes: Sequence, pred_lanes: Sequence,
     counts = _match(pairs, gt, pred, np.arange(len(pred.ids)), LANE_RULE)
     sweep = None
     if all(lane.score is not None for lane in pred_lanes):  # every prediction scored (none: an empty frame)
-        rows = []
+        rows, seen = [], {}
         for t in SWEEP_RULE["thresholds"]:
-            c = _match(pairs, gt, pred, np.flatnonzero(pred.scores >= t), LANE_RULE)
-            rows.append((c["found"], c["right"], c["pred"]))
+            keep = np.flatnonzero(pred.scores >= t)
+            key = keep.tobytes()  # thresholds keeping the same lanes give the same counts
+            if key not in seen:
+                c = _match(pairs, gt, pred, keep, LANE_RULE)
+                seen[key] = (c["found"], c["right"], c["pred"])
+            rows.append(seen[key])
         sweep = np.asarray(rows, np.int64)
     cham_scores = np.asarray([1.0 if lane.score is None else lane.score for lane in pred_lanes], np.float64)
-    cd = _chamfer_matrix(gt_lanes, pred_lanes, CHAMFER_RULE["samples"])
+    cd = _chamfer_matrix(gt_lanes, pred_lanes, CHAMFER_RULE["samples"], max(CHAMFER_RULE["thresholds_m"]))
     tp = _chamfer_tp(cd, cham_scores, CHAMFER_RULE["thresholds_m"])
     return FrameLanes(counts, sweep, cham_scores, tp, len(gt_lanes))
 
@@ -308,7 +323,8 @@ def _chamfer_ap(frames: Sequence[FrameLanes]) -> list[float]:
     return out
 
 
-def _sweep(frames: Sequence[FrameLanes]) -> dict | None:
+def _sweep(frames: Sequence[FrameLanes], curve: bool = True) -> dict | None:
+    """The score sweep of a group (percent): AP, best F1 and its threshold, and with ``curve`` the PR curve."""
     if not frames or any(f.sweep is None for f in frames):
         return None
     total = np.sum([f.sweep for f in frames], axis=0)
@@ -317,15 +333,15 @@ def _sweep(frames: Sequence[FrameLanes]) -> dict | None:
     precision = np.where(total[:, 2] > 0, total[:, 1] / np.maximum(total[:, 2], 1), 0.0)
     f1 = np.where(precision + recall > 0, 2 * precision * recall / np.maximum(precision + recall, 1e-12), 0.0)
     best = int(np.argmax(f1))
-    return {
-        "thresholds": list(SWEEP_RULE["thresholds"]),
-        "precision": [round(100 * v, 3) for v in precision],
-        "recall": [round(100 * v, 3) for v in recall],
-        "f1": [round(100 * v, 3) for v in f1],
+    out = {
         "ap": round(100 * average_precision(recall, precision), 3),
         "best_f1": round(100 * float(f1[best]), 3),
         "best_threshold": SWEEP_RULE["thresholds"][best],
     }
+    if curve:
+        out = {"thresholds": list(SWEEP_RULE["thresholds"]), "precision": np.round(100 * precision, 3).tolist(),
+               "recall": np.round(100 * recall, 3).tolist(), "f1": np.round(100 * f1, 3).tolist(), **out}
+    return out
 
 
 def _group(frames: Sequence[FrameLanes]) -> dict:
@@ -343,7 +359,7 @@ def _group(frames: Sequence[FrameLanes]) -> dict:
         **{f"chamfer_ap_{t}m": 100 * v for t, v in zip(CHAMFER_RULE["thresholds_m"], ap, strict=True)},
         "gt_lanes": s["gt"], "pred_lanes": s["pred"], "matched": s["matched"],
     }  # fmt: skip
-    sweep = _sweep(frames)
+    sweep = _sweep(frames, curve=False)
     if sweep is not None:
         out["ap"], out["best_f1"], out["best_threshold"] = sweep["ap"], sweep["best_f1"], sweep["best_threshold"]
     return {k: (round(v, 4) if isinstance(v, float) else v) for k, v in out.items()}

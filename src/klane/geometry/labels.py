@@ -334,11 +334,13 @@ def grid_to_polylines(grid: np.ndarray) -> dict[int, np.ndarray]:
     A valid label has one cell per lane and row, so its polylines are exactly the cell centres.
     """
     grid = grid_of(grid)
+    rows, cols = np.nonzero(grid != C.BACKGROUND)  # one pass over the grid, then per lane id
+    ids = grid[rows, cols]
     out = {}
     for k in range(C.NUM_LANES):
-        rows, cols = np.nonzero(grid == k)
-        if len(rows):
-            out[k] = _row_centres(rows, cols)
+        mine = ids == k
+        if mine.any():
+            out[k] = _row_centres(rows[mine], cols[mine])
     return out
 
 

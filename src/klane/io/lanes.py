@@ -109,7 +109,7 @@ def lanes_to_json(lanes: list[Lane], digits: int = 3) -> dict:
     for lane in lanes:
         item = {"id": int(lane.id), "points": np.round(np.asarray(lane.points, np.float64), digits).tolist()}
         if lane.score is not None:
-            item["score"] = round(float(lane.score), 4)
+            item["score"] = round(float(lane.score), 6)
         out.append(item)
     return {"lanes": out}
 

@@ -1,0 +1,99 @@
+"""Lanes in metres: their cost beside the per-cell F1, and the figures of a prediction folder.
+
+    python bench/bench_lane_metrics.py --data-root KLane --pred-dir pred-heuristic [--repeat 3]
+
+On the labelled frames of a split (test by default) that have a prediction, prints:
+1. time per frame, in memory (labels and predictions read once beforehand): the per-cell scores of one frame
+   (klane.eval.evaluate.score_frame: every metric of the table) against the lane figures of the same frame (lanes
+   from label and prediction, OpenLane-style matching, the score sweep, Chamfer AP), best of ``--repeat``;
+2. the whole ``klane evaluate`` path (reading the files, scoring, aggregating) with and without the lane figures,
+   and their ratio (the issue's goal: at most 2x the per-cell evaluation);
+3. the lane figures of the predictions (total): lane F1, precision, recall, lateral error near and far, lane-id
+   accuracy, Chamfer AP, sweep AP; and the per-cell conf/cls F1 they sit beside.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import time
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+
+def _best(fn, repeat: int) -> float:
+    best = float("inf")
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        fn()
+        best = min(best, time.perf_counter() - t0)
+    return best
+
+
+def main() -> None:
+    from klane.eval.evaluate import evaluate, score_frame
+    from klane.eval.lanes import score_frame_lanes
+    from klane.io import DatasetIndex, label_lanes, prediction_lanes, read_label, read_prediction
+
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--data-root", required=True)
+    ap.add_argument("--pred-dir", required=True)
+    ap.add_argument("--split", default="test")
+    ap.add_argument("--repeat", type=int, default=3)
+    args = ap.parse_args()
+    index = DatasetIndex(args.data_root)
+    records = [r for r in index.split(args.split)
+               if "label" in r.paths and os.path.isfile(os.path.join(args.pred_dir, f"{r.ts}.npz"))]  # fmt: skip
+    if not records:
+        raise SystemExit(f"{args.pred_dir}: no <ts>.npz for the {args.split} frames of {args.data_root}")
+    frames = [(read_label(r.paths["label"]), read_prediction(os.path.join(args.pred_dir, f"{r.ts}.npz")))
+              for r in records]  # fmt: skip
+    score_frame_lanes(label_lanes(frames[0][0]), prediction_lanes(frames[0][1]))  # imports scipy.optimize once
+
+    def cells():
+        for label, pred in frames:
+            score_frame(label, pred)
+
+    def lanes():
+        for label, pred in frames:
+            score_frame_lanes(label_lanes(label), prediction_lanes(pred))
+
+    n = len(frames)
+    cell_s, lane_s = _best(cells, args.repeat) / n, _best(lanes, args.repeat) / n
+    print(f"{n} {args.split} frames of {args.data_root} with predictions in {args.pred_dir}")
+    print("| in memory, per frame | ms |")
+    print("|---|---|")
+    print(f"| per-cell scores (every metric of the table) | {1e3 * cell_s:.2f} |")
+    print(f"| lane figures (lanes, matching, sweep, Chamfer) | {1e3 * lane_s:.2f} |")
+    print(f"| ratio lanes / per-cell | {lane_s / cell_s:.2f}x |")
+
+    allow = len(records) < len(index.split(args.split))
+    plain = _best(lambda: evaluate(index, args.pred_dir, args.split, allow_missing=allow), args.repeat)
+    both = _best(lambda: evaluate(index, args.pred_dir, args.split, allow_missing=allow, lanes=True), args.repeat)
+    print()
+    print("| klane evaluate path (read, score, aggregate), per frame | ms |")
+    print("|---|---|")
+    print(f"| per-cell only (--no-lanes) | {1e3 * plain / n:.2f} |")
+    print(f"| per-cell and lane figures (default) | {1e3 * both / n:.2f} |")
+    print(f"| ratio (goal <= 2x) | {both / plain:.2f}x |")
+    print(f"| a 7,695-frame test split at this rate | {7695 * both / n:.0f} s (per-cell only {7695 * plain / n:.0f} s) |")
+
+    result = evaluate(index, args.pred_dir, args.split, allow_missing=allow, lanes=True)
+    t = result.lanes["total"]
+
+    def fmt(v, unit=""):
+        return "-" if v is None else f"{v:.{2 if unit == 'm' else 1}f}{unit}"
+
+    print()
+    print("| conf/cls F1 | lane F1 | precision | recall | lateral near | lateral far | lane-id acc. | Chamfer AP | "
+          "sweep AP |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    print(f"| {result.total['conf']:.1f}/{result.total['cls']:.1f} | {fmt(t['f1'])} | {fmt(t['precision'])} | "
+          f"{fmt(t['recall'])} | {fmt(t['lateral_near_m'], ' m')} | {fmt(t['lateral_far_m'], ' m')} | "
+          f"{fmt(t['id_accuracy'])} | {fmt(t['chamfer_ap'])} | {fmt(t.get('ap'))} |")
+    print(f"({t['gt_lanes']} truth lanes, {t['pred_lanes']} predicted, {t['matched']} matched; Chamfer AP at "
+          f"0.5/1.0/1.5 m: {t['chamfer_ap_0.5m']:.1f}/{t['chamfer_ap_1.0m']:.1f}/{t['chamfer_ap_1.5m']:.1f})")
+
+
+if __name__ == "__main__":
+    main()
