@@ -24,7 +24,7 @@ from klane.data import collate
 from klane.engine.predictor import NetworkPredictor, Predictor
 from klane.errors import InputError
 from klane.eval.evaluate import EvalResult, score_frames
-from klane.eval.tables import render_table
+from klane.eval.tables import render_lanes_table, render_table
 from klane.io import DatasetIndex, FrameRecord, read_label
 from klane.io.lanes import LANES_FORMAT, LANES_FORMAT_VERSION, frame_name, lanes_to_json, prediction_runs
 from klane.io.prediction import lane_cells, write_prediction
@@ -165,7 +165,7 @@ def run_split(predictor: Predictor, index: DatasetIndex, split: str = "test", ou
             predicted.append(record.ts)
             if score:
                 items.append((record, read_label(record.paths["label"]), pred))
-    result = score_frames(items) if score else None
+    result = score_frames(items, lanes=True) if score else None  # the lane figures too (metrics.json "lanes")
     return SplitRun(predicted, skipped, seconds, result)
 
 
@@ -223,6 +223,8 @@ def predict(model_or_predictor, index: DatasetIndex | str | os.PathLike, split: 
     data["fps"] = result.fps
     data["gflops"] = None if gflops is None else round(gflops, 3)
     table = render_table(result, name=predictor.name)
+    if result.lanes is not None:
+        table += "\n\nLanes in metres (docs/benchmark.md):\n" + render_lanes_table(result.lanes, name=predictor.name)
     return EvalReport(result, data, table, run.fps, gflops, len(run.predicted), Path(out_dir) if out_dir else None)
 
 
