@@ -3,9 +3,9 @@
     python bench/bench_lane_metrics.py --data-root KLane --pred-dir pred-heuristic [--repeat 3]
 
 On the labelled frames of a split (test by default) that have a prediction, prints:
-1. time per frame, in memory (labels and predictions read once beforehand): the per-cell scores of one frame
+1. CPU time per frame (process time, best of ``--repeat``: steady on a shared machine), in memory (labels and predictions read once beforehand): the per-cell scores of one frame
    (klane.eval.evaluate.score_frame: every metric of the table) against the lane figures of the same frame (lanes
-   from label and prediction, OpenLane-style matching, the score sweep, Chamfer AP), best of ``--repeat``;
+   from label and prediction, OpenLane-style matching, the score sweep, Chamfer AP);
 2. the whole ``klane evaluate`` path (reading the files, scoring, aggregating) with and without the lane figures,
    and their ratio (the issue's goal: at most 2x the per-cell evaluation);
 3. the lane figures of the predictions (total): lane F1, precision, recall, lateral error near and far, lane-id
@@ -24,9 +24,9 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 def _best(fn, repeat: int) -> float:
     best = float("inf")
     for _ in range(repeat):
-        t0 = time.perf_counter()
+        t0 = time.process_time()  # CPU time: the figures hold on a shared, busy machine
         fn()
-        best = min(best, time.perf_counter() - t0)
+        best = min(best, time.process_time() - t0)
     return best
 
 
@@ -82,7 +82,7 @@ def main() -> None:
     t = result.lanes["total"]
 
     def fmt(v, unit=""):
-        return "-" if v is None else f"{v:.{2 if unit == 'm' else 1}f}{unit}"
+        return "-" if v is None else f"{v:.{2 if unit.strip() == 'm' else 1}f}{unit}"
 
     print()
     print("| conf/cls F1 | lane F1 | precision | recall | lateral near | lateral far | lane-id acc. | Chamfer AP | "

@@ -254,3 +254,21 @@ def test_no_sweep_without_scores():
     gt = [straight(1.8)]
     r = aggregate_lanes({"f": score_frame_lanes(gt, gt)}, {"f": ()})
     assert "sweep" not in r and "ap" not in r["total"]
+
+
+def test_the_chamfer_shortcut_skips_only_pairs_beyond_every_threshold(rng):
+    """_chamfer_matrix leaves out pairs whose boxes are far apart: each kept entry equals chamfer_distance, each
+    left-out one is truly beyond the largest threshold."""
+    from klane.eval.lanes import _chamfer_matrix
+
+    for _ in range(20):
+        gt = [_random_lane(rng) for _ in range(4)]
+        pred = [shifted(lane, rng.normal(0, 1.0)) for lane in gt] + [_random_lane(rng)]
+        cd = _chamfer_matrix(gt, pred, 100, 1.5)
+        for i, p in enumerate(pred):
+            for j, g in enumerate(gt):
+                exact = chamfer_distance(g.points, p.points)
+                if np.isfinite(cd[i, j]):
+                    assert cd[i, j] == pytest.approx(exact, abs=1e-5)
+                else:
+                    assert exact > 1.5

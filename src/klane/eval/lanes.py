@@ -109,8 +109,11 @@ def resample_lane(points, stations: np.ndarray) -> tuple[np.ndarray, np.ndarray]
     xy = xy[inside]
     if len(xy) < 2:
         return None
-    xs, inverse = np.unique(xy[:, 0], return_inverse=True)  # sorted in x; points at one x: their mean y
-    ys = np.bincount(inverse, weights=xy[:, 1]) / np.bincount(inverse)
+    if np.all(xy[1:, 0] > xy[:-1, 0]):  # already strictly ascending in x (lanes of a grid): as they are
+        xs, ys = xy[:, 0], xy[:, 1]
+    else:  # sorted in x; points at one x: their mean y
+        xs, inverse = np.unique(xy[:, 0], return_inverse=True)
+        ys = np.bincount(inverse, weights=xy[:, 1]) / np.bincount(inverse)
     y = np.interp(stations, xs, ys)
     seen = (stations >= xs[0]) & (stations <= xs[-1]) & (y >= C.ROI_Y[0]) & (y <= C.ROI_Y[1])
     if np.count_nonzero(seen) < 2:
@@ -225,18 +228,21 @@ def chamfer_distance(a, b, samples: int = CHAMFER_RULE["samples"]) -> float:
 def _chamfer_matrix(gt_lanes: Sequence, pred_lanes: Sequence, samples: int, beyond: float) -> np.ndarray:
     """(pred, gt) Chamfer distances; inf for a pair whose bounding boxes lie more than ``beyond`` apart (every point
     pair is farther, so is their Chamfer distance: such a pair is no true positive at any threshold up to it)."""
-    g = [_along(lane.points, samples) for lane in gt_lanes]
-    p = [_along(lane.points, samples) for lane in pred_lanes]
-    out = np.full((len(p), len(g)), np.inf)
-    if not g or not p:
+    out = np.full((len(pred_lanes), len(gt_lanes)), np.inf)
+    if not len(gt_lanes) or not len(pred_lanes):
         return out
-    g_lo, g_hi = np.array([a.min(0) for a in g]), np.array([a.max(0) for a in g])
-    for i, a in enumerate(p):
-        gap = np.maximum(0.0, np.maximum(g_lo - a.max(0), a.min(0) - g_hi))  # (gt, 2) per-axis box gaps
-        for j in np.flatnonzero(np.hypot(gap[:, 0], gap[:, 1]) <= beyond):
-            b = g[j]
-            d2 = (a[:, None, 0] - b[None, :, 0]) ** 2 + (a[:, None, 1] - b[None, :, 1]) ** 2
-            out[i, j] = (np.sqrt(d2.min(1)).mean() + np.sqrt(d2.min(0)).mean()) / 2
+    g = np.stack([_along(lane.points, samples) for lane in gt_lanes]).astype(np.float32)  # half the memory traffic
+    p = np.stack([_along(lane.points, samples) for lane in pred_lanes]).astype(np.float32)
+    g_lo, g_hi, p_lo, p_hi = g.min(1), g.max(1), p.min(1), p.max(1)
+    gap = np.maximum(0.0, np.maximum(g_lo[None] - p_hi[:, None], p_lo[:, None] - g_hi[None]))  # (pred, gt, 2)
+    near = np.hypot(gap[..., 0], gap[..., 1]) <= beyond
+    i, j = np.nonzero(near)
+    if len(i):
+        a, b = p[i], g[j]  # (pairs, samples, 2) each
+        dx = a[:, :, None, 0] - b[:, None, :, 0]
+        dy = a[:, :, None, 1] - b[:, None, :, 1]
+        d2 = dx * dx + dy * dy  # (pairs, samples a, samples b)
+        out[i, j] = (np.sqrt(d2.min(2)).mean(1, dtype=np.float64) + np.sqrt(d2.min(1)).mean(1, dtype=np.float64)) / 2
     return out
 
 

@@ -334,13 +334,17 @@ def grid_to_polylines(grid: np.ndarray) -> dict[int, np.ndarray]:
     A valid label has one cell per lane and row, so its polylines are exactly the cell centres.
     """
     grid = grid_of(grid)
-    rows, cols = np.nonzero(grid != C.BACKGROUND)  # one pass over the grid, then per lane id
-    ids = grid[rows, cols]
+    rows, cols = np.nonzero((grid != C.BACKGROUND) & (grid < C.NUM_LANES))  # one pass over the grid
+    ids = grid[rows, cols].astype(np.int64)
+    # (lane, row) groups in one np.unique, ordered by lane then row: the mean column of each lane's cells per row
+    keys, inverse = np.unique(ids * C.GRID_ROWS + rows, return_inverse=True)
+    mean_col = np.bincount(inverse, weights=cols) / np.bincount(inverse)
+    lane_of, row_of = keys // C.GRID_ROWS, keys % C.GRID_ROWS
+    x, y = cell_center_xy(row_of, mean_col)
     out = {}
-    for k in range(C.NUM_LANES):
-        mine = ids == k
-        if mine.any():
-            out[k] = _row_centres(rows[mine], cols[mine])
+    for k in np.unique(lane_of).tolist():
+        mine = np.flatnonzero(lane_of == k)[::-1]  # rows descending: x ascending
+        out[int(k)] = np.stack([np.atleast_1d(x)[mine], np.atleast_1d(y)[mine]], axis=1)
     return out
 
 
