@@ -59,7 +59,7 @@ def frame_name(path: str | os.PathLike) -> str:
     return stem[3:] if stem.startswith("pc_") and len(stem) > 3 else stem
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)  # points are arrays: compare lanes by their fields, not with ==
 class Lane:
     """One lane: ``id`` 0..5, ``points`` (N, 2) float64 x, y in metres ordered along the lane, ``score`` or None."""
 
