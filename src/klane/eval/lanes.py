@@ -8,9 +8,8 @@ per-cell F1 (which they never change). Three named, versioned rules, recorded in
   station: both visible -> |dy| capped at 1.5 m, one visible -> 1.5 m (the match distance: never a match), neither
   -> 0. The pair's cost is the sum over stations; the min-cost one-to-one assignment (scipy's linear_sum_assignment)
   pairs the lanes, and an assigned pair is matched when at least one station both see lies within 1.5 m. A matched
-  truth lane is found (recall) when at least 75 % of
-  its visible stations lie within 1.5 m; a matched prediction is right (precision) when 75 % of its own do. Counts
-  are pooled over the frames of a group; F1 = 2 P R / (P + R). Lateral error: per matched pair, the mean |dy| over
+  truth lane is found (recall) when at least 75 % of its visible stations lie within 1.5 m; a matched prediction is
+  right (precision) when 75 % of its own do. Counts are pooled over the frames of a group; F1 = 2 P R / (P + R). Lateral error: per matched pair, the mean |dy| over
   the stations both see, near (x < 20 m) and far (x >= 20 m); the group's error is the mean over pairs. Lane-id
   accuracy: matched pairs with the same lane id.
 - ``SWEEP_RULE``: where every prediction has a score, the same matching with only the predictions scoring at least
