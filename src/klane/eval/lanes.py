@@ -217,6 +217,24 @@ def _along(points, samples: int) -> np.ndarray:
     return np.stack([np.interp(at, s, xy[:, 0]), np.interp(at, s, xy[:, 1])], axis=1)
 
 
+def _along_many(lanes: Sequence, samples: int) -> np.ndarray:
+    """(lanes, samples, 2): ``_along`` of every lane in one pass (the lanes joined, each shifted to its own stretch
+    of one arc-length axis)."""
+    pts = [np.asarray(lane.points, dtype=np.float64).reshape(-1, 2) for lane in lanes]
+    counts = np.array([len(v) for v in pts])
+    xy = np.concatenate(pts)
+    lane = np.repeat(np.arange(len(pts)), counts)
+    seg = np.hypot(*np.diff(xy, axis=0).T)
+    seg[lane[1:] != lane[:-1]] = 0.0  # no length between one lane's end and the next one's start
+    s = np.concatenate([[0.0], np.cumsum(seg)])
+    starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    base, length = s[starts], s[starts + counts - 1] - s[starts]
+    offset = (s[-1] + 1.0) * np.arange(len(pts))  # lane k's stretch starts beyond every earlier one
+    key = s + offset[lane]
+    at = (base + offset)[:, None] + length[:, None] * np.linspace(0.0, 1.0, samples)[None, :]
+    return np.stack([np.interp(at, key, xy[:, 0]), np.interp(at, key, xy[:, 1])], axis=-1)
+
+
 def chamfer_distance(a, b, samples: int = CHAMFER_RULE["samples"]) -> float:
     """Chamfer distance of two polylines (``CHAMFER_RULE``), metres."""
     pa, pb = _along(a, samples), _along(b, samples)
@@ -230,17 +248,20 @@ def _chamfer_matrix(gt_lanes: Sequence, pred_lanes: Sequence, samples: int, beyo
     out = np.full((len(pred_lanes), len(gt_lanes)), np.inf)
     if not len(gt_lanes) or not len(pred_lanes):
         return out
-    g = np.stack([_along(lane.points, samples) for lane in gt_lanes]).astype(np.float32)  # half the memory traffic
-    p = np.stack([_along(lane.points, samples) for lane in pred_lanes]).astype(np.float32)
+    g = _along_many(gt_lanes, samples).astype(np.float32)  # float32: half the memory traffic
+    p = _along_many(pred_lanes, samples).astype(np.float32)
     g_lo, g_hi, p_lo, p_hi = g.min(1), g.max(1), p.min(1), p.max(1)
     gap = np.maximum(0.0, np.maximum(g_lo[None] - p_hi[:, None], p_lo[:, None] - g_hi[None]))  # (pred, gt, 2)
     near = np.hypot(gap[..., 0], gap[..., 1]) <= beyond
     i, j = np.nonzero(near)
     if len(i):
-        a, b = p[i], g[j]  # (pairs, samples, 2) each
-        dx = a[:, :, None, 0] - b[:, None, :, 0]
-        dy = a[:, :, None, 1] - b[:, None, :, 1]
-        d2 = dx * dx + dy * dy  # (pairs, samples a, samples b)
+        px, py = np.ascontiguousarray(p[i, :, 0]), np.ascontiguousarray(p[i, :, 1])  # (pairs, samples) each
+        gx, gy = np.ascontiguousarray(g[j, :, 0]), np.ascontiguousarray(g[j, :, 1])
+        dx = px[:, :, None] - gx[:, None, :]
+        dy = py[:, :, None] - gy[:, None, :]
+        dx *= dx
+        dy *= dy
+        d2 = dx + dy  # (pairs, samples a, samples b)
         out[i, j] = (np.sqrt(d2.min(2)).mean(1, dtype=np.float64) + np.sqrt(d2.min(1)).mean(1, dtype=np.float64)) / 2
     return out
 
