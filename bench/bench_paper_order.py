@@ -36,9 +36,9 @@ def _configs(data_root: str, epochs: int | None):
 
 
 def _score_network(run_dir: Path, data_root: str, out: Path, cfg) -> dict:
-    from klane.engine.predict import predict
     from klane.io import DatasetIndex
     from klane.models import load_checkpoint
+    from klane.predict.network import predict
 
     ckpt = run_dir / "best.pt" if (run_dir / "best.pt").exists() else run_dir / "last.pt"
     model, _ = load_checkpoint(ckpt)
@@ -56,10 +56,10 @@ def main() -> None:
     ap.add_argument("--epochs", type=int, help="override the demo preset's epochs for both networks")
     args = ap.parse_args()
 
-    from klane.engine.predict import predict
-    from klane.engine.predictor import HeuristicPredictor
     from klane.eval.tables import render_table
     from klane.io import DatasetIndex
+    from klane.predict.network import predict
+    from klane.predict.predictor import HeuristicPredictor
     from klane.train import train
 
     out = Path(args.out)

@@ -33,8 +33,8 @@ from bench_loader import measure
 
 from klane.cli import main as klane_main
 from klane.config import apply_overrides, load_preset
-from klane.engine.predictor import NetworkPredictor
 from klane.eval.evaluate import score_frames
+from klane.inference import inference_net
 from klane.io import DatasetIndex, read_label
 from klane.io.prediction import lane_ids
 from klane.models import build, dummy_batch, load_checkpoint
@@ -48,8 +48,8 @@ from klane.models.runtime import (
     set_tf32,
     to_channels_last,
 )
+from klane.predict.network import NetworkPredictor
 from klane.train import train
-from klane.train.validate import inference_net
 
 
 def _sync(device: torch.device) -> None:

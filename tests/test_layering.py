@@ -26,12 +26,15 @@ LAYERS = [
     ("bag", ["klane.bag"]),
     ("measure", ["klane.measure"]),
     ("data", ["klane.data"]),
-    ("models", ["klane.models"]),
+    ("models", ["klane.models", "klane.explain.capture", "klane.export", "klane.export.onnx"]),
     ("eval", ["klane.eval"]),
     ("heuristic", ["klane.heuristic"]),
+    ("predict", ["klane.predict", "klane.predict.predictor", "klane.predict.split"]),
+    ("inference", ["klane.inference"]),
     ("train", ["klane.train"]),
-    ("vis", ["klane.vis"]),
-    ("engine", ["klane.engine"]),
+    ("vis", ["klane.vis", "klane.explain", "klane.explain.pictures"]),
+    ("network", ["klane.predict.network", "klane.explain.frame", "klane.export.checked"]),
+    ("demo", ["klane.demo"]),
     ("app", ["klane.app"]),
     ("commands", ["klane.commands"]),
     ("cli", ["klane.cli", "klane.__main__"]),
@@ -40,8 +43,8 @@ ROOT = "klane"
 # Public names users import (style.md); inside klane every import names the implementing module instead.
 SHIMS = {"klane.bev", "klane.labels", "klane.metrics", "klane.compat"}
 # Layers that must not import torch, and so never a torch layer, not even inside a function.
-TORCH_FREE_LAYERS = {"base", "geometry", "io", "sim", "bag", "measure", "eval", "heuristic", "vis"}
-TORCH_LAYERS = {"data", "models", "train", "engine"}
+TORCH_FREE_LAYERS = {"base", "geometry", "io", "sim", "bag", "measure", "eval", "heuristic", "predict", "vis"}
+TORCH_LAYERS = {"data", "models", "inference", "train", "network", "demo"}
 # Imports the layer order alone would allow but style.md forbids.
 FORBIDDEN = [("models", "io"), ("models", "data"), ("models", "sim"), ("app", "train"), ("eval", "heuristic")]
 RANK = {layer: i for i, (layer, _) in enumerate(LAYERS)}
@@ -118,6 +121,37 @@ def upward_imports(edges) -> list[str]:
     return wrong
 
 
+def reaches(mods: dict[str, Path], edges) -> list[str]:
+    """Imports each allowed on its own that together bring in a layer FORBIDDEN to the importer: a module whose
+    import closure (every klane module it imports, directly or through others, top level or inside a function)
+    holds one, named with the shortest chain. A direct forbidden import is upward_imports'."""
+    graph: dict[str, set[str]] = {}
+    for src, dst, _, _ in edges:
+        if dst in mods and dst != src and src not in SHIMS and dst not in SHIMS:
+            graph.setdefault(src, set()).add(dst)
+    wrong = []
+    for start in mods:
+        banned = {b for a, b in FORBIDDEN if a == layer_of(start)}
+        parent: dict[str, str | None] = {start: None}
+        queue = [start]
+        while banned and queue:
+            v = queue.pop(0)
+            for w in sorted(graph.get(v, ())):
+                if w in parent:
+                    continue
+                parent[w] = v
+                if layer_of(w) not in banned:
+                    queue.append(w)
+                elif v != start:
+                    chain = [w]
+                    while chain[-1] != start:
+                        chain.append(parent[chain[-1]])
+                    wrong.append(f"{start} ({layer_of(start)}) reaches {w} ({layer_of(w)}): {' -> '.join(chain[::-1])}")
+                    banned = set()
+                    break
+    return wrong
+
+
 def shim_imports(edges) -> list[str]:
     return [f"{src}:{line} imports {dst}" for src, dst, _, line in edges if dst in SHIMS and src not in SHIMS]
 
@@ -170,6 +204,10 @@ def test_imports_point_downward():
     assert upward_imports(EDGES) == []
 
 
+def test_no_forbidden_layer_in_an_import_closure():
+    assert reaches(MODS, EDGES) == []
+
+
 def test_no_internal_import_through_a_public_shim():
     assert shim_imports(EDGES) == []
 
@@ -182,8 +220,10 @@ PLANTED = {
     # a new top-level package nobody placed (the old "klane" prefix put it in base)
     "newpkg/__init__.py": "",
     "newpkg/tool.py": "import numpy\n",
-    # io reaching up into engine, inside a function
-    "io/_planted_up.py": "def f():\n    from klane.engine import predict\n",
+    # io reaching up into the network predictor, inside a function
+    "io/_planted_up.py": "def f():\n    from klane.predict import network\n",
+    # app importing the demo (lower, allowed), which imports train: app reaches train through it
+    "app/_planted_reach.py": "def f():\n    from klane.demo import run_demo\n",
     # a torch-free layer importing torch, and one importing a torch layer
     "geometry/_planted_torch.py": "import torch.nn\n",
     "vis/_planted_data.py": "from klane.data import collate\n",
@@ -218,9 +258,12 @@ def test_planted_violations_fail(planted_tree):
     assert unplaced(planted_tree) == ["klane.newpkg", "klane.newpkg.tool"]
     assert sorted(upward_imports(edges)) == [
         "klane.geometry._planted_torch:1 (geometry) imports torch.nn",
-        "klane.io._planted_up:2 (io) imports klane.engine.predict (engine)",
+        "klane.io._planted_up:2 (io) imports klane.predict.network (network)",
         "klane.models._planted_io:1 (models) imports klane.io (io)",
         "klane.vis._planted_data:1 (vis) imports klane.data (data)",
+    ]
+    assert reaches(planted_tree, edges) == [
+        "klane.app._planted_reach (app) reaches klane.train (train): klane.app._planted_reach -> klane.demo -> klane.train"
     ]
     assert shim_imports(edges) == ["klane.sim._planted_shim:1 imports klane.bev"]
     assert circles(planted_tree, edges) == [["klane.eval._planted_a", "klane.eval._planted_b"]]
@@ -229,7 +272,7 @@ def test_planted_violations_fail(planted_tree):
 TORCH_FREE = [
     "klane.io", "klane.io.stats", "klane.io.prediction", "klane.geometry.bev", "klane.geometry.labels",
     "klane.geometry.camera", "klane.bev", "klane.labels", "klane.metrics", "klane.eval.evaluate", "klane.eval.tables",
-    "klane.vis", "klane.vis.explain", "klane.vis.stats", "klane.sim", "klane.heuristic", "klane.config",
+    "klane.vis", "klane.explain.pictures", "klane.vis.stats", "klane.sim", "klane.heuristic", "klane.config",
     "klane.presets.demo", "klane.cli", "klane.measure.realism", "klane.measure.scenes",
 ]  # fmt: skip
 

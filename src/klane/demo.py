@@ -26,12 +26,12 @@ from klane.atomic import atomic_write_bytes, atomic_write_text
 from klane.config import apply_overrides, load_preset
 from klane.data import build_dataset
 from klane.data.batches import input_kind
-from klane.engine.predict import predict
 from klane.geometry.bev import render_bev_image
 from klane.io import DatasetIndex, read_label, read_pcd
 from klane.io.prediction import read_prediction
 from klane.models import build, load_checkpoint
 from klane.models.checkpoint import read_checkpoint
+from klane.predict.network import predict
 from klane.train import resume, train
 from klane.vis.panels import render_camera_pair, render_prediction_bev, training_curve
 

@@ -9,9 +9,9 @@ import pytest
 
 from klane import metrics, sim
 from klane.cli import main
-from klane.engine.predict import run_split
-from klane.engine.predictor import HeuristicPredictor
 from klane.io import DatasetIndex, read_test_descriptions
+from klane.predict.predictor import HeuristicPredictor
+from klane.predict.split import run_split
 
 pytestmark = pytest.mark.slow
 

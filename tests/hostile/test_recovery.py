@@ -183,7 +183,7 @@ def test_eval_overwrite_killed_mid_run_keeps_the_old_results_and_leaves_nothing(
     argv = ["eval", "--model", "heuristic", "--data-root", str(sim_tree), "--out", str(out)]
     assert main(argv) == 0
     before = snapshot(out)
-    kill_klane_when([*argv, "--overwrite"], ("klane.engine.predict", "write_prediction"),
+    kill_klane_when([*argv, "--overwrite"], ("klane.predict.split", "write_prediction"),
               lambda: any(out.glob(".*/predictions/*.npz")) or any(out.glob(".predictions.*/*.npz")))  # fmt: skip
     assert {k: v for k, v in snapshot(out).items() if "/." not in k[len(str(out)) :]} == before
     assert main([*argv, "--overwrite"]) == 0

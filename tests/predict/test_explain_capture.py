@@ -1,5 +1,5 @@
-"""Explain: hooks leave outputs unchanged (klane.models.explain), attention rows sum to one, query mapping, the
-default query (klane.engine.explain), pictures (klane.vis.explain)."""
+"""Explain: hooks leave outputs unchanged (klane.explain.capture), attention rows sum to one, query mapping, the
+default query (klane.explain.frame), pictures (klane.explain.pictures)."""
 
 from __future__ import annotations
 
@@ -8,9 +8,9 @@ import pytest
 
 torch = pytest.importorskip("torch")
 
-from klane.engine import explain as engine_explain
+from klane.explain import frame as engine_explain
+from klane.explain import pictures as vis_explain
 from klane.models import build, dummy_batch, explain
-from klane.vis import explain as vis_explain
 
 TINY = {"encoder_channels": 4, "hidden_dim": 64, "heads": 2, "dim_head": 8, "mlp_dim": 32, "c_out": 8, "head_hidden": 8}
 TINY_RNF = {"encoder_channels": 4, "rnf_widths": (4, 4, 8, 8, 8), "head_hidden": 8}

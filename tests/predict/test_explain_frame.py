@@ -14,7 +14,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "heuristic"))
 from heuristic_clouds import write_mini_tree
 
 from klane.cli import main
-from klane.engine.explain import explain_frame
+from klane.explain.frame import explain_frame
 from klane.io import DatasetIndex
 from klane.models import build, save_checkpoint
 

@@ -9,7 +9,7 @@ import types
 import pytest
 import torch
 
-from klane.engine import export
+from klane.export import checked as export
 from klane.models import build
 
 
@@ -35,9 +35,9 @@ def test_onnx_check_batch_is_built_on_the_models_device(monkeypatch):
 
 
 def test_predictor_precision_defaults_to_fp32_and_bf16_is_its_own_choice():
-    from klane.engine.predictor import NetworkPredictor
     from klane.models import dummy_batch
     from klane.models.runtime import forward
+    from klane.predict.network import NetworkPredictor
 
     torch.manual_seed(0)
     model = build("pillars-gfc-t1", grid_size=16, encoder={"out_channels": 4},

@@ -66,8 +66,9 @@ def sharded_evaluate(rank: int, port: int, n: int, batch: int) -> dict:
     """``evaluate`` of a seeded TinyNet on ``n`` fake frames, sharded over the ranks (a group made here)."""
     import train_fakes
 
+    from klane.inference import inference_net
     from klane.train.distributed import DistInfo, mean_over_ranks
-    from klane.train.validate import evaluate, inference_net, validation_loader
+    from klane.train.validate import evaluate, validation_loader
 
     os.environ["MASTER_PORT"] = str(port)
     dist.init_process_group("gloo", rank=rank, world_size=int(os.environ["WORLD_SIZE"]))

@@ -46,7 +46,8 @@ def test_sharded_validation_equals_the_single_process_score(tmp_path, _ranks_on_
     import ddp_ranks
     import train_fakes
 
-    from klane.train.validate import evaluate, inference_net, validation_loader
+    from klane.inference import inference_net
+    from klane.train.validate import evaluate, validation_loader
 
     ranks = ddp_ranks.run_ranks("sharded_evaluate", 2, tmp_path, ddp_ranks.free_port(), n, batch)
     assert sorted(ranks[0]["shard"] + ranks[1]["shard"]) != list(range(n))  # the sampler did pad: n is odd

@@ -15,7 +15,8 @@ import train_fakes
 
 from klane import cli
 from klane.config import apply_overrides, load_preset, model_config
-from klane.data.batches import frame_batch, predictions_from_outputs
+from klane.data.batches import frame_batch
+from klane.inference import predictions_from_outputs
 from klane.io import DatasetIndex
 from klane.io.prediction import class_ids, lane_ids, read_prediction
 from klane.models import load_checkpoint

@@ -13,8 +13,8 @@ from PIL import Image
 
 from klane import labels
 from klane.constants import LANE_COLOURS
+from klane.explain import pictures as vis_explain
 from klane.io import Calibration
-from klane.vis import explain as vis_explain
 from klane.vis import jpeg_bytes, png_bytes, save_jpeg
 from klane.vis.panels import (
     HEAT_CMAP,

@@ -1,4 +1,4 @@
-"""The Explain panel: klane.engine.explain.explain_frame pictures for one frame and a query cell, as base64 PNGs."""
+"""The Explain panel: klane.explain.frame.explain_frame pictures for one frame and a query cell, as base64 PNGs."""
 
 from __future__ import annotations
 
@@ -31,7 +31,7 @@ def explain_available(state: AppState) -> bool:
 def explain(state: AppState, rec, query) -> dict:
     if not explain_available(state):
         raise AppError(404, "Explain needs a network checkpoint (start the app with --ckpt CKPT)")
-    from klane.engine.explain import explain_frame  # torch: only with a network loaded
+    from klane.explain.frame import explain_frame  # torch: only with a network loaded
 
     pred = state.predictor
     try:

@@ -1,4 +1,4 @@
-"""Optional inference for the app: the predictors of klane.engine (a network checkpoint or the heuristic).
+"""Optional inference for the app: the predictors of klane.predict (a network checkpoint or the heuristic).
 
 A predictor has ``name``, ``predict(record) -> {"conf", "cls"}`` (label orientation, decoded with
 klane.io.prediction's rule) and ``model`` (a torch module or None; a module enables the Explain panel).
@@ -18,15 +18,15 @@ log = logging.getLogger(__name__)
 
 
 def heuristic_predictor(**params):
-    """The model-free heuristic (klane.engine.predictor.HeuristicPredictor)."""
-    from klane.engine.predictor import HeuristicPredictor  # torch: only when the app predicts
+    """The model-free heuristic (klane.predict.predictor.HeuristicPredictor)."""
+    from klane.predict.predictor import HeuristicPredictor  # torch: only when the app predicts
 
     return HeuristicPredictor(**params)
 
 
 def checkpoint_predictor(path: str | Path):
     """A klane checkpoint on the CPU (FileNotFoundError / ValueError name the file)."""
-    from klane.engine.predictor import NetworkPredictor  # torch: only when the app predicts
+    from klane.predict.network import NetworkPredictor  # torch: only when the app predicts
 
     predictor = NetworkPredictor.from_checkpoint(path, device="cpu")
     log.info("loaded %s (%s)", path, predictor.name)

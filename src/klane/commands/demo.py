@@ -24,7 +24,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from klane.engine.demo import run_demo
+    from klane.demo import run_demo
 
     if args.frames < 4:
         raise ValueError(f"--frames {args.frames}: need at least 4 (train and test frames)")

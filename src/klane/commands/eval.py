@@ -71,10 +71,6 @@ def _refuse_foreign_predictions(out: Path) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from klane.engine.predict import predict  # torch: only when the command runs
-    from klane.engine.predictor import HeuristicPredictor
-    from klane.models import load_checkpoint
-
     if args.batch_size < 1:
         raise ValueError(f"--batch-size {args.batch_size}: expected >= 1")
     if args.max_frames is not None and args.max_frames < 1:
@@ -92,12 +88,26 @@ def run(args: argparse.Namespace) -> int:
         _remove_legacy_leftovers(out)
     check_output_folder(out, OUTPUTS[::-1], overwrite=args.overwrite)  # before loading and predicting
     _refuse_foreign_predictions(out)
-    model = HeuristicPredictor() if args.model == "heuristic" else load_checkpoint(args.ckpt)[0]
+    options = {"batch_size": args.batch_size, "workers": args.workers, "progress": True, "max_frames": args.max_frames}
+    if args.model == "heuristic":  # no torch on this road
+        from klane.predict.predictor import HeuristicPredictor
+        from klane.predict.split import report_split
+
+        def report_of(folder: Path):
+            return report_split(HeuristicPredictor(), index, args.split, folder, **options)
+    else:
+        from klane.models import load_checkpoint  # torch: only when the command runs a network
+        from klane.predict.network import predict
+
+        model = load_checkpoint(args.ckpt)[0]
+
+        def report_of(folder: Path):
+            return predict(model, index, args.split, folder, device=args.device, fuse=not args.no_fuse,
+                           precision=args.precision, **options)  # fmt: skip
+    index = DatasetIndex(args.data_root)
     with swap:  # an error before the swap removes the staging folder (and an --out it created): OUT as it was
         staged = swap.start(OUTPUTS)
-        report = predict(model, DatasetIndex(args.data_root), args.split, staged / "predictions",
-                         batch_size=args.batch_size, device=args.device, workers=args.workers, fuse=not args.no_fuse,
-                         progress=True, max_frames=args.max_frames, precision=args.precision)  # fmt: skip
+        report = report_of(staged / "predictions")
         atomic_write_text(staged / "table.md", report.table + "\n")
         atomic_write_text(staged / "metrics.json", json.dumps(report.metrics, indent=2) + "\n")
         _refuse_foreign_predictions(out)  # again: the old predictions are deleted after the swap

@@ -44,7 +44,7 @@ def parse_query(text: str) -> tuple[int, int]:
 
 
 def run(args: argparse.Namespace) -> int:
-    from klane.engine.explain import PICTURES, explain_frame  # torch: only when the command runs
+    from klane.explain.frame import PICTURES, explain_frame  # torch: only when the command runs
     from klane.models import load_checkpoint
 
     if not Path(args.ckpt).is_file():

@@ -47,7 +47,7 @@ def require_onnx() -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from klane.engine.export import export_onnx_checked
+    from klane.export.checked import export_onnx_checked
     from klane.models import load_checkpoint  # torch: only when the command runs
     from klane.models.checkpoint import export_safetensors
 

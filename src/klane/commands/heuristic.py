@@ -35,8 +35,8 @@ def parse_params(items: list[str]) -> HeuristicParams:
 
 
 def run(args: argparse.Namespace) -> int:
-    from klane.engine.predict import run_split  # torch: only when the command runs
-    from klane.engine.predictor import HeuristicPredictor
+    from klane.predict.predictor import HeuristicPredictor  # no torch on this road (tests/test_layering.py)
+    from klane.predict.split import run_split
 
     if args.workers < 1:
         raise ValueError(f"--workers {args.workers}; expected >= 1")

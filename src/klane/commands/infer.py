@@ -26,9 +26,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from klane.engine.predict import infer_clouds  # torch: only when the command runs
-    from klane.engine.predictor import NetworkPredictor
-    from klane.models import load_checkpoint
+    from klane.models import load_checkpoint  # torch: only when the command runs
+    from klane.predict.network import NetworkPredictor
+    from klane.predict.split import infer_clouds
 
     if args.out:
         check_output_file(args.out, overwrite=args.overwrite, option="--out")

@@ -1,16 +1,13 @@
-"""Batches in and out of a network: which input a model takes, its part of a collated batch on the device (sparse
-inputs made dense there), a frame's batch of one, and the outputs as numpy predictions (decoded once, with
-klane.io.prediction's rule)."""
+"""Batches into a network: which input a model takes, its part of a collated batch on the device (sparse inputs
+made dense there) and a frame's batch of one. The outputs as predictions: klane.inference."""
 
 from __future__ import annotations
 
-import numpy as np
 import torch
 from torch import nn
 
 from klane.data.dataset import collate, load_inputs
 from klane.data.sparse import densify, sparse_names
-from klane.io.prediction import class_ids
 
 INPUT_KEYS = ("proj", "pillars", "pillar_indices")
 _LONG_KEYS = ("pillar_indices",)  # index inputs the models take as int64
@@ -46,22 +43,3 @@ def frame_batch(model: nn.Module, record) -> dict[str, torch.Tensor]:
     loading as every predictor and as training."""
     device = next(model.parameters()).device
     return model_inputs(collate([load_inputs(record, input_kind(model))]), device)
-
-
-def predictions_from_outputs(out: dict[str, torch.Tensor]) -> list[dict[str, np.ndarray]]:
-    """Per frame: ``conf`` (144, 144) float32 probability, ``cls`` (144, 144) uint8 ids 0..5 / 255 (the decode rule's
-    class ids) and ``cls_logits`` (7, 144, 144) float32; label orientation. The class ids are decoded here, once:
-    ``cls_idx`` is the same array, which tells the benchmark (klane.eval.evaluate.score_frame) that ``cls`` is the
-    logits' argmax so it does not decode them again."""
-    conf = out["conf"].detach().float().cpu().numpy()  # (B, 144, 144)
-    logits = out["cls_logits"].detach().float().cpu().numpy()  # (B, 7, 144, 144)
-    ids = class_ids(logits)  # (B, 144, 144)
-    return [
-        {
-            "conf": c.astype(np.float32, copy=False),
-            "cls": i,
-            "cls_idx": i,
-            "cls_logits": lg.astype(np.float32, copy=False),
-        }
-        for c, i, lg in zip(conf, ids, logits)
-    ]

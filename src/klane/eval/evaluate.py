@@ -25,7 +25,7 @@ import numpy as np
 from klane import constants as C
 from klane.eval.metrics import F1_EPSILON, TOLERANCE_CELLS, frame_f1
 from klane.io import read_label
-from klane.io.prediction import CONF_THRESHOLD, decode, read_prediction
+from klane.io.prediction import CONF_THRESHOLD, as_prediction, decode, read_prediction
 
 log = logging.getLogger(__name__)
 
@@ -71,16 +71,18 @@ def score_frame(label: np.ndarray, prediction: dict | None) -> dict[str, float]:
 
     Args:
         label: (144, 150) or (144, 144) uint8 label (label orientation).
-        prediction: {"conf": (144, 144) probability, "cls": (144, 144) ids[, "cls_logits": (7, 144, 144)]
-            [, "cls_idx": the logits' class ids when decoded already (klane.data.batches): not decoded again]}.
+        prediction: a klane.io.prediction.Prediction, or a mapping {"conf": (144, 144) probability, "cls":
+            (144, 144) ids[, "cls_logits": (7, 144, 144)]}; a Prediction whose ``cls_from_logits`` is set has its
+            logits' class ids in ``cls`` (not decoded again).
     """
     if prediction is None:
         return dict.fromkeys(BASE_METRICS, 0.0)
     label = np.asarray(label)
     grid = label[:, : C.GRID_COLS]
     conf_label = (grid != C.BACKGROUND).astype(np.uint8)
-    maps = decode(prediction["conf"], prediction.get("cls_logits"), prediction.get("cls_idx"))
-    cls_pred = np.asarray(prediction["cls"])
+    prediction = as_prediction(prediction)
+    maps = decode(prediction.conf, prediction.cls_logits, prediction.logit_ids())
+    cls_pred = np.asarray(prediction.cls)
     scores = {
         "conf": frame_f1(conf_label, maps["conf_pred"], "conf", True),
         "cls": frame_f1(grid, cls_pred, "cls", True),

@@ -6,7 +6,7 @@
 explain tools rely on").
 The hooks only copy tensors, so the model's outputs are exactly those of a plain forward. Everything returned is
 in label orientation (row 0 farthest ahead, col 0 leftmost), like the network outputs. Pictures of it are
-klane.vis.explain's; running it on a frame of a tree is klane.engine.explain's.
+klane.explain.pictures's; running it on a frame of a tree is klane.explain.frame's.
 """
 
 from __future__ import annotations

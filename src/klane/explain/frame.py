@@ -1,5 +1,5 @@
 """Explain one frame of a tree: load its input the way every predictor does, capture the network's blocks and
-attention (klane.models.explain) and draw the pictures (klane.vis.explain); pick a default query cell on an occluded
+attention (klane.explain.capture) and draw the pictures (klane.explain.pictures); pick a default query cell on an occluded
 lane (a lidar shadow) or the ego lane.
 """
 
@@ -12,12 +12,12 @@ from scipy.ndimage import maximum_filter
 
 from klane import constants as C
 from klane.data.batches import frame_batch
+from klane.explain.capture import Explanation, capture
+from klane.explain.pictures import bev_picture, render_attention, render_features, render_input, render_lane_attention
 from klane.geometry.bev import as_columns
 from klane.geometry.labels import cell_center_xy, grid_of, xy_to_cell
 from klane.io import read_label, read_pcd
 from klane.io.prediction import class_ids, lane_ids
-from klane.models.explain import Explanation, capture
-from klane.vis.explain import bev_picture, render_attention, render_features, render_input, render_lane_attention
 
 log = logging.getLogger(__name__)
 

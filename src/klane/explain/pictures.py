@@ -1,4 +1,4 @@
-"""Pictures of a captured Explanation (klane.models.explain): the BEV input with label and prediction, block
+"""Pictures of a captured Explanation (klane.explain.capture): the BEV input with label and prediction, block
 heatmaps, the query patch's attention per block, and a RowRef network's lane-to-lane attention. RGB uint8 arrays;
 matplotlib (Agg, no pyplot) lays out the figures with titles, colour bars and the lane legend. Heatmaps use
 klane.vis.panels.HEAT_CMAP, which shares no hue with the lane colours. No torch.

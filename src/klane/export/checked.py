@@ -1,6 +1,6 @@
 """``klane export --onnx``: the ONNX graph checked with onnxruntime before it is written.
 
-``export_onnx_checked`` builds the ONNX bytes of the network (klane.models.export), runs them with onnxruntime on
+``export_onnx_checked`` builds the ONNX bytes of the network (klane.export.onnx), runs them with onnxruntime on
 a random batch of two frames (the batch axis is dynamic) and compares the decoded map with the torch module's, cell
 for cell, with klane.io.prediction's one decode rule: lane cells (conf > 0.5) and class ids. A grid-seg network's
 cells whose torch decision is within float rounding of a tie (conf within ``tol`` of 0.5, or the top two class
@@ -23,9 +23,9 @@ from torch import nn
 
 from klane.atomic import atomic_write_bytes
 from klane.errors import KlaneError
+from klane.export.onnx import onnx_bytes, onnx_inputs, onnx_outputs
 from klane.io.prediction import CONF_THRESHOLD, class_ids, lane_cells
 from klane.models.cost import dummy_batch
-from klane.models.export import onnx_bytes, onnx_inputs, onnx_outputs
 
 
 class OnnxMismatchError(KlaneError, ValueError):

@@ -7,7 +7,7 @@ from each line's lateral position relative to the ego car.
 
 Public names: ``HeuristicDetector``, ``HeuristicParams``, ``Detection``, ``points_to_columns``,
 ``grid_search`` (the tuning helper behind the defaults; see klane/heuristic/tuning.py). Running it over a split of
-a tree is klane.engine's (``run_split(HeuristicPredictor(), index, split, out_dir)``, what `klane heuristic` runs).
+a tree is klane.predict.split's (``run_split(HeuristicPredictor(), index, split, out_dir)``, what `klane heuristic` runs).
 """
 
 from __future__ import annotations

@@ -1,7 +1,8 @@
 """Predictions: the decode rule of the benchmark (docs/benchmark.md) (written once, used everywhere) and the prediction file format.
 
-A prediction is ``{"conf": (144, 144) float32 probability, "cls": (144, 144) uint8 lane ids 0..5 / 255[,
-"cls_logits": (7, 144, 144) float32, background last]}``, label orientation. The decode rule:
+A prediction (``Prediction``, a read-only mapping) is ``{"conf": (144, 144) float32 probability, "cls": (144, 144)
+uint8 lane ids 0..5 / 255[, "cls_logits": (7, 144, 144) float32, background last]}``, label orientation, and whether
+``cls`` is the logits' class ids already (``cls_from_logits``). The decode rule:
 - a cell is a lane cell when ``conf > 0.5`` (strictly; exactly 0.5 is not a lane);
 - the class of a cell is the argmax of the 7 scores, the background class (the last) written 255;
 - ``conf_cls_idx`` = the class where the cell is a lane cell, 255 elsewhere.
@@ -14,6 +15,8 @@ from __future__ import annotations
 import io
 import os
 import zipfile
+from collections.abc import Iterator, Mapping
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -23,6 +26,9 @@ from klane.atomic import atomic_write_bytes
 
 __all__ = [
     "CONF_THRESHOLD",
+    "LANE_IDS",
+    "Prediction",
+    "as_prediction",
     "check_prediction",
     "class_ids",
     "decode",
@@ -36,7 +42,49 @@ CONF_THRESHOLD = 0.5  # docs/benchmark.md: a cell is a lane cell when conf > 0.5
 
 _SHAPE = (C.GRID_ROWS, C.GRID_COLS)
 _LOGITS_SHAPE = (C.NUM_CLASSES, *_SHAPE)
-_VALID_IDS = np.array([*range(C.NUM_LANES), C.BACKGROUND])
+_VALID_IDS = np.array(C.LANE_IDS)
+LANE_IDS = C.LANE_IDS  # the ids a lane map may hold: 0..5 and 255 (klane.constants)
+
+
+@dataclass(frozen=True, eq=False)
+class Prediction(Mapping):
+    """One frame's prediction: ``conf``, ``cls`` and optional ``cls_logits`` (module docstring), readable as the
+    mapping {"conf", "cls"[, "cls_logits"]} too. ``cls_from_logits``: ``cls`` is ``class_ids(cls_logits)`` (a
+    network's output, klane.inference), so the benchmark scores the logits' ids without decoding them again; a
+    file's or the heuristic's ``cls`` is its own map (False)."""
+
+    conf: np.ndarray
+    cls: np.ndarray
+    cls_logits: np.ndarray | None = None
+    cls_from_logits: bool = False
+
+    def __post_init__(self) -> None:
+        if self.cls_from_logits and self.cls_logits is None:
+            raise ValueError("a prediction whose cls comes from the logits needs cls_logits")
+
+    def __getitem__(self, key: str) -> np.ndarray:
+        if key in ("conf", "cls") or (key == "cls_logits" and self.cls_logits is not None):
+            return getattr(self, key)
+        raise KeyError(key)
+
+    def __iter__(self) -> Iterator[str]:
+        yield from ("conf", "cls") if self.cls_logits is None else ("conf", "cls", "cls_logits")
+
+    def __len__(self) -> int:
+        return 2 if self.cls_logits is None else 3
+
+    def logit_ids(self) -> np.ndarray | None:
+        """The class ids of the logits (None without logits): ``cls`` itself when it is them."""
+        if self.cls_logits is None:
+            return None
+        return self.cls if self.cls_from_logits else class_ids(self.cls_logits)
+
+
+def as_prediction(prediction: Mapping) -> Prediction:
+    """A Prediction as it is, or one of a mapping {"conf", "cls"[, "cls_logits"]} (``cls`` taken as its own map)."""
+    if isinstance(prediction, Prediction):
+        return prediction
+    return Prediction(prediction["conf"], prediction["cls"], prediction.get("cls_logits"))
 
 
 def lane_cells(conf) -> np.ndarray:

@@ -1,12 +1,12 @@
-"""Running things end to end, above train and eval: one Predictor interface (a network, the heuristic, a folder of
-prediction files), prediction over a split, inference on raw clouds, explaining one frame and the demo.
+"""Predicting lanes: one Predictor interface (a network, the heuristic, a folder of prediction files), prediction
+over a split and inference on raw clouds.
 
-- ``predictor.py``: ``Predictor``, ``NetworkPredictor``, ``HeuristicPredictor``, ``FolderPredictor``.
-- ``predict.py``: ``run_split`` (predict, write, score a split), ``predict`` (the EvalReport of ``klane eval``),
-  ``infer_clouds`` (``klane infer``).
-- ``explain.py``: ``explain_frame`` (``klane explain`` and the app's Explain panel).
-- ``demo.py``: ``run_demo`` (``klane demo``).
+- ``predictor.py`` (no torch): ``Predictor``, ``HeuristicPredictor``, ``FolderPredictor``, ``feed_frames``.
+- ``split.py`` (no torch): ``run_split`` (predict, write, score a split), ``report_split`` (the EvalReport of
+  ``klane eval``), ``infer_clouds`` (``klane infer``).
+- ``network.py`` (torch): ``NetworkPredictor``, its DataLoader feed, ``predict`` (a network's EvalReport, with
+  GFLOPs).
 
-Submodules are imported by name (``from klane.engine.predict import predict``): this file imports nothing, so
-the heavy ones load only when used.
+Submodules are imported by name (``from klane.predict.split import run_split``): this file imports nothing, so
+the heuristic's road never loads torch.
 """

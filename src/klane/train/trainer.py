@@ -42,6 +42,7 @@ from klane.config import ExperimentConfig, config_from_dict
 from klane.data import build_dataset, collate
 from klane.data.batches import input_kind, model_inputs
 from klane.errors import InputError
+from klane.inference import inference_net
 from klane.models import build
 from klane.models.checkpoint import CKPT_FORMAT, read_checkpoint
 from klane.models.losses import loss_for
@@ -50,7 +51,7 @@ from klane.outputs import check_output_folder, probe_writable
 from klane.train import distributed as kdist
 from klane.train.checkpointing import CheckpointWriter, remove_stale_temps, snapshot
 from klane.train.rng import rng_state, seed_everything, set_rng_state
-from klane.train.validate import evaluate, headline, inference_net, validation_loader
+from klane.train.validate import evaluate, headline, validation_loader
 
 log = logging.getLogger(__name__)
 

@@ -1,10 +1,7 @@
 """The one road from a network to scores (torchvision's ``evaluate``, used by per-epoch validation and
-``--test-only`` alike).
+``--test-only`` alike). The forward itself (``inference_net``, ``run_batch``, ``predict_batch``) is klane.inference's,
+the one ``klane eval``, ``klane infer`` and the app run; this module adds the DDP sharding.
 
-- ``inference_net``: what runs: the fused network (``model.fuse()``) when asked and supported, channels-last on CUDA.
-- ``run_batch`` / ``predict_batch``: the batched forward of a collated batch (sparse inputs made dense on the
-  device, klane.models.runtime.forward in the given precision) and its predictions, decoded once. Training
-  validation, ``klane eval`` / ``klane infer`` (klane.engine.NetworkPredictor) and the app all call them.
 - ``evaluate``: the benchmark scores of a loader's frames, sharded over DDP ranks (a DistributedSampler) and
   gathered into one result that equals the single-process one exactly (the padding the sampler adds to uneven
   splits is dropped).
@@ -15,46 +12,14 @@ of ``klane eval``, so best.pt is picked by the number ``klane eval`` reports for
 
 from __future__ import annotations
 
-import copy
-from typing import Any
-
 import torch
 from torch import nn
 from torch.utils.data import DataLoader, DistributedSampler, SequentialSampler
 
 from klane.data import collate
-from klane.data.batches import model_inputs, predictions_from_outputs
 from klane.eval.evaluate import EvalResult, aggregate, score_frame
-from klane.models.runtime import forward, to_channels_last
+from klane.inference import inference_net, predict_batch
 from klane.train.distributed import DistInfo, gather_objects
-
-
-def inference_net(model: nn.Module, device: torch.device, fuse: bool = True) -> nn.Module:
-    """The network validation and ``klane eval`` run: an inference-only fused copy of ``model`` when ``fuse`` and
-    the model has ``fuse()`` (else a copy of ``model``), on ``device`` in eval mode, channels-last weights on CUDA.
-    The fused network equals the unfused one cell for cell in fp32 (tests/models). Either way it is a copy:
-    ``model`` (a training model, say) keeps its mode, weights and memory format."""
-    net = model.fuse() if fuse and hasattr(model, "fuse") else copy.deepcopy(model)
-    net = net.to(device).eval()
-    if device.type == "cuda":
-        net = net.to(memory_format=torch.channels_last)
-    return net
-
-
-def run_batch(net: nn.Module, batch: dict[str, torch.Tensor], device: torch.device,
-              precision: str = "fp32") -> dict[str, torch.Tensor]:  # fmt: skip
-    """The batched forward: the model's part of ``batch`` on ``device`` (sparse inputs scattered there; channels-
-    last images on CUDA), ``net`` under ``precision`` without autograd; float32 outputs on ``device``."""
-    inputs = model_inputs(batch, device)
-    if device.type == "cuda":
-        inputs = to_channels_last(inputs)
-    return forward(net, inputs, precision)
-
-
-def predict_batch(net: nn.Module, batch: dict[str, torch.Tensor], device: torch.device,
-                  precision: str = "fp32") -> list[dict[str, Any]]:  # fmt: skip
-    """Predictions of a collated batch (klane.data.batches.predictions_from_outputs of ``run_batch``)."""
-    return predictions_from_outputs(run_batch(net, batch, device, precision))
 
 
 def validation_loader(dataset, batch_size: int = 1, workers: int = 0, dist: DistInfo | None = None,

@@ -6,7 +6,7 @@
 - ``png_bytes(rgb)``, ``figure_png(fig)``, ``save_png(path, rgb)``: PNG encoding and atomic PNG writes;
   ``jpeg_bytes``, ``save_jpeg`` for photographs; ``figure_rgb(fig)``: a matplotlib figure as an array.
 - klane.vis.panels: titled figures with a lane legend (the demo's pictures, its training curve) and ``HEAT_CMAP``,
-  the heat colour map that shares no lane colour; klane.vis.explain: the explain pictures; klane.vis.stats: charts.
+  the heat colour map that shares no lane colour; klane.explain.pictures: the explain pictures; klane.vis.stats: charts.
 """
 
 from __future__ import annotations
