@@ -9,10 +9,11 @@ import torch
 
 from klane.cli import main
 from klane.compat import load_official
+from klane.explain import capture as explain
 from klane.explain.pictures import render_lane_attention
 from klane.export.checked import OnnxMismatchError, check_onnx, export_onnx_checked
 from klane.export.onnx import ROW_OUTPUTS, onnx_bytes
-from klane.models import build, dummy_batch, explain
+from klane.models import build, dummy_batch
 from tests.models.test_rowref import NAME, SMALL, G, _fmap, shaped_official_state, small
 
 

@@ -8,9 +8,10 @@ import pytest
 
 torch = pytest.importorskip("torch")
 
+from klane.explain import capture as explain
 from klane.explain import frame as engine_explain
 from klane.explain import pictures as vis_explain
-from klane.models import build, dummy_batch, explain
+from klane.models import build, dummy_batch
 
 TINY = {"encoder_channels": 4, "hidden_dim": 64, "heads": 2, "dim_head": 8, "mlp_dim": 32, "c_out": 8, "head_hidden": 8}
 TINY_RNF = {"encoder_channels": 4, "rnf_widths": (4, 4, 8, 8, 8), "head_hidden": 8}

@@ -47,7 +47,7 @@ def test_predictor_precision_defaults_to_fp32_and_bf16_is_its_own_choice():
     bf16 = NetworkPredictor(model, device="cpu", precision="bf16")
     assert fp32.precision == "fp32" and bf16.precision == "bf16"
     ref = forward(model.fuse(), batch, "fp32")
-    a, b = fp32.predict_collated(batch), bf16.predict_collated(batch)
+    a, b = fp32.predict_batch(batch), bf16.predict_batch(batch)
     assert all(torch.equal(torch.from_numpy(p["conf"]), ref["conf"][i]) for i, p in enumerate(a))
     assert any(not (p["conf"] == q["conf"]).all() for p, q in zip(a, b))  # bf16 rounds the outputs
     assert NetworkPredictor(model, device="cpu", amp=True).precision == "fp32"  # klane 0.2: bf16 on CUDA only

@@ -19,6 +19,7 @@ import numpy as np
 
 from klane.app import predict as P
 from klane.app.safety import AppError
+from klane.io.prediction import check_prediction
 
 log = logging.getLogger(__name__)
 
@@ -148,7 +149,8 @@ class ModelCatalog:
             start = time.perf_counter()
             out = predictor.predict(record)
             seconds = time.perf_counter() - start
-        conf, cls = P.check_prediction(out, predictor.name)
+        checked = check_prediction(out, predictor.name)  # klane.io.prediction's one check
+        conf, cls = checked["conf"], checked["cls"]
         self._times.setdefault(choice.id, []).append(seconds)
         return TimedPrediction(conf, cls, seconds)
 

@@ -11,7 +11,6 @@ from pathlib import Path
 
 import numpy as np
 
-from klane import constants as C
 from klane.geometry.labels import grid_to_polylines
 
 log = logging.getLogger(__name__)
@@ -31,16 +30,6 @@ def checkpoint_predictor(path: str | Path):
     predictor = NetworkPredictor.from_checkpoint(path, device="cpu")
     log.info("loaded %s (%s)", path, predictor.name)
     return predictor
-
-
-def check_prediction(pred: dict, who: str) -> tuple[np.ndarray, np.ndarray]:
-    """Validate a predictor's output; returns (conf float32, cls uint8), both (144, 144)."""
-    conf = np.asarray(pred["conf"], np.float32)
-    cls = np.asarray(pred["cls"])
-    shape = (C.GRID_ROWS, C.GRID_COLS)
-    if conf.shape != shape or cls.shape != shape:
-        raise ValueError(f"{who}: prediction conf {conf.shape} / cls {cls.shape}, expected {shape} each")
-    return conf, cls.astype(np.uint8)
 
 
 def grid_polylines(ids: np.ndarray) -> dict[int, list[list[float]]]:
