@@ -78,7 +78,10 @@ def _command_modules() -> list:
     return modules
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(only: str | None = None) -> argparse.ArgumentParser:
+    """The parser of every subcommand; with ``only`` (the subcommand given) the others get their name and help but
+    not their options, whose choices may import a package (``klane synth``'s presets import K-Lane-Sim): an
+    argument error of one command costs that command's options only."""
     parser = argparse.ArgumentParser(
         prog="klane", description="klane: lidar lane detection devkit (K-Lane format, benchmark, networks, sim, app)."
     )
@@ -87,7 +90,8 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for module in _command_modules():
         p = sub.add_parser(module.NAME, help=module.HELP, description=getattr(module, "DESCRIPTION", module.HELP))
-        module.add_arguments(p)
+        if only is None or module.NAME == only:
+            module.add_arguments(p)
         p.set_defaults(_run=module.run)
     return parser
 
@@ -116,8 +120,16 @@ def _closed_pipe() -> int:
     return 141  # 128 + SIGPIPE, what a shell reports for a tool killed by a closed pipe
 
 
+def _subcommand(argv: list[str]) -> str | None:
+    """The subcommand word of ``argv`` (the first word after klane's own flags), or None."""
+    for word in argv:
+        if word not in ("-v", "--verbose"):
+            return None if word.startswith("-") else word
+    return None
+
+
 def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
+    parser = build_parser(only=_subcommand(sys.argv[1:] if argv is None else argv))
     args = parser.parse_args(argv)
     _configure_logging(args.verbose)
     if not getattr(args, "_run", None):

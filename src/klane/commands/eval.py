@@ -9,7 +9,7 @@ import shutil
 from pathlib import Path
 
 from klane.atomic import atomic_write_text
-from klane.config import PRECISIONS
+from klane.config import PRECISIONS, check_field
 from klane.constants import LABELLED_SPLITS
 from klane.io import DatasetIndex
 from klane.outputs import StagedSwap, check_output_folder, foreign_files, staging_inside
@@ -71,12 +71,9 @@ def _refuse_foreign_predictions(out: Path) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    if args.batch_size < 1:
-        raise ValueError(f"--batch-size {args.batch_size}: expected >= 1")
-    if args.max_frames is not None and args.max_frames < 1:
-        raise ValueError(f"--max-frames {args.max_frames}: expected a positive number of frames")
-    if args.workers < 0:
-        raise ValueError(f"--workers {args.workers}: expected >= 0")
+    check_field("eval.batch_size", args.batch_size, "--batch-size")  # the config's ranges, before torch
+    check_field("data.max_val_frames", args.max_frames, "--max-frames")
+    check_field("data.workers", args.workers, "--workers")
     if args.model != "heuristic" and not args.ckpt:
         raise ValueError("give --ckpt CKPT (or --model heuristic)")
     if args.model == "heuristic" and not args.out:  # no checkpoint folder to write beside: never the current folder

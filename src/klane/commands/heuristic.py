@@ -6,7 +6,7 @@ import argparse
 import dataclasses
 import time
 
-from klane.config import set_fields
+from klane.config import check_field, set_fields
 from klane.constants import SPLITS
 from klane.heuristic import HeuristicParams
 from klane.io import DatasetIndex
@@ -38,14 +38,13 @@ def run(args: argparse.Namespace) -> int:
     from klane.predict.predictor import HeuristicPredictor  # no torch on this road (tests/test_layering.py)
     from klane.predict.split import run_split
 
-    if args.workers < 1:
-        raise ValueError(f"--workers {args.workers}; expected >= 1")
+    check_field("data.workers", args.workers, "--workers")  # 0 and 1: this process
     params = parse_params(args.set)
     predictor = HeuristicPredictor(**dataclasses.asdict(params))
     start = time.perf_counter()
     run = run_split(predictor, DatasetIndex(args.data_root), args.split, args.out, score=False,
                     overwrite=args.overwrite, workers=args.workers, progress=True)  # fmt: skip
-    print(timing_line(len(run.predicted), run.seconds, time.perf_counter() - start, args.workers, args.out))
+    print(timing_line(len(run.predicted), run.seconds, time.perf_counter() - start, max(1, args.workers), args.out))
     if run.skipped:
         print(f"{len(run.skipped)} frames without a point cloud skipped")
     return 0

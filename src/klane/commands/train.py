@@ -3,11 +3,11 @@
 from __future__ import annotations
 
 import argparse
-import math
+import dataclasses
 import traceback
 from pathlib import Path
 
-from klane.config import TRAIN_PRECISIONS, apply_overrides, load_preset, preset_names
+from klane.config import TRAIN_PRECISIONS, ExperimentConfig, apply_overrides, check_field, load_preset, preset_names
 from klane.errors import KlaneError
 
 NAME = "train"
@@ -39,8 +39,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from klane.train import resume, train  # torch: only when the command runs
-
+    check_field("train.epochs", args.epochs, "--epochs")  # the config's ranges, before torch is imported
+    check_field("train.dist_timeout_s", args.dist_timeout, "--dist-timeout")
     if args.resume:
         given = [o for o, v in (("--config", args.config), ("--set", args.overrides), ("--epochs", args.epochs),
                                 ("--data-root", args.data_root), ("--out", args.out), ("--cache-dir", args.cache_dir),
@@ -48,38 +48,33 @@ def run(args: argparse.Namespace) -> int:
                  if v not in (None, [], False)]  # fmt: skip
         if given:
             raise ValueError(f"--resume continues a run with its saved config; don't combine it with {given[0]}")
-        _check_timeout(args.dist_timeout)
+        from klane.train import resume  # torch: only when the command runs
+
         result = resume(args.resume, dist_timeout_s=args.dist_timeout)
     else:
         if not args.config:
             raise ValueError("give --config NAME_OR_PATH (a preset or a .py file), or --resume RUN_DIR")
-        if args.epochs is not None and args.epochs < 1:
-            raise ValueError(f"--epochs {args.epochs}: expected a positive number of epochs")
-        cfg = _load_config(args.config)
-        extra = list(args.overrides)
-        if args.data_root:
-            extra.append(f"data.data_root={args.data_root!r}")
-        if args.cache_dir:
-            extra.append(f"data.cache_dir={args.cache_dir!r}")
-        if args.epochs is not None:
-            extra.append(f"train.epochs={args.epochs}")
-        if args.no_progress:
-            extra.append("train.progress=False")
-        if args.precision:
-            extra.append(f"train.precision={args.precision!r}")
-        if args.dist_timeout is not None:
-            _check_timeout(args.dist_timeout)
-            extra.append(f"train.dist_timeout_s={args.dist_timeout!r}")
-        cfg = apply_overrides(cfg, extra)
+        cfg = with_options(apply_overrides(_load_config(args.config), args.overrides), args)
+        from klane.train import train  # torch: only once the config is known to be good
+
         result = train(cfg, args.out, overwrite=args.overwrite)  # no --out: runs/<name>-<time>, one for all ranks
     best = "n/a" if result.best_f1 is None else f"{result.best_f1:.2f}"
     print(f"trained {result.epochs} epochs ({result.steps} steps) in {result.run_dir}; best val conf F1 {best}")
     return 0
 
 
-def _check_timeout(seconds: float | None) -> None:
-    if seconds is not None and not (math.isfinite(seconds) and seconds > 0):
-        raise ValueError(f"--dist-timeout {seconds}: expected a positive number of seconds")
+def with_options(cfg: ExperimentConfig, args: argparse.Namespace) -> ExperimentConfig:
+    """``cfg`` with the options given on the command line (after ``--set``), as typed values through
+    dataclasses.replace: the config's own checks apply to them."""
+    data = {"data_root": args.data_root, "cache_dir": args.cache_dir}
+    train = {"epochs": args.epochs, "precision": args.precision, "dist_timeout_s": args.dist_timeout,
+             "progress": False if args.no_progress else None}  # fmt: skip
+    data = {k: v for k, v in data.items() if v}
+    train = {k: v for k, v in train.items() if v is not None}
+    if "dist_timeout_s" in train:
+        train["dist_timeout_s"] = float(train["dist_timeout_s"])
+    return dataclasses.replace(cfg, data=dataclasses.replace(cfg.data, **data),
+                               train=dataclasses.replace(cfg.train, **train))  # fmt: skip
 
 
 def _load_config(name_or_path: str):

@@ -17,6 +17,7 @@ import importlib
 import importlib.resources
 import importlib.util
 import json
+import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -58,6 +59,7 @@ __all__ = [
     "RowRefHeadConfig",
     "TrainConfig",
     "apply_overrides",
+    "check_field",
     "config_from_dict",
     "load_preset",
     "model_config",
@@ -76,6 +78,45 @@ TRAIN_PRECISIONS = ("auto", *PRECISIONS)  # "auto": bf16 on CUDA, fp32 elsewhere
 def _check_choice(where: str, value: str, allowed: tuple[str, ...]) -> None:
     if value not in allowed:
         raise InputError(f"{where}={value!r}: expected one of {', '.join(allowed)}")
+
+
+# Every size and range of a config, written once: checked when a config is made (a preset, --set, config.json, a
+# checkpoint's config, dataclasses.replace) and by the commands for the options that set these keys (check_field
+# with the option's name), before anything heavy is imported.
+_AT_LEAST = {
+    "train.epochs": 1, "train.batch_size": 1, "train.log_every": 1, "train.ckpt_every": 0, "train.val_every": 0,
+    "train.threads": 0, "train.seed": 0, "data.workers": 0, "data.max_train_frames": 1, "data.max_val_frames": 1,
+    "eval.batch_size": 1, "eval.warmup": 0,
+}  # fmt: skip
+_FINITE_AT_LEAST_0 = ("train.lr", "train.weight_decay", "train.min_lr", "train.grad_clip")
+_FINITE_ABOVE_0 = ("train.dist_timeout_s",)
+
+
+def field_problem(key: str, value: Any) -> str | None:
+    """What is wrong with ``value`` for the config key ``key`` ("train.epochs", ...), or None (also for None, an
+    unset optional size, and for keys without a range)."""
+    if value is None or isinstance(value, bool) or not isinstance(value, (int, float)):
+        return None  # unset, or not a number: set_fields / from_dict check the types
+    if key in _AT_LEAST and not (float(value).is_integer() and value >= _AT_LEAST[key]):
+        return f"expected an integer >= {_AT_LEAST[key]}"
+    if key in _FINITE_AT_LEAST_0 and not (math.isfinite(value) and value >= 0):
+        return "expected a finite number >= 0"
+    if key in _FINITE_ABOVE_0 and not (math.isfinite(value) and value > 0):
+        return "expected a positive number of seconds"
+    return None
+
+
+def check_field(key: str, value: Any, option: str | None = None) -> None:
+    """InputError (exit 2) when ``value`` is out of the range of config key ``key``; the message names ``option``
+    (the command-line option that set it, e.g. "--max-frames") when given, else ``key=value``."""
+    problem = field_problem(key, value)
+    if problem is not None:
+        raise InputError(f"{option} {value}: {problem}" if option else f"{key}={value!r}: {problem}")
+
+
+def _check_section(section: str, obj: Any) -> None:
+    for f in dataclasses.fields(obj):
+        check_field(f"{section}.{f.name}", getattr(obj, f.name))
 
 
 @dataclass(frozen=True)
@@ -107,6 +148,9 @@ class DataConfig:
     sparse: bool = True
     persistent_workers: bool = True
     pin_memory: bool = True
+
+    def __post_init__(self) -> None:
+        _check_section("data", self)
 
 
 @dataclass(frozen=True)
@@ -144,6 +188,7 @@ class TrainConfig:
 
     def __post_init__(self) -> None:
         _check_choice("train.precision", self.precision, TRAIN_PRECISIONS)
+        _check_section("train", self)
 
     @staticmethod
     def upgrade_dict(data: Mapping[str, Any]) -> Mapping[str, Any]:
@@ -172,6 +217,7 @@ class EvalConfig:
 
     def __post_init__(self) -> None:
         _check_choice("eval.precision", self.precision, PRECISIONS)
+        _check_section("eval", self)
 
 
 @dataclass(frozen=True)

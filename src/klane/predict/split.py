@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from klane.config import check_field
 from klane.eval.evaluate import EvalResult, score_frames
 from klane.eval.tables import render_table
 from klane.geometry.labels import grid_to_polylines
@@ -86,10 +87,8 @@ def run_split(predictor: Predictor, index: DatasetIndex, split: str = "test", ou
         ValueError: no frame to predict (named split, root), a batch size or worker count out of range.
         FileExistsError: a prediction file exists and ``overwrite`` is False.
     """
-    if batch_size < 1:
-        raise ValueError(f"--batch-size {batch_size}: expected >= 1")
-    if workers < 0:
-        raise ValueError(f"--workers {workers}: expected >= 0")
+    check_field("eval.batch_size", batch_size, "--batch-size")
+    check_field("data.workers", workers, "--workers")
     records, skipped = split_frames(predictor, index, split, score, max_frames)
     out = Path(out_dir) if out_dir is not None else None
     if out is not None:  # refuse existing predictions and an unwritable folder before any work

@@ -41,7 +41,6 @@ from klane.atomic import atomic_write_text, numbered_backup
 from klane.config import ExperimentConfig, config_from_dict
 from klane.data import build_dataset, collate
 from klane.data.batches import input_kind, model_inputs
-from klane.errors import InputError
 from klane.inference import inference_net
 from klane.models import build
 from klane.models.checkpoint import CKPT_FORMAT, read_checkpoint
@@ -92,30 +91,7 @@ def _loader(dataset, batches, workers: int, pin: bool, persistent: bool) -> Data
     )
 
 
-# (key, least value) of the sizes and counts a run needs, checked before anything is built or written.
-_LEAST = (("train.epochs", 1), ("train.batch_size", 1), ("train.log_every", 1), ("train.ckpt_every", 0),
-          ("train.val_every", 0), ("train.threads", 0), ("train.seed", 0), ("data.workers", 0),
-          ("data.max_train_frames", 1), ("data.max_val_frames", 1), ("eval.batch_size", 1))  # fmt: skip
 RUN_FILES = ("config.json", "metrics.jsonl", "last.pt", "best.pt")  # what a run writes in its folder (and tb/)
-
-
-def check_config(cfg: ExperimentConfig) -> None:
-    """Refuse sizes a run cannot use (``train.batch_size=0``, negative epochs or seeds), naming the key.
-
-    Raises:
-        InputError (a ValueError): the first bad key, its value and the least value allowed.
-    """
-    for key, least in _LEAST:
-        section, name = key.split(".")
-        value = getattr(getattr(cfg, section), name)
-        if value is not None and value < least:
-            raise InputError(f"{key}={value!r}: expected an integer >= {least}")
-    for key in ("train.lr", "train.weight_decay", "train.min_lr", "train.grad_clip"):
-        value = getattr(cfg.train, key.split(".")[1])
-        if not (math.isfinite(value) and value >= 0):
-            raise InputError(f"{key}={value!r}: expected a finite number >= 0")
-    if not (math.isfinite(cfg.train.dist_timeout_s) and cfg.train.dist_timeout_s > 0):
-        raise InputError(f"train.dist_timeout_s={cfg.train.dist_timeout_s!r}: expected a positive number of seconds")
 
 
 def default_run_dir(cfg: ExperimentConfig, info: kdist.DistInfo) -> Path:
@@ -130,8 +106,7 @@ class Trainer:
 
     def __init__(self, cfg: ExperimentConfig, run_dir: str | os.PathLike | None = None, resume: bool = False,
                  overwrite: bool = False, state: dict[str, Any] | None = None):  # fmt: skip
-        check_config(cfg)
-        self.cfg = cfg
+        self.cfg = cfg  # its sizes and ranges were checked when it was made (klane.config)
         self.resume = resume
         self.overwrite = overwrite and not resume
         self.dist, self.device = kdist.init_distributed(cfg.train.device, cfg.train.dist_timeout_s)
