@@ -54,7 +54,7 @@ def test_validate_label_finds_problems():
     assert L.validate_label(label) == []
     bad = label.copy()
     bad[3, 4] = 9
-    assert any("grid values [9]" in p for p in L.validate_label(bad))
+    assert any("hold values [9]" in p for p in L.validate_label(bad))
     bad = label.copy()
     bad[3, 4] = 1  # lane 1 present but existence says absent
     assert any("existence column 145" in p for p in L.validate_label(bad))

@@ -27,7 +27,7 @@ F1_EPSILON = 1e-16  # in F1's denominator, as published: an empty frame scores 0
 _SHAPE = (C.GRID_ROWS, C.GRID_COLS)
 _SIDE = 2 * TOLERANCE_CELLS + 1
 _SHIFTS = [(dr, dc) for dr in range(_SIDE) for dc in range(_SIDE)]  # (0, 0) first
-_VALID_IDS = np.array(list(range(C.NUM_LANES)) + [C.BACKGROUND])
+_VALID_IDS = np.array(C.LANE_IDS)
 
 
 _VALID_LUT = np.zeros(256, dtype=bool)

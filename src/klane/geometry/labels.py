@@ -40,6 +40,8 @@ __all__ = [
     "label_image_lanes",
     "label_to_polylines",
     "label_to_proj",
+    "label_value_problems",
+    "overwritten_rows",
     "polyline_pixels",
     "proj_to_label",
     "rasterize_polylines",
@@ -53,7 +55,6 @@ __all__ = [
 _ROWS, _COLS = C.LABEL_IMAGE_ROWS, C.LABEL_IMAGE_COLS
 _PX_PER_ROW = _ROWS // C.GRID_ROWS  # 8 pixel rows per grid row
 _PX_PER_COL = _COLS // C.GRID_COLS  # 4 pixel cols per grid col
-_VALID_IDS = frozenset(range(C.NUM_LANES)) | {C.BACKGROUND}
 
 
 # ---------------------------------------------------------------- geometry
@@ -138,43 +139,75 @@ def label_from_grid(grid: np.ndarray) -> np.ndarray:
     grid = np.asarray(grid)
     if grid.shape != (C.GRID_ROWS, C.GRID_COLS):
         raise ValueError(f"grid has shape {grid.shape}, expected ({C.GRID_ROWS}, {C.GRID_COLS})")
-    bad = np.setdiff1d(np.unique(grid), sorted(_VALID_IDS))
+    bad = np.setdiff1d(np.unique(grid), C.LANE_IDS)
     if len(bad):
         raise ValueError(f"grid holds ids {bad.tolist()}, expected 0..{C.NUM_LANES - 1} or {C.BACKGROUND}")
     grid = grid.astype(np.uint8)
     return np.concatenate([grid, existence_of(grid)], axis=1)
 
 
+_MAX_REPORTED = 3
+
+
+def _where(mask: np.ndarray) -> str:
+    rows, cols = np.nonzero(mask)
+    cells = ", ".join(f"({r}, {c})" for r, c in zip(rows[:_MAX_REPORTED], cols[:_MAX_REPORTED]))
+    return cells + (", ..." if len(rows) > _MAX_REPORTED else "")
+
+
+def label_value_problems(label: np.ndarray) -> list[str]:
+    """The grid cells of a (144, 150) label that hold no lane id (0..5 or 255), as one problem, or none."""
+    grid = label[:, : C.GRID_COLS]
+    bad = ~np.isin(grid, C.LANE_IDS)
+    if not bad.any():
+        return []
+    values = sorted({int(v) for v in np.unique(grid[bad])})
+    message = (f"{int(bad.sum())} grid cell(s) hold values {values[:5]} (expected lane ids 0..{C.NUM_LANES - 1} "
+               f"or {C.BACKGROUND}) at (row, col) {_where(bad)}")  # fmt: skip
+    return [message]
+
+
+def overwritten_rows(grid: np.ndarray, k: int) -> np.ndarray:
+    """(144,) bool: rows where lane k has no cell but a higher lane has one (the tool's counting lets a higher
+    lane overwrite lane k's cell and still marks lane k present there)."""
+    higher = (grid > k) & (grid < C.NUM_LANES)
+    return ~(grid == k).any(axis=1) & higher.any(axis=1)
+
+
 def validate_label(label: np.ndarray) -> list[str]:
-    """Problems of a label array (empty list when it is a valid K-Lane label; the existence columns as
-    klane.io.labels_check.validate_label_array has them)."""
+    """The problems of a label array (docs/format.md); an empty list when it is a valid K-Lane label. The one label
+    validator: klane check, the pickle readers (klane.io, as ``validate_label_array``) and the app use it.
+
+    Checks: shape (144, 150) and dtype uint8; grid values are lane ids 0..5 or 255; each lane occupies at
+    most one cell per row; existence column 144 + k holds 255 where lane k has a cell in that row and k where
+    it is absent. A row where lane k has no cell but a higher lane has one may say either: the labelling tool
+    marks lane k present there when a higher lane took its cell (:func:`overwritten_rows`).
+    """
     label = np.asarray(label)
     if label.shape != (C.GRID_ROWS, C.LABEL_COLS):
-        return [f"shape {label.shape}, expected ({C.GRID_ROWS}, {C.LABEL_COLS})"]
-    problems = []
+        return [f"shape {label.shape}, expected {(C.GRID_ROWS, C.LABEL_COLS)}"]
     if label.dtype != np.uint8:
-        problems.append(f"dtype {label.dtype}, expected uint8")
-        if not np.issubdtype(label.dtype, np.integer):
-            return problems
+        return [f"dtype {label.dtype}, expected uint8"]
+    problems = label_value_problems(label)
     grid = label[:, : C.GRID_COLS]
-    bad = np.setdiff1d(np.unique(grid), sorted(_VALID_IDS))
-    if len(bad):
-        problems.append(f"grid values {bad.tolist()}, expected 0..{C.NUM_LANES - 1} or {C.BACKGROUND}")
     for k in range(C.NUM_LANES):
-        per_row = (grid == k).sum(axis=1)
-        multi = np.flatnonzero(per_row > 1)
-        if len(multi):
-            problems.append(f"lane {k} has more than one cell in row(s) {multi[:10].tolist()}")
-        expected = np.where(per_row > 0, C.BACKGROUND, k)
-        column = label[:, C.GRID_COLS + k]
-        # The tool marks lane k present where a higher lane took its cell: either value is right there.
-        higher = ((grid > k) & (grid < C.NUM_LANES)).any(axis=1)
-        wrong = np.flatnonzero((column != expected) & ~((per_row == 0) & higher & (column == C.BACKGROUND)))
-        if len(wrong):
-            r = int(wrong[0])
+        counts = (grid == k).sum(axis=1)  # (144,) cells of lane k per row
+        multi = np.flatnonzero(counts > 1)
+        if multi.size:
             problems.append(
-                f"existence column {C.GRID_COLS + k} wrong in {len(wrong)} row(s), e.g. row {r}: "
-                f"{int(label[r, C.GRID_COLS + k])}, expected {int(expected[r])}"
+                f"lane {k} has more than one cell in row(s) {multi[:_MAX_REPORTED].tolist()}"
+                + (" ..." if multi.size > _MAX_REPORTED else "")
+            )
+        column = label[:, C.GRID_COLS + k]
+        expected = np.where(counts > 0, C.BACKGROUND, k).astype(np.uint8)
+        may_be_overwritten = overwritten_rows(grid, k) & (column == C.BACKGROUND)
+        wrong = np.flatnonzero((column != expected) & ~may_be_overwritten)
+        if wrong.size:
+            r = int(wrong[0])
+            state = "present" if counts[r] else "absent"
+            problems.append(
+                f"existence column {C.GRID_COLS + k} disagrees with the grid in {wrong.size} row(s): row {r} has "
+                f"{int(column[r])}, expected {int(expected[r])} (lane {k} {state})"
             )
     return problems
 
