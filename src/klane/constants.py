@@ -40,6 +40,9 @@ NUM_CLASSES = 7  # 6 lane ids + background (last)
 BACKGROUND = 255
 LANE_IDS = (*range(NUM_LANES), BACKGROUND)  # what a label or prediction cell may hold: 0..5 lane ids, 255 none
 
+# K-Lane's front camera: (width, height) in pixels of frontal_img_<ts>.jpg.
+CAMERA_SIZE = (1920, 1200)
+
 # Height of the road in the lidar frame, metres: where lane lines are drawn on the camera image (the published
 # devkit's z_fix_label; K-Lane-Sim's lidar sits 1.53-1.58 m above its road, close enough for drawing).
 ROAD_Z_M = -1.5

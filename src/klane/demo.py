@@ -27,7 +27,7 @@ from klane.config import apply_overrides, load_preset
 from klane.data import build_dataset
 from klane.data.batches import input_kind
 from klane.geometry.bev import render_bev_image
-from klane.io import DatasetIndex, read_label, read_pcd
+from klane.io import TEST_DESCRIPTIONS, DatasetIndex, read_label, read_pcd
 from klane.io.prediction import read_prediction
 from klane.models import build, load_checkpoint
 from klane.models.checkpoint import read_checkpoint
@@ -48,7 +48,7 @@ class DemoResult:
 
 
 def _synthesise(data_dir: Path, frames: int, seed: int, workers: int) -> None:
-    done = data_dir / "description_frames_test.txt"
+    done = data_dir / TEST_DESCRIPTIONS
     if done.exists():
         log.info("reusing the synthetic data in %s", data_dir)
         return

@@ -93,6 +93,17 @@ def test_info_counts(client):
     assert info["grid"]["road_z_m"] == klane.constants.ROAD_Z_M  # the page draws lanes where klane.vis does
 
 
+def test_info_serves_the_one_placeholder_calibration(client):
+    """The calibration form starts from the calibration klane import-bag writes without --calib for K-Lane's
+    camera: a 90 degree field of view (fx = width / 2), principal point at the centre, camera at the lidar."""
+    from klane.bag.tree import nominal_calibration
+
+    served = client.get("/api/info").json()["calib_placeholder"]
+    assert served == nominal_calibration(None).as_dict()
+    assert served == {"fx": 960.0, "fy": 960.0, "px": 960.0, "py": 600.0, "roll": 0.0, "pitch": 0.0, "yaw": 0.0,
+                      "x": 0.0, "y": 0.0, "z": 0.0}  # fmt: skip
+
+
 @pytest.mark.parametrize(
     "query, expected",
     [

@@ -103,7 +103,7 @@ EXTRINSICS = ("roll", "pitch", "yaw", "x", "y", "z")
 
 def calib_is_nominal(calib: dict | None) -> bool:
     """Whether calibration values are a placeholder, not a calibration: the camera exactly at the lidar with no
-    rotation, as ``klane import-bag`` writes without --calib (klane.bag.tree.nominal_calibration). No real
+    rotation, as ``klane import-bag`` writes without --calib (klane.geometry.camera.placeholder_calibration). No real
     camera sits there, so lanes projected with it miss the picture."""
     return calib is not None and all(calib[k] == 0.0 for k in EXTRINSICS)
 
@@ -129,7 +129,7 @@ def seq_description(state: AppState, seq: str) -> tuple[list[str], str | None]:
     file's size and mtime (filters read it per frame). A file that resolves outside the data root is not read."""
     if not seq:  # a test label without raw files has no sequence
         return [], None
-    path = state.root / "train" / seq / "description.txt"
+    path = klane.io.sequence_paths(state.root, seq).description
     try:
         st = os.stat(path)
     except (FileNotFoundError, NotADirectoryError):

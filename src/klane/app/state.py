@@ -19,7 +19,7 @@ from klane.app.models import ModelCatalog
 from klane.app.safety import AppError, check_inside, relative_name
 from klane.app.saving import TreeWriteLock
 
-DESCRIPTION_FILE = "description_frames_test.txt"
+DESCRIPTION_FILE = klane.io.TEST_DESCRIPTIONS
 PREFETCH_WAIT_S = 0.2  # the longest the prefetcher waits for the requests being served
 
 log = logging.getLogger(__name__)
@@ -168,7 +168,7 @@ class AppState:
         return klane.io.frame_paths(self.root, rec.seq, rec.ts, split)
 
     def calib_path(self, seq: str) -> Path:
-        return self.root / "train" / seq / "calib_seq.txt"
+        return klane.io.sequence_paths(self.root, seq).calib
 
     def description_path(self) -> Path:
         return self.root / DESCRIPTION_FILE

@@ -21,6 +21,7 @@ import klane
 from klane import io as kio
 from klane.bag.cloud import Cloud
 from klane.geometry import bev
+from klane.geometry.camera import placeholder_calibration
 from klane.io.index import SEQ_PATTERN, TEST_DESCRIPTIONS
 from klane.io.pcd import encode_ascii_pcd, encode_pcd
 from klane.io.sensor import SENSOR_FILE, SensorSpec, write_sensor
@@ -52,8 +53,8 @@ def target_sequence(out: Path, seq: int | None, append: bool) -> tuple[str, bool
     if number < 1:
         raise ValueError(f"--seq {number}: expected a sequence number >= 1")
     name = f"seq_{number}"
-    if (out / "train" / name).exists():
-        raise FileExistsError(f"{out / 'train' / name}: already exists; choose another --seq (never overwritten)")
+    if (seq_dir := kio.sequence_paths(out, name).dir).exists():
+        raise FileExistsError(f"{seq_dir}: already exists; choose another --seq (never overwritten)")
     probe_writable(out, "OUT")
     return name, not nonempty
 
@@ -132,7 +133,7 @@ class SequenceWriter:
         self.out, self.seq, self.pcd_format = out, seq, pcd_format
         self.swap = import_swap(out)
         self.staging = self.swap.staging
-        self.seq_dir = self.staging / "train" / seq
+        self.seq_dir = kio.sequence_paths(self.staging, seq).dir
         self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="klane-import-writer")
         self._pending: Future | None = None
         self._pending_ts: str | None = None
@@ -186,9 +187,9 @@ class SequenceWriter:
         self._wait()
         self._pool.shutdown()
         write_sensor(self.seq_dir, sensor)
-        kio.write_calib(self.seq_dir / "calib_seq.txt", calib, overwrite=False, backup=False)
+        kio.write_calib(kio.sequence_paths(self.staging, self.seq).calib, calib, overwrite=False, backup=False)
         self.swap.finish(replace=False)
-        return self.out / "train" / self.seq
+        return kio.sequence_paths(self.out, self.seq).dir
 
     def rollback(self) -> None:
         """Leave OUT as it was before the import (only what this import wrote is removed)."""
@@ -197,10 +198,8 @@ class SequenceWriter:
 
 
 def nominal_calibration(camera_size: tuple[int, int] | None) -> kio.Calibration:
-    """A placeholder calib_seq.txt when --calib is not given: 90 degree field of view, camera at the lidar."""
-    width, height = camera_size or (1920, 1200)
-    f = width / 2.0
-    return kio.Calibration(f, f, width / 2.0, height / 2.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+    """The calib_seq.txt written when --calib is not given: klane.geometry.camera.placeholder_calibration."""
+    return placeholder_calibration(camera_size)
 
 
 def most_common(counts: dict) -> object:

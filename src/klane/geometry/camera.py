@@ -16,6 +16,8 @@ from dataclasses import astuple, dataclass, fields
 
 import numpy as np
 
+from klane import constants as C
+
 
 @dataclass(frozen=True)
 class Calibration:
@@ -77,6 +79,16 @@ CALIB_RANGES = {k: (0.0, 1e5, "px") for k in ("fx", "fy")}
 CALIB_RANGES.update({k: (-1e5, 1e5, "px") for k in ("px", "py")})
 CALIB_RANGES.update({k: (-180.0, 180.0, "deg") for k in ("roll", "pitch", "yaw")})
 CALIB_RANGES.update({k: (-100.0, 100.0, "m") for k in ("x", "y", "z")})
+
+
+def placeholder_calibration(camera_size: tuple[int, int] | None = None) -> Calibration:
+    """The one placeholder calibration, for a sequence without one (``klane import-bag`` without --calib, the app's
+    calibration form before a value is typed): a 90 degree horizontal field of view, the principal point at the
+    image centre, the camera at the lidar without rotation. ``camera_size``: (width, height) pixels, K-Lane's
+    camera (klane.constants.CAMERA_SIZE) when None."""
+    width, height = camera_size or C.CAMERA_SIZE
+    f = width / 2.0
+    return Calibration(f, f, width / 2.0, height / 2.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
 
 
 def rotation_from_rpy(roll_deg: float, pitch_deg: float, yaw_deg: float) -> np.ndarray:

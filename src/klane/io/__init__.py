@@ -22,11 +22,14 @@ from klane.atomic import atomic_write_bytes, atomic_write_text
 from klane.io.index import (
     FILE_KINDS,
     SEQ_DATA_FOLDERS,
+    TEST_DESCRIPTIONS,
     DatasetIndex,
     FrameRecord,
     IndexProblem,
+    SequencePaths,
     frame_paths,
     make_sequence_dirs,
+    sequence_paths,
 )
 from klane.io.labels_check import validate_label_array
 from klane.io.manifest import MANIFEST_NAME, Manifest, manifest_problems, read_manifest, start_manifest
@@ -63,6 +66,7 @@ __all__ = [
     "FILE_KINDS",
     "MANIFEST_NAME",
     "SEQ_DATA_FOLDERS",
+    "TEST_DESCRIPTIONS",
     "BevImage",
     "Calibration",
     "DatasetIndex",
@@ -70,6 +74,7 @@ __all__ = [
     "IndexProblem",
     "Manifest",
     "PcdHeader",
+    "SequencePaths",
     "TestDescription",
     "atomic_write_bytes",
     "atomic_write_text",
@@ -90,6 +95,7 @@ __all__ = [
     "read_pcd_header",
     "read_pillars",
     "read_test_descriptions",
+    "sequence_paths",
     "start_manifest",
     "update_test_description",
     "upgrade_label_image",

@@ -26,6 +26,7 @@ import numpy as np
 
 from klane.constants import (
     BEV_IMAGE_LEGACY_RGB,
+    CAMERA_SIZE,
     LABEL_IMAGE_COLS,
     LABEL_IMAGE_LEGACY_RGB,
     LABEL_IMAGE_ROWS,
@@ -38,7 +39,7 @@ from klane.constants import (
     SPLITS,
 )
 from klane.io import devkit_text
-from klane.io.index import FILE_KINDS, SEQ_DATA_FOLDERS, TEST_DESCRIPTIONS, DatasetIndex, FrameRecord
+from klane.io.index import FILE_KINDS, SEQ_DATA_FOLDERS, TEST_DESCRIPTIONS, DatasetIndex, FrameRecord, sequence_paths
 from klane.io.labels_check import validate_label_array
 from klane.io.manifest import manifest_problems
 from klane.io.pcd import DEFAULT_MAX_POINTS, check_pcd_quick, read_pcd
@@ -61,7 +62,7 @@ from klane.io.text import (
 
 log = logging.getLogger(__name__)
 
-FRONTAL_SIZE = (1920, 1200)
+FRONTAL_SIZE = CAMERA_SIZE
 _OPTIONAL_KINDS = ("bev_tensor", "bev_image", "bev_image_label", "frontal_img")
 # Smallest whole pickle of each large kind: its array data alone (quick mode checks sizes, not contents).
 _MIN_PICKLE_BYTES = {
@@ -332,8 +333,8 @@ def check_sequences(index: DatasetIndex, report: CheckReport) -> None:
                 f"{seq}: missing folder(s) {', '.join(absent)} in {seq_dir}: the published loader lists all six data "
                 "folders of every sequence and fails without one (klane.io.make_sequence_dirs creates them)"
             )
-        _check_sequence_file(seq, seq_dir / "calib_seq.txt", report)
-        _check_sequence_file(seq, seq_dir / "description.txt", report)
+        _check_sequence_file(seq, sequence_paths(index.root, seq).calib, report)
+        _check_sequence_file(seq, sequence_paths(index.root, seq).description, report)
 
 
 def _check_sequence_file(seq: str, path: Path, report: CheckReport) -> None:

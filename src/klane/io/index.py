@@ -41,8 +41,29 @@ _SEQ_FOLDERS = {
 _FOLDER_KIND = {folder: kind for kind, (folder, _, _) in _SEQ_FOLDERS.items()}
 SEQ_DATA_FOLDERS = tuple(folder for folder, _, _ in _SEQ_FOLDERS.values())
 SEQ_PATTERN = re.compile(r"^seq_([0-9]+)$")  # ASCII digits only
-SEQ_FILES = ("description.txt", "calib_seq.txt", SENSOR_FILE)
+DESCRIPTION_FILE = "description.txt"
+CALIB_FILE = "calib_seq.txt"
+SEQ_FILES = (DESCRIPTION_FILE, CALIB_FILE, SENSOR_FILE)
 TEST_DESCRIPTIONS = "description_frames_test.txt"
+
+
+@dataclass(frozen=True)
+class SequencePaths:
+    """The paths of a sequence's folder and files (``sequence_paths``), whether or not they exist."""
+
+    dir: Path  # train/seq_N
+    description: Path  # train/seq_N/description.txt
+    calib: Path  # train/seq_N/calib_seq.txt
+    sensor: Path  # train/seq_N/sensor.json (K-Lane-Sim and imported sequences)
+    folders: dict[str, Path]  # kind -> data folder (klane.constants.FILE_KINDS: pc, bev_tensor, label, ...)
+
+
+def sequence_paths(root: str | os.PathLike, seq: str) -> SequencePaths:
+    """The paths of sequence ``seq`` ("seq_N") of the tree at ``root``: with ``frame_paths`` the one owner of the
+    tree's names (docs/format.md)."""
+    seq_dir = Path(root) / "train" / seq
+    folders = {kind: seq_dir / folder for kind, (folder, _, _) in _SEQ_FOLDERS.items()}
+    return SequencePaths(seq_dir, seq_dir / DESCRIPTION_FILE, seq_dir / CALIB_FILE, seq_dir / SENSOR_FILE, folders)
 
 
 def frame_paths(root: str | os.PathLike, seq: str, ts: str, split: str) -> dict[str, Path]:
@@ -56,11 +77,11 @@ def frame_paths(root: str | os.PathLike, seq: str, ts: str, split: str) -> dict[
     """
     if split not in SPLITS:
         raise ValueError(f"split {split!r}; choose from train, test, unlabelled")
-    root = Path(root)
-    seq_dir = root / "train" / seq
-    paths = {kind: seq_dir / folder / f"{prefix}{ts}{ext}" for kind, (folder, prefix, ext) in _SEQ_FOLDERS.items()}
+    folders = sequence_paths(root, seq).folders
+    paths = {kind: folders[kind] / f"{prefix}{ts}{ext}" for kind, (_, prefix, ext) in _SEQ_FOLDERS.items()}
     if split == "test":
-        paths["label"] = root / "test" / f"bev_tensor_label_{ts}.pickle"
+        _, prefix, ext = _SEQ_FOLDERS["label"]
+        paths["label"] = Path(root) / "test" / f"{prefix}{ts}{ext}"
     return {kind: paths[kind] for kind in FILE_KINDS}
 
 
@@ -72,10 +93,10 @@ def make_sequence_dirs(root: str | os.PathLike, seq: str) -> Path:
     """
     if not SEQ_PATTERN.match(seq):
         raise ValueError(f"sequence name {seq!r}; expected seq_<number>")
-    seq_dir = Path(root) / "train" / seq
-    for folder in SEQ_DATA_FOLDERS:
-        (seq_dir / folder).mkdir(parents=True, exist_ok=True)
-    return seq_dir
+    paths = sequence_paths(root, seq)
+    for folder in paths.folders.values():
+        folder.mkdir(parents=True, exist_ok=True)
+    return paths.dir
 
 
 @dataclass(frozen=True)
@@ -297,18 +318,18 @@ class DatasetIndex:
         return [f for f in self.frames if f.split == name]
 
     def sequence_dir(self, seq: str) -> Path:
-        return self.root / "train" / seq
+        return sequence_paths(self.root, seq).dir
 
     def calibration(self, seq: str) -> Calibration | None:
         """The sequence's calibration (None if calib_seq.txt is missing; ValueError if malformed)."""
         if seq not in self._calib_cache:
-            path = self.sequence_dir(seq) / "calib_seq.txt"
+            path = sequence_paths(self.root, seq).calib
             self._calib_cache[seq] = read_calib(path) if path.is_file() else None
         return self._calib_cache[seq]
 
     def description(self, seq: str) -> list[str]:
         """The sequence's description.txt words ([] if missing; words outside the vocabulary are kept)."""
-        path = self.sequence_dir(seq) / "description.txt"
+        path = sequence_paths(self.root, seq).description
         return read_description(path, strict=False) if path.is_file() else []
 
     def __repr__(self) -> str:

@@ -19,10 +19,10 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from klane.atomic import atomic_write_text
-from klane.constants import POINTS_PER_FRAME
+from klane.constants import CAMERA_SIZE, POINTS_PER_FRAME
 
 SENSOR_FILE = "sensor.txt"
-KLANE_CAMERA_SIZE = (1920, 1200)
+KLANE_CAMERA_SIZE = CAMERA_SIZE
 _HEADER = "# klane sensor file: what this sequence was recorded with (klane check validates its frames against it)\n"
 
 

@@ -30,6 +30,7 @@ from pathlib import Path
 
 from klane.atomic import atomic_write_text
 from klane.constants import NUM_LANES
+from klane.io.index import sequence_paths
 
 log = logging.getLogger(__name__)
 
@@ -44,7 +45,7 @@ def vertices_path(root: str | os.PathLike, seq: str, ts: str) -> Path:
     """Where the vertices of frame (seq, ts) are kept (see the module docstring)."""
     if not seq:
         raise ValueError(f"frame {ts}: no sequence folder, nowhere to keep its vertices")
-    return Path(root) / "train" / seq / FOLDER / f"vertices_{ts}.json"
+    return sequence_paths(root, seq).dir / FOLDER / f"vertices_{ts}.json"
 
 
 def label_digest(label_bytes: bytes) -> str:

@@ -21,7 +21,7 @@ import numpy as np
 from klane import constants as C
 from klane.constants import OCC_CONDITIONS
 from klane.geometry.labels import cell_center_xy, grid_of
-from klane.io.index import DatasetIndex
+from klane.io.index import TEST_DESCRIPTIONS, DatasetIndex
 from klane.io.pcd import read_pcd
 from klane.io.pickles import read_label
 from klane.io.text import read_description, read_test_descriptions
@@ -97,7 +97,7 @@ def scene_stats(root: str | os.PathLike, max_frames: int | None = None) -> dict:
     ``without_vehicle_share``.
     """
     index = DatasetIndex(Path(root), strict=False)
-    desc = Path(root) / "description_frames_test.txt"
+    desc = Path(root) / TEST_DESCRIPTIONS
     occ = occlusion_counts(desc) if desc.is_file() else dict.fromkeys(OCC_CONDITIONS, 0)
     test = sum(occ.values())
     out: dict = {

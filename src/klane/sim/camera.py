@@ -11,6 +11,7 @@ import io
 import numpy as np
 from PIL import Image, ImageFilter
 
+from klane.constants import CAMERA_SIZE
 from klane.geometry.camera import rotation_from_rpy as rotation
 from klane.io import Calibration
 from klane.sim import materials as M
@@ -18,7 +19,7 @@ from klane.sim import raycast as R
 from klane.sim.lidar import _value_noise, surface_materials
 from klane.sim.scene import BOX_SIGN, FrameScene
 
-IMAGE_W, IMAGE_H = 1920, 1200
+IMAGE_W, IMAGE_H = CAMERA_SIZE
 RENDER_SCALE = 3  # ray cast one pixel in 3 x 3, then upscale
 JPEG_QUALITY = 88
 

@@ -198,7 +198,7 @@ def _run_task(task: _Task) -> tuple[str, str, bool, int, tuple[str, ...]]:
 # --- the dataset ---------------------------------------------------------------------------------------
 WRITER = f"klane synth {klane.__version__}"
 # The parts of OUT that make up a K-Lane tree: what --overwrite replaces (anything else in OUT is left alone).
-TREE_PARTS = ("train", "test", "description_frames_test.txt")
+TREE_PARTS = ("train", "test", kio.TEST_DESCRIPTIONS)
 
 
 def _foreign_files(root: Path) -> list[Path]:
@@ -358,9 +358,9 @@ def _generate_into(root, out, plans, seed, sensor_model, camera, pcd_format, wor
     for plan in plans:
         seq_dir = kio.make_sequence_dirs(root, plan.name)  # all six data folders, even frontal_img without camera
         words = ["urban" if plan.spec.urban else "highway", "night" if plan.spec.night else "daylight"]
-        kio.write_description(seq_dir / "description.txt", words, overwrite=True)
+        kio.write_description(kio.sequence_paths(root, plan.name).description, words, overwrite=True)
         kio.write_calib(
-            seq_dir / "calib_seq.txt", draw_calibration(calib_rng(seed, plan.spec.index)), overwrite=True, backup=False
+            kio.sequence_paths(root, plan.name).calib, draw_calibration(calib_rng(seed, plan.spec.index)), overwrite=True, backup=False
         )
         if spec is not None:
             write_sensor(seq_dir, spec, overwrite=True)
@@ -374,7 +374,7 @@ def _generate_into(root, out, plans, seed, sensor_model, camera, pcd_format, wor
     results = list(run_tasks(_run_task, tasks, workers=workers, progress=progress, desc="klane synth"))
 
     descs = [kio.TestDescription(ts=ts, num_lanes=n, conditions=cond) for _, ts, test, n, cond in results if test]
-    kio.write_test_descriptions(root / "description_frames_test.txt", descs, overwrite=True)
+    kio.write_test_descriptions(root / kio.TEST_DESCRIPTIONS, descs, overwrite=True)
     _record_tree(manifest, root)
     manifest.finish()  # last: the tree at root is complete
     if swap is not None:

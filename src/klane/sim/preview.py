@@ -6,6 +6,7 @@ import numpy as np
 from PIL import Image
 
 from klane.constants import LANE_COLOURS
+from klane.sim.camera import IMAGE_H, IMAGE_W
 
 
 def preview_image(result, width: int = 1600) -> np.ndarray:
@@ -29,7 +30,7 @@ def preview_image(result, width: int = 1600) -> np.ndarray:
     side = np.concatenate([bev, np.full((1152, 8, 3), 255, np.uint8), over], axis=1)  # (1152, 1160, 3)
     panels = [side]
     if result.camera is not None:
-        cam = np.asarray(Image.fromarray(result.camera).resize((int(1920 * 1152 / 1200), 1152)))
+        cam = np.asarray(Image.fromarray(result.camera).resize((int(IMAGE_W * 1152 / IMAGE_H), 1152)))
         panels += [np.full((1152, 8, 3), 255, np.uint8), cam]
     img = np.concatenate(panels, axis=1)
     h = int(img.shape[0] * width / img.shape[1])

@@ -10,7 +10,7 @@ from klane.app import panel
 from klane.app.palette import palette_info
 from klane.app.reading import grid_info
 from klane.app.state import StateDep
-from klane.geometry.camera import CALIB_FIELDS, CALIB_RANGES
+from klane.geometry.camera import CALIB_FIELDS, CALIB_RANGES, placeholder_calibration
 from klane.io.text import EXCLUSIVE_CONDITIONS, MAX_EDITED_LANES
 
 router = APIRouter(prefix="/api", tags=["info"])
@@ -49,4 +49,5 @@ def info(state: StateDep) -> dict:
         "calib_ranges": {k: {"min": lo, "max": hi, "unit": unit} for k, (lo, hi, unit) in CALIB_RANGES.items()},
         "grid": grid_info(),
         "calib_fields": list(CALIB_FIELDS),
+        "calib_placeholder": placeholder_calibration().as_dict(),  # what the calibration form starts from
     }
