@@ -11,7 +11,7 @@ driver) and measures, in the browser:
 - frame switch: the ArrowRight key -> the next frame's BEV drawn (frame-shown), and -> its camera image and 3D
   points drawn too (``klane:camera-shown``, ``klane:points-shown``), for every frame, first visit (on the cold
   page) and revisit (on the warm page).
-Targets (issue 19): page load <= 300 ms, switch to BEV <= 100 ms, switch to camera + 3D points <= 300 ms
+Targets: page load <= 300 ms, switch to BEV <= 100 ms, switch to camera + 3D points <= 300 ms
 (medians). Prints the figures (median and worst); with ``--baseline SRC`` the same rounds also run the klane of
 another checkout (its src/ folder), interleaved, and both columns print side by side.
 """

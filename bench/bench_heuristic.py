@@ -4,7 +4,7 @@
 
 Prints, side by side, the time to read a frame's point cloud and the time to detect lanes in it (mean and median
 over frames, after one warm-up frame that pays for importing scikit-learn), the detector's frames per second and
-the ratio to the 1 s a frame budget of the issue (and to the published heuristic's 18.3 FPS).
+the ratio to the 1 s a frame budget (and to the published heuristic's 18.3 FPS).
 """
 
 from __future__ import annotations
@@ -13,7 +13,7 @@ import argparse
 import os
 import time
 
-os.environ.setdefault("OMP_NUM_THREADS", "1")  # one core, as the issue asks
+os.environ.setdefault("OMP_NUM_THREADS", "1")  # one core
 
 import numpy as np
 

@@ -1,4 +1,4 @@
-"""Labelling a K-Lane-Sim sequence three ways, by a scripted labeller in a real browser (issue 19).
+"""Labelling a K-Lane-Sim sequence three ways, by a scripted labeller in a real browser.
 
     python bench/bench_labelling.py --ckpt klane-demo/run/best.pt [--frames 20] [--seed 7]
     python bench/bench_labelling.py --train-epochs 8        # trains the demo preset first (minutes on a CPU)
@@ -21,7 +21,7 @@ ground-truth lanes in id order; for a lane k that is not done:
    done; accept the model's lane k ("a", also followed by such a mend); redraw: select k, Delete (if it has
    points), click the ground truth's vertices (klane.app.editing.fit_lane: every cell centre within 0.12 m);
 then every lane on screen that the ground truth lacks: select it, Delete. Then "s" saves. ``--policy redraw`` keeps
-only the issue's three fixes (renumber, redraw, delete; and accept). Selecting a lane that is already selected
+only the three fixes (renumber, redraw, delete; and accept). Selecting a lane that is already selected
 costs nothing; a drag counts as one action. With proposals the labeller also prices "A" (accept all) followed by
 the same policy and takes the cheaper of the two, as a person glancing at the proposals would.
 
@@ -370,7 +370,7 @@ def main() -> int:
         choices=("edit", "redraw"),
         default="edit",
         help="mend a lane that is off by moving it sideways or dragging an end when that is enough (edit), or "
-        "always redraw it (redraw: only the issue's redraw / renumber / delete)",
+        "always redraw it (redraw: only redraw / renumber / delete)",
     )
     parser.add_argument("--ways", default=",".join(WAYS), help="comma-separated subset of " + ", ".join(WAYS))
     parser.add_argument("--json", help="also write every figure to this file")

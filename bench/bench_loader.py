@@ -8,7 +8,7 @@ beside today's, in one run; and the cold path (ASCII parse + projection + cache 
 
     python bench/bench_loader.py --data-root KLane [--split train] [--batch 4] [--epochs 10] [--workers 0 1 2]
 
-What one step consumes: one H100 takes about 240 frames/s of the proj28 networks (issue 23), so one worker
+What one step consumes: one H100 takes about 240 frames/s of the proj28 networks, so one worker
 that gives >= 400 frames/s keeps it fed. "densify" is the scatter into the dense batch on --device (the CPU here:
 on a GPU it is a few microseconds).
 """

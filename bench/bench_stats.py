@@ -59,7 +59,7 @@ def main() -> None:
     print(f"{stats['num_frames']} frames in {len(stats['sequences'])} sequences (tree built in {t1 - t0:.1f} s)")
     print(f"{'index scan':16s} {t2 - t1:7.2f} s")
     print(f"{'counts + table':16s} {t3 - t2:7.2f} s   ({(t3 - t2) / max(t2 - t1, 1e-9):.2f}x the scan)")
-    print(f"{'klane stats':16s} {t3 - t1:7.2f} s total (issue target: seconds for 15k frames)")
+    print(f"{'klane stats':16s} {t3 - t1:7.2f} s total (target: seconds for 15k frames)")
 
 
 if __name__ == "__main__":

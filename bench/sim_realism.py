@@ -1,4 +1,4 @@
-"""K-Lane-Sim lidar realism: issue 11's figures measured from a written tree, next to the real K-Lane targets.
+"""K-Lane-Sim lidar realism: the realism figures of docs/sim.md measured from a written tree, next to the real K-Lane targets.
 
 Usage:
     python bench/sim_realism.py [--frames 100] [--seed 0] [--workers 1]     # synthesise a --preset klane tree
@@ -45,8 +45,8 @@ def main() -> None:
 
 
 def _material_auc(seed: int, frames: int) -> str:
-    """Paint-vs-asphalt AUC by material id (generator internals, only for the synthesised tree): the figure the
-    issue's "1.000 in every band" counted, which a written tree cannot (dash gaps sit in the lane cells)."""
+    """Paint-vs-asphalt AUC by material id (generator internals, only for the synthesised tree): the figure a
+    "1.000 in every band" target counts, which a written tree cannot (dash gaps sit in the lane cells)."""
     import numpy as np
 
     from klane.measure.realism import BANDS_M, auc

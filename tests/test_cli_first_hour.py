@@ -1,4 +1,4 @@
-"""What a newcomer met in the first hour with the command line (issue 18's small things), each the way a user runs
+"""What a newcomer met in the first hour with the command line, each the way a user runs
 it: the heuristic's two timings, the evaluate table's row name and footer, stats --out printing one line and no
 matplotlib log lines, `klane ... | head` without a traceback, `--set key=true`, eval --model heuristic without
 --out, export --onnx without onnx, and the help texts of train and eval."""

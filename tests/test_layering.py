@@ -1,4 +1,4 @@
-"""The layers of style.md §1, checked on the source: imports point downward only, no import circle, no internal
+"""The layers of docs/architecture.md, checked on the source: imports point downward only, no import circle, no internal
 import through a public re-export module, and the torch-free parts stay torch-free (in a fresh interpreter, so the
 result does not depend on which tests ran before)."""
 
@@ -40,12 +40,12 @@ LAYERS = [
     ("cli", ["klane.cli", "klane.__main__"]),
 ]  # fmt: skip
 ROOT = "klane"
-# Public names users import (style.md); inside klane every import names the implementing module instead.
+# Public names users import (docs/architecture.md); inside klane every import names the implementing module instead.
 SHIMS = {"klane.bev", "klane.labels", "klane.metrics", "klane.compat"}
 # Layers that must not import torch, and so never a torch layer, not even inside a function.
 TORCH_FREE_LAYERS = {"base", "geometry", "io", "sim", "bag", "measure", "eval", "heuristic", "predict", "vis"}
 TORCH_LAYERS = {"data", "models", "inference", "train", "network", "demo"}
-# Imports the layer order alone would allow but style.md forbids.
+# Imports the layer order alone would allow but docs/architecture.md forbids.
 FORBIDDEN = [("models", "io"), ("models", "data"), ("models", "sim"), ("app", "train"), ("eval", "heuristic")]
 RANK = {layer: i for i, (layer, _) in enumerate(LAYERS)}
 

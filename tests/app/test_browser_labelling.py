@@ -1,6 +1,6 @@
-"""Labelling a sequence in the browser (issue 19), headless Chromium at 1600 x 1000 as the issue tried it: starting
+"""Labelling a sequence in the browser, headless Chromium at 1600 x 1000 as a user's screen shows it: starting
 points from the neighbouring labelled frame and from the model, accept / renumber / swap / delete, the labeller's
-vertices after a reload, and one test per stumble the issue lists (bug 4, the import with a relative OUT, is
+vertices after a reload, and one test per stumble a labeller met (bug 4, the import with a relative OUT, is
 browser-free: tests/app/test_labelling_api.py)."""
 
 from __future__ import annotations
@@ -139,7 +139,7 @@ def test_model_lanes_accept_renumber_swap_and_delete(browser, tree):
         assert sorted(lanes(pg)) == ["2", "3", "4", "5"]
 
 
-# -- the issue's bugs ------------------------------------------------------------------------------------------
+# -- the labeller's stumbles ------------------------------------------------------------------------------------------
 
 
 @pytest.mark.slow  # ~1.3 s

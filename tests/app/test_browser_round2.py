@@ -1,6 +1,6 @@
-"""Browser tests of the app's second round (issue 14), in headless Chromium at 1600 x 1000 as the issue tried it.
+"""Browser tests of the app's views and editing, in headless Chromium at 1600 x 1000 as a user's screen shows it.
 
-Each test pins one problem the issue found (and failed on the page before it was fixed) or one feature the
+Each test pins one problem found on the page (and failed on the page before it was fixed) or one feature the
 published GUI tools have: stale frames after a failed load, labelling modes, overlays, colours and legends, unsaved
 edits, the 3D view, calibration, feedback, Explain without a network, the labelling camera and checker, "no line"
 boxes, precision/recall, choosing the model, lidar points on the camera, and the whole description file.

@@ -1,4 +1,4 @@
-"""Labelling a sequence (issue 19) through the API: the labeller's vertices kept beside the label where the published
+"""Labelling a sequence through the API: the labeller's vertices kept beside the label where the published
 loaders never look, starting points from the neighbouring labelled frame and from the model, the nominal-calibration
 flag, and an imported tree (relative OUT) opening in the app."""
 

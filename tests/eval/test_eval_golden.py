@@ -2,7 +2,7 @@
 
 Ledger of changes to the pinned numbers (keep one line per change, with the reason):
 - initial: conf 74.1724..., cls 60.3233... (12 frames, seed 1234, lanes jittered by -1..1 cells, 2 % noise cells).
-- labels rasterised by the published labelling tool's rule (cv2.line LINE_8 and its counting, issue 21): other cells
+- labels rasterised by the published labelling tool's rule (cv2.line LINE_8 and its counting): other cells
   in a few rows, so other predictions: conf 73.6039..., cls 60.1792...
 """
 

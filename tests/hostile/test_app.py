@@ -1,4 +1,4 @@
-"""Hostile input to the web app (issue 12, item 10): files symlinked out of the root, oversized bodies, values of
+"""Hostile input to the web app: files symlinked out of the root, oversized bodies, values of
 the wrong type or size, forged Host headers, odd content types, and calibration backups that must never be lost.
 
 Each case asserts the HTTP status, a one-line message, and that every file of the tree is byte-identical afterwards

@@ -1,4 +1,4 @@
-"""The app under hostile and unlucky conditions, round 2 (issue 20, items 3, 4, 10 and the app's temp files): two
+"""The app under hostile and unlucky conditions: two
 app processes saving on one tree, a full or read-only disk, stalled uploads, piles of connections, and the temp files
 a killed app left. Each asserts the HTTP status, a one-line JSON detail naming the file, and that the tree is
 byte-identical unless a save was accepted.

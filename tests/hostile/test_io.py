@@ -1,4 +1,4 @@
-"""Hostile input to the dataset format layer (issue 12): crafted, truncated, empty and bombed files under `klane check`.
+"""Hostile input to the dataset format layer: crafted, truncated, empty and bombed files under `klane check`.
 
 One tree holds every case, each in a frame (or sequence, or root file) of its own, and `klane check` runs on
 it once per depth, as a user runs it: a subprocess. For each case: exit status 1 (documented: broken tree),
@@ -341,7 +341,7 @@ def peak_mb(what: str, path: Path) -> int:
 @pytest.mark.slow  # ~0.7 s
 def test_bomb_memory_stays_bounded(hostile, tmp_path):
     root, *_ = hostile
-    # The issue's case: a 9 MB binary_compressed file claiming 20M points made `check --deep` use 872 MB.
+    # The case that was reported: a 9 MB binary_compressed file claiming 20M points made `check --deep` use 872 MB.
     bomb = tmp_path / "bomb.pcd"
     bomb.write_bytes(compressed_bomb(40_000_000))
     assert bomb.stat().st_size < 9 << 20

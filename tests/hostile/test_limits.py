@@ -1,4 +1,4 @@
-"""Limits a hostile or unlucky input runs into (issue 20, items 6, 8, 9, 12, 13): clouds larger than klane's readers
+"""Limits a hostile or unlucky input runs into: clouds larger than klane's readers
 take, image bombs, a FIFO given as the bag, PCD headers numpy cannot build a record for, absurd option values, a
 disk too small for the asked tree, more worker processes than work. Each: exit 2 with one line naming the file or
 option, no traceback, nothing left behind, memory bounded where that is the point.

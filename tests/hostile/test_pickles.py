@@ -1,4 +1,4 @@
-"""Tiny pickles that ask for unbounded memory or raise raw errors (issue 20, items 2 and 7), built here opcode by
+"""Tiny pickles that ask for unbounded memory or raise raw errors, built here opcode by
 opcode as a hostile user would. Each is refused by the restricted unpickler before it builds anything big: a
 ValueError naming the file (exit 2 / 1 from the CLI, a JSON detail from the app), no traceback, memory bounded
 (traced with tracemalloc, which numpy reports its array buffers to), the tree unchanged. Real pickles of every

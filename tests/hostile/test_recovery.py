@@ -1,4 +1,4 @@
-"""Dead ends after faults (issue 20, items 1, 5, 11): a killed import, a killed or interrupted ``eval --overwrite``,
+"""Dead ends after faults: a killed import, a killed or interrupted ``eval --overwrite``,
 an import that fails midway into a relative OUT. After each, rerunning the same command just works, nothing the
 user had is changed, and no hidden leftover stays behind.
 

@@ -1,4 +1,4 @@
-"""An independent, deliberately plain re-implementation of the PUBLISHED LLDN-GFC forward pass (models.md),
+"""An independent, deliberately plain re-implementation of the PUBLISHED LLDN-GFC forward pass (docs/networks.md),
 written directly on a published-layout state dict (functional torch ops, explicit loops over patches), so the
 tests can check that klane's model + klane.compat.load_official give the same outputs."""
 

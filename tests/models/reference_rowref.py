@@ -1,5 +1,5 @@
 """An independent, deliberately plain re-implementation of the PUBLISHED RowRef head (``RowSharNotReducRef``,
-models.md "Row-wise lane correlation head"), written from the spec and the published code's behaviour, not from
+docs/networks.md, the row-wise lane correlation head), written from the spec and the published code's behaviour, not from
 klane's implementation: functional torch ops on a published-layout state dict, explicit Python loops over frames,
 lanes and rows, the stale write-back loop bound reproduced literally, the published decode arrays and loss.
 

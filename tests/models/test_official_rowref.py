@@ -4,6 +4,7 @@ embeddings, the published parameter count, the whole forward against the publish
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import math
 from pathlib import Path
 
@@ -23,7 +24,6 @@ from tests.models.reference import random_official_state, read_key_list, referen
 from tests.models.reference_rowref import published_construction_embeddings, reference_row_head
 from tests.models.test_rowref import NAME, SMALL, shaped_official_state, small
 
-KEYS_FILE = Path("/work/shared/compat/official-proj28-gfc-t3-rowref.keys.txt")
 LOCAL_KEYS = Path(__file__).parent / "data" / "official-proj28-gfc-t3-rowref.keys.txt"
 KEYS = read_key_list(LOCAL_KEYS)
 
@@ -34,10 +34,15 @@ def official_sd():
     return random_official_state(KEYS, seed=7)
 
 
-def test_key_list_is_the_shared_one():
-    if KEYS_FILE.is_file():  # the copy in tests/ is what CI reads; it must stay the shared spec file
-        assert LOCAL_KEYS.read_text() == KEYS_FILE.read_text()
-    assert len(KEYS) == 446
+# SHA-256 of the published checkpoint's key list as listed from the released file: an edit of the copy in tests/
+# (what every test here reads) fails here instead of silently changing what the tests check against.
+KEYS_SHA256 = "7c7665e6e239c78d09d3e116c94ab12e824a61db3a0a1860f7b735908cf9d53f"
+
+
+def test_key_list_is_the_published_one():
+    assert hashlib.sha256(LOCAL_KEYS.read_bytes()).hexdigest() == KEYS_SHA256
+    assert len(KEYS) == 446 and len({key for key, _, _ in KEYS}) == 446
+    assert sum(math.prod(shape) for _, shape, _ in KEYS) == 58_563_293  # values of the 446 keys (below)
 
 
 def test_published_parameter_count():

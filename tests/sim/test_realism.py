@@ -1,8 +1,8 @@
-"""K-Lane-Sim's lidar against real K-Lane frames (issue 11's table): each figure measured from a WRITTEN tree.
+"""K-Lane-Sim's lidar against real K-Lane frames (the realism table of docs/sim.md): each figure measured from a WRITTEN tree.
 
 The tree is a 24-frame ``--preset klane --no-camera`` tree (every sequence of the preset, urban and highway,
 day and night), generated once for the module; klane.measure.realism reads it back through klane.io, as it would a
-real tree. Each test asserts that the figure sits in the real range of the issue.
+real tree. Each test asserts that the figure sits in the real range of docs/sim.md.
 """
 
 from __future__ import annotations

@@ -31,7 +31,7 @@ VISIBLE_I = 1.2
 NEAR_X = (7.0, 30.0)
 BANDS_M = ((7.0, 10.0), (10.0, 20.0), (20.0, 30.0), (30.0, C.ROI_X[1]))
 
-# The real column (what each test asserts): figure key -> (low, high) or a text target.
+# The real column of docs/sim.md's realism table (what each test asserts): figure key -> (low, high) or a text target.
 REAL_TARGETS: dict[str, str] = {
     "asphalt_median": "about 2.5 / 3.1 / 3.5 / 3.9 (flat; 2-4.5 in every band, no band > 2x another)",
     "paint_median_10_20": "mostly 10-30, median about 22",
