@@ -13,7 +13,7 @@ import klane.io
 from klane.geometry import labels as L
 from tests.app.test_api import LabelEcho
 from tests.app.test_browser import click_image, wait_frame
-from tests.app.test_browser_round2 import first_cell, goto, open_app
+from tests.app.test_browser_views import first_cell, goto, open_app
 from tests.app.test_labelling_api import FixedLanes
 from tests.app.tree import TS
 
@@ -143,7 +143,7 @@ def test_model_lanes_accept_renumber_swap_and_delete(browser, tree):
 
 
 @pytest.mark.slow  # ~1.3 s
-def test_1_a_click_near_another_lanes_point_extends_the_selected_lane(browser, tree):
+def test_a_click_near_another_lanes_point_extends_the_selected_lane(browser, tree):
     with open_app(browser, tree) as pg:
         label_tab(pg)
         pg.keyboard.press("2")
@@ -158,7 +158,7 @@ def test_1_a_click_near_another_lanes_point_extends_the_selected_lane(browser, t
 
 
 @pytest.mark.slow
-def test_2_the_history_stays_inside_the_sidebar(browser, tree):
+def test_the_history_stays_inside_the_sidebar(browser, tree):
     with open_app(browser, tree) as pg:
         for ts in [*TS.values(), *TS.values(), *TS.values()]:
             goto(pg, ts)
@@ -172,7 +172,7 @@ def test_2_the_history_stays_inside_the_sidebar(browser, tree):
 
 
 @pytest.mark.slow  # ~1.4 s
-def test_3_shortcuts_work_after_a_checkbox_or_a_dropdown(browser, tree):
+def test_shortcuts_work_after_a_checkbox_or_a_dropdown(browser, tree):
     with open_app(browser, tree) as pg:
         pg.click("#t-label")  # a checkbox has the focus
         pg.keyboard.press("ArrowRight")
@@ -192,7 +192,7 @@ def test_3_shortcuts_work_after_a_checkbox_or_a_dropdown(browser, tree):
 
 
 @pytest.mark.slow
-def test_5_a_save_conflict_offers_the_other_save_or_mine_over_it(browser, tree):
+def test_a_save_conflict_offers_the_other_save_or_mine_over_it(browser, tree):
     with open_app(browser, tree) as pg:
         other = pg.context.new_page()
         other.goto(pg.url)
@@ -236,7 +236,7 @@ def test_5_a_save_conflict_offers_the_other_save_or_mine_over_it(browser, tree):
 
 
 @pytest.mark.slow  # ~1.4 s
-def test_6_saving_does_not_move_the_bev(browser, tree):
+def test_saving_does_not_move_the_bev(browser, tree):
     with open_app(browser, tree) as pg:
         label_tab(pg)
         before = pg.locator("#label-canvas").bounding_box()
@@ -250,7 +250,7 @@ def test_6_saving_does_not_move_the_bev(browser, tree):
 
 
 @pytest.mark.slow  # ~1.1 s
-def test_7_a_nominal_calibration_is_not_shown_as_calibrated(browser, tree):
+def test_a_nominal_calibration_is_not_shown_as_calibrated(browser, tree):
     nominal = klane.io.Calibration(240.0, 240.0, 240.0, 150.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
     klane.io.write_calib(tree / "train" / "seq_1" / "calib_seq.txt", nominal, backup=False, overwrite=True)
     with open_app(browser, tree) as pg:
@@ -267,7 +267,7 @@ def test_7_a_nominal_calibration_is_not_shown_as_calibrated(browser, tree):
 
 
 @pytest.mark.slow  # ~1.1 s
-def test_8_prediction_dots_show_on_label_cells_of_their_colour(browser, tree):
+def test_prediction_dots_show_on_label_cells_of_their_colour(browser, tree):
     with open_app(browser, tree, predictor=LabelEcho()) as pg:
         pg.wait_for_function("() => window.klane.S.pred !== null", timeout=10000)
         assert pg.is_checked("#t-cls") and pg.input_value("#o-label-alpha") == "100"  # the default view
@@ -296,7 +296,7 @@ def test_8_prediction_dots_show_on_label_cells_of_their_colour(browser, tree):
 
 
 @pytest.mark.slow  # ~1.6 s
-def test_9_a_frame_with_the_keyboard_but_for_the_points(browser, tree):
+def test_a_frame_with_the_keyboard_but_for_the_points(browser, tree):
     with open_app(browser, tree) as pg:
         pg.keyboard.press("?")
         assert pg.locator("#keys-help").is_visible() and "renumber" in pg.text_content("#keys-help")

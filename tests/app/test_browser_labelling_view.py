@@ -9,7 +9,7 @@ import klane.bev
 import klane.io
 import klane.labels
 from tests.app.test_browser import click_image
-from tests.app.test_browser_round2 import open_app
+from tests.app.test_browser_views import open_app
 from tests.app.tree import TS
 
 pytestmark = pytest.mark.browser
