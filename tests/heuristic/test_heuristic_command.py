@@ -48,8 +48,11 @@ def test_workers_give_the_same_files(tree, tmp_path):
     a, b = tmp_path / "a", tmp_path / "b"
     assert main(["heuristic", "--data-root", str(root), "--out", str(a)]) == 0
     assert main(["heuristic", "--data-root", str(root), "--out", str(b), "--workers", "2"]) == 0
-    for p in a.glob("*.npz"):
-        pa, pb = metrics.read_prediction(p), metrics.read_prediction(b / p.name)
+    names = sorted(p.name for p in a.glob("*.npz"))
+    assert len(names) == 2 and names == sorted(p.name for p in b.glob("*.npz"))  # both wrote every test frame
+    for name in names:
+        pa, pb = metrics.read_prediction(a / name), metrics.read_prediction(b / name)
+        assert (pa["conf"] > 0.5).any()  # a prediction with lanes in it, not two empty maps that agree
         assert np.array_equal(pa["cls"], pb["cls"]) and np.array_equal(pa["conf"], pb["conf"])
 
 

@@ -2,6 +2,10 @@
 
 from __future__ import annotations
 
+import json
+import re
+from pathlib import Path
+
 import pytest
 import torch
 
@@ -89,15 +93,28 @@ def test_ablation_overrides_change_the_network():
     assert p16 != 27_272_520 and p128 < 27_272_520
 
 
+# Exact parameter counts of every network at full size (tests/models/data/parameter_counts.json): a change of any
+# network's size shows here, by name. The rows the README's model zoo prints are checked against the README too,
+# and proj28-gfc-t3 is the published LLDN-GFC's count (tests/models/test_compat.py).
+PARAMETERS = json.loads((Path(__file__).parent / "data" / "parameter_counts.json").read_text())
+
+
+def test_the_parameter_table_lists_every_network_and_agrees_with_the_readme():
+    assert sorted(PARAMETERS) == sorted(names())
+    readme = (Path(__file__).resolve().parents[2] / "README.md").read_text()
+    rows = re.findall(r"\| `([a-z0-9-]+)` \| ([0-9,]+) \|", readme)
+    assert len(rows) >= 6
+    for name, count in rows:
+        assert PARAMETERS[name] == int(count.replace(",", "")), name
+
+
 @pytest.mark.slow  # ~3.5 s
 @pytest.mark.parametrize("name", names())
-def test_every_name_builds_at_full_size(name):
-    params, _ = model_cost(name) if name in ("proj14-rnf-s8",) else (None, None)
+def test_every_name_builds_at_full_size_with_its_parameter_count(name):
     with torch.device("meta"):
         model = build(name)
-    assert count_parameters(model) > 1_000_000
+    assert count_parameters(model) == PARAMETERS[name]
     assert model.input_kind == ("pillars" if name.startswith("pillars") else "proj")
-    assert params is None or params == count_parameters(model)
 
 
 # Default run: a subset covering every encoder and backbone family; CI's slow run covers all 60 names.
