@@ -67,7 +67,7 @@ def visible(pg, selector: str) -> bool:
     return pg.locator(selector).first.is_visible()
 
 
-# -- 1: a failed frame load shows the error in place of the panes -------------------------------------------------
+# -- a failed frame load shows the error in place of the panes -------------------------------------------------
 
 
 @pytest.mark.slow  # ~1.6 s
@@ -94,7 +94,7 @@ def test_failed_load_and_empty_filter_show_no_stale_frame(browser, tree):
         assert pg.evaluate("window.klane.S.frame") is None and not visible(pg, "#bev")
 
 
-# -- 2: labelling modes; loaded labels are editable -----------------------------------------------------------
+# -- labelling modes; loaded labels are editable -----------------------------------------------------------
 
 
 def rows_of(pg, lane: str) -> list[float]:
@@ -127,7 +127,7 @@ def test_continue_from_the_nearer_end_and_new_lane_mode(browser, tree):
         assert rows_of(pg, "2")[0] == pytest.approx(1140.5, abs=2)  # undo gives the old lane back
 
 
-# -- 3: overlays: opacity, outline, heatmap on top -----------------------------------------------------------------
+# -- overlays: opacity, outline, heatmap on top -----------------------------------------------------------------
 
 
 @pytest.mark.slow  # ~1.3 s
@@ -156,7 +156,7 @@ def test_overlay_opacity_outline_and_heatmap_on_top(browser, tree):
         assert pixel(pg, "bev", c * 4, y) == orange  # its border is the lane colour
 
 
-# -- 4: colours and legends --------------------------------------------------------------------------------------
+# -- colours and legends --------------------------------------------------------------------------------------
 
 
 @pytest.mark.slow  # ~1.4 s
@@ -185,7 +185,7 @@ def test_legend_in_every_view_and_bev_without_lane_colours(browser, tree):
         assert len(colours) > 1 and not set(colours) & lanes
 
 
-# -- 5: unsaved edits are not lost silently ------------------------------------------------------------------------
+# -- unsaved edits are not lost silently ------------------------------------------------------------------------
 
 
 @pytest.mark.slow  # ~1.7 s
@@ -227,7 +227,7 @@ def test_unsaved_edits_prompt_before_they_are_lost(browser, tree):
         assert pg.evaluate("window.klane.S.frame.ts") == TS["test_a"] and pg.is_checked("#cond-night")
 
 
-# -- 6: the 3D view fits its pane, stays above the ground, and resets -----------------------------------------------
+# -- the 3D view fits its pane, stays above the ground, and resets -----------------------------------------------
 
 
 @pytest.mark.slow  # ~1.2 s
@@ -253,7 +253,7 @@ def test_3d_view_fits_stays_above_ground_and_resets(browser, tree):
         assert pg.evaluate("JSON.stringify(window.klane.viewer.cam)") == start
 
 
-# -- 7: calibration units, lidar points to align against, numbered backups ------------------------------------------
+# -- calibration units, lidar points to align against, numbered backups ------------------------------------------
 
 
 @pytest.mark.slow  # ~1.4 s
@@ -280,7 +280,7 @@ def test_calibration_units_points_and_backups(browser, tree):
         assert klane.io.read_calib(path.with_name("calib_seq.txt.2.bak")).yaw == pytest.approx(1.5)
 
 
-# -- 8: feedback where the user looks ---------------------------------------------------------------------------------
+# -- feedback where the user looks ---------------------------------------------------------------------------------
 
 
 def contrast(pg, selector: str) -> float:
@@ -329,7 +329,7 @@ def test_feedback_beside_the_buttons(browser, tree):
         assert "saved" in pg.text_content("#history")
 
 
-# -- 9: Explain needs a network --------------------------------------------------------------------------------------
+# -- Explain needs a network --------------------------------------------------------------------------------------
 
 
 @pytest.mark.slow  # ~0.8 s
