@@ -1,4 +1,4 @@
-"""Engine tests run torch single-threaded: the tensors are tiny and OpenMP spinning on a shared box costs more."""
+"""Predict and explain tests run torch single-threaded: the tensors are tiny and OpenMP spinning on a shared box costs more."""
 
 from __future__ import annotations
 

@@ -22,7 +22,7 @@ from klane import io as kio
 from klane.bag.cloud import Cloud
 from klane.geometry import bev
 from klane.geometry.camera import placeholder_calibration
-from klane.io.index import SEQ_PATTERN, TEST_DESCRIPTIONS
+from klane.io.index import CALIB_FILE, SEQ_PATTERN, TEST_DESCRIPTIONS
 from klane.io.pcd import encode_ascii_pcd, encode_pcd
 from klane.io.sensor import SENSOR_FILE, SensorSpec, write_sensor
 from klane.outputs import StagedSwap, probe_writable, staging_inside
@@ -103,7 +103,7 @@ def recover_import(out: Path) -> None:
         (out / "test").rmdir()
 
 
-_STAGED_SEQUENCE_ENTRIES = frozenset({*kio.SEQ_DATA_FOLDERS, "calib_seq.txt", SENSOR_FILE})
+_STAGED_SEQUENCE_ENTRIES = frozenset({*kio.SEQ_DATA_FOLDERS, CALIB_FILE, SENSOR_FILE})
 
 
 def _holds_a_staged_sequence_only(folder: Path) -> bool:
@@ -142,7 +142,7 @@ class SequenceWriter:
         """Create the (locked) staging folder and write description.txt (proves OUT is writable)."""
         self.swap.start((f"train/{self.seq}",))
         kio.make_sequence_dirs(self.staging, self.seq)
-        kio.write_description(self.seq_dir / "description.txt", list(conditions))
+        kio.write_description(kio.sequence_paths(self.staging, self.seq).description, list(conditions))
 
     def has(self, ts: str) -> bool:
         """Whether frame ``ts`` was written already (or is being written)."""

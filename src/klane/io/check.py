@@ -39,7 +39,15 @@ from klane.constants import (
     SPLITS,
 )
 from klane.io import devkit_text
-from klane.io.index import FILE_KINDS, SEQ_DATA_FOLDERS, TEST_DESCRIPTIONS, DatasetIndex, FrameRecord, sequence_paths
+from klane.io.index import (
+    CALIB_FILE,
+    FILE_KINDS,
+    SEQ_DATA_FOLDERS,
+    TEST_DESCRIPTIONS,
+    DatasetIndex,
+    FrameRecord,
+    sequence_paths,
+)
 from klane.io.labels_check import validate_label_array
 from klane.io.manifest import manifest_problems
 from klane.io.pcd import DEFAULT_MAX_POINTS, check_pcd_quick, read_pcd
@@ -343,7 +351,7 @@ def _check_sequence_file(seq: str, path: Path, report: CheckReport) -> None:
         return
     try:
         text = read_text_bytes(path).decode("utf-8")
-        if path.name == "calib_seq.txt":
+        if path.name == CALIB_FILE:
             note = devkit_text.calib_mismatch(text, parse_calib(text, path))
         else:
             words = parse_description(text, path)
