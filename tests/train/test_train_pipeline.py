@@ -120,7 +120,7 @@ def test_demo_reduced_end_to_end(tmp_path, capsys):
 @pytest.mark.slow
 def test_validation_and_klane_eval_give_the_same_f1(trained, tmp_path):
     """best.pt is picked by the number klane eval reports: validation and klane eval run one road (the fused
-    network in fp32 through klane.train.validate.run_batch), so the F1s of the same checkpoint on the same
+    network in fp32 through klane.inference.run_batch), so the F1s of the same checkpoint on the same
     frames are equal; bf16 on both roads gives equal F1s too."""
     from klane.data import build_dataset
     from klane.models import load_checkpoint
