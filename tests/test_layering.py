@@ -273,7 +273,8 @@ TORCH_FREE = [
     "klane.io", "klane.io.stats", "klane.io.prediction", "klane.geometry.bev", "klane.geometry.labels",
     "klane.geometry.camera", "klane.bev", "klane.labels", "klane.metrics", "klane.eval.evaluate", "klane.eval.tables",
     "klane.vis", "klane.explain.pictures", "klane.vis.stats", "klane.sim", "klane.heuristic", "klane.config",
-    "klane.presets.demo", "klane.cli", "klane.measure.realism", "klane.measure.scenes",
+    "klane.presets.demo", "klane.cli", "klane.measure.realism", "klane.measure.scenes", "klane.predict.predictor",
+    "klane.predict.split", "klane.commands.heuristic", "klane.commands.eval",
 ]  # fmt: skip
 
 
