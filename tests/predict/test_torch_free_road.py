@@ -82,19 +82,25 @@ def test_klane_eval_with_the_heuristic_never_imports_torch(sim_tree, tmp_path):
 
 
 @pytest.mark.slow  # ~3 s: the app's stack in a fresh interpreter
-def test_the_app_with_the_heuristic_predicts_without_torch(sim_tree):
+def test_klane_app_with_the_heuristic_predicts_without_torch(sim_tree):
+    """`klane app --model heuristic` as the command starts it; instead of listening, the served app is asked for a
+    prediction of the first frame."""
     proc = run_fresh(f"""
         from fastapi.testclient import TestClient
-        from klane.app.guard import LOOPBACK_HOSTS
-        from klane.app.models import build_catalog
-        from klane.app.server import create_app
+        import klane.app.server
+        from klane.cli import main
 
-        catalog = build_catalog([], [], start_heuristic=True)
-        client = TestClient(create_app({str(sim_tree)!r}, models=catalog, allowed_hosts=LOOPBACK_HOSTS),
-                            base_url="http://127.0.0.1")
-        frames = client.get("/api/frames").json()
-        ts = (frames["frames"] if isinstance(frames, dict) else frames)[0]["ts"]
-        got = client.get(f"/api/frames/{{ts}}/prediction")
-        assert got.status_code == 200, got.text
+        answers = []
+
+        def serve(app, host, port):
+            client = TestClient(app, base_url="http://127.0.0.1")
+            ts = client.get("/api/frames").json()["frames"][0]["ts"]
+            answers.append(client.get(f"/api/frames/{{ts}}/prediction"))
+
+        klane.app.server.serve = serve
+        assert main(["app", "--data-root", {str(sim_tree)!r}, "--model", "heuristic"]) == 0
+        assert answers and answers[0].status_code == 200, answers[0].text
+        body = answers[0].json()
+        assert body["model"] == "heuristic" and len(body["cls"]) == 144 * 144
     """)
     assert proc.returncode == 0, proc.stdout + proc.stderr

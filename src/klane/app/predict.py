@@ -18,7 +18,7 @@ log = logging.getLogger(__name__)
 
 def heuristic_predictor(**params):
     """The model-free heuristic (klane.predict.predictor.HeuristicPredictor)."""
-    from klane.predict.predictor import HeuristicPredictor  # torch: only when the app predicts
+    from klane.predict.predictor import HeuristicPredictor  # no torch on the heuristic's road
 
     return HeuristicPredictor(**params)
 
