@@ -13,7 +13,7 @@ import json
 import logging
 import os
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -104,10 +104,10 @@ def run_demo(out_dir: str | os.PathLike, frames: int = 80, epochs: int | None = 
     start = time.perf_counter()
     cfg = load_preset("demo")
     # the demo keeps its input cache inside its own folder (a training run's default is the user cache folder)
-    extra = [f"data.data_root={str(data_dir)!r}", f"data.cache_dir={str(data_dir / '.klane_cache')!r}", *overrides]
+    cfg = replace(cfg, data=replace(cfg.data, data_root=str(data_dir), cache_dir=str(data_dir / ".klane_cache")))
+    cfg = apply_overrides(cfg, list(overrides))
     if epochs is not None:
-        extra.append(f"train.epochs={epochs}")
-    cfg = apply_overrides(cfg, extra)
+        cfg = replace(cfg, train=replace(cfg.train, epochs=epochs))
 
     t = time.perf_counter()
     _synthesise(data_dir, frames, seed, workers=max(1, os.cpu_count() or 1))
