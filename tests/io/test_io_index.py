@@ -6,7 +6,7 @@ import shutil
 
 import pytest
 
-from klane.io import DatasetIndex, frame_paths
+from klane.io import SEQ_DATA_FOLDERS, DatasetIndex, frame_paths, make_sequence_dirs, sequence_paths
 from klane.io.text import TestDescription, write_test_descriptions
 
 
@@ -22,6 +22,18 @@ def test_frame_paths_layout(tmp_path):
     assert t["pc"] == p["pc"]
     with pytest.raises(ValueError, match="split 'val'"):
         frame_paths(tmp_path, "seq_3", "000001000000001", "val")
+
+
+def test_sequence_paths_layout_agrees_with_frame_paths_and_the_index(tmp_path):
+    s = sequence_paths(tmp_path, "seq_3")
+    assert s.dir == tmp_path / "train/seq_3"
+    assert (s.description, s.calib, s.sensor) == (s.dir / "description.txt", s.dir / "calib_seq.txt",
+                                                  s.dir / "sensor.txt")  # fmt: skip
+    frame = frame_paths(tmp_path, "seq_3", "000001000000001", "train")
+    assert all(frame[kind].parent == folder for kind, folder in s.folders.items())
+    assert DatasetIndex(tmp_path, strict=False).sequence_dir("seq_3") == s.dir
+    assert make_sequence_dirs(tmp_path, "seq_3") == s.dir
+    assert sorted(p.name for p in s.dir.iterdir()) == sorted(SEQ_DATA_FOLDERS)
 
 
 def test_index_mini_tree_light(mini_tree_light):
