@@ -1,4 +1,4 @@
-"""Optional inference for the app: the predictors of klane.engine (a network checkpoint or the heuristic).
+"""Optional inference for the app: the predictors of klane.predict (a network checkpoint or the heuristic).
 
 A predictor has ``name``, ``predict(record) -> {"conf", "cls"}`` (label orientation, decoded with
 klane.io.prediction's rule) and ``model`` (a torch module or None; a module enables the Explain panel).
@@ -11,36 +11,25 @@ from pathlib import Path
 
 import numpy as np
 
-from klane import constants as C
 from klane.geometry.labels import grid_to_polylines
 
 log = logging.getLogger(__name__)
 
 
 def heuristic_predictor(**params):
-    """The model-free heuristic (klane.engine.predictor.HeuristicPredictor)."""
-    from klane.engine.predictor import HeuristicPredictor  # torch: only when the app predicts
+    """The model-free heuristic (klane.predict.predictor.HeuristicPredictor)."""
+    from klane.predict.predictor import HeuristicPredictor  # no torch on the heuristic's road
 
     return HeuristicPredictor(**params)
 
 
 def checkpoint_predictor(path: str | Path):
     """A klane checkpoint on the CPU (FileNotFoundError / ValueError name the file)."""
-    from klane.engine.predictor import NetworkPredictor  # torch: only when the app predicts
+    from klane.predict.network import NetworkPredictor  # torch: only when the app predicts
 
     predictor = NetworkPredictor.from_checkpoint(path, device="cpu")
     log.info("loaded %s (%s)", path, predictor.name)
     return predictor
-
-
-def check_prediction(pred: dict, who: str) -> tuple[np.ndarray, np.ndarray]:
-    """Validate a predictor's output; returns (conf float32, cls uint8), both (144, 144)."""
-    conf = np.asarray(pred["conf"], np.float32)
-    cls = np.asarray(pred["cls"])
-    shape = (C.GRID_ROWS, C.GRID_COLS)
-    if conf.shape != shape or cls.shape != shape:
-        raise ValueError(f"{who}: prediction conf {conf.shape} / cls {cls.shape}, expected {shape} each")
-    return conf, cls.astype(np.uint8)
 
 
 def grid_polylines(ids: np.ndarray) -> dict[int, list[list[float]]]:

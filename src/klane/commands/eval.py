@@ -10,7 +10,7 @@ import shutil
 from pathlib import Path
 
 from klane.atomic import atomic_write_text
-from klane.config import PRECISIONS
+from klane.config import PRECISIONS, check_field
 from klane.constants import LABELLED_SPLITS
 from klane.errors import InputError, KlaneError
 from klane.io import DatasetIndex
@@ -73,16 +73,9 @@ def _refuse_foreign_predictions(out: Path) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from klane.engine.predict import predict  # torch: only when the command runs
-    from klane.engine.predictor import HeuristicPredictor
-    from klane.models import load_checkpoint
-
-    if args.batch_size < 1:
-        raise ValueError(f"--batch-size {args.batch_size}: expected >= 1")
-    if args.max_frames is not None and args.max_frames < 1:
-        raise ValueError(f"--max-frames {args.max_frames}: expected a positive number of frames")
-    if args.workers < 0:
-        raise ValueError(f"--workers {args.workers}: expected >= 0")
+    check_field("eval.batch_size", args.batch_size, "--batch-size")  # the config's ranges, before torch
+    check_field("data.max_val_frames", args.max_frames, "--max-frames")
+    check_field("data.workers", args.workers, "--workers")
     if args.model != "heuristic" and not args.ckpt:
         raise ValueError("give --ckpt CKPT (or --model heuristic)")
     if args.model == "heuristic" and not args.out:  # no checkpoint folder to write beside: never the current folder
@@ -96,12 +89,26 @@ def run(args: argparse.Namespace) -> int:
         _remove_legacy_leftovers(out)
     check_output_folder(out, OUTPUTS[::-1], overwrite=args.overwrite)  # before loading and predicting
     _refuse_foreign_predictions(out)
-    model = HeuristicPredictor() if args.model == "heuristic" else load_checkpoint(args.ckpt)[0]
+    options = {"batch_size": args.batch_size, "workers": args.workers, "progress": True, "max_frames": args.max_frames}
+    if args.model == "heuristic":  # no torch on this road
+        from klane.predict.predictor import HeuristicPredictor
+        from klane.predict.split import report_split
+
+        def report_of(folder: Path):
+            return report_split(HeuristicPredictor(), index, args.split, folder, **options)
+    else:
+        from klane.models import load_checkpoint  # torch: only when the command runs a network
+        from klane.predict.network import predict
+
+        model = load_checkpoint(args.ckpt)[0]
+
+        def report_of(folder: Path):
+            return predict(model, index, args.split, folder, device=args.device, fuse=not args.no_fuse,
+                           precision=args.precision, **options)  # fmt: skip
+    index = DatasetIndex(args.data_root)
     with swap:  # an error before the swap removes the staging folder (and an --out it created): OUT as it was
         staged = swap.start(OUTPUTS)
-        report = predict(model, DatasetIndex(args.data_root), args.split, staged / "predictions",
-                         batch_size=args.batch_size, device=args.device, workers=args.workers, fuse=not args.no_fuse,
-                         progress=True, max_frames=args.max_frames, precision=args.precision)  # fmt: skip
+        report = report_of(staged / "predictions")
         atomic_write_text(staged / "table.md", report.table + "\n")
         atomic_write_text(staged / "metrics.json", json.dumps(report.metrics, indent=2) + "\n")
         _refuse_foreign_predictions(out)  # again: the old predictions are deleted after the swap
@@ -203,8 +210,9 @@ def _sharded(args, out: Path, rank: int, world: int, dist) -> int:
 def _predict_shard(args, staged: Path, rank: int, world: int) -> dict:
     """This rank's frames predicted into ``staged/predictions`` and scored, as plain data for the gather (an error
     as its message: every rank reaches the gather)."""
-    from klane.engine.predict import network_gflops, run_split
-    from klane.engine.predictor import HeuristicPredictor, NetworkPredictor
+    from klane.predict.network import NetworkPredictor, network_gflops
+    from klane.predict.predictor import HeuristicPredictor
+    from klane.predict.split import run_split
     from klane.models import load_checkpoint
 
     try:

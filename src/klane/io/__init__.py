@@ -26,11 +26,14 @@ from klane.atomic import atomic_write_bytes, atomic_write_text
 from klane.io.index import (
     FILE_KINDS,
     SEQ_DATA_FOLDERS,
+    TEST_DESCRIPTIONS,
     DatasetIndex,
     FrameRecord,
     IndexProblem,
+    SequencePaths,
     frame_paths,
     make_sequence_dirs,
+    sequence_paths,
 )
 from klane.io.labels_check import validate_label_array
 from klane.io.lanes import Lane, label_lanes, prediction_lanes, prediction_runs, read_lanes, write_lanes
@@ -79,6 +82,7 @@ __all__ = [
     "FILE_KINDS",
     "MANIFEST_NAME",
     "SEQ_DATA_FOLDERS",
+    "TEST_DESCRIPTIONS",
     "BevImage",
     "Calibration",
     "DatasetIndex",
@@ -87,6 +91,7 @@ __all__ = [
     "Lane",
     "Manifest",
     "PcdHeader",
+    "SequencePaths",
     "TestDescription",
     "atomic_write_bytes",
     "atomic_write_text",
@@ -117,6 +122,7 @@ __all__ = [
     "read_pillars",
     "read_prediction",
     "read_test_descriptions",
+    "sequence_paths",
     "start_manifest",
     "update_test_description",
     "upgrade_label_image",

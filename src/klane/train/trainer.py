@@ -43,6 +43,7 @@ from klane.config import ExperimentConfig, check_plugins, config_from_dict
 from klane.data import build_dataset, collate
 from klane.data.batches import input_kind, model_inputs
 from klane.errors import InputError
+from klane.inference import inference_net
 from klane.models import build
 from klane.models.checkpoint import CKPT_FORMAT, read_checkpoint
 from klane.models.losses import loss_for
@@ -52,7 +53,7 @@ from klane.train import distributed as kdist
 from klane.train.checkpointing import CheckpointWriter, remove_stale_temps, snapshot
 from klane.train.rng import rng_state, seed_everything, set_rng_state
 from klane.train.runlock import RunLock
-from klane.train.validate import evaluate, headline, inference_net, validation_loader
+from klane.train.validate import evaluate, headline, validation_loader
 
 log = logging.getLogger(__name__)
 
@@ -93,30 +94,7 @@ def _loader(dataset, batches, workers: int, pin: bool, persistent: bool) -> Data
     )
 
 
-# (key, least value) of the sizes and counts a run needs, checked before anything is built or written.
-_LEAST = (("train.epochs", 1), ("train.batch_size", 1), ("train.log_every", 1), ("train.ckpt_every", 0),
-          ("train.val_every", 0), ("train.threads", 0), ("train.seed", 0), ("data.workers", 0),
-          ("data.max_train_frames", 1), ("data.max_val_frames", 1), ("eval.batch_size", 1))  # fmt: skip
 RUN_FILES = ("config.json", "metrics.jsonl", "last.pt", "best.pt")  # what a run writes in its folder (and tb/)
-
-
-def check_config(cfg: ExperimentConfig) -> None:
-    """Refuse sizes a run cannot use (``train.batch_size=0``, negative epochs or seeds), naming the key.
-
-    Raises:
-        InputError (a ValueError): the first bad key, its value and the least value allowed.
-    """
-    for key, least in _LEAST:
-        section, name = key.split(".")
-        value = getattr(getattr(cfg, section), name)
-        if value is not None and value < least:
-            raise InputError(f"{key}={value!r}: expected an integer >= {least}")
-    for key in ("train.lr", "train.weight_decay", "train.min_lr", "train.grad_clip"):
-        value = getattr(cfg.train, key.split(".")[1])
-        if not (math.isfinite(value) and value >= 0):
-            raise InputError(f"{key}={value!r}: expected a finite number >= 0")
-    if not (math.isfinite(cfg.train.dist_timeout_s) and cfg.train.dist_timeout_s > 0):
-        raise InputError(f"train.dist_timeout_s={cfg.train.dist_timeout_s!r}: expected a positive number of seconds")
 
 
 def default_run_dir(cfg: ExperimentConfig, info: kdist.DistInfo) -> Path:
@@ -134,7 +112,7 @@ class Trainer:
     def __init__(self, cfg: ExperimentConfig, run_dir: str | os.PathLike | None = None, resume: bool | str = False,
                  overwrite: bool = False, state: dict[str, Any] | None = None,
                  plugins: Collection[str] = ()):  # fmt: skip
-        check_config(cfg)
+        # cfg's sizes and ranges were checked when it was made (klane.config)
         check_plugins(cfg, plugins, where=f"{Path(run_dir) / 'last.pt'}" if resume is True else "the config")
         if resume == "auto" and run_dir is None:
             raise InputError("--resume auto needs --out RUN_DIR (the folder the same command finds again)")

@@ -13,7 +13,7 @@ import json
 import logging
 import os
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -26,12 +26,12 @@ from klane.atomic import atomic_write_bytes, atomic_write_text
 from klane.config import apply_overrides, load_preset
 from klane.data import build_dataset
 from klane.data.batches import input_kind
-from klane.engine.predict import predict
 from klane.geometry.bev import render_bev_image
-from klane.io import DatasetIndex, read_label, read_pcd
+from klane.io import TEST_DESCRIPTIONS, DatasetIndex, read_label, read_pcd
 from klane.io.prediction import read_prediction
 from klane.models import build, load_checkpoint
 from klane.models.checkpoint import read_checkpoint
+from klane.predict.network import predict
 from klane.train import resume, train
 from klane.vis.panels import render_camera_pair, render_prediction_bev, training_curve
 
@@ -48,7 +48,7 @@ class DemoResult:
 
 
 def _synthesise(data_dir: Path, frames: int, seed: int, workers: int) -> None:
-    done = data_dir / "description_frames_test.txt"
+    done = data_dir / TEST_DESCRIPTIONS
     if done.exists():
         log.info("reusing the synthetic data in %s", data_dir)
         return
@@ -104,10 +104,10 @@ def run_demo(out_dir: str | os.PathLike, frames: int = 80, epochs: int | None = 
     start = time.perf_counter()
     cfg = load_preset("demo")
     # the demo keeps its input cache inside its own folder (a training run's default is the user cache folder)
-    extra = [f"data.data_root={str(data_dir)!r}", f"data.cache_dir={str(data_dir / '.klane_cache')!r}", *overrides]
+    cfg = replace(cfg, data=replace(cfg.data, data_root=str(data_dir), cache_dir=str(data_dir / ".klane_cache")))
+    cfg = apply_overrides(cfg, list(overrides))
     if epochs is not None:
-        extra.append(f"train.epochs={epochs}")
-    cfg = apply_overrides(cfg, extra)
+        cfg = replace(cfg, train=replace(cfg.train, epochs=epochs))
 
     t = time.perf_counter()
     _synthesise(data_dir, frames, seed, workers=max(1, os.cpu_count() or 1))

@@ -16,8 +16,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "heuristic"))
 from heuristic_clouds import write_mini_tree
 
 from klane.cli import main
-from klane.engine.predict import infer_clouds
-from klane.engine.predictor import HeuristicPredictor
+from klane.predict.predictor import HeuristicPredictor
+from klane.predict.split import infer_clouds
 from klane.io import DatasetIndex, read_lanes
 from klane.models import build, save_checkpoint
 

@@ -9,7 +9,7 @@ import types
 import pytest
 import torch
 
-from klane.engine import export
+from klane.export import checked as export
 from klane.models import build
 
 
@@ -35,9 +35,9 @@ def test_onnx_check_batch_is_built_on_the_models_device(monkeypatch):
 
 
 def test_predictor_precision_defaults_to_fp32_and_bf16_is_its_own_choice():
-    from klane.engine.predictor import NetworkPredictor
     from klane.models import dummy_batch
     from klane.models.runtime import forward
+    from klane.predict.network import NetworkPredictor
 
     torch.manual_seed(0)
     model = build("pillars-gfc-t1", grid_size=16, encoder={"out_channels": 4},
@@ -47,7 +47,7 @@ def test_predictor_precision_defaults_to_fp32_and_bf16_is_its_own_choice():
     bf16 = NetworkPredictor(model, device="cpu", precision="bf16")
     assert fp32.precision == "fp32" and bf16.precision == "bf16"
     ref = forward(model.fuse(), batch, "fp32")
-    a, b = fp32.predict_collated(batch), bf16.predict_collated(batch)
+    a, b = fp32.predict_batch(batch), bf16.predict_batch(batch)
     assert all(torch.equal(torch.from_numpy(p["conf"]), ref["conf"][i]) for i, p in enumerate(a))
     assert any(not (p["conf"] == q["conf"]).all() for p, q in zip(a, b))  # bf16 rounds the outputs
     assert NetworkPredictor(model, device="cpu", amp=True).precision == "fp32"  # klane 0.2: bf16 on CUDA only
