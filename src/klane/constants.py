@@ -82,6 +82,11 @@ def condition_groups(conditions: Iterable[str]) -> list[str]:
 # Splits of a tree and the kinds of file a frame has (klane.io.FrameRecord.paths keys).
 SPLITS = ("train", "test", "unlabelled")
 LABELLED_SPLITS = ("train", "test")
+# The validation split training uses by default (data.val_split): train frames held out of training, whole
+# sequences (the last HELDOUT_FRACTION of them by number, at least one), or the last stretch of frames of a tree
+# with one train sequence (klane.io.split.heldout_frames). Never the test frames.
+HELDOUT = "heldout"
+HELDOUT_FRACTION = 0.1
 FILE_KINDS = ("pc", "bev_tensor", "label", "bev_image", "bev_image_label", "frontal_img")
 
 # Lane colours of the published visualisation, by lane id 0..5 (RGB).

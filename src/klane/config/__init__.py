@@ -38,6 +38,7 @@ from klane.config.model import (
     model_config_from_dict,
     network_names,
 )
+from klane.constants import HELDOUT, HELDOUT_FRACTION
 from klane.errors import ConfigTypeError, InputError
 
 __all__ = [
@@ -91,6 +92,10 @@ class DataConfig:
     and values of the non-zeros, about 40x fewer bytes than the dense image) and are scattered into the dense input
     on the device (identical values). ``persistent_workers`` keeps the DataLoader workers between epochs;
     ``pin_memory`` pins batches for the host-to-device copy (CUDA only).
+    ``val_split``: where validation (and so best.pt) is scored: "heldout" (default) is train frames held out of
+    training, whole sequences (``heldout_fraction`` of them, at least one; a one-sequence tree: its last stretch of
+    frames; ``klane.io.split.heldout_frames``), so nothing is picked on the test split; "test" is the published
+    devkit's behaviour (best.pt picked on the reported test split, all train frames trained on).
     """
 
     data_root: str = ""
@@ -98,7 +103,8 @@ class DataConfig:
     workers: int = 2
     input: str = "auto"
     train_split: str = "train"
-    val_split: str = "test"
+    val_split: str = HELDOUT
+    heldout_fraction: float = HELDOUT_FRACTION
     max_train_frames: int | None = None
     max_val_frames: int | None = None
     source: str = "klane"

@@ -15,12 +15,14 @@ import torch
 from torch.utils.data import Dataset
 
 from klane import constants as C
+from klane.constants import HELDOUT, HELDOUT_FRACTION
 from klane.data.arena import BatchArena
 from klane.data.cache import InputCache
 from klane.data.sparse import collate_sparse, item_entries, pack, sparse_names
 from klane.errors import InputError
 from klane.geometry.bev import pillarize, project
 from klane.io import DatasetIndex, read_label, read_pcd, read_pillars
+from klane.io.split import heldout_frames
 from klane.outputs import probe_writable
 
 log = logging.getLogger(__name__)
@@ -90,11 +92,19 @@ class LaneDataset(Dataset):
         max_frames: int | None = None,
         compact_pillars: bool = False,
         sparse: bool = False,
+        heldout: str = "",
+        heldout_fraction: float = HELDOUT_FRACTION,
     ):
         if kind not in INPUT_KINDS:
             raise ValueError(f"input kind {kind!r}; expected one of {INPUT_KINDS}")
         self.index = DatasetIndex(data_root)
+        if split == HELDOUT:  # the validation frames held out of the train split (klane.io.split.heldout_frames)
+            split, heldout = "train", "keep"
         self.records = [r for r in self.index.split(split) if r.has("label")]
+        if heldout:  # "keep": only the held-out frames; "drop": the train split without them
+            held = heldout_frames(self.records, heldout_fraction)
+            self.records = [r for r in self.records if (r.ts in held) == (heldout == "keep")]
+            split = HELDOUT if heldout == "keep" else split
         if not self.records:
             raise FileNotFoundError(f"{data_root}: no labelled frames in split {split!r}")
         if max_frames is not None:
@@ -176,8 +186,10 @@ def build_dataset(data_cfg, split: str, kind: str, max_frames: int | None = None
     root = Path(data_cfg.data_root)
     if not root.is_dir():
         raise FileNotFoundError(f"{root}: data root is not a folder")
+    heldout = "drop" if split == data_cfg.train_split == "train" and data_cfg.val_split == HELDOUT else ""
     return LaneDataset(root, split, kind, resolve_cache_dir(data_cfg.data_root, data_cfg.cache_dir), max_frames,
-                       compact_pillars=data_cfg.compact_pillars, sparse=data_cfg.sparse)
+                       compact_pillars=data_cfg.compact_pillars, sparse=data_cfg.sparse, heldout=heldout,
+                       heldout_fraction=data_cfg.heldout_fraction)
 
 
 def collate(items: Sequence[dict[str, Any]]) -> dict[str, torch.Tensor]:

@@ -15,13 +15,14 @@ old description file; a failure puts everything back, and a run killed mid-way i
 from __future__ import annotations
 
 import json
+import math
 import os
 from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
 
 from klane.atomic import atomic_write_bytes, atomic_write_text
-from klane.constants import BACKGROUND, GRID_COLS, ROAD_CONDITIONS, TIME_CONDITIONS
+from klane.constants import BACKGROUND, GRID_COLS, HELDOUT_FRACTION, ROAD_CONDITIONS, TIME_CONDITIONS
 from klane.errors import InputError
 from klane.io.index import SEQ_PATTERN, TEST_DESCRIPTIONS, DatasetIndex, FrameRecord, frame_paths
 from klane.io.pickles import read_label
@@ -46,6 +47,24 @@ class SplitResult:
         if self.already:
             line += f"; {len(self.already)} already in {self.to}"
         return line
+
+
+def heldout_frames(records: Iterable[FrameRecord], fraction: float = HELDOUT_FRACTION) -> set[str]:
+    """Time strings of the train frames held out of training for validation (``data.val_split="heldout"``).
+
+    Whole sequences: of two or more sequences, the last ``fraction * n`` (rounded half up) by number (at least
+    one, never all). A tree of one train sequence holds out its last ``ceil(fraction * frames)`` frames by time (one stretch of
+    the drive, at least one, never all). A single frame holds out nothing.
+    """
+    records = list(records)
+    seqs = sorted({r.seq for r in records}, key=lambda s: int(s[4:]) if SEQ_PATTERN.match(s) else 1 << 30)
+    if len(seqs) >= 2:
+        held_seqs = set(seqs[len(seqs) - min(len(seqs) - 1, max(1, int(fraction * len(seqs) + 0.5))) :])
+        return {r.ts for r in records if r.seq in held_seqs}
+    if len(records) < 2:
+        return set()
+    k = min(len(records) - 1, max(1, math.ceil(fraction * len(records))))
+    return {r.ts for r in sorted(records, key=lambda r: r.ts)[-k:]}
 
 
 def lane_count(label) -> int:

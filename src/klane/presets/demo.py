@@ -9,7 +9,8 @@ block, 32-channel output; head 16 wide. Projection inputs are computed once (kla
 
 Optimisation: Adam lr 4e-3, batch 2, 72 epochs (56 gave 63.5 conf F1 on the calibrated simulator, 72 gave 69.9),
 cosine over all steps, gradient norm clipped at 5. Validation runs only after the last epoch, so best.pt is the
-last model (no checkpoint is picked on the test split)."""
+last model (no checkpoint is picked on the test split); it runs on the test split (``data.val_split="test"``) so
+that every train frame is trained on, as when the demo's figures were measured."""
 
 from klane.config import DataConfig, EvalConfig, ExperimentConfig, TrainConfig, model_config
 
@@ -24,7 +25,7 @@ def config() -> ExperimentConfig:
             backbone={"patch_size": 4, "hidden_dim": 128, "heads": 2, "dim_head": 32, "mlp_dim": 256, "c_out": 32},
             head={"hidden": 16},
         ),
-        data=DataConfig(workers=1, compact_pillars=True),
+        data=DataConfig(workers=1, compact_pillars=True, val_split="test"),
         train=TrainConfig(
             epochs=epochs, batch_size=2, lr=4e-3, val_every=epochs, log_every=10, threads=2, grad_clip=5.0
         ),
