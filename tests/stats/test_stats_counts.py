@@ -103,3 +103,20 @@ def test_test_label_without_raw_files_counts_under_none():
     assert stats["sequences"]["(none)"]["test"] == 1 and stats["sequences"]["seq_1"]["total"] == 1
     assert stats["splits"]["test"] == 1 and stats["occlusion"]["occ0"] == 1
     assert "| (none) |" in render_stats_table(stats)
+
+
+def test_shape_chart_shows_the_tables_shares_and_count_axes_have_whole_ticks(rng):
+    """A frame may carry two shape words: the chart's shares are of the test frames, as in the table (a pie of the
+    words' shares said 75 / 25 % where the table said 100 / 33.3 %), and a count axis never ticks 0.5 frames."""
+    from matplotlib.figure import Figure
+
+    from klane.vis import stats as vstats
+
+    ax = Figure().subplots()
+    vstats._draw(ax, "bar", "Lane shape (test; a frame may have two)", {"normal": 3, "lightcurve": 1}, total=3)
+    labels = [t.get_text() for t in ax.texts]
+    assert labels == ["3 (100.0%)", "1 (33.3%)"]
+    ticks = ax.yaxis.get_major_locator()()
+    assert len(ticks) >= 2 and all(float(t).is_integer() for t in ticks)
+    table = render_stats_table(dataset_stats(_make_index(rng)))
+    assert "| test condition | frames | % |" in table

@@ -33,7 +33,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--sensor",
         choices=sorted(SENSORS),
         default="os2-64",
-        help="lidar model (K-Lane: os2-64; others write clouds of their own size, which klane check flags)",
+        help="lidar model (K-Lane: os2-64; others write clouds of their own size and record it in each sequence's "
+        "sensor.txt, so klane check validates them against that sensor and passes)",
     )
     parser.add_argument(
         "--overwrite",

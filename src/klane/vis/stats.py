@@ -26,8 +26,10 @@ def write_stats_charts(stats: dict, out_dir: str | Path, overwrite: bool = True)
         "split": ("pie", "Frames by split", stats["splits"]),
         "time": ("pie", "Time of day (all frames)", {w: seq_words.get(w, 0) for w in C.TIME_CONDITIONS}),
         "road": ("pie", "Road type (all frames)", {w: seq_words.get(w, 0) for w in C.ROAD_CONDITIONS}),
+        # a frame may have two shape words, so shares of test frames add up to more than 100%: bars with the
+        # table's percentages (klane stats' "test condition" rows), not a pie of the words' shares
         "shape": (
-            "pie",
+            "bar",
             "Lane shape (test; a frame may have two)",
             {w: cond.get(w, 0) for w in ("normal",) + C.SHAPE_CONDITIONS},
         ),
@@ -38,10 +40,12 @@ def write_stats_charts(stats: dict, out_dir: str | Path, overwrite: bool = True)
     written = []
     fig = Figure(figsize=(20, 9))
     axes = fig.subplots(2, 4)
+    n_test = stats["splits"].get("test", 0)
     for ax, (name, (kind, title, data)) in zip(axes.ravel(), panels.items()):
-        _draw(ax, kind, title, data)
+        total = n_test if "(test" in title else None
+        _draw(ax, kind, title, data, total)
         single = Figure(figsize=(6, 4.5) if kind != "stack" else (10, 4.5))
-        _draw(single.subplots(), kind, title, data)
+        _draw(single.subplots(), kind, title, data, total)
         written.append(_save(single, out_dir / f"stats_{name}.png", overwrite))
     axes.ravel()[-1].axis("off")
     fig.suptitle(f"{stats['num_frames']} frames: {stats['root']}")
@@ -49,7 +53,11 @@ def write_stats_charts(stats: dict, out_dir: str | Path, overwrite: bool = True)
     return written
 
 
-def _draw(ax, kind: str, title: str, data: dict) -> None:
+def _draw(ax, kind: str, title: str, data: dict, total: int | None = None) -> None:
+    """One panel; a bar chart's labels are its counts and, with ``total``, their share of it (as klane stats'
+    tables: a count over the test frames); count axes get whole-number ticks only."""
+    from matplotlib.ticker import MaxNLocator
+
     ax.set_title(title)
     if kind == "pie":
         items = [(k, v) for k, v in data.items() if v > 0]
@@ -62,8 +70,10 @@ def _draw(ax, kind: str, title: str, data: dict) -> None:
     elif kind == "bar":
         keys = list(data)
         bars = ax.bar(keys, [data[k] for k in keys], color="tab:blue")
-        ax.bar_label(bars)
+        labels = [f"{data[k]} ({100.0 * data[k] / total:.1f}%)" if total else str(data[k]) for k in keys]
+        ax.bar_label(bars, labels=labels)
         ax.set_ylabel("frames")
+        ax.yaxis.set_major_locator(MaxNLocator(integer=True))
     else:  # stacked bars of frames per sequence and split
         seqs = list(data)
         bottom = [0] * len(seqs)
@@ -73,6 +83,7 @@ def _draw(ax, kind: str, title: str, data: dict) -> None:
             bottom = [b + h for b, h in zip(bottom, heights)]
         ax.set_xlabel("sequence")
         ax.set_ylabel("frames")
+        ax.yaxis.set_major_locator(MaxNLocator(integer=True))
         ax.tick_params(axis="x", labelsize=7 if len(seqs) > 15 else 9, rotation=90 if len(seqs) > 15 else 0)
         ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.0, 1.0))
 
