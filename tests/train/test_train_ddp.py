@@ -29,7 +29,7 @@ def test_two_process_cpu_training(tmp_path):
     assert state["world_size"] == 2 and state["step"] == 6 and state["epoch"] == 2
     lines = [json.loads(x) for x in (run / "metrics.jsonl").read_text().splitlines()]
     assert [x["step"] for x in lines] == list(range(1, 7)), "only rank 0 logs, once per step"
-    assert sorted(p.name for p in run.iterdir()) == ["config.json", "last.pt", "metrics.jsonl"]
+    assert sorted(p.name for p in run.iterdir()) == ["config.json", "last.pt", "metrics.jsonl", "run.json"]
     assert all(torch.isfinite(v).all() for v in state["model"].values())
 
 

@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import math
+import shlex
 import traceback
 from pathlib import Path
 
@@ -39,7 +41,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from klane.train import resume, train  # torch: only when the command runs
+    from klane.train import resume  # torch: only when the command runs
 
     if args.resume:
         given = [o for o, v in (("--config", args.config), ("--set", args.overrides), ("--epochs", args.epochs),
@@ -49,7 +51,8 @@ def run(args: argparse.Namespace) -> int:
         if given:
             raise ValueError(f"--resume continues a run with its saved config; don't combine it with {given[0]}")
         _check_timeout(args.dist_timeout)
-        result = resume(args.resume, dist_timeout_s=args.dist_timeout)
+        with _resume_hint(args.resume, resuming=True):
+            result = resume(args.resume, dist_timeout_s=args.dist_timeout)
     else:
         if not args.config:
             raise ValueError("give --config NAME_OR_PATH (a preset or a .py file), or --resume RUN_DIR")
@@ -71,10 +74,30 @@ def run(args: argparse.Namespace) -> int:
             _check_timeout(args.dist_timeout)
             extra.append(f"train.dist_timeout_s={args.dist_timeout!r}")
         cfg = apply_overrides(cfg, extra)
-        result = train(cfg, args.out, overwrite=args.overwrite)  # no --out: runs/<name>-<time>, one for all ranks
+        from klane.train.trainer import Trainer
+
+        trainer = Trainer(cfg, args.out, overwrite=args.overwrite)  # no --out: runs/<name>-<time>, one for all ranks
+        with _resume_hint(trainer.run_dir):
+            result = trainer.fit()
     best = "n/a" if result.best_f1 is None else f"{result.best_f1:.2f}"
     print(f"trained {result.epochs} epochs ({result.steps} steps) in {result.run_dir}; best val conf F1 {best}")
     return 0
+
+
+@contextlib.contextmanager
+def _resume_hint(run_dir, resuming: bool = False):
+    """Ctrl-C: the interrupt's message (klane.cli prints it, exit status 130) says the exact command that continues
+    the run, or, before its first checkpoint, how to start over."""
+    try:
+        yield
+    except KeyboardInterrupt:
+        folder = Path(run_dir)
+        if (folder / "last.pt").exists():
+            raise KeyboardInterrupt(f"interrupted; continue with: klane train --resume {shlex.quote(str(folder))}")
+        if not resuming:
+            raise KeyboardInterrupt(f"interrupted before the first checkpoint of {folder}; start again with the same "
+                                    "command and --overwrite")  # fmt: skip
+        raise
 
 
 def _check_timeout(seconds: float | None) -> None:

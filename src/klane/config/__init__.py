@@ -124,7 +124,9 @@ class TrainConfig:
     matmuls and convolutions for the fp32 parts of training on CUDA (validation always runs ``eval.precision``
     without TF32). ``ckpt_every``: steps between mid-epoch last.pt writes (0: epoch ends only); ``ckpt_async``:
     write checkpoints in a background thread (a snapshot is taken at the step, the file appears atomically).
-    ``dist_timeout_s``: the process group's collective timeout (DDP).
+    ``dist_timeout_s``: the process group's collective timeout (DDP). ``tensorboard``: scalars into the run's tb/
+    when the ``tensorboard`` package is installed (``pip install 'klane[tensorboard]'``; the start summary says
+    whether it logs).
     """
 
     epochs: int = 60
@@ -142,7 +144,7 @@ class TrainConfig:
     cudnn_benchmark: bool = True
     device: str = "auto"
     threads: int = 0
-    tensorboard: bool = False
+    tensorboard: bool = True
     grad_clip: float = 0.0
     progress: bool = True
     ckpt_async: bool = True

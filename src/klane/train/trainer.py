@@ -8,7 +8,9 @@ Run folder (written by rank 0 only; default ``runs/<name>-<time>``, the same on 
     last.pt         resume checkpoint, rewritten every ``train.ckpt_every`` steps and at every epoch end (in a
                     background thread from a snapshot taken at the step, ``train.ckpt_async``)
     best.pt         the checkpoint with the best validation total conf F1
-    tb/             TensorBoard scalars (optional)
+    run.json        the start summary (config name, klane/torch/Python versions, device, precision, frames, seed,
+                    folder) of the run and of every resume of it, as printed at the start
+    tb/             TensorBoard scalars (when tensorboard is installed and train.tensorboard is on, the default)
 
 GPU speed (docs/gpu.md): inputs travel sparse and are made dense on the device, the DataLoader and its workers
 live for the whole run, losses are read back only every ``train.log_every`` steps, validation is sharded over the
@@ -95,7 +97,7 @@ def _loader(dataset, batches, workers: int, pin: bool, persistent: bool) -> Data
 _LEAST = (("train.epochs", 1), ("train.batch_size", 1), ("train.log_every", 1), ("train.ckpt_every", 0),
           ("train.val_every", 0), ("train.threads", 0), ("train.seed", 0), ("data.workers", 0),
           ("data.max_train_frames", 1), ("data.max_val_frames", 1), ("eval.batch_size", 1))  # fmt: skip
-RUN_FILES = ("config.json", "metrics.jsonl", "last.pt", "best.pt")  # what a run writes in its folder (and tb/)
+RUN_FILES = ("config.json", "run.json", "metrics.jsonl", "last.pt", "best.pt")  # what a run writes (and tb/)
 
 
 def check_config(cfg: ExperimentConfig) -> None:
@@ -305,10 +307,17 @@ class Trainer:
             return
         try:
             from torch.utils.tensorboard import SummaryWriter
-        except ImportError:
-            log.warning("train.tensorboard is on but tensorboard is not installed (pip install klane[tensorboard])")
+        except ImportError:  # the start summary says so, with how to install it
             return
         self._tb = SummaryWriter(str(self.run_dir / "tb"))
+
+    def _announce(self) -> None:
+        """Print the start summary and record it in run.json (a resume appends to its ``resumes``)."""
+        if not self.is_main:
+            return
+        summary = run_summary(self)
+        print(render_summary(summary), flush=True)
+        record_summary(self.run_dir / "run.json", summary, resumed=self.resume, backup=self.overwrite)
 
     # ---- loop ---------------------------------------------------------------------------------------------
     def _train_step(self, batch: dict[str, torch.Tensor]) -> None:
@@ -382,6 +391,7 @@ class Trainer:
         self._setup()
         self._prepare_run_dir()
         self._open_tensorboard()
+        self._announce()
         t = self.cfg.train
         bar = None
         if t.progress and self.is_main:
@@ -414,6 +424,71 @@ class Trainer:
                 self._tb.close()
         kdist.barrier(self.dist)
         return TrainResult(self.run_dir, self.epoch, self.step, self.best_f1, self.history)
+
+
+def run_summary(trainer: Trainer) -> dict[str, Any]:
+    """What a run is about to do: config name, versions, device, precision, frames, seed, folder, logging."""
+    import platform
+
+    import klane
+
+    cfg, d = trainer.cfg, trainer.cfg.data
+    tb = str(trainer.run_dir / "tb") if trainer._tb is not None else None
+    return {
+        "config": cfg.name,
+        "network": cfg.model.name,
+        "klane": klane.__version__,
+        "torch": torch.__version__,
+        "python": platform.python_version(),
+        "device": str(trainer.device) + (f" x{trainer.dist.world_size}" if trainer.dist.world_size > 1 else ""),
+        "precision": trainer.precision,
+        "data_root": d.data_root,
+        "train_split": d.train_split,
+        "train_frames": len(trainer.train_set),
+        "val_split": d.val_split if trainer.val_set is not None else None,
+        "val_frames": len(trainer.val_set) if trainer.val_set is not None else 0,
+        "val_every": cfg.train.val_every,
+        "epochs": cfg.train.epochs,
+        "batch_size": cfg.train.batch_size,
+        "steps": trainer.total_steps,
+        "seed": cfg.train.seed,
+        "run_dir": str(trainer.run_dir),
+        "start_step": trainer.step,
+        "tensorboard": tb,
+        "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+    }
+
+
+def render_summary(s: dict[str, Any]) -> str:
+    """The start summary as a few lines of text."""
+    val = f"{s['val_frames']} frames of {s['val_split']} every {s['val_every']} epochs" if s["val_split"] else "none"
+    tb = (f"{s['tensorboard']} (tensorboard --logdir {s['tensorboard']})" if s["tensorboard"]
+          else "off (pip install 'klane[tensorboard]', train.tensorboard=true)")  # fmt: skip
+    start = f", resumed at step {s['start_step']}" if s["start_step"] else ""
+    return "\n".join((
+        f"klane train: {s['config']} ({s['network']}) into {s['run_dir']}{start}",
+        f"  klane {s['klane']}, torch {s['torch']}, Python {s['python']}; device {s['device']}, precision {s['precision']}",
+        f"  data {s['data_root']}: train {s['train_frames']} frames ({s['train_split']}); validation {val}",
+        f"  {s['epochs']} epochs, batch {s['batch_size']}, {s['steps']} steps, seed {s['seed']}; TensorBoard {tb}",
+    ))  # fmt: skip
+
+
+def record_summary(path: Path, summary: dict[str, Any], resumed: bool, backup: bool) -> None:
+    """Write run.json: the summary of the run's start, and with ``resumed`` the earlier start kept and this one
+    appended to ``resumes``; ``backup`` (a new run over an old one) keeps the old file as run.json.<n>.bak."""
+    old = None
+    if path.exists():
+        try:
+            old = json.loads(path.read_text(encoding="utf-8"))
+        except (OSError, ValueError):
+            old = None
+    if resumed and isinstance(old, dict):
+        data = {**old, "resumes": [*old.get("resumes", []), summary]}
+    else:
+        if backup and old is not None:
+            numbered_backup(path)
+        data = {**summary, "resumes": []}
+    atomic_write_text(path, json.dumps(data, indent=2) + "\n")
 
 
 def train(cfg: ExperimentConfig, run_dir: str | os.PathLike | None = None, overwrite: bool = False) -> TrainResult:
