@@ -112,8 +112,8 @@ def test_missing_predictions(tree):
 
 def test_bad_prediction_names_file(tree):
     index, pred_dir = tree
-    np.savez(pred_dir / "000001000000001.npz", conf=np.zeros((144, 144)), cls=np.zeros((144, 144), np.uint8))
-    with pytest.raises(ValueError, match="000001000000001.npz: conf is float64"):
+    np.savez(pred_dir / "000001000000001.npz", conf=np.zeros((144, 144), np.int64), cls=np.zeros((144, 144), np.uint8))
+    with pytest.raises(ValueError, match="000001000000001.npz: conf is int64"):
         M.evaluate(index, pred_dir)
 
 
@@ -218,3 +218,25 @@ def test_cli_evaluate_on_a_real_layout(tmp_path, capsys):
     # The train split holds the one train label; its prediction is missing.
     assert main(["evaluate", "--data-root", str(root), "--pred-dir", str(pred_dir), "--split", "train"]) == 2
     assert "000002000000000" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    "misnamed", ["000001000000002.NPZ", "1000000002.npz", "1.000000002.npz", "000001_000000002.npz"]
+)
+def test_a_misnamed_prediction_is_named_as_the_near_miss(tree, misnamed):
+    index, pred_dir = tree
+    (pred_dir / "000001000000002.npz").rename(pred_dir / misnamed)
+    with pytest.raises(FileNotFoundError, match="no prediction") as err:
+        M.evaluate(index, pred_dir)
+    assert f"'{misnamed}' looks meant for 000001000000002 but a prediction must be named 000001000000002.npz" in str(
+        err.value
+    )
+
+
+def test_the_tables_legend_says_which_words_each_column_counts():
+    from klane.eval.tables import COLUMN_LEGEND
+
+    assert "Gentle curve: lightcurve (radius > 160 m)" in COLUMN_LEGEND
+    assert "Sharp curve: curve (radius < 160 m)" in COLUMN_LEGEND
+    assert "Normal: none of lightcurve, curve, merging" in COLUMN_LEGEND
+    assert "Occ4-6: occ4, occ5 or occ6" in COLUMN_LEGEND

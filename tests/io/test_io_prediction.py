@@ -61,8 +61,20 @@ def test_prediction_round_trip_and_errors(tmp_path, rng):
     np.savez(bad, conf=conf[:100], cls=cls)
     with pytest.raises(ValueError, match=r"bad\.npz: conf is float32 \(100, 144\)"):
         P.read_prediction(bad)
-    np.savez(bad, conf=conf.astype(np.float64), cls=cls)
-    with pytest.raises(ValueError, match="expected float32"):
+    np.savez(bad, conf=conf.astype(np.float64), cls=cls.astype(np.int64))  # numpy's defaults, values that fit
+    back = P.read_prediction(bad)
+    assert back["conf"].dtype == np.float32 and back["cls"].dtype == np.uint8
+    np.testing.assert_array_equal(back["conf"], conf) and np.testing.assert_array_equal(back["cls"], cls)
+    near = conf.astype(np.float64)
+    near[0, 0] = 0.5 + 1e-12  # a lane cell in float64, 0.5 (not a lane) in float32
+    np.savez(bad, conf=near, cls=cls)
+    with pytest.raises(ValueError, match=r"float64, and rounding it to float32 changes 1 decoded cells; cast it"):
+        P.read_prediction(bad)
+    np.savez(bad, conf=conf, cls=cls.astype(np.float64))
+    with pytest.raises(ValueError, match=r"cls is float64 \(144, 144\), expected uint8 .*cls.astype\(np.uint8\)"):
+        P.read_prediction(bad)
+    np.savez(bad, conf=conf.astype(np.int64), cls=cls)
+    with pytest.raises(ValueError, match=r"conf is int64 .*expected float32 .*conf.astype\(np.float32\)"):
         P.read_prediction(bad)
     np.savez(bad, conf=conf, cls=np.full((144, 144), 9, np.uint8))
     with pytest.raises(ValueError, match=r"bad\.npz: cls holds ids \[9\]"):

@@ -11,6 +11,7 @@ from pathlib import Path
 from klane.atomic import atomic_write_text
 from klane.config import PRECISIONS
 from klane.constants import LABELLED_SPLITS
+from klane.eval.tables import COLUMN_LEGEND
 from klane.io import DatasetIndex
 from klane.outputs import StagedSwap, check_output_folder, foreign_files, staging_inside
 
@@ -98,11 +99,11 @@ def run(args: argparse.Namespace) -> int:
         report = predict(model, DatasetIndex(args.data_root), args.split, staged / "predictions",
                          batch_size=args.batch_size, device=args.device, workers=args.workers, fuse=not args.no_fuse,
                          progress=True, max_frames=args.max_frames, precision=args.precision)  # fmt: skip
-        atomic_write_text(staged / "table.md", report.table + "\n")
+        atomic_write_text(staged / "table.md", f"{report.table}\n\n{COLUMN_LEGEND}\n")
         atomic_write_text(staged / "metrics.json", json.dumps(report.metrics, indent=2) + "\n")
         _refuse_foreign_predictions(out)  # again: the old predictions are deleted after the swap
         swap.finish()
-    print(report.table)
+    print(f"{report.table}\n{COLUMN_LEGEND}")
     fps = "n/a" if report.fps is None else f"{report.fps:.2f}"
     gflops = "n/a" if report.gflops is None else f"{report.gflops:.1f}"
     print(f"{report.frames} frames; FPS {fps}; GFLOPs {gflops}; wrote {out}/metrics.json, table.md, predictions/")

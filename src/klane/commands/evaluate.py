@@ -9,7 +9,7 @@ from pathlib import Path
 from klane.atomic import atomic_write_text
 from klane.constants import LABELLED_SPLITS
 from klane.eval.evaluate import evaluate
-from klane.eval.tables import render_table
+from klane.eval.tables import COLUMN_LEGEND, render_table
 from klane.io import DatasetIndex
 from klane.outputs import check_output_file
 
@@ -66,7 +66,7 @@ def run(args: argparse.Namespace) -> int:
                            metrics=("conf_by_cls", "conf_cls_idx")))
         print(render_table(result, name=f"{name} (by cls, strict)", digits=args.digits,
                            metrics=("conf_by_cls_strict", "conf_cls_idx_strict")).split("\n", 2)[2])
-    print(f"\n{TABLE_FOOTER}")
+    print(f"\n{TABLE_FOOTER}\n{COLUMN_LEGEND}")
     if args.json is not None:
         atomic_write_text(args.json, json.dumps(result.to_json(), indent=2) + "\n", overwrite=args.overwrite)
         print(f"wrote {args.json}")

@@ -25,7 +25,7 @@ import numpy as np
 from klane import constants as C
 from klane.eval.metrics import F1_EPSILON, TOLERANCE_CELLS, frame_f1
 from klane.io import read_label
-from klane.io.prediction import CONF_THRESHOLD, decode, read_prediction
+from klane.io.prediction import CONF_THRESHOLD, decode, near_misses, read_prediction
 
 log = logging.getLogger(__name__)
 
@@ -214,7 +214,14 @@ def aggregate(per_frame: dict[str, dict[str, float]], frame_conditions: dict[str
 
 def _missing_message(split: str, pred_dir: Path, missing: list[str], n: int) -> str:
     shown = ", ".join(missing[:20]) + (f", ... ({len(missing) - 20} more)" if len(missing) > 20 else "")
-    return (f"{pred_dir}: {len(missing)} of {n} {split} frames have no prediction <ts>.npz: {shown} "
+    near = near_misses(pred_dir, missing)
+    hint = ""
+    if near:
+        ts, name = next(iter(near.items()))
+        more = f" and {len(near) - 1} more like it" if len(near) > 1 else ""
+        hint = (f"; {name!r} looks meant for {ts} but a prediction must be named {ts}.npz (the 15-digit time "
+                f"string, lower-case .npz){more}")  # fmt: skip
+    return (f"{pred_dir}: {len(missing)} of {n} {split} frames have no prediction <ts>.npz: {shown}{hint} "
             f"(pass --allow-missing to score them 0)")
 
 

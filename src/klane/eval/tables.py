@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-__all__ = ["TABLE_COLUMNS", "render_csv", "render_table"]
+__all__ = ["COLUMN_LEGEND", "TABLE_COLUMNS", "render_csv", "render_table"]
 
 # (heading, group key: "total" or a condition group)
 TABLE_COLUMNS = (
@@ -10,6 +10,12 @@ TABLE_COLUMNS = (
     ("Normal", "normal"), ("Gentle curve", "lightcurve"), ("Sharp curve", "curve"), ("Merging", "merging"),
     ("Occ0", "occ0"), ("Occ1", "occ1"), ("Occ2", "occ2"), ("Occ3", "occ3"), ("Occ4-6", "occ4-6"),
 )
+# What each heading counts, in the words of description_frames_test.txt (the groups of klane.constants).
+_GROUP_WORDS = {"normal": "none of lightcurve, curve, merging", "lightcurve": "lightcurve (radius > 160 m)",
+                "curve": "curve (radius < 160 m)", "occ4-6": "occ4, occ5 or occ6"}  # fmt: skip
+COLUMN_LEGEND = "Columns by condition word: " + "; ".join(
+    f"{heading}: {_GROUP_WORDS.get(key, key)}" for heading, key in TABLE_COLUMNS[1:]
+) + "."
 
 
 def _cell(scores: dict[str, float] | None, first: str, second: str, digits: int) -> str:

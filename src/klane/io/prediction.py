@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import io
 import os
+import re
 import zipfile
 from pathlib import Path
 
@@ -28,6 +29,7 @@ __all__ = [
     "decode",
     "lane_cells",
     "lane_ids",
+    "near_misses",
     "read_prediction",
     "write_prediction",
 ]
@@ -83,31 +85,56 @@ def decode(conf_prob, cls_logits=None, cls_idx=None) -> dict[str, np.ndarray]:
     return out
 
 
+def _as_float32(name: str, a: np.ndarray, shape: tuple, where: str, decide) -> np.ndarray:
+    """``a`` as float32: float32 as is; another float dtype (numpy's default float64) cast when the cast changes no
+    decision ``decide(a)`` of the benchmark (conf > 0.5, the argmax of the logits); else a ValueError saying to cast."""
+    if a.shape != shape or not (a.dtype == np.float32 or np.issubdtype(a.dtype, np.floating)):
+        raise ValueError(f"{where}: {name} is {a.dtype} {a.shape}, expected float32 {shape} "
+                         f"(cast with {name}.astype(np.float32))")  # fmt: skip
+    if a.dtype == np.float32:
+        return a
+    b = a.astype(np.float32)
+    with np.errstate(invalid="ignore"):
+        changed = int(np.count_nonzero(decide(a) != decide(b)))
+    if changed:
+        raise ValueError(f"{where}: {name} is {a.dtype}, and rounding it to float32 changes {changed} decoded cells; "
+                         f"cast it to float32 yourself ({name}.astype(np.float32)) as you mean it to be scored")  # fmt: skip
+    return b
+
+
 def check_prediction(arrays: dict, where: str) -> dict[str, np.ndarray]:
     """Validate the arrays of a prediction (shapes, dtypes, values); ValueError starting with ``where``.
 
+    numpy's default dtypes are accepted where the values fit: a float64 (any float) conf or cls_logits is cast to
+    float32 when that changes no decoded cell, an int64 (any integer) cls to uint8 when its ids are 0..5 / 255.
+    Anything else is refused with a message saying what to cast to.
+
     Returns:
-        {"conf", "cls"[, "cls_logits"]}: the same arrays, other keys dropped.
+        {"conf", "cls"[, "cls_logits"]}: the arrays as float32 / uint8, other keys dropped.
     """
     for key in ("conf", "cls"):
         if key not in arrays:
             raise ValueError(f"{where}: no {key!r} array (found {sorted(arrays)}); expected conf and cls")
     conf, cls = np.asarray(arrays["conf"]), np.asarray(arrays["cls"])
-    if conf.shape != _SHAPE or conf.dtype != np.float32:
-        raise ValueError(f"{where}: conf is {conf.dtype} {conf.shape}, expected float32 {_SHAPE}")
-    if not (np.isfinite(conf).all() and conf.min() >= 0 and conf.max() <= 1):
+    floating = conf.shape == _SHAPE and np.issubdtype(conf.dtype, np.floating)
+    if floating and not (np.isfinite(conf).all() and conf.min() >= 0 and conf.max() <= 1):
         raise ValueError(f"{where}: conf must be probabilities in [0, 1], found range [{conf.min()}, {conf.max()}]")
-    if cls.shape != _SHAPE or cls.dtype != np.uint8:
-        raise ValueError(f"{where}: cls is {cls.dtype} {cls.shape}, expected uint8 {_SHAPE}")
+    conf = _as_float32("conf", conf, _SHAPE, where, lambda a: a > CONF_THRESHOLD)
+    integer = np.issubdtype(cls.dtype, np.integer) and cls.dtype != np.bool_
+    if cls.shape != _SHAPE or not integer:
+        raise ValueError(f"{where}: cls is {cls.dtype} {cls.shape}, expected uint8 {_SHAPE} "
+                         "(cast with cls.astype(np.uint8))")  # fmt: skip
     bad = np.setdiff1d(np.unique(cls), _VALID_IDS)
     if len(bad):
         raise ValueError(f"{where}: cls holds ids {bad[:8].tolist()}, expected 0..5 or 255")
+    cls = cls.astype(np.uint8, copy=False)
     out = {"conf": conf, "cls": cls}
     logits = arrays.get("cls_logits")
     if logits is not None:
         logits = np.asarray(logits)
-        if logits.shape != _LOGITS_SHAPE or logits.dtype != np.float32:
-            raise ValueError(f"{where}: cls_logits is {logits.dtype} {logits.shape}, expected float32 {_LOGITS_SHAPE}")
+        if logits.shape == _LOGITS_SHAPE and np.issubdtype(logits.dtype, np.floating) and not np.isfinite(logits).all():
+            raise ValueError(f"{where}: cls_logits holds non-finite values")
+        logits = _as_float32("cls_logits", logits, _LOGITS_SHAPE, where, lambda a: np.argmax(a, axis=0))
         if not np.isfinite(logits).all():
             raise ValueError(f"{where}: cls_logits holds non-finite values")
         out["cls_logits"] = logits
@@ -117,19 +144,12 @@ def check_prediction(arrays: dict, where: str) -> dict[str, np.ndarray]:
 def write_prediction(path: str | os.PathLike, conf, cls, cls_logits=None, overwrite: bool = True) -> Path:
     """Write ``PRED/<ts>.npz`` (compressed): conf float32 (144, 144), cls uint8 (144, 144), optional cls_logits.
 
-    Floating conf/logits are cast to float32 and integer cls to uint8 after checking their values.
+    Other float conf/logits are cast to float32 and integer cls to uint8 when the values fit (check_prediction).
     """
     path = Path(path)
-    conf = np.asarray(conf)
-    cls = np.asarray(cls)
-    if np.issubdtype(conf.dtype, np.floating):
-        conf = conf.astype(np.float32)
-    if np.issubdtype(cls.dtype, np.integer) and np.isin(cls, _VALID_IDS).all():
-        cls = cls.astype(np.uint8)
-    arrays = {"conf": conf, "cls": cls}
+    arrays = {"conf": np.asarray(conf), "cls": np.asarray(cls)}
     if cls_logits is not None:
-        logits = np.asarray(cls_logits)
-        arrays["cls_logits"] = logits.astype(np.float32) if np.issubdtype(logits.dtype, np.floating) else logits
+        arrays["cls_logits"] = np.asarray(cls_logits)
     arrays = check_prediction(arrays, str(path))
     buf = io.BytesIO()
     np.savez_compressed(buf, **arrays)
@@ -152,3 +172,32 @@ def read_prediction(path: str | os.PathLike) -> dict[str, np.ndarray]:
     except (OSError, ValueError, zipfile.BadZipFile, EOFError) as exc:
         raise ValueError(f"{path}: not a readable .npz prediction ({exc})") from None
     return check_prediction(arrays, str(path))
+
+
+_SEPARATED_TS = re.compile(r"^(?P<sec>[0-9]{1,6})[._-](?P<ns>[0-9]{1,9})$")
+
+
+def near_misses(pred_dir: str | os.PathLike, wanted) -> dict[str, str]:
+    """Files of ``pred_dir`` that look meant for a wanted time string but are not named ``<ts>.npz``: another case
+    of the suffix (``.NPZ``), an unpadded time string (``193285334095.npz`` for 000193285334095), seconds and
+    nanoseconds apart (``193.285334095.npz``, ``193_285334095.npz``). {ts: the file's name}, the first found."""
+    wanted = set(wanted)
+    out: dict[str, str] = {}
+    try:
+        entries = sorted(e.name for e in os.scandir(pred_dir))
+    except OSError:
+        return out
+    for name in entries:
+        stem = name[: -len(".npz")] if name.lower().endswith(".npz") else name.rsplit(".", 1)[0]
+        candidates = []
+        m = _SEPARATED_TS.match(stem)
+        if m:
+            candidates.append(m["sec"].zfill(6) + m["ns"].zfill(9))
+        digits = re.sub(r"[^0-9]", "", stem)
+        if digits and len(digits) <= 15:
+            candidates.append(digits.zfill(15))
+        for ts in candidates:
+            if ts in wanted and name != f"{ts}.npz":
+                out.setdefault(ts, name)
+                break
+    return out
