@@ -66,7 +66,7 @@ def run(args: argparse.Namespace) -> int:
                            metrics=("conf_by_cls", "conf_cls_idx")))
         print(render_table(result, name=f"{name} (by cls, strict)", digits=args.digits,
                            metrics=("conf_by_cls_strict", "conf_cls_idx_strict")).split("\n", 2)[2])
-    print(f"\n{TABLE_FOOTER}\n{COLUMN_LEGEND}")
+    print(f"\n{COLUMN_LEGEND}\n{TABLE_FOOTER}")
     if args.json is not None:
         atomic_write_text(args.json, json.dumps(result.to_json(), indent=2) + "\n", overwrite=args.overwrite)
         print(f"wrote {args.json}")
