@@ -246,7 +246,7 @@ def test_second_tab_cannot_overwrite_silently(page, tree):
     other.click("#lane-4")
     click_image(other, [(450.5, 100.5), (450.5, 1000.5)])
     other.click("#l-save")
-    assert "created by someone else" in wait_status(other, "not saved")
+    assert "was created since you loaded it" in wait_status(other, "not saved")
     paths = klane.io.frame_paths(tree, "seq_1", TS["unlabelled"], "train")
     assert set(np.unique(klane.labels.grid_of(klane.io.read_label(paths["label"])))) == {1, 255}
     other.close()

@@ -167,3 +167,15 @@ def test_an_imported_tree_with_a_relative_out_opens_in_the_app(tmp_path, monkeyp
     assert client.get(f"/api/frames/{frames[0]['ts']}/bev.png").status_code == 200
     res = save(client, frames[0]["ts"], FOUR_POINTS)
     assert res["vertices"].startswith("train/seq_1/.klane-vertices/")
+
+
+def test_a_second_save_from_the_same_base_does_not_blame_someone_else(tree):
+    """The page saved a new label, then saved again from the version it loaded (``absent``): the 409 must not say
+    another person created it, since it may be the user's own earlier save."""
+    client = client_for(tree)
+    body = {"lanes": lanes_json(FOUR_POINTS), "base_version": "absent"}
+    assert client.put(f"/api/frames/{TS['unlabelled']}/label", json=body).status_code == 200
+    again = client.put(f"/api/frames/{TS['unlabelled']}/label", json=body)
+    assert again.status_code == 409
+    assert "someone else" not in again.text and "was created since you loaded it" in again.text
+    assert "a save this page did not see" in again.text

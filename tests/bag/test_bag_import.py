@@ -222,6 +222,9 @@ def test_command_line(tmp_path, capsys):
     assert kio.read_calib(tmp_path / "out/train/seq_1/calib_seq.txt").as_list()[:4] == [1000, 1000, 32, 20]
     assert main([*argv, "1,2,3", "--append"]) == 2
     assert "--calib: expected 10 calibration values" in capsys.readouterr().err
+    assert main([*argv, str(tmp_path / "calib_seq.txt"), "--append"]) == 2  # a missing file is not "1 value"
+    err = capsys.readouterr().err
+    assert "calib_seq.txt: no such file" in err and "found 1" not in err
     assert main(["import-bag", str(bag), str(tmp_path / "o2"), "--conditions", "urban,sunny"]) == 2
     assert "unknown condition word(s) 'sunny'" in capsys.readouterr().err
     assert main(["import-bag", str(bag), str(tmp_path / "o2"), "--conditions", "urban", "--field", "x"]) == 2
