@@ -9,6 +9,7 @@ import pytest
 torch = pytest.importorskip("torch")
 
 from klane.engine import explain as engine_explain
+from klane.io.prediction import class_ids
 from klane.models import build, dummy_batch, explain
 from klane.vis import explain as vis_explain
 
@@ -138,7 +139,7 @@ def test_pictures_have_the_right_sizes(gfct, batch):
     bev = np.zeros((576, 288, 3), np.uint8)
     grid = np.full((144, 144), 255, np.uint8)
     grid[:, 60] = 2
-    inp = vis_explain.render_input(bev, grid, engine_explain.prediction_grid(exp))
+    inp = vis_explain.render_input(bev, grid, exp.conf, class_ids(exp.cls_logits))
     feats = vis_explain.render_features(exp)
     att = vis_explain.render_attention(exp, bev, grid)
     for img in (inp, feats, att):

@@ -20,6 +20,8 @@ from klane.vis.panels import (
     HEAT_CMAP,
     NO_CLASS_COLOUR,
     lane_legend,
+    prediction_picture,
+    reading_bev,
     render_camera_pair,
     render_prediction_bev,
     training_curve,
@@ -42,7 +44,7 @@ def _prediction(label):
     grid = labels.grid_of(label)
     conf = (grid != 255).astype(np.float32) * 0.9
     cls = grid.copy()
-    cls[:40][cls[:40] == 3] = 255  # lane cells found whose class is background: drawn white
+    cls[:40][cls[:40] == 3] = 255  # lane cells found whose class is background: drawn in NO_CLASS_COLOUR
     return conf, cls
 
 
@@ -62,14 +64,36 @@ def test_lane_legend_names_every_lane_and_the_extras():
 def test_prediction_bev_has_three_titled_panels_and_a_legend():
     label = _label()
     conf, cls = _prediction(label)
-    bev = np.zeros((1152, 576, 3), np.uint8)
+    bev = reading_bev(np.zeros((1152, 576, 3), np.uint8))  # no point: all white
     picture = render_prediction_bev(bev, label, conf, cls)
     assert picture.dtype == np.uint8 and picture.shape[1] >= 3 * 576 and picture.shape[0] > 1152
     yellow = (picture == LANE_COLOURS[2]).all(-1) | _near(picture, LANES[2:3], 60)
     assert yellow.any()
-    white = (picture == NO_CLASS_COLOUR).all(-1)
-    # the titles and the legend are dark text on the figure's white: the panels' black fills stay black
-    assert white.any() and (picture < 30).all(-1).mean() > 0.5
+    no_class = prediction_picture(bev, conf, cls)
+    cells = int(((labels.grid_of(label) == 3) & (cls == 255)).sum())
+    assert cells > 0 and (no_class == NO_CLASS_COLOUR).all(-1).sum() == cells * 8 * 4  # 8 x 4 pixels a cell
+    assert (picture > 225).all(-1).mean() > 0.5  # a white page, not a black one
+
+
+def test_the_reading_bev_is_white_with_grey_returns_and_no_lane_colour():
+    view = np.zeros((4, 4, 3), np.uint8)
+    view[0, 0] = (20, 20, 20)  # asphalt (tool view: faint grey)
+    view[1, 1] = (0, 255, 0)  # bright paint (tool view: green, lane 3's colour)
+    view[2, 2] = (100, 0, 0)  # mid intensity (tool view: red, lane 0's colour)
+    out = reading_bev(view)
+    assert (out[..., 0] == out[..., 1]).all() and (out[..., 1] == out[..., 2]).all()  # greys only
+    assert out[3, 3, 0] == 255 and out[0, 0, 0] > out[2, 2, 0] > out[1, 1, 0] == 0  # paint darkest
+
+
+def test_explain_and_the_demo_draw_a_prediction_by_one_rule():
+    """klane explain's prediction panel shows the same cells as the demo's picture of the frame: lane cells whose
+    class is background are drawn (they were left out by explain)."""
+    label = _label()
+    conf, cls = _prediction(label)
+    bev = reading_bev(np.zeros((1152, 576, 3), np.uint8))
+    panels = dict(vis_explain.input_panels(bev, labels.grid_of(label), conf, cls))
+    np.testing.assert_array_equal(panels["prediction"], prediction_picture(bev, conf, cls))
+    assert (panels["prediction"] == NO_CLASS_COLOUR).all(-1).any()
 
 
 def test_camera_pair_is_half_size_and_a_small_jpeg(tmp_path):

@@ -33,7 +33,7 @@ from klane.io.prediction import read_prediction
 from klane.models import build, load_checkpoint
 from klane.models.checkpoint import read_checkpoint
 from klane.train import resume, train
-from klane.vis.panels import render_camera_pair, render_prediction_bev, training_curve
+from klane.vis.panels import reading_bev, render_camera_pair, render_prediction_bev, training_curve
 
 log = logging.getLogger(__name__)
 
@@ -79,7 +79,7 @@ def _pictures(index, pred_dir: Path, out: Path, count: int) -> list[Path]:
     for record in records:
         pred = read_prediction(pred_dir / f"{record.ts}.npz")
         label = read_label(record.paths["label"])
-        base = render_bev_image(read_pcd(record.paths["pc"]))  # (1152, 576, 3) label orientation
+        base = reading_bev(render_bev_image(read_pcd(record.paths["pc"])))  # (1152, 576, 3) label orientation
         bev = render_prediction_bev(base, label, pred["conf"], pred["cls"])
         written.append(vis.save_png(out / f"bev_{record.ts}.png", bev))
         calib = index.calibration(record.seq)

@@ -124,7 +124,8 @@ def explain_frame(model, index, ts: str, query: tuple[int, int] | None = None) -
     model.eval()
     exp = capture(model, frame_batch(model, record), query=query)
     bev_rgb = bev_picture(points)
-    images = {"input": render_input(bev_rgb, label_grid, prediction_grid(exp)), "features": render_features(exp)}
+    cls = class_ids(exp.cls_logits)  # the drawing rule is the demo's (klane.vis.panels.prediction_picture)
+    images = {"input": render_input(bev_rgb, label_grid, exp.conf, cls), "features": render_features(exp)}
     if exp.query_maps:
         images["attention"] = render_attention(exp, bev_rgb, label_grid)
     if exp.lane_attention:

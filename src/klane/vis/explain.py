@@ -13,7 +13,7 @@ from matplotlib.figure import Figure
 
 from klane import constants as C
 from klane.geometry.bev import render_bev_image
-from klane.vis.panels import HEAT_CMAP, lane_legend, render_panels
+from klane.vis.panels import HEAT_CMAP, NO_CLASS_COLOUR, lane_legend, prediction_picture, reading_bev, render_panels
 from klane.vis.render import figure_rgb, overlay_grid
 
 NUM_CHANNELS_SHOWN = 4  # channels per block in the heatmap figure
@@ -21,19 +21,29 @@ BEV_SCALE = 2  # BEV pictures at half the 1152 x 576 labelling resolution (8 cm 
 
 
 def bev_picture(points) -> np.ndarray:
-    """(576, 288, 3) uint8 BEV of the cloud (klane.geometry.bev.render_bev_image, halved), black when None."""
+    """(576, 288, 3) uint8 BEV of the cloud for reading (klane.vis.panels.reading_bev of the labelling view, halved,
+    as the demo's pictures draw it), white when None."""
     if points is None:
-        return np.zeros((C.LABEL_IMAGE_ROWS // BEV_SCALE, C.LABEL_IMAGE_COLS // BEV_SCALE, 3), np.uint8)
+        return np.full((C.LABEL_IMAGE_ROWS // BEV_SCALE, C.LABEL_IMAGE_COLS // BEV_SCALE, 3), 255, np.uint8)
     img = render_bev_image(points)  # (1152, 576, 3)
     h, w = img.shape[0] // BEV_SCALE, img.shape[1] // BEV_SCALE
-    return img.reshape(h, BEV_SCALE, w, BEV_SCALE, 3).max(axis=(1, 3))  # keep thin bright paint visible
+    return reading_bev(img.reshape(h, BEV_SCALE, w, BEV_SCALE, 3).max(axis=(1, 3)))  # thin bright paint kept
 
 
-def render_input(bev_rgb: np.ndarray, label_grid: np.ndarray | None, pred_grid: np.ndarray) -> np.ndarray:
-    """BEV | BEV + label | BEV + prediction, side by side with titles and the lane legend: (H', W', 3) uint8."""
-    label = overlay_grid(bev_rgb, label_grid) if label_grid is not None else bev_rgb
-    panels = [("BEV input", bev_rgb), ("label", label), ("prediction", overlay_grid(bev_rgb, pred_grid))]
-    return render_panels(panels, scale=1.0)
+def input_panels(bev_rgb: np.ndarray, label_grid: np.ndarray | None, conf: np.ndarray,
+                 cls: np.ndarray) -> list[tuple[str, np.ndarray]]:  # fmt: skip
+    """(title, picture) of BEV, BEV + label, BEV + prediction: the prediction drawn by the demo's rule
+    (klane.vis.panels.prediction_picture: lane cells in lane colours, lane cells without a class in
+    NO_CLASS_COLOUR), from ``conf`` (144, 144) probabilities and ``cls`` (144, 144) lane ids."""
+    label = overlay_grid(bev_rgb, label_grid, 0.8) if label_grid is not None else bev_rgb
+    return [("BEV input", bev_rgb), ("label", label), ("prediction", prediction_picture(bev_rgb, conf, cls))]
+
+
+def render_input(bev_rgb: np.ndarray, label_grid: np.ndarray | None, conf: np.ndarray, cls: np.ndarray) -> np.ndarray:
+    """BEV | BEV + label | BEV + prediction (:func:`input_panels`), side by side with titles and the lane legend:
+    (H', W', 3) uint8."""
+    return render_panels(input_panels(bev_rgb, label_grid, conf, cls), scale=1.0,
+                         legend_extra=[("lane cell, no class", NO_CLASS_COLOUR)])  # fmt: skip
 
 
 def render_features(exp, channels: int = NUM_CHANNELS_SHOWN) -> np.ndarray:

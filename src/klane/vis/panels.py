@@ -31,6 +31,8 @@ __all__ = [
     "HEAT_CMAP",
     "NO_CLASS_COLOUR",
     "lane_legend",
+    "prediction_picture",
+    "reading_bev",
     "render_camera_pair",
     "render_panels",
     "render_prediction_bev",
@@ -38,7 +40,7 @@ __all__ = [
 ]
 
 HEAT_CMAP = LinearSegmentedColormap.from_list("klane_heat", [(0.0, 0.0, 0.0), (0.0, 0.9, 1.0), (1.0, 1.0, 1.0)])
-NO_CLASS_COLOUR = (255, 255, 255)  # a predicted lane cell (conf > 0.5) whose class is background
+NO_CLASS_COLOUR = (0, 0, 0)  # a predicted lane cell (conf > 0.5) whose class is background: black on reading_bev's white
 DPI = 100
 
 
@@ -71,9 +73,26 @@ def render_panels(panels: Sequence[tuple[str, np.ndarray]], *, stacked: bool = F
     return figure_rgb(fig)
 
 
-def _predicted_picture(bev_rgb: np.ndarray, conf: np.ndarray, cls: np.ndarray) -> np.ndarray:
-    """The prediction over a BEV picture: lane cells (klane.io.prediction's decode rule) in their lane colour, and
-    those whose class is background in white (the conf map is the headline metric, so they are shown)."""
+READING_EMPTY = 255  # a pixel without a point: white
+READING_RANGE = (200, 0)  # a point's grey from the faintest return (light) to the brightest paint (black)
+
+
+def reading_bev(tool_view: np.ndarray) -> np.ndarray:
+    """A BEV picture meant for reading, from the labelling tool's view (klane.geometry.bev.render_bev_image, near
+    black with intensity in red and green, the colours of lanes 0 and 3): white where there is no point and one
+    grey per return, light for asphalt and dark for paint (its shown intensity 2.56 I), so that nothing but a lane
+    is coloured. Every picture of a frame that klane draws for reading (the demo's, klane explain's) uses it."""
+    rgb = np.asarray(tool_view, dtype=np.uint8)
+    v = rgb.max(axis=2).astype(np.float32)
+    lo, hi = READING_RANGE
+    grey = np.where(v > 0, lo + (hi - lo) * v / 255.0, READING_EMPTY).round().astype(np.uint8)
+    return np.repeat(grey[..., None], 3, axis=2)
+
+
+def prediction_picture(bev_rgb: np.ndarray, conf: np.ndarray, cls: np.ndarray) -> np.ndarray:
+    """The prediction over a BEV picture, the one drawing rule of every prediction picture (the demo's and klane
+    explain's): lane cells (klane.io.prediction's decode rule, conf > 0.5) in their lane colour, and those whose
+    class is background in NO_CLASS_COLOUR (the conf map is the headline metric, so they are shown)."""
     grid = lane_ids(conf, cls)
     picture = overlay_grid(bev_rgb, grid, 0.8)
     no_class = lane_cells(conf) & (grid == BACKGROUND)
@@ -91,7 +110,7 @@ def render_prediction_bev(bev_rgb: np.ndarray, label: np.ndarray, conf: np.ndarr
         conf: (144, 144) float32 lane probability; cls: (144, 144) uint8 lane ids 0..5 / 255 (a prediction file).
     """
     panels = [("BEV (lidar intensity)", bev_rgb), ("ground truth", overlay_grid(bev_rgb, grid_of(label), 0.8)),
-              ("prediction", _predicted_picture(bev_rgb, conf, cls))]  # fmt: skip
+              ("prediction", prediction_picture(bev_rgb, conf, cls))]  # fmt: skip
     return render_panels(panels, legend_extra=[("lane cell, no class", NO_CLASS_COLOUR)])
 
 
