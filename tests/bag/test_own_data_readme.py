@@ -8,6 +8,7 @@ appended to the README's command), so that it takes seconds on a CPU.
 
 from __future__ import annotations
 
+import json
 import re
 import shlex
 from pathlib import Path
@@ -23,7 +24,8 @@ fastapi_testclient = pytest.importorskip("fastapi.testclient")
 pytestmark = pytest.mark.slow
 
 README = Path(__file__).resolve().parents[2] / "README.md"
-BRIEF = ["--epochs", "1", "--no-progress", "--set", "train.batch_size=2", "data.workers=0",
+# the demo network, one epoch, validated as proj28-gfc-t3 is (train frames held out, not the test split)
+BRIEF = ["--epochs", "1", "--no-progress", "--set", "train.batch_size=2", "data.workers=0", "data.val_split=heldout",
          "model.backbone.hidden_dim=64", "model.backbone.mlp_dim=64"]  # fmt: skip
 
 
@@ -85,6 +87,8 @@ def test_the_readme_section_runs_as_written(tmp_path, monkeypatch, capsys):
     train[train.index("--config") + 1] = "demo"
     assert cli.main([*train, *BRIEF]) == 0
     assert (Path("runs/mine") / "best.pt").exists()
+    run = json.loads((Path("runs/mine") / "run.json").read_text())
+    assert (run["val_split"], run["train_frames"], run["val_frames"]) == ("heldout", 3, 1)  # seq_1's last frame
     capsys.readouterr()
     assert cli.main([*_command(commands, "eval"), "--device", "cpu"]) == 0
     out = capsys.readouterr().out
