@@ -83,6 +83,7 @@ def test_a_killed_split_is_undone_by_the_next(mini_tree_light, snapshot, monkeyp
     assert snapshot(mini_tree_light) == before
 
 
+@pytest.mark.slow  # ~2 s: the command line imports every command
 def test_command_line_from_a_fresh_folder(mini_tree_light, monkeypatch, capsys):
     monkeypatch.chdir(mini_tree_light.parent)
     assert cli.main(["split", "KLane", "--frame", SEQ1_TRAIN[1]]) == 2
