@@ -7,8 +7,8 @@ trunk of one basic block per stage at width 8, cut at 1/8 (144 x 144) and a 1x1 
 Correlator: 4 x 4 patches into 128-d tokens (8 channels per cell after the unflatten), one 2-head transformer
 block, 32-channel output; head 16 wide. Projection inputs are computed once (klane.data's exact cache).
 
-Optimisation: Adam lr 4e-3, batch 2, 72 epochs (56 gave 63.5 conf F1 on the calibrated simulator, 72 gave 69.9),
-cosine over all steps, gradient norm clipped at 5. Validation runs only after the last epoch, so best.pt is the
+Optimisation: Adam lr 4e-3, batch 2, 72 epochs (56 gave 63.5 conf F1 on the calibrated simulator, 72 gave 69.9 on
+that build and 66.7 now: docs/figures.json), cosine over all steps, gradient norm clipped at 5. Validation runs only after the last epoch, so best.pt is the
 last model (no checkpoint is picked on the test split); it runs on the test split (``data.val_split="test"``) so
 that every train frame is trained on, as when the demo's figures were measured."""
 
