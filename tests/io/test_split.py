@@ -63,6 +63,7 @@ def test_a_failure_mid_way_puts_everything_back(mini_tree_light, snapshot, monke
     assert snapshot(mini_tree_light) == before and not (mini_tree_light / ksplit.JOURNAL).exists()
 
 
+@pytest.mark.slow  # ~2 s: the command line imports every command
 def test_a_killed_split_is_undone_by_the_next(mini_tree_light, snapshot, monkeypatch):
     before = snapshot(mini_tree_light)
     real, calls = os.rename, []
@@ -79,8 +80,9 @@ def test_a_killed_split_is_undone_by_the_next(mini_tree_light, snapshot, monkeyp
         ksplit.split_frames(mini_tree_light, seqs=["1"], conditions=["occ0"])
     monkeypatch.undo()
     assert (mini_tree_light / ksplit.JOURNAL).exists() and snapshot(mini_tree_light) != before
-    assert ksplit.recover_split(mini_tree_light)
-    assert snapshot(mini_tree_light) == before
+    assert cli.main(["split", str(mini_tree_light)]) == 0  # klane split ROOT alone finishes the undo
+    assert snapshot(mini_tree_light) == before and not ksplit.recover_split(mini_tree_light)
+    assert cli.main(["split", str(mini_tree_light)]) == 2  # nothing left to undo, nothing named
 
 
 @pytest.mark.slow  # ~2 s: the command line imports every command

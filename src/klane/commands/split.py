@@ -11,7 +11,8 @@ DESCRIPTION = (
     "train/seq_N/bev_tensor_label/ to test/ and description_frames_test.txt gets its line (the sequence's "
     "time and road words, then --conditions, and the label's lane count); the raw data stays in train/seq_N/. "
     "--to train moves them back (their lines go; every other line stays byte for byte). All or nothing: a "
-    "failure, or a kill, leaves the tree as it was (the next klane split finishes the undo)."
+    "failure, or a kill, leaves the tree as it was (the next klane split finishes the undo; klane split ROOT alone "
+    "does only that)."
 )
 
 
@@ -35,6 +36,13 @@ def run(args: argparse.Namespace) -> int:
     from klane.errors import InputError
     from klane.io.split import split_frames
 
+    if not args.seq and not args.frame:  # nothing named: finish undoing a killed split, if there is one
+        from klane.io.split import undo_unfinished
+
+        if undo_unfinished(args.root):
+            print(f"undid an unfinished klane split of {args.root}; the tree is as it was before it")
+            return 0
+        raise InputError("nothing to move: name labelled frames (--frame TS) or sequences (--seq N)")
     words = [w for w in args.conditions.split(",") if w.strip()]
     if args.to == "test" and not words:
         raise InputError("--conditions: required with --to test (e.g. --conditions occ0)")

@@ -139,6 +139,18 @@ def recover_split(root: str | os.PathLike) -> bool:
     return True
 
 
+def undo_unfinished(root: str | os.PathLike) -> bool:
+    """:func:`recover_split` under the tree's lock (``klane split ROOT`` with nothing named)."""
+    root = Path(root)
+    if not (root / "train").is_dir():
+        raise InputError(f"{root}: not a K-Lane tree (no train/ folder)")
+    lock = FolderLock(root, "klane split")
+    try:
+        return recover_split(root)
+    finally:
+        lock.close()
+
+
 def _roll_back(root: Path, moves: list[tuple[Path, Path]], old_descriptions: str | None) -> None:
     for src, dst in reversed(moves):
         if dst.exists() and not src.exists():
