@@ -115,7 +115,7 @@ def test_shape_chart_shows_the_tables_shares_and_count_axes_have_whole_ticks(rng
     ax = Figure().subplots()
     vstats._draw(ax, "bar", "Lane shape (test; a frame may have two)", {"normal": 3, "lightcurve": 1}, total=3)
     labels = [t.get_text() for t in ax.texts]
-    assert labels == ["3 (100.0%)", "1 (33.3%)"]
+    assert labels == ["3\n100.0%", "1\n33.3%"]
     ticks = ax.yaxis.get_major_locator()()
     assert len(ticks) >= 2 and all(float(t).is_integer() for t in ticks)
     table = render_stats_table(dataset_stats(_make_index(rng)))

@@ -39,7 +39,7 @@ def write_stats_charts(stats: dict, out_dir: str | Path, overwrite: bool = True)
     }
     written = []
     fig = Figure(figsize=(20, 9))
-    axes = fig.subplots(2, 4)
+    axes = fig.subplots(2, 4, gridspec_kw={"wspace": 0.35, "hspace": 0.3})
     n_test = stats["splits"].get("test", 0)
     for ax, (name, (kind, title, data)) in zip(axes.ravel(), panels.items()):
         total = n_test if "(test" in title else None
@@ -70,8 +70,9 @@ def _draw(ax, kind: str, title: str, data: dict, total: int | None = None) -> No
     elif kind == "bar":
         keys = list(data)
         bars = ax.bar(keys, [data[k] for k in keys], color="tab:blue")
-        labels = [f"{data[k]} ({100.0 * data[k] / total:.1f}%)" if total else str(data[k]) for k in keys]
-        ax.bar_label(bars, labels=labels)
+        labels = [f"{data[k]}\n{100.0 * data[k] / total:.1f}%" if total else str(data[k]) for k in keys]
+        ax.bar_label(bars, labels=labels, fontsize=8 if total else None)
+        ax.margins(y=0.2 if total else 0.1)  # room for the labels under the title
         ax.set_ylabel("frames")
         ax.yaxis.set_major_locator(MaxNLocator(integer=True))
     else:  # stacked bars of frames per sequence and split
