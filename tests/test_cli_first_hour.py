@@ -53,8 +53,10 @@ def test_evaluate_names_the_row_after_the_predictions_and_explains_the_table(sim
     assert main(["evaluate", "--data-root", str(sim_tree), "--pred-dir", "pred-heuristic"]) == 0
     out = capsys.readouterr().out
     assert "| pred-heuristic |" in out and "| pred-heuristic (strict) |" in out and "ours" not in out
-    footer = out.strip().splitlines()[-1]
-    assert footer.startswith("Each cell is conf F1 / cls F1") and "strict" in footer and "one cell" in footer
+    footers = [line for line in out.splitlines() if line.startswith("Each cell is conf F1 / cls F1")]
+    assert len(footers) == 1 and "strict" in footers[0] and "one cell" in footers[0]
+    cells = out.index(footers[0])  # the per-cell tables' footer comes after them, and the lane table after it
+    assert out.index("| pred-heuristic (strict) |") < cells < out.index("Lane F1")
     assert main(["evaluate", "--data-root", str(sim_tree), "--pred-dir", "pred-heuristic", "--name", "heuristic"]) == 0
     assert "| heuristic |" in capsys.readouterr().out
 

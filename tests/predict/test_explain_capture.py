@@ -11,6 +11,7 @@ torch = pytest.importorskip("torch")
 from klane.explain import capture as explain
 from klane.explain import frame as engine_explain
 from klane.explain import pictures as vis_explain
+from klane.io.prediction import class_ids
 from klane.models import build, dummy_batch
 
 TINY = {"encoder_channels": 4, "hidden_dim": 64, "heads": 2, "dim_head": 8, "mlp_dim": 32, "c_out": 8, "head_hidden": 8}
@@ -139,7 +140,7 @@ def test_pictures_have_the_right_sizes(gfct, batch):
     bev = np.zeros((576, 288, 3), np.uint8)
     grid = np.full((144, 144), 255, np.uint8)
     grid[:, 60] = 2
-    inp = vis_explain.render_input(bev, grid, engine_explain.prediction_grid(exp))
+    inp = vis_explain.render_input(bev, grid, exp.conf, class_ids(exp.cls_logits))
     feats = vis_explain.render_features(exp)
     att = vis_explain.render_attention(exp, bev, grid)
     for img in (inp, feats, att):

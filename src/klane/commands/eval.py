@@ -13,6 +13,7 @@ from klane.atomic import atomic_write_text
 from klane.config import PRECISIONS, check_field
 from klane.constants import LABELLED_SPLITS
 from klane.errors import InputError, KlaneError
+from klane.eval.tables import COLUMN_LEGEND
 from klane.io import DatasetIndex
 from klane.outputs import StagedSwap, check_output_folder, foreign_files, staging_inside
 
@@ -109,11 +110,11 @@ def run(args: argparse.Namespace) -> int:
     with swap:  # an error before the swap removes the staging folder (and an --out it created): OUT as it was
         staged = swap.start(OUTPUTS)
         report = report_of(staged / "predictions")
-        atomic_write_text(staged / "table.md", report.table + "\n")
+        atomic_write_text(staged / "table.md", f"{report.table}\n\n{COLUMN_LEGEND}\n")
         atomic_write_text(staged / "metrics.json", json.dumps(report.metrics, indent=2) + "\n")
         _refuse_foreign_predictions(out)  # again: the old predictions are deleted after the swap
         swap.finish()
-    print(report.table)
+    print(f"{report.table}\n{COLUMN_LEGEND}")
     fps = "n/a" if report.fps is None else f"{report.fps:.2f}"
     gflops = "n/a" if report.gflops is None else f"{report.gflops:.1f}"
     print(f"{report.frames} frames; FPS {fps}; GFLOPs {gflops}; wrote {out}/metrics.json, table.md, predictions/")
@@ -210,10 +211,10 @@ def _sharded(args, out: Path, rank: int, world: int, dist) -> int:
 def _predict_shard(args, staged: Path, rank: int, world: int) -> dict:
     """This rank's frames predicted into ``staged/predictions`` and scored, as plain data for the gather (an error
     as its message: every rank reaches the gather)."""
+    from klane.models import load_checkpoint
     from klane.predict.network import NetworkPredictor, network_gflops
     from klane.predict.predictor import HeuristicPredictor
     from klane.predict.split import run_split
-    from klane.models import load_checkpoint
 
     try:
         if args.model == "heuristic":

@@ -10,7 +10,7 @@ from klane.atomic import atomic_write_text
 from klane.constants import LABELLED_SPLITS
 from klane.eval.evaluate import evaluate
 from klane.eval.lanes import LANE_RULE
-from klane.eval.tables import render_lanes_table, render_table
+from klane.eval.tables import COLUMN_LEGEND, render_lanes_table, render_table
 from klane.io import DatasetIndex
 from klane.outputs import check_output_file
 
@@ -106,7 +106,7 @@ def run(args: argparse.Namespace) -> int:
                                metrics=("conf_by_cls", "conf_cls_idx")))
             print(render_table(result, name=f"{name} (by cls, strict)", digits=args.digits,
                                metrics=("conf_by_cls_strict", "conf_cls_idx_strict")).split("\n", 2)[2])
-        print(f"\n{TABLE_FOOTER}")
+        print(f"\n{COLUMN_LEGEND}\n{TABLE_FOOTER}")
     if result.lanes is not None:
         _print_lanes(result, name, args.digits)
     if args.pr_curve is not None:

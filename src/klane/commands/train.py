@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
+import shlex
 import traceback
 from pathlib import Path
 
@@ -64,17 +66,20 @@ def run(args: argparse.Namespace) -> int:
             raise ValueError(f"--resume continues a run with its saved config; don't combine it with {given[0]}")
         from klane.train import resume  # torch: only when the command runs
 
-        result = resume(args.resume, dist_timeout_s=args.dist_timeout, plugins=args.plugins)
+        with _resume_hint(args.resume, resuming=True):
+            result = resume(args.resume, dist_timeout_s=args.dist_timeout, plugins=args.plugins)
     else:
         if not args.config:
             raise ValueError("give --config NAME_OR_PATH (a preset or a .py file), or --resume RUN_DIR")
         cfg = with_options(apply_overrides(_load_config(args.config), args.overrides), args)
-        from klane.train import train, train_or_resume  # torch: only once the config is known to be good
+        from klane.train.trainer import Trainer  # torch: only once the config is known to be good
 
-        if auto:
-            result = train_or_resume(cfg, args.out, plugins=args.plugins)
-        else:  # no --out: runs/<name>-<time>, one for all ranks
-            result = train(cfg, args.out, overwrite=args.overwrite, plugins=args.plugins)
+        # --resume auto: continue the run in --out when it holds one of this experiment, else start it; no --out:
+        # runs/<name>-<time>, one for all ranks
+        trainer = Trainer(cfg, args.out, resume="auto" if auto else False, overwrite=args.overwrite,
+                          plugins=args.plugins)  # fmt: skip
+        with _resume_hint(trainer.run_dir):
+            result = trainer.fit()
     best = "n/a" if result.best_f1 is None else f"{result.best_f1:.2f}"
     print(f"trained {result.epochs} epochs ({result.steps} steps) in {result.run_dir}; best val conf F1 {best}")
     return 0
@@ -92,6 +97,24 @@ def with_options(cfg: ExperimentConfig, args: argparse.Namespace) -> ExperimentC
         train["dist_timeout_s"] = float(train["dist_timeout_s"])
     return dataclasses.replace(cfg, data=dataclasses.replace(cfg.data, **data),
                                train=dataclasses.replace(cfg.train, **train))  # fmt: skip
+
+
+@contextlib.contextmanager
+def _resume_hint(run_dir, resuming: bool = False):
+    """Ctrl-C: the interrupt's message (klane.cli prints it, exit status 130) says the exact command that continues
+    the run, or, before its first checkpoint, how to start over."""
+    try:
+        yield
+    except KeyboardInterrupt:
+        folder = Path(run_dir)
+        if (folder / "last.pt").exists():
+            raise KeyboardInterrupt(f"interrupted; continue with: klane train --resume {shlex.quote(str(folder))}")
+        if not resuming:
+            raise KeyboardInterrupt(f"interrupted before the first checkpoint of {folder}; start again with the same "
+                                    "command and --overwrite")  # fmt: skip
+        raise
+
+
 
 
 def _load_config(name_or_path: str):

@@ -39,6 +39,7 @@ from klane.config.model import (
     model_config_from_dict,
     network_names,
 )
+from klane.constants import HELDOUT, HELDOUT_FRACTION
 from klane.errors import ConfigTypeError, InputError
 
 __all__ = [
@@ -133,6 +134,10 @@ class DataConfig:
     and values of the non-zeros, about 40x fewer bytes than the dense image) and are scattered into the dense input
     on the device (identical values). ``persistent_workers`` keeps the DataLoader workers between epochs;
     ``pin_memory`` pins batches for the host-to-device copy (CUDA only).
+    ``val_split``: where validation (and so best.pt) is scored: "heldout" (default) is train frames held out of
+    training, whole sequences (``heldout_fraction`` of them, at least one; a one-sequence tree: its last stretch of
+    frames; ``klane.io.split.heldout_frames``), so nothing is picked on the test split; "test" is the published
+    devkit's behaviour (best.pt picked on the reported test split, all train frames trained on).
     """
 
     data_root: str = ""
@@ -140,7 +145,8 @@ class DataConfig:
     workers: int = 2
     input: str = "auto"
     train_split: str = "train"
-    val_split: str = "test"
+    val_split: str = HELDOUT
+    heldout_fraction: float = HELDOUT_FRACTION
     max_train_frames: int | None = None
     max_val_frames: int | None = None
     source: str = "klane"
@@ -163,7 +169,9 @@ class TrainConfig:
     matmuls and convolutions for the fp32 parts of training on CUDA (validation always runs ``eval.precision``
     without TF32). ``ckpt_every``: steps between mid-epoch last.pt writes (0: epoch ends only); ``ckpt_async``:
     write checkpoints in a background thread (a snapshot is taken at the step, the file appears atomically).
-    ``dist_timeout_s``: the process group's collective timeout (DDP).
+    ``dist_timeout_s``: the process group's collective timeout (DDP). ``tensorboard``: scalars into the run's tb/
+    when the ``tensorboard`` package is installed (``pip install 'klane[tensorboard]'``; the start summary says
+    whether it logs).
     """
 
     epochs: int = 60
@@ -181,7 +189,7 @@ class TrainConfig:
     cudnn_benchmark: bool = True
     device: str = "auto"
     threads: int = 0
-    tensorboard: bool = False
+    tensorboard: bool = True
     grad_clip: float = 0.0
     progress: bool = True
     ckpt_async: bool = True
