@@ -136,8 +136,39 @@ def write_prediction(path: str | os.PathLike, conf, cls, cls_logits=None, overwr
     return atomic_write_bytes(path, buf.getvalue(), overwrite=overwrite)
 
 
+# The arrays a prediction file holds: (dtype, shape) as its npy headers must declare them.
+_MEMBERS = {"conf": ("<f4", _SHAPE), "cls": ("|u1", _SHAPE), "cls_logits": ("<f4", _LOGITS_SHAPE)}
+_NPY_HEADER_MAX = 10_000  # numpy's own limit on an npy header
+
+
+def _read_member(zf: zipfile.ZipFile, info: zipfile.ZipInfo, where: str) -> np.ndarray:
+    """One array of a prediction npz, its npy header (dtype, shape) and the member's declared size checked before
+    the array is read."""
+    key = info.filename.removesuffix(".npy")
+    descr, shape = _MEMBERS[key]
+    with zf.open(info) as f:
+        version = np.lib.format.read_magic(f)
+        if version not in ((1, 0), (2, 0)):
+            raise ValueError(f"{where}: {info.filename}: npy format version {version}, expected 1.0 or 2.0")
+        read_header = np.lib.format.read_array_header_1_0 if version == (1, 0) else np.lib.format.read_array_header_2_0
+        found_shape, fortran, dtype = read_header(f, max_header_size=_NPY_HEADER_MAX)
+        if tuple(found_shape) != shape or dtype != np.dtype(descr) or fortran:
+            order = " (Fortran order)" if fortran else ""
+            raise ValueError(f"{where}: {key} is {dtype} {tuple(found_shape)}{order} (its npy header), expected "
+                             f"{np.dtype(descr)} {shape}")  # fmt: skip
+        expected = f.tell() + int(np.prod(shape)) * dtype.itemsize
+    if info.file_size != expected:
+        raise ValueError(f"{where}: {info.filename} declares {info.file_size:,} bytes, expected {expected:,} "
+                         f"(an npy of {dtype} {shape})")  # fmt: skip
+    with zf.open(info) as f:
+        return np.lib.format.read_array(f, allow_pickle=False)
+
+
 def read_prediction(path: str | os.PathLike) -> dict[str, np.ndarray]:
     """Read and validate a prediction file: {"conf", "cls"[, "cls_logits"]}.
+
+    Only those members are read, each after its declared size and npy header (dtype and shape) are checked, so a
+    small file cannot make this allocate more than the arrays a prediction holds (other members are not read).
 
     Raises:
         FileNotFoundError: no such file.
@@ -147,8 +178,18 @@ def read_prediction(path: str | os.PathLike) -> dict[str, np.ndarray]:
     if not path.is_file():
         raise FileNotFoundError(f"{path}: prediction file not found")
     try:
-        with np.load(path, allow_pickle=False) as npz:
-            arrays = {key: npz[key] for key in npz.files}
-    except (OSError, ValueError, zipfile.BadZipFile, EOFError) as exc:
+        with zipfile.ZipFile(path) as zf:
+            members = {info.filename: info for info in zf.infolist()}
+            arrays = {key: _read_member(zf, members[f"{key}.npy"], str(path))
+                      for key in _MEMBERS if f"{key}.npy" in members}  # fmt: skip
+            found = sorted(name.removesuffix(".npy") for name in members)
+    except (OSError, zipfile.BadZipFile, EOFError, KeyError) as exc:
         raise ValueError(f"{path}: not a readable .npz prediction ({exc})") from None
+    except ValueError as exc:
+        if str(exc).startswith(str(path)):
+            raise
+        raise ValueError(f"{path}: not a readable .npz prediction ({exc})") from None
+    for key in ("conf", "cls"):
+        if key not in arrays:
+            raise ValueError(f"{path}: no {key!r} array (found {found}); expected conf and cls")
     return check_prediction(arrays, str(path))

@@ -43,6 +43,30 @@ _NUMPY_ARRAYS = [
 ]
 
 
+# A torch.save zip stores its members uncompressed; one that declares much more than the file holds (a deflated
+# member of zeros) would be inflated by torch.load before anything could be checked (docs/robustness.md).
+MAX_INFLATE_RATIO = 4
+MAX_INFLATE_SLACK = 1 << 20
+
+
+def check_zip_sizes(path: Path, what: str = "checkpoint") -> None:
+    """Refuse a zip file whose members declare more than 4x the file's size + 1 MiB (read from the zip's
+    directory, nothing inflated). Not a zip: nothing to check. CheckpointError naming the file."""
+    size = path.stat().st_size
+    try:
+        if not zipfile.is_zipfile(path):
+            return
+        with zipfile.ZipFile(path) as zf:
+            declared = sum(info.file_size for info in zf.infolist())
+    except (OSError, zipfile.BadZipFile, ValueError) as exc:
+        raise CheckpointError(f"{path}: not a readable torch {what} ({_first_line(exc)})") from None
+    limit = MAX_INFLATE_RATIO * size + MAX_INFLATE_SLACK
+    if declared > limit:
+        raise CheckpointError(f"{path}: refused: its zip members declare {declared:,} bytes, more than 4x the "
+                              f"file's {size:,} bytes + 1 MiB ({limit:,}); a torch {what} stores its data "
+                              f"uncompressed")  # fmt: skip
+
+
 def _unsafe_globals(path: Path) -> list[str]:
     try:
         return list(torch.serialization.get_unsafe_globals_in_checkpoint(path))
@@ -62,6 +86,7 @@ def load_torch_file(path: str | os.PathLike) -> Any:
         raise FileNotFoundError(f"{path}: no such checkpoint file")
     if path.stat().st_size == 0:
         raise CheckpointError(f"{path}: empty file, expected a torch checkpoint (.pt/.pth)")
+    check_zip_sizes(path)
     try:
         with torch.serialization.safe_globals(_NUMPY_ARRAYS):
             return torch.load(path, map_location="cpu", weights_only=True)
