@@ -20,6 +20,7 @@ from klane.bag.image import COMPRESSED, RAW, open_image
 from klane.bag.importer import CAMERA_TOPIC, LIDAR_TOPIC
 from klane.bag.writer import CLOUD, FORMATS, BagWriter, default_format
 from klane.constants import PCD_FIELDS
+from klane.io.files import read_regular
 from klane.outputs import StagedSwap, probe_writable, staging_beside
 
 log = logging.getLogger(__name__)
@@ -126,7 +127,7 @@ def _cloud_message(bag: BagWriter, stamp: int, path: Path):
 
 
 def _image_message(bag: BagWriter, stamp: int, path: Path, image_format: str):
-    data = path.read_bytes()
+    data = read_regular(path)
     if image_format == "compressed":
         return bag.compressed_image(stamp, data)
     with open_image(data, str(path)) as img:

@@ -38,6 +38,7 @@ from klane.constants import (
     SPLITS,
 )
 from klane.io import devkit_text
+from klane.io.files import open_regular
 from klane.io.index import FILE_KINDS, SEQ_DATA_FOLDERS, TEST_DESCRIPTIONS, DatasetIndex, FrameRecord
 from klane.io.labels_check import validate_label_array
 from klane.io.manifest import manifest_problems
@@ -198,7 +199,7 @@ def _check_pickle_quick(path: Path, kind: str) -> None:
     size = path.stat().st_size
     if size == 0:
         raise ValueError(f"{path}: empty file, expected a pickle of numpy arrays")
-    with open(path, "rb") as f:
+    with open_regular(path) as f:
         head = f.read(2)
         f.seek(size - 1)
         last = f.read(1)
@@ -247,7 +248,7 @@ def _check_frontal(path: Path, depth: str, expected: tuple[int, int] | None = FR
     if size == 0:
         raise ValueError(f"{path}: empty file, expected a JPEG image")
     try:
-        with Image.open(path) as img:
+        with open_regular(path) as raw, Image.open(raw) as img:
             img_size, fmt, mode = img.size, img.format, img.mode
             if depth == "deep" and fmt == "JPEG" and img_size == expected:
                 img.load()
@@ -261,7 +262,7 @@ def _check_frontal(path: Path, depth: str, expected: tuple[int, int] | None = FR
         raise ValueError(f"{path}: a camera image in a sequence whose sensor.txt says 'camera: none'")
     if img_size != expected:
         raise ValueError(f"{path}: image size {img_size[0]} x {img_size[1]}, expected {expected[0]} x {expected[1]}")
-    with open(path, "rb") as f:
+    with open_regular(path) as f:
         f.seek(max(0, size - 64))
         tail = f.read()
     if _JPEG_END not in tail:

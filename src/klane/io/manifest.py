@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from klane.atomic import atomic_write_text
+from klane.io.files import read_regular
 
 MANIFEST_NAME = "klane-manifest.json"
 FORMAT = "klane-manifest-1"
@@ -126,7 +127,7 @@ def read_manifest(root: str | os.PathLike) -> Manifest | None:
     if not path.exists():
         return None
     try:
-        data = json.loads(path.read_text(encoding="utf-8"))
+        data = json.loads(read_regular(path).decode("utf-8"))
     except (UnicodeDecodeError, json.JSONDecodeError) as exc:
         raise ValueError(f"{path}: not a klane manifest ({exc})") from None
     if not isinstance(data, dict) or data.get("format") != FORMAT:

@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from klane.atomic import atomic_write_bytes
+from klane.io.files import open_regular
 from klane.io.lzf import lzf_compress, lzf_decompress
 from klane.io.pcd_ascii import ascii_body, ascii_value
 from klane.io.pcd_header import (
@@ -69,7 +70,7 @@ def read_pcd(
             expected vs found).
     """
     path = Path(path)
-    with open(path, "rb") as f:
+    with open_regular(path) as f:
         head = f.read(_MAX_HEADER_BYTES)
         if not head:
             raise ValueError(f"{path}: empty file, expected a PCD header")
@@ -418,7 +419,7 @@ def check_pcd_quick(
             found = body_size // header.point_bytes
             raise ValueError(f"{path}: expected {header.points} points, found {found} ({body_size} of {need} bytes)")
     elif header.data == "binary_compressed":
-        with open(path, "rb") as f:
+        with open_regular(path) as f:
             f.seek(header.data_offset)
             sizes = f.read(8)
         if len(sizes) < 8:
@@ -433,7 +434,7 @@ def check_pcd_quick(
         check_compressed_sizes(header, compressed_size, raw_size, path)
     elif count_lines:
         check_ascii_size(header, body_size, path)
-        with open(path, "rb") as f:
+        with open_regular(path) as f:
             f.seek(header.data_offset)
             body = f.read()
         n_lines, partial = _count_lines(body)
@@ -443,7 +444,7 @@ def check_pcd_quick(
         _check_last_line(body[-4096:], header, path)
     else:
         check_ascii_size(header, body_size, path)
-        with open(path, "rb") as f:
+        with open_regular(path) as f:
             f.seek(max(header.data_offset, size - 4096))
             tail = f.read()
         if header.points and body_size <= 0:

@@ -15,6 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
+from klane.io.files import open_regular
+
 _HEADER_KEYS = ("VERSION", "FIELDS", "SIZE", "TYPE", "COUNT", "WIDTH", "HEIGHT", "VIEWPOINT", "POINTS", "DATA")
 _DATA_KINDS = ("ascii", "binary", "binary_compressed")
 _MAX_HEADER_BYTES = 1 << 16
@@ -184,7 +186,7 @@ def _single(values: dict, key: str, path: Path) -> list[int]:
 def read_pcd_header(path: str | os.PathLike) -> PcdHeader:
     """Read only the header of a PCD file (cheap: the first few KB)."""
     path = Path(path)
-    with open(path, "rb") as f:
+    with open_regular(path) as f:
         raw = f.read(_MAX_HEADER_BYTES)
     if not raw:
         raise ValueError(f"{path}: empty file, expected a PCD header")

@@ -36,6 +36,7 @@ from klane.constants import (
     POINTS_PER_PILLAR,
     TOOL_LANE_COLOURS_BGR,
 )
+from klane.io.files import read_regular
 from klane.io.labels_check import _grid_value_problems, validate_label_array
 
 PICKLE_PROTOCOL = 4
@@ -204,12 +205,9 @@ def load_pickle(path: str | os.PathLike, max_bytes: int = _DEFAULT_MAX_BYTES):
             for more memory than its size allows (always naming the file).
     """
     path = Path(path)
-    size = path.stat().st_size
-    if size == 0:
+    raw = read_regular(path, max_bytes)
+    if not raw:
         raise ValueError(f"{path}: empty file, expected a pickle of numpy arrays")
-    if size > max_bytes:
-        raise ValueError(f"{path}: {size} bytes, more than the {max_bytes} a file of this kind can plausibly hold")
-    raw = path.read_bytes()
     budget = _Budget(path, BUILD_FACTOR * len(raw) + BUILD_SLACK_BYTES)
     try:
         return _plain(_NumpyUnpickler(io.BytesIO(raw), path, budget).load())

@@ -20,6 +20,9 @@ from pathlib import Path
 
 from klane.atomic import atomic_write_text
 from klane.constants import POINTS_PER_FRAME
+from klane.io.files import read_regular
+
+MAX_SENSOR_BYTES = 1 << 16  # a sensor.txt is a few lines
 
 SENSOR_FILE = "sensor.txt"
 KLANE_CAMERA_SIZE = (1920, 1200)
@@ -93,7 +96,7 @@ def read_sensor(seq_dir: str | os.PathLike) -> SensorSpec:
     if not path.is_file():
         return KLANE_SENSOR
     try:
-        text = path.read_bytes().decode("utf-8")
+        text = read_regular(path, MAX_SENSOR_BYTES).decode("utf-8")
     except UnicodeDecodeError as exc:
         raise ValueError(f"{path}: not UTF-8 text ({exc})") from None
     return parse_sensor(text, path)

@@ -17,6 +17,7 @@ from pathlib import Path
 from klane.atomic import atomic_write_bytes, atomic_write_text, numbered_backup
 from klane.constants import CONDITION_WORDS, NUM_LANES, OCC_CONDITIONS, ROAD_CONDITIONS, TIME_CONDITIONS
 from klane.geometry.camera import Calibration
+from klane.io.files import read_regular
 
 TS_PATTERN = re.compile(r"^[0-9]{15}$")  # ASCII digits only (\d takes any script's digits)
 LANE_COUNT = re.compile(r"^-?[0-9]+$")
@@ -33,11 +34,7 @@ MAX_EDITED_LANES = 2 * NUM_LANES
 
 def read_text_bytes(path: str | os.PathLike, max_bytes: int = MAX_SEQUENCE_FILE_BYTES) -> bytes:
     """The bytes of a small text file, refusing one larger than ``max_bytes`` without reading it."""
-    path = Path(path)
-    size = path.stat().st_size
-    if size > max_bytes:
-        raise ValueError(f"{path}: {size} bytes, more than the {max_bytes} a file of this kind can plausibly hold")
-    return path.read_bytes()
+    return read_regular(Path(path), max_bytes)
 
 
 def _read_text(path: Path, max_bytes: int = MAX_SEQUENCE_FILE_BYTES) -> str:

@@ -30,6 +30,7 @@ from pathlib import Path
 
 from klane.atomic import atomic_write_text
 from klane.constants import NUM_LANES
+from klane.io.files import open_regular
 
 log = logging.getLogger(__name__)
 
@@ -98,7 +99,7 @@ def read_vertices(path: str | os.PathLike, label_bytes: bytes) -> dict[int, list
     """
     path = Path(path)
     try:
-        with open(path, "rb") as f:
+        with open_regular(path) as f:
             raw = f.read(MAX_BYTES + 1)
     except (FileNotFoundError, NotADirectoryError):
         return None
