@@ -28,6 +28,12 @@ _INPUT_ERRORS = (ValueError, FileNotFoundError, FileExistsError)
 _PATH_ERRORS = (PermissionError, IsADirectoryError, NotADirectoryError)
 # Errors of the operating system about where output goes (full disk, read-only mount): the user's to fix.
 _DISK_ERRNOS = {errno.ENOSPC, errno.EROFS, errno.EDQUOT, errno.EFBIG, errno.EACCES, errno.EPERM}
+# Errors of the operating system about the path itself (a name too long, a loop of links, a folder where a file
+# goes, a device): whatever the command, the path is the user's to fix.
+_PATH_ERRNOS = {errno.ENAMETOOLONG, errno.ELOOP, errno.ENOTDIR, errno.EISDIR, errno.ENOTEMPTY, errno.ENXIO,
+                errno.ENODEV, errno.EBUSY, errno.ETXTBSY, errno.EXDEV, errno.EMLINK}  # fmt: skip
+_ERRNO_HINTS = {errno.ENAMETOOLONG: " (at most 255 bytes a name, 4096 a path)",
+                errno.ELOOP: " (a symbolic link that leads back to itself)"}  # fmt: skip
 # How torch re-raises an error of a DataLoader worker: "Caught ValueError in DataLoader worker process 0.\nOriginal
 # Traceback ...", the worker's traceback ending in the original "ValueError: <message>" line.
 _WORKER_ERROR = re.compile(r"^Caught \w+ in DataLoader worker process \d+\.")
@@ -48,7 +54,8 @@ def input_error_message(exc: BaseException) -> str | None:
 
     Input errors are klane's own (klane.errors, which also covers config keys and types), ValueError,
     FileNotFoundError, FileExistsError, PermissionError / IsADirectoryError / NotADirectoryError naming a
-    file, and a full or read-only disk. One met inside a DataLoader worker gives the worker's original message. A
+    file, an OSError about the path itself (a name too long, a loop of links, ...), and a full or read-only disk.
+    One met inside a DataLoader worker gives the worker's original message. A
     TypeError or KeyError that is not klane's is a bug.
     """
     text = str(exc.args[0]) if isinstance(exc, KeyError) and exc.args else str(exc)
@@ -56,6 +63,8 @@ def input_error_message(exc: BaseException) -> str | None:
     if isinstance(exc, OSError) and exc.errno in _DISK_ERRNOS:
         where = f"{exc.filename}: " if exc.filename is not None else ""
         return f"{where}{exc.strerror or exc}"
+    if isinstance(exc, OSError) and exc.errno in _PATH_ERRNOS and exc.filename is not None:
+        return f"{exc.filename}: {exc.strerror or exc}{_ERRNO_HINTS.get(exc.errno, '')}"
     if isinstance(exc, (KlaneError, *_INPUT_ERRORS)):
         if inner is not None:
             return inner

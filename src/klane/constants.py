@@ -122,3 +122,7 @@ BEV_IMAGE_RELEASED = "released"
 BEV_IMAGE_LEGACY_RGB = "klane-rgb"
 LABEL_IMAGE_RELEASED = "released"
 LABEL_IMAGE_LEGACY_RGB = "klane-rgb"
+
+# The longest DDP collective timeout (--dist-timeout, train.dist_timeout_s): ~3 years, well inside what datetime's
+# timedelta and torch's int64 milliseconds hold (1e14 s overflowed on every rank).
+MAX_DIST_TIMEOUT_S = 1e8

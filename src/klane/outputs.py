@@ -265,9 +265,15 @@ class StagedSwap:
         self._lock = FolderLock(self.staging, self.name)
         try:
             mark = self._read_mark()
-            if mark is None and any(p.name != MARK_NAME for p in self.staging.iterdir()):
-                raise foreign
-            if mark is None:  # empty: a run killed while removing it
+            if mark is None:
+                entries = list(self.staging.iterdir())
+                if not all(self._marker_temp(p) for p in entries):  # a marker klane did not write, other content
+                    raise foreign
+                # empty (a run killed while removing it) or only the temp of its first marker (killed while
+                # writing it, before anything was built)
+                log.warning("removing %s, left by an interrupted %s", self.staging, self.name)
+                for p in entries:
+                    p.unlink()
                 self.staging.rmdir()
                 return
             parts, created, present = mark.get("parts"), mark.get("created", []), mark.get("present", [])
@@ -282,6 +288,14 @@ class StagedSwap:
                 self._discard()
         finally:
             self.release()
+
+    @staticmethod
+    def _marker_temp(path: Path) -> bool:
+        """Whether ``path`` is the temp file klane.atomic writes the marker through (a plain file, no link)."""
+        from klane.atomic import TEMP_NAME
+
+        return (TEMP_NAME.match(path.name) is not None and path.name.startswith(f".{MARK_NAME}.")
+                and path.is_file() and not path.is_symlink())  # fmt: skip
 
     def _ancestors(self, folders) -> bool:
         return isinstance(folders, list) and all(

@@ -19,7 +19,9 @@ RAW = "sensor_msgs/msg/Image"
 IMAGE_TYPES = (COMPRESSED, RAW)
 JPEG_QUALITY = 95
 MAX_IMAGE_PIXELS = 1 << 26  # 67 Mpx (8192 x 8192); K-Lane's camera has 2.3 Mpx, an 8K UHD frame 33 Mpx
+JPEG_MAX_SIDE = 65_500  # the most pixels a JPEG can have on a side (libjpeg's JPEG_MAX_DIMENSION)
 _JPEG_MAGIC = b"\xff\xd8\xff"
+_GREY16_MODES = ("I;16", "I;16L", "I;16B", "I;16N", "I")  # a 16-bit grey PNG opens as one of these
 _JPEG_END = b"\xff\xd9"
 # encoding -> (channels, numpy dtype, channel order to RGB(A) or None for grey)
 _RAW_ENCODINGS = {
@@ -76,9 +78,18 @@ def image_jpeg(msg, msgtype: str, topic: str) -> tuple[bytes, tuple[int, int]]:
                 if not data.rstrip(b"\x00").endswith(_JPEG_END):
                     raise ValueError(f"{what}: not a readable image (truncated JPEG: no end-of-image marker)")
                 return data, img.size
-            return _encode(img.convert("RGB")), img.size
+            return _encode(to_rgb(img), what), img.size
     rgb = raw_image_rgb(msg, topic)
-    return _encode(Image.fromarray(rgb)), (rgb.shape[1], rgb.shape[0])
+    return _encode(Image.fromarray(rgb), f"{topic}: Image ({msg.encoding!r})"), (rgb.shape[1], rgb.shape[0])
+
+
+def to_rgb(img: Image.Image) -> Image.Image:
+    """An RGB copy of a decoded image; 16-bit grey scaled to 8 bits as raw mono16 is (the high byte), where
+    Pillow's own conversion clips every value over 255 to white."""
+    if img.mode in _GREY16_MODES:
+        grey = (np.clip(np.asarray(img).astype(np.int64), 0, 65535) >> 8).astype(np.uint8)
+        return Image.fromarray(grey).convert("RGB")
+    return img.convert("RGB")
 
 
 def raw_image_rgb(msg, topic: str) -> np.ndarray:
@@ -107,7 +118,11 @@ def raw_image_rgb(msg, topic: str) -> np.ndarray:
     return np.ascontiguousarray(pixels[:, :, list(order)])
 
 
-def _encode(img: Image.Image) -> bytes:
+def _encode(img: Image.Image, what: str) -> bytes:
+    width, height = img.size
+    if max(width, height) > JPEG_MAX_SIDE:
+        raise ValueError(f"{what}: image of {width} x {height} pixels; a JPEG (frontal_img) has at most "
+                         f"{JPEG_MAX_SIDE} pixels on a side")  # fmt: skip
     buf = io.BytesIO()
     img.save(buf, format="JPEG", quality=JPEG_QUALITY)
     return buf.getvalue()

@@ -78,8 +78,11 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _check_timeout(seconds: float | None) -> None:
-    if seconds is not None and not (math.isfinite(seconds) and seconds > 0):
-        raise ValueError(f"--dist-timeout {seconds}: expected a positive number of seconds")
+    from klane.constants import MAX_DIST_TIMEOUT_S
+
+    if seconds is not None and not (math.isfinite(seconds) and 0 < seconds <= MAX_DIST_TIMEOUT_S):
+        raise ValueError(f"--dist-timeout {seconds}: expected a positive number of seconds, at most "
+                         f"{MAX_DIST_TIMEOUT_S:.0e}")  # fmt: skip
 
 
 def _load_config(name_or_path: str):

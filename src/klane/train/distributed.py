@@ -12,6 +12,7 @@ from typing import Any
 import torch
 import torch.distributed as dist
 
+from klane.constants import MAX_DIST_TIMEOUT_S
 from klane.models.runtime import pick_device
 
 log = logging.getLogger(__name__)
@@ -51,8 +52,9 @@ def init_distributed(device_pref: str = "auto", timeout_s: float = 1800.0) -> tu
     device = pick_device(device_pref, local_rank=local_rank, option="train.device")
     if world <= 1:
         return DistInfo(), device
-    if not timeout_s > 0:
-        raise ValueError(f"--dist-timeout {timeout_s!r}: expected a positive number of seconds")
+    if not 0 < timeout_s <= MAX_DIST_TIMEOUT_S:  # timedelta overflows past ~8.6e13 s
+        raise ValueError(f"--dist-timeout {timeout_s!r}: expected a positive number of seconds, at most "
+                         f"{MAX_DIST_TIMEOUT_S:.0e}")  # fmt: skip
     rank = _env_int("RANK", "0")
     owned = False
     if not dist.is_initialized():

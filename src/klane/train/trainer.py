@@ -37,6 +37,7 @@ from typing import Any
 import torch
 from torch.utils.data import BatchSampler, DataLoader, DistributedSampler
 
+from klane import constants as C
 from klane.atomic import atomic_write_text, numbered_backup
 from klane.config import ExperimentConfig, config_from_dict
 from klane.data import build_dataset, collate
@@ -113,8 +114,9 @@ def check_config(cfg: ExperimentConfig) -> None:
         value = getattr(cfg.train, key.split(".")[1])
         if not (math.isfinite(value) and value >= 0):
             raise InputError(f"{key}={value!r}: expected a finite number >= 0")
-    if not (math.isfinite(cfg.train.dist_timeout_s) and cfg.train.dist_timeout_s > 0):
-        raise InputError(f"train.dist_timeout_s={cfg.train.dist_timeout_s!r}: expected a positive number of seconds")
+    if not (math.isfinite(cfg.train.dist_timeout_s) and 0 < cfg.train.dist_timeout_s <= C.MAX_DIST_TIMEOUT_S):
+        raise InputError(f"train.dist_timeout_s={cfg.train.dist_timeout_s!r}: expected a positive number of seconds, "
+                         f"at most {C.MAX_DIST_TIMEOUT_S:.0e}")  # fmt: skip
 
 
 def default_run_dir(cfg: ExperimentConfig, info: kdist.DistInfo) -> Path:

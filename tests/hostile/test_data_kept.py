@@ -1,0 +1,61 @@
+"""Data lost or wrong, found by a hostile campaign: a kill that leaves a staging folder holding only its marker's
+temp file, 16-bit grey camera images, outputs that are devices or links to them, line separators the text
+readers and writers disagreed on."""
+
+from __future__ import annotations
+
+import io
+import json
+
+import numpy as np
+import pytest
+
+from klane.cli import main
+from tests.hostile.test_cli import _refused
+
+
+@pytest.mark.slow  # ~0.8 s
+def test_a_rerun_removes_the_staging_folder_a_kill_left_before_its_marker(sim_tree, tmp_path, capsys):
+    """SIGKILL between creating OUT/.klane-eval-new and renaming its marker in leaves only the marker's temp:
+    the rerun recognises it as its own and goes on; anything else there is still refused."""
+    out = tmp_path / "ev"
+    args = ["eval", "--model", "heuristic", "--data-root", str(sim_tree), "--out", str(out), "--overwrite"]
+    assert main(args) == 0
+    staging = out / ".klane-eval-new"
+    staging.mkdir()
+    mark = {"writer": "klane eval 0.3.0", "phase": "building", "parts": ["predictions"], "created": []}
+    (staging / "..klane-staging.json.k2v_9q0a.tmp").write_text(json.dumps(mark) + "\n")
+    assert main(args) == 0
+    assert not staging.exists() and json.loads((out / "metrics.json").read_text())["frames"] == 3
+    staging.mkdir()
+    (staging / "..klane-staging.json.k2v_9q0a.tmp").write_text("{}\n")
+    (staging / "notes.txt").write_text("mine\n")
+    capsys.readouterr()
+    _refused(capsys, args, staging)
+    assert (staging / "notes.txt").read_text() == "mine\n"
+
+
+def _grey16_png(value: int) -> bytes:
+    from PIL import Image
+
+    buf = io.BytesIO()
+    Image.fromarray(np.full((6, 8), value, np.uint16)).save(buf, format="PNG")
+    return buf.getvalue()
+
+
+def test_a_16_bit_grey_png_is_scaled_like_raw_mono16():
+    from types import SimpleNamespace
+
+    from PIL import Image
+
+    from klane.bag.image import COMPRESSED, RAW, image_jpeg
+
+    png = _grey16_png(0x8040)
+    assert Image.open(io.BytesIO(png)).mode.startswith("I")  # what Pillow makes of it
+    data, size = image_jpeg(SimpleNamespace(format="png", data=np.frombuffer(png, np.uint8)), COMPRESSED, "/cam")
+    grey = np.asarray(Image.open(io.BytesIO(data)).convert("RGB"), np.int16)
+    assert size == (8, 6) and np.abs(grey - 0x80).max() < 4  # was 255: white
+    raw = SimpleNamespace(height=6, width=8, encoding="mono16", is_bigendian=False, step=16,
+                          data=np.full((6, 8), 0x8040, "<u2").view(np.uint8).reshape(-1))  # fmt: skip
+    same, _ = image_jpeg(raw, RAW, "/cam")
+    assert np.abs(np.asarray(Image.open(io.BytesIO(same)).convert("RGB"), np.int16) - grey).max() < 4
