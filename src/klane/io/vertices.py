@@ -29,7 +29,8 @@ import os
 from pathlib import Path
 
 from klane.atomic import atomic_write_text
-from klane.constants import NUM_LANES
+from klane.constants import NUM_LANES, ROI_X, ROI_Y
+from klane.errors import InputError
 from klane.io.files import open_regular
 
 log = logging.getLogger(__name__)
@@ -37,6 +38,11 @@ log = logging.getLogger(__name__)
 FORMAT = "klane-vertices-1"
 FOLDER = ".klane-vertices"
 MAX_BYTES = 1 << 20  # a label's vertices are a few kB; refuse to parse anything much larger
+MAX_POINTS_PER_LANE = 4000  # what the app's editor accepts for one lane (klane.app.validate)
+
+
+def _first_line(exc: BaseException) -> str:
+    return str(exc).splitlines()[0][:200] if str(exc) else type(exc).__name__
 
 __all__ = ["FOLDER", "FORMAT", "label_digest", "read_vertices", "vertices_path", "write_vertices"]
 
@@ -71,22 +77,33 @@ def write_vertices(path: str | os.PathLike, ts: str, lanes: dict[int, list], lab
     return atomic_write_text(path, json.dumps(data, separators=(",", ":")) + "\n", overwrite=True)
 
 
+def _point(p) -> list[float] | None:
+    """[x, y] floats of one vertex when it is two finite numbers inside the ROI (as the app's editor sends them)."""
+    if not (isinstance(p, list) and len(p) == 2 and all(isinstance(v, (int, float)) and not isinstance(v, bool)
+                                                         for v in p)):  # fmt: skip
+        return None
+    try:
+        x, y = float(p[0]), float(p[1])  # a 400-digit integer overflows here
+    except OverflowError:
+        return None
+    (x0, x1), (y0, y1) = ROI_X, ROI_Y
+    return [x, y] if math.isfinite(x) and math.isfinite(y) and x0 <= x <= x1 and y0 <= y <= y1 else None
+
+
 def _lanes(value, path: Path) -> dict[int, list[list[float]]]:
     if not isinstance(value, dict):
-        raise ValueError(f"{path}: 'lanes' is {type(value).__name__}, expected an object of lane id -> points")  # noqa: TRY004 (a bad file)
+        raise InputError(f"{path}: 'lanes' is {type(value).__name__}, expected an object of lane id -> points")
     out = {}
     for key, pts in value.items():
         if not (key.isdigit() and int(key) < NUM_LANES):
-            raise ValueError(f"{path}: lane id {key!r}, expected 0..{NUM_LANES - 1}")
-        ok = isinstance(pts, list) and all(
-            isinstance(p, list)
-            and len(p) == 2
-            and all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in p)
-            for p in pts
-        )
-        if not ok or not pts:
-            raise ValueError(f"{path}: lane {key}: expected a non-empty list of [x, y] numbers")
-        out[int(key)] = [[float(x), float(y)] for x, y in pts]
+            raise InputError(f"{path}: lane id {key!r}, expected 0..{NUM_LANES - 1}")
+        if not isinstance(pts, list) or not 2 <= len(pts) <= MAX_POINTS_PER_LANE:
+            raise InputError(f"{path}: lane {key}: expected a list of 2 to {MAX_POINTS_PER_LANE} [x, y] points")
+        points = [_point(p) for p in pts]
+        if None in points:
+            raise InputError(f"{path}: lane {key}: expected [x, y] finite numbers in metres inside the ROI x "
+                             f"{ROI_X}, y {ROI_Y}")  # fmt: skip
+        out[int(key)] = points
     return out
 
 
@@ -95,7 +112,8 @@ def read_vertices(path: str | os.PathLike, label_bytes: bytes) -> dict[int, list
     belongs to another version of the label (changed by another tool since).
 
     Raises:
-        ValueError: the sidecar is not a klane-vertices-1 file (the message names it).
+        InputError (a ValueError): the sidecar is not a klane-vertices-1 file, or holds more or other than the
+            app writes (the message names it).
     """
     path = Path(path)
     try:
@@ -104,13 +122,15 @@ def read_vertices(path: str | os.PathLike, label_bytes: bytes) -> dict[int, list
     except (FileNotFoundError, NotADirectoryError):
         return None
     if len(raw) > MAX_BYTES:
-        raise ValueError(f"{path}: larger than {MAX_BYTES} bytes, not a vertices file")
+        raise InputError(f"{path}: larger than {MAX_BYTES} bytes, not a vertices file")
     try:
         data = json.loads(raw.decode("utf-8"))
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise ValueError(f"{path}: not JSON ({exc}), expected a {FORMAT} file") from None
+    except RecursionError:
+        raise InputError(f"{path}: nested deeper than JSON of a {FORMAT} file can be") from None
+    except (UnicodeDecodeError, ValueError) as exc:  # JSONDecodeError; an integer of over 4300 digits
+        raise InputError(f"{path}: not JSON ({_first_line(exc)}), expected a {FORMAT} file") from None
     if not isinstance(data, dict) or data.get("format") != FORMAT:
-        raise ValueError(f"{path}: expected a {FORMAT} file")
+        raise InputError(f"{path}: expected a {FORMAT} file")
     if data.get("label_sha256") != label_digest(label_bytes):
         log.info("%s: written for another version of the label; refitting the lanes", path)
         return None

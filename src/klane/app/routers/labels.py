@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import logging
+import os
 
 import numpy as np
 from fastapi import APIRouter
@@ -104,6 +105,8 @@ def _saved_vertices(state, rec, paths: dict, version: str, lab: np.ndarray) -> t
     if not rec.seq:
         return None
     sidecar = check_inside(state.root_real, VX.vertices_path(state.root, rec.seq, rec.ts), state.root)
+    if not sidecar.parent.is_dir():  # none kept, or a file where the folder goes (a save names it)
+        return None
     key = ("vertices", file_version(sidecar), version)
     hit = state.edit_cache.get(key)
     if hit is None:
@@ -149,6 +152,9 @@ def _vertices_target(state, rec, polylines: dict) -> tuple:
     """The labeller's vertices to keep beside the label (klane.io.vertices): (sidecar, ts, lanes) for
     saving.save_label_files, which writes them with the label pickle and image, all or none."""
     sidecar = check_writable_target(state.root_real, VX.vertices_path(state.root, rec.seq, rec.ts), state.root)
+    if os.path.lexists(sidecar.parent) and not sidecar.parent.is_dir():
+        raise AppError(409, f"{state.rel(sidecar.parent)}: not a folder, where klane keeps the labeller's vertices; "
+                            "move it away (nothing was written)")  # fmt: skip
     return sidecar, rec.ts, {k: np.asarray(v).tolist() for k, v in polylines.items()}
 
 
