@@ -96,3 +96,23 @@ def test_a_name_too_long_in_a_tree_file_is_one_line(tmp_path, capsys):
 
         message = input_error_message(exc)
     assert message is not None and message.startswith(str(deep)) and "File name too long" in message
+
+
+@pytest.fixture
+def small_disk(tmp_path):
+    from tests.hostile.test_cli import _mount, _umount
+
+    folder = tmp_path / "small"
+    _mount(folder, "size=300k")  # room for the probe, not for a bag of the sim tree's clouds
+    yield folder
+    _umount(folder)
+
+
+@pytest.mark.slow  # ~1.5 s
+@pytest.mark.parametrize("fmt", ["ros1", "ros2-sqlite3", "ros2-mcap"])
+def test_export_bag_on_a_full_disk_names_the_bag(sim_tree, small_disk, capsys, fmt):
+    pytest.importorskip("rosbags")
+    out = small_disk / f"out-{fmt}"
+    line = _refused(capsys, ["export-bag", str(sim_tree), str(out), "--format", fmt], out)
+    assert line.endswith(f"{out}: No space left on device"), line
+    assert list(small_disk.iterdir()) == []  # the partial bag went with its staging folder

@@ -80,7 +80,7 @@ def export_bag(
     probe_writable(out.parent, "OUT", out)
     with swap:  # an error while writing removes the partial bag
         staged = swap.start((out.name,))
-        images = _write_bag(staged / out.name, fmt, frames, lidar_topic, camera_topic, image_format, progress)
+        images = _write_bag(staged / out.name, out, fmt, frames, lidar_topic, camera_topic, image_format, progress)
         swap.finish(replace=False)
     return ExportResult(out, fmt, len(frames), images)
 
@@ -99,11 +99,11 @@ def _pick_sequence(index: kio.DatasetIndex, seq: str | int | None) -> str:
     return name
 
 
-def _write_bag(path: Path, fmt: str, frames, lidar_topic, camera_topic, image_format: str, progress: bool) -> int:
+def _write_bag(path: Path, shown: Path, fmt: str, frames, lidar_topic, camera_topic, image_format: str, progress: bool) -> int:
     from tqdm import tqdm
 
     images = 0
-    with BagWriter(path, fmt) as bag:
+    with BagWriter(path, fmt, shown=shown) as bag:
         bag.topic(lidar_topic, CLOUD)
         if camera_topic is not None:
             bag.topic(camera_topic, COMPRESSED if image_format == "compressed" else RAW)

@@ -5,7 +5,11 @@
 
 from __future__ import annotations
 
+import contextlib
+import errno
 import os
+import sqlite3
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Self
 
@@ -34,10 +38,12 @@ class BagWriter:
     :meth:`cloud`, :meth:`compressed_image`, :meth:`raw_image` or the type store's classes (``self.types``).
     """
 
-    def __init__(self, path: str | os.PathLike, fmt: str):
+    def __init__(self, path: str | os.PathLike, fmt: str, shown: str | os.PathLike | None = None):
+        """``shown``: the name errors give (default ``path``; export-bag writes in a staging folder)."""
         if fmt not in FORMATS:
             raise ValueError(f"bag format {fmt!r}; choose from {', '.join(FORMATS)}")
         self.path = Path(path)
+        self.shown = str(shown if shown is not None else path)
         self.fmt = fmt
         self.typestore = get_typestore(Stores.ROS1_NOETIC if fmt == "ros1" else Stores.ROS2_HUMBLE)
         self.types = self.typestore.types
@@ -48,12 +54,29 @@ class BagWriter:
             self._writer = Ros2Writer(self.path, version=9, storage_plugin=plugin)
         self._connections: dict[str, object] = {}
 
+    @contextlib.contextmanager
+    def _named(self) -> Iterator[None]:
+        """An OS error without a file name (rosbags writes through its own handles) or sqlite's "disk is full"
+        becomes an OSError naming the bag, so a full disk reads "<bag>: No space left on device"."""
+        try:
+            yield
+        except sqlite3.OperationalError as exc:
+            if "full" not in str(exc):
+                raise
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), self.shown) from None
+        except OSError as exc:
+            if exc.filename is not None or exc.errno is None:
+                raise
+            raise OSError(exc.errno, exc.strerror or os.strerror(exc.errno), self.shown) from None
+
     def __enter__(self) -> Self:
-        self._writer.open()
+        with self._named():
+            self._writer.open()
         return self
 
     def __exit__(self, *exc) -> None:
-        self._writer.close()
+        with self._named():
+            self._writer.close()
 
     def topic(self, name: str, msgtype: str) -> None:
         self._connections[name] = self._writer.add_connection(name, msgtype, typestore=self.typestore)
@@ -64,7 +87,8 @@ class BagWriter:
             raw = self.typestore.serialize_ros1(msg, msg.__msgtype__)
         else:
             raw = self.typestore.serialize_cdr(msg, msg.__msgtype__)
-        self._writer.write(connection, int(log_ns), raw)
+        with self._named():
+            self._writer.write(connection, int(log_ns), raw)
 
     def write_raw(self, topic: str, log_ns: int, raw: bytes) -> None:
         """Write already serialised bytes (tests: damaged messages)."""
