@@ -59,3 +59,36 @@ def test_a_16_bit_grey_png_is_scaled_like_raw_mono16():
                           data=np.full((6, 8), 0x8040, "<u2").view(np.uint8).reshape(-1))  # fmt: skip
     same, _ = image_jpeg(raw, RAW, "/cam")
     assert np.abs(np.asarray(Image.open(io.BytesIO(same)).convert("RGB"), np.int16) - grey).max() < 4
+
+
+# Characters str.splitlines breaks at that Python's text mode, the published loaders and bytes.splitlines do not.
+SEPARATORS = ["\f", "\v", "\x1c", "\x1d", "\x1e", "\x85", "\u2028", "\u2029"]
+
+
+@pytest.mark.parametrize("sep", SEPARATORS, ids=[f"U+{ord(c):04X}" for c in SEPARATORS])
+def test_a_line_separator_inside_a_line_is_one_line_for_reader_and_writer(tmp_path, sep):
+    from klane.io.text import TestDescription, parse_test_descriptions, update_test_description
+
+    path = tmp_path / "description_frames_test.txt"
+    a, b = "000001000000001, 4, daylight, highway, occ0", "000001000000002, 3, night, urban, occ1"
+    path.write_bytes(f"{a}{sep}{b}\n".encode())
+    descs, problems = parse_test_descriptions(path.read_bytes().decode(), path)
+    assert "000001000000002" not in descs and len(problems) == 1 and "line 1" in problems[0]  # one bad line
+    update_test_description(path, TestDescription("000001000000002", 2, ("night", "highway", "occ2")))
+    descs, problems = parse_test_descriptions(path.read_bytes().decode(), path)
+    assert descs["000001000000002"].conditions == ("night", "highway", "occ2")  # the edit is what is read back
+    assert len(problems) == 1 and "line 1" in problems[0] and "already described" not in problems[0]
+
+
+@pytest.mark.slow  # ~0.6 s
+def test_check_names_a_form_feed_between_two_description_lines(tmp_path, capsys):
+    from tests.io.conftest import make_mini_tree
+
+    root = make_mini_tree(tmp_path / "KLane", np.random.default_rng(0))
+    path = root / "description_frames_test.txt"
+    text = path.read_text()
+    assert text.count("\n") >= 1
+    path.write_text(text.replace("\n", "\f", 1))
+    assert main(["check", str(root)]) == 1
+    out = capsys.readouterr().out
+    assert "description_frames_test.txt: line 1: unknown condition word" in out, out

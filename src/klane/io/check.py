@@ -58,6 +58,7 @@ from klane.io.text import (
     parse_calib,
     parse_description,
     read_text_bytes,
+    text_lines,
 )
 
 log = logging.getLogger(__name__)
@@ -432,7 +433,7 @@ def _check_descriptions_file(index: DatasetIndex, report: CheckReport) -> None:
         text = read_text_bytes(path, MAX_TEST_DESCRIPTIONS_BYTES).decode("utf-8", errors="replace")
     except (ValueError, OSError):
         return  # the index reported it
-    described = {line.split(",", 1)[0].strip() for line in text.splitlines()}
+    described = {line.split(",", 1)[0].strip() for line in text_lines(text)}
     report.invalid_description_ts = described - set(index.test_descriptions)
     for ts in index.test_descriptions:
         if ts not in test_ts:

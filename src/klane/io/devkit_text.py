@@ -20,7 +20,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
-from klane.io.text import Calibration, TestDescription, parse_test_description_line
+from klane.io.text import Calibration, TestDescription, parse_test_description_line, text_lines
 
 
 def _universal_newlines(text: str) -> str:
@@ -89,7 +89,7 @@ def descriptions_file_mismatch(text: str) -> list[str]:
     Returns:
         At most one message per loader, counting its misread lines and describing the first.
     """
-    lines = _universal_newlines(text).splitlines(keepends=True)
+    lines = text_lines(_universal_newlines(text), keepends=True)
     misread: dict[str, list[str]] = {"training": [], "visualisation": []}
     for number, line in enumerate(lines, start=1):
         ours = _parse_or_none(line)

@@ -21,6 +21,7 @@ from pathlib import Path
 from klane.atomic import atomic_write_text
 from klane.constants import POINTS_PER_FRAME
 from klane.io.files import read_regular
+from klane.io.text import text_lines
 
 MAX_SENSOR_BYTES = 1 << 16  # a sensor.txt is a few lines
 
@@ -61,7 +62,7 @@ def format_sensor(spec: SensorSpec) -> str:
 
 def parse_sensor(text: str, path: Path | str = SENSOR_FILE) -> SensorSpec:
     values: dict[str, str] = {}
-    for line_no, line in enumerate(text.splitlines(), start=1):
+    for line_no, line in enumerate(text_lines(text), start=1):
         line = line.strip()
         if not line or line.startswith("#"):
             continue

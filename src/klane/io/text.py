@@ -44,11 +44,26 @@ def _read_text(path: Path, max_bytes: int = MAX_SEQUENCE_FILE_BYTES) -> str:
         raise ValueError(f"{path}: not UTF-8 text ({exc})") from None
 
 
+_LINE_END = re.compile(r"(\r\n|\r|\n)")
+
+
+def text_lines(text: str, keepends: bool = False) -> list[str]:
+    """The lines of a text file, the one line rule of klane's readers and writers: a line ends at "\n", "\r\n" or
+    "\r" only, as Python's text mode (the published loaders) and ``bytes.splitlines`` (klane's writers) see it.
+    ``str.splitlines`` also breaks at a form feed, \v, \x1c-\x1e, \x85, \u2028 and \u2029, which the others keep
+    inside a line: a reader using it saw two lines where the writer replaced one."""
+    parts = _LINE_END.split(text)  # [line, ending, line, ending, ..., last]
+    lines = [parts[k] + (parts[k + 1] if keepends else "") for k in range(0, len(parts) - 1, 2)]
+    if parts[-1]:
+        lines.append(parts[-1])
+    return lines
+
+
 # ------------------------------------------------------------------------------------------ description.txt
 
 
 def parse_description(text: str, path: Path | str = "description.txt", strict: bool = True) -> list[str]:
-    words = [w.strip() for line in text.splitlines() for w in line.split(",")]
+    words = [w.strip() for line in text_lines(text) for w in line.split(",")]
     words = [w for w in words if w]
     if strict:
         unknown = [w for w in words if w not in SEQUENCE_WORDS]
@@ -213,7 +228,7 @@ def parse_test_descriptions(text: str, path: Path | str) -> tuple[dict[str, Test
     descs: dict[str, TestDescription] = {}
     problems: list[str] = []
     first_line: dict[str, int] = {}
-    for line_no, line in enumerate(text.splitlines(), start=1):
+    for line_no, line in enumerate(text_lines(text), start=1):
         if not line.strip():
             continue
         try:
