@@ -10,6 +10,7 @@ import glob
 import os
 import re
 import secrets
+import stat
 import tempfile
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -24,6 +25,32 @@ def _default_mode() -> int:
 
 
 _FILE_MODE = _default_mode()
+
+
+_NODE_KINDS = {stat.S_IFIFO: "a FIFO", stat.S_IFSOCK: "a socket", stat.S_IFCHR: "a character device",
+               stat.S_IFBLK: "a block device"}  # fmt: skip
+
+
+def check_replaceable(path: str | os.PathLike, option: str = "") -> None:
+    """Refuse to replace what klane never writes: a device, FIFO or socket, or a link to one (``/dev/null``, a
+    link to ``/proc/self/fd/1``). A rename over it would put a file where the node was (as root, in /dev too).
+    Nothing there, a regular file or a link to one: fine.
+
+    Raises:
+        InputError (a ValueError): naming the path, what it is, and ``option`` when given.
+    """
+    try:
+        mode = os.stat(path).st_mode
+    except OSError:  # nothing there, a dangling link: the write creates a file
+        return
+    if stat.S_ISREG(mode) or stat.S_ISDIR(mode):
+        return
+    from klane.errors import InputError
+
+    kind = _NODE_KINDS.get(stat.S_IFMT(mode), "not a regular file")
+    link = " (through a link)" if os.path.islink(path) else ""
+    given = f"{option} " if option else ""
+    raise InputError(f"{path}: {kind}{link}, not a file; {given}replaces only a file klane writes, choose a file name")
 
 
 def atomic_write_bytes(path: str | os.PathLike, data: bytes, overwrite: bool = True) -> Path:
@@ -44,6 +71,7 @@ def atomic_write(path: str | os.PathLike, write: Callable[[BinaryIO], object], o
     path = Path(path)
     if not overwrite and path.exists():
         raise FileExistsError(f"{path}: already exists; pass overwrite=True (--overwrite) to replace it")
+    check_replaceable(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     try:
         fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)

@@ -101,9 +101,12 @@ def check_output_file(path: str | os.PathLike, *, overwrite: bool = False, optio
         FileExistsError: ``path`` exists and ``overwrite`` is False.
         InputError (a ValueError): ``path`` is a folder, lies below a file, or its folder cannot be written.
     """
+    from klane.atomic import check_replaceable
+
     path = Path(path)
     if path.is_dir():
         raise InputError(f"{path}: is a folder; {option} expects a file name")
+    check_replaceable(path, option)
     if path.exists() and not overwrite:
         raise FileExistsError(f"{path}: already exists; pass --overwrite to replace it")
     probe_writable(path.parent, option, path)
@@ -125,14 +128,18 @@ def check_output_folder(folder: str | os.PathLike, names: Iterable[str] = (), *,
         FileExistsError: one of ``names`` exists in ``folder`` and ``overwrite`` is False (the first is named).
         InputError (a ValueError): ``folder`` is a file, or cannot be written.
     """
+    from klane.atomic import check_replaceable
+
     folder = Path(folder)
     if folder.exists() and not folder.is_dir():
         raise InputError(f"{folder}: is a file; {option} expects a folder")
-    if folder.is_dir() and not overwrite:
+    if folder.is_dir():
         for name in names:
             hits = sorted(glob.glob(os.path.join(glob.escape(str(folder)), name))) if glob.has_magic(name) else (
                 [str(folder / name)] if os.path.lexists(folder / name) else [])  # fmt: skip
-            if hits:
+            for hit in hits[:1] if not overwrite else hits:
+                check_replaceable(hit, option)
+            if hits and not overwrite:
                 raise FileExistsError(f"{hits[0]}: already exists; pass --overwrite to replace it")
     probe_writable(folder, option)
     return folder

@@ -92,3 +92,79 @@ def test_check_names_a_form_feed_between_two_description_lines(tmp_path, capsys)
     assert main(["check", str(root)]) == 1
     out = capsys.readouterr().out
     assert "description_frames_test.txt: line 1: unknown condition word" in out, out
+
+
+@pytest.fixture
+def stdout_pipe():
+    """What /proc/self/fd/1 is when klane's output is piped (under pytest fd 1 is a capture file)."""
+    import os
+
+    read, write = os.pipe()
+    yield f"/proc/self/fd/{write}"
+    os.close(read)
+    os.close(write)
+
+
+def _node(tmp_path, kind: str, stdout: str = "/proc/self/fd/1"):
+    import os
+    import stat
+
+    path = tmp_path / f"out-{kind}.json"
+    if kind == "fifo":
+        os.mkfifo(path)
+    elif kind == "link to stdout":
+        path.symlink_to(stdout)
+    else:
+        try:
+            os.mknod(path, stat.S_IFCHR | 0o666, os.makedev(1, 3))  # what /dev/null is
+        except PermissionError:
+            pytest.skip("mknod is not permitted here")
+    return path
+
+
+def _same_node(path, before) -> bool:
+    import os
+
+    return os.lstat(path).st_mode == before.st_mode and os.lstat(path).st_ino == before.st_ino
+
+
+@pytest.mark.parametrize("kind", ["fifo", "link to stdout", "device"])
+def test_overwrite_never_renames_a_temp_over_a_device_or_a_link_to_one(sim_tree, tmp_path, capsys, stdout_pipe,
+                                                                        kind):  # fmt: skip
+    import os
+
+    target = _node(tmp_path, kind, stdout_pipe)
+    before = os.lstat(target)
+    preds = tmp_path / "pred"
+    preds.mkdir()
+    line = _refused(capsys, ["evaluate", "--data-root", str(sim_tree), "--pred-dir", str(preds), "--allow-missing",
+                             "--json", str(target), "--overwrite"], target)  # fmt: skip
+    assert "not a file" in line and "--json" in line
+    assert _same_node(target, before)
+
+
+@pytest.mark.slow  # ~0.6 s
+def test_eval_overwrite_refuses_a_part_that_is_a_link_to_stdout(sim_tree, tmp_path, capsys, stdout_pipe):
+    import os
+
+    out = tmp_path / "ev"
+    args = ["eval", "--model", "heuristic", "--data-root", str(sim_tree), "--out", str(out), "--overwrite"]
+    assert main(args) == 0
+    (out / "table.md").unlink()
+    (out / "table.md").symlink_to(stdout_pipe)
+    before = os.lstat(out / "table.md")
+    capsys.readouterr()
+    _refused(capsys, args, out / "table.md")
+    assert _same_node(out / "table.md", before)
+
+
+def test_atomic_writes_refuse_a_device_too(tmp_path):
+    from klane.atomic import atomic_write_bytes
+
+    target = _node(tmp_path, "fifo")
+    with pytest.raises(ValueError, match="a FIFO, not a file"):
+        atomic_write_bytes(target, b"x", overwrite=True)
+    (tmp_path / "file").write_bytes(b"old")
+    (tmp_path / "link").symlink_to("file")
+    atomic_write_bytes(tmp_path / "link", b"new", overwrite=True)  # a link to a file: replaced as before
+    assert (tmp_path / "link").read_bytes() == b"new"
