@@ -130,3 +130,36 @@ def test_an_ordinary_prediction_still_reads(tmp_path):
     path = write_prediction(tmp_path / "p.npz", conf, cls, logits)
     back = read_prediction(path)
     assert np.array_equal(back["conf"], conf) and back["cls_logits"].shape == (7, 144, 144)
+
+
+@pytest.mark.parametrize("fmt", ["ros1", "ros2-mcap"])
+@pytest.mark.parametrize("frame_id", ["", "a", "os", "os_", "os_sensor", "lidar_top_1"])
+def test_a_clouds_declared_size_is_read_without_decoding(tmp_path, fmt, frame_id):
+    pytest.importorskip("rosbags")
+    from klane.bag import BagWriter
+    from klane.bag.reader import declared_cloud_points
+
+    with BagWriter(tmp_path / ("b.bag" if fmt == "ros1" else "b"), fmt) as bag:
+        msg = bag.cloud(5, bytes(7 * 3 * 16), [("x", 0, 7)], width=7, height=3, point_step=16, frame_id=frame_id)
+        raw = bag.typestore.serialize_ros1(msg, msg.__msgtype__) if fmt == "ros1" else \
+            bag.typestore.serialize_cdr(msg, msg.__msgtype__)  # fmt: skip
+    assert declared_cloud_points(raw, "ros1" if fmt == "ros1" else "ros2") == 21
+    assert declared_cloud_points(raw[:10], "ros1" if fmt == "ros1" else "ros2") is None
+
+
+@pytest.mark.slow  # ~0.6 s
+@pytest.mark.parametrize("fmt", ["ros1", "ros2-sqlite3"])
+def test_import_bag_refuses_a_cloud_over_the_limit_before_decoding_it(tmp_path, capsys, monkeypatch, fmt):
+    pytest.importorskip("rosbags")
+    from klane.bag.reader import BagSource
+    from tests.bag.bags import NS, SUFFIX, make_points, write_bag
+
+    bag = write_bag(tmp_path / SUFFIX[fmt], fmt, [("cloud", 100 * NS, 100 * NS, make_points(2000), 2000, 1)],
+                    camera_topic=None)  # fmt: skip
+    decoded = []
+    real = BagSource.decode
+    monkeypatch.setattr(BagSource, "decode", lambda self, raw, *a: decoded.append(a) or real(self, raw, *a))
+    assert main(["import-bag", str(bag), str(tmp_path / "out"), "--conditions", "urban", "--no-camera",
+                 "--max-points", "1000"]) == 2  # fmt: skip
+    err = capsys.readouterr().err
+    assert "has 2000 points, more than --max-points 1000" in err and not decoded, err

@@ -198,8 +198,9 @@ def _stream(source: BagSource, writer: SequenceWriter, config: ImportConfig, exi
                 clouds += 1
                 if (clouds - 1) % config.every:
                     continue
+                _check_size(source.declared_points(raw), source, config, log_ns)  # before a 1 GB cloud decodes
                 msg = source.decode(raw, msgtype, topic, log_ns)
-                _check_size(msg, source, config, log_ns)
+                _check_size(int(msg.width) * int(msg.height), source, config, log_ns)
                 if config.camera_topic is None:
                     decided = [Paired(stamp_ns(msg), msg, None, None)]
                 else:
@@ -213,10 +214,10 @@ def _stream(source: BagSource, writer: SequenceWriter, config: ImportConfig, exi
     return state
 
 
-def _check_size(msg, source: BagSource, config: ImportConfig, log_ns: int) -> None:
-    """Refuse a cloud klane's readers would refuse (``--max-points``) before converting it."""
-    points = int(msg.width) * int(msg.height)
-    if config.max_points is not None and points > config.max_points:
+def _check_size(points: int | None, source: BagSource, config: ImportConfig, log_ns: int) -> None:
+    """Refuse a cloud klane's readers would refuse (``--max-points``): from the message's header before it is
+    decoded, and again (the decoded width x height) before it is converted."""
+    if points is not None and config.max_points is not None and points > config.max_points:
         raise ValueError(
             f"{source.path}: {config.lidar_topic} cloud at {(log_ns - source.start_ns) / _NS:.3f} s has {points} "
             f"points, more than --max-points {config.max_points} (klane's readers refuse such a .pcd); pass "

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import logging
 import os
+import struct
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -126,6 +127,11 @@ class BagSource:
                 raise self._error(exc, "the bag is damaged or truncated") from None
             yield connection.topic, connection.msgtype, int(log_ns), raw
 
+    def declared_points(self, raw: bytes) -> int | None:
+        """width x height of a serialised PointCloud2, read from its first bytes (nothing decoded); None when the
+        bytes are too short to say (decoding then fails with its own message)."""
+        return declared_cloud_points(raw, self.kind)
+
     def decode(self, raw: bytes, msgtype: str, topic: str, log_ns: int):
         """The deserialised message (ValueError naming the bag, topic and time when it does not decode)."""
         try:
@@ -137,6 +143,28 @@ class BagSource:
             raise ValueError(
                 f"{self.path}: {topic} message at {at:.3f} s does not decode as {msgtype} ({exc})"
             ) from None
+
+
+def declared_cloud_points(raw: bytes, kind: str) -> int | None:
+    """width x height of a serialised sensor_msgs/PointCloud2: its std_msgs/Header, then ``uint32 height, width``.
+
+    ROS1: ``uint32 seq, uint32 sec, uint32 nsec, string frame_id`` (uint32 length + bytes), little-endian. ROS2
+    (CDR): a 4-byte encapsulation header (byte 1: 1 little-endian, 0 big-endian), ``int32 sec, uint32 nanosec,
+    string frame_id`` (uint32 length with its NUL + bytes), then 4-byte alignment counted after the encapsulation.
+    """
+    try:
+        if kind == "ros1":
+            (name_len,) = struct.unpack_from("<I", raw, 12)
+            height, width = struct.unpack_from("<II", raw, 16 + name_len)
+        else:
+            order = "<" if raw[1] == 1 else ">"
+            (name_len,) = struct.unpack_from(f"{order}I", raw, 12)
+            offset = 16 + name_len
+            offset += -(offset - 4) % 4  # CDR aligns to the data's start, after the encapsulation header
+            height, width = struct.unpack_from(f"{order}II", raw, offset)
+    except (struct.error, IndexError):
+        return None
+    return int(height) * int(width)
 
 
 def _close_quietly(reader) -> None:
