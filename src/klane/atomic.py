@@ -212,8 +212,10 @@ def numbered_backup(path: str | os.PathLike, max_tries: int = 1000) -> Path | No
 
     Raises:
         FileExistsError: no free number in ``max_tries`` tries (nothing was written).
+        InputError (a ValueError): ``path`` is a FIFO, device or socket (or a link to one).
     """
     path = Path(path)
+    check_replaceable(path)  # a FIFO there would block the read forever (holding the app's save lock)
     try:
         data = path.read_bytes()
     except FileNotFoundError:

@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import os
 import pickle
-import shutil
 import signal
 from pathlib import Path
 
@@ -94,14 +93,29 @@ def test_upgrade_names_a_fifo_cloud_as_a_problem(tmp_path, capsys, deadline):
     assert len(problems) == 1 and f"{cloud}: a FIFO, not a regular file" in problems[0]
 
 
-@pytest.mark.parametrize("kind", ["label", "description", "calib"])
+@pytest.mark.parametrize("kind", ["label", "description", "calib", "test descriptions", "pcd header"])
 def test_tree_readers_refuse_a_fifo(tmp_path, deadline, kind):
-    root = make_mini_tree(tmp_path / "KLane", np.random.default_rng(0))
-    rec = kio.DatasetIndex(root).frames[0]
-    readers = {"label": kio.read_label, "description": kio.read_description, "calib": kio.read_calib}
-    files = {"label": rec.paths["label"], "description": rec.paths["pc"].parents[1] / "description.txt",
-             "calib": rec.paths["pc"].parents[1] / "calib_seq.txt"}  # fmt: skip
-    path = _fifo_instead_of(files[kind])
+    readers = {"label": kio.read_label, "description": kio.read_description, "calib": kio.read_calib,
+               "test descriptions": kio.read_test_descriptions, "pcd header": kio.read_pcd_header}  # fmt: skip
+    path = tmp_path / "file"
+    os.mkfifo(path)
     with pytest.raises(ValueError, match="a FIFO, not a regular file"):
         readers[kind](path)
-    shutil.rmtree(root)
+
+
+def test_the_app_answers_a_calibration_save_over_a_fifo(tmp_path, deadline):
+    """A FIFO as calib_seq.txt: the save blocked forever holding the app's write lock; now one clear answer and
+    the next request is served."""
+    pytest.importorskip("fastapi.testclient")
+    from tests.app.tree import CALIB, build_tree
+    from tests.hostile.test_app import calib_values, client_for
+
+    root = build_tree(tmp_path / "KLane")
+    calib = root / "train" / "seq_1" / "calib_seq.txt"
+    client = client_for(root)
+    version = client.get("/api/sequences/seq_1/calib").json()["version"]
+    _fifo_instead_of(calib)
+    body = {"values": calib_values(fx=CALIB.fx + 1), "base_version": version}
+    res = client.put("/api/sequences/seq_1/calib", json=body)
+    assert 400 <= res.status_code < 500 and "FIFO" in res.json()["detail"], res.text
+    assert client.get("/api/info").status_code == 200

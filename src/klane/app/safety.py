@@ -10,6 +10,8 @@ import hashlib
 import os
 from pathlib import Path
 
+from klane.io.files import NotRegularFileError, read_regular
+
 ABSENT = "absent"
 
 
@@ -26,9 +28,11 @@ def file_version(path: Path) -> str:
     """Version of one file: ``"absent"`` when it does not exist."""
     try:
         st = os.stat(path)
-        data = Path(path).read_bytes()
+        data = read_regular(path)  # never blocks on a FIFO
     except FileNotFoundError:
         return ABSENT
+    except NotRegularFileError as exc:  # a FIFO, device or folder where the tree has a file
+        raise AppError(422, str(exc)) from None
     digest = hashlib.sha256(data)
     digest.update(f"|{st.st_size}|{st.st_mtime_ns}|{st.st_ino}".encode())
     return digest.hexdigest()[:24]

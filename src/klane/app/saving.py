@@ -30,6 +30,7 @@ from klane.app.safety import AppError, relative_name
 from klane.atomic import atomic_write_bytes, next_backup_path, write_together
 from klane.atomic import remove_stale_temps as atomic_remove_stale_temps
 from klane.io import vertices as VX
+from klane.io.files import read_regular
 
 log = logging.getLogger(__name__)
 
@@ -128,7 +129,7 @@ def replace_with_backup(path: Path, write, max_tries: int = 100) -> Path | None:
     if not path.exists():
         write_together([(path, write, False)])
         return None
-    old = path.read_bytes()
+    old = read_regular(path)  # a FIFO there would block the save (and its lock) forever
     for _ in range(max_tries):
         backup = next_backup_path(path)
         try:
