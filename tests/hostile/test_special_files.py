@@ -103,6 +103,7 @@ def test_tree_readers_refuse_a_fifo(tmp_path, deadline, kind):
         readers[kind](path)
 
 
+@pytest.mark.slow  # ~0.5 s: builds the app test tree
 def test_the_app_answers_a_calibration_save_over_a_fifo(tmp_path, deadline):
     """A FIFO as calib_seq.txt: the save blocked forever holding the app's write lock; now one clear answer and
     the next request is served."""
