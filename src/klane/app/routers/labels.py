@@ -21,6 +21,7 @@ from klane.app.saving import save_label_files
 from klane.app.state import StateDep
 from klane.geometry import labels as L
 from klane.io import vertices as VX
+from klane.io.files import read_regular
 
 log = logging.getLogger(__name__)
 
@@ -111,7 +112,7 @@ def _saved_vertices(state, rec, paths: dict, version: str, lab: np.ndarray) -> t
     hit = state.edit_cache.get(key)
     if hit is None:
         try:
-            lanes = VX.read_vertices(sidecar, paths["label"].read_bytes())
+            lanes = VX.read_vertices(sidecar, read_regular(paths["label"]))
         except ValueError as exc:
             log.warning("%s", exc)  # a broken sidecar only costs the labeller's vertices: the lanes are refitted
             lanes = None
