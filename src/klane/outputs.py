@@ -101,9 +101,12 @@ def check_output_file(path: str | os.PathLike, *, overwrite: bool = False, optio
         FileExistsError: ``path`` exists and ``overwrite`` is False.
         InputError (a ValueError): ``path`` is a folder, lies below a file, or its folder cannot be written.
     """
+    from klane.atomic import check_replaceable
+
     path = Path(path)
     if path.is_dir():
         raise InputError(f"{path}: is a folder; {option} expects a file name")
+    check_replaceable(path, option)
     if path.exists() and not overwrite:
         raise FileExistsError(f"{path}: already exists; pass --overwrite to replace it")
     probe_writable(path.parent, option, path)
@@ -125,14 +128,18 @@ def check_output_folder(folder: str | os.PathLike, names: Iterable[str] = (), *,
         FileExistsError: one of ``names`` exists in ``folder`` and ``overwrite`` is False (the first is named).
         InputError (a ValueError): ``folder`` is a file, or cannot be written.
     """
+    from klane.atomic import check_replaceable
+
     folder = Path(folder)
     if folder.exists() and not folder.is_dir():
         raise InputError(f"{folder}: is a file; {option} expects a folder")
-    if folder.is_dir() and not overwrite:
+    if folder.is_dir():
         for name in names:
             hits = sorted(glob.glob(os.path.join(glob.escape(str(folder)), name))) if glob.has_magic(name) else (
                 [str(folder / name)] if os.path.lexists(folder / name) else [])  # fmt: skip
-            if hits:
+            for hit in hits[:1] if not overwrite else hits:
+                check_replaceable(hit, option)
+            if hits and not overwrite:
                 raise FileExistsError(f"{hits[0]}: already exists; pass --overwrite to replace it")
     probe_writable(folder, option)
     return folder
@@ -265,9 +272,15 @@ class StagedSwap:
         self._lock = FolderLock(self.staging, self.name)
         try:
             mark = self._read_mark()
-            if mark is None and any(p.name != MARK_NAME for p in self.staging.iterdir()):
-                raise foreign
-            if mark is None:  # empty: a run killed while removing it
+            if mark is None:
+                entries = list(self.staging.iterdir())
+                if not all(self._marker_temp(p) for p in entries):  # a marker klane did not write, other content
+                    raise foreign
+                # empty (a run killed while removing it) or only the temp of its first marker (killed while
+                # writing it, before anything was built)
+                log.warning("removing %s, left by an interrupted %s", self.staging, self.name)
+                for p in entries:
+                    p.unlink()
                 self.staging.rmdir()
                 return
             parts, created, present = mark.get("parts"), mark.get("created", []), mark.get("present", [])
@@ -282,6 +295,14 @@ class StagedSwap:
                 self._discard()
         finally:
             self.release()
+
+    @staticmethod
+    def _marker_temp(path: Path) -> bool:
+        """Whether ``path`` is the temp file klane.atomic writes the marker through (a plain file, no link)."""
+        from klane.atomic import TEMP_NAME
+
+        return (TEMP_NAME.match(path.name) is not None and path.name.startswith(f".{MARK_NAME}.")
+                and path.is_file() and not path.is_symlink())  # fmt: skip
 
     def _ancestors(self, folders) -> bool:
         return isinstance(folders, list) and all(

@@ -39,7 +39,7 @@ from klane.config.model import (
     model_config_from_dict,
     network_names,
 )
-from klane.constants import HELDOUT, HELDOUT_FRACTION
+from klane.constants import HELDOUT, HELDOUT_FRACTION, MAX_DIST_TIMEOUT_S
 from klane.errors import ConfigTypeError, InputError
 
 __all__ = [
@@ -103,8 +103,8 @@ def field_problem(key: str, value: Any) -> str | None:
         return f"expected an integer >= {_AT_LEAST[key]}"
     if key in _FINITE_AT_LEAST_0 and not (math.isfinite(value) and value >= 0):
         return "expected a finite number >= 0"
-    if key in _FINITE_ABOVE_0 and not (math.isfinite(value) and value > 0):
-        return "expected a positive number of seconds"
+    if key in _FINITE_ABOVE_0 and not (math.isfinite(value) and 0 < value <= MAX_DIST_TIMEOUT_S):
+        return f"expected a positive number of seconds, at most {MAX_DIST_TIMEOUT_S:.0e}"
     return None
 
 

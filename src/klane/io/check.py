@@ -44,6 +44,7 @@ from klane.constants import (
 )
 from klane.geometry.labels import count_label_image
 from klane.io import devkit_text
+from klane.io.files import open_regular
 from klane.io.index import (
     CALIB_FILE,
     FILE_KINDS,
@@ -72,6 +73,7 @@ from klane.io.text import (
     parse_calib,
     parse_description,
     read_text_bytes,
+    text_lines,
 )
 from klane.journal import TreeBusyError, TreeLock
 from klane.journal import journals as journal_files
@@ -217,7 +219,7 @@ def _check_pickle_quick(path: Path, kind: str) -> None:
     size = path.stat().st_size
     if size == 0:
         raise ValueError(f"{path}: empty file, expected a pickle of numpy arrays")
-    with open(path, "rb") as f:
+    with open_regular(path) as f:
         head = f.read(2)
         f.seek(size - 1)
         last = f.read(1)
@@ -281,7 +283,7 @@ def _check_frontal(path: Path, depth: str, expected: tuple[int, int] | None = FR
     if size == 0:
         raise ValueError(f"{path}: empty file, expected a JPEG image")
     try:
-        with Image.open(path) as img:
+        with open_regular(path) as raw, Image.open(raw) as img:
             img_size, fmt, mode = img.size, img.format, img.mode
             if depth == "deep" and fmt == "JPEG" and img_size == expected:
                 img.load()
@@ -295,7 +297,7 @@ def _check_frontal(path: Path, depth: str, expected: tuple[int, int] | None = FR
         raise ValueError(f"{path}: a camera image in a sequence whose sensor.txt says 'camera: none'")
     if img_size != expected:
         raise ValueError(f"{path}: image size {img_size[0]} x {img_size[1]}, expected {expected[0]} x {expected[1]}")
-    with open(path, "rb") as f:
+    with open_regular(path) as f:
         f.seek(max(0, size - 64))
         tail = f.read()
     if _JPEG_END not in tail:
@@ -512,7 +514,7 @@ def _check_descriptions_file(index: DatasetIndex, report: CheckReport) -> None:
         text = read_text_bytes(path, MAX_TEST_DESCRIPTIONS_BYTES).decode("utf-8", errors="replace")
     except (ValueError, OSError):
         return  # the index reported it
-    described = {line.split(",", 1)[0].strip() for line in text.splitlines()}
+    described = {line.split(",", 1)[0].strip() for line in text_lines(text)}
     report.invalid_description_ts = described - set(index.test_descriptions)
     for ts in index.test_descriptions:
         if ts not in test_ts:

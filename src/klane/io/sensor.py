@@ -20,6 +20,10 @@ from pathlib import Path
 
 from klane.atomic import atomic_write_text
 from klane.constants import CAMERA_SIZE, POINTS_PER_FRAME
+from klane.io.files import read_regular
+from klane.io.text import text_lines
+
+MAX_SENSOR_BYTES = 1 << 16  # a sensor.txt is a few lines
 
 SENSOR_FILE = "sensor.txt"
 KLANE_CAMERA_SIZE = CAMERA_SIZE
@@ -58,7 +62,7 @@ def format_sensor(spec: SensorSpec) -> str:
 
 def parse_sensor(text: str, path: Path | str = SENSOR_FILE) -> SensorSpec:
     values: dict[str, str] = {}
-    for line_no, line in enumerate(text.splitlines(), start=1):
+    for line_no, line in enumerate(text_lines(text), start=1):
         line = line.strip()
         if not line or line.startswith("#"):
             continue
@@ -93,7 +97,7 @@ def read_sensor(seq_dir: str | os.PathLike) -> SensorSpec:
     if not path.is_file():
         return KLANE_SENSOR
     try:
-        text = path.read_bytes().decode("utf-8")
+        text = read_regular(path, MAX_SENSOR_BYTES).decode("utf-8")
     except UnicodeDecodeError as exc:
         raise ValueError(f"{path}: not UTF-8 text ({exc})") from None
     return parse_sensor(text, path)

@@ -17,6 +17,7 @@ from pathlib import Path
 from klane.atomic import atomic_write_bytes, atomic_write_text, numbered_backup
 from klane.constants import CONDITION_WORDS, NUM_LANES, OCC_CONDITIONS, ROAD_CONDITIONS, TIME_CONDITIONS
 from klane.geometry.camera import Calibration
+from klane.io.files import read_regular
 
 TS_PATTERN = re.compile(r"^[0-9]{15}$")  # ASCII digits only (\d takes any script's digits)
 LANE_COUNT = re.compile(r"^-?[0-9]+$")
@@ -33,11 +34,7 @@ MAX_EDITED_LANES = 2 * NUM_LANES
 
 def read_text_bytes(path: str | os.PathLike, max_bytes: int = MAX_SEQUENCE_FILE_BYTES) -> bytes:
     """The bytes of a small text file, refusing one larger than ``max_bytes`` without reading it."""
-    path = Path(path)
-    size = path.stat().st_size
-    if size > max_bytes:
-        raise ValueError(f"{path}: {size} bytes, more than the {max_bytes} a file of this kind can plausibly hold")
-    return path.read_bytes()
+    return read_regular(Path(path), max_bytes)
 
 
 def _read_text(path: Path, max_bytes: int = MAX_SEQUENCE_FILE_BYTES) -> str:
@@ -47,11 +44,26 @@ def _read_text(path: Path, max_bytes: int = MAX_SEQUENCE_FILE_BYTES) -> str:
         raise ValueError(f"{path}: not UTF-8 text ({exc})") from None
 
 
+_LINE_END = re.compile(r"(\r\n|\r|\n)")
+
+
+def text_lines(text: str, keepends: bool = False) -> list[str]:
+    """The lines of a text file, the one line rule of klane's readers and writers: a line ends at "\n", "\r\n" or
+    "\r" only, as Python's text mode (the published loaders) and ``bytes.splitlines`` (klane's writers) see it.
+    ``str.splitlines`` also breaks at a form feed, \v, \x1c-\x1e, \x85, \u2028 and \u2029, which the others keep
+    inside a line: a reader using it saw two lines where the writer replaced one."""
+    parts = _LINE_END.split(text)  # [line, ending, line, ending, ..., last]
+    lines = [parts[k] + (parts[k + 1] if keepends else "") for k in range(0, len(parts) - 1, 2)]
+    if parts[-1]:
+        lines.append(parts[-1])
+    return lines
+
+
 # ------------------------------------------------------------------------------------------ description.txt
 
 
 def parse_description(text: str, path: Path | str = "description.txt", strict: bool = True) -> list[str]:
-    words = [w.strip() for line in text.splitlines() for w in line.split(",")]
+    words = [w.strip() for line in text_lines(text) for w in line.split(",")]
     words = [w for w in words if w]
     if strict:
         unknown = [w for w in words if w not in SEQUENCE_WORDS]
@@ -216,7 +228,7 @@ def parse_test_descriptions(text: str, path: Path | str) -> tuple[dict[str, Test
     descs: dict[str, TestDescription] = {}
     problems: list[str] = []
     first_line: dict[str, int] = {}
-    for line_no, line in enumerate(text.splitlines(), start=1):
+    for line_no, line in enumerate(text_lines(text), start=1):
         if not line.strip():
             continue
         try:
