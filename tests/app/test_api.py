@@ -70,9 +70,12 @@ def test_page_and_static_files(client):
     boot = page.text.split('<script id="klane-boot" type="application/json">', 1)[1].split("</script>", 1)[0]
     data = json.loads(boot)
     assert data["info"] == client.get("/api/info").json() and data["page"] == client.get("/api/frames").json()
-    # util.js and the stylesheet come inside the page; the other scripts as one bundle, in the page's order
-    assert "/static/util.js" not in page.text and "/static/app.css" not in page.text
-    assert page.text.count("<script src=") == 1 and '<script src="/static/klane.bundle.js">' in page.text
+    # the stylesheet comes inside the page; util.js by itself in the head (no inline script: the CSP allows none);
+    # the other scripts as one bundle, in the page's order
+    assert "/static/app.css" not in page.text and "<script>" not in page.text
+    head = page.text.split("</head>", 1)[0]
+    assert '<script src="/static/util.js">' in head and head.count("<script src=") == 1
+    assert page.text.count("<script src=") == 2 and '<script src="/static/klane.bundle.js">' in page.text
     bundle = client.get("/static/klane.bundle.js")
     assert bundle.status_code == 200 and bundle.headers["content-type"].startswith("text/javascript")
     names = ["draw.js", "viewer3d.js", "label.js", "forms.js", "models.js", "start.js", "keys.js", "app.js"]

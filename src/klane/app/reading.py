@@ -15,6 +15,7 @@ from klane.app.panel import png_bytes
 from klane.app.safety import ABSENT, AppError, check_inside, combined_version, file_version
 from klane.app.state import AppState
 from klane.geometry.bev import render_bev_image, render_bev_view_from_raster
+from klane.io.text import parse_description
 
 
 def bad_file(exc: Exception) -> AppError:
@@ -139,13 +140,24 @@ def seq_description(state: AppState, seq: str) -> tuple[list[str], str | None]:
     if hit is None:
         try:
             check_inside(state.root_real, path, state.root)
-            hit = (list(state.index.description(seq)), None)
+            words = list(state.index.description(seq))
+            hit = (words, _unknown_words(words, state.rel(path)))
         except AppError as exc:
             hit = ([], exc.message)
         except (KeyError, FileNotFoundError, ValueError) as exc:
             hit = ([], str(exc))
         state.desc_cache.put(key, hit)
     return list(hit[0]), hit[1]
+
+
+def _unknown_words(words: list[str], path) -> str | None:
+    """The problem ``klane check`` reports for words outside the vocabulary (None when every word is known); the
+    words are still shown, as text."""
+    try:
+        parse_description(",".join(words), path)
+    except ValueError as exc:
+        return str(exc)
+    return None
 
 
 def seq_words(state: AppState, seq: str) -> list[str]:

@@ -67,8 +67,24 @@ _SCRIPT_TAG = re.compile(rb'<script src="/static/([\w.-]+\.js)"></script>')
 _STYLE_TAG = re.compile(rb'<link rel="stylesheet" href="/static/([\w.-]+\.css)">')
 
 
-INLINE_FILES = frozenset({"util.js", "app.css"})  # what the first frame's requests wait for
+INLINE_FILES = frozenset({"app.css"})  # what the first frame waits for
+HEAD_FILES = frozenset({"util.js"})  # loaded by itself from the page's head: it starts the first frame's requests
 BUNDLE_NAME = "klane.bundle.js"
+
+# Every response carries these (the page's scripts are files of this app only, no inline script, no plugin, no
+# frame around it, requests to this app only). Markup comes only from the page's own escaping rule (util.js html);
+# should some text still end up as markup, an inline handler in it is blocked here.
+CONTENT_SECURITY_POLICY = (
+    "default-src 'none'; script-src 'self'; "
+    "style-src 'self' 'unsafe-inline'; "  # app.css comes inside the page; the legends colour by style attributes
+    "img-src 'self' data: blob:; connect-src 'self'; "
+    "object-src 'none'; base-uri 'none'; form-action 'none'; frame-ancestors 'none'"
+)
+SECURITY_HEADERS = (
+    (b"content-security-policy", CONTENT_SECURITY_POLICY.encode()),
+    (b"x-content-type-options", b"nosniff"),
+    (b"referrer-policy", b"no-referrer"),
+)
 
 
 def _item(data: bytes, media: str) -> tuple[bytes, str, str]:
@@ -78,8 +94,8 @@ def _item(data: bytes, media: str) -> tuple[bytes, str, str]:
 def inline_page(html: bytes, static: dict[str, tuple[bytes, str, str]]) -> tuple[bytes, tuple[bytes, str, str]]:
     """index.html as served, and the bundle of its other scripts.
 
-    util.js (which starts the first frame's requests from the page's head) and the stylesheet come inside the page.
-    The other scripts, in their order, become one file (:data:`BUNDLE_NAME`): one request instead of eight, which
+    The stylesheet comes inside the page; util.js (which starts the first frame's requests from the page's head)
+    stays a file of its own (no inline script: the Content-Security-Policy allows none). The other scripts, in their order, become one file (:data:`BUNDLE_NAME`): one request instead of eight, which
     had queued beside the first frame's requests on the browser's six connections, and still a file, whose
     compiled code the browser keeps between loads (it keeps none for an inline script: inlining every script made a
     warm load about 35 ms slower). A file that could end its element early (``</script``, ``</style``) stays as
@@ -89,10 +105,8 @@ def inline_page(html: bytes, static: dict[str, tuple[bytes, str, str]]) -> tuple
     def script(match: re.Match) -> bytes:
         name = match.group(1).decode()
         data = static.get(name)
-        if data is None or b"</script" in data[0]:
+        if data is None or name in HEAD_FILES:
             return match.group(0)
-        if name in INLINE_FILES:
-            return b"<script>" + data[0] + b"</script>"
         parts.append(b"// ---- " + name.encode() + b"\n" + data[0] + b"\n;\n")
         return b'<script src="/static/' + BUNDLE_NAME.encode() + b'"></script>' if len(parts) == 1 else b""
 
@@ -124,6 +138,26 @@ async def _warm_start(app: FastAPI):
     gc.collect()
     gc.freeze()  # the start-up's objects (torch, numpy, the index) leave the collector's sweeps: 40-60 ms each
     yield
+
+
+class _SecurityHeaders:
+    """ASGI middleware: :data:`SECURITY_HEADERS` on every HTTP response (errors and refusals included)."""
+
+    def __init__(self, app):
+        self.app = app
+
+    async def __call__(self, scope, receive, send):
+        if scope["type"] != "http":
+            return await self.app(scope, receive, send)
+
+        async def send_with_headers(message):
+            if message["type"] == "http.response.start":
+                names = {name.lower() for name, _ in message.get("headers", [])}
+                extra = [(k, v) for k, v in SECURITY_HEADERS if k not in names]
+                message = {**message, "headers": [*message.get("headers", []), *extra]}
+            await send(message)
+
+        return await self.app(scope, receive, send_with_headers)
 
 
 class _CountRequests:
@@ -221,6 +255,7 @@ def create_app(
         app.include_router(router)
     app.add_middleware(_CountRequests, state=state)
     app.add_middleware(LocalGuard, allowed_hosts=hosts, body_timeout_s=body_timeout_s)
+    app.add_middleware(_SecurityHeaders)  # outermost: the guard's refusals carry the headers too
     return app
 
 

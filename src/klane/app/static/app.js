@@ -39,7 +39,7 @@ async function loadMore(prefetched) {
       S.list.push(fr);
       const li = document.createElement("li");
       li.dataset.pos = start + i; li.dataset.ts = fr.ts; li.title = frameTitle(fr);
-      li.innerHTML = `${start + i}. ${fr.seq}, ${fr.ts}<span class="sp">${fr.split === "unlabelled" ? "·" : fr.split}</span>`;
+      setHtml(li, html`${start + i}. ${fr.seq}, ${fr.ts}<span class="sp">${fr.split === "unlabelled" ? "·" : fr.split}</span>`);
       li.onclick = () => gotoPos(start + i);
       ol.appendChild(li);
     });
@@ -49,7 +49,7 @@ async function loadMore(prefetched) {
 }
 async function resetList(prefetched) {
   if (!confirmLeave(null)) return false;
-  S.list = []; S.total = 0; S.pos = -1; $("frame-list").innerHTML = "";
+  S.list = []; S.total = 0; S.pos = -1; $("frame-list").replaceChildren();
   await loadMore(prefetched);
   if (S.list.length) await gotoPos(0, true);
   else { showNoFrame("no frame matches the filter: change the split, sequence or condition words"); $("f-count").textContent = "0 frames"; }
@@ -57,7 +57,7 @@ async function resetList(prefetched) {
 }
 async function refreshFrames() {  // the descriptions changed: same filter, same frame if it still matches
   const ts = S.frame && S.frame.ts;
-  S.list = []; S.total = 0; $("frame-list").innerHTML = "";
+  S.list = []; S.total = 0; $("frame-list").replaceChildren();
   await loadMore();
   while (S.list.length < S.total && !S.list.some(f => f.ts === ts)) await loadMore();
   const pos = S.list.findIndex(f => f.ts === ts);
@@ -113,7 +113,7 @@ function showNoFrame(message) {  // never leave another frame's pictures on scre
   document.querySelector("main").classList.add("no-frame");
   document.querySelector("main").classList.remove("loading");
   $("frame-error").textContent = message;
-  $("frame-info").innerHTML = `<span class="problem">${escapeHtml(message)}</span>`;
+  setHtml($("frame-info"), html`<span class="problem">${message}</span>`);
   editor.setImage(null); editor.setLanes({}, []);
   updateDirty();
 }
@@ -145,7 +145,7 @@ async function loadFrame(ts, keepEdits, knownFiles) {  // knownFiles: the list's
     $("label-msg").textContent = ""; $("calib-msg").textContent = "";
     autoStart(token);
     renderInfo(); buildCalibForm(); buildCondForm(); renderAll(); updateDirty();
-    $("explain-images").innerHTML = "";
+    $("explain-images").replaceChildren();
     status(`${frame.seq} ${ts} (${frame.split})`);
     logAction(`frame ${frame.seq || "test"} ${ts} (${frame.split})${carry ? "; calibration edit kept" : ""}`);
     loadPoints(ts, token);
@@ -173,20 +173,20 @@ function renderPointViews() {  // the views that draw lidar points, once the poi
 }
 function renderInfo() {
   const f = S.frame;
-  const files = S.info.file_kinds.map(k => `<span class="${f.files.includes(k) ? "ok" : "missing"}">${f.files.includes(k) ? "✓" : "✗"} ${k}</span>`).join("<br>");
-  const problems = (f.problems || []).map(p => `<tr><td>problem</td><td class="problem">${escapeHtml(p)}</td></tr>`).join("");
-  $("frame-info").innerHTML = `<table>
+  const files = S.info.file_kinds.map((k, i) => html`${i ? html`<br>` : ""}<span class="${f.files.includes(k) ? "ok" : "missing"}">${f.files.includes(k) ? "✓" : "✗"} ${k}</span>`);
+  const problems = (f.problems || []).map(p => html`<tr><td>problem</td><td class="problem">${p}</td></tr>`);
+  setHtml($("frame-info"), html`<table>
     <tr><td>frame</td><td>${f.seq} / ${f.ts}</td></tr><tr><td>split</td><td>${f.split}</td></tr>
     <tr><td>conditions</td><td>${f.conditions.join(", ") || "-"}</td></tr>
     <tr><td>lanes</td><td>${f.num_lanes ?? "-"}</td></tr>
     <tr><td>sequence</td><td>${f.description.join(", ") || "-"}</td></tr>
     <tr><td>calib</td><td>${calibCell(f)}</td></tr>
-    <tr><td>files</td><td>${files}</td></tr>${problems}</table>`;
+    <tr><td>files</td><td>${files}</td></tr>${problems}</table>`);
 }
 
 function calibCell(f) {
-  if (!f.calibration) return "<span class=missing>none</span>";
-  if (f.calibration_nominal) return '<span class="missing" id="calib-nominal" title="calib_seq.txt holds placeholder values (camera at the lidar, no rotation), as klane import-bag writes without --calib: lanes and points miss the camera image">nominal: not calibrated (Calibrate tab)</span>';
+  if (!f.calibration) return html`<span class=missing>none</span>`;
+  if (f.calibration_nominal) return html`<span class="missing" id="calib-nominal" title="calib_seq.txt holds placeholder values (camera at the lidar, no rotation), as klane import-bag writes without --calib: lanes and points miss the camera image">nominal: not calibrated (Calibrate tab)</span>`;
   return "✓";
 }
 function labelStatus(label) {
@@ -271,11 +271,11 @@ async function saveLabel(opts) {
   }
 }
 function buildLaneButtons() {
-  const span = $("lane-buttons"); span.innerHTML = "";
+  const span = $("lane-buttons"); span.replaceChildren();
   S.info.lane_colours.forEach((c, k) => {
     const group = document.createElement("span"); group.className = "lane-group";
-    group.innerHTML = `<button class="lane-btn" id="lane-${k}" style="border-color:${rgb(c)}"><span class="sw" style="background:${rgb(c)}"></span>Line ${k}</button>` +
-      `<label title="this lane does not exist in the frame: left out of the label"><input type="checkbox" id="noline-${k}"> no line</label>`;
+    setHtml(group, html`<button class="lane-btn" id="lane-${k}" style="border-color:${rgb(c)}"><span class="sw" style="background:${rgb(c)}"></span>Line ${k}</button>
+      <label title="this lane does not exist in the frame: left out of the label"><input type="checkbox" id="noline-${k}"> no line</label>`);
     span.appendChild(group);
     group.querySelector("button").onclick = () => selectLane(k);
     group.querySelector("input").onchange = e => editor.setNoLine(k, e.target.checked);
@@ -305,7 +305,7 @@ async function explain(query) {  // query "" = the default patch (on an occluded
   try {
     const res = await api(`/api/frames/${ts}/explain${query}`);
     if (!S.frame || S.frame.ts !== ts) return;
-    $("explain-images").innerHTML = res.images.map(im => `<figure><img src="data:image/png;base64,${im.png}"><figcaption>${im.title}</figcaption></figure>`).join("");
+    setHtml($("explain-images"), html`${res.images.map(im => html`<figure><img src="data:image/png;base64,${im.png}"><figcaption>${im.title}</figcaption></figure>`)}`);
     $("explain-note").textContent = `${what}: ${res.images.length} pictures (click on the BEV for another query patch)`;
   } catch (err) { $("explain-note").textContent = `explain: ${err.message}`; }
 }

@@ -132,35 +132,35 @@ function drawCamera(cv, calib, lanes, style, withPoints) {
 
 // -- legends: what each colour and style means, built from /api/info -------------------------------------------
 function legendGroup(title, items) {
-  return `<span class="group"><b>${title}</b>${items.join("")}</span>`;
+  return html`<span class="group"><b>${title}</b>${items}</span>`;
 }
 function legendHtml(kinds) {
   const p = S.info.palette, parts = [];
   const gradient = stops => `linear-gradient(to right, ${stops.map(c => rgb(c)).join(", ")})`;
   for (const kind of kinds) {
     if (kind === "lanes") parts.push(legendGroup("lanes", S.info.lane_colours.map((c, k) =>
-      `<span class="legend-lane"><span class="sw" style="background:${rgb(c)}"></span>${k}</span>`)));
+      html`<span class="legend-lane"><span class="sw" style="background:${rgb(c)}"></span>${k}</span>`)));
     if (kind === "styles") parts.push(legendGroup("", [
-      '<span><span class="style-line"></span> label (BEV: cells)</span>',
-      '<span><span class="style-line dashed"></span> prediction (BEV: dots)</span>']));
-    if (kind === "labelline") parts.push(legendGroup("", ['<span><span class="style-line"></span> label</span>']));
+      html`<span><span class="style-line"></span> label (BEV: cells)</span>`,
+      html`<span><span class="style-line dashed"></span> prediction (BEV: dots)</span>`]));
+    if (kind === "labelline") parts.push(legendGroup("", [html`<span><span class="style-line"></span> label</span>`]));
     if (kind === "bands") {
       const style = p.bev_styles[bevStyle()];
       parts.push(legendGroup(`BEV (${style.title})`, style.bands.map(b =>
-        `<span class="legend-band"><span class="sw" style="background:${gradient([b.from, b.to])}"></span>${b.label}</span>`)));
+        html`<span class="legend-band"><span class="sw" style="background:${gradient([b.from, b.to])}"></span>${b.label}</span>`)));
     }
     if (kind === "heatmap") parts.push(legendGroup("confidence", [
-      `<span class="ramp" style="background:${gradient([[0, 0, 0], p.heatmap])}"></span> 0 &rarr; 1`]));
+      html`<span class="ramp" style="background:${gradient([[0, 0, 0], p.heatmap])}"></span> 0 &rarr; 1`]));
     if (kind === "lidar") parts.push(legendGroup("lidar points", [
-      `<span class="ramp" style="background:${gradient(p.lidar_ramp)}"></span> intensity low &rarr; high`]));
+      html`<span class="ramp" style="background:${gradient(p.lidar_ramp)}"></span> intensity low &rarr; high`]));
     if (kind === "drawing") parts.push(legendGroup("", [
-      '<span><span class="style-line"></span> drawn lane (white ring: selected)</span>',
-      "<span>checker: label cells over the BEV</span>"]));
+      html`<span><span class="style-line"></span> drawn lane (white ring: selected)</span>`,
+      html`<span>checker: label cells over the BEV</span>`]));
     if (kind === "query") parts.push(legendGroup("", [
-      `<span><span class="sw" style="border:2px solid ${rgb(p.query)};background:none"></span> query patch</span>`]));
+      html`<span><span class="sw" style="border:2px solid ${rgb(p.query)};background:none"></span> query patch</span>`]));
   }
-  return parts.join("");
+  return html`${parts}`;
 }
 function buildLegends() {
-  document.querySelectorAll(".legend").forEach(el => { el.innerHTML = legendHtml(el.dataset.items.split(" ")); });
+  document.querySelectorAll(".legend").forEach(el => { setHtml(el, legendHtml(el.dataset.items.split(" "))); });
 }

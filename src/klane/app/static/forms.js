@@ -16,12 +16,12 @@ function calibHeading() {
   $("calib-seq").textContent = `${S.frame.seq}${S.frame.calibration ? nominal : " (no calib_seq.txt yet)"}`;
 }
 function buildCalibForm() {
-  const form = $("calib-form"); form.innerHTML = "";
+  const form = $("calib-form"); form.replaceChildren();
   calibHeading();
   for (const k of S.info.calib_fields) {
     const v = S.calibEdit[k], [span, step] = CALIB_SPAN[k], unit = S.info.calib_ranges[k].unit;
     const row = document.createElement("div"); row.className = "row";
-    row.innerHTML = `<label for="calib-${k}">${k}</label><input type="range" id="calib-${k}-range" min="${v - span}" max="${v + span}" step="${step}" value="${v}"><input type="number" id="calib-${k}" step="${step}" value="${v}"><span class="unit">${unit}</span>`;
+    setHtml(row, html`<label for="calib-${k}">${k}</label><input type="range" id="calib-${k}-range" min="${v - span}" max="${v + span}" step="${step}" value="${v}"><input type="number" id="calib-${k}" step="${step}" value="${v}"><span class="unit">${unit}</span>`);
     form.appendChild(row);
     const num = row.querySelector(`#calib-${k}`), range = row.querySelector(`#calib-${k}-range`);
     const set = (val, from) => {
@@ -62,11 +62,10 @@ const condDirty = () => !!(S.cond && S.cond.is_test && $("cond-lanes")) &&
 function buildCondForm() {
   const form = $("cond-form"), c = S.info.conditions, cur = new Set(S.cond.conditions), test = S.cond.is_test;
   $("cond-ts").textContent = `${S.frame.seq} / ${S.frame.ts}`;
-  const radios = (name, words) => `<fieldset><legend>${name}</legend>${words.map(w => `<label><input type="radio" name="${name}" value="${w}" id="cond-${w}" ${cur.has(w) ? "checked" : ""}> ${w}</label>`).join("")}</fieldset>`;
-  form.innerHTML = radios("time", c.time) + radios("road", c.road) +
-    `<fieldset><legend>shape</legend>${c.shape.map(w => `<label><input type="checkbox" value="${w}" id="cond-${w}" ${cur.has(w) ? "checked" : ""}> ${w}</label>`).join("")}</fieldset>` +
-    radios("occlusion", c.occ) +
-    `<fieldset><legend>lanes</legend><input type="number" id="cond-lanes" min="0" max="${c.max_lanes}" value="${S.cond.num_lanes ?? ""}"></fieldset>`;
+  const box = (type, name, w) => html`<label><input type="${type}" name="${name}" value="${w}" id="cond-${w}"${cur.has(w) ? html` checked` : ""}> ${w}</label>`;
+  const group = (legend, type, name, words) => html`<fieldset><legend>${legend}</legend>${words.map(w => box(type, name, w))}</fieldset>`;
+  setHtml(form, html`${group("time", "radio", "time", c.time)}${group("road", "radio", "road", c.road)}${group("shape", "checkbox", "", c.shape)}${group("occlusion", "radio", "occlusion", c.occ)}
+    <fieldset><legend>lanes</legend><input type="number" id="cond-lanes" min="0" max="${c.max_lanes}" value="${S.cond.num_lanes ?? ""}"></fieldset>`);
   form.querySelectorAll("input").forEach(i => { i.disabled = !test; i.addEventListener("input", updateDirty); i.addEventListener("change", updateDirty); });
   for (const group of c.exclusive) for (const w of group) {  // the server's rule: one word of each group
     const el = $(`cond-${w}`);
@@ -94,7 +93,7 @@ async function saveCond() {
 // -- the whole description file ---------------------------------------------------------------------------
 const descDirty = () => !!S.desc && $("desc-text").value !== S.desc.text;
 function showDescProblems(problems, notes) {
-  $("desc-problems").innerHTML = problems.map(p => `<li>${escapeHtml(p)}</li>`).join("");
+  setHtml($("desc-problems"), html`${problems.map(p => html`<li>${p}</li>`)}`);
   $("desc-words").textContent = notes && notes.length ? notes.join("; ") : "";
 }
 async function loadDescriptions() {

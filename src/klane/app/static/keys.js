@@ -53,14 +53,14 @@ function saveShownTab() {
   else status("nothing to save here");
 }
 function keysHelpHtml() {
-  const rows = SHORTCUTS.map(s => `<tr><td><kbd>${escapeHtml(s.keys)}</kbd></td><td>${escapeHtml(s.what)}${s.view ? ' <span class="note">(Label tab)</span>' : ""}</td></tr>`);
-  return `<h3>Keyboard</h3><table>${rows.join("")}</table><p class="note">Mouse, Label tab: click adds a point to the selected lane,
+  const rows = SHORTCUTS.map(s => html`<tr><td><kbd>${s.keys}</kbd></td><td>${s.what}${s.view ? html` <span class="note">(Label tab)</span>` : ""}</td></tr>`);
+  return html`<h3>Keyboard</h3><table>${rows}</table><p class="note">Mouse, Label tab: click adds a point to the selected lane,
     drag moves one of its points, right-click deletes one, wheel zooms, shift-drag pans.</p>`;
 }
 function toggleKeysHelp(show) {
   const el = $("keys-help");
   el.hidden = show === undefined ? !el.hidden : !show;
-  if (!el.hidden) el.innerHTML = keysHelpHtml();
+  if (!el.hidden) setHtml(el, keysHelpHtml());
 }
 // Where a key belongs to the control that has the focus rather than to a shortcut.
 function keyForControl(e) {

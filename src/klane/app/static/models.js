@@ -4,8 +4,8 @@
 
 function buildModelSelect() {
   const sel = $("model-select"), m = S.info.models;
-  sel.innerHTML = `<option value="">no model</option>` + m.choices.map(c =>
-    `<option value="${escapeHtml(c.id)}" title="${escapeHtml(c.path || c.kind)}">${escapeHtml(c.name)}</option>`).join("");
+  setHtml(sel, html`<option value="">no model</option>${m.choices.map(c =>
+    html`<option value="${c.id}" title="${c.path || c.kind}">${c.name}</option>`)}`);
   sel.value = m.active || "";
   sel.disabled = !m.choices.length;
   if (!m.choices.length) sel.title = "no model offered: start the app with --ckpt, --ckpt-dir or --model heuristic";
@@ -45,7 +45,7 @@ function requestPrediction(ts, token) {
   }).catch(e => { if (token === S.token) { S.predError = e.message; renderMetrics(); } });
 }
 function scoreCells(s) {
-  return ["conf", "cls"].map(k => `${k}: P <b id="m-${k}-p">${pct(s[k].precision)}</b> R <b id="m-${k}-r">${pct(s[k].recall)}</b> F1 <b id="f1-${k}">${pct(s[k].f1)}</b>`).join(" &nbsp; ");
+  return ["conf", "cls"].map((k, i) => html`${i ? html` &nbsp; ` : ""}${k}: P <b id="m-${k}-p">${pct(s[k].precision)}</b> R <b id="m-${k}-r">${pct(s[k].recall)}</b> F1 <b id="f1-${k}">${pct(s[k].f1)}</b>`);
 }
 function timingText(p) {
   const t = p.timing, now = p.time_ms === null ? "cached" : `${p.time_ms.toFixed(1)} ms`;
@@ -56,8 +56,8 @@ function renderMetrics() {
   const m = $("metrics"), active = S.info.models.active;
   if (!active) { m.textContent = "no model: choose one in the model list for predictions, precision, recall and F1"; return; }
   if (!S.pred) { m.textContent = S.predError ? `prediction: ${S.predError}` : `${S.info.models.name}: running ...`; return; }
-  const p = S.pred, time = `<span id="m-time">${timingText(p)}</span>`;
-  m.innerHTML = p.scores ? `${escapeHtml(p.model)}: ${scoreCells(p.scores)} &nbsp; ${time}` : `${escapeHtml(p.model)}: this frame has no label, no scores &nbsp; ${time}`;
+  const p = S.pred, time = html`<span id="m-time">${timingText(p)}</span>`;
+  setHtml(m, p.scores ? html`${p.model}: ${scoreCells(p.scores)} &nbsp; ${time}` : html`${p.model}: this frame has no label, no scores &nbsp; ${time}`);
 }
 async function scoreSet() {
   const f = S.filter, body = { split: f.split, seq: f.seq, cond: [...f.words].join(",") }, out = $("score-result");
@@ -72,7 +72,7 @@ async function scoreSet() {
     }
     if (job.state !== "done") throw new Error(job.error || job.state);
     const r = job.result, skipped = job.skipped.length ? ` (${job.skipped.length} skipped)` : "";
-    out.innerHTML = `${what}, ${r.frames} frames${skipped}: ${["conf", "cls"].map(k => `${k} P ${pct(r[k].precision)} R ${pct(r[k].recall)} F1 <b>${pct(r[k].f1)}</b>`).join(" &nbsp; ")}`;
+    setHtml(out, html`${what}, ${r.frames} frames${skipped}: ${["conf", "cls"].map((k, i) => html`${i ? html` &nbsp; ` : ""}${k} P ${pct(r[k].precision)} R ${pct(r[k].recall)} F1 <b>${pct(r[k].f1)}</b>`)}`);
     logAction(`scored ${what}: ${r.frames} frames, conf F1 ${pct(r.conf.f1)}, cls F1 ${pct(r.cls.f1)}`, "ok");
   } catch (e) { out.textContent = `scoring failed: ${e.message}`; logAction(`scoring failed: ${e.message}`, "error"); }
 }

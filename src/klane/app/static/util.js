@@ -9,7 +9,7 @@ function status(msg, kind) { const f = $("status"); f.textContent = msg; f.class
 function logAction(text, kind) {
   const ol = $("history"), li = document.createElement("li"), t = new Date();
   const stamp = [t.getHours(), t.getMinutes(), t.getSeconds()].map(v => String(v).padStart(2, "0")).join(":");
-  li.innerHTML = `<span class="t">${stamp}</span>`; li.appendChild(document.createTextNode(text));
+  setHtml(li, html`<span class="t">${stamp}</span>${text}`);
   li.title = text; if (kind) li.className = kind;
   ol.insertBefore(li, ol.firstChild);
   while (ol.children.length > 300) ol.removeChild(ol.lastChild);
@@ -38,7 +38,28 @@ function loadImage(src) {
 }
 function rgb(c, a) { return a === undefined ? `rgb(${c.join(",")})` : `rgba(${c.join(",")},${a})`; }
 const pct = v => (v === null || v === undefined) ? "-" : (100 * v).toFixed(2);
-const escapeHtml = s => String(s).replace(/[&<>"]/g, c => ({ "&": "&amp;", "<": "&lt;", ">": "&gt;", '"': "&quot;" }[c]));
+
+// -- the one escaping rule: markup only from html`...`, every value in it escaped ---------------------------
+// A value inside html`...` is text (escaped for element content and quoted attributes) unless it is itself an
+// html`...` result or a list of them; setHtml takes only such a result, so no server string reaches markup raw.
+// No other file writes innerHTML (eslint's no-restricted-syntax holds that).
+class SafeHtml { constructor(s) { this.s = s; } toString() { return this.s; } }
+const ESCAPES = { "&": "&amp;", "<": "&lt;", ">": "&gt;", '"': "&quot;", "'": "&#39;" };
+const escapeHtml = s => String(s).replace(/[&<>"']/g, c => ESCAPES[c]);
+function htmlValue(v) {
+  if (v instanceof SafeHtml) return v.s;
+  if (Array.isArray(v)) return v.map(htmlValue).join("");
+  return v === null || v === undefined ? "" : escapeHtml(v);
+}
+function html(strings, ...values) {
+  let out = strings[0];
+  values.forEach((v, i) => { out += htmlValue(v) + strings[i + 1]; });
+  return new SafeHtml(out);
+}
+function setHtml(el, safe) {
+  if (!(safe instanceof SafeHtml)) throw new TypeError("setHtml takes markup built by html`...` only");
+  el.innerHTML = safe.s;
+}
 const sameJSON = (a, b) => JSON.stringify(a) === JSON.stringify(b);
 
 // -- camera projection (docs/format.md: R = Rz(yaw) Ry(pitch) Rx(roll), p_c = R p + t) ----------------------
@@ -102,3 +123,4 @@ function startFirstFrame() {
   const boot = bootData(), first = boot && boot.page.frames[0];
   return first ? frameRequests(first.ts, first.files) : null;
 }
+window.klaneEarly = startFirstFrame();  // this file loads in the page's head, right after the boot data
