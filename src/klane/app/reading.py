@@ -3,6 +3,7 @@ and mtime: the BEV picture, the point cloud, calibration, description lines, lab
 
 from __future__ import annotations
 
+import io
 import os
 from pathlib import Path
 
@@ -12,9 +13,10 @@ import klane.io
 from klane import constants as C
 from klane.app.palette import BEV_STYLES, recolour_bev
 from klane.app.panel import png_bytes
-from klane.app.safety import ABSENT, AppError, check_inside, combined_version, file_version
+from klane.app.safety import ABSENT, MAX_BYTES, AppError, check_inside, combined_version, file_version
 from klane.app.state import AppState
 from klane.geometry.bev import render_bev_image, render_bev_view_from_raster
+from klane.io.files import read_regular
 from klane.io.text import parse_description
 
 
@@ -89,7 +91,7 @@ def points(state: AppState, rec) -> np.ndarray:
 def read_calib(state: AppState, seq: str) -> tuple[dict | None, str]:
     """The sequence's calibration values (None when calib_seq.txt is absent) and the file's version."""
     path = check_inside(state.root_real, state.calib_path(seq), state.root)
-    version = file_version(path)
+    version = file_version(path, MAX_BYTES["calib"])
     if version == ABSENT:
         return None, version
     try:
@@ -111,18 +113,24 @@ def calib_is_nominal(calib: dict | None) -> bool:
 
 def line_of(path: Path, ts: str) -> str | None:
     """The raw description line of ``ts`` (without newline), or None."""
-    if not path.is_file():
+    try:
+        data = read_regular(path, MAX_BYTES["descriptions"])
+    except FileNotFoundError:
         return None
-    with open(path, encoding="utf-8", errors="replace", newline="") as f:
-        for line in f:
-            if line.split(",", 1)[0].strip() == ts:  # the same matching rule as klane.io.update_test_description
-                return line.rstrip("\r\n")
+    except ValueError as exc:
+        raise bad_file(exc) from None
+    for line in io.StringIO(data.decode("utf-8", errors="replace"), newline=""):
+        if line.split(",", 1)[0].strip() == ts:  # the same matching rule as klane.io.update_test_description
+            return line.rstrip("\r\n")
     return None
 
 
 def label_version(paths: dict) -> str:
     """One version for a frame's label pickle and label image together."""
-    return combined_version(file_version(paths["label"]), file_version(paths["bev_image_label"]))
+    return combined_version(
+        file_version(paths["label"], MAX_BYTES["label"]),
+        file_version(paths["bev_image_label"], MAX_BYTES["bev_image_label"]),
+    )
 
 
 def seq_description(state: AppState, seq: str) -> tuple[list[str], str | None]:

@@ -8,9 +8,23 @@ from __future__ import annotations
 
 import hashlib
 import os
+import stat
 from pathlib import Path
 
+from klane.io.files import hash_regular
+from klane.io.pickles import MAX_PICKLE_BYTES
+from klane.io.text import MAX_SEQUENCE_FILE_BYTES, MAX_TEST_DESCRIPTIONS_BYTES
+from klane.io.vertices import MAX_BYTES as MAX_VERTICES_BYTES
+
 ABSENT = "absent"
+# The most bytes the app reads or hashes of each file it versions: klane.io's limits for the kind.
+MAX_BYTES = {
+    "label": MAX_PICKLE_BYTES["label"],
+    "bev_image_label": MAX_PICKLE_BYTES["bev_image"],
+    "calib": MAX_SEQUENCE_FILE_BYTES,
+    "descriptions": MAX_TEST_DESCRIPTIONS_BYTES,
+    "vertices": MAX_VERTICES_BYTES,
+}
 
 
 class AppError(Exception):
@@ -22,14 +36,17 @@ class AppError(Exception):
         self.message = message
 
 
-def file_version(path: Path) -> str:
-    """Version of one file: ``"absent"`` when it does not exist."""
+def file_version(path: Path, max_bytes: int) -> str:
+    """Version of one file: ``"absent"`` when it does not exist. Hashed in chunks; a file larger than
+    ``max_bytes`` (klane.io's limit for its kind) or not a regular file (a FIFO would block) is refused (422)
+    before a byte is read."""
+    digest = hashlib.sha256()
     try:
-        st = os.stat(path)
-        data = Path(path).read_bytes()
+        st = hash_regular(path, max_bytes, digest)
     except FileNotFoundError:
         return ABSENT
-    digest = hashlib.sha256(data)
+    except ValueError as exc:
+        raise AppError(422, str(exc)) from None
     digest.update(f"|{st.st_size}|{st.st_mtime_ns}|{st.st_ino}".encode())
     return digest.hexdigest()[:24]
 
@@ -68,11 +85,20 @@ def relative_name(root: Path, path: Path) -> str:
 
 
 def check_inside(root_real: Path, path: Path, root_shown: Path | None = None) -> Path:
-    """Return ``path`` if it (following every symlink) lies inside the data root; else AppError 403."""
+    """Return ``path`` if it (following every symlink) lies inside the data root; else AppError 403. A path that
+    exists must be a regular file or a folder (422 for a FIFO, device or socket: reading one would block or never
+    end)."""
     real = Path(os.path.realpath(path))
     if not real.is_relative_to(root_real):
         name = relative_name(root_shown or root_real, Path(path))
         raise AppError(403, f"{name}: resolves outside the data root; refused")
+    try:
+        mode = os.stat(real).st_mode
+    except OSError:
+        mode = None
+    if mode is not None and not (stat.S_ISREG(mode) or stat.S_ISDIR(mode)):
+        name = relative_name(root_shown or root_real, Path(path))
+        raise AppError(422, f"{name}: not a regular file (a FIFO, device or socket); refused")
     return Path(path)
 
 

@@ -53,7 +53,8 @@ class TreeWriteLock:
         self._warned = False
 
     def __enter__(self) -> Self:
-        self._thread_lock.acquire()
+        if not self._thread_lock.acquire(timeout=LOCK_WAIT_S):  # another save of this app is stuck or slow
+            raise AppError(503, "another save of this app is still under way; try again")
         try:
             self._fd = self._lock_folder()
         except BaseException:

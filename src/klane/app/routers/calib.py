@@ -11,7 +11,7 @@ from pydantic import BaseModel, StrictFloat, StrictStr
 import klane.io
 from klane.app import reading
 from klane.app import validate as V
-from klane.app.safety import check_version, check_writable_target, file_version
+from klane.app.safety import MAX_BYTES, check_version, check_writable_target, file_version
 from klane.app.saving import replace_with_backup
 from klane.app.state import StateDep
 
@@ -46,9 +46,9 @@ def save_calib(seq: str, body: CalibBody, state: StateDep) -> dict:
     with state.write_lock:
         state.sequence(seq)
         path = check_writable_target(state.root_real, state.calib_path(seq), state.root)
-        check_version(f"calibration of {seq}", body.base_version, file_version(path))
+        check_version(f"calibration of {seq}", body.base_version, file_version(path, MAX_BYTES["calib"]))
         backup = replace_with_backup(path, lambda p: klane.io.write_calib(p, calib, overwrite=True, backup=False))
-        version = file_version(path)
+        version = file_version(path, MAX_BYTES["calib"])
     log.info("saved calibration of %s (backup %s)", seq, backup)
     backup = None if backup is None else state.rel(backup)
     values = calib.as_dict()

@@ -12,6 +12,7 @@ from pydantic import BaseModel, StrictStr
 
 from klane.app.safety import (
     ABSENT,
+    MAX_BYTES,
     AppError,
     check_inside,
     check_version,
@@ -21,6 +22,7 @@ from klane.app.safety import (
 from klane.app.saving import replace_with_backup
 from klane.app.state import AppState, StateDep
 from klane.atomic import atomic_write_text
+from klane.io.files import read_regular
 from klane.io.text import parse_test_descriptions
 
 log = logging.getLogger(__name__)
@@ -49,11 +51,11 @@ def _problems(state: AppState, text: str) -> tuple[dict, list[str], list[str]]:
 
 def _read(state: AppState) -> tuple[str, str]:
     path = check_inside(state.root_real, state.description_path(), state.root)
-    version = file_version(path)
+    version = file_version(path, MAX_BYTES["descriptions"])
     if version == ABSENT:
         return "", version
     try:
-        return path.read_bytes().decode("utf-8"), version
+        return read_regular(path, MAX_BYTES["descriptions"]).decode("utf-8"), version
     except UnicodeDecodeError as exc:
         raise AppError(422, f"{state.rel(path)}: not UTF-8 text ({exc})") from None
 
@@ -85,9 +87,9 @@ def save(body: SaveBody, state: StateDep) -> dict:
         raise AppError(400, f"{problems[0]}{more}; nothing was written")
     with state.write_lock:
         path = check_writable_target(state.root_real, state.description_path(), state.root)
-        check_version(state.rel(path), body.base_version, file_version(path))
+        check_version(state.rel(path), body.base_version, file_version(path, MAX_BYTES["descriptions"]))
         backup = replace_with_backup(path, lambda p: atomic_write_text(p, body.text, overwrite=True))
-        version = file_version(path)
+        version = file_version(path, MAX_BYTES["descriptions"])
         changed = 0
         for rec in state.frames:
             if rec.split != "test":

@@ -15,11 +15,12 @@ from klane import constants as C
 from klane.app import reading
 from klane.app import validate as V
 from klane.app.editing import editable_polylines, merge_unchanged
-from klane.app.safety import AppError, check_inside, check_version, check_writable_target, file_version
+from klane.app.safety import MAX_BYTES, AppError, check_inside, check_version, check_writable_target, file_version
 from klane.app.saving import save_label_files
 from klane.app.state import StateDep
 from klane.geometry import labels as L
 from klane.io import vertices as VX
+from klane.io.files import read_regular
 
 log = logging.getLogger(__name__)
 
@@ -104,11 +105,11 @@ def _saved_vertices(state, rec, paths: dict, version: str, lab: np.ndarray) -> t
     if not rec.seq:
         return None
     sidecar = check_inside(state.root_real, VX.vertices_path(state.root, rec.seq, rec.ts), state.root)
-    key = ("vertices", file_version(sidecar), version)
+    key = ("vertices", file_version(sidecar, MAX_BYTES["vertices"]), version)
     hit = state.edit_cache.get(key)
     if hit is None:
         try:
-            lanes = VX.read_vertices(sidecar, paths["label"].read_bytes())
+            lanes = VX.read_vertices(sidecar, read_regular(paths["label"], MAX_BYTES["label"]))
         except ValueError as exc:
             log.warning("%s", exc)  # a broken sidecar only costs the labeller's vertices: the lanes are refitted
             lanes = None
