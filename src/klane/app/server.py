@@ -262,25 +262,48 @@ def create_app(
 # Connection limits: a slowly sent request (header or body) or a pile of idle connections must not hold the app.
 HEADER_TIMEOUT_S = 10.0  # the request line and headers of each request must arrive within this
 KEEP_ALIVE_S = 5  # an idle keep-alive connection is closed after this
-MAX_CONNECTIONS = 64  # open connections; one beyond is closed at once (file descriptors stay bounded)
+MAX_CONNECTIONS = 64  # open connections; beyond, the one waiting longest for its request is closed (fds bounded)
 MAX_HEAD_BYTES = 16 * 1024  # request line + headers (h11's limit; 431 beyond)
+
+
+# uvicorn's public configuration has no deadline for a request's head and no cap on connections that keeps a new
+# request answerable (limit_concurrency answers it 503), so klane subclasses its h11 protocol: written against
+# these minor versions, which tests/app/test_server_versions.py checks (pyproject.toml pins uvicorn below the next).
+UVICORN_TESTED = ("0.58",)
 
 
 def _protocol(header_timeout_s: float, max_connections: int):
     """uvicorn's h11 protocol with a deadline for each request's head and a cap on open connections (uvicorn
-    itself times out only idle keep-alive connections: a head sent a byte a second stays open forever)."""
+    itself times out only idle keep-alive connections: a head sent a byte a second stays open forever).
+
+    Past the cap, the connection that has waited longest for (the rest of) its request is closed, not the new one:
+    a pile of stalled uploads cannot keep the page's next request out. A connection whose request is complete
+    (the app is answering it) is never chosen."""
+    import time
+
     import h11
     from uvicorn.protocols.http.h11_impl import H11Protocol
 
+    waiting_states = (h11.IDLE, h11.SEND_BODY)
+
     class TimedH11Protocol(H11Protocol):
         _head_timer = None
+        _last_data = 0.0
 
         def connection_made(self, transport) -> None:
             super().connection_made(transport)
+            self._last_data = time.monotonic()
             if len(self.connections) > max_connections:
-                log.warning("more than %d open connections: closing a new one", max_connections)
-                transport.close()
-                return
+                waiting = [
+                    c
+                    for c in self.connections
+                    if c is not self and c.conn.their_state in waiting_states and not c.transport.is_closing()
+                ]
+                victim = min(waiting, key=lambda c: c._last_data, default=self)
+                log.warning("more than %d open connections: closing the one waiting longest", max_connections)
+                victim.transport.close()
+                if victim is self:
+                    return
             self._arm()
 
         def _arm(self) -> None:
@@ -298,6 +321,7 @@ def _protocol(header_timeout_s: float, max_connections: int):
                 self.transport.close()  # no complete request head in time (or idle): free the connection
 
         def data_received(self, data: bytes) -> None:
+            self._last_data = time.monotonic()
             super().data_received(data)
             if self.conn.their_state is not h11.IDLE:
                 self._disarm()
