@@ -8,6 +8,7 @@ import threading
 
 import numpy as np
 import pytest
+from fastapi import testclient as fastapi_testclient
 from PIL import Image
 
 import klane.bev
@@ -19,8 +20,6 @@ from klane.app.safety import AppError
 from klane.app.validate import check_conditions
 from klane.io.text import conditions_problem
 from tests.app.tree import CALIB, OTHER_LINE, TS, lane_polylines
-
-fastapi_testclient = pytest.importorskip("fastapi.testclient")
 
 LOCAL = "http://127.0.0.1:8765"  # the app answers loopback Host names only
 

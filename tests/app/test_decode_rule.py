@@ -5,14 +5,12 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from fastapi import testclient as fastapi_testclient
 
 import klane.io
+from klane.app.server import create_app
 from klane.geometry import labels
 from tests.app.tree import TS
-
-fastapi_testclient = pytest.importorskip("fastapi.testclient")
-
-from klane.app.server import create_app
 
 
 class _ConstantPredictor:

@@ -11,6 +11,7 @@ import json
 
 import numpy as np
 import pytest
+from fastapi import testclient as fastapi_testclient
 from PIL import Image
 
 import klane.io as kio
@@ -18,7 +19,6 @@ from klane import cli
 from klane.bag import ImportConfig, export_bag, import_bag
 from klane.io.check import check_tree
 
-fastapi_testclient = pytest.importorskip("fastapi.testclient")
 pytestmark = pytest.mark.slow
 
 

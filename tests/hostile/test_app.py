@@ -13,13 +13,12 @@ import time
 
 import numpy as np
 import pytest
+from fastapi import testclient as fastapi_testclient
 
 import klane.io
 from tests.app import conftest as app_fixtures
 from tests.app.live import live_server
 from tests.app.tree import CALIB, TS
-
-fastapi_testclient = pytest.importorskip("fastapi.testclient")
 
 LOCAL = "http://127.0.0.1:8765"
 

@@ -171,7 +171,8 @@ def test_evaluate_and_check_name_the_crafted_label(snapshot, sim_tree, tmp_path,
 
 @pytest.mark.slow  # ~0.7 s
 def test_the_app_answers_a_crafted_label_with_a_json_detail(tmp_path):
-    fastapi_testclient = pytest.importorskip("fastapi.testclient")
+    from fastapi import testclient as fastapi_testclient
+
     from klane.app.server import create_app
     from klane.sim import generate
 
