@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import io
 import json
+import re
 import threading
 
 import numpy as np
@@ -69,17 +70,18 @@ def test_page_and_static_files(client):
     boot = page.text.split('<script id="klane-boot" type="application/json">', 1)[1].split("</script>", 1)[0]
     data = json.loads(boot)
     assert data["info"] == client.get("/api/info").json() and data["page"] == client.get("/api/frames").json()
-    # the stylesheet comes inside the page; util.js by itself in the head (no inline script: the CSP allows none);
-    # the other scripts as one bundle, in the page's order
+    # the stylesheet comes inside the page; the scripts are ES modules (no inline script: the CSP allows none):
+    # util.js from the head, app.js importing the rest, every one of them preloaded from the head
     assert "/static/app.css" not in page.text and "<script>" not in page.text
     head = page.text.split("</head>", 1)[0]
-    assert '<script src="/static/util.js">' in head and head.count("<script src=") == 1
-    assert page.text.count("<script src=") == 2 and '<script src="/static/klane.bundle.js">' in page.text
-    bundle = client.get("/static/klane.bundle.js")
-    assert bundle.status_code == 200 and bundle.headers["content-type"].startswith("text/javascript")
-    names = ["draw.js", "viewer3d.js", "label.js", "forms.js", "models.js", "start.js", "keys.js", "app.js"]
-    starts = [bundle.text.index(client.get(f"/static/{name}").text) for name in names]
-    assert starts == sorted(starts)
+    assert '<script type="module" src="/static/util.js">' in head
+    assert '<script type="module" src="/static/app.js">' in page.text and page.text.count("<script type=\"module\"") == 2
+    names = ["app.js", "draw.js", "forms.js", "keys.js", "label.js", "models.js", "start.js", "viewer3d.js"]
+    assert [f'<link rel="modulepreload" href="/static/{n}">' in head for n in names] == [True] * len(names)
+    imported = set(re.findall(r'from "\./([\w.]+)"', client.get("/static/app.js").text))
+    assert imported == set(names) - {"app.js"} | {"util.js"}
+    res = client.get("/static/app.js")
+    assert res.status_code == 200 and res.headers["content-type"].startswith("text/javascript")
     # static files are revalidated, not sent again
     res = client.get("/static/app.js")
     assert client.get("/static/app.js", headers={"If-None-Match": res.headers["etag"]}).status_code == 304

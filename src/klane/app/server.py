@@ -63,13 +63,11 @@ def _static_response(request: Request, item: tuple[bytes, str, str]) -> Response
     return Response(data, media_type=media, headers=headers)
 
 
-_SCRIPT_TAG = re.compile(rb'<script src="/static/([\w.-]+\.js)"></script>')
 _STYLE_TAG = re.compile(rb'<link rel="stylesheet" href="/static/([\w.-]+\.css)">')
-
+_PRELOAD_MARK = b"<!--klane:modulepreload-->"
 
 INLINE_FILES = frozenset({"app.css"})  # what the first frame waits for
-HEAD_FILES = frozenset({"util.js"})  # loaded by itself from the page's head: it starts the first frame's requests
-BUNDLE_NAME = "klane.bundle.js"
+HEAD_MODULE = "util.js"  # the page's head loads it first: it starts the first frame's requests
 
 # Every response carries these (the page's scripts are files of this app only, no inline script, no plugin, no
 # frame around it, requests to this app only). Markup comes only from the page's own escaping rule (util.js html);
@@ -91,24 +89,12 @@ def _item(data: bytes, media: str) -> tuple[bytes, str, str]:
     return data, media, '"' + hashlib.sha256(data).hexdigest()[:16] + '"'
 
 
-def inline_page(html: bytes, static: dict[str, tuple[bytes, str, str]]) -> tuple[bytes, tuple[bytes, str, str]]:
-    """index.html as served, and the bundle of its other scripts.
-
-    The stylesheet comes inside the page; util.js (which starts the first frame's requests from the page's head)
-    stays a file of its own (no inline script: the Content-Security-Policy allows none). The other scripts, in their order, become one file (:data:`BUNDLE_NAME`): one request instead of eight, which
-    had queued beside the first frame's requests on the browser's six connections, and still a file, whose
-    compiled code the browser keeps between loads (it keeps none for an inline script: inlining every script made a
-    warm load about 35 ms slower). A file that could end its element early (``</script``, ``</style``) stays as
-    it was."""
-    parts: list[bytes] = []
-
-    def script(match: re.Match) -> bytes:
-        name = match.group(1).decode()
-        data = static.get(name)
-        if data is None or name in HEAD_FILES:
-            return match.group(0)
-        parts.append(b"// ---- " + name.encode() + b"\n" + data[0] + b"\n;\n")
-        return b'<script src="/static/' + BUNDLE_NAME.encode() + b'"></script>' if len(parts) == 1 else b""
+def inline_page(html: bytes, static: dict[str, tuple[bytes, str, str]]) -> bytes:
+    """index.html as served: the stylesheet inside the page, and a ``modulepreload`` link for each of the page's ES
+    modules in its head, so that the browser fetches them all at once, beside the first frame's requests that
+    util.js starts, instead of one level of imports after another. No script is inline (the
+    Content-Security-Policy allows none). A stylesheet that could end its element early (``</style``) stays a
+    link."""
 
     def style(match: re.Match) -> bytes:
         data = static.get(match.group(1).decode())
@@ -116,8 +102,9 @@ def inline_page(html: bytes, static: dict[str, tuple[bytes, str, str]]) -> tuple
             return match.group(0)
         return b"<style>" + data[0] + b"</style>"
 
-    html = _STYLE_TAG.sub(style, _SCRIPT_TAG.sub(script, html))
-    return html, _item(b"".join(parts), "text/javascript")
+    modules = sorted(name for name in static if name.endswith(".js") and name != HEAD_MODULE)
+    links = b"".join(b'<link rel="modulepreload" href="/static/' + name.encode() + b'">' for name in modules)
+    return _STYLE_TAG.sub(style, html).replace(_PRELOAD_MARK, links, 1)
 
 
 def _page_with_boot(page: bytes, state: AppState) -> bytes:
@@ -214,7 +201,7 @@ def create_app(
     app = FastAPI(title="klane app", docs_url=None, redoc_url=None, openapi_url=None, lifespan=_warm_start)
     app.state.klane = state
     static = _static_files()
-    page, static[BUNDLE_NAME] = inline_page(static["index.html"][0], static)  # once: the files are read at start-up
+    page = inline_page(static["index.html"][0], static)  # once: the files are read at start-up
 
     @app.exception_handler(AppError)
     async def _app_error(request: Request, exc: AppError) -> JSONResponse:

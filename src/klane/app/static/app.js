@@ -1,8 +1,15 @@
 // klane app: browse frames, look at BEV / camera / 3D, calibrate, annotate conditions, label lanes, edit the
 // description file, run models, explain. State, the frame list, loading a frame, unsaved-edit guards, wiring.
-"use strict";
+import { bevOptions, buildLegends, drawBev, drawCamera, laneSets } from "./draw.js";
+import { buildCalibForm, buildCondForm, CALIB_DEFAULT, calibDirty, checkDescriptions, condDirty, descDirty, drawCalibCamera, loadDescriptions, resetCalib, saveCalib, saveCond, saveDescriptions } from "./forms.js";
+import { bindKeys } from "./keys.js";
+import { drawLabelPreview, LabelEditor } from "./label.js";
+import { buildModelSelect, chooseModel, renderMetrics, requestPrediction, scoreSet } from "./models.js";
+import { autoStart, bindStart, hideConflict, showConflict, startMsg } from "./start.js";
+import { $, api, bevStyle, bevUrl, bootData, densify, frameRequests, html, loadImage, logAction, projectPoints, rgb, sameJSON, saveMsg, send, setHtml, status } from "./util.js";
+import { Viewer3D } from "./viewer3d.js";
 
-const S = {
+export const S = {
   info: null, list: [], total: 0, pos: -1, loadingList: null, filter: { split: "", seq: "", words: new Set() },
   view: "view", frame: null, label: null, pred: null, predError: null, cond: null, calibEdit: null, bevImg: null,
   camImg: null, points: null, pointsTs: null, token: 0, explainQuery: null, desc: null, cameraPoints: 0,
@@ -21,14 +28,14 @@ function filterQuery() {
 function frameTitle(fr) {
   return [fr.split, fr.num_lanes !== null ? `${fr.num_lanes} lanes` : "", fr.conditions.join(", ")].filter(Boolean).join(" · ");
 }
-function updateListEntry(fr) {  // the list's line and tooltip after a save changed the frame
+export function updateListEntry(fr) {  // the list's line and tooltip after a save changed the frame
   const i = S.list.findIndex(x => x.ts === fr.ts);
   if (i < 0) return;
   Object.assign(S.list[i], { split: fr.split, conditions: fr.conditions, num_lanes: fr.num_lanes, files: fr.files });
   const li = $("frame-list").children[i];
   if (li) { li.title = frameTitle(S.list[i]); li.querySelector(".sp").textContent = fr.split === "unlabelled" ? "·" : fr.split; }
 }
-async function loadMore(prefetched) {
+export async function loadMore(prefetched) {
   if (S.loadingList) return S.loadingList;
   if (S.list.length && S.list.length >= S.total) return;
   const q = filterQuery(); q.set("offset", S.list.length); q.set("limit", PAGE);
@@ -55,7 +62,7 @@ async function resetList(prefetched) {
   else { showNoFrame("no frame matches the filter: change the split, sequence or condition words"); $("f-count").textContent = "0 frames"; }
   return true;
 }
-async function refreshFrames() {  // the descriptions changed: same filter, same frame if it still matches
+export async function refreshFrames() {  // the descriptions changed: same filter, same frame if it still matches
   const ts = S.frame && S.frame.ts;
   S.list = []; S.total = 0; $("frame-list").replaceChildren();
   await loadMore();
@@ -70,15 +77,15 @@ function markCurrent(pos) {
   const li = $("frame-list").children[pos];
   if (li) { li.classList.add("current"); li.scrollIntoView({ block: "nearest" }); }
 }
-async function gotoPos(pos, confirmed) {
+export async function gotoPos(pos, confirmed) {
   while (pos >= S.list.length && S.list.length < S.total) await loadMore();
   if (pos < 0 || pos >= S.list.length) return;
   if (!confirmed && !confirmLeave(S.list[pos])) return;
   markCurrent(pos);
   await loadFrame(S.list[pos].ts, false, S.list[pos].files);
 }
-const next = () => gotoPos(S.pos + 1);
-const prev = () => gotoPos(S.pos - 1);
+export const next = () => gotoPos(S.pos + 1);
+export const prev = () => gotoPos(S.pos - 1);
 
 // -- unsaved edits ----------------------------------------------------------------------------------------
 // What would be lost by going to frame `to` (null: any other frame). A calibration belongs to its sequence, so
@@ -95,7 +102,7 @@ function confirmLeave(to) {
   const lost = unsaved(to);
   return !lost.length || confirm(`Unsaved changes: ${lost.join(", ")}. Discard them?`);
 }
-function updateDirty() {
+export function updateDirty() {
   const label = !!S.frame && editor.isDirty(), calib = calibDirty(), cond = condDirty(), desc = descDirty();
   $("l-save").disabled = !label || !S.frame || !S.frame.seq; $("l-save").textContent = label ? "Save label *" : "Save label";
   $("calib-save").disabled = !calib; $("calib-reset").disabled = !calib;
@@ -171,7 +178,7 @@ function renderPointViews() {  // the views that draw lidar points, once the poi
   if (S.view === "view" && $("t-points").checked) renderView();
   if (S.view === "calib") drawCalibCamera();
 }
-function renderInfo() {
+export function renderInfo() {
   const f = S.frame;
   const files = S.info.file_kinds.map((k, i) => html`${i ? html`<br>` : ""}<span class="${f.files.includes(k) ? "ok" : "missing"}">${f.files.includes(k) ? "✓" : "✗"} ${k}</span>`);
   const problems = (f.problems || []).map(p => html`<tr><td>problem</td><td class="problem">${p}</td></tr>`);
@@ -219,7 +226,7 @@ function renderLabelView() {
   drawCamera($("label-camera"), S.frame.calibration, laneSets(editor.lanesMetres(), false), "line", false);
   refreshPreview();
 }
-function renderAll() {
+export function renderAll() {
   if (!S.frame) { renderMetrics(); return; }
   if (S.view === "view") renderView();
   if (S.view === "calib") drawCalibCamera();
@@ -252,7 +259,7 @@ function onEditorChange(what) {
   }
 }
 // opts.overwrite: over a label saved meanwhile (no lane is kept "unchanged": those cells are not what I loaded)
-async function saveLabel(opts) {
+export async function saveLabel(opts) {
   const ts = S.frame.ts, overwrite = !!(opts && opts.overwrite);
   $("label-msg").textContent = "saving ..."; $("label-msg").className = "msg";
   try {
@@ -282,13 +289,13 @@ function buildLaneButtons() {
   });
   selectLane(2);
 }
-function syncLaneTools() {
+export function syncLaneTools() {
   S.info.lane_colours.forEach((_, k) => { $(`noline-${k}`).checked = editor.noLine.has(k); });
   $("l-new").classList.toggle("on", editor.mode === "new"); $("l-continue").classList.toggle("on", editor.mode === "continue");
   document.querySelectorAll(".lane-btn").forEach(b => b.classList.toggle("sel", b.id === `lane-${editor.lane}`));
 }
-function selectLane(k) { editor.selectLane(k); syncLaneTools(); }
-function setMode(mode) { editor.setMode(mode); syncLaneTools(); }
+export function selectLane(k) { editor.selectLane(k); syncLaneTools(); }
+export function setMode(mode) { editor.setMode(mode); syncLaneTools(); }
 
 // -- explain ----------------------------------------------------------------------------------------------
 async function explainAt(e) {
@@ -311,7 +318,7 @@ async function explain(query) {  // query "" = the default patch (on an occluded
 }
 
 // -- wiring -----------------------------------------------------------------------------------------------
-const editor = new LabelEditor($("label-canvas"), [], onEditorChange);
+export const editor = new LabelEditor($("label-canvas"), [], onEditorChange);
 const viewer = new Viewer3D.Viewer($("three"));
 
 async function setBevStyle(style) {  // redraw the BEV of the frame on screen in the chosen style
@@ -323,7 +330,7 @@ async function setBevStyle(style) {  // redraw the BEV of the frame on screen in
   S.bevImg = img; editor.setImage(img); renderAll();
   logAction(`BEV: ${S.info.palette.bev_styles[bevStyle()].title}`);
 }
-function setView(v) {
+export function setView(v) {
   S.view = v; document.querySelector("main").dataset.view = v;
   document.querySelectorAll("#tabs button").forEach(b => b.classList.toggle("active", b.dataset.view === v));
   document.querySelectorAll(".view").forEach(s => s.classList.toggle("active", s.id === `view-${v}`));
@@ -375,7 +382,7 @@ function bindButtons() {
   $("explain-default").onclick = () => { S.explainQuery = null; renderAll(); explain(""); };
   window.addEventListener("resize", () => { if (S.view === "label") editor.fit(); renderAll(); });
 }
-async function main() {
+export async function main() {
   const boot = bootData();  // info and the first page come with the page; the first frame's requests are running
   const firstPage = boot ? Promise.resolve(boot.page) : api(`/api/frames?offset=0&limit=${PAGE}`);
   S.early = window.klaneEarly;

@@ -1,11 +1,12 @@
 // Drawing: the BEV with label / prediction overlays, the camera with projected lanes and lidar points, legends.
 // Every colour comes from /api/info (klane.constants' lane colours, the app palette).
-"use strict";
+import { S } from "./app.js";
+import { $, bevStyle, densify, html, projectPoints, rampColour, rgb, rotation, setHtml } from "./util.js";
 
 const MAX_CAMERA_POINTS = 40000;
 const RAMP_BUCKETS = 16;
 
-function bevOptions() {
+export function bevOptions() {
   return {
     label: $("t-label").checked, labelAlpha: $("o-label-alpha").value / 100, outline: $("o-label-style").value === "outline",
     conf: $("t-conf").checked, confAlpha: $("o-conf-alpha").value / 100, cls: $("t-cls").checked,
@@ -13,7 +14,7 @@ function bevOptions() {
 }
 
 // opts: {label, labelAlpha, outline, conf, confAlpha, cls, query, cells (flat 144 x 150 label to draw instead)}
-function drawBev(cv, opts) {
+export function drawBev(cv, opts) {
   const g = cv.getContext("2d"), grid = S.info.grid, colours = S.info.lane_colours;
   const cw = cv.width / grid.cols, ch = cv.height / grid.rows;  // 4 x 8 pixels a cell at full size
   g.imageSmoothingEnabled = false;
@@ -58,7 +59,7 @@ function drawBev(cv, opts) {
   }
 }
 
-function laneSets(label, pred) {  // [{colour, points (metres), pred}]; label: polylines or true (the loaded label)
+export function laneSets(label, pred) {  // [{colour, points (metres), pred}]; label: polylines or true (the loaded label)
   const out = [], colours = S.info.lane_colours;
   const polylines = label === true ? (S.label && S.label.polylines) : label;
   if (polylines) for (const [k, pts] of Object.entries(polylines)) out.push({ colour: colours[k], points: pts, pred: false });
@@ -94,7 +95,7 @@ function drawCameraPoints(g, calib, size) {
 }
 
 // The camera image with lanes (and optionally lidar points) projected through `calib`. Sets S.cameraPoints.
-function drawCamera(cv, calib, lanes, style, withPoints) {
+export function drawCamera(cv, calib, lanes, style, withPoints) {
   const g = cv.getContext("2d"), z = S.info.grid.road_z_m;
   if (S.camImg && (cv.width !== S.camImg.naturalWidth || cv.height !== S.camImg.naturalHeight)) {
     cv.width = S.camImg.naturalWidth; cv.height = S.camImg.naturalHeight;
@@ -161,6 +162,6 @@ function legendHtml(kinds) {
   }
   return html`${parts}`;
 }
-function buildLegends() {
+export function buildLegends() {
   document.querySelectorAll(".legend").forEach(el => { setHtml(el, legendHtml(el.dataset.items.split(" "))); });
 }

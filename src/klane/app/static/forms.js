@@ -1,21 +1,23 @@
 // The editing forms: calibration (live re-projection), a test frame's conditions, the whole description file.
 // Each form knows whether it holds unsaved edits (dirty), enables its Save only then, and reports beside it.
-"use strict";
+import { refreshFrames, renderInfo, S, updateDirty, updateListEntry } from "./app.js";
+import { drawCamera, laneSets } from "./draw.js";
+import { $, api, html, sameJSON, saveMsg, send, setHtml } from "./util.js";
 
-const CALIB_DEFAULT = { fx: 1000, fy: 1000, px: 960, py: 600, roll: 0, pitch: 0, yaw: 0, x: 0, y: 0, z: 0 };
+export const CALIB_DEFAULT = { fx: 1000, fy: 1000, px: 960, py: 600, roll: 0, pitch: 0, yaw: 0, x: 0, y: 0, z: 0 };
 const CALIB_SPAN = { fx: [500, 1], fy: [500, 1], px: [300, 1], py: [300, 1], roll: [10, 0.05], pitch: [10, 0.05], yaw: [10, 0.05], x: [1, 0.005], y: [1, 0.005], z: [1, 0.005] };
 
 // -- calibration ------------------------------------------------------------------------------------------
 const calibBase = () => (S.frame && S.frame.calibration) || CALIB_DEFAULT;
-const calibDirty = () => !!S.frame && !!S.calibEdit && !sameJSON(S.calibEdit, Object.assign({}, calibBase()));
-function drawCalibCamera() {
+export const calibDirty = () => !!S.frame && !!S.calibEdit && !sameJSON(S.calibEdit, Object.assign({}, calibBase()));
+export function drawCalibCamera() {
   drawCamera($("calib-camera"), S.calibEdit, laneSets(true, true), "line", $("c-points").checked);
 }
 function calibHeading() {
   const nominal = S.frame.calibration_nominal ? " (nominal placeholder values: lanes miss the picture until calibrated)" : "";
   $("calib-seq").textContent = `${S.frame.seq}${S.frame.calibration ? nominal : " (no calib_seq.txt yet)"}`;
 }
-function buildCalibForm() {
+export function buildCalibForm() {
   const form = $("calib-form"); form.replaceChildren();
   calibHeading();
   for (const k of S.info.calib_fields) {
@@ -37,8 +39,8 @@ function buildCalibForm() {
   }
   updateDirty();
 }
-function resetCalib() { S.calibEdit = Object.assign({}, calibBase()); buildCalibForm(); drawCalibCamera(); }
-async function saveCalib() {
+export function resetCalib() { S.calibEdit = Object.assign({}, calibBase()); buildCalibForm(); drawCalibCamera(); }
+export async function saveCalib() {
   const values = {};
   for (const k of S.info.calib_fields) values[k] = parseFloat($(`calib-${k}`).value);
   const bad = Object.entries(values).filter(([, v]) => !Number.isFinite(v)).map(([k]) => k);
@@ -57,9 +59,9 @@ function condSelection() {
   const words = [...$("cond-form").querySelectorAll("input:checked")].map(i => i.value);
   return { words: words.sort(), lanes: $("cond-lanes") ? $("cond-lanes").value.trim() : "" };
 }
-const condDirty = () => !!(S.cond && S.cond.is_test && $("cond-lanes")) &&
+export const condDirty = () => !!(S.cond && S.cond.is_test && $("cond-lanes")) &&
   !sameJSON(condSelection(), { words: [...S.cond.conditions].sort(), lanes: S.cond.num_lanes === null ? "" : String(S.cond.num_lanes) });
-function buildCondForm() {
+export function buildCondForm() {
   const form = $("cond-form"), c = S.info.conditions, cur = new Set(S.cond.conditions), test = S.cond.is_test;
   $("cond-ts").textContent = `${S.frame.seq} / ${S.frame.ts}`;
   const box = (type, name, w) => html`<label><input type="${type}" name="${name}" value="${w}" id="cond-${w}"${cur.has(w) ? html` checked` : ""}> ${w}</label>`;
@@ -76,7 +78,7 @@ function buildCondForm() {
     : `This is a ${S.frame.split} frame: conditions are annotated for test frames only.`;
   updateDirty();
 }
-async function saveCond() {
+export async function saveCond() {
   const { words, lanes } = condSelection(), max = S.info.conditions.max_lanes, n = Number(lanes);
   if (lanes === "" || !Number.isInteger(n) || n < 0 || n > max) {
     saveMsg("cond-msg", `conditions not saved: enter the number of lanes (a whole number 0..${max})`, "error"); return;
@@ -91,19 +93,19 @@ async function saveCond() {
 }
 
 // -- the whole description file ---------------------------------------------------------------------------
-const descDirty = () => !!S.desc && $("desc-text").value !== S.desc.text;
+export const descDirty = () => !!S.desc && $("desc-text").value !== S.desc.text;
 function showDescProblems(problems, notes) {
   setHtml($("desc-problems"), html`${problems.map(p => html`<li>${p}</li>`)}`);
   $("desc-words").textContent = notes && notes.length ? notes.join("; ") : "";
 }
-async function loadDescriptions() {
+export async function loadDescriptions() {
   try {
     S.desc = await api("/api/descriptions");
     $("desc-text").value = S.desc.text; $("desc-title").textContent = S.desc.path;
     showDescProblems(S.desc.problems, S.desc.notes); updateDirty();
   } catch (e) { saveMsg("desc-msg", `cannot read the description file: ${e.message}`, "error"); }
 }
-async function checkDescriptions() {
+export async function checkDescriptions() {
   try {
     const res = await send("POST", "/api/descriptions/check", { text: $("desc-text").value });
     showDescProblems(res.problems, res.notes);
@@ -111,7 +113,7 @@ async function checkDescriptions() {
     $("desc-msg").textContent = msg; $("desc-msg").className = `msg ${res.problems.length ? "error" : "ok"}`;
   } catch (e) { saveMsg("desc-msg", `check failed: ${e.message}`, "error"); }
 }
-async function saveDescriptions() {
+export async function saveDescriptions() {
   const text = $("desc-text").value;
   try {
     const res = await send("PUT", "/api/descriptions", { text, base_version: S.desc.version });

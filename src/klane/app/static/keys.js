@@ -2,7 +2,10 @@
 // cannot drift from what the keys do. A labeller can work a whole frame with the keys, the mouse only placing
 // points. Shortcuts keep working after a click on a checkbox, a button or a closed dropdown (focus there used to
 // swallow every key); only text fields take the keys, and a focused dropdown or slider keeps its arrow keys.
-"use strict";
+import { editor, gotoPos, loadMore, next, prev, S, saveLabel, selectLane, setMode, setView, syncLaneTools } from "./app.js";
+import { saveCalib, saveCond, saveDescriptions } from "./forms.js";
+import { acceptAll, acceptLane, renumberLane, shiftLaneIds, startFrom } from "./start.js";
+import { $, html, setHtml, status } from "./util.js";
 
 const TAB_ORDER = ["view", "calib", "cond", "label", "desc", "explain"];
 const digit = e => (/^Digit[0-5]$/.test(e.code) ? +e.code.slice(5) : null);
@@ -77,7 +80,7 @@ function keyForControl(e) {
   if (tag === "button" || tag === "summary") return e.key === " " || e.key === "Enter";
   return false;
 }
-function bindKeys() {
+export function bindKeys() {
   document.addEventListener("keydown", e => {
     if (e.key === "Escape" && !$("keys-help").hidden) { toggleKeysHelp(false); return; }
     if (keyForControl(e)) return;

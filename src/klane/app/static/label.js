@@ -17,9 +17,9 @@
 // A click lands on its pixel's centre, after the published tool's border snap (klane.geometry.labels.snap_click):
 // within 8 pixels of the top or bottom the row goes to the border row; within 8 pixels of the left or right (not in
 // the bottom band) the column goes to its 4-pixel cell's outer edge. So lanes reach the border as the tool's do.
-"use strict";
+import { sameJSON } from "./util.js";
 
-class LabelEditor {
+export class LabelEditor {
   constructor(canvas, colours, onChange) {
     this.canvas = canvas; this.colours = colours; this.onChange = onChange || (() => {});
     this.image = null; this.rows = 1152; this.cols = 576; this.pixel = 0.04; this.xMax = 46.08; this.yMax = 11.52;
@@ -321,7 +321,7 @@ class LabelEditor {
   }
 }
 
-function drawLabelPreview(cv, flat, grid, colours) {  // flat: 144 * 150 label values
+export function drawLabelPreview(cv, flat, grid, colours) {  // flat: 144 * 150 label values
   const g = cv.getContext("2d"), W = grid.label_cols, H = grid.rows;
   const img = g.createImageData(W, H);
   for (let r = 0; r < H; r++) for (let c = 0; c < W; c++) {

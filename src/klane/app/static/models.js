@@ -1,8 +1,10 @@
 // Models from the page (the published visualisation tool's "load ckpt / inference"): choose one, see its predictions,
 // precision / recall / F1 (computed by the server from klane's benchmark counts) and its speed; score a filtered set.
-"use strict";
+import { renderAll, S, setView } from "./app.js";
+import { loadProposals } from "./start.js";
+import { $, api, html, logAction, pct, send, setHtml, status } from "./util.js";
 
-function buildModelSelect() {
+export function buildModelSelect() {
   const sel = $("model-select"), m = S.info.models;
   setHtml(sel, html`<option value="">no model</option>${m.choices.map(c =>
     html`<option value="${c.id}" title="${c.path || c.kind}">${c.name}</option>`)}`);
@@ -22,7 +24,7 @@ function updateModelInfo() {
   if (!m.explain && S.view === "explain") setView("view");
   $("score-set").disabled = !m.active;
 }
-async function chooseModel(id) {
+export async function chooseModel(id) {
   const sel = $("model-select");
   sel.disabled = true; status(id ? `loading model ${id} ...` : "model unloaded");
   try {
@@ -36,7 +38,7 @@ async function chooseModel(id) {
   updateModelInfo(); S.pred = null; $("score-result").textContent = "";
   if (S.frame) { requestPrediction(S.frame.ts, S.token); renderAll(); }
 }
-function requestPrediction(ts, token) {
+export function requestPrediction(ts, token) {
   if (!S.info.models.active) { renderMetrics(); return; }
   api(`/api/frames/${ts}/prediction`).then(pred => {
     if (token !== S.token) return;
@@ -52,14 +54,14 @@ function timingText(p) {
   const mean = t && t.mean_ms ? `; mean ${t.mean_ms.toFixed(1)} ms = ${t.fps.toFixed(1)} fps over ${t.frames} frame(s)` : "";
   return `${now}${mean}`;
 }
-function renderMetrics() {
+export function renderMetrics() {
   const m = $("metrics"), active = S.info.models.active;
   if (!active) { m.textContent = "no model: choose one in the model list for predictions, precision, recall and F1"; return; }
   if (!S.pred) { m.textContent = S.predError ? `prediction: ${S.predError}` : `${S.info.models.name}: running ...`; return; }
   const p = S.pred, time = html`<span id="m-time">${timingText(p)}</span>`;
   setHtml(m, p.scores ? html`${p.model}: ${scoreCells(p.scores)} &nbsp; ${time}` : html`${p.model}: this frame has no label, no scores &nbsp; ${time}`);
 }
-async function scoreSet() {
+export async function scoreSet() {
   const f = S.filter, body = { split: f.split, seq: f.seq, cond: [...f.words].join(",") }, out = $("score-result");
   const what = [f.split, f.seq, [...f.words].join("+")].filter(Boolean).join(", ") || "all frames";
   try {

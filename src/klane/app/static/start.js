@@ -3,7 +3,8 @@
 // nothing, as the "start from" choice says), and the active model's lanes are shown as proposals that one key
 // accepts. A starting point is not saved work: the toolbar says where it came from until the labeller saves, and
 // leaving the frame untouched loses nothing (it is made again next time). Also: the two-tab conflict of a save.
-"use strict";
+import { editor, renderAll, S, saveLabel, syncLaneTools, updateDirty } from "./app.js";
+import { $, api, saveMsg, status } from "./util.js";
 
 const START_KEY = "klane.startFrom";
 const START_WHAT = { previous: "previous labelled frame", next: "next labelled frame", model: "model" };
@@ -14,11 +15,11 @@ function buildStartChoice() {
   if (!sel.value) sel.value = "previous";
   sel.onchange = () => { localStorage.setItem(START_KEY, sel.value); sel.blur(); };
 }
-function startMsg(text, kind) { const el = $("label-start-msg"); el.textContent = text; el.className = `msg ${kind || ""}`; }
+export function startMsg(text, kind) { const el = $("label-start-msg"); el.textContent = text; el.className = `msg ${kind || ""}`; }
 
 // The lanes of `source` ("previous", "next" or "model") in place of the editor's (undoable). Returns whether any
 // starting point was applied.
-async function startFrom(source, token) {
+export async function startFrom(source, token) {
   const ts = S.frame.ts;
   if (source === "model" && !S.info.models.active) { startMsg("no model active: choose one in the model list", "error"); return false; }
   try {
@@ -38,7 +39,7 @@ async function startFrom(source, token) {
 }
 
 // A frame just loaded: without a label, start it as the "start from" choice says (previous falls back to next).
-async function autoStart(token) {
+export async function autoStart(token) {
   startMsg("");
   const choice = $("l-start-from").value;
   if (!S.frame.seq || S.label.exists || choice === "none") return;
@@ -49,7 +50,7 @@ async function autoStart(token) {
 }
 
 // The model's lanes as proposals (after its prediction arrived: the server has it cached).
-async function loadProposals(ts, token) {
+export async function loadProposals(ts, token) {
   if (!S.info.models.active || !S.frame || S.frame.ts !== ts) return;
   try {
     const res = await api(`/api/frames/${ts}/start?source=model`);
@@ -63,29 +64,29 @@ async function loadProposals(ts, token) {
     if (!$("label-start-msg").textContent) startMsg(`${res.model}: ${Object.keys(res.polylines).length} lane(s) proposed (a: accept lane, A: accept all)`);
   } catch (e) { if (token === S.token) startMsg(`model's lanes: ${e.message}`, "error"); }
 }
-function acceptLane() {
+export function acceptLane() {
   if (!editor.acceptProposal(editor.lane)) { status(`the model proposes no lane ${editor.lane}`, "error"); return; }
   syncLaneTools();
 }
-function acceptAll() {
+export function acceptAll() {
   if (!editor.acceptAll()) { status("the model proposes no lane", "error"); return; }
   syncLaneTools();
 }
-function renumberLane(to) {
+export function renumberLane(to) {
   if (!editor.renumber(to)) status(`lane ${editor.lane} has no points to renumber`, "error");
   syncLaneTools();
 }
-function shiftLaneIds(delta) {
+export function shiftLaneIds(delta) {
   if (!editor.shiftIds(delta)) status(`lane ids cannot move ${delta > 0 ? "right" : "left"}: a lane would leave 0-5`, "error");
   syncLaneTools();
 }
 
 // -- a save refused because the label changed since it was loaded (another tab or tool saved it) ---------------
-function showConflict(message) {
+export function showConflict(message) {
   $("label-conflict-text").textContent = message;
   $("label-conflict").hidden = false;
 }
-function hideConflict() { $("label-conflict").hidden = true; }
+export function hideConflict() { $("label-conflict").hidden = true; }
 async function loadTheirs() {  // the saved label in place of mine; z gives mine back
   const ts = S.frame.ts, label = await api(`/api/frames/${ts}/label`);
   if (!S.frame || S.frame.ts !== ts) return;
@@ -104,7 +105,7 @@ async function saveMineOver() {  // my lanes over the label saved meanwhile
   hideConflict();
   await saveLabel({ overwrite: true });
 }
-function bindStart() {
+export function bindStart() {
   buildStartChoice();
   $("l-prev-start").onclick = () => startFrom("previous", S.token).then(syncLaneTools);
   $("l-next-start").onclick = () => startFrom("next", S.token).then(syncLaneTools);

@@ -1,12 +1,11 @@
 // klane app helpers: requests, messages, the action history, camera projection.
-"use strict";
 
-const $ = id => document.getElementById(id);
+export const $ = id => document.getElementById(id);
 
-function status(msg, kind) { const f = $("status"); f.textContent = msg; f.className = kind || ""; }
+export function status(msg, kind) { const f = $("status"); f.textContent = msg; f.className = kind || ""; }
 
 // The action history (the published labelling tool's log): newest first, at most 300 entries.
-function logAction(text, kind) {
+export function logAction(text, kind) {
   const ol = $("history"), li = document.createElement("li"), t = new Date();
   const stamp = [t.getHours(), t.getMinutes(), t.getSeconds()].map(v => String(v).padStart(2, "0")).join(":");
   setHtml(li, html`<span class="t">${stamp}</span>${text}`);
@@ -15,29 +14,29 @@ function logAction(text, kind) {
   while (ol.children.length > 300) ol.removeChild(ol.lastChild);
 }
 // A save's result where the user looks (beside the button), in the footer and in the history.
-function saveMsg(id, text, kind) {
+export function saveMsg(id, text, kind) {
   const el = $(id); el.textContent = text; el.className = `msg ${kind || ""}`;
   status(text, kind); logAction(text, kind);
 }
 
-async function api(path, opts) {
+export async function api(path, opts) {
   const res = await fetch(path, opts);
   const text = await res.text();
-  let body = null;
+  let body;
   try { body = text ? JSON.parse(text) : null; } catch (e) { body = { detail: text }; }
   if (!res.ok) { const err = new Error((body && body.detail) || `${res.status} ${res.statusText}`); err.status = res.status; throw err; }
   return body;
 }
-function send(method, path, body) {
+export function send(method, path, body) {
   return api(path, { method, headers: { "Content-Type": "application/json" }, body: JSON.stringify(body) });
 }
-function loadImage(src) {
+export function loadImage(src) {
   return new Promise((resolve, reject) => {
     const img = new Image(); img.onload = () => resolve(img); img.onerror = () => reject(new Error(`cannot load ${src}`)); img.src = src;
   });
 }
-function rgb(c, a) { return a === undefined ? `rgb(${c.join(",")})` : `rgba(${c.join(",")},${a})`; }
-const pct = v => (v === null || v === undefined) ? "-" : (100 * v).toFixed(2);
+export function rgb(c, a) { return a === undefined ? `rgb(${c.join(",")})` : `rgba(${c.join(",")},${a})`; }
+export const pct = v => (v === null || v === undefined) ? "-" : (100 * v).toFixed(2);
 
 // -- the one escaping rule: markup only from html`...`, every value in it escaped ---------------------------
 // A value inside html`...` is text (escaped for element content and quoted attributes) unless it is itself an
@@ -51,19 +50,19 @@ function htmlValue(v) {
   if (Array.isArray(v)) return v.map(htmlValue).join("");
   return v === null || v === undefined ? "" : escapeHtml(v);
 }
-function html(strings, ...values) {
+export function html(strings, ...values) {
   let out = strings[0];
   values.forEach((v, i) => { out += htmlValue(v) + strings[i + 1]; });
   return new SafeHtml(out);
 }
-function setHtml(el, safe) {
+export function setHtml(el, safe) {
   if (!(safe instanceof SafeHtml)) throw new TypeError("setHtml takes markup built by html`...` only");
   el.innerHTML = safe.s;
 }
-const sameJSON = (a, b) => JSON.stringify(a) === JSON.stringify(b);
+export const sameJSON = (a, b) => JSON.stringify(a) === JSON.stringify(b);
 
 // -- camera projection (docs/format.md: R = Rz(yaw) Ry(pitch) Rx(roll), p_c = R p + t) ----------------------
-function rotation(calib) {
+export function rotation(calib) {
   const d = Math.PI / 180, [cr, sr] = [Math.cos(calib.roll * d), Math.sin(calib.roll * d)];
   const [cp, sp] = [Math.cos(calib.pitch * d), Math.sin(calib.pitch * d)], [cy, sy] = [Math.cos(calib.yaw * d), Math.sin(calib.yaw * d)];
   return [
@@ -72,7 +71,7 @@ function rotation(calib) {
     [-sp, cp * sr, cp * cr],
   ];
 }
-function projectPoints(calib, xyz) {  // -> [[u, v] | null]
+export function projectPoints(calib, xyz) {  // -> [[u, v] | null]
   const R = rotation(calib), t = [calib.x, calib.y, calib.z];
   return xyz.map(([x, y, z]) => {
     const c = R.map((row, i) => row[0] * x + row[1] * y + row[2] * z + t[i]);
@@ -80,7 +79,7 @@ function projectPoints(calib, xyz) {  // -> [[u, v] | null]
     return [calib.px - calib.fx * c[1] / c[0], calib.py - calib.fy * c[2] / c[0]];
   });
 }
-function densify(points, step) {  // polyline in metres -> points every `step` metres
+export function densify(points, step) {  // polyline in metres -> points every `step` metres
   const out = [];
   for (let i = 0; i < points.length; i++) {
     const a = points[i]; out.push(a);
@@ -91,18 +90,18 @@ function densify(points, step) {  // polyline in metres -> points every `step` m
   return out;
 }
 // Colour of a value t in [0, 1] on a ramp of [r, g, b] stops (the palette's lidar ramp).
-function rampColour(stops, t) {
+export function rampColour(stops, t) {
   const x = Math.min(Math.max(t, 0), 1) * (stops.length - 1), i = Math.min(Math.floor(x), stops.length - 2), f = x - i;
   return stops[i].map((v, k) => Math.round(v + (stops[i + 1][k] - v) * f));
 }
 
 // -- the first frame: its requests start while the page's scripts load --------------------------------------
 // How the BEV is shown: "tool" (the published labelling tool's view, the default) or "grey" (grey levels).
-function bevStyle() {
+export function bevStyle() {
   try { return localStorage.getItem("klane.bevStyle") === "grey" ? "grey" : "tool"; } catch (e) { return "tool"; }
 }
-function bevUrl(ts) { return `/api/frames/${ts}/bev.png?style=${bevStyle()}`; }
-function frameRequests(ts, files) {  // every request of a frame, started at once
+export function bevUrl(ts) { return `/api/frames/${ts}/bev.png?style=${bevStyle()}`; }
+export function frameRequests(ts, files) {  // every request of a frame, started at once
   const req = {
     ts,
     detail: api(`/api/frames/${ts}`),
@@ -115,7 +114,7 @@ function frameRequests(ts, files) {  // every request of a frame, started at onc
   return req;
 }
 // The server puts /api/info and the first page of the frame list into the page (<script id="klane-boot">).
-function bootData() {
+export function bootData() {
   const el = document.getElementById("klane-boot");
   return el ? JSON.parse(el.textContent) : null;
 }

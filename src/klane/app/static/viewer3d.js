@@ -1,9 +1,8 @@
 // A small point-cloud viewer in raw WebGL 1: points coloured by intensity (the palette's lidar ramp, no lane
 // colour), lane polylines at road height, orbit (drag; the camera stays above the road), pan (shift/right drag),
 // zoom (wheel), reset. Lidar frame: x forward, y left, z up (metres). The canvas fills its box.
-"use strict";
 
-const Viewer3D = (() => {
+export const Viewer3D = (() => {
   const MIN_ELEVATION = 0.05, MAX_ELEVATION = 1.55;  // radians above the target's horizon: never under the road
   const VS_POINTS = `
     attribute vec3 aPos; attribute float aInt;
