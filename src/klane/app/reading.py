@@ -207,4 +207,5 @@ def grid_info() -> dict:
         "roi_y": list(C.ROI_Y),
         "road_z_m": C.ROAD_Z_M,
         "num_lanes": C.NUM_LANES,
+        "intensity_max": C.PROJ_INTENSITY_MAX,  # the lidar colour ramp's top (3D view, points on the camera)
     }

@@ -388,7 +388,7 @@ export async function main() {
   S.early = window.klaneEarly;
   S.info = boot ? boot.info : await api("/api/info");
   editor.colours = S.info.lane_colours; editor.configure(S.info.grid);
-  viewer.setRamp(S.info.palette.lidar_ramp);
+  viewer.setRamp(S.info.palette.lidar_ramp); viewer.setIntensityMax(S.info.grid.intensity_max);
   $("root-info").textContent = `${S.info.root} · ${S.info.frames} frames (${S.info.splits.train} train, ${S.info.splits.test} test)`;
   for (const p of S.info.problems) logAction(p, "error");
   bindButtons(); buildLegends(); buildModelSelect(); buildLaneButtons(); buildFilters(); bindKeys();

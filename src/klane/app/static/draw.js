@@ -82,7 +82,7 @@ function drawCameraPoints(g, calib, size) {
     const cy = R[1][0] * x + R[1][1] * y + R[1][2] * z + t[1], cz = R[2][0] * x + R[2][1] * y + R[2][2] * z + t[2];
     const u = calib.px - calib.fx * cy / cx, v = calib.py - calib.fy * cz / cx;
     if (u < 0 || v < 0 || u >= W || v >= H) continue;
-    const b = Math.min(RAMP_BUCKETS - 1, Math.floor(Math.sqrt(Math.min(pts[4 * i + 3] / 128, 1)) * RAMP_BUCKETS));
+    const b = Math.min(RAMP_BUCKETS - 1, Math.floor(Math.sqrt(Math.min(pts[4 * i + 3] / S.info.grid.intensity_max, 1)) * RAMP_BUCKETS));
     buckets[b].push(u, v);
   }
   let count = 0;

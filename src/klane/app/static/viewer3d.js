@@ -6,7 +6,7 @@ export const Viewer3D = (() => {
   const MIN_ELEVATION = 0.05, MAX_ELEVATION = 1.55;  // radians above the target's horizon: never under the road
   const VS_POINTS = `
     attribute vec3 aPos; attribute float aInt;
-    uniform mat4 uMvp; uniform float uSize; uniform vec3 uRamp0; uniform vec3 uRamp1; uniform vec3 uRamp2;
+    uniform mat4 uMvp; uniform float uSize; uniform float uIntMax; uniform vec3 uRamp0; uniform vec3 uRamp1; uniform vec3 uRamp2;
     varying vec3 vCol;
     vec3 ramp(float t) {  // three stops: low -> mid -> high intensity
       t = clamp(t, 0.0, 1.0);
@@ -15,7 +15,7 @@ export const Viewer3D = (() => {
     void main() {
       gl_Position = uMvp * vec4(aPos, 1.0);
       gl_PointSize = uSize;
-      vCol = ramp(sqrt(aInt / 128.0));
+      vCol = ramp(sqrt(aInt / uIntMax));
     }`;
   const FS_POINTS = `precision mediump float; varying vec3 vCol; void main() { gl_FragColor = vec4(vCol, 1.0); }`;
   const VS_LINES = `attribute vec3 aPos; uniform mat4 uMvp; void main() { gl_Position = uMvp * vec4(aPos, 1.0); gl_PointSize = 5.0; }`;
@@ -63,6 +63,7 @@ export const Viewer3D = (() => {
       this.count = 0; this.lanes = []; this.dirty = true; this.frames = 0;
       this.interacting = false; this.dragPoints = 32768; this.idleTimer = null;
       this.ramp = [[0, 0.43, 0.47], [0, 0.92, 0.92], [0.92, 1, 1]];
+      this.intensityMax = 1;  // /api/info sets it (setIntensityMax) before the first points
       this.cam = Viewer.startCamera();
     }
     // The WebGL context, made on first use: the page sets it up after its first frame is drawn (a context and
@@ -86,6 +87,7 @@ export const Viewer3D = (() => {
     get ok() { return !!this.ensure(); }
     get started() { return !!this.gl; }
     setRamp(stops) { this.ramp = stops.map(c => c.map(v => v / 255)); this.dirty = true; }
+    setIntensityMax(v) { this.intensityMax = v; this.dirty = true; }  // the intensity the ramp's top stands for
     reset() { this.cam = Viewer.startCamera(); this.dirty = true; }
     setPoints(buffer) {  // ArrayBuffer of float32 x, y, z, intensity
       if (!this.ensure()) return;
@@ -140,6 +142,7 @@ export const Viewer3D = (() => {
         gl.enableVertexAttribArray(aInt); gl.vertexAttribPointer(aInt, 1, gl.FLOAT, false, 16, 12);
         gl.uniformMatrix4fv(gl.getUniformLocation(this.pointProg, "uMvp"), false, new Float32Array(mvp));
         gl.uniform1f(gl.getUniformLocation(this.pointProg, "uSize"), 2.0);
+        gl.uniform1f(gl.getUniformLocation(this.pointProg, "uIntMax"), this.intensityMax);
         this.ramp.forEach((c, i) => gl.uniform3fv(gl.getUniformLocation(this.pointProg, `uRamp${i}`), c));
         gl.drawArrays(gl.POINTS, 0, this.interacting ? Math.min(this.count, this.dragPoints) : this.count);
         gl.disableVertexAttribArray(aInt);
