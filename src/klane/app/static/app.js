@@ -7,14 +7,9 @@ import { drawLabelPreview, LabelEditor } from "./label.js";
 import { buildModelSelect, chooseModel, renderMetrics, requestPrediction, scoreSet } from "./models.js";
 import { autoStart, bindStart, hideConflict, showConflict, startMsg } from "./start.js";
 import { $, api, bevStyle, bevUrl, bootData, densify, frameRequests, html, loadImage, logAction, projectPoints, rgb, sameJSON, saveMsg, send, setHtml, status } from "./util.js";
+import { batch, changed, S, view } from "./store.js";
 import { Viewer3D } from "./viewer3d.js";
 
-export const S = {
-  info: null, list: [], total: 0, pos: -1, loadingList: null, filter: { split: "", seq: "", words: new Set() },
-  view: "view", frame: null, label: null, pred: null, predError: null, cond: null, calibEdit: null, bevImg: null,
-  camImg: null, points: null, pointsTs: null, token: 0, explainQuery: null, desc: null, cameraPoints: 0,
-  startPending: null,
-};
 
 // -- frame list -------------------------------------------------------------------------------------------
 const PAGE = 200;
@@ -122,7 +117,7 @@ function showNoFrame(message) {  // never leave another frame's pictures on scre
   $("frame-error").textContent = message;
   setHtml($("frame-info"), html`<span class="problem">${message}</span>`);
   editor.setImage(null); editor.setLanes({}, []);
-  updateDirty();
+  changed();
 }
 async function loadFrame(ts, keepEdits, knownFiles) {  // knownFiles: the list's entry, so that all requests start at once
   const token = ++S.token, old = S.frame, oldCalib = S.calibEdit;
@@ -137,21 +132,23 @@ async function loadFrame(ts, keepEdits, knownFiles) {  // knownFiles: the list's
     if (token !== S.token) return;
     const camImg = null;
     S.camPending = !!camera;
-    if (camera) camera.then(img => { if (token === S.token) { S.camImg = img; S.camPending = false; renderAll(); } });
+    if (camera) camera.then(img => { if (token === S.token) { S.camImg = img; S.camPending = false; changed(); } });
     const carry = old && oldCalib && old.seq === frame.seq && sameJSON(old.calibration, frame.calibration) &&
       !sameJSON(oldCalib, old.calibration || CALIB_DEFAULT);
-    Object.assign(S, { frame, label, cond, bevImg, camImg, pred: null, predError: null, explainQuery: null });
-    if (S.pointsTs !== ts) { S.points = null; S.pointsTs = null; }
-    S.calibEdit = carry || keepEdits ? oldCalib : Object.assign({}, frame.calibration || CALIB_DEFAULT);
-    document.querySelector("main").classList.remove("no-frame", "loading");
-    editor.setImage(bevImg);
-    const present = Object.keys(label.polylines).map(Number);
-    editor.setLanes(label.polylines, label.exists ? S.info.lane_colours.map((_, k) => k).filter(k => !present.includes(k)) : []);
-    syncLaneTools(); hideConflict();
-    $("label-status").textContent = labelStatus(label);
-    $("label-msg").textContent = ""; $("calib-msg").textContent = "";
-    autoStart(token);
-    renderInfo(); buildCalibForm(); buildCondForm(); renderAll(); updateDirty();
+    batch(() => {  // the views draw once, from the new frame's state
+      Object.assign(S, { frame, label, cond, bevImg, camImg, pred: null, predError: null, explainQuery: null });
+      if (S.pointsTs !== ts) { S.points = null; S.pointsTs = null; }
+      S.calibEdit = carry || keepEdits ? oldCalib : Object.assign({}, frame.calibration || CALIB_DEFAULT);
+      document.querySelector("main").classList.remove("no-frame", "loading");
+      editor.setImage(bevImg);
+      const present = Object.keys(label.polylines).map(Number);
+      editor.setLanes(label.polylines, label.exists ? S.info.lane_colours.map((_, k) => k).filter(k => !present.includes(k)) : []);
+      syncLaneTools(); hideConflict();
+      $("label-status").textContent = labelStatus(label);
+      $("label-msg").textContent = ""; $("calib-msg").textContent = "";
+      autoStart(token);
+      renderInfo(); buildCalibForm(); buildCondForm(); changed();
+    });
     $("explain-images").replaceChildren();
     status(`${frame.seq} ${ts} (${frame.split})`);
     logAction(`frame ${frame.seq || "test"} ${ts} (${frame.split})${carry ? "; calibration edit kept" : ""}`);
@@ -252,11 +249,7 @@ function refreshPreview() {
 }
 function onEditorChange(what) {
   if (what) logAction(what);
-  syncLaneTools(); updateDirty();
-  if (S.view === "label" && S.frame) {
-    drawCamera($("label-camera"), S.frame.calibration, laneSets(editor.lanesMetres(), false), "line", false);
-    refreshPreview();
-  }
+  syncLaneTools(); changed();
 }
 // opts.overwrite: over a label saved meanwhile (no lane is kept "unchanged": those cells are not what I loaded)
 export async function saveLabel(opts) {
@@ -269,7 +262,7 @@ export async function saveLabel(opts) {
     S.frame = frame; S.label = label;
     editor.markSaved();  // the user's own points stay; they are the saved state now
     editor.startSnap = null; startMsg(""); hideConflict();
-    syncLaneTools(); renderInfo(); updateListEntry(frame); updateDirty();
+    syncLaneTools(); renderInfo(); updateListEntry(frame); changed();
     saveMsg("label-msg", `saved ${res.written.join(" and ")} (lanes ${res.lanes.join(", ") || "none"})`, "ok");
     $("label-status").textContent = labelStatus(label);
   } catch (e) {
@@ -302,7 +295,7 @@ async function explainAt(e) {
   const cv = $("explain-bev"), b = cv.getBoundingClientRect(), grid = S.info.grid;
   const col = Math.floor((e.clientX - b.left) / b.width * grid.cols), row = Math.floor((e.clientY - b.top) / b.height * grid.rows);
   S.explainQuery = [Math.min(Math.max(row, 0), grid.rows - 1), Math.min(Math.max(col, 0), grid.cols - 1)];
-  renderAll();
+  changed();
   await explain(`?row=${S.explainQuery[0]}&col=${S.explainQuery[1]}`);
 }
 async function explain(query) {  // query "" = the default patch (on an occluded lane if any)
@@ -327,7 +320,7 @@ async function setBevStyle(style) {  // redraw the BEV of the frame on screen in
   if (!S.frame || !(S.frame.files.includes("bev_image") || S.frame.files.includes("pc"))) return;
   const ts = S.frame.ts, img = await loadImage(bevUrl(ts));
   if (!S.frame || S.frame.ts !== ts) return;
-  S.bevImg = img; editor.setImage(img); renderAll();
+  S.bevImg = img; editor.setImage(img); changed();
   logAction(`BEV: ${S.info.palette.bev_styles[bevStyle()].title}`);
 }
 export function setView(v) {
@@ -336,7 +329,7 @@ export function setView(v) {
   document.querySelectorAll(".view").forEach(s => s.classList.toggle("active", s.id === `view-${v}`));
   if (v === "label" && !editor.fittedOnce) { editor.fit(); editor.fittedOnce = true; }
   if (v === "desc" && !S.desc) loadDescriptions();
-  renderAll();
+  changed();
 }
 function buildFilters() {
   const seqSel = $("f-seq");
@@ -362,12 +355,12 @@ function buildFilters() {
 }
 function bindButtons() {
   document.querySelectorAll("#tabs button").forEach(b => { b.onclick = () => setView(b.dataset.view); });
-  ["t-label", "t-conf", "t-cls", "t-style", "t-3d", "t-points", "o-label-style"].forEach(id => { $(id).onchange = renderAll; });
-  ["o-label-alpha", "o-conf-alpha"].forEach(id => { $(id).oninput = renderAll; });
+  ["t-label", "t-conf", "t-cls", "t-style", "t-3d", "t-points", "o-label-style"].forEach(id => { $(id).onchange = changed; });
+  ["o-label-alpha", "o-conf-alpha"].forEach(id => { $(id).oninput = changed; });
   $("c-points").onchange = () => { if (S.frame) drawCalibCamera(); };
   $("calib-save").onclick = saveCalib; $("calib-reset").onclick = resetCalib;
   $("cond-save").onclick = saveCond;
-  $("desc-text").addEventListener("input", updateDirty);
+  $("desc-text").addEventListener("input", changed);
   $("desc-check").onclick = checkDescriptions; $("desc-save").onclick = saveDescriptions;
   $("desc-reload").onclick = () => { if (!descDirty() || confirm("Discard your edits of the description file?")) loadDescriptions(); };
   $("l-new").onclick = () => setMode("new"); $("l-continue").onclick = () => setMode("continue");
@@ -379,14 +372,15 @@ function bindButtons() {
   $("bev-style").value = bevStyle(); $("bev-style").onchange = e => setBevStyle(e.target.value);
   $("score-set").onclick = scoreSet;
   $("explain-bev").addEventListener("click", explainAt);
-  $("explain-default").onclick = () => { S.explainQuery = null; renderAll(); explain(""); };
-  window.addEventListener("resize", () => { if (S.view === "label") editor.fit(); renderAll(); });
+  $("explain-default").onclick = () => { S.explainQuery = null; changed(); explain(""); };
+  window.addEventListener("resize", () => { if (S.view === "label") editor.fit(); changed(); });
 }
 export async function main() {
   const boot = bootData();  // info and the first page come with the page; the first frame's requests are running
   const firstPage = boot ? Promise.resolve(boot.page) : api(`/api/frames?offset=0&limit=${PAGE}`);
   S.early = window.klaneEarly;
   S.info = boot ? boot.info : await api("/api/info");
+  view("panes", renderAll); view("buttons", updateDirty);  // what every change redraws
   editor.colours = S.info.lane_colours; editor.configure(S.info.grid);
   viewer.setRamp(S.info.palette.lidar_ramp); viewer.setIntensityMax(S.info.grid.intensity_max);
   $("root-info").textContent = `${S.info.root} · ${S.info.frames} frames (${S.info.splits.train} train, ${S.info.splits.test} test)`;

@@ -1,6 +1,6 @@
 // Drawing: the BEV with label / prediction overlays, the camera with projected lanes and lidar points, legends.
 // Every colour comes from /api/info (klane.constants' lane colours, the app palette).
-import { S } from "./app.js";
+import { S } from "./store.js";
 import { $, bevStyle, densify, html, projectPoints, rampColour, rgb, rotation, setHtml } from "./util.js";
 
 const MAX_CAMERA_POINTS = 40000;

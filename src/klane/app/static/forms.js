@@ -1,7 +1,8 @@
 // The editing forms: calibration (live re-projection), a test frame's conditions, the whole description file.
 // Each form knows whether it holds unsaved edits (dirty), enables its Save only then, and reports beside it.
-import { refreshFrames, renderInfo, S, updateDirty, updateListEntry } from "./app.js";
+import { refreshFrames, renderInfo, updateListEntry } from "./app.js";
 import { drawCamera, laneSets } from "./draw.js";
+import { changed, S } from "./store.js";
 import { $, api, html, sameJSON, saveMsg, send, setHtml } from "./util.js";
 
 export const CALIB_DEFAULT = { fx: 1000, fy: 1000, px: 960, py: 600, roll: 0, pitch: 0, yaw: 0, x: 0, y: 0, z: 0 };
@@ -32,14 +33,14 @@ export function buildCalibForm() {
       S.calibEdit[k] = x;
       if (from !== num) num.value = val;
       if (from !== range) range.value = val;
-      updateDirty(); drawCalibCamera();
+      changed();
     };
     num.addEventListener("input", () => set(num.value, num));
     range.addEventListener("input", () => set(range.value, range));
   }
-  updateDirty();
+  changed();
 }
-export function resetCalib() { S.calibEdit = Object.assign({}, calibBase()); buildCalibForm(); drawCalibCamera(); }
+export function resetCalib() { S.calibEdit = Object.assign({}, calibBase()); buildCalibForm(); }
 export async function saveCalib() {
   const values = {};
   for (const k of S.info.calib_fields) values[k] = parseFloat($(`calib-${k}`).value);
@@ -50,7 +51,7 @@ export async function saveCalib() {
     S.frame.versions.calib = res.version; S.frame.calibration = res.values; S.frame.calibration_nominal = res.nominal; S.calibEdit = Object.assign({}, res.values);
     const kept = res.backup ? `; previous file kept as ${res.backup}` : "";
     saveMsg("calib-msg", `saved ${res.written.join(", ")}${kept}`, "ok");
-    updateDirty(); renderInfo(); calibHeading();
+    changed(); renderInfo(); calibHeading();
   } catch (e) { saveMsg("calib-msg", `calibration not saved: ${e.message}`, "error"); }
 }
 
@@ -68,7 +69,7 @@ export function buildCondForm() {
   const group = (legend, type, name, words) => html`<fieldset><legend>${legend}</legend>${words.map(w => box(type, name, w))}</fieldset>`;
   setHtml(form, html`${group("time", "radio", "time", c.time)}${group("road", "radio", "road", c.road)}${group("shape", "checkbox", "", c.shape)}${group("occlusion", "radio", "occlusion", c.occ)}
     <fieldset><legend>lanes</legend><input type="number" id="cond-lanes" min="0" max="${c.max_lanes}" value="${S.cond.num_lanes ?? ""}"></fieldset>`);
-  form.querySelectorAll("input").forEach(i => { i.disabled = !test; i.addEventListener("input", updateDirty); i.addEventListener("change", updateDirty); });
+  form.querySelectorAll("input").forEach(i => { i.disabled = !test; i.addEventListener("input", changed); i.addEventListener("change", changed); });
   for (const group of c.exclusive) for (const w of group) {  // the server's rule: one word of each group
     const el = $(`cond-${w}`);
     if (el && el.type === "checkbox") el.addEventListener("change", () => { if (el.checked) group.filter(o => o !== w).forEach(o => { $(`cond-${o}`).checked = false; }); });
@@ -76,7 +77,7 @@ export function buildCondForm() {
   $("cond-msg").textContent = "";
   $("cond-note").textContent = test ? (S.cond.exists ? "Saving replaces this frame's line of description_frames_test.txt only." : "This test frame has no description line yet; saving adds one.")
     : `This is a ${S.frame.split} frame: conditions are annotated for test frames only.`;
-  updateDirty();
+  changed();
 }
 export async function saveCond() {
   const { words, lanes } = condSelection(), max = S.info.conditions.max_lanes, n = Number(lanes);
@@ -87,7 +88,7 @@ export async function saveCond() {
     const res = await send("PUT", `/api/frames/${S.frame.ts}/conditions`, { num_lanes: n, conditions: words, base_version: S.cond.version });
     Object.assign(S.cond, { version: res.version, conditions: res.conditions, num_lanes: res.num_lanes, exists: true });
     S.frame.conditions = res.conditions; S.frame.num_lanes = res.num_lanes;
-    updateListEntry(S.frame); renderInfo(); updateDirty();
+    updateListEntry(S.frame); renderInfo(); changed();
     saveMsg("cond-msg", `saved conditions of ${S.frame.ts}: ${res.num_lanes} lanes, ${res.conditions.join(", ")}`, "ok");
   } catch (e) { saveMsg("cond-msg", `conditions not saved: ${e.message}`, "error"); }
 }
@@ -102,7 +103,7 @@ export async function loadDescriptions() {
   try {
     S.desc = await api("/api/descriptions");
     $("desc-text").value = S.desc.text; $("desc-title").textContent = S.desc.path;
-    showDescProblems(S.desc.problems, S.desc.notes); updateDirty();
+    showDescProblems(S.desc.problems, S.desc.notes); changed();
   } catch (e) { saveMsg("desc-msg", `cannot read the description file: ${e.message}`, "error"); }
 }
 export async function checkDescriptions() {
@@ -120,6 +121,6 @@ export async function saveDescriptions() {
     Object.assign(S.desc, { text, version: res.version }); showDescProblems([], []);
     const kept = res.backup ? `; previous file kept as ${res.backup}` : "";
     saveMsg("desc-msg", `saved ${res.written.join(", ")}: ${res.lines} lines, ${res.changed} frame(s) changed${kept}`, "ok");
-    updateDirty(); await refreshFrames();
+    changed(); await refreshFrames();
   } catch (e) { saveMsg("desc-msg", `description file not saved: ${e.message}`, "error"); }
 }

@@ -2,9 +2,10 @@
 // cannot drift from what the keys do. A labeller can work a whole frame with the keys, the mouse only placing
 // points. Shortcuts keep working after a click on a checkbox, a button or a closed dropdown (focus there used to
 // swallow every key); only text fields take the keys, and a focused dropdown or slider keeps its arrow keys.
-import { editor, gotoPos, loadMore, next, prev, S, saveLabel, selectLane, setMode, setView, syncLaneTools } from "./app.js";
+import { editor, gotoPos, loadMore, next, prev, saveLabel, selectLane, setMode, setView, syncLaneTools } from "./app.js";
 import { saveCalib, saveCond, saveDescriptions } from "./forms.js";
 import { acceptAll, acceptLane, renumberLane, shiftLaneIds, startFrom } from "./start.js";
+import { S } from "./store.js";
 import { $, html, setHtml, status } from "./util.js";
 
 const TAB_ORDER = ["view", "calib", "cond", "label", "desc", "explain"];

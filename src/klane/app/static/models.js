@@ -1,7 +1,8 @@
 // Models from the page (the published visualisation tool's "load ckpt / inference"): choose one, see its predictions,
 // precision / recall / F1 (computed by the server from klane's benchmark counts) and its speed; score a filtered set.
-import { renderAll, S, setView } from "./app.js";
+import { setView } from "./app.js";
 import { loadProposals } from "./start.js";
+import { changed, S } from "./store.js";
 import { $, api, html, logAction, pct, send, setHtml, status } from "./util.js";
 
 export function buildModelSelect() {
@@ -36,13 +37,13 @@ export async function chooseModel(id) {
   }
   sel.disabled = false; sel.value = S.info.models.active || "";
   updateModelInfo(); S.pred = null; $("score-result").textContent = "";
-  if (S.frame) { requestPrediction(S.frame.ts, S.token); renderAll(); }
+  if (S.frame) { requestPrediction(S.frame.ts, S.token); changed(); }
 }
 export function requestPrediction(ts, token) {
   if (!S.info.models.active) { renderMetrics(); return; }
   api(`/api/frames/${ts}/prediction`).then(pred => {
     if (token !== S.token) return;
-    S.pred = pred; S.info.models.timing = pred.timing; renderAll();
+    S.pred = pred; S.info.models.timing = pred.timing; changed();
     loadProposals(ts, token);  // the model's lanes as editable proposals (start.js)
   }).catch(e => { if (token === S.token) { S.predError = e.message; renderMetrics(); } });
 }

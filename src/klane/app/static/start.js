@@ -3,7 +3,8 @@
 // nothing, as the "start from" choice says), and the active model's lanes are shown as proposals that one key
 // accepts. A starting point is not saved work: the toolbar says where it came from until the labeller saves, and
 // leaving the frame untouched loses nothing (it is made again next time). Also: the two-tab conflict of a save.
-import { editor, renderAll, S, saveLabel, syncLaneTools, updateDirty } from "./app.js";
+import { editor, saveLabel, syncLaneTools } from "./app.js";
+import { changed, S } from "./store.js";
 import { $, api, saveMsg, status } from "./util.js";
 
 const START_KEY = "klane.startFrom";
@@ -94,7 +95,7 @@ async function loadTheirs() {  // the saved label in place of mine; z gives mine
   editor.replaceLanes(label.polylines, `loaded the label saved meanwhile (z: back to yours)`);
   editor.loaded = JSON.parse(JSON.stringify(editor.lanes));  // the saved label is the reference now
   editor.loadedNoLine = new Set(editor.noLine); editor.startSnap = null; startMsg("");
-  hideConflict(); syncLaneTools(); updateDirty(); renderAll();
+  hideConflict(); syncLaneTools(); changed();
   saveMsg("label-msg", `showing the label saved meanwhile (${label.exists ? Object.keys(label.polylines).length + " lanes" : "deleted"}); z: your lanes`, "ok");
 }
 async function saveMineOver() {  // my lanes over the label saved meanwhile
