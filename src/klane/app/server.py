@@ -63,38 +63,38 @@ def _static_response(request: Request, item: tuple[bytes, str, str]) -> Response
     return Response(data, media_type=media, headers=headers)
 
 
-_SCRIPT_TAG = re.compile(rb'<script src="/static/([\w.-]+\.js)"></script>')
 _STYLE_TAG = re.compile(rb'<link rel="stylesheet" href="/static/([\w.-]+\.css)">')
+_PRELOAD_MARK = b"<!--klane:modulepreload-->"
 
+INLINE_FILES = frozenset({"app.css"})  # what the first frame waits for
+HEAD_MODULE = "util.js"  # the page's head loads it first: it starts the first frame's requests
 
-INLINE_FILES = frozenset({"util.js", "app.css"})  # what the first frame's requests wait for
-BUNDLE_NAME = "klane.bundle.js"
+# Every response carries these (the page's scripts are files of this app only, no inline script, no plugin, no
+# frame around it, requests to this app only). Markup comes only from the page's own escaping rule (util.js html);
+# should some text still end up as markup, an inline handler in it is blocked here.
+CONTENT_SECURITY_POLICY = (
+    "default-src 'none'; script-src 'self'; "
+    "style-src 'self' 'unsafe-inline'; "  # app.css comes inside the page; the legends colour by style attributes
+    "img-src 'self' data: blob:; connect-src 'self'; "
+    "object-src 'none'; base-uri 'none'; form-action 'none'; frame-ancestors 'none'"
+)
+SECURITY_HEADERS = (
+    (b"content-security-policy", CONTENT_SECURITY_POLICY.encode()),
+    (b"x-content-type-options", b"nosniff"),
+    (b"referrer-policy", b"no-referrer"),
+)
 
 
 def _item(data: bytes, media: str) -> tuple[bytes, str, str]:
     return data, media, '"' + hashlib.sha256(data).hexdigest()[:16] + '"'
 
 
-def inline_page(html: bytes, static: dict[str, tuple[bytes, str, str]]) -> tuple[bytes, tuple[bytes, str, str]]:
-    """index.html as served, and the bundle of its other scripts.
-
-    util.js (which starts the first frame's requests from the page's head) and the stylesheet come inside the page.
-    The other scripts, in their order, become one file (:data:`BUNDLE_NAME`): one request instead of eight, which
-    had queued beside the first frame's requests on the browser's six connections, and still a file, whose
-    compiled code the browser keeps between loads (it keeps none for an inline script: inlining every script made a
-    warm load about 35 ms slower). A file that could end its element early (``</script``, ``</style``) stays as
-    it was."""
-    parts: list[bytes] = []
-
-    def script(match: re.Match) -> bytes:
-        name = match.group(1).decode()
-        data = static.get(name)
-        if data is None or b"</script" in data[0]:
-            return match.group(0)
-        if name in INLINE_FILES:
-            return b"<script>" + data[0] + b"</script>"
-        parts.append(b"// ---- " + name.encode() + b"\n" + data[0] + b"\n;\n")
-        return b'<script src="/static/' + BUNDLE_NAME.encode() + b'"></script>' if len(parts) == 1 else b""
+def inline_page(html: bytes, static: dict[str, tuple[bytes, str, str]]) -> bytes:
+    """index.html as served: the stylesheet inside the page, and a ``modulepreload`` link for each of the page's ES
+    modules in its head, so that the browser fetches them all at once, beside the first frame's requests that
+    util.js starts, instead of one level of imports after another. No script is inline (the
+    Content-Security-Policy allows none). A stylesheet that could end its element early (``</style``) stays a
+    link."""
 
     def style(match: re.Match) -> bytes:
         data = static.get(match.group(1).decode())
@@ -102,8 +102,9 @@ def inline_page(html: bytes, static: dict[str, tuple[bytes, str, str]]) -> tuple
             return match.group(0)
         return b"<style>" + data[0] + b"</style>"
 
-    html = _STYLE_TAG.sub(style, _SCRIPT_TAG.sub(script, html))
-    return html, _item(b"".join(parts), "text/javascript")
+    modules = sorted(name for name in static if name.endswith(".js") and name != HEAD_MODULE)
+    links = b"".join(b'<link rel="modulepreload" href="/static/' + name.encode() + b'">' for name in modules)
+    return _STYLE_TAG.sub(style, html).replace(_PRELOAD_MARK, links, 1)
 
 
 def _page_with_boot(page: bytes, state: AppState) -> bytes:
@@ -124,6 +125,26 @@ async def _warm_start(app: FastAPI):
     gc.collect()
     gc.freeze()  # the start-up's objects (torch, numpy, the index) leave the collector's sweeps: 40-60 ms each
     yield
+
+
+class _SecurityHeaders:
+    """ASGI middleware: :data:`SECURITY_HEADERS` on every HTTP response (errors and refusals included)."""
+
+    def __init__(self, app):
+        self.app = app
+
+    async def __call__(self, scope, receive, send):
+        if scope["type"] != "http":
+            return await self.app(scope, receive, send)
+
+        async def send_with_headers(message):
+            if message["type"] == "http.response.start":
+                names = {name.lower() for name, _ in message.get("headers", [])}
+                extra = [(k, v) for k, v in SECURITY_HEADERS if k not in names]
+                message = {**message, "headers": [*message.get("headers", []), *extra]}
+            await send(message)
+
+        return await self.app(scope, receive, send_with_headers)
 
 
 class _CountRequests:
@@ -182,7 +203,7 @@ def create_app(
     app = FastAPI(title="klane app", docs_url=None, redoc_url=None, openapi_url=None, lifespan=_warm_start)
     app.state.klane = state
     static = _static_files()
-    page, static[BUNDLE_NAME] = inline_page(static["index.html"][0], static)  # once: the files are read at start-up
+    page = inline_page(static["index.html"][0], static)  # once: the files are read at start-up
 
     @app.exception_handler(AppError)
     async def _app_error(request: Request, exc: AppError) -> JSONResponse:
@@ -221,31 +242,55 @@ def create_app(
         app.include_router(router)
     app.add_middleware(_CountRequests, state=state)
     app.add_middleware(LocalGuard, allowed_hosts=hosts, body_timeout_s=body_timeout_s)
+    app.add_middleware(_SecurityHeaders)  # outermost: the guard's refusals carry the headers too
     return app
 
 
 # Connection limits: a slowly sent request (header or body) or a pile of idle connections must not hold the app.
 HEADER_TIMEOUT_S = 10.0  # the request line and headers of each request must arrive within this
 KEEP_ALIVE_S = 5  # an idle keep-alive connection is closed after this
-MAX_CONNECTIONS = 64  # open connections; one beyond is closed at once (file descriptors stay bounded)
+MAX_CONNECTIONS = 64  # open connections; beyond, the one waiting longest for its request is closed (fds bounded)
 MAX_HEAD_BYTES = 16 * 1024  # request line + headers (h11's limit; 431 beyond)
+
+
+# uvicorn's public configuration has no deadline for a request's head and no cap on connections that keeps a new
+# request answerable (limit_concurrency answers it 503), so klane subclasses its h11 protocol: written against
+# these minor versions, which tests/app/test_server_versions.py checks (pyproject.toml pins uvicorn below the next).
+UVICORN_TESTED = ("0.58",)
 
 
 def _protocol(header_timeout_s: float, max_connections: int):
     """uvicorn's h11 protocol with a deadline for each request's head and a cap on open connections (uvicorn
-    itself times out only idle keep-alive connections: a head sent a byte a second stays open forever)."""
+    itself times out only idle keep-alive connections: a head sent a byte a second stays open forever).
+
+    Past the cap, the connection that has waited longest for (the rest of) its request is closed, not the new one:
+    a pile of stalled uploads cannot keep the page's next request out. A connection whose request is complete
+    (the app is answering it) is never chosen."""
+    import time
+
     import h11
     from uvicorn.protocols.http.h11_impl import H11Protocol
 
+    waiting_states = (h11.IDLE, h11.SEND_BODY)
+
     class TimedH11Protocol(H11Protocol):
         _head_timer = None
+        _last_data = 0.0
 
         def connection_made(self, transport) -> None:
             super().connection_made(transport)
+            self._last_data = time.monotonic()
             if len(self.connections) > max_connections:
-                log.warning("more than %d open connections: closing a new one", max_connections)
-                transport.close()
-                return
+                waiting = [
+                    c
+                    for c in self.connections
+                    if c is not self and c.conn.their_state in waiting_states and not c.transport.is_closing()
+                ]
+                victim = min(waiting, key=lambda c: c._last_data, default=self)
+                log.warning("more than %d open connections: closing the one waiting longest", max_connections)
+                victim.transport.close()
+                if victim is self:
+                    return
             self._arm()
 
         def _arm(self) -> None:
@@ -263,6 +308,7 @@ def _protocol(header_timeout_s: float, max_connections: int):
                 self.transport.close()  # no complete request head in time (or idle): free the connection
 
         def data_received(self, data: bytes) -> None:
+            self._last_data = time.monotonic()
             super().data_received(data)
             if self.conn.their_state is not h11.IDLE:
                 self._disarm()

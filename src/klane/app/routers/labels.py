@@ -16,7 +16,7 @@ from klane import constants as C
 from klane.app import reading
 from klane.app import validate as V
 from klane.app.editing import editable_polylines, merge_unchanged
-from klane.app.safety import AppError, check_inside, check_version, check_writable_target, file_version
+from klane.app.safety import MAX_BYTES, AppError, check_inside, check_version, check_writable_target, file_version
 from klane.app.saving import save_label_files
 from klane.app.state import StateDep
 from klane.geometry import labels as L
@@ -108,11 +108,11 @@ def _saved_vertices(state, rec, paths: dict, version: str, lab: np.ndarray) -> t
     sidecar = check_inside(state.root_real, VX.vertices_path(state.root, rec.seq, rec.ts), state.root)
     if not sidecar.parent.is_dir():  # none kept, or a file where the folder goes (a save names it)
         return None
-    key = ("vertices", file_version(sidecar), version)
+    key = ("vertices", file_version(sidecar, MAX_BYTES["vertices"]), version)
     hit = state.edit_cache.get(key)
     if hit is None:
         try:
-            lanes = VX.read_vertices(sidecar, read_regular(paths["label"]))
+            lanes = VX.read_vertices(sidecar, read_regular(paths["label"], MAX_BYTES["label"]))
         except ValueError as exc:
             log.warning("%s", exc)  # a broken sidecar only costs the labeller's vertices: the lanes are refitted
             lanes = None

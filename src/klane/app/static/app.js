@@ -1,13 +1,15 @@
 // klane app: browse frames, look at BEV / camera / 3D, calibrate, annotate conditions, label lanes, edit the
 // description file, run models, explain. State, the frame list, loading a frame, unsaved-edit guards, wiring.
-"use strict";
+import { bevOptions, buildLegends, drawBev, drawCamera, laneSets } from "./draw.js";
+import { buildCalibForm, buildCondForm, CALIB_DEFAULT, calibDirty, checkDescriptions, condDirty, descDirty, drawCalibCamera, loadDescriptions, resetCalib, saveCalib, saveCond, saveDescriptions } from "./forms.js";
+import { bindKeys } from "./keys.js";
+import { drawLabelPreview, LabelEditor } from "./label.js";
+import { buildModelSelect, chooseModel, renderMetrics, requestPrediction, scoreSet } from "./models.js";
+import { autoStart, bindStart, hideConflict, showConflict, startMsg } from "./start.js";
+import { $, api, bevStyle, bevUrl, bootData, densify, frameRequests, html, loadImage, logAction, projectPoints, rgb, sameJSON, saveMsg, send, setHtml, status } from "./util.js";
+import { batch, changed, S, view } from "./store.js";
+import { Viewer3D } from "./viewer3d.js";
 
-const S = {
-  info: null, list: [], total: 0, pos: -1, loadingList: null, filter: { split: "", seq: "", words: new Set() },
-  view: "view", frame: null, label: null, pred: null, predError: null, cond: null, calibEdit: null, bevImg: null,
-  camImg: null, points: null, pointsTs: null, token: 0, explainQuery: null, desc: null, cameraPoints: 0,
-  startPending: null,
-};
 
 // -- frame list -------------------------------------------------------------------------------------------
 const PAGE = 200;
@@ -21,14 +23,14 @@ function filterQuery() {
 function frameTitle(fr) {
   return [fr.split, fr.num_lanes !== null ? `${fr.num_lanes} lanes` : "", fr.conditions.join(", ")].filter(Boolean).join(" · ");
 }
-function updateListEntry(fr) {  // the list's line and tooltip after a save changed the frame
+export function updateListEntry(fr) {  // the list's line and tooltip after a save changed the frame
   const i = S.list.findIndex(x => x.ts === fr.ts);
   if (i < 0) return;
   Object.assign(S.list[i], { split: fr.split, conditions: fr.conditions, num_lanes: fr.num_lanes, files: fr.files });
   const li = $("frame-list").children[i];
   if (li) { li.title = frameTitle(S.list[i]); li.querySelector(".sp").textContent = fr.split === "unlabelled" ? "·" : fr.split; }
 }
-async function loadMore(prefetched) {
+export async function loadMore(prefetched) {
   if (S.loadingList) return S.loadingList;
   if (S.list.length && S.list.length >= S.total) return;
   const q = filterQuery(); q.set("offset", S.list.length); q.set("limit", PAGE);
@@ -39,7 +41,7 @@ async function loadMore(prefetched) {
       S.list.push(fr);
       const li = document.createElement("li");
       li.dataset.pos = start + i; li.dataset.ts = fr.ts; li.title = frameTitle(fr);
-      li.innerHTML = `${start + i}. ${fr.seq}, ${fr.ts}<span class="sp">${fr.split === "unlabelled" ? "·" : fr.split}</span>`;
+      setHtml(li, html`${start + i}. ${fr.seq}, ${fr.ts}<span class="sp">${fr.split === "unlabelled" ? "·" : fr.split}</span>`);
       li.onclick = () => gotoPos(start + i);
       ol.appendChild(li);
     });
@@ -49,15 +51,15 @@ async function loadMore(prefetched) {
 }
 async function resetList(prefetched) {
   if (!confirmLeave(null)) return false;
-  S.list = []; S.total = 0; S.pos = -1; $("frame-list").innerHTML = "";
+  S.list = []; S.total = 0; S.pos = -1; $("frame-list").replaceChildren();
   await loadMore(prefetched);
   if (S.list.length) await gotoPos(0, true);
   else { showNoFrame("no frame matches the filter: change the split, sequence or condition words"); $("f-count").textContent = "0 frames"; }
   return true;
 }
-async function refreshFrames() {  // the descriptions changed: same filter, same frame if it still matches
+export async function refreshFrames() {  // the descriptions changed: same filter, same frame if it still matches
   const ts = S.frame && S.frame.ts;
-  S.list = []; S.total = 0; $("frame-list").innerHTML = "";
+  S.list = []; S.total = 0; $("frame-list").replaceChildren();
   await loadMore();
   while (S.list.length < S.total && !S.list.some(f => f.ts === ts)) await loadMore();
   const pos = S.list.findIndex(f => f.ts === ts);
@@ -70,15 +72,15 @@ function markCurrent(pos) {
   const li = $("frame-list").children[pos];
   if (li) { li.classList.add("current"); li.scrollIntoView({ block: "nearest" }); }
 }
-async function gotoPos(pos, confirmed) {
+export async function gotoPos(pos, confirmed) {
   while (pos >= S.list.length && S.list.length < S.total) await loadMore();
   if (pos < 0 || pos >= S.list.length) return;
   if (!confirmed && !confirmLeave(S.list[pos])) return;
   markCurrent(pos);
   await loadFrame(S.list[pos].ts, false, S.list[pos].files);
 }
-const next = () => gotoPos(S.pos + 1);
-const prev = () => gotoPos(S.pos - 1);
+export const next = () => gotoPos(S.pos + 1);
+export const prev = () => gotoPos(S.pos - 1);
 
 // -- unsaved edits ----------------------------------------------------------------------------------------
 // What would be lost by going to frame `to` (null: any other frame). A calibration belongs to its sequence, so
@@ -95,7 +97,7 @@ function confirmLeave(to) {
   const lost = unsaved(to);
   return !lost.length || confirm(`Unsaved changes: ${lost.join(", ")}. Discard them?`);
 }
-function updateDirty() {
+export function updateDirty() {
   const label = !!S.frame && editor.isDirty(), calib = calibDirty(), cond = condDirty(), desc = descDirty();
   $("l-save").disabled = !label || !S.frame || !S.frame.seq; $("l-save").textContent = label ? "Save label *" : "Save label";
   $("calib-save").disabled = !calib; $("calib-reset").disabled = !calib;
@@ -113,9 +115,9 @@ function showNoFrame(message) {  // never leave another frame's pictures on scre
   document.querySelector("main").classList.add("no-frame");
   document.querySelector("main").classList.remove("loading");
   $("frame-error").textContent = message;
-  $("frame-info").innerHTML = `<span class="problem">${escapeHtml(message)}</span>`;
+  setHtml($("frame-info"), html`<span class="problem">${message}</span>`);
   editor.setImage(null); editor.setLanes({}, []);
-  updateDirty();
+  changed();
 }
 async function loadFrame(ts, keepEdits, knownFiles) {  // knownFiles: the list's entry, so that all requests start at once
   const token = ++S.token, old = S.frame, oldCalib = S.calibEdit;
@@ -130,22 +132,24 @@ async function loadFrame(ts, keepEdits, knownFiles) {  // knownFiles: the list's
     if (token !== S.token) return;
     const camImg = null;
     S.camPending = !!camera;
-    if (camera) camera.then(img => { if (token === S.token) { S.camImg = img; S.camPending = false; renderAll(); } });
+    if (camera) camera.then(img => { if (token === S.token) { S.camImg = img; S.camPending = false; changed(); } });
     const carry = old && oldCalib && old.seq === frame.seq && sameJSON(old.calibration, frame.calibration) &&
       !sameJSON(oldCalib, old.calibration || CALIB_DEFAULT);
-    Object.assign(S, { frame, label, cond, bevImg, camImg, pred: null, predError: null, explainQuery: null });
-    if (S.pointsTs !== ts) { S.points = null; S.pointsTs = null; }
-    S.calibEdit = carry || keepEdits ? oldCalib : Object.assign({}, frame.calibration || CALIB_DEFAULT);
-    document.querySelector("main").classList.remove("no-frame", "loading");
-    editor.setImage(bevImg);
-    const present = Object.keys(label.polylines).map(Number);
-    editor.setLanes(label.polylines, label.exists ? S.info.lane_colours.map((_, k) => k).filter(k => !present.includes(k)) : []);
-    syncLaneTools(); hideConflict();
-    $("label-status").textContent = labelStatus(label);
-    $("label-msg").textContent = ""; $("calib-msg").textContent = "";
-    autoStart(token);
-    renderInfo(); buildCalibForm(); buildCondForm(); renderAll(); updateDirty();
-    $("explain-images").innerHTML = "";
+    batch(() => {  // the views draw once, from the new frame's state
+      Object.assign(S, { frame, label, cond, bevImg, camImg, pred: null, predError: null, explainQuery: null });
+      if (S.pointsTs !== ts) { S.points = null; S.pointsTs = null; }
+      S.calibEdit = carry || keepEdits ? oldCalib : Object.assign({}, frame.calibration || CALIB_DEFAULT);
+      document.querySelector("main").classList.remove("no-frame", "loading");
+      editor.setImage(bevImg);
+      const present = Object.keys(label.polylines).map(Number);
+      editor.setLanes(label.polylines, label.exists ? S.info.lane_colours.map((_, k) => k).filter(k => !present.includes(k)) : []);
+      syncLaneTools(); hideConflict();
+      $("label-status").textContent = labelStatus(label);
+      $("label-msg").textContent = ""; $("calib-msg").textContent = "";
+      autoStart(token);
+      renderInfo(); buildCalibForm(); buildCondForm(); changed();
+    });
+    $("explain-images").replaceChildren();
     status(`${frame.seq} ${ts} (${frame.split})`);
     logAction(`frame ${frame.seq || "test"} ${ts} (${frame.split})${carry ? "; calibration edit kept" : ""}`);
     loadPoints(ts, token);
@@ -171,22 +175,22 @@ function renderPointViews() {  // the views that draw lidar points, once the poi
   if (S.view === "view" && $("t-points").checked) renderView();
   if (S.view === "calib") drawCalibCamera();
 }
-function renderInfo() {
+export function renderInfo() {
   const f = S.frame;
-  const files = S.info.file_kinds.map(k => `<span class="${f.files.includes(k) ? "ok" : "missing"}">${f.files.includes(k) ? "✓" : "✗"} ${k}</span>`).join("<br>");
-  const problems = (f.problems || []).map(p => `<tr><td>problem</td><td class="problem">${escapeHtml(p)}</td></tr>`).join("");
-  $("frame-info").innerHTML = `<table>
+  const files = S.info.file_kinds.map((k, i) => html`${i ? html`<br>` : ""}<span class="${f.files.includes(k) ? "ok" : "missing"}">${f.files.includes(k) ? "✓" : "✗"} ${k}</span>`);
+  const problems = (f.problems || []).map(p => html`<tr><td>problem</td><td class="problem">${p}</td></tr>`);
+  setHtml($("frame-info"), html`<table>
     <tr><td>frame</td><td>${f.seq} / ${f.ts}</td></tr><tr><td>split</td><td>${f.split}</td></tr>
     <tr><td>conditions</td><td>${f.conditions.join(", ") || "-"}</td></tr>
     <tr><td>lanes</td><td>${f.num_lanes ?? "-"}</td></tr>
     <tr><td>sequence</td><td>${f.description.join(", ") || "-"}</td></tr>
     <tr><td>calib</td><td>${calibCell(f)}</td></tr>
-    <tr><td>files</td><td>${files}</td></tr>${problems}</table>`;
+    <tr><td>files</td><td>${files}</td></tr>${problems}</table>`);
 }
 
 function calibCell(f) {
-  if (!f.calibration) return "<span class=missing>none</span>";
-  if (f.calibration_nominal) return '<span class="missing" id="calib-nominal" title="calib_seq.txt holds placeholder values (camera at the lidar, no rotation), as klane import-bag writes without --calib: lanes and points miss the camera image">nominal: not calibrated (Calibrate tab)</span>';
+  if (!f.calibration) return html`<span class=missing>none</span>`;
+  if (f.calibration_nominal) return html`<span class="missing" id="calib-nominal" title="calib_seq.txt holds placeholder values (camera at the lidar, no rotation), as klane import-bag writes without --calib: lanes and points miss the camera image">nominal: not calibrated (Calibrate tab)</span>`;
   return "✓";
 }
 function labelStatus(label) {
@@ -219,7 +223,7 @@ function renderLabelView() {
   drawCamera($("label-camera"), S.frame.calibration, laneSets(editor.lanesMetres(), false), "line", false);
   refreshPreview();
 }
-function renderAll() {
+export function renderAll() {
   if (!S.frame) { renderMetrics(); return; }
   if (S.view === "view") renderView();
   if (S.view === "calib") drawCalibCamera();
@@ -245,14 +249,10 @@ function refreshPreview() {
 }
 function onEditorChange(what) {
   if (what) logAction(what);
-  syncLaneTools(); updateDirty();
-  if (S.view === "label" && S.frame) {
-    drawCamera($("label-camera"), S.frame.calibration, laneSets(editor.lanesMetres(), false), "line", false);
-    refreshPreview();
-  }
+  syncLaneTools(); changed();
 }
 // opts.overwrite: over a label saved meanwhile (no lane is kept "unchanged": those cells are not what I loaded)
-async function saveLabel(opts) {
+export async function saveLabel(opts) {
   const ts = S.frame.ts, overwrite = !!(opts && opts.overwrite);
   $("label-msg").textContent = "saving ..."; $("label-msg").className = "msg";
   try {
@@ -262,7 +262,7 @@ async function saveLabel(opts) {
     S.frame = frame; S.label = label;
     editor.markSaved();  // the user's own points stay; they are the saved state now
     editor.startSnap = null; startMsg(""); hideConflict();
-    syncLaneTools(); renderInfo(); updateListEntry(frame); updateDirty();
+    syncLaneTools(); renderInfo(); updateListEntry(frame); changed();
     saveMsg("label-msg", `saved ${res.written.join(" and ")} (lanes ${res.lanes.join(", ") || "none"})`, "ok");
     $("label-status").textContent = labelStatus(label);
   } catch (e) {
@@ -271,31 +271,31 @@ async function saveLabel(opts) {
   }
 }
 function buildLaneButtons() {
-  const span = $("lane-buttons"); span.innerHTML = "";
+  const span = $("lane-buttons"); span.replaceChildren();
   S.info.lane_colours.forEach((c, k) => {
     const group = document.createElement("span"); group.className = "lane-group";
-    group.innerHTML = `<button class="lane-btn" id="lane-${k}" style="border-color:${rgb(c)}"><span class="sw" style="background:${rgb(c)}"></span>Line ${k}</button>` +
-      `<label title="this lane does not exist in the frame: left out of the label"><input type="checkbox" id="noline-${k}"> no line</label>`;
+    setHtml(group, html`<button class="lane-btn" id="lane-${k}" style="border-color:${rgb(c)}"><span class="sw" style="background:${rgb(c)}"></span>Line ${k}</button>
+      <label title="this lane does not exist in the frame: left out of the label"><input type="checkbox" id="noline-${k}"> no line</label>`);
     span.appendChild(group);
     group.querySelector("button").onclick = () => selectLane(k);
     group.querySelector("input").onchange = e => editor.setNoLine(k, e.target.checked);
   });
   selectLane(2);
 }
-function syncLaneTools() {
+export function syncLaneTools() {
   S.info.lane_colours.forEach((_, k) => { $(`noline-${k}`).checked = editor.noLine.has(k); });
   $("l-new").classList.toggle("on", editor.mode === "new"); $("l-continue").classList.toggle("on", editor.mode === "continue");
   document.querySelectorAll(".lane-btn").forEach(b => b.classList.toggle("sel", b.id === `lane-${editor.lane}`));
 }
-function selectLane(k) { editor.selectLane(k); syncLaneTools(); }
-function setMode(mode) { editor.setMode(mode); syncLaneTools(); }
+export function selectLane(k) { editor.selectLane(k); syncLaneTools(); }
+export function setMode(mode) { editor.setMode(mode); syncLaneTools(); }
 
 // -- explain ----------------------------------------------------------------------------------------------
 async function explainAt(e) {
   const cv = $("explain-bev"), b = cv.getBoundingClientRect(), grid = S.info.grid;
   const col = Math.floor((e.clientX - b.left) / b.width * grid.cols), row = Math.floor((e.clientY - b.top) / b.height * grid.rows);
   S.explainQuery = [Math.min(Math.max(row, 0), grid.rows - 1), Math.min(Math.max(col, 0), grid.cols - 1)];
-  renderAll();
+  changed();
   await explain(`?row=${S.explainQuery[0]}&col=${S.explainQuery[1]}`);
 }
 async function explain(query) {  // query "" = the default patch (on an occluded lane if any)
@@ -305,13 +305,13 @@ async function explain(query) {  // query "" = the default patch (on an occluded
   try {
     const res = await api(`/api/frames/${ts}/explain${query}`);
     if (!S.frame || S.frame.ts !== ts) return;
-    $("explain-images").innerHTML = res.images.map(im => `<figure><img src="data:image/png;base64,${im.png}"><figcaption>${im.title}</figcaption></figure>`).join("");
+    setHtml($("explain-images"), html`${res.images.map(im => html`<figure><img src="data:image/png;base64,${im.png}"><figcaption>${im.title}</figcaption></figure>`)}`);
     $("explain-note").textContent = `${what}: ${res.images.length} pictures (click on the BEV for another query patch)`;
   } catch (err) { $("explain-note").textContent = `explain: ${err.message}`; }
 }
 
 // -- wiring -----------------------------------------------------------------------------------------------
-const editor = new LabelEditor($("label-canvas"), [], onEditorChange);
+export const editor = new LabelEditor($("label-canvas"), [], onEditorChange);
 const viewer = new Viewer3D.Viewer($("three"));
 
 async function setBevStyle(style) {  // redraw the BEV of the frame on screen in the chosen style
@@ -320,16 +320,16 @@ async function setBevStyle(style) {  // redraw the BEV of the frame on screen in
   if (!S.frame || !(S.frame.files.includes("bev_image") || S.frame.files.includes("pc"))) return;
   const ts = S.frame.ts, img = await loadImage(bevUrl(ts));
   if (!S.frame || S.frame.ts !== ts) return;
-  S.bevImg = img; editor.setImage(img); renderAll();
+  S.bevImg = img; editor.setImage(img); changed();
   logAction(`BEV: ${S.info.palette.bev_styles[bevStyle()].title}`);
 }
-function setView(v) {
+export function setView(v) {
   S.view = v; document.querySelector("main").dataset.view = v;
   document.querySelectorAll("#tabs button").forEach(b => b.classList.toggle("active", b.dataset.view === v));
   document.querySelectorAll(".view").forEach(s => s.classList.toggle("active", s.id === `view-${v}`));
   if (v === "label" && !editor.fittedOnce) { editor.fit(); editor.fittedOnce = true; }
   if (v === "desc" && !S.desc) loadDescriptions();
-  renderAll();
+  changed();
 }
 function buildFilters() {
   const seqSel = $("f-seq");
@@ -355,12 +355,12 @@ function buildFilters() {
 }
 function bindButtons() {
   document.querySelectorAll("#tabs button").forEach(b => { b.onclick = () => setView(b.dataset.view); });
-  ["t-label", "t-conf", "t-cls", "t-style", "t-3d", "t-points", "o-label-style"].forEach(id => { $(id).onchange = renderAll; });
-  ["o-label-alpha", "o-conf-alpha"].forEach(id => { $(id).oninput = renderAll; });
+  ["t-label", "t-conf", "t-cls", "t-style", "t-3d", "t-points", "o-label-style"].forEach(id => { $(id).onchange = changed; });
+  ["o-label-alpha", "o-conf-alpha"].forEach(id => { $(id).oninput = changed; });
   $("c-points").onchange = () => { if (S.frame) drawCalibCamera(); };
   $("calib-save").onclick = saveCalib; $("calib-reset").onclick = resetCalib;
   $("cond-save").onclick = saveCond;
-  $("desc-text").addEventListener("input", updateDirty);
+  $("desc-text").addEventListener("input", changed);
   $("desc-check").onclick = checkDescriptions; $("desc-save").onclick = saveDescriptions;
   $("desc-reload").onclick = () => { if (!descDirty() || confirm("Discard your edits of the description file?")) loadDescriptions(); };
   $("l-new").onclick = () => setMode("new"); $("l-continue").onclick = () => setMode("continue");
@@ -372,16 +372,17 @@ function bindButtons() {
   $("bev-style").value = bevStyle(); $("bev-style").onchange = e => setBevStyle(e.target.value);
   $("score-set").onclick = scoreSet;
   $("explain-bev").addEventListener("click", explainAt);
-  $("explain-default").onclick = () => { S.explainQuery = null; renderAll(); explain(""); };
-  window.addEventListener("resize", () => { if (S.view === "label") editor.fit(); renderAll(); });
+  $("explain-default").onclick = () => { S.explainQuery = null; changed(); explain(""); };
+  window.addEventListener("resize", () => { if (S.view === "label") editor.fit(); changed(); });
 }
-async function main() {
+export async function main() {
   const boot = bootData();  // info and the first page come with the page; the first frame's requests are running
   const firstPage = boot ? Promise.resolve(boot.page) : api(`/api/frames?offset=0&limit=${PAGE}`);
   S.early = window.klaneEarly;
   S.info = boot ? boot.info : await api("/api/info");
+  view("panes", renderAll); view("buttons", updateDirty);  // what every change redraws
   editor.colours = S.info.lane_colours; editor.configure(S.info.grid);
-  viewer.setRamp(S.info.palette.lidar_ramp);
+  viewer.setRamp(S.info.palette.lidar_ramp); viewer.setIntensityMax(S.info.grid.intensity_max);
   $("root-info").textContent = `${S.info.root} · ${S.info.frames} frames (${S.info.splits.train} train, ${S.info.splits.test} test)`;
   for (const p of S.info.problems) logAction(p, "error");
   bindButtons(); buildLegends(); buildModelSelect(); buildLaneButtons(); buildFilters(); bindKeys();

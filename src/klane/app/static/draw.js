@@ -1,11 +1,12 @@
 // Drawing: the BEV with label / prediction overlays, the camera with projected lanes and lidar points, legends.
 // Every colour comes from /api/info (klane.constants' lane colours, the app palette).
-"use strict";
+import { S } from "./store.js";
+import { $, bevStyle, densify, html, projectPoints, rampColour, rgb, rotation, setHtml } from "./util.js";
 
 const MAX_CAMERA_POINTS = 40000;
 const RAMP_BUCKETS = 16;
 
-function bevOptions() {
+export function bevOptions() {
   return {
     label: $("t-label").checked, labelAlpha: $("o-label-alpha").value / 100, outline: $("o-label-style").value === "outline",
     conf: $("t-conf").checked, confAlpha: $("o-conf-alpha").value / 100, cls: $("t-cls").checked,
@@ -13,7 +14,7 @@ function bevOptions() {
 }
 
 // opts: {label, labelAlpha, outline, conf, confAlpha, cls, query, cells (flat 144 x 150 label to draw instead)}
-function drawBev(cv, opts) {
+export function drawBev(cv, opts) {
   const g = cv.getContext("2d"), grid = S.info.grid, colours = S.info.lane_colours;
   const cw = cv.width / grid.cols, ch = cv.height / grid.rows;  // 4 x 8 pixels a cell at full size
   g.imageSmoothingEnabled = false;
@@ -58,7 +59,7 @@ function drawBev(cv, opts) {
   }
 }
 
-function laneSets(label, pred) {  // [{colour, points (metres), pred}]; label: polylines or true (the loaded label)
+export function laneSets(label, pred) {  // [{colour, points (metres), pred}]; label: polylines or true (the loaded label)
   const out = [], colours = S.info.lane_colours;
   const polylines = label === true ? (S.label && S.label.polylines) : label;
   if (polylines) for (const [k, pts] of Object.entries(polylines)) out.push({ colour: colours[k], points: pts, pred: false });
@@ -81,7 +82,7 @@ function drawCameraPoints(g, calib, size) {
     const cy = R[1][0] * x + R[1][1] * y + R[1][2] * z + t[1], cz = R[2][0] * x + R[2][1] * y + R[2][2] * z + t[2];
     const u = calib.px - calib.fx * cy / cx, v = calib.py - calib.fy * cz / cx;
     if (u < 0 || v < 0 || u >= W || v >= H) continue;
-    const b = Math.min(RAMP_BUCKETS - 1, Math.floor(Math.sqrt(Math.min(pts[4 * i + 3] / 128, 1)) * RAMP_BUCKETS));
+    const b = Math.min(RAMP_BUCKETS - 1, Math.floor(Math.sqrt(Math.min(pts[4 * i + 3] / S.info.grid.intensity_max, 1)) * RAMP_BUCKETS));
     buckets[b].push(u, v);
   }
   let count = 0;
@@ -94,7 +95,7 @@ function drawCameraPoints(g, calib, size) {
 }
 
 // The camera image with lanes (and optionally lidar points) projected through `calib`. Sets S.cameraPoints.
-function drawCamera(cv, calib, lanes, style, withPoints) {
+export function drawCamera(cv, calib, lanes, style, withPoints) {
   const g = cv.getContext("2d"), z = S.info.grid.road_z_m;
   if (S.camImg && (cv.width !== S.camImg.naturalWidth || cv.height !== S.camImg.naturalHeight)) {
     cv.width = S.camImg.naturalWidth; cv.height = S.camImg.naturalHeight;
@@ -132,35 +133,35 @@ function drawCamera(cv, calib, lanes, style, withPoints) {
 
 // -- legends: what each colour and style means, built from /api/info -------------------------------------------
 function legendGroup(title, items) {
-  return `<span class="group"><b>${title}</b>${items.join("")}</span>`;
+  return html`<span class="group"><b>${title}</b>${items}</span>`;
 }
 function legendHtml(kinds) {
   const p = S.info.palette, parts = [];
   const gradient = stops => `linear-gradient(to right, ${stops.map(c => rgb(c)).join(", ")})`;
   for (const kind of kinds) {
     if (kind === "lanes") parts.push(legendGroup("lanes", S.info.lane_colours.map((c, k) =>
-      `<span class="legend-lane"><span class="sw" style="background:${rgb(c)}"></span>${k}</span>`)));
+      html`<span class="legend-lane"><span class="sw" style="background:${rgb(c)}"></span>${k}</span>`)));
     if (kind === "styles") parts.push(legendGroup("", [
-      '<span><span class="style-line"></span> label (BEV: cells)</span>',
-      '<span><span class="style-line dashed"></span> prediction (BEV: dots)</span>']));
-    if (kind === "labelline") parts.push(legendGroup("", ['<span><span class="style-line"></span> label</span>']));
+      html`<span><span class="style-line"></span> label (BEV: cells)</span>`,
+      html`<span><span class="style-line dashed"></span> prediction (BEV: dots)</span>`]));
+    if (kind === "labelline") parts.push(legendGroup("", [html`<span><span class="style-line"></span> label</span>`]));
     if (kind === "bands") {
       const style = p.bev_styles[bevStyle()];
       parts.push(legendGroup(`BEV (${style.title})`, style.bands.map(b =>
-        `<span class="legend-band"><span class="sw" style="background:${gradient([b.from, b.to])}"></span>${b.label}</span>`)));
+        html`<span class="legend-band"><span class="sw" style="background:${gradient([b.from, b.to])}"></span>${b.label}</span>`)));
     }
     if (kind === "heatmap") parts.push(legendGroup("confidence", [
-      `<span class="ramp" style="background:${gradient([[0, 0, 0], p.heatmap])}"></span> 0 &rarr; 1`]));
+      html`<span class="ramp" style="background:${gradient([[0, 0, 0], p.heatmap])}"></span> 0 &rarr; 1`]));
     if (kind === "lidar") parts.push(legendGroup("lidar points", [
-      `<span class="ramp" style="background:${gradient(p.lidar_ramp)}"></span> intensity low &rarr; high`]));
+      html`<span class="ramp" style="background:${gradient(p.lidar_ramp)}"></span> intensity low &rarr; high`]));
     if (kind === "drawing") parts.push(legendGroup("", [
-      '<span><span class="style-line"></span> drawn lane (white ring: selected)</span>',
-      "<span>checker: label cells over the BEV</span>"]));
+      html`<span><span class="style-line"></span> drawn lane (white ring: selected)</span>`,
+      html`<span>checker: label cells over the BEV</span>`]));
     if (kind === "query") parts.push(legendGroup("", [
-      `<span><span class="sw" style="border:2px solid ${rgb(p.query)};background:none"></span> query patch</span>`]));
+      html`<span><span class="sw" style="border:2px solid ${rgb(p.query)};background:none"></span> query patch</span>`]));
   }
-  return parts.join("");
+  return html`${parts}`;
 }
-function buildLegends() {
-  document.querySelectorAll(".legend").forEach(el => { el.innerHTML = legendHtml(el.dataset.items.split(" ")); });
+export function buildLegends() {
+  document.querySelectorAll(".legend").forEach(el => { setHtml(el, legendHtml(el.dataset.items.split(" "))); });
 }

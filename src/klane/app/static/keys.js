@@ -2,7 +2,11 @@
 // cannot drift from what the keys do. A labeller can work a whole frame with the keys, the mouse only placing
 // points. Shortcuts keep working after a click on a checkbox, a button or a closed dropdown (focus there used to
 // swallow every key); only text fields take the keys, and a focused dropdown or slider keeps its arrow keys.
-"use strict";
+import { editor, gotoPos, loadMore, next, prev, saveLabel, selectLane, setMode, setView, syncLaneTools } from "./app.js";
+import { saveCalib, saveCond, saveDescriptions } from "./forms.js";
+import { acceptAll, acceptLane, renumberLane, shiftLaneIds, startFrom } from "./start.js";
+import { S } from "./store.js";
+import { $, html, setHtml, status } from "./util.js";
 
 const TAB_ORDER = ["view", "calib", "cond", "label", "desc", "explain"];
 const digit = e => (/^Digit[0-5]$/.test(e.code) ? +e.code.slice(5) : null);
@@ -53,14 +57,14 @@ function saveShownTab() {
   else status("nothing to save here");
 }
 function keysHelpHtml() {
-  const rows = SHORTCUTS.map(s => `<tr><td><kbd>${escapeHtml(s.keys)}</kbd></td><td>${escapeHtml(s.what)}${s.view ? ' <span class="note">(Label tab)</span>' : ""}</td></tr>`);
-  return `<h3>Keyboard</h3><table>${rows.join("")}</table><p class="note">Mouse, Label tab: click adds a point to the selected lane,
+  const rows = SHORTCUTS.map(s => html`<tr><td><kbd>${s.keys}</kbd></td><td>${s.what}${s.view ? html` <span class="note">(Label tab)</span>` : ""}</td></tr>`);
+  return html`<h3>Keyboard</h3><table>${rows}</table><p class="note">Mouse, Label tab: click adds a point to the selected lane,
     drag moves one of its points, right-click deletes one, wheel zooms, shift-drag pans.</p>`;
 }
 function toggleKeysHelp(show) {
   const el = $("keys-help");
   el.hidden = show === undefined ? !el.hidden : !show;
-  if (!el.hidden) el.innerHTML = keysHelpHtml();
+  if (!el.hidden) setHtml(el, keysHelpHtml());
 }
 // Where a key belongs to the control that has the focus rather than to a shortcut.
 function keyForControl(e) {
@@ -77,7 +81,7 @@ function keyForControl(e) {
   if (tag === "button" || tag === "summary") return e.key === " " || e.key === "Enter";
   return false;
 }
-function bindKeys() {
+export function bindKeys() {
   document.addEventListener("keydown", e => {
     if (e.key === "Escape" && !$("keys-help").hidden) { toggleKeysHelp(false); return; }
     if (keyForControl(e)) return;
