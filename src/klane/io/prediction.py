@@ -209,6 +209,15 @@ _MEMBERS = {"conf": ("<f4", _SHAPE), "cls": ("|u1", _SHAPE), "cls_logits": ("<f4
 _NPY_HEADER_MAX = 10_000  # numpy's own limit on an npy header
 
 
+def _member_dtype_ok(found: np.dtype, expected: np.dtype) -> bool:
+    """The expected dtype, or another plain numpy number of at most 8 bytes (numpy's default float64 or int64, which
+    check_prediction casts when the values fit, or names the cast): never an object, string or structured array,
+    so the array read is at most 8 bytes a value."""
+    if found == expected:
+        return True
+    return found.kind in "fiu" and found.itemsize <= 8 and found.fields is None and not found.hasobject
+
+
 def _read_member(zf: zipfile.ZipFile, info: zipfile.ZipInfo, where: str) -> np.ndarray:
     """One array of a prediction npz, its npy header (dtype, shape) and the member's declared size checked before
     the array is read."""
@@ -220,7 +229,7 @@ def _read_member(zf: zipfile.ZipFile, info: zipfile.ZipInfo, where: str) -> np.n
             raise ValueError(f"{where}: {info.filename}: npy format version {version}, expected 1.0 or 2.0")
         read_header = np.lib.format.read_array_header_1_0 if version == (1, 0) else np.lib.format.read_array_header_2_0
         found_shape, fortran, dtype = read_header(f, max_header_size=_NPY_HEADER_MAX)
-        if tuple(found_shape) != shape or dtype != np.dtype(descr) or fortran:
+        if tuple(found_shape) != shape or not _member_dtype_ok(dtype, np.dtype(descr)) or fortran:
             order = " (Fortran order)" if fortran else ""
             raise ValueError(f"{where}: {key} is {dtype} {tuple(found_shape)}{order} (its npy header), expected "
                              f"{np.dtype(descr)} {shape}")  # fmt: skip
