@@ -4,6 +4,10 @@ Each frame becomes a PointCloud2 in the Ouster driver's layout (organised as the
 the frame has a camera image, a CompressedImage holding the JPEG file byte for byte (or a raw rgb8 Image), both
 stamped and logged at the frame's time string, on the topics the published pre-processor reads. ``klane
 import-bag`` of the result gives the sequence back with byte-identical point clouds and images.
+
+For viewers (Foxglove, RViz): ``/tf_static`` places the camera in the lidar frame and a CameraInfo goes beside each
+image (from calib_seq.txt), and ``lanes="labels"`` or a prediction folder adds a MarkerArray of the frame's lanes
+at each cloud's stamp (klane.bag.lanes).
 """
 
 from __future__ import annotations
@@ -16,15 +20,20 @@ from pathlib import Path
 import numpy as np
 
 from klane import io as kio
-from klane.bag.image import COMPRESSED, RAW, open_image
+from klane.bag.image import COMPRESSED, RAW, jpeg_size, open_image
 from klane.bag.importer import CAMERA_TOPIC, LIDAR_TOPIC
-from klane.bag.writer import CLOUD, FORMATS, BagWriter, default_format
+from klane.bag.lanes import LaneSource, camera_info_topic, camera_pose, lane_colour, lane_heights, quaternion
+from klane.bag.writer import CAMERA_INFO, CLOUD, FORMATS, MARKERS, TF, BagWriter, default_format
 from klane.constants import PCD_FIELDS
 from klane.outputs import StagedSwap, probe_writable, staging_beside
 
 log = logging.getLogger(__name__)
 
 IMAGE_FORMATS = ("compressed", "raw")
+LANES_TOPIC = "/klane/lanes"
+TF_STATIC = "/tf_static"
+LIDAR_FRAME = "os_sensor"
+CAMERA_FRAME = "camera"  # the optical frame (z forward, x right, y down) the images and CameraInfo are in
 
 
 @dataclass(frozen=True)
@@ -35,6 +44,7 @@ class ExportResult:
     fmt: str
     clouds: int
     images: int
+    lanes: int = 0  # LINE_STRIP markers written (all frames)
 
 
 def export_bag(
@@ -46,6 +56,8 @@ def export_bag(
     camera_topic: str | None = CAMERA_TOPIC,
     image_format: str = "compressed",
     progress: bool = False,
+    lanes: str | os.PathLike | None = None,
+    lanes_topic: str = LANES_TOPIC,
 ) -> ExportResult:
     """Write sequence ``seq`` of the tree ``root`` as a bag at ``out`` (a file for ros1, a folder for ROS2).
 
@@ -54,10 +66,13 @@ def export_bag(
         fmt: "ros1", "ros2-sqlite3" or "ros2-mcap" (default: ros1 when ``out`` ends in .bag, else ros2-mcap).
         camera_topic: None leaves the images out.
         image_format: "compressed" (the JPEG files as they are) or "raw" (decoded to sensor_msgs/Image rgb8).
+        lanes: "labels" or a prediction folder (<ts>.npz or <ts>.json polylines): a MarkerArray on
+            ``lanes_topic`` at each cloud's stamp, namespace "labels" or the folder's name. None: no lanes.
 
     Raises:
         FileExistsError: ``out`` exists (never overwritten).
         ValueError: unknown sequence or format, a sequence without point clouds, an unreadable frame file.
+        InputError: ``lanes`` neither "labels" nor a folder, or frames without a prediction file there.
     """
     out = Path(out)
     fmt = fmt or default_format(out)
@@ -70,6 +85,10 @@ def export_bag(
     frames = [f for f in index.frames if f.seq == seq and f.has("pc")]
     if not frames:
         raise ValueError(f"{index.sequence_dir(seq)}: no point clouds to export")
+    source = None if lanes is None else LaneSource(lanes)
+    if source is not None:
+        source.check(frames)
+    calib = index.calibration(seq)
     swap = StagedSwap(out.parent, staging_beside(out, "export-bag"), "klane export-bag")
     swap.recover()  # a killed export's partial bag
     if os.path.lexists(out):
@@ -79,9 +98,10 @@ def export_bag(
     probe_writable(out.parent, "OUT", out)
     with swap:  # an error while writing removes the partial bag
         staged = swap.start((out.name,))
-        images = _write_bag(staged / out.name, fmt, frames, lidar_topic, camera_topic, image_format, progress)
+        images, markers = _write_bag(staged / out.name, fmt, frames, lidar_topic, camera_topic, image_format,
+                                     progress, source, lanes_topic, calib)  # fmt: skip
         swap.finish(replace=False)
-    return ExportResult(out, fmt, len(frames), images)
+    return ExportResult(out, fmt, len(frames), images, markers)
 
 
 def _pick_sequence(index: kio.DatasetIndex, seq: str | int | None) -> str:
@@ -98,21 +118,57 @@ def _pick_sequence(index: kio.DatasetIndex, seq: str | int | None) -> str:
     return name
 
 
-def _write_bag(path: Path, fmt: str, frames, lidar_topic, camera_topic, image_format: str, progress: bool) -> int:
+def _write_bag(path: Path, fmt: str, frames, lidar_topic, camera_topic, image_format: str, progress: bool,
+               source: LaneSource | None, lanes_topic: str, calib) -> tuple[int, int]:  # fmt: skip
     from tqdm import tqdm
 
-    images = 0
+    images = markers = 0
+    info_topic = camera_info_topic(camera_topic) if camera_topic is not None and calib is not None else None
     with BagWriter(path, fmt) as bag:
         bag.topic(lidar_topic, CLOUD)
         if camera_topic is not None:
             bag.topic(camera_topic, COMPRESSED if image_format == "compressed" else RAW)
+        if info_topic is not None:
+            bag.topic(info_topic, CAMERA_INFO)
+        if source is not None:
+            bag.topic(lanes_topic, MARKERS)
+        if calib is not None:
+            bag.topic(TF_STATIC, TF, latched=True)
+            rotation, translation = camera_pose(calib)
+            first = min(_stamp(f.ts) for f in frames)
+            bag.write(TF_STATIC, first, bag.transforms(first, [(LIDAR_FRAME, CAMERA_FRAME, translation,
+                                                                   quaternion(rotation))]))  # fmt: skip
         for frame in tqdm(frames, desc="klane export-bag", unit="frame", disable=None if progress else True):
-            stamp = int(frame.ts[:6]) * 1_000_000_000 + int(frame.ts[6:])
+            stamp = _stamp(frame.ts)
             if camera_topic is not None and frame.has("frontal_img"):
-                bag.write(camera_topic, stamp, _image_message(bag, stamp, frame.paths["frontal_img"], image_format))
+                msg, size = _image_message(bag, stamp, frame.paths["frontal_img"], image_format)
+                bag.write(camera_topic, stamp, msg)
+                if info_topic is not None:
+                    bag.write(info_topic, stamp, bag.camera_info(stamp, calib.fx, calib.fy, calib.px, calib.py,
+                                                                 *size, frame_id=CAMERA_FRAME))  # fmt: skip
                 images += 1
-            bag.write(lidar_topic, stamp, _cloud_message(bag, stamp, frame.paths["pc"]))
-    return images
+            msg, points = _cloud_message(bag, stamp, frame.paths["pc"])
+            bag.write(lidar_topic, stamp, msg)
+            if source is not None:
+                strips = _lane_strips(source.lanes(frame) or [], points)
+                bag.write(lanes_topic, stamp, bag.lane_markers(stamp, source.name, strips, LIDAR_FRAME))
+                markers += len(strips)
+    return images, markers
+
+
+def _stamp(ts: str) -> int:
+    return int(ts[:6]) * 1_000_000_000 + int(ts[6:])
+
+
+def _lane_strips(lanes, points: np.ndarray) -> list[tuple[int, np.ndarray, tuple]]:
+    """(lane id, (N, 3) points with the road's height under them, colour) per lane."""
+    xyz = np.stack([points["x"], points["y"], points["z"]], axis=1).astype(np.float64)
+    strips = []
+    for lane in lanes:
+        xy = np.asarray(lane.points, dtype=np.float64).reshape(-1, 2)
+        z = lane_heights(xyz, xy)
+        strips.append((lane.id, np.column_stack([xy, z]), lane_colour(lane.id)))
+    return strips
 
 
 def _cloud_message(bag: BagWriter, stamp: int, path: Path):
@@ -122,13 +178,14 @@ def _cloud_message(bag: BagWriter, stamp: int, path: Path):
     if missing:
         raise ValueError(f"{path}: missing field(s) {', '.join(missing)}; expected {' '.join(PCD_FIELDS)}")
     width, height = (header.width, header.height) if header.width * header.height == len(points) else (len(points), 1)
-    return bag.ouster_cloud(stamp, points, width, height)
+    return bag.ouster_cloud(stamp, points, width, height), points
 
 
 def _image_message(bag: BagWriter, stamp: int, path: Path, image_format: str):
+    """The image message and the picture's (width, height)."""
     data = path.read_bytes()
     if image_format == "compressed":
-        return bag.compressed_image(stamp, data)
+        return bag.compressed_image(stamp, data), jpeg_size(data, str(path))
     with open_image(data, str(path)) as img:
         rgb = np.asarray(img.convert("RGB"))
-    return bag.raw_image(stamp, rgb, "rgb8")
+    return bag.raw_image(stamp, rgb, "rgb8"), (rgb.shape[1], rgb.shape[0])

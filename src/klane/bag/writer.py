@@ -1,4 +1,5 @@
-"""Write ROS1 and ROS2 bags (sqlite3 or mcap) with rosbags: PointCloud2, CompressedImage and Image messages.
+"""Write ROS1 and ROS2 bags (sqlite3 or mcap) with rosbags: PointCloud2, CompressedImage and Image messages, and
+for viewers MarkerArray lanes, CameraInfo and /tf_static.
 
 ``BagWriter`` is what ``klane export-bag`` writes with, and what the tests build their bags with.
 """
@@ -13,13 +14,17 @@ import numpy as np
 from rosbags.rosbag1 import Writer as Ros1Writer
 from rosbags.rosbag2 import StoragePlugin
 from rosbags.rosbag2 import Writer as Ros2Writer
-from rosbags.typesys import Stores, get_typestore
+from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
 from klane.bag.cloud import OUSTER_POINT_STEP, ouster_cloud_data
 from klane.bag.image import COMPRESSED, RAW
 
 FORMATS = ("ros1", "ros2-sqlite3", "ros2-mcap")
 CLOUD = "sensor_msgs/msg/PointCloud2"
+MARKERS = "visualization_msgs/msg/MarkerArray"
+CAMERA_INFO = "sensor_msgs/msg/CameraInfo"
+TF = "tf2_msgs/msg/TFMessage"
+LANE_WIDTH_M = 0.15  # a LINE_STRIP's width (scale.x)
 
 
 def default_format(path: str | os.PathLike) -> str:
@@ -40,6 +45,8 @@ class BagWriter:
         self.path = Path(path)
         self.fmt = fmt
         self.typestore = get_typestore(Stores.ROS1_NOETIC if fmt == "ros1" else Stores.ROS2_HUMBLE)
+        if TF not in self.typestore.types:  # the ROS1 store lacks tf2_msgs
+            self.typestore.register(get_types_from_msg("geometry_msgs/TransformStamped[] transforms", TF))
         self.types = self.typestore.types
         if fmt == "ros1":
             self._writer = Ros1Writer(self.path)
@@ -55,8 +62,9 @@ class BagWriter:
     def __exit__(self, *exc) -> None:
         self._writer.close()
 
-    def topic(self, name: str, msgtype: str) -> None:
-        self._connections[name] = self._writer.add_connection(name, msgtype, typestore=self.typestore)
+    def topic(self, name: str, msgtype: str, latched: bool = False) -> None:
+        extra = {"latching": 1} if latched and self.fmt == "ros1" else {}
+        self._connections[name] = self._writer.add_connection(name, msgtype, typestore=self.typestore, **extra)
 
     def write(self, topic: str, log_ns: int, msg) -> None:
         connection = self._connections[topic]
@@ -131,3 +139,82 @@ class BagWriter:
             step=pixels[0].nbytes,
             data=np.frombuffer(pixels.astype(pixels.dtype.newbyteorder("<")).tobytes(), dtype=np.uint8),
         )
+
+    # ---------------------------------------------------------------------------------------------- viewers
+    def _marker(self, stamp_ns: int, frame_id: str, ns: str, marker_id: int, kind: int, action: int,
+                points: np.ndarray, rgb: tuple[float, float, float]):  # fmt: skip
+        t = self.types
+        mtype = t["visualization_msgs/msg/Marker"]
+        point, colour = t["geometry_msgs/msg/Point"], t["std_msgs/msg/ColorRGBA"]
+        fields = {
+            "header": self.header(stamp_ns, frame_id),
+            "ns": ns,
+            "id": marker_id,
+            "type": kind,
+            "action": action,
+            "pose": t["geometry_msgs/msg/Pose"](
+                position=point(x=0.0, y=0.0, z=0.0),
+                orientation=t["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=0.0, w=1.0),
+            ),
+            "scale": t["geometry_msgs/msg/Vector3"](x=LANE_WIDTH_M, y=0.0, z=0.0),
+            "color": colour(r=float(rgb[0]), g=float(rgb[1]), b=float(rgb[2]), a=1.0),
+            "lifetime": t["builtin_interfaces/msg/Duration"](sec=0, nanosec=0),
+            "frame_locked": False,
+            "points": [point(x=float(x), y=float(y), z=float(z)) for x, y, z in points],
+            "colors": [],
+            "text": "",
+            "mesh_resource": "",
+            "mesh_use_embedded_materials": False,
+        }
+        if self.fmt != "ros1":  # humble's Marker adds textures and embedded meshes
+            fields.update(
+                texture_resource="",
+                texture=t["sensor_msgs/msg/CompressedImage"](
+                    header=self.header(0, ""), format="", data=np.empty(0, np.uint8)
+                ),
+                uv_coordinates=[],
+                mesh_file=t["visualization_msgs/msg/MeshFile"](filename="", data=np.empty(0, np.uint8)),
+            )
+        return mtype(**fields)
+
+    def lane_markers(self, stamp_ns: int, ns: str, lanes: list[tuple[int, np.ndarray, tuple]], frame_id: str):
+        """A MarkerArray: DELETEALL (no stale lanes from the last frame), then one LINE_STRIP per lane.
+
+        ``lanes``: [(lane id, (N, 3) points in metres, (r, g, b) in 0..1)]; marker ids count from 0 in order.
+        """
+        mtype = self.types["visualization_msgs/msg/Marker"]
+        markers = [self._marker(stamp_ns, frame_id, ns, 0, mtype.LINE_STRIP, mtype.DELETEALL, np.empty((0, 3)),
+                                (0.0, 0.0, 0.0))]  # fmt: skip
+        for i, (_, points, rgb) in enumerate(lanes):
+            markers.append(self._marker(stamp_ns, frame_id, ns, i, mtype.LINE_STRIP, mtype.ADD, points, rgb))
+        return self.types[MARKERS](markers=markers)
+
+    def camera_info(self, stamp_ns: int, fx: float, fy: float, px: float, py: float, width: int, height: int,
+                    frame_id: str = "camera"):  # fmt: skip
+        """A pinhole CameraInfo without distortion (plumb_bob, zeros)."""
+        k = np.array([fx, 0, px, 0, fy, py, 0, 0, 1], dtype=np.float64)
+        r = np.eye(3).ravel()
+        p = np.array([fx, 0, px, 0, 0, fy, py, 0, 0, 0, 1, 0], dtype=np.float64)
+        d = np.zeros(5)
+        names = ("D", "K", "R", "P") if self.fmt == "ros1" else ("d", "k", "r", "p")
+        roi = self.types["sensor_msgs/msg/RegionOfInterest"](x_offset=0, y_offset=0, height=0, width=0,
+                                                              do_rectify=False)  # fmt: skip
+        return self.types[CAMERA_INFO](
+            header=self.header(stamp_ns, frame_id), height=int(height), width=int(width),
+            distortion_model="plumb_bob", **dict(zip(names, (d, k, r, p))), binning_x=0, binning_y=0, roi=roi,
+        )  # fmt: skip
+
+    def transforms(self, stamp_ns: int, frames: list[tuple[str, str, np.ndarray, tuple]]):
+        """A TFMessage: [(parent, child, translation (3,), quaternion (x, y, z, w))]."""
+        t = self.types
+        out = []
+        for parent, child, trans, quat in frames:
+            out.append(t["geometry_msgs/msg/TransformStamped"](
+                header=self.header(stamp_ns, parent),
+                child_frame_id=child,
+                transform=t["geometry_msgs/msg/Transform"](
+                    translation=t["geometry_msgs/msg/Vector3"](x=float(trans[0]), y=float(trans[1]), z=float(trans[2])),
+                    rotation=t["geometry_msgs/msg/Quaternion"](x=quat[0], y=quat[1], z=quat[2], w=quat[3]),
+                ),
+            ))  # fmt: skip
+        return t[TF](transforms=out)

@@ -9,12 +9,15 @@ HELP = "write one sequence of a K-Lane (or K-Lane-Sim) tree as a ROS1 .bag or a 
 DESCRIPTION = (
     "Write the point clouds (PointCloud2, Ouster layout) and camera JPEGs (CompressedImage) of one sequence as a "
     "bag, stamped by the frames' time strings, on the topics klane import-bag and the published pre-processor "
-    "read; for replaying synthetic drives in ROS tools. OUT is never overwritten."
+    "read; for replaying synthetic drives in ROS tools. With calib_seq.txt, /tf_static places the camera in the "
+    "lidar frame and a CameraInfo goes beside each image; --lanes adds each frame's lanes as a MarkerArray for "
+    "RViz or Foxglove. OUT is never overwritten."
 )
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     from klane.bag import CAMERA_TOPIC, FORMATS, LIDAR_TOPIC
+    from klane.bag.exporter import LANES_TOPIC
 
     parser.add_argument("root", metavar="ROOT", help="K-Lane tree")
     parser.add_argument("out", metavar="OUT", help="bag to create: a .bag file (ros1) or a folder (ROS2)")
@@ -27,6 +30,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--image-format", choices=("compressed", "raw"), default="compressed", help="CompressedImage or raw Image"
     )
+    parser.add_argument("--lanes", metavar="labels|PRED_DIR",
+                        help="add each frame's lanes (LINE_STRIP markers coloured by lane id): 'labels', or a "
+                             "prediction folder of <ts>.npz or <ts>.json (klane infer --pred-dir / --lanes-dir)")
+    parser.add_argument("--lanes-topic", default=LANES_TOPIC, help=f"MarkerArray topic (default {LANES_TOPIC})")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -45,6 +52,9 @@ def run(args: argparse.Namespace) -> int:
         camera_topic=None if args.no_camera else args.camera_topic,
         image_format=args.image_format,
         progress=True,
+        lanes=args.lanes,
+        lanes_topic=args.lanes_topic,
     )
-    print(f"wrote {result.clouds} clouds and {result.images} images to {result.path} ({result.fmt})")
+    with_lanes = f", {result.lanes} lanes on {args.lanes_topic}" if args.lanes else ""
+    print(f"wrote {result.clouds} clouds{with_lanes} and {result.images} images to {result.path} ({result.fmt})")
     return 0

@@ -10,6 +10,7 @@ left), ordered along the lane, and a score in [0, 1] (None where the source has 
   conf > 0.5); the score is the mean conf over that id's lane cells.
 - ``prediction_runs(prediction)``: what ``klane infer`` writes: one lane per connected run of a lane id
   (``klane.geometry.labels.grid_run_cells``), ordered along the lane, score = mean conf over the run's cells.
+  ``label_runs(label)``: the same rule over a label (what ``klane export-bag --lanes labels`` draws).
 
 The polyline file form, one frame: ``{"lanes": [{"id": k, "points": [[x, y], ...], "score": s}, ...]}`` ("score"
 optional, "id" 0..5). Several frames in one file: ``{"frames": {"<ts>": {"lanes": [...]}, ...}}`` (other keys,
@@ -38,6 +39,7 @@ __all__ = [
     "Lane",
     "frame_name",
     "label_lanes",
+    "label_runs",
     "lanes_from_json",
     "lanes_to_json",
     "prediction_lanes",
@@ -93,13 +95,23 @@ def prediction_runs(prediction: dict) -> list[Lane]:
     cells, split at a skipped grid row), its points one per grid row (the centre of the run's cells there) ordered
     along the lane (x ascending), scored with the mean conf over the run's cells."""
     conf, ids = _conf_and_ids(prediction)
+    return _runs(ids, conf)
+
+
+def label_runs(label) -> list[Lane]:
+    """The lanes of a (144, 150) label or (144, 144) id grid by ``prediction_runs``' rule: one per connected run of
+    a lane id, ordered along the lane (no score)."""
+    return _runs(label, None)
+
+
+def _runs(ids, conf) -> list[Lane]:
     lanes = []
     for k, rows, cols in grid_run_cells(ids):
         uniq, inverse = np.unique(rows, return_inverse=True)
         mean_col = np.bincount(inverse, weights=cols) / np.bincount(inverse)
         x, y = cell_center_xy(uniq[::-1], mean_col[::-1])
         xy = np.stack([np.atleast_1d(x), np.atleast_1d(y)], axis=1)
-        lanes.append(Lane(k, xy, float(conf[rows, cols].mean())))
+        lanes.append(Lane(k, xy, None if conf is None else float(conf[rows, cols].mean())))
     return lanes
 
 
