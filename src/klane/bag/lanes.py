@@ -3,8 +3,8 @@
 - ``LaneSource``: the lanes of each frame, from the tree's labels (``klane.io.lanes.label_runs``) or from a
   prediction folder (``<ts>.npz`` -> ``prediction_runs``, or ``<ts>.json`` polylines as ``klane infer`` writes
   them), named for the marker namespace ("labels" or the folder's name).
-- ``lane_heights(cloud_xyz, xy)``: the road's height under each lane point, a local fit of the cloud's road points,
-  falling back to klane.constants.ROAD_Z_M where the cloud has none there.
+- ``lane_heights(cloud_xyz, xy)``: the road's height under each lane point, a local fit of the cloud's road points
+  (interpolated along the lane where the cloud has none), klane.constants.ROAD_Z_M for a lane with none at all.
 - ``camera_pose(calib)``: the camera's optical frame (z forward, x right, y down, as CameraInfo means it) in the
   lidar frame, as a rotation and translation, and ``quaternion(R)`` for the transform message.
 - ``camera_info_topic(image_topic)``: where CameraInfo goes beside an image topic (image_transport's rule).
@@ -28,8 +28,9 @@ from klane.io.prediction import read_prediction
 
 LABELS = "labels"
 ROAD_BAND_M = 0.4  # road points: within this of ROAD_Z_M (the sensor's nominal road)
-FIT_CELL_M = 1.0  # the local fit averages road points in the 3 x 3 cells of this size around a lane point
-MIN_ROAD_POINTS = 3
+FIT_CELL_M = 1.0  # the local fit: the road points in the 3 x 3 cells of this size around a lane point
+PLANE_TOLERANCE_M = 0.08  # road points: within this of a robust plane through the band (not a car's low edge)
+MIN_ROAD_POINTS = 10  # fewer in the 3 x 3 m around a point: no fit there (a kerb, a stray return)
 # klane's camera frame keeps the lidar's axes (x forward, y left, z up); the optical frame a CameraInfo refers to
 # has z forward, x right, y down. Columns: the optical axes in klane's camera frame.
 OPTICAL_IN_CAMERA = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
@@ -87,9 +88,14 @@ class LaneSource:
 
 
 def lane_heights(cloud_xyz: np.ndarray, xy: np.ndarray) -> np.ndarray:
-    """z (metres, lidar frame) of the road under each (x, y) of ``xy`` (N, 2): the mean height of the cloud's road
-    points (within ROAD_BAND_M of ROAD_Z_M) in the 3 x 3 FIT_CELL_M cells around the point; ROAD_Z_M where fewer
-    than MIN_ROAD_POINTS are there."""
+    """z (metres, lidar frame) of the road under each (x, y) of one lane's ``xy`` (N, 2), ordered along the lane.
+
+    Road points: within ROAD_BAND_M of ROAD_Z_M and within PLANE_TOLERANCE_M of a plane fitted robustly through
+    those around the lane (which leaves out the low edges of cars and kerbs). Where the cloud has at least
+    MIN_ROAD_POINTS of them in the 3 x 3
+    FIT_CELL_M cells around a point, their median height; between such points (the lidar's blind zone near the car,
+    the gaps between far scan rings) interpolated along the lane; ROAD_Z_M for a lane with no road points at all.
+    """
     xy = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
     z = np.full(len(xy), C.ROAD_Z_M)
     pts = np.asarray(cloud_xyz, dtype=np.float64).reshape(-1, 3)
@@ -98,23 +104,40 @@ def lane_heights(cloud_xyz: np.ndarray, xy: np.ndarray) -> np.ndarray:
     lo = xy.min(axis=0) - 2 * FIT_CELL_M
     hi = xy.max(axis=0) + 2 * FIT_CELL_M
     keep = (np.abs(pts[:, 2] - C.ROAD_Z_M) <= ROAD_BAND_M) & np.all((pts[:, :2] >= lo) & (pts[:, :2] <= hi), axis=1)
-    pts = pts[keep]
+    pts = _near_road_plane(pts[keep])
     if len(pts) == 0:
         return z
     shape = np.floor((hi - lo) / FIT_CELL_M).astype(np.int64) + 1
     cell = np.floor((pts[:, :2] - lo) / FIT_CELL_M).astype(np.int64)
     flat = cell[:, 0] * shape[1] + cell[:, 1]
-    count = np.bincount(flat, minlength=shape[0] * shape[1]).reshape(shape).astype(np.float64)
-    total = np.bincount(flat, weights=pts[:, 2], minlength=shape[0] * shape[1]).reshape(shape)
-    # 3 x 3 neighbourhood sums (cells of the lane's own points are at least one cell from the edges)
-    pad_n, pad_t = np.pad(count, 1), np.pad(total, 1)
-    n3 = sum(pad_n[1 + i : 1 + i + shape[0], 1 + j : 1 + j + shape[1]] for i in (-1, 0, 1) for j in (-1, 0, 1))
-    t3 = sum(pad_t[1 + i : 1 + i + shape[0], 1 + j : 1 + j + shape[1]] for i in (-1, 0, 1) for j in (-1, 0, 1))
-    at = np.floor((xy - lo) / FIT_CELL_M).astype(np.int64)
-    n, t = n3[at[:, 0], at[:, 1]], t3[at[:, 0], at[:, 1]]
-    ok = n >= MIN_ROAD_POINTS
-    z[ok] = t[ok] / n[ok]
-    return z
+    order = np.argsort(flat, kind="stable")
+    flat, heights = flat[order], pts[order, 2]
+    at = np.floor((xy - lo) / FIT_CELL_M).astype(np.int64)  # at least one cell from the edges
+    fit = np.full(len(xy), np.nan)
+    for i, (r, c) in enumerate(at):
+        # the 3 x 3 cells around the point: three runs of consecutive cell numbers, one per cell row
+        starts = (r + np.arange(-1, 2)) * shape[1] + c - 1
+        lo_i, hi_i = np.searchsorted(flat, starts), np.searchsorted(flat, starts + 3)
+        near = np.concatenate([heights[a:b] for a, b in zip(lo_i, hi_i)])
+        if len(near) >= MIN_ROAD_POINTS:
+            fit[i] = np.median(near)
+    ok = np.isfinite(fit)
+    if not ok.any():
+        return z
+    index = np.arange(len(xy))
+    return np.interp(index, index[ok], fit[ok])  # np.interp holds the end values past the last fit
+
+
+def _near_road_plane(pts: np.ndarray) -> np.ndarray:
+    """The points within PLANE_TOLERANCE_M of z = a + b x + c y fitted to them, refitted on the inliers."""
+    keep = np.ones(len(pts), bool)
+    for tolerance in (2 * PLANE_TOLERANCE_M, PLANE_TOLERANCE_M, PLANE_TOLERANCE_M):
+        if keep.sum() < MIN_ROAD_POINTS:
+            return pts[keep]
+        design = np.column_stack([np.ones(len(pts)), pts[:, 0], pts[:, 1]])
+        coef, *_ = np.linalg.lstsq(design[keep], pts[keep, 2], rcond=None)
+        keep = np.abs(design @ coef - pts[:, 2]) <= tolerance
+    return pts[keep]
 
 
 def camera_pose(calib: Calibration) -> tuple[np.ndarray, np.ndarray]:
