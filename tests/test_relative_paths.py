@@ -52,6 +52,7 @@ def test_synth_into_the_current_folder(fresh):
 def test_export_and_import_bag_then_append(fresh):
     assert main(["synth", "KLane", "--frames", "2", "--preset", "small", "--seed", "1"]) == 0
     assert main(["export-bag", "KLane", "drive.bag"]) == 0
+    assert main(["export-bag", "KLane", "lanes", "--lanes", "labels"]) == 0 and (fresh / "lanes").is_dir()
     assert main(["import-bag", "drive.bag", "own", "--conditions", "urban,daylight"]) == 0
     _complete("own")
     assert main(["check", "own"]) == 0
