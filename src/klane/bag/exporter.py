@@ -20,17 +20,21 @@ from pathlib import Path
 import numpy as np
 
 from klane import io as kio
+from klane.bag.foxglove import FOXGLOVE, require_foxglove, write_foxglove
 from klane.bag.image import COMPRESSED, RAW, jpeg_size, open_image
 from klane.bag.importer import CAMERA_TOPIC, LIDAR_TOPIC
 from klane.bag.lanes import LaneSource, camera_info_topic, camera_pose, lane_colour, lane_heights, quaternion
 from klane.bag.writer import CAMERA_INFO, CLOUD, FORMATS, MARKERS, TF, BagWriter, default_format
 from klane.constants import PCD_FIELDS
+from klane.errors import InputError
 from klane.outputs import StagedSwap, probe_writable, staging_beside
 
 log = logging.getLogger(__name__)
 
 IMAGE_FORMATS = ("compressed", "raw")
 LANES_TOPIC = "/klane/lanes"
+EXPORT_FORMATS = (*FORMATS, FOXGLOVE)  # foxglove: a native Foxglove MCAP file (the foxglove extra)
+FOXGLOVE_COMPRESS = True  # zstd chunks; the tests turn it off to read the file without zstandard
 TF_STATIC = "/tf_static"
 LIDAR_FRAME = "os_sensor"
 CAMERA_FRAME = "camera"  # the optical frame (z forward, x right, y down) the images and CameraInfo are in
@@ -63,7 +67,8 @@ def export_bag(
 
     Args:
         seq: "seq_N" or N; may be left out when the tree has one sequence.
-        fmt: "ros1", "ros2-sqlite3" or "ros2-mcap" (default: ros1 when ``out`` ends in .bag, else ros2-mcap).
+        fmt: "ros1", "ros2-sqlite3" or "ros2-mcap" (default: ros1 when ``out`` ends in .bag, else ros2-mcap), or
+            "foxglove": one native Foxglove .mcap file (needs ``pip install 'klane[foxglove]'``).
         camera_topic: None leaves the images out.
         image_format: "compressed" (the JPEG files as they are) or "raw" (decoded to sensor_msgs/Image rgb8).
         lanes: "labels" or a prediction folder (<ts>.npz or <ts>.json polylines): a MarkerArray on
@@ -76,10 +81,17 @@ def export_bag(
     """
     out = Path(out)
     fmt = fmt or default_format(out)
-    if fmt not in FORMATS:
-        raise ValueError(f"--format {fmt!r}; choose from {', '.join(FORMATS)}")
+    if fmt not in EXPORT_FORMATS:
+        raise ValueError(f"--format {fmt!r}; choose from {', '.join(EXPORT_FORMATS)}")
     if image_format not in IMAGE_FORMATS:
         raise ValueError(f"--image-format {image_format!r}; choose from {', '.join(IMAGE_FORMATS)}")
+    if fmt == FOXGLOVE:
+        try:
+            require_foxglove()
+        except ImportError as exc:
+            raise InputError(str(exc)) from None
+        if image_format != "compressed":
+            raise InputError("--format foxglove writes the camera JPEGs as they are; leave out --image-format raw")
     index = kio.DatasetIndex(root, strict=False)
     seq = _pick_sequence(index, seq)
     frames = [f for f in index.frames if f.seq == seq and f.has("pc")]
@@ -98,8 +110,12 @@ def export_bag(
     probe_writable(out.parent, "OUT", out)
     with swap:  # an error while writing removes the partial bag
         staged = swap.start((out.name,))
-        images, markers = _write_bag(staged / out.name, fmt, frames, lidar_topic, camera_topic, image_format,
-                                     progress, source, lanes_topic, calib)  # fmt: skip
+        if fmt == FOXGLOVE:
+            images, markers = _write_foxglove(staged / out.name, frames, lidar_topic, camera_topic, progress, source,
+                                              lanes_topic, calib)  # fmt: skip
+        else:
+            images, markers = _write_bag(staged / out.name, fmt, frames, lidar_topic, camera_topic, image_format,
+                                         progress, source, lanes_topic, calib)  # fmt: skip
         swap.finish(replace=False)
     return ExportResult(out, fmt, len(frames), images, markers)
 
@@ -156,6 +172,18 @@ def _write_bag(path: Path, fmt: str, frames, lidar_topic, camera_topic, image_fo
     return images, markers
 
 
+def _write_foxglove(path: Path, frames, lidar_topic, camera_topic, progress: bool, source: LaneSource | None,
+                    lanes_topic: str, calib) -> tuple[int, int]:  # fmt: skip
+    def strips_of(frame, points):
+        return None if source is None else _lane_strips(source.lanes(frame) or [], points)
+
+    info_topic = camera_info_topic(camera_topic) if camera_topic is not None and calib is not None else None
+    return write_foxglove(path, frames, lambda f: _stamp(f.ts), lambda f: _read_points(f.paths["pc"])[0], strips_of,
+                          lidar_topic, camera_topic, info_topic, lanes_topic, calib,
+                          None if calib is None else camera_pose(calib), LIDAR_FRAME, CAMERA_FRAME, progress,
+                          compress=FOXGLOVE_COMPRESS)  # fmt: skip
+
+
 def _stamp(ts: str) -> int:
     return int(ts[:6]) * 1_000_000_000 + int(ts[6:])
 
@@ -172,13 +200,18 @@ def _lane_strips(lanes, points: np.ndarray) -> list[tuple[int, np.ndarray, tuple
 
 
 def _cloud_message(bag: BagWriter, stamp: int, path: Path):
+    points, width, height = _read_points(path)
+    return bag.ouster_cloud(stamp, points, width, height), points
+
+
+def _read_points(path: Path):
     header = kio.read_pcd_header(path)
     points = kio.read_pcd(path)
     missing = [name for name in PCD_FIELDS if name not in points.dtype.names]
     if missing:
         raise ValueError(f"{path}: missing field(s) {', '.join(missing)}; expected {' '.join(PCD_FIELDS)}")
     width, height = (header.width, header.height) if header.width * header.height == len(points) else (len(points), 1)
-    return bag.ouster_cloud(stamp, points, width, height), points
+    return points, width, height
 
 
 def _image_message(bag: BagWriter, stamp: int, path: Path, image_format: str):

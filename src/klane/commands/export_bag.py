@@ -16,13 +16,15 @@ DESCRIPTION = (
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from klane.bag import CAMERA_TOPIC, FORMATS, LIDAR_TOPIC
-    from klane.bag.exporter import LANES_TOPIC
+    from klane.bag import CAMERA_TOPIC, LIDAR_TOPIC
+    from klane.bag.exporter import EXPORT_FORMATS, LANES_TOPIC
 
     parser.add_argument("root", metavar="ROOT", help="K-Lane tree")
     parser.add_argument("out", metavar="OUT", help="bag to create: a .bag file (ros1) or a folder (ROS2)")
     parser.add_argument("--seq", help="sequence (N or seq_N); needed when the tree has several")
-    parser.add_argument("--format", choices=FORMATS, help="default: ros1 for OUT ending in .bag, else ros2-mcap")
+    parser.add_argument("--format", choices=EXPORT_FORMATS,
+                        help="default: ros1 for OUT ending in .bag, else ros2-mcap; foxglove: one native Foxglove "
+                             ".mcap file (PointCloud, SceneUpdate lanes, camera; pip install 'klane[foxglove]')")
     parser.add_argument("--lidar-topic", default=LIDAR_TOPIC, help=f"default {LIDAR_TOPIC}")
     camera = parser.add_mutually_exclusive_group()
     camera.add_argument("--camera-topic", default=CAMERA_TOPIC, help=f"default {CAMERA_TOPIC}")
