@@ -24,6 +24,7 @@ from klane.bag.foxglove import FOXGLOVE, require_foxglove, write_foxglove
 from klane.bag.image import COMPRESSED, RAW, jpeg_size, open_image
 from klane.bag.importer import CAMERA_TOPIC, LIDAR_TOPIC
 from klane.bag.lanes import LaneSource, camera_info_topic, camera_pose, lane_colour, lane_heights, quaternion
+from klane.bag.rerun import RERUN, require_rerun, write_rerun
 from klane.bag.writer import CAMERA_INFO, CLOUD, FORMATS, MARKERS, TF, BagWriter, default_format
 from klane.constants import PCD_FIELDS
 from klane.errors import InputError
@@ -33,7 +34,7 @@ log = logging.getLogger(__name__)
 
 IMAGE_FORMATS = ("compressed", "raw")
 LANES_TOPIC = "/klane/lanes"
-EXPORT_FORMATS = (*FORMATS, FOXGLOVE)  # foxglove: a native Foxglove MCAP file (the foxglove extra)
+EXPORT_FORMATS = (*FORMATS, FOXGLOVE, RERUN)  # native viewer files: the foxglove and rerun extras
 FOXGLOVE_COMPRESS = True  # zstd chunks; the tests turn it off to read the file without zstandard
 TF_STATIC = "/tf_static"
 LIDAR_FRAME = "os_sensor"
@@ -68,7 +69,8 @@ def export_bag(
     Args:
         seq: "seq_N" or N; may be left out when the tree has one sequence.
         fmt: "ros1", "ros2-sqlite3" or "ros2-mcap" (default: ros1 when ``out`` ends in .bag, else ros2-mcap), or
-            "foxglove": one native Foxglove .mcap file (needs ``pip install 'klane[foxglove]'``).
+            "foxglove": one native Foxglove .mcap file (needs ``pip install 'klane[foxglove]'``), "rerun": a
+            rerun .rrd recording (``pip install 'klane[rerun]'``).
         camera_topic: None leaves the images out.
         image_format: "compressed" (the JPEG files as they are) or "raw" (decoded to sensor_msgs/Image rgb8).
         lanes: "labels" or a prediction folder (<ts>.npz or <ts>.json polylines): a MarkerArray on
@@ -90,8 +92,13 @@ def export_bag(
             require_foxglove()
         except ImportError as exc:
             raise InputError(str(exc)) from None
-        if image_format != "compressed":
-            raise InputError("--format foxglove writes the camera JPEGs as they are; leave out --image-format raw")
+    if fmt == RERUN:
+        try:
+            require_rerun()
+        except ImportError as exc:
+            raise InputError(str(exc)) from None
+    if fmt in (FOXGLOVE, RERUN) and image_format != "compressed":
+        raise InputError(f"--format {fmt} writes the camera JPEGs as they are; leave out --image-format raw")
     index = kio.DatasetIndex(root, strict=False)
     seq = _pick_sequence(index, seq)
     frames = [f for f in index.frames if f.seq == seq and f.has("pc")]
@@ -110,7 +117,10 @@ def export_bag(
     probe_writable(out.parent, "OUT", out)
     with swap:  # an error while writing removes the partial bag
         staged = swap.start((out.name,))
-        if fmt == FOXGLOVE:
+        if fmt == RERUN:
+            images, markers = _write_rerun(staged / out.name, frames, camera_topic is not None, progress, source,
+                                           calib)  # fmt: skip
+        elif fmt == FOXGLOVE:
             images, markers = _write_foxglove(staged / out.name, frames, lidar_topic, camera_topic, progress, source,
                                               lanes_topic, calib)  # fmt: skip
         else:
@@ -182,6 +192,15 @@ def _write_foxglove(path: Path, frames, lidar_topic, camera_topic, progress: boo
                           lidar_topic, camera_topic, info_topic, lanes_topic, calib,
                           None if calib is None else camera_pose(calib), LIDAR_FRAME, CAMERA_FRAME, progress,
                           compress=FOXGLOVE_COMPRESS)  # fmt: skip
+
+
+def _write_rerun(path: Path, frames, camera: bool, progress: bool, source: LaneSource | None,
+                 calib) -> tuple[int, int]:  # fmt: skip
+    def strips_of(frame, points):
+        return None if source is None else _lane_strips(source.lanes(frame) or [], points)
+
+    return write_rerun(path, frames, lambda f: _stamp(f.ts), lambda f: _read_points(f.paths["pc"])[0], strips_of,
+                       camera, calib, None if calib is None else camera_pose(calib), progress)  # fmt: skip
 
 
 def _stamp(ts: str) -> int:

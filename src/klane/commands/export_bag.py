@@ -24,7 +24,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seq", help="sequence (N or seq_N); needed when the tree has several")
     parser.add_argument("--format", choices=EXPORT_FORMATS,
                         help="default: ros1 for OUT ending in .bag, else ros2-mcap; foxglove: one native Foxglove "
-                             ".mcap file (PointCloud, SceneUpdate lanes, camera; pip install 'klane[foxglove]')")
+                             ".mcap file (PointCloud, SceneUpdate lanes, camera; pip install 'klane[foxglove]'); rerun: "
+                             "a rerun .rrd recording (pip install 'klane[rerun]')")
     parser.add_argument("--lidar-topic", default=LIDAR_TOPIC, help=f"default {LIDAR_TOPIC}")
     camera = parser.add_mutually_exclusive_group()
     camera.add_argument("--camera-topic", default=CAMERA_TOPIC, help=f"default {CAMERA_TOPIC}")
