@@ -205,3 +205,17 @@ def test_a_wrong_shaped_prediction_leaves_nothing(sim_tree, tmp_path, capsys, mo
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and f"{frames[1].ts}.npz" in err and "Traceback" not in err
     assert sorted(os.listdir(tmp_path)) == ["pred", "tree"]
+
+
+def test_a_prediction_linked_from_outside_the_folder_is_refused(sim_tree, tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    frames = _frames(sim_tree)
+    (tmp_path / "pred").mkdir()
+    empty = np.zeros((C.GRID_ROWS, C.GRID_COLS), np.float32)
+    write_prediction(tmp_path / "pred" / f"{frames[0].ts}.npz", empty, np.full(empty.shape, C.BACKGROUND, np.uint8))
+    write_prediction(tmp_path / "elsewhere.npz", empty, np.full(empty.shape, C.BACKGROUND, np.uint8))
+    (tmp_path / "pred" / f"{frames[1].ts}.npz").symlink_to(tmp_path / "elsewhere.npz")
+    assert main(["export-bag", str(sim_tree), "out.bag", "--lanes", "pred"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and f"{frames[1].ts}.npz" in err and "link out of" in err
+    assert sorted(os.listdir(tmp_path)) == ["elsewhere.npz", "pred"]

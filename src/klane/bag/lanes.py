@@ -59,6 +59,8 @@ class LaneSource:
         for ext in ("npz", "json"):
             path = self.folder / f"{ts}.{ext}"
             if path.is_file():
+                if self.folder.resolve() not in path.resolve().parents:
+                    raise InputError(f"{path}: a link out of the prediction folder; copy the file in instead")
                 return path
         return None
 
