@@ -74,6 +74,6 @@ def write_rerun(path: Path, frames, stamp, cloud_points, strips_of, camera: bool
                 rec.log("world/lidar/camera", rr.EncodedImage(contents=data, media_type="image/jpeg"))
                 images += 1
     finally:
-        rec.flush()
-        rr.disconnect(recording=rec) if hasattr(rr, "disconnect") else None
+        rec.flush()  # blocks until the file sink has every message: the staged file is complete when moved
+        rr.disconnect(recording=rec)
     return images, lanes
