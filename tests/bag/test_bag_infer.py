@@ -52,3 +52,22 @@ def test_infer_bag_refusals_are_one_line(sim_tree, tmp_path, monkeypatch, capsys
         err = capsys.readouterr().err
         assert err.count("\n") == 1 and what in err and "Traceback" not in err, err
     assert sorted(os.listdir(tmp_path)) == ["drive.bag", "taken"]
+
+
+@pytest.mark.slow  # ~2 s: the predictor loads before the damaged message is reached
+def test_a_truncated_message_mid_drive_leaves_nothing(sim_tree, tmp_path, monkeypatch, capsys):
+    from klane.bag import BagWriter
+    from klane.bag.writer import CLOUD
+
+    monkeypatch.chdir(tmp_path)
+    export_bag(sim_tree, tmp_path / "good.bag", camera_topic=None)
+    with AnyReader([tmp_path / "good.bag"]) as reader:
+        ((conn, log_ns, raw), *_) = list(reader.messages())
+    with BagWriter(tmp_path / "drive.bag", "ros1") as bag:
+        bag.topic(conn.topic, CLOUD)
+        bag.write_raw(conn.topic, log_ns, raw)  # a good cloud, then one cut short
+        bag.write_raw(conn.topic, log_ns + 100_000_000, raw[: len(raw) // 3])
+    assert main(["infer", "--model", "heuristic", "--bag", "drive.bag", "--out", "out.bag"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "drive.bag" in err and "Traceback" not in err, err
+    assert sorted(os.listdir(tmp_path)) == ["drive.bag", "good.bag"]

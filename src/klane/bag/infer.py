@@ -25,6 +25,14 @@ from klane.io.lanes import prediction_runs
 from klane.outputs import StagedSwap, probe_writable, staging_beside
 
 
+def check_drive(bag: str | os.PathLike, lidar_topic: str = LIDAR_TOPIC) -> int:
+    """Open the drive and check its lidar topic (cheap: the bag's index); returns its cloud count. ValueError
+    naming the bag otherwise, before a checkpoint is loaded."""
+    with BagSource(bag) as source:
+        _require_topic(source, lidar_topic, (CLOUD,), "lidar", "--lidar-topic")
+        return source.topics[lidar_topic].count
+
+
 @dataclass(frozen=True)
 class InferBagResult:
     """The bag written, its format, the clouds predicted and the lanes drawn."""

@@ -61,7 +61,7 @@ def _predictor(args):
 def _run_bag(args) -> int:
     import tempfile
 
-    from klane.bag.infer import infer_bag
+    from klane.bag.infer import check_drive, infer_bag
     from klane.io import FrameRecord, write_pcd
 
     if args.pcd or args.pred_dir or args.lanes_dir:
@@ -72,6 +72,7 @@ def _run_bag(args) -> int:
         raise FileNotFoundError(f"{args.bag}: drive not found (--bag)")
     if os.path.lexists(args.out):  # before the checkpoint loads
         raise FileExistsError(f"{args.out}: already exists; choose a new path (a bag is never overwritten)")
+    check_drive(args.bag, args.lidar_topic)  # a damaged drive fails before the checkpoint loads
     predictor = _predictor(args)
     with tempfile.TemporaryDirectory(prefix="klane-infer-") as tmp:
         cloud = Path(tmp) / "pc_cloud.pcd"
