@@ -34,8 +34,9 @@ class ModelChoice:
     Attributes:
         id: the name the page uses ("heuristic", "ckpt-0", ...).
         name: what the page shows.
-        kind: "heuristic", "checkpoint" or "given" (a predictor handed to create_app).
-        path: the checkpoint file (checkpoints only).
+        kind: "heuristic", "checkpoint", "folder" (a prediction folder, ``--pred-dir``) or "given" (a predictor
+            handed to create_app).
+        path: the checkpoint file or the prediction folder.
     """
 
     id: str
@@ -86,9 +87,11 @@ class ModelCatalog:
         checkpoints: checkpoint files to offer (loaded when chosen).
         heuristic: offer the model-free heuristic detector.
         given: a ready predictor (tests, embedding); offered as the first choice and made active.
+        pred_dirs: prediction folders (``<ts>.npz`` of any method, ``klane app --pred-dir``), each offered under its
+            folder's name.
     """
 
-    def __init__(self, checkpoints: list[Path] = (), heuristic: bool = False, given=None):
+    def __init__(self, checkpoints: list[Path] = (), heuristic: bool = False, given=None, pred_dirs: list[Path] = ()):
         self.choices: list[ModelChoice] = []
         self._loaded: dict[str, object] = {}
         if given is not None:
@@ -99,6 +102,9 @@ class ModelCatalog:
         for k, path in enumerate(checkpoints):
             path = Path(path)
             self.choices.append(ModelChoice(f"ckpt-{k}", f"{path.parent.name}/{path.name}", "checkpoint", path))
+        for k, folder in enumerate(pred_dirs):
+            folder = Path(folder)
+            self.choices.append(ModelChoice(f"pred-{k}", f"{folder.name} (prediction folder)", "folder", folder))
         self.active: ModelChoice | None = self.choices[0] if given is not None else None
         self.load_seconds: dict[str, float] = {}
         self._times: dict[str, list[float]] = {}
@@ -129,6 +135,8 @@ class ModelCatalog:
     def _load(choice: ModelChoice):
         if choice.kind == "heuristic":
             return P.heuristic_predictor()
+        if choice.kind == "folder":
+            return P.folder_predictor(choice.path)
         try:
             return P.checkpoint_predictor(choice.path)
         except (ValueError, FileNotFoundError, KeyError, RuntimeError) as exc:
@@ -177,27 +185,55 @@ class ModelCatalog:
         }
 
 
-def build_catalog(checkpoints: list[str], folders: list[str], start_heuristic: bool = False) -> ModelCatalog:
-    """The model list of ``klane app``: the heuristic (when installed) and the checkpoints given and found.
+def check_pred_dirs(pred_dirs: list[str]) -> list[Path]:
+    """The ``--pred-dir`` folders, each a folder holding ``<ts>.npz`` files, names unique (the page names a folder
+    by its name).
+
+    Raises:
+        FileNotFoundError: a folder that does not exist.
+        ValueError: not a folder, no ``<ts>.npz`` in it, or two folders of one name.
+    """
+    out: list[Path] = []
+    for given in pred_dirs:
+        folder = Path(given)
+        if not folder.exists():
+            raise FileNotFoundError(f"{folder}: prediction folder not found (--pred-dir)")
+        if not folder.is_dir():
+            raise ValueError(f"{folder}: not a folder; --pred-dir takes a folder of <ts>.npz prediction files")
+        if not any(p.suffix == ".npz" for p in folder.iterdir()):
+            raise ValueError(f"{folder}: no <ts>.npz prediction file in it (--pred-dir)")
+        if any(p.name == folder.name for p in out):
+            raise ValueError(f"{folder}: a second --pred-dir named {folder.name!r}; the page names folders by name")
+        out.append(folder)
+    return out
+
+
+def build_catalog(checkpoints: list[str], folders: list[str], start_heuristic: bool = False,
+                  pred_dirs: list[str] = ()) -> ModelCatalog:  # fmt: skip
+    """The model list of ``klane app``: the heuristic (when installed), the checkpoints given and found, and the
+    prediction folders (``--pred-dir``).
 
     The first of ``checkpoints`` is loaded now (a bad file is an error at start, naming it); with
-    ``start_heuristic`` the heuristic is active instead.
+    ``start_heuristic`` the heuristic is active instead; with neither, the first prediction folder.
 
     Raises:
         FileNotFoundError: a checkpoint or folder that does not exist.
-        ValueError: a checkpoint that cannot be loaded.
+        ValueError: a checkpoint that cannot be loaded, a prediction folder without predictions.
     """
     paths = [Path(p) for p in checkpoints]
     for path in paths:
         if not path.is_file():
             raise FileNotFoundError(f"{path}: checkpoint not found (--ckpt)")
+    preds = check_pred_dirs(list(pred_dirs))
     found = [p for p in find_checkpoints([Path(f) for f in folders]) if p not in paths]
-    catalog = ModelCatalog(paths + found, heuristic=start_heuristic or heuristic_available())
+    catalog = ModelCatalog(paths + found, heuristic=start_heuristic or heuristic_available(), pred_dirs=preds)
     try:
         if start_heuristic:
             catalog.select("heuristic")
         elif paths:
             catalog.select(catalog.choices[[c.path for c in catalog.choices].index(paths[0])].id)
+        elif preds:
+            catalog.select(next(c.id for c in catalog.choices if c.kind == "folder"))
     except AppError as exc:
         raise ValueError(exc.message) from None
     return catalog

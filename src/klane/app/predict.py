@@ -23,6 +23,13 @@ def heuristic_predictor(**params):
     return HeuristicPredictor(**params)
 
 
+def folder_predictor(folder: str | Path):
+    """A folder of ``<ts>.npz`` predictions of any method (klane.predict.predictor.FolderPredictor; no torch)."""
+    from klane.predict.predictor import FolderPredictor
+
+    return FolderPredictor(folder)
+
+
 def checkpoint_predictor(path: str | Path):
     """A klane checkpoint on the CPU (FileNotFoundError / ValueError name the file)."""
     from klane.predict.network import NetworkPredictor  # torch: only when the app predicts

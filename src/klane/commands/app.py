@@ -8,7 +8,8 @@ NAME = "app"
 HELP = "start the local web app on a K-Lane tree (browse, visualise, calibrate, annotate, label lanes)"
 DESCRIPTION = (
     "Serve the klane web app for one K-Lane tree and print its URL. Binds to 127.0.0.1 unless --host says "
-    "otherwise. Inference is optional: the page offers the heuristic and the checkpoints of --ckpt / --ckpt-dir."
+    "otherwise. Inference is optional: the page offers the heuristic, the checkpoints of --ckpt / --ckpt-dir and the "
+    "prediction folders of --pred-dir."
 )
 
 
@@ -21,6 +22,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     model.add_argument("--model", choices=["heuristic"], help="start with the model-free heuristic detector")
     parser.add_argument(
         "--ckpt-dir", action="append", default=[], help="offer every checkpoint (*.pt, *.pth, *.ckpt) under it"
+    )
+    parser.add_argument(
+        "--pred-dir", action="append", default=[], metavar="PRED",
+        help="offer a folder of <ts>.npz predictions of any method beside the models (repeatable; named by the "
+        "folder): drawn over the BEV and camera and scored against the label; the first is active when no --ckpt "
+        "or --model is given",
     )
     parser.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1: this machine only)")
     parser.add_argument("--port", type=int, default=8765, help="port (default 8765)")
@@ -42,7 +49,7 @@ def run(args: argparse.Namespace) -> int:
     if not 0 < args.port < 65536:
         raise ValueError(f"--port {args.port}: expected 1..65535")
     allowed = allowed_hosts_for(args.host, args.allow_host)
-    models = build_catalog(args.ckpt, args.ckpt_dir, start_heuristic=args.model == "heuristic")
+    models = build_catalog(args.ckpt, args.ckpt_dir, start_heuristic=args.model == "heuristic", pred_dirs=args.pred_dir)
     app = create_app(args.data_root, models=models, allowed_hosts=allowed)
     host = f"[{args.host}]" if ":" in args.host else args.host
     n = len(app.state.klane.index.frames)
