@@ -1,7 +1,7 @@
 // klane app: browse frames, look at BEV / camera / 3D, calibrate, annotate conditions, label lanes, edit the
 // description file, run models, explain. State, the frame list, loading a frame, unsaved-edit guards, wiring.
 import { bevOptions, buildLegends, drawBev, drawCamera, laneSets } from "./draw.js";
-import { buildCalibForm, buildCondForm, CALIB_DEFAULT, calibDirty, checkDescriptions, condDirty, descDirty, drawCalibCamera, loadDescriptions, resetCalib, saveCalib, saveCond, saveDescriptions } from "./forms.js";
+import { buildCalibForm, buildCondForm, calibDefault, calibDirty, checkDescriptions, condDirty, descDirty, drawCalibCamera, loadDescriptions, resetCalib, saveCalib, saveCond, saveDescriptions } from "./forms.js";
 import { bindKeys } from "./keys.js";
 import { drawLabelPreview, LabelEditor } from "./label.js";
 import { buildModelSelect, chooseModel, renderMetrics, requestPrediction, scoreSet } from "./models.js";
@@ -134,11 +134,11 @@ async function loadFrame(ts, keepEdits, knownFiles) {  // knownFiles: the list's
     S.camPending = !!camera;
     if (camera) camera.then(img => { if (token === S.token) { S.camImg = img; S.camPending = false; changed(); } });
     const carry = old && oldCalib && old.seq === frame.seq && sameJSON(old.calibration, frame.calibration) &&
-      !sameJSON(oldCalib, old.calibration || CALIB_DEFAULT);
+      !sameJSON(oldCalib, old.calibration || calibDefault());
     batch(() => {  // the views draw once, from the new frame's state
       Object.assign(S, { frame, label, cond, bevImg, camImg, pred: null, predError: null, explainQuery: null });
       if (S.pointsTs !== ts) { S.points = null; S.pointsTs = null; }
-      S.calibEdit = carry || keepEdits ? oldCalib : Object.assign({}, frame.calibration || CALIB_DEFAULT);
+      S.calibEdit = carry || keepEdits ? oldCalib : Object.assign({}, frame.calibration || calibDefault());
       document.querySelector("main").classList.remove("no-frame", "loading");
       editor.setImage(bevImg);
       const present = Object.keys(label.polylines).map(Number);

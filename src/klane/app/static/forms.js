@@ -5,11 +5,12 @@ import { drawCamera, laneSets } from "./draw.js";
 import { changed, S } from "./store.js";
 import { $, api, html, sameJSON, saveMsg, send, setHtml } from "./util.js";
 
-export const CALIB_DEFAULT = { fx: 1000, fy: 1000, px: 960, py: 600, roll: 0, pitch: 0, yaw: 0, x: 0, y: 0, z: 0 };
+// The calibration a sequence without calib_seq.txt starts from: the server's one placeholder (/api/info).
+export const calibDefault = () => S.info.calib_placeholder;
 const CALIB_SPAN = { fx: [500, 1], fy: [500, 1], px: [300, 1], py: [300, 1], roll: [10, 0.05], pitch: [10, 0.05], yaw: [10, 0.05], x: [1, 0.005], y: [1, 0.005], z: [1, 0.005] };
 
 // -- calibration ------------------------------------------------------------------------------------------
-const calibBase = () => (S.frame && S.frame.calibration) || CALIB_DEFAULT;
+const calibBase = () => (S.frame && S.frame.calibration) || calibDefault();
 export const calibDirty = () => !!S.frame && !!S.calibEdit && !sameJSON(S.calibEdit, Object.assign({}, calibBase()));
 export function drawCalibCamera() {
   drawCamera($("calib-camera"), S.calibEdit, laneSets(true, true), "line", $("c-points").checked);
