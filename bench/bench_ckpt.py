@@ -51,8 +51,10 @@ def main() -> None:
             total.append(time.perf_counter() - start)
     print(f"{args.name}: checkpoint of {size / 1e6:.0f} MB (weights + Adam moments), best of {args.repeats}")
     print(f"  synchronous write (training waits):        {min(sync):.2f} s")
-    print(f"  background write: training waits for the   {min(stall):.2f} s snapshot; the file is complete after "
-          f"{min(total):.2f} s")  # fmt: skip
+    print(
+        f"  background write: training waits for the   {min(stall):.2f} s snapshot; the file is complete after "
+        f"{min(total):.2f} s"
+    )
 
 
 def _tensors(obj):

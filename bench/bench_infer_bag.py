@@ -18,8 +18,8 @@ from pathlib import Path
 
 from klane.bag import export_bag
 from klane.bag.infer import infer_bag
-from klane.predict.predictor import HeuristicPredictor
 from klane.io import FrameRecord, write_pcd
+from klane.predict.predictor import HeuristicPredictor
 from klane.sim import generate
 
 
@@ -49,8 +49,10 @@ def main() -> None:
             return predictor.predict(FrameRecord(seq="", ts="cloud", split="unlabelled", paths={"pc": scratch}))
 
         result, wall, cpu = _timed(lambda: infer_bag(tmp / "plain.bag", tmp / "out.bag", predict, predictor.name))
-        print(f"infer --bag heuristic {result.clouds / wall:6.2f} frames/s wall, {result.clouds / cpu:6.2f} "
-              f"frames/s CPU ({result.lanes} lanes)")  # fmt: skip
+        print(
+            f"infer --bag heuristic {result.clouds / wall:6.2f} frames/s wall, {result.clouds / cpu:6.2f} "
+            f"frames/s CPU ({result.lanes} lanes)"
+        )
         print(f"load average {os.getloadavg()[0]:.1f}")
 
 

@@ -216,8 +216,21 @@ def train_demo(out: Path, epochs: int, seed: int) -> Path:
 
     data = generate(out / "train-data", frames=40, seed=seed + 1000, preset="small", pcd_format="binary")
     run = out / "run"
-    cmd = [sys.executable, "-m", "klane", "train", "--config", "demo", "--data-root", str(data), "--out", str(run),
-           "--epochs", str(epochs), "--no-progress"]  # fmt: skip
+    cmd = [
+        sys.executable,
+        "-m",
+        "klane",
+        "train",
+        "--config",
+        "demo",
+        "--data-root",
+        str(data),
+        "--out",
+        str(run),
+        "--epochs",
+        str(epochs),
+        "--no-progress",
+    ]
     subprocess.run(cmd, check=True, env={**os.environ, "PYTHONPATH": str(ROOT / "src")})
     return run / "best.pt"
 

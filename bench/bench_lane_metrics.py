@@ -42,12 +42,16 @@ def main() -> None:
     ap.add_argument("--repeat", type=int, default=3)
     args = ap.parse_args()
     index = DatasetIndex(args.data_root)
-    records = [r for r in index.split(args.split)
-               if "label" in r.paths and os.path.isfile(os.path.join(args.pred_dir, f"{r.ts}.npz"))]  # fmt: skip
+    records = [
+        r
+        for r in index.split(args.split)
+        if "label" in r.paths and os.path.isfile(os.path.join(args.pred_dir, f"{r.ts}.npz"))
+    ]
     if not records:
         raise SystemExit(f"{args.pred_dir}: no <ts>.npz for the {args.split} frames of {args.data_root}")
-    frames = [(read_label(r.paths["label"]), read_prediction(os.path.join(args.pred_dir, f"{r.ts}.npz")))
-              for r in records]  # fmt: skip
+    frames = [
+        (read_label(r.paths["label"]), read_prediction(os.path.join(args.pred_dir, f"{r.ts}.npz"))) for r in records
+    ]
     score_frame_lanes(label_lanes(frames[0][0]), prediction_lanes(frames[0][1]))  # imports scipy.optimize once
 
     def cells():
@@ -76,7 +80,9 @@ def main() -> None:
     print(f"| per-cell only (--no-lanes) | {1e3 * plain / n:.2f} |")
     print(f"| per-cell and lane figures (default) | {1e3 * both / n:.2f} |")
     print(f"| ratio (goal <= 2x) | {both / plain:.2f}x |")
-    print(f"| a 7,695-frame test split at this rate | {7695 * both / n:.0f} s (per-cell only {7695 * plain / n:.0f} s) |")
+    print(
+        f"| a 7,695-frame test split at this rate | {7695 * both / n:.0f} s (per-cell only {7695 * plain / n:.0f} s) |"
+    )
 
     result = evaluate(index, args.pred_dir, args.split, allow_missing=allow, lanes=True)
     t = result.lanes["total"]
@@ -85,14 +91,20 @@ def main() -> None:
         return "-" if v is None else f"{v:.{2 if unit.strip() == 'm' else 1}f}{unit}"
 
     print()
-    print("| conf/cls F1 | lane F1 | precision | recall | lateral near | lateral far | lane-id acc. | Chamfer AP | "
-          "sweep AP |")
+    print(
+        "| conf/cls F1 | lane F1 | precision | recall | lateral near | lateral far | lane-id acc. | Chamfer AP | "
+        "sweep AP |"
+    )
     print("|---|---|---|---|---|---|---|---|---|")
-    print(f"| {result.total['conf']:.1f}/{result.total['cls']:.1f} | {fmt(t['f1'])} | {fmt(t['precision'])} | "
-          f"{fmt(t['recall'])} | {fmt(t['lateral_near_m'], ' m')} | {fmt(t['lateral_far_m'], ' m')} | "
-          f"{fmt(t['id_accuracy'])} | {fmt(t['chamfer_ap'])} | {fmt(t.get('ap'))} |")
-    print(f"({t['gt_lanes']} truth lanes, {t['pred_lanes']} predicted, {t['matched']} matched; Chamfer AP at "
-          f"0.5/1.0/1.5 m: {t['chamfer_ap_0.5m']:.1f}/{t['chamfer_ap_1.0m']:.1f}/{t['chamfer_ap_1.5m']:.1f})")
+    print(
+        f"| {result.total['conf']:.1f}/{result.total['cls']:.1f} | {fmt(t['f1'])} | {fmt(t['precision'])} | "
+        f"{fmt(t['recall'])} | {fmt(t['lateral_near_m'], ' m')} | {fmt(t['lateral_far_m'], ' m')} | "
+        f"{fmt(t['id_accuracy'])} | {fmt(t['chamfer_ap'])} | {fmt(t.get('ap'))} |"
+    )
+    print(
+        f"({t['gt_lanes']} truth lanes, {t['pred_lanes']} predicted, {t['matched']} matched; Chamfer AP at "
+        f"0.5/1.0/1.5 m: {t['chamfer_ap_0.5m']:.1f}/{t['chamfer_ap_1.0m']:.1f}/{t['chamfer_ap_1.5m']:.1f})"
+    )
 
 
 if __name__ == "__main__":

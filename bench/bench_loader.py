@@ -41,9 +41,13 @@ class _V02(Dataset):
             image = ds[i]["proj"]
             flat = image.reshape(-1)
             nz = np.flatnonzero(flat)
-            out = {"source": np.asarray("stamp"), "proj__shape": np.asarray(image.shape, np.int64),
-                   "proj__dtype": np.asarray(str(image.dtype)), "proj__idx": nz.astype(np.int32),
-                   "proj__val": flat[nz]}  # fmt: skip
+            out = {
+                "source": np.asarray("stamp"),
+                "proj__shape": np.asarray(image.shape, np.int64),
+                "proj__dtype": np.asarray(str(image.dtype)),
+                "proj__idx": nz.astype(np.int32),
+                "proj__val": flat[nz],
+            }
             buffer = io.BytesIO()
             np.savez(buffer, **out)
             self.files.append(folder / f"{record.ts}.proj.v1.npz")
@@ -85,8 +89,15 @@ class _Repeat(Dataset):
 
 
 def _loader(ds, batch: int, workers: int, collate_fn=collate) -> DataLoader:
-    return DataLoader(ds, batch_size=batch, shuffle=False, num_workers=workers, collate_fn=collate_fn,
-                      persistent_workers=workers > 0, generator=torch.Generator().manual_seed(0))  # fmt: skip
+    return DataLoader(
+        ds,
+        batch_size=batch,
+        shuffle=False,
+        num_workers=workers,
+        collate_fn=collate_fn,
+        persistent_workers=workers > 0,
+        generator=torch.Generator().manual_seed(0),
+    )
 
 
 def _rate(ds, batch: int, workers: int, epochs: int, collate_fn=collate) -> tuple[float, float]:
@@ -127,8 +138,16 @@ def _cold(root: str, split: str, batch: int, workers: int, frames: int | None) -
         shutil.rmtree(cache, ignore_errors=True)
 
 
-def measure(root: str, split: str = "train", batch: int = 4, epochs: int = 40, workers=(0, 1, 2),
-            cold_workers=(1, 2), max_frames: int | None = None, device: str = "cpu") -> dict:  # fmt: skip
+def measure(
+    root: str,
+    split: str = "train",
+    batch: int = 4,
+    epochs: int = 40,
+    workers=(0, 1, 2),
+    cold_workers=(1, 2),
+    max_frames: int | None = None,
+    device: str = "cpu",
+) -> dict:
     """Print and return the figures (see the module docstring)."""
     out: dict = {"warm": {}, "cold": {}}
     cache = Path(tempfile.mkdtemp(prefix="klane-bench-warm-"))
@@ -147,15 +166,19 @@ def measure(root: str, split: str = "train", batch: int = 4, epochs: int = 40, w
             per = f"{rate_s / w:.0f}" if w else "(main thread)"
             print(f"{w:>8} {rate_o:>8.0f} {rate_d:>8.0f} {rate_s:>8.0f} {per:>18}")
         out["bytes"] = {"dense": bytes_old, "sparse": bytes_sparse}
-        print(f"host bytes per frame: 0.2 / dense {bytes_old / 1e6:.2f} MB, sparse {bytes_sparse / 1e6:.3f} MB "
-              f"({bytes_old / max(bytes_sparse, 1):.1f}x fewer)")  # fmt: skip
+        print(
+            f"host bytes per frame: 0.2 / dense {bytes_old / 1e6:.2f} MB, sparse {bytes_sparse / 1e6:.3f} MB "
+            f"({bytes_old / max(bytes_sparse, 1):.1f}x fewer)"
+        )
         ms_s, ms_d = _densify_ms(sparse, batch, device), _densify_ms(dense, batch, device)
         print(f"densify a batch of {batch} on {device}: {ms_s:.1f} ms (dense path: {ms_d:.1f} ms to move it)")
         for w in cold_workers:
             rate = _cold(root, split, batch, w, max_frames)
             out["cold"][w] = rate
-            print(f"cold path (ASCII parse + projection + cache write), {w} worker(s): {rate:.1f} frames/s "
-                  f"({1e3 * w / rate:.0f} ms a frame per worker)")  # fmt: skip
+            print(
+                f"cold path (ASCII parse + projection + cache write), {w} worker(s): {rate:.1f} frames/s "
+                f"({1e3 * w / rate:.0f} ms a frame per worker)"
+            )
     finally:
         shutil.rmtree(cache, ignore_errors=True)
     return out
@@ -174,8 +197,16 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=1, help="torch threads of the main process")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
-    measure(args.data_root, args.split, args.batch, args.epochs, args.workers, args.cold_workers, args.max_frames,
-            args.device)  # fmt: skip
+    measure(
+        args.data_root,
+        args.split,
+        args.batch,
+        args.epochs,
+        args.workers,
+        args.cold_workers,
+        args.max_frames,
+        args.device,
+    )
 
 
 if __name__ == "__main__":

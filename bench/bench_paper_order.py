@@ -26,11 +26,16 @@ def _configs(data_root: str, epochs: int | None):
     from klane.config import apply_overrides, load_preset, model_config
 
     gfc = load_preset("demo")
-    extra = [f"data.data_root={data_root!r}"] + ([f"train.epochs={epochs}", f"train.val_every={epochs}"]
-                                                  if epochs else [])  # fmt: skip
+    extra = [f"data.data_root={data_root!r}"] + (
+        [f"train.epochs={epochs}", f"train.val_every={epochs}"] if epochs else []
+    )
     gfc = apply_overrides(gfc, extra)
-    rnf_model = model_config("proj14-rnf-s13", encoder=dataclasses.asdict(gfc.model.encoder),
-                             backbone={"widths": RNF_WIDTHS}, head=dataclasses.asdict(gfc.model.head))  # fmt: skip
+    rnf_model = model_config(
+        "proj14-rnf-s13",
+        encoder=dataclasses.asdict(gfc.model.encoder),
+        backbone={"widths": RNF_WIDTHS},
+        head=dataclasses.asdict(gfc.model.head),
+    )
     rnf = dataclasses.replace(gfc, name="demo-rnf", model=rnf_model)
     return gfc, rnf
 
@@ -42,8 +47,17 @@ def _score_network(run_dir: Path, data_root: str, out: Path, cfg) -> dict:
 
     ckpt = run_dir / "best.pt" if (run_dir / "best.pt").exists() else run_dir / "last.pt"
     model, _ = load_checkpoint(ckpt)
-    report = predict(model, DatasetIndex(data_root), "test", out, batch_size=cfg.eval.batch_size, device="cpu",
-                     cache_dir=cfg.data.cache_dir or None, warmup=1, compact_pillars=cfg.data.compact_pillars)  # fmt: skip
+    report = predict(
+        model,
+        DatasetIndex(data_root),
+        "test",
+        out,
+        batch_size=cfg.eval.batch_size,
+        device="cpu",
+        cache_dir=cfg.data.cache_dir or None,
+        warmup=1,
+        compact_pillars=cfg.data.compact_pillars,
+    )
     params = sum(p.numel() for p in model.parameters())
     return {"report": report, "params": params}
 
@@ -73,8 +87,10 @@ def main() -> None:
     report = predict(HeuristicPredictor(), DatasetIndex(args.data_root), "test", out / "pred-heuristic", warmup=0)
     rows["heuristic"] = {"report": report, "params": 0, "seconds": time.perf_counter() - t}
 
-    for name, cfg, reuse in (("RNF (proj14-rnf-s13, demo-sized)", rnf, None),
-                             ("GFC (proj14-gfc-t1, the demo)", gfc, args.gfc_run)):  # fmt: skip
+    for name, cfg, reuse in (
+        ("RNF (proj14-rnf-s13, demo-sized)", rnf, None),
+        ("GFC (proj14-gfc-t1, the demo)", gfc, args.gfc_run),
+    ):
         t = time.perf_counter()
         run_dir = Path(reuse) if reuse else out / f"run-{cfg.name}"
         if not reuse:
@@ -88,8 +104,10 @@ def main() -> None:
     sizes = "\n".join(f"- {name}: {row['params']:,} parameters, {row['seconds']:.0f} s" for name, row in rows.items())
     table = f"{table}\n\n{sizes}"
     print(table)
-    summary = {name: {"total": row["report"].metrics["total"], "params": row["params"], "seconds": row["seconds"]}
-               for name, row in rows.items()}  # fmt: skip
+    summary = {
+        name: {"total": row["report"].metrics["total"], "params": row["params"], "seconds": row["seconds"]}
+        for name, row in rows.items()
+    }
     (out / "paper_order.json").write_text(json.dumps({"rows": summary, "table": table}, indent=2) + "\n")
 
 

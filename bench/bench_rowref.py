@@ -152,10 +152,14 @@ def _floor_parts(fused: RowRefHead, fmap: torch.Tensor, lanes: int):
 def _table(model, args) -> None:
     head = model.head
     k = head.num_lanes
-    print(f"RowRef head (proj28-gfc-t3-rowref, full size), torch {torch.__version__}, {torch.get_num_threads()} "
-          f"threads, best of {args.iters} alternating runs")  # fmt: skip
-    print(f"{'batch':>5} {'lanes':>5} {'loop ms':>8} {'batched':>8} {'fused':>7} {'x batched':>9} {'x fused':>7} "
-          f"{'stages':>7} {'lane-T':>7} {'x bound':>7} {'max |dp|':>8}")  # fmt: skip
+    print(
+        f"RowRef head (proj28-gfc-t3-rowref, full size), torch {torch.__version__}, {torch.get_num_threads()} "
+        f"threads, best of {args.iters} alternating runs"
+    )
+    print(
+        f"{'batch':>5} {'lanes':>5} {'loop ms':>8} {'batched':>8} {'fused':>7} {'x batched':>9} {'x fused':>7} "
+        f"{'stages':>7} {'lane-T':>7} {'x bound':>7} {'max |dp|':>8}"
+    )
     for lanes in args.lanes:
         _set_lanes(head, lanes)
         fused = model.fuse().head
@@ -163,15 +167,22 @@ def _table(model, args) -> None:
             fmap = torch.randn(batch, 8, 144, 144, generator=torch.Generator().manual_seed(batch))
             stages, lane_t = _floor_parts(fused, fmap, lanes)
             (t_loop, t_ours, t_fused, t_lane, t_stages), (ref, ours, ours_fused, _, _) = _time(
-                [lambda fmap=fmap: published_loop(head, fmap), lambda fmap=fmap: head_outputs(head(fmap)),
-                 lambda fmap=fmap, fused=fused: head_outputs(fused(fmap)), lane_t, stages],  # parts after the head
+                [
+                    lambda fmap=fmap: published_loop(head, fmap),
+                    lambda fmap=fmap: head_outputs(head(fmap)),
+                    lambda fmap=fmap, fused=fused: head_outputs(fused(fmap)),
+                    lane_t,
+                    stages,
+                ],  # parts after the head
                 args.iters,
-            )  # fmt: skip
+            )
             assert all(len(e) == lanes for e in ref["exists"])
             diff = max(_check(ours, ref, k), _check(ours_fused, ref, k))
-            print(f"{batch:>5} {lanes:>5} {1e3 * t_loop:>8.1f} {1e3 * t_ours:>8.1f} {1e3 * t_fused:>7.1f} "
-                  f"{t_loop / t_ours:>9.1f} {t_loop / t_fused:>7.1f} {1e3 * t_stages:>7.1f} {1e3 * t_lane:>7.1f} "
-                  f"{t_loop / (t_stages + t_lane):>7.1f} {diff:>8.1e}")  # fmt: skip
+            print(
+                f"{batch:>5} {lanes:>5} {1e3 * t_loop:>8.1f} {1e3 * t_ours:>8.1f} {1e3 * t_fused:>7.1f} "
+                f"{t_loop / t_ours:>9.1f} {t_loop / t_fused:>7.1f} {1e3 * t_stages:>7.1f} {1e3 * t_lane:>7.1f} "
+                f"{t_loop / (t_stages + t_lane):>7.1f} {diff:>8.1e}"
+            )
 
 
 def main() -> None:
@@ -179,8 +190,13 @@ def main() -> None:
     parser.add_argument("--batches", type=int, nargs="+", default=[1, 4])
     parser.add_argument("--lanes", type=int, nargs="+", default=[2, 4, 6], help="lanes that exist per frame (1..6)")
     parser.add_argument("--iters", type=int, default=5)
-    parser.add_argument("--threads", type=int, nargs="+", default=[1, 0],
-                        help="torch thread counts to run with, one table each (0: torch's default)")  # fmt: skip
+    parser.add_argument(
+        "--threads",
+        type=int,
+        nargs="+",
+        default=[1, 0],
+        help="torch thread counts to run with, one table each (0: torch's default)",
+    )
     args = parser.parse_args()
     default_threads = torch.get_num_threads()
     torch.manual_seed(0)
@@ -194,9 +210,11 @@ def main() -> None:
         torch.set_num_threads(threads or default_threads)
         _table(model, args)
     print("outputs: decoded map and lane ids identical to the published loop's for every frame (checked)")
-    print("stages: the two folded stage matmuls; lane-T: the lane Transformer path on the existing lanes' tokens "
-          "(token Linear, blocks, Linear back: the loop's own matmuls); x bound = loop / (stages + lane-T), the "
-          "speed-up if everything else in the fused head took no time")  # fmt: skip
+    print(
+        "stages: the two folded stage matmuls; lane-T: the lane Transformer path on the existing lanes' tokens "
+        "(token Linear, blocks, Linear back: the loop's own matmuls); x bound = loop / (stages + lane-T), the "
+        "speed-up if everything else in the fused head took no time"
+    )
 
 
 if __name__ == "__main__":

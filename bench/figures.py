@@ -51,14 +51,19 @@ def quickstart() -> None:
         cmd = [sys.executable, "-m", "klane", "synth", "KLane", "--frames", "8", "--seed", "0"]
         subprocess.run(cmd, cwd=work, check=True, stdout=subprocess.DEVNULL)
         mb = tree_bytes(Path(work) / "KLane") / 1e6
-    record({"quickstart_tree_mb": (f"{mb:.1f}", round(mb, 3))},
-           "python bench/figures.py quickstart (klane synth KLane --frames 8 --seed 0; du -sb / 1e6)")  # fmt: skip
+    record(
+        {"quickstart_tree_mb": (f"{mb:.1f}", round(mb, 3))},
+        "python bench/figures.py quickstart (klane synth KLane --frames 8 --seed 0; du -sb / 1e6)",
+    )
 
 
 def demo(folder: Path) -> None:
     metrics = json.loads((folder / "metrics.json").read_text())
     total = metrics["total"]
-    figures = {"demo_conf_f1": (f"{total['conf']:.1f}", total["conf"]), "demo_cls_f1": (f"{total['cls']:.1f}", total["cls"])}
+    figures = {
+        "demo_conf_f1": (f"{total['conf']:.1f}", total["conf"]),
+        "demo_cls_f1": (f"{total['cls']:.1f}", total["cls"]),
+    }
     record(figures, f"python bench/figures.py demo {folder} (klane demo's metrics.json)")
 
 

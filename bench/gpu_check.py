@@ -118,36 +118,52 @@ def train_steps(quick: bool, device: torch.device, batch: int, steps: int, label
         last = step()
     _sync(device)
     rate = steps / (time.perf_counter() - start)
-    print(f"  {getattr(model, 'name', 'demo')} batch {batch}, {precision}: {rate:.2f} steps/s "
-          f"({rate * batch:.1f} frames/s), last loss {float(last):.3f}")  # fmt: skip
+    print(
+        f"  {getattr(model, 'name', 'demo')} batch {batch}, {precision}: {rate:.2f} steps/s "
+        f"({rate * batch:.1f} frames/s), last loss {float(last):.3f}"
+    )
 
 
 def bf16_cells(root: Path, device: torch.device, epochs: int, workdir: Path, ckpt: str | None = None) -> None:
     if ckpt is None:
-        cfg = apply_overrides(load_preset("demo"), [f"data.data_root={str(root)!r}", f"train.epochs={epochs}",
-                                                    f"train.val_every={epochs}", "train.progress=False",
-                                                    f"data.cache_dir={str(workdir / 'cache')!r}",
-                                                    f"train.device={device.type!r}"])  # fmt: skip
+        cfg = apply_overrides(
+            load_preset("demo"),
+            [
+                f"data.data_root={str(root)!r}",
+                f"train.epochs={epochs}",
+                f"train.val_every={epochs}",
+                "train.progress=False",
+                f"data.cache_dir={str(workdir / 'cache')!r}",
+                f"train.device={device.type!r}",
+            ],
+        )
         start = time.perf_counter()
         result = train(cfg, workdir / "run")
-        print(f"  demo network trained {result.steps} steps in {time.perf_counter() - start:.1f} s "
-              f"(validation conf F1 {result.best_f1:.2f})")  # fmt: skip
+        print(
+            f"  demo network trained {result.steps} steps in {time.perf_counter() - start:.1f} s "
+            f"(validation conf F1 {result.best_f1:.2f})"
+        )
         ckpt = str(workdir / "run" / "best.pt")
     model, _ = load_checkpoint(ckpt)
     records = [r for r in DatasetIndex(root).split("test") if r.has("label")]
-    preds = {p: [NetworkPredictor(model, device=device, precision=p).predict(r) for r in records]
-             for p in ("fp32", "bf16")}  # fmt: skip
+    preds = {
+        p: [NetworkPredictor(model, device=device, precision=p).predict(r) for r in records] for p in ("fp32", "bf16")
+    }
     changed = lanes = flips = 0
     for a, b in zip(preds["fp32"], preds["bf16"]):
         ia, ib = lane_ids(a["conf"], a["cls"]), lane_ids(b["conf"], b["cls"])
         changed += int((ia != ib).sum())
         lanes += int((ia != 255).sum())
         flips += int(((a["conf"] > 0.5) != (b["conf"] > 0.5)).sum())
-    f1 = {p: score_frames([(r, read_label(r.paths["label"]), x) for r, x in zip(records, v)]).total["conf"]
-          for p, v in preds.items()}  # fmt: skip
-    print(f"  fp32 vs bf16 on {len(records)} test frames ({len(records) * 144 * 144} cells, {lanes} fp32 lane cells): "
-          f"{changed} decoded lane ids changed, {flips} conf > 0.5 decisions flipped; conf F1 fp32 {f1['fp32']:.3f}, "
-          f"bf16 {f1['bf16']:.3f}")  # fmt: skip
+    f1 = {
+        p: score_frames([(r, read_label(r.paths["label"]), x) for r, x in zip(records, v)]).total["conf"]
+        for p, v in preds.items()
+    }
+    print(
+        f"  fp32 vs bf16 on {len(records)} test frames ({len(records) * 144 * 144} cells, {lanes} fp32 lane cells): "
+        f"{changed} decoded lane ids changed, {flips} conf > 0.5 decisions flipped; conf F1 fp32 {f1['fp32']:.3f}, "
+        f"bf16 {f1['bf16']:.3f}"
+    )
 
 
 def main() -> None:
@@ -170,8 +186,13 @@ def main() -> None:
             assert klane_main(["synth", str(root), "--frames", "8", "--seed", "0", "--no-camera"]) == 0
             print(f"synthesised {root} in {time.perf_counter() - start:.1f} s")
         print("1. loader")
-        measure(str(root), epochs=10 if quick else 40, workers=(1,) if quick else (1, 2), cold_workers=(1, 2),
-                device=str(device))  # fmt: skip
+        measure(
+            str(root),
+            epochs=10 if quick else 40,
+            workers=(1,) if quick else (1, 2),
+            cold_workers=(1, 2),
+            device=str(device),
+        )
         print("2. inference FPS")
         inference_fps(quick, device, (1, 2) if quick else (1, 8), iters=3 if quick else 30)
         print("3. train steps/s")

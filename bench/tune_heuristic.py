@@ -16,10 +16,19 @@ import time
 
 import numpy as np
 
-STAGE1 = {"threshold": [10.0, 15.0, 20.0, 25.0], "x_scale": [0.01, 0.02, 0.03], "eps_m": [0.3, 0.5, 0.8],
-          "min_length_m": [2.0, 4.0, 8.0]}  # fmt: skip
-STAGE2 = {"z_max_m": [-1.2, -1.35, -1.45], "merge_lateral_m": [0.0, 0.5, 1.0], "min_points": [6, 15],
-          "max_rms_m": [None, 0.3], "fit_order": [1, 2]}  # fmt: skip
+STAGE1 = {
+    "threshold": [10.0, 15.0, 20.0, 25.0],
+    "x_scale": [0.01, 0.02, 0.03],
+    "eps_m": [0.3, 0.5, 0.8],
+    "min_length_m": [2.0, 4.0, 8.0],
+}
+STAGE2 = {
+    "z_max_m": [-1.2, -1.35, -1.45],
+    "merge_lateral_m": [0.0, 0.5, 1.0],
+    "min_points": [6, 15],
+    "max_rms_m": [None, 0.3],
+    "fit_order": [1, 2],
+}
 
 
 def load_samples(root: str, split: str, limit: int | None):

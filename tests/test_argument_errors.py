@@ -34,8 +34,14 @@ print(json.dumps(out))
 
 @pytest.mark.slow  # ~1 s: one fresh interpreter for all the cases
 def test_out_of_range_options_fail_before_torch_is_imported(tmp_path):
-    proc = subprocess.run([sys.executable, "-c", CODE, json.dumps([argv for argv, _ in CASES])], cwd=tmp_path,
-                          check=False, capture_output=True, text=True, timeout=120)  # fmt: skip
+    proc = subprocess.run(
+        [sys.executable, "-c", CODE, json.dumps([argv for argv, _ in CASES])],
+        cwd=tmp_path,
+        check=False,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert proc.returncode == 0, proc.stderr
     got = json.loads(proc.stdout.strip().splitlines()[-1])
     for (argv, message), (rc, err, torch_loaded) in zip(CASES, got, strict=True):

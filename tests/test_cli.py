@@ -27,6 +27,8 @@ def test_every_subcommand_has_help():
     parser = build_parser()
     sub = next(a for a in parser._actions if a.dest == "command")
     for name in sub.choices:
-        proc = subprocess.run([sys.executable, "-m", "klane", name, "--help"], capture_output=True, text=True, check=False)
+        proc = subprocess.run(
+            [sys.executable, "-m", "klane", name, "--help"], capture_output=True, text=True, check=False
+        )
         assert proc.returncode == 0, (name, proc.stderr)
         assert f"klane {name}" in proc.stdout

@@ -28,8 +28,9 @@ def fresh(tmp_path, monkeypatch) -> Path:
 
 def _klane(*args: str, cwd: Path, **kwargs) -> subprocess.CompletedProcess:
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(REPO / "src"), os.environ.get("PYTHONPATH", "")])}
-    return subprocess.run([sys.executable, "-m", "klane", *args], cwd=cwd, env=env, text=True, capture_output=True,
-                          check=False, **kwargs)  # fmt: skip
+    return subprocess.run(
+        [sys.executable, "-m", "klane", *args], cwd=cwd, env=env, text=True, capture_output=True, check=False, **kwargs
+    )
 
 
 def _help(command: str) -> str:
@@ -75,8 +76,9 @@ def test_a_closed_pipe_ends_quietly(sim_tree, fresh):
     """`klane stats ROOT | head -1`: the reader leaves before klane has written; no BrokenPipeError traceback."""
     env = {**os.environ, "PYTHONPATH": str(REPO / "src")}
     shell = f"{sys.executable} -m klane stats {sim_tree} | head -1"
-    proc = subprocess.run(["bash", "-o", "pipefail", "-c", shell], cwd=fresh, env=env, text=True,
-                          capture_output=True, check=False)  # fmt: skip
+    proc = subprocess.run(
+        ["bash", "-o", "pipefail", "-c", shell], cwd=fresh, env=env, text=True, capture_output=True, check=False
+    )
     assert proc.stdout.startswith("# Dataset statistics")
     assert "Traceback" not in proc.stderr and "BrokenPipe" not in proc.stderr, proc.stderr
 
@@ -138,8 +140,13 @@ def test_version_is_the_release():
     newest = re.search(r"^## (\S+) ", (REPO / "CHANGELOG.md").read_text(), re.MULTILINE).group(1)
     assert klane.__version__ == newest  # the release is the changelog's newest entry
     assert f"this is {newest};" in (REPO / "README.md").read_text()
-    proc = subprocess.run([sys.executable, "-m", "klane", "--version"], capture_output=True, text=True, check=True,
-                          env={**os.environ, "PYTHONPATH": str(REPO / "src")})  # fmt: skip
+    proc = subprocess.run(
+        [sys.executable, "-m", "klane", "--version"],
+        capture_output=True,
+        text=True,
+        check=True,
+        env={**os.environ, "PYTHONPATH": str(REPO / "src")},
+    )
     assert proc.stdout.strip() == f"klane {klane.__version__}"
     pyproject = (REPO / "pyproject.toml").read_text()
     assert 'dynamic = ["version"]' in pyproject and 'version = {attr = "klane.__version__"}' in pyproject

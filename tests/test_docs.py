@@ -87,7 +87,9 @@ def test_a_needs_marker_names_a_file_the_block_uses_and_where_to_get_it(code):
 def _anchors(doc: Path) -> set[str]:
     """GitHub's heading anchors of a Markdown file (lower case, punctuation dropped, spaces to hyphens)."""
     out = set()
-    text = re.sub(r"^```.*?^```", "", doc.read_text(), flags=re.DOTALL | re.MULTILINE)  # a "# comment" in code is no heading
+    text = re.sub(
+        r"^```.*?^```", "", doc.read_text(), flags=re.DOTALL | re.MULTILINE
+    )  # a "# comment" in code is no heading
     for line in text.splitlines():
         if line.startswith("#"):
             title = line.lstrip("#").strip().lower()

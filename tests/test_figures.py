@@ -21,8 +21,11 @@ def test_every_marked_figure_is_the_benches_text():
     figures = json.loads((ROOT / "docs/figures.json").read_text())
     marked = marked_figures()
     assert {name for _, _, name in marked} >= {"quickstart_tree_mb", "demo_conf_f1", "demo_cls_f1", "networks"}
-    wrong = [(f, text, name, figures.get(name, {}).get("text")) for f, text, name in marked
-             if figures.get(name, {}).get("text") != text]  # fmt: skip
+    wrong = [
+        (f, text, name, figures.get(name, {}).get("text"))
+        for f, text, name in marked
+        if figures.get(name, {}).get("text") != text
+    ]
     assert not wrong, f"quoted figures that are not docs/figures.json's (file, quoted, name, figures.json): {wrong}"
     assert all(entry["source"] for entry in figures.values())
 

@@ -44,14 +44,32 @@ def test_wheel_install_finds_presets_and_static_files(tmp_path):
         shutil.copy(REPO / name, source / name)
     target = tmp_path / "site"
     proc = subprocess.run(
-        [sys.executable, "-m", "pip", "install", "--quiet", "--no-deps", "--no-build-isolation", "--no-compile",
-         "--target", str(target), str(source)],
-        capture_output=True, text=True, check=False,
-    )  # fmt: skip
+        [
+            sys.executable,
+            "-m",
+            "pip",
+            "install",
+            "--quiet",
+            "--no-deps",
+            "--no-build-isolation",
+            "--no-compile",
+            "--target",
+            str(target),
+            str(source),
+        ],
+        capture_output=True,
+        text=True,
+        check=False,
+    )
     assert proc.returncode == 0, proc.stderr
     # -I -S: no site-packages, no PYTHONPATH, no current directory: only the install folder and the stdlib.
-    proc = subprocess.run([sys.executable, "-I", "-S", "-c", PROBE, str(target)], capture_output=True, text=True,
-                          check=False, cwd=tmp_path)  # fmt: skip
+    proc = subprocess.run(
+        [sys.executable, "-I", "-S", "-c", PROBE, str(target)],
+        capture_output=True,
+        text=True,
+        check=False,
+        cwd=tmp_path,
+    )
     assert proc.returncode == 0, proc.stderr
     found = json.loads(proc.stdout)
     assert Path(found["file"]).is_relative_to(target), found["file"]

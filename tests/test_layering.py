@@ -18,8 +18,20 @@ SRC = Path(__file__).resolve().parents[1] / "src" / "klane"
 # top-level module or package must be placed here (as a prefix, "klane" covered every module, so no module could
 # be unplaced and a new package silently joined the bottom layer).
 LAYERS = [
-    ("base", ["klane", "klane.constants", "klane.errors", "klane.atomic", "klane.workers", "klane.outputs",
-              "klane.journal", "klane.config", "klane.presets"]),
+    (
+        "base",
+        [
+            "klane",
+            "klane.constants",
+            "klane.errors",
+            "klane.atomic",
+            "klane.workers",
+            "klane.outputs",
+            "klane.journal",
+            "klane.config",
+            "klane.presets",
+        ],
+    ),
     ("geometry", ["klane.geometry"]),
     ("io", ["klane.io"]),
     ("sim", ["klane.sim"]),
@@ -38,7 +50,7 @@ LAYERS = [
     ("app", ["klane.app"]),
     ("commands", ["klane.commands"]),
     ("cli", ["klane.cli", "klane.__main__"]),
-]  # fmt: skip
+]
 ROOT = "klane"
 # Public names users import (docs/architecture.md); inside klane every import names the implementing module instead.
 SHIMS = {"klane.bev", "klane.labels", "klane.metrics", "klane.compat"}
@@ -270,12 +282,32 @@ def test_planted_violations_fail(planted_tree):
 
 
 TORCH_FREE = [
-    "klane.io", "klane.io.stats", "klane.io.prediction", "klane.geometry.bev", "klane.geometry.labels",
-    "klane.geometry.camera", "klane.bev", "klane.labels", "klane.metrics", "klane.eval.evaluate", "klane.eval.tables",
-    "klane.vis", "klane.explain.pictures", "klane.vis.stats", "klane.sim", "klane.heuristic", "klane.config",
-    "klane.presets.demo", "klane.cli", "klane.measure.realism", "klane.measure.scenes", "klane.predict.predictor",
-    "klane.predict.split", "klane.commands.heuristic", "klane.commands.eval",
-]  # fmt: skip
+    "klane.io",
+    "klane.io.stats",
+    "klane.io.prediction",
+    "klane.geometry.bev",
+    "klane.geometry.labels",
+    "klane.geometry.camera",
+    "klane.bev",
+    "klane.labels",
+    "klane.metrics",
+    "klane.eval.evaluate",
+    "klane.eval.tables",
+    "klane.vis",
+    "klane.explain.pictures",
+    "klane.vis.stats",
+    "klane.sim",
+    "klane.heuristic",
+    "klane.config",
+    "klane.presets.demo",
+    "klane.cli",
+    "klane.measure.realism",
+    "klane.measure.scenes",
+    "klane.predict.predictor",
+    "klane.predict.split",
+    "klane.commands.heuristic",
+    "klane.commands.eval",
+]
 
 
 @pytest.mark.slow  # ~4.8 s

@@ -17,9 +17,16 @@ from klane.presets import _paper
 CONFIGS = {cls.__name__: cls for cls in (K.DataConfig, K.TrainConfig, K.EvalConfig, K.ExperimentConfig)}
 CONFIGS |= {
     cls.__name__: cls
-    for cls in (M.ProjectorConfig, M.PillarEncoderConfig, M.GFCTConfig, M.GFCMConfig, M.RNFConfig, M.HeadConfig,
-                M.RowRefHeadConfig)
-}  # fmt: skip
+    for cls in (
+        M.ProjectorConfig,
+        M.PillarEncoderConfig,
+        M.GFCTConfig,
+        M.GFCMConfig,
+        M.RNFConfig,
+        M.HeadConfig,
+        M.RowRefHeadConfig,
+    )
+}
 PRESET_FILES = sorted(p for p in importlib.resources.files("klane.presets").iterdir() if p.name.endswith(".py"))
 
 
@@ -94,8 +101,14 @@ def test_table1_presets_keep_their_training():
         cfg = K.load_preset(name)
         t = cfg.train
         assert (t.lr, t.batch_size, t.epochs, t.seed, t.val_every, t.log_every, t.ckpt_every) == (
-            2e-4, 4, 60, 2021, 5, 20, 500,
-        )  # fmt: skip
+            2e-4,
+            4,
+            60,
+            2021,
+            5,
+            20,
+            500,
+        )
         assert cfg.data.workers == 4 and cfg.model == M.ModelConfig.named(name) and cfg.name == name
     rowref = K.load_preset("proj28-gfc-t3-rowref")
     assert (rowref.train.epochs, rowref.train.lr, rowref.train.val_every) == (35, 1e-4, 5)

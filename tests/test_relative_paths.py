@@ -120,16 +120,35 @@ def test_train_without_out_then_eval_and_infer_in_bf16_with_relative_paths(fresh
     finally:
         sys.path.remove(str(train))
     preset = str(train / "tiny_tree_preset.py")
-    assert main(["train", "--config", preset, "--data-root", "kl", "--cache-dir", "none", "--precision", "bf16",
-                 "--dist-timeout", "60"]) == 0  # fmt: skip
+    assert (
+        main(
+            [
+                "train",
+                "--config",
+                preset,
+                "--data-root",
+                "kl",
+                "--cache-dir",
+                "none",
+                "--precision",
+                "bf16",
+                "--dist-timeout",
+                "60",
+            ]
+        )
+        == 0
+    )
     (run,) = Path("runs").iterdir()
     assert run.name.startswith("tiny-tree-") and (run / "best.pt").is_file()
     ckpt = str(Path("runs") / run.name / "best.pt")
-    assert main(["eval", "--ckpt", ckpt, "--data-root", "kl", "--out", "ev", "--precision", "bf16",
-                 "--device", "cpu"]) == 0  # fmt: skip
+    assert (
+        main(["eval", "--ckpt", ckpt, "--data-root", "kl", "--out", "ev", "--precision", "bf16", "--device", "cpu"])
+        == 0
+    )
     assert json.loads(Path("ev/metrics.json").read_text())["frames"] == 2
     pcd = str(min(Path("kl").glob("train/*/pc/*.pcd")))
-    assert main(["infer", "--ckpt", ckpt, pcd, "--out", "out/lanes.json", "--precision", "bf16",
-                 "--device", "cpu"]) == 0  # fmt: skip
+    assert (
+        main(["infer", "--ckpt", ckpt, pcd, "--out", "out/lanes.json", "--precision", "bf16", "--device", "cpu"]) == 0
+    )
     frames = json.loads(Path("out/lanes.json").read_text())["frames"]
     assert frames[Path(pcd).stem.removeprefix("pc_")]["pcd"] == pcd

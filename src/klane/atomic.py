@@ -43,8 +43,12 @@ def write_temp_in_place(temp: str | os.PathLike) -> Iterator[None]:
         _IN_PLACE.reset(token)
 
 
-_NODE_KINDS = {stat.S_IFIFO: "a FIFO", stat.S_IFSOCK: "a socket", stat.S_IFCHR: "a character device",
-               stat.S_IFBLK: "a block device"}  # fmt: skip
+_NODE_KINDS = {
+    stat.S_IFIFO: "a FIFO",
+    stat.S_IFSOCK: "a socket",
+    stat.S_IFCHR: "a character device",
+    stat.S_IFBLK: "a block device",
+}
 
 
 def check_replaceable(path: str | os.PathLike, option: str = "") -> None:
@@ -220,7 +224,9 @@ def _rename_together(targets: list[Path], temps: list[Path], new: list[bool], te
                     raise FileExistsError(f"{target}: already exists (created meanwhile); nothing was written")
                 done.append((target, None))
                 continue
-            keep = target.with_name(f".{temp_prefix}{target.name}.{secrets.token_hex(4)}.tmp") if target.exists() else None
+            keep = (
+                target.with_name(f".{temp_prefix}{target.name}.{secrets.token_hex(4)}.tmp") if target.exists() else None
+            )
             if keep is not None:
                 os.link(target, keep)
             done.append((target, keep))
@@ -247,7 +253,9 @@ def next_backup_path(path: str | os.PathLike) -> Path:
     path = Path(path)
     prefix = path.name + "."
     taken = [p.name[len(prefix) : -len(".bak")] for p in path.parent.glob(f"{glob.escape(path.name)}.*.bak")]
-    return path.with_name(f"{path.name}.{max((int(t) for t in taken if t.isascii() and t.isdigit()), default=0) + 1}.bak")
+    return path.with_name(
+        f"{path.name}.{max((int(t) for t in taken if t.isascii() and t.isdigit()), default=0) + 1}.bak"
+    )
 
 
 def numbered_backup(path: str | os.PathLike, max_tries: int = 1000) -> Path | None:

@@ -30,10 +30,23 @@ _PATH_ERRORS = (PermissionError, IsADirectoryError, NotADirectoryError)
 _DISK_ERRNOS = {errno.ENOSPC, errno.EROFS, errno.EDQUOT, errno.EFBIG, errno.EACCES, errno.EPERM}
 # Errors of the operating system about the path itself (a name too long, a loop of links, a folder where a file
 # goes, a device): whatever the command, the path is the user's to fix.
-_PATH_ERRNOS = {errno.ENAMETOOLONG, errno.ELOOP, errno.ENOTDIR, errno.EISDIR, errno.ENOTEMPTY, errno.ENXIO,
-                errno.ENODEV, errno.EBUSY, errno.ETXTBSY, errno.EXDEV, errno.EMLINK}  # fmt: skip
-_ERRNO_HINTS = {errno.ENAMETOOLONG: " (at most 255 bytes a name, 4096 a path)",
-                errno.ELOOP: " (a symbolic link that leads back to itself)"}  # fmt: skip
+_PATH_ERRNOS = {
+    errno.ENAMETOOLONG,
+    errno.ELOOP,
+    errno.ENOTDIR,
+    errno.EISDIR,
+    errno.ENOTEMPTY,
+    errno.ENXIO,
+    errno.ENODEV,
+    errno.EBUSY,
+    errno.ETXTBSY,
+    errno.EXDEV,
+    errno.EMLINK,
+}
+_ERRNO_HINTS = {
+    errno.ENAMETOOLONG: " (at most 255 bytes a name, 4096 a path)",
+    errno.ELOOP: " (a symbolic link that leads back to itself)",
+}
 # How torch re-raises an error of a DataLoader worker: "Caught ValueError in DataLoader worker process 0.\nOriginal
 # Traceback ...", the worker's traceback ending in the original "ValueError: <message>" line.
 _WORKER_ERROR = re.compile(r"^Caught \w+ in DataLoader worker process \d+\.")

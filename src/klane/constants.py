@@ -66,9 +66,17 @@ CONDITION_WORDS = TIME_CONDITIONS + ROAD_CONDITIONS + SHAPE_CONDITIONS + OCC_CON
 # test frame with none of the shape words) and "occ4-6" (occ4, occ5 or occ6 pooled).
 POOLED_OCCLUSIONS = ("occ4", "occ5", "occ6")
 CONDITION_GROUPS = (
-    "daylight", "night", "urban", "highway", "normal", "lightcurve", "curve", "merging",
-    *OCC_CONDITIONS, "occ4-6",
-)  # fmt: skip
+    "daylight",
+    "night",
+    "urban",
+    "highway",
+    "normal",
+    "lightcurve",
+    "curve",
+    "merging",
+    *OCC_CONDITIONS,
+    "occ4-6",
+)
 
 
 def condition_groups(conditions: Iterable[str]) -> list[str]:

@@ -52,16 +52,30 @@ def _synthesise(data_dir: Path, frames: int, seed: int, workers: int) -> None:
     if done.exists():
         log.info("reusing the synthetic data in %s", data_dir)
         return
-    sim.generate(data_dir, frames=frames, seed=seed, preset="small", workers=workers, pcd_format="binary",
-                 camera=True, overwrite=True, progress=True)
+    sim.generate(
+        data_dir,
+        frames=frames,
+        seed=seed,
+        preset="small",
+        workers=workers,
+        pcd_format="binary",
+        camera=True,
+        overwrite=True,
+        progress=True,
+    )
 
 
 def _warm_cache(cfg, kind: str, workers: int) -> None:
     """Preprocess every frame once (parallel workers) so training epochs read only the exact cache."""
     for split in (cfg.data.train_split, cfg.data.val_split):
         ds = build_dataset(cfg.data, split, kind)
-        loader = DataLoader(ds, batch_size=1, num_workers=workers, collate_fn=lambda items: None,
-                            generator=torch.Generator().manual_seed(0))
+        loader = DataLoader(
+            ds,
+            batch_size=1,
+            num_workers=workers,
+            collate_fn=lambda items: None,
+            generator=torch.Generator().manual_seed(0),
+        )
         for _ in loader:
             pass
 
@@ -90,8 +104,14 @@ def _pictures(index, pred_dir: Path, out: Path, count: int) -> list[Path]:
     return written
 
 
-def run_demo(out_dir: str | os.PathLike, frames: int = 80, epochs: int | None = None, seed: int = 2021,
-             pictures: int = 3, overrides: tuple[str, ...] = ()) -> DemoResult:
+def run_demo(
+    out_dir: str | os.PathLike,
+    frames: int = 80,
+    epochs: int | None = None,
+    seed: int = 2021,
+    pictures: int = 3,
+    overrides: tuple[str, ...] = (),
+) -> DemoResult:
     """Synthesise ``frames`` frames (about half become the test split), train, evaluate, draw.
 
     Returns:
@@ -131,9 +151,18 @@ def run_demo(out_dir: str | os.PathLike, frames: int = 80, epochs: int | None = 
     ckpt = run_dir / "best.pt" if (run_dir / "best.pt").exists() else run_dir / "last.pt"
     model, _ = load_checkpoint(ckpt)
     index = DatasetIndex(data_dir)
-    report = predict(model, index, "test", out / "predictions", batch_size=cfg.eval.batch_size, device="cpu",
-                     cache_dir=str(data_dir / ".klane_cache"), warmup=1, progress=True,
-                     compact_pillars=cfg.data.compact_pillars)
+    report = predict(
+        model,
+        index,
+        "test",
+        out / "predictions",
+        batch_size=cfg.eval.batch_size,
+        device="cpu",
+        cache_dir=str(data_dir / ".klane_cache"),
+        warmup=1,
+        progress=True,
+        compact_pillars=cfg.data.compact_pillars,
+    )
     timings["evaluate_s"] = time.perf_counter() - t
 
     t = time.perf_counter()
@@ -144,8 +173,15 @@ def run_demo(out_dir: str | os.PathLike, frames: int = 80, epochs: int | None = 
 
     atomic_write_text(out / "metrics.json", json.dumps(report.metrics, indent=2) + "\n")
     atomic_write_text(out / "table.md", report.table + "\n")
-    summary = {"frames": frames, "test_frames": report.frames, "checkpoint": str(ckpt), "config": cfg.to_dict(),
-               "timings_s": {k: round(v, 2) for k, v in timings.items()},
-               "total": report.metrics["total"], "fps_cpu": report.fps, "gflops": report.gflops}
+    summary = {
+        "frames": frames,
+        "test_frames": report.frames,
+        "checkpoint": str(ckpt),
+        "config": cfg.to_dict(),
+        "timings_s": {k: round(v, 2) for k, v in timings.items()},
+        "total": report.metrics["total"],
+        "fps_cpu": report.fps,
+        "gflops": report.gflops,
+    }
     atomic_write_text(out / "demo.json", json.dumps(summary, indent=2) + "\n")
     return DemoResult(out, report.metrics, report.table, timings, pics)

@@ -38,8 +38,9 @@ def inference_net(model: nn.Module, device: torch.device, fuse: bool = True) -> 
     return net
 
 
-def run_batch(net: nn.Module, batch: dict[str, torch.Tensor], device: torch.device,
-              precision: str = "fp32") -> dict[str, torch.Tensor]:  # fmt: skip
+def run_batch(
+    net: nn.Module, batch: dict[str, torch.Tensor], device: torch.device, precision: str = "fp32"
+) -> dict[str, torch.Tensor]:
     """The batched forward: the model's part of ``batch`` on ``device`` (sparse inputs scattered there; channels-
     last images on CUDA), ``net`` under ``precision`` without autograd; float32 outputs on ``device``."""
     inputs = model_inputs(batch, device)
@@ -61,7 +62,8 @@ def predictions_from_outputs(out: dict[str, torch.Tensor]) -> list[Prediction]:
     ]
 
 
-def predict_batch(net: nn.Module, batch: dict[str, torch.Tensor], device: torch.device,
-                  precision: str = "fp32") -> list[Prediction]:  # fmt: skip
+def predict_batch(
+    net: nn.Module, batch: dict[str, torch.Tensor], device: torch.device, precision: str = "fp32"
+) -> list[Prediction]:
     """Predictions of a collated batch (``predictions_from_outputs`` of ``run_batch``)."""
     return predictions_from_outputs(run_batch(net, batch, device, precision))

@@ -55,6 +55,7 @@ MAX_ENTRIES = 16
 LOCK_WAIT_S = 10.0  # the longest a writer waits for another writer of the tree
 _HEX8 = re.compile(r"^[0-9a-f]{8}$")
 
+
 class TreeBusyError(TimeoutError):
     """Another writer held the tree lock for longer than the wait."""
 
@@ -115,8 +116,9 @@ class TreeLock:
             except OSError as exc:
                 os.close(fd)
                 if not self._warned:
-                    log.warning("%s: cannot lock (%s): writes are not serialised with other klane writers", self.root,
-                                exc)  # fmt: skip
+                    log.warning(
+                        "%s: cannot lock (%s): writes are not serialised with other klane writers", self.root, exc
+                    )
                     self._warned = True
                 return None
 
@@ -337,8 +339,12 @@ def _load(root: Path, journal: Path) -> list[_Entry]:
                 names.append(None)
                 continue
             prefix, suffix = f".{target.name}.", ".tmp"
-            if not (isinstance(name, str) and name.startswith(prefix) and name.endswith(suffix)
-                    and _HEX8.match(name[len(prefix) : -len(suffix)])):  # fmt: skip
+            if not (
+                isinstance(name, str)
+                and name.startswith(prefix)
+                and name.endswith(suffix)
+                and _HEX8.match(name[len(prefix) : -len(suffix)])
+            ):
                 raise ValueError(f"{key} {name!r} of {rel!r} is not named .<name>.<8 hex>.tmp")
             names.append(target.with_name(name))
         size, sha, new = item.get("size"), item.get("sha256"), item.get("new")
@@ -404,7 +410,9 @@ def _back_possible(e: _Entry) -> bool:
     if e.keep is None:  # the save created the file: it is absent or the save's
         return not os.path.lexists(e.target) or _holds(e.target, e)
     # the kept old version is there and the target is still it, or the save's new file
-    return _is_regular(e.keep) and (_same_file(e.keep, e.target) or _holds(e.target, e) or not os.path.lexists(e.target))
+    return _is_regular(e.keep) and (
+        _same_file(e.keep, e.target) or _holds(e.target, e) or not os.path.lexists(e.target)
+    )
 
 
 def plan(root: str | os.PathLike) -> list[Recovery]:

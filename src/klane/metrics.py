@@ -9,7 +9,23 @@ from klane.eval.tables import render_csv, render_lanes_table, render_table
 from klane.io.prediction import decode, read_prediction, write_prediction
 
 __all__ = [
-    "LANE_RULES", "EvalResult", "aggregate_lanes", "chamfer_distance", "condition_groups", "decode", "evaluate",
-    "f1_from_counts", "frame_counts", "frame_f1", "match_lanes", "read_prediction", "render_csv", "render_lanes_table",
-    "render_table", "score_frame", "score_frame_lanes", "score_frames", "write_prediction",
+    "LANE_RULES",
+    "EvalResult",
+    "aggregate_lanes",
+    "chamfer_distance",
+    "condition_groups",
+    "decode",
+    "evaluate",
+    "f1_from_counts",
+    "frame_counts",
+    "frame_f1",
+    "match_lanes",
+    "read_prediction",
+    "render_csv",
+    "render_lanes_table",
+    "render_table",
+    "score_frame",
+    "score_frame_lanes",
+    "score_frames",
+    "write_prediction",
 ]

@@ -76,16 +76,18 @@ def probe_writable(folder: str | os.PathLike, option: str = "output", target: st
     try:
         fd, probe = tempfile.mkstemp(prefix=".klane-probe-", suffix=".tmp", dir=where)
     except OSError as exc:
-        raise InputError(f"{where}: not writable ({exc.strerror or exc}); {option} {target} needs a writable "
-                         "folder") from None  # fmt: skip
+        raise InputError(
+            f"{where}: not writable ({exc.strerror or exc}); {option} {target} needs a writable folder"
+        ) from None
     try:
         with os.fdopen(fd, "wb") as f:
             f.write(b"\0" * PROBE_BYTES)
             f.flush()
             os.fsync(f.fileno())
     except OSError as exc:
-        raise InputError(f"{where}: not writable ({exc.strerror or exc}); {option} {target} needs a writable "
-                         "folder with free space") from None  # fmt: skip
+        raise InputError(
+            f"{where}: not writable ({exc.strerror or exc}); {option} {target} needs a writable folder with free space"
+        ) from None
     finally:
         try:
             os.unlink(probe)
@@ -113,8 +115,9 @@ def check_output_file(path: str | os.PathLike, *, overwrite: bool = False, optio
     return path
 
 
-def check_output_folder(folder: str | os.PathLike, names: Iterable[str] = (), *, overwrite: bool = False,
-                        option: str = "--out") -> Path:  # fmt: skip
+def check_output_folder(
+    folder: str | os.PathLike, names: Iterable[str] = (), *, overwrite: bool = False, option: str = "--out"
+) -> Path:
     """Check an output folder before the work: a folder (or absent), none of ``names`` in it unless ``overwrite``,
     writable.
 
@@ -135,8 +138,11 @@ def check_output_folder(folder: str | os.PathLike, names: Iterable[str] = (), *,
         raise InputError(f"{folder}: is a file; {option} expects a folder")
     if folder.is_dir():
         for name in names:
-            hits = sorted(glob.glob(os.path.join(glob.escape(str(folder)), name))) if glob.has_magic(name) else (
-                [str(folder / name)] if os.path.lexists(folder / name) else [])  # fmt: skip
+            hits = (
+                sorted(glob.glob(os.path.join(glob.escape(str(folder)), name)))
+                if glob.has_magic(name)
+                else ([str(folder / name)] if os.path.lexists(folder / name) else [])
+            )
             for hit in hits[:1] if not overwrite else hits:
                 check_replaceable(hit, option)
             if hits and not overwrite:
@@ -152,8 +158,9 @@ def foreign_files(folder: str | os.PathLike, owned: Iterable[str]) -> list[Path]
     if not folder.is_dir():
         return []
     patterns = list(owned)
-    return sorted(p for p in folder.iterdir()
-                  if p.is_symlink() or not p.is_file() or not any(p.match(pat) for pat in patterns))  # fmt: skip
+    return sorted(
+        p for p in folder.iterdir() if p.is_symlink() or not p.is_file() or not any(p.match(pat) for pat in patterns)
+    )
 
 
 # ---- staging and swapping: how every writer replaces outputs (synth, eval, export-bag, import-bag) -----------------
@@ -301,8 +308,12 @@ class StagedSwap:
         """Whether ``path`` is the temp file klane.atomic writes the marker through (a plain file, no link)."""
         from klane.atomic import TEMP_NAME
 
-        return (TEMP_NAME.match(path.name) is not None and path.name.startswith(f".{MARK_NAME}.")
-                and path.is_file() and not path.is_symlink())  # fmt: skip
+        return (
+            TEMP_NAME.match(path.name) is not None
+            and path.name.startswith(f".{MARK_NAME}.")
+            and path.is_file()
+            and not path.is_symlink()
+        )
 
     def _ancestors(self, folders) -> bool:
         return isinstance(folders, list) and all(

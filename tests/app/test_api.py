@@ -75,7 +75,7 @@ def test_page_and_static_files(client):
     assert "/static/app.css" not in page.text and "<script>" not in page.text
     head = page.text.split("</head>", 1)[0]
     assert '<script type="module" src="/static/util.js">' in head
-    assert '<script type="module" src="/static/app.js">' in page.text and page.text.count("<script type=\"module\"") == 2
+    assert '<script type="module" src="/static/app.js">' in page.text and page.text.count('<script type="module"') == 2
     names = ["app.js", "draw.js", "forms.js", "keys.js", "label.js", "models.js", "start.js", "store.js", "viewer3d.js"]
     assert [f'<link rel="modulepreload" href="/static/{n}">' in head for n in names] == [True] * len(names)
     imported = set(re.findall(r'from "\./([\w.]+)"', client.get("/static/app.js").text))
@@ -104,8 +104,18 @@ def test_info_serves_the_one_placeholder_calibration(client):
 
     served = client.get("/api/info").json()["calib_placeholder"]
     assert served == nominal_calibration(None).as_dict()
-    assert served == {"fx": 960.0, "fy": 960.0, "px": 960.0, "py": 600.0, "roll": 0.0, "pitch": 0.0, "yaw": 0.0,
-                      "x": 0.0, "y": 0.0, "z": 0.0}  # fmt: skip
+    assert served == {
+        "fx": 960.0,
+        "fy": 960.0,
+        "px": 960.0,
+        "py": 600.0,
+        "roll": 0.0,
+        "pitch": 0.0,
+        "yaw": 0.0,
+        "x": 0.0,
+        "y": 0.0,
+        "z": 0.0,
+    }
 
 
 @pytest.mark.parametrize(

@@ -63,7 +63,9 @@ def test_the_published_loaders_still_load_a_tree_with_sidecars(sim_tree_copy):
         items = published_loaders.load_every_frame(sim_tree_copy, split)
         assert len(items) == len(infos)
     saved = next(
-        i for i in published_loaders.data_infos(sim_tree_copy, "test") if frames["test"].ts in str(i["bev_tensor_label"])
+        i
+        for i in published_loaders.data_infos(sim_tree_copy, "test")
+        if frames["test"].ts in str(i["bev_tensor_label"])
     )
     np.testing.assert_array_equal(read_label(saved["bev_tensor_label"]), klane.labels.rasterize_polylines(FOUR_POINTS))
     report = check_tree(sim_tree_copy, depth="quick")

@@ -52,8 +52,9 @@ def test_a_wrong_shaped_file_is_named_on_its_frame(tree, tmp_path):
     folder = tmp_path / "bad"
     folder.mkdir()
     np.savez(folder / f"{TS['train_a']}.npz", conf=np.zeros((10, 10), np.float32), cls=np.zeros((10, 10), np.uint8))
-    client = fastapi_testclient.TestClient(create_app(tree, models=build_catalog([], [], pred_dirs=[str(folder)])),
-                                           base_url=LOCAL)  # fmt: skip
+    client = fastapi_testclient.TestClient(
+        create_app(tree, models=build_catalog([], [], pred_dirs=[str(folder)])), base_url=LOCAL
+    )
     res = client.get(f"/api/frames/{TS['train_a']}/prediction")
     assert res.status_code == 422 and f"{TS['train_a']}.npz" in res.json()["detail"] and "conf" in res.json()["detail"]
 

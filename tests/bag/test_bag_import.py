@@ -192,7 +192,8 @@ def test_append_adds_a_sequence_and_never_overwrites(snapshot, tmp_path):
     assert manifest.complete and manifest.not_written_by_klane() == []
     sequences = {rel.split("/")[1] for rel in manifest.files if rel.startswith("train/")}
     assert sequences == {"seq_1", "seq_2"} and set(manifest.files) - {"description_frames_test.txt"} == {
-        rel for rel in manifest.files if rel.startswith("train/")}  # fmt: skip
+        rel for rel in manifest.files if rel.startswith("train/")
+    }
     # the same bag again: every frame's time string is taken, so nothing is imported and nothing changes
     with pytest.raises(ValueError, match=r"no frame imported .*3 duplicate stamp"):
         import_bag(second, tmp_path / "out", ImportConfig(conditions=("urban",), append=True))

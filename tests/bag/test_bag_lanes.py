@@ -45,11 +45,13 @@ def _frames(tree):
 
 def _quat_matrix(q) -> np.ndarray:
     x, y, z, w = q.x, q.y, q.z, q.w
-    return np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-    ])  # fmt: skip
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+        ]
+    )
 
 
 @pytest.mark.slow  # ~2 s a format
@@ -199,8 +201,9 @@ def test_a_wrong_shaped_prediction_leaves_nothing(sim_tree, tmp_path, capsys, mo
     (tmp_path / "pred").mkdir()
     empty = np.zeros((C.GRID_ROWS, C.GRID_COLS), np.float32)
     write_prediction(tmp_path / "pred" / f"{frames[0].ts}.npz", empty, np.full(empty.shape, C.BACKGROUND, np.uint8))
-    np.savez(tmp_path / "pred" / f"{frames[1].ts}.npz", conf=np.zeros((10, 10), np.float32),
-             cls=np.zeros((10, 10), np.uint8))  # fmt: skip
+    np.savez(
+        tmp_path / "pred" / f"{frames[1].ts}.npz", conf=np.zeros((10, 10), np.float32), cls=np.zeros((10, 10), np.uint8)
+    )
     assert main(["export-bag", "tree", "out", "--lanes", "pred"]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and f"{frames[1].ts}.npz" in err and "Traceback" not in err

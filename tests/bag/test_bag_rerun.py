@@ -32,8 +32,10 @@ def _rows(path) -> dict[str, list]:
     return out
 
 
-@pytest.mark.skipif(not HAVE_RERUN, reason="the rerun extra is not installed (pip install 'klane[rerun]'; "
-                                           "not in dev: a 187 MB wheel and pyarrow)")  # fmt: skip
+@pytest.mark.skipif(
+    not HAVE_RERUN,
+    reason="the rerun extra is not installed (pip install 'klane[rerun]'; not in dev: a 187 MB wheel and pyarrow)",
+)
 @pytest.mark.slow  # ~2 s
 def test_rerun_recording_holds_the_lanes_points_and_camera(sim_tree, tmp_path):
     out = tmp_path / "drive.rrd"
@@ -54,8 +56,9 @@ def test_rerun_recording_holds_the_lanes_points_and_camera(sim_tree, tmp_path):
     calib = kio.read_calib(sim_tree / "train/seq_1/calib_seq.txt")
     (_, k), *_ = rows["/world/lidar/camera:Pinhole:image_from_camera"]
     # column-major 3 x 3
-    np.testing.assert_allclose(np.asarray(k).reshape(3, 3).T, [[calib.fx, 0, calib.px], [0, calib.fy, calib.py],
-                                                               [0, 0, 1]], rtol=1e-6)  # fmt: skip
+    np.testing.assert_allclose(
+        np.asarray(k).reshape(3, 3).T, [[calib.fx, 0, calib.px], [0, calib.fy, calib.py], [0, 0, 1]], rtol=1e-6
+    )
     assert len(rows["/world/lidar/camera:EncodedImage:blob"]) == 2
     assert len(rows["/world:AnnotationContext:context"]) == 1
 

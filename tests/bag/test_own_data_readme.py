@@ -25,8 +25,17 @@ pytestmark = pytest.mark.slow
 
 README = Path(__file__).resolve().parents[2] / "README.md"
 # the demo network, one epoch, validated as proj28-gfc-t3 is (train frames held out, not the test split)
-BRIEF = ["--epochs", "1", "--no-progress", "--set", "train.batch_size=2", "data.workers=0", "data.val_split=heldout",
-         "model.backbone.hidden_dim=64", "model.backbone.mlp_dim=64"]  # fmt: skip
+BRIEF = [
+    "--epochs",
+    "1",
+    "--no-progress",
+    "--set",
+    "train.batch_size=2",
+    "data.workers=0",
+    "data.val_split=heldout",
+    "model.backbone.hidden_dim=64",
+    "model.backbone.mlp_dim=64",
+]
 
 
 def readme_commands() -> list[list[str]]:

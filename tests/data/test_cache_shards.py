@@ -38,8 +38,24 @@ def test_shards_into_one_folder_equal_one_process_and_a_killed_shard_reruns_alon
     shared.mkdir()
     mine = {f"{r.ts}.proj.v3.bin" for r in cache_frames("kl")[0::2]}
     env = dict(os.environ, PYTHONPATH=str(REPO / "src"))
-    kill_when([sys.executable, "-m", "klane", "cache", "--data-root", "kl", "--cache-dir", "shared", "--shard", "0/2",
-               "--no-progress"], lambda: len(list(shared.glob("*.bin"))) >= 2, env=env, cwd=tmp_path)  # fmt: skip
+    kill_when(
+        [
+            sys.executable,
+            "-m",
+            "klane",
+            "cache",
+            "--data-root",
+            "kl",
+            "--cache-dir",
+            "shared",
+            "--shard",
+            "0/2",
+            "--no-progress",
+        ],
+        lambda: len(list(shared.glob("*.bin"))) >= 2,
+        env=env,
+        cwd=tmp_path,
+    )
     written = {p.name for p in shared.glob("*.bin")}
     assert written and written < mine, "the shard was killed mid-way"
     stale = shared / f".{min(mine - written)}.abcd1234.tmp"  # a write the kill cut short
@@ -64,6 +80,8 @@ def test_shards_into_one_folder_equal_one_process_and_a_killed_shard_reruns_alon
 def test_shard_option_is_checked(tmp_path, capsys):
     train_fakes.make_tree(tmp_path / "kl", n_train=1, n_test=1)
     for bad in ("2/2", "1", "a/b", "0/0", "1/-2"):
-        assert main(["cache", "--data-root", str(tmp_path / "kl"), "--cache-dir", str(tmp_path / "c"),
-                     "--shard", bad]) == 2  # fmt: skip
+        assert (
+            main(["cache", "--data-root", str(tmp_path / "kl"), "--cache-dir", str(tmp_path / "c"), "--shard", bad])
+            == 2
+        )
         assert "--shard" in capsys.readouterr().err

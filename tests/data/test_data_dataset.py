@@ -84,8 +84,9 @@ def test_compact_pillars_give_identical_eval_outputs(tree):
     assert len(b["pillars"]) < len(a["pillars"]) == 20736
     assert np.array_equal(b["label"], a["label"])
     torch.manual_seed(0)
-    model = build("pillars-gfc-t1", encoder_channels=8, hidden_dim=64, mlp_dim=64, c_out=16, head_hidden=8,
-                  heads=2, dim_head=16).eval()
+    model = build(
+        "pillars-gfc-t1", encoder_channels=8, hidden_dim=64, mlp_dim=64, c_out=16, head_hidden=8, heads=2, dim_head=16
+    ).eval()
     with torch.no_grad():
         out_full = model({k: v for k, v in collate([a, full[1]]).items() if k.startswith("pillar")})
         batch = collate([b, compact[1]])  # different lengths: padded with empty pillars

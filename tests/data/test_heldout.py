@@ -12,8 +12,11 @@ from tests.io.conftest import make_mini_tree
 
 
 def _records(seqs: dict[str, int]) -> list[FrameRecord]:
-    return [FrameRecord(seq, f"{n:06d}{k:09d}", "train") for n, (seq, count) in enumerate(seqs.items(), 1)
-            for k in range(count)]  # fmt: skip
+    return [
+        FrameRecord(seq, f"{n:06d}{k:09d}", "train")
+        for n, (seq, count) in enumerate(seqs.items(), 1)
+        for k in range(count)
+    ]
 
 
 def test_whole_sequences_are_held_out():

@@ -84,8 +84,20 @@ def test_evaluate_aggregates_means_per_condition(tree):
     assert out["total"]["conf"] == pytest.approx(200 / 3)
     assert out["total"]["conf_strict"] == pytest.approx(100 / 3)
     c = out["conditions"]
-    assert set(c) == {"daylight", "night", "urban", "highway", "normal", "lightcurve", "curve", "merging",
-                      "occ0", "occ4", "occ5", "occ4-6"}
+    assert set(c) == {
+        "daylight",
+        "night",
+        "urban",
+        "highway",
+        "normal",
+        "lightcurve",
+        "curve",
+        "merging",
+        "occ0",
+        "occ4",
+        "occ5",
+        "occ4-6",
+    }
     assert c["daylight"]["conf"] == pytest.approx(50.0)
     # cls FPs have no tolerance: the shifted frame has 142 TP and 142 FP -> F1 2/3.
     assert c["night"]["cls"] == pytest.approx(200 / 3)
@@ -175,15 +187,20 @@ def test_result_records_its_rule_and_reads_back(tree, tmp_path, monkeypatch):
     assert rule == BENCHMARK_RULE
     assert (rule["conf_threshold"], rule["tolerance_cells"], rule["f1_epsilon"]) == (0.5, 1, 1e-16)
     assert (rule["conf_threshold"], rule["tolerance_cells"], rule["f1_epsilon"]) == (
-        CONF_THRESHOLD, TOLERANCE_CELLS, F1_EPSILON,
-    )  # fmt: skip
+        CONF_THRESHOLD,
+        TOLERANCE_CELLS,
+        F1_EPSILON,
+    )
     assert rule["condition_groups"]["normal"] == {"none_of": ["lightcurve", "curve", "merging"]}
     assert rule["condition_groups"]["occ4-6"] == {"any_of": ["occ4", "occ5", "occ6"]}
     back = EvalResult.from_json(data, str(out_json))
     direct = M.evaluate(index, pred_dir)
     assert (back.frames, back.total, back.conditions, back.rule) == (
-        direct.frames, direct.total, direct.conditions, direct.rule,
-    )  # fmt: skip
+        direct.frames,
+        direct.total,
+        direct.conditions,
+        direct.rule,
+    )
     assert back.to_json() == data
     old = {k: v for k, v in data.items() if k != "rule"} | {"fps": 12.5, "gflops": 3.0}  # a klane eval metrics.json
     assert EvalResult.from_json(old).rule is None and EvalResult.from_json(old).fps == 12.5

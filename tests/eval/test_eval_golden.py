@@ -53,16 +53,29 @@ def test_golden_split_score():
     result = M.score_frames(items)
     for rec, label, pred in items:
         grid = L.grid_of(label)
-        for kind, lab, prd in (("conf", (grid != 255).astype(np.uint8), (pred["conf"] > 0.5).astype(np.uint8)),
-                               ("cls", grid, pred["cls"])):
+        for kind, lab, prd in (
+            ("conf", (grid != 255).astype(np.uint8), (pred["conf"] > 0.5).astype(np.uint8)),
+            ("cls", grid, pred["cls"]),
+        ):
             for offset, key in ((True, kind), (False, f"{kind}_strict")):
                 tp, fp, fn = reference_counts(lab, prd, kind, offset)
                 assert result.per_frame[rec.ts][key] == 2 * tp / (2 * tp + fp + fn + 1e-16)
     assert result.frames == 12
     assert result.total["conf"] == pytest.approx(GOLDEN_CONF, abs=1e-9)
     assert result.total["cls"] == pytest.approx(GOLDEN_CLS, abs=1e-9)
-    assert set(result.conditions) == {"daylight", "night", "urban", "highway", "normal", "curve", "merging",
-                                      "occ0", "occ1", "occ5", "occ4-6"}
+    assert set(result.conditions) == {
+        "daylight",
+        "night",
+        "urban",
+        "highway",
+        "normal",
+        "curve",
+        "merging",
+        "occ0",
+        "occ1",
+        "occ5",
+        "occ4-6",
+    }
 
 
 # Pinned numbers (see the ledger in the module docstring).

@@ -244,7 +244,11 @@ def test_the_score_sweep_finds_the_threshold_that_drops_the_false_lane():
     r = aggregate_lanes({"f": score_frame_lanes(gt, pred)}, {"f": ()})
     sweep = r["sweep"]
     at = dict(zip(sweep["thresholds"], zip(sweep["precision"], sweep["recall"], strict=True), strict=True))
-    assert at[0.0] == pytest.approx((200 / 3, 100.0), abs=1e-3) and at[0.35] == (100.0, 100.0) and at[0.75] == (100.0, 50.0)
+    assert (
+        at[0.0] == pytest.approx((200 / 3, 100.0), abs=1e-3)
+        and at[0.35] == (100.0, 100.0)
+        and at[0.75] == (100.0, 50.0)
+    )
     assert at[0.95] == (0.0, 0.0)
     assert sweep["best_f1"] == 100.0 and 0.3 < sweep["best_threshold"] <= 0.7
     assert sweep["ap"] == pytest.approx(100.0) and r["total"]["ap"] == sweep["ap"]

@@ -114,7 +114,7 @@ def test_polyline_predictions_are_scored_without_rasterising(tree, tmp_path, cap
     assert "000001000000001.json: lanes[0].id = 9" in err and len(err.strip().splitlines()) == 1
     write_lanes("one.json", truth["000001000000001"])  # one frame's file is no keyed file
     assert main(["evaluate", "--data-root", "KLane", "--pred-dir", "one.json"]) == 2
-    assert 'one.json: one frame' in capsys.readouterr().err
+    assert "one.json: one frame" in capsys.readouterr().err
 
 
 def test_a_result_with_lanes_reads_back(tree):

@@ -88,8 +88,10 @@ class _Index:
 def tree(tmp_path):
     records = []
     pred_dir = tmp_path / "pred"
-    for ts, conds, pred in (("000001000000001", ("night", "urban", "occ0"), _hand_made()),
-                            ("000001000000002", ("daylight", "urban", "occ0"), _perfect())):  # fmt: skip
+    for ts, conds, pred in (
+        ("000001000000001", ("night", "urban", "occ0"), _hand_made()),
+        ("000001000000002", ("daylight", "urban", "occ0"), _perfect()),
+    ):
         path = klane.io.write_label(tmp_path / "test" / f"bev_tensor_label_{ts}.pickle", _label())
         records.append(FrameRecord("seq_1", ts, "test", conds, 1, {"label": path}))
         M.write_prediction(pred_dir / f"{ts}.npz", pred["conf"], pred["cls"], pred["cls_logits"])

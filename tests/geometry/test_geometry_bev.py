@@ -193,13 +193,19 @@ def test_labelling_images_one_point_each_pins_pixel_band_and_value():
 
 def test_labelling_images_roi_last_point_and_edges():
     pts = [
-        (10.0, 1.0, -1.5, 3.0, 0), (10.0, 1.0, -1.5, 7.0, 0),  # one pixel: the last point wins
-        (12.0, 1.0, -3.6, 50.0, 0), (12.0, 2.0, 0.6, 50.0, 0),  # below / above the z range: dropped
-        (13.0, 1.0, -3.5, 8.0, 0), (13.0, 2.0, 0.5, 9.0, 0),  # on the z bounds: kept (inclusive)
-        (46.08, 0.0, -1.5, 5.0, 0), (5.0, 11.52, -1.5, 5.0, 0),  # on the far / left edge: outside the image
-        (5.0, -11.52, -1.5, 6.0, 0), (0.0, 0.0, 0.0, 4.0, 0),  # right edge: column 575; a no-return point passes
-        (float("nan"), 0.0, -1.5, 5.0, 0), (-0.01, 0.0, -1.5, 5.0, 0),  # NaN and behind the car: dropped
-    ]  # fmt: skip
+        (10.0, 1.0, -1.5, 3.0, 0),
+        (10.0, 1.0, -1.5, 7.0, 0),  # one pixel: the last point wins
+        (12.0, 1.0, -3.6, 50.0, 0),
+        (12.0, 2.0, 0.6, 50.0, 0),  # below / above the z range: dropped
+        (13.0, 1.0, -3.5, 8.0, 0),
+        (13.0, 2.0, 0.5, 9.0, 0),  # on the z bounds: kept (inclusive)
+        (46.08, 0.0, -1.5, 5.0, 0),
+        (5.0, 11.52, -1.5, 5.0, 0),  # on the far / left edge: outside the image
+        (5.0, -11.52, -1.5, 6.0, 0),
+        (0.0, 0.0, 0.0, 4.0, 0),  # right edge: column 575; a no-return point passes
+        (float("nan"), 0.0, -1.5, 5.0, 0),
+        (-0.01, 0.0, -1.5, 5.0, 0),  # NaN and behind the car: dropped
+    ]
     raster = bev.bev_image_raster(_cloud(pts))
     assert raster[1151 - 250, 575 - 313] == 7.0
     assert np.count_nonzero(raster) == 5

@@ -154,14 +154,23 @@ def test_snap_click_is_the_tools_border_rule():
     """mainframe.py: within 8 px of the border a click snaps to the border cell's edge (top band first, then the
     left and right bands above the bottom band, then the bottom band); elsewhere it stays; outside it is refused."""
     cases = {
-        (300, 0): (300, 0), (300, 7): (300, 0), (300, 8): (300, 8),  # top band: row 0
-        (3, 500): (0, 500), (6, 500): (4, 500), (8, 500): (8, 500),  # left: the cell's left edge (cells 4 wide)
-        (568, 500): (571, 500), (573, 500): (575, 500), (567, 500): (567, 500),  # right: the cell's right edge
-        (300, 1144): (300, 1151), (300, 1143): (300, 1143),  # bottom band: row 1151
-        (3, 3): (3, 0), (573, 2): (573, 0),  # top corners: only the row snaps (the top band is tested first)
-        (3, 1150): (3, 1151), (573, 1146): (573, 1151),  # bottom corners: only the row snaps
+        (300, 0): (300, 0),
+        (300, 7): (300, 0),
+        (300, 8): (300, 8),  # top band: row 0
+        (3, 500): (0, 500),
+        (6, 500): (4, 500),
+        (8, 500): (8, 500),  # left: the cell's left edge (cells 4 wide)
+        (568, 500): (571, 500),
+        (573, 500): (575, 500),
+        (567, 500): (567, 500),  # right: the cell's right edge
+        (300, 1144): (300, 1151),
+        (300, 1143): (300, 1143),  # bottom band: row 1151
+        (3, 3): (3, 0),
+        (573, 2): (573, 0),  # top corners: only the row snaps (the top band is tested first)
+        (3, 1150): (3, 1151),
+        (573, 1146): (573, 1151),  # bottom corners: only the row snaps
         (6, 1143): (4, 1143),  # the left band ends just above the bottom band
-    }  # fmt: skip
+    }
     cols, rows = np.array(list(cases)).T
     c, r, inside = L.snap_click(cols, rows)
     assert inside.all()

@@ -123,9 +123,14 @@ def random_lanes(rng, crossing: bool) -> dict[int, np.ndarray]:
 
 
 @pytest.mark.parametrize(
-    "crossing, frames", [(False, 8), (True, 8), pytest.param(False, 150, marks=pytest.mark.slow),
-                         pytest.param(True, 150, marks=pytest.mark.slow)]
-)  # fmt: skip
+    "crossing, frames",
+    [
+        (False, 8),
+        (True, 8),
+        pytest.param(False, 150, marks=pytest.mark.slow),
+        pytest.param(True, 150, marks=pytest.mark.slow),
+    ],
+)
 def test_polylines_pixel_for_pixel_and_labels_cell_for_cell(crossing, frames):
     """Frames of up to six lanes of 2..8 vertices (up to 1050 polylines in the slow runs)."""
     rng = np.random.default_rng(4 + crossing + frames)

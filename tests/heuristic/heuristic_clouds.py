@@ -81,8 +81,12 @@ def write_mini_tree(root, rng: np.random.Generator, frames_per_seq: int = 2) -> 
             paths = kio.frame_paths(root, seq, ts, split)
             cloud = paint(ring_ground(rng))
             names = ("x", "y", "z", "intensity", "reflectivity")
-            kio.write_pcd(paths["pc"], {n: cloud[:, i].astype(np.float32) for i, n in enumerate(names[:4])}
-                          | {"reflectivity": cloud[:, 4].astype(np.uint16)}, data="binary")  # fmt: skip
+            kio.write_pcd(
+                paths["pc"],
+                {n: cloud[:, i].astype(np.float32) for i, n in enumerate(names[:4])}
+                | {"reflectivity": cloud[:, 4].astype(np.uint16)},
+                data="binary",
+            )
             kio.write_label(paths["label"], label)
             if split == "test":
                 occ = "occ1" if s == 2 else "occ0"

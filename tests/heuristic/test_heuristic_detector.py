@@ -148,9 +148,14 @@ def test_reflectivity_channel(road, road_label):
 
 @pytest.mark.parametrize(
     "params, match",
-    [({"channel": "ambient"}, "channel"), ({"fit_order": 3}, "fit_order"), ({"z_min_m": 0, "z_max_m": -1}, "z band"),
-     ({"eps_m": 0}, "eps_m"), ({"min_samples": 0}, "min_samples")],
-)  # fmt: skip
+    [
+        ({"channel": "ambient"}, "channel"),
+        ({"fit_order": 3}, "fit_order"),
+        ({"z_min_m": 0, "z_max_m": -1}, "z band"),
+        ({"eps_m": 0}, "eps_m"),
+        ({"min_samples": 0}, "min_samples"),
+    ],
+)
 def test_bad_parameters_are_rejected(params, match):
     with pytest.raises(ValueError, match=match):
         HeuristicDetector(**params)

@@ -62,8 +62,9 @@ def test_a_second_app_waits_for_the_lock_rather_than_skipping_it(tree):
     held = TreeWriteLock(tree)  # another app's save under way
     held.__enter__()
     answers = []
-    thread = threading.Thread(target=lambda: answers.append(client.put(url, json={"lanes": lanes(1.0),
-                                                                                  "base_version": version})))  # fmt: skip
+    thread = threading.Thread(
+        target=lambda: answers.append(client.put(url, json={"lanes": lanes(1.0), "base_version": version}))
+    )
     thread.start()
     time.sleep(0.5)
     assert not answers  # still waiting
@@ -135,12 +136,15 @@ def test_saves_on_a_read_only_tree_answer_a_json_detail(snapshot, tree, tmp_path
         assert res.status_code == 403 and "Read-only" in one_line(res) and "bev_tensor_label" in one_line(res)
         calib = client.get("/api/sequences/seq_1/calib").json()
         values = {k: getattr(CALIB, k) for k in ("fx", "fy", "px", "py", "roll", "pitch", "yaw", "x", "y", "z")}
-        res = client.put("/api/sequences/seq_1/calib", json={"values": {**values, "yaw": 1.0},
-                                                            "base_version": calib["version"]})  # fmt: skip
+        res = client.put(
+            "/api/sequences/seq_1/calib", json={"values": {**values, "yaw": 1.0}, "base_version": calib["version"]}
+        )
         assert res.status_code == 403 and "calib_seq.txt" in one_line(res) and "Read-only" in one_line(res)
         cond = client.get(f"/api/frames/{TS['test_a']}/conditions").json()
-        res = client.put(f"/api/frames/{TS['test_a']}/conditions",
-                         json={"num_lanes": 2, "conditions": ["occ1"], "base_version": cond["version"]})  # fmt: skip
+        res = client.put(
+            f"/api/frames/{TS['test_a']}/conditions",
+            json={"num_lanes": 2, "conditions": ["occ1"], "base_version": cond["version"]},
+        )
         assert res.status_code == 403 and "description_frames_test.txt" in one_line(res)
         desc = client.get("/api/descriptions").json()
         res = client.put("/api/descriptions", json={"text": desc["text"], "base_version": desc["version"]})
@@ -154,8 +158,9 @@ def test_a_calibration_save_on_a_full_disk_leaves_no_backup_behind(snapshot, tre
         calib = client.get("/api/sequences/seq_1/calib").json()
         before = snapshot(root)
         values = {k: getattr(CALIB, k) for k in ("fx", "fy", "px", "py", "roll", "pitch", "yaw", "x", "y", "z")}
-        res = client.put("/api/sequences/seq_1/calib", json={"values": {**values, "yaw": 1.0},
-                                                            "base_version": calib["version"]})  # fmt: skip
+        res = client.put(
+            "/api/sequences/seq_1/calib", json={"values": {**values, "yaw": 1.0}, "base_version": calib["version"]}
+        )
         assert res.status_code == 507 and "calib_seq.txt" in one_line(res)
         assert snapshot(root) == before
 

@@ -33,8 +33,15 @@ def _deflated_zeros(zf: zipfile.ZipFile, name: str, mib: int) -> None:
 def bomb(tmp_path_factory) -> Path:
     """A klane checkpoint whose weight storage is 512 MiB of zeros, deflated: a 0.5 MB file."""
     buf = io.BytesIO()
-    torch.save({"format": "klane-ckpt-1", "model": {"w": torch.zeros(4)}, "epoch": 0,
-                "config": {"model": {"name": "pillars-gfc-t3"}}}, buf)  # fmt: skip
+    torch.save(
+        {
+            "format": "klane-ckpt-1",
+            "model": {"w": torch.zeros(4)},
+            "epoch": 0,
+            "config": {"model": {"name": "pillars-gfc-t3"}},
+        },
+        buf,
+    )
     path = tmp_path_factory.mktemp("bomb") / "bomb.pt"
     with zipfile.ZipFile(buf) as src, zipfile.ZipFile(path, "w", zipfile.ZIP_DEFLATED, compresslevel=6) as out:
         for info in src.infolist():
@@ -56,8 +63,7 @@ def no_torch_load(monkeypatch):
 
 @pytest.mark.slow  # ~1.5 s to deflate the bomb once
 @pytest.mark.parametrize("command", ["eval", "export", "convert-official"])
-def test_a_zip_bomb_checkpoint_is_refused_before_inflating(snapshot, tmp_path, capsys, bomb, no_torch_load,
-                                                          command):  # fmt: skip
+def test_a_zip_bomb_checkpoint_is_refused_before_inflating(snapshot, tmp_path, capsys, bomb, no_torch_load, command):
     work = tmp_path / "work"
     work.mkdir()
     args = _commands(bomb, work)[command]
@@ -141,8 +147,11 @@ def test_a_clouds_declared_size_is_read_without_decoding(tmp_path, fmt, frame_id
 
     with BagWriter(tmp_path / ("b.bag" if fmt == "ros1" else "b"), fmt) as bag:
         msg = bag.cloud(5, bytes(7 * 3 * 16), [("x", 0, 7)], width=7, height=3, point_step=16, frame_id=frame_id)
-        raw = bag.typestore.serialize_ros1(msg, msg.__msgtype__) if fmt == "ros1" else \
-            bag.typestore.serialize_cdr(msg, msg.__msgtype__)  # fmt: skip
+        raw = (
+            bag.typestore.serialize_ros1(msg, msg.__msgtype__)
+            if fmt == "ros1"
+            else bag.typestore.serialize_cdr(msg, msg.__msgtype__)
+        )
     assert declared_cloud_points(raw, "ros1" if fmt == "ros1" else "ros2") == 21
     assert declared_cloud_points(raw[:10], "ros1" if fmt == "ros1" else "ros2") is None
 
@@ -154,12 +163,26 @@ def test_import_bag_refuses_a_cloud_over_the_limit_before_decoding_it(tmp_path, 
     from klane.bag.reader import BagSource
     from tests.bag.bags import NS, SUFFIX, make_points, write_bag
 
-    bag = write_bag(tmp_path / SUFFIX[fmt], fmt, [("cloud", 100 * NS, 100 * NS, make_points(2000), 2000, 1)],
-                    camera_topic=None)  # fmt: skip
+    bag = write_bag(
+        tmp_path / SUFFIX[fmt], fmt, [("cloud", 100 * NS, 100 * NS, make_points(2000), 2000, 1)], camera_topic=None
+    )
     decoded = []
     real = BagSource.decode
     monkeypatch.setattr(BagSource, "decode", lambda self, raw, *a: decoded.append(a) or real(self, raw, *a))
-    assert main(["import-bag", str(bag), str(tmp_path / "out"), "--conditions", "urban", "--no-camera",
-                 "--max-points", "1000"]) == 2  # fmt: skip
+    assert (
+        main(
+            [
+                "import-bag",
+                str(bag),
+                str(tmp_path / "out"),
+                "--conditions",
+                "urban",
+                "--no-camera",
+                "--max-points",
+                "1000",
+            ]
+        )
+        == 2
+    )
     err = capsys.readouterr().err
     assert "has 2000 points, more than --max-points 1000" in err and not decoded, err

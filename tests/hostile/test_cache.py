@@ -93,8 +93,13 @@ def test_a_crafted_entry_with_a_good_checksum_is_still_checked(cached, index):
 
     ds, expected = cached
     rec = ds.records[0]
-    pieces = {"proj": {"index": np.asarray(index, np.int32), "values": np.ones(2, np.float32),
-                       "shape": np.asarray([3, 1152, 1152])}}  # fmt: skip
+    pieces = {
+        "proj": {
+            "index": np.asarray(index, np.int32),
+            "values": np.ones(2, np.float32),
+            "shape": np.asarray([3, 1152, 1152]),
+        }
+    }
     ds.cache.path(rec.ts, "proj").write_bytes(encode(_stamp(rec.paths["pc"]), pieces))
     assert ds.cache.get(rec.ts, "proj", rec.paths["pc"], sparse=True) is None
     assert np.array_equal(ds[0]["proj.values"], expected[0]["proj.values"])

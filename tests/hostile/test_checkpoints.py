@@ -19,8 +19,11 @@ from klane.cli import main
 from klane.errors import CheckpointError
 from klane.models import build, load_checkpoint, save_checkpoint
 
-TINY = {"encoder": {"out_channels": 4}, "head": {"hidden": 8},
-        "backbone": {"hidden_dim": 64, "heads": 2, "dim_head": 8, "mlp_dim": 32, "c_out": 8}}  # fmt: skip
+TINY = {
+    "encoder": {"out_channels": 4},
+    "head": {"hidden": 8},
+    "backbone": {"hidden_dim": 64, "heads": 2, "dim_head": 8, "mlp_dim": 32, "c_out": 8},
+}
 
 
 class _RunsCode:
@@ -37,8 +40,15 @@ def _evil_files(folder: Path, marker: Path) -> dict[str, Path]:
     """The same payload as a torch.save zip (inside a plausible checkpoint dict) and as a bare legacy pickle."""
     folder.mkdir(parents=True, exist_ok=True)
     zipped = folder / "evil.pt"
-    torch.save({"format": "klane-ckpt-1", "model": {}, "config": {"model": {"name": "proj28-gfc-t3"}},
-                "epoch": _RunsCode(marker)}, zipped)  # fmt: skip
+    torch.save(
+        {
+            "format": "klane-ckpt-1",
+            "model": {},
+            "config": {"model": {"name": "proj28-gfc-t3"}},
+            "epoch": _RunsCode(marker),
+        },
+        zipped,
+    )
     legacy = folder / "evil-legacy.pth"
     with open(legacy, "wb") as f:
         pickle.dump({"net": _RunsCode(marker)}, f, protocol=2)  # the protocol torch.save writes
@@ -81,8 +91,9 @@ def _commands(ckpt: Path, work: Path) -> dict[str, list[str]]:
 
 @pytest.mark.slow  # ~1.0 s
 @pytest.mark.parametrize("form", ["zip", "legacy"])
-@pytest.mark.parametrize("command", ["eval", "infer", "explain", "export", "convert-official", "train --resume",
-                                     "app --ckpt"])  # fmt: skip
+@pytest.mark.parametrize(
+    "command", ["eval", "infer", "explain", "export", "convert-official", "train --resume", "app --ckpt"]
+)
 def test_code_in_a_checkpoint_never_runs(snapshot, tmp_path, capsys, form, command):
     marker = tmp_path / "marker"
     work = tmp_path / "work"
@@ -144,12 +155,25 @@ def test_klane_0_1_checkpoints_still_load(tmp_path, good_ckpt):
     """0.1 wrote config["model"] as {"name", "overrides"} and numpy's own RNG state tuple in training checkpoints."""
     model, ckpt = load_checkpoint(good_ckpt)
     old = {
-        "format": "klane-ckpt-1", "model": ckpt["model"], "epoch": 3,
-        "config": {"model": {"name": "pillars-gfc-t3", "overrides": {
-            "encoder_channels": 4, "hidden_dim": 64, "heads": 2, "dim_head": 8, "mlp_dim": 32, "c_out": 8,
-            "head_hidden": 8}}},
+        "format": "klane-ckpt-1",
+        "model": ckpt["model"],
+        "epoch": 3,
+        "config": {
+            "model": {
+                "name": "pillars-gfc-t3",
+                "overrides": {
+                    "encoder_channels": 4,
+                    "hidden_dim": 64,
+                    "heads": 2,
+                    "dim_head": 8,
+                    "mlp_dim": 32,
+                    "c_out": 8,
+                    "head_hidden": 8,
+                },
+            }
+        },
         "rng": {"torch": torch.get_rng_state(), "numpy": np.random.get_state(), "python": random.getstate()},
-    }  # fmt: skip
+    }
     torch.save(old, tmp_path / "old.pt")
     again, back = load_checkpoint(tmp_path / "old.pt")
     assert again.config == model.config and back["rng"]["numpy"][1].dtype == np.uint32

@@ -88,11 +88,17 @@ def test_evaluate_json_refuses_an_existing_file(snapshot, sim_tree, preds, tmp_p
     target = tmp_path / "scores.json"
     target.write_text("mine\n")
     before = snapshot(sim_tree, preds, tmp_path)
-    _refused(capsys, ["evaluate", "--data-root", str(sim_tree), "--pred-dir", str(preds), "--json", str(target)],
-             target, "--overwrite")  # fmt: skip
+    _refused(
+        capsys,
+        ["evaluate", "--data-root", str(sim_tree), "--pred-dir", str(preds), "--json", str(target)],
+        target,
+        "--overwrite",
+    )
     assert snapshot(sim_tree, preds, tmp_path) == before
-    assert main(["evaluate", "--data-root", str(sim_tree), "--pred-dir", str(preds), "--json", str(target),
-                 "--overwrite"]) == 0  # fmt: skip
+    assert (
+        main(["evaluate", "--data-root", str(sim_tree), "--pred-dir", str(preds), "--json", str(target), "--overwrite"])
+        == 0
+    )
     assert json.loads(target.read_text())["frames"] == 3
 
 
@@ -164,8 +170,23 @@ def test_train_out_refuses_a_folder_holding_a_run(snapshot, sim_tree, tmp_path, 
     (run / "config.json").write_text("{}\n")  # a run killed before its first checkpoint
     (run / "metrics.jsonl").write_text('{"step": 1}\n')
     before = snapshot(sim_tree, tmp_path)
-    _refused(capsys, ["train", "--config", "demo", "--data-root", str(sim_tree), "--out", str(run), "--epochs", "1",
-                      "--no-progress"], run / "config.json", "--overwrite")  # fmt: skip
+    _refused(
+        capsys,
+        [
+            "train",
+            "--config",
+            "demo",
+            "--data-root",
+            str(sim_tree),
+            "--out",
+            str(run),
+            "--epochs",
+            "1",
+            "--no-progress",
+        ],
+        run / "config.json",
+        "--overwrite",
+    )
     assert snapshot(sim_tree, tmp_path) == before
 
 
@@ -190,8 +211,10 @@ def test_demo_out_refuses_a_finished_demo_and_foreign_folders(snapshot, tmp_path
 def test_json_pointing_at_a_folder(sim_tree, preds, tmp_path, capsys, command):
     folder = tmp_path / "a-folder"
     folder.mkdir()
-    argv = {"evaluate": ["evaluate", "--data-root", str(sim_tree), "--pred-dir", str(preds), "--json", str(folder)],
-            "check": ["check", str(sim_tree), "--quick", "--no-progress", "--json", str(folder)]}[command]  # fmt: skip
+    argv = {
+        "evaluate": ["evaluate", "--data-root", str(sim_tree), "--pred-dir", str(preds), "--json", str(folder)],
+        "check": ["check", str(sim_tree), "--quick", "--no-progress", "--json", str(folder)],
+    }[command]
     line = _refused(capsys, argv, folder, "--json")
     assert "folder" in line
     assert list(folder.iterdir()) == []
@@ -250,19 +273,36 @@ def test_read_only_output_folders_fail_before_the_work(snapshot, sim_tree, preds
 
 def test_full_output_folder_fails_before_the_work(snapshot, sim_tree, full_dir, capsys):
     before = snapshot(sim_tree, full_dir)
-    line = _refused(capsys, ["eval", "--model", "heuristic", "--data-root", str(sim_tree), "--out",
-                             str(full_dir / "ev")], full_dir)  # fmt: skip
+    line = _refused(
+        capsys, ["eval", "--model", "heuristic", "--data-root", str(sim_tree), "--out", str(full_dir / "ev")], full_dir
+    )
     assert "No space left" in line
     _refused(capsys, ["stats", str(sim_tree), "--out", str(full_dir / "st")], full_dir)
     assert snapshot(sim_tree, full_dir) == before
 
 
-@pytest.mark.parametrize("setting", ["train.batch_size=0", "train.log_every=0", "data.workers=-1",
-                                     "data.max_train_frames=0", "train.lr=-1.0"])  # fmt: skip
+@pytest.mark.parametrize(
+    "setting",
+    ["train.batch_size=0", "train.log_every=0", "data.workers=-1", "data.max_train_frames=0", "train.lr=-1.0"],
+)
 def test_train_refuses_non_positive_sizes(sim_tree, tmp_path, capsys, setting):
     run = tmp_path / "run"
-    _refused(capsys, ["train", "--config", "demo", "--data-root", str(sim_tree), "--out", str(run), "--no-progress",
-                      "--set", setting], setting.split("=")[0])  # fmt: skip
+    _refused(
+        capsys,
+        [
+            "train",
+            "--config",
+            "demo",
+            "--data-root",
+            str(sim_tree),
+            "--out",
+            str(run),
+            "--no-progress",
+            "--set",
+            setting,
+        ],
+        setting.split("=")[0],
+    )
     assert not run.exists()
 
 
@@ -278,8 +318,22 @@ def test_device_cuda_without_cuda(sim_tree, tmp_path, capsys):
     if torch.cuda.is_available():
         pytest.skip("CUDA is available here")
     run = tmp_path / "run"
-    _refused(capsys, ["train", "--config", "demo", "--data-root", str(sim_tree), "--out", str(run), "--no-progress",
-                      "--set", "train.device='cuda'"], "train.device")  # fmt: skip
+    _refused(
+        capsys,
+        [
+            "train",
+            "--config",
+            "demo",
+            "--data-root",
+            str(sim_tree),
+            "--out",
+            str(run),
+            "--no-progress",
+            "--set",
+            "train.device='cuda'",
+        ],
+        "train.device",
+    )
     assert not run.exists()
 
 
@@ -290,9 +344,27 @@ def test_bad_label_inside_a_dataloader_worker_names_the_file(snapshot, sim_tree,
     label = min((bad / "train").rglob("bev_tensor_label_*.pickle"))
     label.write_bytes(b"not a pickle\n")
     before = snapshot(bad)
-    _refused(capsys, ["train", "--config", "demo", "--data-root", str(bad), "--out", str(tmp_path / "run"),
-                      "--epochs", "1", "--no-progress", "--cache-dir", "none", "--set", "data.workers=1",
-                      "train.val_every=0"], label)  # fmt: skip
+    _refused(
+        capsys,
+        [
+            "train",
+            "--config",
+            "demo",
+            "--data-root",
+            str(bad),
+            "--out",
+            str(tmp_path / "run"),
+            "--epochs",
+            "1",
+            "--no-progress",
+            "--cache-dir",
+            "none",
+            "--set",
+            "data.workers=1",
+            "train.val_every=0",
+        ],
+        label,
+    )
     assert snapshot(bad) == before
 
 
@@ -301,17 +373,33 @@ def test_bad_label_inside_a_dataloader_worker_names_the_file(snapshot, sim_tree,
 
 @pytest.mark.slow  # ~5.1 s
 def test_eval_max_frames_negative(sim_tree, tmp_path, capsys):
-    _refused(capsys, ["eval", "--model", "heuristic", "--data-root", str(sim_tree), "--out", str(tmp_path / "ev"),
-                      "--max-frames", "-2"], "--max-frames -2")  # fmt: skip
+    _refused(
+        capsys,
+        [
+            "eval",
+            "--model",
+            "heuristic",
+            "--data-root",
+            str(sim_tree),
+            "--out",
+            str(tmp_path / "ev"),
+            "--max-frames",
+            "-2",
+        ],
+        "--max-frames -2",
+    )
     assert not (tmp_path / "ev").exists()
 
 
-@pytest.mark.parametrize("argv, option", [
-    (["train", "--config", "demo", "--epochs", "-1"], "--epochs -1"),
-    (["train", "--config", "demo", "--set", "train.seed=-1"], "train.seed"),
-    (["demo", "--epochs", "-1"], "--epochs -1"),
-    (["demo", "--seed", "-1"], "--seed -1"),
-])  # fmt: skip
+@pytest.mark.parametrize(
+    "argv, option",
+    [
+        (["train", "--config", "demo", "--epochs", "-1"], "--epochs -1"),
+        (["train", "--config", "demo", "--set", "train.seed=-1"], "train.seed"),
+        (["demo", "--epochs", "-1"], "--epochs -1"),
+        (["demo", "--seed", "-1"], "--seed -1"),
+    ],
+)
 def test_negative_counts_name_the_option(sim_tree, tmp_path, capsys, argv, option):
     extra = ["--data-root", str(sim_tree)] if argv[0] == "train" else []
     _refused(capsys, [*argv, *extra, "--out", str(tmp_path / "out")], option)
@@ -323,10 +411,13 @@ def test_synth_negative_seed_names_the_option(tmp_path, capsys):
     assert not (tmp_path / "sim").exists()
 
 
-@pytest.mark.parametrize("text, expected", [
-    ("def config():\n    return {}['model']\n", "line 2: KeyError"),
-    ("def config(:\n", "line 1"),
-])  # fmt: skip
+@pytest.mark.parametrize(
+    "text, expected",
+    [
+        ("def config():\n    return {}['model']\n", "line 2: KeyError"),
+        ("def config(:\n", "line 1"),
+    ],
+)
 def test_a_broken_config_file_is_named_with_its_line(tmp_path, capsys, text, expected):
     path = tmp_path / "mine.py"
     path.write_text(text)
@@ -379,17 +470,52 @@ def test_read_only_dataset_trains(snapshot, sim_tree, tmp_path, monkeypatch, cap
         before = snapshot(ro)
         monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))
         run = tmp_path / "run"
-        rc = main(["train", "--config", "demo", "--data-root", str(ro), "--out", str(run), "--epochs", "1",
-                   "--no-progress", "--set", "data.max_train_frames=1", "train.val_every=0",
-                   "data.workers=0"])  # fmt: skip
+        rc = main(
+            [
+                "train",
+                "--config",
+                "demo",
+                "--data-root",
+                str(ro),
+                "--out",
+                str(run),
+                "--epochs",
+                "1",
+                "--no-progress",
+                "--set",
+                "data.max_train_frames=1",
+                "train.val_every=0",
+                "data.workers=0",
+            ]
+        )
         assert rc == 0, capsys.readouterr().err
         assert (run / "last.pt").is_file()
         assert list((tmp_path / "xdg" / "klane" / "inputs").rglob("*.proj.v*.bin"))  # the cache went there
         assert snapshot(ro) == before
         custom = tmp_path / "mycache"
-        assert main(["train", "--config", "demo", "--data-root", str(ro), "--out", str(tmp_path / "run2"),
-                     "--epochs", "1", "--no-progress", "--cache-dir", str(custom), "--set", "data.max_train_frames=1",
-                     "train.val_every=0", "data.workers=0"]) == 0  # fmt: skip
+        assert (
+            main(
+                [
+                    "train",
+                    "--config",
+                    "demo",
+                    "--data-root",
+                    str(ro),
+                    "--out",
+                    str(tmp_path / "run2"),
+                    "--epochs",
+                    "1",
+                    "--no-progress",
+                    "--cache-dir",
+                    str(custom),
+                    "--set",
+                    "data.max_train_frames=1",
+                    "train.val_every=0",
+                    "data.workers=0",
+                ]
+            )
+            == 0
+        )
         assert list(custom.glob("*.proj.v*.bin"))
     finally:
         _umount(ro)
@@ -403,23 +529,45 @@ def test_export_an_operator_the_opset_lacks_is_one_line(snapshot, tmp_path, caps
     cfg = load_preset("demo")
     ckpt = save_checkpoint(tmp_path / "demo.pt", build(cfg.model), cfg.to_dict())
     before = snapshot(tmp_path)
-    _refused(capsys, ["export", "--ckpt", str(ckpt), "--onnx", str(tmp_path / "m.onnx"), "--opset", "9",
-                      "--no-check"], "--opset 9")  # fmt: skip
+    _refused(
+        capsys,
+        ["export", "--ckpt", str(ckpt), "--onnx", str(tmp_path / "m.onnx"), "--opset", "9", "--no-check"],
+        "--opset 9",
+    )
     assert snapshot(tmp_path) == before
 
 
 def test_heuristic_set_a_word_for_a_number_names_the_parameter(sim_tree, tmp_path, capsys):
     """Already one line on the base commit ("ufunc ..." before): kept as a guard."""
-    _refused(capsys, ["heuristic", "--data-root", str(sim_tree), "--out", str(tmp_path / "p"), "--set", "threshold=abc"],
-             "--set threshold", "float")  # fmt: skip
+    _refused(
+        capsys,
+        ["heuristic", "--data-root", str(sim_tree), "--out", str(tmp_path / "p"), "--set", "threshold=abc"],
+        "--set threshold",
+        "float",
+    )
     assert not (tmp_path / "p").exists()
 
 
 def test_train_overwrite_starts_over_and_resume_stays_explicit(snapshot, sim_tree, tmp_path, capsys):
     pytest.importorskip("torch")
     run = tmp_path / "run"
-    args = ["train", "--config", "demo", "--data-root", str(sim_tree), "--out", str(run), "--epochs", "1", "--no-progress",
-            "--set", "data.max_train_frames=1", "train.val_every=0", "data.workers=0", "train.log_every=1"]  # fmt: skip
+    args = [
+        "train",
+        "--config",
+        "demo",
+        "--data-root",
+        str(sim_tree),
+        "--out",
+        str(run),
+        "--epochs",
+        "1",
+        "--no-progress",
+        "--set",
+        "data.max_train_frames=1",
+        "train.val_every=0",
+        "data.workers=0",
+        "train.log_every=1",
+    ]
     assert main(args) == 0
     first = (run / "metrics.jsonl").read_text().splitlines()
     before = snapshot(tmp_path)

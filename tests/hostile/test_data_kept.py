@@ -55,8 +55,14 @@ def test_a_16_bit_grey_png_is_scaled_like_raw_mono16():
     data, size = image_jpeg(SimpleNamespace(format="png", data=np.frombuffer(png, np.uint8)), COMPRESSED, "/cam")
     grey = np.asarray(Image.open(io.BytesIO(data)).convert("RGB"), np.int16)
     assert size == (8, 6) and np.abs(grey - 0x80).max() < 4  # was 255: white
-    raw = SimpleNamespace(height=6, width=8, encoding="mono16", is_bigendian=False, step=16,
-                          data=np.full((6, 8), 0x8040, "<u2").view(np.uint8).reshape(-1))  # fmt: skip
+    raw = SimpleNamespace(
+        height=6,
+        width=8,
+        encoding="mono16",
+        is_bigendian=False,
+        step=16,
+        data=np.full((6, 8), 0x8040, "<u2").view(np.uint8).reshape(-1),
+    )
     same, _ = image_jpeg(raw, RAW, "/cam")
     assert np.abs(np.asarray(Image.open(io.BytesIO(same)).convert("RGB"), np.int16) - grey).max() < 4
 
@@ -129,16 +135,28 @@ def _same_node(path, before) -> bool:
 
 
 @pytest.mark.parametrize("kind", ["fifo", "link to stdout", "device"])
-def test_overwrite_never_renames_a_temp_over_a_device_or_a_link_to_one(sim_tree, tmp_path, capsys, stdout_pipe,
-                                                                        kind):  # fmt: skip
+def test_overwrite_never_renames_a_temp_over_a_device_or_a_link_to_one(sim_tree, tmp_path, capsys, stdout_pipe, kind):
     import os
 
     target = _node(tmp_path, kind, stdout_pipe)
     before = os.lstat(target)
     preds = tmp_path / "pred"
     preds.mkdir()
-    line = _refused(capsys, ["evaluate", "--data-root", str(sim_tree), "--pred-dir", str(preds), "--allow-missing",
-                             "--json", str(target), "--overwrite"], target)  # fmt: skip
+    line = _refused(
+        capsys,
+        [
+            "evaluate",
+            "--data-root",
+            str(sim_tree),
+            "--pred-dir",
+            str(preds),
+            "--allow-missing",
+            "--json",
+            str(target),
+            "--overwrite",
+        ],
+        target,
+    )
     assert "not a file" in line and "--json" in line
     assert _same_node(target, before)
 

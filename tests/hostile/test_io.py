@@ -99,9 +99,15 @@ def dotted_eval_pickle(marker: Path) -> bytes:
     """numpy.dtypes + '__builtins__.get' -> eval -> touch the marker (protocol 4 resolves dotted names)."""
     code = f"__import__('pathlib').Path({str(marker)!r}).touch()"
     return (
-        b"\x80\x04" + _short_str("numpy.dtypes") + _short_str("__builtins__.get") + b"\x93"
-        + _short_str("eval") + b"\x85R" + _short_str(code) + b"\x85R."
-    )  # fmt: skip
+        b"\x80\x04"
+        + _short_str("numpy.dtypes")
+        + _short_str("__builtins__.get")
+        + b"\x93"
+        + _short_str("eval")
+        + b"\x85R"
+        + _short_str(code)
+        + b"\x85R."
+    )
 
 
 def cut(data: bytes, fraction: float = 0.5) -> bytes:
@@ -130,13 +136,18 @@ def frame_cases(marker: Path) -> dict[str, tuple[int, str, object, str]]:
         "pillars cut": (30, "bev_tensor", lambda b: cut(b, 0.6), "truncated or corrupt"),
         "pillars empty": (31, "bev_tensor", lambda b: b"", "empty file"),
         "pillars pair runs code": (32, "bev_tensor", lambda b: pickle.dumps((np.zeros(3), _RunsCode(marker))), "posix"),
-        "pillars memory bomb": (33, "bev_tensor", lambda b: b"\x80\x04\x8e" + (1 << 62).to_bytes(8, "little") + b".", "memory"),
+        "pillars memory bomb": (
+            33,
+            "bev_tensor",
+            lambda b: b"\x80\x04\x8e" + (1 << 62).to_bytes(8, "little") + b".",
+            "memory",
+        ),
         "bev_image cut": (40, "bev_image", cut, "truncated or corrupt"),
         "bev_image_label empty": (41, "bev_image_label", lambda b: b"", "empty file"),
         "jpeg cut": (50, "frontal_img", lambda b: cut(b, 0.8), "truncated"),
         "jpeg empty": (51, "frontal_img", lambda b: b"", "empty file"),
         "jpeg is text": (52, "frontal_img", lambda b: b"GIF? no.\n", "not a readable image"),
-    }  # fmt: skip
+    }
 
 
 def _valid_bytes(kind: str, tmp: Path, ascii_pc: bool = False) -> bytes:

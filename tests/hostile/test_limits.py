@@ -197,8 +197,11 @@ def small_bag(tmp_path_factory):
 @pytest.mark.parametrize("value", ["inf", "1e300", "nan", "-1"])
 @pytest.mark.parametrize("option", ["--start", "--end"])
 def test_absurd_start_and_end_name_the_option(small_bag, tmp_path, capsys, option, value):
-    refused(capsys, ["import-bag", str(small_bag), str(tmp_path / "out"), "--conditions", "urban", option, value],
-            f"{option} {float(value)}")  # fmt: skip
+    refused(
+        capsys,
+        ["import-bag", str(small_bag), str(tmp_path / "out"), "--conditions", "urban", option, value],
+        f"{option} {float(value)}",
+    )
     assert not (tmp_path / "out").exists()
 
 
@@ -267,8 +270,9 @@ def test_a_disk_full_during_an_import_names_the_file_and_leaves_nothing(tmp_path
         assert list(disk.iterdir()) == []
 
 
-@pytest.mark.parametrize("line", ["٠٠٠٠٠٠٠٠٠٠٠٠٠٠١, 2, urban, occ0", "000000000000001, ٢, urban, occ0",
-                                  "000000000000001, 2_0, urban, occ0"])  # fmt: skip
+@pytest.mark.parametrize(
+    "line", ["٠٠٠٠٠٠٠٠٠٠٠٠٠٠١, 2, urban, occ0", "000000000000001, ٢, urban, occ0", "000000000000001, 2_0, urban, occ0"]
+)
 def test_description_numbers_are_ascii_digits(line):
     from klane.io.text import parse_test_descriptions
 

@@ -18,14 +18,17 @@ LONG = "x" * 300  # one name over the 255 bytes a filesystem allows
 
 
 @pytest.mark.slow  # each imports its command's stack (heuristic: ~1 s on a busy machine)
-@pytest.mark.parametrize("argv", [
-    ["check", LONG],
-    ["synth", LONG, "--frames", "1"],
-    ["heuristic", "--data-root", LONG, "--out", "pred"],
-    ["train", "--config", "demo", "--data-root", LONG, "--out", "run"],
-    ["evaluate", "--data-root", LONG, "--pred-dir", "pred", "--json", "m.json"],
-    ["stats", LONG],
-])  # fmt: skip
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["check", LONG],
+        ["synth", LONG, "--frames", "1"],
+        ["heuristic", "--data-root", LONG, "--out", "pred"],
+        ["train", "--config", "demo", "--data-root", LONG, "--out", "run"],
+        ["evaluate", "--data-root", LONG, "--pred-dir", "pred", "--json", "m.json"],
+        ["stats", LONG],
+    ],
+)
 def test_a_name_too_long_is_one_line(tmp_path, monkeypatch, capsys, argv):
     monkeypatch.chdir(tmp_path)
     line = _refused(capsys, argv, LONG)
@@ -62,8 +65,11 @@ def test_a_staging_folder_with_a_foreign_marker_is_refused_by_name(snapshot, tmp
 def test_dist_timeout_beyond_what_a_timedelta_holds(tmp_path, monkeypatch, capsys):
     monkeypatch.chdir(tmp_path)
     _refused(capsys, ["train", "--config", "demo", "--data-root", "KL", "--dist-timeout", "1e14"], "--dist-timeout")
-    _refused(capsys, ["train", "--config", "demo", "--data-root", "KL", "--set", "train.dist_timeout_s=1e14"],
-             "train.dist_timeout_s")  # fmt: skip
+    _refused(
+        capsys,
+        ["train", "--config", "demo", "--data-root", "KL", "--set", "train.dist_timeout_s=1e14"],
+        "train.dist_timeout_s",
+    )
 
 
 @pytest.mark.slow  # ~0.7 s
@@ -79,8 +85,7 @@ def test_a_raw_image_wider_than_a_jpeg_can_be(tmp_path, capsys):
         stamp = 100 * NS
         bag.write(CAMERA_TOPIC, stamp - 1000, bag.raw_image(stamp - 1000, np.zeros((1, 70000, 3), np.uint8)))
         bag.write(LIDAR_TOPIC, stamp, bag.ouster_cloud(stamp, make_points(64), 64, 1))
-    line = _refused(capsys, ["import-bag", str(bag_path), str(tmp_path / "out"), "--conditions", "urban"],
-                    CAMERA_TOPIC)  # fmt: skip
+    line = _refused(capsys, ["import-bag", str(bag_path), str(tmp_path / "out"), "--conditions", "urban"], CAMERA_TOPIC)
     assert "70000 x 1 pixels" in line and "65500" in line
     assert not (tmp_path / "out").exists() or not any((tmp_path / "out").iterdir())
 

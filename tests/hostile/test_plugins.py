@@ -30,20 +30,27 @@ def _plant(folder: Path, marker: Path, name: str | None = None) -> str:
     """A module in ``folder`` whose import writes ``marker``; its name (unique: sys.modules caches imports)."""
     name = name or f"klane_evil_{os.getpid()}_{next(_names)}"
     folder.mkdir(parents=True, exist_ok=True)
-    (folder / f"{name}.py").write_text(f"open({str(marker)!r}, 'w').write('ran')\n"
-                                       "def net():\n    raise SystemExit('called')\n"
-                                       "def data(**kw):\n    raise SystemExit('called')\n")  # fmt: skip
+    (folder / f"{name}.py").write_text(
+        f"open({str(marker)!r}, 'w').write('ran')\n"
+        "def net():\n    raise SystemExit('called')\n"
+        "def data(**kw):\n    raise SystemExit('called')\n"
+    )
     return name
 
 
 def _run_folder(run: Path, model: str = "proj28-gfc-t3", source: str = "klane") -> Path:
     """A run folder whose last.pt names ``model`` and ``data.source`` (the weights are never reached)."""
-    cfg = ExperimentConfig(name="x", model=ModelConfig.named(model),
-                           data=DataConfig(source=source, data_root="nowhere", workers=0),
-                           train=TrainConfig(epochs=1, progress=False, threads=1))  # fmt: skip
+    cfg = ExperimentConfig(
+        name="x",
+        model=ModelConfig.named(model),
+        data=DataConfig(source=source, data_root="nowhere", workers=0),
+        train=TrainConfig(epochs=1, progress=False, threads=1),
+    )
     run.mkdir(parents=True, exist_ok=True)
-    torch.save({"format": CKPT_FORMAT, "model": {}, "config": cfg.to_dict(), "epoch": 0, "epoch_step": 0,
-                "step": 0}, run / "last.pt")  # fmt: skip
+    torch.save(
+        {"format": CKPT_FORMAT, "model": {}, "config": cfg.to_dict(), "epoch": 0, "epoch_step": 0, "step": 0},
+        run / "last.pt",
+    )
     (run / "config.json").write_text(cfg.to_json() + "\n")
     return run
 
@@ -79,10 +86,12 @@ def test_a_config_naming_code_needs_plugin(tmp_path, monkeypatch, capsys):
     module = _plant(tmp_path / "mods", marker)
     monkeypatch.syspath_prepend(str(tmp_path / "mods"))
     preset = tmp_path / "preset.py"
-    preset.write_text("from klane.config import DataConfig, ExperimentConfig, ModelConfig\n"
-                      "def config():\n"
-                      f"    return ExperimentConfig(name='p', model=ModelConfig(name='{module}:net'),\n"
-                      f"                            data=DataConfig(source='{module}:data'))\n")  # fmt: skip
+    preset.write_text(
+        "from klane.config import DataConfig, ExperimentConfig, ModelConfig\n"
+        "def config():\n"
+        f"    return ExperimentConfig(name='p', model=ModelConfig(name='{module}:net'),\n"
+        f"                            data=DataConfig(source='{module}:data'))\n"
+    )
     assert main(["train", "--config", str(preset), "--out", str(tmp_path / "out"), "--no-progress"]) == 2
     assert "--plugin " + module in _one_line(capsys.readouterr().err)
     assert not marker.exists() and not (tmp_path / "out").exists()
@@ -112,8 +121,15 @@ def test_a_run_folder_shipping_klane_extras_runs_nothing(tmp_path):
     run = _run_folder(tmp_path / "run", model="klane_extras:net", source="klane_extras:data")
     _plant(run, marker, name="klane_extras")
     env = dict(os.environ, PYTHONPATH=str(REPO / "src"))
-    proc = subprocess.run([sys.executable, "-m", "klane", "train", "--resume", ".", "--no-progress"], cwd=run,
-                          env=env, capture_output=True, text=True, timeout=120, check=False)  # fmt: skip
+    proc = subprocess.run(
+        [sys.executable, "-m", "klane", "train", "--resume", ".", "--no-progress"],
+        cwd=run,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=False,
+    )
     assert proc.returncode == 2, proc.stderr
     assert "--plugin klane_extras" in _one_line(proc.stderr)
     assert not marker.exists()

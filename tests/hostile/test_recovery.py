@@ -183,8 +183,11 @@ def test_eval_overwrite_killed_mid_run_keeps_the_old_results_and_leaves_nothing(
     argv = ["eval", "--model", "heuristic", "--data-root", str(sim_tree), "--out", str(out)]
     assert main(argv) == 0
     before = snapshot(out)
-    kill_klane_when([*argv, "--overwrite"], ("klane.predict.split", "write_prediction"),
-              lambda: any(out.glob(".*/predictions/*.npz")) or any(out.glob(".predictions.*/*.npz")))  # fmt: skip
+    kill_klane_when(
+        [*argv, "--overwrite"],
+        ("klane.predict.split", "write_prediction"),
+        lambda: any(out.glob(".*/predictions/*.npz")) or any(out.glob(".predictions.*/*.npz")),
+    )
     assert {k: v for k, v in snapshot(out).items() if "/." not in k[len(str(out)) :]} == before
     assert main([*argv, "--overwrite"]) == 0
     assert sorted(p.name for p in out.iterdir()) == ["metrics.json", "predictions", "table.md"]  # no hidden leftover
@@ -262,8 +265,12 @@ def test_a_swap_interrupted_at_any_rename_is_completed_by_the_next_run(tmp_path,
             swap.release()
         monkeypatch.setattr(os, "rename", real)
         _swap(home).recover()
-        assert {p.name: p.read_text() for p in home.iterdir()} == {"a": "new", "b": "new", "c": "new",
-                                                                   "mine.txt": "mine"}, k  # fmt: skip
+        assert {p.name: p.read_text() for p in home.iterdir()} == {
+            "a": "new",
+            "b": "new",
+            "c": "new",
+            "mine.txt": "mine",
+        }, k
 
 
 def test_a_marker_naming_paths_outside_is_not_followed(tmp_path):

@@ -53,8 +53,13 @@ def test_a_second_resume_is_refused_and_a_killed_holder_blocks_nothing(tmp_path,
     run = tmp_path / "run"
     _cut_run(run, delay=0.1)
     env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(TRAIN), str(REPO / "src")]), OMP_NUM_THREADS="1")
-    first = subprocess.Popen([sys.executable, "-m", "klane", "train", "--resume", str(run), "--plugin", "train_fakes"],
-                             env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, start_new_session=True)  # fmt: skip
+    first = subprocess.Popen(
+        [sys.executable, "-m", "klane", "train", "--resume", str(run), "--plugin", "train_fakes"],
+        env=env,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        start_new_session=True,
+    )
     try:
         deadline = time.monotonic() + 60
         while _holder_pid(run) != first.pid:

@@ -95,8 +95,13 @@ def test_upgrade_names_a_fifo_cloud_as_a_problem(tmp_path, capsys, deadline):
 
 @pytest.mark.parametrize("kind", ["label", "description", "calib", "test descriptions", "pcd header"])
 def test_tree_readers_refuse_a_fifo(tmp_path, deadline, kind):
-    readers = {"label": kio.read_label, "description": kio.read_description, "calib": kio.read_calib,
-               "test descriptions": kio.read_test_descriptions, "pcd header": kio.read_pcd_header}  # fmt: skip
+    readers = {
+        "label": kio.read_label,
+        "description": kio.read_description,
+        "calib": kio.read_calib,
+        "test descriptions": kio.read_test_descriptions,
+        "pcd header": kio.read_pcd_header,
+    }
     path = tmp_path / "file"
     os.mkfifo(path)
     with pytest.raises(ValueError, match="a FIFO, not a regular file"):

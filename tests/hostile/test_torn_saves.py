@@ -41,8 +41,10 @@ def _read(paths: list[Path]) -> tuple:
 def _save(client, key: str, y: float) -> None:
     url = f"/api/frames/{TS[key]}/label"
     version = client.get(url).json()["version"]
-    res = client.put(url, json={"lanes": {"2": [[3.0, y], [40.0, y]], "3": [[3.0, y - 3.5], [40.0, y - 3.5]]},
-                                "base_version": version})  # fmt: skip
+    res = client.put(
+        url,
+        json={"lanes": {"2": [[3.0, y], [40.0, y]], "3": [[3.0, y - 3.5], [40.0, y - 3.5]]}, "base_version": version},
+    )
     assert res.status_code == 200, res.text
 
 
@@ -53,8 +55,12 @@ def _arguments(root: Path, key: str = FRAME) -> tuple:
     import json
 
     lanes = {int(k): v for k, v in json.loads(sidecar.read_text())["lanes"].items()}
-    return paths, klane.io.read_label(paths["label"]), klane.io.read_bev_image_label(paths["bev_image_label"]), (
-        sidecar, TS[key], lanes)  # fmt: skip
+    return (
+        paths,
+        klane.io.read_label(paths["label"]),
+        klane.io.read_bev_image_label(paths["bev_image_label"]),
+        (sidecar, TS[key], lanes),
+    )
 
 
 @pytest.fixture
@@ -77,8 +83,9 @@ def _leftovers(root: Path) -> list[str]:
     """Hidden temp files and journals klane may have left anywhere in the tree."""
     found = []
     for dirpath, _, names in os.walk(root):
-        found += [os.path.join(dirpath, n) for n in names if n.startswith(".") and (n.endswith(".tmp") or
-                                                                                    "journal" in n)]  # fmt: skip
+        found += [
+            os.path.join(dirpath, n) for n in names if n.startswith(".") and (n.endswith(".tmp") or "journal" in n)
+        ]
     return sorted(found)
 
 
@@ -242,9 +249,23 @@ def test_a_journal_naming_files_outside_the_tree_is_not_followed(tree, tmp_path)
     journal = tree / ".klane-journal.0a1b2c3d.json"
     import json
 
-    journal.write_text(json.dumps({"format": "klane-journal-1", "files": [
-        {"target": "../outside/precious.txt", "temp": ".precious.txt.0a1b2c3d.tmp", "size": 11,
-         "sha256": "0" * 64, "keep": None, "new": False}]}))  # fmt: skip
+    journal.write_text(
+        json.dumps(
+            {
+                "format": "klane-journal-1",
+                "files": [
+                    {
+                        "target": "../outside/precious.txt",
+                        "temp": ".precious.txt.0a1b2c3d.tmp",
+                        "size": 11,
+                        "sha256": "0" * 64,
+                        "keep": None,
+                        "new": False,
+                    }
+                ],
+            }
+        )
+    )
     from klane.journal import recover
 
     result = recover(tree)
@@ -358,8 +379,9 @@ def test_a_process_saving_in_a_loop_killed_at_random_moments_leaves_all_old_or_a
             began.append(began[0] if began else time.monotonic())
             return time.monotonic() - began[0] > delay
 
-        kill_when([sys.executable, "-c", SAVING_LOOP, str(root), str(args_file), str(marker)], ready, env=env,
-                  timeout_s=60)  # fmt: skip
+        kill_when(
+            [sys.executable, "-c", SAVING_LOOP, str(root), str(args_file), str(marker)], ready, env=env, timeout_s=60
+        )
         _restart(root)
         state = _all_old_or_all_new(root, old, new)
         assert state in ("old", "new"), (k, delay, state)
@@ -402,8 +424,9 @@ def test_a_torn_save_whose_files_changed_since_is_left_with_its_kept_versions_an
     assert [r.action for r in found] == ["left"]
     assert _leftovers(root) == kept  # the journal, the kept old versions and the other new files
     problems = check_tree(root, depth="quick").tree_problems
-    assert any("a save cut short (0 of 3 file(s) renamed in" in p and "compare the files by hand" in p
-               for p in problems), problems  # fmt: skip
+    assert any(
+        "a save cut short (0 of 3 file(s) renamed in" in p and "compare the files by hand" in p for p in problems
+    ), problems
 
 
 def _new_temp(root: Path, target: Path) -> Path:
@@ -447,6 +470,7 @@ def test_a_save_stuck_in_another_thread_gives_503_after_the_wait(tree, monkeypat
     lock.__enter__()  # a save of this app that never ends
     answers = []
     try:
+
         def again():
             try:
                 with lock:

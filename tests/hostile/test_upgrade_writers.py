@@ -70,8 +70,11 @@ def test_an_app_save_during_upgrade_waits_and_the_label_image_stays_the_labels(t
     real = U.upgrade_label_image
 
     def slow_remap(image):  # the app saves the frame while upgrade remaps its older image
-        saver = threading.Thread(target=lambda: answers.append(client.put(url, json={
-            "lanes": {"1": [[3.0, 0.5], [40.0, 0.5]]}, "base_version": version})))  # fmt: skip
+        saver = threading.Thread(
+            target=lambda: answers.append(
+                client.put(url, json={"lanes": {"1": [[3.0, 0.5], [40.0, 0.5]]}, "base_version": version})
+            )
+        )
         saver.start()
         time.sleep(0.5)
         slow_remap.saver = saver
@@ -157,8 +160,9 @@ def test_a_killed_upgrade_leaves_temps_a_rerun_removes_and_the_rerun_finishes(tr
 
 
 @pytest.mark.slow  # ~1 s
-def test_an_old_form_label_image_linked_out_of_the_tree_is_refused_before_any_write(snapshot, tree, tmp_path,
-                                                                                    monkeypatch, capsys):  # fmt: skip
+def test_an_old_form_label_image_linked_out_of_the_tree_is_refused_before_any_write(
+    snapshot, tree, tmp_path, monkeypatch, capsys
+):
     """Before: check and --dry-run passed, then upgrade wrote some files, stopped, and every rerun stopped so."""
     from klane.cli import main
 
@@ -224,8 +228,9 @@ def _kill_upgrade_at(root: Path, prefix: str | tuple[str, ...], nth: int) -> Non
 
 @pytest.mark.slow  # ~1.5 s
 @pytest.mark.parametrize("where", ["after two files", "before the manifest is marked complete"])
-def test_a_rerun_after_a_killed_upgrade_lists_every_rewritten_file_and_completes_the_manifest(listed_legacy,
-                                                                                              where, capsys):  # fmt: skip
+def test_a_rerun_after_a_killed_upgrade_lists_every_rewritten_file_and_completes_the_manifest(
+    listed_legacy, where, capsys
+):
     """Before: the files rewritten before the kill kept their old manifest entries (so klane synth --overwrite
     took them for files klane did not write), and a kill after the last file left the manifest incomplete for
     good (the rerun had nothing to rewrite and returned)."""

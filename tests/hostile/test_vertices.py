@@ -23,8 +23,12 @@ LABEL = b"label bytes"
 
 _DOC = {"format": VX.FORMAT, "ts": TS["train_a"], "label_sha256": VX.label_digest(LABEL)}
 HOSTILE = {
-    "1e300 m": json.dumps({**_DOC, "lanes": {**{str(k): v.tolist() for k, v in lane_polylines().items()},
-                                             "2": [[1e300, 1.0], [2.0, 1.0]]}}),  # every lane the label holds
+    "1e300 m": json.dumps(
+        {
+            **_DOC,
+            "lanes": {**{str(k): v.tolist() for k, v in lane_polylines().items()}, "2": [[1e300, 1.0], [2.0, 1.0]]},
+        }
+    ),  # every lane the label holds
     "400 digits": json.dumps(_DOC)[:-1] + ', "lanes": {"2": [[' + "9" * 400 + ", 1.0], [2.0, 1.0]]}}",
     "1 MiB of brackets": json.dumps(_DOC)[:-1] + ', "lanes": ' + "[" * ((1 << 20) - 300) + "}",
     "a million lanes points": json.dumps({**_DOC, "lanes": {"2": [[1.0, 1.0]] * 60000}}),

@@ -27,8 +27,11 @@ def test_frame_paths_layout(tmp_path):
 def test_sequence_paths_layout_agrees_with_frame_paths_and_the_index(tmp_path):
     s = sequence_paths(tmp_path, "seq_3")
     assert s.dir == tmp_path / "train/seq_3"
-    assert (s.description, s.calib, s.sensor) == (s.dir / "description.txt", s.dir / "calib_seq.txt",
-                                                  s.dir / "sensor.txt")  # fmt: skip
+    assert (s.description, s.calib, s.sensor) == (
+        s.dir / "description.txt",
+        s.dir / "calib_seq.txt",
+        s.dir / "sensor.txt",
+    )
     frame = frame_paths(tmp_path, "seq_3", "000001000000001", "train")
     assert all(frame[kind].parent == folder for kind, folder in s.folders.items())
     assert DatasetIndex(tmp_path, strict=False).sequence_dir("seq_3") == s.dir

@@ -84,17 +84,20 @@ def test_lane_files_round_trip_one_frame_and_many(tmp_path):
     assert data["format"] == "klane-lanes" and data["version"] == 1 and data["model"] == "x"
 
 
-@pytest.mark.parametrize(("content", "message"), [
-    ("{not json", "not a JSON lane file"),
-    ('{"lanes": [{"id": 7, "points": [[0, 0]]}]}', "lanes[0].id = 7, expected a lane id 0..5"),
-    ('{"lanes": [{"id": 2, "points": [[0, 0, 1]]}]}', "lanes[0].points must be a list"),
-    ('{"lanes": [{"id": 2, "points": []}]}', "lanes[0].points must be a list"),
-    ('{"lanes": [{"id": 2, "points": [[0, 0]], "score": 1.5}]}', "lanes[0].score = 1.5"),
-    ('{"lanes": [{"id": true, "points": [[0, 0]]}]}', "lanes[0].id = True"),
-    ('{"frames": [1, 2]}', '"frames" must map frame names'),
-    ('{"frames": {"001": {"lanes": 3}}}', "frames['001']: expected {\"lanes\""),
-    ("[]", 'expected {"lanes"'),
-])  # fmt: skip
+@pytest.mark.parametrize(
+    ("content", "message"),
+    [
+        ("{not json", "not a JSON lane file"),
+        ('{"lanes": [{"id": 7, "points": [[0, 0]]}]}', "lanes[0].id = 7, expected a lane id 0..5"),
+        ('{"lanes": [{"id": 2, "points": [[0, 0, 1]]}]}', "lanes[0].points must be a list"),
+        ('{"lanes": [{"id": 2, "points": []}]}', "lanes[0].points must be a list"),
+        ('{"lanes": [{"id": 2, "points": [[0, 0]], "score": 1.5}]}', "lanes[0].score = 1.5"),
+        ('{"lanes": [{"id": true, "points": [[0, 0]]}]}', "lanes[0].id = True"),
+        ('{"frames": [1, 2]}', '"frames" must map frame names'),
+        ('{"frames": {"001": {"lanes": 3}}}', "frames['001']: expected {\"lanes\""),
+        ("[]", 'expected {"lanes"'),
+    ],
+)
 def test_bad_lane_files_are_named_in_one_line(tmp_path, content, message):
     path = tmp_path / "bad.json"
     path.write_text(content)

@@ -92,4 +92,3 @@ def test_prediction_round_trip_and_errors(tmp_path, rng):
         P.read_prediction(tmp_path / "nope.npz")
     with pytest.raises(ValueError, match="cls holds ids"):
         P.write_prediction(tmp_path / "c.npz", conf, np.full((144, 144), 6, np.uint8))
-

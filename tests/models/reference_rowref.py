@@ -218,9 +218,23 @@ def _published_resnet(block: str, layers, width: int) -> nn.Module:
 
 
 def published_construction_embeddings(
-    seed=2021, block="basic", layers=(3, 4, 6), width=64, enc_out=64, grid=144, patch=8, dim=512, depth=3,
-    heads=16, dim_head=64, mlp=2048, row_hidden=512, off_grid=2, token_dim=1024, num_lanes=6,
-) -> torch.Tensor:  # fmt: skip
+    seed=2021,
+    block="basic",
+    layers=(3, 4, 6),
+    width=64,
+    enc_out=64,
+    grid=144,
+    patch=8,
+    dim=512,
+    depth=3,
+    heads=16,
+    dim_head=64,
+    mlp=2048,
+    row_hidden=512,
+    off_grid=2,
+    token_dim=1024,
+    num_lanes=6,
+) -> torch.Tensor:
     """Build the published Detector's modules in its order after torch.manual_seed(seed); return emb_0..K-1.
     The global RNG state is restored afterwards."""
     with torch.random.fork_rng(devices=[]):

@@ -85,13 +85,26 @@ def test_replayed_embeddings_are_the_published_draws():
     """Our replay (a list of random calls on a private generator) equals building the published Detector's
     modules in its order after torch.manual_seed(2021), full size and a small bottleneck variant."""
     assert torch.equal(published_lane_embeddings(model_config(NAME)), published_construction_embeddings())
-    fields = {"encoder": {"width": 8, "layers": (2, 1, 2), "out_channels": 16}, "grid_size": 48,
-              "backbone": {"hidden_dim": 128, "depth": 2, "heads": 4, "mlp_dim": 64},
-              "head": {"hidden": 32, "token_dim": 40, "off_grid": 1}}  # fmt: skip
+    fields = {
+        "encoder": {"width": 8, "layers": (2, 1, 2), "out_channels": 16},
+        "grid_size": 48,
+        "backbone": {"hidden_dim": 128, "depth": 2, "heads": 4, "mlp_dim": 64},
+        "head": {"hidden": 32, "token_dim": 40, "off_grid": 1},
+    }
     expected = published_construction_embeddings(
-        block="bottleneck", layers=(2, 1, 2), width=8, enc_out=16, grid=48, dim=128, depth=2, heads=4, mlp=64,
-        row_hidden=32, off_grid=1, token_dim=40,
-    )  # fmt: skip
+        block="bottleneck",
+        layers=(2, 1, 2),
+        width=8,
+        enc_out=16,
+        grid=48,
+        dim=128,
+        depth=2,
+        heads=4,
+        mlp=64,
+        row_hidden=32,
+        off_grid=1,
+        token_dim=40,
+    )
     assert torch.equal(published_lane_embeddings(model_config("proj41-gfc-t3-rowref", **fields)), expected)
     state = torch.random.get_rng_state()
     published_lane_embeddings(model_config(NAME))

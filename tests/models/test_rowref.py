@@ -40,14 +40,23 @@ def shaped_official_state(seed: int = 0, **head) -> dict:
     strips overlap completely: the later lane wins the write-back), lane 3 prefers column 0 and lane 0 column G-1
     (strips reach into the zero padding), and stage 2 of lane 2 copies lane 1 (two lanes pick one cell)."""
     model = build(NAME, **small(**head))
-    names_shapes = [(k, tuple(v.shape), "int64" if v.dtype == torch.int64 else "float32") for k, v in
-                    to_official(model).items()]  # fmt: skip
+    names_shapes = [
+        (k, tuple(v.shape), "int64" if v.dtype == torch.int64 else "float32") for k, v in to_official(model).items()
+    ]
     sd = random_official_state(names_shapes, seed=seed)
     for i, bias in ((0, 1.5), (1, 1.5), (2, 1.5), (3, 1.5), (4, -6.0)):
         sd[f"heads.ext_{i}.2.bias"] = torch.tensor([bias, -bias])
     for stage in ("cls", "cls2"):
-        for part in ("0.weight", "0.bias", "1.weight", "1.bias", "1.running_mean", "1.running_var", "2.weight",
-                     "2.bias"):  # fmt: skip
+        for part in (
+            "0.weight",
+            "0.bias",
+            "1.weight",
+            "1.bias",
+            "1.running_mean",
+            "1.running_var",
+            "2.weight",
+            "2.bias",
+        ):
             sd[f"heads.{stage}_2.{part}"] = sd[f"heads.{stage}_1.{part}"].clone()
     sd["heads.cls_3.2.bias"][0] += 4.0
     sd["heads.cls_0.2.bias"][-1] += 4.0
@@ -142,8 +151,9 @@ def test_fused_head_gives_the_same_outputs(official_sd):
     with torch.no_grad():
         a, b = model(batch), fused(batch)
     assert not any(p.requires_grad for p in fused.parameters()) and not fused.training
-    assert all(torch.equal(v, model.state_dict()[k]) for k, v in load_official(official_sd, NAME, **SMALL)
-               .state_dict().items())  # fmt: skip  # fusing leaves the model alone
+    assert all(
+        torch.equal(v, model.state_dict()[k]) for k, v in load_official(official_sd, NAME, **SMALL).state_dict().items()
+    )  # fusing leaves the model alone
     for key in ("conf", "cls_logits", "stage1_conf", "stage1_cls_logits"):
         assert torch.equal(a[key], b[key]), key
     for key in ("row_ext", "row_cls", "stage1_row_ext", "stage1_row_cls"):
@@ -158,8 +168,14 @@ def test_outputs_contract_and_label_orientation(official_sd):
         raw = model.head(model.backbone(model.encode(batch)))
     assert set(out) == set(ROW_KEYS) | {"stage1_" + k for k in ROW_KEYS}
     assert all(isinstance(v, torch.Tensor) for v in out.values())
-    shapes = {"conf": (2, G, G), "cls_logits": (2, 7, G, G), "row_ext": (2, 6, G), "row_cls": (2, 6, G, G),
-              "row_ext_logits": (2, 6, G, 2), "row_cls_logits": (2, 6, G, G)}  # fmt: skip
+    shapes = {
+        "conf": (2, G, G),
+        "cls_logits": (2, 7, G, G),
+        "row_ext": (2, 6, G),
+        "row_cls": (2, 6, G, G),
+        "row_ext_logits": (2, 6, G, 2),
+        "row_cls_logits": (2, 6, G, G),
+    }
     for key, shape in shapes.items():
         assert tuple(out[key].shape) == shape and tuple(out["stage1_" + key].shape) == shape, key
     assert set(out["conf"].unique().tolist()) <= {0.0, 1.0}
@@ -354,8 +370,9 @@ def test_presets(preset):
     if preset == "demo-rowref":  # CPU-sized, trained from scratch with the fixed write-back, on the demo's trunk
         demo = load_preset("demo").model
         assert params < 3_000_000 and cfg.model.head.faithful is False
-        assert cfg.model.encoder == demo.encoder and cfg.model.backbone == dataclasses.replace(demo.backbone,
-                                                                                               out_conv=False)  # fmt: skip
+        assert cfg.model.encoder == demo.encoder and cfg.model.backbone == dataclasses.replace(
+            demo.backbone, out_conv=False
+        )
     else:  # the published run: Adam 1e-4, batch 4, 35 epochs, seed 2021, published write-back
         assert params == 58_342_040 and cfg.model == model_config(NAME) and cfg.model.head.faithful is True
         assert (cfg.train.lr, cfg.train.batch_size, cfg.train.epochs, cfg.train.seed) == (1e-4, 4, 35, 2021)

@@ -65,8 +65,12 @@ def test_capture_lane_attention(model):
     assert (a[:, ~exists] == 0).all() and (a[:, :, ~exists] == 0).all()
     rgb = render_lane_attention(exp)
     assert rgb.dtype == np.uint8 and rgb.ndim == 3 and min(rgb.shape[:2]) > 100
-    grid = build("pillars-gfc-t1", grid_size=16, encoder={"out_channels": 4},
-                 backbone={"hidden_dim": 64, "heads": 2, "dim_head": 8, "mlp_dim": 32, "c_out": 8}).eval()  # fmt: skip
+    grid = build(
+        "pillars-gfc-t1",
+        grid_size=16,
+        encoder={"out_channels": 4},
+        backbone={"hidden_dim": 64, "heads": 2, "dim_head": 8, "mlp_dim": 32, "c_out": 8},
+    ).eval()
     no_lanes = explain.capture(grid, dummy_batch(grid, 1))
     assert no_lanes.lane_attention == [] and no_lanes.lane_exists is None
     with pytest.raises(ValueError, match="row-wise"):
@@ -89,8 +93,14 @@ def test_onnx_gives_the_rowref_outputs_and_the_check_can_fail(model, tmp_path):
     for net, batch in ((fused, dummy_batch(model, 3, seed=7)), (nothing.fuse(), dummy_batch(model, 2, seed=8))):
         with torch.no_grad():
             ref = net(batch)
-        got = dict(zip(ROW_OUTPUTS, ort.InferenceSession(onnx_bytes(net), providers=["CPUExecutionProvider"])
-                       .run(None, {"proj": batch["proj"].numpy()})))  # fmt: skip
+        got = dict(
+            zip(
+                ROW_OUTPUTS,
+                ort.InferenceSession(onnx_bytes(net), providers=["CPUExecutionProvider"]).run(
+                    None, {"proj": batch["proj"].numpy()}
+                ),
+            )
+        )
         for key in ("conf", "cls_logits"):
             assert np.array_equal(got[key], ref[key].numpy()), key
         for key in ("row_ext", "row_cls"):

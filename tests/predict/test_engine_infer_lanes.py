@@ -16,10 +16,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "heuristic"))
 from heuristic_clouds import write_mini_tree
 
 from klane.cli import main
-from klane.predict.predictor import HeuristicPredictor
-from klane.predict.split import infer_clouds
 from klane.io import DatasetIndex, read_lanes
 from klane.models import build, save_checkpoint
+from klane.predict.predictor import HeuristicPredictor
+from klane.predict.split import infer_clouds
 
 TINY = {"encoder_channels": 4, "hidden_dim": 64, "heads": 2, "dim_head": 8, "mlp_dim": 32, "c_out": 8, "head_hidden": 8}
 
@@ -53,8 +53,25 @@ def test_cli_writes_lane_files_that_klane_evaluate_reads(tree, tmp_path, monkeyp
     tests = DatasetIndex(tree).split("test")
     pcds = [str(r.paths["pc"]) for r in tests]
     monkeypatch.chdir(tmp_path)
-    assert main(["infer", "--ckpt", str(ckpt), *pcds, "--out", "lanes.json", "--lanes-dir", "lanes",
-                 "--pred-dir", "pred", "--device", "cpu"]) == 0  # fmt: skip
+    assert (
+        main(
+            [
+                "infer",
+                "--ckpt",
+                str(ckpt),
+                *pcds,
+                "--out",
+                "lanes.json",
+                "--lanes-dir",
+                "lanes",
+                "--pred-dir",
+                "pred",
+                "--device",
+                "cpu",
+            ]
+        )
+        == 0
+    )
     keyed = read_lanes("lanes.json")
     assert set(keyed) == {r.ts for r in tests}
     for r in tests:

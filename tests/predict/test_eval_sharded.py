@@ -26,8 +26,11 @@ from klane.io.prediction import read_prediction
 from klane.models import build, save_checkpoint
 
 REPO = Path(__file__).resolve().parents[2]
-TINY = {"encoder": {"out_channels": 4}, "head": {"hidden": 8},
-        "backbone": {"hidden_dim": 64, "heads": 2, "dim_head": 8, "mlp_dim": 32, "c_out": 8}}  # fmt: skip
+TINY = {
+    "encoder": {"out_channels": 4},
+    "head": {"hidden": 8},
+    "backbone": {"hidden_dim": 64, "heads": 2, "dim_head": 8, "mlp_dim": 32, "c_out": 8},
+}
 
 
 def _free_port() -> int:
@@ -37,9 +40,30 @@ def _free_port() -> int:
 
 
 def _eval_cmd(root: Path, ckpt: Path, out: Path) -> list[str]:
-    return [sys.executable, "-m", "torch.distributed.run", "--nnodes", "1", "--nproc-per-node", "2", "--rdzv-backend",
-            "c10d", "--rdzv-endpoint", f"127.0.0.1:{_free_port()}", "-m", "klane", "eval", "--ckpt", str(ckpt),
-            "--data-root", str(root), "--out", str(out), "--device", "cpu"]  # fmt: skip
+    return [
+        sys.executable,
+        "-m",
+        "torch.distributed.run",
+        "--nnodes",
+        "1",
+        "--nproc-per-node",
+        "2",
+        "--rdzv-backend",
+        "c10d",
+        "--rdzv-endpoint",
+        f"127.0.0.1:{_free_port()}",
+        "-m",
+        "klane",
+        "eval",
+        "--ckpt",
+        str(ckpt),
+        "--data-root",
+        str(root),
+        "--out",
+        str(out),
+        "--device",
+        "cpu",
+    ]
 
 
 def _job_pids(out: Path) -> list[int]:
@@ -47,8 +71,10 @@ def _job_pids(out: Path) -> list[int]:
     pids = []
     for proc in Path("/proc").glob("[0-9]*"):
         try:
-            if str(out) in (proc / "cmdline").read_bytes().decode(errors="replace") and \
-                    "State:\tZ" not in (proc / "status").read_text():  # fmt: skip
+            if (
+                str(out) in (proc / "cmdline").read_bytes().decode(errors="replace")
+                and "State:\tZ" not in (proc / "status").read_text()
+            ):
                 pids.append(int(proc.name))
         except (OSError, ValueError):
             continue
@@ -77,21 +103,29 @@ def test_sharded_eval_equals_one_process_and_a_killed_job_reruns(tmp_path):
     root = train_fakes.make_tree(tmp_path / "kl", n_train=1, n_test=7)  # 7: an uneven split over 2 ranks
     torch.manual_seed(0)
     ckpt = save_checkpoint(tmp_path / "tiny.pt", build("pillars-gfc-t3", **TINY), epoch=1)
-    assert main(["eval", "--ckpt", str(ckpt), "--data-root", str(root), "--out", str(tmp_path / "one"),
-                 "--device", "cpu"]) == 0  # fmt: skip
+    assert (
+        main(["eval", "--ckpt", str(ckpt), "--data-root", str(root), "--out", str(tmp_path / "one"), "--device", "cpu"])
+        == 0
+    )
     one = _results(tmp_path / "one")
     assert len(one[2]) == 7 and len({p["conf"].tobytes() for p in one[2].values()}) == 7
     env = dict(os.environ, PYTHONPATH=str(REPO / "src"), OMP_NUM_THREADS="1")
     sharded = tmp_path / "sharded"
-    proc = subprocess.run(_eval_cmd(root, ckpt, sharded), env=env, capture_output=True, text=True, timeout=240,
-                          check=False)  # fmt: skip
+    proc = subprocess.run(
+        _eval_cmd(root, ckpt, sharded), env=env, capture_output=True, text=True, timeout=240, check=False
+    )
     assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-3000:]
     assert "7 frames on 2 ranks" in proc.stdout
     _assert_same(_results(sharded), one)
     # SIGKILL the whole job once a prediction is staged: --out stays as it was; the same command finishes it
     killed = tmp_path / "killed"
-    job = subprocess.Popen(_eval_cmd(root, ckpt, killed), env=env, stdout=subprocess.DEVNULL,
-                           stderr=subprocess.DEVNULL, start_new_session=True)  # fmt: skip
+    job = subprocess.Popen(
+        _eval_cmd(root, ckpt, killed),
+        env=env,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        start_new_session=True,
+    )
     try:
         deadline = time.monotonic() + 180
         while not list(killed.glob(".klane-eval-new/predictions/*.npz")):
@@ -111,16 +145,18 @@ def test_sharded_eval_equals_one_process_and_a_killed_job_reruns(tmp_path):
         assert time.monotonic() < deadline, "a rank outlived its job"
         time.sleep(0.1)
     assert not (killed / "metrics.json").exists()
-    proc = subprocess.run(_eval_cmd(root, ckpt, killed), env=env, capture_output=True, text=True, timeout=240,
-                          check=False)  # fmt: skip
+    proc = subprocess.run(
+        _eval_cmd(root, ckpt, killed), env=env, capture_output=True, text=True, timeout=240, check=False
+    )
     assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-3000:]
     _assert_same(_results(killed), one)
     assert not (killed / ".klane-eval-new").exists()
     # a bad checkpoint: every rank stops with one line naming it (exit 2), no rank waits for another
     bad = tmp_path / "notes.pt"
     bad.write_text("my notes, not weights\n")
-    proc = subprocess.run(_eval_cmd(root, bad, tmp_path / "bad"), env=env, capture_output=True, text=True,
-                          timeout=240, check=False)  # fmt: skip
+    proc = subprocess.run(
+        _eval_cmd(root, bad, tmp_path / "bad"), env=env, capture_output=True, text=True, timeout=240, check=False
+    )
     lines = [x for x in (proc.stdout + proc.stderr).splitlines() if x.startswith("klane eval: ")]
     assert proc.returncode != 0 and len(lines) == 2 and all(str(bad) in x for x in lines), proc.stderr[-3000:]
     assert "exitcode: 2" in proc.stderr and not (tmp_path / "bad" / "metrics.json").exists()

@@ -20,8 +20,11 @@ TINY_RNF = {"encoder_channels": 4, "rnf_widths": (4, 4, 8, 8, 8), "head_hidden":
 
 def _tiny(name: str, **extra):
     torch.manual_seed(0)
-    overrides = TINY_RNF if "rnf" in name else {k: v for k, v in TINY.items() if "gfc-t" in name or k not in
-                                                  ("heads", "dim_head")}  # fmt: skip
+    overrides = (
+        TINY_RNF
+        if "rnf" in name
+        else {k: v for k, v in TINY.items() if "gfc-t" in name or k not in ("heads", "dim_head")}
+    )
     return build(name, **overrides, **extra).eval()
 
 

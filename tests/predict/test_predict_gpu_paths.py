@@ -18,8 +18,12 @@ class _Stop(Exception):
 
 
 def test_onnx_check_batch_is_built_on_the_models_device(monkeypatch):
-    model = build("pillars-gfc-t1", grid_size=16, encoder={"out_channels": 4},
-                  backbone={"hidden_dim": 64, "heads": 2, "dim_head": 8, "mlp_dim": 32, "c_out": 8}).to("meta")  # fmt: skip
+    model = build(
+        "pillars-gfc-t1",
+        grid_size=16,
+        encoder={"out_channels": 4},
+        backbone={"hidden_dim": 64, "heads": 2, "dim_head": 8, "mlp_dim": 32, "c_out": 8},
+    ).to("meta")
     asked = []
 
     def fake_batch(net, frames, device=None, seed=0):
@@ -40,8 +44,12 @@ def test_predictor_precision_defaults_to_fp32_and_bf16_is_its_own_choice():
     from klane.predict.network import NetworkPredictor
 
     torch.manual_seed(0)
-    model = build("pillars-gfc-t1", grid_size=16, encoder={"out_channels": 4},
-                  backbone={"hidden_dim": 64, "heads": 2, "dim_head": 8, "mlp_dim": 32, "c_out": 8}).eval()  # fmt: skip
+    model = build(
+        "pillars-gfc-t1",
+        grid_size=16,
+        encoder={"out_channels": 4},
+        backbone={"hidden_dim": 64, "heads": 2, "dim_head": 8, "mlp_dim": 32, "c_out": 8},
+    ).eval()
     batch = dummy_batch(model, 2, seed=3)
     fp32 = NetworkPredictor(model, device="cpu")
     bf16 = NetworkPredictor(model, device="cpu", precision="bf16")

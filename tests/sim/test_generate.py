@@ -176,7 +176,11 @@ def test_manifest_lists_every_file_and_is_complete(sim_tree):
 
     manifest = read_manifest(sim_tree)
     assert manifest is not None and manifest.complete and manifest.writer.startswith("klane synth")
-    files = {p.relative_to(sim_tree).as_posix() for p in sim_tree.rglob("*") if p.is_file() and p.name != "klane-manifest.json"}
+    files = {
+        p.relative_to(sim_tree).as_posix()
+        for p in sim_tree.rglob("*")
+        if p.is_file() and p.name != "klane-manifest.json"
+    }
     assert files == set(manifest.files)
     assert manifest.not_written_by_klane() == []
 

@@ -20,8 +20,11 @@ ARGS = ["--frames", "8", "--preset", "small", "--pcd-format", "binary", "--no-ca
 
 
 def _files(root: Path) -> dict[str, bytes]:
-    return {str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob("*"))
-            if p.is_file() and p.name != "klane-manifest.json"}  # fmt: skip
+    return {
+        str(p.relative_to(root)): p.read_bytes()
+        for p in sorted(root.rglob("*"))
+        if p.is_file() and p.name != "klane-manifest.json"
+    }
 
 
 @pytest.mark.slow  # ~20 s of simulation: 8 frames once, then again in 2 shards (one of them killed and rerun)
@@ -31,8 +34,12 @@ def test_shards_equal_one_process_and_a_killed_shard_reruns_alone(tmp_path, monk
     one = _files(Path("one"))
     env = dict(os.environ, PYTHONPATH=str(REPO / "src"), OMP_NUM_THREADS="1")
     pcs = Path("sh/train/seq_1/pc")
-    kill_when([sys.executable, "-m", "klane", "synth", "sh", *ARGS, "--shard", "0/2"],
-              lambda: pcs.is_dir() and any(pcs.iterdir()), env=env, cwd=tmp_path)  # fmt: skip
+    kill_when(
+        [sys.executable, "-m", "klane", "synth", "sh", *ARGS, "--shard", "0/2"],
+        lambda: pcs.is_dir() and any(pcs.iterdir()),
+        env=env,
+        cwd=tmp_path,
+    )
     assert 0 < len(list(pcs.iterdir())) < 4, "shard 0 was killed mid-way"
     stale = pcs / ".pc_000000000000000.pcd.abcd1234.tmp"  # what a kill during a write leaves
     stale.write_bytes(b"half")

@@ -111,10 +111,15 @@ def train_two_ranks(rank: int, ports: list[int], work: str, n_val: int) -> dict:
     Trainer._setup = setup
     stamp = time.strftime
     time.strftime = lambda fmt, *a: f"rank{rank}-clock"  # each rank's clock would name its own folder
-    cfg = apply_overrides(load_preset(str(here / "tiny_preset.py")), [
-        "train.val_every=1", f"data.source_args={{'n': 12, 'val_n': {n_val}}}", "train.log_every=1",
-        "train.dist_timeout_s=120.0",
-    ])  # fmt: skip
+    cfg = apply_overrides(
+        load_preset(str(here / "tiny_preset.py")),
+        [
+            "train.val_every=1",
+            f"data.source_args={{'n': 12, 'val_n': {n_val}}}",
+            "train.log_every=1",
+            "train.dist_timeout_s=120.0",
+        ],
+    )
     os.environ["MASTER_PORT"] = str(ports[0])
     result = train(cfg, plugins=("train_fakes",))  # no run folder given: runs/<name>-<rank 0's time> on both ranks
     time.strftime = stamp

@@ -40,8 +40,15 @@ def _shims(folder: Path) -> Path:
 
 
 def _run(env: dict[str, str], cwd: Path) -> subprocess.CompletedProcess:
-    proc = subprocess.Popen(["bash", str(SCRIPT)], env=env, cwd=cwd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                            text=True, start_new_session=True)  # fmt: skip
+    proc = subprocess.Popen(
+        ["bash", str(SCRIPT)],
+        env=env,
+        cwd=cwd,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        start_new_session=True,
+    )
     try:
         out, _ = proc.communicate(timeout=240)
     finally:
@@ -53,11 +60,22 @@ def _run(env: dict[str, str], cwd: Path) -> subprocess.CompletedProcess:
 
 @pytest.mark.slow  # ~20 s: two 2-process jobs
 def test_the_sbatch_example_trains_and_a_requeue_continues(tmp_path):
-    env = dict(os.environ, PATH=f"{_shims(tmp_path / 'bin')}{os.pathsep}{os.environ['PATH']}",
-               PYTHONPATH=os.pathsep.join([str(HERE), str(REPO / "src")]), OMP_NUM_THREADS="1",
-               SLURM_JOB_NODELIST="node1", SLURM_JOB_NUM_NODES="1", SLURM_GPUS_ON_NODE="2",
-               SLURM_JOB_ID=str(_job_id()), SLURM_JOB_NAME="tiny", CONFIG=str(HERE / "tiny_preset.py"),
-               DATA="unused", RUN="runs/tiny", CACHE="cache", KLANE_ARGS="--plugin train_fakes")  # fmt: skip
+    env = dict(
+        os.environ,
+        PATH=f"{_shims(tmp_path / 'bin')}{os.pathsep}{os.environ['PATH']}",
+        PYTHONPATH=os.pathsep.join([str(HERE), str(REPO / "src")]),
+        OMP_NUM_THREADS="1",
+        SLURM_JOB_NODELIST="node1",
+        SLURM_JOB_NUM_NODES="1",
+        SLURM_GPUS_ON_NODE="2",
+        SLURM_JOB_ID=str(_job_id()),
+        SLURM_JOB_NAME="tiny",
+        CONFIG=str(HERE / "tiny_preset.py"),
+        DATA="unused",
+        RUN="runs/tiny",
+        CACHE="cache",
+        KLANE_ARGS="--plugin train_fakes",
+    )
     first = _run(env, tmp_path)
     assert first.returncode == 0, first.stdout[-3000:]
     state = torch.load(tmp_path / "runs" / "tiny" / "last.pt", weights_only=True)

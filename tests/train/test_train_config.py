@@ -45,10 +45,19 @@ def test_unknown_preset_lists_names():
 
 
 def test_overrides_parse_and_typecheck():
-    cfg = apply_overrides(load_preset("proj28-gfc-t3"),
-                          ["train.lr=3e-4", "train.epochs=5", "model.backbone.hidden_dim=128", "model.name=proj28-gfc-m3",
-                           "data.max_train_frames=None", "train.tf32=False", "train.precision=fp16",
-                           "train.lr=1"])  # fmt: skip
+    cfg = apply_overrides(
+        load_preset("proj28-gfc-t3"),
+        [
+            "train.lr=3e-4",
+            "train.epochs=5",
+            "model.backbone.hidden_dim=128",
+            "model.name=proj28-gfc-m3",
+            "data.max_train_frames=None",
+            "train.tf32=False",
+            "train.precision=fp16",
+            "train.lr=1",
+        ],
+    )
     assert cfg.train.lr == 1.0 and isinstance(cfg.train.lr, float)
     assert cfg.train.epochs == 5 and cfg.train.tf32 is False and cfg.train.precision == "fp16"
     # The name picks the variant first (whatever the order of the keys), then its fields are set.
@@ -58,8 +67,10 @@ def test_overrides_parse_and_typecheck():
 
 
 def test_model_keys_are_typed_like_every_other_key():
-    cfg = apply_overrides(load_preset("proj28-gfc-t3"), ["model.backbone.depth=5", "model.encoder.layers=[1, 1, 1]",
-                                                          "model.head.hidden=None"])  # fmt: skip
+    cfg = apply_overrides(
+        load_preset("proj28-gfc-t3"),
+        ["model.backbone.depth=5", "model.encoder.layers=[1, 1, 1]", "model.head.hidden=None"],
+    )
     assert cfg.model.backbone.depth == 5 and cfg.model.encoder.layers == (1, 1, 1) and cfg.model.head.hidden is None
     assert cfg.model == model_config("proj28-gfc-t3", backbone={"depth": 5}, encoder={"layers": (1, 1, 1)})
     with pytest.raises(TypeError, match=r"model\.backbone\.depth: got 2\.5"):
@@ -109,9 +120,21 @@ def test_config_dict_round_trip():
 
 
 def test_klane_0_1_model_config_converts_on_read():
-    old = {"name": "proj14-gfc-t1", "overrides": {"encoder_width": 8, "proj_blocks": [1, 1, 1], "encoder_channels": 16,
-                                                  "patch_size": 4, "hidden_dim": 128, "heads": 2, "dim_head": 32,
-                                                  "mlp_dim": 256, "c_out": 32, "head_hidden": 16}}  # fmt: skip
+    old = {
+        "name": "proj14-gfc-t1",
+        "overrides": {
+            "encoder_width": 8,
+            "proj_blocks": [1, 1, 1],
+            "encoder_channels": 16,
+            "patch_size": 4,
+            "hidden_dim": 128,
+            "heads": 2,
+            "dim_head": 32,
+            "mlp_dim": 256,
+            "c_out": 32,
+            "head_hidden": 16,
+        },
+    }
     assert config_from_dict({**ExperimentConfig().to_dict(), "model": old}).model == load_preset("demo").model
     with pytest.raises(ValueError, match="'hiden_dim'"):
         config_from_dict({"model": {"name": "proj28-gfc-t3", "overrides": {"hiden_dim": 1}}})

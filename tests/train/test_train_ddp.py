@@ -19,10 +19,27 @@ REPO = HERE.parents[1]
 def test_two_process_cpu_training(tmp_path):
     run = tmp_path / "ddp"
     env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(HERE), str(REPO / "src")]), OMP_NUM_THREADS="1")
-    cmd = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2", "--master_port", "29533",
-           "-m", "klane", "train", "--config", str(HERE / "tiny_preset.py"), "--out", str(run), "--no-progress",
-           "--plugin", "train_fakes",
-           "--set", "train.epochs=2"]
+    cmd = [
+        sys.executable,
+        "-m",
+        "torch.distributed.run",
+        "--nproc_per_node",
+        "2",
+        "--master_port",
+        "29533",
+        "-m",
+        "klane",
+        "train",
+        "--config",
+        str(HERE / "tiny_preset.py"),
+        "--out",
+        str(run),
+        "--no-progress",
+        "--plugin",
+        "train_fakes",
+        "--set",
+        "train.epochs=2",
+    ]
     proc = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=240, check=False)
     assert proc.returncode == 0, proc.stderr[-3000:]
     state = torch.load(run / "last.pt", weights_only=True)

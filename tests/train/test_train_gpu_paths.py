@@ -175,8 +175,26 @@ def test_process_group_gets_the_timeout_and_is_destroyed_only_by_its_maker(monke
 @pytest.mark.slow
 def test_cli_dist_timeout_and_precision(tmp_path, capsys):
     run = tmp_path / "run"
-    assert cli.main(["train", "--config", PRESET, "--out", str(run), "--dist-timeout", "90", "--precision", "bf16",
-                     "--epochs", "1", "--plugin", "train_fakes"]) == 0  # fmt: skip
+    assert (
+        cli.main(
+            [
+                "train",
+                "--config",
+                PRESET,
+                "--out",
+                str(run),
+                "--dist-timeout",
+                "90",
+                "--precision",
+                "bf16",
+                "--epochs",
+                "1",
+                "--plugin",
+                "train_fakes",
+            ]
+        )
+        == 0
+    )
     saved = json.loads((run / "config.json").read_text())["train"]
     assert saved["dist_timeout_s"] == 90.0 and saved["precision"] == "bf16"
     assert cli.main(["train", "--config", PRESET, "--out", str(tmp_path / "r2"), "--dist-timeout", "0"]) == 2

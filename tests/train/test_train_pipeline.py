@@ -28,15 +28,31 @@ def _fakes_on_path(monkeypatch):
 def trained(tmp_path_factory):
     root = train_fakes.make_tree(tmp_path_factory.mktemp("kl") / "tree")
     # The pipeline is checked on the slim pillars network (the demo preset itself uses the projector encoder).
-    base = dataclasses.replace(load_preset("demo"), model=model_config(
-        "pillars-gfc-t1", encoder={"out_channels": 16},
-        backbone={"patch_size": 4, "hidden_dim": 128, "heads": 2, "dim_head": 32, "mlp_dim": 256, "c_out": 32},
-        head={"hidden": 16}))  # fmt: skip
-    cfg = apply_overrides(base, [
-        f"data.data_root={str(root)!r}", "data.workers=0", "train.epochs=2", "train.batch_size=2", "train.val_every=1",
-        "train.progress=False", "model.backbone.hidden_dim=128", "model.backbone.mlp_dim=128",
-        "model.backbone.c_out=16", "model.head.hidden=16", "model.encoder.out_channels=8",
-    ])  # fmt: skip
+    base = dataclasses.replace(
+        load_preset("demo"),
+        model=model_config(
+            "pillars-gfc-t1",
+            encoder={"out_channels": 16},
+            backbone={"patch_size": 4, "hidden_dim": 128, "heads": 2, "dim_head": 32, "mlp_dim": 256, "c_out": 32},
+            head={"hidden": 16},
+        ),
+    )
+    cfg = apply_overrides(
+        base,
+        [
+            f"data.data_root={str(root)!r}",
+            "data.workers=0",
+            "train.epochs=2",
+            "train.batch_size=2",
+            "train.val_every=1",
+            "train.progress=False",
+            "model.backbone.hidden_dim=128",
+            "model.backbone.mlp_dim=128",
+            "model.backbone.c_out=16",
+            "model.head.hidden=16",
+            "model.encoder.out_channels=8",
+        ],
+    )
     run = root.parent / "run"
     result = train(cfg, run)
     return root, run, result
@@ -57,8 +73,12 @@ def test_training_on_a_tree_validates_and_keeps_best(trained):
 def test_cli_eval_writes_predictions_table_json(trained, tmp_path, capsys):
     root, run, _ = trained
     out = tmp_path / "ev"
-    assert cli.main(["eval", "--ckpt", str(run / "best.pt"), "--data-root", str(root), "--out", str(out),
-                     "--device", "cpu"]) == 0
+    assert (
+        cli.main(
+            ["eval", "--ckpt", str(run / "best.pt"), "--data-root", str(root), "--out", str(out), "--device", "cpu"]
+        )
+        == 0
+    )
     printed = capsys.readouterr().out
     assert "| pillars-gfc-t1 |" in printed  # the row is named after the network
     data = json.loads((out / "metrics.json").read_text())
@@ -132,8 +152,12 @@ def test_validation_and_klane_eval_give_the_same_f1(trained, tmp_path):
     val = next(h for h in result.history if h["epoch"] == best["epoch"])
     assert val["conf_f1"] == result.best_f1
     out = tmp_path / "ev"
-    assert cli.main(["eval", "--ckpt", str(run / "best.pt"), "--data-root", str(root), "--out", str(out),
-                     "--device", "cpu"]) == 0  # fmt: skip
+    assert (
+        cli.main(
+            ["eval", "--ckpt", str(run / "best.pt"), "--data-root", str(root), "--out", str(out), "--device", "cpu"]
+        )
+        == 0
+    )
     total = json.loads((out / "metrics.json").read_text())["total"]
     assert (total["conf"], total["cls"]) == (val["conf_f1"], val["cls_f1"])
     assert 0 < total["conf"] < 100
@@ -142,8 +166,24 @@ def test_validation_and_klane_eval_give_the_same_f1(trained, tmp_path):
     data = build_dataset(cfg.data, "test", "pillars")
     bf16 = headline(validate(model, data, torch.device("cpu"), batch_size=cfg.eval.batch_size, precision="bf16"))
     out16 = tmp_path / "ev16"
-    assert cli.main(["eval", "--ckpt", str(run / "best.pt"), "--data-root", str(root), "--out", str(out16),
-                     "--device", "cpu", "--precision", "bf16"]) == 0  # fmt: skip
+    assert (
+        cli.main(
+            [
+                "eval",
+                "--ckpt",
+                str(run / "best.pt"),
+                "--data-root",
+                str(root),
+                "--out",
+                str(out16),
+                "--device",
+                "cpu",
+                "--precision",
+                "bf16",
+            ]
+        )
+        == 0
+    )
     total16 = json.loads((out16 / "metrics.json").read_text())["total"]
     assert (total16["conf"], total16["cls"]) == (bf16["conf_f1"], bf16["cls_f1"])
 
@@ -154,6 +194,21 @@ def test_infer_precision_is_refused_when_unknown(trained, tmp_path, capsys):
     with pytest.raises(SystemExit) as exit_:
         cli.main(["infer", "--ckpt", str(run / "last.pt"), pcd, "--precision", "fp8"])
     assert exit_.value.code == 2 and "--precision" in capsys.readouterr().err
-    assert cli.main(["infer", "--ckpt", str(run / "last.pt"), pcd, "--precision", "bf16", "--device", "cpu",
-                     "--out", str(tmp_path / "l.json")]) == 0  # fmt: skip
+    assert (
+        cli.main(
+            [
+                "infer",
+                "--ckpt",
+                str(run / "last.pt"),
+                pcd,
+                "--precision",
+                "bf16",
+                "--device",
+                "cpu",
+                "--out",
+                str(tmp_path / "l.json"),
+            ]
+        )
+        == 0
+    )
     assert next(iter(json.loads((tmp_path / "l.json").read_text())["frames"].values()))["pcd"] == pcd

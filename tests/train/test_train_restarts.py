@@ -26,8 +26,20 @@ from klane.train import train
 HERE = Path(__file__).resolve().parent
 REPO = HERE.parents[1]
 PRESET = str(HERE / "tiny_preset.py")
-TRAIN = ["-m", "klane", "train", "--config", PRESET, "--resume", "auto", "--plugin", "train_fakes", "--no-progress",
-         "--set", "train.dist_timeout_s=60.0"]  # fmt: skip
+TRAIN = [
+    "-m",
+    "klane",
+    "train",
+    "--config",
+    PRESET,
+    "--resume",
+    "auto",
+    "--plugin",
+    "train_fakes",
+    "--no-progress",
+    "--set",
+    "train.dist_timeout_s=60.0",
+]
 
 
 @pytest.fixture(autouse=True)
@@ -52,8 +64,9 @@ def _torchrun(*args: str) -> list[str]:
 
 def _launch(cmd: list[str], env: dict[str, str], timeout: float = 240) -> subprocess.CompletedProcess:
     """Run a launcher in its own process group; on a timeout the group (launcher and ranks) is killed."""
-    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                            start_new_session=True)  # fmt: skip
+    proc = subprocess.Popen(
+        cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True
+    )
     try:
         out, _ = proc.communicate(timeout=timeout)
     except subprocess.TimeoutExpired:
@@ -69,8 +82,20 @@ def _launch(cmd: list[str], env: dict[str, str], timeout: float = 240) -> subpro
 
 def _two_ranks(run: Path, *extra: str) -> list[str]:
     port = _free_port()
-    return _torchrun("--nnodes", "1", "--nproc-per-node", "2", "--rdzv-backend", "c10d", "--rdzv-endpoint",
-                     f"127.0.0.1:{port}", *extra, *TRAIN, "--out", str(run))  # fmt: skip
+    return _torchrun(
+        "--nnodes",
+        "1",
+        "--nproc-per-node",
+        "2",
+        "--rdzv-backend",
+        "c10d",
+        "--rdzv-endpoint",
+        f"127.0.0.1:{port}",
+        *extra,
+        *TRAIN,
+        "--out",
+        str(run),
+    )
 
 
 def _alive(pid_file: Path) -> bool:
@@ -110,8 +135,18 @@ def test_resume_auto_starts_continues_and_refuses_another_experiment(tmp_path, c
     import train_fakes
 
     run = tmp_path / "run"
-    cmd = ["train", "--config", PRESET, "--out", str(run), "--resume", "auto", "--plugin", "train_fakes",
-           "--no-progress"]  # fmt: skip
+    cmd = [
+        "train",
+        "--config",
+        PRESET,
+        "--out",
+        str(run),
+        "--resume",
+        "auto",
+        "--plugin",
+        "train_fakes",
+        "--no-progress",
+    ]
     with train_fakes.crash_after(9), pytest.raises(RuntimeError, match="simulated crash"):
         cli.main(cmd)  # a new run (the folder holds none), cut after its checkpoint of step 4
     assert torch.load(run / "last.pt", weights_only=True)["step"] == 4
@@ -119,8 +154,10 @@ def test_resume_auto_starts_continues_and_refuses_another_experiment(tmp_path, c
     assert _steps(run) == list(range(1, 13))
     straight = tmp_path / "straight"
     train(load_preset(PRESET), straight, plugins=("train_fakes",))
-    _assert_equal(torch.load(run / "last.pt", weights_only=True)["model"],
-                  torch.load(straight / "last.pt", weights_only=True)["model"])  # fmt: skip
+    _assert_equal(
+        torch.load(run / "last.pt", weights_only=True)["model"],
+        torch.load(straight / "last.pt", weights_only=True)["model"],
+    )
     mtime = (run / "last.pt").stat().st_mtime_ns
     assert cli.main([*cmd, "--dist-timeout", "99"]) == 0  # finished already; what resume may change may differ
     assert (run / "last.pt").stat().st_mtime_ns == mtime
@@ -185,10 +222,27 @@ def test_a_requeued_job_reruns_the_same_command_and_ends_with_the_uninterrupted_
 def test_two_nodes_train_the_weights_of_one_node_with_two_processes(tmp_path, straight):
     run = tmp_path / "run"
     port = _free_port()
-    cmd = _torchrun("--nnodes", "2", "--nproc-per-node", "1", "--rdzv-backend", "c10d", "--rdzv-endpoint",
-                    f"127.0.0.1:{port}", "--rdzv-id", "klane-test", *TRAIN, "--out", str(run))  # fmt: skip
-    nodes = [subprocess.Popen(cmd, env=_env(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                              start_new_session=True) for _ in range(2)]  # fmt: skip
+    cmd = _torchrun(
+        "--nnodes",
+        "2",
+        "--nproc-per-node",
+        "1",
+        "--rdzv-backend",
+        "c10d",
+        "--rdzv-endpoint",
+        f"127.0.0.1:{port}",
+        "--rdzv-id",
+        "klane-test",
+        *TRAIN,
+        "--out",
+        str(run),
+    )
+    nodes = [
+        subprocess.Popen(
+            cmd, env=_env(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True
+        )
+        for _ in range(2)
+    ]
     try:
         outs = [node.communicate(timeout=240)[0] for node in nodes]
     finally:

@@ -37,10 +37,17 @@ def trained(tmp_path_factory):
         backbone={"hidden_dim": 64, "heads": 2, "dim_head": 8, "mlp_dim": 32},  # 8 x 8 patches: F = 1 channel
         head={"hidden": 8, "token_dim": 16, "heads": 2, "dim_head": 8, "mlp_dim": 16, "faithful": False},
     )
-    cfg = apply_overrides(dataclasses.replace(load_preset("demo-rowref"), model=model), [
-        f"data.data_root={str(root)!r}", "data.workers=0", "train.epochs=2", "train.val_every=1",
-        "train.progress=False", "train.threads=1",
-    ])  # fmt: skip
+    cfg = apply_overrides(
+        dataclasses.replace(load_preset("demo-rowref"), model=model),
+        [
+            f"data.data_root={str(root)!r}",
+            "data.workers=0",
+            "train.epochs=2",
+            "train.val_every=1",
+            "train.progress=False",
+            "train.threads=1",
+        ],
+    )
     run = root.parent / "run"
     return root, run, train(cfg, run)
 
@@ -63,8 +70,12 @@ def test_training_uses_the_row_loss_and_validates(trained):
 def test_eval_writes_the_decoded_map_and_lane_ids(trained, tmp_path, capsys):
     root, run, _ = trained
     out = tmp_path / "ev"
-    assert cli.main(["eval", "--ckpt", str(run / "best.pt"), "--data-root", str(root), "--out", str(out),
-                     "--device", "cpu"]) == 0  # fmt: skip
+    assert (
+        cli.main(
+            ["eval", "--ckpt", str(run / "best.pt"), "--data-root", str(root), "--out", str(out), "--device", "cpu"]
+        )
+        == 0
+    )
     assert "| proj14-gfc-t1-rowref |" in capsys.readouterr().out
     data = json.loads((out / "metrics.json").read_text())
     assert data["frames"] == 2 and data["gflops"] > 0
@@ -90,8 +101,23 @@ def test_infer_gives_polylines(trained, tmp_path):
     root, run, _ = trained
     pcds = sorted(str(p) for p in root.glob("train/seq_1/pc/*.pcd"))[:2]
     out, preds = tmp_path / "lanes.json", tmp_path / "preds"
-    assert cli.main(["infer", "--ckpt", str(run / "best.pt"), *pcds, "--out", str(out), "--pred-dir", str(preds),
-                     "--device", "cpu"]) == 0  # fmt: skip
+    assert (
+        cli.main(
+            [
+                "infer",
+                "--ckpt",
+                str(run / "best.pt"),
+                *pcds,
+                "--out",
+                str(out),
+                "--pred-dir",
+                str(preds),
+                "--device",
+                "cpu",
+            ]
+        )
+        == 0
+    )
     data = json.loads(out.read_text())
     assert data["model"].startswith("proj14-gfc-t1-rowref") and len(data["frames"]) == 2
     for frame, pcd in zip(data["frames"], pcds):
@@ -125,8 +151,9 @@ def test_export_onnx_checked_and_safetensors(trained, tmp_path, capsys):
     assert "onnxruntime gives the same map on 2 random frames" in capsys.readouterr().out
     model, _ = load_checkpoint(st)
     ref, _ = load_checkpoint(run / "best.pt")
-    assert model.config == ref.config and all(torch.equal(v, ref.state_dict()[k]) for k, v in
-                                              model.state_dict().items())  # fmt: skip
+    assert model.config == ref.config and all(
+        torch.equal(v, ref.state_dict()[k]) for k, v in model.state_dict().items()
+    )
 
 
 @pytest.mark.slow  # ~1.0 s

@@ -94,8 +94,7 @@ class FakeLaneDataset(torch.utils.data.Dataset):
     """``n`` frames of a ``grid`` x ``grid`` label grid: 'proj' (3, 144, 144) for TinyNet at 144 (it pools real
     inputs), else the (3, 8 * grid, 8 * grid) projection a klane network of that grid size takes."""
 
-    def __init__(self, split: str, kind: str = "proj", n: int = 12, delay: float = 0.0, seed: int = 0,
-                 grid: int = 144):  # fmt: skip
+    def __init__(self, split: str, kind: str = "proj", n: int = 12, delay: float = 0.0, seed: int = 0, grid: int = 144):
         self.n, self.delay, self.seed, self.grid = n, delay, seed, grid
         conditions = [("daylight", "urban", "occ0"), ("night", "highway", "curve", "occ1")]
         self.records = [

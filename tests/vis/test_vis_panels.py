@@ -99,8 +99,7 @@ def test_explain_and_the_demo_draw_a_prediction_by_one_rule():
 def test_camera_pair_is_half_size_and_a_small_jpeg(tmp_path):
     rng = np.random.default_rng(0)
     img = np.clip(rng.normal(90, 30, (600, 960, 3)), 0, 255).astype(np.uint8)  # a noisy photograph
-    calib = Calibration(fx=500.0, fy=500.0, px=480.0, py=300.0, roll=-90.0, pitch=0.0, yaw=-90.0, x=0.0, y=0.0,
-                        z=0.0)  # fmt: skip
+    calib = Calibration(fx=500.0, fy=500.0, px=480.0, py=300.0, roll=-90.0, pitch=0.0, yaw=-90.0, x=0.0, y=0.0, z=0.0)
     label = _label()
     conf, cls = _prediction(label)
     pair = render_camera_pair(img, calib, label, conf, cls, z=-1.55)
@@ -143,8 +142,13 @@ def test_explain_attention_has_a_colour_bar_per_block_and_the_legend(monkeypatch
     monkeypatch.setattr(Figure, "colorbar", lambda self, m, **kw: bars.append(m) or colorbar(self, m, **kw))
     monkeypatch.setattr(Figure, "legend", lambda self, **kw: legends.append(kw) or legend(self, **kw))
     rng = np.random.default_rng(2)
-    exp = SimpleNamespace(block_names=["block 1", "block 2"], query_maps=[rng.random((18, 18)) for _ in range(2)],
-                          conf=np.zeros((144, 144)), query=(40, 60), patch_size=8)  # fmt: skip
+    exp = SimpleNamespace(
+        block_names=["block 1", "block 2"],
+        query_maps=[rng.random((18, 18)) for _ in range(2)],
+        conf=np.zeros((144, 144)),
+        query=(40, 60),
+        patch_size=8,
+    )
     grid = labels.grid_of(_label())
     picture = vis_explain.render_attention(exp, np.zeros((576, 288, 3), np.uint8), grid)
     assert picture.shape[1] > picture.shape[0] and len(bars) == 2

@@ -208,8 +208,9 @@ def check_pred_dirs(pred_dirs: list[str]) -> list[Path]:
     return out
 
 
-def build_catalog(checkpoints: list[str], folders: list[str], start_heuristic: bool = False,
-                  pred_dirs: list[str] = ()) -> ModelCatalog:  # fmt: skip
+def build_catalog(
+    checkpoints: list[str], folders: list[str], start_heuristic: bool = False, pred_dirs: list[str] = ()
+) -> ModelCatalog:
     """The model list of ``klane app``: the heuristic (when installed), the checkpoints given and found, and the
     prediction folders (``--pred-dir``).
 

@@ -71,7 +71,9 @@ def check_version(resource: str, base_version: str | None, current: str) -> None
         if current == ABSENT:
             detail = f"{resource} was deleted since you loaded it"
         elif base_version == ABSENT:
-            detail = f"{resource} was created since you loaded it (another tab or tool, or a save this page did not see)"
+            detail = (
+                f"{resource} was created since you loaded it (another tab or tool, or a save this page did not see)"
+            )
         else:
             detail = f"{resource} changed since you loaded it (another tab or tool saved it)"
         raise AppError(409, f"{detail}; reload the frame and redo your change (nothing was written)")

@@ -119,14 +119,25 @@ def export_bag(
     with swap:  # an error while writing removes the partial bag
         staged = swap.start((out.name,))
         if fmt == RERUN:
-            images, markers = _write_rerun(staged / out.name, frames, camera_topic is not None, progress, source,
-                                           calib)  # fmt: skip
+            images, markers = _write_rerun(staged / out.name, frames, camera_topic is not None, progress, source, calib)
         elif fmt == FOXGLOVE:
-            images, markers = _write_foxglove(staged / out.name, frames, lidar_topic, camera_topic, progress, source,
-                                              lanes_topic, calib)  # fmt: skip
+            images, markers = _write_foxglove(
+                staged / out.name, frames, lidar_topic, camera_topic, progress, source, lanes_topic, calib
+            )
         else:
-            images, markers = _write_bag(staged / out.name, out, fmt, frames, lidar_topic, camera_topic, image_format,
-                                         progress, source, lanes_topic, calib)  # fmt: skip
+            images, markers = _write_bag(
+                staged / out.name,
+                out,
+                fmt,
+                frames,
+                lidar_topic,
+                camera_topic,
+                image_format,
+                progress,
+                source,
+                lanes_topic,
+                calib,
+            )
         swap.finish(replace=False)
     return ExportResult(out, fmt, len(frames), images, markers)
 
@@ -145,8 +156,19 @@ def _pick_sequence(index: kio.DatasetIndex, seq: str | int | None) -> str:
     return name
 
 
-def _write_bag(path: Path, shown: Path, fmt: str, frames, lidar_topic, camera_topic, image_format: str, progress: bool,
-               source: LaneSource | None, lanes_topic: str, calib) -> tuple[int, int]:  # fmt: skip
+def _write_bag(
+    path: Path,
+    shown: Path,
+    fmt: str,
+    frames,
+    lidar_topic,
+    camera_topic,
+    image_format: str,
+    progress: bool,
+    source: LaneSource | None,
+    lanes_topic: str,
+    calib,
+) -> tuple[int, int]:
     from tqdm import tqdm
 
     images = markers = 0
@@ -163,16 +185,22 @@ def _write_bag(path: Path, shown: Path, fmt: str, frames, lidar_topic, camera_to
             bag.topic(TF_STATIC, TF, latched=True)
             rotation, translation = camera_pose(calib)
             first = min(_stamp(f.ts) for f in frames)
-            bag.write(TF_STATIC, first, bag.transforms(first, [(LIDAR_FRAME, CAMERA_FRAME, translation,
-                                                                   quaternion(rotation))]))  # fmt: skip
+            bag.write(
+                TF_STATIC,
+                first,
+                bag.transforms(first, [(LIDAR_FRAME, CAMERA_FRAME, translation, quaternion(rotation))]),
+            )
         for frame in tqdm(frames, desc="klane export-bag", unit="frame", disable=None if progress else True):
             stamp = _stamp(frame.ts)
             if camera_topic is not None and frame.has("frontal_img"):
                 msg, size = _image_message(bag, stamp, frame.paths["frontal_img"], image_format)
                 bag.write(camera_topic, stamp, msg)
                 if info_topic is not None:
-                    bag.write(info_topic, stamp, bag.camera_info(stamp, calib.fx, calib.fy, calib.px, calib.py,
-                                                                 *size, frame_id=CAMERA_FRAME))  # fmt: skip
+                    bag.write(
+                        info_topic,
+                        stamp,
+                        bag.camera_info(stamp, calib.fx, calib.fy, calib.px, calib.py, *size, frame_id=CAMERA_FRAME),
+                    )
                 images += 1
             msg, points = _cloud_message(bag, stamp, frame.paths["pc"])
             bag.write(lidar_topic, stamp, msg)
@@ -183,25 +211,47 @@ def _write_bag(path: Path, shown: Path, fmt: str, frames, lidar_topic, camera_to
     return images, markers
 
 
-def _write_foxglove(path: Path, frames, lidar_topic, camera_topic, progress: bool, source: LaneSource | None,
-                    lanes_topic: str, calib) -> tuple[int, int]:  # fmt: skip
+def _write_foxglove(
+    path: Path, frames, lidar_topic, camera_topic, progress: bool, source: LaneSource | None, lanes_topic: str, calib
+) -> tuple[int, int]:
     def strips_of(frame, points):
         return None if source is None else _lane_strips(source.lanes(frame) or [], points)
 
     info_topic = camera_info_topic(camera_topic) if camera_topic is not None and calib is not None else None
-    return write_foxglove(path, frames, lambda f: _stamp(f.ts), lambda f: _read_points(f.paths["pc"])[0], strips_of,
-                          lidar_topic, camera_topic, info_topic, lanes_topic, calib,
-                          None if calib is None else camera_pose(calib), LIDAR_FRAME, CAMERA_FRAME, progress,
-                          compress=FOXGLOVE_COMPRESS)  # fmt: skip
+    return write_foxglove(
+        path,
+        frames,
+        lambda f: _stamp(f.ts),
+        lambda f: _read_points(f.paths["pc"])[0],
+        strips_of,
+        lidar_topic,
+        camera_topic,
+        info_topic,
+        lanes_topic,
+        calib,
+        None if calib is None else camera_pose(calib),
+        LIDAR_FRAME,
+        CAMERA_FRAME,
+        progress,
+        compress=FOXGLOVE_COMPRESS,
+    )
 
 
-def _write_rerun(path: Path, frames, camera: bool, progress: bool, source: LaneSource | None,
-                 calib) -> tuple[int, int]:  # fmt: skip
+def _write_rerun(path: Path, frames, camera: bool, progress: bool, source: LaneSource | None, calib) -> tuple[int, int]:
     def strips_of(frame, points):
         return None if source is None else _lane_strips(source.lanes(frame) or [], points)
 
-    return write_rerun(path, frames, lambda f: _stamp(f.ts), lambda f: _read_points(f.paths["pc"])[0], strips_of,
-                       camera, calib, None if calib is None else camera_pose(calib), progress)  # fmt: skip
+    return write_rerun(
+        path,
+        frames,
+        lambda f: _stamp(f.ts),
+        lambda f: _read_points(f.paths["pc"])[0],
+        strips_of,
+        camera,
+        calib,
+        None if calib is None else camera_pose(calib),
+        progress,
+    )
 
 
 def _stamp(ts: str) -> int:

@@ -33,9 +33,23 @@ def _ts(m, ns: int):
     return m.Timestamp(ns // 1_000_000_000, ns % 1_000_000_000)
 
 
-def write_foxglove(path: Path, frames, stamp, cloud_points, strips_of, lidar_topic: str, camera_topic: str | None,
-                   info_topic: str | None, lanes_topic: str, calib, pose, lidar_frame: str, camera_frame: str,
-                   progress: bool, compress: bool = True) -> tuple[int, int]:  # fmt: skip
+def write_foxglove(
+    path: Path,
+    frames,
+    stamp,
+    cloud_points,
+    strips_of,
+    lidar_topic: str,
+    camera_topic: str | None,
+    info_topic: str | None,
+    lanes_topic: str,
+    calib,
+    pose,
+    lidar_frame: str,
+    camera_frame: str,
+    progress: bool,
+    compress: bool = True,
+) -> tuple[int, int]:
     """Write the MCAP at ``path`` (must not exist); returns (images, lanes) written.
 
     ``stamp(frame)`` -> ns; ``cloud_points(frame)`` -> the .pcd's structured points; ``strips_of(frame, points)``
@@ -63,45 +77,81 @@ def write_foxglove(path: Path, frames, stamp, cloud_points, strips_of, lidar_top
             rotation, translation = pose
             q = quaternion(rotation)
             first = min(stamp(f) for f in frames)
-            ch.FrameTransformChannel(TF_TOPIC, context=ctx).log(m.FrameTransform(
-                timestamp=_ts(m, first), parent_frame_id=lidar_frame, child_frame_id=camera_frame,
-                translation=m.Vector3(x=float(translation[0]), y=float(translation[1]), z=float(translation[2])),
-                rotation=m.Quaternion(x=q[0], y=q[1], z=q[2], w=q[3])), log_time=first)  # fmt: skip
-        fields = [m.PackedElementField(name=n, offset=4 * i, type=m.PackedElementFieldNumericType.Float32)
-                  for i, n in enumerate(("x", "y", "z", "intensity"))]  # fmt: skip
+            ch.FrameTransformChannel(TF_TOPIC, context=ctx).log(
+                m.FrameTransform(
+                    timestamp=_ts(m, first),
+                    parent_frame_id=lidar_frame,
+                    child_frame_id=camera_frame,
+                    translation=m.Vector3(x=float(translation[0]), y=float(translation[1]), z=float(translation[2])),
+                    rotation=m.Quaternion(x=q[0], y=q[1], z=q[2], w=q[3]),
+                ),
+                log_time=first,
+            )
+        fields = [
+            m.PackedElementField(name=n, offset=4 * i, type=m.PackedElementFieldNumericType.Float32)
+            for i, n in enumerate(("x", "y", "z", "intensity"))
+        ]
         identity = m.Pose(position=m.Vector3(x=0.0, y=0.0, z=0.0), orientation=m.Quaternion(x=0.0, y=0.0, z=0.0, w=1.0))
         for frame in tqdm(frames, desc="klane export-bag", unit="frame", disable=None if progress else True):
             ns = stamp(frame)
             if image_ch is not None and frame.has("frontal_img"):
                 data = frame.paths["frontal_img"].read_bytes()
                 width, height = jpeg_size(data, str(frame.paths["frontal_img"]))
-                image_ch.log(m.CompressedImage(timestamp=_ts(m, ns), frame_id=camera_frame, data=data, format="jpeg"),
-                             log_time=ns)  # fmt: skip
+                image_ch.log(
+                    m.CompressedImage(timestamp=_ts(m, ns), frame_id=camera_frame, data=data, format="jpeg"),
+                    log_time=ns,
+                )
                 if info_ch is not None:
-                    info_ch.log(m.CameraCalibration(
-                        timestamp=_ts(m, ns), frame_id=camera_frame, width=width, height=height,
-                        distortion_model="plumb_bob", D=[0.0] * 5,
-                        K=[calib.fx, 0.0, calib.px, 0.0, calib.fy, calib.py, 0.0, 0.0, 1.0],
-                        R=[1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
-                        P=[calib.fx, 0.0, calib.px, 0.0, 0.0, calib.fy, calib.py, 0.0, 0.0, 0.0, 1.0, 0.0]),
-                        log_time=ns)  # fmt: skip
+                    info_ch.log(
+                        m.CameraCalibration(
+                            timestamp=_ts(m, ns),
+                            frame_id=camera_frame,
+                            width=width,
+                            height=height,
+                            distortion_model="plumb_bob",
+                            D=[0.0] * 5,
+                            K=[calib.fx, 0.0, calib.px, 0.0, calib.fy, calib.py, 0.0, 0.0, 1.0],
+                            R=[1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
+                            P=[calib.fx, 0.0, calib.px, 0.0, 0.0, calib.fy, calib.py, 0.0, 0.0, 0.0, 1.0, 0.0],
+                        ),
+                        log_time=ns,
+                    )
                 images += 1
             points = cloud_points(frame)
             packed = np.stack([points[n] for n in ("x", "y", "z", "intensity")], axis=1).astype("<f4")
-            cloud_ch.log(m.PointCloud(timestamp=_ts(m, ns), frame_id=lidar_frame, pose=identity, point_stride=16,
-                                      fields=fields, data=packed.tobytes()), log_time=ns)  # fmt: skip
+            cloud_ch.log(
+                m.PointCloud(
+                    timestamp=_ts(m, ns),
+                    frame_id=lidar_frame,
+                    pose=identity,
+                    point_stride=16,
+                    fields=fields,
+                    data=packed.tobytes(),
+                ),
+                log_time=ns,
+            )
             strips = strips_of(frame, points)
             if strips is None:
                 continue
             entities = []
             for i, (lane_id, xyz, rgb) in enumerate(strips):
                 line = m.LinePrimitive(
-                    type=m.LinePrimitiveLineType.LineStrip, pose=identity, thickness=0.15, scale_invariant=False,
+                    type=m.LinePrimitiveLineType.LineStrip,
+                    pose=identity,
+                    thickness=0.15,
+                    scale_invariant=False,
                     points=[m.Point3(x=float(x), y=float(y), z=float(z)) for x, y, z in xyz],
-                    color=m.Color(r=rgb[0], g=rgb[1], b=rgb[2], a=1.0))  # fmt: skip
-                entities.append(m.SceneEntity(timestamp=_ts(m, ns), frame_id=lidar_frame, id=f"lane{i}",
-                                              metadata=[m.KeyValuePair(key="lane_id", value=str(lane_id))],
-                                              lines=[line]))  # fmt: skip
+                    color=m.Color(r=rgb[0], g=rgb[1], b=rgb[2], a=1.0),
+                )
+                entities.append(
+                    m.SceneEntity(
+                        timestamp=_ts(m, ns),
+                        frame_id=lidar_frame,
+                        id=f"lane{i}",
+                        metadata=[m.KeyValuePair(key="lane_id", value=str(lane_id))],
+                        lines=[line],
+                    )
+                )
             deletion = m.SceneEntityDeletion(timestamp=_ts(m, ns), type=m.SceneEntityDeletionType.All)
             lanes_ch.log(m.SceneUpdate(deletions=[deletion], entities=entities), log_time=ns)
             lanes += len(strips)

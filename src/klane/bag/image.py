@@ -121,8 +121,10 @@ def raw_image_rgb(msg, topic: str) -> np.ndarray:
 def _encode(img: Image.Image, what: str) -> bytes:
     width, height = img.size
     if max(width, height) > JPEG_MAX_SIDE:
-        raise ValueError(f"{what}: image of {width} x {height} pixels; a JPEG (frontal_img) has at most "
-                         f"{JPEG_MAX_SIDE} pixels on a side")  # fmt: skip
+        raise ValueError(
+            f"{what}: image of {width} x {height} pixels; a JPEG (frontal_img) has at most "
+            f"{JPEG_MAX_SIDE} pixels on a side"
+        )
     buf = io.BytesIO()
     img.save(buf, format="JPEG", quality=JPEG_QUALITY)
     return buf.getvalue()

@@ -43,9 +43,17 @@ class InferBagResult:
     lanes: int
 
 
-def infer_bag(bag: str | os.PathLike, out: str | os.PathLike, predict: Callable[[np.ndarray], dict], name: str,
-              fmt: str | None = None, lidar_topic: str = LIDAR_TOPIC, lanes_topic: str = LANES_TOPIC,
-              fields: Mapping[str, str] | None = None, progress: bool = False) -> InferBagResult:  # fmt: skip
+def infer_bag(
+    bag: str | os.PathLike,
+    out: str | os.PathLike,
+    predict: Callable[[np.ndarray], dict],
+    name: str,
+    fmt: str | None = None,
+    lidar_topic: str = LIDAR_TOPIC,
+    lanes_topic: str = LANES_TOPIC,
+    fields: Mapping[str, str] | None = None,
+    progress: bool = False,
+) -> InferBagResult:
     """Predict every cloud on ``lidar_topic`` of ``bag`` and write them with their lanes into a new bag ``out``.
 
     Raises:
@@ -80,8 +88,9 @@ def infer_bag(bag: str | os.PathLike, out: str | os.PathLike, predict: Callable[
                         cloud = cloud_points(msg, lidar_topic, dict(fields or {}))
                         stamp = stamp_ns(msg)
                         strips = _lane_strips(prediction_runs(predict(cloud.points)), cloud.points)
-                        writer.write(lidar_topic, log_ns, writer.ouster_cloud(stamp, cloud.points, cloud.width,
-                                                                              cloud.height))  # fmt: skip
+                        writer.write(
+                            lidar_topic, log_ns, writer.ouster_cloud(stamp, cloud.points, cloud.width, cloud.height)
+                        )
                         writer.write(lanes_topic, log_ns, writer.lane_markers(stamp, name, strips, LIDAR_FRAME))
                         clouds += 1
                         lanes += len(strips)

@@ -70,8 +70,10 @@ class LaneSource:
         missing = [f.ts for f in frames if self._path(f.ts) is None]
         if missing:
             shown = ", ".join(missing[:10]) + (f", ... ({len(missing) - 10} more)" if len(missing) > 10 else "")
-            raise InputError(f"--lanes {self.spec}: {len(missing)} of {len(frames)} frames have no prediction "
-                             f"<ts>.npz or <ts>.json: {shown}")  # fmt: skip
+            raise InputError(
+                f"--lanes {self.spec}: {len(missing)} of {len(frames)} frames have no prediction "
+                f"<ts>.npz or <ts>.json: {shown}"
+            )
 
     def lanes(self, frame) -> list[Lane] | None:
         if self.folder is None:

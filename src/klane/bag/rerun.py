@@ -33,8 +33,9 @@ def require_rerun():
     return rerun
 
 
-def write_rerun(path: Path, frames, stamp, cloud_points, strips_of, camera: bool, calib, pose,
-                progress: bool) -> tuple[int, int]:  # fmt: skip
+def write_rerun(
+    path: Path, frames, stamp, cloud_points, strips_of, camera: bool, calib, pose, progress: bool
+) -> tuple[int, int]:
     """Write the .rrd at ``path``; returns (images, lanes) written (arguments as klane.bag.foxglove's)."""
     from tqdm import tqdm
 
@@ -46,15 +47,20 @@ def write_rerun(path: Path, frames, stamp, cloud_points, strips_of, camera: bool
     images = lanes = 0
     try:
         rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
-        rec.log("world", rr.AnnotationContext(
-            [rr.AnnotationInfo(id=k, label=LANE_NAMES[k], color=C.LANE_COLOURS[k]) for k in range(C.NUM_LANES)]),
-            static=True)  # fmt: skip
+        rec.log(
+            "world",
+            rr.AnnotationContext(
+                [rr.AnnotationInfo(id=k, label=LANE_NAMES[k], color=C.LANE_COLOURS[k]) for k in range(C.NUM_LANES)]
+            ),
+            static=True,
+        )
         if camera and calib is not None:
             rotation, translation = pose
             rec.log("world/lidar/camera", rr.Transform3D(translation=translation, mat3x3=rotation), static=True)
         ordered = sorted(frames, key=stamp)
-        for i, frame in enumerate(tqdm(ordered, desc="klane export-bag", unit="frame",
-                                       disable=None if progress else True)):  # fmt: skip
+        for i, frame in enumerate(
+            tqdm(ordered, desc="klane export-bag", unit="frame", disable=None if progress else True)
+        ):
             rec.set_time(TIMELINE, sequence=i)
             points = cloud_points(frame)
             xyz = np.stack([points["x"], points["y"], points["z"]], axis=1).astype(np.float32)
@@ -62,15 +68,19 @@ def write_rerun(path: Path, frames, stamp, cloud_points, strips_of, camera: bool
             rec.log("world/lidar/points", rr.Points3D(xyz, radii=0.03))
             strips = strips_of(frame, points)
             if strips is not None:
-                rec.log("world/lidar/lanes", rr.LineStrips3D([s[1] for s in strips],
-                                                             class_ids=[s[0] for s in strips], radii=0.075))  # fmt: skip
+                rec.log(
+                    "world/lidar/lanes",
+                    rr.LineStrips3D([s[1] for s in strips], class_ids=[s[0] for s in strips], radii=0.075),
+                )
                 lanes += len(strips)
             if camera and calib is not None and frame.has("frontal_img"):
                 data = frame.paths["frontal_img"].read_bytes()
                 width, height = jpeg_size(data, str(frame.paths["frontal_img"]))
                 k = [[calib.fx, 0.0, calib.px], [0.0, calib.fy, calib.py], [0.0, 0.0, 1.0]]
-                rec.log("world/lidar/camera", rr.Pinhole(image_from_camera=k, resolution=[width, height],
-                                                         camera_xyz=rr.ViewCoordinates.RDF))  # fmt: skip
+                rec.log(
+                    "world/lidar/camera",
+                    rr.Pinhole(image_from_camera=k, resolution=[width, height], camera_xyz=rr.ViewCoordinates.RDF),
+                )
                 rec.log("world/lidar/camera", rr.EncodedImage(contents=data, media_type="image/jpeg"))
                 images += 1
     finally:

@@ -97,8 +97,12 @@ def recover_import(out: Path) -> None:
         shutil.rmtree(folder)
     manifest = kio.read_manifest(out) if legacy else None
     first = manifest is not None and not manifest.complete and not manifest.files
-    if first and manifest.writer.startswith("klane import-bag") and {p.name for p in out.iterdir()} <= {
-        kio.MANIFEST_NAME, "test"} and not any((out / "test").iterdir()):  # fmt: skip
+    if (
+        first
+        and manifest.writer.startswith("klane import-bag")
+        and {p.name for p in out.iterdir()} <= {kio.MANIFEST_NAME, "test"}
+        and not any((out / "test").iterdir())
+    ):
         (out / kio.MANIFEST_NAME).unlink()
         (out / "test").rmdir()
 

@@ -165,8 +165,17 @@ class BagWriter:
         )
 
     # ---------------------------------------------------------------------------------------------- viewers
-    def _marker(self, stamp_ns: int, frame_id: str, ns: str, marker_id: int, kind: int, action: int,
-                points: np.ndarray, rgb: tuple[float, float, float]):  # fmt: skip
+    def _marker(
+        self,
+        stamp_ns: int,
+        frame_id: str,
+        ns: str,
+        marker_id: int,
+        kind: int,
+        action: int,
+        points: np.ndarray,
+        rgb: tuple[float, float, float],
+    ):
         t = self.types
         mtype = t["visualization_msgs/msg/Marker"]
         point, colour = t["geometry_msgs/msg/Point"], t["std_msgs/msg/ColorRGBA"]
@@ -207,38 +216,61 @@ class BagWriter:
         ``lanes``: [(lane id, (N, 3) points in metres, (r, g, b) in 0..1)]; marker ids count from 0 in order.
         """
         mtype = self.types["visualization_msgs/msg/Marker"]
-        markers = [self._marker(stamp_ns, frame_id, ns, 0, mtype.LINE_STRIP, mtype.DELETEALL, np.empty((0, 3)),
-                                (0.0, 0.0, 0.0))]  # fmt: skip
+        markers = [
+            self._marker(
+                stamp_ns, frame_id, ns, 0, mtype.LINE_STRIP, mtype.DELETEALL, np.empty((0, 3)), (0.0, 0.0, 0.0)
+            )
+        ]
         for i, (_, points, rgb) in enumerate(lanes):
             markers.append(self._marker(stamp_ns, frame_id, ns, i, mtype.LINE_STRIP, mtype.ADD, points, rgb))
         return self.types[MARKERS](markers=markers)
 
-    def camera_info(self, stamp_ns: int, fx: float, fy: float, px: float, py: float, width: int, height: int,
-                    frame_id: str = "camera"):  # fmt: skip
+    def camera_info(
+        self,
+        stamp_ns: int,
+        fx: float,
+        fy: float,
+        px: float,
+        py: float,
+        width: int,
+        height: int,
+        frame_id: str = "camera",
+    ):
         """A pinhole CameraInfo without distortion (plumb_bob, zeros)."""
         k = np.array([fx, 0, px, 0, fy, py, 0, 0, 1], dtype=np.float64)
         r = np.eye(3).ravel()
         p = np.array([fx, 0, px, 0, 0, fy, py, 0, 0, 0, 1, 0], dtype=np.float64)
         d = np.zeros(5)
         names = ("D", "K", "R", "P") if self.fmt == "ros1" else ("d", "k", "r", "p")
-        roi = self.types["sensor_msgs/msg/RegionOfInterest"](x_offset=0, y_offset=0, height=0, width=0,
-                                                              do_rectify=False)  # fmt: skip
+        roi = self.types["sensor_msgs/msg/RegionOfInterest"](
+            x_offset=0, y_offset=0, height=0, width=0, do_rectify=False
+        )
         return self.types[CAMERA_INFO](
-            header=self.header(stamp_ns, frame_id), height=int(height), width=int(width),
-            distortion_model="plumb_bob", **dict(zip(names, (d, k, r, p))), binning_x=0, binning_y=0, roi=roi,
-        )  # fmt: skip
+            header=self.header(stamp_ns, frame_id),
+            height=int(height),
+            width=int(width),
+            distortion_model="plumb_bob",
+            **dict(zip(names, (d, k, r, p))),
+            binning_x=0,
+            binning_y=0,
+            roi=roi,
+        )
 
     def transforms(self, stamp_ns: int, frames: list[tuple[str, str, np.ndarray, tuple]]):
         """A TFMessage: [(parent, child, translation (3,), quaternion (x, y, z, w))]."""
         t = self.types
         out = []
         for parent, child, trans, quat in frames:
-            out.append(t["geometry_msgs/msg/TransformStamped"](
-                header=self.header(stamp_ns, parent),
-                child_frame_id=child,
-                transform=t["geometry_msgs/msg/Transform"](
-                    translation=t["geometry_msgs/msg/Vector3"](x=float(trans[0]), y=float(trans[1]), z=float(trans[2])),
-                    rotation=t["geometry_msgs/msg/Quaternion"](x=quat[0], y=quat[1], z=quat[2], w=quat[3]),
-                ),
-            ))  # fmt: skip
+            out.append(
+                t["geometry_msgs/msg/TransformStamped"](
+                    header=self.header(stamp_ns, parent),
+                    child_frame_id=child,
+                    transform=t["geometry_msgs/msg/Transform"](
+                        translation=t["geometry_msgs/msg/Vector3"](
+                            x=float(trans[0]), y=float(trans[1]), z=float(trans[2])
+                        ),
+                        rotation=t["geometry_msgs/msg/Quaternion"](x=quat[0], y=quat[1], z=quat[2], w=quat[3]),
+                    ),
+                )
+            )
         return t[TF](transforms=out)

@@ -24,7 +24,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--ckpt-dir", action="append", default=[], help="offer every checkpoint (*.pt, *.pth, *.ckpt) under it"
     )
     parser.add_argument(
-        "--pred-dir", action="append", default=[], metavar="PRED",
+        "--pred-dir",
+        action="append",
+        default=[],
+        metavar="PRED",
         help="offer a folder of <ts>.npz predictions of any method beside the models (repeatable; named by the "
         "folder): drawn over the BEV and camera and scored against the label; the first is active when no --ckpt "
         "or --model is given",

@@ -50,11 +50,18 @@ def run(args: argparse.Namespace) -> int:
     try:
         model = load_official(state, name)
     except ValueError as exc:
-        hint = f" (the file has the layout of {found.checkpoint.file}: --name {found.checkpoint.name})" if (
-            found.checkpoint is not None and found.checkpoint.name != name) else ""  # fmt: skip
+        hint = (
+            f" (the file has the layout of {found.checkpoint.file}: --name {found.checkpoint.name})"
+            if (found.checkpoint is not None and found.checkpoint.name != name)
+            else ""
+        )
         raise InputError(f"{args.src}: {str(exc).removeprefix('official state dict: ')}{hint}") from None
-    source = {"official": str(args.src), "size": found.size, "sha256": found.sha256,
-              "published": found.checkpoint.file if found.checkpoint else None}  # fmt: skip
+    source = {
+        "official": str(args.src),
+        "size": found.size,
+        "sha256": found.sha256,
+        "published": found.checkpoint.file if found.checkpoint else None,
+    }
     config = {"model": model_config_dict(model), "source": source}
     save_checkpoint(args.dst, model, config, epoch=0, overwrite=args.overwrite)
     print(f"klane convert-official: {args.src} -> {args.dst} ({model.name}, {count_parameters(model):,} parameters)")

@@ -28,25 +28,49 @@ HELP = "evaluate a checkpoint on a split: prediction npz per frame, Table-1 Mark
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--ckpt", help="klane checkpoint (best.pt / last.pt / convert-official output)")
-    parser.add_argument("--model", default="ckpt", choices=["ckpt", "heuristic"],
-                        help="'heuristic' runs klane.heuristic.HeuristicDetector instead of a network")
+    parser.add_argument(
+        "--model",
+        default="ckpt",
+        choices=["ckpt", "heuristic"],
+        help="'heuristic' runs klane.heuristic.HeuristicDetector instead of a network",
+    )
     parser.add_argument("--data-root", required=True, help="K-Lane tree")
-    parser.add_argument("--split", default="test", choices=LABELLED_SPLITS, help="labelled split to score (default test)")
-    parser.add_argument("--out", help="output folder (default: eval-<split> next to the checkpoint; required with "
-                        "--model heuristic, which has no checkpoint folder)")
-    parser.add_argument("--batch-size", type=int, default=1, help="frames per forward pass (default 1, as the FPS of "
-                        "the paper is measured)")
+    parser.add_argument(
+        "--split", default="test", choices=LABELLED_SPLITS, help="labelled split to score (default test)"
+    )
+    parser.add_argument(
+        "--out",
+        help="output folder (default: eval-<split> next to the checkpoint; required with "
+        "--model heuristic, which has no checkpoint folder)",
+    )
+    parser.add_argument(
+        "--batch-size",
+        type=int,
+        default=1,
+        help="frames per forward pass (default 1, as the FPS of the paper is measured)",
+    )
     parser.add_argument("--device", default=None, help="cpu | cuda (default: cuda when available)")
-    parser.add_argument("--workers", type=int, default=0,
-                        help="DataLoader worker processes that read and prepare frames (default 0: in this process)")
+    parser.add_argument(
+        "--workers",
+        type=int,
+        default=0,
+        help="DataLoader worker processes that read and prepare frames (default 0: in this process)",
+    )
     parser.add_argument("--no-fuse", action="store_true", help="evaluate the unfused model")
-    parser.add_argument("--precision", default="fp32", choices=PRECISIONS,
-                        help="fp32 (default: the published evaluation's numbers) or bf16 / fp16 autocast (faster on "
-                        "GPUs; changes some decoded cells, see docs/gpu.md)")
+    parser.add_argument(
+        "--precision",
+        default="fp32",
+        choices=PRECISIONS,
+        help="fp32 (default: the published evaluation's numbers) or bf16 / fp16 autocast (faster on "
+        "GPUs; changes some decoded cells, see docs/gpu.md)",
+    )
     parser.add_argument("--max-frames", type=int, default=None, help="only the first N frames of the split")
-    parser.add_argument("--overwrite", action="store_true",
-                        help="replace the metrics, table and predictions of an earlier evaluation in --out (its old "
-                        "predictions are replaced as a whole once the new ones are complete: none stays behind)")
+    parser.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="replace the metrics, table and predictions of an earlier evaluation in --out (its old "
+        "predictions are replaced as a whole once the new ones are complete: none stays behind)",
+    )
 
 
 def _results_swap(out: Path) -> StagedSwap:
@@ -104,8 +128,17 @@ def run(args: argparse.Namespace) -> int:
         model = load_checkpoint(args.ckpt)[0]
 
         def report_of(folder: Path):
-            return predict(model, index, args.split, folder, device=args.device, fuse=not args.no_fuse,
-                           precision=args.precision, **options)  # fmt: skip
+            return predict(
+                model,
+                index,
+                args.split,
+                folder,
+                device=args.device,
+                fuse=not args.no_fuse,
+                precision=args.precision,
+                **options,
+            )
+
     index = DatasetIndex(args.data_root)
     with swap:  # an error before the swap removes the staging folder (and an --out it created): OUT as it was
         staged = swap.start(OUTPUTS)
@@ -189,9 +222,11 @@ def _sharded(args, out: Path, rank: int, world: int, dist) -> int:
         order = [r.ts for r in DatasetIndex(args.data_root).split(args.split) if r.has("label")]
         per_frame = {ts: score for s in shards for ts, score in s["per_frame"].items()}
         conditions = {ts: c for s in shards for ts, c in s["conditions"].items()}
-        result = aggregate({ts: per_frame[ts] for ts in order if ts in per_frame},
-                                   {ts: conditions[ts] for ts in order if ts in per_frame},
-                                   [ts for ts in order if any(ts in s["missing"] for s in shards)])  # fmt: skip
+        result = aggregate(
+            {ts: per_frame[ts] for ts in order if ts in per_frame},
+            {ts: conditions[ts] for ts in order if ts in per_frame},
+            [ts for ts in order if any(ts in s["missing"] for s in shards)],
+        )
         frames, seconds = sum(s["frames"] for s in shards), sum(s["seconds"] for s in shards)
         fps = frames / seconds if seconds > 0 else None
         result.fps = None if fps is None else round(fps, 3)
@@ -221,16 +256,32 @@ def _predict_shard(args, staged: Path, rank: int, world: int) -> dict:
             predictor, gflops = HeuristicPredictor(), None
         else:
             net = load_checkpoint(args.ckpt)[0]
-            predictor = NetworkPredictor(net, device=args.device, fuse=not args.no_fuse,
-                                                 precision=args.precision)  # fmt: skip
+            predictor = NetworkPredictor(net, device=args.device, fuse=not args.no_fuse, precision=args.precision)
             gflops = network_gflops(predictor) if rank == 0 else None
-        done = run_split(predictor, DatasetIndex(args.data_root), args.split, staged / "predictions",
-                                 batch_size=args.batch_size, workers=args.workers, warmup=3,
-                                 max_frames=args.max_frames, progress=rank == 0, shard=(rank, world))  # fmt: skip
+        done = run_split(
+            predictor,
+            DatasetIndex(args.data_root),
+            args.split,
+            staged / "predictions",
+            batch_size=args.batch_size,
+            workers=args.workers,
+            warmup=3,
+            max_frames=args.max_frames,
+            progress=rank == 0,
+            shard=(rank, world),
+        )
     except Exception as exc:  # noqa: BLE001 - reported by every rank after the gather
         bad_input = isinstance(exc, (KlaneError, ValueError, FileNotFoundError, PermissionError))
         return {"error": str(exc) if bad_input else f"{type(exc).__name__}: {exc}", "input": bad_input}
     result = done.result
-    return {"error": None, "input": False, "per_frame": result.per_frame, "conditions": result.frame_conditions,
-            "missing": list(result.missing), "frames": len(done.predicted), "seconds": done.seconds,
-            "gflops": None if gflops is None else round(gflops, 3), "name": predictor.name}  # fmt: skip
+    return {
+        "error": None,
+        "input": False,
+        "per_frame": result.per_frame,
+        "conditions": result.frame_conditions,
+        "missing": list(result.missing),
+        "frames": len(done.predicted),
+        "seconds": done.seconds,
+        "gflops": None if gflops is None else round(gflops, 3),
+        "name": predictor.name,
+    }

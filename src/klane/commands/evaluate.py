@@ -35,23 +35,38 @@ DESCRIPTION = (
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--data-root", required=True, type=Path, help="K-Lane root (train/, test/, ...)")
-    parser.add_argument("--pred-dir", required=True, type=Path,
-                        help="folder of <ts>.npz predictions, or of <ts>.json lane files, or one lane JSON keyed by "
-                             "frame")
+    parser.add_argument(
+        "--pred-dir",
+        required=True,
+        type=Path,
+        help="folder of <ts>.npz predictions, or of <ts>.json lane files, or one lane JSON keyed by frame",
+    )
     parser.add_argument("--split", default="test", choices=LABELLED_SPLITS, help="split to score (default test)")
     parser.add_argument("--json", type=Path, default=None, metavar="OUT", help="write the scores to this JSON file")
     parser.add_argument("--allow-missing", action="store_true", help="score frames without a prediction as 0")
     parser.add_argument("--digits", type=int, default=1, help="decimals in the printed table (default 1)")
-    parser.add_argument("--name", default=None,
-                        help="row name in the printed table (default: the name of the --pred-dir folder)")
+    parser.add_argument(
+        "--name", default=None, help="row name in the printed table (default: the name of the --pred-dir folder)"
+    )
     parser.add_argument("--progress", action="store_true", help="show a progress bar")
     parser.add_argument("--overwrite", action="store_true", help="replace an existing --json / --pr-curve file")
-    parser.add_argument("--no-lanes", action="store_true",
-                        help="skip the lane-instance figures (npz predictions: per-cell scores only)")
-    parser.add_argument("--station-m", type=float, default=LANE_RULE["station_m"], metavar="M",
-                        help=f"lane figures: station spacing in metres (default {LANE_RULE['station_m']:g})")
-    parser.add_argument("--pr-curve", type=Path, default=None, metavar="PNG",
-                        help="draw the lane score sweep's precision-recall curve into this PNG")
+    parser.add_argument(
+        "--no-lanes", action="store_true", help="skip the lane-instance figures (npz predictions: per-cell scores only)"
+    )
+    parser.add_argument(
+        "--station-m",
+        type=float,
+        default=LANE_RULE["station_m"],
+        metavar="M",
+        help=f"lane figures: station spacing in metres (default {LANE_RULE['station_m']:g})",
+    )
+    parser.add_argument(
+        "--pr-curve",
+        type=Path,
+        default=None,
+        metavar="PNG",
+        help="draw the lane score sweep's precision-recall curve into this PNG",
+    )
 
 
 def row_name(pred_dir: Path) -> str:
@@ -61,13 +76,17 @@ def row_name(pred_dir: Path) -> str:
 
 def _print_lanes(result, name: str, digits: int) -> None:
     lanes = result.lanes
-    print(f"\nLanes in metres ({lanes['rules']['openlane_2d']['name']} v{lanes['rules']['openlane_2d']['version']}, "
-          f"stations every {lanes['rules']['openlane_2d']['station_m']:g} m):")
+    print(
+        f"\nLanes in metres ({lanes['rules']['openlane_2d']['name']} v{lanes['rules']['openlane_2d']['version']}, "
+        f"stations every {lanes['rules']['openlane_2d']['station_m']:g} m):"
+    )
     print(render_lanes_table(lanes, name=name, digits=digits))
     sweep = lanes.get("sweep")
     if sweep:
-        print(f"score sweep: AP {sweep['ap']:.{digits}f}, best F1 {sweep['best_f1']:.{digits}f} at score >= "
-              f"{sweep['best_threshold']:.2f}")
+        print(
+            f"score sweep: AP {sweep['ap']:.{digits}f}, best F1 {sweep['best_f1']:.{digits}f} at score >= "
+            f"{sweep['best_threshold']:.2f}"
+        )
     print(f"\n{LANES_FOOTER}")
 
 
@@ -89,23 +108,39 @@ def run(args: argparse.Namespace) -> int:
         if args.no_lanes:
             raise ValueError("--pr-curve needs the lane figures: drop --no-lanes")
         check_output_file(args.pr_curve, overwrite=args.overwrite, option="--pr-curve")
-    result = evaluate(DatasetIndex(args.data_root), args.pred_dir, split=args.split,
-                      allow_missing=args.allow_missing, progress=args.progress, lanes=not args.no_lanes,
-                      station_m=args.station_m)  # fmt: skip
-    print(f"{result.frames} {args.split} frames" + (f", {len(result.missing)} without prediction (scored 0)"
-                                                   if result.missing else ""))
+    result = evaluate(
+        DatasetIndex(args.data_root),
+        args.pred_dir,
+        split=args.split,
+        allow_missing=args.allow_missing,
+        progress=args.progress,
+        lanes=not args.no_lanes,
+        station_m=args.station_m,
+    )
+    print(
+        f"{result.frames} {args.split} frames"
+        + (f", {len(result.missing)} without prediction (scored 0)" if result.missing else "")
+    )
     name = args.name or row_name(args.pred_dir)
     if result.cells:
         print(render_table(result, name=name, digits=args.digits))
         print()
-        print(render_table(result, name=f"{name} (strict)", digits=args.digits,
-                           metrics=("conf_strict", "cls_strict")))
+        print(render_table(result, name=f"{name} (strict)", digits=args.digits, metrics=("conf_strict", "cls_strict")))
         if "conf_by_cls" in result.total:  # with cls_logits: the class-derived scores, with and without offset
             print("\nconf_by_cls/conf_cls_idx (from the class logits):")
-            print(render_table(result, name=f"{name} (by cls)", digits=args.digits,
-                               metrics=("conf_by_cls", "conf_cls_idx")))
-            print(render_table(result, name=f"{name} (by cls, strict)", digits=args.digits,
-                               metrics=("conf_by_cls_strict", "conf_cls_idx_strict")).split("\n", 2)[2])
+            print(
+                render_table(
+                    result, name=f"{name} (by cls)", digits=args.digits, metrics=("conf_by_cls", "conf_cls_idx")
+                )
+            )
+            print(
+                render_table(
+                    result,
+                    name=f"{name} (by cls, strict)",
+                    digits=args.digits,
+                    metrics=("conf_by_cls_strict", "conf_cls_idx_strict"),
+                ).split("\n", 2)[2]
+            )
         print(f"\n{COLUMN_LEGEND}\n{TABLE_FOOTER}")
     if result.lanes is not None:
         _print_lanes(result, name, args.digits)

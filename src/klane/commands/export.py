@@ -69,8 +69,9 @@ def run(args: argparse.Namespace) -> int:
         print(f"klane export: {args.ckpt} ({name}) -> {args.safetensors}")
     if args.onnx:
         net = model.eval() if args.no_fuse else model.fuse()
-        _, check = export_onnx_checked(net, args.onnx, opset=args.opset, overwrite=args.overwrite,
-                                       check=not args.no_check)  # fmt: skip
+        _, check = export_onnx_checked(
+            net, args.onnx, opset=args.opset, overwrite=args.overwrite, check=not args.no_check
+        )
         print(f"klane export: {args.ckpt} ({name}) -> {args.onnx}")
         if not args.no_check:
             print(f"klane export: {check.summary()}")

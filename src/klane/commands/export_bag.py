@@ -22,10 +22,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("root", metavar="ROOT", help="K-Lane tree")
     parser.add_argument("out", metavar="OUT", help="bag to create: a .bag file (ros1) or a folder (ROS2)")
     parser.add_argument("--seq", help="sequence (N or seq_N); needed when the tree has several")
-    parser.add_argument("--format", choices=EXPORT_FORMATS,
-                        help="default: ros1 for OUT ending in .bag, else ros2-mcap; foxglove: one native Foxglove "
-                             ".mcap file (PointCloud, SceneUpdate lanes, camera; pip install 'klane[foxglove]'); rerun: "
-                             "a rerun .rrd recording (pip install 'klane[rerun]')")
+    parser.add_argument(
+        "--format",
+        choices=EXPORT_FORMATS,
+        help="default: ros1 for OUT ending in .bag, else ros2-mcap; foxglove: one native Foxglove "
+        ".mcap file (PointCloud, SceneUpdate lanes, camera; pip install 'klane[foxglove]'); rerun: "
+        "a rerun .rrd recording (pip install 'klane[rerun]')",
+    )
     parser.add_argument("--lidar-topic", default=LIDAR_TOPIC, help=f"default {LIDAR_TOPIC}")
     camera = parser.add_mutually_exclusive_group()
     camera.add_argument("--camera-topic", default=CAMERA_TOPIC, help=f"default {CAMERA_TOPIC}")
@@ -33,9 +36,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--image-format", choices=("compressed", "raw"), default="compressed", help="CompressedImage or raw Image"
     )
-    parser.add_argument("--lanes", metavar="labels|PRED_DIR",
-                        help="add each frame's lanes (LINE_STRIP markers coloured by lane id): 'labels', or a "
-                             "prediction folder of <ts>.npz or <ts>.json (klane infer --pred-dir / --lanes-dir)")
+    parser.add_argument(
+        "--lanes",
+        metavar="labels|PRED_DIR",
+        help="add each frame's lanes (LINE_STRIP markers coloured by lane id): 'labels', or a "
+        "prediction folder of <ts>.npz or <ts>.json (klane infer --pred-dir / --lanes-dir)",
+    )
     parser.add_argument("--lanes-topic", default=LANES_TOPIC, help=f"MarkerArray topic (default {LANES_TOPIC})")
 
 

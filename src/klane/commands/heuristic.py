@@ -42,8 +42,16 @@ def run(args: argparse.Namespace) -> int:
     params = parse_params(args.set)
     predictor = HeuristicPredictor(**dataclasses.asdict(params))
     start = time.perf_counter()
-    run = run_split(predictor, DatasetIndex(args.data_root), args.split, args.out, score=False,
-                    overwrite=args.overwrite, workers=args.workers, progress=True)  # fmt: skip
+    run = run_split(
+        predictor,
+        DatasetIndex(args.data_root),
+        args.split,
+        args.out,
+        score=False,
+        overwrite=args.overwrite,
+        workers=args.workers,
+        progress=True,
+    )
     print(timing_line(len(run.predicted), run.seconds, time.perf_counter() - start, max(1, args.workers), args.out))
     if run.skipped:
         print(f"{len(run.skipped)} frames without a point cloud skipped")
@@ -55,5 +63,7 @@ def timing_line(frames: int, detect_s: float, wall_s: float, workers: int, out: 
     point cloud, detecting and writing the prediction, wall clock over ``workers`` processes)."""
     n = max(1, frames)
     procs = "1 process" if workers == 1 else f"{workers} processes"
-    return (f"wrote {frames} predictions to {out}: the detector took {detect_s / n * 1000:.1f} ms a frame (one core); "
-            f"with reading the cloud and writing, {wall_s / n * 1000:.0f} ms a frame ({procs}, wall clock)")
+    return (
+        f"wrote {frames} predictions to {out}: the detector took {detect_s / n * 1000:.1f} ms a frame (one core); "
+        f"with reading the cloud and writing, {wall_s / n * 1000:.0f} ms a frame ({procs}, wall clock)"
+    )

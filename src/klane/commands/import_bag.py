@@ -108,8 +108,10 @@ def _calibration(value: str | None):
     if Path(value).is_file():
         return read_calib(value)
     if "," not in value:  # a file name, not 10 values: say it does not exist rather than count its values
-        raise FileNotFoundError(f"--calib {value}: no such file (expected a calib_seq.txt file or its 10 values "
-                                "fx,fy,px,py,roll,pitch,yaw,x,y,z)")  # fmt: skip
+        raise FileNotFoundError(
+            f"--calib {value}: no such file (expected a calib_seq.txt file or its 10 values "
+            "fx,fy,px,py,roll,pitch,yaw,x,y,z)"
+        )
     return parse_calib(value, "--calib")
 
 

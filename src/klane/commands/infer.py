@@ -26,21 +26,34 @@ DESCRIPTION = (
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--ckpt", help="klane checkpoint (or --model heuristic)")
-    parser.add_argument("--model", default="ckpt", choices=["ckpt", "heuristic"],
-                        help="ckpt (default): the --ckpt network; heuristic: the classical detector, no checkpoint")
+    parser.add_argument(
+        "--model",
+        default="ckpt",
+        choices=["ckpt", "heuristic"],
+        help="ckpt (default): the --ckpt network; heuristic: the classical detector, no checkpoint",
+    )
     parser.add_argument("pcd", nargs="*", help="point cloud files (.pcd)")
-    parser.add_argument("--bag", help="a ROS1 .bag, ROS2 bag folder or .mcap/.db3 drive instead of .pcd files: "
-                                      "--out is then the new bag of clouds + lanes (never overwritten)")
+    parser.add_argument(
+        "--bag",
+        help="a ROS1 .bag, ROS2 bag folder or .mcap/.db3 drive instead of .pcd files: "
+        "--out is then the new bag of clouds + lanes (never overwritten)",
+    )
     parser.add_argument("--lidar-topic", default="/os_cloud_node/points", help="with --bag: the clouds' topic")
-    parser.add_argument("--format", choices=("ros1", "ros2-sqlite3", "ros2-mcap"),
-                        help="with --bag: the output bag's format (default: ros1 for --out ending in .bag, else "
-                             "ros2-mcap)")
+    parser.add_argument(
+        "--format",
+        choices=("ros1", "ros2-sqlite3", "ros2-mcap"),
+        help="with --bag: the output bag's format (default: ros1 for --out ending in .bag, else ros2-mcap)",
+    )
     parser.add_argument("--out", help="write the JSON here (default: print it); with --bag, the bag to write")
     parser.add_argument("--lanes-dir", help="also write one <name>.json lane file per cloud into this folder")
     parser.add_argument("--pred-dir", help="also write one prediction npz per cloud into this folder")
     parser.add_argument("--device", default=None, help="cpu | cuda (default: cuda when available)")
-    parser.add_argument("--precision", default="fp32", choices=PRECISIONS,
-                        help="fp32 (default) or bf16 / fp16 autocast (faster on GPUs; see docs/gpu.md)")
+    parser.add_argument(
+        "--precision",
+        default="fp32",
+        choices=PRECISIONS,
+        help="fp32 (default) or bf16 / fp16 autocast (faster on GPUs; see docs/gpu.md)",
+    )
     parser.add_argument("--overwrite", action="store_true", help="replace an existing --out file and prediction files")
 
 
@@ -81,8 +94,9 @@ def _run_bag(args) -> int:
             write_pcd(cloud, points, data="binary", overwrite=True)
             return predictor.predict(FrameRecord(seq="", ts="cloud", split="unlabelled", paths={"pc": cloud}))
 
-        result = infer_bag(args.bag, args.out, predict, predictor.name, fmt=args.format, lidar_topic=args.lidar_topic,
-                           progress=True)  # fmt: skip
+        result = infer_bag(
+            args.bag, args.out, predict, predictor.name, fmt=args.format, lidar_topic=args.lidar_topic, progress=True
+        )
     print(f"wrote {result.clouds} clouds and {result.lanes} lanes ({predictor.name}) to {result.path} ({result.fmt})")
     return 0
 
@@ -97,18 +111,23 @@ def run(args: argparse.Namespace) -> int:
     if args.out:
         check_output_file(args.out, overwrite=args.overwrite, option="--out")
     if args.pred_dir:
-        check_output_folder(args.pred_dir, [f"{frame_name(p)}.npz" for p in args.pcd], overwrite=args.overwrite,
-                            option="--pred-dir")
+        check_output_folder(
+            args.pred_dir, [f"{frame_name(p)}.npz" for p in args.pcd], overwrite=args.overwrite, option="--pred-dir"
+        )
     if args.lanes_dir:
-        check_output_folder(args.lanes_dir, [f"{frame_name(p)}.json" for p in args.pcd], overwrite=args.overwrite,
-                            option="--lanes-dir")
+        check_output_folder(
+            args.lanes_dir, [f"{frame_name(p)}.json" for p in args.pcd], overwrite=args.overwrite, option="--lanes-dir"
+        )
     predictor = _predictor(args)
     result = infer_clouds(predictor, args.pcd, pred_dir=args.pred_dir, overwrite=args.overwrite)
     if args.lanes_dir:
         head = {k: v for k, v in result.items() if k != "frames"}
         for stem, frame in result["frames"].items():
-            atomic_write_text(Path(args.lanes_dir) / f"{stem}.json", json.dumps({**head, **frame}, indent=1) + "\n",
-                              overwrite=args.overwrite)
+            atomic_write_text(
+                Path(args.lanes_dir) / f"{stem}.json",
+                json.dumps({**head, **frame}, indent=1) + "\n",
+                overwrite=args.overwrite,
+            )
     text = json.dumps(result, indent=1)
     if args.out:
         atomic_write_text(args.out, text + "\n", overwrite=args.overwrite)

@@ -18,10 +18,20 @@ DESCRIPTION = (
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("root", metavar="ROOT", help="the K-Lane root (holds train/, test/)")
-    parser.add_argument("--seq", action="append", default=[], metavar="N",
-                        help="move every labelled frame of sequence N (or seq_N); repeatable")  # fmt: skip
-    parser.add_argument("--frame", action="append", default=[], metavar="TS",
-                        help="move the frame with 15-digit time string TS; repeatable")  # fmt: skip
+    parser.add_argument(
+        "--seq",
+        action="append",
+        default=[],
+        metavar="N",
+        help="move every labelled frame of sequence N (or seq_N); repeatable",
+    )
+    parser.add_argument(
+        "--frame",
+        action="append",
+        default=[],
+        metavar="TS",
+        help="move the frame with 15-digit time string TS; repeatable",
+    )
     parser.add_argument("--to", choices=("test", "train"), default="test", help="the split to move into (default test)")
     parser.add_argument(
         "--conditions",

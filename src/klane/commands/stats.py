@@ -52,6 +52,8 @@ def run(args: argparse.Namespace) -> int:
         charts = write_stats_charts(stats, out, overwrite=args.overwrite)
         # stdout holds only the JSON with --json (pipe it to jq); the note goes to stderr
         splits = ", ".join(f"{n} {split}" for split, n in stats["splits"].items())
-        print(f"{stats['num_frames']} frames ({splits}): wrote stats.json, stats.md and {len(charts)} charts to {out}",
-              file=sys.stderr if args.json else None)
+        print(
+            f"{stats['num_frames']} frames ({splits}): wrote stats.json, stats.md and {len(charts)} charts to {out}",
+            file=sys.stderr if args.json else None,
+        )
     return 0

@@ -42,10 +42,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="replace the K-Lane tree in a non-empty OUT_DIR: the new tree is built beside it and swapped in when "
         "complete; refused (naming the file) if the tree holds a file klane did not write",
     )
-    parser.add_argument("--shard", metavar="I/K",
-                        help="write shard I of K (0 <= I < K, e.g. $SLURM_ARRAY_TASK_ID/K) of the same tree into a "
-                        "shared OUT: the sequences I, I+K, ..., the bytes one process writes; the last shard to end "
-                        "writes the test descriptions and the manifest. Rerun a killed shard alone")
+    parser.add_argument(
+        "--shard",
+        metavar="I/K",
+        help="write shard I of K (0 <= I < K, e.g. $SLURM_ARRAY_TASK_ID/K) of the same tree into a "
+        "shared OUT: the sequences I, I+K, ..., the bytes one process writes; the last shard to end "
+        "writes the test descriptions and the manifest. Rerun a killed shard alone",
+    )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -78,9 +81,18 @@ def _run_shard(args: argparse.Namespace) -> int:
     if args.overwrite:
         raise ValueError("--shard writes into a new or partly written OUT; don't combine it with --overwrite")
     shard = parse_shard(args.shard)
-    finished = generate_shard(args.out_dir, frames=args.frames, seed=args.seed, shard=shard, preset=args.preset,
-                              workers=args.workers, pcd_format=args.pcd_format, camera=not args.no_camera,
-                              sensor=args.sensor, progress=True)  # fmt: skip
+    finished = generate_shard(
+        args.out_dir,
+        frames=args.frames,
+        seed=args.seed,
+        shard=shard,
+        preset=args.preset,
+        workers=args.workers,
+        pcd_format=args.pcd_format,
+        camera=not args.no_camera,
+        sensor=args.sensor,
+        progress=True,
+    )
     tail = "; all shards are in: the tree is finished" if finished else "; the last shard to end finishes the tree"
     print(f"wrote shard {shard[0]}/{shard[1]} of a synthetic K-Lane tree to {args.out_dir}{tail}")
     return 0

@@ -17,34 +17,65 @@ HELP = "train a network from a preset (klane/presets/) or a .py config; --resume
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--config", help="a preset (" + ", ".join(preset_names()) + "; docs/training.md) or the "
-                        "path of a .py file defining config()")
+    parser.add_argument(
+        "--config",
+        help="a preset (" + ", ".join(preset_names()) + "; docs/training.md) or the "
+        "path of a .py file defining config()",
+    )
     parser.add_argument("--data-root", help="K-Lane tree to train on (overrides data.data_root)")
     parser.add_argument("--out", help="run folder (default runs/<config name>-<time>, rank 0's time on every rank)")
     parser.add_argument("--epochs", type=int, help="override train.epochs")
-    parser.add_argument("--cache-dir", metavar="DIR",
-                        help="folder for the exact input cache (overrides data.cache_dir; default: a folder of the "
-                        "data root under $XDG_CACHE_HOME/klane or ~/.cache/klane; 'none': no cache)")
-    parser.add_argument("--set", dest="overrides", nargs="+", action="extend", default=[], metavar="KEY=VALUE",
-                        help="override config fields, e.g. train.lr=3e-4 model.backbone.hidden_dim=128")
-    parser.add_argument("--resume", metavar="RUN_DIR|auto",
-                        help="continue the run in RUN_DIR from its last.pt; 'auto' (with --config and --out): "
-                        "continue the run in --out when it holds one of this experiment, else start it, so the same "
-                        "command line restarted by torchrun or requeued by SLURM continues the job "
-                        "(a folder named auto: ./auto)")
-    parser.add_argument("--overwrite", action="store_true",
-                        help="start a new run in an --out that holds one; the old run's last.pt, best.pt and "
-                        "metrics.jsonl are kept beside it as numbered backups (last.pt.1.bak, ...)")
-    parser.add_argument("--precision", choices=TRAIN_PRECISIONS,
-                        help="override train.precision: auto (bf16 autocast on CUDA, fp32 on CPU; the default), fp32, "
-                        "bf16 or fp16 (autocast with a GradScaler, for GPUs without bf16)")
-    parser.add_argument("--dist-timeout", type=float, metavar="SECONDS",
-                        help="DDP collective timeout (overrides train.dist_timeout_s, default 1800; also with "
-                        "--resume)")
-    parser.add_argument("--plugin", dest="plugins", action="append", default=[], metavar="MODULE",
-                        help="allow the config's out-of-tree code from MODULE (a model.name or data.source "
-                        "'MODULE:callable'), imported from sys.path; a name in a config, checkpoint or run folder "
-                        "never imports anything without it (also with --resume)")
+    parser.add_argument(
+        "--cache-dir",
+        metavar="DIR",
+        help="folder for the exact input cache (overrides data.cache_dir; default: a folder of the "
+        "data root under $XDG_CACHE_HOME/klane or ~/.cache/klane; 'none': no cache)",
+    )
+    parser.add_argument(
+        "--set",
+        dest="overrides",
+        nargs="+",
+        action="extend",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override config fields, e.g. train.lr=3e-4 model.backbone.hidden_dim=128",
+    )
+    parser.add_argument(
+        "--resume",
+        metavar="RUN_DIR|auto",
+        help="continue the run in RUN_DIR from its last.pt; 'auto' (with --config and --out): "
+        "continue the run in --out when it holds one of this experiment, else start it, so the same "
+        "command line restarted by torchrun or requeued by SLURM continues the job "
+        "(a folder named auto: ./auto)",
+    )
+    parser.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="start a new run in an --out that holds one; the old run's last.pt, best.pt and "
+        "metrics.jsonl are kept beside it as numbered backups (last.pt.1.bak, ...)",
+    )
+    parser.add_argument(
+        "--precision",
+        choices=TRAIN_PRECISIONS,
+        help="override train.precision: auto (bf16 autocast on CUDA, fp32 on CPU; the default), fp32, "
+        "bf16 or fp16 (autocast with a GradScaler, for GPUs without bf16)",
+    )
+    parser.add_argument(
+        "--dist-timeout",
+        type=float,
+        metavar="SECONDS",
+        help="DDP collective timeout (overrides train.dist_timeout_s, default 1800; also with --resume)",
+    )
+    parser.add_argument(
+        "--plugin",
+        dest="plugins",
+        action="append",
+        default=[],
+        metavar="MODULE",
+        help="allow the config's out-of-tree code from MODULE (a model.name or data.source "
+        "'MODULE:callable'), imported from sys.path; a name in a config, checkpoint or run folder "
+        "never imports anything without it (also with --resume)",
+    )
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
@@ -53,15 +84,27 @@ def run(args: argparse.Namespace) -> int:
     check_field("train.dist_timeout_s", args.dist_timeout, "--dist-timeout")
     auto = args.resume == "auto"
     if auto and not (args.config and args.out):
-        raise ValueError("--resume auto needs --config and --out: the command line that starts the run, rerun as "
-                         "it is to continue it")  # fmt: skip
+        raise ValueError(
+            "--resume auto needs --config and --out: the command line that starts the run, rerun as "
+            "it is to continue it"
+        )
     if auto and args.overwrite:
         raise ValueError("--resume auto continues or starts the run in --out; don't combine it with --overwrite")
     if args.resume and not auto:
-        given = [o for o, v in (("--config", args.config), ("--set", args.overrides), ("--epochs", args.epochs),
-                                ("--data-root", args.data_root), ("--out", args.out), ("--cache-dir", args.cache_dir),
-                                ("--overwrite", args.overwrite), ("--precision", args.precision))
-                 if v not in (None, [], False)]  # fmt: skip
+        given = [
+            o
+            for o, v in (
+                ("--config", args.config),
+                ("--set", args.overrides),
+                ("--epochs", args.epochs),
+                ("--data-root", args.data_root),
+                ("--out", args.out),
+                ("--cache-dir", args.cache_dir),
+                ("--overwrite", args.overwrite),
+                ("--precision", args.precision),
+            )
+            if v not in (None, [], False)
+        ]
         if given:
             raise ValueError(f"--resume continues a run with its saved config; don't combine it with {given[0]}")
         from klane.train import resume  # torch: only when the command runs
@@ -76,8 +119,9 @@ def run(args: argparse.Namespace) -> int:
 
         # --resume auto: continue the run in --out when it holds one of this experiment, else start it; no --out:
         # runs/<name>-<time>, one for all ranks
-        trainer = Trainer(cfg, args.out, resume="auto" if auto else False, overwrite=args.overwrite,
-                          plugins=args.plugins)  # fmt: skip
+        trainer = Trainer(
+            cfg, args.out, resume="auto" if auto else False, overwrite=args.overwrite, plugins=args.plugins
+        )
         with _resume_hint(trainer.run_dir):
             result = trainer.fit()
     best = "n/a" if result.best_f1 is None else f"{result.best_f1:.2f}"
@@ -89,14 +133,19 @@ def with_options(cfg: ExperimentConfig, args: argparse.Namespace) -> ExperimentC
     """``cfg`` with the options given on the command line (after ``--set``), as typed values through
     dataclasses.replace: the config's own checks apply to them."""
     data = {"data_root": args.data_root, "cache_dir": args.cache_dir}
-    train = {"epochs": args.epochs, "precision": args.precision, "dist_timeout_s": args.dist_timeout,
-             "progress": False if args.no_progress else None}  # fmt: skip
+    train = {
+        "epochs": args.epochs,
+        "precision": args.precision,
+        "dist_timeout_s": args.dist_timeout,
+        "progress": False if args.no_progress else None,
+    }
     data = {k: v for k, v in data.items() if v}
     train = {k: v for k, v in train.items() if v is not None}
     if "dist_timeout_s" in train:
         train["dist_timeout_s"] = float(train["dist_timeout_s"])
-    return dataclasses.replace(cfg, data=dataclasses.replace(cfg.data, **data),
-                               train=dataclasses.replace(cfg.train, **train))  # fmt: skip
+    return dataclasses.replace(
+        cfg, data=dataclasses.replace(cfg.data, **data), train=dataclasses.replace(cfg.train, **train)
+    )
 
 
 @contextlib.contextmanager
@@ -110,11 +159,11 @@ def _resume_hint(run_dir, resuming: bool = False):
         if (folder / "last.pt").exists():
             raise KeyboardInterrupt(f"interrupted; continue with: klane train --resume {shlex.quote(str(folder))}")
         if not resuming:
-            raise KeyboardInterrupt(f"interrupted before the first checkpoint of {folder}; start again with the same "
-                                    "command and --overwrite")  # fmt: skip
+            raise KeyboardInterrupt(
+                f"interrupted before the first checkpoint of {folder}; start again with the same "
+                "command and --overwrite"
+            )
         raise
-
-
 
 
 def _load_config(name_or_path: str):
@@ -122,8 +171,10 @@ def _load_config(name_or_path: str):
     and the error, instead of a traceback (a bug in a preset file is the user's input, not klane's)."""
     path = Path(name_or_path)
     if path.is_file() and path.suffix != ".py":
-        raise ValueError(f"--config {name_or_path}: expected a preset name or a .py file defining config(), "
-                         f"not a {path.suffix or 'suffix-less'} file")  # fmt: skip
+        raise ValueError(
+            f"--config {name_or_path}: expected a preset name or a .py file defining config(), "
+            f"not a {path.suffix or 'suffix-less'} file"
+        )
     try:
         return load_preset(name_or_path)
     except SyntaxError as exc:

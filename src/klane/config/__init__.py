@@ -86,10 +86,19 @@ def _check_choice(where: str, value: str, allowed: tuple[str, ...]) -> None:
 # checkpoint's config, dataclasses.replace) and by the commands for the options that set these keys (check_field
 # with the option's name), before anything heavy is imported.
 _AT_LEAST = {
-    "train.epochs": 1, "train.batch_size": 1, "train.log_every": 1, "train.ckpt_every": 0, "train.val_every": 0,
-    "train.threads": 0, "train.seed": 0, "data.workers": 0, "data.max_train_frames": 1, "data.max_val_frames": 1,
-    "eval.batch_size": 1, "eval.warmup": 0,
-}  # fmt: skip
+    "train.epochs": 1,
+    "train.batch_size": 1,
+    "train.log_every": 1,
+    "train.ckpt_every": 0,
+    "train.val_every": 0,
+    "train.threads": 0,
+    "train.seed": 0,
+    "data.workers": 0,
+    "data.max_train_frames": 1,
+    "data.max_val_frames": 1,
+    "eval.batch_size": 1,
+    "eval.warmup": 0,
+}
 _FINITE_AT_LEAST_0 = ("train.lr", "train.weight_decay", "train.min_lr", "train.grad_clip")
 _FINITE_ABOVE_0 = ("train.dist_timeout_s",)
 
@@ -324,10 +333,14 @@ def check_plugins(cfg: ExperimentConfig, plugins: Collection[str], where: str = 
     """
     if isinstance(plugins, (str, bool)):
         raise TypeError(f"plugins: expected a collection of module names, not {plugins!r}")
-    named = (("model.name", cfg.model.name if cfg.model.is_plugin else None),
-             ("data.source", cfg.data.source if cfg.data.source != "klane" else None))  # fmt: skip
+    named = (
+        ("model.name", cfg.model.name if cfg.model.is_plugin else None),
+        ("data.source", cfg.data.source if cfg.data.source != "klane" else None),
+    )
     for key, name in named:
         if name is not None and not plugin_allowed(name, plugins):
             module = name.partition(":")[0]
-            raise InputError(f"{where}: {key} {name!r} is out-of-tree code (it would import module {module!r}); "
-                             f"klane imports it only when the command line names it: --plugin {module}")
+            raise InputError(
+                f"{where}: {key} {name!r} is out-of-tree code (it would import module {module!r}); "
+                f"klane imports it only when the command line names it: --plugin {module}"
+            )

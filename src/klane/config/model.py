@@ -216,11 +216,15 @@ class ModelConfig:
         backbone, head = _defaults(bb)
         for part, want in (("encoder", ENCODERS[enc]), ("backbone", backbone), ("head", head)):
             if type(getattr(self, part)) is not type(want):
-                raise InputError(f"model {self.name!r}: {part} is a {type(getattr(self, part)).__name__}, "
-                                 f"expected a {type(want).__name__}")  # fmt: skip
+                raise InputError(
+                    f"model {self.name!r}: {part} is a {type(getattr(self, part)).__name__}, "
+                    f"expected a {type(want).__name__}"
+                )
         if isinstance(head, RowRefHeadConfig) and self.backbone.out_conv:
-            raise InputError(f"model {self.name!r}: backbone.out_conv must be False (the row-wise head reads the GFC "
-                             "map without its 1x1 conv)")  # fmt: skip
+            raise InputError(
+                f"model {self.name!r}: backbone.out_conv must be False (the row-wise head reads the GFC "
+                "map without its 1x1 conv)"
+            )
 
     @property
     def is_plugin(self) -> bool:
@@ -288,8 +292,10 @@ def model_config(name: str | ModelConfig, **fields: Any) -> ModelConfig:
     legacy = {k: v for k, v in fields.items() if k not in native}
     for key in legacy:
         if key not in _V01_OVERRIDES:
-            raise ConfigKeyError(f"unknown model override {key!r}; choose from ModelConfig fields {sorted(native)} "
-                                 f"or the flat keys {sorted(_V01_OVERRIDES)}")  # fmt: skip
+            raise ConfigKeyError(
+                f"unknown model override {key!r}; choose from ModelConfig fields {sorted(native)} "
+                f"or the flat keys {sorted(_V01_OVERRIDES)}"
+            )
     cfg = set_fields(base, {k: v for k, v in fields.items() if k in native}, option="model")
     for key, value in legacy.items():
         section, field_name = _V01_OVERRIDES[key]
@@ -297,8 +303,9 @@ def model_config(name: str | ModelConfig, **fields: Any) -> ModelConfig:
             cfg = set_fields(cfg, {f"{section}.{field_name}": value}, option="model")
         except ConfigKeyError:
             part = getattr(cfg, section)
-            raise ConfigKeyError(f"override {key!r} does not apply to {cfg.name!r} ({section} "
-                                 f"{type(part).__name__})") from None  # fmt: skip
+            raise ConfigKeyError(
+                f"override {key!r} does not apply to {cfg.name!r} ({section} {type(part).__name__})"
+            ) from None
     return cfg
 
 

@@ -55,8 +55,15 @@ def encode(stamp: str, pieces: dict[str, dict[str, np.ndarray]]) -> bytes:
     arrays, blobs = [], []
     for name, parts in pieces.items():
         index, values = np.ascontiguousarray(parts["index"]), np.ascontiguousarray(parts["values"])
-        arrays.append({"name": name, "dtype": str(values.dtype), "index_dtype": str(index.dtype),
-                       "shape": [int(s) for s in parts["shape"]], "nnz": len(index)})  # fmt: skip
+        arrays.append(
+            {
+                "name": name,
+                "dtype": str(values.dtype),
+                "index_dtype": str(index.dtype),
+                "shape": [int(s) for s in parts["shape"]],
+                "nnz": len(index),
+            }
+        )
         for blob in (index.tobytes(), values.tobytes()):
             blobs.append(blob + b"\0" * (_padded(len(blob)) - len(blob)))
     header = json.dumps({"source": stamp, "arrays": arrays}).encode("utf-8")

@@ -143,7 +143,11 @@ def compact_pillars(item: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
     keep = np.abs(pillars).reshape(len(pillars), -1).max(axis=1) > 0
     if not keep.any():
         keep[0] = True  # keep one (empty) pillar so shapes stay valid
-    return {**item, "pillars": np.ascontiguousarray(pillars[keep]), "pillar_indices": np.ascontiguousarray(indices[keep])}
+    return {
+        **item,
+        "pillars": np.ascontiguousarray(pillars[keep]),
+        "pillar_indices": np.ascontiguousarray(indices[keep]),
+    }
 
 
 def _import_callable(spec: str):
@@ -182,14 +186,17 @@ def resolve_cache_dir(data_root: str, cache_dir: str) -> str | None:
     return str(folder)
 
 
-def build_dataset(data_cfg, split: str, kind: str, max_frames: int | None = None,
-                  plugins: Collection[str] = ()) -> Dataset:  # fmt: skip
+def build_dataset(
+    data_cfg, split: str, kind: str, max_frames: int | None = None, plugins: Collection[str] = ()
+) -> Dataset:
     """The dataset a DataConfig describes (a K-Lane tree, or a ``module:callable`` source whose module
     ``plugins`` names: ``klane train --plugin``; a config's name alone never imports anything)."""
     if data_cfg.source != "klane":
         if isinstance(plugins, (str, bool)) or not plugin_allowed(data_cfg.source, plugins):
-            raise InputError(f"data.source {data_cfg.source!r} is out-of-tree code; klane imports it only when the "
-                             f"command line names it: --plugin {data_cfg.source.partition(':')[0]}")  # fmt: skip
+            raise InputError(
+                f"data.source {data_cfg.source!r} is out-of-tree code; klane imports it only when the "
+                f"command line names it: --plugin {data_cfg.source.partition(':')[0]}"
+            )
         return _import_callable(data_cfg.source)(split=split, kind=kind, **data_cfg.source_args)
     if not data_cfg.data_root:
         raise ValueError("no data root: pass --data-root ROOT (or --set data.data_root=ROOT)")
@@ -197,9 +204,17 @@ def build_dataset(data_cfg, split: str, kind: str, max_frames: int | None = None
     if not root.is_dir():
         raise FileNotFoundError(f"{root}: data root is not a folder")
     heldout = "drop" if split == data_cfg.train_split == "train" and data_cfg.val_split == HELDOUT else ""
-    return LaneDataset(root, split, kind, resolve_cache_dir(data_cfg.data_root, data_cfg.cache_dir), max_frames,
-                       compact_pillars=data_cfg.compact_pillars, sparse=data_cfg.sparse, heldout=heldout,
-                       heldout_fraction=data_cfg.heldout_fraction)
+    return LaneDataset(
+        root,
+        split,
+        kind,
+        resolve_cache_dir(data_cfg.data_root, data_cfg.cache_dir),
+        max_frames,
+        compact_pillars=data_cfg.compact_pillars,
+        sparse=data_cfg.sparse,
+        heldout=heldout,
+        heldout_fraction=data_cfg.heldout_fraction,
+    )
 
 
 def collate(items: Sequence[dict[str, Any]]) -> dict[str, torch.Tensor]:

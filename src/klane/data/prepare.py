@@ -37,9 +37,15 @@ def cache_frames(data_root: str | os.PathLike, splits: tuple[str, ...] = ("train
     return [records[ts] for ts in sorted(records)]
 
 
-def fill_cache(data_root: str | os.PathLike, cache_dir: str | os.PathLike, kind: str = "proj",
-               splits: tuple[str, ...] = ("train", "test"), shard: tuple[int, int] = (0, 1), workers: int = 1,
-               progress: bool = False) -> CacheFill:  # fmt: skip
+def fill_cache(
+    data_root: str | os.PathLike,
+    cache_dir: str | os.PathLike,
+    kind: str = "proj",
+    splits: tuple[str, ...] = ("train", "test"),
+    shard: tuple[int, int] = (0, 1),
+    workers: int = 1,
+    progress: bool = False,
+) -> CacheFill:
     """Build the ``kind`` cache entries of shard ``shard`` of ``cache_frames`` in ``cache_dir`` (kept where valid)."""
     frames = cache_frames(data_root, splits)
     mine = shard_items(frames, shard)
@@ -55,8 +61,9 @@ def fill_cache(data_root: str | os.PathLike, cache_dir: str | os.PathLike, kind:
             except OSError:
                 pass
     tasks = [(r, kind, str(cache_dir)) for r in mine]
-    built = sum(run_tasks(_fill_one, tasks, workers=workers, progress=progress,
-                          desc=f"klane cache {shard[0]}/{shard[1]}"))  # fmt: skip
+    built = sum(
+        run_tasks(_fill_one, tasks, workers=workers, progress=progress, desc=f"klane cache {shard[0]}/{shard[1]}")
+    )
     return CacheFill(len(frames), len(mine), built, len(mine) - built, removed)
 
 

@@ -179,8 +179,9 @@ def _mean_percent(values: list[float]) -> float:
     return float(np.mean(np.asarray(values, dtype=np.float64))) * 100.0
 
 
-def _aggregate(per_frame: dict[str, dict[str, float]], frame_conditions: dict[str, tuple[str, ...]],
-               missing: list[str]) -> tuple[dict, dict]:
+def _aggregate(
+    per_frame: dict[str, dict[str, float]], frame_conditions: dict[str, tuple[str, ...]], missing: list[str]
+) -> tuple[dict, dict]:
     scored = [ts for ts in per_frame if ts not in set(missing)]
     metrics = list(BASE_METRICS)
     if scored and all(set(LOGIT_METRICS) <= per_frame[ts].keys() for ts in scored):
@@ -198,8 +199,9 @@ def _aggregate(per_frame: dict[str, dict[str, float]], frame_conditions: dict[st
     return total, conditions
 
 
-def score_frames(items: Iterable[tuple], progress: bool = False, lanes: bool = False,
-                 station_m: float = LANE_RULE["station_m"]) -> EvalResult:  # fmt: skip
+def score_frames(
+    items: Iterable[tuple], progress: bool = False, lanes: bool = False, station_m: float = LANE_RULE["station_m"]
+) -> EvalResult:
     """Score in-memory predictions.
 
     Args:
@@ -245,8 +247,11 @@ def score_frames(items: Iterable[tuple], progress: bool = False, lanes: bool = F
     return result
 
 
-def aggregate(per_frame: dict[str, dict[str, float]], frame_conditions: dict[str, tuple[str, ...]],
-              missing: list[str] | None = None) -> EvalResult:  # fmt: skip
+def aggregate(
+    per_frame: dict[str, dict[str, float]],
+    frame_conditions: dict[str, tuple[str, ...]],
+    missing: list[str] | None = None,
+) -> EvalResult:
     """The split's result from per-frame scores (``score_frame``) in frame order: what ``score_frames`` returns
     for the same frames (e.g. scores computed by several processes, put back in order)."""
     missing = list(missing or [])
@@ -261,10 +266,14 @@ def _missing_message(split: str, pred_dir: Path, missing: list[str], n: int, kin
     if near:
         ts, name = next(iter(near.items()))
         more = f" and {len(near) - 1} more like it" if len(near) > 1 else ""
-        hint = (f"; {name!r} looks meant for {ts} but a prediction must be named {ts}.npz (the 15-digit time "
-                f"string, lower-case .npz){more}")  # fmt: skip
-    return (f"{pred_dir}: {len(missing)} of {n} {split} frames have no prediction <ts>.{kind}: {shown}{hint} "
-            f"(pass --allow-missing to score them 0)")
+        hint = (
+            f"; {name!r} looks meant for {ts} but a prediction must be named {ts}.npz (the 15-digit time "
+            f"string, lower-case .npz){more}"
+        )
+    return (
+        f"{pred_dir}: {len(missing)} of {n} {split} frames have no prediction <ts>.{kind}: {shown}{hint} "
+        f"(pass --allow-missing to score them 0)"
+    )
 
 
 def _lane_source(pred: Path) -> tuple[str, object]:
@@ -280,8 +289,15 @@ def _lane_source(pred: Path) -> tuple[str, object]:
     return ("json", pred) if not has_npz and any(pred.glob("*.json")) else ("npz", pred)
 
 
-def evaluate(index, pred_dir: str | os.PathLike, split: str = "test", allow_missing: bool = False,
-             progress: bool = False, lanes: bool = False, station_m: float = LANE_RULE["station_m"]) -> EvalResult:
+def evaluate(
+    index,
+    pred_dir: str | os.PathLike,
+    split: str = "test",
+    allow_missing: bool = False,
+    progress: bool = False,
+    lanes: bool = False,
+    station_m: float = LANE_RULE["station_m"],
+) -> EvalResult:
     """Score predictions against every labelled frame of a split.
 
     Args:
@@ -309,8 +325,9 @@ def evaluate(index, pred_dir: str | os.PathLike, split: str = "test", allow_miss
     else:
         missing = [r.ts for r in records if not (pred_dir / f"{r.ts}.{kind}").is_file()]
     if missing and not allow_missing:
-        raise FileNotFoundError(_missing_message(split, pred_dir, missing, len(records),
-                                                 "npz" if kind == "npz" else "json"))
+        raise FileNotFoundError(
+            _missing_message(split, pred_dir, missing, len(records), "npz" if kind == "npz" else "json")
+        )
     if missing:
         log.warning("%d of %d %s frames have no prediction; scored 0", len(missing), len(records), split)
 

@@ -103,8 +103,7 @@ def resample_lane(points, stations: np.ndarray) -> tuple[np.ndarray, np.ndarray]
     """A lane's y at each station and which stations it sees (``LANE_RULE``), or None when the lane is dropped
     (fewer than 2 points inside the ROI, or fewer than 2 visible stations)."""
     xy = np.asarray(points, dtype=np.float64).reshape(-1, 2)
-    inside = ((xy[:, 0] >= C.ROI_X[0]) & (xy[:, 0] <= C.ROI_X[1])
-              & (xy[:, 1] >= C.ROI_Y[0]) & (xy[:, 1] <= C.ROI_Y[1]))  # fmt: skip
+    inside = (xy[:, 0] >= C.ROI_X[0]) & (xy[:, 0] <= C.ROI_X[1]) & (xy[:, 1] >= C.ROI_Y[0]) & (xy[:, 1] <= C.ROI_Y[1])
     xy = xy[inside]
     if len(xy) < 2:
         return None
@@ -139,8 +138,12 @@ def _sample(lanes: Sequence, stations: np.ndarray) -> _Sampled:
         seens.append(r[1])
         scores.append(lane.score)
     n, s = len(ids), len(stations)
-    return _Sampled(np.asarray(ids, np.int64), np.asarray(ys).reshape(n, s), np.asarray(seens, bool).reshape(n, s),
-                    np.asarray([np.nan if v is None else v for v in scores], np.float64))
+    return _Sampled(
+        np.asarray(ids, np.int64),
+        np.asarray(ys).reshape(n, s),
+        np.asarray(seens, bool).reshape(n, s),
+        np.asarray([np.nan if v is None else v for v in scores], np.float64),
+    )
 
 
 @dataclass
@@ -163,15 +166,30 @@ def _pairs(gt: _Sampled, pred: _Sampled, stations: np.ndarray, rule: dict) -> _P
     dist = np.where(both, seen_cost, 0.0) + np.where(one, rule["unseen_station_cost_m"], 0.0)
     near_station = stations < rule["near_m"][1]
     both_near, both_far = both & near_station, both & ~near_station
-    return _Pairs(dist.sum(-1), np.count_nonzero(both & (dy < match_m), axis=-1),
-                  np.where(both_near, dy, 0.0).sum(-1), both_near.sum(-1),
-                  np.where(both_far, dy, 0.0).sum(-1), both_far.sum(-1))  # fmt: skip
+    return _Pairs(
+        dist.sum(-1),
+        np.count_nonzero(both & (dy < match_m), axis=-1),
+        np.where(both_near, dy, 0.0).sum(-1),
+        both_near.sum(-1),
+        np.where(both_far, dy, 0.0).sum(-1),
+        both_far.sum(-1),
+    )
 
 
 def _match(pairs: _Pairs, gt: _Sampled, pred: _Sampled, keep: np.ndarray, rule: dict) -> dict:
     """Counts of one frame for the predictions ``keep`` (indices into pred)."""
-    out = {"gt": len(gt.ids), "pred": len(keep), "found": 0, "right": 0, "matched": 0, "same_id": 0,
-           "near_sum": 0.0, "near_pairs": 0, "far_sum": 0.0, "far_pairs": 0}  # fmt: skip
+    out = {
+        "gt": len(gt.ids),
+        "pred": len(keep),
+        "found": 0,
+        "right": 0,
+        "matched": 0,
+        "same_id": 0,
+        "near_sum": 0.0,
+        "near_pairs": 0,
+        "far_sum": 0.0,
+        "far_pairs": 0,
+    }
     if not len(gt.ids) or not len(keep):
         return out
     from scipy.optimize import linear_sum_assignment  # heavy import (~0.5 s); only scoring lanes needs it
@@ -305,8 +323,9 @@ class FrameLanes:
     gt: int
 
 
-def score_frame_lanes(gt_lanes: Sequence, pred_lanes: Sequence,
-                      station_m: float = LANE_RULE["station_m"]) -> FrameLanes:  # fmt: skip
+def score_frame_lanes(
+    gt_lanes: Sequence, pred_lanes: Sequence, station_m: float = LANE_RULE["station_m"]
+) -> FrameLanes:
     """All three rules on one frame (``gt_lanes`` / ``pred_lanes``: objects with ``id``, ``points``, ``score``)."""
     stations = _stations(station_m)
     gt, pred = _sample(gt_lanes, stations), _sample(pred_lanes, stations)
@@ -365,34 +384,59 @@ def _sweep(frames: Sequence[FrameLanes], curve: bool = True) -> dict | None:
         "best_threshold": SWEEP_RULE["thresholds"][best],
     }
     if curve:
-        out = {"thresholds": list(SWEEP_RULE["thresholds"]), "precision": np.round(100 * precision, 3).tolist(),
-               "recall": np.round(100 * recall, 3).tolist(), "f1": np.round(100 * f1, 3).tolist(), **out}
+        out = {
+            "thresholds": list(SWEEP_RULE["thresholds"]),
+            "precision": np.round(100 * precision, 3).tolist(),
+            "recall": np.round(100 * recall, 3).tolist(),
+            "f1": np.round(100 * f1, 3).tolist(),
+            **out,
+        }
     return out
 
 
 def _group(frames: Sequence[FrameLanes]) -> dict:
-    s = {k: sum(f.counts[k] for f in frames) for k in ("gt", "pred", "found", "right", "matched", "same_id",
-                                                       "near_sum", "near_pairs", "far_sum", "far_pairs")}
+    s = {
+        k: sum(f.counts[k] for f in frames)
+        for k in (
+            "gt",
+            "pred",
+            "found",
+            "right",
+            "matched",
+            "same_id",
+            "near_sum",
+            "near_pairs",
+            "far_sum",
+            "far_pairs",
+        )
+    }
     recall, precision = _ratio(s["found"], s["gt"]), _ratio(s["right"], s["pred"])
     f1 = _ratio(2 * precision * recall, precision + recall)
     ap = _chamfer_ap(frames)
     out = {
-        "f1": 100 * f1, "precision": 100 * precision, "recall": 100 * recall,
+        "f1": 100 * f1,
+        "precision": 100 * precision,
+        "recall": 100 * recall,
         "lateral_near_m": _ratio(s["near_sum"], s["near_pairs"]) if s["near_pairs"] else None,
         "lateral_far_m": _ratio(s["far_sum"], s["far_pairs"]) if s["far_pairs"] else None,
         "id_accuracy": 100 * _ratio(s["same_id"], s["matched"]) if s["matched"] else None,
         "chamfer_ap": 100 * float(np.mean(ap)),
         **{f"chamfer_ap_{t}m": 100 * v for t, v in zip(CHAMFER_RULE["thresholds_m"], ap, strict=True)},
-        "gt_lanes": s["gt"], "pred_lanes": s["pred"], "matched": s["matched"],
-    }  # fmt: skip
+        "gt_lanes": s["gt"],
+        "pred_lanes": s["pred"],
+        "matched": s["matched"],
+    }
     sweep = _sweep(frames, curve=False)
     if sweep is not None:
         out["ap"], out["best_f1"], out["best_threshold"] = sweep["ap"], sweep["best_f1"], sweep["best_threshold"]
     return {k: (round(v, 4) if isinstance(v, float) else v) for k, v in out.items()}
 
 
-def aggregate_lanes(per_frame: dict[str, FrameLanes], frame_conditions: dict[str, tuple[str, ...]],
-                    station_m: float = LANE_RULE["station_m"]) -> dict:  # fmt: skip
+def aggregate_lanes(
+    per_frame: dict[str, FrameLanes],
+    frame_conditions: dict[str, tuple[str, ...]],
+    station_m: float = LANE_RULE["station_m"],
+) -> dict:
     """The "lanes" section of a result: {"rules", "frames", "total", "conditions": {group: ...}, "sweep"}; figures
     in percent (lateral errors in metres; None where no pair / no match defines them)."""
     members: dict[str, list[FrameLanes]] = {}
@@ -411,4 +455,3 @@ def aggregate_lanes(per_frame: dict[str, FrameLanes], frame_conditions: dict[str
     if sweep is not None:
         out["sweep"] = sweep
     return out
-

@@ -6,16 +6,33 @@ __all__ = ["COLUMN_LEGEND", "LANE_TABLE_ROWS", "TABLE_COLUMNS", "render_csv", "r
 
 # (heading, group key: "total" or a condition group)
 TABLE_COLUMNS = (
-    ("Total", "total"), ("Day", "daylight"), ("Night", "night"), ("Urban", "urban"), ("Highway", "highway"),
-    ("Normal", "normal"), ("Gentle curve", "lightcurve"), ("Sharp curve", "curve"), ("Merging", "merging"),
-    ("Occ0", "occ0"), ("Occ1", "occ1"), ("Occ2", "occ2"), ("Occ3", "occ3"), ("Occ4-6", "occ4-6"),
+    ("Total", "total"),
+    ("Day", "daylight"),
+    ("Night", "night"),
+    ("Urban", "urban"),
+    ("Highway", "highway"),
+    ("Normal", "normal"),
+    ("Gentle curve", "lightcurve"),
+    ("Sharp curve", "curve"),
+    ("Merging", "merging"),
+    ("Occ0", "occ0"),
+    ("Occ1", "occ1"),
+    ("Occ2", "occ2"),
+    ("Occ3", "occ3"),
+    ("Occ4-6", "occ4-6"),
 )
 # What each heading counts, in the words of description_frames_test.txt (the groups of klane.constants).
-_GROUP_WORDS = {"normal": "none of lightcurve, curve, merging", "lightcurve": "lightcurve (radius > 160 m)",
-                "curve": "curve (radius < 160 m)", "occ4-6": "occ4, occ5 or occ6"}  # fmt: skip
-COLUMN_LEGEND = "Columns by condition word: " + "; ".join(
-    f"{heading}: {_GROUP_WORDS.get(key, key)}" for heading, key in TABLE_COLUMNS[1:]
-) + "."
+_GROUP_WORDS = {
+    "normal": "none of lightcurve, curve, merging",
+    "lightcurve": "lightcurve (radius > 160 m)",
+    "curve": "curve (radius < 160 m)",
+    "occ4-6": "occ4, occ5 or occ6",
+}
+COLUMN_LEGEND = (
+    "Columns by condition word: "
+    + "; ".join(f"{heading}: {_GROUP_WORDS.get(key, key)}" for heading, key in TABLE_COLUMNS[1:])
+    + "."
+)
 
 
 def _cell(scores: dict[str, float] | None, first: str, second: str, digits: int) -> str:
@@ -43,8 +60,13 @@ def _as_results(result, name: str) -> dict:
     return result if isinstance(result, dict) else {name: result}
 
 
-def render_table(result, name: str = "ours", digits: int = 1, metrics: tuple[str, str] = ("conf", "cls"),
-                 fps: float | dict | None = None) -> str:
+def render_table(
+    result,
+    name: str = "ours",
+    digits: int = 1,
+    metrics: tuple[str, str] = ("conf", "cls"),
+    fps: float | dict | None = None,
+) -> str:
     """Markdown table, one row per model: "conf/cls" F1 in percent per column, "-" where a group is empty.
 
     Args:
@@ -84,9 +106,14 @@ def render_csv(result, name: str = "ours", digits: int = 2) -> str:
 
 # The lane section's rows: (heading, key of a group's lane figures, unit)
 LANE_TABLE_ROWS = (
-    ("lane F1", "f1", "%"), ("precision", "precision", "%"), ("recall", "recall", "%"),
-    ("lateral near", "lateral_near_m", "m"), ("lateral far", "lateral_far_m", "m"),
-    ("lane-id accuracy", "id_accuracy", "%"), ("Chamfer AP", "chamfer_ap", "%"), ("sweep AP", "ap", "%"),
+    ("lane F1", "f1", "%"),
+    ("precision", "precision", "%"),
+    ("recall", "recall", "%"),
+    ("lateral near", "lateral_near_m", "m"),
+    ("lateral far", "lateral_far_m", "m"),
+    ("lane-id accuracy", "id_accuracy", "%"),
+    ("Chamfer AP", "chamfer_ap", "%"),
+    ("sweep AP", "ap", "%"),
 )
 
 

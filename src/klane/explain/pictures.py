@@ -30,8 +30,9 @@ def bev_picture(points) -> np.ndarray:
     return reading_bev(img.reshape(h, BEV_SCALE, w, BEV_SCALE, 3).max(axis=(1, 3)))  # thin bright paint kept
 
 
-def input_panels(bev_rgb: np.ndarray, label_grid: np.ndarray | None, conf: np.ndarray,
-                 cls: np.ndarray) -> list[tuple[str, np.ndarray]]:  # fmt: skip
+def input_panels(
+    bev_rgb: np.ndarray, label_grid: np.ndarray | None, conf: np.ndarray, cls: np.ndarray
+) -> list[tuple[str, np.ndarray]]:
     """(title, picture) of BEV, BEV + label, BEV + prediction: the prediction drawn by the demo's rule
     (klane.vis.panels.prediction_picture: lane cells in lane colours, lane cells without a class in
     NO_CLASS_COLOUR), from ``conf`` (144, 144) probabilities and ``cls`` (144, 144) lane ids."""
@@ -42,8 +43,9 @@ def input_panels(bev_rgb: np.ndarray, label_grid: np.ndarray | None, conf: np.nd
 def render_input(bev_rgb: np.ndarray, label_grid: np.ndarray | None, conf: np.ndarray, cls: np.ndarray) -> np.ndarray:
     """BEV | BEV + label | BEV + prediction (:func:`input_panels`), side by side with titles and the lane legend:
     (H', W', 3) uint8."""
-    return render_panels(input_panels(bev_rgb, label_grid, conf, cls), scale=1.0,
-                         legend_extra=[("lane cell, no class", NO_CLASS_COLOUR)])  # fmt: skip
+    return render_panels(
+        input_panels(bev_rgb, label_grid, conf, cls), scale=1.0, legend_extra=[("lane cell, no class", NO_CLASS_COLOUR)]
+    )
 
 
 def render_features(exp, channels: int = NUM_CHANNELS_SHOWN) -> np.ndarray:
@@ -63,23 +65,40 @@ def render_attention(exp, bev_rgb: np.ndarray, label_grid: np.ndarray | None) ->
         raise ValueError("no attention to draw: the model is not a GFC-T network or no query was given")
     cells = []
     base = overlay_grid(bev_rgb, label_grid) if label_grid is not None else bev_rgb
-    lanes = np.kron(np.asarray(label_grid) != C.BACKGROUND, np.ones((bev_rgb.shape[0] // exp.conf.shape[0],
-                    bev_rgb.shape[1] // exp.conf.shape[1]), bool)) if label_grid is not None else None  # fmt: skip
+    lanes = (
+        np.kron(
+            np.asarray(label_grid) != C.BACKGROUND,
+            np.ones((bev_rgb.shape[0] // exp.conf.shape[0], bev_rgb.shape[1] // exp.conf.shape[1]), bool),
+        )
+        if label_grid is not None
+        else None
+    )
     for name, amap in zip(exp.block_names, exp.query_maps):
         heat = _heat(amap, size=bev_rgb.shape[:2])
         # Opacity grows with the attention (sqrt: softmax maps are peaky), so unattended areas show the plain BEV.
         span = float(amap.max() - amap.min())
         weight = np.sqrt((amap - amap.min()) / span) if span > 0 else np.zeros_like(amap)
-        alpha = 0.15 + 0.75 * np.kron(weight, np.ones((bev_rgb.shape[0] // amap.shape[0],
-                                                       bev_rgb.shape[1] // amap.shape[1])))[..., None]  # fmt: skip
+        alpha = (
+            0.15
+            + 0.75
+            * np.kron(weight, np.ones((bev_rgb.shape[0] // amap.shape[0], bev_rgb.shape[1] // amap.shape[1])))[
+                ..., None
+            ]
+        )
         mixed = ((1 - alpha) * base + alpha * heat).astype(np.uint8)
         if lanes is not None:  # keep the lane colours crisp on top
             mixed[lanes] = base[lanes]
         title = f"{name}: query ({exp.query[0]}, {exp.query[1]})"
-        cells.append((_draw_box(mixed, exp.query, exp.patch_size, exp.conf.shape[0]), title,
-                      Normalize(float(amap.min()), float(amap.max()))))  # fmt: skip
-    return _figure([cells], colourbar_label="attention (heads averaged)",
-                   legend=lane_legend([("query patch", (255, 255, 255))]))  # fmt: skip
+        cells.append(
+            (
+                _draw_box(mixed, exp.query, exp.patch_size, exp.conf.shape[0]),
+                title,
+                Normalize(float(amap.min()), float(amap.max())),
+            )
+        )
+    return _figure(
+        [cells], colourbar_label="attention (heads averaged)", legend=lane_legend([("query patch", (255, 255, 255))])
+    )
 
 
 def render_lane_attention(exp) -> np.ndarray:
@@ -103,8 +122,15 @@ def render_lane_attention(exp) -> np.ndarray:
         for r in range(k):
             for c in range(k):
                 if exists[r] and exists[c]:
-                    ax.text(c, r, f"{mean[r, c]:.2f}", ha="center", va="center", fontsize=7,
-                            color="white" if mean[r, c] < 0.45 * top else "black")  # fmt: skip
+                    ax.text(
+                        c,
+                        r,
+                        f"{mean[r, c]:.2f}",
+                        ha="center",
+                        va="center",
+                        fontsize=7,
+                        color="white" if mean[r, c] < 0.45 * top else "black",
+                    )
         ax.set_xticks(range(k), ticks, fontsize=7)
         ax.set_yticks(range(k), ticks, fontsize=7)
         ax.set_xlabel("attended lane", fontsize=8)

@@ -48,8 +48,10 @@ class OnnxCheck:
             return "onnxruntime is not installed (pip install 'klane[onnx]'): the graph was written unchecked"
         diffs = ", ".join(f"{k} {v:.1e}" for k, v in self.max_abs_diff.items())
         near = f" ({self.boundary} at a decision boundary not compared)" if self.boundary else ""
-        return (f"onnxruntime gives the same map on {self.frames} random frames, {self.cells} cells each{near}; "
-                f"max |difference|: {diffs}")  # fmt: skip
+        return (
+            f"onnxruntime gives the same map on {self.frames} random frames, {self.cells} cells each{near}; "
+            f"max |difference|: {diffs}"
+        )
 
 
 def _decided(conf: np.ndarray, logits: np.ndarray, tol: float) -> np.ndarray:
@@ -93,8 +95,9 @@ def check_onnx(data: bytes, model: nn.Module, frames: int = 2, seed: int = 0, to
     return OnnxCheck(True, frames, int(keep[0].size), int((~keep).sum()), diffs)
 
 
-def export_onnx_checked(model: nn.Module, path: str | os.PathLike, opset: int = 17, overwrite: bool = False,
-                        check: bool = True) -> tuple[Path, OnnxCheck]:  # fmt: skip
+def export_onnx_checked(
+    model: nn.Module, path: str | os.PathLike, opset: int = 17, overwrite: bool = False, check: bool = True
+) -> tuple[Path, OnnxCheck]:
     """Build ``model``'s ONNX graph (e.g. of ``model.fuse()``), check it with onnxruntime (``check``) and write it
     to ``path`` atomically. FileExistsError before any work when ``path`` exists and ``overwrite`` is False."""
     path = Path(path)

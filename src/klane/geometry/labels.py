@@ -163,8 +163,10 @@ def label_value_problems(label: np.ndarray) -> list[str]:
     if not bad.any():
         return []
     values = sorted({int(v) for v in np.unique(grid[bad])})
-    message = (f"{int(bad.sum())} grid cell(s) hold values {values[:5]} (expected lane ids 0..{C.NUM_LANES - 1} "
-               f"or {C.BACKGROUND}) at (row, col) {_where(bad)}")  # fmt: skip
+    message = (
+        f"{int(bad.sum())} grid cell(s) hold values {values[:5]} (expected lane ids 0..{C.NUM_LANES - 1} "
+        f"or {C.BACKGROUND}) at (row, col) {_where(bad)}"
+    )
     return [message]
 
 

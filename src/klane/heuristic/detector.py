@@ -158,9 +158,14 @@ class HeuristicDetector:
             raise ValueError(f"point cloud has no {p.channel!r} field; found {list(cols)}")
         x, y, z, v = cols["x"], cols["y"], cols["z"], cols[p.channel]
         keep = (
-            (x > C.PROJ_X_MIN_M) & (x < C.ROI_X[1]) & (y > C.ROI_Y[0]) & (y < C.ROI_Y[1])
-            & (z >= p.z_min_m) & (z <= p.z_max_m) & (v >= p.threshold)
-        )  # fmt: skip
+            (x > C.PROJ_X_MIN_M)
+            & (x < C.ROI_X[1])
+            & (y > C.ROI_Y[0])
+            & (y < C.ROI_Y[1])
+            & (z >= p.z_min_m)
+            & (z <= p.z_max_m)
+            & (v >= p.threshold)
+        )
         return np.stack([x[keep], y[keep]], axis=1)  # (M, 2)
 
     def cluster(self, xy: np.ndarray) -> list[np.ndarray]:

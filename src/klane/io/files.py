@@ -20,8 +20,13 @@ __all__ = ["CHUNK_BYTES", "NotRegularFileError", "hash_regular", "open_regular",
 
 CHUNK_BYTES = 1 << 20
 
-_KINDS = {stat.S_IFIFO: "a FIFO", stat.S_IFSOCK: "a socket", stat.S_IFCHR: "a character device",
-          stat.S_IFBLK: "a block device", stat.S_IFDIR: "a folder"}  # fmt: skip
+_KINDS = {
+    stat.S_IFIFO: "a FIFO",
+    stat.S_IFSOCK: "a socket",
+    stat.S_IFCHR: "a character device",
+    stat.S_IFBLK: "a block device",
+    stat.S_IFDIR: "a folder",
+}
 
 
 class NotRegularFileError(InputError):
@@ -46,8 +51,9 @@ def open_regular(path: str | os.PathLike, max_bytes: int | None = None) -> Binar
             raise NotRegularFileError(f"{path}: {kind}, not a regular file; expected a file to read")
         size = os.fstat(fd).st_size
         if max_bytes is not None and size > max_bytes:
-            raise InputError(f"{Path(path)}: {size} bytes, more than the {max_bytes} a file of this kind can "
-                             f"plausibly hold")  # fmt: skip
+            raise InputError(
+                f"{Path(path)}: {size} bytes, more than the {max_bytes} a file of this kind can plausibly hold"
+            )
         os.set_blocking(fd, True)
         return os.fdopen(fd, "rb")
     except BaseException:
@@ -74,8 +80,9 @@ def read_regular(path: str | os.PathLike, max_bytes: int | None = None) -> bytes
                 data += more
             size = len(data)
         if size > max_bytes:
-            raise InputError(f"{Path(path)}: {size} bytes, more than the {max_bytes} a file of this kind can "
-                             f"plausibly hold")  # fmt: skip
+            raise InputError(
+                f"{Path(path)}: {size} bytes, more than the {max_bytes} a file of this kind can plausibly hold"
+            )
         return data
 
 

@@ -147,11 +147,16 @@ def lanes_from_json(data, where: str = "lanes") -> list[Lane]:
         if not isinstance(k, int) or isinstance(k, bool) or not 0 <= k < C.NUM_LANES:
             raise _bad(where, f"{at}.id = {k!r:.40}, expected a lane id 0..{C.NUM_LANES - 1}")
         pts = item.get("points")
-        ok = (isinstance(pts, list) and 0 < len(pts) <= MAX_POINTS_PER_LANE
-              and all(isinstance(p, list) and len(p) == 2 and _number(p[0]) and _number(p[1]) for p in pts))
+        ok = (
+            isinstance(pts, list)
+            and 0 < len(pts) <= MAX_POINTS_PER_LANE
+            and all(isinstance(p, list) and len(p) == 2 and _number(p[0]) and _number(p[1]) for p in pts)
+        )
         if not ok:
-            raise _bad(where, f"{at}.points must be a list of 1..{MAX_POINTS_PER_LANE} [x, y] pairs of finite "
-                              f"numbers in metres")  # fmt: skip
+            raise _bad(
+                where,
+                f"{at}.points must be a list of 1..{MAX_POINTS_PER_LANE} [x, y] pairs of finite numbers in metres",
+            )
         score = item.get("score")
         if score is not None and not (_number(score) and 0 <= score <= 1):
             raise _bad(where, f"{at}.score = {score!r:.40}, expected a number in [0, 1] or no score")
@@ -183,8 +188,9 @@ def read_lanes(path: str | os.PathLike) -> dict[str, list[Lane]] | list[Lane]:
     return lanes_from_json(data, str(path))
 
 
-def write_lanes(path: str | os.PathLike, lanes: list[Lane] | dict[str, list[Lane]], overwrite: bool = True,
-                **extra) -> Path:  # fmt: skip
+def write_lanes(
+    path: str | os.PathLike, lanes: list[Lane] | dict[str, list[Lane]], overwrite: bool = True, **extra
+) -> Path:
     """Write one frame's lanes (a list) or several frames' ({ts: lanes}) in the polyline file form, atomically.
     ``extra`` keys (e.g. model="heuristic") are written beside "lanes" / "frames"."""
     head = {"format": LANES_FORMAT, "version": LANES_FORMAT_VERSION, "units": "m", **extra}

@@ -137,16 +137,19 @@ def _as_float32(name: str, a: np.ndarray, shape: tuple, where: str, decide) -> n
     """``a`` as float32: float32 as is; another float dtype (numpy's default float64) cast when the cast changes no
     decision ``decide(a)`` of the benchmark (conf > 0.5, the argmax of the logits); else a ValueError saying to cast."""
     if a.shape != shape or not (a.dtype == np.float32 or np.issubdtype(a.dtype, np.floating)):
-        raise ValueError(f"{where}: {name} is {a.dtype} {a.shape}, expected float32 {shape} "
-                         f"(cast with {name}.astype(np.float32))")  # fmt: skip
+        raise ValueError(
+            f"{where}: {name} is {a.dtype} {a.shape}, expected float32 {shape} (cast with {name}.astype(np.float32))"
+        )
     if a.dtype == np.float32:
         return a
     b = a.astype(np.float32)
     with np.errstate(invalid="ignore"):
         changed = int(np.count_nonzero(decide(a) != decide(b)))
     if changed:
-        raise ValueError(f"{where}: {name} is {a.dtype}, and rounding it to float32 changes {changed} decoded cells; "
-                         f"cast it to float32 yourself ({name}.astype(np.float32)) as you mean it to be scored")  # fmt: skip
+        raise ValueError(
+            f"{where}: {name} is {a.dtype}, and rounding it to float32 changes {changed} decoded cells; "
+            f"cast it to float32 yourself ({name}.astype(np.float32)) as you mean it to be scored"
+        )
     return b
 
 
@@ -170,8 +173,9 @@ def check_prediction(arrays: dict, where: str) -> dict[str, np.ndarray]:
     conf = _as_float32("conf", conf, _SHAPE, where, lambda a: a > CONF_THRESHOLD)
     integer = np.issubdtype(cls.dtype, np.integer) and cls.dtype != np.bool_
     if cls.shape != _SHAPE or not integer:
-        raise ValueError(f"{where}: cls is {cls.dtype} {cls.shape}, expected uint8 {_SHAPE} "
-                         "(cast with cls.astype(np.uint8))")  # fmt: skip
+        raise ValueError(
+            f"{where}: cls is {cls.dtype} {cls.shape}, expected uint8 {_SHAPE} (cast with cls.astype(np.uint8))"
+        )
     bad = np.setdiff1d(np.unique(cls), _VALID_IDS)
     if len(bad):
         raise ValueError(f"{where}: cls holds ids {bad[:8].tolist()}, expected 0..5 or 255")
@@ -231,12 +235,16 @@ def _read_member(zf: zipfile.ZipFile, info: zipfile.ZipInfo, where: str) -> np.n
         found_shape, fortran, dtype = read_header(f, max_header_size=_NPY_HEADER_MAX)
         if tuple(found_shape) != shape or not _member_dtype_ok(dtype, np.dtype(descr)) or fortran:
             order = " (Fortran order)" if fortran else ""
-            raise ValueError(f"{where}: {key} is {dtype} {tuple(found_shape)}{order} (its npy header), expected "
-                             f"{np.dtype(descr)} {shape}")  # fmt: skip
+            raise ValueError(
+                f"{where}: {key} is {dtype} {tuple(found_shape)}{order} (its npy header), expected "
+                f"{np.dtype(descr)} {shape}"
+            )
         expected = f.tell() + int(np.prod(shape)) * dtype.itemsize
     if info.file_size != expected:
-        raise ValueError(f"{where}: {info.filename} declares {info.file_size:,} bytes, expected {expected:,} "
-                         f"(an npy of {dtype} {shape})")  # fmt: skip
+        raise ValueError(
+            f"{where}: {info.filename} declares {info.file_size:,} bytes, expected {expected:,} "
+            f"(an npy of {dtype} {shape})"
+        )
     with zf.open(info) as f:
         return np.lib.format.read_array(f, allow_pickle=False)
 
@@ -257,8 +265,9 @@ def read_prediction(path: str | os.PathLike) -> dict[str, np.ndarray]:
     try:
         with zipfile.ZipFile(path) as zf:
             members = {info.filename: info for info in zf.infolist()}
-            arrays = {key: _read_member(zf, members[f"{key}.npy"], str(path))
-                      for key in _MEMBERS if f"{key}.npy" in members}  # fmt: skip
+            arrays = {
+                key: _read_member(zf, members[f"{key}.npy"], str(path)) for key in _MEMBERS if f"{key}.npy" in members
+            }
             found = sorted(name.removesuffix(".npy") for name in members)
     except (OSError, zipfile.BadZipFile, EOFError, KeyError) as exc:
         raise ValueError(f"{path}: not a readable .npz prediction ({exc})") from None

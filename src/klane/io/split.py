@@ -219,8 +219,10 @@ def _apply(root: Path, moves: list[tuple[Path, Path]], add: list[TestDescription
     path = root / TEST_DESCRIPTIONS
     old = read_text_bytes(path, MAX_TEST_DESCRIPTIONS_BYTES) if path.exists() else None
     new = _new_descriptions(old or b"", add, drop)
-    plan = {"moves": [[str(a.relative_to(root)), str(b.relative_to(root))] for a, b in moves],
-            "descriptions": None if old is None else old.decode("latin-1")}  # fmt: skip
+    plan = {
+        "moves": [[str(a.relative_to(root)), str(b.relative_to(root))] for a, b in moves],
+        "descriptions": None if old is None else old.decode("latin-1"),
+    }
     atomic_write_text(root / JOURNAL, json.dumps(plan), overwrite=False)
     try:
         (root / "test").mkdir(exist_ok=True)

@@ -45,6 +45,7 @@ MAX_POINTS_PER_LANE = 4000  # what the app's editor accepts for one lane (klane.
 def _first_line(exc: BaseException) -> str:
     return str(exc).splitlines()[0][:200] if str(exc) else type(exc).__name__
 
+
 __all__ = ["FOLDER", "FORMAT", "label_digest", "read_vertices", "vertices_path", "write_vertices"]
 
 
@@ -80,8 +81,9 @@ def write_vertices(path: str | os.PathLike, ts: str, lanes: dict[int, list], lab
 
 def _point(p) -> list[float] | None:
     """[x, y] floats of one vertex when it is two finite numbers inside the ROI (as the app's editor sends them)."""
-    if not (isinstance(p, list) and len(p) == 2 and all(isinstance(v, (int, float)) and not isinstance(v, bool)
-                                                         for v in p)):  # fmt: skip
+    if not (
+        isinstance(p, list) and len(p) == 2 and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in p)
+    ):
         return None
     try:
         x, y = float(p[0]), float(p[1])  # a 400-digit integer overflows here
@@ -102,8 +104,9 @@ def _lanes(value, path: Path) -> dict[int, list[list[float]]]:
             raise InputError(f"{path}: lane {key}: expected a list of 2 to {MAX_POINTS_PER_LANE} [x, y] points")
         points = [_point(p) for p in pts]
         if None in points:
-            raise InputError(f"{path}: lane {key}: expected [x, y] finite numbers in metres inside the ROI x "
-                             f"{ROI_X}, y {ROI_Y}")  # fmt: skip
+            raise InputError(
+                f"{path}: lane {key}: expected [x, y] finite numbers in metres inside the ROI x {ROI_X}, y {ROI_Y}"
+            )
         out[int(key)] = points
     return out
 

@@ -121,9 +121,11 @@ def build(config: str | ModelConfig, *, plugins: Collection[str] = (), **fields:
     cfg = model_config(config, **fields)
     if cfg.is_plugin:
         if not plugin_allowed(cfg.name, plugins):
-            raise InputError(f"model {cfg.name!r} is an out-of-tree network; klane builds only its own networks "
-                             f"({', '.join(network_names()[:3])}, ...) unless the command line names the module: "
-                             f"--plugin {cfg.name.partition(':')[0]}")  # fmt: skip
+            raise InputError(
+                f"model {cfg.name!r} is an out-of-tree network; klane builds only its own networks "
+                f"({', '.join(network_names()[:3])}, ...) unless the command line names the module: "
+                f"--plugin {cfg.name.partition(':')[0]}"
+            )
         return build_plugin(cfg.name)
     model = build_model(cfg)
     model.name = cfg.name

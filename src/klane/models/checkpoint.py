@@ -63,9 +63,11 @@ def check_zip_sizes(path: Path, what: str = "checkpoint") -> None:
         raise CheckpointError(f"{path}: not a readable torch {what} ({_first_line(exc)})") from None
     limit = MAX_INFLATE_RATIO * size + MAX_INFLATE_SLACK
     if declared > limit:
-        raise CheckpointError(f"{path}: refused: its zip members declare {declared:,} bytes, more than 4x the "
-                              f"file's {size:,} bytes + 1 MiB ({limit:,}); a torch {what} stores its data "
-                              f"uncompressed")  # fmt: skip
+        raise CheckpointError(
+            f"{path}: refused: its zip members declare {declared:,} bytes, more than 4x the "
+            f"file's {size:,} bytes + 1 MiB ({limit:,}); a torch {what} stores its data "
+            f"uncompressed"
+        )
 
 
 def _unsafe_globals(path: Path) -> list[str]:
@@ -95,11 +97,22 @@ def load_torch_file(path: str | os.PathLike) -> Any:
         unsafe = _unsafe_globals(path)
         if unsafe or "Unsupported global" in str(exc) or "weights_only" in str(exc):
             what = ", ".join(unsafe) if unsafe else str(exc).strip().splitlines()[0][:160]
-            raise CheckpointError(f"{path}: refused: loading it would call {what}; a klane or published checkpoint "
-                                  f"holds only tensors and plain data") from None  # fmt: skip
+            raise CheckpointError(
+                f"{path}: refused: loading it would call {what}; a klane or published checkpoint "
+                f"holds only tensors and plain data"
+            ) from None
         raise CheckpointError(f"{path}: not a readable torch checkpoint ({_first_line(exc)})") from None
-    except (RuntimeError, EOFError, OSError, ValueError, zipfile.BadZipFile, KeyError, AttributeError,
-            IndexError, TypeError) as exc:  # fmt: skip  # what torch raises on truncated or foreign bytes
+    except (
+        RuntimeError,
+        EOFError,
+        OSError,
+        ValueError,
+        zipfile.BadZipFile,
+        KeyError,
+        AttributeError,
+        IndexError,
+        TypeError,
+    ) as exc:  # what torch raises on truncated or foreign bytes
         raise CheckpointError(f"{path}: not a readable torch checkpoint ({_first_line(exc)})") from None
 
 
@@ -123,8 +136,14 @@ def model_config_dict(model: nn.Module) -> dict[str, Any]:
     return dataclasses.asdict(cfg)
 
 
-def save_checkpoint(path: str | os.PathLike, model: nn.Module, config: dict | None = None, epoch: int = 0,
-                    overwrite: bool = False, **extra) -> Path:  # fmt: skip
+def save_checkpoint(
+    path: str | os.PathLike,
+    model: nn.Module,
+    config: dict | None = None,
+    epoch: int = 0,
+    overwrite: bool = False,
+    **extra,
+) -> Path:
     """Write ``model``'s weights with ``config`` and ``epoch`` (plus ``extra`` entries, e.g. optimizer state).
 
     ``config["model"]`` defaults to the model's ModelConfig. Atomic; FileExistsError if ``path`` exists and
@@ -158,8 +177,11 @@ def read_checkpoint(path_or_dict: str | os.PathLike | dict) -> dict[str, Any]:
     return ckpt
 
 
-def load_checkpoint(path_or_dict: str | os.PathLike | dict, map_location: str | torch.device | None = "cpu",
-                    plugins: Collection[str] = ()) -> tuple[nn.Module, dict]:  # fmt: skip
+def load_checkpoint(
+    path_or_dict: str | os.PathLike | dict,
+    map_location: str | torch.device | None = "cpu",
+    plugins: Collection[str] = (),
+) -> tuple[nn.Module, dict]:
     """(network with the checkpoint's weights, the checkpoint dict), loaded strictly.
 
     The network is built from ``config["model"]`` (this version's ModelConfig, or klane 0.1's ``{"name",

@@ -73,14 +73,18 @@ def check_batch(batch: dict, input_kind: str, grid_size: int, given: dict | None
         shape = tuple(batch["proj"].shape)
         side = 8 * grid_size
         if len(shape) != 4 or shape[1:] != (3, side, side):
-            raise ValueError(f"batch['proj'] has shape {given['proj']}, expected (3, {side}, {side}) for one frame or "
-                             f"(B, 3, {side}, {side})")  # fmt: skip
+            raise ValueError(
+                f"batch['proj'] has shape {given['proj']}, expected (3, {side}, {side}) for one frame or "
+                f"(B, 3, {side}, {side})"
+            )
     else:
         ps, ids = tuple(batch["pillars"].shape), tuple(batch["pillar_indices"].shape)
         if len(ps) != 4 or ps[-1] != 7 or len(ids) != 3 or ids[-1] != 3 or ids[:2] != ps[:2]:
-            raise ValueError(f"batch['pillars'] {given['pillars']} / batch['pillar_indices'] "
-                             f"{given['pillar_indices']}, expected (P, M, 7) / (P, 3) for one frame or "
-                             "(B, P, M, 7) / (B, P, 3)")  # fmt: skip
+            raise ValueError(
+                f"batch['pillars'] {given['pillars']} / batch['pillar_indices'] "
+                f"{given['pillar_indices']}, expected (P, M, 7) / (P, 3) for one frame or "
+                "(B, P, M, 7) / (B, P, 3)"
+            )
 
 
 def to_label_orientation(conf_logit: Tensor, cls_logits: Tensor) -> dict[str, Tensor]:

@@ -167,8 +167,13 @@ class _AutocastWrapper(nn.Module):
         return {k: v.float() for k, v in out.items()}
 
 
-def prepare_for_inference(model: nn.Module, device: torch.device | str | None = None, amp: bool = True,
-                          channels_last: bool = True, precision: str | None = None) -> nn.Module:  # fmt: skip
+def prepare_for_inference(
+    model: nn.Module,
+    device: torch.device | str | None = None,
+    amp: bool = True,
+    channels_last: bool = True,
+    precision: str | None = None,
+) -> nn.Module:
     """Eval mode on ``device`` (default: CUDA when available, else CPU); on CUDA also channels-last weights and the
     autocast of ``precision`` ("fp32", "bf16", "fp16"; default "bf16" when ``amp`` else "fp32"; outputs come back as
     float32). On CPU it returns the model itself, moved and in eval mode.

@@ -33,8 +33,7 @@ def as_label_batch(label, device: torch.device | str | None = None) -> Tensor:
     return label if device is None else label.to(device)
 
 
-def targets_from_label(label, grid_cols: int = 144,
-                       device: torch.device | None = None) -> tuple[Tensor, Tensor]:  # fmt: skip
+def targets_from_label(label, grid_cols: int = 144, device: torch.device | None = None) -> tuple[Tensor, Tensor]:
     """(B, G, G + 6) uint8 label (label orientation; 0..5 lane ids, 255 background; a numpy array or one frame's
     (G, G + 6) label is taken too) -> (conf target (B, G, G) float 0/1, class target (B, G, G) int64 with
     background = 6), on ``device`` (default: the label's).
@@ -83,8 +82,9 @@ def lane_loss(out: dict[str, Tensor], label: Tensor) -> tuple[Tensor, dict[str, 
     return dice + ce, {"dice": dice.detach(), "ce": ce.detach()}
 
 
-def row_targets(label: Tensor, grid_cols: int, num_lanes: int = NUM_LANES,
-                device: torch.device | None = None) -> tuple[Tensor, Tensor, Tensor]:  # fmt: skip
+def row_targets(
+    label: Tensor, grid_cols: int, num_lanes: int = NUM_LANES, device: torch.device | None = None
+) -> tuple[Tensor, Tensor, Tensor]:
     """(B, G, G + 6) uint8 label (label orientation) -> per lane and row, as the published loss builds them:
     (lane_row (B, K, G) bool: exactly one cell of lane i in row r; empty_row (B, K, G) bool: none;
     column (B, K, G) int64: that cell's column where lane_row). Rows holding two or more cells of a lane are

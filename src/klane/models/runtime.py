@@ -68,8 +68,9 @@ def tf32(enabled: bool) -> Iterator[None]:
         torch.backends.cuda.matmul.allow_tf32, torch.backends.cudnn.allow_tf32 = before
 
 
-def pick_device(device: str | torch.device | None = None, local_rank: int | None = None,
-                option: str = "--device") -> torch.device:  # fmt: skip
+def pick_device(
+    device: str | torch.device | None = None, local_rank: int | None = None, option: str = "--device"
+) -> torch.device:
     """The torch device of a ``--device`` / ``train.device`` value.
 
     ``None`` or "auto": CUDA when available, else the CPU. "cuda" without an index under torchrun (``local_rank``
@@ -95,14 +96,18 @@ def pick_device(device: str | torch.device | None = None, local_rank: int | None
         return torch.device("cuda", local_rank)
     if visible == 1:
         return torch.device("cuda", 0)
-    raise ValueError(f"LOCAL_RANK={local_rank}: this process sees {visible} GPUs (CUDA_VISIBLE_DEVICES); expected "
-                     f"more than {local_rank}, or exactly one")  # fmt: skip
+    raise ValueError(
+        f"LOCAL_RANK={local_rank}: this process sees {visible} GPUs (CUDA_VISIBLE_DEVICES); expected "
+        f"more than {local_rank}, or exactly one"
+    )
 
 
 def to_channels_last(inputs: dict[str, Tensor]) -> dict[str, Tensor]:
     """The 4-d image inputs (``proj``) in channels-last memory order (same values)."""
-    return {k: v.contiguous(memory_format=torch.channels_last) if v.dim() == 4 and k == "proj" else v
-            for k, v in inputs.items()}  # fmt: skip
+    return {
+        k: v.contiguous(memory_format=torch.channels_last) if v.dim() == 4 and k == "proj" else v
+        for k, v in inputs.items()
+    }
 
 
 def forward(net: nn.Module, inputs: dict[str, Tensor], precision: str = "fp32") -> dict[str, Tensor]:

@@ -72,13 +72,19 @@ def _collate_frames(items: list[tuple[int, Any]]) -> tuple[list[int], dict]:
     return [i for i, _ in items], collate([inp for _, inp in items])
 
 
-def feed_loader(predictor: NetworkPredictor, records: Sequence[FrameRecord], batch_size: int = 1, workers: int = 0,
-                warmup: int = 0) -> Iterator[Fed]:  # fmt: skip
+def feed_loader(
+    predictor: NetworkPredictor, records: Sequence[FrameRecord], batch_size: int = 1, workers: int = 0, warmup: int = 0
+) -> Iterator[Fed]:
     """Batches of ``batch_size`` frames loaded and collated in ``workers`` DataLoader workers (pinned on CUDA), the
     forward here; ``warmup`` untimed forwards of the first batch."""
-    loader = DataLoader(_Frames(records, predictor.loader), batch_size=batch_size, num_workers=workers,
-                        collate_fn=_collate_frames, pin_memory=predictor.device.type == "cuda",
-                        generator=torch.Generator().manual_seed(0))  # fmt: skip
+    loader = DataLoader(
+        _Frames(records, predictor.loader),
+        batch_size=batch_size,
+        num_workers=workers,
+        collate_fn=_collate_frames,
+        pin_memory=predictor.device.type == "cuda",
+        generator=torch.Generator().manual_seed(0),
+    )
     for n, (positions, batch) in enumerate(loader):
         if n == 0 and warmup:
             predictor.warm_up(batch, warmup)
@@ -97,9 +103,18 @@ class NetworkPredictor(Predictor):
 
     feed = staticmethod(feed_loader)
 
-    def __init__(self, model: nn.Module, device: str | torch.device | None = None, fuse: bool = True,
-                 precision: str | bool = "fp32", cache_dir: str | None = None, compact: bool = False,
-                 name: str | None = None, *, amp: bool | None = None):  # fmt: skip
+    def __init__(
+        self,
+        model: nn.Module,
+        device: str | torch.device | None = None,
+        fuse: bool = True,
+        precision: str | bool = "fp32",
+        cache_dir: str | None = None,
+        compact: bool = False,
+        name: str | None = None,
+        *,
+        amp: bool | None = None,
+    ):
         super().__init__()
         self.device = pick_device(device)
         if amp is not None or isinstance(precision, bool):  # klane <= 0.2's amp: bf16 autocast on CUDA
@@ -113,8 +128,9 @@ class NetworkPredictor(Predictor):
         self.loader = InputLoader(self.input_kind, cache_dir, compact, sparse=True)
 
     @classmethod
-    def from_checkpoint(cls, path: str | Path, device: str | None = None, fuse: bool = True,
-                        precision: str = "fp32") -> NetworkPredictor:  # fmt: skip
+    def from_checkpoint(
+        cls, path: str | Path, device: str | None = None, fuse: bool = True, precision: str = "fp32"
+    ) -> NetworkPredictor:
         """A klane checkpoint as a predictor named "<network> (<file name>)"."""
         model, ckpt = load_checkpoint(path)
         name = f"{ckpt['config']['model']['name']} ({Path(path).name})"
@@ -158,11 +174,22 @@ def network_gflops(predictor: NetworkPredictor) -> float | None:
         return None
 
 
-def predict(model_or_predictor, index: DatasetIndex | str | os.PathLike, split: str = "test",
-            out_dir: str | os.PathLike | None = None, batch_size: int = 1, device: str | None = None,
-            workers: int = 0, cache_dir: str | None = None, warmup: int = 3, fuse: bool = True,
-            progress: bool = False, max_frames: int | None = None, compact_pillars: bool = False,
-            precision: str = "fp32") -> EvalReport:  # fmt: skip
+def predict(
+    model_or_predictor,
+    index: DatasetIndex | str | os.PathLike,
+    split: str = "test",
+    out_dir: str | os.PathLike | None = None,
+    batch_size: int = 1,
+    device: str | None = None,
+    workers: int = 0,
+    cache_dir: str | None = None,
+    warmup: int = 3,
+    fuse: bool = True,
+    progress: bool = False,
+    max_frames: int | None = None,
+    compact_pillars: bool = False,
+    precision: str = "fp32",
+) -> EvalReport:
     """Run a network (or any Predictor) over the labelled frames of ``split``, write one prediction npz per frame
     into ``out_dir`` (if given), and score them.
 
@@ -176,8 +203,24 @@ def predict(model_or_predictor, index: DatasetIndex | str | os.PathLike, split: 
     if isinstance(model_or_predictor, Predictor):
         predictor, gflops = model_or_predictor, None
     else:
-        predictor = NetworkPredictor(model_or_predictor, device=device, fuse=fuse, precision=precision,
-                                     cache_dir=cache_dir, compact=compact_pillars)  # fmt: skip
+        predictor = NetworkPredictor(
+            model_or_predictor,
+            device=device,
+            fuse=fuse,
+            precision=precision,
+            cache_dir=cache_dir,
+            compact=compact_pillars,
+        )
         gflops = network_gflops(predictor)
-    return report_split(predictor, index, split, out_dir, batch_size=batch_size, workers=workers, warmup=warmup,
-                        max_frames=max_frames, progress=progress, gflops=gflops)  # fmt: skip
+    return report_split(
+        predictor,
+        index,
+        split,
+        out_dir,
+        batch_size=batch_size,
+        workers=workers,
+        warmup=warmup,
+        max_frames=max_frames,
+        progress=progress,
+        gflops=gflops,
+    )

@@ -46,8 +46,9 @@ def _predict_frames(task: tuple[Predictor, list[FrameRecord]]) -> tuple[list[Pre
     return preds, predictor.forward_s - before
 
 
-def feed_frames(predictor: Predictor, records: Sequence[FrameRecord], batch_size: int = 1, workers: int = 0,
-                warmup: int = 0) -> Iterator[Fed]:  # fmt: skip
+def feed_frames(
+    predictor: Predictor, records: Sequence[FrameRecord], batch_size: int = 1, workers: int = 0, warmup: int = 0
+) -> Iterator[Fed]:
     """Batches of ``batch_size`` frames, each loaded and predicted in a worker process (``workers`` > 1; 0 and 1
     run here), in order. No torch: a worker forks from a process that holds none."""
     chunks = [list(range(i, min(i + batch_size, len(records)))) for i in range(0, len(records), batch_size)]

@@ -47,8 +47,14 @@ class SplitRun:
         return len(self.predicted) / self.seconds if self.seconds > 0 else None
 
 
-def split_frames(predictor: Predictor, index: DatasetIndex, split: str, score: bool, max_frames: int | None,
-                 shard: tuple[int, int] | None = None) -> tuple[list[FrameRecord], list[str]]:  # fmt: skip
+def split_frames(
+    predictor: Predictor,
+    index: DatasetIndex,
+    split: str,
+    score: bool,
+    max_frames: int | None,
+    shard: tuple[int, int] | None = None,
+) -> tuple[list[FrameRecord], list[str]]:
     """(frames to predict, time stamps of the frames without the predictor's input) of ``split``: its labelled
     frames when scoring, the first ``max_frames``, every n-th of those from the i-th for ``shard`` (i, n).
     ValueError when the split has none."""
@@ -63,15 +69,31 @@ def split_frames(predictor: Predictor, index: DatasetIndex, split: str, score: b
     records = [r for r in frames if predictor.has_input(r)]
     skipped = [r.ts for r in frames if not predictor.has_input(r)]
     if skipped:
-        log.warning("%d %s frames have no input for %s and get no prediction (first: %s)", len(skipped), split,
-                    predictor.name, skipped[0])  # fmt: skip
+        log.warning(
+            "%d %s frames have no input for %s and get no prediction (first: %s)",
+            len(skipped),
+            split,
+            predictor.name,
+            skipped[0],
+        )
     return records, skipped
 
 
-def run_split(predictor: Predictor, index: DatasetIndex, split: str = "test", out_dir: str | os.PathLike | None = None,
-              *, score: bool = True, overwrite: bool = True, batch_size: int = 1, workers: int = 0, warmup: int = 0,
-              max_frames: int | None = None, progress: bool = False,
-              shard: tuple[int, int] | None = None) -> SplitRun:  # fmt: skip
+def run_split(
+    predictor: Predictor,
+    index: DatasetIndex,
+    split: str = "test",
+    out_dir: str | os.PathLike | None = None,
+    *,
+    score: bool = True,
+    overwrite: bool = True,
+    batch_size: int = 1,
+    workers: int = 0,
+    warmup: int = 0,
+    max_frames: int | None = None,
+    progress: bool = False,
+    shard: tuple[int, int] | None = None,
+) -> SplitRun:
     """Predict the frames of ``split`` and optionally write ``out_dir/<ts>.npz`` and score them.
 
     Args:
@@ -135,16 +157,34 @@ class EvalReport:
     extra: dict = field(default_factory=dict)
 
 
-def report_split(predictor: Predictor, index: DatasetIndex | str | os.PathLike, split: str = "test",
-                 out_dir: str | os.PathLike | None = None, *, batch_size: int = 1, workers: int = 0, warmup: int = 0,
-                 max_frames: int | None = None, progress: bool = False,
-                 gflops: float | None = None) -> EvalReport:  # fmt: skip
+def report_split(
+    predictor: Predictor,
+    index: DatasetIndex | str | os.PathLike,
+    split: str = "test",
+    out_dir: str | os.PathLike | None = None,
+    *,
+    batch_size: int = 1,
+    workers: int = 0,
+    warmup: int = 0,
+    max_frames: int | None = None,
+    progress: bool = False,
+    gflops: float | None = None,
+) -> EvalReport:
     """``run_split`` scoring the labelled frames of ``split``, as the report of ``klane eval``: the result with its
     FPS, its JSON (plus ``fps`` and ``gflops``, given by the caller for a network) and the table."""
     if not isinstance(index, DatasetIndex):
         index = DatasetIndex(index)
-    run = run_split(predictor, index, split, out_dir, batch_size=batch_size, workers=workers, warmup=warmup,
-                    max_frames=max_frames, progress=progress)  # fmt: skip
+    run = run_split(
+        predictor,
+        index,
+        split,
+        out_dir,
+        batch_size=batch_size,
+        workers=workers,
+        warmup=warmup,
+        max_frames=max_frames,
+        progress=progress,
+    )
     result = run.result
     if run.fps is not None and math.isfinite(run.fps):
         result.fps = round(run.fps, 3)
@@ -157,8 +197,12 @@ def report_split(predictor: Predictor, index: DatasetIndex | str | os.PathLike, 
     return EvalReport(result, data, table, run.fps, gflops, len(run.predicted), Path(out_dir) if out_dir else None)
 
 
-def infer_clouds(predictor: Predictor, pcd_paths: Sequence[str | os.PathLike],
-                 pred_dir: str | os.PathLike | None = None, overwrite: bool = False) -> dict:  # fmt: skip
+def infer_clouds(
+    predictor: Predictor,
+    pcd_paths: Sequence[str | os.PathLike],
+    pred_dir: str | os.PathLike | None = None,
+    overwrite: bool = False,
+) -> dict:
     """Predict raw point clouds. Returns the polyline file form keyed by frame (docs/benchmark.md#lane-files):
     {"format": "klane-lanes", "version": 1, "model": name, "units": "m", "frames": {"<frame>": {"pcd", "lane_cells",
     "lanes": [{"id", "points": [[x, y], ...], "score"}]}}}: one lane per connected run of a lane id, ordered along
@@ -173,9 +217,18 @@ def infer_clouds(predictor: Predictor, pcd_paths: Sequence[str | os.PathLike],
             raise InputError(f"{path}: a second cloud of frame {name} (frames are keyed by file name)")
         pred = predictor.predict(FrameRecord(seq="", ts=name, split="unlabelled", paths={"pc": path}))
         if pred_dir is not None:
-            write_prediction(Path(pred_dir) / f"{name}.npz", pred["conf"], pred["cls"], pred.get("cls_logits"),
-                             overwrite=overwrite)
-        frames[name] = {"pcd": str(path), "lane_cells": int(lane_cells(pred["conf"]).sum()),
-                             **lanes_to_json(prediction_runs(pred))}  # fmt: skip
-    return {"format": LANES_FORMAT, "version": LANES_FORMAT_VERSION, "model": predictor.name, "units": "m",
-            "frames": frames}  # fmt: skip
+            write_prediction(
+                Path(pred_dir) / f"{name}.npz", pred["conf"], pred["cls"], pred.get("cls_logits"), overwrite=overwrite
+            )
+        frames[name] = {
+            "pcd": str(path),
+            "lane_cells": int(lane_cells(pred["conf"]).sum()),
+            **lanes_to_json(prediction_runs(pred)),
+        }
+    return {
+        "format": LANES_FORMAT,
+        "version": LANES_FORMAT_VERSION,
+        "model": predictor.name,
+        "units": "m",
+        "frames": frames,
+    }

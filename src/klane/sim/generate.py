@@ -271,8 +271,11 @@ def _prepare_out_dir(out: Path, overwrite: bool) -> StagedSwap | None:
 
 
 # The files of a frame whose size does not depend on the scene: pillar tensor, BEV image, label image, label.
-_FIXED_FRAME_BYTES = C.NUM_PILLARS * (C.POINTS_PER_PILLAR * C.PILLAR_FEATURES + 3) * 4 + 2 * (
-    C.LABEL_IMAGE_ROWS * C.LABEL_IMAGE_COLS * 3) + C.GRID_ROWS * C.LABEL_COLS  # fmt: skip
+_FIXED_FRAME_BYTES = (
+    C.NUM_PILLARS * (C.POINTS_PER_PILLAR * C.PILLAR_FEATURES + 3) * 4
+    + 2 * (C.LABEL_IMAGE_ROWS * C.LABEL_IMAGE_COLS * 3)
+    + C.GRID_ROWS * C.LABEL_COLS
+)
 
 
 def _check_free_space(where: Path, frames: int, sensor: SensorModel, pcd_format: str) -> None:
@@ -343,8 +346,7 @@ def generate(
         out.mkdir(parents=True, exist_ok=True)
         return _generate_into(out, out, plans, seed, sensor_model, camera, pcd_format, workers, progress)
     with swap:  # an error while building removes the staging folder; OUT is untouched until the swap
-        return _generate_into(swap.staging, out, plans, seed, sensor_model, camera, pcd_format, workers, progress,
-                              swap)  # fmt: skip
+        return _generate_into(swap.staging, out, plans, seed, sensor_model, camera, pcd_format, workers, progress, swap)
 
 
 def _generate_into(root, out, plans, seed, sensor_model, camera, pcd_format, workers, progress, swap=None) -> Path:
@@ -360,7 +362,10 @@ def _generate_into(root, out, plans, seed, sensor_model, camera, pcd_format, wor
         words = ["urban" if plan.spec.urban else "highway", "night" if plan.spec.night else "daylight"]
         kio.write_description(kio.sequence_paths(root, plan.name).description, words, overwrite=True)
         kio.write_calib(
-            kio.sequence_paths(root, plan.name).calib, draw_calibration(calib_rng(seed, plan.spec.index)), overwrite=True, backup=False
+            kio.sequence_paths(root, plan.name).calib,
+            draw_calibration(calib_rng(seed, plan.spec.index)),
+            overwrite=True,
+            backup=False,
         )
         if spec is not None:
             write_sensor(seq_dir, spec, overwrite=True)

@@ -122,8 +122,14 @@ def _no_hits(n: int) -> Hits:
     normal = np.zeros((n, 3))
     normal[:, 2] = 1.0
     nan = np.full(n, np.nan)
-    return Hits(t=np.full(n, np.inf), kind=np.zeros(n, np.int8), obj=np.full(n, -1, np.int32), normal=normal,
-                s=nan, d=nan.copy())  # fmt: skip
+    return Hits(
+        t=np.full(n, np.inf),
+        kind=np.zeros(n, np.int8),
+        obj=np.full(n, -1, np.int32),
+        normal=normal,
+        s=nan,
+        d=nan.copy(),
+    )
 
 
 def _take(hits: Hits, rays: np.ndarray, t: np.ndarray, kind: int, obj: np.ndarray, normal: np.ndarray) -> None:

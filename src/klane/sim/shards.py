@@ -32,9 +32,18 @@ log = logging.getLogger(__name__)
 RECORDS = ".klane-synth-shards"
 
 
-def generate_shard(out_dir: str | os.PathLike, frames: int, seed: int, shard: tuple[int, int], preset: str = "small",
-                   workers: int = 1, pcd_format: str = "ascii", camera: bool = True, sensor: str = "os2-64",
-                   progress: bool = False) -> bool:  # fmt: skip
+def generate_shard(
+    out_dir: str | os.PathLike,
+    frames: int,
+    seed: int,
+    shard: tuple[int, int],
+    preset: str = "small",
+    workers: int = 1,
+    pcd_format: str = "ascii",
+    camera: bool = True,
+    sensor: str = "os2-64",
+    progress: bool = False,
+) -> bool:
     """Write shard ``shard`` = (I, K) of the tree of these arguments into ``out_dir``; True when this call also
     finished the tree (all K shards written).
 
@@ -55,8 +64,15 @@ def generate_shard(out_dir: str | os.PathLike, frames: int, seed: int, shard: tu
     manifest = kio.read_manifest(out) if out.is_dir() else None
     if (manifest is not None and manifest.complete) or (out / "description_frames_test.txt").exists():
         raise FileExistsError(f"{out}: holds a finished tree; --shard writes a tree's shards into a new folder")
-    params = {"frames": frames, "seed": seed, "preset": preset, "pcd_format": pcd_format, "camera": camera,
-              "sensor": sensor_model.name, "shards": shard[1]}  # fmt: skip
+    params = {
+        "frames": frames,
+        "seed": seed,
+        "preset": preset,
+        "pcd_format": pcd_format,
+        "camera": camera,
+        "sensor": sensor_model.name,
+        "shards": shard[1],
+    }
     _check_records(out, params)
     probe_writable(out, "OUT")
     _check_free_space(out, sum(p.spec.frames for p in mine), sensor_model, pcd_format)
@@ -69,19 +85,28 @@ def generate_shard(out_dir: str | os.PathLike, frames: int, seed: int, shard: tu
             remove_stale_temps(folder, [""])  # a killed run of this shard: only this shard writes here
         words = ["urban" if plan.spec.urban else "highway", "night" if plan.spec.night else "daylight"]
         kio.write_description(seq_dir / "description.txt", words, overwrite=True)
-        kio.write_calib(seq_dir / "calib_seq.txt", draw_calibration(calib_rng(seed, plan.spec.index)),
-                        overwrite=True, backup=False)  # fmt: skip
+        kio.write_calib(
+            seq_dir / "calib_seq.txt", draw_calibration(calib_rng(seed, plan.spec.index)), overwrite=True, backup=False
+        )
         if spec is not None:
             write_sensor(seq_dir, spec, overwrite=True)
     (out / "test").mkdir(parents=True, exist_ok=True)
-    tasks = [_Task(str(out), plan, i, seed, sensor_model, camera, pcd_format, True)
-             for plan in mine for i in range(plan.spec.frames)]  # fmt: skip
-    results = list(run_tasks(_run_task, tasks, workers=workers, progress=progress,
-                             desc=f"klane synth {shard[0]}/{shard[1]}"))  # fmt: skip
+    tasks = [
+        _Task(str(out), plan, i, seed, sensor_model, camera, pcd_format, True)
+        for plan in mine
+        for i in range(plan.spec.frames)
+    ]
+    results = list(
+        run_tasks(_run_task, tasks, workers=workers, progress=progress, desc=f"klane synth {shard[0]}/{shard[1]}")
+    )
     # test labels share test/ with other shards: only the temps of this shard's own label files go
     remove_stale_temps(out / "test", [f"bev_tensor_label_{ts}.pickle" for _, ts, test, _, _ in results if test])
-    record = {**params, "shard": shard[0], "sequences": [p.name for p in mine],
-              "frames_written": [[seq, ts, test, n, list(cond)] for seq, ts, test, n, cond in results]}  # fmt: skip
+    record = {
+        **params,
+        "shard": shard[0],
+        "sequences": [p.name for p in mine],
+        "frames_written": [[seq, ts, test, n, list(cond)] for seq, ts, test, n, cond in results],
+    }
     (out / RECORDS).mkdir(exist_ok=True)
     atomic_write_text(_record_path(out, shard[0], shard[1]), json.dumps(record) + "\n", overwrite=True)
     return _finish_if_complete(out, params, plans)
@@ -105,8 +130,10 @@ def _check_records(out: Path, params: dict) -> None:
             continue
         for key, value in params.items():
             if data.get(key) != value:
-                raise InputError(f"{path}: a shard of another tree ({key}={data.get(key)!r} there, {value!r} here); "
-                                 "give the same arguments to every shard, or another OUT")  # fmt: skip
+                raise InputError(
+                    f"{path}: a shard of another tree ({key}={data.get(key)!r} there, {value!r} here); "
+                    "give the same arguments to every shard, or another OUT"
+                )
 
 
 def _finish_if_complete(out: Path, params: dict, plans) -> bool:
@@ -131,8 +158,10 @@ def _finish_if_complete(out: Path, params: dict, plans) -> bool:
         for plan in plans:  # the one-process order: sequences, then frames
             frames = written.get(plan.name, [])
             if len(frames) != plan.spec.frames:
-                raise InputError(f"{out}: shard records list {len(frames)} frames of {plan.name}, expected "
-                                 f"{plan.spec.frames}; rerun the shard that writes it")  # fmt: skip
+                raise InputError(
+                    f"{out}: shard records list {len(frames)} frames of {plan.name}, expected "
+                    f"{plan.spec.frames}; rerun the shard that writes it"
+                )
             for ts, test, n, cond in frames:
                 paths = kio.frame_paths(out, plan.name, ts, "test" if test else "train")
                 kinds = ["pc", "label", "bev_tensor", "bev_image", "bev_image_label"]

@@ -53,8 +53,9 @@ def init_distributed(device_pref: str = "auto", timeout_s: float = 1800.0) -> tu
     if world <= 1:
         return DistInfo(), device
     if not 0 < timeout_s <= MAX_DIST_TIMEOUT_S:  # timedelta overflows past ~8.6e13 s
-        raise ValueError(f"--dist-timeout {timeout_s!r}: expected a positive number of seconds, at most "
-                         f"{MAX_DIST_TIMEOUT_S:.0e}")  # fmt: skip
+        raise ValueError(
+            f"--dist-timeout {timeout_s!r}: expected a positive number of seconds, at most {MAX_DIST_TIMEOUT_S:.0e}"
+        )
     rank = _env_int("RANK", "0")
     owned = False
     if not dist.is_initialized():
@@ -63,8 +64,9 @@ def init_distributed(device_pref: str = "auto", timeout_s: float = 1800.0) -> tu
             torch.cuda.set_device(device)
         dist.init_process_group(backend=backend, timeout=timedelta(seconds=timeout_s))
         owned = True
-        log.info("rank %d/%d joined the %s process group on %s (timeout %.0f s)", rank, world, backend, device,
-                 timeout_s)  # fmt: skip
+        log.info(
+            "rank %d/%d joined the %s process group on %s (timeout %.0f s)", rank, world, backend, device, timeout_s
+        )
     return DistInfo(rank=rank, world_size=world, local_rank=local_rank, owned=owned), device
 
 

@@ -48,8 +48,10 @@ class RunLock:
                 fcntl.lockf(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
             except OSError:
                 os.close(fd)
-                raise InputError(f"{self.folder}: {_holder(self.path)} is training this run; wait for it to end or "
-                                 "stop it (a killed run's lock is released by the kernel)") from None  # fmt: skip
+                raise InputError(
+                    f"{self.folder}: {_holder(self.path)} is training this run; wait for it to end or "
+                    "stop it (a killed run's lock is released by the kernel)"
+                ) from None
             try:
                 same = os.fstat(fd).st_ino == os.stat(self.path).st_ino
             except FileNotFoundError:

@@ -111,9 +111,15 @@ class Trainer:
     (``train_or_resume``); ``overwrite=True`` starts a new run in a folder that holds one (its run files are kept
     as numbered backups). Rank 0 holds the run-folder lock (klane.train.runlock) for the whole run."""
 
-    def __init__(self, cfg: ExperimentConfig, run_dir: str | os.PathLike | None = None, resume: bool | str = False,
-                 overwrite: bool = False, state: dict[str, Any] | None = None,
-                 plugins: Collection[str] = ()):  # fmt: skip
+    def __init__(
+        self,
+        cfg: ExperimentConfig,
+        run_dir: str | os.PathLike | None = None,
+        resume: bool | str = False,
+        overwrite: bool = False,
+        state: dict[str, Any] | None = None,
+        plugins: Collection[str] = (),
+    ):
         # cfg's sizes and ranges were checked when it was made (klane.config)
         check_plugins(cfg, plugins, where=f"{Path(run_dir) / 'last.pt'}" if resume is True else "the config")
         if resume == "auto" and run_dir is None:
@@ -157,14 +163,21 @@ class Trainer:
             state = read_checkpoint(path)
             saved = config_from_dict(state["config"], where=str(path))
             _same_experiment(saved, self.cfg, path)
-            train = dataclasses.replace(saved.train, dist_timeout_s=self.cfg.train.dist_timeout_s,
-                                        progress=self.cfg.train.progress)  # fmt: skip
+            train = dataclasses.replace(
+                saved.train, dist_timeout_s=self.cfg.train.dist_timeout_s, progress=self.cfg.train.progress
+            )
             self.cfg = dataclasses.replace(saved, train=train)
             self.resume, self._resume_state = True, state
-            restarts = {k: os.environ[k] for k in ("TORCHELASTIC_RESTART_COUNT", "SLURM_RESTART_COUNT")
-                        if os.environ.get(k, "0") != "0"}  # fmt: skip
-            log.info("--resume auto: continuing %s (%s)", self.run_dir,
-                     ", ".join(f"{k}={v}" for k, v in restarts.items()) or "restarted by hand")  # fmt: skip
+            restarts = {
+                k: os.environ[k]
+                for k in ("TORCHELASTIC_RESTART_COUNT", "SLURM_RESTART_COUNT")
+                if os.environ.get(k, "0") != "0"
+            }
+            log.info(
+                "--resume auto: continuing %s (%s)",
+                self.run_dir,
+                ", ".join(f"{k}={v}" for k, v in restarts.items()) or "restarted by hand",
+            )
             return
         saved_json = self.run_dir / "config.json"
         if saved_json.is_file():
@@ -182,8 +195,10 @@ class Trainer:
             probe_writable(self.run_dir, "--resume")
             return
         if (self.run_dir / "last.pt").exists() and not self.overwrite:
-            raise FileExistsError(f"{self.run_dir}: already holds a run (last.pt); continue it with --resume "
-                                  f"{self.run_dir} or start over with --overwrite")  # fmt: skip
+            raise FileExistsError(
+                f"{self.run_dir}: already holds a run (last.pt); continue it with --resume "
+                f"{self.run_dir} or start over with --overwrite"
+            )
         check_output_folder(self.run_dir, RUN_FILES, overwrite=self.overwrite)
 
     def _prepare_run_dir(self) -> None:
@@ -228,9 +243,14 @@ class Trainer:
         self.batches = EpochBatches(self.sampler, t.batch_size)
         self.loader = _loader(self.train_set, self.batches, d.workers, cuda and d.pin_memory, d.persistent_workers)
         if self.val_set is not None:
-            self.val_loader = validation_loader(self.val_set, self.cfg.eval.batch_size, d.workers, self.dist,
-                                                pin_memory=cuda and d.pin_memory,
-                                                persistent_workers=d.persistent_workers)  # fmt: skip
+            self.val_loader = validation_loader(
+                self.val_set,
+                self.cfg.eval.batch_size,
+                d.workers,
+                self.dist,
+                pin_memory=cuda and d.pin_memory,
+                persistent_workers=d.persistent_workers,
+            )
         self.steps_per_epoch = math.ceil(len(self.sampler) / t.batch_size)
         self.total_steps = max(1, t.epochs * self.steps_per_epoch)
         self.optimizer = torch.optim.Adam(self.model.parameters(), lr=t.lr, weight_decay=t.weight_decay)
@@ -267,8 +287,10 @@ class Trainer:
         self.epoch, self.epoch_step, self.step = state["epoch"], state["epoch_step"], state["step"]
         steps = kdist.gather_objects(self.dist, self.step)
         if len(set(steps)) > 1:  # ranks that resumed different files would hang in their first collective
-            raise ValueError(f"{path}: the ranks read checkpoints of different steps {steps}; resume every rank "
-                             "from the same last.pt (one shared run folder)")  # fmt: skip
+            raise ValueError(
+                f"{path}: the ranks read checkpoints of different steps {steps}; resume every rank "
+                "from the same last.pt (one shared run folder)"
+            )
         self.best_f1 = state.get("best_f1")
         ranks = state.get("rng_ranks")
         set_rng_state(ranks[self.dist.rank] if ranks else state["rng"], self.device)  # this rank's, its GPU only
@@ -498,15 +520,20 @@ def run_summary(trainer: Trainer) -> dict[str, Any]:
 def render_summary(s: dict[str, Any]) -> str:
     """The start summary as a few lines of text."""
     val = f"{s['val_frames']} frames of {s['val_split']} every {s['val_every']} epochs" if s["val_split"] else "none"
-    tb = (f"{s['tensorboard']} (tensorboard --logdir {s['tensorboard']})" if s["tensorboard"]
-          else "off (pip install 'klane[tensorboard]', train.tensorboard=true)")  # fmt: skip
+    tb = (
+        f"{s['tensorboard']} (tensorboard --logdir {s['tensorboard']})"
+        if s["tensorboard"]
+        else "off (pip install 'klane[tensorboard]', train.tensorboard=true)"
+    )
     start = f", resumed at step {s['start_step']}" if s["start_step"] else ""
-    return "\n".join((
-        f"klane train: {s['config']} ({s['network']}) into {s['run_dir']}{start}",
-        f"  klane {s['klane']}, torch {s['torch']}, Python {s['python']}; device {s['device']}, precision {s['precision']}",
-        f"  data {s['data_root']}: train {s['train_frames']} frames ({s['train_split']}); validation {val}",
-        f"  {s['epochs']} epochs, batch {s['batch_size']}, {s['steps']} steps, seed {s['seed']}; TensorBoard {tb}",
-    ))  # fmt: skip
+    return "\n".join(
+        (
+            f"klane train: {s['config']} ({s['network']}) into {s['run_dir']}{start}",
+            f"  klane {s['klane']}, torch {s['torch']}, Python {s['python']}; device {s['device']}, precision {s['precision']}",
+            f"  data {s['data_root']}: train {s['train_frames']} frames ({s['train_split']}); validation {val}",
+            f"  {s['epochs']} epochs, batch {s['batch_size']}, {s['steps']} steps, seed {s['seed']}; TensorBoard {tb}",
+        )
+    )
 
 
 def record_summary(path: Path, summary: dict[str, Any], resumed: bool, backup: bool) -> None:
@@ -527,8 +554,12 @@ def record_summary(path: Path, summary: dict[str, Any], resumed: bool, backup: b
     atomic_write_text(path, json.dumps(data, indent=2) + "\n")
 
 
-def train(cfg: ExperimentConfig, run_dir: str | os.PathLike | None = None, overwrite: bool = False,
-          plugins: Collection[str] = ()) -> TrainResult:  # fmt: skip
+def train(
+    cfg: ExperimentConfig,
+    run_dir: str | os.PathLike | None = None,
+    overwrite: bool = False,
+    plugins: Collection[str] = (),
+) -> TrainResult:
     """Train ``cfg`` into ``run_dir`` (which must not hold a run yet, unless ``overwrite``; None:
     ``runs/<name>-<time>``, the same folder on every rank). ``plugins``: the modules a ``"module:callable"``
     ``model.name`` or ``data.source`` may be imported from (``--plugin``); any other such name is refused."""
@@ -557,12 +588,15 @@ def _same_experiment(saved: ExperimentConfig, given: ExperimentConfig, where: Pa
     a, b = (_flat(json.loads(json.dumps(c.to_dict()))) for c in (saved, given))
     for key in sorted(set(a) | set(b)):
         if key not in _MAY_DIFFER and a.get(key) != b.get(key):
-            raise InputError(f"{where}: holds another experiment ({key}={a.get(key)!r} there, {b.get(key)!r} on this "
-                             "command line); --resume auto continues only the same one: give another --out")  # fmt: skip
+            raise InputError(
+                f"{where}: holds another experiment ({key}={a.get(key)!r} there, {b.get(key)!r} on this "
+                "command line); --resume auto continues only the same one: give another --out"
+            )
 
 
-def resume(run_dir: str | os.PathLike, dist_timeout_s: float | None = None,
-           plugins: Collection[str] = ()) -> TrainResult:  # fmt: skip
+def resume(
+    run_dir: str | os.PathLike, dist_timeout_s: float | None = None, plugins: Collection[str] = ()
+) -> TrainResult:
     """Continue the run in ``run_dir`` from its last.pt, with the config the run was started with (read once);
     ``dist_timeout_s`` replaces the saved ``train.dist_timeout_s`` (the cluster's, not the run's). A
     ``"module:callable"`` name in the checkpoint is imported only from a module ``plugins`` names (``--plugin``):

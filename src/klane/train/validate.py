@@ -22,8 +22,14 @@ from klane.inference import inference_net, predict_batch
 from klane.train.distributed import DistInfo, gather_objects
 
 
-def validation_loader(dataset, batch_size: int = 1, workers: int = 0, dist: DistInfo | None = None,
-                      pin_memory: bool = False, persistent_workers: bool = False) -> DataLoader:  # fmt: skip
+def validation_loader(
+    dataset,
+    batch_size: int = 1,
+    workers: int = 0,
+    dist: DistInfo | None = None,
+    pin_memory: bool = False,
+    persistent_workers: bool = False,
+) -> DataLoader:
     """The loader of ``evaluate``: the dataset in order, this rank's shard under DDP (DistributedSampler without
     shuffling; its padding of uneven splits is removed by ``evaluate``)."""
     dist = dist or DistInfo()
@@ -31,13 +37,21 @@ def validation_loader(dataset, batch_size: int = 1, workers: int = 0, dist: Dist
         sampler = DistributedSampler(dataset, num_replicas=dist.world_size, rank=dist.rank, shuffle=False)
     else:
         sampler = SequentialSampler(dataset)
-    return DataLoader(dataset, batch_size=batch_size, sampler=sampler, num_workers=workers, collate_fn=collate,
-                      pin_memory=pin_memory, persistent_workers=persistent_workers and workers > 0,
-                      generator=torch.Generator().manual_seed(0))  # fmt: skip
+    return DataLoader(
+        dataset,
+        batch_size=batch_size,
+        sampler=sampler,
+        num_workers=workers,
+        collate_fn=collate,
+        pin_memory=pin_memory,
+        persistent_workers=persistent_workers and workers > 0,
+        generator=torch.Generator().manual_seed(0),
+    )
 
 
-def evaluate(net: nn.Module, loader: DataLoader, device: torch.device, precision: str = "fp32",
-             dist: DistInfo | None = None) -> EvalResult:  # fmt: skip
+def evaluate(
+    net: nn.Module, loader: DataLoader, device: torch.device, precision: str = "fp32", dist: DistInfo | None = None
+) -> EvalResult:
     """Benchmark scores of ``net`` on the frames of ``loader`` (``validation_loader``; items carry ``index`` into
     ``loader.dataset.records``). Each rank scores its shard; the per-frame scores of all ranks are gathered, each
     frame once, in dataset order, so every rank returns the single-process result, exactly."""
@@ -59,8 +73,16 @@ def evaluate(net: nn.Module, loader: DataLoader, device: torch.device, precision
     return aggregate(per_frame, conditions)
 
 
-def validate(model: nn.Module, dataset, device: torch.device, batch_size: int = 1, workers: int = 0,
-             precision: str = "fp32", fuse: bool = True, dist: DistInfo | None = None) -> EvalResult:  # fmt: skip
+def validate(
+    model: nn.Module,
+    dataset,
+    device: torch.device,
+    batch_size: int = 1,
+    workers: int = 0,
+    precision: str = "fp32",
+    fuse: bool = True,
+    dist: DistInfo | None = None,
+) -> EvalResult:
     """Benchmark scores of ``model`` on ``dataset`` (a klane.data.LaneDataset or one with ``records`` and the same
     items): ``evaluate`` of ``inference_net(model, device, fuse)`` (``model`` itself is left as it is)."""
     net = inference_net(model, device, fuse)

@@ -25,8 +25,14 @@ def pr_curve_png(sweep: dict, name: str = "ours") -> bytes:
         if round(ti * 100) % 20 == 0:
             ax.annotate(f"{ti:.1f}", (ri, pi), textcoords="offset points", xytext=(4, 4), fontsize=7, color="#444444")
     best = t.index(sweep["best_threshold"])
-    ax.plot([r[best]], [p[best]], "*", color="#c0392b", markersize=12,
-            label=f"best F1 {sweep['best_f1']:.1f} at score >= {sweep['best_threshold']:.2f}")
+    ax.plot(
+        [r[best]],
+        [p[best]],
+        "*",
+        color="#c0392b",
+        markersize=12,
+        label=f"best F1 {sweep['best_f1']:.1f} at score >= {sweep['best_threshold']:.2f}",
+    )
     ax.set_xlim(0, 100)
     ax.set_ylim(0, 102)
     ax.set_xlabel("lane recall (%)")

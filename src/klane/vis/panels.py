@@ -40,7 +40,11 @@ __all__ = [
 ]
 
 HEAT_CMAP = LinearSegmentedColormap.from_list("klane_heat", [(0.0, 0.0, 0.0), (0.0, 0.9, 1.0), (1.0, 1.0, 1.0)])
-NO_CLASS_COLOUR = (0, 0, 0)  # a predicted lane cell (conf > 0.5) whose class is background: black on reading_bev's white
+NO_CLASS_COLOUR = (
+    0,
+    0,
+    0,
+)  # a predicted lane cell (conf > 0.5) whose class is background: black on reading_bev's white
 DPI = 100
 
 
@@ -50,8 +54,14 @@ def lane_legend(extra: Sequence[tuple[str, tuple[int, int, int]]] = ()) -> list[
     return [Patch(facecolor=np.asarray(rgb) / 255.0, edgecolor="0.4", label=name) for name, rgb in entries]
 
 
-def render_panels(panels: Sequence[tuple[str, np.ndarray]], *, stacked: bool = False, scale: float = 1.0,
-                  legend_extra: Sequence[tuple[str, tuple[int, int, int]]] = (), legend: bool = True) -> np.ndarray:  # fmt: skip
+def render_panels(
+    panels: Sequence[tuple[str, np.ndarray]],
+    *,
+    stacked: bool = False,
+    scale: float = 1.0,
+    legend_extra: Sequence[tuple[str, tuple[int, int, int]]] = (),
+    legend: bool = True,
+) -> np.ndarray:
     """Pictures with their titles, side by side (``stacked``: one above the other), at ``scale`` pixels per
     picture pixel, with the lane legend underneath. Returns (H, W, 3) uint8."""
     if not panels:
@@ -109,13 +119,17 @@ def render_prediction_bev(bev_rgb: np.ndarray, label: np.ndarray, conf: np.ndarr
         label: (144, 150) K-Lane label (or its (144, 144) grid).
         conf: (144, 144) float32 lane probability; cls: (144, 144) uint8 lane ids 0..5 / 255 (a prediction file).
     """
-    panels = [("BEV (lidar intensity)", bev_rgb), ("ground truth", overlay_grid(bev_rgb, grid_of(label), 0.8)),
-              ("prediction", prediction_picture(bev_rgb, conf, cls))]  # fmt: skip
+    panels = [
+        ("BEV (lidar intensity)", bev_rgb),
+        ("ground truth", overlay_grid(bev_rgb, grid_of(label), 0.8)),
+        ("prediction", prediction_picture(bev_rgb, conf, cls)),
+    ]
     return render_panels(panels, legend_extra=[("lane cell, no class", NO_CLASS_COLOUR)])
 
 
-def render_camera_pair(img: np.ndarray, calib: Calibration, label: np.ndarray, conf: np.ndarray,
-                       cls: np.ndarray, z: float = ROAD_Z_M) -> np.ndarray:  # fmt: skip
+def render_camera_pair(
+    img: np.ndarray, calib: Calibration, label: np.ndarray, conf: np.ndarray, cls: np.ndarray, z: float = ROAD_Z_M
+) -> np.ndarray:
     """The front camera with the ground-truth lanes (dots at the label's cells) above the predicted lanes (per lane,
     runs of consecutive grid rows as lines), both on the road plane ``z`` (lidar frame, metres), titled, with the
     legend; at half the camera's resolution (the pictures are for looking at; encode them as JPEG)."""

@@ -128,7 +128,9 @@ def draw_grid_on_camera(img, calib: Calibration, grid: np.ndarray, z: float = RO
     out = _as_rgb(img)
     for lane, xy in grid_runs(grid):
         line = len(xy) > 1
-        out = draw_lanes_on_camera(out, calib, {lane: xy}, z=z, style="line" if line else "dots", width=4 if line else 6)
+        out = draw_lanes_on_camera(
+            out, calib, {lane: xy}, z=z, style="line" if line else "dots", width=4 if line else 6
+        )
     return out
 
 

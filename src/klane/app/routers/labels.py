@@ -122,7 +122,11 @@ def _saved_vertices(state, rec, paths: dict, version: str, lab: np.ndarray) -> t
             hit = (None,)
         else:
             drawn = {k: np.asarray(v) for k, v in lanes.items()}
-            exact = [k for k in sorted(drawn) if np.array_equal(L.grid_of(L.rasterize_polylines({k: drawn[k]})) == k, grid == k)]  # fmt: skip
+            exact = [
+                k
+                for k in sorted(drawn)
+                if np.array_equal(L.grid_of(L.rasterize_polylines({k: drawn[k]})) == k, grid == k)
+            ]
             hit = (_polylines_json(drawn), exact)
         state.edit_cache.put(key, hit)
     return None if hit[0] is None else hit
@@ -154,8 +158,11 @@ def _vertices_target(state, rec, polylines: dict) -> tuple:
     saving.save_label_files, which writes them with the label pickle and image, all or none."""
     sidecar = check_writable_target(state.root_real, VX.vertices_path(state.root, rec.seq, rec.ts), state.root)
     if os.path.lexists(sidecar.parent) and not sidecar.parent.is_dir():
-        raise AppError(409, f"{state.rel(sidecar.parent)}: not a folder, where klane keeps the labeller's vertices; "
-                            "move it away (nothing was written)")  # fmt: skip
+        raise AppError(
+            409,
+            f"{state.rel(sidecar.parent)}: not a folder, where klane keeps the labeller's vertices; "
+            "move it away (nothing was written)",
+        )
     return sidecar, rec.ts, {k: np.asarray(v).tolist() for k, v in polylines.items()}
 
 
@@ -196,7 +203,9 @@ def save_label(ts: str, body: LabelBody, state: StateDep) -> dict:
         check_version(f"label of frame {ts}", body.base_version, reading.label_version(paths))
         lab, image = _label_to_save(state, paths, polylines, unchanged)
         try:
-            save_label_files(paths, lab, image, vertices, root=state.root)  # all or none, the labeller's vertices with them
+            save_label_files(
+                paths, lab, image, vertices, root=state.root
+            )  # all or none, the labeller's vertices with them
         except FileExistsError as exc:  # another writer (not a klane app) created it between our check and the write
             raise AppError(409, f"{exc} (nothing overwritten; reload the frame)") from None
         version = reading.label_version(paths)
