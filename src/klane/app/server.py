@@ -259,6 +259,30 @@ MAX_HEAD_BYTES = 16 * 1024  # request line + headers (h11's limit; 431 beyond)
 UVICORN_TESTED = ("0.58",)
 
 
+class _HeadDeadline:
+    """The head deadline of :func:`_protocol`'s subclass: ``_arm`` starts the timer (``_header_timeout_s``), the
+    timer closes a connection still without a complete request head, ``_disarm`` stops it."""
+
+    _head_timer = None
+    _header_timeout_s: float
+
+    def _arm(self) -> None:
+        self._disarm()
+        self._head_timer = self.loop.call_later(self._header_timeout_s, self._head_timeout)
+
+    def _disarm(self) -> None:
+        if self._head_timer is not None:
+            self._head_timer.cancel()
+            self._head_timer = None
+
+    def _head_timeout(self) -> None:
+        import h11
+
+        self._head_timer = None
+        if self.conn.their_state is h11.IDLE and not self.transport.is_closing():
+            self.transport.close()  # no complete request head in time (or idle): free the connection
+
+
 def _protocol(header_timeout_s: float, max_connections: int):
     """uvicorn's h11 protocol with a deadline for each request's head and a cap on open connections (uvicorn
     itself times out only idle keep-alive connections: a head sent a byte a second stays open forever).
@@ -273,8 +297,8 @@ def _protocol(header_timeout_s: float, max_connections: int):
 
     waiting_states = (h11.IDLE, h11.SEND_BODY)
 
-    class TimedH11Protocol(H11Protocol):
-        _head_timer = None
+    class TimedH11Protocol(_HeadDeadline, H11Protocol):
+        _header_timeout_s = header_timeout_s
         _last_data = 0.0
 
         def connection_made(self, transport) -> None:
@@ -292,20 +316,6 @@ def _protocol(header_timeout_s: float, max_connections: int):
                 if victim is self:
                     return
             self._arm()
-
-        def _arm(self) -> None:
-            self._disarm()
-            self._head_timer = self.loop.call_later(header_timeout_s, self._head_timeout)
-
-        def _disarm(self) -> None:
-            if self._head_timer is not None:
-                self._head_timer.cancel()
-                self._head_timer = None
-
-        def _head_timeout(self) -> None:
-            self._head_timer = None
-            if self.conn.their_state is h11.IDLE and not self.transport.is_closing():
-                self.transport.close()  # no complete request head in time (or idle): free the connection
 
         def data_received(self, data: bytes) -> None:
             self._last_data = time.monotonic()
