@@ -84,22 +84,7 @@ def export_bag(
     """
     out = Path(out)
     fmt = fmt or default_format(out)
-    if fmt not in EXPORT_FORMATS:
-        raise ValueError(f"--format {fmt!r}; choose from {', '.join(EXPORT_FORMATS)}")
-    if image_format not in IMAGE_FORMATS:
-        raise ValueError(f"--image-format {image_format!r}; choose from {', '.join(IMAGE_FORMATS)}")
-    if fmt == FOXGLOVE:
-        try:
-            require_foxglove()
-        except ImportError as exc:
-            raise InputError(str(exc)) from None
-    if fmt == RERUN:
-        try:
-            require_rerun()
-        except ImportError as exc:
-            raise InputError(str(exc)) from None
-    if fmt in (FOXGLOVE, RERUN) and image_format != "compressed":
-        raise InputError(f"--format {fmt} writes the camera JPEGs as they are; leave out --image-format raw")
+    _check_formats(fmt, image_format)
     index = kio.DatasetIndex(root, strict=False)
     seq = _pick_sequence(index, seq)
     frames = [f for f in index.frames if f.seq == seq and f.has("pc")]
@@ -140,6 +125,27 @@ def export_bag(
             )
         swap.finish(replace=False)
     return ExportResult(out, fmt, len(frames), images, markers)
+
+
+def _check_formats(fmt: str, image_format: str) -> None:
+    """``fmt`` and ``image_format`` known, the writer ``fmt`` needs installed, and the pair possible, or the error
+    saying which is not."""
+    if fmt not in EXPORT_FORMATS:
+        raise ValueError(f"--format {fmt!r}; choose from {', '.join(EXPORT_FORMATS)}")
+    if image_format not in IMAGE_FORMATS:
+        raise ValueError(f"--image-format {image_format!r}; choose from {', '.join(IMAGE_FORMATS)}")
+    if fmt == FOXGLOVE:
+        try:
+            require_foxglove()
+        except ImportError as exc:
+            raise InputError(str(exc)) from None
+    if fmt == RERUN:
+        try:
+            require_rerun()
+        except ImportError as exc:
+            raise InputError(str(exc)) from None
+    if fmt in (FOXGLOVE, RERUN) and image_format != "compressed":
+        raise InputError(f"--format {fmt} writes the camera JPEGs as they are; leave out --image-format raw")
 
 
 def _pick_sequence(index: kio.DatasetIndex, seq: str | int | None) -> str:
