@@ -45,18 +45,36 @@ def check_type(key: str, value: Any, hint: Any) -> Any:
                 continue
     elif hint is Any:
         return value
-    elif hint is type(None):
+    elif hint is type(None) or hint is float or hint is int:
+        if (checked := _check_scalar(value, hint)) is not _MISMATCH:
+            return checked
+    elif hint is bool and isinstance(value, str) and value.lower() in _BOOL_WORDS:
+        return _BOOL_WORDS[value.lower()]  # --set train.tensorboard=true (a bare word, not the literal True)
+    elif (checked := _check_container(key, value, hint, origin)) is not _MISMATCH:
+        return checked
+    raise ConfigTypeError(f"{key}: got {value!r} ({type(value).__name__}), expected {_type_name(hint)}")
+
+
+_MISMATCH = object()  # what the helpers of check_type return for a value the hint does not take
+
+
+def _check_scalar(value: Any, hint: Any) -> Any:
+    """``value`` for the hint None, float (an int converted) or int, else _MISMATCH (a bool is no number)."""
+    if hint is type(None):
         if value is None:
             return None
     elif hint is float:
         if isinstance(value, (int, float)) and not isinstance(value, bool):
             return float(value)
-    elif hint is int:
-        if isinstance(value, int) and not isinstance(value, bool):
-            return value
-    elif hint is bool and isinstance(value, str) and value.lower() in _BOOL_WORDS:
-        return _BOOL_WORDS[value.lower()]  # --set train.tensorboard=true (a bare word, not the literal True)
-    elif hint in (str, bool, dict, list) or (dataclasses.is_dataclass(hint) and isinstance(hint, type)):
+    elif hint is int and isinstance(value, int) and not isinstance(value, bool):
+        return value
+    return _MISMATCH
+
+
+def _check_container(key: str, value: Any, hint: Any, origin: Any) -> Any:
+    """``value`` for the hint str, bool, dict, list, a dataclass, a tuple (from a list too; its items checked) or
+    a dict/list generic, else _MISMATCH (a wrong tuple item raises ConfigTypeError naming it)."""
+    if hint in (str, bool, dict, list) or (dataclasses.is_dataclass(hint) and isinstance(hint, type)):
         if isinstance(value, hint):
             return value
     elif origin is tuple or hint is tuple:
@@ -64,7 +82,7 @@ def check_type(key: str, value: Any, hint: Any) -> Any:
             return _check_tuple(key, tuple(value), typing.get_args(hint))
     elif origin in (dict, list) and isinstance(value, origin):
         return value
-    raise ConfigTypeError(f"{key}: got {value!r} ({type(value).__name__}), expected {_type_name(hint)}")
+    return _MISMATCH
 
 
 def _check_tuple(key: str, value: tuple, args: tuple) -> tuple:
