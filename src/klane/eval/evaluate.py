@@ -289,6 +289,22 @@ def _lane_source(pred: Path) -> tuple[str, object]:
     return ("json", pred) if not has_npz and any(pred.glob("*.json")) else ("npz", pred)
 
 
+def _prediction(kind: str, source, pred_dir: Path, ts: str):
+    """Frame ``ts``'s prediction from what :func:`_lane_source` found (``kind``, ``source``): its lanes, its .npz
+    prediction, or None where the folder has no file for it."""
+    if kind == "frames":
+        return source.get(ts)
+    path = pred_dir / f"{ts}.{kind}"
+    if not path.is_file():
+        return None
+    if kind == "npz":
+        return read_prediction(path)
+    lanes = read_lanes(path)
+    if isinstance(lanes, dict):
+        raise InputError(f'{path}: several frames; a <ts>.json holds one frame, {{"lanes": [...]}}')
+    return lanes
+
+
 def evaluate(
     index,
     pred_dir: str | os.PathLike,
@@ -331,22 +347,9 @@ def evaluate(
     if missing:
         log.warning("%d of %d %s frames have no prediction; scored 0", len(missing), len(records), split)
 
-    def prediction(r):
-        if kind == "frames":
-            return source.get(r.ts)
-        path = pred_dir / f"{r.ts}.{kind}"
-        if not path.is_file():
-            return None
-        if kind == "npz":
-            return read_prediction(path)
-        lanes = read_lanes(path)
-        if isinstance(lanes, dict):
-            raise InputError(f'{path}: several frames; a <ts>.json holds one frame, {{"lanes": [...]}}')
-        return lanes
-
     def items():
         for r in records:
-            pred = prediction(r)
+            pred = _prediction(kind, source, pred_dir, r.ts)
             if kind != "npz" and pred is None:
                 pred = []  # a polyline frame without lanes file: no lane found
             yield r, read_label(r.paths["label"]), pred
