@@ -179,56 +179,78 @@ def write_journaled(
     journal: Path | None = None
     done: list[_Entry] = []
     try:
-        for target, write, new in writes:
-            target = Path(target)
-            temp = _temp_for(target)
-            temps.append(temp)
-            try:
-                with write_temp_in_place(temp):
-                    write(temp)
-            except OSError as exc:
-                if exc.errno is None:
-                    raise
-                raise OSError(exc.errno, exc.strerror, str(target)) from None
-            entries.append(_Entry(target, temp, temp.stat().st_size, _digest(temp), None, bool(new)))
-        for e in entries:
-            if not e.new and os.path.lexists(e.target):
-                e.keep = _temp_for(e.target)
-                os.link(e.target, e.keep)
-                keeps.append(e.keep)
+        _write_temps(writes, entries, temps)
+        _keep_old_versions(entries, keeps)
         for folder in {e.target.parent for e in entries}:
             _fsync_folder(folder)
         journal = root / f"{JOURNAL_PREFIX}{secrets.token_hex(4)}.json"
         atomic_write_bytes(journal, _journal_bytes(root, entries), overwrite=False)
         _fsync_folder(root)
-        for e in entries:
-            if e.new:
-                try:
-                    os.link(e.temp, e.target)  # fails if another writer created it since the caller looked
-                except FileExistsError:
-                    raise FileExistsError(f"{e.target}: already exists (created meanwhile); nothing was written")
-            else:
-                os.replace(e.temp, e.target)
-            done.append(e)
+        _rename_in(entries, done)
         for folder in {e.target.parent for e in entries}:
             _fsync_folder(folder)
     except BaseException:
         if journal is not None and os.path.lexists(journal):
-            try:
-                for e in reversed(done):
-                    if e.keep is None:
-                        e.target.unlink(missing_ok=True)
-                    else:
-                        os.replace(e.keep, e.target)
-                journal.unlink()
-            except OSError:
-                log.warning("%s: a save could not be undone; the next writer of the tree finishes it", journal)
-                raise  # the journal, the temps and the kept versions stay for recover()
+            _undo(journal, done)
         _remove(temps + keeps)
         raise
     journal.unlink()
     _remove(temps + keeps)
     return [e.target for e in entries]
+
+
+def _write_temps(writes, entries: list[_Entry], temps: list[Path]) -> None:
+    """Each file of ``writes`` written complete to a temp beside its target: the temp goes on ``temps`` before it
+    is written (for the clean-up), its entry on ``entries`` once written. An OSError names the target."""
+    for target, write, new in writes:
+        target = Path(target)
+        temp = _temp_for(target)
+        temps.append(temp)
+        try:
+            with write_temp_in_place(temp):
+                write(temp)
+        except OSError as exc:
+            if exc.errno is None:
+                raise
+            raise OSError(exc.errno, exc.strerror, str(target)) from None
+        entries.append(_Entry(target, temp, temp.stat().st_size, _digest(temp), None, bool(new)))
+
+
+def _keep_old_versions(entries: list[_Entry], keeps: list[Path]) -> None:
+    """The old version of each replaced target kept as a hard link (``e.keep``, also put on ``keeps``)."""
+    for e in entries:
+        if not e.new and os.path.lexists(e.target):
+            e.keep = _temp_for(e.target)
+            os.link(e.target, e.keep)
+            keeps.append(e.keep)
+
+
+def _rename_in(entries: list[_Entry], done: list[_Entry]) -> None:
+    """Each temp linked (a new file) or renamed over its target, in order; each entry put on ``done`` once in."""
+    for e in entries:
+        if e.new:
+            try:
+                os.link(e.temp, e.target)  # fails if another writer created it since the caller looked
+            except FileExistsError:
+                raise FileExistsError(f"{e.target}: already exists (created meanwhile); nothing was written")
+        else:
+            os.replace(e.temp, e.target)
+        done.append(e)
+
+
+def _undo(journal: Path, done: list[_Entry]) -> None:
+    """The files ``done`` put back as they were, newest first, and the journal removed; an OSError is logged and
+    raised, leaving the journal, the temps and the kept versions for recover()."""
+    try:
+        for e in reversed(done):
+            if e.keep is None:
+                e.target.unlink(missing_ok=True)
+            else:
+                os.replace(e.keep, e.target)
+        journal.unlink()
+    except OSError:
+        log.warning("%s: a save could not be undone; the next writer of the tree finishes it", journal)
+        raise  # the journal, the temps and the kept versions stay for recover()
 
 
 def _remove(paths: list[Path]) -> None:
