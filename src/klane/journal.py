@@ -338,48 +338,62 @@ def _load(root: Path, journal: Path) -> list[_Entry]:
     if not 1 <= len(files) <= MAX_ENTRIES:
         raise ValueError(f"{len(files)} files; expected 1 to {MAX_ENTRIES}")
     real_root = os.path.realpath(root)
-    entries = []
-    for item in files:
-        if not isinstance(item, dict):
-            raise ValueError("a file entry is not an object")  # noqa: TRY004 (a bad file)
-        rel = item.get("target")
-        if not isinstance(rel, str) or not rel or "\\" in rel or any(ord(c) < 32 or ord(c) == 127 for c in rel):
-            raise ValueError(f"target {rel!r} is not a relative path")
-        parts = PurePosixPath(rel).parts
-        if PurePosixPath(rel).is_absolute() or any(p in ("..", ".") for p in parts):
-            raise ValueError(f"target {rel!r} is not a path inside the tree")
-        target = root.joinpath(*parts)
-        folder_real = os.path.realpath(target.parent)
-        if os.path.commonpath([real_root, folder_real]) != real_root:
-            raise ValueError(f"target {rel!r} lies in a folder outside the tree")
-        if os.path.islink(target):
-            raise ValueError(f"target {rel!r} is a link")
-        names = []
-        for key in ("temp", "keep"):
-            name = item.get(key)
-            if name is None and key == "keep":
-                names.append(None)
-                continue
-            prefix, suffix = f".{target.name}.", ".tmp"
-            if not (
-                isinstance(name, str)
-                and name.startswith(prefix)
-                and name.endswith(suffix)
-                and _HEX8.match(name[len(prefix) : -len(suffix)])
-            ):
-                raise ValueError(f"{key} {name!r} of {rel!r} is not named .<name>.<8 hex>.tmp")
-            names.append(target.with_name(name))
-        size, sha, new = item.get("size"), item.get("sha256"), item.get("new")
-        if not (isinstance(size, int) and not isinstance(size, bool) and size >= 0):
-            raise ValueError(f"size {size!r} of {rel!r}")
-        if not (isinstance(sha, str) and re.fullmatch(r"[0-9a-f]{64}", sha)):
-            raise ValueError(f"sha256 {sha!r} of {rel!r}")
-        if not isinstance(new, bool):
-            raise ValueError(f"new {new!r} of {rel!r}")  # noqa: TRY004 (a bad file)
-        entries.append(_Entry(target, names[0], size, sha, names[1], new))
+    entries = [_load_entry(root, real_root, item) for item in files]
     if len({e.target for e in entries}) != len(entries):
         raise ValueError("a target is listed twice")
     return entries
+
+
+def _load_entry(root: Path, real_root: str, item: object) -> _Entry:
+    """One file entry of a journal, checked (ValueError saying why not)."""
+    if not isinstance(item, dict):
+        raise ValueError("a file entry is not an object")  # noqa: TRY004 (a bad file)
+    rel, target = _load_target(root, real_root, item.get("target"))
+    temp, keep = _load_temp_names(item, rel, target)
+    size, sha, new = item.get("size"), item.get("sha256"), item.get("new")
+    if not (isinstance(size, int) and not isinstance(size, bool) and size >= 0):
+        raise ValueError(f"size {size!r} of {rel!r}")
+    if not (isinstance(sha, str) and re.fullmatch(r"[0-9a-f]{64}", sha)):
+        raise ValueError(f"sha256 {sha!r} of {rel!r}")
+    if not isinstance(new, bool):
+        raise ValueError(f"new {new!r} of {rel!r}")  # noqa: TRY004 (a bad file)
+    return _Entry(target, temp, size, sha, keep, new)
+
+
+def _load_target(root: Path, real_root: str, rel: object) -> tuple[str, Path]:
+    """An entry's target: a relative path to a file (not a link) in a folder of the tree, or ValueError."""
+    if not isinstance(rel, str) or not rel or "\\" in rel or any(ord(c) < 32 or ord(c) == 127 for c in rel):
+        raise ValueError(f"target {rel!r} is not a relative path")
+    parts = PurePosixPath(rel).parts
+    if PurePosixPath(rel).is_absolute() or any(p in ("..", ".") for p in parts):
+        raise ValueError(f"target {rel!r} is not a path inside the tree")
+    target = root.joinpath(*parts)
+    folder_real = os.path.realpath(target.parent)
+    if os.path.commonpath([real_root, folder_real]) != real_root:
+        raise ValueError(f"target {rel!r} lies in a folder outside the tree")
+    if os.path.islink(target):
+        raise ValueError(f"target {rel!r} is a link")
+    return rel, target
+
+
+def _load_temp_names(item: dict, rel: str, target: Path) -> tuple[Path, Path | None]:
+    """An entry's temp and kept version (None: none) beside ``target``, named .<name>.<8 hex>.tmp, or ValueError."""
+    names = []
+    for key in ("temp", "keep"):
+        name = item.get(key)
+        if name is None and key == "keep":
+            names.append(None)
+            continue
+        prefix, suffix = f".{target.name}.", ".tmp"
+        if not (
+            isinstance(name, str)
+            and name.startswith(prefix)
+            and name.endswith(suffix)
+            and _HEX8.match(name[len(prefix) : -len(suffix)])
+        ):
+            raise ValueError(f"{key} {name!r} of {rel!r} is not named .<name>.<8 hex>.tmp")
+        names.append(target.with_name(name))
+    return names[0], names[1]
 
 
 def _is_regular(path: Path) -> bool:
