@@ -471,6 +471,27 @@ def _decide(entries: list[_Entry]) -> tuple[str, str]:
     return "left", "the files changed since in a way that fits neither the save nor the files before it"
 
 
+def _roll_forward(entries: list[_Entry]) -> None:
+    """Each target not yet holding the save's new file gets it: the temp linked (a new file) or renamed in."""
+    for e in entries:
+        if not _holds(e.target, e):
+            if e.new:
+                os.link(e.temp, e.target)
+            else:
+                os.replace(e.temp, e.target)
+
+
+def _roll_back(entries: list[_Entry]) -> None:
+    """Each target put back as before the save, last first: a file the save created removed, a replaced one's
+    kept version renamed back (where the target is not still it)."""
+    for e in reversed(entries):
+        if e.keep is None:
+            if _holds(e.target, e):
+                e.target.unlink()
+        elif not _same_file(e.keep, e.target):
+            os.replace(e.keep, e.target)
+
+
 def recover(root: str | os.PathLike) -> list[Recovery]:
     """Finish or roll back every torn save in ``root`` (call holding the tree lock; :class:`TreeLock` does).
 
@@ -488,19 +509,9 @@ def recover(root: str | os.PathLike) -> list[Recovery]:
         rec.action, rec.reason = _decide(entries)
         try:
             if rec.action == "rolled forward":
-                for e in entries:
-                    if not _holds(e.target, e):
-                        if e.new:
-                            os.link(e.temp, e.target)
-                        else:
-                            os.replace(e.temp, e.target)
+                _roll_forward(entries)
             elif rec.action == "rolled back":
-                for e in reversed(entries):
-                    if e.keep is None:
-                        if _holds(e.target, e):
-                            e.target.unlink()
-                    elif not _same_file(e.keep, e.target):
-                        os.replace(e.keep, e.target)
+                _roll_back(entries)
             else:
                 log.warning("%s", rec.describe())
                 continue
