@@ -136,6 +136,40 @@ def _check_records(out: Path, params: dict) -> None:
                 )
 
 
+def _frames_written(out: Path, k: int) -> dict[str, list[tuple]]:
+    """The frames the ``k`` shard records list, by sequence: (ts, test, lane count, conditions), records in order."""
+    written = {}
+    for i in range(k):
+        data = json.loads(_record_path(out, i, k).read_text(encoding="utf-8"))
+        for seq, ts, test, n, cond in data["frames_written"]:
+            written.setdefault(seq, []).append((ts, test, n, tuple(cond)))
+    return written
+
+
+def _test_descriptions(out: Path, params: dict, plans, written: dict[str, list[tuple]]) -> list:
+    """The test frames' descriptions in the one-process order (sequences, then frames), each plan's frames checked
+    to be all listed and all on disk (InputError naming the first missing)."""
+    descs = []
+    for plan in plans:  # the one-process order: sequences, then frames
+        frames = written.get(plan.name, [])
+        if len(frames) != plan.spec.frames:
+            raise InputError(
+                f"{out}: shard records list {len(frames)} frames of {plan.name}, expected "
+                f"{plan.spec.frames}; rerun the shard that writes it"
+            )
+        for ts, test, n, cond in frames:
+            paths = kio.frame_paths(out, plan.name, ts, "test" if test else "train")
+            kinds = ["pc", "label", "bev_tensor", "bev_image", "bev_image_label"]
+            if params["camera"]:
+                kinds.append("frontal_img")
+            gone = [paths[kind] for kind in kinds if not paths[kind].is_file()]
+            if gone:
+                raise InputError(f"{gone[0]}: missing, though its shard's record lists it; rerun that shard")
+            if test:
+                descs.append(kio.TestDescription(ts=ts, num_lanes=n, conditions=cond))
+    return descs
+
+
 def _finish_if_complete(out: Path, params: dict, plans) -> bool:
     """The last shard: every record present -> the test descriptions and the manifest, under OUT's lock."""
     k = params["shards"]
@@ -149,29 +183,7 @@ def _finish_if_complete(out: Path, params: dict, plans) -> bool:
         manifest = kio.read_manifest(out)
         if manifest is not None and manifest.complete:
             return False
-        written = {}
-        for i in range(k):
-            data = json.loads(_record_path(out, i, k).read_text(encoding="utf-8"))
-            for seq, ts, test, n, cond in data["frames_written"]:
-                written.setdefault(seq, []).append((ts, test, n, tuple(cond)))
-        descs = []
-        for plan in plans:  # the one-process order: sequences, then frames
-            frames = written.get(plan.name, [])
-            if len(frames) != plan.spec.frames:
-                raise InputError(
-                    f"{out}: shard records list {len(frames)} frames of {plan.name}, expected "
-                    f"{plan.spec.frames}; rerun the shard that writes it"
-                )
-            for ts, test, n, cond in frames:
-                paths = kio.frame_paths(out, plan.name, ts, "test" if test else "train")
-                kinds = ["pc", "label", "bev_tensor", "bev_image", "bev_image_label"]
-                if params["camera"]:
-                    kinds.append("frontal_img")
-                gone = [paths[kind] for kind in kinds if not paths[kind].is_file()]
-                if gone:
-                    raise InputError(f"{gone[0]}: missing, though its shard's record lists it; rerun that shard")
-                if test:
-                    descs.append(kio.TestDescription(ts=ts, num_lanes=n, conditions=cond))
+        descs = _test_descriptions(out, params, plans, _frames_written(out, k))
         manifest = kio.start_manifest(out, WRITER)
         kio.write_test_descriptions(out / "description_frames_test.txt", descs, overwrite=True)
         _record_tree(manifest, out)
