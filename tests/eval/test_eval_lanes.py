@@ -137,52 +137,59 @@ def _reference(gt_lanes, pred_lanes):
     """LANE_RULE restated station by station with loops and a brute-force min-cost assignment (no scipy): a seen
     station costs min(|dy|, 1.5 m), a station one lane sees 1.5 m; a pair with no station within 1.5 m is no match."""
     stations = [float(s) for s in np.arange(0.0, 46.08, 1.0)]
-
-    def sample(lane):
-        pts = sorted((float(x), float(y)) for x, y in lane.points if 0 <= x <= 46.08 and -11.52 <= y <= 11.52)
-        if len(pts) < 2:
-            return None
-        out = []
-        for s in stations:
-            if not pts[0][0] <= s <= pts[-1][0]:
-                out.append(None)
-                continue
-            for (xa, ya), (xb, yb) in itertools.pairwise(pts):
-                if xa <= s <= xb:
-                    y = ya if xb == xa else ya + (yb - ya) * (s - xa) / (xb - xa)
-                    break
-            out.append(y if -11.52 <= y <= 11.52 else None)
-        return out if sum(v is not None for v in out) >= 2 else None
-
-    g = [(lane.id, s) for lane in gt_lanes if (s := sample(lane)) is not None]
-    p = [(lane.id, s) for lane in pred_lanes if (s := sample(lane)) is not None]
-
-    def pair(a, b):
-        cost, hits = 0.0, 0
-        for u, v in zip(a, b, strict=True):
-            if u is not None and v is not None:
-                cost += min(abs(u - v), 1.5)
-                hits += abs(u - v) < 1.5
-            elif (u is None) != (v is None):
-                cost += 1.5
-        return cost, hits
-
-    best, best_cost = [], float("inf")
-    small, large = (g, p) if len(g) <= len(p) else (p, g)
-    for chosen in itertools.permutations(range(len(large)), len(small)):
-        pairs = [(i, j) if small is g else (j, i) for i, j in enumerate(chosen)]
-        total = sum(pair(g[i][1], p[j][1])[0] for i, j in pairs)
-        if total < best_cost - 1e-9:
-            best, best_cost = pairs, total
+    g = [(lane.id, s) for lane in gt_lanes if (s := _reference_sample(lane, stations)) is not None]
+    p = [(lane.id, s) for lane in pred_lanes if (s := _reference_sample(lane, stations)) is not None]
     found = right = same = 0
-    for i, j in best:
-        _, hits = pair(g[i][1], p[j][1])
+    for i, j in _reference_assignment(g, p):
+        _, hits = _reference_pair(g[i][1], p[j][1])
         if not hits:
             continue
         found += hits >= 0.75 * sum(v is not None for v in g[i][1])
         right += hits >= 0.75 * sum(v is not None for v in p[j][1])
         same += g[i][0] == p[j][0]
     return {"gt": len(g), "pred": len(p), "found": found, "right": right, "same_id": same}
+
+
+def _reference_sample(lane, stations):
+    """The lane's y at each station (None off its x range or outside the grid), None for under 2 seen stations."""
+    pts = sorted((float(x), float(y)) for x, y in lane.points if 0 <= x <= 46.08 and -11.52 <= y <= 11.52)
+    if len(pts) < 2:
+        return None
+    out = []
+    for s in stations:
+        if not pts[0][0] <= s <= pts[-1][0]:
+            out.append(None)
+            continue
+        for (xa, ya), (xb, yb) in itertools.pairwise(pts):
+            if xa <= s <= xb:
+                y = ya if xb == xa else ya + (yb - ya) * (s - xa) / (xb - xa)
+                break
+        out.append(y if -11.52 <= y <= 11.52 else None)
+    return out if sum(v is not None for v in out) >= 2 else None
+
+
+def _reference_pair(a, b):
+    """(cost, stations within 1.5 m) of two sampled lanes."""
+    cost, hits = 0.0, 0
+    for u, v in zip(a, b, strict=True):
+        if u is not None and v is not None:
+            cost += min(abs(u - v), 1.5)
+            hits += abs(u - v) < 1.5
+        elif (u is None) != (v is None):
+            cost += 1.5
+    return cost, hits
+
+
+def _reference_assignment(g, p):
+    """The (gt, pred) index pairs of the min-cost assignment, by trying every one (the first of equal costs)."""
+    best, best_cost = [], float("inf")
+    small, large = (g, p) if len(g) <= len(p) else (p, g)
+    for chosen in itertools.permutations(range(len(large)), len(small)):
+        pairs = [(i, j) if small is g else (j, i) for i, j in enumerate(chosen)]
+        total = sum(_reference_pair(g[i][1], p[j][1])[0] for i, j in pairs)
+        if total < best_cost - 1e-9:
+            best, best_cost = pairs, total
+    return best
 
 
 def _random_lane(rng) -> Lane:
