@@ -168,11 +168,28 @@ def shim_imports(edges) -> list[str]:
     return [f"{src}:{line} imports {dst}" for src, dst, _, line in edges if dst in SHIMS and src not in SHIMS]
 
 
-def circles(mods: dict[str, Path], edges) -> list[list[str]]:
+def _import_graph(mods: dict[str, Path], edges) -> dict[str, set[str]]:
+    """Each module's imports of other modules of the package."""
     graph: dict[str, set[str]] = {}
     for src, dst, _, _ in edges:
         if dst in mods and dst != src:
             graph.setdefault(src, set()).add(dst)
+    return graph
+
+
+def _pop_component(stack: list[str], v: str) -> list[str]:
+    """Tarjan's component rooted at ``v``: the stack popped down to ``v``, in the order popped."""
+    component = []
+    while True:
+        w = stack.pop()
+        component.append(w)
+        if w == v:
+            break
+    return component
+
+
+def circles(mods: dict[str, Path], edges) -> list[list[str]]:
+    graph = _import_graph(mods, edges)
     # Tarjan's strongly connected components: a component of more than one module is a circle.
     index: dict[str, int] = {}
     low: dict[str, int] = {}
@@ -189,12 +206,7 @@ def circles(mods: dict[str, Path], edges) -> list[list[str]]:
             elif w in stack:
                 low[v] = min(low[v], index[w])
         if low[v] == index[v]:
-            component = []
-            while True:
-                w = stack.pop()
-                component.append(w)
-                if w == v:
-                    break
+            component = _pop_component(stack, v)
             if len(component) > 1:
                 found.append(sorted(component))
 
