@@ -179,56 +179,78 @@ def write_journaled(
     journal: Path | None = None
     done: list[_Entry] = []
     try:
-        for target, write, new in writes:
-            target = Path(target)
-            temp = _temp_for(target)
-            temps.append(temp)
-            try:
-                with write_temp_in_place(temp):
-                    write(temp)
-            except OSError as exc:
-                if exc.errno is None:
-                    raise
-                raise OSError(exc.errno, exc.strerror, str(target)) from None
-            entries.append(_Entry(target, temp, temp.stat().st_size, _digest(temp), None, bool(new)))
-        for e in entries:
-            if not e.new and os.path.lexists(e.target):
-                e.keep = _temp_for(e.target)
-                os.link(e.target, e.keep)
-                keeps.append(e.keep)
+        _write_temps(writes, entries, temps)
+        _keep_old_versions(entries, keeps)
         for folder in {e.target.parent for e in entries}:
             _fsync_folder(folder)
         journal = root / f"{JOURNAL_PREFIX}{secrets.token_hex(4)}.json"
         atomic_write_bytes(journal, _journal_bytes(root, entries), overwrite=False)
         _fsync_folder(root)
-        for e in entries:
-            if e.new:
-                try:
-                    os.link(e.temp, e.target)  # fails if another writer created it since the caller looked
-                except FileExistsError:
-                    raise FileExistsError(f"{e.target}: already exists (created meanwhile); nothing was written")
-            else:
-                os.replace(e.temp, e.target)
-            done.append(e)
+        _rename_in(entries, done)
         for folder in {e.target.parent for e in entries}:
             _fsync_folder(folder)
     except BaseException:
         if journal is not None and os.path.lexists(journal):
-            try:
-                for e in reversed(done):
-                    if e.keep is None:
-                        e.target.unlink(missing_ok=True)
-                    else:
-                        os.replace(e.keep, e.target)
-                journal.unlink()
-            except OSError:
-                log.warning("%s: a save could not be undone; the next writer of the tree finishes it", journal)
-                raise  # the journal, the temps and the kept versions stay for recover()
+            _undo(journal, done)
         _remove(temps + keeps)
         raise
     journal.unlink()
     _remove(temps + keeps)
     return [e.target for e in entries]
+
+
+def _write_temps(writes, entries: list[_Entry], temps: list[Path]) -> None:
+    """Each file of ``writes`` written complete to a temp beside its target: the temp goes on ``temps`` before it
+    is written (for the clean-up), its entry on ``entries`` once written. An OSError names the target."""
+    for target, write, new in writes:
+        target = Path(target)
+        temp = _temp_for(target)
+        temps.append(temp)
+        try:
+            with write_temp_in_place(temp):
+                write(temp)
+        except OSError as exc:
+            if exc.errno is None:
+                raise
+            raise OSError(exc.errno, exc.strerror, str(target)) from None
+        entries.append(_Entry(target, temp, temp.stat().st_size, _digest(temp), None, bool(new)))
+
+
+def _keep_old_versions(entries: list[_Entry], keeps: list[Path]) -> None:
+    """The old version of each replaced target kept as a hard link (``e.keep``, also put on ``keeps``)."""
+    for e in entries:
+        if not e.new and os.path.lexists(e.target):
+            e.keep = _temp_for(e.target)
+            os.link(e.target, e.keep)
+            keeps.append(e.keep)
+
+
+def _rename_in(entries: list[_Entry], done: list[_Entry]) -> None:
+    """Each temp linked (a new file) or renamed over its target, in order; each entry put on ``done`` once in."""
+    for e in entries:
+        if e.new:
+            try:
+                os.link(e.temp, e.target)  # fails if another writer created it since the caller looked
+            except FileExistsError:
+                raise FileExistsError(f"{e.target}: already exists (created meanwhile); nothing was written")
+        else:
+            os.replace(e.temp, e.target)
+        done.append(e)
+
+
+def _undo(journal: Path, done: list[_Entry]) -> None:
+    """The files ``done`` put back as they were, newest first, and the journal removed; an OSError is logged and
+    raised, leaving the journal, the temps and the kept versions for recover()."""
+    try:
+        for e in reversed(done):
+            if e.keep is None:
+                e.target.unlink(missing_ok=True)
+            else:
+                os.replace(e.keep, e.target)
+        journal.unlink()
+    except OSError:
+        log.warning("%s: a save could not be undone; the next writer of the tree finishes it", journal)
+        raise  # the journal, the temps and the kept versions stay for recover()
 
 
 def _remove(paths: list[Path]) -> None:
@@ -316,48 +338,62 @@ def _load(root: Path, journal: Path) -> list[_Entry]:
     if not 1 <= len(files) <= MAX_ENTRIES:
         raise ValueError(f"{len(files)} files; expected 1 to {MAX_ENTRIES}")
     real_root = os.path.realpath(root)
-    entries = []
-    for item in files:
-        if not isinstance(item, dict):
-            raise ValueError("a file entry is not an object")  # noqa: TRY004 (a bad file)
-        rel = item.get("target")
-        if not isinstance(rel, str) or not rel or "\\" in rel or any(ord(c) < 32 or ord(c) == 127 for c in rel):
-            raise ValueError(f"target {rel!r} is not a relative path")
-        parts = PurePosixPath(rel).parts
-        if PurePosixPath(rel).is_absolute() or any(p in ("..", ".") for p in parts):
-            raise ValueError(f"target {rel!r} is not a path inside the tree")
-        target = root.joinpath(*parts)
-        folder_real = os.path.realpath(target.parent)
-        if os.path.commonpath([real_root, folder_real]) != real_root:
-            raise ValueError(f"target {rel!r} lies in a folder outside the tree")
-        if os.path.islink(target):
-            raise ValueError(f"target {rel!r} is a link")
-        names = []
-        for key in ("temp", "keep"):
-            name = item.get(key)
-            if name is None and key == "keep":
-                names.append(None)
-                continue
-            prefix, suffix = f".{target.name}.", ".tmp"
-            if not (
-                isinstance(name, str)
-                and name.startswith(prefix)
-                and name.endswith(suffix)
-                and _HEX8.match(name[len(prefix) : -len(suffix)])
-            ):
-                raise ValueError(f"{key} {name!r} of {rel!r} is not named .<name>.<8 hex>.tmp")
-            names.append(target.with_name(name))
-        size, sha, new = item.get("size"), item.get("sha256"), item.get("new")
-        if not (isinstance(size, int) and not isinstance(size, bool) and size >= 0):
-            raise ValueError(f"size {size!r} of {rel!r}")
-        if not (isinstance(sha, str) and re.fullmatch(r"[0-9a-f]{64}", sha)):
-            raise ValueError(f"sha256 {sha!r} of {rel!r}")
-        if not isinstance(new, bool):
-            raise ValueError(f"new {new!r} of {rel!r}")  # noqa: TRY004 (a bad file)
-        entries.append(_Entry(target, names[0], size, sha, names[1], new))
+    entries = [_load_entry(root, real_root, item) for item in files]
     if len({e.target for e in entries}) != len(entries):
         raise ValueError("a target is listed twice")
     return entries
+
+
+def _load_entry(root: Path, real_root: str, item: object) -> _Entry:
+    """One file entry of a journal, checked (ValueError saying why not)."""
+    if not isinstance(item, dict):
+        raise ValueError("a file entry is not an object")  # noqa: TRY004 (a bad file)
+    rel, target = _load_target(root, real_root, item.get("target"))
+    temp, keep = _load_temp_names(item, rel, target)
+    size, sha, new = item.get("size"), item.get("sha256"), item.get("new")
+    if not (isinstance(size, int) and not isinstance(size, bool) and size >= 0):
+        raise ValueError(f"size {size!r} of {rel!r}")
+    if not (isinstance(sha, str) and re.fullmatch(r"[0-9a-f]{64}", sha)):
+        raise ValueError(f"sha256 {sha!r} of {rel!r}")
+    if not isinstance(new, bool):
+        raise ValueError(f"new {new!r} of {rel!r}")  # noqa: TRY004 (a bad file)
+    return _Entry(target, temp, size, sha, keep, new)
+
+
+def _load_target(root: Path, real_root: str, rel: object) -> tuple[str, Path]:
+    """An entry's target: a relative path to a file (not a link) in a folder of the tree, or ValueError."""
+    if not isinstance(rel, str) or not rel or "\\" in rel or any(ord(c) < 32 or ord(c) == 127 for c in rel):
+        raise ValueError(f"target {rel!r} is not a relative path")
+    parts = PurePosixPath(rel).parts
+    if PurePosixPath(rel).is_absolute() or any(p in ("..", ".") for p in parts):
+        raise ValueError(f"target {rel!r} is not a path inside the tree")
+    target = root.joinpath(*parts)
+    folder_real = os.path.realpath(target.parent)
+    if os.path.commonpath([real_root, folder_real]) != real_root:
+        raise ValueError(f"target {rel!r} lies in a folder outside the tree")
+    if os.path.islink(target):
+        raise ValueError(f"target {rel!r} is a link")
+    return rel, target
+
+
+def _load_temp_names(item: dict, rel: str, target: Path) -> tuple[Path, Path | None]:
+    """An entry's temp and kept version (None: none) beside ``target``, named .<name>.<8 hex>.tmp, or ValueError."""
+    names = []
+    for key in ("temp", "keep"):
+        name = item.get(key)
+        if name is None and key == "keep":
+            names.append(None)
+            continue
+        prefix, suffix = f".{target.name}.", ".tmp"
+        if not (
+            isinstance(name, str)
+            and name.startswith(prefix)
+            and name.endswith(suffix)
+            and _HEX8.match(name[len(prefix) : -len(suffix)])
+        ):
+            raise ValueError(f"{key} {name!r} of {rel!r} is not named .<name>.<8 hex>.tmp")
+        names.append(target.with_name(name))
+    return names[0], names[1]
 
 
 def _is_regular(path: Path) -> bool:
@@ -435,6 +471,27 @@ def _decide(entries: list[_Entry]) -> tuple[str, str]:
     return "left", "the files changed since in a way that fits neither the save nor the files before it"
 
 
+def _roll_forward(entries: list[_Entry]) -> None:
+    """Each target not yet holding the save's new file gets it: the temp linked (a new file) or renamed in."""
+    for e in entries:
+        if not _holds(e.target, e):
+            if e.new:
+                os.link(e.temp, e.target)
+            else:
+                os.replace(e.temp, e.target)
+
+
+def _roll_back(entries: list[_Entry]) -> None:
+    """Each target put back as before the save, last first: a file the save created removed, a replaced one's
+    kept version renamed back (where the target is not still it)."""
+    for e in reversed(entries):
+        if e.keep is None:
+            if _holds(e.target, e):
+                e.target.unlink()
+        elif not _same_file(e.keep, e.target):
+            os.replace(e.keep, e.target)
+
+
 def recover(root: str | os.PathLike) -> list[Recovery]:
     """Finish or roll back every torn save in ``root`` (call holding the tree lock; :class:`TreeLock` does).
 
@@ -452,19 +509,9 @@ def recover(root: str | os.PathLike) -> list[Recovery]:
         rec.action, rec.reason = _decide(entries)
         try:
             if rec.action == "rolled forward":
-                for e in entries:
-                    if not _holds(e.target, e):
-                        if e.new:
-                            os.link(e.temp, e.target)
-                        else:
-                            os.replace(e.temp, e.target)
+                _roll_forward(entries)
             elif rec.action == "rolled back":
-                for e in reversed(entries):
-                    if e.keep is None:
-                        if _holds(e.target, e):
-                            e.target.unlink()
-                    elif not _same_file(e.keep, e.target):
-                        os.replace(e.keep, e.target)
+                _roll_back(entries)
             else:
                 log.warning("%s", rec.describe())
                 continue
