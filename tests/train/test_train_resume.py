@@ -135,3 +135,13 @@ def test_cli_train_errors(tmp_path, capsys):
     assert "nope" in capsys.readouterr().err
     assert cli.main(["train", "--resume", str(tmp_path / "missing")]) == 2
     assert cli.main(["train"]) == 2
+
+
+@pytest.mark.slow  # trains a tiny run
+def test_train_threads_apply_to_the_run_only(tmp_path):
+    """train.threads sets torch's thread count for the run; the caller's count is back afterwards (a library
+    caller's next forward, e.g. klane export's onnxruntime check, runs as it would have)."""
+    before = torch.get_num_threads()
+    cfg = apply_overrides(load_preset(PRESET), ["train.epochs=1", f"train.threads={1 if before > 1 else 2}"])
+    train(cfg, tmp_path / "run", plugins=("train_fakes",))
+    assert torch.get_num_threads() == before

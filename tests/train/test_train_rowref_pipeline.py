@@ -46,6 +46,7 @@ def trained(tmp_path_factory):
             "train.val_every=1",
             "train.progress=False",
             "train.threads=1",
+            "data.val_split='test'",  # the tiny tree's one train sequence trains whole (as this tiny model always has)
         ],
     )
     run = root.parent / "run"
@@ -120,10 +121,12 @@ def test_infer_gives_polylines(trained, tmp_path):
     )
     data = json.loads(out.read_text())
     assert data["model"].startswith("proj14-gfc-t1-rowref") and len(data["frames"]) == 2
-    for frame, pcd in zip(data["frames"], pcds):
-        pred = read_prediction(preds / f"{Path(pcd).stem}.npz")
+    assert list(data["frames"]) == [Path(p).stem.removeprefix("pc_") for p in pcds]  # keyed by frame name
+    for name, frame in data["frames"].items():
+        pred = read_prediction(preds / f"{name}.npz")
         assert frame["lane_cells"] == int((pred["conf"] > 0.5).sum())
-        assert {int(k) for k in frame["lanes"]} == set(np.unique(lane_ids(pred["conf"], pred["cls"]))) - {255}
+        ids = {lane["id"] for lane in frame["lanes"]}
+        assert ids == set(np.unique(lane_ids(pred["conf"], pred["cls"]))) - {255}
 
 
 @pytest.mark.slow  # ~0.8 s

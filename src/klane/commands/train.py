@@ -109,7 +109,7 @@ def run(args: argparse.Namespace) -> int:
             raise ValueError(f"--resume continues a run with its saved config; don't combine it with {given[0]}")
         from klane.train import resume  # torch: only when the command runs
 
-        with _resume_hint(args.resume, resuming=True):
+        with _resume_hint(args.resume, args.plugins, resuming=True):
             result = resume(args.resume, dist_timeout_s=args.dist_timeout, plugins=args.plugins)
     else:
         if not args.config:
@@ -122,7 +122,7 @@ def run(args: argparse.Namespace) -> int:
         trainer = Trainer(
             cfg, args.out, resume="auto" if auto else False, overwrite=args.overwrite, plugins=args.plugins
         )
-        with _resume_hint(trainer.run_dir):
+        with _resume_hint(trainer.run_dir, args.plugins):
             result = trainer.fit()
     best = "n/a" if result.best_f1 is None else f"{result.best_f1:.2f}"
     print(f"trained {result.epochs} epochs ({result.steps} steps) in {result.run_dir}; best val conf F1 {best}")
@@ -149,7 +149,7 @@ def with_options(cfg: ExperimentConfig, args: argparse.Namespace) -> ExperimentC
 
 
 @contextlib.contextmanager
-def _resume_hint(run_dir, resuming: bool = False):
+def _resume_hint(run_dir, plugins=(), resuming: bool = False):
     """Ctrl-C: the interrupt's message (klane.cli prints it, exit status 130) says the exact command that continues
     the run, or, before its first checkpoint, how to start over."""
     try:
@@ -157,7 +157,10 @@ def _resume_hint(run_dir, resuming: bool = False):
     except KeyboardInterrupt:
         folder = Path(run_dir)
         if (folder / "last.pt").exists():
-            raise KeyboardInterrupt(f"interrupted; continue with: klane train --resume {shlex.quote(str(folder))}")
+            extra = "".join(f" --plugin {shlex.quote(p)}" for p in plugins)  # a run of out-of-tree code needs them
+            raise KeyboardInterrupt(
+                f"interrupted; continue with: klane train --resume {shlex.quote(str(folder))}{extra}"
+            )
         if not resuming:
             raise KeyboardInterrupt(
                 f"interrupted before the first checkpoint of {folder}; start again with the same "

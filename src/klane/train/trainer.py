@@ -434,6 +434,7 @@ class Trainer:
 
     def fit(self) -> TrainResult:
         lock = None
+        threads = torch.get_num_threads()  # train.threads applies to the run only, not to what the caller does next
         try:
             lock = self._take_run_lock()
             if self.auto:
@@ -443,6 +444,7 @@ class Trainer:
             if lock is not None:
                 lock.release()  # after the last checkpoint write and the final barrier
             kdist.shutdown(self.dist)
+            torch.set_num_threads(threads)
 
     def _fit(self) -> TrainResult:
         self._check_run_dir()
