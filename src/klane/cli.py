@@ -162,7 +162,7 @@ def main(argv: list[str] | None = None) -> int:
         sys.stdout.flush()  # a closed pipe shows here, inside the handler below, not at interpreter exit
         return code
     except KeyboardInterrupt as exc:  # a command may say what to do next (klane train: the --resume command)
-        print(f"klane {args.command}: {exc.args[0] if exc.args else 'interrupted'}", file=sys.stderr)
+        _say(f"klane {args.command}: {exc.args[0] if exc.args else 'interrupted'}")
         return 130
     except BrokenPipeError:
         return _closed_pipe()
@@ -170,5 +170,12 @@ def main(argv: list[str] | None = None) -> int:
         message = input_error_message(exc)
         if message is None or os.environ.get("KLANE_TRACEBACK"):  # a bug, or asked to debug: the traceback
             raise
-        print(f"klane {args.command}: {message}", file=sys.stderr)
+        _say(f"klane {args.command}: {message}")
         return 2
+
+
+def _say(line: str) -> None:
+    """One line on stderr in one write: ranks of a torchrun job share it, and print's separate newline let their
+    lines run together."""
+    sys.stderr.write(line + "\n")
+    sys.stderr.flush()

@@ -179,7 +179,8 @@ def _run_sharded(args: argparse.Namespace, out: Path) -> int:
 
 def _sharded(args, out: Path, rank: int, world: int, dist) -> int:
     from klane.eval.evaluate import aggregate
-    from klane.eval.tables import render_table
+    from klane.eval.lanes import aggregate_lanes
+    from klane.predict.split import eval_table
 
     def broadcast(obj):
         box = [obj]
@@ -222,22 +223,25 @@ def _sharded(args, out: Path, rank: int, world: int, dist) -> int:
         order = [r.ts for r in DatasetIndex(args.data_root).split(args.split) if r.has("label")]
         per_frame = {ts: score for s in shards for ts, score in s["per_frame"].items()}
         conditions = {ts: c for s in shards for ts, c in s["conditions"].items()}
+        kept = {ts: conditions[ts] for ts in order if ts in per_frame}
         result = aggregate(
             {ts: per_frame[ts] for ts in order if ts in per_frame},
-            {ts: conditions[ts] for ts in order if ts in per_frame},
+            kept,
             [ts for ts in order if any(ts in s["missing"] for s in shards)],
         )
+        lane_frames = {ts: f for s in shards for ts, f in s["lane_frames"].items()}
+        result.lanes = aggregate_lanes({ts: lane_frames[ts] for ts in kept if ts in lane_frames}, kept)
         frames, seconds = sum(s["frames"] for s in shards), sum(s["seconds"] for s in shards)
         fps = frames / seconds if seconds > 0 else None
         result.fps = None if fps is None else round(fps, 3)
         data = dict(result.to_json())
         data["fps"], data["gflops"] = result.fps, local["gflops"]
-        table = render_table(result, name=local["name"])
-        atomic_write_text(staged / "table.md", table + "\n")
+        table = eval_table(result, local["name"])
+        atomic_write_text(staged / "table.md", f"{table}\n\n{COLUMN_LEGEND}\n")
         atomic_write_text(staged / "metrics.json", json.dumps(data, indent=2) + "\n")
         _refuse_foreign_predictions(out)
         swap.finish()
-    print(table)
+    print(f"{table}\n{COLUMN_LEGEND}")
     shown = "n/a" if fps is None else f"{fps:.2f}"
     print(f"{frames} frames on {world} ranks; FPS {shown} a process; wrote {out}/metrics.json, table.md, predictions/")
     return 0
@@ -280,6 +284,7 @@ def _predict_shard(args, staged: Path, rank: int, world: int) -> dict:
         "per_frame": result.per_frame,
         "conditions": result.frame_conditions,
         "missing": list(result.missing),
+        "lane_frames": result.lane_frames,
         "frames": len(done.predicted),
         "seconds": done.seconds,
         "gflops": None if gflops is None else round(gflops, 3),

@@ -114,6 +114,8 @@ class EvalResult:
     fps: float | None = None
     rule: dict | None = field(default_factory=lambda: copy.deepcopy(BENCHMARK_RULE))
     lanes: dict | None = None  # the lane-instance figures (klane.eval.lanes.aggregate_lanes) when scored
+    # each frame's lane figures (klane.eval.lanes.FrameLanes) behind ``lanes``: shards of a split put them together
+    lane_frames: dict = field(default_factory=dict, repr=False, compare=False)
 
     @property
     def cells(self) -> bool:
@@ -244,6 +246,7 @@ def score_frames(
         if not lanes:
             return result
     result.lanes = aggregate_lanes(lane_frames, frame_conditions, station_m)
+    result.lane_frames = lane_frames
     return result
 
 

@@ -90,6 +90,12 @@ def load_torch_file(path: str | os.PathLike) -> Any:
     if path.stat().st_size == 0:
         raise CheckpointError(f"{path}: empty file, expected a torch checkpoint (.pt/.pth)")
     check_zip_sizes(path)
+    with open(path, "rb") as f:
+        head = f.read(4)
+    if not (head.startswith(b"PK\x03\x04") or head[:1] == b"\x80"):  # torch's zip form, or its legacy pickle
+        raise CheckpointError(
+            f"{path}: not a torch checkpoint (neither torch's zip form nor a pickle); expected .pt/.pth"
+        )
     try:
         with torch.serialization.safe_globals(_NUMPY_ARRAYS):
             return torch.load(path, map_location="cpu", weights_only=True)

@@ -27,7 +27,7 @@ from klane.io.prediction import lane_cells, write_prediction
 from klane.outputs import check_output_folder
 from klane.predict.predictor import Predictor
 
-__all__ = ["EvalReport", "SplitRun", "infer_clouds", "report_split", "run_split"]
+__all__ = ["EvalReport", "SplitRun", "eval_table", "infer_clouds", "report_split", "run_split"]
 
 log = logging.getLogger(__name__)
 
@@ -157,6 +157,14 @@ class EvalReport:
     extra: dict = field(default_factory=dict)
 
 
+def eval_table(result: EvalResult, name: str) -> str:
+    """The table ``klane eval`` prints and writes: Table 1's per-condition F1, then the lanes in metres."""
+    table = render_table(result, name=name)
+    if result.lanes is not None:
+        table += "\n\nLanes in metres (docs/benchmark.md):\n" + render_lanes_table(result.lanes, name=name)
+    return table
+
+
 def report_split(
     predictor: Predictor,
     index: DatasetIndex | str | os.PathLike,
@@ -191,9 +199,7 @@ def report_split(
     data = dict(result.to_json())
     data["fps"] = result.fps
     data["gflops"] = None if gflops is None else round(gflops, 3)
-    table = render_table(result, name=predictor.name)
-    if result.lanes is not None:
-        table += "\n\nLanes in metres (docs/benchmark.md):\n" + render_lanes_table(result.lanes, name=predictor.name)
+    table = eval_table(result, predictor.name)
     return EvalReport(result, data, table, run.fps, gflops, len(run.predicted), Path(out_dir) if out_dir else None)
 
 
