@@ -54,7 +54,7 @@ def test_the_readme_section_runs_as_written(tmp_path, monkeypatch, capsys):
     from klane.sim import generate
 
     commands = readme_commands()
-    assert [c[0] for c in commands] == ["import-bag", "app", "check", "split", "train", "eval"]
+    assert [c[0] for c in commands] == ["import-bag", "app", "check", "split", "train", "eval", "export-bag"]
     sims = [generate(tmp_path / f"sim{k}", frames=4, seed=20 + k, preset="small") for k in (1, 2)]
     work = tmp_path / "fresh"
     work.mkdir()
@@ -102,3 +102,11 @@ def test_the_readme_section_runs_as_written(tmp_path, monkeypatch, capsys):
     assert cli.main([*_command(commands, "eval"), "--device", "cpu"]) == 0
     out = capsys.readouterr().out
     assert "total" in out.lower(), out
+
+    # 6. the lanes over the cloud in a viewer: the README's export-bag, read back
+    assert cli.main(_command(commands, "export-bag")) == 0, capsys.readouterr().err
+    from rosbags.highlevel import AnyReader
+
+    with AnyReader([Path(_command(commands, "export-bag")[2])]) as reader:
+        topics = {c.topic for c in reader.connections}
+    assert "/klane/lanes" in topics and "/tf_static" in topics, topics
