@@ -117,6 +117,23 @@ def test_foxglove_file_holds_clouds_lanes_and_camera(sim_tree, tmp_path, monkeyp
     assert image.data == frames[0].paths["frontal_img"].read_bytes() and image.frame_id == "camera"
     ((_, tf),) = msgs["/tf"]
     assert (tf.parent_frame_id, tf.child_frame_id) == ("os_sensor", "camera")
+    # the lanes on the image: each lane's visible points through the calibration, in its colour
+    from klane.bag.foxglove import image_runs
+    from klane.geometry.camera import project_to_image
+
+    ((_, update), (_, marks)) = msgs["/klane/lanes"][0], msgs["/klane/lanes/image"][0]
+    expected = []
+    for entity in update.entities:
+        (line,) = entity.lines
+        xyz = np.array([[p.x, p.y, p.z] for p in line.points])
+        _, valid = project_to_image(calib, xyz)
+        assert valid.sum() >= 2  # the sim's lanes run ahead of the car: on the image
+        expected += [(run, (line.color.r, line.color.g, line.color.b)) for run in image_runs(calib, xyz)]
+    assert len(marks.points) == len(expected) > 0
+    for got, (run, rgb) in zip(marks.points, expected):
+        assert got.DESCRIPTOR.fields_by_name["type"].enum_type.values_by_number[got.type].name == "LINE_STRIP"
+        np.testing.assert_allclose([[p.x, p.y] for p in got.points], run, rtol=1e-6)
+        assert (got.outline_color.r, got.outline_color.g, got.outline_color.b) == pytest.approx(rgb)
 
 
 @pytest.mark.skipif(HAVE_FOXGLOVE, reason="checks the message without the foxglove extra")

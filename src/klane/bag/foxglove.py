@@ -4,8 +4,10 @@
 Per frame, at its stamp: a ``PointCloud`` (x y z intensity float32) in ``os_sensor``; with ``--lanes`` a
 ``SceneUpdate`` that deletes every entity, then one entity per lane holding one LinePrimitive (LINE_STRIP, the
 lane's polyline at the road's height, coloured by lane id, as in the ROS export); the camera JPEG as a
-``CompressedImage`` with its ``CameraCalibration``; and once a ``FrameTransform`` os_sensor -> camera (the optical
-frame). No torch.
+``CompressedImage`` with its ``CameraCalibration`` and, with ``--lanes``, an ``ImageAnnotations`` on
+``<lanes topic>/image`` (one LINE_STRIP PointsAnnotation per run of a lane's points in front of the camera, in
+pixels through ``calib_seq.txt``, coloured by lane id: the lanes drawn on the image); and once a ``FrameTransform``
+os_sensor -> camera (the optical frame). No torch.
 """
 
 from __future__ import annotations
@@ -31,6 +33,45 @@ def require_foxglove():
 
 def _ts(m, ns: int):
     return m.Timestamp(ns // 1_000_000_000, ns % 1_000_000_000)
+
+
+def image_lanes_topic(lanes_topic: str) -> str:
+    """The topic of the lanes drawn on the camera image (ImageAnnotations), beside the 3D lanes' topic."""
+    return lanes_topic.rstrip("/") + "/image"
+
+
+def image_runs(calib, xyz: np.ndarray) -> list[np.ndarray]:
+    """The pixel polylines of one lane: its points in front of the camera projected through ``calib``
+    (klane.geometry.camera.project_to_image), one (n, 2) array per run of consecutive visible points (n >= 2)."""
+    from klane.geometry.camera import project_to_image
+
+    uv, valid = project_to_image(calib, np.asarray(xyz, dtype=np.float64))
+    runs, start = [], None
+    for i, ok in enumerate([*valid.tolist(), False]):
+        if ok and start is None:
+            start = i
+        elif not ok and start is not None:
+            if i - start >= 2:
+                runs.append(uv[start:i])
+            start = None
+    return runs
+
+
+def _image_lanes(m, ns: int, calib, strips) -> list:
+    out = []
+    for _, xyz, rgb in strips:
+        colour = m.Color(r=rgb[0], g=rgb[1], b=rgb[2], a=1.0)
+        for run in image_runs(calib, xyz):
+            out.append(
+                m.PointsAnnotation(
+                    timestamp=_ts(m, ns),
+                    type=m.PointsAnnotationType.LineStrip,
+                    points=[m.Point2(x=float(u), y=float(v)) for u, v in run],
+                    outline_color=colour,
+                    thickness=3.0,
+                )
+            )
+    return out
 
 
 def write_foxglove(
@@ -73,6 +114,9 @@ def write_foxglove(
         lanes_ch = ch.SceneUpdateChannel(lanes_topic, context=ctx)
         image_ch = ch.CompressedImageChannel(camera_topic, context=ctx) if camera_topic else None
         info_ch = ch.CameraCalibrationChannel(info_topic, context=ctx) if info_topic else None
+        marks_ch = (
+            ch.ImageAnnotationsChannel(image_lanes_topic(lanes_topic), context=ctx) if image_ch and calib else None
+        )
         if calib is not None:
             rotation, translation = pose
             q = quaternion(rotation)
@@ -154,6 +198,8 @@ def write_foxglove(
                 )
             deletion = m.SceneEntityDeletion(timestamp=_ts(m, ns), type=m.SceneEntityDeletionType.All)
             lanes_ch.log(m.SceneUpdate(deletions=[deletion], entities=entities), log_time=ns)
+            if marks_ch is not None and frame.has("frontal_img"):
+                marks_ch.log(m.ImageAnnotations(points=_image_lanes(m, ns, calib, strips)), log_time=ns)
             lanes += len(strips)
     finally:
         writer.close()
