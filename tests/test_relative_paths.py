@@ -30,6 +30,7 @@ def _complete(root: str, under: str = ".") -> None:
     assert manifest_problems(root) == [] and manifest.not_written_by_klane(under) == []
 
 
+@pytest.mark.slow  # ~2.4 s: two syntheses
 def test_synth_check_and_overwrite_with_a_nested_relative_out(fresh):
     assert main(["synth", "data/sim", "--frames", "2", "--preset", "small", "--no-camera"]) == 0
     _complete("data/sim")

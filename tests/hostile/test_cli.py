@@ -521,6 +521,7 @@ def test_read_only_dataset_trains(snapshot, sim_tree, tmp_path, monkeypatch, cap
         _umount(ro)
 
 
+@pytest.mark.slow  # ~1.5 s: an ONNX export
 def test_export_an_operator_the_opset_lacks_is_one_line(snapshot, tmp_path, capsys):
     pytest.importorskip("torch")
     from klane.config import load_preset

@@ -92,6 +92,7 @@ def test_cli_eval_writes_predictions_table_json(trained, tmp_path, capsys):
     assert (out / "table.md").read_text().startswith("|")
 
 
+@pytest.mark.slow  # ~1.2 s: a network over two clouds
 def test_cli_infer_gives_polylines(trained, tmp_path):
     root, run, _ = trained
     pcds = sorted(str(p) for p in root.glob("train/seq_1/pc/*.pcd"))[:2]
