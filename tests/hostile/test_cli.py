@@ -47,7 +47,10 @@ def _mount(target: Path, options: str) -> None:
 
 
 def _umount(target: Path) -> None:
-    subprocess.run(["umount", str(target)], check=False, capture_output=True)
+    """Unmount a test's tmpfs; lazily when a file on it is still open (it goes with its last descriptor), so a test
+    never leaves a mount behind."""
+    if subprocess.run(["umount", str(target)], check=False, capture_output=True).returncode != 0:
+        subprocess.run(["umount", "-l", str(target)], check=False, capture_output=True)
 
 
 @pytest.fixture
