@@ -121,3 +121,6 @@ def test_export_bag_on_a_full_disk_names_the_bag(sim_tree, small_disk, capsys, f
     line = _refused(capsys, ["export-bag", str(sim_tree), str(out), "--format", fmt], out)
     assert line.endswith(f"{out}: No space left on device"), line
     assert list(small_disk.iterdir()) == []  # the partial bag went with its staging folder
+    fds = [os.path.join("/proc/self/fd", f) for f in os.listdir("/proc/self/fd")]
+    held = [t for t in (os.readlink(f) for f in fds if os.path.exists(f)) if t.startswith(str(small_disk))]
+    assert held == []  # no descriptor of the removed bag is left open (it held the disk's space and the mount)

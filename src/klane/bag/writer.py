@@ -82,8 +82,23 @@ class BagWriter:
         return self
 
     def __exit__(self, *exc) -> None:
-        with self._named():
-            self._writer.close()
+        try:
+            with self._named():
+                self._writer.close()
+        except BaseException:
+            self._abandon()  # rosbags' close stops at the first failed write (a full disk) with its file still open
+            raise
+
+    def _abandon(self) -> None:
+        """Close the file objects of a writer whose close failed (ROS1: ``bio``; ROS2: its storage's ``bio``), so
+        no descriptor of the half-written bag outlives the error (it kept a removed file's disk space)."""
+        for owner in (self._writer, getattr(self._writer, "storage", None)):
+            bio = getattr(owner, "bio", None)
+            if bio is not None and hasattr(bio, "close"):
+                try:
+                    bio.close()
+                except OSError:
+                    pass
 
     def topic(self, name: str, msgtype: str, latched: bool = False) -> None:
         extra = {"latching": 1} if latched and self.fmt == "ros1" else {}
