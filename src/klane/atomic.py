@@ -43,6 +43,18 @@ def write_temp_in_place(temp: str | os.PathLike) -> Iterator[None]:
         _IN_PLACE.reset(token)
 
 
+def write_temp_for(target: Path, temp: Path, write) -> None:
+    """``write(temp)`` writing ``temp`` itself, complete (:func:`write_temp_in_place`), as the stand-in of
+    ``target``: an OSError (a full disk, a read-only folder) names ``target``, not the temp."""
+    try:
+        with write_temp_in_place(temp):
+            write(temp)
+    except OSError as exc:
+        if exc.errno is None:
+            raise
+        raise OSError(exc.errno, exc.strerror, str(target)) from None
+
+
 _NODE_KINDS = {
     stat.S_IFIFO: "a FIFO",
     stat.S_IFSOCK: "a socket",
@@ -198,13 +210,7 @@ def write_together(
         for target, (_, write, _) in zip(targets, writes):
             temp = target.with_name(f".{temp_prefix}{target.name}.{secrets.token_hex(4)}.tmp")
             temps.append(temp)
-            try:
-                with write_temp_in_place(temp):
-                    write(temp)
-            except OSError as exc:
-                if exc.errno is None:
-                    raise
-                raise OSError(exc.errno, exc.strerror, str(target)) from None
+            write_temp_for(target, temp, write)
         _rename_together(targets, temps, [new for _, _, new in writes], temp_prefix)
     finally:
         for temp in temps:

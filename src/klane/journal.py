@@ -43,7 +43,7 @@ from dataclasses import dataclass, field
 from pathlib import Path, PurePosixPath
 from typing import Self
 
-from klane.atomic import atomic_write_bytes, remove_stale_temps, write_temp_in_place
+from klane.atomic import atomic_write_bytes, remove_stale_temps, write_temp_for
 
 log = logging.getLogger(__name__)
 
@@ -206,13 +206,7 @@ def _write_temps(writes, entries: list[_Entry], temps: list[Path]) -> None:
         target = Path(target)
         temp = _temp_for(target)
         temps.append(temp)
-        try:
-            with write_temp_in_place(temp):
-                write(temp)
-        except OSError as exc:
-            if exc.errno is None:
-                raise
-            raise OSError(exc.errno, exc.strerror, str(target)) from None
+        write_temp_for(target, temp, write)
         entries.append(_Entry(target, temp, temp.stat().st_size, _digest(temp), None, bool(new)))
 
 
@@ -242,11 +236,7 @@ def _undo(journal: Path, done: list[_Entry]) -> None:
     """The files ``done`` put back as they were, newest first, and the journal removed; an OSError is logged and
     raised, leaving the journal, the temps and the kept versions for recover()."""
     try:
-        for e in reversed(done):
-            if e.keep is None:
-                e.target.unlink(missing_ok=True)
-            else:
-                os.replace(e.keep, e.target)
+        _roll_back(done)  # the same rule as recovery: only a target that still holds this save's file is removed
         journal.unlink()
     except OSError:
         log.warning("%s: a save could not be undone; the next writer of the tree finishes it", journal)
