@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from klane.config import check_field
 from klane.outputs import check_output_folder
 
 NAME = "demo"
@@ -35,8 +36,8 @@ def run(args: argparse.Namespace) -> int:
 
     if args.frames < 4:
         raise ValueError(f"--frames {args.frames}: need at least 4 (train and test frames)")
+    check_field("train.epochs", args.epochs, "--epochs")  # the config's range, written once
     for option, value, least in (
-        ("--epochs", args.epochs, 1),
         ("--seed", args.seed, 0),
         ("--pictures", args.pictures, 0),
     ):
