@@ -349,26 +349,33 @@ def generate(
         return _generate_into(swap.staging, out, plans, seed, sensor_model, camera, pcd_format, workers, progress, swap)
 
 
+def sensor_spec(sensor_model: SensorModel, camera: bool) -> SensorSpec | None:
+    """What a sequence of another sensor than K-Lane's OS2-64 holds (its sensor.txt, as import-bag writes it, so
+    klane check validates it); None for the OS2-64."""
+    if sensor_model.num_points == POINTS_PER_FRAME:
+        return None
+    return SensorSpec(points_per_frame=sensor_model.num_points, camera_size=(IMAGE_W, IMAGE_H) if camera else None)
+
+
+def write_sequence_files(root: Path, plan: SequencePlan, seed: int, spec: SensorSpec | None) -> Path:
+    """A sequence's folders (all six data folders, even frontal_img without camera), its description.txt,
+    calib_seq.txt and, for another sensor, sensor.txt; returns the sequence folder."""
+    seq_dir = kio.make_sequence_dirs(root, plan.name)
+    paths = kio.sequence_paths(root, plan.name)
+    words = ["urban" if plan.spec.urban else "highway", "night" if plan.spec.night else "daylight"]
+    kio.write_description(paths.description, words, overwrite=True)
+    kio.write_calib(paths.calib, draw_calibration(calib_rng(seed, plan.spec.index)), overwrite=True, backup=False)
+    if spec is not None:
+        write_sensor(seq_dir, spec, overwrite=True)
+    return seq_dir
+
+
 def _generate_into(root, out, plans, seed, sensor_model, camera, pcd_format, workers, progress, swap=None) -> Path:
     """Write the whole tree into ``root`` (OUT or the staging folder of ``swap``), then swap it into ``out``."""
     manifest = kio.start_manifest(root, WRITER)
-    spec = None
-    if sensor_model.num_points != POINTS_PER_FRAME:
-        # Not K-Lane's OS2-64: say what the sequence holds, as import-bag does, so klane check validates it.
-        spec = SensorSpec(points_per_frame=sensor_model.num_points, camera_size=(IMAGE_W, IMAGE_H) if camera else None)
-
+    spec = sensor_spec(sensor_model, camera)
     for plan in plans:
-        seq_dir = kio.make_sequence_dirs(root, plan.name)  # all six data folders, even frontal_img without camera
-        words = ["urban" if plan.spec.urban else "highway", "night" if plan.spec.night else "daylight"]
-        kio.write_description(kio.sequence_paths(root, plan.name).description, words, overwrite=True)
-        kio.write_calib(
-            kio.sequence_paths(root, plan.name).calib,
-            draw_calibration(calib_rng(seed, plan.spec.index)),
-            overwrite=True,
-            backup=False,
-        )
-        if spec is not None:
-            write_sensor(seq_dir, spec, overwrite=True)
+        write_sequence_files(root, plan, seed, spec)
     (root / "test").mkdir(parents=True, exist_ok=True)
 
     tasks = [

@@ -17,12 +17,17 @@ from pathlib import Path
 
 from klane import io as kio
 from klane.atomic import atomic_write_text, remove_stale_temps
-from klane.constants import POINTS_PER_FRAME
 from klane.errors import InputError
-from klane.io.sensor import SensorSpec, write_sensor
 from klane.outputs import FolderLock, probe_writable
-from klane.sim.camera import IMAGE_H, IMAGE_W, draw_calibration
-from klane.sim.generate import WRITER, _check_free_space, _record_tree, _run_task, _Task, calib_rng
+from klane.sim.generate import (
+    WRITER,
+    _check_free_space,
+    _record_tree,
+    _run_task,
+    _Task,
+    sensor_spec,
+    write_sequence_files,
+)
 from klane.sim.presets import plan_dataset
 from klane.sim.sensor import get_sensor
 from klane.workers import run_tasks, shard_items
@@ -76,20 +81,11 @@ def generate_shard(
     _check_records(out, params)
     probe_writable(out, "OUT")
     _check_free_space(out, sum(p.spec.frames for p in mine), sensor_model, pcd_format)
-    spec = None
-    if sensor_model.num_points != POINTS_PER_FRAME:
-        spec = SensorSpec(points_per_frame=sensor_model.num_points, camera_size=(IMAGE_W, IMAGE_H) if camera else None)
+    spec = sensor_spec(sensor_model, camera)
     for plan in mine:
-        seq_dir = kio.make_sequence_dirs(out, plan.name)
+        seq_dir = write_sequence_files(out, plan, seed, spec)
         for folder in (seq_dir, *(p for p in seq_dir.iterdir() if p.is_dir())):
             remove_stale_temps(folder, [""])  # a killed run of this shard: only this shard writes here
-        words = ["urban" if plan.spec.urban else "highway", "night" if plan.spec.night else "daylight"]
-        kio.write_description(seq_dir / "description.txt", words, overwrite=True)
-        kio.write_calib(
-            seq_dir / "calib_seq.txt", draw_calibration(calib_rng(seed, plan.spec.index)), overwrite=True, backup=False
-        )
-        if spec is not None:
-            write_sensor(seq_dir, spec, overwrite=True)
     (out / "test").mkdir(parents=True, exist_ok=True)
     tasks = [
         _Task(str(out), plan, i, seed, sensor_model, camera, pcd_format, True)
