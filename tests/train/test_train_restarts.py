@@ -7,6 +7,7 @@ Every wait is bounded (subprocess timeouts; a launcher and its ranks are killed 
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import signal
@@ -62,21 +63,47 @@ def _torchrun(*args: str) -> list[str]:
     return [sys.executable, "-m", "torch.distributed.run", *args]
 
 
+def _descendants(pid: int) -> list[int]:
+    """Every process below ``pid`` (torchrun starts each rank in a session of its own: no process group holds them)."""
+    children: dict[int, list[int]] = {}
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        children.setdefault(int(fields[1]), []).append(int(stat.parent.name))
+    found, todo = [], [pid]
+    while todo:
+        for child in children.get(todo.pop(), []):
+            found.append(child)
+            todo.append(child)
+    return found
+
+
+def _kill_job(proc: subprocess.Popen) -> None:
+    """SIGKILL a launcher, its process group and every rank below it, then reap the launcher."""
+    for pid in _descendants(proc.pid):
+        with contextlib.suppress(ProcessLookupError):
+            os.kill(pid, signal.SIGKILL)
+    with contextlib.suppress(ProcessLookupError):
+        os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait(timeout=30)
+
+
 def _launch(cmd: list[str], env: dict[str, str], timeout: float = 240) -> subprocess.CompletedProcess:
-    """Run a launcher in its own process group; on a timeout the group (launcher and ranks) is killed."""
+    """Run a launcher in its own process group; on a timeout the launcher and its ranks are killed."""
     proc = subprocess.Popen(
         cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True
     )
     try:
         out, _ = proc.communicate(timeout=timeout)
     except subprocess.TimeoutExpired:
-        os.killpg(proc.pid, signal.SIGKILL)
+        _kill_job(proc)
         out, _ = proc.communicate(timeout=30)
         pytest.fail(f"{cmd[2:6]}: no end in {timeout:.0f} s: {out[-3000:]}")
     finally:
         if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait(timeout=30)
+            _kill_job(proc)
     return subprocess.CompletedProcess(cmd, proc.returncode, out, "")
 
 
@@ -248,7 +275,6 @@ def test_two_nodes_train_the_weights_of_one_node_with_two_processes(tmp_path, st
     finally:
         for node in nodes:
             if node.poll() is None:
-                os.killpg(node.pid, signal.SIGKILL)
-                node.wait(timeout=30)
+                _kill_job(node)
     assert [node.returncode for node in nodes] == [0, 0], "\n".join(o[-2000:] for o in outs)
     _assert_equal(_weights(run), straight)

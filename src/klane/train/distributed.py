@@ -62,7 +62,13 @@ def init_distributed(device_pref: str = "auto", timeout_s: float = 1800.0) -> tu
         backend = "nccl" if device.type == "cuda" else "gloo"
         if device.type == "cuda":
             torch.cuda.set_device(device)
-        dist.init_process_group(backend=backend, timeout=timedelta(seconds=timeout_s))
+        timeout = timedelta(seconds=timeout_s)
+        store, _, _ = next(dist.rendezvous("env://", rank=rank, world_size=world, timeout=timeout))
+        # torchrun's agent keeps one store for all restarts; without a prefix of its own, a restarted rank reads
+        # the dead ranks' gloo addresses left from the last attempt and cannot connect
+        attempt = os.environ.get("TORCHELASTIC_RESTART_COUNT", "0")
+        store = dist.PrefixStore(f"klane/attempt_{attempt}", store)
+        dist.init_process_group(backend=backend, store=store, rank=rank, world_size=world, timeout=timeout)
         owned = True
         log.info(
             "rank %d/%d joined the %s process group on %s (timeout %.0f s)", rank, world, backend, device, timeout_s
