@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import contextlib
 import os
+import socket
 import subprocess
 import sys
 import time
@@ -17,8 +19,30 @@ from tests.app.live import free_port
 @pytest.fixture
 def served(monkeypatch):
     calls = []
-    monkeypatch.setattr("klane.app.server.serve", lambda app, host, port: calls.append((app, host, port)))
+    monkeypatch.setattr("klane.app.server.bind", lambda host, port: contextlib.nullcontext())
+    monkeypatch.setattr("klane.app.server.serve", lambda app, host, port, sock=None: calls.append((app, host, port)))
     return calls
+
+
+def test_busy_port_fails_before_printing_the_url(tree, monkeypatch, capsys):
+    calls = []
+    monkeypatch.setattr("klane.app.server.serve", lambda app, host, port, sock=None: calls.append(sock))
+    with socket.socket() as other:  # another app already listening there
+        other.bind(("127.0.0.1", 0))
+        other.listen(1)
+        port = other.getsockname()[1]
+        assert main(["app", "--data-root", str(tree), "--port", str(port)]) == 2
+    out, err = capsys.readouterr()
+    assert "http://" not in out and calls == []
+    assert err.startswith("klane app: --port") and "in use" in err and len(err.strip().splitlines()) == 1
+
+
+def test_the_bound_socket_is_served(tree, monkeypatch, capsys):
+    calls = []
+    monkeypatch.setattr("klane.app.server.serve", lambda app, host, port, sock=None: calls.append(sock.getsockname()))
+    port = free_port()
+    assert main(["app", "--data-root", str(tree), "--port", str(port)]) == 0
+    assert calls == [("127.0.0.1", port)] and f"http://127.0.0.1:{port}/" in capsys.readouterr().out
 
 
 def test_default_binds_localhost_and_prints_url(tree, served, capsys):

@@ -7,6 +7,7 @@ Each case asserts the HTTP status, a one-line message, and that every file of th
 
 from __future__ import annotations
 
+import contextlib
 import json
 import socket
 import time
@@ -239,7 +240,8 @@ def test_host_check_stays_on_when_listening_on_every_address(tree, monkeypatch):
     from klane.cli import main
 
     served = []
-    monkeypatch.setattr("klane.app.server.serve", lambda app, host, port: served.append(app))
+    monkeypatch.setattr("klane.app.server.bind", lambda host, port: contextlib.nullcontext())
+    monkeypatch.setattr("klane.app.server.serve", lambda app, host, port, sock=None: served.append(app))
     assert main(["app", "--data-root", str(tree), "--host", "0.0.0.0", "--allow-host", "lab-pc.example"]) == 0
     app = served[0]
     for base, status in (
@@ -256,7 +258,8 @@ def test_host_check_stays_on_when_listening_on_every_address(tree, monkeypatch):
 def test_bad_allow_host_is_a_clear_error(tree, monkeypatch, capsys, allow):
     from klane.cli import main
 
-    monkeypatch.setattr("klane.app.server.serve", lambda app, host, port: None)
+    monkeypatch.setattr("klane.app.server.bind", lambda host, port: contextlib.nullcontext())
+    monkeypatch.setattr("klane.app.server.serve", lambda app, host, port, sock=None: None)
     assert main(["app", "--data-root", str(tree), "--allow-host", allow]) == 2
     err = capsys.readouterr().err
     assert "--allow-host" in err and len(err.strip().splitlines()) == 1

@@ -86,18 +86,21 @@ def test_klane_app_with_the_heuristic_predicts_without_torch(sim_tree):
     """`klane app --model heuristic` as the command starts it; instead of listening, the served app is asked for a
     prediction of the first frame."""
     proc = run_fresh(f"""
+        import contextlib
+
         from fastapi.testclient import TestClient
         import klane.app.server
         from klane.cli import main
 
         answers = []
 
-        def serve(app, host, port):
+        def serve(app, host, port, sock=None):
             client = TestClient(app, base_url="http://127.0.0.1")
             ts = client.get("/api/frames").json()["frames"][0]["ts"]
             answers.append(client.get(f"/api/frames/{{ts}}/prediction"))
 
         klane.app.server.serve = serve
+        klane.app.server.bind = lambda host, port: contextlib.nullcontext()  # no real port
         assert main(["app", "--data-root", {str(sim_tree)!r}, "--model", "heuristic"]) == 0
         assert answers and answers[0].status_code == 200, answers[0].text
         body = answers[0].json()

@@ -4,12 +4,14 @@
 from __future__ import annotations
 
 import contextlib
+import errno
 import gc
 import hashlib
 import json
 import logging
 import os
 import re
+import socket
 from collections.abc import Iterable
 from pathlib import Path
 
@@ -28,10 +30,11 @@ from klane.app.routers import labels as labels_route
 from klane.app.safety import AppError
 from klane.app.saving import disk_error, start_up
 from klane.app.state import AppState
+from klane.errors import InputError
 
 log = logging.getLogger(__name__)
 
-__all__ = ["LOOPBACK_HOSTS", "MAX_BODY_BYTES", "create_app", "serve", "server_config"]
+__all__ = ["LOOPBACK_HOSTS", "MAX_BODY_BYTES", "bind", "create_app", "serve", "server_config"]
 
 STATIC_DIR = Path(__file__).parent / "static"
 _MEDIA = {
@@ -357,8 +360,37 @@ def server_config(
     )
 
 
-def serve(app: FastAPI, host: str = "127.0.0.1", port: int = 8765) -> None:
-    """Run the app with uvicorn until interrupted."""
+def bind(host: str = "127.0.0.1", port: int = 8765) -> socket.socket:
+    """A listening socket on ``host:port``, bound before ``klane app`` says where to open the page (uvicorn would
+    bind only after the app is built and the URL printed, and then exit 3 on a busy port, the URL naming another
+    app's tree).
+
+    Raises:
+        InputError: the port is in use, or the address cannot be bound (one line naming --host / --port).
+    """
+    try:
+        infos = socket.getaddrinfo(host, port, type=socket.SOCK_STREAM, flags=socket.AI_PASSIVE)
+    except socket.gaierror as exc:
+        raise InputError(f"--host {host}: not an address of this machine ({exc.strerror})") from None
+    family, kind, proto, _, address = infos[0]
+    sock = socket.socket(family, kind, proto)
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # as uvicorn: a port in TIME_WAIT is free
+    try:
+        sock.bind(address)
+        sock.listen(2048)
+    except OSError as exc:
+        sock.close()
+        if exc.errno == errno.EADDRINUSE:
+            raise InputError(
+                f"--port {port}: {host}:{port} is already in use (another klane app?); stop it or pick another --port"
+            ) from None
+        raise InputError(f"--host {host} --port {port}: cannot listen there ({exc.strerror})") from None
+    sock.set_inheritable(True)
+    return sock
+
+
+def serve(app: FastAPI, host: str = "127.0.0.1", port: int = 8765, sock: socket.socket | None = None) -> None:
+    """Run the app with uvicorn until interrupted, on ``sock`` (from :func:`bind`) when given."""
     import uvicorn
 
-    uvicorn.Server(server_config(app, host, port)).run()
+    uvicorn.Server(server_config(app, host, port)).run(sockets=None if sock is None else [sock])

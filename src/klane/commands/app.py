@@ -47,18 +47,26 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from klane.app.guard import LOOPBACK_HOSTS, allowed_hosts_for
     from klane.app.models import build_catalog
-    from klane.app.server import create_app, serve
+    from klane.app.server import bind, create_app, serve
 
     if not 0 < args.port < 65536:
         raise ValueError(f"--port {args.port}: expected 1..65535")
     allowed = allowed_hosts_for(args.host, args.allow_host)
-    models = build_catalog(args.ckpt, args.ckpt_dir, start_heuristic=args.model == "heuristic", pred_dirs=args.pred_dir)
-    app = create_app(args.data_root, models=models, allowed_hosts=allowed)
-    host = f"[{args.host}]" if ":" in args.host else args.host
-    n = len(app.state.klane.index.frames)
-    print(f"klane app: {n} frames from {args.data_root}; open http://{host}:{args.port}/ (Ctrl-C to stop)", flush=True)
-    if args.host not in LOOPBACK_HOSTS:
-        print(f"klane app: listening on {args.host}: anyone who can reach this address can edit the tree", flush=True)
-        print(f"klane app: answering the Host names {', '.join(allowed)} (add more with --allow-host)", flush=True)
-    serve(app, host=args.host, port=args.port)
+    sock = bind(args.host, args.port)  # a busy port fails here, in one line, before the URL is printed
+    with sock:
+        models = build_catalog(
+            args.ckpt, args.ckpt_dir, start_heuristic=args.model == "heuristic", pred_dirs=args.pred_dir
+        )
+        app = create_app(args.data_root, models=models, allowed_hosts=allowed)
+        host = f"[{args.host}]" if ":" in args.host else args.host
+        n = len(app.state.klane.index.frames)
+        print(
+            f"klane app: {n} frames from {args.data_root}; open http://{host}:{args.port}/ (Ctrl-C to stop)", flush=True
+        )
+        if args.host not in LOOPBACK_HOSTS:
+            print(
+                f"klane app: listening on {args.host}: anyone who can reach this address can edit the tree", flush=True
+            )
+            print(f"klane app: answering the Host names {', '.join(allowed)} (add more with --allow-host)", flush=True)
+        serve(app, host=args.host, port=args.port, sock=sock)
     return 0
