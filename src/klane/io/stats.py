@@ -12,7 +12,10 @@ Keys of the dict:
   conditions: each condition word of description_frames_test.txt, plus "normal" -> test frames;
   occlusion: "occ0".."occ6" -> test frames;
   lanes: number of lanes (as a string) -> test frames (from description_frames_test.txt);
-  files: kind of file ("pc", "label", ...) -> frames that have it.
+  files: kind of file ("pc", "label", ...) -> frames that have it;
+  review: each review state (unlabelled, labelled, reviewed, needs-fix; klane.io.review) -> frames, and per
+    sequence in sequences[seq]["review"]; review_problems: review files that could not be read (their frames count
+    as labelled).
 """
 
 from __future__ import annotations
@@ -21,6 +24,7 @@ from collections import Counter
 
 from klane import constants as C
 from klane.constants import FILE_KINDS, SPLITS
+from klane.io import review as RV
 
 
 def dataset_stats(index) -> dict:
@@ -52,6 +56,7 @@ def dataset_stats(index) -> dict:
         if rec.num_lanes is not None:
             lanes[str(rec.num_lanes)] += 1
     files = Counter(kind for rec in frames for kind in FILE_KINDS if rec.has(kind))
+    review, review_problems = _review_states(index.root, frames, sequences)
     return {
         "root": str(index.root),
         "num_frames": len(frames),
@@ -62,7 +67,33 @@ def dataset_stats(index) -> dict:
         "occlusion": {w: occlusion.get(w, 0) for w in C.OCC_CONDITIONS},
         "lanes": dict(sorted(lanes.items(), key=lambda kv: int(kv[0]))),
         "files": {k: files.get(k, 0) for k in FILE_KINDS},
+        "review": review,
+        "review_problems": review_problems,
     }
+
+
+def _review_states(root, frames: list, sequences: dict) -> tuple[dict[str, int], list[str]]:
+    """Frames per review state, overall and into each sequence's entry (``sequences[seq]["review"]``)."""
+    by_seq: dict[str, dict] = {}
+    for rec in frames:
+        by_seq.setdefault(rec.seq, {})[rec.ts] = rec.paths.get("label")
+    total, problems = Counter(), []
+    for seq, labels in by_seq.items():
+        plain = {ts: "unlabelled" if p is None else "labelled" for ts, p in labels.items()}
+        if not seq:
+            states = plain
+        else:
+            try:
+                states = RV.sequence_states(root, seq, labels)
+            except ValueError as exc:
+                problems.append(str(exc).splitlines()[0])
+                states = plain
+        counts = Counter(states.values())
+        sequences[seq or "(none)"]["review"] = {s: counts.get(s, 0) for s in RV.STATES}
+        total.update(counts)
+    for entry in sequences.values():
+        entry.setdefault("review", {s: 0 for s in RV.STATES})
+    return {s: total.get(s, 0) for s in RV.STATES}, problems
 
 
 def _ordered(counts: Counter, order: tuple[str, ...], skip: tuple[str, ...] = ()) -> dict[str, int]:
@@ -86,6 +117,11 @@ def render_stats_table(stats: dict) -> str:
     lines += [""] + _table("occlusion (test)", stats["occlusion"], n_test)
     lines += [""] + _table("lanes (test)", stats["lanes"], n_test)
     lines += [""] + _table("file present", stats["files"], stats["num_frames"])
+    lines += [""] + _table("review state", stats["review"], stats["num_frames"])
+    lines += ["", "| sequence | " + " | ".join(stats["review"]) + " |", "|---" * (len(stats["review"]) + 1) + "|"]
+    for seq, e in stats["sequences"].items():
+        lines.append(f"| {seq} | " + " | ".join(str(n) for n in e["review"].values()) + " |")
+    lines += [f"- review file not read: {p}" for p in stats["review_problems"]]
     return "\n".join(lines) + "\n"
 
 

@@ -26,11 +26,14 @@ Endpoints (all JSON unless said):
     PUT  /api/descriptions                           save the whole file (numbered backup of the previous one)
     GET  /api/sequences/{seq}/calib                  calib_seq.txt values + version                (calib)
     PUT  /api/sequences/{seq}/calib                  save (previous file kept as calib_seq.txt.<n>.bak)
+    GET  /api/review                                 review states: counts per sequence, frames reviewed  (review)
+    GET  /api/frames/{ts}/review                     one frame's review state + its label version
+    PUT  /api/frames/{ts}/review                     set it {"state", "base_version"} (reviewed, needs-fix, labelled)
 """
 
 from __future__ import annotations
 
-from klane.app.routers import calib, conditions, descriptions, frames, info, labels, predictions, start
+from klane.app.routers import calib, conditions, descriptions, frames, info, labels, predictions, review, start
 
 ROUTERS = [
     info.router,
@@ -41,4 +44,5 @@ ROUTERS = [
     conditions.router,
     descriptions.router,
     calib.router,
+    review.router,
 ]
