@@ -4,6 +4,7 @@
 // swallow every key); only text fields take the keys, and a focused dropdown or slider keeps its arrow keys.
 import { editor, gotoPos, loadMore, next, prev, saveLabel, selectLane, setMode, setView, syncLaneTools } from "./app.js";
 import { saveCalib, saveCond, saveDescriptions } from "./forms.js";
+import { nextToReview, setState as setReview, togglePass } from "./review.js";
 import { acceptAll, acceptLane, renumberLane, shiftLaneIds, startFrom } from "./start.js";
 import { S } from "./store.js";
 import { $, html, setHtml, status } from "./util.js";
@@ -29,6 +30,8 @@ const SHORTCUTS = [
   { keys: "→ ↓ j PgDn", what: "next frame", view: "", when: e => plain(e) && ["ArrowRight", "ArrowDown", "j", "PageDown"].includes(e.key), run: () => next() },
   { keys: "← ↑ k PgUp", what: "previous frame", view: "", when: e => plain(e) && ["ArrowLeft", "ArrowUp", "k", "PageUp"].includes(e.key), run: () => prev() },
   { keys: "u", what: "next frame without a label (in the list's filter)", view: "", when: e => plain(e) && e.key === "u", run: () => nextUnlabelled() },
+  { keys: "r / e", what: "review: the label is right / needs a fix (in the reviewer pass: then the next labelled frame)", view: "", when: e => plain(e) && (e.key === "r" || e.key === "e"), run: e => setReview(e.key === "r" ? "reviewed" : "needs-fix") },
+  { keys: "w / W", what: "the next labelled frame waiting for a review / the reviewer pass on or off", view: "", when: e => plain(e) && (e.key === "w" || e.key === "W"), run: e => (e.key === "w" ? nextToReview() : togglePass()) },
   { keys: "Alt + 1 … 6", what: "tabs: View, Calibrate, Conditions, Label, Descriptions, Explain", view: "", when: e => e.altKey && /^Digit[1-6]$/.test(e.code), run: e => switchTab(TAB_ORDER[+e.code.slice(5) - 1]) },
   { keys: "Tab, Enter / Space", what: "move to a control (condition chips, checkboxes, buttons) and press it", view: "", when: () => false, run: () => {} },
   { keys: "?", what: "this list (Esc closes it)", view: "", when: e => e.key === "?", run: () => toggleKeysHelp() },

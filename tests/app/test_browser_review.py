@@ -1,0 +1,79 @@
+"""The review states in the page: per-sequence progress above the frame list, a mark on each frame, the reviewer
+pass (W) stepping through the labelled frames with r (reviewed) and e (needs fix), and a label saved after its
+review is "labelled" again."""
+
+from __future__ import annotations
+
+import json
+import shutil
+
+import pytest
+
+from tests.app.live import live_server
+from tests.app.test_browser import wait_frame
+from tests.app.tree import TS
+
+pytestmark = [pytest.mark.browser, pytest.mark.slow]
+
+
+def _kept(root) -> dict:
+    path = root / "train" / "seq_1" / ".klane-vertices" / "review_states.json"
+    return {ts: e["state"] for ts, e in json.loads(path.read_text())["frames"].items()} if path.exists() else {}
+
+
+def _wait_text(pg, selector: str, text: str) -> None:
+    pg.wait_for_function(
+        "([s, t]) => (document.querySelector(s) || {}).textContent?.includes(t)", arg=[selector, text], timeout=10000
+    )
+
+
+def test_the_reviewer_pass_marks_frames_and_shows_progress(browser, _tree_template, tmp_path):
+    from klane.app.server import create_app
+
+    root = tmp_path / "KLane"
+    shutil.copytree(_tree_template, root)
+    errors: list[str] = []
+    with live_server(create_app(root)) as url:
+        ctx = browser.new_context(viewport={"width": 1400, "height": 900})
+        pg = ctx.new_page()
+        pg.on("pageerror", lambda e: errors.append(str(e)))
+        pg.goto(url)
+        pg.wait_for_selector("body[data-ready='1']", timeout=15000)
+        wait_frame(pg, TS["train_a"])
+        _wait_text(pg, "#review-progress [data-seq=seq_1]", "2/3 labelled · 0 reviewed")
+        pg.click("#tabs button[data-view=label]")
+        pg.keyboard.press("W")  # the reviewer pass: View tab, the label drawn
+        assert pg.evaluate("window.klane.S.view") == "view" and pg.is_checked("#t-label")
+        _wait_text(pg, "#review-state", "review: labelled")
+        pg.keyboard.press("r")
+        wait_frame(pg, TS["train_b"])  # on to the next labelled frame
+        _wait_text(pg, "#review-state", "review: labelled")
+        pg.keyboard.press("e")
+        wait_frame(pg, TS["test_a"])  # the unlabelled frame between is skipped
+        assert _kept(root) == {TS["train_a"]: "reviewed", TS["train_b"]: "needs-fix"}
+        _wait_text(pg, "#review-progress [data-seq=seq_1]", "1 reviewed · 1 need a fix")
+        marks = {ts: pg.get_attribute(f"#frame-list li[data-ts='{ts}']", "data-review") for ts in TS.values()}
+        assert marks == {
+            TS["train_a"]: "reviewed",
+            TS["train_b"]: "needs-fix",
+            TS["unlabelled"]: "unlabelled",
+            TS["test_a"]: "labelled",
+            TS["test_b"]: "labelled",
+        }
+        pg.click("#rv-pass")  # the pass off; the labeller fixes train_b and saves: labelled again
+        pg.locator(f"#frame-list li[data-ts='{TS['train_b']}']").click()
+        wait_frame(pg, TS["train_b"])
+        _wait_text(pg, "#review-state", "review: needs fix")
+        pg.click("#tabs button[data-view=label]")
+        pg.keyboard.press("2")
+        pg.keyboard.press(".")
+        pg.keyboard.press("s")
+        pg.wait_for_function(
+            "() => document.getElementById('label-msg').textContent.startsWith('saved')", timeout=10000
+        )
+        pg.click("#tabs button[data-view=view]")
+        _wait_text(pg, "#review-state", "review: labelled")
+        _wait_text(pg, "#review-progress [data-seq=seq_1]", "1 reviewed")
+        assert pg.get_attribute(f"#frame-list li[data-ts='{TS['train_b']}']", "data-review") == "labelled"
+        ctx.close()
+    assert errors == []
