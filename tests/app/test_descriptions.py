@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import pytest
+
 import klane.io
 from tests.app.test_api import client_for
 from tests.app.tree import OTHER_LINE, TS
@@ -45,9 +47,39 @@ def test_lines_of_frames_outside_the_tree_are_kept(tree):
     client = client_for(tree)
     got = client.get("/api/descriptions").json()
     assert OTHER_LINE in got["text"]
-    text = got["text"].replace(f"{TS['test_b']},3, night, highway, curve, occ2\n", "")
+    text = got["text"].replace(
+        f"{TS['test_b']},3, night, highway, curve, occ2", f"{TS['test_b']},3, night, highway, occ2"
+    )
     res = client.put("/api/descriptions", json={"text": text, "base_version": got["version"]})
     assert res.status_code == 200
     assert OTHER_LINE in (tree / "description_frames_test.txt").read_text()
-    assert "without a line" in client.get("/api/descriptions").json()["notes"][0]
-    assert client.get(f"/api/frames/{TS['test_b']}").json()["conditions"] == []
+    assert client.get(f"/api/frames/{TS['test_b']}").json()["conditions"] == ["night", "highway", "occ2"]
+
+
+@pytest.mark.parametrize(
+    "name, words",
+    [("train_a", "train frame"), ("unlabelled", "no label yet"), (None, "no frame of the tree")],
+)
+def test_a_line_that_klane_check_would_call_broken_is_refused(snapshot, tree, name, words):
+    """A line for a frame without a label in test/ (klane check: "described but has no label in test/")."""
+    client = client_for(tree)
+    got = client.get("/api/descriptions").json()
+    ts = TS[name] if name else "000123000000000"
+    draft = got["text"].rstrip("\n") + f"\n{ts},3, daylight, urban, occ0\n"
+    check = client.post("/api/descriptions/check", json={"text": draft}).json()
+    assert len(check["problems"]) == 1 and ts in check["problems"][0] and words in check["problems"][0]
+    before = snapshot(tree)
+    res = client.put("/api/descriptions", json={"text": draft, "base_version": got["version"]})
+    detail = res.json()["detail"]
+    assert res.status_code == 400 and "klane check" in detail and "\n" not in detail and "nothing was written" in detail
+    assert snapshot(tree) == before
+
+
+def test_removing_a_test_frames_line_is_refused(snapshot, tree):
+    client = client_for(tree)
+    got = client.get("/api/descriptions").json()
+    text = got["text"].replace(f"{TS['test_b']},3, night, highway, curve, occ2\n", "")
+    before = snapshot(tree)
+    res = client.put("/api/descriptions", json={"text": text, "base_version": got["version"]})
+    assert res.status_code == 400 and TS["test_b"] in res.json()["detail"] and "klane check" in res.json()["detail"]
+    assert snapshot(tree) == before

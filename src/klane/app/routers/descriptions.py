@@ -44,9 +44,40 @@ class SaveBody(BaseModel):
 def _problems(state: AppState, text: str) -> tuple[dict, list[str], list[str]]:
     descs, problems = parse_test_descriptions(text, state.description_path().name)
     test = {rec.ts for rec in state.frames if rec.split == "test"}
+    problems += _breaking(state, descs, test)
     undescribed = sorted(test - set(descs))
     notes = [f"{len(undescribed)} test frame(s) without a line, e.g. {undescribed[0]}"] if undescribed else []
     return descs, problems, notes
+
+
+def _breaking(state: AppState, descs: dict, test: set[str]) -> list[str]:
+    """What the draft changes that ``klane check`` would then report as a broken tree: a new line for a frame
+    without a label in test/ ("described but has no label in test/"), or the line of a test frame gone ("test
+    label has no line"). Lines the file holds already stay acceptable (a tree's existing state is not refused)."""
+    current, _ = parse_test_descriptions(_read(state)[0], state.description_path().name)
+    out = []
+    for ts in descs:
+        if ts in test or ts in current:
+            continue
+        try:
+            rec = state.record(ts)
+        except AppError:
+            rec = None
+        if rec is None:
+            why = "no frame of the tree has that time string"
+        elif rec.split == "unlabelled":
+            why = "the frame has no label yet; label it, then put it into the test split (Conditions tab)"
+        else:
+            why = "it is a train frame; put it into the test split first (Conditions tab, or klane split)"
+        out.append(
+            f"frame {ts}: a line for a frame without a label in test/ makes `klane check` report the tree broken: {why}"
+        )
+    for ts in sorted((test & set(current)) - set(descs)):
+        out.append(
+            f"frame {ts}: a test frame's line removed makes `klane check` report the tree broken (test label has no "
+            "line); keep its line, or move the frame back to train (klane split --to train)"
+        )
+    return out
 
 
 def _read(state: AppState) -> tuple[str, str]:
