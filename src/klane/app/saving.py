@@ -11,7 +11,7 @@ none, what a full or read-only disk answers, and the temp files a killed app lef
   descriptions).
 - :func:`disk_error`: a full or read-only disk as a JSON detail naming the file (507 / 403), not a bare 500.
 - :func:`start_up`: what the app does to the tree before reading it, holding the lock (so no save of another app
-  is under way): a torn save finished or rolled back (klane.journal), then :func:`remove_stale_temps`: klane's own
+  is under way): a torn save finished or rolled back (klane.journal), a killed split undone (klane.io.split), then :func:`remove_stale_temps`: klane's own
   temp files (``.<name>.<8 characters>.tmp``) beside the files the app writes, left by a killed app.
 """
 
@@ -28,6 +28,7 @@ from klane.atomic import atomic_write_bytes, next_backup_path, write_together
 from klane.atomic import remove_stale_temps as atomic_remove_stale_temps
 from klane.io import vertices as VX
 from klane.io.files import read_regular
+from klane.io.split import recover_split
 from klane.journal import LOCK_WAIT_S, TreeBusyError, TreeLock, write_journaled
 
 log = logging.getLogger(__name__)
@@ -127,6 +128,8 @@ def start_up(root: Path) -> list:
     klane.journal.Recovery of each torn save found."""
     lock = TreeWriteLock(root)
     with lock:
+        if recover_split(root):  # a klane split (or the app's) killed mid-way: undone, as the next split would
+            log.warning("%s: undid an unfinished klane split", root)
         remove_stale_temps(root, [p for r in lock.recovered for p in r.spare])
     return lock.recovered
 

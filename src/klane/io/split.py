@@ -188,31 +188,40 @@ def split_frames(
         raise InputError("--conditions: only for frames moved into test")
     lock = FolderLock(root, "klane split")
     try:
-        recover_split(root)
-        index = DatasetIndex(root)
-        records = _select(index, seqs, frames)
-        moving = [r for r in records if r.split != to]
-        already = tuple((r.seq, r.ts) for r in records if r.split == to)
-        add: list[TestDescription] = []
-        moves: list[tuple[Path, Path]] = []
-        for r in moving:
-            if not r.seq:
-                raise InputError(f"{r.paths['label']}: a test label without raw data in train/; it cannot move")
-            src, dst = r.paths["label"], frame_paths(root, r.seq, r.ts, to)["label"]
-            if dst.exists():
-                raise InputError(f"{dst}: already exists; frame {r.ts} has labels in both splits (klane check)")
-            moves.append((src, dst))
-            if to == "test":
-                words = (*_sequence_words(index, r.seq), *conditions)
-                try:
-                    add.append(TestDescription(r.ts, lane_count(read_label(src)), words))
-                except ValueError as exc:
-                    raise InputError(f"--conditions {','.join(conditions) or '(none)'}: {exc}") from None
-        if moves:
-            _apply(root, moves, add, {r.ts for r in moving} if to == "train" else set())
-        return SplitResult(to, tuple((r.seq, r.ts) for r in moving), already)
+        return split_locked(root, seqs=seqs, frames=frames, to=to, conditions=conditions)
     finally:
         lock.close()
+
+
+def split_locked(
+    root: Path, *, seqs: Iterable[str] = (), frames: Iterable[str] = (), to: str = "test", conditions: tuple = ()
+) -> SplitResult:
+    """:func:`split_frames` for a caller that already holds the tree's lock (``klane app`` holds its save lock, the
+    same flock on the root folder, around it): the same checks, journal and roll-back. ``root`` must be a tree,
+    ``conditions`` stripped and empty for ``to="train"``."""
+    recover_split(root)
+    index = DatasetIndex(root)
+    records = _select(index, seqs, frames)
+    moving = [r for r in records if r.split != to]
+    already = tuple((r.seq, r.ts) for r in records if r.split == to)
+    add: list[TestDescription] = []
+    moves: list[tuple[Path, Path]] = []
+    for r in moving:
+        if not r.seq:
+            raise InputError(f"{r.paths['label']}: a test label without raw data in train/; it cannot move")
+        src, dst = r.paths["label"], frame_paths(root, r.seq, r.ts, to)["label"]
+        if dst.exists():
+            raise InputError(f"{dst}: already exists; frame {r.ts} has labels in both splits (klane check)")
+        moves.append((src, dst))
+        if to == "test":
+            words = (*_sequence_words(index, r.seq), *conditions)
+            try:
+                add.append(TestDescription(r.ts, lane_count(read_label(src)), words))
+            except ValueError as exc:
+                raise InputError(f"--conditions {','.join(conditions) or '(none)'}: {exc}") from None
+    if moves:
+        _apply(root, moves, add, {r.ts for r in moving} if to == "train" else set())
+    return SplitResult(to, tuple((r.seq, r.ts) for r in moving), already)
 
 
 def _apply(root: Path, moves: list[tuple[Path, Path]], add: list[TestDescription], drop: set[str]) -> None:

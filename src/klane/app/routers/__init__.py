@@ -29,11 +29,12 @@ Endpoints (all JSON unless said):
     GET  /api/review                                 review states: counts per sequence, frames reviewed  (review)
     GET  /api/frames/{ts}/review                     one frame's review state + its label version
     PUT  /api/frames/{ts}/review                     set it {"state", "base_version"} (reviewed, needs-fix, labelled)
+    POST /api/split                                  frames into the test split with conditions, or back (split)
 """
 
 from __future__ import annotations
 
-from klane.app.routers import calib, conditions, descriptions, frames, info, labels, predictions, review, start
+from klane.app.routers import calib, conditions, descriptions, frames, info, labels, predictions, review, split, start
 
 ROUTERS = [
     info.router,
@@ -45,4 +46,5 @@ ROUTERS = [
     descriptions.router,
     calib.router,
     review.router,
+    split.router,
 ]
