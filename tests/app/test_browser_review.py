@@ -77,3 +77,36 @@ def test_the_reviewer_pass_marks_frames_and_shows_progress(browser, _tree_templa
         assert pg.get_attribute(f"#frame-list li[data-ts='{TS['train_b']}']", "data-review") == "labelled"
         ctx.close()
     assert errors == []
+
+
+def test_an_imported_drive_goes_into_the_test_split_from_the_conditions_tab(browser, _tree_template, tmp_path):
+    import klane.io
+    from klane.app.server import create_app
+
+    root = tmp_path / "KLane"
+    shutil.copytree(_tree_template, root)
+    errors: list[str] = []
+    with live_server(create_app(root)) as url:
+        ctx = browser.new_context(viewport={"width": 1400, "height": 900})
+        pg = ctx.new_page()
+        pg.on("pageerror", lambda e: errors.append(str(e)))
+        pg.goto(url)
+        pg.wait_for_selector("body[data-ready='1']", timeout=15000)
+        wait_frame(pg, TS["train_a"])
+        pg.click("#tabs button[data-view=cond]")
+        _wait_text(pg, "#split-box", "Put into the test split")
+        pg.check("#split-curve")
+        pg.check("#split-occ1")
+        pg.check("#split-seq")  # the whole sequence's labelled train frames
+        pg.click("#split-test")
+        _wait_text(pg, "#split-msg", "moved 2 frames into test")
+        descs = klane.io.read_test_descriptions(root / "description_frames_test.txt")
+        for ts in (TS["train_a"], TS["train_b"]):
+            assert set(descs[ts].conditions) == {"urban", "daylight", "curve", "occ1"}
+            assert (root / "test" / f"bev_tensor_label_{ts}.pickle").is_file()
+        wait_frame(pg, TS["train_a"])
+        pg.wait_for_function("() => window.klane.S.frame.split === 'test' && window.klane.S.cond.is_test")
+        assert pg.is_checked("#cond-curve") and pg.is_checked("#cond-occ1")  # its conditions are editable now
+        _wait_text(pg, "#split-box", "Move back to train")
+        ctx.close()
+    assert errors == []

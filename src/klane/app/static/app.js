@@ -6,6 +6,7 @@ import { bindKeys } from "./keys.js";
 import { drawLabelPreview, LabelEditor } from "./label.js";
 import { buildModelSelect, chooseModel, renderMetrics, requestPrediction, scoreSet } from "./models.js";
 import { bindReview } from "./review.js";
+import { bindTestSplit } from "./testsplit.js";
 import { autoStart, bindStart, hideConflict, showConflict, startMsg } from "./start.js";
 import { $, api, bevStyle, bevUrl, bootData, densify, frameRequests, html, loadImage, logAction, projectPoints, rgb, sameJSON, saveMsg, send, setHtml, status } from "./util.js";
 import { batch, changed, S, view } from "./store.js";
@@ -386,7 +387,7 @@ export async function main() {
   viewer.setRamp(S.info.palette.lidar_ramp); viewer.setIntensityMax(S.info.grid.intensity_max);
   $("root-info").textContent = `${S.info.root} · ${S.info.frames} frames (${S.info.splits.train} train, ${S.info.splits.test} test)`;
   for (const p of S.info.problems) logAction(p, "error");
-  bindButtons(); buildLegends(); buildModelSelect(); buildLaneButtons(); buildFilters(); bindKeys(); bindReview();
+  bindButtons(); buildLegends(); buildModelSelect(); buildLaneButtons(); buildFilters(); bindKeys(); bindReview(); bindTestSplit();
   await resetList(firstPage);
   document.body.dataset.ready = "1";
   performance.mark("klane:ready");
