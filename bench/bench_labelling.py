@@ -28,6 +28,17 @@ the same policy and takes the cheaper of the two, as a person glancing at the pr
 Printed per way and per frame: actions (clicks + keys, from arriving on the frame to its save; the key that moves to
 the next frame is not counted) and seconds (wall time of the scripted labeller: page, server and model, no human
 thinking). Goals: median <= 5 actions a frame propagated; pre-labelled no worse than scratch on any frame.
+
+``--labeller sighted`` replaces that labeller, which knows the ground truth, by one that sees what a person sees: it
+reads the BEV labelling view the page shows (the picture's pixels, never the truth), finds the paint points (the
+red and green dots of the tool's view), seeds one lane per peak of the paint across the road in the near range
+and follows each outward through the paint ahead (a window that widens with the distance, a gap of at most 12 m),
+and numbers them by the K-Lane rule (2 and 3 the ego lane's left and right lines, then outwards). Scratch: it
+clicks every lane it sees (a vertex every 4 m, fewer where the line is straight: within 5 cm). Propagated: it keeps a lane on screen that lies within 0.15 m of the
+paint it sees, moves it by whole cells ("," / ".") where it is off by a constant amount, drags an end that
+is more than 3 m off the paint's end, and redraws it otherwise;
+it deletes lanes it does not see and draws lanes that are missing. The saved labels are then compared with the
+simulator's truth: conf F1 near (x <= 20 m) and far (x > 20 m), per way (both labellers report them).
 """
 
 from __future__ import annotations
@@ -183,6 +194,232 @@ def choose(lanes, selected, proposals, truth, edit: bool) -> list[tuple]:
     return best
 
 
+# -- measuring the saved labels by range ----------------------------------------------------------------------
+
+NEAR_X_M = 20.0
+RANGES = ("near", "far")
+
+
+def range_rows(name: str) -> np.ndarray:
+    """Label rows (0 = farthest) whose centre lies near (x <= 20 m) or far (x > 20 m)."""
+    from klane import constants as C
+
+    x = C.ROI_X[1] - (np.arange(C.GRID_ROWS) + 0.5) * C.CELL_X_M
+    return np.flatnonzero(x <= NEAR_X_M) if name == "near" else np.flatnonzero(x > NEAR_X_M)
+
+
+def range_counts(truth_label: np.ndarray, saved_label: np.ndarray) -> dict[str, tuple[int, int, int]]:
+    """(tp, fp, fn) of the saved label's conf map against the truth's, with the benchmark's one-cell tolerance, in
+    each range (cells of the other range blanked in both maps)."""
+    from klane.geometry import labels as L
+    from klane.metrics import frame_counts
+
+    out = {}
+    for name in RANGES:
+        keep = np.zeros(L.conf_of(truth_label).shape, bool)
+        keep[range_rows(name)] = True
+        gt, got = L.conf_of(truth_label) & keep, L.conf_of(saved_label) & keep
+        out[name] = frame_counts(gt.astype(np.uint8), got.astype(np.uint8), "conf", True)
+    return out
+
+
+def f1_of(counts) -> float:
+    tp, fp, fn = (sum(c[i] for c in counts) for i in range(3))
+    return 2 * tp / (2 * tp + fp + fn) if tp + fp + fn else 1.0
+
+
+# -- the sighted labeller: lanes from the page's BEV view ------------------------------------------------------
+
+PAINT_JS = """() => { const img = window.klane.S.bevImg; if (!img) return null;
+  const c = document.createElement('canvas'); c.width = img.naturalWidth || img.width; c.height = img.naturalHeight || img.height;
+  const g = c.getContext('2d'); g.drawImage(img, 0, 0); const d = g.getImageData(0, 0, c.width, c.height).data, out = [];
+  for (let i = 0; i < d.length; i += 4) { const r = d[i], gr = d[i + 1], b = d[i + 2];
+    if ((r > 24 || gr > 24) && !(r === gr && gr === b)) out.push(i / 4); }
+  return {w: c.width, h: c.height, idx: out}; }"""
+
+SEED_BIN_M = 0.08
+MIN_SEED_POINTS = 12  # paint dots (after merging each disc) in the near range for a lane to exist
+MIN_LANE_GAP_M = 1.5
+MAX_GAP_M = 12.0
+STEP_M = 2.0
+VERTEX_STEP_M = 4.0
+KEEP_TOL_M = 0.15
+END_TOL_M = 3.0  # an end this far from the paint's end is dragged there
+SEED_TOL_M = 0.15
+MIN_SEED_METRES = 5  # a line's paint covers at least this many 1 m steps of the near range
+MIN_SEED_SPAN_M = 6.0
+SIMPLIFY_M = 0.05
+FIT_SPAN_M = 12.0
+NEAR_START_M = 12.0  # paint seen from here on: the line is drawn on to the image's near edge
+FAR_EDGE_M = 6.0
+
+
+def paint_points(page) -> np.ndarray:
+    """(N, 2) x, y metres of the paint the page's BEV view shows (one point per drawn dot: its centre)."""
+    from klane import constants as C
+
+    got = page.evaluate(PAINT_JS)
+    if not got or not got["idx"]:
+        return np.zeros((0, 2))
+    idx = np.asarray(got["idx"])
+    rows, cols = idx // got["w"], idx % got["w"]
+    # one point per 3 x 3 block: a disc of the view is 5 or 13 pixels
+    keys = np.unique((rows // 3) * 10_000 + cols // 3)
+    rows, cols = keys // 10_000 * 3 + 1, keys % 10_000 * 3 + 1
+    px = C.ROI_X[1] / got["h"]  # 0.04 m
+    return np.stack([C.ROI_X[1] - (rows + 0.5) * px, C.ROI_Y[1] - (cols + 0.5) * px], axis=1)
+
+
+def _local_y(pts: np.ndarray, x: float, half: float = 4.0) -> float | None:
+    near = pts[np.abs(pts[:, 0] - x) <= half]
+    if len(near) < 2:
+        return None
+    if np.ptp(near[:, 0]) < 0.5:
+        return float(np.median(near[:, 1]))
+    a, b = np.polyfit(near[:, 0], near[:, 1], 1)
+    return float(a * x + b)
+
+
+def _follow(points: np.ndarray, own: np.ndarray) -> np.ndarray | None:
+    """A lane's vertices: the paint ``own`` of its near range, followed outward through ``points`` (a window around
+    the fit so far that widens with the distance), drawn to the image's near edge (the car stands in its lane:
+    the line goes on under it) and to the far edge when the paint goes on to within a gap of it."""
+    from klane import constants as C
+
+    pts, allp = [own], own
+    x = last_seen = float(own[:, 0].max())
+    while x < C.ROI_X[1] - 0.1 and x - last_seen <= MAX_GAP_M:
+        x = min(x + STEP_M, C.ROI_X[1] - 0.05)
+        recent = allp[allp[:, 0] >= last_seen - FIT_SPAN_M]  # the line's course just behind: a straight fit
+        fit = np.polyfit(recent[:, 0], recent[:, 1], 1) if np.ptp(recent[:, 0]) > 1 else (0.0, recent[0, 1])
+        tol = 0.25 + 0.015 * max(0.0, x - NEAR_X_M)
+        band = points[(points[:, 0] > x - STEP_M) & (points[:, 0] <= x)]
+        off = np.abs(band[:, 1] - np.polyval(fit, band[:, 0]))
+        hit = band[(off <= tol) & (off <= off.min(initial=np.inf) + 0.2)]  # the nearest line, not one beside it
+        if len(hit):
+            pts.append(hit)
+            allp = np.concatenate(pts)
+            last_seen = float(hit[:, 0].max())
+    x_lo, x_hi = float(allp[:, 0].min()), float(allp[:, 0].max())
+    if x_lo <= NEAR_START_M:
+        x_lo = 0.2
+    if C.ROI_X[1] - x_hi <= FAR_EDGE_M:
+        x_hi = C.ROI_X[1] - 0.2
+    xs = [*np.arange(x_lo, x_hi, VERTEX_STEP_M).tolist(), x_hi]
+    verts = []
+    for xv in xs:
+        yv = _local_y(allp, xv)
+        if yv is None:  # beyond the paint (the near edge): the fit of the nearest paint, straight on
+            end = allp[np.argsort(np.abs(allp[:, 0] - xv))[:40]]
+            fit = np.polyfit(end[:, 0], end[:, 1], 1) if np.ptp(end[:, 0]) > 1 else (0.0, float(np.median(end[:, 1])))
+            yv = float(np.polyval(fit, xv))
+        verts.append((xv, yv))
+    return _simplify(np.asarray(verts)) if len(verts) >= 2 else None
+
+
+def _simplify(verts: np.ndarray, tol: float = SIMPLIFY_M) -> np.ndarray:
+    """Fewer vertices, the polyline within ``tol`` of the dense one (Douglas-Peucker): a person clicks a straight
+    stretch once at each end."""
+    if len(verts) <= 2:
+        return verts
+    a, b = verts[0], verts[-1]
+    u, w = b - a, verts - a
+    d = np.abs(u[0] * w[:, 1] - u[1] * w[:, 0]) / max(np.hypot(*u), 1e-9)
+    i = int(np.argmax(d))
+    if d[i] <= tol:
+        return np.stack([a, b])
+    return np.concatenate([_simplify(verts[: i + 1], tol)[:-1], _simplify(verts[i:], tol)])
+
+
+def seen_lanes(points: np.ndarray) -> dict[int, np.ndarray]:
+    """Lane id -> (N, 2) vertices (x, y metres) of the lanes the paint shows."""
+    from klane import constants as C
+
+    near = points[(points[:, 0] >= 1.0) & (points[:, 0] <= NEAR_X_M)]
+    if not len(near):
+        return {}
+    bins = np.arange(C.ROI_Y[0], C.ROI_Y[1] + SEED_BIN_M, SEED_BIN_M)
+    hist, _ = np.histogram(near[:, 1], bins)
+    smooth = np.convolve(hist, np.ones(5), "same")
+    seeds: list[float] = []
+    for i in np.argsort(-smooth):
+        if smooth[i] < MIN_SEED_POINTS:
+            break
+        y = bins[i] + SEED_BIN_M / 2
+        if all(abs(y - o) >= MIN_LANE_GAP_M for o in seeds):
+            seeds.append(float(y))
+    tracks = []
+    for y0 in seeds:
+        own = near[np.abs(near[:, 1] - y0) <= 0.3]
+        if len(own) < 2:
+            continue
+        fit = np.polyfit(own[:, 0], own[:, 1], 1)
+        own = own[np.abs(own[:, 1] - np.polyval(fit, own[:, 0])) <= SEED_TOL_M]
+        if len(np.unique(np.floor(own[:, 0]))) < MIN_SEED_METRES or np.ptp(own[:, 0]) < MIN_SEED_SPAN_M:
+            continue  # scattered bright dots, not a painted line
+        track = _follow(points, own)
+        if track is not None:
+            tracks.append(track)
+    left = sorted((t for t in tracks if t[0, 1] > 0), key=lambda t: t[0, 1])
+    right = sorted((t for t in tracks if t[0, 1] <= 0), key=lambda t: -t[0, 1])
+    out = {}
+    for k, t in zip((2, 1, 0), left):
+        out[k] = t
+    for k, t in zip((3, 4, 5), right):
+        out[k] = t
+    return out
+
+
+def _deviation(screen, seen: np.ndarray) -> tuple[float, float]:
+    """(mean, spread) of the lateral offset of the lane on screen from the lane seen, over the seen lane's span."""
+    screen = np.asarray(screen, float)
+    order = np.argsort(screen[:, 0])
+    xs = seen[:, 0]
+    inside = (xs >= screen[order, 0].min() - 0.5) & (xs <= screen[order, 0].max() + 0.5)
+    if inside.sum() < 2:
+        return float("inf"), float("inf")
+    d = np.interp(xs[inside], screen[order, 0], screen[order, 1]) - seen[inside, 1]
+    return float(np.mean(d)), float(np.max(np.abs(d - np.mean(d))))
+
+
+def sighted_plan(lanes: dict[int, list], selected: int, seen: dict[int, np.ndarray]) -> list[tuple]:
+    """Actions from what the page shows: keep, move by cells, redraw or delete the lanes on screen; draw those
+    missing."""
+    out, sel = [], [selected]
+
+    def select(k: int) -> list[tuple]:
+        if sel[0] == k:
+            return []
+        sel[0] = k
+        return [("key", str(k))]
+
+    for k, verts in sorted(seen.items()):
+        screen = lanes.get(k)
+        if screen is not None and len(screen) >= 2:
+            screen = np.asarray(screen, float)
+            mean, spread = _deviation(screen, verts)
+            ends = [int(np.argmin(screen[:, 0])), int(np.argmax(screen[:, 0]))]
+            targets = [verts[np.argmin(verts[:, 0])], verts[np.argmax(verts[:, 0])]]
+            off = [abs(screen[e, 0] - t[0]) > END_TOL_M for e, t in zip(ends, targets)]
+            drags = [("drag", (tuple(screen[e]), tuple(t))) for e, t, o in zip(ends, targets, off) if o]
+            if any(o and e not in (0, len(screen) - 1) for e, o in zip(ends, off)):
+                drags = None  # an end that is not an end of the polyline: redraw
+            if drags is not None and spread <= KEEP_TOL_M:
+                n = round(-mean / CELL_Y_M)
+                if abs(mean) <= KEEP_TOL_M:
+                    out += (select(k) + drags) if drags else []
+                    continue
+                if 1 <= abs(n) <= MAX_NUDGES and abs(mean + n * CELL_Y_M) <= KEEP_TOL_M:
+                    out += select(k) + [("key", "," if n > 0 else ".")] * abs(n) + drags
+                    continue
+        out += select(k) + ([("key", "Delete")] if screen is not None and len(screen) else [])
+        out += [("click", (float(x), float(y))) for x, y in verts]
+    for j in sorted(lanes):
+        if j not in seen and len(lanes[j]):
+            out += select(j) + [("key", "Delete")]
+    return out + [("key", "s")]
+
+
 # -- the tree ---------------------------------------------------------------------------------------------------
 
 
@@ -286,23 +523,31 @@ def unmet_lanes(lanes: dict, truth: Truth) -> list[int]:
     return [k for k in truth.ids if not done(lanes.get(k), k, truth)] + [j for j in lanes if j not in truth.ids]
 
 
-def label_frame(page, ts: str, way: str, truth: Truth, edit: bool) -> dict:
+def act(page, actions: list[tuple]) -> None:
+    for kind, what in actions:
+        if kind == "click":
+            click_metres(page, what)
+        elif kind == "drag":
+            drag_metres(page, *what)
+        else:
+            page.keyboard.press(what)
+
+
+def label_frame(page, ts: str, way: str, truth: Truth, edit: bool, labeller: str = "oracle") -> dict:
     wait_ready(page, ts, way)
     done_actions: list[tuple] = []
     _, proposals, _ = read_state(page)
     proposal_f1 = [lane_f1(proposals.get(k), k, truth) for k in truth.ids] if proposals else []
-    for _ in range(MAX_ROUNDS):
+    if labeller == "sighted":  # one look at the page's BEV view, then act (the truth is only measured, after)
+        lanes, _, selected = read_state(page)
+        done_actions = sighted_plan(lanes, selected, seen_lanes(paint_points(page)))[:-1]
+        act(page, done_actions)
+    for _ in range(MAX_ROUNDS if labeller == "oracle" else 0):
         lanes, proposals, selected = read_state(page)
         if done_actions and not unmet_lanes(lanes, truth):
             break
         actions = choose(lanes, selected, proposals, truth, edit)[:-1]  # the save comes last, once
-        for kind, what in actions:
-            if kind == "click":
-                click_metres(page, what)
-            elif kind == "drag":
-                drag_metres(page, *what)
-            else:
-                page.keyboard.press(what)
+        act(page, actions)
         done_actions += actions
         if not actions:
             break
@@ -325,7 +570,9 @@ def label_frame(page, ts: str, way: str, truth: Truth, edit: bool) -> dict:
     }
 
 
-def run_way(root: Path, order, truth: dict[str, Truth], way: str, model_args: list[str], edit: bool) -> list[dict]:
+def run_way(
+    root: Path, order, truth: dict[str, Truth], way: str, model_args: list[str], edit: bool, labeller: str = "oracle"
+) -> list[dict]:
     from playwright.sync_api import sync_playwright
 
     from tests.app.live import CHROMIUM, CHROMIUM_ARGS, app_process
@@ -346,7 +593,7 @@ def run_way(root: Path, order, truth: dict[str, Truth], way: str, model_args: li
             start = time.perf_counter()
             if n:
                 page.keyboard.press("ArrowRight")
-            row = label_frame(page, ts, way, truth[ts], edit)
+            row = label_frame(page, ts, way, truth[ts], edit, labeller)
             row["seconds"] = time.perf_counter() - start
             rows.append(row)
             print(f"  {way:12s} frame {n:2d}: {row['actions']:2d} actions, {row['seconds']:5.1f} s", flush=True)
@@ -370,6 +617,14 @@ def saved_f1(root: Path, truth: dict[str, np.ndarray]) -> list[float]:
     return out
 
 
+def saved_range_counts(root: Path, truth: dict[str, np.ndarray]) -> list[dict]:
+    """Per frame, (tp, fp, fn) of the saved label against the truth near and far (:func:`range_counts`)."""
+    import klane.io
+
+    index = klane.io.DatasetIndex(root)
+    return [range_counts(label, klane.io.read_label(index.frame(ts).paths["label"])) for ts, label in truth.items()]
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--frames", type=int, default=20)
@@ -386,6 +641,13 @@ def main() -> int:
         "always redraw it (redraw: only redraw / renumber / delete)",
     )
     parser.add_argument("--ways", default=",".join(WAYS), help="comma-separated subset of " + ", ".join(WAYS))
+    parser.add_argument(
+        "--labeller",
+        choices=("oracle", "sighted"),
+        default="oracle",
+        help="oracle: mends lanes against the ground truth; sighted: places vertices from the page's BEV view "
+        "only (its paint points), as a person would",
+    )
     parser.add_argument("--json", help="also write every figure to this file")
     args = parser.parse_args()
     ways = [w for w in args.ways.split(",") if w]
@@ -395,7 +657,9 @@ def main() -> int:
         parser.error(f"--ckpt {args.ckpt}: no such file")
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
-        if args.heuristic:
+        if "pre-labelled" not in ways:
+            model_args, model_name = [], "no model (no pre-labelled way)"
+        elif args.heuristic:
             model_args, model_name = ["--model", "heuristic"], "the heuristic"
         elif args.ckpt:
             model_args, model_name = ["--ckpt", str(Path(args.ckpt).resolve())], args.ckpt
@@ -409,16 +673,21 @@ def main() -> int:
             f"{args.frames}-frame K-Lane-Sim sequence (seed {args.seed}) made in {time.perf_counter() - started:.0f} s"
         )
         truth = {ts: truth_of(label) for ts, label in labels.items()}
-        results, quality = {}, {}
+        results, quality, ranges = {}, {}, {}
         for way in ways:
-            results[way] = run_way(root, order, truth, way, model_args, args.policy == "edit")
+            results[way] = run_way(root, order, truth, way, model_args, args.policy == "edit", args.labeller)
             quality[way] = saved_f1(root, labels)
-    report(results, quality, model_name, args)
+            ranges[way] = saved_range_counts(root, labels)
+    report(results, quality, model_name, args, ranges)
     return 0
 
 
-def report(results: dict, quality: dict, model_name: str, args) -> None:
+def report(results: dict, quality: dict, model_name: str, args, ranges: dict | None = None) -> None:
     n = args.frames
+    print(
+        f"\nlabeller: {args.labeller}"
+        + (" (vertices from the page's BEV view only)" if args.labeller == "sighted" else "")
+    )
     print(f"\nlabelling a {n}-frame K-Lane-Sim sequence to its ground truth (lane done: F1 >= {DONE_F1}, one-cell")
     print(f"tolerance); pre-labels by {model_name}; headless Chromium 1600 x 1000, `klane app` in its own process")
     print(f"policy for a lane that is not done: {POLICIES[args.policy]}")
@@ -451,9 +720,30 @@ def report(results: dict, quality: dict, model_name: str, args) -> None:
                 f"{len(f1s)} lanes done as proposed; accept keys pressed: {accepted}"
             )
     unmet = {w: sum(bool(r["unmet"]) for r in rows) for w, rows in results.items()}
-    print(f"frames saved with a lane not done (should be 0): {unmet}")
+    print(f"frames saved with a lane not done: {unmet}" + (" (should be 0)" if args.labeller == "oracle" else ""))
+    if ranges:
+        print(
+            f"\nsaved labels against the simulator's truth, conf F1 (one-cell tolerance), near x <= {NEAR_X_M:g} m / far:"
+        )
+        print(
+            f"{'way':13s} {'near, all frames':>17s} {'far, all frames':>16s} {'near per frame':>22s} {'far per frame':>22s}"
+        )
+        for way, per in ranges.items():
+            cells = []
+            for name in RANGES:
+                f1s = [f1_of([c[name]]) for c in per]
+                cells.append(f"{min(f1s):.2f}-{max(f1s):.2f} (med {statistics.median(f1s):.2f})")
+            near, far = (f1_of([c[name] for c in per]) for name in RANGES)
+            print(f"{way:13s} {near:17.3f} {far:16.3f} {cells[0]:>22s} {cells[1]:>22s}")
+        worst = min(f1_of([c[name] for c in per]) for per in ranges.values() for name in RANGES)
+        print(
+            f"goal: conf F1 >= 0.9 against the truth at every range: lowest {worst:.3f} -> {'met' if worst >= 0.9 else 'NOT met'}"
+        )
     if args.json:
-        Path(args.json).write_text(json.dumps({"results": results, "saved_f1": quality, "model": model_name}, indent=1))
+        figures = {"results": results, "saved_f1": quality, "model": model_name, "labeller": args.labeller}
+        if ranges:
+            figures["range_counts"] = ranges
+        Path(args.json).write_text(json.dumps(figures, indent=1))
 
 
 if __name__ == "__main__":
