@@ -30,15 +30,15 @@ the next frame is not counted) and seconds (wall time of the scripted labeller: 
 thinking). Goals: median <= 5 actions a frame propagated; pre-labelled no worse than scratch on any frame.
 
 ``--labeller sighted`` replaces that labeller, which knows the ground truth, by one that sees what a person sees: it
-reads the BEV labelling view the page shows (the picture's pixels, never the truth), finds the paint points (the
-red and green dots of the tool's view), seeds one lane per peak of the paint across the road in the near range
-and follows each outward through the paint ahead (a window that widens with the distance, a gap of at most 12 m),
-and numbers them by the K-Lane rule (2 and 3 the ego lane's left and right lines, then outwards). Scratch: it
-clicks every lane it sees (a vertex every 4 m, fewer where the line is straight: within 5 cm). Propagated: it keeps a lane on screen that lies within 0.15 m of the
-paint it sees, moves it by whole cells ("," / ".") where it is off by a constant amount, drags an end that
-is more than 3 m off the paint's end, and redraws it otherwise;
-it deletes lanes it does not see and draws lanes that are missing. The saved labels are then compared with the
-simulator's truth: conf F1 near (x <= 20 m) and far (x > 20 m), per way (both labellers report them).
+reads the BEV labelling view the page shows (the picture's pixels, never the truth), finds the paint points (the red
+and green dots of the tool's view), seeds one lane per peak of the paint across the road in the near range and
+follows each outward through the paint ahead (a window that widens with the distance, a gap of at most 12 m), and
+numbers them by the K-Lane rule (2 and 3 the ego lane's left and right lines, then outwards). Scratch: it clicks
+every lane it sees (a vertex every 4 m, fewer where the line is straight: within 5 cm). Propagated: it keeps a lane
+on screen that lies within 0.15 m of the paint it sees, moves it by whole cells ("," / ".") where it is off by a
+constant amount, drags an end that is more than 3 m off the paint's end, and redraws it otherwise; it deletes lanes
+it does not see and draws lanes that are missing. The saved labels are then compared with the simulator's truth:
+conf F1 near (x <= 20 m) and far (x > 20 m), per way (both labellers report them).
 """
 
 from __future__ import annotations
