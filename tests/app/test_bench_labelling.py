@@ -53,6 +53,6 @@ def test_range_counts_split_near_and_far(bench):
     near_only = L.rasterize_polylines({2: np.array([[0.5, 1.7], [20.3, 1.7]])})
     counts = bench.range_counts(truth, near_only)
     assert bench.f1_of([counts["near"]]) > 0.99
-    tp, fp, fn = counts["far"]
+    tp, _, fn = counts["far"]
     assert tp <= 2 and fn > 60 and bench.f1_of([counts["far"]]) < 0.1  # the far range: missed
     assert bench.f1_of([bench.range_counts(truth, truth)["far"]]) == 1.0
