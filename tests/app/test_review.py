@@ -109,3 +109,24 @@ def test_klane_stats_reports_the_states(tree, monkeypatch, capsys):
     table = capsys.readouterr().out
     assert "| review state | frames | % |" in table and "| needs-fix | 1 | 20.0 |" in table
     assert "| seq_1 | 1 | 0 | 1 | 1 |" in table
+
+
+def test_a_review_folder_linked_out_of_the_tree_is_refused(tree, tmp_path, snapshot):
+    outside = tmp_path / "outside"
+    outside.mkdir()
+    (tree / "train" / "seq_1" / ".klane-vertices").symlink_to(outside, target_is_directory=True)
+    client = client_for(tree)
+    before = snapshot(tree)
+    res = _set(client, TS["train_a"], "reviewed")
+    assert res.status_code == 403 and "outside the data root" in res.json()["detail"]
+    assert list(outside.iterdir()) == [] and snapshot(tree) == before
+    assert client.get("/api/review").status_code == 403
+
+
+def test_the_temp_of_a_killed_review_write_is_removed_at_start(tree):
+    folder = tree / "train" / "seq_1" / ".klane-vertices"
+    folder.mkdir()
+    temp = folder / ".review_states.json.a1b2c3d4.tmp"
+    temp.write_text("{")
+    client_for(tree)
+    assert not temp.exists()
