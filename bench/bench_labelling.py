@@ -31,14 +31,15 @@ thinking). Goals: median <= 5 actions a frame propagated; pre-labelled no worse 
 
 ``--labeller sighted`` replaces that labeller, which knows the ground truth, by one that sees what a person sees: it
 reads the BEV labelling view the page shows (the picture's pixels, never the truth), finds the paint points (the red
-and green dots of the tool's view), seeds one lane per peak of the paint across the road in the near range and
-follows each outward through the paint ahead (a window that widens with the distance, a gap of at most 12 m), and
-numbers them by the K-Lane rule (2 and 3 the ego lane's left and right lines, then outwards). Scratch: it clicks
-every lane it sees (a vertex every 4 m, fewer where the line is straight: within 5 cm). Propagated: it keeps a lane
-on screen that lies within 0.15 m of the paint it sees, moves it by whole cells ("," / ".") where it is off by a
-constant amount, drags an end that is more than 3 m off the paint's end, and redraws it otherwise; it deletes lanes
-it does not see and draws lanes that are missing. The saved labels are then compared with the simulator's truth:
-conf F1 near (x <= 20 m) and far (x > 20 m), per way (both labellers report them).
+and green dots of the tool's view), seeds one lane per peak of the paint across the road in the near range (peaks at
+least 2.5 m apart; paint that stops before 20 m is a kerb, not a lane) and follows each outward through the paint
+ahead (a window that widens with the distance, a gap of at most 12 m), and numbers them by the K-Lane rule (2 and 3
+the ego lane's left and right lines, then outwards). Scratch: it clicks every lane it sees (a vertex every 4 m,
+fewer where the line is straight: within 5 cm). Propagated: it keeps a lane on screen that lies within 0.15 m of the
+paint it sees, moves it by whole cells ("," / ".") where it is off by a constant amount, drags an end that is more
+than 3 m off the paint's end, and redraws it otherwise; it deletes lanes it does not see and draws lanes that are
+missing. The saved labels are then compared with the simulator's truth: conf F1 near (x <= 20 m) and far (x > 20 m),
+per way (both labellers report them).
 """
 
 from __future__ import annotations
@@ -239,7 +240,7 @@ PAINT_JS = """() => { const img = window.klane.S.bevImg; if (!img) return null;
 
 SEED_BIN_M = 0.08
 MIN_SEED_POINTS = 12  # paint dots (after merging each disc) in the near range for a lane to exist
-MIN_LANE_GAP_M = 1.5
+MIN_LANE_GAP_M = 2.5
 MAX_GAP_M = 12.0
 STEP_M = 2.0
 VERTEX_STEP_M = 4.0
@@ -301,6 +302,8 @@ def _follow(points: np.ndarray, own: np.ndarray) -> np.ndarray | None:
             allp = np.concatenate(pts)
             last_seen = float(hit[:, 0].max())
     x_lo, x_hi = float(allp[:, 0].min()), float(allp[:, 0].max())
+    if x_hi < NEAR_X_M:  # bright dots that stop short beside the road (a kerb, the shoulder), not a lane line
+        return None
     if x_lo <= NEAR_START_M:
         x_lo = 0.2
     if C.ROI_X[1] - x_hi <= FAR_EDGE_M:
