@@ -97,3 +97,15 @@ def test_an_unfinished_split_is_undone_first(tree, when):
     assert _split(client, [TS["train_a"]]).status_code == 200
     assert src.is_file() and not dst.exists() and not (tree / ".klane-split.json").exists()
     assert TS["train_b"] not in klane.io.read_test_descriptions(tree / "description_frames_test.txt")
+
+
+def test_klane_split_waits_for_no_app_save_and_says_who_holds_the_tree(tree, capsys, monkeypatch):
+    """While the app holds its save lock (the flock every tree writer takes), `klane split` refuses in one line."""
+    client = client_for(tree)
+    state = client.app.state.klane
+    monkeypatch.chdir(tree.parent)
+    with state.write_lock:
+        assert main(["split", "KLane", "--frame", TS["train_a"], "--conditions", "occ0"]) == 2
+    err = capsys.readouterr().err
+    assert "klane app" in err and len(err.strip().splitlines()) == 1
+    assert (tree / "train" / "seq_1" / "bev_tensor_label" / f"bev_tensor_label_{TS['train_a']}.pickle").is_file()

@@ -30,6 +30,7 @@ from klane.io.text import MAX_TEST_DESCRIPTIONS_BYTES, TestDescription, read_tex
 from klane.outputs import FolderLock
 
 JOURNAL = ".klane-split.json"
+WRITERS = "klane writer (klane split, a klane app save, klane upgrade)"  # who else flocks the tree
 SPLIT_TARGETS = ("test", "train")
 
 
@@ -144,7 +145,7 @@ def undo_unfinished(root: str | os.PathLike) -> bool:
     root = Path(root)
     if not (root / "train").is_dir():
         raise InputError(f"{root}: not a K-Lane tree (no train/ folder)")
-    lock = FolderLock(root, "klane split")
+    lock = FolderLock(root, WRITERS)
     try:
         return recover_split(root)
     finally:
@@ -186,7 +187,7 @@ def split_frames(
     conditions = tuple(c.strip() for c in conditions if c.strip())
     if to == "train" and conditions:
         raise InputError("--conditions: only for frames moved into test")
-    lock = FolderLock(root, "klane split")
+    lock = FolderLock(root, WRITERS)
     try:
         return split_locked(root, seqs=seqs, frames=frames, to=to, conditions=conditions)
     finally:
