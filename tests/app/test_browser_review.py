@@ -60,8 +60,8 @@ def test_the_reviewer_pass_marks_frames_and_shows_progress(browser, _tree_templa
             TS["test_a"]: "labelled",
             TS["test_b"]: "labelled",
         }
-        pg.click("#rv-pass")  # the pass off; the labeller fixes train_b and saves: labelled again
-        pg.locator(f"#frame-list li[data-ts='{TS['train_b']}']").click()
+        pg.click("#rv-pass")  # the pass off; the labeller goes to the frame sent back, fixes it, saves: labelled again
+        pg.click("#rv-next-fix")
         wait_frame(pg, TS["train_b"])
         _wait_text(pg, "#review-state", "review: needs fix")
         pg.click("#tabs button[data-view=label]")

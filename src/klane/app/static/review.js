@@ -94,6 +94,17 @@ export async function nextToReview() {
     if (stateOf(S.list[i]) === "labelled") { await gotoPos(i); return true; }
   }
 }
+// The next frame that a reviewer sent back (after the current one, then from the list's start).
+export async function nextToFix() {
+  while (S.list.length < S.total) await loadMore();
+  const n = S.list.length;
+  for (let step = 1; step <= n; step++) {
+    const i = (S.pos + step) % n;
+    if (i !== S.pos && stateOf(S.list[i]) === "needs-fix") { await gotoPos(i); return true; }
+  }
+  status("no other frame needs a fix (in the list's filter)");
+  return false;
+}
 export function togglePass() {
   R.pass = !R.pass;
   if (R.pass) {
@@ -113,11 +124,12 @@ export function bindReview() {
   bar.className = "toolbar"; bar.id = "review-bar";
   setHtml(bar, html`<span id="review-state" class="rv-badge"></span>
     <button id="rv-ok" title="r: this label is right">Reviewed</button><button id="rv-fix" title="e: send this label back to the labeller">Needs fix</button><button id="rv-clear" title="back to labelled (not reviewed)">Not reviewed</button>
-    <span class="sep"></span><button id="rv-pass" title="step through the labelled frames that wait for a review (w: the next one)">Reviewer pass</button><button id="rv-next" title="w">Next to review</button>`);
+    <span class="sep"></span><button id="rv-pass" title="step through the labelled frames that wait for a review (w: the next one)">Reviewer pass</button><button id="rv-next" title="w">Next to review</button><button id="rv-next-fix" title="the next frame a reviewer sent back">Next needing a fix</button>`);
   const legend = document.querySelector("#view-view .legend");
   legend.before(bar);
   $("rv-ok").onclick = () => setState("reviewed"); $("rv-fix").onclick = () => setState("needs-fix");
   $("rv-clear").onclick = () => setState("labelled"); $("rv-pass").onclick = togglePass; $("rv-next").onclick = nextToReview;
+  $("rv-next-fix").onclick = nextToFix;
   new MutationObserver(muts => { for (const m of muts) m.addedNodes.forEach(n => { if (n.nodeType === 1 && n.tagName === "LI") markItem(n); }); })
     .observe($("frame-list"), { childList: true });
   view("review", onChange);
