@@ -23,6 +23,7 @@ def _published_listing(root):
     return sorted(str(p.relative_to(root)) for p in root.rglob("*") if not any(s.startswith(".") for s in p.parts))
 
 
+@pytest.mark.slow  # ~1 s
 def test_states_are_set_counted_and_kept_beside_the_vertices(tree):
     client = client_for(tree)
     before = _published_listing(tree)
@@ -46,6 +47,7 @@ def test_states_are_set_counted_and_kept_beside_the_vertices(tree):
     assert client.get("/api/review").json()["frames"] == {TS["train_a"]: "reviewed", TS["test_a"]: "reviewed"}
 
 
+@pytest.mark.slow  # ~0.5 s
 def test_a_changed_label_is_labelled_again_and_an_old_review_is_refused(tree):
     client = client_for(tree)
     ts = TS["train_a"]
