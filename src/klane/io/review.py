@@ -30,8 +30,9 @@ from pathlib import Path
 
 from klane.atomic import atomic_write_text
 from klane.errors import InputError
-from klane.io.files import open_regular
+from klane.io.files import open_regular, read_regular
 from klane.io.index import sequence_paths
+from klane.io.pickles import MAX_PICKLE_BYTES
 from klane.io.vertices import FOLDER, label_digest
 
 __all__ = [
@@ -113,8 +114,7 @@ def sequence_states(root: str | os.PathLike, seq: str, labels: dict[str, Path | 
         elif entry is None:
             out[ts] = "labelled"
         else:
-            with open_regular(label) as f:
-                out[ts] = frame_state(f.read(), entry)
+            out[ts] = frame_state(read_regular(label, MAX_PICKLE_BYTES["label"]), entry)
     return out
 
 
