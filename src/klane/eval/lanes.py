@@ -125,25 +125,95 @@ class _Sampled:
     y: np.ndarray  # (n, S)
     seen: np.ndarray  # (n, S) bool
     scores: np.ndarray  # (n,), NaN where a lane has no score
+    index: np.ndarray | None = None  # (n,) each lane's place among the lanes given (the dropped ones left out)
 
 
 def _sample(lanes: Sequence, stations: np.ndarray) -> _Sampled:
-    ids, ys, seens, scores = [], [], [], []
-    for lane in lanes:
-        r = resample_lane(lane.points, stations)
-        if r is None:
-            continue
-        ids.append(int(lane.id))
-        ys.append(r[0])
-        seens.append(r[1])
-        scores.append(lane.score)
-    n, s = len(ids), len(stations)
+    """``resample_lane`` of every lane in one pass (the same numbers, bit for bit: tests/eval/test_eval_lanes.py),
+    the dropped lanes left out."""
+    n, s = len(lanes), len(stations)
+    if not n:
+        return _Sampled(np.zeros(0, np.int64), np.zeros((0, s)), np.zeros((0, s), bool), np.zeros(0), np.zeros(0, int))
+    pts = [np.asarray(lane.points, dtype=np.float64).reshape(-1, 2) for lane in lanes]
+    xy = np.concatenate(pts)
+    lane = np.repeat(np.arange(n), [len(v) for v in pts])
+    x, y = xy[:, 0], xy[:, 1]
+    inside = (x >= C.ROI_X[0]) & (x <= C.ROI_X[1]) & (y >= C.ROI_Y[0]) & (y <= C.ROI_Y[1])
+    x, y, lane = x[inside], y[inside], lane[inside]
+    x, y, lane = _ascending(x, y, lane)
+    # lanes of at least 2 points after merging points at one x (fewer see at most one station: dropped)
+    count = np.bincount(lane, minlength=n)
+    kept = np.flatnonzero(count >= 2)
+    mine = count[lane] >= 2
+    y_at, seen = _interp_lanes(x[mine], y[mine], count[kept], stations)
+    ok = seen.sum(1) >= 2
+    kept, y_at, seen = kept[ok], y_at[ok], seen[ok]
     return _Sampled(
-        np.asarray(ids, np.int64),
-        np.asarray(ys).reshape(n, s),
-        np.asarray(seens, bool).reshape(n, s),
-        np.asarray([np.nan if v is None else v for v in scores], np.float64),
+        np.asarray([int(lanes[i].id) for i in kept], np.int64).reshape(-1),
+        y_at,
+        seen,
+        np.asarray([np.nan if lanes[i].score is None else lanes[i].score for i in kept], np.float64).reshape(-1),
+        kept,
     )
+
+
+def _sample_both(gt_lanes: Sequence, pred_lanes: Sequence, stations: np.ndarray) -> tuple[_Sampled, _Sampled]:
+    """``_sample`` of the truth and the predicted lanes, in one pass (each lane's numbers are its own)."""
+    both = _sample([*gt_lanes, *pred_lanes], stations)
+    g = int(np.searchsorted(both.index, len(gt_lanes)))  # the kept truth lanes come first
+
+    def part(at: slice, first: int) -> _Sampled:
+        return _Sampled(both.ids[at], both.y[at], both.seen[at], both.scores[at], both.index[at] - first)
+
+    return part(slice(0, g), 0), part(slice(g, None), len(gt_lanes))
+
+
+def _ascending(x: np.ndarray, y: np.ndarray, lane: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Each lane's points strictly ascending in x, points at one x merged into their mean y (``resample_lane``'s
+    np.unique + bincount, per lane: the same sums in the same order). Lanes of a grid pass as they are."""
+    same = lane[1:] == lane[:-1]
+    if not np.any(same & ~(x[1:] > x[:-1])):
+        return x, y, lane
+    order = np.lexsort((x, lane))  # by lane, then x; stable
+    xs, ls = x[order], lane[order]
+    new = np.concatenate([[True], (ls[1:] != ls[:-1]) | (xs[1:] != xs[:-1])])
+    group = np.cumsum(new) - 1  # group of each sorted point
+    of_point = np.empty_like(group)
+    of_point[order] = group  # group of each point in its own order: bincount sums in the lanes' point order
+    k = int(group[-1]) + 1 if len(group) else 0
+    merged = np.bincount(of_point, weights=y, minlength=k) / np.bincount(of_point, minlength=k)
+    return xs[new], merged, ls[new]
+
+
+def _interp_lanes(
+    x: np.ndarray, y: np.ndarray, counts: np.ndarray, stations: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """(lanes, S) ``np.interp(stations, x_k, y_k)`` of each lane k (its ``counts[k]`` >= 2 points, strictly ascending
+    in x, one lane after the other in ``x``, ``y``) by numpy's own steps (the same operations: the same bits), and
+    which stations the lane sees: inside its x extent, with y inside the ROI."""
+    n, s = len(counts), len(stations)
+    if not n:
+        return np.zeros((0, s)), np.zeros((0, s), bool)
+    lane = np.repeat(np.arange(n), counts)
+    first = np.cumsum(counts) - counts
+    last = first + counts - 1
+    # points at or before each station, per lane: a point counts from the first station at or beyond its x on
+    hist = np.bincount(lane * (s + 1) + np.searchsorted(stations, x, side="left"), minlength=n * (s + 1))
+    below = np.cumsum(hist.reshape(n, s + 1), axis=1)[:, :s]
+    j = np.minimum(np.maximum(below - 1, 0), (counts - 2)[:, None]) + first[:, None]  # x[j] <= station < x[j + 1]
+    xa, xb, ya, yb = x[j], x[j + 1], y[j], y[j + 1]
+    with np.errstate(all="ignore"):
+        slope = (yb - ya) / (xb - xa)
+        out = slope * (stations - xa) + ya
+        nan = np.isnan(out)
+        if nan.any():  # numpy's fallbacks: from the segment's other end, then a flat segment's y
+            other = slope * (stations - xb) + yb
+            out = np.where(nan, np.where(np.isnan(other) & (ya == yb), ya, other), out)
+    out = np.where(stations == xa, ya, out)  # on a point: its y
+    out = np.where(below >= counts[:, None], y[last][:, None], out)  # at or past the last point: its y (right)
+    out = np.where(below == 0, y[first][:, None], out)  # before the first point: its y (left)
+    seen = (stations >= x[first][:, None]) & (stations <= x[last][:, None]) & (out >= C.ROI_Y[0]) & (out <= C.ROI_Y[1])
+    return out, seen
 
 
 @dataclass
@@ -168,7 +238,7 @@ def _pairs(gt: _Sampled, pred: _Sampled, stations: np.ndarray, rule: dict) -> _P
     both_near, both_far = both & near_station, both & ~near_station
     return _Pairs(
         dist.sum(-1),
-        np.count_nonzero(both & (dy < match_m), axis=-1),
+        (both & (dy < match_m)).sum(-1),
         np.where(both_near, dy, 0.0).sum(-1),
         both_near.sum(-1),
         np.where(both_far, dy, 0.0).sum(-1),
@@ -194,24 +264,22 @@ def _match(pairs: _Pairs, gt: _Sampled, pred: _Sampled, keep: np.ndarray, rule: 
         return out
     from scipy.optimize import linear_sum_assignment  # heavy import (~0.5 s); only scoring lanes needs it
 
-    cost = pairs.cost[:, keep]
-    rows, cols = linear_sum_assignment(cost)
-    gt_seen, pred_seen = gt.seen.sum(-1), pred.seen.sum(-1)
-    for g, c in zip(rows, cols, strict=True):
-        p = keep[c]
-        hits = pairs.hits[g, p]
-        if not hits:  # no station in common within match_m: an assignment, not a match
-            continue
-        out["matched"] += 1
-        out["found"] += int(hits >= rule["min_match_ratio"] * gt_seen[g])
-        out["right"] += int(hits >= rule["min_match_ratio"] * pred_seen[p])
-        out["same_id"] += int(gt.ids[g] == pred.ids[p])
-        if pairs.near_n[g, p]:
-            out["near_sum"] += pairs.near[g, p] / pairs.near_n[g, p]
-            out["near_pairs"] += 1
-        if pairs.far_n[g, p]:
-            out["far_sum"] += pairs.far[g, p] / pairs.far_n[g, p]
-            out["far_pairs"] += 1
+    rows, cols = linear_sum_assignment(pairs.cost[:, keep])
+    cols = keep[cols]
+    hits = pairs.hits[rows, cols]
+    matched = hits > 0  # no station in common within match_m: an assignment, not a match
+    g, p, hits = rows[matched], cols[matched], hits[matched]
+    ratio = rule["min_match_ratio"]
+    out["matched"] = len(g)
+    out["found"] = int(np.count_nonzero(hits >= ratio * gt.seen[g].sum(-1)))
+    out["right"] = int(np.count_nonzero(hits >= ratio * pred.seen[p].sum(-1)))
+    out["same_id"] = int(np.count_nonzero(gt.ids[g] == pred.ids[p]))
+    for part in ("near", "far"):
+        n = getattr(pairs, f"{part}_n")[g, p]
+        errors = getattr(pairs, part)[g, p][n > 0] / n[n > 0]  # each pair's mean error
+        out[f"{part}_pairs"] = len(errors)
+        if len(errors):  # summed pair by pair, in order (as a loop adds them)
+            out[f"{part}_sum"] = np.add.accumulate(errors)[-1]
     return out
 
 
@@ -219,7 +287,7 @@ def match_lanes(gt_lanes: Sequence, pred_lanes: Sequence, station_m: float = LAN
     """One frame by ``LANE_RULE``: counts {"gt", "pred", "found", "right", "matched", "same_id", "near_sum",
     "near_pairs", "far_sum", "far_pairs"} (lanes left after the drop rule; sums of per-pair mean errors in m)."""
     stations = _stations(station_m)
-    gt, pred = _sample(gt_lanes, stations), _sample(pred_lanes, stations)
+    gt, pred = _sample_both(gt_lanes, pred_lanes, stations)
     return _match(_pairs(gt, pred, stations, LANE_RULE), gt, pred, np.arange(len(pred.ids)), LANE_RULE)
 
 
@@ -260,9 +328,13 @@ def chamfer_distance(a, b, samples: int = CHAMFER_RULE["samples"]) -> float:
     return float((d.min(1).mean() + d.min(0).mean()) / 2)
 
 
+_BOUND_MARGIN_M = 1e-3  # float32 rounding is relative to the distances: under 1e-6 m at 1.5 m
+
+
 def _chamfer_matrix(gt_lanes: Sequence, pred_lanes: Sequence, samples: int, beyond: float) -> np.ndarray:
-    """(pred, gt) Chamfer distances; inf for a pair whose bounding boxes lie more than ``beyond`` apart (every point
-    pair is farther, so is their Chamfer distance: such a pair is no true positive at any threshold up to it)."""
+    """(pred, gt) Chamfer distances; inf for a pair whose Chamfer distance is surely beyond ``beyond``: their bounding
+    boxes lie more than ``beyond`` apart (every point pair is farther), or the mean distance of each lane's points to
+    the other's box is (such a pair is no true positive at any threshold up to ``beyond``)."""
     out = np.full((len(pred_lanes), len(gt_lanes)), np.inf)
     if not len(gt_lanes) or not len(pred_lanes):
         return out
@@ -270,8 +342,15 @@ def _chamfer_matrix(gt_lanes: Sequence, pred_lanes: Sequence, samples: int, beyo
     p = _along_many(pred_lanes, samples).astype(np.float32)
     g_lo, g_hi, p_lo, p_hi = g.min(1), g.max(1), p.min(1), p.max(1)
     gap = np.maximum(0.0, np.maximum(g_lo[None] - p_hi[:, None], p_lo[:, None] - g_hi[None]))  # (pred, gt, 2)
-    near = np.hypot(gap[..., 0], gap[..., 1]) <= beyond
-    i, j = np.nonzero(near)
+    i, j = np.nonzero(np.hypot(gap[..., 0], gap[..., 1]) <= beyond)
+    if len(i):
+        # a point's distance to the other lane's box is at most its distance to the nearest point of that lane: the
+        # mean of both ways bounds the Chamfer distance from below; pairs bounded beyond ``beyond`` (with a margin
+        # far above float32 rounding) are no true positive at any threshold up to it, and are left out
+        to_g = np.maximum(0.0, np.maximum(g_lo[j][:, None] - p[i], p[i] - g_hi[j][:, None]))  # (pairs, samples, 2)
+        to_p = np.maximum(0.0, np.maximum(p_lo[i][:, None] - g[j], g[j] - p_hi[i][:, None]))
+        bound = (np.hypot(to_g[..., 0], to_g[..., 1]).mean(1) + np.hypot(to_p[..., 0], to_p[..., 1]).mean(1)) / 2
+        i, j = i[bound <= beyond + _BOUND_MARGIN_M], j[bound <= beyond + _BOUND_MARGIN_M]
     if len(i):
         px, py = np.ascontiguousarray(p[i, :, 0]), np.ascontiguousarray(p[i, :, 1])  # (pairs, samples) each
         gx, gy = np.ascontiguousarray(g[j, :, 0]), np.ascontiguousarray(g[j, :, 1])
@@ -328,20 +407,19 @@ def score_frame_lanes(
 ) -> FrameLanes:
     """All three rules on one frame (``gt_lanes`` / ``pred_lanes``: objects with ``id``, ``points``, ``score``)."""
     stations = _stations(station_m)
-    gt, pred = _sample(gt_lanes, stations), _sample(pred_lanes, stations)
+    gt, pred = _sample_both(gt_lanes, pred_lanes, stations)
     pairs = _pairs(gt, pred, stations, LANE_RULE)
     counts = _match(pairs, gt, pred, np.arange(len(pred.ids)), LANE_RULE)
     sweep = None
     if all(lane.score is not None for lane in pred_lanes):  # every prediction scored (none: an empty frame)
-        rows, seen = [], {}
-        for t in SWEEP_RULE["thresholds"]:
-            keep = np.flatnonzero(pred.scores >= t)
-            key = keep.tobytes()  # thresholds keeping the same lanes give the same counts
-            if key not in seen:
-                c = _match(pairs, gt, pred, keep, LANE_RULE)
-                seen[key] = (c["found"], c["right"], c["pred"])
-            rows.append(seen[key])
-        sweep = np.asarray(rows, np.int64)
+        thresholds = np.asarray(SWEEP_RULE["thresholds"])
+        kept = np.count_nonzero(pred.scores[None, :] >= thresholds[:, None], axis=1)
+        rows = {}  # thresholds keeping as many lanes keep the same lanes (the kept sets are nested): the same counts
+        for t, k in zip(thresholds, kept.tolist(), strict=True):
+            if k not in rows:
+                c = _match(pairs, gt, pred, np.flatnonzero(pred.scores >= t), LANE_RULE)
+                rows[k] = (c["found"], c["right"], c["pred"])
+        sweep = np.asarray([rows[k] for k in kept.tolist()], np.int64).reshape(len(thresholds), 3)
     cham_scores = np.asarray([1.0 if lane.score is None else lane.score for lane in pred_lanes], np.float64)
     cd = _chamfer_matrix(gt_lanes, pred_lanes, CHAMFER_RULE["samples"], max(CHAMFER_RULE["thresholds_m"]))
     tp = _chamfer_tp(cd, cham_scores, CHAMFER_RULE["thresholds_m"])
@@ -353,19 +431,14 @@ def _ratio(a: float, b: float) -> float:
 
 
 def _chamfer_ap(frames: Sequence[FrameLanes]) -> list[float]:
+    n = len(CHAMFER_RULE["thresholds_m"])
     gts = sum(f.gt for f in frames)
     scores = np.concatenate([f.scores for f in frames]) if frames else np.zeros(0)
-    out = []
-    for t in range(len(CHAMFER_RULE["thresholds_m"])):
-        tp = np.concatenate([f.tp[t] for f in frames]) if frames else np.zeros(0, bool)
-        order = np.argsort(-scores, kind="stable")
-        ctp = np.cumsum(tp[order])
-        cfp = np.cumsum(~tp[order])
-        if not gts or not len(tp):
-            out.append(0.0)
-            continue
-        out.append(average_precision(ctp / gts, ctp / np.maximum(ctp + cfp, 1)))
-    return out
+    if not gts or not len(scores):
+        return [0.0] * n
+    tp = np.concatenate([f.tp for f in frames], axis=1)[:, np.argsort(-scores, kind="stable")]  # (thresholds, pred)
+    ctp, cfp = np.cumsum(tp, axis=1), np.cumsum(~tp, axis=1)
+    return [average_precision(ctp[t] / gts, ctp[t] / np.maximum(ctp[t] + cfp[t], 1)) for t in range(n)]
 
 
 def _sweep(frames: Sequence[FrameLanes], curve: bool = True) -> dict | None:
@@ -394,22 +467,12 @@ def _sweep(frames: Sequence[FrameLanes], curve: bool = True) -> dict | None:
     return out
 
 
+_COUNTS = ("gt", "pred", "found", "right", "matched", "same_id", "near_sum", "near_pairs", "far_sum", "far_pairs")
+
+
 def _group(frames: Sequence[FrameLanes]) -> dict:
-    s = {
-        k: sum(f.counts[k] for f in frames)
-        for k in (
-            "gt",
-            "pred",
-            "found",
-            "right",
-            "matched",
-            "same_id",
-            "near_sum",
-            "near_pairs",
-            "far_sum",
-            "far_pairs",
-        )
-    }
+    columns = zip(*[[f.counts[k] for k in _COUNTS] for f in frames], strict=True) if frames else [()] * len(_COUNTS)
+    s = {k: sum(v) for k, v in zip(_COUNTS, columns, strict=True)}  # sum(), frame by frame, as ever
     recall, precision = _ratio(s["found"], s["gt"]), _ratio(s["right"], s["pred"])
     f1 = _ratio(2 * precision * recall, precision + recall)
     ap = _chamfer_ap(frames)

@@ -369,18 +369,23 @@ def grid_to_polylines(grid: np.ndarray) -> dict[int, np.ndarray]:
     A valid label has one cell per lane and row, so its polylines are exactly the cell centres.
     """
     grid = grid_of(grid)
-    rows, cols = np.nonzero((grid != C.BACKGROUND) & (grid < C.NUM_LANES))  # one pass over the grid
-    ids = grid[rows, cols].astype(np.int64)
-    # (lane, row) groups in one np.unique, ordered by lane then row: the mean column of each lane's cells per row
-    keys, inverse = np.unique(ids * C.GRID_ROWS + rows, return_inverse=True)
-    mean_col = np.bincount(inverse, weights=cols) / np.bincount(inverse)
-    lane_of, row_of = keys // C.GRID_ROWS, keys % C.GRID_ROWS
-    x, y = cell_center_xy(row_of, mean_col)
-    out = {}
-    for k in np.unique(lane_of).tolist():
-        mine = np.flatnonzero(lane_of == k)[::-1]  # rows descending: x ascending
-        out[int(k)] = np.stack([np.atleast_1d(x)[mine], np.atleast_1d(y)[mine]], axis=1)
-    return out
+    # the lane cells, row-major (flat indices: np.nonzero of a 2D array costs 10x more)
+    flat = np.flatnonzero((grid != C.BACKGROUND) & (grid < C.NUM_LANES))
+    if not len(flat):
+        return {}
+    rows, cols = np.divmod(flat, grid.shape[1])
+    # (lane, row) bins, lane-major: the mean column of each lane's cells per row (bincount in cell order, no sort)
+    keys = grid[rows, cols].astype(np.int64) * C.GRID_ROWS + rows
+    count = np.bincount(keys, minlength=C.NUM_LANES * C.GRID_ROWS)
+    held = np.flatnonzero(count)[::-1]  # lanes and rows descending: each lane's points x ascending
+    mean_col = np.bincount(keys, weights=cols, minlength=C.NUM_LANES * C.GRID_ROWS)[held] / count[held]
+    x, y = cell_center_xy(held % C.GRID_ROWS, mean_col)
+    xy = np.stack([x, y], axis=1)
+    lane_of = held // C.GRID_ROWS
+    ends = np.flatnonzero(lane_of[1:] != lane_of[:-1]) + 1
+    bounds = [0, *ends.tolist(), len(held)]
+    lanes = lane_of[bounds[:-1]].tolist()
+    return {lanes[i]: xy[bounds[i] : bounds[i + 1]] for i in range(len(lanes) - 1, -1, -1)}
 
 
 def label_to_polylines(label: np.ndarray) -> dict[int, np.ndarray]:
