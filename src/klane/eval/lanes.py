@@ -246,8 +246,9 @@ def _pairs(gt: _Sampled, pred: _Sampled, stations: np.ndarray, rule: dict) -> _P
     )
 
 
-def _match(pairs: _Pairs, gt: _Sampled, pred: _Sampled, keep: np.ndarray, rule: dict) -> dict:
-    """Counts of one frame for the predictions ``keep`` (indices into pred)."""
+def _match(pairs: _Pairs, gt: _Sampled, pred: _Sampled, keep: np.ndarray, rule: dict, lateral: bool = True) -> dict:
+    """Counts of one frame for the predictions ``keep`` (indices into pred); without ``lateral``, the lateral errors
+    are left at 0 (the score sweep counts lanes only)."""
     out = {
         "gt": len(gt.ids),
         "pred": len(keep),
@@ -274,7 +275,7 @@ def _match(pairs: _Pairs, gt: _Sampled, pred: _Sampled, keep: np.ndarray, rule: 
     out["found"] = int(np.count_nonzero(hits >= ratio * gt.seen[g].sum(-1)))
     out["right"] = int(np.count_nonzero(hits >= ratio * pred.seen[p].sum(-1)))
     out["same_id"] = int(np.count_nonzero(gt.ids[g] == pred.ids[p]))
-    for part in ("near", "far"):
+    for part in ("near", "far") if lateral else ():
         n = getattr(pairs, f"{part}_n")[g, p]
         errors = getattr(pairs, part)[g, p][n > 0] / n[n > 0]  # each pair's mean error
         out[f"{part}_pairs"] = len(errors)
@@ -343,14 +344,14 @@ def _chamfer_matrix(gt_lanes: Sequence, pred_lanes: Sequence, samples: int, beyo
     g_lo, g_hi, p_lo, p_hi = g.min(1), g.max(1), p.min(1), p.max(1)
     gap = np.maximum(0.0, np.maximum(g_lo[None] - p_hi[:, None], p_lo[:, None] - g_hi[None]))  # (pred, gt, 2)
     i, j = np.nonzero(np.hypot(gap[..., 0], gap[..., 1]) <= beyond)
-    if len(i):
-        # a point's distance to the other lane's box is at most its distance to the nearest point of that lane: the
-        # mean of both ways bounds the Chamfer distance from below; pairs bounded beyond ``beyond`` (with a margin
-        # far above float32 rounding) are no true positive at any threshold up to it, and are left out
-        to_g = np.maximum(0.0, np.maximum(g_lo[j][:, None] - p[i], p[i] - g_hi[j][:, None]))  # (pairs, samples, 2)
-        to_p = np.maximum(0.0, np.maximum(p_lo[i][:, None] - g[j], g[j] - p_hi[i][:, None]))
-        bound = (np.hypot(to_g[..., 0], to_g[..., 1]).mean(1) + np.hypot(to_p[..., 0], to_p[..., 1]).mean(1)) / 2
-        i, j = i[bound <= beyond + _BOUND_MARGIN_M], j[bound <= beyond + _BOUND_MARGIN_M]
+    if not len(i):
+        return out
+    # a point's distance to the other lane's box is at most its distance to the nearest point of that lane: the mean
+    # of both ways bounds the Chamfer distance from below; pairs bounded beyond ``beyond`` (with a margin far above
+    # float32 rounding) are no true positive at any threshold up to it, and are left out
+    bound = (_to_box(p[i], g_lo[j], g_hi[j]) + _to_box(g[j], p_lo[i], p_hi[i])) / 2
+    near = bound <= beyond + _BOUND_MARGIN_M
+    i, j = i[near], j[near]
     if len(i):
         px, py = np.ascontiguousarray(p[i, :, 0]), np.ascontiguousarray(p[i, :, 1])  # (pairs, samples) each
         gx, gy = np.ascontiguousarray(g[j, :, 0]), np.ascontiguousarray(g[j, :, 1])
@@ -363,18 +364,25 @@ def _chamfer_matrix(gt_lanes: Sequence, pred_lanes: Sequence, samples: int, beyo
     return out
 
 
+def _to_box(points: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """(pairs,) the mean distance of each pair's (samples, 2) points to its box [lo, hi] ((pairs, 2) each)."""
+    out = np.maximum(lo[:, None] - points, points - hi[:, None])
+    np.maximum(out, 0.0, out=out)
+    return np.hypot(out[..., 0], out[..., 1]).mean(1)
+
+
 def _chamfer_tp(cd: np.ndarray, scores: np.ndarray, thresholds: Sequence[float]) -> np.ndarray:
     """(thresholds, pred) bool: true positives of one frame, predictions in score order (highest first)."""
     order = np.argsort(-scores, kind="stable")
     tp = np.zeros((len(thresholds), len(scores)), bool)
     if not cd.shape[1]:
         return tp
-    nearest, best = cd.argmin(1), cd.min(1)  # an all-inf row: best inf, never a true positive
+    nearest, best = cd.argmin(1).tolist(), cd.min(1).tolist()  # an all-inf row: best inf, never a true positive
     for t, thr in enumerate(thresholds):
-        taken = np.zeros(cd.shape[1], bool)
-        for i in order:
-            if best[i] <= thr and not taken[nearest[i]]:
-                taken[nearest[i]] = True
+        taken = set()
+        for i in order.tolist():
+            if best[i] <= thr and nearest[i] not in taken:
+                taken.add(nearest[i])
                 tp[t, i] = True
     return tp
 
@@ -413,11 +421,11 @@ def score_frame_lanes(
     sweep = None
     if all(lane.score is not None for lane in pred_lanes):  # every prediction scored (none: an empty frame)
         thresholds = np.asarray(SWEEP_RULE["thresholds"])
-        kept = np.count_nonzero(pred.scores[None, :] >= thresholds[:, None], axis=1)
+        kept = (pred.scores[None, :] >= thresholds[:, None]).sum(1)
         rows = {}  # thresholds keeping as many lanes keep the same lanes (the kept sets are nested): the same counts
         for t, k in zip(thresholds, kept.tolist(), strict=True):
             if k not in rows:
-                c = _match(pairs, gt, pred, np.flatnonzero(pred.scores >= t), LANE_RULE)
+                c = _match(pairs, gt, pred, np.flatnonzero(pred.scores >= t), LANE_RULE, lateral=False)
                 rows[k] = (c["found"], c["right"], c["pred"])
         sweep = np.asarray([rows[k] for k in kept.tolist()], np.int64).reshape(len(thresholds), 3)
     cham_scores = np.asarray([1.0 if lane.score is None else lane.score for lane in pred_lanes], np.float64)

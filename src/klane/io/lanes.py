@@ -83,14 +83,15 @@ def _conf_and_ids(prediction: dict) -> tuple[np.ndarray, np.ndarray]:
 def prediction_lanes(prediction: dict) -> list[Lane]:
     """The lanes of a prediction {"conf", "cls"} by the label's rule (one per lane id of the decoded lane cells),
     each scored with the mean conf over its cells."""
-    conf, ids = _conf_and_ids(prediction)
+    ids = lane_ids(prediction["conf"], prediction["cls"])
     polylines = grid_to_polylines(ids)
     if not polylines:
         return []
-    # each lane's confs in row-major order, as conf[ids == k] lists them: the same mean, bit for bit, in one pass
+    # each lane's confs (as float64) in row-major order, as conf[ids == k] lists them: the same mean, bit for bit, in
+    # one pass
     flat = np.flatnonzero(ids < C.NUM_LANES)
     lane_of = ids.ravel()[flat]
-    values = conf.ravel()[flat[np.argsort(lane_of, kind="stable")]]
+    values = np.asarray(prediction["conf"]).ravel()[flat[np.argsort(lane_of, kind="stable")]].astype(np.float64)
     ends = np.cumsum(np.bincount(lane_of, minlength=C.NUM_LANES))
     starts = np.concatenate([[0], ends[:-1]])
     return [Lane(k, xy, float(values[starts[k] : ends[k]].mean())) for k, xy in sorted(polylines.items())]
