@@ -3,11 +3,13 @@
     python bench/bench_lane_metrics.py --data-root KLane --pred-dir pred-heuristic [--repeat 3]
 
 On the labelled frames of a split (test by default) that have a prediction, prints:
-1. CPU time per frame (process time, best of ``--repeat``: steady on a shared machine), in memory (labels and predictions read once beforehand): the per-cell scores of one frame
-   (klane.eval.evaluate.score_frame: every metric of the table) against the lane figures of the same frame (lanes
-   from label and prediction, OpenLane-style matching, the score sweep, Chamfer AP);
+1. CPU time per frame (process time, best of ``--repeat``: steady on a shared machine), in memory (labels and
+   predictions read once beforehand): the per-cell scores of one frame (klane.eval.evaluate.score_frame: every
+   metric of the table) against the lane figures of the same frame (lanes from label and prediction, OpenLane-style
+   matching, the score sweep, Chamfer AP);
 2. the whole ``klane evaluate`` path (reading the files, scoring, aggregating) with and without the lane figures,
-   and their ratio (the issue's goal: at most 2x the per-cell evaluation);
+   measured in turns (one of each per round, so that a busy spell slows both), and their ratio: of the best times,
+   and the median of the rounds' ratios (the issue's goal: at most 2x the per-cell evaluation);
 3. the lane figures of the predictions (total): lane F1, precision, recall, lateral error near and far, lane-id
    accuracy, Chamfer AP, sweep AP; and the per-cell conf/cls F1 they sit beside.
 """
@@ -16,18 +18,20 @@ from __future__ import annotations
 
 import argparse
 import os
+import statistics
 import time
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 
+def _cpu(fn) -> float:
+    t0 = time.process_time()  # CPU time: the figures hold on a shared, busy machine
+    fn()
+    return time.process_time() - t0
+
+
 def _best(fn, repeat: int) -> float:
-    best = float("inf")
-    for _ in range(repeat):
-        t0 = time.process_time()  # CPU time: the figures hold on a shared, busy machine
-        fn()
-        best = min(best, time.process_time() - t0)
-    return best
+    return min(_cpu(fn) for _ in range(repeat))
 
 
 def main() -> None:
@@ -72,14 +76,21 @@ def main() -> None:
     print(f"| ratio lanes / per-cell | {lane_s / cell_s:.2f}x |")
 
     allow = len(records) < len(index.split(args.split))
-    plain = _best(lambda: evaluate(index, args.pred_dir, args.split, allow_missing=allow), args.repeat)
-    both = _best(lambda: evaluate(index, args.pred_dir, args.split, allow_missing=allow, lanes=True), args.repeat)
+    rounds = [
+        (
+            _cpu(lambda: evaluate(index, args.pred_dir, args.split, allow_missing=allow)),
+            _cpu(lambda: evaluate(index, args.pred_dir, args.split, allow_missing=allow, lanes=True)),
+        )
+        for _ in range(args.repeat)
+    ]
+    plain, both = min(r[0] for r in rounds), min(r[1] for r in rounds)
+    median = statistics.median(b / a for a, b in rounds)
     print()
     print("| klane evaluate path (read, score, aggregate), per frame | ms |")
     print("|---|---|")
     print(f"| per-cell only (--no-lanes) | {1e3 * plain / n:.2f} |")
     print(f"| per-cell and lane figures (default) | {1e3 * both / n:.2f} |")
-    print(f"| ratio (goal <= 2x) | {both / plain:.2f}x |")
+    print(f"| ratio (goal <= 2x) | {both / plain:.2f}x (median of {args.repeat} rounds {median:.2f}x) |")
     print(
         f"| a 7,695-frame test split at this rate | {7695 * both / n:.0f} s (per-cell only {7695 * plain / n:.0f} s) |"
     )

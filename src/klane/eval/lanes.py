@@ -26,6 +26,7 @@ No torch; eval never runs a network.
 from __future__ import annotations
 
 import copy
+import functools
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -189,41 +190,29 @@ def _interp_lanes(
     x: np.ndarray, y: np.ndarray, counts: np.ndarray, stations: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
     """(lanes, S) ``np.interp(stations, x_k, y_k)`` of each lane k (its ``counts[k]`` >= 2 points, strictly ascending
-    in x, one lane after the other in ``x``, ``y``) by numpy's own steps (the same operations: the same bits), and
-    which stations the lane sees: inside its x extent, with y inside the ROI."""
+    in x, one lane after the other in ``x``, ``y``), and which stations the lane sees: inside its x extent, with y
+    inside the ROI."""
     n, s = len(counts), len(stations)
     if not n:
         return np.zeros((0, s)), np.zeros((0, s), bool)
-    lane = np.repeat(np.arange(n), counts)
-    first = np.cumsum(counts) - counts
-    last = first + counts - 1
-    # points at or before each station, per lane: a point counts from the first station at or beyond its x on
-    hist = np.bincount(lane * (s + 1) + np.searchsorted(stations, x, side="left"), minlength=n * (s + 1))
-    below = np.cumsum(hist.reshape(n, s + 1), axis=1)[:, :s]
-    j = np.minimum(np.maximum(below - 1, 0), (counts - 2)[:, None]) + first[:, None]  # x[j] <= station < x[j + 1]
-    xa, xb, ya, yb = x[j], x[j + 1], y[j], y[j + 1]
-    with np.errstate(all="ignore"):
-        slope = (yb - ya) / (xb - xa)
-        out = slope * (stations - xa) + ya
-        nan = np.isnan(out)
-        if nan.any():  # numpy's fallbacks: from the segment's other end, then a flat segment's y
-            other = slope * (stations - xb) + yb
-            out = np.where(nan, np.where(np.isnan(other) & (ya == yb), ya, other), out)
-    out = np.where(stations == xa, ya, out)  # on a point: its y
-    out = np.where(below >= counts[:, None], y[last][:, None], out)  # at or past the last point: its y (right)
-    out = np.where(below == 0, y[first][:, None], out)  # before the first point: its y (left)
-    seen = (stations >= x[first][:, None]) & (stations <= x[last][:, None]) & (out >= C.ROI_Y[0]) & (out <= C.ROI_Y[1])
+    ends = np.cumsum(counts).tolist()
+    starts = [0, *ends[:-1]]
+    out = np.stack([np.interp(stations, x[a:b], y[a:b]) for a, b in zip(starts, ends, strict=True)])
+    lo, hi = x[starts][:, None], x[np.asarray(ends) - 1][:, None]
+    seen = (stations >= lo) & (stations <= hi) & (out >= C.ROI_Y[0]) & (out <= C.ROI_Y[1])
     return out, seen
 
 
 @dataclass
 class _Pairs:
     cost: np.ndarray  # (g, p) summed station distances
-    hits: np.ndarray  # (g, p) stations both see within match_m
-    near: np.ndarray  # (g, p) summed |dy| over both-seen near stations
-    near_n: np.ndarray
-    far: np.ndarray
-    far_n: np.ndarray
+    hits: list  # (g, p) stations both see within match_m (nested lists: a frame's few pairs go faster in Python)
+    near: list  # (g, p) summed |dy| over both-seen near stations
+    near_n: list
+    far: list
+    far_n: list
+    gt_need: list  # (g,) hits a truth lane needs to be found: min_match_ratio x its visible stations
+    pred_need: list  # (p,) hits a prediction needs to be right
 
 
 def _pairs(gt: _Sampled, pred: _Sampled, stations: np.ndarray, rule: dict) -> _Pairs:
@@ -238,49 +227,46 @@ def _pairs(gt: _Sampled, pred: _Sampled, stations: np.ndarray, rule: dict) -> _P
     both_near, both_far = both & near_station, both & ~near_station
     return _Pairs(
         dist.sum(-1),
-        (both & (dy < match_m)).sum(-1),
-        np.where(both_near, dy, 0.0).sum(-1),
-        both_near.sum(-1),
-        np.where(both_far, dy, 0.0).sum(-1),
-        both_far.sum(-1),
+        (both & (dy < match_m)).sum(-1).tolist(),
+        np.where(both_near, dy, 0.0).sum(-1).tolist(),
+        both_near.sum(-1).tolist(),
+        np.where(both_far, dy, 0.0).sum(-1).tolist(),
+        both_far.sum(-1).tolist(),
+        [rule["min_match_ratio"] * n for n in gt.seen.sum(-1).tolist()],
+        [rule["min_match_ratio"] * n for n in pred.seen.sum(-1).tolist()],
     )
 
 
 def _match(pairs: _Pairs, gt: _Sampled, pred: _Sampled, keep: np.ndarray, rule: dict, lateral: bool = True) -> dict:
-    """Counts of one frame for the predictions ``keep`` (indices into pred); without ``lateral``, the lateral errors
-    are left at 0 (the score sweep counts lanes only)."""
-    out = {
-        "gt": len(gt.ids),
-        "pred": len(keep),
-        "found": 0,
-        "right": 0,
-        "matched": 0,
-        "same_id": 0,
-        "near_sum": 0.0,
-        "near_pairs": 0,
-        "far_sum": 0.0,
-        "far_pairs": 0,
-    }
+    """Counts of one frame for the predictions ``keep`` (indices into pred); without ``lateral``, only "gt", "pred",
+    "found" and "right" (the score sweep's)."""
+    out = {"gt": len(gt.ids), "pred": len(keep), "found": 0, "right": 0}
+    if lateral:
+        out.update(matched=0, same_id=0, near_sum=0.0, near_pairs=0, far_sum=0.0, far_pairs=0)
     if not len(gt.ids) or not len(keep):
         return out
     from scipy.optimize import linear_sum_assignment  # heavy import (~0.5 s); only scoring lanes needs it
 
     rows, cols = linear_sum_assignment(pairs.cost[:, keep])
-    cols = keep[cols]
-    hits = pairs.hits[rows, cols]
-    matched = hits > 0  # no station in common within match_m: an assignment, not a match
-    g, p, hits = rows[matched], cols[matched], hits[matched]
-    ratio = rule["min_match_ratio"]
-    out["matched"] = len(g)
-    out["found"] = int(np.count_nonzero(hits >= ratio * gt.seen[g].sum(-1)))
-    out["right"] = int(np.count_nonzero(hits >= ratio * pred.seen[p].sum(-1)))
-    out["same_id"] = int(np.count_nonzero(gt.ids[g] == pred.ids[p]))
-    for part in ("near", "far") if lateral else ():
-        n = getattr(pairs, f"{part}_n")[g, p]
-        errors = getattr(pairs, part)[g, p][n > 0] / n[n > 0]  # each pair's mean error
-        out[f"{part}_pairs"] = len(errors)
-        if len(errors):  # summed pair by pair, in order (as a loop adds them)
-            out[f"{part}_sum"] = np.add.accumulate(errors)[-1]
+    gt_ids, pred_ids = (gt.ids.tolist(), pred.ids.tolist()) if lateral else ((), ())
+    found = right = 0
+    for g, p in zip(rows.tolist(), keep[cols].tolist(), strict=True):
+        hits = pairs.hits[g][p]
+        if not hits:  # no station in common within match_m: an assignment, not a match
+            continue
+        found += hits >= pairs.gt_need[g]
+        right += hits >= pairs.pred_need[p]
+        if not lateral:
+            continue
+        out["matched"] += 1
+        out["same_id"] += gt_ids[g] == pred_ids[p]
+        if pairs.near_n[g][p]:
+            out["near_sum"] += pairs.near[g][p] / pairs.near_n[g][p]
+            out["near_pairs"] += 1
+        if pairs.far_n[g][p]:
+            out["far_sum"] += pairs.far[g][p] / pairs.far_n[g][p]
+            out["far_pairs"] += 1
+    out["found"], out["right"] = int(found), int(right)
     return out
 
 
@@ -307,6 +293,19 @@ def _along(points, samples: int) -> np.ndarray:
 def _along_many(lanes: Sequence, samples: int) -> np.ndarray:
     """(lanes, samples, 2): ``_along`` of every lane in one pass (the lanes joined, each shifted to its own stretch
     of one arc-length axis)."""
+    return np.stack(_along_xy(lanes, samples), axis=-1)
+
+
+@functools.cache
+def _unit_steps(samples: int) -> np.ndarray:
+    """np.linspace(0, 1, samples), made once (read only)."""
+    out = np.linspace(0.0, 1.0, samples)
+    out.flags.writeable = False
+    return out
+
+
+def _along_xy(lanes: Sequence, samples: int) -> tuple[np.ndarray, np.ndarray]:
+    """``_along_many``'s x and y, (lanes, samples) each."""
     pts = [np.asarray(lane.points, dtype=np.float64).reshape(-1, 2) for lane in lanes]
     counts = np.array([len(v) for v in pts])
     xy = np.concatenate(pts)
@@ -318,8 +317,8 @@ def _along_many(lanes: Sequence, samples: int) -> np.ndarray:
     base, length = s[starts], s[starts + counts - 1] - s[starts]
     offset = (s[-1] + 1.0) * np.arange(len(pts))  # lane k's stretch starts beyond every earlier one
     key = s + offset[lane]
-    at = (base + offset)[:, None] + length[:, None] * np.linspace(0.0, 1.0, samples)[None, :]
-    return np.stack([np.interp(at, key, xy[:, 0]), np.interp(at, key, xy[:, 1])], axis=-1)
+    at = (base + offset)[:, None] + length[:, None] * _unit_steps(samples)[None, :]
+    return np.interp(at, key, xy[:, 0]), np.interp(at, key, xy[:, 1])
 
 
 def chamfer_distance(a, b, samples: int = CHAMFER_RULE["samples"]) -> float:
@@ -339,36 +338,46 @@ def _chamfer_matrix(gt_lanes: Sequence, pred_lanes: Sequence, samples: int, beyo
     out = np.full((len(pred_lanes), len(gt_lanes)), np.inf)
     if not len(gt_lanes) or not len(pred_lanes):
         return out
-    g = _along_many(gt_lanes, samples).astype(np.float32)  # float32: half the memory traffic
-    p = _along_many(pred_lanes, samples).astype(np.float32)
-    g_lo, g_hi, p_lo, p_hi = g.min(1), g.max(1), p.min(1), p.max(1)
-    gap = np.maximum(0.0, np.maximum(g_lo[None] - p_hi[:, None], p_lo[:, None] - g_hi[None]))  # (pred, gt, 2)
-    i, j = np.nonzero(np.hypot(gap[..., 0], gap[..., 1]) <= beyond)
+    # float32 (half the memory traffic), x and y apart (numpy reduces a trailing axis of 2 slowly)
+    gx, gy = (v.astype(np.float32) for v in _along_xy(gt_lanes, samples))
+    px, py = (v.astype(np.float32) for v in _along_xy(pred_lanes, samples))
+    g_lo, g_hi, p_lo, p_hi = (
+        (gx.min(1), gy.min(1)),
+        (gx.max(1), gy.max(1)),
+        (px.min(1), py.min(1)),
+        (px.max(1), py.max(1)),
+    )
+    gap = [
+        np.maximum(0.0, np.maximum(g_lo[c][None] - p_hi[c][:, None], p_lo[c][:, None] - g_hi[c][None])) for c in (0, 1)
+    ]
+    i, j = np.divmod(np.flatnonzero(np.hypot(*gap) <= beyond), len(gt_lanes))  # (pred, gt) pairs
     if not len(i):
         return out
+    pxi, pyi, gxj, gyj = px[i], py[i], gx[j], gy[j]  # (pairs, samples) each
     # a point's distance to the other lane's box is at most its distance to the nearest point of that lane: the mean
     # of both ways bounds the Chamfer distance from below; pairs bounded beyond ``beyond`` (with a margin far above
     # float32 rounding) are no true positive at any threshold up to it, and are left out
-    bound = (_to_box(p[i], g_lo[j], g_hi[j]) + _to_box(g[j], p_lo[i], p_hi[i])) / 2
-    near = bound <= beyond + _BOUND_MARGIN_M
-    i, j = i[near], j[near]
-    if len(i):
-        px, py = np.ascontiguousarray(p[i, :, 0]), np.ascontiguousarray(p[i, :, 1])  # (pairs, samples) each
-        gx, gy = np.ascontiguousarray(g[j, :, 0]), np.ascontiguousarray(g[j, :, 1])
-        dx = px[:, :, None] - gx[:, None, :]
-        dy = py[:, :, None] - gy[:, None, :]
+    to_g = _to_box(pxi, pyi, [v[j] for v in g_lo], [v[j] for v in g_hi])
+    to_p = _to_box(gxj, gyj, [v[i] for v in p_lo], [v[i] for v in p_hi])
+    near = np.flatnonzero((to_g + to_p) / 2 <= beyond + _BOUND_MARGIN_M)
+    if len(near):
+        dx = pxi[near][:, :, None] - gxj[near][:, None, :]
+        dy = pyi[near][:, :, None] - gyj[near][:, None, :]
         dx *= dx
         dy *= dy
         d2 = dx + dy  # (pairs, samples a, samples b)
-        out[i, j] = (np.sqrt(d2.min(2)).mean(1, dtype=np.float64) + np.sqrt(d2.min(1)).mean(1, dtype=np.float64)) / 2
+        out[i[near], j[near]] = (
+            np.sqrt(d2.min(2)).mean(1, dtype=np.float64) + np.sqrt(d2.min(1)).mean(1, dtype=np.float64)
+        ) / 2
     return out
 
 
-def _to_box(points: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
-    """(pairs,) the mean distance of each pair's (samples, 2) points to its box [lo, hi] ((pairs, 2) each)."""
-    out = np.maximum(lo[:, None] - points, points - hi[:, None])
-    np.maximum(out, 0.0, out=out)
-    return np.hypot(out[..., 0], out[..., 1]).mean(1)
+def _to_box(x: np.ndarray, y: np.ndarray, lo: list, hi: list) -> np.ndarray:
+    """(pairs,) the mean distance of each pair's points ((pairs, samples) x and y) to its box ((pairs,) lo and hi, x
+    and y)."""
+    dx = np.maximum(np.maximum(lo[0][:, None] - x, x - hi[0][:, None]), 0.0)
+    dy = np.maximum(np.maximum(lo[1][:, None] - y, y - hi[1][:, None]), 0.0)
+    return np.hypot(dx, dy).mean(1)
 
 
 def _chamfer_tp(cd: np.ndarray, scores: np.ndarray, thresholds: Sequence[float]) -> np.ndarray:
