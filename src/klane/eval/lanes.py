@@ -129,13 +129,20 @@ class _Sampled:
     index: np.ndarray | None = None  # (n,) each lane's place among the lanes given (the dropped ones left out)
 
 
+def _xy(points) -> np.ndarray:
+    """A lane's points as (N, 2) float64 (a lane's own array when it is one already)."""
+    if type(points) is np.ndarray and points.dtype == np.float64 and points.ndim == 2 and points.shape[1] == 2:
+        return points
+    return np.asarray(points, dtype=np.float64).reshape(-1, 2)
+
+
 def _sample(lanes: Sequence, stations: np.ndarray) -> _Sampled:
     """``resample_lane`` of every lane in one pass (the same numbers, bit for bit: tests/eval/test_eval_lanes.py),
     the dropped lanes left out."""
     n, s = len(lanes), len(stations)
     if not n:
         return _Sampled(np.zeros(0, np.int64), np.zeros((0, s)), np.zeros((0, s), bool), np.zeros(0), np.zeros(0, int))
-    pts = [np.asarray(lane.points, dtype=np.float64).reshape(-1, 2) for lane in lanes]
+    pts = [_xy(lane.points) for lane in lanes]
     xy = np.concatenate(pts)
     lane = np.repeat(np.arange(n), [len(v) for v in pts])
     x, y = xy[:, 0], xy[:, 1]
@@ -145,8 +152,10 @@ def _sample(lanes: Sequence, stations: np.ndarray) -> _Sampled:
     # lanes of at least 2 points after merging points at one x (fewer see at most one station: dropped)
     count = np.bincount(lane, minlength=n)
     kept = np.flatnonzero(count >= 2)
-    mine = count[lane] >= 2
-    y_at, seen = _interp_lanes(x[mine], y[mine], count[kept], stations)
+    if len(kept) < n:
+        mine = count[lane] >= 2
+        x, y = x[mine], y[mine]
+    y_at, seen = _interp_lanes(x, y, count[kept], stations)
     ok = seen.sum(1) >= 2
     kept, y_at, seen = kept[ok], y_at[ok], seen[ok]
     return _Sampled(
@@ -173,7 +182,7 @@ def _ascending(x: np.ndarray, y: np.ndarray, lane: np.ndarray) -> tuple[np.ndarr
     """Each lane's points strictly ascending in x, points at one x merged into their mean y (``resample_lane``'s
     np.unique + bincount, per lane: the same sums in the same order). Lanes of a grid pass as they are."""
     same = lane[1:] == lane[:-1]
-    if not np.any(same & ~(x[1:] > x[:-1])):
+    if not (same & ~(x[1:] > x[:-1])).any():
         return x, y, lane
     order = np.lexsort((x, lane))  # by lane, then x; stable
     xs, ls = x[order], lane[order]
@@ -197,7 +206,7 @@ def _interp_lanes(
         return np.zeros((0, s)), np.zeros((0, s), bool)
     ends = np.cumsum(counts).tolist()
     starts = [0, *ends[:-1]]
-    out = np.stack([np.interp(stations, x[a:b], y[a:b]) for a, b in zip(starts, ends, strict=True)])
+    out = np.array([np.interp(stations, x[a:b], y[a:b]) for a, b in zip(starts, ends, strict=True)])
     lo, hi = x[starts][:, None], x[np.asarray(ends) - 1][:, None]
     seen = (stations >= lo) & (stations <= hi) & (out >= C.ROI_Y[0]) & (out <= C.ROI_Y[1])
     return out, seen
@@ -306,19 +315,35 @@ def _unit_steps(samples: int) -> np.ndarray:
 
 def _along_xy(lanes: Sequence, samples: int) -> tuple[np.ndarray, np.ndarray]:
     """``_along_many``'s x and y, (lanes, samples) each."""
-    pts = [np.asarray(lane.points, dtype=np.float64).reshape(-1, 2) for lane in lanes]
+    return _along_sets([lanes], samples)[0]
+
+
+def _along_sets(sets: Sequence[Sequence], samples: int) -> list[tuple[np.ndarray, np.ndarray]]:
+    """``_along_xy`` of each (non-empty) set of lanes, in one pass: each set on an arc-length axis of its own, so the
+    numbers are those of one call per set."""
+    pts = [_xy(lane.points) for lanes in sets for lane in lanes]
     counts = np.array([len(v) for v in pts])
     xy = np.concatenate(pts)
     lane = np.repeat(np.arange(len(pts)), counts)
     seg = np.hypot(*np.diff(xy, axis=0).T)
     seg[lane[1:] != lane[:-1]] = 0.0  # no length between one lane's end and the next one's start
-    s = np.concatenate([[0.0], np.cumsum(seg)])
+    first = np.cumsum([0, *(len(lanes) for lanes in sets)]).tolist()  # each set's lanes: first[k] .. first[k + 1]
     starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    bounds = [*starts[first[:-1]].tolist(), len(xy)]  # each set's points
+    s, offset = [], []
+    for k in range(len(sets)):
+        s_set = np.concatenate([[0.0], np.cumsum(seg[bounds[k] : bounds[k + 1] - 1])])
+        s.append(s_set)
+        offset.append((s_set[-1] + 1.0) * np.arange(first[k + 1] - first[k]))  # each lane beyond every earlier one
+    s, offset = np.concatenate(s), np.concatenate(offset)
     base, length = s[starts], s[starts + counts - 1] - s[starts]
-    offset = (s[-1] + 1.0) * np.arange(len(pts))  # lane k's stretch starts beyond every earlier one
     key = s + offset[lane]
     at = (base + offset)[:, None] + length[:, None] * _unit_steps(samples)[None, :]
-    return np.interp(at, key, xy[:, 0]), np.interp(at, key, xy[:, 1])
+    out = []
+    for k in range(len(sets)):
+        lanes_k, pts_k = slice(first[k], first[k + 1]), slice(bounds[k], bounds[k + 1])
+        out.append(tuple(np.interp(at[lanes_k], key[pts_k], xy[pts_k, c]) for c in (0, 1)))
+    return out
 
 
 def chamfer_distance(a, b, samples: int = CHAMFER_RULE["samples"]) -> float:
@@ -339,8 +364,7 @@ def _chamfer_matrix(gt_lanes: Sequence, pred_lanes: Sequence, samples: int, beyo
     if not len(gt_lanes) or not len(pred_lanes):
         return out
     # float32 (half the memory traffic), x and y apart (numpy reduces a trailing axis of 2 slowly)
-    gx, gy = (v.astype(np.float32) for v in _along_xy(gt_lanes, samples))
-    px, py = (v.astype(np.float32) for v in _along_xy(pred_lanes, samples))
+    (gx, gy), (px, py) = ((v.astype(np.float32) for v in xy) for xy in _along_sets([gt_lanes, pred_lanes], samples))
     g_lo, g_hi, p_lo, p_hi = (
         (gx.min(1), gy.min(1)),
         (gx.max(1), gy.max(1)),

@@ -30,6 +30,7 @@ from klane.geometry.raster import line_pixels
 
 __all__ = [
     "cell_center_xy",
+    "cells_to_polylines",
     "conf_of",
     "count_label_image",
     "existence_of",
@@ -370,12 +371,17 @@ def grid_to_polylines(grid: np.ndarray) -> dict[int, np.ndarray]:
     """
     grid = grid_of(grid)
     # the lane cells, row-major (flat indices: np.nonzero of a 2D array costs 10x more)
-    flat = np.flatnonzero((grid != C.BACKGROUND) & (grid < C.NUM_LANES))
-    if not len(flat):
+    rows, cols = np.divmod(np.flatnonzero((grid != C.BACKGROUND) & (grid < C.NUM_LANES)), grid.shape[1])
+    return cells_to_polylines(rows, cols, grid[rows, cols])
+
+
+def cells_to_polylines(rows: np.ndarray, cols: np.ndarray, lanes: np.ndarray) -> dict[int, np.ndarray]:
+    """``grid_to_polylines`` of the lane cells given: (row, col) of each cell in row-major order and its lane id
+    0..5 (what grid_to_polylines finds in a grid)."""
+    if not len(rows):
         return {}
-    rows, cols = np.divmod(flat, grid.shape[1])
     # (lane, row) bins, lane-major: the mean column of each lane's cells per row (bincount in cell order, no sort)
-    keys = grid[rows, cols].astype(np.int64) * C.GRID_ROWS + rows
+    keys = np.asarray(lanes).astype(np.int64) * C.GRID_ROWS + rows
     count = np.bincount(keys, minlength=C.NUM_LANES * C.GRID_ROWS)
     held = np.flatnonzero(count)[::-1]  # lanes and rows descending: each lane's points x ascending
     mean_col = np.bincount(keys, weights=cols, minlength=C.NUM_LANES * C.GRID_ROWS)[held] / count[held]

@@ -30,8 +30,8 @@ import numpy as np
 from klane import constants as C
 from klane.atomic import atomic_write_text
 from klane.errors import InputError
-from klane.geometry.labels import cell_center_xy, grid_run_cells, grid_to_polylines
-from klane.io.prediction import lane_ids
+from klane.geometry.labels import cell_center_xy, cells_to_polylines, grid_run_cells, grid_to_polylines
+from klane.io.prediction import lane_cells, lane_ids
 
 __all__ = [
     "LANES_FORMAT",
@@ -83,15 +83,15 @@ def _conf_and_ids(prediction: dict) -> tuple[np.ndarray, np.ndarray]:
 def prediction_lanes(prediction: dict) -> list[Lane]:
     """The lanes of a prediction {"conf", "cls"} by the label's rule (one per lane id of the decoded lane cells),
     each scored with the mean conf over its cells."""
-    ids = lane_ids(prediction["conf"], prediction["cls"])
-    polylines = grid_to_polylines(ids)
-    if not polylines:
-        return []
-    # each lane's confs (as float64) in row-major order, as conf[ids == k] lists them: the same mean, bit for bit, in
-    # one pass
-    flat = np.flatnonzero(ids < C.NUM_LANES)
-    lane_of = ids.ravel()[flat]
-    values = np.asarray(prediction["conf"]).ravel()[flat[np.argsort(lane_of, kind="stable")]].astype(np.float64)
+    # the decoded lane cells (lane_ids' rule: the class where conf > 0.5), row-major, without a grid of ids
+    conf = np.asarray(prediction["conf"])
+    flat = np.flatnonzero(lane_cells(conf))
+    lane_of = np.asarray(prediction["cls"]).ravel()[flat].astype(np.uint8)
+    flat, lane_of = flat[lane_of < C.NUM_LANES], lane_of[lane_of < C.NUM_LANES]
+    rows, cols = np.divmod(flat, conf.shape[1])
+    polylines = cells_to_polylines(rows, cols, lane_of)
+    # each lane's confs (as float64) in row-major order, as conf[ids == k] lists them: the same mean, bit for bit
+    values = conf.ravel()[flat[np.argsort(lane_of, kind="stable")]].astype(np.float64)
     ends = np.cumsum(np.bincount(lane_of, minlength=C.NUM_LANES))
     starts = np.concatenate([[0], ends[:-1]])
     return [Lane(k, xy, float(values[starts[k] : ends[k]].mean())) for k, xy in sorted(polylines.items())]
