@@ -363,45 +363,38 @@ def _chamfer_matrix(gt_lanes: Sequence, pred_lanes: Sequence, samples: int, beyo
     out = np.full((len(pred_lanes), len(gt_lanes)), np.inf)
     if not len(gt_lanes) or not len(pred_lanes):
         return out
-    # float32 (half the memory traffic), x and y apart (numpy reduces a trailing axis of 2 slowly)
-    (gx, gy), (px, py) = ((v.astype(np.float32) for v in xy) for xy in _along_sets([gt_lanes, pred_lanes], samples))
-    g_lo, g_hi, p_lo, p_hi = (
-        (gx.min(1), gy.min(1)),
-        (gx.max(1), gy.max(1)),
-        (px.min(1), py.min(1)),
-        (px.max(1), py.max(1)),
-    )
-    gap = [
-        np.maximum(0.0, np.maximum(g_lo[c][None] - p_hi[c][:, None], p_lo[c][:, None] - g_hi[c][None])) for c in (0, 1)
-    ]
-    i, j = np.divmod(np.flatnonzero(np.hypot(*gap) <= beyond), len(gt_lanes))  # (pred, gt) pairs
+    # (2, lanes, samples): x and y planes (numpy reduces a trailing axis of 2 slowly), float32 (half the traffic)
+    g, p = (np.array(xy, dtype=np.float32) for xy in _along_sets([gt_lanes, pred_lanes], samples))
+    g_lo, g_hi, p_lo, p_hi = g.min(2), g.max(2), p.min(2), p.max(2)  # (2, lanes): the boxes
+    gap = np.maximum(0.0, np.maximum(g_lo[:, None, :] - p_hi[:, :, None], p_lo[:, :, None] - g_hi[:, None, :]))
+    i, j = np.divmod(np.flatnonzero(np.hypot(gap[0], gap[1]) <= beyond), len(gt_lanes))  # (pred, gt) pairs
     if not len(i):
         return out
-    pxi, pyi, gxj, gyj = px[i], py[i], gx[j], gy[j]  # (pairs, samples) each
+    pi, gj = p[:, i], g[:, j]  # (2, pairs, samples)
     # a point's distance to the other lane's box is at most its distance to the nearest point of that lane: the mean
     # of both ways bounds the Chamfer distance from below; pairs bounded beyond ``beyond`` (with a margin far above
     # float32 rounding) are no true positive at any threshold up to it, and are left out
-    to_g = _to_box(pxi, pyi, [v[j] for v in g_lo], [v[j] for v in g_hi])
-    to_p = _to_box(gxj, gyj, [v[i] for v in p_lo], [v[i] for v in p_hi])
-    near = np.flatnonzero((to_g + to_p) / 2 <= beyond + _BOUND_MARGIN_M)
+    bound = (_to_box(pi, g_lo[:, j], g_hi[:, j]) + _to_box(gj, p_lo[:, i], p_hi[:, i])) / 2
+    near = np.flatnonzero(bound <= beyond + _BOUND_MARGIN_M)
     if len(near):
-        dx = pxi[near][:, :, None] - gxj[near][:, None, :]
-        dy = pyi[near][:, :, None] - gyj[near][:, None, :]
+        pi, gj = pi[:, near], gj[:, near]
+        dx = pi[0][:, :, None] - gj[0][:, None, :]
+        dy = pi[1][:, :, None] - gj[1][:, None, :]
         dx *= dx
         dy *= dy
-        d2 = dx + dy  # (pairs, samples a, samples b)
+        dx += dy  # (pairs, samples a, samples b): squared distances
         out[i[near], j[near]] = (
-            np.sqrt(d2.min(2)).mean(1, dtype=np.float64) + np.sqrt(d2.min(1)).mean(1, dtype=np.float64)
+            np.sqrt(dx.min(2)).mean(1, dtype=np.float64) + np.sqrt(dx.min(1)).mean(1, dtype=np.float64)
         ) / 2
     return out
 
 
-def _to_box(x: np.ndarray, y: np.ndarray, lo: list, hi: list) -> np.ndarray:
-    """(pairs,) the mean distance of each pair's points ((pairs, samples) x and y) to its box ((pairs,) lo and hi, x
-    and y)."""
-    dx = np.maximum(np.maximum(lo[0][:, None] - x, x - hi[0][:, None]), 0.0)
-    dy = np.maximum(np.maximum(lo[1][:, None] - y, y - hi[1][:, None]), 0.0)
-    return np.hypot(dx, dy).mean(1)
+def _to_box(points: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """(pairs,) the mean distance of each pair's points ((2, pairs, samples): x and y) to its box ((2, pairs) lo and
+    hi)."""
+    d = np.maximum(lo[:, :, None] - points, points - hi[:, :, None])
+    np.maximum(d, 0.0, out=d)
+    return np.hypot(d[0], d[1]).mean(1)
 
 
 def _chamfer_tp(cd: np.ndarray, scores: np.ndarray, thresholds: Sequence[float]) -> np.ndarray:
