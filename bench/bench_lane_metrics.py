@@ -1,6 +1,6 @@
 """Lanes in metres: their cost beside the per-cell F1, and the figures of a prediction folder.
 
-    python bench/bench_lane_metrics.py --data-root KLane --pred-dir pred-heuristic [--repeat 3]
+    python bench/bench_lane_metrics.py --data-root KLane --pred-dir pred-heuristic [--repeat 5]
 
 On the labelled frames of a split (test by default) that have a prediction, prints:
 1. CPU time per frame (process time, best of ``--repeat``: steady on a shared machine), in memory (labels and
@@ -34,28 +34,21 @@ def _best(fn, repeat: int) -> float:
     return min(_cpu(fn) for _ in range(repeat))
 
 
-def main() -> None:
+def measure(data_root: str, pred_dir: str, split: str = "test", repeat: int = 3) -> dict:
+    """The bench's figures: ms per frame in memory ("cell_ms", "lane_ms") and on the evaluate path ("plain_ms",
+    "both_ms": best of ``repeat`` rounds), "ratio" (of those bests), "median_ratio" (of the rounds' ratios), the
+    frame count "frames", and the evaluation's "total" (per-cell) and "lanes" (the lane figures' total)."""
     from klane.eval.evaluate import evaluate, score_frame
     from klane.eval.lanes import score_frame_lanes
     from klane.io import DatasetIndex, label_lanes, prediction_lanes, read_label, read_prediction
 
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--data-root", required=True)
-    ap.add_argument("--pred-dir", required=True)
-    ap.add_argument("--split", default="test")
-    ap.add_argument("--repeat", type=int, default=3)
-    args = ap.parse_args()
-    index = DatasetIndex(args.data_root)
+    index = DatasetIndex(data_root)
     records = [
-        r
-        for r in index.split(args.split)
-        if "label" in r.paths and os.path.isfile(os.path.join(args.pred_dir, f"{r.ts}.npz"))
+        r for r in index.split(split) if "label" in r.paths and os.path.isfile(os.path.join(pred_dir, f"{r.ts}.npz"))
     ]
     if not records:
-        raise SystemExit(f"{args.pred_dir}: no <ts>.npz for the {args.split} frames of {args.data_root}")
-    frames = [
-        (read_label(r.paths["label"]), read_prediction(os.path.join(args.pred_dir, f"{r.ts}.npz"))) for r in records
-    ]
+        raise SystemExit(f"{pred_dir}: no <ts>.npz for the {split} frames of {data_root}")
+    frames = [(read_label(r.paths["label"]), read_prediction(os.path.join(pred_dir, f"{r.ts}.npz"))) for r in records]
     score_frame_lanes(label_lanes(frames[0][0]), prediction_lanes(frames[0][1]))  # imports scipy.optimize once
 
     def cells():
@@ -67,36 +60,55 @@ def main() -> None:
             score_frame_lanes(label_lanes(label), prediction_lanes(pred))
 
     n = len(frames)
-    cell_s, lane_s = _best(cells, args.repeat) / n, _best(lanes, args.repeat) / n
-    print(f"{n} {args.split} frames of {args.data_root} with predictions in {args.pred_dir}")
-    print("| in memory, per frame | ms |")
-    print("|---|---|")
-    print(f"| per-cell scores (every metric of the table) | {1e3 * cell_s:.2f} |")
-    print(f"| lane figures (lanes, matching, sweep, Chamfer) | {1e3 * lane_s:.2f} |")
-    print(f"| ratio lanes / per-cell | {lane_s / cell_s:.2f}x |")
-
-    allow = len(records) < len(index.split(args.split))
+    cell_s, lane_s = _best(cells, repeat) / n, _best(lanes, repeat) / n
+    allow = len(records) < len(index.split(split))
     rounds = [
         (
-            _cpu(lambda: evaluate(index, args.pred_dir, args.split, allow_missing=allow)),
-            _cpu(lambda: evaluate(index, args.pred_dir, args.split, allow_missing=allow, lanes=True)),
+            _cpu(lambda: evaluate(index, pred_dir, split, allow_missing=allow)),
+            _cpu(lambda: evaluate(index, pred_dir, split, allow_missing=allow, lanes=True)),
         )
-        for _ in range(args.repeat)
+        for _ in range(repeat)
     ]
-    plain, both = min(r[0] for r in rounds), min(r[1] for r in rounds)
-    median = statistics.median(b / a for a, b in rounds)
+    plain, both = min(r[0] for r in rounds) / n, min(r[1] for r in rounds) / n
+    result = evaluate(index, pred_dir, split, allow_missing=allow, lanes=True)
+    return {
+        "frames": n,
+        "cell_ms": 1e3 * cell_s,
+        "lane_ms": 1e3 * lane_s,
+        "plain_ms": 1e3 * plain,
+        "both_ms": 1e3 * both,
+        "ratio": both / plain,
+        "median_ratio": statistics.median(b / a for a, b in rounds),
+        "total": result.total,
+        "lanes": result.lanes["total"],
+    }
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--data-root", required=True)
+    ap.add_argument("--pred-dir", required=True)
+    ap.add_argument("--split", default="test")
+    ap.add_argument("--repeat", type=int, default=5)
+    args = ap.parse_args()
+    m = measure(args.data_root, args.pred_dir, args.split, args.repeat)
+    print(f"{m['frames']} {args.split} frames of {args.data_root} with predictions in {args.pred_dir}")
+    print("| in memory, per frame | ms |")
+    print("|---|---|")
+    print(f"| per-cell scores (every metric of the table) | {m['cell_ms']:.2f} |")
+    print(f"| lane figures (lanes, matching, sweep, Chamfer) | {m['lane_ms']:.2f} |")
+    print(f"| ratio lanes / per-cell | {m['lane_ms'] / m['cell_ms']:.2f}x |")
     print()
     print("| klane evaluate path (read, score, aggregate), per frame | ms |")
     print("|---|---|")
-    print(f"| per-cell only (--no-lanes) | {1e3 * plain / n:.2f} |")
-    print(f"| per-cell and lane figures (default) | {1e3 * both / n:.2f} |")
-    print(f"| ratio (goal <= 2x) | {both / plain:.2f}x (median of {args.repeat} rounds {median:.2f}x) |")
+    print(f"| per-cell only (--no-lanes) | {m['plain_ms']:.2f} |")
+    print(f"| per-cell and lane figures (default) | {m['both_ms']:.2f} |")
+    print(f"| ratio (goal <= 2x) | {m['ratio']:.2f}x (median of {args.repeat} rounds {m['median_ratio']:.2f}x) |")
     print(
-        f"| a 7,695-frame test split at this rate | {7695 * both / n:.0f} s (per-cell only {7695 * plain / n:.0f} s) |"
+        f"| a 7,695-frame test split at this rate | {7.695 * m['both_ms']:.0f} s (per-cell only "
+        f"{7.695 * m['plain_ms']:.0f} s) |"
     )
-
-    result = evaluate(index, args.pred_dir, args.split, allow_missing=allow, lanes=True)
-    t = result.lanes["total"]
+    total, t = m["total"], m["lanes"]
 
     def fmt(v, unit=""):
         return "-" if v is None else f"{v:.{2 if unit.strip() == 'm' else 1}f}{unit}"
@@ -108,7 +120,7 @@ def main() -> None:
     )
     print("|---|---|---|---|---|---|---|---|---|")
     print(
-        f"| {result.total['conf']:.1f}/{result.total['cls']:.1f} | {fmt(t['f1'])} | {fmt(t['precision'])} | "
+        f"| {total['conf']:.1f}/{total['cls']:.1f} | {fmt(t['f1'])} | {fmt(t['precision'])} | "
         f"{fmt(t['recall'])} | {fmt(t['lateral_near_m'], ' m')} | {fmt(t['lateral_far_m'], ' m')} | "
         f"{fmt(t['id_accuracy'])} | {fmt(t['chamfer_ap'])} | {fmt(t.get('ap'))} |"
     )

@@ -2,6 +2,7 @@
 
     python bench/figures.py quickstart                 # the README quick start's tree: synthesise it, measure it
     python bench/figures.py demo klane-demo            # a finished `klane demo` folder: its totals and heuristic
+    python bench/figures.py lanes [--runs 5]           # the lane figures' cost and the heuristic's lanes (bench tree)
     python bench/figures.py show                       # print docs/figures.json
 
 A quoted figure in README.md or docs/*.md carries a marker right after it, ``216.5<!-- fig:quickstart_tree_mb -->``
@@ -67,13 +68,52 @@ def demo(folder: Path) -> None:
     record(figures, f"python bench/figures.py demo {folder} (klane demo's metrics.json)")
 
 
+LANES_TREE = ["synth", "KLane", "--frames", "40", "--seed", "0", "--no-camera"]
+
+
+def lanes(runs: int) -> None:
+    """bench/bench_lane_metrics.py ``runs`` times on the bench tree (klane synth ... --no-camera, klane heuristic):
+    the median of the runs' figures (a shared machine's load moves them), and the heuristic's lane figures."""
+    import statistics
+
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from bench_lane_metrics import measure
+
+    with tempfile.TemporaryDirectory() as work:
+        for cmd in (LANES_TREE, ["heuristic", "--data-root", "KLane", "--out", "pred-heuristic"]):
+            subprocess.run([sys.executable, "-m", "klane", *cmd], cwd=work, check=True, capture_output=True)
+        ms = [measure(f"{work}/KLane", f"{work}/pred-heuristic", repeat=7) for _ in range(runs)]
+    med = {k: statistics.median(m[k] for m in ms) for k in ("plain_ms", "both_ms", "median_ratio")}
+    t = ms[0]["lanes"]  # the same predictions every run: the same figures
+    figures = {
+        "lane_cost_ratio": (f"{med['median_ratio']:.2f}", round(med["median_ratio"], 3)),
+        "lane_eval_ms": (f"{med['both_ms']:.2f}", round(med["both_ms"], 3)),
+        "cell_eval_ms": (f"{med['plain_ms']:.2f}", round(med["plain_ms"], 3)),
+        "heuristic_lane_f1": (f"{t['f1']:.1f}", t["f1"]),
+        "heuristic_lane_precision": (f"{t['precision']:.1f}", t["precision"]),
+        "heuristic_lane_recall": (f"{t['recall']:.1f}", t["recall"]),
+        "heuristic_lateral_near_m": (f"{t['lateral_near_m']:.2f}", t["lateral_near_m"]),
+        "heuristic_lateral_far_m": (f"{t['lateral_far_m']:.2f}", t["lateral_far_m"]),
+    }
+    ratios = ", ".join(f"{m['median_ratio']:.2f}" for m in ms)
+    record(
+        figures,
+        f"python bench/figures.py lanes --runs {runs} (klane {' '.join(LANES_TREE)}; klane heuristic; "
+        f"bench/bench_lane_metrics.py --repeat 7 each run, CPU ms per frame and the median of its rounds' ratios, "
+        f"then the median over the runs: {ratios})",
+    )
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("what", choices=("quickstart", "demo", "show"))
+    parser.add_argument("what", choices=("quickstart", "demo", "lanes", "show"))
     parser.add_argument("folder", nargs="?", help="the demo's output folder (demo)")
+    parser.add_argument("--runs", type=int, default=5, help="lanes: bench runs to take the median of")
     args = parser.parse_args()
     if args.what == "quickstart":
         quickstart()
+    elif args.what == "lanes":
+        lanes(args.runs)
     elif args.what == "demo":
         if not args.folder:
             parser.error("demo needs the demo's output folder")
