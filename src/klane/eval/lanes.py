@@ -137,7 +137,7 @@ def _xy(points) -> np.ndarray:
 
 
 def _sample(lanes: Sequence, stations: np.ndarray) -> _Sampled:
-    """``resample_lane`` of every lane in one pass (the same numbers, bit for bit: tests/eval/test_eval_lanes.py),
+    """``resample_lane`` of every lane in one pass (the same numbers, bit for bit: tests/eval/test_eval_lanes_restated.py),
     the dropped lanes left out."""
     n, s = len(lanes), len(stations)
     if not n:
