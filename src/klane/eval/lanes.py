@@ -137,8 +137,8 @@ def _xy(points) -> np.ndarray:
 
 
 def _sample(lanes: Sequence, stations: np.ndarray) -> _Sampled:
-    """``resample_lane`` of every lane in one pass (the same numbers, bit for bit: tests/eval/test_eval_lanes_restated.py),
-    the dropped lanes left out."""
+    """``resample_lane`` of every lane in one pass, the dropped lanes left out (the same numbers, bit for bit:
+    tests/eval/test_eval_lanes_restated.py)."""
     n, s = len(lanes), len(stations)
     if not n:
         return _Sampled(np.zeros(0, np.int64), np.zeros((0, s)), np.zeros((0, s), bool), np.zeros(0), np.zeros(0, int))
