@@ -26,6 +26,7 @@ No torch; eval never runs a network.
 from __future__ import annotations
 
 import copy
+import functools
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -125,35 +126,102 @@ class _Sampled:
     y: np.ndarray  # (n, S)
     seen: np.ndarray  # (n, S) bool
     scores: np.ndarray  # (n,), NaN where a lane has no score
+    index: np.ndarray | None = None  # (n,) each lane's place among the lanes given (the dropped ones left out)
+
+
+def _xy(points) -> np.ndarray:
+    """A lane's points as (N, 2) float64 (a lane's own array when it is one already)."""
+    if type(points) is np.ndarray and points.dtype == np.float64 and points.ndim == 2 and points.shape[1] == 2:
+        return points
+    return np.asarray(points, dtype=np.float64).reshape(-1, 2)
 
 
 def _sample(lanes: Sequence, stations: np.ndarray) -> _Sampled:
-    ids, ys, seens, scores = [], [], [], []
-    for lane in lanes:
-        r = resample_lane(lane.points, stations)
-        if r is None:
-            continue
-        ids.append(int(lane.id))
-        ys.append(r[0])
-        seens.append(r[1])
-        scores.append(lane.score)
-    n, s = len(ids), len(stations)
+    """``resample_lane`` of every lane in one pass, the dropped lanes left out (the same numbers, bit for bit:
+    tests/eval/test_eval_lanes_restated.py)."""
+    n, s = len(lanes), len(stations)
+    if not n:
+        return _Sampled(np.zeros(0, np.int64), np.zeros((0, s)), np.zeros((0, s), bool), np.zeros(0), np.zeros(0, int))
+    pts = [_xy(lane.points) for lane in lanes]
+    xy = np.concatenate(pts)
+    lane = np.repeat(np.arange(n), [len(v) for v in pts])
+    x, y = xy[:, 0], xy[:, 1]
+    inside = (x >= C.ROI_X[0]) & (x <= C.ROI_X[1]) & (y >= C.ROI_Y[0]) & (y <= C.ROI_Y[1])
+    x, y, lane = x[inside], y[inside], lane[inside]
+    x, y, lane = _ascending(x, y, lane)
+    # lanes of at least 2 points after merging points at one x (fewer see at most one station: dropped)
+    count = np.bincount(lane, minlength=n)
+    kept = np.flatnonzero(count >= 2)
+    if len(kept) < n:
+        mine = count[lane] >= 2
+        x, y = x[mine], y[mine]
+    y_at, seen = _interp_lanes(x, y, count[kept], stations)
+    ok = seen.sum(1) >= 2
+    kept, y_at, seen = kept[ok], y_at[ok], seen[ok]
     return _Sampled(
-        np.asarray(ids, np.int64),
-        np.asarray(ys).reshape(n, s),
-        np.asarray(seens, bool).reshape(n, s),
-        np.asarray([np.nan if v is None else v for v in scores], np.float64),
+        np.asarray([int(lanes[i].id) for i in kept], np.int64).reshape(-1),
+        y_at,
+        seen,
+        np.asarray([np.nan if lanes[i].score is None else lanes[i].score for i in kept], np.float64).reshape(-1),
+        kept,
     )
+
+
+def _sample_both(gt_lanes: Sequence, pred_lanes: Sequence, stations: np.ndarray) -> tuple[_Sampled, _Sampled]:
+    """``_sample`` of the truth and the predicted lanes, in one pass (each lane's numbers are its own)."""
+    both = _sample([*gt_lanes, *pred_lanes], stations)
+    g = int(np.searchsorted(both.index, len(gt_lanes)))  # the kept truth lanes come first
+
+    def part(at: slice, first: int) -> _Sampled:
+        return _Sampled(both.ids[at], both.y[at], both.seen[at], both.scores[at], both.index[at] - first)
+
+    return part(slice(0, g), 0), part(slice(g, None), len(gt_lanes))
+
+
+def _ascending(x: np.ndarray, y: np.ndarray, lane: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Each lane's points strictly ascending in x, points at one x merged into their mean y (``resample_lane``'s
+    np.unique + bincount, per lane: the same sums in the same order). Lanes of a grid pass as they are."""
+    same = lane[1:] == lane[:-1]
+    if not (same & ~(x[1:] > x[:-1])).any():
+        return x, y, lane
+    order = np.lexsort((x, lane))  # by lane, then x; stable
+    xs, ls = x[order], lane[order]
+    new = np.concatenate([[True], (ls[1:] != ls[:-1]) | (xs[1:] != xs[:-1])])
+    group = np.cumsum(new) - 1  # group of each sorted point
+    of_point = np.empty_like(group)
+    of_point[order] = group  # group of each point in its own order: bincount sums in the lanes' point order
+    k = int(group[-1]) + 1 if len(group) else 0
+    merged = np.bincount(of_point, weights=y, minlength=k) / np.bincount(of_point, minlength=k)
+    return xs[new], merged, ls[new]
+
+
+def _interp_lanes(
+    x: np.ndarray, y: np.ndarray, counts: np.ndarray, stations: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """(lanes, S) ``np.interp(stations, x_k, y_k)`` of each lane k (its ``counts[k]`` >= 2 points, strictly ascending
+    in x, one lane after the other in ``x``, ``y``), and which stations the lane sees: inside its x extent, with y
+    inside the ROI."""
+    n, s = len(counts), len(stations)
+    if not n:
+        return np.zeros((0, s)), np.zeros((0, s), bool)
+    ends = np.cumsum(counts).tolist()
+    starts = [0, *ends[:-1]]
+    out = np.array([np.interp(stations, x[a:b], y[a:b]) for a, b in zip(starts, ends, strict=True)])
+    lo, hi = x[starts][:, None], x[np.asarray(ends) - 1][:, None]
+    seen = (stations >= lo) & (stations <= hi) & (out >= C.ROI_Y[0]) & (out <= C.ROI_Y[1])
+    return out, seen
 
 
 @dataclass
 class _Pairs:
     cost: np.ndarray  # (g, p) summed station distances
-    hits: np.ndarray  # (g, p) stations both see within match_m
-    near: np.ndarray  # (g, p) summed |dy| over both-seen near stations
-    near_n: np.ndarray
-    far: np.ndarray
-    far_n: np.ndarray
+    hits: list  # (g, p) stations both see within match_m (nested lists: a frame's few pairs go faster in Python)
+    near: list  # (g, p) summed |dy| over both-seen near stations
+    near_n: list
+    far: list
+    far_n: list
+    gt_need: list  # (g,) hits a truth lane needs to be found: min_match_ratio x its visible stations
+    pred_need: list  # (p,) hits a prediction needs to be right
 
 
 def _pairs(gt: _Sampled, pred: _Sampled, stations: np.ndarray, rule: dict) -> _Pairs:
@@ -168,50 +236,46 @@ def _pairs(gt: _Sampled, pred: _Sampled, stations: np.ndarray, rule: dict) -> _P
     both_near, both_far = both & near_station, both & ~near_station
     return _Pairs(
         dist.sum(-1),
-        np.count_nonzero(both & (dy < match_m), axis=-1),
-        np.where(both_near, dy, 0.0).sum(-1),
-        both_near.sum(-1),
-        np.where(both_far, dy, 0.0).sum(-1),
-        both_far.sum(-1),
+        (both & (dy < match_m)).sum(-1).tolist(),
+        np.where(both_near, dy, 0.0).sum(-1).tolist(),
+        both_near.sum(-1).tolist(),
+        np.where(both_far, dy, 0.0).sum(-1).tolist(),
+        both_far.sum(-1).tolist(),
+        [rule["min_match_ratio"] * n for n in gt.seen.sum(-1).tolist()],
+        [rule["min_match_ratio"] * n for n in pred.seen.sum(-1).tolist()],
     )
 
 
-def _match(pairs: _Pairs, gt: _Sampled, pred: _Sampled, keep: np.ndarray, rule: dict) -> dict:
-    """Counts of one frame for the predictions ``keep`` (indices into pred)."""
-    out = {
-        "gt": len(gt.ids),
-        "pred": len(keep),
-        "found": 0,
-        "right": 0,
-        "matched": 0,
-        "same_id": 0,
-        "near_sum": 0.0,
-        "near_pairs": 0,
-        "far_sum": 0.0,
-        "far_pairs": 0,
-    }
+def _match(pairs: _Pairs, gt: _Sampled, pred: _Sampled, keep: np.ndarray, rule: dict, lateral: bool = True) -> dict:
+    """Counts of one frame for the predictions ``keep`` (indices into pred); without ``lateral``, only "gt", "pred",
+    "found" and "right" (the score sweep's)."""
+    out = {"gt": len(gt.ids), "pred": len(keep), "found": 0, "right": 0}
+    if lateral:
+        out.update(matched=0, same_id=0, near_sum=0.0, near_pairs=0, far_sum=0.0, far_pairs=0)
     if not len(gt.ids) or not len(keep):
         return out
     from scipy.optimize import linear_sum_assignment  # heavy import (~0.5 s); only scoring lanes needs it
 
-    cost = pairs.cost[:, keep]
-    rows, cols = linear_sum_assignment(cost)
-    gt_seen, pred_seen = gt.seen.sum(-1), pred.seen.sum(-1)
-    for g, c in zip(rows, cols, strict=True):
-        p = keep[c]
-        hits = pairs.hits[g, p]
+    rows, cols = linear_sum_assignment(pairs.cost[:, keep])
+    gt_ids, pred_ids = (gt.ids.tolist(), pred.ids.tolist()) if lateral else ((), ())
+    found = right = 0
+    for g, p in zip(rows.tolist(), keep[cols].tolist(), strict=True):
+        hits = pairs.hits[g][p]
         if not hits:  # no station in common within match_m: an assignment, not a match
             continue
+        found += hits >= pairs.gt_need[g]
+        right += hits >= pairs.pred_need[p]
+        if not lateral:
+            continue
         out["matched"] += 1
-        out["found"] += int(hits >= rule["min_match_ratio"] * gt_seen[g])
-        out["right"] += int(hits >= rule["min_match_ratio"] * pred_seen[p])
-        out["same_id"] += int(gt.ids[g] == pred.ids[p])
-        if pairs.near_n[g, p]:
-            out["near_sum"] += pairs.near[g, p] / pairs.near_n[g, p]
+        out["same_id"] += gt_ids[g] == pred_ids[p]
+        if pairs.near_n[g][p]:
+            out["near_sum"] += pairs.near[g][p] / pairs.near_n[g][p]
             out["near_pairs"] += 1
-        if pairs.far_n[g, p]:
-            out["far_sum"] += pairs.far[g, p] / pairs.far_n[g, p]
+        if pairs.far_n[g][p]:
+            out["far_sum"] += pairs.far[g][p] / pairs.far_n[g][p]
             out["far_pairs"] += 1
+    out["found"], out["right"] = int(found), int(right)
     return out
 
 
@@ -219,7 +283,7 @@ def match_lanes(gt_lanes: Sequence, pred_lanes: Sequence, station_m: float = LAN
     """One frame by ``LANE_RULE``: counts {"gt", "pred", "found", "right", "matched", "same_id", "near_sum",
     "near_pairs", "far_sum", "far_pairs"} (lanes left after the drop rule; sums of per-pair mean errors in m)."""
     stations = _stations(station_m)
-    gt, pred = _sample(gt_lanes, stations), _sample(pred_lanes, stations)
+    gt, pred = _sample_both(gt_lanes, pred_lanes, stations)
     return _match(_pairs(gt, pred, stations, LANE_RULE), gt, pred, np.arange(len(pred.ids)), LANE_RULE)
 
 
@@ -238,19 +302,48 @@ def _along(points, samples: int) -> np.ndarray:
 def _along_many(lanes: Sequence, samples: int) -> np.ndarray:
     """(lanes, samples, 2): ``_along`` of every lane in one pass (the lanes joined, each shifted to its own stretch
     of one arc-length axis)."""
-    pts = [np.asarray(lane.points, dtype=np.float64).reshape(-1, 2) for lane in lanes]
+    return np.stack(_along_xy(lanes, samples), axis=-1)
+
+
+@functools.cache
+def _unit_steps(samples: int) -> np.ndarray:
+    """np.linspace(0, 1, samples), made once (read only)."""
+    out = np.linspace(0.0, 1.0, samples)
+    out.flags.writeable = False
+    return out
+
+
+def _along_xy(lanes: Sequence, samples: int) -> tuple[np.ndarray, np.ndarray]:
+    """``_along_many``'s x and y, (lanes, samples) each."""
+    return _along_sets([lanes], samples)[0]
+
+
+def _along_sets(sets: Sequence[Sequence], samples: int) -> list[tuple[np.ndarray, np.ndarray]]:
+    """``_along_xy`` of each (non-empty) set of lanes, in one pass: each set on an arc-length axis of its own, so the
+    numbers are those of one call per set."""
+    pts = [_xy(lane.points) for lanes in sets for lane in lanes]
     counts = np.array([len(v) for v in pts])
     xy = np.concatenate(pts)
     lane = np.repeat(np.arange(len(pts)), counts)
     seg = np.hypot(*np.diff(xy, axis=0).T)
     seg[lane[1:] != lane[:-1]] = 0.0  # no length between one lane's end and the next one's start
-    s = np.concatenate([[0.0], np.cumsum(seg)])
+    first = np.cumsum([0, *(len(lanes) for lanes in sets)]).tolist()  # each set's lanes: first[k] .. first[k + 1]
     starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    bounds = [*starts[first[:-1]].tolist(), len(xy)]  # each set's points
+    s, offset = [], []
+    for k in range(len(sets)):
+        s_set = np.concatenate([[0.0], np.cumsum(seg[bounds[k] : bounds[k + 1] - 1])])
+        s.append(s_set)
+        offset.append((s_set[-1] + 1.0) * np.arange(first[k + 1] - first[k]))  # each lane beyond every earlier one
+    s, offset = np.concatenate(s), np.concatenate(offset)
     base, length = s[starts], s[starts + counts - 1] - s[starts]
-    offset = (s[-1] + 1.0) * np.arange(len(pts))  # lane k's stretch starts beyond every earlier one
     key = s + offset[lane]
-    at = (base + offset)[:, None] + length[:, None] * np.linspace(0.0, 1.0, samples)[None, :]
-    return np.stack([np.interp(at, key, xy[:, 0]), np.interp(at, key, xy[:, 1])], axis=-1)
+    at = (base + offset)[:, None] + length[:, None] * _unit_steps(samples)[None, :]
+    out = []
+    for k in range(len(sets)):
+        lanes_k, pts_k = slice(first[k], first[k + 1]), slice(bounds[k], bounds[k + 1])
+        out.append(tuple(np.interp(at[lanes_k], key[pts_k], xy[pts_k, c]) for c in (0, 1)))
+    return out
 
 
 def chamfer_distance(a, b, samples: int = CHAMFER_RULE["samples"]) -> float:
@@ -260,28 +353,48 @@ def chamfer_distance(a, b, samples: int = CHAMFER_RULE["samples"]) -> float:
     return float((d.min(1).mean() + d.min(0).mean()) / 2)
 
 
+_BOUND_MARGIN_M = 1e-3  # float32 rounding is relative to the distances: under 1e-6 m at 1.5 m
+
+
 def _chamfer_matrix(gt_lanes: Sequence, pred_lanes: Sequence, samples: int, beyond: float) -> np.ndarray:
-    """(pred, gt) Chamfer distances; inf for a pair whose bounding boxes lie more than ``beyond`` apart (every point
-    pair is farther, so is their Chamfer distance: such a pair is no true positive at any threshold up to it)."""
+    """(pred, gt) Chamfer distances; inf for a pair whose Chamfer distance is surely beyond ``beyond``: their bounding
+    boxes lie more than ``beyond`` apart (every point pair is farther), or the mean distance of each lane's points to
+    the other's box is (such a pair is no true positive at any threshold up to ``beyond``)."""
     out = np.full((len(pred_lanes), len(gt_lanes)), np.inf)
     if not len(gt_lanes) or not len(pred_lanes):
         return out
-    g = _along_many(gt_lanes, samples).astype(np.float32)  # float32: half the memory traffic
-    p = _along_many(pred_lanes, samples).astype(np.float32)
-    g_lo, g_hi, p_lo, p_hi = g.min(1), g.max(1), p.min(1), p.max(1)
-    gap = np.maximum(0.0, np.maximum(g_lo[None] - p_hi[:, None], p_lo[:, None] - g_hi[None]))  # (pred, gt, 2)
-    near = np.hypot(gap[..., 0], gap[..., 1]) <= beyond
-    i, j = np.nonzero(near)
-    if len(i):
-        px, py = np.ascontiguousarray(p[i, :, 0]), np.ascontiguousarray(p[i, :, 1])  # (pairs, samples) each
-        gx, gy = np.ascontiguousarray(g[j, :, 0]), np.ascontiguousarray(g[j, :, 1])
-        dx = px[:, :, None] - gx[:, None, :]
-        dy = py[:, :, None] - gy[:, None, :]
+    # (2, lanes, samples): x and y planes (numpy reduces a trailing axis of 2 slowly), float32 (half the traffic)
+    g, p = (np.array(xy, dtype=np.float32) for xy in _along_sets([gt_lanes, pred_lanes], samples))
+    g_lo, g_hi, p_lo, p_hi = g.min(2), g.max(2), p.min(2), p.max(2)  # (2, lanes): the boxes
+    gap = np.maximum(0.0, np.maximum(g_lo[:, None, :] - p_hi[:, :, None], p_lo[:, :, None] - g_hi[:, None, :]))
+    i, j = np.divmod(np.flatnonzero(np.hypot(gap[0], gap[1]) <= beyond), len(gt_lanes))  # (pred, gt) pairs
+    if not len(i):
+        return out
+    pi, gj = p[:, i], g[:, j]  # (2, pairs, samples)
+    # a point's distance to the other lane's box is at most its distance to the nearest point of that lane: the mean
+    # of both ways bounds the Chamfer distance from below; pairs bounded beyond ``beyond`` (with a margin far above
+    # float32 rounding) are no true positive at any threshold up to it, and are left out
+    bound = (_to_box(pi, g_lo[:, j], g_hi[:, j]) + _to_box(gj, p_lo[:, i], p_hi[:, i])) / 2
+    near = np.flatnonzero(bound <= beyond + _BOUND_MARGIN_M)
+    if len(near):
+        pi, gj = pi[:, near], gj[:, near]
+        dx = pi[0][:, :, None] - gj[0][:, None, :]
+        dy = pi[1][:, :, None] - gj[1][:, None, :]
         dx *= dx
         dy *= dy
-        d2 = dx + dy  # (pairs, samples a, samples b)
-        out[i, j] = (np.sqrt(d2.min(2)).mean(1, dtype=np.float64) + np.sqrt(d2.min(1)).mean(1, dtype=np.float64)) / 2
+        dx += dy  # (pairs, samples a, samples b): squared distances
+        out[i[near], j[near]] = (
+            np.sqrt(dx.min(2)).mean(1, dtype=np.float64) + np.sqrt(dx.min(1)).mean(1, dtype=np.float64)
+        ) / 2
     return out
+
+
+def _to_box(points: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """(pairs,) the mean distance of each pair's points ((2, pairs, samples): x and y) to its box ((2, pairs) lo and
+    hi)."""
+    d = np.maximum(lo[:, :, None] - points, points - hi[:, :, None])
+    np.maximum(d, 0.0, out=d)
+    return np.hypot(d[0], d[1]).mean(1)
 
 
 def _chamfer_tp(cd: np.ndarray, scores: np.ndarray, thresholds: Sequence[float]) -> np.ndarray:
@@ -290,12 +403,12 @@ def _chamfer_tp(cd: np.ndarray, scores: np.ndarray, thresholds: Sequence[float])
     tp = np.zeros((len(thresholds), len(scores)), bool)
     if not cd.shape[1]:
         return tp
-    nearest, best = cd.argmin(1), cd.min(1)  # an all-inf row: best inf, never a true positive
+    nearest, best = cd.argmin(1).tolist(), cd.min(1).tolist()  # an all-inf row: best inf, never a true positive
     for t, thr in enumerate(thresholds):
-        taken = np.zeros(cd.shape[1], bool)
-        for i in order:
-            if best[i] <= thr and not taken[nearest[i]]:
-                taken[nearest[i]] = True
+        taken = set()
+        for i in order.tolist():
+            if best[i] <= thr and nearest[i] not in taken:
+                taken.add(nearest[i])
                 tp[t, i] = True
     return tp
 
@@ -328,20 +441,19 @@ def score_frame_lanes(
 ) -> FrameLanes:
     """All three rules on one frame (``gt_lanes`` / ``pred_lanes``: objects with ``id``, ``points``, ``score``)."""
     stations = _stations(station_m)
-    gt, pred = _sample(gt_lanes, stations), _sample(pred_lanes, stations)
+    gt, pred = _sample_both(gt_lanes, pred_lanes, stations)
     pairs = _pairs(gt, pred, stations, LANE_RULE)
     counts = _match(pairs, gt, pred, np.arange(len(pred.ids)), LANE_RULE)
     sweep = None
     if all(lane.score is not None for lane in pred_lanes):  # every prediction scored (none: an empty frame)
-        rows, seen = [], {}
-        for t in SWEEP_RULE["thresholds"]:
-            keep = np.flatnonzero(pred.scores >= t)
-            key = keep.tobytes()  # thresholds keeping the same lanes give the same counts
-            if key not in seen:
-                c = _match(pairs, gt, pred, keep, LANE_RULE)
-                seen[key] = (c["found"], c["right"], c["pred"])
-            rows.append(seen[key])
-        sweep = np.asarray(rows, np.int64)
+        thresholds = np.asarray(SWEEP_RULE["thresholds"])
+        kept = (pred.scores[None, :] >= thresholds[:, None]).sum(1)
+        rows = {}  # thresholds keeping as many lanes keep the same lanes (the kept sets are nested): the same counts
+        for t, k in zip(thresholds, kept.tolist(), strict=True):
+            if k not in rows:
+                c = _match(pairs, gt, pred, np.flatnonzero(pred.scores >= t), LANE_RULE, lateral=False)
+                rows[k] = (c["found"], c["right"], c["pred"])
+        sweep = np.asarray([rows[k] for k in kept.tolist()], np.int64).reshape(len(thresholds), 3)
     cham_scores = np.asarray([1.0 if lane.score is None else lane.score for lane in pred_lanes], np.float64)
     cd = _chamfer_matrix(gt_lanes, pred_lanes, CHAMFER_RULE["samples"], max(CHAMFER_RULE["thresholds_m"]))
     tp = _chamfer_tp(cd, cham_scores, CHAMFER_RULE["thresholds_m"])
@@ -353,19 +465,14 @@ def _ratio(a: float, b: float) -> float:
 
 
 def _chamfer_ap(frames: Sequence[FrameLanes]) -> list[float]:
+    n = len(CHAMFER_RULE["thresholds_m"])
     gts = sum(f.gt for f in frames)
     scores = np.concatenate([f.scores for f in frames]) if frames else np.zeros(0)
-    out = []
-    for t in range(len(CHAMFER_RULE["thresholds_m"])):
-        tp = np.concatenate([f.tp[t] for f in frames]) if frames else np.zeros(0, bool)
-        order = np.argsort(-scores, kind="stable")
-        ctp = np.cumsum(tp[order])
-        cfp = np.cumsum(~tp[order])
-        if not gts or not len(tp):
-            out.append(0.0)
-            continue
-        out.append(average_precision(ctp / gts, ctp / np.maximum(ctp + cfp, 1)))
-    return out
+    if not gts or not len(scores):
+        return [0.0] * n
+    tp = np.concatenate([f.tp for f in frames], axis=1)[:, np.argsort(-scores, kind="stable")]  # (thresholds, pred)
+    ctp, cfp = np.cumsum(tp, axis=1), np.cumsum(~tp, axis=1)
+    return [average_precision(ctp[t] / gts, ctp[t] / np.maximum(ctp[t] + cfp[t], 1)) for t in range(n)]
 
 
 def _sweep(frames: Sequence[FrameLanes], curve: bool = True) -> dict | None:
@@ -394,22 +501,12 @@ def _sweep(frames: Sequence[FrameLanes], curve: bool = True) -> dict | None:
     return out
 
 
+_COUNTS = ("gt", "pred", "found", "right", "matched", "same_id", "near_sum", "near_pairs", "far_sum", "far_pairs")
+
+
 def _group(frames: Sequence[FrameLanes]) -> dict:
-    s = {
-        k: sum(f.counts[k] for f in frames)
-        for k in (
-            "gt",
-            "pred",
-            "found",
-            "right",
-            "matched",
-            "same_id",
-            "near_sum",
-            "near_pairs",
-            "far_sum",
-            "far_pairs",
-        )
-    }
+    columns = zip(*[[f.counts[k] for k in _COUNTS] for f in frames], strict=True) if frames else [()] * len(_COUNTS)
+    s = {k: sum(v) for k, v in zip(_COUNTS, columns, strict=True)}  # sum(), frame by frame, as ever
     recall, precision = _ratio(s["found"], s["gt"]), _ratio(s["right"], s["pred"])
     f1 = _ratio(2 * precision * recall, precision + recall)
     ap = _chamfer_ap(frames)
