@@ -158,8 +158,17 @@ def test_process_group_gets_the_timeout_and_is_destroyed_only_by_its_maker(monke
     monkeypatch.setattr(torch.distributed, "is_initialized", lambda: bool(got))
     monkeypatch.setattr(torch.distributed, "init_process_group", lambda **kw: got.update(kw))
     monkeypatch.setattr(torch.distributed, "destroy_process_group", lambda: got.update(destroyed=True))
+    agent_store = torch.distributed.HashStore()  # the store torchrun's agent keeps for every restart
+    monkeypatch.setattr(
+        torch.distributed, "rendezvous", lambda url, rank, world_size, timeout: iter([(agent_store, rank, world_size)])
+    )
+    monkeypatch.setenv("TORCHELASTIC_RESTART_COUNT", "3")
     info, device = kdist.init_distributed("cpu", timeout_s=123.0)
-    assert got == {"backend": "gloo", "timeout": timedelta(seconds=123)} and device == torch.device("cpu")
+    store = got.pop("store")
+    assert got == {"backend": "gloo", "timeout": timedelta(seconds=123), "rank": 1, "world_size": 2}
+    assert device == torch.device("cpu")
+    store.set("key", "value")  # the group's keys live under this attempt's prefix in the agent's store
+    assert agent_store.get("klane/attempt_3/key") == b"value"
     assert (info.rank, info.world_size, info.local_rank, info.owned) == (1, 2, 1, True)
     again, _ = kdist.init_distributed("cpu")  # a group someone else made
     assert not again.owned
