@@ -18,6 +18,7 @@ from klane.io.pcd import ascii_value, encode_ascii_pcd, encode_pcd
 from klane.io.sensor import SensorSpec, write_sensor
 from klane.outputs import StagedSwap, probe_writable, staging_beside
 from klane.sim.camera import IMAGE_H, IMAGE_W, draw_calibration, encode_jpeg, render_camera
+from klane.sim.egomotion import write_sim_poses
 from klane.sim.lidar import simulate_scan
 from klane.sim.presets import SequencePlan, plan_dataset
 from klane.sim.scene import frame_scene
@@ -359,7 +360,7 @@ def sensor_spec(sensor_model: SensorModel, camera: bool) -> SensorSpec | None:
 
 def write_sequence_files(root: Path, plan: SequencePlan, seed: int, spec: SensorSpec | None) -> Path:
     """A sequence's folders (all six data folders, even frontal_img without camera), its description.txt,
-    calib_seq.txt and, for another sensor, sensor.txt; returns the sequence folder."""
+    calib_seq.txt, for another sensor sensor.txt, and the true ego poses; returns the sequence folder."""
     seq_dir = kio.make_sequence_dirs(root, plan.name)
     paths = kio.sequence_paths(root, plan.name)
     words = ["urban" if plan.spec.urban else "highway", "night" if plan.spec.night else "daylight"]
@@ -367,6 +368,7 @@ def write_sequence_files(root: Path, plan: SequencePlan, seed: int, spec: Sensor
     kio.write_calib(paths.calib, draw_calibration(calib_rng(seed, plan.spec.index)), overwrite=True, backup=False)
     if spec is not None:
         write_sensor(seq_dir, spec, overwrite=True)
+    write_sim_poses(root, plan, _world(seed, plan))  # the ego-motion sidecar (klane.sim.egomotion)
     return seq_dir
 
 
