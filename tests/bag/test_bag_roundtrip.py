@@ -44,8 +44,9 @@ def test_round_trip_is_byte_identical(sim_tree, tmp_path, fmt):
     assert report.ok, report.render()
     manifest = kio.read_manifest(tmp_path / "back")
     assert manifest.complete and manifest.not_written_by_klane() == []
-    # pc, bev_tensor, bev_image, frontal_img a frame; 3 sequence files; the (empty) description_frames_test.txt
-    assert len(manifest.files) == 2 * 4 + 3 + 1
+    # pc, bev_tensor, bev_image, frontal_img a frame; 3 sequence files and the ego-motion sidecar; the (empty)
+    # description_frames_test.txt
+    assert len(manifest.files) == 2 * 4 + 4 + 1
 
 
 @pytest.mark.slow  # ~1.1 s

@@ -13,6 +13,7 @@ at each cloud's stamp (klane.bag.lanes).
 from __future__ import annotations
 
 import logging
+import math
 import os
 from dataclasses import dataclass
 from pathlib import Path
@@ -29,6 +30,7 @@ from klane.bag.writer import CAMERA_INFO, CLOUD, FORMATS, MARKERS, TF, BagWriter
 from klane.constants import PCD_FIELDS
 from klane.errors import InputError
 from klane.io.files import read_regular
+from klane.io.poses import poses_path, read_poses
 from klane.outputs import StagedSwap, probe_writable, staging_beside
 
 log = logging.getLogger(__name__)
@@ -38,6 +40,8 @@ LANES_TOPIC = "/klane/lanes"
 EXPORT_FORMATS = (*FORMATS, FOXGLOVE, RERUN)  # native viewer files: the foxglove and rerun extras
 FOXGLOVE_COMPRESS = True  # zstd chunks; the tests turn it off to read the file without zstandard
 TF_STATIC = "/tf_static"
+TF_TOPIC = "/tf"  # the ego's poses (the sequence's ego-motion sidecar), odom -> os_sensor
+ODOM_FRAME = "odom"
 LIDAR_FRAME = "os_sensor"
 CAMERA_FRAME = "camera"  # the optical frame (z forward, x right, y down) the images and CameraInfo are in
 
@@ -94,6 +98,7 @@ def export_bag(
     if source is not None:
         source.check(frames)
     calib = index.calibration(seq)
+    poses = read_poses(poses_path(index.root, seq))  # the ego-motion sidecar, as /tf (klane.io.poses)
     swap = StagedSwap(out.parent, staging_beside(out, "export-bag"), "klane export-bag")
     swap.recover()  # a killed export's partial bag
     if os.path.lexists(out):
@@ -122,6 +127,7 @@ def export_bag(
                 source,
                 lanes_topic,
                 calib,
+                poses,
             )
         swap.finish(replace=False)
     return ExportResult(out, fmt, len(frames), images, markers)
@@ -174,6 +180,7 @@ def _write_bag(
     source: LaneSource | None,
     lanes_topic: str,
     calib,
+    poses=None,
 ) -> tuple[int, int]:
     from tqdm import tqdm
 
@@ -196,8 +203,14 @@ def _write_bag(
                 first,
                 bag.transforms(first, [(LIDAR_FRAME, CAMERA_FRAME, translation, quaternion(rotation))]),
             )
+        if poses:
+            bag.topic(TF_TOPIC, TF)
         for frame in tqdm(frames, desc="klane export-bag", unit="frame", disable=None if progress else True):
             stamp = _stamp(frame.ts)
+            if poses and frame.ts in poses:
+                x, y, yaw = poses[frame.ts]
+                quat = (0.0, 0.0, math.sin(yaw / 2), math.cos(yaw / 2))
+                bag.write(TF_TOPIC, stamp, bag.transforms(stamp, [(ODOM_FRAME, LIDAR_FRAME, (x, y, 0.0), quat)]))
             if camera_topic is not None and frame.has("frontal_img"):
                 msg, size = _image_message(bag, stamp, frame.paths["frontal_img"], image_format)
                 bag.write(camera_topic, stamp, msg)

@@ -20,6 +20,7 @@ from pathlib import Path
 
 from klane.bag.cloud import ZERO, cloud_points
 from klane.bag.image import IMAGE_TYPES, image_jpeg
+from klane.bag.motion import EgoMotion
 from klane.bag.pairing import ImagePairer, Paired
 from klane.bag.reader import BagSource, stamp_ns
 from klane.bag.tree import (
@@ -64,6 +65,9 @@ class ImportConfig:
         pcd_format: "ascii" (the recorder's, default), "binary" or "binary_compressed" (faster, smaller).
         max_points: a cloud with more points is refused (the import fails, naming it), as klane's readers refuse
             such a .pcd; None: no limit.
+        pose_topic: a tf2_msgs/TFMessage or nav_msgs/Odometry topic with the ego's poses (default: ``/tf`` when the
+            bag has it); without one the ego motion is estimated from the clouds (klane.bag.motion).
+        ego_motion: write the ego-motion sidecar (klane.io.poses); False skips it (and the estimation's time).
     """
 
     conditions: tuple[str, ...]
@@ -79,6 +83,8 @@ class ImportConfig:
     append: bool = False
     pcd_format: str = "ascii"
     max_points: int | None = DEFAULT_MAX_POINTS
+    pose_topic: str | None = None
+    ego_motion: bool = True
 
     def __post_init__(self):
         object.__setattr__(self, "conditions", tuple(self.conditions))
@@ -115,6 +121,7 @@ class ImportResult:
     sensor: SensorSpec
     skipped: dict[str, int] = field(default_factory=dict)
     notes: list[str] = field(default_factory=list)
+    ego_motion: str = ""  # where the ego-motion sidecar's poses came from (klane.bag.motion), "" without one
 
 
 @dataclass
@@ -129,6 +136,7 @@ class _Progress:
     out_of_order: int = 0
     last_stamp: int | None = None
     offset_s: int | None = None
+    motion: EgoMotion | None = None
 
 
 def import_bag(bag: str | os.PathLike, out: str | os.PathLike, config: ImportConfig, progress: bool = False):
@@ -147,11 +155,12 @@ def import_bag(bag: str | os.PathLike, out: str | os.PathLike, config: ImportCon
         _require_topic(source, config.lidar_topic, (CLOUD,), "lidar", "--lidar-topic")
         if config.camera_topic is not None:
             _require_topic(source, config.camera_topic, IMAGE_TYPES, "camera", "--camera-topic")
+        motion = EgoMotion.for_bag(source, config.pose_topic, estimate=True) if config.ego_motion else None
         existing = existing_time_strings(out)
         writer = SequenceWriter(out, seq, config.pcd_format)
         try:
             writer.begin(config.conditions)
-            state = _stream(source, writer, config, existing, progress)
+            state = _stream(source, writer, config, existing, progress, motion)
             result = _commit(source, writer, config, state)
         except BaseException:
             writer.rollback()
@@ -173,21 +182,25 @@ def _require_topic(source: BagSource, topic: str, types: tuple[str, ...], what: 
     source.check_digest(topic)
 
 
-def _stream(source: BagSource, writer: SequenceWriter, config: ImportConfig, existing: set, progress: bool):
+def _stream(source: BagSource, writer: SequenceWriter, config: ImportConfig, existing: set, progress: bool, motion=None):
     from tqdm import tqdm
 
     start_ns = None if config.start_s is None else source.start_ns + round(config.start_s * _NS)
     stop_ns = None if config.end_s is None else source.start_ns + round(config.end_s * _NS)
     read_from = None if start_ns is None else max(source.start_ns, start_ns - _LOOKBACK_NS)
     topics = [config.lidar_topic] + ([config.camera_topic] if config.camera_topic else [])
+    topics += motion.topics if motion is not None else []
     pairer = ImagePairer()
-    state = _Progress(source.path)
+    state = _Progress(source.path, motion=motion)
     clouds = 0
     total = source.topics[config.lidar_topic].count
     bar = tqdm(total=total, desc="klane import-bag", unit="cloud", disable=None if progress else True)
     try:
         for topic, msgtype, log_ns, raw in source.messages(topics, read_from, stop_ns):
             decided: list[Paired] = []
+            if motion is not None and topic in motion.topics:
+                motion.on_message(topic, source.decode(raw, msgtype, topic, log_ns))
+                continue
             if topic == config.camera_topic:
                 msg = source.decode(raw, msgtype, topic, log_ns)
                 decided = pairer.add_image(stamp_ns(msg), (msgtype, msg))
@@ -251,6 +264,8 @@ def _write(paired: Paired, writer: SequenceWriter, config: ImportConfig, existin
     if size is not None:
         state.camera_sizes[size] += 1
     writer.write_frame(ts, cloud, jpeg)
+    if state.motion is not None:
+        state.motion.on_frame(ts, stamp, paired.cloud.header.frame_id, cloud.points)
     state.point_counts[len(cloud.points)] += 1
     state.frames += 1
 
@@ -277,9 +292,10 @@ def _commit(source: BagSource, writer: SequenceWriter, config: ImportConfig, sta
     points = most_common(state.point_counts)
     camera = most_common(state.camera_sizes)
     sensor = SensorSpec(points, camera)
+    motion_note = state.motion.write(writer.staging, writer.seq) if state.motion is not None else ""
     seq_dir = writer.commit(sensor, config.calib or nominal_calibration(camera))
     notes = _notes(state, points, camera, config)
-    return ImportResult(seq_dir, state.frames, sensor, dict(state.skipped), notes)
+    return ImportResult(seq_dir, state.frames, sensor, dict(state.skipped), notes, motion_note)
 
 
 def _notes(state: _Progress, points: int, camera, config: ImportConfig) -> list[str]:

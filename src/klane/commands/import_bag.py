@@ -54,6 +54,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "tree of larger clouds needs klane check --max-points N too",
     )
     parser.add_argument("--calib", help="calib_seq.txt to copy, or its 10 values fx,fy,px,py,roll,pitch,yaw,x,y,z")
+    motion = parser.add_mutually_exclusive_group()
+    motion.add_argument(
+        "--pose-topic",
+        metavar="TOPIC",
+        help="tf2_msgs/TFMessage or nav_msgs/Odometry topic of the ego's poses (default /tf when the bag has it; "
+        "else the ego motion is estimated from the clouds), written as the sequence's ego-motion sidecar",
+    )
+    motion.add_argument(
+        "--no-ego-motion", action="store_true", help="write no ego-motion sidecar (and skip the estimation's time)"
+    )
     parser.add_argument(
         "--field",
         action="append",
@@ -84,10 +94,14 @@ def run(args: argparse.Namespace) -> int:
         fields=tuple(_field(item) for item in args.field),
         append=args.append,
         pcd_format=args.pcd_format,
+        pose_topic=args.pose_topic,
+        ego_motion=not args.no_ego_motion,
         **({} if args.max_points is None else {"max_points": args.max_points}),
     )
     result = import_bag(args.bag, args.out, config, progress=True)
     print(f"imported {result.frames} frames into {result.seq_dir} ({result.sensor.points_per_frame} points a cloud)")
+    if result.ego_motion:
+        print(result.ego_motion)
     return 0
 
 
