@@ -36,6 +36,8 @@ STRUCTURE_CELL_M = 0.2
 SPAN_M = 0.1
 MAX_FEATURES = 12000
 COARSE_M = 0.2
+COARSE_RADIUS_M = 0.8
+FLAT = 0.03
 ICP_RADII_M = (0.5, 0.3, 0.15)
 LINEAR_RATIO = 0.05  # smaller / larger spread of a line's neighbourhood
 PRIOR_WEIGHT = 1e-3  # of the features' own weight: only what they leave free follows the guess
@@ -82,8 +84,7 @@ def scan_features(points) -> np.ndarray:
     xy, h = np.stack([x[keep], y[keep]], axis=1), h[keep]
     if not len(xy):
         return xy
-    _, inv = np.unique(np.floor(xy / STRUCTURE_CELL_M).astype(np.int64), axis=0, return_inverse=True)
-    inv = inv.reshape(-1)
+    _, inv = np.unique(_cell_keys(xy, STRUCTURE_CELL_M), return_inverse=True)
     lo = np.full(inv.max() + 1, np.inf)
     hi = np.full(inv.max() + 1, -np.inf)
     np.minimum.at(lo, inv, h)
@@ -91,22 +92,17 @@ def scan_features(points) -> np.ndarray:
     xy = xy[(hi - lo)[inv] > SPAN_M]
     if not len(xy):
         return xy
-    _, first = np.unique(np.floor(xy / CELL_M).astype(np.int64), axis=0, return_index=True)
+    _, first = np.unique(_cell_keys(xy, CELL_M), return_index=True)
     xy = xy[np.sort(first)]
     if len(xy) > MAX_FEATURES:
         xy = xy[np.linspace(0, len(xy) - 1, MAX_FEATURES).astype(np.int64)]
     return xy
 
 
-def _rigid_2d(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
-    """The (3, 3) rigid transform minimising |R src + t - dst|^2 (Kabsch in 2D)."""
-    cs, cd = src.mean(0), dst.mean(0)
-    h = (src - cs).T @ (dst - cd)
-    a = math.atan2(h[0, 1] - h[1, 0], h[0, 0] + h[1, 1])
-    c, s = math.cos(a), math.sin(a)
-    rot = np.array([[c, -s], [s, c]])
-    t = cd - rot @ cs
-    return np.array([[c, -s, t[0]], [s, c, t[1]], [0.0, 0.0, 1.0]])
+def _cell_keys(xy: np.ndarray, cell: float) -> np.ndarray:
+    """One int64 per cell of a grid of ``cell`` metres (|x|, |y| < 2^20 cells)."""
+    ij = np.floor(xy / cell).astype(np.int64) + (1 << 20)
+    return ij[:, 0] << 21 | ij[:, 1]
 
 
 def _apply(m: np.ndarray, xy: np.ndarray) -> np.ndarray:
@@ -136,10 +132,13 @@ def _directions(prev: np.ndarray, tree: cKDTree) -> np.ndarray:
     return normal * linear[:, None]
 
 
-def _solve_step(moved: np.ndarray, target: np.ndarray, normal: np.ndarray, prior: np.ndarray) -> np.ndarray:
+def _solve_step(
+    moved: np.ndarray, target: np.ndarray, normal: np.ndarray, prior: np.ndarray, hold_x: bool = False
+) -> np.ndarray:
     """The small motion (tx, ty, theta) that best moves ``moved`` onto ``target``: point to line where the
     target lies on a line (its normal), point to point elsewhere; ``prior`` (the motion still wanted to reach
-    the guess) fills the directions the features leave free (a straight wall says nothing along itself)."""
+    the guess) fills the directions the features leave free (a straight wall says nothing along itself);
+    ``hold_x`` keeps the motion along x at the prior's."""
     jac = np.stack([-moved[:, 1], moved[:, 0]], axis=1)  # d(point)/d(theta)
     res = target - moved
     on_line = np.any(normal != 0, axis=1)
@@ -155,8 +154,9 @@ def _solve_step(moved: np.ndarray, target: np.ndarray, normal: np.ndarray, prior
     a, b = np.concatenate(rows), np.concatenate(rhs)
     h, g = a.T @ a, a.T @ b
     mu = PRIOR_WEIGHT * max(np.trace(h[:2, :2]), 1.0)
-    h = h + np.diag([mu, mu, mu * 100.0])
-    g = g + np.array([mu, mu, mu * 100.0]) * prior
+    weight = np.array([mu * (1e6 if hold_x else 1.0), mu, mu * 100.0])
+    h = h + np.diag(weight)
+    g = g + weight * prior
     tx, ty, th = np.linalg.solve(h, g)
     return _translation(tx, ty, th)
 
@@ -171,17 +171,41 @@ def match_scans(prev: np.ndarray, cur: np.ndarray, guess: np.ndarray | None = No
             the features leave free keep it.
         tree: a KD-tree of ``prev`` (reused by the caller).
     """
+    return _match(prev, cur, guess, tree)[0]
+
+
+def _match(prev, cur, guess, tree) -> tuple[np.ndarray | None, bool]:
+    """:func:`match_scans` and whether the features left the motion along the road free (every start matched
+    within 3 % as well: a road between long walls or rails); then the start nearest the guess is taken."""
     if len(prev) < 30 or len(cur) < 30:
-        return None
+        return None, False
     tree = tree if tree is not None else cKDTree(prev)
     normals = _directions(prev, tree)
-    sample = cur[np.linspace(0, len(cur) - 1, min(len(cur), 3000)).astype(np.int64)]
-    starts = [guess] if guess is not None else []
-    starts += [_translation(dx) for dx in np.arange(-0.5, 4.01, 0.1)]
-    m = max(starts, key=lambda m: _inliers(tree, _apply(m, sample), COARSE_M))
-    target = m if guess is None else guess
-    for radius in ICP_RADII_M:
-        for _ in range(8):
+    sample = cur[np.linspace(0, len(cur) - 1, min(len(cur), 1500)).astype(np.int64)]
+    if guess is None:  # forward steps of 20 cm up to 4 m
+        starts = [_translation(dx) for dx in np.arange(-0.4, 4.01, 0.2)]
+    else:  # around the guess: +-0.5 m along the direction of travel
+        starts = [_translation(dx) @ guess for dx in np.arange(-0.5, 0.51, 0.1)]
+    fitted, scores = [], []
+    for start in starts:  # each start's sideways offset and yaw fitted, its along-track motion held
+        m = _icp(start, sample, prev, tree, normals, start, (COARSE_RADIUS_M,), 2, hold_x=True)
+        fitted.append(m)
+        scores.append(-1 if m is None else _inliers(tree, _apply(m, sample), COARSE_M))
+    top = max(scores)
+    if top < 20:
+        return None, False
+    flat = min(scores) >= (1 - FLAT) * top
+    pick = len(starts) // 2 if flat and guess is not None else int(np.argmax(scores))
+    best = fitted[pick] if fitted[pick] is not None else fitted[int(np.argmax(scores))]
+    if flat:  # the features say nothing along the road: keep the chosen start's along-track motion
+        return _icp(best, cur, prev, tree, normals, best, ICP_RADII_M, 8, hold_x=True), True
+    return _icp(best, cur, prev, tree, normals, best if guess is None else guess, ICP_RADII_M, 8), False
+
+
+def _icp(m, cur, prev, tree, normals, target, radii, rounds, hold_x=False):
+    """ICP from ``m`` (:func:`_solve_step` at each neighbour radius in turn); None when too few pairs."""
+    for radius in radii:
+        for _ in range(rounds):
             moved = _apply(m, cur)
             d, j = tree.query(moved, distance_upper_bound=radius)
             ok = np.isfinite(d)
@@ -189,7 +213,7 @@ def match_scans(prev: np.ndarray, cur: np.ndarray, guess: np.ndarray | None = No
                 return None
             want = target @ np.linalg.inv(m)
             prior = np.array([want[0, 2], want[1, 2], math.atan2(want[1, 0], want[0, 0])])
-            step = _solve_step(moved[ok], prev[j[ok]], normals[j[ok]], prior)
+            step = _solve_step(moved[ok], prev[j[ok]], normals[j[ok]], prior, hold_x)
             m = step @ m
             if abs(step[0, 2]) + abs(step[1, 2]) < 1e-4 and abs(step[1, 0]) < 1e-5:
                 break
@@ -203,6 +227,7 @@ class MotionEstimator:
 
     poses: dict[str, tuple[float, float, float]] = field(default_factory=dict)
     failed: int = 0
+    along_free: int = 0  # steps whose features left the motion along the road free (it kept the step before)
     _prev: np.ndarray | None = None
     _tree: object = None
     _pose: tuple[float, float, float] = (0.0, 0.0, 0.0)
@@ -211,7 +236,8 @@ class MotionEstimator:
     def add(self, ts: str, points) -> None:
         feats = scan_features(points)
         if self._prev is not None:
-            step = match_scans(self._prev, feats, self._step, self._tree)
+            step, flat = _match(self._prev, feats, self._step, self._tree) if self._tree else (None, False)
+            self.along_free += flat
             if step is None:  # too little to match: keep the last motion (a failed match is counted)
                 self.failed += 1
                 step = self._step if self._step is not None else np.eye(3)
@@ -361,6 +387,11 @@ class EgoMotion:
             note = "ego motion estimated from the clouds (scan matching)"
             if failed:
                 note += f"; {failed} step(s) too featureless to match kept the motion before them"
+            if self.estimator.along_free:
+                note += (
+                    f"; {self.estimator.along_free} step(s) along featureless walls or rails, where only the motion "
+                    "across the road is measured"
+                )
             return self.estimator.poses, "estimated", note
         if self.pose_topic is None:
             return {}, "", ""
