@@ -26,11 +26,13 @@ Endpoints (all JSON unless said):
     PUT  /api/descriptions                           save the whole file (numbered backup of the previous one)
     GET  /api/sequences/{seq}/calib                  calib_seq.txt values + version                (calib)
     PUT  /api/sequences/{seq}/calib                  save (previous file kept as calib_seq.txt.<n>.bak)
+    GET  /api/frames/{ts}/ego?from=TS                the ego motion: 3 x 3 transform of frame TS's points into ts (motion)
+    GET  /api/frames/{ts}/bev_accum.png?n=&style=    the BEV of ts and n frames each side registered into ts by the ego motion
 """
 
 from __future__ import annotations
 
-from klane.app.routers import calib, conditions, descriptions, frames, info, labels, predictions, start
+from klane.app.routers import calib, conditions, descriptions, frames, info, labels, motion, predictions, start
 
 ROUTERS = [
     info.router,
@@ -41,4 +43,5 @@ ROUTERS = [
     conditions.router,
     descriptions.router,
     calib.router,
+    motion.router,
 ]
