@@ -5,6 +5,7 @@ import { buildCalibForm, buildCondForm, calibDefault, calibDirty, checkDescripti
 import { bindKeys } from "./keys.js";
 import { drawLabelPreview, LabelEditor } from "./label.js";
 import { buildModelSelect, chooseModel, renderMetrics, requestPrediction, scoreSet } from "./models.js";
+import { initMotion } from "./motion.js";
 import { autoStart, bindStart, hideConflict, showConflict, startMsg } from "./start.js";
 import { $, api, bevStyle, bevUrl, bootData, densify, frameRequests, html, loadImage, logAction, projectPoints, rgb, sameJSON, saveMsg, send, setHtml, status } from "./util.js";
 import { batch, changed, S, view } from "./store.js";
@@ -312,6 +313,7 @@ async function explain(query) {  // query "" = the default patch (on an occluded
 
 // -- wiring -----------------------------------------------------------------------------------------------
 export const editor = new LabelEditor($("label-canvas"), [], onEditorChange);
+initMotion(editor);
 const viewer = new Viewer3D.Viewer($("three"));
 
 async function setBevStyle(style) {  // redraw the BEV of the frame on screen in the chosen style

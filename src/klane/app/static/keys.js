@@ -4,6 +4,7 @@
 // swallow every key); only text fields take the keys, and a focused dropdown or slider keeps its arrow keys.
 import { editor, gotoPos, loadMore, next, prev, saveLabel, selectLane, setMode, setView, syncLaneTools } from "./app.js";
 import { saveCalib, saveCond, saveDescriptions } from "./forms.js";
+import { toggleAccumulated } from "./motion.js";
 import { acceptAll, acceptLane, renumberLane, shiftLaneIds, startFrom } from "./start.js";
 import { S } from "./store.js";
 import { $, html, setHtml, status } from "./util.js";
@@ -24,6 +25,7 @@ const SHORTCUTS = [
   { keys: "a / A", what: "accept the model's lane / all its lanes", view: "label", when: e => plain(e) && (e.key === "a" || e.key === "A"), run: e => (e.key === "A" ? acceptAll() : acceptLane()) },
   { keys: "p / P", what: "start from the previous / next labelled frame", view: "label", when: e => plain(e) && (e.key === "p" || e.key === "P"), run: e => startFrom(e.key === "p" ? "previous" : "next", S.token).then(syncLaneTools) },
   { keys: "z / y", what: "undo / redo (Shift + z: redo)", view: "label", when: e => plain(e) && ["z", "Z", "y"].includes(e.key), run: e => (e.key === "z" ? editor.undo() : editor.redo()) },
+  { keys: "b", what: "accumulated BEV: the neighbouring frames registered by ego motion, on / off", view: "label", when: e => plain(e) && e.key === "b", run: () => toggleAccumulated() },
   { keys: "f", what: "fit the BEV to the pane", view: "label", when: e => plain(e) && e.key === "f", run: () => editor.fit() },
   { keys: "s / Ctrl + s", what: "save (label, calibration or conditions, as the tab shows)", view: "", when: e => !e.altKey && (e.key === "s" || e.key === "S") && (plain(e) || e.ctrlKey || e.metaKey), run: () => saveShownTab() },
   { keys: "→ ↓ j PgDn", what: "next frame", view: "", when: e => plain(e) && ["ArrowRight", "ArrowDown", "j", "PageDown"].includes(e.key), run: () => next() },
