@@ -76,7 +76,7 @@ def test_page_and_static_files(client):
     head = page.text.split("</head>", 1)[0]
     assert '<script type="module" src="/static/util.js">' in head
     assert '<script type="module" src="/static/app.js">' in page.text and page.text.count('<script type="module"') == 2
-    names = ["app.js", "draw.js", "forms.js", "keys.js", "label.js", "models.js", "start.js", "store.js", "viewer3d.js"]
+    names = ["app.js", "draw.js", "forms.js", "keys.js", "label.js", "models.js", "motion.js", "start.js", "store.js", "viewer3d.js"]
     assert [f'<link rel="modulepreload" href="/static/{n}">' in head for n in names] == [True] * len(names)
     imported = set(re.findall(r'from "\./([\w.]+)"', client.get("/static/app.js").text))
     assert imported == set(names) - {"app.js"} | {"util.js"}

@@ -4,6 +4,7 @@ paint, a few isolated returns per frame, shows as lines)."""
 
 from __future__ import annotations
 
+import itertools
 import os
 
 import numpy as np
@@ -13,6 +14,7 @@ from klane.app.palette import BEV_STYLES, recolour_bev
 from klane.app.panel import png_bytes
 from klane.app.safety import AppError, check_inside
 from klane.app.state import AppState
+from klane.constants import LABELLING_Z_RANGE, ROI_X, ROI_Y, VIEW_GREEN_MIN
 from klane.errors import InputError
 from klane.geometry.bev import render_bev_image
 from klane.io.poses import poses_path, read_poses, relative_pose
@@ -97,3 +99,113 @@ def accumulated_png(state: AppState, rec, span: int, style: str = "tool") -> tup
         png = png_bytes(recolour_bev(rgb) if style == "grey" else rgb)
         state.bev_cache.put(key, png)
     return png, len(recs)
+
+
+# -- motion-aware propagation ----------------------------------------------------------------------------------
+EDGE_M = 1.0  # a lane end this close to the view's near or far edge ran out of the view, not out of the road
+DRIFT_M = 0.12  # a propagated lane whose paint sits farther off than this (3/4 of a label cell) is named
+PAINT_BAND_M = 0.6  # paint points within this of a lane count as its paint
+MIN_PAINT = 8
+
+
+def _extend(pts: np.ndarray, edge_x: float, at_end: bool) -> np.ndarray:
+    """The polyline with its last (``at_end``) or first point moved along its end segment to x = ``edge_x``."""
+    a, b = (pts[-2], pts[-1]) if at_end else (pts[1], pts[0])
+    d = b - a
+    if abs(d[0]) < 1e-9 or (edge_x - b[0]) * d[0] <= 0:  # the end segment does not run towards the edge
+        return pts
+    far = b + d * (edge_x - b[0]) / d[0]
+    return np.vstack([pts, far]) if at_end else np.vstack([far, pts])
+
+
+def _clip_x(pts: np.ndarray, lo: float, hi: float) -> np.ndarray:
+    """The longest run of the polyline inside lo <= x <= hi, cut where it crosses the bounds."""
+    runs, run = [], []
+    for a, b in itertools.pairwise(pts):
+        t0, t1 = 0.0, 1.0
+        dx = b[0] - a[0]
+        for bound, inside_above in ((lo, True), (hi, False)):
+            if dx == 0:
+                if (a[0] < bound) if inside_above else (a[0] > bound):
+                    t0, t1 = 1.0, 0.0
+                continue
+            t = (bound - a[0]) / dx
+            entering = (dx > 0) if inside_above else (dx < 0)
+            t0, t1 = (max(t0, t), t1) if entering else (t0, min(t1, t))
+        if t0 > t1:
+            if run:
+                runs.append(run)
+            run = []
+            continue
+        p, q = a + (b - a) * t0, a + (b - a) * t1
+        if not run:
+            run = [p]
+        elif np.abs(run[-1] - p).max() > 1e-9:
+            runs.append(run)
+            run = [p]
+        run.append(q)
+        if t1 < 1.0:
+            runs.append(run)
+            run = []
+    if run:
+        runs.append(run)
+    best = max(runs, key=lambda r: np.abs(r[-1][0] - r[0][0]), default=[])
+    return np.asarray(best, dtype=np.float64).reshape(-1, 2)
+
+
+def carry_lanes(state: AppState, rec, src, polylines: dict) -> tuple[dict, dict | None]:
+    """The lanes of labelled frame ``src`` moved into frame ``rec`` by the ego motion between them, so they keep
+    their place on the road: a lane end that ran out of ``src``'s view (within 1 m of its near or far edge) is
+    carried on along its end segment to the same edge of ``rec``'s view, a lane end inside the view moves with the
+    road, and what falls outside 0-46.08 m is cut. Without ego motion (no sidecar, or a frame without a pose) the
+    lanes come as they are; returns (lanes, {"source": where the poses came from} or None)."""
+    poses = sequence_poses(state, rec.seq) if rec.seq else None
+    if poses is None or rec.ts not in poses or src.ts not in poses or src.seq != rec.seq:
+        return polylines, None
+    m = relative_pose(poses[rec.ts], poses[src.ts])
+    lo, hi = ROI_X[0], ROI_X[1] - 1e-3
+    out = {}
+    for k, pts in polylines.items():
+        pts = np.asarray(pts, dtype=np.float64).reshape(-1, 2)
+        if len(pts) < 2:
+            continue
+        moved = pts @ m[:2, :2].T + m[:2, 2]
+        for at_end in (False, True):
+            x = pts[-1 if at_end else 0, 0]
+            if x >= ROI_X[1] - EDGE_M:
+                moved = _extend(moved, hi, at_end)
+            elif x <= ROI_X[0] + EDGE_M:
+                moved = _extend(moved, lo, at_end)
+        moved = _clip_x(moved, lo, hi)
+        if len(moved) >= 2 and abs(moved[-1, 0] - moved[0, 0]) > 0.05:
+            out[k] = np.round(moved, 4).tolist()
+    return out, {"source": poses.source, "matrix": m.round(9).tolist()}
+
+
+def paint_offsets(state: AppState, rec, polylines: dict) -> dict[str, float]:
+    """Per lane, how far (metres, + left) the frame's paint points (intensity >= 30, the green discs of the
+    labelling view) within 0.6 m of it sit off it, median over at least 8 of them; lanes without paint left out."""
+    if not rec.has("pc"):
+        return {}
+    pts = reading.cloud(state, rec)
+    x, y, z, i = (np.asarray(pts[k], dtype=np.float64) for k in ("x", "y", "z", "intensity"))
+    keep = (i >= VIEW_GREEN_MIN) & (z >= LABELLING_Z_RANGE[0]) & (z <= LABELLING_Z_RANGE[1])
+    keep &= (x > ROI_X[0]) & (x < ROI_X[1]) & (np.abs(y) < ROI_Y[1])
+    x, y = x[keep], y[keep]
+    out = {}
+    for k, lane in polylines.items():
+        lane = np.asarray(lane, dtype=np.float64).reshape(-1, 2)
+        if len(lane) < 2:
+            continue
+        lane = lane[np.argsort(lane[:, 0], kind="stable")]
+        inside = (x >= lane[0, 0]) & (x <= lane[-1, 0])
+        dy = y[inside] - np.interp(x[inside], lane[:, 0], lane[:, 1])
+        dy = dy[np.abs(dy) <= PAINT_BAND_M]
+        if len(dy) >= MIN_PAINT:
+            out[k] = round(float(np.median(dy)), 3)
+    return out
+
+
+def drift_of(state: AppState, rec, polylines: dict) -> dict[str, float]:
+    """The lanes whose paint sits more than 12 cm off them (lane id -> offset m, + left)."""
+    return {k: v for k, v in paint_offsets(state, rec, polylines).items() if abs(v) > DRIFT_M}

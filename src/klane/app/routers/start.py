@@ -9,7 +9,7 @@ import logging
 import numpy as np
 from fastapi import APIRouter, Query
 
-from klane.app import scoring
+from klane.app import motion, scoring
 from klane.app.editing import fit_lane
 from klane.app.routers.labels import frame_polylines
 from klane.app.routers.predictions import predict_frame
@@ -52,13 +52,16 @@ def start(ts: str, state: StateDep, source: str = Query("previous")) -> dict:
     rec = state.record(ts)
     if source not in SOURCES:
         raise AppError(400, f"unknown start source {source!r}; expected one of {', '.join(SOURCES)}")
-    out = {"ts": ts, "source": source, "from_ts": None, "polylines": {}, "model": None}
+    out = {"ts": ts, "source": source, "from_ts": None, "polylines": {}, "model": None, "ego_motion": None, "drift": {}}
     if source == "model":
         out["polylines"], out["model"] = model_polylines(state, rec)
         return out
     other = neighbour_labelled(state, rec, source) if rec.seq else None
     if other is not None:
         lanes = frame_polylines(state, other)
-        if lanes is not None:
-            out.update(from_ts=other.ts, polylines=lanes[1])
+        if lanes is not None:  # moved by the ego motion between the frames (klane.app.motion), when known
+            polylines, moved = motion.carry_lanes(state, rec, other, lanes[1])
+            out.update(
+                from_ts=other.ts, polylines=polylines, ego_motion=moved, drift=motion.drift_of(state, rec, polylines)
+            )
     return out
