@@ -53,3 +53,44 @@ def test_a_sequence_without_ego_motion_says_so(browser, tmp_path):
         assert "train/seq_1/.klane-ego-poses.txt" in text
         assert pg.evaluate("() => window.klane.editor.image === window.klane.S.bevImg")
         wait_frame(pg, ts_of(0))
+
+
+def _columns(pg) -> dict[str, float]:
+    """Mean image column of each lane in the editor."""
+    return pg.evaluate(
+        """() => Object.fromEntries(Object.entries(window.klane.editor.lanes).filter(([, p]) => p.length)
+          .map(([k, p]) => [k, p.reduce((s, q) => s + q[0], 0) / p.length]))"""
+    )
+
+
+@pytest.mark.slow  # ~3 s
+def test_propagated_lanes_move_with_the_car_and_shift_moves_them_all(browser, tmp_path):
+    tree = build_drive(tmp_path / "KLane", labelled=(0,))
+    with open_app(browser, tree, first=ts_of(0)) as pg:
+        pg.click("#tabs button[data-view=label]")
+        goto(pg, ts_of(1))
+        text = wait_text(pg, "#label-start-msg", "starting point")
+        assert "moved by ego motion" in text and "off the paint" not in text
+        before = _columns(pg)
+        assert sorted(before) == ["1", "2", "3", "4"]
+        pg.keyboard.press("Shift+Period")  # every lane one label cell (4 image pixels of 4 cm) right
+        after = _columns(pg)
+        assert {k: round(after[k] - before[k], 6) for k in before} == {k: 4.0 for k in before}
+        pg.keyboard.press("z")  # one undo step
+        assert _columns(pg) == pytest.approx(before)
+        pg.keyboard.press("2")
+        pg.keyboard.press("Alt+Comma")  # the selected lane alone, 4 cm left
+        moved = _columns(pg)
+        assert moved["2"] == pytest.approx(before["2"] - 1) and moved["1"] == pytest.approx(before["1"])
+
+
+@pytest.mark.slow  # ~2 s
+def test_lanes_copied_without_ego_motion_warn_of_the_drift(browser, tmp_path):
+    tree = build_drive(tmp_path / "KLane", labelled=(0,))
+    poses_path(tree, SEQ).unlink()
+    with open_app(browser, tree, first=ts_of(0)) as pg:
+        pg.click("#tabs button[data-view=label]")
+        goto(pg, ts_of(1))
+        text = wait_text(pg, "#label-start-msg", "off the paint")
+        assert "moved by ego motion" not in text and "lane 1 " in text and "right" in text
+        assert "error" in pg.get_attribute("#label-start-msg", "class")

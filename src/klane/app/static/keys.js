@@ -4,7 +4,7 @@
 // swallow every key); only text fields take the keys, and a focused dropdown or slider keeps its arrow keys.
 import { editor, gotoPos, loadMore, next, prev, saveLabel, selectLane, setMode, setView, syncLaneTools } from "./app.js";
 import { saveCalib, saveCond, saveDescriptions } from "./forms.js";
-import { toggleAccumulated } from "./motion.js";
+import { nudgeAll, toggleAccumulated } from "./motion.js";
 import { acceptAll, acceptLane, renumberLane, shiftLaneIds, startFrom } from "./start.js";
 import { S } from "./store.js";
 import { $, html, setHtml, status } from "./util.js";
@@ -18,6 +18,7 @@ const SHORTCUTS = [
   { keys: "0 … 5", what: "select lane 0-5", view: "label", when: e => plain(e) && !e.shiftKey && digit(e) !== null, run: e => selectLane(digit(e)) },
   { keys: "Shift + 0 … 5", what: "renumber the selected lane (swaps with a lane already there)", view: "label", when: e => plain(e) && e.shiftKey && digit(e) !== null, run: e => renumberLane(digit(e)) },
   { keys: "[ / ]", what: "every lane id one left / right", view: "label", when: e => plain(e) && (e.key === "[" || e.key === "]"), run: e => shiftLaneIds(e.key === "[" ? -1 : 1) },
+  { keys: "Shift + , / .", what: "move all lanes one label cell (16 cm) left / right; Alt + , / .: the selected lane 4 cm", view: "label", when: e => !e.ctrlKey && !e.metaKey && (e.shiftKey || e.altKey) && ["Comma", "Period"].includes(e.code), run: e => moveKey(e) },
   { keys: ", / .", what: "move the selected lane one label cell (16 cm) left / right; < / >: 4 cm", view: "label", when: e => plain(e) && [",", ".", "<", ">"].includes(e.key), run: e => nudgeLane(e.key) },
   { keys: "n / c", what: "new lane / continue mode", view: "label", when: e => plain(e) && (e.key === "n" || e.key === "c"), run: e => setMode(e.key === "n" ? "new" : "continue") },
   { keys: "x", what: "toggle 'no line' of the selected lane", view: "label", when: e => plain(e) && e.key === "x", run: () => { editor.setNoLine(editor.lane, !editor.noLine.has(editor.lane)); syncLaneTools(); } },
@@ -46,6 +47,11 @@ async function nextUnlabelled() {
 function nudgeLane(key) {
   const px = { ",": -4, ".": 4, "<": -1, ">": 1 }[key];  // image pixels of 4 cm
   if (!editor.nudge(px)) status(`lane ${editor.lane} has no points to move`, "error");
+}
+function moveKey(e) {  // Shift: every lane one cell; Alt: the selected lane 4 cm (where < and > need Shift)
+  const sign = e.code === "Comma" ? -1 : 1;
+  if (e.altKey && !e.shiftKey) nudgeLane(sign < 0 ? "<" : ">");
+  else if (!nudgeAll(4 * sign)) status("no lanes to move", "error");
 }
 function switchTab(v) {
   const tab = document.querySelector(`#tabs button[data-view=${v}]`);

@@ -58,6 +58,28 @@ export function setAccumulated(on) {
 }
 export const toggleAccumulated = () => setAccumulated(!M.on);
 
+// Motion-aware propagation: what the start answer says about the ego motion and the lanes' drift, for the
+// toolbar's start message (the server moved the lanes; klane.app.motion).
+export function motionNote(res) {
+  const drift = Object.entries(res.drift || {});
+  let text = res.ego_motion ? ", moved by ego motion" : "";
+  if (drift.length) {
+    const lanes = drift.map(([k, v]) => `lane ${k} ${Math.abs(100 * v).toFixed(0)} cm ${v > 0 ? "left" : "right"}`);
+    text += `; off the paint: ${lanes.join(", ")} (Shift + , / . moves all lanes)`;
+  }
+  return { text, warn: drift.length > 0 };
+}
+
+// "Move all lanes": every lane sideways by dc image pixels (4 cm each), one undo step.
+export function nudgeAll(dc) {
+  const ks = Object.keys(editor.lanes).filter(k => editor.lanes[k].length);
+  if (!ks.length) return false;
+  editor.push();
+  for (const k of ks) editor.lanes[k] = editor.lanes[k].map(([c, r]) => [Math.min(Math.max(c + dc, 0), editor.cols - 0.01), r]);
+  editor.changed(`all lanes: moved ${Math.abs(dc * editor.pixel * 100).toFixed(0)} cm ${dc < 0 ? "left" : "right"}`);
+  return true;
+}
+
 export function initMotion(labelEditor) {
   editor = labelEditor;
   const spans = [1, 2, 3, 5, 8].map(n => html`<option value="${n}"${n === M.n ? " selected" : ""}>${n}</option>`);

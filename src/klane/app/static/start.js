@@ -4,6 +4,7 @@
 // accepts. A starting point is not saved work: the toolbar says where it came from until the labeller saves, and
 // leaving the frame untouched loses nothing (it is made again next time). Also: the two-tab conflict of a save.
 import { editor, saveLabel, syncLaneTools } from "./app.js";
+import { motionNote } from "./motion.js";
 import { changed, S } from "./store.js";
 import { $, api, saveMsg, status } from "./util.js";
 
@@ -31,7 +32,8 @@ export async function startFrom(source, token) {
     const what = source === "model" ? `${res.model}'s lanes` : `lanes of ${res.from_ts} (${START_WHAT[source]})`;
     editor.setStart(res.polylines, what);
     if (source === "model") editor.setProposals(res.polylines);
-    startMsg(`starting point: ${what}, ${n} lane(s), not saved yet (s: save, z: undo)`, "start");
+    const moved = motionNote(res);
+    startMsg(`starting point: ${what}, ${n} lane(s)${moved.text}, not saved yet (s: save, z: undo)`, moved.warn ? "error" : "start");
     return true;
   } catch (e) {
     if (token === S.token) startMsg(`starting point (${source}): ${e.message}`, "error");
