@@ -41,11 +41,13 @@ def _import(bag, out, **kw):
 
 
 @pytest.mark.slow  # ~3 s
-def test_tf_of_an_exported_drive_comes_back(drive_tree, tmp_path):
+def test_tf_of_an_exported_drive_comes_back(drive_tree, tmp_path, monkeypatch, capsys):
     truth = read_poses(poses_path(drive_tree, "seq_1"))
-    bag = export_bag(drive_tree, tmp_path / "drive", fmt="ros2-mcap").path
-    result = _import(bag, tmp_path / "back")
-    assert result.ego_motion.startswith("ego motion from /tf (odom -> os_sensor)")
+    export_bag(drive_tree, tmp_path / "drive", fmt="ros2-mcap")
+    monkeypatch.chdir(tmp_path)  # as a user types it, relative paths from the folder
+    argv = ["import-bag", "drive", "back", "--conditions", "urban,daylight", "--no-camera", "--pose-topic", "/tf"]
+    assert main(argv) == 0
+    assert "ego motion from /tf (odom -> os_sensor)" in capsys.readouterr().out
     back = read_poses(poses_path(tmp_path / "back", "seq_1"))
     assert back.source == "tf" and set(back) == set(truth)
     order = sorted(truth)
