@@ -4,8 +4,8 @@ A K-Lane-Sim tree (preset ``klane``: 15 sequences of K-Lane's urban/highway, day
 first (not timed); each sequence's clouds are fed in time order to klane.bag.motion.MotionEstimator, as the
 import does, and every step between consecutive frames is compared with the sidecar's truth: the error along the
 direction of travel and across it (metres, in the earlier frame) and of the yaw (degrees). Prints the median, 90th
-percentile and maximum over all steps, per sequence the worst step, and the estimator's time a frame (wall clock on
-a shared machine, one process).
+percentile and maximum over all steps, per sequence the worst step, and the estimator's time a frame (CPU and wall
+clock, one process, on a shared machine).
 
     python bench/bench_motion.py [--frames 75] [--seed 11] [--preset klane|small]
 """
@@ -46,16 +46,17 @@ def main() -> None:
         root = Path(tmp) / "KLane"
         generate(root, frames=args.frames, seed=args.seed, preset=args.preset, pcd_format="binary", camera=False)
         index = klane.io.DatasetIndex(root)
-        errors, seconds, frames = [], 0.0, 0
+        errors, seconds, cpu, frames = [], 0.0, 0.0, 0
         for seq in index.sequences:
             recs = sorted((r for r in index.frames if r.seq == seq), key=lambda r: r.ts)
             words = ",".join(klane.io.read_description(index.sequence_dir(seq) / "description.txt"))
             est = MotionEstimator()
             for rec in recs:
                 points = klane.io.read_pcd(rec.paths["pc"], fields=["x", "y", "z", "intensity"])
-                start = time.perf_counter()
+                start, start_cpu = time.perf_counter(), time.process_time()
                 est.add(rec.ts, points)
                 seconds += time.perf_counter() - start
+                cpu += time.process_time() - start_cpu
             frames += len(recs)
             err = step_errors(read_poses(poses_path(root, seq)), est.poses, [r.ts for r in recs])
             errors.append(err)
@@ -70,10 +71,11 @@ def main() -> None:
         for k, (name, unit) in enumerate((("along", "m"), ("across", "m"), ("yaw", "deg"))):
             col = err[:, k]
             print(
-                f"  {name:6s} median {np.median(col):.4f} {unit}, p90 {np.percentile(col, 90):.4f}, "
-                f"max {col.max():.4f}"
+                f"  {name:6s} median {np.median(col):.4f} {unit}, p90 {np.percentile(col, 90):.4f}, max {col.max():.4f}"
             )
-        print(f"  estimator time {1000 * seconds / frames:.0f} ms a frame (wall clock)")
+        print(
+            f"  estimator time {1000 * cpu / frames:.0f} ms of CPU a frame ({1000 * seconds / frames:.0f} ms wall clock)"
+        )
 
 
 if __name__ == "__main__":
