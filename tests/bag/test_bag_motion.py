@@ -116,8 +116,9 @@ def test_odometry_of_the_base_is_moved_to_the_lidar():
     motion.on_message("/tf_static", NS(transforms=[mount]))
     for k in range(3):  # base_link at (k, 0) heading 0, 10 Hz, then the clouds at 50 ms
         pose = NS(position=NS(x=float(k), y=0.0, z=0.0), orientation=_quat(0.0))
-        odom = NS(header=NS(frame_id="odom", stamp=_stamp(k * 100_000_000)), child_frame_id="base_link",
-                  pose=NS(pose=pose))
+        odom = NS(
+            header=NS(frame_id="odom", stamp=_stamp(k * 100_000_000)), child_frame_id="base_link", pose=NS(pose=pose)
+        )
         motion.on_message("/odom", odom)
     motion.on_frame("000000050000000", 50_000_000, "lidar", None)
     motion.on_frame("000009000000000", 9_000_000_000, "lidar", None)  # far outside the odometry: no pose
@@ -125,3 +126,25 @@ def test_odometry_of_the_base_is_moved_to_the_lidar():
     assert word == "odometry" and list(poses) == ["000000050000000"]
     np.testing.assert_allclose(poses["000000050000000"], (0.5 + 1.2, 0.0, math.pi / 2), atol=1e-9)
     assert "base_link -> lidar" in note and "1 frame(s) outside its time span" in note
+
+
+def test_tf_keeps_only_the_tracks_that_place_the_lidar():
+    """A long /tf of many frames is not kept whole: after the first cloud names the lidar frame, only its track
+    (and a vehicle frame's) is."""
+    motion = EgoMotion("/tf", True, {"/tf": "tf2_msgs/msg/TFMessage"})
+
+    def tf(ns, parent, child, x):
+        return NS(
+            header=NS(frame_id=parent, stamp=_stamp(ns)),
+            child_frame_id=child,
+            transform=NS(translation=NS(x=x, y=0.0, z=0.0), rotation=_quat(0.0)),
+        )
+
+    motion.on_message("/tf", NS(transforms=[tf(0, "odom", "os_sensor", 0.0), tf(0, "world", "wheel_fl", 9.0)]))
+    motion.on_frame("000000000000000", 0, "os_sensor", None)
+    assert set(motion.tracks) == {("odom", "os_sensor")}  # the wheel's track dropped
+    motion.on_message("/tf", NS(transforms=[tf(10**8, "odom", "os_sensor", 1.0), tf(10**8, "world", "wheel_fl", 9.0)]))
+    motion.on_frame("000000100000000", 10**8, "os_sensor", None)
+    assert set(motion.tracks) == {("odom", "os_sensor")} and len(motion.tracks[("odom", "os_sensor")].stamps) == 2
+    poses, word, _ = motion.poses()
+    assert word == "tf" and poses["000000100000000"] == pytest.approx((1.0, 0.0, 0.0))

@@ -308,6 +308,7 @@ ODOMETRY_TYPE = "nav_msgs/msg/Odometry"
 POSE_TYPES = (TF_TYPE, ODOMETRY_TYPE)
 TF_TOPIC = "/tf"
 TF_STATIC_TOPIC = "/tf_static"
+BASE_FRAMES = ("base_link", "base_footprint")  # a vehicle frame taken as the lidar's when /tf_static has no mount
 
 
 def _pose_2d(translation, rotation) -> tuple[float, float, float]:
@@ -332,6 +333,7 @@ class EgoMotion:
         self.static: dict[tuple[str, str], tuple[float, float, float]] = {}
         self.stamps: dict[str, int] = {}
         self.lidar_frame = ""
+        self._kept: dict[str, bool] = {}
 
     @classmethod
     def for_bag(cls, source, pose_topic: str | None, estimate: bool) -> EgoMotion:
@@ -361,7 +363,9 @@ class EgoMotion:
     def on_message(self, topic: str, msg) -> None:
         if topic == self.static_topic and topic != self.pose_topic:
             for tr in msg.transforms:
-                self.static[(tr.header.frame_id, tr.child_frame_id)] = _pose_2d(tr.transform.translation, tr.transform.rotation)
+                self.static[(tr.header.frame_id, tr.child_frame_id)] = _pose_2d(
+                    tr.transform.translation, tr.transform.rotation
+                )
             return
         if self.kind == ODOMETRY_TYPE:
             key = (msg.header.frame_id, msg.child_frame_id)
@@ -371,12 +375,31 @@ class EgoMotion:
             return
         for tr in msg.transforms:
             key = (tr.header.frame_id, tr.child_frame_id)
+            if not self._wanted(key[1]):  # a long /tf of many frames: keep only what can place the lidar
+                continue
             stamp = stamp_ns(tr)
-            self.tracks.setdefault(key, PoseTrack()).add(stamp, *_pose_2d(tr.transform.translation, tr.transform.rotation))
+            self.tracks.setdefault(key, PoseTrack()).add(
+                stamp, *_pose_2d(tr.transform.translation, tr.transform.rotation)
+            )
+
+    def _wanted(self, child: str) -> bool:
+        """Whether ``child``'s track can give the lidar's pose (all are kept until the first cloud names the lidar
+        frame; then the others are dropped)."""
+        if not self.lidar_frame:
+            return True
+        if child not in self._kept:
+            self._kept[child] = (
+                child == self.lidar_frame
+                or child in BASE_FRAMES
+                or lidar_in_base(self.static, child, self.lidar_frame) is not None
+            )
+        return self._kept[child]
 
     def on_frame(self, ts: str, stamp_ns: int, frame_id: str, points) -> None:
         self.stamps[ts] = stamp_ns
-        self.lidar_frame = self.lidar_frame or frame_id
+        if not self.lidar_frame and frame_id:
+            self.lidar_frame = frame_id
+            self.tracks = {key: track for key, track in self.tracks.items() if self._wanted(key[1])}
         if self.estimator is not None:
             self.estimator.add(ts, points)
 
@@ -400,7 +423,7 @@ class EgoMotion:
         # the track of the lidar frame itself, else of a frame the static transforms tie the lidar to
         for (parent, child), track in sorted(self.tracks.items(), key=lambda kv: kv[0][1] != lidar):
             mount = lidar_in_base(self.static, child, lidar) if lidar else (0.0, 0.0, 0.0)
-            if mount is None and child not in ("base_link", "base_footprint"):
+            if mount is None and child not in BASE_FRAMES:
                 continue
             mount = mount or (0.0, 0.0, 0.0)
             found = {ts: compose(p, relative_pose((0.0, 0.0, 0.0), mount)) for ts, p in track.at(self.stamps).items()}
@@ -412,7 +435,11 @@ class EgoMotion:
             if missing:
                 note += f"; {missing} frame(s) outside its time span have no pose"
             return found, word, note
-        return {}, word, f"{self.pose_topic} has no pose of the lidar frame {lidar!r} at the clouds' stamps; no ego motion written"
+        return (
+            {},
+            word,
+            f"{self.pose_topic} has no pose of the lidar frame {lidar!r} at the clouds' stamps; no ego motion written",
+        )
 
     def write(self, root, seq: str) -> str:
         """Write the sidecar into the sequence ``seq`` of ``root`` (when there are poses); the summary's note."""
