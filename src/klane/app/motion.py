@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import itertools
 import os
+import weakref
 
 import numpy as np
 
@@ -13,7 +14,7 @@ from klane.app import reading
 from klane.app.palette import BEV_STYLES, recolour_bev
 from klane.app.panel import png_bytes
 from klane.app.safety import AppError, check_inside
-from klane.app.state import AppState
+from klane.app.state import AppState, Lru
 from klane.constants import LABELLING_Z_RANGE, ROI_X, ROI_Y, VIEW_GREEN_MIN
 from klane.errors import InputError
 from klane.geometry.bev import render_bev_image
@@ -70,6 +71,30 @@ def neighbours(state: AppState, rec, span: int) -> list:
     return seq[max(pos - span, 0) : pos] + seq[pos + 1 : pos + 1 + span] + [rec]
 
 
+_NEAR = weakref.WeakKeyDictionary()  # AppState -> Lru of the frames' points that can land in a neighbour's view
+NEAR_FRAMES = 24  # the frames of a +-8 span and the next frame's, about 1 MB each
+NEAR_MARGIN_M = 25.0  # how far outside the view a point may lie and still be moved into a neighbour's
+
+
+def _near_points(state: AppState, rec) -> tuple[np.ndarray, ...]:
+    """x, y, z, intensity (float64) of the frame's returns within the labelling heights and 25 m of its view:
+    what registering it into a neighbour can use, cached apart from the app's few whole clouds."""
+    cache = _NEAR.get(state)
+    if cache is None:
+        cache = _NEAR[state] = Lru(NEAR_FRAMES)
+    key = reading._stat_key(state.frame_file(rec, "pc"))
+    got = cache.get(key)
+    if got is None:
+        pts = reading.cloud(state, rec)
+        x, y, z, i = (np.asarray(pts[k], dtype=np.float64) for k in ("x", "y", "z", "intensity"))
+        keep = (x != 0) | (y != 0) | (z != 0)
+        keep &= (z >= LABELLING_Z_RANGE[0]) & (z <= LABELLING_Z_RANGE[1])
+        keep &= (x > ROI_X[0] - NEAR_MARGIN_M) & (x < ROI_X[1] + NEAR_MARGIN_M) & (np.abs(y) < ROI_Y[1] + NEAR_MARGIN_M)
+        got = (x[keep], y[keep], z[keep], i[keep])
+        cache.put(key, got)
+    return got
+
+
 def accumulated_png(state: AppState, rec, span: int, style: str = "tool") -> tuple[bytes, int]:
     """The labelling view of ``rec`` and its ``span`` neighbours each side registered into ``rec`` (PNG) and the
     number of frames drawn."""
@@ -85,15 +110,12 @@ def accumulated_png(state: AppState, rec, span: int, style: str = "tool") -> tup
     if png is None:
         parts = {k: [] for k in ("x", "y", "z", "intensity")}
         for r in recs:
-            pts = reading.cloud(state, r)
-            x, y = (np.asarray(pts[k], dtype=np.float64) for k in ("x", "y"))
-            returned = (x != 0) | (y != 0) | (np.asarray(pts["z"]) != 0)
+            x, y, z, i = _near_points(state, r)
             m = relative_pose(pose, poses[r.ts])
-            xy = np.stack([x[returned], y[returned]], axis=1) @ m[:2, :2].T + m[:2, 2]
-            parts["x"].append(xy[:, 0])
-            parts["y"].append(xy[:, 1])
-            parts["z"].append(np.asarray(pts["z"], dtype=np.float64)[returned])
-            parts["intensity"].append(np.asarray(pts["intensity"], dtype=np.float64)[returned])
+            parts["x"].append(m[0, 0] * x + m[0, 1] * y + m[0, 2])
+            parts["y"].append(m[1, 0] * x + m[1, 1] * y + m[1, 2])
+            parts["z"].append(z)
+            parts["intensity"].append(i)
         merged = {k: np.concatenate(v) for k, v in parts.items()}
         rgb = render_bev_image(merged)
         png = png_bytes(recolour_bev(rgb) if style == "grey" else rgb)
