@@ -3,9 +3,11 @@
 The poses go into the sequence's ego-motion sidecar (klane.io.poses). Estimation is 2D scan matching between
 consecutive clouds on what stays put beside the road (:func:`scan_features`: kerb faces, walls, poles, trunks,
 signs; flat road and paint are left out, their ring pattern moves with the sensor). A coarse search along the
-direction of travel (the previous step's motion, and forward steps of 10 cm up to 4 m, scored by features
-within 20 cm) finds the start; ICP refines it on the pairs within 50, 30 and then 15 cm (what moves against the
-road, other cars, falls out of the tight radius). The steps are chained from the first frame, the origin.
+direction of travel (around the previous step's motion, or forward steps of 20 cm up to 4 m, each start's sideways
+offset and yaw fitted, scored by features within 20 cm) finds the start; a point-to-line ICP (kerbs, walls and
+rails constrain only across themselves) refines it on the pairs within 50, 30 and then 15 cm (other cars, moving
+against the road, fall out of the tight radius). Where the features leave the motion along the road free (long
+walls or rails alone), the previous step's is kept. The steps are chained from the first frame, the origin.
 No ROS, no torch: numpy and scipy's KD-tree.
 """
 
