@@ -120,6 +120,8 @@ def accumulated_png(state: AppState, rec, span: int, style: str = "tool") -> tup
         rgb = render_bev_image(merged)
         png = png_bytes(recolour_bev(rgb) if style == "grey" else rgb)
         state.bev_cache.put(key, png)
+        shown = {r.ts for r in recs}  # the frames a step either way adds, read while the labeller looks
+        state.prefetch(_near_points, [r for r in neighbours(state, rec, span + 1) if r.ts not in shown])
     return png, len(recs)
 
 
