@@ -30,11 +30,25 @@ Endpoints (all JSON unless said):
     GET  /api/frames/{ts}/review                     one frame's review state + its label version
     PUT  /api/frames/{ts}/review                     set it {"state", "base_version"} (reviewed, needs-fix, labelled)
     POST /api/split                                  frames into the test split with conditions, or back (split)
+    GET  /api/frames/{ts}/ego?from=TS                the ego motion: 3 x 3 transform of frame TS's points into ts (motion)
+    GET  /api/frames/{ts}/bev_accum.png?n=&style=    the BEV of ts and n frames each side registered into ts by the ego motion
 """
 
 from __future__ import annotations
 
-from klane.app.routers import calib, conditions, descriptions, frames, info, labels, predictions, review, split, start
+from klane.app.routers import (
+    calib,
+    conditions,
+    descriptions,
+    frames,
+    info,
+    labels,
+    motion,
+    predictions,
+    review,
+    split,
+    start,
+)
 
 ROUTERS = [
     info.router,
@@ -47,4 +61,5 @@ ROUTERS = [
     calib.router,
     review.router,
     split.router,
+    motion.router,
 ]

@@ -5,6 +5,7 @@
 import { editor, gotoPos, loadMore, next, prev, saveLabel, selectLane, setMode, setView, syncLaneTools } from "./app.js";
 import { saveCalib, saveCond, saveDescriptions } from "./forms.js";
 import { nextToReview, setState as setReview, togglePass } from "./review.js";
+import { nudgeAll, toggleAccumulated } from "./motion.js";
 import { acceptAll, acceptLane, renumberLane, shiftLaneIds, startFrom } from "./start.js";
 import { S } from "./store.js";
 import { $, html, setHtml, status } from "./util.js";
@@ -18,6 +19,7 @@ const SHORTCUTS = [
   { keys: "0 … 5", what: "select lane 0-5", view: "label", when: e => plain(e) && !e.shiftKey && digit(e) !== null, run: e => selectLane(digit(e)) },
   { keys: "Shift + 0 … 5", what: "renumber the selected lane (swaps with a lane already there)", view: "label", when: e => plain(e) && e.shiftKey && digit(e) !== null, run: e => renumberLane(digit(e)) },
   { keys: "[ / ]", what: "every lane id one left / right", view: "label", when: e => plain(e) && (e.key === "[" || e.key === "]"), run: e => shiftLaneIds(e.key === "[" ? -1 : 1) },
+  { keys: "Shift + , / .", what: "move all lanes one label cell (16 cm) left / right; Alt + , / .: the selected lane 4 cm", view: "label", when: e => !e.ctrlKey && !e.metaKey && (e.shiftKey || e.altKey) && ["Comma", "Period"].includes(e.code), run: e => moveKey(e) },
   { keys: ", / .", what: "move the selected lane one label cell (16 cm) left / right; < / >: 4 cm", view: "label", when: e => plain(e) && [",", ".", "<", ">"].includes(e.key), run: e => nudgeLane(e.key) },
   { keys: "n / c", what: "new lane / continue mode", view: "label", when: e => plain(e) && (e.key === "n" || e.key === "c"), run: e => setMode(e.key === "n" ? "new" : "continue") },
   { keys: "x", what: "toggle 'no line' of the selected lane", view: "label", when: e => plain(e) && e.key === "x", run: () => { editor.setNoLine(editor.lane, !editor.noLine.has(editor.lane)); syncLaneTools(); } },
@@ -25,6 +27,7 @@ const SHORTCUTS = [
   { keys: "a / A", what: "accept the model's lane / all its lanes", view: "label", when: e => plain(e) && (e.key === "a" || e.key === "A"), run: e => (e.key === "A" ? acceptAll() : acceptLane()) },
   { keys: "p / P", what: "start from the previous / next labelled frame", view: "label", when: e => plain(e) && (e.key === "p" || e.key === "P"), run: e => startFrom(e.key === "p" ? "previous" : "next", S.token).then(syncLaneTools) },
   { keys: "z / y", what: "undo / redo (Shift + z: redo)", view: "label", when: e => plain(e) && ["z", "Z", "y"].includes(e.key), run: e => (e.key === "z" ? editor.undo() : editor.redo()) },
+  { keys: "b", what: "accumulated BEV: the neighbouring frames registered by ego motion, on / off", view: "label", when: e => plain(e) && e.key === "b", run: () => toggleAccumulated() },
   { keys: "f", what: "fit the BEV to the pane", view: "label", when: e => plain(e) && e.key === "f", run: () => editor.fit() },
   { keys: "s / Ctrl + s", what: "save (label, calibration or conditions, as the tab shows)", view: "", when: e => !e.altKey && (e.key === "s" || e.key === "S") && (plain(e) || e.ctrlKey || e.metaKey), run: () => saveShownTab() },
   { keys: "→ ↓ j PgDn", what: "next frame", view: "", when: e => plain(e) && ["ArrowRight", "ArrowDown", "j", "PageDown"].includes(e.key), run: () => next() },
@@ -47,6 +50,11 @@ async function nextUnlabelled() {
 function nudgeLane(key) {
   const px = { ",": -4, ".": 4, "<": -1, ">": 1 }[key];  // image pixels of 4 cm
   if (!editor.nudge(px)) status(`lane ${editor.lane} has no points to move`, "error");
+}
+function moveKey(e) {  // Shift: every lane one cell; Alt: the selected lane 4 cm (where < and > need Shift)
+  const sign = e.code === "Comma" ? -1 : 1;
+  if (e.altKey && !e.shiftKey) nudgeLane(sign < 0 ? "<" : ">");
+  else if (!nudgeAll(4 * sign)) status("no lanes to move", "error");
 }
 function switchTab(v) {
   const tab = document.querySelector(`#tabs button[data-view=${v}]`);
