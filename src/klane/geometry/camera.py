@@ -138,3 +138,35 @@ def project_to_image(
         width, height = image_size
         valid &= (uv[:, 0] >= 0) & (uv[:, 0] < width) & (uv[:, 1] >= 0) & (uv[:, 1] < height)
     return uv, valid
+
+
+def ground_points(calib: Calibration, uv: np.ndarray, z: float = C.ROAD_Z_M) -> tuple[np.ndarray, np.ndarray]:
+    """The inverse of :func:`project_to_image` on the road: where the ray through each pixel meets the plane
+    z = ``z`` of the lidar frame (klane.constants.ROAD_Z_M, the height the app and the published tools draw lanes
+    at). The app's camera pane adds a clicked vertex through the same rule (static/camera.js ``groundPoint``).
+
+    Args:
+        calib: the sequence's calibration.
+        uv: (N, 2) pixel coordinates (u right, v down).
+        z: the road's height in the lidar frame, metres.
+
+    Returns:
+        xyz: (N, 3) float64 lidar-frame points (z column = ``z``); NaN where the ray does not reach the road.
+        valid: (N,) bool, True where the ray meets the plane in front of the camera (not at or above the horizon).
+    """
+    uv = np.asarray(uv, dtype=np.float64)
+    if uv.ndim != 2 or uv.shape[1] != 2:
+        raise ValueError(f"uv has shape {uv.shape}, expected (N, 2)")
+    rot = rotation_from_rpy(calib.roll, calib.pitch, calib.yaw)
+    t = np.array([calib.x, calib.y, calib.z])
+    centre = -rot.T @ t  # the camera's centre in the lidar frame
+    # camera-frame ray (x forward, y left, z up): y/x = (px - u) / fx, z/x = (py - v) / fy
+    ray_c = np.stack([np.ones(len(uv)), (calib.px - uv[:, 0]) / calib.fx, (calib.py - uv[:, 1]) / calib.fy], axis=1)
+    ray = ray_c @ rot  # (N, 3): R^T applied to each row
+    with np.errstate(divide="ignore", invalid="ignore"):
+        lam = (z - centre[2]) / ray[:, 2]
+    valid = np.isfinite(lam) & (lam > 0)
+    xyz = centre + lam[:, None] * ray
+    xyz[:, 2] = z
+    xyz[~valid] = np.nan
+    return xyz, valid
