@@ -28,6 +28,7 @@ export class LabelEditor {
     this.undoStack = []; this.redoStack = []; this.loaded = {}; this.loadedNoLine = new Set();
     this.view = { s: 1, ox: 0, oy: 0 }; this.drag = null; this.fitted = false; this.hover = null;
     this.proposals = {}; this.startSnap = null; this.startWhat = null;
+    this.lineAlpha = 1; this.onView = () => {};  // polylines' opacity (camera.js: h); called when zoom or pan change
     this.bindMouse();
   }
   configure(grid) {
@@ -148,8 +149,14 @@ export class LabelEditor {
   restore(snap) { const s = JSON.parse(snap); this.lanes = s.lanes; this.noLine = new Set(s.noLine); }
   push() { this.undoStack.push(this.snapshot()); this.redoStack = []; }
   changed(what) { this.draw(); this.onChange(what); }
-  undo() { if (!this.undoStack.length) return; this.redoStack.push(this.snapshot()); this.restore(this.undoStack.pop()); this.changed("undo"); }
-  redo() { if (!this.redoStack.length) return; this.undoStack.push(this.snapshot()); this.restore(this.redoStack.pop()); this.changed("redo"); }
+  undo() { if (!this.undoStack.length) return; this.redoStack.push(this.snapshot()); this.restoreKeepingMode(this.undoStack.pop()); this.changed("undo"); }
+  redo() { if (!this.redoStack.length) return; this.undoStack.push(this.snapshot()); this.restoreKeepingMode(this.redoStack.pop()); this.changed("redo"); }
+  restoreKeepingMode(snap) {  // an undo that brings the selected lane's points back continues it (after Delete lane,
+    // "new" mode stayed on and the next click replaced the restored lane with one point)
+    const had = (this.lanes[this.lane] || []).length;
+    this.restore(snap);
+    if (!had && (this.lanes[this.lane] || []).length) this.mode = "continue";
+  }
   selectLane(k) { this.lane = k; this.mode = (this.lanes[k] || []).length ? "continue" : "new"; this.draw(); }
   setMode(mode) { this.mode = mode; this.draw(); }
   setNoLine(k, on) {
@@ -219,13 +226,13 @@ export class LabelEditor {
     const w = this.canvas.clientWidth || this.canvas.width, h = this.canvas.clientHeight || this.canvas.height;
     const s = Math.min(w / this.cols, h / this.rows);
     this.view = { s, ox: (w - this.cols * s) / 2, oy: (h - this.rows * s) / 2 };
-    this.fitted = true; this.draw();
+    this.fitted = true; this.draw(); this.onView();
   }
   zoomBy(f, sx, sy) {
     const w = this.canvas.clientWidth || this.canvas.width, h = this.canvas.clientHeight || this.canvas.height;
     if (sx === undefined) { sx = w / 2; sy = h / 2; }
     const [c, r] = this.toImage(sx, sy), s = Math.min(40, Math.max(0.2, this.view.s * f));
-    this.view = { s, ox: sx - c * s, oy: sy - r * s }; this.draw();
+    this.view = { s, ox: sx - c * s, oy: sy - r * s }; this.draw(); this.onView();
   }
   bindMouse() {
     const cv = this.canvas;
@@ -263,6 +270,7 @@ export class LabelEditor {
     });
     window.addEventListener("mouseup", () => {
       const d = this.drag; this.drag = null;
+      if (d && d.pan) this.onView();
       if (d && !d.pan && d.moved) { this.undoStack.push(d.before); this.redoStack = []; this.changed(`lane ${d.k}: point moved`); }
     });
     cv.addEventListener("mouseleave", () => { this.hover = null; this.draw(); });
@@ -284,9 +292,9 @@ export class LabelEditor {
       for (let r = 0; r <= this.rows; r += 8) { g.moveTo(ox, oy + r * s); g.lineTo(ox + this.cols * s, oy + r * s); }
       g.stroke();
     }
-    for (const [k, pts] of Object.entries(this.lanes)) {
+    for (const [k, pts] of Object.entries(this.lineAlpha ? this.lanes : {})) {
       const col = `rgb(${this.colours[k].join(",")})`, sel = String(k) === String(this.lane), off = this.noLine.has(+k);
-      g.globalAlpha = off ? 0.35 : 1; g.setLineDash(off ? [4, 4] : []);
+      g.globalAlpha = (off ? 0.35 : 1) * this.lineAlpha; g.setLineDash(off ? [4, 4] : []);
       g.strokeStyle = col; g.lineWidth = sel ? 2 : 1.5; g.beginPath();
       pts.forEach((p, i) => { const [x, y] = this.toScreen(p); if (i) g.lineTo(x, y); else g.moveTo(x, y); });
       g.stroke(); g.setLineDash([]);
@@ -302,7 +310,8 @@ export class LabelEditor {
     g.lineWidth = 1;
   }
   drawProposals(g) {  // the model's lanes not yet accepted: dashed, hollow points
-    for (const [k, pts] of Object.entries(this.proposals)) {
+    g.globalAlpha = this.lineAlpha;
+    for (const [k, pts] of Object.entries(this.lineAlpha ? this.proposals : {})) {
       if (!pts.length || sameJSON(pts, this.lanes[k])) continue;
       const col = `rgb(${this.colours[k].join(",")})`;
       g.strokeStyle = col; g.lineWidth = 1.5; g.setLineDash([6, 5]); g.beginPath();
@@ -310,6 +319,7 @@ export class LabelEditor {
       g.stroke(); g.setLineDash([]);
       for (const p of pts) { const [x, y] = this.toScreen(p); g.beginPath(); g.arc(x, y, 3.5, 0, 2 * Math.PI); g.stroke(); }
     }
+    g.globalAlpha = 1;
   }
   drawRubberBand(g) {
     const pts = this.lanes[this.lane] || [];
