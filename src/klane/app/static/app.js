@@ -4,10 +4,12 @@ import { bevOptions, buildLegends, drawBev, drawCamera, laneSets } from "./draw.
 import { buildCalibForm, buildCondForm, calibDefault, calibDirty, checkDescriptions, condDirty, descDirty, drawCalibCamera, loadDescriptions, resetCalib, saveCalib, saveCond, saveDescriptions } from "./forms.js";
 import { bindKeys } from "./keys.js";
 import { drawLabelPreview, LabelEditor } from "./label.js";
+import { bindCamera, layoutLabel } from "./camera.js";
 import { buildModelSelect, chooseModel, renderMetrics, requestPrediction, scoreSet } from "./models.js";
 import { autoStart, bindStart, hideConflict, showConflict, startMsg } from "./start.js";
 import { $, api, bevStyle, bevUrl, bootData, densify, frameRequests, html, loadImage, logAction, projectPoints, rgb, sameJSON, saveMsg, send, setHtml, status } from "./util.js";
 import { batch, changed, S, view } from "./store.js";
+import { applyUrlView, readUrlState, writeUrlState } from "./urlstate.js";
 import { Viewer3D } from "./viewer3d.js";
 
 
@@ -49,11 +51,14 @@ export async function loadMore(prefetched) {
   }).finally(() => { S.loadingList = null; });
   return S.loadingList;
 }
-async function resetList(prefetched) {
+async function resetList(prefetched, ts) {  // ts: the frame to show (the URL's), else the first
   if (!confirmLeave(null)) return false;
   S.list = []; S.total = 0; S.pos = -1; $("frame-list").replaceChildren();
   await loadMore(prefetched);
-  if (S.list.length) await gotoPos(0, true);
+  let pos = ts ? S.list.findIndex(f => f.ts === ts) : 0;
+  while (pos < 0 && S.list.length < S.total) { await loadMore(); pos = S.list.findIndex(f => f.ts === ts); }
+  if (pos < 0 && S.list.length) logAction(`frame ${ts} (from the URL) is not in the tree: showing the first frame`, "error");
+  if (S.list.length) await gotoPos(Math.max(pos, 0), true);
   else { showNoFrame("no frame matches the filter: change the split, sequence or condition words"); $("f-count").textContent = "0 frames"; }
   return true;
 }
@@ -220,7 +225,7 @@ function render3D() {
 }
 function renderLabelView() {
   editor.draw();
-  drawCamera($("label-camera"), S.frame.calibration, laneSets(editor.lanesMetres(), false), "line", false);
+  if (cameraPane) cameraPane.draw();
   refreshPreview();
 }
 export function renderAll() {
@@ -233,18 +238,27 @@ export function renderAll() {
 }
 
 // -- labelling --------------------------------------------------------------------------------------------
-let previewTimer = null;
+// The final label and the checker follow the lanes on screen. Each request is numbered: only the answer to the
+// newest one is drawn (an older request answered later used to win and show an older state). Right after a save
+// they show the cells saved (the server keeps unchanged lanes' cells, which a preview of the polylines does not).
+let previewTimer = null, previewSeq = 0, previewSaved = null;
 window.klane = {};
+function showPreview(cells, problems) {
+  drawLabelPreview($("label-preview"), cells, S.info.grid, S.info.lane_colours);
+  drawBev($("label-checker"), { label: true, labelAlpha: 0.6, cells });
+  if (problems) $("label-problems").textContent = problems.length ? `problems: ${problems.join("; ")}` : "";
+  window.klane.previewed = (window.klane.previewed || 0) + 1;
+}
 function refreshPreview() {
   clearTimeout(previewTimer);
+  const seq = ++previewSeq, ts = S.frame && S.frame.ts;
+  if (previewSaved && previewSaved.ts === ts && previewSaved.snap === editor.snapshot()) { showPreview(S.label.label); return; }
+  previewSaved = null;
   previewTimer = setTimeout(async () => {
     try {
       const res = await send("POST", "/api/label/preview", { lanes: editor.lanesMetres() });
-      drawLabelPreview($("label-preview"), res.label, S.info.grid, S.info.lane_colours);
-      drawBev($("label-checker"), { label: true, labelAlpha: 0.6, cells: res.label });
-      $("label-problems").textContent = res.problems.length ? `problems: ${res.problems.join("; ")}` : "";
-      window.klane.previewed = (window.klane.previewed || 0) + 1;
-    } catch (e) { $("label-problems").textContent = e.message; }
+      if (seq === previewSeq) showPreview(res.label, res.problems);
+    } catch (e) { if (seq === previewSeq) $("label-problems").textContent = e.message; }
   }, 120);
 }
 function onEditorChange(what) {
@@ -260,6 +274,7 @@ export async function saveLabel(opts) {
     const res = await send("PUT", `/api/frames/${ts}/label`, { lanes: editor.lanesMetres(), unchanged, base_version: S.label.version });
     const [frame, label] = await Promise.all([api(`/api/frames/${ts}`), api(`/api/frames/${ts}/label`)]);
     S.frame = frame; S.label = label;
+    previewSaved = { ts, snap: editor.snapshot() };  // the preview shows the saved cells (changed() draws them)
     editor.markSaved();  // the user's own points stay; they are the saved state now
     editor.startSnap = null; startMsg(""); hideConflict();
     syncLaneTools(); renderInfo(); updateListEntry(frame); changed();
@@ -312,6 +327,7 @@ async function explain(query) {  // query "" = the default patch (on an occluded
 
 // -- wiring -----------------------------------------------------------------------------------------------
 export const editor = new LabelEditor($("label-canvas"), [], onEditorChange);
+export const cameraPane = bindCamera(editor, () => syncLaneTools(), () => { editor.fit(); changed(); });
 const viewer = new Viewer3D.Viewer($("three"));
 
 async function setBevStyle(style) {  // redraw the BEV of the frame on screen in the chosen style
@@ -327,6 +343,7 @@ export function setView(v) {
   S.view = v; document.querySelector("main").dataset.view = v;
   document.querySelectorAll("#tabs button").forEach(b => b.classList.toggle("active", b.dataset.view === v));
   document.querySelectorAll(".view").forEach(s => s.classList.toggle("active", s.id === `view-${v}`));
+  if (v === "label") layoutLabel(cameraPane);
   if (v === "label" && !editor.fittedOnce) { editor.fit(); editor.fittedOnce = true; }
   if (v === "desc" && !S.desc) loadDescriptions();
   changed();
@@ -373,7 +390,7 @@ function bindButtons() {
   $("score-set").onclick = scoreSet;
   $("explain-bev").addEventListener("click", explainAt);
   $("explain-default").onclick = () => { S.explainQuery = null; changed(); explain(""); };
-  window.addEventListener("resize", () => { if (S.view === "label") editor.fit(); changed(); });
+  window.addEventListener("resize", () => { if (S.view === "label") { layoutLabel(cameraPane); editor.fit(); cameraPane.fit(); } changed(); });
 }
 export async function main() {
   const boot = bootData();  // info and the first page come with the page; the first frame's requests are running
@@ -381,14 +398,18 @@ export async function main() {
   S.early = window.klaneEarly;
   S.info = boot ? boot.info : await api("/api/info");
   view("panes", renderAll); view("buttons", updateDirty);  // what every change redraws
+  const url = readUrlState(), keepUrl = () => writeUrlState(editor, cameraPane);
+  view("url", keepUrl); editor.onView = keepUrl; cameraPane.onView = keepUrl;
   editor.colours = S.info.lane_colours; editor.configure(S.info.grid);
   viewer.setRamp(S.info.palette.lidar_ramp); viewer.setIntensityMax(S.info.grid.intensity_max);
   $("root-info").textContent = `${S.info.root} · ${S.info.frames} frames (${S.info.splits.train} train, ${S.info.splits.test} test)`;
   for (const p of S.info.problems) logAction(p, "error");
   bindButtons(); buildLegends(); buildModelSelect(); buildLaneButtons(); buildFilters(); bindKeys();
-  await resetList(firstPage);
+  await resetList(firstPage, url.frame);
+  applyUrlView(url, editor, cameraPane, setView);
+  if (url.frame && S.frame && S.frame.ts !== url.frame) status(`frame ${url.frame} (from the URL) is not in the tree: showing the first frame`, "error");
   document.body.dataset.ready = "1";
   performance.mark("klane:ready");
 }
-Object.assign(window.klane, { S, editor, viewer, next, prev, gotoPos, loadFrame, projectPoints, setView, setBevStyle });
+Object.assign(window.klane, { S, editor, cameraPane, viewer, next, prev, gotoPos, loadFrame, projectPoints, setView, setBevStyle });
 main().catch(e => status(`start-up failed: ${e.message}`, "error"));

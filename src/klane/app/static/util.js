@@ -119,7 +119,8 @@ export function bootData() {
   return el ? JSON.parse(el.textContent) : null;
 }
 function startFirstFrame() {
-  const boot = bootData(), first = boot && boot.page.frames[0];
+  const boot = bootData(), want = new URLSearchParams(location.hash.slice(1)).get("frame");  // the URL's frame (urlstate.js)
+  const first = boot && (boot.page.frames.find(f => f.ts === want) || boot.page.frames[0]);
   return first ? frameRequests(first.ts, first.files) : null;
 }
 window.klaneEarly = startFirstFrame();  // this file loads in the page's head, right after the boot data
