@@ -77,6 +77,7 @@ def test_page_and_static_files(client):
     assert '<script type="module" src="/static/util.js">' in head
     assert '<script type="module" src="/static/app.js">' in page.text and page.text.count('<script type="module"') == 2
     names = ["app.js", "draw.js", "forms.js", "keys.js", "label.js", "models.js", "start.js", "store.js", "viewer3d.js"]
+    names += ["calibline.js", "camera.js", "urlstate.js"]  # the calibration line; the camera pane; the URL state
     assert [f'<link rel="modulepreload" href="/static/{n}">' in head for n in names] == [True] * len(names)
     imported = set(re.findall(r'from "\./([\w.]+)"', client.get("/static/app.js").text))
     assert imported == set(names) - {"app.js"} | {"util.js"}

@@ -187,3 +187,60 @@ def test_a_url_naming_no_such_frame_opens_the_first_one(browser, tree):
         pg.wait_for_function("ts => window.klane.S.frame && window.klane.S.frame.ts === ts", arg=TS["train_a"])
         assert pg.evaluate("window.klane.S.view") == "view"
         assert "999999999999999" in pg.text_content("#status")
+
+
+@pytest.mark.slow  # ~1.5 s
+def test_the_proposals_hint_stays_beside_the_start_message_and_has_a_legend_entry(browser, tree):
+    from tests.app.test_labelling_api import FixedLanes
+
+    with open_app(browser, tree, predictor=FixedLanes()) as pg:
+        pg.click("#tabs button[data-view=label]")
+        goto(pg, TS["unlabelled"])
+        pg.wait_for_function("() => Object.keys(window.klane.editor.proposals).length === 4", timeout=15000)
+        pg.wait_for_function("() => document.getElementById('label-start-msg').textContent.includes('starting point')")
+        msg = pg.text_content("#label-start-msg")
+        assert "a / A" in msg and "starting point" in msg, msg
+        assert _fully_shown(pg, "#label-start-msg")
+        legend = pg.text_content("#view-label .legend")
+        assert "proposal" in legend and "a / A" in legend
+
+
+@pytest.mark.slow  # ~1 s
+def test_the_conditions_tab_says_an_unlabelled_frame(browser, tree):
+    with open_app(browser, tree) as pg:
+        goto(pg, TS["unlabelled"])
+        pg.click("#tabs button[data-view=cond]")
+        note = pg.text_content("#cond-note")
+        assert "an unlabelled frame" in note and "a unlabelled" not in note, note
+
+
+LINE = "1000,990.5,240,150,0.5,1.5,-0.5,0.1,-0.2,-0.4,"
+
+
+@pytest.mark.slow  # ~1.5 s
+def test_the_calibration_takes_the_10_value_line(browser, tree):
+    with open_app(browser, tree) as pg:
+        pg.click("#tabs button[data-view=calib]")
+        pg.fill("#calib-line", "1000,990,240,150,0.5,1.5,-0.5,0.1,-0.2")  # nine values: refused, nothing changes
+        pg.press("#calib-line", "Enter")
+        assert "found 9" in pg.text_content("#calib-msg") and pg.input_value("#calib-fx") == "300"
+        pg.fill("#calib-line", LINE.replace("1000", "0"))
+        pg.press("#calib-line", "Enter")
+        assert "fx" in pg.text_content("#calib-msg") and pg.input_value("#calib-fx") == "300"
+        pg.fill("#calib-line", LINE)
+        pg.press("#calib-line", "Enter")
+        got = [float(pg.input_value(f"#calib-{k}")) for k in klane.io.Calibration.__dataclass_fields__]
+        assert got == [float(v) for v in LINE.strip(",").split(",")]
+        assert not pg.is_disabled("#calib-save")
+        pg.click("#calib-reset")
+        # pasted into one field, the whole line fills the form
+        pg.evaluate(
+            """line => { const dt = new DataTransfer(); dt.setData('text/plain', line);
+                       document.getElementById('calib-yaw').dispatchEvent(new ClipboardEvent('paste', { clipboardData: dt, bubbles: true, cancelable: true })); }""",
+            LINE.replace(",", " ").replace("  ", " "),
+        )
+        assert pg.input_value("#calib-fy") == "990.5" and pg.input_value("#calib-z") == "-0.4"
+        pg.click("#calib-save")
+        pg.wait_for_function("() => document.getElementById('calib-msg').textContent.startsWith('saved')")
+    calib = klane.io.read_calib(tree / "train" / "seq_1" / "calib_seq.txt")
+    assert calib.as_list() == [float(v) for v in LINE.strip(",").split(",")]

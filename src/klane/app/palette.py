@@ -1,5 +1,10 @@
-"""The app's colours for data, chosen so that nothing can be mistaken for a lane (lanes keep klane.constants'
-LANE_COLOURS: red, orange, yellow, green, blue, purple), and the two ways the app shows the BEV.
+"""The app's colours for data, chosen so that nothing can be mistaken for a lane, and the two ways the app shows
+the BEV.
+
+- Lanes on the page: :data:`SHOWN_LANE_COLOURS`, klane.constants' LANE_COLOURS (red, orange, yellow, green, blue,
+  purple) with the last three changed for the page only: K-Lane's blue (0, 0, 255) and purple have 2.4:1 and 4.0:1
+  contrast on the black BEV, and its green (0, 255, 0) is the paint discs' green of the "tool" view. Files the app
+  writes (bev_image_label), bags and the published visualisation keep LANE_COLOURS.
 
 - "tool" (the default): the published labelling tool's view, klane.geometry.bev.render_bev_image: asphalt a faint
   grey, paint red and green dots (brightness 2.56 I). Its red and green are those of lanes 0 and 3: the legend says
@@ -34,6 +39,14 @@ BEV_BANDS = {
     ),
 }
 BEV_STYLE_TITLES = {"tool": "labelling tool", "grey": "grey levels"}
+SHOWN_LANE_COLOURS = (
+    tuple(C.LANE_COLOURS[0]),  # 0 red
+    tuple(C.LANE_COLOURS[1]),  # 1 orange
+    tuple(C.LANE_COLOURS[2]),  # 2 yellow
+    (100, 220, 160),  # 3 mint green: not the paint discs' pure green (0, g, 0)
+    (70, 140, 255),  # 4 light blue: 6.4:1 on black (K-Lane's (0, 0, 255): 2.4:1)
+    (200, 110, 255),  # 5 light purple: 7.1:1 on black (K-Lane's (160, 32, 240): 4.0:1)
+)
 HEATMAP = (0, 230, 255)  # prediction confidence (cyan, drawn with its probability as opacity)
 LIDAR_RAMP = ((0, 110, 120), (0, 235, 235), (235, 255, 255))  # lidar points on the camera / 3D: low -> high intensity
 QUERY = (255, 255, 255)  # the Explain query patch

@@ -48,7 +48,8 @@ def save_conditions(ts: str, body: ConditionsBody, state: StateDep) -> dict:
     with state.write_lock:
         rec = state.record(ts)
         if rec.split != "test":
-            raise AppError(400, f"frame {ts} is a {rec.split} frame; conditions are annotated for test frames")
+            article = "an" if rec.split[:1] in ("a", "e", "i", "o", "u") else "a"  # "an unlabelled frame"
+            raise AppError(400, f"frame {ts} is {article} {rec.split} frame; conditions are annotated for test frames")
         path = check_writable_target(state.root_real, state.description_path(), state.root)
         check_version(f"description of frame {ts}", body.base_version, text_version(reading.line_of(path, ts)))
         desc = klane.io.TestDescription(ts=ts, num_lanes=int(body.num_lanes), conditions=words)

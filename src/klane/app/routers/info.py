@@ -7,7 +7,7 @@ from fastapi import APIRouter
 import klane.io
 from klane import constants as C
 from klane.app import panel
-from klane.app.palette import palette_info
+from klane.app.palette import SHOWN_LANE_COLOURS, palette_info
 from klane.app.reading import grid_info
 from klane.app.state import StateDep
 from klane.geometry.camera import CALIB_FIELDS, CALIB_RANGES, placeholder_calibration
@@ -43,7 +43,7 @@ def info(state: StateDep) -> dict:
             "max_lanes": MAX_EDITED_LANES,
         },
         "filter_words": list(FILTER_WORDS),
-        "lane_colours": [list(c) for c in C.LANE_COLOURS],
+        "lane_colours": [list(c) for c in SHOWN_LANE_COLOURS],  # the page's; files keep C.LANE_COLOURS
         "palette": palette_info(),
         "file_kinds": list(klane.io.FILE_KINDS),
         "calib_ranges": {k: {"min": lo, "max": hi, "unit": unit} for k, (lo, hi, unit) in CALIB_RANGES.items()},

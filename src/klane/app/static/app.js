@@ -4,6 +4,7 @@ import { bevOptions, buildLegends, drawBev, drawCamera, laneSets } from "./draw.
 import { buildCalibForm, buildCondForm, calibDefault, calibDirty, checkDescriptions, condDirty, descDirty, drawCalibCamera, loadDescriptions, resetCalib, saveCalib, saveCond, saveDescriptions } from "./forms.js";
 import { bindKeys } from "./keys.js";
 import { drawLabelPreview, LabelEditor } from "./label.js";
+import { bindCalibLine } from "./calibline.js";
 import { bindCamera, layoutLabel } from "./camera.js";
 import { buildModelSelect, chooseModel, renderMetrics, requestPrediction, scoreSet } from "./models.js";
 import { autoStart, bindStart, hideConflict, showConflict, startMsg } from "./start.js";
@@ -404,7 +405,7 @@ export async function main() {
   viewer.setRamp(S.info.palette.lidar_ramp); viewer.setIntensityMax(S.info.grid.intensity_max);
   $("root-info").textContent = `${S.info.root} · ${S.info.frames} frames (${S.info.splits.train} train, ${S.info.splits.test} test)`;
   for (const p of S.info.problems) logAction(p, "error");
-  bindButtons(); buildLegends(); buildModelSelect(); buildLaneButtons(); buildFilters(); bindKeys();
+  bindButtons(); bindCalibLine(); buildLegends(); buildModelSelect(); buildLaneButtons(); buildFilters(); bindKeys();
   await resetList(firstPage, url.frame);
   applyUrlView(url, editor, cameraPane, setView);
   if (url.frame && S.frame && S.frame.ts !== url.frame) status(`frame ${url.frame} (from the URL) is not in the tree: showing the first frame`, "error");

@@ -156,6 +156,7 @@ function legendHtml(kinds) {
       html`<span class="ramp" style="background:${gradient(p.lidar_ramp)}"></span> intensity low &rarr; high`]));
     if (kind === "drawing") parts.push(legendGroup("", [
       html`<span><span class="style-line"></span> drawn lane (white ring: selected)</span>`,
+      html`<span class="legend-proposal"><span class="style-line dashed"></span> model's proposal, hollow points (a / A: accept)</span>`,
       html`<span>checker: label cells over the BEV</span>`]));
     if (kind === "query") parts.push(legendGroup("", [
       html`<span><span class="sw" style="border:2px solid ${rgb(p.query)};background:none"></span> query patch</span>`]));

@@ -77,7 +77,7 @@ export function buildCondForm() {
   }
   $("cond-msg").textContent = "";
   $("cond-note").textContent = test ? (S.cond.exists ? "Saving replaces this frame's line of description_frames_test.txt only." : "This test frame has no description line yet; saving adds one.")
-    : `This is a ${S.frame.split} frame: conditions are annotated for test frames only.`;
+    : `This is ${/^[aeiou]/.test(S.frame.split) ? "an" : "a"} ${S.frame.split} frame: conditions are annotated for test frames only.`;
   changed();
 }
 export async function saveCond() {

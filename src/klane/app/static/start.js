@@ -16,7 +16,13 @@ function buildStartChoice() {
   if (!sel.value) sel.value = "previous";
   sel.onchange = () => { localStorage.setItem(START_KEY, sel.value); sel.blur(); };
 }
-export function startMsg(text, kind) { const el = $("label-start-msg"); el.textContent = text; el.className = `msg ${kind || ""}`; }
+// The model's proposals hint stays beside any start message (on a sequence's first frame the start message hid it).
+let proposalHint = "", startText = "", startKind = "";
+export function startMsg(text, kind) {
+  startText = text; startKind = kind || "";
+  const el = $("label-start-msg"), all = [proposalHint, text].filter(Boolean).join(" · ");
+  el.textContent = all; el.title = all; el.className = `msg ${startKind}`;
+}
 
 // The lanes of `source` ("previous", "next" or "model") in place of the editor's (undoable). Returns whether any
 // starting point was applied.
@@ -41,7 +47,7 @@ export async function startFrom(source, token) {
 
 // A frame just loaded: without a label, start it as the "start from" choice says (previous falls back to next).
 export async function autoStart(token) {
-  startMsg("");
+  proposalHint = ""; startMsg("");
   const choice = $("l-start-from").value;
   if (!S.frame.seq || S.label.exists || choice === "none") return;
   if (choice === "model") { S.startPending = token; if (S.pred) loadProposals(S.frame.ts, token); return; }
@@ -62,7 +68,8 @@ export async function loadProposals(ts, token) {
       startMsg(`starting point: ${res.model}'s lanes, ${Object.keys(res.polylines).length} lane(s), not saved yet`, "start");
     }
     editor.setProposals(res.polylines); S.proposalsTs = ts;
-    if (!$("label-start-msg").textContent) startMsg(`${res.model}: ${Object.keys(res.polylines).length} lane(s) proposed (a: accept lane, A: accept all)`);
+    proposalHint = `${res.model}: ${Object.keys(res.polylines).length} lane(s) proposed (a / A: accept lane / all)`;
+    startMsg(startText, startKind);
   } catch (e) { if (token === S.token) startMsg(`model's lanes: ${e.message}`, "error"); }
 }
 export function acceptLane() {
