@@ -61,7 +61,8 @@ function saveShownTab() {
 function keysHelpHtml() {
   const rows = SHORTCUTS.map(s => html`<tr><td><kbd>${s.keys}</kbd></td><td>${s.what}${s.view ? html` <span class="note">(Label tab)</span>` : ""}</td></tr>`);
   return html`<h3>Keyboard</h3><table>${rows}</table><p class="note">Mouse, Label tab: click adds a point to the selected lane,
-    drag moves one of its points, right-click deletes one, wheel zooms, shift-drag pans.</p>`;
+    drag moves one of its points, right-click deletes one, wheel zooms, shift-drag pans; on the camera a click adds a
+    point where that pixel's ray meets the road, drag pans, wheel zooms.</p>`;
 }
 function toggleKeysHelp(show) {
   const el = $("keys-help");
