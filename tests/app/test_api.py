@@ -505,6 +505,11 @@ def test_conditions_only_for_test_frames(snapshot, client, tree):
     )
     assert res.status_code == 400 and "test frames" in res.json()["detail"]
     assert snapshot(tree) == before
+    res = client.put(
+        f"/api/frames/{TS['unlabelled']}/conditions",
+        json={"num_lanes": 4, "conditions": ["occ0"], "base_version": "absent"},
+    )
+    assert res.status_code == 400 and "is an unlabelled frame" in res.json()["detail"]
 
 
 # -- safety -------------------------------------------------------------------------------------------------
