@@ -117,7 +117,9 @@ export class CameraPane {
     if (cv.width !== w || cv.height !== h) { cv.width = w; cv.height = h; }
     const im = this.imageSize();
     if (im && (!this.fitted || !this.imgSize || im[0] !== this.imgSize[0] || im[1] !== this.imgSize[1])) {
-      this.imgSize = im; if (!this.fitted) { this.fit(); return; }
+      const first = !this.imgSize;  // a zoom restored from the URL is kept for the first picture, not for another size
+      this.imgSize = im;
+      if (!this.fitted || !first) { this.fit(); return; }
     }
     const g = cv.getContext("2d"), { s, ox, oy } = this.view;
     g.setTransform(1, 0, 0, 1, 0, 0); g.fillStyle = "#202124"; g.fillRect(0, 0, w, h);
