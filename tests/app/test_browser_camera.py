@@ -34,6 +34,7 @@ def lane_metres(pg, k: int) -> list[list[float]]:
     return pg.evaluate(f"(window.klane.editor.lanes[{k}] || []).map(p => window.klane.editor.toMetres(p))")
 
 
+@pytest.mark.slow  # ~1 s
 def test_js_ground_point_matches_python(browser, tree):
     uv = np.array([[240.0, 200.0], [100.0, 290.0], [400.0, 185.0], [240.0, 100.0]])  # the last: above the horizon
     values = CALIB.as_dict()

@@ -54,6 +54,7 @@ def settle(pg, n: int) -> None:
     pg.wait_for_function("n => window.klane.previewed > n", arg=n, timeout=10000)
 
 
+@pytest.mark.slow  # ~1 s
 def test_a_late_answer_to_an_older_preview_request_never_wins(browser, tree):
     with open_app(browser, tree) as pg:
         label_tab(pg)
