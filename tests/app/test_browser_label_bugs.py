@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 import klane.io
-from tests.app.test_browser import click_image
+from tests.app.test_browser import canvas_sum, click_image
 from tests.app.test_browser_labelling import wait_saved
 from tests.app.test_browser_views import goto, open_app
 from tests.app.tree import TS
@@ -204,6 +204,10 @@ def test_the_proposals_hint_stays_beside_the_start_message_and_has_a_legend_entr
         assert _fully_shown(pg, "#label-start-msg")
         legend = pg.text_content("#view-label .legend")
         assert "proposal" in legend and "a / A" in legend
+        pg.wait_for_function("() => window.klane.S.camImg !== null")
+        with_proposals = canvas_sum(pg, "label-camera")  # the camera pane draws them too (dashed)
+        pg.evaluate("window.klane.editor.proposals = {}; window.klane.cameraPane.draw()")
+        assert canvas_sum(pg, "label-camera") != with_proposals
 
 
 @pytest.mark.slow  # ~1 s

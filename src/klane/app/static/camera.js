@@ -110,6 +110,16 @@ export class CameraPane {
     const [u, v] = this.toImage(...this.hover), xy = groundPoint(calib, u, v, S.info.grid.road_z_m);
     el.textContent = xy ? `road x ${xy[0].toFixed(2)} m, y ${xy[1].toFixed(2)} m` : "above the horizon";
   }
+  strokeRoad(g, calib, metres, z) {  // a polyline on the road (metres), projected every 0.5 m
+    g.beginPath(); let pen = false;
+    for (const p of projectPoints(calib, densify(metres, 0.5).map(([x, y]) => [x, y, z]))) {
+      if (!p) { pen = false; continue; }
+      const [x, y] = this.toScreen(p);
+      if (pen) g.lineTo(x, y); else g.moveTo(x, y);
+      pen = true;
+    }
+    g.stroke();
+  }
   draw() {
     const cv = this.canvas;
     if (!cv.getClientRects().length) return;  // the Label tab is hidden
@@ -138,16 +148,8 @@ export class CameraPane {
     for (const [k, pts] of Object.entries(ed.lanes)) {
       if (!pts.length) continue;
       const metres = pts.map(p => ed.toMetres(p)), sel = String(k) === String(ed.lane);
-      const uv = projectPoints(calib, densify(metres, 0.5).map(([x, y]) => [x, y, z]));
       g.strokeStyle = rgb(colours[k]); g.lineWidth = sel ? 2.5 : 1.8; g.setLineDash(ed.noLine.has(+k) ? [6, 5] : []);
-      g.beginPath(); let pen = false;
-      for (const p of uv) {
-        if (!p) { pen = false; continue; }
-        const [x, y] = this.toScreen(p);
-        if (pen) g.lineTo(x, y); else g.moveTo(x, y);
-        pen = true;
-      }
-      g.stroke(); g.setLineDash([]);
+      this.strokeRoad(g, calib, metres, z); g.setLineDash([]);
       for (const p of projectPoints(calib, metres.map(([x, y]) => [x, y, z]))) {
         if (!p) continue;
         const [x, y] = this.toScreen(p);
@@ -155,6 +157,12 @@ export class CameraPane {
         if (sel) { g.strokeStyle = "#fff"; g.lineWidth = 1; g.stroke(); }
       }
     }
+    g.setLineDash([8, 6]); g.lineWidth = 1.5;  // the model's proposals not yet accepted, dashed as on the BEV
+    for (const [k, pts] of Object.entries(ed.proposals)) {
+      if (!pts.length || JSON.stringify(pts) === JSON.stringify(ed.lanes[k])) continue;
+      g.strokeStyle = rgb(colours[k]); this.strokeRoad(g, calib, pts.map(p => ed.toMetres(p)), z);
+    }
+    g.setLineDash([]);
     g.restore();
     this.drawReadout();
   }

@@ -67,7 +67,7 @@ export async function loadProposals(ts, token) {
       editor.setStart(res.polylines, `${res.model}'s lanes`);
       startMsg(`starting point: ${res.model}'s lanes, ${Object.keys(res.polylines).length} lane(s), not saved yet`, "start");
     }
-    editor.setProposals(res.polylines); S.proposalsTs = ts;
+    editor.setProposals(res.polylines); S.proposalsTs = ts; changed();  // the camera pane draws them too
     proposalHint = `${res.model}: ${Object.keys(res.polylines).length} lane(s) proposed (a / A: accept lane / all)`;
     startMsg(startText, startKind);
   } catch (e) { if (token === S.token) startMsg(`model's lanes: ${e.message}`, "error"); }
