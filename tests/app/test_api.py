@@ -73,6 +73,7 @@ def test_page_and_static_files(client):
     # the stylesheet comes inside the page; the scripts are ES modules (no inline script: the CSP allows none):
     # util.js from the head, app.js importing the rest, every one of them preloaded from the head
     assert "/static/app.css" not in page.text and "<script>" not in page.text
+    assert "/static/camera.css" not in page.text and ".label-cam {" in page.text  # both stylesheets inside the page
     head = page.text.split("</head>", 1)[0]
     assert '<script type="module" src="/static/util.js">' in head
     assert '<script type="module" src="/static/app.js">' in page.text and page.text.count('<script type="module"') == 2

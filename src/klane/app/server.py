@@ -66,7 +66,7 @@ def _static_response(request: Request, item: tuple[bytes, str, str]) -> Response
 _STYLE_TAG = re.compile(rb'<link rel="stylesheet" href="/static/([\w.-]+\.css)">')
 _PRELOAD_MARK = b"<!--klane:modulepreload-->"
 
-INLINE_FILES = frozenset({"app.css"})  # what the first frame waits for
+INLINE_FILES = frozenset({"app.css", "camera.css"})  # what the first frame waits for
 HEAD_MODULE = "util.js"  # the page's head loads it first: it starts the first frame's requests
 
 # Every response carries these (the page's scripts are files of this app only, no inline script, no plugin, no
