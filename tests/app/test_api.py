@@ -73,11 +73,13 @@ def test_page_and_static_files(client):
     # the stylesheet comes inside the page; the scripts are ES modules (no inline script: the CSP allows none):
     # util.js from the head, app.js importing the rest, every one of them preloaded from the head
     assert "/static/app.css" not in page.text and "<script>" not in page.text
+    assert "/static/camera.css" not in page.text and ".label-cam {" in page.text  # both stylesheets inside the page
     head = page.text.split("</head>", 1)[0]
     assert '<script type="module" src="/static/util.js">' in head
     assert '<script type="module" src="/static/app.js">' in page.text and page.text.count('<script type="module"') == 2
     names = ["app.js", "draw.js", "forms.js", "keys.js", "label.js", "models.js", "motion.js", "review.js", "start.js"]
     names += ["store.js", "testsplit.js", "viewer3d.js"]
+    names += ["calibline.js", "camera.js", "urlstate.js"]  # the calibration line; the camera pane; the URL state
     assert [f'<link rel="modulepreload" href="/static/{n}">' in head for n in names] == [True] * len(names)
     imported = set(re.findall(r'from "\./([\w.]+)"', client.get("/static/app.js").text))
     assert imported == set(names) - {"app.js"} | {"util.js"}
@@ -505,6 +507,11 @@ def test_conditions_only_for_test_frames(snapshot, client, tree):
     )
     assert res.status_code == 400 and "test frames" in res.json()["detail"]
     assert snapshot(tree) == before
+    res = client.put(
+        f"/api/frames/{TS['unlabelled']}/conditions",
+        json={"num_lanes": 4, "conditions": ["occ0"], "base_version": "absent"},
+    )
+    assert res.status_code == 400 and "is an unlabelled frame" in res.json()["detail"]
 
 
 # -- safety -------------------------------------------------------------------------------------------------

@@ -2,7 +2,8 @@
 // cannot drift from what the keys do. A labeller can work a whole frame with the keys, the mouse only placing
 // points. Shortcuts keep working after a click on a checkbox, a button or a closed dropdown (focus there used to
 // swallow every key); only text fields take the keys, and a focused dropdown or slider keeps its arrow keys.
-import { editor, gotoPos, loadMore, next, prev, saveLabel, selectLane, setMode, setView, syncLaneTools } from "./app.js";
+import { cameraShortcuts } from "./camera.js";
+import { cameraPane, editor, gotoPos, loadMore, next, prev, saveLabel, selectLane, setMode, setView, syncLaneTools } from "./app.js";
 import { saveCalib, saveCond, saveDescriptions } from "./forms.js";
 import { nextToReview, setState as setReview, togglePass } from "./review.js";
 import { nudgeAll, toggleAccumulated } from "./motion.js";
@@ -23,12 +24,13 @@ const SHORTCUTS = [
   { keys: ", / .", what: "move the selected lane one label cell (16 cm) left / right; < / >: 4 cm", view: "label", when: e => plain(e) && [",", ".", "<", ">"].includes(e.key), run: e => nudgeLane(e.key) },
   { keys: "n / c", what: "new lane / continue mode", view: "label", when: e => plain(e) && (e.key === "n" || e.key === "c"), run: e => setMode(e.key === "n" ? "new" : "continue") },
   { keys: "x", what: "toggle 'no line' of the selected lane", view: "label", when: e => plain(e) && e.key === "x", run: () => { editor.setNoLine(editor.lane, !editor.noLine.has(editor.lane)); syncLaneTools(); } },
-  { keys: "Delete", what: "delete the selected lane", view: "label", when: e => plain(e) && (e.key === "Delete" || e.key === "Backspace"), run: () => editor.clearLane() },
+  { keys: "Delete / Backspace", what: "delete the selected lane (z brings it back)", view: "label", when: e => plain(e) && (e.key === "Delete" || e.key === "Backspace"), run: () => editor.clearLane() },
   { keys: "a / A", what: "accept the model's lane / all its lanes", view: "label", when: e => plain(e) && (e.key === "a" || e.key === "A"), run: e => (e.key === "A" ? acceptAll() : acceptLane()) },
   { keys: "p / P", what: "start from the previous / next labelled frame", view: "label", when: e => plain(e) && (e.key === "p" || e.key === "P"), run: e => startFrom(e.key === "p" ? "previous" : "next", S.token).then(syncLaneTools) },
   { keys: "z / y", what: "undo / redo (Shift + z: redo)", view: "label", when: e => plain(e) && ["z", "Z", "y"].includes(e.key), run: e => (e.key === "z" ? editor.undo() : editor.redo()) },
   { keys: "b", what: "accumulated BEV: the neighbouring frames registered by ego motion, on / off", view: "label", when: e => plain(e) && e.key === "b", run: () => toggleAccumulated() },
   { keys: "f", what: "fit the BEV to the pane", view: "label", when: e => plain(e) && e.key === "f", run: () => editor.fit() },
+  ...cameraShortcuts(() => cameraPane, plain),
   { keys: "s / Ctrl + s", what: "save (label, calibration or conditions, as the tab shows)", view: "", when: e => !e.altKey && (e.key === "s" || e.key === "S") && (plain(e) || e.ctrlKey || e.metaKey), run: () => saveShownTab() },
   { keys: "→ ↓ j PgDn", what: "next frame", view: "", when: e => plain(e) && ["ArrowRight", "ArrowDown", "j", "PageDown"].includes(e.key), run: () => next() },
   { keys: "← ↑ k PgUp", what: "previous frame", view: "", when: e => plain(e) && ["ArrowLeft", "ArrowUp", "k", "PageUp"].includes(e.key), run: () => prev() },
@@ -70,7 +72,8 @@ function saveShownTab() {
 function keysHelpHtml() {
   const rows = SHORTCUTS.map(s => html`<tr><td><kbd>${s.keys}</kbd></td><td>${s.what}${s.view ? html` <span class="note">(Label tab)</span>` : ""}</td></tr>`);
   return html`<h3>Keyboard</h3><table>${rows}</table><p class="note">Mouse, Label tab: click adds a point to the selected lane,
-    drag moves one of its points, right-click deletes one, wheel zooms, shift-drag pans.</p>`;
+    drag moves one of its points, right-click deletes one, wheel zooms, shift-drag pans; on the camera a click adds a
+    point where that pixel's ray meets the road, drag pans, wheel zooms.</p>`;
 }
 function toggleKeysHelp(show) {
   const el = $("keys-help");
