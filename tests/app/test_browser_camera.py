@@ -59,7 +59,9 @@ def test_a_click_on_the_camera_adds_the_road_point_to_the_selected_lane(browser,
         for n, (x, y) in enumerate(targets):
             uv = project_to_image(CALIB, np.array([[x, y, C.ROAD_Z_M]]))[0][0]
             pg.click("#cam-fit")
-            pg.evaluate("([u, v]) => window.klane.cameraPane.zoomTo(12, ...window.klane.cameraPane.toScreen([u, v]))", list(uv))
+            pg.evaluate(
+                "([u, v]) => window.klane.cameraPane.zoomTo(12, ...window.klane.cameraPane.toScreen([u, v]))", list(uv)
+            )
             clicked = camera_click(pg, uv)
             pts = lane_metres(pg, 0)
             assert len(pts) == n + 1, pts

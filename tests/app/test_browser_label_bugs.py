@@ -153,7 +153,9 @@ def test_large_screen_shows_the_whole_final_label_and_a_bev_without_wide_margins
         assert _fully_shown(pg, "#label-preview")
         box = pg.locator("#label-preview").bounding_box()
         assert box["width"] >= 248 and box["height"] >= 238
-        shown = pg.evaluate("(() => { const e = window.klane.editor; return e.cols * e.view.s / e.canvas.clientWidth; })()")
+        shown = pg.evaluate(
+            "(() => { const e = window.klane.editor; return e.cols * e.view.s / e.canvas.clientWidth; })()"
+        )
         assert shown >= 0.65, f"the BEV image fills {shown:.0%} of its canvas"
 
 
@@ -169,7 +171,9 @@ def test_a_reload_keeps_the_frame_the_tab_and_the_zoom(browser, tree):
         pg.wait_for_timeout(300)
         pg.reload()
         pg.wait_for_selector("body[data-ready='1']", timeout=15000)
-        pg.wait_for_function("ts => window.klane.S.frame && window.klane.S.frame.ts === ts", arg=TS["test_a"], timeout=10000)
+        pg.wait_for_function(
+            "ts => window.klane.S.frame && window.klane.S.frame.ts === ts", arg=TS["test_a"], timeout=10000
+        )
         assert pg.evaluate("window.klane.S.view") == "label"
         assert pg.evaluate("document.querySelector('#tabs button.active').dataset.view") == "label"
         pg.wait_for_function("() => window.klane.cameraPane.fitted")

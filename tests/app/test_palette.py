@@ -56,7 +56,9 @@ def test_the_page_shows_every_lane_readably_on_black_and_apart_from_the_bev_colo
     from klane.app.palette import HEATMAP, LIDAR_RAMP, SHOWN_LANE_COLOURS
 
     assert len(SHOWN_LANE_COLOURS) == C.NUM_LANES
-    assert all(contrast_on_black(c) >= 4.5 for c in SHOWN_LANE_COLOURS), [contrast_on_black(c) for c in SHOWN_LANE_COLOURS]
+    assert all(contrast_on_black(c) >= 4.5 for c in SHOWN_LANE_COLOURS), [
+        contrast_on_black(c) for c in SHOWN_LANE_COLOURS
+    ]
     assert contrast_on_black(C.LANE_COLOURS[4]) < 3  # what the page showed before (2.44:1)
     paint = [(0, g, 0) for g in range(BEV_BANDS["tool"][2][0][1], 256)]  # the tool view's green discs
     others = paint + [tuple(HEATMAP), *map(tuple, LIDAR_RAMP)]

@@ -36,8 +36,14 @@ log = logging.getLogger(__name__)
 _FULL = {errno.ENOSPC, errno.EDQUOT, errno.EFBIG}
 _READ_ONLY = {errno.EROFS, errno.EACCES, errno.EPERM}
 # The files the app writes, by the start of their name (their temp files start with "." and one of these).
-_APP_FILES = ("bev_tensor_label_", "bev_image_label_", "calib_seq.txt", "description_frames_test.txt", "vertices_",
-    "review_states.json")
+_APP_FILES = (
+    "bev_tensor_label_",
+    "bev_image_label_",
+    "calib_seq.txt",
+    "description_frames_test.txt",
+    "vertices_",
+    "review_states.json",
+)
 
 
 class TreeWriteLock(TreeLock):

@@ -182,7 +182,9 @@ def _require_topic(source: BagSource, topic: str, types: tuple[str, ...], what: 
     source.check_digest(topic)
 
 
-def _stream(source: BagSource, writer: SequenceWriter, config: ImportConfig, existing: set, progress: bool, motion=None):
+def _stream(
+    source: BagSource, writer: SequenceWriter, config: ImportConfig, existing: set, progress: bool, motion=None
+):
     from tqdm import tqdm
 
     start_ns = None if config.start_s is None else source.start_ns + round(config.start_s * _NS)
