@@ -31,7 +31,9 @@ def test_drive_imports_as_a_checkable_sequence(tmp_path, fmt):
     assert result.frames == 4 and result.skipped == {}
     assert frames_of(tmp_path / "out") == [ts_of(100 * NS + i * NS // 10) for i in range(4)]
     seq = tmp_path / "out/train/seq_1"
-    assert sorted(os.listdir(seq)) == sorted([*kio.SEQ_DATA_FOLDERS, "calib_seq.txt", "description.txt", "sensor.txt"])
+    assert sorted(os.listdir(seq)) == sorted(
+        [*kio.SEQ_DATA_FOLDERS, "calib_seq.txt", "description.txt", "sensor.txt", ".klane-ego-poses.txt"]
+    )  # the poses estimated from the clouds (no /tf in this bag)
     assert (read_sensor(seq).points_per_frame, read_sensor(seq).camera_size) == (96, (64, 40))
     report = check_tree(tmp_path / "out", depth="deep")
     assert report.ok, report.render()
