@@ -67,6 +67,7 @@ POLICIES = {
     "redraw": "renumber, accept the model's, else redraw; delete extras",
 }
 WAYS = ("scratch", "propagated", "pre-labelled")
+VIEWS = ("single", "accum")
 WAIT_MS = 120_000  # generous: the machine may be loaded
 
 
@@ -231,12 +232,12 @@ def f1_of(counts) -> float:
 
 # -- the sighted labeller: lanes from the page's BEV view ------------------------------------------------------
 
-PAINT_JS = """() => { const img = window.klane.S.bevImg; if (!img) return null;
+PAINT_JS = """() => { const img = window.klane.editor.image; if (!img) return null;  // the picture the editor shows
   const c = document.createElement('canvas'); c.width = img.naturalWidth || img.width; c.height = img.naturalHeight || img.height;
-  const g = c.getContext('2d'); g.drawImage(img, 0, 0); const d = g.getImageData(0, 0, c.width, c.height).data, out = [];
+  const g = c.getContext('2d'); g.drawImage(img, 0, 0); const d = g.getImageData(0, 0, c.width, c.height).data, out = [], val = [];
   for (let i = 0; i < d.length; i += 4) { const r = d[i], gr = d[i + 1], b = d[i + 2];
-    if ((r > 24 || gr > 24) && !(r === gr && gr === b)) out.push(i / 4); }
-  return {w: c.width, h: c.height, idx: out}; }"""
+    if ((r > 24 || gr > 24) && !(r === gr && gr === b)) { out.push(i / 4); val.push(Math.max(r, gr)); } }
+  return {w: c.width, h: c.height, idx: out, val}; }"""
 
 SEED_BIN_M = 0.08
 MIN_SEED_POINTS = 12  # paint dots (after merging each disc) in the near range for a lane to exist
@@ -253,22 +254,38 @@ SIMPLIFY_M = 0.05
 FIT_SPAN_M = 12.0
 NEAR_START_M = 12.0  # paint seen from here on: the line is drawn on to the image's near edge
 FAR_EDGE_M = 6.0
+# Brightness (the red or green value, 0-255) of the view's dots, as a person sees paint stand out: the lanes'
+# paint shows as bright red dots (a median of 50-75 on K-Lane-Sim), kerbs, barriers and worn edge lines as dim
+# ones (a median of 26-38).
+SEED_BRIGHT = 40.0  # dots that seed a lane
+PAINT_MEDIAN_BRIGHT = 45.0  # a seeded line's dots: their median
+FOLLOW_TOL_M = 0.25  # the window around the fit so far that the next paint must lie in, widening past 20 m
+FOLLOW_TOL_SLOPE = 0.015
+NEAREST_M = 0.1  # of the paint in the window, only that within this of the nearest: not a line beside it
+FOLLOW_BRIGHT = 32.0  # dots a lane is followed through
 
 
 def paint_points(page) -> np.ndarray:
-    """(N, 2) x, y metres of the paint the page's BEV view shows (one point per drawn dot: its centre)."""
-    from klane import constants as C
-
+    """(N, 3) x, y metres and brightness (0-255, the dot's red or green value) of the paint the editor's BEV view
+    shows (one point per 3 x 3 pixel block of a drawn dot, its brightest pixel)."""
     got = page.evaluate(PAINT_JS)
     if not got or not got["idx"]:
-        return np.zeros((0, 2))
-    idx = np.asarray(got["idx"])
-    rows, cols = idx // got["w"], idx % got["w"]
-    # one point per 3 x 3 block: a disc of the view is 5 or 13 pixels
-    keys = np.unique((rows // 3) * 10_000 + cols // 3)
+        return np.zeros((0, 3))
+    return pixels_to_points(np.asarray(got["idx"]), np.asarray(got["val"]), got["w"], got["h"])
+
+
+def pixels_to_points(idx: np.ndarray, val: np.ndarray, w: int, h: int) -> np.ndarray:
+    """The view's coloured pixels (flat indices, brightness) -> (N, 3) x, y metres and the brightest value of each
+    3 x 3 block (a disc of the view is 5 or 13 pixels)."""
+    from klane import constants as C
+
+    rows, cols = idx // w, idx % w
+    keys, inverse = np.unique((rows // 3) * 10_000 + cols // 3, return_inverse=True)
+    bright = np.zeros(len(keys))
+    np.maximum.at(bright, inverse, val)
     rows, cols = keys // 10_000 * 3 + 1, keys % 10_000 * 3 + 1
-    px = C.ROI_X[1] / got["h"]  # 0.04 m
-    return np.stack([C.ROI_X[1] - (rows + 0.5) * px, C.ROI_Y[1] - (cols + 0.5) * px], axis=1)
+    px = C.ROI_X[1] / h  # 0.04 m
+    return np.stack([C.ROI_X[1] - (rows + 0.5) * px, C.ROI_Y[1] - (cols + 0.5) * px, bright], axis=1)
 
 
 def _local_y(pts: np.ndarray, x: float, half: float = 4.0) -> float | None:
@@ -281,7 +298,7 @@ def _local_y(pts: np.ndarray, x: float, half: float = 4.0) -> float | None:
     return float(a * x + b)
 
 
-def _follow(points: np.ndarray, own: np.ndarray) -> np.ndarray | None:
+def _follow(points: np.ndarray, own: np.ndarray, begins: bool = False) -> np.ndarray | None:
     """A lane's vertices: the paint ``own`` of its near range, followed outward through ``points`` (a window around
     the fit so far that widens with the distance), drawn to the image's near edge (the car stands in its lane:
     the line goes on under it) and to the far edge when the paint goes on to within a gap of it."""
@@ -293,10 +310,10 @@ def _follow(points: np.ndarray, own: np.ndarray) -> np.ndarray | None:
         x = min(x + STEP_M, C.ROI_X[1] - 0.05)
         recent = allp[allp[:, 0] >= last_seen - FIT_SPAN_M]  # the line's course just behind: a straight fit
         fit = np.polyfit(recent[:, 0], recent[:, 1], 1) if np.ptp(recent[:, 0]) > 1 else (0.0, recent[0, 1])
-        tol = 0.25 + 0.015 * max(0.0, x - NEAR_X_M)
+        tol = FOLLOW_TOL_M + FOLLOW_TOL_SLOPE * max(0.0, x - NEAR_X_M)
         band = points[(points[:, 0] > x - STEP_M) & (points[:, 0] <= x)]
         off = np.abs(band[:, 1] - np.polyval(fit, band[:, 0]))
-        hit = band[(off <= tol) & (off <= off.min(initial=np.inf) + 0.2)]  # the nearest line, not one beside it
+        hit = band[(off <= tol) & (off <= off.min(initial=np.inf) + NEAREST_M)]  # the nearest line, not one beside it
         if len(hit):
             pts.append(hit)
             allp = np.concatenate(pts)
@@ -304,7 +321,7 @@ def _follow(points: np.ndarray, own: np.ndarray) -> np.ndarray | None:
     x_lo, x_hi = float(allp[:, 0].min()), float(allp[:, 0].max())
     if x_hi < NEAR_X_M:  # bright dots that stop short beside the road (a kerb, the shoulder), not a lane line
         return None
-    if x_lo <= NEAR_START_M:
+    if x_lo <= NEAR_START_M and not begins:
         x_lo = 0.2
     if C.ROI_X[1] - x_hi <= FAR_EDGE_M:
         x_hi = C.ROI_X[1] - 0.2
@@ -334,15 +351,21 @@ def _simplify(verts: np.ndarray, tol: float = SIMPLIFY_M) -> np.ndarray:
     return np.concatenate([_simplify(verts[: i + 1], tol)[:-1], _simplify(verts[i:], tol)])
 
 
+def _bright(points: np.ndarray, least: float) -> np.ndarray:
+    """The points at least this bright (all of them when the brightness is not known: (N, 2))."""
+    return points if points.shape[1] < 3 else points[points[:, 2] >= least]
+
+
 def seen_lanes(points: np.ndarray) -> dict[int, np.ndarray]:
     """Lane id -> (N, 2) vertices (x, y metres) of the lanes the paint shows."""
     from klane import constants as C
 
+    points = _bright(points, FOLLOW_BRIGHT)
     near = points[(points[:, 0] >= 1.0) & (points[:, 0] <= NEAR_X_M)]
     if not len(near):
         return {}
     bins = np.arange(C.ROI_Y[0], C.ROI_Y[1] + SEED_BIN_M, SEED_BIN_M)
-    hist, _ = np.histogram(near[:, 1], bins)
+    hist, _ = np.histogram(_bright(near, SEED_BRIGHT)[:, 1], bins)
     smooth = np.convolve(hist, np.ones(5), "same")
     seeds: list[float] = []
     for i in np.argsort(-smooth):
@@ -360,9 +383,12 @@ def seen_lanes(points: np.ndarray) -> dict[int, np.ndarray]:
         own = own[np.abs(own[:, 1] - np.polyval(fit, own[:, 0])) <= SEED_TOL_M]
         if len(np.unique(np.floor(own[:, 0]))) < MIN_SEED_METRES or np.ptp(own[:, 0]) < MIN_SEED_SPAN_M:
             continue  # scattered bright dots, not a painted line
+        if own.shape[1] > 2 and np.median(own[:, 2]) < PAINT_MEDIAN_BRIGHT:
+            continue  # a dim red line (a kerb, a barrier, a worn edge): the lanes' paint shows brighter
         track = _follow(points, own)
         if track is not None:
             tracks.append(track)
+    tracks += _far_tracks(points, tracks)
     left = sorted((t for t in tracks if t[0, 1] > 0), key=lambda t: t[0, 1])
     right = sorted((t for t in tracks if t[0, 1] <= 0), key=lambda t: -t[0, 1])
     out = {}
@@ -370,6 +396,77 @@ def seen_lanes(points: np.ndarray) -> dict[int, np.ndarray]:
         out[k] = t
     for k, t in zip((3, 4, 5), right):
         out[k] = t
+    return out
+
+
+FAR_SEED_X_M = (30.0, 42.0)  # where a line that begins beyond the near range is looked for
+FAR_SEED_POINTS = 10
+FAR_CLEAR_M = 0.45  # paint this close to a lane already seen is that lane's
+FAR_LANE_GAP_M = 1.0  # a line that begins and ends this close to a lane (a car ahead) is not a lane
+FAR_MIN_SPAN_M = 15.0  # a line that begins on the road runs on for at least this long
+BEGIN_GAP_M = 3.0  # a line that begins on the road: followed back until its paint stops this long
+
+
+def _follow_back(points: np.ndarray, own: np.ndarray) -> np.ndarray:
+    """The paint ``own`` of a line and the paint that continues it toward the car (a straight fit of the nearest
+    12 m), until a gap of 3 m: where the line begins."""
+    line = [own]
+    x = first = float(own[:, 0].min())
+    while x > NEAR_X_M - 5 and first - x <= BEGIN_GAP_M:
+        x -= STEP_M / 2
+        allp = np.concatenate(line)
+        recent = allp[allp[:, 0] <= first + FIT_SPAN_M]
+        fit = np.polyfit(recent[:, 0], recent[:, 1], 1)
+        near = points[(points[:, 0] >= x) & (points[:, 0] < x + STEP_M / 2)]
+        hit = near[np.abs(near[:, 1] - np.polyval(fit, near[:, 0])) <= FOLLOW_TOL_M]
+        if len(hit):
+            line.append(hit)
+            first = float(hit[:, 0].min())
+    return np.concatenate(line)
+
+
+def _far_tracks(points: np.ndarray, tracks: list[np.ndarray]) -> list[np.ndarray]:
+    """Lines that begin beyond the near range (a lane that opens at 20-30 m): bright paint of the far range clear of
+    the lanes already seen, followed back toward the car while it stays clear of them and outward to the far edge."""
+    from klane import constants as C
+
+    def clear(p: np.ndarray) -> np.ndarray:
+        ok = np.ones(len(p), bool)
+        for t in tracks:
+            o = np.argsort(t[:, 0])
+            ok &= np.abs(p[:, 1] - np.interp(p[:, 0], t[o, 0], t[o, 1])) > FAR_CLEAR_M
+        return ok
+
+    band = _bright(points, SEED_BRIGHT)
+    band = band[(band[:, 0] >= FAR_SEED_X_M[0]) & (band[:, 0] <= FAR_SEED_X_M[1])]
+    band = band[clear(band)]
+    if len(band) < FAR_SEED_POINTS:
+        return []
+    bins = np.arange(C.ROI_Y[0], C.ROI_Y[1] + SEED_BIN_M, SEED_BIN_M)
+    hist, _ = np.histogram(band[:, 1], bins)
+    smooth = np.convolve(hist, np.ones(9), "same")  # a line that bends away: its dots spread over more bins
+    out: list[np.ndarray] = []
+    for i in np.argsort(-smooth):
+        if smooth[i] < FAR_SEED_POINTS:
+            break
+        y0 = bins[i] + SEED_BIN_M / 2
+        if any(abs(np.interp(36.0, t[:, 0], t[:, 1]) - y0) < MIN_LANE_GAP_M / 2 for t in out):
+            continue
+        own = band[np.abs(band[:, 1] - y0) <= 0.4]
+        if len(own) < 3 or np.ptp(own[:, 0]) < MIN_SEED_SPAN_M or len(_bright(own, PAINT_MEDIAN_BRIGHT)) < len(own) / 2:
+            continue  # too short, or dim (the median dot below the paint's)
+        fit = np.polyfit(own[:, 0], own[:, 1], 1)
+        own = own[np.abs(own[:, 1] - np.polyval(fit, own[:, 0])) <= 0.25]
+        if len(own) < 3:
+            continue
+        cand = points[clear(points)]
+        track = _follow(cand, _follow_back(cand, own), begins=True)
+        if track is None or track[:, 0].min() <= NEAR_START_M or np.ptp(track[:, 0]) < FAR_MIN_SPAN_M:
+            continue
+        end = track[np.argmax(track[:, 0])]
+        gaps = [abs(np.interp(end[0], t[:, 0], t[:, 1]) - end[1]) for t in tracks if t[:, 0].max() >= end[0] - 1]
+        if min(gaps, default=np.inf) >= FAR_LANE_GAP_M:  # lanes are a lane's width apart where they end
+            out.append(track)
     return out
 
 
@@ -505,13 +602,18 @@ def drag_metres(page, src, dst) -> None:
     page.mouse.up()
 
 
-def wait_ready(page, ts: str, way: str) -> None:
+def wait_ready(page, ts: str, way: str, view: str = "single") -> None:
     """The frame is shown and its starting point (or proposals) settled."""
     cond = {
         "scratch": "true",
         "propagated": "document.getElementById('label-start-msg').textContent !== ''",
         "pre-labelled": "S.proposalsTs === ts",
     }[way]
+    if view == "accum":  # the accumulated picture of this frame is on screen (the checkbox's note says so)
+        cond += (
+            " && window.klane.editor.image && window.klane.editor.image !== S.bevImg"
+            " && / registered by ego motion$/.test(document.getElementById('l-accum-msg').textContent)"
+        )
     page.wait_for_function(
         f"ts => {{ const S = window.klane.S; return S.frame && S.frame.ts === ts && S.label && S.label.ts === ts && ({cond}); }}",
         arg=ts,
@@ -536,14 +638,17 @@ def act(page, actions: list[tuple]) -> None:
             page.keyboard.press(what)
 
 
-def label_frame(page, ts: str, way: str, truth: Truth, edit: bool, labeller: str = "oracle") -> dict:
-    wait_ready(page, ts, way)
+def label_frame(
+    page, ts: str, way: str, truth: Truth, edit: bool, labeller: str = "oracle", view: str = "single"
+) -> dict:
+    wait_ready(page, ts, way, view)
     done_actions: list[tuple] = []
     _, proposals, _ = read_state(page)
     proposal_f1 = [lane_f1(proposals.get(k), k, truth) for k in truth.ids] if proposals else []
     if labeller == "sighted":  # one look at the page's BEV view, then act (the truth is only measured, after)
         lanes, _, selected = read_state(page)
-        done_actions = sighted_plan(lanes, selected, seen_lanes(paint_points(page)))[:-1]
+        pts = paint_points(page)
+        done_actions = sighted_plan(lanes, selected, seen_lanes(pts))[:-1]
         act(page, done_actions)
     for _ in range(MAX_ROUNDS if labeller == "oracle" else 0):
         lanes, proposals, selected = read_state(page)
@@ -574,7 +679,14 @@ def label_frame(page, ts: str, way: str, truth: Truth, edit: bool, labeller: str
 
 
 def run_way(
-    root: Path, order, truth: dict[str, Truth], way: str, model_args: list[str], edit: bool, labeller: str = "oracle"
+    root: Path,
+    order,
+    truth: dict[str, Truth],
+    way: str,
+    model_args: list[str],
+    edit: bool,
+    labeller: str = "oracle",
+    view: str = "single",
 ) -> list[dict]:
     from playwright.sync_api import sync_playwright
 
@@ -592,11 +704,13 @@ def run_way(
         page.keyboard.press("Alt+Digit4")  # the Label tab (setup, not counted: once a session)
         if way != "propagated":
             page.select_option("#l-start-from", "none")
+        if view == "accum":
+            page.keyboard.press("b")  # the accumulated BEV, kept on from frame to frame (setup: once a session)
         for n, ts in enumerate(order):
             start = time.perf_counter()
             if n:
                 page.keyboard.press("ArrowRight")
-            row = label_frame(page, ts, way, truth[ts], edit, labeller)
+            row = label_frame(page, ts, way, truth[ts], edit, labeller, view)
             row["seconds"] = time.perf_counter() - start
             rows.append(row)
             print(f"  {way:12s} frame {n:2d}: {row['actions']:2d} actions, {row['seconds']:5.1f} s", flush=True)
@@ -651,11 +765,20 @@ def main() -> int:
         help="oracle: mends lanes against the ground truth; sighted: places vertices from the page's BEV view "
         "only (its paint points), as a person would",
     )
+    parser.add_argument(
+        "--views",
+        default="single",
+        help="comma-separated views the labeller works on, each way once per view: single (the frame's own BEV "
+        "labelling view), accum (the accumulated BEV, key b: the neighbouring frames registered by ego motion)",
+    )
     parser.add_argument("--json", help="also write every figure to this file")
     args = parser.parse_args()
     ways = [w for w in args.ways.split(",") if w]
     if set(ways) - set(WAYS):
         parser.error(f"--ways: expected some of {', '.join(WAYS)}")
+    views = [v for v in args.views.split(",") if v]
+    if not views or set(views) - set(VIEWS):
+        parser.error(f"--views: expected some of {', '.join(VIEWS)}")
     if args.ckpt and not Path(args.ckpt).is_file():
         parser.error(f"--ckpt {args.ckpt}: no such file")
     with tempfile.TemporaryDirectory() as tmp:
@@ -677,12 +800,21 @@ def main() -> int:
         )
         truth = {ts: truth_of(label) for ts, label in labels.items()}
         results, quality, ranges = {}, {}, {}
-        for way in ways:
-            results[way] = run_way(root, order, truth, way, model_args, args.policy == "edit", args.labeller)
-            quality[way] = saved_f1(root, labels)
-            ranges[way] = saved_range_counts(root, labels)
+        for view in views:
+            for way in ways:
+                name = way_name(way, view)
+                results[name] = run_way(
+                    root, order, truth, way, model_args, args.policy == "edit", args.labeller, view
+                )
+                quality[name] = saved_f1(root, labels)
+                ranges[name] = saved_range_counts(root, labels)
     report(results, quality, model_name, args, ranges)
     return 0
+
+
+def way_name(way: str, view: str) -> str:
+    """The row a way of working gets in the report: the way, "+acc" on the accumulated BEV."""
+    return way if view == "single" else f"{way}+acc"
 
 
 def report(results: dict, quality: dict, model_name: str, args, ranges: dict | None = None) -> None:
@@ -694,21 +826,21 @@ def report(results: dict, quality: dict, model_name: str, args, ranges: dict | N
     print(f"\nlabelling a {n}-frame K-Lane-Sim sequence to its ground truth (lane done: F1 >= {DONE_F1}, one-cell")
     print(f"tolerance); pre-labels by {model_name}; headless Chromium 1600 x 1000, `klane app` in its own process")
     print(f"policy for a lane that is not done: {POLICIES[args.policy]}")
-    print(f"{'way':13s} {'actions/frame':>22s} {'seconds/frame':>15s} {'total actions':>14s} {'saved F1':>13s}")
+    print(f"{'way':16s} {'actions/frame':>19s} {'seconds/frame':>15s} {'total actions':>14s} {'saved F1':>13s}")
     for way, rows in results.items():
         acts = [r["actions"] for r in rows]
         secs = [r["seconds"] for r in rows]
         f1 = statistics.median(quality[way])
         span = f"{statistics.median(acts):5.1f} ({min(acts)}-{max(acts)})"
-        print(f"{way:13s} {span:>22s} {statistics.median(secs):15.1f} {sum(acts):14d} {f1:13.3f}")
+        print(f"{way:16s} {span:>19s} {statistics.median(secs):15.1f} {sum(acts):14d} {f1:13.3f}")
     print("\nper frame, actions (seconds):")
     print("frame " + "".join(f"{w:>18s}" for w in results))
     for i in range(n):
         cells = [f"{results[w][i]['actions']:5d} ({results[w][i]['seconds']:5.1f} s)" for w in results]
         print(f"{i:5d} " + "".join(f"{c:>18s}" for c in cells))
-    if "propagated" in results:
-        med = statistics.median(r["actions"] for r in results["propagated"])
-        print(f"\ngoal: median <= 5 actions a frame propagated: {med:.1f} -> {'met' if med <= 5 else 'NOT met'}")
+    for name in (w for w in results if w.startswith("propagated")):
+        med = statistics.median(r["actions"] for r in results[name])
+        print(f"\ngoal: median <= 5 actions a frame {name}: {med:.1f} -> {'met' if med <= 5 else 'NOT met'}")
     if "pre-labelled" in results and "scratch" in results:
         worse = [i for i in range(n) if results["pre-labelled"][i]["actions"] > results["scratch"][i]["actions"]]
         print(f"goal: pre-labelled no worse than scratch on any frame: {'met' if not worse else f'NOT met on {worse}'}")
@@ -729,7 +861,7 @@ def report(results: dict, quality: dict, model_name: str, args, ranges: dict | N
             f"\nsaved labels against the simulator's truth, conf F1 (one-cell tolerance), near x <= {NEAR_X_M:g} m / far:"
         )
         print(
-            f"{'way':13s} {'near, all frames':>17s} {'far, all frames':>16s} {'near per frame':>22s} {'far per frame':>22s}"
+            f"{'way':16s} {'near, all frames':>14s} {'far, all frames':>16s} {'near per frame':>22s} {'far per frame':>22s}"
         )
         for way, per in ranges.items():
             cells = []
@@ -737,7 +869,7 @@ def report(results: dict, quality: dict, model_name: str, args, ranges: dict | N
                 f1s = [f1_of([c[name]]) for c in per]
                 cells.append(f"{min(f1s):.2f}-{max(f1s):.2f} (med {statistics.median(f1s):.2f})")
             near, far = (f1_of([c[name] for c in per]) for name in RANGES)
-            print(f"{way:13s} {near:17.3f} {far:16.3f} {cells[0]:>22s} {cells[1]:>22s}")
+            print(f"{way:16s} {near:14.3f} {far:16.3f} {cells[0]:>22s} {cells[1]:>22s}")
         worst = min(f1_of([c[name] for c in per]) for per in ranges.values() for name in RANGES)
         print(
             f"goal: conf F1 >= 0.9 against the truth at every range: lowest {worst:.3f} -> {'met' if worst >= 0.9 else 'NOT met'}"
