@@ -56,3 +56,61 @@ def test_range_counts_split_near_and_far(bench):
     tp, _, fn = counts["far"]
     assert tp <= 2 and fn > 60 and bench.f1_of([counts["far"]]) < 0.1  # the far range: missed
     assert bench.f1_of([bench.range_counts(truth, truth)["far"]]) == 1.0
+
+
+def _bright_paint(lines, rng):
+    """(N, 3) dots x, y, brightness: ``lines`` of (x from, x to, y at x from, slope, brightness), dense (accumulated
+    view) every 0.15 m."""
+    pts = []
+    for x0, x1, y0, slope, value in lines:
+        x = np.arange(x0, x1, 0.15)
+        y = y0 + slope * (x - x0) + rng.normal(0, 0.02, len(x))
+        pts.append(np.stack([x, y, rng.normal(value, 4, len(x))], axis=1))
+    return np.concatenate(pts)
+
+
+def test_a_dim_line_beside_the_road_is_no_lane(bench):
+    """A kerb or barrier shows as dim red dots (I 10-15), the lanes' paint as bright ones: a person tells them apart."""
+    rng = np.random.default_rng(3)
+    paint = _bright_paint([(1, 46, 1.7, 0, 62), (1, 46, -1.8, 0, 58), (1, 46, -7.0, 0, 28)], rng)
+    assert sorted(bench.seen_lanes(paint)) == [2, 3]
+    paint[:, 2] = 60  # the same line as bright as paint: a lane
+    assert sorted(bench.seen_lanes(paint)) == [2, 3, 4]
+
+
+def test_a_line_that_branches_off_is_a_lane_of_its_own(bench):
+    """A lane that opens at 22 m: its line leaves lane 4's outward. Lane 4 keeps its straight course and the new
+    line is lane 5, from where its paint begins."""
+    rng = np.random.default_rng(4)
+    lines = [(1, 46, 1.7, 0, 62), (1, 46, -1.8, 0, 60), (1, 46, -4.4, 0, 60), (22, 46, -4.6, -0.06, 60)]
+    seen = bench.seen_lanes(_bright_paint(lines, rng))
+    assert sorted(seen) == [2, 3, 4, 5]
+    four, five = seen[4], seen[5]
+    assert abs(np.interp(44.0, four[:, 0], four[:, 1]) + 4.4) < 0.15  # not led onto the branch
+    assert 20.0 < five[:, 0].min() < 27.0 and five[:, 0].max() > 45.0  # from where it is 0.45 m clear of lane 4
+    assert abs(np.interp(40.0, five[:, 0], five[:, 1]) - (-4.6 - 0.06 * 18)) < 0.15
+
+
+def test_a_short_line_near_a_lane_far_away_is_no_lane(bench):
+    """Bright dots 0.7 m beside the ego lane's line from 30 to 40 m (a car ahead) do not make a lane."""
+    rng = np.random.default_rng(5)
+    lines = [(1, 46, 1.7, 0, 62), (1, 46, -1.8, 0, 60), (30, 40, 1.0, 0, 60)]
+    assert sorted(bench.seen_lanes(_bright_paint(lines, rng))) == [2, 3]
+
+
+def test_pixels_to_points_one_dot_per_block_with_its_brightest_pixel(bench):
+    w, h = 576, 1152
+    idx = np.array([0 * w + 0, 1 * w + 2, 5 * w + 7])  # two pixels of block (0, 0), one of block (1, 2)
+    pts = bench.pixels_to_points(idx, np.array([30, 70, 50]), w, h)
+    assert pts.shape == (2, 3)
+    assert sorted(pts[:, 2].tolist()) == [50.0, 70.0]
+    top = pts[np.argmax(pts[:, 2])]
+    assert np.allclose(top[:2], [46.08 - 1.5 * 0.04, 11.52 - 1.5 * 0.04])  # the block's centre pixel (1, 1)
+
+
+def test_views_bad_value_is_a_usage_error(bench, monkeypatch, capsys):
+    monkeypatch.setattr(sys, "argv", ["bench_labelling.py", "--views", "single,camera"])
+    with pytest.raises(SystemExit) as exc:
+        bench.main()
+    assert exc.value.code == 2 and "--views: expected some of single, accum" in capsys.readouterr().err
+    assert bench.way_name("propagated", "accum") == "propagated+acc" and bench.way_name("scratch", "single") == "scratch"
