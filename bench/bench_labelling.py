@@ -54,6 +54,7 @@ import sys
 import tempfile
 import time
 from dataclasses import dataclass, field
+from functools import cmp_to_key
 from pathlib import Path
 
 import numpy as np
@@ -356,6 +357,26 @@ def _bright(points: np.ndarray, least: float) -> np.ndarray:
     return points if points.shape[1] < 3 else points[points[:, 2] >= least]
 
 
+def _leftward(a: np.ndarray, b: np.ndarray) -> int:
+    """-1 / 1: lane ``a`` lies right / left of lane ``b`` where both run (a line that begins far away beside another
+    is numbered by where it is, not by its start)."""
+    x = max(a[:, 0].min(), b[:, 0].min()) + 0.5
+    return -1 if np.interp(x, a[:, 0], a[:, 1]) < np.interp(x, b[:, 0], b[:, 1]) else 1
+
+
+def _side(track: np.ndarray, tracks: list[np.ndarray]) -> float:
+    """> 0: the line lies left of the car (its near end's y; a line that begins far away: the side of the nearest
+    lane beside it at its start)."""
+    if track[0, 0] <= NEAR_START_M:
+        return float(track[0, 1])
+    x, y = track[0]
+    others = [t for t in tracks if t[0, 0] <= NEAR_START_M and t[:, 0].max() >= x]
+    if not others:
+        return float(y)
+    nearest = min(others, key=lambda t: abs(np.interp(x, t[:, 0], t[:, 1]) - y))
+    return float(np.interp(x, nearest[:, 0], nearest[:, 1]))
+
+
 def seen_lanes(points: np.ndarray) -> dict[int, np.ndarray]:
     """Lane id -> (N, 2) vertices (x, y metres) of the lanes the paint shows."""
     from klane import constants as C
@@ -389,8 +410,8 @@ def seen_lanes(points: np.ndarray) -> dict[int, np.ndarray]:
         if track is not None:
             tracks.append(track)
     tracks += _far_tracks(points, tracks)
-    left = sorted((t for t in tracks if t[0, 1] > 0), key=lambda t: t[0, 1])
-    right = sorted((t for t in tracks if t[0, 1] <= 0), key=lambda t: -t[0, 1])
+    left = sorted((t for t in tracks if _side(t, tracks) > 0), key=cmp_to_key(_leftward))
+    right = sorted((t for t in tracks if _side(t, tracks) <= 0), key=cmp_to_key(_leftward), reverse=True)
     out = {}
     for k, t in zip((2, 1, 0), left):
         out[k] = t
@@ -482,9 +503,34 @@ def _deviation(screen, seen: np.ndarray) -> tuple[float, float]:
     return float(np.mean(d)), float(np.max(np.abs(d - np.mean(d))))
 
 
-def sighted_plan(lanes: dict[int, list], selected: int, seen: dict[int, np.ndarray]) -> list[tuple]:
+PAINT_BAND_M = 0.5  # the paint a lane on screen lies on: within this of it
+PAINT_BIN_M = 4.0
+
+
+def _paint_deviation(screen, points: np.ndarray) -> tuple[float, float]:
+    """(mean, spread) of the lateral offset of the lane on screen from the paint under it, as a person judges a
+    lane against the view: the median offset of the bright paint within 0.5 m of it in each 4 m along it, their
+    median and the largest departure from it (inf, inf without paint under it)."""
+    screen = np.asarray(screen, float)
+    o = np.argsort(screen[:, 0])
+    pts = _bright(points, SEED_BRIGHT)
+    pts = pts[(pts[:, 0] >= screen[o, 0].min()) & (pts[:, 0] <= screen[o, 0].max())]
+    d = np.interp(pts[:, 0], screen[o, 0], screen[o, 1]) - pts[:, 1]
+    pts, d = pts[np.abs(d) <= PAINT_BAND_M], d[np.abs(d) <= PAINT_BAND_M]
+    bins = np.floor(pts[:, 0] / PAINT_BIN_M)
+    meds = [float(np.median(d[bins == b])) for b in np.unique(bins) if (bins == b).sum() >= 3]
+    if len(meds) < 2:
+        return float("inf"), float("inf")
+    mean = float(np.median(meds))
+    return mean, float(np.max(np.abs(np.asarray(meds) - mean)))
+
+
+def sighted_plan(
+    lanes: dict[int, list], selected: int, seen: dict[int, np.ndarray], points: np.ndarray | None = None
+) -> list[tuple]:
     """Actions from what the page shows: keep, move by cells, redraw or delete the lanes on screen; draw those
-    missing."""
+    missing. With the view's ``points``, a lane on screen is judged against the paint under it (else against the
+    lane seen)."""
     out, sel = [], [selected]
 
     def select(k: int) -> list[tuple]:
@@ -497,7 +543,7 @@ def sighted_plan(lanes: dict[int, list], selected: int, seen: dict[int, np.ndarr
         screen = lanes.get(k)
         if screen is not None and len(screen) >= 2:
             screen = np.asarray(screen, float)
-            mean, spread = _deviation(screen, verts)
+            mean, spread = _deviation(screen, verts) if points is None else _paint_deviation(screen, points)
             ends = [int(np.argmin(screen[:, 0])), int(np.argmax(screen[:, 0]))]
             targets = [verts[np.argmin(verts[:, 0])], verts[np.argmax(verts[:, 0])]]
             off = [abs(screen[e, 0] - t[0]) > END_TOL_M for e, t in zip(ends, targets)]
@@ -648,7 +694,7 @@ def label_frame(
     if labeller == "sighted":  # one look at the page's BEV view, then act (the truth is only measured, after)
         lanes, _, selected = read_state(page)
         pts = paint_points(page)
-        done_actions = sighted_plan(lanes, selected, seen_lanes(pts))[:-1]
+        done_actions = sighted_plan(lanes, selected, seen_lanes(pts), pts)[:-1]
         act(page, done_actions)
     for _ in range(MAX_ROUNDS if labeller == "oracle" else 0):
         lanes, proposals, selected = read_state(page)
