@@ -503,14 +503,15 @@ def _deviation(screen, seen: np.ndarray) -> tuple[float, float]:
     return float(np.mean(d)), float(np.max(np.abs(d - np.mean(d))))
 
 
-PAINT_BAND_M = 0.5  # the paint a lane on screen lies on: within this of it
+PAINT_BAND_M = 0.35  # the paint a lane on screen lies on: within this of it
 PAINT_BIN_M = 4.0
+PAINT_BIN_POINTS = 4
 
 
 def _paint_deviation(screen, points: np.ndarray) -> tuple[float, float]:
     """(mean, spread) of the lateral offset of the lane on screen from the paint under it, as a person judges a
-    lane against the view: the median offset of the bright paint within 0.5 m of it in each 4 m along it, their
-    median and the largest departure from it (inf, inf without paint under it)."""
+    lane against the view: the median offset of the bright paint within 0.35 m of it in each 4 m along it, their
+    median and the second largest departure from it (inf, inf without paint under three stretches)."""
     screen = np.asarray(screen, float)
     o = np.argsort(screen[:, 0])
     pts = _bright(points, SEED_BRIGHT)
@@ -518,11 +519,24 @@ def _paint_deviation(screen, points: np.ndarray) -> tuple[float, float]:
     d = np.interp(pts[:, 0], screen[o, 0], screen[o, 1]) - pts[:, 1]
     pts, d = pts[np.abs(d) <= PAINT_BAND_M], d[np.abs(d) <= PAINT_BAND_M]
     bins = np.floor(pts[:, 0] / PAINT_BIN_M)
-    meds = [float(np.median(d[bins == b])) for b in np.unique(bins) if (bins == b).sum() >= 3]
-    if len(meds) < 2:
+    meds = [float(np.median(d[bins == b])) for b in np.unique(bins) if (bins == b).sum() >= PAINT_BIN_POINTS]
+    if len(meds) < 3:
         return float("inf"), float("inf")
     mean = float(np.median(meds))
-    return mean, float(np.max(np.abs(np.asarray(meds) - mean)))
+    return mean, float(np.sort(np.abs(np.asarray(meds) - mean))[-2])  # one stretch may hold other paint (a car)
+
+
+def _painted_beyond(screen: np.ndarray, x_seen: float, far_end: bool, points: np.ndarray) -> bool:
+    """The lane on screen runs on past where the line seen ends (``far_end``: beyond it, else before it) over
+    bright paint: at least 2 dots within 0.35 m of it per 4 m of the stretch."""
+    o = np.argsort(screen[:, 0])
+    lo, hi = (x_seen, screen[o[-1], 0]) if far_end else (screen[o[0], 0], x_seen)
+    if hi - lo <= 0:
+        return False
+    pts = _bright(points, SEED_BRIGHT)
+    pts = pts[(pts[:, 0] >= lo) & (pts[:, 0] <= hi)]
+    on = np.abs(np.interp(pts[:, 0], screen[o, 0], screen[o, 1]) - pts[:, 1]) <= PAINT_BAND_M
+    return int(on.sum()) >= 2 * max(1.0, (hi - lo) / PAINT_BIN_M)
 
 
 def sighted_plan(
@@ -547,10 +561,12 @@ def sighted_plan(
             ends = [int(np.argmin(screen[:, 0])), int(np.argmax(screen[:, 0]))]
             targets = [verts[np.argmin(verts[:, 0])], verts[np.argmax(verts[:, 0])]]
             off = [abs(screen[e, 0] - t[0]) > END_TOL_M for e, t in zip(ends, targets)]
+            if points is not None:  # an end beyond the line seen, with paint under it: the trace stopped short
+                off = [o and not _painted_beyond(screen, t[0], e == ends[1], points) for o, t, e in zip(off, targets, ends)]
             drags = [("drag", (tuple(screen[e]), tuple(t))) for e, t, o in zip(ends, targets, off) if o]
             if any(o and e not in (0, len(screen) - 1) for e, o in zip(ends, off)):
                 drags = None  # an end that is not an end of the polyline: redraw
-            if drags is not None and spread <= KEEP_TOL_M:
+            if drags is not None and spread <= (KEEP_TOL_M if points is None else CELL_Y_M):
                 n = round(-mean / CELL_Y_M)
                 if abs(mean) <= KEEP_TOL_M:
                     out += (select(k) + drags) if drags else []
