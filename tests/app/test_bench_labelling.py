@@ -114,3 +114,31 @@ def test_views_bad_value_is_a_usage_error(bench, monkeypatch, capsys):
         bench.main()
     assert exc.value.code == 2 and "--views: expected some of single, accum" in capsys.readouterr().err
     assert bench.way_name("propagated", "accum") == "propagated+acc" and bench.way_name("scratch", "single") == "scratch"
+
+
+def test_a_propagated_lane_on_its_paint_is_kept_and_one_off_is_moved(bench):
+    """Judged against the paint under it: a lane within a cell of its paint costs nothing, one 2 cells off is moved
+    by 2 cells, one off by a varying amount (its far end bent away) is redrawn."""
+    rng = np.random.default_rng(6)
+    paint = _bright_paint([(1, 46, 1.7, 0, 62), (1, 46, -1.8, 0, 60)], rng)
+    seen = bench.seen_lanes(paint)
+    on = {2: [[0.5, 1.72], [45.5, 1.72]], 3: [[0.5, -1.78], [45.5, -1.78]]}
+    assert bench.sighted_plan(on, 2, seen, paint) == [("key", "s")]
+    off = {2: [[0.5, 1.7 - 0.32], [45.5, 1.7 - 0.32]], 3: on[3]}
+    assert bench.sighted_plan(off, 2, seen, paint) == [("key", ","), ("key", ","), ("key", "s")]
+    bent = {2: [[0.5, 1.7], [20.0, 1.7], [45.5, 2.3]], 3: on[3]}
+    plan = bench.sighted_plan(bent, 2, seen, paint)
+    assert plan[0] == ("key", "Delete") and sum(kind == "click" for kind, _ in plan) >= 2
+
+
+def test_a_propagated_end_over_paint_is_not_cut_back(bench):
+    """The trace of a line stops at 38 m but the propagated lane runs on over its paint to 45.5 m: no drag. Without
+    paint there (the line ends at 38 m), the end is dragged back."""
+    rng = np.random.default_rng(7)
+    lane = [[0.5, -1.8], [45.5, -1.8]]
+    seen = {3: np.array([[0.2, -1.8], [38.0, -1.8]])}
+    painted = _bright_paint([(1, 46, -1.8, 0, 60)], rng)
+    assert bench.sighted_plan({3: lane}, 3, seen, painted) == [("key", "s")]
+    ends = _bright_paint([(1, 38, -1.8, 0, 60)], rng)
+    plan = bench.sighted_plan({3: lane}, 3, seen, ends)
+    assert [kind for kind, _ in plan] == ["drag", "key"] and plan[0][1][1][0] == 38.0
