@@ -30,16 +30,23 @@ the next frame is not counted) and seconds (wall time of the scripted labeller: 
 thinking). Goals: median <= 5 actions a frame propagated; pre-labelled no worse than scratch on any frame.
 
 ``--labeller sighted`` replaces that labeller, which knows the ground truth, by one that sees what a person sees: it
-reads the BEV labelling view the page shows (the picture's pixels, never the truth), finds the paint points (the red
-and green dots of the tool's view), seeds one lane per peak of the paint across the road in the near range (peaks at
-least 2.5 m apart; paint that stops before 20 m is a kerb, not a lane) and follows each outward through the paint
-ahead (a window that widens with the distance, a gap of at most 12 m), and numbers them by the K-Lane rule (2 and 3
-the ego lane's left and right lines, then outwards). Scratch: it clicks every lane it sees (a vertex every 4 m,
-fewer where the line is straight: within 5 cm). Propagated: it keeps a lane on screen that lies within 0.15 m of the
-paint it sees, moves it by whole cells ("," / ".") where it is off by a constant amount, drags an end that is more
-than 3 m off the paint's end, and redraws it otherwise; it deletes lanes it does not see and draws lanes that are
-missing. The saved labels are then compared with the simulator's truth: conf F1 near (x <= 20 m) and far (x > 20 m),
-per way (both labellers report them).
+reads the picture the editor shows (its pixels, never the truth): the frame's BEV labelling view, or with ``--views
+accum`` the accumulated BEV (key ``b``, pressed once a session: the neighbouring frames registered by ego motion, so
+far paint shows as lines). It takes the red and green dots and their brightness, seeds one lane per peak of the
+bright paint across the road in the near range (peaks at least 2.5 m apart; a line whose dots are dim, a median
+below 45 of 255, is a kerb or barrier, and paint that stops before 20 m is no lane), follows each outward through
+the paint ahead (a window that widens with the distance, keeping to the nearest line where another branches off, a
+gap of at most 12 m), looks for lines that begin beyond the near range (bright far paint clear of the lanes seen,
+followed back to where it begins, at least 15 m long and a metre from the lanes where it ends), and numbers them by
+the K-Lane rule (2 and 3 the ego lane's left and right lines, then outwards, by where they run side by side).
+Scratch: it clicks every lane it sees (a vertex every 4 m, fewer where the line is straight: within 5 cm).
+Propagated (the app moves the previous frame's lanes by the ego motion): it judges each lane on screen against the
+paint under it (the median offset of the bright dots within 0.35 m, per 4 m), keeps it when that is within a label
+cell all along (one 4 m stretch may hold other paint), moves it by whole cells ("," / ".") where it is off by a
+constant amount, drags an end that is more than 3 m from the line's end (unless the lane runs on over paint there),
+and redraws it otherwise; it deletes lanes it does not see and draws lanes that are missing. The saved labels are
+then compared with the simulator's truth: conf F1 near (x <= 20 m) and far (x > 20 m), per way and view (both
+labellers report them).
 """
 
 from __future__ import annotations
@@ -932,9 +939,11 @@ def report(results: dict, quality: dict, model_name: str, args, ranges: dict | N
                 cells.append(f"{min(f1s):.2f}-{max(f1s):.2f} (med {statistics.median(f1s):.2f})")
             near, far = (f1_of([c[name] for c in per]) for name in RANGES)
             print(f"{way:16s} {near:14.3f} {far:16.3f} {cells[0]:>22s} {cells[1]:>22s}")
-        worst = min(f1_of([c[name] for c in per]) for per in ranges.values() for name in RANGES)
+        lowest = {w: min(f1_of([c[name] for c in per]) for name in RANGES) for w, per in ranges.items()}
+        met = [w for w, f in lowest.items() if f >= 0.9]
         print(
-            f"goal: conf F1 >= 0.9 against the truth at every range: lowest {worst:.3f} -> {'met' if worst >= 0.9 else 'NOT met'}"
+            f"goal: conf F1 >= 0.9 against the truth at every range: lowest {min(lowest.values()):.3f}; met by "
+            + (", ".join(met) if met else "no way")
         )
     if args.json:
         figures = {"results": results, "saved_f1": quality, "model": model_name, "labeller": args.labeller}
