@@ -142,3 +142,29 @@ def test_a_propagated_end_over_paint_is_not_cut_back(bench):
     ends = _bright_paint([(1, 38, -1.8, 0, 60)], rng)
     plan = bench.sighted_plan({3: lane}, 3, seen, ends)
     assert [kind for kind, _ in plan] == ["drag", "key"] and plan[0][1][1][0] == 38.0
+
+
+@pytest.mark.slow  # ~40 s: a browser labels two frames of K-Lane-Sim
+@pytest.mark.browser
+def test_the_bench_runs_as_the_docs_write_it_on_the_accumulated_bev(tmp_path):
+    """docs/labelling.md's command (two frames, one way, to keep it short): the sighted labeller on the accumulated
+    BEV prints its row and the range figures."""
+    import os
+    import subprocess
+
+    from tests.app.live import browser_available
+
+    if (why := browser_available()) is not None:
+        pytest.skip(why)
+    root = BENCH.parents[1]
+    out = tmp_path / "figures.json"
+    cmd = [sys.executable, "bench/bench_labelling.py", "--frames", "2", "--ways", "propagated"]
+    cmd += ["--labeller", "sighted", "--views", "accum", "--json", str(out)]
+    env = {**os.environ, "PYTHONPATH": str(root / "src")}
+    run = subprocess.run(cmd, check=False, cwd=root, env=env, capture_output=True, text=True, timeout=600)
+    assert run.returncode == 0, run.stderr[-2000:]
+    assert "propagated+acc" in run.stdout and "conf F1 >= 0.9 against the truth at every range" in run.stdout
+    import json
+
+    figures = json.loads(out.read_text())
+    assert list(figures["results"]) == ["propagated+acc"] and len(figures["range_counts"]["propagated+acc"]) == 2

@@ -253,3 +253,17 @@ def test_the_calibration_takes_the_10_value_line(browser, tree):
         pg.wait_for_function("() => document.getElementById('calib-msg').textContent.startsWith('saved')")
     calib = klane.io.read_calib(tree / "train" / "seq_1" / "calib_seq.txt")
     assert calib.as_list() == [float(v) for v in LINE.strip(",").split(",")]
+
+
+@pytest.mark.slow  # ~1 s
+def test_the_whole_bev_stays_clickable_when_the_toolbar_wraps(browser, tree):
+    """A long start message (the drift warning names every lane that is off) wraps the toolbar and makes the BEV
+    canvas shorter: the fitted view follows, so the near edge (where lanes start) is still on the canvas and a click
+    there adds a point (it fell on the status bar below, and was lost)."""
+    with open_app(browser, tree) as pg:
+        label_tab(pg)
+        pg.evaluate("document.getElementById('label-start-msg').textContent = 'off the paint: ' + 'lane 3 56 cm left, '.repeat(12)")
+        pg.wait_for_timeout(200)
+        h = pg.evaluate("window.klane.editor.canvas.clientHeight")
+        bottom = pg.evaluate("window.klane.editor.toScreen([0, window.klane.editor.rows])[1]")
+        assert bottom <= h + 0.5, (bottom, h)

@@ -30,6 +30,9 @@ export class LabelEditor {
     this.proposals = {}; this.startSnap = null; this.startWhat = null;
     this.lineAlpha = 1; this.onView = () => {};  // polylines' opacity (camera.js: h); called when zoom or pan change
     this.bindMouse();
+    // the canvas changes size (the toolbar wraps under a long message): a fitted view is fitted again, so the whole
+    // image stays on the canvas (the near edge fell under the status bar, its clicks lost)
+    if (window.ResizeObserver) new ResizeObserver(() => { if (this.fitView && sameJSON(this.view, this.fitView) && canvas.getClientRects().length) this.fit(); }).observe(canvas);
   }
   configure(grid) {
     this.rows = grid.image_rows; this.cols = grid.image_cols; this.pixel = grid.pixel_m;
@@ -226,7 +229,7 @@ export class LabelEditor {
     const w = this.canvas.clientWidth || this.canvas.width, h = this.canvas.clientHeight || this.canvas.height;
     const s = Math.min(w / this.cols, h / this.rows);
     this.view = { s, ox: (w - this.cols * s) / 2, oy: (h - this.rows * s) / 2 };
-    this.fitted = true; this.draw(); this.onView();
+    this.fitted = true; this.fitView = { ...this.view }; this.draw(); this.onView();
   }
   zoomBy(f, sx, sy) {
     const w = this.canvas.clientWidth || this.canvas.width, h = this.canvas.clientHeight || this.canvas.height;
