@@ -513,6 +513,7 @@ def _deviation(screen, seen: np.ndarray) -> tuple[float, float]:
 PAINT_BAND_M = 0.35  # the paint a lane on screen lies on: within this of it
 PAINT_BIN_M = 4.0
 PAINT_BIN_POINTS = 4
+SAME_LINE_M = 0.5  # a lane on screen this close (on average) to the lane seen is that line
 
 
 def _paint_deviation(screen, points: np.ndarray) -> tuple[float, float]:
@@ -546,6 +547,30 @@ def _painted_beyond(screen: np.ndarray, x_seen: float, far_end: bool, points: np
     return int(on.sum()) >= 2 * max(1.0, (hi - lo) / PAINT_BIN_M)
 
 
+def _mend(screen: np.ndarray, verts: np.ndarray, points: np.ndarray | None) -> list[tuple] | None:
+    """The edits that make the lane on screen the lane seen (``verts``): [] keep it, "," / "." and end drags; None
+    when it must be redrawn."""
+    mean, spread = _deviation(screen, verts) if points is None else _paint_deviation(screen, points)
+    if points is not None and not abs(_deviation(screen, verts)[0]) <= SAME_LINE_M:
+        return None  # on paint, but another line's: not the lane seen under this id
+    ends = [int(np.argmin(screen[:, 0])), int(np.argmax(screen[:, 0]))]
+    targets = [verts[np.argmin(verts[:, 0])], verts[np.argmax(verts[:, 0])]]
+    off = [abs(screen[e, 0] - t[0]) > END_TOL_M for e, t in zip(ends, targets)]
+    if points is not None:  # an end beyond the line seen, with paint under it: the trace stopped short
+        off = [o and not _painted_beyond(screen, t[0], e == ends[1], points) for o, t, e in zip(off, targets, ends)]
+    if any(o and e not in (0, len(screen) - 1) for e, o in zip(ends, off)):
+        return None  # an end that is not an end of the polyline: redraw
+    drags = [("drag", (tuple(screen[e]), tuple(t))) for e, t, o in zip(ends, targets, off) if o]
+    if spread > (KEEP_TOL_M if points is None else CELL_Y_M):
+        return None
+    if abs(mean) <= KEEP_TOL_M:
+        return drags
+    n = round(-mean / CELL_Y_M)
+    if 1 <= abs(n) <= MAX_NUDGES and abs(mean + n * CELL_Y_M) <= KEEP_TOL_M:
+        return [("key", "," if n > 0 else ".")] * abs(n) + drags
+    return None
+
+
 def sighted_plan(
     lanes: dict[int, list], selected: int, seen: dict[int, np.ndarray], points: np.ndarray | None = None
 ) -> list[tuple]:
@@ -563,24 +588,10 @@ def sighted_plan(
     for k, verts in sorted(seen.items()):
         screen = lanes.get(k)
         if screen is not None and len(screen) >= 2:
-            screen = np.asarray(screen, float)
-            mean, spread = _deviation(screen, verts) if points is None else _paint_deviation(screen, points)
-            ends = [int(np.argmin(screen[:, 0])), int(np.argmax(screen[:, 0]))]
-            targets = [verts[np.argmin(verts[:, 0])], verts[np.argmax(verts[:, 0])]]
-            off = [abs(screen[e, 0] - t[0]) > END_TOL_M for e, t in zip(ends, targets)]
-            if points is not None:  # an end beyond the line seen, with paint under it: the trace stopped short
-                off = [o and not _painted_beyond(screen, t[0], e == ends[1], points) for o, t, e in zip(off, targets, ends)]
-            drags = [("drag", (tuple(screen[e]), tuple(t))) for e, t, o in zip(ends, targets, off) if o]
-            if any(o and e not in (0, len(screen) - 1) for e, o in zip(ends, off)):
-                drags = None  # an end that is not an end of the polyline: redraw
-            if drags is not None and spread <= (KEEP_TOL_M if points is None else CELL_Y_M):
-                n = round(-mean / CELL_Y_M)
-                if abs(mean) <= KEEP_TOL_M:
-                    out += (select(k) + drags) if drags else []
-                    continue
-                if 1 <= abs(n) <= MAX_NUDGES and abs(mean + n * CELL_Y_M) <= KEEP_TOL_M:
-                    out += select(k) + [("key", "," if n > 0 else ".")] * abs(n) + drags
-                    continue
+            mend = _mend(np.asarray(screen, float), verts, points)
+            if mend is not None:
+                out += (select(k) + mend) if mend else []
+                continue
         out += select(k) + ([("key", "Delete")] if screen is not None and len(screen) else [])
         out += [("click", (float(x), float(y))) for x, y in verts]
     for j in sorted(lanes):

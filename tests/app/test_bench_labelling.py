@@ -168,3 +168,14 @@ def test_the_bench_runs_as_the_docs_write_it_on_the_accumulated_bev(tmp_path):
 
     figures = json.loads(out.read_text())
     assert list(figures["results"]) == ["propagated+acc"] and len(figures["range_counts"]["propagated+acc"]) == 2
+
+
+def test_a_propagated_lane_on_another_lines_paint_is_redrawn(bench):
+    """Lane 2 on screen lies on paint, but on the line the labeller sees as lane 3 (the lanes swapped ids while
+    the car changed lanes): it is not kept as lane 2."""
+    rng = np.random.default_rng(8)
+    paint = _bright_paint([(1, 46, 1.7, 0, 62), (1, 46, -1.8, 0, 60)], rng)
+    seen = bench.seen_lanes(paint)
+    swapped = {2: [[0.5, -1.8], [45.5, -1.8]], 3: [[0.5, -1.8], [45.5, -1.8]]}
+    plan = bench.sighted_plan(swapped, 3, seen, paint)
+    assert plan[:2] == [("key", "2"), ("key", "Delete")] and sum(kind == "click" for kind, _ in plan) >= 2
