@@ -30,6 +30,47 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--no-camera", action="store_true", help="skip the front camera images")
     parser.add_argument(
+        "--test-split",
+        choices=("frames", "drives"),
+        default="frames",
+        help="frames: about half of every drive's frames are test frames, interleaved (K-Lane's own split; a test "
+        "frame has a training neighbour on the same road); drives: whole drives are held out (unseen roads)",
+    )
+    parser.add_argument(
+        "--test-fraction",
+        type=float,
+        default=0.5,
+        metavar="F",
+        help="share of the frames in the test split (default 0.5; e.g. 0.1 for a training set whose test drives "
+        "validate the training)",
+    )
+    parser.add_argument(
+        "--frame-gap",
+        metavar="GAP",
+        help="between a drive's consecutive frames: seconds (0.1 = 10 Hz, the default; 2s) or metres driven (15m), "
+        "so a drive's frames spread along its road as a labelled dataset samples a recording",
+    )
+    parser.add_argument(
+        "--drive-frames",
+        type=int,
+        metavar="N",
+        help="the most frames one drive (sequence) of --preset klane holds (default 100): more frames give more "
+        "drives of the 15 K-Lane-like groups, not longer ones",
+    )
+    parser.add_argument(
+        "--lean",
+        action="store_true",
+        help="a training set: no camera images and no pillar tensors (bev_tensor) on train frames, about a "
+        "tenth of the disk (with --pcd-format binary_compressed); klane check lists them as missing",
+    )
+    parser.add_argument(
+        "--append",
+        action="store_true",
+        help="add the drives to the klane tree in OUT_DIR, numbered after its sequences and timed after its "
+        "frames (--seed: use another seed than the tree's for new roads); nothing of the old tree is rewritten "
+        "but description_frames_test.txt, which gets the new test frames' lines after its own",
+    )
+    parser.add_argument(
         "--sensor",
         choices=sorted(SENSORS),
         default="os2-64",
@@ -56,7 +97,21 @@ def run(args: argparse.Namespace) -> int:
 
     if args.seed < 0:
         raise ValueError(f"--seed {args.seed}: expected an integer >= 0")
+    from klane.sim.presets import DEFAULT_DRIVE_FRAMES, parse_frame_gap
+
+    gap = parse_frame_gap(args.frame_gap) if args.frame_gap is not None else None
+    plan_args = {
+        "test_split": args.test_split,
+        "frame_gap": gap,
+        "drive_frames": DEFAULT_DRIVE_FRAMES if args.drive_frames is None else args.drive_frames,
+        "test_fraction": args.test_fraction,
+    }
     if args.shard is not None:
+        if args.append or args.lean or gap is not None or args.drive_frames is not None or args.test_split != "frames":
+            raise ValueError(
+                "--shard writes the default plan; don't combine it with --append, --lean, --frame-gap, "
+                "--drive-frames or --test-split drives"
+            )
         return _run_shard(args)
     out = generate(
         args.out_dir,
@@ -69,8 +124,13 @@ def run(args: argparse.Namespace) -> int:
         sensor=args.sensor,
         overwrite=args.overwrite,
         progress=True,
+        lean=args.lean,
+        append=args.append,
+        **plan_args,
     )
-    print(f"wrote a synthetic K-Lane tree to {out}")
+    print(
+        f"{'added drives to the' if args.append else 'wrote a synthetic'} K-Lane tree {'in' if args.append else 'to'} {out}"
+    )
     return 0
 
 

@@ -19,7 +19,7 @@ from klane.io.sensor import SensorSpec, write_sensor
 from klane.outputs import StagedSwap, probe_writable, staging_beside
 from klane.sim.camera import IMAGE_H, IMAGE_W, draw_calibration, encode_jpeg, render_camera
 from klane.sim.lidar import simulate_scan
-from klane.sim.presets import SequencePlan, plan_dataset
+from klane.sim.presets import DEFAULT_DRIVE_FRAMES, SequencePlan, plan_dataset
 from klane.sim.scene import frame_scene
 from klane.sim.sensor import SensorModel, get_sensor
 from klane.sim.truth import LaneTruth, lane_truth
@@ -153,14 +153,22 @@ class _Task:
     camera: bool
     pcd_format: str
     overwrite: bool
+    lean: bool = False
 
 
 def write_frame(
-    result: FrameResult, root: Path, pcd_format: str = "ascii", overwrite: bool = False, columns: int = 2048
+    result: FrameResult,
+    root: Path,
+    pcd_format: str = "ascii",
+    overwrite: bool = False,
+    columns: int = 2048,
+    derived: bool = True,
 ) -> None:
     """Write every file of a simulated frame through klane.io's writers.
 
     The .pcd is organised like the Ouster driver's cloud: WIDTH = columns, HEIGHT = beams, beam-major.
+    ``derived=False`` leaves out what is computed from the cloud, the 18 MB pillar tensor (bev_tensor) and the
+    2 MB BEV image, as a lean tree's train frame does.
     """
     from klane import io as kio
     from klane.geometry.bev import bev_image_raster, pillarize
@@ -174,13 +182,14 @@ def write_frame(
     # (ASCII: the float64 of the printed text, which the encoder computes on the way).
     if pcd_format == "ascii":
         pcd, read_back = encode_ascii_pcd(raw, width=width, height=beams)
-        derived = {name: read_back[name] for name in ("x", "y", "z", "intensity", "reflectivity")}
+        points = {name: read_back[name] for name in ("x", "y", "z", "intensity", "reflectivity")}
     else:
-        pcd, derived = encode_pcd(raw, data=pcd_format, width=width, height=beams), _file_points(raw, pcd_format)
+        pcd, points = encode_pcd(raw, data=pcd_format, width=width, height=beams), _file_points(raw, pcd_format)
     kio.atomic_write_bytes(paths["pc"], pcd, overwrite=True)
-    pillars, indices = pillarize(derived)
-    kio.write_pillars(paths["bev_tensor"], pillars, indices, overwrite=True)
-    kio.write_bev_image(paths["bev_image"], bev_image_raster(derived), overwrite=True)
+    if derived:
+        tensor, indices = pillarize(points)
+        kio.write_pillars(paths["bev_tensor"], tensor, indices, overwrite=True)
+        kio.write_bev_image(paths["bev_image"], bev_image_raster(points), overwrite=True)
     polylines = result.truth.polylines
     kio.write_label(paths["label"], rasterize_polylines(polylines), overwrite=overwrite)
     kio.write_bev_image_label(paths["bev_image_label"], render_label_image(polylines), overwrite=overwrite)
@@ -191,7 +200,9 @@ def write_frame(
 def _run_task(task: _Task) -> tuple[str, str, bool, int, tuple[str, ...]]:
     world = _world(task.seed, task.plan)
     res = simulate_frame(world, task.plan, task.frame, task.seed, task.sensor, camera=task.camera)
-    write_frame(res, Path(task.root), task.pcd_format, task.overwrite, columns=task.sensor.columns)
+    # a lean tree keeps the test frames' pillars: the published test loader finds a test frame's sequence by them
+    derived = not task.lean or res.test
+    write_frame(res, Path(task.root), task.pcd_format, task.overwrite, columns=task.sensor.columns, derived=derived)
     return res.seq, res.ts, res.test, len(res.truth.polylines), res.conditions
 
 
@@ -290,13 +301,24 @@ def _check_free_space(where: Path, frames: int, sensor: SensorModel, pcd_format:
         )
 
 
-def _record_tree(manifest: kio.Manifest, root: Path) -> None:
+def _tree_files(root: Path) -> list[Path]:
+    found = []
     for part in TREE_PARTS:
         path = root / part
         if path.is_file():
-            manifest.record(path)
+            found.append(path)
         elif path.is_dir():
-            manifest.record(*(Path(d) / n for d, _, names in os.walk(path) for n in names))
+            found += [Path(d) / n for d, _, names in os.walk(path) for n in names]
+    return found
+
+
+def _record_tree(manifest: kio.Manifest, root: Path, before: set[Path] | None = None) -> None:
+    """Record the tree's files in its manifest; with ``before`` (an append) only those not in it, and the test
+    descriptions (a file klane changed or that a user edited stays as the manifest had it)."""
+    files = _tree_files(root)
+    if before is not None:
+        files = [p for p in files if p not in before or p.name == kio.TEST_DESCRIPTIONS]
+    manifest.record(*files)
 
 
 def generate(
@@ -310,8 +332,19 @@ def generate(
     sensor: str | SensorModel = "os2-64",
     overwrite: bool = False,
     progress: bool = False,
+    test_split: str = "frames",
+    frame_gap: tuple[float, str] | None = None,
+    drive_frames: int | None = DEFAULT_DRIVE_FRAMES,
+    test_fraction: float = 0.5,
+    lean: bool = False,
+    append: bool = False,
 ) -> Path:
     """Generate a synthetic K-Lane dataset in ``out_dir`` and return its path.
+
+    ``test_split``, ``frame_gap``, ``drive_frames``, ``test_fraction``: :func:`klane.sim.plan_dataset`'s. ``lean``:
+    no camera, and no pillar tensors or BEV images on train frames (a training set: about a tenth of the disk). ``append``: add
+    the drives to the complete klane tree at ``out_dir``, with sequence numbers and time strings after its own
+    (its files stay as they are; description_frames_test.txt gets the new test frames' lines after its own).
 
     Byte-identical for the same arguments whatever ``workers`` is (klane-manifest.json aside: it holds times):
     every frame's randomness comes from ``SeedSequence([seed, sequence, 1, frame])`` and every sequence's world
@@ -333,8 +366,21 @@ def generate(
     if workers < 1:
         raise ValueError(f"--workers {workers}: need at least 1")
     sensor_model = get_sensor(sensor)
-    plans = plan_dataset(frames, seed, preset)
+    if lean:
+        camera = False
     out = Path(out_dir)
+    plan_args = {"test_split": test_split, "frame_gap": frame_gap, "drive_frames": drive_frames}
+    plan_args["test_fraction"] = test_fraction
+    if append:
+        if overwrite:
+            raise ValueError("--append adds drives to OUT's tree; don't combine it with --overwrite")
+        first, t_start, old = _append_start(out)
+        plans = plan_dataset(frames, seed, preset, first_index=first, t_start_s=t_start, **plan_args)
+        _check_free_space(out, sum(p.spec.frames for p in plans), sensor_model, pcd_format)
+        return _generate_into(
+            out, out, plans, seed, sensor_model, camera, pcd_format, workers, progress, lean=lean, old=old
+        )
+    plans = plan_dataset(frames, seed, preset, **plan_args)
     swap = _prepare_out_dir(out, overwrite)
     try:
         _check_free_space(swap.staging if swap else out, sum(p.spec.frames for p in plans), sensor_model, pcd_format)
@@ -344,9 +390,33 @@ def generate(
         raise
     if swap is None:
         out.mkdir(parents=True, exist_ok=True)
-        return _generate_into(out, out, plans, seed, sensor_model, camera, pcd_format, workers, progress)
+        return _generate_into(out, out, plans, seed, sensor_model, camera, pcd_format, workers, progress, lean=lean)
     with swap:  # an error while building removes the staging folder; OUT is untouched until the swap
-        return _generate_into(swap.staging, out, plans, seed, sensor_model, camera, pcd_format, workers, progress, swap)
+        return _generate_into(
+            swap.staging, out, plans, seed, sensor_model, camera, pcd_format, workers, progress, swap, lean=lean
+        )
+
+
+def _append_start(out: Path) -> tuple[int, float, list]:
+    """(first new sequence number, where new time strings start, the tree's test descriptions) for ``--append``.
+
+    Raises:
+        ValueError: OUT is not a complete tree klane wrote (no manifest, an unfinished writer, a bad
+            description_frames_test.txt).
+    """
+    manifest = kio.read_manifest(out) if out.is_dir() else None
+    if manifest is None:
+        raise ValueError(
+            f"{out}: not a klane tree (no {kio.MANIFEST_NAME}); --append adds drives only to a tree klane wrote"
+        )
+    if not manifest.complete:
+        raise ValueError(f"{out}: its tree is incomplete ({manifest.writer} did not finish); run klane check on it")
+    index = kio.DatasetIndex(out)
+    numbers = [int(name[4:]) for name in index.sequences if name.startswith("seq_") and name[4:].isdigit()]
+    last_ts = max((int(f.ts) for f in index.frames), default=0)
+    descs_path = out / kio.TEST_DESCRIPTIONS
+    old = list(kio.read_test_descriptions(descs_path).values()) if descs_path.exists() else []
+    return max(numbers, default=0) + 1, last_ts / 1e9 + 1.0, old
 
 
 def sensor_spec(sensor_model: SensorModel, camera: bool) -> SensorSpec | None:
@@ -370,8 +440,13 @@ def write_sequence_files(root: Path, plan: SequencePlan, seed: int, spec: Sensor
     return seq_dir
 
 
-def _generate_into(root, out, plans, seed, sensor_model, camera, pcd_format, workers, progress, swap=None) -> Path:
-    """Write the whole tree into ``root`` (OUT or the staging folder of ``swap``), then swap it into ``out``."""
+def _generate_into(
+    root, out, plans, seed, sensor_model, camera, pcd_format, workers, progress, swap=None, lean=False, old=None
+) -> Path:
+    """Write the whole tree into ``root`` (OUT or the staging folder of ``swap``), then swap it into ``out``.
+
+    ``old``: the test descriptions of the tree the drives are appended to (its lines come first)."""
+    before = set(_tree_files(root)) if old is not None else None
     manifest = kio.start_manifest(root, WRITER)
     spec = sensor_spec(sensor_model, camera)
     for plan in plans:
@@ -379,15 +454,15 @@ def _generate_into(root, out, plans, seed, sensor_model, camera, pcd_format, wor
     (root / "test").mkdir(parents=True, exist_ok=True)
 
     tasks = [
-        _Task(str(root), plan, i, seed, sensor_model, camera, pcd_format, True)
+        _Task(str(root), plan, i, seed, sensor_model, camera, pcd_format, True, lean)
         for plan in plans
         for i in range(plan.spec.frames)
     ]
     results = list(run_tasks(_run_task, tasks, workers=workers, progress=progress, desc="klane synth"))
 
     descs = [kio.TestDescription(ts=ts, num_lanes=n, conditions=cond) for _, ts, test, n, cond in results if test]
-    kio.write_test_descriptions(root / kio.TEST_DESCRIPTIONS, descs, overwrite=True)
-    _record_tree(manifest, root)
+    kio.write_test_descriptions(root / kio.TEST_DESCRIPTIONS, [*(old or ()), *descs], overwrite=True)
+    _record_tree(manifest, root, before)
     manifest.finish()  # last: the tree at root is complete
     if swap is not None:
         foreign = _foreign_files(out)  # checked before the work, and again now: the old parts are deleted

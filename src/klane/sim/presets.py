@@ -36,6 +36,13 @@ KLANE_SEQUENCES: tuple[tuple[bool, bool, float, str], ...] = (
 SMALL_CYCLE: tuple[tuple[bool, bool], ...] = ((True, False), (False, False), (True, True), (False, True))
 SMALL_SEQUENCE_FRAMES = 6
 PRESETS = ("klane", "small")
+TEST_SPLITS = ("frames", "drives")
+# The klane preset's drives hold at most this many frames by default (--drive-frames): a group of the mix that gets
+# more frames is driven as several drives (sequences), so that a big tree holds many roads, not 15 long ones.
+# 100 keeps every tree up to about 1100 frames as it was (15 sequences).
+DEFAULT_DRIVE_FRAMES = 100
+MAX_FRAME_GAP_S = 60.0
+MAX_FRAME_GAP_M = 500.0
 MAX_FRAMES = 1_000_000  # 65x K-Lane; checked before anything is allocated (--frames 10**12 asked for 608 GiB)
 MAX_TS_SECONDS = 1_000_000  # a K-Lane time string: 6 digits of seconds, 9 of nanoseconds
 
@@ -69,8 +76,92 @@ def _ts_string(t_s: float) -> str:
     return f"{sec:06d}{ns:09d}"
 
 
-def plan_dataset(frames: int, seed: int, preset: str = "small") -> list[SequencePlan]:
-    """Sequences of a dataset of ``frames`` frames (deterministic in ``seed``)."""
+def parse_frame_gap(text: str) -> tuple[float, str]:
+    """``--frame-gap``: "0.1", "2s" (seconds between a drive's frames) or "15m" (metres driven between them)."""
+    raw = str(text).strip().lower()
+    unit = "m" if raw.endswith("m") else "s"
+    number = raw[:-1] if raw.endswith(("m", "s")) else raw
+    try:
+        value = float(number)
+    except ValueError:
+        raise ValueError(f"--frame-gap {text!r}: expected seconds (0.5, 2s) or metres (15m)") from None
+    limit = MAX_FRAME_GAP_M if unit == "m" else MAX_FRAME_GAP_S
+    if not (0 < value <= limit):
+        raise ValueError(f"--frame-gap {text!r}: expected more than 0 and at most {limit:g} {unit}")
+    return value, unit
+
+
+def drive_speed(seed: int, spec: SequenceSpec) -> float:
+    """The ego speed (m/s) build_world draws for this drive (the first draw of its world stream)."""
+    from klane.sim.world import ego_speed_draw
+
+    return ego_speed_draw(np.random.default_rng(np.random.SeedSequence([seed, spec.index, 0, 0])), spec)
+
+
+def _drive_counts(counts: list[int], drive_frames: int | None) -> list[list[int]]:
+    """Each group's frames split over drives of at most ``drive_frames`` frames (None: one drive a group)."""
+    out = []
+    for n in counts:
+        k = 1 if drive_frames is None or n <= drive_frames else int(np.ceil(n / drive_frames))
+        out.append(_split_counts(n, np.ones(k)) if k > 1 else [n])
+    return out
+
+
+def _kinds_and_counts(frames: int, preset: str, drive_frames: int | None) -> tuple[list, list[int]]:
+    """The drives of a plan: their (urban, night, traffic) and frame counts, in sequence order."""
+    if preset == "klane":
+        weights = np.array([w for _, _, w, _ in KLANE_SEQUENCES])
+        groups = _drive_counts(_split_counts(frames, weights), drive_frames)
+        # drives in turn through the groups (group 1's first drive, group 2's first, ..., then the second ones):
+        # a tree of up to 15 drives per round keeps K-Lane's mix at any size
+        rounds = max(len(g) for g in groups)
+        kinds, counts = [], []
+        for r in range(rounds):
+            for (u, n, _, traffic), g in zip(KLANE_SEQUENCES, groups):
+                if r < len(g):
+                    kinds.append((u, n, traffic))
+                    counts.append(g[r])
+    elif preset == "small":
+        per_drive = min(SMALL_SEQUENCE_FRAMES, drive_frames or SMALL_SEQUENCE_FRAMES)
+        n_seq = int(np.ceil(frames / per_drive))
+        counts = _split_counts(frames, np.ones(n_seq))
+        kinds = [(*SMALL_CYCLE[i % len(SMALL_CYCLE)], "") for i in range(n_seq)]
+    else:
+        raise ValueError(f"unknown preset {preset!r}; choose from {', '.join(PRESETS)}")
+    return kinds, counts
+
+
+def _check_plan_options(test_split: str, test_fraction: float, drive_frames: int | None) -> None:
+    if test_split not in TEST_SPLITS:
+        raise ValueError(f"--test-split {test_split!r}; choose from {', '.join(TEST_SPLITS)}")
+    if not (0.0 < test_fraction < 1.0):
+        raise ValueError(f"--test-fraction {test_fraction}: expected a number between 0 and 1")
+    if drive_frames is not None and drive_frames < 1:
+        raise ValueError(f"--drive-frames {drive_frames}: need at least 1")
+
+
+def plan_dataset(
+    frames: int,
+    seed: int,
+    preset: str = "small",
+    test_split: str = "frames",
+    frame_gap: tuple[float, str] | None = None,
+    drive_frames: int | None = DEFAULT_DRIVE_FRAMES,
+    test_fraction: float = 0.5,
+    first_index: int = 1,
+    t_start_s: float = 100.0,
+) -> list[SequencePlan]:
+    """Sequences (drives) of a dataset of ``frames`` frames (deterministic in ``seed``).
+
+    Args:
+        test_split: "frames": about ``test_fraction`` of every drive's frames are test frames, interleaved (K-Lane's
+            own split); "drives": whole drives are held out, about ``test_fraction`` of the frames.
+        frame_gap: (value, "s" or "m") between a drive's consecutive frames; None: 0.1 s (10 Hz).
+        drive_frames: the most frames a drive holds (klane: a group with more is driven as several; small: its
+            drives of 6 frames are shorter when this is less).
+        first_index, t_start_s: the first sequence number and where the time strings start (``--append``).
+    """
+    _check_plan_options(test_split, test_fraction, drive_frames)
     if frames < 1:
         raise ValueError(f"--frames {frames}: need at least 1 frame")
     if frames > MAX_FRAMES:
@@ -78,26 +169,21 @@ def plan_dataset(frames: int, seed: int, preset: str = "small") -> list[Sequence
             f"--frames {frames}: more than the limit of {MAX_FRAMES} (K-Lane has 15382 frames; a K-Lane time string "
             "holds 10^6 seconds of 10 Hz frames)"
         )
-    if preset == "klane":
-        weights = np.array([w for _, _, w, _ in KLANE_SEQUENCES])
-        counts = _split_counts(frames, weights)
-        kinds = [(u, n, traffic) for u, n, _, traffic in KLANE_SEQUENCES]
-    elif preset == "small":
-        n_seq = int(np.ceil(frames / SMALL_SEQUENCE_FRAMES))
-        counts = _split_counts(frames, np.ones(n_seq))
-        kinds = [(*SMALL_CYCLE[i % len(SMALL_CYCLE)], "") for i in range(n_seq)]
-    else:
-        raise ValueError(f"unknown preset {preset!r}; choose from {', '.join(PRESETS)}")
+    kinds, counts = _kinds_and_counts(frames, preset, drive_frames)
     plans = []
-    t0 = 100.0
-    index = 0
+    t0 = t_start_s
+    index = first_index - 1
     for (urban, night, traffic), n in zip(kinds, counts):
         if n == 0:
             continue
         index += 1
         rng = np.random.default_rng(np.random.SeedSequence([seed, index, 0, 1]))
         t0 += rng.uniform(20.0, 200.0)
-        times = t0 + FRAME_DT_S * np.arange(n) + rng.normal(0.0, 0.002, n)
+        dt = FRAME_DT_S
+        if frame_gap is not None:
+            probe = SequenceSpec(index=index, urban=urban, night=night, frames=n, ts_start_s=0.0, traffic=traffic)
+            dt = frame_gap[0] if frame_gap[1] == "s" else frame_gap[0] / drive_speed(seed, probe)
+        times = t0 + dt * np.arange(n) + rng.normal(0.0, 0.002, n)
         ts = tuple(_ts_string(t) for t in times)
         t0 = float(times[-1]) + 1.0
         if t0 >= MAX_TS_SECONDS:
@@ -107,9 +193,34 @@ def plan_dataset(frames: int, seed: int, preset: str = "small") -> list[Sequence
             )
         # About half of every sequence goes to test, interleaved (K-Lane's split is frame-wise).
         test = np.zeros(n, bool)
-        test[rng.permutation(n)[: n // 2 + (n % 2) * int(rng.integers(0, 2))]] = True
+        if test_fraction == 0.5:  # the draws of every tree before --test-fraction
+            test[rng.permutation(n)[: n // 2 + (n % 2) * int(rng.integers(0, 2))]] = True
+        else:
+            share = n * test_fraction
+            test[rng.permutation(n)[: int(share) + int(rng.random() < share - int(share))]] = True
         spec = SequenceSpec(
-            index=index, urban=urban, night=night, frames=n, ts_start_s=float(times[0]), traffic=traffic
+            index=index, urban=urban, night=night, frames=n, ts_start_s=float(times[0]), traffic=traffic, frame_dt_s=dt
         )
         plans.append(SequencePlan(spec=spec, ts=ts, test=tuple(bool(v) for v in test)))
+    if test_split == "drives":
+        plans = _hold_out_drives(plans, seed, test_fraction)
     return plans
+
+
+def _hold_out_drives(plans: list[SequencePlan], seed: int, test_fraction: float) -> list[SequencePlan]:
+    """Whole drives as test drives: in a seeded order, drives join the test split while its frames stay within
+    ``test_fraction`` of the tree's (at least one test drive and one train drive when there are two or more)."""
+    if len(plans) < 2:
+        raise ValueError(
+            f"--test-split drives needs at least 2 drives; this plan has {len(plans)} (give more --frames, or "
+            "a smaller --drive-frames)"
+        )
+    rng = np.random.default_rng(np.random.SeedSequence([seed, 0, 2, 0]))
+    total = sum(p.spec.frames for p in plans)
+    held, n_test = set(), 0
+    for i in rng.permutation(len(plans)):
+        n = plans[i].spec.frames
+        if not held or (n_test + n <= test_fraction * total and len(held) < len(plans) - 1):
+            held.add(int(i))
+            n_test += n
+    return [SequencePlan(spec=p.spec, ts=p.ts, test=(i in held,) * p.spec.frames) for i, p in enumerate(plans)]

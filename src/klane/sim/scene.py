@@ -8,7 +8,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from klane.sim.road import DS_M
-from klane.sim.world import FRAME_DT_S, World, ego_pose
+from klane.sim.world import World, ego_pose
 
 # Box kinds of the per-frame scene.
 BOX_BODY, BOX_CABIN, BOX_CAB, BOX_BUS, BOX_SIGN = 0, 1, 2, 3, 4
@@ -108,7 +108,7 @@ def frame_scene(world: World, frame: int, rng: np.random.Generator) -> FrameScen
 def _ego_view(world: World, frame: int) -> FrameScene:
     """The frame's scene with the ego pose and the centreline (points, tangents, normals) in the sensor frame."""
     road = world.road
-    t = frame * FRAME_DT_S
+    t = frame * world.spec.frame_dt_s
     s_e, d_e, yaw_off = ego_pose(world, frame)
     pos, heading = road.pose(s_e, d_e)
     yaw = float(heading) + yaw_off

@@ -25,6 +25,7 @@ class SequenceSpec:
     frames: int
     ts_start_s: float
     traffic: str = ""  # a traffic.TRAFFIC_STATES name, or "" to draw free / platoons
+    frame_dt_s: float = FRAME_DT_S  # time between consecutive frames (--frame-gap)
 
 
 @dataclass
@@ -140,13 +141,19 @@ def build_world(rng: np.random.Generator, spec: SequenceSpec) -> World:
     return world
 
 
+def ego_speed_draw(rng: np.random.Generator, spec: SequenceSpec) -> float:
+    """The ego's speed (m/s): the first draw of a world's stream."""
+    ego_speed = rng.uniform(7.0, 14.0) if spec.urban else rng.uniform(19.0, 27.0)
+    if spec.traffic == "congested":
+        ego_speed = rng.uniform(6.0, 9.0) if spec.urban else rng.uniform(8.0, 14.0)  # closing in on a queue
+    return float(ego_speed)
+
+
 def _ego_and_road(rng: np.random.Generator, spec: SequenceSpec) -> tuple[float, float, float, Road, int]:
     """(ego speed m/s, distance driven m, start s m, road, ego lane): the road is long enough for the drive."""
     urban = spec.urban
-    ego_speed = rng.uniform(7.0, 14.0) if urban else rng.uniform(19.0, 27.0)
-    if spec.traffic == "congested":
-        ego_speed = rng.uniform(6.0, 9.0) if urban else rng.uniform(8.0, 14.0)  # closing in on a queue
-    drive = ego_speed * FRAME_DT_S * max(spec.frames - 1, 0)
+    ego_speed = ego_speed_draw(rng, spec)
+    drive = ego_speed * spec.frame_dt_s * max(spec.frames - 1, 0)
     ego_s0 = 100.0
     length = ego_s0 + drive + 300.0
     road, ego_lane = build_road(
@@ -300,7 +307,7 @@ def _mounting_and_motion(pose_rng: np.random.Generator) -> dict[str, float]:
 
 def ego_pose(world: World, frame: int) -> tuple[float, float, float]:
     """(s, d, yaw offset rad) of the ego at a frame."""
-    t = frame * FRAME_DT_S
+    t = frame * world.spec.frame_dt_s
     s = world.ego_s0 + world.ego_speed * t
     phase = 2 * np.pi * t / world.lateral_period_s + world.lateral_phase
     d = float(world.road.lane_centre(world.ego_lane, s)) + world.lateral_amp * np.sin(phase)
