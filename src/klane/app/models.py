@@ -208,24 +208,52 @@ def check_pred_dirs(pred_dirs: list[str]) -> list[Path]:
     return out
 
 
+def _checkpoint_path(text: str) -> Path:
+    """A --ckpt value as a file: the file itself, or the file of a zoo model of that name when no such file exists."""
+    path = Path(text)
+    if path.exists():
+        return path
+    from klane.models.zoo import zoo_model, zoo_names
+
+    return zoo_model(text).path if text in zoo_names() else path
+
+
+def _default_prelabeller() -> list[Path]:
+    """The shipped pre-labeller's file, or nothing when it (or torch, to run it) is not installed."""
+    if importlib.util.find_spec("torch") is None:
+        return []
+    from klane.models.zoo import DEFAULT_PRELABELLER, zoo_model
+
+    path = zoo_model(DEFAULT_PRELABELLER).path
+    if not path.is_file():
+        log.warning(
+            "klane's default pre-labeller %s is not installed (%s); no model is active", DEFAULT_PRELABELLER, path
+        )
+        return []
+    return [path]
+
+
 def build_catalog(
     checkpoints: list[str], folders: list[str], start_heuristic: bool = False, pred_dirs: list[str] = ()
 ) -> ModelCatalog:
     """The model list of ``klane app``: the heuristic (when installed), the checkpoints given and found, and the
     prediction folders (``--pred-dir``).
 
-    The first of ``checkpoints`` is loaded now (a bad file is an error at start, naming it); with
-    ``start_heuristic`` the heuristic is active instead; with neither, the first prediction folder.
+    The first of ``checkpoints`` (a file or a zoo name, ``sim-drives``) is loaded now (a bad file is an error at
+    start, naming it); with ``start_heuristic`` the heuristic is active instead; with neither, the first prediction
+    folder; with none of them, klane's shipped pre-labeller (klane.models.zoo.DEFAULT_PRELABELLER) when installed.
 
     Raises:
         FileNotFoundError: a checkpoint or folder that does not exist.
         ValueError: a checkpoint that cannot be loaded, a prediction folder without predictions.
     """
-    paths = [Path(p) for p in checkpoints]
+    paths = [_checkpoint_path(p) for p in checkpoints]
     for path in paths:
         if not path.is_file():
             raise FileNotFoundError(f"{path}: checkpoint not found (--ckpt)")
     preds = check_pred_dirs(list(pred_dirs))
+    if not (paths or start_heuristic or preds):
+        paths = _default_prelabeller()
     found = [p for p in find_checkpoints([Path(f) for f in folders]) if p not in paths]
     catalog = ModelCatalog(paths + found, heuristic=start_heuristic or heuristic_available(), pred_dirs=preds)
     try:

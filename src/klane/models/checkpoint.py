@@ -162,10 +162,22 @@ def save_checkpoint(
     return write_checkpoint(path, ckpt, overwrite=overwrite)
 
 
+def zoo_file(path_or_name: str | os.PathLike) -> str | os.PathLike:
+    """A zoo model's file for its name (klane.models.zoo) when no file of that name exists; else the path as given."""
+    from klane.models.zoo import resolve_checkpoint, zoo_names
+
+    if str(path_or_name) in zoo_names() and not Path(path_or_name).exists():
+        return resolve_checkpoint(path_or_name)
+    return path_or_name
+
+
 def read_checkpoint(path_or_dict: str | os.PathLike | dict) -> dict[str, Any]:
-    """The checkpoint dict (safely loaded, validated; CheckpointError naming the file when it is not klane's)."""
+    """The checkpoint dict (safely loaded, validated; CheckpointError naming the file when it is not klane's).
+
+    A name of klane's model zoo (``"sim-drives"``) loads the shipped file when no file of that name exists."""
     where = "checkpoint"
     if isinstance(path_or_dict, (str, os.PathLike)):
+        path_or_dict = zoo_file(path_or_dict)
         where = str(path_or_dict)
         if str(path_or_dict).endswith(".safetensors"):
             return _read_safetensors(Path(path_or_dict))
