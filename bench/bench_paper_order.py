@@ -7,6 +7,9 @@ correlator for an RNF-S13 of similar size (same projector encoder, head, optimis
 two rows differ only in the correlator, as the paper's Table 1 rows do. `--gfc-run` reuses a finished demo run
 instead of training the GFC again (the demo trains exactly that). The heuristic runs with its defaults.
 
+Beside them, on the same frames, the two label-only baselines of klane.eval.baselines: the nearest training label
+of the frame's own drive (what memorising the training roads scores) and a fixed prior (the mean training lane map).
+
 Prints one Markdown table (conf/cls F1 in total and per condition, FPS; parameters and wall time of each row) and
 writes it with the metrics to OUT/paper_order.json.
 """
@@ -62,6 +65,17 @@ def _score_network(run_dir: Path, data_root: str, out: Path, cfg) -> dict:
     return {"report": report, "params": params}
 
 
+@dataclasses.dataclass
+class _Scored:
+    """A label-only baseline's result in the place of a prediction report."""
+
+    result: object
+
+    @property
+    def metrics(self) -> dict:
+        return {"total": self.result.total}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--data-root", required=True, help="a K-Lane-Sim tree (e.g. the demo's DIR/data)")
@@ -70,6 +84,7 @@ def main() -> None:
     ap.add_argument("--epochs", type=int, help="override the demo preset's epochs for both networks")
     args = ap.parse_args()
 
+    from klane.eval.baselines import BASELINES, score_baselines
     from klane.eval.tables import render_table
     from klane.io import DatasetIndex
     from klane.predict.network import predict
@@ -86,6 +101,11 @@ def main() -> None:
     t = time.perf_counter()
     report = predict(HeuristicPredictor(), DatasetIndex(args.data_root), "test", out / "pred-heuristic", warmup=0)
     rows["heuristic"] = {"report": report, "params": 0, "seconds": time.perf_counter() - t}
+    # label-only baselines on the same frames (klane.eval.baselines): a network that memorised its training roads
+    # scores like the first; the second is one fixed picture
+    t = time.perf_counter()
+    for key, result in score_baselines(DatasetIndex(args.data_root), "test").items():
+        rows[BASELINES[key]] = {"report": _Scored(result), "params": 0, "seconds": time.perf_counter() - t}
 
     for name, cfg, reuse in (
         ("RNF (proj14-rnf-s13, demo-sized)", rnf, None),

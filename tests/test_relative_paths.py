@@ -81,6 +81,7 @@ def test_demo_with_a_relative_out(fresh):
     args = ["demo", "--out", "klane-demo", "--frames", "4", "--epochs", "1", "--pictures", "1"]
     assert main(args) == 0
     assert (fresh / "klane-demo" / "metrics.json").is_file() and (fresh / "klane-demo" / "table.md").is_file()
+    assert "nearest training label (same drive)" in (fresh / "klane-demo" / "table.md").read_text()  # baselines
     _complete("klane-demo/data", under="train")  # the demo keeps its input cache in the tree
     ckpt = "klane-demo/run/best.pt"
     assert main(["eval", "--ckpt", ckpt, "--data-root", "klane-demo/data", "--out", "ev", "--device", "cpu"]) == 0

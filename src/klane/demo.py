@@ -26,6 +26,8 @@ from klane.atomic import atomic_write_bytes, atomic_write_text
 from klane.config import apply_overrides, load_preset
 from klane.data import build_dataset
 from klane.data.batches import input_kind
+from klane.eval.baselines import BASELINES, score_baselines
+from klane.eval.tables import render_table
 from klane.geometry.bev import render_bev_image
 from klane.io import TEST_DESCRIPTIONS, DatasetIndex, read_label, read_pcd
 from klane.io.prediction import read_prediction
@@ -171,8 +173,15 @@ def run_demo(
     timings["pictures_s"] = time.perf_counter() - t
     timings["total_s"] = time.perf_counter() - start
 
+    # the label-only baselines on the same frames (klane.eval.baselines): what the split rewards without a cloud
+    try:
+        baselines = score_baselines(index, "test")
+    except ValueError:  # a tree without a labelled training frame (--frames 1)
+        baselines = {}
+    rows = {f"{cfg.model.name} (demo)": report.result, **{BASELINES[k]: r for k, r in baselines.items()}}
+    table = render_table(rows)
     atomic_write_text(out / "metrics.json", json.dumps(report.metrics, indent=2) + "\n")
-    atomic_write_text(out / "table.md", report.table + "\n")
+    atomic_write_text(out / "table.md", table + "\n")
     summary = {
         "frames": frames,
         "test_frames": report.frames,
@@ -180,8 +189,9 @@ def run_demo(
         "config": cfg.to_dict(),
         "timings_s": {k: round(v, 2) for k, v in timings.items()},
         "total": report.metrics["total"],
+        "baselines": {k: r.total for k, r in baselines.items()},
         "fps_cpu": report.fps,
         "gflops": report.gflops,
     }
     atomic_write_text(out / "demo.json", json.dumps(summary, indent=2) + "\n")
-    return DemoResult(out, report.metrics, report.table, timings, pics)
+    return DemoResult(out, report.metrics, table, timings, pics)

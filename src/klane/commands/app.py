@@ -17,7 +17,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--data-root", required=True, help="the K-Lane tree (train/, test/, descriptions)")
     model = parser.add_mutually_exclusive_group()
     model.add_argument(
-        "--ckpt", action="append", default=[], help="a klane checkpoint to offer (repeatable); the first is loaded"
+        "--ckpt",
+        action="append",
+        default=[],
+        help="a klane checkpoint or zoo name (sim-drives) to offer (repeatable); the first is loaded (with no "
+        "--ckpt, --model or --pred-dir: the shipped sim-drives pre-labeller)",
     )
     model.add_argument("--model", choices=["heuristic"], help="start with the model-free heuristic detector")
     parser.add_argument(

@@ -27,7 +27,7 @@ HELP = "evaluate a checkpoint on a split: prediction npz per frame, Table-1 Mark
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--ckpt", help="klane checkpoint (best.pt / last.pt / convert-official output)")
+    parser.add_argument("--ckpt", help="klane checkpoint (best.pt, last.pt, convert-official output) or zoo name")
     parser.add_argument(
         "--model",
         default="ckpt",

@@ -23,7 +23,7 @@ DESCRIPTION = (
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--ckpt", required=True, help="checkpoint (klane-ckpt-1)")
+    parser.add_argument("--ckpt", required=True, help="checkpoint (klane-ckpt-1) or a zoo name (sim-drives)")
     parser.add_argument("--data-root", required=True, help="K-Lane tree")
     parser.add_argument("--frame", required=True, metavar="TS", help="the frame's 15-digit time string")
     parser.add_argument("--query", type=parse_query, metavar="ROW,COL", help="query label cell (default: automatic)")
@@ -46,8 +46,9 @@ def parse_query(text: str) -> tuple[int, int]:
 def run(args: argparse.Namespace) -> int:
     from klane.explain.frame import PICTURES, explain_frame  # torch: only when the command runs
     from klane.models import load_checkpoint
+    from klane.models.checkpoint import zoo_file
 
-    if not Path(args.ckpt).is_file():
+    if not Path(zoo_file(args.ckpt)).is_file():  # a file, or a zoo name (sim-drives)
         raise FileNotFoundError(f"{args.ckpt}: checkpoint not found")
     out = Path(args.out)  # refuse existing pictures and an unwritable folder before the (slow) forward pass
     check_output_folder(out, [f"explain_{args.frame}_{name}.png" for name in PICTURES], overwrite=args.overwrite)

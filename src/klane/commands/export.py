@@ -19,7 +19,7 @@ DESCRIPTION = (
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--ckpt", required=True, help="klane checkpoint (.pt or .safetensors)")
+    parser.add_argument("--ckpt", required=True, help="klane checkpoint (.pt or .safetensors) or zoo name (sim-drives)")
     parser.add_argument("--onnx", metavar="OUT.onnx", help="ONNX file to write")
     parser.add_argument("--safetensors", metavar="OUT.safetensors", help="safetensors weights file to write")
     parser.add_argument("--opset", type=int, default=17, help="ONNX opset (default 17)")

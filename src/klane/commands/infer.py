@@ -25,7 +25,7 @@ DESCRIPTION = (
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--ckpt", help="klane checkpoint (or --model heuristic)")
+    parser.add_argument("--ckpt", help="klane checkpoint or a zoo name (sim-drives) (or --model heuristic)")
     parser.add_argument(
         "--model",
         default="ckpt",
