@@ -78,10 +78,13 @@ def test_heuristic_evaluate_and_stats_with_relative_paths(fresh):
 
 @pytest.mark.slow
 def test_demo_with_a_relative_out(fresh):
-    args = ["demo", "--out", "klane-demo", "--frames", "4", "--epochs", "1", "--pictures", "1"]
+    args = ["demo", "--out", "klane-demo", "--frames", "4", "--epochs", "1", "--pictures", "1", "--unseen-frames", "6"]
     assert main(args) == 0
     assert (fresh / "klane-demo" / "metrics.json").is_file() and (fresh / "klane-demo" / "table.md").is_file()
-    assert "nearest training label (same drive)" in (fresh / "klane-demo" / "table.md").read_text()  # baselines
+    table = (fresh / "klane-demo" / "table.md").read_text()
+    assert "nearest training label (same drive)" in table and "On unseen drives (3 test frames" in table
+    summary = json.loads((fresh / "klane-demo" / "demo.json").read_text())
+    assert summary["unseen"]["frames"] == 3 and "heuristic" in summary["unseen"]["rows"]
     _complete("klane-demo/data", under="train")  # the demo keeps its input cache in the tree
     ckpt = "klane-demo/run/best.pt"
     assert main(["eval", "--ckpt", ckpt, "--data-root", "klane-demo/data", "--out", "ev", "--device", "cpu"]) == 0

@@ -106,6 +106,48 @@ def _pictures(index, pred_dir: Path, out: Path, count: int) -> list[Path]:
     return written
 
 
+UNSEEN_SEED_OFFSET = 7000  # the unseen-drive tree's seed: the demo's seed + this (another seed: other roads)
+
+
+def _score_rows(model, index, cfg, with_network: bool = True) -> dict:
+    """{row: EvalResult} on the test split of ``index``: the network, the heuristic and the label-only baselines."""
+    from klane.predict.predictor import HeuristicPredictor
+
+    rows = {}
+    if with_network:
+        rows[f"{cfg.model.name} (demo)"] = predict(
+            model, index, "test", None, batch_size=cfg.eval.batch_size, device="cpu", warmup=0, compact_pillars=True
+        ).result
+    rows["heuristic"] = predict(HeuristicPredictor(), index, "test", None, warmup=0).result
+    try:
+        rows.update({BASELINES[k]: r for k, r in score_baselines(index, "test").items()})
+    except ValueError:  # a tree without a labelled training frame
+        pass
+    return rows
+
+
+def _unseen(out: Path, model, cfg, seed: int, frames: int) -> tuple[dict, int]:
+    """The demo network on drives it never saw: a fresh ``klane``-preset tree (K-Lane's mix, lean) of ``frames``
+    frames, scored beside the heuristic and the baselines on its test frames. Returns ({row: EvalResult}, seed)."""
+    root = out / "unseen"
+    unseen_seed = seed + UNSEEN_SEED_OFFSET
+    if not (root / TEST_DESCRIPTIONS).exists():
+        sim.generate(
+            root,
+            frames=frames,
+            seed=unseen_seed,
+            preset="klane",
+            workers=max(1, os.cpu_count() or 1),
+            pcd_format="binary_compressed",
+            lean=True,
+            overwrite=root.exists(),
+        )
+    index = DatasetIndex(root)
+    if not [r for r in index.split("test") if r.has("label")]:
+        return {}, unseen_seed
+    return _score_rows(model, index, cfg), unseen_seed
+
+
 def run_demo(
     out_dir: str | os.PathLike,
     frames: int = 80,
@@ -113,8 +155,10 @@ def run_demo(
     seed: int = 2021,
     pictures: int = 3,
     overrides: tuple[str, ...] = (),
+    unseen_frames: int = 32,
 ) -> DemoResult:
-    """Synthesise ``frames`` frames (about half become the test split), train, evaluate, draw.
+    """Synthesise ``frames`` frames (about half become the test split), train, evaluate, draw; then score the network
+    on ``unseen_frames`` frames of drives it never saw (another seed, the ``klane`` preset; 0: skip).
 
     Returns:
         DemoResult with the benchmark JSON, the Markdown table, stage timings (s) and the picture paths.
@@ -171,15 +215,24 @@ def run_demo(
     pics = _pictures(index, out / "predictions", out / "pictures", pictures)
     pics.append(_curve(run_dir, out / "pictures" / "training_curve.png"))
     timings["pictures_s"] = time.perf_counter() - t
-    timings["total_s"] = time.perf_counter() - start
 
-    # the label-only baselines on the same frames (klane.eval.baselines): what the split rewards without a cloud
-    try:
-        baselines = score_baselines(index, "test")
-    except ValueError:  # a tree without a labelled training frame (--frames 1)
-        baselines = {}
-    rows = {f"{cfg.model.name} (demo)": report.result, **{BASELINES[k]: r for k, r in baselines.items()}}
-    table = render_table(rows)
+    # beside the network on the same frames: the heuristic and the label-only baselines (klane.eval.baselines), on
+    # the demo's interleaved test frames and on unseen drives
+    t = time.perf_counter()
+    rows = {f"{cfg.model.name} (demo)": report.result, **_score_rows(model, index, cfg, with_network=False)}
+    unseen, unseen_seed = _unseen(out, model, cfg, seed, unseen_frames) if unseen_frames else ({}, None)
+    timings["compare_s"] = time.perf_counter() - t
+    timings["total_s"] = time.perf_counter() - start
+    table = (
+        f"On the demo's test split ({report.frames} frames interleaved with its training frames, the roads it "
+        f"trained on):\n\n{render_table(rows)}"
+    )
+    if unseen:
+        n = next(iter(unseen.values())).frames
+        table += (
+            f"\n\nOn unseen drives ({n} test frames of `klane synth --frames {unseen_frames} --seed {unseen_seed}`, "
+            f"the klane preset):\n\n{render_table(unseen)}"
+        )
     atomic_write_text(out / "metrics.json", json.dumps(report.metrics, indent=2) + "\n")
     atomic_write_text(out / "table.md", table + "\n")
     summary = {
@@ -189,7 +242,12 @@ def run_demo(
         "config": cfg.to_dict(),
         "timings_s": {k: round(v, 2) for k, v in timings.items()},
         "total": report.metrics["total"],
-        "baselines": {k: r.total for k, r in baselines.items()},
+        "compared": {name: r.total for name, r in rows.items()},
+        "unseen": {
+            "seed": unseen_seed,
+            "frames": next(iter(unseen.values())).frames if unseen else 0,
+            "rows": {name: r.total for name, r in unseen.items()},
+        },
         "fps_cpu": report.fps,
         "gflops": report.gflops,
     }

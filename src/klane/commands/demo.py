@@ -9,7 +9,8 @@ from klane.config import check_field
 from klane.outputs import check_output_folder
 
 NAME = "demo"
-ENTRIES = {"data", "run", "predictions", "pictures", "metrics.json", "table.md", "demo.json"}  # what a demo writes
+# what a demo writes
+ENTRIES = {"data", "run", "predictions", "pictures", "unseen", "metrics.json", "table.md", "demo.json"}
 HELP = "synthesise a small K-Lane-Sim set, train a CPU-sized LLDN-GFC, evaluate it and draw pictures"
 
 
@@ -19,6 +20,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--epochs", type=int, default=None, help="override the demo preset's epochs")
     parser.add_argument("--seed", type=int, default=2021, help="seed of the synthetic data")
     parser.add_argument("--pictures", type=int, default=3, help="test frames to draw")
+    parser.add_argument(
+        "--unseen-frames",
+        type=int,
+        default=32,
+        metavar="N",
+        help="also score the network on drives it never saw: a fresh klane-preset tree of N frames (another seed), "
+        "beside the heuristic (default 32; 0: skip)",
+    )
     parser.add_argument("--overwrite", action="store_true", help="run again in an --out that holds a finished demo")
     parser.add_argument(
         "--set",
@@ -40,6 +49,7 @@ def run(args: argparse.Namespace) -> int:
     for option, value, least in (
         ("--seed", args.seed, 0),
         ("--pictures", args.pictures, 0),
+        ("--unseen-frames", args.unseen_frames, 0),
     ):
         if value is not None and value < least:
             raise ValueError(f"{option} {value}: expected an integer >= {least}")
@@ -54,6 +64,7 @@ def run(args: argparse.Namespace) -> int:
         seed=args.seed,
         pictures=args.pictures,
         overrides=tuple(args.overrides),
+        unseen_frames=args.unseen_frames,
     )
     print(result.table)
     total = result.metrics["total"]
