@@ -155,3 +155,50 @@ def test_append_and_lean(tmp_path):
     manifest = read_manifest(tree)
     assert manifest.complete and manifest.not_written_by_klane("train") == []
     assert os.path.exists(tree / "train" / "seq_3" / "description.txt")
+
+
+def _seen(world, metres: float = 300.0) -> np.ndarray:
+    r = world.road
+    return (r.s > world.ego_s0) & (r.s < world.ego_s0 + metres)
+
+
+def _road_changes(plan, seed: int) -> dict[str, bool]:
+    from klane.sim.road import NONE
+
+    world = build_world(world_rng(seed, plan.spec.index), plan.spec)
+    road, seen = world.road, _seen(world)
+    widths = np.diff([line.offset[seen] for line in road.lines], axis=0)
+    regular = [w for w, extra in zip(widths, road.lane_extra) if not extra]
+    opened = [np.count_nonzero(np.diff((w > 0.25).astype(int)) != 0) for w, e in zip(widths, road.lane_extra) if e]
+    no_paint = np.logical_and.reduce([line.kind[seen] == NONE for line in road.lines])
+    return {
+        "widths": max(np.ptp(w) for w in regular) > 0.05,
+        "lane_count": max(opened, default=0) >= 2,  # a lane that opens and closes again along the drive
+        "junction": bool(no_paint.any()),
+    }
+
+
+@pytest.mark.slow  # 40 worlds built (~1 s)
+def test_changing_road_changes_along_the_drive():
+    seed = 3
+    plans = plan_dataset(90, seed, "klane", road="changing", frame_gap=(40.0, "m"), drive_frames=6)
+    found = [_road_changes(p, seed) for p in plans]
+    assert any(f["widths"] for f in found)
+    assert any(f["lane_count"] for f in found)
+    assert any(f["junction"] for f, p in zip(found, plans) if p.spec.urban)
+    steady = [_road_changes(p, seed) for p in plan_dataset(90, seed, "klane", frame_gap=(40.0, "m"), drive_frames=6)]
+    assert not any(f["widths"] or f["junction"] for f in steady)  # the check can tell a steady road
+
+
+@pytest.mark.slow  # two simulated frames of a changing road (~2 s)
+def test_changing_road_frames_have_valid_labels():
+    from klane.geometry.labels import rasterize_polylines
+    from klane.labels import validate_label
+    from klane.sim import SENSORS, simulate_frame
+
+    plans = plan_dataset(8, 5, "small", road="changing", frame_gap=(40.0, "m"))
+    for plan in plans[:2]:
+        world = build_world(world_rng(5, plan.spec.index), plan.spec)
+        res = simulate_frame(world, plan, plan.spec.frames - 1, 5, SENSORS["os2-64"], camera=False)
+        assert {2, 3} <= set(res.truth.polylines)  # the ego lane's lines
+        assert validate_label(rasterize_polylines(res.truth.polylines)) == []

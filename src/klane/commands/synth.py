@@ -58,6 +58,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "drives of the 15 K-Lane-like groups, not longer ones",
     )
     parser.add_argument(
+        "--road",
+        choices=("steady", "changing"),
+        default="steady",
+        help="steady: one lane layout a drive; changing: a drive through changing road (lane widths, lane count, "
+        "line styles and urban junction areas change along it; best with --frame-gap)",
+    )
+    parser.add_argument(
         "--lean",
         action="store_true",
         help="a training set: no camera images and no pillar tensors (bev_tensor) on train frames, about a "
@@ -105,12 +112,16 @@ def run(args: argparse.Namespace) -> int:
         "frame_gap": gap,
         "drive_frames": DEFAULT_DRIVE_FRAMES if args.drive_frames is None else args.drive_frames,
         "test_fraction": args.test_fraction,
+        "road": args.road,
     }
     if args.shard is not None:
-        if args.append or args.lean or gap is not None or args.drive_frames is not None or args.test_split != "frames":
+        changed = (
+            gap is not None or args.drive_frames is not None or args.test_split != "frames" or args.road != "steady"
+        )
+        if args.append or args.lean or changed:
             raise ValueError(
                 "--shard writes the default plan; don't combine it with --append, --lean, --frame-gap, "
-                "--drive-frames or --test-split drives"
+                "--drive-frames, --test-split drives or --road changing"
             )
         return _run_shard(args)
     out = generate(

@@ -338,10 +338,11 @@ def generate(
     test_fraction: float = 0.5,
     lean: bool = False,
     append: bool = False,
+    road: str = "steady",
 ) -> Path:
     """Generate a synthetic K-Lane dataset in ``out_dir`` and return its path.
 
-    ``test_split``, ``frame_gap``, ``drive_frames``, ``test_fraction``: :func:`klane.sim.plan_dataset`'s. ``lean``:
+    ``test_split``, ``frame_gap``, ``drive_frames``, ``test_fraction``, ``road``: :func:`klane.sim.plan_dataset`'s. ``lean``:
     no camera, and no pillar tensors or BEV images on train frames (a training set: about a tenth of the disk). ``append``: add
     the drives to the complete klane tree at ``out_dir``, with sequence numbers and time strings after its own
     (its files stay as they are; description_frames_test.txt gets the new test frames' lines after its own).
@@ -370,7 +371,7 @@ def generate(
         camera = False
     out = Path(out_dir)
     plan_args = {"test_split": test_split, "frame_gap": frame_gap, "drive_frames": drive_frames}
-    plan_args["test_fraction"] = test_fraction
+    plan_args.update(test_fraction=test_fraction, road=road)
     if append:
         if overwrite:
             raise ValueError("--append adds drives to OUT's tree; don't combine it with --overwrite")

@@ -37,6 +37,7 @@ SMALL_CYCLE: tuple[tuple[bool, bool], ...] = ((True, False), (False, False), (Tr
 SMALL_SEQUENCE_FRAMES = 6
 PRESETS = ("klane", "small")
 TEST_SPLITS = ("frames", "drives")
+ROADS = ("steady", "changing")
 # The klane preset's drives hold at most this many frames by default (--drive-frames): a group of the mix that gets
 # more frames is driven as several drives (sequences), so that a big tree holds many roads, not 15 long ones.
 # 100 keeps every tree up to about 1100 frames as it was (15 sequences).
@@ -150,6 +151,7 @@ def plan_dataset(
     test_fraction: float = 0.5,
     first_index: int = 1,
     t_start_s: float = 100.0,
+    road: str = "steady",
 ) -> list[SequencePlan]:
     """Sequences (drives) of a dataset of ``frames`` frames (deterministic in ``seed``).
 
@@ -160,7 +162,11 @@ def plan_dataset(
         drive_frames: the most frames a drive holds (klane: a group with more is driven as several; small: its
             drives of 6 frames are shorter when this is less).
         first_index, t_start_s: the first sequence number and where the time strings start (``--append``).
+        road: "steady" (one lane layout a drive) or "changing" (widths, lane count, line styles and junction areas
+            change along each drive: klane.sim.road.RoadSpec.changing).
     """
+    if road not in ROADS:
+        raise ValueError(f"--road {road!r}; choose from {', '.join(ROADS)}")
     _check_plan_options(test_split, test_fraction, drive_frames)
     if frames < 1:
         raise ValueError(f"--frames {frames}: need at least 1 frame")
@@ -199,7 +205,14 @@ def plan_dataset(
             share = n * test_fraction
             test[rng.permutation(n)[: int(share) + int(rng.random() < share - int(share))]] = True
         spec = SequenceSpec(
-            index=index, urban=urban, night=night, frames=n, ts_start_s=float(times[0]), traffic=traffic, frame_dt_s=dt
+            index=index,
+            urban=urban,
+            night=night,
+            frames=n,
+            ts_start_s=float(times[0]),
+            traffic=traffic,
+            frame_dt_s=dt,
+            road=road,
         )
         plans.append(SequencePlan(spec=spec, ts=ts, test=tuple(bool(v) for v in test)))
     if test_split == "drives":

@@ -181,6 +181,7 @@ class RoadSpec:
     seen_s: tuple[float, float]  # stretch of s that the ego's ROI covers during the sequence
     ego_s0: float
     wide: bool = False  # a wide road with the ego in a middle lane (six labelled lines): congested sequences
+    changing: bool = False  # a drive through changing road (widths, lane count, line styles, junctions along it)
 
 
 def build_road(rng: np.random.Generator, spec: RoadSpec) -> tuple[Road, int]:
@@ -204,6 +205,11 @@ def build_road(rng: np.random.Generator, spec: RoadSpec) -> tuple[Road, int]:
     widths = [np.full(n, w_lane + rng.uniform(-0.05, 0.05)) for _ in range(n_ego)]
     extra = [False] * n_ego
     side, tapers = _add_extra_lane(rng, spec, n, n_ego, n_opp, w_lane, widths, extra)
+    crng = None
+    if spec.changing:  # its own stream, drawn only for changing roads: a steady road's draws stay as they were
+        crng = np.random.default_rng(int(rng.integers(2**62)))
+        _change_widths(crng, spec, s, widths, extra)
+        side, tapers = _lane_count_changes(crng, spec, n, n_ego, n_opp, w_lane, widths, extra, side, tapers)
     ego_dir = len(widths)
     for _ in range(n_opp):
         widths.append(np.full(n, w_lane + rng.uniform(-0.05, 0.05)))
@@ -212,6 +218,7 @@ def build_road(rng: np.random.Generator, spec: RoadSpec) -> tuple[Road, int]:
     offsets = _line_offsets(widths, extra, ego_dir, side, n)
     lines = _lane_lines(rng, offsets, urban, n_opp, ego_dir, dash)
     _hide_thin_boundaries(rng, lines, widths, extra)
+    junctions = _change_styles(crng, spec, s, lines, ego_dir) if crng is not None else []
     ego_lane = _pick_ego_lane(rng, spec, extra, ego_dir)
 
     edge_right = offsets[0] - (rng.uniform(0.3, 0.8) if urban else rng.uniform(1.0, 2.5))
@@ -233,8 +240,80 @@ def build_road(rng: np.random.Generator, spec: RoadSpec) -> tuple[Road, int]:
         cross_slope=float(rng.uniform(0.005, 0.015)),
     )
     road.markings = _markings(rng, road, spec, ego_dir)
+    for s_j in junctions:  # a stop line across the ego carriageway before each junction area
+        right, centre = float(offsets[0][road.index(s_j)]), float(offsets[ego_dir][road.index(s_j)])
+        road.markings.append(Marking(s_j - 3.0, s_j - 2.55, right, centre, "stop"))
     road.wet = _wet_patches(rng, spec, offsets)
     return road, ego_lane
+
+
+# --- changing road (RoadSpec.changing) --------------------------------------------------------------
+def _segment_profile(rng: np.random.Generator, s: np.ndarray, lo: float, hi: float) -> np.ndarray:
+    """A value that holds for segments of 80-250 m and changes between them over 20-40 m transitions."""
+    knots_s, knots_v = [0.0], [rng.uniform(lo, hi)]
+    while knots_s[-1] < s[-1]:
+        hold, trans = rng.uniform(80.0, 250.0), rng.uniform(20.0, 40.0)
+        knots_s += [knots_s[-1] + hold, knots_s[-1] + hold + trans]
+        knots_v += [knots_v[-1], rng.uniform(lo, hi)]
+    return np.interp(s, knots_s, knots_v)
+
+
+def _change_widths(rng: np.random.Generator, spec: RoadSpec, s: np.ndarray, widths: list, extra: list) -> None:
+    """The regular lanes widen and narrow together along the drive (urban 3.0-3.5 m, highway 3.4-3.7 m)."""
+    lo, hi = (3.0, 3.5) if spec.urban else (3.4, 3.7)
+    profile = _segment_profile(rng, s, lo, hi)
+    for i, is_extra in enumerate(extra):
+        if not is_extra:
+            widths[i] = profile + (widths[i] - float(np.mean(widths[i])))
+
+
+def _open_close(n: int, s_a: float, s_b: float, taper: float, width: float) -> np.ndarray:
+    """Width of a lane that opens over ``taper`` metres from ``s_a`` and closes over ``taper`` metres to ``s_b``."""
+    s = np.arange(n) * DS_M
+    return width * np.clip(np.minimum(s - s_a, s_b - s) / taper, 0.0, 1.0)
+
+
+def _lane_count_changes(rng, spec: RoadSpec, n, n_ego, n_opp, w_lane, widths, extra, side, tapers):
+    """An outer lane that opens and closes again along the drive (lane added, lane drop, ramp), its events spread
+    over the seen stretch: the lane count changes where they are. Returns (its side, the tapers)."""
+    if side is None:
+        side = "right" if (not spec.urban or rng.random() < 0.6 or n_opp == 0 or n_ego < 2) else "left"
+        widths.insert(0 if side == "right" else len(widths), np.zeros(n))
+        extra.insert(0 if side == "right" else len(extra), True)
+    lane = 0 if side == "right" else next(i for i in range(len(extra) - 1, -1, -1) if extra[i])
+    w = widths[lane].copy()
+    s = spec.seen_s[0] - rng.uniform(0.0, 120.0)
+    while s < spec.seen_s[1]:
+        taper = rng.uniform(20.0, 45.0) if spec.urban else rng.uniform(30.0, 70.0)
+        length = rng.uniform(2.5 * taper, 250.0)
+        w = np.maximum(w, _open_close(n, s, s + length, taper, w_lane))
+        tapers += [(s, s + taper), (s + length - taper, s + length)]
+        s += length + rng.uniform(60.0, 250.0)
+    widths[lane] = w
+    return side, tapers
+
+
+def _change_styles(rng: np.random.Generator, spec: RoadSpec, s: np.ndarray, lines: list, ego_dir: int) -> list:
+    """Line styles that change along the drive: dashed dividers turn solid for stretches (no lane change before a
+    junction or a ramp); urban drives cross junction areas where no line is painted. Returns the junctions' s."""
+    for k in range(1, len(lines) - 1):
+        if k == ego_dir:
+            continue
+        at = spec.seen_s[0] + rng.uniform(-60.0, 60.0)
+        while at < spec.seen_s[1]:
+            stretch = (s >= at) & (s < at + rng.uniform(25.0, 90.0)) & (lines[k].kind == DASHED)
+            lines[k].kind[stretch] = SOLID
+            at += rng.uniform(80.0, 300.0)
+    junctions = []
+    if spec.urban:
+        at = spec.seen_s[0] + rng.uniform(10.0, 150.0)
+        while at < spec.seen_s[1]:
+            gap = (s >= at) & (s < at + rng.uniform(12.0, 30.0))
+            for line in lines:
+                line.kind[gap] = NONE
+            junctions.append(float(at))
+            at += rng.uniform(120.0, 400.0)
+    return junctions
 
 
 def _lane_layout(rng: np.random.Generator, spec: RoadSpec) -> tuple[int, int, float, tuple[float, float]]:

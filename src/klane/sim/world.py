@@ -26,6 +26,7 @@ class SequenceSpec:
     ts_start_s: float
     traffic: str = ""  # a traffic.TRAFFIC_STATES name, or "" to draw free / platoons
     frame_dt_s: float = FRAME_DT_S  # time between consecutive frames (--frame-gap)
+    road: str = "steady"  # "changing": a drive through changing road (--road, klane.sim.road.RoadSpec.changing)
 
 
 @dataclass
@@ -158,7 +159,14 @@ def _ego_and_road(rng: np.random.Generator, spec: SequenceSpec) -> tuple[float, 
     length = ego_s0 + drive + 300.0
     road, ego_lane = build_road(
         rng,
-        RoadSpec(urban, length, (ego_s0, ego_s0 + drive + 46.0), ego_s0, wide=spec.traffic == "congested"),
+        RoadSpec(
+            urban,
+            length,
+            (ego_s0, ego_s0 + drive + 46.0),
+            ego_s0,
+            wide=spec.traffic == "congested",
+            changing=spec.road == "changing",
+        ),
     )
     return ego_speed, drive, ego_s0, road, ego_lane
 
