@@ -8,9 +8,9 @@ The recipe (docs/sim.md#the-shipped-model; disk about 6 GB with the input cache)
         --test-split drives --test-fraction 0.1 --lean --pcd-format binary_compressed --workers 2
     klane train --config sim-drives --data-root simdrives --out runs/sim-drives
 
-The tree's test split is its held-out drives (about a tenth of the frames): training validates on them every
-second epoch and keeps the best as best.pt; no evaluation seed (bench/bench_generalise.py's fresh seeds) is seen.
-Optimisation as the demo's (Adam lr 4e-3, batch 2, cosine, gradient norm clipped at 5), 4 epochs (1800 steps; the
+The tree's test split is its held-out drives (about a tenth of the frames): training validates on them after
+every epoch and keeps the best as best.pt; no evaluation seed (bench/bench_generalise.py's fresh seeds) is seen.
+Optimisation as the demo's (Adam lr 4e-3, batch 2, cosine, gradient norm clipped at 5), 2 epochs (900 steps; the
 wall time on a shared 2-core machine: docs/sim.md#the-shipped-model).
 """
 
@@ -22,10 +22,10 @@ from klane.presets.demo import config as demo_config
 
 def config() -> ExperimentConfig:
     demo = demo_config()
-    epochs = 4
+    epochs = 2
     return replace(
         demo,
         name="sim-drives",
         data=DataConfig(workers=1, compact_pillars=True, val_split="test"),
-        train=TrainConfig(epochs=epochs, batch_size=2, lr=4e-3, val_every=2, threads=2, grad_clip=5.0),
+        train=TrainConfig(epochs=epochs, batch_size=2, lr=4e-3, threads=2, grad_clip=5.0),
     )

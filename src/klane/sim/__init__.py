@@ -2,11 +2,14 @@
 
 Public API:
 - ``generate(out_dir, frames, seed, preset="small"|"klane", workers=1, pcd_format="ascii", camera=True,
-  sensor="os2-64", overwrite=False, progress=False) -> Path``: write a complete tree (``klane synth``).
+  sensor="os2-64", overwrite=False, progress=False, test_split="frames"|"drives", frame_gap=None|(value, "s"|"m"),
+  drive_frames=100, test_fraction=0.5, lean=False, append=False, road="steady"|"changing") -> Path``: write a
+  complete tree (``klane synth``), or add drives to one (``append``).
 - ``SENSORS: dict[str, SensorModel]``; ``SensorModel`` (beam elevations, columns, height, noise, drops).
 
 Per-frame API (used by tests and notebooks):
-- ``plan_dataset(frames, seed, preset) -> list[SequencePlan]`` (conditions, time strings, test frames);
+- ``plan_dataset(frames, seed, preset, test_split, frame_gap, drive_frames, test_fraction, road=...) ->
+  list[SequencePlan]`` (the drives: conditions, time strings, test frames);
 - ``build_world(world_rng(seed, seq), plan.spec) -> World`` (road, surroundings, traffic of a sequence);
 - ``simulate_frame(world, plan, frame, seed, sensor, camera=True, keep_scan=False) -> FrameResult`` with
   ``.points`` (dict of float64/uint16 columns, beam-major organised, zeros for no return), ``.truth``
