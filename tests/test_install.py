@@ -29,7 +29,8 @@ from klane.config import load_preset, preset_names
 names = preset_names()
 loaded = [load_preset(name).name for name in names]
 static = sorted(p.name for p in (Path(klane.app.__file__).parent / "static").iterdir() if p.is_file())
-print(json.dumps({"file": klane.__file__, "presets": names, "loaded": loaded, "static": static,
+zoo = sorted(p.name for p in (Path(klane.__file__).parent / "models" / "zoo").glob("*.pt"))
+print(json.dumps({"file": klane.__file__, "presets": names, "loaded": loaded, "static": static, "zoo": zoo,
                   "torch": "torch" in sys.modules, "version": klane.__version__,
                   "dist_version": importlib.metadata.version("klane")}))
 """
@@ -76,6 +77,7 @@ def test_wheel_install_finds_presets_and_static_files(tmp_path):
     assert found["presets"] == SOURCE_PRESETS and len(SOURCE_PRESETS) >= 10
     assert found["loaded"] == [load_name(n) for n in SOURCE_PRESETS]
     assert found["static"] == SOURCE_STATIC and "index.html" in found["static"]
+    assert found["zoo"] == ["sim-drives.pt"]  # the shipped model is package data
     assert not found["torch"]
     assert found["dist_version"] == found["version"] == klane.__version__  # one source: klane.__version__
 

@@ -25,7 +25,10 @@ def test_default_binds_localhost_and_prints_url(tree, served, capsys):
     assert main(["app", "--data-root", str(tree)]) == 0
     app, host, port = served[0]
     assert (host, port) == ("127.0.0.1", 8765)
-    assert app.state.klane.predictor is None
+    from klane.models.zoo import DEFAULT_PRELABELLER, zoo_model
+
+    # the shipped pre-labeller is active when no --ckpt, --model or --pred-dir is named
+    assert app.state.klane.models.active.path == zoo_model(DEFAULT_PRELABELLER).path
     assert "http://127.0.0.1:8765/" in capsys.readouterr().out
 
 
@@ -76,6 +79,8 @@ def test_real_server_in_a_subprocess(tree):
     )
     try:
         line = proc.stdout.readline()
+        while line.startswith("INFO "):  # the default pre-labeller's load is logged before the address
+            line = proc.stdout.readline()
         assert f"http://127.0.0.1:{port}/" in line
         deadline = time.monotonic() + 20
         while True:
