@@ -195,6 +195,17 @@ def read_checkpoint(path_or_dict: str | os.PathLike | dict) -> dict[str, Any]:
     return ckpt
 
 
+def pack_checkpoint(src: str | os.PathLike, dest: str | os.PathLike, overwrite: bool = False) -> Path:
+    """A training checkpoint (best.pt) as a zoo file: its weights, config and epoch only (no optimiser state), the
+    input cache folder dropped. How klane.models.zoo's ``sim-drives.pt`` was made from ``runs/sim-drives/best.pt``."""
+    ckpt = read_checkpoint(src)
+    config = dict(ckpt["config"])
+    if isinstance(config.get("data"), dict):
+        config["data"] = {**config["data"], "cache_dir": ""}  # a folder of the machine that trained it
+    packed = {"format": CKPT_FORMAT, "model": ckpt["model"], "config": config, "epoch": int(ckpt.get("epoch", 0))}
+    return write_checkpoint(dest, packed, overwrite=overwrite)
+
+
 def load_checkpoint(
     path_or_dict: str | os.PathLike | dict,
     map_location: str | torch.device | None = "cpu",

@@ -74,15 +74,3 @@ def resolve_checkpoint(path_or_name: str | os.PathLike) -> Path:
         return shipped
     raise FileNotFoundError(f"{text}: checkpoint not found (a file, or a zoo model: {', '.join(zoo_names())})")
 
-
-def pack_checkpoint(src: str | os.PathLike, dest: str | os.PathLike, overwrite: bool = False) -> Path:
-    """A training checkpoint (best.pt) as a zoo file: its weights, config and epoch only (no optimiser state), the
-    input cache folder dropped. How ``sim-drives.pt`` was made from ``runs/sim-drives/best.pt``."""
-    from klane.models.checkpoint import CKPT_FORMAT, read_checkpoint, write_checkpoint
-
-    ckpt = read_checkpoint(src)
-    config = dict(ckpt["config"])
-    if isinstance(config.get("data"), dict):
-        config["data"] = {**config["data"], "cache_dir": ""}  # a folder of the machine that trained it
-    packed = {"format": CKPT_FORMAT, "model": ckpt["model"], "config": config, "epoch": int(ckpt.get("epoch", 0))}
-    return write_checkpoint(dest, packed, overwrite=overwrite)
