@@ -54,7 +54,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--drive-frames",
         type=int,
         metavar="N",
-        help="the most frames one drive (sequence) of --preset klane holds (default 100): more frames give more "
+        help="the most frames one drive (sequence) holds (default 100; small: 6 or fewer): more frames give more "
         "drives of the 15 K-Lane-like groups, not longer ones",
     )
     parser.add_argument(
@@ -67,8 +67,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--lean",
         action="store_true",
-        help="a training set: no camera images and no pillar tensors (bev_tensor) on train frames, about a "
-        "tenth of the disk (with --pcd-format binary_compressed); klane check lists them as missing",
+        help="a training set: no camera images, and no pillar tensors (bev_tensor) or BEV images on train frames "
+        "(3.4 MB a train frame with --pcd-format binary_compressed, not 25); klane check lists them as missing",
     )
     parser.add_argument(
         "--append",
