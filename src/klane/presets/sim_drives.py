@@ -10,7 +10,7 @@ The recipe (docs/sim.md#the-shipped-model; disk about 6 GB with the input cache)
 
 The tree's test split is its held-out drives (about a tenth of the frames): training validates on them after
 every epoch and keeps the best as best.pt; no evaluation seed (bench/bench_generalise.py's fresh seeds) is seen.
-Optimisation as the demo's (Adam lr 4e-3, batch 2, cosine, gradient norm clipped at 5), 2 epochs (900 steps; the
+Optimisation as the demo's (Adam lr 4e-3, batch 2, cosine, gradient norm clipped at 5), 4 epochs (1800 steps; the
 wall time on a shared 2-core machine: docs/sim.md#the-shipped-model).
 """
 
@@ -22,7 +22,7 @@ from klane.presets.demo import config as demo_config
 
 def config() -> ExperimentConfig:
     demo = demo_config()
-    epochs = 2
+    epochs = 4
     return replace(
         demo,
         name="sim-drives",
