@@ -162,10 +162,22 @@ def save_checkpoint(
     return write_checkpoint(path, ckpt, overwrite=overwrite)
 
 
+def zoo_file(path_or_name: str | os.PathLike) -> str | os.PathLike:
+    """A zoo model's file for its name (klane.models.zoo) when no file of that name exists; else the path as given."""
+    from klane.models.zoo import resolve_checkpoint, zoo_names
+
+    if str(path_or_name) in zoo_names() and not Path(path_or_name).exists():
+        return resolve_checkpoint(path_or_name)
+    return path_or_name
+
+
 def read_checkpoint(path_or_dict: str | os.PathLike | dict) -> dict[str, Any]:
-    """The checkpoint dict (safely loaded, validated; CheckpointError naming the file when it is not klane's)."""
+    """The checkpoint dict (safely loaded, validated; CheckpointError naming the file when it is not klane's).
+
+    A name of klane's model zoo (``"sim-drives"``) loads the shipped file when no file of that name exists."""
     where = "checkpoint"
     if isinstance(path_or_dict, (str, os.PathLike)):
+        path_or_dict = zoo_file(path_or_dict)
         where = str(path_or_dict)
         if str(path_or_dict).endswith(".safetensors"):
             return _read_safetensors(Path(path_or_dict))
@@ -181,6 +193,17 @@ def read_checkpoint(path_or_dict: str | os.PathLike | dict) -> dict[str, Any]:
     if not isinstance(model_cfg, dict) or "name" not in model_cfg or not isinstance(ckpt.get("model"), dict):
         raise CheckpointError(f"{where}: checkpoint lacks 'model' weights or config['model']['name']")
     return ckpt
+
+
+def pack_checkpoint(src: str | os.PathLike, dest: str | os.PathLike, overwrite: bool = False) -> Path:
+    """A training checkpoint (best.pt) as a zoo file: its weights, config and epoch only (no optimiser state), the
+    input cache folder dropped. How klane.models.zoo's ``sim-drives.pt`` was made from ``runs/sim-drives/best.pt``."""
+    ckpt = read_checkpoint(src)
+    config = dict(ckpt["config"])
+    if isinstance(config.get("data"), dict):
+        config["data"] = {**config["data"], "cache_dir": ""}  # a folder of the machine that trained it
+    packed = {"format": CKPT_FORMAT, "model": ckpt["model"], "config": config, "epoch": int(ckpt.get("epoch", 0))}
+    return write_checkpoint(dest, packed, overwrite=overwrite)
 
 
 def load_checkpoint(
