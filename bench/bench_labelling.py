@@ -883,9 +883,7 @@ def main() -> int:
         for view in views:
             for way in ways:
                 name = way_name(way, view)
-                results[name] = run_way(
-                    root, order, truth, way, model_args, args.policy == "edit", args.labeller, view
-                )
+                results[name] = run_way(root, order, truth, way, model_args, args.policy == "edit", args.labeller, view)
                 quality[name] = saved_f1(root, labels)
                 ranges[name] = saved_range_counts(root, labels)
     report(results, quality, model_name, args, ranges)

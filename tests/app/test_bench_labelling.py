@@ -113,7 +113,9 @@ def test_views_bad_value_is_a_usage_error(bench, monkeypatch, capsys):
     with pytest.raises(SystemExit) as exc:
         bench.main()
     assert exc.value.code == 2 and "--views: expected some of single, accum" in capsys.readouterr().err
-    assert bench.way_name("propagated", "accum") == "propagated+acc" and bench.way_name("scratch", "single") == "scratch"
+    assert (
+        bench.way_name("propagated", "accum") == "propagated+acc" and bench.way_name("scratch", "single") == "scratch"
+    )
 
 
 def test_a_propagated_lane_on_its_paint_is_kept_and_one_off_is_moved(bench):

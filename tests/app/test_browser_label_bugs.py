@@ -262,7 +262,9 @@ def test_the_whole_bev_stays_clickable_when_the_toolbar_wraps(browser, tree):
     there adds a point (it fell on the status bar below, and was lost)."""
     with open_app(browser, tree) as pg:
         label_tab(pg)
-        pg.evaluate("document.getElementById('label-start-msg').textContent = 'off the paint: ' + 'lane 3 56 cm left, '.repeat(12)")
+        pg.evaluate(
+            "document.getElementById('label-start-msg').textContent = 'off the paint: ' + 'lane 3 56 cm left, '.repeat(12)"
+        )
         pg.wait_for_timeout(200)
         h = pg.evaluate("window.klane.editor.canvas.clientHeight")
         bottom = pg.evaluate("window.klane.editor.toScreen([0, window.klane.editor.rows])[1]")

@@ -73,4 +73,3 @@ def resolve_checkpoint(path_or_name: str | os.PathLike) -> Path:
             raise FileNotFoundError(f"{text}: klane's zoo model is not installed here ({shipped} is missing)")
         return shipped
     raise FileNotFoundError(f"{text}: checkpoint not found (a file, or a zoo model: {', '.join(zoo_names())})")
-
