@@ -4,6 +4,7 @@ review is "labelled" again."""
 
 from __future__ import annotations
 
+import contextlib
 import json
 import shutil
 
@@ -27,11 +28,11 @@ def _wait_text(pg, selector: str, text: str) -> None:
     )
 
 
-def test_the_reviewer_pass_marks_frames_and_shows_progress(browser, _tree_template, tmp_path):
+@contextlib.contextmanager
+def _page(browser, root):
+    """The app on ``root`` in a 1400 x 900 page at its first train frame; no page error may occur."""
     from klane.app.server import create_app
 
-    root = tmp_path / "KLane"
-    shutil.copytree(_tree_template, root)
     errors: list[str] = []
     with live_server(create_app(root)) as url:
         ctx = browser.new_context(viewport={"width": 1400, "height": 900})
@@ -40,6 +41,15 @@ def test_the_reviewer_pass_marks_frames_and_shows_progress(browser, _tree_templa
         pg.goto(url)
         pg.wait_for_selector("body[data-ready='1']", timeout=15000)
         wait_frame(pg, TS["train_a"])
+        yield pg
+        ctx.close()
+    assert errors == []
+
+
+def test_the_reviewer_pass_marks_frames_and_shows_progress(browser, _tree_template, tmp_path):
+    root = tmp_path / "KLane"
+    shutil.copytree(_tree_template, root)
+    with _page(browser, root) as pg:
         _wait_text(pg, "#review-progress [data-seq=seq_1]", "2/3 labelled · 0 reviewed")
         pg.click("#tabs button[data-view=label]")
         pg.keyboard.press("W")  # the reviewer pass: View tab, the label drawn
@@ -75,24 +85,14 @@ def test_the_reviewer_pass_marks_frames_and_shows_progress(browser, _tree_templa
         _wait_text(pg, "#review-state", "review: labelled")
         _wait_text(pg, "#review-progress [data-seq=seq_1]", "1 reviewed")
         assert pg.get_attribute(f"#frame-list li[data-ts='{TS['train_b']}']", "data-review") == "labelled"
-        ctx.close()
-    assert errors == []
 
 
 def test_an_imported_drive_goes_into_the_test_split_from_the_conditions_tab(browser, _tree_template, tmp_path):
     import klane.io
-    from klane.app.server import create_app
 
     root = tmp_path / "KLane"
     shutil.copytree(_tree_template, root)
-    errors: list[str] = []
-    with live_server(create_app(root)) as url:
-        ctx = browser.new_context(viewport={"width": 1400, "height": 900})
-        pg = ctx.new_page()
-        pg.on("pageerror", lambda e: errors.append(str(e)))
-        pg.goto(url)
-        pg.wait_for_selector("body[data-ready='1']", timeout=15000)
-        wait_frame(pg, TS["train_a"])
+    with _page(browser, root) as pg:
         pg.click("#tabs button[data-view=cond]")
         _wait_text(pg, "#split-box", "Put into the test split")
         pg.check("#split-curve")
@@ -108,5 +108,3 @@ def test_an_imported_drive_goes_into_the_test_split_from_the_conditions_tab(brow
         pg.wait_for_function("() => window.klane.S.frame.split === 'test' && window.klane.S.cond.is_test")
         assert pg.is_checked("#cond-curve") and pg.is_checked("#cond-occ1")  # its conditions are editable now
         _wait_text(pg, "#split-box", "Move back to train")
-        ctx.close()
-    assert errors == []
