@@ -79,10 +79,12 @@ def lanes(runs: int) -> None:
     sys.path.insert(0, str(Path(__file__).resolve().parent))
     from bench_lane_metrics import measure
 
+    shipped = ["eval", "--ckpt", "sim-drives", "--data-root", "KLane", "--out", "eval-sim-drives", "--device", "cpu"]
     with tempfile.TemporaryDirectory() as work:
-        for cmd in (LANES_TREE, ["heuristic", "--data-root", "KLane", "--out", "pred-heuristic"]):
+        for cmd in (LANES_TREE, ["heuristic", "--data-root", "KLane", "--out", "pred-heuristic"], shipped):
             subprocess.run([sys.executable, "-m", "klane", *cmd], cwd=work, check=True, capture_output=True)
         ms = [measure(f"{work}/KLane", f"{work}/pred-heuristic", repeat=7) for _ in range(runs)]
+        net = measure(f"{work}/KLane", f"{work}/eval-sim-drives/predictions", repeat=1)["lanes"]
     med = {k: statistics.median(m[k] for m in ms) for k in ("plain_ms", "both_ms", "median_ratio")}
     t = ms[0]["lanes"]  # the same predictions every run: the same figures
     figures = {
@@ -95,10 +97,14 @@ def lanes(runs: int) -> None:
         "heuristic_lateral_near_m": (f"{t['lateral_near_m']:.2f}", t["lateral_near_m"]),
         "heuristic_lateral_far_m": (f"{t['lateral_far_m']:.2f}", t["lateral_far_m"]),
     }
+    for key in ("f1", "precision", "recall"):  # the shipped network (klane.models.zoo) on the same frames
+        figures[f"sim_drives_lane_{key}"] = (f"{net[key]:.1f}", net[key])
+    for key in ("lateral_near_m", "lateral_far_m"):
+        figures[f"sim_drives_{key.replace('_m', '')}_m"] = (f"{net[key]:.2f}", net[key])
     ratios = ", ".join(f"{m['median_ratio']:.2f}" for m in ms)
     record(
         figures,
-        f"python bench/figures.py lanes --runs {runs} (klane {' '.join(LANES_TREE)}; klane heuristic; "
+        f"python bench/figures.py lanes --runs {runs} (klane {' '.join(LANES_TREE)}; klane heuristic; klane eval --ckpt sim-drives; "
         f"bench/bench_lane_metrics.py --repeat 7 each run, CPU ms per frame and the median of its rounds' ratios, "
         f"then the median over the runs: {ratios})",
     )

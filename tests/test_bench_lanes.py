@@ -62,9 +62,9 @@ def test_figures_lanes_records_the_cost_and_the_heuristics_lane_figures(tmp_path
     monkeypatch.setenv("PYTHONPATH", str(REPO / "src"))
     figures.lanes(runs=1)
     data = json.loads((tmp_path / "figures.json").read_text())
-    assert {"lane_cost_ratio", "lane_eval_ms", "cell_eval_ms", "heuristic_lane_f1", "heuristic_lateral_far_m"} <= set(
-        data
-    )
+    names = {"lane_cost_ratio", "lane_eval_ms", "cell_eval_ms", "heuristic_lane_f1", "heuristic_lateral_far_m"}
+    assert names | {"sim_drives_lane_f1", "sim_drives_lateral_far_m"} <= set(data)
+    assert 0 <= data["sim_drives_lane_f1"]["value"] <= 100  # the shipped network's lanes on the same frames
     ratio = data["lane_cost_ratio"]
     assert ratio["value"] > 1 and ratio["text"] == f"{ratio['value']:.2f}" and "--frames 6" in ratio["source"]
     assert data["lane_eval_ms"]["value"] > data["cell_eval_ms"]["value"] > 0
