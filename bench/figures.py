@@ -65,6 +65,13 @@ def demo(folder: Path) -> None:
         "demo_conf_f1": (f"{total['conf']:.1f}", total["conf"]),
         "demo_cls_f1": (f"{total['cls']:.1f}", total["cls"]),
     }
+    lanes = (metrics.get("lanes") or {}).get("total", {})  # the demo network's lanes in metres on its test split
+    for key in ("f1", "precision", "recall", "id_accuracy", "chamfer_ap"):
+        if key in lanes:
+            figures[f"demo_lane_{key}"] = (f"{lanes[key]:.1f}", lanes[key])
+    for key in ("lateral_near_m", "lateral_far_m"):
+        if key in lanes:
+            figures[f"demo_{key}"] = (f"{lanes[key]:.2f}", lanes[key])
     record(figures, f"python bench/figures.py demo {folder} (klane demo's metrics.json)")
 
 

@@ -64,3 +64,28 @@ def test_synth_sensor_help_says_what_klane_check_does():
     synth.add_arguments(parser)
     text = next(a.help for a in parser._actions if "--sensor" in a.option_strings)
     assert "flags" not in text and "passes" in text
+
+
+def test_figures_demo_records_the_totals_and_the_networks_lanes(tmp_path, monkeypatch):
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("bench_figures", ROOT / "bench/figures.py")
+    figures = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(figures)
+    monkeypatch.setattr(figures, "FIGURES", tmp_path / "figures.json")
+    lanes = {"f1": 31.6159, "precision": 34.48, "recall": 29.19, "lateral_near_m": 1.4707, "lateral_far_m": 2.4562}
+    (tmp_path / "metrics.json").write_text(
+        json.dumps({"total": {"conf": 64.71, "cls": 47.94}, "lanes": {"total": lanes}})
+    )
+    figures.demo(tmp_path)
+    data = json.loads((tmp_path / "figures.json").read_text())
+    got = {name: entry["text"] for name, entry in data.items()}
+    assert got == {
+        "demo_conf_f1": "64.7",
+        "demo_cls_f1": "47.9",
+        "demo_lane_f1": "31.6",
+        "demo_lane_precision": "34.5",
+        "demo_lane_recall": "29.2",
+        "demo_lateral_near_m": "1.47",
+        "demo_lateral_far_m": "2.46",
+    }
