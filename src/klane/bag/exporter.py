@@ -230,19 +230,26 @@ def _write_bag(
     return images, markers
 
 
-def _write_foxglove(
-    path: Path, frames, lidar_topic, camera_topic, progress: bool, source: LaneSource | None, lanes_topic: str, calib
-) -> tuple[int, int]:
+def _strips_of(source: LaneSource | None):
+    """(frame, points) -> the frame's lane strips over its cloud (None without a lane source): the viewers' writers'
+    lane callback."""
+
     def strips_of(frame, points):
         return None if source is None else _lane_strips(source.lanes(frame) or [], points)
 
+    return strips_of
+
+
+def _write_foxglove(
+    path: Path, frames, lidar_topic, camera_topic, progress: bool, source: LaneSource | None, lanes_topic: str, calib
+) -> tuple[int, int]:
     info_topic = camera_info_topic(camera_topic) if camera_topic is not None and calib is not None else None
     return write_foxglove(
         path,
         frames,
         lambda f: _stamp(f.ts),
         lambda f: _read_points(f.paths["pc"])[0],
-        strips_of,
+        _strips_of(source),
         lidar_topic,
         camera_topic,
         info_topic,
@@ -257,15 +264,12 @@ def _write_foxglove(
 
 
 def _write_rerun(path: Path, frames, camera: bool, progress: bool, source: LaneSource | None, calib) -> tuple[int, int]:
-    def strips_of(frame, points):
-        return None if source is None else _lane_strips(source.lanes(frame) or [], points)
-
     return write_rerun(
         path,
         frames,
         lambda f: _stamp(f.ts),
         lambda f: _read_points(f.paths["pc"])[0],
-        strips_of,
+        _strips_of(source),
         camera,
         calib,
         None if calib is None else camera_pose(calib),
