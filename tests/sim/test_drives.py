@@ -202,3 +202,18 @@ def test_changing_road_frames_have_valid_labels():
         res = simulate_frame(world, plan, plan.spec.frames - 1, 5, SENSORS["os2-64"], camera=False)
         assert {2, 3} <= set(res.truth.polylines)  # the ego lane's lines
         assert validate_label(rasterize_polylines(res.truth.polylines)) == []
+
+
+@pytest.mark.slow  # one frame synthesised (~2 s)
+def test_append_refuses_another_sensor(tmp_path, capsys):
+    from klane.cli import main
+
+    tree = tmp_path / "t"
+    args = ["--preset", "small", "--lean", "--pcd-format", "binary_compressed", "--frames", "1"]
+    assert main(["synth", str(tree), *args, "--sensor", "vlp-32"]) == 0
+    before = _snapshot(tree)
+    capsys.readouterr()
+    assert main(["synth", str(tree), *args, "--seed", "2", "--append"]) == 2  # the default sensor: os2-64
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "seq_1: recorded with" in err[-1] and "--sensor os2-64" in err[-1], err
+    assert _snapshot(tree) == before

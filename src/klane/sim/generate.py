@@ -15,7 +15,7 @@ from klane import constants as C
 from klane import io as kio
 from klane.constants import POINTS_PER_FRAME
 from klane.io.pcd import ascii_value, encode_ascii_pcd, encode_pcd
-from klane.io.sensor import SensorSpec, write_sensor
+from klane.io.sensor import SensorSpec, read_sensor, write_sensor
 from klane.outputs import StagedSwap, probe_writable, staging_beside
 from klane.sim.camera import IMAGE_H, IMAGE_W, draw_calibration, encode_jpeg, render_camera
 from klane.sim.egomotion import write_sim_poses
@@ -376,7 +376,7 @@ def generate(
     if append:
         if overwrite:
             raise ValueError("--append adds drives to OUT's tree; don't combine it with --overwrite")
-        first, t_start, old = _append_start(out)
+        first, t_start, old = _append_start(out, sensor_model)
         plans = plan_dataset(frames, seed, preset, first_index=first, t_start_s=t_start, **plan_args)
         _check_free_space(out, sum(p.spec.frames for p in plans), sensor_model, pcd_format)
         return _generate_into(
@@ -399,12 +399,13 @@ def generate(
         )
 
 
-def _append_start(out: Path) -> tuple[int, float, list]:
+def _append_start(out: Path, sensor_model: SensorModel) -> tuple[int, float, list]:
     """(first new sequence number, where new time strings start, the tree's test descriptions) for ``--append``.
 
     Raises:
         ValueError: OUT is not a complete tree klane wrote (no manifest, an unfinished writer, a bad
-            description_frames_test.txt).
+            description_frames_test.txt), or its sequences were recorded with another sensor (a tree of clouds
+            of two sizes trains and evaluates as neither).
     """
     manifest = kio.read_manifest(out) if out.is_dir() else None
     if manifest is None:
@@ -414,6 +415,14 @@ def _append_start(out: Path) -> tuple[int, float, list]:
     if not manifest.complete:
         raise ValueError(f"{out}: its tree is incomplete ({manifest.writer} did not finish); run klane check on it")
     index = kio.DatasetIndex(out)
+    for name in index.sequences:
+        seq_dir = kio.sequence_paths(out, name).description.parent
+        points = read_sensor(seq_dir).points_per_frame
+        if points != sensor_model.num_points:
+            raise ValueError(
+                f"{seq_dir}: recorded with {points:,}-point frames, not the {sensor_model.num_points:,} of "
+                f"--sensor {sensor_model.name}; --append adds drives of the tree's own sensor"
+            )
     numbers = [int(name[4:]) for name in index.sequences if name.startswith("seq_") and name[4:].isdigit()]
     last_ts = max((int(f.ts) for f in index.frames), default=0)
     descs_path = out / kio.TEST_DESCRIPTIONS
