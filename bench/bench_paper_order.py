@@ -29,11 +29,10 @@ import json
 import time
 from pathlib import Path
 
-RNF_WIDTHS = (8, 8, 16, 32, 32)  # sized so that the RNF network has about as many parameters as the demo's GFC
-
 
 def _configs(data_root: str, epochs: int | None, preset: str = "demo", threads: int | None = None):
-    from klane.config import apply_overrides, load_preset, model_config
+    from klane.config import apply_overrides, load_preset
+    from klane.presets.demo import rnf_counterpart
 
     gfc = load_preset(preset)
     extra = [f"data.data_root={data_root!r}"] + (
@@ -41,14 +40,7 @@ def _configs(data_root: str, epochs: int | None, preset: str = "demo", threads: 
     )
     extra += [f"train.threads={threads}"] if threads else []
     gfc = apply_overrides(gfc, extra)
-    rnf_model = model_config(
-        "proj14-rnf-s13",
-        encoder=dataclasses.asdict(gfc.model.encoder),
-        backbone={"widths": RNF_WIDTHS},
-        head=dataclasses.asdict(gfc.model.head),
-    )
-    rnf = dataclasses.replace(gfc, name=f"{gfc.name}-rnf", model=rnf_model)
-    return gfc, rnf
+    return gfc, rnf_counterpart(gfc)
 
 
 def _score_network(run_dir: Path, data_root: str, out: Path, cfg) -> dict:

@@ -12,7 +12,12 @@ that build and 66.7 now: docs/figures.json), cosine over all steps, gradient nor
 last model (no checkpoint is picked on the test split); it runs on the test split (``data.val_split="test"``) so
 that every train frame is trained on, as when the demo's figures were measured."""
 
+import dataclasses
+
 from klane.config import DataConfig, EvalConfig, ExperimentConfig, TrainConfig, model_config
+
+# RNF-S13 widths that give about as many parameters as the demo's GFC (399,024 against 320,688)
+RNF_WIDTHS = (8, 8, 16, 32, 32)
 
 
 def config() -> ExperimentConfig:
@@ -31,3 +36,15 @@ def config() -> ExperimentConfig:
         ),
         eval=EvalConfig(batch_size=4),
     )
+
+
+def rnf_counterpart(gfc: ExperimentConfig) -> ExperimentConfig:
+    """``gfc`` (the demo's network or a recipe built on it) with its correlator swapped for an RNF-S13 of about its
+    size: the same projector encoder, head, data and optimisation, named ``<name>-rnf``."""
+    rnf_model = model_config(
+        "proj14-rnf-s13",
+        encoder=dataclasses.asdict(gfc.model.encoder),
+        backbone={"widths": RNF_WIDTHS},
+        head=dataclasses.asdict(gfc.model.head),
+    )
+    return dataclasses.replace(gfc, name=f"{gfc.name}-rnf", model=rnf_model)
