@@ -3,6 +3,7 @@
     python bench/figures.py quickstart                 # the README quick start's tree: synthesise it, measure it
     python bench/figures.py demo klane-demo            # a finished `klane demo` folder: its totals and heuristic
     python bench/figures.py lanes [--runs 5]           # the lane figures' cost and the heuristic's lanes (bench tree)
+    python bench/figures.py zoo                        # every shipped network's lanes on the same bench tree
     python bench/figures.py show                       # print docs/figures.json
 
 A quoted figure in README.md or docs/*.md carries a marker right after it, ``216.5<!-- fig:quickstart_tree_mb -->``
@@ -86,12 +87,10 @@ def lanes(runs: int) -> None:
     sys.path.insert(0, str(Path(__file__).resolve().parent))
     from bench_lane_metrics import measure
 
-    shipped = ["eval", "--ckpt", "sim-drives", "--data-root", "KLane", "--out", "eval-sim-drives", "--device", "cpu"]
     with tempfile.TemporaryDirectory() as work:
-        for cmd in (LANES_TREE, ["heuristic", "--data-root", "KLane", "--out", "pred-heuristic"], shipped):
+        for cmd in (LANES_TREE, ["heuristic", "--data-root", "KLane", "--out", "pred-heuristic"]):
             subprocess.run([sys.executable, "-m", "klane", *cmd], cwd=work, check=True, capture_output=True)
         ms = [measure(f"{work}/KLane", f"{work}/pred-heuristic", repeat=7) for _ in range(runs)]
-        net = measure(f"{work}/KLane", f"{work}/eval-sim-drives/predictions", repeat=1)["lanes"]
     med = {k: statistics.median(m[k] for m in ms) for k in ("plain_ms", "both_ms", "median_ratio")}
     t = ms[0]["lanes"]  # the same predictions every run: the same figures
     figures = {
@@ -104,22 +103,42 @@ def lanes(runs: int) -> None:
         "heuristic_lateral_near_m": (f"{t['lateral_near_m']:.2f}", t["lateral_near_m"]),
         "heuristic_lateral_far_m": (f"{t['lateral_far_m']:.2f}", t["lateral_far_m"]),
     }
-    for key in ("f1", "precision", "recall"):  # the shipped network (klane.models.zoo) on the same frames
-        figures[f"sim_drives_lane_{key}"] = (f"{net[key]:.1f}", net[key])
-    for key in ("lateral_near_m", "lateral_far_m"):
-        figures[f"sim_drives_{key.replace('_m', '')}_m"] = (f"{net[key]:.2f}", net[key])
     ratios = ", ".join(f"{m['median_ratio']:.2f}" for m in ms)
     record(
         figures,
-        f"python bench/figures.py lanes --runs {runs} (klane {' '.join(LANES_TREE)}; klane heuristic; klane eval --ckpt sim-drives; "
+        f"python bench/figures.py lanes --runs {runs} (klane {' '.join(LANES_TREE)}; klane heuristic; "
         f"bench/bench_lane_metrics.py --repeat 7 each run, CPU ms per frame and the median of its rounds' ratios, "
         f"then the median over the runs: {ratios})",
     )
 
 
+def zoo() -> None:
+    """The lane figures of every network of klane's model zoo (``klane eval --ckpt NAME``) on the frames ``lanes``
+    scores the heuristic on: ``<name>_lane_f1``, ``<name>_lateral_near_m``, ... with the name's hyphens as
+    underscores."""
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from bench_lane_metrics import measure
+
+    from klane.models.zoo import zoo_names
+
+    figures = {}
+    with tempfile.TemporaryDirectory() as work:
+        subprocess.run([sys.executable, "-m", "klane", *LANES_TREE], cwd=work, check=True, capture_output=True)
+        for name in zoo_names():
+            cmd = ["eval", "--ckpt", name, "--data-root", "KLane", "--out", f"eval-{name}", "--device", "cpu"]
+            subprocess.run([sys.executable, "-m", "klane", *cmd], cwd=work, check=True, capture_output=True)
+            net = measure(f"{work}/KLane", f"{work}/eval-{name}/predictions", repeat=1)["lanes"]
+            key = name.replace("-", "_")
+            for m in ("f1", "precision", "recall"):
+                figures[f"{key}_lane_{m}"] = (f"{net[m]:.1f}", net[m])
+            for m in ("lateral_near_m", "lateral_far_m"):
+                figures[f"{key}_{m.replace('_m', '')}_m"] = (f"{net[m]:.2f}", net[m])
+    record(figures, f"python bench/figures.py zoo (klane {' '.join(LANES_TREE)}; klane eval --ckpt NAME per zoo model)")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("what", choices=("quickstart", "demo", "lanes", "show"))
+    parser.add_argument("what", choices=("quickstart", "demo", "lanes", "zoo", "show"))
     parser.add_argument("folder", nargs="?", help="the demo's output folder (demo)")
     parser.add_argument("--runs", type=int, default=5, help="lanes: bench runs to take the median of")
     args = parser.parse_args()
@@ -127,6 +146,8 @@ def main() -> None:
         quickstart()
     elif args.what == "lanes":
         lanes(args.runs)
+    elif args.what == "zoo":
+        zoo()
     elif args.what == "demo":
         if not args.folder:
             parser.error("demo needs the demo's output folder")

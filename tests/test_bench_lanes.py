@@ -63,8 +63,25 @@ def test_figures_lanes_records_the_cost_and_the_heuristics_lane_figures(tmp_path
     figures.lanes(runs=1)
     data = json.loads((tmp_path / "figures.json").read_text())
     names = {"lane_cost_ratio", "lane_eval_ms", "cell_eval_ms", "heuristic_lane_f1", "heuristic_lateral_far_m"}
-    assert names | {"sim_drives_lane_f1", "sim_drives_lateral_far_m"} <= set(data)
-    assert 0 <= data["sim_drives_lane_f1"]["value"] <= 100  # the shipped network's lanes on the same frames
+    assert names <= set(data)
     ratio = data["lane_cost_ratio"]
     assert ratio["value"] > 1 and ratio["text"] == f"{ratio['value']:.2f}" and "--frames 6" in ratio["source"]
     assert data["lane_eval_ms"]["value"] > data["cell_eval_ms"]["value"] > 0
+
+
+@pytest.mark.slow  # synthesises a tree and runs every zoo network on it
+def test_figures_zoo_records_every_shipped_networks_lane_figures(tmp_path, monkeypatch):
+    from klane.models.zoo import zoo_names
+
+    spec = importlib.util.spec_from_file_location("bench_figures", REPO / "bench/figures.py")
+    figures = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(figures)
+    monkeypatch.setattr(figures, "FIGURES", tmp_path / "figures.json")
+    monkeypatch.setattr(figures, "LANES_TREE", ["synth", "KLane", "--frames", "6", "--seed", "0", "--no-camera"])
+    monkeypatch.setenv("PYTHONPATH", str(REPO / "src"))
+    figures.zoo()
+    data = json.loads((tmp_path / "figures.json").read_text())
+    for name in zoo_names():  # each network's lanes on the same frames, in [0, 100]
+        key = name.replace("-", "_")
+        assert 0 <= data[f"{key}_lane_f1"]["value"] <= 100 and f"{key}_lateral_far_m" in data, key
+        assert "--frames 6" in data[f"{key}_lane_f1"]["source"]

@@ -25,16 +25,20 @@ def test_every_zoo_file_is_package_data_and_small():
 
 
 @pytest.mark.slow  # torch, the network and one frame (~2 s)
-def test_load_by_name_and_predict(sim_tree):
+@pytest.mark.parametrize(("name", "network"), [("sim-drives-rnf", "proj14-rnf-s13"), ("sim-drives", "proj14-gfc-t1")])
+def test_load_by_name_and_predict(sim_tree, name, network):
     import torch
 
+    from klane.config import load_preset
     from klane.io import DatasetIndex
     from klane.models import count_parameters, load_checkpoint
     from klane.predict.network import NetworkPredictor
 
-    model, ckpt = load_checkpoint("sim-drives")
-    assert ckpt["config"]["model"]["name"] == "proj14-gfc-t1"
-    assert count_parameters(model) == zoo_model("sim-drives").parameters
+    model, ckpt = load_checkpoint(name)
+    assert ckpt["config"]["model"]["name"] == network == zoo_model(name).network.split()[0]
+    assert ckpt["config"]["name"] == name  # named after the preset that trained it
+    assert json_like(ckpt["config"]["model"]["backbone"]) == json_like(load_preset(name).model.backbone)
+    assert count_parameters(model) == zoo_model(name).parameters
     assert "optimizer" not in ckpt  # weights only
     record = DatasetIndex(sim_tree).split("test")[0]
     predictor = NetworkPredictor(model, device="cpu")
@@ -43,6 +47,14 @@ def test_load_by_name_and_predict(sim_tree):
     conf = np.asarray(pred.conf)
     assert conf.shape == (144, 144) and np.isfinite(conf).all()
     assert 0 < np.count_nonzero(conf > 0.5) < conf.size // 4  # it finds some lane cells, not everything
+
+
+def json_like(section) -> dict:
+    """A config section (a dataclass or a dict) as JSON holds it (tuples as lists)."""
+    import dataclasses
+    import json
+
+    return json.loads(json.dumps(section if isinstance(section, dict) else dataclasses.asdict(section)))
 
 
 def test_a_file_of_that_name_wins(tmp_path, monkeypatch):
@@ -73,6 +85,7 @@ def test_app_prelabels_with_the_shipped_model_by_default():
     catalog = build_catalog([], [])
     assert catalog.active is not None and catalog.active.path == zoo_model(DEFAULT_PRELABELLER).path
     assert build_catalog([], [], start_heuristic=True).active.id == "heuristic"
+    assert DEFAULT_PRELABELLER == "sim-drives-rnf"  # the zoo's best on unseen drives (docs/sim.md)
     named = build_catalog(["sim-drives"], [])
     assert named.active.path == zoo_model("sim-drives").path and len(named.choices) == 2  # heuristic + it
 

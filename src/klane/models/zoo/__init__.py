@@ -1,5 +1,6 @@
 """klane's model zoo: networks shipped inside the package, loadable by name wherever a checkpoint is taken
-(``--ckpt sim-drives`` in eval, infer, explain, export and the app; ``load_checkpoint("sim-drives")``).
+(``--ckpt sim-drives-rnf`` in eval, infer, explain, export and the app; ``load_checkpoint("sim-drives-rnf")``).
+Each is named after the preset that trained it (``klane train --config NAME``).
 
 A name is looked up only when no file of that name exists (a file ``./sim-drives`` wins). The weights are klane
 checkpoints (klane-ckpt-1, weights only, no optimiser state) in this folder, package data of the wheel.
@@ -30,20 +31,30 @@ class ZooModel:
         return ZOO_DIR / self.file
 
 
+RECIPE_TREE = (
+    "klane synth simdrives --frames 2000 --seed 28 --drive-frames 2 --frame-gap 25m --test-split drives "
+    "--test-fraction 0.05 --lean --pcd-format binary_compressed"
+)
 ZOO = (
+    ZooModel(
+        name="sim-drives-rnf",
+        file="sim-drives-rnf.pt",
+        network="proj14-rnf-s13 (a demo-size RNF-S13)",
+        parameters=399_024,
+        recipe=f"{RECIPE_TREE}; klane train --config sim-drives-rnf --data-root simdrives",
+        about="trained on about 950 short K-Lane-Sim drives; scored on unseen drives by bench/bench_generalise.py",
+    ),
     ZooModel(
         name="sim-drives",
         file="sim-drives.pt",
         network="proj14-gfc-t1 (the demo-size LLDN-GFC)",
         parameters=320_688,
-        recipe="klane synth simdrives --frames 1000 --seed 27 --drive-frames 2 --frame-gap 25m --test-split drives "
-        "--test-fraction 0.1 --lean --pcd-format binary_compressed; klane train --config sim-drives --data-root "
-        "simdrives",
-        about="trained on about 450 short K-Lane-Sim drives; scored on unseen drives by bench/bench_generalise.py",
+        recipe=f"{RECIPE_TREE}; klane train --config sim-drives --data-root simdrives",
+        about="the same drives and training with the demo's GFC correlator (the paper's ordering on unseen drives)",
     ),
 )
 # What klane app pre-labels with when no --ckpt, --model or --pred-dir is given.
-DEFAULT_PRELABELLER = "sim-drives"
+DEFAULT_PRELABELLER = "sim-drives-rnf"
 
 
 def zoo_names() -> list[str]:
