@@ -1,13 +1,14 @@
 """A network on drives it never saw: fresh K-Lane-Sim seeds, per seed, beside the heuristic and two label-only
 baselines on the same frames.
 
-    python bench/bench_generalise.py --ckpt sim-drives --out /tmp/generalise
+    python bench/bench_generalise.py --ckpt sim-drives-rnf --ckpt sim-drives --out /tmp/generalise
     python bench/bench_generalise.py --ckpt klane-demo/run/best.pt --out /tmp/g2 --data-root klane-demo/data
 
 For every seed it synthesises a tree (``klane synth --lean --no-camera``: the default ``klane`` preset at
 ``--frames`` for ``--seeds``, the ``small`` preset at ``--small-frames`` for ``--small-seeds``; K-Lane's interleaved
 split) and scores its test frames with
-- the network (``--ckpt``: a checkpoint file or a zoo name, e.g. ``sim-drives``, the shipped model),
+- each network (``--ckpt``, repeatable: a checkpoint file or a zoo name, e.g. ``sim-drives-rnf``, the shipped
+  pre-labeller),
 - the heuristic (its defaults),
 - ``neighbour``: each test frame predicted with the label of the nearest training frame of its own drive (what a
   network that memorised that tree's training frames would score: klane.eval.baselines),
@@ -55,7 +56,7 @@ def _trees(args, out: Path) -> list[tuple[str, Path, bool]]:
     return trees
 
 
-def _score_tree(model, root: Path, out: Path, batch_size: int) -> dict:
+def _score_tree(models: dict, root: Path, out: Path, batch_size: int) -> dict:
     """{row: EvalResult} on the tree's test split."""
     from klane.eval.baselines import score_baselines
     from klane.io import DatasetIndex
@@ -64,12 +65,12 @@ def _score_tree(model, root: Path, out: Path, batch_size: int) -> dict:
 
     index = DatasetIndex(root)
     rows = {}
-    if model is not None:
-        rows["network"] = predict(
+    for key, model in models.items():
+        rows[key] = predict(
             model,
             index,
             "test",
-            out / "pred-network",
+            out / f"pred-{key}",
             batch_size=batch_size,
             device="cpu",
             warmup=0,
@@ -97,7 +98,12 @@ def _cell(total: dict) -> str:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--ckpt", help="checkpoint file or zoo name (sim-drives); none: the heuristic and baselines only")
+    ap.add_argument(
+        "--ckpt",
+        action="append",
+        default=[],
+        help="checkpoint file or zoo name (sim-drives-rnf), repeatable; none: the heuristic and baselines only",
+    )
     ap.add_argument("--out", required=True, help="folder for the trees, predictions and generalise.json")
     ap.add_argument("--seeds", type=int, nargs="*", default=list(DEFAULT_SEEDS), help="fresh seeds, --preset klane")
     ap.add_argument("--frames", type=int, default=32, help="frames of each klane-preset tree (default 32)")
@@ -112,21 +118,21 @@ def main() -> None:
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    model = None
-    names = {
-        "heuristic": "heuristic",
-        "neighbour": "nearest training label (same drive)",
-        "prior": "fixed prior (mean training lane map)",
-    }
-    if args.ckpt:
-        model, ckpt = load_checkpoint(args.ckpt)
-        names = {"network": f"network ({args.ckpt}, {ckpt['config']['model']['name']})", **names}
+    models, names = {}, {}
+    for k, given in enumerate(args.ckpt):
+        models[f"network{k}"], ckpt = load_checkpoint(given)
+        names[f"network{k}"] = f"network ({given}, {ckpt['config']['model']['name']})"
+    names.update(
+        heuristic="heuristic",
+        neighbour="nearest training label (same drive)",
+        prior="fixed prior (mean training lane map)",
+    )
     t0 = time.perf_counter()
     trees = _trees(args, out)
     synth_s = time.perf_counter() - t0
     columns, results = [], {}
     for column, root, unseen in trees:
-        rows = _score_tree(model, root, out / column.replace(" ", "-"), args.batch_size)
+        rows = _score_tree(models, root, out / column.replace(" ", "-"), args.batch_size)
         columns.append((column, rows[next(iter(rows))].frames, unseen))
         for row, result in rows.items():
             results.setdefault(row, []).append(result)
