@@ -296,53 +296,179 @@ def pixels_to_points(idx: np.ndarray, val: np.ndarray, w: int, h: int) -> np.nda
     return np.stack([C.ROI_X[1] - (rows + 0.5) * px, C.ROI_Y[1] - (cols + 0.5) * px, bright], axis=1)
 
 
-def _local_y(pts: np.ndarray, x: float, half: float = 4.0) -> float | None:
-    near = pts[np.abs(pts[:, 0] - x) <= half]
-    if len(near) < 2:
-        return None
-    if np.ptp(near[:, 0]) < 0.5:
-        return float(np.median(near[:, 1]))
-    a, b = np.polyfit(near[:, 0], near[:, 1], 1)
-    return float(a * x + b)
+ROAD_SLOPES_COARSE = np.linspace(-0.36, 0.36, 37)  # the road's heading across the view (dy/dx), searched
+ROAD_BENDS_COARSE = np.linspace(-0.016, 0.016, 33)  # its y'' / 2 (1/m): radii down to about 30 m
+ROAD_FIT_X_M = (1.0, 24.0)  # the paint the road's course is read from
+BEND_PRIOR_POINTS = 6.0  # the road's bend counts as this many dots at the fitted stretch's ends, at least
+BEND_PRIOR_SHARE = 10.0
+SLOPE_PRIOR_POINTS = 0.5
+LOCAL_HALF_M = 6.0  # a vertex's y: the curve fitted to the paint within this of it
+DENSE_STEP_M = 1.0  # vertices sampled this often along the line, then thinned (Douglas-Peucker, 5 cm)
+GAP_TOL_SLOPE = 0.02  # the window also widens by this per metre since the line's paint was last seen
+SHARED_BEND_POINTS = 20  # a line's last 12 m shows the road's bend with this many dots over 8 m
+SHARED_BEND_SPAN_M = 8.0
 
 
-def _follow(points: np.ndarray, own: np.ndarray, begins: bool = False) -> np.ndarray | None:
-    """A lane's vertices: the paint ``own`` of its near range, followed outward through ``points`` (a window around
-    the fit so far that widens with the distance), drawn to the image's near edge (the car stands in its lane:
-    the line goes on under it) and to the far edge when the paint goes on to within a gap of it."""
+def _hist_score(r: np.ndarray, lo: float, bins: int) -> np.ndarray:
+    """Per row of residuals ``r`` (K, N): how sharply they pile up in lines (sum of squared 3-bin counts)."""
+    k = r.shape[0]
+    idx = np.clip(((r - lo) / SEED_BIN_M).astype(np.int64), 0, bins - 1) + np.arange(k)[:, None] * bins
+    hist = np.bincount(idx.ravel(), minlength=k * bins).reshape(k, bins).astype(float)
+    smooth = hist + np.roll(hist, 1, axis=1) + np.roll(hist, -1, axis=1)
+    return (smooth**2).sum(axis=1)
+
+
+def road_shape(points: np.ndarray) -> tuple[float, float]:
+    """(a, b): the course y = y0 + a x + b x^2 shared by the lines of the near paint, as a person sees which way
+    the road runs and bends: the one along which the bright dots pile up in the sharpest lines (searched coarse,
+    then fine). (0, 0) without enough paint."""
     from klane import constants as C
 
-    pts, allp = [own], own
-    x = last_seen = float(own[:, 0].max())
-    while x < C.ROI_X[1] - 0.1 and x - last_seen <= MAX_GAP_M:
-        x = min(x + STEP_M, C.ROI_X[1] - 0.05)
-        recent = allp[allp[:, 0] >= last_seen - FIT_SPAN_M]  # the line's course just behind: a straight fit
-        fit = np.polyfit(recent[:, 0], recent[:, 1], 1) if np.ptp(recent[:, 0]) > 1 else (0.0, recent[0, 1])
-        tol = FOLLOW_TOL_M + FOLLOW_TOL_SLOPE * max(0.0, x - NEAR_X_M)
-        band = points[(points[:, 0] > x - STEP_M) & (points[:, 0] <= x)]
-        off = np.abs(band[:, 1] - np.polyval(fit, band[:, 0]))
-        hit = band[(off <= tol) & (off <= off.min(initial=np.inf) + NEAREST_M)]  # the nearest line, not one beside it
-        if len(hit):
-            pts.append(hit)
-            allp = np.concatenate(pts)
-            last_seen = float(hit[:, 0].max())
+    near = _bright(points, SEED_BRIGHT)
+    near = near[(near[:, 0] >= ROAD_FIT_X_M[0]) & (near[:, 0] <= ROAD_FIT_X_M[1])]
+    if len(near) < 2 * MIN_SEED_POINTS:
+        return 0.0, 0.0
+    x, y = near[:, 0], near[:, 1]
+    lo, bins = C.ROI_Y[0] - 8.0, int((C.ROI_Y[1] - C.ROI_Y[0] + 16.0) / SEED_BIN_M)
+    best = (-1.0, 0.0, 0.0)
+    slopes, bends = ROAD_SLOPES_COARSE, ROAD_BENDS_COARSE
+    for _ in range(2):  # coarse, then fine around the best
+        for b in bends:
+            score = _hist_score(y[None] - slopes[:, None] * x[None] - b * x[None] ** 2, lo, bins)
+            i = int(np.argmax(score))
+            if score[i] > best[0]:
+                best = (float(score[i]), float(slopes[i]), float(b))
+        ds, db = slopes[1] - slopes[0], bends[1] - bends[0]
+        slopes = best[1] + np.linspace(-ds, ds, 9)
+        bends = best[2] + np.linspace(-db, db, 9)
+    return best[1], best[2]
+
+
+def _curve(pts: np.ndarray, shape: tuple[float, float], span: float = FIT_SPAN_M, slope_weight: float = 1.0):
+    """The quadratic y(x) through ``pts`` (x, y, ...), its bend (y'' / 2) drawn toward ``shape[1]`` and its heading
+    toward the road's ``shape`` (a, b) as much as a few dots would: a short or sparse stretch follows the prior, a
+    long dense one its own paint."""
+    a, b = shape
+    x, y = pts[:, 0], pts[:, 1]
+    xc = float(np.mean(x))
+    u = x - xc
+    half = max(span, float(np.ptp(x)), 2.0) / 2
+    wb = np.sqrt(max(BEND_PRIOR_POINTS, BEND_PRIOR_SHARE * len(pts))) * half**2
+    ws = np.sqrt(SLOPE_PRIOR_POINTS * slope_weight) * half
+    rows = np.column_stack([np.ones_like(u), u, u**2])
+    rows = np.vstack([rows, [0.0, 0.0, wb], [0.0, ws, 0.0]])
+    rhs = np.concatenate([y, [wb * b, ws * (a + 2 * b * xc)]])
+    c0, c1, c2 = np.linalg.lstsq(rows, rhs, rcond=None)[0]
+    return lambda xv: c0 + c1 * (np.asarray(xv) - xc) + c2 * (np.asarray(xv) - xc) ** 2
+
+
+def _own_bend(pts: np.ndarray) -> float | None:
+    """y'' / 2 of the paint of the last 12 m of a line when it shows it (dense, 8 m long at least), else None."""
+    if len(pts) < SHARED_BEND_POINTS or np.ptp(pts[:, 0]) < SHARED_BEND_SPAN_M:
+        return None
+    return float(np.polyfit(pts[:, 0] - pts[:, 0].mean(), pts[:, 1], 2)[0])
+
+
+def _follow(
+    points: np.ndarray, own: np.ndarray, shape: tuple[float, float] = (0.0, 0.0), begins: bool = False
+) -> np.ndarray | None:
+    """One line's vertices (:func:`_follow_lines`)."""
+    return _follow_lines(points, [own], shape, begins)[0]
+
+
+def _follow_lines(
+    points: np.ndarray, owns: list[np.ndarray], shape: tuple[float, float] = (0.0, 0.0), begins: bool = False
+) -> list[np.ndarray | None]:
+    """The lanes' vertices: each line's paint ``owns[i]`` of its near range, followed outward through ``points``,
+    all lines a step at a time together. Each step predicts a line ahead by the curve (heading and bend) of its
+    last 12 m, the bend drawn toward the bend the lines with dense paint there show (lines of a road run side by
+    side: where one line's far paint is a few dots, its neighbours' tell how the road bends; the road's ``shape``
+    before any does), in a window that widens with the distance and with the gap since its paint was last seen,
+    keeping to the nearest line in it; a line stops where it leaves the view's side or after a gap of 12 m. Drawn
+    to the image's near edge (the car stands in its lane: the line goes on under it) and to the far or side edge
+    when its paint goes on to within 6 m of it; a vertex where the curve needs one (Douglas-Peucker, 5 cm)."""
+    from klane import constants as C
+
+    n = len(owns)
+    pts = [[o] for o in owns]
+    allp = list(owns)
+    last = [float(o[:, 0].max()) for o in owns]
+    xs = list(last)
+    alive = [True] * n
+    side = C.ROI_Y[1] - 0.05
+    bend_x, bend_v = [0.0], [shape[1]]  # the shared bend along the road, as the lines show it
+    while any(alive):
+        est = [
+            (b, len(r))
+            for i in range(n)
+            if last[i] >= max(xs) - STEP_M - 1.0
+            and (b := _own_bend(r := allp[i][allp[i][:, 0] >= last[i] - FIT_SPAN_M])) is not None
+        ]
+        if est:
+            vals, wts = np.array([e[0] for e in est]), np.array([e[1] for e in est], float)
+            o = np.argsort(vals)
+            bend = float(vals[o][np.searchsorted(np.cumsum(wts[o]), wts.sum() / 2)])  # weighted median
+            bend_x.append(max(xs))
+            bend_v.append(bend)
+        else:
+            bend = bend_v[-1]
+        for i in range(n):
+            if not alive[i]:
+                continue
+            x = xs[i] = min(xs[i] + STEP_M, C.ROI_X[1] - 0.05)
+            recent = allp[i][allp[i][:, 0] >= last[i] - FIT_SPAN_M]
+            course = _curve(recent, (0.0, bend), slope_weight=0.0)
+            if abs(course(x)) > side + 0.3:  # the line runs out of the view's side
+                alive[i] = False
+                continue
+            gap = max(0.0, x - last[i] - STEP_M)
+            tol = FOLLOW_TOL_M + FOLLOW_TOL_SLOPE * max(0.0, x - NEAR_X_M) + GAP_TOL_SLOPE * gap
+            band = points[(points[:, 0] > x - STEP_M) & (points[:, 0] <= x)]
+            off = np.abs(band[:, 1] - course(band[:, 0]))
+            hit = band[(off <= tol) & (off <= off.min(initial=np.inf) + NEAREST_M)]  # the nearest line in the window
+            if len(hit):
+                pts[i].append(hit)
+                allp[i] = np.concatenate(pts[i])
+                last[i] = float(hit[:, 0].max())
+            if x >= C.ROI_X[1] - 0.1 or x - last[i] > MAX_GAP_M:
+                alive[i] = False
+
+    def bend_at(x: float) -> float:
+        return float(np.interp(x, bend_x, bend_v))
+
+    return [_vertices(p, bend_at, begins) for p in allp]
+
+
+def _vertices(allp: np.ndarray, bend_at, begins: bool) -> np.ndarray | None:
+    """A followed line's paint -> its vertices (see :func:`_follow_lines`)."""
+    from klane import constants as C
+
+    side = C.ROI_Y[1] - 0.05
     x_lo, x_hi = float(allp[:, 0].min()), float(allp[:, 0].max())
     if x_hi < NEAR_X_M:  # bright dots that stop short beside the road (a kerb, the shoulder), not a lane line
         return None
     if x_lo <= NEAR_START_M and not begins:
         x_lo = 0.2
-    if C.ROI_X[1] - x_hi <= FAR_EDGE_M:
-        x_hi = C.ROI_X[1] - 0.2
-    xs = [*np.arange(x_lo, x_hi, VERTEX_STEP_M).tolist(), x_hi]
+    x_end = min(x_hi + FAR_EDGE_M, C.ROI_X[1] - 0.2)  # beyond the paint: on to an edge within 6 m
+    xs = np.unique(np.concatenate([np.arange(x_lo, x_end, DENSE_STEP_M), [x_hi, x_end]]))
     verts = []
     for xv in xs:
-        yv = _local_y(allp, xv)
-        if yv is None:  # beyond the paint (the near edge): the fit of the nearest paint, straight on
-            end = allp[np.argsort(np.abs(allp[:, 0] - xv))[:40]]
-            fit = np.polyfit(end[:, 0], end[:, 1], 1) if np.ptp(end[:, 0]) > 1 else (0.0, float(np.median(end[:, 1])))
-            yv = float(np.polyval(fit, xv))
-        verts.append((xv, yv))
-    return _simplify(np.asarray(verts)) if len(verts) >= 2 else None
+        near = allp[np.abs(allp[:, 0] - xv) <= LOCAL_HALF_M]
+        if len(near) < 4 or near[:, 0].min() > xv - 1.0 or near[:, 0].max() < xv + 1.0:  # an end: the nearest paint
+            near = allp[np.argsort(np.abs(allp[:, 0] - xv))[:40]]
+        verts.append((xv, float(_curve(near, (0.0, bend_at(xv)), 2 * LOCAL_HALF_M, slope_weight=0.0)(xv))))
+    verts = np.asarray(verts)
+    out = np.abs(verts[:, 1]) > side
+    if out.any():  # cut where it leaves the view's side
+        i = int(np.argmax(out))
+        if i < 2:
+            return None
+        (x0, y0), (x1, y1) = verts[i - 1], verts[i]
+        t = (np.sign(y1) * side - y0) / (y1 - y0)
+        verts = np.vstack([verts[:i], [x0 + t * (x1 - x0), np.sign(y1) * side]])
+    elif x_end < C.ROI_X[1] - 0.2:  # neither edge within reach: the line ends where its paint does
+        verts = verts[verts[:, 0] <= x_hi]
+    return _simplify(verts) if len(verts) >= 2 else None
 
 
 def _simplify(verts: np.ndarray, tol: float = SIMPLIFY_M) -> np.ndarray:
@@ -384,6 +510,60 @@ def _side(track: np.ndarray, tracks: list[np.ndarray]) -> float:
     return float(np.interp(x, nearest[:, 0], nearest[:, 1]))
 
 
+EXTEND_FROM_M = 25.0  # a line whose paint goes on past this and then fades is carried on beside its neighbour
+EXTEND_MIN_M = 2.0
+EXTEND_GAP_M = 1.5
+
+
+def _normals(poly: np.ndarray) -> np.ndarray:
+    """(N, 2) unit left normals of a polyline at its vertices (x forward, y left)."""
+    d = np.gradient(poly, axis=0) if len(poly) > 2 else np.repeat(poly[1:] - poly[:1], len(poly), axis=0)
+    d = d / np.maximum(np.hypot(*d.T), 1e-9)[:, None]
+    return np.stack([-d[:, 1], d[:, 0]], axis=1)
+
+
+def _densify(poly: np.ndarray, step: float = DENSE_STEP_M) -> np.ndarray:
+    o = np.argsort(poly[:, 0])
+    xs = np.unique(np.concatenate([np.arange(poly[o[0], 0], poly[o[-1], 0], step), [poly[o[-1], 0]]]))
+    return np.stack([xs, np.interp(xs, poly[o, 0], poly[o, 1])], axis=1)
+
+
+def _carry_on(tracks: list[np.ndarray]) -> list[np.ndarray]:
+    """Lines whose paint fades out far away (past 25 m, short of the view's edges) drawn on beside the nearest
+    line that goes on, at the same distance from it (measured along its normal): the lines of a road run side by
+    side, and a person draws a lane on where its neighbours show the road going on."""
+    from klane import constants as C
+
+    side = C.ROI_Y[1] - 0.05
+    out = []
+    for t in tracks:
+        end = t[np.argmax(t[:, 0])]
+        if end[0] < EXTEND_FROM_M or end[0] >= C.ROI_X[1] - 1.0 or abs(end[1]) >= side - 0.05:
+            out.append(t)
+            continue
+        beside = [  # lines that go on, a lane's width or more away (not one that branches off it)
+            (abs(gap), o)
+            for o in tracks
+            if o is not t and o[:, 0].max() > end[0] + EXTEND_MIN_M and o[:, 0].min() < end[0]
+            and abs(gap := np.interp(end[0], *_densify(o).T) - end[1]) >= EXTEND_GAP_M
+        ]
+        if not beside:
+            out.append(t)
+            continue
+        nb = _densify(min(beside, key=lambda g: g[0])[1])
+        normals = _normals(nb)
+        i = int(np.argmin(np.hypot(*(nb - end).T)))
+        d = float(np.dot(end - nb[i], normals[i]))  # the line's distance from its neighbour, normal to it
+        ahead = nb[i + 1 :] + d * normals[i + 1 :]
+        ahead = ahead[ahead[:, 0] > end[0] + 0.5]
+        if len(ahead) and (np.abs(ahead[:, 1]) > side).any():
+            j = int(np.argmax(np.abs(ahead[:, 1]) > side))
+            ahead = ahead[:j]
+        body = _densify(t)
+        out.append(_simplify(np.vstack([body, ahead])) if len(ahead) else t)
+    return out
+
+
 def seen_lanes(points: np.ndarray) -> dict[int, np.ndarray]:
     """Lane id -> (N, 2) vertices (x, y metres) of the lanes the paint shows."""
     from klane import constants as C
@@ -392,8 +572,10 @@ def seen_lanes(points: np.ndarray) -> dict[int, np.ndarray]:
     near = points[(points[:, 0] >= 1.0) & (points[:, 0] <= NEAR_X_M)]
     if not len(near):
         return {}
-    bins = np.arange(C.ROI_Y[0], C.ROI_Y[1] + SEED_BIN_M, SEED_BIN_M)
-    hist, _ = np.histogram(_bright(near, SEED_BRIGHT)[:, 1], bins)
+    shape = road_shape(points)  # which way the road runs and bends: the lines' offsets are read along it
+    along = near[:, 1] - shape[0] * near[:, 0] - shape[1] * near[:, 0] ** 2
+    bins = np.arange(C.ROI_Y[0] - 8.0, C.ROI_Y[1] + 8.0 + SEED_BIN_M, SEED_BIN_M)
+    hist, _ = np.histogram(along if near.shape[1] < 3 else along[near[:, 2] >= SEED_BRIGHT], bins)
     smooth = np.convolve(hist, np.ones(5), "same")
     seeds: list[float] = []
     for i in np.argsort(-smooth):
@@ -402,21 +584,20 @@ def seen_lanes(points: np.ndarray) -> dict[int, np.ndarray]:
         y = bins[i] + SEED_BIN_M / 2
         if all(abs(y - o) >= MIN_LANE_GAP_M for o in seeds):
             seeds.append(float(y))
-    tracks = []
+    owns = []
     for y0 in seeds:
-        own = near[np.abs(near[:, 1] - y0) <= 0.3]
+        own = near[np.abs(along - y0) <= 0.3]
         if len(own) < 2:
             continue
-        fit = np.polyfit(own[:, 0], own[:, 1], 1)
-        own = own[np.abs(own[:, 1] - np.polyval(fit, own[:, 0])) <= SEED_TOL_M]
+        own = own[np.abs(own[:, 1] - _curve(own, shape)(own[:, 0])) <= SEED_TOL_M]
         if len(np.unique(np.floor(own[:, 0]))) < MIN_SEED_METRES or np.ptp(own[:, 0]) < MIN_SEED_SPAN_M:
             continue  # scattered bright dots, not a painted line
         if own.shape[1] > 2 and np.median(own[:, 2]) < PAINT_MEDIAN_BRIGHT:
             continue  # a dim red line (a kerb, a barrier, a worn edge): the lanes' paint shows brighter
-        track = _follow(points, own)
-        if track is not None:
-            tracks.append(track)
-    tracks += _far_tracks(points, tracks)
+        owns.append(own)
+    tracks = [t for t in _follow_lines(points, owns, shape) if t is not None]
+    tracks += _far_tracks(points, tracks, shape)
+    tracks = _carry_on(tracks)
     left = sorted((t for t in tracks if _side(t, tracks) > 0), key=cmp_to_key(_leftward))
     right = sorted((t for t in tracks if _side(t, tracks) <= 0), key=cmp_to_key(_leftward), reverse=True)
     out = {}
@@ -430,32 +611,34 @@ def seen_lanes(points: np.ndarray) -> dict[int, np.ndarray]:
 FAR_SEED_X_M = (30.0, 42.0)  # where a line that begins beyond the near range is looked for
 FAR_SEED_POINTS = 10
 FAR_CLEAR_M = 0.45  # paint this close to a lane already seen is that lane's
-FAR_LANE_GAP_M = 1.0  # a line that begins and ends this close to a lane (a car ahead) is not a lane
+FAR_LANE_GAP_M = 1.5  # a line that begins and ends this close to a lane (a car ahead) is not a lane
 FAR_MIN_SPAN_M = 15.0  # a line that begins on the road runs on for at least this long
 BEGIN_GAP_M = 3.0  # a line that begins on the road: followed back until its paint stops this long
 
 
-def _follow_back(points: np.ndarray, own: np.ndarray) -> np.ndarray:
-    """The paint ``own`` of a line and the paint that continues it toward the car (a straight fit of the nearest
-    12 m), until a gap of 3 m: where the line begins."""
+def _follow_back(points: np.ndarray, own: np.ndarray, shape: tuple[float, float] = (0.0, 0.0)) -> np.ndarray:
+    """The paint ``own`` of a line and the paint that continues it toward the car (the curve of its nearest
+    12 m, :func:`_curve`), until a gap of 3 m: where the line begins."""
     line = [own]
     x = first = float(own[:, 0].min())
     while x > NEAR_X_M - 5 and first - x <= BEGIN_GAP_M:
         x -= STEP_M / 2
         allp = np.concatenate(line)
-        recent = allp[allp[:, 0] <= first + FIT_SPAN_M]
-        fit = np.polyfit(recent[:, 0], recent[:, 1], 1)
+        course = _curve(allp[allp[:, 0] <= first + FIT_SPAN_M], shape)
         near = points[(points[:, 0] >= x) & (points[:, 0] < x + STEP_M / 2)]
-        hit = near[np.abs(near[:, 1] - np.polyval(fit, near[:, 0])) <= FOLLOW_TOL_M]
+        hit = near[np.abs(near[:, 1] - course(near[:, 0])) <= FOLLOW_TOL_M]
         if len(hit):
             line.append(hit)
             first = float(hit[:, 0].min())
     return np.concatenate(line)
 
 
-def _far_tracks(points: np.ndarray, tracks: list[np.ndarray]) -> list[np.ndarray]:
+def _far_tracks(
+    points: np.ndarray, tracks: list[np.ndarray], shape: tuple[float, float] = (0.0, 0.0)
+) -> list[np.ndarray]:
     """Lines that begin beyond the near range (a lane that opens at 20-30 m): bright paint of the far range clear of
-    the lanes already seen, followed back toward the car while it stays clear of them and outward to the far edge."""
+    the lanes already seen (offsets read along the road's ``shape``), followed back toward the car while it stays
+    clear of them and outward to the far edge."""
     from klane import constants as C
 
     def clear(p: np.ndarray) -> np.ndarray:
@@ -465,30 +648,33 @@ def _far_tracks(points: np.ndarray, tracks: list[np.ndarray]) -> list[np.ndarray
             ok &= np.abs(p[:, 1] - np.interp(p[:, 0], t[o, 0], t[o, 1])) > FAR_CLEAR_M
         return ok
 
+    def along(x, y):
+        return y - shape[0] * x - shape[1] * x**2
+
     band = _bright(points, SEED_BRIGHT)
     band = band[(band[:, 0] >= FAR_SEED_X_M[0]) & (band[:, 0] <= FAR_SEED_X_M[1])]
     band = band[clear(band)]
     if len(band) < FAR_SEED_POINTS:
         return []
-    bins = np.arange(C.ROI_Y[0], C.ROI_Y[1] + SEED_BIN_M, SEED_BIN_M)
-    hist, _ = np.histogram(band[:, 1], bins)
+    r = along(band[:, 0], band[:, 1])
+    bins = np.arange(C.ROI_Y[0] - 8.0, C.ROI_Y[1] + 8.0 + SEED_BIN_M, SEED_BIN_M)
+    hist, _ = np.histogram(r, bins)
     smooth = np.convolve(hist, np.ones(9), "same")  # a line that bends away: its dots spread over more bins
     out: list[np.ndarray] = []
     for i in np.argsort(-smooth):
         if smooth[i] < FAR_SEED_POINTS:
             break
         y0 = bins[i] + SEED_BIN_M / 2
-        if any(abs(np.interp(36.0, t[:, 0], t[:, 1]) - y0) < MIN_LANE_GAP_M / 2 for t in out):
+        if any(abs(along(36.0, np.interp(36.0, t[:, 0], t[:, 1])) - y0) < MIN_LANE_GAP_M / 2 for t in out):
             continue
-        own = band[np.abs(band[:, 1] - y0) <= 0.4]
+        own = band[np.abs(r - y0) <= 0.4]
         if len(own) < 3 or np.ptp(own[:, 0]) < MIN_SEED_SPAN_M or len(_bright(own, PAINT_MEDIAN_BRIGHT)) < len(own) / 2:
             continue  # too short, or dim (the median dot below the paint's)
-        fit = np.polyfit(own[:, 0], own[:, 1], 1)
-        own = own[np.abs(own[:, 1] - np.polyval(fit, own[:, 0])) <= 0.25]
+        own = own[np.abs(own[:, 1] - _curve(own, shape)(own[:, 0])) <= 0.25]
         if len(own) < 3:
             continue
         cand = points[clear(points)]
-        track = _follow(cand, _follow_back(cand, own), begins=True)
+        track = _follow(cand, _follow_back(cand, own, shape), shape, begins=True)
         if track is None or track[:, 0].min() <= NEAR_START_M or np.ptp(track[:, 0]) < FAR_MIN_SPAN_M:
             continue
         end = track[np.argmax(track[:, 0])]
