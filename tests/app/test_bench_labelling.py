@@ -44,7 +44,8 @@ def test_the_sighted_labeller_sees_the_painted_lines_and_numbers_them(bench):
     for k, y in ((1, 5.2), (2, 1.7), (3, -1.8), (4, -5.3)):
         v = seen[k]
         assert v[:, 0].min() < 1.0 and v[:, 0].max() > 45.0  # on to the near edge; followed over the far rings
-        assert np.allclose(np.interp([10, 30, 44], v[:, 0], v[:, 1]), y + 0.01 * np.array([10, 30, 44]), atol=0.1)
+        xs = np.array([10, 30, 44])  # within a label cell (0.16 m) out on the rings
+        assert np.abs(np.interp(xs, v[:, 0], v[:, 1]) - (y + 0.01 * xs)).max() < bench.CELL_Y_M
     assert bench.seen_lanes(np.random.default_rng(1).uniform([1, -11], [46, 11], (60, 2))) == {}  # noise: no lane
 
 
@@ -181,3 +182,67 @@ def test_a_propagated_lane_on_another_lines_paint_is_redrawn(bench):
     swapped = {2: [[0.5, -1.8], [45.5, -1.8]], 3: [[0.5, -1.8], [45.5, -1.8]]}
     plan = bench.sighted_plan(swapped, 3, seen, paint)
     assert plan[:2] == [("key", "2"), ("key", "Delete")] and sum(kind == "click" for kind, _ in plan) >= 2
+
+
+def _curved_paint(offsets, bend, rng, dense_to=46.0, value=62, dashed=()):
+    """(N, 3) dots of lines that run side by side along a road bending as y = d + bend * x^2 (concentric enough
+    at these offsets), dense (accumulated view) every 0.15 m up to ``dense_to``, then every 3 m (rings); the lines
+    at the offsets in ``dashed``: 3 m of paint, 5 m of none."""
+    pts = []
+    for d in offsets:
+        x = np.concatenate([np.arange(1.0, dense_to, 0.15), np.arange(dense_to, 46.0, 3.0)])
+        if d in dashed:
+            x = x[(x % 8.0) < 3.0]
+        y = d + bend * x**2 + rng.normal(0, 0.02, len(x))
+        keep = np.abs(y) < 11.5
+        pts.append(np.stack([x[keep], y[keep], rng.normal(value, 4, keep.sum())], axis=1))
+    return np.concatenate(pts)
+
+
+def test_the_follower_keeps_to_a_bending_line(bench):
+    """A bend of radius ~110 m (y'' / 2 = 0.0045: 9 m sideways at 45 m): every line is followed along its curve to
+    the far edge (a straight follower leaves it past 25 m and stops or takes the next line), within a label cell,
+    the dashed one and the rings past 30 m too."""
+    rng = np.random.default_rng(9)
+    offsets = [1.7, -1.8, -5.3]
+    seen = bench.seen_lanes(_curved_paint(offsets, 0.0045, rng, dense_to=30.0, dashed=[-1.8]))
+    assert sorted(seen) == [2, 3, 4]
+    for k, d in zip((2, 3, 4), offsets):
+        v = seen[k]
+        assert v[:, 0].max() > 45.0
+        xs = np.array([5.0, 20.0, 30.0, 40.0, 45.0])
+        assert np.abs(np.interp(xs, v[:, 0], v[:, 1]) - (d + 0.0045 * xs**2)).max() < 0.16, (k, v)
+        assert 4 <= len(v) <= 20  # vertices where the curve needs them, not one a metre
+
+
+def test_a_bending_line_is_cut_where_it_leaves_the_view_side(bench):
+    """Lines bending left hard (y'' / 2 = 0.006): lines 1 and 2 leave the view's side near 35 m and 43 m; each
+    ends there, at the side, not carried on straight nor stopped short."""
+    rng = np.random.default_rng(10)
+    seen = bench.seen_lanes(_curved_paint([4.0, 0.5, -3.0], 0.006, rng))
+    assert sorted(seen) == [1, 2, 3]
+    for k, d in ((1, 4.0), (2, 0.5)):
+        x_out = np.sqrt((11.47 - d) / 0.006)  # ~35.3 m and ~42.8 m
+        assert abs(seen[k][:, 0].max() - x_out) < 1.0 and abs(seen[k][-1, 1]) > 11.3
+    right = seen[3]
+    assert right[:, 0].max() > 45.0 and abs(np.interp(45.0, right[:, 0], right[:, 1]) - (-3.0 + 0.006 * 45**2)) < 0.16
+
+
+def test_the_road_shape_is_read_from_the_near_paint(bench):
+    rng = np.random.default_rng(11)
+    a, b = bench.road_shape(_curved_paint([5.2, 1.7, -1.8], -0.004, rng))
+    xs = np.array([10.0, 20.0])
+    assert np.abs(a * xs + b * xs**2 - (-0.004 * xs**2)).max() < 0.12  # the bend, not a straight road
+    assert bench.road_shape(np.zeros((0, 3))) == (0.0, 0.0)
+
+
+def test_a_line_whose_far_paint_fades_is_drawn_on_beside_its_neighbour(bench):
+    """On a bend, the middle line's paint stops at 30 m while its neighbours' goes on: it is carried on at its
+    distance from the nearest neighbour, along the bend (within a label cell at 44 m), not ended at 30 m."""
+    rng = np.random.default_rng(12)
+    fading = _curved_paint([-1.8], 0.002, rng)
+    paint = np.concatenate([_curved_paint([1.7, -5.3], 0.002, rng), fading[fading[:, 0] < 30.0]])
+    seen = bench.seen_lanes(paint)
+    mid = seen[3]
+    assert mid[:, 0].max() > 43.0
+    assert abs(np.interp(44.0, mid[:, 0], mid[:, 1]) - (-1.8 + 0.002 * 44**2)) < 0.16
