@@ -113,6 +113,7 @@ def done(poly, k: int, truth: Truth) -> bool:
 
 CELL_Y_M = 0.16  # "," / "." move a lane by one label cell
 MAX_NUDGES = 3
+MAX_VERTEX_DRAGS = 2  # the sighted labeller's: vertices of a propagated lane dragged back onto its paint
 
 
 def fixes(poly, k: int, truth: Truth) -> list[tuple] | None:
@@ -307,6 +308,7 @@ DENSE_STEP_M = 1.0  # vertices sampled this often along the line, then thinned (
 GAP_TOL_SLOPE = 0.02  # the window also widens by this per metre since the line's paint was last seen
 SHARED_BEND_POINTS = 20  # a line's last 12 m shows the road's bend with this many dots over 8 m
 SHARED_BEND_SPAN_M = 8.0
+BEND_CHANGE = 0.0005  # per metre: a road's bend changes gradually (a clothoid)
 
 
 def _hist_score(r: np.ndarray, lo: float, bins: int) -> np.ndarray:
@@ -377,7 +379,11 @@ def _follow(
 
 
 def _follow_lines(
-    points: np.ndarray, owns: list[np.ndarray], shape: tuple[float, float] = (0.0, 0.0), begins: bool = False
+    points: np.ndarray,
+    owns: list[np.ndarray],
+    shape: tuple[float, float] = (0.0, 0.0),
+    begins: bool = False,
+    paints: list | None = None,
 ) -> list[np.ndarray | None]:
     """The lanes' vertices: each line's paint ``owns[i]`` of its near range, followed outward through ``points``,
     all lines a step at a time together. Each step predicts a line ahead by the curve (heading and bend) of its
@@ -408,16 +414,21 @@ def _follow_lines(
             vals, wts = np.array([e[0] for e in est]), np.array([e[1] for e in est], float)
             o = np.argsort(vals)
             bend = float(vals[o][np.searchsorted(np.cumsum(wts[o]), wts.sum() / 2)])  # weighted median
+            step = max(xs) - bend_x[-1] if len(bend_x) > 1 else STEP_M
+            bend = float(np.clip(bend, bend_v[-1] - BEND_CHANGE * step, bend_v[-1] + BEND_CHANGE * step))
             bend_x.append(max(xs))
             bend_v.append(bend)
         else:
             bend = bend_v[-1]
+        courses = [
+            _curve(allp[i][allp[i][:, 0] >= last[i] - FIT_SPAN_M], (0.0, bend), slope_weight=0.0) if alive[i] else None
+            for i in range(n)
+        ]
         for i in range(n):
             if not alive[i]:
                 continue
             x = xs[i] = min(xs[i] + STEP_M, C.ROI_X[1] - 0.05)
-            recent = allp[i][allp[i][:, 0] >= last[i] - FIT_SPAN_M]
-            course = _curve(recent, (0.0, bend), slope_weight=0.0)
+            course = courses[i]
             if abs(course(x)) > side + 0.3:  # the line runs out of the view's side
                 alive[i] = False
                 continue
@@ -425,6 +436,11 @@ def _follow_lines(
             tol = FOLLOW_TOL_M + FOLLOW_TOL_SLOPE * max(0.0, x - NEAR_X_M) + GAP_TOL_SLOPE * gap
             band = points[(points[:, 0] > x - STEP_M) & (points[:, 0] <= x)]
             off = np.abs(band[:, 1] - course(band[:, 0]))
+            mine = np.ones(len(band), bool)
+            for j in range(n):  # paint nearer another line's course is that line's: lines do not merge
+                if j != i and courses[j] is not None:
+                    mine &= off < np.abs(band[:, 1] - courses[j](band[:, 0]))
+            band, off = band[mine], off[mine]
             hit = band[(off <= tol) & (off <= off.min(initial=np.inf) + NEAREST_M)]  # the nearest line in the window
             if len(hit):
                 pts[i].append(hit)
@@ -436,7 +452,103 @@ def _follow_lines(
     def bend_at(x: float) -> float:
         return float(np.interp(x, bend_x, bend_v))
 
+    if paints is not None:  # the paint each line was followed through
+        paints.extend(allp)
     return [_vertices(p, bend_at, begins) for p in allp]
+
+
+COURSE_MIN_POINTS = 30  # a line's paint that joins the fit of the road's course
+COURSE_PARALLEL_M = 0.12  # a line whose paint lies this close (median) to its offset of the course runs along it
+COURSE_LOCAL_M = 3.0  # a line's own departure from the course: the median of its paint within this
+COURSE_LOCAL_POINTS = 6
+COURSE_INLIER_M = 0.3
+
+
+def _course_foot(params: np.ndarray, xp: np.ndarray, yp: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(x of the nearest point of the course y = a1 x + a2 x^2 + a3 x^3, signed distance from it (+ left))."""
+    a1, a2, a3 = params[:3]
+    x = xp.copy()
+    for _ in range(4):  # Newton on d/dx |p - c(x)|^2 / 2 = 0
+        c, c1, c2 = a1 * x + a2 * x**2 + a3 * x**3, a1 + 2 * a2 * x + 3 * a3 * x**2, 2 * a2 + 6 * a3 * x
+        x = x - ((x - xp) + (c - yp) * c1) / (1 + c1**2 + (c - yp) * c2)
+    c = a1 * x + a2 * x**2 + a3 * x**3
+    return x, np.sign(yp - c) * np.hypot(xp - x, yp - c)
+
+
+def road_course(paints: list[np.ndarray], shape: tuple[float, float] = (0.0, 0.0)) -> tuple | None:
+    """The road's course across the view as the lines' paint shows it together: a cubic y = a1 x + a2 x^2 + a3 x^3
+    (a clothoid's bend grows along it) from which every line keeps its own distance, measured normal to it (lines
+    of a road run side by side), fitted robustly to the paint of all the lines with enough of it. (params, offsets
+    per line (None for a line left out or not parallel)) or None."""
+    from scipy.optimize import least_squares
+
+    use = [i for i, p in enumerate(paints) if len(p) >= COURSE_MIN_POINTS]
+    if not use:
+        return None
+    xp = np.concatenate([paints[i][:, 0] for i in use])
+    yp = np.concatenate([paints[i][:, 1] for i in use])
+    idx = np.concatenate([np.full(len(paints[i]), n) for n, i in enumerate(use)])
+    start = np.array([shape[0], shape[1], 0.0])
+    d0 = [float(np.median(_course_foot(start, paints[i][:, 0], paints[i][:, 1])[1])) for i in use]
+
+    def residual(q):
+        return _course_foot(q, xp, yp)[1] - q[3:][idx]
+
+    fit = least_squares(residual, np.concatenate([start, d0]), loss="soft_l1", f_scale=0.1, max_nfev=60)
+    inl = np.abs(residual(fit.x)) <= COURSE_INLIER_M  # paint of a line that branches off, a car: left out
+    if inl.sum() >= COURSE_MIN_POINTS and not inl.all():
+        xp, yp, idx = xp[inl], yp[inl], idx[inl]
+        fit = least_squares(residual, fit.x, loss="soft_l1", f_scale=0.1, max_nfev=60)
+    res = residual(fit.x)
+    offsets: list[float | None] = [None] * len(paints)
+    for n, i in enumerate(use):
+        if np.median(np.abs(res[idx == n])) <= COURSE_PARALLEL_M:
+            offsets[i] = float(fit.x[3 + n])
+    return fit.x[:3], offsets
+
+
+def _along_course(params: np.ndarray, offset: float, paint: np.ndarray, begins: bool) -> np.ndarray | None:
+    """A line's vertices along the road's course at its distance ``offset``, corrected by where its own paint
+    departs from that (the median within 3 m, held beyond it): from its paint's start (the near edge for a line
+    seen near the car) on to the view's far or side edge when its paint reaches past 25 m, else to its end."""
+    from klane import constants as C
+
+    side = C.ROI_Y[1] - 0.05
+    a1, a2, a3 = params
+    s = np.arange(-5.0, C.ROI_X[1] + 10.0, 0.25)
+    c1 = a1 + 2 * a2 * s + 3 * a3 * s**2
+    norm = np.sqrt(1 + c1**2)
+    lx, ly = s - offset * c1 / norm, a1 * s + a2 * s**2 + a3 * s**3 + offset / norm
+    keep = np.concatenate([[True], np.diff(lx) > 0])  # an offset inside a tight bend can fold: keep it in order
+    lx, ly = lx[keep], ly[keep]
+    x_lo, x_hi = float(paint[:, 0].min()), float(paint[:, 0].max())
+    if x_hi < NEAR_X_M:
+        return None
+    if x_lo <= NEAR_START_M and not begins:
+        x_lo = 0.2
+    x_end = C.ROI_X[1] - 0.2 if x_hi >= EXTEND_FROM_M else x_hi
+    xs = np.unique(np.concatenate([np.arange(x_lo, x_end, DENSE_STEP_M), [x_end]]))
+    base = np.interp(xs, lx, ly)
+    dep = paint[:, 1] - np.interp(paint[:, 0], lx, ly)
+    paint, dep = paint[np.abs(dep) <= COURSE_INLIER_M], dep[np.abs(dep) <= COURSE_INLIER_M]  # its own line's paint
+    if not len(paint):
+        return None
+    cx, cr = [], []
+    for xv in np.arange(paint[:, 0].min(), paint[:, 0].max() + 0.1, 1.0):
+        m = np.abs(paint[:, 0] - xv) <= COURSE_LOCAL_M
+        if m.sum() >= COURSE_LOCAL_POINTS:
+            cx.append(xv)
+            cr.append(float(np.median(dep[m])))
+    verts = np.stack([xs, base + (np.interp(xs, cx, cr) if cx else 0.0)], axis=1)
+    out = np.abs(verts[:, 1]) > side
+    if out.any():
+        i = int(np.argmax(out))
+        if i < 2:
+            return None
+        (x0, y0), (x1, y1) = verts[i - 1], verts[i]
+        t = (np.sign(y1) * side - y0) / (y1 - y0)
+        verts = np.vstack([verts[:i], [x0 + t * (x1 - x0), np.sign(y1) * side]])
+    return _simplify(verts) if len(verts) >= 2 else None
 
 
 def _vertices(allp: np.ndarray, bend_at, begins: bool) -> np.ndarray | None:
@@ -544,7 +656,9 @@ def _carry_on(tracks: list[np.ndarray]) -> list[np.ndarray]:
         beside = [  # lines that go on, a lane's width or more away (not one that branches off it)
             (abs(gap), o)
             for o in tracks
-            if o is not t and o[:, 0].max() > end[0] + EXTEND_MIN_M and o[:, 0].min() < end[0]
+            if o is not t
+            and o[:, 0].max() > end[0] + EXTEND_MIN_M
+            and o[:, 0].min() < end[0]
             and abs(gap := np.interp(end[0], *_densify(o).T) - end[1]) >= EXTEND_GAP_M
         ]
         if not beside:
@@ -595,11 +709,30 @@ def seen_lanes(points: np.ndarray) -> dict[int, np.ndarray]:
         if own.shape[1] > 2 and np.median(own[:, 2]) < PAINT_MEDIAN_BRIGHT:
             continue  # a dim red line (a kerb, a barrier, a worn edge): the lanes' paint shows brighter
         owns.append(own)
-    tracks = [t for t in _follow_lines(points, owns, shape) if t is not None]
+    paints: list[np.ndarray] = []
+    tracks = _follow_lines(points, owns, shape, paints=paints)
+    if course := road_course([p for p, t in zip(paints, tracks) if t is not None], shape):
+        params, offsets = course
+        kept = [(t, p) for t, p in zip(tracks, paints) if t is not None]
+        tracks = [
+            t
+            if d is None
+            else (_along_course(params, d, p, False) if _along_course(params, d, p, False) is not None else t)
+            for (t, p), d in zip(kept, offsets)
+        ]
+    tracks = [t for t in tracks if t is not None]
     tracks += _far_tracks(points, tracks, shape)
     tracks = _carry_on(tracks)
-    left = sorted((t for t in tracks if _side(t, tracks) > 0), key=cmp_to_key(_leftward))
-    right = sorted((t for t in tracks if _side(t, tracks) <= 0), key=cmp_to_key(_leftward), reverse=True)
+    near, far = [t for t in tracks if t[0, 0] <= NEAR_START_M], [t for t in tracks if t[0, 0] > NEAR_START_M]
+    # the lines from the car numbered first, those that begin far away (a lane that opens) outward of them
+    left = [
+        *sorted((t for t in near if _side(t, tracks) > 0), key=cmp_to_key(_leftward)),
+        *sorted((t for t in far if _side(t, tracks) > 0), key=cmp_to_key(_leftward)),
+    ]
+    right = [
+        *sorted((t for t in near if _side(t, tracks) <= 0), key=cmp_to_key(_leftward), reverse=True),
+        *sorted((t for t in far if _side(t, tracks) <= 0), key=cmp_to_key(_leftward), reverse=True),
+    ]
     out = {}
     for k, t in zip((2, 1, 0), left):
         out[k] = t
@@ -702,10 +835,10 @@ PAINT_BIN_POINTS = 4
 SAME_LINE_M = 0.5  # a lane on screen this close (on average) to the lane seen is that line
 
 
-def _paint_deviation(screen, points: np.ndarray) -> tuple[float, float]:
-    """(mean, spread) of the lateral offset of the lane on screen from the paint under it, as a person judges a
-    lane against the view: the median offset of the bright paint within 0.35 m of it in each 4 m along it, their
-    median and the second largest departure from it (inf, inf without paint under three stretches)."""
+def _paint_bins(screen, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(x centres, offsets) of the stretches of the lane on screen that hold paint: per 4 m along it, the median
+    offset (lane minus paint, across the view: what a label cell and "," / "." measure; on a bend that is the
+    offset normal to the lane over the cosine of its heading) of the bright dots within 0.35 m of it."""
     screen = np.asarray(screen, float)
     o = np.argsort(screen[:, 0])
     pts = _bright(points, SEED_BRIGHT)
@@ -713,11 +846,75 @@ def _paint_deviation(screen, points: np.ndarray) -> tuple[float, float]:
     d = np.interp(pts[:, 0], screen[o, 0], screen[o, 1]) - pts[:, 1]
     pts, d = pts[np.abs(d) <= PAINT_BAND_M], d[np.abs(d) <= PAINT_BAND_M]
     bins = np.floor(pts[:, 0] / PAINT_BIN_M)
-    meds = [float(np.median(d[bins == b])) for b in np.unique(bins) if (bins == b).sum() >= PAINT_BIN_POINTS]
+    keep = [b for b in np.unique(bins) if (bins == b).sum() >= PAINT_BIN_POINTS]
+    return (
+        np.array([(b + 0.5) * PAINT_BIN_M for b in keep]),
+        np.array([float(np.median(d[bins == b])) for b in keep]),
+    )
+
+
+def _paint_deviation(screen, points: np.ndarray) -> tuple[float, float]:
+    """(mean, spread) of the lateral offset of the lane on screen from the paint under it, as a person judges a
+    lane against the view: the median offset of the bright paint within 0.35 m of it in each 4 m along it
+    (:func:`_paint_bins`), their median and the second largest departure from it (inf, inf without paint under
+    three stretches)."""
+    _, meds = _paint_bins(screen, points)
     if len(meds) < 3:
         return float("inf"), float("inf")
     mean = float(np.median(meds))
-    return mean, float(np.sort(np.abs(np.asarray(meds) - mean))[-2])  # one stretch may hold other paint (a car)
+    return mean, float(np.sort(np.abs(meds - mean))[-2])  # one stretch may hold other paint (a car)
+
+
+def _offsets(screen: np.ndarray, verts: np.ndarray, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(x centres, offsets) of the lane on screen from the line's paint, per 4 m: where the line seen has paint
+    under it, the screen lane's offset from that paint (found even where the lane on screen has left it, e.g. cut
+    a bend), elsewhere its offset from the paint under itself (:func:`_paint_bins`); within the screen lane's span."""
+    o = np.argsort(screen[:, 0])
+    lo, hi = screen[o[0], 0], screen[o[-1], 0]
+    sx, smed = _paint_bins(verts, points)
+    inside = (sx >= lo) & (sx <= hi)
+    sx, smed = sx[inside], smed[inside]
+    vo = np.argsort(verts[:, 0])
+    along = np.interp(sx, screen[o, 0], screen[o, 1]) - (np.interp(sx, verts[vo, 0], verts[vo, 1]) - smed)
+    px, pmed = _paint_bins(screen, points)
+    own = ~np.isin(px, sx)
+    xs, off = np.concatenate([sx, px[own]]), np.concatenate([along, pmed[own]])
+    # stretches without paint: the lane seen there runs side by side with the road's other lines
+    bare = np.array([(b + 0.5) * PAINT_BIN_M for b in range(int(lo // PAINT_BIN_M), int(hi // PAINT_BIN_M) + 1)])
+    bare = bare[(bare >= max(lo, verts[vo[0], 0])) & (bare <= min(hi, verts[vo[-1], 0])) & ~np.isin(bare, xs)]
+    if len(bare) and len(off):
+        rel = np.interp(bare, screen[o, 0], screen[o, 1]) - np.interp(bare, verts[vo, 0], verts[vo, 1])
+        # the paint's offset from the lane seen where both show: the bare stretches' offsets are taken from it
+        bias = np.interp(xs, screen[o, 0], screen[o, 1]) - np.interp(xs, verts[vo, 0], verts[vo, 1]) - off
+        xs, off = np.concatenate([xs, bare]), np.concatenate([off, rel - float(np.median(bias))])
+    order = np.argsort(xs)
+    return xs[order], off[order]
+
+
+def _vertex_drags(screen: np.ndarray, verts: np.ndarray, points: np.ndarray) -> tuple[list[tuple], float] | None:
+    """Up to two vertex drags that put a lane on screen back on its line's paint (:func:`_offsets`) where a stretch
+    of it is off (a bend the propagated lane cuts, an end carried on straight): the vertex nearest the stretch that
+    departs most is dragged across by that stretch's offset. (drags, the lane's mean offset afterwards), or None
+    when that does not do (or without paint under three stretches)."""
+    moved, drags = screen.copy(), []
+    for _ in range(MAX_VERTEX_DRAGS + 1):
+        xs, off = _offsets(moved, verts, points)
+        if len(off) < 3:
+            return None
+        mean = float(np.median(off))
+        dep = np.abs(off - mean)
+        if np.sort(dep)[-2] <= CELL_Y_M:  # one stretch may hold other paint (a car)
+            return drags, mean
+        if len(drags) == MAX_VERTEX_DRAGS:
+            return None
+        worst = int(np.argmax(dep))
+        v = int(np.argmin(np.abs(moved[:, 0] - xs[worst])))
+        if abs(moved[v, 0] - xs[worst]) > PAINT_BIN_M:
+            return None  # no vertex near the stretch that is off
+        target = (float(moved[v, 0]), float(moved[v, 1] - (off[worst] - mean)))
+        drags.append(("drag", (tuple(moved[v]), target)))
+        moved[v] = target
+    return None
 
 
 def _painted_beyond(screen: np.ndarray, x_seen: float, far_end: bool, points: np.ndarray) -> bool:
@@ -733,12 +930,19 @@ def _painted_beyond(screen: np.ndarray, x_seen: float, far_end: bool, points: np
     return int(on.sum()) >= 2 * max(1.0, (hi - lo) / PAINT_BIN_M)
 
 
-def _mend(screen: np.ndarray, verts: np.ndarray, points: np.ndarray | None) -> list[tuple] | None:
-    """The edits that make the lane on screen the lane seen (``verts``): [] keep it, "," / "." and end drags; None
-    when it must be redrawn."""
-    mean, spread = _deviation(screen, verts) if points is None else _paint_deviation(screen, points)
-    if points is not None and not abs(_deviation(screen, verts)[0]) <= SAME_LINE_M:
-        return None  # on paint, but another line's: not the lane seen under this id
+def _mend(
+    screen: np.ndarray, verts: np.ndarray, points: np.ndarray | None, others: tuple[np.ndarray, ...] = ()
+) -> list[tuple] | None:
+    """The edits that make the lane on screen the lane seen (``verts``): [] keep it, "," / "." and drags (an end to
+    where the line ends; with the view's ``points``, up to two vertices back onto the paint); None when it must be
+    redrawn. With ``points`` the lane is judged against the paint under it: a lane on paint all along is kept even
+    where the line seen runs elsewhere (the trace is what errs), unless it runs along another line seen
+    (``others``: its paint is that line's)."""
+    elsewhere = points is not None and abs(_deviation(screen, verts)[0]) > SAME_LINE_M
+    if elsewhere and (
+        any(abs(_deviation(screen, o)[0]) <= SAME_LINE_M for o in others) or not _on_paint(screen, points)
+    ):
+        return None  # on another line's paint, or on none: not the lane seen under this id
     ends = [int(np.argmin(screen[:, 0])), int(np.argmax(screen[:, 0]))]
     targets = [verts[np.argmin(verts[:, 0])], verts[np.argmax(verts[:, 0])]]
     off = [abs(screen[e, 0] - t[0]) > END_TOL_M for e, t in zip(ends, targets)]
@@ -747,8 +951,19 @@ def _mend(screen: np.ndarray, verts: np.ndarray, points: np.ndarray | None) -> l
     if any(o and e not in (0, len(screen) - 1) for e, o in zip(ends, off)):
         return None  # an end that is not an end of the polyline: redraw
     drags = [("drag", (tuple(screen[e]), tuple(t))) for e, t, o in zip(ends, targets, off) if o]
-    if spread > (KEEP_TOL_M if points is None else CELL_Y_M):
-        return None
+    if points is None:
+        mean, spread = _deviation(screen, verts)
+        if spread > KEEP_TOL_M:
+            return None
+    else:
+        moved = screen.copy()
+        for _, (src, dst) in drags:
+            moved[np.argmin(np.hypot(*(moved - src).T))] = dst
+        fixed = _vertex_drags(moved, np.asarray(verts, float), points)
+        if fixed is None:
+            return None
+        drags += fixed[0]
+        mean = fixed[1]
     if abs(mean) <= KEEP_TOL_M:
         return drags
     n = round(-mean / CELL_Y_M)
@@ -757,13 +972,41 @@ def _mend(screen: np.ndarray, verts: np.ndarray, points: np.ndarray | None) -> l
     return None
 
 
+def _on_paint(screen, points: np.ndarray | None) -> bool:
+    """The lane on screen lies on paint all along it (within a label cell, :func:`_paint_deviation`)."""
+    if points is None:
+        return False
+    mean, spread = _paint_deviation(screen, points)
+    return abs(mean) <= KEEP_TOL_M and spread <= CELL_Y_M
+
+
+def _matches(lanes: dict[int, list], seen: dict[int, np.ndarray]) -> dict[int, int]:
+    """Lane on screen -> the lane seen that it runs along (mean offset within 0.5 m), one to one, nearest first."""
+    pairs = []
+    for k, screen in lanes.items():
+        if len(screen) < 2:
+            continue
+        for j, verts in seen.items():
+            mean, _ = _deviation(screen, verts)
+            if abs(mean) <= SAME_LINE_M:
+                pairs.append((abs(mean), k != j, k, j))  # a tie: the lane under its own number
+    out: dict[int, int] = {}
+    for _, _, k, j in sorted(pairs):
+        if k not in out and j not in out.values():
+            out[k] = j
+    return out
+
+
 def sighted_plan(
     lanes: dict[int, list], selected: int, seen: dict[int, np.ndarray], points: np.ndarray | None = None
 ) -> list[tuple]:
-    """Actions from what the page shows: keep, move by cells, redraw or delete the lanes on screen; draw those
-    missing. With the view's ``points``, a lane on screen is judged against the paint under it (else against the
-    lane seen)."""
+    """Actions from what the page shows: renumber, keep, move by cells, redraw or delete the lanes on screen; draw
+    those missing. A lane on screen that runs along a line seen under another number is renumbered (Shift + the
+    number: the app swaps it with the lane there), not redrawn. With the view's ``points``, a lane on screen is
+    judged against the paint under it (else against the lane seen), and one the labeller does not see this frame
+    but that lies on paint all along is left alone (a line whose paint the frame shows too faintly to follow)."""
     out, sel = [], [selected]
+    lanes = {k: v for k, v in lanes.items() if len(v)}
 
     def select(k: int) -> list[tuple]:
         if sel[0] == k:
@@ -771,17 +1014,29 @@ def sighted_plan(
         sel[0] = k
         return [("key", str(k))]
 
+    match = _matches(lanes, seen)
+    for j in sorted(seen):  # renumber: the lane on screen along line j takes number j (a swap)
+        k = next((k for k, m in match.items() if m == j), None)
+        if k is None or k == j:
+            continue
+        out += select(k) + [("key", f"Shift+Digit{j}")]
+        sel[0] = j
+        lanes[j], other = lanes.pop(k), lanes.get(j)
+        if other is not None:
+            lanes[k] = other
+        match = _matches(lanes, seen)
     for k, verts in sorted(seen.items()):
         screen = lanes.get(k)
         if screen is not None and len(screen) >= 2:
-            mend = _mend(np.asarray(screen, float), verts, points)
+            others = tuple(v for j, v in seen.items() if j != k)
+            mend = _mend(np.asarray(screen, float), verts, points, others)
             if mend is not None:
                 out += (select(k) + mend) if mend else []
                 continue
         out += select(k) + ([("key", "Delete")] if screen is not None and len(screen) else [])
         out += [("click", (float(x), float(y))) for x, y in verts]
     for j in sorted(lanes):
-        if j not in seen and len(lanes[j]):
+        if j not in seen and not _on_paint(lanes[j], points):
             out += select(j) + [("key", "Delete")]
     return out + [("key", "s")]
 

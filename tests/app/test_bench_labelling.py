@@ -121,7 +121,7 @@ def test_views_bad_value_is_a_usage_error(bench, monkeypatch, capsys):
 
 def test_a_propagated_lane_on_its_paint_is_kept_and_one_off_is_moved(bench):
     """Judged against the paint under it: a lane within a cell of its paint costs nothing, one 2 cells off is moved
-    by 2 cells, one off by a varying amount (its far end bent away) is redrawn."""
+    by 2 cells, one whose far end is bent away has that vertex dragged back, one off all along is redrawn."""
     rng = np.random.default_rng(6)
     paint = _bright_paint([(1, 46, 1.7, 0, 62), (1, 46, -1.8, 0, 60)], rng)
     seen = bench.seen_lanes(paint)
@@ -129,8 +129,12 @@ def test_a_propagated_lane_on_its_paint_is_kept_and_one_off_is_moved(bench):
     assert bench.sighted_plan(on, 2, seen, paint) == [("key", "s")]
     off = {2: [[0.5, 1.7 - 0.32], [45.5, 1.7 - 0.32]], 3: on[3]}
     assert bench.sighted_plan(off, 2, seen, paint) == [("key", ","), ("key", ","), ("key", "s")]
-    bent = {2: [[0.5, 1.7], [20.0, 1.7], [45.5, 2.3]], 3: on[3]}
-    plan = bench.sighted_plan(bent, 2, seen, paint)
+    bent = {2: [[0.5, 1.7], [20.0, 1.7], [45.5, 2.3]], 3: on[3]}  # its far end off the paint: dragged back
+    (kind, (src, dst)), save = bench.sighted_plan(bent, 2, seen, paint)
+    assert kind == "drag" and src == (45.5, 2.3) and abs(dst[0] - 45.5) < 1e-9 and abs(dst[1] - 1.7) < bench.CELL_Y_M
+    assert save == ("key", "s")
+    zigzag = {2: [[0.5, 1.7], [12.0, 2.3], [24.0, 1.1], [36.0, 2.3], [45.5, 1.1]], 3: on[3]}  # off all along
+    plan = bench.sighted_plan(zigzag, 2, seen, paint)
     assert plan[0] == ("key", "Delete") and sum(kind == "click" for kind, _ in plan) >= 2
 
 
@@ -184,16 +188,28 @@ def test_a_propagated_lane_on_another_lines_paint_is_redrawn(bench):
     assert plan[:2] == [("key", "2"), ("key", "Delete")] and sum(kind == "click" for kind, _ in plan) >= 2
 
 
+def _offset_line(d, bend, x):
+    """Points of the line at distance ``d`` (normal to it, + left) from the course y = bend * x^2, near these x."""
+    slope = 2 * bend * x
+    norm = np.sqrt(1 + slope**2)
+    return x - d * slope / norm, bend * x**2 + d / norm
+
+
+def _line_y(d, bend, xs):
+    lx, ly = _offset_line(d, bend, np.arange(-5.0, 60.0, 0.05))
+    return np.interp(xs, lx, ly)
+
+
 def _curved_paint(offsets, bend, rng, dense_to=46.0, value=62, dashed=()):
-    """(N, 3) dots of lines that run side by side along a road bending as y = d + bend * x^2 (concentric enough
-    at these offsets), dense (accumulated view) every 0.15 m up to ``dense_to``, then every 3 m (rings); the lines
-    at the offsets in ``dashed``: 3 m of paint, 5 m of none."""
+    """(N, 3) dots of lines that run side by side (each at its distance ``d`` normal to the course, as a road's
+    lines do) along a road bending as y = bend * x^2, dense (accumulated view) every 0.15 m up to ``dense_to``,
+    then every 3 m (rings); the lines at the offsets in ``dashed``: 3 m of paint, 5 m of none."""
     pts = []
     for d in offsets:
         x = np.concatenate([np.arange(1.0, dense_to, 0.15), np.arange(dense_to, 46.0, 3.0)])
         if d in dashed:
             x = x[(x % 8.0) < 3.0]
-        y = d + bend * x**2 + rng.normal(0, 0.02, len(x))
+        y = _line_y(d, bend, x) + rng.normal(0, 0.02, len(x))
         keep = np.abs(y) < 11.5
         pts.append(np.stack([x[keep], y[keep], rng.normal(value, 4, keep.sum())], axis=1))
     return np.concatenate(pts)
@@ -211,7 +227,7 @@ def test_the_follower_keeps_to_a_bending_line(bench):
         v = seen[k]
         assert v[:, 0].max() > 45.0
         xs = np.array([5.0, 20.0, 30.0, 40.0, 45.0])
-        assert np.abs(np.interp(xs, v[:, 0], v[:, 1]) - (d + 0.0045 * xs**2)).max() < 0.16, (k, v)
+        assert np.abs(np.interp(xs, v[:, 0], v[:, 1]) - _line_y(d, 0.0045, xs)).max() < 0.16, (k, v)
         assert 4 <= len(v) <= 20  # vertices where the curve needs them, not one a metre
 
 
@@ -222,10 +238,13 @@ def test_a_bending_line_is_cut_where_it_leaves_the_view_side(bench):
     seen = bench.seen_lanes(_curved_paint([4.0, 0.5, -3.0], 0.006, rng))
     assert sorted(seen) == [1, 2, 3]
     for k, d in ((1, 4.0), (2, 0.5)):
-        x_out = np.sqrt((11.47 - d) / 0.006)  # ~35.3 m and ~42.8 m
+        lx, ly = _offset_line(d, 0.006, np.arange(0.0, 60.0, 0.05))
+        x_out = np.interp(11.47, ly, lx)  # where it leaves the view: ~36 m and ~43 m
         assert abs(seen[k][:, 0].max() - x_out) < 1.0 and abs(seen[k][-1, 1]) > 11.3
     right = seen[3]
-    assert right[:, 0].max() > 45.0 and abs(np.interp(45.0, right[:, 0], right[:, 1]) - (-3.0 + 0.006 * 45**2)) < 0.16
+    assert (
+        right[:, 0].max() > 45.0 and abs(np.interp(45.0, right[:, 0], right[:, 1]) - _line_y(-3.0, 0.006, 45.0)) < 0.16
+    )
 
 
 def test_the_road_shape_is_read_from_the_near_paint(bench):
@@ -245,4 +264,4 @@ def test_a_line_whose_far_paint_fades_is_drawn_on_beside_its_neighbour(bench):
     seen = bench.seen_lanes(paint)
     mid = seen[3]
     assert mid[:, 0].max() > 43.0
-    assert abs(np.interp(44.0, mid[:, 0], mid[:, 1]) - (-1.8 + 0.002 * 44**2)) < 0.16
+    assert abs(np.interp(44.0, mid[:, 0], mid[:, 1]) - _line_y(-1.8, 0.002, 44.0)) < 0.16
