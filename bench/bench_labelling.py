@@ -259,6 +259,7 @@ END_TOL_M = 3.0  # an end this far from the paint's end is dragged there
 SEED_TOL_M = 0.15
 MIN_SEED_METRES = 5  # a line's paint covers at least this many 1 m steps of the near range
 MIN_SEED_SPAN_M = 6.0
+SEED_X_M = 28.0  # a lane is seeded from its paint up to this far
 SIMPLIFY_M = 0.05
 FIT_SPAN_M = 12.0
 NEAR_START_M = 12.0  # paint seen from here on: the line is drawn on to the image's near edge
@@ -491,15 +492,20 @@ def road_course(paints: list[np.ndarray], shape: tuple[float, float] = (0.0, 0.0
     start = np.array([shape[0], shape[1], 0.0])
     d0 = [float(np.median(_course_foot(start, paints[i][:, 0], paints[i][:, 1])[1])) for i in use]
 
+    # every 4 m of a line counts alike: the near range's dense paint does not outvote the far range's few dots
+    key = idx * 100 + np.floor(xp / PAINT_BIN_M).astype(int)
+    _, inv, counts = np.unique(key, return_inverse=True, return_counts=True)
+    weight = 1.0 / np.sqrt(counts[inv])
+
     def residual(q):
-        return _course_foot(q, xp, yp)[1] - q[3:][idx]
+        return (_course_foot(q, xp, yp)[1] - q[3:][idx]) * weight
 
     fit = least_squares(residual, np.concatenate([start, d0]), loss="soft_l1", f_scale=0.1, max_nfev=60)
-    inl = np.abs(residual(fit.x)) <= COURSE_INLIER_M  # paint of a line that branches off, a car: left out
+    inl = np.abs(residual(fit.x) / weight) <= COURSE_INLIER_M  # paint of a line that branches off, a car: left out
     if inl.sum() >= COURSE_MIN_POINTS and not inl.all():
-        xp, yp, idx = xp[inl], yp[inl], idx[inl]
+        xp, yp, idx, weight = xp[inl], yp[inl], idx[inl], weight[inl]
         fit = least_squares(residual, fit.x, loss="soft_l1", f_scale=0.1, max_nfev=60)
-    res = residual(fit.x)
+    res = residual(fit.x) / weight
     offsets: list[float | None] = [None] * len(paints)
     for n, i in enumerate(use):
         if np.median(np.abs(res[idx == n])) <= COURSE_PARALLEL_M:
@@ -622,7 +628,7 @@ def _side(track: np.ndarray, tracks: list[np.ndarray]) -> float:
     return float(np.interp(x, nearest[:, 0], nearest[:, 1]))
 
 
-EXTEND_FROM_M = 25.0  # a line whose paint goes on past this and then fades is carried on beside its neighbour
+EXTEND_FROM_M = NEAR_X_M  # a line whose paint goes on past this and then fades is drawn on along the road
 EXTEND_MIN_M = 2.0
 EXTEND_GAP_M = 1.5
 
@@ -683,7 +689,7 @@ def seen_lanes(points: np.ndarray) -> dict[int, np.ndarray]:
     from klane import constants as C
 
     points = _bright(points, FOLLOW_BRIGHT)
-    near = points[(points[:, 0] >= 1.0) & (points[:, 0] <= NEAR_X_M)]
+    near = points[(points[:, 0] >= 1.0) & (points[:, 0] <= SEED_X_M)]
     if not len(near):
         return {}
     shape = road_shape(points)  # which way the road runs and bends: the lines' offsets are read along it
