@@ -838,6 +838,7 @@ def _deviation(screen, seen: np.ndarray) -> tuple[float, float]:
 PAINT_BAND_M = 0.35  # the paint a lane on screen lies on: within this of it
 PAINT_BIN_M = 4.0
 PAINT_BIN_POINTS = 4
+BARE_TOL_M = 0.3  # a propagated lane's stretch without paint: this near the lane seen
 SAME_LINE_M = 0.5  # a lane on screen this close (on average) to the lane seen is that line
 
 
@@ -871,10 +872,11 @@ def _paint_deviation(screen, points: np.ndarray) -> tuple[float, float]:
     return mean, float(np.sort(np.abs(meds - mean))[-2])  # one stretch may hold other paint (a car)
 
 
-def _offsets(screen: np.ndarray, verts: np.ndarray, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(x centres, offsets) of the lane on screen from the line's paint, per 4 m: where the line seen has paint
-    under it, the screen lane's offset from that paint (found even where the lane on screen has left it, e.g. cut
-    a bend), elsewhere its offset from the paint under itself (:func:`_paint_bins`); within the screen lane's span."""
+def _offsets(screen: np.ndarray, verts: np.ndarray, points: np.ndarray) -> tuple[np.ndarray, ...]:
+    """(x centres, offsets, tolerances) of the lane on screen from the line's paint, per 4 m: where the line seen
+    has paint under it, the screen lane's offset from that paint (found even where the lane on screen has left it,
+    e.g. cut a bend), else from the paint under itself (:func:`_paint_bins`), both to a label cell; where neither
+    shows paint, from the lane seen (to 0.3 m); within the screen lane's span."""
     o = np.argsort(screen[:, 0])
     lo, hi = screen[o[0], 0], screen[o[-1], 0]
     sx, smed = _paint_bins(verts, points)
@@ -885,7 +887,9 @@ def _offsets(screen: np.ndarray, verts: np.ndarray, points: np.ndarray) -> tuple
     px, pmed = _paint_bins(screen, points)
     own = ~np.isin(px, sx)
     xs, off = np.concatenate([sx, px[own]]), np.concatenate([along, pmed[own]])
-    # stretches without paint: the lane seen there runs side by side with the road's other lines
+    tol = np.full(len(xs), CELL_Y_M)
+    # stretches without paint: the lane seen there runs side by side with the road's other lines (judged looser:
+    # a person cannot tell a cell there)
     bare = np.array([(b + 0.5) * PAINT_BIN_M for b in range(int(lo // PAINT_BIN_M), int(hi // PAINT_BIN_M) + 1)])
     bare = bare[(bare >= max(lo, verts[vo[0], 0])) & (bare <= min(hi, verts[vo[-1], 0])) & ~np.isin(bare, xs)]
     if len(bare) and len(off):
@@ -893,8 +897,9 @@ def _offsets(screen: np.ndarray, verts: np.ndarray, points: np.ndarray) -> tuple
         # the paint's offset from the lane seen where both show: the bare stretches' offsets are taken from it
         bias = np.interp(xs, screen[o, 0], screen[o, 1]) - np.interp(xs, verts[vo, 0], verts[vo, 1]) - off
         xs, off = np.concatenate([xs, bare]), np.concatenate([off, rel - float(np.median(bias))])
+        tol = np.concatenate([tol, np.full(len(bare), BARE_TOL_M)])
     order = np.argsort(xs)
-    return xs[order], off[order]
+    return xs[order], off[order], tol[order]
 
 
 def _vertex_drags(screen: np.ndarray, verts: np.ndarray, points: np.ndarray) -> tuple[list[tuple], float] | None:
@@ -904,12 +909,13 @@ def _vertex_drags(screen: np.ndarray, verts: np.ndarray, points: np.ndarray) -> 
     when that does not do (or without paint under three stretches)."""
     moved, drags = screen.copy(), []
     for _ in range(MAX_VERTEX_DRAGS + 1):
-        xs, off = _offsets(moved, verts, points)
-        if len(off) < 3:
+        xs, off, tol = _offsets(moved, verts, points)
+        painted = tol <= CELL_Y_M
+        if painted.sum() < 3:
             return None
-        mean = float(np.median(off))
-        dep = np.abs(off - mean)
-        if np.sort(dep)[-2] <= CELL_Y_M:  # one stretch may hold other paint (a car)
+        mean = float(np.median(off[painted]))
+        dep = np.abs(off - mean) / tol
+        if np.sort(dep)[-2] <= 1.0:  # one stretch may hold other paint (a car)
             return drags, mean
         if len(drags) == MAX_VERTEX_DRAGS:
             return None
