@@ -265,3 +265,26 @@ def test_a_line_whose_far_paint_fades_is_drawn_on_beside_its_neighbour(bench):
     mid = seen[3]
     assert mid[:, 0].max() > 43.0
     assert abs(np.interp(44.0, mid[:, 0], mid[:, 1]) - _line_y(-1.8, 0.002, 44.0)) < 0.16
+
+
+def test_a_propagated_lane_under_another_number_is_renumbered(bench):
+    """The lanes on screen lie on the paint but under each other's numbers (the car changed lanes): one Shift +
+    number swaps them, rather than two redraws."""
+    rng = np.random.default_rng(13)
+    paint = _bright_paint([(1, 46, 1.7, 0, 62), (1, 46, -1.8, 0, 60)], rng)
+    seen = bench.seen_lanes(paint)
+    swapped = {3: [[0.5, 1.72], [45.5, 1.72]], 2: [[0.5, -1.78], [45.5, -1.78]]}
+    assert bench.sighted_plan(swapped, 0, seen, paint) == [("key", "3"), ("key", "Shift+Digit2"), ("key", "s")]
+
+
+def test_a_propagated_lane_on_paint_the_labeller_missed_is_left_alone(bench):
+    """A lane on screen that lies on paint all along is kept though the labeller did not pick its line out this
+    frame; one on no paint is deleted."""
+    rng = np.random.default_rng(14)
+    lines = [(1, 46, 1.7, 0, 62), (1, 46, -1.8, 0, 60)]
+    seen = bench.seen_lanes(_bright_paint(lines, rng))
+    paint = _bright_paint([*lines, (1, 46, -5.3, 0, 60)], rng)
+    lanes = {2: [[0.5, 1.7], [45.5, 1.7]], 3: [[0.5, -1.8], [45.5, -1.8]], 4: [[0.5, -5.3], [45.5, -5.3]]}
+    assert bench.sighted_plan(lanes, 2, seen, paint) == [("key", "s")]
+    lanes[5] = [[0.5, -8.0], [45.5, -8.0]]  # nothing painted there
+    assert bench.sighted_plan(lanes, 2, seen, paint) == [("key", "5"), ("key", "Delete"), ("key", "s")]
