@@ -481,8 +481,6 @@ def road_course(paints: list[np.ndarray], shape: tuple[float, float] = (0.0, 0.0
     (a clothoid's bend grows along it) from which every line keeps its own distance, measured normal to it (lines
     of a road run side by side), fitted robustly to the paint of all the lines with enough of it. (params, offsets
     per line (None for a line left out or not parallel)) or None."""
-    from scipy.optimize import least_squares
-
     use = [i for i, p in enumerate(paints) if len(p) >= COURSE_MIN_POINTS]
     if not use:
         return None
@@ -491,26 +489,44 @@ def road_course(paints: list[np.ndarray], shape: tuple[float, float] = (0.0, 0.0
     idx = np.concatenate([np.full(len(paints[i]), n) for n, i in enumerate(use)])
     start = np.array([shape[0], shape[1], 0.0])
     d0 = [float(np.median(_course_foot(start, paints[i][:, 0], paints[i][:, 1])[1])) for i in use]
-
     # every 4 m of a line counts alike: the near range's dense paint does not outvote the far range's few dots
     key = idx * 100 + np.floor(xp / PAINT_BIN_M).astype(int)
     _, inv, counts = np.unique(key, return_inverse=True, return_counts=True)
     weight = 1.0 / np.sqrt(counts[inv])
-
-    def residual(q):
-        return (_course_foot(q, xp, yp)[1] - q[3:][idx]) * weight
-
-    fit = least_squares(residual, np.concatenate([start, d0]), loss="soft_l1", f_scale=0.1, max_nfev=60)
-    inl = np.abs(residual(fit.x) / weight) <= COURSE_INLIER_M  # paint of a line that branches off, a car: left out
+    q = _fit_course(np.concatenate([start, d0]), xp, yp, idx, weight)
+    res = _course_foot(q, xp, yp)[1] - q[3:][idx]
+    inl = np.abs(res) <= COURSE_INLIER_M  # paint of a line that branches off, a car: left out
     if inl.sum() >= COURSE_MIN_POINTS and not inl.all():
-        xp, yp, idx, weight = xp[inl], yp[inl], idx[inl], weight[inl]
-        fit = least_squares(residual, fit.x, loss="soft_l1", f_scale=0.1, max_nfev=60)
-    res = residual(fit.x) / weight
+        q = _fit_course(q, xp[inl], yp[inl], idx[inl], weight[inl])
+        res = _course_foot(q, xp, yp)[1] - q[3:][idx]
+        res[~inl] = np.inf
+    fit_x = q
     offsets: list[float | None] = [None] * len(paints)
     for n, i in enumerate(use):
         if np.median(np.abs(res[idx == n])) <= COURSE_PARALLEL_M:
-            offsets[i] = float(fit.x[3 + n])
-    return fit.x[:3], offsets
+            offsets[i] = float(fit_x[3 + n])
+    return fit_x[:3], offsets
+
+
+def _fit_course(q: np.ndarray, xp, yp, idx, weight, rounds: int = 20) -> np.ndarray:
+    """Gauss-Newton with robust (soft L1, 0.1 m) reweighting for :func:`road_course`: q = (a1, a2, a3, offsets)."""
+    lanes = len(q) - 3
+    for _ in range(rounds):
+        xf, dist = _course_foot(q, xp, yp)
+        r = (dist - q[3:][idx]) * weight
+        w = np.sqrt(1.0 / np.sqrt(1.0 + (r / 0.1) ** 2))
+        c1 = q[0] + 2 * q[1] * xf + 3 * q[2] * xf**2
+        jac = np.zeros((len(xp), 3 + lanes))
+        norm = 1.0 / np.sqrt(1.0 + c1**2)  # d dist / d a_k = -x^k / |(1, c')| at the foot (the envelope theorem)
+        jac[:, 0], jac[:, 1], jac[:, 2] = -xf * norm, -(xf**2) * norm, -(xf**3) * norm
+        jac[np.arange(len(xp)), 3 + idx] = -1.0
+        jac *= (weight * w)[:, None]
+        scale = np.maximum(np.linalg.norm(jac, axis=0), 1e-12)
+        step = np.linalg.lstsq(jac / scale, -r * w, rcond=None)[0] / scale
+        q = q + step
+        if np.abs(step[:3] * [46.0, 46.0**2, 46.0**3]).max() < 1e-3 and np.abs(step[3:]).max() < 1e-3:
+            break
+    return q
 
 
 def _along_course(params: np.ndarray, offset: float, paint: np.ndarray, begins: bool) -> np.ndarray | None:
