@@ -32,21 +32,38 @@ thinking). Goals: median <= 5 actions a frame propagated; pre-labelled no worse 
 ``--labeller sighted`` replaces that labeller, which knows the ground truth, by one that sees what a person sees: it
 reads the picture the editor shows (its pixels, never the truth): the frame's BEV labelling view, or with ``--views
 accum`` the accumulated BEV (key ``b``, pressed once a session: the neighbouring frames registered by ego motion, so
-far paint shows as lines). It takes the red and green dots and their brightness, seeds one lane per peak of the
-bright paint across the road in the near range (peaks at least 2.5 m apart; a line whose dots are dim, a median
-below 45 of 255, is a kerb or barrier, and paint that stops before 20 m is no lane), follows each outward through
-the paint ahead (a window that widens with the distance, keeping to the nearest line where another branches off, a
-gap of at most 12 m), looks for lines that begin beyond the near range (bright far paint clear of the lanes seen,
-followed back to where it begins, at least 15 m long and a metre from the lanes where it ends), and numbers them by
-the K-Lane rule (2 and 3 the ego lane's left and right lines, then outwards, by where they run side by side).
-Scratch: it clicks every lane it sees (a vertex every 4 m, fewer where the line is straight: within 5 cm).
-Propagated (the app moves the previous frame's lanes by the ego motion): it judges each lane on screen against the
-paint under it (the median offset of the bright dots within 0.35 m, per 4 m), keeps it when that is within a label
-cell all along (one 4 m stretch may hold other paint), moves it by whole cells ("," / ".") where it is off by a
-constant amount, drags an end that is more than 3 m from the line's end (unless the lane runs on over paint there),
-and redraws it otherwise; it deletes lanes it does not see and draws lanes that are missing. The saved labels are
-then compared with the simulator's truth: conf F1 near (x <= 20 m) and far (x > 20 m), per way and view (both
-labellers report them).
+far paint shows as lines). It takes the red and green dots and their brightness and
+- reads which way the road runs and bends (``road_shape``: the heading and bend along which the bright dots of the
+  near range pile up in the sharpest lines), and seeds one lane per peak of the bright paint across the road,
+  offsets read along that course (peaks at least 2.5 m apart, paint up to 28 m; a line whose dots are dim, a median
+  below 45 of 255, is a kerb or barrier, and paint that stops before 20 m is no lane);
+- follows all lines outward together, 2 m a step (``_follow_lines``): each predicts its course ahead by the quadratic
+  of its last 12 m of paint, its bend drawn to the bend that the lines with dense paint there show (changing by at
+  most 0.0005 /m a metre: a clothoid), in a window that widens with the distance and with the gap since paint was
+  seen, keeping to the nearest line in it and never taking paint nearer another line's course; a line stops after a
+  12 m gap or where it leaves the view's side;
+- fits the road's course to all the lines' paint together (``road_course``: a cubic y = a1 x + a2 x^2 + a3 x^3, each
+  line at its own distance from it measured normal to it, every 4 m of a line weighed alike, branches and cars left
+  out as outliers), and draws each line that runs along it at its distance, corrected by its own paint where it
+  shows (``_along_course``): so a line whose far paint is a few dots follows its neighbours, on to the view's far or
+  side edge when its paint reaches past 20 m (a line that does not run along it, a branch, is carried on beside its
+  nearest neighbour at least 1.5 m away where its paint fades: ``_carry_on``);
+- looks for lines that begin beyond the near range (bright far paint clear of the lanes seen, followed back to where it
+  begins, at least 15 m long and 1.5 m from the lanes where it ends), and numbers the lanes by the K-Lane rule (2 and 3
+  the ego lane's left and right lines, then outwards by where they run side by side; lines that begin far away
+  outward of those from the car).
+Scratch: it clicks every lane it sees (a vertex where the curve needs one: Douglas-Peucker within 5 cm of the curve,
+so a bend gets one every few metres and a straight line two). Propagated (the app moves the previous frame's lanes by
+the ego motion): a lane on screen that runs along a line seen under another number is renumbered (Shift + the
+number: a swap); each lane is judged against its line's paint, per 4 m stretch (``_offsets``: where the line seen
+shows paint, the lane's offset from that paint, across the view, as the label's cells and "," / "." measure it, so
+a lane that cuts a bend is caught; elsewhere from the paint under the lane; where none shows, from the lane seen, to
+0.3 m); it is kept when within a label cell all along (one stretch may hold other paint), an end more than 3 m from
+the line's end is dragged there (unless the lane runs on over paint), up to two vertices are dragged back onto the
+paint where stretches are off (a bend the propagated lane cuts), it is moved by whole cells where it is off by a
+constant amount, and redrawn otherwise; a lane it does not see is kept when it lies on paint all along, else
+deleted, and lanes that are missing are drawn. The saved labels are then compared with the simulator's truth: conf F1
+near (x <= 20 m) and far (x > 20 m), per way and view (both labellers report them).
 """
 
 from __future__ import annotations
