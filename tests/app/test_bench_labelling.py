@@ -154,8 +154,8 @@ def test_a_propagated_end_over_paint_is_not_cut_back(bench):
 @pytest.mark.slow  # ~40 s: a browser labels two frames of K-Lane-Sim
 @pytest.mark.browser
 def test_the_bench_runs_as_the_docs_write_it_on_the_accumulated_bev(tmp_path):
-    """docs/labelling.md's command (two frames, one way, to keep it short): the sighted labeller on the accumulated
-    BEV prints its row and the range figures."""
+    """docs/labelling.md's command (on the bend of seed 20; two frames, one way, to keep it short): the sighted
+    labeller on the accumulated BEV prints its row and the range figures."""
     import os
     import subprocess
 
@@ -165,7 +165,7 @@ def test_the_bench_runs_as_the_docs_write_it_on_the_accumulated_bev(tmp_path):
         pytest.skip(why)
     root = BENCH.parents[1]
     out = tmp_path / "figures.json"
-    cmd = [sys.executable, "bench/bench_labelling.py", "--frames", "2", "--ways", "propagated"]
+    cmd = [sys.executable, "bench/bench_labelling.py", "--frames", "2", "--seed", "20", "--ways", "propagated"]
     cmd += ["--labeller", "sighted", "--views", "accum", "--json", str(out)]
     env = {**os.environ, "PYTHONPATH": str(root / "src")}
     run = subprocess.run(cmd, check=False, cwd=root, env=env, capture_output=True, text=True, timeout=600)

@@ -58,6 +58,18 @@ def test_lanes_keep_their_place_on_the_road(tmp_path):
     assert three[:, 0].min() == pytest.approx(5.0 - 1.5, abs=0.05)
 
 
+def test_a_lane_that_bends_out_of_the_side_is_cut_there(tmp_path):
+    """A lane on a bend that runs out of the view's side near the far edge: carried on to the far edge along its
+    end segment it would end 0.1 m outside the ROI, which the label's save refuses; it is cut at the side."""
+    root = build_drive(tmp_path / "KLane")
+    state = AppState(root)
+    bend = [[0.5, 0.0], [30.0, 5.0], [45.9, 11.45]]
+    lanes, _ = motion.carry_lanes(state, state.record(ts_of(1)), state.record(ts_of(0)), {"2": bend})
+    got = np.asarray(lanes["2"])
+    assert np.abs(got[:, 1]).max() <= 11.52 and got[:, 1].max() > 11.4
+    assert got[:, 0].max() > 44.0
+
+
 def test_without_ego_motion_lanes_come_as_they_are(tmp_path):
     root = build_drive(tmp_path / "KLane", poses=False)
     state = AppState(root)

@@ -181,8 +181,9 @@ def carry_lanes(state: AppState, rec, src, polylines: dict) -> tuple[dict, dict 
     """The lanes of labelled frame ``src`` moved into frame ``rec`` by the ego motion between them, so they keep
     their place on the road: a lane end that ran out of ``src``'s view (within 1 m of its near or far edge) is
     carried on along its end segment to the same edge of ``rec``'s view, a lane end inside the view moves with the
-    road, and what falls outside 0-46.08 m is cut. Without ego motion (no sidecar, or a frame without a pose) the
-    lanes come as they are; returns (lanes, {"source": where the poses came from} or None)."""
+    road, and what falls outside 0-46.08 m or beyond the view's sides (a bend) is cut. Without ego motion (no
+    sidecar, or a frame without a pose) the lanes come as they are; returns (lanes, {"source": where the poses came
+    from} or None)."""
     poses = sequence_poses(state, rec.seq) if rec.seq else None
     if poses is None or rec.ts not in poses or src.ts not in poses or src.seq != rec.seq:
         return polylines, None
@@ -201,6 +202,7 @@ def carry_lanes(state: AppState, rec, src, polylines: dict) -> tuple[dict, dict 
             elif x <= ROI_X[0] + EDGE_M:
                 moved = _extend(moved, lo, at_end)
         moved = _clip_x(moved, lo, hi)
+        moved = _clip_x(moved[:, ::-1], ROI_Y[0] + 1e-3, ROI_Y[1] - 1e-3)[:, ::-1]  # and at the sides (a bend)
         if len(moved) >= 2 and abs(moved[-1, 0] - moved[0, 0]) > 0.05:
             out[k] = np.round(moved, 4).tolist()
     return out, {"source": poses.source, "matrix": m.round(9).tolist()}
