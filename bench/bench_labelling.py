@@ -32,21 +32,38 @@ thinking). Goals: median <= 5 actions a frame propagated; pre-labelled no worse 
 ``--labeller sighted`` replaces that labeller, which knows the ground truth, by one that sees what a person sees: it
 reads the picture the editor shows (its pixels, never the truth): the frame's BEV labelling view, or with ``--views
 accum`` the accumulated BEV (key ``b``, pressed once a session: the neighbouring frames registered by ego motion, so
-far paint shows as lines). It takes the red and green dots and their brightness, seeds one lane per peak of the
-bright paint across the road in the near range (peaks at least 2.5 m apart; a line whose dots are dim, a median
-below 45 of 255, is a kerb or barrier, and paint that stops before 20 m is no lane), follows each outward through
-the paint ahead (a window that widens with the distance, keeping to the nearest line where another branches off, a
-gap of at most 12 m), looks for lines that begin beyond the near range (bright far paint clear of the lanes seen,
-followed back to where it begins, at least 15 m long and a metre from the lanes where it ends), and numbers them by
-the K-Lane rule (2 and 3 the ego lane's left and right lines, then outwards, by where they run side by side).
-Scratch: it clicks every lane it sees (a vertex every 4 m, fewer where the line is straight: within 5 cm).
-Propagated (the app moves the previous frame's lanes by the ego motion): it judges each lane on screen against the
-paint under it (the median offset of the bright dots within 0.35 m, per 4 m), keeps it when that is within a label
-cell all along (one 4 m stretch may hold other paint), moves it by whole cells ("," / ".") where it is off by a
-constant amount, drags an end that is more than 3 m from the line's end (unless the lane runs on over paint there),
-and redraws it otherwise; it deletes lanes it does not see and draws lanes that are missing. The saved labels are
-then compared with the simulator's truth: conf F1 near (x <= 20 m) and far (x > 20 m), per way and view (both
-labellers report them).
+far paint shows as lines). It takes the red and green dots and their brightness and
+- reads which way the road runs and bends (``road_shape``: the heading and bend along which the bright dots of the
+  near range pile up in the sharpest lines), and seeds one lane per peak of the bright paint across the road,
+  offsets read along that course (peaks at least 2.5 m apart, paint up to 28 m; a line whose dots are dim, a median
+  below 45 of 255, is a kerb or barrier, and paint that stops before 20 m is no lane);
+- follows all lines outward together, 2 m a step (``_follow_lines``): each predicts its course ahead by the quadratic
+  of its last 12 m of paint, its bend drawn to the bend that the lines with dense paint there show (changing by at
+  most 0.0005 /m a metre: a clothoid), in a window that widens with the distance and with the gap since paint was
+  seen, keeping to the nearest line in it and never taking paint nearer another line's course; a line stops after a
+  12 m gap or where it leaves the view's side;
+- fits the road's course to all the lines' paint together (``road_course``: a cubic y = a1 x + a2 x^2 + a3 x^3, each
+  line at its own distance from it measured normal to it, every 4 m of a line weighed alike, branches and cars left
+  out as outliers), and draws each line that runs along it at its distance, corrected by its own paint where it
+  shows (``_along_course``): so a line whose far paint is a few dots follows its neighbours, on to the view's far or
+  side edge when its paint reaches past 20 m (a line that does not run along it, a branch, is carried on beside its
+  nearest neighbour at least 1.5 m away where its paint fades: ``_carry_on``);
+- looks for lines that begin beyond the near range (bright far paint clear of the lanes seen, followed back to where it
+  begins, at least 15 m long and 1.5 m from the lanes where it ends), and numbers the lanes by the K-Lane rule (2 and 3
+  the ego lane's left and right lines, then outwards by where they run side by side; lines that begin far away
+  outward of those from the car).
+Scratch: it clicks every lane it sees (a vertex where the curve needs one: Douglas-Peucker within 5 cm of the curve,
+so a bend gets one every few metres and a straight line two). Propagated (the app moves the previous frame's lanes by
+the ego motion): a lane on screen that runs along a line seen under another number is renumbered (Shift + the
+number: a swap); each lane is judged against its line's paint, per 4 m stretch (``_offsets``: where the line seen
+shows paint, the lane's offset from that paint, across the view, as the label's cells and "," / "." measure it, so
+a lane that cuts a bend is caught; elsewhere from the paint under the lane; where none shows, from the lane seen, to
+0.3 m); it is kept when within a label cell all along (one stretch may hold other paint), an end more than 3 m from
+the line's end is dragged there (unless the lane runs on over paint), up to two vertices are dragged back onto the
+paint where stretches are off (a bend the propagated lane cuts), it is moved by whole cells where it is off by a
+constant amount, and redrawn otherwise; a lane it does not see is kept when it lies on paint all along, else
+deleted, and lanes that are missing are drawn. The saved labels are then compared with the simulator's truth: conf F1
+near (x <= 20 m) and far (x > 20 m), per way and view (both labellers report them).
 """
 
 from __future__ import annotations
@@ -113,6 +130,7 @@ def done(poly, k: int, truth: Truth) -> bool:
 
 CELL_Y_M = 0.16  # "," / "." move a lane by one label cell
 MAX_NUDGES = 3
+MAX_VERTEX_DRAGS = 2  # the sighted labeller's: vertices of a propagated lane dragged back onto its paint
 
 
 def fixes(poly, k: int, truth: Truth) -> list[tuple] | None:
@@ -258,6 +276,7 @@ END_TOL_M = 3.0  # an end this far from the paint's end is dragged there
 SEED_TOL_M = 0.15
 MIN_SEED_METRES = 5  # a line's paint covers at least this many 1 m steps of the near range
 MIN_SEED_SPAN_M = 6.0
+SEED_X_M = 28.0  # a lane is seeded from its paint up to this far
 SIMPLIFY_M = 0.05
 FIT_SPAN_M = 12.0
 NEAR_START_M = 12.0  # paint seen from here on: the line is drawn on to the image's near edge
@@ -296,53 +315,311 @@ def pixels_to_points(idx: np.ndarray, val: np.ndarray, w: int, h: int) -> np.nda
     return np.stack([C.ROI_X[1] - (rows + 0.5) * px, C.ROI_Y[1] - (cols + 0.5) * px, bright], axis=1)
 
 
-def _local_y(pts: np.ndarray, x: float, half: float = 4.0) -> float | None:
-    near = pts[np.abs(pts[:, 0] - x) <= half]
-    if len(near) < 2:
-        return None
-    if np.ptp(near[:, 0]) < 0.5:
-        return float(np.median(near[:, 1]))
-    a, b = np.polyfit(near[:, 0], near[:, 1], 1)
-    return float(a * x + b)
+ROAD_SLOPES_COARSE = np.linspace(-0.36, 0.36, 37)  # the road's heading across the view (dy/dx), searched
+ROAD_BENDS_COARSE = np.linspace(-0.016, 0.016, 33)  # its y'' / 2 (1/m): radii down to about 30 m
+ROAD_FIT_X_M = (1.0, 24.0)  # the paint the road's course is read from
+BEND_PRIOR_POINTS = 6.0  # the road's bend counts as this many dots at the fitted stretch's ends, at least
+BEND_PRIOR_SHARE = 10.0
+SLOPE_PRIOR_POINTS = 0.5
+LOCAL_HALF_M = 6.0  # a vertex's y: the curve fitted to the paint within this of it
+DENSE_STEP_M = 1.0  # vertices sampled this often along the line, then thinned (Douglas-Peucker, 5 cm)
+GAP_TOL_SLOPE = 0.02  # the window also widens by this per metre since the line's paint was last seen
+SHARED_BEND_POINTS = 20  # a line's last 12 m shows the road's bend with this many dots over 8 m
+SHARED_BEND_SPAN_M = 8.0
+BEND_CHANGE = 0.0005  # per metre: a road's bend changes gradually (a clothoid)
 
 
-def _follow(points: np.ndarray, own: np.ndarray, begins: bool = False) -> np.ndarray | None:
-    """A lane's vertices: the paint ``own`` of its near range, followed outward through ``points`` (a window around
-    the fit so far that widens with the distance), drawn to the image's near edge (the car stands in its lane:
-    the line goes on under it) and to the far edge when the paint goes on to within a gap of it."""
+def _hist_score(r: np.ndarray, lo: float, bins: int) -> np.ndarray:
+    """Per row of residuals ``r`` (K, N): how sharply they pile up in lines (sum of squared 3-bin counts)."""
+    k = r.shape[0]
+    idx = np.clip(((r - lo) / SEED_BIN_M).astype(np.int64), 0, bins - 1) + np.arange(k)[:, None] * bins
+    hist = np.bincount(idx.ravel(), minlength=k * bins).reshape(k, bins).astype(float)
+    smooth = hist + np.roll(hist, 1, axis=1) + np.roll(hist, -1, axis=1)
+    return (smooth**2).sum(axis=1)
+
+
+def road_shape(points: np.ndarray) -> tuple[float, float]:
+    """(a, b): the course y = y0 + a x + b x^2 shared by the lines of the near paint, as a person sees which way
+    the road runs and bends: the one along which the bright dots pile up in the sharpest lines (searched coarse,
+    then fine). (0, 0) without enough paint."""
     from klane import constants as C
 
-    pts, allp = [own], own
-    x = last_seen = float(own[:, 0].max())
-    while x < C.ROI_X[1] - 0.1 and x - last_seen <= MAX_GAP_M:
-        x = min(x + STEP_M, C.ROI_X[1] - 0.05)
-        recent = allp[allp[:, 0] >= last_seen - FIT_SPAN_M]  # the line's course just behind: a straight fit
-        fit = np.polyfit(recent[:, 0], recent[:, 1], 1) if np.ptp(recent[:, 0]) > 1 else (0.0, recent[0, 1])
-        tol = FOLLOW_TOL_M + FOLLOW_TOL_SLOPE * max(0.0, x - NEAR_X_M)
-        band = points[(points[:, 0] > x - STEP_M) & (points[:, 0] <= x)]
-        off = np.abs(band[:, 1] - np.polyval(fit, band[:, 0]))
-        hit = band[(off <= tol) & (off <= off.min(initial=np.inf) + NEAREST_M)]  # the nearest line, not one beside it
-        if len(hit):
-            pts.append(hit)
-            allp = np.concatenate(pts)
-            last_seen = float(hit[:, 0].max())
+    near = _bright(points, SEED_BRIGHT)
+    near = near[(near[:, 0] >= ROAD_FIT_X_M[0]) & (near[:, 0] <= ROAD_FIT_X_M[1])]
+    if len(near) < 2 * MIN_SEED_POINTS:
+        return 0.0, 0.0
+    x, y = near[:, 0], near[:, 1]
+    lo, bins = C.ROI_Y[0] - 8.0, int((C.ROI_Y[1] - C.ROI_Y[0] + 16.0) / SEED_BIN_M)
+    best = (-1.0, 0.0, 0.0)
+    slopes, bends = ROAD_SLOPES_COARSE, ROAD_BENDS_COARSE
+    for _ in range(2):  # coarse, then fine around the best
+        for b in bends:
+            score = _hist_score(y[None] - slopes[:, None] * x[None] - b * x[None] ** 2, lo, bins)
+            i = int(np.argmax(score))
+            if score[i] > best[0]:
+                best = (float(score[i]), float(slopes[i]), float(b))
+        ds, db = slopes[1] - slopes[0], bends[1] - bends[0]
+        slopes = best[1] + np.linspace(-ds, ds, 9)
+        bends = best[2] + np.linspace(-db, db, 9)
+    return best[1], best[2]
+
+
+def _curve(pts: np.ndarray, shape: tuple[float, float], span: float = FIT_SPAN_M, slope_weight: float = 1.0):
+    """The quadratic y(x) through ``pts`` (x, y, ...), its bend (y'' / 2) drawn toward ``shape[1]`` and its heading
+    toward the road's ``shape`` (a, b) as much as a few dots would: a short or sparse stretch follows the prior, a
+    long dense one its own paint."""
+    a, b = shape
+    x, y = pts[:, 0], pts[:, 1]
+    xc = float(np.mean(x))
+    u = x - xc
+    half = max(span, float(np.ptp(x)), 2.0) / 2
+    wb = np.sqrt(max(BEND_PRIOR_POINTS, BEND_PRIOR_SHARE * len(pts))) * half**2
+    ws = np.sqrt(SLOPE_PRIOR_POINTS * slope_weight) * half
+    rows = np.column_stack([np.ones_like(u), u, u**2])
+    rows = np.vstack([rows, [0.0, 0.0, wb], [0.0, ws, 0.0]])
+    rhs = np.concatenate([y, [wb * b, ws * (a + 2 * b * xc)]])
+    c0, c1, c2 = np.linalg.lstsq(rows, rhs, rcond=None)[0]
+    return lambda xv: c0 + c1 * (np.asarray(xv) - xc) + c2 * (np.asarray(xv) - xc) ** 2
+
+
+def _own_bend(pts: np.ndarray) -> float | None:
+    """y'' / 2 of the paint of the last 12 m of a line when it shows it (dense, 8 m long at least), else None."""
+    if len(pts) < SHARED_BEND_POINTS or np.ptp(pts[:, 0]) < SHARED_BEND_SPAN_M:
+        return None
+    return float(np.polyfit(pts[:, 0] - pts[:, 0].mean(), pts[:, 1], 2)[0])
+
+
+def _follow(
+    points: np.ndarray, own: np.ndarray, shape: tuple[float, float] = (0.0, 0.0), begins: bool = False
+) -> np.ndarray | None:
+    """One line's vertices (:func:`_follow_lines`)."""
+    return _follow_lines(points, [own], shape, begins)[0]
+
+
+def _follow_lines(
+    points: np.ndarray,
+    owns: list[np.ndarray],
+    shape: tuple[float, float] = (0.0, 0.0),
+    begins: bool = False,
+    paints: list | None = None,
+) -> list[np.ndarray | None]:
+    """The lanes' vertices: each line's paint ``owns[i]`` of its near range, followed outward through ``points``,
+    all lines a step at a time together. Each step predicts a line ahead by the curve (heading and bend) of its
+    last 12 m, the bend drawn toward the bend the lines with dense paint there show (lines of a road run side by
+    side: where one line's far paint is a few dots, its neighbours' tell how the road bends; the road's ``shape``
+    before any does), in a window that widens with the distance and with the gap since its paint was last seen,
+    keeping to the nearest line in it; a line stops where it leaves the view's side or after a gap of 12 m. Drawn
+    to the image's near edge (the car stands in its lane: the line goes on under it) and to the far or side edge
+    when its paint goes on to within 6 m of it; a vertex where the curve needs one (Douglas-Peucker, 5 cm)."""
+    from klane import constants as C
+
+    n = len(owns)
+    pts = [[o] for o in owns]
+    allp = list(owns)
+    last = [float(o[:, 0].max()) for o in owns]
+    xs = list(last)
+    alive = [True] * n
+    side = C.ROI_Y[1] - 0.05
+    bend_x, bend_v = [0.0], [shape[1]]  # the shared bend along the road, as the lines show it
+    while any(alive):
+        est = [
+            (b, len(r))
+            for i in range(n)
+            if last[i] >= max(xs) - STEP_M - 1.0
+            and (b := _own_bend(r := allp[i][allp[i][:, 0] >= last[i] - FIT_SPAN_M])) is not None
+        ]
+        if est:
+            vals, wts = np.array([e[0] for e in est]), np.array([e[1] for e in est], float)
+            o = np.argsort(vals)
+            bend = float(vals[o][np.searchsorted(np.cumsum(wts[o]), wts.sum() / 2)])  # weighted median
+            step = max(xs) - bend_x[-1] if len(bend_x) > 1 else STEP_M
+            bend = float(np.clip(bend, bend_v[-1] - BEND_CHANGE * step, bend_v[-1] + BEND_CHANGE * step))
+            bend_x.append(max(xs))
+            bend_v.append(bend)
+        else:
+            bend = bend_v[-1]
+        courses = [
+            _curve(allp[i][allp[i][:, 0] >= last[i] - FIT_SPAN_M], (0.0, bend), slope_weight=0.0) if alive[i] else None
+            for i in range(n)
+        ]
+        for i in range(n):
+            if not alive[i]:
+                continue
+            x = xs[i] = min(xs[i] + STEP_M, C.ROI_X[1] - 0.05)
+            course = courses[i]
+            if abs(course(x)) > side + 0.3:  # the line runs out of the view's side
+                alive[i] = False
+                continue
+            gap = max(0.0, x - last[i] - STEP_M)
+            tol = FOLLOW_TOL_M + FOLLOW_TOL_SLOPE * max(0.0, x - NEAR_X_M) + GAP_TOL_SLOPE * gap
+            band = points[(points[:, 0] > x - STEP_M) & (points[:, 0] <= x)]
+            off = np.abs(band[:, 1] - course(band[:, 0]))
+            mine = np.ones(len(band), bool)
+            for j in range(n):  # paint nearer another line's course is that line's: lines do not merge
+                if j != i and courses[j] is not None:
+                    mine &= off < np.abs(band[:, 1] - courses[j](band[:, 0]))
+            band, off = band[mine], off[mine]
+            hit = band[(off <= tol) & (off <= off.min(initial=np.inf) + NEAREST_M)]  # the nearest line in the window
+            if len(hit):
+                pts[i].append(hit)
+                allp[i] = np.concatenate(pts[i])
+                last[i] = float(hit[:, 0].max())
+            if x >= C.ROI_X[1] - 0.1 or x - last[i] > MAX_GAP_M:
+                alive[i] = False
+
+    def bend_at(x: float) -> float:
+        return float(np.interp(x, bend_x, bend_v))
+
+    if paints is not None:  # the paint each line was followed through
+        paints.extend(allp)
+    return [_vertices(p, bend_at, begins) for p in allp]
+
+
+COURSE_MIN_POINTS = 30  # a line's paint that joins the fit of the road's course
+COURSE_PARALLEL_M = 0.12  # a line whose paint lies this close (median) to its offset of the course runs along it
+COURSE_LOCAL_M = 3.0  # a line's own departure from the course: the median of its paint within this
+COURSE_LOCAL_POINTS = 6
+COURSE_INLIER_M = 0.3
+
+
+def _course_foot(params: np.ndarray, xp: np.ndarray, yp: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(x of the nearest point of the course y = a1 x + a2 x^2 + a3 x^3, signed distance from it (+ left))."""
+    a1, a2, a3 = params[:3]
+    x = xp.copy()
+    for _ in range(4):  # Newton on d/dx |p - c(x)|^2 / 2 = 0
+        c, c1, c2 = a1 * x + a2 * x**2 + a3 * x**3, a1 + 2 * a2 * x + 3 * a3 * x**2, 2 * a2 + 6 * a3 * x
+        x = x - ((x - xp) + (c - yp) * c1) / (1 + c1**2 + (c - yp) * c2)
+    c = a1 * x + a2 * x**2 + a3 * x**3
+    return x, np.sign(yp - c) * np.hypot(xp - x, yp - c)
+
+
+def road_course(paints: list[np.ndarray], shape: tuple[float, float] = (0.0, 0.0)) -> tuple | None:
+    """The road's course across the view as the lines' paint shows it together: a cubic y = a1 x + a2 x^2 + a3 x^3
+    (a clothoid's bend grows along it) from which every line keeps its own distance, measured normal to it (lines
+    of a road run side by side), fitted robustly to the paint of all the lines with enough of it. (params, offsets
+    per line (None for a line left out or not parallel)) or None."""
+    use = [i for i, p in enumerate(paints) if len(p) >= COURSE_MIN_POINTS]
+    if not use:
+        return None
+    xp = np.concatenate([paints[i][:, 0] for i in use])
+    yp = np.concatenate([paints[i][:, 1] for i in use])
+    idx = np.concatenate([np.full(len(paints[i]), n) for n, i in enumerate(use)])
+    start = np.array([shape[0], shape[1], 0.0])
+    d0 = [float(np.median(_course_foot(start, paints[i][:, 0], paints[i][:, 1])[1])) for i in use]
+    # every 4 m of a line counts alike: the near range's dense paint does not outvote the far range's few dots
+    key = idx * 100 + np.floor(xp / PAINT_BIN_M).astype(int)
+    _, inv, counts = np.unique(key, return_inverse=True, return_counts=True)
+    weight = 1.0 / np.sqrt(counts[inv])
+    q = _fit_course(np.concatenate([start, d0]), xp, yp, idx, weight)
+    res = _course_foot(q, xp, yp)[1] - q[3:][idx]
+    inl = np.abs(res) <= COURSE_INLIER_M  # paint of a line that branches off, a car: left out
+    if inl.sum() >= COURSE_MIN_POINTS and not inl.all():
+        q = _fit_course(q, xp[inl], yp[inl], idx[inl], weight[inl])
+        res = _course_foot(q, xp, yp)[1] - q[3:][idx]
+        res[~inl] = np.inf
+    fit_x = q
+    offsets: list[float | None] = [None] * len(paints)
+    for n, i in enumerate(use):
+        if np.median(np.abs(res[idx == n])) <= COURSE_PARALLEL_M:
+            offsets[i] = float(fit_x[3 + n])
+    return fit_x[:3], offsets
+
+
+def _fit_course(q: np.ndarray, xp, yp, idx, weight, rounds: int = 20) -> np.ndarray:
+    """Gauss-Newton with robust (soft L1, 0.1 m) reweighting for :func:`road_course`: q = (a1, a2, a3, offsets)."""
+    lanes = len(q) - 3
+    for _ in range(rounds):
+        xf, dist = _course_foot(q, xp, yp)
+        r = (dist - q[3:][idx]) * weight
+        w = np.sqrt(1.0 / np.sqrt(1.0 + (r / 0.1) ** 2))
+        c1 = q[0] + 2 * q[1] * xf + 3 * q[2] * xf**2
+        jac = np.zeros((len(xp), 3 + lanes))
+        norm = 1.0 / np.sqrt(1.0 + c1**2)  # d dist / d a_k = -x^k / |(1, c')| at the foot (the envelope theorem)
+        jac[:, 0], jac[:, 1], jac[:, 2] = -xf * norm, -(xf**2) * norm, -(xf**3) * norm
+        jac[np.arange(len(xp)), 3 + idx] = -1.0
+        jac *= (weight * w)[:, None]
+        scale = np.maximum(np.linalg.norm(jac, axis=0), 1e-12)
+        step = np.linalg.lstsq(jac / scale, -r * w, rcond=None)[0] / scale
+        q = q + step
+        if np.abs(step[:3] * [46.0, 46.0**2, 46.0**3]).max() < 1e-3 and np.abs(step[3:]).max() < 1e-3:
+            break
+    return q
+
+
+def _along_course(params: np.ndarray, offset: float, paint: np.ndarray, begins: bool) -> np.ndarray | None:
+    """A line's vertices along the road's course at its distance ``offset``, corrected by where its own paint
+    departs from that (the median within 3 m, held beyond it): from its paint's start (the near edge for a line
+    seen near the car) on to the view's far or side edge when its paint reaches past 25 m, else to its end."""
+    from klane import constants as C
+
+    side = C.ROI_Y[1] - 0.05
+    a1, a2, a3 = params
+    s = np.arange(-5.0, C.ROI_X[1] + 10.0, 0.25)
+    c1 = a1 + 2 * a2 * s + 3 * a3 * s**2
+    norm = np.sqrt(1 + c1**2)
+    lx, ly = s - offset * c1 / norm, a1 * s + a2 * s**2 + a3 * s**3 + offset / norm
+    keep = np.concatenate([[True], np.diff(lx) > 0])  # an offset inside a tight bend can fold: keep it in order
+    lx, ly = lx[keep], ly[keep]
+    x_lo, x_hi = float(paint[:, 0].min()), float(paint[:, 0].max())
+    if x_hi < NEAR_X_M:
+        return None
+    if x_lo <= NEAR_START_M and not begins:
+        x_lo = 0.2
+    x_end = C.ROI_X[1] - 0.2 if x_hi >= EXTEND_FROM_M else x_hi
+    xs = np.unique(np.concatenate([np.arange(x_lo, x_end, DENSE_STEP_M), [x_end]]))
+    base = np.interp(xs, lx, ly)
+    dep = paint[:, 1] - np.interp(paint[:, 0], lx, ly)
+    paint, dep = paint[np.abs(dep) <= COURSE_INLIER_M], dep[np.abs(dep) <= COURSE_INLIER_M]  # its own line's paint
+    if not len(paint):
+        return None
+    cx, cr = [], []
+    for xv in np.arange(paint[:, 0].min(), paint[:, 0].max() + 0.1, 1.0):
+        m = np.abs(paint[:, 0] - xv) <= COURSE_LOCAL_M
+        if m.sum() >= COURSE_LOCAL_POINTS:
+            cx.append(xv)
+            cr.append(float(np.median(dep[m])))
+    verts = np.stack([xs, base + (np.interp(xs, cx, cr) if cx else 0.0)], axis=1)
+    out = np.abs(verts[:, 1]) > side
+    if out.any():
+        i = int(np.argmax(out))
+        if i < 2:
+            return None
+        (x0, y0), (x1, y1) = verts[i - 1], verts[i]
+        t = (np.sign(y1) * side - y0) / (y1 - y0)
+        verts = np.vstack([verts[:i], [x0 + t * (x1 - x0), np.sign(y1) * side]])
+    return _simplify(verts) if len(verts) >= 2 else None
+
+
+def _vertices(allp: np.ndarray, bend_at, begins: bool) -> np.ndarray | None:
+    """A followed line's paint -> its vertices (see :func:`_follow_lines`)."""
+    from klane import constants as C
+
+    side = C.ROI_Y[1] - 0.05
     x_lo, x_hi = float(allp[:, 0].min()), float(allp[:, 0].max())
     if x_hi < NEAR_X_M:  # bright dots that stop short beside the road (a kerb, the shoulder), not a lane line
         return None
     if x_lo <= NEAR_START_M and not begins:
         x_lo = 0.2
-    if C.ROI_X[1] - x_hi <= FAR_EDGE_M:
-        x_hi = C.ROI_X[1] - 0.2
-    xs = [*np.arange(x_lo, x_hi, VERTEX_STEP_M).tolist(), x_hi]
+    x_end = min(x_hi + FAR_EDGE_M, C.ROI_X[1] - 0.2)  # beyond the paint: on to an edge within 6 m
+    xs = np.unique(np.concatenate([np.arange(x_lo, x_end, DENSE_STEP_M), [x_hi, x_end]]))
     verts = []
     for xv in xs:
-        yv = _local_y(allp, xv)
-        if yv is None:  # beyond the paint (the near edge): the fit of the nearest paint, straight on
-            end = allp[np.argsort(np.abs(allp[:, 0] - xv))[:40]]
-            fit = np.polyfit(end[:, 0], end[:, 1], 1) if np.ptp(end[:, 0]) > 1 else (0.0, float(np.median(end[:, 1])))
-            yv = float(np.polyval(fit, xv))
-        verts.append((xv, yv))
-    return _simplify(np.asarray(verts)) if len(verts) >= 2 else None
+        near = allp[np.abs(allp[:, 0] - xv) <= LOCAL_HALF_M]
+        if len(near) < 4 or near[:, 0].min() > xv - 1.0 or near[:, 0].max() < xv + 1.0:  # an end: the nearest paint
+            near = allp[np.argsort(np.abs(allp[:, 0] - xv))[:40]]
+        verts.append((xv, float(_curve(near, (0.0, bend_at(xv)), 2 * LOCAL_HALF_M, slope_weight=0.0)(xv))))
+    verts = np.asarray(verts)
+    out = np.abs(verts[:, 1]) > side
+    if out.any():  # cut where it leaves the view's side
+        i = int(np.argmax(out))
+        if i < 2:
+            return None
+        (x0, y0), (x1, y1) = verts[i - 1], verts[i]
+        t = (np.sign(y1) * side - y0) / (y1 - y0)
+        verts = np.vstack([verts[:i], [x0 + t * (x1 - x0), np.sign(y1) * side]])
+    elif x_end < C.ROI_X[1] - 0.2:  # neither edge within reach: the line ends where its paint does
+        verts = verts[verts[:, 0] <= x_hi]
+    return _simplify(verts) if len(verts) >= 2 else None
 
 
 def _simplify(verts: np.ndarray, tol: float = SIMPLIFY_M) -> np.ndarray:
@@ -384,16 +661,74 @@ def _side(track: np.ndarray, tracks: list[np.ndarray]) -> float:
     return float(np.interp(x, nearest[:, 0], nearest[:, 1]))
 
 
+EXTEND_FROM_M = NEAR_X_M  # a line whose paint goes on past this and then fades is drawn on along the road
+EXTEND_MIN_M = 2.0
+EXTEND_GAP_M = 1.5
+
+
+def _normals(poly: np.ndarray) -> np.ndarray:
+    """(N, 2) unit left normals of a polyline at its vertices (x forward, y left)."""
+    d = np.gradient(poly, axis=0) if len(poly) > 2 else np.repeat(poly[1:] - poly[:1], len(poly), axis=0)
+    d = d / np.maximum(np.hypot(*d.T), 1e-9)[:, None]
+    return np.stack([-d[:, 1], d[:, 0]], axis=1)
+
+
+def _densify(poly: np.ndarray, step: float = DENSE_STEP_M) -> np.ndarray:
+    o = np.argsort(poly[:, 0])
+    xs = np.unique(np.concatenate([np.arange(poly[o[0], 0], poly[o[-1], 0], step), [poly[o[-1], 0]]]))
+    return np.stack([xs, np.interp(xs, poly[o, 0], poly[o, 1])], axis=1)
+
+
+def _carry_on(tracks: list[np.ndarray]) -> list[np.ndarray]:
+    """Lines whose paint fades out far away (past 25 m, short of the view's edges) drawn on beside the nearest
+    line that goes on, at the same distance from it (measured along its normal): the lines of a road run side by
+    side, and a person draws a lane on where its neighbours show the road going on."""
+    from klane import constants as C
+
+    side = C.ROI_Y[1] - 0.05
+    out = []
+    for t in tracks:
+        end = t[np.argmax(t[:, 0])]
+        if end[0] < EXTEND_FROM_M or end[0] >= C.ROI_X[1] - 1.0 or abs(end[1]) >= side - 0.05:
+            out.append(t)
+            continue
+        beside = [  # lines that go on, a lane's width or more away (not one that branches off it)
+            (abs(gap), o)
+            for o in tracks
+            if o is not t
+            and o[:, 0].max() > end[0] + EXTEND_MIN_M
+            and o[:, 0].min() < end[0]
+            and abs(gap := np.interp(end[0], *_densify(o).T) - end[1]) >= EXTEND_GAP_M
+        ]
+        if not beside:
+            out.append(t)
+            continue
+        nb = _densify(min(beside, key=lambda g: g[0])[1])
+        normals = _normals(nb)
+        i = int(np.argmin(np.hypot(*(nb - end).T)))
+        d = float(np.dot(end - nb[i], normals[i]))  # the line's distance from its neighbour, normal to it
+        ahead = nb[i + 1 :] + d * normals[i + 1 :]
+        ahead = ahead[ahead[:, 0] > end[0] + 0.5]
+        if len(ahead) and (np.abs(ahead[:, 1]) > side).any():
+            j = int(np.argmax(np.abs(ahead[:, 1]) > side))
+            ahead = ahead[:j]
+        body = _densify(t)
+        out.append(_simplify(np.vstack([body, ahead])) if len(ahead) else t)
+    return out
+
+
 def seen_lanes(points: np.ndarray) -> dict[int, np.ndarray]:
     """Lane id -> (N, 2) vertices (x, y metres) of the lanes the paint shows."""
     from klane import constants as C
 
     points = _bright(points, FOLLOW_BRIGHT)
-    near = points[(points[:, 0] >= 1.0) & (points[:, 0] <= NEAR_X_M)]
+    near = points[(points[:, 0] >= 1.0) & (points[:, 0] <= SEED_X_M)]
     if not len(near):
         return {}
-    bins = np.arange(C.ROI_Y[0], C.ROI_Y[1] + SEED_BIN_M, SEED_BIN_M)
-    hist, _ = np.histogram(_bright(near, SEED_BRIGHT)[:, 1], bins)
+    shape = road_shape(points)  # which way the road runs and bends: the lines' offsets are read along it
+    along = near[:, 1] - shape[0] * near[:, 0] - shape[1] * near[:, 0] ** 2
+    bins = np.arange(C.ROI_Y[0] - 8.0, C.ROI_Y[1] + 8.0 + SEED_BIN_M, SEED_BIN_M)
+    hist, _ = np.histogram(along if near.shape[1] < 3 else along[near[:, 2] >= SEED_BRIGHT], bins)
     smooth = np.convolve(hist, np.ones(5), "same")
     seeds: list[float] = []
     for i in np.argsort(-smooth):
@@ -402,23 +737,41 @@ def seen_lanes(points: np.ndarray) -> dict[int, np.ndarray]:
         y = bins[i] + SEED_BIN_M / 2
         if all(abs(y - o) >= MIN_LANE_GAP_M for o in seeds):
             seeds.append(float(y))
-    tracks = []
+    owns = []
     for y0 in seeds:
-        own = near[np.abs(near[:, 1] - y0) <= 0.3]
+        own = near[np.abs(along - y0) <= 0.3]
         if len(own) < 2:
             continue
-        fit = np.polyfit(own[:, 0], own[:, 1], 1)
-        own = own[np.abs(own[:, 1] - np.polyval(fit, own[:, 0])) <= SEED_TOL_M]
+        own = own[np.abs(own[:, 1] - _curve(own, shape)(own[:, 0])) <= SEED_TOL_M]
         if len(np.unique(np.floor(own[:, 0]))) < MIN_SEED_METRES or np.ptp(own[:, 0]) < MIN_SEED_SPAN_M:
             continue  # scattered bright dots, not a painted line
         if own.shape[1] > 2 and np.median(own[:, 2]) < PAINT_MEDIAN_BRIGHT:
             continue  # a dim red line (a kerb, a barrier, a worn edge): the lanes' paint shows brighter
-        track = _follow(points, own)
-        if track is not None:
-            tracks.append(track)
-    tracks += _far_tracks(points, tracks)
-    left = sorted((t for t in tracks if _side(t, tracks) > 0), key=cmp_to_key(_leftward))
-    right = sorted((t for t in tracks if _side(t, tracks) <= 0), key=cmp_to_key(_leftward), reverse=True)
+        owns.append(own)
+    paints: list[np.ndarray] = []
+    tracks = _follow_lines(points, owns, shape, paints=paints)
+    if course := road_course([p for p, t in zip(paints, tracks) if t is not None], shape):
+        params, offsets = course
+        kept = [(t, p) for t, p in zip(tracks, paints) if t is not None]
+        tracks = [
+            t
+            if d is None
+            else (_along_course(params, d, p, False) if _along_course(params, d, p, False) is not None else t)
+            for (t, p), d in zip(kept, offsets)
+        ]
+    tracks = [t for t in tracks if t is not None]
+    tracks += _far_tracks(points, tracks, shape)
+    tracks = _carry_on(tracks)
+    near, far = [t for t in tracks if t[0, 0] <= NEAR_START_M], [t for t in tracks if t[0, 0] > NEAR_START_M]
+    # the lines from the car numbered first, those that begin far away (a lane that opens) outward of them
+    left = [
+        *sorted((t for t in near if _side(t, tracks) > 0), key=cmp_to_key(_leftward)),
+        *sorted((t for t in far if _side(t, tracks) > 0), key=cmp_to_key(_leftward)),
+    ]
+    right = [
+        *sorted((t for t in near if _side(t, tracks) <= 0), key=cmp_to_key(_leftward), reverse=True),
+        *sorted((t for t in far if _side(t, tracks) <= 0), key=cmp_to_key(_leftward), reverse=True),
+    ]
     out = {}
     for k, t in zip((2, 1, 0), left):
         out[k] = t
@@ -430,32 +783,34 @@ def seen_lanes(points: np.ndarray) -> dict[int, np.ndarray]:
 FAR_SEED_X_M = (30.0, 42.0)  # where a line that begins beyond the near range is looked for
 FAR_SEED_POINTS = 10
 FAR_CLEAR_M = 0.45  # paint this close to a lane already seen is that lane's
-FAR_LANE_GAP_M = 1.0  # a line that begins and ends this close to a lane (a car ahead) is not a lane
+FAR_LANE_GAP_M = 1.5  # a line that begins and ends this close to a lane (a car ahead) is not a lane
 FAR_MIN_SPAN_M = 15.0  # a line that begins on the road runs on for at least this long
 BEGIN_GAP_M = 3.0  # a line that begins on the road: followed back until its paint stops this long
 
 
-def _follow_back(points: np.ndarray, own: np.ndarray) -> np.ndarray:
-    """The paint ``own`` of a line and the paint that continues it toward the car (a straight fit of the nearest
-    12 m), until a gap of 3 m: where the line begins."""
+def _follow_back(points: np.ndarray, own: np.ndarray, shape: tuple[float, float] = (0.0, 0.0)) -> np.ndarray:
+    """The paint ``own`` of a line and the paint that continues it toward the car (the curve of its nearest
+    12 m, :func:`_curve`), until a gap of 3 m: where the line begins."""
     line = [own]
     x = first = float(own[:, 0].min())
     while x > NEAR_X_M - 5 and first - x <= BEGIN_GAP_M:
         x -= STEP_M / 2
         allp = np.concatenate(line)
-        recent = allp[allp[:, 0] <= first + FIT_SPAN_M]
-        fit = np.polyfit(recent[:, 0], recent[:, 1], 1)
+        course = _curve(allp[allp[:, 0] <= first + FIT_SPAN_M], shape)
         near = points[(points[:, 0] >= x) & (points[:, 0] < x + STEP_M / 2)]
-        hit = near[np.abs(near[:, 1] - np.polyval(fit, near[:, 0])) <= FOLLOW_TOL_M]
+        hit = near[np.abs(near[:, 1] - course(near[:, 0])) <= FOLLOW_TOL_M]
         if len(hit):
             line.append(hit)
             first = float(hit[:, 0].min())
     return np.concatenate(line)
 
 
-def _far_tracks(points: np.ndarray, tracks: list[np.ndarray]) -> list[np.ndarray]:
+def _far_tracks(
+    points: np.ndarray, tracks: list[np.ndarray], shape: tuple[float, float] = (0.0, 0.0)
+) -> list[np.ndarray]:
     """Lines that begin beyond the near range (a lane that opens at 20-30 m): bright paint of the far range clear of
-    the lanes already seen, followed back toward the car while it stays clear of them and outward to the far edge."""
+    the lanes already seen (offsets read along the road's ``shape``), followed back toward the car while it stays
+    clear of them and outward to the far edge."""
     from klane import constants as C
 
     def clear(p: np.ndarray) -> np.ndarray:
@@ -465,30 +820,33 @@ def _far_tracks(points: np.ndarray, tracks: list[np.ndarray]) -> list[np.ndarray
             ok &= np.abs(p[:, 1] - np.interp(p[:, 0], t[o, 0], t[o, 1])) > FAR_CLEAR_M
         return ok
 
+    def along(x, y):
+        return y - shape[0] * x - shape[1] * x**2
+
     band = _bright(points, SEED_BRIGHT)
     band = band[(band[:, 0] >= FAR_SEED_X_M[0]) & (band[:, 0] <= FAR_SEED_X_M[1])]
     band = band[clear(band)]
     if len(band) < FAR_SEED_POINTS:
         return []
-    bins = np.arange(C.ROI_Y[0], C.ROI_Y[1] + SEED_BIN_M, SEED_BIN_M)
-    hist, _ = np.histogram(band[:, 1], bins)
+    r = along(band[:, 0], band[:, 1])
+    bins = np.arange(C.ROI_Y[0] - 8.0, C.ROI_Y[1] + 8.0 + SEED_BIN_M, SEED_BIN_M)
+    hist, _ = np.histogram(r, bins)
     smooth = np.convolve(hist, np.ones(9), "same")  # a line that bends away: its dots spread over more bins
     out: list[np.ndarray] = []
     for i in np.argsort(-smooth):
         if smooth[i] < FAR_SEED_POINTS:
             break
         y0 = bins[i] + SEED_BIN_M / 2
-        if any(abs(np.interp(36.0, t[:, 0], t[:, 1]) - y0) < MIN_LANE_GAP_M / 2 for t in out):
+        if any(abs(along(36.0, np.interp(36.0, t[:, 0], t[:, 1])) - y0) < MIN_LANE_GAP_M / 2 for t in out):
             continue
-        own = band[np.abs(band[:, 1] - y0) <= 0.4]
+        own = band[np.abs(r - y0) <= 0.4]
         if len(own) < 3 or np.ptp(own[:, 0]) < MIN_SEED_SPAN_M or len(_bright(own, PAINT_MEDIAN_BRIGHT)) < len(own) / 2:
             continue  # too short, or dim (the median dot below the paint's)
-        fit = np.polyfit(own[:, 0], own[:, 1], 1)
-        own = own[np.abs(own[:, 1] - np.polyval(fit, own[:, 0])) <= 0.25]
+        own = own[np.abs(own[:, 1] - _curve(own, shape)(own[:, 0])) <= 0.25]
         if len(own) < 3:
             continue
         cand = points[clear(points)]
-        track = _follow(cand, _follow_back(cand, own), begins=True)
+        track = _follow(cand, _follow_back(cand, own, shape), shape, begins=True)
         if track is None or track[:, 0].min() <= NEAR_START_M or np.ptp(track[:, 0]) < FAR_MIN_SPAN_M:
             continue
         end = track[np.argmax(track[:, 0])]
@@ -513,13 +871,14 @@ def _deviation(screen, seen: np.ndarray) -> tuple[float, float]:
 PAINT_BAND_M = 0.35  # the paint a lane on screen lies on: within this of it
 PAINT_BIN_M = 4.0
 PAINT_BIN_POINTS = 4
+BARE_TOL_M = 0.3  # a propagated lane's stretch without paint: this near the lane seen
 SAME_LINE_M = 0.5  # a lane on screen this close (on average) to the lane seen is that line
 
 
-def _paint_deviation(screen, points: np.ndarray) -> tuple[float, float]:
-    """(mean, spread) of the lateral offset of the lane on screen from the paint under it, as a person judges a
-    lane against the view: the median offset of the bright paint within 0.35 m of it in each 4 m along it, their
-    median and the second largest departure from it (inf, inf without paint under three stretches)."""
+def _paint_bins(screen, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(x centres, offsets) of the stretches of the lane on screen that hold paint: per 4 m along it, the median
+    offset (lane minus paint, across the view: what a label cell and "," / "." measure; on a bend that is the
+    offset normal to the lane over the cosine of its heading) of the bright dots within 0.35 m of it."""
     screen = np.asarray(screen, float)
     o = np.argsort(screen[:, 0])
     pts = _bright(points, SEED_BRIGHT)
@@ -527,11 +886,80 @@ def _paint_deviation(screen, points: np.ndarray) -> tuple[float, float]:
     d = np.interp(pts[:, 0], screen[o, 0], screen[o, 1]) - pts[:, 1]
     pts, d = pts[np.abs(d) <= PAINT_BAND_M], d[np.abs(d) <= PAINT_BAND_M]
     bins = np.floor(pts[:, 0] / PAINT_BIN_M)
-    meds = [float(np.median(d[bins == b])) for b in np.unique(bins) if (bins == b).sum() >= PAINT_BIN_POINTS]
+    keep = [b for b in np.unique(bins) if (bins == b).sum() >= PAINT_BIN_POINTS]
+    return (
+        np.array([(b + 0.5) * PAINT_BIN_M for b in keep]),
+        np.array([float(np.median(d[bins == b])) for b in keep]),
+    )
+
+
+def _paint_deviation(screen, points: np.ndarray) -> tuple[float, float]:
+    """(mean, spread) of the lateral offset of the lane on screen from the paint under it, as a person judges a
+    lane against the view: the median offset of the bright paint within 0.35 m of it in each 4 m along it
+    (:func:`_paint_bins`), their median and the second largest departure from it (inf, inf without paint under
+    three stretches)."""
+    _, meds = _paint_bins(screen, points)
     if len(meds) < 3:
         return float("inf"), float("inf")
     mean = float(np.median(meds))
-    return mean, float(np.sort(np.abs(np.asarray(meds) - mean))[-2])  # one stretch may hold other paint (a car)
+    return mean, float(np.sort(np.abs(meds - mean))[-2])  # one stretch may hold other paint (a car)
+
+
+def _offsets(screen: np.ndarray, verts: np.ndarray, points: np.ndarray) -> tuple[np.ndarray, ...]:
+    """(x centres, offsets, tolerances) of the lane on screen from the line's paint, per 4 m: where the line seen
+    has paint under it, the screen lane's offset from that paint (found even where the lane on screen has left it,
+    e.g. cut a bend), else from the paint under itself (:func:`_paint_bins`), both to a label cell; where neither
+    shows paint, from the lane seen (to 0.3 m); within the screen lane's span."""
+    o = np.argsort(screen[:, 0])
+    lo, hi = screen[o[0], 0], screen[o[-1], 0]
+    sx, smed = _paint_bins(verts, points)
+    inside = (sx >= lo) & (sx <= hi)
+    sx, smed = sx[inside], smed[inside]
+    vo = np.argsort(verts[:, 0])
+    along = np.interp(sx, screen[o, 0], screen[o, 1]) - (np.interp(sx, verts[vo, 0], verts[vo, 1]) - smed)
+    px, pmed = _paint_bins(screen, points)
+    own = ~np.isin(px, sx)
+    xs, off = np.concatenate([sx, px[own]]), np.concatenate([along, pmed[own]])
+    tol = np.full(len(xs), CELL_Y_M)
+    # stretches without paint: the lane seen there runs side by side with the road's other lines (judged looser:
+    # a person cannot tell a cell there)
+    bare = np.array([(b + 0.5) * PAINT_BIN_M for b in range(int(lo // PAINT_BIN_M), int(hi // PAINT_BIN_M) + 1)])
+    bare = bare[(bare >= max(lo, verts[vo[0], 0])) & (bare <= min(hi, verts[vo[-1], 0])) & ~np.isin(bare, xs)]
+    if len(bare) and len(off):
+        rel = np.interp(bare, screen[o, 0], screen[o, 1]) - np.interp(bare, verts[vo, 0], verts[vo, 1])
+        # the paint's offset from the lane seen where both show: the bare stretches' offsets are taken from it
+        bias = np.interp(xs, screen[o, 0], screen[o, 1]) - np.interp(xs, verts[vo, 0], verts[vo, 1]) - off
+        xs, off = np.concatenate([xs, bare]), np.concatenate([off, rel - float(np.median(bias))])
+        tol = np.concatenate([tol, np.full(len(bare), BARE_TOL_M)])
+    order = np.argsort(xs)
+    return xs[order], off[order], tol[order]
+
+
+def _vertex_drags(screen: np.ndarray, verts: np.ndarray, points: np.ndarray) -> tuple[list[tuple], float] | None:
+    """Up to two vertex drags that put a lane on screen back on its line's paint (:func:`_offsets`) where a stretch
+    of it is off (a bend the propagated lane cuts, an end carried on straight): the vertex nearest the stretch that
+    departs most is dragged across by that stretch's offset. (drags, the lane's mean offset afterwards), or None
+    when that does not do (or without paint under three stretches)."""
+    moved, drags = screen.copy(), []
+    for _ in range(MAX_VERTEX_DRAGS + 1):
+        xs, off, tol = _offsets(moved, verts, points)
+        painted = tol <= CELL_Y_M
+        if painted.sum() < 3:
+            return None
+        mean = float(np.median(off[painted]))
+        dep = np.abs(off - mean) / tol
+        if np.sort(dep)[-2] <= 1.0:  # one stretch may hold other paint (a car)
+            return drags, mean
+        if len(drags) == MAX_VERTEX_DRAGS:
+            return None
+        worst = int(np.argmax(dep))
+        v = int(np.argmin(np.abs(moved[:, 0] - xs[worst])))
+        if abs(moved[v, 0] - xs[worst]) > PAINT_BIN_M:
+            return None  # no vertex near the stretch that is off
+        target = (float(moved[v, 0]), float(moved[v, 1] - (off[worst] - mean)))
+        drags.append(("drag", (tuple(moved[v]), target)))
+        moved[v] = target
+    return None
 
 
 def _painted_beyond(screen: np.ndarray, x_seen: float, far_end: bool, points: np.ndarray) -> bool:
@@ -547,12 +975,19 @@ def _painted_beyond(screen: np.ndarray, x_seen: float, far_end: bool, points: np
     return int(on.sum()) >= 2 * max(1.0, (hi - lo) / PAINT_BIN_M)
 
 
-def _mend(screen: np.ndarray, verts: np.ndarray, points: np.ndarray | None) -> list[tuple] | None:
-    """The edits that make the lane on screen the lane seen (``verts``): [] keep it, "," / "." and end drags; None
-    when it must be redrawn."""
-    mean, spread = _deviation(screen, verts) if points is None else _paint_deviation(screen, points)
-    if points is not None and not abs(_deviation(screen, verts)[0]) <= SAME_LINE_M:
-        return None  # on paint, but another line's: not the lane seen under this id
+def _mend(
+    screen: np.ndarray, verts: np.ndarray, points: np.ndarray | None, others: tuple[np.ndarray, ...] = ()
+) -> list[tuple] | None:
+    """The edits that make the lane on screen the lane seen (``verts``): [] keep it, "," / "." and drags (an end to
+    where the line ends; with the view's ``points``, up to two vertices back onto the paint); None when it must be
+    redrawn. With ``points`` the lane is judged against the paint under it: a lane on paint all along is kept even
+    where the line seen runs elsewhere (the trace is what errs), unless it runs along another line seen
+    (``others``: its paint is that line's)."""
+    elsewhere = points is not None and abs(_deviation(screen, verts)[0]) > SAME_LINE_M
+    if elsewhere and (
+        any(abs(_deviation(screen, o)[0]) <= SAME_LINE_M for o in others) or not _on_paint(screen, points)
+    ):
+        return None  # on another line's paint, or on none: not the lane seen under this id
     ends = [int(np.argmin(screen[:, 0])), int(np.argmax(screen[:, 0]))]
     targets = [verts[np.argmin(verts[:, 0])], verts[np.argmax(verts[:, 0])]]
     off = [abs(screen[e, 0] - t[0]) > END_TOL_M for e, t in zip(ends, targets)]
@@ -561,8 +996,19 @@ def _mend(screen: np.ndarray, verts: np.ndarray, points: np.ndarray | None) -> l
     if any(o and e not in (0, len(screen) - 1) for e, o in zip(ends, off)):
         return None  # an end that is not an end of the polyline: redraw
     drags = [("drag", (tuple(screen[e]), tuple(t))) for e, t, o in zip(ends, targets, off) if o]
-    if spread > (KEEP_TOL_M if points is None else CELL_Y_M):
-        return None
+    if points is None:
+        mean, spread = _deviation(screen, verts)
+        if spread > KEEP_TOL_M:
+            return None
+    else:
+        moved = screen.copy()
+        for _, (src, dst) in drags:
+            moved[np.argmin(np.hypot(*(moved - src).T))] = dst
+        fixed = _vertex_drags(moved, np.asarray(verts, float), points)
+        if fixed is None:
+            return None
+        drags += fixed[0]
+        mean = fixed[1]
     if abs(mean) <= KEEP_TOL_M:
         return drags
     n = round(-mean / CELL_Y_M)
@@ -571,13 +1017,41 @@ def _mend(screen: np.ndarray, verts: np.ndarray, points: np.ndarray | None) -> l
     return None
 
 
+def _on_paint(screen, points: np.ndarray | None) -> bool:
+    """The lane on screen lies on paint all along it (within a label cell, :func:`_paint_deviation`)."""
+    if points is None:
+        return False
+    mean, spread = _paint_deviation(screen, points)
+    return abs(mean) <= KEEP_TOL_M and spread <= CELL_Y_M
+
+
+def _matches(lanes: dict[int, list], seen: dict[int, np.ndarray]) -> dict[int, int]:
+    """Lane on screen -> the lane seen that it runs along (mean offset within 0.5 m), one to one, nearest first."""
+    pairs = []
+    for k, screen in lanes.items():
+        if len(screen) < 2:
+            continue
+        for j, verts in seen.items():
+            mean, _ = _deviation(screen, verts)
+            if abs(mean) <= SAME_LINE_M:
+                pairs.append((abs(mean), k != j, k, j))  # a tie: the lane under its own number
+    out: dict[int, int] = {}
+    for _, _, k, j in sorted(pairs):
+        if k not in out and j not in out.values():
+            out[k] = j
+    return out
+
+
 def sighted_plan(
     lanes: dict[int, list], selected: int, seen: dict[int, np.ndarray], points: np.ndarray | None = None
 ) -> list[tuple]:
-    """Actions from what the page shows: keep, move by cells, redraw or delete the lanes on screen; draw those
-    missing. With the view's ``points``, a lane on screen is judged against the paint under it (else against the
-    lane seen)."""
+    """Actions from what the page shows: renumber, keep, move by cells, redraw or delete the lanes on screen; draw
+    those missing. A lane on screen that runs along a line seen under another number is renumbered (Shift + the
+    number: the app swaps it with the lane there), not redrawn. With the view's ``points``, a lane on screen is
+    judged against the paint under it (else against the lane seen), and one the labeller does not see this frame
+    but that lies on paint all along is left alone (a line whose paint the frame shows too faintly to follow)."""
     out, sel = [], [selected]
+    lanes = {k: v for k, v in lanes.items() if len(v)}
 
     def select(k: int) -> list[tuple]:
         if sel[0] == k:
@@ -585,17 +1059,29 @@ def sighted_plan(
         sel[0] = k
         return [("key", str(k))]
 
+    match = _matches(lanes, seen)
+    for j in sorted(seen):  # renumber: the lane on screen along line j takes number j (a swap)
+        k = next((k for k, m in match.items() if m == j), None)
+        if k is None or k == j:
+            continue
+        out += select(k) + [("key", f"Shift+Digit{j}")]
+        sel[0] = j
+        lanes[j], other = lanes.pop(k), lanes.get(j)
+        if other is not None:
+            lanes[k] = other
+        match = _matches(lanes, seen)
     for k, verts in sorted(seen.items()):
         screen = lanes.get(k)
         if screen is not None and len(screen) >= 2:
-            mend = _mend(np.asarray(screen, float), verts, points)
+            others = tuple(v for j, v in seen.items() if j != k)
+            mend = _mend(np.asarray(screen, float), verts, points, others)
             if mend is not None:
                 out += (select(k) + mend) if mend else []
                 continue
         out += select(k) + ([("key", "Delete")] if screen is not None and len(screen) else [])
         out += [("click", (float(x), float(y))) for x, y in verts]
     for j in sorted(lanes):
-        if j not in seen and len(lanes[j]):
+        if j not in seen and not _on_paint(lanes[j], points):
             out += select(j) + [("key", "Delete")]
     return out + [("key", "s")]
 

@@ -44,7 +44,8 @@ def test_the_sighted_labeller_sees_the_painted_lines_and_numbers_them(bench):
     for k, y in ((1, 5.2), (2, 1.7), (3, -1.8), (4, -5.3)):
         v = seen[k]
         assert v[:, 0].min() < 1.0 and v[:, 0].max() > 45.0  # on to the near edge; followed over the far rings
-        assert np.allclose(np.interp([10, 30, 44], v[:, 0], v[:, 1]), y + 0.01 * np.array([10, 30, 44]), atol=0.1)
+        xs = np.array([10, 30, 44])  # within a label cell (0.16 m) out on the rings
+        assert np.abs(np.interp(xs, v[:, 0], v[:, 1]) - (y + 0.01 * xs)).max() < bench.CELL_Y_M
     assert bench.seen_lanes(np.random.default_rng(1).uniform([1, -11], [46, 11], (60, 2))) == {}  # noise: no lane
 
 
@@ -120,7 +121,7 @@ def test_views_bad_value_is_a_usage_error(bench, monkeypatch, capsys):
 
 def test_a_propagated_lane_on_its_paint_is_kept_and_one_off_is_moved(bench):
     """Judged against the paint under it: a lane within a cell of its paint costs nothing, one 2 cells off is moved
-    by 2 cells, one off by a varying amount (its far end bent away) is redrawn."""
+    by 2 cells, one whose far end is bent away has that vertex dragged back, one off all along is redrawn."""
     rng = np.random.default_rng(6)
     paint = _bright_paint([(1, 46, 1.7, 0, 62), (1, 46, -1.8, 0, 60)], rng)
     seen = bench.seen_lanes(paint)
@@ -128,8 +129,12 @@ def test_a_propagated_lane_on_its_paint_is_kept_and_one_off_is_moved(bench):
     assert bench.sighted_plan(on, 2, seen, paint) == [("key", "s")]
     off = {2: [[0.5, 1.7 - 0.32], [45.5, 1.7 - 0.32]], 3: on[3]}
     assert bench.sighted_plan(off, 2, seen, paint) == [("key", ","), ("key", ","), ("key", "s")]
-    bent = {2: [[0.5, 1.7], [20.0, 1.7], [45.5, 2.3]], 3: on[3]}
-    plan = bench.sighted_plan(bent, 2, seen, paint)
+    bent = {2: [[0.5, 1.7], [20.0, 1.7], [45.5, 2.3]], 3: on[3]}  # its far end off the paint: dragged back
+    (kind, (src, dst)), save = bench.sighted_plan(bent, 2, seen, paint)
+    assert kind == "drag" and src == (45.5, 2.3) and abs(dst[0] - 45.5) < 1e-9 and abs(dst[1] - 1.7) < bench.CELL_Y_M
+    assert save == ("key", "s")
+    zigzag = {2: [[0.5, 1.7], [12.0, 2.3], [24.0, 1.1], [36.0, 2.3], [45.5, 1.1]], 3: on[3]}  # off all along
+    plan = bench.sighted_plan(zigzag, 2, seen, paint)
     assert plan[0] == ("key", "Delete") and sum(kind == "click" for kind, _ in plan) >= 2
 
 
@@ -149,8 +154,8 @@ def test_a_propagated_end_over_paint_is_not_cut_back(bench):
 @pytest.mark.slow  # ~40 s: a browser labels two frames of K-Lane-Sim
 @pytest.mark.browser
 def test_the_bench_runs_as_the_docs_write_it_on_the_accumulated_bev(tmp_path):
-    """docs/labelling.md's command (two frames, one way, to keep it short): the sighted labeller on the accumulated
-    BEV prints its row and the range figures."""
+    """docs/labelling.md's command (on the bend of seed 20; two frames, one way, to keep it short): the sighted
+    labeller on the accumulated BEV prints its row and the range figures."""
     import os
     import subprocess
 
@@ -160,7 +165,7 @@ def test_the_bench_runs_as_the_docs_write_it_on_the_accumulated_bev(tmp_path):
         pytest.skip(why)
     root = BENCH.parents[1]
     out = tmp_path / "figures.json"
-    cmd = [sys.executable, "bench/bench_labelling.py", "--frames", "2", "--ways", "propagated"]
+    cmd = [sys.executable, "bench/bench_labelling.py", "--frames", "2", "--seed", "20", "--ways", "propagated"]
     cmd += ["--labeller", "sighted", "--views", "accum", "--json", str(out)]
     env = {**os.environ, "PYTHONPATH": str(root / "src")}
     run = subprocess.run(cmd, check=False, cwd=root, env=env, capture_output=True, text=True, timeout=600)
@@ -181,3 +186,105 @@ def test_a_propagated_lane_on_another_lines_paint_is_redrawn(bench):
     swapped = {2: [[0.5, -1.8], [45.5, -1.8]], 3: [[0.5, -1.8], [45.5, -1.8]]}
     plan = bench.sighted_plan(swapped, 3, seen, paint)
     assert plan[:2] == [("key", "2"), ("key", "Delete")] and sum(kind == "click" for kind, _ in plan) >= 2
+
+
+def _offset_line(d, bend, x):
+    """Points of the line at distance ``d`` (normal to it, + left) from the course y = bend * x^2, near these x."""
+    slope = 2 * bend * x
+    norm = np.sqrt(1 + slope**2)
+    return x - d * slope / norm, bend * x**2 + d / norm
+
+
+def _line_y(d, bend, xs):
+    lx, ly = _offset_line(d, bend, np.arange(-5.0, 60.0, 0.05))
+    return np.interp(xs, lx, ly)
+
+
+def _curved_paint(offsets, bend, rng, dense_to=46.0, value=62, dashed=()):
+    """(N, 3) dots of lines that run side by side (each at its distance ``d`` normal to the course, as a road's
+    lines do) along a road bending as y = bend * x^2, dense (accumulated view) every 0.15 m up to ``dense_to``,
+    then every 3 m (rings); the lines at the offsets in ``dashed``: 3 m of paint, 5 m of none."""
+    pts = []
+    for d in offsets:
+        x = np.concatenate([np.arange(1.0, dense_to, 0.15), np.arange(dense_to, 46.0, 3.0)])
+        if d in dashed:
+            x = x[(x % 8.0) < 3.0]
+        y = _line_y(d, bend, x) + rng.normal(0, 0.02, len(x))
+        keep = np.abs(y) < 11.5
+        pts.append(np.stack([x[keep], y[keep], rng.normal(value, 4, keep.sum())], axis=1))
+    return np.concatenate(pts)
+
+
+def test_the_follower_keeps_to_a_bending_line(bench):
+    """A bend of radius ~110 m (y'' / 2 = 0.0045: 9 m sideways at 45 m): every line is followed along its curve to
+    the far edge (a straight follower leaves it past 25 m and stops or takes the next line), within a label cell,
+    the dashed one and the rings past 30 m too."""
+    rng = np.random.default_rng(9)
+    offsets = [1.7, -1.8, -5.3]
+    seen = bench.seen_lanes(_curved_paint(offsets, 0.0045, rng, dense_to=30.0, dashed=[-1.8]))
+    assert sorted(seen) == [2, 3, 4]
+    for k, d in zip((2, 3, 4), offsets):
+        v = seen[k]
+        assert v[:, 0].max() > 45.0
+        xs = np.array([5.0, 20.0, 30.0, 40.0, 45.0])
+        assert np.abs(np.interp(xs, v[:, 0], v[:, 1]) - _line_y(d, 0.0045, xs)).max() < 0.16, (k, v)
+        assert 4 <= len(v) <= 20  # vertices where the curve needs them, not one a metre
+
+
+def test_a_bending_line_is_cut_where_it_leaves_the_view_side(bench):
+    """Lines bending left hard (y'' / 2 = 0.006): lines 1 and 2 leave the view's side near 35 m and 43 m; each
+    ends there, at the side, not carried on straight nor stopped short."""
+    rng = np.random.default_rng(10)
+    seen = bench.seen_lanes(_curved_paint([4.0, 0.5, -3.0], 0.006, rng))
+    assert sorted(seen) == [1, 2, 3]
+    for k, d in ((1, 4.0), (2, 0.5)):
+        lx, ly = _offset_line(d, 0.006, np.arange(0.0, 60.0, 0.05))
+        x_out = np.interp(11.47, ly, lx)  # where it leaves the view: ~36 m and ~43 m
+        assert abs(seen[k][:, 0].max() - x_out) < 1.0 and abs(seen[k][-1, 1]) > 11.3
+    right = seen[3]
+    assert (
+        right[:, 0].max() > 45.0 and abs(np.interp(45.0, right[:, 0], right[:, 1]) - _line_y(-3.0, 0.006, 45.0)) < 0.16
+    )
+
+
+def test_the_road_shape_is_read_from_the_near_paint(bench):
+    rng = np.random.default_rng(11)
+    a, b = bench.road_shape(_curved_paint([5.2, 1.7, -1.8], -0.004, rng))
+    xs = np.array([10.0, 20.0])
+    assert np.abs(a * xs + b * xs**2 - (-0.004 * xs**2)).max() < 0.12  # the bend, not a straight road
+    assert bench.road_shape(np.zeros((0, 3))) == (0.0, 0.0)
+
+
+def test_a_line_whose_far_paint_fades_is_drawn_on_beside_its_neighbour(bench):
+    """On a bend, the middle line's paint stops at 30 m while its neighbours' goes on: it is carried on at its
+    distance from the nearest neighbour, along the bend (within a label cell at 44 m), not ended at 30 m."""
+    rng = np.random.default_rng(12)
+    fading = _curved_paint([-1.8], 0.002, rng)
+    paint = np.concatenate([_curved_paint([1.7, -5.3], 0.002, rng), fading[fading[:, 0] < 30.0]])
+    seen = bench.seen_lanes(paint)
+    mid = seen[3]
+    assert mid[:, 0].max() > 43.0
+    assert abs(np.interp(44.0, mid[:, 0], mid[:, 1]) - _line_y(-1.8, 0.002, 44.0)) < 0.16
+
+
+def test_a_propagated_lane_under_another_number_is_renumbered(bench):
+    """The lanes on screen lie on the paint but under each other's numbers (the car changed lanes): one Shift +
+    number swaps them, rather than two redraws."""
+    rng = np.random.default_rng(13)
+    paint = _bright_paint([(1, 46, 1.7, 0, 62), (1, 46, -1.8, 0, 60)], rng)
+    seen = bench.seen_lanes(paint)
+    swapped = {3: [[0.5, 1.72], [45.5, 1.72]], 2: [[0.5, -1.78], [45.5, -1.78]]}
+    assert bench.sighted_plan(swapped, 0, seen, paint) == [("key", "3"), ("key", "Shift+Digit2"), ("key", "s")]
+
+
+def test_a_propagated_lane_on_paint_the_labeller_missed_is_left_alone(bench):
+    """A lane on screen that lies on paint all along is kept though the labeller did not pick its line out this
+    frame; one on no paint is deleted."""
+    rng = np.random.default_rng(14)
+    lines = [(1, 46, 1.7, 0, 62), (1, 46, -1.8, 0, 60)]
+    seen = bench.seen_lanes(_bright_paint(lines, rng))
+    paint = _bright_paint([*lines, (1, 46, -5.3, 0, 60)], rng)
+    lanes = {2: [[0.5, 1.7], [45.5, 1.7]], 3: [[0.5, -1.8], [45.5, -1.8]], 4: [[0.5, -5.3], [45.5, -5.3]]}
+    assert bench.sighted_plan(lanes, 2, seen, paint) == [("key", "s")]
+    lanes[5] = [[0.5, -8.0], [45.5, -8.0]]  # nothing painted there
+    assert bench.sighted_plan(lanes, 2, seen, paint) == [("key", "5"), ("key", "Delete"), ("key", "s")]
