@@ -52,14 +52,20 @@ def test_the_bench_prints_the_ratio_and_the_figures_klane_evaluate_gives(sim_tre
     assert row.split(" | ")[1] == f"{lanes['f1']:.1f}" and row.split(" | ")[4] == f"{lanes['lateral_near_m']:.2f} m"
 
 
-@pytest.mark.slow  # synthesises a tree
-def test_figures_lanes_records_the_cost_and_the_heuristics_lane_figures(tmp_path, monkeypatch):
+def _figures_module(tmp_path, monkeypatch):
+    """bench/figures.py writing into tmp_path/figures.json, on a 6-frame bench tree."""
     spec = importlib.util.spec_from_file_location("bench_figures", REPO / "bench/figures.py")
     figures = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(figures)
     monkeypatch.setattr(figures, "FIGURES", tmp_path / "figures.json")
     monkeypatch.setattr(figures, "LANES_TREE", ["synth", "KLane", "--frames", "6", "--seed", "0", "--no-camera"])
     monkeypatch.setenv("PYTHONPATH", str(REPO / "src"))
+    return figures
+
+
+@pytest.mark.slow  # synthesises a tree
+def test_figures_lanes_records_the_cost_and_the_heuristics_lane_figures(tmp_path, monkeypatch):
+    figures = _figures_module(tmp_path, monkeypatch)
     figures.lanes(runs=1)
     data = json.loads((tmp_path / "figures.json").read_text())
     names = {"lane_cost_ratio", "lane_eval_ms", "cell_eval_ms", "heuristic_lane_f1", "heuristic_lateral_far_m"}
@@ -73,12 +79,7 @@ def test_figures_lanes_records_the_cost_and_the_heuristics_lane_figures(tmp_path
 def test_figures_zoo_records_every_shipped_networks_lane_figures(tmp_path, monkeypatch):
     from klane.models.zoo import zoo_names
 
-    spec = importlib.util.spec_from_file_location("bench_figures", REPO / "bench/figures.py")
-    figures = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(figures)
-    monkeypatch.setattr(figures, "FIGURES", tmp_path / "figures.json")
-    monkeypatch.setattr(figures, "LANES_TREE", ["synth", "KLane", "--frames", "6", "--seed", "0", "--no-camera"])
-    monkeypatch.setenv("PYTHONPATH", str(REPO / "src"))
+    figures = _figures_module(tmp_path, monkeypatch)
     figures.zoo()
     data = json.loads((tmp_path / "figures.json").read_text())
     for name in zoo_names():  # each network's lanes on the same frames, in [0, 100]
