@@ -827,7 +827,7 @@ def main() -> int:
     parser.add_argument("--frames", type=int, default=20)
     parser.add_argument("--seed", type=int, default=7, help="seed of the labelled sequence")
     model = parser.add_mutually_exclusive_group()
-    model.add_argument("--ckpt", help="the network that pre-labels (e.g. klane-demo/run/best.pt)")
+    model.add_argument("--ckpt", help="the network that pre-labels: a file or a zoo name (e.g. sim-drives)")
     model.add_argument("--heuristic", action="store_true", help="pre-label with the model-free heuristic")
     model.add_argument("--train-epochs", type=int, help="train the demo preset this many epochs first")
     parser.add_argument(
@@ -859,8 +859,13 @@ def main() -> int:
     views = [v for v in args.views.split(",") if v]
     if not views or set(views) - set(VIEWS):
         parser.error(f"--views: expected some of {', '.join(VIEWS)}")
-    if args.ckpt and not Path(args.ckpt).is_file():
-        parser.error(f"--ckpt {args.ckpt}: no such file")
+    if args.ckpt:  # a file, or a name in klane's model zoo (sim-drives)
+        from klane.models.zoo import resolve_checkpoint
+
+        try:
+            args.ckpt_path = resolve_checkpoint(args.ckpt).resolve()
+        except FileNotFoundError as e:
+            parser.error(f"--ckpt {e}")
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         if "pre-labelled" not in ways:
@@ -868,7 +873,7 @@ def main() -> int:
         elif args.heuristic:
             model_args, model_name = ["--model", "heuristic"], "the heuristic"
         elif args.ckpt:
-            model_args, model_name = ["--ckpt", str(Path(args.ckpt).resolve())], args.ckpt
+            model_args, model_name = ["--ckpt", str(args.ckpt_path)], args.ckpt
         else:
             epochs = args.train_epochs or 8
             ckpt = train_demo(tmp, epochs, args.seed)

@@ -139,10 +139,13 @@ class FixedLanes:
 def test_start_from_the_model_gives_few_point_lanes_with_ids(tree):
     assert client_for(tree).get(f"/api/frames/{TS['unlabelled']}/start?source=model").status_code == 404
     body = client_for(tree, FixedLanes()).get(f"/api/frames/{TS['unlabelled']}/start?source=model").json()
-    assert body["model"] == "fixed-lanes" and sorted(body["polylines"]) == ["2", "3", "4", "5"]
+    # numbered by the K-Lane rule from where they run beside the car (klane.app.proposals), not as the model did
+    assert body["model"] == "fixed-lanes" and sorted(body["polylines"]) == ["1", "2", "3", "4"]
     assert all(len(v) == 2 for v in body["polylines"].values())
     y = {k: np.mean(np.array(v)[:, 1]) for k, v in body["polylines"].items()}
-    assert y["2"] == pytest.approx(5.25, abs=0.1) and y["5"] == pytest.approx(-5.25, abs=0.1)
+    # the model draws the lanes at 5.25 ... -5.25; the frame's paint lies 0.2 m to the left (tests/app/tree.py):
+    # the proposals lie on the paint
+    assert y["1"] == pytest.approx(5.45, abs=0.05) and y["4"] == pytest.approx(-5.05, abs=0.05)
 
 
 def test_nominal_calibration_is_flagged(tree):

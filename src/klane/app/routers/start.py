@@ -9,20 +9,18 @@ import logging
 import numpy as np
 from fastapi import APIRouter, Query
 
-from klane.app import motion, scoring
-from klane.app.editing import fit_lane
+from klane.app import motion, reading, scoring
+from klane.app.proposals import proposal_lanes
 from klane.app.routers.labels import frame_polylines
 from klane.app.routers.predictions import predict_frame
 from klane.app.safety import AppError
 from klane.app.state import AppState, StateDep
-from klane.geometry.labels import grid_to_polylines
 
 log = logging.getLogger(__name__)
 
 router = APIRouter(prefix="/api/frames", tags=["labels"])
 
 SOURCES = ("previous", "next", "model")
-MIN_MODEL_ROWS = 3  # a predicted lane on fewer grid rows is a speck, not a lane to edit
 
 
 def neighbour_labelled(state: AppState, rec, direction: str):
@@ -34,16 +32,26 @@ def neighbour_labelled(state: AppState, rec, direction: str):
     return next((r for r in order if r.has("label")), None)
 
 
+def _paint_cloud(state: AppState, rec) -> np.ndarray | None:
+    """The frame's returns for laying proposals onto the paint; None without a readable cloud (the proposals are
+    then the network's lanes alone)."""
+    if not rec.has("pc"):
+        return None
+    try:
+        return reading.points(state, rec)
+    except AppError as exc:
+        log.warning("proposals of %s without the cloud: %s", rec.ts, exc)
+        return None
+
+
 def model_polylines(state: AppState, rec) -> tuple[dict[str, list[list[float]]], str]:
-    """The active model's lanes on the frame as few-point polylines (lane id -> [[x, y], ...] metres) and its name
-    (AppError 404 without a model, 422 when the prediction fails)."""
+    """The active model's lanes on the frame as proposals (klane.app.proposals: lines fitted to the predicted cells
+    and laid onto the cloud's paint; lane id -> [[x, y], ...] metres) and its name (AppError 404 without a model,
+    422 when the prediction fails)."""
     conf, cls, _ = predict_frame(state, rec)
     _, ids = scoring.decoded(conf, cls)
-    out = {}
-    for k, chain in grid_to_polylines(ids).items():
-        if len(chain) >= MIN_MODEL_ROWS:
-            out[str(k)] = np.round(fit_lane(chain), 4).tolist()
-    return out, state.models.predictor.name
+    lanes = proposal_lanes(conf, ids, _paint_cloud(state, rec))
+    return {str(k): np.round(v, 4).tolist() for k, v in sorted(lanes.items())}, state.models.predictor.name
 
 
 @router.get("/{ts}/start")

@@ -1,0 +1,549 @@
+"""A model's lanes as proposals to accept: per-lane polylines fitted to the predicted cells and, when the frame's
+cloud is at hand, laid onto the lidar paint under them.
+
+A network's decoded lane map (klane.io.prediction's rule) is a poor polyline as it stands: a lane comes in pieces
+(it fades where paint is worn or hidden and comes back), pieces of one line carry different lane ids, a stray
+blob of cells has a lane id of its own, and the cells stop where the network stops seeing (short of the lidar's
+blind zone near the car, and well before the far edge). A labeller then redraws the lane instead of accepting it.
+:func:`proposal_lanes` turns the map into lines a labeller can take as they are:
+
+1. **Pieces.** Each 8-connected run of one lane id (``klane.geometry.labels.grid_runs``), one point per grid row;
+   runs of fewer than ``MIN_PIECE_ROWS`` rows are specks and dropped.
+2. **Lines.** Pieces join into lines, longest first: a piece joins the line whose course (its points, extended
+   straight beyond its ends) it follows within ``JOIN_TOL_M`` (growing with the gap bridged), whatever the lane
+   ids. A lane split in two becomes one line; two lines that one id covers stay two.
+3. **Paint** (with a cloud). The bright ground returns (``z`` in ``PAINT_Z_M``, intensity >= ``PAINT_MIN``) within
+   ``SNAP_TOL_M`` of a line, per metre of road, give the line's course where they are (the paint's median offset:
+   within a few centimetres of the painted line, where a network's cells are within a cell or two). From its
+   ends the line is followed outward through the paint ahead (a window that widens with the distance from the
+   last paint seen, gaps of at most ``MAX_GAP_M``): it goes on where the network stopped early.
+4. **Ends.** A line whose nearest support lies within ``NEAR_REACH_M`` goes on straight to the near edge (the car
+   stands in its lane: the line runs on under it, where the lidar sees no ground); one whose farthest support lies
+   within ``FAR_REACH_M`` of the far edge goes on to it.
+5. **Uncertain lines left out**: shorter than ``MIN_LINE_M``, or (with a cloud) laid on paint over less than
+   ``MIN_PAINT_SHARE`` of their length (a kerb, a barrier, a blob the network made up).
+6. **Lane ids by the K-Lane rule** (klane-format.md): the ego lane's lines are the nearest ones left and right of
+   the car where lines run beside it; the others are ordered outwards by where they run side by side with their
+   neighbours (a line that begins far ahead is placed by its course there, not by an extrapolation to the car):
+   2, 1, 0 to the left, 3, 4, 5 to the right. Lines beyond the third on a side are not labelled (K-Lane's rule).
+
+Each line becomes one y per grid row between its ends, and then few vertices (``klane.app.editing.fit_lane``).
+Torch-free, numpy only; the app's start route (``GET /api/frames/{ts}/start?source=model``) calls it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from functools import cmp_to_key
+
+import numpy as np
+
+from klane import constants as C
+from klane.app.editing import fit_lane
+from klane.geometry.labels import grid_runs
+
+MIN_PIECE_ROWS = 3  # a run of fewer grid rows is a speck, not a piece of lane
+JOIN_TOL_M = 0.35  # a piece joins a line whose course it follows within this (at no gap) ...
+JOIN_TOL_SLOPE = 0.03  # ... plus this per metre of gap between them
+MAX_JOIN_GAP_M = 20.0
+OFFSET_JOIN_M = 0.5  # lines one after the other at offsets from the road's course this close are one line
+OVERLAP_M = 2.0
+END_FIT_M = 10.0  # a line's course beyond an end: the straight fit of its last metres
+PAINT_Z_M = (-2.0, -1.35)  # the road under a roof-mounted lidar (klane.heuristic's ground band)
+PAINT_MIN = 10.0  # intensity of paint (K-Lane: paint 10-30, asphalt about 3)
+BIN_M = 1.0  # the paint's offset is measured per metre of road
+SNAP_TOL_M = 0.35  # paint this close to a line is its paint
+NEAREST_M = 0.12  # of that, only what lies within this of the nearest: not a line beside it
+MIN_BIN_POINTS = 2
+MIN_SHIFT_BINS = 3  # metres of paint under a line that move the network's points between them
+FOLLOW_TOL_M = 0.3  # following paint beyond an end: the window ...
+FOLLOW_TOL_SLOPE = 0.02  # ... widening per metre from the last paint seen
+MAX_GAP_M = 12.0  # paint may stop this long (dashes, worn paint, sparse far rings) and the line goes on
+NEAR_REACH_M = 14.0  # support this near: the line goes on to the near edge (under the car)
+FAR_FROM_M = 15.0  # support this far: the line goes on to the far edge (lines rarely end inside the view)
+MIN_LINE_M = 6.0
+MIN_PAINT_SHARE = 0.2  # of a line's metres within reach of the lidar
+SMOOTH_M = 2.0
+SHAPE_MIN_M = 8.0
+SHAPE_TRIM_M = 0.4
+SHAPE_LINE_RMS_M = 0.2
+SHAPE_GAIN = 1.2
+SHAPE_NEAR_M = 25.0
+OFFSET_SPAN_M = 15.0
+BEND_FROM_M = 20.0
+BEND_C2 = np.linspace(-0.006, 0.006, 49)  # 1 / (2 R): radii down to about 80 m
+BEND_C3 = np.linspace(-0.0002, 0.0002, 21)
+BEND_TOL_M = 0.2
+BEND_PRIOR = 0.5  # score points a full-scale bend must gain over the straight course
+BEND_MIN_POINTS = 6
+OUTLIER_M = 0.3
+OUTLIER_SPAN_M = 5.0
+MIN_SEP_M = 2.0
+MIN_SIDE_M = 5.0  # the course from the anchors: a running median over this many metres either side
+
+
+@dataclass
+class Line:
+    """A line being built: anchor points (x ascending, metres) and where they came from."""
+
+    x: np.ndarray
+    y: np.ndarray
+    votes: dict[int, int] = field(default_factory=dict)  # lane id -> grid rows of the network's cells
+    paint_bins: int = 0  # metres of road where paint lies under the line
+    reach_bins: int = 0  # metres of the line the lidar sees ground at (paint could be seen)
+    shape: object = None  # the road's course (RoadShape) the line runs beside beyond its ends, once known
+
+    @property
+    def lo(self) -> float:
+        return float(self.x[0])
+
+    @property
+    def hi(self) -> float:
+        return float(self.x[-1])
+
+    def course(self, xq) -> np.ndarray:
+        """y of the line at ``xq``: between the anchors piecewise linear, beyond an end the straight fit of the
+        last END_FIT_M metres."""
+        xq = np.asarray(xq, float)
+        out = np.interp(xq, self.x, self.y)
+        for beyond, near in ((xq < self.lo, self.x <= self.lo + END_FIT_M), (xq > self.hi, self.x >= self.hi - END_FIT_M)):
+            if beyond.any():
+                if self.shape is None or beyond is not None and xq[beyond].max() < self.lo:
+                    out[beyond] = _straight(self.x[near], self.y[near], xq[beyond])
+                else:  # beside the road's course, at the offset of the line's last metres
+                    off = float(np.median(self.y[near] - self.shape(self.x[near])))
+                    out[beyond] = self.shape(xq[beyond]) + off
+        return out
+
+
+class RoadShape:
+    """The road's course shared by its lines, through the car (y = 0 at x = 0; each line runs at its own offset):
+    a polynomial of degree 1 or 2 fitted to the lines' points up to SHAPE_NEAR_M (where a network's cells are
+    reliable), and beyond BEND_FROM_M a bend of its own, ``c2 (x - BEND_FROM_M)^2 + c3 (x - BEND_FROM_M)^3``, where
+    the paint of all lines together says so (:func:`fit_bend`). Lines of one road run side by side: a line seen
+    only near the car goes on beside the ones seen farther, and the sparse far paint of every line adds up."""
+
+    def __init__(self, coef: np.ndarray, bend: tuple[float, float] = (0.0, 0.0)):
+        self.coef = np.asarray(coef, float)  # a1, a2
+        self.bend = bend
+
+    def __call__(self, x) -> np.ndarray:
+        x = np.asarray(x, float)
+        out = x * (self.coef[0] + x * self.coef[1])
+        t = np.maximum(x - BEND_FROM_M, 0.0)
+        return out + t * t * (self.bend[0] + t * self.bend[1])
+
+    def with_bend(self, bend: tuple[float, float]) -> RoadShape:
+        return RoadShape(self.coef, bend)
+
+    @classmethod
+    def fit(cls, lines: list[Line]) -> RoadShape | None:
+        """The near polynomial from the points of lines at least SHAPE_MIN_M long (none: None)."""
+        use = [ln for ln in lines if ln.hi - ln.lo >= SHAPE_MIN_M and ln.lo < SHAPE_NEAR_M]
+        if not use:
+            return None
+        best = None
+        for degree in (1, 2):
+            coef, rms = _fit_shape(use, degree)
+            if best is None or rms < best[1] / SHAPE_GAIN:  # a bend must earn its keep
+                best = (coef, rms)
+        return cls(best[0])
+
+
+def _fit_shape(use: list[Line], degree: int) -> tuple[np.ndarray, float]:
+    """(a1, a2) and the RMS residual of the shared course of ``use`` (points up to SHAPE_NEAR_M) with per-line
+    offsets; points off by more than SHAPE_TRIM_M from a fit, and lines that do not run beside the others (their
+    RMS over SHAPE_LINE_RMS_M: a line that merges or diverges), are left out of the next."""
+    near = [ln.x <= SHAPE_NEAR_M for ln in use]
+    x = np.concatenate([ln.x[m] for ln, m in zip(use, near)])
+    y = np.concatenate([ln.y[m] for ln, m in zip(use, near)])
+    which = np.concatenate([np.full(int(m.sum()), i) for i, m in enumerate(near)])
+    a = np.zeros((len(x), degree + len(use)))
+    for d in range(degree):
+        a[:, d] = x ** (d + 1)
+    a[np.arange(len(x)), degree + which] = 1.0
+    keep = np.ones(len(x), bool)
+    for _ in range(3):
+        sol = np.linalg.lstsq(a[keep], y[keep], rcond=None)[0]
+        res = a @ sol - y
+        n = np.maximum(np.bincount(which, minlength=len(use)), 1)
+        line_rms = np.sqrt(np.bincount(which, res**2, minlength=len(use)) / n)
+        new = (np.abs(res) <= SHAPE_TRIM_M) & (line_rms[which] <= SHAPE_LINE_RMS_M)
+        if new.sum() < degree + len(use) + 2 or np.array_equal(new, keep):
+            break
+        keep = new
+    coef = np.zeros(2)
+    coef[:degree] = sol[:degree]
+    return coef, float(np.sqrt(np.mean(res[keep] ** 2)))
+
+
+def offset_of(line: Line, shape: RoadShape, near_m: float = OFFSET_SPAN_M) -> float:
+    """A line's offset from the road's course: the median over its nearest ``near_m`` metres."""
+    m = line.x <= line.lo + near_m
+    return float(np.median(line.y[m] - shape(line.x[m])))
+
+
+def fit_bend(shape: RoadShape, lines: list[Line], paint: np.ndarray) -> RoadShape:
+    """The road's bend beyond BEND_FROM_M that lays the most paint (x > BEND_FROM_M) under the lines, each at its
+    offset from the course (a grid search over c2, c3; the straight course wins a tie)."""
+    far = paint[paint[:, 0] > BEND_FROM_M]
+    use = [ln for ln in lines if ln.lo < BEND_FROM_M]
+    if len(far) < BEND_MIN_POINTS or not use:
+        return shape
+    offs = np.array([offset_of(ln, shape) for ln in use])
+    base = shape(far[:, 0])
+    t = far[:, 0] - BEND_FROM_M
+    best, best_score = (0.0, 0.0), -np.inf
+    for c3 in BEND_C3:
+        for c2 in BEND_C2:
+            course = base + t * t * (c2 + t * c3)
+            d = np.min(np.abs(far[:, 1, None] - course[:, None] - offs[None, :]), axis=1)
+            score = float(np.sum(np.clip(1 - (d / BEND_TOL_M) ** 2, 0, None)))
+            score -= BEND_PRIOR * (abs(c2) / BEND_C2[-1] + abs(c3) / BEND_C3[-1])
+            if score > best_score + 1e-9:
+                best, best_score = (float(c2), float(c3)), score
+    return shape.with_bend(best)
+
+
+def _straight(x: np.ndarray, y: np.ndarray, xq: np.ndarray) -> np.ndarray:
+    if len(x) < 2 or np.ptp(x) < 1.0:
+        return np.full(len(xq), float(np.median(y)))
+    a, b = np.polyfit(x, y, 1)
+    return a * xq + b
+
+
+def _merge(line: Line, x: np.ndarray, y: np.ndarray) -> None:
+    """Anchors (x, y) into ``line``: where both have points in a grid row, their mean."""
+    xs, ys = np.concatenate([line.x, x]), np.concatenate([line.y, y])
+    keys = np.round(xs / C.CELL_X_M).astype(np.int64)
+    _, inv = np.unique(keys, return_inverse=True)
+    line.x = np.bincount(inv, xs) / np.bincount(inv)
+    line.y = np.bincount(inv, ys) / np.bincount(inv)
+    order = np.argsort(line.x)
+    line.x, line.y = line.x[order], line.y[order]
+
+
+def pieces_of(ids: np.ndarray) -> list[tuple[int, np.ndarray]]:
+    """(lane id, (N, 2) x, y metres) of each run of a decoded (144, 144) id grid of at least MIN_PIECE_ROWS rows."""
+    return [(lane, xy) for lane, xy in grid_runs(ids) if len(xy) >= MIN_PIECE_ROWS]
+
+
+def _continues(line: Line, x: np.ndarray, y: np.ndarray) -> float | None:
+    """How far (median metres) the points (x, y) lie from ``line``'s course, when they follow it (within the
+    tolerance of the gap between them); None when they do not."""
+    gap = max(line.lo - x[-1], x[0] - line.hi, 0.0)
+    if gap > MAX_JOIN_GAP_M:
+        return None
+    err = float(np.median(np.abs(line.course(x) - y)))
+    return err if err <= JOIN_TOL_M + JOIN_TOL_SLOPE * gap else None
+
+
+def _joins(a: Line, x: np.ndarray, y: np.ndarray) -> float | None:
+    """``_continues`` either way: the points follow ``a``'s course, or ``a``'s anchors follow theirs."""
+    other = Line(x, y)
+    other.shape = a.shape
+    errs = [e for e in (_continues(a, x, y), _continues(other, a.x, a.y) if len(x) >= MIN_PIECE_ROWS else None) if e is not None]
+    return min(errs) if errs else None
+
+
+def join_pieces(pieces: list[tuple[int, np.ndarray]]) -> list[Line]:
+    """Lines from pieces, longest piece first: each joins the line it continues (see the module doc), else starts
+    one."""
+    lines: list[Line] = []
+    for lane, xy in sorted(pieces, key=lambda p: -len(p[1])):
+        x, y = xy[:, 0], xy[:, 1]
+        fits = [(err, i) for i, line in enumerate(lines) if (err := _joins(line, x, y)) is not None]
+        if not fits:
+            lines.append(Line(x.copy(), y.copy(), {lane: len(x)}))
+        else:
+            best = lines[min(fits)[1]]
+            _merge(best, x, y)
+            best.votes[lane] = best.votes.get(lane, 0) + len(x)
+    return lines
+
+
+def _same_offset(a: Line, b: Line) -> float | None:
+    """The difference of the offsets of ``a`` and ``b`` from the road's course when they run at the same offset
+    (within OFFSET_JOIN_M) and hardly side by side (overlapping by at most OVERLAP_M); else None."""
+    if min(a.hi, b.hi) - max(a.lo, b.lo) > OVERLAP_M:
+        return None
+    d = float(np.median(a.y - a.shape(a.x)) - np.median(b.y - b.shape(b.x)))
+    return d if abs(d) <= OFFSET_JOIN_M else None
+
+
+def join_lines(lines: list[Line]) -> list[Line]:
+    """Lines that continue one another (now that their course beyond an end follows the road's) become one."""
+    lines = sorted(lines, key=lambda ln: -len(ln.x))
+    out: list[Line] = []
+    for line in lines:
+        fits = [(err, i) for i, other in enumerate(out) if (err := _joins(other, line.x, line.y)) is not None]
+        if not fits and line.shape is not None:  # beside the road's course at the same offset, not side by side
+            fits = [(abs(d), i) for i, other in enumerate(out) if (d := _same_offset(other, line)) is not None]
+        if not fits:
+            out.append(line)
+            continue
+        best = out[min(fits)[1]]
+        _merge(best, line.x, line.y)
+        for lane, n in line.votes.items():
+            best.votes[lane] = best.votes.get(lane, 0) + n
+    return out
+
+
+def paint_points(points: np.ndarray | None) -> np.ndarray | None:
+    """(M, 2) x, y of a cloud's bright ground returns inside the ROI ((N, >= 4) x, y, z, intensity); None without
+    a cloud."""
+    if points is None:
+        return None
+    p = np.asarray(points, float)
+    keep = (
+        (p[:, 0] > 0)
+        & (p[:, 0] < C.ROI_X[1])
+        & (np.abs(p[:, 1]) < C.ROI_Y[1])
+        & (p[:, 2] >= PAINT_Z_M[0])
+        & (p[:, 2] <= PAINT_Z_M[1])
+        & (p[:, 3] >= PAINT_MIN)
+    )
+    return p[keep, :2]
+
+
+def ground_x(points: np.ndarray | None) -> np.ndarray | None:
+    """x of every ground return (any intensity) inside the ROI: where the lidar sees the road at all."""
+    if points is None:
+        return None
+    p = np.asarray(points, float)
+    keep = (p[:, 0] > 0) & (p[:, 0] < C.ROI_X[1]) & (p[:, 2] >= PAINT_Z_M[0]) & (p[:, 2] <= PAINT_Z_M[1])
+    return p[keep]
+
+
+def _bin_offset(pts: np.ndarray, centre: np.ndarray, tol: float) -> float | None:
+    """The median y of the paint ``pts`` (K, 2) nearest the line (within ``tol`` of ``centre`` and NEAREST_M of the
+    nearest), or None when fewer than MIN_BIN_POINTS."""
+    off = pts[:, 1] - centre
+    near = np.abs(off) <= tol
+    if near.sum() < MIN_BIN_POINTS:
+        return None
+    best = np.min(np.abs(off[near]))
+    side = off[near][np.argmin(np.abs(off[near]))]
+    hit = near & (np.abs(off - side) <= NEAREST_M)
+    if hit.sum() < MIN_BIN_POINTS and best > 0:
+        return None
+    return float(np.median(pts[hit, 1]))
+
+
+def lay_on_paint(line: Line, paint: np.ndarray) -> None:
+    """Lay ``line`` onto the paint under it (module doc, step 3): where the paint's offset is measured it replaces
+    the network's points, and those between move by the paint's median offset from them (a network a cell off)."""
+    edges = np.arange(np.floor(line.lo), np.ceil(line.hi) + BIN_M, BIN_M)
+    xs, ys = [], []
+    for a in edges[:-1]:
+        in_bin = paint[(paint[:, 0] >= a) & (paint[:, 0] < a + BIN_M)]
+        if not len(in_bin):
+            continue
+        y = _bin_offset(in_bin, line.course(in_bin[:, 0]), SNAP_TOL_M)
+        if y is not None:
+            xs.append(float(np.median(in_bin[:, 0][np.abs(in_bin[:, 1] - y) <= NEAREST_M])))
+            ys.append(y)
+    line.paint_bins = len(xs)
+    if xs:  # paint replaces the network's points in the metres it covers
+        xs_a, ys_a = np.asarray(xs), np.asarray(ys)
+        if len(xs) >= MIN_SHIFT_BINS:
+            line.y = line.y + float(np.median(ys_a - line.course(xs_a)))
+        keep = np.min(np.abs(line.x[:, None] - xs_a[None, :]), axis=1) > BIN_M
+        line.x, line.y = line.x[keep], line.y[keep]
+        _merge(line, xs_a, ys_a)
+
+
+def follow_paint(line: Line, paint: np.ndarray) -> None:
+    """Follow the paint beyond the line's ends (module doc, step 3)."""
+    for direction in (1, -1):
+        _follow(line, paint, direction)
+
+
+def _follow(line: Line, paint: np.ndarray, direction: int) -> None:
+    """Extend ``line`` beyond its far (``direction`` 1) or near (-1) end along the paint ahead."""
+    last = line.hi if direction > 0 else line.lo
+    x = last
+    while 0.0 < x < C.ROI_X[1] and abs(x - last) <= MAX_GAP_M:
+        a, b = (x, x + BIN_M) if direction > 0 else (x - BIN_M, x)
+        x = b if direction > 0 else a
+        in_bin = paint[(paint[:, 0] >= a) & (paint[:, 0] < b)]
+        if not len(in_bin):
+            continue
+        tol = FOLLOW_TOL_M + FOLLOW_TOL_SLOPE * abs(x - last)
+        y = _bin_offset(in_bin, line.course(in_bin[:, 0]), tol)
+        if y is None:
+            continue
+        px = float(np.median(in_bin[:, 0][np.abs(in_bin[:, 1] - y) <= NEAREST_M]))
+        _merge(line, np.array([px]), np.array([y]))
+        line.paint_bins += 1
+        last = px
+
+
+def _smooth(line: Line) -> None:
+    """A running median of the anchors' y over SMOOTH_M either side (a stray anchor does not bend the line)."""
+    if len(line.x) < 3:
+        return
+    y = line.y.copy()
+    for i, x in enumerate(line.x):
+        near = np.abs(line.x - x) <= SMOOTH_M
+        y[i] = np.median(line.y[near])
+    line.y = y
+
+
+def _ends(line: Line) -> tuple[float, float]:
+    lo = 0.0 if line.lo <= NEAR_REACH_M else line.lo
+    hi = C.ROI_X[1] if line.hi >= FAR_FROM_M else line.hi
+    return lo, hi
+
+
+def _rows_between(lo: float, hi: float) -> np.ndarray:
+    """x of the grid row centres between lo and hi (ascending)."""
+    xc = C.CELL_X_M * (np.arange(C.GRID_ROWS) + 0.5)
+    return xc[(xc >= lo - 1e-9) & (xc <= hi + 1e-9)]
+
+
+def _reach_share(line: Line, ground: np.ndarray | None) -> float:
+    """Share of the line's metres where paint lay under it, of those at which the lidar sees ground beside it."""
+    if ground is None:
+        return 1.0
+    edges = np.arange(np.floor(line.lo), np.ceil(line.hi), BIN_M)
+    seen = 0
+    for a in edges:
+        g = ground[(ground[:, 0] >= a) & (ground[:, 0] < a + BIN_M)]
+        if len(g) and np.any(np.abs(g[:, 1] - line.course(g[:, 0])) <= SNAP_TOL_M):
+            seen += 1
+    line.reach_bins = seen
+    return line.paint_bins / seen if seen else 0.0
+
+
+def number_lines(lines: list[Line]) -> dict[int, Line]:
+    """Lane ids by the K-Lane rule (module doc, step 6)."""
+    if not lines:
+        return {}
+    # The ego lane's course: the lines nearest the car on either side where lines run beside it.
+    near = [ln for ln in lines if ln.lo <= NEAR_REACH_M] or lines
+    at0 = np.array([float(ln.course(np.array([max(ln.lo, 0.0)]))[0]) for ln in near])
+    left = [ln for ln, y in zip(near, at0) if y > 0]
+    right = [ln for ln, y in zip(near, at0) if y <= 0]
+
+    def nearest(side, sign):
+        return min(side, key=lambda ln: abs(float(ln.course(np.array([max(ln.lo, 0.0)]))[0]))) if side else None
+
+    ego_l, ego_r = nearest(left, 1), nearest(right, -1)
+
+    def centre(x: np.ndarray) -> np.ndarray:
+        if ego_l is not None and ego_r is not None:
+            return (ego_l.course(x) + ego_r.course(x)) / 2
+        one = ego_l if ego_l is not None else ego_r
+        base = one.course(np.array([max(one.lo, 0.0)]))[0]
+        return one.course(x) - base  # the road's course, through the car
+
+    def offset(ln: Line) -> float:  # the line's median offset from the ego lane's centre along it
+        x = np.linspace(ln.lo, ln.hi, 16)
+        return float(np.median(ln.course(x) - centre(x)))
+
+    def order(a: Line, b: Line) -> int:  # -1: a nearer the ego lane than b (same side)
+        lo, hi = max(a.lo, b.lo), min(a.hi, b.hi)
+        if hi - lo >= 2.0:
+            x = np.linspace(lo, hi, 16)
+            d = float(np.median(np.abs(a.course(x) - centre(x)) - np.abs(b.course(x) - centre(x))))
+        else:
+            d = abs(offset(a)) - abs(offset(b))
+        return -1 if d < 0 else 1
+
+    out: dict[int, Line] = {}
+    sides = {1: [], -1: []}
+    for ln in lines:
+        sides[1 if offset(ln) > 0 else -1].append(ln)
+    for sign, ids in ((1, (2, 1, 0)), (-1, (3, 4, 5))):
+        ranked = sorted(sides[sign], key=cmp_to_key(order))
+        out.update(zip(ids, ranked))
+    return out
+
+
+def _set_shape(lines: list[Line], shape: RoadShape | None) -> None:
+    for line in lines:
+        line.shape = shape
+
+
+def drop_outliers(line: Line) -> None:
+    """Points of a line off by more than OUTLIER_M from the running median of its offset from the road's course
+    (OUTLIER_SPAN_M either side) are dropped: a network's cells that stray onto a kerb or the next line."""
+    if line.shape is None or len(line.x) < 5:
+        return
+    r = line.y - line.shape(line.x)
+    local = np.array([np.median(r[np.abs(line.x - x) <= OUTLIER_SPAN_M]) for x in line.x])
+    keep = np.abs(r - local) <= OUTLIER_M
+    if keep.sum() >= 2:
+        line.x, line.y = line.x[keep], line.y[keep]
+
+
+def _strength(line: Line) -> float:
+    return sum(line.votes.values()) + 2.0 * line.paint_bins
+
+
+def drop_crowded(lines: list[Line]) -> list[Line]:
+    """Of two lines that run closer than MIN_SEP_M (the median gap where both are, over at least MIN_SIDE_M), the
+    weaker (fewer cells and paint) is left out: lanes are wider than that, so one of them is a stray."""
+    out: list[Line] = []
+    for line in sorted(lines, key=_strength, reverse=True):
+        crowded = False
+        for other in out:
+            lo, hi = max(line.lo, other.lo), min(line.hi, other.hi)
+            if hi - lo < MIN_SIDE_M:
+                continue
+            x = np.linspace(lo, hi, 12)
+            if float(np.median(np.abs(line.course(x) - other.course(x)))) < MIN_SEP_M:
+                crowded = True
+                break
+        if not crowded:
+            out.append(line)
+    return out
+
+
+def proposal_lanes(conf: np.ndarray, ids: np.ndarray, points: np.ndarray | None = None) -> dict[int, np.ndarray]:
+    """Lane id -> (N, 2) x, y metres (few vertices, x ascending) of a prediction as proposals (module doc).
+
+    Args:
+        conf: (144, 144) lane probability (unused beyond the decode that gave ``ids``; kept for callers' symmetry).
+        ids: (144, 144) decoded lane ids 0..5, 255 background (``klane.app.scoring.decoded``).
+        points: the frame's cloud, (N, >= 4) x, y, z, intensity; None: no paint refinement.
+    """
+    lines = join_pieces(pieces_of(ids))
+    paint, ground = paint_points(points), ground_x(points)
+    have_paint = paint is not None and len(paint) > 0
+    if have_paint:
+        _set_shape(lines, RoadShape.fit(lines))
+        for line in lines:
+            lay_on_paint(line, paint)
+    shape = RoadShape.fit(lines)
+    if shape is not None and have_paint:
+        shape = fit_bend(shape, lines, paint)
+    _set_shape(lines, shape)
+    for line in lines:
+        drop_outliers(line)
+    lines = join_lines(lines)
+    if have_paint:
+        for line in lines:
+            follow_paint(line, paint)
+    kept = []
+    for line in lines:
+        _smooth(line)
+        lo, hi = _ends(line)
+        if hi - lo < MIN_LINE_M:
+            continue
+        if have_paint and _reach_share(line, ground) < MIN_PAINT_SHARE:
+            continue
+        kept.append(line)
+    kept = drop_crowded(kept)
+    out = {}
+    for lane, line in number_lines(kept).items():
+        lo, hi = _ends(line)
+        x = _rows_between(lo, hi)
+        if len(x) < 2:
+            continue
+        y = np.clip(line.course(x), C.ROI_Y[0] + 1e-3, C.ROI_Y[1] - 1e-3)
+        xy = np.stack([x, y], axis=1)
+        xy[0, 0], xy[-1, 0] = max(lo, 0.0), min(hi, C.ROI_X[1])
+        out[lane] = fit_lane(xy)
+    return out
