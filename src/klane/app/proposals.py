@@ -46,6 +46,7 @@ MIN_PIECE_ROWS = 3  # a run of fewer grid rows is a speck, not a piece of lane
 JOIN_TOL_M = 0.35  # a piece joins a line whose course it follows within this (at no gap) ...
 JOIN_TOL_SLOPE = 0.03  # ... plus this per metre of gap between them
 MAX_JOIN_GAP_M = 20.0
+PIECE_GAP_M = 20.0  # pieces join across at most this before the road's course is known
 OFFSET_JOIN_M = 0.5  # lines one after the other at offsets from the road's course this close are one line
 OVERLAP_M = 2.0
 END_FIT_M = 10.0  # a line's course beyond an end: the straight fit of its last metres
@@ -55,6 +56,8 @@ BIN_M = 1.0  # the paint's offset is measured per metre of road
 SNAP_TOL_M = 0.35  # paint this close to a line is its paint
 NEAREST_M = 0.12  # of that, only what lies within this of the nearest: not a line beside it
 MIN_BIN_POINTS = 2
+STRIPE_SPAN_M = 1.0  # paint spread this wide across a line in one metre is a transverse marking ...
+STRIPE_SHARE = 0.6  # ... unless this share of it lies on the line
 MIN_SHIFT_BINS = 3  # metres of paint under a line that move the network's points between them
 FOLLOW_TOL_M = 0.3  # following paint beyond an end: the window ...
 FOLLOW_TOL_SLOPE = 0.02  # ... widening per metre from the last paint seen
@@ -108,7 +111,7 @@ class Line:
         out = np.interp(xq, self.x, self.y)
         for beyond, near in ((xq < self.lo, self.x <= self.lo + END_FIT_M), (xq > self.hi, self.x >= self.hi - END_FIT_M)):
             if beyond.any():
-                if self.shape is None or beyond is not None and xq[beyond].max() < self.lo:
+                if self.shape is None:
                     out[beyond] = _straight(self.x[near], self.y[near], xq[beyond])
                 else:  # beside the road's course, at the offset of the line's last metres
                     off = float(np.median(self.y[near] - self.shape(self.x[near])))
@@ -228,21 +231,22 @@ def pieces_of(ids: np.ndarray) -> list[tuple[int, np.ndarray]]:
     return [(lane, xy) for lane, xy in grid_runs(ids) if len(xy) >= MIN_PIECE_ROWS]
 
 
-def _continues(line: Line, x: np.ndarray, y: np.ndarray) -> float | None:
+def _continues(line: Line, x: np.ndarray, y: np.ndarray, max_gap: float = MAX_JOIN_GAP_M) -> float | None:
     """How far (median metres) the points (x, y) lie from ``line``'s course, when they follow it (within the
-    tolerance of the gap between them); None when they do not."""
+    tolerance of the gap between them, at most ``max_gap``); None when they do not."""
     gap = max(line.lo - x[-1], x[0] - line.hi, 0.0)
-    if gap > MAX_JOIN_GAP_M:
+    if gap > max_gap:
         return None
     err = float(np.median(np.abs(line.course(x) - y)))
     return err if err <= JOIN_TOL_M + JOIN_TOL_SLOPE * gap else None
 
 
-def _joins(a: Line, x: np.ndarray, y: np.ndarray) -> float | None:
+def _joins(a: Line, x: np.ndarray, y: np.ndarray, max_gap: float = MAX_JOIN_GAP_M) -> float | None:
     """``_continues`` either way: the points follow ``a``'s course, or ``a``'s anchors follow theirs."""
     other = Line(x, y)
     other.shape = a.shape
-    errs = [e for e in (_continues(a, x, y), _continues(other, a.x, a.y) if len(x) >= MIN_PIECE_ROWS else None) if e is not None]
+    back = _continues(other, a.x, a.y, max_gap) if len(x) >= MIN_PIECE_ROWS else None
+    errs = [e for e in (_continues(a, x, y, max_gap), back) if e is not None]
     return min(errs) if errs else None
 
 
@@ -252,7 +256,7 @@ def join_pieces(pieces: list[tuple[int, np.ndarray]]) -> list[Line]:
     lines: list[Line] = []
     for lane, xy in sorted(pieces, key=lambda p: -len(p[1])):
         x, y = xy[:, 0], xy[:, 1]
-        fits = [(err, i) for i, line in enumerate(lines) if (err := _joins(line, x, y)) is not None]
+        fits = [(err, i) for i, line in enumerate(lines) if (err := _joins(line, x, y, PIECE_GAP_M)) is not None]
         if not fits:
             lines.append(Line(x.copy(), y.copy(), {lane: len(x)}))
         else:
@@ -316,16 +320,19 @@ def ground_x(points: np.ndarray | None) -> np.ndarray | None:
 
 
 def _bin_offset(pts: np.ndarray, centre: np.ndarray, tol: float) -> float | None:
-    """The median y of the paint ``pts`` (K, 2) nearest the line (within ``tol`` of ``centre`` and NEAREST_M of the
-    nearest), or None when fewer than MIN_BIN_POINTS."""
+    """The median y of the paint ``pts`` (K, 2) of one metre nearest the line (within ``tol`` of its ``centre`` and
+    NEAREST_M of the nearest dot), or None: fewer than MIN_BIN_POINTS dots, or a transverse marking (bright dots
+    spread over STRIPE_SPAN_M across the line, most of them off it)."""
     off = pts[:, 1] - centre
     near = np.abs(off) <= tol
     if near.sum() < MIN_BIN_POINTS:
         return None
-    best = np.min(np.abs(off[near]))
     side = off[near][np.argmin(np.abs(off[near]))]
-    hit = near & (np.abs(off - side) <= NEAREST_M)
-    if hit.sum() < MIN_BIN_POINTS and best > 0:
+    hit = np.abs(off - side) <= NEAREST_M
+    if hit.sum() < MIN_BIN_POINTS:
+        return None
+    wide = np.abs(off) <= STRIPE_SPAN_M
+    if np.ptp(off[wide]) >= STRIPE_SPAN_M and hit.sum() < STRIPE_SHARE * wide.sum():
         return None
     return float(np.median(pts[hit, 1]))
 
@@ -353,13 +360,13 @@ def lay_on_paint(line: Line, paint: np.ndarray) -> None:
         _merge(line, xs_a, ys_a)
 
 
-def follow_paint(line: Line, paint: np.ndarray) -> None:
-    """Follow the paint beyond the line's ends (module doc, step 3)."""
+def follow_paint(line: Line, paint: np.ndarray, others: list[Line] = ()) -> None:
+    """Follow the paint beyond the line's ends (module doc, step 3); paint nearer one of ``others`` is theirs."""
     for direction in (1, -1):
-        _follow(line, paint, direction)
+        _follow(line, paint, direction, others)
 
 
-def _follow(line: Line, paint: np.ndarray, direction: int) -> None:
+def _follow(line: Line, paint: np.ndarray, direction: int, others: list[Line] = ()) -> None:
     """Extend ``line`` beyond its far (``direction`` 1) or near (-1) end along the paint ahead."""
     last = line.hi if direction > 0 else line.lo
     x = last
@@ -374,6 +381,9 @@ def _follow(line: Line, paint: np.ndarray, direction: int) -> None:
         if y is None:
             continue
         px = float(np.median(in_bin[:, 0][np.abs(in_bin[:, 1] - y) <= NEAREST_M]))
+        own = abs(y - float(line.course(np.array([px]))[0]))
+        if any(abs(y - float(o.course(np.array([px]))[0])) < own for o in others):
+            continue
         _merge(line, np.array([px]), np.array([y]))
         line.paint_bins += 1
         last = px
@@ -525,7 +535,7 @@ def proposal_lanes(conf: np.ndarray, ids: np.ndarray, points: np.ndarray | None 
     lines = join_lines(lines)
     if have_paint:
         for line in lines:
-            follow_paint(line, paint)
+            follow_paint(line, paint, [o for o in lines if o is not line])
     kept = []
     for line in lines:
         _smooth(line)
