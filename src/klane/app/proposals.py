@@ -34,7 +34,6 @@ Torch-free, numpy only; the app's start route (``GET /api/frames/{ts}/start?sour
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from functools import cmp_to_key
 
 import numpy as np
 
@@ -65,7 +64,7 @@ MAX_GAP_M = 12.0  # paint may stop this long (dashes, worn paint, sparse far rin
 NEAR_REACH_M = 14.0  # support this near: the line goes on to the near edge (under the car)
 FAR_FROM_M = 15.0  # support this far: the line goes on to the far edge (lines rarely end inside the view)
 MIN_LINE_M = 6.0
-MIN_PAINT_SHARE = 0.2  # of a line's metres within reach of the lidar
+MIN_PAINT_SHARE = 0.1  # of a line's metres within reach of the lidar
 SMOOTH_M = 2.0
 SHAPE_MIN_M = 8.0
 SHAPE_TRIM_M = 0.4
@@ -79,6 +78,9 @@ BEND_C3 = np.linspace(-0.0002, 0.0002, 21)
 BEND_TOL_M = 0.2
 BEND_PRIOR = 0.5  # score points a full-scale bend must gain over the straight course
 BEND_MIN_POINTS = 6
+LANE_WIDTH_M = 3.3  # K-Lane-Sim and K-Lane: about 3.2 m; measured from the ego lane's lines when both are seen
+LANE_WIDTH_RANGE_M = (2.5, 4.5)
+EGO_REACH = 1.0  # the nearest line farther than a lane width from the car is not the ego lane's
 OUTLIER_M = 0.3
 OUTLIER_SPAN_M = 5.0
 MIN_SEP_M = 2.0
@@ -427,47 +429,29 @@ def _reach_share(line: Line, ground: np.ndarray | None) -> float:
 
 
 def number_lines(lines: list[Line]) -> dict[int, Line]:
-    """Lane ids by the K-Lane rule (module doc, step 6)."""
+    """Lane ids by the K-Lane rule (module doc, step 6): each line's offset from the road's course where it runs
+    nearest the car (the course through the car, so on a bend too), left (> 0) and right of the car; on each
+    side outwards, one id per lane width, so a line the model missed leaves its id out (a line a lane and a half
+    from the car is the second one, not the ego lane's)."""
     if not lines:
         return {}
-    # The ego lane's course: the lines nearest the car on either side where lines run beside it.
-    near = [ln for ln in lines if ln.lo <= NEAR_REACH_M] or lines
-    at0 = np.array([float(ln.course(np.array([max(ln.lo, 0.0)]))[0]) for ln in near])
-    left = [ln for ln, y in zip(near, at0) if y > 0]
-    right = [ln for ln, y in zip(near, at0) if y <= 0]
-
-    def nearest(side, sign):
-        return min(side, key=lambda ln: abs(float(ln.course(np.array([max(ln.lo, 0.0)]))[0]))) if side else None
-
-    ego_l, ego_r = nearest(left, 1), nearest(right, -1)
-
-    def centre(x: np.ndarray) -> np.ndarray:
-        if ego_l is not None and ego_r is not None:
-            return (ego_l.course(x) + ego_r.course(x)) / 2
-        one = ego_l if ego_l is not None else ego_r
-        base = one.course(np.array([max(one.lo, 0.0)]))[0]
-        return one.course(x) - base  # the road's course, through the car
-
-    def offset(ln: Line) -> float:  # the line's median offset from the ego lane's centre along it
-        x = np.linspace(ln.lo, ln.hi, 16)
-        return float(np.median(ln.course(x) - centre(x)))
-
-    def order(a: Line, b: Line) -> int:  # -1: a nearer the ego lane than b (same side)
-        lo, hi = max(a.lo, b.lo), min(a.hi, b.hi)
-        if hi - lo >= 2.0:
-            x = np.linspace(lo, hi, 16)
-            d = float(np.median(np.abs(a.course(x) - centre(x)) - np.abs(b.course(x) - centre(x))))
-        else:
-            d = abs(offset(a)) - abs(offset(b))
-        return -1 if d < 0 else 1
-
+    offs = [offset_of(ln, ln.shape) if ln.shape is not None else float(np.median(ln.y[: max(3, len(ln.y) // 4)])) for ln in lines]
+    left = sorted((o, i) for i, o in enumerate(offs) if o > 0)
+    right = sorted((-o, i) for i, o in enumerate(offs) if o <= 0)
+    width = LANE_WIDTH_M
+    if left and right and LANE_WIDTH_RANGE_M[0] <= left[0][0] + right[0][0] <= LANE_WIDTH_RANGE_M[1]:
+        width = left[0][0] + right[0][0]
     out: dict[int, Line] = {}
-    sides = {1: [], -1: []}
-    for ln in lines:
-        sides[1 if offset(ln) > 0 else -1].append(ln)
-    for sign, ids in ((1, (2, 1, 0)), (-1, (3, 4, 5))):
-        ranked = sorted(sides[sign], key=cmp_to_key(order))
-        out.update(zip(ids, ranked))
+    for side, ids in ((left, (2, 1, 0)), (right, (3, 4, 5))):
+        slot, prev = -1, 0.0
+        for n, (o, i) in enumerate(side):
+            if n == 0:
+                slot = 0 if o <= EGO_REACH * width else max(1, round(o / width - 0.5))
+            else:
+                slot += max(1, round((o - prev) / width))
+            prev = o
+            if slot < len(ids):
+                out[ids[slot]] = lines[i]
     return out
 
 
@@ -498,8 +482,8 @@ def drop_crowded(lines: list[Line]) -> list[Line]:
     out: list[Line] = []
     for line in sorted(lines, key=_strength, reverse=True):
         crowded = False
-        for other in out:
-            lo, hi = max(line.lo, other.lo), min(line.hi, other.hi)
+        for other in out:  # where both run, their ends drawn on (_ends)
+            lo, hi = max(_ends(line)[0], _ends(other)[0]), min(_ends(line)[1], _ends(other)[1])
             if hi - lo < MIN_SIDE_M:
                 continue
             x = np.linspace(lo, hi, 12)
@@ -539,8 +523,7 @@ def proposal_lanes(conf: np.ndarray, ids: np.ndarray, points: np.ndarray | None 
     kept = []
     for line in lines:
         _smooth(line)
-        lo, hi = _ends(line)
-        if hi - lo < MIN_LINE_M:
+        if line.hi - line.lo < MIN_LINE_M:  # seen over too short a stretch to say where it runs
             continue
         if have_paint and _reach_share(line, ground) < MIN_PAINT_SHARE:
             continue
