@@ -42,9 +42,11 @@ from klane.app.editing import fit_lane
 from klane.geometry.labels import grid_runs
 
 MIN_PIECE_ROWS = 3  # a run of fewer grid rows is a speck, not a piece of lane
-JOIN_TOL_M = 0.35  # a piece joins a line whose course it follows within this (at no gap) ...
-JOIN_TOL_SLOPE = 0.03  # ... plus this per metre of gap between them
+JOIN_TOL_M = 0.25  # a piece joins a line whose course it follows within this (at no gap) ...
+JOIN_TOL_SLOPE = 0.01  # ... plus this per metre of gap between them
 MAX_JOIN_GAP_M = 20.0
+FORK_SPAN_M = 5.0
+FORK_SLOPE = 0.04  # a piece that leaves a line's course by this much a metre forks off it (a diverge)
 PIECE_GAP_M = 20.0  # pieces join across at most this before the road's course is known
 OFFSET_JOIN_M = 0.5  # lines one after the other at offsets from the road's course this close are one line
 OVERLAP_M = 2.0
@@ -81,6 +83,7 @@ BEND_MIN_POINTS = 6
 LANE_WIDTH_M = 3.3  # K-Lane-Sim and K-Lane: about 3.2 m; measured from the ego lane's lines when both are seen
 LANE_WIDTH_RANGE_M = (2.5, 4.5)
 EGO_REACH = 1.0  # the nearest line farther than a lane width from the car is not the ego lane's
+MIN_EGO_ROWS = 6
 OUTLIER_M = 0.3
 OUTLIER_SPAN_M = 5.0
 MIN_SEP_M = 2.0
@@ -240,7 +243,15 @@ def _continues(line: Line, x: np.ndarray, y: np.ndarray, max_gap: float = MAX_JO
     if gap > max_gap:
         return None
     err = float(np.median(np.abs(line.course(x) - y)))
-    return err if err <= JOIN_TOL_M + JOIN_TOL_SLOPE * gap else None
+    if err > JOIN_TOL_M + JOIN_TOL_SLOPE * gap:
+        return None
+    if np.ptp(x) >= FORK_SPAN_M and line.hi - line.lo >= FORK_SPAN_M:  # a line that forks off runs at an angle
+        end = line.x >= line.hi - FORK_SPAN_M if x[0] >= line.hi else line.x <= line.lo + FORK_SPAN_M
+        if np.ptp(line.x[end]) >= FORK_SPAN_M / 2:
+            slope = np.polyfit(x, y - line.course(x), 1)[0]
+            if abs(slope) > FORK_SLOPE:
+                return None
+    return err
 
 
 def _joins(a: Line, x: np.ndarray, y: np.ndarray, max_gap: float = MAX_JOIN_GAP_M) -> float | None:
@@ -455,6 +466,24 @@ def number_lines(lines: list[Line]) -> dict[int, Line]:
     return out
 
 
+def _ego_lines(kept: list[Line], unpainted: list[Line]) -> list[Line]:
+    """Lines without paint under them that the labeller still wants: the ego lane's line on a side where no line is
+    kept within a lane width of the car, when the network drew it over at least MIN_EGO_ROWS rows (the car's own
+    lane has two lines; their paint can be worn away or hidden, and annotators draw through)."""
+    out = []
+    for sign in (1, -1):
+        def near(ln: Line, sign: int = sign) -> float:
+            o = offset_of(ln, ln.shape) if ln.shape is not None else float(np.median(ln.y))
+            return sign * o if 0 < sign * o <= EGO_REACH * LANE_WIDTH_M else np.inf
+
+        if any(np.isfinite(near(ln)) for ln in kept):
+            continue
+        cands = [ln for ln in unpainted if np.isfinite(near(ln)) and sum(ln.votes.values()) >= MIN_EGO_ROWS]
+        if cands:
+            out.append(max(cands, key=lambda ln: sum(ln.votes.values())))
+    return out
+
+
 def _set_shape(lines: list[Line], shape: RoadShape | None) -> None:
     for line in lines:
         line.shape = shape
@@ -520,15 +549,17 @@ def proposal_lanes(conf: np.ndarray, ids: np.ndarray, points: np.ndarray | None 
     if have_paint:
         for line in lines:
             follow_paint(line, paint, [o for o in lines if o is not line])
-    kept = []
+    kept, unpainted = [], []
     for line in lines:
         _smooth(line)
         if line.hi - line.lo < MIN_LINE_M:  # seen over too short a stretch to say where it runs
             continue
         if have_paint and _reach_share(line, ground) < MIN_PAINT_SHARE:
+            unpainted.append(line)
             continue
         kept.append(line)
     kept = drop_crowded(kept)
+    kept = drop_crowded(kept + _ego_lines(kept, unpainted))
     out = {}
     for lane, line in number_lines(kept).items():
         lo, hi = _ends(line)
