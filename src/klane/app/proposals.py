@@ -80,6 +80,7 @@ BEND_C3 = np.linspace(-0.0002, 0.0002, 21)
 BEND_TOL_M = 0.2
 BEND_PRIOR = 0.5  # score points a full-scale bend must gain over the straight course
 BEND_MIN_POINTS = 6
+BEND_CELL_WEIGHT = 0.25  # a network's far cell against a paint dot
 LANE_WIDTH_M = 3.3  # K-Lane-Sim and K-Lane: about 3.2 m; measured from the ego lane's lines when both are seen
 LANE_WIDTH_RANGE_M = (2.5, 4.5)
 EGO_REACH = 1.0  # the nearest line farther than a lane width from the car is not the ego lane's
@@ -198,6 +199,9 @@ def fit_bend(shape: RoadShape, lines: list[Line], paint: np.ndarray) -> RoadShap
     use = [ln for ln in lines if ln.lo < BEND_FROM_M]
     if len(far) < BEND_MIN_POINTS or not use:
         return shape
+    cells = [np.stack([ln.x, ln.y], 1)[ln.x > BEND_FROM_M] for ln in lines]  # the network's far points count too
+    weight = np.concatenate([np.ones(len(far)), np.full(sum(len(c) for c in cells), BEND_CELL_WEIGHT)])
+    far = np.concatenate([far, *cells])
     offs = np.array([offset_of(ln, shape) for ln in use])
     base = shape(far[:, 0])
     t = far[:, 0] - BEND_FROM_M
@@ -206,7 +210,7 @@ def fit_bend(shape: RoadShape, lines: list[Line], paint: np.ndarray) -> RoadShap
         for c2 in BEND_C2:
             course = base + t * t * (c2 + t * c3)
             d = np.min(np.abs(far[:, 1, None] - course[:, None] - offs[None, :]), axis=1)
-            score = float(np.sum(np.clip(1 - (d / BEND_TOL_M) ** 2, 0, None)))
+            score = float(np.sum(weight * np.clip(1 - (d / BEND_TOL_M) ** 2, 0, None)))
             score -= BEND_PRIOR * (abs(c2) / BEND_C2[-1] + abs(c3) / BEND_C3[-1])
             if score > best_score + 1e-9:
                 best, best_score = (float(c2), float(c3)), score
