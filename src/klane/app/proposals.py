@@ -115,7 +115,10 @@ class Line:
         last END_FIT_M metres."""
         xq = np.asarray(xq, float)
         out = np.interp(xq, self.x, self.y)
-        for beyond, near in ((xq < self.lo, self.x <= self.lo + END_FIT_M), (xq > self.hi, self.x >= self.hi - END_FIT_M)):
+        for beyond, near in (
+            (xq < self.lo, self.x <= self.lo + END_FIT_M),
+            (xq > self.hi, self.x >= self.hi - END_FIT_M),
+        ):
             if beyond.any():
                 if self.shape is None:
                     out[beyond] = _straight(self.x[near], self.y[near], xq[beyond])
@@ -450,7 +453,10 @@ def number_lines(lines: list[Line]) -> dict[int, Line]:
     from the car is the second one, not the ego lane's)."""
     if not lines:
         return {}
-    offs = [offset_of(ln, ln.shape) if ln.shape is not None else float(np.median(ln.y[: max(3, len(ln.y) // 4)])) for ln in lines]
+    offs = [
+        offset_of(ln, ln.shape) if ln.shape is not None else float(np.median(ln.y[: max(3, len(ln.y) // 4)]))
+        for ln in lines
+    ]
     left = sorted((o, i) for i, o in enumerate(offs) if o > 0)
     right = sorted((-o, i) for i, o in enumerate(offs) if o <= 0)
     width = LANE_WIDTH_M
@@ -476,6 +482,7 @@ def _ego_lines(kept: list[Line], unpainted: list[Line]) -> list[Line]:
     lane has two lines; their paint can be worn away or hidden, and annotators draw through)."""
     out = []
     for sign in (1, -1):
+
         def near(ln: Line, sign: int = sign) -> float:
             o = offset_of(ln, ln.shape) if ln.shape is not None else float(np.median(ln.y))
             return sign * o if 0 < sign * o <= EGO_REACH * LANE_WIDTH_M else np.inf
