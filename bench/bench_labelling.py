@@ -782,6 +782,9 @@ def run_way(
         page.goto(url)
         page.wait_for_selector("body[data-ready='1']", timeout=WAIT_MS)
         page.keyboard.press("Alt+Digit4")  # the Label tab (setup, not counted: once a session)
+        if way != "pre-labelled":  # no model: `klane app` pre-labels with the shipped sim-drives unless told not to
+            page.select_option("#model-select", "")
+            page.wait_for_function("() => !window.klane.S.info.models.active", timeout=WAIT_MS)
         if way != "propagated":
             page.select_option("#l-start-from", "none")
         if view == "accum":

@@ -181,3 +181,11 @@ def test_a_propagated_lane_on_another_lines_paint_is_redrawn(bench):
     swapped = {2: [[0.5, -1.8], [45.5, -1.8]], 3: [[0.5, -1.8], [45.5, -1.8]]}
     plan = bench.sighted_plan(swapped, 3, seen, paint)
     assert plan[:2] == [("key", "2"), ("key", "Delete")] and sum(kind == "click" for kind, _ in plan) >= 2
+
+
+def test_ckpt_takes_a_zoo_name_and_a_bad_one_is_a_usage_error(bench, monkeypatch, capsys):
+    monkeypatch.setattr(sys, "argv", ["bench_labelling.py", "--ckpt", "no-such-model"])
+    with pytest.raises(SystemExit) as exc:
+        bench.main()
+    err = capsys.readouterr().err
+    assert exc.value.code == 2 and "--ckpt no-such-model: checkpoint not found" in err and "sim-drives" in err

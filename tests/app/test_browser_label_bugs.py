@@ -212,6 +212,11 @@ def test_the_proposals_hint_stays_beside_the_start_message_and_has_a_legend_entr
         with_proposals = canvas_sum(pg, "label-camera")  # the camera pane draws them too (dashed)
         pg.evaluate("window.klane.editor.proposals = {}; window.klane.cameraPane.draw()")
         assert canvas_sum(pg, "label-camera") != with_proposals
+        pg.evaluate("window.klane.editor.setProposals({2: [[1, 1], [2, 2]]})")
+        pg.select_option("#model-select", "")  # no model: its proposals and their hint go with it
+        pg.wait_for_function("() => !window.klane.S.info.models.active")
+        assert pg.evaluate("Object.keys(window.klane.editor.proposals).length") == 0
+        assert "a / A" not in pg.text_content("#label-start-msg")
 
 
 @pytest.mark.slow  # ~1 s

@@ -103,17 +103,19 @@ def test_model_lanes_accept_renumber_swap_and_delete(browser, tree):
         pg.keyboard.press("3")
         pg.keyboard.press("a")  # accept the model's lane 3
         assert sorted(lanes(pg)) == ["3"]
-        pg.keyboard.press("A")  # accept all: the model numbered them 2..5, one too high
-        assert sorted(lanes(pg)) == ["2", "3", "4", "5"]
-        y_of = {k: np.mean(np.array(p)[:, 0]) for k, p in lanes(pg).items()}  # image columns, left to right
-        pg.keyboard.press("[")  # every id one less
+        pg.keyboard.press("A")  # accept all: the model numbered them 2..5, the proposals by the K-Lane rule 1..4
         assert sorted(lanes(pg)) == ["1", "2", "3", "4"]
-        assert np.mean(np.array(lanes(pg)["1"])[:, 0]) == pytest.approx(y_of["2"])
+        y_of = {k: np.mean(np.array(p)[:, 0]) for k, p in lanes(pg).items()}  # image columns, left to right
+        pg.keyboard.press("]")  # every id one more
+        assert sorted(lanes(pg)) == ["2", "3", "4", "5"]
+        assert np.mean(np.array(lanes(pg)["2"])[:, 0]) == pytest.approx(y_of["1"])
+        pg.keyboard.press("[")  # and one less again
+        assert sorted(lanes(pg)) == ["1", "2", "3", "4"]
         pg.keyboard.press("4")
         pg.keyboard.press("Shift+Digit1")  # renumber lane 4 to 1: the two swap
         now = lanes(pg)
-        assert np.mean(np.array(now["1"])[:, 0]) == pytest.approx(y_of["5"])
-        assert np.mean(np.array(now["4"])[:, 0]) == pytest.approx(y_of["2"])
+        assert np.mean(np.array(now["1"])[:, 0]) == pytest.approx(y_of["4"])
+        assert np.mean(np.array(now["4"])[:, 0]) == pytest.approx(y_of["1"])
         assert "sel" in pg.get_attribute("#lane-1", "class")  # the renumbered lane stays selected
         before = lanes(pg)["2"]
         pg.keyboard.press("2")
@@ -136,7 +138,7 @@ def test_model_lanes_accept_renumber_swap_and_delete(browser, tree):
         goto(pg, TS["train_a"])
         goto(pg, TS["unlabelled"])
         wait_text(pg, "#label-start-msg", "fixed-lanes's lanes")
-        assert sorted(lanes(pg)) == ["2", "3", "4", "5"]
+        assert sorted(lanes(pg)) == ["1", "2", "3", "4"]  # the proposals, numbered by the K-Lane rule
 
 
 # -- the labeller's stumbles ------------------------------------------------------------------------------------------

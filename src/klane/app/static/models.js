@@ -1,7 +1,7 @@
 // Models from the page (the published visualisation tool's "load ckpt / inference"): choose one, see its predictions,
 // precision / recall / F1 (computed by the server from klane's benchmark counts) and its speed; score a filtered set.
 import { setView } from "./app.js";
-import { loadProposals } from "./start.js";
+import { clearProposals, loadProposals } from "./start.js";
 import { changed, S } from "./store.js";
 import { $, api, html, logAction, pct, send, setHtml, status } from "./util.js";
 
@@ -36,7 +36,7 @@ export async function chooseModel(id) {
     S.info.models = await api("/api/models");
   }
   sel.disabled = false; sel.value = S.info.models.active || "";
-  updateModelInfo(); S.pred = null; $("score-result").textContent = "";
+  updateModelInfo(); S.pred = null; $("score-result").textContent = ""; clearProposals();
   if (S.frame) { requestPrediction(S.frame.ts, S.token); changed(); }
 }
 export function requestPrediction(ts, token) {

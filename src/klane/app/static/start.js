@@ -63,7 +63,7 @@ export async function loadProposals(ts, token) {
   if (!S.info.models.active || !S.frame || S.frame.ts !== ts) return;
   try {
     const res = await api(`/api/frames/${ts}/start?source=model`);
-    if (token !== S.token) return;
+    if (token !== S.token || !S.info.models.active || res.model !== S.info.models.name) return;  // model changed since
     if (S.startPending === token && !editor.isDirty()) {
       S.startPending = null;
       editor.setStart(res.polylines, `${res.model}'s lanes`);
@@ -73,6 +73,11 @@ export async function loadProposals(ts, token) {
     proposalHint = `${res.model}: ${Object.keys(res.polylines).length} lane(s) proposed (a / A: accept lane / all)`;
     startMsg(startText, startKind);
   } catch (e) { if (token === S.token) startMsg(`model's lanes: ${e.message}`, "error"); }
+}
+// The model was unloaded or another chosen: its proposals go (the new model's come with its prediction).
+export function clearProposals() {
+  editor.setProposals({}); S.proposalsTs = null; changed();
+  proposalHint = ""; startMsg(startText, startKind);
 }
 export function acceptLane() {
   if (!editor.acceptProposal(editor.lane)) { status(`the model proposes no lane ${editor.lane}`, "error"); return; }
