@@ -209,14 +209,14 @@ def fit_bend(shape: RoadShape, lines: list[Line], paint: np.ndarray) -> RoadShap
     base = shape(far[:, 0])
     t = far[:, 0] - BEND_FROM_M
     best, best_score = (0.0, 0.0), -np.inf
-    for c3 in BEND_C3:
-        for c2 in BEND_C2:
-            course = base + t * t * (c2 + t * c3)
-            d = np.min(np.abs(far[:, 1, None] - course[:, None] - offs[None, :]), axis=1)
-            score = float(np.sum(weight * np.clip(1 - (d / BEND_TOL_M) ** 2, 0, None)))
-            score -= BEND_PRIOR * (abs(c2) / BEND_C2[-1] + abs(c3) / BEND_C3[-1])
-            if score > best_score + 1e-9:
-                best, best_score = (float(c2), float(c3)), score
+    for c3 in BEND_C3:  # every c2 at once: courses (c2, point), distances to the nearest line (c2, point)
+        course = base[None, :] + (t * t)[None, :] * (BEND_C2[:, None] + t[None, :] * c3)
+        d = np.min(np.abs(far[None, :, 1, None] - course[:, :, None] - offs[None, None, :]), axis=2)
+        score = np.sum(weight[None, :] * np.clip(1 - (d / BEND_TOL_M) ** 2, 0, None), axis=1)
+        score -= BEND_PRIOR * (np.abs(BEND_C2) / BEND_C2[-1] + abs(c3) / BEND_C3[-1])
+        i = int(np.argmax(score))
+        if score[i] > best_score + 1e-9:
+            best, best_score = (float(BEND_C2[i]), float(c3)), float(score[i])
     return shape.with_bend(best)
 
 
