@@ -183,6 +183,7 @@ def test_a_propagated_lane_on_another_lines_paint_is_redrawn(bench):
     assert plan[:2] == [("key", "2"), ("key", "Delete")] and sum(kind == "click" for kind, _ in plan) >= 2
 
 
+@pytest.mark.slow  # a few seconds alone: the zoo's look-up imports torch
 def test_ckpt_takes_a_zoo_name_and_a_bad_one_is_a_usage_error(bench, monkeypatch, capsys):
     monkeypatch.setattr(sys, "argv", ["bench_labelling.py", "--ckpt", "no-such-model"])
     with pytest.raises(SystemExit) as exc:
