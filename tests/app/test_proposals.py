@@ -108,6 +108,17 @@ def test_a_line_the_network_stops_short_on_follows_the_paint_round_the_bend():
     assert y_at(straight[2], 44.0) == pytest.approx(1.68, abs=0.05)
 
 
+def test_a_few_stray_far_dots_do_not_bend_the_road():
+    """Paint seen to 22 m, then two bright dots far out beside one line where a bend would put it: the lines go on
+    straight (a bend must lay more paint under the lines than a couple of dots)."""
+    ids = grid_of({k: (y, 8, 22) for k, y in ROAD.items()})
+    pts = cloud(ROAD, x_to=22.0)
+    strays = np.array([[x, ROAD[2] + 0.004 * (x - 20.0) ** 2, -1.5, 25.0] for x in (40.0, 44.0)], np.float32)
+    out = P.proposal_lanes(None, ids, np.concatenate([pts, strays]))
+    for k, y in ROAD.items():
+        assert y_at(out[k], 44.0) == pytest.approx(y, abs=C.CELL_Y_M / 2), k
+
+
 def test_a_line_with_no_paint_under_it_is_left_out_but_not_the_ego_lanes():
     """A kerb the network took for a lane (no paint under it) is dropped; the ego lane's right line, its paint worn
     away, stays (annotators draw through)."""

@@ -81,6 +81,7 @@ BEND_TOL_M = 0.2
 BEND_PRIOR = 0.5  # score points a full-scale bend must gain over the straight course
 BEND_MIN_POINTS = 6
 BEND_CELL_WEIGHT = 0.25  # a network's far cell against a paint dot
+BEND_MIN_GAIN = 2.5  # score points (paint dots on a line) a bend must gain over the straight course
 LANE_WIDTH_M = 3.3  # K-Lane-Sim and K-Lane: about 3.2 m; measured from the ego lane's lines when both are seen
 LANE_WIDTH_RANGE_M = (2.5, 4.5)
 EGO_REACH = 1.0  # the nearest line farther than a lane width from the car is not the ego lane's
@@ -217,6 +218,10 @@ def fit_bend(shape: RoadShape, lines: list[Line], paint: np.ndarray) -> RoadShap
         i = int(np.argmax(score))
         if score[i] > best_score + 1e-9:
             best, best_score = (float(BEND_C2[i]), float(c3)), float(score[i])
+        if c3 == 0:
+            straight = float(score[np.argmin(np.abs(BEND_C2))])
+    if best_score - straight < BEND_MIN_GAIN:  # a few stray dots do not bend the road
+        return shape
     return shape.with_bend(best)
 
 
