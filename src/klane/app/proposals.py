@@ -10,22 +10,30 @@ blind zone near the car, and well before the far edge). A labeller then redraws 
 1. **Pieces.** Each 8-connected run of one lane id (``klane.geometry.labels.grid_runs``), one point per grid row;
    runs of fewer than ``MIN_PIECE_ROWS`` rows are specks and dropped.
 2. **Lines.** Pieces join into lines, longest first: a piece joins the line whose course (its points, extended
-   straight beyond its ends) it follows within ``JOIN_TOL_M`` (growing with the gap bridged), whatever the lane
-   ids. A lane split in two becomes one line; two lines that one id covers stay two.
+   straight beyond its ends) it follows within ``JOIN_TOL_M`` (+ ``JOIN_TOL_SLOPE`` a metre of gap), whatever the
+   lane ids; a piece that leaves the line at an angle (``FORK_SLOPE``) forks off and stays apart. A lane split in
+   two becomes one line; two lines that one id covers stay two.
 3. **Paint** (with a cloud). The bright ground returns (``z`` in ``PAINT_Z_M``, intensity >= ``PAINT_MIN``) within
-   ``SNAP_TOL_M`` of a line, per metre of road, give the line's course where they are (the paint's median offset:
-   within a few centimetres of the painted line, where a network's cells are within a cell or two). From its
-   ends the line is followed outward through the paint ahead (a window that widens with the distance from the
-   last paint seen, gaps of at most ``MAX_GAP_M``): it goes on where the network stopped early.
-4. **Ends.** A line whose nearest support lies within ``NEAR_REACH_M`` goes on straight to the near edge (the car
-   stands in its lane: the line runs on under it, where the lidar sees no ground); one whose farthest support lies
-   within ``FAR_REACH_M`` of the far edge goes on to it.
-5. **Uncertain lines left out**: shorter than ``MIN_LINE_M``, or (with a cloud) laid on paint over less than
-   ``MIN_PAINT_SHARE`` of their length (a kerb, a barrier, a blob the network made up).
-6. **Lane ids by the K-Lane rule** (klane-format.md): the ego lane's lines are the nearest ones left and right of
-   the car where lines run beside it; the others are ordered outwards by where they run side by side with their
-   neighbours (a line that begins far ahead is placed by its course there, not by an extrapolation to the car):
-   2, 1, 0 to the left, 3, 4, 5 to the right. Lines beyond the third on a side are not labelled (K-Lane's rule).
+   ``SNAP_TOL_M`` of a line, per metre of road (:func:`lay_on_paint`), replace the network's points there, and
+   the points between move by the paint's median offset from them (a network a cell off). A metre whose dots
+   spread across the line (a stop line, a chevron) is no line's paint.
+4. **The road's course** (:class:`RoadShape`), shared by its lines: a polynomial fitted to all lines up to
+   ``SHAPE_NEAR_M``, and beyond ``BEND_FROM_M`` a bend that lays the most far paint under all the lines at their
+   offsets (:func:`fit_bend`; it must gain ``BEND_MIN_GAIN`` over the straight course). Lines then join where
+   they run one after the other at the same offset from it, and network points that stray from a line's offset
+   (``OUTLIER_M``) go.
+5. **Following the paint** from each line's ends (:func:`follow_paint`: a window that widens with the distance
+   from the last paint seen, gaps of at most ``MAX_GAP_M``; paint nearer another line is that line's). Beyond
+   what was seen a line runs beside the road's course: on to the near edge when seen within ``NEAR_REACH_M``
+   (the car stands in its lane, where the lidar sees no ground), on to the far edge when seen beyond
+   ``FAR_FROM_M``.
+6. **Uncertain lines left out**: seen over less than ``MIN_LINE_M``; (with a cloud) with paint under less than
+   ``MIN_PAINT_SHARE`` of the metres where the lidar sees ground beside them (a kerb, a barrier, a made-up line),
+   except the ego lane's line on a side that has none (:func:`_ego_lines`); the weaker of two lines closer than
+   ``MIN_SEP_M`` (:func:`drop_crowded`).
+7. **Lane ids by the K-Lane rule** (klane-format.md, :func:`number_lines`): each line's offset from the road's
+   course at its near end, 2, 1, 0 to the left and 3, 4, 5 to the right, one id per lane width outwards, so a
+   line the model missed leaves its id out. Lines beyond the third on a side are not labelled (K-Lane's rule).
 
 Each line becomes one y per grid row between its ends, and then few vertices (``klane.app.editing.fit_lane``).
 Torch-free, numpy only; the app's start route (``GET /api/frames/{ts}/start?source=model``) calls it.
@@ -67,18 +75,18 @@ NEAR_REACH_M = 14.0  # support this near: the line goes on to the near edge (und
 FAR_FROM_M = 15.0  # support this far: the line goes on to the far edge (lines rarely end inside the view)
 MIN_LINE_M = 6.0
 MIN_PAINT_SHARE = 0.1  # of a line's metres within reach of the lidar
-SMOOTH_M = 2.0
-SHAPE_MIN_M = 8.0
+SMOOTH_M = 2.0  # a line's points: a running median over this many metres either side
+SHAPE_MIN_M = 8.0  # lines seen over this long shape the road's course
 SHAPE_TRIM_M = 0.4
 SHAPE_LINE_RMS_M = 0.2
-SHAPE_GAIN = 1.2
+SHAPE_GAIN = 1.2  # a degree 2 course must fit this much better than a straight one
 SHAPE_NEAR_M = 25.0
 OFFSET_SPAN_M = 15.0
 BEND_FROM_M = 20.0
 BEND_C2 = np.linspace(-0.006, 0.006, 49)  # 1 / (2 R): radii down to about 80 m
 BEND_C3 = np.linspace(-0.0002, 0.0002, 21)
 BEND_TOL_M = 0.2
-BEND_PRIOR = 0.5  # score points a full-scale bend must gain over the straight course
+BEND_PRIOR = 0.5  # score points a full-scale bend costs (of two bends that fit alike, the milder wins)
 BEND_MIN_POINTS = 6
 BEND_CELL_WEIGHT = 0.25  # a network's far cell against a paint dot
 BEND_MIN_GAIN = 2.5  # score points (paint dots on a line) a bend must gain over the straight course
@@ -88,8 +96,8 @@ EGO_REACH = 1.0  # the nearest line farther than a lane width from the car is no
 MIN_EGO_ROWS = 6
 OUTLIER_M = 0.3
 OUTLIER_SPAN_M = 5.0
-MIN_SEP_M = 2.0
-MIN_SIDE_M = 5.0  # the course from the anchors: a running median over this many metres either side
+MIN_SEP_M = 2.0  # lines closer than this are one too many ...
+MIN_SIDE_M = 5.0  # ... where both run over at least this
 
 
 @dataclass
@@ -335,8 +343,8 @@ def paint_points(points: np.ndarray | None) -> np.ndarray | None:
     return p[keep, :2]
 
 
-def ground_x(points: np.ndarray | None) -> np.ndarray | None:
-    """x of every ground return (any intensity) inside the ROI: where the lidar sees the road at all."""
+def ground_points(points: np.ndarray | None) -> np.ndarray | None:
+    """The ground returns (any intensity) inside the ROI, (M, >= 4): where the lidar sees the road at all."""
     if points is None:
         return None
     p = np.asarray(points, float)
@@ -549,7 +557,7 @@ def proposal_lanes(conf: np.ndarray, ids: np.ndarray, points: np.ndarray | None 
         points: the frame's cloud, (N, >= 4) x, y, z, intensity; None: no paint refinement.
     """
     lines = join_pieces(pieces_of(ids))
-    paint, ground = paint_points(points), ground_x(points)
+    paint, ground = paint_points(points), ground_points(points)
     have_paint = paint is not None and len(paint) > 0
     if have_paint:
         _set_shape(lines, RoadShape.fit(lines))
