@@ -148,6 +148,15 @@ def test_start_from_the_model_gives_few_point_lanes_with_ids(tree):
     assert y["1"] == pytest.approx(5.45, abs=0.05) and y["4"] == pytest.approx(-5.05, abs=0.05)
 
 
+def test_model_proposals_without_a_readable_cloud_are_the_models_lanes(tree):
+    """A broken cloud does not take the proposals down: they are the model's lanes, not laid onto paint."""
+    paths = klane.io.frame_paths(tree, "seq_1", TS["unlabelled"], "train")
+    paths["pc"].write_bytes(b"not a point cloud")
+    body = client_for(tree, FixedLanes()).get(f"/api/frames/{TS['unlabelled']}/start?source=model").json()
+    y = {k: np.mean(np.array(v)[:, 1]) for k, v in body["polylines"].items()}
+    assert sorted(y) == ["1", "2", "3", "4"] and y["1"] == pytest.approx(5.25, abs=0.1)
+
+
 def test_nominal_calibration_is_flagged(tree):
     client = client_for(tree)
     assert client.get(f"/api/frames/{TS['train_a']}").json()["calibration_nominal"] is False
