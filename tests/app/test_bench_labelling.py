@@ -288,3 +288,12 @@ def test_a_propagated_lane_on_paint_the_labeller_missed_is_left_alone(bench):
     assert bench.sighted_plan(lanes, 2, seen, paint) == [("key", "s")]
     lanes[5] = [[0.5, -8.0], [45.5, -8.0]]  # nothing painted there
     assert bench.sighted_plan(lanes, 2, seen, paint) == [("key", "5"), ("key", "Delete"), ("key", "s")]
+
+
+@pytest.mark.slow  # a few seconds alone: the zoo's look-up imports torch
+def test_ckpt_takes_a_zoo_name_and_a_bad_one_is_a_usage_error(bench, monkeypatch, capsys):
+    monkeypatch.setattr(sys, "argv", ["bench_labelling.py", "--ckpt", "no-such-model"])
+    with pytest.raises(SystemExit) as exc:
+        bench.main()
+    err = capsys.readouterr().err
+    assert exc.value.code == 2 and "--ckpt no-such-model: checkpoint not found" in err and "sim-drives" in err
