@@ -1268,7 +1268,7 @@ def run_way(
         page.goto(url)
         page.wait_for_selector("body[data-ready='1']", timeout=WAIT_MS)
         page.keyboard.press("Alt+Digit4")  # the Label tab (setup, not counted: once a session)
-        if way != "pre-labelled":  # no model: `klane app` pre-labels with the shipped sim-drives unless told not to
+        if way != "pre-labelled":  # no model: `klane app` pre-labels with the shipped sim-drives-rnf unless told not to
             page.select_option("#model-select", "")
             page.wait_for_function("() => !window.klane.S.info.models.active", timeout=WAIT_MS)
         if way != "propagated":
@@ -1316,7 +1316,7 @@ def main() -> int:
     parser.add_argument("--frames", type=int, default=20)
     parser.add_argument("--seed", type=int, default=7, help="seed of the labelled sequence")
     model = parser.add_mutually_exclusive_group()
-    model.add_argument("--ckpt", help="the network that pre-labels: a file or a zoo name (e.g. sim-drives)")
+    model.add_argument("--ckpt", help="the network that pre-labels: a file or a zoo name (e.g. sim-drives-rnf)")
     model.add_argument("--heuristic", action="store_true", help="pre-label with the model-free heuristic")
     model.add_argument("--train-epochs", type=int, help="train the demo preset this many epochs first")
     parser.add_argument(
@@ -1348,7 +1348,7 @@ def main() -> int:
     views = [v for v in args.views.split(",") if v]
     if not views or set(views) - set(VIEWS):
         parser.error(f"--views: expected some of {', '.join(VIEWS)}")
-    if args.ckpt:  # a file, or a name in klane's model zoo (sim-drives)
+    if args.ckpt:  # a file, or a name in klane's model zoo (sim-drives-rnf)
         from klane.models.zoo import resolve_checkpoint
 
         try:

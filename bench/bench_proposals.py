@@ -1,6 +1,6 @@
 """What a model's proposals save a labeller, priced without a browser: the app's proposals against its old ones.
 
-    python bench/bench_proposals.py [--ckpt sim-drives] [--seeds 7,57,81] [--frames 8]
+    python bench/bench_proposals.py [--ckpt sim-drives-rnf] [--seeds 7,57,81] [--frames 8]
 
 For each seed, a ``--frames``-frame K-Lane-Sim sequence (the same drive as ``bench/bench_labelling.py --seed``
 makes: one sequence of the ``small`` preset) is predicted by the network, and its lanes become proposals three ways:
@@ -84,7 +84,11 @@ def price_seed(tmp: Path, predictor, seed: int, frames: int) -> list[dict]:
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--ckpt", default="sim-drives", help="the network: a checkpoint file or a zoo name")
+    parser.add_argument(
+        "--ckpt",
+        default="sim-drives-rnf",
+        help="the network: a checkpoint file or a zoo name (default: the app's pre-labeller, sim-drives-rnf)",
+    )
     parser.add_argument("--seeds", default="7,57,81", help="comma-separated seeds of the sequences (unseen drives)")
     parser.add_argument("--frames", type=int, default=8)
     parser.add_argument("--json", help="also write every figure to this file")
