@@ -12,6 +12,7 @@ from pathlib import Path
 import pytest
 
 import klane
+from klane.models.zoo import ZOO
 
 REPO = Path(__file__).resolve().parents[1]
 SOURCE_PRESETS = sorted(
@@ -77,7 +78,7 @@ def test_wheel_install_finds_presets_and_static_files(tmp_path):
     assert found["presets"] == SOURCE_PRESETS and len(SOURCE_PRESETS) >= 10
     assert found["loaded"] == [load_name(n) for n in SOURCE_PRESETS]
     assert found["static"] == SOURCE_STATIC and "index.html" in found["static"]
-    assert found["zoo"] == ["sim-drives.pt"]  # the shipped model is package data
+    assert found["zoo"] == sorted(m.file for m in ZOO) == ["sim-drives-rnf.pt", "sim-drives.pt"]  # package data
     assert not found["torch"]
     assert found["dist_version"] == found["version"] == klane.__version__  # one source: klane.__version__
 
