@@ -784,6 +784,7 @@ FAR_SEED_X_M = (30.0, 42.0)  # where a line that begins beyond the near range is
 FAR_SEED_POINTS = 10
 FAR_CLEAR_M = 0.45  # paint this close to a lane already seen is that lane's
 FAR_LANE_GAP_M = 1.5  # a line that begins and ends this close to a lane (a car ahead) is not a lane
+FAR_SPLIT_M = 2 * MIN_LANE_GAP_M  # a line between two lanes this near each other runs within a lane: no lane
 FAR_MIN_SPAN_M = 15.0  # a line that begins on the road runs on for at least this long
 BEGIN_GAP_M = 3.0  # a line that begins on the road: followed back until its paint stops this long
 
@@ -850,9 +851,11 @@ def _far_tracks(
         if track is None or track[:, 0].min() <= NEAR_START_M or np.ptp(track[:, 0]) < FAR_MIN_SPAN_M:
             continue
         end = track[np.argmax(track[:, 0])]
-        gaps = [abs(np.interp(end[0], t[:, 0], t[:, 1]) - end[1]) for t in tracks if t[:, 0].max() >= end[0] - 1]
-        if min(gaps, default=np.inf) >= FAR_LANE_GAP_M:  # lanes are a lane's width apart where they end
-            out.append(track)
+        side = [np.interp(end[0], t[:, 0], t[:, 1]) - end[1] for t in tracks if t[:, 0].max() >= end[0] - 1]
+        gaps = np.abs(side)
+        left, right = min((d for d in side if d > 0), default=np.inf), min((-d for d in side if d < 0), default=np.inf)
+        if min(gaps, default=np.inf) >= FAR_LANE_GAP_M and left + right >= FAR_SPLIT_M:
+            out.append(track)  # lanes are a lane's width apart where they end; none runs within one lane
     return out
 
 
@@ -872,6 +875,7 @@ PAINT_BAND_M = 0.35  # the paint a lane on screen lies on: within this of it
 PAINT_BIN_M = 4.0
 PAINT_BIN_POINTS = 4
 BARE_TOL_M = 0.3  # a propagated lane's stretch without paint: this near the lane seen
+OWN_PAINT_GAP_M = 0.32  # a lane on paint of its own is judged by it when this near the line seen there
 SAME_LINE_M = 0.5  # a lane on screen this close (on average) to the lane seen is that line
 
 
@@ -918,6 +922,17 @@ def _offsets(screen: np.ndarray, verts: np.ndarray, points: np.ndarray) -> tuple
     vo = np.argsort(verts[:, 0])
     along = np.interp(sx, screen[o, 0], screen[o, 1]) - (np.interp(sx, verts[vo, 0], verts[vo, 1]) - smed)
     px, pmed = _paint_bins(screen, points)
+    # a stretch where the lane on screen lies on paint of its own (within a label cell) is judged by that
+    # paint: the accumulated view smears far paint by a few tenths, so the paint under the line seen may be
+    # another smear of it (hysteresis: a lane that was right is not dragged because the view changed)
+    mine = dict(zip(px.tolist(), pmed.tolist()))
+    gap = np.abs(np.interp(sx, screen[o, 0], screen[o, 1]) - np.interp(sx, verts[vo, 0], verts[vo, 1]))
+    along = np.array(
+        [
+            mine[x] if abs(mine.get(x, np.inf)) <= CELL_Y_M and g <= OWN_PAINT_GAP_M else a
+            for x, a, g in zip(sx.tolist(), along, gap)
+        ]
+    )
     own = ~np.isin(px, sx)
     xs, off = np.concatenate([sx, px[own]]), np.concatenate([along, pmed[own]])
     tol = np.full(len(xs), CELL_Y_M)
@@ -1215,6 +1230,17 @@ def label_frame(
         lanes, _, selected = read_state(page)
         pts = paint_points(page)
         done_actions = sighted_plan(lanes, selected, seen_lanes(pts), pts)[:-1]
+        if os.environ.get("KLANE_SIGHTED_DUMP"):  # diagnostics: what it saw, to replay the plan offline
+            dump = Path(os.environ["KLANE_SIGHTED_DUMP"]) / f"{way}-{view}-{ts}.npz"
+            dump.parent.mkdir(parents=True, exist_ok=True)
+            np.savez(
+                dump,
+                pts=pts,
+                selected=selected,
+                lanes=json.dumps({k: np.asarray(v).tolist() for k, v in lanes.items()}),
+                grid=truth.grid,
+                verts=json.dumps({k: v.tolist() for k, v in truth.vertices.items()}),
+            )
         act(page, done_actions)
     for _ in range(MAX_ROUNDS if labeller == "oracle" else 0):
         lanes, proposals, selected = read_state(page)
