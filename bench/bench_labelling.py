@@ -130,7 +130,7 @@ def done(poly, k: int, truth: Truth) -> bool:
 
 CELL_Y_M = 0.16  # "," / "." move a lane by one label cell
 MAX_NUDGES = 3
-MAX_VERTEX_DRAGS = 2  # the sighted labeller's: vertices of a propagated lane dragged back onto its paint
+MAX_VERTEX_DRAGS = 5  # the sighted labeller's: vertices of a propagated lane dragged back onto its paint
 
 
 def fixes(poly, k: int, truth: Truth) -> list[tuple] | None:
@@ -273,6 +273,7 @@ STEP_M = 2.0
 VERTEX_STEP_M = 4.0
 KEEP_TOL_M = 0.15
 END_TOL_M = 3.0  # an end this far from the paint's end is dragged there
+SIDE_END_TOL_M = 1.5  # ... or this far from it, across and along
 SEED_TOL_M = 0.15
 MIN_SEED_METRES = 5  # a line's paint covers at least this many 1 m steps of the near range
 MIN_SEED_SPAN_M = 6.0
@@ -875,6 +876,8 @@ PAINT_BAND_M = 0.35  # the paint a lane on screen lies on: within this of it
 PAINT_BIN_M = 4.0
 PAINT_BIN_POINTS = 4
 BARE_TOL_M = 0.3  # a propagated lane's stretch without paint: this near the lane seen
+SEEN_TOL_M = 0.32  # a propagated lane this far (two label cells) from the line seen, past its mean, is off
+BARE_MAX_DEP = 2.0  # ... and is off when more than twice that off (never forgiven as a car)
 OWN_PAINT_GAP_M = 0.32  # a lane on paint of its own is judged by it when this near the line seen there
 SAME_LINE_M = 0.5  # a lane on screen this close (on average) to the lane seen is that line
 
@@ -939,7 +942,9 @@ def _offsets(screen: np.ndarray, verts: np.ndarray, points: np.ndarray) -> tuple
     # stretches without paint: the lane seen there runs side by side with the road's other lines (judged looser:
     # a person cannot tell a cell there)
     bare = np.array([(b + 0.5) * PAINT_BIN_M for b in range(int(lo // PAINT_BIN_M), int(hi // PAINT_BIN_M) + 1)])
-    bare = bare[(bare >= max(lo, verts[vo[0], 0])) & (bare <= min(hi, verts[vo[-1], 0])) & ~np.isin(bare, xs)]
+    span = (max(lo, verts[vo[0], 0]), min(hi, verts[vo[-1], 0]))
+    bare = bare[(bare >= span[0] - PAINT_BIN_M / 2) & (bare <= span[1] + PAINT_BIN_M / 2) & ~np.isin(bare, xs)]
+    bare = np.unique(np.clip(bare, *span))  # a stretch the span ends within: judged where the span ends
     if len(bare) and len(off):
         rel = np.interp(bare, screen[o, 0], screen[o, 1]) - np.interp(bare, verts[vo, 0], verts[vo, 1])
         # the paint's offset from the lane seen where both show: the bare stretches' offsets are taken from it
@@ -950,30 +955,64 @@ def _offsets(screen: np.ndarray, verts: np.ndarray, points: np.ndarray) -> tuple
     return xs[order], off[order], tol[order]
 
 
+def _judge(moved: np.ndarray, verts: np.ndarray, points: np.ndarray) -> tuple[float, float, np.ndarray] | None:
+    """(how far the lane on screen is off its line beyond tolerance, summed; its mean offset; per place judged, its x,
+    offset past the mean and excess): per 4 m stretch against its paint (:func:`_offsets`, a label cell; one stretch
+    with paint may hold other paint, a car; one without is judged against the line seen, to twice 0.3 m), and every
+    2 m against the line seen (two label cells). 0 when it may be kept; None without paint under three stretches."""
+    xs, off, tol = _offsets(moved, verts, points)
+    painted = tol <= CELL_Y_M
+    if painted.sum() < 3:
+        return None
+    mean = float(np.median(off[painted]))
+    over = np.maximum(np.abs(off - mean) / tol - np.where(painted, 1.0, BARE_MAX_DEP), 0.0)
+    forgiven = np.flatnonzero(painted)[np.argmax(over[painted])]
+    excess = over.copy()
+    excess[forgiven] = 0.0
+    # and against the line seen, looser (its paint may be smeared, the trace may err a cell): a lane that runs two
+    # cells off it, past their mean offset, is off, paint under it or not (a propagated end that bends less than
+    # the road, other paint under it); every 2 m of the span both cover
+    o, vo = np.argsort(moved[:, 0]), np.argsort(verts[:, 0])
+    lo, hi = max(moved[o[0], 0], verts[vo[0], 0]), min(moved[o[-1], 0], verts[vo[-1], 0])
+    sx = np.unique(np.clip(np.arange(np.floor(lo / 2) * 2 + 1, hi + 2, 2.0), lo, hi))
+    rel = np.interp(sx, moved[o, 0], moved[o, 1]) - np.interp(sx, verts[vo, 0], verts[vo, 1])
+    rel -= float(np.median(rel))
+    xs, dev = np.concatenate([xs, sx]), np.concatenate([off - mean, rel])
+    excess = np.concatenate([excess, np.maximum(np.abs(rel) / SEEN_TOL_M - 1.0, 0.0)])
+    order = np.argsort(xs, kind="stable")
+    return float(excess.sum()), mean, np.stack([xs[order], dev[order], excess[order]])
+
+
 def _vertex_drags(screen: np.ndarray, verts: np.ndarray, points: np.ndarray) -> tuple[list[tuple], float] | None:
-    """Up to two vertex drags that put a lane on screen back on its line's paint (:func:`_offsets`) where a stretch
-    of it is off (a bend the propagated lane cuts, an end carried on straight): the vertex nearest the stretch that
-    departs most is dragged across by that stretch's offset. (drags, the lane's mean offset afterwards), or None
-    when that does not do (or without paint under three stretches)."""
+    """Up to three vertex drags that put a lane on screen back on its line's paint (:func:`_offsets`) where a
+    stretch of it is off (a bend the propagated lane cuts, an end carried on straight): each time the vertex whose
+    drag across by the offset there leaves the least off (:func:`_judge`). (drags, the lane's mean offset
+    afterwards), or None when that does not do (or without paint under three stretches)."""
     moved, drags = screen.copy(), []
     for _ in range(MAX_VERTEX_DRAGS + 1):
-        xs, off, tol = _offsets(moved, verts, points)
-        painted = tol <= CELL_Y_M
-        if painted.sum() < 3:
+        judged = _judge(moved, verts, points)
+        if judged is None:
             return None
-        mean = float(np.median(off[painted]))
-        dep = np.abs(off - mean) / tol
-        if np.sort(dep)[-2] <= 1.0:  # one stretch may hold other paint (a car)
+        excess, mean, (xs, dev, over) = judged
+        if excess <= 0.0:
             return drags, mean
         if len(drags) == MAX_VERTEX_DRAGS:
             return None
-        worst = int(np.argmax(dep))
-        v = int(np.argmin(np.abs(moved[:, 0] - xs[worst])))
-        if abs(moved[v, 0] - xs[worst]) > PAINT_BIN_M:
-            return None  # no vertex near the stretch that is off
-        target = (float(moved[v, 0]), float(moved[v, 1] - (off[worst] - mean)))
-        drags.append(("drag", (tuple(moved[v]), target)))
-        moved[v] = target
+        best = None
+        bad = xs[over > 0]
+        for v in range(len(moved)):
+            if np.abs(bad - moved[v, 0]).min() > PAINT_BIN_M:
+                continue  # no stretch that is off near this vertex
+            trial = moved.copy()
+            trial[v, 1] -= float(np.interp(moved[v, 0], xs, dev))
+            after = _judge(trial, verts, points)
+            if after is not None and (best is None or after[0] < best[0]):
+                best = (after[0], v, trial)
+        if best is None or best[0] >= excess:
+            return None  # no drag brings it nearer
+        _, v, trial = best
+        drags.append(("drag", (tuple(moved[v]), (float(trial[v, 0]), float(trial[v, 1])))))
+        moved = trial
     return None
 
 
@@ -1005,7 +1044,11 @@ def _mend(
         return None  # on another line's paint, or on none: not the lane seen under this id
     ends = [int(np.argmin(screen[:, 0])), int(np.argmax(screen[:, 0]))]
     targets = [verts[np.argmin(verts[:, 0])], verts[np.argmax(verts[:, 0])]]
-    off = [abs(screen[e, 0] - t[0]) > END_TOL_M for e, t in zip(ends, targets)]
+    # an end at the view's side (a bend) is as far off as it is from the seen end, not only along x
+    off = [
+        abs(screen[e, 0] - t[0]) > END_TOL_M or np.hypot(*(screen[e] - t)) > SIDE_END_TOL_M
+        for e, t in zip(ends, targets)
+    ]
     if points is not None:  # an end beyond the line seen, with paint under it: the trace stopped short
         off = [o and not _painted_beyond(screen, t[0], e == ends[1], points) for o, t, e in zip(off, targets, ends)]
     if any(o and e not in (0, len(screen) - 1) for e, o in zip(ends, off)):
@@ -1024,10 +1067,11 @@ def _mend(
             return None
         drags += fixed[0]
         mean = fixed[1]
+    redraw = 1 + len(verts)  # Delete and a click per vertex: the mend is taken when cheaper
     if abs(mean) <= KEEP_TOL_M:
-        return drags
+        return drags if len(drags) < redraw else None
     n = round(-mean / CELL_Y_M)
-    if 1 <= abs(n) <= MAX_NUDGES and abs(mean + n * CELL_Y_M) <= KEEP_TOL_M:
+    if 1 <= abs(n) <= MAX_NUDGES and abs(mean + n * CELL_Y_M) <= KEEP_TOL_M and abs(n) + len(drags) < redraw:
         return [("key", "," if n > 0 else ".")] * abs(n) + drags
     return None
 
