@@ -288,3 +288,49 @@ def test_a_propagated_lane_on_paint_the_labeller_missed_is_left_alone(bench):
     assert bench.sighted_plan(lanes, 2, seen, paint) == [("key", "s")]
     lanes[5] = [[0.5, -8.0], [45.5, -8.0]]  # nothing painted there
     assert bench.sighted_plan(lanes, 2, seen, paint) == [("key", "5"), ("key", "Delete"), ("key", "s")]
+
+
+def test_a_propagated_lane_on_its_paint_is_kept_beside_a_smear_under_the_line_seen(bench):
+    """The accumulated view smears far paint: where the line seen runs 0.3 m beside the paint, on a smear of it, a
+    lane on screen that lies on the paint itself (and within two cells of the line seen) is kept, not dragged."""
+    rng = np.random.default_rng(11)
+    paint = _bright_paint([(1, 46, 1.7, 0, 62), (30, 38, 2.07, 0, 62), (30, 38, 2.07, 0, 62)], rng)
+    verts = np.array([[0.5, 1.7], [28.0, 1.7], [30.0, 2.0], [38.0, 2.0], [40.0, 1.7], [45.5, 1.7]])
+    screen = np.array([[0.5, 1.7], [45.5, 1.7]])
+    assert bench._mend(screen, verts, paint) == []
+
+
+def test_a_propagated_lane_short_of_the_view_side_has_its_end_dragged(bench):
+    """On a bend a lane leaves at the view's side; the propagated one, cut there a frame before, stops 1.8 m short in
+    x but 2 m short along the road: its end is dragged to where the line seen leaves the view."""
+    rng = np.random.default_rng(12)
+    x = np.arange(1.0, 35.0, 0.15)
+    y = 1.7 - 0.006 * x**2
+    paint = np.stack([x, y + rng.normal(0, 0.02, len(x)), rng.normal(62, 4, len(x))], axis=1)
+    vx = np.arange(0.5, 35.0, 2.0)
+    verts = np.stack([np.append(vx, 34.9), 1.7 - 0.006 * np.append(vx, 34.9) ** 2], axis=1)
+    sx = np.append(np.arange(0.5, 33.0, 4.0), 33.1)
+    screen = np.stack([sx, 1.7 - 0.006 * sx**2], axis=1)
+    plan = bench._mend(screen, verts, paint)
+    assert plan is not None and [kind for kind, _ in plan] == ["drag"]
+    (_, (src, dst)) = plan[0]
+    assert src == tuple(screen[-1]) and np.hypot(dst[0] - 34.9, dst[1] - verts[-1, 1]) < 0.05
+
+
+def test_a_line_that_begins_far_inside_a_lane_is_no_lane(bench):
+    """Bright paint that begins at 30 m between two lanes 3.4 m apart (an arrow, a car's edge) runs within a lane:
+    no lane of its own, however long it is."""
+    rng = np.random.default_rng(13)
+    paint = _bright_paint([(1, 46, -3.6, 0, 62), (1, 46, -7.0, 0, 60), (1, 46, 0.0, 0, 60), (30, 46, -5.2, 0, 62)], rng)
+    seen = bench.seen_lanes(paint)
+    assert len(seen) == 3 and all(abs(v[:, 1].mean() + 5.2) > 1.0 for v in seen.values())
+
+
+def test_a_propagated_lane_two_cells_off_the_line_seen_where_other_paint_lies_is_mended(bench):
+    """Where the line's paint fades (past 30 m) a propagated lane that runs 0.4 m off the line seen, over other
+    bright dots there (which it lies on), is off: it is mended (drags, cheaper than a redraw) or redrawn, not kept."""
+    rng = np.random.default_rng(14)
+    paint = _bright_paint([(1, 30, 1.7, 0, 62), (30, 46, 2.1, 0, 62)], rng)
+    verts = np.array([[0.5, 1.7], [45.5, 1.7]])
+    screen = np.array([[0.5, 1.7], [30.5, 1.7], [31.5, 2.1], [45.5, 2.1]])
+    assert bench._mend(screen, verts, paint) != []
