@@ -876,6 +876,7 @@ PAINT_BAND_M = 0.35  # the paint a lane on screen lies on: within this of it
 PAINT_BIN_M = 4.0
 PAINT_BIN_POINTS = 4
 BARE_TOL_M = 0.3  # a propagated lane's stretch without paint: this near the lane seen
+KEEP_EXCESS = 0.5  # a lane off by less than this (summed excess over tolerance, _judge) is not worth a drag
 SEEN_TOL_M = 0.32  # a propagated lane this far (two label cells) from the line seen, past its mean, is off
 BARE_MAX_DEP = 2.0  # ... and is off when more than twice that off (never forgiven as a car)
 OWN_PAINT_GAP_M = 0.32  # a lane on paint of its own is judged by it when this near the line seen there
@@ -994,7 +995,7 @@ def _vertex_drags(screen: np.ndarray, verts: np.ndarray, points: np.ndarray) -> 
         if judged is None:
             return None
         excess, mean, (xs, dev, over) = judged
-        if excess <= 0.0:
+        if excess <= KEEP_EXCESS:
             return drags, mean
         if len(drags) == MAX_VERTEX_DRAGS:
             return None
