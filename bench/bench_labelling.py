@@ -995,7 +995,7 @@ def _vertex_drags(screen: np.ndarray, verts: np.ndarray, points: np.ndarray) -> 
         if judged is None:
             return None
         excess, mean, (xs, dev, over) = judged
-        if excess <= KEEP_EXCESS:
+        if excess <= (0.0 if drags else KEEP_EXCESS):  # once mending, all the way
             return drags, mean
         if len(drags) == MAX_VERTEX_DRAGS:
             return None
