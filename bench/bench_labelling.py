@@ -55,15 +55,21 @@ far paint shows as lines). It takes the red and green dots and their brightness 
 Scratch: it clicks every lane it sees (a vertex where the curve needs one: Douglas-Peucker within 5 cm of the curve,
 so a bend gets one every few metres and a straight line two). Propagated (the app moves the previous frame's lanes by
 the ego motion): a lane on screen that runs along a line seen under another number is renumbered (Shift + the
-number: a swap); each lane is judged against its line's paint, per 4 m stretch (``_offsets``: where the line seen
-shows paint, the lane's offset from that paint, across the view, as the label's cells and "," / "." measure it, so
-a lane that cuts a bend is caught; elsewhere from the paint under the lane; where none shows, from the lane seen, to
-0.3 m); it is kept when within a label cell all along (one stretch may hold other paint), an end more than 3 m from
-the line's end is dragged there (unless the lane runs on over paint), up to two vertices are dragged back onto the
-paint where stretches are off (a bend the propagated lane cuts), it is moved by whole cells where it is off by a
-constant amount, and redrawn otherwise; a lane it does not see is kept when it lies on paint all along, else
-deleted, and lanes that are missing are drawn. The saved labels are then compared with the simulator's truth: conf F1
-near (x <= 20 m) and far (x > 20 m), per way and view (both labellers report them).
+number: a swap); each lane is judged (``_judge``) per 4 m stretch against its line's paint (``_offsets``: where the
+line seen shows paint, the lane's offset from that paint, across the view, as the label's cells and "," / "."
+measure it, so a lane that cuts a bend is caught; but where the lane lies on paint of its own within a cell and runs
+within two cells of the line seen, that paint, since the accumulated view smears far paint and a lane that was right
+is not dragged because the line seen runs on another smear; elsewhere from the paint under the lane; where none
+shows, from the lane seen, to 0.3 m; one stretch with paint may hold other paint), and every 2 m against the line
+seen, to two label cells (a propagated end that bends less than the road, a lane on a car's dots); it is kept when
+within both (its excess over them, summed, under half a tolerance), an end more than 3 m along the view or 1.5 m in
+any direction from the line's end (a lane cut at the view's side a frame before) is dragged there (unless the lane
+runs on over paint), vertices are dragged back, each time the one whose drag leaves the lane least off, up to five
+and only while cheaper than a redraw, it is moved by whole cells where it is off by a constant amount, and redrawn
+otherwise; a lane it does not see is kept when it lies on paint all along, else deleted, and lanes that are missing
+are drawn (a line that begins far away between two lanes less than 5 m apart runs within a lane: no lane). The saved
+labels are then compared with the simulator's truth: conf F1 near (x <= 20 m) and far (x > 20 m), per way and view
+(both labellers report them).
 """
 
 from __future__ import annotations
@@ -1034,10 +1040,10 @@ def _mend(
     screen: np.ndarray, verts: np.ndarray, points: np.ndarray | None, others: tuple[np.ndarray, ...] = ()
 ) -> list[tuple] | None:
     """The edits that make the lane on screen the lane seen (``verts``): [] keep it, "," / "." and drags (an end to
-    where the line ends; with the view's ``points``, up to two vertices back onto the paint); None when it must be
-    redrawn. With ``points`` the lane is judged against the paint under it: a lane on paint all along is kept even
-    where the line seen runs elsewhere (the trace is what errs), unless it runs along another line seen
-    (``others``: its paint is that line's)."""
+    where the line ends; with the view's ``points``, up to five vertices back onto the paint, when cheaper than a
+    redraw); None when it must be redrawn. With ``points`` the lane is judged against the paint under it: a lane on
+    paint all along is kept even where the line seen runs elsewhere (the trace is what errs), unless it runs along
+    another line seen (``others``: its paint is that line's)."""
     elsewhere = points is not None and abs(_deviation(screen, verts)[0]) > SAME_LINE_M
     if elsewhere and (
         any(abs(_deviation(screen, o)[0]) <= SAME_LINE_M for o in others) or not _on_paint(screen, points)
