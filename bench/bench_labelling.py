@@ -69,7 +69,9 @@ and only while cheaper than a redraw, it is moved by whole cells where it is off
 otherwise; a lane it does not see is kept when it lies on paint all along, else deleted, and lanes that are missing
 are drawn (a line that begins far away between two lanes less than 5 m apart runs within a lane: no lane). The saved
 labels are then compared with the simulator's truth: conf F1 near (x <= 20 m) and far (x > 20 m), per way and view
-(both labellers report them).
+(both labellers report them). With ``KLANE_SIGHTED_DUMP=DIR`` each frame the sighted labeller sees is saved to
+DIR (an npz: the view's dots, the lanes on screen, the selected lane and, for scoring only, the truth), so that its
+plan can be replayed and judged offline (``sighted_plan`` on the dots and lanes).
 """
 
 from __future__ import annotations
@@ -1281,17 +1283,23 @@ def label_frame(
         lanes, _, selected = read_state(page)
         pts = paint_points(page)
         done_actions = sighted_plan(lanes, selected, seen_lanes(pts), pts)[:-1]
-        if os.environ.get("KLANE_SIGHTED_DUMP"):  # diagnostics: what it saw, to replay the plan offline
-            dump = Path(os.environ["KLANE_SIGHTED_DUMP"]) / f"{way}-{view}-{ts}.npz"
-            dump.parent.mkdir(parents=True, exist_ok=True)
+        if os.environ.get("KLANE_SIGHTED_DUMP"):  # diagnostics: what it saw, to replay its plan offline
+            import io
+
+            from klane.atomic import atomic_write_bytes
+
+            buf = io.BytesIO()
             np.savez(
-                dump,
+                buf,
                 pts=pts,
                 selected=selected,
                 lanes=json.dumps({k: np.asarray(v).tolist() for k, v in lanes.items()}),
                 grid=truth.grid,
                 verts=json.dumps({k: v.tolist() for k, v in truth.vertices.items()}),
             )
+            dump = Path(os.environ["KLANE_SIGHTED_DUMP"]) / f"{way}-{view}-{ts}.npz"
+            dump.parent.mkdir(parents=True, exist_ok=True)
+            atomic_write_bytes(dump, buf.getvalue(), overwrite=False)
         act(page, done_actions)
     for _ in range(MAX_ROUNDS if labeller == "oracle" else 0):
         lanes, proposals, selected = read_state(page)
