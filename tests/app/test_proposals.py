@@ -158,3 +158,20 @@ def test_nothing_predicted_proposes_nothing():
     empty = np.full((C.GRID_ROWS, C.GRID_COLS), C.BACKGROUND, np.uint8)
     assert P.proposal_lanes(None, empty) == {}
     assert P.proposal_lanes(None, empty, cloud(ROAD)) == {}
+
+
+def test_following_a_steep_line_whose_dots_sit_at_the_bins_ends_adds_no_nan():
+    """A line at 0.5 m across per metre whose paint in the next metre lies at its two ends only: no dot is within
+    NEAREST_M of the dots' median y. That once gave a NaN anchor, and the next step crashed the app's start route
+    ("arange: cannot compute length")."""
+    from klane.app.proposals import Line, follow_paint
+
+    x = np.arange(0.0, 20.0, 1.0)
+    line = Line(x=x.copy(), y=0.5 * x)
+    px = np.array([20.05, 20.1, 20.9, 20.95])
+    follow_paint(line, np.stack([px, 0.5 * px], axis=1))
+    assert np.isfinite(line.x).all() and np.isfinite(line.y).all()
+    assert line.hi > 20.0  # the paint was followed, not skipped
+    laid = Line(x=x.copy(), y=0.5 * x)  # the same paint inside the line: laying it on the paint
+    P.lay_on_paint(laid, np.stack([px - 10.0, 0.5 * (px - 10.0)], axis=1))
+    assert np.isfinite(laid.x).all() and np.isfinite(laid.y).all()

@@ -370,6 +370,14 @@ def _bin_offset(pts: np.ndarray, centre: np.ndarray, tol: float) -> float | None
     return float(np.median(pts[hit, 1]))
 
 
+def _paint_x(in_bin: np.ndarray, y: float) -> float:
+    """Where along its metre the paint at offset ``y`` lies: the median x of the dots within NEAREST_M of ``y``, else
+    (a steep line whose dots sit at the metre's two ends, none near their median y) the x of the dot nearest it."""
+    across = np.abs(in_bin[:, 1] - y)
+    at = across <= NEAREST_M
+    return float(np.median(in_bin[at, 0])) if at.any() else float(in_bin[np.argmin(across), 0])
+
+
 def lay_on_paint(line: Line, paint: np.ndarray) -> None:
     """Lay ``line`` onto the paint under it (module doc, step 3): where the paint's offset is measured it replaces
     the network's points, and those between move by the paint's median offset from them (a network a cell off)."""
@@ -381,7 +389,7 @@ def lay_on_paint(line: Line, paint: np.ndarray) -> None:
             continue
         y = _bin_offset(in_bin, line.course(in_bin[:, 0]), SNAP_TOL_M)
         if y is not None:
-            xs.append(float(np.median(in_bin[:, 0][np.abs(in_bin[:, 1] - y) <= NEAREST_M])))
+            xs.append(_paint_x(in_bin, y))
             ys.append(y)
     line.paint_bins = len(xs)
     if xs:  # paint replaces the network's points in the metres it covers
@@ -413,7 +421,7 @@ def _follow(line: Line, paint: np.ndarray, direction: int, others: list[Line] = 
         y = _bin_offset(in_bin, line.course(in_bin[:, 0]), tol)
         if y is None:
             continue
-        px = float(np.median(in_bin[:, 0][np.abs(in_bin[:, 1] - y) <= NEAREST_M]))
+        px = _paint_x(in_bin, y)
         own = abs(y - float(line.course(np.array([px]))[0]))
         if any(abs(y - float(o.course(np.array([px]))[0])) < own for o in others):
             continue
