@@ -588,15 +588,22 @@ def _along_course(params: np.ndarray, offset: float, paint: np.ndarray, begins: 
             cx.append(xv)
             cr.append(float(np.median(dep[m])))
     verts = np.stack([xs, base + (np.interp(xs, cx, cr) if cx else 0.0)], axis=1)
+    verts = _cut_at_side(verts, side)
+    return _simplify(verts) if verts is not None and len(verts) >= 2 else None
+
+
+def _cut_at_side(verts: np.ndarray, side: float) -> np.ndarray | None:
+    """The vertices up to where the line leaves the view's side (|y| > ``side``), ending on it; None when it leaves
+    within its first two vertices; unchanged when it never does."""
     out = np.abs(verts[:, 1]) > side
-    if out.any():
-        i = int(np.argmax(out))
-        if i < 2:
-            return None
-        (x0, y0), (x1, y1) = verts[i - 1], verts[i]
-        t = (np.sign(y1) * side - y0) / (y1 - y0)
-        verts = np.vstack([verts[:i], [x0 + t * (x1 - x0), np.sign(y1) * side]])
-    return _simplify(verts) if len(verts) >= 2 else None
+    if not out.any():
+        return verts
+    i = int(np.argmax(out))
+    if i < 2:
+        return None
+    (x0, y0), (x1, y1) = verts[i - 1], verts[i]
+    t = (np.sign(y1) * side - y0) / (y1 - y0)
+    return np.vstack([verts[:i], [x0 + t * (x1 - x0), np.sign(y1) * side]])
 
 
 def _vertices(allp: np.ndarray, bend_at, begins: bool) -> np.ndarray | None:
@@ -618,14 +625,10 @@ def _vertices(allp: np.ndarray, bend_at, begins: bool) -> np.ndarray | None:
             near = allp[np.argsort(np.abs(allp[:, 0] - xv))[:40]]
         verts.append((xv, float(_curve(near, (0.0, bend_at(xv)), 2 * LOCAL_HALF_M, slope_weight=0.0)(xv))))
     verts = np.asarray(verts)
-    out = np.abs(verts[:, 1]) > side
-    if out.any():  # cut where it leaves the view's side
-        i = int(np.argmax(out))
-        if i < 2:
+    if (np.abs(verts[:, 1]) > side).any():  # cut where it leaves the view's side
+        verts = _cut_at_side(verts, side)
+        if verts is None:
             return None
-        (x0, y0), (x1, y1) = verts[i - 1], verts[i]
-        t = (np.sign(y1) * side - y0) / (y1 - y0)
-        verts = np.vstack([verts[:i], [x0 + t * (x1 - x0), np.sign(y1) * side]])
     elif x_end < C.ROI_X[1] - 0.2:  # neither edge within reach: the line ends where its paint does
         verts = verts[verts[:, 0] <= x_hi]
     return _simplify(verts) if len(verts) >= 2 else None
