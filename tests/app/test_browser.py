@@ -5,6 +5,8 @@ Skipped when /usr/bin/chromium or playwright is missing, unless CI is set (then 
 
 from __future__ import annotations
 
+import contextlib
+
 import numpy as np
 import pytest
 
@@ -18,21 +20,28 @@ pytestmark = pytest.mark.browser
 ORDER = list(TS.values())  # index order of the small tree
 
 
-@pytest.fixture
-def page(browser, tree):
+@contextlib.contextmanager
+def app_page(browser, root, first_ts: str):
+    """The app on ``root`` in a 1400 x 900 page, at frame ``first_ts``; no page error may occur."""
     from klane.app.server import create_app
 
-    errors = []
-    with live_server(create_app(tree)) as url:
+    errors: list[str] = []
+    with live_server(create_app(root)) as url:
         ctx = browser.new_context(viewport={"width": 1400, "height": 900})
         pg = ctx.new_page()
         pg.on("pageerror", lambda e: errors.append(str(e)))
         pg.goto(url)
         pg.wait_for_selector("body[data-ready='1']", timeout=15000)
-        wait_frame(pg, ORDER[0])
+        wait_frame(pg, first_ts)
         yield pg
         ctx.close()
     assert errors == [], errors
+
+
+@pytest.fixture
+def page(browser, tree):
+    with app_page(browser, tree, ORDER[0]) as pg:
+        yield pg
 
 
 def wait_frame(pg, ts: str) -> None:

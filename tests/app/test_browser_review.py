@@ -4,14 +4,12 @@ review is "labelled" again."""
 
 from __future__ import annotations
 
-import contextlib
 import json
 import shutil
 
 import pytest
 
-from tests.app.live import live_server
-from tests.app.test_browser import wait_frame
+from tests.app.test_browser import app_page, wait_frame
 from tests.app.tree import TS
 
 pytestmark = [pytest.mark.browser, pytest.mark.slow]
@@ -28,22 +26,9 @@ def _wait_text(pg, selector: str, text: str) -> None:
     )
 
 
-@contextlib.contextmanager
 def _page(browser, root):
     """The app on ``root`` in a 1400 x 900 page at its first train frame; no page error may occur."""
-    from klane.app.server import create_app
-
-    errors: list[str] = []
-    with live_server(create_app(root)) as url:
-        ctx = browser.new_context(viewport={"width": 1400, "height": 900})
-        pg = ctx.new_page()
-        pg.on("pageerror", lambda e: errors.append(str(e)))
-        pg.goto(url)
-        pg.wait_for_selector("body[data-ready='1']", timeout=15000)
-        wait_frame(pg, TS["train_a"])
-        yield pg
-        ctx.close()
-    assert errors == []
+    return app_page(browser, root, TS["train_a"])
 
 
 def test_the_reviewer_pass_marks_frames_and_shows_progress(browser, _tree_template, tmp_path):

@@ -17,14 +17,18 @@ ZOO_DIR = Path(__file__).resolve().parent
 
 @dataclass(frozen=True)
 class ZooModel:
-    """One shipped network: its name, file, what it is, and how it was trained and measured (docs/sim.md)."""
+    """One shipped network: its name (its preset's; the file is ``<name>.pt``), what it is, and how it was trained
+    and measured (docs/sim.md)."""
 
     name: str
-    file: str
     network: str
     parameters: int
     recipe: str
     about: str
+
+    @property
+    def file(self) -> str:
+        return f"{self.name}.pt"
 
     @property
     def path(self) -> Path:
@@ -38,7 +42,6 @@ RECIPE_TREE = (
 ZOO = (
     ZooModel(
         name="sim-drives-rnf",
-        file="sim-drives-rnf.pt",
         network="proj14-rnf-s13 (a demo-size RNF-S13)",
         parameters=399_024,
         recipe=f"{RECIPE_TREE}; klane train --config sim-drives-rnf --data-root simdrives",
@@ -46,7 +49,6 @@ ZOO = (
     ),
     ZooModel(
         name="sim-drives",
-        file="sim-drives.pt",
         network="proj14-gfc-t1 (the demo-size LLDN-GFC)",
         parameters=320_688,
         recipe=f"{RECIPE_TREE}; klane train --config sim-drives --data-root simdrives",
