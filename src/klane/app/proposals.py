@@ -329,18 +329,10 @@ def join_lines(lines: list[Line]) -> list[Line]:
 def paint_points(points: np.ndarray | None) -> np.ndarray | None:
     """(M, 2) x, y of a cloud's bright ground returns inside the ROI ((N, >= 4) x, y, z, intensity); None without
     a cloud."""
-    if points is None:
+    g = ground_points(points)
+    if g is None:
         return None
-    p = np.asarray(points, float)
-    keep = (
-        (p[:, 0] > 0)
-        & (p[:, 0] < C.ROI_X[1])
-        & (np.abs(p[:, 1]) < C.ROI_Y[1])
-        & (p[:, 2] >= PAINT_Z_M[0])
-        & (p[:, 2] <= PAINT_Z_M[1])
-        & (p[:, 3] >= PAINT_MIN)
-    )
-    return p[keep, :2]
+    return g[(np.abs(g[:, 1]) < C.ROI_Y[1]) & (g[:, 3] >= PAINT_MIN), :2]
 
 
 def ground_points(points: np.ndarray | None) -> np.ndarray | None:
