@@ -297,7 +297,7 @@ SEED_BRIGHT = 40.0  # dots that seed a lane
 PAINT_MEDIAN_BRIGHT = 45.0  # a seeded line's dots: their median
 FOLLOW_TOL_M = 0.25  # the window around the fit so far that the next paint must lie in, widening past 20 m
 FOLLOW_TOL_SLOPE = 0.015
-NEAREST_M = 0.1  # of the paint in the window, only that within this of the nearest: not a line beside it
+NEAREST_M = 0.25  # of the paint in the window, only that within this of the nearest: not a line beside it
 FOLLOW_BRIGHT = 32.0  # dots a lane is followed through
 
 
@@ -577,19 +577,69 @@ def _along_course(params: np.ndarray, offset: float, paint: np.ndarray, begins: 
     x_end = C.ROI_X[1] - 0.2 if x_hi >= EXTEND_FROM_M else x_hi
     xs = np.unique(np.concatenate([np.arange(x_lo, x_end, DENSE_STEP_M), [x_end]]))
     base = np.interp(xs, lx, ly)
-    dep = paint[:, 1] - np.interp(paint[:, 0], lx, ly)
-    paint, dep = paint[np.abs(dep) <= COURSE_INLIER_M], dep[np.abs(dep) <= COURSE_INLIER_M]  # its own line's paint
-    if not len(paint):
+    cx, cr = _departure(paint[:, 0], paint[:, 1] - np.interp(paint[:, 0], lx, ly))
+    if cx is None:
         return None
-    cx, cr = [], []
-    for xv in np.arange(paint[:, 0].min(), paint[:, 0].max() + 0.1, 1.0):
-        m = np.abs(paint[:, 0] - xv) <= COURSE_LOCAL_M
-        if m.sum() >= COURSE_LOCAL_POINTS:
-            cx.append(xv)
-            cr.append(float(np.median(dep[m])))
-    verts = np.stack([xs, base + (np.interp(xs, cx, cr) if cx else 0.0)], axis=1)
+    dep = np.interp(xs, cx, cr)
+    if len(cx) >= 2 and xs[0] < cx[0]:  # toward the car beyond its paint: a line at an angle to the road goes on so
+        first = cx <= cx[0] + TAPER_FIT_M
+        slope = np.polyfit(cx[first], cr[first], 1)[0] if first.sum() >= 3 else 0.0
+        if abs(slope) >= TAPER_SLOPE:
+            dep = np.where(xs < cx[0], cr[0] + slope * (xs - cx[0]), dep)
+    verts = np.stack([xs, base + dep], axis=1)
     verts = _cut_at_side(verts, side)
     return _simplify(verts) if verts is not None and len(verts) >= 2 else None
+
+
+TAPER_SLOPE = 0.03  # a line whose paint departs from the road's course by this per metre runs at an angle (a taper)
+TAPER_FIT_M = 6.0  # ... measured over its nearest paint this long
+TAPER_GAP_M = 8.0
+
+
+def _departure(x: np.ndarray, dep: np.ndarray) -> tuple[np.ndarray | None, np.ndarray]:
+    """(x, departure) per metre of a line's paint from its place along the road's course: the median within 3 m, of
+    the paint along the course and of the paint that runs on from it (:func:`_grow`: a line that tapers in or out is
+    followed along its paint, a car's dots beside it are not); (None, _) without paint along the course."""
+    keep = _grow(x, dep, np.abs(dep) <= COURSE_INLIER_M)
+    px, pd = x[keep], dep[keep]
+    got = [
+        (xv, float(np.median(pd[m])))
+        for xv in np.arange(px.min(initial=0.0), px.max(initial=-1.0) + 0.1, 1.0)
+        if (m := np.abs(px - xv) <= COURSE_LOCAL_M).sum() >= COURSE_LOCAL_POINTS
+    ]
+    if not got:
+        return None, np.zeros(0)
+    return np.array([g[0] for g in got]), np.array([g[1] for g in got])
+
+
+def _grow(x: np.ndarray, dep: np.ndarray, keep: np.ndarray) -> np.ndarray:
+    """``keep`` grown a metre at a time toward the car and away from it by the paint within 0.3 m of the straight
+    line through the kept paint of its last 4 m (gaps of up to 8 m bridged)."""
+    keep = keep.copy()
+    if not keep.any():
+        return keep
+    for sign in (-1.0, 1.0):
+        edge = float((sign * x[keep]).max()) * sign
+        gap = 0.0
+        while gap <= TAPER_GAP_M:
+            step = ~keep & (sign * (x - edge) > 0) & (sign * (x - edge) <= 1.0 + gap)
+            if not step.any():
+                if not (sign * (x[~keep] - edge) > 0).any():
+                    break
+                gap += 1.0
+                continue
+            last = keep & (sign * (edge - x) <= TAPER_FIT_M)
+            if last.sum() >= 3 and np.ptp(x[last]) >= 1.0:
+                guess = np.polyval(np.polyfit(x[last], dep[last], 1), x)
+            else:
+                guess = np.full(len(x), float(np.median(dep[last])))
+            ok = step & (np.abs(dep - guess) <= COURSE_INLIER_M)
+            if not ok.any():
+                gap += 1.0
+                continue
+            keep |= ok
+            edge, gap = float((sign * x[ok]).max()) * sign, 0.0
+    return keep
 
 
 def _cut_at_side(verts: np.ndarray, side: float) -> np.ndarray | None:
@@ -701,7 +751,13 @@ def _carry_on(tracks: list[np.ndarray]) -> list[np.ndarray]:
     out = []
     for t in tracks:
         end = t[np.argmax(t[:, 0])]
-        if end[0] < EXTEND_FROM_M or end[0] >= C.ROI_X[1] - 1.0 or abs(end[1]) >= side - 0.05:
+        ends_on = any(  # it ends on another line (a lane that ends ahead): it does not go on
+            o is not t
+            and o[:, 0].min() < end[0] < o[:, 0].max()
+            and abs(np.interp(end[0], *_densify(o).T) - end[1]) <= TAPER_JOIN_M
+            for o in tracks
+        )
+        if end[0] < EXTEND_FROM_M or end[0] >= C.ROI_X[1] - 1.0 or abs(end[1]) >= side - 0.05 or ends_on:
             out.append(t)
             continue
         beside = [  # lines that go on, a lane's width or more away (not one that branches off it)
@@ -729,11 +785,32 @@ def _carry_on(tracks: list[np.ndarray]) -> list[np.ndarray]:
     return out
 
 
+ACROSS_BIN_M = 0.4  # paint that runs across the road: within this much of x ...
+ACROSS_GAP_M = 0.25  # ... dots this close in y, one after the other ...
+ACROSS_SPAN_M = 0.8  # ... over this much of y (a lane line over 0.4 m of x: 0.15 m at a heading of 20 degrees)
+
+
+def _across(points: np.ndarray) -> np.ndarray:
+    """Mask of the dots of paint that runs across the road (a crossing's bars, a stop line), as a person tells them
+    from lane lines: in a 0.4 m strip of x they run on across y, dot after dot, for 0.8 m or more."""
+    out = np.zeros(len(points), bool)
+    for shift in (0.0, ACROSS_BIN_M / 2):  # two offset grids: a bar on a strip's edge is seen whole by one
+        strip = np.floor((points[:, 0] + shift) / ACROSS_BIN_M)
+        order = np.lexsort((points[:, 1], strip))
+        s, y = strip[order], points[order, 1]
+        new = np.concatenate([[True], (np.diff(s) != 0) | (np.diff(y) > ACROSS_GAP_M)])
+        run = np.cumsum(new) - 1
+        lo, hi = np.minimum.reduceat(y, np.flatnonzero(new)), np.maximum.reduceat(y, np.flatnonzero(new))
+        out[order] |= (hi - lo)[run] >= ACROSS_SPAN_M
+    return out
+
+
 def seen_lanes(points: np.ndarray) -> dict[int, np.ndarray]:
     """Lane id -> (N, 2) vertices (x, y metres) of the lanes the paint shows."""
     from klane import constants as C
 
     points = _bright(points, FOLLOW_BRIGHT)
+    points = points[~_across(points)]  # a crossing's bars and stop lines run across the road: no lane's paint
     near = points[(points[:, 0] >= 1.0) & (points[:, 0] <= SEED_X_M)]
     if not len(near):
         return {}
@@ -772,6 +849,7 @@ def seen_lanes(points: np.ndarray) -> dict[int, np.ndarray]:
             for (t, p), d in zip(kept, offsets)
         ]
     tracks = [t for t in tracks if t is not None]
+    tracks = _tapers(points, tracks, shape)
     tracks += _far_tracks(points, tracks, shape)
     tracks = _carry_on(tracks)
     near, far = [t for t in tracks if t[0, 0] <= NEAR_START_M], [t for t in tracks if t[0, 0] > NEAR_START_M]
@@ -790,6 +868,161 @@ def seen_lanes(points: np.ndarray) -> dict[int, np.ndarray]:
     for k, t in zip((3, 4, 5), right):
         out[k] = t
     return out
+
+
+TAPER_SLOPES = np.concatenate([np.linspace(-0.3, -0.04, 27), np.linspace(0.04, 0.3, 27)])  # a taper's heading
+# across the road's course (a line along it is no taper), searched
+TAPER_RUN_GAP_M = 4.0  # a taper's paint: dots with no gap longer than this
+TAPER_POINTS = 20  # bright dots of a taper's paint within 0.12 m of its line
+TAPER_MIN_SPAN_M = 6.0
+TAPER_JOIN_M = 0.3  # a taper meets the line it joins this close
+TAPER_REACH_M = 6.0  # ... this far beyond its paint at most
+TAPER_MEET_M = 0.1  # ... and ends where it comes this close
+TAPER_MAX = 2  # one a side
+
+
+def _tapers(points: np.ndarray, tracks: list[np.ndarray], shape: tuple[float, float]) -> list[np.ndarray]:
+    """The lanes with the outermost lines that taper in or out (a lane that begins or ends at the road's side: its
+    line runs at an angle to the road and meets its neighbour) drawn along their paint (:func:`_taper`), one a
+    side at most."""
+    used = np.zeros(len(points), bool)
+    for _ in range(TAPER_MAX):
+        got = _taper(points, used, tracks, shape)
+        if got is None:
+            break
+        tracks, own = got
+        used |= own
+    return tracks
+
+
+def _longest_run(x: np.ndarray, gap: float) -> np.ndarray:
+    """Mask of the stretch of ``x`` with no gap over ``gap`` that holds the most dots (the dots of one line, not
+    others on its extension)."""
+    o = np.argsort(x)
+    run = np.concatenate([[0], np.cumsum(np.diff(x[o]) > gap)])
+    out = np.zeros(len(x), bool)
+    if len(x):
+        out[o[run == int(np.argmax(np.bincount(run)))]] = True
+    return out
+
+
+def _joins(fit, xs_from: float, toward: float, tracks: list[np.ndarray]) -> list[tuple[float, np.ndarray]]:
+    """(x, track) of each lane the taper ``fit`` meets (within 0.3 m) within 6 m beyond ``xs_from`` (``toward`` +1:
+    away from the car, -1: toward it): where it comes within 0.1 m (or nearest)."""
+    out = []
+    for o in tracks:
+        dense = _densify(o)
+        xs = xs_from + toward * np.arange(0.0, TAPER_REACH_M, 0.25)
+        xs = xs[(xs >= dense[0, 0]) & (xs <= dense[-1, 0])]
+        gap = np.abs(np.polyval(fit, xs) - np.interp(xs, *dense.T))
+        if len(xs) and gap.min() <= TAPER_JOIN_M:  # where it comes within half a lane line's width, or nearest
+            first = int(np.argmax(gap <= TAPER_JOIN_M))
+            run = np.cumsum(gap[first:] > TAPER_JOIN_M) == 0
+            close = run & (gap[first:] <= TAPER_MEET_M)
+            at = int(np.argmax(close)) if close.any() else int(np.argmin(np.where(run, gap[first:], np.inf)))
+            out.append((float(xs[first + at]), o))
+    return out
+
+
+def _taper_paint(points: np.ndarray, used: np.ndarray, tracks: list[np.ndarray], shape: tuple[float, float]):
+    """(fit, the dots) of the bright paint clear of the lanes seen that lies on a line at an angle to the road's
+    course (searched by heading and offset), 6 m long at least with no gap over 4 m: a taper; None without one."""
+    from klane import constants as C
+
+    clear = (points[:, 2] >= SEED_BRIGHT) & ~used if points.shape[1] > 2 else ~used
+    for t in tracks:
+        o = np.argsort(t[:, 0])
+        clear &= np.abs(points[:, 1] - np.interp(points[:, 0], t[o, 0], t[o, 1])) > FAR_CLEAR_M
+    clear &= points[:, 0] >= 1.0
+    cand = points[clear]
+    if len(cand) < TAPER_POINTS:
+        return None
+    x, r0 = cand[:, 0], cand[:, 1] - shape[0] * cand[:, 0] - shape[1] * cand[:, 0] ** 2
+    lo, bins = C.ROI_Y[0] - 8.0, int((C.ROI_Y[1] - C.ROI_Y[0] + 16.0) / SEED_BIN_M)
+    best = (0, 0.0, 0.0)
+    for slope in TAPER_SLOPES:
+        idx = np.clip(((r0 - slope * x - lo) / SEED_BIN_M).astype(int), 0, bins - 1)
+        hist = np.bincount(idx, minlength=bins)
+        smooth = hist + np.roll(hist, 1) + np.roll(hist, -1)
+        i = int(np.argmax(smooth))
+        if smooth[i] > best[0]:
+            best = (int(smooth[i]), slope, lo + (i + 0.5) * SEED_BIN_M)
+    count, slope, r_best = best
+    mine = np.abs(r0 - slope * x - r_best) <= 0.12
+    mine[mine] = _longest_run(x[mine], TAPER_RUN_GAP_M)
+    own = cand[mine]
+    if count < TAPER_POINTS or len(own) < 3 or np.ptp(own[:, 0]) < TAPER_MIN_SPAN_M:
+        return None
+    if np.median(own[:, 2]) < PAINT_MEDIAN_BRIGHT:
+        return None
+    dots = np.zeros(len(points), bool)
+    dots[np.flatnonzero(clear)[mine]] = True
+    return np.polyfit(own[:, 0], own[:, 1], 2 if np.ptp(own[:, 0]) >= 2 * TAPER_MIN_SPAN_M else 1), dots
+
+
+def _taper(points: np.ndarray, used: np.ndarray, tracks: list[np.ndarray], shape: tuple[float, float]):
+    """One taper (:func:`_taper_paint`) that meets the outermost line on its side or its inner neighbour:
+    - toward the car it meets the outermost line (a lane that ends, :func:`_lane_ends`): that line runs on along
+      the taper, to where the taper meets the inner line;
+    - it comes from the car's side of the view and meets a line away from the car: where that line's paint toward
+      the car is dim (a kerb the follower took) the taper is that line there; where it is paint and the taper lies
+      outward of it, the taper is a lane of its own that ends on it. Drawn on to the view's near edge.
+    (tracks, the taper's dots) or None."""
+    got = _taper_paint(points, used, tracks, shape)
+    if got is None:
+        return None
+    fit, dots = got
+    xa, xb = float(points[dots, 0].min()), float(points[dots, 0].max())
+    mid = (xa + xb) / 2
+    ya = float(np.polyval(fit, mid))
+    side = [t for t in tracks if t[:, 0].min() <= NEAR_START_M and np.sign(_y_at(t, mid)) == np.sign(ya)]
+    far = _joins(fit, xb, 1.0, side)
+    if len(far) != 1:
+        return None
+    join, t = far[0]
+    if xa > NEAR_START_M:
+        near = _joins(fit, xa, -1.0, side)
+        if not near:
+            return None
+        x_in, outer = max(near, key=lambda g: g[0])  # the line it leaves toward the car
+        line = _lane_ends(points, fit, x_in, outer, join, t, int(dots.sum()))
+        return None if line is None else ([o for o in tracks if o is not outer] + [line], dots)
+    xs = np.append(np.arange(0.2, join, DENSE_STEP_M), join)
+    taper = np.stack([xs, np.polyval(fit, xs)], axis=1)
+    taper[-1, 1] = _y_at(t, join)
+    dense = _densify(t)
+    near_t = points[(points[:, 0] >= 1.0) & (points[:, 0] < join)]
+    on_t = np.abs(near_t[:, 1] - np.interp(near_t[:, 0], *dense.T)) <= SEED_TOL_M
+    on_t &= np.abs(near_t[:, 1] - np.polyval(fit, near_t[:, 0])) > FAR_CLEAR_M  # where the two lines part
+    out = [o for o in tracks if o is not t]
+    if on_t.sum() >= MIN_SEED_POINTS and np.median(near_t[on_t, 2]) >= PAINT_MEDIAN_BRIGHT:
+        # the line it meets is paint there: the taper is a lane of its own that ends on it (at the road's side only)
+        outermost = not any((_y_at(o, mid) - ya) * np.sign(ya) > 0 for o in side)
+        return ([*out, t, _simplify(taper)], dots) if outermost else None
+    if any((_y_at(o, mid) - _y_at(t, mid)) * np.sign(ya) > 0.5 for o in side):
+        return None  # the line it meets is not the road's outermost
+    return [*out, _simplify(np.vstack([taper, dense[dense[:, 0] > join]]))], dots  # the line there is the taper
+
+
+def _y_at(track: np.ndarray, x: float) -> float:
+    return float(np.interp(x, *_densify(track).T))
+
+
+def _lane_ends(
+    points: np.ndarray, fit, x_in: float, outer: np.ndarray, join: float, inner: np.ndarray, dots: int
+) -> np.ndarray | None:
+    """A lane that ends ahead: the ``outer`` line the taper leaves at ``x_in`` runs on along the taper into the
+    ``inner`` line at ``join``; None when the outer line's paint goes on along the road past the taper (a line that
+    branches, not one that ends) or it is the inner line itself."""
+    body = _densify(outer)
+    on = points[(points[:, 0] > x_in + TAPER_REACH_M) & (points[:, 0] < join)]
+    on = on[np.abs(on[:, 1] - np.interp(on[:, 0], *body.T)) <= SEED_TOL_M]
+    if outer is inner or len(_bright(on, SEED_BRIGHT)) * 3 > dots:
+        return None
+    xs = np.append(np.arange(x_in, join, DENSE_STEP_M), join)
+    ys = np.polyval(fit, xs)
+    ys[-1] = _y_at(inner, join)
+    return _simplify(np.vstack([body[body[:, 0] < x_in], np.stack([xs, ys], axis=1)]))
 
 
 FAR_SEED_X_M = (30.0, 42.0)  # where a line that begins beyond the near range is looked for

@@ -343,3 +343,83 @@ def test_a_propagated_lane_two_cells_off_the_line_seen_where_other_paint_lies_is
     verts = np.array([[0.5, 1.7], [45.5, 1.7]])
     screen = np.array([[0.5, 1.7], [30.5, 1.7], [31.5, 2.1], [45.5, 2.1]])
     assert bench._mend(screen, verts, paint) != []
+
+
+def _bars(xs, y_lo, y_hi, value, rng):
+    """A crossing's bars: stripes 0.4 m wide across the road from ``y_lo`` to ``y_hi`` at each x of ``xs``."""
+    pts = []
+    for x0 in xs:
+        gx, gy = np.meshgrid(np.arange(x0, x0 + 0.4, 0.12), np.arange(y_lo, y_hi, 0.12))
+        pts.append(np.stack([gx.ravel(), gy.ravel(), rng.normal(value, 4, gx.size)], axis=1))
+    return np.concatenate(pts)
+
+
+def test_a_crossings_bars_are_no_lane_paint(bench):
+    """A crossing at 24-30 m: bars across the road from lane 2's line to lane 3's, bright as paint. They do not
+    pull the lines off their course (a lane past the crossing within a label cell), and only the bars' dots are
+    taken for paint across the road."""
+    rng = np.random.default_rng(21)
+    lines = _bright_paint([(1, 46, 1.7, 0.02, 62), (1, 46, -1.8, 0.02, 60), (1, 46, -5.3, 0.02, 60)], rng)
+    lines = lines[(lines[:, 0] < 22) | (lines[:, 0] > 32) | (rng.uniform(size=len(lines)) < 0.15)]  # worn there
+    bars = _bars(np.arange(24.0, 30.0, 1.0), -1.6, 1.5, 70, rng)
+    across = bench._across(np.concatenate([lines, bars]))
+    assert across[len(lines) :].all() and across[: len(lines)].mean() < 0.05
+    seen = bench.seen_lanes(np.concatenate([lines, bars]))
+    assert sorted(seen) == [2, 3, 4]
+    for k, y in ((2, 1.7), (3, -1.8)):
+        xs = np.array([20.0, 27.0, 35.0, 44.0])
+        assert np.abs(np.interp(xs, seen[k][:, 0], seen[k][:, 1]) - (y + 0.02 * (xs - 1))).max() < bench.CELL_Y_M
+
+
+def test_a_line_that_tapers_out_beside_the_car_is_drawn_along_its_paint(bench):
+    """A lane that opens at the road's right: its outer line leaves lane 3's at the car and runs out at an angle
+    (-0.14) to -5 m at 20 m, then along the road. A dim kerb runs straight on beside the car at the line's later
+    offset: lane 4 follows the bright line to the view's near edge, not the kerb."""
+    rng = np.random.default_rng(22)
+    lines = [
+        (1, 46, 1.7, 0, 62),
+        (1, 46, -1.8, 0, 60),
+        (8, 20, -3.3, -0.14, 60),
+        (20, 46, -5.0, 0, 60),
+        (1, 18, -5.0, 0, 30),
+    ]
+    seen = bench.seen_lanes(_bright_paint(lines, rng))
+    four = seen[4]
+    assert four[:, 0].min() < 1.0 and four[:, 0].max() > 45.0
+    xs = np.array([2.0, 10.0, 16.0, 30.0, 44.0])
+    want = np.where(xs < 20, -3.3 - 0.14 * (xs - 8), -5.0)
+    assert np.abs(np.interp(xs, four[:, 0], four[:, 1]) - want).max() < 0.2, four
+
+
+def test_a_lane_that_ends_ahead_has_its_line_run_into_its_neighbours(bench):
+    """A lane that ends at the road's left: its outer line (lane 0) runs straight to 24 m, then at an angle (-0.2)
+    into lane 1's line at 39 m, and there is no paint straight on. Lane 0 follows it there and ends on lane 1, not
+    carried on straight to the view's edge."""
+    rng = np.random.default_rng(23)
+    lines = [
+        (1, 46, 5.0, 0, 62),
+        (1, 46, 1.7, 0, 62),
+        (1, 46, -1.8, 0, 60),
+        (1, 24, 8.0, 0, 62),
+        (24, 39, 8.0, -0.2, 62),
+    ]
+    seen = bench.seen_lanes(_bright_paint(lines, rng))
+    zero = seen[0]
+    xs = np.array([10.0, 20.0, 30.0, 36.0])
+    want = np.where(xs < 24, 8.0, 8.0 - 0.2 * (xs - 24))
+    assert np.abs(np.interp(xs, zero[:, 0], zero[:, 1]) - want).max() < 0.2, zero
+    assert zero[:, 0].max() < 42.0  # it ends where it meets lane 1's line
+
+
+def test_a_lane_that_merges_beside_the_car_is_a_lane_of_its_own_to_where_it_meets(bench):
+    """A lane at the road's right merges into the ego lane's: its line comes in at an angle (0.1) from -3.3 m at
+    8 m and meets lane 3's line at 20 m. It is lane 4 from the view's near edge to there; lane 3 keeps its course."""
+    rng = np.random.default_rng(24)
+    lines = [(1, 46, 1.7, 0, 62), (1, 46, -1.8, 0, 62), (8, 19.5, -3.0, 0.1, 62)]
+    seen = bench.seen_lanes(_bright_paint(lines, rng))
+    assert sorted(seen) == [2, 3, 4]
+    four, three = seen[4], seen[3]
+    xs = np.array([2.0, 10.0, 16.0])
+    assert np.abs(np.interp(xs, four[:, 0], four[:, 1]) - (-3.0 + 0.1 * (xs - 8))).max() < 0.2, four
+    assert four[:, 0].min() < 1.0 and 18.0 < four[:, 0].max() < 22.0
+    assert np.abs(np.interp([10.0, 30.0], three[:, 0], three[:, 1]) + 1.8).max() < bench.CELL_Y_M
