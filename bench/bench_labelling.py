@@ -1051,6 +1051,16 @@ def _follow_back(points: np.ndarray, own: np.ndarray, shape: tuple[float, float]
     return np.concatenate(line)
 
 
+def _median_bright(points: np.ndarray, track: np.ndarray) -> float:
+    """The median brightness of the dots within 0.15 m of a track (inf when the brightness is not known)."""
+    if points.shape[1] < 3:
+        return float("inf")
+    o = np.argsort(track[:, 0])
+    p = points[(points[:, 0] >= track[o[0], 0]) & (points[:, 0] <= track[o[-1], 0])]
+    on = np.abs(p[:, 1] - np.interp(p[:, 0], track[o, 0], track[o, 1])) <= SEED_TOL_M
+    return float(np.median(p[on, 2])) if on.any() else 0.0
+
+
 def _far_tracks(
     points: np.ndarray, tracks: list[np.ndarray], shape: tuple[float, float] = (0.0, 0.0)
 ) -> list[np.ndarray]:
@@ -1095,6 +1105,8 @@ def _far_tracks(
         track = _follow(cand, _follow_back(cand, own, shape), shape, begins=True)
         if track is None or track[:, 0].min() <= NEAR_START_M or np.ptp(track[:, 0]) < FAR_MIN_SPAN_M:
             continue
+        if _median_bright(points, track) < PAINT_MEDIAN_BRIGHT:
+            continue  # dim dots all along it (a kerb that leaves the road's line): no lane's paint
         end = track[np.argmax(track[:, 0])]
         side = [np.interp(end[0], t[:, 0], t[:, 1]) - end[1] for t in tracks if t[:, 0].max() >= end[0] - 1]
         gaps = np.abs(side)

@@ -423,3 +423,13 @@ def test_a_lane_that_merges_beside_the_car_is_a_lane_of_its_own_to_where_it_meet
     assert np.abs(np.interp(xs, four[:, 0], four[:, 1]) - (-3.0 + 0.1 * (xs - 8))).max() < 0.2, four
     assert four[:, 0].min() < 1.0 and 18.0 < four[:, 0].max() < 22.0
     assert np.abs(np.interp([10.0, 30.0], three[:, 0], three[:, 1]) + 1.8).max() < bench.CELL_Y_M
+
+
+def test_a_dim_line_that_leaves_a_lane_far_away_is_no_lane(bench):
+    """The branch of test_a_line_that_branches_off_is_a_lane_of_its_own as dim as a kerb (a median of 34 of 255)
+    but for a bright stretch at 30-38 m (where a line that begins far away is looked for) is no lane: only paint
+    opens a lane."""
+    rng = np.random.default_rng(4)
+    lines = [(1, 46, 1.7, 0, 62), (1, 46, -1.8, 0, 60), (1, 46, -4.4, 0, 60)]
+    lines += [(22, 30, -4.6, -0.06, 34), (30, 38, -5.08, -0.06, 60), (38, 46, -5.56, -0.06, 34)]
+    assert sorted(bench.seen_lanes(_bright_paint(lines, rng))) == [2, 3, 4]
