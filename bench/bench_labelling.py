@@ -1103,17 +1103,23 @@ def _far_tracks(
             continue
         cand = points[clear(points)]
         track = _follow(cand, _follow_back(cand, own, shape), shape, begins=True)
-        if track is None or track[:, 0].min() <= NEAR_START_M or np.ptp(track[:, 0]) < FAR_MIN_SPAN_M:
-            continue
-        if _median_bright(points, track) < PAINT_MEDIAN_BRIGHT:
-            continue  # dim dots all along it (a kerb that leaves the road's line): no lane's paint
-        end = track[np.argmax(track[:, 0])]
-        side = [np.interp(end[0], t[:, 0], t[:, 1]) - end[1] for t in tracks if t[:, 0].max() >= end[0] - 1]
-        gaps = np.abs(side)
-        left, right = min((d for d in side if d > 0), default=np.inf), min((-d for d in side if d < 0), default=np.inf)
-        if min(gaps, default=np.inf) >= FAR_LANE_GAP_M and left + right >= FAR_SPLIT_M:
-            out.append(track)  # lanes are a lane's width apart where they end; none runs within one lane
+        if _far_track_is_lane(points, track, tracks):
+            out.append(track)
     return out
+
+
+def _far_track_is_lane(points: np.ndarray, track: np.ndarray | None, tracks: list[np.ndarray]) -> bool:
+    """A line that begins far away (:func:`_far_tracks`) is a lane: it begins beyond the near range, runs on 15 m
+    at least, is paint all along (its dots' median brightness), and ends a lane's width from the lanes beside it
+    without running within one lane."""
+    if track is None or track[:, 0].min() <= NEAR_START_M or np.ptp(track[:, 0]) < FAR_MIN_SPAN_M:
+        return False
+    if _median_bright(points, track) < PAINT_MEDIAN_BRIGHT:
+        return False  # dim dots all along it (a kerb that leaves the road's line): no lane's paint
+    end = track[np.argmax(track[:, 0])]
+    side = [np.interp(end[0], t[:, 0], t[:, 1]) - end[1] for t in tracks if t[:, 0].max() >= end[0] - 1]
+    left, right = min((d for d in side if d > 0), default=np.inf), min((-d for d in side if d < 0), default=np.inf)
+    return min(np.abs(side), default=np.inf) >= FAR_LANE_GAP_M and left + right >= FAR_SPLIT_M
 
 
 def _deviation(screen, seen: np.ndarray) -> tuple[float, float]:
