@@ -289,6 +289,7 @@ SEED_X_M = 28.0  # a lane is seeded from its paint up to this far
 SIMPLIFY_M = 0.05
 FIT_SPAN_M = 12.0
 NEAR_START_M = 12.0  # paint seen from here on: the line is drawn on to the image's near edge
+ALONG_START_M = 20.0  # ... for a line seen in the near range (a highway's dashes leave gaps of 12 m)
 FAR_EDGE_M = 6.0
 # Brightness (the red or green value, 0-255) of the view's dots, as a person sees paint stand out: the lanes'
 # paint shows as bright red dots (a median of 50-75 on K-Lane-Sim), kerbs, barriers and worn edge lines as dim
@@ -572,7 +573,7 @@ def _along_course(params: np.ndarray, offset: float, paint: np.ndarray, begins: 
     x_lo, x_hi = float(paint[:, 0].min()), float(paint[:, 0].max())
     if x_hi < NEAR_X_M:
         return None
-    if x_lo <= NEAR_START_M and not begins:
+    if x_lo <= ALONG_START_M and not begins:  # a dashed line along the road: its first dash may lie a gap ahead
         x_lo = 0.2
     x_end = C.ROI_X[1] - 0.2 if x_hi >= EXTEND_FROM_M else x_hi
     xs = np.unique(np.concatenate([np.arange(x_lo, x_end, DENSE_STEP_M), [x_end]]))
@@ -664,7 +665,7 @@ def _vertices(allp: np.ndarray, bend_at, begins: bool) -> np.ndarray | None:
     x_lo, x_hi = float(allp[:, 0].min()), float(allp[:, 0].max())
     if x_hi < NEAR_X_M:  # bright dots that stop short beside the road (a kerb, the shoulder), not a lane line
         return None
-    if x_lo <= NEAR_START_M and not begins:
+    if x_lo <= ALONG_START_M and not begins:  # a line seen in the near range: its first dash may lie a gap ahead
         x_lo = 0.2
     x_end = min(x_hi + FAR_EDGE_M, C.ROI_X[1] - 0.2)  # beyond the paint: on to an edge within 6 m
     xs = np.unique(np.concatenate([np.arange(x_lo, x_end, DENSE_STEP_M), [x_hi, x_end]]))

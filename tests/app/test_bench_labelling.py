@@ -433,3 +433,15 @@ def test_a_dim_line_that_leaves_a_lane_far_away_is_no_lane(bench):
     lines = [(1, 46, 1.7, 0, 62), (1, 46, -1.8, 0, 60), (1, 46, -4.4, 0, 60)]
     lines += [(22, 30, -4.6, -0.06, 34), (30, 38, -5.08, -0.06, 60), (38, 46, -5.56, -0.06, 34)]
     assert sorted(bench.seen_lanes(_bright_paint(lines, rng))) == [2, 3, 4]
+
+
+def test_a_dashed_line_whose_first_dash_lies_ahead_is_drawn_to_the_car_under_its_number(bench):
+    """The ego lane's right line is dashed (3 m of paint, 5 m gaps) and its first dash seen begins at 16 m (a
+    highway's gaps are 12 m): it is drawn on to the view's near edge and is lane 3, the line beyond it lane 4 (not
+    taken for a line that begins far away and numbered outward of it)."""
+    rng = np.random.default_rng(25)
+    lines = [(1, 46, 1.7, 0, 62), (1, 46, -5.3, 0, 60)] + [(x, x + 3, -1.8, 0, 60) for x in (16, 24, 32, 40)]
+    seen = bench.seen_lanes(_bright_paint(lines, rng))
+    assert sorted(seen) == [2, 3, 4]
+    assert seen[3][:, 0].min() < 1.0 and np.abs(np.interp([2.0, 30.0], *seen[3].T) + 1.8).max() < bench.CELL_Y_M
+    assert abs(np.interp(20.0, *seen[4].T) + 5.3) < bench.CELL_Y_M
