@@ -52,7 +52,7 @@ far paint shows as lines). It takes the red and green dots and their brightness 
   begins, at least 15 m long and 1.5 m from the lanes where it ends), and numbers the lanes by the K-Lane rule (2 and 3
   the ego lane's left and right lines, then outwards by where they run side by side; lines that begin far away
   outward of those from the car).
-Scratch: it clicks every lane it sees (a vertex where the curve needs one: Douglas-Peucker within 5 cm of the curve,
+Scratch: it clicks every lane it sees (a vertex where the curve needs one: Douglas-Peucker within 8 cm of the curve,
 so a bend gets one every few metres and a straight line two). Propagated (the app moves the previous frame's lanes by
 the ego motion): a lane on screen that runs along a line seen under another number is renumbered (Shift + the
 number: a swap); each lane is judged (``_judge``) per 4 m stretch against its line's paint (``_offsets``: where the
@@ -286,7 +286,7 @@ SEED_TOL_M = 0.15
 MIN_SEED_METRES = 5  # a line's paint covers at least this many 1 m steps of the near range
 MIN_SEED_SPAN_M = 6.0
 SEED_X_M = 28.0  # a lane is seeded from its paint up to this far
-SIMPLIFY_M = 0.05
+SIMPLIFY_M = 0.08  # half a label cell
 FIT_SPAN_M = 12.0
 NEAR_START_M = 12.0  # paint seen from here on: the line is drawn on to the image's near edge
 ALONG_START_M = 20.0  # ... for a line seen in the near range (a highway's dashes leave gaps of 12 m)
@@ -332,7 +332,7 @@ BEND_PRIOR_POINTS = 6.0  # the road's bend counts as this many dots at the fitte
 BEND_PRIOR_SHARE = 10.0
 SLOPE_PRIOR_POINTS = 0.5
 LOCAL_HALF_M = 6.0  # a vertex's y: the curve fitted to the paint within this of it
-DENSE_STEP_M = 1.0  # vertices sampled this often along the line, then thinned (Douglas-Peucker, 5 cm)
+DENSE_STEP_M = 1.0  # vertices sampled this often along the line, then thinned (Douglas-Peucker, 8 cm)
 GAP_TOL_SLOPE = 0.02  # the window also widens by this per metre since the line's paint was last seen
 SHARED_BEND_POINTS = 20  # a line's last 12 m shows the road's bend with this many dots over 8 m
 SHARED_BEND_SPAN_M = 8.0
@@ -420,7 +420,7 @@ def _follow_lines(
     before any does), in a window that widens with the distance and with the gap since its paint was last seen,
     keeping to the nearest line in it; a line stops where it leaves the view's side or after a gap of 12 m. Drawn
     to the image's near edge (the car stands in its lane: the line goes on under it) and to the far or side edge
-    when its paint goes on to within 6 m of it; a vertex where the curve needs one (Douglas-Peucker, 5 cm)."""
+    when its paint goes on to within 6 m of it; a vertex where the curve needs one (Douglas-Peucker, 8 cm)."""
     from klane import constants as C
 
     n = len(owns)
