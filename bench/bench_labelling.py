@@ -33,25 +33,32 @@ thinking). Goals: median <= 5 actions a frame propagated; pre-labelled no worse 
 reads the picture the editor shows (its pixels, never the truth): the frame's BEV labelling view, or with ``--views
 accum`` the accumulated BEV (key ``b``, pressed once a session: the neighbouring frames registered by ego motion, so
 far paint shows as lines). It takes the red and green dots and their brightness and
+- sets aside paint that runs across the road (``_across``: a crossing's bars, a stop line);
 - reads which way the road runs and bends (``road_shape``: the heading and bend along which the bright dots of the
   near range pile up in the sharpest lines), and seeds one lane per peak of the bright paint across the road,
   offsets read along that course (peaks at least 2.5 m apart, paint up to 28 m; a line whose dots are dim, a median
-  below 45 of 255, is a kerb or barrier, and paint that stops before 20 m is no lane);
+  below 45 of 255, is a kerb or barrier, and paint that stops before 20 m is no lane; a line whose first dash lies
+  up to 20 m ahead is drawn on to the car);
 - follows all lines outward together, 2 m a step (``_follow_lines``): each predicts its course ahead by the quadratic
   of its last 12 m of paint, its bend drawn to the bend that the lines with dense paint there show (changing by at
   most 0.0005 /m a metre: a clothoid), in a window that widens with the distance and with the gap since paint was
-  seen, keeping to the nearest line in it and never taking paint nearer another line's course; a line stops after a
-  12 m gap or where it leaves the view's side;
+  seen, keeping to the nearest line in it (its paint within 0.25 m of the nearest dot: the whole width of a smeared
+  line) and never taking paint nearer another line's course; a line stops after a 12 m gap or where it leaves the
+  view's side;
 - fits the road's course to all the lines' paint together (``road_course``: a cubic y = a1 x + a2 x^2 + a3 x^3, each
   line at its own distance from it measured normal to it, every 4 m of a line weighed alike, branches and cars left
   out as outliers), and draws each line that runs along it at its distance, corrected by its own paint where it
-  shows (``_along_course``): so a line whose far paint is a few dots follows its neighbours, on to the view's far or
-  side edge when its paint reaches past 20 m (a line that does not run along it, a branch, is carried on beside its
+  shows, a metre at a time where it runs away from the course (``_along_course``, ``_departure``): so a line whose
+  far paint is a few dots follows its neighbours, on to the view's far or side edge when its paint reaches past 20 m (a line that does not run along it, a branch, is carried on beside its
   nearest neighbour at least 1.5 m away where its paint fades: ``_carry_on``);
+- draws lines that taper (``_tapers``: a lane that opens, merges or ends at the road's side) along their paint: bright
+  paint clear of the lanes seen on a straight line at an angle to the road that meets a line within 6 m of its
+  end: the outermost line there when its paint toward the car is dim, a lane of its own when it lies outward of
+  every line, or the line it leaves ahead, which then runs into the next and ends there;
 - looks for lines that begin beyond the near range (bright far paint clear of the lanes seen, followed back to where it
-  begins, at least 15 m long and 1.5 m from the lanes where it ends), and numbers the lanes by the K-Lane rule (2 and 3
-  the ego lane's left and right lines, then outwards by where they run side by side; lines that begin far away
-  outward of those from the car).
+  begins, at least 15 m long, paint all along and 1.5 m from the lanes where it ends), and numbers the lanes by the
+  K-Lane rule (2 and 3 the ego lane's left and right lines, then outwards by where they run side by side; lines
+  that begin far away outward of those from the car).
 Scratch: it clicks every lane it sees (a vertex where the curve needs one: Douglas-Peucker within 8 cm of the curve,
 so a bend gets one every few metres and a straight line two). Propagated (the app moves the previous frame's lanes by
 the ego motion): a lane on screen that runs along a line seen under another number is renumbered (Shift + the
