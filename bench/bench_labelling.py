@@ -607,8 +607,9 @@ TAPER_GAP_M = 8.0
 
 def _departure(x: np.ndarray, dep: np.ndarray) -> tuple[np.ndarray | None, np.ndarray]:
     """(x, departure) per metre of a line's paint from its place along the road's course: the median within 3 m, of
-    the paint along the course and of the paint that runs on from it (:func:`_grow`: a line that tapers in or out is
-    followed along its paint, a car's dots beside it are not); (None, _) without paint along the course."""
+    the paint along the course and of the paint that runs on from it toward the car (:func:`_grow`: a line that
+    tapers in or out beside the car is followed along its paint, a car's dots beside it are not); (None, _) without
+    paint along the course."""
     keep = _grow(x, dep, np.abs(dep) <= COURSE_INLIER_M)
     px, pd = x[keep], dep[keep]
     got = [
@@ -622,32 +623,27 @@ def _departure(x: np.ndarray, dep: np.ndarray) -> tuple[np.ndarray | None, np.nd
 
 
 def _grow(x: np.ndarray, dep: np.ndarray, keep: np.ndarray) -> np.ndarray:
-    """``keep`` grown a metre at a time toward the car and away from it by the paint within 0.3 m of the straight
-    line through the kept paint of its last 4 m (gaps of up to 8 m bridged)."""
+    """``keep`` grown a metre at a time toward the car by the paint within 0.3 m of the straight line through the
+    kept paint of its nearest 6 m (gaps of up to 8 m bridged): a line that tapers in or out beside the car. Not
+    away from the car: there a line that drifts off the road's course is a few stray dots the follower took (a
+    line that leaves the road ahead is a lane of its own, :func:`_far_tracks`, or one that ends, :func:`_tapers`)."""
     keep = keep.copy()
     if not keep.any():
         return keep
-    for sign in (-1.0, 1.0):
-        edge = float((sign * x[keep]).max()) * sign
-        gap = 0.0
-        while gap <= TAPER_GAP_M:
-            step = ~keep & (sign * (x - edge) > 0) & (sign * (x - edge) <= 1.0 + gap)
-            if not step.any():
-                if not (sign * (x[~keep] - edge) > 0).any():
-                    break
-                gap += 1.0
-                continue
-            last = keep & (sign * (edge - x) <= TAPER_FIT_M)
-            if last.sum() >= 3 and np.ptp(x[last]) >= 1.0:
-                guess = np.polyval(np.polyfit(x[last], dep[last], 1), x)
-            else:
-                guess = np.full(len(x), float(np.median(dep[last])))
-            ok = step & (np.abs(dep - guess) <= COURSE_INLIER_M)
-            if not ok.any():
-                gap += 1.0
-                continue
-            keep |= ok
-            edge, gap = float((sign * x[ok]).max()) * sign, 0.0
+    edge, gap = float(x[keep].min()), 0.0
+    while gap <= TAPER_GAP_M and (x[~keep] < edge).any():
+        step = ~keep & (x < edge) & (x >= edge - 1.0 - gap)
+        last = keep & (x - edge <= TAPER_FIT_M)
+        if last.sum() >= 3 and np.ptp(x[last]) >= 1.0:
+            guess = np.polyval(np.polyfit(x[last], dep[last], 1), x)
+        else:
+            guess = np.full(len(x), float(np.median(dep[last])))
+        ok = step & (np.abs(dep - guess) <= COURSE_INLIER_M)
+        if not ok.any():
+            gap += 1.0
+            continue
+        keep |= ok
+        edge, gap = float(x[ok].min()), 0.0
     return keep
 
 

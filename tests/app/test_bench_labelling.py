@@ -445,3 +445,15 @@ def test_a_dashed_line_whose_first_dash_lies_ahead_is_drawn_to_the_car_under_its
     assert sorted(seen) == [2, 3, 4]
     assert seen[3][:, 0].min() < 1.0 and np.abs(np.interp([2.0, 30.0], *seen[3].T) + 1.8).max() < bench.CELL_Y_M
     assert abs(np.interp(20.0, *seen[4].T) + 5.3) < bench.CELL_Y_M
+
+
+def test_a_line_whose_paint_stops_is_not_led_off_the_road_by_stray_dots(bench):
+    """Lane 2's paint stops at 24 m; past it a few stray dots rise away at 7 degrees (a car's, a sign's) while the
+    other lines run on straight. Lane 2 goes on along the road, not up the stray dots."""
+    rng = np.random.default_rng(27)
+    lines = [(1, 46, 5.2, 0, 62), (1, 24, 1.7, 0, 62), (1, 46, -1.8, 0, 60), (1, 46, -5.3, 0, 60)]
+    paint = _bright_paint(lines, rng)
+    xs = np.arange(24.5, 34.0, 0.5)
+    stray = np.stack([xs, 1.7 + 0.12 * (xs - 24) + rng.normal(0, 0.03, len(xs)), np.full(len(xs), 55.0)], axis=1)
+    seen = bench.seen_lanes(np.concatenate([paint, stray]))
+    assert np.abs(np.interp([30.0, 40.0], *seen[2].T) - 1.7).max() < bench.CELL_Y_M, seen[2]
