@@ -48,10 +48,10 @@ far paint shows as lines). It takes the red and green dots and their brightness 
 - fits the road's course to all the lines' paint together (``road_course``: a cubic y = a1 x + a2 x^2 + a3 x^3, each
   line at its own distance from it measured normal to it, every 4 m of a line weighed alike, branches and cars left
   out as outliers), and draws each line that runs along it at its distance, corrected by its own paint where it
-  shows, a metre at a time where it runs away from the course (``_along_course``, ``_departure``): so a line whose
-  far paint is a few dots follows its neighbours, on to the view's far or side edge when its paint reaches past
-  20 m (a line that does not run along it, a branch, is carried on beside its nearest neighbour at least 1.5 m away
-  where its paint fades: ``_carry_on``);
+  shows, a metre at a time where it runs away from the course toward the car (``_along_course``, ``_departure``):
+  so a line whose far paint is a few dots follows its neighbours, on to the view's far or side edge when its paint
+  reaches past 20 m (a line that does not run along it, a branch, is carried on beside its nearest neighbour at
+  least 1.5 m away where its paint fades: ``_carry_on``);
 - draws lines that taper (``_tapers``: a lane that opens, merges or ends at the road's side) along their paint: bright
   paint clear of the lanes seen on a straight line at an angle to the road that meets a line within 6 m of its
   end: the outermost line there when its paint toward the car is dim, a lane of its own when it lies outward of
