@@ -611,10 +611,12 @@ def _departure(x: np.ndarray, dep: np.ndarray) -> tuple[np.ndarray | None, np.nd
     tapers in or out beside the car is followed along its paint, a car's dots beside it are not); (None, _) without
     paint along the course."""
     keep = _grow(x, dep, np.abs(dep) <= COURSE_INLIER_M)
+    if not keep.any():
+        return None, np.zeros(0)
     px, pd = x[keep], dep[keep]
     got = [
         (xv, float(np.median(pd[m])))
-        for xv in np.arange(px.min(initial=0.0), px.max(initial=-1.0) + 0.1, 1.0)
+        for xv in np.arange(0.0, px.max() + 0.1, 1.0)  # whole metres; those without paint near drop out
         if (m := np.abs(px - xv) <= COURSE_LOCAL_M).sum() >= COURSE_LOCAL_POINTS
     ]
     if not got:
@@ -757,9 +759,7 @@ def _carry_on(tracks: list[np.ndarray]) -> list[np.ndarray]:
     for t in tracks:
         end = t[np.argmax(t[:, 0])]
         ends_on = any(  # it ends on another line (a lane that ends ahead): it does not go on
-            o is not t
-            and o[:, 0].min() < end[0] < o[:, 0].max()
-            and abs(np.interp(end[0], *_densify(o).T) - end[1]) <= TAPER_JOIN_M
+            o is not t and o[:, 0].min() < end[0] < o[:, 0].max() and abs(_y_at(o, end[0]) - end[1]) <= TAPER_JOIN_M
             for o in tracks
         )
         if end[0] < EXTEND_FROM_M or end[0] >= C.ROI_X[1] - 1.0 or abs(end[1]) >= side - 0.05 or ends_on:
@@ -900,7 +900,7 @@ def _tapers(points: np.ndarray, tracks: list[np.ndarray], shape: tuple[float, fl
     return tracks
 
 
-def _longest_run(x: np.ndarray, gap: float) -> np.ndarray:
+def _densest_run(x: np.ndarray, gap: float) -> np.ndarray:
     """Mask of the stretch of ``x`` with no gap over ``gap`` that holds the most dots (the dots of one line, not
     others on its extension)."""
     o = np.argsort(x)
@@ -954,7 +954,7 @@ def _taper_paint(points: np.ndarray, used: np.ndarray, tracks: list[np.ndarray],
             best = (int(smooth[i]), slope, lo + (i + 0.5) * SEED_BIN_M)
     count, slope, r_best = best
     mine = np.abs(r0 - slope * x - r_best) <= 0.12
-    mine[mine] = _longest_run(x[mine], TAPER_RUN_GAP_M)
+    mine[mine] = _densest_run(x[mine], TAPER_RUN_GAP_M)
     own = cand[mine]
     if count < TAPER_POINTS or len(own) < 3 or np.ptp(own[:, 0]) < TAPER_MIN_SPAN_M:
         return None
