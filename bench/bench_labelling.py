@@ -356,30 +356,95 @@ def _hist_score(r: np.ndarray, lo: float, bins: int) -> np.ndarray:
     return (smooth**2).sum(axis=1)
 
 
-def road_shape(points: np.ndarray) -> tuple[float, float]:
-    """(a, b): the course y = y0 + a x + b x^2 shared by the lines of the near paint, as a person sees which way
-    the road runs and bends: the one along which the bright dots pile up in the sharpest lines (searched coarse,
-    then fine). (0, 0) without enough paint."""
+ROAD_LINES = 5  # lines of the near paint read one after the other, each along its own sharpest course
+ROAD_LINE_M = 0.3  # a line's dots: this close to its peak (and on while the pile stays a fifth of the peak's)
+SHAPE_APART_M = 1.0  # the two readings of the road's course this far apart within 24 m: the lines', not the paint's
+
+
+def _scores(x: np.ndarray, y: np.ndarray, slopes: np.ndarray, bends: np.ndarray) -> np.ndarray:
+    """(bends, slopes): how sharply the dots (x, y) pile up in lines along each course y = y0 + a x + b x^2."""
     from klane import constants as C
 
-    near = _bright(points, SEED_BRIGHT)
-    near = near[(near[:, 0] >= ROAD_FIT_X_M[0]) & (near[:, 0] <= ROAD_FIT_X_M[1])]
-    if len(near) < 2 * MIN_SEED_POINTS:
-        return 0.0, 0.0
-    x, y = near[:, 0], near[:, 1]
     lo, bins = C.ROI_Y[0] - 8.0, int((C.ROI_Y[1] - C.ROI_Y[0] + 16.0) / SEED_BIN_M)
-    best = (-1.0, 0.0, 0.0)
+    return np.array([_hist_score(y[None] - slopes[:, None] * x[None] - b * x[None] ** 2, lo, bins) for b in bends])
+
+
+def _sharpest(x: np.ndarray, y: np.ndarray) -> tuple[float, float]:
+    """(a, b): the course y = y0 + a x + b x^2 along which the dots pile up in the sharpest lines."""
+    return _search(lambda slopes, bends: _scores(x, y, slopes, bends))
+
+
+def _search(score) -> tuple[float, float]:
+    """(a, b) with the highest ``score(slopes, bends)`` (an array (bends, slopes)): coarse, then fine around the
+    best."""
+    best = (-np.inf, 0.0, 0.0)
     slopes, bends = ROAD_SLOPES_COARSE, ROAD_BENDS_COARSE
-    for _ in range(2):  # coarse, then fine around the best
-        for b in bends:
-            score = _hist_score(y[None] - slopes[:, None] * x[None] - b * x[None] ** 2, lo, bins)
-            i = int(np.argmax(score))
-            if score[i] > best[0]:
-                best = (float(score[i]), float(slopes[i]), float(b))
+    for _ in range(2):
+        grid = score(slopes, bends)
+        j, i = np.unravel_index(int(np.argmax(grid)), grid.shape)
+        if grid[j, i] > best[0]:
+            best = (float(grid[j, i]), float(slopes[i]), float(bends[j]))
         ds, db = slopes[1] - slopes[0], bends[1] - bends[0]
         slopes = best[1] + np.linspace(-ds, ds, 9)
         bends = best[2] + np.linspace(-db, db, 9)
     return best[1], best[2]
+
+
+def _peak_line(r: np.ndarray) -> np.ndarray:
+    """Mask of the dots of the densest line in residuals ``r``: those near its peak, and on while the pile of dots
+    across it stays above a fifth of the peak's (a thick, smeared line is one line)."""
+    lo = float(r.min())
+    hist = np.bincount(((r - lo) / SEED_BIN_M).astype(np.int64)).astype(float)
+    smooth = np.convolve(hist, np.ones(3), "same")
+    i = int(np.argmax(smooth))
+    j, k = i, i
+    while j > 0 and smooth[j - 1] >= smooth[i] / 5:
+        j -= 1
+    while k < len(smooth) - 1 and smooth[k + 1] >= smooth[i] / 5:
+        k += 1
+    peak = lo + (i + 0.5) * SEED_BIN_M
+    a, b = lo + j * SEED_BIN_M - ROAD_LINE_M / 2, lo + (k + 1) * SEED_BIN_M + ROAD_LINE_M / 2
+    return (r >= min(a, peak - ROAD_LINE_M)) & (r <= max(b, peak + ROAD_LINE_M))
+
+
+def _consensus_shape(near: np.ndarray) -> tuple[float, float]:
+    """(a, b): the course y = y0 + a x + b x^2 along which every line of the ``near`` dots (x, y, ...) stays
+    sharp. The lines are read one after the other (each the densest pile of dots along its own sharpest course,
+    :func:`_sharpest`, with those before it set aside); a course scores each line's sharpness along it as a share
+    of the line's sharpest, weighted by the metres the line covers (a thick line that merges beside the car, 15 m
+    of dense paint at an angle, does not outvote the three lane lines beside it), searched coarse, then fine."""
+    x, y = near[:, 0], near[:, 1]
+    left = np.ones(len(near), bool)
+    lines = []
+    while len(lines) < ROAD_LINES and left.sum() >= MIN_SEED_POINTS:
+        a, b = _sharpest(x[left], y[left])
+        on = np.zeros(len(near), bool)
+        on[left] = _peak_line(y[left] - a * x[left] - b * x[left] ** 2)
+        lines.append(near[on, :2])
+        left &= ~on
+    weight = np.array([len(np.unique(np.floor(ln[:, 0]))) for ln in lines], float)  # metres
+    weight /= [_scores(ln[:, 0], ln[:, 1], ROAD_SLOPES_COARSE, ROAD_BENDS_COARSE).max() for ln in lines]
+    return _search(
+        lambda slopes, bends: sum(w * _scores(ln[:, 0], ln[:, 1], slopes, bends) for w, ln in zip(weight, lines))
+    )
+
+
+def road_shape(points: np.ndarray) -> tuple[float, float]:
+    """(a, b): the course y = y0 + a x + b x^2 the lines of the near paint share, as a person sees which way the
+    road runs and bends: the one along which all the bright near paint piles up in the sharpest lines
+    (:func:`_sharpest`), unless the one along which every line stays sharp (:func:`_consensus_shape`) parts from
+    it by more than a metre within 24 m. Then one dense line at an angle (a thick line that merges beside the car)
+    led the first; a smaller difference between the two is the noise of reading them. (0, 0) without enough
+    paint."""
+    near = _bright(points, SEED_BRIGHT)
+    near = near[(near[:, 0] >= ROAD_FIT_X_M[0]) & (near[:, 0] <= ROAD_FIT_X_M[1])]
+    if len(near) < 2 * MIN_SEED_POINTS:
+        return 0.0, 0.0
+    first = _sharpest(near[:, 0], near[:, 1])
+    other = _consensus_shape(near)
+    xs = np.linspace(0.0, ROAD_FIT_X_M[1], 13)
+    apart = np.abs((other[0] - first[0]) * xs + (other[1] - first[1]) * xs**2).max()
+    return other if apart > SHAPE_APART_M else first
 
 
 def _curve(pts: np.ndarray, shape: tuple[float, float], span: float = FIT_SPAN_M, slope_weight: float = 1.0):

@@ -255,6 +255,28 @@ def test_the_road_shape_is_read_from_the_near_paint(bench):
     assert bench.road_shape(np.zeros((0, 3))) == (0.0, 0.0)
 
 
+def test_a_thick_line_merging_beside_the_car_does_not_turn_the_road(bench):
+    """A straight road (lines at 5.2 and 1.8 dashed, -1.7 solid) with a thick merging line beside the car: 3000
+    dots 0.8 m wide running in from (1, 7.7) to (15, 5.4). Read by all the paint at once, its dense pile sets the
+    road's heading (0.18 across it) and the ego lane's lines bend with it; read line by line, the three lane lines
+    outvote it: the road runs straight and lines 2 and 3 are seen where they are, beside the car too."""
+    rng = np.random.default_rng(12)
+    pts = []
+    for y0, x_from, dashed in ((5.2, 11.0, True), (1.8, 1.0, True), (-1.7, 8.0, False)):
+        x = np.arange(x_from, 46.0, 0.15)
+        x = x[(x % 8.0) < 3.0] if dashed else x
+        pts.append(np.stack([x, y0 + rng.normal(0, 0.02, len(x)), rng.normal(62, 4, len(x))], axis=1))
+    x = rng.uniform(1.0, 15.0, 3000)
+    y = 7.7 - 2.3 * (x - 1.0) / 14.0 + rng.uniform(-0.4, 0.4, len(x))
+    pts = np.concatenate([*pts, np.stack([x, y, rng.normal(70, 4, len(x))], axis=1)])
+    a, b = bench.road_shape(pts)
+    xs = np.array([10.0, 20.0])
+    assert np.abs(a * xs + b * xs**2).max() < 0.2
+    seen = bench.seen_lanes(pts)
+    for k, y0 in ((2, 1.8), (3, -1.7)):
+        assert np.abs(np.interp([2.0, 10.0, 30.0], seen[k][:, 0], seen[k][:, 1]) - y0).max() < 0.16, (k, seen[k])
+
+
 def test_a_line_whose_far_paint_fades_is_drawn_on_beside_its_neighbour(bench):
     """On a bend, the middle line's paint stops at 30 m while its neighbours' goes on: it is carried on at its
     distance from the nearest neighbour, along the bend (within a label cell at 44 m), not ended at 30 m."""
