@@ -1036,7 +1036,8 @@ def _taper(points: np.ndarray, used: np.ndarray, tracks: list[np.ndarray], shape
       the taper, to where the taper meets the inner line;
     - it comes from the car's side of the view and meets a line away from the car: where that line's paint toward
       the car is dim (a kerb the follower took) the taper is that line there; where it is paint and the taper lies
-      outward of it, the taper is a lane of its own that ends on it. Drawn on to the view's near edge.
+      outward of it (with no line beyond it nearer than a lane's width), the taper is a lane of its own that ends
+      on it. Drawn on to the view's near edge.
     (tracks, the taper's dots) or None."""
     got = _taper_paint(points, used, tracks, shape)
     if got is None:
@@ -1066,8 +1067,9 @@ def _taper(points: np.ndarray, used: np.ndarray, tracks: list[np.ndarray], shape
     on_t &= np.abs(near_t[:, 1] - np.polyval(fit, near_t[:, 0])) > FAR_CLEAR_M  # where the two lines part
     out = [o for o in tracks if o is not t]
     if on_t.sum() >= MIN_SEED_POINTS and np.median(near_t[on_t, 2]) >= PAINT_MEDIAN_BRIGHT:
-        # the line it meets is paint there: the taper is a lane of its own that ends on it (at the road's side only)
-        outermost = not any((_y_at(o, mid) - ya) * np.sign(ya) > 0 for o in side)
+        # the line it meets is paint there: the taper is a lane of its own that ends on it (at the road's side: a
+        # line beyond it a lane's width away at least)
+        outermost = not any(0 < (_y_at(o, mid) - ya) * np.sign(ya) < MIN_LANE_GAP_M for o in side)
         return ([*out, t, _simplify(taper)], dots) if outermost else None
     if any((_y_at(o, mid) - _y_at(t, mid)) * np.sign(ya) > 0.5 for o in side):
         return None  # the line it meets is not the road's outermost

@@ -447,6 +447,18 @@ def test_a_lane_that_merges_beside_the_car_is_a_lane_of_its_own_to_where_it_meet
     assert np.abs(np.interp([10.0, 30.0], three[:, 0], three[:, 1]) + 1.8).max() < bench.CELL_Y_M
 
 
+def test_a_lane_that_merges_is_its_own_with_a_line_beyond_it_across_a_lane(bench):
+    """The merging lane of test_a_lane_that_merges_beside_the_car_is_a_lane_of_its_own_to_where_it_meets with a
+    line 4 m beyond it (the road's edge, another lane's line): the taper is still lane 4, that line lane 5."""
+    rng = np.random.default_rng(24)
+    lines = [(1, 46, 1.7, 0, 62), (1, 46, -1.8, 0, 62), (8, 19.5, -3.0, 0.1, 62), (1, 46, -7.0, 0, 62)]
+    seen = bench.seen_lanes(_bright_paint(lines, rng))
+    assert sorted(seen) == [2, 3, 4, 5]
+    xs = np.array([2.0, 10.0, 16.0])
+    assert np.abs(np.interp(xs, seen[4][:, 0], seen[4][:, 1]) - (-3.0 + 0.1 * (xs - 8))).max() < 0.2, seen[4]
+    assert np.abs(np.interp([10.0, 30.0], seen[5][:, 0], seen[5][:, 1]) + 7.0).max() < bench.CELL_Y_M
+
+
 def test_a_dim_line_that_leaves_a_lane_far_away_is_no_lane(bench):
     """The branch of test_a_line_that_branches_off_is_a_lane_of_its_own as dim as a kerb (a median of 34 of 255)
     but for a bright stretch at 30-38 m (where a line that begins far away is looked for) is no lane: only paint
