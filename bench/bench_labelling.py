@@ -875,9 +875,47 @@ def _across(points: np.ndarray) -> np.ndarray:
     return out
 
 
+def _seed_line(near: np.ndarray, along: np.ndarray, y0: float, shape: tuple[float, float]) -> np.ndarray | None:
+    """The ``near`` dots of the line at offset ``y0`` along the road's course (``along``: each dot's), or None when
+    they are no painted line: scattered bright dots, or a dim red line (a kerb, a barrier, a worn edge: the lanes'
+    paint shows brighter)."""
+    own = near[np.abs(along - y0) <= 0.3]
+    if len(own) < 2:
+        return None
+    own = own[np.abs(own[:, 1] - _curve(own, shape)(own[:, 0])) <= SEED_TOL_M]
+    if len(np.unique(np.floor(own[:, 0]))) < MIN_SEED_METRES or np.ptp(own[:, 0]) < MIN_SEED_SPAN_M:
+        return None
+    if own.shape[1] > 2 and np.median(own[:, 2]) < PAINT_MEDIAN_BRIGHT:
+        return None
+    return own
+
+
+def _seed_lines(near: np.ndarray, along: np.ndarray, shape: tuple[float, float]) -> list[np.ndarray]:
+    """The near paint of each line across the road: a line at each pile of bright dots along the road's course, the
+    densest first, at least 2.5 m from the others; nearer one only where the two diverge (:func:`_diverge`: a
+    lane that opens beside the car, its line at an angle to its neighbour's)."""
+    from klane import constants as C
+
+    bins = np.arange(C.ROI_Y[0] - 8.0, C.ROI_Y[1] + 8.0 + SEED_BIN_M, SEED_BIN_M)
+    hist, _ = np.histogram(along if near.shape[1] < 3 else along[near[:, 2] >= SEED_BRIGHT], bins)
+    smooth = np.convolve(hist, np.ones(5), "same")
+    seeds: list[tuple[float, np.ndarray | None]] = []  # (offset, its dots or None: no painted line, still a seed)
+    for i in np.argsort(-smooth):
+        if smooth[i] < MIN_SEED_POINTS:
+            break
+        y = bins[i] + SEED_BIN_M / 2
+        close = [own for y1, own in seeds if abs(y - y1) < MIN_LANE_GAP_M]
+        if not close:
+            seeds.append((float(y), _seed_line(near, along, y, shape)))
+        elif smooth[i] >= smooth[max(i - 1, 0)] and smooth[i] >= smooth[min(i + 1, len(smooth) - 1)]:
+            own = _seed_line(near, along, y, shape)
+            if own is not None and all(_diverge(own, o) for o in close if o is not None):
+                seeds.append((float(y), own))
+    return [own for _, own in seeds if own is not None]
+
+
 def seen_lanes(points: np.ndarray) -> dict[int, np.ndarray]:
     """Lane id -> (N, 2) vertices (x, y metres) of the lanes the paint shows."""
-    from klane import constants as C
 
     points = _bright(points, FOLLOW_BRIGHT)
     points = points[~_across(points)]  # a crossing's bars and stop lines run across the road: no lane's paint
@@ -886,27 +924,7 @@ def seen_lanes(points: np.ndarray) -> dict[int, np.ndarray]:
         return {}
     shape = road_shape(points)  # which way the road runs and bends: the lines' offsets are read along it
     along = near[:, 1] - shape[0] * near[:, 0] - shape[1] * near[:, 0] ** 2
-    bins = np.arange(C.ROI_Y[0] - 8.0, C.ROI_Y[1] + 8.0 + SEED_BIN_M, SEED_BIN_M)
-    hist, _ = np.histogram(along if near.shape[1] < 3 else along[near[:, 2] >= SEED_BRIGHT], bins)
-    smooth = np.convolve(hist, np.ones(5), "same")
-    seeds: list[float] = []
-    for i in np.argsort(-smooth):
-        if smooth[i] < MIN_SEED_POINTS:
-            break
-        y = bins[i] + SEED_BIN_M / 2
-        if all(abs(y - o) >= MIN_LANE_GAP_M for o in seeds):
-            seeds.append(float(y))
-    owns = []
-    for y0 in seeds:
-        own = near[np.abs(along - y0) <= 0.3]
-        if len(own) < 2:
-            continue
-        own = own[np.abs(own[:, 1] - _curve(own, shape)(own[:, 0])) <= SEED_TOL_M]
-        if len(np.unique(np.floor(own[:, 0]))) < MIN_SEED_METRES or np.ptp(own[:, 0]) < MIN_SEED_SPAN_M:
-            continue  # scattered bright dots, not a painted line
-        if own.shape[1] > 2 and np.median(own[:, 2]) < PAINT_MEDIAN_BRIGHT:
-            continue  # a dim red line (a kerb, a barrier, a worn edge): the lanes' paint shows brighter
-        owns.append(own)
+    owns = _seed_lines(near, along, shape)
     paints: list[np.ndarray] = []
     tracks = _follow_lines(points, owns, shape, paints=paints)
     if course := road_course([p for p, t in zip(paints, tracks) if t is not None], shape):
@@ -922,6 +940,7 @@ def seen_lanes(points: np.ndarray) -> dict[int, np.ndarray]:
     tracks = _tapers(points, tracks, shape)
     tracks += _far_tracks(points, tracks, shape)
     tracks = _carry_on(tracks)
+    tracks = [t for t in tracks if _smooth(t)]
     near, far = [t for t in tracks if t[0, 0] <= NEAR_START_M], [t for t in tracks if t[0, 0] > NEAR_START_M]
     # the lines from the car numbered first, those that begin far away (a lane that opens) outward of them
     left = [
@@ -938,6 +957,25 @@ def seen_lanes(points: np.ndarray) -> dict[int, np.ndarray]:
     for k, t in zip((3, 4, 5), right):
         out[k] = t
     return out
+
+
+MAX_HEADING = 1.5  # dy/dx: a lane line in the view runs within 56 degrees of the car's heading
+DIVERGE_SLOPE = 0.05  # two lines this far apart in heading (dy/dx) run at an angle
+
+
+def _smooth(track: np.ndarray) -> bool:
+    """Whether no stretch of ``track`` runs steeper across the view than a lane line does (a trace through scattered
+    dots zigzags)."""
+    d = np.diff(np.asarray(track, float), axis=0)
+    return bool(np.all(np.abs(d[:, 1]) <= MAX_HEADING * np.abs(d[:, 0]) + 0.2))  # the last few cm onto a line
+
+
+def _diverge(a: np.ndarray, b: np.ndarray) -> bool:
+    """Whether the dots ``a`` and ``b`` (x, y, ...) lie on two lines (each straight through its dots) at an angle
+    to each other that are a lane's width apart where the farther of them ends: a lane that opens beside the car."""
+    fa, fb = (np.polyfit(p[:, 0], p[:, 1], 1) for p in (a, b))
+    x = max(float(a[:, 0].max()), float(b[:, 0].max()))
+    return abs(fa[0] - fb[0]) >= DIVERGE_SLOPE and abs(np.polyval(fa, x) - np.polyval(fb, x)) >= MIN_LANE_GAP_M
 
 
 TAPER_SLOPES = np.concatenate([np.linspace(-0.3, -0.04, 27), np.linspace(0.04, 0.3, 27)])  # a taper's heading

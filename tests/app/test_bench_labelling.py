@@ -459,6 +459,15 @@ def test_a_lane_that_merges_is_its_own_with_a_line_beyond_it_across_a_lane(bench
     assert np.abs(np.interp([10.0, 30.0], seen[5][:, 0], seen[5][:, 1]) + 7.0).max() < bench.CELL_Y_M
 
 
+def test_a_trace_that_zigzags_across_the_view_is_no_lane(bench):
+    """A lane line runs within 56 degrees of the car's heading: a trace through scattered dots that jumps 4 m across
+    in a metre is no lane; the last few centimetres of a line that ends on another are (seen on a drive:
+    tests/app/test_bench_sighted.py)."""
+    assert bench._smooth(np.array([[0.2, -1.7], [20.0, -1.9], [45.9, -3.0]]))
+    assert bench._smooth(np.array([[0.2, 7.8], [14.2, 8.1], [38.06, 5.52], [38.06, 5.43]]))
+    assert not bench._smooth(np.array([[0.2, -10.5], [18.2, -4.7], [27.2, -2.8], [28.2, -7.1], [36.2, 1.7]]))
+
+
 def test_a_dim_line_that_leaves_a_lane_far_away_is_no_lane(bench):
     """The branch of test_a_line_that_branches_off_is_a_lane_of_its_own as dim as a kerb (a median of 34 of 255)
     but for a bright stretch at 30-38 m (where a line that begins far away is looked for) is no lane: only paint

@@ -131,3 +131,27 @@ def test_the_bench_runs_as_the_docs_write_it(tmp_path):
     figures = json.loads(out.read_text())["7"]
     assert len(figures["frames"]) == 2 and figures["near"] > 0.9  # the straight road's near range is seen
     assert _run("--seeds", "7", "--frames", "2", "--json", str(out)).returncode == 2  # not overwritten unasked
+
+
+@pytest.mark.slow
+def test_a_lane_that_opens_beside_the_car_leaves_the_ego_lanes_line_seen(bench, tmp_path):
+    """Seed 31's first frame on the accumulated view: a lane opens on the right beside the car, its line leaving the
+    ego lane's right line at an angle, and the right line shows paint only at 14-19 m near the car. Both lines are
+    seen (the right line was lost to the opening one, its offset along the road within 2.5 m of it: lane 3's F1 was
+    0), each within the goal's reach."""
+    row = bench.score_seed(tmp_path, 31, 6, 3)[0]
+    assert row["lanes"][3] >= 0.9, row
+    assert row["near"] >= 0.85 and row["far"] >= 0.9, row
+
+
+@pytest.mark.slow
+def test_a_trace_through_scattered_dots_is_no_lane(bench, tmp_path):
+    """Seed 44's fifth frame: 23 scattered dots right of the road, seeded as a line beside a thick smear, were traced
+    into a lane that zigzags 4 m across in a metre (and lane 4 with it); no lane seen runs steeper than a lane line."""
+    from bench.bench_labelling import _smooth, make_sequence, seen_lanes
+    from klane.app.state import AppState
+
+    root, order, _ = make_sequence(tmp_path / "seed-44", 6, 44)
+    state = AppState(root)
+    seen = seen_lanes(bench.view_points(bench.frame_view(state, state.record(order[4]), 3)))
+    assert seen and all(_smooth(v) for v in seen.values()), seen
