@@ -292,6 +292,7 @@ END_TOL_M = 3.0  # an end this far from the paint's end is dragged there
 SIDE_END_TOL_M = 1.5  # ... or this far from it, across and along
 SEED_TOL_M = 0.15
 MIN_SEED_METRES = 5  # a line's paint covers at least this many 1 m steps of the near range
+SEED_METRE_DOTS = 2  # ... each with this many dots at least (a metre of paint; a single dot is a speck)
 MIN_SEED_SPAN_M = 6.0
 SEED_X_M = 28.0  # a lane is seeded from its paint up to this far
 SIMPLIFY_M = 0.08  # half a label cell
@@ -883,7 +884,8 @@ def _seed_line(near: np.ndarray, along: np.ndarray, y0: float, shape: tuple[floa
     if len(own) < 2:
         return None
     own = own[np.abs(own[:, 1] - _curve(own, shape)(own[:, 0])) <= SEED_TOL_M]
-    if len(np.unique(np.floor(own[:, 0]))) < MIN_SEED_METRES or np.ptp(own[:, 0]) < MIN_SEED_SPAN_M:
+    _, per_metre = np.unique(np.floor(own[:, 0]), return_counts=True)
+    if (per_metre >= SEED_METRE_DOTS).sum() < MIN_SEED_METRES or np.ptp(own[:, 0]) < MIN_SEED_SPAN_M:
         return None
     if own.shape[1] > 2 and np.median(own[:, 2]) < PAINT_MEDIAN_BRIGHT:
         return None

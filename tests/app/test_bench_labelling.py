@@ -468,6 +468,16 @@ def test_a_trace_that_zigzags_across_the_view_is_no_lane(bench):
     assert not bench._smooth(np.array([[0.2, -10.5], [18.2, -4.7], [27.2, -2.8], [28.2, -7.1], [36.2, 1.7]]))
 
 
+def test_specks_in_a_row_are_no_lane(bench):
+    """Fourteen bright specks in a row 3.5 m beyond the road's last line, one or so a metre over 23 m (a kerb's
+    stray returns, a car's): no metre holds paint, so no lane (seed 99 drew one: lane 5)."""
+    rng = np.random.default_rng(28)
+    lines = _bright_paint([(1, 46, 1.7, 0, 62), (1, 46, -1.8, 0, 62), (1, 46, -5.3, 0, 62)], rng)
+    xs = np.array([3.2, 5.5, 8.4, 11.6, 13.3, 16.8, 19.1, 21.7, 24.4, 26.2, 2.9, 12.1, 20.3, 25.8])
+    specks = np.stack([xs, -8.8 + rng.normal(0, 0.04, len(xs)), np.full(len(xs), 50.0)], axis=1)
+    assert sorted(bench.seen_lanes(np.concatenate([lines, specks]))) == [2, 3, 4]
+
+
 def test_a_dim_line_that_leaves_a_lane_far_away_is_no_lane(bench):
     """The branch of test_a_line_that_branches_off_is_a_lane_of_its_own as dim as a kerb (a median of 34 of 255)
     but for a bright stretch at 30-38 m (where a line that begins far away is looked for) is no lane: only paint
