@@ -656,6 +656,8 @@ def _along_course(params: np.ndarray, offset: float, paint: np.ndarray, begins: 
     if cx is None:
         return None
     dep = np.interp(xs, cx, cr)
+    # beyond its paint, the departure its last 6 m show (not its last metre's: a few stray dots at a line's end)
+    dep = np.where(xs > cx[-1], float(np.median(cr[cx >= cx[-1] - HOLD_M])), dep)
     if len(cx) >= 2 and xs[0] < cx[0]:  # toward the car beyond its paint: a line at an angle to the road goes on so
         first = cx <= cx[0] + TAPER_FIT_M
         slope = np.polyfit(cx[first], cr[first], 1)[0] if first.sum() >= 3 else 0.0
@@ -666,6 +668,7 @@ def _along_course(params: np.ndarray, offset: float, paint: np.ndarray, begins: 
     return _simplify(verts) if verts is not None and len(verts) >= 2 else None
 
 
+HOLD_M = 6.0  # a line's departure from the course beyond its paint: the median of its last this many metres
 TAPER_SLOPE = 0.03  # a line whose paint departs from the road's course by this per metre runs at an angle (a taper)
 TAPER_FIT_M = 6.0  # ... measured over its nearest paint this long
 TAPER_GAP_M = 8.0

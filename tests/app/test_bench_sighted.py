@@ -155,3 +155,12 @@ def test_a_trace_through_scattered_dots_is_no_lane(bench, tmp_path):
     state = AppState(root)
     seen = seen_lanes(bench.view_points(bench.frame_view(state, state.record(order[4]), 3)))
     assert seen and all(_smooth(v) for v in seen.values()), seen
+
+
+@pytest.mark.slow
+def test_a_line_is_drawn_on_past_its_paint_as_its_last_metres_run(bench, tmp_path):
+    """Seed 11's fourth frame: the ego lane's left line shows paint to 23 m (a crossing and a car ahead) and a few
+    stray dots a few tenths off it to 28 m. Beyond its paint it keeps the offset its last 6 m show, not its last
+    metre's: the far range scores 0.91 (held at the strays' offset, 0.84)."""
+    row = bench.score_seed(tmp_path, 11, 6, 3)[3]
+    assert row["far"] >= 0.88 and row["near"] >= 0.95, row
