@@ -603,10 +603,27 @@ def road_course(paints: list[np.ndarray], shape: tuple[float, float] = (0.0, 0.0
         res[~inl] = np.inf
     fit_x = q
     offsets: list[float | None] = [None] * len(paints)
+    dist = _course_foot(fit_x, xp, yp)[1]
     for n, i in enumerate(use):
-        if np.median(np.abs(res[idx == n])) <= COURSE_PARALLEL_M:
+        mine = idx == n
+        own = float(np.median(dist[mine]))
+        if np.median(np.abs(res[mine])) <= COURSE_PARALLEL_M:
             offsets[i] = float(fit_x[3 + n])
+        elif _runs_along(xp[mine], dist[mine] - own, paints[i]):
+            offsets[i] = own  # its own offset: its far few dots, weighed like its dense paint in the fit, pull that
     return fit_x[:3], offsets
+
+
+def _runs_along(x: np.ndarray, off: np.ndarray, paint: np.ndarray) -> bool:
+    """Whether a line's paint (its dots ``x``, their offsets ``off`` from one distance to the course) runs along the
+    course, judged by its bright dots (a few dim ones at its end are strays the follower took): their median
+    within 0.12 m and every 4 m of them within 0.3 m."""
+    bright = paint[:, 2] >= SEED_BRIGHT if paint.shape[1] > 2 else np.ones(len(x), bool)
+    if np.median(np.abs(off[bright])) > COURSE_PARALLEL_M:
+        return False
+    bins = np.floor(x[bright] / PAINT_BIN_M)
+    meds = [float(np.median(off[bright][bins == b])) for b in np.unique(bins) if (bins == b).sum() >= 2]
+    return all(abs(m) <= COURSE_INLIER_M for m in meds)
 
 
 def _fit_course(q: np.ndarray, xp, yp, idx, weight, rounds: int = 20) -> np.ndarray:

@@ -164,3 +164,13 @@ def test_a_line_is_drawn_on_past_its_paint_as_its_last_metres_run(bench, tmp_pat
     metre's: the far range scores 0.91 (held at the strays' offset, 0.84)."""
     row = bench.score_seed(tmp_path, 11, 6, 3)[3]
     assert row["far"] >= 0.88 and row["near"] >= 0.95, row
+
+
+@pytest.mark.slow
+def test_a_line_with_dim_strays_at_its_end_runs_along_the_road(bench, tmp_path):
+    """Seed 63's second frame: the ego lane's right line has dense paint to 23 m, then a few dim dots of a crossing's
+    bar ends 0.4-0.9 m off it (weighed like the dense paint, every 4 m alike, they pulled its distance to the road's
+    course 0.2 m, so it was not seen to run along the road and the trace bent off through them: lane 3's F1 0.43).
+    Judged by its own bright paint it runs along the road, round the bend with its neighbours."""
+    row = bench.score_seed(tmp_path, 63, 6, 3)[1]
+    assert row["lanes"][3] >= 0.9 and row["far"] >= 0.85, row
