@@ -30,10 +30,12 @@ def test_clip_cuts_at_the_bounds_and_keeps_the_longest_run():
 
 
 def test_extend_follows_the_end_segment():
-    pts = np.array([[10.0, 0.0], [40.0, 3.0]])
+    """The end point moves along the end segment to the edge: no vertex is added a metre short of it (the lane's end
+    would then be two vertices to drag)."""
+    pts = np.array([[10.0, 0.0], [25.0, 1.5], [40.0, 3.0]])
     got = motion._extend(pts, 46.0, at_end=True)
-    np.testing.assert_allclose(got[-1], [46.0, 3.6])
-    np.testing.assert_allclose(motion._extend(pts, 0.0, at_end=False)[0], [0.0, -1.0])
+    np.testing.assert_allclose(got, [[10.0, 0.0], [25.0, 1.5], [46.0, 3.6]])
+    np.testing.assert_allclose(motion._extend(pts, 0.0, at_end=False), [[0.0, -1.0], [25.0, 1.5], [40.0, 3.0]])
     np.testing.assert_allclose(motion._extend(pts, 0.0, at_end=True), pts)  # the end runs away from x = 0
 
 

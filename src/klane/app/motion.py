@@ -133,13 +133,15 @@ MIN_PAINT = 8
 
 
 def _extend(pts: np.ndarray, edge_x: float, at_end: bool) -> np.ndarray:
-    """The polyline with its last (``at_end``) or first point moved along its end segment to x = ``edge_x``."""
+    """The polyline with its last (``at_end``) or first point moved along its end segment to x = ``edge_x``: the
+    same line, no vertex added (a vertex left a metre short of the edge would be a second one to drag when the
+    labeller moves the lane's end)."""
     a, b = (pts[-2], pts[-1]) if at_end else (pts[1], pts[0])
     d = b - a
     if abs(d[0]) < 1e-9 or (edge_x - b[0]) * d[0] <= 0:  # the end segment does not run towards the edge
         return pts
     far = b + d * (edge_x - b[0]) / d[0]
-    return np.vstack([pts, far]) if at_end else np.vstack([far, pts])
+    return np.vstack([pts[:-1], far]) if at_end else np.vstack([far, pts[1:]])
 
 
 def _clip_x(pts: np.ndarray, lo: float, hi: float) -> np.ndarray:
