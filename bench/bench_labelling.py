@@ -1406,7 +1406,11 @@ def _vertex_drags(screen: np.ndarray, verts: np.ndarray, points: np.ndarray) -> 
         if best is None or best[0] >= excess:
             return None  # no drag brings it nearer
         _, v, trial = best
-        drags.append(("drag", (tuple(moved[v]), (float(trial[v, 0]), float(trial[v, 1])))))
+        dst = (float(trial[v, 0]), float(trial[v, 1]))
+        if drags and drags[-1][1][1] == tuple(moved[v]):  # the vertex just dragged, again: one drag to here
+            drags[-1] = ("drag", (drags[-1][1][0], dst))
+        else:
+            drags.append(("drag", (tuple(moved[v]), dst)))
         moved = trial
     return None
 

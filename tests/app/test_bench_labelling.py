@@ -478,6 +478,22 @@ def test_specks_in_a_row_are_no_lane(bench):
     assert sorted(bench.seen_lanes(np.concatenate([lines, specks]))) == [2, 3, 4]
 
 
+def test_a_vertex_dragged_again_is_one_drag(bench):
+    """Seed 20's third propagated frame (the dots near lane 2, the lane on screen, the lane seen; from the browser
+    bench's dump): its far end on a sharp bend is mended by dragging one vertex four times a little further each
+    time, which a person does in one drag to where it ends: three drags, not six, and the same lane after."""
+    case = np.load(Path(__file__).parent / "data" / "sighted_drags_seed20.npz")
+    screen, seen, pts = case["screen"], case["seen"], case["pts"]
+    drags = bench._mend(screen, seen, pts)
+    assert drags is not None and len(drags) == 3, drags
+    srcs = [tuple(np.round(src, 4)) for _, (src, _) in drags]
+    assert len(set(srcs)) == len(srcs)  # each vertex once
+    moved = screen.copy()
+    for _, (src, dst) in drags:
+        moved[np.argmin(np.hypot(*(moved - np.asarray(src)).T))] = dst
+    assert bench._judge(moved, seen, pts)[0] == 0.0  # mended all the way
+
+
 def test_a_dim_line_that_leaves_a_lane_far_away_is_no_lane(bench):
     """The branch of test_a_line_that_branches_off_is_a_lane_of_its_own as dim as a kerb (a median of 34 of 255)
     but for a bright stretch at 30-38 m (where a line that begins far away is looked for) is no lane: only paint
