@@ -72,6 +72,14 @@ def test_a_lane_that_bends_out_of_the_side_is_cut_there(tmp_path):
     assert got[:, 0].max() > 44.0
 
 
+def test_a_lane_that_leaves_the_side_and_comes_back_keeps_its_longer_run():
+    """Cut at the view's sides (the columns swapped), a lane that runs out of the side at 23 m and back in at 35 m
+    keeps the 23 m beside the car, not the 11 m that run most across the view."""
+    pts = np.array([[0.0, 10.0], [20.0, 11.0], [30.0, 12.5], [38.0, 11.0], [46.0, 8.0]])
+    got = motion._clip_x(pts[:, ::-1], -11.499, 11.499)[:, ::-1]
+    assert got[0, 0] == pytest.approx(0.0) and got[-1, 0] == pytest.approx(20.0 + 10.0 * 0.499 / 1.5, abs=0.01)
+
+
 def test_without_ego_motion_lanes_come_as_they_are(tmp_path):
     root = build_drive(tmp_path / "KLane", poses=False)
     state = AppState(root)

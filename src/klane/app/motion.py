@@ -145,7 +145,8 @@ def _extend(pts: np.ndarray, edge_x: float, at_end: bool) -> np.ndarray:
 
 
 def _clip_x(pts: np.ndarray, lo: float, hi: float) -> np.ndarray:
-    """The longest run of the polyline inside lo <= x <= hi, cut where it crosses the bounds."""
+    """The longest run of the polyline inside lo <= x <= hi (by its length, so also with the columns swapped to cut
+    at the view's sides), cut where it crosses the bounds."""
     runs, run = [], []
     for a, b in itertools.pairwise(pts):
         t0, t1 = 0.0, 1.0
@@ -175,7 +176,7 @@ def _clip_x(pts: np.ndarray, lo: float, hi: float) -> np.ndarray:
             run = []
     if run:
         runs.append(run)
-    best = max(runs, key=lambda r: np.abs(r[-1][0] - r[0][0]), default=[])
+    best = max(runs, key=lambda r: float(np.hypot(*np.diff(np.asarray(r), axis=0).T).sum()), default=[])
     return np.asarray(best, dtype=np.float64).reshape(-1, 2)
 
 
