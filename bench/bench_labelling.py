@@ -595,23 +595,23 @@ def road_course(paints: list[np.ndarray], shape: tuple[float, float] = (0.0, 0.0
     _, inv, counts = np.unique(key, return_inverse=True, return_counts=True)
     weight = 1.0 / np.sqrt(counts[inv])
     q = _fit_course(np.concatenate([start, d0]), xp, yp, idx, weight)
-    res = _course_foot(q, xp, yp)[1] - q[3:][idx]
-    inl = np.abs(res) <= COURSE_INLIER_M  # paint of a line that branches off, a car: left out
+    dist = _course_foot(q, xp, yp)[1]
+    inl = np.abs(dist - q[3:][idx]) <= COURSE_INLIER_M  # paint of a line that branches off, a car: left out
     if inl.sum() >= COURSE_MIN_POINTS and not inl.all():
         q = _fit_course(q, xp[inl], yp[inl], idx[inl], weight[inl])
-        res = _course_foot(q, xp, yp)[1] - q[3:][idx]
-        res[~inl] = np.inf
-    fit_x = q
+        dist = _course_foot(q, xp, yp)[1]
+    else:
+        inl[:] = True
+    res = np.where(inl, dist - q[3:][idx], np.inf)
     offsets: list[float | None] = [None] * len(paints)
-    dist = _course_foot(fit_x, xp, yp)[1]
     for n, i in enumerate(use):
         mine = idx == n
         own = float(np.median(dist[mine]))
         if np.median(np.abs(res[mine])) <= COURSE_PARALLEL_M:
-            offsets[i] = float(fit_x[3 + n])
+            offsets[i] = float(q[3 + n])
         elif _runs_along(xp[mine], dist[mine] - own, paints[i]):
             offsets[i] = own  # its own offset: its far few dots, weighed like its dense paint in the fit, pull that
-    return fit_x[:3], offsets
+    return q[:3], offsets
 
 
 def _runs_along(x: np.ndarray, off: np.ndarray, paint: np.ndarray) -> bool:
@@ -619,7 +619,7 @@ def _runs_along(x: np.ndarray, off: np.ndarray, paint: np.ndarray) -> bool:
     course, judged by its bright dots (a few dim ones at its end are strays the follower took): their median
     within 0.12 m and every 4 m of them within 0.3 m."""
     bright = paint[:, 2] >= SEED_BRIGHT if paint.shape[1] > 2 else np.ones(len(x), bool)
-    if np.median(np.abs(off[bright])) > COURSE_PARALLEL_M:
+    if not bright.any() or np.median(np.abs(off[bright])) > COURSE_PARALLEL_M:
         return False
     bins = np.floor(x[bright] / PAINT_BIN_M)
     meds = [float(np.median(off[bright][bins == b])) for b in np.unique(bins) if (bins == b).sum() >= 2]
@@ -938,7 +938,6 @@ def _seed_lines(near: np.ndarray, along: np.ndarray, shape: tuple[float, float])
 
 def seen_lanes(points: np.ndarray) -> dict[int, np.ndarray]:
     """Lane id -> (N, 2) vertices (x, y metres) of the lanes the paint shows."""
-
     points = _bright(points, FOLLOW_BRIGHT)
     points = points[~_across(points)]  # a crossing's bars and stop lines run across the road: no lane's paint
     near = points[(points[:, 0] >= 1.0) & (points[:, 0] <= SEED_X_M)]

@@ -494,6 +494,15 @@ def test_a_vertex_dragged_again_is_one_drag(bench):
     assert bench._judge(moved, seen, pts)[0] == 0.0  # mended all the way
 
 
+def test_a_line_of_dim_dots_alone_does_not_run_along_the_road(bench):
+    """Whether a line runs along the road is judged by its bright dots; a line with none is not judged to (no
+    median of nothing passing for one)."""
+    x = np.arange(1.0, 30.0, 0.5)
+    dim = np.stack([x, np.full(len(x), -1.8), np.full(len(x), 34.0)], axis=1)
+    assert not bench._runs_along(x, np.zeros(len(x)), dim)
+    assert bench._runs_along(x, np.zeros(len(x)), dim + [0.0, 0.0, 30.0])
+
+
 def test_a_dim_line_that_leaves_a_lane_far_away_is_no_lane(bench):
     """The branch of test_a_line_that_branches_off_is_a_lane_of_its_own as dim as a kerb (a median of 34 of 255)
     but for a bright stretch at 30-38 m (where a line that begins far away is looked for) is no lane: only paint
