@@ -6,6 +6,7 @@ from __future__ import annotations
 import importlib.util
 import json
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -71,7 +72,10 @@ def test_figures_lanes_records_the_cost_and_the_heuristics_lane_figures(tmp_path
     names = {"lane_cost_ratio", "lane_eval_ms", "cell_eval_ms", "heuristic_lane_f1", "heuristic_lateral_far_m"}
     assert names <= set(data)
     ratio = data["lane_cost_ratio"]
-    assert ratio["value"] > 1 and ratio["text"] == f"{ratio['value']:.2f}" and "--frames 6" in ratio["source"]
+    # the text is the measured ratio to two places and the value to three, so they agree to half a hundredth
+    # (1.755 stored can read "1.76": the measurement was 1.7551)
+    assert ratio["value"] > 1 and "--frames 6" in ratio["source"]
+    assert re.fullmatch(r"\d+\.\d\d", ratio["text"]) and abs(float(ratio["text"]) - ratio["value"]) <= 0.0051
     assert data["lane_eval_ms"]["value"] > data["cell_eval_ms"]["value"] > 0
 
 
