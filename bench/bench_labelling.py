@@ -147,6 +147,7 @@ def done(poly, k: int, truth: Truth) -> bool:
 CELL_Y_M = 0.16  # "," / "." move a lane by one label cell
 MAX_NUDGES = 3
 MAX_VERTEX_DRAGS = 5  # the sighted labeller's: vertices of a propagated lane dragged back onto its paint
+INSERT_CLEAR_M = 1.5  # a vertex put into a segment (a click on it): this far from the segment's ends at least
 
 
 def fixes(poly, k: int, truth: Truth) -> list[tuple] | None:
@@ -1390,7 +1391,7 @@ def _vertex_drags(screen: np.ndarray, verts: np.ndarray, points: np.ndarray) -> 
         excess, mean, (xs, dev, over) = judged
         if excess <= (0.0 if drags else KEEP_EXCESS):  # once mending, all the way
             return drags, mean
-        if len(drags) == MAX_VERTEX_DRAGS:
+        if len(drags) >= MAX_VERTEX_DRAGS:
             return None
         best = None
         bad = xs[over > 0]
@@ -1401,17 +1402,41 @@ def _vertex_drags(screen: np.ndarray, verts: np.ndarray, points: np.ndarray) -> 
             trial[v, 1] -= float(np.interp(moved[v, 0], xs, dev))
             after = _judge(trial, verts, points)
             if after is not None and (best is None or after[0] < best[0]):
-                best = (after[0], v, trial)
+                best = (after[0], v, trial, None)
+        if len(drags) + 2 <= MAX_VERTEX_DRAGS:  # or a vertex put in where it is off, far from both ends of its segment
+            for trial, v, on in _insertions(moved, xs, dev, mean):
+                after = _judge(trial, verts, points)
+                if after is not None and (best is None or after[0] < best[0]):
+                    best = (after[0], v, trial, on)
         if best is None or best[0] >= excess:
             return None  # no drag brings it nearer
-        _, v, trial = best
+        _, v, trial, on = best
         dst = (float(trial[v, 0]), float(trial[v, 1]))
-        if drags and drags[-1][1][1] == tuple(moved[v]):  # the vertex just dragged, again: one drag to here
+        if on is not None:  # a click on the segment puts the vertex in there, a drag moves it
+            drags += [("click", on), ("drag", (on, dst))]
+        elif drags and drags[-1][1][1] == tuple(moved[v]):  # the vertex just dragged, again: one drag to here
             drags[-1] = ("drag", (drags[-1][1][0], dst))
         else:
             drags.append(("drag", (tuple(moved[v]), dst)))
         moved = trial
     return None
+
+
+def _insertions(moved: np.ndarray, xs: np.ndarray, dev: np.ndarray, mean: float):
+    """(the lane with a vertex put in, its index, where on the segment it is clicked) per place judged (``xs``, its
+    offset ``dev`` past the lane's ``mean``) inside a segment, :data:`INSERT_CLEAR_M` from both its ends (a click
+    there grabs no vertex), as a click on the segment and a drag do in the editor: the vertex moved across by the
+    offset there past the mean (the lane's shape) or by all of it (onto the paint: the segment's ends on it)."""
+    for x in np.unique(xs):
+        i = int(np.searchsorted(moved[:, 0], x))
+        if not 0 < i < len(moved) or not (moved[i - 1, 0] < x < moved[i, 0]):
+            continue  # outside the lane, or its vertices not in order along x
+        if min(x - moved[i - 1, 0], moved[i, 0] - x) < INSERT_CLEAR_M:
+            continue
+        on = (float(x), float(np.interp(x, moved[i - 1 : i + 1, 0], moved[i - 1 : i + 1, 1])))
+        d = float(np.interp(x, xs, dev))
+        for shift in (d, d + mean):
+            yield np.insert(moved, i, [on[0], on[1] - shift], axis=0), i, on
 
 
 def _painted_beyond(screen: np.ndarray, x_seen: float, far_end: bool, points: np.ndarray) -> bool:
@@ -1470,7 +1495,7 @@ def _mend(
         return drags if len(drags) < redraw else None
     n = round(-mean / CELL_Y_M)
     if 1 <= abs(n) <= MAX_NUDGES and abs(mean + n * CELL_Y_M) <= KEEP_TOL_M and abs(n) + len(drags) < redraw:
-        return [("key", "," if n > 0 else ".")] * abs(n) + drags
+        return drags + [("key", "," if n > 0 else ".")] * abs(n)  # the shape first, then the whole lane across
     return None
 
 
@@ -1609,19 +1634,27 @@ def read_state(page) -> tuple[dict, dict, int]:
     return lanes, {int(k): v for k, v in s["proposals"].items()}, int(s["selected"])
 
 
+SCREEN_JS = "xy => window.klane.editor.toScreen(window.klane.editor.fromMetres(xy))"
+
+
+def _on_canvas(page, box: dict, xy) -> tuple[float, float]:
+    """The page position of the point ``xy`` (metres), a pixel inside the canvas at most: a point on the image's
+    near edge (x = 0) or side lies on the canvas's border when the image fills it, where a press is not the
+    canvas's and the page may end (a person grabs or clicks it a pixel in, within the editor's reach of 7 px)."""
+    sx, sy = page.evaluate(SCREEN_JS, list(xy))
+    return box["x"] + min(max(sx, 1.0), box["width"] - 1.0), box["y"] + min(max(sy, 1.0), box["height"] - 1.0)
+
+
 def click_metres(page, xy) -> None:
-    box = page.locator("#label-canvas").bounding_box()
-    sx, sy = page.evaluate("xy => window.klane.editor.toScreen(window.klane.editor.fromMetres(xy))", list(xy))
-    page.mouse.click(box["x"] + sx, box["y"] + sy)
+    page.mouse.click(*_on_canvas(page, page.locator("#label-canvas").bounding_box(), xy))
 
 
 def drag_metres(page, src, dst) -> None:
     box = page.locator("#label-canvas").bounding_box()
-    to_screen = "xy => window.klane.editor.toScreen(window.klane.editor.fromMetres(xy))"
-    (sx, sy), (tx, ty) = page.evaluate(to_screen, list(src)), page.evaluate(to_screen, list(dst))
-    page.mouse.move(box["x"] + sx, box["y"] + sy)
+    (sx, sy), (tx, ty) = _on_canvas(page, box, src), _on_canvas(page, box, dst)
+    page.mouse.move(sx, sy)
     page.mouse.down()
-    page.mouse.move(box["x"] + tx, box["y"] + ty, steps=4)
+    page.mouse.move(tx, ty, steps=4)
     page.mouse.up()
 
 

@@ -86,15 +86,19 @@ def score_seed(tmp: Path, seed: int, frames: int, span: int) -> list[dict]:
 def act_offline(lanes: dict, selected: int, actions: list[tuple]) -> dict[int, np.ndarray]:
     """The lanes on screen after ``actions`` as the editor applies them: a digit selects a lane, Shift + a digit
     swaps the selected lane with that one, Delete empties it, "," / "." move it a label cell left / right, a click
-    adds a vertex to it and a drag moves its nearest vertex."""
+    adds a vertex to it (on one of its segments: puts one in there) and a drag moves its nearest vertex."""
     from bench.bench_labelling import CELL_Y_M
 
     lanes = {k: np.asarray(v, float) for k, v in lanes.items()}
     sel = selected
     for kind, what in actions:
         if kind == "click":
-            point = np.asarray(what, float)[None]
-            lanes[sel] = np.vstack([lanes[sel], point]) if sel in lanes else point
+            point = np.asarray(what, float)
+            seg = _on_segment(lanes[sel], point) if sel in lanes else -1
+            if seg >= 0:
+                lanes[sel] = np.insert(lanes[sel], seg + 1, point, axis=0)
+            else:
+                lanes[sel] = np.vstack([lanes[sel], point[None]]) if sel in lanes else point[None]
         elif kind == "drag":
             src, dst = (np.asarray(p, float) for p in what)
             if sel in lanes:
@@ -111,6 +115,20 @@ def act_offline(lanes: dict, selected: int, actions: list[tuple]) -> dict[int, n
         elif what in (",", "."):
             lanes[sel] = lanes[sel] + [0.0, CELL_Y_M if what == "," else -CELL_Y_M]
     return lanes
+
+
+def _on_segment(lane: np.ndarray, point: np.ndarray, tol_m: float = 0.05) -> int:
+    """Index i of the lane's segment (i, i + 1) that ``point`` lies on, inside its middle 90 % as the editor
+    takes it; -1 when none."""
+    for i in range(len(lane) - 1):
+        a, d = lane[i], lane[i + 1] - lane[i]
+        length2 = float(d @ d)
+        if length2 == 0:
+            continue
+        t = float((point - a) @ d) / length2
+        if 0.05 < t < 0.95 and np.hypot(*(a + t * d - point)) < tol_m:
+            return i
+    return -1
 
 
 def replay(folder: Path) -> list[dict]:

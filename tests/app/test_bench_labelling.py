@@ -494,6 +494,56 @@ def test_a_vertex_dragged_again_is_one_drag(bench):
     assert bench._judge(moved, seen, pts)[0] == 0.0  # mended all the way
 
 
+def _bend_case():
+    """Paint of a lane line that bends 0.7 m across 22 m (a merging lane's line beside the car), the line seen on
+    it, and a propagated lane of two vertices that cuts the bend: its ends on the paint, its middle 0.7 m off."""
+    rng = np.random.default_rng(21)
+    curve = lambda x: -3.9 + 0.25 * x - 0.006 * x**2  # noqa: E731
+    x = np.arange(0.5, 22.5, 0.15)
+    paint = np.stack([x, curve(x) + rng.normal(0, 0.02, len(x)), rng.normal(62, 4, len(x))], axis=1)
+    vx = np.arange(0.5, 22.6, 2.0)
+    return paint, np.stack([vx, curve(vx)], axis=1), np.array([[0.5, curve(0.5)], [22.5, curve(22.5)]]), curve
+
+
+def _apply(screen, plan):
+    """The lane after the plan, as the editor applies it (bench_sighted.act_offline)."""
+    spec = importlib.util.spec_from_file_location("bench_sighted", BENCH.parent / "bench_sighted.py")
+    sighted = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(sighted)
+    return sighted.act_offline({2: screen}, 2, plan)[2]
+
+
+def test_a_propagated_lane_that_cuts_a_bend_gets_a_vertex_put_in_not_a_redraw(bench):
+    """The lane has no vertex where it is off: a click on its segment puts one in there and a drag moves it onto the
+    paint (three actions or fewer in all), cheaper than deleting it and clicking its seven vertices again; afterwards
+    it lies within a label cell of the paint all along."""
+    paint, verts, screen, curve = _bend_case()
+    plan = bench._mend(screen, verts, paint)
+    assert plan is not None and 2 <= len(plan) <= 3 < 1 + len(verts), plan
+    kinds = [kind for kind, _ in plan]
+    i = kinds.index("click")
+    on = np.asarray(plan[i][1])
+    assert kinds[i + 1] == "drag" and np.allclose(plan[i + 1][1][0], on)  # the vertex put in is what is dragged
+    assert abs(on[1] - np.interp(on[0], screen[:, 0], screen[:, 1])) < 1e-9  # clicked on the segment
+    xs = np.arange(1.0, 22.0, 0.5)
+    before = np.abs(np.interp(xs, screen[:, 0], screen[:, 1]) - curve(xs)).max()
+    after = _apply(screen, plan)
+    assert np.abs(np.interp(xs, after[:, 0], after[:, 1]) - curve(xs)).max() < min(bench.SEEN_TOL_M, before / 2)
+
+
+def test_a_mend_moves_the_lane_across_after_its_drags(bench):
+    """A lane two cells off its paint with its far end bent away as well: the end is dragged where the lane's shape
+    wants it, then the whole lane moved across (dragged after the move, the end would stay two cells off)."""
+    rng = np.random.default_rng(22)
+    paint = _bright_paint([(1, 46, 1.7, 0, 62)], rng)
+    verts = np.stack([np.arange(0.5, 46.0, 5.0), np.full(10, 1.7)], axis=1)
+    screen = np.array([[0.5, 1.38], [20.0, 1.38], [45.5, 2.1]])
+    plan = bench._mend(screen, verts, paint)
+    assert plan is not None and [kind for kind, _ in plan] == ["drag", "key", "key"], plan
+    after = _apply(screen, plan)
+    assert np.abs(after[:, 1] - 1.7).max() < bench.CELL_Y_M
+
+
 def test_a_line_of_dim_dots_alone_does_not_run_along_the_road(bench):
     """Whether a line runs along the road is judged by its bright dots; a line with none is not judged to (no
     median of nothing passing for one)."""
@@ -535,3 +585,26 @@ def test_a_line_whose_paint_stops_is_not_led_off_the_road_by_stray_dots(bench):
     stray = np.stack([xs, 1.7 + 0.12 * (xs - 24) + rng.normal(0, 0.03, len(xs)), np.full(len(xs), 55.0)], axis=1)
     seen = bench.seen_lanes(np.concatenate([paint, stray]))
     assert np.abs(np.interp([30.0, 40.0], *seen[2].T) - 1.7).max() < bench.CELL_Y_M, seen[2]
+
+
+@pytest.mark.slow  # ~3 s: the app in a browser
+@pytest.mark.browser
+def test_the_bench_drags_a_vertex_on_the_images_near_edge(bench, browser, tree):
+    """A lane's vertex at x = 0 lies on the editor's border when the image fills the canvas's height (1600 x 1000):
+    the bench grabs it from inside the canvas, as a person does, and it moves (a press on the border itself is not
+    the canvas's: every such drag of the propagated frames had been lost)."""
+    from tests.app.test_browser_views import open_app
+
+    with open_app(browser, tree) as pg:
+        pg.click("#tabs button[data-view=label]")
+        pg.evaluate(
+            "() => { const e = window.klane.editor; e.lane = 2; e.mode = 'continue';"
+            " e.lanes[2] = [e.fromMetres([0.0, 1.7]), e.fromMetres([20.0, 1.7])]; e.draw(); }"
+        )
+        box = pg.locator("#label-canvas").bounding_box()
+        edge = pg.evaluate("() => window.klane.editor.toScreen(window.klane.editor.fromMetres([0.0, 1.7]))")
+        assert edge[1] >= box["height"] - 1  # the vertex sits on the canvas's lower border
+        bench.drag_metres(pg, (0.0, 1.7), (0.0, 1.2))
+        lanes, _, _ = bench.read_state(pg)
+        near = min(lanes[2], key=lambda p: p[0])
+        assert abs(near[1] - 1.2) < 0.1 and near[0] < 0.1, lanes[2]  # a screen pixel is 5 cm; dropped one in

@@ -88,6 +88,15 @@ def test_act_offline_applies_the_editors_keys(bench):
     assert np.allclose(dragged[3], [[0.0, -1.8], [40.0, -2.5]]) and np.allclose(dragged[2][:, 1], 1.7)
 
 
+def test_act_offline_puts_a_click_on_a_segment_into_it(bench):
+    """As the editor does: a click on the selected lane's segment puts a vertex in there (then dragged like any
+    other); a click beyond the lane's end adds one at the end."""
+    lanes = {2: [[0.0, 1.7], [20.0, 1.7], [40.0, 2.1]]}
+    actions = [("click", (30.0, 1.9)), ("drag", ((30.0, 1.9), (30.0, 1.6))), ("click", (44.0, 2.2))]
+    after = bench.act_offline(lanes, 2, actions)
+    assert np.allclose(after[2], [[0.0, 1.7], [20.0, 1.7], [30.0, 1.6], [40.0, 2.1], [44.0, 2.2]])
+
+
 def _dump(folder: Path, name: str, lanes: dict, truth_lanes: dict, pts: np.ndarray) -> None:
     label = L.rasterize_polylines({k: np.asarray(v) for k, v in truth_lanes.items()})
     from klane.app.editing import editable_polylines
