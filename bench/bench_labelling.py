@@ -578,7 +578,7 @@ def _course_foot(params: np.ndarray, xp: np.ndarray, yp: np.ndarray) -> tuple[np
     return x, np.sign(yp - c) * np.hypot(xp - x, yp - c)
 
 
-def road_course(paints: list[np.ndarray], shape: tuple[float, float] = (0.0, 0.0)) -> tuple | None:
+def road_course(paints: list[np.ndarray], shape: tuple[float, float] = (0.0, 0.0), refit: bool = True) -> tuple | None:
     """The road's course across the view as the lines' paint shows it together: a cubic y = a1 x + a2 x^2 + a3 x^3
     (a clothoid's bend grows along it) from which every line keeps its own distance, measured normal to it (lines
     of a road run side by side), fitted robustly to the paint of all the lines with enough of it. (params, offsets
@@ -612,6 +612,9 @@ def road_course(paints: list[np.ndarray], shape: tuple[float, float] = (0.0, 0.0
             offsets[i] = float(q[3 + n])
         elif _runs_along(xp[mine], dist[mine] - own, paints[i]):
             offsets[i] = own  # its own offset: its far few dots, weighed like its dense paint in the fit, pull that
+    astray = [i for i in use if offsets[i] is None]
+    if refit and astray and len(use) - len(astray) >= 3:
+        return road_course([p[:0] if i in astray else p for i, p in enumerate(paints)], shape, refit=False)
     return q[:3], offsets
 
 

@@ -608,3 +608,21 @@ def test_the_bench_drags_a_vertex_on_the_images_near_edge(bench, browser, tree):
         lanes, _, _ = bench.read_state(pg)
         near = min(lanes[2], key=lambda p: p[0])
         assert abs(near[1] - 1.2) < 0.1 and near[0] < 0.1, lanes[2]  # a screen pixel is 5 cm; dropped one in
+
+
+def test_a_line_that_swings_off_the_roads_course_is_left_out_of_its_fit(bench):
+    """Three lane lines bend alike (their paint to 30 m) and a fourth swings away from them with paint all along (an
+    S-shaped edge line, a taper): it does not run along the road, so the course is fitted to the three again without
+    it, and they keep their offsets and the bend to 46 m (with it, the cubic followed it: 16 m off at 46 m)."""
+    rng = np.random.default_rng(3)
+
+    def line(f, x_to):
+        x = np.arange(1.0, x_to, 0.15)
+        return np.stack([x, f(x) + rng.normal(0, 0.02, len(x)), rng.normal(62, 4, len(x))], axis=1)
+
+    bend = 0.003
+    paints = [line(lambda x, d=d: d + bend * x**2, 30.0) for d in (5.1, 1.7, -1.7)]
+    paints.append(line(lambda x: -5.1 + bend * x**2 - 0.0002 * x**3, 46.0))
+    (a1, a2, a3), offsets = bench.road_course(paints)
+    assert offsets[3] is None and np.allclose(offsets[:3], [5.1, 1.7, -1.7], atol=0.05), offsets
+    assert abs(a1 * 46 + a2 * 46**2 + a3 * 46**3 - bend * 46**2) < 0.3
