@@ -581,8 +581,10 @@ def _course_foot(params: np.ndarray, xp: np.ndarray, yp: np.ndarray) -> tuple[np
 def road_course(paints: list[np.ndarray], shape: tuple[float, float] = (0.0, 0.0), refit: bool = True) -> tuple | None:
     """The road's course across the view as the lines' paint shows it together: a cubic y = a1 x + a2 x^2 + a3 x^3
     (a clothoid's bend grows along it) from which every line keeps its own distance, measured normal to it (lines
-    of a road run side by side), fitted robustly to the paint of all the lines with enough of it. (params, offsets
-    per line (None for a line left out or not parallel)) or None."""
+    of a road run side by side), fitted robustly to the paint of all the lines with enough of it; with ``refit``,
+    fitted again without the lines that do not run along it when three or more do (an S-shaped edge line or a
+    taper with paint all along bends the cubic). (params, offsets per line (None for a line left out or not
+    parallel)) or None."""
     use = [i for i, p in enumerate(paints) if len(p) >= COURSE_MIN_POINTS]
     if not use:
         return None
@@ -1382,35 +1384,22 @@ def _judge(moved: np.ndarray, verts: np.ndarray, points: np.ndarray) -> tuple[fl
 
 
 def _vertex_drags(screen: np.ndarray, verts: np.ndarray, points: np.ndarray) -> tuple[list[tuple], float] | None:
-    """Up to three vertex drags that put a lane on screen back on its line's paint (:func:`_offsets`) where a
-    stretch of it is off (a bend the propagated lane cuts, an end carried on straight): each time the vertex whose
-    drag across by the offset there leaves the least off (:func:`_judge`). (drags, the lane's mean offset
+    """Up to five actions that put a lane on screen back on its line's paint (:func:`_offsets`) where a stretch of
+    it is off (a bend the propagated lane cuts, an end carried on straight): each time the vertex whose drag across
+    by the offset there leaves the least off (:func:`_judge`), or a vertex put in where that leaves less
+    (:func:`_insertions`: a click on the segment and a drag, two actions). (actions, the lane's mean offset
     afterwards), or None when that does not do (or without paint under three stretches)."""
     moved, drags = screen.copy(), []
     for _ in range(MAX_VERTEX_DRAGS + 1):
         judged = _judge(moved, verts, points)
         if judged is None:
             return None
-        excess, mean, (xs, dev, over) = judged
+        excess, mean, places = judged
         if excess <= (0.0 if drags else KEEP_EXCESS):  # once mending, all the way
             return drags, mean
         if len(drags) >= MAX_VERTEX_DRAGS:
             return None
-        best = None
-        bad = xs[over > 0]
-        for v in range(len(moved)):
-            if np.abs(bad - moved[v, 0]).min() > PAINT_BIN_M:
-                continue  # no stretch that is off near this vertex
-            trial = moved.copy()
-            trial[v, 1] -= float(np.interp(moved[v, 0], xs, dev))
-            after = _judge(trial, verts, points)
-            if after is not None and (best is None or after[0] < best[0]):
-                best = (after[0], v, trial, None)
-        if len(drags) + 2 <= MAX_VERTEX_DRAGS:  # or a vertex put in where it is off, far from both ends of its segment
-            for trial, v, on in _insertions(moved, xs, dev, mean):
-                after = _judge(trial, verts, points)
-                if after is not None and (best is None or after[0] < best[0]):
-                    best = (after[0], v, trial, on)
+        best = _best_step(moved, verts, points, places, excess, mean, MAX_VERTEX_DRAGS - len(drags))
         if best is None or best[0] >= excess:
             return None  # no drag brings it nearer
         _, v, trial, on = best
@@ -1423,6 +1412,31 @@ def _vertex_drags(screen: np.ndarray, verts: np.ndarray, points: np.ndarray) -> 
             drags.append(("drag", (tuple(moved[v]), dst)))
         moved = trial
     return None
+
+
+def _best_step(moved, verts, points, places, excess: float, mean: float, room: int) -> tuple | None:
+    """The step of :func:`_vertex_drags` that takes the lane's ``excess`` down the most per action: (excess after,
+    vertex, the lane after, where the segment is clicked or None for a drag of a vertex it has) or None. A vertex is
+    dragged across by the offset where the lane is off near it (``places``: x, offset past the mean, excess); with
+    ``room`` for two actions, a vertex may be put in instead (:func:`_insertions`: a click and a drag)."""
+    xs, dev, over = places
+    bad = xs[over > 0]
+    trials = []
+    for v in range(len(moved)):
+        if np.abs(bad - moved[v, 0]).min() > PAINT_BIN_M:
+            continue  # no stretch that is off near this vertex
+        trial = moved.copy()
+        trial[v, 1] -= float(np.interp(moved[v, 0], xs, dev))
+        trials.append((v, trial, None))
+    if room >= 2:
+        trials += [(v, trial, on) for trial, v, on in _insertions(moved, xs, dev, mean)]
+    best, best_gain = None, 0.0
+    for v, trial, on in trials:
+        after = _judge(trial, verts, points)
+        gain = -np.inf if after is None else (excess - after[0]) / (1 if on is None else 2)
+        if gain > best_gain:
+            best, best_gain = (after[0], v, trial, on), gain
+    return best
 
 
 def _insertions(moved: np.ndarray, xs: np.ndarray, dev: np.ndarray, mean: float):
@@ -1458,9 +1472,9 @@ def _painted_beyond(screen: np.ndarray, x_seen: float, far_end: bool, points: np
 def _mend(
     screen: np.ndarray, verts: np.ndarray, points: np.ndarray | None, others: tuple[np.ndarray, ...] = ()
 ) -> list[tuple] | None:
-    """The edits that make the lane on screen the lane seen (``verts``): [] keep it, "," / "." and drags (an end to
-    where the line ends; with the view's ``points``, up to five vertices back onto the paint, when cheaper than a
-    redraw); None when it must be redrawn. With ``points`` the lane is judged against the paint under it: a lane on
+    """The edits that make the lane on screen the lane seen (``verts``): [] keep it, drags (an end to where the line
+    ends; with the view's ``points``, vertices back onto the paint or put in, up to five actions, when cheaper than
+    a redraw) and then "," / "."; None when it must be redrawn. With ``points`` the lane is judged against the paint under it: a lane on
     paint all along is kept even where the line seen runs elsewhere (the trace is what errs), unless it runs along
     another line seen (``others``: its paint is that line's)."""
     elsewhere = points is not None and abs(_deviation(screen, verts)[0]) > SAME_LINE_M

@@ -498,7 +498,7 @@ def _bend_case():
     """Paint of a lane line that bends 0.7 m across 22 m (a merging lane's line beside the car), the line seen on
     it, and a propagated lane of two vertices that cuts the bend: its ends on the paint, its middle 0.7 m off."""
     rng = np.random.default_rng(21)
-    curve = lambda x: -3.9 + 0.25 * x - 0.006 * x**2  # noqa: E731
+    curve = lambda x: -3.9 + 0.25 * x - 0.006 * x**2
     x = np.arange(0.5, 22.5, 0.15)
     paint = np.stack([x, curve(x) + rng.normal(0, 0.02, len(x)), rng.normal(62, 4, len(x))], axis=1)
     vx = np.arange(0.5, 22.6, 2.0)
