@@ -1750,16 +1750,21 @@ def label_frame(
         if not actions:
             break
     final, _, _ = read_state(page)
-    page.keyboard.press("s")
-    done_actions.append(("key", "s"))
-    page.wait_for_function(
-        "() => /^(saved|.* not saved)/.test(document.getElementById('label-msg').textContent)", timeout=WAIT_MS
-    )
-    msg = page.text_content("#label-msg")
-    if not msg.startswith("saved"):
-        raise RuntimeError(f"frame {ts} ({way}): {msg}")
+    saved = not page.is_disabled("#l-save")  # else nothing drawn (the labeller saw no lane): nothing to save
+    if not saved:
+        print(f"  {way:12s} frame {ts}: no lane drawn, not saved (scored as a label without lanes)", flush=True)
+    else:
+        page.keyboard.press("s")
+        done_actions.append(("key", "s"))
+        page.wait_for_function(
+            "() => /^(saved|.* not saved)/.test(document.getElementById('label-msg').textContent)", timeout=WAIT_MS
+        )
+        msg = page.text_content("#label-msg")
+        if not msg.startswith("saved"):
+            raise RuntimeError(f"frame {ts} ({way}): {msg}")
     return {
         "actions": len(done_actions),
+        "saved": saved,
         "clicks": sum(kind in ("click", "drag") for kind, _ in done_actions),
         "keys": [what for kind, what in done_actions if kind == "key"],
         "unmet": unmet_lanes(final, truth),
@@ -1815,24 +1820,30 @@ def run_way(
 
 def saved_f1(root: Path, truth: dict[str, np.ndarray]) -> list[float]:
     """Per frame, the saved label's conf F1 against the ground truth (one-cell tolerance, the lanes' own rule)."""
-    import klane.io
     from klane.geometry import labels as L
     from klane.metrics import frame_f1
 
-    index = klane.io.DatasetIndex(root)
-    out = []
-    for ts, label in truth.items():
-        saved = klane.io.read_label(index.frame(ts).paths["label"])
-        out.append(frame_f1(L.conf_of(label), L.conf_of(saved), "conf", True))
-    return out
+    return [frame_f1(L.conf_of(label), L.conf_of(saved), "conf", True) for label, saved in _saved_labels(root, truth)]
 
 
 def saved_range_counts(root: Path, truth: dict[str, np.ndarray]) -> list[dict]:
     """Per frame, (tp, fp, fn) of the saved label against the truth near and far (:func:`range_counts`)."""
+    return [range_counts(label, saved) for label, saved in _saved_labels(root, truth)]
+
+
+def _saved_labels(root: Path, truth: dict[str, np.ndarray]) -> list[tuple[np.ndarray, np.ndarray]]:
+    """(truth, saved label) per frame; a frame the labeller left unsaved (it saw no lane) has no lanes."""
     import klane.io
+    from klane.geometry import labels as L
 
     index = klane.io.DatasetIndex(root)
-    return [range_counts(label, klane.io.read_label(index.frame(ts).paths["label"])) for ts, label in truth.items()]
+    out = []
+    for ts, label in truth.items():
+        path = index.frame(ts).paths.get("label")
+        out.append(
+            (label, klane.io.read_label(path) if path is not None and path.exists() else L.rasterize_polylines({}))
+        )
+    return out
 
 
 def main() -> int:

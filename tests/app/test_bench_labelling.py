@@ -626,3 +626,18 @@ def test_a_line_that_swings_off_the_roads_course_is_left_out_of_its_fit(bench):
     (a1, a2, a3), offsets = bench.road_course(paints)
     assert offsets[3] is None and np.allclose(offsets[:3], [5.1, 1.7, -1.7], atol=0.05), offsets
     assert abs(a1 * 46 + a2 * 46**2 + a3 * 46**3 - bend * 46**2) < 0.3
+
+
+def test_a_frame_left_unsaved_counts_as_one_without_lanes(bench, tree):
+    """A frame the sighted labeller saw no lane on is left unsaved (the app has nothing to save): scored, it is a
+    label without lanes (every true cell missed, none drawn), not a crash on the missing file."""
+    import klane.io
+    from tests.app.tree import TS
+
+    index = klane.io.DatasetIndex(tree)
+    label = klane.io.read_label(index.frame(TS["train_a"]).paths["label"])
+    truth = {TS["train_a"]: label, TS["unlabelled"]: label}
+    saved, unsaved = bench.saved_range_counts(tree, truth)
+    assert all(fp == fn == 0 < tp for tp, fp, fn in saved.values())
+    assert all(tp == fp == 0 < fn for tp, fp, fn in unsaved.values())
+    assert bench.saved_f1(tree, truth) == [1.0, 0.0]
