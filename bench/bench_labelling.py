@@ -360,6 +360,7 @@ def _hist_score(r: np.ndarray, lo: float, bins: int) -> np.ndarray:
 
 ROAD_LINES = 5  # lines of the near paint read one after the other, each along its own sharpest course
 ROAD_LINE_M = 0.3  # a line's dots: this close to its peak (and on while the pile stays a fifth of the peak's)
+CONSENSUS_SIDE_M = 4.0  # a line this far to the side weighs half as much as one beside the car in the reading
 SHAPE_APART_M = 1.0  # the two readings of the road's course this far apart within 24 m: the lines', not the paint's
 
 
@@ -414,7 +415,9 @@ def _consensus_shape(near: np.ndarray) -> tuple[float, float]:
     sharp. The lines are read one after the other (each the densest pile of dots along its own sharpest course,
     :func:`_sharpest`, with those before it set aside); a course scores each line's sharpness along it as a share
     of the line's sharpest, weighted by the metres the line covers (a thick line that merges beside the car, 15 m
-    of dense paint at an angle, does not outvote the three lane lines beside it), searched coarse, then fine."""
+    of dense paint at an angle, does not outvote the three lane lines beside it) and by its nearness to the car (the
+    road the car is on: a merging line and its kerb far to the side do not outvote the car's own lane's dashed
+    lines), searched coarse, then fine."""
     x, y = near[:, 0], near[:, 1]
     left = np.ones(len(near), bool)
     lines = []
@@ -425,6 +428,7 @@ def _consensus_shape(near: np.ndarray) -> tuple[float, float]:
         lines.append(near[on, :2])
         left &= ~on
     weight = np.array([len(np.unique(np.floor(ln[:, 0]))) for ln in lines], float)  # metres
+    weight /= [1.0 + abs(float(np.median(ln[:, 1]))) / CONSENSUS_SIDE_M for ln in lines]  # the car's own road first
     weight /= [_scores(ln[:, 0], ln[:, 1], ROAD_SLOPES_COARSE, ROAD_BENDS_COARSE).max() for ln in lines]
     return _search(
         lambda slopes, bends: sum(w * _scores(ln[:, 0], ln[:, 1], slopes, bends) for w, ln in zip(weight, lines))

@@ -641,3 +641,29 @@ def test_a_frame_left_unsaved_counts_as_one_without_lanes(bench, tree):
     assert all(fp == fn == 0 < tp for tp, fp, fn in saved.values())
     assert all(tp == fp == 0 < fn for tp, fp, fn in unsaved.values())
     assert bench.saved_f1(tree, truth) == [1.0, 0.0]
+
+
+def test_the_roads_heading_is_the_cars_own_roads_not_a_merging_lane_and_its_kerbs_at_the_side(bench):
+    """A thick merging line and the kerb beside it, 7.6 and 11 m to the left, bend away together over 24 m of dense
+    paint; the car's own lane lines (dashed) and a solid line on the right run straight on. A person reads the
+    road's heading from the road the car is on: the lines beside the car weigh more than lines far to the side, so
+    the heading is straight (it followed the pair: 1.5 m off within 24 m; held-out seed 215)."""
+    rng = np.random.default_rng(31)
+
+    def line(f, x_to, step, width=0.1, dashed=False):
+        x = np.arange(1.0, x_to, step)
+        if dashed:
+            x = x[(x % 8.0) < 3.0]
+        return np.stack([x, f(x) + rng.normal(0, width, len(x)), rng.normal(62, 4, len(x))], axis=1)
+
+    pts = np.concatenate(
+        [
+            line(lambda x: 7.6 - 0.02 * x - 0.00175 * x**2, 24.0, 0.05, width=0.12),
+            line(lambda x: 11.0 - 0.015 * x - 0.002 * x**2, 23.0, 0.08),
+            line(lambda x: -8.0 + 0 * x, 24.0, 0.06),
+            line(lambda x: 1.6 + 0 * x, 24.0, 0.1, width=0.03, dashed=True),
+            line(lambda x: -1.5 + 0 * x, 24.0, 0.1, width=0.03, dashed=True),
+        ]
+    )
+    a, b = bench.road_shape(pts)
+    assert abs(a * 24.0 + b * 24.0**2) < 0.3, (a, b)
