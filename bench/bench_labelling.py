@@ -961,12 +961,8 @@ def seen_lanes(points: np.ndarray) -> dict[int, np.ndarray]:
     if course := road_course([p for p, t in zip(paints, tracks) if t is not None], shape):
         params, offsets = course
         kept = [(t, p) for t, p in zip(tracks, paints) if t is not None]
-        tracks = [
-            t
-            if d is None
-            else (_along_course(params, d, p, False) if _along_course(params, d, p, False) is not None else t)
-            for (t, p), d in zip(kept, offsets)
-        ]
+        drawn = [None if d is None else _along_course(params, d, p, False) for (_, p), d in zip(kept, offsets)]
+        tracks = [t if a is None else a for (t, _), a in zip(kept, drawn)]
     tracks = [t for t in tracks if t is not None]
     tracks = _tapers(points, tracks, shape)
     tracks += _far_tracks(points, tracks, shape)
@@ -1394,8 +1390,8 @@ def _vertex_drags(screen: np.ndarray, verts: np.ndarray, points: np.ndarray) -> 
     (:func:`_insertions`: a click on the segment and a drag, two actions). (actions, the lane's mean offset
     afterwards), or None when that does not do (or without paint under three stretches)."""
     moved, drags = screen.copy(), []
+    judged = _judge(moved, verts, points)
     for _ in range(MAX_VERTEX_DRAGS + 1):
-        judged = _judge(moved, verts, points)
         if judged is None:
             return None
         excess, mean, places = judged
@@ -1404,9 +1400,9 @@ def _vertex_drags(screen: np.ndarray, verts: np.ndarray, points: np.ndarray) -> 
         if len(drags) >= MAX_VERTEX_DRAGS:
             return None
         best = _best_step(moved, verts, points, places, excess, mean, MAX_VERTEX_DRAGS - len(drags))
-        if best is None or best[0] >= excess:
+        if best is None or best[0][0] >= excess:
             return None  # no drag brings it nearer
-        _, v, trial, on = best
+        judged, v, trial, on = best
         dst = (float(trial[v, 0]), float(trial[v, 1]))
         if on is not None:  # a click on the segment puts the vertex in there, a drag moves it
             drags += [("click", on), ("drag", (on, dst))]
@@ -1419,8 +1415,9 @@ def _vertex_drags(screen: np.ndarray, verts: np.ndarray, points: np.ndarray) -> 
 
 
 def _best_step(moved, verts, points, places, excess: float, mean: float, room: int) -> tuple | None:
-    """The step of :func:`_vertex_drags` that takes the lane's ``excess`` down the most per action: (excess after,
-    vertex, the lane after, where the segment is clicked or None for a drag of a vertex it has) or None. A vertex is
+    """The step of :func:`_vertex_drags` that takes the lane's ``excess`` down the most per action: (the lane's
+    judgement after it (:func:`_judge`), vertex, the lane after, where the segment is clicked or None for a drag of
+    a vertex it has) or None. A vertex is
     dragged across by the offset where the lane is off near it (``places``: x, offset past the mean, excess); with
     ``room`` for two actions, a vertex may be put in instead (:func:`_insertions`: a click and a drag)."""
     xs, dev, over = places
@@ -1439,7 +1436,7 @@ def _best_step(moved, verts, points, places, excess: float, mean: float, room: i
         after = _judge(trial, verts, points)
         gain = -np.inf if after is None else (excess - after[0]) / (1 if on is None else 2)
         if gain > best_gain:
-            best, best_gain = (after[0], v, trial, on), gain
+            best, best_gain = (after, v, trial, on), gain
     return best
 
 
@@ -1478,9 +1475,9 @@ def _mend(
 ) -> list[tuple] | None:
     """The edits that make the lane on screen the lane seen (``verts``): [] keep it, drags (an end to where the line
     ends; with the view's ``points``, vertices back onto the paint or put in, up to five actions, when cheaper than
-    a redraw) and then "," / "."; None when it must be redrawn. With ``points`` the lane is judged against the paint under it: a lane on
-    paint all along is kept even where the line seen runs elsewhere (the trace is what errs), unless it runs along
-    another line seen (``others``: its paint is that line's)."""
+    a redraw) and then "," / "."; None when it must be redrawn. With ``points`` the lane is judged against the
+    paint under it: a lane on paint all along is kept even where the line seen runs elsewhere (the trace is what
+    errs), unless it runs along another line seen (``others``: its paint is that line's)."""
     elsewhere = points is not None and abs(_deviation(screen, verts)[0]) > SAME_LINE_M
     if elsewhere and (
         any(abs(_deviation(screen, o)[0]) <= SAME_LINE_M for o in others) or not _on_paint(screen, points)
@@ -1841,13 +1838,12 @@ def _saved_labels(root: Path, truth: dict[str, np.ndarray]) -> list[tuple[np.nda
     from klane.geometry import labels as L
 
     index = klane.io.DatasetIndex(root)
-    out = []
-    for ts, label in truth.items():
-        path = index.frame(ts).paths.get("label")
-        out.append(
-            (label, klane.io.read_label(path) if path is not None and path.exists() else L.rasterize_polylines({}))
-        )
-    return out
+    recs = [index.frame(ts) for ts in truth]
+    empty = L.rasterize_polylines({})
+    return [
+        (label, klane.io.read_label(rec.paths["label"]) if rec.has("label") else empty)
+        for rec, label in zip(recs, truth.values())
+    ]
 
 
 def main() -> int:
