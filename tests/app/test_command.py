@@ -37,6 +37,7 @@ def test_busy_port_fails_before_printing_the_url(tree, monkeypatch, capsys):
     assert err.startswith("klane app: --port") and "in use" in err and len(err.strip().splitlines()) == 1
 
 
+@pytest.mark.slow  # ~1 s: serves the app on a socket
 def test_the_bound_socket_is_served(tree, monkeypatch, capsys):
     calls = []
     monkeypatch.setattr("klane.app.server.serve", lambda app, host, port, sock=None: calls.append(sock.getsockname()))

@@ -18,6 +18,7 @@ def tree(tmp_path_factory):
     return root, frames
 
 
+@pytest.mark.slow  # ~0.9 s: the heuristic on every test frame
 def test_writes_one_prediction_per_test_frame_and_scores_high(tree, tmp_path, capsys):
     root, frames = tree
     out = tmp_path / "pred"

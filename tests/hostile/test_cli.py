@@ -223,6 +223,7 @@ def test_json_pointing_at_a_folder(sim_tree, preds, tmp_path, capsys, command):
     assert list(folder.iterdir()) == []
 
 
+@pytest.mark.slow  # ~1 s: runs every writing command
 def test_read_only_output_folders_fail_before_the_work(snapshot, sim_tree, preds, readonly_dir, tmp_path, capsys):
     ckpt = tmp_path / "not-read.pt"  # every target is checked before the checkpoint is loaded
     ckpt.write_bytes(b"never read\n")

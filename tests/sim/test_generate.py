@@ -89,6 +89,7 @@ def test_plan_presets():
     assert any(p.test[0] != p.test[-1] or p.test[1] for p in plans)
 
 
+@pytest.mark.slow  # ~0.6 s: a fresh interpreter
 def test_no_torch_import():
     import subprocess
 

@@ -79,6 +79,7 @@ def test_small_klane_tree_passes_deep_check(small_tree):
     assert main(["check", str(small_tree), "--deep", "--no-progress"]) == 0
 
 
+@pytest.mark.slow  # ~0.6 s: renders two scenes
 def test_vehicle_detector_sees_a_car_and_nothing_on_an_empty_road():
     """The point-cloud measure behind the vehicle-free shares: a car 25 m ahead counts, an empty road does not."""
     plan = next(p for p in plan_dataset(60, 2, "klane") if p.spec.urban)

@@ -119,6 +119,7 @@ def test_training_curve_has_loss_and_f1_axes():
     assert ax.get_ylabel() == "loss" and ax2.get_ylabel() == "F1 (%)" and "training curve" in ax.get_title()
 
 
+@pytest.mark.slow  # ~0.7 s: renders the panels
 def test_explain_heatmaps_have_colour_bars_and_no_lane_colour(monkeypatch):
     bars = []
     colorbar = Figure.colorbar
