@@ -1985,6 +1985,7 @@ def report(results: dict, quality: dict, model_name: str, args, ranges: dict | N
         )
     if args.json:
         figures = {"results": results, "saved_f1": quality, "model": model_name, "labeller": args.labeller}
+        figures |= {"seed": args.seed, "frames": n}  # bench/labelling_table.py names each drive by its seed
         if ranges:
             figures["range_counts"] = ranges
         Path(args.json).write_text(json.dumps(figures, indent=1))

@@ -175,6 +175,7 @@ def test_the_bench_runs_as_the_docs_write_it_on_the_accumulated_bev(tmp_path):
 
     figures = json.loads(out.read_text())
     assert list(figures["results"]) == ["propagated+acc"] and len(figures["range_counts"]["propagated+acc"]) == 2
+    assert (figures["seed"], figures["frames"]) == (20, 2)  # bench/labelling_table.py names the drive by it
 
 
 def test_a_propagated_lane_on_another_lines_paint_is_redrawn(bench):
