@@ -116,6 +116,7 @@ def print_markdown(ways: dict[str, list[dict]]) -> None:
     print("| " + " | ".join(head) + " |")
     print("|" + "---|" * len(head))
     seeds = list(dict.fromkeys(r["seed"] for rows in ways.values() for r in rows))
+    drives_met = 0
     for seed in seeds:
         cells, met = [str(seed)], []
         for w in names:
@@ -129,13 +130,14 @@ def print_markdown(ways: dict[str, list[dict]]) -> None:
             if w.startswith("propagated"):
                 met.append(r["met"])
         cells.append(("met" if all(met) else "no") if met else "")
+        drives_met += bool(met) and all(met)
         print("| " + " | ".join(cells) + " |")
     cells = ["pooled"]
     for w in names:
         p = pooled(ways[w])
         cells += [f"{p['actions']:g}", f"{p['near']:.3f} / {p['far']:.3f}"]
-    props = [pooled(ways[w]) for w in names if w.startswith("propagated")]
-    cells.append(f"{props[0]['met']} of {props[0]['drives']}" if props else "")
+    props = any(w.startswith("propagated") for w in names)  # the goal column: met by every propagated way
+    cells.append(f"{drives_met} of {len(seeds)}" if props else "")
     print("| " + " | ".join(cells) + " |")
 
 

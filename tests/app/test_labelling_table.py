@@ -73,6 +73,18 @@ def test_markdown_rows_mark_the_figures_that_meet_the_goal(tmp_path):
     assert run.stdout.splitlines()[-1].endswith("| 1 of 1 |")
 
 
+def test_the_markdown_goal_needs_every_propagated_way(tmp_path):
+    """A drive run on both views: the goal column and its pooled count agree, met only where both ways meet it."""
+    figures = _drive(7, [18, 19], [18, 3], [(99, 0, 1), (99, 1, 0)], [(90, 10, 10), (90, 10, 10)])
+    figures["results"]["propagated"] = [{"actions": a} for a in (18, 9)]  # 9 actions a propagated frame: no
+    figures["range_counts"]["propagated"] = figures["range_counts"]["propagated+acc"]
+    (tmp_path / "7.json").write_text(json.dumps(figures))
+    run = _run(tmp_path, "7.json", "--markdown")
+    assert run.returncode == 0, run.stderr
+    lines = run.stdout.splitlines()
+    assert lines[2].endswith("| no |") and lines[-1].endswith("| 0 of 1 |")
+
+
 def test_a_file_without_the_figures_is_named_in_one_line(tmp_path):
     (tmp_path / "old.json").write_text(json.dumps({"results": {"scratch": [{"actions": 3}]}}))
     (tmp_path / "broken.json").write_text("{")
